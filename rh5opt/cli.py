@@ -1,0 +1,239 @@
+"""The ``rh5opt`` command line: a thin layer over the Python API.
+
+Each subcommand is one function registered with :func:`subcommand`, together with the
+function that declares its arguments; :func:`main` builds the parser from the registry.
+Adding a subcommand (``solve``, ``bench``, ``list``, ``report``, ...) is writing those two
+functions, in this module or in one that this module imports.
+
+Bad input (any ValueError or OSError from the API, or an argparse error) is reported as
+``rh5opt: error: <message>`` on stderr with exit status 2, without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+PROG = "rh5opt"
+EXIT_USAGE = 2
+
+
+@dataclass(frozen=True)
+class Subcommand:
+    """One ``rh5opt NAME`` subcommand: its arguments and the function that runs it."""
+
+    name: str
+    help: str
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
+
+
+SUBCOMMANDS: dict[str, Subcommand] = {}
+
+
+def subcommand(
+    name: str, help: str, add_arguments: Callable[[argparse.ArgumentParser], None]
+) -> Callable[[Callable[[argparse.Namespace], int]], Callable[[argparse.Namespace], int]]:
+    """Register the decorated ``run(args) -> exit status`` function as subcommand ``name``."""
+
+    def register(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+        if name in SUBCOMMANDS:
+            raise RuntimeError(f"subcommand {name!r} is registered twice")
+        SUBCOMMANDS[name] = Subcommand(name, help, add_arguments, run)
+        return run
+
+    return register
+
+
+class UsageError(ValueError):
+    """A command-line argument that argparse accepted but that makes no sense."""
+
+
+# --- shared argument groups --------------------------------------------------------------
+
+
+def add_robot_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments that select a robot, as :func:`rh5opt.load_robot` takes them."""
+    parser.add_argument(
+        "robot",
+        nargs="?",
+        default="rh5",
+        metavar="ROBOT",
+        help="robot name (rh5, or an example-robot-data name) or URDF path (default: rh5)",
+    )
+    parser.add_argument("--variant", help="robot variant, e.g. fixed-arms, jump, full (rh5)")
+    parser.add_argument(
+        "--soles", nargs=2, metavar=("LEFT", "RIGHT"), help="sole frame names (left, right)"
+    )
+    parser.add_argument(
+        "--foot-size",
+        nargs=2,
+        type=float,
+        metavar=("LENGTH", "WIDTH"),
+        help="sole rectangle length (x) and width (y) in m",
+    )
+    parser.add_argument(
+        "--lock", action="append", default=[], metavar="JOINT", help="lock one more joint"
+    )
+    parser.add_argument(
+        "--posture",
+        action="append",
+        default=[],
+        metavar="JOINT=VALUE",
+        help="override one joint of the nominal posture",
+    )
+
+
+def _parse_posture(items: Sequence[str]) -> dict[str, float]:
+    posture: dict[str, float] = {}
+    for item in items:
+        joint, sep, value = item.partition("=")
+        try:
+            number = float(value)
+        except ValueError:
+            number = math.nan
+        if not sep or not joint or not math.isfinite(number):
+            raise UsageError(f"--posture expects JOINT=VALUE with a finite number, got {item!r}")
+        posture[joint] = number
+    return posture
+
+
+def robot_from_arguments(args: argparse.Namespace):
+    """Load the robot that :func:`add_robot_arguments`' arguments select."""
+    from rh5opt.robot import load_robot
+
+    return load_robot(
+        args.robot,
+        variant=args.variant,
+        locked=args.lock or None,
+        posture=_parse_posture(args.posture) or None,
+        soles=tuple(args.soles) if args.soles else None,
+        foot_size=tuple(args.foot_size) if args.foot_size else None,
+    )
+
+
+# --- rh5opt info -------------------------------------------------------------------------
+
+
+def _number(value: float) -> str:
+    if math.isinf(value) or abs(value) >= 1e300:  # Pinocchio's "no limit" is the max float
+        return "inf" if value > 0 else "-inf"
+    return f"{value:.6g}"
+
+
+def format_robot_info(robot) -> str:
+    """The text that ``rh5opt info`` prints for ``robot``."""
+    model = robot.model
+    lines = [
+        f"robot       {robot.name} (variant {robot.variant})",
+        f"URDF        {robot.urdf_path}",
+        f"nq nv nu    {robot.nq} {robot.nv} {robot.nu}",
+        f"mass        {robot.mass:.3f} kg",
+    ]
+    if robot.soles is not None:
+        lines.append(f"soles       left {robot.soles[0]}, right {robot.soles[1]}")
+    else:
+        lines.append("soles       none declared (pass --soles LEFT RIGHT)")
+    if robot.foot_size is not None:
+        length, width = robot.foot_size
+        lines.append(f"foot size   {length:.3f} m x {width:.3f} m (length x width)")
+    else:
+        lines.append("foot size   unknown (pass --foot-size LENGTH WIDTH)")
+    if robot.locked_posture:
+        locked = ", ".join(f"{j}={_number(v)}" for j, v in robot.locked_posture.items())
+        lines.append(f"locked      {len(robot.locked_posture)} joints: {locked}")
+    else:
+        lines.append("locked      none")
+
+    header = ("joint", "type", "q0", "lower", "upper", "velocity", "effort")
+    rows = []
+    for jid in range(2, model.njoints):
+        iq, iv, nq = model.idx_qs[jid], model.idx_vs[jid], model.nqs[jid]
+        one_q = nq == 1
+        rows.append(
+            (
+                model.names[jid],
+                model.joints[jid].shortname().removeprefix("JointModel"),
+                _number(robot.q0[iq]) if one_q else "-",
+                _number(robot.lower_position_limit[iq]) if one_q else "-",
+                _number(robot.upper_position_limit[iq]) if one_q else "-",
+                _number(robot.velocity_limit[iv]),
+                _number(robot.effort_limit[iv]),
+            )
+        )
+    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
+    lines.append("")
+    lines.append(
+        f"actuated joints ({len(rows)}; position rad or m, velocity rad/s or m/s, effort N m or N):"
+    )
+    for row in [header, *rows]:
+        cells = [row[0].ljust(widths[0]), row[1].ljust(widths[1])]
+        cells += [cell.rjust(w) for cell, w in zip(row[2:], widths[2:], strict=True)]
+        lines.append("  " + "  ".join(cells).rstrip())
+    return "\n".join(lines)
+
+
+@subcommand("info", "show a robot's dimensions, joints, limits and soles", add_robot_arguments)
+def run_info(args: argparse.Namespace) -> int:
+    print(format_robot_info(robot_from_arguments(args)))
+    return 0
+
+
+# --- entry point ---------------------------------------------------------------------------
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors raise instead of exiting, so :func:`main` returns."""
+
+    def error(self, message: str):  # type: ignore[override]
+        raise UsageError(message)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from rh5opt import __version__
+
+    parser = _Parser(
+        prog=PROG,
+        description="Whole-body trajectory optimization for humanoid robots.",
+    )
+    parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    commands.required = True
+    for command in SUBCOMMANDS.values():
+        sub = commands.add_parser(command.name, help=command.help, description=command.help)
+        command.add_arguments(sub)
+        sub.set_defaults(_run=command.run)
+    return parser
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so that the interpreter's final flush does not fail."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):  # stdout replaced by one without a fd
+        pass
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``rh5opt`` with ``argv`` (default: ``sys.argv[1:]``); return the exit status."""
+    try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        return int(args._run(args))
+    except SystemExit as exit_:  # --help and --version
+        return exit_.code if isinstance(exit_.code, int) else 0
+    except BrokenPipeError:  # e.g. `rh5opt info | head`: the reader is gone, say nothing
+        _silence_stdout()
+        return 1
+    except (ValueError, OSError) as error:
+        print(f"{PROG}: error: {error}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())
