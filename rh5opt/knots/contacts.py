@@ -1,0 +1,143 @@
+"""Rigid contacts of a frame with the environment, as kinematic constraints.
+
+A contact ``c`` constrains the frame's acceleration (``J_c a + a0_c = 0``) during contact
+phases, or its velocity after an impact (``J_c v⁺ = -e J_c v⁻``) at impulse knots. The
+constraint is written in the contact's reference frame, which is also the frame of its
+force: ``"local"``, ``"world"`` or ``"local_world_aligned"`` (Crocoddyl's ``type``).
+
+Drift with Baumgarte stabilization (Crocoddyl's ``ContactModel6D/3D``):
+
+* 6D: ``a0 = a_f + Kp·log6(M_ref⁻¹ M_f) + Kd·v_f`` with the frame's *spatial* local
+  acceleration ``a_f`` and velocity ``v_f``;
+* 3D: ``a0 = a_f^classical + Kp·R_f(p_f - p_ref)·…`` (see :meth:`Contact.drift`),
+
+rotated into world-aligned axes for the non-local types.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import pinocchio as pin
+
+from ..symbolic.kinematics import forward_pass, jacobian_columns, reference_name
+from ..symbolic.model import frame_index, frame_parent_and_placement
+from ..symbolic.spatial import SE3, log6
+from .context import KnotContext
+
+
+@dataclass(frozen=True)
+class Contact:
+    """A 6D (placement) or 3D (point) contact on ``frame``.
+
+    ``gains = (Kp, Kd)`` are the Baumgarte gains; the reference placement for ``Kp`` is a
+    knot parameter named ``<name>_ref`` (only declared when ``Kp != 0``).
+    """
+
+    name: str
+    frame: str
+    dim: int = 6
+    reference: str = "local_world_aligned"
+    gains: tuple[float, float] = (0.0, 0.0)
+
+    def __post_init__(self):
+        if self.dim not in (3, 6):
+            raise ValueError(f"contact {self.name!r}: dim must be 3 or 6, not {self.dim}")
+        object.__setattr__(self, "reference", reference_name(self.reference))
+
+    def validate(self, model: pin.Model) -> None:
+        frame_index(model, self.frame)
+
+    def _frame(self, model, kin):
+        joint, iMf = frame_parent_and_placement(model, self.frame)
+        return joint, iMf, kin.oMi[joint] * iMf
+
+    def _rotate(self, oMf: SE3, vec6_or_3):
+        """Express a local-frame constraint quantity in the contact's reference."""
+        if self.reference == "local":
+            return vec6_or_3
+        R = oMf.R
+        if self.dim == 3:
+            return ca.mtimes(R, vec6_or_3)
+        return ca.vertcat(ca.mtimes(R, vec6_or_3[0:3]), ca.mtimes(R, vec6_or_3[3:6]))
+
+    def jacobian(self, model: pin.Model, q) -> ca.SX:
+        """Constraint Jacobian ``J_c`` (dim × nv) in the contact's reference."""
+        kin = forward_pass(model, q)
+        joint, _, oMf = self._frame(model, kin)
+        J = jacobian_columns(model, kin, joint, oMf, "local")
+        J = J if self.dim == 6 else J[0:3, :]
+        if self.reference == "local":
+            return J
+        R = oMf.R
+        if self.dim == 3:
+            return ca.mtimes(R, J)
+        return ca.vertcat(ca.mtimes(R, J[0:3, :]), ca.mtimes(R, J[3:6, :]))
+
+    def drift(self, ctx: KnotContext, q, v, kin=None) -> ca.SX:
+        """The acceleration drift ``a0`` with Baumgarte terms, in the contact's reference."""
+        model = ctx.model
+        if kin is None:
+            kin = forward_pass(model, q, v, ca.DM.zeros(model.nv, 1))
+        joint, iMf, oMf = self._frame(model, kin)
+        vl, wl = iMf.act_inv_motion(*kin.v[joint])
+        al, bl = iMf.act_inv_motion(*kin.a[joint])
+        Kp, Kd = self.gains
+        if self.dim == 6:
+            a0 = ca.vertcat(al, bl)
+            if Kp:
+                ref = self._reference_placement(ctx)
+                lv, lw = log6(ref.inverse() * oMf)
+                a0 = a0 + Kp * ca.vertcat(lv, lw)
+            if Kd:
+                a0 = a0 + Kd * ca.vertcat(vl, wl)
+        else:
+            a0 = al + ca.cross(wl, vl)  # classical acceleration of the frame origin
+            if Kp:
+                ref_p = self._reference_point(ctx)
+                a0 = a0 + Kp * ca.mtimes(oMf.R.T, oMf.p - ref_p)
+            if Kd:
+                a0 = a0 + Kd * vl
+        return self._rotate(oMf, a0)
+
+    def _reference_placement(self, ctx: KnotContext) -> SE3:
+        key = self.name + "_ref"
+        if key not in ctx.params.slots:
+            ctx.param(key, 12)
+        start, _ = ctx.params.slots[key]
+        p = ctx.p[start:start + 12]
+        return SE3(ca.reshape(p[0:9], 3, 3), p[9:12])
+
+    def _reference_point(self, ctx: KnotContext):
+        key = self.name + "_ref"
+        if key not in ctx.params.slots:
+            ctx.param(key, 3)
+        start, _ = ctx.params.slots[key]
+        return ctx.p[start:start + 3]
+
+    def reference_values(self, oMf: pin.SE3) -> dict:
+        """Parameter values for the Baumgarte reference from a placement."""
+        import numpy as np
+
+        if not self.gains[0]:
+            return {}
+        if self.dim == 6:
+            return {self.name + "_ref": np.concatenate(
+                [np.asarray(oMf.rotation).ravel(order="F"), oMf.translation])}
+        return {self.name + "_ref": np.asarray(oMf.translation)}
+
+    def local_force_to_joint(self, model: pin.Model, q, force):
+        """The contact force as an external force on its parent joint, in that joint's frame
+        (Pinocchio's ``fext`` convention)."""
+        kin = forward_pass(model, q)
+        joint, iMf, oMf = self._frame(model, kin)
+        if self.dim == 3:
+            f_local = force if self.reference == "local" else ca.mtimes(oMf.R.T, force)
+            n_local = ca.DM.zeros(3, 1)
+        else:
+            f_local, n_local = force[0:3], force[3:6]
+            if self.reference != "local":
+                f_local, n_local = ca.mtimes(oMf.R.T, f_local), ca.mtimes(oMf.R.T, n_local)
+        f, n = iMf.act_force(f_local, n_local)
+        return joint, ca.vertcat(f, n)

@@ -1,0 +1,127 @@
+"""Activations and costs: ``cost = weight · activation(residual)`` (Crocoddyl's composition).
+
+An activation gives its value, gradient and the diagonal of its Gauss-Newton Hessian with
+respect to the residual; a knot's cost derivatives are then ``Lz = w Rzᵀ ∂a/∂r`` and
+``Lzz = w Rzᵀ diag(∂²a/∂r²) Rz``, exactly as Crocoddyl forms them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .residuals import Residual
+
+
+class Activation:
+    """``a(r)`` with gradient and (diagonal) Hessian."""
+
+    def value(self, r):
+        raise NotImplementedError
+
+    def gradient(self, r):
+        raise NotImplementedError
+
+    def hessian_diagonal(self, r):
+        raise NotImplementedError
+
+
+class Quadratic(Activation):
+    """``½‖r‖²``."""
+
+    def value(self, r):
+        return 0.5 * ca.dot(r, r)
+
+    def gradient(self, r):
+        return r
+
+    def hessian_diagonal(self, r):
+        return ca.DM.ones(r.shape[0], 1)
+
+
+@dataclass
+class WeightedQuadratic(Activation):
+    """``½ Σ wᵢ rᵢ²`` (``weights`` are the ``wᵢ``, i.e. already squared ω)."""
+
+    weights: np.ndarray
+
+    def __post_init__(self):
+        self.weights = np.asarray(self.weights, dtype=float).ravel()
+        if np.any(self.weights < 0) or not np.all(np.isfinite(self.weights)):
+            raise ValueError("activation weights must be finite and non-negative")
+
+    def _w(self, r):
+        if self.weights.size != r.shape[0]:
+            raise ValueError(f"weighted quadratic activation has {self.weights.size} weights "
+                             f"for a residual of size {r.shape[0]}")
+        return ca.DM(self.weights)
+
+    def value(self, r):
+        return 0.5 * ca.dot(self._w(r), r * r)
+
+    def gradient(self, r):
+        return self._w(r) * r
+
+    def hessian_diagonal(self, r):
+        return self._w(r)
+
+
+@dataclass
+class QuadraticBarrier(Activation):
+    """``½‖r - clip(r, lb, ub)‖²``: zero inside the bounds, quadratic outside."""
+
+    lb: np.ndarray
+    ub: np.ndarray
+
+    def __post_init__(self):
+        self.lb = np.asarray(self.lb, dtype=float).ravel()
+        self.ub = np.asarray(self.ub, dtype=float).ravel()
+        if self.lb.shape != self.ub.shape or np.any(self.lb > self.ub):
+            raise ValueError("barrier bounds must have equal sizes and lb ≤ ub")
+
+    def _excess(self, r):
+        if self.lb.size != r.shape[0]:
+            raise ValueError(f"barrier has {self.lb.size} bounds for a residual of size {r.shape[0]}")
+        parts = []
+        for i in range(r.shape[0]):
+            e = 0
+            if np.isfinite(self.lb[i]):
+                e = e + ca.fmin(r[i] - self.lb[i], 0)
+            if np.isfinite(self.ub[i]):
+                e = e + ca.fmax(r[i] - self.ub[i], 0)
+            parts.append(e)
+        return ca.vertcat(*parts)
+
+    def value(self, r):
+        e = self._excess(r)
+        return 0.5 * ca.dot(e, e)
+
+    def gradient(self, r):
+        return self._excess(r)
+
+    def hessian_diagonal(self, r):
+        parts = []
+        for i in range(r.shape[0]):
+            h = 0
+            if np.isfinite(self.lb[i]):
+                h = h + ca.if_else(r[i] < self.lb[i], 1, 0)
+            if np.isfinite(self.ub[i]):
+                h = h + ca.if_else(r[i] > self.ub[i], 1, 0)
+            parts.append(h)
+        return ca.vertcat(*parts)
+
+
+@dataclass
+class Cost:
+    """A named cost term: ``weight · activation(residual)``."""
+
+    name: str
+    residual: Residual
+    activation: Activation
+    weight: float = 1.0
+
+    def __post_init__(self):
+        if not np.isfinite(self.weight) or self.weight < 0:
+            raise ValueError(f"cost {self.name!r}: weight must be finite and ≥ 0, not {self.weight}")

@@ -1,0 +1,311 @@
+"""Residuals ``r(q, v, u, a, λ)`` that costs are built from (Crocoddyl's residual models).
+
+A residual is an expression in the knot's symbols (see :class:`KnotContext`): references that
+may change from knot to knot are knot parameters, declared under the residual's name, so
+knots that differ only in references share one compiled function.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import pinocchio as pin
+
+from ..symbolic.dynamics import center_of_mass
+from ..symbolic.kinematics import frame_placement, frame_velocity, reference_name
+from ..symbolic.liegroup import difference
+from ..symbolic.model import frame_index
+from ..symbolic.spatial import SE3, log3, log6
+from .context import KnotContext
+
+
+class Residual:
+    """Base class: ``nr`` rows, an expression, and the knot parameters it declares."""
+
+    nr: int
+    #: True when the residual reads the controls, accelerations or contact forces: on a
+    #: terminal knot (state only) it is then zero, as in Crocoddyl.
+    needs_controls: bool = False
+
+    def expr(self, ctx: KnotContext, name: str) -> ca.SX:
+        raise NotImplementedError
+
+    def validate(self, model: pin.Model, contacts: dict) -> None:
+        """Raise a clear error when the residual cannot live on this knot."""
+
+    def parameters(self, name: str) -> dict[str, np.ndarray]:
+        """Default parameter values (the references given at construction)."""
+        return {}
+
+
+def _param(ctx: KnotContext, name: str, n: int) -> ca.SX:
+    return ctx.param(name, n)
+
+
+@dataclass
+class StateResidual(Residual):
+    """``x ⊖ x_ref`` in the tangent space (size 2·nv)."""
+
+    x_ref: np.ndarray
+
+    def __post_init__(self):
+        self.x_ref = np.asarray(self.x_ref, dtype=float)
+
+    @property
+    def nr(self):
+        return None  # set from the model at build time
+
+    def expr(self, ctx, name):
+        nq = ctx.nq
+        ref = _param(ctx, name + ".ref", nq + ctx.nv)
+        dq = difference(ctx.model, ref[:nq], ctx.q)
+        return ca.vertcat(dq, ctx.v - ref[nq:])
+
+    def parameters(self, name):
+        return {name + ".ref": self.x_ref}
+
+
+@dataclass
+class ControlResidual(Residual):
+    """``u - u_ref``."""
+
+    u_ref: np.ndarray | None = None
+    needs_controls = True
+
+    def expr(self, ctx, name):
+        ref = _param(ctx, name + ".ref", ctx.nu)
+        return ctx.u - ref
+
+    def parameters(self, name):
+        return {name + ".ref": self.u_ref}
+
+
+@dataclass
+class FramePlacementResidual(Residual):
+    """``log6(M_ref⁻¹ · M_frame)`` (size 6)."""
+
+    frame: str
+    placement: pin.SE3
+
+    def validate(self, model, contacts):
+        frame_index(model, self.frame)
+
+    def expr(self, ctx, name):
+        p = _param(ctx, name + ".ref", 12)
+        ref = SE3(ca.reshape(p[0:9], 3, 3), p[9:12])
+        R, t = frame_placement(ctx.model, ctx.q, self.frame)
+        v, w = log6(ref.inverse() * SE3(R, t))
+        return ca.vertcat(v, w)
+
+    def parameters(self, name):
+        M = self.placement
+        return {name + ".ref": np.concatenate([np.asarray(M.rotation).ravel(order="F"),
+                                               np.asarray(M.translation)])}
+
+
+@dataclass
+class FrameTranslationResidual(Residual):
+    """``p_frame - p_ref`` (size 3)."""
+
+    frame: str
+    translation: np.ndarray
+
+    def validate(self, model, contacts):
+        frame_index(model, self.frame)
+
+    def expr(self, ctx, name):
+        ref = _param(ctx, name + ".ref", 3)
+        return frame_placement(ctx.model, ctx.q, self.frame)[1] - ref
+
+    def parameters(self, name):
+        return {name + ".ref": np.asarray(self.translation, dtype=float)}
+
+
+@dataclass
+class FrameRotationResidual(Residual):
+    """``log3(R_refᵀ R_frame)`` (size 3)."""
+
+    frame: str
+    rotation: np.ndarray
+
+    def validate(self, model, contacts):
+        frame_index(model, self.frame)
+
+    def expr(self, ctx, name):
+        p = _param(ctx, name + ".ref", 9)
+        R = frame_placement(ctx.model, ctx.q, self.frame)[0]
+        return log3(ca.mtimes(ca.reshape(p, 3, 3).T, R))
+
+    def parameters(self, name):
+        return {name + ".ref": np.asarray(self.rotation, dtype=float).ravel(order="F")}
+
+
+@dataclass
+class FrameVelocityResidual(Residual):
+    """Spatial velocity of a frame minus a reference, in ``reference`` axes (size 6)."""
+
+    frame: str
+    velocity: np.ndarray
+    reference: str = "local"
+
+    def validate(self, model, contacts):
+        frame_index(model, self.frame)
+        reference_name(self.reference)
+
+    def expr(self, ctx, name):
+        ref = _param(ctx, name + ".ref", 6)
+        return frame_velocity(ctx.model, ctx.q, ctx.v, self.frame, self.reference) - ref
+
+    def parameters(self, name):
+        return {name + ".ref": np.asarray(self.velocity, dtype=float)}
+
+
+@dataclass
+class CoMPositionResidual(Residual):
+    """``c(q) - c_ref`` (size 3)."""
+
+    com: np.ndarray
+
+    nr = 3
+
+    def expr(self, ctx, name):
+        ref = _param(ctx, name + ".ref", 3)
+        return center_of_mass(ctx.model, ctx.q) - ref
+
+    def parameters(self, name):
+        return {name + ".ref": np.asarray(self.com, dtype=float)}
+
+
+class _ContactResidual(Residual):
+    """A residual on the force (or impulse) of one contact of the knot."""
+
+    contact: str
+    needs_controls = True
+
+    def validate(self, model, contacts):
+        if self.contact not in contacts:
+            from ..errors import unknown_name_error
+
+            raise unknown_name_error("contact", self.contact, contacts,
+                                     context=f"this knot (a {type(self).__name__})")
+        self._check_dim(contacts[self.contact])
+
+    def _check_dim(self, contact) -> None:
+        pass
+
+    def force(self, ctx):
+        if self.contact not in ctx.forces:
+            raise ValueError(f"{type(self).__name__}: contact {self.contact!r} is not active "
+                             "on this knot")
+        return ctx.forces[self.contact]
+
+
+@dataclass
+class ContactForceResidual(_ContactResidual):
+    """``λ - λ_ref`` of a contact (size 3 or 6)."""
+
+    contact: str
+    force_ref: np.ndarray | None = None
+
+    def expr(self, ctx, name):
+        f = self.force(ctx)
+        return f - _param(ctx, name + ".ref", f.shape[0])
+
+    def parameters(self, name):
+        return {name + ".ref": self.force_ref}
+
+
+def friction_cone_matrix(mu: float, n_facets: int = 4, inner: bool = False,
+                         rotation: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Linearized Coulomb cone ``lb ≤ A f ≤ ub``: ``n_facets`` facets and a unilateral row.
+
+    Facet ``i`` pairs the tangent ``t_i = (cos θ_i, sin θ_i, 0)`` with the normal:
+    ``(±t_i - μ n)ᵀ f ≤ 0`` for ``θ_i = 2π i / n_facets``, ``i < n_facets/2``; the last row
+    is ``nᵀ f ≥ 0``. ``inner=True`` shrinks ``μ`` by ``cos(π/n_facets)`` so the polygon lies
+    inside the true cone; ``rotation`` maps the surface frame (normal +z) to the force's
+    frame. Same rows and order as Crocoddyl's ``FrictionCone``.
+    """
+    if n_facets < 2 or n_facets % 2:
+        raise ValueError(f"the friction cone needs an even number of facets ≥ 2, not {n_facets}")
+    if mu <= 0:
+        raise ValueError(f"friction coefficient must be positive, not {mu}")
+    R = np.eye(3) if rotation is None else np.asarray(rotation, dtype=float)
+    theta = 2 * np.pi / n_facets
+    mu_eff = mu * np.cos(theta / 2) if inner else mu
+    rows = []
+    for i in range(n_facets // 2):
+        t = np.array([np.cos(theta * i), np.sin(theta * i), 0.0])
+        for sign in (1.0, -1.0):
+            rows.append((sign * t - mu_eff * np.array([0, 0, 1.0])) @ R.T)
+    rows.append(R[:, 2])
+    A = np.array(rows)
+    lb = np.full(n_facets + 1, -np.inf)
+    ub = np.zeros(n_facets + 1)
+    lb[-1], ub[-1] = 0.0, np.inf
+    return A, lb, ub
+
+
+@dataclass
+class FrictionConeResidual(_ContactResidual):
+    """``A λ_linear`` for the linearized friction cone (pair with a barrier on its bounds)."""
+
+    contact: str
+    mu: float = 0.7
+    n_facets: int = 4
+    inner: bool = False
+    rotation: np.ndarray | None = None
+
+    def __post_init__(self):
+        self.A, self.lb, self.ub = friction_cone_matrix(self.mu, self.n_facets, self.inner,
+                                                        self.rotation)
+        self.nr = self.A.shape[0]
+
+    def expr(self, ctx, name):
+        return ca.mtimes(ca.DM(self.A), self.force(ctx)[0:3])
+
+
+def cop_matrix(half_length: float, half_width: float,
+               rotation: np.ndarray | None = None) -> np.ndarray:
+    """``A`` with ``A w ≥ 0`` ⇔ the CoP of wrench ``w = (f, τ)`` lies in the rectangle.
+
+    Thesis Eq. 3.7, written for a surface frame with rotation ``R`` (normal ``n = R e_z``,
+    tangents ``t_x, t_y``): the CoP in surface coordinates is ``(-t_y·τ, t_x·τ)/(n·f)``, so
+    ``|c_x| ≤ X`` and ``|c_y| ≤ Y`` read ``X n·f ∓ t_y·τ ≥ 0`` and ``Y n·f ± t_x·τ ≥ 0``.
+    For ``R = I`` these are the thesis's rows; Crocoddyl's ``CoPSupport`` holds the same rows
+    negated (``A w ≤ 0``) in the order (Y, Y, X, X).
+    """
+    if half_length <= 0 or half_width <= 0:
+        raise ValueError(f"foot half sizes must be positive, got {half_length}, {half_width}")
+    R = np.eye(3) if rotation is None else np.asarray(rotation, dtype=float)
+    n, tx, ty = R[:, 2], R[:, 0], R[:, 1]
+    X, Y = half_length, half_width
+    return np.array([
+        np.concatenate([X * n, -ty]),
+        np.concatenate([X * n, ty]),
+        np.concatenate([Y * n, tx]),
+        np.concatenate([Y * n, -tx]),
+    ])
+
+
+@dataclass
+class CoPResidual(_ContactResidual):
+    """``A w`` keeping the centre of pressure inside a rectangular sole (6D contacts)."""
+
+    contact: str
+    foot_size: tuple[float, float] = (0.2, 0.08)
+    rotation: np.ndarray | None = None
+
+    def __post_init__(self):
+        self.A = cop_matrix(self.foot_size[0] / 2, self.foot_size[1] / 2, self.rotation)
+        self.lb, self.ub = np.zeros(4), np.full(4, np.inf)
+        self.nr = 4
+
+    def _check_dim(self, contact):
+        if contact.dim != 6:
+            raise ValueError(f"CoP residual on contact {self.contact!r}: the centre of pressure "
+                             "needs a 6D (surface) contact, this one is 3D (a point)")
+
+    def expr(self, ctx, name):
+        return ca.mtimes(ca.DM(self.A), self.force(ctx))

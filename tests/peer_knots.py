@@ -1,0 +1,147 @@
+"""The W2 / J2 knot types built twice: in rh5opt and in Crocoddyl 3.2, from one spec.
+
+Used by the parity tests and by ``rh5opt bench nodes``-style comparisons. The spec is that of
+``shared/specs/thesis-cases.md``; each builder returns ``(rh5opt KnotModel, param overrides,
+crocoddyl action model)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from rh5opt.knots import (Contact, ContactDynamics, ControlResidual, CoPResidual, Cost,
+                          FramePlacementResidual, FrameTranslationResidual, FrictionConeResidual,
+                          ImpulseDynamics, KnotModel, Quadratic, QuadraticBarrier, StateResidual,
+                          WeightedQuadratic)
+
+MU = 0.7
+
+
+def state_weights(nv: int, torso: float) -> np.ndarray:
+    return np.array([0, 0, 0, 10, 10, 10] + [torso] * 3 + [0.01] * (nv - 9) + [10] * nv) ** 2
+
+
+def limit_bounds(model: pin.Model):
+    nv = model.nv
+    lb = np.concatenate([np.full(6, -np.inf), model.lowerPositionLimit[7:],
+                         np.full(6, -np.inf), -model.velocityLimit[6:]])
+    ub = np.concatenate([np.full(6, np.inf), model.upperPositionLimit[7:],
+                         np.full(6, np.inf), model.velocityLimit[6:]])
+    return lb, ub
+
+
+def _swing_target(robot, frame: str) -> pin.SE3:
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, robot.q0)
+    M = data.oMf[robot.model.getFrameId(frame)].copy()
+    M.translation = M.translation + np.array([0.2, 0.0, 0.05])
+    M.rotation = np.eye(3)
+    return M
+
+
+def rh5opt_knot(robot, kind: str, torso: float = 10.0, gains=(0.0, 40.0), cop_weight=1e2,
+                dt=0.03, with_limits=True) -> KnotModel:
+    """One of: double, single_left (right foot swings), flight, impulse_right,
+    impulse_both, terminal."""
+    m, nv = robot.model, robot.model.nv
+    lf, rf = robot.soles
+    feet = {"lf": lf, "rf": rf}
+    active = {"double": ["lf", "rf"], "single_left": ["lf"], "flight": [], "terminal": ["lf", "rf"],
+              "impulse_right": ["rf"], "impulse_both": ["lf", "rf"]}[kind]
+    contacts = [Contact(n, feet[n], 6, "local_world_aligned", gains) for n in active]
+    xn = np.concatenate([pin.neutral(m), np.zeros(nv)])
+    costs: list[Cost] = []
+    if kind.startswith("impulse"):
+        w = np.array([1.0] * 6 + [0.1] * (nv - 6) + [10.0] * nv) ** 2
+        costs.append(Cost("state", StateResidual(robot.x0), WeightedQuadratic(w), 10.0))
+        for n in active:
+            M = _swing_target(robot, feet[n])
+            costs.append(Cost(n + "_land", FrameTranslationResidual(feet[n], M.translation),
+                              Quadratic(), 1e8))
+            if kind == "impulse_both":
+                fr = FrictionConeResidual(n, MU, 4, False)
+                costs.append(Cost(n + "_friction", fr, QuadraticBarrier(fr.lb, fr.ub), 1e2))
+                cp = CoPResidual(n, robot.foot_size)
+                costs.append(Cost(n + "_cop", cp, QuadraticBarrier(cp.lb, cp.ub), 1e3))
+        return KnotModel(m, ImpulseDynamics(contacts), costs, kind="impulse")
+    costs.append(Cost("state", StateResidual(robot.x0), WeightedQuadratic(state_weights(nv, torso)), 10.0))
+    costs.append(Cost("ctrl", ControlResidual(), Quadratic(), 0.1))
+    if with_limits:
+        lb, ub = limit_bounds(m)
+        costs.append(Cost("limits", StateResidual(xn), QuadraticBarrier(lb, ub), 1e3))
+    for n in active:
+        fr = FrictionConeResidual(n, MU, 4, False)
+        costs.append(Cost(n + "_friction", fr, QuadraticBarrier(fr.lb, fr.ub), 1e2))
+        cp = CoPResidual(n, robot.foot_size)
+        costs.append(Cost(n + "_cop", cp, QuadraticBarrier(cp.lb, cp.ub), cop_weight))
+    swing = {"single_left": ["rf"], "flight": ["lf", "rf"]}.get(kind, [])
+    for n in swing:
+        costs.append(Cost(n + "_track", FramePlacementResidual(feet[n], _swing_target(robot, feet[n])),
+                          Quadratic(), 1e6))
+    return KnotModel(m, ContactDynamics(contacts, nv - 6), costs, dt=dt,
+                     kind="terminal" if kind == "terminal" else "running")
+
+
+def crocoddyl_knot(robot, knot: KnotModel):
+    """The same knot in Crocoddyl 3.2 (costs named alike)."""
+    import crocoddyl
+
+    m = robot.model
+    state = crocoddyl.StateMultibody(m)
+    actuation = crocoddyl.ActuationModelFloatingBase(state)
+    nu = actuation.nu
+    is_impulse = knot.kind == "impulse"
+    costs = crocoddyl.CostModelSum(state, 0 if is_impulse else nu)
+    if is_impulse:
+        cm = crocoddyl.ImpulseModelMultiple(state)
+        for c in knot.contacts:
+            cm.addImpulse(c.name, crocoddyl.ImpulseModel6D(state, m.getFrameId(c.frame),
+                                                             pin.LOCAL_WORLD_ALIGNED))
+    else:
+        cm = crocoddyl.ContactModelMultiple(state, nu)
+        for c in knot.contacts:
+            cm.addContact(c.name, crocoddyl.ContactModel6D(
+                state, m.getFrameId(c.frame), pin.SE3.Identity(), pin.LOCAL_WORLD_ALIGNED, nu,
+                np.array(c.gains)))
+    cu = 0 if is_impulse else nu
+    for cost in knot.costs:
+        res, act = cost.residual, cost.activation
+        if isinstance(act, WeightedQuadratic):
+            activation = crocoddyl.ActivationModelWeightedQuad(act.weights)
+        elif isinstance(act, QuadraticBarrier):
+            lb, ub = act.lb, act.ub
+            if isinstance(res, CoPResidual):  # Crocoddyl's CoPSupport: A w ≤ 0
+                lb, ub = -ub, -lb
+            activation = crocoddyl.ActivationModelQuadraticBarrier(crocoddyl.ActivationBounds(lb, ub))
+        else:
+            activation = None
+        if isinstance(res, StateResidual):
+            r = crocoddyl.ResidualModelState(state, res.x_ref, cu)
+        elif isinstance(res, ControlResidual):
+            r = crocoddyl.ResidualModelControl(state, nu)
+        elif isinstance(res, FramePlacementResidual):
+            r = crocoddyl.ResidualModelFramePlacement(state, m.getFrameId(res.frame), res.placement, cu)
+        elif isinstance(res, FrameTranslationResidual):
+            r = crocoddyl.ResidualModelFrameTranslation(state, m.getFrameId(res.frame),
+                                                        res.translation, cu)
+        elif isinstance(res, FrictionConeResidual):
+            cone = crocoddyl.FrictionCone(np.eye(3), res.mu, res.n_facets, res.inner)
+            fid = m.getFrameId(next(c.frame for c in knot.contacts if c.name == res.contact))
+            # fwddyn=True also on impulses: the impulses are functions of the state there, and
+            # with False Crocoddyl leaves the residual Jacobians at zero.
+            r = crocoddyl.ResidualModelContactFrictionCone(state, fid, cone, cu, True)
+        elif isinstance(res, CoPResidual):
+            support = crocoddyl.CoPSupport(np.eye(3), np.array(res.foot_size))
+            fid = m.getFrameId(next(c.frame for c in knot.contacts if c.name == res.contact))
+            r = crocoddyl.ResidualModelContactCoPPosition(state, fid, support, cu, True)
+        else:
+            raise TypeError(type(res))
+        term = crocoddyl.CostModelResidual(state, activation, r) if activation else \
+            crocoddyl.CostModelResidual(state, r)
+        costs.addCost(cost.name, term, cost.weight)
+    if is_impulse:
+        return crocoddyl.ActionModelImpulseFwdDynamics(state, cm, costs, 0.0, 0.0, True)
+    dam = crocoddyl.DifferentialActionModelContactFwdDynamics(state, actuation, cm, costs, 0.0, True)
+    # a terminal knot is evaluated on x alone (calc(data, x)), where the time step is unused
+    return crocoddyl.IntegratedActionModelEuler(dam, knot.dt if knot.dt > 0 else 0.03)
