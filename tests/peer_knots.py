@@ -95,12 +95,12 @@ def crocoddyl_knot(robot, knot: KnotModel):
     costs = crocoddyl.CostModelSum(state, 0 if is_impulse else nu)
     if is_impulse:
         cm = crocoddyl.ImpulseModelMultiple(state)
-        for c in knot.contacts:
+        for c in knot.dynamics.contacts:
             cm.addImpulse(c.name, crocoddyl.ImpulseModel6D(state, m.getFrameId(c.frame),
                                                              pin.LOCAL_WORLD_ALIGNED))
     else:
         cm = crocoddyl.ContactModelMultiple(state, nu)
-        for c in knot.contacts:
+        for c in knot.dynamics.contacts:
             cm.addContact(c.name, crocoddyl.ContactModel6D(
                 state, m.getFrameId(c.frame), pin.SE3.Identity(), pin.LOCAL_WORLD_ALIGNED, nu,
                 np.array(c.gains)))
@@ -127,13 +127,13 @@ def crocoddyl_knot(robot, knot: KnotModel):
                                                         res.translation, cu)
         elif isinstance(res, FrictionConeResidual):
             cone = crocoddyl.FrictionCone(np.eye(3), res.mu, res.n_facets, res.inner)
-            fid = m.getFrameId(next(c.frame for c in knot.contacts if c.name == res.contact))
+            fid = m.getFrameId(next(c.frame for c in knot.dynamics.contacts if c.name == res.contact))
             # fwddyn=True also on impulses: the impulses are functions of the state there, and
             # with False Crocoddyl leaves the residual Jacobians at zero.
             r = crocoddyl.ResidualModelContactFrictionCone(state, fid, cone, cu, True)
         elif isinstance(res, CoPResidual):
             support = crocoddyl.CoPSupport(np.eye(3), np.array(res.foot_size))
-            fid = m.getFrameId(next(c.frame for c in knot.contacts if c.name == res.contact))
+            fid = m.getFrameId(next(c.frame for c in knot.dynamics.contacts if c.name == res.contact))
             r = crocoddyl.ResidualModelContactCoPPosition(state, fid, support, cu, True)
         else:
             raise TypeError(type(res))

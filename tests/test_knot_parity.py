@@ -13,6 +13,7 @@ import pinocchio as pin
 import pytest
 
 from rh5opt import load_robot
+from rh5opt.knots.assembly import evaluate
 
 from .peer_knots import crocoddyl_knot, rh5opt_knot
 
@@ -59,8 +60,10 @@ def test_knot_equals_crocoddyl(robots, variant, kind, torso, gains, cop_w, dt, l
     for _ in range(N_SAMPLES):
         x = random_state(robot, rng)
         u = rng.normal(scale=20.0, size=knot.nu)
-        out = F.calc_diff(x, u, p)
-        xnext, cost, Fx, Fu, Lx, Lu, Lxx, Lxu, Luu, terms, forces = (np.asarray(o) for o in out)
+        val, der = evaluate(F, x, u, p)
+        xnext, cost, terms, forces = val.xnext, val.cost, val.costs, val.forces
+        Fx, Fu, Lx, Lu, Lxx, Lxu, Luu = (a[0] for a in (der.Fx, der.Fu, der.Lx, der.Lu, der.Lxx,
+                                                        der.Lxu, der.Luu))
         if knot.kind == "terminal":
             peer.calc(data, x)
             peer.calcDiff(data, x)

@@ -4,6 +4,7 @@ from .contacts import Contact
 from .costs import Cost, Quadratic, QuadraticBarrier, WeightedQuadratic
 from .dynamics import ContactDynamics, ImpulseDynamics
 from .knot import KnotFunctions, KnotModel
+from .assembly import Derivatives, KnotValues, assemble, evaluate
 from .residuals import (CoMPositionResidual, ContactForceResidual, ControlResidual, CoPResidual,
                         FramePlacementResidual, FrameRotationResidual, FrameTranslationResidual,
                         FrameVelocityResidual, FrictionConeResidual, StateResidual,
@@ -11,7 +12,8 @@ from .residuals import (CoMPositionResidual, ContactForceResidual, ControlResidu
 
 __all__ = [
     "Contact", "Cost", "Quadratic", "QuadraticBarrier", "WeightedQuadratic", "ContactDynamics",
-    "ImpulseDynamics", "KnotFunctions", "KnotModel", "CoMPositionResidual",
+    "ImpulseDynamics", "KnotFunctions", "KnotModel", "Derivatives", "KnotValues", "assemble",
+    "evaluate", "CoMPositionResidual",
     "ContactForceResidual", "ControlResidual", "CoPResidual", "FramePlacementResidual",
     "FrameRotationResidual", "FrameTranslationResidual", "FrameVelocityResidual",
     "FrictionConeResidual", "StateResidual", "cop_matrix", "friction_cone_matrix",

@@ -101,6 +101,22 @@ class Contact:
                 a0 = a0 + Kd * vl
         return self._rotate(oMf, a0)
 
+    def constraint_acceleration(self, ctx: KnotContext, q, v, a) -> ca.SX:
+        """``J_c(q) a + a0_c(q, v)`` through one forward pass with the acceleration ``a``.
+
+        Equal to :meth:`jacobian` times ``a`` plus :meth:`drift`, but as the frame's
+        acceleration it needs no Jacobian matrix, so its derivatives are much cheaper.
+        """
+        kin = forward_pass(ctx.model, q, v, a)
+        return self.drift(ctx, q, v, kin)
+
+    def constraint_velocity(self, model: pin.Model, q, v) -> ca.SX:
+        """``J_c(q) v``: the frame velocity in the contact's reference (impulse constraint)."""
+        kin = forward_pass(model, q, v)
+        joint, iMf, oMf = self._frame(model, kin)
+        vl, wl = iMf.act_inv_motion(*kin.v[joint])
+        return self._rotate(oMf, ca.vertcat(vl, wl) if self.dim == 6 else vl)
+
     def _reference_placement(self, ctx: KnotContext) -> SE3:
         key = self.name + "_ref"
         if key not in ctx.params.slots:

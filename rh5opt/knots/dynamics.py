@@ -2,20 +2,23 @@
 
 Each model solves its equations for the knot's "motion" variable ``a`` (joint accelerations,
 or the post-impact velocity for impulses) and the contact forces ``λ`` (impulses ``Λ``), and
-gives their derivatives with respect to ``z = (δq, v, u)`` by the implicit-function theorem:
+exposes the residual whose root they are, for the derivatives by the implicit-function
+theorem:
 
-    r(z, a, λ) = 0   ⇒   d(a, λ)/dz = -K⁻¹ ∂r/∂z,   K = ∂r/∂(a, λ) = [[M, -Jᵀ], [J, 0]].
+    r(z, a, λ) = 0   ⇒   d(a, λ)/dz = -K⁻¹ ∂r/∂z,   K = ∂r/∂(a, λ) = [[M, -Jᵀ], [J, 0]],
 
-``r`` stacks the inverse-dynamics residual (RNEA with the contact forces as external forces)
-and the contact constraint. Differentiating this residual instead of the symbolic KKT solve
-keeps the graphs small (an AD Jacobian of the solve is ~1.75 M instructions for RH5
-fixed-arms); the KKT matrix is factorized once per knot (Cholesky of ``M`` and of the Schur
-complement ``J M⁻¹ Jᵀ``) and reused for the solve and every sensitivity.
+with ``z = (δq, v, u)``. ``r`` stacks the inverse-dynamics residual (RNEA with the contact
+forces as external forces) and the contact constraint (the frame acceleration, or velocity
+for impulses). Differentiating this residual instead of the symbolic KKT solve keeps the
+graphs small (an AD Jacobian of the solve is ~1.75 M instructions for RH5 fixed-arms). The
+symbolic graphs give ``∂r/∂z``, ``M`` and ``J``; the dense solve with ``K`` happens in
+numbers, batched over knots with LAPACK (``rh5opt.knots.assembly``), where vectorized
+dense linear algebra beats scalar generated code.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -34,14 +37,11 @@ def actuation_matrix(nv: int, nu: int) -> ca.DM:
 
 
 @dataclass
-class Solved:
-    """Solution of a knot's dynamics and its sensitivities with respect to (δq, v, u)."""
+class Solution:
+    """Symbolic solution of a knot's dynamics (value only)."""
 
-    a: ca.SX
-    forces: dict[str, ca.SX]
-    da: ca.SX                    # nv × (2nv + nu)
-    dforces: dict[str, ca.SX]    # each dim × (2nv + nu)
-    extra: dict = field(default_factory=dict)
+    a: ca.SX                    # accelerations (running) or post-impact velocity (impulse)
+    forces: dict[str, ca.SX]    # per contact: force (N, N·m) or impulse (N·s, N·m·s)
 
 
 class KKT:
@@ -65,11 +65,6 @@ class KKT:
         return x1 + ca.mtimes(self.MinvJt, y), y
 
 
-def _stack_forces(ctx: KnotContext, contacts: list[Contact]):
-    syms = [ctx.force_symbol(c.name, c.dim) for c in contacts]
-    return syms, (ca.vertcat(*syms) if syms else ca.SX(0, 1))
-
-
 def _fext(ctx: KnotContext, q, contacts, forces):
     fext = [None] * ctx.model.njoints
     for c, f in zip(contacts, forces):
@@ -78,7 +73,7 @@ def _fext(ctx: KnotContext, q, contacts, forces):
     return fext
 
 
-def _split(contacts, stacked):
+def _split(contacts, stacked) -> dict[str, ca.SX]:
     out, k = {}, 0
     for c in contacts:
         out[c.name] = stacked[k:k + c.dim, :]
@@ -86,7 +81,25 @@ def _split(contacts, stacked):
     return out
 
 
-class ContactDynamics:
+class _Dynamics:
+    contacts: list[Contact]
+
+    @property
+    def nc(self) -> int:
+        return sum(c.dim for c in self.contacts)
+
+    def force_symbols(self, ctx: KnotContext) -> list[ca.SX]:
+        return [ctx.force_symbol(c.name, c.dim) for c in self.contacts]
+
+    def kkt_blocks(self, ctx: KnotContext):
+        """``M(q0)`` and the stacked constraint Jacobian ``J(q0)`` (``None`` without contacts)."""
+        M = crba(ctx.model, ctx.q0)
+        J = ca.vertcat(*[c.jacobian(ctx.model, ctx.q0) for c in self.contacts]) \
+            if self.contacts else None
+        return M, J
+
+
+class ContactDynamics(_Dynamics):
     """Forward dynamics under rigid contacts (free flight when ``contacts`` is empty)."""
 
     kind = "contact"
@@ -98,50 +111,27 @@ class ContactDynamics:
         self.contacts = list(contacts)
         self.nu = nu
 
-    @property
-    def nc(self) -> int:
-        return sum(c.dim for c in self.contacts)
-
-    def solve(self, ctx: KnotContext) -> Solved:
+    def solve(self, ctx: KnotContext) -> Solution:
+        """``a``, ``λ`` from the KKT system at ``(q0, v, u)``."""
         model, q0, v, u = ctx.model, ctx.q0, ctx.v, ctx.u
-        nv = model.nv
-        S = actuation_matrix(nv, self.nu)
-        zero = ca.DM.zeros(nv, 1)
-        # Value: a, λ from the KKT system at (q0, v, u).
-        M = crba(model, q0)
-        b = rnea(model, q0, v, zero)
-        tau = ca.mtimes(S, u)
-        J = ca.vertcat(*[c.jacobian(model, q0) for c in self.contacts]) if self.contacts else None
+        S = actuation_matrix(model.nv, self.nu)
+        M, J = self.kkt_blocks(ctx)
+        b = rnea(model, q0, v, ca.DM.zeros(model.nv, 1))
         a0 = ca.vertcat(*[c.drift(ctx, q0, v) for c in self.contacts]) if self.contacts else None
-        kkt = KKT(M, J)
-        a, lam = kkt.solve(tau - b, -a0 if a0 is not None else None)
-        # Sensitivities from the residual r(δq, v, u, A, Λ) = 0.
-        syms, Lam = _stack_forces(ctx, self.contacts)
-        q = ctx.q
-        fext = _fext(ctx, q, self.contacts, syms)
-        r1 = rnea(model, q, v, ctx.a, fext) - ca.mtimes(S, u)
-        z = ca.vertcat(ctx.dq, v, u)
-        dr1 = ca.jacobian(r1, z)
-        if self.contacts:
-            Jq = ca.vertcat(*[c.jacobian(model, q) for c in self.contacts])
-            a0q = ca.vertcat(*[c.drift(ctx, q, v) for c in self.contacts])
-            r2 = ca.mtimes(Jq, ctx.a) + a0q
-            dr2 = ca.jacobian(r2, z)
-        else:
-            dr2 = None
-        sub_from = [ctx.dq, ctx.a] + ([Lam] if self.contacts else [])
-        sub_to = [ca.DM.zeros(nv), a] + ([lam] if self.contacts else [])
-        dr1 = ca.substitute(dr1, ca.vertcat(*sub_from), ca.vertcat(*sub_to))
-        if dr2 is not None:
-            dr2 = ca.substitute(dr2, ca.vertcat(*sub_from), ca.vertcat(*sub_to))
-        # K [da; dλ] = -[dr1; dr2] with K = [[M, -Jᵀ], [J, 0]] → solve(b1=-dr1, b2=-dr2)
-        da, dlam = kkt.solve(-dr1, -dr2 if dr2 is not None else None)
-        forces = _split(self.contacts, lam) if self.contacts else {}
-        dforces = _split(self.contacts, dlam) if self.contacts else {}
-        return Solved(a, forces, da, dforces, {"tau": tau})
+        a, lam = KKT(M, J).solve(ca.mtimes(S, u) - b, -a0 if a0 is not None else None)
+        return Solution(a, _split(self.contacts, lam) if self.contacts else {})
+
+    def residual(self, ctx: KnotContext) -> ca.SX:
+        """``[RNEA(q, v, a, fext(λ)) - S u;  J a + a0]`` at the chart point ``q = q0 ⊕ δq``."""
+        model, q, v = ctx.model, ctx.q, ctx.v
+        forces = self.force_symbols(ctx)
+        r1 = rnea(model, q, v, ctx.a, _fext(ctx, q, self.contacts, forces)) \
+            - ca.mtimes(actuation_matrix(model.nv, self.nu), ctx.u)
+        r2 = [c.constraint_acceleration(ctx, q, v, ctx.a) for c in self.contacts]
+        return ca.vertcat(r1, *r2)
 
 
-class ImpulseDynamics:
+class ImpulseDynamics(_Dynamics):
     """Impact map at touchdown: ``M (v⁺ - v) = Jᵀ Λ``, ``J v⁺ = -e J v``; ``q`` unchanged."""
 
     kind = "impulse"
@@ -155,29 +145,19 @@ class ImpulseDynamics:
         self.restitution = float(restitution)
         self.nu = 0
 
-    @property
-    def nc(self) -> int:
-        return sum(c.dim for c in self.contacts)
-
-    def solve(self, ctx: KnotContext) -> Solved:
-        model, q0, v = ctx.model, ctx.q0, ctx.v
-        nv, e = model.nv, self.restitution
-        M = crba(model, q0)
-        J = ca.vertcat(*[c.jacobian(model, q0) for c in self.contacts])
-        kkt = KKT(M, J)
+    def solve(self, ctx: KnotContext) -> Solution:
+        model, v, e = ctx.model, ctx.v, self.restitution
+        M, J = self.kkt_blocks(ctx)
         # unknowns (v⁺ - v, Λ): M Δ - Jᵀ Λ = 0, J Δ = -(1 + e) J v
-        dv, lam = kkt.solve(ca.DM.zeros(nv, 1), -(1 + e) * ca.mtimes(J, v))
-        vplus = v + dv
-        syms, Lam = _stack_forces(ctx, self.contacts)
-        q = ctx.q
-        fext = _fext(ctx, q, self.contacts, syms)
-        r1 = rnea(model, q, ca.DM.zeros(nv, 1), ctx.a - v, fext, gravity=False)
-        Jq = ca.vertcat(*[c.jacobian(model, q) for c in self.contacts])
-        r2 = ca.mtimes(Jq, ctx.a) + e * ca.mtimes(Jq, v)
-        z = ca.vertcat(ctx.dq, v, ctx.u)
-        sub_from = ca.vertcat(ctx.dq, ctx.a, Lam)
-        sub_to = ca.vertcat(ca.DM.zeros(nv), vplus, lam)
-        dr1 = ca.substitute(ca.jacobian(r1, z), sub_from, sub_to)
-        dr2 = ca.substitute(ca.jacobian(r2, z), sub_from, sub_to)
-        dvp, dlam = kkt.solve(-dr1, -dr2)
-        return Solved(vplus, _split(self.contacts, lam), dvp, _split(self.contacts, dlam))
+        dv, lam = KKT(M, J).solve(ca.DM.zeros(model.nv, 1), -(1 + e) * ca.mtimes(J, v))
+        return Solution(v + dv, _split(self.contacts, lam))
+
+    def residual(self, ctx: KnotContext) -> ca.SX:
+        """``[M(q)(v⁺ - v) - Jᵀ Λ;  J v⁺ + e J v]`` with ``ctx.a`` standing for ``v⁺``."""
+        model, q, v, e = ctx.model, ctx.q, ctx.v, self.restitution
+        forces = self.force_symbols(ctx)
+        zero = ca.DM.zeros(model.nv, 1)
+        r1 = rnea(model, q, zero, ctx.a - v, _fext(ctx, q, self.contacts, forces), gravity=False)
+        r2 = [c.constraint_velocity(model, q, ctx.a) + e * c.constraint_velocity(model, q, v)
+              for c in self.contacts]
+        return ca.vertcat(r1, *r2)

@@ -4,20 +4,23 @@
 that differ between knots of one structure (references) are passed as a parameter vector, so
 all such knots share one pair of compiled functions:
 
-* ``calc(x, u, p) -> (xnext, cost, cost_terms, forces)``
-* ``calc_diff(x, u, p) -> (xnext, cost, Fx, Fu, Lx, Lu, Lxx, Lxu, Luu, cost_terms, forces)``
+* ``calc(x, u, p) -> (xnext, cost, costs, forces, a)`` — the value (used by rollouts);
+* ``diff(x, u, p, a, forces) -> blocks`` — the partial derivatives at a solved point, which
+  :mod:`rh5opt.knots.assembly` turns into ``Fx, Fu, Lx, Lu, Lxx, Lxu, Luu`` with one dense
+  KKT solve per knot (batched LAPACK).
 
-with derivatives in the tangent space (``Fx`` is ``2nv × 2nv``), Gauss-Newton Hessians of the
-costs, and the knot conventions of Crocoddyl (see ``shared/specs/thesis-cases.md``):
+Derivatives are in the tangent space (``Fx`` is ``2nv × 2nv``) with Gauss-Newton Hessians of
+the costs, and the knot conventions are Crocoddyl's (see ``shared/specs/thesis-cases.md``):
 
 * running knot (symplectic Euler): ``v⁺ = v + a dt``, ``q⁺ = q ⊕ v⁺ dt``, cost ``dt · Σ``;
 * impulse knot: ``q⁺ = q``, ``v⁺`` from the impact map, cost ``Σ`` (no dt);
 * terminal knot: ``x`` alone, cost ``Σ``; residuals of controls or forces are zero there.
+
+``costs`` holds each term ``wᵢ·aᵢ(rᵢ)`` (weighted, before the ``dt`` of running knots).
 """
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -25,13 +28,15 @@ import numpy as np
 import pinocchio as pin
 
 from ..symbolic.liegroup import d_integrate, integrate
-from .context import KnotContext
+from .context import KnotContext, ParamLayout
 from .costs import Cost
-from .dynamics import ContactDynamics, ImpulseDynamics, Solved
-from .residuals import StateResidual
+from .dynamics import ContactDynamics, ImpulseDynamics
 
 KINDS = ("running", "impulse", "terminal")
-INTEGRATORS = ("euler", "rk4")
+INTEGRATORS = ("euler",)
+
+#: Blocks that ``diff`` may output, in this order; ``KnotFunctions.blocks`` names those present.
+BLOCKS = ("M", "J", "dr", "Jq_int", "Jv_int", "g_z", "g_d", "H_zz", "H_zd", "H_dd")
 
 
 @dataclass
@@ -39,11 +44,20 @@ class KnotFunctions:
     """The CasADi functions of one knot structure and how to read their outputs."""
 
     calc: ca.Function
-    calc_diff: ca.Function
+    diff: ca.Function
+    blocks: tuple[str, ...]
     cost_names: list[str]
     force_names: list[str]
     force_dims: list[int]
-    params: object  # ParamLayout
+    params: ParamLayout
+    kind: str
+    nv: int
+    nu: int
+    dt: float
+
+    @property
+    def nc(self) -> int:
+        return sum(self.force_dims)
 
 
 @dataclass
@@ -65,7 +79,7 @@ class KnotModel:
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"integrator must be one of {INTEGRATORS}, not {self.integrator!r}")
         if not np.isfinite(self.dt) or self.dt < 0:
-            raise ValueError(f"knot time step must be finite and ≥ 0, not {self.dt}")
+            raise ValueError(f"knot time step must be finite and ≥ 0, not dt = {self.dt}")
         if self.kind == "running" and self.dt <= 0:
             raise ValueError(f"a running knot needs a positive time step, not dt = {self.dt}")
         if self.kind == "running" and not isinstance(self.dynamics, ContactDynamics):
@@ -79,7 +93,7 @@ class KnotModel:
         names = [c.name for c in self.costs]
         if len(set(names)) != len(names):
             raise ValueError(f"cost names must be unique within a knot, got {names}")
-        contacts = {c.name: c for c in (self.dynamics.contacts if self.dynamics else [])}
+        contacts = {c.name: c for c in self.contacts}
         for c in contacts.values():
             c.validate(self.model)
         for cost in self.costs:
@@ -97,7 +111,7 @@ class KnotModel:
 
     @property
     def contacts(self):
-        return self.dynamics.contacts if self.dynamics else []
+        return self.dynamics.contacts if (self.dynamics and self.kind != "terminal") else []
 
     # -- symbolic construction ---------------------------------------------------------
     def functions(self) -> KnotFunctions:
@@ -110,89 +124,82 @@ class KnotModel:
         model, nv = self.model, self.model.nv
         ctx = KnotContext(model, self.nu)
         z = ca.vertcat(ctx.dq, ctx.v, ctx.u)
-        nz = z.shape[0]
-        if self.kind == "terminal":
-            solved = None
-        else:
-            solved = self.dynamics.solve(ctx)
-        force_syms = [ctx.forces[c.name] for c in self.contacts] if solved else []
-        ext = ca.vertcat(z, ctx.a, *force_syms) if solved else z
-        # d(ext)/dz: identity on z, then the sensitivities of a and of each force.
-        T = ca.vertcat(ca.SX.eye(nz), solved.da, *[solved.dforces[c.name] for c in self.contacts]) \
-            if solved else ca.SX.eye(nz)
+        contacts = self.contacts
+        dynamic = self.kind != "terminal"
+        solution = self.dynamics.solve(ctx) if dynamic else None
+        force_syms = self.dynamics.force_symbols(ctx) if dynamic else []
+        d = ca.vertcat(ctx.a, *force_syms) if dynamic else ca.SX(0, 1)
 
         scale = self.dt if self.kind == "running" else 1.0
-        terms, g_ext, H_ext = [], ca.SX.zeros(ext.shape[0], 1), ca.SX(ext.shape[0], ext.shape[0])
+        terms, g_ext, H_ext = [], None, None
+        ext = ca.vertcat(z, d)
         for cost in self.costs:
             if self.kind == "terminal" and cost.residual.needs_controls:
                 terms.append(ca.SX(0))
                 continue
             r = cost.residual.expr(ctx, cost.name)
             G = ca.jacobian(r, ext)
-            w = cost.weight
-            terms.append(w * cost.activation.value(r))
-            g_ext = g_ext + w * ca.mtimes(G.T, cost.activation.gradient(r))
-            h = cost.activation.hessian_diagonal(r)
-            H_ext = H_ext + w * ca.mtimes(G.T, ca.mtimes(ca.diag(h), G))
+            act, w = cost.activation, cost.weight
+            terms.append(w * act.value(r))
+            g = w * ca.mtimes(G.T, act.gradient(r))
+            H = w * ca.mtimes(G.T, ca.mtimes(ca.diag(act.hessian_diagonal(r)), G))
+            g_ext = g if g_ext is None else g_ext + g
+            H_ext = H if H_ext is None else H_ext + H
+        n_ext = ext.shape[0]
+        if g_ext is None:
+            g_ext, H_ext = ca.SX(n_ext, 1), ca.SX(n_ext, n_ext)
         terms_v = ca.vertcat(*terms) if terms else ca.SX(0, 1)
         cost_value = scale * ca.sum1(terms_v) if terms else ca.SX(0)
-        Lz = scale * ca.mtimes(T.T, g_ext)
-        Lzz = scale * ca.mtimes(T.T, ca.mtimes(H_ext, T))
 
-        xnext, Fx, Fu = self._transition(ctx, solved)
-        forces = ca.vertcat(*[solved.forces[c.name] for c in self.contacts]) if solved and \
-            self.contacts else ca.SX(0, 1)
+        nz = z.shape[0]
+        blocks: dict[str, ca.SX] = {}
+        if dynamic:
+            M, J = self.dynamics.kkt_blocks(ctx)
+            blocks["M"] = M
+            if J is not None:
+                blocks["J"] = J
+            blocks["dr"] = ca.jacobian(self.dynamics.residual(ctx), z)
+        if self.kind == "running":
+            dxq = (ctx.v + ctx.a * self.dt) * self.dt
+            blocks["Jq_int"] = d_integrate(model, ctx.q0, dxq, "q")
+            blocks["Jv_int"] = d_integrate(model, ctx.q0, dxq, "v")
+        blocks["g_z"] = g_ext[:nz]
+        blocks["H_zz"] = H_ext[:nz, :nz]
+        if dynamic:
+            for name, block in (("g_d", g_ext[nz:]), ("H_zd", H_ext[:nz, nz:]),
+                                ("H_dd", H_ext[nz:, nz:])):
+                if block.nnz():  # structurally non-zero only: most knots have no H_zd
+                    blocks[name] = block
 
-        # Evaluate everything at δq = 0 and at the solution of the dynamics.
-        sub_from = [ctx.dq]
-        sub_to = [ca.SX.zeros(nv)]
-        if solved:
-            sub_from += [ctx.a] + force_syms
-            sub_to += [solved.a] + [solved.forces[c.name] for c in self.contacts]
-        sub_from, sub_to = ca.vertcat(*sub_from), ca.vertcat(*sub_to)
-        nd = 2 * nv
-        outs_diff = [xnext, cost_value, Fx, Fu, Lz[:nd], Lz[nd:], Lzz[:nd, :nd], Lzz[:nd, nd:],
-                     Lzz[nd:, nd:], terms_v, forces]
-        outs_diff = ca.substitute(outs_diff, [sub_from], [sub_to])
-        outs_diff = [ca.densify(o) for o in outs_diff]
-        outs_calc = [outs_diff[0], outs_diff[1], outs_diff[9], outs_diff[10]]
-        inputs = [ctx.x, ctx.u, ctx.p]
-        names_in = ["x", "u", "p"]
+        # Value: evaluate at δq = 0 and the solved dynamics.
+        if dynamic:
+            dyn_values = [solution.a] + [solution.forces[c.name] for c in contacts]
+            motion = solution.a
+            forces = ca.vertcat(*dyn_values[1:]) if contacts else ca.SX(0, 1)
+            if self.kind == "running":
+                dxq = (ctx.v + solution.a * self.dt) * self.dt
+                xnext = ca.vertcat(integrate(model, ctx.q0, dxq), ctx.v + solution.a * self.dt)
+            else:
+                xnext = ca.vertcat(ctx.q0, solution.a)
+        else:
+            dyn_values, motion, forces, xnext = [], ca.SX(0, 1), ca.SX(0, 1), ctx.x
+        value_from = ca.vertcat(ctx.dq, d)
+        value_to = ca.vertcat(ca.SX.zeros(nv), *dyn_values)
+        calc_out = ca.substitute([xnext, cost_value, terms_v, forces, motion],
+                                 [value_from], [value_to])
+        calc_out = [ca.densify(o) for o in calc_out]
+        # Derivative blocks: at δq = 0, with (a, λ) as inputs (the solved values).
+        block_names = tuple(b for b in BLOCKS if b in blocks)
+        diff_out = ca.substitute([blocks[b] for b in block_names], [ctx.dq], [ca.SX.zeros(nv)])
+        diff_out = [ca.densify(o) for o in diff_out]
         opts = {"cse": True}
-        tag = self.kind
-        calc = ca.Function(f"{tag}_calc", inputs, outs_calc, names_in,
-                           ["xnext", "cost", "costs", "forces"], opts)
-        calc_diff = ca.Function(f"{tag}_calc_diff", inputs, outs_diff, names_in,
-                                ["xnext", "cost", "Fx", "Fu", "Lx", "Lu", "Lxx", "Lxu", "Luu",
-                                 "costs", "forces"], opts)
-        return KnotFunctions(calc, calc_diff, [c.name for c in self.costs],
-                             [c.name for c in self.contacts], [c.dim for c in self.contacts],
-                             ctx.params)
-
-    def _transition(self, ctx: KnotContext, solved: Solved | None):
-        model, nv, nu = self.model, self.model.nv, self.nu
-        I = ca.SX.eye(nv)
-        if self.kind == "terminal":
-            return ctx.x, ca.SX.eye(2 * nv), ca.SX(2 * nv, 0)
-        da = solved.da
-        da_q, da_v, da_u = da[:, :nv], da[:, nv:2 * nv], da[:, 2 * nv:]
-        if self.kind == "impulse":
-            xnext = ca.vertcat(ctx.q0, solved.a)
-            Fx = ca.vertcat(ca.horzcat(I, ca.SX(nv, nv)), ca.horzcat(da_q, da_v))
-            return xnext, Fx, ca.SX(2 * nv, 0)
-        if self.integrator == "rk4":
-            raise NotImplementedError("rk4 knots are built by rh5opt.knots.rk4")
-        dt = self.dt
-        dxq = (ctx.v + solved.a * dt) * dt
-        xnext = ca.vertcat(integrate(model, ctx.q0, dxq), ctx.v + solved.a * dt)
-        Jq = d_integrate(model, ctx.q0, dxq, "q")
-        Jv = d_integrate(model, ctx.q0, dxq, "v")
-        Fx = ca.vertcat(
-            ca.horzcat(Jq + dt * dt * ca.mtimes(Jv, da_q), ca.mtimes(Jv, dt * I + dt * dt * da_v)),
-            ca.horzcat(dt * da_q, I + dt * da_v),
-        )
-        Fu = ca.vertcat(dt * dt * ca.mtimes(Jv, da_u), dt * da_u)
-        return xnext, Fx, Fu
+        calc = ca.Function(f"{self.kind}_calc", [ctx.x, ctx.u, ctx.p], calc_out,
+                           ["x", "u", "p"], ["xnext", "cost", "costs", "forces", "a"], opts)
+        diff = ca.Function(f"{self.kind}_diff", [ctx.x, ctx.u, ctx.p, d], diff_out,
+                           ["x", "u", "p", "d"], list(block_names), opts)
+        return KnotFunctions(calc, diff, block_names, [c.name for c in self.costs],
+                             [c.name for c in contacts], [c.dim for c in contacts], ctx.params,
+                             self.kind, nv, self.nu, self.dt)
 
     # -- numbers -----------------------------------------------------------------------
     def parameter_vector(self, overrides: dict[str, np.ndarray] | None = None) -> np.ndarray:
@@ -200,11 +207,9 @@ class KnotModel:
         layout = self.functions().params
         values: dict[str, np.ndarray] = {}
         for cost in self.costs:
-            values.update(cost.residual.parameters(cost.name))
-        for name in list(values):
-            if values[name] is None:  # default reference: zero (e.g. u_ref)
-                values[name] = np.zeros(layout.slots[name][1]) if name in layout.slots else None
-        values = {k: v for k, v in values.items() if k in layout.slots}
+            for name, value in cost.residual.parameters(cost.name).items():
+                if name in layout.slots:
+                    values[name] = np.zeros(layout.slots[name][1]) if value is None else value
         if overrides:
             unknown = set(overrides) - set(layout.slots)
             if unknown:
@@ -212,13 +217,7 @@ class KnotModel:
 
                 raise unknown_name_error("knot parameter", sorted(unknown)[0], layout.slots)
             values.update(overrides)
-        for name, (_, n) in layout.slots.items():
+        for name in layout.slots:
             if name not in values and name.endswith("_ref"):
                 raise ValueError(f"knot parameter {name!r} (a Baumgarte reference) must be given")
         return layout.pack(values)
-
-    def structure_key(self) -> str:
-        """A hash of the generated expressions: equal keys ⇔ interchangeable functions."""
-        f = self.functions().calc_diff
-        return hashlib.sha256(f.serialize().encode() if hasattr(f, "serialize") else
-                              str(f).encode()).hexdigest()[:16]

@@ -1,0 +1,134 @@
+"""Turn a knot's partial-derivative blocks into solver derivatives, for many knots at once.
+
+The symbolic ``diff`` function of a knot gives, at a solved point, the KKT blocks ``M``, ``J``,
+the residual Jacobian ``dr = ∂r/∂z`` and the cost blocks in the extended variables
+``(z, d)`` with ``z = (δq, v, u)`` and ``d = (a, λ)``. Here, with stacked arrays of ``n``
+knots of one structure:
+
+    D = d(a, λ)/dz = -K⁻¹ dr,     K = [[M, -Jᵀ], [J, 0]]      (batched LAPACK solve)
+    Lz  = s (g_z + Dᵀ g_d)
+    Lzz = s (H_zz + H_zd D + (H_zd D)ᵀ + Dᵀ H_dd D)          (Gauss-Newton)
+
+and the transition Jacobians of the integrator. ``s`` is ``dt`` on running knots, 1 otherwise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .knot import KnotFunctions
+
+
+@dataclass
+class Derivatives:
+    """Solver derivatives of ``n`` knots, stacked on the first axis."""
+
+    Fx: np.ndarray   # (n, ndx, ndx)
+    Fu: np.ndarray   # (n, ndx, nu)
+    Lx: np.ndarray   # (n, ndx)
+    Lu: np.ndarray   # (n, nu)
+    Lxx: np.ndarray  # (n, ndx, ndx)
+    Lxu: np.ndarray  # (n, ndx, nu)
+    Luu: np.ndarray  # (n, nu, nu)
+
+
+def _t(A: np.ndarray) -> np.ndarray:
+    return np.swapaxes(A, -1, -2)
+
+
+def kkt_sensitivities(M: np.ndarray, J: np.ndarray | None, B: np.ndarray) -> np.ndarray:
+    """Solve ``[[M, -Jᵀ], [J, 0]] X = B`` for stacked KKT systems by the Schur complement.
+
+    ``M⁻¹`` and ``(J M⁻¹ Jᵀ)⁻¹`` are formed explicitly (batched LAPACK inverses of 21×21 and
+    12×12 matrices for RH5) so that every product with the many right-hand sides is a batched
+    matrix product: several times faster than numpy's batched ``solve`` with 57 right-hand
+    sides, which loops over LAPACK's ``gesv`` one system at a time.
+    """
+    nv = M.shape[-1]
+    Minv = np.linalg.inv(M)
+    B1, B2 = B[:, :nv, :], B[:, nv:, :]
+    X1 = Minv @ B1
+    if J is None or J.shape[1] == 0:
+        return X1
+    MinvJt = Minv @ _t(J)
+    Sinv = np.linalg.inv(J @ MinvJt)
+    y = Sinv @ (B2 - J @ X1)
+    return np.concatenate([X1 + MinvJt @ y, y], axis=1)
+
+
+def assemble(F: KnotFunctions, blocks: dict[str, np.ndarray]) -> Derivatives:
+    """Derivatives from the stacked ``diff`` blocks of ``n`` knots of structure ``F``."""
+    nv, nu, nc, dt = F.nv, F.nu, F.nc, F.dt
+    ndx, nz = 2 * nv, 2 * nv + F.nu
+    H_zz = blocks["H_zz"]
+    n = H_zz.shape[0]
+    g_z = blocks["g_z"].reshape(n, -1)  # column outputs may come as (n, k) or (n, k, 1)
+    scale = dt if F.kind == "running" else 1.0
+    if F.kind == "terminal":
+        Lz, Lzz = scale * g_z, scale * H_zz
+        eye = np.broadcast_to(np.eye(ndx), (n, ndx, ndx))
+        return Derivatives(eye.copy(), np.zeros((n, ndx, 0)), Lz, np.zeros((n, 0)), Lzz,
+                           np.zeros((n, ndx, 0)), np.zeros((n, 0, 0)))
+    D = kkt_sensitivities(blocks["M"], blocks.get("J"), -blocks["dr"])  # (n, nv + nc, nz)
+    Lz = g_z.copy()
+    Lzz = H_zz.copy()
+    if "g_d" in blocks:
+        Lz += np.einsum("nij,ni->nj", D, blocks["g_d"].reshape(n, -1))
+    if "H_zd" in blocks:
+        C = blocks["H_zd"] @ D
+        Lzz += C + _t(C)
+    if "H_dd" in blocks:
+        H_dd = blocks["H_dd"]
+        if nc and not np.any(H_dd[:, :nv, :]) and not np.any(H_dd[:, :, :nv]):
+            Dl = D[:, nv:, :]  # only the forces are costed (friction, CoP): a smaller product
+            Lzz += _t(Dl) @ H_dd[:, nv:, nv:] @ Dl
+        else:
+            Lzz += _t(D) @ H_dd @ D
+    Lz *= scale
+    Lzz *= scale
+    da = D[:, :nv, :]
+    Fx = np.empty((n, ndx, ndx))
+    if F.kind == "impulse":
+        Fx[:, :nv, :nv] = np.eye(nv)
+        Fx[:, :nv, nv:] = 0.0
+        Fx[:, nv:, :] = da[:, :, :ndx]
+        Fu = np.zeros((n, ndx, 0))
+    else:
+        Jq, Jv = blocks["Jq_int"], blocks["Jv_int"]
+        Jv_da = Jv @ da  # (n, nv, nz)
+        Fx[:, :nv, :nv] = Jq + dt * dt * Jv_da[:, :, :nv]
+        Fx[:, :nv, nv:] = dt * Jv + dt * dt * Jv_da[:, :, nv:ndx]
+        Fx[:, nv:, :nv] = dt * da[:, :, :nv]
+        Fx[:, nv:, nv:] = np.eye(nv) + dt * da[:, :, nv:ndx]
+        Fu = np.empty((n, ndx, nu))
+        Fu[:, :nv] = dt * dt * Jv_da[:, :, ndx:]
+        Fu[:, nv:] = dt * da[:, :, ndx:]
+    return Derivatives(Fx, Fu, Lz[:, :ndx], Lz[:, ndx:], Lzz[:, :ndx, :ndx], Lzz[:, :ndx, ndx:],
+                       Lzz[:, ndx:, ndx:])
+
+
+@dataclass
+class KnotValues:
+    """Values of one knot: next state, cost, weighted cost terms, forces and motion."""
+
+    xnext: np.ndarray
+    cost: float
+    costs: np.ndarray
+    forces: np.ndarray
+    a: np.ndarray
+
+
+def evaluate(F: KnotFunctions, x, u, p) -> tuple[KnotValues, Derivatives]:
+    """Value and derivatives of one knot, through the (uncompiled) CasADi functions.
+
+    The batched, compiled path is :class:`rh5opt.knots.batch.KnotBatch`; this one is for
+    tests and interactive inspection.
+    """
+    out = [np.asarray(o, dtype=float) for o in F.calc(x, u, p)]
+    values = KnotValues(out[0].ravel(), float(out[1].item()), out[2].ravel(), out[3].ravel(), out[4].ravel())
+    d = np.concatenate([values.a, values.forces])
+    blocks = {name: np.asarray(b, dtype=float)[None] for name, b in
+              zip(F.blocks, F.diff(x, u, p, d))}
+    return values, assemble(F, blocks)
