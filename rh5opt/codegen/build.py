@@ -1,0 +1,391 @@
+"""Turn casadi.Functions into compiled, cached shared libraries (or say why not).
+
+``compile_functions`` works in three stages, because CasADi's code generator runs under
+the GIL while the compiler is a separate process:
+
+1. in the calling thread, each function is prepared (outputs densified), its C code is
+   generated and hashed into a key, and its cache entry is located;
+2. entries that are missing, stale or corrupt are compiled by a thread pool, one compiler
+   process per function, as many at once as there are cores;
+3. in the calling thread, each library is loaded with ``casadi.external``. A cached
+   library that passes its checksum but still fails to load is rebuilt once.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+import warnings
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi
+
+from rh5opt.codegen.cache import (
+    CACHE_FORMAT,
+    CacheEntry,
+    compute_key,
+    file_sha256,
+    library_dir,
+    text_sha256,
+    write_atomic,
+)
+from rh5opt.codegen.compiler import DEFAULT_FLAGS, REQUIRED_FLAGS, Compiler, find_compiler
+
+
+class CodegenWarning(RuntimeWarning):
+    """Base class of the warnings of rh5opt.codegen."""
+
+
+class InterpreterFallbackWarning(CodegenWarning):
+    """A function is evaluated by CasADi's interpreter because it could not be compiled."""
+
+
+class CacheRebuildWarning(CodegenWarning):
+    """A cached library was corrupt or stale and is being rebuilt."""
+
+
+_FALLBACK_COST = (
+    "CasADi's interpreter (the SX virtual machine) is used instead of compiled C, which "
+    "makes every evaluation about 10x slower (measured on knot Jacobians of 10^4-10^5 "
+    "instructions) and a whole solve correspondingly slower"
+)
+
+
+def compile_function(
+    function: casadi.Function,
+    *,
+    flags: Sequence[str] | None = None,
+    compiler: str | None = None,
+    key: str | None = None,
+    densify: bool = True,
+    verbose: bool = True,
+) -> casadi.Function:
+    """Return a compiled equivalent of ``function``, built once and then read from the cache.
+
+    Parameters
+    ----------
+    function:
+        an SX or MX casadi.Function, e.g. a knot function or its ``batched`` map. It must
+        not call functions that are already compiled (``casadi.external``); map or wrap the
+        symbolic function and compile the result instead. An External is returned as is.
+    flags:
+        optimization flags for the compiler, default ``DEFAULT_FLAGS`` (``-O1``, chosen by
+        measurement, see ``rh5opt.codegen.compiler``); the flags
+        that make a shared library (``REQUIRED_FLAGS``) are always added. Flags are part of
+        the cache key.
+    compiler:
+        compiler command, overriding ``$CC`` and the search for cc/gcc/clang on PATH.
+    key:
+        an optional caller-provided cache key that replaces the hash of the generated code,
+        so that a cache hit needs no code generation at all. The caller must change the key
+        whenever the function could change (e.g. hash the robot model and the rh5opt
+        version into it); a wrong key silently returns the old function, only a changed
+        input/output signature is detected.
+    densify:
+        make every output dense before generating code (structural zeros become stored
+        zeros), so that results map one-to-one onto dense numpy arrays.
+    verbose:
+        print a line to stderr when a library is compiled (not on cache hits).
+
+    Without a usable compiler, or with ``RH5OPT_NO_COMPILE=1``, this warns
+    (InterpreterFallbackWarning) and returns the (densified) function itself, which
+    CasADi then interprets.
+    """
+    return _compile_all([function], flags, compiler, [key], densify, verbose, None)[0]
+
+
+def compile_functions(
+    functions: Sequence[casadi.Function],
+    *,
+    flags: Sequence[str] | None = None,
+    compiler: str | None = None,
+    keys: Sequence[str | None] | None = None,
+    densify: bool = True,
+    verbose: bool = True,
+    max_workers: int | None = None,
+) -> list[casadi.Function]:
+    """``compile_function`` for several functions, running the compilers in parallel.
+
+    ``keys``, if given, has one optional caller key per function. ``max_workers`` bounds
+    the number of simultaneous compiler processes (default: the number of cores).
+    Returns the compiled functions in the order given.
+    """
+    return _compile_all(functions, flags, compiler, keys, densify, verbose, max_workers)
+
+
+def _compile_all(
+    functions: Sequence[casadi.Function],
+    flags: Sequence[str] | None,
+    compiler: str | None,
+    keys: Sequence[str | None] | None,
+    densify: bool,
+    verbose: bool,
+    max_workers: int | None,
+) -> list[casadi.Function]:
+    # Warnings use stacklevel=3 (here) or 5 (in _warn_rebuilt) to point at the user's call
+    # of compile_function(s), both of which call this function directly.
+    functions = list(functions)
+    for i, f in enumerate(functions):
+        if not isinstance(f, casadi.Function):
+            raise TypeError(f"functions[{i}] is a {type(f).__name__}, not a casadi.Function")
+    if keys is None:
+        keys = [None] * len(functions)
+    elif len(keys) != len(functions):
+        raise ValueError(f"got {len(keys)} keys for {len(functions)} functions")
+    opt_flags = _check_flags(DEFAULT_FLAGS if flags is None else flags)
+
+    prepared = [f if _is_external(f) else _prepare(f, densify) for f in functions]
+    todo = [i for i, f in enumerate(prepared) if not _is_external(f)]
+    if not todo:
+        return prepared
+
+    cc, reason = find_compiler(compiler)
+    if cc is None:
+        for i in todo:
+            warnings.warn(
+                f"rh5opt: cannot compile {prepared[i].name()!r}: {reason}. {_FALLBACK_COST}. "
+                "Install gcc or clang (or set CC) and unset RH5OPT_NO_COMPILE to compile.",
+                InterpreterFallbackWarning,
+                stacklevel=3,
+            )
+        return prepared
+
+    directory = library_dir()
+    unique: dict[str, _Job] = {}  # equal functions share one job
+    jobs: dict[int, _Job] = {}
+    for i in todo:
+        job = _Job.plan(prepared[i], keys[i], cc, opt_flags, directory)
+        jobs[i] = unique.setdefault(job.entry.key, job)
+    _build_all(list(unique.values()), verbose, max_workers)
+
+    results = list(prepared)
+    for i, job in jobs.items():
+        results[i] = job.load(verbose)
+    return results
+
+
+def _check_flags(flags: Sequence[str]) -> tuple[str, ...]:
+    if isinstance(flags, str):
+        raise TypeError(f"flags must be a sequence of strings such as ['-O2'], not the string {flags!r}")
+    flags = tuple(flags)
+    for flag in flags:
+        if not isinstance(flag, str) or not flag.startswith("-"):
+            raise ValueError(f"compiler flag {flag!r} does not start with '-'")
+    return flags
+
+
+def _is_external(f: casadi.Function) -> bool:
+    return f.class_name() == "External"
+
+
+def _prepare(f: casadi.Function, densify: bool) -> casadi.Function:
+    """Reject functions that cannot be generated; densify sparse outputs if asked."""
+    embedded = [g.name() for g in f.find_functions() if _is_external(g)]
+    if embedded:
+        raise ValueError(
+            f"function {f.name()!r} calls already compiled functions {embedded}; "
+            "generated code cannot call them. Map/wrap the symbolic function and compile that."
+        )
+    if not densify or all(f.sparsity_out(i).is_dense() for i in range(f.n_out())):
+        return f
+    symbols = f.sx_in() if f.is_a("SXFunction") else f.mx_in()
+    outputs = [casadi.densify(out) for out in f.call(symbols)]
+    return casadi.Function(f.name(), symbols, outputs, f.name_in(), f.name_out())
+
+
+def _signature(f: casadi.Function) -> dict:
+    """What a cached library must agree with: names and sparsity of inputs and outputs."""
+
+    def describe(sp: casadi.Sparsity) -> list[int]:
+        return [sp.size1(), sp.size2(), sp.nnz(), sp.hash()]
+
+    return {
+        "name": f.name(),
+        "in": [[n, *describe(f.sparsity_in(i))] for i, n in enumerate(f.name_in())],
+        "out": [[n, *describe(f.sparsity_out(i))] for i, n in enumerate(f.name_out())],
+    }
+
+
+def _describe_size(f: casadi.Function) -> str:
+    """Size of the work inside ``f`` for the progress line: its SX instructions, or those
+    of the SX functions it calls (maps and wrappers are MX functions of a few nodes)."""
+    if f.is_a("SXFunction"):
+        return _thousands(f.n_instructions()) + " instructions"
+    inner = [g for g in f.find_functions() if g.is_a("SXFunction")]
+    if not inner:
+        return "no SX instructions"
+    parts = ", ".join(f"{g.name()!r}: {_thousands(g.n_instructions())}" for g in inner[:3])
+    more = ", ..." if len(inner) > 3 else ""
+    return f"calls {parts}{more} instructions"
+
+
+def _thousands(n: int) -> str:
+    return f"{int(n):,}".replace(",", " ")
+
+
+def _generate_c(f: casadi.Function) -> str:
+    generator = casadi.CodeGenerator(f"rh5opt_{f.name()}", {"with_header": False})
+    generator.add(f)
+    return generator.dump()
+
+
+@dataclass
+class _Job:
+    """One function on its way to a loaded library."""
+
+    function: casadi.Function
+    entry: CacheEntry
+    compiler: Compiler
+    flags: tuple[str, ...]
+    user_key: str | None
+    code: str | None  # generated lazily when a caller key is used
+    signature: dict
+    built: bool = False  # compiled by this job
+    replaced: bool = False  # ... replacing a corrupt or stale library
+    loaded: casadi.Function | None = None
+
+    @classmethod
+    def plan(
+        cls,
+        f: casadi.Function,
+        user_key: str | None,
+        cc: Compiler,
+        flags: tuple[str, ...],
+        directory: Path,
+    ) -> _Job:
+        code = None
+        fields: dict[str, object] = {
+            "name": f.name(),
+            "compiler": cc.identity,
+            "flags": [*flags, *REQUIRED_FLAGS],
+            "casadi": casadi.__version__,
+        }
+        if user_key is None:
+            code = _generate_c(f)
+            fields["code_sha256"] = text_sha256(code)
+        else:
+            fields["user_key"] = str(user_key)
+        entry = CacheEntry(name=f.name(), key=compute_key(fields), directory=directory)
+        return cls(f, entry, cc, flags, user_key, code, _signature(f))
+
+    def ensure_built(self, verbose: bool, force: bool = False) -> str | None:
+        """Under the entry's lock, build unless a valid library is already cached.
+
+        Returns why a cached library had to be replaced (for a warning the caller emits in
+        its own thread), or None if there was a valid one or none at all.
+        """
+        with self.entry.locked():
+            problem = "loading it failed" if force else self.entry.problem(self.signature)
+            if problem is None:
+                return None
+            self._build(verbose, rebuilding=bool(problem))
+            self.replaced = bool(problem)
+            return problem or None
+
+    def _build(self, verbose: bool, rebuilding: bool) -> None:
+        entry = self.entry
+        entry.remove_leftovers()
+        if self.code is None:
+            self.code = _generate_c(self.function)
+        write_atomic(entry.source, self.code)
+        name = self.function.name()
+        if verbose:
+            verb = "rebuilding" if rebuilding else "compiling"
+            print(
+                f"rh5opt: {verb} knot function {name!r} ({_describe_size(self.function)}) ...",
+                file=sys.stderr,
+                flush=True,
+            )
+        start = time.perf_counter()
+        temporary = entry.new_temporary_library()
+        try:
+            self.compiler.build(entry.source, temporary, self.flags)
+            os.replace(temporary, entry.library)
+        except BaseException:
+            temporary.unlink(missing_ok=True)
+            raise
+        seconds = time.perf_counter() - start
+        entry.write_metadata(
+            {
+                "format": CACHE_FORMAT,
+                "key": entry.key,
+                "name": name,
+                "user_key": self.user_key,
+                "code_sha256": text_sha256(self.code),
+                "compiler": self.compiler.identity,
+                "flags": [*self.flags, *REQUIRED_FLAGS],
+                "casadi": casadi.__version__,
+                "signature": self.signature,
+                "library_bytes": entry.library.stat().st_size,
+                "library_sha256": file_sha256(entry.library),
+                "build_seconds": round(seconds, 3),
+                "built_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                "built_by_pid": os.getpid(),
+            }
+        )
+        self.built = True
+        if verbose:
+            print(f"rh5opt: compiled knot function {name!r} in {seconds:.1f} s", file=sys.stderr, flush=True)
+
+    def load(self, verbose: bool) -> casadi.Function:
+        """Load the library (once per job); a cached one that fails to load is rebuilt once."""
+        if self.loaded is None:
+            try:
+                self.loaded = self._load_checked(fresh_path=self.replaced)
+            except RuntimeError as exc:
+                if self.built:
+                    raise RuntimeError(
+                        f"freshly compiled library {self.entry.library} does not load: {exc}"
+                    ) from exc
+                _warn_rebuilt(self, self.ensure_built(verbose, force=True))
+                self.loaded = self._load_checked(fresh_path=True)
+        return self.loaded
+
+    def _load_checked(self, fresh_path: bool) -> casadi.Function:
+        """``casadi.external`` on the library, checking its signature.
+
+        The dynamic loader hands out an already loaded library again when asked for the
+        same path, even if the file has since been replaced. So after replacing a library
+        that this process may have loaded, load it through a new hard link of the new file.
+        """
+        library = self.entry.library
+        if not fresh_path:
+            loaded = casadi.external(self.function.name(), str(library))
+        else:
+            link = self.entry.new_temporary_library()
+            link.unlink()
+            os.link(library, link)
+            try:
+                loaded = casadi.external(self.function.name(), str(link))
+            finally:
+                link.unlink(missing_ok=True)
+        if _signature(loaded) != self.signature:
+            raise RuntimeError(f"library {library} has a different signature")
+        return loaded
+
+
+def _warn_rebuilt(job: _Job, problem: str | None) -> None:
+    if problem:
+        warnings.warn(
+            f"rh5opt: cached library {job.entry.library} was corrupt or stale ({problem}); "
+            "rebuilt it.",
+            CacheRebuildWarning,
+            stacklevel=5,
+        )
+
+
+def _build_all(jobs: list[_Job], verbose: bool, max_workers: int | None) -> None:
+    """Run ``ensure_built`` for all jobs, in parallel, then warn about replaced libraries."""
+    workers = max(1, min(len(jobs), max_workers or os.cpu_count() or 1))
+    if workers == 1:
+        problems = [job.ensure_built(verbose) for job in jobs]
+    else:
+        with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="rh5opt-cc") as pool:
+            futures = [pool.submit(job.ensure_built, verbose) for job in jobs]
+            problems = [future.result() for future in futures]
+    for job, problem in zip(jobs, problems):
+        _warn_rebuilt(job, problem)

@@ -1,0 +1,212 @@
+"""Where compiled knot functions are cached on disk, and how entries are kept consistent.
+
+One cache entry is a group of files in ``<cache dir>/codegen/`` that share a stem
+``<function name>-<first 16 hex digits of the key>``:
+
+``<stem>.so``
+    the shared library, the only file that is loaded;
+``<stem>.json``
+    sidecar metadata: the full key, what the library was built from and with, its size and
+    sha256 and the function's signature. A library whose sidecar is missing or disagrees
+    is treated as corrupt or stale and rebuilt;
+``<stem>.c``
+    the generated C code, kept for debugging (nothing reads it back);
+``<stem>.lock``
+    an empty file locked (``flock``) while the entry is checked or built, so that two
+    processes asking for the same function build it once.
+
+Every file is written under a temporary name in the same directory and then moved into
+place with ``os.replace``, so a reader never sees a half-written library even without
+the lock.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+try:  # POSIX only; elsewhere atomic replacement alone keeps readers safe.
+    import fcntl
+except ImportError:  # pragma: no cover - exercised only on Windows
+    fcntl = None  # type: ignore[assignment]
+
+#: Bumped whenever the layout of an entry or the meaning of its key changes.
+CACHE_FORMAT = 1
+
+CACHE_DIR_ENV = "RH5OPT_CACHE_DIR"
+_SUBDIR = "codegen"
+
+
+def _repository_root() -> Path | None:
+    """The source checkout this package runs from, if it runs from one (not a wheel)."""
+    candidate = Path(__file__).resolve().parents[2]
+    if (candidate / "pyproject.toml").is_file() and (candidate / "rh5opt").is_dir():
+        return candidate
+    return None
+
+
+def cache_dir() -> Path:
+    """Root of rh5opt's cache: ``$RH5OPT_CACHE_DIR``, else ``$XDG_CACHE_HOME/rh5opt``,
+    else ``~/.cache/rh5opt``.
+
+    The directory is not created here. Raises ValueError if it lies inside the source
+    checkout, because generated artifacts must never end up in the repository.
+    """
+    explicit = os.environ.get(CACHE_DIR_ENV)
+    if explicit:
+        root = Path(explicit).expanduser()
+    else:
+        xdg = os.environ.get("XDG_CACHE_HOME")
+        # The XDG spec says relative values are invalid and must be ignored.
+        base = Path(xdg) if xdg and os.path.isabs(xdg) else Path.home() / ".cache"
+        root = base / "rh5opt"
+    root = root.resolve()
+    repo = _repository_root()
+    if repo is not None and root.is_relative_to(repo):
+        raise ValueError(
+            f"cache directory {str(root)!r} is inside the rh5opt repository {str(repo)!r}; "
+            f"generated libraries must live outside it. Set {CACHE_DIR_ENV} to a directory "
+            "elsewhere (or unset it to use ~/.cache/rh5opt)."
+        )
+    return root
+
+
+def library_dir() -> Path:
+    """Directory holding the compiled knot functions (created if missing)."""
+    path = cache_dir() / _SUBDIR
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def compute_key(fields: dict[str, object]) -> str:
+    """sha256 (hex) of a canonical JSON rendering of ``fields``."""
+    text = json.dumps({"format": CACHE_FORMAT, **fields}, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def text_sha256(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def write_atomic(path: Path, data: bytes | str) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same directory."""
+    raw = data.encode() if isinstance(data, str) else data
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(raw)
+        os.replace(tmp, path)
+    except BaseException:
+        _unlink_quietly(Path(tmp))
+        raise
+
+
+def _unlink_quietly(path: Path) -> None:
+    try:
+        path.unlink()
+    except FileNotFoundError:
+        pass
+
+
+@dataclass(frozen=True)
+class CacheEntry:
+    """The files of one cached library (see the module docstring)."""
+
+    name: str
+    key: str
+    directory: Path
+
+    @property
+    def stem(self) -> str:
+        safe = re.sub(r"[^A-Za-z0-9_]", "_", self.name)[:80]
+        return f"{safe}-{self.key[:16]}"
+
+    @property
+    def library(self) -> Path:
+        return self.directory / f"{self.stem}.so"
+
+    @property
+    def metadata(self) -> Path:
+        return self.directory / f"{self.stem}.json"
+
+    @property
+    def source(self) -> Path:
+        return self.directory / f"{self.stem}.c"
+
+    @property
+    def lock_file(self) -> Path:
+        return self.directory / f"{self.stem}.lock"
+
+    def new_temporary_library(self) -> Path:
+        """A fresh, empty temporary file next to the library for the compiler to write."""
+        fd, tmp = tempfile.mkstemp(dir=self.directory, prefix=f".{self.stem}.so.", suffix=".part")
+        os.close(fd)
+        return Path(tmp)
+
+    def remove_leftovers(self) -> None:
+        """Delete temporary files of builds that were killed; call only under the lock."""
+        for leftover in self.directory.glob(f".{self.stem}.*.part"):
+            _unlink_quietly(leftover)
+
+    @contextmanager
+    def locked(self) -> Iterator[None]:
+        """Hold an exclusive lock on this entry (threads and processes alike)."""
+        with open(self.lock_file, "a+b") as fh:
+            if fcntl is not None:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                if fcntl is not None:
+                    fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+    def read_metadata(self) -> dict | None:
+        """The sidecar as a dict, or None if it is missing or unreadable."""
+        try:
+            data = json.loads(self.metadata.read_text())
+        except (OSError, ValueError):
+            return None
+        return data if isinstance(data, dict) else None
+
+    def write_metadata(self, data: dict) -> None:
+        write_atomic(self.metadata, json.dumps(data, indent=1, sort_keys=True) + "\n")
+
+    def problem(self, signature: dict) -> str | None:
+        """Why the cached library cannot be trusted, "" if there is simply none yet, or
+        None if it looks valid (a valid entry still has to load, see build.py).
+
+        ``signature`` is the expected value of the sidecar's "signature" field.
+        """
+        has_library = self.library.exists()
+        if not has_library and not self.metadata.exists():
+            return ""
+        if not has_library:
+            return "the library file is missing but its metadata is present"
+        meta = self.read_metadata()
+        if meta is None:
+            return f"its metadata file {self.metadata.name} is missing or unreadable"
+        if meta.get("format") != CACHE_FORMAT or meta.get("key") != self.key:
+            return "its metadata belongs to a different build (key or format mismatch)"
+        if meta.get("signature") != signature:
+            return "its inputs/outputs do not match the function (stale caller-provided key?)"
+        size = self.library.stat().st_size
+        if size != meta.get("library_bytes"):
+            return f"the library has {size} bytes, its metadata says {meta.get('library_bytes')}"
+        if file_sha256(self.library) != meta.get("library_sha256"):
+            return "the library's sha256 differs from the one recorded when it was built"
+        return None

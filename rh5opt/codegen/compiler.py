@@ -1,0 +1,108 @@
+"""The system C compiler: finding it, naming it for cache keys, and running it.
+
+The compiler is ``$CC`` if set (it may carry arguments, e.g. ``"ccache gcc"``), else the
+first of ``cc``/``gcc``/``clang`` on ``PATH``. Setting ``RH5OPT_NO_COMPILE=1`` disables
+compilation altogether (the caller then falls back to CasADi's interpreter).
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import shlex
+import shutil
+import subprocess
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+NO_COMPILE_ENV = "RH5OPT_NO_COMPILE"
+
+#: Optimization flags used when the caller gives none. Measured with gcc 12 on CasADi
+#: Jacobians of rotation chains (compile time / run time per call):
+#:
+#: ============  ===================  ====================
+#: flags         56 100 instructions  127 370 instructions
+#: ============  ===================  ====================
+#: -O0           1.8 s / 42.8 us      -
+#: -O1           4.0 s / 14.7 us      16 s / 36.0 us
+#: -O2           56 s / 13.7 us       416 s / 33.7 us
+#: -O3           63 s / 13.5 us       -
+#: ============  ===================  ====================
+#:
+#: (-O2 -fno-strict-aliasing: 7.2 s / 14.5 us and 48 s / 35.5 us; the interpreter: 140 us
+#: and 314 us.) -O2's strict-aliasing value numbering grows quadratically with the
+#: thousands of output stores CasADi generates, so -O2/-O3 buy 7 % of run time for 14-26x
+#: the compile time: -O1 it is. ``-march=native`` gains another ~15 % but makes libraries
+#: that may crash on other CPUs sharing the cache; pass it explicitly if wanted.
+DEFAULT_FLAGS: tuple[str, ...] = ("-O1",)
+
+#: Always appended: what makes the output a loadable shared library. -pthread because
+#: CasADi generates POSIX-thread code for maps with parallelization="thread".
+REQUIRED_FLAGS: tuple[str, ...] = ("-fPIC", "-shared", "-pthread")
+_LIBRARIES: tuple[str, ...] = ("-lm",)
+
+_CANDIDATES = ("cc", "gcc", "clang")
+
+
+class CompileError(RuntimeError):
+    """The C compiler ran but failed; the message holds the command and its stderr."""
+
+
+@dataclass(frozen=True)
+class Compiler:
+    """A resolved compiler command and the identity string that goes into cache keys."""
+
+    command: tuple[str, ...]
+    identity: str
+
+    def build(self, source: Path, output: Path, flags: Sequence[str]) -> None:
+        """Compile ``source`` into the shared library ``output``; raise CompileError on failure."""
+        cmd = [*self.command, *flags, *REQUIRED_FLAGS, "-o", str(output), str(source), *_LIBRARIES]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            tail = "\n".join(proc.stderr.strip().splitlines()[-30:])
+            raise CompileError(
+                f"C compiler failed (exit {proc.returncode}): {shlex.join(cmd)}\n{tail}"
+            )
+
+
+def compile_disabled() -> bool:
+    """True if the user asked, via RH5OPT_NO_COMPILE, never to compile."""
+    return os.environ.get(NO_COMPILE_ENV, "").strip().lower() not in ("", "0", "false", "no")
+
+
+def find_compiler(requested: str | None = None) -> tuple[Compiler | None, str]:
+    """Resolve the compiler to use.
+
+    ``requested`` (a command such as ``"gcc-12"``) wins over ``$CC``, which wins over the
+    usual names on PATH. Returns ``(compiler, "")`` on success and ``(None, reason)`` when
+    there is none, the reason being fit for a warning.
+    """
+    if compile_disabled():
+        return None, f"compilation is disabled by {NO_COMPILE_ENV}={os.environ[NO_COMPILE_ENV]}"
+    source = "the compiler argument" if requested else "$CC"
+    spec = requested or os.environ.get("CC", "").strip()
+    if spec:
+        parts = shlex.split(spec)
+        exe = shutil.which(parts[0])
+        if exe is None:
+            return None, f"the C compiler {parts[0]!r} given by {source} was not found"
+        return _identify((exe, *parts[1:])), ""
+    for name in _CANDIDATES:
+        exe = shutil.which(name)
+        if exe is not None:
+            return _identify((exe,)), ""
+    return None, "no C compiler was found ($CC is unset and none of cc, gcc, clang is on PATH)"
+
+
+@functools.lru_cache(maxsize=None)
+def _identify(command: tuple[str, ...]) -> Compiler:
+    """Pair the command with its ``--version`` banner, so that upgrading the compiler
+    changes every cache key."""
+    try:
+        proc = subprocess.run([*command, "--version"], capture_output=True, text=True, timeout=30)
+        banner = proc.stdout.strip().splitlines()[0] if proc.stdout.strip() else ""
+    except (OSError, subprocess.SubprocessError):
+        banner = ""
+    return Compiler(command=command, identity=f"{shlex.join(command)} | {banner}")
