@@ -1,0 +1,27 @@
+"""Solvers for chains of knots: DDP, feasibility-driven DDP and box-constrained FDDP.
+
+They know nothing of robots, only of the :class:`~rh5opt.solvers.problem.KnotProblem`
+protocol (knot values and derivatives, state manifold operations). They follow Crocoddyl
+3.2's ``SolverDDP``, ``SolverFDDP`` and ``SolverBoxFDDP`` step for step, and
+:class:`~rh5opt.solvers.crocoddyl_adapter.CrocoddylProblem` lets them solve any Crocoddyl
+shooting problem (which is how they are tested against Crocoddyl).
+"""
+
+from rh5opt.solvers.box_qp import BoxQPSolution, solve_box_qp
+from rh5opt.solvers.ddp import DDP, IterationRecord, SolveResult, VerboseCallback
+from rh5opt.solvers.fddp import FDDP, BoxFDDP
+from rh5opt.solvers.problem import KnotDerivatives, KnotProblem, check_problem
+
+__all__ = [
+    "DDP",
+    "FDDP",
+    "BoxFDDP",
+    "BoxQPSolution",
+    "IterationRecord",
+    "KnotDerivatives",
+    "KnotProblem",
+    "SolveResult",
+    "VerboseCallback",
+    "check_problem",
+    "solve_box_qp",
+]
