@@ -1,0 +1,403 @@
+"""Balance of a solved motion: CoP, ZMP, FCoM, support polygon and stability class.
+
+Definitions follow Section 2.2 of the thesis:
+
+- **CoP** (Eq. 2.4) of one sole: the point of the sole plane where the contact wrench
+  reduces to a force and a moment along the normal n alone. For the wrench (f, τ_O) at
+  the sole origin O, ``p_CoP − O = n × τ_O / (f · n)``: this vector is orthogonal to n, so
+  it lies in the sole plane, and τ_O − (p_CoP − O) × f is parallel to n. Its coordinates
+  along the sole's x and y axes are compared with the foot rectangle. The same formula
+  applies to the impulse of an impulse knot (the pressure field integrated over the
+  impact), so impulse knots get a CoP too.
+- **ZMP** (Eq. 2.6) on a flat floor of height h (normal e_z): with the total contact
+  wrench (F, T_O) about a point O of the floor, ``p_ZMP = O + e_z × T_O / (F · e_z)``.
+  By Eq. 2.5 the gravito-inertial wrench is its opposite, (f_gi, τ_gi) = (−F, −T_O), with
+  f_gi = m g − ḣ_lin and τ_gi,O = (c − O) × f_gi − ḣ_ang (ḣ the rate of the centroidal
+  momentum at the CoM c), which gives the same point: both functions are provided. When
+  all soles lie on that one plane, the ZMP is the normal-force-weighted mean of the soles'
+  CoPs (``e_z × (c_i × f_i) = c_i (f_i · e_z)`` for c_i on the plane).
+- **FCoM**: the CoM projected on the floor (its x, y). **Support polygon**: the convex
+  hull of the rectangles of the soles in contact, placed by forward kinematics.
+- **Classes**: *unbalanced* if some CoP leaves its foot; otherwise *statically stable* if
+  the FCoM stays inside the support polygon at every knot, else *dynamically balanced*.
+  A CoP outside its foot makes the foot tip, so it is checked first.
+
+Margins are signed distances, m: positive inside (distance to the nearest edge), negative
+outside (minus the distance to the region).
+
+Thresholds: a sole's CoP is only defined when it presses on the ground. A sole in contact
+whose normal force is at most :data:`MIN_NORMAL_FORCE` (1 N, about 0.15 % of RH5's
+weight) — or whose normal impulse is at most :data:`MIN_NORMAL_IMPULSE` (1e-3 N·s, 1 N
+during 1 ms) on an impulse knot — is skipped: it carries no load (lift-off, flight), and
+its CoP would be the ratio of two numbers near zero. A normal force below minus that
+threshold is a pulling contact; it is reported as *tensile* and makes the motion
+unbalanced, since no CoP exists for it. The FCoM is checked at every knot except impulse
+knots (they share time and configuration with the following knot, whose contact set is
+the complete one); a knot without any sole in contact has no support polygon, so the FCoM
+counts as outside there (such a motion is never statically stable).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from rh5opt.analysis.kinematics import KnotKinematics, compute_kinematics, split_states
+from rh5opt.solution import Solution
+
+#: Normal force (N) at or below which a sole in contact is treated as unloaded.
+MIN_NORMAL_FORCE = 1.0
+#: Normal impulse (N·s) at or below which a sole is treated as not impacting.
+MIN_NORMAL_IMPULSE = 1e-3
+
+STATICALLY_STABLE = "statically stable"
+DYNAMICALLY_BALANCED = "dynamically balanced"
+UNBALANCED = "unbalanced"
+
+
+# ---------------------------------------------------------------------- geometry
+def center_of_pressure(wrench: np.ndarray, rotation: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """CoP of sole wrenches (Eq. 2.4), for any orientation of the sole.
+
+    ``wrench (..., 6)`` = (f, τ) at the sole origin in world-aligned axes; ``rotation
+    (..., 3, 3)`` the sole's orientation (column 2 = normal n). Returns ``(local, offset,
+    normal_force)``: the CoP's coordinates along the sole's x and y axes ``(..., 2)``, the
+    CoP relative to the sole origin in world axes ``(..., 3)``, and f · n ``(...)``. Where
+    f · n = 0 the CoP is not finite.
+    """
+    wrench = np.asarray(wrench, dtype=float)
+    rotation = np.asarray(rotation, dtype=float)
+    force, torque = wrench[..., :3], wrench[..., 3:]
+    normal = rotation[..., :, 2]
+    normal_force = np.einsum("...i,...i->...", force, normal)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        offset = np.cross(normal, torque) / normal_force[..., None]
+    local = np.einsum("...ji,...j->...i", rotation[..., :, :2], offset)
+    return local, offset, normal_force
+
+
+def rectangle_margin(point: np.ndarray, half_length: float, half_width: float) -> np.ndarray:
+    """Signed distance of points ``(..., 2)`` to the rectangle [±half_length] × [±half_width]."""
+    point = np.asarray(point, dtype=float)
+    dx = np.abs(point[..., 0]) - half_length
+    dy = np.abs(point[..., 1]) - half_width
+    inside = np.minimum(-dx, -dy)
+    outside = -np.hypot(np.maximum(dx, 0.0), np.maximum(dy, 0.0))
+    return np.where((dx <= 0.0) & (dy <= 0.0), inside, outside)
+
+
+def sole_corners(position: np.ndarray, rotation: np.ndarray, foot_size: Sequence[float]) -> np.ndarray:
+    """World x, y of the four corners of a sole rectangle (counter-clockwise in the sole)."""
+    half_l, half_w = 0.5 * float(foot_size[0]), 0.5 * float(foot_size[1])
+    local = np.array(
+        [[half_l, half_w, 0.0], [-half_l, half_w, 0.0], [-half_l, -half_w, 0.0], [half_l, -half_w, 0.0]]
+    )
+    world = np.asarray(position)[None, :] + local @ np.asarray(rotation).T
+    return world[:, :2]
+
+
+def convex_hull(points: np.ndarray) -> np.ndarray:
+    """Convex hull of 2D points, counter-clockwise, without collinear vertices (monotone chain)."""
+    pts = np.unique(np.asarray(points, dtype=float).reshape(-1, 2), axis=0)
+    if len(pts) < 3:
+        return pts
+
+    def cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+        return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
+
+    lower: list[np.ndarray] = []
+    for p in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0.0:
+            lower.pop()
+        lower.append(p)
+    upper: list[np.ndarray] = []
+    for p in pts[::-1]:
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0.0:
+            upper.pop()
+        upper.append(p)
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def polygon_margin(point: np.ndarray, polygon: np.ndarray) -> float:
+    """Signed distance of a 2D point to a convex counter-clockwise polygon (≥ 3 vertices)."""
+    p = np.asarray(point, dtype=float)
+    poly = np.asarray(polygon, dtype=float)
+    if len(poly) < 3:
+        raise ValueError(f"a support polygon needs at least 3 vertices, got {len(poly)}")
+    starts, ends = poly, np.roll(poly, -1, axis=0)
+    edges = ends - starts
+    lengths = np.linalg.norm(edges, axis=1)
+    rel = p[None, :] - starts
+    # Left of a counter-clockwise edge is inside.
+    line_dist = (edges[:, 0] * rel[:, 1] - edges[:, 1] * rel[:, 0]) / lengths
+    if np.all(line_dist >= 0.0):
+        return float(line_dist.min())
+    along = np.clip(np.einsum("ij,ij->i", rel, edges) / lengths**2, 0.0, 1.0)
+    nearest = starts + along[:, None] * edges
+    return -float(np.linalg.norm(nearest - p[None, :], axis=1).min())
+
+
+def zmp_from_contact_wrenches(
+    positions: np.ndarray, wrenches: np.ndarray, floor_height: float = 0.0
+) -> tuple[np.ndarray, float]:
+    """ZMP on the floor z = ``floor_height`` from contact wrenches (Eq. 2.6 via Eq. 2.5).
+
+    ``positions (n, 3)``: the points where the wrenches ``(n, 6)`` = (f, τ) act, world
+    axes. Returns the ZMP (3,) (its z is the floor height) and the total normal force.
+    """
+    positions = np.asarray(positions, dtype=float).reshape(-1, 3)
+    wrenches = np.asarray(wrenches, dtype=float).reshape(-1, 6)
+    origin = np.array([0.0, 0.0, floor_height])
+    force = wrenches[:, :3].sum(axis=0)
+    torque = (wrenches[:, 3:] + np.cross(positions - origin, wrenches[:, :3])).sum(axis=0)
+    return _zmp_on_floor(origin, force, torque), float(force[2])
+
+
+def zmp_from_centroidal(
+    com: np.ndarray,
+    momentum_rate: np.ndarray,
+    mass: float,
+    gravity: np.ndarray,
+    floor_height: float = 0.0,
+) -> np.ndarray:
+    """ZMP from the gravito-inertial wrench (Eq. 2.6).
+
+    ``momentum_rate (6,)`` = (ḣ_lin, ḣ_ang): rate of the centroidal momentum at the CoM
+    ``com``, world axes; ``gravity (3,)`` the gravity acceleration vector.
+    """
+    com = np.asarray(com, dtype=float)
+    rate = np.asarray(momentum_rate, dtype=float)
+    origin = np.array([0.0, 0.0, floor_height])
+    f_gi = mass * np.asarray(gravity, dtype=float) - rate[:3]
+    tau_gi = np.cross(com - origin, f_gi) - rate[3:]
+    return _zmp_on_floor(origin, f_gi, tau_gi)
+
+
+def zmp_from_dynamics(
+    model: pin.Model, q: np.ndarray, v: np.ndarray, a: np.ndarray, floor_height: float = 0.0
+) -> np.ndarray:
+    """ZMP of the motion (q, v, a) from Pinocchio's centroidal dynamics (Eq. 2.6)."""
+    data = model.createData()
+    pin.computeCentroidalMomentumTimeVariation(model, data, q, v, a)
+    pin.centerOfMass(model, data, q, v, a)
+    rate = np.concatenate([data.dhg.linear, data.dhg.angular])
+    return zmp_from_centroidal(data.com[0], rate, float(data.mass[0]), model.gravity.linear, floor_height)
+
+
+def _zmp_on_floor(origin: np.ndarray, force: np.ndarray, torque: np.ndarray) -> np.ndarray:
+    normal = np.array([0.0, 0.0, 1.0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return origin + np.cross(normal, torque) / float(force @ normal)
+
+
+# ---------------------------------------------------------------------- analysis
+@dataclass(frozen=True)
+class Extreme:
+    """Where a margin is worst: its value (m), knot index, time (s) and sole (if any)."""
+
+    margin_m: float
+    knot: int
+    time_s: float
+    foot: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"margin_m": self.margin_m, "knot": self.knot, "time_s": self.time_s, "foot": self.foot}
+
+
+@dataclass(frozen=True)
+class StabilityReport:
+    """Per-knot balance quantities of a solution and their summary.
+
+    Arrays have one row per knot (K = N+1) and, where it applies, one column per sole;
+    NaN marks knots/soles that are not evaluated (see the module docstring).
+    ``cop_local (K, n, 2)`` in sole coordinates, ``cop_world (K, n, 3)``,
+    ``cop_margin (K, n)``, ``normal_force (K, n)`` (N, or N·s on impulse knots),
+    ``fcom (K, 2)``, ``fcom_margin (K,)`` (NaN on impulse knots and on knots without any
+    sole in contact, listed in ``unsupported_knots``),
+    ``zmp (K, 3)`` from the contact wrenches on the floor z = 0, and
+    ``zmp_dynamics (K, 3)`` from the centroidal dynamics of the knot (contact knots only).
+    """
+
+    classification: str
+    soles: tuple[str, ...]
+    foot_size: tuple[float, float]
+    cop_local: np.ndarray
+    cop_world: np.ndarray
+    cop_margin: np.ndarray
+    normal_force: np.ndarray
+    fcom: np.ndarray
+    fcom_margin: np.ndarray
+    zmp: np.ndarray
+    zmp_dynamics: np.ndarray
+    worst_cop: Extreme | None
+    worst_cop_per_foot: dict[str, Extreme | None]
+    max_cop_outside_m: float
+    worst_fcom: Extreme | None
+    fcom_always_inside: bool
+    unsupported_knots: list[int] = field(default_factory=list)
+    tensile: list[tuple[int, str]] = field(default_factory=list)
+    thresholds: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def zmp_dynamics_mismatch_m(self) -> float | None:
+        """Largest distance between the two ZMP computations (a check of the wrenches)."""
+        gap = np.linalg.norm(self.zmp[:, :2] - self.zmp_dynamics[:, :2], axis=1)
+        gap = gap[np.isfinite(gap)]
+        return float(gap.max()) if gap.size else None
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able summary (no per-knot arrays)."""
+        return {
+            "classification": self.classification,
+            "foot_size_m": list(self.foot_size),
+            "max_cop_outside_m": self.max_cop_outside_m,
+            "worst_cop": self.worst_cop.to_dict() if self.worst_cop else None,
+            "worst_cop_per_foot": {
+                k: (v.to_dict() if v else None) for k, v in self.worst_cop_per_foot.items()
+            },
+            "fcom_always_inside_support": self.fcom_always_inside,
+            "worst_fcom": self.worst_fcom.to_dict() if self.worst_fcom else None,
+            "knots_without_support": len(self.unsupported_knots),
+            "tensile_contacts": [{"knot": k, "foot": f} for k, f in self.tensile],
+            "evaluated_cops": int(np.isfinite(self.cop_margin).sum()),
+            "zmp_dynamics_mismatch_m": self.zmp_dynamics_mismatch_m,
+            "thresholds": dict(self.thresholds),
+        }
+
+
+def analyze_stability(
+    solution: Solution,
+    kinematics: KnotKinematics,
+    foot_size: Sequence[float],
+    *,
+    model: pin.Model | None = None,
+    min_normal_force: float = MIN_NORMAL_FORCE,
+    min_normal_impulse: float = MIN_NORMAL_IMPULSE,
+) -> StabilityReport:
+    """Classify the balance of ``solution`` (see the module docstring for the rules).
+
+    ``kinematics`` must come from the solution's states (:func:`compute_kinematics`);
+    ``foot_size`` = (length x, width y), full sizes, m. With ``model`` the ZMP is also
+    computed from the centroidal dynamics, as a consistency check of the stored wrenches.
+    """
+    k_count, n_soles = solution.n_knots, solution.n_soles
+    if kinematics.com.shape[0] != k_count or len(kinematics.soles) != n_soles:
+        raise ValueError(
+            f"kinematics cover {kinematics.com.shape[0]} knots and {len(kinematics.soles)} soles, "
+            f"the solution {k_count} knots and {n_soles} soles"
+        )
+    length, width = float(foot_size[0]), float(foot_size[1])
+    if not (length > 0.0 and width > 0.0):
+        raise ValueError(
+            f"foot_size must be two positive full sizes (length, width) in m, got {tuple(foot_size)}"
+        )
+    kinds = solution.knot_kinds
+    impulse = solution.kind_mask("impulse")
+
+    local, offset, normal = center_of_pressure(solution.wrenches, kinematics.sole_rotations)
+    threshold = np.where(impulse, min_normal_impulse, min_normal_force)[:, None]
+    loaded = solution.contacts & np.isfinite(normal) & (normal > threshold)
+    tensile_mask = solution.contacts & np.isfinite(normal) & (normal < -threshold)
+    cop_local = np.where(loaded[..., None], local, np.nan)
+    cop_world = np.where(loaded[..., None], kinematics.sole_positions + offset, np.nan)
+    cop_margin = np.where(loaded, rectangle_margin(cop_local, 0.5 * length, 0.5 * width), np.nan)
+    normal_force = np.where(solution.contacts, normal, np.nan)
+
+    worst_per_foot: dict[str, Extreme | None] = {}
+    for i, sole in enumerate(kinematics.soles):
+        worst_per_foot[sole] = _worst(cop_margin[:, i], solution.times, sole)
+    candidates = [e for e in worst_per_foot.values() if e is not None]
+    worst_cop = min(candidates, key=lambda e: e.margin_m) if candidates else None
+    max_outside = max(0.0, -worst_cop.margin_m) if worst_cop else 0.0
+    tensile = [(int(k), kinematics.soles[int(i)]) for k, i in np.argwhere(tensile_mask)]
+
+    fcom = kinematics.com[:, :2].copy()
+    fcom_margin = np.full(k_count, np.nan)
+    unsupported: list[int] = []
+    for k in range(k_count):
+        if impulse[k]:
+            continue
+        in_contact = np.flatnonzero(solution.contacts[k])
+        if in_contact.size == 0:
+            unsupported.append(k)
+            continue
+        corners = np.vstack(
+            [
+                sole_corners(
+                    kinematics.sole_positions[k, i], kinematics.sole_rotations[k, i], (length, width)
+                )
+                for i in in_contact
+            ]
+        )
+        fcom_margin[k] = polygon_margin(fcom[k], convex_hull(corners))
+    worst_fcom = _worst(fcom_margin, solution.times, None)
+    fcom_always_inside = not unsupported and worst_fcom is not None and worst_fcom.margin_m >= 0.0
+
+    zmp = np.full((k_count, 3), np.nan)
+    zmp_dyn = np.full((k_count, 3), np.nan)
+    for k in range(k_count):
+        if kinds[k] not in ("contact", "terminal") or not loaded[k].any():
+            continue
+        pressing = np.flatnonzero(solution.contacts[k] & np.isfinite(solution.wrenches[k, :, 0]))
+        point, total_normal = zmp_from_contact_wrenches(
+            kinematics.sole_positions[k, pressing], solution.wrenches[k, pressing]
+        )
+        if total_normal <= min_normal_force:
+            continue
+        zmp[k] = point
+        if model is not None and kinds[k] == "contact" and k + 1 < k_count:
+            dt = solution.times[k + 1] - solution.times[k]
+            q, v = split_states(model, solution.xs[k : k + 2])
+            zmp_dyn[k] = zmp_from_dynamics(model, q[0], v[0], (v[1] - v[0]) / dt)
+
+    if (worst_cop is not None and worst_cop.margin_m < 0.0) or tensile:
+        classification = UNBALANCED
+    elif fcom_always_inside:
+        classification = STATICALLY_STABLE
+    else:
+        classification = DYNAMICALLY_BALANCED
+
+    return StabilityReport(
+        classification=classification,
+        soles=tuple(kinematics.soles),
+        foot_size=(length, width),
+        cop_local=cop_local,
+        cop_world=cop_world,
+        cop_margin=cop_margin,
+        normal_force=normal_force,
+        fcom=fcom,
+        fcom_margin=fcom_margin,
+        zmp=zmp,
+        zmp_dynamics=zmp_dyn,
+        worst_cop=worst_cop,
+        worst_cop_per_foot=worst_per_foot,
+        max_cop_outside_m=float(max_outside),
+        worst_fcom=worst_fcom,
+        fcom_always_inside=fcom_always_inside,
+        unsupported_knots=unsupported,
+        tensile=tensile,
+        thresholds={
+            "min_normal_force_N": float(min_normal_force),
+            "min_normal_impulse_Ns": float(min_normal_impulse),
+        },
+    )
+
+
+def stability_of(
+    solution: Solution, model: pin.Model, soles: Sequence[str], foot_size: Sequence[float]
+) -> StabilityReport:
+    """Kinematics and stability analysis in one call, from a Pinocchio model."""
+    kinematics = compute_kinematics(model, solution.xs, soles)
+    return analyze_stability(solution, kinematics, foot_size, model=model)
+
+
+def _worst(margins: np.ndarray, times: np.ndarray, foot: str | None) -> Extreme | None:
+    evaluated = ~np.isnan(margins)
+    if not evaluated.any():
+        return None
+    k = int(np.flatnonzero(evaluated)[np.argmin(margins[evaluated])])
+    return Extreme(margin_m=float(margins[k]), knot=k, time_s=float(times[k]), foot=foot)

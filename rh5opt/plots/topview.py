@@ -1,0 +1,143 @@
+"""The stability top view (thesis Figs. 4.7, 5.6, 5.8).
+
+Seen from above: the feet as true-scale rectangles at the double-support phases (earlier
+ones grey, the final one red), the floor projection of the CoM over time with its key
+instants marked (start, lift-offs, touchdowns, end), and each foot's CoPs as crosses.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.patches import Polygon
+
+from rh5opt.analysis.kinematics import KnotKinematics
+from rh5opt.analysis.stability import StabilityReport, sole_corners
+from rh5opt.plots.figure_io import new_figure
+from rh5opt.plots.timeseries import SOLE_COLORS
+from rh5opt.solution import Solution
+
+_SAME_PLACEMENT_M = 1e-3
+
+
+def double_support_knots(solution: Solution) -> list[int]:
+    """First knot of each double-support phase (all soles in contact, impulses skipped)."""
+    firsts = []
+    previous = False
+    for k in range(solution.n_knots):
+        if solution.knot_kinds[k] == "impulse":
+            continue
+        current = bool(solution.contacts[k].all())
+        if current and not previous:
+            firsts.append(k)
+        previous = current
+    return firsts
+
+
+def key_instants(solution: Solution) -> list[tuple[int, str]]:
+    """(knot, label) of the start, every lift-off and touchdown, and the end."""
+    instants = [(0, "start")]
+    knots = [k for k in range(solution.n_knots) if solution.knot_kinds[k] != "impulse"]
+    for before, after in zip(knots[:-1], knots[1:], strict=True):
+        lifted = solution.contacts[before] & ~solution.contacts[after]
+        landed = ~solution.contacts[before] & solution.contacts[after]
+        if lifted.any():
+            instants.append((after, "lift-off"))
+        if landed.any():
+            instants.append((after, "touchdown"))
+    instants.append((solution.n_knots - 1, "end"))
+    return instants
+
+
+def stability_top_view(solution: Solution, kinematics: KnotKinematics, stability: StabilityReport) -> Figure:
+    """The top view of feet, CoM path and CoPs, with the classification in the title."""
+    figure = new_figure(9.0, 6.5)
+    ax = figure.subplots()
+    phases = double_support_knots(solution) or [int(np.flatnonzero(solution.contacts.any(axis=1))[0])]
+    drawn: list[np.ndarray] = []
+    for n, k in enumerate(phases):
+        corners = np.stack(
+            [
+                sole_corners(
+                    kinematics.sole_positions[k, i], kinematics.sole_rotations[k, i], stability.foot_size
+                )
+                for i in range(len(kinematics.soles))
+                if solution.contacts[k, i]
+            ]
+        )
+        if any(c.shape == corners.shape and np.abs(c - corners).max() < _SAME_PLACEMENT_M for c in drawn):
+            continue
+        drawn.append(corners)
+        final = n == len(phases) - 1
+        for r, rectangle in enumerate(corners):
+            ax.add_patch(
+                Polygon(
+                    rectangle,
+                    closed=True,
+                    fill=False,
+                    edgecolor="tab:red" if final else "0.45",
+                    linewidth=1.6 if final else 1.1,
+                    label=("feet, final double support" if final else "feet, double support")
+                    if r == 0
+                    else None,
+                )
+            )
+    ax.plot(
+        stability.fcom[:, 0],
+        stability.fcom[:, 1],
+        color="tab:blue",
+        linewidth=1.6,
+        label="CoM (floor projection)",
+    )
+    markers = {"start": "o", "lift-off": "^", "touchdown": "v", "end": "s"}
+    labels: dict[int, list[str]] = {}
+    for k, label in key_instants(solution):
+        ax.plot(*stability.fcom[k], marker=markers[label], color="tab:blue", markersize=7, linestyle="none")
+        labels.setdefault(k, []).append(label)
+    # Instants are numbered on the path and listed in a box: close instants stay legible.
+    listing = []
+    for number, (k, names) in enumerate(sorted(labels.items()), start=1):
+        ax.annotate(
+            str(number),
+            stability.fcom[k],
+            textcoords="offset points",
+            xytext=(4, 5),
+            fontsize="small",
+            color="tab:blue",
+        )
+        listing.append(f"{number}: {', '.join(names)}, t = {solution.times[k]:.2f} s")
+    ax.text(
+        0.01,
+        0.01,
+        "\n".join(listing),
+        transform=ax.transAxes,
+        fontsize="x-small",
+        va="bottom",
+        ha="left",
+        bbox={"boxstyle": "round", "facecolor": "white", "alpha": 0.8, "edgecolor": "0.7"},
+    )
+    for i, sole in enumerate(kinematics.soles):
+        cops = stability.cop_world[:, i, :2]
+        shown = np.isfinite(cops).all(axis=1)
+        ax.plot(
+            cops[shown, 0],
+            cops[shown, 1],
+            marker="x",
+            linestyle="none",
+            markersize=5,
+            color=SOLE_COLORS[i % len(SOLE_COLORS)],
+            label=f"CoP {sole}",
+        )
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.autoscale_view()
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    outside = stability.max_cop_outside_m
+    detail = (
+        f"max CoP outside its foot {outside * 1000:.1f} mm" if outside > 0 else "every CoP inside its foot"
+    )
+    title = f"stability: {stability.classification} ({detail})"
+    figure.suptitle(f"{solution.case}: {title}" if solution.case else title)
+    return figure

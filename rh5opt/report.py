@@ -1,0 +1,123 @@
+"""Everything rh5opt derives from a solved motion, written next to it.
+
+:func:`write_outputs` turns a :class:`~rh5opt.solution.Solution` into
+
+- ``analysis.json``: stability class, worst CoP margin per foot, ``max_cop_outside_m``,
+  the limits row of thesis Table 5.4 and the per-joint details;
+- ``figures/*.png|pdf``: the figures of :mod:`rh5opt.plots`;
+- ``trajectory_1khz.csv`` and ``trajectory_1khz.npz``: the 1 kHz trajectory file.
+
+:func:`report` does the same from a directory holding ``solution.npz`` (it is the
+function behind ``rh5opt report DIR``): the robot is rebuilt from the solution's
+``robot_spec``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rh5opt.analysis import analyze, check_robot_matches
+from rh5opt.export.atomic import write_text_atomic
+from rh5opt.export.trajectory import export_trajectory
+from rh5opt.solution import Solution
+
+SOLUTION_FILE = "solution.npz"
+ANALYSIS_FILE = "analysis.json"
+FIGURES_DIR = "figures"
+
+
+def write_outputs(
+    solution: Solution, robot: Any, out_dir: str | os.PathLike[str], figures: bool = True
+) -> dict[str, Any]:
+    """Analyse ``solution`` for ``robot`` and write all outputs into ``out_dir``.
+
+    Returns the content of ``analysis.json`` (with the list of files written).
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    check_robot_matches(solution, robot)
+    analysis = analyze(solution, robot)
+    stability = analysis.stability
+    files: list[Path] = list(export_trajectory(solution, robot, out))
+    if figures:
+        from rh5opt.plots import write_figures  # matplotlib only when figures are wanted
+
+        files += write_figures(solution, robot.model, analysis, out / FIGURES_DIR)
+
+    summary: dict[str, Any] = {
+        "case": solution.case,
+        "robot_spec": solution.robot_spec,
+        "status": solution.status,
+        "converged": solution.converged,
+        "cost": solution.cost,
+        "iterations": solution.iterations,
+        "duration_s": solution.duration,
+        "knots": solution.n_knots,
+        "classification": stability.classification,
+        "worst_cop_margin_per_foot_m": {
+            foot: (extreme.margin_m if extreme else None)
+            for foot, extreme in stability.worst_cop_per_foot.items()
+        },
+        "max_cop_outside_m": stability.max_cop_outside_m,
+        "limits_table": analysis.limits.table(),
+        "stability": stability.to_dict(),
+        "limits": analysis.limits.to_dict(),
+        "files": sorted(str(p.relative_to(out)) for p in [*files, out / ANALYSIS_FILE]),
+    }
+    summary = _json_safe(summary)
+    write_text_atomic(
+        out / ANALYSIS_FILE, json.dumps(summary, indent=2, ensure_ascii=False, allow_nan=False) + "\n"
+    )
+    return summary
+
+
+def report(directory: str | os.PathLike[str], figures: bool = True) -> dict[str, Any]:
+    """Rebuild every output of ``directory`` from its ``solution.npz``.
+
+    The robot is loaded with ``rh5opt.robot.load_robot(name, **rest)`` from the
+    solution's ``robot_spec`` = {"name": name, **rest}.
+    """
+    folder = Path(directory)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"no such directory: {folder}")
+    source = folder / SOLUTION_FILE
+    if not source.is_file():
+        raise FileNotFoundError(f"{folder} holds no {SOLUTION_FILE}; run `rh5opt solve` first")
+    solution = Solution.load(source)
+    robot = robot_of(solution)
+    return write_outputs(solution, robot, folder, figures=figures)
+
+
+def robot_of(solution: Solution) -> Any:
+    """The robot a solution was computed for, rebuilt from its ``robot_spec``."""
+    from rh5opt.robot import load_robot  # heavy (URDF parsing); only needed here
+
+    spec = dict(solution.robot_spec)
+    if "name" not in spec:
+        raise ValueError(f"the solution's robot_spec {spec} has no robot 'name'; cannot rebuild the robot")
+    name = spec.pop("name")
+    for key in ("soles", "foot_size"):
+        if isinstance(spec.get(key), list):
+            spec[key] = tuple(spec[key])
+    return load_robot(name, **spec)
+
+
+def _json_safe(value: Any) -> Any:
+    """Replace non-finite floats by None (JSON has no NaN/inf) and tuples by lists."""
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _json_safe(value.tolist())
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if hasattr(value, "item") and callable(value.item):  # numpy scalars
+        return _json_safe(value.item())
+    return value
