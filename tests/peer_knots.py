@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from rh5opt.peers.crocoddyl import action_model
+
 from rh5opt.knots import (Contact, ContactDynamics, ControlResidual, CoPResidual, Cost,
                           FramePlacementResidual, FrameTranslationResidual, FrictionConeResidual,
                           ImpulseDynamics, KnotModel, Quadratic, QuadraticBarrier, StateResidual,
@@ -85,63 +87,4 @@ def rh5opt_knot(robot, kind: str, torso: float = 10.0, gains=(0.0, 40.0), cop_we
 
 def crocoddyl_knot(robot, knot: KnotModel):
     """The same knot in Crocoddyl 3.2 (costs named alike)."""
-    import crocoddyl
-
-    m = robot.model
-    state = crocoddyl.StateMultibody(m)
-    actuation = crocoddyl.ActuationModelFloatingBase(state)
-    nu = actuation.nu
-    is_impulse = knot.kind == "impulse"
-    costs = crocoddyl.CostModelSum(state, 0 if is_impulse else nu)
-    if is_impulse:
-        cm = crocoddyl.ImpulseModelMultiple(state)
-        for c in knot.dynamics.contacts:
-            cm.addImpulse(c.name, crocoddyl.ImpulseModel6D(state, m.getFrameId(c.frame),
-                                                             pin.LOCAL_WORLD_ALIGNED))
-    else:
-        cm = crocoddyl.ContactModelMultiple(state, nu)
-        for c in knot.dynamics.contacts:
-            cm.addContact(c.name, crocoddyl.ContactModel6D(
-                state, m.getFrameId(c.frame), pin.SE3.Identity(), pin.LOCAL_WORLD_ALIGNED, nu,
-                np.array(c.gains)))
-    cu = 0 if is_impulse else nu
-    for cost in knot.costs:
-        res, act = cost.residual, cost.activation
-        if isinstance(act, WeightedQuadratic):
-            activation = crocoddyl.ActivationModelWeightedQuad(act.weights)
-        elif isinstance(act, QuadraticBarrier):
-            lb, ub = act.lb, act.ub
-            if isinstance(res, CoPResidual):  # Crocoddyl's CoPSupport: A w ≤ 0
-                lb, ub = -ub, -lb
-            activation = crocoddyl.ActivationModelQuadraticBarrier(crocoddyl.ActivationBounds(lb, ub))
-        else:
-            activation = None
-        if isinstance(res, StateResidual):
-            r = crocoddyl.ResidualModelState(state, res.x_ref, cu)
-        elif isinstance(res, ControlResidual):
-            r = crocoddyl.ResidualModelControl(state, nu)
-        elif isinstance(res, FramePlacementResidual):
-            r = crocoddyl.ResidualModelFramePlacement(state, m.getFrameId(res.frame), res.placement, cu)
-        elif isinstance(res, FrameTranslationResidual):
-            r = crocoddyl.ResidualModelFrameTranslation(state, m.getFrameId(res.frame),
-                                                        res.translation, cu)
-        elif isinstance(res, FrictionConeResidual):
-            cone = crocoddyl.FrictionCone(np.eye(3), res.mu, res.n_facets, res.inner)
-            fid = m.getFrameId(next(c.frame for c in knot.dynamics.contacts if c.name == res.contact))
-            # fwddyn=True also on impulses: the impulses are functions of the state there, and
-            # with False Crocoddyl leaves the residual Jacobians at zero.
-            r = crocoddyl.ResidualModelContactFrictionCone(state, fid, cone, cu, True)
-        elif isinstance(res, CoPResidual):
-            support = crocoddyl.CoPSupport(np.eye(3), np.array(res.foot_size))
-            fid = m.getFrameId(next(c.frame for c in knot.dynamics.contacts if c.name == res.contact))
-            r = crocoddyl.ResidualModelContactCoPPosition(state, fid, support, cu, True)
-        else:
-            raise TypeError(type(res))
-        term = crocoddyl.CostModelResidual(state, activation, r) if activation else \
-            crocoddyl.CostModelResidual(state, r)
-        costs.addCost(cost.name, term, cost.weight)
-    if is_impulse:
-        return crocoddyl.ActionModelImpulseFwdDynamics(state, cm, costs, 0.0, 0.0, True)
-    dam = crocoddyl.DifferentialActionModelContactFwdDynamics(state, actuation, cm, costs, 0.0, True)
-    # a terminal knot is evaluated on x alone (calc(data, x)), where the time step is unused
-    return crocoddyl.IntegratedActionModelEuler(dam, knot.dt if knot.dt > 0 else 0.03)
+    return action_model(knot)

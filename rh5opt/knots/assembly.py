@@ -23,15 +23,45 @@ from .knot import KnotFunctions
 
 @dataclass
 class Derivatives:
-    """Solver derivatives of ``n`` knots, stacked on the first axis."""
+    """Solver derivatives of ``n`` knots, stacked on the first axis, over ``z = (dx, u)``:
+    ``Fz = [Fx | Fu]`` (n, ndx, nz), ``Lz = [Lx; Lu]`` (n, nz), ``Lzz`` (n, nz, nz); the
+    usual blocks are views."""
 
-    Fx: np.ndarray   # (n, ndx, ndx)
-    Fu: np.ndarray   # (n, ndx, nu)
-    Lx: np.ndarray   # (n, ndx)
-    Lu: np.ndarray   # (n, nu)
-    Lxx: np.ndarray  # (n, ndx, ndx)
-    Lxu: np.ndarray  # (n, ndx, nu)
-    Luu: np.ndarray  # (n, nu, nu)
+    Fz: np.ndarray
+    Lz: np.ndarray
+    Lzz: np.ndarray
+
+    @property
+    def ndx(self) -> int:
+        return self.Fz.shape[1]
+
+    @property
+    def Fx(self):
+        return self.Fz[:, :, :self.ndx]
+
+    @property
+    def Fu(self):
+        return self.Fz[:, :, self.ndx:]
+
+    @property
+    def Lx(self):
+        return self.Lz[:, :self.ndx]
+
+    @property
+    def Lu(self):
+        return self.Lz[:, self.ndx:]
+
+    @property
+    def Lxx(self):
+        return self.Lzz[:, :self.ndx, :self.ndx]
+
+    @property
+    def Lxu(self):
+        return self.Lzz[:, :self.ndx, self.ndx:]
+
+    @property
+    def Luu(self):
+        return self.Lzz[:, self.ndx:, self.ndx:]
 
 
 def _t(A: np.ndarray) -> np.ndarray:
@@ -68,9 +98,7 @@ def assemble(F: KnotFunctions, blocks: dict[str, np.ndarray]) -> Derivatives:
     scale = dt if F.kind == "running" else 1.0
     if F.kind == "terminal":
         Lz, Lzz = scale * g_z, scale * H_zz
-        eye = np.broadcast_to(np.eye(ndx), (n, ndx, ndx))
-        return Derivatives(eye.copy(), np.zeros((n, ndx, 0)), Lz, np.zeros((n, 0)), Lzz,
-                           np.zeros((n, ndx, 0)), np.zeros((n, 0, 0)))
+        return Derivatives(np.broadcast_to(np.eye(ndx), (n, ndx, ndx)).copy(), Lz, Lzz)
     D = kkt_sensitivities(blocks["M"], blocks.get("J"), -blocks["dr"])  # (n, nv + nc, nz)
     Lz = g_z.copy()
     Lzz = H_zz.copy()
@@ -89,24 +117,20 @@ def assemble(F: KnotFunctions, blocks: dict[str, np.ndarray]) -> Derivatives:
     Lz *= scale
     Lzz *= scale
     da = D[:, :nv, :]
-    Fx = np.empty((n, ndx, ndx))
+    Fz = np.empty((n, ndx, nz))
     if F.kind == "impulse":
-        Fx[:, :nv, :nv] = np.eye(nv)
-        Fx[:, :nv, nv:] = 0.0
-        Fx[:, nv:, :] = da[:, :, :ndx]
-        Fu = np.zeros((n, ndx, 0))
+        Fz[:, :nv, :nv] = np.eye(nv)
+        Fz[:, :nv, nv:] = 0.0
+        Fz[:, nv:, :] = da
     else:
         Jq, Jv = blocks["Jq_int"], blocks["Jv_int"]
         Jv_da = Jv @ da  # (n, nv, nz)
-        Fx[:, :nv, :nv] = Jq + dt * dt * Jv_da[:, :, :nv]
-        Fx[:, :nv, nv:] = dt * Jv + dt * dt * Jv_da[:, :, nv:ndx]
-        Fx[:, nv:, :nv] = dt * da[:, :, :nv]
-        Fx[:, nv:, nv:] = np.eye(nv) + dt * da[:, :, nv:ndx]
-        Fu = np.empty((n, ndx, nu))
-        Fu[:, :nv] = dt * dt * Jv_da[:, :, ndx:]
-        Fu[:, nv:] = dt * da[:, :, ndx:]
-    return Derivatives(Fx, Fu, Lz[:, :ndx], Lz[:, ndx:], Lzz[:, :ndx, :ndx], Lzz[:, :ndx, ndx:],
-                       Lzz[:, ndx:, ndx:])
+        Fz[:, :nv, :] = dt * dt * Jv_da
+        Fz[:, :nv, :nv] += Jq
+        Fz[:, :nv, nv:ndx] += dt * Jv
+        Fz[:, nv:, :] = dt * da
+        Fz[:, nv:, nv:ndx] += np.eye(nv)
+    return Derivatives(Fz, Lz, Lzz)
 
 
 @dataclass

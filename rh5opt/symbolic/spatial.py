@@ -199,7 +199,9 @@ def log3(R: Expr) -> Expr:
     """
     cos_t = ca.fmin(ca.fmax(0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1), -1.0), 1.0)
     s = unskew(R)  # = sin θ · axis
-    sin_t = ca.norm_2(s)
+    # sqrt(|s|² + tiny) rather than norm_2: its derivative stays finite (zero) at the
+    # identity, where tangent-space Jacobians of residuals are most often taken.
+    sin_t = ca.sqrt(ca.dot(s, s) + 1e-300)
     theta = ca.atan2(sin_t, cos_t)
     small = theta < SMALL_ANGLE
     t2 = theta * theta

@@ -1,0 +1,159 @@
+"""A :class:`Problem` as the solvers see it: compiled, batched knot evaluation.
+
+``ProblemEvaluator`` implements :class:`rh5opt.solvers.problem.KnotProblem`. For every knot
+structure of the problem it compiles (once; cached on disk by ``rh5opt.codegen``):
+
+* the value function for one knot, used by the sequential rollout of the line search;
+* the value function and the derivative-block function mapped over all knots of that
+  structure, so that ``calc_diff_all`` costs one compiled call per structure, followed by
+  the batched KKT/chain-rule assembly of :mod:`rh5opt.knots.assembly`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from .codegen import CompiledFunction, batched, compile_functions
+from .knots import KnotModel, assemble
+from .problem import Problem
+from .solvers.problem import KnotDerivatives
+
+#: Compiler flags for knot functions. ``-O1`` compiles a 70k-instruction knot function in
+#: ~8 s where ``-O2`` takes ~55 s, and ran as fast within the noise of this machine
+#: (30–35 µs per W2 double-support derivative evaluation either way).
+KNOT_FLAGS = ("-O1",)
+
+
+@dataclass
+class _Group:
+    structure: KnotModel
+    indices: np.ndarray          # knot indices (0..T, T = terminal)
+    params: np.ndarray           # (n, n_params)
+    calc_one: CompiledFunction
+    calc_all: CompiledFunction
+    diff_all: CompiledFunction
+
+
+class ProblemEvaluator:
+    """Compiled evaluation of a problem's knots (the solver protocol ``KnotProblem``)."""
+
+    def __init__(self, problem: Problem, *, threads: int = 1, verbose: bool = True):
+        if threads not in (1, 2):
+            raise ValueError(f"threads must be 1 or 2, not {threads}")
+        self.problem = problem
+        robot = problem.robot
+        self.model = robot.model
+        self.x0 = problem.x0.copy()
+        self.T = problem.T
+        self.nx = robot.nq + robot.nv
+        self.ndx = 2 * robot.nv
+        self.nus = [k.structure.nu for k in problem.knots]
+        self.u_lb, self.u_ub = problem.control_limits()
+        t0 = time.perf_counter()
+        knots = problem.all_knots
+        by_structure: dict[int, list[int]] = {}
+        for i, k in enumerate(knots):
+            by_structure.setdefault(id(k.structure), []).append(i)
+        plans = []
+        functions = []
+        for ids in by_structure.values():
+            s = knots[ids[0]].structure
+            F = s.functions()
+            n = len(ids)
+            mode = "thread" if threads == 2 and n > 1 else "serial"
+            plans.append((s, np.array(ids), np.array([knots[i].parameter_vector() for i in ids])))
+            functions += [F.calc, batched(F.calc, n, mode, threads),
+                          batched(F.diff, n, mode, threads)]
+        compiled = compile_functions(functions, flags=KNOT_FLAGS, verbose=verbose)
+        self.groups: list[_Group] = []
+        self._group_of = np.zeros(len(knots), dtype=int)
+        self._row_of = np.zeros(len(knots), dtype=int)
+        for g, (s, ids, params) in enumerate(plans):
+            c1, ca, da = compiled[3 * g:3 * g + 3]
+            self.groups.append(_Group(s, ids, params, CompiledFunction(c1),
+                                      CompiledFunction(ca, batch=len(ids)),
+                                      CompiledFunction(da, batch=len(ids))))
+            self._group_of[ids] = g
+            self._row_of[ids] = np.arange(len(ids))
+        self.build_time = time.perf_counter() - t0
+        nq = robot.nq
+        self._nq = nq
+        self._empty = np.zeros(0)
+
+    # -- state manifold ---------------------------------------------------------------
+    def integrate(self, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
+        nq, nv = self._nq, self.model.nv
+        return np.concatenate([pin.integrate(self.model, x[:nq], dx[:nv]), x[nq:] + dx[nv:]])
+
+    def difference(self, x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
+        nq = self._nq
+        return np.concatenate([pin.difference(self.model, x0[:nq], x1[:nq]), x1[nq:] - x0[nq:]])
+
+    # -- evaluation ---------------------------------------------------------------------
+    def calc_knot(self, k: int, x: np.ndarray, u: np.ndarray | None):
+        g = self.groups[self._group_of[k]]
+        out = g.calc_one(x, self._empty if u is None else u, g.params[self._row_of[k]])
+        cost = float(out[1][0])
+        return (None if k == self.T else out[0]), cost
+
+    def _stack(self, g: _Group, xs, us):
+        X = np.array([xs[i] for i in g.indices])
+        nu = g.structure.nu
+        U = np.array([us[i] if i < self.T else self._empty for i in g.indices]).reshape(len(g.indices), nu)
+        return X, U
+
+    def calc_all(self, xs, us):
+        xnexts: list = [None] * self.T
+        costs = np.zeros(self.T + 1)
+        for g in self.groups:
+            X, U = self._stack(g, xs, us)
+            out = g.calc_all(X, U, g.params)
+            costs[g.indices] = out[1].reshape(-1)
+            for row, i in enumerate(g.indices):
+                if i < self.T:
+                    xnexts[i] = out[0][row].copy()
+        return xnexts, costs
+
+    def evaluate_all(self, xs, us) -> dict:
+        """Values of every knot: next states, costs, weighted cost terms and contact forces."""
+        out: dict = {"xnext": [None] * self.T, "cost": np.zeros(self.T + 1),
+                     "terms": [None] * (self.T + 1), "forces": [None] * (self.T + 1)}
+        for g in self.groups:
+            X, U = self._stack(g, xs, us)
+            res = g.calc_all(X, U, g.params)
+            for row, i in enumerate(g.indices):
+                if i < self.T:
+                    out["xnext"][i] = res[0][row].copy()
+                out["cost"][i] = res[1][row, 0] if res[1].ndim == 2 else res[1][row]
+                out["terms"][i] = dict(zip(g.structure.functions().cost_names,
+                                           np.array(res[2][row]).reshape(-1)))
+                out["forces"][i] = np.array(res[3][row]).reshape(-1)
+        return out
+
+    def calc_diff_all(self, xs, us) -> KnotDerivatives:
+        T = self.T
+        xnext: list = [None] * T
+        cost = np.zeros(T + 1)
+        Fz: list = [None] * T
+        Lz: list = [None] * (T + 1)
+        Lzz: list = [None] * (T + 1)
+        for g in self.groups:
+            X, U = self._stack(g, xs, us)
+            val = g.calc_all(X, U, g.params)
+            D = np.hstack([val[4].reshape(len(g.indices), -1), val[3].reshape(len(g.indices), -1)])
+            F = g.structure.functions()
+            blocks = dict(zip(F.blocks, g.diff_all(X, U, g.params, D)))
+            der = assemble(F, blocks)
+            c = val[1].reshape(-1)
+            for row, i in enumerate(g.indices):
+                cost[i] = c[row]
+                if i < T:
+                    xnext[i] = val[0][row].copy()
+                    Fz[i], Lz[i], Lzz[i] = der.Fz[row], der.Lz[row], der.Lzz[row]
+                else:
+                    Lz[i], Lzz[i] = der.Lz[row], der.Lzz[row]
+        return KnotDerivatives(xnext=xnext, cost=cost, Fz=Fz, Lz=Lz, Lzz=Lzz)

@@ -1,0 +1,1 @@
+"""Peer libraries the same problems are built in, for parity tests and benchmarks."""

@@ -1,0 +1,112 @@
+"""The same problem in Crocoddyl 3.2: the peer for parity tests and benchmarks.
+
+Every rh5opt knot structure maps onto Crocoddyl's models one to one (``ContactModel6D`` in
+LOCAL_WORLD_ALIGNED, ``ResidualModel*``, ``ActivationModel*``, ``IntegratedActionModelEuler``,
+``ActionModelImpulseFwdDynamics``), with the knot's own references, so that both libraries
+evaluate the same numbers. Crocoddyl is an optional dependency (extra ``test``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from ..knots import (CoMPositionResidual, ControlResidual, CoPResidual, FramePlacementResidual,
+                     FrameTranslationResidual, FrictionConeResidual, KnotModel, QuadraticBarrier,
+                     StateResidual, WeightedQuadratic)
+from ..problem import Problem
+
+
+def _crocoddyl():
+    try:
+        import crocoddyl
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise RuntimeError("the Crocoddyl peer needs crocoddyl==3.2.1: pip install -e '.[test]'") from exc
+    return crocoddyl
+
+
+def _ref(params: dict, name: str, default):
+    value = params.get(name + ".ref")
+    return default if value is None else np.asarray(value, dtype=float)
+
+
+def action_model(structure: KnotModel, params: dict | None = None):
+    """Crocoddyl action model of one knot (``params``: the knot's parameter overrides)."""
+    crocoddyl = _crocoddyl()
+    params = params or {}
+    m = structure.model
+    state = crocoddyl.StateMultibody(m)
+    actuation = crocoddyl.ActuationModelFloatingBase(state)
+    nu = actuation.nu
+    impulse = structure.kind == "impulse"
+    contacts = structure.dynamics.contacts if structure.dynamics else []
+    frames = {c.name: m.getFrameId(c.frame) for c in contacts}
+    costs = crocoddyl.CostModelSum(state, 0 if impulse else nu)
+    if impulse:
+        cm = crocoddyl.ImpulseModelMultiple(state)
+        for c in contacts:
+            cm.addImpulse(c.name, crocoddyl.ImpulseModel6D(state, frames[c.name], pin.LOCAL_WORLD_ALIGNED))
+    else:
+        cm = crocoddyl.ContactModelMultiple(state, nu)
+        for c in contacts:
+            cm.addContact(c.name, crocoddyl.ContactModel6D(
+                state, frames[c.name], pin.SE3.Identity(), pin.LOCAL_WORLD_ALIGNED, nu, np.array(c.gains)))
+    cu = 0 if impulse else nu
+    for cost in structure.costs:
+        res, act = cost.residual, cost.activation
+        if isinstance(act, WeightedQuadratic):
+            activation = crocoddyl.ActivationModelWeightedQuad(act.weights)
+        elif isinstance(act, QuadraticBarrier):
+            lb, ub = act.lb, act.ub
+            if isinstance(res, CoPResidual):  # Crocoddyl's CoPSupport holds -A: A w ≤ 0
+                lb, ub = -ub, -lb
+            activation = crocoddyl.ActivationModelQuadraticBarrier(crocoddyl.ActivationBounds(lb, ub))
+        else:
+            activation = None
+        if isinstance(res, StateResidual):
+            r = crocoddyl.ResidualModelState(state, _ref(params, cost.name, res.x_ref), cu)
+        elif isinstance(res, ControlResidual):
+            r = crocoddyl.ResidualModelControl(state, nu)
+        elif isinstance(res, FramePlacementResidual):
+            p = params.get(cost.name + ".ref")
+            M = res.placement if p is None else pin.SE3(np.reshape(p[:9], (3, 3), order="F"), p[9:12])
+            r = crocoddyl.ResidualModelFramePlacement(state, m.getFrameId(res.frame), M, cu)
+        elif isinstance(res, FrameTranslationResidual):
+            r = crocoddyl.ResidualModelFrameTranslation(
+                state, m.getFrameId(res.frame), _ref(params, cost.name, res.translation), cu)
+        elif isinstance(res, CoMPositionResidual):
+            r = crocoddyl.ResidualModelCoMPosition(state, _ref(params, cost.name, res.com), cu)
+        elif isinstance(res, FrictionConeResidual):
+            cone = crocoddyl.FrictionCone(np.eye(3), res.mu, res.n_facets, res.inner)
+            # fwddyn=True also on impulses: the impulses are functions of the state there,
+            # and with False Crocoddyl leaves the residual Jacobians at zero.
+            r = crocoddyl.ResidualModelContactFrictionCone(state, frames[res.contact], cone, cu, True)
+        elif isinstance(res, CoPResidual):
+            support = crocoddyl.CoPSupport(np.eye(3), np.array(res.foot_size))
+            r = crocoddyl.ResidualModelContactCoPPosition(state, frames[res.contact], support, cu, True)
+        else:
+            raise TypeError(f"no Crocoddyl counterpart for {type(res).__name__}")
+        term = crocoddyl.CostModelResidual(state, activation, r) if activation else \
+            crocoddyl.CostModelResidual(state, r)
+        costs.addCost(cost.name, term, cost.weight)
+    if impulse:
+        return crocoddyl.ActionModelImpulseFwdDynamics(state, cm, costs, 0.0, 0.0, True)
+    dam = crocoddyl.DifferentialActionModelContactFwdDynamics(state, actuation, cm, costs, 0.0, True)
+    # a terminal knot is evaluated on x alone (calc(data, x)), where the time step is unused
+    return crocoddyl.IntegratedActionModelEuler(dam, structure.dt if structure.dt > 0 else 0.01)
+
+
+def shooting_problem(problem: Problem, nthreads: int = 1):
+    """``crocoddyl.ShootingProblem`` of a problem, with control bounds as rh5opt sets them."""
+    crocoddyl = _crocoddyl()
+    lb, ub = problem.control_limits()
+    running = []
+    for k, (knot, l, u) in enumerate(zip(problem.knots, lb, ub)):
+        model = action_model(knot.structure, knot.params)
+        if l is not None:
+            model.u_lb, model.u_ub = l, u
+        running.append(model)
+    terminal = action_model(problem.terminal.structure, problem.terminal.params)
+    sp = crocoddyl.ShootingProblem(problem.x0, running, terminal)
+    sp.nthreads = nthreads
+    return sp

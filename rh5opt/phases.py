@@ -1,0 +1,347 @@
+"""Compose a :class:`Problem` from phases: double support, steps, flight, impulses.
+
+The builder tracks where each sole is and where the CoM should be as phases are appended,
+and creates one :class:`KnotModel` per distinct knot structure (the references of each knot
+are its parameters), so that e.g. all 38 swing knots of a step share one compiled function.
+The cost terms and their meaning follow ``shared/specs/thesis-cases.md``:
+
+=================  ==========================================================================
+term               meaning
+=================  ==========================================================================
+``state``          weighted quad of ``x ⊖ x_nominal`` (ω: base orientation 10, torso ``t``,
+                   other joints 0.01, velocities 10; base position 0)
+``ctrl``           quad of ``u``
+``limits``         quadratic barrier of ``x ⊖ x_neutral`` within position/velocity limits
+``friction``       per sole in contact: barrier on the linearized friction cone + unilaterality
+``cop``            per sole in contact: barrier keeping the CoP inside the foot rectangle
+``track``          swing soles (or, in double support, both soles) tracking their placement
+``com``            CoM position to its target (``com`` option of the phase)
+``pose``           weighted quad of the joint positions to the nominal posture (recovery)
+``impulse_state``  impulse knots: weighted quad of ``x ⊖ x_nominal`` (ω 1 base, 0.1 joints,
+                   10 velocities)
+``land``           impulse knots: landing-sole translation to its target
+=================  ==========================================================================
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import pinocchio as pin
+
+from .errors import unknown_name_error
+from .knots import (CoMPositionResidual, Contact, ContactDynamics, ControlResidual, CoPResidual,
+                    Cost, FramePlacementResidual, FrameTranslationResidual, FrictionConeResidual,
+                    ImpulseDynamics, KnotModel, Quadratic, QuadraticBarrier, StateResidual,
+                    WeightedQuadratic)
+from .problem import Knot, Problem
+from .robot import Robot
+
+FEET = ("left", "right")
+COST_TERMS = ("state", "ctrl", "limits", "friction", "cop", "track", "com", "pose",
+              "impulse_state", "land")
+#: Terms each phase kind uses when the case gives them a weight.
+DEFAULT_TERMS = {
+    "double": ("state", "ctrl", "limits", "friction", "cop", "com"),
+    "step": ("state", "ctrl", "limits", "friction", "cop", "track", "com"),
+    "flight": ("state", "ctrl", "limits", "track"),
+    "impulse": ("impulse_state", "land"),
+}
+
+
+@dataclass(frozen=True)
+class ContactSettings:
+    """How soles touch the ground: Baumgarte gains and the friction cone."""
+
+    gains: tuple[float, float] = (0.0, 40.0)
+    mu: float = 0.7
+    friction_facets: int = 4
+    friction_inner: bool = False
+    reference: str = "local_world_aligned"
+    restitution: float = 0.0
+
+
+@dataclass(frozen=True)
+class CostSettings:
+    """Weights of the cost terms (absent or ``None``: the term is not used) and shapes."""
+
+    weights: Mapping[str, float] = field(default_factory=dict)
+    torso_weight: float = 10.0
+
+    def __post_init__(self):
+        for name, w in self.weights.items():
+            if name not in COST_TERMS:
+                raise unknown_name_error("cost term", name, COST_TERMS)
+            if w is not None and (not np.isfinite(w) or w < 0):
+                raise ValueError(f"cost term {name!r}: weight must be finite and ≥ 0, not {w}")
+
+
+def swing_reference(p0: np.ndarray, k: int, n: int, length: float, height: float) -> np.ndarray:
+    """Swing-foot position at knot ``k`` of ``n``: forward ``L(k+1)/n``, a triangle in height."""
+    m = n / 2
+    z = height * k / m if k < m else height * (1 - (k - m) / m)
+    return p0 + np.array([length * (k + 1) / n, 0.0, z])
+
+
+class PhaseBuilder:
+    """Appends phases and returns the :class:`Problem`.
+
+    Every phase method checks its arguments and raises a ``ValueError`` naming the bad one.
+    """
+
+    def __init__(self, robot: Robot, name: str = "motion", *, x0: np.ndarray | None = None,
+                 costs: CostSettings | None = None, contacts: ContactSettings | None = None,
+                 control_bounds: str = "effort"):
+        if robot.soles is None or robot.foot_size is None:
+            raise ValueError(f"robot {robot.name!r} has no sole frames/foot size: give soles= and "
+                             "foot_size= to load_robot")
+        self.robot = robot
+        self.name = name
+        self.costs = costs or CostSettings()
+        self.contacts = contacts or ContactSettings()
+        self.control_bounds = control_bounds
+        self.x0 = np.array(robot.x0 if x0 is None else x0, dtype=float)
+        model = robot.model
+        self._data = model.createData()
+        q = self.x0[:model.nq]
+        pin.framesForwardKinematics(model, self._data, q)
+        self.sole_frames = dict(zip(FEET, robot.soles))
+        self.feet = {f: np.array(self._data.oMf[model.getFrameId(s)].translation)
+                     for f, s in self.sole_frames.items()}
+        self.com0 = np.array(pin.centerOfMass(model, self._data, q))
+        self.com_target = self.com0.copy()
+        self.knots: list[Knot] = []
+        self.time = 0.0
+        self._structures: dict[tuple, KnotModel] = {}
+        nv = model.nv
+        self.x_nominal = np.concatenate([robot.q0, np.zeros(nv)])
+        self.x_neutral = np.concatenate([pin.neutral(model), np.zeros(nv)])
+
+    # -- cost terms -------------------------------------------------------------------
+    def _weight(self, term: str, phase_costs: Mapping[str, float] | None, kind: str):
+        overrides = dict(phase_costs or {})
+        for name in overrides:
+            if name not in COST_TERMS:
+                raise unknown_name_error("cost term", name, COST_TERMS)
+        if term in overrides:
+            return overrides[term]
+        if term in DEFAULT_TERMS[kind]:
+            return self.costs.weights.get(term)
+        return None
+
+    def _terms(self, kind: str, phase_costs) -> dict[str, float]:
+        out = {}
+        for term in COST_TERMS:
+            w = self._weight(term, phase_costs, kind)
+            if w is not None and w > 0:
+                out[term] = float(w)
+        return out
+
+    def _state_weights(self) -> np.ndarray:
+        nv, t = self.robot.nv, self.costs.torso_weight
+        omega = [0, 0, 0, 10, 10, 10] + [t] * 3 + [0.01] * (nv - 9) + [10] * nv
+        return np.array(omega, dtype=float) ** 2
+
+    def _limit_bounds(self):
+        m = self.robot.model
+        lb = np.concatenate([np.full(6, -np.inf), np.asarray(self.robot.lower_position_limit)[7:],
+                             np.full(6, -np.inf), -np.asarray(self.robot.velocity_limit)[6:]])
+        ub = np.concatenate([np.full(6, np.inf), np.asarray(self.robot.upper_position_limit)[7:],
+                             np.full(6, np.inf), np.asarray(self.robot.velocity_limit)[6:]])
+        assert lb.size == 2 * m.nv
+        return lb, ub
+
+    def _contact(self, foot: str) -> Contact:
+        c = self.contacts
+        return Contact(foot, self.sole_frames[foot], 6, c.reference, c.gains)
+
+    def _sole_costs(self, foot: str, terms: dict, kind: str) -> list[Cost]:
+        out = []
+        if "friction" in terms:
+            fr = FrictionConeResidual(foot, self.contacts.mu, self.contacts.friction_facets,
+                                      self.contacts.friction_inner)
+            out.append(Cost(f"friction_{foot}", fr, QuadraticBarrier(fr.lb, fr.ub), terms["friction"]))
+        if "cop" in terms:
+            cp = CoPResidual(foot, tuple(self.robot.foot_size))
+            out.append(Cost(f"cop_{foot}", cp, QuadraticBarrier(cp.lb, cp.ub), terms["cop"]))
+        return out
+
+    def _running_costs(self, stance: Sequence[str], tracked: Sequence[str], terms: dict) -> list[Cost]:
+        nv = self.robot.nv
+        costs = []
+        if "state" in terms:
+            costs.append(Cost("state", StateResidual(self.x_nominal),
+                              WeightedQuadratic(self._state_weights()), terms["state"]))
+        if "ctrl" in terms:
+            costs.append(Cost("ctrl", ControlResidual(), Quadratic(), terms["ctrl"]))
+        if "limits" in terms:
+            lb, ub = self._limit_bounds()
+            costs.append(Cost("limits", StateResidual(self.x_neutral), QuadraticBarrier(lb, ub),
+                              terms["limits"]))
+        if "pose" in terms:
+            w = np.array([0.0] * 6 + [1.0] * (nv - 6) + [0.0] * nv)
+            costs.append(Cost("pose", StateResidual(self.x_nominal), WeightedQuadratic(w), terms["pose"]))
+        for foot in stance:
+            costs += self._sole_costs(foot, terms, "running")
+        if "track" in terms:
+            for foot in tracked:
+                costs.append(Cost(f"track_{foot}", FramePlacementResidual(
+                    self.sole_frames[foot], pin.SE3.Identity()), Quadratic(), terms["track"]))
+        if "com" in terms:
+            costs.append(Cost("com", CoMPositionResidual(self.com0), Quadratic(), terms["com"]))
+        return costs
+
+    def _structure(self, key: tuple, make) -> KnotModel:
+        if key not in self._structures:
+            self._structures[key] = make()
+        return self._structures[key]
+
+    def _running_structure(self, stance, tracked, terms, dt) -> KnotModel:
+        key = ("running", tuple(stance), tuple(tracked), tuple(sorted(terms.items())), dt)
+        return self._structure(key, lambda: KnotModel(
+            self.robot.model, ContactDynamics([self._contact(f) for f in stance], self.robot.nu),
+            self._running_costs(stance, tracked, terms), dt=dt, kind="running"))
+
+    # -- phases -----------------------------------------------------------------------
+    @staticmethod
+    def _check_counts(name: str, knots: int, dt: float) -> None:
+        if not isinstance(knots, (int, np.integer)) or knots < 1:
+            raise ValueError(f"phase {name!r}: knots must be a positive integer, not {knots!r}")
+        if not np.isfinite(dt) or dt <= 0:
+            raise ValueError(f"phase {name!r}: dt must be a positive time step, not {dt!r}")
+
+    def _com_targets(self, com, knots: int) -> list[np.ndarray]:
+        """Per-knot CoM targets: a linear shift from the current target to the new one."""
+        start = self.com_target.copy()
+        if com is None:
+            end = start
+        elif isinstance(com, str):
+            if com == "left":
+                end = np.array([*self.feet["left"][:2], self.com0[2]])
+            elif com == "right":
+                end = np.array([*self.feet["right"][:2], self.com0[2]])
+            elif com == "mid":
+                end = np.array([*(0.5 * (self.feet["left"] + self.feet["right"]))[:2], self.com0[2]])
+            else:
+                raise ValueError(f"com target must be 'left', 'right', 'mid' or an offset [dx, dy, dz] "
+                                 f"from the initial CoM, not {com!r}")
+        else:
+            off = np.asarray(com, dtype=float)
+            if off.shape != (3,) or not np.all(np.isfinite(off)):
+                raise ValueError(f"com offset must be three finite numbers, not {com!r}")
+            end = self.com0 + off
+        self.com_target = end
+        return [start + (end - start) * (k + 1) / knots for k in range(knots)]
+
+    def _append(self, structure: KnotModel, params: dict, phase: str, stance) -> None:
+        self.knots.append(Knot(structure, params, self.time, phase, tuple(stance)))
+        self.time += structure.dt if structure.kind == "running" else 0.0
+
+    def _params(self, structure: KnotModel, tracked_refs: dict, com_ref) -> dict:
+        params = {}
+        for cost in structure.costs:
+            if cost.name.startswith("track_"):
+                foot = cost.name[len("track_"):]
+                params[cost.name + ".ref"] = np.concatenate([np.eye(3).ravel(order="F"),
+                                                             tracked_refs[foot]])
+            elif cost.name == "com":
+                params["com.ref"] = com_ref
+        return params
+
+    def double(self, knots: int, dt: float, *, com=None, costs: Mapping[str, float] | None = None,
+               name: str = "double support") -> "PhaseBuilder":
+        """Both soles on the ground; ``track`` (if weighted here) holds them where they are."""
+        self._check_counts(name, knots, dt)
+        terms = self._terms("double", costs)
+        stance = [f for f in FEET]
+        tracked = list(FEET) if "track" in terms else []
+        structure = self._running_structure(stance, tracked, terms, dt)
+        for target in self._com_targets(com, knots):
+            self._append(structure, self._params(structure, self.feet, target), name, stance)
+        return self
+
+    def step(self, swing: str, knots: int, dt: float, length: float, height: float, *, com=None,
+             costs: Mapping[str, float] | None = None, name: str | None = None) -> "PhaseBuilder":
+        """One sole swings along the spec's reference while the other supports the robot."""
+        if swing not in FEET:
+            raise unknown_name_error("swing foot", swing, FEET)
+        name = name or f"{swing} step"
+        self._check_counts(name, knots, dt)
+        for what, value in (("length", length), ("height", height)):
+            if not np.isfinite(value):
+                raise ValueError(f"phase {name!r}: {what} must be finite, not {value!r}")
+        stance = [f for f in FEET if f != swing]
+        terms = self._terms("step", costs)
+        structure = self._running_structure(stance, [swing] if "track" in terms else [], terms, dt)
+        p0 = self.feet[swing].copy()
+        for k, target in enumerate(self._com_targets(com, knots)):
+            ref = {swing: swing_reference(p0, k, knots, length, height)}
+            self._append(structure, self._params(structure, ref, target), name, stance)
+        self.feet[swing] = p0 + np.array([length, 0.0, 0.0])
+        return self
+
+    def flight(self, knots: int, dt: float, length: float, height: float, *,
+               costs: Mapping[str, float] | None = None, name: str = "flight") -> "PhaseBuilder":
+        """No contact; both soles follow the swing reference of travel ``length``, ``height``."""
+        self._check_counts(name, knots, dt)
+        terms = self._terms("flight", costs)
+        structure = self._running_structure([], list(FEET) if "track" in terms else [], terms, dt)
+        p0 = {f: self.feet[f].copy() for f in FEET}
+        for k in range(knots):
+            refs = {f: swing_reference(p0[f], k, knots, length, height) for f in FEET}
+            self._append(structure, self._params(structure, refs, self.com_target), name, [])
+        for f in FEET:
+            self.feet[f] = p0[f] + np.array([length, 0.0, 0.0])
+        return self
+
+    def impulse(self, feet: Sequence[str], *, costs: Mapping[str, float] | None = None,
+                name: str = "impulse") -> "PhaseBuilder":
+        """Touchdown of ``feet``: the impact map, ``land`` at the soles' targets."""
+        feet = list(feet)
+        if not feet:
+            raise ValueError(f"phase {name!r}: an impulse needs at least one foot")
+        for f in feet:
+            if f not in FEET:
+                raise unknown_name_error("foot", f, FEET)
+        terms = self._terms("impulse", costs)
+        key = ("impulse", tuple(feet), tuple(sorted(terms.items())))
+
+        def make():
+            nv = self.robot.nv
+            cs = []
+            if "impulse_state" in terms:
+                w = np.array([1.0] * 6 + [0.1] * (nv - 6) + [10.0] * nv) ** 2
+                cs.append(Cost("impulse_state", StateResidual(self.x_nominal), WeightedQuadratic(w),
+                               terms["impulse_state"]))
+            for f in feet:
+                if "land" in terms:
+                    cs.append(Cost(f"land_{f}", FrameTranslationResidual(self.sole_frames[f],
+                                                                         np.zeros(3)),
+                                   Quadratic(), terms["land"]))
+                cs += self._sole_costs(f, terms, "impulse")
+            return KnotModel(self.robot.model, ImpulseDynamics(
+                [self._contact(f) for f in feet], self.contacts.restitution), cs, kind="impulse")
+
+        structure = self._structure(key, make)
+        params = {f"land_{f}.ref": self.feet[f] for f in feet if "land" in terms}
+        self._append(structure, params, name, feet)
+        return self
+
+    def build(self) -> Problem:
+        """The problem: the last knot appended becomes the terminal knot (state costs only)."""
+        if len(self.knots) < 2:
+            raise ValueError(f"problem {self.name!r} needs at least two knots (one with dynamics "
+                             f"and the terminal one), got {len(self.knots)}")
+        last = self.knots[-1]
+        if last.kind != "running":
+            raise ValueError(f"problem {self.name!r} ends with an impulse: end with a phase of "
+                             "running knots, whose last knot becomes the terminal knot")
+        s = last.structure
+        key = ("terminal", id(s))
+        terminal_structure = self._structure(key, lambda: KnotModel(
+            s.model, s.dynamics, list(s.costs), dt=s.dt, kind="terminal"))
+        terminal = Knot(terminal_structure, dict(last.params), last.time, last.phase, last.contacts)
+        return Problem(self.name, self.robot, self.x0, self.knots[:-1], terminal,
+                       self.control_bounds)
