@@ -61,6 +61,28 @@ class KnotFunctions:
 
 
 @dataclass
+class KnotNLPFunctions:
+    """A knot in the form a direct transcription needs, with ``d = (a, λ)`` as variables.
+
+    * ``dynamics(x, u, p, d) -> r``: the dynamics residual (inverse dynamics and contact
+      constraint), zero exactly when ``d`` solves the knot's dynamics;
+    * ``next_state(x, u, p, d) -> x⁺``: the integrator given ``d`` (running: symplectic
+      Euler with ``a``; impulse: ``(q, v⁺)``; terminal: ``x``);
+    * ``residuals[i](x, u, p, d) -> rᵢ`` and ``costs[i]`` (name, activation, weight): each
+      cost term, so that a transcription may turn barrier terms into constraints;
+    * ``cost(x, u, p, d) -> scale · Σ wᵢ aᵢ(rᵢ)`` (``scale`` = dt on running knots).
+    """
+
+    dynamics: ca.Function | None
+    next_state: ca.Function
+    residuals: list[ca.Function]
+    costs: list[Cost]
+    cost: ca.Function
+    scale: float
+    nd: int
+
+
+@dataclass
 class KnotModel:
     """Structure of a knot: which dynamics, which costs, which time step."""
 
@@ -200,6 +222,46 @@ class KnotModel:
         return KnotFunctions(calc, diff, block_names, [c.name for c in self.costs],
                              [c.name for c in contacts], [c.dim for c in contacts], ctx.params,
                              self.kind, nv, self.nu, self.dt)
+
+    def nlp_functions(self) -> KnotNLPFunctions:
+        """The knot's residuals, dynamics and integrator with ``d = (a, λ)`` as inputs."""
+        model, nv = self.model, self.model.nv
+        ctx = KnotContext(model, self.nu)
+        dynamic = self.kind != "terminal"
+        dyn_r = self.dynamics.residual(ctx) if dynamic else None
+        force_syms = self.dynamics.force_symbols(ctx) if dynamic else []
+        d = ca.vertcat(ctx.a, *force_syms) if dynamic else ca.SX(0, 1)
+        residuals, terms = [], []
+        for cost in self.costs:
+            if self.kind == "terminal" and cost.residual.needs_controls:
+                r = ca.SX(0, 1)
+            else:
+                r = cost.residual.expr(ctx, cost.name)
+            residuals.append(r)
+            terms.append(cost.weight * cost.activation.value(r) if r.shape[0] else ca.SX(0))
+        if self.kind == "running":
+            dxq = (ctx.v + ctx.a * self.dt) * self.dt
+            xnext = ca.vertcat(integrate(model, ctx.q0, dxq), ctx.v + ctx.a * self.dt)
+        elif self.kind == "impulse":
+            xnext = ca.vertcat(ctx.q0, ctx.a)
+        else:
+            xnext = ctx.x
+        scale = self.dt if self.kind == "running" else 1.0
+        at0 = lambda e: ca.substitute(e, ctx.dq, ca.SX.zeros(nv))  # noqa: E731
+        ins, names = [ctx.x, ctx.u, ctx.p, d], ["x", "u", "p", "d"]
+        opts = {"cse": True}
+        tag = self.kind
+        return KnotNLPFunctions(
+            dynamics=ca.Function(f"{tag}_dynamics", ins, [at0(dyn_r)], names, ["r"], opts) if dynamic else None,
+            next_state=ca.Function(f"{tag}_next", ins, [xnext], names, ["xnext"], opts),
+            residuals=[ca.Function(f"{tag}_r{i}", ins, [at0(r)], names, ["r"], opts)
+                       for i, r in enumerate(residuals)],
+            costs=list(self.costs),
+            cost=ca.Function(f"{tag}_cost", ins, [scale * at0(ca.sum1(ca.vertcat(*terms)))
+                                                   if terms else ca.SX(0)], names, ["cost"], opts),
+            scale=scale,
+            nd=d.shape[0],
+        )
 
     # -- numbers -----------------------------------------------------------------------
     def parameter_vector(self, overrides: dict[str, np.ndarray] | None = None) -> np.ndarray:
