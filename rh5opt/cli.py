@@ -183,6 +183,66 @@ def run_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_solve_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("case", help="a shipped case (see `rh5opt list`; short names such as W2 "
+                        "work) or a path to a case file (.toml)")
+    parser.add_argument("--out", metavar="DIR", help="output directory (default results/<case>)")
+    parser.add_argument("--max-iter", type=int, metavar="N", help="override the case's iteration limit")
+    parser.add_argument("--threads", type=int, default=1, choices=(1, 2),
+                        help="threads for evaluating the knots (default 1)")
+    parser.add_argument("--no-outputs", action="store_true",
+                        help="write summary.json and solution.npz only (no analysis, figures or 1 kHz file)")
+    parser.add_argument("--quiet", action="store_true", help="no iteration log")
+
+
+@subcommand("solve", "solve a case and write summary.json, solution.npz, analysis, figures and the 1 kHz trajectory",
+            _add_solve_arguments)
+def run_solve(args: argparse.Namespace) -> int:
+    from rh5opt.solve import solve_case
+
+    if args.max_iter is not None and args.max_iter < 0:
+        raise UsageError(f"--max-iter must be ≥ 0, not {args.max_iter}")
+    summary = solve_case(args.case, args.out, max_iter=args.max_iter, threads=args.threads,
+                         verbose=not args.quiet, outputs=not args.no_outputs)
+    state = "converged" if summary["converged"] else f"NOT converged ({summary['status']})"
+    cop = summary.get("max_cop_outside_m")
+    print(f"{summary['case']}: {state} after {summary['iterations']} iterations, cost "
+          f"{summary['cost']:.6g}, solve {summary['solve_time_s']:.2f} s (build "
+          f"{summary['build_time_s']:.1f} s), max gap {summary['max_gap']:.2e}"
+          + ("" if cop is None else f", max CoP outside {cop * 1000:.2f} mm"))
+    print(f"results in {summary['output_dir']}")
+    return 0 if summary["converged"] else 1
+
+
+@subcommand("list", "list the shipped cases", lambda parser: None)
+def run_list(args: argparse.Namespace) -> int:
+    from rh5opt.cases import ALIASES, load_case, shipped_cases
+
+    short = {v: k for k, v in ALIASES.items()}
+    for name, path in shipped_cases().items():
+        case = load_case(path)
+        alias = f" ({short[name]})" if name in short else ""
+        print(f"{name + alias:<28} {case.title}")
+    return 0
+
+
+def _add_report_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("directory", help="a result directory holding solution.npz")
+    parser.add_argument("--no-figures", action="store_true", help="skip the figures")
+
+
+@subcommand("report", "rebuild analysis.json, figures and the 1 kHz trajectory from solution.npz",
+            _add_report_arguments)
+def run_report(args: argparse.Namespace) -> int:
+    from rh5opt.report import report
+
+    summary = report(args.directory, figures=not args.no_figures)
+    print(f"{summary['case']}: {summary['classification']}, max CoP outside "
+          f"{summary['max_cop_outside_m'] * 1000:.2f} mm; wrote {len(summary['files'])} files "
+          f"in {args.directory}")
+    return 0
+
+
 # --- entry point ---------------------------------------------------------------------------
 
 
