@@ -5,11 +5,18 @@ contact-stability constraints (friction cone, centre of pressure). Start with
 :func:`load_robot`.
 """
 
-from importlib.metadata import PackageNotFoundError, version
+import os
 
-from rh5opt.errors import unknown_name_error
-from rh5opt.robot import Robot, load_robot
-from rh5opt.robots_registry import available_robot_names
+# The solvers and the batched knot assembly work on many small matrices (≤ 60×60), where
+# OpenBLAS's threads cost more than they save (up to 3× slower on 2 cores): one BLAS thread
+# unless the user chose otherwise. Only effective when rh5opt is imported before numpy.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from importlib.metadata import PackageNotFoundError, version  # noqa: E402
+
+from rh5opt.errors import unknown_name_error  # noqa: E402
+from rh5opt.robot import Robot, load_robot  # noqa: E402
+from rh5opt.robots_registry import available_robot_names  # noqa: E402
 
 try:
     __version__ = version("rh5opt")

@@ -26,7 +26,8 @@ frames, foot size), contact and cost settings, solver settings and a list of pha
     knots = 12
     dt = 0.03
 
-Phase kinds: ``double`` (``com``), ``step`` (``swing``, ``length``, ``height``, ``com``),
+Phase kinds: ``double`` (``com``, ``com_profile``), ``step`` (``swing``, ``length``,
+``height``, ``com``, ``com_profile``),
 ``flight`` (``length``, ``height``; ``knots = "auto"`` gives the ballistic flight time of
 the height), ``impulse`` (``feet``). Any phase may override cost weights in a ``costs``
 table. ``[sequence] count = n`` solves the phases ``n`` times in a row, each problem starting
@@ -65,8 +66,8 @@ COST_KEYS = (*COST_TERMS, "torso_weight")
 SOLVER_KEYS = ("name", "max_iter", "th_stop", "init_reg", "control_bounds")
 SEQUENCE_KEYS = ("count",)
 PHASE_KEYS = {
-    "double": ("kind", "name", "knots", "dt", "com", "costs"),
-    "step": ("kind", "name", "knots", "dt", "swing", "length", "height", "com", "costs"),
+    "double": ("kind", "name", "knots", "dt", "com", "com_profile", "costs"),
+    "step": ("kind", "name", "knots", "dt", "swing", "length", "height", "com", "com_profile", "costs"),
     "flight": ("kind", "name", "knots", "dt", "length", "height", "costs"),
     "impulse": ("kind", "name", "feet", "costs"),
 }
@@ -185,12 +186,14 @@ def _add_phase(b: PhaseBuilder, phase: dict, what: str, source) -> None:
         else:
             knots = _number(phase.get("knots"), f"{what}.knots", source, positive=True, integer=True)
         if kind == "double":
-            b.double(knots, dt, com=phase.get("com"), costs=costs, **extra)
+            b.double(knots, dt, com=phase.get("com"), com_profile=phase.get("com_profile", "linear"),
+                     costs=costs, **extra)
         elif kind == "step":
             b.step(phase.get("swing"), knots, dt,
                    _number(phase.get("length", 0.0), f"{what}.length", source),
                    _number(phase.get("height", 0.0), f"{what}.height", source),
-                   com=phase.get("com"), costs=costs, **extra)
+                   com=phase.get("com"), com_profile=phase.get("com_profile", "linear"),
+                   costs=costs, **extra)
         else:
             b.flight(knots, dt, _number(phase.get("length", 0.0), f"{what}.length", source),
                      _number(phase.get("height", 0.0), f"{what}.height", source), costs=costs, **extra)

@@ -243,6 +243,34 @@ def run_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_bench_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("what", nargs="+", metavar="CASE|nodes",
+                        help="cases to solve side by side (e.g. W2 J2), or 'nodes' for the knot benchmark")
+    parser.add_argument("--against", default="crocoddyl", choices=("crocoddyl",),
+                        help="the peer library (default crocoddyl)")
+    parser.add_argument("--repeats", type=int, default=3, help="best of N runs (default 3)")
+
+
+@subcommand("bench", "benchmark against Crocoddyl in one run: solves (W2 J2 ...) or knot evaluations (nodes)",
+            _add_bench_arguments)
+def run_bench(args: argparse.Namespace) -> int:
+    from rh5opt import bench
+
+    if args.repeats < 1:
+        raise UsageError(f"--repeats must be ≥ 1, not {args.repeats}")
+    try:
+        import crocoddyl  # noqa: F401
+    except ImportError:
+        raise UsageError("the benchmark needs crocoddyl==3.2.1: pip install -e '.[test]'") from None
+    if "nodes" in args.what:
+        print(bench.format_node_table(bench.bench_nodes(repeats=max(args.repeats, 10))))
+    cases = [w for w in args.what if w != "nodes"]
+    if cases:
+        rows = [bench.bench_solve(c, repeats=args.repeats) for c in cases]
+        print(bench.format_solve_table(rows))
+    return 0
+
+
 # --- entry point ---------------------------------------------------------------------------
 
 

@@ -40,6 +40,7 @@ from .problem import Knot, Problem
 from .robot import Robot
 
 FEET = ("left", "right")
+COM_PROFILES = ("linear", "constant")
 COST_TERMS = ("state", "ctrl", "limits", "friction", "cop", "track", "com", "pose",
               "impulse_state", "land")
 #: Terms each phase kind uses when the case gives them a weight.
@@ -212,8 +213,11 @@ class PhaseBuilder:
         if not np.isfinite(dt) or dt <= 0:
             raise ValueError(f"phase {name!r}: dt must be a positive time step, not {dt!r}")
 
-    def _com_targets(self, com, knots: int) -> list[np.ndarray]:
-        """Per-knot CoM targets: a linear shift from the current target to the new one."""
+    def _com_targets(self, com, knots: int, profile: str = "linear") -> list[np.ndarray]:
+        """Per-knot CoM targets: a linear shift from the current target to the new one, or
+        (``profile="constant"``) the new target at every knot."""
+        if profile not in COM_PROFILES:
+            raise unknown_name_error("CoM profile", profile, COM_PROFILES)
         start = self.com_target.copy()
         if com is None:
             end = start
@@ -233,6 +237,8 @@ class PhaseBuilder:
                 raise ValueError(f"com offset must be three finite numbers, not {com!r}")
             end = self.com0 + off
         self.com_target = end
+        if profile == "constant":
+            return [end.copy() for _ in range(knots)]
         return [start + (end - start) * (k + 1) / knots for k in range(knots)]
 
     def _append(self, structure: KnotModel, params: dict, phase: str, stance) -> None:
@@ -250,7 +256,8 @@ class PhaseBuilder:
                 params["com.ref"] = com_ref
         return params
 
-    def double(self, knots: int, dt: float, *, com=None, costs: Mapping[str, float] | None = None,
+    def double(self, knots: int, dt: float, *, com=None, com_profile: str = "linear",
+               costs: Mapping[str, float] | None = None,
                name: str = "double support") -> "PhaseBuilder":
         """Both soles on the ground; ``track`` (if weighted here) holds them where they are."""
         self._check_counts(name, knots, dt)
@@ -258,12 +265,13 @@ class PhaseBuilder:
         stance = [f for f in FEET]
         tracked = list(FEET) if "track" in terms else []
         structure = self._running_structure(stance, tracked, terms, dt)
-        for target in self._com_targets(com, knots):
+        for target in self._com_targets(com, knots, com_profile):
             self._append(structure, self._params(structure, self.feet, target), name, stance)
         return self
 
     def step(self, swing: str, knots: int, dt: float, length: float, height: float, *, com=None,
-             costs: Mapping[str, float] | None = None, name: str | None = None) -> "PhaseBuilder":
+             com_profile: str = "linear", costs: Mapping[str, float] | None = None,
+             name: str | None = None) -> "PhaseBuilder":
         """One sole swings along the spec's reference while the other supports the robot."""
         if swing not in FEET:
             raise unknown_name_error("swing foot", swing, FEET)
@@ -276,7 +284,7 @@ class PhaseBuilder:
         terms = self._terms("step", costs)
         structure = self._running_structure(stance, [swing] if "track" in terms else [], terms, dt)
         p0 = self.feet[swing].copy()
-        for k, target in enumerate(self._com_targets(com, knots)):
+        for k, target in enumerate(self._com_targets(com, knots, com_profile)):
             ref = {swing: swing_reference(p0, k, knots, length, height)}
             self._append(structure, self._params(structure, ref, target), name, stance)
         self.feet[swing] = p0 + np.array([length, 0.0, 0.0])

@@ -102,13 +102,22 @@ class QuadraticBarrier(Activation):
         return self._excess(r)
 
     def hessian_diagonal(self, r):
+        """1 where the residual is outside *or on* a bound, else 0.
+
+        On the bound the curvature is a matter of convention; Crocoddyl counts it as active
+        (``≤`` / ``≥``), and so do we: an impulse at rest gives residuals exactly on their
+        bounds, where the two conventions would send the solvers down different paths.
+        """
         parts = []
         for i in range(r.shape[0]):
             h = 0
-            if np.isfinite(self.lb[i]):
-                h = h + ca.if_else(r[i] < self.lb[i], 1, 0)
-            if np.isfinite(self.ub[i]):
-                h = h + ca.if_else(r[i] > self.ub[i], 1, 0)
+            if np.isfinite(self.lb[i]) and np.isfinite(self.ub[i]) and self.lb[i] == self.ub[i]:
+                h = 1
+            else:
+                if np.isfinite(self.lb[i]):
+                    h = h + ca.if_else(r[i] <= self.lb[i], 1, 0)
+                if np.isfinite(self.ub[i]):
+                    h = h + ca.if_else(r[i] >= self.ub[i], 1, 0)
             parts.append(h)
         return ca.vertcat(*parts)
 
