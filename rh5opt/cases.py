@@ -120,7 +120,10 @@ class Case:
                          control_bounds=self.solver.control_bounds)
         for i, phase in enumerate(self.phases):
             _add_phase(b, phase, f"phases[{i}]", self.source)
-        problem = b.build()
+        try:
+            problem = b.build()
+        except ValueError as exc:
+            raise CaseError(_where(self.source, str(exc))) from exc
         problem.info.update({"case": self.name, "index": index, "count": self.count})
         return problem
 
@@ -163,7 +166,7 @@ def _flight_knots(phase: dict, what: str, source) -> int:
     return _number(knots, f"{what}.knots", source, positive=True, integer=True)
 
 
-def _add_phase(b: PhaseBuilder, phase: dict, what: str, source) -> None:
+def _check_phase(phase: Any, what: str, source) -> None:
     if not isinstance(phase, dict) or "kind" not in phase:
         raise CaseError(_where(source, f"{what} needs a 'kind' ({', '.join(PHASE_KEYS)})"))
     kind = phase["kind"]
@@ -171,9 +174,12 @@ def _add_phase(b: PhaseBuilder, phase: dict, what: str, source) -> None:
         raise CaseError(_where(source, str(unknown_name_error("phase kind", kind, PHASE_KEYS,
                                                                context=what))))
     _check_keys(phase, PHASE_KEYS[kind], what, source)
-    costs = phase.get("costs")
-    if costs is not None:
-        _check_keys(costs, COST_TERMS, f"{what}.costs", source)
+    if phase.get("costs") is not None:
+        _check_keys(phase["costs"], COST_TERMS, f"{what}.costs", source)
+
+
+def _add_phase(b: PhaseBuilder, phase: dict, what: str, source) -> None:
+    kind, costs = phase["kind"], phase.get("costs")
     name = phase.get("name")
     extra = {"name": name} if name else {}
     try:
@@ -241,6 +247,8 @@ def parse_case(data: dict, source: Path | None = None) -> Case:
     phases = data.get("phases")
     if not isinstance(phases, list) or not phases:
         raise CaseError(_where(source, "the case needs at least one [[phases]] entry"))
+    for i, phase in enumerate(phases):
+        _check_phase(phase, f"phases[{i}]", source)
     try:
         contact_settings = ContactSettings(**contacts)
         cost_settings = CostSettings(costs, torso_weight=float(torso))

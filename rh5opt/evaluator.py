@@ -1,12 +1,13 @@
 """A :class:`Problem` as the solvers see it: compiled, batched knot evaluation.
 
 ``ProblemEvaluator`` implements :class:`rh5opt.solvers.problem.KnotProblem`. For every knot
-structure of the problem it compiles (once; cached on disk by ``rh5opt.codegen``):
-
-* the value function for one knot, used by the sequential rollout of the line search;
-* the value function and the derivative-block function mapped over all knots of that
-  structure, so that ``calc_diff_all`` costs one compiled call per structure, followed by
-  the batched KKT/chain-rule assembly of :mod:`rh5opt.knots.assembly`.
+structure of the problem it compiles (once; cached on disk by ``rh5opt.codegen``) the value
+function and the derivative-block function of one knot. The value function serves the
+sequential rollout of the line search; both are mapped over all knots of the structure
+(CasADi ``map`` of the compiled function: a loop in C++, as fast as compiling the map, and
+the libraries do not depend on the number of knots), so that ``calc_diff_all`` costs one
+call per structure, followed by the batched KKT/chain-rule assembly of
+:mod:`rh5opt.knots.assembly`.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from .codegen import CompiledFunction, batched, compile_functions
+from .codegen import CompiledFunction, compile_functions
 from .knots import KnotModel, assemble
 from .problem import Problem
 from .solvers.problem import KnotDerivatives
@@ -63,20 +64,19 @@ class ProblemEvaluator:
         for ids in by_structure.values():
             s = knots[ids[0]].structure
             F = s.functions()
-            n = len(ids)
-            mode = "thread" if threads == 2 and n > 1 else "serial"
             plans.append((s, np.array(ids), np.array([knots[i].parameter_vector() for i in ids])))
-            functions += [F.calc, batched(F.calc, n, mode, threads),
-                          batched(F.diff, n, mode, threads)]
+            functions += [F.calc, F.diff]
         compiled = compile_functions(functions, flags=KNOT_FLAGS, verbose=verbose)
         self.groups: list[_Group] = []
         self._group_of = np.zeros(len(knots), dtype=int)
         self._row_of = np.zeros(len(knots), dtype=int)
         for g, (s, ids, params) in enumerate(plans):
-            c1, ca, da = compiled[3 * g:3 * g + 3]
-            self.groups.append(_Group(s, ids, params, CompiledFunction(c1),
-                                      CompiledFunction(ca, batch=len(ids)),
-                                      CompiledFunction(da, batch=len(ids))))
+            calc, diff = compiled[2 * g:2 * g + 2]
+            n = len(ids)
+            mode = ("thread", threads) if threads == 2 and n > 1 else ("serial",)
+            self.groups.append(_Group(s, ids, params, CompiledFunction(calc),
+                                      CompiledFunction(calc.map(n, *mode), batch=n),
+                                      CompiledFunction(diff.map(n, *mode), batch=n)))
             self._group_of[ids] = g
             self._row_of[ids] = np.arange(len(ids))
         self.build_time = time.perf_counter() - t0

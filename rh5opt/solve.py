@@ -61,13 +61,20 @@ def max_gap(evaluator: ProblemEvaluator, xs, values: dict) -> float:
 def solve_problem(case: Case, problem: Problem, *, max_iter: int, threads: int = 1,
                   verbose: bool = True, warm: tuple | None = None) -> ProblemResult:
     evaluator = ProblemEvaluator(problem, threads=threads, verbose=verbose)
+    init_reg, feasible = case.solver.init_reg, False
     if warm is None:
         xs = [problem.x0.copy() for _ in range(problem.T + 1)]
         us = problem.quasi_static_controls(xs)
     else:
-        xs, us = warm
+        # A warm start that is already a rollout (no gaps) is flagged feasible and starts at
+        # the smallest regularization, so that a converged guess stops at once.
+        xs, us = [np.asarray(x) for x in warm[0]], [np.asarray(u) for u in warm[1]]
+        xnext, _ = evaluator.calc_all(xs, us)
+        feasible = all(np.max(np.abs(evaluator.difference(xs[k + 1], xnext[k]))) < 1e-12
+                       for k in range(problem.T))
+        init_reg = 1e-9 if feasible else init_reg
     solver = _solver(case, evaluator, verbose)
-    result = solver.solve(xs, us, max_iter=max_iter, init_reg=case.solver.init_reg)
+    result = solver.solve(xs, us, max_iter=max_iter, init_reg=init_reg, is_feasible=feasible)
     values = evaluator.evaluate_all(result.xs, result.us)
     return ProblemResult(problem, evaluator, result, values, max_gap(evaluator, result.xs, values))
 

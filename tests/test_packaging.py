@@ -39,7 +39,7 @@ def wheel(tmp_path_factory) -> Path:
         shutil.copy2(REPO / name, source / name)
     for licence in REPO.glob("LICENSE*"):
         shutil.copy2(licence, source / licence.name)
-    for folder in ("rh5opt", "robots"):
+    for folder in ("rh5opt", "robots", "problems"):
         shutil.copytree(REPO / folder, source / folder, ignore=_IGNORED)
     dist = root / "dist"
     _pip(
@@ -62,6 +62,8 @@ def test_wheel_contains_robot_data_and_every_module(wheel):
     data = "rh5opt/robots/rh5/"
     for relative in ("urdf/rh5.urdf", "limits.csv", "LICENSE", "README.md"):
         assert data + relative in names, relative
+    cases = sorted(p.name for p in (REPO / "problems").glob("*.toml"))
+    assert cases and all(f"rh5opt/problems/{c}" in names for c in cases), "case files missing"
     meshes = sorted(p.name for p in (ROBOT_DATA / "meshes").glob("*.STL"))
     assert len(meshes) == 69
     missing = [m for m in meshes if f"{data}meshes/{m}" not in names]
@@ -125,7 +127,7 @@ def test_readme_starts_with_the_commands_and_ci_runs_the_test_command():
     first_block = first_block[: first_block.index("```")]
     assert [line for line in readme[: readme.index("```bash")] if line.strip()] == ["# rh5opt"]
     assert first_block == [
-        "pip install -e . && rh5opt info rh5 --variant fixed-arms",
+        "pip install -e . && rh5opt solve walk-dynamic",
         'pip install -e ".[test]" && python -m pytest -q',
     ]
     ci = (REPO / ".ci" / "run").read_text().splitlines()
