@@ -22,8 +22,8 @@ import pytest
 from rh5opt.codegen import (
     CacheRebuildWarning,
     CodegenWarning,
-    CompileError,
     CompiledFunction,
+    CompileError,
     InterpreterFallbackWarning,
     batched,
     cache_dir,
@@ -60,7 +60,7 @@ def knot_function(name: str = "knot", links: int = 3) -> casadi.Function:
             casadi.horzcat(casadi.sin(angle), casadi.cos(angle)),
         )
         p = p + casadi.mtimes(rot, lengths[:, i])
-    tip = casadi.vertcat(p, casadi.sin(angle) * p[0], casadi.exp(-p[1] ** 2))
+    tip = casadi.vertcat(p, casadi.sin(angle) * p[0], casadi.exp(-(p[1] ** 2)))
     jac = casadi.jacobian(tip, q)  # 4 x links
     diag = casadi.diag(casadi.tanh(q))  # sparse: structural zeros off the diagonal
     return casadi.Function(name, [q, lengths], [jac, p, diag], ["q", "L"], ["J", "p", "D"])
@@ -79,7 +79,9 @@ def interpreted(f: casadi.Function, args: list[np.ndarray]) -> list[np.ndarray]:
 def assert_close(actual: np.ndarray, expected: np.ndarray, tol: float = TOL) -> None:
     actual, expected = np.asarray(actual), np.asarray(expected)
     assert actual.shape == expected.shape
-    assert np.max(np.abs(actual - expected), initial=0.0) <= tol * max(1.0, np.max(np.abs(expected)))
+    assert np.max(np.abs(actual - expected), initial=0.0) <= tol * max(
+        1.0, np.max(np.abs(expected))
+    )
 
 
 def compile_quietly(f: casadi.Function, **kwargs) -> tuple[casadi.Function, str]:
@@ -108,7 +110,9 @@ def test_compiled_equals_interpreted_and_reports_progress():
     f = knot_function()
     g, err = compile_quietly(f)
     assert g.class_name() == "External"
-    progress = re.search(r"rh5opt: compiling knot function 'knot' \((\d+) instructions\) \.\.\.", err)
+    progress = re.search(
+        r"rh5opt: compiling knot function 'knot' \((\d+) instructions\) \.\.\.", err
+    )
     assert progress and int(progress[1]) >= f.n_instructions()  # densifying adds a few
     assert "rh5opt: compiled knot function 'knot' in " in err
     for seed in range(3):
@@ -154,7 +158,7 @@ def test_cache_dir_defaults_and_refuses_the_repository(monkeypatch, tmp_path):
 
 
 def test_cache_hit_does_not_recompile(cache: Path, recwarn):
-    g, err = compile_quietly(knot_function())
+    _, err = compile_quietly(knot_function())
     assert "compiling" in err
     library = only_library(cache)
     before = library.stat()
@@ -235,7 +239,11 @@ def test_different_flags_give_different_keys(cache: Path):
     libraries = sorted((cache / "codegen").glob("*.so"))
     assert len(libraries) == 3
     flags = {tuple(json.loads(p.with_suffix(".json").read_text())["flags"]) for p in libraries}
-    assert {fl[:2] for fl in flags} == {("-O1", "-fPIC"), ("-O2", "-fPIC"), ("-O2", "-fno-fast-math")}
+    assert {fl[:2] for fl in flags} == {
+        ("-O1", "-fPIC"),
+        ("-O2", "-fPIC"),
+        ("-O2", "-fno-fast-math"),
+    }
     args = knot_inputs(f)
     for g in (g1, g2, g3):
         assert_close(interpreted(g, args)[0], interpreted(f, args)[0])
@@ -275,7 +283,9 @@ def test_caller_key_skips_code_generation_on_hit(cache: Path, monkeypatch):
     ],
     ids=["env-var", "bad-CC", "empty-PATH"],
 )
-def test_without_compiler_falls_back_to_interpreter_with_warning(cache, monkeypatch, tmp_path, setup, reason):
+def test_without_compiler_falls_back_to_interpreter_with_warning(
+    cache, monkeypatch, tmp_path, setup, reason
+):
     setup(monkeypatch, tmp_path)
     f = knot_function()
     with pytest.warns(InterpreterFallbackWarning, match=reason) as record:
@@ -322,7 +332,9 @@ def test_batched_map_equals_knot_by_knot_and_threads_equal_serial(n, threads):
 
 def test_batched_rejects_bad_arguments():
     f = knot_function()
-    with pytest.raises(ValueError, match="unknown parallelization 'threads'.*did you mean 'thread'"):
+    with pytest.raises(
+        ValueError, match="unknown parallelization 'threads'.*did you mean 'thread'"
+    ):
         batched(f, 4, "threads")
     with pytest.raises(ValueError, match="n=0"):
         batched(f, 0)
@@ -434,7 +446,9 @@ def test_buffer_wrapper_rejects_bad_calls():
     q, lengths = knot_inputs(f)
     with pytest.raises(TypeError, match=r"takes 2 inputs \['q', 'L'\], got 1"):
         cf(q)
-    with pytest.raises(ValueError, match=r"input 'L' of 'knot' must have shape \(2, 3\), got \(3, 2\)"):
+    with pytest.raises(
+        ValueError, match=r"input 'L' of 'knot' must have shape \(2, 3\), got \(3, 2\)"
+    ):
         cf(q, lengths.T.copy())
     with pytest.raises(ValueError, match="not a multiple of batch=4"):
         CompiledFunction(compile_function(batched(f, 3), verbose=False), batch=4)
@@ -462,7 +476,9 @@ def test_two_processes_compiling_the_same_function_build_it_once(cache: Path):
     ctx = multiprocessing.get_context("spawn")
     barrier = ctx.Barrier(2)
     results = ctx.Queue()
-    children = [ctx.Process(target=_compile_in_child, args=(str(cache), barrier, results)) for _ in range(2)]
+    children = [
+        ctx.Process(target=_compile_in_child, args=(str(cache), barrier, results)) for _ in range(2)
+    ]
     for child in children:
         child.start()
     outcomes = [results.get(timeout=120) for _ in children]

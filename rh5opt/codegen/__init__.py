@@ -20,11 +20,10 @@ Typical use::
     dyn = CompiledFunction(compile_function(batched(knot_dynamics, n_knots)), batch=n_knots)
     fx, fu = dyn(xs, us)          # views, overwritten by the next call
 
-Measurements behind the defaults (2-core machine, gcc 12, CasADi 3.8.2; see the reply of
-the codegen work package for the full tables):
-
-- compile vs run time of a 56 100-instruction Jacobian: see ``compiler.DEFAULT_FLAGS``;
-- call overhead: see ``buffers``.
+Measurements behind the defaults (2-core machine, gcc 12, CasADi 3.8.2): the compile and
+run times that chose ``-O1`` are tabulated at ``compiler.DEFAULT_FLAGS``; the call
+overhead that motivates ``CompiledFunction`` is in the ``buffers`` module docstring; the
+cost of ``parallelization="thread"`` is in ``batch``.
 """
 
 from rh5opt.codegen.batch import PARALLELIZATIONS, batched

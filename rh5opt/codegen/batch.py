@@ -22,8 +22,13 @@ def batched(
     """``f`` mapped over ``n`` knots, named ``<f>_x<n>`` (``<f>_x<n>_t<threads>`` for threads).
 
     ``parallelization="thread"`` splits the knots into ``threads`` contiguous chunks
-    evaluated concurrently; the results are identical to ``"serial"``. The returned
-    function keeps the input and output names of ``f``.
+    evaluated concurrently; the results are identical to ``"serial"``. The compiled code
+    starts and joins POSIX threads on every call, which cost 0.1-0.15 ms per call on the
+    (busy) 2-core test machine, more than it saved on a 113-knot map of a
+    9 873-instruction Jacobian (0.27 ms serial, 0.39-0.44 ms threaded); interpreted,
+    threads paid when a core was free (4.2 -> 2.5 ms). So "serial" is the default; use
+    threads for heavy maps on idle cores, and measure. The returned function keeps the
+    input and output names of ``f``.
     """
     if parallelization not in PARALLELIZATIONS:
         raise unknown_name_error("parallelization", parallelization, PARALLELIZATIONS)

@@ -1,10 +1,22 @@
 """Call a casadi.Function on numpy arrays with (almost) no Python overhead.
 
 ``f(*arrays)`` converts every numpy array to a DM and every result back, which for the
-batched knot functions of a solver (5 inputs of 50x113, outputs of 50x50x113) costs
-more than the evaluation itself. ``CompiledFunction`` instead uses CasADi's buffer API
-(``Function.buffer()``, CasADi >= 3.6): the function reads its inputs from and writes its
-outputs into numpy memory bound once at construction.
+batched knot functions of a solver costs far more than the evaluation itself.
+``CompiledFunction`` instead uses CasADi's buffer API (``Function.buffer()``, CasADi >=
+3.6): the function reads its inputs from and writes its outputs into numpy memory.
+
+Measured on a compiled 113-knot map with 5 inputs of 50x113 and outputs of 50x5650 (x2)
+and 50x113, per call (machine under load, so +-15 %):
+
+=====================================  ==========
+``F(*arrays)`` + ``np.asarray``         15-17 ms
+``F.call([arrays])``                    15-26 ms
+``F.call([DM, ...])`` + ``.full()``     29-30 ms
+buffer API, evaluation only (floor)    0.62-0.87 ms
+``CompiledFunction``                    floor + 10-50 us
+=====================================  ==========
+
+so the DM round trip costs ~20x the evaluation, ``CompiledFunction`` a few percent.
 
 Memory layout. CasADi stores the nonzeros of a matrix column by column (Fortran order).
 Each input and output owns one flat float64 buffer holding exactly those values, and the
@@ -30,6 +42,7 @@ import numpy as np
 
 _FLOAT64 = np.dtype(np.float64)
 
+
 class CompiledFunction:
     """Fast ``__call__(*arrays) -> tuple[np.ndarray, ...]`` around a casadi.Function.
 
@@ -49,8 +62,12 @@ class CompiledFunction:
     def __init__(self, function: casadi.Function, batch: int | None = None) -> None:
         if not isinstance(function, casadi.Function):
             raise TypeError(f"expected a casadi.Function, got {type(function).__name__}")
-        if batch is not None and (isinstance(batch, bool) or not isinstance(batch, int) or batch < 1):
-            raise ValueError(f"batch={batch!r} must be a positive integer (number of knots) or None")
+        if batch is not None and (
+            isinstance(batch, bool) or not isinstance(batch, int) or batch < 1
+        ):
+            raise ValueError(
+                f"batch={batch!r} must be a positive integer (number of knots) or None"
+            )
         self.function = function
         self.batch = batch
         self.names_in: tuple[str, ...] = tuple(function.name_in())
@@ -115,7 +132,9 @@ class CompiledFunction:
             return flat.reshape((n, rows))
         return flat.reshape((n, per_knot, rows)).transpose(0, 2, 1)
 
-    def _accepted_shapes(self, shape: tuple[int, ...], rows: int, cols: int) -> tuple[tuple[int, ...], ...]:
+    def _accepted_shapes(
+        self, shape: tuple[int, ...], rows: int, cols: int
+    ) -> tuple[tuple[int, ...], ...]:
         """The natural shape plus the equivalent ones with a unit dimension kept/dropped."""
         shapes = [shape]
         if self.batch is None:

@@ -33,7 +33,12 @@ from rh5opt.codegen.cache import (
     text_sha256,
     write_atomic,
 )
-from rh5opt.codegen.compiler import DEFAULT_FLAGS, REQUIRED_FLAGS, Compiler, find_compiler
+from rh5opt.codegen.compiler import (
+    DEFAULT_FLAGS,
+    REQUIRED_FLAGS,
+    Compiler,
+    find_compiler,
+)
 
 
 class CodegenWarning(RuntimeWarning):
@@ -170,7 +175,9 @@ def _compile_all(
 
 def _check_flags(flags: Sequence[str]) -> tuple[str, ...]:
     if isinstance(flags, str):
-        raise TypeError(f"flags must be a sequence of strings such as ['-O2'], not the string {flags!r}")
+        raise TypeError(
+            f"flags must be a sequence of strings such as ['-O2'], not the string {flags!r}"
+        )
     flags = tuple(flags)
     for flag in flags:
         if not isinstance(flag, str) or not flag.startswith("-"):
@@ -329,7 +336,11 @@ class _Job:
         )
         self.built = True
         if verbose:
-            print(f"rh5opt: compiled knot function {name!r} in {seconds:.1f} s", file=sys.stderr, flush=True)
+            print(
+                f"rh5opt: compiled knot function {name!r} in {seconds:.1f} s",
+                file=sys.stderr,
+                flush=True,
+            )
 
     def load(self, verbose: bool) -> casadi.Function:
         """Load the library (once per job); a cached one that fails to load is rebuilt once."""

@@ -31,10 +31,12 @@ NO_COMPILE_ENV = "RH5OPT_NO_COMPILE"
 #: ============  ===================  ====================
 #:
 #: (-O2 -fno-strict-aliasing: 7.2 s / 14.5 us and 48 s / 35.5 us; the interpreter: 140 us
-#: and 314 us.) -O2's strict-aliasing value numbering grows quadratically with the
-#: thousands of output stores CasADi generates, so -O2/-O3 buy 7 % of run time for 14-26x
-#: the compile time: -O1 it is. ``-march=native`` gains another ~15 % but makes libraries
-#: that may crash on other CPUs sharing the cache; pass it explicitly if wanted.
+#: and 314 us.) At -O2, gcc spends 3/4 of its time in value numbering under strict
+#: aliasing (-ftime-report: "tree PRE"), which grows faster than the code: -O2/-O3 buy 7 %
+#: of run time for 14-26x the compile time (17 % on a store-heavy 113-knot map of outer products: 750 vs 900 us).
+#: -O1 it is; pass ``flags=["-O2"]`` for long-lived production libraries of moderate size.
+#: ``-march=native`` gains another ~15 % but makes libraries that may crash on other CPUs
+#: sharing the cache; pass it explicitly if wanted.
 DEFAULT_FLAGS: tuple[str, ...] = ("-O1",)
 
 #: Always appended: what makes the output a loadable shared library. -pthread because
@@ -59,7 +61,7 @@ class Compiler:
     def build(self, source: Path, output: Path, flags: Sequence[str]) -> None:
         """Compile ``source`` into the shared library ``output``; raise CompileError on failure."""
         cmd = [*self.command, *flags, *REQUIRED_FLAGS, "-o", str(output), str(source), *_LIBRARIES]
-        proc = subprocess.run(cmd, capture_output=True, text=True)
+        proc = subprocess.run(cmd, check=False, capture_output=True, text=True)
         if proc.returncode != 0:
             tail = "\n".join(proc.stderr.strip().splitlines()[-30:])
             raise CompileError(
@@ -96,12 +98,14 @@ def find_compiler(requested: str | None = None) -> tuple[Compiler | None, str]:
     return None, "no C compiler was found ($CC is unset and none of cc, gcc, clang is on PATH)"
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _identify(command: tuple[str, ...]) -> Compiler:
     """Pair the command with its ``--version`` banner, so that upgrading the compiler
     changes every cache key."""
     try:
-        proc = subprocess.run([*command, "--version"], capture_output=True, text=True, timeout=30)
+        proc = subprocess.run(
+            [*command, "--version"], check=False, capture_output=True, text=True, timeout=30
+        )
         banner = proc.stdout.strip().splitlines()[0] if proc.stdout.strip() else ""
     except (OSError, subprocess.SubprocessError):
         banner = ""
