@@ -19,7 +19,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 ROBOT_DATA = REPO / "robots" / "rh5"
-_IGNORED = shutil.ignore_patterns("__pycache__", "*.pyc", "*.so", "*.c", "*.o", "*.egg-info")
+_IGNORED = shutil.ignore_patterns("__pycache__", "*.pyc", "*.so", "*.o", "*.egg-info")
 
 
 def _pip(*args: str, cwd: Path) -> None:
@@ -62,6 +62,7 @@ def test_wheel_contains_robot_data_and_every_module(wheel):
     data = "rh5opt/robots/rh5/"
     for relative in ("urdf/rh5.urdf", "limits.csv", "LICENSE", "README.md"):
         assert data + relative in names, relative
+    assert "rh5opt/solvers/native/backward.c" in names, "the native solver kernel's C source"
     cases = sorted(p.name for p in (REPO / "problems").glob("*.toml"))
     assert cases and all(f"rh5opt/problems/{c}" in names for c in cases), "case files missing"
     meshes = sorted(p.name for p in (ROBOT_DATA / "meshes").glob("*.STL"))

@@ -21,7 +21,9 @@ problem and from the same guess both take the same iterates:
 
 :class:`~rh5opt.solvers.fddp.FDDP` changes the expected improvement, the acceptance rule and
 the forward pass (to close the gaps gradually); ``BoxFDDP`` changes the gains. Each pass is
-a separate method so that it can later move to compiled code.
+a separate method; with ``backend="native"`` (the default where a C compiler is available)
+the backward pass and the model's sums run in compiled C (:mod:`rh5opt.solvers.native`),
+the numpy code here being the reference it is tested against.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from typing import TextIO
 import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotrs
 
+from rh5opt.solvers.native import NativeBackwardPass, resolve_backend
 from rh5opt.solvers.problem import KnotDerivatives, KnotProblem, check_problem
 
 #: Line-search step lengths, as in Crocoddyl: 1, 1/2, ..., 1/512.
@@ -195,6 +198,10 @@ class DDP:
             ``[x0] * (T + 1)`` with zero or quasi-static controls are often exact rollouts,
             so a positive ``th_gaptol`` changes the iterates on them.
         callbacks: called with each :class:`IterationRecord`.
+        backend: ``"native"`` runs the backward pass in compiled C
+            (:mod:`rh5opt.solvers.native`, the same iterates to rounding), ``"python"`` in
+            numpy (the reference). Default: native if a C compiler is available (and
+            ``RH5OPT_NO_COMPILE`` is unset), else python with a warning.
     """
 
     default_th_stop = 1e-9
@@ -215,6 +222,7 @@ class DDP:
         alphas: Sequence[float] = DEFAULT_ALPHAS,
         th_gaptol: float = 0.0,
         callbacks: Sequence[Callback] = (),
+        backend: str | None = None,
     ) -> None:
         check_problem(problem)
         if reg_incfactor <= 1.0 or reg_decfactor <= 1.0:
@@ -241,6 +249,7 @@ class DDP:
         self.alphas = alphas
         self.th_gaptol = float(th_gaptol)
         self.callbacks = list(callbacks)
+        self.backend = resolve_backend(backend)
         self._allocate()
 
     # ------------------------------------------------------------------ data
@@ -270,6 +279,14 @@ class DDP:
         self.us_try: list[np.ndarray] = [np.zeros(n) for n in self.nus]
         self.derivs: KnotDerivatives | None = None
         self.d = (0.0, 0.0)
+        self._native: NativeBackwardPass | None = None
+        if self.backend == "native":
+            # The kernel keeps V and the gains in stacked arrays; the lists become views.
+            self._native = NativeBackwardPass(T, ndx, self.nus, [w.Q for w in self._work],
+                                              [w.q for w in self._work])
+            self.Vx, self.Vxx = self._native.Vx, self._native.Vxx
+            self._Vxx_diag = [V.reshape(-1)[:: ndx + 1] for V in self.Vxx]
+            self.k, self.K, self.Quuk = self._native.k, self._native.K, self._native.Quuk
 
     def _bounds(self, bounds) -> list[np.ndarray | None]:
         if bounds is None:
@@ -501,6 +518,11 @@ class DDP:
     # --------------------------------------------------------- backward pass
     def _backward_pass(self) -> None:
         """Riccati recursion from the terminal knot; raises :class:`_BackwardFailure`."""
+        if self._native is not None:
+            if not self._native.run(self.derivs, self.fs, self.us, self.preg,
+                                    not self.is_feasible, **self._native_settings()):
+                raise _BackwardFailure(self._native.failure_message)
+            return
         D, preg, infeasible, T = self.derivs, self.preg, not self.is_feasible, self.T
         Vx, Vxx = self.Vx, self.Vxx
         np.copyto(Vxx[T], D.Lzz[T])
@@ -533,6 +555,10 @@ class DDP:
                 Vx[t] += np.dot(Vxx[t], self.fs[t])
             _check_value_function(Vx[t], Vxx[t])
 
+    def _native_settings(self) -> dict:
+        """What the native backward pass must do like this solver (DDP: no gap terms in d)."""
+        return {"gap_terms": False}
+
     def _compute_gains(self, t: int) -> None:
         """Unconstrained gains: ``k = Quu^-1 Qu``, ``K = Quu^-1 Qux`` (one Cholesky)."""
         w = self._work[t]
@@ -548,6 +574,9 @@ class DDP:
     # ---------------------------------------------------- expected improvement
     def _prepare_expected_improvement(self) -> tuple[float, float]:
         """Compute (and return) the expected-improvement model after a backward pass."""
+        if self._native is not None:  # summed by the native backward pass
+            self.d = self._native.d
+            return self.d
         d0 = d1 = 0.0
         for t in range(self.T):
             if self.nus[t]:

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rh5opt.solvers.box_qp import BoxQPFailure, solve_box_qp
+from rh5opt.solvers.box_qp import DEFAULT_ALPHAS, BoxQPFailure, solve_box_qp
 from rh5opt.solvers.ddp import DDP, _BackwardFailure
 
 
@@ -46,6 +46,9 @@ class FDDP(DDP):
 
     def _prepare_expected_improvement(self) -> tuple[float, float]:
         """The trial-independent parts ``dg``, ``dq`` of the model (gap terms included)."""
+        if self._native is not None:  # summed by the native backward pass
+            self._dg, self._dq = self._native.d
+            return self._dg, self._dq
         dg = dq = 0.0
         infeasible = not self.is_feasible
         Vx, Vxx, fs = self.Vx, self.Vxx, self.fs
@@ -63,10 +66,16 @@ class FDDP(DDP):
         self._dg, self._dq = dg, dq
         return dg, dq
 
+    def _native_settings(self) -> dict:
+        return {"gap_terms": True}
+
     def _expected_improvement(self) -> tuple[float, float]:
         """Add the trial-dependent gap term ``dv`` (zero once feasible)."""
         dv = 0.0
-        if not self.is_feasible:
+        if not self.is_feasible and self._native is not None:
+            p, xs, xs_try = self.problem, self.xs, self.xs_try
+            dv = self._native.gap_model([p.difference(a, b) for a, b in zip(xs_try, xs)])
+        elif not self.is_feasible:
             p, T = self.problem, self.T
             xs, xs_try, Vxx, fs = self.xs, self.xs_try, self.Vxx, self.fs
             dv -= fs[T].dot(Vxx[T] @ p.difference(xs_try[T], xs[T]))
@@ -124,6 +133,13 @@ class BoxFDDP(FDDP):
             and bool(np.isfinite(ub).any())
             for lb, ub in zip(self.u_lb, self.u_ub)
         ]
+        if self._native is not None:
+            self._native.set_bounds(self._bounded, self.u_lb, self.u_ub)
+
+    def _native_settings(self) -> dict:
+        return {"gap_terms": True, "box": {
+            "max_iter": self.qp_max_iter, "th_acceptstep": self.qp_th_acceptstep,
+            "th_grad": self.qp_th_grad, "reg": self.qp_reg, "alphas": DEFAULT_ALPHAS}}
 
     def _compute_gains(self, t: int) -> None:
         if not self._bounded[t] or not self.is_feasible:

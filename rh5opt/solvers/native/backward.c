@@ -1,0 +1,823 @@
+/*
+ * rh5opt native backward pass of DDP / FDDP / box-FDDP (compiled and loaded by
+ * rh5opt/solvers/native/library.py, driven by rh5opt/solvers/native/backward.py).
+ *
+ * It computes what rh5opt/solvers/ddp.py (DDP._backward_pass, DDP._compute_gains),
+ * fddp.py (BoxFDDP._compute_gains, FDDP._prepare_expected_improvement) and box_qp.py
+ * (solve_box_qp) compute, with the same algorithm, the same regularization and the same
+ * failure tests, so that both take the same iterates (to rounding). The Python code is
+ * the reference; where this file departs from its operation order, a comment says so.
+ *
+ * Matrices are row-major with explicit leading dimensions; per-knot inputs may have any
+ * element strides (C- or Fortran-ordered views). No BLAS: the matrices are small, and a
+ * register-tiled A'B kernel written with GCC/Clang vector extensions is faster than
+ * calling BLAS once per product.
+ *
+ * Never compile this file with -ffast-math: the failure tests rely on IEEE NaN semantics.
+ */
+
+#include <math.h>
+#include <stddef.h>
+#include <stdint.h>
+#include <string.h>
+
+/* Bumped whenever an exported signature or the meaning of an argument changes. */
+#define RH5_ABI_VERSION 1
+
+enum {
+    RH5_OK = 0,
+    RH5_FAIL_CHOLESKY = 1, /* Quu (plus preg) not positive definite */
+    RH5_FAIL_BOX_QP = 2,   /* free block of the box-QP Hessian not positive definite */
+    RH5_FAIL_VALUE = 3     /* value function holds NaN/inf or entries >= 1e30 */
+};
+
+/* Crocoddyl treats magnitudes >= 1e30 like NaN; ddp.py tests squared norms < 1e60. */
+#define RH5_HUGE_SQUARED (1e30 * 1e30)
+
+int rh5_abi_version(void) { return RH5_ABI_VERSION; }
+
+/* ------------------------------------------------------------------ small kernels */
+
+/*
+ * Register tiles of MR rows x NV vectors of VW doubles, chosen by the instruction set the
+ * file is compiled for (library.py passes -march=native): with AVX-512's 32 registers an
+ * 8 x 2 tile of 4-double vectors (16 accumulators), with AVX/AVX2's 16 registers a 4 x 2
+ * tile, and with 128-bit vectors only (SSE2, NEON) a 4 x 4 tile of 2-double vectors.
+ * Measured at ndx 42, nu 15 on a Sapphire Rapids Xeon; 8-double (512-bit) vectors were
+ * not faster there.
+ */
+#if !defined(VW) && !defined(MR) && !defined(NV) /* (all three may be -D'efined to experiment) */
+#if defined(__AVX512F__)
+#define VW 4
+#define MR 8
+#define NV 2
+#elif defined(__AVX__)
+#define VW 4
+#define MR 4
+#define NV 2
+#else
+#define VW 2
+#define MR 4
+#define NV 4
+#endif
+#endif
+#define NR (NV * VW)
+
+typedef double vec __attribute__((vector_size(VW * sizeof(double))));
+
+static inline vec vload(const double *p)
+{
+    vec v;
+    memcpy(&v, p, sizeof v);
+    return v;
+}
+
+static inline vec splat(double x)
+{
+    vec v; /* not (vec){0} + x: that costs an addition (0 + -0 = 0) */
+    for (int i = 0; i < VW; ++i)
+        v[i] = x;
+    return v;
+}
+
+static inline int imin(int a, int b) { return a < b ? a : b; }
+
+enum { SET = 0, ADD = 1, SUB = 2 }; /* C = acc, C = D + acc, C = D - acc */
+
+static inline double combine(int mode, double acc, double d)
+{
+    return mode == SET ? acc : (mode == ADD ? d + acc : d - acc);
+}
+
+/*
+ * One tile of C = A'B: rows [0, mr) of C, columns [0, nv*VW). A is K x (>= mr), B is
+ * K x (>= nv*VW), both row-major; D (if mode != SET) is read with strides (drs, dcs).
+ * Called with constant mr and nv so that the accumulators live in registers.
+ */
+static inline __attribute__((always_inline)) void
+tile_vec(const int mr, const int nv, int K, const double *A, ptrdiff_t lda, const double *B,
+         ptrdiff_t ldb, double *C, ptrdiff_t ldc, int mode, const double *D, ptrdiff_t drs,
+         ptrdiff_t dcs)
+{
+    vec acc[MR][NV];
+    for (int r = 0; r < mr; ++r)
+        for (int c = 0; c < nv; ++c)
+            acc[r][c] = splat(0.0);
+    for (int k = 0; k < K; ++k) {
+        const double *a = A + k * lda;
+        const double *b = B + k * ldb;
+        vec bv[NV];
+        for (int c = 0; c < nv; ++c)
+            bv[c] = vload(b + c * VW);
+        for (int r = 0; r < mr; ++r) {
+            const vec ar = splat(a[r]);
+            for (int c = 0; c < nv; ++c)
+                acc[r][c] += ar * bv[c];
+        }
+    }
+    for (int r = 0; r < mr; ++r) {
+        double row[NR];
+        memcpy(row, acc[r], (size_t)nv * sizeof(vec));
+        double *Cr = C + r * ldc;
+        if (mode == SET) {
+            memcpy(Cr, row, (size_t)nv * sizeof(vec));
+        } else {
+            const double *Dr = D + r * drs;
+            for (int c = 0; c < nv * VW; ++c)
+                Cr[c] = combine(mode, row[c], Dr[c * dcs]);
+        }
+    }
+}
+
+/* The same for any mr <= MR, nr < VW columns (the right edge). */
+static void tile_scalar(int mr, int nr, int K, const double *A, ptrdiff_t lda, const double *B,
+                        ptrdiff_t ldb, double *C, ptrdiff_t ldc, int mode, const double *D,
+                        ptrdiff_t drs, ptrdiff_t dcs)
+{
+    double acc[MR][VW];
+    for (int r = 0; r < mr; ++r)
+        for (int c = 0; c < nr; ++c)
+            acc[r][c] = 0.0;
+    for (int k = 0; k < K; ++k) {
+        const double *a = A + k * lda;
+        const double *b = B + k * ldb;
+        for (int r = 0; r < mr; ++r)
+            for (int c = 0; c < nr; ++c)
+                acc[r][c] += a[r] * b[c];
+    }
+    for (int r = 0; r < mr; ++r)
+        for (int c = 0; c < nr; ++c)
+            C[r * ldc + c] = combine(mode, acc[r][c], mode == SET ? 0.0 : D[r * drs + c * dcs]);
+}
+
+#define TILE_CASE(mr_, nv_)                                                                \
+    case mr_: tile_vec(mr_, nv_, K, Ai, lda, Bj, ldb, Cij, ldc, mode, Dij, drs, dcs); break;
+#if MR == 4
+#define TILE_ROWS(nv_)                                                                     \
+    switch (mr) { TILE_CASE(4, nv_) TILE_CASE(3, nv_) TILE_CASE(2, nv_) TILE_CASE(1, nv_) }
+#elif MR == 8
+#define TILE_ROWS(nv_)                                                                     \
+    switch (mr) { TILE_CASE(8, nv_) TILE_CASE(7, nv_) TILE_CASE(6, nv_) TILE_CASE(5, nv_)  \
+                  TILE_CASE(4, nv_) TILE_CASE(3, nv_) TILE_CASE(2, nv_) TILE_CASE(1, nv_) }
+#else
+#error "MR must be 4 or 8"
+#endif
+
+/*
+ * C (m x n) = A'B combined with D by mode; A is K x m, B is K x n. Each entry is the sum
+ * over k in increasing order, as a plain dot product would give it. With lower != 0 only
+ * the entries on and below the diagonal are guaranteed (tiles crossing the diagonal also
+ * write some entries above it; callers mirror the lower triangle afterwards).
+ */
+static void gemm_tn(int m, int n, int K, const double *A, ptrdiff_t lda, const double *B,
+                    ptrdiff_t ldb, double *C, ptrdiff_t ldc, int mode, const double *D,
+                    ptrdiff_t drs, ptrdiff_t dcs, int lower)
+{
+    for (int i0 = 0; i0 < m; i0 += MR) {
+        const int mr = imin(MR, m - i0);
+        int jend = n;
+        if (lower) {
+            jend = ((i0 + mr + NR - 1) / NR) * NR;
+            if (jend > n)
+                jend = n;
+        }
+        const double *Ai = A + i0;
+        int j0 = 0;
+        for (; j0 + NR <= jend; j0 += NR) {
+            const double *Bj = B + j0;
+            double *Cij = C + i0 * ldc + j0;
+            const double *Dij = mode == SET ? NULL : D + i0 * drs + j0 * dcs;
+            TILE_ROWS(NV)
+        }
+        for (; j0 + VW <= jend; j0 += VW) {
+            const double *Bj = B + j0;
+            double *Cij = C + i0 * ldc + j0;
+            const double *Dij = mode == SET ? NULL : D + i0 * drs + j0 * dcs;
+            TILE_ROWS(1)
+        }
+        if (j0 < jend)
+            tile_scalar(mr, jend - j0, K, Ai, lda, B + j0, ldb, C + i0 * ldc + j0, ldc, mode,
+                        mode == SET ? NULL : D + i0 * drs + j0 * dcs, drs, dcs);
+    }
+}
+
+/* Copy the lower triangle of the n x n matrix C onto its upper triangle. */
+static void mirror_lower(int n, double *C, ptrdiff_t ldc)
+{
+    for (int i = 0; i < n; ++i)
+        for (int j = i + 1; j < n; ++j)
+            C[i * ldc + j] = C[j * ldc + i];
+}
+
+/*
+ * x'y with four vector accumulators. A plain loop would be summed in order, one latency-
+ * bound addition at a time (the compiler may not reorder it); BLAS's ddot, which numpy
+ * uses, does not sum in order either.
+ */
+static double dot(int n, const double *x, const double *y)
+{
+    vec a0 = splat(0.0), a1 = splat(0.0), a2 = splat(0.0), a3 = splat(0.0);
+    int i = 0;
+    for (; i + 4 * VW <= n; i += 4 * VW) {
+        a0 += vload(x + i) * vload(y + i);
+        a1 += vload(x + i + VW) * vload(y + i + VW);
+        a2 += vload(x + i + 2 * VW) * vload(y + i + 2 * VW);
+        a3 += vload(x + i + 3 * VW) * vload(y + i + 3 * VW);
+    }
+    for (; i + VW <= n; i += VW)
+        a0 += vload(x + i) * vload(y + i);
+    a0 = (a0 + a1) + (a2 + a3);
+    double s = 0.0;
+    for (int l = 0; l < VW; ++l)
+        s += a0[l];
+    for (; i < n; ++i)
+        s += x[i] * y[i];
+    return s;
+}
+
+/* y = A x for an n x n row-major A. */
+static void matvec(int n, const double *A, ptrdiff_t lda, const double *x, double *y)
+{
+    for (int i = 0; i < n; ++i)
+        y[i] = dot(n, A + i * lda, x);
+}
+
+/*
+ * In-place lower Cholesky factor of the n x n matrix L (only its lower triangle is read
+ * and written). Returns 0, or j + 1 if the j-th pivot is not positive (or NaN), which is
+ * when LAPACK's dpotrf reports info = j + 1.
+ */
+static int cholesky(int n, double *L, ptrdiff_t ld)
+{
+    for (int j = 0; j < n; ++j) {
+        double *Lj = L + j * ld;
+        const double s = Lj[j] - dot(j, Lj, Lj);
+        if (!(s > 0.0))
+            return j + 1;
+        const double d = sqrt(s);
+        Lj[j] = d;
+        for (int i = j + 1; i < n; ++i) {
+            double *Li = L + i * ld;
+            Li[j] = (Li[j] - dot(j, Li, Lj)) / d;
+        }
+    }
+    return 0;
+}
+
+/* Solve (L L') X = B in place for the n x m row-major B (L from cholesky). Divisions by
+ * the pivots are multiplications by their reciprocals, as in OpenBLAS's trsm. */
+static void cholesky_solve(int n, const double *L, ptrdiff_t ld, double *B, int m, ptrdiff_t ldb)
+{
+    for (int i = 0; i < n; ++i) {
+        double *Bi = B + i * ldb;
+        const double *Li = L + i * ld;
+        for (int p = 0; p < i; ++p) {
+            const double l = Li[p];
+            const double *Bp = B + p * ldb;
+            for (int c = 0; c < m; ++c)
+                Bi[c] -= l * Bp[c];
+        }
+        const double r = 1.0 / Li[i];
+        for (int c = 0; c < m; ++c)
+            Bi[c] *= r;
+    }
+    for (int i = n - 1; i >= 0; --i) {
+        double *Bi = B + i * ldb;
+        for (int p = i + 1; p < n; ++p) {
+            const double l = L[p * ld + i];
+            const double *Bp = B + p * ldb;
+            for (int c = 0; c < m; ++c)
+                Bi[c] -= l * Bp[c];
+        }
+        const double r = 1.0 / L[i * ld + i];
+        for (int c = 0; c < m; ++c)
+            Bi[c] *= r;
+    }
+}
+
+/*
+ * cholesky_solve for many right-hand sides: rows in blocks of MR, the updates of a
+ * block by the rows already solved done as one tiled A'B product (with the transposed
+ * factor U = L', n x n, for the forward substitution) instead of one axpy per row pair.
+ */
+static void cholesky_solve_blocked(int n, const double *L, ptrdiff_t ld, double *U, double *B,
+                                   int m, ptrdiff_t ldb)
+{
+    for (int i = 0; i < n; ++i)
+        for (int p = 0; p <= i; ++p)
+            U[p * n + i] = L[i * ld + p];
+    for (int i0 = 0; i0 < n; i0 += MR) { /* L Y = B */
+        const int e = imin(n, i0 + MR);
+        if (i0 > 0)
+            gemm_tn(e - i0, m, i0, U + i0, n, B, ldb, B + i0 * ldb, ldb, SUB, B + i0 * ldb, ldb,
+                    1, 0);
+        for (int i = i0; i < e; ++i) {
+            double *Bi = B + i * ldb;
+            for (int p = i0; p < i; ++p) {
+                const double l = L[i * ld + p];
+                const double *Bp = B + p * ldb;
+                for (int c = 0; c < m; ++c)
+                    Bi[c] -= l * Bp[c];
+            }
+            const double r = 1.0 / L[i * ld + i];
+            for (int c = 0; c < m; ++c)
+                Bi[c] *= r;
+        }
+    }
+    for (int i0 = ((n - 1) / MR) * MR; i0 >= 0; i0 -= MR) { /* L' X = Y */
+        const int e = imin(n, i0 + MR);
+        if (e < n)
+            gemm_tn(e - i0, m, n - e, L + e * ld + i0, ld, B + e * ldb, ldb, B + i0 * ldb, ldb,
+                    SUB, B + i0 * ldb, ldb, 1, 0);
+        for (int i = e - 1; i >= i0; --i) {
+            double *Bi = B + i * ldb;
+            for (int p = i + 1; p < e; ++p) {
+                const double l = L[p * ld + i];
+                const double *Bp = B + p * ldb;
+                for (int c = 0; c < m; ++c)
+                    Bi[c] -= l * Bp[c];
+            }
+            const double r = 1.0 / L[i * ld + i];
+            for (int c = 0; c < m; ++c)
+                Bi[c] *= r;
+        }
+    }
+}
+
+/* numpy's minimum(maximum(v, lo), hi), NaN included. */
+static inline double clip(double v, double lo, double hi)
+{
+    v = v < lo ? lo : v;
+    return v > hi ? hi : v;
+}
+
+/* ------------------------------------------------------------------------- box QP */
+
+/* Doubles of work that box_qp needs for n variables (besides L). */
+#define BOX_QP_WORK(n) (8 * (size_t)(n))
+
+/*
+ * min 0.5 x'Hx + q'x  s.t.  lb <= x <= ub by projected Newton, as solve_box_qp in
+ * box_qp.py (see there for the algorithm). H is n x n, row-major with leading dimension
+ * ldh, symmetric (all of it is read). On return: x, clamped[i] (0/1), free_idx[0..nfree)
+ * and L, the lower Cholesky factor of the free block (plus reg I) with leading dimension
+ * nfree. Returns 0, or RH5_FAIL_BOX_QP if a free block is not positive definite.
+ */
+static int box_qp(int n, const double *H, ptrdiff_t ldh, const double *q, const double *lb,
+                  const double *ub, const double *x_init, int max_iter, double th_acceptstep,
+                  double th_grad, double reg, const double *alphas, int n_alphas, double *x_out,
+                  int *clamped, int *free_idx, int *nfree_out, double *L, int *iterations,
+                  double *work)
+{
+    double *x = work, *x_new = work + n, *Hx = work + 2 * n, *Hx_new = work + 3 * n;
+    double *grad = work + 4 * n, *g = work + 5 * n, *step = work + 6 * n, *rhs = work + 7 * n;
+    int nfree = n, it = 0;
+
+    for (int i = 0; i < n; ++i)
+        x[i] = clip(x_init[i], lb[i], ub[i]);
+
+    /* The interior shortcut of solve_box_qp (_interior_minimizer). */
+    int interior = reg == 0.0;
+    for (int i = 0; interior && i < n; ++i)
+        interior = lb[i] < x[i] && x[i] < ub[i];
+    if (interior) {
+        for (int i = 0; i < n; ++i)
+            memcpy(L + i * n, H + i * ldh, (size_t)(i + 1) * sizeof(double));
+        if (cholesky(n, L, n) == 0) {
+            for (int i = 0; i < n; ++i)
+                rhs[i] = -q[i];
+            cholesky_solve(n, L, n, rhs, 1, 1);
+            int inside = 1;
+            for (int i = 0; inside && i < n; ++i)
+                inside = lb[i] < rhs[i] && rhs[i] < ub[i];
+            if (inside) {
+                memcpy(x_out, rhs, (size_t)n * sizeof(double));
+                for (int i = 0; i < n; ++i) {
+                    clamped[i] = 0;
+                    free_idx[i] = i;
+                }
+                *nfree_out = n;
+                *iterations = 1;
+                return RH5_OK;
+            }
+        }
+    }
+
+    matvec(n, H, ldh, x, Hx);
+    for (it = 1; it <= max_iter; ++it) {
+        for (int i = 0; i < n; ++i)
+            grad[i] = q[i] + Hx[i];
+        nfree = 0;
+        for (int i = 0; i < n; ++i) {
+            clamped[i] = (x[i] == lb[i] && grad[i] > 0.0) || (x[i] == ub[i] && grad[i] < 0.0);
+            if (!clamped[i])
+                free_idx[nfree++] = i;
+        }
+        for (int a = 0; a < nfree; ++a) {
+            const double *Hrow = H + free_idx[a] * ldh;
+            for (int b = 0; b <= a; ++b)
+                L[a * nfree + b] = Hrow[free_idx[b]];
+            if (reg != 0.0)
+                L[a * nfree + a] += reg;
+        }
+        if (reg != 0.0)
+            for (int i = 0; i < n; ++i)
+                grad[i] += reg * x[i];
+        for (int i = 0; i < n; ++i) {
+            g[i] = clamped[i] ? 0.0 : grad[i];
+            step[i] = 0.0;
+        }
+        if (nfree) {
+            if (cholesky(nfree, L, nfree) != 0)
+                return RH5_FAIL_BOX_QP;
+            for (int a = 0; a < nfree; ++a)
+                rhs[a] = -g[free_idx[a]];
+            cholesky_solve(nfree, L, nfree, rhs, 1, 1);
+            for (int a = 0; a < nfree; ++a)
+                step[free_idx[a]] = rhs[a];
+        }
+
+        const double f_old = 0.5 * dot(n, x, Hx) + dot(n, q, x);
+        for (int s = 0; s < n_alphas; ++s) {
+            const double alpha = alphas[s];
+            for (int i = 0; i < n; ++i)
+                x_new[i] = clip(x[i] + alpha * step[i], lb[i], ub[i]);
+            matvec(n, H, ldh, x_new, Hx_new);
+            const double f_new = 0.5 * dot(n, x_new, Hx_new) + dot(n, q, x_new);
+            double expected = 0.0;
+            for (int i = 0; i < n; ++i)
+                expected += g[i] * (x_new[i] - x[i]);
+            if (f_old - f_new > th_acceptstep * expected) {
+                double *t = x;
+                x = x_new;
+                x_new = t;
+                t = Hx;
+                Hx = Hx_new;
+                Hx_new = t;
+                break;
+            }
+        }
+
+        double gmax = 0.0; /* numpy's abs(g).max(initial=0): NaN propagates */
+        for (int i = 0; i < n; ++i) {
+            const double a = fabs(g[i]);
+            if (a > gmax || a != a)
+                gmax = a;
+        }
+        if (gmax <= th_grad)
+            break;
+    }
+    if (it > max_iter)
+        it = max_iter;
+    memcpy(x_out, x, (size_t)n * sizeof(double));
+    *nfree_out = nfree;
+    *iterations = it;
+    return RH5_OK;
+}
+
+/* Standalone box QP (for tests): work holds BOX_QP_WORK(n) doubles, L n*n. */
+int rh5_box_qp(int n, const double *H, const double *q, const double *lb, const double *ub,
+               const double *x_init, int max_iter, double th_acceptstep, double th_grad,
+               double reg, const double *alphas, int n_alphas, double *x, int *clamped,
+               int *free_idx, int *nfree, double *L, int *iterations, double *work)
+{
+    return box_qp(n, H, n, q, lb, ub, x_init, max_iter, th_acceptstep, th_grad, reg, alphas,
+                  n_alphas, x, clamped, free_idx, nfree, L, iterations, work);
+}
+
+/* ------------------------------------------------------------------ backward pass */
+
+/* Sizes of the double and int work buffers of rh5_backward_pass. */
+void rh5_backward_work_size(int T, int ndx, int nu_max, int64_t *n_double, int64_t *n_int)
+{
+    const int64_t nz = (int64_t)ndx + nu_max;
+    *n_double = (int64_t)T + 1    /* f'Vxx f per knot */
+                + 2 * ndx * nz    /* transposed copy of Fz, P' = Vxx' Fz */
+                + nz              /* vector temporary */
+                + 2 * (int64_t)nu_max * nu_max      /* Cholesky factor and its transpose */
+                + (int64_t)nu_max * ndx             /* free rows of K */
+                + 2 * (int64_t)nu_max               /* box bounds of du */
+                + nu_max                            /* QP solution */
+                + (int64_t)BOX_QP_WORK(nu_max) + 8; /* QP work, slack */
+    *n_int = 2 * (int64_t)nu_max + 2;
+}
+
+static int value_function_ok(int ndx, const double *v, const double *V)
+{
+    return dot(ndx, v, v) < RH5_HUGE_SQUARED && dot(ndx * ndx, V, V) < RH5_HUGE_SQUARED;
+}
+
+/*
+ * The whole backward pass (DDP._backward_pass plus the gains of DDP/BoxFDDP) and then the
+ * expected-improvement sums (DDP/FDDP._prepare_expected_improvement).
+ *
+ * Per-knot inputs are arrays of pointers with element strides:
+ *   Fz[t] (ndx x nz_t, strides Fz_st[2t], Fz_st[2t+1]), t < T;
+ *   Lz[t] (nz_t, stride Lz_st[t]) and Lzz[t] (nz_t x nz_t, strides Lzz_st[2t], [2t+1]),
+ *   t <= T, where nz_T = ndx;
+ * fs: (T+1) x ndx gaps. Outputs: Vx ((T+1) x ndx), Vxx ((T+1) x ndx x ndx), per-knot Q
+ * buffers Q[t] (nz_t x nz_t, C order) and q[t] (nz_t), and K, k, Quuk packed knot after
+ * knot (nu_t x ndx, nu_t and nu_t entries). k is also an input: the warm start of the
+ * box QP. Box-QP gains are used at knot t iff bounded != NULL, bounded[t] and the iterate
+ * is feasible; u_lb, u_ub and us are then packed like k. With gap_terms (FDDP) and an
+ * infeasible iterate the gap terms enter the expected improvement.
+ *
+ * Returns RH5_OK and d[0], d[1]; or a failure code with *failed_knot = t (T: terminal).
+ * As in ddp.py, the knots after t then hold their new outputs and the knots before t
+ * their old ones; knot t's gains are new only if the value-function test failed.
+ */
+int rh5_backward_pass(int T, int ndx, const int *nus, const double *const *Fz,
+                      const int64_t *Fz_st, const double *const *Lz, const int64_t *Lz_st,
+                      const double *const *Lzz, const int64_t *Lzz_st, const double *fs,
+                      int infeasible, double preg, double *Vx, double *Vxx, double *const *Q,
+                      double *const *q, double *K, double *k, double *Quuk,
+                      const unsigned char *bounded, const double *u_lb, const double *u_ub,
+                      const double *us, int qp_max_iter, double qp_th_acceptstep,
+                      double qp_th_grad, double qp_reg, const double *qp_alphas,
+                      int qp_n_alphas, int gap_terms, double *work, int *iwork, double *d,
+                      int *failed_knot)
+{
+    const ptrdiff_t n2 = (ptrdiff_t)ndx * ndx;
+    int nu_max = 0;
+    int64_t nu_total = 0;
+    for (int t = 0; t < T; ++t) {
+        nu_max = nus[t] > nu_max ? nus[t] : nu_max;
+        nu_total += nus[t];
+    }
+    const int nz_max = ndx + nu_max;
+    double *fVf = work; /* fs[t]'Vxx[t] fs[t], while infeasible */
+    double *Fbuf = fVf + T + 1;
+    double *PT = Fbuf + (ptrdiff_t)ndx * nz_max;
+    double *tmp = PT + (ptrdiff_t)ndx * nz_max;
+    double *L = tmp + nz_max;
+    double *U = L + (ptrdiff_t)nu_max * nu_max;
+    double *Kfree = U + (ptrdiff_t)nu_max * nu_max;
+    double *dlb = Kfree + (ptrdiff_t)nu_max * ndx;
+    double *dub = dlb + nu_max;
+    double *xqp = dub + nu_max;
+    double *qpwork = xqp + nu_max;
+    int *clamped = iwork, *free_idx = iwork + nu_max;
+
+    /* Terminal knot: Vxx = Lxx + preg I (not symmetrized, as ddp.py), Vx = Lx (+ Vxx f). */
+    {
+        double *VT = Vxx + T * n2, *vT = Vx + (ptrdiff_t)T * ndx;
+        const double *LT = Lzz[T];
+        const ptrdiff_t rs = Lzz_st[2 * T], cs = Lzz_st[2 * T + 1], ls = Lz_st[T];
+        for (int i = 0; i < ndx; ++i)
+            for (int j = 0; j < ndx; ++j)
+                VT[i * ndx + j] = LT[i * rs + j * cs];
+        for (int i = 0; i < ndx; ++i) {
+            VT[i * ndx + i] += preg;
+            vT[i] = Lz[T][i * ls];
+        }
+        if (infeasible) {
+            const double *fT = fs + (ptrdiff_t)T * ndx;
+            matvec(ndx, VT, ndx, fT, tmp);
+            for (int i = 0; i < ndx; ++i)
+                vT[i] += tmp[i];
+            fVf[T] = dot(ndx, fT, tmp);
+        }
+        if (!value_function_ok(ndx, vT, VT)) {
+            *failed_knot = T;
+            return RH5_FAIL_VALUE;
+        }
+    }
+
+    int64_t uoff = nu_total; /* offset of knot t's controls in the packed vectors */
+    for (int t = T - 1; t >= 0; --t) {
+        const int nu = nus[t], nz = ndx + nu;
+        uoff -= nu;
+        const double *V1 = Vxx + (t + 1) * n2, *v1 = Vx + (ptrdiff_t)(t + 1) * ndx;
+        double *Vt = Vxx + t * n2, *vt = Vx + (ptrdiff_t)t * ndx;
+        double *Qt = Q[t], *qt = q[t];
+
+        const double *F = Fz[t];
+        ptrdiff_t ldf = Fz_st[2 * t];
+        const ptrdiff_t fcs = Fz_st[2 * t + 1];
+        if (fcs != 1) { /* e.g. a Fortran-ordered Fz: make a row-major copy */
+            for (int i = 0; i < ndx; ++i)
+                for (int j = 0; j < nz; ++j)
+                    Fbuf[i * nz + j] = F[i * ldf + j * fcs];
+            F = Fbuf;
+            ldf = nz;
+        }
+
+        /* Q = Fz'(Vxx Fz) + Lzz, lower triangle, as P = Fz'Vxx (stored transposed) and
+         * then P Fz; the sums run in the order of ddp.py's two matrix products. */
+        gemm_tn(ndx, nz, ndx, V1, ndx, F, ldf, PT, nz, SET, NULL, 0, 0, 0);
+        gemm_tn(nz, nz, ndx, PT, nz, F, ldf, Qt, nz, ADD, Lzz[t], Lzz_st[2 * t],
+                Lzz_st[2 * t + 1], 1);
+        mirror_lower(nz, Qt, nz);
+
+        /* q = Fz' Vx + Lz */
+        for (int i = 0; i < nz; ++i)
+            tmp[i] = 0.0;
+        for (int r = 0; r < ndx; ++r) {
+            const double a = v1[r];
+            const double *Fr = F + r * ldf;
+            for (int i = 0; i < nz; ++i)
+                tmp[i] += Fr[i] * a;
+        }
+        {
+            const double *l = Lz[t];
+            const ptrdiff_t ls = Lz_st[t];
+            for (int i = 0; i < nz; ++i)
+                qt[i] = tmp[i] + l[i * ls];
+        }
+
+        if (nu) {
+            double *Quu = Qt + (ptrdiff_t)ndx * nz + ndx, *Qux = Qt + (ptrdiff_t)ndx * nz;
+            double *Qu = qt + ndx;
+            double *Kt = K + uoff * ndx, *kt = k + uoff;
+            for (int i = 0; i < nu; ++i)
+                Quu[i * nz + i] += preg;
+
+            if (bounded != NULL && bounded[t] && !infeasible) {
+                /* BoxFDDP._compute_gains: warm start with the previous k, as Crocoddyl. */
+                int nfree = 0, iterations = 0;
+                for (int i = 0; i < nu; ++i) {
+                    dlb[i] = u_lb[uoff + i] - us[uoff + i];
+                    dub[i] = u_ub[uoff + i] - us[uoff + i];
+                }
+                if (box_qp(nu, Quu, nz, Qu, dlb, dub, kt, qp_max_iter, qp_th_acceptstep,
+                           qp_th_grad, qp_reg, qp_alphas, qp_n_alphas, xqp, clamped, free_idx,
+                           &nfree, L, &iterations, qpwork) != RH5_OK) {
+                    *failed_knot = t;
+                    return RH5_FAIL_BOX_QP;
+                }
+                for (int a = 0; a < nfree; ++a)
+                    memcpy(Kfree + a * ndx, Qux + free_idx[a] * nz, (size_t)ndx * sizeof(double));
+                cholesky_solve_blocked(nfree, L, nfree, U, Kfree, ndx, ndx);
+                memset(Kt, 0, (size_t)nu * ndx * sizeof(double));
+                for (int a = 0; a < nfree; ++a)
+                    memcpy(Kt + free_idx[a] * ndx, Kfree + a * ndx, (size_t)ndx * sizeof(double));
+                for (int i = 0; i < nu; ++i) {
+                    kt[i] = -xqp[i];
+                    if (clamped[i])
+                        Qu[i] = 0.0;
+                }
+            } else {
+                /* DDP._compute_gains: k = Quu^-1 Qu, K = Quu^-1 Qux. */
+                for (int i = 0; i < nu; ++i)
+                    memcpy(L + i * nu, Quu + i * nz, (size_t)(i + 1) * sizeof(double));
+                if (cholesky(nu, L, nu) != 0) {
+                    *failed_knot = t;
+                    return RH5_FAIL_CHOLESKY;
+                }
+                for (int i = 0; i < nu; ++i)
+                    memcpy(Kt + i * ndx, Qux + i * nz, (size_t)ndx * sizeof(double));
+                cholesky_solve_blocked(nu, L, nu, U, Kt, ndx, ndx);
+                memcpy(kt, Qu, (size_t)nu * sizeof(double));
+                cholesky_solve(nu, L, nu, kt, 1, 1);
+            }
+
+            for (int i = 0; i < nu; ++i)
+                Quuk[uoff + i] = dot(nu, Quu + i * nz, kt);
+            /* Vx = Qx - K'Qu */
+            for (int i = 0; i < ndx; ++i)
+                tmp[i] = 0.0;
+            for (int r = 0; r < nu; ++r) {
+                const double a = Qu[r];
+                const double *Kr = Kt + r * ndx;
+                for (int i = 0; i < ndx; ++i)
+                    tmp[i] += Kr[i] * a;
+            }
+            for (int i = 0; i < ndx; ++i)
+                vt[i] = qt[i] - tmp[i];
+            /* Vxx = Qxx - Qxu K, lower triangle (ddp.py symmetrizes the full matrix; the
+             * two agree to rounding since Qxu K = Qxu Quu^-1 Qux is symmetric). */
+            gemm_tn(ndx, ndx, nu, Qux, nz, Kt, ndx, Vt, ndx, SUB, Qt, nz, 1, 1);
+            mirror_lower(ndx, Vt, ndx);
+        } else {
+            for (int i = 0; i < ndx; ++i) {
+                memcpy(Vt + i * ndx, Qt + i * nz, (size_t)ndx * sizeof(double));
+                vt[i] = qt[i];
+            }
+        }
+        for (int i = 0; i < ndx; ++i)
+            Vt[i * ndx + i] += preg;
+        if (infeasible) {
+            const double *ft = fs + (ptrdiff_t)t * ndx;
+            matvec(ndx, Vt, ndx, ft, tmp);
+            for (int i = 0; i < ndx; ++i)
+                vt[i] += tmp[i];
+            fVf[t] = dot(ndx, ft, tmp);
+        }
+        if (!value_function_ok(ndx, vt, Vt)) {
+            *failed_knot = t;
+            return RH5_FAIL_VALUE;
+        }
+    }
+
+    /* Expected improvement, summed in the order of FDDP._prepare_expected_improvement
+     * (DDP's is the same without the gap terms). */
+    {
+        const int gaps = gap_terms && infeasible;
+        double dg = 0.0, dq = 0.0;
+        if (gaps) {
+            const double *fT = fs + (ptrdiff_t)T * ndx;
+            dg -= dot(ndx, Vx + (ptrdiff_t)T * ndx, fT);
+            dq += fVf[T];
+        }
+        int64_t off = 0;
+        for (int t = 0; t < T; ++t) {
+            const int nu = nus[t];
+            if (nu) {
+                dg += dot(nu, q[t] + ndx, k + off);
+                dq -= dot(nu, k + off, Quuk + off);
+            }
+            if (gaps) {
+                const double *ft = fs + (ptrdiff_t)t * ndx;
+                dg -= dot(ndx, Vx + (ptrdiff_t)t * ndx, ft);
+                dq += fVf[t];
+            }
+            off += nu;
+        }
+        d[0] = dg;
+        d[1] = dq;
+    }
+    *failed_knot = -1;
+    return RH5_OK;
+}
+
+/*
+ * The trial-dependent part of FDDP's expected improvement (FDDP._expected_improvement):
+ * returns dv = -sum_t fs[t]' Vxx[t] dx[t], the terminal knot first, with fs, Vxx as
+ * rh5_backward_pass uses them and dx ((T+1) x ndx) the trial's deviations. tmp: ndx.
+ */
+double rh5_gap_model(int T, int ndx, const double *fs, const double *Vxx, const double *dx,
+                     double *tmp)
+{
+    const ptrdiff_t n2 = (ptrdiff_t)ndx * ndx;
+    double dv = 0.0;
+    for (int s = 0; s <= T; ++s) {
+        const int t = s == 0 ? T : s - 1;
+        matvec(ndx, Vxx + t * n2, ndx, dx + (ptrdiff_t)t * ndx, tmp);
+        dv -= dot(ndx, fs + (ptrdiff_t)t * ndx, tmp);
+    }
+    return dv;
+}
+
+/* ------------------------------------------------------- Python-side array gathering */
+
+#ifdef RH5_WITH_PYTHON
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+
+static int is_native_float64(const char *format)
+{
+    if (format == NULL)
+        return 0;
+    if (format[0] == '@' || format[0] == '=')
+        ++format;
+#if defined(__BYTE_ORDER__) && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
+    else if (format[0] == '<')
+        ++format;
+#elif defined(__BYTE_ORDER__) && __BYTE_ORDER__ == __ORDER_BIG_ENDIAN__
+    else if (format[0] == '>' || format[0] == '!')
+        ++format;
+#endif
+    return format[0] == 'd' && format[1] == '\0';
+}
+
+/*
+ * Read the data pointers and element strides of items [start, n) of the list or tuple seq
+ * through the buffer protocol (call with the GIL held: load with ctypes.PyDLL). Each item
+ * must be an aligned float64 array of ndim dimensions and the shape shapes[i*ndim ...].
+ * Returns -1 when all were read, else the index of the first item that is not such an
+ * array (the caller converts or rejects it and continues after it), or -2 if seq is not
+ * a list or tuple of n items. The pointers stay valid while the items live unchanged.
+ */
+Py_ssize_t rh5_gather_arrays(PyObject *seq, Py_ssize_t start, Py_ssize_t n, int ndim,
+                             const int64_t *shapes, const double **ptrs, int64_t *strides)
+{
+    if (!(PyList_Check(seq) || PyTuple_Check(seq)) || PySequence_Fast_GET_SIZE(seq) != n)
+        return -2;
+    PyObject **items = PySequence_Fast_ITEMS(seq);
+    for (Py_ssize_t i = start; i < n; ++i) {
+        Py_buffer view;
+        if (PyObject_GetBuffer(items[i], &view, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
+            PyErr_Clear();
+            return i;
+        }
+        int ok = view.itemsize == (Py_ssize_t)sizeof(double) && view.ndim == ndim &&
+                 is_native_float64(view.format) &&
+                 ((uintptr_t)view.buf % sizeof(double)) == 0;
+        for (int a = 0; ok && a < ndim; ++a) {
+            ok = view.shape[a] == shapes[i * ndim + a];
+            if (ok && view.shape[a] > 1)
+                ok = view.strides[a] % (Py_ssize_t)sizeof(double) == 0;
+        }
+        if (ok) {
+            ptrs[i] = (const double *)view.buf;
+            for (int a = 0; a < ndim; ++a)
+                strides[i * ndim + a] =
+                    view.shape[a] > 1 ? view.strides[a] / (Py_ssize_t)sizeof(double) : 0;
+        }
+        PyBuffer_Release(&view);
+        if (!ok)
+            return i;
+    }
+    return -1;
+}
+#endif
