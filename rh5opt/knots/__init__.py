@@ -8,7 +8,7 @@ from .assembly import Derivatives, KnotValues, assemble, evaluate
 from .residuals import (CoMPositionResidual, ContactForceResidual, ControlResidual, CoPResidual,
                         FramePlacementResidual, FrameRotationResidual, FrameTranslationResidual,
                         FrameVelocityResidual, FrictionConeResidual, StateResidual,
-                        cop_matrix, friction_cone_matrix)
+                        WrenchConeResidual, cop_matrix, friction_cone_matrix, wrench_cone_matrix)
 
 __all__ = [
     "Contact", "Cost", "Quadratic", "QuadraticBarrier", "WeightedQuadratic", "ContactDynamics",
@@ -16,5 +16,6 @@ __all__ = [
     "evaluate", "CoMPositionResidual",
     "ContactForceResidual", "ControlResidual", "CoPResidual", "FramePlacementResidual",
     "FrameRotationResidual", "FrameTranslationResidual", "FrameVelocityResidual",
-    "FrictionConeResidual", "StateResidual", "cop_matrix", "friction_cone_matrix",
+    "FrictionConeResidual", "StateResidual", "WrenchConeResidual", "cop_matrix",
+    "friction_cone_matrix", "wrench_cone_matrix",
 ]

@@ -88,17 +88,19 @@ def kkt_sensitivities(M: np.ndarray, J: np.ndarray | None, B: np.ndarray) -> np.
     return np.concatenate([X1 + MinvJt @ y, y], axis=1)
 
 
-def assemble(F: KnotFunctions, blocks: dict[str, np.ndarray]) -> Derivatives:
-    """Derivatives from the stacked ``diff`` blocks of ``n`` knots of structure ``F``."""
-    nv, nu, nc, dt = F.nv, F.nu, F.nc, F.dt
-    ndx, nz = 2 * nv, 2 * nv + F.nu
+def stage_derivatives(F: KnotFunctions, blocks: dict[str, np.ndarray]):
+    """Sensitivities of the dynamics and cost of ``n`` knots, before any time integration.
+
+    Returns ``(D, Lz, Lzz)``: ``D = d(a, λ)/dz`` (n, nv + nc, nz) from the KKT system, and
+    the gradient and Gauss-Newton Hessian of the unscaled cost ``Σ wᵢ aᵢ(rᵢ)`` over
+    ``z = (δq, v, u)``. These are the quantities of Crocoddyl's differential action model;
+    :func:`assemble` (symplectic Euler, impulse) and :mod:`rh5opt.knots.rk4` (Runge-Kutta)
+    build the discrete knot from them. Not for terminal knots (no dynamics).
+    """
+    nv, nc = F.nv, F.nc
     H_zz = blocks["H_zz"]
     n = H_zz.shape[0]
     g_z = blocks["g_z"].reshape(n, -1)  # column outputs may come as (n, k) or (n, k, 1)
-    scale = dt if F.kind == "running" else 1.0
-    if F.kind == "terminal":
-        Lz, Lzz = scale * g_z, scale * H_zz
-        return Derivatives(np.broadcast_to(np.eye(ndx), (n, ndx, ndx)).copy(), Lz, Lzz)
     D = kkt_sensitivities(blocks["M"], blocks.get("J"), -blocks["dr"])  # (n, nv + nc, nz)
     Lz = g_z.copy()
     Lzz = H_zz.copy()
@@ -114,6 +116,21 @@ def assemble(F: KnotFunctions, blocks: dict[str, np.ndarray]) -> Derivatives:
             Lzz += _t(Dl) @ H_dd[:, nv:, nv:] @ Dl
         else:
             Lzz += _t(D) @ H_dd @ D
+    return D, Lz, Lzz
+
+
+def assemble(F: KnotFunctions, blocks: dict[str, np.ndarray]) -> Derivatives:
+    """Derivatives from the stacked ``diff`` blocks of ``n`` knots of structure ``F``."""
+    nv, dt = F.nv, F.dt
+    ndx, nz = 2 * nv, 2 * nv + F.nu
+    scale = dt if F.kind == "running" else 1.0
+    if F.kind == "terminal":
+        H_zz = blocks["H_zz"]
+        n = H_zz.shape[0]
+        Lz, Lzz = scale * blocks["g_z"].reshape(n, -1), scale * H_zz
+        return Derivatives(np.broadcast_to(np.eye(ndx), (n, ndx, ndx)).copy(), Lz, Lzz)
+    D, Lz, Lzz = stage_derivatives(F, blocks)
+    n = D.shape[0]
     Lz *= scale
     Lzz *= scale
     da = D[:, :nv, :]
@@ -144,12 +161,49 @@ class KnotValues:
     a: np.ndarray
 
 
+def _entry_names(F: KnotFunctions, which: str, index: np.ndarray) -> list[str]:
+    """Readable names of entries of ``x`` (``q[i]``/``v[i]``), ``u`` or ``p`` (its slot)."""
+    if which == "x":
+        nq = F.calc.size1_in(0) - F.nv
+        return [f"q[{i}]" if i < nq else f"v[{i - nq}]" for i in index]
+    if which == "p":
+        names = []
+        for i in index:
+            slot = next(name for name, (start, n) in F.params.slots.items() if start <= i < start + n)
+            names.append(f"p[{i}] ({slot!r}[{i - F.params.slots[slot][0]}])")
+        return names
+    return [f"u[{i}]" for i in index]
+
+
+def check_inputs(F: KnotFunctions, x, u, p) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``x, u, p`` as float arrays of the knot's sizes; a ``ValueError`` names wrong sizes and
+    every non-finite entry (a NaN in a state would otherwise surface as NaN derivatives far
+    from its cause). Only in the inspection path: the compiled batched path has no checks."""
+    sizes = {"x": F.calc.size1_in(0), "u": F.nu, "p": F.params.size}
+    out = []
+    for which, value in (("x", x), ("u", u), ("p", p)):
+        arr = np.asarray([] if value is None else value, dtype=float).ravel()
+        if arr.size != sizes[which]:
+            raise ValueError(f"{F.kind} knot: {which} needs {sizes[which]} values, got {arr.size}")
+        bad = np.flatnonzero(~np.isfinite(arr))
+        if bad.size:
+            shown = ", ".join(f"{name} = {arr[i]}" for name, i in
+                              zip(_entry_names(F, which, bad[:8]), bad[:8]))
+            more = f" and {bad.size - 8} more" if bad.size > 8 else ""
+            raise ValueError(f"{F.kind} knot: {which} has {bad.size} non-finite "
+                             f"entr{'y' if bad.size == 1 else 'ies'}: {shown}{more}")
+        out.append(arr)
+    return out[0], out[1], out[2]
+
+
 def evaluate(F: KnotFunctions, x, u, p) -> tuple[KnotValues, Derivatives]:
     """Value and derivatives of one knot, through the (uncompiled) CasADi functions.
 
     The batched, compiled path is :class:`rh5opt.knots.batch.KnotBatch`; this one is for
-    tests and interactive inspection.
+    tests and interactive inspection. Inputs are checked (:func:`check_inputs`). For a
+    Runge-Kutta knot use :meth:`KnotModel.evaluate` (or :func:`rh5opt.knots.rk4.evaluate`).
     """
+    x, u, p = check_inputs(F, x, u, p)
     out = [np.asarray(o, dtype=float) for o in F.calc(x, u, p)]
     values = KnotValues(out[0].ravel(), float(out[1].item()), out[2].ravel(), out[3].ravel(), out[4].ravel())
     d = np.concatenate([values.a, values.forces])

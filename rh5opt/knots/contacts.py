@@ -47,7 +47,11 @@ class Contact:
         object.__setattr__(self, "reference", reference_name(self.reference))
 
     def validate(self, model: pin.Model) -> None:
-        frame_index(model, self.frame)
+        """Raise a ``ValueError`` naming this contact when its frame is not in ``model``."""
+        try:
+            frame_index(model, self.frame)
+        except ValueError as exc:
+            raise ValueError(f"contact {self.name!r}: {exc}") from exc
 
     def _frame(self, model, kin):
         joint, iMf = frame_parent_and_placement(model, self.frame)

@@ -13,6 +13,10 @@ Derivatives are in the tangent space (``Fx`` is ``2nv × 2nv``) with Gauss-Newto
 the costs, and the knot conventions are Crocoddyl's (see ``shared/specs/thesis-cases.md``):
 
 * running knot (symplectic Euler): ``v⁺ = v + a dt``, ``q⁺ = q ⊕ v⁺ dt``, cost ``dt · Σ``;
+* running knot with ``integrator="rk4"``: classic Runge-Kutta 4 on the state manifold with
+  the control held over the step and cost ``dt/6 · (l₀ + 2l₁ + 2l₂ + l₃)`` (Crocoddyl's
+  ``IntegratedActionModelRK``); evaluated numerically by :mod:`rh5opt.knots.rk4` through
+  :meth:`KnotModel.evaluate`, not by ``functions()`` (no compiled, batched path);
 * impulse knot: ``q⁺ = q``, ``v⁺`` from the impact map, cost ``Σ`` (no dt);
 * terminal knot: ``x`` alone, cost ``Σ``; residuals of controls or forces are zero there.
 
@@ -33,7 +37,7 @@ from .costs import Cost
 from .dynamics import ContactDynamics, ImpulseDynamics
 
 KINDS = ("running", "impulse", "terminal")
-INTEGRATORS = ("euler",)
+INTEGRATORS = ("euler", "rk4")
 
 #: Blocks that ``diff`` may output, in this order; ``KnotFunctions.blocks`` names those present.
 BLOCKS = ("M", "J", "dr", "Jq_int", "Jv_int", "g_z", "g_d", "H_zz", "H_zd", "H_dd")
@@ -96,14 +100,19 @@ class KnotModel:
     _functions: KnotFunctions | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self):
+        from ..errors import unknown_name_error
+
         if self.kind not in KINDS:
-            raise ValueError(f"knot kind must be one of {KINDS}, not {self.kind!r}")
+            raise unknown_name_error("knot kind", self.kind, KINDS)
         if self.integrator not in INTEGRATORS:
-            raise ValueError(f"integrator must be one of {INTEGRATORS}, not {self.integrator!r}")
+            raise unknown_name_error("integrator", self.integrator, INTEGRATORS)
+        if self.kind != "running" and self.integrator != "euler":
+            raise ValueError(f"integrator {self.integrator!r} is for running knots; {self.kind} "
+                             "knots integrate nothing (leave integrator='euler')")
+        if self.kind == "running" and not (np.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"a running knot needs a finite, positive time step, not dt = {self.dt}")
         if not np.isfinite(self.dt) or self.dt < 0:
             raise ValueError(f"knot time step must be finite and ≥ 0, not dt = {self.dt}")
-        if self.kind == "running" and self.dt <= 0:
-            raise ValueError(f"a running knot needs a positive time step, not dt = {self.dt}")
         if self.kind == "running" and not isinstance(self.dynamics, ContactDynamics):
             raise ValueError("a running knot needs contact (or free-flight) dynamics")
         if self.kind == "impulse" and not isinstance(self.dynamics, ImpulseDynamics):
@@ -121,7 +130,10 @@ class KnotModel:
         for cost in self.costs:
             if self.kind == "terminal" and cost.residual.needs_controls:
                 continue
-            cost.residual.validate(self.model, contacts)
+            try:
+                cost.residual.validate(self.model, contacts)
+            except ValueError as exc:
+                raise ValueError(f"cost {cost.name!r}: {exc}") from exc
 
     @property
     def nx(self) -> int:
@@ -137,7 +149,42 @@ class KnotModel:
 
     # -- symbolic construction ---------------------------------------------------------
     def functions(self) -> KnotFunctions:
-        """Build (once) the CasADi functions of this knot structure."""
+        """Build (once) the CasADi functions of this knot structure (symplectic Euler)."""
+        if self.kind == "running" and self.integrator != "euler":
+            raise ValueError(
+                f"KnotModel.functions() builds symplectic-Euler knots; this knot integrates with "
+                f"{self.integrator!r}: evaluate it with KnotModel.evaluate(x, u, p) (numeric, "
+                "rh5opt.knots.rk4), whose stage functions are KnotModel.stage_functions()")
+        return self._built()
+
+    def stage_functions(self) -> KnotFunctions:
+        """The functions of one integrator stage of a running knot.
+
+        These are the Euler knot's functions: their ``a``, forces, cost terms and ``diff``
+        blocks at a state are the continuous-time quantities (Crocoddyl's differential action
+        model) that multi-stage integrators evaluate at each stage state and chain; their
+        ``xnext``, ``cost`` and integrator blocks (``Jq_int``, ``Jv_int``) are Euler's and
+        unused by those integrators.
+        """
+        if self.kind != "running":
+            raise ValueError(f"a {self.kind} knot has no integrator stages")
+        return self._built()
+
+    def evaluate(self, x, u, p):
+        """``(KnotValues, Derivatives)`` of one knot at ``(x, u, p)``, for any integrator.
+
+        Euler, impulse and terminal knots go through :func:`rh5opt.knots.assembly.evaluate`,
+        Runge-Kutta knots through :func:`rh5opt.knots.rk4.evaluate`.
+        """
+        if self.kind == "running" and self.integrator == "rk4":
+            from .rk4 import evaluate as rk4_evaluate
+
+            return rk4_evaluate(self, x, u, p)
+        from .assembly import evaluate
+
+        return evaluate(self.functions(), x, u, p)
+
+    def _built(self) -> KnotFunctions:
         if self._functions is None:
             self._functions = self._build()
         return self._functions
@@ -225,6 +272,9 @@ class KnotModel:
 
     def nlp_functions(self) -> KnotNLPFunctions:
         """The knot's residuals, dynamics and integrator with ``d = (a, λ)`` as inputs."""
+        if self.kind == "running" and self.integrator != "euler":
+            raise ValueError(f"direct transcription supports symplectic-Euler knots only, not "
+                             f"integrator {self.integrator!r}")
         model, nv = self.model, self.model.nv
         ctx = KnotContext(model, self.nu)
         dynamic = self.kind != "terminal"
@@ -266,7 +316,7 @@ class KnotModel:
     # -- numbers -----------------------------------------------------------------------
     def parameter_vector(self, overrides: dict[str, np.ndarray] | None = None) -> np.ndarray:
         """Parameter values of one knot: the residuals' references, then ``overrides``."""
-        layout = self.functions().params
+        layout = self._built().params
         values: dict[str, np.ndarray] = {}
         for cost in self.costs:
             for name, value in cost.residual.parameters(cost.name).items():

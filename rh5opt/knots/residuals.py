@@ -309,3 +309,89 @@ class CoPResidual(_ContactResidual):
 
     def expr(self, ctx, name):
         return ca.mtimes(ca.DM(self.A), self.force(ctx))
+
+
+def wrench_cone_matrix(mu: float, half_length: float, half_width: float, n_facets: int = 4,
+                       inner: bool = False, rotation: np.ndarray | None = None,
+                       min_force: float = 0.0, max_force: float = np.inf
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Contact wrench cone of a rectangular sole, ``lb ≤ A w ≤ ub`` with ``w = (f, τ)``.
+
+    The wrenches (at the sole's centre) that four vertex forces ``fᵢ`` at ``(±X, ±Y, 0)``
+    can make, each in the friction pyramid ``|fᵢₓ|, |fᵢᵧ| ≤ μ' fᵢ_z``, form a polyhedral
+    cone; Caron, Pham and Nakamura (RSS 2015) eliminate the vertex forces in closed form.
+    In surface coordinates ``(f, τ)`` (normal ``e_z``, ``X`` half-length along ``e_x``,
+    ``Y`` half-width along ``e_y``) the half-spaces, in Crocoddyl's ``WrenchCone`` order and
+    signs, are:
+
+    * rows ``0 … n-1``: friction facets of the resultant, ``(±tᵢ - μ' e_z)·f ≤ 0`` as in
+      :func:`friction_cone_matrix` (``n = n_facets``);
+    * row ``n``: normal force, ``min_force ≤ f_z ≤ max_force``;
+    * rows ``n+1 … n+4``: centre of pressure in the rectangle, ``±τₓ ≤ Y f_z`` and
+      ``±τᵧ ≤ X f_z`` (the CoP is ``(-τᵧ, τₓ)/f_z``);
+    * rows ``n+5 … n+8``: yaw torque above its minimum, for the four sign pairs
+      ``(sₓ, sᵧ) = (+,+), (+,-), (-,+), (-,-)``:
+      ``sₓ(Y fₓ - μ'τₓ) + sᵧ(X fᵧ - μ'τᵧ) - μ'(X+Y) f_z - τ_z ≤ 0``, i.e.
+      ``τ_z ≥ -μ'(X+Y) f_z + |Y fₓ - μ'τₓ| + |X fᵧ - μ'τᵧ|``;
+    * rows ``n+9 … n+12``: yaw torque below its maximum, same sign pairs:
+      ``sₓ(Y fₓ + μ'τₓ) + sᵧ(X fᵧ + μ'τᵧ) - μ'(X+Y) f_z + τ_z ≤ 0``, i.e.
+      ``τ_z ≤ μ'(X+Y) f_z - |Y fₓ + μ'τₓ| - |X fᵧ + μ'τᵧ|``.
+
+    ``μ' = μ cos(π/n_facets)`` with ``inner=True`` (inscribed polygon), else ``μ``; the CoP
+    and yaw rows are those of the four-facet pyramid with that ``μ'`` whatever ``n_facets``
+    (as in Crocoddyl). ``lb = -∞, ub = 0`` except row ``n``. ``rotation`` ``R`` maps the
+    surface frame to the wrench's frame: a surface row ``(α, β)`` becomes ``(Rα, Rβ)``.
+    """
+    if half_length <= 0 or half_width <= 0:
+        raise ValueError(f"foot half sizes must be positive, got {half_length}, {half_width}")
+    if not 0 <= min_force <= max_force:
+        raise ValueError(f"normal force bounds need 0 ≤ min ≤ max, got {min_force}, {max_force}")
+    A_f, _, _ = friction_cone_matrix(mu, n_facets, inner, None)
+    mu_eff = -A_f[0, 2]  # the (possibly inscribed) coefficient of the facets
+    X, Y = half_length, half_width
+    ex, ey, ez = np.eye(3)
+    surface = [np.concatenate([row, np.zeros(3)]) for row in A_f]
+    surface += [np.concatenate([-Y * ez, ex]), np.concatenate([-Y * ez, -ex]),
+                np.concatenate([-X * ez, ey]), np.concatenate([-X * ez, -ey])]
+    signs = ((1, 1), (1, -1), (-1, 1), (-1, -1))
+    for yaw in (-1.0, 1.0):  # τ_z ≥ τ_min, then τ_z ≤ τ_max
+        for sx, sy in signs:
+            surface.append(np.array([sx * Y, sy * X, -mu_eff * (X + Y),
+                                     yaw * sx * mu_eff, yaw * sy * mu_eff, yaw]))
+    S = np.array(surface)
+    R = np.eye(3) if rotation is None else np.asarray(rotation, dtype=float)
+    A = np.hstack([S[:, :3] @ R.T, S[:, 3:] @ R.T])
+    lb = np.full(len(S), -np.inf)
+    ub = np.zeros(len(S))
+    lb[n_facets], ub[n_facets] = min_force, max_force
+    return A, lb, ub
+
+
+@dataclass
+class WrenchConeResidual(_ContactResidual):
+    """``A w`` for the contact wrench cone of a rectangular sole (6D contacts; pair with a
+    barrier on ``lb, ub``). See :func:`wrench_cone_matrix` for the rows; same rows, order
+    and bounds as Crocoddyl's ``WrenchCone``. ``foot_size`` is (length, width)."""
+
+    contact: str
+    mu: float = 0.7
+    foot_size: tuple[float, float] = (0.2, 0.08)
+    n_facets: int = 4
+    inner: bool = False
+    rotation: np.ndarray | None = None
+    min_force: float = 0.0
+    max_force: float = np.inf
+
+    def __post_init__(self):
+        self.A, self.lb, self.ub = wrench_cone_matrix(
+            self.mu, self.foot_size[0] / 2, self.foot_size[1] / 2, self.n_facets, self.inner,
+            self.rotation, self.min_force, self.max_force)
+        self.nr = self.A.shape[0]
+
+    def _check_dim(self, contact):
+        if contact.dim != 6:
+            raise ValueError(f"wrench cone residual on contact {self.contact!r}: the wrench cone "
+                             "needs a 6D (surface) contact, this one is 3D (a point)")
+
+    def expr(self, ctx, name):
+        return ca.mtimes(ca.DM(self.A), self.force(ctx))

@@ -1,9 +1,11 @@
 """The same problem in Crocoddyl 3.2: the peer for parity tests and benchmarks.
 
-Every rh5opt knot structure maps onto Crocoddyl's models one to one (``ContactModel6D`` in
-LOCAL_WORLD_ALIGNED, ``ResidualModel*``, ``ActivationModel*``, ``IntegratedActionModelEuler``,
-``ActionModelImpulseFwdDynamics``), with the knot's own references, so that both libraries
-evaluate the same numbers. Crocoddyl is an optional dependency (extra ``test``).
+Every rh5opt knot structure maps onto Crocoddyl's models one to one (``ContactModel6D/3D``
+and ``ImpulseModel6D/3D`` in the contact's reference frame, ``ResidualModel*``,
+``ActivationModel*``, ``IntegratedActionModelEuler`` or ``IntegratedActionModelRK`` (RK4),
+``ActionModelImpulseFwdDynamics``), with the knot's own references (Baumgarte references from
+the ``<contact>_ref`` parameters), so that both libraries evaluate the same numbers.
+Crocoddyl is an optional dependency (extra ``test``).
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import pinocchio as pin
 
 from ..knots import (CoMPositionResidual, ControlResidual, CoPResidual, FramePlacementResidual,
                      FrameTranslationResidual, FrictionConeResidual, KnotModel, QuadraticBarrier,
-                     StateResidual, WeightedQuadratic)
+                     StateResidual, WeightedQuadratic, WrenchConeResidual)
 from ..problem import Problem
 
 
@@ -28,6 +30,25 @@ def _crocoddyl():
 def _ref(params: dict, name: str, default):
     value = params.get(name + ".ref")
     return default if value is None else np.asarray(value, dtype=float)
+
+
+_REFERENCE_FRAMES = {"local": pin.LOCAL, "world": pin.WORLD,
+                     "local_world_aligned": pin.LOCAL_WORLD_ALIGNED}
+
+
+def _baumgarte_reference(contact, params: dict):
+    """The Kp reference of a contact from its ``<name>_ref`` parameter (zero if absent)."""
+    value = params.get(contact.name + "_ref")
+    if contact.dim == 3:
+        return np.zeros(3) if value is None else np.asarray(value, dtype=float)
+    if value is None:
+        return pin.SE3.Identity()
+    value = np.asarray(value, dtype=float)
+    return pin.SE3(np.reshape(value[:9], (3, 3), order="F"), value[9:12])
+
+
+def _surface_rotation(res) -> np.ndarray:
+    return np.eye(3) if res.rotation is None else np.asarray(res.rotation, dtype=float)
 
 
 def action_model(structure: KnotModel, params: dict | None = None):
@@ -45,12 +66,14 @@ def action_model(structure: KnotModel, params: dict | None = None):
     if impulse:
         cm = crocoddyl.ImpulseModelMultiple(state)
         for c in contacts:
-            cm.addImpulse(c.name, crocoddyl.ImpulseModel6D(state, frames[c.name], pin.LOCAL_WORLD_ALIGNED))
+            model = crocoddyl.ImpulseModel6D if c.dim == 6 else crocoddyl.ImpulseModel3D
+            cm.addImpulse(c.name, model(state, frames[c.name], _REFERENCE_FRAMES[c.reference]))
     else:
         cm = crocoddyl.ContactModelMultiple(state, nu)
         for c in contacts:
-            cm.addContact(c.name, crocoddyl.ContactModel6D(
-                state, frames[c.name], pin.SE3.Identity(), pin.LOCAL_WORLD_ALIGNED, nu, np.array(c.gains)))
+            model = crocoddyl.ContactModel6D if c.dim == 6 else crocoddyl.ContactModel3D
+            cm.addContact(c.name, model(state, frames[c.name], _baumgarte_reference(c, params),
+                                        _REFERENCE_FRAMES[c.reference], nu, np.array(c.gains)))
     cu = 0 if impulse else nu
     for cost in structure.costs:
         res, act = cost.residual, cost.activation
@@ -77,13 +100,17 @@ def action_model(structure: KnotModel, params: dict | None = None):
         elif isinstance(res, CoMPositionResidual):
             r = crocoddyl.ResidualModelCoMPosition(state, _ref(params, cost.name, res.com), cu)
         elif isinstance(res, FrictionConeResidual):
-            cone = crocoddyl.FrictionCone(np.eye(3), res.mu, res.n_facets, res.inner)
+            cone = crocoddyl.FrictionCone(_surface_rotation(res), res.mu, res.n_facets, res.inner)
             # fwddyn=True also on impulses: the impulses are functions of the state there,
             # and with False Crocoddyl leaves the residual Jacobians at zero.
             r = crocoddyl.ResidualModelContactFrictionCone(state, frames[res.contact], cone, cu, True)
         elif isinstance(res, CoPResidual):
-            support = crocoddyl.CoPSupport(np.eye(3), np.array(res.foot_size))
+            support = crocoddyl.CoPSupport(_surface_rotation(res), np.array(res.foot_size))
             r = crocoddyl.ResidualModelContactCoPPosition(state, frames[res.contact], support, cu, True)
+        elif isinstance(res, WrenchConeResidual):
+            cone = crocoddyl.WrenchCone(_surface_rotation(res), res.mu, np.array(res.foot_size),
+                                        res.n_facets, res.inner, res.min_force, res.max_force)
+            r = crocoddyl.ResidualModelContactWrenchCone(state, frames[res.contact], cone, cu, True)
         else:
             raise TypeError(f"no Crocoddyl counterpart for {type(res).__name__}")
         term = crocoddyl.CostModelResidual(state, activation, r) if activation else \
@@ -92,6 +119,8 @@ def action_model(structure: KnotModel, params: dict | None = None):
     if impulse:
         return crocoddyl.ActionModelImpulseFwdDynamics(state, cm, costs, 0.0, 0.0, True)
     dam = crocoddyl.DifferentialActionModelContactFwdDynamics(state, actuation, cm, costs, 0.0, True)
+    if structure.integrator == "rk4":
+        return crocoddyl.IntegratedActionModelRK(dam, crocoddyl.RKType.four, structure.dt)
     # a terminal knot is evaluated on x alone (calc(data, x)), where the time step is unused
     return crocoddyl.IntegratedActionModelEuler(dam, structure.dt if structure.dt > 0 else 0.01)
 
