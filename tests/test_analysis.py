@@ -123,7 +123,7 @@ def test_cop_of_a_point_force_on_an_inclined_sole_is_that_point() -> None:
 
 
 def test_cop_inside_agrees_with_crocoddyl_cop_support() -> None:
-    crocoddyl = pytest.importorskip("crocoddyl")
+    import crocoddyl
     rng = np.random.default_rng(5)
     for _ in range(400):
         rotation = random_rotation(rng)

@@ -17,7 +17,7 @@ from rh5opt.knots.assembly import evaluate
 
 from .peer_knots import crocoddyl_knot, rh5opt_knot
 
-crocoddyl = pytest.importorskip("crocoddyl", reason="crocoddyl is the parity oracle (test extra)")
+import crocoddyl  # the parity oracle: a test dependency (extra "test"), never skipped
 
 N_SAMPLES = 10
 TOL = 1e-8

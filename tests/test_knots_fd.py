@@ -28,7 +28,7 @@ from .knot_checks import (central_differences, close, compare_with_crocoddyl, fo
                           knot_value_function, random_state)
 from .peer_knots import contact_knot, surface_rotation
 
-crocoddyl = pytest.importorskip("crocoddyl", reason="crocoddyl is the parity oracle (test extra)")
+import crocoddyl  # the parity oracle: a test dependency (extra "test"), never skipped
 
 TOL = 1e-8
 FD_TOL = 1e-7

@@ -31,7 +31,7 @@ from rh5opt.knots import rk4
 from .knot_checks import central_differences, close, random_state, rel_err
 from .peer_knots import rh5opt_knot
 
-crocoddyl = pytest.importorskip("crocoddyl", reason="crocoddyl is the parity oracle (test extra)")
+import crocoddyl  # the parity oracle: a test dependency (extra "test"), never skipped
 
 TOL = 1e-8
 FD_TOL = 1e-7

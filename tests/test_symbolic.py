@@ -32,7 +32,7 @@ def _robots():
 
 
 def _talos():
-    erd = pytest.importorskip("example_robot_data", reason="example-robot-data is a test extra")
+    import example_robot_data as erd
     return erd.load("talos").model
 
 
