@@ -37,6 +37,24 @@ class _Group:
     calc_one: CompiledFunction
     calc_all: CompiledFunction
     diff_all: CompiledFunction
+    # What the rollout (calc_knot) last computed for each knot of the group, so that the
+    # derivatives at an accepted trial point need no second value evaluation.
+    seen_x: np.ndarray | None = None
+    seen_u: np.ndarray | None = None
+    seen_xnext: np.ndarray | None = None
+    seen_cost: np.ndarray | None = None
+    seen_d: np.ndarray | None = None
+    seen: np.ndarray | None = None    # which rows hold a value
+
+    def allocate(self, nx: int) -> None:
+        n, F = len(self.indices), self.structure.functions()
+        self.seen_x = np.zeros((n, nx))
+        self.seen_u = np.zeros((n, self.structure.nu))
+        self.seen_xnext = np.zeros((n, nx))
+        self.seen_cost = np.zeros(n)
+        self.seen_d = np.zeros((n, self.structure.model.nv * (self.structure.kind != "terminal")
+                                + F.nc))
+        self.seen = np.zeros(n, dtype=bool)
 
 
 class ProblemEvaluator:
@@ -77,6 +95,7 @@ class ProblemEvaluator:
             self.groups.append(_Group(s, ids, params, CompiledFunction(calc),
                                       CompiledFunction(calc.map(n, *mode), batch=n),
                                       CompiledFunction(diff.map(n, *mode), batch=n)))
+            self.groups[-1].allocate(self.nx)
             self._group_of[ids] = g
             self._row_of[ids] = np.arange(len(ids))
         self.build_time = time.perf_counter() - t0
@@ -96,8 +115,18 @@ class ProblemEvaluator:
     # -- evaluation ---------------------------------------------------------------------
     def calc_knot(self, k: int, x: np.ndarray, u: np.ndarray | None):
         g = self.groups[self._group_of[k]]
-        out = g.calc_one(x, self._empty if u is None else u, g.params[self._row_of[k]])
+        row = self._row_of[k]
+        u = self._empty if u is None else u
+        out = g.calc_one(x, u, g.params[row])
         cost = float(out[1][0])
+        g.seen_x[row] = x
+        g.seen_u[row] = u
+        g.seen_xnext[row] = out[0]
+        g.seen_cost[row] = cost
+        nv = g.seen_d.shape[1] - out[3].size
+        g.seen_d[row, :nv] = out[4]
+        g.seen_d[row, nv:] = out[3]
+        g.seen[row] = True
         return (None if k == self.T else out[0]), cost
 
     def _stack(self, g: _Group, xs, us):
@@ -143,16 +172,20 @@ class ProblemEvaluator:
         Lzz: list = [None] * (T + 1)
         for g in self.groups:
             X, U = self._stack(g, xs, us)
-            val = g.calc_all(X, U, g.params)
-            D = np.hstack([val[4].reshape(len(g.indices), -1), val[3].reshape(len(g.indices), -1)])
+            n = len(g.indices)
+            if g.seen.all() and np.array_equal(X, g.seen_x) and np.array_equal(U, g.seen_u):
+                xn, c, D = g.seen_xnext, g.seen_cost, g.seen_d
+            else:
+                val = g.calc_all(X, U, g.params)
+                xn, c = val[0], val[1].reshape(-1)
+                D = np.hstack([val[4].reshape(n, -1), val[3].reshape(n, -1)])
             F = g.structure.functions()
             blocks = dict(zip(F.blocks, g.diff_all(X, U, g.params, D)))
             der = assemble(F, blocks)
-            c = val[1].reshape(-1)
             for row, i in enumerate(g.indices):
                 cost[i] = c[row]
                 if i < T:
-                    xnext[i] = val[0][row].copy()
+                    xnext[i] = xn[row].copy()
                     Fz[i], Lz[i], Lzz[i] = der.Fz[row], der.Lz[row], der.Lzz[row]
                 else:
                     Lz[i], Lzz[i] = der.Lz[row], der.Lzz[row]
