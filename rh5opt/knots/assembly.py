@@ -119,8 +119,64 @@ def stage_derivatives(F: KnotFunctions, blocks: dict[str, np.ndarray]):
     return D, Lz, Lzz
 
 
-def assemble(F: KnotFunctions, blocks: dict[str, np.ndarray]) -> Derivatives:
-    """Derivatives from the stacked ``diff`` blocks of ``n`` knots of structure ``F``."""
+#: Values of :func:`assemble`'s ``backend``: the compiled kernel or the numpy reference.
+ASSEMBLY_BACKENDS = ("native", "numpy")
+
+_native_warned = False
+
+
+def _native_assembler():
+    """The native kernel's entry point, or None (with one warning per process) if it is
+    unavailable here (``RH5OPT_NO_COMPILE=1``, no compiler, build failure)."""
+    global _native_warned
+    from .native import assemble_native, native_available
+
+    ok, reason = native_available()
+    if ok:
+        return assemble_native
+    if not _native_warned:
+        _native_warned = True
+        import warnings
+
+        from rh5opt.solvers.native import NativeFallbackWarning
+
+        warnings.warn(f"rh5opt: the compiled knot assembly is unavailable ({reason}); using "
+                      "numpy, several times slower. Pass backend='numpy' to choose it "
+                      "explicitly.", NativeFallbackWarning, stacklevel=3)
+    return None
+
+
+def assemble(F: KnotFunctions, blocks: dict[str, np.ndarray],
+             backend: str | None = None) -> Derivatives:
+    """Derivatives from the stacked ``diff`` blocks of ``n`` knots of structure ``F``.
+
+    ``backend``: "native" (the C kernel of :mod:`rh5opt.knots.native`; raises
+    NativeUnavailable if it cannot be had), "numpy" (the reference below) or None: native
+    if available, else numpy with a warning once. Knots whose ``M`` or Schur complement the
+    kernel cannot factor (not positive definite) are left to numpy's general inverses.
+    """
+    if backend is None or backend == "native":
+        if backend == "native":
+            from .native import AssemblyFailure, assemble_native, load_library
+
+            load_library()
+        else:
+            assemble_native = _native_assembler()
+            from .native import AssemblyFailure
+        if assemble_native is not None:
+            try:
+                return assemble_native(F, blocks)
+            except AssemblyFailure:
+                pass
+    elif backend != "numpy":
+        from rh5opt.errors import unknown_name_error
+
+        raise unknown_name_error("assembly backend", backend, ASSEMBLY_BACKENDS)
+    return _assemble_numpy(F, blocks)
+
+
+def _assemble_numpy(F: KnotFunctions, blocks: dict[str, np.ndarray]) -> Derivatives:
+    """The numpy reference of :func:`assemble` (batched LAPACK)."""
     nv, dt = F.nv, F.dt
     ndx, nz = 2 * nv, 2 * nv + F.nu
     scale = dt if F.kind == "running" else 1.0
