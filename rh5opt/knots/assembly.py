@@ -155,6 +155,8 @@ def assemble(F: KnotFunctions, blocks: dict[str, np.ndarray],
     if available, else numpy with a warning once. Knots whose ``M`` or Schur complement the
     kernel cannot factor (not positive definite) are left to numpy's general inverses.
     """
+    if backend is None and F.kind == "terminal":
+        backend = "numpy"  # nothing to solve: a copy and a scaling, cheaper without the call
     if backend is None or backend == "native":
         if backend == "native":
             from .native import AssemblyFailure, assemble_native, load_library
