@@ -26,7 +26,7 @@ term               meaning
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
@@ -36,6 +36,7 @@ from .knots import (CoMPositionResidual, Contact, ContactDynamics, ControlResidu
                     Cost, FramePlacementResidual, FrameTranslationResidual, FrictionConeResidual,
                     ImpulseDynamics, KnotModel, Quadratic, QuadraticBarrier, StateResidual,
                     WeightedQuadratic)
+from .knots.context import placement_parameter
 from .problem import Knot, Problem
 from .robot import Robot
 
@@ -250,8 +251,7 @@ class PhaseBuilder:
         for cost in structure.costs:
             if cost.name.startswith("track_"):
                 foot = cost.name[len("track_"):]
-                params[cost.name + ".ref"] = np.concatenate([np.eye(3).ravel(order="F"),
-                                                             tracked_refs[foot]])
+                params[cost.name + ".ref"] = placement_parameter(np.eye(3), tracked_refs[foot])
             elif cost.name == "com":
                 params["com.ref"] = com_ref
         return params

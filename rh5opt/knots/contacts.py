@@ -24,7 +24,7 @@ import pinocchio as pin
 from ..symbolic.kinematics import forward_pass, jacobian_columns, reference_name
 from ..symbolic.model import frame_index, frame_parent_and_placement
 from ..symbolic.spatial import SE3, log6
-from .context import KnotContext
+from .context import PLACEMENT_SIZE, KnotContext, placement_from_parameter, placement_parameter
 
 
 @dataclass(frozen=True)
@@ -124,10 +124,9 @@ class Contact:
     def _reference_placement(self, ctx: KnotContext) -> SE3:
         key = self.name + "_ref"
         if key not in ctx.params.slots:
-            ctx.param(key, 12)
+            ctx.param(key, PLACEMENT_SIZE)
         start, _ = ctx.params.slots[key]
-        p = ctx.p[start:start + 12]
-        return SE3(ca.reshape(p[0:9], 3, 3), p[9:12])
+        return SE3(*placement_from_parameter(ctx.p[start:start + PLACEMENT_SIZE]))
 
     def _reference_point(self, ctx: KnotContext):
         key = self.name + "_ref"
@@ -143,8 +142,7 @@ class Contact:
         if not self.gains[0]:
             return {}
         if self.dim == 6:
-            return {self.name + "_ref": np.concatenate(
-                [np.asarray(oMf.rotation).ravel(order="F"), oMf.translation])}
+            return {self.name + "_ref": placement_parameter(oMf.rotation, oMf.translation)}
         return {self.name + "_ref": np.asarray(oMf.translation)}
 
     def local_force_to_joint(self, model: pin.Model, q, force):

@@ -42,6 +42,24 @@ def first_order_chart(model: pin.Model, q: ca.SX, dq: ca.SX) -> ca.SX:
     return ca.vertcat(*parts)
 
 
+PLACEMENT_SIZE = 12
+
+
+def placement_parameter(rotation, translation) -> np.ndarray:
+    """A placement as a knot parameter: the rotation column by column, then the translation
+    (CasADi's column-major reshape reads it back)."""
+    return np.concatenate([np.asarray(rotation, dtype=float).ravel(order="F"),
+                           np.asarray(translation, dtype=float).ravel()])
+
+
+def placement_from_parameter(p):
+    """``(R, t)`` of a placement parameter: symbolic for SX, numpy for numbers."""
+    if isinstance(p, (ca.SX, ca.MX, ca.DM)):
+        return ca.reshape(p[0:9], 3, 3), p[9:12]
+    p = np.asarray(p, dtype=float)
+    return np.reshape(p[:9], (3, 3), order="F"), p[9:12]
+
+
 @dataclass
 class ParamLayout:
     """Named slices of a knot's parameter vector."""

@@ -18,7 +18,7 @@ from ..symbolic.kinematics import frame_placement, frame_velocity, reference_nam
 from ..symbolic.liegroup import difference
 from ..symbolic.model import frame_index
 from ..symbolic.spatial import SE3, log3, log6
-from .context import KnotContext
+from .context import PLACEMENT_SIZE, KnotContext, placement_from_parameter, placement_parameter
 
 
 class Residual:
@@ -52,10 +52,6 @@ class StateResidual(Residual):
 
     def __post_init__(self):
         self.x_ref = np.asarray(self.x_ref, dtype=float)
-
-    @property
-    def nr(self):
-        return None  # set from the model at build time
 
     def expr(self, ctx, name):
         nq = ctx.nq
@@ -93,16 +89,13 @@ class FramePlacementResidual(Residual):
         frame_index(model, self.frame)
 
     def expr(self, ctx, name):
-        p = _param(ctx, name + ".ref", 12)
-        ref = SE3(ca.reshape(p[0:9], 3, 3), p[9:12])
+        ref = SE3(*placement_from_parameter(_param(ctx, name + ".ref", PLACEMENT_SIZE)))
         R, t = frame_placement(ctx.model, ctx.q, self.frame)
         v, w = log6(ref.inverse() * SE3(R, t))
         return ca.vertcat(v, w)
 
     def parameters(self, name):
-        M = self.placement
-        return {name + ".ref": np.concatenate([np.asarray(M.rotation).ravel(order="F"),
-                                               np.asarray(M.translation)])}
+        return {name + ".ref": placement_parameter(self.placement.rotation, self.placement.translation)}
 
 
 @dataclass

@@ -16,6 +16,7 @@ import pinocchio as pin
 from ..knots import (CoMPositionResidual, ControlResidual, CoPResidual, FramePlacementResidual,
                      FrameTranslationResidual, FrictionConeResidual, KnotModel, QuadraticBarrier,
                      StateResidual, WeightedQuadratic, WrenchConeResidual)
+from ..knots.context import placement_from_parameter
 from ..problem import Problem
 
 
@@ -44,7 +45,7 @@ def _baumgarte_reference(contact, params: dict):
     if value is None:
         return pin.SE3.Identity()
     value = np.asarray(value, dtype=float)
-    return pin.SE3(np.reshape(value[:9], (3, 3), order="F"), value[9:12])
+    return pin.SE3(*placement_from_parameter(value))
 
 
 def _surface_rotation(res) -> np.ndarray:
@@ -92,7 +93,7 @@ def action_model(structure: KnotModel, params: dict | None = None):
             r = crocoddyl.ResidualModelControl(state, nu)
         elif isinstance(res, FramePlacementResidual):
             p = params.get(cost.name + ".ref")
-            M = res.placement if p is None else pin.SE3(np.reshape(p[:9], (3, 3), order="F"), p[9:12])
+            M = res.placement if p is None else pin.SE3(*placement_from_parameter(p))
             r = crocoddyl.ResidualModelFramePlacement(state, m.getFrameId(res.frame), M, cu)
         elif isinstance(res, FrameTranslationResidual):
             r = crocoddyl.ResidualModelFrameTranslation(
