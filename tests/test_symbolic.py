@@ -239,3 +239,28 @@ def test_bad_inputs_raise_clear_errors():
         S.rnea(model, q[:-1], np.zeros(model.nv), np.zeros(model.nv))
     with pytest.raises(ValueError, match="reference"):
         S.frame_jacobian(model, q, "FL_SupportCenter", "global")
+
+
+@pytest.mark.parametrize("theta", [0.0, 1e-6, 1e-4, 1.25e-4, 1e-3, 0.05, 0.0999, 0.1, 0.1001, 0.5, 2.0])
+def test_exp_log_round_trip_and_derivatives_near_small_angles(theta):
+    """log6(exp6(ν)) = ν with identity Jacobian, across the switch to the Taylor series.
+
+    The closed forms of the exp/log coefficients cancel for small angles and their AD
+    derivatives lose accuracy like ε/θ⁴ (80-380 % wrong at θ = 1e-4 before the switch moved
+    to 0.1); both the values and the Jacobian must be exact to 1e-12 here.
+    """
+    from rh5opt.symbolic.spatial import exp3, exp6, log3, log6
+
+    rng = np.random.default_rng(int(theta * 1e6) + 1)
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    nu = np.concatenate([rng.normal(size=3) * 0.8, theta * axis])
+    x = ca.SX.sym("x", 6)
+    v, w = log6(exp6(x[:3], x[3:]))
+    f = ca.Function("f", [x], [ca.vertcat(v, w), ca.jacobian(ca.vertcat(v, w), x)])
+    value, jac = (np.asarray(o) for o in f(nu))
+    assert_close(value.ravel(), nu, 1e-12, f"log6(exp6) at θ={theta}")
+    assert_close(jac, np.eye(6), 1e-12, f"d log6(exp6)/dν at θ={theta}")
+    r = ca.SX.sym("r", 3)
+    g = ca.Function("g", [r], [ca.jacobian(log3(exp3(r)), r)])
+    assert_close(np.asarray(g(nu[3:])), np.eye(3), 1e-12, f"d log3(exp3)/dw at θ={theta}")

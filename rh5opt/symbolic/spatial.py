@@ -27,8 +27,12 @@ import casadi as ca
 Expr = ca.SX | ca.DM | ca.MX
 
 # Below this rotation angle the closed forms of exp/log and their Jacobians are replaced by
-# Taylor series; both branches agree to machine precision at the switch.
-SMALL_ANGLE = 1e-4
+# Taylor series (terms up to θ⁸, truncation error < 3e-18 relative at the switch). The closed
+# forms of (1 - cos θ)/θ², (θ - sin θ)/θ³ and of the log6/jlog3 coefficient cancel: their
+# relative rounding errors grow like 2ε/θ², 6ε/θ² and 24ε/θ⁴ (ε = 1.1e-16), and those of
+# their AD derivatives by another 1/θ² — at θ = 1e-4 the derivatives were wrong by 80-380 %.
+# At 0.1 the closed forms are accurate to < 3e-11 (values) where they take over.
+SMALL_ANGLE = 0.1
 
 
 class SE3(NamedTuple):
@@ -170,9 +174,14 @@ def _angle_coefficients(theta2: Expr):
     """``(sin θ/θ, (1-cos θ)/θ², (θ - sin θ)/θ³)`` with Taylor series near θ = 0."""
     theta = ca.sqrt(theta2 + 1e-300)
     small = theta < SMALL_ANGLE
-    a = ca.if_else(small, 1 - theta2 / 6 + theta2**2 / 120, ca.sin(theta) / theta)
-    b = ca.if_else(small, 0.5 - theta2 / 24 + theta2**2 / 720, (1 - ca.cos(theta)) / theta2)
-    c = ca.if_else(small, 1.0 / 6 - theta2 / 120 + theta2**2 / 5040,
+    t = theta2
+    a = ca.if_else(small, 1 - t / 6 * (1 - t / 20 * (1 - t / 42 * (1 - t / 72))),
+                   ca.sin(theta) / theta)
+    # (1 - cos θ)/θ² = ½ (sin(θ/2)/(θ/2))²: no cancellation
+    half = ca.sin(theta / 2) / (theta / 2)
+    b = ca.if_else(small, 0.5 * (1 - t / 12 * (1 - t / 30 * (1 - t / 56 * (1 - t / 90)))),
+                   0.5 * half * half)
+    c = ca.if_else(small, (1 - t / 20 * (1 - t / 42 * (1 - t / 72 * (1 - t / 110)))) / 6,
                    (theta - ca.sin(theta)) / (theta2 * theta))
     return a, b, c
 
@@ -205,7 +214,8 @@ def log3(R: Expr) -> Expr:
     theta = ca.atan2(sin_t, cos_t)
     small = theta < SMALL_ANGLE
     t2 = theta * theta
-    factor = ca.if_else(small, 1 + t2 / 6 + 7 * t2**2 / 360, theta / ca.fmax(sin_t, 1e-300))
+    factor = ca.if_else(small, 1 + t2 / 6 + 7 * t2**2 / 360 + 31 * t2**3 / 15120
+                        + 127 * t2**4 / 604800, theta / ca.fmax(sin_t, 1e-300))
     generic = factor * s
     # Near π: R ≈ 2 a aᵀ - I, so a_i² = (R_ii - cos θ)/(1 - cos θ).
     one_minus = ca.fmax(1 - cos_t, 1e-300)
@@ -223,7 +233,8 @@ def jlog3(R: Expr) -> Expr:
     theta = ca.sqrt(theta2 + 1e-300)
     small = theta < SMALL_ANGLE
     # coefficient of [w]×² : 1/θ² - (1 + cos θ)/(2 θ sin θ)
-    d = ca.if_else(small, 1.0 / 12 + theta2 / 720 + theta2**2 / 30240,
+    d = ca.if_else(small, 1.0 / 12 + theta2 / 720 + theta2**2 / 30240 + theta2**3 / 1209600
+                   + theta2**4 / 47900160,
                    1 / theta2 - (1 + ca.cos(theta)) / (2 * theta * ca.sin(theta)))
     W = skew(w)
     return ca.DM.eye(3) + 0.5 * W + d * ca.mtimes(W, W)
@@ -246,7 +257,8 @@ def log6(M: SE3) -> tuple[Expr, Expr]:
     theta = ca.sqrt(theta2 + 1e-300)
     small = theta < SMALL_ANGLE
     # V⁻¹ = I - [w]×/2 + e [w]×², e = (1 - θ sin θ / (2(1 - cos θ))) / θ²
-    e = ca.if_else(small, 1.0 / 12 + theta2 / 720 + theta2**2 / 30240,
+    e = ca.if_else(small, 1.0 / 12 + theta2 / 720 + theta2**2 / 30240 + theta2**3 / 1209600
+                   + theta2**4 / 47900160,
                    (1 - theta * ca.sin(theta) / (2 * (1 - ca.cos(theta)))) / theta2)
     W = skew(w)
     Vinv = ca.DM.eye(3) - 0.5 * W + e * ca.mtimes(W, W)

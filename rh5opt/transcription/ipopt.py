@@ -1,0 +1,285 @@
+"""Solve a :class:`Problem` by direct multiple shooting with Ipopt (CasADi ``nlpsol``, MUMPS).
+
+The cross-check of the FDDP solvers: the same problem (the same knot structures and
+parameter vectors, no second definition of any case) transcribed by :mod:`.stages` and
+:mod:`.layout` into one sparse NLP with exact first derivatives, and a Hessian of the
+Lagrangian that is either Gauss-Newton (the default, built from the cost residuals) or
+exact (AD). Hard mode turns the barrier cost terms into inequality constraints.
+
+The stage functions are compiled to C and cached on disk by :mod:`rh5opt.codegen`
+(one library per stage function, keyed by its generated code, so every problem with the
+same knot structure reuses it); ``compile=False`` evaluates them with CasADi's
+interpreter instead, which pays off only for tiny problems on a cold cache.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+import pinocchio as pin
+
+from ..codegen import compile_functions
+from ..errors import unknown_name_error
+from ..knots import QuadraticBarrier
+from ..problem import Problem
+from .layout import Transcription
+from .stages import HESSIANS, Stage, build_stage
+
+#: Ipopt's return status → ours. ``converged`` is True only for ``Solve_Succeeded``.
+STATUS = {
+    "Solve_Succeeded": "converged",
+    "Solved_To_Acceptable_Level": "acceptable",
+    "Maximum_Iterations_Exceeded": "max_iter",
+    "Maximum_CpuTime_Exceeded": "max_time",
+    "Maximum_WallTime_Exceeded": "max_time",
+    "Infeasible_Problem_Detected": "infeasible",
+    "Diverging_Iterates": "diverged",
+}
+
+#: nlpsol options that are CasADi's own (not Ipopt's) and may be given in ``ipopt_options``.
+_CASADI_OPTIONS = ("print_time", "verbose", "error_on_fail", "record_time")
+
+
+@dataclass
+class IpoptResult:
+    """Outcome of :func:`solve_ipopt`.
+
+    Attributes:
+        xs: ``T + 1`` states in Pinocchio's convention; ``us``: ``T`` controls (empty for
+            impulse knots); ``forces``: per knot with dynamics, the stacked contact forces
+            (impulses on impulse knots) in the contacts' frames, as the FDDP evaluator
+            reports them; ``accelerations``: per knot with dynamics, ``a`` (running) or the
+            post-impact velocity (impulse).
+        cost: the problem's cost at the solution, ``Σ`` knot costs with every term (in
+            hard mode the barrier terms too, which vanish where the constraints hold), as
+            FDDP defines it; ``objective``: Ipopt's objective (hard mode: without the
+            barrier terms).
+        status: ``"converged"`` (Ipopt's ``Solve_Succeeded``), ``"acceptable"``
+            (``Solved_To_Acceptable_Level``), ``"max_iter"``, ``"max_time"``,
+            ``"infeasible"``, ``"diverged"`` or ``"error"`` (any other; see
+            ``return_status``); ``converged``: ``status == "converged"``.
+        return_status: Ipopt's own status string.
+        iterations, solve_time_s (Ipopt's wall time), build_time_s (stage functions,
+            compilation, NLP assembly).
+        max_constraint_violation: the largest violation of the dynamics residuals, the
+            defects ``next_state ⊖ x_{k+1}`` (Pinocchio's ``difference``), the control
+            bounds and, in hard mode, the inequalities, each in its own units;
+            ``violations`` holds the largest per category: ``"dynamics"``, ``"defects"``,
+            ``"controls"`` and every barrier term by name (in penalized mode those are
+            reported but not counted in ``max_constraint_violation``).
+        ipopt_stats: CasADi's ``stats()`` of the solver (iteration log included).
+    """
+
+    xs: list[np.ndarray]
+    us: list[np.ndarray]
+    forces: list[np.ndarray]
+    accelerations: list[np.ndarray]
+    cost: float
+    objective: float
+    status: str
+    converged: bool
+    return_status: str
+    iterations: int
+    solve_time_s: float
+    build_time_s: float
+    max_constraint_violation: float
+    violations: dict[str, float]
+    hard_constraints: bool
+    hessian: str
+    ipopt_stats: dict = field(repr=False, default_factory=dict)
+
+
+def _as_trajectory(warm_start, problem: Problem):
+    """``(xs, us)`` from a pair or from any result with ``xs``/``us`` attributes."""
+    if hasattr(warm_start, "xs") and hasattr(warm_start, "us"):
+        xs, us = warm_start.xs, warm_start.us
+    else:
+        try:
+            xs, us = warm_start
+        except (TypeError, ValueError):
+            raise ValueError("warm_start must be a pair (xs, us) or a result with xs and us, "
+                             f"not {type(warm_start).__name__}") from None
+    T, nx = problem.T, problem.robot.nq + problem.robot.nv
+    xs = [np.asarray(x, dtype=float).ravel() for x in xs]
+    us = [np.asarray(u, dtype=float).ravel() for u in us]
+    if len(xs) != T + 1 or len(us) != T:
+        raise ValueError(f"warm_start needs {T + 1} states and {T} controls, got {len(xs)} and {len(us)}")
+    for k, x in enumerate(xs):
+        if x.shape != (nx,) or not np.all(np.isfinite(x)):
+            raise ValueError(f"warm_start state {k} must be {nx} finite numbers")
+    for k, (u, knot) in enumerate(zip(us, problem.knots)):
+        if u.shape != (knot.structure.nu,) or not np.all(np.isfinite(u)):
+            raise ValueError(f"warm_start control {k} must be {knot.structure.nu} finite numbers")
+    return xs, us
+
+
+def _stage_functions(stages: dict[int, Stage], compile: bool, verbose: bool) -> dict[int, dict]:
+    names = ("val", "grad", "jac", "hess")
+    symbolic = [getattr(s, n) for s in stages.values() for n in names]
+    # rh5opt.codegen's default flags (-O1), as for the FDDP knot functions
+    done = compile_functions(symbolic, verbose=verbose) if compile else symbolic
+    out, i = {}, 0
+    for key in stages:
+        out[key] = dict(zip(names, done[i:i + len(names)]))
+        i += len(names)
+    return out
+
+
+def _ipopt_options(tol: float, max_iter: int, verbose: bool, hard: bool,
+                   extra: Mapping | None) -> dict:
+    opts = {
+        "ipopt.tol": tol,
+        # "acceptable" (Solved_To_Acceptable_Level) then means: within 10·tol for 15
+        # iterations but not below tol, which is where rounding stops problems with stiff
+        # terms: on W2 the dual infeasibility stalls at 1-3e-8 (of the order of the 1e8
+        # landing weight times the rounding of a sole position).
+        "ipopt.acceptable_tol": 10 * tol,
+        "ipopt.max_iter": max_iter,
+        "ipopt.linear_solver": "mumps",
+        "ipopt.hessian_approximation": "exact",   # the Hessian we give (GN or exact)
+        "ipopt.print_level": 5 if verbose else 0,
+        "ipopt.sb": "yes",
+        "print_time": bool(verbose),
+        # CasADi would otherwise build the Lagrangian gradient by differentiating the NLP
+        # function, which calls compiled (non-differentiable) stage functions; Ipopt
+        # returns the multipliers itself.
+        "no_nlp_grad": True,
+        "calc_lam_p": False,
+        # Gradient-based scaling divides the objective by its largest initial gradient
+        # (4e7/100 on W2, from landing terms far from their targets); the control
+        # regularization then falls below MUMPS's inertia detection, Ipopt regularizes
+        # every iteration and crawls: cost 1644.5 after 2000 iterations (270 s), against
+        # the optimum 1581.85 in 60-80 iterations (4 s) unscaled.
+        "ipopt.nlp_scaling_method": "none",
+        # Bounds are not relaxed (Ipopt's default relaxes them by 1e-8 relative): control
+        # bounds and hard inequalities hold exactly at the solution, e.g. no CoP excursion.
+        "ipopt.bound_relax_factor": 0.0,
+        # Measured on W2 (Gauss-Newton): hard mode 65 iterations adaptive vs 109 monotone;
+        # penalized 74 monotone vs 82 adaptive.
+        "ipopt.mu_strategy": "adaptive" if hard else "monotone",
+    }
+    for key, value in (extra or {}).items():
+        opts[key if key.startswith("ipopt.") or key in _CASADI_OPTIONS else "ipopt." + key] = value
+    return opts
+
+
+def _violations(tr: Transcription, xs, us, ds, hard: bool) -> tuple[dict, list, float]:
+    """Per-category violations (see :class:`IpoptResult`), the knot costs and the largest
+    violation that counts (``max_constraint_violation``)."""
+    model, nq = tr.model, tr.model.nq
+    viol = {"dynamics": 0.0, "defects": 0.0, "controls": 0.0}
+    costs = []
+    u_lb, u_ub = tr.problem.control_limits()
+    for k, knot in enumerate(tr.knots):
+        s = tr.stages[k]
+        u = us[k] if s.dynamic else np.zeros(0)
+        d = ds[k] if s.dynamic else np.zeros(0)
+        cost, dyn, xnext, res = (np.asarray(o.full()).ravel()
+                                 for o in s.report(xs[k], u, knot.parameter_vector(), d))
+        costs.append(float(cost[0]))
+        if s.dynamic:
+            viol["dynamics"] = max(viol["dynamics"], float(np.max(np.abs(dyn), initial=0.0)))
+            x1 = xs[k + 1]
+            defect = np.concatenate([pin.difference(model, x1[:nq], xnext[:nq]), xnext[nq:] - x1[nq:]])
+            viol["defects"] = max(viol["defects"], float(np.max(np.abs(defect))))
+            if u_lb[k] is not None:
+                over = np.maximum(u_lb[k] - u, u - u_ub[k])
+                viol["controls"] = max(viol["controls"], float(np.max(over, initial=0.0)))
+        for cost_term in knot.structure.costs:
+            act = cost_term.activation
+            if cost_term.name not in s.residual_slices or not isinstance(act, QuadraticBarrier):
+                continue
+            start, n = s.residual_slices[cost_term.name]
+            r = res[start:start + n]
+            over = float(np.max(np.maximum(act.lb - r, r - act.ub), initial=0.0))
+            viol[cost_term.name] = max(viol.get(cost_term.name, 0.0), over)
+    counted = ["dynamics", "defects", "controls"]
+    if hard:
+        counted += sorted({r.name for s in tr.stages for r in s.inequalities})
+    worst = max(max(viol.get(c, 0.0), 0.0) for c in counted)
+    return viol, costs, worst
+
+
+def solve_ipopt(problem: Problem, *, hard_constraints: bool = False,
+                hessian: str = "gauss-newton",
+                warm_start: tuple[Sequence[np.ndarray], Sequence[np.ndarray]] | object | None = None,
+                max_iter: int = 3000, tol: float = 1e-8, verbose: bool = True,
+                compile: bool = True, ipopt_options: Mapping | None = None) -> IpoptResult:
+    """Solve ``problem`` with Ipopt by direct multiple shooting.
+
+    Args:
+        problem: the problem, as FDDP gets it.
+        hard_constraints: turn the barrier cost terms (friction cone and unilaterality,
+            CoP, joint limits) into inequality constraints ``lb ≤ r ≤ ub`` and drop them
+            from the objective. The control bounds (``problem.control_bounds ==
+            "effort"``) are variable bounds in either mode.
+        hessian: ``"gauss-newton"`` (the cost residuals' ``Σ w Jᵀ diag(a'') J``, no
+            constraint curvature) or ``"exact"`` (AD Hessian of the Lagrangian).
+        warm_start: ``(xs, us)`` (or a result with ``xs``/``us``, e.g. FDDP's) to start
+            from; the states become the chart references ``x̄_k`` (``x̄_0 = x0``). Default:
+            ``x0`` at every knot and quasi-static torques. The accelerations and forces
+            start from the dynamics at the guess.
+        max_iter, tol: Ipopt's ``max_iter`` and ``tol``.
+        verbose: Ipopt's iteration log (print level 5) and the compile messages.
+        compile: compile the stage functions (cached on disk); ``False``: interpret them.
+        ipopt_options: further Ipopt options (``"mu_strategy": "adaptive"``, ...), which
+            override the defaults.
+    """
+    if not isinstance(problem, Problem):
+        raise TypeError(f"problem must be an rh5opt Problem, not {type(problem).__name__}")
+    if hessian not in HESSIANS:
+        raise unknown_name_error("hessian", hessian, HESSIANS)
+    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 0:
+        raise ValueError(f"max_iter must be a non-negative integer, not {max_iter!r}")
+    if not (np.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol must be a positive number, not {tol!r}")
+    t_build = time.perf_counter()
+    if warm_start is None:
+        xbar = [problem.x0.copy() for _ in range(problem.T + 1)]
+        us0 = problem.quasi_static_controls()
+    else:
+        xbar, us0 = _as_trajectory(warm_start, problem)
+    xbar[0] = problem.x0.copy()
+
+    stages: dict[int, Stage] = {}
+    for s in problem.structures():
+        stages[id(s)] = build_stage(s, hard=hard_constraints, hessian=hessian)
+    functions = _stage_functions(stages, compile, verbose)
+    tr = Transcription(problem, stages, functions, xbar)
+    ds0 = tr.dynamics_guess(us0)
+    w0 = tr.pack([np.zeros(s.ndx) for s in tr.stages], us0, ds0)
+    w_lb, w_ub, g_lb, g_ub = tr.bounds()
+    w0 = np.clip(w0, w_lb, w_ub)
+    fns = tr.functions()
+    solver = ca.nlpsol("rh5opt_ipopt", "ipopt", fns["nlp"], {
+        "grad_f": fns["grad_f"], "jac_g": fns["jac_g"], "hess_lag": fns["hess_lag"],
+        **_ipopt_options(tol, max_iter, verbose, hard_constraints, ipopt_options)})
+    build_time = time.perf_counter() - t_build
+
+    t_solve = time.perf_counter()
+    sol = solver(x0=w0, lbx=w_lb, ubx=w_ub, lbg=g_lb, ubg=g_ub)
+    solve_time = time.perf_counter() - t_solve
+    stats = dict(solver.stats())
+    w = np.asarray(sol["x"].full()).ravel()
+    xs, us, ds = tr.unpack(w)
+    violations, knot_costs, worst = _violations(tr, xs, us, ds, hard_constraints)
+    cost = sum(knot_costs)
+    forces, accelerations = [], []
+    for k in range(problem.T):
+        nv = tr.stages[k].nv
+        accelerations.append(ds[k][:nv].copy())
+        forces.append(ds[k][nv:].copy())
+    raw = str(stats.get("return_status", "unknown"))
+    status = STATUS.get(raw, "error")
+    return IpoptResult(
+        xs=xs, us=us, forces=forces, accelerations=accelerations, cost=float(cost),
+        objective=float(sol["f"]), status=status, converged=status == "converged",
+        return_status=raw, iterations=int(stats.get("iter_count", 0)),
+        solve_time_s=solve_time, build_time_s=build_time,
+        max_constraint_violation=worst, violations=violations,
+        hard_constraints=bool(hard_constraints), hessian=hessian, ipopt_stats=stats)
+
