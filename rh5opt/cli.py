@@ -193,6 +193,12 @@ def _add_solve_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-outputs", action="store_true",
                         help="write summary.json and solution.npz only (no analysis, figures or 1 kHz file)")
     parser.add_argument("--quiet", action="store_true", help="no iteration log")
+    parser.add_argument("--solver", default="fddp", choices=("fddp", "ipopt"),
+                        help="fddp (the case's box-FDDP, default) or ipopt (multiple-shooting transcription)")
+    parser.add_argument("--hard-constraints", action="store_true",
+                        help="with --solver ipopt: friction, CoP and joint limits as constraints, not penalties")
+    parser.add_argument("--warm-start-fddp", action="store_true",
+                        help="with --solver ipopt: start Ipopt from the FDDP solution")
 
 
 @subcommand("solve", "solve a case and write summary.json, solution.npz, analysis, figures and the 1 kHz trajectory",
@@ -203,7 +209,9 @@ def run_solve(args: argparse.Namespace) -> int:
     if args.max_iter is not None and args.max_iter < 0:
         raise UsageError(f"--max-iter must be ≥ 0, not {args.max_iter}")
     summary = solve_case(args.case, args.out, max_iter=args.max_iter, threads=args.threads,
-                         verbose=not args.quiet, outputs=not args.no_outputs)
+                         verbose=not args.quiet, outputs=not args.no_outputs, solver=args.solver,
+                         hard_constraints=args.hard_constraints,
+                         warm_start_fddp=args.warm_start_fddp)
     state = "converged" if summary["converged"] else f"NOT converged ({summary['status']})"
     cop = summary.get("max_cop_outside_m")
     print(f"{summary['case']}: {state} after {summary['iterations']} iterations, cost "

@@ -34,15 +34,32 @@ from .solvers import BoxFDDP, FDDP, VerboseCallback
 FEET = ("left", "right")
 
 
+SOLVERS = ("fddp", "ipopt")
+
+
 @dataclass
 class ProblemResult:
     """One solved problem of a case (a case may chain several)."""
 
     problem: Problem
-    evaluator: ProblemEvaluator
-    result: Any            # rh5opt.solvers SolveResult
-    values: dict           # evaluator.evaluate_all at the solution
+    result: Any            # rh5opt.solvers SolveResult, or the Ipopt view below
+    values: dict           # per knot: "forces" (and, for FDDP, xnext, cost, terms)
     max_gap: float
+    build_time: float
+
+
+@dataclass
+class _IpoptView:
+    """An Ipopt result read through the fields the FDDP path reports."""
+
+    xs: list
+    us: list
+    cost: float
+    converged: bool
+    status: str
+    iterations: int
+    stop: float
+    timings: dict
 
 
 def _solver(case: Case, evaluator: ProblemEvaluator, verbose: bool):
@@ -76,7 +93,29 @@ def solve_problem(case: Case, problem: Problem, *, max_iter: int, threads: int =
     solver = _solver(case, evaluator, verbose)
     result = solver.solve(xs, us, max_iter=max_iter, init_reg=init_reg, is_feasible=feasible)
     values = evaluator.evaluate_all(result.xs, result.us)
-    return ProblemResult(problem, evaluator, result, values, max_gap(evaluator, result.xs, values))
+    return ProblemResult(problem, result, values, max_gap(evaluator, result.xs, values),
+                         evaluator.build_time)
+
+
+def solve_problem_ipopt(case: Case, problem: Problem, *, max_iter: int, hard: bool = False,
+                        warm_fddp: bool = False, verbose: bool = True) -> ProblemResult:
+    """Solve with the Ipopt transcription (optionally warm-started by an FDDP solve)."""
+    from .transcription import solve_ipopt
+
+    warm, build = None, 0.0
+    if warm_fddp:
+        first = solve_problem(case, problem, max_iter=case.solver.max_iter, verbose=verbose)
+        warm, build = (first.result.xs, first.result.us), first.build_time
+    r = solve_ipopt(problem, hard_constraints=hard, warm_start=warm, max_iter=max_iter,
+                    verbose=verbose)
+    forces = [np.asarray(f) for f in r.forces] + [np.zeros(0)]
+    view = _IpoptView(list(r.xs), list(r.us), float(r.cost), bool(r.converged), r.status,
+                      int(r.iterations), float(r.max_constraint_violation),
+                      {"total": float(r.solve_time_s)})
+    gap = float(r.violations.get("defects", r.max_constraint_violation))
+    part = ProblemResult(problem, view, {"forces": forces}, gap, build + float(r.build_time_s))
+    part.ipopt = r  # the full Ipopt result (violations per constraint, statistics)
+    return part
 
 
 def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
@@ -127,12 +166,25 @@ def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
 
 def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | None = None, *,
                max_iter: int | None = None, threads: int = 1, verbose: bool = True,
-               outputs: bool = True) -> dict:
-    """Solve a case and write its results; returns the summary (also ``summary.json``)."""
+               outputs: bool = True, solver: str = "fddp", hard_constraints: bool = False,
+               warm_start_fddp: bool = False) -> dict:
+    """Solve a case and write its results; returns the summary (also ``summary.json``).
+
+    ``solver="ipopt"`` solves the same problem by the Ipopt transcription, with the
+    barrier terms as constraints when ``hard_constraints``; ``warm_start_fddp`` starts
+    Ipopt from an FDDP solution.
+    """
+    if solver not in SOLVERS:
+        from .errors import unknown_name_error
+
+        raise unknown_name_error("solver", solver, SOLVERS)
+    if (hard_constraints or warm_start_fddp) and solver != "ipopt":
+        raise ValueError("--hard-constraints and --warm-start-fddp need --solver ipopt")
     case = load_case(name_or_path)
     out = Path(out_dir) if out_dir is not None else Path("results") / case.name
     robot = case.robot()
-    max_iter = case.solver.max_iter if max_iter is None else int(max_iter)
+    if solver == "fddp":
+        max_iter = case.solver.max_iter if max_iter is None else int(max_iter)
     t_start = time.perf_counter()
     parts: list[ProblemResult] = []
     x0 = None
@@ -140,7 +192,12 @@ def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | Non
         problem = case.build(robot, x0=x0, index=index)
         if verbose:
             print(f"rh5opt: {problem.summary()}")
-        part = solve_problem(case, problem, max_iter=max_iter, threads=threads, verbose=verbose)
+        if solver == "ipopt":
+            part = solve_problem_ipopt(case, problem, max_iter=max_iter if max_iter is not None
+                                       else 3000, hard=hard_constraints, warm_fddp=warm_start_fddp,
+                                       verbose=verbose)
+        else:
+            part = solve_problem(case, problem, max_iter=max_iter, threads=threads, verbose=verbose)
         parts.append(part)
         if not part.result.converged:
             break
@@ -158,7 +215,8 @@ def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | Non
         "running_knots": int(sum(p.problem.T for p in parts)),
         "problems": len(parts),
         "problems_in_case": case.count,
-        "solver": case.solver.name,
+        "solver": case.solver.name if solver == "fddp" else
+        ("ipopt (hard constraints)" if hard_constraints else "ipopt"),
         "iterations": int(sum(p.result.iterations for p in parts)),
         "converged": bool(finite and len(parts) == case.count and all(p.result.converged for p in parts)),
         "status": parts[-1].result.status if parts[-1].result.converged or not finite else
@@ -166,12 +224,16 @@ def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | Non
         "cost": float(sum(p.result.cost for p in parts)),
         "stop": float(parts[-1].result.stop),
         "solve_time_s": float(sum(p.result.timings.get("total", 0.0) for p in parts)),
-        "build_time_s": float(sum(p.evaluator.build_time for p in parts)),
+        "build_time_s": float(sum(p.build_time for p in parts)),
         "wall_time_s": wall,
         "max_gap": float(max(p.max_gap for p in parts)),
         "max_cop_outside_m": None,
         "output_dir": str(out),
     }
+    if solver == "ipopt":
+        summary["max_constraint_violation"] = float(max(p.ipopt.max_constraint_violation
+                                                        for p in parts))
+        summary["ipopt_status"] = [p.ipopt.return_status for p in parts]
     out.mkdir(parents=True, exist_ok=True)
     if finite:
         solution = to_solution(case, parts)

@@ -166,3 +166,20 @@ def test_iteration_limit_is_reported_and_exits_non_zero(tmp_path, capsys):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["converged"] is False and summary["status"] == "max_iter"
     assert "NOT converged" in capsys.readouterr().out
+
+
+def test_solve_with_ipopt_hard_constraints_writes_the_same_outputs(tmp_path):
+    code = main(["solve", str(SHORT), "--out", str(tmp_path), "--quiet", "--solver", "ipopt",
+                 "--hard-constraints", "--no-outputs"])
+    assert code == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["solver"] == "ipopt (hard constraints)"
+    assert summary["converged"] is True and summary["ipopt_status"] == ["Solve_Succeeded"]
+    assert summary["max_constraint_violation"] <= 1e-6
+    assert summary["max_gap"] <= 1e-6
+    assert (tmp_path / "solution.npz").is_file()
+
+
+def test_ipopt_options_need_the_ipopt_solver(capsys, tmp_path):
+    assert main(["solve", str(SHORT), "--out", str(tmp_path), "--hard-constraints"]) == 2
+    assert "need --solver ipopt" in capsys.readouterr().err
