@@ -102,6 +102,23 @@ class ProblemEvaluator:
         nq = robot.nq
         self._nq = nq
         self._empty = np.zeros(0)
+        self._verbose = verbose
+        self._rollout: object = None  # NativeRollout once built, False if unavailable
+
+    def native_rollout(self):
+        """The compiled line-search rollout (:class:`~rh5opt.solvers.native.rollout.NativeRollout`),
+        or None where it cannot be had (no compiler, interpreted knot functions).
+
+        Optional solver protocol method. The rollout calls each structure's compiled value
+        function and records its results in the same rollout cache as :meth:`calc_knot`.
+        Built on first use; the state manifold's integrate/difference are compiled then.
+        """
+        if self._rollout is None:
+            # imported lazily: it loads the native kernels, which most uses never need
+            from .native_rollout import build_native_rollout
+
+            self._rollout = build_native_rollout(self) or False
+        return self._rollout or None
 
     # -- state manifold ---------------------------------------------------------------
     def integrate(self, x: np.ndarray, dx: np.ndarray) -> np.ndarray:

@@ -34,6 +34,7 @@ from rh5opt.codegen.build import (
     InterpreterFallbackWarning,
     compile_function,
     compile_functions,
+    library_path,
 )
 from rh5opt.codegen.cache import CACHE_DIR_ENV, cache_dir, library_dir
 from rh5opt.codegen.compiler import (
@@ -61,4 +62,5 @@ __all__ = [
     "compile_functions",
     "find_compiler",
     "library_dir",
+    "library_path",
 ]

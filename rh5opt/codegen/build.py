@@ -17,6 +17,7 @@ import os
 import sys
 import time
 import warnings
+import weakref
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -345,6 +346,12 @@ class _Job:
     def load(self, verbose: bool) -> casadi.Function:
         """Load the library (once per job); a cached one that fails to load is rebuilt once."""
         if self.loaded is None:
+            self._load(verbose)
+            _LOADED[id(self.loaded)] = (weakref.ref(self.loaded), self.entry.library)
+        return self.loaded
+
+    def _load(self, verbose: bool) -> None:
+        if self.loaded is None:
             try:
                 self.loaded = self._load_checked(fresh_path=self.replaced)
             except RuntimeError as exc:
@@ -354,7 +361,6 @@ class _Job:
                     ) from exc
                 _warn_rebuilt(self, self.ensure_built(verbose, force=True))
                 self.loaded = self._load_checked(fresh_path=True)
-        return self.loaded
 
     def _load_checked(self, fresh_path: bool) -> casadi.Function:
         """``casadi.external`` on the library, checking its signature.
@@ -377,6 +383,24 @@ class _Job:
         if _signature(loaded) != self.signature:
             raise RuntimeError(f"library {library} has a different signature")
         return loaded
+
+
+#: Every function this process loaded from a compiled library, with that library's path;
+#: weak references, so that recording a function does not keep its library mapped.
+_LOADED: dict[int, tuple[weakref.ref, Path]] = {}
+
+
+def library_path(function: casadi.Function) -> Path:
+    """The shared library a function returned by :func:`compile_function` was loaded from.
+
+    Native code (e.g. the solvers' rollout) calls the generated C symbol directly from it.
+    Raises ``ValueError`` for a function that was not compiled by this process (such as the
+    interpreter fallback).
+    """
+    hit = _LOADED.get(id(function))
+    if hit is None or hit[0]() is not function:
+        raise ValueError(f"{function.name()!r} was not loaded from a library compiled by rh5opt.codegen")
+    return hit[1]
 
 
 def _warn_rebuilt(job: _Job, problem: str | None) -> None:

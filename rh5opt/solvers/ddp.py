@@ -287,6 +287,13 @@ class DDP:
             self.Vx, self.Vxx = self._native.Vx, self._native.Vxx
             self._Vxx_diag = [V.reshape(-1)[:: ndx + 1] for V in self.Vxx]
             self.k, self.K, self.Quuk = self._native.k, self._native.K, self._native.Quuk
+        # The whole line-search trial in C, if the problem offers it (optional protocol
+        # method native_rollout()) and this solver's trial hooks are the stock ones.
+        self._rollout = None
+        self._trial_dxs: np.ndarray | None = None  # xs ⊖ xs_try of the last native trial
+        offer = getattr(p, "native_rollout", None)
+        if self._native is not None and callable(offer) and self._stock_trial_hooks():
+            self._rollout = offer()
 
     def _bounds(self, bounds) -> list[np.ndarray | None]:
         if bounds is None:
@@ -594,7 +601,11 @@ class DDP:
         """Roll the policy out with step length ``alpha`` into ``xs_try, us_try``.
 
         Returns the trial cost; raises :class:`_ForwardFailure` on non-finite values.
+        With the problem's native rollout the trial runs in one C call; the loop below is
+        the reference it is tested against.
         """
+        if self._rollout is not None:
+            return self._native_forward_pass(alpha)
         p = self.problem
         xs, us, xs_try, us_try = self.xs, self.us, self.xs_try, self.us_try
         cost = 0.0
@@ -623,6 +634,37 @@ class DDP:
             raise _ForwardFailure("cost not finite at the terminal knot")
         return cost
 
+    def _native_forward_pass(self, alpha: float) -> float:
+        """:meth:`_forward_pass` by the problem's native rollout (same trial, to rounding)."""
+        nb = self._native
+        gap_dxs = self._native_gap_dxs()
+        r = self._rollout.run(self.xs, self.us, nb._k, nb._K, nb._fs, alpha,
+                              keep_gaps=self._native_keeps_gaps(alpha),
+                              clip=self._native_clips(), gap_dxs=gap_dxs)
+        self._trial_dxs = self._rollout.dxs if gap_dxs and r.ok else None
+        if not r.ok:
+            raise _ForwardFailure(r.message)
+        self.xs_try = self._rollout.states()
+        self.us_try = self._rollout.controls()
+        return r.cost
+
+    def _stock_trial_hooks(self) -> bool:
+        """Whether the trial hooks are ones the native rollout reproduces."""
+        cls = type(self)
+        return all(getattr(cls, name) in impls for name, impls in NATIVE_TRIAL_HOOKS.items())
+
+    def _native_keeps_gaps(self, alpha: float) -> bool:
+        """Does :meth:`_shooting_state` keep part of the gaps (DDP: never)?"""
+        return False
+
+    def _native_clips(self) -> bool:
+        """Does :meth:`_trial_control` clip into the bounds (DDP: no)?"""
+        return False
+
+    def _native_gap_dxs(self) -> bool:
+        """Does the expected improvement need ``xs ⊖ xs_try`` (DDP: no)?"""
+        return False
+
     def _shooting_state(self, t: int, xnext: np.ndarray, alpha: float) -> np.ndarray:
         """The trial state at knot ``t`` given the previous knot's output (DDP: the rollout)."""
         return xnext
@@ -630,3 +672,11 @@ class DDP:
     def _trial_control(self, t: int, u: np.ndarray) -> np.ndarray:
         """Hook to modify a trial control (box-FDDP clips it into the bounds)."""
         return u
+
+
+#: Implementations of the trial hooks that the native rollout reproduces (fddp.py adds
+#: its own); a subclass overriding a hook with anything else gets the Python forward pass.
+NATIVE_TRIAL_HOOKS: dict[str, set] = {
+    "_shooting_state": {DDP._shooting_state},
+    "_trial_control": {DDP._trial_control},
+}

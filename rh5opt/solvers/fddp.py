@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from rh5opt.solvers.box_qp import DEFAULT_ALPHAS, BoxQPFailure, solve_box_qp
-from rh5opt.solvers.ddp import DDP, _BackwardFailure
+from rh5opt.solvers.ddp import DDP, NATIVE_TRIAL_HOOKS, _BackwardFailure
 
 
 class FDDP(DDP):
@@ -72,7 +72,9 @@ class FDDP(DDP):
     def _expected_improvement(self) -> tuple[float, float]:
         """Add the trial-dependent gap term ``dv`` (zero once feasible)."""
         dv = 0.0
-        if not self.is_feasible and self._native is not None:
+        if not self.is_feasible and self._trial_dxs is not None:  # from the native rollout
+            dv = self._native.gap_model(self._trial_dxs)
+        elif not self.is_feasible and self._native is not None:
             p, xs, xs_try = self.problem, self.xs, self.xs_try
             dv = self._native.gap_model([p.difference(a, b) for a, b in zip(xs_try, xs)])
         elif not self.is_feasible:
@@ -92,6 +94,12 @@ class FDDP(DDP):
     def _feasible_after_step(self, alpha: float) -> bool:
         # called after was_feasible has taken the pre-step value of is_feasible
         return self.was_feasible or alpha == 1.0
+
+    def _native_keeps_gaps(self, alpha: float) -> bool:
+        return not (self.is_feasible or alpha == 1.0)
+
+    def _native_gap_dxs(self) -> bool:
+        return not self.is_feasible
 
     def _shooting_state(self, t: int, xnext: np.ndarray, alpha: float) -> np.ndarray:
         if self.is_feasible or alpha == 1.0:
@@ -135,6 +143,8 @@ class BoxFDDP(FDDP):
         ]
         if self._native is not None:
             self._native.set_bounds(self._bounded, self.u_lb, self.u_ub)
+        if self._rollout is not None:
+            self._rollout.set_bounds(self._bounded, self.u_lb, self.u_ub)
 
     def _native_settings(self) -> dict:
         return {"gap_terms": True, "box": {
@@ -164,7 +174,14 @@ class BoxFDDP(FDDP):
         self.k[t] = -sol.x
         Qu[sol.clamped] = 0.0
 
+    def _native_clips(self) -> bool:
+        return True
+
     def _trial_control(self, t: int, u: np.ndarray) -> np.ndarray:
         if self._bounded[t]:
             return np.minimum(np.maximum(u, self.u_lb[t]), self.u_ub[t])
         return u
+
+
+NATIVE_TRIAL_HOOKS["_shooting_state"].add(FDDP._shooting_state)
+NATIVE_TRIAL_HOOKS["_trial_control"].add(BoxFDDP._trial_control)

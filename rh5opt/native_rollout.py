@@ -1,0 +1,82 @@
+"""The robot side of the native line-search rollout: bind a :class:`ProblemEvaluator`'s
+compiled knot functions and its state manifold to :class:`NativeRollout`.
+
+Each knot structure's value function ``calc(x, u, p) -> (xnext, cost, costs, forces, a)``
+is already a compiled library (``rh5opt.codegen``); the rollout calls its C symbol
+directly and writes the results into the evaluator's rollout cache (``seen_*`` of the
+knot's group), which is what :meth:`ProblemEvaluator.calc_knot` would have recorded. The
+configuration-space ``integrate``/``difference`` (Pinocchio's, free-flyer SE(3) included)
+are generated from :mod:`rh5opt.symbolic` and compiled once per robot model.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import TYPE_CHECKING
+
+import casadi as ca
+import numpy as np
+
+from . import symbolic
+from .codegen import compile_functions
+from .codegen.build import CodegenWarning
+from .solvers.native.library import NativeUnavailable
+from .solvers.native.rollout import CasadiSymbol, KnotBinding, NativeRollout
+
+if TYPE_CHECKING:
+    from .evaluator import ProblemEvaluator
+
+#: The manifold functions are tiny (a few hundred operations): -O2 costs nothing.
+MANIFOLD_FLAGS = ("-O2",)
+
+
+def manifold_functions(model, nq: int, nv: int) -> tuple[ca.Function, ca.Function]:
+    """``state_integrate(x, dx) = x ⊕ dx`` and ``state_difference(x0, x1) = x1 ⊖ x0`` on
+    states ``x = (q, v)``: Pinocchio's configuration geometry on ``q``, plain on ``v``."""
+    x, x1 = ca.SX.sym("x", nq + nv), ca.SX.sym("x1", nq + nv)
+    dx = ca.SX.sym("dx", 2 * nv)
+    plus = ca.vertcat(symbolic.integrate(model, x[:nq], dx[:nv]), x[nq:] + dx[nv:])
+    minus = ca.vertcat(symbolic.difference(model, x[:nq], x1[:nq]), x1[nq:] - x[nq:])
+    return (ca.Function("state_integrate", [x, dx], [plus], ["x", "dx"], ["xnext"]),
+            ca.Function("state_difference", [x, x1], [minus], ["x0", "x1"], ["dx"]))
+
+
+def build_native_rollout(ev: ProblemEvaluator) -> NativeRollout | None:
+    """The native rollout of ``ev``, or None (with the reason as a warning) if unavailable."""
+    try:
+        return _build(ev)
+    except NativeUnavailable as exc:
+        warnings.warn(f"rh5opt: native rollout unavailable ({exc}); the solvers use the "
+                      "Python forward pass", RuntimeWarning, stacklevel=3)
+        return None
+
+
+def _build(ev: ProblemEvaluator) -> NativeRollout:
+    nq, nv = ev._nq, ev.model.nv
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CodegenWarning)  # interpreted: detected below
+        compiled = compile_functions(list(manifold_functions(ev.model, nq, nv)),
+                                     flags=MANIFOLD_FLAGS, verbose=ev._verbose)
+    integrate, difference = (CasadiSymbol.of(f) for f in compiled)
+    bindings: list[KnotBinding | None] = [None] * (ev.T + 1)
+    params_keep = []
+    for g in ev.groups:
+        function = g.calc_one.function
+        for i in range(function.n_out()):
+            if not function.sparsity_out(i).is_dense():
+                raise NativeUnavailable(f"output {i} of {function.name()!r} is sparse")
+        symbol = CasadiSymbol.of(function)
+        params = np.ascontiguousarray(g.params, dtype=float)
+        params_keep.append(params)
+        sizes = [function.sparsity_out(i).nnz() for i in range(5)]
+        n_a = g.seen_d.shape[1] - sizes[3]
+        if sizes[0] != ev.nx or sizes[1] != 1 or sizes[4] != n_a:
+            raise NativeUnavailable(f"{function.name()!r} has unexpected output sizes {sizes}")
+        for row, t in enumerate(g.indices):
+            outputs = (g.seen_xnext[row], g.seen_cost[row:row + 1], None,
+                       g.seen_d[row, n_a:], g.seen_d[row, :n_a])
+            bindings[int(t)] = KnotBinding(symbol, params[row], outputs, g.seen_x[row],
+                                           g.seen_u[row], g.seen[row:row + 1])
+    rollout = NativeRollout(ev.x0, ev.ndx, ev.nus, bindings, integrate, difference)
+    rollout._params_keep = params_keep  # the parameter rows must outlive the rollout
+    return rollout
