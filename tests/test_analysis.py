@@ -98,13 +98,25 @@ def sole_frame(rh5: SimpleNamespace, k_sole: int) -> pin.SE3:
 
 
 def sole_wrench(rh5: SimpleNamespace, k_sole: int, local: list[float]) -> np.ndarray:
-    """A wrench given in the sole's own axes, turned into world-aligned axes (the RH5
-    soles are tilted by ~1e-5 rad at the standing posture)."""
-    rotation = sole_frame(rh5, k_sole).rotation
+    """A wrench given in the axes of the sole's contact surface (the floor, along the sole's
+    heading), turned into world-aligned axes (the RH5 soles are tilted by ~1e-5 rad at the
+    standing posture, and yawed by as much)."""
+    from rh5opt.analysis.stability import floor_contact_rotations
+
+    rotation = floor_contact_rotations(sole_frame(rh5, k_sole).rotation)
     return np.concatenate([rotation @ np.array(local[:3]), rotation @ np.array(local[3:])])
 
 
 # ---------------------------------------------------------------------- CoP
+def test_the_cop_is_taken_on_the_floor_along_the_sole_heading() -> None:
+    from rh5opt.analysis.stability import floor_contact_rotations
+
+    yaw, tilt = 0.3, 0.02
+    Rz = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    Rx = np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]])
+    assert np.allclose(floor_contact_rotations(Rz @ Rx), Rz, atol=1e-15)
+
+
 def test_cop_of_a_point_force_on_an_inclined_sole_is_that_point() -> None:
     rng = np.random.default_rng(3)
     for _ in range(20):

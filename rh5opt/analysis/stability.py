@@ -90,6 +90,23 @@ def rectangle_margin(point: np.ndarray, half_length: float, half_width: float) -
     return np.where((dx <= 0.0) & (dy <= 0.0), inside, outside)
 
 
+def floor_contact_rotations(sole_rotations: np.ndarray) -> np.ndarray:
+    """Frames of the contact surfaces on a flat floor: normal +z, x along each sole's heading.
+
+    The contact model treats the floor as the contact surface (6D contacts in world-aligned
+    axes, the CoP constraint written for the normal +z), so the CoP is evaluated there too. A
+    sole tilted by a few mrad of tracking error would otherwise move the computed CoP of a
+    nearly unloaded foot by millimetres that the optimizer never saw.
+    """
+    R = np.asarray(sole_rotations, dtype=float)
+    heading = np.arctan2(R[..., 1, 0], R[..., 0, 0])
+    c, s = np.cos(heading), np.sin(heading)
+    out = np.zeros(R.shape)
+    out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1] = c, -s, s, c
+    out[..., 2, 2] = 1.0
+    return out
+
+
 def sole_corners(position: np.ndarray, rotation: np.ndarray, foot_size: Sequence[float]) -> np.ndarray:
     """World x, y of the four corners of a sole rectangle (counter-clockwise in the sole)."""
     half_l, half_w = 0.5 * float(foot_size[0]), 0.5 * float(foot_size[1])
@@ -298,7 +315,8 @@ def analyze_stability(
     kinds = solution.knot_kinds
     impulse = solution.kind_mask("impulse")
 
-    local, offset, normal = center_of_pressure(solution.wrenches, kinematics.sole_rotations)
+    surfaces = floor_contact_rotations(kinematics.sole_rotations)
+    local, offset, normal = center_of_pressure(solution.wrenches, surfaces)
     threshold = np.where(impulse, min_normal_impulse, min_normal_force)[:, None]
     loaded = solution.contacts & np.isfinite(normal) & (normal > threshold)
     tensile_mask = solution.contacts & np.isfinite(normal) & (normal < -threshold)
@@ -328,7 +346,7 @@ def analyze_stability(
         corners = np.vstack(
             [
                 sole_corners(
-                    kinematics.sole_positions[k, i], kinematics.sole_rotations[k, i], (length, width)
+                    kinematics.sole_positions[k, i], surfaces[k, i], (length, width)
                 )
                 for i in in_contact
             ]
