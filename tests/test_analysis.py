@@ -98,9 +98,8 @@ def sole_frame(rh5: SimpleNamespace, k_sole: int) -> pin.SE3:
 
 
 def sole_wrench(rh5: SimpleNamespace, k_sole: int, local: list[float]) -> np.ndarray:
-    """A wrench given in the axes of the sole's contact surface (the floor, along the sole's
-    heading), turned into world-aligned axes (the RH5 soles are tilted by ~1e-5 rad at the
-    standing posture, and yawed by as much)."""
+    """A wrench given in the axes of the sole's contact surface (the floor, world-aligned),
+    turned into world-aligned axes."""
     from rh5opt.analysis.stability import floor_contact_rotations
 
     rotation = floor_contact_rotations(sole_frame(rh5, k_sole).rotation)
@@ -108,13 +107,14 @@ def sole_wrench(rh5: SimpleNamespace, k_sole: int, local: list[float]) -> np.nda
 
 
 # ---------------------------------------------------------------------- CoP
-def test_the_cop_is_taken_on_the_floor_along_the_sole_heading() -> None:
+def test_the_cop_is_taken_on_the_floor_in_world_axes() -> None:
+    """The surface the CoP constraints are written for, whatever the sole's small tilt/yaw."""
     from rh5opt.analysis.stability import floor_contact_rotations
 
-    yaw, tilt = 0.3, 0.02
+    yaw, tilt = 0.003, 0.002
     Rz = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
     Rx = np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]])
-    assert np.allclose(floor_contact_rotations(Rz @ Rx), Rz, atol=1e-15)
+    assert np.array_equal(floor_contact_rotations(np.stack([Rz @ Rx, Rz])), np.stack([np.eye(3)] * 2))
 
 
 def test_cop_of_a_point_force_on_an_inclined_sole_is_that_point() -> None:

@@ -91,20 +91,17 @@ def rectangle_margin(point: np.ndarray, half_length: float, half_width: float) -
 
 
 def floor_contact_rotations(sole_rotations: np.ndarray) -> np.ndarray:
-    """Frames of the contact surfaces on a flat floor: normal +z, x along each sole's heading.
+    """Frames of the contact surfaces: the flat floor in world-aligned axes.
 
-    The contact model treats the floor as the contact surface (6D contacts in world-aligned
-    axes, the CoP constraint written for the normal +z), so the CoP is evaluated there too. A
-    sole tilted by a few mrad of tracking error would otherwise move the computed CoP of a
-    nearly unloaded foot by millimetres that the optimizer never saw.
+    This is the surface the contact model and the CoP constraints are written for (6D
+    contacts in LOCAL_WORLD_ALIGNED, ``CoPResidual`` with the surface rotation I), so the
+    CoP and its margin are measured as the optimizer saw them. Using the sole's own
+    orientation instead, a few mrad of tilt or yaw from tracking errors moved the computed
+    CoP of nearly unloaded feet by millimetres that no formulation constrained (a W2
+    solution whose CoP constraints held to 1e-13 showed 2.2 mm "outside").
     """
     R = np.asarray(sole_rotations, dtype=float)
-    heading = np.arctan2(R[..., 1, 0], R[..., 0, 0])
-    c, s = np.cos(heading), np.sin(heading)
-    out = np.zeros(R.shape)
-    out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1] = c, -s, s, c
-    out[..., 2, 2] = 1.0
-    return out
+    return np.broadcast_to(np.eye(3), R.shape).copy()
 
 
 def sole_corners(position: np.ndarray, rotation: np.ndarray, foot_size: Sequence[float]) -> np.ndarray:
