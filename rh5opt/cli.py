@@ -199,6 +199,8 @@ def _add_solve_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --solver ipopt: friction, CoP and joint limits as constraints, not penalties")
     parser.add_argument("--warm-start-fddp", action="store_true",
                         help="with --solver ipopt: start Ipopt from the FDDP solution")
+    parser.add_argument("--hessian", default="gauss-newton", choices=("gauss-newton", "exact"),
+                        help="with --solver ipopt: Gauss-Newton (default) or exact Lagrangian Hessian")
 
 
 @subcommand("solve", "solve a case and write summary.json, solution.npz, analysis, figures and the 1 kHz trajectory",
@@ -211,7 +213,7 @@ def run_solve(args: argparse.Namespace) -> int:
     summary = solve_case(args.case, args.out, max_iter=args.max_iter, threads=args.threads,
                          verbose=not args.quiet, outputs=not args.no_outputs, solver=args.solver,
                          hard_constraints=args.hard_constraints,
-                         warm_start_fddp=args.warm_start_fddp)
+                         warm_start_fddp=args.warm_start_fddp, hessian=args.hessian)
     state = "converged" if summary["converged"] else f"NOT converged ({summary['status']})"
     cop = summary.get("max_cop_outside_m")
     print(f"{summary['case']}: {state} after {summary['iterations']} iterations, cost "

@@ -98,7 +98,8 @@ def solve_problem(case: Case, problem: Problem, *, max_iter: int, threads: int =
 
 
 def solve_problem_ipopt(case: Case, problem: Problem, *, max_iter: int, hard: bool = False,
-                        warm_fddp: bool = False, verbose: bool = True) -> ProblemResult:
+                        warm_fddp: bool = False, hessian: str = "gauss-newton",
+                        verbose: bool = True) -> ProblemResult:
     """Solve with the Ipopt transcription (optionally warm-started by an FDDP solve)."""
     from .transcription import solve_ipopt
 
@@ -107,7 +108,7 @@ def solve_problem_ipopt(case: Case, problem: Problem, *, max_iter: int, hard: bo
         first = solve_problem(case, problem, max_iter=case.solver.max_iter, verbose=verbose)
         warm, build = (first.result.xs, first.result.us), first.build_time
     r = solve_ipopt(problem, hard_constraints=hard, warm_start=warm, max_iter=max_iter,
-                    verbose=verbose)
+                    hessian=hessian, verbose=verbose)
     forces = [np.asarray(f) for f in r.forces] + [np.zeros(0)]
     view = _IpoptView(list(r.xs), list(r.us), float(r.cost), bool(r.converged), r.status,
                       int(r.iterations), float(r.max_constraint_violation),
@@ -167,7 +168,7 @@ def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
 def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | None = None, *,
                max_iter: int | None = None, threads: int = 1, verbose: bool = True,
                outputs: bool = True, solver: str = "fddp", hard_constraints: bool = False,
-               warm_start_fddp: bool = False) -> dict:
+               warm_start_fddp: bool = False, hessian: str = "gauss-newton") -> dict:
     """Solve a case and write its results; returns the summary (also ``summary.json``).
 
     ``solver="ipopt"`` solves the same problem by the Ipopt transcription, with the
@@ -178,8 +179,8 @@ def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | Non
         from .errors import unknown_name_error
 
         raise unknown_name_error("solver", solver, SOLVERS)
-    if (hard_constraints or warm_start_fddp) and solver != "ipopt":
-        raise ValueError("--hard-constraints and --warm-start-fddp need --solver ipopt")
+    if (hard_constraints or warm_start_fddp or hessian != "gauss-newton") and solver != "ipopt":
+        raise ValueError("--hard-constraints, --warm-start-fddp and --hessian need --solver ipopt")
     case = load_case(name_or_path)
     out = Path(out_dir) if out_dir is not None else Path("results") / case.name
     robot = case.robot()
@@ -195,7 +196,7 @@ def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | Non
         if solver == "ipopt":
             part = solve_problem_ipopt(case, problem, max_iter=max_iter if max_iter is not None
                                        else 3000, hard=hard_constraints, warm_fddp=warm_start_fddp,
-                                       verbose=verbose)
+                                       hessian=hessian, verbose=verbose)
         else:
             part = solve_problem(case, problem, max_iter=max_iter, threads=threads, verbose=verbose)
         parts.append(part)
