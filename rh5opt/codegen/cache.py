@@ -27,6 +27,7 @@ import json
 import os
 import re
 import tempfile
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -210,3 +211,41 @@ class CacheEntry:
         if file_sha256(self.library) != meta.get("library_sha256"):
             return "the library's sha256 differs from the one recorded when it was built"
         return None
+
+
+def build_library(entry: CacheEntry, *, source: str, build, signature: dict, metadata: dict,
+                  force: bool = False) -> float | None:
+    """Compile ``source`` into ``entry`` unless a valid library is cached there.
+
+    ``build(source_path, output_path)`` runs the compiler. Under the entry's lock: the C
+    source is written, the library built into a temporary file and moved into place, and
+    the sidecar recorded (``metadata`` plus key, signature, size, sha256, build time).
+    Returns the build time in seconds, or None when the cached library was kept. Shared by
+    every hand-written C kernel of rh5opt (solver backward pass, rollout, knot assembly).
+    """
+    with entry.locked():
+        if not force and entry.problem(signature) is None:
+            return None
+        entry.remove_leftovers()
+        write_atomic(entry.source, source)
+        start = time.perf_counter()
+        temporary = entry.new_temporary_library()
+        try:
+            build(entry.source, temporary)
+            os.replace(temporary, entry.library)
+        except BaseException:
+            temporary.unlink(missing_ok=True)
+            raise
+        seconds = time.perf_counter() - start
+        entry.write_metadata({
+            "format": CACHE_FORMAT,
+            "key": entry.key,
+            "signature": signature,
+            **metadata,
+            "library_bytes": entry.library.stat().st_size,
+            "library_sha256": file_sha256(entry.library),
+            "build_seconds": round(seconds, 3),
+            "built_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "built_by_pid": os.getpid(),
+        })
+        return seconds

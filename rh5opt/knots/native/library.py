@@ -16,19 +16,16 @@ import ctypes
 import hashlib
 import os
 import threading
-import time
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
 from rh5opt.codegen.cache import (
     CACHE_DIR_ENV,
-    CACHE_FORMAT,
     CacheEntry,
     cache_dir,
     compute_key,
-    file_sha256,
-    write_atomic,
+    build_library,
 )
 from rh5opt.codegen.compiler import (
     NO_COMPILE_ENV,
@@ -138,33 +135,8 @@ def _build_and_load(cc: Compiler) -> AssemblyLibrary:
 def _ensure_built(entry: CacheEntry, fields: dict, cc: Compiler, source: str,
                   flags: tuple[str, ...], force: bool = False) -> float | None:
     """Build the library unless a valid one is cached; return the build time."""
-    signature = {"abi": ABI_VERSION}
-    with entry.locked():
-        if not force and entry.problem(signature) is None:
-            return None
-        entry.remove_leftovers()
-        write_atomic(entry.source, source)
-        start = time.perf_counter()
-        temporary = entry.new_temporary_library()
-        try:
-            cc.build(entry.source, temporary, list(flags))
-            os.replace(temporary, entry.library)
-        except BaseException:
-            temporary.unlink(missing_ok=True)
-            raise
-        seconds = time.perf_counter() - start
-        entry.write_metadata({
-            "format": CACHE_FORMAT,
-            "key": entry.key,
-            "signature": signature,
-            **fields,
-            "library_bytes": entry.library.stat().st_size,
-            "library_sha256": file_sha256(entry.library),
-            "build_seconds": round(seconds, 3),
-            "built_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            "built_by_pid": os.getpid(),
-        })
-        return seconds
+    return build_library(entry, source=source, force=force, signature={"abi": ABI_VERSION},
+                         metadata=fields, build=lambda src, out: cc.build(src, out, list(flags)))
 
 
 def _open(entry: CacheEntry, flags: tuple[str, ...], cc: Compiler,

@@ -36,7 +36,6 @@ import platform
 import sys
 import sysconfig
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
@@ -44,12 +43,10 @@ from pathlib import Path
 
 from rh5opt.codegen.cache import (
     CACHE_DIR_ENV,
-    CACHE_FORMAT,
     CacheEntry,
     cache_dir,
     compute_key,
-    file_sha256,
-    write_atomic,
+    build_library,
 )
 from rh5opt.codegen.compiler import (
     NO_COMPILE_ENV,
@@ -224,34 +221,10 @@ def _ensure_built(
     variant: _Variant, cc: Compiler, source: str, force: bool = False
 ) -> float | None:
     """Build the variant's library unless a valid one is cached; return the build time."""
-    entry = variant.entry
-    with entry.locked():
-        if not force and entry.problem(_signature(variant)) is None:
-            return None
-        entry.remove_leftovers()
-        write_atomic(entry.source, source)
-        start = time.perf_counter()
-        temporary = entry.new_temporary_library()
-        try:
-            cc.build(entry.source, temporary, [*variant.flags, *variant.extra_flags])
-            os.replace(temporary, entry.library)
-        except BaseException:
-            temporary.unlink(missing_ok=True)
-            raise
-        seconds = time.perf_counter() - start
-        entry.write_metadata({
-            "format": CACHE_FORMAT,
-            "key": entry.key,
-            "signature": _signature(variant),
-            **{k: v for k, v in variant.fields.items() if k != "name"},
-            "name": LIBRARY_NAME,
-            "library_bytes": entry.library.stat().st_size,
-            "library_sha256": file_sha256(entry.library),
-            "build_seconds": round(seconds, 3),
-            "built_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            "built_by_pid": os.getpid(),
-        })
-        return seconds
+    return build_library(
+        variant.entry, source=source, force=force, signature=_signature(variant),
+        metadata={**{k: v for k, v in variant.fields.items() if k != "name"}, "name": LIBRARY_NAME},
+        build=lambda src, out: cc.build(src, out, [*variant.flags, *variant.extra_flags]))
 
 
 def _load(variant: _Variant, cc: Compiler, seconds: float | None) -> NativeLibrary:

@@ -23,7 +23,6 @@ import ctypes
 import hashlib
 import os
 import threading
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
@@ -33,12 +32,10 @@ import casadi
 import numpy as np
 
 from rh5opt.codegen.cache import (
-    CACHE_FORMAT,
     CacheEntry,
     cache_dir,
     compute_key,
-    file_sha256,
-    write_atomic,
+    build_library,
 )
 from rh5opt.codegen.compiler import (
     NO_COMPILE_ENV,
@@ -102,28 +99,9 @@ def _build_and_load() -> ctypes.CDLL:
             "machine": _machine_identity() if "-march=native" in flags else None,
         }
         entry = CacheEntry(name=LIBRARY_NAME, key=compute_key(fields), directory=directory)
-        signature = {"abi": ABI_VERSION}
         try:
-            with entry.locked():
-                if entry.problem(signature) is not None:
-                    entry.remove_leftovers()
-                    write_atomic(entry.source, source)
-                    start = time.perf_counter()
-                    temporary = entry.new_temporary_library()
-                    try:
-                        cc.build(entry.source, temporary, flags)
-                        os.replace(temporary, entry.library)
-                    except BaseException:
-                        temporary.unlink(missing_ok=True)
-                        raise
-                    entry.write_metadata({
-                        "format": CACHE_FORMAT, "key": entry.key, "signature": signature,
-                        **fields, "library_bytes": entry.library.stat().st_size,
-                        "library_sha256": file_sha256(entry.library),
-                        "build_seconds": round(time.perf_counter() - start, 3),
-                        "built_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                        "built_by_pid": os.getpid(),
-                    })
+            build_library(entry, source=source, signature={"abi": ABI_VERSION}, metadata=fields,
+                          build=lambda src, out, flags=flags: cc.build(src, out, flags))
             lib = ctypes.CDLL(str(entry.library))
             lib.rh5_rollout_abi_version.restype = ctypes.c_int
             if lib.rh5_rollout_abi_version() != ABI_VERSION:
