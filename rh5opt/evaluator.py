@@ -120,6 +120,39 @@ class ProblemEvaluator:
             self._rollout = build_native_rollout(self) or False
         return self._rollout or None
 
+    # -- knot parameters ----------------------------------------------------------------
+    def knot_parameters(self, k: int) -> np.ndarray:
+        """A copy of knot ``k``'s parameter vector (its references; ``k == T``: terminal).
+
+        The layout is the knot structure's ``functions().params`` (named slices).
+        """
+        self._check_knot_index(k)
+        return self.groups[self._group_of[k]].params[self._row_of[k]].copy()
+
+    def set_knot_parameters(self, k: int, p: np.ndarray) -> None:
+        """Replace knot ``k``'s parameter vector (e.g. shifted references, multipliers).
+
+        Written in place into the evaluator's parameter storage, which every evaluation
+        path (batched calls, the native rollout) reads at each call: the next evaluation
+        sees the new values, nothing is recompiled. The problem's :class:`Knot` objects are
+        not changed. Raises ValueError for a wrong size or non-finite values.
+        """
+        self._check_knot_index(k)
+        g = self.groups[self._group_of[k]]
+        p = np.asarray(p, dtype=float).reshape(-1)
+        if p.shape != (g.params.shape[1],):
+            raise ValueError(f"knot {k} takes {g.params.shape[1]} parameters, got {p.size}")
+        if not np.all(np.isfinite(p)):
+            bad = np.flatnonzero(~np.isfinite(p)).tolist()
+            raise ValueError(f"knot {k}: parameters {bad} are not finite")
+        row = self._row_of[k]
+        g.params[row] = p
+        g.seen[row] = False  # a value cached for the old parameters is stale
+
+    def _check_knot_index(self, k: int) -> None:
+        if not (isinstance(k, (int, np.integer)) and 0 <= k <= self.T):
+            raise ValueError(f"knot index must be an integer in 0..{self.T}, not {k!r}")
+
     # -- state manifold ---------------------------------------------------------------
     def integrate(self, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
         nq, nv = self._nq, self.model.nv
