@@ -3,7 +3,9 @@
 :func:`write_outputs` turns a :class:`~rh5opt.solution.Solution` into
 
 - ``analysis.json``: stability class, worst CoP margin per foot, ``max_cop_outside_m``,
-  the limits row of thesis Table 5.4 and the per-joint details;
+  the limits row of thesis Table 5.4 and the per-joint details, and ``tracking``: the
+  errors of the CoM and swing-foot targets and each swing's apex height and travel, asked
+  against reached (:mod:`rh5opt.analysis.tracking`);
 - ``figures/*.png|pdf``: the figures of :mod:`rh5opt.plots`;
 - ``trajectory_1khz.csv`` and ``trajectory_1khz.npz``: the 1 kHz trajectory file.
 
@@ -68,6 +70,7 @@ def write_outputs(
         "limits_table": analysis.limits.table(),
         "stability": stability.to_dict(),
         "limits": analysis.limits.to_dict(),
+        "tracking": analysis.tracking.to_dict() if analysis.tracking is not None else None,
         "files": sorted(str(p.relative_to(out)) for p in [*files, out / ANALYSIS_FILE]),
     }
     summary = _json_safe(summary)

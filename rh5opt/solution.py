@@ -15,7 +15,13 @@ Knot conventions (Crocoddyl-compatible, see specs/thesis-cases.md):
 - ``wrenches[k, i]`` is the contact wrench of sole ``i`` (linear part then angular part)
   at the sole frame's origin in LOCAL_WORLD_ALIGNED axes, NaN when sole ``i`` is not in
   contact at knot ``k``. A *terminal* knot may hold NaN for a sole in contact when the
-  solver does not compute forces there.
+  solver does not compute forces there;
+- optional per-knot *targets*, the references the knot's costs pulled towards (world
+  frame, m): ``com_targets[k]`` the CoM target, ``sole_targets[k, i]`` the position target
+  of sole ``i`` (its tracking reference in a swing or flight phase, its landing point at an
+  impulse knot); NaN where knot ``k`` has no such target. ``knot_phases[k]`` names the
+  phase knot ``k`` belongs to ("double support", "right step", ...). Files written before
+  these fields existed load with them set to ``None`` (unknown).
 """
 
 from __future__ import annotations
@@ -49,6 +55,9 @@ _TEXT_FIELDS = ("case", "status")
 _JSON_FIELDS = ("robot_spec", "knot_kinds", "info")
 _SCALAR_FIELDS = ("converged", "cost", "iterations")
 _ALL_FIELDS = ("format", "version", *_TEXT_FIELDS, *_JSON_FIELDS, *_ARRAY_FIELDS, *_SCALAR_FIELDS)
+#: Fields added after version 1 first shipped: written when set, optional on reading.
+_OPTIONAL_ARRAY_FIELDS = ("com_targets", "sole_targets")
+_OPTIONAL_JSON_FIELDS = ("knot_phases",)
 
 
 @dataclass
@@ -61,7 +70,9 @@ class Solution:
     :data:`KNOT_KINDS`, ``contacts (N+1, n_soles)`` booleans in the order of the robot's
     soles, ``wrenches (N+1, n_soles, 6)``. ``robot_spec`` holds the keyword arguments of
     ``rh5opt.robot.load_robot`` that rebuild the robot. ``info`` is free, JSON-able data
-    (numpy arrays in it are stored as lists).
+    (numpy arrays in it are stored as lists). Optional (``None``: not recorded):
+    ``com_targets (N+1, 3)``, ``sole_targets (N+1, n_soles, 3)`` (NaN where a knot has no
+    target) and ``knot_phases`` (N+1 phase names).
     """
 
     case: str
@@ -77,6 +88,9 @@ class Solution:
     cost: float = float("nan")
     iterations: int = 0
     info: dict[str, Any] = field(default_factory=dict)
+    com_targets: np.ndarray | None = None
+    sole_targets: np.ndarray | None = None
+    knot_phases: list[str] | None = None
 
     def __post_init__(self) -> None:
         self.times = np.array(self.times, dtype=float)
@@ -92,6 +106,12 @@ class Solution:
         self.converged = bool(self.converged)
         self.cost = float(self.cost)
         self.iterations = int(self.iterations)
+        if self.com_targets is not None:
+            self.com_targets = np.array(self.com_targets, dtype=float)
+        if self.sole_targets is not None:
+            self.sole_targets = np.array(self.sole_targets, dtype=float)
+        if self.knot_phases is not None:
+            self.knot_phases = [str(p) for p in self.knot_phases]
         self._validate()
 
     # ------------------------------------------------------------------ derived sizes
@@ -172,6 +192,14 @@ class Solution:
                 )
             if kind in ("contact", "flight") and not np.all(np.isfinite(self.us[k])):
                 raise ValueError(f"Solution.us[{k}] of a {kind!r} knot contains non-finite values")
+        if self.com_targets is not None:
+            _expect_shape("com_targets", self.com_targets, (n, 3))
+        if self.sole_targets is not None:
+            _expect_shape("sole_targets", self.sole_targets, (n, self.contacts.shape[1], 3))
+        if self.knot_phases is not None and len(self.knot_phases) != n:
+            raise ValueError(
+                f"Solution.knot_phases has {len(self.knot_phases)} entries, expected {n} (one per knot)"
+            )
         for k, kind in enumerate(self.knot_kinds):
             in_contact = self.contacts[k]
             if kind == "flight" and in_contact.any():
@@ -209,6 +237,12 @@ class Solution:
             "cost": np.array(self.cost),
             "iterations": np.array(self.iterations),
         }
+        for name in _OPTIONAL_ARRAY_FIELDS:
+            if getattr(self, name) is not None:
+                payload[name] = getattr(self, name)
+        for name in _OPTIONAL_JSON_FIELDS:
+            if getattr(self, name) is not None:
+                payload[name] = np.array(_to_json(getattr(self, name), name))
         with atomic_output(target) as tmp:
             with open(tmp, "wb") as stream:
                 np.savez(stream, **payload)
@@ -248,6 +282,10 @@ class Solution:
             fields["converged"] = bool(stored["converged"])
             fields["cost"] = float(stored["cost"])
             fields["iterations"] = int(stored["iterations"])
+            fields.update({name: stored[name] for name in _OPTIONAL_ARRAY_FIELDS if name in stored})
+            fields.update(
+                {name: json.loads(str(stored[name])) for name in _OPTIONAL_JSON_FIELDS if name in stored}
+            )
             return cls(**fields)
         except (ValueError, TypeError) as err:
             raise ValueError(f"{source} holds an invalid solution: {err}") from err

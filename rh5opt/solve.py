@@ -122,6 +122,7 @@ def solve_problem_ipopt(case: Case, problem: Problem, *, max_iter: int, hard: bo
 def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
     """Concatenate the solved problems of a case into one :class:`Solution`."""
     times, xs, us, kinds, contacts, wrenches = [], [], [], [], [], []
+    com_targets, sole_targets, phases = [], [], []
     t_offset = 0.0
     nu = parts[0].problem.robot.nu
     for part in parts:
@@ -146,6 +147,10 @@ def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
                 w[FEET.index(name)] = forces[j:j + 6]
                 j += 6
             wrenches.append(w)
+            com_target, sole_target = knot_targets(knot.params)
+            com_targets.append(com_target)
+            sole_targets.append(sole_target)
+            phases.append(knot.phase)
         t_offset = times[-1]
         if part is not parts[-1]:
             # the next problem starts from this terminal state: the junction knot is its
@@ -162,7 +167,23 @@ def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
         status=status, converged=converged, cost=float(sum(p.result.cost for p in parts)),
         iterations=int(sum(p.result.iterations for p in parts)),
         info={"problems": len(parts), "stop": float(result.stop)},
+        com_targets=np.array(com_targets), sole_targets=np.array(sole_targets), knot_phases=phases,
     )
+
+
+def knot_targets(params: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The CoM target (3,) and sole position targets (2, 3) in a knot's parameters, NaN where
+    the knot has none: ``com.ref``, ``track_<foot>.ref`` (a placement) and ``land_<foot>.ref``."""
+    from .knots.context import placement_from_parameter
+
+    com = np.asarray(params["com.ref"], dtype=float) if "com.ref" in params else np.full(3, np.nan)
+    soles = np.full((len(FEET), 3), np.nan)
+    for i, foot in enumerate(FEET):
+        if f"track_{foot}.ref" in params:
+            soles[i] = placement_from_parameter(params[f"track_{foot}.ref"])[1]
+        elif f"land_{foot}.ref" in params:
+            soles[i] = np.asarray(params[f"land_{foot}.ref"], dtype=float)
+    return com, soles
 
 
 def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | None = None, *,

@@ -1,4 +1,5 @@
-"""Post-solve analysis: balance (CoP, ZMP, FCoM, stability class) and hardware limits.
+"""Post-solve analysis: balance (CoP, ZMP, FCoM, stability class), hardware limits and
+how closely the CoM and swing-foot targets were tracked.
 
 :func:`analyze` runs both on a :class:`~rh5opt.solution.Solution` for an
 ``rh5opt.robot.Robot``; the functions of :mod:`.stability`, :mod:`.limits` and
@@ -13,6 +14,7 @@ from typing import Any
 from rh5opt.analysis.kinematics import KnotKinematics, compute_kinematics, split_states
 from rh5opt.analysis.limits import JointLimits, LimitsReport, check_limits
 from rh5opt.analysis.stability import StabilityReport, analyze_stability
+from rh5opt.analysis.tracking import TrackingReport, analyze_tracking
 from rh5opt.solution import Solution
 
 __all__ = [
@@ -21,8 +23,10 @@ __all__ = [
     "KnotKinematics",
     "LimitsReport",
     "StabilityReport",
+    "TrackingReport",
     "analyze",
     "analyze_stability",
+    "analyze_tracking",
     "check_limits",
     "check_robot_matches",
     "compute_kinematics",
@@ -32,15 +36,19 @@ __all__ = [
 
 @dataclass(frozen=True)
 class Analysis:
-    """Everything the report derives from a solution: kinematics, balance, limits."""
+    """Everything the report derives from a solution: kinematics, balance, limits, tracking."""
 
     kinematics: KnotKinematics
     stability: StabilityReport
     limits: LimitsReport
     joint_limits: JointLimits
+    tracking: TrackingReport | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        return {"stability": self.stability.to_dict(), "limits": self.limits.to_dict()}
+        out = {"stability": self.stability.to_dict(), "limits": self.limits.to_dict()}
+        if self.tracking is not None:
+            out["tracking"] = self.tracking.to_dict()
+        return out
 
 
 def check_robot_matches(solution: Solution, robot: Any) -> None:
@@ -78,4 +86,7 @@ def analyze(solution: Solution, robot: Any) -> Analysis:
     stability = analyze_stability(solution, kinematics, robot.foot_size, model=robot.model)
     joint_limits = JointLimits.from_robot(robot)
     limits = check_limits(solution, robot.model, joint_limits)
-    return Analysis(kinematics=kinematics, stability=stability, limits=limits, joint_limits=joint_limits)
+    tracking = analyze_tracking(solution, kinematics)
+    return Analysis(
+        kinematics=kinematics, stability=stability, limits=limits, joint_limits=joint_limits, tracking=tracking
+    )
