@@ -281,6 +281,10 @@ def run_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- subcommands of other modules (each registers itself when imported) --------------------
+import rh5opt.viz.command  # noqa: E402,F401  (animate, view, compare)
+
+
 # --- entry point ---------------------------------------------------------------------------
 
 
