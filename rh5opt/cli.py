@@ -338,4 +338,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # `python -m rh5opt.cli`: run the imported module's main, whose registry holds the
+    # subcommands that other modules registered through `rh5opt.cli` (not `__main__`).
+    from rh5opt.cli import main as _main
+
+    sys.exit(_main())

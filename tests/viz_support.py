@@ -28,3 +28,138 @@ def short_result() -> Path:
         assert code == 0, "the short walk did not converge"
         _SOLVED["short"] = out
     return _SOLVED["short"]
+
+
+# ---------------------------------------------------------------------- viser's wire format
+def viser_messages(port: int, seconds: float = 5.0, quiet: float = 1.5) -> tuple[list[dict], int]:
+    """Connect to a viser server as a browser would; return the scene and GUI messages it
+    sends (decoded) and the bytes of binary buffers (mesh arrays) they carried.
+
+    Reads until ``quiet`` s pass without a message, or ``seconds`` in all. Viser's frames are
+    [8 B msgpack size][8 B compressed size][zstd msgpack {"messages": [...]}][binary buffers].
+    """
+    import time
+
+    import msgspec
+    import viser
+    import websockets.sync.client
+    import zstandard
+
+    messages: list[dict] = []
+    binary = 0
+    end = time.monotonic() + seconds
+    with websockets.sync.client.connect(
+        f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None
+    ) as socket:
+        while time.monotonic() < end:
+            try:
+                raw = socket.recv(timeout=min(quiet, max(0.01, end - time.monotonic())))
+            except TimeoutError:
+                break
+            size = int.from_bytes(raw[:8], "little")
+            compressed = int.from_bytes(raw[8:16], "little")
+            inner = zstandard.ZstdDecompressor().decompress(raw[16 : 16 + compressed], max_output_size=size)
+            payload = msgspec.msgpack.decode(inner)
+            messages += payload["messages"]
+            binary += sum(payload.get("binaryBufferLengths", ()))
+    return messages, binary
+
+
+# ---------------------------------------------------------------------- headless Chromium
+CHROMIUM_FLAGS = (
+    "--headless=new",
+    "--no-sandbox",
+    "--use-gl=angle",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--no-first-run",
+    "--hide-scrollbars",
+)
+
+
+class Chromium:
+    """Debian's headless Chromium driven over the DevTools protocol: open a page, wait until
+    what it draws stops changing, take screenshots.
+
+    ``--screenshot`` alone shoots when a virtual-time budget is spent, which for a viser page
+    can fall before the last poses are applied (seen here: half the meshes still at the
+    origin); waiting until two screenshots 2 s apart agree removes that race.
+    """
+
+    def __init__(self, executable: str, width: int = 1024, height: int = 720) -> None:
+        import json
+        import subprocess
+        import urllib.request
+
+        self._profile = tempfile.mkdtemp(prefix="rh5opt-chromium-")
+        self._process = subprocess.Popen(
+            [executable, *CHROMIUM_FLAGS, f"--user-data-dir={self._profile}", f"--window-size={width},{height}",
+             "--remote-debugging-port=0", "about:blank"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        )
+        endpoint = None
+        for line in self._process.stderr:  # "DevTools listening on ws://127.0.0.1:PORT/..."
+            if "DevTools listening on" in line:
+                endpoint = line.split("DevTools listening on", 1)[1].strip()
+                break
+        if endpoint is None:
+            self.close()
+            raise RuntimeError("chromium did not start its DevTools endpoint")
+        port = endpoint.split("://", 1)[1].split("/", 1)[0].rsplit(":", 1)[1]
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10) as reply:
+            pages = [t for t in json.load(reply) if t.get("type") == "page"]
+        import websockets.sync.client
+
+        self._socket = websockets.sync.client.connect(pages[0]["webSocketDebuggerUrl"], max_size=None)
+        self._id = 0
+        self._call("Emulation.setDeviceMetricsOverride", width=width, height=height, deviceScaleFactor=1, mobile=False)
+
+    def _call(self, method: str, **params):
+        import json
+
+        self._id += 1
+        self._socket.send(json.dumps({"id": self._id, "method": method, "params": params}))
+        while True:
+            reply = json.loads(self._socket.recv(timeout=120))
+            if reply.get("id") == self._id:
+                if "error" in reply:
+                    raise RuntimeError(f"{method}: {reply['error']}")
+                return reply.get("result", {})
+
+    def open(self, url: str) -> None:
+        self._call("Page.enable")
+        self._call("Page.navigate", url=url)
+
+    def screenshot(self) -> bytes:
+        import base64
+
+        return base64.b64decode(self._call("Page.captureScreenshot", format="png")["data"])
+
+    def settled_screenshot(self, timeout: float = 120.0, interval: float = 2.0, first_wait: float = 4.0) -> bytes:
+        """A screenshot once two taken ``interval`` s apart are identical."""
+        import time
+
+        time.sleep(first_wait)
+        end = time.monotonic() + timeout
+        previous = self.screenshot()
+        while time.monotonic() < end:
+            time.sleep(interval)
+            current = self.screenshot()
+            if current == previous:
+                return current
+            previous = current
+        raise TimeoutError(f"the page kept changing for {timeout} s")
+
+    def close(self) -> None:
+        try:
+            self._socket.close()
+        except Exception:
+            pass
+        self._process.terminate()
+        try:
+            self._process.wait(timeout=10)
+        except Exception:
+            self._process.kill()
+        shutil.rmtree(self._profile, ignore_errors=True)

@@ -23,3 +23,21 @@ def animate(*args: Any, **kwargs: Any):
 
 
 animate.__doc__ = "Write an animation of a solved motion; see :func:`rh5opt.viz.animate.animate`."
+
+
+def view(*args: Any, **kwargs: Any):
+    from rh5opt.viz.view import view as _view
+
+    return _view(*args, **kwargs)
+
+
+view.__doc__ = "Serve the browser viewer of a solved motion; see :func:`rh5opt.viz.view.view`."
+
+
+def compare(*args: Any, **kwargs: Any):
+    from rh5opt.viz.compare import compare as _compare
+
+    return _compare(*args, **kwargs)
+
+
+compare.__doc__ = "Draw the comparison figure of two results; see :func:`rh5opt.viz.compare.compare`."

@@ -45,13 +45,17 @@ class Track:
         return int(self.times.shape[0])
 
 
-def frame_times(duration: float, fps: float, start: float = 0.0) -> np.ndarray:
+def frame_times(duration: float, fps: float, start: float = 0.0, *, include_end: bool = False) -> np.ndarray:
     """Frame times ``start + i / fps`` covering ``[start, start + duration]``: at least
-    ``duration × fps`` frames (``floor(duration × fps) + 1``)."""
+    ``duration × fps`` frames (``floor(duration × fps) + 1``); with ``include_end`` the final
+    time is appended when it is not one of them."""
     if not fps > 0 or not np.isfinite(fps):
         raise ValueError(f"fps must be a positive number, not {fps!r}")
     count = int(np.floor(duration * fps + 1e-9)) + 1
-    return start + np.arange(count) / fps
+    times = start + np.arange(count) / fps
+    if include_end and start + duration - times[-1] > 1e-9:
+        times = np.append(times, start + duration)
+    return times
 
 
 def _knot_of(times: np.ndarray, t: np.ndarray) -> np.ndarray:
