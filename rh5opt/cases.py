@@ -27,7 +27,10 @@ frames, foot size), contact and cost settings, solver settings and a list of pha
     dt = 0.03
 
 Phase kinds: ``double`` (``com``, ``com_profile``), ``step`` (``swing``, ``length``,
-``height``, ``com``, ``com_profile``),
+``height``, ``com``, ``com_profile``; ``length`` is how far the swing foot moves forward,
+along x, from where it stands to where it lands, m — not the distance between the feet:
+W2's two ``length = 0.40`` steps each move one foot 0.40 m, so the feet end side by side
+0.40 m ahead; ``height`` is the apex of the swing foot's reference above its start),
 ``flight`` (``length``, ``height``; ``knots = "auto"`` gives the ballistic flight time of
 the height), ``impulse`` (``feet``). Any phase may override cost weights in a ``costs``
 table. ``[sequence] count = n`` solves the phases ``n`` times in a row, each problem starting

@@ -272,7 +272,12 @@ class PhaseBuilder:
     def step(self, swing: str, knots: int, dt: float, length: float, height: float, *, com=None,
              com_profile: str = "linear", costs: Mapping[str, float] | None = None,
              name: str | None = None) -> "PhaseBuilder":
-        """One sole swings along the spec's reference while the other supports the robot."""
+        """One sole swings along the spec's reference while the other supports the robot.
+
+        ``length`` is the forward (x) travel of the swing foot itself, from its current place
+        to its landing place (m; the other foot does not move); ``height`` the apex of its
+        reference above the start (a triangle in time, reached at mid-swing).
+        """
         if swing not in FEET:
             raise unknown_name_error("swing foot", swing, FEET)
         name = name or f"{swing} step"

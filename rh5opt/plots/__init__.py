@@ -2,7 +2,8 @@
 
 :func:`write_figures` draws them all from a solution and its analysis: task space,
 joint positions, velocities, accelerations, torques (with limits), contact wrenches and
-the stability top view.
+the stability top view. Every time series shades the contact phases and marks the
+impacts; every title of a solve that did not converge says so (:mod:`rh5opt.plots.phases`).
 """
 
 from __future__ import annotations
@@ -38,8 +39,9 @@ def write_figures(
 ) -> list[Path]:
     """Draw every figure of :data:`FIGURE_NAMES` into ``out_dir``; return the files written."""
     qs, vs = split_states(model, solution.xs)
-    figures = {"task_space": task_space_figure(solution, analysis.kinematics)}
-    figures.update(joint_figures(solution, qs, vs, analysis.joint_limits))
+    soles = analysis.kinematics.soles
+    figures = {"task_space": task_space_figure(solution, analysis.kinematics, analysis.tracking)}
+    figures.update(joint_figures(solution, qs, vs, analysis.joint_limits, soles))
     figures["contact_wrenches"] = contact_wrench_figure(solution, analysis.kinematics.soles)
     figures["stability_top_view"] = stability_top_view(solution, analysis.kinematics, analysis.stability)
     paths: list[Path] = []

@@ -1,7 +1,8 @@
 """Figures over time: task space, joint positions/velocities/accelerations, torques, wrenches.
 
-Every function returns one :class:`matplotlib.figure.Figure`; impact times are marked by
-thin vertical dotted lines, limits by dashed lines.
+Every function returns one :class:`matplotlib.figure.Figure`. Behind the curves the contact
+phases are shaded and the impacts marked (:mod:`rh5opt.plots.phases`); limits are dashed
+red lines; a solve that did not converge says so in red in every title.
 """
 
 from __future__ import annotations
@@ -10,46 +11,95 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
 from rh5opt.analysis.kinematics import KnotKinematics
 from rh5opt.analysis.limits import JointLimits
+from rh5opt.analysis.tracking import TrackingReport
 from rh5opt.plots.figure_io import new_figure
+from rh5opt.plots.phases import SOLE_COLORS, phase_legend_handles, set_title, shade_phases, sole_label
 from rh5opt.solution import Solution
 
 _JOINT_COLUMNS = 4
-#: One colour per sole, shared with the CoP crosses of the top view.
-SOLE_COLORS = ("tab:orange", "tab:green", "tab:purple", "tab:brown")
 _LIMIT_STYLE = {"color": "tab:red", "linestyle": "--", "linewidth": 1.0}
+_TARGET_STYLE = {"linestyle": (0, (4, 2)), "linewidth": 1.0, "alpha": 0.9}
+
+__all__ = ["SOLE_COLORS", "contact_wrench_figure", "joint_figures", "task_space_figure"]
 
 
-def _mark_impacts(ax: Axes, solution: Solution) -> None:
-    for t in solution.times[solution.kind_mask("impulse")]:
-        ax.axvline(t, color="0.5", linestyle=":", linewidth=0.8)
+def _sole_color(i: int) -> str:
+    return SOLE_COLORS[i % len(SOLE_COLORS)]
 
 
-def _title(figure: Figure, solution: Solution, what: str) -> None:
-    figure.suptitle(f"{solution.case}: {what}" if solution.case else what)
+def _pad_limits(ax, values: np.ndarray, minimum: float) -> None:
+    """Scale the y axis to ``values`` (at least ``minimum`` tall), so small motions show."""
+    finite = values[np.isfinite(values)]
+    if finite.size == 0:
+        return
+    lo, hi = float(finite.min()), float(finite.max())
+    span = max(hi - lo, minimum)
+    mid = 0.5 * (lo + hi)
+    ax.set_ylim(mid - 0.55 * span, mid + 0.55 * span)
 
 
-def task_space_figure(solution: Solution, kinematics: KnotKinematics) -> Figure:
-    """CoM and sole positions (x, y, z) over time."""
-    figure = new_figure(9.0, 7.5)
-    axes = figure.subplots(3, 1, sharex=True)
-    for axis, (ax, label) in enumerate(zip(axes, "xyz", strict=True)):
-        ax.plot(solution.times, kinematics.com[:, axis], label="CoM", color="black", linewidth=1.6)
-        for i, sole in enumerate(kinematics.soles):
-            color = SOLE_COLORS[i % len(SOLE_COLORS)]
-            ax.plot(
-                solution.times, kinematics.sole_positions[:, i, axis], label=sole, color=color, linewidth=1.2
-            )
-        _mark_impacts(ax, solution)
-        ax.set_ylabel(f"{label} (m)")
+def task_space_figure(
+    solution: Solution, kinematics: KnotKinematics, tracking: TrackingReport | None = None
+) -> Figure:
+    """CoM and sole positions over time with their targets (dashed), in four panels each
+    scaled to its own motion: x, y, sole heights, CoM height. Each swing's apex height is
+    annotated, reached against asked."""
+    figure = new_figure(9.5, 10.0)
+    axes = figure.subplots(4, 1, sharex=True)
+    t = solution.times
+    soles = kinematics.soles
+    com_target = solution.com_targets
+    sole_target = solution.sole_targets
+    panels = [
+        (axes[0], 0, "x (m)", True, True),
+        (axes[1], 1, "y (m)", True, True),
+        (axes[2], 2, "sole height z (m)", False, True),
+        (axes[3], 2, "CoM height z (m)", True, False),
+    ]
+    for ax, axis, label, show_com, show_soles in panels:
+        shade_phases(ax, solution, soles, label_impacts=ax is axes[0])
+        drawn = []
+        if show_com:
+            ax.plot(t, kinematics.com[:, axis], color="black", linewidth=1.6)
+            drawn.append(kinematics.com[:, axis])
+            if com_target is not None and np.isfinite(com_target[:, axis]).any():
+                ax.plot(t, com_target[:, axis], color="black", **_TARGET_STYLE)
+                drawn.append(com_target[:, axis])
+        if show_soles:
+            for i in range(len(soles)):
+                ax.plot(t, kinematics.sole_positions[:, i, axis], color=_sole_color(i), linewidth=1.3)
+                drawn.append(kinematics.sole_positions[:, i, axis])
+                if sole_target is not None and np.isfinite(sole_target[:, i, axis]).any():
+                    ax.plot(t, sole_target[:, i, axis], color=_sole_color(i), **_TARGET_STYLE)
+                    drawn.append(sole_target[:, i, axis])
+        _pad_limits(ax, np.concatenate(drawn), 0.01 if axis == 2 else 0.02)
+        ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
-    axes[0].legend(loc="best", fontsize="small")
+    if tracking is not None:
+        for swing in tracking.swings:
+            i = soles.index(swing.sole) if swing.sole in soles else 0
+            k = swing.first + int(np.argmax(kinematics.sole_positions[swing.first : swing.last + 1, i, 2]))
+            axes[2].annotate(
+                f"apex {swing.apex_reached_m * 1000:.0f} mm\n(asked {swing.apex_asked_m * 1000:.0f} mm)",
+                (t[k], kinematics.sole_positions[k, i, 2]), textcoords="offset points", xytext=(0, 6),
+                ha="center", va="bottom", fontsize="x-small", color=_sole_color(i),
+            )
+    handles = [Line2D([], [], color="black", linewidth=1.6, label="CoM")]
+    handles += [Line2D([], [], color=_sole_color(i), linewidth=1.3, label=f"{sole_label(soles, i)} sole ({s})")
+                for i, s in enumerate(soles)]
+    if (com_target is not None and np.isfinite(com_target).any()) or (
+        sole_target is not None and np.isfinite(sole_target).any()
+    ):
+        handles.append(Line2D([], [], color="0.3", label="target (dashed)", **_TARGET_STYLE))
+    handles += phase_legend_handles(solution, soles)
+    axes[0].legend(handles=handles, loc="upper left", fontsize="x-small", ncol=2, framealpha=0.85)
     axes[-1].set_xlabel("time (s)")
-    _title(figure, solution, "task space (world frame)")
+    set_title(figure, solution, "task space (world frame)")
     return figure
 
 
@@ -64,6 +114,7 @@ def joint_grid_figure(
     lower: np.ndarray | None = None,
     upper: np.ndarray | None = None,
     step: bool = False,
+    soles: Sequence[str] = (),
 ) -> Figure:
     """One small panel per joint with optional dashed limits (±inf limits are not drawn)."""
     count = len(names)
@@ -89,7 +140,7 @@ def joint_grid_figure(
         for bound in (lower, upper):
             if bound is not None and np.isfinite(bound[j]):
                 ax.axhline(bound[j], **_LIMIT_STYLE)
-        _mark_impacts(ax, solution)
+        shade_phases(ax, solution, soles)
         ax.set_title(name, fontsize="medium")
         ax.set_ylabel(unit, fontsize="small")
         ax.tick_params(labelsize="small")
@@ -99,7 +150,7 @@ def joint_grid_figure(
     for ax in axes[max(0, count - columns) : count]:
         ax.set_xlabel("time (s)", fontsize="small")
         ax.xaxis.set_tick_params(labelbottom=True)
-    _title(figure, solution, what + (" (limits dashed)" if lower is not None or upper is not None else ""))
+    set_title(figure, solution, what + (" (limits dashed)" if lower is not None or upper is not None else ""))
     return figure
 
 
@@ -117,7 +168,7 @@ def joint_accelerations(solution: Solution, vs: np.ndarray) -> tuple[np.ndarray,
 
 
 def joint_figures(
-    solution: Solution, qs: np.ndarray, vs: np.ndarray, limits: JointLimits
+    solution: Solution, qs: np.ndarray, vs: np.ndarray, limits: JointLimits, soles: Sequence[str] = ()
 ) -> dict[str, Figure]:
     """Joint positions, velocities, accelerations and torques of the actuated joints.
 
@@ -141,6 +192,7 @@ def joint_figures(
             unit="rad",
             lower=limits.lower_position,
             upper=limits.upper_position,
+            soles=soles,
         ),
         "joint_velocities": joint_grid_figure(
             solution,
@@ -151,6 +203,7 @@ def joint_figures(
             unit="rad/s",
             lower=-limits.velocity,
             upper=limits.velocity,
+            soles=soles,
         ),
         "joint_accelerations": joint_grid_figure(
             solution,
@@ -159,6 +212,7 @@ def joint_figures(
             names,
             what="joint accelerations",
             unit="rad/s²",
+            soles=soles,
         ),
         "joint_torques": joint_grid_figure(
             solution,
@@ -170,6 +224,7 @@ def joint_figures(
             lower=-limits.effort,
             upper=limits.effort,
             step=True,
+            soles=soles,
         ),
     }
 
@@ -192,8 +247,9 @@ def contact_wrench_figure(solution: Solution, soles: Sequence[str]) -> Figure:
         axes[1, i].set_ylabel("torque (N·m)")
         axes[1, i].set_xlabel("time (s)")
         for ax in axes[:, i]:
-            _mark_impacts(ax, solution)
+            shade_phases(ax, solution, soles, label_impacts=ax is axes[0, i])
             ax.grid(True, alpha=0.3)
-            ax.legend(loc="best", fontsize="small")
-    _title(figure, solution, "contact wrenches at the sole origins (world axes)")
+        axes[0, i].legend(loc="upper right", fontsize="small")
+        axes[1, i].legend(loc="upper right", fontsize="small")
+    set_title(figure, solution, "contact wrenches at the sole origins (world axes)")
     return figure

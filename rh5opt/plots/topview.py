@@ -2,7 +2,9 @@
 
 Seen from above: the feet as true-scale rectangles at the double-support phases (earlier
 ones grey, the final one red), the floor projection of the CoM over time with its key
-instants marked (start, lift-offs, touchdowns, end), and each foot's CoPs as crosses.
+instants marked (start, lift-offs, touchdowns, end), each foot's CoPs as crosses, and the
+worst CoP (the one nearest to, or farthest beyond, its foot's edge) ringed with its margin.
+The legend has one entry per kind of mark.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from matplotlib.patches import Polygon
 from rh5opt.analysis.kinematics import KnotKinematics
 from rh5opt.analysis.stability import StabilityReport, sole_corners
 from rh5opt.plots.figure_io import new_figure
-from rh5opt.plots.timeseries import SOLE_COLORS
+from rh5opt.plots.phases import SOLE_COLORS, set_title, sole_label
 from rh5opt.solution import Solution
 
 _SAME_PLACEMENT_M = 1e-3
@@ -55,6 +57,7 @@ def stability_top_view(solution: Solution, kinematics: KnotKinematics, stability
     ax = figure.subplots()
     phases = double_support_knots(solution) or [int(np.flatnonzero(solution.contacts.any(axis=1))[0])]
     drawn: list[np.ndarray] = []
+    kinds: set[str] = set()
     for n, k in enumerate(phases):
         corners = np.stack(
             [
@@ -69,6 +72,7 @@ def stability_top_view(solution: Solution, kinematics: KnotKinematics, stability
             continue
         drawn.append(corners)
         final = n == len(phases) - 1
+        kinds.add("final" if final else "earlier")
         for r, rectangle in enumerate(corners):
             ax.add_patch(
                 Polygon(
@@ -77,9 +81,7 @@ def stability_top_view(solution: Solution, kinematics: KnotKinematics, stability
                     fill=False,
                     edgecolor="tab:red" if final else "0.45",
                     linewidth=1.6 if final else 1.1,
-                    label=("feet, final double support" if final else "feet, double support")
-                    if r == 0
-                    else None,
+                    label=None,
                 )
             )
     ax.plot(
@@ -126,18 +128,40 @@ def stability_top_view(solution: Solution, kinematics: KnotKinematics, stability
             linestyle="none",
             markersize=5,
             color=SOLE_COLORS[i % len(SOLE_COLORS)],
-            label=f"CoP {sole}",
+            label=f"CoP {sole_label(kinematics.soles, i)} ({sole})",
+        )
+    worst = stability.worst_cop
+    if worst is not None and worst.foot in kinematics.soles:
+        i = kinematics.soles.index(worst.foot)
+        point = stability.cop_world[worst.knot, i, :2]
+        inside = worst.margin_m >= 0
+        ax.plot(*point, marker="o", markersize=13, markerfacecolor="none", markeredgewidth=1.8,
+                color="tab:red", linestyle="none",
+                label=f"worst CoP: {'margin' if inside else 'outside by'} {abs(worst.margin_m) * 1000:.1f} mm")
+        ax.annotate(
+            f"{'margin' if inside else 'outside by'} {abs(worst.margin_m) * 1000:.1f} mm\n"
+            f"{sole_label(kinematics.soles, i)}, t = {worst.time_s:.2f} s",
+            point, textcoords="offset points", xytext=(10, -18), fontsize="x-small", color="tab:red",
+            bbox={"boxstyle": "round,pad=0.2", "facecolor": "white", "alpha": 0.85, "edgecolor": "none"},
+            arrowprops={"arrowstyle": "-", "color": "tab:red", "linewidth": 0.8},
         )
     ax.set_aspect("equal", adjustable="datalim")
     ax.autoscale_view()
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize="small")
+    from matplotlib.patches import Patch
+
+    handles, labels = ax.get_legend_handles_labels()
+    feet = []
+    if "earlier" in kinds:
+        feet.append(Patch(fill=False, edgecolor="0.45", linewidth=1.1, label="feet, double support"))
+    if "final" in kinds:
+        feet.append(Patch(fill=False, edgecolor="tab:red", linewidth=1.6, label="feet, final double support"))
+    ax.legend(handles=feet + handles, labels=[h.get_label() for h in feet] + labels, loc="best", fontsize="small")
     outside = stability.max_cop_outside_m
     detail = (
         f"max CoP outside its foot {outside * 1000:.1f} mm" if outside > 0 else "every CoP inside its foot"
     )
-    title = f"stability: {stability.classification} ({detail})"
-    figure.suptitle(f"{solution.case}: {title}" if solution.case else title)
+    set_title(figure, solution, f"stability: {stability.classification} ({detail})")
     return figure

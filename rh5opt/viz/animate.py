@@ -31,11 +31,11 @@ from rh5opt.solution import Solution
 from rh5opt.viz.frames import OVERLAYS, FrameRenderer, parse_overlays, planned_footprints
 from rh5opt.viz.motion import Track, frame_times, plan_track, sim_track
 from rh5opt.viz.raster import CAMERAS, fit_camera, view_axes
+from rh5opt.viz.result import LoadedResult, load_result
 
 #: Output formats, by file extension.
 FORMATS = (".gif", ".mp4")
 DEFAULT_SIZE = (640, 480)
-SOLUTION_FILE = "solution.npz"
 #: Floor margin around the motion, m.
 FLOOR_MARGIN = 0.6
 
@@ -53,43 +53,6 @@ class Animation:
     overlays: tuple[str, ...]
     with_sim: str | None
     seconds: float
-
-
-@dataclass(frozen=True)
-class LoadedResult:
-    """A solution, the directory it came from (None for an in-memory Solution) and its robot."""
-
-    solution: Solution
-    directory: Path | None
-    robot: Any
-
-
-def load_result(source: Solution | str | os.PathLike[str], robot: Any = None) -> LoadedResult:
-    """A Solution, a result directory holding ``solution.npz``, or a solution file.
-
-    The robot is rebuilt from the solution's ``robot_spec`` unless given.
-    """
-    if isinstance(source, Solution):
-        solution, directory = source, None
-    else:
-        path = Path(source)
-        if path.is_dir():
-            directory, file = path, path / SOLUTION_FILE
-            if not file.is_file():
-                raise ValueError(f"{path} holds no {SOLUTION_FILE}: not a result directory (run `rh5opt solve` first)")
-        elif path.is_file():
-            directory, file = path.parent, path
-        else:
-            raise ValueError(f"no result directory or solution file at {path}")
-        solution = Solution.load(file)
-    if robot is None:
-        from rh5opt.report import robot_of
-
-        robot = robot_of(solution)
-    from rh5opt.analysis import check_robot_matches
-
-    check_robot_matches(solution, robot)
-    return LoadedResult(solution, directory, robot)
 
 
 def check_output(out: str | os.PathLike[str]) -> str:
