@@ -226,3 +226,32 @@ def test_bad_input_is_a_clear_error_with_exit_status_2(result: Path, tmp_path: P
     assert main(["animate", str(tmp_path / "missing"), "--out", out]) == 2
     assert "no result directory or solution file" in capsys.readouterr().err
     assert not list(tmp_path.glob("*.gif")) and not list(tmp_path.glob(".a.gif*"))
+
+
+def test_the_simulation_helpers_log_layout_is_read(result: Path, tmp_path: Path) -> None:
+    """sim_log.npz: q of the whole robot (all 32 joints, by name), wrenches per step."""
+    from rh5opt.viz.simlog import load_sim_log
+
+    loaded = load_result(result)
+    model = loaded.robot.model
+    solution = loaded.solution
+    whole = load_robot("rh5")  # every joint
+    t = frame_times(solution.duration, 100.0)
+    plan = plan_track(solution, model, np.zeros((solution.n_knots, 2, 3)), t)
+    names = [whole.model.names[j] for j in range(2, whole.model.njoints)]
+    q = np.tile(whole.q0, (t.size, 1))
+    q[:, :7] = plan.qs[:, :7]
+    for j in range(2, model.njoints):
+        q[:, 7 + names.index(model.names[j])] = plan.qs[:, model.idx_qs[j]]
+    wrench = np.concatenate([plan.forces, np.zeros_like(plan.forces)], axis=2)[:-1]
+    (tmp_path / "sim-mujoco").mkdir()
+    np.savez(tmp_path / "sim-mujoco" / "sim_log.npz", t=t, q=q, joint_names=np.array(names),
+             foot_wrench=wrench, foot_contacts=plan.contacts[:-1].astype(int) * 4)
+    log = load_sim_log(tmp_path / "sim-mujoco" / "sim_log.npz", model)
+    assert log.engine == "mujoco"
+    assert np.allclose(log.q, plan.qs, atol=1e-12)
+    assert np.array_equal(log.contacts, np.concatenate([plan.contacts[:-1], plan.contacts[-2:-1]]))
+    assert log.wrenches.shape == (t.size, 2, 6)
+    with pytest.raises(ValueError, match="names no joint_names"):
+        np.savez(tmp_path / "sim-mujoco" / "sim_log.npz", t=t, q=q)
+        load_sim_log(tmp_path / "sim-mujoco" / "sim_log.npz", model)

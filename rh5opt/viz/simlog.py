@@ -8,11 +8,16 @@ the folder ``RESULT_DIR/sim-<ENGINE>/`` with a 1 kHz NPZ log. What is read from 
   x, y, z, w, then the joints). If its width is not the plan model's ``nq``, the log must
   also hold ``joint_names`` (the 1-dof joints of ``q[:, 7:]`` in order), and the joints of
   the plan's model are picked from it by name;
-- optionally ``contacts (n, n_soles)`` and ``wrenches (n, n_soles, 6)`` (sole-origin wrenches
-  in world axes, the layout of ``trajectory_1khz.npz``), drawn when present.
+- optionally the feet's wrenches (sole origins, world axes) and contacts, drawn when present:
+  ``foot_wrench (n - 1, n_soles, 6)`` per step with ``foot_contacts (n - 1, n_soles)``
+  contact-point counts (the simulation helper's ``sim_log.npz``: step ``k`` is
+  ``[t[k], t[k+1])``), or ``wrenches (n, n_soles, 6)`` with ``contacts (n, n_soles)`` per sample
+  (the layout of ``trajectory_1khz.npz``).
 
-The log file is the NPZ of that folder that holds ``t`` and ``q`` (``log.npz`` or
-``trajectory_1khz.npz`` first, else the first by name).
+The simulation helper (``rh5opt simulate``) writes ``sim_log.npz`` with ``q`` of the whole
+robot (every joint, ``joint_names`` in column order); the plan's joints are picked from it.
+The log file is the NPZ of that folder that holds ``t`` and ``q`` (``sim_log.npz``,
+``log.npz`` or ``trajectory_1khz.npz`` first, else the first by name).
 """
 
 from __future__ import annotations
@@ -27,7 +32,7 @@ import pinocchio as pin
 #: Folder of a simulation inside a result directory.
 SIM_DIR = "sim-{engine}"
 #: Log file names tried first, in order.
-PREFERRED_LOGS = ("log.npz", "trajectory_1khz.npz", "sim.npz")
+PREFERRED_LOGS = ("sim_log.npz", "log.npz", "trajectory_1khz.npz")
 
 
 @dataclass(frozen=True)
@@ -110,6 +115,13 @@ def load_sim_log(path: str | os.PathLike[str], model: pin.Model, engine: str = "
         raise ValueError(f"{source}: q is not finite from t = {t[bad]:.3f} s on (the simulation diverged?)")
     contacts = stored.get("contacts")
     wrenches = stored.get("wrenches")
+    steps = t.size - 1
+    if wrenches is None and "foot_wrench" in stored and stored["foot_wrench"].shape[:1] == (steps,) and steps > 0:
+        # per step [t_k, t_k+1): sample k takes step k's values, the last sample the last step's
+        wrenches = np.concatenate([stored["foot_wrench"], stored["foot_wrench"][-1:]])
+        if "foot_contacts" in stored and stored["foot_contacts"].shape[:1] == (steps,):
+            counts = stored["foot_contacts"]
+            contacts = np.concatenate([counts, counts[-1:]]) > 0
     if wrenches is not None and (wrenches.ndim != 3 or wrenches.shape[0] != t.size or wrenches.shape[2] != 6):
         wrenches = None
     if contacts is not None and (contacts.ndim != 2 or contacts.shape[0] != t.size):
