@@ -9,7 +9,8 @@ engine whose ``sim-<engine>/`` log the result directory holds; see
 :mod:`rh5opt.viz.simlog`). A solve that did not converge says so on every frame.
 
 Frames are taken at ``t_0 + i / fps`` over the whole motion (``floor(duration × fps) + 1``
-frames) and played at ``fps``, i.e. in real time. GIF stores frame delays in units of 10 ms;
+frames; with a simulation that runs longer than the plan, to its end, the plan holding its
+final pose) and played at ``fps``, i.e. in real time. GIF stores frame delays in units of 10 ms;
 the delays alternate (e.g. 30 and 40 ms at 30 fps) so that the average rate is ``fps``.
 Rendering is done in software (:mod:`rh5opt.viz.raster`, why there), headless.
 """
@@ -108,7 +109,9 @@ def prepare(
             raise ValueError("with_sim needs a result directory (the simulation log lives in it), not a Solution")
         sim_log = load_sim_log(find_sim_log(loaded.directory, with_sim), model, with_sim)
     analysis = analyze(solution, robot)
-    times = frame_times(solution.duration, fps, float(solution.times[0]))
+    # a simulation that goes on after the plan (holding its end) is shown to its end
+    duration = solution.duration if sim_log is None else max(solution.duration, float(sim_log.t[-1] - solution.times[0]))
+    times = frame_times(duration, fps, float(solution.times[0]))
     plan = plan_track(solution, model, analysis.stability.cop_world, times)
     tracks = [plan]
     if sim_log is not None:
@@ -149,11 +152,11 @@ def render_frames(panels: list[tuple[FrameRenderer, Track, str]], frames: Sequen
     count = panels[0][1].n_frames
     for n in range(count) if frames is None else frames:
         images = [renderer.render(track, n, label) for renderer, track, label in panels]
-        if len(images) > 1:
-            gap = np.full((images[0].shape[0], 4, 3), 255, dtype=np.uint8)
-            yield np.hstack([images[0], gap, *images[1:]]) if len(images) == 2 else np.hstack(images)
-        else:
-            yield images[0]
+        gap = np.full((images[0].shape[0], 4, 3), 255, dtype=np.uint8)
+        row = [images[0]]
+        for image in images[1:]:
+            row += [gap, image]
+        yield np.hstack(row) if len(row) > 1 else images[0]
 
 
 def _gif_delays(count: int, fps: float) -> list[int]:
