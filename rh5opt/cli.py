@@ -281,6 +281,10 @@ def run_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- subcommands of other modules (each registers itself when imported) --------------------
+import rh5opt.viz.command  # noqa: E402,F401  (animate, view, compare)
+
+
 # --- entry point ---------------------------------------------------------------------------
 
 
@@ -334,4 +338,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # `python -m rh5opt.cli`: run the imported module's main, whose registry holds the
+    # subcommands that other modules registered through `rh5opt.cli` (not `__main__`).
+    from rh5opt.cli import main as _main
+
+    sys.exit(_main())
