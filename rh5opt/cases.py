@@ -47,9 +47,10 @@ from typing import Any
 import numpy as np
 
 from .errors import unknown_name_error
-from .phases import COST_TERMS, ContactSettings, CostSettings, PhaseBuilder
+from .phases import COM_PROFILES, COST_TERMS, FEET, ContactSettings, CostSettings, PhaseBuilder
 from .problem import Problem
 from .robot import Robot, load_robot
+from .size_guard import SizeLimits, check_case_size
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -59,12 +60,13 @@ else:  # pragma: no cover - Python 3.10
 GRAVITY = 9.81
 
 TOP_KEYS = ("name", "title", "description", "thesis", "expected", "robot", "contacts", "costs",
-            "solver", "phases", "sequence")
+            "solver", "phases", "sequence", "limits")
 ROBOT_KEYS = ("name", "variant", "soles", "foot_size", "locked", "posture")
 CONTACT_KEYS = ("gains", "mu", "friction_facets", "friction_inner", "restitution")
 COST_KEYS = (*COST_TERMS, "torso_weight")
 SOLVER_KEYS = ("name", "max_iter", "th_stop", "init_reg", "control_bounds")
 SEQUENCE_KEYS = ("count",)
+LIMIT_KEYS = ("memory_gb", "compile_minutes")
 PHASE_KEYS = {
     "double": ("kind", "name", "knots", "dt", "com", "com_profile", "costs"),
     "step": ("kind", "name", "knots", "dt", "swing", "length", "height", "com", "com_profile", "costs"),
@@ -72,6 +74,7 @@ PHASE_KEYS = {
     "impulse": ("kind", "name", "feet", "costs"),
 }
 SOLVERS = ("box-fddp", "fddp")
+COM_TARGETS = ("left", "right", "mid")
 
 #: Short names of the shipped cases (``rh5opt solve W2`` = ``rh5opt solve walk-dynamic``).
 ALIASES = {"W1": "walk-static", "W2": "walk-dynamic", "W2-half": "walk-dynamic-half",
@@ -106,6 +109,7 @@ class Case:
     title: str = ""
     description: str = ""
     expected: dict = field(default_factory=dict)
+    limits: SizeLimits = field(default_factory=SizeLimits)
 
     def robot(self) -> Robot:
         spec = dict(self.robot_spec)
@@ -113,8 +117,13 @@ class Case:
 
     def build(self, robot: Robot | None = None, x0: np.ndarray | None = None,
               index: int = 0) -> Problem:
-        """The problem of this case (``index``-th of a sequence), starting from ``x0``."""
+        """The problem of this case (``index``-th of a sequence), starting from ``x0``.
+
+        Refuses (ValueError with the figures) a case beyond its size limits
+        (:mod:`rh5opt.size_guard`) before any knot is made.
+        """
         robot = robot or self.robot()
+        check_case_size(self, robot, self.limits)
         name = self.name if self.count == 1 else f"{self.name}[{index + 1}/{self.count}]"
         b = PhaseBuilder(robot, name, x0=x0, costs=self.costs, contacts=self.contacts,
                          control_bounds=self.solver.control_bounds)
@@ -134,7 +143,7 @@ def _where(source: Path | None, what: str) -> str:
 
 def _check_keys(table: Any, allowed, what: str, source) -> dict:
     if not isinstance(table, dict):
-        raise CaseError(_where(source, f"{what} must be a table, not {type(table).__name__}"))
+        raise CaseError(_where(source, f"{what} must be a table, not {_type(table)}"))
     for key in table:
         if key not in allowed:
             err = unknown_name_error("key", key, allowed, context=what)
@@ -142,7 +151,14 @@ def _check_keys(table: Any, allowed, what: str, source) -> dict:
     return table
 
 
-def _number(value, what: str, source, *, positive=False, integer=False, minimum=None):
+def _type(value: Any) -> str:
+    """How a TOML value's type reads in a message."""
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
+            list: "an array", dict: "a table"}.get(type(value), type(value).__name__)
+
+
+def _number(value, what: str, source, *, positive=False, integer=False, minimum=None,
+            maximum=None):
     ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
     if integer:
         ok = ok and isinstance(value, int)
@@ -150,11 +166,44 @@ def _number(value, what: str, source, *, positive=False, integer=False, minimum=
         ok = False
     if ok and minimum is not None and value < minimum:
         ok = False
+    if ok and maximum is not None and value > maximum:
+        ok = False
     if not ok:
         kind = "a positive integer" if integer and positive else "an integer" if integer else \
             "a positive number" if positive else "a finite number"
+        if minimum is not None:
+            kind += f" ≥ {minimum}"
+        if maximum is not None:
+            kind += f" ≤ {maximum}"
         raise CaseError(_where(source, f"{what} must be {kind}, not {value!r}"))
     return value
+
+
+def _text(value, what: str, source) -> str:
+    if not isinstance(value, str):
+        raise CaseError(_where(source, f"{what} must be a string, not {_type(value)} {value!r}"))
+    return value
+
+
+def _choice(value, valid, what: str, source) -> str:
+    if not isinstance(value, str):
+        raise CaseError(_where(source, f"{what} must be one of {', '.join(map(repr, valid))}, "
+                                       f"not {_type(value)} {value!r}"))
+    if value not in valid:
+        raise CaseError(_where(source, str(unknown_name_error(what, value, valid))))
+    return value
+
+
+def _array(value, what: str, source, length: int | None = None) -> list:
+    if not isinstance(value, list) or (length is not None and len(value) != length):
+        size = f"{length} " if length is not None else ""
+        raise CaseError(_where(source, f"{what} must be an array of {size}values, not {value!r}"))
+    return value
+
+
+def _weights(table: dict, what: str, source) -> None:
+    for term, w in table.items():
+        _number(w, f"{what}.{term}", source, minimum=0)
 
 
 def _flight_knots(phase: dict, what: str, source) -> int:
@@ -167,15 +216,51 @@ def _flight_knots(phase: dict, what: str, source) -> int:
 
 
 def _check_phase(phase: Any, what: str, source) -> None:
+    """Every key of one phase, checked for type and range (nothing is built here)."""
     if not isinstance(phase, dict) or "kind" not in phase:
         raise CaseError(_where(source, f"{what} needs a 'kind' ({', '.join(PHASE_KEYS)})"))
     kind = phase["kind"]
-    if kind not in PHASE_KEYS:
+    if not isinstance(kind, str) or kind not in PHASE_KEYS:
         raise CaseError(_where(source, str(unknown_name_error("phase kind", kind, PHASE_KEYS,
                                                                context=what))))
     _check_keys(phase, PHASE_KEYS[kind], what, source)
+    if "name" in phase:
+        _text(phase["name"], f"{what}.name", source)
     if phase.get("costs") is not None:
         _check_keys(phase["costs"], COST_TERMS, f"{what}.costs", source)
+        _weights(phase["costs"], f"{what}.costs", source)
+    if kind == "impulse":
+        feet = _array(phase.get("feet"), f"{what}.feet", source)
+        if not feet:
+            raise CaseError(_where(source, f"{what}.feet must name at least one foot "
+                                           f"({', '.join(map(repr, FEET))})"))
+        for foot in feet:
+            _choice(foot, FEET, f"foot of {what}.feet", source)
+        if len(set(feet)) != len(feet):
+            raise CaseError(_where(source, f"{what}.feet names a foot twice: {feet!r}"))
+        return
+    _number(phase.get("dt"), f"{what}.dt", source, positive=True)
+    if kind == "flight":
+        _flight_knots(phase, what, source)
+    else:
+        _number(phase.get("knots"), f"{what}.knots", source, positive=True, integer=True)
+    if kind == "step":
+        if "swing" not in phase:
+            raise CaseError(_where(source, f"{what} needs a 'swing' foot ({', '.join(map(repr, FEET))})"))
+        _choice(phase["swing"], FEET, f"{what}.swing", source)
+    for key in ("length", "height"):
+        if key in phase:
+            _number(phase[key], f"{what}.{key}", source)
+    if "com_profile" in phase:
+        _choice(phase["com_profile"], COM_PROFILES, f"{what}.com_profile", source)
+    com = phase.get("com")
+    if com is not None and not (isinstance(com, str) and com in COM_TARGETS):
+        if not isinstance(com, list) or len(com) != 3:
+            raise CaseError(_where(source, f"{what}.com must be one of "
+                                           f"{', '.join(map(repr, COM_TARGETS))} or an offset "
+                                           f"[dx, dy, dz] in m, not {com!r}"))
+        for i, c in enumerate(com):
+            _number(c, f"{what}.com[{i}]", source)
 
 
 def _add_phase(b: PhaseBuilder, phase: dict, what: str, source) -> None:
@@ -209,41 +294,108 @@ def _add_phase(b: PhaseBuilder, phase: dict, what: str, source) -> None:
         raise CaseError(_where(source, f"{what}: {exc}")) from exc
 
 
-def parse_case(data: dict, source: Path | None = None) -> Case:
-    """Validate a case given as a dict (as read from TOML)."""
-    _check_keys(data, TOP_KEYS, "the case", source)
-    name = data.get("name") or (source.stem if source else None)
-    if not name:
-        raise CaseError(_where(source, "the case needs a 'name'"))
-    robot = dict(_check_keys(data.get("robot", {}), ROBOT_KEYS, "[robot]", source))
+def _robot_spec(data: Any, source) -> dict:
+    robot = dict(_check_keys(data, ROBOT_KEYS, "[robot]", source))
     if "name" not in robot:
         raise CaseError(_where(source, "[robot] needs a 'name' (e.g. \"rh5\" or a URDF path)"))
-    if source is not None and isinstance(robot["name"], str) and robot["name"].endswith(".urdf"):
-        path = Path(robot["name"])
+    name = _text(robot["name"], "[robot].name", source)
+    if not name:
+        raise CaseError(_where(source, "[robot].name is empty: give \"rh5\", an "
+                                       "example-robot-data name or a URDF path"))
+    if source is not None and name.endswith(".urdf"):
+        path = Path(name).expanduser()
         robot["name"] = str(path if path.is_absolute() else (source.parent / path).resolve())
-    for key in ("soles", "foot_size"):
-        if key in robot:
-            robot[key] = tuple(robot[key])
-    contacts = _check_keys(data.get("contacts", {}), CONTACT_KEYS, "[contacts]", source)
+    if "variant" in robot:
+        _text(robot["variant"], "[robot].variant", source)
+    if "soles" in robot:
+        soles = _array(robot["soles"], "[robot].soles", source, 2)
+        for i, s in enumerate(soles):
+            _text(s, f"[robot].soles[{i}]", source)
+        robot["soles"] = tuple(soles)
+    if "foot_size" in robot:
+        size = _array(robot["foot_size"], "[robot].foot_size", source, 2)
+        for i, s in enumerate(size):
+            _number(s, f"[robot].foot_size[{i}]", source, positive=True)
+        robot["foot_size"] = tuple(float(s) for s in size)
+    if "locked" in robot:
+        for i, joint in enumerate(_array(robot["locked"], "[robot].locked", source)):
+            _text(joint, f"[robot].locked[{i}]", source)
+    if "posture" in robot:
+        posture = robot["posture"]
+        if not isinstance(posture, dict):
+            raise CaseError(_where(source, f"[robot].posture must be a table of joint = value, "
+                                           f"not {_type(posture)}"))
+        for joint, value in posture.items():
+            _number(value, f"[robot].posture.{joint}", source)
+    return robot
+
+
+def _contact_settings(data: Any, source) -> dict:
+    contacts = dict(_check_keys(data, CONTACT_KEYS, "[contacts]", source))
     if "gains" in contacts:
         gains = contacts["gains"]
         if not (isinstance(gains, list) and len(gains) == 2):
             raise CaseError(_where(source, f"[contacts].gains must be [Kp, Kd], not {gains!r}"))
-        contacts = {**contacts, "gains": tuple(float(g) for g in gains)}
-    costs = dict(_check_keys(data.get("costs", {}), COST_KEYS, "[costs]", source))
-    torso = costs.pop("torso_weight", 10.0)
-    for term, w in costs.items():
-        _number(w, f"[costs].{term}", source, minimum=0)
-    solver_table = _check_keys(data.get("solver", {}), SOLVER_KEYS, "[solver]", source)
-    solver = SolverSettings(**solver_table)
-    if solver.name not in SOLVERS:
-        raise CaseError(_where(source, str(unknown_name_error("solver", solver.name, SOLVERS))))
+        for i, g in enumerate(gains):
+            _number(g, f"[contacts].gains[{i}]", source, minimum=0)
+        contacts["gains"] = tuple(float(g) for g in gains)
+    if "mu" in contacts:
+        _number(contacts["mu"], "[contacts].mu", source, positive=True)
+    if "friction_facets" in contacts:
+        facets = _number(contacts["friction_facets"], "[contacts].friction_facets", source,
+                         integer=True, minimum=2, maximum=64)
+        if facets % 2:
+            raise CaseError(_where(source, f"[contacts].friction_facets must be even, not {facets}"))
+    if "friction_inner" in contacts and not isinstance(contacts["friction_inner"], bool):
+        raise CaseError(_where(source, f"[contacts].friction_inner must be true or false, "
+                                       f"not {contacts['friction_inner']!r}"))
+    if "restitution" in contacts:
+        _number(contacts["restitution"], "[contacts].restitution", source, minimum=0, maximum=1)
+    return contacts
+
+
+def _solver_settings(data: Any, source) -> SolverSettings:
+    table = _check_keys(data, SOLVER_KEYS, "[solver]", source)
+    solver = SolverSettings(**table)
+    _choice(solver.name, SOLVERS, "solver", source)
     _number(solver.max_iter, "[solver].max_iter", source, integer=True, minimum=0)
+    _number(solver.th_stop, "[solver].th_stop", source, positive=True)
+    _number(solver.init_reg, "[solver].init_reg", source, minimum=0)
     if solver.control_bounds not in ("effort", "none"):
         raise CaseError(_where(source, f"[solver].control_bounds must be 'effort' or 'none', "
                                        f"not {solver.control_bounds!r}"))
+    return solver
+
+
+def _size_limits(data: Any, source) -> SizeLimits:
+    table = _check_keys(data, LIMIT_KEYS, "[limits]", source)
+    for key, value in table.items():
+        _number(value, f"[limits].{key}", source, positive=True)
+    return SizeLimits(**table)
+
+
+def parse_case(data: dict, source: Path | None = None) -> Case:
+    """Validate a case given as a dict (as read from TOML): every key's type and range."""
+    _check_keys(data, TOP_KEYS, "the case", source)
+    name = data.get("name") or (source.stem if source else None)
+    if not name:
+        raise CaseError(_where(source, "the case needs a 'name'"))
+    _text(name, "name", source)
+    for key in ("title", "description", "thesis"):
+        if key in data:
+            _text(data[key], key, source)
+    expected = data.get("expected", {})
+    if not isinstance(expected, dict):
+        raise CaseError(_where(source, f"[expected] must be a table, not {_type(expected)}"))
+    robot = _robot_spec(data.get("robot", {}), source)
+    contacts = _contact_settings(data.get("contacts", {}), source)
+    costs = dict(_check_keys(data.get("costs", {}), COST_KEYS, "[costs]", source))
+    _weights(costs, "[costs]", source)
+    torso = costs.pop("torso_weight", 10.0)
+    solver = _solver_settings(data.get("solver", {}), source)
     sequence = _check_keys(data.get("sequence", {}), SEQUENCE_KEYS, "[sequence]", source)
     count = _number(sequence.get("count", 1), "[sequence].count", source, positive=True, integer=True)
+    limits = _size_limits(data.get("limits", {}), source)
     phases = data.get("phases")
     if not isinstance(phases, list) or not phases:
         raise CaseError(_where(source, "the case needs at least one [[phases]] entry"))
@@ -255,7 +407,7 @@ def parse_case(data: dict, source: Path | None = None) -> Case:
     except (TypeError, ValueError) as exc:
         raise CaseError(_where(source, str(exc))) from exc
     return Case(str(name), source, robot, contact_settings, cost_settings, solver, phases, count,
-                data.get("title", ""), data.get("description", ""), data.get("expected", {}))
+                data.get("title", ""), data.get("description", ""), expected, limits)
 
 
 def shipped_cases() -> dict[str, Path]:
@@ -266,27 +418,76 @@ def shipped_cases() -> dict[str, Path]:
     return {p.stem: p for p in sorted(folder.glob("*.toml"))}
 
 
+def _looks_like_path(text: str) -> bool:
+    return (text.endswith(".toml") or "/" in text or os.sep in text
+            or text.startswith(("~", ".")) or (os.altsep is not None and os.altsep in text))
+
+
 def resolve_case_path(name_or_path: str | os.PathLike) -> Path:
-    """A shipped case by name or alias, or a path to a TOML file."""
-    text = str(name_or_path)
-    path = Path(text)
-    if text.endswith(".toml") or path.exists():
-        if not path.is_file():
-            raise CaseError(f"case file {text!r} does not exist")
-        return path
+    """The case file meant by ``name_or_path``: a shipped case, or a TOML file.
+
+    The rules, so that a name and a path are never confused:
+
+    * a ``PathLike``, or a text that looks like a path (ends with ``.toml``, contains a
+      ``/``, starts with ``.`` or ``~``) is a **path**: it must be a file (a directory or a
+      missing path is an error that says which was tried);
+    * any other text is a **shipped case name** or short name (``walk-dynamic``, ``W2``):
+      a file or folder of that name in the working directory does not shadow it (write
+      ``./name`` for the file); a text that is no shipped name is taken as a path if a
+      file of that name exists, else the error lists the shipped names.
+    """
+    if isinstance(name_or_path, os.PathLike):
+        return _case_file(Path(name_or_path), str(name_or_path))
+    if not isinstance(name_or_path, str):
+        raise CaseError(f"a case is a shipped case name or a path, not {name_or_path!r}")
+    text = name_or_path
+    if not text.strip():
+        raise CaseError("the case name is empty: give a shipped case (see `rh5opt list`) or "
+                        "a path to a case file (.toml)")
+    if _looks_like_path(text):
+        return _case_file(Path(text).expanduser(), text)
     cases = shipped_cases()
     name = ALIASES.get(text, text)
-    if name not in cases:
-        raise unknown_name_error("case", text, [*cases, *ALIASES])
-    return cases[name]
+    if name in cases:
+        return cases[name]
+    path = Path(text)
+    if path.is_file():
+        return path
+    error = unknown_name_error("case", text, [*cases, *ALIASES])
+    if path.is_dir():
+        raise CaseError(f"{error} There is a directory {text!r} here, but a case file is a "
+                        f"TOML file: give its path, e.g. {text}/case.toml.")
+    raise CaseError(f"{error} No file {text!r} exists here either (a path to a case file "
+                    "ends in .toml or contains a '/').")
+
+
+def _case_file(path: Path, text: str) -> Path:
+    shipped = shipped_cases()
+    stem = ALIASES.get(path.stem, path.stem)
+    hint = (f" The shipped case {stem!r} is named without a path or suffix: rh5opt solve {stem}."
+            if stem in shipped and path.parent == Path(".") else "")
+    if path.is_dir():
+        raise CaseError(f"case file {text!r} is a directory, not a TOML file.{hint}")
+    if not path.exists():
+        raise CaseError(f"case file {text!r} does not exist (tried the path "
+                        f"{str(path.absolute())!r}).{hint}")
+    if not path.is_file():
+        raise CaseError(f"case file {text!r} is not a regular file")
+    return path
 
 
 def load_case(name_or_path: str | os.PathLike) -> Case:
-    """Read and validate a case (shipped name, alias such as ``W2``, or a TOML path)."""
+    """Read and validate a case (shipped name, alias such as ``W2``, or a TOML path;
+    see :func:`resolve_case_path` for how one is told from the other)."""
     path = resolve_case_path(name_or_path)
     try:
         with open(path, "rb") as fh:
             data = tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise CaseError(f"{path.name}: not valid TOML: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise CaseError(f"{path.name}: not valid TOML: the file is not UTF-8 text "
+                        f"(byte {exc.start})") from exc
+    except OSError as exc:
+        raise CaseError(f"cannot read case file {str(path)!r}: {exc.strerror or exc}") from exc
     return parse_case(data, path)

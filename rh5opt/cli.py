@@ -201,6 +201,26 @@ def _add_solve_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --solver ipopt: start Ipopt from the FDDP solution")
     parser.add_argument("--hessian", default="gauss-newton", choices=("gauss-newton", "exact"),
                         help="with --solver ipopt: Gauss-Newton (default) or exact Lagrangian Hessian")
+    add_size_limit_arguments(parser)
+
+
+def add_size_limit_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--max-memory-gb`` and ``--max-compile-minutes``: raise the size guard's maxima."""
+    from rh5opt.size_guard import DEFAULT_COMPILE_MINUTES, DEFAULT_MEMORY_GB
+
+    parser.add_argument("--max-memory-gb", type=float, metavar="GB",
+                        help="refuse a case whose memory estimate exceeds this "
+                             f"(default {DEFAULT_MEMORY_GB:g} GB or 80%% of the machine's memory)")
+    parser.add_argument("--max-compile-minutes", type=float, metavar="MIN",
+                        help="refuse a case whose cold-cache compile estimate exceeds this "
+                             f"(default {DEFAULT_COMPILE_MINUTES:g} min)")
+
+
+def size_limits_from_arguments(args: argparse.Namespace):
+    """The :class:`~rh5opt.size_guard.SizeLimits` given on the command line."""
+    from rh5opt.size_guard import SizeLimits
+
+    return SizeLimits(memory_gb=args.max_memory_gb, compile_minutes=args.max_compile_minutes)
 
 
 @subcommand("solve", "solve a case and write summary.json, solution.npz, analysis, figures and the 1 kHz trajectory",
@@ -213,7 +233,8 @@ def run_solve(args: argparse.Namespace) -> int:
     summary = solve_case(args.case, args.out, max_iter=args.max_iter, threads=args.threads,
                          verbose=not args.quiet, outputs=not args.no_outputs, solver=args.solver,
                          hard_constraints=args.hard_constraints,
-                         warm_start_fddp=args.warm_start_fddp, hessian=args.hessian)
+                         warm_start_fddp=args.warm_start_fddp, hessian=args.hessian,
+                         limits=size_limits_from_arguments(args))
     state = "converged" if summary["converged"] else f"NOT converged ({summary['status']})"
     cop = summary.get("max_cop_outside_m")
     print(f"{summary['case']}: {state} after {summary['iterations']} iterations, cost "

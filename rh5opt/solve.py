@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +28,7 @@ from .cases import Case, load_case
 from .evaluator import ProblemEvaluator
 from .export.atomic import write_text_atomic
 from .problem import Problem
+from .size_guard import SizeLimits, check_case_size
 from .solution import Solution
 from .solvers import BoxFDDP, FDDP, VerboseCallback
 
@@ -168,12 +169,15 @@ def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
 def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | None = None, *,
                max_iter: int | None = None, threads: int = 1, verbose: bool = True,
                outputs: bool = True, solver: str = "fddp", hard_constraints: bool = False,
-               warm_start_fddp: bool = False, hessian: str = "gauss-newton") -> dict:
+               warm_start_fddp: bool = False, hessian: str = "gauss-newton",
+               limits: SizeLimits | None = None) -> dict:
     """Solve a case and write its results; returns the summary (also ``summary.json``).
 
     ``solver="ipopt"`` solves the same problem by the Ipopt transcription, with the
     barrier terms as constraints when ``hard_constraints``; ``warm_start_fddp`` starts
-    Ipopt from an FDDP solution.
+    Ipopt from an FDDP solution. ``limits`` raise (or lower) the size guard's maxima,
+    over the case's own ``[limits]``; a case beyond them is refused before anything is
+    built (ValueError with the estimate).
     """
     if solver not in SOLVERS:
         from .errors import unknown_name_error
@@ -184,6 +188,8 @@ def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | Non
     case = load_case(name_or_path)
     out = Path(out_dir) if out_dir is not None else Path("results") / case.name
     robot = case.robot()
+    case = replace(case, limits=case.limits.raised_by(limits))
+    estimate = check_case_size(case, robot, case.limits)
     if solver == "fddp":
         max_iter = case.solver.max_iter if max_iter is None else int(max_iter)
     t_start = time.perf_counter()
@@ -230,6 +236,7 @@ def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | Non
         "max_gap": float(max(p.max_gap for p in parts)),
         "max_cop_outside_m": None,
         "output_dir": str(out),
+        "estimate": estimate.to_dict(),
     }
     if solver == "ipopt":
         summary["max_constraint_violation"] = float(max(p.ipopt.max_constraint_violation
@@ -250,5 +257,7 @@ def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | Non
             write_outputs(solution, robot, out, figures=True)
     else:
         summary["message"] = "the solver produced non-finite values; no solution was written"
+    if not np.isfinite(summary["stop"]):
+        summary["stop"] = None  # no iteration: no stopping quantity (JSON has no NaN)
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
     return summary
