@@ -237,7 +237,12 @@ def run_solve(args: argparse.Namespace) -> int:
                          limits=size_limits_from_arguments(args))
     state = "converged" if summary["converged"] else f"NOT converged ({summary['status']})"
     cop = summary.get("max_cop_outside_m")
-    print(f"{summary['case']}: {state} after {summary['iterations']} iterations, cost "
+    by_solver: dict[str, int] = {}
+    for stage in summary["stages"]:
+        by_solver[stage["solver"]] = by_solver.get(stage["solver"], 0) + stage["iterations"]
+    iterations = (f"{summary['iterations']} iterations" if len(by_solver) < 2 else
+                  " + ".join(f"{n} {solver}" for solver, n in by_solver.items()) + " iterations")
+    print(f"{summary['case']}: {state} after {iterations}, cost "
           f"{summary['cost']:.6g}, solve {summary['solve_time_s']:.2f} s (build "
           f"{summary['build_time_s']:.1f} s), max gap {summary['max_gap']:.2e}"
           + ("" if cop is None else f", max CoP outside {cop * 1000:.2f} mm"))
@@ -339,11 +344,24 @@ def _silence_stdout() -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``rh5opt`` with ``argv`` (default: ``sys.argv[1:]``); return the exit status."""
+    """Run ``rh5opt`` with ``argv`` (default: ``sys.argv[1:]``); return the exit status.
+
+    While the subcommand runs, SIGINT and SIGTERM raise
+    :class:`~rh5opt.interrupts.Interrupted` (the previous handlers are restored after):
+    the subcommand records the interruption (``summary.json`` of a solve says
+    ``"interrupted"``) and the status is 128 + the signal number (130, 143).
+    """
+    from rh5opt.interrupts import interruption_of, signals_as_interrupts
+
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
-        return int(args._run(args))
+        with signals_as_interrupts():
+            return int(args._run(args))
+    except KeyboardInterrupt as interrupt:
+        name, status = interruption_of(interrupt)
+        print(f"{PROG}: interrupted by {name}", file=sys.stderr)
+        return status
     except SystemExit as exit_:  # --help and --version
         return exit_.code if isinstance(exit_.code, int) else 0
     except BrokenPipeError:  # e.g. `rh5opt info | head`: the reader is gone, say nothing

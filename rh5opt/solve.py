@@ -1,12 +1,27 @@
 """Solve a case end to end: build, compile, solve, check, and write the results.
 
-``solve_case`` is what ``rh5opt solve`` runs. Its outputs in the result directory:
+``solve_case`` is what ``rh5opt solve`` runs. Before anything is built it checks the case's
+size (:mod:`rh5opt.size_guard`) and the output folder; it then builds the first problem
+(so that a bad phase is reported before the folder is touched) and runs in the folder's
+lifecycle of :mod:`rh5opt.run_dir`: an earlier run's outputs are moved to
+``previous_run/``, ``summary.json`` says ``"running"`` until the run ends, and
+``"interrupted"`` (SIGINT/SIGTERM) or ``"error"`` if it ends early. Its outputs:
 
-* ``summary.json``: case, robot, sizes, solver, iterations, convergence, status, cost, stop,
-  times, ``max_cop_outside_m`` and ``max_gap`` (largest dynamics defect);
+* ``summary.json``: case, robot, sizes, solver, iterations, convergence, status, cost, stop
+  (and ``stop_quantity``, what it measures), times (see below), ``max_cop_outside_m``,
+  ``max_gap`` (largest dynamics defect), ``stages`` (every solver run, e.g. the FDDP warm
+  start of Ipopt, with its iterations, status and times), the size ``estimate`` and the
+  list of ``files``;
 * ``solution.npz``: times, states, controls and per-knot contact wrenches (see
   :class:`rh5opt.solution.Solution`);
 * unless disabled: ``analysis.json``, figures and the 1 kHz trajectory (:mod:`rh5opt.report`).
+
+Times, in seconds: ``build_time_s`` generating, compiling and loading the knot functions
+(and, for Ipopt, assembling the NLP); ``solve_time_s`` everything the solve itself takes
+after that: constructing the solvers (loading their compiled kernels), their iterations
+and the evaluation of the solution (values, forces, defects), over every stage and
+problem; ``times_s`` the same by name (``build``, ``solver_setup``, ``iterations``,
+``evaluation``, ``analysis``, ``outputs``); ``wall_time_s`` the whole call.
 
 A solve that does not converge is reported as such (``converged: false`` and the solver's
 status) and the command exits non-zero; a solve that produced non-finite numbers writes no
@@ -15,10 +30,9 @@ solution at all.
 
 from __future__ import annotations
 
-import json
 import os
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -26,8 +40,8 @@ import numpy as np
 
 from .cases import Case, load_case
 from .evaluator import ProblemEvaluator
-from .export.atomic import write_text_atomic
 from .problem import Problem
+from .run_dir import RunDirectory, check_output_dir
 from .size_guard import SizeLimits, check_case_size
 from .solution import Solution
 from .solvers import BoxFDDP, FDDP, VerboseCallback
@@ -37,16 +51,35 @@ FEET = ("left", "right")
 
 SOLVERS = ("fddp", "ipopt")
 
+#: What ``rh5opt solve`` writes into its folder (an earlier run's copies are moved aside).
+OUTPUTS = ("summary.json", "solution.npz", "analysis.json", "trajectory_1khz.csv",
+           "trajectory_1khz.npz", "figures")
+
+#: What ``stop`` measures, by solver.
+STOP_QUANTITY = {
+    "fddp": "|d1 + d2/2|: the expected cost decrease of a full step (Crocoddyl's stopping criterion)",
+    "ipopt": "inf_du: Ipopt's (scaled) dual infeasibility at the last iterate",
+}
+
+TIME_NAMES = ("build", "solver_setup", "iterations", "evaluation")
+
 
 @dataclass
 class ProblemResult:
-    """One solved problem of a case (a case may chain several)."""
+    """One solved problem of a case (a case may chain several).
+
+    ``times`` (s) by name (:data:`TIME_NAMES`), summed over ``stages``: one dict per solver
+    run on this problem (an FDDP warm start, then Ipopt), each with its solver, iterations,
+    status, cost, stop and times.
+    """
 
     problem: Problem
     result: Any            # rh5opt.solvers SolveResult, or the Ipopt view below
     values: dict           # per knot: "forces" (and, for FDDP, xnext, cost, terms)
     max_gap: float
     build_time: float
+    times: dict = field(default_factory=dict)
+    stages: list = field(default_factory=list)
 
 
 @dataclass
@@ -63,9 +96,22 @@ class _IpoptView:
     timings: dict
 
 
-def _solver(case: Case, evaluator: ProblemEvaluator, verbose: bool):
+class _Progress:
+    """A solver callback that keeps a run's progress (for an interrupted summary)."""
+
+    def __init__(self, progress: dict | None):
+        self.progress = progress
+
+    def __call__(self, record) -> None:
+        if self.progress is not None:
+            self.progress["iterations_done"] = self.progress.get("iterations_done", 0) + 1
+            self.progress["last_iterate"] = {"iteration": record.iteration, "cost": record.cost,
+                                             "stop": record.stop}
+
+
+def _solver(case: Case, evaluator: ProblemEvaluator, verbose: bool, callbacks=()):
     cls = BoxFDDP if case.solver.name == "box-fddp" else FDDP
-    callbacks = [VerboseCallback()] if verbose else []
+    callbacks = ([VerboseCallback()] if verbose else []) + list(callbacks)
     return cls(evaluator, th_stop=case.solver.th_stop, callbacks=callbacks)
 
 
@@ -76,9 +122,24 @@ def max_gap(evaluator: ProblemEvaluator, xs, values: dict) -> float:
     return float(max(gaps)) if gaps else 0.0
 
 
+def _stage(solver: str, result, times: dict, stop_quantity: str) -> dict:
+    return {"solver": solver, "iterations": int(result.iterations), "status": result.status,
+            "converged": bool(result.converged), "cost": float(result.cost),
+            "stop": float(result.stop), "stop_quantity": stop_quantity,
+            "time_s": float(sum(times[k] for k in TIME_NAMES if k != "build")),
+            "times_s": dict(times)}
+
+
 def solve_problem(case: Case, problem: Problem, *, max_iter: int, threads: int = 1,
-                  verbose: bool = True, warm: tuple | None = None) -> ProblemResult:
+                  verbose: bool = True, warm: tuple | None = None,
+                  progress: dict | None = None) -> ProblemResult:
+    """Solve one problem of ``case`` with the case's FDDP solver (optionally warm-started).
+
+    ``progress``, if given, is updated after every iteration (see :class:`RunDirectory`).
+    """
+    t0 = time.perf_counter()
     evaluator = ProblemEvaluator(problem, threads=threads, verbose=verbose)
+    times = {"build": time.perf_counter() - t0}
     init_reg, feasible = case.solver.init_reg, False
     if warm is None:
         xs = [problem.x0.copy() for _ in range(problem.T + 1)]
@@ -91,31 +152,58 @@ def solve_problem(case: Case, problem: Problem, *, max_iter: int, threads: int =
         feasible = all(np.max(np.abs(evaluator.difference(xs[k + 1], xnext[k]))) < 1e-12
                        for k in range(problem.T))
         init_reg = 1e-9 if feasible else init_reg
-    solver = _solver(case, evaluator, verbose)
+    t0 = time.perf_counter()
+    solver = _solver(case, evaluator, verbose, [_Progress(progress)])
+    times["solver_setup"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     result = solver.solve(xs, us, max_iter=max_iter, init_reg=init_reg, is_feasible=feasible)
+    times["iterations"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     values = evaluator.evaluate_all(result.xs, result.us)
-    return ProblemResult(problem, result, values, max_gap(evaluator, result.xs, values),
-                         evaluator.build_time)
+    gap = max_gap(evaluator, result.xs, values)
+    times["evaluation"] = time.perf_counter() - t0
+    stage = _stage(case.solver.name, result, times, STOP_QUANTITY["fddp"])
+    return ProblemResult(problem, result, values, gap, evaluator.build_time, times, [stage])
+
+
+def _ipopt_stop(stats: dict) -> float:
+    """Ipopt's dual infeasibility at the last iterate (NaN when Ipopt recorded none)."""
+    inf_du = (stats.get("iterations") or {}).get("inf_du") or []
+    return float(inf_du[-1]) if len(inf_du) else float("nan")
 
 
 def solve_problem_ipopt(case: Case, problem: Problem, *, max_iter: int, hard: bool = False,
                         warm_fddp: bool = False, hessian: str = "gauss-newton",
-                        verbose: bool = True) -> ProblemResult:
-    """Solve with the Ipopt transcription (optionally warm-started by an FDDP solve)."""
+                        verbose: bool = True, progress: dict | None = None) -> ProblemResult:
+    """Solve with the Ipopt transcription (optionally warm-started by an FDDP solve).
+
+    The FDDP warm start is a stage of its own in ``stages`` (iterations, status, times);
+    its times count in ``times``.
+    """
     from .transcription import solve_ipopt
 
-    warm, build = None, 0.0
+    warm, stages = None, []
+    times = dict.fromkeys(TIME_NAMES, 0.0)
     if warm_fddp:
-        first = solve_problem(case, problem, max_iter=case.solver.max_iter, verbose=verbose)
-        warm, build = (first.result.xs, first.result.us), first.build_time
+        first = solve_problem(case, problem, max_iter=case.solver.max_iter, verbose=verbose,
+                              progress=progress)
+        warm, stages = (first.result.xs, first.result.us), list(first.stages)
+        times = dict(first.times)
     r = solve_ipopt(problem, hard_constraints=hard, warm_start=warm, max_iter=max_iter,
                     hessian=hessian, verbose=verbose)
+    t0 = time.perf_counter()
     forces = [np.asarray(f) for f in r.forces] + [np.zeros(0)]
     view = _IpoptView(list(r.xs), list(r.us), float(r.cost), bool(r.converged), r.status,
-                      int(r.iterations), float(r.max_constraint_violation),
+                      int(r.iterations), _ipopt_stop(r.ipopt_stats),
                       {"total": float(r.solve_time_s)})
     gap = float(r.violations.get("defects", r.max_constraint_violation))
-    part = ProblemResult(problem, view, {"forces": forces}, gap, build + float(r.build_time_s))
+    own = {"build": float(r.build_time_s), "solver_setup": 0.0,
+           "iterations": float(r.solve_time_s), "evaluation": time.perf_counter() - t0}
+    stages.append(_stage("ipopt (hard constraints)" if hard else "ipopt", view, own,
+                         STOP_QUANTITY["ipopt"]))
+    stages[-1]["max_constraint_violation"] = float(r.max_constraint_violation)
+    times = {k: times[k] + own[k] for k in TIME_NAMES}
+    part = ProblemResult(problem, view, {"forces": forces}, gap, times["build"], times, stages)
     part.ipopt = r  # the full Ipopt result (violations per constraint, statistics)
     return part
 
@@ -166,6 +254,85 @@ def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
     )
 
 
+def _check_options(solver: str, hard_constraints: bool, warm_start_fddp: bool, hessian: str) -> None:
+    if solver not in SOLVERS:
+        from .errors import unknown_name_error
+
+        raise unknown_name_error("solver", solver, SOLVERS)
+    if (hard_constraints or warm_start_fddp or hessian != "gauss-newton") and solver != "ipopt":
+        raise ValueError("--hard-constraints, --warm-start-fddp and --hessian need --solver ipopt")
+
+
+def _solver_label(case: Case, solver: str, hard_constraints: bool) -> str:
+    if solver == "fddp":
+        return case.solver.name
+    return "ipopt (hard constraints)" if hard_constraints else "ipopt"
+
+
+def _summary(case: Case, robot, parts: list[ProblemResult], solver_label: str,
+             solver: str) -> tuple[dict, bool]:
+    finite = all(p.result.status != "nan" and np.all(np.isfinite(np.asarray(p.result.xs)))
+                 for p in parts)
+    times = {k: float(sum(p.times.get(k, 0.0) for p in parts)) for k in TIME_NAMES}
+    stages = [{"problem": i, **s} for i, p in enumerate(parts) for s in p.stages]
+    summary: dict[str, Any] = {
+        "case": case.name,
+        "title": case.title,
+        "robot": robot.name,
+        "variant": robot.variant,
+        "nv": robot.nv,
+        "knots": int(sum(p.problem.T + 1 for p in parts)),
+        "running_knots": int(sum(p.problem.T for p in parts)),
+        "problems": len(parts),
+        "problems_in_case": case.count,
+        "solver": solver_label,
+        "iterations": int(sum(p.result.iterations for p in parts)),
+        "converged": bool(finite and len(parts) == case.count and all(p.result.converged for p in parts)),
+        "status": parts[-1].result.status if parts[-1].result.converged or not finite else
+        next(p.result.status for p in parts if not p.result.converged),
+        "cost": float(sum(p.result.cost for p in parts)),
+        "stop": float(parts[-1].result.stop),
+        "stop_quantity": STOP_QUANTITY[solver],
+        "solve_time_s": times["solver_setup"] + times["iterations"] + times["evaluation"],
+        "build_time_s": times["build"],
+        "times_s": times,
+        "max_gap": float(max(p.max_gap for p in parts)),
+        "max_cop_outside_m": None,
+        "stages": stages,
+    }
+    if solver == "ipopt":
+        summary["max_constraint_violation"] = float(max(p.ipopt.max_constraint_violation
+                                                        for p in parts))
+        summary["ipopt_status"] = [p.ipopt.return_status for p in parts]
+    return summary, finite
+
+
+def _write_results(run: RunDirectory, case: Case, robot, parts, summary: dict, finite: bool,
+                   outputs: bool) -> None:
+    """solution.npz, and unless ``outputs`` is false the analysis, figures and 1 kHz file."""
+    if not finite:
+        summary["message"] = "the solver produced non-finite values; no solution was written"
+        return
+    run.progress["stage"] = "writing the solution"
+    solution = to_solution(case, parts)
+    run.record(solution.save(run.path / "solution.npz"))
+    t0 = time.perf_counter()
+    from .analysis import analyze
+
+    analysis = analyze(solution, robot)
+    summary["max_cop_outside_m"] = float(analysis.stability.max_cop_outside_m)
+    summary["classification"] = analysis.stability.classification
+    summary["times_s"]["analysis"] = time.perf_counter() - t0
+    if outputs:
+        run.progress["stage"] = "writing analysis, figures and the 1 kHz trajectory"
+        t0 = time.perf_counter()
+        from .report import write_outputs
+
+        written = write_outputs(solution, robot, run.path, figures=True)
+        run.record(*(run.path / f for f in written["files"]))
+        summary["times_s"]["outputs"] = time.perf_counter() - t0
+
+
 def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | None = None, *,
                max_iter: int | None = None, threads: int = 1, verbose: bool = True,
                outputs: bool = True, solver: str = "fddp", hard_constraints: bool = False,
@@ -178,86 +345,51 @@ def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | Non
     Ipopt from an FDDP solution. ``limits`` raise (or lower) the size guard's maxima,
     over the case's own ``[limits]``; a case beyond them is refused before anything is
     built (ValueError with the estimate).
-    """
-    if solver not in SOLVERS:
-        from .errors import unknown_name_error
 
-        raise unknown_name_error("solver", solver, SOLVERS)
-    if (hard_constraints or warm_start_fddp or hessian != "gauss-newton") and solver != "ipopt":
-        raise ValueError("--hard-constraints, --warm-start-fddp and --hessian need --solver ipopt")
+    Bad input raises ValueError before the output folder is touched. A run stopped by
+    SIGINT/SIGTERM (with :func:`rh5opt.interrupts.signals_as_interrupts` active, as in the
+    CLI) or KeyboardInterrupt leaves ``"status": "interrupted"`` in ``summary.json`` and
+    re-raises; one stopped by an error leaves ``"status": "error"``.
+    """
+    t_start = time.perf_counter()
+    _check_options(solver, hard_constraints, warm_start_fddp, hessian)
     case = load_case(name_or_path)
-    out = Path(out_dir) if out_dir is not None else Path("results") / case.name
+    out = check_output_dir(out_dir if out_dir is not None else Path("results") / case.name)
     robot = case.robot()
     case = replace(case, limits=case.limits.raised_by(limits))
     estimate = check_case_size(case, robot, case.limits)
     if solver == "fddp":
         max_iter = case.solver.max_iter if max_iter is None else int(max_iter)
-    t_start = time.perf_counter()
-    parts: list[ProblemResult] = []
-    x0 = None
-    for index in range(case.count):
-        problem = case.build(robot, x0=x0, index=index)
-        if verbose:
-            print(f"rh5opt: {problem.summary()}")
-        if solver == "ipopt":
-            part = solve_problem_ipopt(case, problem, max_iter=max_iter if max_iter is not None
-                                       else 3000, hard=hard_constraints, warm_fddp=warm_start_fddp,
-                                       hessian=hessian, verbose=verbose)
-        else:
-            part = solve_problem(case, problem, max_iter=max_iter, threads=threads, verbose=verbose)
-        parts.append(part)
-        if not part.result.converged:
-            break
-        x0 = np.asarray(part.result.xs[-1])
-    wall = time.perf_counter() - t_start
-    finite = all(p.result.status != "nan" and np.all(np.isfinite(np.asarray(p.result.xs)))
-                 for p in parts)
-    summary: dict[str, Any] = {
-        "case": case.name,
-        "title": case.title,
-        "robot": robot.name,
-        "variant": robot.variant,
-        "nv": robot.nv,
-        "knots": int(sum(p.problem.T + 1 for p in parts)),
-        "running_knots": int(sum(p.problem.T for p in parts)),
-        "problems": len(parts),
-        "problems_in_case": case.count,
-        "solver": case.solver.name if solver == "fddp" else
-        ("ipopt (hard constraints)" if hard_constraints else "ipopt"),
-        "iterations": int(sum(p.result.iterations for p in parts)),
-        "converged": bool(finite and len(parts) == case.count and all(p.result.converged for p in parts)),
-        "status": parts[-1].result.status if parts[-1].result.converged or not finite else
-        next(p.result.status for p in parts if not p.result.converged),
-        "cost": float(sum(p.result.cost for p in parts)),
-        "stop": float(parts[-1].result.stop),
-        "solve_time_s": float(sum(p.result.timings.get("total", 0.0) for p in parts)),
-        "build_time_s": float(sum(p.build_time for p in parts)),
-        "wall_time_s": wall,
-        "max_gap": float(max(p.max_gap for p in parts)),
-        "max_cop_outside_m": None,
-        "output_dir": str(out),
-        "estimate": estimate.to_dict(),
-    }
-    if solver == "ipopt":
-        summary["max_constraint_violation"] = float(max(p.ipopt.max_constraint_violation
-                                                        for p in parts))
-        summary["ipopt_status"] = [p.ipopt.return_status for p in parts]
-    out.mkdir(parents=True, exist_ok=True)
-    if finite:
-        solution = to_solution(case, parts)
-        solution.save(out / "solution.npz")
-        from .analysis import analyze
-
-        analysis = analyze(solution, robot)
-        summary["max_cop_outside_m"] = float(analysis.stability.max_cop_outside_m)
-        summary["classification"] = analysis.stability.classification
-        if outputs:
-            from .report import write_outputs
-
-            write_outputs(solution, robot, out, figures=True)
-    else:
-        summary["message"] = "the solver produced non-finite values; no solution was written"
-    if not np.isfinite(summary["stop"]):
-        summary["stop"] = None  # no iteration: no stopping quantity (JSON has no NaN)
-    write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
-    return summary
+    elif max_iter is None:
+        max_iter = 3000
+    first = case.build(robot, index=0)  # a bad phase is an error before the folder is touched
+    label = _solver_label(case, solver, hard_constraints)
+    run = RunDirectory(out, "solve", outputs=OUTPUTS)
+    with run.start({"case": case.name, "title": case.title, "robot": robot.name,
+                    "variant": robot.variant, "nv": robot.nv, "solver": label,
+                    "problems_in_case": case.count, "estimate": estimate.to_dict(),
+                    "output_dir": str(out)}):
+        parts: list[ProblemResult] = []
+        x0 = None
+        for index in range(case.count):
+            problem = first if index == 0 else case.build(robot, x0=x0, index=index)
+            run.progress.update({"stage": "solving", "problem": index})
+            if verbose:
+                print(f"rh5opt: {problem.summary()}")
+            if solver == "ipopt":
+                part = solve_problem_ipopt(case, problem, max_iter=max_iter, hard=hard_constraints,
+                                           warm_fddp=warm_start_fddp, hessian=hessian,
+                                           verbose=verbose, progress=run.progress)
+            else:
+                part = solve_problem(case, problem, max_iter=max_iter, threads=threads,
+                                     verbose=verbose, progress=run.progress)
+            parts.append(part)
+            run.progress["problems_done"] = len(parts)
+            if not part.result.converged:
+                break
+            x0 = np.asarray(part.result.xs[-1])
+        summary, finite = _summary(case, robot, parts, label, solver)
+        summary.update({"estimate": estimate.to_dict(), "output_dir": str(out)})
+        _write_results(run, case, robot, parts, summary, finite, outputs)
+        summary["wall_time_s"] = time.perf_counter() - t_start
+        return run.finish(summary)

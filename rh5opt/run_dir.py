@@ -1,0 +1,212 @@
+"""The output folder of one run: no stale results, a summary that always tells the truth.
+
+Every command that writes results into a folder (``rh5opt solve``, later ``simulate``,
+``study``, ``mpc``) goes through :class:`RunDirectory`, whose lifecycle is
+
+1. **check** (:func:`check_output_dir`, nothing written): the path is a directory or can
+   be created as one; an existing *file* is refused with a clear message;
+2. **start** (:meth:`RunDirectory.start`): the outputs of an earlier run in the folder
+   (the files its ``summary.json`` lists, plus every file name the command writes) are
+   moved into ``previous_run/`` (replacing the one before, and only if rh5opt made it),
+   then a ``summary.json`` saying ``"status": "running"`` is written: from this moment no
+   earlier result sits beside the new ones looking current;
+3. **write** the outputs (atomically, :mod:`rh5opt.export.atomic`), telling the run
+   which ones (:meth:`RunDirectory.record`), and keep :attr:`RunDirectory.progress`
+   up to date (what an interrupted summary reports);
+4. **finalize** (:meth:`RunDirectory.finish`): the final ``summary.json``, with the
+   list of files the run wrote; or, if the run ends by an exception inside the
+   ``with`` block, ``"status": "interrupted"`` (SIGINT/SIGTERM, see
+   :mod:`rh5opt.interrupts`; with the signal name and exit status) or ``"status":
+   "error"`` (with the message). Either way ``"converged"`` is false and the exception
+   goes on to the caller.
+
+Run the commands from one process at a time per folder: two concurrent runs in the same
+folder would move each other's files aside.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import time
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+from .export.atomic import write_text_atomic
+from .interrupts import interruption_of
+
+SUMMARY_FILE = "summary.json"
+PREVIOUS_DIR = "previous_run"
+_MARKER = ".rh5opt-previous-run"
+
+RUNNING, INTERRUPTED, ERROR = "running", "interrupted", "error"
+
+
+def check_output_dir(path: str | os.PathLike) -> Path:
+    """``path`` as an output folder, checked without writing anything.
+
+    ValueError if it is an existing file, if one of its parents is a file, or if the
+    folder (or the nearest existing parent, when it is to be created) is not writable.
+    """
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"output directory {str(out)!r} is an existing file, not a directory; "
+                         "give a directory (it is created if missing)")
+    existing = out
+    while not existing.exists():
+        if existing.parent == existing:
+            break
+        existing = existing.parent
+    if existing != out and not existing.is_dir():
+        raise ValueError(f"cannot create output directory {str(out)!r}: {str(existing)!r} is a file")
+    if existing.exists() and not os.access(existing, os.W_OK | os.X_OK):
+        raise ValueError(f"cannot write into {str(existing)!r} (permission denied); "
+                         f"choose another output directory than {str(out)!r}")
+    return out
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` with non-finite floats as None, tuples as lists and numpy values as Python's."""
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if hasattr(value, "tolist") and not isinstance(value, (str, bytes)):  # numpy arrays/scalars
+        return json_safe(value.tolist())
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    return value
+
+
+def _inside(rel: str) -> bool:
+    parts = Path(rel).parts
+    return bool(parts) and not Path(rel).is_absolute() and ".." not in parts
+
+
+class RunDirectory:
+    """One run's output folder (see the module docstring for the lifecycle).
+
+    ``outputs`` names the files and folders (relative to the output folder) that the
+    command writes: an earlier run's copies of them are moved aside at :meth:`start`
+    even when that run left no summary.
+
+    Use as a context manager around the run, after :meth:`start`::
+
+        run = RunDirectory(out, "solve", outputs=("solution.npz", "figures"))
+        with run.start({"case": name}):
+            ...                       # write files, run.record(...), run.progress[...] = ...
+            summary = run.finish({...})
+    """
+
+    def __init__(self, path: str | os.PathLike, command: str, outputs: Iterable[str] = ()):
+        self.path = Path(path)
+        self.command = command
+        self.outputs = tuple(outputs)
+        self.progress: dict[str, Any] = {}
+        self.files: list[str] = []
+        self.moved: list[str] = []
+        self.finished = False
+        self._t0 = time.perf_counter()
+        self._started_at = ""
+
+    @property
+    def summary_path(self) -> Path:
+        return self.path / SUMMARY_FILE
+
+    # -- lifecycle ----------------------------------------------------------------------
+    def start(self, info: dict | None = None) -> RunDirectory:
+        """Create the folder, move an earlier run's outputs aside, write a "running" summary."""
+        check_output_dir(self.path)
+        self.path.mkdir(parents=True, exist_ok=True)
+        self._move_previous()
+        self._started_at = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+        self._t0 = time.perf_counter()
+        self.progress = {"command": self.command, **(info or {})}
+        self._write({**self.progress, "status": RUNNING, "converged": False})
+        return self
+
+    def record(self, *paths: str | os.PathLike) -> None:
+        """Note files written by this run, given as written (the folder joined with a name)."""
+        for p in paths:
+            rel = os.path.relpath(os.path.abspath(p), os.path.abspath(self.path))
+            if _inside(rel) and rel not in self.files:
+                self.files.append(rel)
+
+    def finish(self, summary: dict) -> dict:
+        """Write the final summary (``summary`` plus the run's files); return what was written."""
+        self.finished = True
+        return self._write(summary)
+
+    def end_interrupted(self, error: BaseException) -> dict:
+        """Write the summary of a run stopped by a signal (what it had done so far)."""
+        name, status = interruption_of(error)
+        self.finished = True
+        return self._write({**self.progress, "status": INTERRUPTED, "converged": False,
+                            "signal": name, "exit_status": status,
+                            "message": f"the run was interrupted by {name}; its results are "
+                                       "incomplete"})
+
+    def end_failed(self, error: BaseException) -> dict:
+        """Write the summary of a run that stopped on an error."""
+        self.finished = True
+        return self._write({**self.progress, "status": ERROR, "converged": False,
+                            "message": f"{type(error).__name__}: {error}"})
+
+    def __enter__(self) -> RunDirectory:
+        return self
+
+    def __exit__(self, kind, error, traceback) -> bool:
+        if error is not None and not self.finished:
+            if isinstance(error, KeyboardInterrupt):
+                self.end_interrupted(error)
+            elif isinstance(error, Exception):
+                self.end_failed(error)
+        return False
+
+    # -- internals ----------------------------------------------------------------------
+    def _write(self, summary: dict) -> dict:
+        content = {**summary}
+        content["files"] = sorted(f for f in {*self.files, SUMMARY_FILE}
+                                  if (self.path / f).exists() or f == SUMMARY_FILE)
+        if self.moved:
+            content["previous_run"] = PREVIOUS_DIR
+        content["started_at"] = self._started_at
+        content["elapsed_s"] = time.perf_counter() - self._t0
+        content = json_safe(content)
+        write_text_atomic(self.summary_path, json.dumps(content, indent=2, allow_nan=False) + "\n")
+        return content
+
+    def _previous_files(self) -> list[str]:
+        names = [SUMMARY_FILE, *self.outputs]
+        try:
+            earlier = json.loads(self.summary_path.read_text(encoding="utf-8"))
+            listed = earlier.get("files", []) if isinstance(earlier, dict) else []
+            names += [f for f in listed if isinstance(f, str)]
+        except (OSError, ValueError):
+            pass  # no summary, or not one we can read: it is moved aside as it is
+        unique = dict.fromkeys(n for n in names if _inside(n) and Path(n).parts[0] != PREVIOUS_DIR)
+        return [n for n in unique if (self.path / n).exists() or (self.path / n).is_symlink()]
+
+    def _move_previous(self) -> None:
+        names = self._previous_files()
+        if not names:
+            return
+        aside = self.path / PREVIOUS_DIR
+        if aside.exists():
+            if not (aside / _MARKER).is_file():
+                raise ValueError(f"{str(self.path)!r} holds an earlier run's results and a folder "
+                                 f"{PREVIOUS_DIR!r} that rh5opt did not create; move it away or "
+                                 "choose another output directory")
+            shutil.rmtree(aside)
+        aside.mkdir()
+        (aside / _MARKER).write_text(
+            f"Moved here by rh5opt {self.command} at {time.strftime('%Y-%m-%dT%H:%M:%S%z')}: the "
+            "outputs of the run before it in the folder above. Replaced by the next run.\n")
+        for name in names:
+            target = aside / name
+            target.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(self.path / name, target)
+            self.moved.append(name)
