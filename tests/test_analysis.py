@@ -97,24 +97,36 @@ def sole_frame(rh5: SimpleNamespace, k_sole: int) -> pin.SE3:
     return data.oMf[rh5.model.getFrameId(SOLES[k_sole])]
 
 
-def sole_wrench(rh5: SimpleNamespace, k_sole: int, local: list[float]) -> np.ndarray:
-    """A wrench given in the axes of the sole's contact surface (the floor, world-aligned),
-    turned into world-aligned axes."""
-    from rh5opt.analysis.stability import floor_contact_rotations
-
-    rotation = floor_contact_rotations(sole_frame(rh5, k_sole).rotation)
-    return np.concatenate([rotation @ np.array(local[:3]), rotation @ np.array(local[3:])])
+def point_force_wrench(dx: float, dy: float, fz: float) -> np.ndarray:
+    """The wrench (f, τ) at a sole's origin, world-aligned axes, of a vertical force ``fz``
+    pressing on the floor at (dx, dy) m from that origin: ``τ = r × f``. Its CoP is
+    (dx, dy) by definition, whatever the analysis computes."""
+    force = np.array([0.0, 0.0, fz])
+    return np.concatenate([force, np.cross([dx, dy, 0.0], force)])
 
 
 # ---------------------------------------------------------------------- CoP
-def test_the_cop_is_taken_on_the_floor_in_world_axes() -> None:
-    """The surface the CoP constraints are written for, whatever the sole's small tilt/yaw."""
-    from rh5opt.analysis.stability import floor_contact_rotations
-
+def test_the_cop_is_taken_on_the_floor_in_world_axes(rh5: SimpleNamespace) -> None:
+    """The surface the CoP constraints are written for (the floor, world axes), whatever
+    the sole's small tilt and yaw: a point force at a world offset from a yawed, tilted
+    sole has its CoP at that offset (measured in the sole's own axes it would be rotated
+    by ~1e-4 m)."""
+    solution = standing_solution(rh5)
     yaw, tilt = 0.003, 0.002
-    Rz = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
-    Rx = np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]])
-    assert np.array_equal(floor_contact_rotations(np.stack([Rz @ Rx, Rz])), np.stack([np.eye(3)] * 2))
+    rotation = pin.rpy.rpyToMatrix(tilt, 0.0, yaw)
+    solution.xs[3, 3:7] = pin.Quaternion(rotation).coeffs()  # knot 3: the whole robot turned
+    fz = solution.wrenches[3, 0, 2]
+    solution.wrenches[3, 0] = point_force_wrench(0.05, 0.02, fz)
+    solution.wrenches[3, 1] = point_force_wrench(-0.07, -0.03, fz)
+    kin = compute_kinematics(rh5.model, solution.xs, SOLES)
+    assert not np.allclose(kin.sole_rotations[3, 0], np.eye(3), atol=1e-3)  # really turned
+    report = analyze_stability(solution, kin, FOOT)
+    assert np.allclose(report.cop_local[3], [[0.05, 0.02], [-0.07, -0.03]], rtol=0, atol=1e-12)
+    assert np.allclose(report.cop_world[3, :, :2], kin.sole_positions[3, :, :2]
+                       + [[0.05, 0.02], [-0.07, -0.03]], rtol=0, atol=1e-12)
+    assert np.allclose(report.cop_margin[3], [min(0.10 - 0.05, 0.04 - 0.02),
+                                              min(0.10 - 0.07, 0.04 - 0.03)], rtol=0, atol=1e-12)
+    assert np.allclose(report.normal_force[3], fz, rtol=1e-12)
 
 
 def test_cop_of_a_point_force_on_an_inclined_sole_is_that_point() -> None:
@@ -270,8 +282,8 @@ def test_a_cop_outside_its_foot_makes_the_motion_unbalanced(rh5: SimpleNamespace
     solution = standing_solution(rh5)
     fz = solution.wrenches[4, 1, 2]
     # Right CoP at y = +0.05 in the sole: 1 cm outside; left CoP at x = +0.105: 5 mm outside.
-    solution.wrenches[4, 1] = sole_wrench(rh5, 1, [0, 0, fz, 0.05 * fz, 0, 0])
-    solution.wrenches[6, 0] = sole_wrench(rh5, 0, [0, 0, fz, 0, -0.105 * fz, 0])
+    solution.wrenches[4, 1] = point_force_wrench(0.0, 0.05, fz)
+    solution.wrenches[6, 0] = point_force_wrench(0.105, 0.0, fz)
     report = analyze_stability(solution, compute_kinematics(rh5.model, solution.xs, SOLES), FOOT)
     assert report.classification == UNBALANCED
     assert report.max_cop_outside_m == pytest.approx(0.01, abs=1e-12)
@@ -305,9 +317,7 @@ def test_unloaded_contacts_and_impulses(rh5: SimpleNamespace) -> None:
     kinds[5] = "impulse"
     times = np.concatenate([solution.times[:6], solution.times[5:-1]])  # the impulse knot has no duration
     wrenches = solution.wrenches.copy()
-    wrenches[5] = [
-        sole_wrench(rh5, i, [0.0, 0.0, 20.0, 0.0, -0.4, 0.0]) for i in range(2)
-    ]  # 20 N·s at x = +0.02
+    wrenches[5] = [point_force_wrench(0.02, 0.0, 20.0)] * 2  # 20 N·s at x = +0.02
     solution = Solution(
         **{
             **solution.__dict__,

@@ -256,8 +256,29 @@ def test_write_outputs_writes_analysis_figures_and_trajectory(robot: SimpleNames
             assert path.read_bytes()[:4] == magic
     stored = json.loads((tmp_path / "analysis.json").read_text(encoding="utf-8"))
     assert stored == summary
-    assert stored["classification"] in ("statically stable", "dynamically balanced", "unbalanced")
-    assert set(stored["worst_cop_margin_per_foot_m"]) == set(SOLES)
+    # Expected from the construction of tiny_solution, not from the analysis: every loaded
+    # sole carries (f, τ) = ((5, 0, W/2), (2, -3, 0.1)) at its origin, so its CoP on the
+    # floor is n × τ / f_z = (3, 2) / (W/2) m (n = +z), inside the 0.20 x 0.08 m sole with
+    # the margin 0.04 - 2 / (W/2) (the y side is the closer one); no contact pulls. On knots
+    # 1 and 2 only the left sole is down and the CoM (between the feet) lies outside it, so
+    # the motion is not statically stable: "dynamically balanced".
+    fz = pin.computeTotalMass(robot.model) * 9.81 / 2
+    assert 3 / fz < 0.1 - 0.05 and 2 / fz < 0.04 - 0.03  # the CoP is well inside
+    assert stored["classification"] == "dynamically balanced"
+    assert stored["worst_cop_margin_per_foot_m"] == {sole: pytest.approx(0.04 - 2 / fz, abs=1e-12)
+                                                     for sole in SOLES}
+    solution = tiny_solution(robot)
+    data = robot.model.createData()
+    q = solution.xs[1, : robot.model.nq]
+    com = pin.centerOfMass(robot.model, data, q)
+    pin.framesForwardKinematics(robot.model, data, q)
+    left = data.oMf[robot.model.getFrameId(SOLES[0])].translation
+    outside = np.maximum(np.abs(com[:2] - left[:2]) - [0.10, 0.04], 0.0)  # the sole rectangle
+    assert outside[1] > 0.05  # the CoM is clearly beside the left sole
+    assert stored["stability"]["fcom_always_inside_support"] is False
+    worst = stored["stability"]["worst_fcom"]
+    assert worst["knot"] in (1, 2)
+    assert worst["margin_m"] == pytest.approx(-np.hypot(*outside), abs=1e-12)
     assert stored["limits_table"] == {"position": "✓", "torque": "✓", "velocity": "✓"}
     assert stored["max_cop_outside_m"] == 0.0
     assert "trajectory_1khz.csv" in stored["files"] and "figures/stability_top_view.pdf" in stored["files"]
