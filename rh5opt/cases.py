@@ -112,8 +112,14 @@ class Case:
     limits: SizeLimits = field(default_factory=SizeLimits)
 
     def robot(self) -> Robot:
+        """The robot of ``[robot]``; a bad name, variant, joint or frame is a CaseError."""
         spec = dict(self.robot_spec)
-        return load_robot(spec.pop("name"), **spec)
+        try:
+            return load_robot(spec.pop("name"), **spec)
+        except CaseError:
+            raise
+        except ValueError as exc:
+            raise CaseError(_where(self.source, f"[robot]: {exc}")) from exc
 
     def build(self, robot: Robot | None = None, x0: np.ndarray | None = None,
               index: int = 0) -> Problem:
@@ -169,13 +175,18 @@ def _number(value, what: str, source, *, positive=False, integer=False, minimum=
     if ok and maximum is not None and value > maximum:
         ok = False
     if not ok:
-        kind = "a positive integer" if integer and positive else "an integer" if integer else \
-            "a positive number" if positive else "a finite number"
-        if minimum is not None:
-            kind += f" ≥ {minimum}"
-        if maximum is not None:
-            kind += f" ≤ {maximum}"
-        raise CaseError(_where(source, f"{what} must be {kind}, not {value!r}"))
+        noun = "an integer" if integer else "a number" if maximum is not None else "a finite number"
+        if integer and positive:
+            noun = "a positive integer"
+        elif positive:
+            noun = "a positive number"
+        if minimum is not None and maximum is not None:
+            noun += f" in [{minimum}, {maximum}]"
+        elif minimum is not None:
+            noun += f" ≥ {minimum}"
+        if value is None:
+            raise CaseError(_where(source, f"{what} is missing: give {noun}"))
+        raise CaseError(_where(source, f"{what} must be {noun}, not {value!r}"))
     return value
 
 
@@ -185,12 +196,13 @@ def _text(value, what: str, source) -> str:
     return value
 
 
-def _choice(value, valid, what: str, source) -> str:
+def _choice(value, valid, kind: str, what: str, source) -> str:
+    """``value`` if it is one of ``valid`` (names of a ``kind``, found at ``what``)."""
     if not isinstance(value, str):
         raise CaseError(_where(source, f"{what} must be one of {', '.join(map(repr, valid))}, "
                                        f"not {_type(value)} {value!r}"))
     if value not in valid:
-        raise CaseError(_where(source, str(unknown_name_error(what, value, valid))))
+        raise CaseError(_where(source, str(unknown_name_error(kind, value, valid, context=what))))
     return value
 
 
@@ -235,7 +247,7 @@ def _check_phase(phase: Any, what: str, source) -> None:
             raise CaseError(_where(source, f"{what}.feet must name at least one foot "
                                            f"({', '.join(map(repr, FEET))})"))
         for foot in feet:
-            _choice(foot, FEET, f"foot of {what}.feet", source)
+            _choice(foot, FEET, "foot", f"{what}.feet", source)
         if len(set(feet)) != len(feet):
             raise CaseError(_where(source, f"{what}.feet names a foot twice: {feet!r}"))
         return
@@ -247,12 +259,12 @@ def _check_phase(phase: Any, what: str, source) -> None:
     if kind == "step":
         if "swing" not in phase:
             raise CaseError(_where(source, f"{what} needs a 'swing' foot ({', '.join(map(repr, FEET))})"))
-        _choice(phase["swing"], FEET, f"{what}.swing", source)
+        _choice(phase["swing"], FEET, "swing foot", what, source)
     for key in ("length", "height"):
         if key in phase:
             _number(phase[key], f"{what}.{key}", source)
     if "com_profile" in phase:
-        _choice(phase["com_profile"], COM_PROFILES, f"{what}.com_profile", source)
+        _choice(phase["com_profile"], COM_PROFILES, "CoM profile", what, source)
     com = phase.get("com")
     if com is not None and not (isinstance(com, str) and com in COM_TARGETS):
         if not isinstance(com, list) or len(com) != 3:
@@ -357,7 +369,7 @@ def _contact_settings(data: Any, source) -> dict:
 def _solver_settings(data: Any, source) -> SolverSettings:
     table = _check_keys(data, SOLVER_KEYS, "[solver]", source)
     solver = SolverSettings(**table)
-    _choice(solver.name, SOLVERS, "solver", source)
+    _choice(solver.name, SOLVERS, "solver", "[solver].name", source)
     _number(solver.max_iter, "[solver].max_iter", source, integer=True, minimum=0)
     _number(solver.th_stop, "[solver].th_stop", source, positive=True)
     _number(solver.init_reg, "[solver].init_reg", source, minimum=0)

@@ -223,6 +223,11 @@ def size_limits_from_arguments(args: argparse.Namespace):
     return SizeLimits(memory_gb=args.max_memory_gb, compile_minutes=args.max_compile_minutes)
 
 
+def _finite(value: float | None, spec: str) -> str:
+    """A summary number (None where it was not finite: JSON has no NaN)."""
+    return "not finite" if value is None else format(value, spec)
+
+
 @subcommand("solve", "solve a case and write summary.json, solution.npz, analysis, figures and the 1 kHz trajectory",
             _add_solve_arguments)
 def run_solve(args: argparse.Namespace) -> int:
@@ -243,8 +248,8 @@ def run_solve(args: argparse.Namespace) -> int:
     iterations = (f"{summary['iterations']} iterations" if len(by_solver) < 2 else
                   " + ".join(f"{n} {solver}" for solver, n in by_solver.items()) + " iterations")
     print(f"{summary['case']}: {state} after {iterations}, cost "
-          f"{summary['cost']:.6g}, solve {summary['solve_time_s']:.2f} s (build "
-          f"{summary['build_time_s']:.1f} s), max gap {summary['max_gap']:.2e}"
+          f"{_finite(summary['cost'], '.6g')}, solve {summary['solve_time_s']:.2f} s (build "
+          f"{summary['build_time_s']:.1f} s), max gap {_finite(summary['max_gap'], '.2e')}"
           + ("" if cop is None else f", max CoP outside {cop * 1000:.2f} mm"))
     print(f"results in {summary['output_dir']}")
     return 0 if summary["converged"] else 1

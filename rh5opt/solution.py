@@ -220,6 +220,8 @@ class Solution:
         source = Path(path)
         if not source.is_file():
             raise FileNotFoundError(f"no solution file at {source}")
+        if not zipfile.is_zipfile(source):
+            raise ValueError(f"{source} is not a readable solution file: it is not an .npz (zip) archive")
         try:
             with np.load(source, allow_pickle=False) as archive:
                 stored = {name: archive[name] for name in archive.files}
@@ -243,7 +245,11 @@ class Solution:
             )
         try:
             fields = {name: str(stored[name]) for name in _TEXT_FIELDS}
-            fields.update({name: json.loads(str(stored[name])) for name in _JSON_FIELDS})
+            for name in _JSON_FIELDS:
+                try:
+                    fields[name] = json.loads(str(stored[name]))
+                except ValueError as err:
+                    raise ValueError(f"field {name!r} is not valid JSON ({err})") from err
             fields.update({name: stored[name] for name in _ARRAY_FIELDS})
             fields["converged"] = bool(stored["converged"])
             fields["cost"] = float(stored["cost"])

@@ -82,7 +82,12 @@ def cache_dir() -> Path:
 def library_dir() -> Path:
     """Directory holding the compiled knot functions (created if missing)."""
     path = cache_dir() / _SUBDIR
-    path.mkdir(parents=True, exist_ok=True)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"cannot use {str(path.parent)!r} as rh5opt's cache directory "
+                         f"({exc.strerror or exc}); set {CACHE_DIR_ENV} to a writable "
+                         "directory") from exc
     return path
 
 

@@ -1,0 +1,1 @@
+<html><body>not a robot</body></html>
