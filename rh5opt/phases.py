@@ -254,6 +254,9 @@ class PhaseBuilder:
                 params[cost.name + ".ref"] = placement_parameter(np.eye(3), tracked_refs[foot])
             elif cost.name == "com":
                 params["com.ref"] = com_ref
+        if structure.kind == "running":  # Baumgarte Kp > 0 holds each sole where it stands
+            for contact in structure.dynamics.contacts:
+                params.update(contact.reference_values(pin.SE3(np.eye(3), self.feet[contact.name])))
         return params
 
     def double(self, knots: int, dt: float, *, com=None, com_profile: str = "linear",
@@ -350,6 +353,8 @@ class PhaseBuilder:
         key = ("terminal", id(s))
         terminal_structure = self._structure(key, lambda: KnotModel(
             s.model, s.dynamics, list(s.costs), dt=s.dt, kind="terminal"))
-        terminal = Knot(terminal_structure, dict(last.params), last.time, last.phase, last.contacts)
+        baumgarte = {c.name + "_ref" for c in s.dynamics.contacts}  # no dynamics at the end
+        params = {k: v for k, v in last.params.items() if k not in baumgarte}
+        terminal = Knot(terminal_structure, params, last.time, last.phase, last.contacts)
         return Problem(self.name, self.robot, self.x0, self.knots[:-1], terminal,
                        self.control_bounds)
