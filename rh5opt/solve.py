@@ -97,7 +97,8 @@ class _IpoptView:
 
 
 class _Progress:
-    """A solver callback that keeps a run's progress (for an interrupted summary)."""
+    """A solver callback that keeps a run's progress (for an interrupted summary):
+    ``iterations_done`` over all problems so far, and the ``last_iterate``."""
 
     def __init__(self, progress: dict | None):
         self.progress = progress
@@ -105,8 +106,14 @@ class _Progress:
     def __call__(self, record) -> None:
         if self.progress is not None:
             self.progress["iterations_done"] = self.progress.get("iterations_done", 0) + 1
-            self.progress["last_iterate"] = {"iteration": record.iteration, "cost": record.cost,
+            self.progress["last_iterate"] = {"problem": self.progress.get("problem", 0),
+                                             "iteration": record.iteration, "cost": record.cost,
                                              "stop": record.stop}
+
+
+def _stage_of(progress: dict | None, stage: str) -> None:
+    if progress is not None:
+        progress["stage"] = stage
 
 
 def _solver(case: Case, evaluator: ProblemEvaluator, verbose: bool, callbacks=()):
@@ -137,6 +144,7 @@ def solve_problem(case: Case, problem: Problem, *, max_iter: int, threads: int =
 
     ``progress``, if given, is updated after every iteration (see :class:`RunDirectory`).
     """
+    _stage_of(progress, "building the knot functions (code generation, compilation, loading)")
     t0 = time.perf_counter()
     evaluator = ProblemEvaluator(problem, threads=threads, verbose=verbose)
     times = {"build": time.perf_counter() - t0}
@@ -155,9 +163,11 @@ def solve_problem(case: Case, problem: Problem, *, max_iter: int, threads: int =
     t0 = time.perf_counter()
     solver = _solver(case, evaluator, verbose, [_Progress(progress)])
     times["solver_setup"] = time.perf_counter() - t0
+    _stage_of(progress, f"iterating ({case.solver.name})")
     t0 = time.perf_counter()
     result = solver.solve(xs, us, max_iter=max_iter, init_reg=init_reg, is_feasible=feasible)
     times["iterations"] = time.perf_counter() - t0
+    _stage_of(progress, "evaluating the solution")
     t0 = time.perf_counter()
     values = evaluator.evaluate_all(result.xs, result.us)
     gap = max_gap(evaluator, result.xs, values)
@@ -189,6 +199,7 @@ def solve_problem_ipopt(case: Case, problem: Problem, *, max_iter: int, hard: bo
                               progress=progress)
         warm, stages = (first.result.xs, first.result.us), list(first.stages)
         times = dict(first.times)
+    _stage_of(progress, "solving with Ipopt (building the NLP, then iterating)")
     r = solve_ipopt(problem, hard_constraints=hard, warm_start=warm, max_iter=max_iter,
                     hessian=hessian, verbose=verbose)
     t0 = time.perf_counter()
@@ -373,7 +384,7 @@ def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | Non
         x0 = None
         for index in range(case.count):
             problem = first if index == 0 else case.build(robot, x0=x0, index=index)
-            run.progress.update({"stage": "solving", "problem": index})
+            run.progress.update({"stage": "building the problem", "problem": index})
             if verbose:
                 print(f"rh5opt: {problem.summary()}")
             if solver == "ipopt":

@@ -198,7 +198,37 @@ def test_a_solve_killed_mid_solve_leaves_an_interrupted_summary(tmp_path: Path, 
     assert summary["status"] == "interrupted" and summary["converged"] is False
     assert summary["signal"] == signal.Signals(signum).name and summary["exit_status"] == status
     assert summary["case"] == "walk-short" and summary["iterations_done"] >= 2
+    assert summary["stage"] == "iterating (box-fddp)" and summary["last_iterate"]["problem"] == 0
     assert summary["files"] == ["summary.json"]
     # nothing of the earlier run beside the new summary; the user's file untouched
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt", PREVIOUS_DIR, "summary.json"]
     assert json.loads((out / PREVIOUS_DIR / "summary.json").read_text())["converged"] is True
+
+
+def test_an_interrupted_cold_build_does_not_start_the_queued_compilers() -> None:
+    """codegen's parallel build: when the wait for the compilers ends by an exception (an
+    interruption, a failed compile), the entries still queued are not built (the running
+    ones finish). Fake jobs: job 0 fails at once, the others take 2 s each on 2 workers."""
+    import threading
+    import time
+
+    from rh5opt.codegen.build import _build_all
+
+    started: list[int] = []
+    lock = threading.Lock()
+
+    class Job:
+        def __init__(self, i: int):
+            self.i = i
+
+        def ensure_built(self, verbose: bool):
+            with lock:
+                started.append(self.i)
+            if self.i == 0:
+                raise KeyboardInterrupt
+            time.sleep(2.0)
+            return None
+
+    with pytest.raises(KeyboardInterrupt):
+        _build_all([Job(i) for i in range(6)], verbose=False, max_workers=2)
+    assert sorted(started) == [0, 1, 2]

@@ -419,8 +419,16 @@ def _build_all(jobs: list[_Job], verbose: bool, max_workers: int | None) -> None
     if workers == 1:
         problems = [job.ensure_built(verbose) for job in jobs]
     else:
-        with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="rh5opt-cc") as pool:
+        pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="rh5opt-cc")
+        try:
             futures = [pool.submit(job.ensure_built, verbose) for job in jobs]
             problems = [future.result() for future in futures]
+        except BaseException:
+            # Interrupted (SIGINT/SIGTERM) or failed: the compilers already running finish
+            # their entry, the queued ones never start, so the interruption is not delayed
+            # by the whole remaining build.
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+        pool.shutdown()
     for job, problem in zip(jobs, problems):
         _warn_rebuilt(job, problem)
