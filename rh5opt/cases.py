@@ -31,8 +31,13 @@ Phase kinds: ``double`` (``com``, ``com_profile``), ``step`` (``swing``, ``lengt
 ``flight`` (``length``, ``height``; ``knots = "auto"`` gives the ballistic flight time of
 the height), ``impulse`` (``feet``). Any phase may override cost weights in a ``costs``
 table. ``[sequence] count = n`` solves the phases ``n`` times in a row, each problem starting
-from the previous one's final state (thesis Eq. 5.1). Every table accepts only its own keys:
-an unknown key is an error that lists the allowed ones.
+from the previous one's final state (thesis Eq. 5.1). ``[limits]`` (``memory_gb``,
+``compile_minutes``) raises the maxima of the size guard (:mod:`rh5opt.size_guard`). Every
+table accepts only its own keys, and every value is checked for its type and range when the
+case is read: an error names the file, the key and the valid values.
+
+A case is named by a shipped name or short name (``walk-dynamic``, ``W2``) or by a path;
+:func:`resolve_case_path` states how the two are told apart.
 """
 
 from __future__ import annotations
