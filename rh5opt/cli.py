@@ -201,6 +201,31 @@ def _add_solve_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --solver ipopt: start Ipopt from the FDDP solution")
     parser.add_argument("--hessian", default="gauss-newton", choices=("gauss-newton", "exact"),
                         help="with --solver ipopt: Gauss-Newton (default) or exact Lagrangian Hessian")
+    add_size_limit_arguments(parser)
+
+
+def add_size_limit_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--max-memory-gb`` and ``--max-compile-minutes``: raise the size guard's maxima."""
+    from rh5opt.size_guard import DEFAULT_COMPILE_MINUTES, DEFAULT_MEMORY_GB
+
+    parser.add_argument("--max-memory-gb", type=float, metavar="GB",
+                        help="refuse a case whose memory estimate exceeds this "
+                             f"(default {DEFAULT_MEMORY_GB:g} GB or 80%% of the machine's memory)")
+    parser.add_argument("--max-compile-minutes", type=float, metavar="MIN",
+                        help="refuse a case whose cold-cache compile estimate exceeds this "
+                             f"(default {DEFAULT_COMPILE_MINUTES:g} min)")
+
+
+def size_limits_from_arguments(args: argparse.Namespace):
+    """The :class:`~rh5opt.size_guard.SizeLimits` given on the command line."""
+    from rh5opt.size_guard import SizeLimits
+
+    return SizeLimits(memory_gb=args.max_memory_gb, compile_minutes=args.max_compile_minutes)
+
+
+def _finite(value: float | None, spec: str) -> str:
+    """A summary number (None where it was not finite: JSON has no NaN)."""
+    return "not finite" if value is None else format(value, spec)
 
 
 @subcommand("solve", "solve a case and write summary.json, solution.npz, analysis, figures and the 1 kHz trajectory",
@@ -213,12 +238,18 @@ def run_solve(args: argparse.Namespace) -> int:
     summary = solve_case(args.case, args.out, max_iter=args.max_iter, threads=args.threads,
                          verbose=not args.quiet, outputs=not args.no_outputs, solver=args.solver,
                          hard_constraints=args.hard_constraints,
-                         warm_start_fddp=args.warm_start_fddp, hessian=args.hessian)
+                         warm_start_fddp=args.warm_start_fddp, hessian=args.hessian,
+                         limits=size_limits_from_arguments(args))
     state = "converged" if summary["converged"] else f"NOT converged ({summary['status']})"
     cop = summary.get("max_cop_outside_m")
-    print(f"{summary['case']}: {state} after {summary['iterations']} iterations, cost "
-          f"{summary['cost']:.6g}, solve {summary['solve_time_s']:.2f} s (build "
-          f"{summary['build_time_s']:.1f} s), max gap {summary['max_gap']:.2e}"
+    by_solver: dict[str, int] = {}
+    for stage in summary["stages"]:
+        by_solver[stage["solver"]] = by_solver.get(stage["solver"], 0) + stage["iterations"]
+    iterations = (f"{summary['iterations']} iterations" if len(by_solver) < 2 else
+                  " + ".join(f"{n} {solver}" for solver, n in by_solver.items()) + " iterations")
+    print(f"{summary['case']}: {state} after {iterations}, cost "
+          f"{_finite(summary['cost'], '.6g')}, solve {summary['solve_time_s']:.2f} s (build "
+          f"{summary['build_time_s']:.1f} s), max gap {_finite(summary['max_gap'], '.2e')}"
           + ("" if cop is None else f", max CoP outside {cop * 1000:.2f} mm"))
     print(f"results in {summary['output_dir']}")
     return 0 if summary["converged"] else 1
@@ -322,11 +353,24 @@ def _silence_stdout() -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``rh5opt`` with ``argv`` (default: ``sys.argv[1:]``); return the exit status."""
+    """Run ``rh5opt`` with ``argv`` (default: ``sys.argv[1:]``); return the exit status.
+
+    While the subcommand runs, SIGINT and SIGTERM raise
+    :class:`~rh5opt.interrupts.Interrupted` (the previous handlers are restored after):
+    the subcommand records the interruption (``summary.json`` of a solve says
+    ``"interrupted"``) and the status is 128 + the signal number (130, 143).
+    """
+    from rh5opt.interrupts import interruption_of, signals_as_interrupts
+
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
-        return int(args._run(args))
+        with signals_as_interrupts():
+            return int(args._run(args))
+    except KeyboardInterrupt as interrupt:
+        name, status = interruption_of(interrupt)
+        print(f"{PROG}: interrupted by {name}", file=sys.stderr)
+        return status
     except SystemExit as exit_:  # --help and --version
         return exit_.code if isinstance(exit_.code, int) else 0
     except BrokenPipeError:  # e.g. `rh5opt info | head`: the reader is gone, say nothing
