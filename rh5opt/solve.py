@@ -161,7 +161,7 @@ def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
         contacts=np.array(contacts, dtype=bool), wrenches=np.array(wrenches),
         status=status, converged=converged, cost=float(sum(p.result.cost for p in parts)),
         iterations=int(sum(p.result.iterations for p in parts)),
-        info={"problems": len(parts), "stop": float(result.stop)},
+        info={"problems": len(parts), "stop": float(result.stop), "mu": float(case.contacts.mu)},
     )
 
 

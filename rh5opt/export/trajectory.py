@@ -25,6 +25,17 @@ Rules at the places where the knot values do not form one smooth curve:
 - A foot not in contact has a zero wrench; the ``<foot>_contact`` column holds 1 when the
   knot interval that contains the sample has the foot in contact.
 
+**Every joint of the robot.** A plan on a variant that locks joints (RH5 ``fixed-arms``:
+15 of 32 joints planned) is written for the whole robot, since that is what the robot and
+the simulator run: the locked joints hold their posture with zero velocity, and their
+torque columns carry the inverse-dynamics torque that holds them during the planned motion
+(:mod:`rh5opt.export.whole_robot`).
+
+**A solve that did not converge** is marked: the CSV file then starts with a comment line
+``# rh5opt: NOT CONVERGED ...`` before the column names (``pandas.read_csv(...,
+comment="#")`` reads it; a reader that expects the names on the first line fails loudly),
+and the NPZ file always holds ``converged`` and ``status``.
+
 Sample times are t_0 + i/rate, i = 0..floor(duration·rate), so a trajectory of whole
 milliseconds has duration·1000 + 1 rows and every knot time is a sample; samples within
 1e-9 s of a knot time are snapped onto it, so that the side of an impact is never decided
@@ -201,23 +212,40 @@ def sample_times(times: np.ndarray, rate: float) -> np.ndarray:
     return t
 
 
+def not_converged_note(case: str, status: str) -> str:
+    """The comment line that marks the CSV file of a solve that did not converge."""
+    what = f"case {case!r}" if case else "this trajectory"
+    return (f"# rh5opt: NOT CONVERGED - the solve of {what} stopped with status {status or 'unknown'!r}; "
+            "the trajectory is not an optimum and may be infeasible")
+
+
 def write_trajectory(
     resampled: Resampled,
     csv_path: str | os.PathLike[str],
     npz_path: str | os.PathLike[str],
     *,
     case: str = "",
+    converged: bool = True,
+    status: str = "converged",
 ) -> tuple[Path, Path]:
-    """Write the resampled trajectory as CSV (header = column names) and NPZ, atomically."""
+    """Write the resampled trajectory as CSV (header = column names) and NPZ, atomically.
+
+    ``converged=False`` puts :func:`not_converged_note` before the column names.
+    """
     columns = resampled.columns()
     table = resampled.table()
+    header = ",".join(columns)
+    if not converged:
+        header = not_converged_note(case, status) + "\n" + header
     with atomic_output(csv_path) as tmp:
-        np.savetxt(tmp, table, delimiter=",", header=",".join(columns), comments="", fmt=CSV_FORMAT)
+        np.savetxt(tmp, table, delimiter=",", header=header, comments="", fmt=CSV_FORMAT)
     with atomic_output(npz_path) as tmp:
         with open(tmp, "wb") as stream:
             np.savez(
                 stream,
                 case=np.array(case),
+                converged=np.array(bool(converged)),
+                status=np.array(status),
                 rate=np.array(resampled.rate),
                 columns=np.array(columns),
                 t=resampled.t,
@@ -236,14 +264,27 @@ def write_trajectory(
     return Path(csv_path), Path(npz_path)
 
 
+def resample_for_robot(solution: Solution, robot: Any, *, rate: float = DEFAULT_RATE) -> Resampled:
+    """Resample ``solution`` for an ``rh5opt.robot.Robot``: on every joint of its URDF when
+    its variant locked some (``robot.locked_posture``), else on its own joints."""
+    if getattr(robot, "locked_posture", None):
+        from rh5opt.export.whole_robot import whole_robot_solution
+
+        whole, full = whole_robot_solution(solution, robot)
+        return resample(whole, full, list(robot.soles), rate=rate)
+    return resample(solution, robot.model, list(robot.soles), list(robot.actuated_joints), rate=rate)
+
+
 def export_trajectory(
     solution: Solution, robot: Any, out_dir: str | os.PathLike[str], *, rate: float = DEFAULT_RATE
 ) -> tuple[Path, Path]:
-    """Resample for an ``rh5opt.robot.Robot`` and write ``trajectory_1khz.csv``/``.npz``."""
-    resampled = resample(solution, robot.model, list(robot.soles), list(robot.actuated_joints), rate=rate)
+    """Resample for an ``rh5opt.robot.Robot`` (:func:`resample_for_robot`) and write
+    ``trajectory_1khz.csv``/``.npz``, marked when the solve did not converge."""
+    resampled = resample_for_robot(solution, robot, rate=rate)
     out = Path(out_dir)
     return write_trajectory(
-        resampled, out / "trajectory_1khz.csv", out / "trajectory_1khz.npz", case=solution.case
+        resampled, out / "trajectory_1khz.csv", out / "trajectory_1khz.npz", case=solution.case,
+        converged=solution.converged, status=solution.status,
     )
 
 
