@@ -23,4 +23,20 @@ try:
 except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0+unknown"
 
-__all__ = ["Robot", "load_robot", "available_robot_names", "unknown_name_error", "__version__"]
+__all__ = ["Robot", "load_robot", "available_robot_names", "unknown_name_error", "simulate", "__version__"]
+
+#: Names served lazily by :func:`__getattr__`, so that ``import rh5opt`` stays light.
+_LAZY = {"simulate": ("rh5opt.sim", "simulate"), "SimResult": ("rh5opt.sim", "SimResult")}
+
+
+def __getattr__(name: str):
+    """``rh5opt.simulate`` (:func:`rh5opt.sim.simulate`) and ``rh5opt.SimResult``, imported
+    on first use."""
+    if name in _LAZY:
+        import importlib
+
+        module, attribute = _LAZY[name]
+        value = getattr(importlib.import_module(module), attribute)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'rh5opt' has no attribute {name!r}")

@@ -38,6 +38,20 @@ def test_inverse_dynamics_of_the_whole_robot_reproduces_the_plan(walk) -> None:
     assert np.abs(whole.us[rows][:, locked]).max() > 1.0
 
 
+def test_locked_torques_hold_the_arms_against_gravity_when_standing_still() -> None:
+    """On a motionless plan the inverse dynamics of a locked joint is its gravity torque."""
+    from rh5opt.sim.statics import standing_solution
+    from tests.sim_data import fixed_arms_robot
+
+    robot = fixed_arms_robot()
+    standing = standing_solution(robot, duration=0.3)
+    whole, full = whole_robot_solution(standing, robot)
+    gravity = pin.computeGeneralizedGravity(full, full.createData(), whole.xs[0, : full.nq])
+    for joint in robot.locked_posture:
+        column = full.idx_vs[full.getJointId(joint)]
+        assert whole.us[0, column - 6] == pytest.approx(gravity[column], abs=1e-9), joint
+
+
 def test_the_file_holds_every_joint_with_locked_ones_at_their_posture(walk) -> None:
     folder, solution, robot = walk
     with np.load(folder / "trajectory_1khz.npz") as stored:

@@ -1,0 +1,163 @@
+"""What a simulator is told about the robot and its world, independent of the engine.
+
+The simulated robot is the **whole** robot of the plan's URDF: every joint is driven (the
+joints the plan's variant locked are held at their locked posture by the same controller,
+as on the real robot). Its limits are those the plan used (``limits.csv`` of a bundled
+robot overrides the URDF's), its soles and foot size those of the plan; the world is a flat
+ground plane at z = 0 with the case's friction coefficient and gravity 9.81 m/s².
+
+Each engine adapter builds its own model from ``urdf_path`` (MuJoCo and PyBullet both read
+the URDF; its collision geometry is the contact model) and is checked against
+:attr:`SimModel.robot`'s Pinocchio model, the model the plan's dynamics came from
+(``tests/test_sim_engines.py``: total mass, joint-space inertia and gravity torques).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+#: Gravity of the simulated world, m/s² (along −z).
+GRAVITY = 9.81
+
+
+@dataclass(frozen=True, eq=False)
+class SimModel:
+    """The robot and world of a simulation (see the module docstring).
+
+    Attributes:
+        robot: the whole robot (``rh5opt.robot.Robot``, nothing locked): its Pinocchio
+            model orders the joints, and gives the limits of every joint.
+        planned: the robot the plan was computed for (its variant).
+        mu: Coulomb friction coefficient between the robot and the ground.
+        gravity: magnitude of gravity, m/s².
+        foot_links: per sole, the URDF links rigidly attached to it (moving with the
+            sole's parent joint): contacts of these links are foot contacts.
+    """
+
+    robot: Any
+    planned: Any
+    mu: float
+    gravity: float
+    foot_links: tuple[frozenset[str], ...]
+
+    @property
+    def urdf_path(self) -> Path:
+        return Path(self.robot.urdf_path)
+
+    @property
+    def model(self) -> pin.Model:
+        return self.robot.model
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """Every driven joint, in the order of the Pinocchio model."""
+        return tuple(self.robot.actuated_joints)
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def soles(self) -> tuple[str, str]:
+        return tuple(self.robot.soles)
+
+    @property
+    def foot_size(self) -> tuple[float, float]:
+        return tuple(self.robot.foot_size)
+
+    @property
+    def locked_posture(self) -> Mapping[str, float]:
+        """Joints the plan's variant locked -> the value they are held at."""
+        return self.planned.locked_posture
+
+    @property
+    def planned_joints(self) -> tuple[str, ...]:
+        return tuple(self.planned.actuated_joints)
+
+    @property
+    def effort_limit(self) -> np.ndarray:
+        return np.array(self.robot.effort_limit[6:])
+
+    @property
+    def velocity_limit(self) -> np.ndarray:
+        return np.array(self.robot.velocity_limit[6:])
+
+    @property
+    def lower_position_limit(self) -> np.ndarray:
+        return np.array(self.robot.lower_position_limit[7:])
+
+    @property
+    def upper_position_limit(self) -> np.ndarray:
+        return np.array(self.robot.upper_position_limit[7:])
+
+    @property
+    def root_link(self) -> str:
+        """The URDF link the free-flyer base moves."""
+        return self.model.frames[_body_frames_of_joint(self.model, 1)[0]].name
+
+    def foot_of_link(self, link: str) -> int | None:
+        """Index of the sole ``link`` belongs to, or None for any other link."""
+        for i, links in enumerate(self.foot_links):
+            if link in links:
+                return i
+        return None
+
+
+def _body_frames_of_joint(model: pin.Model, joint: int) -> list[int]:
+    return [i for i, f in enumerate(model.frames) if f.type == pin.FrameType.BODY and f.parentJoint == joint]
+
+
+def whole_robot_spec(robot_spec: Mapping[str, Any]) -> dict[str, Any]:
+    """The ``load_robot`` keyword arguments of the plan's robot with nothing locked."""
+    spec = {k: (tuple(v) if isinstance(v, list) else v) for k, v in dict(robot_spec).items()}
+    spec.pop("locked", None)
+    spec.pop("variant", None)
+    return spec
+
+
+def build_sim_model(robot_spec: Mapping[str, Any], mu: float, *, gravity: float = GRAVITY) -> SimModel:
+    """The :class:`SimModel` of a plan's ``robot_spec`` (``Solution.robot_spec``)."""
+    from rh5opt.robot import load_robot
+
+    if "name" not in robot_spec:
+        raise ValueError(f"robot_spec {dict(robot_spec)} has no robot 'name'; cannot rebuild the robot")
+    if not (isinstance(mu, (int, float)) and math.isfinite(mu) and mu > 0):
+        raise ValueError(f"the friction coefficient must be a positive number, got {mu!r}")
+    planned_spec = {k: (tuple(v) if isinstance(v, list) else v) for k, v in dict(robot_spec).items()}
+    name = planned_spec.pop("name")
+    planned = load_robot(name, **planned_spec)
+    whole = whole_robot_spec(robot_spec)
+    robot = load_robot(whole.pop("name"), **whole)
+    if robot.soles is None or robot.foot_size is None:
+        raise ValueError(f"robot {robot.name!r} has no soles and foot size; a simulation needs both")
+    missing = [j for j in planned.actuated_joints if j not in robot.actuated_joints]
+    if missing:
+        raise ValueError(f"joints {missing} of the plan's robot are not joints of its URDF")
+    for j in range(2, robot.model.njoints):
+        if robot.model.nqs[j] != 1:
+            raise ValueError(f"joint {robot.model.names[j]!r} has nq={robot.model.nqs[j]}; only 1-dof joints can be simulated")
+    efforts = np.asarray(robot.effort_limit[6:])
+    bad = [robot.actuated_joints[i] for i in np.flatnonzero(~np.isfinite(efforts) | (efforts <= 0) | (efforts > 1e12))]
+    if bad:
+        raise ValueError(f"joints {bad} have no finite positive effort limit; the controller saturates at it")
+    model = robot.model
+    feet = []
+    for sole in robot.soles:
+        parent = int(model.frames[model.getFrameId(sole)].parentJoint)
+        feet.append(frozenset(model.frames[i].name for i in _body_frames_of_joint(model, parent)))
+    return SimModel(robot=robot, planned=planned, mu=float(mu), gravity=float(gravity), foot_links=tuple(feet))
+
+
+def urdf_links_without_inertia(urdf_path: str | Path) -> frozenset[str]:
+    """Links of a URDF that have no ``<inertial>`` element (massless in Pinocchio)."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(str(urdf_path)).getroot()
+    return frozenset(link.get("name", "") for link in root.findall("link") if link.find("inertial") is None)

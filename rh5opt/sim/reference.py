@@ -1,0 +1,152 @@
+"""The reference a simulation tracks: the plan's 1 kHz trajectory on every joint.
+
+It is read from the result directory's ``trajectory_1khz.npz`` (the file the robot runs),
+or, when that file is missing, stale or from an older rh5opt that wrote only the planned
+joints, resampled from ``solution.npz`` by the same code that writes the file
+(:func:`rh5opt.export.trajectory.resample_for_robot`). After the plan's last sample the
+last posture is held: joint velocities zero, the last planned torque kept.
+
+Arrays are in the whole robot's Pinocchio order: ``q (M, nq)``, ``v (M, nv)`` (base
+velocity in the base frame), ``tau (M, n_joints)``, ``wrenches (M, n_soles, 6)`` (planned
+sole wrenches at the sole origins, world-aligned axes), ``contacts (M, n_soles)``.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from rh5opt.sim.model import SimModel
+
+#: Largest difference (s) between the file's last sample and the solution's last knot for
+#: the file to count as the solution's.
+_SAME_END = 1e-9
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A reference trajectory on a regular grid (see the module docstring)."""
+
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    tau: np.ndarray
+    wrenches: np.ndarray
+    contacts: np.ndarray
+    rate: float
+    plan_end: float
+    source: str
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.t.shape[0])
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate
+
+    @property
+    def end(self) -> float:
+        return float(self.t[-1])
+
+    def with_hold(self, hold_s: float) -> Reference:
+        """This reference followed by ``hold_s`` seconds at its last posture (zero
+        velocity, last torque, last planned wrenches)."""
+        count = int(round(hold_s * self.rate))
+        if count <= 0:
+            return self
+        t = self.t[-1] + np.arange(1, count + 1) / self.rate
+        v_hold = np.zeros_like(self.v[-1])
+
+        def extend(array: np.ndarray, last: np.ndarray) -> np.ndarray:
+            return np.concatenate([array, np.broadcast_to(last, (count, *last.shape))])
+
+        return replace(
+            self,
+            t=np.concatenate([self.t, t]),
+            q=extend(self.q, self.q[-1]),
+            v=extend(self.v, v_hold),
+            tau=extend(self.tau, self.tau[-1]),
+            wrenches=extend(self.wrenches, self.wrenches[-1]),
+            contacts=extend(self.contacts, self.contacts[-1]),
+        )
+
+
+def _from_resampled(resampled, model: SimModel, source: str) -> Reference:
+    names = list(resampled.joint_names)
+    full = model.model
+    missing = [j for j in model.joint_names if j not in names]
+    if missing:
+        raise ValueError(f"the trajectory lacks joint(s) {missing}")
+    q = np.zeros((resampled.t.shape[0], full.nq))
+    v = np.zeros((resampled.t.shape[0], full.nv))
+    tau = np.zeros((resampled.t.shape[0], full.nv - 6))
+    q[:, :7], v[:, :6] = resampled.q[:, :7], resampled.v[:, :6]
+    actuated = list(resampled.actuated_joints)
+    for name in model.joint_names:
+        jid = full.getJointId(name)
+        q[:, full.idx_qs[jid]] = resampled.q[:, 7 + names.index(name)]
+        v[:, full.idx_vs[jid]] = resampled.v[:, 6 + names.index(name)]
+        tau[:, full.idx_vs[jid] - 6] = resampled.tau[:, actuated.index(name)]
+    return Reference(t=np.asarray(resampled.t, float), q=q, v=v, tau=tau,
+                     wrenches=np.asarray(resampled.wrenches, float),
+                     contacts=np.asarray(resampled.contacts, bool), rate=float(resampled.rate),
+                     plan_end=float(resampled.t[-1]), source=source)
+
+
+@dataclass(frozen=True)
+class _Stored:
+    """The arrays of a ``trajectory_1khz.npz`` file, shaped like ``Resampled``."""
+
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    tau: np.ndarray
+    wrenches: np.ndarray
+    contacts: np.ndarray
+    joint_names: tuple[str, ...]
+    actuated_joints: tuple[str, ...]
+    rate: float
+    case: str
+
+
+def read_trajectory_file(path: str | Path) -> _Stored:
+    """Read a ``trajectory_1khz.npz`` written by :func:`rh5opt.export.write_trajectory`."""
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            return _Stored(t=f["t"], q=f["q"], v=f["v"], tau=f["tau"], wrenches=f["wrenches"],
+                           contacts=f["contacts"], joint_names=tuple(str(n) for n in f["joint_names"]),
+                           actuated_joints=tuple(str(n) for n in f["actuated_joints"]),
+                           rate=float(f["rate"]), case=str(f["case"]))
+    except (OSError, KeyError, ValueError, EOFError) as err:
+        raise ValueError(f"{path} is not a readable 1 kHz trajectory file: {err}") from err
+
+
+def reference_from_solution(solution, model: SimModel, trajectory_file: str | Path | None = None) -> Reference:
+    """The reference of ``solution`` for ``model``: from ``trajectory_file`` when it is this
+    solution's and holds every joint, else resampled from the solution (with a warning when
+    a file was given but could not be used)."""
+    from rh5opt.export.trajectory import resample_for_robot
+
+    if trajectory_file is not None and Path(trajectory_file).is_file():
+        reason = None
+        try:
+            stored = read_trajectory_file(trajectory_file)
+        except ValueError as err:
+            stored, reason = None, str(err)
+        if stored is not None:
+            if stored.case != solution.case:
+                reason = f"it is of case {stored.case!r}, the solution of {solution.case!r}"
+            elif abs(float(stored.t[-1]) - float(solution.times[-1])) > _SAME_END or stored.t[0] != solution.times[0]:
+                reason = "its time span differs from the solution's (stale file)"
+            elif any(j not in stored.joint_names or j not in stored.actuated_joints for j in model.joint_names):
+                reason = "it lacks the joints the plan's variant locked (written by an older rh5opt)"
+            else:
+                return _from_resampled(stored, model, source=str(trajectory_file))
+        warnings.warn(f"not using {trajectory_file}: {reason}; resampling solution.npz instead "
+                      "(`rh5opt report DIR` rewrites the file)", stacklevel=2)
+    resampled = resample_for_robot(solution, model.planned)
+    return _from_resampled(resampled, model, source="solution (resampled at 1 kHz)")
