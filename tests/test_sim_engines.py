@@ -1,8 +1,9 @@
 """Each engine's robot against the plan's Pinocchio model, and the adapters' conventions.
 
-Oracles: Pinocchio's ABA (mass, inertia, gravity, joint order, base-velocity convention
-in one number: the first step from rest of the unactuated robot in the air gives
-``v₁ = dt·ABA(q, 0, 0)`` exactly under semi-implicit Euler), ``pinocchio.integrate`` (the
+Oracles: Pinocchio's ABA (masses, inertias, joint order and axes, torque and base-velocity
+conventions in one number: the first step from rest of the robot in the air under joint
+torques τ gives ``v₁ = dt·ABA(q, 0, τ)`` exactly under semi-implicit Euler; without
+torques every link would just fall at g whatever its mass), ``pinocchio.integrate`` (the
 position convention), and Newton's law for the ground forces of a robot standing still
 (they carry its weight and cancel a steady push).
 """
@@ -21,6 +22,10 @@ from tests.sim_data import fixed_arms_robot
 
 SPEC = {"name": "rh5", "variant": "fixed-arms"}
 DT = 1e-3
+#: MuJoCo computes in double precision throughout (1e-13 measured); PyBullet agrees to
+#: 1e-7–8e-6 (it diagonalizes the URDF's inertia tensors iteratively). Leaving RH5's 19
+#: massless links at PyBullet's default 1 kg makes the error 100 %.
+RELATIVE_ACCELERATION_TOLERANCE = {"mujoco": 1e-9, "pybullet": 1e-4}
 
 
 def unactuated(model) -> Gains:
@@ -48,13 +53,22 @@ def test_first_step_from_rest_is_pinocchio_aba(engine: str) -> None:
     sim = engine_class(engine)(model, unactuated(model), DT)
     pm, data = model.model, model.model.createData()
     zero = np.zeros(model.n_joints)
+    rng = np.random.default_rng(11)
     try:
         for q in configurations(model, 3):
+            torque = 0.1 * model.effort_limit * rng.uniform(-1.0, 1.0, model.n_joints)
             sim.reset(q, np.zeros(pm.nv))
-            sim.step(zero, zero, zero, np.zeros(3))
-            _, v1 = sim.state()
-            expected = pin.aba(pm, data, q, np.zeros(pm.nv), np.zeros(pm.nv))
-            assert np.abs(v1 / DT - expected).max() < 1e-6 * max(1.0, np.abs(expected).max())
+            applied, _ = sim.step(zero, zero, torque, np.zeros(3))
+            assert np.allclose(applied, torque, rtol=0, atol=1e-12)
+            q1, v1 = sim.state()
+            expected = pin.aba(pm, data, q, np.zeros(pm.nv), np.concatenate([np.zeros(6), torque]))
+            acceleration = v1 / DT
+            # The base's linear velocity is in the base frame of the step's end, the
+            # acceleration in that of its start.
+            turn = pin.Quaternion(q[6], *q[3:6]).toRotationMatrix().T @ pin.Quaternion(q1[6], *q1[3:6]).toRotationMatrix()
+            acceleration[:3] = turn @ acceleration[:3]
+            error = np.abs(acceleration - expected).max() / np.abs(expected).max()
+            assert error < RELATIVE_ACCELERATION_TOLERANCE[engine], error
     finally:
         sim.close()
 
