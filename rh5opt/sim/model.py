@@ -102,13 +102,6 @@ class SimModel:
         """The URDF link the free-flyer base moves."""
         return self.model.frames[_body_frames_of_joint(self.model, 1)[0]].name
 
-    def foot_of_link(self, link: str) -> int | None:
-        """Index of the sole ``link`` belongs to, or None for any other link."""
-        for i, links in enumerate(self.foot_links):
-            if link in links:
-                return i
-        return None
-
 
 def _body_frames_of_joint(model: pin.Model, joint: int) -> list[int]:
     return [i for i, f in enumerate(model.frames) if f.type == pin.FrameType.BODY and f.parentJoint == joint]

@@ -6,8 +6,9 @@ Model (built from the same URDF the plan's Pinocchio model came from):
   Pinocchio does with frames); inertias come from the URDF only (``inertiafromgeom`` off:
   MuJoCo would otherwise give the massless sole-sphere links the mass of water spheres,
   +0.165 kg). The 6e-6 kg ``A?WristPitch_Link`` is fused with its 0.47 kg wrist sensor, so
-  no tiny body remains and no inertia is changed: the joint-space inertia equals
-  Pinocchio's (``tests/test_sim_engines.py``). No armature, damping or friction loss.
+  no tiny body remains and no inertia is changed: the dynamics equal Pinocchio's
+  (``tests/test_sim_engines.py``). No joint damping, stiffness or friction loss; the only
+  armature is the controller's implicit damping below.
 - The root link gets a free joint; joints get the plan's position limits.
 - Collision geometry is the URDF's (RH5: four 0.017 m spheres per sole at the corners of
   its 0.20 m × 0.08 m support rectangle, boxes on the shanks, thighs, pelvis, torso, arms).
@@ -21,16 +22,16 @@ Model (built from the same URDF the plan's Pinocchio model came from):
   :mod:`rh5opt.sim.controller`; ``integrator="implicitfast"`` selects MuJoCo's own implicit
   actuator damping instead, with armature 0).
 
-Contact parameters (:class:`MujocoSettings`), chosen once on the standing test and kept for
-every motion. ``solref`` time constant 5 ms (five steps; MuJoCo's default 20 ms makes a
-spongy contact in which the robot drifts 2.7 mm in 2 s of standing) with ``dampratio`` 1
-(critical); standing then stays within 0.1 mm, and the choice is not critical: 2–10 ms
-give 0.02–0.2 mm, and W2 the same outcome. ``solimp`` MuJoCo's default
-(0.9, 0.95, 0.001): the contact is softest over the first millimetre of penetration,
-about ten times what a standing RH5 sinks. Elliptic friction cones: pyramidal ones let
-a standing RH5 creep (8 mm in 2 s). Friction is sliding only (``condim`` 3, the sole
-spheres are points), the case's μ on both geoms (MuJoCo takes the larger of the two);
-``impratio`` 1.
+Contact parameters (:class:`MujocoSettings`), chosen once on the standing test (PD+FF,
+2 s) and kept for every motion. ``solref`` time constant 5 ms (five steps) with
+``dampratio`` 1 (critical): standing stays within 0.10 mm. The choice is not critical
+from 2 to 10 ms (0.02–0.35 mm standing; W2 stays up under ``pd`` with base x errors of
+−39, −31, −56 mm at 2, 5, 10 ms); MuJoCo's default 20 ms is spongy (0.84 mm standing, W2
+−96 mm). ``solimp`` MuJoCo's default (0.9, 0.95, 0.001): the contact stiffens over the
+first millimetre of penetration, ten times what a standing RH5 sinks. Elliptic friction
+cones, as Coulomb's law has it (pyramidal ones stand as well, 0.05 mm, and give W2 −17 mm).
+Friction is sliding only (``condim`` 3: the sole spheres are points), the case's μ on both
+geoms (MuJoCo takes the larger of the two); ``impratio`` 1.
 """
 
 from __future__ import annotations
@@ -163,7 +164,10 @@ class MujocoEngine(Engine):
     def settings(self) -> dict[str, Any]:
         out = asdict(self._settings)
         out.update({"timestep_s": self.dt, "ground": "plane z = 0", "friction": self.model.mu,
-                    "self_collision": False, "armature": 0.0, "joint_damping": 0.0})
+                    "self_collision": False, "joint_damping": 0.0,
+                    "implicit_actuator_damping": ("dt*kd as armature of each unclamped joint (backward Euler)"
+                                                  if self._settings.integrator == "euler"
+                                                  else "MuJoCo implicitfast (armature 0)")})
         return out
 
     def reset(self, q: np.ndarray, v: np.ndarray) -> None:

@@ -35,7 +35,7 @@ import numpy as np
 import pinocchio as pin
 import pybullet
 
-from rh5opt.sim.controller import Gains, implicit_damping_update
+from rh5opt.sim.controller import Gains, implicit_damping_update, pd_torque
 from rh5opt.sim.engines.base import ContactSet, Engine, cross3, quaternion_matrix, quiet_native_output
 from rh5opt.sim.model import SimModel, urdf_links_without_inertia
 
@@ -160,8 +160,6 @@ class PybulletEngine(Engine):
 
     # ------------------------------------------------------------------ stepping
     def step(self, q_ref, v_ref, feedforward, push) -> tuple[np.ndarray, np.ndarray]:
-        from rh5opt.sim.controller import pd_torque
-
         c = self.client
         q, v = self.state()
         torque, saturated = pd_torque(self.gains, self.effort, q[7:], v[6:], q_ref, v_ref, feedforward)
