@@ -138,6 +138,21 @@ def test_the_file_and_the_solution_give_the_same_reference() -> None:
     assert np.abs(from_dir.log.q - from_solution.log.q).max() < 1e-6
 
 
+def test_a_trajectory_file_without_the_locked_joints_is_not_used(tmp_path: Path) -> None:
+    """A file written before the 1 kHz file held every joint is resampled, with a warning."""
+    from rh5opt.export.trajectory import resample, write_trajectory
+    from rh5opt.report import robot_of
+
+    solution = Solution.load(walk_short_dir() / "solution.npz")
+    solution.save(tmp_path / "solution.npz")
+    robot = robot_of(solution)
+    old = resample(solution, robot.model, robot.soles, robot.actuated_joints)  # 15 joints only
+    write_trajectory(old, tmp_path / "trajectory_1khz.csv", tmp_path / "trajectory_1khz.npz", case=solution.case)
+    with pytest.warns(UserWarning, match="lacks the joints the plan's variant locked"):
+        result = simulate(tmp_path, hold=0.0, write=False)
+    assert result.summary["reference"].startswith("solution") and not result.fell
+
+
 # ---------------------------------------------------------------------- falls
 def test_fall_rules() -> None:
     rules = FallRules()
