@@ -312,8 +312,9 @@ def run_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-# --- subcommands of other modules (each registers itself when imported) --------------------
+# --- subcommands in their own modules (each registers itself when imported; one line each) --
 import rh5opt.viz.command  # noqa: E402,F401  (animate, view, compare)
+import rh5opt.sim.command  # noqa: E402,F401  rh5opt simulate
 
 
 # --- entry point ---------------------------------------------------------------------------

@@ -1,0 +1,111 @@
+"""Each engine's robot against the plan's Pinocchio model, and the adapters' conventions.
+
+Oracles: Pinocchio's ABA (masses, inertias, joint order and axes, torque and base-velocity
+conventions in one number: the first step from rest of the robot in the air under joint
+torques τ gives ``v₁ = dt·ABA(q, 0, τ)`` exactly under semi-implicit Euler; without
+torques every link would just fall at g whatever its mass), ``pinocchio.integrate`` (the
+position convention), and Newton's law for the ground forces of a robot standing still
+(they carry its weight and cancel a steady push).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from rh5opt.sim import GainRule, simulate, standing_solution
+from rh5opt.sim.controller import Gains
+from rh5opt.sim.engines import ENGINES, engine_class
+from rh5opt.sim.model import build_sim_model
+from tests.sim_data import fixed_arms_robot
+
+SPEC = {"name": "rh5", "variant": "fixed-arms"}
+DT = 1e-3
+#: MuJoCo computes in double precision throughout (1e-13 measured); PyBullet agrees to
+#: 1e-7–8e-6 (it diagonalizes the URDF's inertia tensors iteratively). Leaving RH5's 19
+#: massless links at PyBullet's default 1 kg makes the error 100 %.
+RELATIVE_ACCELERATION_TOLERANCE = {"mujoco": 1e-9, "pybullet": 1e-4}
+
+
+def unactuated(model) -> Gains:
+    zero = np.zeros(model.n_joints)
+    return Gains(kp=zero, kd=zero, rule=GainRule())
+
+
+def configurations(model, count: int, seed: int = 3) -> list[np.ndarray]:
+    """Random joint positions inside the limits, the base 2 m up with a random tilt."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(count):
+        q = model.robot.q0.copy()
+        lower, upper = model.lower_position_limit, model.upper_position_limit
+        q[7:] = lower + (upper - lower) * rng.uniform(0.2, 0.8, model.n_joints)
+        q[:3] = [0.1, -0.2, 2.0]
+        q[3:7] = pin.Quaternion(pin.exp3(rng.normal(0, 0.3, 3))).coeffs()
+        out.append(q)
+    return out
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_first_step_from_rest_is_pinocchio_aba(engine: str) -> None:
+    model = build_sim_model(SPEC, 0.7)
+    sim = engine_class(engine)(model, unactuated(model), DT)
+    pm, data = model.model, model.model.createData()
+    zero = np.zeros(model.n_joints)
+    rng = np.random.default_rng(11)
+    try:
+        for q in configurations(model, 3):
+            torque = 0.1 * model.effort_limit * rng.uniform(-1.0, 1.0, model.n_joints)
+            sim.reset(q, np.zeros(pm.nv))
+            applied, _ = sim.step(zero, zero, torque, np.zeros(3))
+            assert np.allclose(applied, torque, rtol=0, atol=1e-12)
+            q1, v1 = sim.state()
+            expected = pin.aba(pm, data, q, np.zeros(pm.nv), np.concatenate([np.zeros(6), torque]))
+            acceleration = v1 / DT
+            # The base's linear velocity is in the base frame of the step's end, the
+            # acceleration in that of its start.
+            turn = pin.Quaternion(q[6], *q[3:6]).toRotationMatrix().T @ pin.Quaternion(q1[6], *q1[3:6]).toRotationMatrix()
+            acceleration[:3] = turn @ acceleration[:3]
+            error = np.abs(acceleration - expected).max() / np.abs(expected).max()
+            assert error < RELATIVE_ACCELERATION_TOLERANCE[engine], error
+    finally:
+        sim.close()
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_state_round_trip_and_position_integration(engine: str) -> None:
+    """reset/state keep Pinocchio's (q, v); one step moves q by dt·v⁺ (pinocchio.integrate)."""
+    model = build_sim_model(SPEC, 0.7, gravity=0.0)
+    sim = engine_class(engine)(model, unactuated(model), DT)
+    rng = np.random.default_rng(5)
+    zero = np.zeros(model.n_joints)
+    try:
+        for q in configurations(model, 2):
+            v = rng.normal(0.0, 0.1, model.model.nv)
+            sim.reset(q, v)
+            q_back, v_back = sim.state()
+            assert np.abs(q_back - q).max() < 1e-8 and np.abs(v_back - v).max() < 1e-8
+            sim.step(zero, zero, zero, np.zeros(3))
+            q1, v1 = sim.state()
+            assert np.abs(pin.difference(model.model, q, q1) - DT * v1).max() < 1e-7
+    finally:
+        sim.close()
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_ground_forces_carry_the_weight_and_cancel_a_push(engine: str) -> None:
+    robot = fixed_arms_robot()
+    push = (30.0, -20.0, 0.0)
+    result = simulate(standing_solution(robot, duration=1.2), engine=engine, controller="pd-ff", hold=0.0,
+                      pushes=[f"t=0.3,force={push[0]},{push[1]},{push[2]},duration=0.9"], write=False)
+    log = result.log
+    assert not result.fell
+    total = np.zeros((log.t.shape[0] - 1, 3))
+    np.add.at(total, log.contact_step, log.contact_force)
+    weight = robot.mass * 9.81
+    settled = (log.t[:-1] > 0.2) & (log.t[:-1] < 0.3)
+    pushed = log.t[:-1] > 0.8
+    assert total[settled].mean(axis=0) == pytest.approx([0.0, 0.0, weight], abs=0.005 * weight)
+    assert total[pushed].mean(axis=0) == pytest.approx([-push[0], -push[1], weight], abs=0.005 * weight)
+    assert np.all(log.contact_foot >= 0)  # only the feet touch
