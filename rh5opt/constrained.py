@@ -1,0 +1,174 @@
+"""A :class:`Problem` with its barrier terms as hard constraints, compiled for the
+augmented-Lagrangian solver (:mod:`rh5opt.solvers.augmented_lagrangian`).
+
+``augmented_lagrangian_problem(problem)`` replaces every constraint term of every knot (the
+rule of the Ipopt transcription's hard mode: quadratic-barrier terms with a positive weight —
+friction cone with unilaterality, CoP, joint position and velocity limits, on running,
+impulse and terminal knots) by its augmented-Lagrangian term
+(:mod:`rh5opt.knots.constraints`), whose shifts and penalties are knot parameters.
+
+``ConstrainedEvaluator`` is the :class:`~rh5opt.evaluator.ProblemEvaluator` of that problem
+(the solvers' ``KnotProblem``) plus what the outer loop needs: the constraint blocks, their
+values ``c(x, u) ≤ 0`` along a trajectory (one compiled, batched function per knot
+structure, evaluated at the contact forces the knots compute), and the setter of shifts
+and penalties.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import casadi as ca
+import numpy as np
+
+from .codegen import CompiledFunction, compile_functions
+from .evaluator import KNOT_FLAGS, ProblemEvaluator
+from .knots import Cost, KnotModel
+from .knots.constraints import (AugmentedLagrangianResidual, augmented_lagrangian_cost,
+                                is_constraint_term)
+from .knots.context import KnotContext
+from .problem import Problem
+from .solvers.augmented_lagrangian import ConstraintBlock
+
+
+def _augmented_structure(structure: KnotModel) -> KnotModel:
+    costs = [augmented_lagrangian_cost(c) if is_constraint_term(c, structure.kind) else c
+             for c in structure.costs]
+    return KnotModel(structure.model, structure.dynamics, costs, dt=structure.dt,
+                     kind=structure.kind, integrator=structure.integrator, nu=structure.nu)
+
+
+def augmented_lagrangian_problem(problem: Problem) -> Problem:
+    """The same problem with each constraint term replaced by its augmented-Lagrangian term.
+
+    Knots keep their parameters (references); the new terms' shifts start at 0 and their
+    penalties at the barrier weights, so that, before any update, the new problem's cost
+    equals the original's.
+    """
+    mapping = {id(s): _augmented_structure(s) for s in problem.structures()}
+    knots = [dataclasses.replace(k, structure=mapping[id(k.structure)]) for k in problem.knots]
+    terminal = dataclasses.replace(problem.terminal,
+                                   structure=mapping[id(problem.terminal.structure)])
+    return dataclasses.replace(problem, knots=knots, terminal=terminal, info=dict(problem.info))
+
+
+def constraint_terms(structure: KnotModel) -> list[Cost]:
+    """The augmented-Lagrangian terms of a structure (of an augmented problem), in order."""
+    return [c for c in structure.costs if isinstance(c.residual, AugmentedLagrangianResidual)]
+
+
+def _constraint_function(structure: KnotModel) -> tuple[ca.Function, np.ndarray]:
+    """``c(x, u, p_c, λ)`` of all constraint terms of a structure, stacked, and the indices
+    of ``p_c`` in the knot's parameter vector.
+
+    ``λ`` are the contact forces (impulses) the knot computes. A constraint on the
+    acceleration is rejected: the outer loop evaluates constraints at the knots' forces.
+    """
+    ctx = KnotContext(structure.model, structure.nu)
+    forces = structure.dynamics.force_symbols(ctx) if structure.kind != "terminal" else []
+    rows = []
+    for cost in constraint_terms(structure):
+        res = cost.residual
+        rows.append(res.constraint(res.inner.expr(ctx, cost.name)))
+    c = ca.substitute(ca.vertcat(*rows), ctx.dq, ca.SX.zeros(ctx.nv))
+    lam = ca.vertcat(*forces) if forces else ca.SX(0, 1)
+    if ca.depends_on(c, ctx.a):
+        raise ValueError(f"a constraint of this {structure.kind} knot depends on the "
+                         "acceleration; the augmented-Lagrangian solver supports constraints "
+                         "on states, controls and contact forces")
+    layout = structure.functions().params
+    index = []
+    for name in ctx.params.slots:
+        start, n = layout.slots[name]
+        index += range(start, start + n)
+    f = ca.Function(f"{structure.kind}_constraints", [ctx.x, ctx.u, ctx.p, lam], [ca.densify(c)],
+                    ["x", "u", "p", "forces"], ["c"], {"cse": True})
+    return f, np.array(index, dtype=int)
+
+
+@dataclasses.dataclass
+class _ConstraintGroup:
+    structure: KnotModel
+    knots: np.ndarray              # knot indices of the structure that carry constraints
+    param_index: np.ndarray        # p_c within the knot's parameter vector
+    function: CompiledFunction     # batched over the group's knots
+    blocks: list[list[int]]        # per knot of the group: its block indices, in row order
+
+
+class ConstrainedEvaluator(ProblemEvaluator):
+    """The compiled augmented-Lagrangian problem of ``problem`` (see the module docstring).
+
+    ``problem`` is the original (penalized) problem; ``self.problem`` is its augmented
+    version. Implements the solvers' ``KnotProblem`` protocol and
+    :class:`~rh5opt.solvers.augmented_lagrangian.ConstrainedKnotProblem`.
+    """
+
+    def __init__(self, problem: Problem, *, threads: int = 1, verbose: bool = True):
+        self.original = problem
+        super().__init__(augmented_lagrangian_problem(problem), threads=threads, verbose=verbose)
+        knots = self.problem.all_knots
+        self.constraint_blocks: list[ConstraintBlock] = []
+        self._slots: list[tuple[int, slice, slice]] = []   # per block: knot, shift, rho
+        by_structure: dict[int, list[int]] = {}
+        for i, k in enumerate(knots):
+            if constraint_terms(k.structure):
+                by_structure.setdefault(id(k.structure), []).append(i)
+        symbolic, plans = [], []
+        for ids in by_structure.values():
+            s = knots[ids[0]].structure
+            layout = s.functions().params.slots
+            f, index = _constraint_function(s)
+            symbolic.append(f.map(len(ids), "serial"))
+            per_knot = []
+            for i in ids:
+                blocks = []
+                for cost in constraint_terms(s):
+                    blocks.append(len(self.constraint_blocks))
+                    start, n = layout[cost.name + ".shift"]
+                    rho_start, _ = layout[cost.name + ".rho"]
+                    self.constraint_blocks.append(ConstraintBlock(
+                        knot=i, name=cost.name, size=n, scale=s.dt if s.kind == "running" else 1.0,
+                        rho=cost.residual.rho, kind=s.kind))
+                    self._slots.append((i, slice(start, start + n), slice(rho_start, rho_start + n)))
+                per_knot.append(blocks)
+            plans.append((s, np.array(ids), index, per_knot))
+        compiled = compile_functions(symbolic, flags=KNOT_FLAGS, verbose=verbose) if symbolic else []
+        self._constraint_groups = [
+            _ConstraintGroup(s, ids, index, CompiledFunction(fn, batch=len(ids)), per_knot)
+            for (s, ids, index, per_knot), fn in zip(plans, compiled)]
+
+    # -- the outer loop's protocol -------------------------------------------------------
+    def constraint_values(self, xs: Sequence[np.ndarray], us: Sequence[np.ndarray]) -> list[np.ndarray]:
+        """``c`` of every constraint block at ``(xs, us)`` (``≤ 0`` where it holds)."""
+        values = self.evaluate_all(xs, us)
+        out: list[np.ndarray] = [np.zeros(0)] * len(self.constraint_blocks)
+        for g in self._constraint_groups:
+            X = np.array([xs[i] for i in g.knots])
+            U = np.array([us[i] if i < self.T else np.zeros(0) for i in g.knots]).reshape(
+                len(g.knots), g.structure.nu)
+            P = np.array([self.knot_parameters(int(i))[g.param_index] for i in g.knots]).reshape(
+                len(g.knots), -1)
+            L = np.array([values["forces"][i] for i in g.knots]).reshape(len(g.knots), -1)
+            (C,) = g.function(X, U, P, L)
+            C = np.asarray(C).reshape(len(g.knots), -1)
+            for row, blocks in enumerate(g.blocks):
+                start = 0
+                for b in blocks:
+                    n = self.constraint_blocks[b].size
+                    out[b] = C[row, start:start + n].copy()
+                    start += n
+        return out
+
+    def set_constraint_parameters(self, shifts: Sequence[np.ndarray], rhos: Sequence[np.ndarray]) -> None:
+        """Set every block's shift ``s = λ/ρ`` and penalty ``ρ`` (in place, no recompilation)."""
+        if len(shifts) != len(self._slots) or len(rhos) != len(self._slots):
+            raise ValueError(f"need {len(self._slots)} shifts and penalties, got "
+                             f"{len(shifts)} and {len(rhos)}")
+        params: dict[int, np.ndarray] = {}
+        for (k, s_slot, r_slot), s, r in zip(self._slots, shifts, rhos):
+            p = params.setdefault(k, self.knot_parameters(k))
+            p[s_slot] = s
+            p[r_slot] = r
+        for k, p in params.items():
+            self.set_knot_parameters(k, p)

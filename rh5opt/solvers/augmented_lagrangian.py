@@ -1,0 +1,338 @@
+"""Hard inequality constraints on a DDP core: an augmented-Lagrangian outer loop.
+
+The problem is ``min Σ l_k(x_k, u_k)`` subject to the dynamics, the control bounds (kept as
+box bounds of the inner solver, box-FDDP by default) and inequality constraints
+``c_b(x_k, u_k) ≤ 0``, grouped in blocks ``b`` (one per constraint term and knot). Each block
+enters the inner problem as the Powell–Hestenes–Rockafellar term
+
+    scale_b · ½ Σ ρ_i max(c_i + s_i, 0)²,       s = λ / ρ          (shifted penalty)
+
+whose shift and penalty the problem holds as parameters (see
+:class:`ConstrainedKnotProblem`), so an outer iteration changes numbers, not the problem.
+The outer loop (the augmented-Lagrangian part of ALTRO, Howell et al. 2019, and of ProxDDP,
+Jallet et al. 2022, whose bound-constrained-Lagrangian schedule it follows):
+
+1. solve the inner problem from the previous iterate (warm start, last regularization) to
+   the stopping tolerance ``ω`` of the inner solver (its ``stop``, the expected decrease of
+   a full step, ``½ Σ Quᵀ Quu⁻¹ Qu``);
+2. first-order multiplier estimate ``λ⁺ = ρ max(c + s, 0)`` (the gradient of the term with
+   respect to ``c``: at an exact inner minimizer ``∇f + Σ λ⁺ ∇c = 0``) and the *primal
+   residual* ``π = |max(c + s, 0) − s| = |λ⁺ − λ| / ρ`` per row, which bounds both the
+   violation (``π ≥ c`` where ``c > 0``) and the complementarity (a row with ``λ⁺ > 0``
+   has ``π = |c|``; one with ``λ⁺ = 0`` has ``π = s``);
+3. converged when ``max π ≤ th_viol`` after an inner solve converged to the final
+   tolerance ``th_stop``: then ``(x, λ⁺)`` is a KKT point — primal feasible to
+   ``th_viol`` in each constraint's units, complementary to ``th_viol``, dual feasible
+   (``λ⁺ ≥ 0`` by construction) and stationary to ``th_stop`` (the inner stopping
+   quantity of the Lagrangian with multipliers ``λ⁺``);
+4. otherwise the multipliers become ``λ⁺`` and, row by row, the penalty is multiplied by
+   ``rho_factor`` where the primal residual stalled (did not shrink below ``stall_ratio``
+   times its previous value and is above ``th_viol``); ``ω`` tightens by
+   ``stop_factor`` down to ``th_stop``.
+
+The first inner solve starts from the penalties the problem declares (for rh5opt's
+problems: the barrier weights, so that it is the penalized problem) and zero shifts.
+
+The solve is **infeasible** when the penalties of the rows that still violate their
+constraint have reached ``rho_max`` and the violation no longer shrinks: the inner solver
+then minimizes (locally) the violation itself, and a positive minimum means that the
+constraints cannot all hold (as far as a local method can tell). It reports
+``status = "infeasible"``, not converged.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from time import perf_counter
+from typing import Protocol, TextIO, runtime_checkable
+
+import numpy as np
+
+from rh5opt.solvers.ddp import IterationRecord, SolveResult
+from rh5opt.solvers.fddp import BoxFDDP
+from rh5opt.solvers.problem import KnotProblem
+
+
+@dataclass(frozen=True)
+class ConstraintBlock:
+    """The rows ``c ≤ 0`` of one constraint term at one knot.
+
+    ``knot``: its index (``T`` = terminal); ``name``: the term's name; ``size``: rows;
+    ``scale``: the factor of the knot's cost (dt on running knots, 1 otherwise), so that
+    the term's multiplier in ``Σ l + μᵀ c`` is ``μ = scale · λ``; ``rho``: the initial
+    penalty; ``kind``: the knot's kind (for reports).
+    """
+
+    knot: int
+    name: str
+    size: int
+    scale: float
+    rho: float
+    kind: str = ""
+
+
+@runtime_checkable
+class ConstrainedKnotProblem(KnotProblem, Protocol):
+    """A :class:`~rh5opt.solvers.problem.KnotProblem` whose costs include the shifted
+    penalty terms of :attr:`constraint_blocks` (module docstring)."""
+
+    constraint_blocks: Sequence[ConstraintBlock]
+
+    def constraint_values(self, xs: Sequence[np.ndarray], us: Sequence[np.ndarray]) -> list[np.ndarray]:
+        """``c_b`` of every block at ``(xs, us)``, one array of ``size`` rows per block."""
+        ...
+
+    def set_constraint_parameters(self, shifts: Sequence[np.ndarray], rhos: Sequence[np.ndarray]) -> None:
+        """Set every block's shift ``s`` and penalty ``ρ`` (arrays of ``size`` rows)."""
+        ...
+
+
+@dataclass
+class OuterRecord:
+    """One outer iteration: the inner solve and the multiplier/penalty update after it.
+
+    ``max_violation``: ``max(c, 0)`` over all rows; ``primal_residual``: ``max π``;
+    ``inner_tolerance``: the inner ``th_stop`` used; ``rho_max``: the largest penalty in
+    use during the inner solve; ``rho_increased``: rows whose penalty grew after it.
+    """
+
+    iteration: int
+    inner_iterations: int
+    inner_status: str
+    inner_tolerance: float
+    stop: float
+    cost: float
+    objective: float
+    max_violation: float
+    primal_residual: float
+    rho_max: float
+    rho_increased: int
+    time: float
+
+
+@dataclass
+class ConstrainedSolveResult(SolveResult):
+    """:class:`~rh5opt.solvers.ddp.SolveResult` of the constrained solve, plus:
+
+    ``objective``: the cost without the constraint terms; ``cost``: the objective plus the
+    problem's own penalty terms at the declared initial penalties (for rh5opt problems:
+    the barrier costs of the penalized problem, zero where the constraints hold);
+    ``max_violation``: ``max(c, 0)``; ``violations``: the largest violation per block name;
+    ``primal_residual``: ``max π``; ``multipliers``: ``λ⁺`` per block (of the shifted
+    terms; the multiplier of the constraint itself is ``scale · λ⁺``); ``penalties``: ρ
+    per block; ``outer``: one :class:`OuterRecord` per outer iteration. ``iterations``
+    counts inner iterations, ``log`` holds all of them.
+    """
+
+    objective: float = math.nan
+    max_violation: float = math.nan
+    violations: dict[str, float] = field(default_factory=dict)
+    primal_residual: float = math.nan
+    multipliers: list[np.ndarray] = field(default_factory=list)
+    penalties: list[np.ndarray] = field(default_factory=list)
+    outer: list[OuterRecord] = field(default_factory=list)
+
+
+OuterCallback = Callable[[OuterRecord], None]
+
+
+class OuterVerboseCallback:
+    """Print one line per outer iteration (after the inner solver's own log)."""
+
+    def __init__(self, stream: TextIO | None = None) -> None:
+        self.stream = stream
+
+    def __call__(self, r: OuterRecord) -> None:
+        out = self.stream if self.stream is not None else sys.stdout
+        print(f"  AL {r.iteration:2d}: inner {r.inner_iterations:3d} it ({r.inner_status}, "
+              f"tol {r.inner_tolerance:.0e}, stop {r.stop:.2e})  objective {r.objective:.6e}  "
+              f"max violation {r.max_violation:.2e}  primal residual {r.primal_residual:.2e}  "
+              f"rho max {r.rho_max:.0e}  (+{r.rho_increased} rows)", file=out)
+
+
+class AugmentedLagrangian:
+    """Augmented-Lagrangian solver over a DDP-family inner solver (module docstring).
+
+    Args:
+        problem: a :class:`ConstrainedKnotProblem`.
+        inner: the inner solver class (default :class:`~rh5opt.solvers.fddp.BoxFDDP`),
+            constructed for every outer iteration as ``inner(problem, th_stop=ω,
+            callbacks=..., **inner_settings)``.
+        th_viol: primal tolerance (``max π``; bounds every violation and complementarity
+            error), in each constraint's own units. Default 1e-6.
+        th_stop: the inner solver's final stopping tolerance (stationarity). Default: the
+            inner solver's default.
+        th_stop_initial: the tolerance of the first inner solve (default ``max(th_stop,
+            1e-3)``); then ``× stop_factor`` per outer iteration down to ``th_stop``.
+        rho_factor, rho_max, stall_ratio: the penalty update (step 4 of the module
+            docstring).
+        max_outer: the largest number of outer iterations.
+        callbacks: receive every inner :class:`IterationRecord`;
+            ``outer_callbacks`` every :class:`OuterRecord`.
+    """
+
+    def __init__(self, problem: ConstrainedKnotProblem, *, inner: type = BoxFDDP,
+                 inner_settings: dict | None = None, th_viol: float = 1e-6,
+                 th_stop: float | None = None, th_stop_initial: float | None = None,
+                 stop_factor: float = 0.1, rho_factor: float = 10.0, rho_max: float = 1e9,
+                 stall_ratio: float = 0.25, max_outer: int = 40,
+                 callbacks: Sequence[Callable[[IterationRecord], None]] = (),
+                 outer_callbacks: Sequence[OuterCallback] = ()) -> None:
+        for name in ("constraint_blocks", "constraint_values", "set_constraint_parameters"):
+            if not hasattr(problem, name):
+                raise ValueError(f"problem {type(problem).__name__} lacks {name} (see "
+                                 "rh5opt.solvers.augmented_lagrangian.ConstrainedKnotProblem)")
+        checks = {"th_viol": th_viol, "rho_max": rho_max}
+        for name, value in checks.items():
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number, not {value!r}")
+        if not rho_factor > 1.0:
+            raise ValueError(f"rho_factor must exceed 1, not {rho_factor!r}")
+        if not 0.0 < stop_factor <= 1.0 or not 0.0 < stall_ratio < 1.0:
+            raise ValueError(f"need 0 < stop_factor ≤ 1 and 0 < stall_ratio < 1, got "
+                             f"{stop_factor!r}, {stall_ratio!r}")
+        if max_outer < 1:
+            raise ValueError(f"max_outer must be ≥ 1, not {max_outer!r}")
+        self.problem = problem
+        self.inner = inner
+        self.inner_settings = dict(inner_settings or {})
+        self.inner_settings.pop("th_stop", None)
+        self.th_viol = float(th_viol)
+        self.th_stop = float(inner.default_th_stop if th_stop is None else th_stop)
+        self.th_stop_initial = max(self.th_stop, 1e-3 if th_stop_initial is None
+                                   else float(th_stop_initial))
+        self.stop_factor = float(stop_factor)
+        self.rho_factor = float(rho_factor)
+        self.rho_max = float(rho_max)
+        self.stall_ratio = float(stall_ratio)
+        self.max_outer = int(max_outer)
+        self.callbacks = list(callbacks)
+        self.outer_callbacks = list(outer_callbacks)
+        self.blocks = list(problem.constraint_blocks)
+
+    # ------------------------------------------------------------------ helpers
+    def _objective(self, cost: float, c: list[np.ndarray], shifts, rhos) -> float:
+        """The inner cost minus the shifted penalty terms."""
+        al = 0.0
+        for b, cb, s, r in zip(self.blocks, c, shifts, rhos):
+            e = np.maximum(cb + s, 0.0)
+            al += 0.5 * b.scale * float(np.dot(r, e * e))
+        return cost - al
+
+    def _violations(self, c: list[np.ndarray]) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for b, cb in zip(self.blocks, c):
+            v = float(np.max(cb, initial=0.0))
+            out[b.name] = max(out.get(b.name, 0.0), max(v, 0.0))
+        return out
+
+    # -------------------------------------------------------------------- solve
+    def solve(self, xs_init: Sequence[np.ndarray] | None = None,
+              us_init: Sequence[np.ndarray] | None = None, max_iter: int = 500,
+              is_feasible: bool = False, init_reg: float | None = None) -> ConstrainedSolveResult:
+        """Solve from a guess (as the inner solver's ``solve``); ``max_iter`` bounds the
+        inner iterations of all outer iterations together."""
+        t_start = perf_counter()
+        p = self.problem
+        shifts = [np.zeros(b.size) for b in self.blocks]
+        rhos = [np.full(b.size, float(b.rho)) for b in self.blocks]
+        weights = [r.copy() for r in rhos]
+        if any(not (np.all(np.isfinite(r)) and np.all(r > 0)) for r in rhos):
+            raise ValueError("every constraint block needs a positive initial penalty")
+        xs, us, feasible, reg = xs_init, us_init, bool(is_feasible), init_reg
+        omega = self.th_stop_initial
+        previous_pi = [np.full(b.size, np.inf) for b in self.blocks]
+        log: list[IterationRecord] = []
+        outer: list[OuterRecord] = []
+        totals = {"calc_diff": 0.0, "backward": 0.0, "forward": 0.0, "final_eval": 0.0,
+                  "constraints": 0.0}
+        status, message, result = "max_iter", "", None
+        lam = shifts
+        c: list[np.ndarray] = []
+        pi_max = math.inf
+        for it in range(self.max_outer):
+            t_outer = perf_counter()
+            p.set_constraint_parameters(shifts, rhos)
+            solver = self.inner(p, th_stop=omega, callbacks=self.callbacks, **self.inner_settings)
+            result = solver.solve(xs, us, max_iter=max(max_iter - len(log), 1),
+                                  is_feasible=feasible, init_reg=reg)
+            log += result.log
+            for key in ("calc_diff", "backward", "forward", "final_eval"):
+                totals[key] += result.timings.get(key, 0.0)
+            if result.status == "nan":
+                status, message = "nan", result.message
+                break
+            t0 = perf_counter()
+            c = p.constraint_values(result.xs, result.us)
+            totals["constraints"] += perf_counter() - t0
+            lam = [r * np.maximum(cb + s, 0.0) for cb, s, r in zip(c, shifts, rhos)]
+            pis = [np.abs(np.maximum(cb + s, 0.0) - s) for cb, s in zip(c, shifts)]
+            pi_max = max((float(np.max(x, initial=0.0)) for x in pis), default=0.0)
+            viol = max((float(np.max(cb, initial=0.0)) for cb in c), default=0.0)
+            viol = max(viol, 0.0)
+            objective = self._objective(result.cost, c, shifts, rhos)
+            done = result.converged and result.stop < self.th_stop and pi_max <= self.th_viol
+            # the update (unless done): multipliers λ⁺, penalties where the residual stalled
+            increased = 0
+            new_rhos = rhos
+            if not done:
+                new_rhos = []
+                for pi, prev, r in zip(pis, previous_pi, rhos):
+                    grow = (pi > self.th_viol) & (pi > self.stall_ratio * prev) & (r < self.rho_max)
+                    increased += int(grow.sum())
+                    new_rhos.append(np.where(grow, np.minimum(r * self.rho_factor, self.rho_max), r))
+            record = OuterRecord(
+                iteration=it, inner_iterations=result.iterations, inner_status=result.status,
+                inner_tolerance=omega, stop=result.stop, cost=result.cost, objective=objective,
+                max_violation=viol, primal_residual=pi_max,
+                rho_max=max((float(r.max(initial=0.0)) for r in rhos), default=0.0),
+                rho_increased=increased, time=perf_counter() - t_outer)
+            outer.append(record)
+            for callback in self.outer_callbacks:
+                callback(record)
+            if done:
+                status, message = "converged", (
+                    f"primal residual {pi_max:.2e} ≤ th_viol = {self.th_viol:g}, inner stop "
+                    f"{result.stop:.2e} < th_stop = {self.th_stop:g}")
+                break
+            if len(log) >= max_iter:
+                status, message = "max_iter", (f"no convergence within {max_iter} inner "
+                                               f"iterations ({it + 1} outer)")
+                break
+            stuck = [(pi > self.th_viol) & (pi > self.stall_ratio * prev) & (r >= self.rho_max)
+                     for pi, prev, r in zip(pis, previous_pi, rhos)]
+            if result.converged and any(s.any() for s in stuck):
+                status, message = "infeasible", (
+                    f"the constraints cannot all hold: with penalties at rho_max = "
+                    f"{self.rho_max:g} the violation stalls at {viol:.3e} (primal residual "
+                    f"{pi_max:.3e} > th_viol = {self.th_viol:g})")
+                break
+            if not result.converged and result.status == "regularization_limit":
+                status, message = result.status, result.message
+                break
+            previous_pi = pis
+            shifts = [l_ / r for l_, r in zip(lam, new_rhos)]
+            rhos = new_rhos
+            # the final tolerance once the constraints hold, else a geometric schedule
+            omega = self.th_stop if pi_max <= self.th_viol else max(self.th_stop,
+                                                                    omega * self.stop_factor)
+            xs, us, feasible = result.xs, result.us, result.is_feasible
+            reg = result.log[-1].preg if result.log else reg
+        else:
+            status, message = "max_iter", f"no convergence within {self.max_outer} outer iterations"
+        assert result is not None
+        objective = outer[-1].objective if outer else result.cost
+        penalty = sum(0.5 * b.scale * float(np.dot(w, np.maximum(cb, 0.0) ** 2))
+                      for b, cb, w in zip(self.blocks, c, weights)) if c else 0.0
+        totals["total"] = perf_counter() - t_start
+        return ConstrainedSolveResult(
+            xs=result.xs, us=result.us, cost=objective + penalty, iterations=len(log),
+            converged=status == "converged", status=status, stop=result.stop,
+            gap_norm=result.gap_norm, is_feasible=result.is_feasible, message=message, log=log,
+            timings=totals, objective=objective,
+            max_violation=outer[-1].max_violation if outer else math.nan,
+            violations=self._violations(c) if c else {},
+            primal_residual=pi_max, multipliers=lam, penalties=rhos, outer=outer)
