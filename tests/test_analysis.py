@@ -107,14 +107,15 @@ def sole_wrench(rh5: SimpleNamespace, k_sole: int, local: list[float]) -> np.nda
 
 
 # ---------------------------------------------------------------------- CoP
-def test_the_cop_is_taken_on_the_floor_in_world_axes() -> None:
-    """The surface the CoP constraints are written for, whatever the sole's small tilt/yaw."""
+def test_the_cop_is_taken_on_the_floor_turned_by_the_sole_heading() -> None:
+    """The floor (normal e_z) turned by the sole's yaw; its tilt is ignored (issue 14)."""
     from rh5opt.analysis.stability import floor_contact_rotations
 
-    yaw, tilt = 0.003, 0.002
+    yaw, tilt = 0.3, 0.002
     Rz = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
     Rx = np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]])
-    assert np.array_equal(floor_contact_rotations(np.stack([Rz @ Rx, Rz])), np.stack([np.eye(3)] * 2))
+    assert np.allclose(floor_contact_rotations(np.stack([Rz @ Rx, Rz])), np.stack([Rz] * 2),
+                       rtol=0, atol=1e-15)
 
 
 def test_cop_of_a_point_force_on_an_inclined_sole_is_that_point() -> None:

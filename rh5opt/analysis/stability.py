@@ -18,22 +18,46 @@ Definitions follow Section 2.2 of the thesis:
   CoPs (``e_z × (c_i × f_i) = c_i (f_i · e_z)`` for c_i on the plane).
 - **FCoM**: the CoM projected on the floor (its x, y). **Support polygon**: the convex
   hull of the rectangles of the soles in contact, placed by forward kinematics.
-- **Classes**: *unbalanced* if some CoP leaves its foot; otherwise *statically stable* if
-  the FCoM stays inside the support polygon at every knot, else *dynamically balanced*.
-  A CoP outside its foot makes the foot tip, so it is checked first.
+- **Classes** (*not judged* when the solution says its solve did not converge; otherwise
+  judged on the contact phases, i.e. the running and terminal knots; flight
+  knots have no CoP and make a motion dynamic, not unbalanced): *unbalanced* if a judged
+  CoP lies outside its foot by more than the tolerance, or a contact pulls; otherwise
+  *statically stable* if the FCoM stays inside the support polygon (to the same tolerance)
+  at every knot, else *dynamically balanced*. A CoP outside its foot makes the foot tip, so
+  it is checked first. The verdict (``StabilityReport.verdict``) names the worst point: the
+  sole, knot, time, margin and the normal force there.
 
 Margins are signed distances, m: positive inside (distance to the nearest edge), negative
 outside (minus the distance to the region).
 
-Thresholds: a sole's CoP is only defined when it presses on the ground. A sole in contact
-whose normal force is at most :data:`MIN_NORMAL_FORCE` (1 N, about 0.15 % of RH5's
-weight) — or whose normal impulse is at most :data:`MIN_NORMAL_IMPULSE` (1e-3 N·s, 1 N
-during 1 ms) on an impulse knot — is skipped: it carries no load (lift-off, flight), and
-its CoP would be the ratio of two numbers near zero. A normal force below minus that
-threshold is a pulling contact; it is reported as *tensile* and makes the motion
-unbalanced, since no CoP exists for it. The FCoM is checked at every knot except impulse
-knots (they share time and configuration with the following knot, whose contact set is
-the complete one); a knot without any sole in contact has no support polygon, so the FCoM
+Thresholds (all reported in ``thresholds``):
+
+- ``cop_tolerance_m`` (:data:`COP_TOLERANCE`, 0.1 mm): an excursion up to it is numerical
+  (constraints hold to 1e-6 N·m, the contact model drifts by µm), not a violation;
+- ``min_load_fraction`` (:data:`MIN_LOAD_FRACTION`, 1 %): a sole's CoP is judged only while
+  its normal force exceeds that fraction of the robot's weight (``min_normal_force_N``;
+  never below :data:`MIN_NORMAL_FORCE`, 1 N): the CoP of a sole that is lifting off or
+  touching down is the ratio of two small numbers and says nothing about tipping;
+- ``tensile_tolerance_N`` (:data:`MIN_NORMAL_FORCE`, 1 N): a normal force below minus it
+  is a pulling contact, reported as *tensile*; it makes the motion unbalanced;
+- impacts (impulse knots) are reported apart (``impacts``), each sole's impulse judged
+  when its normal impulse exceeds the threshold force over :data:`IMPULSE_LOAD_TIME`
+  (``min_normal_impulse_Ns``, never below :data:`MIN_NORMAL_IMPULSE`): an impact shares its
+  time with the next contact knot, whose CoP the classification judges; an impact CoP
+  outside its foot is named in the verdict.
+
+Each sole's **support rectangle follows the sole's heading** on the floor: the rectangle
+is turned by the yaw ``ψ`` at which the plan put the sole (``solution.info["sole_yaw"]``,
+written by ``rh5opt solve`` from the plan; the CoP constraints of the plan are written in
+the same turned rectangle), or, for a solution without it, the yaw of the sole frame at the
+knot, ``ψ = atan2(R₁₀, R₀₀)`` (the heading of its x axis on the floor). The CoP itself is
+taken on the floor (normal ``e_z``), as the contact wrench (LOCAL_WORLD_ALIGNED) and the
+constraints have it. A sole tilted in the plan is thus treated as its projection on the
+floor: flat, at its heading; its roll and pitch are ignored, and reported
+(``max_sole_tilt_rad``, with ``max_heading_error_rad``, the largest difference between a
+loaded sole's kinematic and planned yaw). The FCoM is checked at every knot except impulse
+knots (they share time and configuration with the following knot, whose contact set is the
+complete one); a knot without any sole in contact has no support polygon, so the FCoM
 counts as outside there (such a motion is never statically stable).
 """
 
@@ -49,14 +73,25 @@ import pinocchio as pin
 from rh5opt.analysis.kinematics import KnotKinematics, compute_kinematics, split_states
 from rh5opt.solution import Solution
 
-#: Normal force (N) at or below which a sole in contact is treated as unloaded.
+#: Normal force (N): the floor of the load threshold and the tolerance of a pulling contact.
 MIN_NORMAL_FORCE = 1.0
-#: Normal impulse (N·s) at or below which a sole is treated as not impacting.
+#: Normal impulse (N·s): the floor of the impact threshold.
 MIN_NORMAL_IMPULSE = 1e-3
+#: A CoP excursion up to this (m) is not a violation.
+COP_TOLERANCE = 1e-4
+#: A sole's CoP is judged while its normal force exceeds this fraction of the weight.
+MIN_LOAD_FRACTION = 0.01
+#: An impact is judged when its normal impulse exceeds the threshold force over this (s).
+IMPULSE_LOAD_TIME = 0.01
+#: Standard gravity (m/s²), for the robot's weight.
+GRAVITY = 9.81
 
 STATICALLY_STABLE = "statically stable"
 DYNAMICALLY_BALANCED = "dynamically balanced"
 UNBALANCED = "unbalanced"
+#: The class of a solution whose solve did not converge (its status says why): a
+#: trajectory that is not a solution of its problem gets no balance verdict.
+NOT_JUDGED = "not judged"
 
 
 # ---------------------------------------------------------------------- geometry
@@ -90,18 +125,33 @@ def rectangle_margin(point: np.ndarray, half_length: float, half_width: float) -
     return np.where((dx <= 0.0) & (dy <= 0.0), inside, outside)
 
 
-def floor_contact_rotations(sole_rotations: np.ndarray) -> np.ndarray:
-    """Frames of the contact surfaces: the flat floor in world-aligned axes.
-
-    This is the surface the contact model and the CoP constraints are written for (6D
-    contacts in LOCAL_WORLD_ALIGNED, ``CoPResidual`` with the surface rotation I), so the
-    CoP and its margin are measured as the optimizer saw them. Using the sole's own
-    orientation instead, a few mrad of tilt or yaw from tracking errors moved the computed
-    CoP of nearly unloaded feet by millimetres that no formulation constrained (a W2
-    solution whose CoP constraints held to 1e-13 showed 2.2 mm "outside").
-    """
+def sole_yaw(sole_rotations: np.ndarray) -> np.ndarray:
+    """Heading of soles on the floor: ``atan2(R₁₀, R₀₀)``, the yaw of their x axes (rad)."""
     R = np.asarray(sole_rotations, dtype=float)
-    return np.broadcast_to(np.eye(3), R.shape).copy()
+    return np.arctan2(R[..., 1, 0], R[..., 0, 0])
+
+
+def heading_rotations(yaw: np.ndarray) -> np.ndarray:
+    """``Rz(ψ)`` for an array of yaws: the floor's axes turned by each sole's heading."""
+    yaw = np.asarray(yaw, dtype=float)
+    c, s = np.cos(yaw), np.sin(yaw)
+    R = np.zeros(yaw.shape + (3, 3))
+    R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1], R[..., 2, 2] = c, -s, s, c, 1.0
+    return R
+
+
+def floor_contact_rotations(sole_rotations: np.ndarray) -> np.ndarray:
+    """Frames of the contact surfaces of soles placed by ``sole_rotations``: the floor
+    (normal ``e_z``) turned by each sole's heading, ``Rz(atan2(R₁₀, R₀₀))``.
+
+    The CoP is taken on the floor, as the contact model (6D contacts in
+    LOCAL_WORLD_ALIGNED) and the CoP constraints have it; the support rectangle follows
+    the sole's yaw and ignores its roll and pitch (a tilted sole is judged flat, at its
+    heading). With the sole's full orientation instead, a few mrad of tilt from tracking
+    errors moved the computed CoP of nearly unloaded feet by millimetres that no
+    formulation constrained.
+    """
+    return heading_rotations(sole_yaw(sole_rotations))
 
 
 def sole_corners(position: np.ndarray, rotation: np.ndarray, foot_size: Sequence[float]) -> np.ndarray:
@@ -211,15 +261,25 @@ def _zmp_on_floor(origin: np.ndarray, force: np.ndarray, torque: np.ndarray) -> 
 # ---------------------------------------------------------------------- analysis
 @dataclass(frozen=True)
 class Extreme:
-    """Where a margin is worst: its value (m), knot index, time (s) and sole (if any)."""
+    """Where a margin is worst: its value (m), knot index, time (s) and sole (if any); for
+    a CoP also the normal force there (N, or N·s at an impact), as a fraction of the
+    robot's weight (of the weight over :data:`IMPULSE_LOAD_TIME` at an impact), and the
+    knot's kind."""
 
     margin_m: float
     knot: int
     time_s: float
     foot: str | None = None
+    normal_force: float | None = None
+    load_fraction: float | None = None
+    kind: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        return {"margin_m": self.margin_m, "knot": self.knot, "time_s": self.time_s, "foot": self.foot}
+        out = {"margin_m": self.margin_m, "knot": self.knot, "time_s": self.time_s, "foot": self.foot}
+        if self.normal_force is not None:
+            out.update(normal_force=self.normal_force, load_fraction=self.load_fraction,
+                       kind=self.kind)
+        return out
 
 
 @dataclass(frozen=True)
@@ -228,12 +288,17 @@ class StabilityReport:
 
     Arrays have one row per knot (K = N+1) and, where it applies, one column per sole;
     NaN marks knots/soles that are not evaluated (see the module docstring).
-    ``cop_local (K, n, 2)`` in sole coordinates, ``cop_world (K, n, 3)``,
-    ``cop_margin (K, n)``, ``normal_force (K, n)`` (N, or N·s on impulse knots),
+    ``cop_local (K, n, 2)`` in the coordinates of each sole's support rectangle,
+    ``cop_world (K, n, 3)``, ``cop_margin (K, n)`` (every sole pressing harder than the
+    tensile tolerance, contact and impact knots), ``normal_force (K, n)`` (N, or N·s on
+    impulse knots), ``judged (K, n)``: the contact-phase CoPs the classification judges
+    (load above the threshold), ``impact_judged (K, n)``: the impact CoPs above theirs,
     ``fcom (K, 2)``, ``fcom_margin (K,)`` (NaN on impulse knots and on knots without any
-    sole in contact, listed in ``unsupported_knots``),
-    ``zmp (K, 3)`` from the contact wrenches on the floor z = 0, and
-    ``zmp_dynamics (K, 3)`` from the centroidal dynamics of the knot (contact knots only).
+    sole in contact, listed in ``unsupported_knots``), ``zmp (K, 3)`` from the contact
+    wrenches on the floor z = 0, and ``zmp_dynamics (K, 3)`` from the centroidal dynamics
+    of the knot (contact knots only). ``worst_cop``/``worst_cop_per_foot``/
+    ``max_cop_outside_m`` are over the judged CoPs, ``worst_impact`` over the judged
+    impact CoPs. ``verdict`` says it in words.
     """
 
     classification: str
@@ -254,7 +319,14 @@ class StabilityReport:
     fcom_always_inside: bool
     unsupported_knots: list[int] = field(default_factory=list)
     tensile: list[tuple[int, str]] = field(default_factory=list)
-    thresholds: dict[str, float] = field(default_factory=dict)
+    thresholds: dict[str, Any] = field(default_factory=dict)
+    verdict: str = ""
+    judged: np.ndarray | None = None
+    impact_judged: np.ndarray | None = None
+    worst_impact: Extreme | None = None
+    cops_outside: int = 0
+    max_heading_error_rad: float | None = None
+    max_sole_tilt_rad: float | None = None
 
     @property
     def zmp_dynamics_mismatch_m(self) -> float | None:
@@ -265,22 +337,49 @@ class StabilityReport:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able summary (no per-knot arrays)."""
+        impacts = None
+        if self.impact_judged is not None:
+            worst = self.worst_impact
+            impacts = {
+                "evaluated_cops": int(self.impact_judged.sum()),
+                "worst_cop": worst.to_dict() if worst else None,
+                "inside": worst is None or worst.margin_m >= -self.thresholds.get("cop_tolerance_m", 0.0),
+            }
         return {
             "classification": self.classification,
+            "verdict": self.verdict,
             "foot_size_m": list(self.foot_size),
             "max_cop_outside_m": self.max_cop_outside_m,
+            "cops_outside_beyond_tolerance": self.cops_outside,
             "worst_cop": self.worst_cop.to_dict() if self.worst_cop else None,
             "worst_cop_per_foot": {
                 k: (v.to_dict() if v else None) for k, v in self.worst_cop_per_foot.items()
             },
+            "impacts": impacts,
             "fcom_always_inside_support": self.fcom_always_inside,
             "worst_fcom": self.worst_fcom.to_dict() if self.worst_fcom else None,
             "knots_without_support": len(self.unsupported_knots),
             "tensile_contacts": [{"knot": k, "foot": f} for k, f in self.tensile],
             "evaluated_cops": int(np.isfinite(self.cop_margin).sum()),
+            "judged_cops": None if self.judged is None else int(self.judged.sum()),
+            "max_heading_error_rad": self.max_heading_error_rad,
+            "max_sole_tilt_rad": self.max_sole_tilt_rad,
             "zmp_dynamics_mismatch_m": self.zmp_dynamics_mismatch_m,
             "thresholds": dict(self.thresholds),
         }
+
+
+def planned_sole_yaw(solution: Solution) -> np.ndarray | None:
+    """``(K, n_soles)`` yaw of each sole as the plan placed it (NaN where unknown), from
+    ``solution.info["sole_yaw"]``, or None when the solution does not record it."""
+    raw = solution.info.get("sole_yaw") if isinstance(solution.info, dict) else None
+    if raw is None:
+        return None
+    yaw = np.array([[np.nan if v is None else float(v) for v in row] for row in raw], dtype=float)
+    if yaw.shape != (solution.n_knots, solution.n_soles):
+        raise ValueError(f"solution.info['sole_yaw'] has shape {yaw.shape}, the solution "
+                         f"{solution.n_knots} knots × {solution.n_soles} soles")
+    return yaw
 
 
 def analyze_stability(
@@ -291,12 +390,17 @@ def analyze_stability(
     model: pin.Model | None = None,
     min_normal_force: float = MIN_NORMAL_FORCE,
     min_normal_impulse: float = MIN_NORMAL_IMPULSE,
+    cop_tolerance: float = COP_TOLERANCE,
+    min_load_fraction: float = MIN_LOAD_FRACTION,
 ) -> StabilityReport:
     """Classify the balance of ``solution`` (see the module docstring for the rules).
 
     ``kinematics`` must come from the solution's states (:func:`compute_kinematics`);
     ``foot_size`` = (length x, width y), full sizes, m. With ``model`` the ZMP is also
     computed from the centroidal dynamics, as a consistency check of the stored wrenches.
+    ``min_normal_force`` is the tensile tolerance and the floor of the load threshold
+    ``min_load_fraction`` × weight; ``min_normal_impulse`` the floor of the impact
+    threshold; ``cop_tolerance`` the excursion that is not a violation.
     """
     k_count, n_soles = solution.n_knots, solution.n_soles
     if kinematics.com.shape[0] != k_count or len(kinematics.soles) != n_soles:
@@ -305,29 +409,61 @@ def analyze_stability(
             f"the solution {k_count} knots and {n_soles} soles"
         )
     length, width = float(foot_size[0]), float(foot_size[1])
-    if not (length > 0.0 and width > 0.0):
+    if not (length >= 0.0 and width >= 0.0 and np.isfinite(length) and np.isfinite(width)):
         raise ValueError(
-            f"foot_size must be two positive full sizes (length, width) in m, got {tuple(foot_size)}"
+            f"foot_size must be two non-negative full sizes (length, width) in m, got {tuple(foot_size)}"
         )
+    for name, value in (("cop_tolerance", cop_tolerance), ("min_load_fraction", min_load_fraction),
+                        ("min_normal_force", min_normal_force),
+                        ("min_normal_impulse", min_normal_impulse)):
+        if not (np.isfinite(value) and value >= 0.0):
+            raise ValueError(f"{name} must be a finite number ≥ 0, not {value!r}")
     kinds = solution.knot_kinds
     impulse = solution.kind_mask("impulse")
+    weight = kinematics.mass * GRAVITY
+    load_threshold = max(float(min_normal_force), min_load_fraction * weight)
+    impulse_threshold = max(float(min_normal_impulse), load_threshold * IMPULSE_LOAD_TIME)
 
-    surfaces = floor_contact_rotations(kinematics.sole_rotations)
+    kinematic_yaw = sole_yaw(kinematics.sole_rotations)
+    planned = planned_sole_yaw(solution)
+    yaw = kinematic_yaw if planned is None else np.where(np.isfinite(planned), planned, kinematic_yaw)
+    surfaces = heading_rotations(yaw)
     local, offset, normal = center_of_pressure(solution.wrenches, surfaces)
-    threshold = np.where(impulse, min_normal_impulse, min_normal_force)[:, None]
-    loaded = solution.contacts & np.isfinite(normal) & (normal > threshold)
-    tensile_mask = solution.contacts & np.isfinite(normal) & (normal < -threshold)
-    cop_local = np.where(loaded[..., None], local, np.nan)
-    cop_world = np.where(loaded[..., None], kinematics.sole_positions + offset, np.nan)
-    cop_margin = np.where(loaded, rectangle_margin(cop_local, 0.5 * length, 0.5 * width), np.nan)
+    tensile_threshold = np.where(impulse, min_normal_impulse, min_normal_force)[:, None]
+    pressing = solution.contacts & np.isfinite(normal) & (normal > tensile_threshold)
+    tensile_mask = solution.contacts & np.isfinite(normal) & (normal < -tensile_threshold)
+    threshold = np.where(impulse, impulse_threshold, load_threshold)[:, None]
+    loaded = pressing & (normal > threshold)
+    judged = loaded & ~impulse[:, None]
+    impact_judged = loaded & impulse[:, None]
+    cop_local = np.where(pressing[..., None], local, np.nan)
+    cop_world = np.where(pressing[..., None], kinematics.sole_positions + offset, np.nan)
+    cop_margin = np.where(pressing, rectangle_margin(cop_local, 0.5 * length, 0.5 * width), np.nan)
     normal_force = np.where(solution.contacts, normal, np.nan)
 
+    def scale(k: int) -> float:
+        return weight * (IMPULSE_LOAD_TIME if impulse[k] else 1.0)
+
+    def worst_of(mask: np.ndarray, i: int, sole: str) -> Extreme | None:
+        e = _worst(np.where(mask[:, i], cop_margin[:, i], np.nan), solution.times, sole)
+        if e is None:
+            return None
+        f = float(normal_force[e.knot, i])
+        return Extreme(e.margin_m, e.knot, e.time_s, sole, f, f / scale(e.knot) if weight > 0 else None,
+                       kinds[e.knot])
+
     worst_per_foot: dict[str, Extreme | None] = {}
+    impact_worst: list[Extreme] = []
     for i, sole in enumerate(kinematics.soles):
-        worst_per_foot[sole] = _worst(cop_margin[:, i], solution.times, sole)
+        worst_per_foot[sole] = worst_of(judged, i, sole)
+        e = worst_of(impact_judged, i, sole)
+        if e is not None:
+            impact_worst.append(e)
     candidates = [e for e in worst_per_foot.values() if e is not None]
     worst_cop = min(candidates, key=lambda e: e.margin_m) if candidates else None
+    worst_impact = min(impact_worst, key=lambda e: e.margin_m) if impact_worst else None
     max_outside = max(0.0, -worst_cop.margin_m) if worst_cop else 0.0
+    cops_outside = int(np.sum(judged & (cop_margin < -cop_tolerance)))
     tensile = [(int(k), kinematics.soles[int(i)]) for k, i in np.argwhere(tensile_mask)]
 
     fcom = kinematics.com[:, :2].copy()
@@ -348,18 +484,20 @@ def analyze_stability(
                 for i in in_contact
             ]
         )
-        fcom_margin[k] = polygon_margin(fcom[k], convex_hull(corners))
+        fcom_margin[k] = polygon_margin(fcom[k], convex_hull(corners)) if len(
+            np.unique(corners, axis=0)) >= 3 else -np.inf
     worst_fcom = _worst(fcom_margin, solution.times, None)
-    fcom_always_inside = not unsupported and worst_fcom is not None and worst_fcom.margin_m >= 0.0
+    fcom_always_inside = (not unsupported and worst_fcom is not None
+                          and worst_fcom.margin_m >= -cop_tolerance)
 
     zmp = np.full((k_count, 3), np.nan)
     zmp_dyn = np.full((k_count, 3), np.nan)
     for k in range(k_count):
-        if kinds[k] not in ("contact", "terminal") or not loaded[k].any():
+        if kinds[k] not in ("contact", "terminal") or not pressing[k].any():
             continue
-        pressing = np.flatnonzero(solution.contacts[k] & np.isfinite(solution.wrenches[k, :, 0]))
+        on = np.flatnonzero(solution.contacts[k] & np.isfinite(solution.wrenches[k, :, 0]))
         point, total_normal = zmp_from_contact_wrenches(
-            kinematics.sole_positions[k, pressing], solution.wrenches[k, pressing]
+            kinematics.sole_positions[k, on], solution.wrenches[k, on]
         )
         if total_normal <= min_normal_force:
             continue
@@ -369,13 +507,33 @@ def analyze_stability(
             q, v = split_states(model, solution.xs[k : k + 2])
             zmp_dyn[k] = zmp_from_dynamics(model, q[0], v[0], (v[1] - v[0]) / dt)
 
-    if (worst_cop is not None and worst_cop.margin_m < 0.0) or tensile:
+    if solution.status and not solution.converged:
+        classification = NOT_JUDGED
+    elif cops_outside or tensile:
         classification = UNBALANCED
     elif fcom_always_inside:
         classification = STATICALLY_STABLE
     else:
         classification = DYNAMICALLY_BALANCED
 
+    heading_error = None
+    if planned is not None and (loaded & np.isfinite(planned)).any():
+        diff = np.angle(np.exp(1j * (kinematic_yaw - planned)))
+        heading_error = float(np.max(np.abs(diff[loaded & np.isfinite(planned)])))
+    tilt = np.arccos(np.clip(kinematics.sole_rotations[..., 2, 2], -1.0, 1.0))
+    max_tilt = float(np.max(tilt[loaded])) if loaded.any() else None
+    thresholds = {
+        "cop_tolerance_m": float(cop_tolerance),
+        "min_load_fraction": float(min_load_fraction),
+        "robot_weight_N": float(weight),
+        "min_normal_force_N": float(load_threshold),
+        "tensile_tolerance_N": float(min_normal_force),
+        "min_normal_impulse_Ns": float(impulse_threshold),
+        "impulse_load_time_s": IMPULSE_LOAD_TIME,
+        "heading": "plan" if planned is not None else "sole kinematics",
+    }
+    verdict = _verdict(classification, worst_cop, worst_impact, tensile, cops_outside,
+                       cop_tolerance, unsupported, solution)
     return StabilityReport(
         classification=classification,
         soles=tuple(kinematics.soles),
@@ -395,11 +553,57 @@ def analyze_stability(
         fcom_always_inside=fcom_always_inside,
         unsupported_knots=unsupported,
         tensile=tensile,
-        thresholds={
-            "min_normal_force_N": float(min_normal_force),
-            "min_normal_impulse_Ns": float(min_normal_impulse),
-        },
+        thresholds=thresholds,
+        verdict=verdict,
+        judged=judged,
+        impact_judged=impact_judged,
+        worst_impact=worst_impact,
+        cops_outside=cops_outside,
+        max_heading_error_rad=heading_error,
+        max_sole_tilt_rad=max_tilt,
     )
+
+
+def _describe(e: Extreme, tolerance: float) -> str:
+    """'sole S at knot k (t = …, kind) …: margin … under … N (… % of the weight)'."""
+    where = f"sole {e.foot} at knot {e.knot} (t = {e.time_s:.3f} s, {e.kind} knot)"
+    if e.margin_m < 0:
+        size = f"{-e.margin_m * 1e3:.3g} mm outside its foot"
+        if -e.margin_m <= tolerance:
+            size += f" (within the {tolerance * 1e3:.3g} mm tolerance)"
+    else:
+        size = f"{e.margin_m * 1e3:.3g} mm inside its foot's edge"
+    unit, of = ("N·s", "of the weight over 10 ms") if e.kind == "impulse" else ("N", "of the weight")
+    load = f"{e.normal_force:.4g} {unit}"
+    if e.load_fraction is not None:
+        load += f", {100 * e.load_fraction:.3g} % {of}"
+    return f"{where}: CoP {size}, normal force {load}"
+
+
+def _verdict(classification: str, worst: Extreme | None, impact: Extreme | None,
+             tensile: list, outside: int, tolerance: float, unsupported: list,
+             solution: Solution) -> str:
+    parts = [] if classification == NOT_JUDGED else [classification]
+    if worst is None:
+        parts.append("no loaded contact-phase CoP to judge")
+    elif outside:
+        parts.append(f"{outside} CoP(s) outside their foot beyond the {tolerance * 1e3:.3g} mm "
+                     f"tolerance; the worst: {_describe(worst, tolerance)}")
+    else:
+        parts.append(f"every judged CoP inside its foot (tolerance {tolerance * 1e3:.3g} mm); "
+                     f"the closest to an edge: {_describe(worst, tolerance)}")
+    if tensile:
+        k, foot = tensile[0]
+        parts.append(f"{len(tensile)} pulling contact(s), the first at knot {k} ({foot})")
+    if impact is not None:
+        state = "outside" if impact.margin_m < -tolerance else "inside"
+        parts.append(f"impacts reported apart: {state}, the worst {_describe(impact, tolerance)}")
+    if unsupported:
+        parts.append(f"{len(unsupported)} flight knot(s) (not judged)")
+    if classification == NOT_JUDGED:
+        parts.insert(0, f"not judged: the solve did not converge ({solution.status}); "
+                        "measured on the returned trajectory")
+    return "; ".join(parts)
 
 
 def stability_of(
