@@ -3,6 +3,14 @@
 The builder tracks where each sole is and where the CoM should be as phases are appended,
 and creates one :class:`KnotModel` per distinct knot structure (the references of each knot
 are its parameters), so that e.g. all 38 swing knots of a step share one compiled function.
+Soles have a heading (yaw about the vertical, rad): both start at 0 (facing +x, as the
+robot's ``x0``) and a step may turn the swinging sole (``yaw``). The friction cone and the
+CoP rectangle of a sole in contact are written in its surface frame, the floor turned by
+its planned heading (``Rz(ψ)``; identity for ψ = 0, the thesis's world-aligned rows), the
+tracked placements carry the heading, and every knot records the planned headings
+(``Knot.headings``), which the balance analysis uses for the support rectangles. Knots
+whose soles stand at different headings are different structures.
+
 The cost terms and their meaning follow ``shared/specs/thesis-cases.md``:
 
 =================  ==========================================================================
@@ -80,6 +88,12 @@ class CostSettings:
                 raise ValueError(f"cost term {name!r}: weight must be finite and ≥ 0, not {w}")
 
 
+def yaw_rotation(yaw: float) -> np.ndarray:
+    """``Rz(ψ)``: a rotation by ``yaw`` radians about the vertical."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
 def swing_reference(p0: np.ndarray, k: int, n: int, length: float, height: float) -> np.ndarray:
     """Swing-foot position at knot ``k`` of ``n``: forward ``L(k+1)/n``, a triangle in height."""
     m = n / 2
@@ -114,6 +128,7 @@ class PhaseBuilder:
                      for f, s in self.sole_frames.items()}
         self.com0 = np.array(pin.centerOfMass(model, self._data, q))
         self.com_target = self.com0.copy()
+        self.headings = {f: 0.0 for f in FEET}
         self.knots: list[Knot] = []
         self.time = 0.0
         self._structures: dict[tuple, KnotModel] = {}
@@ -159,14 +174,20 @@ class PhaseBuilder:
         c = self.contacts
         return Contact(foot, self.sole_frames[foot], 6, c.reference, c.gains)
 
+    def _surface(self, foot: str) -> np.ndarray | None:
+        """The surface frame of a sole in contact: the floor turned by its heading (None: 0)."""
+        yaw = self.headings[foot]
+        return None if yaw == 0.0 else yaw_rotation(yaw)
+
     def _sole_costs(self, foot: str, terms: dict, kind: str) -> list[Cost]:
         out = []
+        surface = self._surface(foot)
         if "friction" in terms:
             fr = FrictionConeResidual(foot, self.contacts.mu, self.contacts.friction_facets,
-                                      self.contacts.friction_inner)
+                                      self.contacts.friction_inner, surface)
             out.append(Cost(f"friction_{foot}", fr, QuadraticBarrier(fr.lb, fr.ub), terms["friction"]))
         if "cop" in terms:
-            cp = CoPResidual(foot, tuple(self.robot.foot_size))
+            cp = CoPResidual(foot, tuple(self.robot.foot_size), surface)
             out.append(Cost(f"cop_{foot}", cp, QuadraticBarrier(cp.lb, cp.ub), terms["cop"]))
         return out
 
@@ -201,7 +222,8 @@ class PhaseBuilder:
         return self._structures[key]
 
     def _running_structure(self, stance, tracked, terms, dt) -> KnotModel:
-        key = ("running", tuple(stance), tuple(tracked), tuple(sorted(terms.items())), dt)
+        key = ("running", tuple(stance), tuple(tracked), tuple(sorted(terms.items())), dt,
+               tuple(self.headings[f] for f in stance))
         return self._structure(key, lambda: KnotModel(
             self.robot.model, ContactDynamics([self._contact(f) for f in stance], self.robot.nu),
             self._running_costs(stance, tracked, terms), dt=dt, kind="running"))
@@ -242,16 +264,23 @@ class PhaseBuilder:
             return [end.copy() for _ in range(knots)]
         return [start + (end - start) * (k + 1) / knots for k in range(knots)]
 
-    def _append(self, structure: KnotModel, params: dict, phase: str, stance) -> None:
-        self.knots.append(Knot(structure, params, self.time, phase, tuple(stance)))
+    def _append(self, structure: KnotModel, params: dict, phase: str, stance,
+                headings: dict | None = None) -> None:
+        self.knots.append(Knot(structure, params, self.time, phase, tuple(stance),
+                               dict(self.headings if headings is None else headings)))
         self.time += structure.dt if structure.kind == "running" else 0.0
 
-    def _params(self, structure: KnotModel, tracked_refs: dict, com_ref) -> dict:
+    def _params(self, structure: KnotModel, tracked_refs: dict, com_ref,
+                headings: dict | None = None) -> dict:
+        """Knot parameters: tracked sole placements (position ``tracked_refs[foot]`` at the
+        heading ``headings[foot]``, default the current one) and the CoM target."""
+        headings = self.headings if headings is None else headings
         params = {}
         for cost in structure.costs:
             if cost.name.startswith("track_"):
                 foot = cost.name[len("track_"):]
-                params[cost.name + ".ref"] = placement_parameter(np.eye(3), tracked_refs[foot])
+                params[cost.name + ".ref"] = placement_parameter(yaw_rotation(headings[foot]),
+                                                                 tracked_refs[foot])
             elif cost.name == "com":
                 params["com.ref"] = com_ref
         return params
@@ -271,23 +300,34 @@ class PhaseBuilder:
 
     def step(self, swing: str, knots: int, dt: float, length: float, height: float, *, com=None,
              com_profile: str = "linear", costs: Mapping[str, float] | None = None,
-             name: str | None = None) -> "PhaseBuilder":
-        """One sole swings along the spec's reference while the other supports the robot."""
+             name: str | None = None, yaw: float = 0.0) -> "PhaseBuilder":
+        """One sole swings along the spec's reference while the other supports the robot.
+
+        ``length`` is along the world x axis; ``yaw`` (rad) turns the swinging sole about
+        the vertical, its reference heading growing like the forward travel,
+        ``ψ₀ + yaw·(k+1)/n`` at knot ``k`` of ``n``; it lands at ``ψ₀ + yaw``.
+        """
         if swing not in FEET:
             raise unknown_name_error("swing foot", swing, FEET)
         name = name or f"{swing} step"
         self._check_counts(name, knots, dt)
-        for what, value in (("length", length), ("height", height)):
+        for what, value in (("length", length), ("height", height), ("yaw", yaw)):
             if not np.isfinite(value):
                 raise ValueError(f"phase {name!r}: {what} must be finite, not {value!r}")
+        if abs(yaw) >= np.pi:
+            raise ValueError(f"phase {name!r}: yaw must lie within (-π, π) rad, not {yaw!r}")
         stance = [f for f in FEET if f != swing]
         terms = self._terms("step", costs)
         structure = self._running_structure(stance, [swing] if "track" in terms else [], terms, dt)
         p0 = self.feet[swing].copy()
+        yaw0 = self.headings[swing]
         for k, target in enumerate(self._com_targets(com, knots, com_profile)):
             ref = {swing: swing_reference(p0, k, knots, length, height)}
-            self._append(structure, self._params(structure, ref, target), name, stance)
+            headings = {**self.headings, swing: yaw0 + float(yaw) * (k + 1) / knots}
+            self._append(structure, self._params(structure, ref, target, headings), name, stance,
+                         headings)
         self.feet[swing] = p0 + np.array([length, 0.0, 0.0])
+        self.headings[swing] = yaw0 + float(yaw)
         return self
 
     def flight(self, knots: int, dt: float, length: float, height: float, *,
@@ -314,7 +354,8 @@ class PhaseBuilder:
             if f not in FEET:
                 raise unknown_name_error("foot", f, FEET)
         terms = self._terms("impulse", costs)
-        key = ("impulse", tuple(feet), tuple(sorted(terms.items())))
+        key = ("impulse", tuple(feet), tuple(sorted(terms.items())),
+               tuple(self.headings[f] for f in feet))
 
         def make():
             nv = self.robot.nv
@@ -350,6 +391,7 @@ class PhaseBuilder:
         key = ("terminal", id(s))
         terminal_structure = self._structure(key, lambda: KnotModel(
             s.model, s.dynamics, list(s.costs), dt=s.dt, kind="terminal"))
-        terminal = Knot(terminal_structure, dict(last.params), last.time, last.phase, last.contacts)
+        terminal = Knot(terminal_structure, dict(last.params), last.time, last.phase, last.contacts,
+                        dict(last.headings))
         return Problem(self.name, self.robot, self.x0, self.knots[:-1], terminal,
                        self.control_bounds)

@@ -19,13 +19,19 @@ from .robot import Robot
 
 @dataclass
 class Knot:
-    """One knot: its structure, parameter values, start time, phase and active soles."""
+    """One knot: its structure, parameter values, start time, phase and active soles.
+
+    ``headings``: the yaw (rad) at which the plan puts each sole at this knot (the support
+    rectangle of a sole in contact; the reference of a swinging one), when the problem was
+    built from phases; empty otherwise.
+    """
 
     structure: KnotModel
     params: dict[str, np.ndarray]
     time: float
     phase: str
     contacts: tuple[str, ...]
+    headings: dict[str, float] = field(default_factory=dict)
 
     @property
     def kind(self) -> str:
