@@ -27,7 +27,7 @@ frames, foot size), contact and cost settings, solver settings and a list of pha
     dt = 0.03
 
 Phase kinds: ``double`` (``com``, ``com_profile``), ``step`` (``swing``, ``length``,
-``height``, ``com``, ``com_profile``),
+``height``, ``yaw``: radians the swinging sole turns, ``com``, ``com_profile``),
 ``flight`` (``length``, ``height``; ``knots = "auto"`` gives the ballistic flight time of
 the height), ``impulse`` (``feet``). Any phase may override cost weights in a ``costs``
 table. ``[sequence] count = n`` solves the phases ``n`` times in a row, each problem starting
@@ -63,11 +63,13 @@ TOP_KEYS = ("name", "title", "description", "thesis", "expected", "robot", "cont
 ROBOT_KEYS = ("name", "variant", "soles", "foot_size", "locked", "posture")
 CONTACT_KEYS = ("gains", "mu", "friction_facets", "friction_inner", "restitution")
 COST_KEYS = (*COST_TERMS, "torso_weight")
-SOLVER_KEYS = ("name", "max_iter", "th_stop", "init_reg", "control_bounds")
+SOLVER_KEYS = ("name", "max_iter", "th_stop", "init_reg", "control_bounds", "hard",
+               "constraint_tolerance")
 SEQUENCE_KEYS = ("count",)
 PHASE_KEYS = {
     "double": ("kind", "name", "knots", "dt", "com", "com_profile", "costs"),
-    "step": ("kind", "name", "knots", "dt", "swing", "length", "height", "com", "com_profile", "costs"),
+    "step": ("kind", "name", "knots", "dt", "swing", "length", "height", "yaw", "com",
+             "com_profile", "costs"),
     "flight": ("kind", "name", "knots", "dt", "length", "height", "costs"),
     "impulse": ("kind", "name", "feet", "costs"),
 }
@@ -84,11 +86,22 @@ class CaseError(ValueError):
 
 @dataclass
 class SolverSettings:
+    """``[solver]``: the DDP-family solver and its settings.
+
+    ``hard = true`` makes the barrier terms (friction cone with unilaterality, CoP, joint
+    limits) hard constraints, solved by the augmented-Lagrangian loop over this solver
+    (``rh5opt solve --hard-constraints`` does the same for one run); they then hold to
+    ``constraint_tolerance`` (default 1e-6, in each constraint's units: N, N·m, rad,
+    rad/s), and ``th_stop`` is the final inner (stationarity) tolerance.
+    """
+
     name: str = "box-fddp"
     max_iter: int = 500
     th_stop: float = 1e-7
     init_reg: float = 0.1
     control_bounds: str = "effort"
+    hard: bool = False
+    constraint_tolerance: float = 1e-6
 
 
 @dataclass
@@ -199,7 +212,7 @@ def _add_phase(b: PhaseBuilder, phase: dict, what: str, source) -> None:
                    _number(phase.get("length", 0.0), f"{what}.length", source),
                    _number(phase.get("height", 0.0), f"{what}.height", source),
                    com=phase.get("com"), com_profile=phase.get("com_profile", "linear"),
-                   costs=costs, **extra)
+                   costs=costs, yaw=_number(phase.get("yaw", 0.0), f"{what}.yaw", source), **extra)
         else:
             b.flight(knots, dt, _number(phase.get("length", 0.0), f"{what}.length", source),
                      _number(phase.get("height", 0.0), f"{what}.height", source), costs=costs, **extra)
@@ -239,6 +252,9 @@ def parse_case(data: dict, source: Path | None = None) -> Case:
     if solver.name not in SOLVERS:
         raise CaseError(_where(source, str(unknown_name_error("solver", solver.name, SOLVERS))))
     _number(solver.max_iter, "[solver].max_iter", source, integer=True, minimum=0)
+    if not isinstance(solver.hard, bool):
+        raise CaseError(_where(source, f"[solver].hard must be true or false, not {solver.hard!r}"))
+    _number(solver.constraint_tolerance, "[solver].constraint_tolerance", source, positive=True)
     if solver.control_bounds not in ("effort", "none"):
         raise CaseError(_where(source, f"[solver].control_bounds must be 'effort' or 'none', "
                                        f"not {solver.control_bounds!r}"))

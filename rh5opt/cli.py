@@ -195,8 +195,10 @@ def _add_solve_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no iteration log")
     parser.add_argument("--solver", default="fddp", choices=("fddp", "ipopt"),
                         help="fddp (the case's box-FDDP, default) or ipopt (multiple-shooting transcription)")
-    parser.add_argument("--hard-constraints", action="store_true",
-                        help="with --solver ipopt: friction, CoP and joint limits as constraints, not penalties")
+    parser.add_argument("--hard-constraints", action=argparse.BooleanOptionalAction, default=None,
+                        help="friction, CoP and joint limits as hard constraints, not penalties "
+                        "(augmented Lagrangian on the box-FDDP core; with --solver ipopt, Ipopt's "
+                        "inequalities); default: the case's [solver] hard")
     parser.add_argument("--warm-start-fddp", action="store_true",
                         help="with --solver ipopt: start Ipopt from the FDDP solution")
     parser.add_argument("--hessian", default="gauss-newton", choices=("gauss-newton", "exact"),
@@ -216,10 +218,14 @@ def run_solve(args: argparse.Namespace) -> int:
                          warm_start_fddp=args.warm_start_fddp, hessian=args.hessian)
     state = "converged" if summary["converged"] else f"NOT converged ({summary['status']})"
     cop = summary.get("max_cop_outside_m")
+    viol = summary.get("max_constraint_violation")
     print(f"{summary['case']}: {state} after {summary['iterations']} iterations, cost "
           f"{summary['cost']:.6g}, solve {summary['solve_time_s']:.2f} s (build "
           f"{summary['build_time_s']:.1f} s), max gap {summary['max_gap']:.2e}"
+          + ("" if viol is None else f", max constraint violation {viol:.2e}")
           + ("" if cop is None else f", max CoP outside {cop * 1000:.2f} mm"))
+    if summary.get("verdict"):
+        print(f"balance: {summary['verdict']}")
     print(f"results in {summary['output_dir']}")
     return 0 if summary["converged"] else 1
 

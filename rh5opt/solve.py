@@ -3,7 +3,10 @@
 ``solve_case`` is what ``rh5opt solve`` runs. Its outputs in the result directory:
 
 * ``summary.json``: case, robot, sizes, solver, iterations, convergence, status, cost, stop,
-  times, ``max_cop_outside_m`` and ``max_gap`` (largest dynamics defect);
+  times, ``max_cop_outside_m``, ``max_gap`` (largest dynamics defect), the balance
+  ``classification`` and ``verdict``; with hard constraints also
+  ``max_constraint_violation`` and ``constraint_violations`` (the largest violation of each
+  kind of constraint: ``friction``, ``cop``, ``limits``, in their own units);
 * ``solution.npz``: times, states, controls and per-knot contact wrenches (see
   :class:`rh5opt.solution.Solution`);
 * unless disabled: ``analysis.json``, figures and the 1 kHz trajectory (:mod:`rh5opt.report`).
@@ -30,11 +33,14 @@ from .export.atomic import write_text_atomic
 from .problem import Problem
 from .solution import Solution
 from .solvers import BoxFDDP, FDDP, VerboseCallback
+from .solvers.augmented_lagrangian import AugmentedLagrangian, OuterVerboseCallback
 
 FEET = ("left", "right")
 
 
 SOLVERS = ("fddp", "ipopt")
+#: Entries of an Ipopt result's ``violations`` that are not inequality terms.
+IPOPT_EQUALITIES = ("dynamics", "defects", "controls")
 
 
 @dataclass
@@ -62,10 +68,23 @@ class _IpoptView:
     timings: dict
 
 
-def _solver(case: Case, evaluator: ProblemEvaluator, verbose: bool):
+def _solver(case: Case, evaluator: ProblemEvaluator, verbose: bool, hard: bool = False):
     cls = BoxFDDP if case.solver.name == "box-fddp" else FDDP
     callbacks = [VerboseCallback()] if verbose else []
+    if hard:
+        return AugmentedLagrangian(evaluator, inner=cls, th_stop=case.solver.th_stop,
+                                   th_viol=case.solver.constraint_tolerance, callbacks=callbacks,
+                                   outer_callbacks=[OuterVerboseCallback()] if verbose else [])
     return cls(evaluator, th_stop=case.solver.th_stop, callbacks=callbacks)
+
+
+def violations_by_kind(violations: dict[str, float]) -> dict[str, float]:
+    """The largest violation per kind of constraint term (``friction_left`` → ``friction``)."""
+    out: dict[str, float] = {}
+    for name, value in violations.items():
+        kind = name.split("_")[0]
+        out[kind] = max(out.get(kind, 0.0), float(value))
+    return dict(sorted(out.items()))
 
 
 def max_gap(evaluator: ProblemEvaluator, xs, values: dict) -> float:
@@ -76,8 +95,18 @@ def max_gap(evaluator: ProblemEvaluator, xs, values: dict) -> float:
 
 
 def solve_problem(case: Case, problem: Problem, *, max_iter: int, threads: int = 1,
-                  verbose: bool = True, warm: tuple | None = None) -> ProblemResult:
-    evaluator = ProblemEvaluator(problem, threads=threads, verbose=verbose)
+                  verbose: bool = True, warm: tuple | None = None,
+                  hard: bool = False) -> ProblemResult:
+    """Solve one problem with the case's DDP-family solver; ``hard``: the constraint terms
+    as hard constraints (:class:`~rh5opt.solvers.augmented_lagrangian.AugmentedLagrangian`
+    over that solver, on :class:`~rh5opt.constrained.ConstrainedEvaluator`)."""
+    if hard:
+        from .constrained import ConstrainedEvaluator
+
+        evaluator: ProblemEvaluator = ConstrainedEvaluator(problem, threads=threads,
+                                                           verbose=verbose)
+    else:
+        evaluator = ProblemEvaluator(problem, threads=threads, verbose=verbose)
     init_reg, feasible = case.solver.init_reg, False
     if warm is None:
         xs = [problem.x0.copy() for _ in range(problem.T + 1)]
@@ -90,7 +119,7 @@ def solve_problem(case: Case, problem: Problem, *, max_iter: int, threads: int =
         feasible = all(np.max(np.abs(evaluator.difference(xs[k + 1], xnext[k]))) < 1e-12
                        for k in range(problem.T))
         init_reg = 1e-9 if feasible else init_reg
-    solver = _solver(case, evaluator, verbose)
+    solver = _solver(case, evaluator, verbose, hard)
     result = solver.solve(xs, us, max_iter=max_iter, init_reg=init_reg, is_feasible=feasible)
     values = evaluator.evaluate_all(result.xs, result.us)
     return ProblemResult(problem, result, values, max_gap(evaluator, result.xs, values),
@@ -121,7 +150,7 @@ def solve_problem_ipopt(case: Case, problem: Problem, *, max_iter: int, hard: bo
 
 def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
     """Concatenate the solved problems of a case into one :class:`Solution`."""
-    times, xs, us, kinds, contacts, wrenches = [], [], [], [], [], []
+    times, xs, us, kinds, contacts, wrenches, yaws = [], [], [], [], [], [], []
     t_offset = 0.0
     nu = parts[0].problem.robot.nu
     for part in parts:
@@ -138,6 +167,9 @@ def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
             kinds.append(kind)
             active = [f in knot.contacts for f in FEET]
             contacts.append(active)
+            # the planned heading of each sole in contact (the analysis's support rectangles)
+            yaws.append([float(knot.headings[f]) if on and f in knot.headings else None
+                         for f, on in zip(FEET, active)])
             w = np.full((2, 6), np.nan)
             forces = part.values["forces"][k]
             j = 0
@@ -161,27 +193,30 @@ def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
         contacts=np.array(contacts, dtype=bool), wrenches=np.array(wrenches),
         status=status, converged=converged, cost=float(sum(p.result.cost for p in parts)),
         iterations=int(sum(p.result.iterations for p in parts)),
-        info={"problems": len(parts), "stop": float(result.stop)},
+        info={"problems": len(parts), "stop": float(result.stop), "sole_yaw": yaws},
     )
 
 
 def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | None = None, *,
                max_iter: int | None = None, threads: int = 1, verbose: bool = True,
-               outputs: bool = True, solver: str = "fddp", hard_constraints: bool = False,
+               outputs: bool = True, solver: str = "fddp", hard_constraints: bool | None = None,
                warm_start_fddp: bool = False, hessian: str = "gauss-newton") -> dict:
     """Solve a case and write its results; returns the summary (also ``summary.json``).
 
-    ``solver="ipopt"`` solves the same problem by the Ipopt transcription, with the
-    barrier terms as constraints when ``hard_constraints``; ``warm_start_fddp`` starts
-    Ipopt from an FDDP solution.
+    ``hard_constraints`` (default: the case's ``[solver] hard``) turns the barrier terms
+    (friction cone with unilaterality, CoP, joint limits) into hard constraints: with
+    ``solver="fddp"`` solved by the augmented-Lagrangian loop over the case's box-FDDP,
+    with ``solver="ipopt"`` by the Ipopt transcription (the cross-check);
+    ``warm_start_fddp`` starts Ipopt from an FDDP solution.
     """
     if solver not in SOLVERS:
         from .errors import unknown_name_error
 
         raise unknown_name_error("solver", solver, SOLVERS)
-    if (hard_constraints or warm_start_fddp or hessian != "gauss-newton") and solver != "ipopt":
-        raise ValueError("--hard-constraints, --warm-start-fddp and --hessian need --solver ipopt")
+    if (warm_start_fddp or hessian != "gauss-newton") and solver != "ipopt":
+        raise ValueError("--warm-start-fddp and --hessian need --solver ipopt")
     case = load_case(name_or_path)
+    hard = case.solver.hard if hard_constraints is None else bool(hard_constraints)
     out = Path(out_dir) if out_dir is not None else Path("results") / case.name
     robot = case.robot()
     if solver == "fddp":
@@ -195,10 +230,11 @@ def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | Non
             print(f"rh5opt: {problem.summary()}")
         if solver == "ipopt":
             part = solve_problem_ipopt(case, problem, max_iter=max_iter if max_iter is not None
-                                       else 3000, hard=hard_constraints, warm_fddp=warm_start_fddp,
+                                       else 3000, hard=hard, warm_fddp=warm_start_fddp,
                                        hessian=hessian, verbose=verbose)
         else:
-            part = solve_problem(case, problem, max_iter=max_iter, threads=threads, verbose=verbose)
+            part = solve_problem(case, problem, max_iter=max_iter, threads=threads,
+                                 verbose=verbose, hard=hard)
         parts.append(part)
         if not part.result.converged:
             break
@@ -206,6 +242,11 @@ def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | Non
     wall = time.perf_counter() - t_start
     finite = all(p.result.status != "nan" and np.all(np.isfinite(np.asarray(p.result.xs)))
                  for p in parts)
+    converged = bool(finite and len(parts) == case.count and all(p.result.converged for p in parts))
+    if solver == "fddp":
+        solver_name = case.solver.name + (" + augmented Lagrangian (hard constraints)" if hard else "")
+    else:
+        solver_name = "ipopt (hard constraints)" if hard else "ipopt"
     summary: dict[str, Any] = {
         "case": case.name,
         "title": case.title,
@@ -216,10 +257,10 @@ def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | Non
         "running_knots": int(sum(p.problem.T for p in parts)),
         "problems": len(parts),
         "problems_in_case": case.count,
-        "solver": case.solver.name if solver == "fddp" else
-        ("ipopt (hard constraints)" if hard_constraints else "ipopt"),
+        "solver": solver_name,
+        "hard_constraints": hard,
         "iterations": int(sum(p.result.iterations for p in parts)),
-        "converged": bool(finite and len(parts) == case.count and all(p.result.converged for p in parts)),
+        "converged": converged,
         "status": parts[-1].result.status if parts[-1].result.converged or not finite else
         next(p.result.status for p in parts if not p.result.converged),
         "cost": float(sum(p.result.cost for p in parts)),
@@ -234,7 +275,28 @@ def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | Non
     if solver == "ipopt":
         summary["max_constraint_violation"] = float(max(p.ipopt.max_constraint_violation
                                                         for p in parts))
+        if hard:
+            terms: dict[str, float] = {}
+            for p in parts:
+                for name, value in p.ipopt.violations.items():
+                    if name not in IPOPT_EQUALITIES:
+                        terms[name] = max(terms.get(name, 0.0), value)
+            summary["constraint_violations"] = violations_by_kind(terms)
         summary["ipopt_status"] = [p.ipopt.return_status for p in parts]
+    elif hard:
+        terms = {}
+        for p in parts:
+            for name, value in p.result.violations.items():
+                terms[name] = max(terms.get(name, 0.0), value)
+        summary["max_constraint_violation"] = float(max(
+            (p.result.max_violation for p in parts), default=0.0))
+        summary["constraint_violations"] = violations_by_kind(terms)
+        summary["constraint_tolerance"] = case.solver.constraint_tolerance
+        summary["objective"] = float(sum(p.result.objective for p in parts))
+        summary["outer_iterations"] = int(sum(len(p.result.outer) for p in parts))
+    if not converged:
+        summary["message"] = next((p.result.message for p in parts if not p.result.converged
+                                   and getattr(p.result, "message", "")), "")
     out.mkdir(parents=True, exist_ok=True)
     if finite:
         solution = to_solution(case, parts)
@@ -243,7 +305,9 @@ def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | Non
 
         analysis = analyze(solution, robot)
         summary["max_cop_outside_m"] = float(analysis.stability.max_cop_outside_m)
+        # a solve that did not converge (infeasible, iteration limit): "not judged"
         summary["classification"] = analysis.stability.classification
+        summary["verdict"] = analysis.stability.verdict
         if outputs:
             from .report import write_outputs
 

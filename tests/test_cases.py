@@ -181,6 +181,6 @@ def test_solve_with_ipopt_hard_constraints_writes_the_same_outputs(tmp_path):
 
 
 def test_ipopt_options_need_the_ipopt_solver(capsys, tmp_path):
-    assert main(["solve", str(SHORT), "--out", str(tmp_path), "--hard-constraints"]) == 2
+    assert main(["solve", str(SHORT), "--out", str(tmp_path), "--warm-start-fddp"]) == 2
     assert "need --solver ipopt" in capsys.readouterr().err
     assert main(["solve", str(SHORT), "--out", str(tmp_path), "--hessian", "exact"]) == 2
