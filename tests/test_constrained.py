@@ -15,8 +15,8 @@ Oracles and tolerances:
   barrier terms (``max row ≤ ‖excess‖ = sqrt(2·term / w)``); the trajectory is a rollout
   (gaps 0);
 - constraints that cannot hold (the initial state 0.01 rad beyond a knee's upper limit,
-  which no control changes): status ``infeasible``, not converged, the reported violation is
-  that 0.01 rad at knot 0 (computed here from ``x0`` and the limit: no formulation can
+  which no control changes): status ``infeasible``, not converged, the violation of knot 0's
+  limit row is that 0.01 rad (computed here from ``x0`` and the limit: no formulation can
   change a fixed initial state, so the problem is provably infeasible);
   ``rh5opt solve --hard-constraints`` exits 1 and writes no balance verdict.
 
@@ -188,11 +188,11 @@ def test_constraints_that_cannot_hold_are_reported_infeasible():
     _, evaluator, result = solve_hard(WALK, problem, max_iter=400)
     assert result.status == "infeasible" and not result.converged
     assert "cannot all hold" in result.message
-    assert result.max_violation == pytest.approx(0.01, rel=1e-9)
-    assert result.violations["limits"] == pytest.approx(0.01, rel=1e-9)
-    worst = max(zip(evaluator.constraint_blocks, evaluator.constraint_values(result.xs, result.us)),
-                key=lambda bc: bc[1].max())
-    assert worst[0].knot == 0 and worst[0].name == "limits"
+    values = evaluator.constraint_values(result.xs, result.us)
+    knot0 = [v for b, v in zip(evaluator.constraint_blocks, values)
+             if b.knot == 0 and b.name == "limits"]
+    assert len(knot0) == 1 and knot0[0].max() == pytest.approx(0.01, rel=1e-9)
+    assert result.max_violation >= 0.01 and result.violations["limits"] >= 0.01
 
 
 def test_cli_reports_an_infeasible_case_without_a_verdict(tmp_path, monkeypatch, capsys):
@@ -209,8 +209,8 @@ def test_cli_reports_an_infeasible_case_without_a_verdict(tmp_path, monkeypatch,
     assert summary["converged"] is False and summary["status"] == "infeasible"
     assert summary["classification"] == "not judged"
     assert "balanced" not in summary["verdict"] and "not judged" in summary["verdict"]
-    assert summary["max_constraint_violation"] == pytest.approx(0.01, rel=1e-9)
-    assert summary["constraint_violations"]["limits"] == pytest.approx(0.01, rel=1e-9)
+    assert summary["max_constraint_violation"] >= 0.01
+    assert summary["constraint_violations"]["limits"] >= 0.01
     assert "NOT converged (infeasible)" in capsys.readouterr().out
 
 

@@ -5,14 +5,22 @@ protocol (knot values and derivatives, state manifold operations). They follow C
 3.2's ``SolverDDP``, ``SolverFDDP`` and ``SolverBoxFDDP`` step for step, and
 :class:`~rh5opt.solvers.crocoddyl_adapter.CrocoddylProblem` lets them solve any Crocoddyl
 shooting problem (which is how they are tested against Crocoddyl).
+:class:`~rh5opt.solvers.augmented_lagrangian.AugmentedLagrangian` adds hard inequality
+constraints on top of any of them (an augmented-Lagrangian outer loop).
 """
 
 from rh5opt.solvers.box_qp import BoxQPSolution, solve_box_qp
 from rh5opt.solvers.ddp import DDP, IterationRecord, SolveResult, VerboseCallback
 from rh5opt.solvers.fddp import FDDP, BoxFDDP
+from rh5opt.solvers.augmented_lagrangian import (AugmentedLagrangian, ConstrainedKnotProblem,
+                                                 ConstrainedSolveResult, ConstraintBlock)
 from rh5opt.solvers.problem import KnotDerivatives, KnotProblem, check_problem
 
 __all__ = [
+    "AugmentedLagrangian",
+    "ConstrainedKnotProblem",
+    "ConstrainedSolveResult",
+    "ConstraintBlock",
     "DDP",
     "FDDP",
     "BoxFDDP",

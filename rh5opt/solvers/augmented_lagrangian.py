@@ -33,11 +33,13 @@ Jallet et al. 2022, whose bound-constrained-Lagrangian schedule it follows):
 The first inner solve starts from the penalties the problem declares (for rh5opt's
 problems: the barrier weights, so that it is the penalized problem) and zero shifts.
 
-The solve is **infeasible** when the penalties of the rows that still violate their
-constraint have reached ``rho_max`` and the violation no longer shrinks: the inner solver
-then minimizes (locally) the violation itself, and a positive minimum means that the
-constraints cannot all hold (as far as a local method can tell). It reports
-``status = "infeasible"``, not converged.
+The solve is **infeasible** when rows that still violate their constraint no longer respond
+to their penalties: grown ``insensitive_growth``-fold (10⁴) in consecutive increases without
+halving their residual (which must exceed ``100 th_viol``), or at ``rho_max``. The inner
+solver then minimizes (locally) the violation itself, and a positive minimum means that the
+constraints cannot all hold (as far as a local method can tell); also an inner solve that
+breaks down (regularization limit) at such penalties. It reports ``status = "infeasible"``,
+not converged.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ from __future__ import annotations
 import math
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from time import perf_counter
 from typing import Protocol, TextIO, runtime_checkable
 
@@ -169,6 +171,9 @@ class AugmentedLagrangian:
             1e-3)``); then ``× stop_factor`` per outer iteration down to ``th_stop``.
         rho_factor, rho_max, stall_ratio: the penalty update (step 4 of the module
             docstring).
+        insensitive_growth: a violated row whose penalty grew by this factor in consecutive
+            increases without halving its residual makes the problem infeasible (default
+            1e4, four increases; rows at ``rho_max`` count too).
         max_outer: the largest number of outer iterations.
         callbacks: receive every inner :class:`IterationRecord`;
             ``outer_callbacks`` every :class:`OuterRecord`.
@@ -178,7 +183,7 @@ class AugmentedLagrangian:
                  inner_settings: dict | None = None, th_viol: float = 1e-6,
                  th_stop: float | None = None, th_stop_initial: float | None = None,
                  stop_factor: float = 0.1, rho_factor: float = 10.0, rho_max: float = 1e9,
-                 stall_ratio: float = 0.25, max_outer: int = 40,
+                 stall_ratio: float = 0.25, insensitive_growth: float = 1e4, max_outer: int = 40,
                  callbacks: Sequence[Callable[[IterationRecord], None]] = (),
                  outer_callbacks: Sequence[OuterCallback] = ()) -> None:
         for name in ("constraint_blocks", "constraint_values", "set_constraint_parameters"):
@@ -208,6 +213,7 @@ class AugmentedLagrangian:
         self.rho_factor = float(rho_factor)
         self.rho_max = float(rho_max)
         self.stall_ratio = float(stall_ratio)
+        self.insensitive_growth = float(insensitive_growth)
         self.max_outer = int(max_outer)
         self.callbacks = list(callbacks)
         self.outer_callbacks = list(outer_callbacks)
@@ -229,6 +235,20 @@ class AugmentedLagrangian:
             out[b.name] = max(out.get(b.name, 0.0), max(v, 0.0))
         return out
 
+    def _stuck(self, pis, start_pi, growth, rhos) -> int:
+        """Rows whose violation no longer responds to their penalty: at ``rho_max``, or
+        grown ``insensitive_growth``-fold in a row while the residual stayed above half
+        its value before (and clearly above ``th_viol``). For a feasible row the residual
+        falls roughly like ``1/ρ`` once the multiplier settles."""
+        n = 0
+        for pi, ref, g, r in zip(pis, start_pi, growth, rhos):
+            violated = pi > self.th_viol
+            at_max = violated & (r >= self.rho_max)
+            flat = violated & (pi > 100.0 * self.th_viol) & (g >= self.insensitive_growth) & (
+                pi >= 0.5 * ref)
+            n += int(np.sum(at_max | flat))
+        return n
+
     # -------------------------------------------------------------------- solve
     def solve(self, xs_init: Sequence[np.ndarray] | None = None,
               us_init: Sequence[np.ndarray] | None = None, max_iter: int = 500,
@@ -245,6 +265,10 @@ class AugmentedLagrangian:
         xs, us, feasible, reg = xs_init, us_init, bool(is_feasible), init_reg
         omega = self.th_stop_initial
         previous_pi = [np.full(b.size, np.inf) for b in self.blocks]
+        # per row: how much its penalty has grown over its current run of increases, and its
+        # residual before that run (for the infeasibility test)
+        growth = [np.ones(b.size) for b in self.blocks]
+        start_pi = [np.full(b.size, np.inf) for b in self.blocks]
         log: list[IterationRecord] = []
         outer: list[OuterRecord] = []
         totals = {"calc_diff": 0.0, "backward": 0.0, "forward": 0.0, "final_eval": 0.0,
@@ -302,17 +326,21 @@ class AugmentedLagrangian:
                 status, message = "max_iter", (f"no convergence within {max_iter} inner "
                                                f"iterations ({it + 1} outer)")
                 break
-            stuck = [(pi > self.th_viol) & (pi > self.stall_ratio * prev) & (r >= self.rho_max)
-                     for pi, prev, r in zip(pis, previous_pi, rhos)]
-            if result.converged and any(s.any() for s in stuck):
+            stuck = self._stuck(pis, start_pi, growth, rhos)
+            if (result.converged or result.status == "regularization_limit") and stuck:
                 status, message = "infeasible", (
-                    f"the constraints cannot all hold: with penalties at rho_max = "
-                    f"{self.rho_max:g} the violation stalls at {viol:.3e} (primal residual "
-                    f"{pi_max:.3e} > th_viol = {self.th_viol:g})")
+                    f"the constraints cannot all hold: {stuck} violated row(s) no longer respond "
+                    f"to their penalties (grown to up to {max(float(r.max()) for r in rhos):.0e}); "
+                    f"the violation stalls at {viol:.3e} (primal residual {pi_max:.3e} > th_viol "
+                    f"= {self.th_viol:g})")
                 break
             if not result.converged and result.status == "regularization_limit":
                 status, message = result.status, result.message
                 break
+            for i, (pi, prev, r, nr) in enumerate(zip(pis, previous_pi, rhos, new_rhos)):
+                grew = nr > r
+                start_pi[i] = np.where(grew & (growth[i] == 1.0), np.minimum(prev, pi), start_pi[i])
+                growth[i] = np.where(grew, growth[i] * (nr / r), 1.0)
             previous_pi = pis
             shifts = [l_ / r for l_, r in zip(lam, new_rhos)]
             rhos = new_rhos
@@ -328,11 +356,12 @@ class AugmentedLagrangian:
         penalty = sum(0.5 * b.scale * float(np.dot(w, np.maximum(cb, 0.0) ** 2))
                       for b, cb, w in zip(self.blocks, c, weights)) if c else 0.0
         totals["total"] = perf_counter() - t_start
+        # every field of the last inner result (trajectory, final gains, ...), then ours
+        inner = {f.name: getattr(result, f.name) for f in fields(SolveResult)}
+        inner.update(cost=objective + penalty, iterations=len(log), converged=status == "converged",
+                     status=status, message=message, log=log, timings=totals)
         return ConstrainedSolveResult(
-            xs=result.xs, us=result.us, cost=objective + penalty, iterations=len(log),
-            converged=status == "converged", status=status, stop=result.stop,
-            gap_norm=result.gap_norm, is_feasible=result.is_feasible, message=message, log=log,
-            timings=totals, objective=objective,
+            **inner, objective=objective,
             max_violation=outer[-1].max_violation if outer else math.nan,
             violations=self._violations(c) if c else {},
             primal_residual=pi_max, multipliers=lam, penalties=rhos, outer=outer)
