@@ -40,6 +40,16 @@ STATUS = {
     "Diverging_Iterates": "diverged",
 }
 
+#: Ipopt's ``tol`` by default. Rounding bounds what Ipopt's scaled NLP error can reach on
+#: problems with stiff terms: on W2 the dual infeasibility stalls at 1-3e-8 (the 1e8 landing
+#: weight times the rounding of a sole position), so at 1e-8 W2 ended
+#: "Solved_To_Acceptable_Level" in both modes. With 1e-7 every shipped case ends
+#: "Solve_Succeeded", penalized and hard, with the Gauss-Newton Hessian (measured: W2 68/54
+#: iterations penalized/hard, W2-half 75/61, J1 55/40, J2 44/61, J3 44+53+54/49+160+104, balance
+#: 29/34, squats 86/98, W1 33/34), and the optima agree with those at 1e-8 to 1e-15 relative
+#: (W2 hard 1581.85349805711).
+DEFAULT_TOL = 1e-7
+
 #: nlpsol options that are CasADi's own (not Ipopt's) and may be given in ``ipopt_options``.
 _CASADI_OPTIONS = ("print_time", "verbose", "error_on_fail", "record_time")
 
@@ -133,10 +143,8 @@ def _ipopt_options(tol: float, max_iter: int, verbose: bool, hard: bool,
                    extra: Mapping | None) -> dict:
     opts = {
         "ipopt.tol": tol,
-        # "acceptable" (Solved_To_Acceptable_Level) then means: within 10·tol for 15
-        # iterations but not below tol, which is where rounding stops problems with stiff
-        # terms: on W2 the dual infeasibility stalls at 1-3e-8 (of the order of the 1e8
-        # landing weight times the rounding of a sole position).
+        # "acceptable" (Solved_To_Acceptable_Level): within 10·tol for 15 iterations but not
+        # below tol (see DEFAULT_TOL); reported as not converged.
         "ipopt.acceptable_tol": 10 * tol,
         "ipopt.max_iter": max_iter,
         "ipopt.linear_solver": "mumps",
@@ -207,7 +215,7 @@ def _violations(tr: Transcription, xs, us, ds, hard: bool) -> tuple[dict, list, 
 def solve_ipopt(problem: Problem, *, hard_constraints: bool = False,
                 hessian: str = "gauss-newton",
                 warm_start: tuple[Sequence[np.ndarray], Sequence[np.ndarray]] | object | None = None,
-                max_iter: int = 3000, tol: float = 1e-8, verbose: bool = True,
+                max_iter: int = 3000, tol: float = DEFAULT_TOL, verbose: bool = True,
                 compile: bool = True, ipopt_options: Mapping | None = None) -> IpoptResult:
     """Solve ``problem`` with Ipopt by direct multiple shooting.
 
@@ -223,7 +231,8 @@ def solve_ipopt(problem: Problem, *, hard_constraints: bool = False,
             from; the states become the chart references ``x̄_k`` (``x̄_0 = x0``). Default:
             ``x0`` at every knot and quasi-static torques. The accelerations and forces
             start from the dynamics at the guess.
-        max_iter, tol: Ipopt's ``max_iter`` and ``tol``.
+        max_iter, tol: Ipopt's ``max_iter`` and ``tol`` (default :data:`DEFAULT_TOL`, 1e-7:
+            every shipped case ends ``Solve_Succeeded``).
         verbose: Ipopt's iteration log (print level 5) and the compile messages.
         compile: compile the stage functions (cached on disk); ``False``: interpret them.
         ipopt_options: further Ipopt options (``"mu_strategy": "adaptive"``, ...), which
