@@ -46,8 +46,7 @@ STATUS = {
 #: "Solved_To_Acceptable_Level" in both modes. With 1e-7 every shipped case ends
 #: "Solve_Succeeded", penalized and hard, with the Gauss-Newton Hessian (measured: W2 68/54
 #: iterations penalized/hard, W2-half 75/61, J1 55/40, J2 44/61, J3 44+53+54/49+160+104, balance
-#: 29/34, squats 86/98, W1 33/34), and the optima agree with those at 1e-8 to 1e-15 relative
-#: (W2 hard 1581.85349805711).
+#: 29/34, squats 86/98, W1 33/34); W2's hard optimum is 1581.85349805711 at either tolerance.
 DEFAULT_TOL = 1e-7
 
 #: nlpsol options that are CasADi's own (not Ipopt's) and may be given in ``ipopt_options``.
