@@ -11,9 +11,9 @@ Oracles and tolerances:
   Ipopt's hard transcription (an independent method): a step (``tests/data/walk-short.toml``)
   and a hop with friction and CoP constraints on the touchdown impulse
   (``tests/data/jump-short.toml``): same cost to 1e-6 relative; every constraint holds to
-  1e-6 in its units, re-evaluated from the solution by the *penalized* problem's compiled
-  barrier terms (``max row ≤ ‖excess‖ = sqrt(2·term / w)``); the trajectory is a rollout
-  (gaps 0);
+  1e-6 in its units, re-evaluated from the solution in numpy (the residuals' matrices applied
+  to the knots' contact forces, Pinocchio's ``difference`` for the limits); the trajectory is
+  a rollout (gaps 0);
 - constraints that cannot hold (the initial state 0.01 rad beyond a knee's upper limit,
   which no control changes): status ``infeasible``, not converged, the violation of knot 0's
   limit row is that 0.01 rad (computed here from ``x0`` and the limit: no formulation can
@@ -74,29 +74,60 @@ def jump():
     return solve_hard(JUMP)
 
 
-def penalized_violations(problem, xs, us) -> dict[str, float]:
-    """The largest constraint excess per barrier term, from the penalized problem's own
-    compiled terms: a term ``w·½‖e‖²`` bounds every row of its excess by ``‖e‖``."""
-    values = ProblemEvaluator(problem, verbose=False).evaluate_all(xs, us)
+@pytest.fixture(scope="module")
+def penalized():
+    """The penalized problem's own evaluator (the oracle of the violations), built once."""
+    cache: dict[int, ProblemEvaluator] = {}
+
+    def get(problem):
+        if id(problem) not in cache:
+            cache[id(problem)] = ProblemEvaluator(problem, verbose=False)
+        return cache[id(problem)]
+    return get
+
+
+def constraint_rows(evaluator, block, values, xs):
+    """``c ≤ 0`` of one block formed here in numpy: the residual's own matrix applied to the
+    contact force the knot computed (friction cone, CoP), or ``x ⊖ x_neutral`` with
+    Pinocchio (joint limits), against the residual's bounds."""
+    problem = evaluator.problem
+    knot = problem.all_knots[block.knot]
+    res: AugmentedLagrangianResidual = next(c.residual for c in knot.structure.costs
+                                            if c.name == block.name)
+    inner = res.inner
+    if hasattr(inner, "A"):
+        names = knot.structure.functions().force_names
+        f = values["forces"][block.knot].reshape(len(names), -1)[names.index(inner.contact)]
+        raw = inner.A @ (f[:3] if inner.A.shape[1] == 3 else f)
+    else:
+        nq, x, ref = problem.robot.nq, xs[block.knot], inner.x_ref
+        raw = np.concatenate([pin.difference(problem.robot.model, ref[:nq], x[:nq]),
+                              x[nq:] - ref[nq:]])
+    lo, up = np.isfinite(res.lb), np.isfinite(res.ub)
+    return type(inner).__name__, np.concatenate([res.lb[lo] - raw[lo], raw[up] - res.ub[up]])
+
+
+def numpy_violations(evaluator, xs, us) -> dict[str, float]:
+    """The largest violation per constraint term, from :func:`constraint_rows`."""
+    values = evaluator.evaluate_all(xs, us)
     out: dict[str, float] = {}
-    for k, knot in enumerate(problem.all_knots):
-        for cost in knot.structure.costs:
-            if isinstance(cost.activation, QuadraticBarrier) and cost.name in values["terms"][k]:
-                norm = np.sqrt(2.0 * max(values["terms"][k][cost.name], 0.0) / cost.weight)
-                out[cost.name] = max(out.get(cost.name, 0.0), float(norm))
+    for b in evaluator.constraint_blocks:
+        _, c = constraint_rows(evaluator, b, values, xs)
+        out[b.name] = max(out.get(b.name, 0.0), float(np.max(c, initial=0.0)))
     return out
 
 
 # ------------------------------------------------------------ the augmented problem
-def test_augmented_problem_before_any_update_is_the_penalized_problem(walk):
+def test_augmented_problem_before_any_update_is_the_penalized_problem(walk, penalized):
     problem, evaluator, _ = walk
-    penalized = ProblemEvaluator(problem, verbose=False)
     rng = np.random.default_rng(0)
     xs, us = guess(problem)
     xs = [evaluator.integrate(x, 0.02 * rng.standard_normal(evaluator.ndx)) for x in xs]
     us = [u + rng.standard_normal(u.size) for u in us]
-    fresh = ConstrainedEvaluator(problem, verbose=False)   # shifts 0, penalties = weights
-    a, b = fresh.calc_diff_all(xs, us), penalized.calc_diff_all(xs, us)
+    blocks = evaluator.constraint_blocks     # back to shifts 0, penalties = barrier weights
+    evaluator.set_constraint_parameters([np.zeros(b.size) for b in blocks],
+                                        [np.full(b.size, b.rho) for b in blocks])
+    a, b = evaluator.calc_diff_all(xs, us), penalized(problem).calc_diff_all(xs, us)
     assert np.allclose(a.cost, b.cost, rtol=1e-12, atol=0)
     for k in range(problem.T + 1):
         assert np.allclose(a.Lz[k], b.Lz[k], rtol=1e-12, atol=1e-12 * np.abs(b.Lz[k]).max())
@@ -104,8 +135,7 @@ def test_augmented_problem_before_any_update_is_the_penalized_problem(walk):
 
 
 def test_each_term_is_the_shifted_penalty_of_its_constraint_rows(walk):
-    problem, _, _ = walk
-    evaluator = ConstrainedEvaluator(problem, verbose=False)
+    problem, evaluator, _ = walk
     rng = np.random.default_rng(1)
     xs, us = guess(problem)
     xs = [evaluator.integrate(x, 0.05 * rng.standard_normal(evaluator.ndx)) for x in xs]
@@ -115,28 +145,14 @@ def test_each_term_is_the_shifted_penalty_of_its_constraint_rows(walk):
     rhos = [rng.uniform(1.0, 1e3, b.size) for b in blocks]
     evaluator.set_constraint_parameters(shifts, rhos)
     values = evaluator.evaluate_all(xs, us)
-    nq = problem.robot.nq
     checked = set()
-    for b, s, r in zip(blocks, shifts, rhos):
-        knot = evaluator.problem.all_knots[b.knot]
-        cost = next(c for c in knot.structure.costs if c.name == b.name)
-        res: AugmentedLagrangianResidual = cost.residual
-        inner = res.inner
-        if hasattr(inner, "A"):     # friction cone, CoP: A λ of the contact's force
-            names = knot.structure.functions().force_names
-            f = values["forces"][b.knot].reshape(len(names), -1)[names.index(inner.contact)]
-            raw = inner.A @ (f[:3] if inner.A.shape[1] == 3 else f)
-        else:                       # joint limits: x ⊖ x_neutral
-            x, ref = xs[b.knot], inner.x_ref
-            raw = np.concatenate([pin.difference(problem.robot.model, ref[:nq], x[:nq]),
-                                  x[nq:] - ref[nq:]])
-        lo, up = np.isfinite(res.lb), np.isfinite(res.ub)
-        c = np.concatenate([res.lb[lo] - raw[lo], raw[up] - res.ub[up]])
+    constraint_values = evaluator.constraint_values(xs, us)
+    for i, (b, s, r) in enumerate(zip(blocks, shifts, rhos)):
+        kind, c = constraint_rows(evaluator, b, values, xs)
         expected = 0.5 * np.sum(r * np.maximum(c + s, 0.0) ** 2)
         assert values["terms"][b.knot][b.name] == pytest.approx(expected, rel=1e-10, abs=1e-12)
-        assert np.allclose(evaluator.constraint_values(xs, us)[blocks.index(b)], c,
-                           rtol=1e-10, atol=1e-9)
-        checked.add(type(inner).__name__)
+        assert np.allclose(constraint_values[i], c, rtol=1e-10, atol=1e-9)
+        checked.add(kind)
     assert checked == {"FrictionConeResidual", "CoPResidual", "StateResidual"}
 
 
@@ -147,15 +163,15 @@ def test_hard_solve_equals_ipopt_and_every_constraint_holds(which, request):
     assert result.converged, result.message
     assert result.max_violation <= VIOLATION
     assert result.stop < load_case(WALK if which == "walk" else JUMP).solver.th_stop
-    ipopt = solve_ipopt(problem, hard_constraints=True, verbose=False)
-    assert ipopt.converged, ipopt.return_status
-    assert result.cost == pytest.approx(ipopt.cost, rel=COST_RTOL)
-    assert result.objective == pytest.approx(ipopt.objective, rel=COST_RTOL)
-    checked = penalized_violations(problem, result.xs, result.us)
+    checked = numpy_violations(evaluator, result.xs, result.us)
     terms = {c.name for s in problem.structures() for c in s.costs
              if isinstance(c.activation, QuadraticBarrier)}
     assert set(checked) == terms
     assert max(checked.values()) <= VIOLATION, checked
+    ipopt = solve_ipopt(problem, hard_constraints=True, verbose=False)
+    assert ipopt.converged, ipopt.return_status
+    assert result.cost == pytest.approx(ipopt.cost, rel=COST_RTOL)
+    assert result.objective == pytest.approx(ipopt.objective, rel=COST_RTOL)
     assert result.gap_norm == 0.0
     if which == "jump":   # the touchdown impulse carries friction and CoP constraints
         impulse = [b for b in evaluator.constraint_blocks if b.kind == "impulse"]
@@ -228,8 +244,9 @@ def test_case_key_hard_and_its_summary(tmp_path):
     assert set(summary["constraint_violations"]) == {"cop", "friction", "limits"}
     assert summary["outer_iterations"] >= 2 and summary["constraint_tolerance"] == 1e-6
     assert summary["classification"] in ("dynamically balanced", "statically stable")
-    # --no-hard-constraints overrides the case
+    # --no-hard-constraints overrides the case (one iteration is enough to tell)
     code = main(["solve", str(path), "--out", str(tmp_path / "soft"), "--quiet", "--no-outputs",
-                 "--no-hard-constraints"])
+                 "--no-hard-constraints", "--max-iter", "1"])
     soft = json.loads((tmp_path / "soft" / "summary.json").read_text())
-    assert code == 0 and soft["hard_constraints"] is False and "max_constraint_violation" not in soft
+    assert code == 1 and soft["hard_constraints"] is False and "max_constraint_violation" not in soft
+    assert soft["classification"] == "not judged"
