@@ -10,8 +10,10 @@ lifecycle of :mod:`rh5opt.run_dir`: an earlier run's outputs are moved to
 * ``summary.json``: case, robot, sizes, solver, iterations, convergence, status, cost, stop
   (and ``stop_quantity``, what it measures), times (see below), ``max_cop_outside_m``,
   ``max_gap`` (largest dynamics defect), ``stages`` (every solver run, e.g. the FDDP warm
-  start of Ipopt, with its iterations, status and times), the size ``estimate`` and the
-  list of ``files``;
+  start of Ipopt, with its iterations, status and times), the size ``estimate``, the
+  list of ``files``, the balance ``classification`` and ``verdict``; with hard constraints
+  also ``max_constraint_violation`` and ``constraint_violations`` (the largest violation of
+  each kind of constraint: ``friction``, ``cop``, ``limits``, in their own units);
 * ``solution.npz``: times, states, controls and per-knot contact wrenches (see
   :class:`rh5opt.solution.Solution`);
 * unless disabled: ``analysis.json``, figures and the 1 kHz trajectory (:mod:`rh5opt.report`).
@@ -45,6 +47,7 @@ from .run_dir import RunDirectory, check_output_dir
 from .size_guard import SizeLimits, check_case_size
 from .solution import Solution
 from .solvers import BoxFDDP, FDDP, VerboseCallback
+from .solvers.augmented_lagrangian import AugmentedLagrangian, OuterVerboseCallback
 
 FEET = ("left", "right")
 
@@ -62,6 +65,9 @@ STOP_QUANTITY = {
 }
 
 TIME_NAMES = ("build", "solver_setup", "iterations", "evaluation")
+
+#: Entries of an Ipopt result's ``violations`` that are not inequality terms.
+IPOPT_EQUALITIES = ("dynamics", "defects", "controls")
 
 
 @dataclass
@@ -116,10 +122,24 @@ def _stage_of(progress: dict | None, stage: str) -> None:
         progress["stage"] = stage
 
 
-def _solver(case: Case, evaluator: ProblemEvaluator, verbose: bool, callbacks=()):
+def _solver(case: Case, evaluator: ProblemEvaluator, verbose: bool, callbacks=(),
+            hard: bool = False):
     cls = BoxFDDP if case.solver.name == "box-fddp" else FDDP
     callbacks = ([VerboseCallback()] if verbose else []) + list(callbacks)
+    if hard:
+        return AugmentedLagrangian(evaluator, inner=cls, th_stop=case.solver.th_stop,
+                                   th_viol=case.solver.constraint_tolerance, callbacks=callbacks,
+                                   outer_callbacks=[OuterVerboseCallback()] if verbose else [])
     return cls(evaluator, th_stop=case.solver.th_stop, callbacks=callbacks)
+
+
+def violations_by_kind(violations: dict[str, float]) -> dict[str, float]:
+    """The largest violation per kind of constraint term (``friction_left`` → ``friction``)."""
+    out: dict[str, float] = {}
+    for name, value in violations.items():
+        kind = name.split("_")[0]
+        out[kind] = max(out.get(kind, 0.0), float(value))
+    return dict(sorted(out.items()))
 
 
 def max_gap(evaluator: ProblemEvaluator, xs, values: dict) -> float:
@@ -139,14 +159,23 @@ def _stage(solver: str, result, times: dict, stop_quantity: str) -> dict:
 
 def solve_problem(case: Case, problem: Problem, *, max_iter: int, threads: int = 1,
                   verbose: bool = True, warm: tuple | None = None,
-                  progress: dict | None = None) -> ProblemResult:
-    """Solve one problem of ``case`` with the case's FDDP solver (optionally warm-started).
+                  progress: dict | None = None, hard: bool = False) -> ProblemResult:
+    """Solve one problem of ``case`` with the case's DDP-family solver (optionally
+    warm-started); ``hard``: the constraint terms as hard constraints
+    (:class:`~rh5opt.solvers.augmented_lagrangian.AugmentedLagrangian` over that solver, on
+    :class:`~rh5opt.constrained.ConstrainedEvaluator`).
 
     ``progress``, if given, is updated after every iteration (see :class:`RunDirectory`).
     """
     _stage_of(progress, "building the knot functions (code generation, compilation, loading)")
     t0 = time.perf_counter()
-    evaluator = ProblemEvaluator(problem, threads=threads, verbose=verbose)
+    if hard:
+        from .constrained import ConstrainedEvaluator
+
+        evaluator: ProblemEvaluator = ConstrainedEvaluator(problem, threads=threads,
+                                                           verbose=verbose)
+    else:
+        evaluator = ProblemEvaluator(problem, threads=threads, verbose=verbose)
     times = {"build": time.perf_counter() - t0}
     init_reg, feasible = case.solver.init_reg, False
     if warm is None:
@@ -161,9 +190,9 @@ def solve_problem(case: Case, problem: Problem, *, max_iter: int, threads: int =
                        for k in range(problem.T))
         init_reg = 1e-9 if feasible else init_reg
     t0 = time.perf_counter()
-    solver = _solver(case, evaluator, verbose, [_Progress(progress)])
+    solver = _solver(case, evaluator, verbose, [_Progress(progress)], hard)
     times["solver_setup"] = time.perf_counter() - t0
-    _stage_of(progress, f"iterating ({case.solver.name})")
+    _stage_of(progress, f"iterating ({_solver_label(case, 'fddp', hard)})")
     t0 = time.perf_counter()
     result = solver.solve(xs, us, max_iter=max_iter, init_reg=init_reg, is_feasible=feasible)
     times["iterations"] = time.perf_counter() - t0
@@ -172,7 +201,7 @@ def solve_problem(case: Case, problem: Problem, *, max_iter: int, threads: int =
     values = evaluator.evaluate_all(result.xs, result.us)
     gap = max_gap(evaluator, result.xs, values)
     times["evaluation"] = time.perf_counter() - t0
-    stage = _stage(case.solver.name, result, times, STOP_QUANTITY["fddp"])
+    stage = _stage(_solver_label(case, "fddp", hard), result, times, STOP_QUANTITY["fddp"])
     return ProblemResult(problem, result, values, gap, evaluator.build_time, times, [stage])
 
 
@@ -221,7 +250,7 @@ def solve_problem_ipopt(case: Case, problem: Problem, *, max_iter: int, hard: bo
 
 def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
     """Concatenate the solved problems of a case into one :class:`Solution`."""
-    times, xs, us, kinds, contacts, wrenches = [], [], [], [], [], []
+    times, xs, us, kinds, contacts, wrenches, yaws = [], [], [], [], [], [], []
     com_targets, sole_targets, phases = [], [], []
     t_offset = 0.0
     nu = parts[0].problem.robot.nu
@@ -239,6 +268,9 @@ def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
             kinds.append(kind)
             active = [f in knot.contacts for f in FEET]
             contacts.append(active)
+            # the planned heading of each sole in contact (the analysis's support rectangles)
+            yaws.append([float(knot.headings[f]) if on and f in knot.headings else None
+                         for f, on in zip(FEET, active)])
             w = np.full((2, 6), np.nan)
             forces = part.values["forces"][k]
             j = 0
@@ -266,7 +298,8 @@ def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
         contacts=np.array(contacts, dtype=bool), wrenches=np.array(wrenches),
         status=status, converged=converged, cost=float(sum(p.result.cost for p in parts)),
         iterations=int(sum(p.result.iterations for p in parts)),
-        info={"problems": len(parts), "stop": float(result.stop), "mu": float(case.contacts.mu)},
+        info={"problems": len(parts), "stop": float(result.stop), "mu": float(case.contacts.mu),
+              "sole_yaw": yaws},
         com_targets=np.array(com_targets), sole_targets=np.array(sole_targets), knot_phases=phases,
     )
 
@@ -291,18 +324,19 @@ def _check_options(solver: str, hard_constraints: bool, warm_start_fddp: bool, h
         from .errors import unknown_name_error
 
         raise unknown_name_error("solver", solver, SOLVERS)
-    if (hard_constraints or warm_start_fddp or hessian != "gauss-newton") and solver != "ipopt":
-        raise ValueError("--hard-constraints, --warm-start-fddp and --hessian need --solver ipopt")
+    if (warm_start_fddp or hessian != "gauss-newton") and solver != "ipopt":
+        raise ValueError("--warm-start-fddp and --hessian need --solver ipopt")
 
 
 def _solver_label(case: Case, solver: str, hard_constraints: bool) -> str:
     if solver == "fddp":
-        return case.solver.name
+        return case.solver.name + (" + augmented Lagrangian (hard constraints)"
+                                   if hard_constraints else "")
     return "ipopt (hard constraints)" if hard_constraints else "ipopt"
 
 
 def _summary(case: Case, robot, parts: list[ProblemResult], solver_label: str,
-             solver: str) -> tuple[dict, bool]:
+             solver: str, hard: bool) -> tuple[dict, bool]:
     finite = all(p.result.status != "nan" and np.all(np.isfinite(np.asarray(p.result.xs)))
                  for p in parts)
     times = {k: float(sum(p.times.get(k, 0.0) for p in parts)) for k in TIME_NAMES}
@@ -318,6 +352,7 @@ def _summary(case: Case, robot, parts: list[ProblemResult], solver_label: str,
         "problems": len(parts),
         "problems_in_case": case.count,
         "solver": solver_label,
+        "hard_constraints": hard,
         "iterations": int(sum(p.result.iterations for p in parts)),
         "converged": bool(finite and len(parts) == case.count and all(p.result.converged for p in parts)),
         "status": parts[-1].result.status if parts[-1].result.converged or not finite else
@@ -336,6 +371,27 @@ def _summary(case: Case, robot, parts: list[ProblemResult], solver_label: str,
         summary["max_constraint_violation"] = float(max(p.ipopt.max_constraint_violation
                                                         for p in parts))
         summary["ipopt_status"] = [p.ipopt.return_status for p in parts]
+        if hard:
+            terms: dict[str, float] = {}
+            for p in parts:
+                for name, value in p.ipopt.violations.items():
+                    if name not in IPOPT_EQUALITIES:
+                        terms[name] = max(terms.get(name, 0.0), value)
+            summary["constraint_violations"] = violations_by_kind(terms)
+    elif hard:
+        terms = {}
+        for p in parts:
+            for name, value in p.result.violations.items():
+                terms[name] = max(terms.get(name, 0.0), value)
+        summary["max_constraint_violation"] = float(max(
+            (p.result.max_violation for p in parts), default=0.0))
+        summary["constraint_violations"] = violations_by_kind(terms)
+        summary["constraint_tolerance"] = case.solver.constraint_tolerance
+        summary["objective"] = float(sum(p.result.objective for p in parts))
+        summary["outer_iterations"] = int(sum(len(p.result.outer) for p in parts))
+    if not summary["converged"]:
+        summary["message"] = next((p.result.message for p in parts if not p.result.converged
+                                   and getattr(p.result, "message", "")), "")
     return summary, finite
 
 
@@ -353,7 +409,9 @@ def _write_results(run: RunDirectory, case: Case, robot, parts, summary: dict, f
 
     analysis = analyze(solution, robot)
     summary["max_cop_outside_m"] = float(analysis.stability.max_cop_outside_m)
+    # a solve that did not converge (infeasible, iteration limit): "not judged"
     summary["classification"] = analysis.stability.classification
+    summary["verdict"] = analysis.stability.verdict
     summary["times_s"]["analysis"] = time.perf_counter() - t0
     if outputs:
         run.progress["stage"] = "writing analysis, figures and the 1 kHz trajectory"
@@ -367,14 +425,16 @@ def _write_results(run: RunDirectory, case: Case, robot, parts, summary: dict, f
 
 def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | None = None, *,
                max_iter: int | None = None, threads: int = 1, verbose: bool = True,
-               outputs: bool = True, solver: str = "fddp", hard_constraints: bool = False,
+               outputs: bool = True, solver: str = "fddp", hard_constraints: bool | None = None,
                warm_start_fddp: bool = False, hessian: str = "gauss-newton",
                limits: SizeLimits | None = None) -> dict:
     """Solve a case and write its results; returns the summary (also ``summary.json``).
 
-    ``solver="ipopt"`` solves the same problem by the Ipopt transcription, with the
-    barrier terms as constraints when ``hard_constraints``; ``warm_start_fddp`` starts
-    Ipopt from an FDDP solution. ``limits`` raise (or lower) the size guard's maxima,
+    ``hard_constraints`` (default: the case's ``[solver] hard``) turns the barrier terms
+    (friction cone with unilaterality, CoP, joint limits) into hard constraints: with
+    ``solver="fddp"`` solved by the augmented-Lagrangian loop over the case's box-FDDP,
+    with ``solver="ipopt"`` by the Ipopt transcription (the cross-check);
+    ``warm_start_fddp`` starts Ipopt from an FDDP solution. ``limits`` raise (or lower) the size guard's maxima,
     over the case's own ``[limits]``; a case beyond them is refused before anything is
     built (ValueError with the estimate).
 
@@ -384,8 +444,9 @@ def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | Non
     re-raises; one stopped by an error leaves ``"status": "error"``.
     """
     t_start = time.perf_counter()
-    _check_options(solver, hard_constraints, warm_start_fddp, hessian)
+    _check_options(solver, bool(hard_constraints), warm_start_fddp, hessian)
     case = load_case(name_or_path)
+    hard = case.solver.hard if hard_constraints is None else bool(hard_constraints)
     out = check_output_dir(out_dir if out_dir is not None else Path("results") / case.name)
     robot = case.robot()
     case = replace(case, limits=case.limits.raised_by(limits))
@@ -395,7 +456,7 @@ def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | Non
     elif max_iter is None:
         max_iter = 3000
     first = case.build(robot, index=0)  # a bad phase is an error before the folder is touched
-    label = _solver_label(case, solver, hard_constraints)
+    label = _solver_label(case, solver, hard)
     run = RunDirectory(out, "solve", outputs=OUTPUTS)
     with run.start({"case": case.name, "title": case.title, "robot": robot.name,
                     "variant": robot.variant, "nv": robot.nv, "solver": label,
@@ -409,18 +470,18 @@ def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | Non
             if verbose:
                 print(f"rh5opt: {problem.summary()}")
             if solver == "ipopt":
-                part = solve_problem_ipopt(case, problem, max_iter=max_iter, hard=hard_constraints,
+                part = solve_problem_ipopt(case, problem, max_iter=max_iter, hard=hard,
                                            warm_fddp=warm_start_fddp, hessian=hessian,
                                            verbose=verbose, progress=run.progress)
             else:
                 part = solve_problem(case, problem, max_iter=max_iter, threads=threads,
-                                     verbose=verbose, progress=run.progress)
+                                     verbose=verbose, progress=run.progress, hard=hard)
             parts.append(part)
             run.progress["problems_done"] = len(parts)
             if not part.result.converged:
                 break
             x0 = np.asarray(part.result.xs[-1])
-        summary, finite = _summary(case, robot, parts, label, solver)
+        summary, finite = _summary(case, robot, parts, label, solver, hard)
         summary.update({"estimate": estimate.to_dict(), "output_dir": str(out)})
         _write_results(run, case, robot, parts, summary, finite, outputs)
         summary["wall_time_s"] = time.perf_counter() - t_start

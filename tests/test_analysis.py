@@ -88,6 +88,7 @@ def standing_solution(rh5: SimpleNamespace, n: int = 10, dt: float = 0.01) -> So
         wrenches=np.tile(wrench, (n + 1, 2, 1)),
         status="converged",
         converged=True,
+        info={"sole_yaw": [[0.0, 0.0]] * (n + 1)},  # planned headings, as a straight plan has
     )
 
 
@@ -106,12 +107,13 @@ def point_force_wrench(dx: float, dy: float, fz: float) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------- CoP
-def test_the_cop_is_taken_on_the_floor_in_world_axes(rh5: SimpleNamespace) -> None:
-    """The surface the CoP constraints are written for (the floor, world axes), whatever
-    the sole's small tilt and yaw: a point force at a world offset from a yawed, tilted
-    sole has its CoP at that offset (measured in the sole's own axes it would be rotated
-    by ~1e-4 m)."""
+def test_the_cop_is_taken_on_the_floor_in_the_sole_heading(rh5: SimpleNamespace) -> None:
+    """The surface the CoP constraints are written for: the floor, in axes turned by the
+    sole's heading (without planned headings in the solution, the sole's own yaw); its
+    small tilt is ignored. A point force at a world offset from a yawed, tilted sole has
+    its CoP at that offset turned into the sole's heading."""
     solution = standing_solution(rh5)
+    del solution.info["sole_yaw"]  # an old solution: the analysis falls back to the kinematics
     yaw, tilt = 0.003, 0.002
     rotation = pin.rpy.rpyToMatrix(tilt, 0.0, yaw)
     solution.xs[3, 3:7] = pin.Quaternion(rotation).coeffs()  # knot 3: the whole robot turned
@@ -121,12 +123,31 @@ def test_the_cop_is_taken_on_the_floor_in_world_axes(rh5: SimpleNamespace) -> No
     kin = compute_kinematics(rh5.model, solution.xs, SOLES)
     assert not np.allclose(kin.sole_rotations[3, 0], np.eye(3), atol=1e-3)  # really turned
     report = analyze_stability(solution, kin, FOOT)
-    assert np.allclose(report.cop_local[3], [[0.05, 0.02], [-0.07, -0.03]], rtol=0, atol=1e-12)
-    assert np.allclose(report.cop_world[3, :, :2], kin.sole_positions[3, :, :2]
-                       + [[0.05, 0.02], [-0.07, -0.03]], rtol=0, atol=1e-12)
-    assert np.allclose(report.cop_margin[3], [min(0.10 - 0.05, 0.04 - 0.02),
-                                              min(0.10 - 0.07, 0.04 - 0.03)], rtol=0, atol=1e-12)
+    world = np.array([[0.05, 0.02], [-0.07, -0.03]])
+    local = np.empty((2, 2))
+    for i in range(2):  # each sole's heading: the angle of its x axis on the floor
+        R = kin.sole_rotations[3, i]
+        psi = np.arctan2(R[1, 0], R[0, 0])
+        assert abs(psi - yaw) < 1e-4
+        c, s = np.cos(psi), np.sin(psi)
+        local[i] = np.array([[c, s], [-s, c]]) @ world[i]
+    assert np.allclose(report.cop_local[3], local, rtol=0, atol=1e-12)
+    assert np.allclose(report.cop_world[3, :, :2], kin.sole_positions[3, :, :2] + world,
+                       rtol=0, atol=1e-12)
+    margins = [min(0.10 - abs(x), 0.04 - abs(y)) for x, y in local]
+    assert np.allclose(report.cop_margin[3], margins, rtol=0, atol=1e-12)
     assert np.allclose(report.normal_force[3], fz, rtol=1e-12)
+
+
+def test_the_cop_is_taken_on_the_floor_turned_by_the_sole_heading() -> None:
+    """The floor (normal e_z) turned by the sole's yaw; its tilt is ignored (issue 14)."""
+    from rh5opt.analysis.stability import floor_contact_rotations
+
+    yaw, tilt = 0.3, 0.002
+    Rz = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    Rx = np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]])
+    assert np.allclose(floor_contact_rotations(np.stack([Rz @ Rx, Rz])), np.stack([Rz] * 2),
+                       rtol=0, atol=1e-15)
 
 
 def test_cop_of_a_point_force_on_an_inclined_sole_is_that_point() -> None:
