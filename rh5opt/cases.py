@@ -33,13 +33,24 @@ the height), ``impulse`` (``feet``). Any phase may override cost weights in a ``
 table. ``[sequence] count = n`` solves the phases ``n`` times in a row, each problem starting
 from the previous one's final state (thesis Eq. 5.1). Every table accepts only its own keys:
 an unknown key is an error that lists the allowed ones.
+
+A case can be edited by key path, as a parameter study does: ``case.set("phases[1].height",
+0.05)`` or ``case.with_overrides({"phases[1].height": 0.05, "solver.max_iter": 50})`` return
+a new :class:`Case`, validated as a case file is. A key path names tables by key and lists by
+index (``robot.foot_size[0]``, ``phases[3].com[0]``, ``phases[1].costs.track``); the edit is
+made on the case's TOML data (``Case.data``), so every key a case file can hold is
+reachable, and derived values follow (a flight with ``knots = "auto"`` gets the flight time
+of its new height).
 """
 
 from __future__ import annotations
 
+import copy
 import math
 import os
+import re
 import sys
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -106,6 +117,32 @@ class Case:
     title: str = ""
     description: str = ""
     expected: dict = field(default_factory=dict)
+    #: The case's TOML data as read (what :meth:`set` edits); treat as read-only.
+    data: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def get(self, key: str) -> Any:
+        """The value at ``key`` (a key path such as ``"phases[1].height"``) in :attr:`data`."""
+        node: Any = self.data
+        steps = parse_key_path(key)
+        for i, step in enumerate(steps):
+            node = _child(node, step, _path_text(steps[:i]), self.source, create=False)
+        return copy.deepcopy(node)
+
+    def set(self, key: str, value: Any) -> Case:
+        """A new case with ``key`` set to ``value`` (see :meth:`with_overrides`)."""
+        return self.with_overrides({key: value})
+
+    def with_overrides(self, overrides: Mapping[str, Any]) -> Case:
+        """A new case with each key path of ``overrides`` set, validated as a case file.
+
+        An unknown key raises a :class:`CaseError` listing the valid keys at that place; a
+        value whose type differs from the one it replaces (a string for a number, ...) or
+        that the case format rejects raises one naming the key. ``self`` is not changed.
+        """
+        data = copy.deepcopy(self.data)
+        for key, value in overrides.items():
+            _set_path(data, key, _plain(value), self.source)
+        return parse_case(data, self.source)
 
     def robot(self) -> Robot:
         spec = dict(self.robot_spec)
@@ -176,6 +213,17 @@ def _check_phase(phase: Any, what: str, source) -> None:
     _check_keys(phase, PHASE_KEYS[kind], what, source)
     if phase.get("costs") is not None:
         _check_keys(phase["costs"], COST_TERMS, f"{what}.costs", source)
+    if kind == "impulse":
+        return
+    # the numbers, here rather than at build time, so that an edited case fails at the edit
+    _number(phase.get("dt"), f"{what}.dt", source, positive=True)
+    if kind == "flight":
+        _flight_knots(phase, what, source)
+    else:
+        _number(phase.get("knots"), f"{what}.knots", source, positive=True, integer=True)
+    for key in ("length", "height"):
+        if key in phase:
+            _number(phase[key], f"{what}.{key}", source)
 
 
 def _add_phase(b: PhaseBuilder, phase: dict, what: str, source) -> None:
@@ -255,7 +303,8 @@ def parse_case(data: dict, source: Path | None = None) -> Case:
     except (TypeError, ValueError) as exc:
         raise CaseError(_where(source, str(exc))) from exc
     return Case(str(name), source, robot, contact_settings, cost_settings, solver, phases, count,
-                data.get("title", ""), data.get("description", ""), data.get("expected", {}))
+                data.get("title", ""), data.get("description", ""), data.get("expected", {}),
+                data=copy.deepcopy(data))
 
 
 def shipped_cases() -> dict[str, Path]:
@@ -290,3 +339,123 @@ def load_case(name_or_path: str | os.PathLike) -> Case:
     except tomllib.TOMLDecodeError as exc:
         raise CaseError(f"{path.name}: not valid TOML: {exc}") from exc
     return parse_case(data, path)
+
+
+# --- edits by key path ---------------------------------------------------------------------
+
+_STEP = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[-?\d+\])*)")
+#: Keys of the case's tables, by table; None: free-form (any key).
+_TABLE_KEYS: dict[str, tuple[str, ...] | None] = {
+    "": TOP_KEYS, "robot": ROBOT_KEYS, "contacts": CONTACT_KEYS, "costs": COST_KEYS,
+    "solver": SOLVER_KEYS, "sequence": SEQUENCE_KEYS, "expected": None, "robot.posture": None,
+}
+
+
+def parse_key_path(key: str) -> tuple[str | int, ...]:
+    """``"phases[1].costs.track"`` → ``("phases", 1, "costs", "track")``."""
+    if not isinstance(key, str) or not key:
+        raise CaseError(f"a key path must be a non-empty string such as 'phases[1].height', "
+                        f"not {key!r}")
+    steps: list[str | int] = []
+    for part in key.split("."):
+        match = _STEP.fullmatch(part)
+        if not match:
+            raise CaseError(f"malformed key path {key!r}: write table keys separated by '.' "
+                            "and list indices in brackets, e.g. 'phases[1].height' or "
+                            "'robot.foot_size[0]'")
+        steps.append(match.group(1))
+        steps += [int(i) for i in re.findall(r"-?\d+", match.group(2))]
+    return tuple(steps)
+
+
+def _path_text(steps) -> str:
+    text = ""
+    for step in steps:
+        text += f"[{step}]" if isinstance(step, int) else (f".{step}" if text else step)
+    return text
+
+
+def _allowed_keys(steps, table: dict) -> tuple[str, ...] | None:
+    """The keys a table at ``steps`` may hold (None: any)."""
+    if len(steps) == 2 and steps[0] == "phases" and isinstance(steps[1], int):
+        kind = table.get("kind")
+        return PHASE_KEYS.get(kind, ("kind",)) if isinstance(kind, str) else ("kind",)
+    if len(steps) == 3 and steps[0] == "phases" and steps[2] == "costs":
+        return COST_TERMS
+    return _TABLE_KEYS.get(_path_text(steps), None)
+
+
+def _check_step(node: Any, step: str | int, where: str, source) -> None:
+    """Raise unless ``step`` is a valid key (table) or an existing index (list) of ``node``."""
+    steps = parse_key_path(where) if where else ()
+    if isinstance(step, int):
+        if not isinstance(node, list):
+            raise CaseError(_where(source, f"{where or 'the case'} is not a list: it has no "
+                                           f"index [{step}]"))
+        if not -len(node) <= step < len(node):
+            raise CaseError(_where(source, f"{where}[{step}] is out of range: {where} has "
+                                           f"{len(node)} entries (indices 0..{len(node) - 1})"))
+        return
+    if not isinstance(node, dict):
+        raise CaseError(_where(source, f"{where} is a {_type_name(node)}, not a table: it has "
+                                       f"no key {step!r}"))
+    allowed = _allowed_keys(steps, node)
+    if allowed is not None and step not in allowed:
+        prefix = f"{where}." if where else ""
+        phase = len(steps) == 2 and steps[0] == "phases"
+        place = f"{where} (a {node.get('kind')!r} phase)" if phase else (where or "the case")
+        raise CaseError(_where(source, str(unknown_name_error(
+            "key", prefix + step, [prefix + k for k in allowed], context=place))))
+
+
+def _child(node: Any, step: str | int, where: str, source, *, create: bool) -> Any:
+    """``node[step]`` after :func:`_check_step`; a missing table is created if ``create``."""
+    _check_step(node, step, where, source)
+    if isinstance(step, str) and step not in node:
+        if not create:
+            raise CaseError(_where(source, f"{where + '.' if where else ''}{step} is not set "
+                                           "in this case"))
+        node[step] = {}
+    return node[step]
+
+
+def _type_name(value: Any) -> str:
+    if isinstance(value, bool):
+        return "boolean"
+    if isinstance(value, (int, float)):
+        return "number"
+    if isinstance(value, str):
+        return "string"
+    if isinstance(value, list):
+        return "list"
+    if isinstance(value, dict):
+        return "table"
+    return type(value).__name__
+
+
+def _plain(value: Any) -> Any:
+    """numpy scalars/arrays and tuples as the TOML types they stand for."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (tuple, np.ndarray)):
+        return [_plain(v) for v in (value.tolist() if isinstance(value, np.ndarray) else value)]
+    if isinstance(value, list):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return value
+
+
+def _set_path(data: dict, key: str, value: Any, source) -> None:
+    steps = parse_key_path(key)
+    node: Any = data
+    for i, step in enumerate(steps[:-1]):
+        node = _child(node, step, _path_text(steps[:i]), source, create=True)
+    last = steps[-1]
+    _check_step(node, last, _path_text(steps[:-1]), source)
+    old = node[last] if isinstance(last, int) or last in node else None
+    if old is not None and _type_name(old) != _type_name(value) and not (
+            last == "knots" and {_type_name(old), _type_name(value)} == {"string", "number"}):
+        raise CaseError(_where(source, f"{key} must be a {_type_name(old)} (it is {old!r}), "
+                                       f"not the {_type_name(value)} {value!r}"))
+    node[last] = value

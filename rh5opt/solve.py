@@ -165,7 +165,7 @@ def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
     )
 
 
-def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | None = None, *,
+def solve_case(name_or_path: str | os.PathLike | Case, out_dir: str | os.PathLike | None = None, *,
                max_iter: int | None = None, threads: int = 1, verbose: bool = True,
                outputs: bool = True, solver: str = "fddp", hard_constraints: bool = False,
                warm_start_fddp: bool = False, hessian: str = "gauss-newton") -> dict:
@@ -173,7 +173,8 @@ def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | Non
 
     ``solver="ipopt"`` solves the same problem by the Ipopt transcription, with the
     barrier terms as constraints when ``hard_constraints``; ``warm_start_fddp`` starts
-    Ipopt from an FDDP solution.
+    Ipopt from an FDDP solution. ``name_or_path`` may also be a :class:`Case` object, e.g.
+    one edited with :meth:`Case.set`.
     """
     if solver not in SOLVERS:
         from .errors import unknown_name_error
@@ -181,7 +182,7 @@ def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | Non
         raise unknown_name_error("solver", solver, SOLVERS)
     if (hard_constraints or warm_start_fddp or hessian != "gauss-newton") and solver != "ipopt":
         raise ValueError("--hard-constraints, --warm-start-fddp and --hessian need --solver ipopt")
-    case = load_case(name_or_path)
+    case = name_or_path if isinstance(name_or_path, Case) else load_case(name_or_path)
     out = Path(out_dir) if out_dir is not None else Path("results") / case.name
     robot = case.robot()
     if solver == "fddp":
