@@ -281,6 +281,11 @@ def run_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- subcommands in their own modules: one import line each ---------------------------------
+
+import rh5opt.study.command  # noqa: E402,F401  (rh5opt study)
+
+
 # --- entry point ---------------------------------------------------------------------------
 
 

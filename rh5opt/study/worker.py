@@ -1,0 +1,77 @@
+"""What runs on a worker: solve one point and classify its limits.
+
+:func:`solve_point` takes a plain dict (the point's case data) and returns a plain dict, so
+that it runs the same in a local process and on a Dask worker of another machine; it writes
+nothing where the study lives: the solution and summary come back as bytes and the parent
+writes them. It never raises: a failure comes back as ``{"error": ..., "traceback": ...}``,
+so one bad point does not stop a study.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import tempfile
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+#: Files of a point's solve that the study keeps (in ``points/<id>/``).
+KEPT_FILES = ("summary.json", "solution.npz")
+
+
+def task_of(point) -> dict[str, Any]:
+    """The payload :func:`solve_point` needs for a :class:`~rh5opt.study.spec.StudyPoint`."""
+    return {"id": point.id, "data": point.data, "source": point.source, "label": point.label}
+
+
+def _ratios(limits, report) -> dict[str, dict[str, float]]:
+    """Peak |v| and |τ| of each joint over its limit (the figure's quantity)."""
+    out: dict[str, dict[str, float]] = {"velocity": {}, "torque": {}}
+    for j, joint in enumerate(report.joints):
+        for kind, limit in (("velocity", limits.velocity[j]), ("torque", limits.effort[j])):
+            peak = getattr(joint, kind).peak
+            out[kind][joint.joint] = float(peak / limit) if limit > 0 and limit != float("inf") \
+                else 0.0
+    return out
+
+
+def solve_point(task: dict[str, Any]) -> dict[str, Any]:
+    """Solve the point of ``task`` (see :func:`task_of`); return its summary and limits."""
+    start = time.perf_counter()
+    result: dict[str, Any] = {"id": task["id"], "worker": f"{socket.gethostname()}:{os.getpid()}"}
+    try:
+        from rh5opt.analysis import analyze
+        from rh5opt.solution import Solution
+        from rh5opt.solve import solve_case
+        from rh5opt.study.spec import rebuild_case
+
+        case = rebuild_case(task["data"], task["source"])
+        with tempfile.TemporaryDirectory(prefix="rh5opt-study-") as tmp:
+            summary = solve_case(case, tmp, verbose=False, outputs=False)
+            result["summary"] = summary
+            result["files"] = {name: (Path(tmp) / name).read_bytes() for name in KEPT_FILES
+                               if (Path(tmp) / name).is_file()}
+            if (Path(tmp) / "solution.npz").is_file():
+                solution = Solution.load(Path(tmp) / "solution.npz")
+                analysis = analyze(solution, case.robot())
+                result["limits"] = analysis.limits.to_dict()
+                result["ratios"] = _ratios(analysis.joint_limits, analysis.limits)
+    except Exception as error:  # noqa: BLE001 - any failure is the point's status, not the study's
+        result["error"] = f"{type(error).__name__}: {error}"
+        result["traceback"] = traceback.format_exc()
+    result["wall_time_s"] = time.perf_counter() - start
+    return result
+
+
+def check_worker() -> str:
+    """What a Dask worker runs first: proves it can import rh5opt (returns its version)."""
+    import rh5opt
+
+    return rh5opt.__version__
+
+
+def summary_json(summary: dict) -> bytes:
+    return (json.dumps(summary, indent=2, allow_nan=False) + "\n").encode()
