@@ -339,4 +339,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # `python -m rh5opt.cli`: the subcommand modules register into the module rh5opt.cli,
+    # which is not this __main__ module; run that one's main.
+    from rh5opt.cli import main as _registered_main
+
+    sys.exit(_registered_main())

@@ -11,7 +11,9 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
-from collections.abc import Iterator, Sequence
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
+from multiprocessing.connection import wait
 from typing import Any
 
 from rh5opt.study.worker import check_worker, solve_point
@@ -28,43 +30,105 @@ def default_workers() -> int:
         return os.cpu_count() or 1
 
 
-def _ignore_sigint() -> None:
-    # Ctrl-C reaches the whole process group: the parent decides (it terminates the pool),
+def _serve(conn, function: Callable[[dict], dict]) -> None:
+    """A worker process: run ``function`` on each task received until told to stop."""
+    # Ctrl-C reaches the whole process group: the parent decides (it stops the workers),
     # the workers must not die half-way with a traceback each.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    while True:
+        try:
+            task = conn.recv()
+        except (EOFError, OSError):
+            return            # the parent is gone
+        if task is None:
+            return
+        try:
+            conn.send(function(task))
+        except (BrokenPipeError, OSError):
+            return            # the parent is gone
+
+
+def _death(process, task: dict) -> dict[str, Any]:
+    process.join(5)
+    code = process.exitcode
+    how = f"exit code {code}"
+    if code is not None and code < 0:
+        how = f"killed by {signal.Signals(-code).name}"
+    return {"id": task["id"], "worker": f"local:{process.pid}",
+            "error": f"the worker process died ({how}) while solving this point"}
 
 
 class LocalBackend:
-    """``workers`` processes of this machine (started fresh: the ``spawn`` method, so that
-    no state of the parent, such as loaded libraries or threads, is inherited)."""
+    """``workers`` processes of this machine, each solving one point at a time.
 
-    def __init__(self, workers: int | None = None):
+    Written on ``multiprocessing.Process`` and pipes rather than a ready-made pool:
+    ``multiprocessing.Pool`` waits forever for the task of a worker that died (a crash in
+    native code, the OOM killer), and ``concurrent.futures.ProcessPoolExecutor`` fails every
+    pending task when one worker dies. Here the point whose worker died is recorded as an
+    error, a new worker takes its place, and the other points go on. Workers are started
+    fresh (``spawn``), so that nothing of the parent (loaded libraries, threads) is inherited.
+    """
+
+    def __init__(self, workers: int | None = None, *,
+                 function: Callable[[dict], dict] = solve_point):
         workers = default_workers() if workers is None else workers
-        if not isinstance(workers, int) or workers < 1:
+        if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
             raise ValueError(f"--workers must be a positive integer, not {workers!r}")
         self.workers = workers
-        self._pool = None
+        self.function = function
+        self._processes: list = []
 
     def describe(self) -> str:
         return f"{self.workers} local worker{'s' * (self.workers != 1)}"
 
+    def _start(self, context):
+        parent, child = context.Pipe()
+        # not a daemon: a worker may start processes of its own (e.g. a parallel compile)
+        process = context.Process(target=_serve, args=(child, self.function))
+        process.start()
+        child.close()     # the parent's copy: a worker's death then reads as EOF
+        self._processes.append(process)
+        return process, parent
+
     def run(self, tasks: Sequence[dict[str, Any]]) -> Iterator[dict[str, Any]]:
-        if not tasks:
-            return
         context = multiprocessing.get_context("spawn")
-        self._pool = context.Pool(min(self.workers, len(tasks)), initializer=_ignore_sigint)
+        pending = deque(tasks)
+        idle = [self._start(context) for _ in range(min(self.workers, len(pending)))]
+        busy: dict[Any, tuple[Any, dict]] = {}     # connection → (process, task)
         try:
-            yield from self._pool.imap_unordered(solve_point, tasks, chunksize=1)
-            self._pool.close()
-            self._pool.join()
+            while pending or busy:
+                while idle and pending:
+                    process, conn = idle.pop()
+                    task = pending.popleft()
+                    conn.send(task)
+                    busy[conn] = (process, task)
+                for conn in wait(list(busy)):
+                    process, task = busy.pop(conn)
+                    try:
+                        result = conn.recv()
+                    except (EOFError, OSError):
+                        result = _death(process, task)
+                        conn.close()
+                        if pending:
+                            idle.append(self._start(context))
+                    else:
+                        idle.append((process, conn))
+                    yield result
+            for process, conn in idle:
+                conn.send(None)
+            for process in self._processes:
+                process.join(5)
         finally:
             self.close()
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.terminate()
-            self._pool.join()
-            self._pool = None
+        """Stop every worker at once (what is running is lost; what was yielded is not)."""
+        for process in self._processes:
+            if process.is_alive():
+                process.kill()
+        for process in self._processes:
+            process.join()
+        self._processes = []
 
 
 class DaskBackend:
@@ -76,7 +140,9 @@ class DaskBackend:
     cache on first use (the workers of one machine share it and wait for one another).
     """
 
-    def __init__(self, address: str, *, timeout: float = CONNECT_TIMEOUT_S):
+    def __init__(self, address: str, *, timeout: float = CONNECT_TIMEOUT_S,
+                 function: Callable[[dict], dict] = solve_point):
+        self.function = function
         try:
             from distributed import Client
         except ImportError:
@@ -111,7 +177,7 @@ class DaskBackend:
         from distributed import as_completed
 
         # Larger points first (the order given): priority falls with the position.
-        self._futures = [self.client.submit(solve_point, task, pure=False,
+        self._futures = [self.client.submit(self.function, task, pure=False,
                                             key=f"rh5opt-study-{task['id']}-{os.getpid()}-{i}",
                                             priority=len(tasks) - i)
                          for i, task in enumerate(tasks)]

@@ -36,6 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scheduler", metavar="ADDRESS",
                         help="run the points on this Dask distributed scheduler "
                              "(e.g. tcp://10.0.0.5:8786) instead of the local pool")
+    parser.add_argument("--connect-timeout", type=float, default=10.0, metavar="SECONDS",
+                        help="with --scheduler: how long to wait for the scheduler (default 10)")
     parser.add_argument("--retry-failed", action="store_true",
                         help="solve again the finished points whose status is 'error'")
     parser.add_argument("--no-figure", action="store_true", help="skip the figure")
@@ -75,6 +77,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers must be ≥ 1, not {args.workers}")
+    if not args.connect_timeout > 0:
+        raise UsageError(f"--connect-timeout must be > 0, not {args.connect_timeout}")
     if args.workers is not None and args.scheduler:
         raise UsageError("--workers is for the local pool; with --scheduler the cluster's "
                          "workers run the points")
@@ -83,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         result = run_study(study, out, workers=args.workers, scheduler=args.scheduler,
                            retry_failed=args.retry_failed, progress=not args.quiet,
-                           figure=not args.no_figure)
+                           figure=not args.no_figure, connect_timeout=args.connect_timeout)
     except StudyInterrupted as stop:
         print(f"rh5opt: study {study.name} {stop}: the finished points are kept in {out}; "
               "run the same command again to solve the rest", file=sys.stderr)

@@ -147,8 +147,42 @@ def table_markdown(study: Study, records: dict[str, dict]) -> str:
                 mark = f" {MISMATCH}" if record is not None and ours != theirs else ""
                 cells.append(f"**{ours}** / {theirs}{mark}" if mark else f"{ours} / {theirs}")
             lines.append(f"| {point.label} | " + " | ".join(cells) + f" | {_solve_cell(record)} |")
+    lines += _mismatches(study, records)
     lines += _details(study, records)
     return "\n".join(lines) + "\n"
+
+
+def _mismatches(study: Study, records: dict[str, dict]) -> list[str]:
+    """Facts behind each cell that differs from the thesis's."""
+    lines = ["", "## Mismatches", ""]
+    for point in study.points:
+        record = records.get(point.id)
+        if record is None or point.thesis is None:
+            continue
+        for category in CATEGORIES:
+            ours, theirs = _cell(record, category), point.thesis[category]
+            if ours == theirs:
+                continue
+            facts = []
+            diag = record.get("diagnostics") or {}
+            exceeding = [e["joint"] for e in (record.get("exceeding") or {}).get(category, [])]
+            if exceeding:
+                facts.append("beyond the limit: " + ", ".join(exceeding))
+            if category == "velocity" and diag.get("velocity_only_after_impacts"):
+                facts.append("of these, only in the state right after a touchdown impulse: "
+                             + ", ".join(diag["velocity_only_after_impacts"])
+                             + f"; without those states {diag['velocity_without_post_impact_states']}")
+            if category == "torque" and diag.get("longest_torque_saturation"):
+                sat = diag["longest_torque_saturation"]
+                facts.append(f"longest torque saturation {1000 * sat['s']:.0f} ms ({sat['joint']}); "
+                             "(✓) needs longer than 50 ms")
+            if not record["converged"]:
+                facts.append(f"the solve did not converge ({record['status']})")
+            lines.append(f"- {point.section}, {point.label}, {category}: ours {ours}, thesis "
+                         f"{theirs}. " + "; ".join(facts) + ".")
+    if len(lines) == 3:
+        lines.append("None." if records else "No point finished yet.")
+    return lines
 
 
 def grid_markdown(study: Study, records: dict[str, dict]) -> str:
@@ -224,13 +258,13 @@ def write_figure(study: Study, records: dict[str, dict], out: Path) -> list[Path
             ax.set_title(title if row == 0 else "", fontsize=9)
             ax.set_ylabel(f"peak |{'v' if kind == 'velocity' else 'τ'}| / limit")
             if len(xs) == 1:
-                ax.set_xlabel("joint (index)")
+                ax.set_xticks(range(len(joints)), joints, rotation=90, fontsize=5)
             else:
                 ax.set_xlabel(xlabel)
                 if not numeric:
                     ax.set_xticks(xs, [str(x) for x, _ in rows], rotation=30, fontsize=7)
             if ax.get_legend_handles_labels()[0]:
-                ax.legend(fontsize=6, loc="upper left", ncol=2)
+                ax.legend(fontsize=6, loc="best", ncol=2)
     fig.suptitle(f"{study.name}: peak joint velocity and torque over their limits "
                  "(coloured: joints beyond a limit)", fontsize=10)
     return save_figure(fig, out, FIGURE)

@@ -8,7 +8,9 @@ A record has ``id``, ``index``, ``case``, ``label``, ``section``, ``params`` (wh
 beyond their limit: peak, limit, excess and where), ``torque_saturated`` (joints held at
 their torque limit for longer than 50 ms, and how long), ``ratios`` (peak |v| and |τ| over
 the limit, per joint), for Table 5.4 ``thesis`` (its cells) and ``match`` (cell by cell),
-``dir`` (the point's summary.json and solution.npz) and ``run`` (where and how long it ran:
+``diagnostics`` (facts behind borderline cells: the longest torque saturation, the joints
+whose velocity exceeds only right after an impact and the velocity cell without those
+states), ``dir`` (the point's summary.json and solution.npz) and ``run`` (where and how long it ran:
 the only field that differs between two runs of the same point).
 """
 
@@ -52,6 +54,7 @@ def make_record(point, result: dict[str, Any]) -> dict[str, Any]:
         "max_cop_outside_m": summary.get("max_cop_outside_m"),
         "problems": summary.get("problems"),
         "limits": None, "exceeding": None, "torque_saturated": None, "ratios": None,
+        "diagnostics": None,
     }
     limits = result.get("limits")
     if limits is not None:
@@ -62,6 +65,15 @@ def make_record(point, result: dict[str, Any]) -> dict[str, Any]:
             {"joint": j["joint"], "longest_s": j["longest_torque_saturation_s"]}
             for j in limits["joints"] if j["torque_saturated_over_50ms"]]
         record["ratios"] = ratios
+        longest = max(limits["joints"], key=lambda j: j["longest_torque_saturation_s"])
+        after = result.get("velocity_only_after_impacts", [])
+        n = len(record["exceeding"]["velocity"]) - len(after)
+        record["diagnostics"] = {
+            "longest_torque_saturation": {"joint": longest["joint"],
+                                          "s": longest["longest_torque_saturation_s"]},
+            "velocity_only_after_impacts": after,
+            "velocity_without_post_impact_states": f"✗ {n}" if n else "✓",
+        }
     if point.thesis is not None:
         record["thesis"] = dict(point.thesis)
         record["match"] = cells_match(record["limits"], point.thesis)

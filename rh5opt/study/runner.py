@@ -198,11 +198,12 @@ class _Signals:
 
 def run_study(study: Study, out_dir: str | os.PathLike, *, workers: int | None = None,
               scheduler: str | None = None, retry_failed: bool = False, progress: bool = True,
-              figure: bool = True) -> StudyRun:
+              figure: bool = True, connect_timeout: float = 10.0) -> StudyRun:
     """Solve every unfinished point of ``study`` into ``out_dir`` (see the module docstring).
 
     ``workers``: local processes (default: the cores); ``scheduler``: the address of a Dask
-    distributed scheduler to run on instead. Raises :class:`StudyInterrupted` on Ctrl-C or
+    distributed scheduler to run on instead (``connect_timeout``: seconds to wait for it;
+    an unreachable one raises ``ValueError`` before anything is written). Raises :class:`StudyInterrupted` on Ctrl-C or
     SIGTERM, after writing the study's files for the points finished so far.
     """
     from rh5opt.study.backends import DaskBackend, LocalBackend
@@ -210,7 +211,8 @@ def run_study(study: Study, out_dir: str | os.PathLike, *, workers: int | None =
     start = time.perf_counter()
     out = Path(out_dir)
     sizes = _validate(study.points)
-    backend = DaskBackend(scheduler) if scheduler else LocalBackend(workers)
+    backend = DaskBackend(scheduler, timeout=connect_timeout) if scheduler else \
+        LocalBackend(workers)
     try:
         if scheduler:
             backend.check_workers()

@@ -9,7 +9,6 @@ so one bad point does not stop a study.
 
 from __future__ import annotations
 
-import json
 import os
 import socket
 import tempfile
@@ -38,6 +37,31 @@ def _ratios(limits, report) -> dict[str, dict[str, float]]:
     return out
 
 
+def _only_after_impacts(solution, model, limits) -> list[str]:
+    """Joints whose velocity exceeds its limit only in states right after an impulse.
+
+    The impact map (restitution 0) changes velocities at once; whether such a state counts
+    is a choice of the classification (:mod:`rh5opt.analysis.limits` counts it), so the
+    study reports these joints beside the cell.
+    """
+    import numpy as np
+
+    from rh5opt.analysis.kinematics import split_states
+    from rh5opt.analysis.limits import EXCESS_RTOL
+
+    _, vs = split_states(model, solution.xs)
+    kinds = np.array(solution.knot_kinds)
+    after = np.zeros(len(kinds), dtype=bool)
+    after[np.flatnonzero(kinds[:-1] == "impulse") + 1] = True
+    joints = []
+    for j, name in enumerate(limits.names):
+        excess = np.abs(vs[:, limits.v_index[j]]) - limits.velocity[j]
+        tolerance = EXCESS_RTOL * max(1.0, limits.velocity[j])
+        if excess[after].max(initial=-np.inf) > tolerance and excess[~after].max() <= tolerance:
+            joints.append(name)
+    return joints
+
+
 def solve_point(task: dict[str, Any]) -> dict[str, Any]:
     """Solve the point of ``task`` (see :func:`task_of`); return its summary and limits."""
     start = time.perf_counter()
@@ -59,6 +83,8 @@ def solve_point(task: dict[str, Any]) -> dict[str, Any]:
                 analysis = analyze(solution, case.robot())
                 result["limits"] = analysis.limits.to_dict()
                 result["ratios"] = _ratios(analysis.joint_limits, analysis.limits)
+                result["velocity_only_after_impacts"] = _only_after_impacts(
+                    solution, case.robot().model, analysis.joint_limits)
     except Exception as error:  # noqa: BLE001 - any failure is the point's status, not the study's
         result["error"] = f"{type(error).__name__}: {error}"
         result["traceback"] = traceback.format_exc()
@@ -72,6 +98,3 @@ def check_worker() -> str:
 
     return rh5opt.__version__
 
-
-def summary_json(summary: dict) -> bytes:
-    return (json.dumps(summary, indent=2, allow_nan=False) + "\n").encode()
