@@ -164,17 +164,22 @@ def test_dask_local_cluster_gives_the_same_records(local_run, tmp_path):
         assert np.array_equal(a.xs, b.xs) and np.array_equal(a.us, b.us, equal_nan=True)
 
 
-def test_a_rerun_skips_finished_points_and_solves_only_new_ones(local_run, capsys):
+def test_a_rerun_skips_finished_points(local_run):
     out = local_run.out
     before = {p: (out / POINTS_DIR / f"{p}.json").stat().st_mtime_ns for p in local_run.records}
-    again = run_study(_tiny_study((0.01, 0.02)), out, workers=2, progress=False)
+    # the same problems in another order, as another study: recognized by their ids
+    study = grid_study("J1", [Axis(("phases[1].height",), (0.02, 0.01))], TINY, name="again")
+    again = run_study(study, out, workers=2, progress=False, figure=False)
     assert again.solved == [] and sorted(again.skipped) == sorted(local_run.records)
     assert {p: (out / POINTS_DIR / f"{p}.json").stat().st_mtime_ns for p in before} == before
     assert len(_events(out, "finished")) == 2
+    data = json.loads((out / "study.json").read_text())
+    assert data["name"] == "again" and data["complete"]
+    assert [(r["index"], r["params"]["phases[1].height"]) for r in data["records"]] == [(0, 0.02), (1, 0.01)]
 
 
 def test_a_killed_study_keeps_its_points_and_a_rerun_solves_each_point_once(tmp_path):
-    args = ["study", "J1", "--vary", "phases[1].height=0.01,0.012,0.015", *TINY_ARGS,
+    args = ["study", "J1", "--vary", "phases[1].height=0.01,0.015", *TINY_ARGS,
             "--workers", "1", "--out", str(tmp_path), "--no-figure"]
     command = [sys.executable, "-c", "import sys; from rh5opt.cli import main; "
                "sys.exit(main(sys.argv[1:]))", *args]
@@ -190,7 +195,7 @@ def test_a_killed_study_keeps_its_points_and_a_rerun_solves_each_point_once(tmp_
     assert proc.returncode == 128 + signal.SIGTERM, err
     assert "run the same command again" in err
     first = {e["id"] for e in _events(tmp_path, "finished")}
-    assert 1 <= len(first) < 3
+    assert len(first) == 1
     kept = {i: (tmp_path / POINTS_DIR / f"{i}.json").read_bytes() for i in first}
     data = json.loads((tmp_path / "study.json").read_text())
     assert data["complete"] is False and data["finished"] == len(first)
@@ -198,8 +203,8 @@ def test_a_killed_study_keeps_its_points_and_a_rerun_solves_each_point_once(tmp_
 
     assert main(args + ["--quiet"]) == 1          # every point finished; none converged (3 it)
     finished = [e["id"] for e in _events(tmp_path, "finished")]
-    assert len(finished) == 3 and len(set(finished)) == 3     # each point solved once
-    assert _events(tmp_path, "start")[-1]["todo"] == 3 - len(first)
+    assert len(finished) == 2 and len(set(finished)) == 2     # each point solved once
+    assert _events(tmp_path, "start")[-1]["todo"] == 1
     assert {i: (tmp_path / POINTS_DIR / f"{i}.json").read_bytes() for i in first} == kept
     assert json.loads((tmp_path / "study.json").read_text())["complete"] is True
 

@@ -183,7 +183,7 @@ class DaskBackend:
                          for i, task in enumerate(tasks)]
         by_key = {f.key: task for f, task in zip(self._futures, tasks, strict=True)}
         try:
-            for future in as_completed(self._futures):
+            for future in as_completed(self._futures, loop=self.client.loop):
                 try:
                     yield future.result()
                 except Exception as error:  # noqa: BLE001 - a lost worker, a failed transfer

@@ -93,6 +93,19 @@ def make_record(point, result: dict[str, Any]) -> dict[str, Any]:
     return record
 
 
+def relabel(record: dict[str, Any], point) -> dict[str, Any]:
+    """A finished record seen from ``point``'s study (same problem, so the same id): its
+    place and names come from the current study, its results stay."""
+    record = {**record, "index": point.index, "label": point.label, "section": point.section,
+              "params": dict(point.params), "overrides": dict(point.overrides)}
+    record.pop("thesis", None)
+    record.pop("match", None)
+    if point.thesis is not None:
+        record["thesis"] = dict(point.thesis)
+        record["match"] = cells_match(record.get("limits"), point.thesis)
+    return record
+
+
 def without_run(record: dict[str, Any]) -> dict[str, Any]:
     """The record without its run-dependent field: equal for equal solves of a point."""
     return {k: v for k, v in record.items() if k != RUN_FIELD}

@@ -39,7 +39,7 @@ from typing import Any
 from rh5opt.export.atomic import atomic_output, write_text_atomic
 from rh5opt.study.outputs import write_outputs
 from rh5opt.study.progress import Progress, format_duration
-from rh5opt.study.records import make_record
+from rh5opt.study.records import make_record, relabel
 from rh5opt.study.spec import Study, StudyPoint
 from rh5opt.study.worker import KEPT_FILES, task_of
 
@@ -86,8 +86,7 @@ def finished_records(study: Study, out: Path) -> dict[str, dict]:
     for point in study.points:
         record = _read_record(out / POINTS_DIR / f"{point.id}.json", point)
         if record is not None:
-            record.update(index=point.index, label=point.label, section=point.section)
-            found[point.id] = record
+            found[point.id] = relabel(record, point)
     return found
 
 
