@@ -113,6 +113,10 @@ def test_table_5_4_has_the_thesis_rows_and_cells():
     heavier = study.points[0].case.set("costs.ctrl", 1.0)
     assert heavier.data != study.points[0].case.data
     assert len({p.id for p in study.points}) == 11
+    # another solver, another result: another id
+    assert table_5_4(solver="ipopt").points[0].id != study.points[0].id
+    with pytest.raises(ValueError, match=r"unknown solver 'crocoddyl'.*'fddp', 'ipopt'"):
+        table_5_4(solver="crocoddyl")
 
 
 # --- running -----------------------------------------------------------------------------

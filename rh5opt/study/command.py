@@ -28,6 +28,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a fixed edit of every point, e.g. solver.max_iter=100")
     parser.add_argument("--max-iter", type=int, metavar="N",
                         help="iteration limit of every solve (same as --set solver.max_iter=N)")
+    parser.add_argument("--solver", default="fddp", choices=("fddp", "ipopt"),
+                        help="fddp (each case's box-FDDP, default) or ipopt (the multiple-"
+                             "shooting transcription of the same problem, as rh5opt solve)")
     parser.add_argument("--out", metavar="DIR",
                         help="output folder (default results/study-<table-5.4|case>); a rerun "
                              "into the same folder solves only the unfinished points")
@@ -59,12 +62,12 @@ def build_study(args: argparse.Namespace):
         if args.vary:
             raise UsageError("table-5.4 is a fixed study: --vary applies to a case "
                              "(e.g. rh5opt study J1 --vary phases[1].height=0.05:0.30:0.05)")
-        return table_5_4(fixed)
+        return table_5_4(fixed, solver=args.solver)
     if not args.vary:
         raise UsageError(f"rh5opt study {args.what} needs at least one --vary KEY=VALUES "
                          "(or run `rh5opt study table-5.4`)")
     axes = [parse_vary(item) for item in args.vary]
-    return grid_study(args.what, axes, fixed)
+    return grid_study(args.what, axes, fixed, solver=args.solver)
 
 
 @subcommand("study", "a parameter study: Table 5.4 of the thesis, or grids over case keys "
@@ -83,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--workers is for the local pool; with --scheduler the cluster's "
                          "workers run the points")
     study = build_study(args)
-    out = Path(args.out) if args.out else Path("results") / f"study-{study.name.removesuffix('-grid')}"
+    default = f"study-{study.name.removesuffix('-grid')}" + ("-ipopt" if args.solver == "ipopt" else "")
+    out = Path(args.out) if args.out else Path("results") / default
     try:
         result = run_study(study, out, workers=args.workers, scheduler=args.scheduler,
                            retry_failed=args.retry_failed, progress=not args.quiet,

@@ -134,7 +134,8 @@ def table_markdown(study: Study, records: dict[str, dict]) -> str:
                 "to solve the rest)")
              + f". Each category shows ours, then the thesis's; {MISMATCH} marks a mismatch. "
              "✓ within the limits; (✓) torques within the limits but one held at its limit "
-             "longer than 50 ms; ✗ n: n joints exceed the limit.", ""]
+             "longer than 50 ms; ✗ n: n joints exceed the limit."
+             + ("" if study.solver == "fddp" else f" Solved with {study.solver}."), ""]
     header = ["", *[f"{TITLES[c]} (ours / thesis)" for c in CATEGORIES], "solve"]
     lines += ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
     for section in SECTIONS:
@@ -191,6 +192,8 @@ def grid_markdown(study: Study, records: dict[str, dict]) -> str:
     lines = [f"# Study {study.name}: {study.case_name}", "",
              f"{finished} of {len(study.points)} points finished"
              + ("." if finished == len(study.points) else ": rerun the same command to solve the rest.")]
+    if study.solver != "fddp":
+        lines.append(f"Solved with {study.solver}.")
     if study.fixed:
         lines.append("Set on every point: " + ", ".join(f"`{k} = {v!r}`" for k, v in
                                                        study.fixed.items()) + ".")

@@ -47,6 +47,7 @@ def make_record(point, result: dict[str, Any]) -> dict[str, Any]:
     record: dict[str, Any] = {
         "id": point.id, "index": point.index, "case": point.case.name, "label": point.label,
         "section": point.section, "params": dict(point.params), "overrides": dict(point.overrides),
+        "solver": point.solver,
         "status": summary.get("status", "error") if "error" not in result else "error",
         "converged": bool(summary.get("converged", False)) and "error" not in result,
         "cost": summary.get("cost"), "iterations": summary.get("iterations"),

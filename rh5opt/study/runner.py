@@ -115,7 +115,12 @@ def warm_up(points: list[StudyPoint], *, verbose: bool = True) -> int:
         representatives.setdefault(point.structure_signature(), point)
     for point in representatives.values():
         start = time.perf_counter()
-        ProblemEvaluator(point.case.build(), verbose=False)
+        if point.solver == "ipopt":
+            from rh5opt.transcription import solve_ipopt
+
+            solve_ipopt(point.case.build(), max_iter=0, verbose=False)   # compiles, no solve
+        else:
+            ProblemEvaluator(point.case.build(), verbose=False)
         if verbose:
             print(f"rh5opt: knot functions of {point.label} ready in "
                   f"{time.perf_counter() - start:.1f} s", file=sys.stderr)
@@ -195,6 +200,10 @@ class _Signals:
             signal.signal(s, handler)
 
 
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}{'s' * (n != 1)}"
+
+
 def run_study(study: Study, out_dir: str | os.PathLike, *, workers: int | None = None,
               scheduler: str | None = None, retry_failed: bool = False, progress: bool = True,
               figure: bool = True, connect_timeout: float = 10.0) -> StudyRun:
@@ -225,7 +234,7 @@ def run_study(study: Study, out_dir: str | os.PathLike, *, workers: int | None =
         run_id = uuid.uuid4().hex[:12]
         where = backend.describe()
         if progress:
-            print(f"rh5opt: study {study.name}: {len(study.points)} points, {len(skipped)} "
+            print(f"rh5opt: study {study.name}: {_count(len(study.points), 'point')}, {len(skipped)} "
                   f"finished before, {len(todo)} to solve on {where}; results in {out}",
                   file=sys.stderr)
         by_id = {p.id: p for p in todo}
@@ -260,6 +269,6 @@ def run_study(study: Study, out_dir: str | os.PathLike, *, workers: int | None =
             backend.close()
     wall = time.perf_counter() - start
     if progress:
-        print(f"rh5opt: study {study.name}: solved {len(solved)} points in "
+        print(f"rh5opt: study {study.name}: solved {_count(len(solved), 'point')} in "
               f"{format_duration(wall)} ({wall:.1f} s) on {where}", file=sys.stderr)
     return StudyRun(study, out, records, solved, skipped, wall, where)

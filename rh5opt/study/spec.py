@@ -32,7 +32,8 @@ class StudyPoint:
 
     ``params``: what varies across the study, by name (key paths for a grid; ``h``/``l`` in
     metres for Table 5.4); ``label``/``section``: where the point sits in the table;
-    ``thesis``: the thesis's cells for this point, if any.
+    ``thesis``: the thesis's cells for this point, if any; ``solver``: as
+    :func:`rh5opt.solve.solve_case` takes it ("fddp": the case's box-FDDP, or "ipopt").
     """
 
     index: int
@@ -42,6 +43,7 @@ class StudyPoint:
     label: str
     section: str = ""
     thesis: dict[str, str] | None = None
+    solver: str = "fddp"
 
     @property
     def data(self) -> dict:
@@ -53,7 +55,7 @@ class StudyPoint:
 
     @property
     def id(self) -> str:
-        return point_id(self.case)
+        return point_id(self.case, self.solver)
 
     def structure_signature(self) -> str:
         """Equal for points whose knot structures compile to the same code (see
@@ -63,7 +65,7 @@ class StudyPoint:
                                                                   "solver")}
         data["phases"] = [{k: v for k, v in phase.items() if k not in _PARAMETER_KEYS}
                           for phase in data.get("phases", [])]
-        return _digest({"data": data, "source": _source_part(self.case)})
+        return _digest({"data": data, "source": _source_part(self.case), "solver": self.solver})
 
 
 def _digest(value: Any) -> str:
@@ -79,9 +81,12 @@ def _source_part(case: Case) -> str | None:
     return None
 
 
-def point_id(case: Case) -> str:
-    """A stable identity of an edited case: 16 hex digits of the digest of its data."""
-    return _digest({"data": case.data, "source": _source_part(case)})[:16]
+def point_id(case: Case, solver: str = "fddp") -> str:
+    """A stable identity of an edited case solved by ``solver``: 16 hex digits of a digest."""
+    key: dict[str, Any] = {"data": case.data, "source": _source_part(case)}
+    if solver != "fddp":
+        key["solver"] = solver
+    return _digest(key)[:16]
 
 
 @dataclass
@@ -94,6 +99,7 @@ class Study:
     axes: list[Axis] = field(default_factory=list)
     fixed: dict[str, Any] = field(default_factory=dict)
     case_name: str = ""
+    solver: str = "fddp"
 
     def __post_init__(self):
         ids = [p.id for p in self.points]
@@ -105,20 +111,30 @@ class Study:
     def describe(self) -> dict:
         return {"name": self.name, "kind": self.kind, "case": self.case_name,
                 "axes": [{"keys": list(a.keys), "values": list(a.values)} for a in self.axes],
-                "fixed": dict(self.fixed), "points": len(self.points)}
+                "fixed": dict(self.fixed), "solver": self.solver, "points": len(self.points)}
 
 
 def _label(params: Mapping[str, Any]) -> str:
     return ", ".join(f"{k}={v}" for k, v in params.items()) or "as is"
 
 
+def check_solver(solver: str) -> str:
+    from rh5opt.errors import unknown_name_error
+    from rh5opt.solve import SOLVERS
+
+    if solver not in SOLVERS:
+        raise unknown_name_error("solver", solver, SOLVERS)
+    return solver
+
+
 def grid_study(case: str | Case, axes: Sequence[Axis], fixed: Mapping[str, Any] | None = None,
-               *, name: str | None = None) -> Study:
+               *, name: str | None = None, solver: str = "fddp") -> Study:
     """The study of ``case`` over the grid of ``axes``, with the ``fixed`` edits on every point.
 
     Every point is validated as a case file (an unknown key lists the valid ones) before
     the study starts.
     """
+    check_solver(solver)
     base = case if isinstance(case, Case) else load_case(case)
     fixed = dict(fixed or {})
     check_axes(axes, fixed)
@@ -127,8 +143,9 @@ def grid_study(case: str | Case, axes: Sequence[Axis], fixed: Mapping[str, Any] 
     for i, values in enumerate(grid(axes)):
         edited = base.with_overrides(values)
         params = {axis.name: values[axis.keys[0]] for axis in axes}
-        points.append(StudyPoint(i, edited, params, {**fixed, **values}, _label(params)))
-    return Study(name or f"{base.name}-grid", "grid", points, list(axes), fixed, base.name)
+        points.append(StudyPoint(i, edited, params, {**fixed, **values}, _label(params),
+                                 solver=solver))
+    return Study(name or f"{base.name}-grid", "grid", points, list(axes), fixed, base.name, solver)
 
 
 def rebuild_case(data: dict, source: str | None) -> Case:

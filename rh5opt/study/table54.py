@@ -22,7 +22,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from rh5opt.cases import load_case
-from rh5opt.study.spec import Study, StudyPoint
+from rh5opt.study.spec import Study, StudyPoint, check_solver
 
 NAME = "table-5.4"
 CATEGORIES = ("position", "torque", "velocity")
@@ -69,8 +69,11 @@ def row_label(section: str, h: float, l: float) -> str:
     return f"{'h' if section == VERTICAL else 'l'} = {round(value * 100):g} cm"
 
 
-def table_5_4(fixed: Mapping[str, Any] | None = None) -> Study:
-    """The Table 5.4 study; ``fixed`` edits (key path → value) apply to every row on top."""
+def table_5_4(fixed: Mapping[str, Any] | None = None, *, solver: str = "fddp") -> Study:
+    """The Table 5.4 study; ``fixed`` edits (key path → value) apply to every row on top;
+    ``solver``: "fddp" (each case's box-FDDP) or "ipopt" (the multiple-shooting transcription
+    of the same problem)."""
+    check_solver(solver)
     fixed = dict(fixed or {})
     cases: dict[str, Any] = {}
     points = []
@@ -80,8 +83,8 @@ def table_5_4(fixed: Mapping[str, Any] | None = None) -> Study:
         overrides = {**row_overrides(section, h, l), **fixed}
         case = cases[name].with_overrides(overrides)
         points.append(StudyPoint(i, case, {"h": h, "l": l}, overrides, row_label(section, h, l),
-                                 section, dict(cells)))
-    return Study(NAME, NAME, points, fixed=fixed, case_name="J1, J2, J3")
+                                 section, dict(cells), solver))
+    return Study(NAME, NAME, points, fixed=fixed, case_name="J1, J2, J3", solver=solver)
 
 
 def cells_match(ours: Mapping[str, str] | None, thesis: Mapping[str, str]) -> dict[str, bool]:

@@ -23,7 +23,8 @@ KEPT_FILES = ("summary.json", "solution.npz")
 
 def task_of(point) -> dict[str, Any]:
     """The payload :func:`solve_point` needs for a :class:`~rh5opt.study.spec.StudyPoint`."""
-    return {"id": point.id, "data": point.data, "source": point.source, "label": point.label}
+    return {"id": point.id, "data": point.data, "source": point.source, "label": point.label,
+            "solver": point.solver}
 
 
 def _ratios(limits, report) -> dict[str, dict[str, float]]:
@@ -74,7 +75,8 @@ def solve_point(task: dict[str, Any]) -> dict[str, Any]:
 
         case = rebuild_case(task["data"], task["source"])
         with tempfile.TemporaryDirectory(prefix="rh5opt-study-") as tmp:
-            summary = solve_case(case, tmp, verbose=False, outputs=False)
+            summary = solve_case(case, tmp, verbose=False, outputs=False,
+                                 solver=task.get("solver", "fddp"))
             result["summary"] = summary
             result["files"] = {name: (Path(tmp) / name).read_bytes() for name in KEPT_FILES
                                if (Path(tmp) / name).is_file()}
