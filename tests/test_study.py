@@ -264,3 +264,26 @@ def test_a_worker_that_dies_fails_its_point_only():
     assert sorted(results) == ["a", "b", "c", "d"]
     assert results["b"]["error"] == "the worker process died (killed by SIGKILL) while solving this point"
     assert all("error" not in results[i] for i in "acd")
+
+
+def test_failed_points_are_recorded_with_their_status(tmp_path):
+    from rh5opt.study.outputs import write_outputs
+    from rh5opt.study.records import make_record
+
+    study = grid_study("J1", [parse_vary("phases[1].height=0.05,0.1"),
+                              parse_vary("solver.name=fddp,box-fddp")])
+    records = {}
+    for point in study.points[:3]:
+        records[point.id] = make_record(point, {"id": point.id, "worker": "w:1",
+                                                "error": "RuntimeError: boom", "traceback": "..."})
+    write_outputs(study, records, tmp_path)
+    data = json.loads((tmp_path / "study.json").read_text())
+    assert data["finished"] == 3 and data["complete"] is False
+    assert data["unfinished"] == ["phases[1].height=0.1, solver.name=box-fddp"]
+    for record in data["records"]:
+        assert record["status"] == "error" and record["converged"] is False
+        assert record["error"] == "RuntimeError: boom" and record["limits"] is None
+    md = (tmp_path / "study.md").read_text()
+    assert md.count("| error |") == 3 and "not solved yet" in md and "3 of 4 points finished" in md
+    assert (tmp_path / "study.csv").read_text().count("RuntimeError: boom") == 3
+    assert not (tmp_path / "study_limits.png").exists()     # nothing to plot

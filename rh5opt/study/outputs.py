@@ -235,13 +235,14 @@ def write_figure(study: Study, records: dict[str, dict], out: Path) -> list[Path
     """Peak |v| and |τ| over the limit per joint against the varied parameter."""
     from rh5opt.plots.figure_io import new_figure, save_figure
 
-    panels = [p for p in _panels(study, records) if p[2]][:6]
+    panels = [(title, xlabel, [(x, r) for x, r in rows if r.get("ratios")])
+              for title, xlabel, rows in _panels(study, records)]
+    panels = [p for p in panels if p[2]][:6]
     if not panels:
         return []
     fig = new_figure(4.2 * len(panels), 6.4)
     axes = fig.subplots(2, len(panels), squeeze=False)
     for col, (title, xlabel, rows) in enumerate(panels):
-        rows = [(x, r) for x, r in rows if r.get("ratios")]
         numeric = all(isinstance(x, (int, float)) and not isinstance(x, bool) for x, _ in rows)
         xs = [x if numeric else i for i, (x, _) in enumerate(rows)]
         for row, kind in enumerate(("velocity", "torque")):
