@@ -281,9 +281,9 @@ def test_failed_points_are_recorded_with_their_status(tmp_path):
     assert data["finished"] == 3 and data["complete"] is False
     assert data["unfinished"] == ["phases[1].height=0.1, solver.name=box-fddp"]
     for record in data["records"]:
-        assert record["status"] == "error" and record["converged"] is False
+        assert record["status"] == "failed" and record["converged"] is False
         assert record["error"] == "RuntimeError: boom" and record["limits"] is None
     md = (tmp_path / "study.md").read_text()
-    assert md.count("| error |") == 3 and "not solved yet" in md and "3 of 4 points finished" in md
+    assert md.count("| failed |") == 3 and "not solved yet" in md and "3 of 4 points finished" in md
     assert (tmp_path / "study.csv").read_text().count("RuntimeError: boom") == 3
     assert not (tmp_path / "study_limits.png").exists()     # nothing to plot

@@ -42,7 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--connect-timeout", type=float, default=10.0, metavar="SECONDS",
                         help="with --scheduler: how long to wait for the scheduler (default 10)")
     parser.add_argument("--retry-failed", action="store_true",
-                        help="solve again the finished points whose status is 'error'")
+                        help="solve again the finished points whose status is 'failed' (an exception "
+                             "or a worker that died)")
     parser.add_argument("--no-figure", action="store_true", help="skip the figure")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
 

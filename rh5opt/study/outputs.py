@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from rh5opt.export.atomic import write_text_atomic
+from rh5opt.study.records import FAILED
 from rh5opt.study.spec import Study
 from rh5opt.study.table54 import CATEGORIES, SECTIONS, TITLES
 
@@ -96,8 +97,8 @@ def _cell(record: dict | None, category: str) -> str:
 def _solve_cell(record: dict | None) -> str:
     if record is None:
         return "not solved yet"
-    if record["status"] == "error":
-        return "error"
+    if record["status"] == FAILED:
+        return "failed"
     state = "converged" if record["converged"] else f"**{record['status']}**"
     return f"{state}, {record['iterations']} it"
 

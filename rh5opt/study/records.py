@@ -2,7 +2,8 @@
 
 A record has ``id``, ``index``, ``case``, ``label``, ``section``, ``params`` (what varies),
 ``overrides`` (every key path set on the case), ``status`` (the solver's: "converged",
-"max_iter", ...; "error" when the point could not be solved, with ``error``), ``converged``,
+"max_iter", "acceptable", ...; :data:`FAILED` when the point could not be solved, with
+``error`` saying why), ``converged``,
 ``cost``, ``iterations``, ``stop``, ``max_gap``, ``limits`` (the Table 5.4 cells
 {"position", "torque", "velocity"}: "✓", "(✓)", "✗ n"), ``exceeding`` (per kind, the joints
 beyond their limit: peak, limit, excess and where), ``torque_saturated`` (joints held at
@@ -21,6 +22,9 @@ from typing import Any
 
 from rh5opt.study.table54 import CATEGORIES, cells_match
 
+#: The status of a point that could not be solved (an exception, a worker that died): not a
+#: solver status, so that it cannot be mistaken for one (Ipopt has a status "error").
+FAILED = "failed"
 #: The record field that depends on the run (machine, timing), not on the point.
 RUN_FIELD = "run"
 
@@ -48,7 +52,7 @@ def make_record(point, result: dict[str, Any]) -> dict[str, Any]:
         "id": point.id, "index": point.index, "case": point.case.name, "label": point.label,
         "section": point.section, "params": dict(point.params), "overrides": dict(point.overrides),
         "solver": point.solver,
-        "status": summary.get("status", "error") if "error" not in result else "error",
+        "status": FAILED if "error" in result or not summary else summary["status"],
         "converged": bool(summary.get("converged", False)) and "error" not in result,
         "cost": summary.get("cost"), "iterations": summary.get("iterations"),
         "stop": summary.get("stop"), "max_gap": summary.get("max_gap"),

@@ -18,8 +18,8 @@ The order of work, and why:
 
 Ctrl-C or SIGTERM stops the workers and keeps every finished point; rerunning the same
 command solves only the rest. A point that fails or does not converge is recorded with its
-status and does not stop the study (``retry_failed`` solves points that ended in "error"
-again).
+status and does not stop the study (``retry_failed`` solves points that could not be solved,
+status "failed", again).
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ from typing import Any
 from rh5opt.export.atomic import atomic_output, write_text_atomic
 from rh5opt.study.outputs import write_outputs
 from rh5opt.study.progress import Progress, format_duration
-from rh5opt.study.records import make_record, relabel
+from rh5opt.study.records import FAILED, make_record, relabel
 from rh5opt.study.spec import Study, StudyPoint
 from rh5opt.study.worker import KEPT_FILES, task_of
 
@@ -152,8 +152,8 @@ def _point_text(record: dict) -> str:
     cells = record.get("limits")
     limits = " ".join(cells[c] for c in ("position", "torque", "velocity")) if cells else ""
     where = f"{record['section']}, " if record.get("section") else ""
-    if record["status"] == "error":
-        return f"{where}{record['label']}: error: {record.get('error', '')}"
+    if record["status"] == FAILED:
+        return f"{where}{record['label']}: failed: {record.get('error', '')}"
     it = f"{record['iterations']} it"
     return (f"{where}{record['label']}: {record['status']} ({it}), limits {limits}, "
             f"{(record['run'] or {}).get('wall_time_s', 0):.1f} s")
@@ -227,7 +227,7 @@ def run_study(study: Study, out_dir: str | os.PathLike, *, workers: int | None =
         (out / POINTS_DIR).mkdir(parents=True, exist_ok=True)
         records = finished_records(study, out)
         if retry_failed:
-            records = {i: r for i, r in records.items() if r.get("status") != "error"}
+            records = {i: r for i, r in records.items() if r.get("status") != FAILED}
         todo = sorted((p for p in study.points if p.id not in records),
                       key=lambda p: (-sizes[p.id], p.index))
         skipped = [p.id for p in study.points if p.id in records]
