@@ -321,6 +321,7 @@ def run_bench(args: argparse.Namespace) -> int:
 # --- subcommands in their own modules (each registers itself when imported; one line each) --
 import rh5opt.viz.command  # noqa: E402,F401  (animate, view, compare)
 import rh5opt.sim.command  # noqa: E402,F401  rh5opt simulate
+import rh5opt.study.command  # noqa: E402,F401  rh5opt study
 
 
 # --- entry point ---------------------------------------------------------------------------

@@ -423,7 +423,7 @@ def _write_results(run: RunDirectory, case: Case, robot, parts, summary: dict, f
         summary["times_s"]["outputs"] = time.perf_counter() - t0
 
 
-def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | None = None, *,
+def solve_case(name_or_path: str | os.PathLike | Case, out_dir: str | os.PathLike | None = None, *,
                max_iter: int | None = None, threads: int = 1, verbose: bool = True,
                outputs: bool = True, solver: str = "fddp", hard_constraints: bool | None = None,
                warm_start_fddp: bool = False, hessian: str = "gauss-newton",
@@ -434,7 +434,8 @@ def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | Non
     (friction cone with unilaterality, CoP, joint limits) into hard constraints: with
     ``solver="fddp"`` solved by the augmented-Lagrangian loop over the case's box-FDDP,
     with ``solver="ipopt"`` by the Ipopt transcription (the cross-check);
-    ``warm_start_fddp`` starts Ipopt from an FDDP solution. ``limits`` raise (or lower) the size guard's maxima,
+    ``warm_start_fddp`` starts Ipopt from an FDDP solution. ``name_or_path`` may also be
+    a :class:`Case` object, e.g. one edited with :meth:`Case.set`. ``limits`` raise (or lower) the size guard's maxima,
     over the case's own ``[limits]``; a case beyond them is refused before anything is
     built (ValueError with the estimate).
 
@@ -445,7 +446,7 @@ def solve_case(name_or_path: str | os.PathLike, out_dir: str | os.PathLike | Non
     """
     t_start = time.perf_counter()
     _check_options(solver, bool(hard_constraints), warm_start_fddp, hessian)
-    case = load_case(name_or_path)
+    case = name_or_path if isinstance(name_or_path, Case) else load_case(name_or_path)
     hard = case.solver.hard if hard_constraints is None else bool(hard_constraints)
     out = check_output_dir(out_dir if out_dir is not None else Path("results") / case.name)
     robot = case.robot()
