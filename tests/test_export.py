@@ -244,6 +244,7 @@ def tiny_solution(robot: SimpleNamespace) -> Solution:
         wrenches=wrenches,
         status="converged",
         converged=True,
+        info={"sole_yaw": [[0.0, 0.0]] * 7},  # planned headings, as a straight plan records them
     )
 
 
