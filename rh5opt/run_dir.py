@@ -206,6 +206,9 @@ class RunDirectory:
             f"Moved here by rh5opt {self.command} at {time.strftime('%Y-%m-%dT%H:%M:%S%z')}: the "
             "outputs of the run before it in the folder above. Replaced by the next run.\n")
         for name in names:
+            source = self.path / name
+            if not (source.exists() or source.is_symlink()):
+                continue  # inside a folder moved before it ("figures/task_space.png" after "figures")
             target = aside / name
             target.parent.mkdir(parents=True, exist_ok=True)
             os.replace(self.path / name, target)

@@ -232,3 +232,16 @@ def test_an_interrupted_cold_build_does_not_start_the_queued_compilers() -> None
     with pytest.raises(KeyboardInterrupt):
         _build_all([Job(i) for i in range(6)], verbose=False, max_workers=2)
     assert sorted(started) == [0, 1, 2]
+
+
+def test_files_listed_inside_a_moved_output_folder_are_moved_with_it(tmp_path: Path) -> None:
+    """A full run's summary lists "figures" (an output) and "figures/task_space.png" (a file
+    it wrote): moving the folder moves the file, and the next run starts (it once stopped
+    with FileNotFoundError on the file the folder had taken along)."""
+    (tmp_path / "figures").mkdir()
+    (tmp_path / "figures" / "task_space.png").write_bytes(b"old figure")
+    (tmp_path / "summary.json").write_text(json.dumps(
+        {"converged": True, "files": ["figures/task_space.png", "summary.json"]}))
+    RunDirectory(tmp_path, "solve", outputs=("figures",)).start()
+    assert (tmp_path / PREVIOUS_DIR / "figures" / "task_space.png").read_bytes() == b"old figure"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [PREVIOUS_DIR, "summary.json"]
