@@ -257,6 +257,10 @@ def run_solve(args: argparse.Namespace) -> int:
           + ("" if cop is None else f", max CoP outside {cop * 1000:.2f} mm"))
     if summary.get("verdict"):
         print(f"balance: {summary['verdict']}")
+    if "tracking" in summary:  # absent when no solution was written
+        from rh5opt.analysis.tracking import describe_tracking
+
+        print("\n".join(describe_tracking(summary["tracking"])))
     print(f"results in {summary['output_dir']}")
     return 0 if summary["converged"] else 1
 
@@ -287,6 +291,9 @@ def run_report(args: argparse.Namespace) -> int:
     print(f"{summary['case']}: {summary['classification']}, max CoP outside "
           f"{summary['max_cop_outside_m'] * 1000:.2f} mm; wrote {len(summary['files'])} files "
           f"in {args.directory}")
+    from rh5opt.analysis.tracking import describe_tracking
+
+    print("\n".join(describe_tracking(summary["tracking"])))
     return 0
 
 

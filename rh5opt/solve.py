@@ -1,5 +1,10 @@
 """Solve a case end to end: build, compile, solve, check, and write the results.
 
+This module is callable: ``rh5opt.solve("W2", {"phases[1].height": 0.08})`` is
+:func:`rh5opt.plan.solve`, the one-call API that returns a :class:`~rh5opt.plan.Plan`
+(named, shaped arrays, ``plot``, ``animate``, ``simulate``, ``report``). What follows is
+the lower-level API it is built on.
+
 ``solve_case`` is what ``rh5opt solve`` runs. Before anything is built it checks the case's
 size (:mod:`rh5opt.size_guard`) and the output folder; it then builds the first problem
 (so that a bad phase is reported before the folder is touched) and runs in the folder's
@@ -32,8 +37,11 @@ solution at all.
 
 from __future__ import annotations
 
+import inspect
 import os
+import sys
 import time
+import types
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -395,6 +403,18 @@ def _summary(case: Case, robot, parts: list[ProblemResult], solver_label: str,
     return summary, finite
 
 
+def analysis_fields(analysis) -> dict[str, Any]:
+    """What ``summary.json`` takes from the analysis: ``max_cop_outside_m``, the balance
+    ``classification`` and ``verdict`` ("not judged" for a solve that did not converge) and
+    ``tracking``, the errors of the CoM and swing-foot targets against what was reached
+    (:meth:`~rh5opt.analysis.tracking.TrackingReport.summary`)."""
+    tracking = analysis.tracking
+    return {"max_cop_outside_m": float(analysis.stability.max_cop_outside_m),
+            "classification": analysis.stability.classification,
+            "verdict": analysis.stability.verdict,
+            "tracking": tracking.summary() if tracking is not None else None}
+
+
 def _write_results(run: RunDirectory, case: Case, robot, parts, summary: dict, finite: bool,
                    outputs: bool) -> None:
     """solution.npz, and unless ``outputs`` is false the analysis, figures and 1 kHz file."""
@@ -408,10 +428,7 @@ def _write_results(run: RunDirectory, case: Case, robot, parts, summary: dict, f
     from .analysis import analyze
 
     analysis = analyze(solution, robot)
-    summary["max_cop_outside_m"] = float(analysis.stability.max_cop_outside_m)
-    # a solve that did not converge (infeasible, iteration limit): "not judged"
-    summary["classification"] = analysis.stability.classification
-    summary["verdict"] = analysis.stability.verdict
+    summary.update(analysis_fields(analysis))
     summary["times_s"]["analysis"] = time.perf_counter() - t0
     if outputs:
         run.progress["stage"] = "writing analysis, figures and the 1 kHz trajectory"
@@ -421,6 +438,29 @@ def _write_results(run: RunDirectory, case: Case, robot, parts, summary: dict, f
         written = write_outputs(solution, robot, run.path, figures=True)
         run.record(*(run.path / f for f in written["files"]))
         summary["times_s"]["outputs"] = time.perf_counter() - t0
+
+
+def prepare_case(case: Case, *, solver: str = "fddp", max_iter: int | None = None,
+                 hard_constraints: bool | None = None, limits: SizeLimits | None = None):
+    """Everything a solve of ``case`` needs before it starts, each input checked:
+    ``(case, robot, first_problem, hard, max_iter, estimate)``.
+
+    ``case`` comes back with ``limits`` raised over its own ``[limits]``; ``hard`` is
+    ``hard_constraints`` or the case's ``[solver] hard``; ``max_iter`` defaults to the
+    case's (FDDP) or 3000 (Ipopt); ``estimate`` is the size guard's (a case beyond the
+    limits is refused with it, ValueError); the first problem is built, so a bad phase
+    is reported here (:class:`~rh5opt.cases.CaseError`).
+    """
+    hard = case.solver.hard if hard_constraints is None else bool(hard_constraints)
+    robot = case.robot()
+    case = replace(case, limits=case.limits.raised_by(limits))
+    estimate = check_case_size(case, robot, case.limits)
+    if solver == "fddp":
+        max_iter = case.solver.max_iter if max_iter is None else int(max_iter)
+    elif max_iter is None:
+        max_iter = 3000
+    first = case.build(robot, index=0)
+    return case, robot, first, hard, max_iter, estimate
 
 
 def solve_case(name_or_path: str | os.PathLike | Case, out_dir: str | os.PathLike | None = None, *,
@@ -447,43 +487,76 @@ def solve_case(name_or_path: str | os.PathLike | Case, out_dir: str | os.PathLik
     t_start = time.perf_counter()
     _check_options(solver, bool(hard_constraints), warm_start_fddp, hessian)
     case = name_or_path if isinstance(name_or_path, Case) else load_case(name_or_path)
-    hard = case.solver.hard if hard_constraints is None else bool(hard_constraints)
     out = check_output_dir(out_dir if out_dir is not None else Path("results") / case.name)
-    robot = case.robot()
-    case = replace(case, limits=case.limits.raised_by(limits))
-    estimate = check_case_size(case, robot, case.limits)
-    if solver == "fddp":
-        max_iter = case.solver.max_iter if max_iter is None else int(max_iter)
-    elif max_iter is None:
-        max_iter = 3000
-    first = case.build(robot, index=0)  # a bad phase is an error before the folder is touched
+    # a bad robot or phase is an error before the folder is touched
+    case, robot, first, hard, max_iter, estimate = prepare_case(
+        case, solver=solver, max_iter=max_iter, hard_constraints=hard_constraints, limits=limits)
     label = _solver_label(case, solver, hard)
     run = RunDirectory(out, "solve", outputs=OUTPUTS)
     with run.start({"case": case.name, "title": case.title, "robot": robot.name,
                     "variant": robot.variant, "nv": robot.nv, "solver": label,
                     "problems_in_case": case.count, "estimate": estimate.to_dict(),
                     "output_dir": str(out)}):
-        parts: list[ProblemResult] = []
-        x0 = None
-        for index in range(case.count):
-            problem = first if index == 0 else case.build(robot, x0=x0, index=index)
-            run.progress.update({"stage": "building the problem", "problem": index})
-            if verbose:
-                print(f"rh5opt: {problem.summary()}")
-            if solver == "ipopt":
-                part = solve_problem_ipopt(case, problem, max_iter=max_iter, hard=hard,
-                                           warm_fddp=warm_start_fddp, hessian=hessian,
-                                           verbose=verbose, progress=run.progress)
-            else:
-                part = solve_problem(case, problem, max_iter=max_iter, threads=threads,
-                                     verbose=verbose, progress=run.progress, hard=hard)
-            parts.append(part)
-            run.progress["problems_done"] = len(parts)
-            if not part.result.converged:
-                break
-            x0 = np.asarray(part.result.xs[-1])
+        parts = solve_parts(case, robot, first=first, solver=solver, max_iter=max_iter,
+                            threads=threads, verbose=verbose, hard=hard,
+                            warm_start_fddp=warm_start_fddp, hessian=hessian,
+                            progress=run.progress)
         summary, finite = _summary(case, robot, parts, label, solver, hard)
         summary.update({"estimate": estimate.to_dict(), "output_dir": str(out)})
         _write_results(run, case, robot, parts, summary, finite, outputs)
         summary["wall_time_s"] = time.perf_counter() - t_start
         return run.finish(summary)
+
+
+def solve_parts(case: Case, robot, *, first: Problem | None = None, solver: str = "fddp",
+                max_iter: int, threads: int = 1, verbose: bool = True, hard: bool = False,
+                warm_start_fddp: bool = False, hessian: str = "gauss-newton",
+                progress: dict | None = None) -> list[ProblemResult]:
+    """Solve the problems of ``case`` in sequence, each from the previous one's final state
+    (thesis Eq. 5.1), stopping after the first that does not converge; writes nothing.
+
+    ``first`` is the case's first problem if already built. ``progress``, if given, is
+    updated as :class:`~rh5opt.run_dir.RunDirectory` expects.
+    """
+    parts: list[ProblemResult] = []
+    x0 = None
+    for index in range(case.count):
+        problem = first if index == 0 and first is not None else case.build(robot, x0=x0, index=index)
+        if progress is not None:
+            progress.update({"stage": "building the problem", "problem": index})
+        if verbose:
+            print(f"rh5opt: {problem.summary()}")
+        if solver == "ipopt":
+            part = solve_problem_ipopt(case, problem, max_iter=max_iter, hard=hard,
+                                       warm_fddp=warm_start_fddp, hessian=hessian,
+                                       verbose=verbose, progress=progress)
+        else:
+            part = solve_problem(case, problem, max_iter=max_iter, threads=threads,
+                                 verbose=verbose, progress=progress, hard=hard)
+        parts.append(part)
+        if progress is not None:
+            progress["problems_done"] = len(parts)
+        if not part.result.converged:
+            break
+        x0 = np.asarray(part.result.xs[-1])
+    return parts
+
+
+class _CallableModule(types.ModuleType):
+    """``rh5opt.solve`` is both this module (``from rh5opt.solve import solve_case``) and
+    the one-call API: importing a submodule sets it as its package's attribute, so a
+    function ``rh5opt.solve`` would be replaced by the module on the first import of it."""
+
+    def __call__(self, *args: Any, **kwargs: Any):
+        from .plan import solve
+
+        return solve(*args, **kwargs)
+
+    @property
+    def __signature__(self) -> inspect.Signature:
+        from .plan import solve
+
+        return inspect.signature(solve)
+
+
+sys.modules[__name__].__class__ = _CallableModule

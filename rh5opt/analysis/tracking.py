@@ -99,6 +99,35 @@ class TrackingReport:
             "swings": [s.to_dict() for s in self.swings],
         }
 
+    def summary(self) -> dict[str, Any]:
+        """The short form ``summary.json`` holds: per target its largest and RMS error (m)
+        and when the largest occurred; per swing the apex height and travel asked and
+        reached (m)."""
+        return {
+            "targets_recorded": self.recorded,
+            "targets": {
+                name: {"max_error_m": t.max_error_m, "rms_error_m": t.rms_error_m, "worst_time_s": t.worst_time_s}
+                for name, t in self.targets.items()
+            },
+            "swings": [
+                {
+                    "sole": s.sole,
+                    "phase": s.phase,
+                    "start_time_s": s.start_time_s,
+                    "end_time_s": s.end_time_s,
+                    "apex_height_asked_m": s.apex_asked_m,
+                    "apex_height_reached_m": s.apex_reached_m,
+                    "travel_asked_m": s.travel_asked_m,
+                    "travel_reached_m": s.travel_reached_m,
+                }
+                for s in self.swings
+            ],
+        }
+
+    def describe(self) -> list[str]:
+        """The tracking in words (see :func:`describe_tracking`)."""
+        return describe_tracking(self.summary())
+
 
 def _target_tracking(name: str, solution: Solution, target: np.ndarray, reached: np.ndarray) -> TargetTracking | None:
     knots = np.flatnonzero(np.isfinite(target).all(axis=1))
@@ -187,3 +216,28 @@ def analyze_tracking(solution: Solution, kinematics: KnotKinematics) -> Tracking
             if tracked is not None:
                 targets[sole] = tracked
     return TrackingReport(targets=targets, swings=swings_of(solution, kinematics))
+
+
+def describe_tracking(summary: dict[str, Any] | None) -> list[str]:
+    """The tracking of :meth:`TrackingReport.summary` (``summary.json``'s ``tracking``) in
+    words: one line for the targets' errors and one per swing, asked against reached (mm)."""
+    if summary is None or not summary.get("targets_recorded", True):
+        return ["tracking: not recorded (a solution from before targets were stored)"]
+    targets = summary.get("targets") or {}
+    if not targets:
+        return ["tracking: the motion has no CoM or sole targets"]
+    errors = "; ".join(
+        f"{name} max {t['max_error_m'] * 1e3:.1f} mm (t = {t['worst_time_s']:.2f} s), "
+        f"rms {t['rms_error_m'] * 1e3:.1f} mm"
+        for name, t in targets.items()
+    )
+    lines = [f"tracking: {errors}"]
+    for s in summary.get("swings") or []:
+        reached = s["travel_reached_m"]
+        travel = "no touchdown" if reached is None else f"{reached * 1e3:.1f} mm"
+        lines.append(
+            f"swing {s['phase'] or s['sole']} ({s['sole']}, {s['start_time_s']:.2f}-{s['end_time_s']:.2f} s): "
+            f"apex {s['apex_height_reached_m'] * 1e3:.1f} mm of {s['apex_height_asked_m'] * 1e3:.1f} mm asked, "
+            f"travel {travel} of {s['travel_asked_m'] * 1e3:.1f} mm asked"
+        )
+    return lines

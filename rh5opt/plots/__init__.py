@@ -9,12 +9,15 @@ impacts; every title of a solve that did not converge says so (:mod:`rh5opt.plot
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
 
 import pinocchio as pin
+from matplotlib.figure import Figure
 
 from rh5opt.analysis import Analysis
 from rh5opt.analysis.kinematics import split_states
+from rh5opt.errors import unknown_name_error
 from rh5opt.plots.figure_io import FORMATS, save_figure
 from rh5opt.plots.timeseries import contact_wrench_figure, joint_figures, task_space_figure
 from rh5opt.plots.topview import stability_top_view
@@ -31,20 +34,41 @@ FIGURE_NAMES = (
     "stability_top_view",
 )
 
-__all__ = ["FIGURE_NAMES", "FORMATS", "write_figures"]
+#: The figures drawn by :func:`~rh5opt.plots.timeseries.joint_figures`.
+JOINT_FIGURES = ("joint_positions", "joint_velocities", "joint_accelerations", "joint_torques")
+
+__all__ = ["FIGURE_NAMES", "FORMATS", "make_figures", "write_figures"]
+
+
+def make_figures(
+    solution: Solution, model: pin.Model, analysis: Analysis, names: Sequence[str] = FIGURE_NAMES
+) -> dict[str, Figure]:
+    """The figures ``names`` (from :data:`FIGURE_NAMES`, in that order) as matplotlib
+    figures on an Agg canvas (no pyplot state); an unknown name is a ValueError listing
+    the valid ones."""
+    for name in names:
+        if name not in FIGURE_NAMES:
+            raise unknown_name_error("figure", name, FIGURE_NAMES)
+    wanted = set(names)
+    figures: dict[str, Figure] = {}
+    if "task_space" in wanted:
+        figures["task_space"] = task_space_figure(solution, analysis.kinematics, analysis.tracking)
+    if wanted & set(JOINT_FIGURES):
+        qs, vs = split_states(model, solution.xs)
+        joints = joint_figures(solution, qs, vs, analysis.joint_limits, analysis.kinematics.soles)
+        figures.update({name: joints[name] for name in JOINT_FIGURES if name in wanted})
+    if "contact_wrenches" in wanted:
+        figures["contact_wrenches"] = contact_wrench_figure(solution, analysis.kinematics.soles)
+    if "stability_top_view" in wanted:
+        figures["stability_top_view"] = stability_top_view(solution, analysis.kinematics, analysis.stability)
+    return {name: figures[name] for name in FIGURE_NAMES if name in wanted}
 
 
 def write_figures(
     solution: Solution, model: pin.Model, analysis: Analysis, out_dir: str | os.PathLike[str]
 ) -> list[Path]:
     """Draw every figure of :data:`FIGURE_NAMES` into ``out_dir``; return the files written."""
-    qs, vs = split_states(model, solution.xs)
-    soles = analysis.kinematics.soles
-    figures = {"task_space": task_space_figure(solution, analysis.kinematics, analysis.tracking)}
-    figures.update(joint_figures(solution, qs, vs, analysis.joint_limits, soles))
-    figures["contact_wrenches"] = contact_wrench_figure(solution, analysis.kinematics.soles)
-    figures["stability_top_view"] = stability_top_view(solution, analysis.kinematics, analysis.stability)
     paths: list[Path] = []
-    for name in FIGURE_NAMES:
-        paths += save_figure(figures[name], out_dir, name)
+    for name, figure in make_figures(solution, model, analysis).items():
+        paths += save_figure(figure, out_dir, name)
     return paths

@@ -55,6 +55,18 @@ class Animation:
     with_sim: str | None
     seconds: float
 
+    def _repr_html_(self) -> str:
+        """The animation inline in a notebook: the GIF as an image, the MP4 as a video,
+        embedded (base64) so that the notebook shows it without the file beside it."""
+        import base64
+
+        data = base64.b64encode(self.path.read_bytes()).decode("ascii")
+        width = self.size[0] * (2 if self.with_sim else 1)
+        if self.path.suffix.lower() == ".mp4":
+            return (f'<video width="{width}" controls loop autoplay muted>'
+                    f'<source src="data:video/mp4;base64,{data}" type="video/mp4"></video>')
+        return f'<img width="{width}" src="data:image/gif;base64,{data}" alt="{self.path.name}"/>'
+
 
 def check_output(out: str | os.PathLike[str]) -> str:
     """The format (``.gif``/``.mp4``) of an output path; ValueError for any other extension."""

@@ -1,0 +1,337 @@
+"""The one-call API: ``plan = rh5opt.solve("W2", {"phases[1].height": 0.08})``.
+
+:func:`solve` takes a case (a shipped name such as ``"W2"``, a case-file path or a
+:class:`~rh5opt.cases.Case`) and optional edits by key path (validated as a case file is:
+an unknown key is a :class:`~rh5opt.cases.CaseError` listing the valid ones), solves it
+and returns a :class:`Plan`. :func:`load` reads a result directory of ``rh5opt solve``
+into the same object. A plan holds the low-level
+:class:`~rh5opt.solution.Solution` and gives its content as named, shaped arrays:
+
+- ``times (K,)`` s, ``q (K, nq)``, ``v (K, nv)`` (Pinocchio's convention: free-flyer base
+  first, ``q`` with a unit quaternion x, y, z, w), ``tau (K-1, nu)`` N·m of the actuated
+  joints ``joint_names`` (NaN on impulse and junction knots, which have no control);
+- per foot (``"left"``, ``"right"``, the names of the case files; ``soles`` maps them to
+  the sole frames): ``contacts[foot] (K,)``, ``wrenches[foot] (K, 6)`` (force then torque
+  at the sole frame, world-aligned axes; N and N·m, N·s on impulse knots; NaN when the
+  foot is not in contact), ``forces[foot] (K, 3)``, ``cops[foot] (K, 3)`` (world frame,
+  NaN when unloaded), ``sole_positions[foot] (K, 3)``;
+- ``com (K, 3)`` the centre of mass reached, ``com_target (K, 3)`` and
+  ``sole_targets[foot] (K, 3)`` the references the costs pulled towards (NaN where a knot
+  has none), ``tracking_errors[name] (K, 3)`` = reached − target (``name`` "com" or a
+  foot), and ``tracking`` (:class:`~rh5opt.analysis.tracking.TrackingReport`: largest
+  and RMS errors, each swing's apex height and travel asked against reached);
+- ``analysis`` (:class:`~rh5opt.analysis.Analysis`: balance, limits, tracking), and
+  ``summary``, the content of ``summary.json``.
+
+K is the number of knots (N + 1). Methods: :meth:`Plan.plot` (the report's figures),
+:meth:`Plan.animate` (GIF/MP4 of the robot), :meth:`Plan.simulate` (MuJoCo/PyBullet),
+:meth:`Plan.report` (every output of ``rh5opt solve`` into a folder). The lower-level API
+(:func:`rh5opt.solve.solve_case`, :class:`~rh5opt.evaluator.ProblemEvaluator`,
+:mod:`rh5opt.solvers`) stays as it is; this module only composes it.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Mapping
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rh5opt.solution import Solution
+
+#: Foot names, in the order of the solution's sole columns.
+FEET = ("left", "right")
+
+
+class Plan:
+    """A solved motion with its robot, as named, shaped arrays (see the module docstring).
+
+    Built by :func:`solve` or :func:`load`; ``Plan(solution, robot, summary=..., case=...)``
+    wraps any :class:`~rh5opt.solution.Solution`. The analysis is computed on first use.
+    """
+
+    def __init__(self, solution: Solution, robot: Any, *, summary: dict | None = None, case: Any = None,
+                 directory: str | os.PathLike[str] | None = None) -> None:
+        from rh5opt.analysis import check_robot_matches
+
+        check_robot_matches(solution, robot)
+        if solution.n_soles != len(FEET):
+            raise ValueError(f"a Plan needs a solution with {len(FEET)} soles (left, right), not {solution.n_soles}")
+        self.solution = solution
+        self.robot = robot
+        self.case = case
+        self.directory = Path(directory) if directory is not None else None
+        self._summary = dict(summary) if summary is not None else None
+
+    # ------------------------------------------------------------------ outcome
+    @property
+    def converged(self) -> bool:
+        return self.solution.converged
+
+    @property
+    def status(self) -> str:
+        return self.solution.status
+
+    @property
+    def cost(self) -> float:
+        return self.solution.cost
+
+    @property
+    def iterations(self) -> int:
+        return self.solution.iterations
+
+    @cached_property
+    def summary(self) -> dict[str, Any]:
+        """``summary.json``: the solve's record (sizes, solver, times, ...) with the
+        analysis's ``max_cop_outside_m``, ``classification``, ``verdict`` and ``tracking``."""
+        from rh5opt.solve import analysis_fields
+
+        base = self._summary if self._summary is not None else {
+            "case": self.solution.case, "converged": self.converged, "status": self.status,
+            "cost": self.cost, "iterations": self.iterations, "knots": self.solution.n_knots}
+        return {**base, **analysis_fields(self.analysis)}
+
+    @cached_property
+    def analysis(self):
+        """:class:`~rh5opt.analysis.Analysis` of the plan (kinematics, balance, limits, tracking)."""
+        from rh5opt.analysis import analyze
+
+        return analyze(self.solution, self.robot)
+
+    # ------------------------------------------------------------------ joint space
+    @property
+    def times(self) -> np.ndarray:
+        """Knot times (K,), s; an impulse knot and the knot after it share a time."""
+        return self.solution.times
+
+    @property
+    def x(self) -> np.ndarray:
+        """States (K, nq + nv)."""
+        return self.solution.xs
+
+    @property
+    def q(self) -> np.ndarray:
+        """Configurations (K, nq): base position, base quaternion (x, y, z, w), joints."""
+        return self.solution.xs[:, : self.robot.nq]
+
+    @property
+    def v(self) -> np.ndarray:
+        """Velocities (K, nv): base linear and angular (local frame), joints."""
+        return self.solution.xs[:, self.robot.nq :]
+
+    @property
+    def tau(self) -> np.ndarray:
+        """Joint torques (K-1, nu) acting over ``[times[k], times[k+1])``; NaN rows on knots
+        without a control (impulse knots, the junctions of a sequence)."""
+        return self.solution.us
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """Names of the actuated joints: the columns of ``tau`` and of ``q[:, 7:]``."""
+        return tuple(self.robot.actuated_joints)
+
+    @property
+    def knot_kinds(self) -> list[str]:
+        """Per knot: "contact", "flight", "impulse" or "terminal"."""
+        return self.solution.knot_kinds
+
+    @property
+    def phases(self) -> list[str] | None:
+        """Per knot, the name of its phase ("double support", "right step", ...)."""
+        return self.solution.knot_phases
+
+    # ------------------------------------------------------------------ contacts
+    @property
+    def soles(self) -> dict[str, str]:
+        """Foot name → sole frame name."""
+        return dict(zip(FEET, self.robot.soles, strict=True))
+
+    @property
+    def contacts(self) -> dict[str, np.ndarray]:
+        """Foot → (K,) whether the foot is in contact at each knot."""
+        return {foot: self.solution.contacts[:, i] for i, foot in enumerate(FEET)}
+
+    @property
+    def wrenches(self) -> dict[str, np.ndarray]:
+        """Foot → (K, 6) contact wrench (fx, fy, fz, τx, τy, τz) at the sole frame, world-aligned
+        axes; N and N·m (N·s, N·m·s on impulse knots); NaN when not in contact."""
+        return {foot: self.solution.wrenches[:, i] for i, foot in enumerate(FEET)}
+
+    @property
+    def forces(self) -> dict[str, np.ndarray]:
+        """Foot → (K, 3) contact force, the linear part of ``wrenches``."""
+        return {foot: w[:, :3] for foot, w in self.wrenches.items()}
+
+    @property
+    def cops(self) -> dict[str, np.ndarray]:
+        """Foot → (K, 3) centre of pressure in the world frame; NaN where the foot carries no load."""
+        cop = self.analysis.stability.cop_world
+        return {foot: cop[:, i] for i, foot in enumerate(FEET)}
+
+    # ------------------------------------------------------------------ task space
+    @property
+    def com(self) -> np.ndarray:
+        """Centre of mass reached (K, 3), world frame."""
+        return self.analysis.kinematics.com
+
+    @property
+    def sole_positions(self) -> dict[str, np.ndarray]:
+        """Foot → (K, 3) position of its sole frame reached, world frame."""
+        positions = self.analysis.kinematics.sole_positions
+        return {foot: positions[:, i] for i, foot in enumerate(FEET)}
+
+    @property
+    def com_target(self) -> np.ndarray:
+        """CoM target (K, 3) of each knot's costs; NaN where a knot has none (all NaN for a
+        solution that did not record targets)."""
+        targets = self.solution.com_targets
+        return np.full((self.solution.n_knots, 3), np.nan) if targets is None else targets
+
+    @property
+    def sole_targets(self) -> dict[str, np.ndarray]:
+        """Foot → (K, 3) sole position target (swing reference, landing point); NaN where none."""
+        targets = self.solution.sole_targets
+        if targets is None:
+            targets = np.full((self.solution.n_knots, len(FEET), 3), np.nan)
+        return {foot: targets[:, i] for i, foot in enumerate(FEET)}
+
+    @property
+    def tracking_errors(self) -> dict[str, np.ndarray]:
+        """"com" and each foot → (K, 3) reached − target, m; NaN where a knot has no target."""
+        errors = {"com": self.com - self.com_target}
+        reached = self.sole_positions
+        errors.update({foot: reached[foot] - target for foot, target in self.sole_targets.items()})
+        return errors
+
+    @property
+    def tracking(self):
+        """:class:`~rh5opt.analysis.tracking.TrackingReport` (targets keyed by sole frame name)."""
+        return self.analysis.tracking
+
+    # ------------------------------------------------------------------ outputs
+    def plot(self, *names: str):
+        """The report's figures (matplotlib :class:`~matplotlib.figure.Figure` objects, no
+        pyplot state): one figure for one name, else a dict name → figure (all of
+        :data:`rh5opt.plots.FIGURE_NAMES` when none is given). An unknown name is a
+        ValueError listing the valid ones."""
+        from rh5opt.plots import FIGURE_NAMES, make_figures
+
+        figures = make_figures(self.solution, self.robot.model, self.analysis, names or FIGURE_NAMES)
+        return figures[names[0]] if len(names) == 1 else figures
+
+    def animate(self, out: str | os.PathLike[str] = "motion.gif", **options: Any):
+        """Write a GIF or MP4 of the robot moving through the plan (:func:`rh5opt.viz.animate`:
+        ``fps``, ``camera``, ``overlays``, ``size``, ``with_sim``); returns the
+        :class:`~rh5opt.viz.animate.Animation`, which a notebook shows inline."""
+        from rh5opt.viz import animate
+
+        source = self.directory if options.get("with_sim") and self.directory else self.solution
+        return animate(source, out, robot=self.robot, **options)
+
+    def simulate(self, engine: str = "mujoco", controller: str = "pd", **options: Any):
+        """Run the plan in a physics simulator (:func:`rh5opt.sim.simulate`: ``hold``,
+        ``pushes``, ``out``, ``mu``, ...); returns the :class:`~rh5opt.sim.SimResult`
+        (``.summary``, ``.log``, ``.fell``). Writes files only when ``out`` is given."""
+        from rh5opt.sim import simulate
+
+        return simulate(self.solution, engine=engine, controller=controller, **options)
+
+    def report(self, directory: str | os.PathLike[str], *, figures: bool = True) -> Path:
+        """Write what ``rh5opt solve`` writes into ``directory``: ``summary.json`` (with the
+        tracking errors), ``solution.npz``, ``analysis.json``, the figures (unless
+        ``figures`` is false) and the 1 kHz trajectory, each atomically; the outputs of an
+        earlier run there move to ``previous_run/``. Returns the directory."""
+        from rh5opt.report import write_outputs
+        from rh5opt.run_dir import RunDirectory, check_output_dir
+        from rh5opt.solve import OUTPUTS
+
+        out = check_output_dir(directory)
+        run = RunDirectory(out, "report", outputs=OUTPUTS)
+        with run.start({"case": self.solution.case, "output_dir": str(out)}):
+            run.record(self.solution.save(out / "solution.npz"))
+            written = write_outputs(self.solution, self.robot, out, figures=figures)
+            run.record(*(out / f for f in written["files"]))
+            run.finish({**self.summary, "output_dir": str(out)})
+        self.directory = out
+        return out
+
+    def __repr__(self) -> str:
+        state = "converged" if self.converged else f"NOT converged ({self.status})"
+        return (f"<Plan {self.solution.case!r}: {state}, {self.iterations} iterations, cost {self.cost:.6g}, "
+                f"{self.solution.n_knots} knots over {self.solution.duration:.2f} s>")
+
+
+def solve(case: Any, overrides: Mapping[str, Any] | None = None, *, out: str | os.PathLike[str] | None = None,
+          max_iter: int | None = None, solver: str = "fddp", hard_constraints: bool | None = None,
+          threads: int = 1, verbose: bool = False, warm_start_fddp: bool = False,
+          hessian: str = "gauss-newton", limits: Any = None) -> Plan:
+    """Solve a case and return its :class:`Plan`.
+
+    ``case``: a shipped case name or short name (``"walk-dynamic"``, ``"W2"``), a case-file
+    path or a :class:`~rh5opt.cases.Case`. ``overrides``: edits by key path, e.g.
+    ``{"phases[1].height": 0.08, "solver.max_iter": 100}``
+    (:meth:`~rh5opt.cases.Case.with_overrides`; an unknown key is a
+    :class:`~rh5opt.cases.CaseError` that lists the valid keys at that place). The other
+    arguments are those of :func:`rh5opt.solve.solve_case` (``rh5opt solve``):
+    ``max_iter`` (default the case's), ``solver`` ("fddp" or "ipopt"),
+    ``hard_constraints`` (default the case's ``[solver] hard``), ``threads``, ``verbose``
+    (the iteration log), ``warm_start_fddp`` and ``hessian`` (Ipopt), ``limits`` (a
+    :class:`~rh5opt.size_guard.SizeLimits`).
+
+    Without ``out`` nothing is written (:meth:`Plan.report` writes later); with ``out`` the
+    run writes every output of ``rh5opt solve`` there. A solve that does not converge still
+    returns its plan (``plan.converged`` is False, ``plan.status`` says why); one that
+    produced non-finite numbers raises RuntimeError. Bad input raises ValueError.
+    """
+    from rh5opt.cases import Case, load_case
+    from rh5opt import solve as solving
+
+    base = case if isinstance(case, Case) else load_case(case)
+    if overrides is not None:
+        if not isinstance(overrides, Mapping):
+            raise TypeError(f"overrides must be a mapping of key paths to values, such as "
+                            f"{{'phases[1].height': 0.08}}, not {type(overrides).__name__}")
+        base = base.with_overrides(overrides)
+    if out is not None:
+        summary = solving.solve_case(base, out, max_iter=max_iter, threads=threads, verbose=verbose,
+                                     solver=solver, hard_constraints=hard_constraints,
+                                     warm_start_fddp=warm_start_fddp, hessian=hessian, limits=limits)
+        if not (Path(out) / "solution.npz").is_file() or "solution.npz" not in summary.get("files", []):
+            raise RuntimeError(f"{base.name}: no solution was written: {summary.get('message', summary['status'])}")
+        return load(out, case=base, summary=summary)
+    t_start = time.perf_counter()
+    solving._check_options(solver, bool(hard_constraints), warm_start_fddp, hessian)
+    base, robot, first, hard, max_iter, estimate = solving.prepare_case(
+        base, solver=solver, max_iter=max_iter, hard_constraints=hard_constraints, limits=limits)
+    parts = solving.solve_parts(base, robot, first=first, solver=solver, max_iter=max_iter, threads=threads,
+                                verbose=verbose, hard=hard, warm_start_fddp=warm_start_fddp, hessian=hessian)
+    label = solving._solver_label(base, solver, hard)
+    summary, finite = solving._summary(base, robot, parts, label, solver, hard)
+    if not finite:
+        raise RuntimeError(f"{base.name}: the solver produced non-finite values ({summary['status']}); "
+                           "there is no plan")
+    summary.update({"estimate": estimate.to_dict(), "output_dir": None,
+                    "wall_time_s": time.perf_counter() - t_start})
+    return Plan(solving.to_solution(base, parts), robot, summary=summary, case=base)
+
+
+def load(directory: str | os.PathLike[str], *, robot: Any = None, case: Any = None,
+         summary: dict | None = None) -> Plan:
+    """The :class:`Plan` of a result directory (``solution.npz``, and ``summary.json`` when
+    there); the robot is rebuilt from the solution's ``robot_spec`` unless given."""
+    import json
+
+    from rh5opt.viz.result import load_result
+
+    loaded = load_result(directory, robot)
+    folder = loaded.directory
+    if summary is None and folder is not None and (folder / "summary.json").is_file():
+        try:
+            summary = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
+        except ValueError as err:
+            raise ValueError(f"{folder / 'summary.json'} is not valid JSON: {err}") from err
+    return Plan(loaded.solution, loaded.robot, summary=summary, case=case, directory=folder)
