@@ -32,8 +32,9 @@ along x, from where it stands to where it lands, m — not the distance between 
 W2's two ``length = 0.40`` steps each move one foot 0.40 m, so the feet end side by side
 0.40 m ahead; ``height`` is the apex of the swing foot's reference above its start;
 ``yaw``: radians the swinging sole turns),
-``flight`` (``length``, ``height``; ``knots = "auto"`` gives the ballistic flight time of
-the height), ``impulse`` (``feet``). Any phase may override cost weights in a ``costs``
+``flight`` (``length``: how far both feet move forward, along x, from take-off to
+landing, m — the jump length; ``height``: the apex of the feet's reference above take-off;
+``knots = "auto"`` gives the ballistic flight time of the height), ``impulse`` (``feet``). Any phase may override cost weights in a ``costs``
 table. ``[sequence] count = n`` solves the phases ``n`` times in a row, each problem starting
 from the previous one's final state (thesis Eq. 5.1). ``[limits]`` (``memory_gb``,
 ``compile_minutes``) raises the maxima of the size guard (:mod:`rh5opt.size_guard`). Every
