@@ -150,3 +150,21 @@ def test_import_rh5opt_stays_light_and_solve_is_callable_either_way() -> None:
         "assert rh5opt.Plan is rh5opt.plan.Plan and rh5opt.load is rh5opt.plan.load\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_an_animation_shows_itself_inline_in_a_notebook(tmp_path: Path) -> None:
+    """Animation._repr_html_ embeds the written file (a notebook shows it without the file)."""
+    import base64
+
+    from PIL import Image
+
+    from rh5opt.viz.animate import Animation
+
+    gif = tmp_path / "m.gif"
+    Image.new("RGB", (4, 3), "red").save(gif)
+    shown = Animation(gif, 1, 10.0, 0.1, (4, 3), "side", ("com",), None, 0.0)._repr_html_()
+    assert shown.startswith('<img width="4"') and base64.b64encode(gif.read_bytes()).decode() in shown
+    mp4 = tmp_path / "m.mp4"
+    mp4.write_bytes(b"not really a video")
+    shown = Animation(mp4, 1, 10.0, 0.1, (4, 3), "side", (), "mujoco", 0.0)._repr_html_()
+    assert '<video width="8"' in shown and base64.b64encode(b"not really a video").decode() in shown
