@@ -37,14 +37,25 @@ import time
 from collections.abc import Mapping
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from rh5opt.solution import Solution
 
+if TYPE_CHECKING:  # imported when used: `import rh5opt` stays light
+    from rh5opt.analysis import Analysis
+    from rh5opt.analysis.tracking import TrackingReport
+    from rh5opt.cases import Case
+    from rh5opt.robot import Robot
+    from rh5opt.sim import SimResult
+    from rh5opt.size_guard import SizeLimits
+    from rh5opt.viz.animate import Animation
+
 #: Foot names, in the order of the solution's sole columns.
 FEET = ("left", "right")
+#: Keys of a summary that describe its folder (written by :class:`~rh5opt.run_dir.RunDirectory`).
+_FOLDER_KEYS = ("files", "previous_run", "started_at", "elapsed_s", "output_dir")
 
 
 class Plan:
@@ -54,7 +65,7 @@ class Plan:
     wraps any :class:`~rh5opt.solution.Solution`. The analysis is computed on first use.
     """
 
-    def __init__(self, solution: Solution, robot: Any, *, summary: dict | None = None, case: Any = None,
+    def __init__(self, solution: Solution, robot: Robot, *, summary: dict | None = None, case: Case | None = None,
                  directory: str | os.PathLike[str] | None = None) -> None:
         from rh5opt.analysis import check_robot_matches
 
@@ -96,7 +107,7 @@ class Plan:
         return {**base, **analysis_fields(self.analysis)}
 
     @cached_property
-    def analysis(self):
+    def analysis(self) -> Analysis:
         """:class:`~rh5opt.analysis.Analysis` of the plan (kinematics, balance, limits, tracking)."""
         from rh5opt.analysis import analyze
 
@@ -208,7 +219,7 @@ class Plan:
         return errors
 
     @property
-    def tracking(self):
+    def tracking(self) -> TrackingReport | None:
         """:class:`~rh5opt.analysis.tracking.TrackingReport` (targets keyed by sole frame name)."""
         return self.analysis.tracking
 
@@ -223,7 +234,7 @@ class Plan:
         figures = make_figures(self.solution, self.robot.model, self.analysis, names or FIGURE_NAMES)
         return figures[names[0]] if len(names) == 1 else figures
 
-    def animate(self, out: str | os.PathLike[str] = "motion.gif", **options: Any):
+    def animate(self, out: str | os.PathLike[str] = "motion.gif", **options: Any) -> Animation:
         """Write a GIF or MP4 of the robot moving through the plan (:func:`rh5opt.viz.animate`:
         ``fps``, ``camera``, ``overlays``, ``size``, ``with_sim``); returns the
         :class:`~rh5opt.viz.animate.Animation`, which a notebook shows inline."""
@@ -232,7 +243,7 @@ class Plan:
         source = self.directory if options.get("with_sim") and self.directory else self.solution
         return animate(source, out, robot=self.robot, **options)
 
-    def simulate(self, engine: str = "mujoco", controller: str = "pd", **options: Any):
+    def simulate(self, engine: str = "mujoco", controller: str = "pd", **options: Any) -> SimResult:
         """Run the plan in a physics simulator (:func:`rh5opt.sim.simulate`: ``hold``,
         ``pushes``, ``out``, ``mu``, ...); returns the :class:`~rh5opt.sim.SimResult`
         (``.summary``, ``.log``, ``.fell``). Writes files only when ``out`` is given."""
@@ -255,7 +266,9 @@ class Plan:
             run.record(self.solution.save(out / "solution.npz"))
             written = write_outputs(self.solution, self.robot, out, figures=figures)
             run.record(*(out / f for f in written["files"]))
-            run.finish({**self.summary, "output_dir": str(out)})
+            # what RunDirectory states afresh for this folder is not copied from an earlier one
+            kept = {k: v for k, v in self.summary.items() if k not in _FOLDER_KEYS}
+            run.finish({**kept, "output_dir": str(out)})
         self.directory = out
         return out
 
@@ -265,10 +278,10 @@ class Plan:
                 f"{self.solution.n_knots} knots over {self.solution.duration:.2f} s>")
 
 
-def solve(case: Any, overrides: Mapping[str, Any] | None = None, *, out: str | os.PathLike[str] | None = None,
+def solve(case: str | os.PathLike[str] | Case, overrides: Mapping[str, Any] | None = None, *, out: str | os.PathLike[str] | None = None,
           max_iter: int | None = None, solver: str = "fddp", hard_constraints: bool | None = None,
           threads: int = 1, verbose: bool = False, warm_start_fddp: bool = False,
-          hessian: str = "gauss-newton", limits: Any = None) -> Plan:
+          hessian: str = "gauss-newton", limits: SizeLimits | None = None) -> Plan:
     """Solve a case and return its :class:`Plan`.
 
     ``case``: a shipped case name or short name (``"walk-dynamic"``, ``"W2"``), a case-file
@@ -319,7 +332,7 @@ def solve(case: Any, overrides: Mapping[str, Any] | None = None, *, out: str | o
     return Plan(solving.to_solution(base, parts), robot, summary=summary, case=base)
 
 
-def load(directory: str | os.PathLike[str], *, robot: Any = None, case: Any = None,
+def load(directory: str | os.PathLike[str], *, robot: Robot | None = None, case: Case | None = None,
          summary: dict | None = None) -> Plan:
     """The :class:`Plan` of a result directory (``solution.npz``, and ``summary.json`` when
     there); the robot is rebuilt from the solution's ``robot_spec`` unless given."""
