@@ -52,6 +52,10 @@ def test_notebook_runs(path: Path, tmp_path: Path, monkeypatch) -> None:
         errors = [o for c in notebook.cells if c.cell_type == "code" for o in c.outputs
                   if o.get("output_type") == "error"]
         assert not errors, errors
+        for cell in notebook.cells:  # an animation ending a cell is shown inline, embedded
+            if cell.cell_type == "code" and ".animate(" in cell.source.splitlines()[-1]:
+                html = [o["data"].get("text/html", "") for o in cell.outputs if "data" in o]
+                assert any("base64," in h and ("<img" in h or "<video" in h) for h in html), cell.outputs
         return
     warnings.warn("nbclient/ipykernel not installed: the notebook's code cells run in one namespace")
     import matplotlib

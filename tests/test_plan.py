@@ -168,3 +168,10 @@ def test_an_animation_shows_itself_inline_in_a_notebook(tmp_path: Path) -> None:
     mp4.write_bytes(b"not really a video")
     shown = Animation(mp4, 1, 10.0, 0.1, (4, 3), "side", (), "mujoco", 0.0)._repr_html_()
     assert '<video width="8"' in shown and base64.b64encode(b"not really a video").decode() in shown
+
+
+def test_solve_into_a_folder_gives_the_same_plan(plan, tmp_path: Path) -> None:
+    written = rh5opt.solve(TINY, EDIT, out=tmp_path / "run")
+    assert written.directory == tmp_path / "run" and (tmp_path / "run" / "figures").is_dir()
+    assert np.array_equal(written.x, plan.x) and written.cost == plan.cost
+    assert written.summary["tracking"] == json.loads(json.dumps(plan.summary["tracking"]))
