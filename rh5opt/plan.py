@@ -278,8 +278,8 @@ class Plan:
                 f"{self.solution.n_knots} knots over {self.solution.duration:.2f} s>")
 
 
-def solve(case: str | os.PathLike[str] | Case, overrides: Mapping[str, Any] | None = None, *, out: str | os.PathLike[str] | None = None,
-          max_iter: int | None = None, solver: str = "fddp", hard_constraints: bool | None = None,
+def solve(case: str | os.PathLike[str] | Case, overrides: Mapping[str, Any] | None = None, *,
+          out: str | os.PathLike[str] | None = None, max_iter: int | None = None, solver: str = "fddp", hard_constraints: bool | None = None,
           threads: int = 1, verbose: bool = False, warm_start_fddp: bool = False,
           hessian: str = "gauss-newton", limits: SizeLimits | None = None) -> Plan:
     """Solve a case and return its :class:`Plan`.
@@ -314,7 +314,8 @@ def solve(case: str | os.PathLike[str] | Case, overrides: Mapping[str, Any] | No
                                      solver=solver, hard_constraints=hard_constraints,
                                      warm_start_fddp=warm_start_fddp, hessian=hessian, limits=limits)
         if not (Path(out) / "solution.npz").is_file() or "solution.npz" not in summary.get("files", []):
-            raise RuntimeError(f"{base.name}: no solution was written: {summary.get('message', summary['status'])}")
+            reason = summary.get("message") or summary["status"]
+            raise RuntimeError(f"{base.name}: no solution was written: {reason}")
         return load(out, case=base, summary=summary)
     t_start = time.perf_counter()
     solving._check_options(solver, bool(hard_constraints), warm_start_fddp, hessian)
