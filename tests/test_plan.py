@@ -18,7 +18,7 @@ import pinocchio as pin
 import pytest
 
 import rh5opt
-from rh5opt.cases import CaseError, load_case
+from rh5opt.cases import CaseError
 from rh5opt.cli import main
 from rh5opt.solution import Solution
 
@@ -32,15 +32,10 @@ def plan():
 
 
 def _cli_solve(tmp_path: Path, capsys) -> tuple[Path, dict, str]:
-    """``rh5opt solve`` of the edited case: the case file written with the edits applied."""
-    text = TINY.read_text().replace("height = 0.02", "height = 0.03").replace("max_iter = 20", "max_iter = 15")
-    text = text.replace('name = "tiny_biped.urdf"', f'name = "{TINY.parent / "tiny_biped.urdf"}"')
-    case_file = tmp_path / "tiny-biped.toml"
-    case_file.write_text(text)
-    edited = load_case(case_file)
-    assert (edited.get("phases[1].height"), edited.get("solver.max_iter")) == (0.03, 15)
+    """``rh5opt solve`` of the same edits (``--set``), into a folder."""
     out = tmp_path / "out"
-    status = main(["solve", str(case_file), "--out", str(out), "--quiet", "--no-outputs"])
+    edits = [arg for key, value in EDIT.items() for arg in ("--set", f"{key}={value}")]
+    status = main(["solve", str(TINY), *edits, "--out", str(out), "--quiet", "--no-outputs"])
     assert status == 0
     return out, json.loads((out / "summary.json").read_text()), capsys.readouterr().out
 
@@ -134,6 +129,13 @@ def test_a_bad_override_key_lists_the_valid_keys() -> None:
     with pytest.raises(TypeError, match="overrides must be a mapping"):
         rh5opt.solve(TINY, [("phases[1].height", 0.03)])
     assert main(["solve", "no-such-case", "--quiet"]) == 2
+
+
+def test_a_bad_set_on_the_command_line_is_a_clear_error(tmp_path: Path, capsys) -> None:
+    assert main(["solve", str(TINY), "--set", "phases[1].heigth=0.03", "--out", str(tmp_path / "x")]) == 2
+    error = capsys.readouterr().err
+    assert error.startswith("rh5opt: error: ") and "did you mean 'phases[1].height'" in error
+    assert not (tmp_path / "x").exists()
 
 
 def test_import_rh5opt_stays_light_and_solve_is_callable_either_way() -> None:
