@@ -177,3 +177,10 @@ def test_solve_into_a_folder_gives_the_same_plan(plan, tmp_path: Path) -> None:
     assert written.directory == tmp_path / "run" and (tmp_path / "run" / "figures").is_dir()
     assert np.array_equal(written.x, plan.x) and written.cost == plan.cost
     assert written.summary["tracking"] == json.loads(json.dumps(plan.summary["tracking"]))
+
+
+def test_a_solve_that_does_not_converge_still_gives_its_plan() -> None:
+    stopped = rh5opt.solve(TINY, {"solver.max_iter": 1})
+    assert not stopped.converged and stopped.status != "converged" and stopped.iterations == 1
+    assert stopped.summary["converged"] is False and stopped.summary["classification"] == "not judged"
+    assert "NOT converged" in repr(stopped)
