@@ -23,19 +23,23 @@ try:
 except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0+unknown"
 
-__all__ = ["Robot", "load_robot", "available_robot_names", "unknown_name_error", "simulate", "__version__"]
+__all__ = ["Robot", "load_robot", "available_robot_names", "unknown_name_error", "simulate", "mpc", "__version__"]
 
 #: Names served lazily by :func:`__getattr__`, so that ``import rh5opt`` stays light.
-_LAZY = {"simulate": ("rh5opt.sim", "simulate"), "SimResult": ("rh5opt.sim", "SimResult")}
+_LAZY = {"simulate": ("rh5opt.sim", "simulate"), "SimResult": ("rh5opt.sim", "SimResult"),
+         "mpc": ("rh5opt", "mpc")}
 
 
 def __getattr__(name: str):
-    """``rh5opt.simulate`` (:func:`rh5opt.sim.simulate`) and ``rh5opt.SimResult``, imported
-    on first use."""
+    """``rh5opt.simulate`` (:func:`rh5opt.sim.simulate`), ``rh5opt.SimResult`` and
+    ``rh5opt.mpc`` (the package, callable as :func:`rh5opt.mpc.run.mpc`), imported on first
+    use."""
     if name in _LAZY:
         import importlib
 
         module, attribute = _LAZY[name]
+        if name == "mpc":  # the package rh5opt.mpc, callable as rh5opt.mpc(case, ...)
+            return importlib.import_module("rh5opt.mpc")
         value = getattr(importlib.import_module(module), attribute)
         globals()[name] = value
         return value

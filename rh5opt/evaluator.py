@@ -45,6 +45,9 @@ class _Group:
     seen_cost: np.ndarray | None = None
     seen_d: np.ndarray | None = None
     seen: np.ndarray | None = None    # which rows hold a value
+    # The compiled one-knot functions the maps above are made of (calc, diff), for
+    # evaluators of sub-chains of the problem (rh5opt.mpc.horizon), which map them anew.
+    base: tuple | None = None
 
     def allocate(self, nx: int) -> None:
         n, F = len(self.indices), self.structure.functions()
@@ -94,7 +97,8 @@ class ProblemEvaluator:
             mode = ("thread", threads) if threads == 2 and n > 1 else ("serial",)
             self.groups.append(_Group(s, ids, params, CompiledFunction(calc),
                                       CompiledFunction(calc.map(n, *mode), batch=n),
-                                      CompiledFunction(diff.map(n, *mode), batch=n)))
+                                      CompiledFunction(diff.map(n, *mode), batch=n),
+                                      base=(calc, diff)))
             self.groups[-1].allocate(self.nx)
             self._group_of[ids] = g
             self._row_of[ids] = np.arange(len(ids))

@@ -19,7 +19,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -122,11 +122,16 @@ def _check_hold(hold: float) -> float:
 
 # ---------------------------------------------------------------------- the loop
 def run_loop(engine, model: SimModel, reference: Reference, controller: str, pushes: list[Push],
-             rules: FallRules, progress: bool = False, label: str = "") -> tuple[SimLog, Any, float]:
+             rules: FallRules, progress: bool = False, label: str = "",
+             feedforward: Callable[[int, float, np.ndarray, np.ndarray], np.ndarray] | None = None,
+             ) -> tuple[SimLog, Any, float]:
     """Simulate ``reference`` in ``engine``; returns (log, fall or None, wall time of the loop).
 
     The state of sample k is checked against the fall rules with the contacts of the step
-    that led to it; the simulation stops at the first fall.
+    that led to it; the simulation stops at the first fall. ``feedforward``, if given,
+    replaces the controller's feed-forward: ``feedforward(k, t_k, q, v)`` returns the joint
+    torques of step k from the state at its start (rh5opt.mpc's feedback law; its time
+    counts in the loop's wall time).
     """
     steps = reference.n_samples - 1
     log = LogBuilder(steps, model.model.nq, model.model.nv, model.n_joints)
@@ -135,14 +140,17 @@ def run_loop(engine, model: SimModel, reference: Reference, controller: str, pus
     q, v = engine.state()
     log.t[0], log.q[0], log.v[0] = reference.t[0], q, v
     zero = np.zeros(model.n_joints)
-    feedforward = controller == "pd-ff"
+    planned_ff = controller == "pd-ff"
     fall, done = None, 0
     next_report = 1.0
     wall = time.perf_counter()
     for k in range(steps):
         force = push_force(pushes, float(reference.t[k]))
-        tau, saturated = engine.step(reference.q[k + 1, 7:], reference.v[k + 1, 6:],
-                                     reference.tau[k] if feedforward else zero, force)
+        if feedforward is not None:
+            tau_ff = feedforward(k, float(reference.t[k]), q, v)
+        else:
+            tau_ff = reference.tau[k] if planned_ff else zero
+        tau, saturated = engine.step(reference.q[k + 1, 7:], reference.v[k + 1, 6:], tau_ff, force)
         contacts = engine.contacts()
         q, v = engine.state()
         log.t[k + 1], log.q[k + 1], log.v[k + 1] = reference.t[k + 1], q, v

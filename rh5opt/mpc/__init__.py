@@ -1,0 +1,43 @@
+"""Whole-body MPC: the plan's knots re-solved over a receding horizon, closed on the simulator.
+
+``rh5opt.mpc.mpc(case, engine="mujoco", horizon=0.6, rate=..., max_iter=1, pushes=...)``
+plans the case, then every 1/rate s of simulated time solves box-FDDP over the next
+``horizon`` seconds of the plan's knots from the measured state (warm-started, at most
+``max_iter`` iterations) and applies ``u* − K (x ⊖ x*)`` at 1 kHz in between.
+
+Layout: :mod:`~rh5opt.mpc.horizon` (the plan with its hold knots, the horizon problem),
+:mod:`~rh5opt.mpc.policy` (the feedback law, the delay rule), :mod:`~rh5opt.mpc.controller`
+(updates), :mod:`~rh5opt.mpc.run` (the pipeline, ``mpc.json``), :mod:`~rh5opt.mpc.figures`,
+:mod:`~rh5opt.mpc.command` (``rh5opt mpc``).
+"""
+
+import importlib
+
+_EXPORTS = {"mpc": "rh5opt.mpc.run", "MPCResult": "rh5opt.mpc.run", "MPC_KEYS": "rh5opt.mpc.run",
+            "Policy": "rh5opt.mpc.policy", "DelayRule": "rh5opt.mpc.policy",
+            "HorizonProblem": "rh5opt.mpc.horizon", "MPCPlan": "rh5opt.mpc.horizon",
+            "extend_plan": "rh5opt.mpc.horizon", "MPCController": "rh5opt.mpc.controller",
+            "MPCSettings": "rh5opt.mpc.controller"}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(_EXPORTS[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'rh5opt.mpc' has no attribute {name!r}")
+
+
+class _CallableModule(type(importlib)):
+    """This package is also the function :func:`rh5opt.mpc.run.mpc`: ``rh5opt.mpc(case, ...)``."""
+
+    def __call__(self, *args, **kwargs):
+        from rh5opt.mpc.run import mpc
+
+        return mpc(*args, **kwargs)
+
+
+import sys as _sys  # noqa: E402
+
+_sys.modules[__name__].__class__ = _CallableModule

@@ -1,0 +1,162 @@
+"""The receding-horizon controller: updates at ``rate`` Hz, the feedback law in between.
+
+At each update the measured state (the simulated robot mapped to the plan's model: base,
+then the planned joints) starts a box-FDDP solve over the horizon of
+:mod:`rh5opt.mpc.horizon` from the plan knot nearest in time, warm-started from the last
+solve shifted to the new window (the plan where the last solve did not reach), with at
+most ``max_iter`` iterations, the case's ``th_stop`` and the smallest regularization.
+The solve's trajectory and the gains of its last backward pass make the next
+:class:`~rh5opt.mpc.policy.Policy`, which takes effect after the solve's delay
+(:class:`~rh5opt.mpc.policy.DelayRule`). A solve that fails (non-finite values) leaves
+the previous policy in force and is counted.
+
+The first solve is made before the simulation starts, from the initial state (the robot
+stands still until then), and takes effect at once. One box-FDDP object is kept per
+pattern of control sizes along the horizon (impulse knots have none), so solver buffers
+are allocated a few times per run, not per update.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rh5opt.evaluator import ProblemEvaluator
+from rh5opt.mpc.horizon import HorizonProblem, MPCPlan
+from rh5opt.mpc.policy import DelayRule, Policy, next_tick
+from rh5opt.solvers import BoxFDDP
+
+
+@dataclass
+class Update:
+    """One update: when it was measured and took effect, its window and its solve."""
+
+    measured_at: float
+    active_from: float
+    k0: int
+    knots: int
+    iterations: int
+    solve_time_s: float
+    status: str
+    cost: float
+    stop: float
+    applied: bool
+
+    def to_dict(self) -> dict:
+        return {"t": self.measured_at, "active_from": self.active_from, "k0": self.k0,
+                "knots": self.knots, "iterations": self.iterations,
+                "solve_time_ms": 1e3 * self.solve_time_s, "status": self.status,
+                "cost": self.cost, "stop": self.stop, "applied": self.applied}
+
+
+@dataclass
+class MPCSettings:
+    """``horizon_s`` seconds of knots, ``rate`` updates per second, ``max_iter``
+    iterations per solve, ``delay`` (see :class:`~rh5opt.mpc.policy.DelayRule`)."""
+
+    horizon_s: float
+    rate: float
+    max_iter: int
+    delay: float | str = "measured"
+    th_stop: float = 1e-7
+    solver_options: dict = field(default_factory=dict)
+
+
+class MPCController:
+    """Updates and feedback law for one run (see the module docstring)."""
+
+    def __init__(self, evaluator: ProblemEvaluator, plan: MPCPlan, settings: MPCSettings,
+                 planned_q: np.ndarray, planned_v: np.ndarray, planned_tau: np.ndarray,
+                 n_joints: int, sim_step: float) -> None:
+        """``planned_q``/``planned_v``: indices of the plan's joints in the simulated
+        robot's q and v (after the base); ``planned_tau``: their places in its joint
+        torque vector of ``n_joints``."""
+        self.evaluator = evaluator
+        self.plan = plan
+        self.settings = settings
+        self.horizon = HorizonProblem(evaluator, plan)
+        self.delay = DelayRule(settings.delay, sim_step)
+        self.sim_step = float(sim_step)
+        self._q_index = np.concatenate([np.arange(7), 7 + np.asarray(planned_q, dtype=int)])
+        self._v_index = np.concatenate([np.arange(6), 6 + np.asarray(planned_v, dtype=int)])
+        self._tau_index = np.asarray(planned_tau, dtype=int)
+        self._tau = np.zeros(n_joints)
+        self._solvers: dict[tuple, BoxFDDP] = {}
+        self._previous: tuple | None = None
+        self.updates: list[Update] = []
+        self.failed = 0
+        self.policy: Policy | None = None
+        self.pending: Policy | None = None
+        self.next_update = 0.0
+
+    # -- state ---------------------------------------------------------------------------
+    def plan_state(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The simulated robot's state in the plan's model: (base, planned joints)."""
+        return np.concatenate([q[self._q_index], v[self._v_index]])
+
+    # -- updates -------------------------------------------------------------------------
+    def _solver(self) -> BoxFDDP:
+        key = (self.horizon.T, tuple(self.horizon.nus))
+        solver = self._solvers.get(key)
+        if solver is None:
+            solver = BoxFDDP(self.horizon, th_stop=self.settings.th_stop, **self.settings.solver_options)
+            self._solvers[key] = solver
+        solver.x0 = self.horizon.x0.copy()
+        return solver
+
+    def solve_at(self, t: float, x: np.ndarray) -> tuple[Policy | None, Update]:
+        """Solve the horizon measured at ``t`` in state ``x``; the policy (None if the
+        solve failed) and its record. The policy's ``active_from`` is left to the caller."""
+        plan = self.plan
+        k0 = plan.nearest_knot(t)
+        n = plan.knots_for(k0, self.settings.horizon_s)
+        start = time.perf_counter()
+        self.horizon.set_window(k0, n, x)
+        xs, us = self.horizon.guess(self._previous)
+        solver = self._solver()
+        result = solver.solve(xs, us, max_iter=self.settings.max_iter, is_feasible=False,
+                              init_reg=solver.reg_min)
+        ok = result.status != "nan" and all(np.all(np.isfinite(u)) for u in result.us)
+        policy = None
+        if ok:
+            times = plan.times[k0:k0 + n + 1]
+            policy = Policy(k0, times, plan.dts()[k0:k0 + n], [x.copy() for x in result.xs],
+                            [u.copy() for u in result.us], [K.copy() for K in solver.K], t)
+            self._previous = (k0, policy.xs, policy.us)
+        elapsed = time.perf_counter() - start
+        record = Update(t, t, k0, n, result.iterations, elapsed, result.status, float(result.cost),
+                        float(result.stop), ok)
+        return policy, record
+
+    def start(self, t0: float, x0: np.ndarray) -> None:
+        """The first solve, before the clock starts: in force at once."""
+        policy, record = self.solve_at(t0, x0)
+        if policy is None:
+            raise RuntimeError(f"the first MPC solve failed ({record.status})")
+        self.policy = policy
+        self.updates.append(record)
+        self.next_update = next_tick(t0 + 1.0 / self.settings.rate - 1e-9, self.settings.rate)
+
+    def torques(self, k: int, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The joint torques of the simulator step starting at ``t`` (``run_loop``'s
+        ``feedforward``): first any update due, then the law of the policy in force."""
+        if self.pending is not None and t >= self.pending.active_from - 1e-9:
+            self.policy, self.pending = self.pending, None
+        x = self.plan_state(q, v)
+        if self.pending is None and t >= self.next_update - 1e-9:
+            policy, record = self.solve_at(t, x)
+            active = self.delay.effective(t, record.solve_time_s)
+            record.active_from = active
+            self.updates.append(record)
+            if policy is None:
+                self.failed += 1
+            else:
+                policy.active_from = active
+                self.pending = policy
+            self.next_update = next_tick(max(active, t + 1e-9), self.settings.rate)
+        ev = self.evaluator
+        u = self.policy.control(x, t, ev.integrate, ev.difference)
+        self._tau[self._tau_index] = u
+        return self._tau

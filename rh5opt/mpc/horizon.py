@@ -1,0 +1,286 @@
+"""The receding horizon: windows of the plan's knots, solved as problems of their own.
+
+**The plan the controller follows** (:class:`MPCPlan`) is the solved case's problem with
+its solution, continued past the end of the motion by *hold knots*: copies of the plan's
+last running knot (same structure, same references: both soles where they landed, the
+final CoM), whose reference state is the final posture at rest and whose reference
+control holds it quasi-statically. So the horizon can slide through the whole simulated
+time (the motion, then the hold) without any new knot structure.
+
+**A horizon** (:class:`HorizonProblem`, a :class:`~rh5opt.solvers.problem.KnotProblem`)
+starting at plan knot ``k0`` with ``N`` knots with dynamics is the chain
+``k0, k0+1, ..., k0+N-1`` of the plan's knots (running and impulse, with their own
+structures and references, unchanged) followed by the plan's terminal knot structure,
+whose references are set (:meth:`~rh5opt.evaluator.ProblemEvaluator.set_knot_parameters`)
+to the plan at knot ``k0+N``: ``state.ref`` and ``pose.ref`` the planned state there,
+``com.ref`` its CoM, ``track_<foot>.ref`` its sole placements (other references, e.g. the
+limits' neutral state, stay as planned). It starts from the measured state.
+
+Every horizon evaluates the compiled functions of the plan's evaluator: its one-knot value
+and derivative functions, mapped over the window's knots of each structure (a CasADi map
+of a compiled function: a loop in C, no compilation; one map per structure and knot count,
+kept). Nothing is compiled per update.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+import pinocchio as pin
+
+from rh5opt.codegen import CompiledFunction
+from rh5opt.evaluator import ProblemEvaluator
+from rh5opt.knots import assemble
+from rh5opt.knots.context import placement_parameter
+from rh5opt.problem import Knot, Problem
+from rh5opt.solvers.problem import KnotDerivatives
+
+FEET = ("left", "right")
+
+#: Phase name of the knots appended after the motion.
+HOLD_PHASE = "hold"
+
+
+@dataclass
+class MPCPlan:
+    """The plan the controller follows (see the module docstring).
+
+    Attributes:
+        problem: the plan's knots, then ``n_hold`` hold knots, then the plan's terminal knot.
+        xs, us: reference state of every knot (``T + 1``) and control of every knot with
+            dynamics (``T``; empty on impulse knots).
+        times: start time of every knot (``T + 1``; an impulse knot shares its time with
+            the running knot after it).
+        motion_T: number of the plan's own knots with dynamics (hold knots come after).
+        motion_end: time of the plan's terminal knot (end of the motion), s.
+    """
+
+    problem: Problem
+    xs: list[np.ndarray]
+    us: list[np.ndarray]
+    times: np.ndarray
+    motion_T: int
+    motion_end: float
+
+    @property
+    def T(self) -> int:
+        return self.problem.T
+
+    def dts(self) -> np.ndarray:
+        """Duration of every knot with dynamics (0 for impulse knots)."""
+        return np.array([k.dt for k in self.problem.knots])
+
+    def knots_for(self, start: int, horizon_s: float) -> int:
+        """Number of knots with dynamics from ``start`` that span ``horizon_s`` seconds:
+        running knots until their durations reach the horizon (to 1e-9 s), with the
+        impulse knots among them."""
+        dts = self.dts()
+        total, k = 0.0, start
+        while k < self.T and total < horizon_s - 1e-9:
+            total += dts[k]
+            k += 1
+        if total < horizon_s - 1e-9:
+            raise ValueError(f"the plan's knots end {total:.3f} s after knot {start}, before the "
+                             f"{horizon_s:g} s horizon")
+        return k - start
+
+    def nearest_knot(self, t: float) -> int:
+        """The knot whose start time is nearest to ``t`` (the first one on a tie, so an
+        impulse knot comes before the running knot that shares its time)."""
+        return int(np.argmin(np.abs(self.times[: self.T] - t)))
+
+
+def extend_plan(problem: Problem, xs, us, horizon_s: float, hold_s: float) -> MPCPlan:
+    """The :class:`MPCPlan` of a solved ``problem`` (states ``xs``, controls ``us``) with
+    enough hold knots for ``hold_s`` seconds after the motion plus one horizon."""
+    last = problem.knots[-1]
+    if last.kind != "running":
+        raise ValueError("the plan must end with a running knot to be held")
+    dt = last.dt
+    n_hold = int(math.ceil((hold_s + horizon_s) / dt - 1e-9)) + 1
+    end = float(problem.terminal.time)
+    hold = [Knot(last.structure, dict(last.params), end + i * dt, HOLD_PHASE, last.contacts,
+                 dict(last.headings)) for i in range(n_hold)]
+    terminal = replace(problem.terminal, time=end + n_hold * dt, params=dict(problem.terminal.params))
+    extended = Problem(f"{problem.name}-mpc", problem.robot, problem.x0, [*problem.knots, *hold],
+                       terminal, problem.control_bounds, dict(problem.info))
+    nv = problem.robot.nv
+    x_rest = np.asarray(xs[-1], dtype=float).copy()
+    x_rest[-nv:] = 0.0
+    rest = [x_rest] * (extended.T + 1)
+    u_rest = extended.quasi_static_controls(rest)[-1]
+    ref_xs = [np.asarray(x, dtype=float).copy() for x in xs] + [x_rest.copy() for _ in range(n_hold)]
+    ref_us = [np.asarray(u, dtype=float).reshape(-1).copy() for u in us]
+    ref_us += [u_rest.copy() for _ in range(n_hold)]
+    return MPCPlan(extended, ref_xs, ref_us, extended.times, problem.T, end)
+
+
+class TerminalReferences:
+    """The horizon's terminal references from the plan's state at its last knot."""
+
+    def __init__(self, evaluator: ProblemEvaluator) -> None:
+        self.evaluator = evaluator
+        T = evaluator.T
+        self.layout = evaluator.problem.terminal.structure.functions().params
+        self.default = evaluator.knot_parameters(T)
+        robot = evaluator.problem.robot
+        self.model = robot.model
+        self.data = self.model.createData()
+        self.sole_frames = {f: self.model.getFrameId(s) for f, s in zip(FEET, robot.soles)}
+
+    def parameters(self, x: np.ndarray) -> np.ndarray:
+        """The terminal parameter vector for a horizon ending at plan state ``x``."""
+        p = self.default.copy()
+        q = x[: self.model.nq]
+        pin.framesForwardKinematics(self.model, self.data, q)
+        for name, (start, n) in self.layout.slots.items():
+            if name in ("state.ref", "pose.ref"):
+                value = x
+            elif name == "com.ref":
+                value = pin.centerOfMass(self.model, self.data, q)
+            elif name.startswith("track_") and name.endswith(".ref"):
+                placement = self.data.oMf[self.sole_frames[name[len("track_"):-len(".ref")]]]
+                value = placement_parameter(placement.rotation, placement.translation)
+            else:
+                continue
+            p[start:start + n] = np.asarray(value, dtype=float).ravel()
+        return p
+
+
+class HorizonProblem:
+    """The knots ``k0 .. k0+N-1`` of the plan and a terminal knot, from a measured state
+    (see the module docstring). Implements :class:`~rh5opt.solvers.problem.KnotProblem`;
+    :meth:`set_window` moves it."""
+
+    def __init__(self, evaluator: ProblemEvaluator, plan: MPCPlan) -> None:
+        if evaluator.problem is not plan.problem:
+            raise ValueError("the evaluator must be the one of the plan's (extended) problem")
+        self.evaluator = evaluator
+        self.plan = plan
+        self.nx, self.ndx = evaluator.nx, evaluator.ndx
+        self.terminal_references = TerminalReferences(evaluator)
+        self._maps: dict[tuple[int, int], tuple[CompiledFunction, CompiledFunction]] = {}
+        self._empty = np.zeros(0)
+        self.k0, self.T = 0, 0
+        self.x0 = plan.xs[0].copy()
+        self.nus: list[int] = []
+        self.u_lb: list = []
+        self.u_ub: list = []
+        self._rows: list[tuple] = []
+
+    # -- the window ----------------------------------------------------------------------
+    def set_window(self, k0: int, n: int, x0: np.ndarray) -> None:
+        """Knots ``k0 .. k0+n-1`` of the plan, the terminal at the plan's knot ``k0+n``,
+        starting from ``x0``."""
+        ev = self.evaluator
+        if not (0 <= k0 and n >= 1 and k0 + n <= ev.T):
+            raise ValueError(f"a horizon of {n} knots from knot {k0} does not fit the plan's "
+                             f"{ev.T} knots")
+        self.k0, self.T = int(k0), int(n)
+        self.x0 = np.array(x0, dtype=float)
+        self.nus = [int(ev.nus[k0 + i]) for i in range(n)]
+        self.u_lb = [ev.u_lb[k0 + i] for i in range(n)]
+        self.u_ub = [ev.u_ub[k0 + i] for i in range(n)]
+        ev.set_knot_parameters(ev.T, self.terminal_references.parameters(self.plan.xs[k0 + n]))
+        # per structure group: (group, horizon positions, plan rows in the group)
+        rows = []
+        plan_index = [*range(k0, k0 + n), ev.T]
+        for gi, g in enumerate(ev.groups):
+            positions = [i for i, k in enumerate(plan_index) if ev._group_of[k] == gi]
+            if positions:
+                rows.append((gi, g, np.array(positions), ev._row_of[[plan_index[i] for i in positions]]))
+        self._rows = rows
+
+    def plan_index(self, i: int) -> int:
+        """The plan knot of horizon knot ``i`` (``i == T``: the plan's terminal knot)."""
+        return self.evaluator.T if i == self.T else self.k0 + i
+
+    def guess(self, previous: tuple | None = None) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """The warm start: ``previous = (k0, xs, us)`` of the last solve shifted to this
+        window (knot for knot by plan index), the plan's states and controls where the last
+        solve did not reach; the first state is the measured one."""
+        xs = [self.plan.xs[self.k0 + i].copy() for i in range(self.T + 1)]
+        us = [self.plan.us[self.k0 + i].copy() for i in range(self.T)]
+        if previous is not None:
+            k_prev, xs_prev, us_prev = previous
+            for i in range(self.T + 1):
+                j = self.k0 + i - k_prev
+                if 0 <= j < len(xs_prev):
+                    xs[i] = np.array(xs_prev[j], dtype=float)
+                if i < self.T and 0 <= j < len(us_prev):
+                    us[i] = np.array(us_prev[j], dtype=float)
+        xs[0] = self.x0.copy()
+        return xs, us
+
+    # -- the KnotProblem protocol ----------------------------------------------------------
+    def integrate(self, x, dx):
+        return self.evaluator.integrate(x, dx)
+
+    def difference(self, x0, x1):
+        return self.evaluator.difference(x0, x1)
+
+    def calc_knot(self, k, x, u):
+        ev = self.evaluator
+        if k == self.T:
+            _, cost = ev.calc_knot(ev.T, x, None)
+            return None, cost
+        return ev.calc_knot(self.k0 + k, x, u)
+
+    def _mapped(self, gi: int, g, m: int) -> tuple[CompiledFunction, CompiledFunction]:
+        key = (gi, m)
+        if key not in self._maps:
+            calc, diff = g.base
+            self._maps[key] = (CompiledFunction(calc.map(m, "serial"), batch=m),
+                               CompiledFunction(diff.map(m, "serial"), batch=m))
+        return self._maps[key]
+
+    def _stack(self, g, positions, xs, us):
+        X = np.array([xs[i] for i in positions])
+        nu = g.structure.nu
+        U = np.array([us[i] if i < self.T else self._empty for i in positions]).reshape(len(positions), nu)
+        return X, U
+
+    def calc_all(self, xs, us):
+        xnexts: list = [None] * self.T
+        costs = np.zeros(self.T + 1)
+        for gi, g, positions, rows in self._rows:
+            X, U = self._stack(g, positions, xs, us)
+            calc, _ = self._mapped(gi, g, len(positions))
+            out = calc(X, U, g.params[rows])
+            costs[positions] = out[1].reshape(-1)
+            for r, i in enumerate(positions):
+                if i < self.T:
+                    xnexts[i] = out[0][r].copy()
+        return xnexts, costs
+
+    def calc_diff_all(self, xs, us) -> KnotDerivatives:
+        T = self.T
+        xnext: list = [None] * T
+        cost = np.zeros(T + 1)
+        Fz: list = [None] * T
+        Lz: list = [None] * (T + 1)
+        Lzz: list = [None] * (T + 1)
+        for gi, g, positions, rows in self._rows:
+            X, U = self._stack(g, positions, xs, us)
+            m = len(positions)
+            calc, diff = self._mapped(gi, g, m)
+            params = g.params[rows]
+            if (g.seen[rows].all() and np.array_equal(X, g.seen_x[rows])
+                    and np.array_equal(U, g.seen_u[rows])):  # the line search evaluated them
+                xn, c, D = g.seen_xnext[rows], g.seen_cost[rows], g.seen_d[rows]
+            else:
+                val = calc(X, U, params)
+                xn, c = val[0], val[1].reshape(-1)
+                D = np.hstack([val[4].reshape(m, -1), val[3].reshape(m, -1)])
+            F = g.structure.functions()
+            der = assemble(F, dict(zip(F.blocks, diff(X, U, params, D))))
+            for r, i in enumerate(positions):
+                cost[i] = c[r]
+                if i < T:
+                    xnext[i] = np.array(xn[r])
+                    Fz[i], Lz[i], Lzz[i] = der.Fz[r], der.Lz[r], der.Lzz[r]
+                else:
+                    Lz[i], Lzz[i] = der.Lz[r], der.Lzz[r]
+        return KnotDerivatives(xnext=xnext, cost=cost, Fz=Fz, Lz=Lz, Lzz=Lzz)

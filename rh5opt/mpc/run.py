@@ -1,0 +1,271 @@
+"""``rh5opt.mpc``: plan a case, then close the loop on the simulator with the receding horizon.
+
+The pipeline: check every input (nothing is built or written for a bad one), plan the case
+as ``rh5opt solve`` does (box-FDDP on the compiled knots; a plan that does not converge is
+an error), continue it by hold knots (:mod:`rh5opt.mpc.horizon`), build the simulated
+robot and its world as ``rh5opt simulate`` does (:mod:`rh5opt.sim`), and run the 1 kHz
+loop of :func:`rh5opt.sim.runner.run_loop` with the torques of
+:class:`~rh5opt.mpc.controller.MPCController`:
+
+- the plan's joints are torque-controlled by the MPC's law ``u* − K (x ⊖ x*)`` (no PD on
+  them: their PD gains are zero);
+- the joints the plan's variant locked keep the simulation's joint PD toward their
+  locked posture (the plan treats them as rigid).
+
+The same motion under PD tracking (``rh5opt simulate``'s ``pd``) runs beside it, with the
+same pushes, for the comparison. Outputs (``out``, default ``results/<case>/mpc-<engine>``):
+``mpc.json`` (see :data:`MPC_KEYS`), ``mpc_log.npz`` (the 1 kHz log, as ``sim_log.npz``),
+``pd_log.npz``, ``mpc_updates.csv`` (one line per update), ``solution.npz`` (the plan) and
+the figures ``mpc_vs_pd`` (plan, MPC, PD: base position, its error, solve times).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rh5opt.export.atomic import write_text_atomic
+from rh5opt.sim.controller import GainRule, Gains
+from rh5opt.sim.falls import FallRules
+
+#: Keys of ``mpc.json`` a script can rely on.
+MPC_KEYS = ("fell", "fall_time_s", "updates", "solve_time_ms", "iterations_per_update",
+            "base_position_error_max_m", "real_time_factor", "pushes")
+
+DEFAULT_HORIZON_S = 0.6
+DEFAULT_MAX_ITER = 1
+DEFAULT_HOLD_S = 1.0
+MAX_RATE_HZ = 1000.0
+MPC_FILE = "mpc.json"
+
+
+@dataclass
+class MPCResult:
+    """The outcome of :func:`mpc`: ``summary`` is ``mpc.json``, ``log`` the MPC's 1 kHz
+    :class:`~rh5opt.sim.log.SimLog`, ``pd`` the PD-tracking run's result (or None)."""
+
+    summary: dict[str, Any]
+    log: Any
+    pd: Any = None
+    out_dir: Path | None = None
+    files: list[Path] = field(default_factory=list)
+
+    @property
+    def fell(self) -> bool:
+        return bool(self.summary["fell"])
+
+
+def check_settings(horizon_s: float, rate: float | None, max_iter: int, hold: float,
+                   delay: float | str) -> None:
+    """ValueError naming the first bad setting."""
+    def positive(name, value):
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be a positive number, not {value!r}")
+
+    positive("the horizon (s)", horizon_s)
+    if rate is not None:
+        if not (isinstance(rate, (int, float)) and math.isfinite(rate)) or rate <= 0 or rate > MAX_RATE_HZ:
+            raise ValueError(f"the update rate must lie in (0, {MAX_RATE_HZ:g}] Hz (the simulator "
+                             f"and the feedback law run at 1 kHz), not {rate!r}")
+    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
+        raise ValueError(f"max_iter must be a positive integer, not {max_iter!r}")
+    if not (isinstance(hold, (int, float)) and math.isfinite(hold) and hold >= 0):
+        raise ValueError(f"hold must be a finite number of seconds ≥ 0, not {hold!r}")
+    from rh5opt.mpc.policy import DelayRule
+
+    DelayRule(delay, 1e-3)
+
+
+def torque_gains(gains: Gains, planned: np.ndarray) -> Gains:
+    """``gains`` with the planned joints' PD removed (they are torque-controlled)."""
+    kp, kd = gains.kp.copy(), gains.kd.copy()
+    kp[planned] = 0.0
+    kd[planned] = 0.0
+    return Gains(kp=kp, kd=kd, rule=gains.rule)
+
+
+def _stats(values: list[float]) -> dict[str, float | None]:
+    if not values:
+        return {"median": None, "p95": None, "max": None}
+    a = np.asarray(values, dtype=float)
+    return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95)), "max": float(a.max())}
+
+
+def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rate: float | None = None,
+        max_iter: int = DEFAULT_MAX_ITER, pushes: Iterable = (), out=None, hold: float = DEFAULT_HOLD_S,
+        delay: float | str = "measured", pd_baseline: bool = True, figures: bool = True,
+        write: bool = True, progress: bool = False, falls: FallRules = FallRules(),
+        gains: GainRule = GainRule(), engine_settings: dict | None = None,
+        verbose: bool = False) -> MPCResult:
+    """Plan ``case`` (a name, path or :class:`~rh5opt.cases.Case`) and run it in ``engine``
+    under the receding-horizon controller (see the module docstring).
+
+    ``horizon`` seconds of knots per solve; ``rate`` updates per second (default: one per
+    knot of the plan's first phase, 1/dt); ``max_iter`` box-FDDP iterations per update;
+    ``delay``: ``"measured"`` (the solve's wall time) or fixed seconds; ``hold`` seconds
+    at the final posture after the motion. Bad input raises ValueError before anything is
+    built or written; a fall is a result (``summary["fell"]``).
+    """
+    import time
+
+    from rh5opt.cases import Case, load_case
+    from rh5opt.evaluator import ProblemEvaluator
+    from rh5opt.mpc.controller import MPCController, MPCSettings
+    from rh5opt.mpc.horizon import extend_plan
+    from rh5opt.sim.engines import check_engine, engine_class
+    from rh5opt.sim.model import build_sim_model
+    from rh5opt.sim.pushes import check_pushes
+    from rh5opt.sim.reference import reference_from_solution
+    from rh5opt.sim.runner import friction_of, run_loop, simulate
+    from rh5opt.solve import solve_problem, to_solution
+
+    t_start = time.perf_counter()
+    check_engine(engine)
+    check_settings(horizon, rate, max_iter, hold, delay)
+    case = case if isinstance(case, Case) else load_case(case)
+    if case.count != 1:
+        raise ValueError(f"case {case.name!r} chains {case.count} problems; rh5opt mpc follows "
+                         "single-problem cases")
+    robot = case.robot()
+    problem = case.build(robot, index=0)
+    if horizon > problem.duration + 1e-9:
+        raise ValueError(f"the horizon ({horizon:g} s) is longer than the motion of {case.name!r} "
+                         f"({problem.duration:.3f} s)")
+    pushes = check_pushes(list(pushes), 0.0, problem.duration + hold)
+    rate = 1.0 / problem.knots[0].dt if rate is None else float(rate)
+    out_dir = Path(out) if out is not None else Path("results") / case.name / f"mpc-{engine}"
+    if write and out_dir.exists() and not out_dir.is_dir():
+        raise ValueError(f"the output path {out_dir} exists and is not a directory")
+
+    # -- the plan
+    t0 = time.perf_counter()
+    part = solve_problem(case, problem, max_iter=case.solver.max_iter, verbose=verbose)
+    if not part.result.converged:
+        raise ValueError(f"the offline plan of {case.name!r} did not converge ({part.result.status}: "
+                         f"{part.result.message}); MPC follows converged plans only")
+    solution = to_solution(case, [part])
+    plan_time = time.perf_counter() - t0
+    plan = extend_plan(problem, part.result.xs, part.result.us, horizon, hold)
+    evaluator = ProblemEvaluator(plan.problem, verbose=verbose)
+
+    # -- the simulated robot
+    model = build_sim_model(solution.robot_spec, friction_of(solution, None))
+    reference = reference_from_solution(solution, model, None).with_hold(hold)
+    full, planned_model = model.model, robot.model
+    names = list(model.joint_names)
+    planned_names = list(robot.actuated_joints)
+    planned_tau = np.array([names.index(j) for j in planned_names])
+    planned_q = np.array([full.idx_qs[full.getJointId(j)] - 7 for j in planned_names])
+    planned_v = np.array([full.idx_vs[full.getJointId(j)] - 6 for j in planned_names])
+    if planned_model.nv != 6 + len(planned_names):
+        raise ValueError(f"the plan's robot has {planned_model.nv - 6} joint velocities but "
+                         f"{len(planned_names)} actuated joints; rh5opt mpc needs one per joint")
+    rule_gains = gains.gains(model.effort_limit)
+    sim = engine_class(engine)(model, torque_gains(rule_gains, planned_tau), reference.dt, engine_settings)
+    settings = MPCSettings(horizon_s=float(horizon), rate=rate, max_iter=int(max_iter), delay=delay,
+                           th_stop=case.solver.th_stop)
+    controller = MPCController(evaluator, plan, settings, planned_q, planned_v, planned_tau,
+                               model.n_joints, reference.dt)
+    x_start = controller.plan_state(reference.q[0], reference.v[0])
+    try:
+        controller.start(float(reference.t[0]), x_start)
+        log, fall, wall = run_loop(sim, model, reference, "pd", pushes, falls, progress,
+                                   label=f"{case.name} under MPC in {engine}",
+                                   feedforward=controller.torques)
+        engine_info = {"name": sim.name, "version": sim.version, "settings": sim.settings()}
+    finally:
+        sim.close()
+    pd = simulate(solution, engine, "pd", hold=hold, pushes=pushes, write=False, figures=False,
+                  falls=falls, gains=gains, engine_settings=engine_settings) if pd_baseline else None
+    summary = _summary(case, solution, plan, model, reference, controller, log, fall, wall, pushes,
+                       hold, falls, engine_info, pd, plan_time)
+    summary["wall_time_s"] = time.perf_counter() - t_start
+    result = MPCResult(summary=summary, log=log, pd=pd, out_dir=out_dir if write else None)
+    if write:
+        result.files = write_results(result, solution, model, out_dir, figures)
+    return result
+
+
+def _summary(case, solution, plan, model, reference, controller, log, fall, wall, pushes, hold,
+             rules, engine_info, pd, plan_time) -> dict[str, Any]:
+    from rh5opt.sim.metrics import compute_metrics
+
+    metrics = compute_metrics(log, model.foot_size, model.effort_limit, model.velocity_limit, reference.dt)
+    updates = controller.updates
+    in_loop = updates[1:]  # the first solve is made before the clock starts
+    simulated = float(log.t[-1] - log.t[0])
+    s = controller.settings
+    summary: dict[str, Any] = {
+        "case": case.name,
+        "engine": engine_info["name"],
+        "engine_version": engine_info["version"],
+        "settings": {
+            "horizon_s": s.horizon_s, "rate_hz": s.rate, "max_iter": s.max_iter,
+            "knots_per_horizon": sorted({u.knots for u in updates}),
+            "delay": s.delay, "delay_rule": controller.delay.describe(),
+            "th_stop": s.th_stop, "hold_s": hold, "sim_step_s": reference.dt,
+            "law": "u = u*_i - K_i (x - x*(t)) on the plan's joints (torque control, their PD off); "
+                   "locked joints: joint PD to their posture",
+            "impulse_knots": "never applied: from the impulse time on the running knot after it",
+            "horizon_end": "the last running knot's u*, K toward the terminal state",
+            "terminal_knot": "the plan's terminal structure, references from the plan at the horizon's end",
+            "warm_start": "previous solution shifted by plan knot; the plan beyond it; x0 measured",
+        },
+        "plan": {"converged": solution.converged, "status": solution.status, "cost": solution.cost,
+                 "iterations": solution.iterations, "duration_s": plan.motion_end, "solve_time_s": plan_time},
+        "fell": fall is not None,
+        "fall_time_s": None if fall is None else fall.time_s,
+        "fall_reason": None if fall is None else f"{fall.rule}: {fall.detail}",
+        "updates": len(updates),
+        "failed_updates": controller.failed,
+        "solve_time_ms": _stats([1e3 * u.solve_time_s for u in in_loop]),
+        "iterations_per_update": {
+            "median": float(np.median([u.iterations for u in updates])) if updates else None,
+            "max": int(max(u.iterations for u in updates)) if updates else None},
+        "converged_updates": sum(u.status == "converged" for u in updates),
+        "pushes": [p.to_dict() for p in pushes],
+        "fall_rules": rules.to_dict(),
+        "simulated_s": simulated,
+        **metrics,
+        "loop_wall_time_s": wall,
+        "real_time_factor": simulated / wall if wall > 0 else None,
+        "update_log": [u.to_dict() for u in updates],
+    }
+    if pd is not None:
+        p = pd.summary
+        summary["pd"] = {key: p[key] for key in ("fell", "fall_time_s", "fall_reason",
+                                                  "base_position_error_max_m", "base_position_error_rms_m",
+                                                  "base_position_error_range_m", "real_time_factor")}
+    return summary
+
+
+def write_results(result: MPCResult, solution, model, out_dir: Path, figures: bool) -> list[Path]:
+    """The logs, the plan, the figures and ``mpc.json`` (last), each written atomically."""
+    from rh5opt.sim.runner import json_safe
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files = [result.log.save(out_dir / "mpc_log.npz"), solution.save(out_dir / "solution.npz")]
+    if result.pd is not None:
+        files.append(result.pd.log.save(out_dir / "pd_log.npz"))
+    lines = ["t,active_from,k0,knots,iterations,solve_time_ms,status,cost,stop,applied"]
+    for u in result.summary["update_log"]:
+        lines.append(f"{u['t']:.4f},{u['active_from']:.4f},{u['k0']},{u['knots']},{u['iterations']},"
+                     f"{u['solve_time_ms']:.3f},{u['status']},{u['cost']:.6g},{u['stop']:.3e},"
+                     f"{int(u['applied'])}")
+    files.append(write_text_atomic(out_dir / "mpc_updates.csv", "\n".join(lines) + "\n"))
+    if figures:
+        from rh5opt.mpc.figures import write_mpc_figures
+
+        files += write_mpc_figures(result, out_dir / "figures")
+    summary = dict(result.summary)
+    summary["files"] = sorted(str(p.relative_to(out_dir)) for p in [*files, out_dir / MPC_FILE])
+    result.summary = summary
+    text = json.dumps(json_safe(summary), indent=2, ensure_ascii=False, allow_nan=False) + "\n"
+    files.append(write_text_atomic(out_dir / MPC_FILE, text))
+    return files
