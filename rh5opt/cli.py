@@ -322,6 +322,7 @@ def run_bench(args: argparse.Namespace) -> int:
 import rh5opt.viz.command  # noqa: E402,F401  (animate, view, compare)
 import rh5opt.sim.command  # noqa: E402,F401  rh5opt simulate
 import rh5opt.study.command  # noqa: E402,F401  rh5opt study
+import rh5opt.mpc.command  # noqa: E402,F401  rh5opt mpc
 
 
 # --- entry point ---------------------------------------------------------------------------

@@ -1,25 +1,32 @@
 """The receding horizon: windows of the plan's knots, solved as problems of their own.
 
-**The plan the controller follows** (:class:`MPCPlan`) is the solved case's problem with
-its solution, continued past the end of the motion by *hold knots*: copies of the plan's
-last running knot (same structure, same references: both soles where they landed, the
-final CoM), whose reference state is the final posture at rest and whose reference
-control holds it quasi-statically. So the horizon can slide through the whole simulated
-time (the motion, then the hold) without any new knot structure.
+**The plan the controller follows** (:class:`MPCPlan`) is the solved case's problem
+continued past the end of the motion by *hold knots*: copies of the plan's last running
+knot (same structure, same references: both soles where they landed, the final CoM), so
+the horizon can slide through the whole simulated time (the motion, then the hold)
+without any new knot structure. :func:`solve_reference` solves this continued problem
+by box-FDDP from the plan (the motion's knots, then the final posture at rest held
+quasi-statically); its solution is the reference and its last backward pass gives the
+plan's cost-to-go ``V_k`` at every knot (gradient ``Vx_k``, Hessian ``Vxx_k`` in the
+tangent space at the reference state).
 
 **A horizon** (:class:`HorizonProblem`, a :class:`~rh5opt.solvers.problem.KnotProblem`)
 starting at plan knot ``k0`` with ``N`` knots with dynamics is the chain
 ``k0, k0+1, ..., k0+N-1`` of the plan's knots (running and impulse, with their own
-structures and references, unchanged) followed by the plan's terminal knot structure,
-whose references are set (:meth:`~rh5opt.evaluator.ProblemEvaluator.set_knot_parameters`)
-to the plan at knot ``k0+N``: ``state.ref`` and ``pose.ref`` the planned state there,
-``com.ref`` its CoM, ``track_<foot>.ref`` its sole placements (other references, e.g. the
-limits' neutral state, stay as planned). It starts from the measured state.
+structures and references, unchanged) followed by a terminal knot whose cost is the quadratic model
+of the plan's cost-to-go at knot ``k0+N``:
+
+    l_N(x) = Vx·d + ½ dᵀ Vxx d,   d = x ⊖ x*_{k0+N},
+
+so that, started from the reference state, the horizon's optimum is the reference itself
+(to second order) however short the horizon: a truncated horizon with a plain terminal
+cost drifts along the directions W2's costs leave free (the base height, the posture).
+It starts from the measured state.
 
 Every horizon evaluates the compiled functions of the plan's evaluator: its one-knot value
 and derivative functions, mapped over the window's knots of each structure (a CasADi map
 of a compiled function: a loop in C, no compilation; one map per structure and knot count,
-kept). Nothing is compiled per update.
+kept). The terminal model is numpy. Nothing is compiled per update.
 """
 
 from __future__ import annotations
@@ -33,11 +40,8 @@ import pinocchio as pin
 from rh5opt.codegen import CompiledFunction
 from rh5opt.evaluator import ProblemEvaluator
 from rh5opt.knots import assemble
-from rh5opt.knots.context import placement_parameter
 from rh5opt.problem import Knot, Problem
 from rh5opt.solvers.problem import KnotDerivatives
-
-FEET = ("left", "right")
 
 #: Phase name of the knots appended after the motion.
 HOLD_PHASE = "hold"
@@ -55,6 +59,7 @@ class MPCPlan:
             the running knot after it).
         motion_T: number of the plan's own knots with dynamics (hold knots come after).
         motion_end: time of the plan's terminal knot (end of the motion), s.
+        Vx, Vxx: the cost-to-go at every knot (``T + 1``), set by :func:`solve_reference`.
     """
 
     problem: Problem
@@ -63,6 +68,8 @@ class MPCPlan:
     times: np.ndarray
     motion_T: int
     motion_end: float
+    Vx: list[np.ndarray] | None = None
+    Vxx: list[np.ndarray] | None = None
 
     @property
     def T(self) -> int:
@@ -117,36 +124,48 @@ def extend_plan(problem: Problem, xs, us, horizon_s: float, hold_s: float) -> MP
     return MPCPlan(extended, ref_xs, ref_us, extended.times, problem.T, end)
 
 
-class TerminalReferences:
-    """The horizon's terminal references from the plan's state at its last knot."""
+def solve_reference(plan: MPCPlan, evaluator: ProblemEvaluator, *, th_stop: float,
+                    max_iter: int = 200):
+    """Solve the continued plan from its guess (see the module docstring); sets the plan's
+    ``xs``, ``us``, ``Vx``, ``Vxx``. Returns the solve's result; ValueError if it did not
+    converge."""
+    from rh5opt.solvers import BoxFDDP
 
-    def __init__(self, evaluator: ProblemEvaluator) -> None:
-        self.evaluator = evaluator
-        T = evaluator.T
-        self.layout = evaluator.problem.terminal.structure.functions().params
-        self.default = evaluator.knot_parameters(T)
-        robot = evaluator.problem.robot
-        self.model = robot.model
-        self.data = self.model.createData()
-        self.sole_frames = {f: self.model.getFrameId(s) for f, s in zip(FEET, robot.soles)}
+    solver = BoxFDDP(evaluator, th_stop=th_stop)
+    result = solver.solve(plan.xs, plan.us, max_iter=max_iter, init_reg=1e-9)
+    if not result.converged:
+        raise ValueError(f"the plan continued by its hold knots did not converge ({result.status}: "
+                         f"{result.message})")
+    plan.xs = [np.array(x) for x in result.xs]
+    plan.us = [np.array(u) for u in result.us]
+    plan.Vx = [np.array(v) for v in solver.Vx]
+    plan.Vxx = [np.array(v) for v in solver.Vxx]
+    return result
 
-    def parameters(self, x: np.ndarray) -> np.ndarray:
-        """The terminal parameter vector for a horizon ending at plan state ``x``."""
-        p = self.default.copy()
-        q = x[: self.model.nq]
-        pin.framesForwardKinematics(self.model, self.data, q)
-        for name, (start, n) in self.layout.slots.items():
-            if name in ("state.ref", "pose.ref"):
-                value = x
-            elif name == "com.ref":
-                value = pin.centerOfMass(self.model, self.data, q)
-            elif name.startswith("track_") and name.endswith(".ref"):
-                placement = self.data.oMf[self.sole_frames[name[len("track_"):-len(".ref")]]]
-                value = placement_parameter(placement.rotation, placement.translation)
-            else:
-                continue
-            p[start:start + n] = np.asarray(value, dtype=float).ravel()
-        return p
+
+class CostToGo:
+    """The terminal model ``l(x) = Vx·d + ½ dᵀ Vxx d``, ``d = x ⊖ x_ref``, with its tangent
+    derivatives (the Jacobian of ``⊖`` from Pinocchio's ``dDifference``)."""
+
+    def __init__(self, model: pin.Model, x_ref: np.ndarray, Vx: np.ndarray, Vxx: np.ndarray) -> None:
+        self.model, self.x_ref, self.Vx, self.Vxx = model, x_ref, Vx, Vxx
+        self.nq, self.nv = model.nq, model.nv
+
+    def _d(self, x: np.ndarray) -> np.ndarray:
+        nq = self.nq
+        return np.concatenate([pin.difference(self.model, self.x_ref[:nq], x[:nq]), x[nq:] - self.x_ref[nq:]])
+
+    def cost(self, x: np.ndarray) -> float:
+        d = self._d(x)
+        return float(self.Vx @ d + 0.5 * d @ self.Vxx @ d)
+
+    def derivatives(self, x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        d = self._d(x)
+        nq, nv = self.nq, self.nv
+        J = np.eye(2 * nv)
+        J[:nv, :nv] = pin.dDifference(self.model, self.x_ref[:nq], x[:nq], pin.ArgumentPosition.ARG1)
+        g = self.Vx + self.Vxx @ d
+        return float(self.Vx @ d + 0.5 * d @ self.Vxx @ d), J.T @ g, J.T @ self.Vxx @ J
 
 
 class HorizonProblem:
@@ -160,7 +179,10 @@ class HorizonProblem:
         self.evaluator = evaluator
         self.plan = plan
         self.nx, self.ndx = evaluator.nx, evaluator.ndx
-        self.terminal_references = TerminalReferences(evaluator)
+        if plan.Vx is None or plan.Vxx is None:
+            raise ValueError("the plan has no cost-to-go: run solve_reference first")
+        self.model = plan.problem.robot.model
+        self.terminal: CostToGo | None = None
         self._maps: dict[tuple[int, int], tuple[CompiledFunction, CompiledFunction]] = {}
         self._empty = np.zeros(0)
         self.k0, self.T = 0, 0
@@ -172,8 +194,8 @@ class HorizonProblem:
 
     # -- the window ----------------------------------------------------------------------
     def set_window(self, k0: int, n: int, x0: np.ndarray) -> None:
-        """Knots ``k0 .. k0+n-1`` of the plan, the terminal at the plan's knot ``k0+n``,
-        starting from ``x0``."""
+        """Knots ``k0 .. k0+n-1`` of the plan, the cost-to-go of knot ``k0+n`` as the
+        terminal, starting from ``x0``."""
         ev = self.evaluator
         if not (0 <= k0 and n >= 1 and k0 + n <= ev.T):
             raise ValueError(f"a horizon of {n} knots from knot {k0} does not fit the plan's "
@@ -183,10 +205,11 @@ class HorizonProblem:
         self.nus = [int(ev.nus[k0 + i]) for i in range(n)]
         self.u_lb = [ev.u_lb[k0 + i] for i in range(n)]
         self.u_ub = [ev.u_ub[k0 + i] for i in range(n)]
-        ev.set_knot_parameters(ev.T, self.terminal_references.parameters(self.plan.xs[k0 + n]))
+        e = k0 + n
+        self.terminal = CostToGo(self.model, self.plan.xs[e], self.plan.Vx[e], self.plan.Vxx[e])
         # per structure group: (group, horizon positions, plan rows in the group)
         rows = []
-        plan_index = [*range(k0, k0 + n), ev.T]
+        plan_index = list(range(k0, k0 + n))
         for gi, g in enumerate(ev.groups):
             positions = [i for i, k in enumerate(plan_index) if ev._group_of[k] == gi]
             if positions:
@@ -194,8 +217,8 @@ class HorizonProblem:
         self._rows = rows
 
     def plan_index(self, i: int) -> int:
-        """The plan knot of horizon knot ``i`` (``i == T``: the plan's terminal knot)."""
-        return self.evaluator.T if i == self.T else self.k0 + i
+        """The plan knot of horizon knot ``i`` (``i == T``: the knot whose cost-to-go ends it)."""
+        return self.k0 + i
 
     def guess(self, previous: tuple | None = None) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """The warm start: ``previous = (k0, xs, us)`` of the last solve shifted to this
@@ -222,11 +245,9 @@ class HorizonProblem:
         return self.evaluator.difference(x0, x1)
 
     def calc_knot(self, k, x, u):
-        ev = self.evaluator
         if k == self.T:
-            _, cost = ev.calc_knot(ev.T, x, None)
-            return None, cost
-        return ev.calc_knot(self.k0 + k, x, u)
+            return None, self.terminal.cost(x)
+        return self.evaluator.calc_knot(self.k0 + k, x, u)
 
     def _mapped(self, gi: int, g, m: int) -> tuple[CompiledFunction, CompiledFunction]:
         key = (gi, m)
@@ -239,7 +260,7 @@ class HorizonProblem:
     def _stack(self, g, positions, xs, us):
         X = np.array([xs[i] for i in positions])
         nu = g.structure.nu
-        U = np.array([us[i] if i < self.T else self._empty for i in positions]).reshape(len(positions), nu)
+        U = np.array([us[i] for i in positions]).reshape(len(positions), nu)
         return X, U
 
     def calc_all(self, xs, us):
@@ -251,8 +272,8 @@ class HorizonProblem:
             out = calc(X, U, g.params[rows])
             costs[positions] = out[1].reshape(-1)
             for r, i in enumerate(positions):
-                if i < self.T:
-                    xnexts[i] = out[0][r].copy()
+                xnexts[i] = out[0][r].copy()
+        costs[self.T] = self.terminal.cost(xs[self.T])
         return xnexts, costs
 
     def calc_diff_all(self, xs, us) -> KnotDerivatives:
@@ -278,9 +299,7 @@ class HorizonProblem:
             der = assemble(F, dict(zip(F.blocks, diff(X, U, params, D))))
             for r, i in enumerate(positions):
                 cost[i] = c[r]
-                if i < T:
-                    xnext[i] = np.array(xn[r])
-                    Fz[i], Lz[i], Lzz[i] = der.Fz[r], der.Lz[r], der.Lzz[r]
-                else:
-                    Lz[i], Lzz[i] = der.Lz[r], der.Lzz[r]
+                xnext[i] = np.array(xn[r])
+                Fz[i], Lz[i], Lzz[i] = der.Fz[r], der.Lz[r], der.Lzz[r]
+        cost[T], Lz[T], Lzz[T] = self.terminal.derivatives(xs[T])
         return KnotDerivatives(xnext=xnext, cost=cost, Fz=Fz, Lz=Lz, Lzz=Lzz)

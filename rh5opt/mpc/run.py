@@ -82,6 +82,26 @@ def check_settings(horizon_s: float, rate: float | None, max_iter: int, hold: fl
     DelayRule(delay, 1e-3)
 
 
+def load_plan(path, case, problem) -> tuple[Any, list, list]:
+    """``(solution, xs, us)`` of a solved result of ``case`` (a directory or its
+    ``solution.npz``), checked against the case's ``problem``."""
+    from rh5opt.sim.runner import load_result
+
+    solution, _, _ = load_result(path)
+    if solution.case != case.name:
+        raise ValueError(f"{path} holds a plan of case {solution.case!r}, not of {case.name!r}")
+    if not solution.converged:
+        raise ValueError(f"the plan in {path} did not converge ({solution.status}); MPC follows "
+                         "converged plans only")
+    if solution.xs.shape[0] != problem.T + 1 or not np.allclose(solution.times, problem.times - problem.times[0]):
+        raise ValueError(f"the plan in {path} does not have the knots of case {case.name!r} "
+                         f"({solution.xs.shape[0]} knots, the case {problem.T + 1})")
+    xs = [np.array(x) for x in solution.xs]
+    us = [np.array(solution.us[k]) if knot.structure.nu else np.zeros(0)
+          for k, knot in enumerate(problem.knots)]
+    return solution, xs, us
+
+
 def torque_gains(gains: Gains, planned: np.ndarray) -> Gains:
     """``gains`` with the planned joints' PD removed (they are torque-controlled)."""
     kp, kd = gains.kp.copy(), gains.kd.copy()
@@ -102,22 +122,24 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
         delay: float | str = "measured", pd_baseline: bool = True, figures: bool = True,
         write: bool = True, progress: bool = False, falls: FallRules = FallRules(),
         gains: GainRule = GainRule(), engine_settings: dict | None = None,
-        verbose: bool = False) -> MPCResult:
+        verbose: bool = False, plan=None) -> MPCResult:
     """Plan ``case`` (a name, path or :class:`~rh5opt.cases.Case`) and run it in ``engine``
     under the receding-horizon controller (see the module docstring).
 
     ``horizon`` seconds of knots per solve; ``rate`` updates per second (default: one per
     knot of the plan's first phase, 1/dt); ``max_iter`` box-FDDP iterations per update;
     ``delay``: ``"measured"`` (the solve's wall time) or fixed seconds; ``hold`` seconds
-    at the final posture after the motion. Bad input raises ValueError before anything is
-    built or written; a fall is a result (``summary["fell"]``).
+    at the final posture after the motion. ``plan``: a result directory (or
+    ``solution.npz``) of ``rh5opt solve`` of this case to follow instead of planning anew
+    (it must be converged and have the case's knots). Bad input raises ValueError before
+    anything is built or written; a fall is a result (``summary["fell"]``).
     """
     import time
 
     from rh5opt.cases import Case, load_case
     from rh5opt.evaluator import ProblemEvaluator
     from rh5opt.mpc.controller import MPCController, MPCSettings
-    from rh5opt.mpc.horizon import extend_plan
+    from rh5opt.mpc.horizon import extend_plan, solve_reference
     from rh5opt.sim.engines import check_engine, engine_class
     from rh5opt.sim.model import build_sim_model
     from rh5opt.sim.pushes import check_pushes
@@ -145,14 +167,19 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
 
     # -- the plan
     t0 = time.perf_counter()
-    part = solve_problem(case, problem, max_iter=case.solver.max_iter, verbose=verbose)
-    if not part.result.converged:
-        raise ValueError(f"the offline plan of {case.name!r} did not converge ({part.result.status}: "
-                         f"{part.result.message}); MPC follows converged plans only")
-    solution = to_solution(case, [part])
+    if plan is None:
+        part = solve_problem(case, problem, max_iter=case.solver.max_iter, verbose=verbose)
+        if not part.result.converged:
+            raise ValueError(f"the offline plan of {case.name!r} did not converge ({part.result.status}: "
+                             f"{part.result.message}); MPC follows converged plans only")
+        solution = to_solution(case, [part])
+        xs, us = part.result.xs, part.result.us
+    else:
+        solution, xs, us = load_plan(plan, case, problem)
     plan_time = time.perf_counter() - t0
-    plan = extend_plan(problem, part.result.xs, part.result.us, horizon, hold)
+    plan = extend_plan(problem, xs, us, horizon, hold)
     evaluator = ProblemEvaluator(plan.problem, verbose=verbose)
+    reference_solve = solve_reference(plan, evaluator, th_stop=case.solver.th_stop)
 
     # -- the simulated robot
     model = build_sim_model(solution.robot_spec, friction_of(solution, None))
@@ -185,6 +212,9 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
                   falls=falls, gains=gains, engine_settings=engine_settings) if pd_baseline else None
     summary = _summary(case, solution, plan, model, reference, controller, log, fall, wall, pushes,
                        hold, falls, engine_info, pd, plan_time)
+    summary["plan"]["continued"] = {"knots": plan.T, "hold_knots": plan.T - plan.motion_T,
+                                    "iterations": reference_solve.iterations,
+                                    "cost": reference_solve.cost}
     summary["wall_time_s"] = time.perf_counter() - t_start
     result = MPCResult(summary=summary, log=log, pd=pd, out_dir=out_dir if write else None)
     if write:
@@ -214,7 +244,7 @@ def _summary(case, solution, plan, model, reference, controller, log, fall, wall
                    "locked joints: joint PD to their posture",
             "impulse_knots": "never applied: from the impulse time on the running knot after it",
             "horizon_end": "the last running knot's u*, K toward the terminal state",
-            "terminal_knot": "the plan's terminal structure, references from the plan at the horizon's end",
+            "terminal_knot": "the plan's cost-to-go at the horizon's end: Vx d + d' Vxx d / 2, d = x - x*",
             "warm_start": "previous solution shifted by plan knot; the plan beyond it; x0 measured",
         },
         "plan": {"converged": solution.converged, "status": solution.status, "cost": solution.cost,

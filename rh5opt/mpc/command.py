@@ -1,0 +1,85 @@
+"""``rh5opt mpc CASE``: plan a case, then run it in a simulator under whole-body MPC.
+
+Exit status 0 when the robot stayed up, 1 when it fell (all results are still written),
+2 for bad input, including a horizon longer than the motion, an update rate above 1 kHz
+or ≤ 0 and a plan that does not converge (nothing is written). Imported by
+:mod:`rh5opt.cli` for every command: the MPC code loads in :func:`run`.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from rh5opt.cli import subcommand
+
+_ENGINES = ("mujoco", "pybullet")
+
+
+def _delay(text: str):
+    if text == "measured":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--delay takes 'measured' or seconds, not {text!r}") from None
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("case", metavar="CASE", help="a shipped case (W2, J2, ...) or a case file")
+    parser.add_argument("--engine", default=_ENGINES[0], metavar="|".join(_ENGINES),
+                        help=f"physics engine (default {_ENGINES[0]})")
+    parser.add_argument("--horizon", type=float, default=0.6, metavar="S",
+                        help="seconds of the plan's knots per solve (default 0.6)")
+    parser.add_argument("--rate", type=float, metavar="HZ",
+                        help="updates per second of simulated time, at most 1000 (default: 1/dt of "
+                             "the plan's first phase)")
+    parser.add_argument("--max-iter", type=int, default=1, metavar="N",
+                        help="box-FDDP iterations per update (default 1)")
+    parser.add_argument("--delay", type=_delay, default="measured", metavar="measured|S",
+                        help="when a solve takes effect: after its measured wall time (default) or a "
+                             "fixed delay in seconds (at least one 1 ms step)")
+    parser.add_argument("--hold", type=float, default=1.0, metavar="S",
+                        help="hold the final posture for S seconds after the motion (default 1)")
+    parser.add_argument("--push", action="append", default=[], metavar="t=T,force=FX,FY,FZ[,duration=D]",
+                        help="push the base with a force (N, world axes) from time T for D s (default 0.1); "
+                             "repeatable; the PD run beside gets the same pushes")
+    parser.add_argument("--plan", metavar="RESULT_DIR",
+                        help="follow this converged `rh5opt solve` result of CASE instead of planning anew")
+    parser.add_argument("--out", metavar="DIR", help="output directory (default results/CASE/mpc-ENGINE)")
+    parser.add_argument("--no-pd", action="store_true", help="skip the PD-tracking run beside it")
+    parser.add_argument("--no-figures", action="store_true", help="write mpc.json and the logs only")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+def format_summary(s: dict) -> str:
+    """The lines ``rh5opt mpc`` prints."""
+    state = f"FELL at {s['fall_time_s']:.3f} s ({s['fall_reason']})" if s["fell"] else "stayed up"
+    st, it = s["solve_time_ms"], s["iterations_per_update"]
+    cfg = s["settings"]
+    lines = [f"{s['case']} in {s['engine']} under MPC (horizon {cfg['horizon_s']:g} s, "
+             f"{cfg['rate_hz']:.4g} Hz, ≤ {cfg['max_iter']} iterations): {state} "
+             f"({s['simulated_s']:.2f} s simulated, {s['real_time_factor']:.2f}x real time)",
+             f"  {s['updates']} updates, solve time median {st['median']:.1f} ms, p95 {st['p95']:.1f} ms, "
+             f"max {st['max']:.1f} ms; iterations median {it['median']:g}, max {it['max']}",
+             "  base error max x, y, z: " + ", ".join(f"{1e3 * e:.1f}" for e in s["base_position_error_max_m"])
+             + " mm"]
+    if "pd" in s:
+        p = s["pd"]
+        pd_state = f"FELL at {p['fall_time_s']:.3f} s ({p['fall_reason']})" if p["fell"] else "stayed up"
+        lines.append(f"  PD tracking: {pd_state}; base error max x, y, z: "
+                     + ", ".join(f"{1e3 * e:.1f}" for e in p["base_position_error_max_m"]) + " mm")
+    return "\n".join(lines)
+
+
+@subcommand("mpc", "plan a case and run it in a simulator under whole-body MPC (receding-horizon box-FDDP)",
+            add_arguments)
+def run(args: argparse.Namespace) -> int:
+    from rh5opt.mpc.run import mpc
+
+    result = mpc(args.case, args.engine, horizon=args.horizon, rate=args.rate, max_iter=args.max_iter,
+                 pushes=args.push, out=args.out, hold=args.hold, delay=args.delay,
+                 pd_baseline=not args.no_pd, figures=not args.no_figures, progress=not args.quiet,
+                 plan=args.plan)
+    print(format_summary(result.summary))
+    print(f"results in {result.out_dir}")
+    return 1 if result.fell else 0
