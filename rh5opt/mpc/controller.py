@@ -130,8 +130,20 @@ class MPCController:
                         float(result.stop), ok)
         return policy, record
 
+    def max_knots(self) -> int:
+        """The most knots with dynamics a horizon of the plan holds."""
+        most = 0
+        for k in range(self.plan.T):
+            try:
+                most = max(most, self.plan.knots_for(k, self.settings.horizon_s))
+            except ValueError:
+                break
+        return most
+
     def start(self, t0: float, x0: np.ndarray) -> None:
-        """The first solve, before the clock starts: in force at once."""
+        """Build the horizon's maps, then the first solve, before the clock starts: in
+        force at once."""
+        self.horizon.prepare(self.max_knots())
         policy, record = self.solve_at(t0, x0)
         if policy is None:
             raise RuntimeError(f"the first MPC solve failed ({record.status})")

@@ -249,18 +249,43 @@ class HorizonProblem:
             return None, self.terminal.cost(x)
         return self.evaluator.calc_knot(self.k0 + k, x, u)
 
-    def _mapped(self, gi: int, g, m: int) -> tuple[CompiledFunction, CompiledFunction]:
-        key = (gi, m)
+    def _bucket(self, g, m: int) -> int:
+        """The map size that evaluates ``m`` knots of group ``g``: the next power of two,
+        at most the group's size (CasADi takes ~1.5 ms per knot to build a map of the
+        derivative function, so sizes are few and kept; the padding rows cost at most
+        as much as the rows asked for)."""
+        return min(1 << (m - 1).bit_length(), len(g.indices))
+
+    def _mapped(self, gi: int, g, b: int) -> tuple[CompiledFunction, CompiledFunction]:
+        key = (gi, b)
         if key not in self._maps:
             calc, diff = g.base
-            self._maps[key] = (CompiledFunction(calc.map(m, "serial"), batch=m),
-                               CompiledFunction(diff.map(m, "serial"), batch=m))
+            self._maps[key] = (CompiledFunction(calc.map(b, "serial"), batch=b),
+                               CompiledFunction(diff.map(b, "serial"), batch=b))
         return self._maps[key]
+
+    def prepare(self, max_knots: int) -> None:
+        """Build every map a horizon of up to ``max_knots`` knots can need (before the
+        clock starts, so that no update pays for it)."""
+        for gi, g in enumerate(self.evaluator.groups):
+            if g.structure.kind == "terminal":
+                continue
+            m = 1
+            while m <= min(max_knots, len(g.indices)):
+                self._mapped(gi, g, self._bucket(g, m))
+                m *= 2
+            self._mapped(gi, g, self._bucket(g, min(max_knots, len(g.indices))))
+
+    @staticmethod
+    def _pad(a: np.ndarray, b: int) -> np.ndarray:
+        """``a`` with its first row repeated to ``b`` rows."""
+        if a.shape[0] == b:
+            return a
+        return np.concatenate([a, np.broadcast_to(a[:1], (b - a.shape[0], *a.shape[1:]))])
 
     def _stack(self, g, positions, xs, us):
         X = np.array([xs[i] for i in positions])
-        nu = g.structure.nu
-        U = np.array([us[i] for i in positions]).reshape(len(positions), nu)
+        U = np.array([us[i] for i in positions]).reshape(len(positions), g.structure.nu)
         return X, U
 
     def calc_all(self, xs, us):
@@ -268,9 +293,11 @@ class HorizonProblem:
         costs = np.zeros(self.T + 1)
         for gi, g, positions, rows in self._rows:
             X, U = self._stack(g, positions, xs, us)
-            calc, _ = self._mapped(gi, g, len(positions))
-            out = calc(X, U, g.params[rows])
-            costs[positions] = out[1].reshape(-1)
+            m = len(positions)
+            b = self._bucket(g, m)
+            calc, _ = self._mapped(gi, g, b)
+            out = calc(self._pad(X, b), self._pad(U, b), self._pad(g.params[rows], b))
+            costs[positions] = out[1].reshape(-1)[:m]
             for r, i in enumerate(positions):
                 xnexts[i] = out[0][r].copy()
         costs[self.T] = self.terminal.cost(xs[self.T])
@@ -286,17 +313,19 @@ class HorizonProblem:
         for gi, g, positions, rows in self._rows:
             X, U = self._stack(g, positions, xs, us)
             m = len(positions)
-            calc, diff = self._mapped(gi, g, m)
-            params = g.params[rows]
+            b = self._bucket(g, m)
+            calc, diff = self._mapped(gi, g, b)
+            Xb, Ub, params = self._pad(X, b), self._pad(U, b), self._pad(g.params[rows], b)
             if (g.seen[rows].all() and np.array_equal(X, g.seen_x[rows])
                     and np.array_equal(U, g.seen_u[rows])):  # the line search evaluated them
-                xn, c, D = g.seen_xnext[rows], g.seen_cost[rows], g.seen_d[rows]
+                xn, c, D = g.seen_xnext[rows], g.seen_cost[rows], self._pad(g.seen_d[rows], b)
             else:
-                val = calc(X, U, params)
-                xn, c = val[0], val[1].reshape(-1)
-                D = np.hstack([val[4].reshape(m, -1), val[3].reshape(m, -1)])
+                val = calc(Xb, Ub, params)
+                xn, c = val[0][:m], val[1].reshape(-1)[:m]
+                D = np.hstack([val[4].reshape(b, -1), val[3].reshape(b, -1)])
             F = g.structure.functions()
-            der = assemble(F, dict(zip(F.blocks, diff(X, U, params, D))))
+            blocks = {name: block[:m] for name, block in zip(F.blocks, diff(Xb, Ub, params, D))}
+            der = assemble(F, blocks)
             for r, i in enumerate(positions):
                 cost[i] = c[r]
                 xnext[i] = np.array(xn[r])
