@@ -83,6 +83,7 @@ class MPCController:
         self._v_index = np.concatenate([np.arange(6), 6 + np.asarray(planned_v, dtype=int)])
         self._tau_index = np.asarray(planned_tau, dtype=int)
         self._tau = np.zeros(n_joints)
+        self._nq = plan.problem.robot.model.nq
         self._solvers: dict[tuple, BoxFDDP] = {}
         self._previous: tuple | None = None
         self.updates: list[Update] = []
@@ -151,9 +152,11 @@ class MPCController:
         self.updates.append(record)
         self.next_update = next_tick(t0 + 1.0 / self.settings.rate - 1e-9, self.settings.rate)
 
-    def torques(self, k: int, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def torques(self, k: int, t: float, q: np.ndarray, v: np.ndarray, v_ref: np.ndarray) -> np.ndarray:
         """The joint torques of the simulator step starting at ``t`` (``run_loop``'s
-        ``feedforward``): first any update due, then the law of the policy in force."""
+        ``command``): first any update due, then the law of the policy in force; the
+        planned joints' entries of ``v_ref`` become the policy's reference velocity (the
+        target of the joint damping, see :mod:`rh5opt.mpc.run`)."""
         if self.pending is not None and t >= self.pending.active_from - 1e-9:
             self.policy, self.pending = self.pending, None
         x = self.plan_state(q, v)
@@ -169,6 +172,8 @@ class MPCController:
                 self.pending = policy
             self.next_update = next_tick(max(active, t + 1e-9), self.settings.rate)
         ev = self.evaluator
-        u = self.policy.control(x, t, ev.integrate, ev.difference)
+        i, x_ref = self.policy.reference(t, ev.integrate, ev.difference)
+        u = self.policy.us[i] - self.policy.K[i] @ ev.difference(x_ref, x)
         self._tau[self._tau_index] = u
+        v_ref[self._tau_index] = x_ref[self._nq + 6:]
         return self._tau

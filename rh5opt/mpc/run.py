@@ -41,6 +41,7 @@ MPC_KEYS = ("fell", "fall_time_s", "updates", "solve_time_ms", "iterations_per_u
 DEFAULT_HORIZON_S = 0.6
 DEFAULT_MAX_ITER = 1
 DEFAULT_HOLD_S = 1.0
+DEFAULT_DAMPING = 0.1
 MAX_RATE_HZ = 1000.0
 MPC_FILE = "mpc.json"
 
@@ -102,11 +103,12 @@ def load_plan(path, case, problem) -> tuple[Any, list, list]:
     return solution, xs, us
 
 
-def torque_gains(gains: Gains, planned: np.ndarray) -> Gains:
-    """``gains`` with the planned joints' PD removed (they are torque-controlled)."""
+def torque_gains(gains: Gains, planned: np.ndarray, damping: float) -> Gains:
+    """``gains`` with the planned joints' position gains removed (they are torque-controlled)
+    and their damping scaled by ``damping`` (see the module docstring)."""
     kp, kd = gains.kp.copy(), gains.kd.copy()
     kp[planned] = 0.0
-    kd[planned] = 0.0
+    kd[planned] *= damping
     return Gains(kp=kp, kd=kd, rule=gains.rule)
 
 
@@ -122,7 +124,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
         delay: float | str = "measured", pd_baseline: bool = True, figures: bool = True,
         write: bool = True, progress: bool = False, falls: FallRules = FallRules(),
         gains: GainRule = GainRule(), engine_settings: dict | None = None,
-        verbose: bool = False, plan=None) -> MPCResult:
+        verbose: bool = False, plan=None, damping: float = DEFAULT_DAMPING) -> MPCResult:
     """Plan ``case`` (a name, path or :class:`~rh5opt.cases.Case`) and run it in ``engine``
     under the receding-horizon controller (see the module docstring).
 
@@ -194,7 +196,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
         raise ValueError(f"the plan's robot has {planned_model.nv - 6} joint velocities but "
                          f"{len(planned_names)} actuated joints; rh5opt mpc needs one per joint")
     rule_gains = gains.gains(model.effort_limit)
-    sim = engine_class(engine)(model, torque_gains(rule_gains, planned_tau), reference.dt, engine_settings)
+    sim = engine_class(engine)(model, torque_gains(rule_gains, planned_tau, damping), reference.dt, engine_settings)
     settings = MPCSettings(horizon_s=float(horizon), rate=rate, max_iter=int(max_iter), delay=delay,
                            th_stop=case.solver.th_stop)
     controller = MPCController(evaluator, plan, settings, planned_q, planned_v, planned_tau,
@@ -204,7 +206,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
         controller.start(float(reference.t[0]), x_start)
         log, fall, wall = run_loop(sim, model, reference, "pd", pushes, falls, progress,
                                    label=f"{case.name} under MPC in {engine}",
-                                   feedforward=controller.torques)
+                                   command=controller.torques)
         engine_info = {"name": sim.name, "version": sim.version, "settings": sim.settings()}
     finally:
         sim.close()

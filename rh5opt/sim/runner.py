@@ -123,15 +123,16 @@ def _check_hold(hold: float) -> float:
 # ---------------------------------------------------------------------- the loop
 def run_loop(engine, model: SimModel, reference: Reference, controller: str, pushes: list[Push],
              rules: FallRules, progress: bool = False, label: str = "",
-             feedforward: Callable[[int, float, np.ndarray, np.ndarray], np.ndarray] | None = None,
+             command: Callable[[int, float, np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None,
              ) -> tuple[SimLog, Any, float]:
     """Simulate ``reference`` in ``engine``; returns (log, fall or None, wall time of the loop).
 
     The state of sample k is checked against the fall rules with the contacts of the step
-    that led to it; the simulation stops at the first fall. ``feedforward``, if given,
-    replaces the controller's feed-forward: ``feedforward(k, t_k, q, v)`` returns the joint
-    torques of step k from the state at its start (rh5opt.mpc's feedback law; its time
-    counts in the loop's wall time).
+    that led to it; the simulation stops at the first fall. ``command``, if given, replaces
+    the controller's feed-forward: ``command(k, t_k, q, v, v_ref)`` returns the joint
+    torques of step k from the state at its start and may change ``v_ref`` (a copy of the
+    joints' reference velocity of the step, the PD's damping target) in place
+    (rh5opt.mpc's feedback law; its time counts in the loop's wall time).
     """
     steps = reference.n_samples - 1
     log = LogBuilder(steps, model.model.nq, model.model.nv, model.n_joints)
@@ -146,11 +147,13 @@ def run_loop(engine, model: SimModel, reference: Reference, controller: str, pus
     wall = time.perf_counter()
     for k in range(steps):
         force = push_force(pushes, float(reference.t[k]))
-        if feedforward is not None:
-            tau_ff = feedforward(k, float(reference.t[k]), q, v)
+        v_ref = reference.v[k + 1, 6:]
+        if command is not None:
+            v_ref = v_ref.copy()
+            tau_ff = command(k, float(reference.t[k]), q, v, v_ref)
         else:
             tau_ff = reference.tau[k] if planned_ff else zero
-        tau, saturated = engine.step(reference.q[k + 1, 7:], reference.v[k + 1, 6:], tau_ff, force)
+        tau, saturated = engine.step(reference.q[k + 1, 7:], v_ref, tau_ff, force)
         contacts = engine.contacts()
         q, v = engine.state()
         log.t[k + 1], log.q[k + 1], log.v[k + 1] = reference.t[k + 1], q, v
