@@ -38,6 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--delay", type=_delay, default="measured", metavar="measured|S",
                         help="when a solve takes effect: after its measured wall time (default) or a "
                              "fixed delay in seconds (at least one 1 ms step)")
+    parser.add_argument("--damping", type=float, default=1.0, metavar="F",
+                        help="joint damping of the torque-controlled joints toward the MPC's velocity, as a "
+                             "fraction of the simulator's PD damping (default 1; 0: the bare Riccati law)")
     parser.add_argument("--hold", type=float, default=1.0, metavar="S",
                         help="hold the final posture for S seconds after the motion (default 1)")
     parser.add_argument("--push", action="append", default=[], metavar="t=T,force=FX,FY,FZ[,duration=D]",
@@ -79,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     result = mpc(args.case, args.engine, horizon=args.horizon, rate=args.rate, max_iter=args.max_iter,
                  pushes=args.push, out=args.out, hold=args.hold, delay=args.delay,
                  pd_baseline=not args.no_pd, figures=not args.no_figures, progress=not args.quiet,
-                 plan=args.plan)
+                 plan=args.plan, damping=args.damping)
     print(format_summary(result.summary))
     print(f"results in {result.out_dir}")
     return 1 if result.fell else 0

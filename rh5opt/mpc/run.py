@@ -7,8 +7,15 @@ robot and its world as ``rh5opt simulate`` does (:mod:`rh5opt.sim`), and run the
 loop of :func:`rh5opt.sim.runner.run_loop` with the torques of
 :class:`~rh5opt.mpc.controller.MPCController`:
 
-- the plan's joints are torque-controlled by the MPC's law ``u* − K (x ⊖ x*)`` (no PD on
-  them: their PD gains are zero);
+- the plan's joints are torque-controlled by the MPC's law ``u* − K (x ⊖ x*)`` plus a
+  joint damping ``kd (v* − v)`` toward the policy's reference velocity, with ``kd`` the
+  simulator's damping gain (``damping`` = 1: 10 ms · effort / 0.02 rad; no position gain)
+  integrated implicitly as the simulator integrates its PD's damping. The Riccati gains
+  assume rigid 6-D foot contacts; in MuJoCo a stance foot rocks onto an edge or a corner
+  sphere (a point contact that lets it spin), and then the gains' negative diagonal
+  velocity terms on the ankles (−21 N·m·s/rad on W2's stance ankle at the end of the
+  first step) made the ankle diverge within 10 ms and W2 fell at every touchdown without
+  the damping (with ``damping`` 0.1 as well; 0.3 stays up, 1 tracks best);
 - the joints the plan's variant locked keep the simulation's joint PD toward their
   locked posture (the plan treats them as rigid).
 
@@ -41,7 +48,7 @@ MPC_KEYS = ("fell", "fall_time_s", "updates", "solve_time_ms", "iterations_per_u
 DEFAULT_HORIZON_S = 0.6
 DEFAULT_MAX_ITER = 1
 DEFAULT_HOLD_S = 1.0
-DEFAULT_DAMPING = 0.1
+DEFAULT_DAMPING = 1.0
 MAX_RATE_HZ = 1000.0
 MPC_FILE = "mpc.json"
 
@@ -63,7 +70,7 @@ class MPCResult:
 
 
 def check_settings(horizon_s: float, rate: float | None, max_iter: int, hold: float,
-                   delay: float | str) -> None:
+                   delay: float | str, damping: float = 1.0) -> None:
     """ValueError naming the first bad setting."""
     def positive(name, value):
         if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
@@ -76,6 +83,8 @@ def check_settings(horizon_s: float, rate: float | None, max_iter: int, hold: fl
                              f"and the feedback law run at 1 kHz), not {rate!r}")
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
         raise ValueError(f"max_iter must be a positive integer, not {max_iter!r}")
+    if not (isinstance(damping, (int, float)) and math.isfinite(damping) and damping >= 0):
+        raise ValueError(f"damping must be a finite number ≥ 0, not {damping!r}")
     if not (isinstance(hold, (int, float)) and math.isfinite(hold) and hold >= 0):
         raise ValueError(f"hold must be a finite number of seconds ≥ 0, not {hold!r}")
     from rh5opt.mpc.policy import DelayRule
@@ -151,7 +160,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
 
     t_start = time.perf_counter()
     check_engine(engine)
-    check_settings(horizon, rate, max_iter, hold, delay)
+    check_settings(horizon, rate, max_iter, hold, delay, damping)
     case = case if isinstance(case, Case) else load_case(case)
     if case.count != 1:
         raise ValueError(f"case {case.name!r} chains {case.count} problems; rh5opt mpc follows "
@@ -213,7 +222,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
     pd = simulate(solution, engine, "pd", hold=hold, pushes=pushes, write=False, figures=False,
                   falls=falls, gains=gains, engine_settings=engine_settings) if pd_baseline else None
     summary = _summary(case, solution, plan, model, reference, controller, log, fall, wall, pushes,
-                       hold, falls, engine_info, pd, plan_time)
+                       hold, falls, engine_info, pd, plan_time, damping)
     summary["plan"]["continued"] = {"knots": plan.T, "hold_knots": plan.T - plan.motion_T,
                                     "iterations": reference_solve.iterations,
                                     "cost": reference_solve.cost}
@@ -225,7 +234,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
 
 
 def _summary(case, solution, plan, model, reference, controller, log, fall, wall, pushes, hold,
-             rules, engine_info, pd, plan_time) -> dict[str, Any]:
+             rules, engine_info, pd, plan_time, damping) -> dict[str, Any]:
     from rh5opt.sim.metrics import compute_metrics
 
     metrics = compute_metrics(log, model.foot_size, model.effort_limit, model.velocity_limit, reference.dt)
@@ -242,8 +251,9 @@ def _summary(case, solution, plan, model, reference, controller, log, fall, wall
             "knots_per_horizon": sorted({u.knots for u in updates}),
             "delay": s.delay, "delay_rule": controller.delay.describe(),
             "th_stop": s.th_stop, "hold_s": hold, "sim_step_s": reference.dt,
-            "law": "u = u*_i - K_i (x - x*(t)) on the plan's joints (torque control, their PD off); "
-                   "locked joints: joint PD to their posture",
+            "damping": damping,
+            "law": "u = u*_i - K_i (x - x*(t)) + damping * kd (v*(t) - v) on the plan's joints (kd the "
+                   "simulator's PD damping, implicit; no position gain); locked joints: joint PD to their posture",
             "impulse_knots": "never applied: from the impulse time on the running knot after it",
             "horizon_end": "the last running knot's u*, K toward the terminal state",
             "terminal_knot": "the plan's cost-to-go at the horizon's end: Vx d + d' Vxx d / 2, d = x - x*",
