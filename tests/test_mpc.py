@@ -1,0 +1,315 @@
+"""rh5opt.mpc: the receding horizon over the plan's knots, the feedback law, the delay, the
+command and one short closed loop in MuJoCo.
+
+The horizon tests run on the tiny biped (four knot structures, an impulse, seconds to
+build); the closed loop runs the shortened W2 of ``tests/sim_data.py`` in MuJoCo.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from rh5opt.mpc.policy import DelayRule, Policy, next_tick
+
+DATA = Path(__file__).resolve().parent / "data"
+TINY = DATA / "tiny-biped.toml"
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    from rh5opt.cases import load_case
+    from rh5opt.evaluator import ProblemEvaluator
+    from rh5opt.mpc.horizon import extend_plan, solve_reference
+    from rh5opt.solve import solve_problem
+
+    case = load_case(TINY)
+    robot = case.robot()
+    problem = case.build(robot, index=0)
+    part = solve_problem(case, problem, max_iter=200, verbose=False)
+    assert part.result.converged, part.result.status
+    plan = extend_plan(problem, part.result.xs, part.result.us, horizon_s=0.09, hold_s=0.06)
+    evaluator = ProblemEvaluator(plan.problem, verbose=False)
+    solve_reference(plan, evaluator, th_stop=1e-10)
+    return SimpleNamespace(case=case, problem=problem, plan=plan, evaluator=evaluator)
+
+
+def _near(ev, xs, scale, seed):
+    rng = np.random.default_rng(seed)
+    return [ev.integrate(x, scale * rng.standard_normal(ev.ndx)) for x in xs]
+
+
+def test_the_continued_plan_is_the_plans_knots_then_copies_of_its_last(tiny) -> None:
+    problem, extended = tiny.problem, tiny.plan.problem
+    assert extended.knots[:problem.T] == problem.knots  # the same Knot objects
+    assert {id(s) for s in extended.structures()} == {id(s) for s in problem.structures()}
+    last = problem.knots[-1]
+    for knot in extended.knots[problem.T:]:
+        assert knot.structure is last.structure and knot.phase == "hold"
+        assert all(np.array_equal(knot.params[k], last.params[k]) for k in last.params)
+    assert np.allclose(np.diff(extended.times[problem.T:]), last.dt)
+
+
+@pytest.mark.parametrize("k0", [0, 2, "last"])
+def test_a_horizon_evaluates_the_plans_knots(tiny, k0) -> None:
+    """Values and derivatives of a window equal the plan evaluator's at the same knots
+    (the window across the impulse, and the last one, in the hold)."""
+    from rh5opt.mpc.horizon import HorizonProblem
+
+    plan, ev = tiny.plan, tiny.evaluator
+    horizon = HorizonProblem(ev, plan)
+    horizon.prepare(8)
+    if k0 == "last":
+        k0 = next(k for k in range(plan.T, -1, -1) if k + plan.knots_for(0, 0.09) <= plan.T)
+    n = plan.knots_for(k0, 0.09)
+    xs_full = _near(ev, plan.xs, 1e-3, seed=k0)
+    us_full = [u + 0.1 * np.sin(np.arange(u.size) + k) for k, u in enumerate(plan.us)]
+    horizon.set_window(k0, n, xs_full[k0])
+    xs, us = xs_full[k0:k0 + n + 1], us_full[k0:k0 + n]
+    assert horizon.nus == [int(ev.nus[k0 + i]) for i in range(n)]
+    assert any(horizon.nus) and (k0 != 2 or 0 in horizon.nus)  # k0 = 2 holds the impulse
+    D = horizon.calc_diff_all(xs, us)
+    F = ev.calc_diff_all(xs_full, us_full)
+    xnext, costs = horizon.calc_all(xs, us)
+    for i in range(n):
+        k = k0 + i
+        assert ev.knot_parameters(k).tolist() == plan.problem.knots[k].parameter_vector().tolist()
+        for name in ("Fz", "Lz", "Lzz"):
+            np.testing.assert_allclose(getattr(D, name)[i], getattr(F, name)[k], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(D.xnext[i], F.xnext[k], rtol=0, atol=1e-12)
+        np.testing.assert_allclose([D.cost[i], costs[i]], F.cost[k], rtol=1e-12)
+        np.testing.assert_allclose(xnext[i], F.xnext[k], rtol=0, atol=1e-12)
+        x1, c1 = horizon.calc_knot(i, xs[i], us[i])
+        np.testing.assert_allclose(x1, F.xnext[k], rtol=0, atol=1e-12)
+        assert c1 == pytest.approx(F.cost[k], rel=1e-12)
+
+
+def test_the_horizon_ends_with_the_plans_cost_to_go(tiny) -> None:
+    """Terminal cost Vx·d + ½ dᵀVxx d (d = x ⊖ x*) by hand; its gradient by central
+    differences along the tangent space."""
+    from rh5opt.mpc.horizon import HorizonProblem
+
+    plan, ev = tiny.plan, tiny.evaluator
+    horizon = HorizonProblem(ev, plan)
+    n = plan.knots_for(1, 0.09)
+    horizon.set_window(1, n, plan.xs[1])
+    e = 1 + n
+    x = _near(ev, [plan.xs[e]], 1e-2, seed=7)[0]
+    d = ev.difference(plan.xs[e], x)
+    expected = plan.Vx[e] @ d + 0.5 * d @ plan.Vxx[e] @ d
+    assert horizon.calc_knot(n, x, None)[1] == pytest.approx(expected, rel=1e-12)
+    cost, grad, hess = horizon.terminal.derivatives(x)
+    h = 1e-6
+    fd = np.array([(horizon.terminal.cost(ev.integrate(x, h * z)) - horizon.terminal.cost(ev.integrate(x, -h * z)))
+                   / (2 * h) for z in np.eye(ev.ndx)])
+    np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())
+    assert np.abs(plan.Vxx[e]).max() > 0 and np.abs(hess - hess.T).max() < 1e-9 * np.abs(hess).max()
+
+
+def test_from_the_reference_state_the_horizon_keeps_the_reference(tiny) -> None:
+    """With the cost-to-go as terminal, the horizon's optimum from the reference state is
+    the reference itself (a plain terminal would pull it off the plan)."""
+    from rh5opt.mpc.horizon import HorizonProblem
+    from rh5opt.solvers import BoxFDDP
+
+    plan, ev = tiny.plan, tiny.evaluator
+    horizon = HorizonProblem(ev, plan)
+    for k0 in (0, 3):
+        n = plan.knots_for(k0, 0.09)
+        horizon.set_window(k0, n, plan.xs[k0])
+        xs, us = horizon.guess(None)
+        result = BoxFDDP(horizon, th_stop=1e-12).solve(xs, us, max_iter=50, init_reg=1e-9)
+        assert result.converged, result.status
+        worst = max(np.abs(ev.difference(plan.xs[k0 + i], result.xs[i])).max() for i in range(n + 1))
+        assert worst < 1e-5, (k0, worst)
+
+
+def test_the_warm_start_is_the_last_solution_shifted_by_plan_knot(tiny) -> None:
+    from rh5opt.mpc.horizon import HorizonProblem
+
+    plan, ev = tiny.plan, tiny.evaluator
+    horizon = HorizonProblem(ev, plan)
+    n = plan.knots_for(3, 0.09)
+    x_measured = _near(ev, [plan.xs[3]], 1e-2, seed=3)[0]
+    horizon.set_window(3, n, x_measured)
+    previous_xs = [np.full(ev.nx, 100.0 + j) for j in range(n + 1)]
+    previous_us = [np.full(ev.nus[1 + j], 200.0 + j) for j in range(n)]
+    xs, us = horizon.guess((1, previous_xs, previous_us))
+    assert np.array_equal(xs[0], x_measured)
+    for i in range(1, n + 1):
+        j = i + 2
+        want = previous_xs[j] if j <= n else plan.xs[3 + i]
+        assert np.array_equal(xs[i], want), i
+    for i in range(n):
+        j = i + 2
+        assert np.array_equal(us[i], previous_us[j] if j < n else plan.us[3 + i]), i
+
+
+def _euclid():
+    return (lambda x, dx: x + dx), (lambda x0, x1: x1 - x0)
+
+
+def test_the_feedback_law_by_hand() -> None:
+    """Knots: running [0, 0.03), running [0.03, 0.06), impulse at 0.06, running
+    [0.06, 0.09), terminal at 0.09."""
+    integrate, difference = _euclid()
+    xs = [np.array([0.0, 1.0]), np.array([1.0, 3.0]), np.array([2.0, 2.0]), np.array([5.0, 0.0]),
+          np.array([6.0, -1.0])]
+    us = [np.array([1.0]), np.array([2.0]), np.zeros(0), np.array([4.0])]
+    K = [np.array([[1.0, 2.0]]), np.array([[3.0, -1.0]]), np.zeros((0, 2)), np.array([[0.5, 0.25]])]
+    policy = Policy(7, [0.0, 0.03, 0.06, 0.06, 0.09], [0.03, 0.03, 0.0, 0.03], xs, us, K, 0.0)
+    x = np.array([1.7, 2.9])
+    # t = 0.045: knot 1, halfway between x*_1 and x*_2
+    ref = xs[1] + 0.5 * (xs[2] - xs[1])
+    assert policy.control(x, 0.045, integrate, difference) == pytest.approx(2.0 - K[1] @ (x - ref))
+    # t = 0.06: the impulse is never applied; the running knot after it, toward x*_3
+    assert policy.knot_at(0.06) == 3
+    assert policy.control(x, 0.06, integrate, difference) == pytest.approx(4.0 - K[3] @ (x - xs[3]))
+    # past the end: the last running knot toward the terminal state
+    assert policy.control(x, 0.2, integrate, difference) == pytest.approx(4.0 - K[3] @ (x - xs[4]))
+    # before the first knot: the first running knot at its start
+    assert policy.control(x, -0.01, integrate, difference) == pytest.approx(1.0 - K[0] @ (x - xs[0]))
+
+
+def test_the_gains_are_the_sensitivity_of_the_optimal_control(tiny) -> None:
+    """The law's sign convention is the solver's: re-solving from x0 ⊕ δ gives the first
+    control u*₀ − K₀ δ to first order. (To 10 % here, not exactly: the gains are those of
+    the Gauss-Newton model of the knots; the opposite sign is off by 200 %.)"""
+    from rh5opt.mpc.horizon import HorizonProblem
+    from rh5opt.solvers import BoxFDDP
+
+    plan, ev = tiny.plan, tiny.evaluator
+    horizon = HorizonProblem(ev, plan)
+    n = plan.knots_for(0, 0.09)
+    x0 = _near(ev, [plan.xs[0]], 2e-3, seed=11)[0]
+
+    def solve(x):
+        horizon.set_window(0, n, x)
+        solver = BoxFDDP(horizon, th_stop=1e-14)
+        xs, us = horizon.guess(None)
+        r = solver.solve(xs, us, max_iter=100, init_reg=1e-9)
+        assert r.converged, r.status
+        return r, [K.copy() for K in solver.K]
+
+    base, K = solve(x0)
+    policy = Policy(0, plan.times[:n + 1], plan.dts()[:n], base.xs, base.us, K, 0.0)
+    delta = 1e-4 * np.random.default_rng(5).standard_normal(ev.ndx)
+    x1 = ev.integrate(x0, delta)
+    moved, _ = solve(x1)
+    predicted = policy.control(x1, 0.0, ev.integrate, ev.difference)
+    change = moved.us[0] - base.us[0]
+    assert np.linalg.norm(change) > 1e-3
+    assert np.linalg.norm(predicted - moved.us[0]) < 0.2 * np.linalg.norm(change)
+    flipped = 2 * base.us[0] - predicted
+    assert np.linalg.norm(flipped - moved.us[0]) > 1.5 * np.linalg.norm(change)
+
+
+def test_the_delay_rule() -> None:
+    measured = DelayRule("measured", 1e-3)
+    assert measured.effective(0.1, 0.0042) == pytest.approx(0.105)
+    assert measured.effective(0.1, 0.0) == pytest.approx(0.101)  # never at once
+    assert DelayRule(0.0, 1e-3).effective(0.2, 5.0) == pytest.approx(0.201)
+    assert DelayRule(0.01, 1e-3).effective(0.2, 5.0) == pytest.approx(0.21)
+    assert next_tick(0.205, 100.0) == pytest.approx(0.21) and next_tick(0.21, 100.0) == pytest.approx(0.21)
+    for bad in (-0.01, float("nan"), "later"):
+        with pytest.raises(ValueError, match="delay"):
+            DelayRule(bad, 1e-3)
+
+
+@pytest.mark.parametrize("delay, rate, updates_at", [
+    (0.005, 100.0, [0.01, 0.02, 0.03, 0.04]),     # each in force 5 ms after its measurement
+    (0.015, 100.0, [0.01, 0.03]),                 # longer than 1/rate: the next tick after it
+    (0.0, 200.0, [0.005, 0.01, 0.015, 0.02, 0.025, 0.03, 0.035, 0.04, 0.045]),
+])
+def test_an_update_takes_effect_after_its_delay(tiny, delay, rate, updates_at) -> None:
+    from rh5opt.mpc.controller import MPCController, MPCSettings
+
+    plan, ev = tiny.plan, tiny.evaluator
+    nq, nv = plan.problem.robot.model.nq, plan.problem.robot.model.nv
+    joints = np.arange(nv - 6)
+    controller = MPCController(ev, plan, MPCSettings(0.09, rate, 1, delay), joints, joints, joints,
+                               nv - 6, 1e-3)
+    controller.start(0.0, plan.xs[0])
+    in_force = []
+    for k in range(50):
+        t = k * 1e-3
+        x = plan.xs[plan.nearest_knot(t)]
+        controller.torques(k, t, x[:nq], x[nq:], np.zeros(nv - 6))
+        in_force.append(controller.policy)
+    measured = [u.measured_at for u in controller.updates[1:]]
+    assert measured == pytest.approx(updates_at)
+    effective = max(delay, 1e-3)
+    for update in controller.updates[1:]:
+        assert update.active_from == pytest.approx(update.measured_at + effective)
+        first = int(round(update.active_from * 1e3))
+        if first < 50:
+            assert in_force[first].active_from == pytest.approx(update.active_from)
+            assert in_force[first - 1] is not in_force[first]
+
+
+@pytest.mark.parametrize("arguments, message", [
+    (["--rate", "0"], "update rate must lie in (0, 1000] Hz"),
+    (["--rate", "1001"], "update rate must lie in (0, 1000] Hz"),
+    (["--horizon", "30"], "longer than the motion"),
+    (["--max-iter", "0"], "max_iter must be a positive integer"),
+    (["--engine", "gazebo"], "gazebo"),
+    (["--damping", "-1"], "damping must be"),
+])
+def test_bad_input_exits_2_and_writes_nothing(tmp_path: Path, capsys, arguments, message) -> None:
+    from rh5opt.cli import main
+
+    out = tmp_path / "out"
+    assert main(["mpc", str(TINY), "--out", str(out), *arguments]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("rh5opt: error:") and message in err, err
+    assert not out.exists()
+
+
+def test_a_plan_that_does_not_converge_is_refused(tmp_path: Path, capsys) -> None:
+    from rh5opt.cli import main
+
+    text = TINY.read_text().replace("max_iter = 20", "max_iter = 1")
+    assert "max_iter = 1\n" in text
+    case = tmp_path / "tiny-one-iteration.toml"
+    case.write_text(text.replace("../data/", str(DATA) + "/").replace(
+        'name = "tiny_biped.urdf"', f'name = "{DATA / "tiny_biped.urdf"}"'))
+    out = tmp_path / "out"
+    assert main(["mpc", str(case), "--out", str(out), "--horizon", "0.06"]) == 2
+    err = capsys.readouterr().err
+    assert "did not converge" in err and "MPC follows converged plans only" in err, err
+    assert not out.exists()
+
+
+def test_a_short_walk_under_mpc_in_mujoco(tmp_path: Path, capsys) -> None:
+    pytest.importorskip("mujoco")
+    from rh5opt.cli import main
+    from rh5opt.mpc.run import MPC_KEYS
+    from tests.sim_data import WALK_SHORT, walk_short_dir
+
+    out = tmp_path / "mpc"
+    status = main(["mpc", str(WALK_SHORT), "--plan", str(walk_short_dir()), "--horizon", "0.15",
+                   "--hold", "0.2", "--delay", "0.01", "--out", str(out), "--quiet", "--no-figures"])
+    printed = capsys.readouterr().out
+    assert status == 0, printed
+    summary = json.loads((out / "mpc.json").read_text())
+    assert set(MPC_KEYS) <= set(summary)
+    assert summary["fell"] is False and summary["fall_time_s"] is None
+    simulated = summary["simulated_s"]
+    assert simulated == pytest.approx(0.57 + 0.2, abs=1e-9)
+    # one update per 30 ms tick (the first before the clock starts), each 10 ms late
+    assert summary["updates"] == 1 + int(simulated / 0.03 + 1e-9)
+    assert all(u["active_from"] == pytest.approx(u["t"] + 0.01) for u in summary["update_log"][1:])
+    assert set(summary["solve_time_ms"]) == {"median", "p95", "max"}
+    assert summary["iterations_per_update"]["max"] == 1
+    assert summary["failed_updates"] == 0
+    # within 15 mm of the plan (measured: 11, 4, 5 mm), and nearer to it than PD tracking in
+    # the walking direction, where PD lags (15 mm)
+    mpc_error, pd_error = summary["base_position_error_max_m"], summary["pd"]["base_position_error_max_m"]
+    assert max(mpc_error) < 0.015 and mpc_error[0] < pd_error[0], (mpc_error, pd_error)
+    for name in ("mpc_log.npz", "pd_log.npz", "mpc_updates.csv", "solution.npz"):
+        assert (out / name).is_file()
+    assert "stayed up" in printed
