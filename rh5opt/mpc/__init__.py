@@ -3,7 +3,8 @@
 ``rh5opt.mpc.mpc(case, engine="mujoco", horizon=0.6, rate=..., max_iter=1, pushes=...)``
 plans the case, then every 1/rate s of simulated time solves box-FDDP over the next
 ``horizon`` seconds of the plan's knots from the measured state (warm-started, at most
-``max_iter`` iterations) and applies ``u* − K (x ⊖ x*)`` at 1 kHz in between.
+``max_iter`` iterations) and applies ``u* − K (x ⊖ x*)`` at 1 kHz in between (with the
+simulator's joint damping toward the law's reference velocity, see :mod:`rh5opt.mpc.run`).
 
 Layout: :mod:`~rh5opt.mpc.horizon` (the plan with its hold knots, the horizon problem),
 :mod:`~rh5opt.mpc.policy` (the feedback law, the delay rule), :mod:`~rh5opt.mpc.controller`
