@@ -57,13 +57,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def format_summary(s: dict) -> str:
     """The lines ``rh5opt mpc`` prints."""
     state = f"FELL at {s['fall_time_s']:.3f} s ({s['fall_reason']})" if s["fell"] else "stayed up"
-    st, it = s["solve_time_ms"], s["iterations_per_update"]
+    st, it, cpu = s["solve_time_ms"], s["iterations_per_update"], s["solve_cpu_ms"]
     cfg = s["settings"]
     lines = [f"{s['case']} in {s['engine']} under MPC (horizon {cfg['horizon_s']:g} s, "
              f"{cfg['rate_hz']:.4g} Hz, ≤ {cfg['max_iter']} iterations): {state} "
              f"({s['simulated_s']:.2f} s simulated, {s['real_time_factor']:.2f}x real time)",
              f"  {s['updates']} updates, solve time median {st['median']:.1f} ms, p95 {st['p95']:.1f} ms, "
-             f"max {st['max']:.1f} ms; iterations median {it['median']:g}, max {it['max']}",
+             f"max {st['max']:.1f} ms (CPU median {cpu['median']:.1f} ms, p95 {cpu['p95']:.1f} ms); "
+             f"iterations median {it['median']:g}, max {it['max']}",
              "  base error max x, y, z: " + ", ".join(f"{1e3 * e:.1f}" for e in s["base_position_error_max_m"])
              + " mm"]
     if "pd" in s:

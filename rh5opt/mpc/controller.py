@@ -39,6 +39,7 @@ class Update:
     knots: int
     iterations: int
     solve_time_s: float
+    solve_cpu_s: float
     status: str
     cost: float
     stop: float
@@ -47,7 +48,8 @@ class Update:
     def to_dict(self) -> dict:
         return {"t": self.measured_at, "active_from": self.active_from, "k0": self.k0,
                 "knots": self.knots, "iterations": self.iterations,
-                "solve_time_ms": 1e3 * self.solve_time_s, "status": self.status,
+                "solve_time_ms": 1e3 * self.solve_time_s, "solve_cpu_ms": 1e3 * self.solve_cpu_s,
+                "status": self.status,
                 "cost": self.cost, "stop": self.stop, "applied": self.applied}
 
 
@@ -113,7 +115,7 @@ class MPCController:
         plan = self.plan
         k0 = plan.nearest_knot(t)
         n = plan.knots_for(k0, self.settings.horizon_s)
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         self.horizon.set_window(k0, n, x)
         xs, us = self.horizon.guess(self._previous)
         solver = self._solver()
@@ -126,8 +128,8 @@ class MPCController:
             policy = Policy(k0, times, plan.dts()[k0:k0 + n], [x.copy() for x in result.xs],
                             [u.copy() for u in result.us], [K.copy() for K in solver.K], t)
             self._previous = (k0, policy.xs, policy.us)
-        elapsed = time.perf_counter() - start
-        record = Update(t, t, k0, n, result.iterations, elapsed, result.status, float(result.cost),
+        elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
+        record = Update(t, t, k0, n, result.iterations, elapsed, cpu, result.status, float(result.cost),
                         float(result.stop), ok)
         return policy, record
 

@@ -267,6 +267,7 @@ def _summary(case, solution, plan, model, reference, controller, log, fall, wall
         "updates": len(updates),
         "failed_updates": controller.failed,
         "solve_time_ms": _stats([1e3 * u.solve_time_s for u in in_loop]),
+        "solve_cpu_ms": _stats([1e3 * u.solve_cpu_s for u in in_loop]),
         "iterations_per_update": {
             "median": float(np.median([u.iterations for u in updates])) if updates else None,
             "max": int(max(u.iterations for u in updates)) if updates else None},
@@ -295,10 +296,10 @@ def write_results(result: MPCResult, solution, model, out_dir: Path, figures: bo
     files = [result.log.save(out_dir / "mpc_log.npz"), solution.save(out_dir / "solution.npz")]
     if result.pd is not None:
         files.append(result.pd.log.save(out_dir / "pd_log.npz"))
-    lines = ["t,active_from,k0,knots,iterations,solve_time_ms,status,cost,stop,applied"]
+    lines = ["t,active_from,k0,knots,iterations,solve_time_ms,solve_cpu_ms,status,cost,stop,applied"]
     for u in result.summary["update_log"]:
         lines.append(f"{u['t']:.4f},{u['active_from']:.4f},{u['k0']},{u['knots']},{u['iterations']},"
-                     f"{u['solve_time_ms']:.3f},{u['status']},{u['cost']:.6g},{u['stop']:.3e},"
+                     f"{u['solve_time_ms']:.3f},{u['solve_cpu_ms']:.3f},{u['status']},{u['cost']:.6g},{u['stop']:.3e},"
                      f"{int(u['applied'])}")
     files.append(write_text_atomic(out_dir / "mpc_updates.csv", "\n".join(lines) + "\n"))
     if figures:
