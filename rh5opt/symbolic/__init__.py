@@ -5,6 +5,7 @@ expressions) or numbers (returning numpy arrays). Frames are given by name or in
 reference frames as ``"local"``, ``"world"`` or ``"local_world_aligned"``.
 """
 
+from .derivatives import rnea_derivatives
 from .dynamics import (aba, center_of_mass, centroidal_momentum, crba, generalized_gravity,
                        nonlinear_effects, rnea)
 from .kinematics import (forward_kinematics, frame_acceleration, frame_jacobian,
@@ -15,5 +16,5 @@ __all__ = [
     "aba", "center_of_mass", "centroidal_momentum", "crba", "d_difference", "d_integrate",
     "difference", "forward_kinematics", "frame_acceleration", "frame_jacobian",
     "frame_placement", "frame_velocity", "generalized_gravity", "integrate",
-    "nonlinear_effects", "rnea",
+    "nonlinear_effects", "rnea", "rnea_derivatives",
 ]
