@@ -27,6 +27,11 @@ from ..symbolic.spatial import SE3, log6
 from .context import PLACEMENT_SIZE, KnotContext, placement_from_parameter, placement_parameter
 
 
+def _cross_columns(a, B) -> ca.SX:
+    """``a × bⱼ`` for every column ``bⱼ`` of the 3 × n matrix ``B``."""
+    return ca.horzcat(*[ca.cross(a, B[:, j]) for j in range(B.shape[1])])
+
+
 @dataclass(frozen=True)
 class Contact:
     """A 6D (placement) or 3D (point) contact on ``frame``.
@@ -78,6 +83,31 @@ class Contact:
         if self.dim == 3:
             return ca.mtimes(R, J)
         return ca.vertcat(ca.mtimes(R, J[0:3, :]), ca.mtimes(R, J[3:6, :]))
+
+    def world_aligned_jacobian(self, model: pin.Model, q) -> tuple[ca.SX, ca.SX]:
+        """Linear and angular rows (3 × nv each) of the frame's Jacobian in world-aligned
+        axes at the frame origin (the same expressions as :meth:`jacobian`)."""
+        kin = forward_pass(model, q)
+        joint, _, oMf = self._frame(model, kin)
+        J = jacobian_columns(model, kin, joint, oMf, "local")
+        return ca.mtimes(oMf.R, J[0:3, :]), ca.mtimes(oMf.R, J[3:6, :])
+
+    def force_rotation_jacobian(self, model: pin.Model, q, force) -> ca.SX:
+        """``∂τ/∂δq`` (nv × nv) from the turning of this contact's force with the joint frame.
+
+        RNEA's analytic derivatives hold an external force fixed in its joint's frame. A force
+        given in world-aligned axes (``reference`` ``"world"`` or ``"local_world_aligned"``)
+        does not turn when a joint below it turns by ``ω``: relative to the body-fixed force,
+        it gains ``(λ × ω, n × ω)`` at the frame origin, so ``τ = -Jᵀ fext`` gains
+        ``-(J_linᵀ [λ]× + J_angᵀ [n]×) J_ang``. Zero for ``"local"`` forces."""
+        if self.reference == "local":
+            return ca.DM.zeros(model.nv, model.nv)
+        J_lin, J_ang = self.world_aligned_jacobian(model, q)
+        lam = force[0:3]
+        out = -ca.mtimes(J_lin.T, _cross_columns(lam, J_ang))
+        if self.dim == 6:
+            out = out - ca.mtimes(J_ang.T, _cross_columns(force[3:6], J_ang))
+        return out
 
     def drift(self, ctx: KnotContext, q, v, kin=None) -> ca.SX:
         """The acceleration drift ``a0`` with Baumgarte terms, in the contact's reference."""

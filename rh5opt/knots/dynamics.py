@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..symbolic.derivatives import rnea_derivatives
 from ..symbolic.dynamics import crba, rnea
 from ..symbolic.linalg import cho_solve, cholesky
 from .context import KnotContext
@@ -73,6 +74,15 @@ def _fext(ctx: KnotContext, q, contacts, forces):
     return fext
 
 
+def _fext_motion_term(ctx: KnotContext, contacts, forces) -> ca.SX:
+    """``∂τ/∂δq`` from the contact forces' dependence on ``q`` through the frame they are
+    given in (the analytic RNEA derivatives hold ``fext`` fixed in the joint frames)."""
+    out = ca.DM.zeros(ctx.model.nv, ctx.model.nv)
+    for c, f in zip(contacts, forces):
+        out = out + c.force_rotation_jacobian(ctx.model, ctx.q0, f)
+    return out
+
+
 def _split(contacts, stacked) -> dict[str, ca.SX]:
     out, k = {}, 0
     for c in contacts:
@@ -91,9 +101,10 @@ class _Dynamics:
     def force_symbols(self, ctx: KnotContext) -> list[ca.SX]:
         return [ctx.force_symbol(c.name, c.dim) for c in self.contacts]
 
-    def kkt_blocks(self, ctx: KnotContext):
-        """``M(q0)`` and the stacked constraint Jacobian ``J(q0)`` (``None`` without contacts)."""
-        M = crba(ctx.model, ctx.q0)
+    def kkt_blocks(self, ctx: KnotContext, M=None):
+        """``M(q0)`` (``crba`` unless given) and the stacked constraint Jacobian ``J(q0)``
+        (``None`` without contacts)."""
+        M = crba(ctx.model, ctx.q0) if M is None else M
         J = ca.vertcat(*[c.jacobian(ctx.model, ctx.q0) for c in self.contacts]) \
             if self.contacts else None
         return M, J
@@ -130,6 +141,23 @@ class ContactDynamics(_Dynamics):
         r2 = [c.constraint_acceleration(ctx, q, v, ctx.a) for c in self.contacts]
         return ca.vertcat(r1, *r2)
 
+    def residual_jacobian(self, ctx: KnotContext) -> tuple[ca.SX, ca.SX]:
+        """``(∂r/∂z, M)`` at ``δq = 0``, ``z = (δq, v, u)``: the inverse-dynamics rows from the
+        analytic RNEA derivatives, the contact rows by automatic differentiation."""
+        model, q0, v = ctx.model, ctx.q0, ctx.v
+        forces = self.force_symbols(ctx)
+        dtau_dq, dtau_dv, M = rnea_derivatives(model, q0, v, ctx.a,
+                                               _fext(ctx, q0, self.contacts, forces))
+        if self.contacts:
+            dtau_dq = dtau_dq + _fext_motion_term(ctx, self.contacts, forces)
+        rows = [ca.horzcat(dtau_dq, dtau_dv, -actuation_matrix(model.nv, self.nu))]
+        if self.contacts:
+            z = ca.vertcat(ctx.dq, v, ctx.u)
+            r2 = ca.vertcat(*[c.constraint_acceleration(ctx, ctx.q, v, ctx.a)
+                              for c in self.contacts])
+            rows.append(ca.jacobian(r2, z))
+        return ca.vertcat(*rows), M
+
 
 class ImpulseDynamics(_Dynamics):
     """Impact map at touchdown: ``M (v⁺ - v) = Jᵀ Λ``, ``J v⁺ = -e J v``; ``q`` unchanged."""
@@ -161,3 +189,19 @@ class ImpulseDynamics(_Dynamics):
         r2 = [c.constraint_velocity(model, q, ctx.a) + e * c.constraint_velocity(model, q, v)
               for c in self.contacts]
         return ca.vertcat(r1, *r2)
+
+    def residual_jacobian(self, ctx: KnotContext) -> tuple[ca.SX, ca.SX]:
+        """``(∂r/∂z, M)`` at ``δq = 0``, ``z = (δq, v)``: the impact rows from the analytic
+        RNEA derivatives (``∂/∂v = -M``), the velocity-constraint rows by automatic
+        differentiation."""
+        model, q0, v, e = ctx.model, ctx.q0, ctx.v, self.restitution
+        forces = self.force_symbols(ctx)
+        zero = ca.DM.zeros(model.nv, 1)
+        dtau_dq, _, M = rnea_derivatives(model, q0, zero, ctx.a - v,
+                                         _fext(ctx, q0, self.contacts, forces), gravity=False)
+        dtau_dq = dtau_dq + _fext_motion_term(ctx, self.contacts, forces)
+        z = ca.vertcat(ctx.dq, v, ctx.u)
+        r2 = ca.vertcat(*[c.constraint_velocity(model, ctx.q, ctx.a)
+                          + e * c.constraint_velocity(model, ctx.q, v) for c in self.contacts])
+        return ca.vertcat(ca.horzcat(dtau_dq, -M, ca.SX(model.nv, ctx.u.shape[0])),
+                          ca.jacobian(r2, z)), M

@@ -223,11 +223,12 @@ class KnotModel:
         nz = z.shape[0]
         blocks: dict[str, ca.SX] = {}
         if dynamic:
-            M, J = self.dynamics.kkt_blocks(ctx)
+            dr, M = self.dynamics.residual_jacobian(ctx)
+            M, J = self.dynamics.kkt_blocks(ctx, M)
             blocks["M"] = M
             if J is not None:
                 blocks["J"] = J
-            blocks["dr"] = ca.jacobian(self.dynamics.residual(ctx), z)
+            blocks["dr"] = dr
         if self.kind == "running":
             dxq = (ctx.v + ctx.a * self.dt) * self.dt
             blocks["Jq_int"] = d_integrate(model, ctx.q0, dxq, "q")

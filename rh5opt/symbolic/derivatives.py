@@ -42,32 +42,87 @@ from .kinematics import forward_pass
 from .spatial import Inertia, skew
 
 
-def _motion_cross(v) -> ca.SX:
-    """The 6×6 matrix of ``m ↦ v × m`` for a spatial motion ``v = [lin; ang]``."""
-    W, V = skew(v[3:6]), skew(v[0:3])
-    return ca.vertcat(ca.horzcat(W, V), ca.horzcat(ca.DM.zeros(3, 3), W))
+def _cross_motion(v, m) -> ca.SX:
+    """``v × m`` for spatial motions (6-vectors ``[lin; ang]``)."""
+    return ca.vertcat(ca.cross(v[3:6], m[0:3]) + ca.cross(v[0:3], m[3:6]),
+                      ca.cross(v[3:6], m[3:6]))
 
 
-def _force_bar(h) -> ca.SX:
-    """The 6×6 matrix ``h ×̄`` with ``u ×* h = -(h ×̄) u`` for a spatial force ``h = [f; n]``."""
-    F, N = skew(h[0:3]), skew(h[3:6])
-    return ca.vertcat(ca.horzcat(ca.DM.zeros(3, 3), F), ca.horzcat(F, N))
+def _cross_force(v, h) -> ca.SX:
+    """``v ×* h`` for a motion ``v`` and a force ``h = [f; n]``."""
+    return ca.vertcat(ca.cross(v[3:6], h[0:3]),
+                      ca.cross(v[3:6], h[3:6]) + ca.cross(v[0:3], h[0:3]))
 
 
-def _world_inertia(inertia: Inertia, R, p) -> Inertia:
-    return Inertia(inertia.mass, p + ca.mtimes(R, inertia.c),
-                   ca.mtimes(R, ca.mtimes(inertia.Ic, R.T)))
+def _columns(fn, X) -> ca.SX:
+    return ca.horzcat(*[fn(X[:, c]) for c in range(X.shape[1])])
 
 
-def _force_of_motion(Y: Inertia, m) -> ca.SX:
-    f, n = Y.apply(m[0:3], m[3:6])
-    return ca.vertcat(f, n)
+def _sym3(A):
+    """The six independent entries of a symmetric 3×3 matrix, as a full matrix again."""
+    return ca.vertcat(ca.horzcat(A[0, 0], A[0, 1], A[0, 2]),
+                      ca.horzcat(A[0, 1], A[1, 1], A[1, 2]),
+                      ca.horzcat(A[0, 2], A[1, 2], A[2, 2]))
 
 
-def _dual_cross(v, h) -> ca.SX:
-    """``v ×* h`` for a motion ``v`` and a force ``h`` (6-vectors)."""
-    w, lin, f, n = v[3:6], v[0:3], h[0:3], h[3:6]
-    return ca.vertcat(ca.cross(w, f), ca.cross(w, n) + ca.cross(lin, f))
+class _WorldInertia:
+    """A (composite) spatial inertia at the world origin: mass ``m``, first moment
+    ``mc = m·c`` and rotational inertia ``Io`` about the origin (symmetric)."""
+
+    def __init__(self, m, mc, Io):
+        self.m, self.mc, self.Io = m, mc, Io
+
+    @classmethod
+    def of_body(cls, inertia: Inertia, R, p) -> "_WorldInertia":
+        m = inertia.mass
+        c = p + ca.mtimes(R, inertia.c)
+        C = skew(c)
+        Io = _sym3(ca.mtimes(R, ca.mtimes(inertia.Ic, R.T)) - m * ca.mtimes(C, C))
+        return cls(m, m * c, Io)
+
+    def __add__(self, other: "_WorldInertia") -> "_WorldInertia":
+        return _WorldInertia(self.m + other.m, self.mc + other.mc, self.Io + other.Io)
+
+    def apply(self, x) -> ca.SX:
+        """``Y x`` for a motion ``x``: the momentum ``[m x_l - mc × x_w; mc × x_l + Io x_w]``."""
+        xl, xw = x[0:3], x[3:6]
+        return ca.vertcat(self.m * xl - ca.cross(self.mc, xw),
+                          ca.cross(self.mc, xl) + ca.mtimes(self.Io, xw))
+
+    def rate(self, v) -> ca.SX:
+        """``dIo/dt`` of the body moving with the world twist ``v = [v_l; ω]``:
+        ``[ω]× Io - Io [ω]× + 2 (mc·v_l) I - v_l mcᵀ - mc v_lᵀ`` (symmetric)."""
+        A = ca.mtimes(skew(v[3:6]), self.Io)
+        B = ca.mtimes(v[0:3], self.mc.T)
+        return _sym3(A + A.T - B - B.T + 2 * ca.dot(self.mc, v[0:3]) * ca.DM.eye(3))
+
+
+class _Variation:
+    """``G = Σ (v ×* Y - Y v× - h ×̄)`` over a subtree, where ``u ×* h = -(h ×̄) u``.
+
+    The first two terms are the rate ``dY/dt`` of the inertias; its linear blocks are the
+    linear momentum, so ``G = [[0, -2[p]×], [0, D - [n]×]]`` with the subtree's momentum
+    ``H = [p; n]`` and ``D = Σ dIo/dt``: it acts on the angular part of a motion only.
+    """
+
+    def __init__(self, H, D):
+        self.H, self.D = H, D
+
+    def __add__(self, other: "_Variation") -> "_Variation":
+        return _Variation(self.H + other.H, self.D + other.D)
+
+    def apply(self, x) -> ca.SX:
+        """``G x``."""
+        xw = x[3:6]
+        return ca.vertcat(-2 * ca.cross(self.H[0:3], xw),
+                          ca.mtimes(self.D, xw) - ca.cross(self.H[3:6], xw))
+
+    def apply_transpose(self, x) -> ca.SX:
+        """``Gᵀ x``."""
+        xl, xw = x[0:3], x[3:6]
+        return ca.vertcat(ca.DM.zeros(3, 1),
+                          2 * ca.cross(self.H[0:3], xl) + ca.mtimes(self.D, xw)
+                          + ca.cross(self.H[3:6], xw))
 
 
 @numeric_or_symbolic(3)
@@ -82,8 +137,8 @@ def rnea_derivatives(model: pin.Model, q, v, a, fext=None, gravity: bool = True)
     ov: list = [ca.DM.zeros(6, 1)] + [None] * (n - 1)
     oa: list = [ca.vertcat(-ca.DM(g), ca.DM.zeros(3, 1))] + [None] * (n - 1)
     Jc: list = [None] * n      # world Jacobian columns of each joint, 6×nv_k
-    Yc: list = [None] * n      # composite inertia of the subtree (6×6)
-    G: list = [None] * n       # Σ over the subtree of v×*Y - Y v× - h×̄ (6×6)
+    Yc: list = [None] * n      # composite inertia of the subtree
+    G: list = [None] * n       # its variation (see _Variation)
     F: list = [None] * n       # subtree force
     for J in kin.joints:
         i, lam = J.index, J.parent
@@ -92,18 +147,14 @@ def rnea_derivatives(model: pin.Model, q, v, a, fext=None, gravity: bool = True)
                              for s in J.S.T])
         vJ = ca.mtimes(Jc[i], v[J.idx_v:J.idx_v + J.nv])
         ov[i] = ov[lam] + vJ
-        oa[i] = oa[lam] + ca.mtimes(Jc[i], a[J.idx_v:J.idx_v + J.nv]) \
-            + ca.mtimes(_motion_cross(ov[i]), vJ)
-        Y = _world_inertia(J.inertia, M.R, M.p)
-        Ym = Y.matrix()
-        h = _force_of_motion(Y, ov[i])
-        f = _force_of_motion(Y, oa[i]) + _dual_cross(ov[i], h)
+        oa[i] = oa[lam] + ca.mtimes(Jc[i], a[J.idx_v:J.idx_v + J.nv]) + _cross_motion(ov[i], vJ)
+        Y = _WorldInertia.of_body(J.inertia, M.R, M.p)
+        h = Y.apply(ov[i])
+        f = Y.apply(oa[i]) + _cross_force(ov[i], h)
         if fext[i] is not None:
             fw, nw = M.act_force(fext[i][0:3], fext[i][3:6])
             f = f - ca.vertcat(fw, nw)
-        X = _motion_cross(ov[i])
-        Yc[i], F[i] = Ym, f
-        G[i] = -ca.mtimes(X.T, Ym) - ca.mtimes(Ym, X) - _force_bar(h)
+        Yc[i], G[i], F[i] = Y, _Variation(h, Y.rate(ov[i])), f
     for J in reversed(kin.joints):
         i, lam = J.index, J.parent
         if lam > 0:
@@ -121,14 +172,15 @@ def rnea_derivatives(model: pin.Model, q, v, a, fext=None, gravity: bool = True)
     U, C, W, YJ, GJ, P, Q = ({} for _ in range(7))
     for K in kin.joints:
         k, lam = K.index, K.parent
-        Xv = _motion_cross(ov[lam])
-        U[k] = ca.mtimes(Xv, Jc[k])
-        C[k] = ca.mtimes(_motion_cross(oa[lam]), Jc[k]) + ca.mtimes(Xv, U[k])
-        W[k] = ca.mtimes(_motion_cross(ov[k] + ov[lam]), Jc[k])
-        YJ[k] = ca.mtimes(Yc[k], Jc[k])
-        GJ[k] = ca.mtimes(G[k].T, Jc[k])
-        P[k] = -ca.mtimes(_force_bar(F[k]), Jc[k]) + ca.mtimes(Yc[k], C[k]) + ca.mtimes(G[k], U[k])
-        Q[k] = ca.mtimes(Yc[k], W[k]) + ca.mtimes(G[k], Jc[k])
+        U[k] = _columns(lambda x: _cross_motion(ov[lam], x), Jc[k])
+        C[k] = _columns(lambda x: _cross_motion(oa[lam], x), Jc[k]) \
+            + _columns(lambda x: _cross_motion(ov[lam], x), U[k])
+        W[k] = _columns(lambda x: _cross_motion(ov[k] + ov[lam], x), Jc[k])
+        YJ[k] = _columns(Yc[k].apply, Jc[k])
+        GJ[k] = _columns(G[k].apply_transpose, Jc[k])
+        P[k] = _columns(lambda x: _cross_force(x, F[k]), Jc[k]) + _columns(Yc[k].apply, C[k]) \
+            + _columns(G[k].apply, U[k])
+        Q[k] = _columns(Yc[k].apply, W[k]) + _columns(G[k].apply, Jc[k])
     infos = {J.index: J for J in kin.joints}
     for K in kin.joints:
         k = K.index
