@@ -98,3 +98,18 @@ def test_armature_is_on_the_mass_matrix():
     e = np.zeros(m.nv)
     e[-1] = 1.0
     close(rnea(m, q, v, a + e) - rnea(m, q, v, a), ours[2][:, -1], "armature column of M")
+
+
+def test_joint_acceleration_derivatives_equal_pinocchio(robot):
+    from rh5opt.symbolic.derivatives import joint_acceleration_derivatives
+
+    m = robot.model
+    data = m.createData()
+    rng = np.random.default_rng(13)
+    q, v, a = random_state(m, robot.q0, rng)
+    pin.computeForwardKinematicsDerivatives(m, data, q, v, a)
+    for joint in (1, m.frames[m.getFrameId(robot.soles[1])].parentJoint, m.njoints - 1):
+        ref = pin.getJointAccelerationDerivatives(m, data, joint, pin.WORLD)
+        ours = joint_acceleration_derivatives(m, q, v, a, joint)
+        for name, x, y in zip(("dv_dq", "da_dq", "da_dv", "da_da"), ours, ref):
+            close(x, y, f"joint {joint}: {name}")

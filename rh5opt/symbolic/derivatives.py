@@ -32,13 +32,15 @@ are filled.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import casadi as ca
 import numpy as np
 import pinocchio as pin
 
 from ._numeric import numeric_or_symbolic
 from .dynamics import _check_sizes, _fext_list
-from .kinematics import forward_pass
+from .kinematics import KinematicsData, forward_pass
 from .spatial import Inertia, skew
 
 
@@ -125,21 +127,26 @@ class _Variation:
                           + ca.cross(self.H[3:6], xw))
 
 
-@numeric_or_symbolic(3)
-def rnea_derivatives(model: pin.Model, q, v, a, fext=None, gravity: bool = True):
-    """``(∂τ/∂q, ∂τ/∂v, ∂τ/∂a = M)`` of ``τ = rnea(q, v, a, fext)``, each nv×nv
-    (Pinocchio's ``computeRNEADerivatives``; ``gravity=False`` as in :func:`rnea`)."""
-    _check_sizes(model, q, ("v", v), ("a", a))
-    fext = _fext_list(model, fext)
+@dataclass
+class WorldMotions:
+    """World-frame Jacobian columns ``J[i]`` (6×nv_i), velocities ``v[i]`` and accelerations
+    ``a[i]`` (``a[0] = -g`` with gravity, else 0) of every joint, from one forward pass."""
+
+    kin: KinematicsData
+    J: list
+    v: list
+    a: list
+
+
+def world_motions(model: pin.Model, q, v, a, gravity: bool = True) -> WorldMotions:
+    """The forward pass shared by :func:`rnea_derivatives` and
+    :func:`joint_acceleration_derivatives` (same expressions, so CSE merges them)."""
     kin = forward_pass(model, q)
-    n, nv = model.njoints, model.nv
+    n = model.njoints
     g = np.asarray(model.gravity.linear).reshape(3, 1) if gravity else np.zeros((3, 1))
     ov: list = [ca.DM.zeros(6, 1)] + [None] * (n - 1)
     oa: list = [ca.vertcat(-ca.DM(g), ca.DM.zeros(3, 1))] + [None] * (n - 1)
-    Jc: list = [None] * n      # world Jacobian columns of each joint, 6×nv_k
-    Yc: list = [None] * n      # composite inertia of the subtree
-    G: list = [None] * n       # its variation (see _Variation)
-    F: list = [None] * n       # subtree force
+    Jc: list = [None] * n
     for J in kin.joints:
         i, lam = J.index, J.parent
         M = kin.oMi[i]
@@ -148,6 +155,77 @@ def rnea_derivatives(model: pin.Model, q, v, a, fext=None, gravity: bool = True)
         vJ = ca.mtimes(Jc[i], v[J.idx_v:J.idx_v + J.nv])
         ov[i] = ov[lam] + vJ
         oa[i] = oa[lam] + ca.mtimes(Jc[i], a[J.idx_v:J.idx_v + J.nv]) + _cross_motion(ov[i], vJ)
+    return WorldMotions(kin, Jc, ov, oa)
+
+
+def joint_motion_partials(model: pin.Model, w: WorldMotions, joint: int):
+    """``(∂v/∂q, ∂a/∂q, ∂a/∂v)`` (each 6×nv) of the world-frame spatial velocity and
+    acceleration of ``joint``; ``∂v/∂v = ∂a/∂a`` is its world Jacobian.
+
+    A displacement ``s`` of a supporting joint ``k`` (parent ``λ``) gives
+    ``δv = s × (v_i - v_λ)``, ``δa = s × (a_i - a_λ) - (s × v_λ) × (v_i - v_λ)``; a change of
+    its velocity ``δa = s × v_i + (v_k + v_λ) × s``.
+    """
+    nv = model.nv
+    infos = {J.index: J for J in w.kin.joints}
+    vq = [ca.DM.zeros(6, 1)] * nv
+    aq = [ca.DM.zeros(6, 1)] * nv
+    av = [ca.DM.zeros(6, 1)] * nv
+    vi, ai = w.v[joint], w.a[joint]
+    k = joint
+    while k > 0:
+        K = infos[k]
+        lam = K.parent
+        dv_rel, da_rel = vi - w.v[lam], ai - w.a[lam]
+        for c in range(K.nv):
+            s = w.J[k][:, c]
+            vq[K.idx_v + c] = _cross_motion(s, dv_rel)
+            aq[K.idx_v + c] = _cross_motion(s, da_rel) \
+                - _cross_motion(_cross_motion(s, w.v[lam]), dv_rel)
+            av[K.idx_v + c] = _cross_motion(s, vi) + _cross_motion(w.v[k] + w.v[lam], s)
+        k = lam
+    return ca.horzcat(*vq), ca.horzcat(*aq), ca.horzcat(*av)
+
+
+def joint_jacobian(model: pin.Model, w: WorldMotions, joint: int):
+    """6×nv world-frame Jacobian of ``joint`` (Pinocchio's ``getJointJacobian(..., WORLD)``)."""
+    infos = {J.index: J for J in w.kin.joints}
+    cols = [ca.DM.zeros(6, 1)] * model.nv
+    k = joint
+    while k > 0:
+        K = infos[k]
+        for c in range(K.nv):
+            cols[K.idx_v + c] = w.J[k][:, c]
+        k = K.parent
+    return ca.horzcat(*cols)
+
+
+@numeric_or_symbolic(3)
+def joint_acceleration_derivatives(model: pin.Model, q, v, a, joint: int):
+    """``(∂v/∂q, ∂a/∂q, ∂a/∂v, ∂a/∂a)`` of a joint's spatial velocity and acceleration in
+    the world frame (Pinocchio's ``getJointAccelerationDerivatives(..., WORLD)``), no gravity."""
+    _check_sizes(model, q, ("v", v), ("a", a))
+    if not 0 < int(joint) < model.njoints:
+        raise ValueError(f"joint index {joint} out of range 1..{model.njoints - 1}")
+    w = world_motions(model, q, v, a, gravity=False)
+    return (*joint_motion_partials(model, w, int(joint)), joint_jacobian(model, w, int(joint)))
+
+
+@numeric_or_symbolic(3)
+def rnea_derivatives(model: pin.Model, q, v, a, fext=None, gravity: bool = True):
+    """``(∂τ/∂q, ∂τ/∂v, ∂τ/∂a = M)`` of ``τ = rnea(q, v, a, fext)``, each nv×nv
+    (Pinocchio's ``computeRNEADerivatives``; ``gravity=False`` as in :func:`rnea`)."""
+    _check_sizes(model, q, ("v", v), ("a", a))
+    fext = _fext_list(model, fext)
+    wm = world_motions(model, q, v, a, gravity)
+    kin, Jc, ov, oa = wm.kin, wm.J, wm.v, wm.a
+    n, nv = model.njoints, model.nv
+    Yc: list = [None] * n      # composite inertia of the subtree
+    G: list = [None] * n       # its variation (see _Variation)
+    F: list = [None] * n       # subtree force
+    for J in kin.joints:
+        i = J.index
+        M = kin.oMi[i]
         Y = _WorldInertia.of_body(J.inertia, M.R, M.p)
         h = Y.apply(ov[i])
         f = Y.apply(oa[i]) + _cross_force(ov[i], h)
