@@ -21,9 +21,10 @@ from dataclasses import dataclass
 import casadi as ca
 import pinocchio as pin
 
-from ..symbolic.kinematics import forward_pass, jacobian_columns, reference_name
+from ..symbolic.derivatives import WorldMotions, joint_jacobian, joint_motion_partials
+from ..symbolic.kinematics import KinematicsData, forward_pass, jacobian_columns, reference_name
 from ..symbolic.model import frame_index, frame_parent_and_placement
-from ..symbolic.spatial import SE3, log6
+from ..symbolic.spatial import SE3, log6, skew
 from .context import PLACEMENT_SIZE, KnotContext, placement_from_parameter, placement_parameter
 
 
@@ -143,6 +144,37 @@ class Contact:
         """
         kin = forward_pass(ctx.model, q, v, a)
         return self.drift(ctx, q, v, kin)
+
+    def constraint_acceleration_jacobian(self, ctx: KnotContext, w: WorldMotions) -> ca.SX:
+        """``∂(J_c a + a0_c)/∂(δq, v)`` (dim × 2nv) at the state of the world motions ``w``
+        (from :func:`rh5opt.symbolic.derivatives.world_motions` at ``(q0, v, a)``).
+
+        By the chain rule through the parent joint's world placement, velocity and
+        acceleration: :meth:`drift` is differentiated (automatically, a small graph) with
+        respect to a world twist ``ε`` displacing the joint and changes ``δv``, ``δa`` of its
+        world velocity and acceleration; their analytic derivatives with respect to the state
+        (:func:`~rh5opt.symbolic.derivatives.joint_motion_partials`) complete it."""
+        model = ctx.model
+        joint, _ = frame_parent_and_placement(model, self.frame)
+        oMi = w.kin.oMi[joint]
+        eps, dv, da = ca.SX.sym("eps", 6), ca.SX.sym("dv", 6), ca.SX.sym("da", 6)
+        moved = SE3(oMi.R + ca.mtimes(skew(eps[3:6]), oMi.R),
+                    oMi.p + eps[0:3] + ca.cross(eps[3:6], oMi.p))
+        ov = w.v[joint] + dv
+        oa = w.a[joint] - w.a[0] + da  # without gravity, as constraint_acceleration
+        n = model.njoints
+        kin = KinematicsData(w.kin.joints, [None] * n, [None] * n, [None] * n, [None] * n)
+        kin.oMi[joint] = moved
+        kin.v[joint] = moved.act_inv_motion(ov[0:3], ov[3:6])
+        kin.a[joint] = moved.act_inv_motion(oa[0:3], oa[3:6])
+        pert = ca.vertcat(eps, dv, da)
+        Phi = ca.substitute(ca.jacobian(self.drift(ctx, None, None, kin), pert), pert,
+                            ca.DM.zeros(18))
+        P_eps, P_v, P_a = Phi[:, 0:6], Phi[:, 6:12], Phi[:, 12:18]
+        Jw = joint_jacobian(model, w, joint)
+        Vq, Aq, Av = joint_motion_partials(model, w, joint)
+        return ca.horzcat(ca.mtimes(P_eps, Jw) + ca.mtimes(P_v, Vq) + ca.mtimes(P_a, Aq),
+                          ca.mtimes(P_v, Jw) + ca.mtimes(P_a, Av))
 
     def constraint_velocity(self, model: pin.Model, q, v) -> ca.SX:
         """``J_c(q) v``: the frame velocity in the contact's reference (impulse constraint)."""

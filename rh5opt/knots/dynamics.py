@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..symbolic.derivatives import rnea_derivatives
+from ..symbolic.derivatives import rnea_derivatives, world_motions
 from ..symbolic.dynamics import crba, rnea
 from ..symbolic.linalg import cho_solve, cholesky
 from .context import KnotContext
@@ -143,7 +143,8 @@ class ContactDynamics(_Dynamics):
 
     def residual_jacobian(self, ctx: KnotContext) -> tuple[ca.SX, ca.SX]:
         """``(∂r/∂z, M)`` at ``δq = 0``, ``z = (δq, v, u)``: the inverse-dynamics rows from the
-        analytic RNEA derivatives, the contact rows by automatic differentiation."""
+        analytic RNEA derivatives, the contact rows by the chain rule through the analytic
+        derivatives of the contact joints' motions."""
         model, q0, v = ctx.model, ctx.q0, ctx.v
         forces = self.force_symbols(ctx)
         dtau_dq, dtau_dv, M = rnea_derivatives(model, q0, v, ctx.a,
@@ -152,10 +153,11 @@ class ContactDynamics(_Dynamics):
             dtau_dq = dtau_dq + _fext_motion_term(ctx, self.contacts, forces)
         rows = [ca.horzcat(dtau_dq, dtau_dv, -actuation_matrix(model.nv, self.nu))]
         if self.contacts:
-            z = ca.vertcat(ctx.dq, v, ctx.u)
-            r2 = ca.vertcat(*[c.constraint_acceleration(ctx, ctx.q, v, ctx.a)
-                              for c in self.contacts])
-            rows.append(ca.jacobian(r2, z))
+            w = world_motions(model, q0, v, ctx.a)  # the same graph as in rnea_derivatives
+            zero_u = ca.DM.zeros(1, self.nu)
+            for c in self.contacts:
+                rows.append(ca.horzcat(c.constraint_acceleration_jacobian(ctx, w),
+                                       ca.repmat(zero_u, c.dim, 1)))
         return ca.vertcat(*rows), M
 
 
