@@ -156,12 +156,12 @@ class Contact:
         (:func:`~rh5opt.symbolic.derivatives.joint_motion_partials`) complete it."""
         model = ctx.model
         joint, _ = frame_parent_and_placement(model, self.frame)
-        oMi = w.kin.oMi[joint]
+        bMi = w.M[joint]  # in the frame of w; ε, δv, δa are expressed in it too
         eps, dv, da = ca.SX.sym("eps", 6), ca.SX.sym("dv", 6), ca.SX.sym("da", 6)
-        moved = SE3(oMi.R + ca.mtimes(skew(eps[3:6]), oMi.R),
-                    oMi.p + eps[0:3] + ca.cross(eps[3:6], oMi.p))
-        ov = w.v[joint] + dv
-        oa = w.a[joint] - w.a[0] + da  # without gravity, as constraint_acceleration
+        moved = w.base * SE3(bMi.R + ca.mtimes(skew(eps[3:6]), bMi.R),
+                             bMi.p + eps[0:3] + ca.cross(eps[3:6], bMi.p))
+        ov = w.to_world(w.v[joint] + dv)
+        oa = w.to_world(w.a[joint] - w.a[0] + da)  # without gravity, as constraint_acceleration
         n = model.njoints
         kin = KinematicsData(w.kin.joints, [None] * n, [None] * n, [None] * n, [None] * n)
         kin.oMi[joint] = moved

@@ -41,7 +41,7 @@ import pinocchio as pin
 from ._numeric import numeric_or_symbolic
 from .dynamics import _check_sizes, _fext_list
 from .kinematics import KinematicsData, forward_pass
-from .spatial import Inertia, skew
+from .spatial import SE3, Inertia, skew
 
 
 def _cross_motion(v, m) -> ca.SX:
@@ -129,38 +129,62 @@ class _Variation:
 
 @dataclass
 class WorldMotions:
-    """World-frame Jacobian columns ``J[i]`` (6×nv_i), velocities ``v[i]`` and accelerations
-    ``a[i]`` (``a[0] = -g`` with gravity, else 0) of every joint, from one forward pass."""
+    """Jacobian columns ``J[i]`` (6×nv_i), velocities ``v[i]``, accelerations ``a[i]``
+    (``a[0] = -g`` with gravity, else 0) and placements ``M[i]`` of every joint, from one
+    forward pass, all expressed in one inertial frame: the frame ``base`` (its world
+    placement) that coincides with the free-flyer's joint frame at ``q`` when the tree hangs
+    from a free-flyer (there its Jacobian is the identity, which shortens every product with
+    it), the world frame otherwise."""
 
     kin: KinematicsData
+    base: SE3
+    M: list
     J: list
     v: list
     a: list
 
+    def to_world(self, x):
+        """A motion (6-vector or 6×k columns) expressed in the world frame."""
+        return ca.mtimes(self.base.action(), x)
+
+
+def _hangs_from_free_flyer(model: pin.Model) -> bool:
+    return model.njoints > 1 and model.joints[1].shortname() == "JointModelFreeFlyer" and \
+        all(model.parents[j] != 0 for j in range(2, model.njoints))
+
 
 def world_motions(model: pin.Model, q, v, a, gravity: bool = True) -> WorldMotions:
-    """The forward pass shared by :func:`rnea_derivatives` and
-    :func:`joint_acceleration_derivatives` (same expressions, so CSE merges them)."""
+    """The forward pass shared by :func:`rnea_derivatives`, :func:`joint_motion_partials`
+    and the knots' contact rows (same expressions, so CSE merges them)."""
     kin = forward_pass(model, q)
     n = model.njoints
-    g = np.asarray(model.gravity.linear).reshape(3, 1) if gravity else np.zeros((3, 1))
+    identity = SE3(ca.DM.eye(3), ca.DM.zeros(3, 1))
+    base = kin.oMi[1] if _hangs_from_free_flyer(model) else identity
+    g = ca.DM(np.asarray(model.gravity.linear).reshape(3, 1)) if gravity else ca.DM.zeros(3, 1)
+    if base is not identity and gravity:
+        g = ca.mtimes(base.R.T, g)
     ov: list = [ca.DM.zeros(6, 1)] + [None] * (n - 1)
-    oa: list = [ca.vertcat(-ca.DM(g), ca.DM.zeros(3, 1))] + [None] * (n - 1)
+    oa: list = [ca.vertcat(-g, ca.DM.zeros(3, 1))] + [None] * (n - 1)
+    Ms: list = [identity if base is identity else None] + [None] * (n - 1)
     Jc: list = [None] * n
     for J in kin.joints:
         i, lam = J.index, J.parent
-        M = kin.oMi[i]
+        if i == 1 and base is not identity:
+            M = identity
+        else:
+            M = Ms[lam] * kin.liMi[i]
+        Ms[i] = M
         Jc[i] = ca.horzcat(*[ca.vertcat(*M.act_motion(ca.DM(s[:3]), ca.DM(s[3:])))
                              for s in J.S.T])
         vJ = ca.mtimes(Jc[i], v[J.idx_v:J.idx_v + J.nv])
         ov[i] = ov[lam] + vJ
         oa[i] = oa[lam] + ca.mtimes(Jc[i], a[J.idx_v:J.idx_v + J.nv]) + _cross_motion(ov[i], vJ)
-    return WorldMotions(kin, Jc, ov, oa)
+    return WorldMotions(kin, base, Ms, Jc, ov, oa)
 
 
 def joint_motion_partials(model: pin.Model, w: WorldMotions, joint: int):
-    """``(∂v/∂q, ∂a/∂q, ∂a/∂v)`` (each 6×nv) of the world-frame spatial velocity and
-    acceleration of ``joint``; ``∂v/∂v = ∂a/∂a`` is its world Jacobian.
+    """``(∂v/∂q, ∂a/∂q, ∂a/∂v)`` (each 6×nv) of the spatial velocity and acceleration of
+    ``joint``, in the frame of ``w``; ``∂v/∂v = ∂a/∂a`` is its Jacobian (:func:`joint_jacobian`).
 
     A displacement ``s`` of a supporting joint ``k`` (parent ``λ``) gives
     ``δv = s × (v_i - v_λ)``, ``δa = s × (a_i - a_λ) - (s × v_λ) × (v_i - v_λ)``; a change of
@@ -188,7 +212,8 @@ def joint_motion_partials(model: pin.Model, w: WorldMotions, joint: int):
 
 
 def joint_jacobian(model: pin.Model, w: WorldMotions, joint: int):
-    """6×nv world-frame Jacobian of ``joint`` (Pinocchio's ``getJointJacobian(..., WORLD)``)."""
+    """6×nv Jacobian of ``joint`` in the frame of ``w`` (Pinocchio's
+    ``getJointJacobian(..., WORLD)`` when that is the world frame)."""
     infos = {J.index: J for J in w.kin.joints}
     cols = [ca.DM.zeros(6, 1)] * model.nv
     k = joint
@@ -208,7 +233,8 @@ def joint_acceleration_derivatives(model: pin.Model, q, v, a, joint: int):
     if not 0 < int(joint) < model.njoints:
         raise ValueError(f"joint index {joint} out of range 1..{model.njoints - 1}")
     w = world_motions(model, q, v, a, gravity=False)
-    return (*joint_motion_partials(model, w, int(joint)), joint_jacobian(model, w, int(joint)))
+    parts = (*joint_motion_partials(model, w, int(joint)), joint_jacobian(model, w, int(joint)))
+    return tuple(w.to_world(x) for x in parts)
 
 
 @numeric_or_symbolic(3)
@@ -225,7 +251,7 @@ def rnea_derivatives(model: pin.Model, q, v, a, fext=None, gravity: bool = True)
     F: list = [None] * n       # subtree force
     for J in kin.joints:
         i = J.index
-        M = kin.oMi[i]
+        M = wm.M[i]
         Y = _WorldInertia.of_body(J.inertia, M.R, M.p)
         h = Y.apply(ov[i])
         f = Y.apply(oa[i]) + _cross_force(ov[i], h)
