@@ -110,8 +110,12 @@ class Contact:
             out = out - ca.mtimes(J_ang.T, _cross_columns(force[3:6], J_ang))
         return out
 
-    def drift(self, ctx: KnotContext, q, v, kin=None) -> ca.SX:
-        """The acceleration drift ``a0`` with Baumgarte terms, in the contact's reference."""
+    def drift(self, ctx: KnotContext, q, v, kin=None, frame: SE3 | None = None) -> ca.SX:
+        """The acceleration drift ``a0`` with Baumgarte terms, in the contact's reference.
+
+        ``frame``: the world placement of the frame the placements of ``kin`` are expressed
+        in (default: the world itself); the Baumgarte references are moved into it, and
+        world-aligned results come out in its axes."""
         model = ctx.model
         if kin is None:
             kin = forward_pass(model, q, v, ca.DM.zeros(model.nv, 1))
@@ -123,6 +127,8 @@ class Contact:
             a0 = ca.vertcat(al, bl)
             if Kp:
                 ref = self._reference_placement(ctx)
+                if frame is not None:
+                    ref = frame.inverse() * ref
                 lv, lw = log6(ref.inverse() * oMf)
                 a0 = a0 + Kp * ca.vertcat(lv, lw)
             if Kd:
@@ -131,6 +137,8 @@ class Contact:
             a0 = al + ca.cross(wl, vl)  # classical acceleration of the frame origin
             if Kp:
                 ref_p = self._reference_point(ctx)
+                if frame is not None:
+                    ref_p = frame.inverse().act_point(ref_p)
                 a0 = a0 + Kp * ca.mtimes(oMf.R.T, oMf.p - ref_p)
             if Kd:
                 a0 = a0 + Kd * vl
@@ -156,25 +164,31 @@ class Contact:
         (:func:`~rh5opt.symbolic.derivatives.joint_motion_partials`) complete it."""
         model = ctx.model
         joint, _ = frame_parent_and_placement(model, self.frame)
-        bMi = w.M[joint]  # in the frame of w; ε, δv, δa are expressed in it too
+        # Everything in the frame of w (ε, δv, δa too), where the drift map is sparse; rows
+        # in world-aligned axes are rotated back at the end.
+        bMi = w.M[joint]
         eps, dv, da = ca.SX.sym("eps", 6), ca.SX.sym("dv", 6), ca.SX.sym("da", 6)
-        moved = w.base * SE3(bMi.R + ca.mtimes(skew(eps[3:6]), bMi.R),
-                             bMi.p + eps[0:3] + ca.cross(eps[3:6], bMi.p))
-        ov = w.to_world(w.v[joint] + dv)
-        oa = w.to_world(w.a[joint] - w.a[0] + da)  # without gravity, as constraint_acceleration
+        moved = SE3(bMi.R + ca.mtimes(skew(eps[3:6]), bMi.R),
+                    bMi.p + eps[0:3] + ca.cross(eps[3:6], bMi.p))
+        ov = w.v[joint] + dv
+        oa = w.a[joint] - w.a[0] + da  # without gravity, as constraint_acceleration
         n = model.njoints
         kin = KinematicsData(w.kin.joints, [None] * n, [None] * n, [None] * n, [None] * n)
         kin.oMi[joint] = moved
         kin.v[joint] = moved.act_inv_motion(ov[0:3], ov[3:6])
         kin.a[joint] = moved.act_inv_motion(oa[0:3], oa[3:6])
         pert = ca.vertcat(eps, dv, da)
-        Phi = ca.substitute(ca.jacobian(self.drift(ctx, None, None, kin), pert), pert,
-                            ca.DM.zeros(18))
+        Phi = ca.substitute(ca.jacobian(self.drift(ctx, None, None, kin, frame=w.base), pert),
+                            pert, ca.DM.zeros(18))
         P_eps, P_v, P_a = Phi[:, 0:6], Phi[:, 6:12], Phi[:, 12:18]
         Jw = joint_jacobian(model, w, joint)
         Vq, Aq, Av = joint_motion_partials(model, w, joint)
-        return ca.horzcat(ca.mtimes(P_eps, Jw) + ca.mtimes(P_v, Vq) + ca.mtimes(P_a, Aq),
+        rows = ca.horzcat(ca.mtimes(P_eps, Jw) + ca.mtimes(P_v, Vq) + ca.mtimes(P_a, Aq),
                           ca.mtimes(P_v, Jw) + ca.mtimes(P_a, Av))
+        if self.reference == "local":
+            return rows
+        R = w.base.R
+        return ca.vertcat(*[ca.mtimes(R, rows[r:r + 3, :]) for r in range(0, self.dim, 3)])
 
     def constraint_velocity(self, model: pin.Model, q, v) -> ca.SX:
         """``J_c(q) v``: the frame velocity in the contact's reference (impulse constraint)."""
