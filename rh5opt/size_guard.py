@@ -20,7 +20,7 @@ Instructions per structure are estimated from the robot's ``nv``, the structure'
 dimensions and its number of cost terms::
 
     instructions ≈ nv² · (k_kind + 13 · contact_dims / 6 + 5 · cost_terms)
-    k_kind = 175 (running), 100 (impulse), 15 (terminal)
+    k_kind = 92 (running), 55 (impulse), 15 (terminal)
 
 Calibration (rh5opt 0.1, CasADi 3.8.2, gcc 12 ``-O1``, the 2-core development machine),
 on the knot structures of every shipped case (nv 21 and 27; 23 structures): the
@@ -28,7 +28,10 @@ formula's instruction counts are within 10 % of ``n_instructions()`` of the valu
 derivative functions of the running knots (98 k–170 k), within 1 % for impulses
 (58 k–103 k) and within a factor 2.5 for the small terminal knots (4 k–29 k, which weigh
 little); it scales as nv² where the RNEA Jacobian grows as nv^1.6 (README table), so it
-over-estimates a 38-dof robot by about a quarter. Compile time: cold builds of the W2 and
+over-estimates a 38-dof robot by about a quarter. Since the derivative blocks use the
+analytic RNEA derivatives (:mod:`rh5opt.symbolic.derivatives`), ``k_kind`` was refitted on
+W2's and J2's structures: running knots (60 k–122 k) within 9 %, impulses (39 k and
+75 k) within 13 %. Compile time: cold builds of the W2 and
 J2 functions, one at a time on the shared machine (load 2–3), took 0.16–8.7 s for W2's
 0.8 k–73 k instructions and 1.4–38 s for J2's 3 k–121 k (code generation, ``cc -O1`` and
 loading): 0.1–0.35 ms per instruction; the guard takes the slow end, 0.25 ms per
@@ -66,7 +69,7 @@ DEFAULT_MEMORY_GB = 8.0
 DEFAULT_COMPILE_MINUTES = 60.0
 
 #: Instruction model (see the module docstring): ``nv² · (k_kind + k_contact·dims/6 + k_term·terms)``.
-INSTRUCTIONS_PER_NV2 = {"running": 175.0, "impulse": 100.0, "terminal": 15.0}
+INSTRUCTIONS_PER_NV2 = {"running": 92.0, "impulse": 55.0, "terminal": 15.0}
 INSTRUCTIONS_PER_CONTACT = 13.0
 INSTRUCTIONS_PER_TERM = 5.0
 
