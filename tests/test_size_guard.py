@@ -77,13 +77,13 @@ def test_raising_the_limit_by_api_case_and_flag(tmp_path: Path) -> None:
 
 
 def test_many_distinct_structures_are_refused_for_their_compile_time(tmp_path: Path, capsys) -> None:
-    phases = [{"kind": "double", "knots": 2, "dt": 0.01 + 1e-4 * i} for i in range(400)]
+    phases = [{"kind": "double", "knots": 2, "dt": 0.01 + 1e-4 * i} for i in range(1000)]
     (tmp_path / "many.toml").write_text(
         'name = "many"\n[robot]\nname = "rh5"\nvariant = "fixed-arms"\n[costs]\nstate = 1.0\n'
         + "".join(f"[[phases]]\nkind = \"double\"\nknots = 2\ndt = {p['dt']!r}\n" for p in phases))
     assert main(["solve", str(tmp_path / "many.toml"), "--out", str(tmp_path / "o"), "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert "401 knot structures" in err and "min of compiling on a cold cache exceeds the maximum " \
+    assert "1001 knot structures" in err and "min of compiling on a cold cache exceeds the maximum " \
         "of 60.0 min (raise it with --max-compile-minutes" in err
     assert main(["solve", str(tmp_path / "many.toml"), "--quiet", "--max-compile-minutes", "-5"]) == 2
     assert "size limit compile_minutes must be a positive number, not -5.0" in capsys.readouterr().err
