@@ -85,29 +85,44 @@ class Contact:
             return ca.mtimes(R, J)
         return ca.vertcat(ca.mtimes(R, J[0:3, :]), ca.mtimes(R, J[3:6, :]))
 
-    def world_aligned_jacobian(self, model: pin.Model, q) -> tuple[ca.SX, ca.SX]:
-        """Linear and angular rows (3 × nv each) of the frame's Jacobian in world-aligned
-        axes at the frame origin (the same expressions as :meth:`jacobian`)."""
-        kin = forward_pass(model, q)
-        joint, _, oMf = self._frame(model, kin)
-        J = jacobian_columns(model, kin, joint, oMf, "local")
-        return ca.mtimes(oMf.R, J[0:3, :]), ca.mtimes(oMf.R, J[3:6, :])
+    def point_jacobian(self, model: pin.Model, w: WorldMotions) -> tuple[ca.SX, ca.SX]:
+        """Linear (of the frame origin) and angular rows of the frame's Jacobian, in the axes
+        of ``w`` (3 × nv each)."""
+        joint, iMf = frame_parent_and_placement(model, self.frame)
+        J = joint_jacobian(model, w, joint)
+        J_ang = J[3:6, :]
+        return J[0:3, :] - _cross_columns((w.M[joint] * iMf).p, J_ang), J_ang
 
-    def force_rotation_jacobian(self, model: pin.Model, q, force) -> ca.SX:
+    def jacobian_from_motions(self, model: pin.Model, w: WorldMotions) -> ca.SX:
+        """:meth:`jacobian` from the Jacobian columns of ``w`` (equal; shorter when ``w`` is
+        in the free-flyer's frame, whose columns are unit vectors there)."""
+        J_lin, J_ang = self.point_jacobian(model, w)
+        if self.reference == "local":
+            joint, iMf = frame_parent_and_placement(model, self.frame)
+            R = (w.M[joint] * iMf).R.T
+        else:
+            R = w.base.R
+        if self.dim == 3:
+            return ca.mtimes(R, J_lin)
+        return ca.vertcat(ca.mtimes(R, J_lin), ca.mtimes(R, J_ang))
+
+    def force_rotation_jacobian(self, model: pin.Model, w: WorldMotions, force) -> ca.SX:
         """``∂τ/∂δq`` (nv × nv) from the turning of this contact's force with the joint frame.
 
         RNEA's analytic derivatives hold an external force fixed in its joint's frame. A force
         given in world-aligned axes (``reference`` ``"world"`` or ``"local_world_aligned"``)
         does not turn when a joint below it turns by ``ω``: relative to the body-fixed force,
         it gains ``(λ × ω, n × ω)`` at the frame origin, so ``τ = -Jᵀ fext`` gains
-        ``-(J_linᵀ [λ]× + J_angᵀ [n]×) J_ang``. Zero for ``"local"`` forces."""
+        ``-(J_linᵀ [λ]× + J_angᵀ [n]×) J_ang`` with the frame's point Jacobian. The product is
+        the same in any axes; it is formed in those of ``w`` (where the free-flyer's columns
+        are unit vectors). Zero for ``"local"`` forces."""
         if self.reference == "local":
             return ca.DM.zeros(model.nv, model.nv)
-        J_lin, J_ang = self.world_aligned_jacobian(model, q)
-        lam = force[0:3]
-        out = -ca.mtimes(J_lin.T, _cross_columns(lam, J_ang))
+        J_lin, J_ang = self.point_jacobian(model, w)
+        Rt = w.base.R.T
+        out = -ca.mtimes(J_lin.T, _cross_columns(ca.mtimes(Rt, force[0:3]), J_ang))
         if self.dim == 6:
-            out = out - ca.mtimes(J_ang.T, _cross_columns(force[3:6], J_ang))
+            out = out - ca.mtimes(J_ang.T, _cross_columns(ca.mtimes(Rt, force[3:6]), J_ang))
         return out
 
     def drift(self, ctx: KnotContext, q, v, kin=None, frame: SE3 | None = None) -> ca.SX:

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..symbolic.derivatives import rnea_derivatives, world_motions
+from ..symbolic.derivatives import WorldMotions, rnea_derivatives, world_motions
 from ..symbolic.dynamics import crba, rnea
 from ..symbolic.linalg import cho_solve, cholesky
 from .context import KnotContext
@@ -74,12 +74,12 @@ def _fext(ctx: KnotContext, q, contacts, forces):
     return fext
 
 
-def _fext_motion_term(ctx: KnotContext, contacts, forces) -> ca.SX:
+def _fext_motion_term(ctx: KnotContext, w, contacts, forces) -> ca.SX:
     """``∂τ/∂δq`` from the contact forces' dependence on ``q`` through the frame they are
     given in (the analytic RNEA derivatives hold ``fext`` fixed in the joint frames)."""
     out = ca.DM.zeros(ctx.model.nv, ctx.model.nv)
     for c, f in zip(contacts, forces):
-        out = out + c.force_rotation_jacobian(ctx.model, ctx.q0, f)
+        out = out + c.force_rotation_jacobian(ctx.model, w, f)
     return out
 
 
@@ -101,13 +101,16 @@ class _Dynamics:
     def force_symbols(self, ctx: KnotContext) -> list[ca.SX]:
         return [ctx.force_symbol(c.name, c.dim) for c in self.contacts]
 
-    def kkt_blocks(self, ctx: KnotContext, M=None):
+    def kkt_blocks(self, ctx: KnotContext, M=None, motions=None):
         """``M(q0)`` (``crba`` unless given) and the stacked constraint Jacobian ``J(q0)``
-        (``None`` without contacts)."""
+        (``None`` without contacts; from ``motions``, the world motions at ``q0``, if given)."""
         M = crba(ctx.model, ctx.q0) if M is None else M
-        J = ca.vertcat(*[c.jacobian(ctx.model, ctx.q0) for c in self.contacts]) \
-            if self.contacts else None
-        return M, J
+        if not self.contacts:
+            return M, None
+        if motions is None:
+            return M, ca.vertcat(*[c.jacobian(ctx.model, ctx.q0) for c in self.contacts])
+        return M, ca.vertcat(*[c.jacobian_from_motions(ctx.model, motions)
+                               for c in self.contacts])
 
 
 class ContactDynamics(_Dynamics):
@@ -141,24 +144,25 @@ class ContactDynamics(_Dynamics):
         r2 = [c.constraint_acceleration(ctx, q, v, ctx.a) for c in self.contacts]
         return ca.vertcat(r1, *r2)
 
-    def residual_jacobian(self, ctx: KnotContext) -> tuple[ca.SX, ca.SX]:
-        """``(∂r/∂z, M)`` at ``δq = 0``, ``z = (δq, v, u)``: the inverse-dynamics rows from the
+    def residual_jacobian(self, ctx: KnotContext) -> tuple[ca.SX, ca.SX, WorldMotions]:
+        """``(∂r/∂z, M, w)`` at ``δq = 0``, ``z = (δq, v, u)`` (``w``: the world motions the
+        derivatives were built from, for :meth:`kkt_blocks`): the inverse-dynamics rows from the
         analytic RNEA derivatives, the contact rows by the chain rule through the analytic
         derivatives of the contact joints' motions."""
         model, q0, v = ctx.model, ctx.q0, ctx.v
         forces = self.force_symbols(ctx)
         dtau_dq, dtau_dv, M = rnea_derivatives(model, q0, v, ctx.a,
                                                _fext(ctx, q0, self.contacts, forces))
+        w = world_motions(model, q0, v, ctx.a)  # the same graph as in rnea_derivatives
         if self.contacts:
-            dtau_dq = dtau_dq + _fext_motion_term(ctx, self.contacts, forces)
+            dtau_dq = dtau_dq + _fext_motion_term(ctx, w, self.contacts, forces)
         rows = [ca.horzcat(dtau_dq, dtau_dv, -actuation_matrix(model.nv, self.nu))]
         if self.contacts:
-            w = world_motions(model, q0, v, ctx.a)  # the same graph as in rnea_derivatives
             zero_u = ca.DM.zeros(1, self.nu)
             for c in self.contacts:
                 rows.append(ca.horzcat(c.constraint_acceleration_jacobian(ctx, w),
                                        ca.repmat(zero_u, c.dim, 1)))
-        return ca.vertcat(*rows), M
+        return ca.vertcat(*rows), M, w
 
 
 class ImpulseDynamics(_Dynamics):
@@ -192,8 +196,8 @@ class ImpulseDynamics(_Dynamics):
               for c in self.contacts]
         return ca.vertcat(r1, *r2)
 
-    def residual_jacobian(self, ctx: KnotContext) -> tuple[ca.SX, ca.SX]:
-        """``(∂r/∂z, M)`` at ``δq = 0``, ``z = (δq, v)``: the impact rows from the analytic
+    def residual_jacobian(self, ctx: KnotContext) -> tuple[ca.SX, ca.SX, WorldMotions]:
+        """``(∂r/∂z, M, w)`` at ``δq = 0``, ``z = (δq, v)``: the impact rows from the analytic
         RNEA derivatives (``∂/∂v = -M``), the velocity-constraint rows by automatic
         differentiation."""
         model, q0, v, e = ctx.model, ctx.q0, ctx.v, self.restitution
@@ -201,9 +205,10 @@ class ImpulseDynamics(_Dynamics):
         zero = ca.DM.zeros(model.nv, 1)
         dtau_dq, _, M = rnea_derivatives(model, q0, zero, ctx.a - v,
                                          _fext(ctx, q0, self.contacts, forces), gravity=False)
-        dtau_dq = dtau_dq + _fext_motion_term(ctx, self.contacts, forces)
+        w = world_motions(model, q0, zero, ctx.a - v, gravity=False)  # as in rnea_derivatives
+        dtau_dq = dtau_dq + _fext_motion_term(ctx, w, self.contacts, forces)
         z = ca.vertcat(ctx.dq, v, ctx.u)
         r2 = ca.vertcat(*[c.constraint_velocity(model, ctx.q, ctx.a)
                           + e * c.constraint_velocity(model, ctx.q, v) for c in self.contacts])
         return ca.vertcat(ca.horzcat(dtau_dq, -M, ca.SX(model.nv, ctx.u.shape[0])),
-                          ca.jacobian(r2, z)), M
+                          ca.jacobian(r2, z)), M, w

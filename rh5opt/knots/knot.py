@@ -223,8 +223,8 @@ class KnotModel:
         nz = z.shape[0]
         blocks: dict[str, ca.SX] = {}
         if dynamic:
-            dr, M = self.dynamics.residual_jacobian(ctx)
-            M, J = self.dynamics.kkt_blocks(ctx, M)
+            dr, M, motions = self.dynamics.residual_jacobian(ctx)
+            M, J = self.dynamics.kkt_blocks(ctx, M, motions)
             blocks["M"] = M
             if J is not None:
                 blocks["J"] = J
