@@ -106,7 +106,7 @@ class ProblemEvaluator:
         self._rollout: object = None  # NativeRollout once built, False if unavailable
 
     def native_rollout(self):
-        """The compiled line-search rollout (:class:`~rh5opt.solvers.native.rollout.NativeRollout`),
+        """The compiled line-search rollout (:class:`~rh5opt.runtime.rollout.NativeRollout`),
         or None where it cannot be had (no compiler, interpreted knot functions).
 
         Optional solver protocol method. The rollout calls each structure's compiled value
@@ -115,7 +115,7 @@ class ProblemEvaluator:
         """
         if self._rollout is None:
             # imported lazily: it loads the native kernels, which most uses never need
-            from .native_rollout import build_native_rollout
+            from .runtime.robot_rollout import build_native_rollout
 
             self._rollout = build_native_rollout(self) or False
         return self._rollout or None

@@ -1,4 +1,4 @@
-"""The native knot assembly (rh5opt.knots.native) against the numpy reference of
+"""The native knot assembly (rh5opt.runtime.assembly) against the numpy reference of
 rh5opt.knots.assembly: same Fz, Lz, Lzz to 1e-12 relative (max|a-b| / max(1, max|b|)),
 for every knot kind, with and without the optional blocks, in every memory layout the
 compiled knot functions may hand over, and the dispatch rules of ``assemble``.
@@ -21,13 +21,23 @@ import pytest
 
 from rh5opt.knots import assembly
 from rh5opt.knots.assembly import _assemble_numpy, assemble
-from rh5opt.knots.native import AssemblyFailure, assemble_native, native_available
-from rh5opt.solvers.native import NativeFallbackWarning, NativeUnavailable
+from rh5opt.runtime import library
+from rh5opt.runtime.assembly import AssemblyFailure, assemble_native
+from rh5opt.runtime.library import NativeFallbackWarning, NativeUnavailable, compiler_present
 
 TOL = 1e-12
 
-available, why = native_available()
-needs_native = pytest.mark.skipif(not available, reason=f"native kernel unavailable: {why}")
+# Where a compiler exists the kernel must build: a broken kernel fails these tests (the
+# first call raises NativeUnavailable with the compiler's message), it does not skip them.
+needs_native = pytest.mark.skipif(not compiler_present(), reason="no C compiler here")
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _runtime_builds():
+    """Fail (not skip) every test here if the runtime does not build or load (the tests
+    that switch compilation off load it first, then monkeypatch the environment)."""
+    if compiler_present():
+        library.load_library()
 
 
 @dataclass
@@ -218,7 +228,7 @@ def test_unknown_backend_named():
 
 def test_no_compile_falls_back_with_one_warning(monkeypatch):
     monkeypatch.setenv("RH5OPT_NO_COMPILE", "1")
-    monkeypatch.setattr(assembly, "_native_warned", False)
+    monkeypatch.setattr(library, "_warned", set())
     rng = np.random.default_rng(5)
     F = FakeFunctions("running", 12, 8, 0.03, 6)
     blocks = make_blocks(rng, "running", 2, 12, 6, 8)
@@ -234,7 +244,8 @@ def test_no_compile_falls_back_with_one_warning(monkeypatch):
 
 
 @needs_native
-def test_unfactorable_knot_left_to_numpy():
+def test_unfactorable_knot_left_to_numpy_with_one_warning(monkeypatch):
+    monkeypatch.setattr(library, "_warned", set())
     rng = np.random.default_rng(9)
     F = FakeFunctions("running", 12, 8, 0.03, 6)
     blocks = make_blocks(rng, "running", 3, 12, 6, 8)
@@ -242,8 +253,12 @@ def test_unfactorable_knot_left_to_numpy():
     with pytest.raises(AssemblyFailure, match="knot 1"):
         assemble_native(F, blocks)
     ref = _assemble_numpy(F, blocks)
-    got = assemble(F, blocks)
+    with pytest.warns(NativeFallbackWarning, match=r"could not factor.*knot 1.*slower"):
+        got = assemble(F, blocks)
     assert np.array_equal(got.Fz, ref.Fz) and np.array_equal(got.Lzz, ref.Lzz)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assemble(F, blocks)  # once per process and structure
 
 
 @needs_native

@@ -62,7 +62,8 @@ def test_wheel_contains_robot_data_and_every_module(wheel):
     data = "rh5opt/robots/rh5/"
     for relative in ("urdf/rh5.urdf", "limits.csv", "LICENSE", "README.md"):
         assert data + relative in names, relative
-    for kernel in ("rh5opt/solvers/native/backward.c", "rh5opt/knots/native/assembly.c"):
+    for kernel in ("rh5opt/runtime/csrc/backward.c", "rh5opt/runtime/csrc/assembly.c",
+                   "rh5opt/runtime/csrc/rollout.c", "rh5opt/runtime/csrc/rh5_runtime.h"):
         assert kernel in names, f"native kernel source {kernel} missing from the wheel"
     cases = sorted(p.name for p in (REPO / "problems").glob("*.toml"))
     assert cases and all(f"rh5opt/problems/{c}" in names for c in cases), "case files missing"

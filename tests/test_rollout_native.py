@@ -1,4 +1,4 @@
-"""The native line-search rollout (rh5opt.solvers.native.rollout) against the Python loop.
+"""The native line-search rollout (rh5opt.runtime.rollout) against the Python loop.
 
 Oracle: ``DDP._forward_pass``'s Python loop (Pinocchio's integrate/difference, numpy
 gains, the evaluator's ``calc_knot``), which tests/test_solvers.py checks against
@@ -27,15 +27,25 @@ from rh5opt.cases import load_case
 from rh5opt.evaluator import ProblemEvaluator
 from rh5opt.solvers import DDP, FDDP, BoxFDDP
 from rh5opt.solvers.ddp import _ForwardFailure
-from rh5opt.solvers.native import native_available
-from rh5opt.solvers.native.rollout import NativeRollout
+from rh5opt.runtime.library import compiler_present
+from rh5opt.runtime.rollout import NativeRollout
 
 SHORT = Path(__file__).parent / "data" / "walk-short.toml"
 
 TRIAL_RTOL = 1e-11
 SOLVE_RTOL = 1e-9
 
-pytestmark = pytest.mark.skipif(not native_available()[0], reason="no C compiler")
+# Where a compiler exists the runtime must build: a broken kernel fails these tests (the
+# solvers then raise NativeUnavailable with the compiler's message), it does not skip them.
+pytestmark = pytest.mark.skipif(not compiler_present(), reason="no C compiler here")
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _runtime_builds():
+    """Fail (not skip) every test here if the runtime does not build or load."""
+    from rh5opt.runtime.library import load_library
+
+    load_library()
 
 
 def _evaluator(control_bounds: str) -> ProblemEvaluator:

@@ -33,7 +33,7 @@ from rh5opt.solvers import DDP, FDDP, BoxFDDP, KnotDerivatives, solve_box_qp
 from rh5opt.solvers.box_qp import BoxQPFailure
 from rh5opt.solvers.crocoddyl_adapter import CrocoddylProblem
 from rh5opt.solvers.ddp import _BackwardFailure
-from rh5opt.solvers.native import (
+from rh5opt.runtime import (
     NativeBackwardPass,
     NativeFallbackWarning,
     NativeUnavailable,
@@ -41,8 +41,8 @@ from rh5opt.solvers.native import (
     resolve_backend,
     solve_box_qp_native,
 )
-from rh5opt.solvers.native import library as library_module
-from rh5opt.solvers.native.library import ABI_VERSION, source_text
+from rh5opt.runtime import library as library_module
+from rh5opt.runtime.library import ABI_VERSION, source_text
 
 from .test_solvers import LQProblem, arm_reaching_problem, unicycle_problem
 
@@ -378,6 +378,7 @@ def test_backend_names_are_checked():
 
 def test_no_compile_falls_back_to_python(monkeypatch):
     monkeypatch.setenv("RH5OPT_NO_COMPILE", "1")
+    monkeypatch.setattr(library_module, "_warned", set())  # fallbacks warn once per process
     with pytest.warns(NativeFallbackWarning, match="RH5OPT_NO_COMPILE"):
         solver = BoxFDDP(LQProblem())
     assert solver.backend == "python" and solver._native is None
@@ -391,7 +392,7 @@ _CHILD = textwrap.dedent("""
     import json, warnings
     import numpy as np
     from rh5opt.solvers import FDDP
-    from rh5opt.solvers.native import library
+    from rh5opt.runtime import library
     from tests.test_solvers import LQProblem
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -424,7 +425,7 @@ def test_compiled_once_cached_rebuilt_when_corrupt_and_skipped_without_compiler(
     env = {"RH5OPT_CACHE_DIR": str(tmp_path / "cache")}
     first = _child(env, repo)
     assert first["backend"] == "native" and first["compiled"] > 0 and not first["warnings"]
-    assert first["path"].startswith(str(tmp_path / "cache" / "solvers"))
+    assert first["path"].startswith(str(tmp_path / "cache" / "runtime"))
     second = _child(env, repo)
     assert second["compiled"] is None and second["path"] == first["path"]
     with open(first["path"], "r+b") as fh:  # flip a byte in the middle of the library
@@ -442,7 +443,45 @@ def test_compiled_once_cached_rebuilt_when_corrupt_and_skipped_without_compiler(
 
 def test_shipped_source_matches_the_loader():
     """The C source is package data and declares the ABI version the loader expects."""
-    assert f"#define RH5_ABI_VERSION {ABI_VERSION}\n" in source_text()
+    assert f"#define RH5_RUNTIME_ABI_VERSION {ABI_VERSION}\n" in source_text()
     lib = load_library()
-    assert lib.kernels.rh5_abi_version() == ABI_VERSION
+    assert lib.kernels.rh5_runtime_abi_version() == ABI_VERSION
     assert lib.gather is not None  # Python's headers are installed here: the fast path
+
+
+def test_dropping_march_native_warns_with_the_cause_and_cost(tmp_path, monkeypatch):
+    """A compiler that rejects -march=native gets the -O3 build, and the user is told."""
+    monkeypatch.setattr(library_module, "_warned", set())
+    monkeypatch.setattr(library_module, "_loaded", None)
+    monkeypatch.setattr(library_module, "_failures", {})
+    monkeypatch.setenv("RH5OPT_CACHE_DIR", str(tmp_path / "cache"))
+    real = library_module.compile_runtime
+
+    def picky(cc, output, flags):
+        if "-march=native" in flags:
+            raise library_module.CompileError("C compiler failed (exit 1): cc ...\n"
+                                              "cc: error: unrecognized -march=native")
+        real(cc, output, flags)
+
+    monkeypatch.setattr(library_module, "compile_runtime", picky)
+    with pytest.warns(NativeFallbackWarning, match=r"without -march=native.*unrecognized.*"
+                                                   r"1\.7x slower"):
+        lib = library_module.load_library()
+    assert lib.flags == ("-O3",)
+
+
+def test_subclass_overriding_a_trial_hook_warns_that_it_loses_the_native_rollout(monkeypatch):
+    monkeypatch.setattr(library_module, "_warned", set())
+
+    class Offering(LQProblem):
+        def native_rollout(self):
+            raise AssertionError("not asked for: the hooks are not the stock ones")
+
+    class Custom(FDDP):
+        def _trial_control(self, t, u):
+            return 0.5 * u
+
+    with pytest.warns(NativeFallbackWarning, match=r"Custom overrides the trial hook "
+                                                   r"_trial_control.*Python forward pass"):
+        solver = Custom(Offering())
+    assert solver._rollout is None and solver.backend == "native"

@@ -122,58 +122,46 @@ def stage_derivatives(F: KnotFunctions, blocks: dict[str, np.ndarray]):
 #: Values of :func:`assemble`'s ``backend``: the compiled kernel or the numpy reference.
 ASSEMBLY_BACKENDS = ("native", "numpy")
 
-_native_warned = False
-
-
-def _native_assembler():
-    """The native kernel's entry point, or None (with one warning per process) if it is
-    unavailable here (``RH5OPT_NO_COMPILE=1``, no compiler, build failure)."""
-    global _native_warned
-    from .native import assemble_native, native_available
-
-    ok, reason = native_available()
-    if ok:
-        return assemble_native
-    if not _native_warned:
-        _native_warned = True
-        import warnings
-
-        from rh5opt.solvers.native import NativeFallbackWarning
-
-        warnings.warn(f"rh5opt: the compiled knot assembly is unavailable ({reason}); using "
-                      "numpy, several times slower. Pass backend='numpy' to choose it "
-                      "explicitly.", NativeFallbackWarning, stacklevel=3)
-    return None
-
-
 def assemble(F: KnotFunctions, blocks: dict[str, np.ndarray],
              backend: str | None = None) -> Derivatives:
     """Derivatives from the stacked ``diff`` blocks of ``n`` knots of structure ``F``.
 
-    ``backend``: "native" (the C kernel of :mod:`rh5opt.knots.native`; raises
+    ``backend``: "native" (the C kernel of :mod:`rh5opt.runtime.assembly`; raises
     NativeUnavailable if it cannot be had), "numpy" (the reference below) or None: native
     if available, else numpy with a warning once. Knots whose ``M`` or Schur complement the
-    kernel cannot factor (not positive definite) are left to numpy's general inverses.
+    kernel cannot factor (not positive definite) are left to numpy's general inverses,
+    with a warning once per structure naming the knot and what failed.
     """
     if backend is None and F.kind == "terminal":
         backend = "numpy"  # nothing to solve: a copy and a scaling, cheaper without the call
-    if backend is None or backend == "native":
-        if backend == "native":
-            from .native import AssemblyFailure, assemble_native, load_library
-
-            load_library()
-        else:
-            assemble_native = _native_assembler()
-            from .native import AssemblyFailure
-        if assemble_native is not None:
-            try:
-                return assemble_native(F, blocks)
-            except AssemblyFailure:
-                pass
-    elif backend != "numpy":
+    if backend not in (None, *ASSEMBLY_BACKENDS):
         from rh5opt.errors import unknown_name_error
 
         raise unknown_name_error("assembly backend", backend, ASSEMBLY_BACKENDS)
+    if backend != "numpy":
+        from rh5opt.runtime.assembly import AssemblyFailure, assemble_native
+        from rh5opt.runtime.library import load_library, native_available, warn_once
+
+        if backend == "native":
+            load_library()
+            ok = True
+        else:
+            ok, reason = native_available()
+            if not ok:
+                warn_once(f"assembly:{reason}",
+                          f"rh5opt: the compiled knot assembly is unavailable ({reason}); "
+                          "using numpy, 2-4x slower per knot (W2: ~38 instead of ~16 µs). "
+                          "Pass backend='numpy' to choose it explicitly.")
+        if ok:
+            try:
+                return assemble_native(F, blocks)
+            except AssemblyFailure as exc:
+                warn_once(f"assembly-failure:{F.kind}:{F.nv}:{F.nc}:{F.nu}",
+                          f"rh5opt: the compiled knot assembly could not factor a "
+                          f"{F.kind} knot ({exc}); the {F.kind} knots of this structure are "
+                          "recomputed by numpy's general inverses whenever that happens, "
+                          "2-4x slower per knot (an indefinite mass matrix or a "
+                          "rank-deficient contact Jacobian is usually a modelling error).")
     return _assemble_numpy(F, blocks)
 
 

@@ -22,7 +22,7 @@ problem and from the same guess both take the same iterates:
 :class:`~rh5opt.solvers.fddp.FDDP` changes the expected improvement, the acceptance rule and
 the forward pass (to close the gaps gradually); ``BoxFDDP`` changes the gains. Each pass is
 a separate method; with ``backend="native"`` (the default where a C compiler is available)
-the backward pass and the model's sums run in compiled C (:mod:`rh5opt.solvers.native`),
+the backward pass and the model's sums run in compiled C (:mod:`rh5opt.runtime`),
 the numpy code here being the reference it is tested against.
 """
 
@@ -39,7 +39,8 @@ from typing import TextIO
 import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotrs
 
-from rh5opt.solvers.native import NativeBackwardPass, resolve_backend
+from rh5opt.runtime import resolve_backend, warn_once
+from rh5opt.runtime.backward import NativeBackwardPass
 from rh5opt.solvers.problem import KnotDerivatives, KnotProblem, check_problem
 
 #: Line-search step lengths, as in Crocoddyl: 1, 1/2, ..., 1/512.
@@ -199,7 +200,7 @@ class DDP:
             so a positive ``th_gaptol`` changes the iterates on them.
         callbacks: called with each :class:`IterationRecord`.
         backend: ``"native"`` runs the backward pass in compiled C
-            (:mod:`rh5opt.solvers.native`, the same iterates to rounding), ``"python"`` in
+            (:mod:`rh5opt.runtime`, the same iterates to rounding), ``"python"`` in
             numpy (the reference). Default: native if a C compiler is available (and
             ``RH5OPT_NO_COMPILE`` is unset), else python with a warning.
     """
@@ -292,8 +293,19 @@ class DDP:
         self._rollout = None
         self._trial_dxs: np.ndarray | None = None  # xs ⊖ xs_try of the last native trial
         offer = getattr(p, "native_rollout", None)
-        if self._native is not None and callable(offer) and self._stock_trial_hooks():
-            self._rollout = offer()
+        if self._native is not None and callable(offer):
+            if self._stock_trial_hooks():
+                self._rollout = offer()
+            else:
+                cls = type(self)
+                hooks = [n for n, impls in NATIVE_TRIAL_HOOKS.items()
+                         if getattr(cls, n) not in impls]
+                warn_once(f"hooks:{cls.__module__}.{cls.__qualname__}",
+                          f"rh5opt: {cls.__name__} overrides the trial hook"
+                          f"{'s' if len(hooks) > 1 else ''} {', '.join(hooks)}, which the "
+                          "native rollout cannot reproduce; its line search runs the Python "
+                          "forward pass, ~2.5x slower per trial (W2: ~32 instead of ~13 µs "
+                          "per knot).", stacklevel=4)
 
     def _bounds(self, bounds) -> list[np.ndarray | None]:
         if bounds is None:

@@ -1,4 +1,4 @@
-"""The backward pass of DDP / FDDP / box-FDDP in one call of compiled C (``backward.c``).
+"""The backward pass of DDP / FDDP / box-FDDP in one call of the runtime (``csrc/backward.c``).
 
 :class:`NativeBackwardPass` belongs to one solver. It owns the value function and the
 gains in stacked arrays (the solver's per-knot lists are views of them) and writes the
@@ -20,7 +20,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from rh5opt.solvers.box_qp import DEFAULT_ALPHAS, BoxQPFailure, BoxQPSolution
-from rh5opt.solvers.native.library import NativeLibrary, load_library
+from rh5opt.runtime.library import RuntimeLibrary, load_library
 
 _FLOAT64 = np.dtype(np.float64)
 
@@ -40,7 +40,7 @@ class _ArrayTable:
     """Data pointers and element strides of one per-knot list of arrays (Fz, Lz or Lzz)."""
 
     def __init__(
-        self, library: NativeLibrary, name: str, shapes: Sequence[tuple[int, ...]]
+        self, library: RuntimeLibrary, name: str, shapes: Sequence[tuple[int, ...]]
     ) -> None:
         self.name = name
         self.n = len(shapes)
@@ -104,7 +104,7 @@ class NativeBackwardPass:
         Q, q: the solver's per-knot Q-function buffers (C-contiguous float64, shapes
             ``(nz, nz)`` and ``(nz,)`` with ``nz = ndx + nus[t]``), written by :meth:`run`.
         library: the loaded kernels (default: :func:`load_library`, which may raise
-            :class:`~rh5opt.solvers.native.library.NativeUnavailable`).
+            :class:`~rh5opt.runtime.library.NativeUnavailable`).
 
     Attributes (views stay valid for the object's lifetime):
         Vx, Vxx: ``T + 1`` views of shapes ``(ndx,)`` and ``(ndx, ndx)``.
@@ -121,7 +121,7 @@ class NativeBackwardPass:
         nus: Sequence[int],
         Q: Sequence[np.ndarray],
         q: Sequence[np.ndarray],
-        library: NativeLibrary | None = None,
+        library: RuntimeLibrary | None = None,
     ) -> None:
         self.library = library if library is not None else load_library()
         lib = self.library.kernels
@@ -300,7 +300,7 @@ def solve_box_qp_native(
     th_grad: float = 1e-5,
     reg: float = 0.0,
     alphas: Sequence[float] = DEFAULT_ALPHAS,
-    library: NativeLibrary | None = None,
+    library: RuntimeLibrary | None = None,
 ) -> BoxQPSolution:
     """:func:`rh5opt.solvers.box_qp.solve_box_qp` computed by the C kernel of box-FDDP.
 

@@ -17,14 +17,14 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
-from . import symbolic
-from .codegen import compile_functions
-from .codegen.build import CodegenWarning
-from .solvers.native.library import NativeUnavailable
-from .solvers.native.rollout import CasadiSymbol, KnotBinding, NativeRollout
+from rh5opt import symbolic
+from rh5opt.codegen import compile_functions
+from rh5opt.codegen.build import CodegenWarning
+from rh5opt.runtime.library import NativeUnavailable, warn_once
+from rh5opt.runtime.rollout import CasadiSymbol, KnotBinding, NativeRollout
 
 if TYPE_CHECKING:
-    from .evaluator import ProblemEvaluator
+    from rh5opt.evaluator import ProblemEvaluator
 
 #: The manifold functions are tiny (a few hundred operations): -O2 costs nothing.
 MANIFOLD_FLAGS = ("-O2",)
@@ -46,8 +46,9 @@ def build_native_rollout(ev: ProblemEvaluator) -> NativeRollout | None:
     try:
         return _build(ev)
     except NativeUnavailable as exc:
-        warnings.warn(f"rh5opt: native rollout unavailable ({exc}); the solvers use the "
-                      "Python forward pass", RuntimeWarning, stacklevel=3)
+        warn_once(f"rollout:{exc}", f"rh5opt: the native rollout is unavailable ({exc}); "
+                  "the solvers use the Python forward pass, ~32 instead of ~13 µs per knot and "
+                  "line-search trial on W2", stacklevel=4)
         return None
 
 

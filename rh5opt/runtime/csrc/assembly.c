@@ -1,6 +1,6 @@
 /*
- * rh5opt native knot assembly (compiled and loaded by rh5opt/knots/native/library.py,
- * driven by rh5opt/knots/native/__init__.py).
+ * rh5opt native knot assembly (part of the runtime library, rh5_runtime.h; driven from
+ * Python by rh5opt/runtime/assembly.py).
  *
  * It computes what rh5opt/knots/assembly.py (assemble, stage_derivatives,
  * kkt_sensitivities) computes for Euler running, impulse and terminal knots, knot after
@@ -30,21 +30,15 @@
 #include <stdint.h>
 #include <string.h>
 
-/* Bumped whenever an exported signature or the meaning of an argument changes. */
-#define RH5_ASSEMBLY_ABI_VERSION 1
+#include "rh5_runtime.h"
 
-/* Indices of the blocks in the pointer/stride tables (rh5opt.knots.knot.BLOCKS). */
-enum { B_M, B_J, B_DR, B_JQ, B_JV, B_GZ, B_GD, B_HZZ, B_HZD, B_HDD, N_BLOCKS };
-
-enum { KIND_RUNNING = 0, KIND_IMPULSE = 1, KIND_TERMINAL = 2 };
-
-enum {
-    RH5_ASM_OK = 0,
-    RH5_ASM_FAIL_M = 1,     /* M not positive definite */
-    RH5_ASM_FAIL_SCHUR = 2  /* J M^-1 J' not positive definite (J rank deficient) */
-};
-
-int rh5_assembly_abi_version(void) { return RH5_ASSEMBLY_ABI_VERSION; }
+/* Block indices and knot kinds: see rh5_runtime.h (RH5_ASM_FAIL_M: M not positive
+ * definite; RH5_ASM_FAIL_SCHUR: J M^-1 J' not positive definite, J rank deficient). */
+enum { B_M = RH5_B_M, B_J = RH5_B_J, B_DR = RH5_B_DR, B_JQ = RH5_B_JQ, B_JV = RH5_B_JV,
+       B_GZ = RH5_B_GZ, B_GD = RH5_B_GD, B_HZZ = RH5_B_HZZ, B_HZD = RH5_B_HZD,
+       B_HDD = RH5_B_HDD, N_BLOCKS = RH5_N_BLOCKS };
+enum { KIND_RUNNING = RH5_KIND_RUNNING, KIND_IMPULSE = RH5_KIND_IMPULSE,
+       KIND_TERMINAL = RH5_KIND_TERMINAL };
 
 typedef double vec __attribute__((vector_size(4 * sizeof(double))));
 #define VW 4

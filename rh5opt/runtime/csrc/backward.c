@@ -1,6 +1,6 @@
 /*
- * rh5opt native backward pass of DDP / FDDP / box-FDDP (compiled and loaded by
- * rh5opt/solvers/native/library.py, driven by rh5opt/solvers/native/backward.py).
+ * rh5opt native backward pass of DDP / FDDP / box-FDDP (part of the runtime library,
+ * rh5_runtime.h; driven from Python by rh5opt/runtime/backward.py).
  *
  * It computes what rh5opt/solvers/ddp.py (DDP._backward_pass, DDP._compute_gains),
  * fddp.py (BoxFDDP._compute_gains, FDDP._prepare_expected_improvement) and box_qp.py
@@ -21,20 +21,16 @@
 #include <stdint.h>
 #include <string.h>
 
-/* Bumped whenever an exported signature or the meaning of an argument changes. */
-#define RH5_ABI_VERSION 1
+#include "rh5_runtime.h"
 
-enum {
-    RH5_OK = 0,
-    RH5_FAIL_CHOLESKY = 1, /* Quu (plus preg) not positive definite */
-    RH5_FAIL_BOX_QP = 2,   /* free block of the box-QP Hessian not positive definite */
-    RH5_FAIL_VALUE = 3     /* value function holds NaN/inf or entries >= 1e30 */
-};
+/* Failure codes (rh5_runtime.h): RH5_FAIL_CHOLESKY: Quu (plus preg) not positive definite;
+ * RH5_FAIL_BOX_QP: free block of the box-QP Hessian not positive definite; RH5_FAIL_VALUE:
+ * value function holds NaN/inf or entries >= 1e30. */
 
 /* Crocoddyl treats magnitudes >= 1e30 like NaN; ddp.py tests squared norms < 1e60. */
 #define RH5_HUGE_SQUARED (1e30 * 1e30)
 
-int rh5_abi_version(void) { return RH5_ABI_VERSION; }
+int rh5_runtime_abi_version(void) { return RH5_RUNTIME_ABI_VERSION; }
 
 /* ------------------------------------------------------------------ small kernels */
 

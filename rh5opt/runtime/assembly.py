@@ -1,6 +1,7 @@
-"""Compiled C for :func:`rh5opt.knots.assembly.assemble` (Euler running, impulse, terminal knots).
+"""The runtime's knot assembly: :func:`rh5opt.knots.assembly.assemble` in C (Euler running,
+impulse, terminal knots).
 
-``assembly.c`` (shipped as package data) computes, knot after knot of one structure, what
+``csrc/assembly.c`` computes, knot after knot of one structure, what
 the numpy reference in :mod:`rh5opt.knots.assembly` computes with batched LAPACK: the KKT
 sensitivities ``D`` (by a sparsity-preserving ``M = LᵀL`` factorization and the Schur
 complement in factored form), the chain rule for the cost and the transition Jacobian.
@@ -12,6 +13,8 @@ nothing, wherever they are; the results equal the dense formulas to rounding (te
 :func:`assemble` uses it by default when it is available (``backend=None``), else the
 numpy path, with one warning per process; ``backend="native"`` forces it (raising
 NativeUnavailable if it cannot be built), ``backend="numpy"`` forces the reference.
+A knot the kernel cannot factor (``M`` or the Schur complement not positive definite) is
+recomputed by numpy's general inverses, with one warning per process and structure.
 ``RH5OPT_NO_COMPILE=1`` disables it. Measured (2-core Sapphire Rapids Xeon, gcc 12,
 ``-O3 -march=native``, under load; CPU time per knot of one ``assemble`` call):
 
@@ -32,8 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 from rh5opt.knots.knot import BLOCKS, KnotFunctions
-from rh5opt.knots.native.library import AssemblyLibrary, load_library
-from rh5opt.solvers.native.library import NativeUnavailable
+from rh5opt.runtime.library import NativeUnavailable, RuntimeLibrary, load_library, native_available
 
 _KINDS = {"running": 0, "impulse": 1, "terminal": 2}
 _FLOAT64 = np.dtype(np.float64)
@@ -48,15 +50,6 @@ class AssemblyFailure(ArithmeticError):
     succeed, with its general inverses)."""
 
 
-def native_available() -> tuple[bool, str]:
-    """``(True, "")`` if the kernel loads here, else ``(False, why not)``."""
-    try:
-        load_library()
-    except NativeUnavailable as exc:
-        return False, str(exc)
-    return True, ""
-
-
 def _expected_shapes(F: KnotFunctions, n: int) -> dict[str, tuple[int, ...]]:
     nv, nc = F.nv, F.nc
     nd = nv + nc
@@ -69,7 +62,7 @@ def _expected_shapes(F: KnotFunctions, n: int) -> dict[str, tuple[int, ...]]:
 class _Workspace:
     """Work buffers of one structure's sizes, reused across calls."""
 
-    def __init__(self, lib: AssemblyLibrary, nv: int, nc: int, nu: int) -> None:
+    def __init__(self, lib: RuntimeLibrary, nv: int, nc: int, nu: int) -> None:
         k = lib.kernels
         self.work = np.zeros(k.rh5_assembly_work_size(nv, nc, nu))
         self.iwork = np.zeros(k.rh5_assembly_iwork_size(nv, nc, nu), dtype=np.intc)
@@ -84,7 +77,7 @@ _workspaces: dict[tuple, _Workspace] = {}
 
 
 def assemble_native(F: KnotFunctions, blocks: dict[str, np.ndarray],
-                    library: AssemblyLibrary | None = None):
+                    library: RuntimeLibrary | None = None):
     """:func:`rh5opt.knots.assembly.assemble` computed by the C kernel.
 
     Same arguments and result (a :class:`~rh5opt.knots.assembly.Derivatives` of C-ordered
@@ -152,5 +145,5 @@ def assemble_native(F: KnotFunctions, blocks: dict[str, np.ndarray],
     return Derivatives(Fz, Lz, Lzz)
 
 
-__all__ = ["AssemblyFailure", "AssemblyLibrary", "NativeUnavailable", "assemble_native",
+__all__ = ["AssemblyFailure", "NativeUnavailable", "RuntimeLibrary", "assemble_native",
            "load_library", "native_available"]

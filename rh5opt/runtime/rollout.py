@@ -1,6 +1,6 @@
-"""The line-search rollout (forward pass) of the solvers in one call of compiled C.
+"""The line-search rollout (forward pass) of the solvers in one call of the runtime.
 
-``rollout.c`` runs a whole trial: shooting states (FDDP keeps a fraction of the gaps),
+``csrc/rollout.c`` runs a whole trial: shooting states (FDDP keeps a fraction of the gaps),
 feedback controls ``u = us - a k - K (x ⊖ xs)`` (clipped by box-FDDP), the knots' value
 functions, the cost sum and the non-finite checks, exactly as ``DDP._forward_pass`` does
 in Python. It is robot-agnostic: the knot functions and the state manifold's
@@ -11,124 +11,23 @@ native rollout by handing over those functions (see :class:`CasadiSymbol`).
 The solver asks the problem for it with the optional protocol method
 ``problem.native_rollout()`` (None: not offered) and uses it with ``backend="native"``;
 the Python loop stays the reference (tests/test_rollout_native.py).
-
-The library is compiled once per machine into ``<rh5opt cache dir>/solvers/`` like the
-backward pass (:mod:`rh5opt.solvers.native.library`): keyed by the source, compiler,
-flags and CPU, built under the entry's lock and moved into place atomically.
 """
 
 from __future__ import annotations
 
 import ctypes
-import hashlib
-import os
-import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 import casadi
 import numpy as np
 
-from rh5opt.codegen.cache import (
-    CacheEntry,
-    cache_dir,
-    compute_key,
-    build_library,
-)
-from rh5opt.codegen.compiler import (
-    NO_COMPILE_ENV,
-    REQUIRED_FLAGS,
-    CompileError,
-    compile_disabled,
-    find_compiler,
-)
-from rh5opt.solvers.native.library import (
-    FLAG_CHOICES,
-    NativeUnavailable,
-    _machine_identity,
-)
+from rh5opt.runtime.library import NativeUnavailable, load_library
 
-SOURCE_NAME = "rollout.c"
-LIBRARY_NAME = "rh5opt_rollout"
-
-#: Must equal RH5_ROLLOUT_ABI_VERSION in rollout.c.
-ABI_VERSION = 1
 
 #: Failure codes of rh5_rollout.
 FAILURES = {1: "cost not finite", 2: "state not finite", 3: "a compiled function failed"}
-
-_lock = threading.Lock()
-_loaded: ctypes.CDLL | None = None
-
-
-def source_text() -> str:
-    """The C source shipped with the package."""
-    return resources.files(__package__).joinpath(SOURCE_NAME).read_text(encoding="utf-8")
-
-
-def load_rollout_library() -> ctypes.CDLL:
-    """The compiled rollout kernel (built on first use); raises NativeUnavailable."""
-    global _loaded
-    if compile_disabled():
-        raise NativeUnavailable(
-            f"native kernels are disabled by {NO_COMPILE_ENV}={os.environ[NO_COMPILE_ENV]}")
-    with _lock:
-        if _loaded is None:
-            _loaded = _build_and_load()
-        return _loaded
-
-
-def _build_and_load() -> ctypes.CDLL:
-    cc, reason = find_compiler()
-    if cc is None:
-        raise NativeUnavailable(reason)
-    source = source_text()
-    try:
-        directory = cache_dir() / "solvers"
-        directory.mkdir(parents=True, exist_ok=True)
-    except (OSError, ValueError) as exc:
-        raise NativeUnavailable(f"no usable cache directory for the rollout kernel: {exc}") from exc
-    errors = []
-    for flags in FLAG_CHOICES:
-        fields = {
-            "name": LIBRARY_NAME, "abi": ABI_VERSION,
-            "source_sha256": hashlib.sha256(source.encode()).hexdigest(),
-            "compiler": cc.identity, "flags": [*flags, *REQUIRED_FLAGS],
-            "machine": _machine_identity() if "-march=native" in flags else None,
-        }
-        entry = CacheEntry(name=LIBRARY_NAME, key=compute_key(fields), directory=directory)
-        try:
-            build_library(entry, source=source, signature={"abi": ABI_VERSION}, metadata=fields,
-                          build=lambda src, out, flags=flags: cc.build(src, out, flags))
-            lib = ctypes.CDLL(str(entry.library))
-            lib.rh5_rollout_abi_version.restype = ctypes.c_int
-            if lib.rh5_rollout_abi_version() != ABI_VERSION:
-                raise NativeUnavailable(f"{entry.library} has the wrong ABI version")
-            _declare(lib)
-            return lib
-        except (CompileError, OSError, NativeUnavailable) as exc:
-            errors.append(f"{' '.join(flags)}: {exc}")
-    raise NativeUnavailable("could not build the rollout kernel:\n" + "\n".join(errors))
-
-
-def _declare(lib: ctypes.CDLL) -> None:
-    p, i, d = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
-    lib.rh5_rollout.restype = i
-    lib.rh5_rollout.argtypes = [
-        i, i, i, p,             # T, nx, ndx, nus
-        p, p, p, p, p,          # x0, xs, us, k, K
-        p, d, i,                # fs, alpha, keep_gaps
-        p, p, p,                # bounded, lb, ub
-        p, p, p,                # fn, params, res
-        p, p, p,                # seen_x, seen_u, seen_flag
-        p, p,                   # integrate, difference
-        p, p, p,                # xs_try, us_try, dxs
-        p, p, p, p,             # arg, resw, iw, w
-        p, p, p,                # scratch, cost, failed_knot
-    ]
-
 
 # --------------------------------------------------------------------------- symbols
 @dataclass(frozen=True)
@@ -260,7 +159,7 @@ class NativeRollout:
         integrate: CasadiSymbol,
         difference: CasadiSymbol,
     ) -> None:
-        self.lib = load_rollout_library()
+        self.lib = load_library().kernels
         self.T = T = len(nus)
         self.nx, self.ndx = int(np.size(x0)), int(ndx)
         self.nus = [int(n) for n in nus]

@@ -1,6 +1,6 @@
 """Time the backward pass, native vs python (and Crocoddyl's, if installed).
 
-Run ``python -m rh5opt.solvers.native.benchmark`` (options: ``--T``, ``--ndx``, ``--nu``,
+Run ``python -m rh5opt.runtime.benchmark`` (options: ``--T``, ``--ndx``, ``--nu``,
 ``--repeats``). The problem is random and linear-quadratic with the sizes of RH5 walking
 (default T 113, ndx 42, nu 15, every 20th knot an impulse with nu 0); only sizes matter
 for the cost of a backward pass, except for box-FDDP, where the bounds are chosen so that
@@ -113,7 +113,7 @@ def compile_seconds() -> float:
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "RH5OPT_CACHE_DIR": cache}
         env.pop("RH5OPT_NO_COMPILE", None)
-        code = ("from rh5opt.solvers.native import load_library; "
+        code = ("from rh5opt.runtime import load_library; "
                 "print(load_library().compiled_seconds)")
         done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                               text=True, check=True)
@@ -140,7 +140,7 @@ def crocoddyl_backward(T: int, ndx: int, nu: int, repeats: int) -> dict[str, flo
 
 def main(argv: list[str] | None = None) -> None:
     from rh5opt.solvers import FDDP, BoxFDDP
-    from rh5opt.solvers.native import load_library
+    from rh5opt.runtime import load_library
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--T", type=int, default=113)

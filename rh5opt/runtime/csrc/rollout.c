@@ -1,4 +1,6 @@
-/* The line-search rollout of DDP / FDDP / box-FDDP in one call (see rollout.py).
+/* The line-search rollout of DDP / FDDP / box-FDDP in one call (part of the runtime
+ * library, rh5_runtime.h;
+ * driven from Python by rh5opt/runtime/rollout.py).
  *
  * Robot-agnostic: the knots' value functions and the state manifold's integrate and
  * difference are CasADi-generated C functions, reached through function pointers with
@@ -20,15 +22,10 @@
 #include <stdint.h>
 #include <string.h>
 
-#define RH5_ROLLOUT_ABI_VERSION 1
-
-typedef long long rh5_casadi_int;
-typedef int (*rh5_casadi_fn)(const double **arg, double **res, rh5_casadi_int *iw, double *w,
-                             int mem);
+#include "rh5_runtime.h"
 
 static const double RH5_HUGE = 1e30;
 
-int rh5_rollout_abi_version(void) { return RH5_ROLLOUT_ABI_VERSION; }
 
 /* Returns 0 on success, 1 for a non-finite (or huge) cost at *failed_knot, 2 for a
  * non-finite state after *failed_knot, 3 if a CasADi function reported an error.
