@@ -45,6 +45,7 @@ class _Group:
     seen_cost: np.ndarray | None = None
     seen_d: np.ndarray | None = None
     seen: np.ndarray | None = None    # which rows hold a value
+    diff_one: object = None           # the compiled diff of one knot (casadi External)
 
     def allocate(self, nx: int) -> None:
         n, F = len(self.indices), self.structure.functions()
@@ -96,6 +97,7 @@ class ProblemEvaluator:
                                       CompiledFunction(calc.map(n, *mode), batch=n),
                                       CompiledFunction(diff.map(n, *mode), batch=n)))
             self.groups[-1].allocate(self.nx)
+            self.groups[-1].diff_one = diff
             self._group_of[ids] = g
             self._row_of[ids] = np.arange(len(ids))
         self.build_time = time.perf_counter() - t0
@@ -104,6 +106,7 @@ class ProblemEvaluator:
         self._empty = np.zeros(0)
         self._verbose = verbose
         self._rollout: object = None  # NativeRollout once built, False if unavailable
+        self._native_problem: object = None  # NativeProblem once built, False if unavailable
 
     def native_rollout(self):
         """The compiled line-search rollout (:class:`~rh5opt.runtime.rollout.NativeRollout`),
@@ -119,6 +122,22 @@ class ProblemEvaluator:
 
             self._rollout = build_native_rollout(self) or False
         return self._rollout or None
+
+    def native_problem(self):
+        """The problem as the runtime's whole-solve sees it
+        (:class:`~rh5opt.runtime.solver.NativeProblem`: every structure's compiled calc
+        and diff, the knots' parameter rows, the state manifold), or None where it cannot
+        be had (no compiler, interpreted knot functions; a warning says why).
+
+        Optional solver protocol method: FDDP and box-FDDP then make one C call per solve.
+        The parameters are read from this evaluator's storage at every solve, so
+        :meth:`set_knot_parameters` applies to the next solve.
+        """
+        if self._native_problem is None:
+            from .runtime.robot_rollout import build_native_problem
+
+            self._native_problem = build_native_problem(self) or False
+        return self._native_problem or None
 
     # -- knot parameters ----------------------------------------------------------------
     def knot_parameters(self, k: int) -> np.ndarray:

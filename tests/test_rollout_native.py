@@ -84,6 +84,7 @@ def _solver_after(cls, ev, iterations: int):
     rollout = solver._rollout
     assert isinstance(rollout, NativeRollout)
     solver._rollout = None
+    solver._whole_problem = None  # the Python loop (the whole C solve: test_solver_whole.py)
     solver.solve(xs, us, max_iter=iterations, init_reg=0.1)
     # solve() ended with the accepted trial; redo the direction at that point.
     solver._compute_direction(True, {"calc_diff": 0.0, "backward": 0.0, "forward": 0.0}, [0, 0])
@@ -166,6 +167,7 @@ def test_whole_solves_take_the_same_iterates(cls, bounds, effort, unbounded):
         xs, us = _guess(ev)
         solver = cls(ev, th_stop=1e-7)
         assert solver._rollout is not None
+        solver._whole_problem = None  # this compares the rollouts (whole: test_solver_whole.py)
         if not native:
             solver._rollout = None
         results.append(solver.solve(xs, us, max_iter=60, init_reg=0.1))

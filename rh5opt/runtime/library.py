@@ -66,7 +66,7 @@ LIBRARY_NAME = "rh5opt_runtime"
 ABI_VERSION = 2
 
 #: The runtime's C files, in link order, and its header (all package data in csrc/).
-SOURCES: tuple[str, ...] = ("assembly.c", "backward.c", "rollout.c")
+SOURCES: tuple[str, ...] = ("assembly.c", "backward.c", "rollout.c", "solver.c")
 HEADER = "rh5_runtime.h"
 
 #: Flags tried in turn until one set compiles (see the module docstring).
@@ -401,3 +401,25 @@ def _declare(lib: ctypes.CDLL) -> None:
         p, p, p, p,             # arg, resw, iw, w
         p, p, p,                # scratch, cost, failed_knot
     ]
+    # solver.c (the structures are declared in rh5opt.runtime.solver)
+    lib.rh5_solver_workspace_size.restype = i64
+    lib.rh5_solver_workspace_size.argtypes = [p]
+    lib.rh5_solver_init.restype = i
+    lib.rh5_solver_init.argtypes = [p, i64, p, p, p]
+    lib.rh5_solver_set_x0.restype = i
+    lib.rh5_solver_set_x0.argtypes = [p, p]
+    lib.rh5_solver_set_params.restype = i
+    lib.rh5_solver_set_params.argtypes = [p, i, p]
+    lib.rh5_solver_warm_start.restype = i
+    lib.rh5_solver_warm_start.argtypes = [p, p, p, i]
+    lib.rh5_solver_solve.restype = i
+    lib.rh5_solver_solve.argtypes = [p, i, d]
+    lib.rh5_solver_result.restype = None
+    lib.rh5_solver_result.argtypes = [p, p]
+    for name in ("rh5_solver_xs", "rh5_solver_us", "rh5_solver_log"):
+        getattr(lib, name).restype = p
+        getattr(lib, name).argtypes = [p]
+    lib.rh5_solver_forces.restype = p
+    lib.rh5_solver_forces.argtypes = [p, i]
+    lib.rh5_settings_default.restype = None
+    lib.rh5_settings_default.argtypes = [p]

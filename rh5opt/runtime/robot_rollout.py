@@ -1,5 +1,6 @@
-"""The robot side of the native line-search rollout: bind a :class:`ProblemEvaluator`'s
-compiled knot functions and its state manifold to :class:`NativeRollout`.
+"""The robot side of the runtime: bind a :class:`ProblemEvaluator`'s compiled knot
+functions and its state manifold to the native rollout (:class:`NativeRollout`) and to
+the whole-solve (:class:`~rh5opt.runtime.solver.NativeProblem`).
 
 Each knot structure's value function ``calc(x, u, p) -> (xnext, cost, costs, forces, a)``
 is already a compiled library (``rh5opt.codegen``); the rollout calls its C symbol
@@ -52,13 +53,57 @@ def build_native_rollout(ev: ProblemEvaluator) -> NativeRollout | None:
         return None
 
 
-def _build(ev: ProblemEvaluator) -> NativeRollout:
+def _manifold_symbols(ev: ProblemEvaluator) -> tuple[CasadiSymbol, CasadiSymbol]:
     nq, nv = ev._nq, ev.model.nv
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", CodegenWarning)  # interpreted: detected below
         compiled = compile_functions(list(manifold_functions(ev.model, nq, nv)),
                                      flags=MANIFOLD_FLAGS, verbose=ev._verbose)
-    integrate, difference = (CasadiSymbol.of(f) for f in compiled)
+    return CasadiSymbol.of(compiled[0]), CasadiSymbol.of(compiled[1])
+
+
+def build_native_problem(ev: ProblemEvaluator):
+    """The :class:`~rh5opt.runtime.solver.NativeProblem` of ``ev``, or None (with the
+    reason as a warning, once) if unavailable."""
+    try:
+        return _build_problem(ev)
+    except NativeUnavailable as exc:
+        warn_once(f"whole-solve:{exc}", f"rh5opt: the native whole solve is unavailable "
+                  f"({exc}); FDDP runs its Python loop over the native kernels, ~1.5-3x "
+                  "slower per solve", stacklevel=4)
+        return None
+
+
+def _build_problem(ev: ProblemEvaluator):
+    from rh5opt.runtime.solver import NativeProblem, StructureBinding
+
+    integrate, difference = _manifold_symbols(ev)
+    structures = []
+    structure_of = np.zeros(ev.T + 1, dtype=np.intc)
+    params: list = [None] * (ev.T + 1)
+    for i, g in enumerate(ev.groups):
+        F = g.structure.functions()
+        if F.kind not in ("running", "impulse", "terminal"):
+            raise NativeUnavailable(f"the C solver has no {F.kind!r} knots")
+        for function in (g.calc_one.function, g.diff_one):
+            for j in range(function.n_out()):
+                if not function.sparsity_out(j).is_dense():
+                    raise NativeUnavailable(f"output {j} of {function.name()!r} is sparse")
+        calc, diff = CasadiSymbol.of(g.calc_one.function), CasadiSymbol.of(g.diff_one)
+        structures.append(StructureBinding(
+            calc=calc, diff=diff, kind=F.kind, nv=F.nv, nc=F.nc,
+            nu=F.nu if F.kind == "running" else 0, dt=float(F.dt),
+            n_params=int(g.params.shape[1]), blocks=tuple(F.blocks)))
+        for row, t in enumerate(g.indices):
+            structure_of[int(t)] = i
+            params[int(t)] = g.params[row]
+    return NativeProblem(T=ev.T, nx=ev.nx, ndx=ev.ndx, x0=ev.x0, structures=structures,
+                         structure_of=structure_of, params=params, integrate=integrate,
+                         difference=difference)
+
+
+def _build(ev: ProblemEvaluator) -> NativeRollout:
+    integrate, difference = _manifold_symbols(ev)
     bindings: list[KnotBinding | None] = [None] * (ev.T + 1)
     params_keep = []
     for g in ev.groups:

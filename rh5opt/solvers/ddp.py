@@ -292,6 +292,7 @@ class DDP:
         # method native_rollout()) and this solver's trial hooks are the stock ones.
         self._rollout = None
         self._trial_dxs: np.ndarray | None = None  # xs ⊖ xs_try of the last native trial
+        self._whole_problem = self._whole = None
         offer = getattr(p, "native_rollout", None)
         if self._native is not None and callable(offer):
             if self._stock_trial_hooks():
@@ -306,6 +307,15 @@ class DDP:
                           "native rollout cannot reproduce; its line search runs the Python "
                           "forward pass, ~2.5x slower per trial (W2: ~32 instead of ~13 µs "
                           "per knot).", stacklevel=4)
+        # The whole solve in one C call (rh5opt.runtime.solver), if the problem offers it
+        # (optional protocol method native_problem()) and this solver is stock FDDP/box-FDDP.
+        offer = getattr(p, "native_problem", None)
+        if self._rollout is not None and callable(offer) and self._whole_solve_supported():
+            self._whole_problem = offer()
+
+    def _whole_solve_supported(self) -> bool:
+        """Whether the C whole solve reproduces this solver (DDP: no, FDDP: see fddp.py)."""
+        return False
 
     def _bounds(self, bounds) -> list[np.ndarray | None]:
         if bounds is None:
@@ -356,7 +366,16 @@ class DDP:
         a converged result then stops after one iteration (flagged infeasible, FDDP needs
         two and box-FDDP, which ignores the bounds while infeasible, many, as Crocoddyl).
         ``init_reg`` is the initial regularization (default ``reg_min``).
+
+        With the native whole solve (FDDP / box-FDDP on a problem offering
+        ``native_problem()``) the iterations run in one C call and the callbacks are
+        called after it, once per iteration, in order; per-pass times are then not
+        measured (``timings`` holds ``native_solve`` and ``total``).
         """
+        if self._whole_problem is not None:
+            result = self._native_solve(xs_init, us_init, max_iter, is_feasible, init_reg)
+            if result is not None:
+                return result
         t_start = perf_counter()
         self.xs, self.us = self._initial_guess(xs_init, us_init)
         self.is_feasible = bool(is_feasible)
@@ -413,6 +432,10 @@ class DDP:
                 status, message = "converged", f"stop = {self.stop:.3e} < th_stop = {self.th_stop:g}"
                 break
         return self._result(status, message, log, totals, t_start)
+
+    def _native_solve(self, xs_init, us_init, max_iter, is_feasible, init_reg):
+        """The solve by rh5opt.runtime.solver, or None if it must be redone in Python."""
+        raise NotImplementedError  # only FDDP / BoxFDDP support the whole solve
 
     def _result(self, status, message, log, totals, t_start) -> SolveResult:
         t0 = perf_counter()

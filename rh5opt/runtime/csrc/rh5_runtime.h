@@ -8,7 +8,8 @@
  *               knots (rh5opt/knots/assembly.py is the numpy reference);
  *   backward.c  the DDP / FDDP / box-FDDP backward pass with the box QP
  *               (rh5opt/solvers/ddp.py, fddp.py, box_qp.py are the reference);
- *   rollout.c   the line-search trial (DDP._forward_pass is the reference).
+ *   rollout.c   the line-search trial (DDP._forward_pass is the reference);
+ *   solver.c    the whole box-FDDP solve (rh5opt.solvers.BoxFDDP is the reference).
  *
  * Nothing here allocates or keeps global mutable state: every buffer is the caller's.
  * Never compile with -ffast-math (the failure tests rely on IEEE NaN semantics).
@@ -79,6 +80,103 @@ int rh5_rollout(
     double *xs_try, double *us_try, double *dxs,
     const double **arg, double **resw, rh5_casadi_int *iw, double *w,
     double *scratch, double *cost_out, int *failed_knot);
+
+/* ---- solver.c: the whole box-FDDP solve (rh5opt.solvers.BoxFDDP) in one call.
+ *
+ * The solver lives in caller-provided memory (rh5_solver_workspace_size bytes, 8-byte
+ * aligned); it allocates nothing and keeps no global state, so two instances are
+ * independent. The problem's functions are CasADi-generated (see rh5_function); the
+ * problem description must outlive the solver (its arrays are read, not copied, except
+ * the parameters, the bounds and the settings).
+ */
+
+/* A CasADi-generated function and its work sizes (from its <name>_work). */
+typedef struct {
+    rh5_casadi_fn fn;
+    rh5_casadi_int sz_arg, sz_res, sz_iw, sz_w;
+} rh5_function;
+
+/* One knot structure: calc(x, u, p) -> (xnext, cost, costs, forces, a) and
+ * diff(x, u, p, d = (a, forces)) -> the blocks flagged in `blocks` (bit RH5_B_*), in
+ * RH5_B_* order, each dense and column-major. */
+typedef struct {
+    rh5_function calc, diff;
+    int kind;       /* RH5_KIND_*; RK4 knots are not supported */
+    int nv, nc, nu; /* nu = 0 for impulse and terminal knots */
+    double dt;
+    int n_params;
+    unsigned blocks;
+} rh5_structure;
+
+typedef struct {
+    int T, nx, ndx;
+    int n_structures;
+    const rh5_structure *structures;
+    const int *structure_of;      /* [T + 1] */
+    const double *const *params;  /* [T + 1] initial parameter vectors (copied at init) */
+    rh5_function integrate;       /* (x, dx) -> x ⊕ dx */
+    rh5_function difference;      /* (x0, x1) -> x1 ⊖ x0 */
+    const double *x0;             /* [nx] */
+    const unsigned char *bounded; /* [T] or NULL: box QP and clipping at knot t iff set */
+    const double *u_lb, *u_ub;    /* [sum nu] packed, read where bounded */
+    int log_capacity;             /* iterations recorded in the log (>= max_iter wanted) */
+} rh5_problem;
+
+#define RH5_MAX_ALPHAS 32
+typedef struct {
+    double th_stop, th_grad, th_acceptstep, th_acceptnegstep, th_stepdec, th_stepinc;
+    double reg_incfactor, reg_decfactor, reg_min, reg_max;
+    int n_alphas;
+    double alphas[RH5_MAX_ALPHAS];
+    int qp_max_iter;
+    double qp_th_acceptstep, qp_th_grad, qp_reg;
+    int qp_n_alphas;
+    double qp_alphas[RH5_MAX_ALPHAS]; /* the box QP's line search */
+} rh5_settings;
+
+/* Crocoddyl's (and rh5opt.solvers.BoxFDDP's) defaults. */
+void rh5_settings_default(rh5_settings *settings);
+
+enum {
+    RH5_SOLVER_CONVERGED = 0,
+    RH5_SOLVER_MAX_ITER = 1,
+    RH5_SOLVER_REG_LIMIT = 2,   /* regularization reached reg_max */
+    RH5_SOLVER_NAN = 3,         /* non-finite values at the current trajectory */
+    RH5_SOLVER_ASSEMBLY = 4,    /* M or J M^-1 J' not positive definite at failed_knot */
+    RH5_SOLVER_FUNCTION = 5,    /* a CasADi function reported an error */
+    RH5_SOLVER_EINPUT = -1,     /* non-finite or invalid input (x0, warm start, parameters) */
+    RH5_SOLVER_EWORKSPACE = -2, /* workspace too small or misaligned */
+    RH5_SOLVER_EPROBLEM = -3    /* unsupported problem (e.g. an RK4 knot, bad sizes) */
+};
+
+typedef struct {
+    double cost, stop, steplength, preg, dreg, gap_norm, d0, d1, dV, dV_expected;
+    int accepted, is_feasible, n_backward, n_forward;
+} rh5_iteration;
+
+typedef struct {
+    int status, iterations, is_feasible, failed_knot;
+    double cost, stop, gap_norm;
+} rh5_result;
+
+typedef struct rh5_solver rh5_solver;
+
+int64_t rh5_solver_workspace_size(const rh5_problem *problem);
+/* Returns RH5_SOLVER_CONVERGED (0) on success, else an error code; *solver = mem. */
+int rh5_solver_init(void *mem, int64_t bytes, const rh5_problem *problem,
+                    const rh5_settings *settings, rh5_solver **solver);
+int rh5_solver_set_x0(rh5_solver *s, const double *x0);
+int rh5_solver_set_params(rh5_solver *s, int knot, const double *p);
+/* xs [(T+1) nx], us [sum nu] packed; NULL: x0 everywhere / zero controls. */
+int rh5_solver_warm_start(rh5_solver *s, const double *xs, const double *us, int is_feasible);
+/* init_reg < 0: reg_min. Returns the status (also in rh5_solver_result). */
+int rh5_solver_solve(rh5_solver *s, int max_iter, double init_reg);
+void rh5_solver_result(const rh5_solver *s, rh5_result *out);
+const double *rh5_solver_xs(const rh5_solver *s);      /* [(T+1) nx] */
+const double *rh5_solver_us(const rh5_solver *s);      /* [sum nu] */
+/* Knot t's contact forces [nc of its structure] at the returned trajectory. */
+const double *rh5_solver_forces(const rh5_solver *s, int knot);
+const rh5_iteration *rh5_solver_log(const rh5_solver *s); /* [iterations] */
 
 #ifdef __cplusplus
 }

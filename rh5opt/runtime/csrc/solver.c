@@ -1,0 +1,788 @@
+/*
+ * The whole box-FDDP solve in one call (rh5_runtime.h, "solver.c"); driven from Python by
+ * rh5opt/runtime/solver.py, and the core of the code `rh5opt export-c` writes.
+ *
+ * It is rh5opt.solvers.BoxFDDP.solve (ddp.py, fddp.py) step for step, on the runtime's
+ * kernels: per iteration
+ *   calc_diff   values (reused from the accepted trial), gaps fs[0] = x0 ⊖ xs[0],
+ *               fs[t+1] = f_t ⊖ xs[t+1], then per knot diff + rh5_assemble;
+ *   backward    rh5_backward_pass (box QP at bounded knots once feasible); a failure
+ *               raises the regularization and retries (non-finite derivatives: status NAN);
+ *   model       (dg, dq) from the backward pass; non-finite: status NAN;
+ *   line search rh5_rollout for alpha in alphas, dv = rh5_gap_model while infeasible,
+ *               d = (dg + dv, dq - 2 dv), FDDP's acceptance rule;
+ *   schedule    preg / reg_decfactor after steps > th_stepdec, preg * reg_incfactor
+ *               after steps <= th_stepinc (reaching reg_max ends the solve);
+ *   stop        |d0 + d1 / 2| < th_stop after a step from a feasible iterate.
+ * With problem->bounded == NULL it is FDDP (rh5opt.solvers.FDDP).
+ *
+ * All memory is the caller's (rh5_solver_workspace_size); nothing is allocated and there
+ * is no global mutable state. Never compile with -ffast-math.
+ */
+
+#include <math.h>
+#include <stddef.h>
+#include <stdint.h>
+#include <string.h>
+
+#include "rh5_runtime.h"
+
+#define RH5_REG_RESTART 1e-9 /* ddp.py's _REG_RESTART */
+
+struct rh5_solver {
+    int T, nx, ndx, nu_total, nu_max, log_capacity;
+    rh5_problem problem; /* shallow copy; params, bounds and settings are copied below */
+    rh5_settings settings;
+    /* state */
+    int is_feasible, was_feasible, values_valid, iterations, status, failed_knot;
+    double preg, dreg, cost, stop, gap_norm, d0, d1, steplength;
+    /* per knot */
+    int *nus, *offset, *nz;        /* [T + 1] (nus[T] = 0) */
+    int *val_offset;               /* [T + 1] into a value set */
+    double *x0;
+    double *xs, *xs_try, *us, *us_try;
+    double *vals, *vals_try;       /* per knot: xnext | cost | a | forces */
+    uintptr_t *res, *res_try;      /* [5 (T + 1)] rollout output tables of the value sets */
+    double *Fz, *Lz, *Lzz;         /* per knot, C order */
+    const double **Fz_p, **Lz_p, **Lzz_p;
+    int64_t *Fz_st, *Lz_st, *Lzz_st;
+    double *Vx, *Vxx, *Q, *q, *K, *k, *Quuk, *fs, *dxs;
+    double **Q_p, **q_p;
+    double *bw_work; int *bw_iwork;
+    double *asm_work; int *asm_iwork;
+    double *blocks; /* diff outputs of one knot */
+    double *Fz_terminal;
+    double *param_store;           /* all parameter vectors, packed */
+    uintptr_t *param_p, *fn;       /* [T + 1] */
+    uintptr_t *seen;               /* [T + 1], all pointing at seen_buf */
+    unsigned char *seen_flag;
+    double *seen_buf;
+    double *scratch;               /* rollout: 2 ndx + nu_max + 1 */
+    unsigned char *bounded;        /* [T] or NULL */
+    double *lb, *ub;
+    const double **arg; double **resw; rh5_casadi_int *iw; double *w;
+    double *tmp;                   /* ndx */
+    rh5_iteration *log;
+};
+
+void rh5_settings_default(rh5_settings *s)
+{
+    memset(s, 0, sizeof *s);
+    s->th_stop = 5e-5;
+    s->th_grad = 1e-12;
+    s->th_acceptstep = 0.1;
+    s->th_acceptnegstep = 2.0;
+    s->th_stepdec = 0.5;
+    s->th_stepinc = 0.01;
+    s->reg_incfactor = 10.0;
+    s->reg_decfactor = 10.0;
+    s->reg_min = 1e-9;
+    s->reg_max = 1e9;
+    s->n_alphas = 10;
+    for (int i = 0; i < 10; ++i)
+        s->alphas[i] = ldexp(1.0, -i);
+    s->qp_max_iter = 100;
+    s->qp_th_acceptstep = 0.1;
+    s->qp_th_grad = 1e-5;
+    s->qp_reg = 0.0;
+    s->qp_n_alphas = 10;
+    for (int i = 0; i < 10; ++i)
+        s->qp_alphas[i] = ldexp(1.0, -i);
+}
+
+/* ------------------------------------------------------------------ layout */
+
+/* Bump allocator over the caller's memory (or, with base NULL, a size count). */
+typedef struct {
+    char *base;
+    int64_t used;
+} arena;
+
+static void *take(arena *a, int64_t bytes)
+{
+    const int64_t start = (a->used + 63) & ~(int64_t)63;
+    a->used = start + (bytes > 0 ? bytes : 0);
+    return a->base ? (void *)(a->base + start) : NULL;
+}
+#define TAKE(a, type, n) ((type *)take((a), (int64_t)sizeof(type) * (int64_t)(n)))
+
+static int64_t max64(int64_t a, int64_t b) { return a > b ? a : b; }
+
+static int64_t value_size(const rh5_problem *p, const rh5_structure *S)
+{
+    const int na = S->kind == RH5_KIND_TERMINAL ? 0 : S->nv;
+    return (int64_t)p->nx + 1 + na + S->nc;
+}
+
+static int64_t blocks_size(const rh5_structure *S)
+{
+    const int64_t nv = S->nv, nc = S->nc, nd = nv + nc;
+    const int64_t nz = S->kind == RH5_KIND_TERMINAL ? 2 * nv : 2 * nv + S->nu;
+    const int64_t sizes[RH5_N_BLOCKS] = {nv * nv, nc * nv, nd * nz, nv * nv, nv * nv, nz,
+                                         nd, nz * nz, nz * nd, nd * nd};
+    int64_t total = 0;
+    for (int b = 0; b < RH5_N_BLOCKS; ++b)
+        if (S->blocks & (1u << b))
+            total += sizes[b];
+    return total;
+}
+
+static int check_problem(const rh5_problem *p)
+{
+    if (!p || p->T < 1 || p->nx < 1 || p->ndx < 1 || p->n_structures < 1 || !p->structures ||
+        !p->structure_of || !p->params || !p->x0 || !p->integrate.fn || !p->difference.fn ||
+        p->log_capacity < 0)
+        return RH5_SOLVER_EPROBLEM;
+    for (int i = 0; i < p->n_structures; ++i) {
+        const rh5_structure *S = p->structures + i;
+        if (!S->calc.fn || !S->diff.fn || S->kind < 0 || S->kind > 2 || 2 * S->nv != p->ndx ||
+            S->nc < 0 || S->nu < 0 || S->n_params < 0 ||
+            (S->kind != RH5_KIND_RUNNING && S->nu != 0))
+            return RH5_SOLVER_EPROBLEM;
+    }
+    for (int t = 0; t <= p->T; ++t) {
+        const int i = p->structure_of[t];
+        if (i < 0 || i >= p->n_structures)
+            return RH5_SOLVER_EPROBLEM;
+        const int kind = p->structures[i].kind;
+        if ((t == p->T) != (kind == RH5_KIND_TERMINAL))
+            return RH5_SOLVER_EPROBLEM;
+    }
+    return 0;
+}
+
+/* Lay the solver out in a (NULL: size count only); s->... are set when a->base. */
+static void layout(arena *a, const rh5_problem *p, rh5_solver *s)
+{
+    const int T = p->T, nx = p->nx, ndx = p->ndx;
+    int64_t nu_total = 0, nu_max = 0, vals = 0, fz = 0, lz = 0, lzz = 0, params = 0;
+    int64_t blocks = 0, asm_w = 0, asm_iw = 0, sz_arg = 5, sz_res = 10, sz_iw = 1, sz_w = 1;
+    for (int t = 0; t <= T; ++t) {
+        const rh5_structure *S = p->structures + p->structure_of[t];
+        const int64_t nu = t < T ? S->nu : 0, nz = ndx + nu;
+        nu_total += nu;
+        nu_max = max64(nu_max, nu);
+        vals += value_size(p, S);
+        fz += t < T ? ndx * nz : 0;
+        lz += nz;
+        lzz += nz * nz;
+        params += S->n_params;
+    }
+    for (int i = 0; i < p->n_structures; ++i) {
+        const rh5_structure *S = p->structures + i;
+        blocks = max64(blocks, blocks_size(S));
+        asm_w = max64(asm_w, rh5_assembly_work_size(S->nv, S->nc, S->nu));
+        asm_iw = max64(asm_iw, rh5_assembly_iwork_size(S->nv, S->nc, S->nu));
+        const rh5_function *f[2] = {&S->calc, &S->diff};
+        for (int j = 0; j < 2; ++j) {
+            sz_arg = max64(sz_arg, f[j]->sz_arg);
+            sz_res = max64(sz_res, f[j]->sz_res);
+            sz_iw = max64(sz_iw, f[j]->sz_iw);
+            sz_w = max64(sz_w, f[j]->sz_w);
+        }
+    }
+    const rh5_function *m[2] = {&p->integrate, &p->difference};
+    for (int j = 0; j < 2; ++j) {
+        sz_arg = max64(sz_arg, m[j]->sz_arg);
+        sz_res = max64(sz_res, m[j]->sz_res);
+        sz_iw = max64(sz_iw, m[j]->sz_iw);
+        sz_w = max64(sz_w, m[j]->sz_w);
+    }
+    int64_t bw_d, bw_i;
+    rh5_backward_work_size(T, ndx, (int)nu_max, &bw_d, &bw_i);
+    const int64_t n2 = (int64_t)ndx * ndx, nu1 = nu_total > 0 ? nu_total : 1;
+
+    rh5_solver *self = TAKE(a, rh5_solver, 1);
+    (void)self;
+#define PLACE(field, type, n)                    \
+    do {                                         \
+        type *ptr_ = TAKE(a, type, (n));         \
+        if (s)                                   \
+            s->field = ptr_;                     \
+    } while (0)
+    PLACE(nus, int, T + 1);
+    PLACE(offset, int, T + 2);
+    PLACE(nz, int, T + 1);
+    PLACE(val_offset, int, T + 2);
+    PLACE(x0, double, nx);
+    PLACE(xs, double, (int64_t)(T + 1) * nx);
+    PLACE(xs_try, double, (int64_t)(T + 1) * nx);
+    PLACE(us, double, nu1);
+    PLACE(us_try, double, nu1);
+    PLACE(vals, double, vals);
+    PLACE(vals_try, double, vals);
+    PLACE(res, uintptr_t, 5 * (T + 1));
+    PLACE(res_try, uintptr_t, 5 * (T + 1));
+    PLACE(Fz, double, fz);
+    PLACE(Lz, double, lz);
+    PLACE(Lzz, double, lzz);
+    PLACE(Fz_p, const double *, T);
+    PLACE(Lz_p, const double *, T + 1);
+    PLACE(Lzz_p, const double *, T + 1);
+    PLACE(Fz_st, int64_t, 2 * T);
+    PLACE(Lz_st, int64_t, T + 1);
+    PLACE(Lzz_st, int64_t, 2 * (T + 1));
+    PLACE(Vx, double, (int64_t)(T + 1) * ndx);
+    PLACE(Vxx, double, (int64_t)(T + 1) * n2);
+    PLACE(Q, double, lzz);
+    PLACE(q, double, lz);
+    PLACE(Q_p, double *, T);
+    PLACE(q_p, double *, T);
+    PLACE(K, double, nu1 * ndx);
+    PLACE(k, double, nu1);
+    PLACE(Quuk, double, nu1);
+    PLACE(fs, double, (int64_t)(T + 1) * ndx);
+    PLACE(dxs, double, (int64_t)(T + 1) * ndx);
+    PLACE(bw_work, double, bw_d);
+    PLACE(bw_iwork, int, bw_i);
+    PLACE(asm_work, double, asm_w);
+    PLACE(asm_iwork, int, asm_iw);
+    PLACE(blocks, double, blocks);
+    PLACE(Fz_terminal, double, n2);
+    PLACE(param_store, double, params > 0 ? params : 1);
+    PLACE(param_p, uintptr_t, T + 1);
+    PLACE(fn, uintptr_t, T + 1);
+    PLACE(seen, uintptr_t, T + 1);
+    PLACE(seen_flag, unsigned char, 1);
+    PLACE(seen_buf, double, max64(nx, nu_max) + 1);
+    PLACE(scratch, double, 2 * (int64_t)ndx + nu_max + 1);
+    PLACE(bounded, unsigned char, T);
+    PLACE(lb, double, nu1);
+    PLACE(ub, double, nu1);
+    PLACE(arg, const double *, sz_arg);
+    PLACE(resw, double *, sz_res);
+    PLACE(iw, rh5_casadi_int, sz_iw);
+    PLACE(w, double, sz_w);
+    PLACE(tmp, double, ndx);
+    PLACE(log, rh5_iteration, p->log_capacity > 0 ? p->log_capacity : 1);
+#undef PLACE
+    if (s) {
+        s->nu_total = (int)nu_total;
+        s->nu_max = (int)nu_max;
+    }
+}
+
+int64_t rh5_solver_workspace_size(const rh5_problem *problem)
+{
+    if (check_problem(problem) != 0)
+        return -1;
+    arena a = {NULL, 0};
+    layout(&a, problem, NULL);
+    return a.used + 64;
+}
+
+static void fill_value_tables(rh5_solver *s, double *vals, uintptr_t *res)
+{
+    for (int t = 0; t <= s->T; ++t) {
+        const rh5_structure *S = s->problem.structures + s->problem.structure_of[t];
+        double *v = vals + s->val_offset[t];
+        const int na = S->kind == RH5_KIND_TERMINAL ? 0 : S->nv;
+        res[5 * t + 0] = (uintptr_t)v;                 /* xnext */
+        res[5 * t + 1] = (uintptr_t)(v + s->nx);       /* cost */
+        res[5 * t + 2] = 0;                            /* cost terms: not wanted */
+        res[5 * t + 3] = (uintptr_t)(v + s->nx + 1 + na); /* forces */
+        res[5 * t + 4] = (uintptr_t)(v + s->nx + 1);   /* a */
+    }
+}
+
+static int all_finite(int n, const double *x)
+{
+    for (int i = 0; i < n; ++i)
+        if (!isfinite(x[i]))
+            return 0;
+    return 1;
+}
+
+int rh5_solver_init(void *mem, int64_t bytes, const rh5_problem *p, const rh5_settings *settings,
+                    rh5_solver **out)
+{
+    if (out)
+        *out = NULL;
+    const int bad = check_problem(p);
+    if (bad)
+        return bad;
+    if (!settings || settings->n_alphas < 1 || settings->n_alphas > RH5_MAX_ALPHAS ||
+        settings->qp_n_alphas < 1 || settings->qp_n_alphas > RH5_MAX_ALPHAS)
+        return RH5_SOLVER_EPROBLEM;
+    const int64_t need = rh5_solver_workspace_size(p);
+    if (!mem || ((uintptr_t)mem % 8) != 0 || bytes < need)
+        return RH5_SOLVER_EWORKSPACE;
+    /* Align the arena to 64 bytes inside the caller's block (need includes the slack). */
+    char *base = (char *)mem;
+    const uintptr_t mis = (uintptr_t)base % 64;
+    if (mis)
+        base += 64 - mis;
+    memset(base, 0, (size_t)(need - 64));
+    arena a = {base, 0};
+    rh5_solver *s = (rh5_solver *)base;
+    {  /* the handle comes first in the layout; its fields point behind it */
+        rh5_solver tmp;
+        memset(&tmp, 0, sizeof tmp);
+        layout(&a, p, &tmp);
+        *s = tmp;
+    }
+    s->T = p->T;
+    s->nx = p->nx;
+    s->ndx = p->ndx;
+    s->log_capacity = p->log_capacity;
+    s->problem = *p;
+    s->settings = *settings;
+    /* As DDP.__init__: a step-increase threshold below the smallest alpha never fires. */
+    if (s->settings.th_stepinc < s->settings.alphas[s->settings.n_alphas - 1])
+        s->settings.th_stepinc = s->settings.alphas[s->settings.n_alphas - 1];
+    const int T = s->T, ndx = s->ndx;
+    int o = 0, vo = 0, po = 0;
+    int64_t fo = 0, lo = 0, llo = 0;
+    for (int t = 0; t <= T; ++t) {
+        const rh5_structure *S = p->structures + p->structure_of[t];
+        const int nu = t < T ? S->nu : 0, nz = ndx + nu;
+        s->nus[t] = nu;
+        s->offset[t] = o;
+        s->nz[t] = nz;
+        s->val_offset[t] = vo;
+        o += nu;
+        vo += (int)value_size(p, S);
+        if (t < T) {
+            s->Fz_p[t] = s->Fz + fo;
+            s->Fz_st[2 * t] = nz;
+            s->Fz_st[2 * t + 1] = 1;
+            s->Q_p[t] = s->Q + llo;
+            s->q_p[t] = s->q + lo;
+            fo += (int64_t)ndx * nz;
+        }
+        s->Lz_p[t] = s->Lz + lo;
+        s->Lz_st[t] = 1;
+        s->Lzz_p[t] = s->Lzz + llo;
+        s->Lzz_st[2 * t] = nz;
+        s->Lzz_st[2 * t + 1] = 1;
+        lo += nz;
+        llo += (int64_t)nz * nz;
+        double *pt = s->param_store + po;
+        if (S->n_params) {
+            if (!p->params[t] || !all_finite(S->n_params, p->params[t]))
+                return RH5_SOLVER_EINPUT;
+            memcpy(pt, p->params[t], sizeof(double) * (size_t)S->n_params);
+        }
+        s->param_p[t] = (uintptr_t)pt;
+        po += S->n_params;
+        s->fn[t] = (uintptr_t)S->calc.fn;
+        s->seen[t] = (uintptr_t)s->seen_buf;
+    }
+    s->offset[T + 1] = o;
+    s->val_offset[T + 1] = vo;
+    fill_value_tables(s, s->vals, s->res);
+    fill_value_tables(s, s->vals_try, s->res_try);
+    if (p->bounded) {
+        memcpy(s->bounded, p->bounded, (size_t)T);
+        for (int t = 0; t < T; ++t)
+            if (s->bounded[t] && s->nus[t]) {
+                if (!p->u_lb || !p->u_ub)
+                    return RH5_SOLVER_EPROBLEM;
+                memcpy(s->lb + s->offset[t], p->u_lb + s->offset[t], sizeof(double) * (size_t)s->nus[t]);
+                memcpy(s->ub + s->offset[t], p->u_ub + s->offset[t], sizeof(double) * (size_t)s->nus[t]);
+            }
+    } else {
+        s->bounded = NULL;
+    }
+    if (!all_finite(s->nx, p->x0))
+        return RH5_SOLVER_EINPUT;
+    memcpy(s->x0, p->x0, sizeof(double) * (size_t)s->nx);
+    s->status = RH5_SOLVER_MAX_ITER;
+    s->failed_knot = -1;
+    s->cost = s->stop = s->gap_norm = NAN;
+    rh5_solver_warm_start(s, NULL, NULL, 0);
+    if (out)
+        *out = s;
+    return 0;
+}
+
+int rh5_solver_set_x0(rh5_solver *s, const double *x0)
+{
+    if (!x0 || !all_finite(s->nx, x0))
+        return RH5_SOLVER_EINPUT;
+    memcpy(s->x0, x0, sizeof(double) * (size_t)s->nx);
+    return 0;
+}
+
+int rh5_solver_set_params(rh5_solver *s, int t, const double *p)
+{
+    if (t < 0 || t > s->T)
+        return RH5_SOLVER_EINPUT;
+    const int n = s->problem.structures[s->problem.structure_of[t]].n_params;
+    if (n == 0)
+        return 0;
+    if (!p || !all_finite(n, p))
+        return RH5_SOLVER_EINPUT;
+    memcpy((double *)s->param_p[t], p, sizeof(double) * (size_t)n);
+    s->values_valid = 0;
+    return 0;
+}
+
+int rh5_solver_warm_start(rh5_solver *s, const double *xs, const double *us, int is_feasible)
+{
+    const int T = s->T, nx = s->nx;
+    if ((xs && !all_finite((T + 1) * nx, xs)) || (us && !all_finite(s->nu_total, us)))
+        return RH5_SOLVER_EINPUT;
+    for (int t = 0; t <= T; ++t)
+        memcpy(s->xs + (ptrdiff_t)t * nx, xs ? xs + (ptrdiff_t)t * nx : s->x0,
+               sizeof(double) * (size_t)nx);
+    if (us)
+        memcpy(s->us, us, sizeof(double) * (size_t)s->nu_total);
+    else
+        memset(s->us, 0, sizeof(double) * (size_t)s->nu_total);
+    s->is_feasible = is_feasible != 0;
+    s->values_valid = 0;
+    return 0;
+}
+
+/* ------------------------------------------------------------------ passes */
+
+static int call(const rh5_function *f, rh5_solver *s)
+{
+    return f->fn(s->arg, s->resw, s->iw, s->w, 0);
+}
+
+/* Values of every knot at (xs, us) into vals; 0 or RH5_SOLVER_FUNCTION. */
+static int calc_values(rh5_solver *s, const double *xs, const double *us, uintptr_t *res)
+{
+    for (int t = 0; t <= s->T; ++t) {
+        const rh5_structure *S = s->problem.structures + s->problem.structure_of[t];
+        s->arg[0] = xs + (ptrdiff_t)t * s->nx;
+        s->arg[1] = us + s->offset[t];
+        s->arg[2] = (const double *)s->param_p[t];
+        for (int i = 0; i < 5; ++i)
+            s->resw[i] = (double *)res[5 * t + i];
+        if (call(&S->calc, s)) {
+            s->failed_knot = t;
+            return RH5_SOLVER_FUNCTION;
+        }
+    }
+    return 0;
+}
+
+/* max |x1 ⊖ x0| after writing it to out (ndx). */
+static int difference(rh5_solver *s, const double *x0, const double *x1, double *out,
+                      double *norm)
+{
+    s->arg[0] = x0;
+    s->arg[1] = x1;
+    s->resw[0] = out;
+    if (call(&s->problem.difference, s))
+        return RH5_SOLVER_FUNCTION;
+    double m = 0.0;
+    for (int i = 0; i < s->ndx; ++i) {
+        const double a = fabs(out[i]);
+        m = a > m || a != a ? a : m; /* NaN propagates, as numpy's max */
+    }
+    *norm = m;
+    return 0;
+}
+
+static int derivatives_finite(const rh5_solver *s)
+{
+    for (int t = 0; t <= s->T; ++t) {
+        const int nz = s->nz[t];
+        if (!all_finite(nz, s->Lz_p[t]) || !all_finite(nz * nz, s->Lzz_p[t]) ||
+            (t < s->T && !all_finite(s->ndx * nz, s->Fz_p[t])))
+            return 0;
+    }
+    return 1;
+}
+
+/* DDP._calc_diff: derivatives and gaps at (xs, us). Returns 0 or a status. */
+static int calc_diff(rh5_solver *s)
+{
+    const int T = s->T, nx = s->nx, ndx = s->ndx;
+    if (!s->values_valid) {
+        const int st = calc_values(s, s->xs, s->us, s->res);
+        if (st)
+            return st;
+        s->values_valid = 1;
+    }
+    double cost = 0.0, gap = 0.0, g;
+    for (int t = 0; t <= T; ++t)
+        cost += s->vals[s->val_offset[t] + nx];
+    if (difference(s, s->xs, s->x0, s->fs, &gap))
+        return RH5_SOLVER_FUNCTION;
+    for (int t = 0; t < T; ++t) {
+        if (difference(s, s->xs + (ptrdiff_t)(t + 1) * nx, s->vals + s->val_offset[t],
+                       s->fs + (ptrdiff_t)(t + 1) * ndx, &g))
+            return RH5_SOLVER_FUNCTION;
+        gap = g > gap || g != g ? g : gap;
+    }
+    if (!(isfinite(cost) && isfinite(gap))) {
+        s->failed_knot = -1;
+        return RH5_SOLVER_NAN;
+    }
+    /* derivative blocks and their assembly, knot by knot */
+    for (int t = 0; t <= T; ++t) {
+        const rh5_structure *S = s->problem.structures + s->problem.structure_of[t];
+        const int nv = S->nv, nc = S->nc, nu = s->nus[t], nd = nv + nc;
+        const int nz = s->nz[t];
+        const int rows[RH5_N_BLOCKS] = {nv, nc, nd, nv, nv, nz, nd, nz, nz, nd};
+        const int cols[RH5_N_BLOCKS] = {nv, nv, nz, nv, nv, 1, 1, nz, nd, nd};
+        const double *bp[RH5_N_BLOCKS];
+        int64_t st[3 * RH5_N_BLOCKS];
+        double *next = s->blocks;
+        int r = 0;
+        for (int b = 0; b < RH5_N_BLOCKS; ++b) {
+            bp[b] = NULL;
+            st[3 * b] = st[3 * b + 1] = st[3 * b + 2] = 0;
+            if (!(S->blocks & (1u << b)))
+                continue;
+            s->resw[r++] = next;
+            if (!(b == RH5_B_J && nc == 0)) {
+                bp[b] = next;
+                st[3 * b + 1] = rows[b] > 1 ? 1 : 0;
+                st[3 * b + 2] = cols[b] > 1 ? rows[b] : 0;
+            }
+            next += (ptrdiff_t)rows[b] * cols[b];
+        }
+        s->arg[0] = s->xs + (ptrdiff_t)t * nx;
+        s->arg[1] = s->us + s->offset[t];
+        s->arg[2] = (const double *)s->param_p[t];
+        s->arg[3] = s->vals + s->val_offset[t] + nx + 1; /* d = (a, forces) */
+        if (call(&S->diff, s)) {
+            s->failed_knot = t;
+            return RH5_SOLVER_FUNCTION;
+        }
+        double *Fz = t < T ? (double *)s->Fz_p[t] : s->Fz_terminal;
+        int failed = -1;
+        if (rh5_assemble(1, S->kind, nv, nc, nu, S->dt, bp, st, Fz, (double *)s->Lz_p[t],
+                         (double *)s->Lzz_p[t], s->asm_work, s->asm_iwork, &failed) != 0) {
+            s->failed_knot = t;
+            return RH5_SOLVER_ASSEMBLY;
+        }
+    }
+    s->cost = cost;
+    s->gap_norm = gap;
+    return 0;
+}
+
+static void increase_regularization(rh5_solver *s)
+{
+    double increased = s->preg * s->settings.reg_incfactor;
+    if (increased == 0.0)
+        increased = s->settings.reg_min > RH5_REG_RESTART ? s->settings.reg_min : RH5_REG_RESTART;
+    s->preg = increased < s->settings.reg_max ? increased : s->settings.reg_max;
+    s->dreg = s->preg;
+}
+
+static void decrease_regularization(rh5_solver *s)
+{
+    const double decreased = s->preg / s->settings.reg_decfactor;
+    s->preg = decreased > s->settings.reg_min ? decreased : s->settings.reg_min;
+    s->dreg = s->preg;
+}
+
+/* DDP._compute_direction: 0 or a status ending the solve. */
+static int compute_direction(rh5_solver *s, int recalc, int *n_backward, double *dg, double *dq)
+{
+    const rh5_settings *c = &s->settings;
+    for (;;) {
+        if (recalc) {
+            const int st = calc_diff(s);
+            if (st)
+                return st;
+            recalc = 0;
+        }
+        ++*n_backward;
+        const int box = s->bounded != NULL && s->is_feasible;
+        double d[2];
+        int failed = -1;
+        const int st = rh5_backward_pass(
+            s->T, s->ndx, s->nus, s->Fz_p, s->Fz_st, s->Lz_p, s->Lz_st, s->Lzz_p, s->Lzz_st,
+            s->fs, !s->is_feasible, s->preg, s->Vx, s->Vxx, s->Q_p, s->q_p, s->K, s->k,
+            s->Quuk, box ? s->bounded : NULL, box ? s->lb : NULL, box ? s->ub : NULL,
+            box ? s->us : NULL, box ? c->qp_max_iter : 0, box ? c->qp_th_acceptstep : 0.0,
+            box ? c->qp_th_grad : 0.0, box ? c->qp_reg : 0.0, box ? c->qp_alphas : NULL,
+            box ? c->qp_n_alphas : 0, 1, s->bw_work, s->bw_iwork, d, &failed);
+        if (st == RH5_OK) {
+            *dg = d[0];
+            *dq = d[1];
+            return 0;
+        }
+        if (!derivatives_finite(s)) {
+            s->failed_knot = failed;
+            return RH5_SOLVER_NAN;
+        }
+        increase_regularization(s);
+        if (s->preg == c->reg_max)
+            return RH5_SOLVER_REG_LIMIT;
+    }
+}
+
+/* DDP._line_search with FDDP's model and acceptance. Returns whether a step was taken. */
+static int line_search(rh5_solver *s, double dg, double dq, int *n_forward, double *dV_out,
+                       double *dV_exp_out)
+{
+    const rh5_settings *c = &s->settings;
+    double dV = NAN, dV_exp = NAN;
+    for (int i = 0; i < c->n_alphas; ++i) {
+        const double alpha = c->alphas[i];
+        s->steplength = alpha;
+        ++*n_forward;
+        const int keep_gaps = !(s->is_feasible || alpha == 1.0);
+        const int gap_dxs = !s->is_feasible;
+        double cost_try = NAN;
+        int failed = -1;
+        const int rolled = rh5_rollout(
+            s->T, s->nx, s->ndx, s->nus, s->x0, s->xs, s->us, s->k, s->K, s->fs, alpha,
+            keep_gaps, s->bounded, s->lb, s->ub, s->fn, s->param_p, s->res_try, s->seen,
+            s->seen, s->seen, (uintptr_t)s->problem.integrate.fn,
+            (uintptr_t)s->problem.difference.fn, s->xs_try, s->us_try,
+            gap_dxs ? s->dxs : NULL, s->arg, s->resw, s->iw, s->w, s->scratch, &cost_try,
+            &failed);
+        if (rolled != RH5_ROLL_OK) /* as DDP._line_search: a failed trial is skipped */
+            continue;
+        dV = s->cost - cost_try;
+        double dv = 0.0;
+        if (!s->is_feasible)
+            dv = rh5_gap_model(s->T, s->ndx, s->fs, s->Vxx, s->dxs, s->tmp);
+        s->d0 = dg + dv;
+        s->d1 = dq - 2.0 * dv;
+        dV_exp = alpha * (s->d0 + 0.5 * alpha * s->d1);
+        int accept;
+        if (dV_exp >= 0.0)
+            accept = fabs(s->d0) < c->th_grad || dV > c->th_acceptstep * dV_exp;
+        else
+            accept = !s->is_feasible && dV > c->th_acceptnegstep * dV_exp;
+        if (accept) {
+            s->was_feasible = s->is_feasible;
+            s->is_feasible = s->was_feasible || alpha == 1.0;
+            double *x = s->xs; s->xs = s->xs_try; s->xs_try = x;
+            double *u = s->us; s->us = s->us_try; s->us_try = u;
+            double *v = s->vals; s->vals = s->vals_try; s->vals_try = v;
+            uintptr_t *r = s->res; s->res = s->res_try; s->res_try = r;
+            s->values_valid = 1;
+            s->cost = cost_try;
+            *dV_out = dV;
+            *dV_exp_out = dV_exp;
+            return 1;
+        }
+    }
+    *dV_out = dV;
+    *dV_exp_out = dV_exp;
+    return 0;
+}
+
+/* DDP._result: re-evaluate the returned trajectory (cost if none yet, gaps, finiteness). */
+static void final_evaluation(rh5_solver *s)
+{
+    const int T = s->T, nx = s->nx, ndx = s->ndx;
+    if (calc_values(s, s->xs, s->us, s->res_try)) {
+        if (s->status != RH5_SOLVER_NAN)
+            s->status = RH5_SOLVER_FUNCTION;
+        return;
+    }
+    double *v = s->vals; s->vals = s->vals_try; s->vals_try = v;
+    uintptr_t *r = s->res; s->res = s->res_try; s->res_try = r;
+    s->values_valid = 1;
+    double cost = 0.0, gap = 0.0, g;
+    for (int t = 0; t <= T; ++t)
+        cost += s->vals[s->val_offset[t] + nx];
+    int bad = difference(s, s->xs, s->x0, s->tmp, &gap);
+    for (int t = 0; t < T && !bad; ++t) {
+        bad = difference(s, s->xs + (ptrdiff_t)(t + 1) * nx, s->vals + s->val_offset[t],
+                         s->tmp, &g);
+        gap = g > gap || g != g ? g : gap;
+    }
+    (void)ndx;
+    s->gap_norm = bad ? NAN : gap;
+    if (isnan(s->cost))
+        s->cost = cost;
+    if (s->status != RH5_SOLVER_NAN && !(isfinite(cost) && isfinite(s->gap_norm)))
+        s->status = RH5_SOLVER_NAN;
+}
+
+int rh5_solver_solve(rh5_solver *s, int max_iter, double init_reg)
+{
+    const rh5_settings *c = &s->settings;
+    if (!all_finite(s->nx, s->x0) || !all_finite((s->T + 1) * s->nx, s->xs) ||
+        !all_finite(s->nu_total, s->us) || init_reg != init_reg) {
+        s->status = RH5_SOLVER_EINPUT;
+        s->iterations = 0;
+        return s->status;
+    }
+    s->was_feasible = 0;
+    s->preg = s->dreg = init_reg < 0.0 ? c->reg_min : init_reg;
+    s->d0 = s->d1 = 0.0;
+    s->stop = s->cost = s->gap_norm = NAN;
+    s->steplength = 0.0;
+    s->iterations = 0;
+    s->failed_knot = -1;
+    s->status = RH5_SOLVER_MAX_ITER;
+    s->values_valid = 0;
+    int recalc = 1;
+    for (int it = 0; it < max_iter; ++it) {
+        int n_backward = 0, n_forward = 0, accepted = 0;
+        double dg = 0.0, dq = 0.0, dV = NAN, dV_exp = NAN;
+        int failure = compute_direction(s, recalc, &n_backward, &dg, &dq);
+        if (!failure && !(isfinite(dg) && isfinite(dq)))
+            failure = RH5_SOLVER_NAN;
+        if (!failure) {
+            accepted = line_search(s, dg, dq, &n_forward, &dV, &dV_exp);
+            recalc = accepted;
+            if (s->steplength > c->th_stepdec)
+                decrease_regularization(s);
+            if (s->steplength <= c->th_stepinc) {
+                increase_regularization(s);
+                if (s->preg == c->reg_max)
+                    failure = RH5_SOLVER_REG_LIMIT;
+            }
+        }
+        if (failure) {
+            s->status = failure;
+            break;
+        }
+        s->stop = fabs(s->d0 + 0.5 * s->d1);
+        if (it < s->log_capacity) {
+            rh5_iteration *r = s->log + it;
+            r->cost = s->cost;
+            r->stop = s->stop;
+            r->steplength = s->steplength;
+            r->preg = s->preg;
+            r->dreg = s->dreg;
+            r->gap_norm = s->gap_norm;
+            r->d0 = s->d0;
+            r->d1 = s->d1;
+            r->dV = dV;
+            r->dV_expected = dV_exp;
+            r->accepted = accepted;
+            r->is_feasible = s->is_feasible;
+            r->n_backward = n_backward;
+            r->n_forward = n_forward;
+        }
+        s->iterations = it + 1;
+        if (s->was_feasible && s->stop < c->th_stop) {
+            s->status = RH5_SOLVER_CONVERGED;
+            break;
+        }
+    }
+    final_evaluation(s);
+    return s->status;
+}
+
+void rh5_solver_result(const rh5_solver *s, rh5_result *out)
+{
+    out->status = s->status;
+    out->iterations = s->iterations;
+    out->is_feasible = s->is_feasible;
+    out->failed_knot = s->failed_knot;
+    out->cost = s->cost;
+    out->stop = s->stop;
+    out->gap_norm = s->gap_norm;
+}
+
+const double *rh5_solver_xs(const rh5_solver *s) { return s->xs; }
+const double *rh5_solver_us(const rh5_solver *s) { return s->us; }
+const rh5_iteration *rh5_solver_log(const rh5_solver *s) { return s->log; }
+
+const double *rh5_solver_forces(const rh5_solver *s, int t)
+{
+    if (t < 0 || t > s->T)
+        return NULL;
+    const rh5_structure *S = s->problem.structures + s->problem.structure_of[t];
+    const int na = S->kind == RH5_KIND_TERMINAL ? 0 : S->nv;
+    return s->vals + s->val_offset[t] + s->nx + 1 + na;
+}

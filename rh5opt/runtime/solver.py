@@ -1,0 +1,286 @@
+"""The whole FDDP / box-FDDP solve in one call of the runtime (``csrc/solver.c``).
+
+:class:`NativeProblem` describes a problem the way the C solver reads it (mirroring
+``rh5_problem`` of ``csrc/rh5_runtime.h``): every knot structure's compiled ``calc`` and
+``diff`` (CasADi-generated C, reached through their symbols, see
+:class:`~rh5opt.runtime.rollout.CasadiSymbol`), each knot's structure and parameter row,
+the state manifold's ``integrate``/``difference``. A problem offers it with the optional
+protocol method ``problem.native_problem()`` (:class:`rh5opt.evaluator.ProblemEvaluator`
+does). :class:`NativeSolver` holds one solver in a numpy-owned workspace (the C code
+allocates nothing) and runs ``rh5_solver_solve``; the numpy solvers of
+:mod:`rh5opt.solvers` stay the reference it is tested against
+(tests/test_solver_native_whole.py).
+"""
+
+from __future__ import annotations
+
+import ctypes
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rh5opt.knots.knot import BLOCKS
+from rh5opt.runtime.library import RuntimeLibrary, load_library
+from rh5opt.runtime.rollout import CasadiSymbol
+
+_KINDS = {"running": 0, "impulse": 1, "terminal": 2}
+
+#: rh5_solver_solve's status codes and the names rh5opt.solvers.SolveResult uses.
+STATUS = {0: "converged", 1: "max_iter", 2: "regularization_limit", 3: "nan",
+          4: "assembly_failure", 5: "function_failure", -1: "bad_input",
+          -2: "workspace", -3: "unsupported_problem"}
+
+MAX_ALPHAS = 32
+
+
+class _Function(ctypes.Structure):
+    _fields_ = [("fn", ctypes.c_void_p), ("sz_arg", ctypes.c_longlong),
+                ("sz_res", ctypes.c_longlong), ("sz_iw", ctypes.c_longlong),
+                ("sz_w", ctypes.c_longlong)]
+
+    @classmethod
+    def of(cls, symbol: CasadiSymbol) -> _Function:
+        return cls(symbol.address, symbol.sz_arg, symbol.sz_res, symbol.sz_iw, symbol.sz_w)
+
+
+class _Structure(ctypes.Structure):
+    _fields_ = [("calc", _Function), ("diff", _Function), ("kind", ctypes.c_int),
+                ("nv", ctypes.c_int), ("nc", ctypes.c_int), ("nu", ctypes.c_int),
+                ("dt", ctypes.c_double), ("n_params", ctypes.c_int),
+                ("blocks", ctypes.c_uint)]
+
+
+class _Problem(ctypes.Structure):
+    _fields_ = [("T", ctypes.c_int), ("nx", ctypes.c_int), ("ndx", ctypes.c_int),
+                ("n_structures", ctypes.c_int), ("structures", ctypes.c_void_p),
+                ("structure_of", ctypes.c_void_p), ("params", ctypes.c_void_p),
+                ("integrate", _Function), ("difference", _Function), ("x0", ctypes.c_void_p),
+                ("bounded", ctypes.c_void_p), ("u_lb", ctypes.c_void_p),
+                ("u_ub", ctypes.c_void_p), ("log_capacity", ctypes.c_int)]
+
+
+class _Settings(ctypes.Structure):
+    _fields_ = [(name, ctypes.c_double) for name in (
+        "th_stop", "th_grad", "th_acceptstep", "th_acceptnegstep", "th_stepdec", "th_stepinc",
+        "reg_incfactor", "reg_decfactor", "reg_min", "reg_max")] + [
+        ("n_alphas", ctypes.c_int), ("alphas", ctypes.c_double * MAX_ALPHAS),
+        ("qp_max_iter", ctypes.c_int), ("qp_th_acceptstep", ctypes.c_double),
+        ("qp_th_grad", ctypes.c_double), ("qp_reg", ctypes.c_double),
+        ("qp_n_alphas", ctypes.c_int), ("qp_alphas", ctypes.c_double * MAX_ALPHAS)]
+
+
+class Iteration(ctypes.Structure):
+    """``rh5_iteration``: one iteration of the C solve (see ddp.IterationRecord)."""
+
+    _fields_ = [(name, ctypes.c_double) for name in (
+        "cost", "stop", "steplength", "preg", "dreg", "gap_norm", "d0", "d1", "dV",
+        "dV_expected")] + [(name, ctypes.c_int) for name in (
+            "accepted", "is_feasible", "n_backward", "n_forward")]
+
+
+class _Result(ctypes.Structure):
+    _fields_ = [("status", ctypes.c_int), ("iterations", ctypes.c_int),
+                ("is_feasible", ctypes.c_int), ("failed_knot", ctypes.c_int),
+                ("cost", ctypes.c_double), ("stop", ctypes.c_double),
+                ("gap_norm", ctypes.c_double)]
+
+
+@dataclass
+class StructureBinding:
+    """One knot structure: its compiled functions and sizes (``rh5_structure``)."""
+
+    calc: CasadiSymbol
+    diff: CasadiSymbol
+    kind: str
+    nv: int
+    nc: int
+    nu: int
+    dt: float
+    n_params: int
+    blocks: tuple[str, ...]
+
+
+@dataclass
+class NativeProblem:
+    """A problem as ``rh5_solver_init`` reads it; see the module docstring.
+
+    ``params[t]`` is knot ``t``'s parameter row (a view of the problem's storage, copied
+    into the solver before every solve). ``keep`` holds whatever must stay alive.
+    """
+
+    T: int
+    nx: int
+    ndx: int
+    x0: np.ndarray
+    structures: list[StructureBinding]
+    structure_of: np.ndarray
+    params: list[np.ndarray]
+    integrate: CasadiSymbol
+    difference: CasadiSymbol
+    keep: list = field(default_factory=list)
+
+
+@dataclass
+class NativeSolveOutcome:
+    """What one ``rh5_solver_solve`` returned (arrays are copies)."""
+
+    status: str
+    code: int
+    iterations: int
+    is_feasible: bool
+    failed_knot: int
+    cost: float
+    stop: float
+    gap_norm: float
+    xs: np.ndarray
+    us: np.ndarray
+    log: list[dict]
+
+
+def _address(a: np.ndarray) -> int:
+    return a.ctypes.data
+
+
+class NativeSolver:
+    """One C solver for ``problem`` with the given settings (box-FDDP if ``bounded``).
+
+    Args:
+        problem: the :class:`NativeProblem`.
+        settings: the solver's settings by ``rh5_settings`` field name (``alphas`` a
+            sequence); missing ones take Crocoddyl's defaults (``rh5_settings_default``).
+        nus: controls per running knot (for packing).
+        bounded, u_lb, u_ub: box-FDDP's bounds per running knot (None: FDDP).
+        log_capacity: iterations recorded; a solve with more re-creates the solver.
+    """
+
+    def __init__(self, problem: NativeProblem, settings: dict, nus: Sequence[int],
+                 bounded: Sequence[bool] | None = None,
+                 u_lb: Sequence[np.ndarray | None] | None = None,
+                 u_ub: Sequence[np.ndarray | None] | None = None,
+                 log_capacity: int = 1000, library: RuntimeLibrary | None = None) -> None:
+        self.library = library if library is not None else load_library()
+        self.lib = self.library.kernels
+        self.problem = problem
+        self.nus = [int(n) for n in nus]
+        self.offsets = np.concatenate([[0], np.cumsum(self.nus)]).astype(int)
+        self.nu_total = int(self.offsets[-1])
+        self._settings_dict = dict(settings)
+        self._bounds = (bounded, u_lb, u_ub)
+        self._build(log_capacity)
+
+    # ------------------------------------------------------------------ setup
+    def _build(self, log_capacity: int) -> None:
+        p = self.problem
+        keep: list = []
+        structs = (_Structure * len(p.structures))()
+        for i, s in enumerate(p.structures):
+            mask = 0
+            for name in s.blocks:
+                mask |= 1 << BLOCKS.index(name)
+            structs[i] = _Structure(_Function.of(s.calc), _Function.of(s.diff), _KINDS[s.kind],
+                                    s.nv, s.nc, s.nu, float(s.dt), s.n_params, mask)
+        structure_of = np.ascontiguousarray(p.structure_of, dtype=np.intc)
+        params = [np.ascontiguousarray(r, dtype=float) for r in p.params]
+        param_ptrs = np.array([_address(r) for r in params], dtype=np.uintp)
+        x0 = np.ascontiguousarray(p.x0, dtype=float)
+        bounded, u_lb, u_ub = self._bounds
+        flags = lb = ub = None
+        if bounded is not None:
+            flags = np.array([bool(b) for b in bounded], dtype=np.uint8)
+            lb, ub = np.zeros(max(self.nu_total, 1)), np.zeros(max(self.nu_total, 1))
+            for t, b in enumerate(flags):
+                o, n = self.offsets[t], self.nus[t]
+                if b and n:
+                    lb[o:o + n] = u_lb[t]
+                    ub[o:o + n] = u_ub[t]
+        keep += [structs, structure_of, params, param_ptrs, x0, flags, lb, ub]
+        cp = _Problem(p.T, p.nx, p.ndx, len(p.structures), ctypes.addressof(structs),
+                      _address(structure_of), _address(param_ptrs), _Function.of(p.integrate),
+                      _Function.of(p.difference), _address(x0),
+                      0 if flags is None else _address(flags), 0 if lb is None else _address(lb),
+                      0 if ub is None else _address(ub), int(log_capacity))
+        keep.append(cp)
+        settings = _Settings()
+        self.lib.rh5_settings_default(ctypes.byref(settings))
+        for name, value in self._settings_dict.items():
+            if name in ("alphas", "qp_alphas"):
+                alphas = [float(a) for a in value]
+                if not 1 <= len(alphas) <= MAX_ALPHAS:
+                    raise ValueError(f"the native solver takes 1 to {MAX_ALPHAS} {name}, "
+                                     f"got {len(alphas)}")
+                setattr(settings, name.replace("alphas", "n_alphas"), len(alphas))
+                target = getattr(settings, name)
+                for i, a in enumerate(alphas):
+                    target[i] = a
+            else:
+                setattr(settings, name, value)
+        size = self.lib.rh5_solver_workspace_size(ctypes.byref(cp))
+        if size < 0:
+            raise ValueError("the native solver rejects this problem description")
+        self._workspace = np.zeros(size // 8 + 1)  # float64: 8-byte aligned
+        handle = ctypes.c_void_p()
+        code = self.lib.rh5_solver_init(_address(self._workspace), self._workspace.nbytes,
+                                        ctypes.byref(cp), ctypes.byref(settings),
+                                        ctypes.byref(handle))
+        if code != 0:
+            raise ValueError(f"rh5_solver_init failed: {STATUS.get(code, code)}")
+        self._handle = handle.value
+        self._params = params
+        self._keep = keep
+        self.log_capacity = int(log_capacity)
+        self.workspace_bytes = int(size)
+
+    # ------------------------------------------------------------------ solve
+    def solve(self, xs: Sequence[np.ndarray], us: Sequence[np.ndarray], *, is_feasible: bool,
+              max_iter: int, init_reg: float, x0: np.ndarray | None = None) -> NativeSolveOutcome:
+        """One whole solve from the guess ``(xs, us)`` (and ``x0``, default the problem's);
+        returns its outcome. Raises ValueError for non-finite inputs (the C code's
+        RH5_SOLVER_EINPUT)."""
+        if max_iter > self.log_capacity:
+            self._build(max_iter)
+        p, lib, h = self.problem, self.lib, self._handle
+        for t, row in enumerate(p.params):  # the problem's parameters may have changed
+            if lib.rh5_solver_set_params(h, t, _address(np.ascontiguousarray(row, dtype=float))):
+                raise ValueError(f"knot {t}: non-finite parameters")
+        x0 = np.ascontiguousarray(p.x0 if x0 is None else x0, dtype=float)
+        if lib.rh5_solver_set_x0(h, _address(x0)):
+            raise ValueError("x0 holds non-finite values")
+        X = np.ascontiguousarray(np.concatenate([np.asarray(x, dtype=float).ravel()
+                                                 for x in xs]))
+        U = np.zeros(max(self.nu_total, 1))
+        if self.nu_total:
+            U[:self.nu_total] = np.concatenate([np.asarray(u, dtype=float).ravel() for u in us])
+        if X.size != (p.T + 1) * p.nx:
+            raise ValueError(f"xs holds {X.size} values, expected {(p.T + 1) * p.nx}")
+        if lib.rh5_solver_warm_start(h, _address(X), _address(U), int(bool(is_feasible))):
+            raise ValueError("the warm start holds non-finite values")
+        code = lib.rh5_solver_solve(h, int(max_iter), float(init_reg))
+        res = _Result()
+        lib.rh5_solver_result(h, ctypes.byref(res))
+        xs_out = np.ctypeslib.as_array(ctypes.cast(lib.rh5_solver_xs(h), ctypes.POINTER(
+            ctypes.c_double)), shape=((p.T + 1) * p.nx,)).reshape(p.T + 1, p.nx).copy()
+        us_out = np.zeros(0)
+        if self.nu_total:
+            us_out = np.ctypeslib.as_array(ctypes.cast(lib.rh5_solver_us(h), ctypes.POINTER(
+                ctypes.c_double)), shape=(self.nu_total,)).copy()
+        log_ptr = ctypes.cast(lib.rh5_solver_log(h), ctypes.POINTER(Iteration))
+        log = [{name: getattr(log_ptr[i], name) for name, _ in Iteration._fields_}
+               for i in range(res.iterations)]
+        return NativeSolveOutcome(
+            status=STATUS.get(code, str(code)), code=int(code), iterations=int(res.iterations),
+            is_feasible=bool(res.is_feasible), failed_knot=int(res.failed_knot),
+            cost=float(res.cost), stop=float(res.stop), gap_norm=float(res.gap_norm),
+            xs=xs_out, us=us_out, log=log)
+
+    def forces(self, t: int, nc: int) -> np.ndarray:
+        """Knot ``t``'s contact forces (``nc`` values) at the last returned trajectory."""
+        ptr = self.lib.rh5_solver_forces(self._handle, int(t))
+        if not ptr or nc == 0:
+            return np.zeros(0)
+        return np.ctypeslib.as_array(ctypes.cast(ptr, ctypes.POINTER(ctypes.c_double)),
+                                     shape=(nc,)).copy()
+
+    def controls(self, us: np.ndarray) -> list[np.ndarray]:
+        o = self.offsets
+        return [us[o[t]:o[t + 1]].copy() for t in range(len(self.nus))]

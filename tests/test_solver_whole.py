@@ -1,0 +1,171 @@
+"""The whole FDDP / box-FDDP solve in one C call (rh5opt.runtime.solver) against the numpy
+reference solvers (``backend="python"``: numpy backward pass, box QP and Python rollout,
+Pinocchio's state geometry), on the shortened W2 case (tests/data/walk-short.toml).
+
+Oracle and tolerances: the reference solvers follow Crocoddyl 3.2 (tests/test_solvers.py).
+The C solve must take the same iterations (count, step lengths, feasibility, status) and
+reach the same cost to 1e-9 relative per iteration; the returned trajectory is compared to
+1e-9 (states) and 1e-6 (controls, whose differences the feedback gains amplify: measured
+8e-14 and 8e-12), as in tests/test_rollout_native.py.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rh5opt.cases import load_case
+from rh5opt.evaluator import ProblemEvaluator
+from rh5opt.runtime.library import compiler_present, load_library
+from rh5opt.runtime.solver import NativeSolver
+from rh5opt.solvers import FDDP, BoxFDDP
+
+SHORT = Path(__file__).parent / "data" / "walk-short.toml"
+COST_RTOL = 1e-9
+
+pytestmark = pytest.mark.skipif(not compiler_present(), reason="no C compiler here")
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _runtime_builds():
+    """Fail (not skip) every test here if the runtime does not build or load."""
+    load_library()
+
+
+def _evaluator(control_bounds: str) -> ProblemEvaluator:
+    case = load_case(SHORT)
+    case = dataclasses.replace(case, solver=dataclasses.replace(case.solver,
+                                                                control_bounds=control_bounds))
+    return ProblemEvaluator(case.build(), verbose=False)
+
+
+@pytest.fixture(scope="module")
+def effort() -> ProblemEvaluator:
+    return _evaluator("effort")
+
+
+@pytest.fixture(scope="module")
+def unbounded() -> ProblemEvaluator:
+    return _evaluator("none")
+
+
+def _guess(ev: ProblemEvaluator, gaps: bool = False):
+    """``[x0] * (T + 1)`` and quasi-static controls (a rollout, nearly), or with ``gaps``
+    joint velocities that make every knot's gap non-zero (FDDP's infeasible branch)."""
+    xs = [ev.problem.x0.copy() for _ in range(ev.T + 1)]
+    us = ev.problem.quasi_static_controls(xs)
+    if gaps:
+        nq = ev.nx - ev.ndx // 2
+        rng = np.random.default_rng(3)
+        for x in xs[1:]:
+            x[nq + 6:] += 0.3 * rng.standard_normal(ev.nx - nq - 6)
+    return xs, us
+
+
+def _max_abs(a, b) -> float:
+    return max(float(np.abs(x - y).max(initial=0.0)) for x, y in zip(a, b))
+
+
+@pytest.mark.parametrize("cls,bounds,init_reg,gaps", [(BoxFDDP, "effort", None, False),
+                                                      (BoxFDDP, "effort", 0.1, True),
+                                                      (FDDP, "none", 0.1, True)])
+def test_whole_solve_takes_the_reference_iterates(cls, bounds, init_reg, gaps, effort,
+                                                  unbounded):
+    ev = effort if bounds == "effort" else unbounded
+    xs, us = _guess(ev, gaps)
+    seen = []
+    native = cls(ev, th_stop=1e-7, callbacks=[seen.append])
+    assert native._whole_problem is not None
+    nat = native.solve(xs, us, max_iter=60, init_reg=init_reg)
+    assert "native_solve" in nat.timings  # one C call made the iterations
+    ref = cls(ev, th_stop=1e-7, backend="python").solve(xs, us, max_iter=60, init_reg=init_reg)
+    assert nat.status == ref.status == "converged"
+    assert nat.iterations == ref.iterations and len(nat.log) == len(ref.log)
+    assert [r.steplength for r in nat.log] == [r.steplength for r in ref.log]
+    assert [r.n_forward for r in nat.log] == [r.n_forward for r in ref.log]
+    assert [r.n_backward for r in nat.log] == [r.n_backward for r in ref.log]
+    assert [r.is_feasible for r in nat.log] == [r.is_feasible for r in ref.log]
+    assert [r.preg for r in nat.log] == [r.preg for r in ref.log]
+    if gaps:  # the first iteration linearized an infeasible guess (FDDP's gap terms)
+        assert nat.log[0].gap_norm > 1e-3
+    for a, b in zip(nat.log, ref.log):
+        assert abs(a.cost - b.cost) <= COST_RTOL * abs(b.cost)
+        assert abs(a.stop - b.stop) <= 1e-6 * abs(b.stop) + 1e-12
+    assert abs(nat.cost - ref.cost) <= COST_RTOL * abs(ref.cost)
+    assert abs(nat.gap_norm - ref.gap_norm) <= 1e-12
+    assert _max_abs(nat.xs, ref.xs) <= 1e-9
+    assert _max_abs(nat.us, ref.us) <= 1e-6
+    assert [r.iteration for r in seen] == list(range(nat.iterations))  # callbacks after
+
+
+def test_parameters_set_on_the_problem_reach_the_next_solve(effort):
+    xs, us = _guess(effort)
+    solver = BoxFDDP(effort, th_stop=1e-7)
+    before = solver.solve(xs, us, max_iter=3)
+    p = effort.knot_parameters(effort.T)
+    try:
+        effort.set_knot_parameters(effort.T, p * 0.9 + 0.01)
+        after = solver.solve(xs, us, max_iter=3)
+        ref = BoxFDDP(effort, th_stop=1e-7, backend="python").solve(xs, us, max_iter=3)
+    finally:
+        effort.set_knot_parameters(effort.T, p)
+    assert abs(after.cost - before.cost) > 1e-6 * abs(before.cost)
+    assert abs(after.cost - ref.cost) <= COST_RTOL * abs(ref.cost)
+
+
+def _fresh_solver(ev: ProblemEvaluator) -> NativeSolver:
+    s = BoxFDDP(ev, th_stop=1e-7)
+    return NativeSolver(ev.native_problem(), s._native_settings_for_solve(), s.nus,
+                        s._bounded, s.u_lb, s.u_ub, log_capacity=60)
+
+
+def test_nan_in_x0_or_warm_start_is_an_error_status_not_a_crash(effort):
+    solver = _fresh_solver(effort)
+    lib, h = solver.lib, solver._handle
+    x0 = effort.x0.copy()
+    x0[3] = np.nan
+    assert lib.rh5_solver_set_x0(h, x0.ctypes.data) == -1
+    xs = np.tile(effort.x0, (effort.T + 1, 1))
+    xs[5, 2] = np.inf
+    us = np.zeros(max(solver.nu_total, 1))
+    assert lib.rh5_solver_warm_start(h, xs.ctypes.data, us.ctypes.data, 0) == -1
+    us[0] = np.nan
+    assert lib.rh5_solver_warm_start(h, None, us.ctypes.data, 0) == -1
+    assert lib.rh5_solver_solve(h, 5, ctypes.c_double(np.nan)) == -1  # NaN init_reg
+    with pytest.raises(ValueError, match="non-finite"):
+        solver.solve(list(xs), [np.zeros(n) for n in solver.nus], is_feasible=False,
+                     max_iter=3, init_reg=0.1)
+    with pytest.raises(ValueError, match=r"us_init\[0\].*non-finite"):
+        BoxFDDP(effort).solve(None, [np.full(n, np.nan) for n in solver.nus])
+
+
+def test_two_instances_in_two_threads_equal_each_alone(effort):
+    """Different x0 (a shifted base height) in two threads at once vs each solved alone."""
+    xs, us = _guess(effort)
+    starts = [effort.x0.copy(), effort.x0.copy()]
+    starts[1][2] += 0.01
+    alone = []
+    for x0 in starts:
+        alone.append(_fresh_solver(effort).solve(xs, us, is_feasible=False, max_iter=30,
+                                                 init_reg=0.1, x0=x0))
+    solvers = [_fresh_solver(effort) for _ in starts]
+    together: list = [None, None]
+
+    def run(i):
+        together[i] = solvers[i].solve(xs, us, is_feasible=False, max_iter=30, init_reg=0.1,
+                                       x0=starts[i])
+
+    threads = [threading.Thread(target=run, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert alone[0].cost != alone[1].cost
+    for a, b in zip(alone, together):
+        assert a.iterations == b.iterations and a.status == b.status
+        assert a.cost == b.cost and np.array_equal(a.xs, b.xs) and np.array_equal(a.us, b.us)
