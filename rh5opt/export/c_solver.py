@@ -1,0 +1,565 @@
+"""``rh5opt export-c CASE --out DIR``: a self-contained C99 solver of one case.
+
+The directory holds everything needed to solve the case without Python, CasADi or BLAS:
+
+- ``s<i>_<kind>_calc.c``, ``s<i>_<kind>_diff.c``: the CasADi-generated value and
+  derivative-block functions of every knot structure ``i`` (the code rh5opt compiles into
+  its cache, with the function renamed so that structures of one kind do not clash);
+  ``state_integrate.c``, ``state_difference.c``: the state manifold;
+- ``rh5_runtime.h``, ``assembly.c``, ``backward.c``, ``rollout.c``, ``solver.c``: the
+  native runtime (rh5opt/runtime/csrc), the whole box-FDDP solve included;
+- ``problem.c``: the problem as data (x0, knot parameters, bounds, time steps, the
+  solver settings, the case's initial guess) and ``rh5opt_solver.h``, the API;
+- ``main.c`` (the program ``solve``: solves the case, prints the iterations, writes
+  ``solution.csv``, last line ``iterations=N cost=C solve_time_s=T status=S``),
+  ``threads_check.c`` (two instances in two threads vs each alone) and a ``Makefile``
+  (``make``, ``make asan``, ``make threads_check``; plain ``cc``, libc and libm only).
+
+Compiler flags follow the Python package's, so that the exported solve takes the same
+iterates: the knot functions ``-O1`` (rh5opt.evaluator.KNOT_FLAGS), the manifold ``-O2``,
+the runtime ``-std=gnu99 -O3 -march=native`` (``make OPT=-O3`` for a portable build).
+
+Refused, with a message naming the feature: RK4 knots, hard constraints (the augmented
+Lagrangian loop), sequences of problems (``count > 1``), solvers other than box-FDDP/FDDP.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from rh5opt.export.atomic import write_text_atomic
+from rh5opt.knots.knot import BLOCKS
+from rh5opt.runtime.library import SOURCES, source_files
+from rh5opt.runtime.robot_rollout import manifold_functions
+
+_KINDS = {"running": "RH5_KIND_RUNNING", "impulse": "RH5_KIND_IMPULSE",
+          "terminal": "RH5_KIND_TERMINAL"}
+KNOT_OPT = "-O1"      # rh5opt.evaluator.KNOT_FLAGS
+MANIFOLD_OPT = "-O2"  # rh5opt.runtime.robot_rollout.MANIFOLD_FLAGS
+RUNTIME_OPT = "-O3 -march=native"  # rh5opt.runtime.library.FLAG_CHOICES[0]
+
+
+class ExportError(ValueError):
+    """The case uses something the exported C solver does not have (the message names it)."""
+
+
+@dataclass
+class ExportInfo:
+    """What was written: the directory, its files and sizes, and the case's figures."""
+
+    directory: Path
+    files: list[str]
+    bytes: int
+    structures: int
+    knots: int
+    seconds: float
+
+
+def _c_double(v: float) -> str:
+    """An exact C99 literal (hexadecimal floating point; INFINITY/NAN for the others)."""
+    v = float(v)
+    if math.isnan(v):
+        return "NAN"
+    if math.isinf(v):
+        return "INFINITY" if v > 0 else "-INFINITY"
+    return v.hex()
+
+
+def _c_array(values, per_line: int = 4) -> str:
+    items = [_c_double(v) for v in np.ravel(values)] or ["0"]
+    lines = [", ".join(items[i:i + per_line]) for i in range(0, len(items), per_line)]
+    return "{\n    " + ",\n    ".join(lines) + "\n}"
+
+
+def _generate(f: ca.Function, name: str) -> str:
+    """C code of ``f`` whose exported symbols are ``name`` and ``name_*``."""
+    for i in range(f.n_out()):
+        if not f.sparsity_out(i).is_dense():
+            raise ExportError(f"output {i} of {f.name()!r} is sparse (the C solver reads "
+                              "dense outputs)")
+    generator = ca.CodeGenerator(f"rh5opt_{name}", {"with_header": False})
+    generator.add(f)
+    code = generator.dump()
+    return re.sub(r"\b" + re.escape(f.name()) + r"(?=\W|_)", name, code)
+
+
+def _densified(f: ca.Function, name: str) -> ca.Function:
+    x = f.sx_in()
+    outs = f.call(x)
+    return ca.Function(name, x, [ca.densify(o) for o in outs], f.name_in(), f.name_out())
+
+
+def _refuse_unsupported(case) -> None:
+    if case.count != 1:
+        raise ExportError(f"case {case.name!r} is a sequence of {case.count} problems "
+                          "(count > 1); export-c writes the solver of one problem")
+    if case.solver.hard:
+        raise ExportError(f"case {case.name!r} has hard constraints ([solver] hard = true: "
+                          "the augmented-Lagrangian loop), which the C solver does not have")
+    if case.solver.name not in ("box-fddp", "fddp"):
+        raise ExportError(f"case {case.name!r} uses the solver {case.solver.name!r}; the C "
+                          "solver is box-FDDP / FDDP")
+
+
+def export_c(case_name, out_dir: str | os.PathLike, *, max_iter: int | None = None) -> ExportInfo:
+    """Write the C solver of ``case_name`` (a shipped case or a path) into ``out_dir``."""
+    from rh5opt.cases import load_case
+
+    t0 = time.perf_counter()
+    case = load_case(case_name)
+    _refuse_unsupported(case)
+    problem = case.build()
+    knots = problem.all_knots
+    rk4 = sorted({i for i, k in enumerate(knots) if k.structure.integrator == "rk4"})
+    if rk4:
+        raise ExportError(f"case {case.name!r} has RK4 knots (integrator = \"rk4\", knots "
+                          f"{rk4[0]}..{rk4[-1]}); the C solver integrates with symplectic Euler "
+                          "only")
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ExportError(f"--out {str(out)!r} exists and is not a directory")
+    out.mkdir(parents=True, exist_ok=True)
+
+    robot = problem.robot
+    nq, nv = robot.nq, robot.nv
+    nx, ndx, T = nq + nv, 2 * nv, problem.T
+    by_structure: dict[int, list[int]] = {}
+    for i, k in enumerate(knots):
+        by_structure.setdefault(id(k.structure), []).append(i)
+    files: dict[str, str] = {}
+    structures, structure_of = [], [0] * (T + 1)
+    knot_files: list[str] = []
+    for si, ids in enumerate(by_structure.values()):
+        s = knots[ids[0]].structure
+        F = s.functions()
+        names = {}
+        for role, f in (("calc", F.calc), ("diff", F.diff)):
+            name = f"s{si}_{F.kind}_{role}"
+            files[f"{name}.c"] = _generate(f, name)
+            knot_files.append(f"{name}.c")
+            names[role] = (name, f)
+        mask = sum(1 << BLOCKS.index(b) for b in F.blocks)
+        structures.append((names, F, mask, int(knots[ids[0]].parameter_vector().size)))
+        for t in ids:
+            structure_of[t] = si
+    integrate, difference = manifold_functions(robot.model, nq, nv)
+    manifold = {}
+    for f in (integrate, difference):
+        g = _densified(f, f.name())
+        files[f"{f.name()}.c"] = _generate(g, f.name())
+        manifold[f.name()] = g
+
+    params = [k.parameter_vector() for k in knots]
+    nus = [k.structure.nu for k in problem.knots]
+    u_lb, u_ub = problem.control_limits()
+    bounded = [lb is not None and ub is not None and bool(np.isfinite(lb).any())
+               and bool(np.isfinite(ub).any()) for lb, ub in zip(u_lb, u_ub)]
+    if case.solver.name == "fddp":
+        bounded = [False] * T
+    lb = np.concatenate([np.asarray(u_lb[t], float) if bounded[t] else np.zeros(nus[t])
+                         for t in range(T)] or [np.zeros(0)])
+    ub = np.concatenate([np.asarray(u_ub[t], float) if bounded[t] else np.zeros(nus[t])
+                         for t in range(T)] or [np.zeros(0)])
+    xs_guess = [problem.x0.copy() for _ in range(T + 1)]
+    us_guess = np.concatenate([np.ravel(u) for u in problem.quasi_static_controls(xs_guess)]
+                              or [np.zeros(0)])
+    settings = {"th_stop": case.solver.th_stop}
+    iterations = case.solver.max_iter if max_iter is None else int(max_iter)
+
+    files["problem.c"] = _problem_c(case, T, nx, ndx, structures, structure_of, params,
+                                    problem.x0, bounded, lb, ub, us_guess, manifold, settings)
+    files["rh5opt_solver.h"] = _solver_h(case, T, nx, ndx, int(sum(nus)), iterations,
+                                         case.solver.init_reg)
+    files["main.c"] = _MAIN_C
+    files["threads_check.c"] = _THREADS_C
+    runtime = source_files()
+    files.update(runtime)
+    files["Makefile"] = _makefile(knot_files, ["state_integrate.c", "state_difference.c"])
+    files["README.txt"] = _README.format(case=case.name, T=T, nx=nx, structures=len(structures))
+    total = 0
+    for name, text in files.items():
+        write_text_atomic(out / name, text)
+        total += len(text.encode())
+    return ExportInfo(out, sorted(files), total, len(structures), T + 1,
+                      time.perf_counter() - t0)
+
+
+def _function_init(name: str, f: ca.Function) -> str:
+    return f"{{{name}, {f.sz_arg()}, {f.sz_res()}, {f.sz_iw()}, {f.sz_w()}}}"
+
+
+def _problem_c(case, T, nx, ndx, structures, structure_of, params, x0, bounded, lb, ub,
+               us_guess, manifold, settings) -> str:
+    decl = []
+    rows = []
+    for names, F, mask, n_params in structures:
+        for role in ("calc", "diff"):
+            decl.append(f"int {names[role][0]}(const double **arg, double **res, "
+                        "long long *iw, double *w, int mem);")
+        nu = F.nu if F.kind == "running" else 0
+        rows.append(f"    {{{_function_init(*names['calc'])}, {_function_init(*names['diff'])}, "
+                    f"{_KINDS[F.kind]}, {F.nv}, {F.nc}, {nu}, {_c_double(F.dt)}, {n_params}, "
+                    f"{mask}u}}")
+    for name in manifold:
+        decl.append(f"int {name}(const double **arg, double **res, long long *iw, double *w, "
+                    "int mem);")
+    param_arrays = "\n".join(
+        f"static const double params_{t}[] = {_c_array(p)};" for t, p in enumerate(params))
+    param_table = ", ".join(f"params_{t}" for t in range(T + 1))
+    nu_total = int(us_guess.size)
+    return f"""/* The problem of case {case.name!r} as data (generated by `rh5opt export-c`). */
+#include <math.h>
+#include <stddef.h>
+
+#include "rh5opt_solver.h"
+
+{chr(10).join(decl)}
+
+static const rh5_structure structures[{len(structures)}] = {{
+{(',' + chr(10)).join(rows)}
+}};
+
+static const int structure_of[{T + 1}] = {{{', '.join(str(s) for s in structure_of)}}};
+
+{param_arrays}
+
+static const double *const params[{T + 1}] = {{{param_table}}};
+
+static const double x0[{nx}] = {_c_array(x0)};
+
+static const unsigned char bounded[{T}] = {{{', '.join(str(int(b)) for b in bounded)}}};
+
+static const double u_lb[{max(nu_total, 1)}] = {_c_array(lb)};
+
+static const double u_ub[{max(nu_total, 1)}] = {_c_array(ub)};
+
+static const double guess_us[{max(nu_total, 1)}] = {_c_array(us_guess)};
+
+static const rh5_problem the_problem = {{
+    {T}, {nx}, {ndx}, {len(structures)}, structures, structure_of, params,
+    {_function_init("state_integrate", manifold["state_integrate"])},
+    {_function_init("state_difference", manifold["state_difference"])},
+    x0, bounded, u_lb, u_ub, RH5OPT_MAX_ITER > 1000 ? RH5OPT_MAX_ITER : 1000
+}};
+
+const rh5_problem *rh5opt_problem(void) {{ return &the_problem; }}
+
+const double *rh5opt_x0(void) {{ return x0; }}
+
+const double *rh5opt_guess_us(void) {{ return guess_us; }}
+
+int rh5opt_knot_params_size(int knot)
+{{
+    return knot < 0 || knot > {T} ? -1 : structures[structure_of[knot]].n_params;
+}}
+
+void rh5opt_settings(rh5_settings *s)
+{{
+    rh5_settings_default(s);
+    s->th_stop = {_c_double(settings['th_stop'])};
+}}
+
+int64_t rh5opt_workspace_size(void) {{ return rh5_solver_workspace_size(&the_problem); }}
+
+int rh5opt_init(void *mem, int64_t bytes, rh5_solver **solver)
+{{
+    rh5_settings s;
+    rh5opt_settings(&s);
+    return rh5_solver_init(mem, bytes, &the_problem, &s, solver);
+}}
+"""
+
+
+def _solver_h(case, T, nx, ndx, nu_total, max_iter, init_reg) -> str:
+    return f"""/* rh5opt_solver.h: the C solver of case {case.name!r} (generated by `rh5opt export-c`).
+ *
+ * Usage (no allocation inside; the memory is the caller's, two instances are independent):
+ *     int64_t n = rh5opt_workspace_size();
+ *     void *mem = malloc(n);           (8-byte aligned)
+ *     rh5_solver *s;  rh5opt_init(mem, n, &s);
+ *     rh5opt_set_x0(s, x0);            (optional; non-finite values: RH5_SOLVER_EINPUT)
+ *     rh5opt_set_references(s, k, p);  (optional: knot k's parameter vector)
+ *     rh5opt_warm_start(s, xs, us, 0); (NULL, NULL: x0 everywhere, zero controls)
+ *     int status = rh5opt_solve(s, RH5OPT_MAX_ITER);
+ *     rh5opt_xs(s), rh5opt_us(s), rh5opt_forces(s, k), rh5opt_result(s, &result)
+ * Status codes and the rh5_* types: rh5_runtime.h.
+ */
+#ifndef RH5OPT_SOLVER_H
+#define RH5OPT_SOLVER_H
+
+#include "rh5_runtime.h"
+
+#define RH5OPT_CASE "{case.name}"
+#define RH5OPT_T {T}
+#define RH5OPT_NX {nx}
+#define RH5OPT_NDX {ndx}
+#define RH5OPT_NU_TOTAL {nu_total}
+#define RH5OPT_MAX_ITER {max_iter}
+#define RH5OPT_INIT_REG {_c_double(init_reg)}
+
+const rh5_problem *rh5opt_problem(void);
+void rh5opt_settings(rh5_settings *settings);
+const double *rh5opt_x0(void);
+const double *rh5opt_guess_us(void); /* the case's initial guess (quasi-static controls) */
+int rh5opt_knot_params_size(int knot);
+int64_t rh5opt_workspace_size(void);
+int rh5opt_init(void *mem, int64_t bytes, rh5_solver **solver);
+
+static inline int rh5opt_set_x0(rh5_solver *s, const double *x0)
+{{ return rh5_solver_set_x0(s, x0); }}
+static inline int rh5opt_set_references(rh5_solver *s, int knot, const double *p)
+{{ return rh5_solver_set_params(s, knot, p); }}
+static inline int rh5opt_warm_start(rh5_solver *s, const double *xs, const double *us,
+                                    int is_feasible)
+{{ return rh5_solver_warm_start(s, xs, us, is_feasible); }}
+static inline int rh5opt_solve(rh5_solver *s, int max_iter)
+{{ return rh5_solver_solve(s, max_iter, RH5OPT_INIT_REG); }}
+static inline const double *rh5opt_xs(const rh5_solver *s) {{ return rh5_solver_xs(s); }}
+static inline const double *rh5opt_us(const rh5_solver *s) {{ return rh5_solver_us(s); }}
+static inline const double *rh5opt_forces(const rh5_solver *s, int knot)
+{{ return rh5_solver_forces(s, knot); }}
+static inline void rh5opt_result(const rh5_solver *s, rh5_result *r) {{ rh5_solver_result(s, r); }}
+
+static inline const char *rh5opt_status_name(int status)
+{{
+    switch (status) {{
+    case RH5_SOLVER_CONVERGED: return "converged";
+    case RH5_SOLVER_MAX_ITER: return "max_iter";
+    case RH5_SOLVER_REG_LIMIT: return "regularization_limit";
+    case RH5_SOLVER_NAN: return "nan";
+    case RH5_SOLVER_ASSEMBLY: return "assembly_failure";
+    case RH5_SOLVER_FUNCTION: return "function_failure";
+    case RH5_SOLVER_EINPUT: return "bad_input";
+    case RH5_SOLVER_EWORKSPACE: return "workspace";
+    default: return "unsupported_problem";
+    }}
+}}
+#endif
+"""
+
+
+def _makefile(knot_files: list[str], manifold_files: list[str]) -> str:
+    runtime = list(SOURCES)
+    objects = [f.replace(".c", ".o") for f in (*runtime, *knot_files, *manifold_files)]
+    rules = []
+    for f in runtime:
+        rules.append(f"{f[:-2]}.o: {f} rh5_runtime.h\n\t$(CC) $(CFLAGS) $(OPT) -c -o $@ {f}")
+    for f in knot_files:
+        rules.append(f"{f[:-2]}.o: {f}\n\t$(CC) $(CFLAGS) $(KNOT_OPT) -c -o $@ {f}")
+    for f in manifold_files:
+        rules.append(f"{f[:-2]}.o: {f}\n\t$(CC) $(CFLAGS) $(MANIFOLD_OPT) -c -o $@ {f}")
+    sources = " ".join(["main.c", "problem.c", *runtime, *knot_files, *manifold_files])
+    return f"""# The C solver of one rh5opt case (generated by `rh5opt export-c`): plain cc, libc, libm.
+#   make                 the program ./solve
+#   make asan            ./solve_asan, with AddressSanitizer and UndefinedBehaviorSanitizer
+#   make threads_check   ./threads_check: two instances in two threads vs each alone
+# OPT=-O3 for a build without -march=native (other CPUs; slower backward pass).
+CC = cc
+CFLAGS = -std=gnu99
+OPT = {RUNTIME_OPT}
+KNOT_OPT = {KNOT_OPT}
+MANIFOLD_OPT = {MANIFOLD_OPT}
+OBJECTS = {' '.join(objects)}
+
+all: solve
+
+solve: main.c problem.c rh5opt_solver.h $(OBJECTS)
+\t$(CC) $(CFLAGS) $(OPT) -o $@ main.c problem.c $(OBJECTS) -lm
+
+threads_check: threads_check.c problem.c rh5opt_solver.h $(OBJECTS)
+\t$(CC) $(CFLAGS) $(OPT) -pthread -o $@ threads_check.c problem.c $(OBJECTS) -lm
+
+asan: solve_asan
+
+solve_asan: {sources} rh5opt_solver.h rh5_runtime.h
+\t$(CC) $(CFLAGS) -O1 -g -fno-omit-frame-pointer -fsanitize=address,undefined \\
+\t\t-fno-sanitize-recover=undefined -o $@ {sources} -lm
+
+{chr(10).join(rules)}
+
+clean:
+\trm -f solve solve_asan threads_check *.o solution.csv
+
+.PHONY: all asan clean
+"""
+
+
+_MAIN_C = r"""/* Solve the exported case once: the iterations, solution.csv and a last line
+ *     iterations=N cost=C solve_time_s=T status=S
+ * Usage: ./solve [max_iter]   (default: the case's). Exit status 0 iff converged. */
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+
+#include "rh5opt_solver.h"
+
+static double seconds(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+static int write_solution(const rh5_solver *s, const char *path)
+{
+    const rh5_problem *p = rh5opt_problem();
+    FILE *f = fopen(path, "w");
+    if (!f)
+        return -1;
+    const double *xs = rh5opt_xs(s), *us = rh5opt_us(s);
+    fprintf(f, "knot,kind");
+    for (int i = 0; i < p->nx; ++i)
+        fprintf(f, ",x%d", i);
+    fprintf(f, ",u...,forces...\n");
+    int offset = 0;
+    for (int t = 0; t <= p->T; ++t) {
+        const rh5_structure *S = p->structures + p->structure_of[t];
+        fprintf(f, "%d,%d", t, S->kind);
+        for (int i = 0; i < p->nx; ++i)
+            fprintf(f, ",%.17g", xs[(size_t)t * p->nx + i]);
+        const int nu = t < p->T ? S->nu : 0;
+        for (int i = 0; i < nu; ++i)
+            fprintf(f, ",%.17g", us[offset + i]);
+        offset += nu;
+        const double *forces = rh5opt_forces(s, t);
+        for (int i = 0; i < S->nc; ++i)
+            fprintf(f, ",%.17g", forces[i]);
+        fprintf(f, "\n");
+    }
+    return fclose(f);
+}
+
+int main(int argc, char **argv)
+{
+    const int max_iter = argc > 1 ? atoi(argv[1]) : RH5OPT_MAX_ITER;
+    const int64_t bytes = rh5opt_workspace_size();
+    void *mem = bytes > 0 ? malloc((size_t)bytes) : NULL;
+    rh5_solver *s = NULL;
+    const int init = mem ? rh5opt_init(mem, bytes, &s) : RH5_SOLVER_EWORKSPACE;
+    if (init != 0) {
+        fprintf(stderr, "solve: rh5opt_init failed: %s\n", rh5opt_status_name(init));
+        free(mem);
+        return 2;
+    }
+    rh5opt_warm_start(s, NULL, rh5opt_guess_us(), 0);
+    const double start = seconds();
+    const int status = rh5opt_solve(s, max_iter);
+    const double elapsed = seconds() - start;
+    rh5_result r;
+    rh5opt_result(s, &r);
+    const rh5_iteration *log = rh5_solver_log(s);
+    printf("case %s: %d knots, workspace %lld bytes\n", RH5OPT_CASE, RH5OPT_T + 1,
+           (long long)bytes);
+    printf("iter  cost                    stop        step    preg\n");
+    for (int i = 0; i < r.iterations; ++i)
+        printf("%4d  %.17g  %.3e  %.4f  %.1e\n", i, log[i].cost, log[i].stop,
+               log[i].steplength, log[i].preg);
+    if (write_solution(s, "solution.csv") != 0)
+        fprintf(stderr, "solve: could not write solution.csv\n");
+    printf("iterations=%d cost=%.17g solve_time_s=%.6f status=%s\n", r.iterations, r.cost,
+           elapsed, rh5opt_status_name(status));
+    free(mem);
+    return status == RH5_SOLVER_CONVERGED ? 0 : 1;
+}
+"""
+
+_THREADS_C = r"""/* Two solver instances with different x0 (base height +1 cm) solved at once in two
+ * threads must give exactly what each gives alone. Prints "threads: OK" (exit 0) or
+ * what differs (exit 1). */
+#include <math.h>
+#include <pthread.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "rh5opt_solver.h"
+
+typedef struct {
+    rh5_solver *s;
+    double x0[RH5OPT_NX];
+    int max_iter, status;
+} job;
+
+static rh5_solver *make(void)
+{
+    const int64_t n = rh5opt_workspace_size();
+    void *mem = malloc((size_t)n);
+    rh5_solver *s = NULL;
+    if (!mem || rh5opt_init(mem, n, &s) != 0)
+        exit(2);
+    return s;
+}
+
+static void *run(void *arg)
+{
+    job *j = (job *)arg;
+    rh5opt_set_x0(j->s, j->x0);
+    rh5opt_warm_start(j->s, NULL, rh5opt_guess_us(), 0);
+    j->status = rh5opt_solve(j->s, j->max_iter);
+    return NULL;
+}
+
+static int same(const rh5_solver *a, const rh5_solver *b)
+{
+    rh5_result ra, rb;
+    rh5opt_result(a, &ra);
+    rh5opt_result(b, &rb);
+    return ra.iterations == rb.iterations && ra.status == rb.status && ra.cost == rb.cost &&
+           memcmp(rh5opt_xs(a), rh5opt_xs(b), sizeof(double) * (RH5OPT_T + 1) * RH5OPT_NX) == 0 &&
+           memcmp(rh5opt_us(a), rh5opt_us(b), sizeof(double) * RH5OPT_NU_TOTAL) == 0;
+}
+
+int main(int argc, char **argv)
+{
+    const int max_iter = argc > 1 ? atoi(argv[1]) : RH5OPT_MAX_ITER;
+    job alone[2], together[2];
+    for (int i = 0; i < 2; ++i) {
+        memcpy(alone[i].x0, rh5opt_x0(), sizeof alone[i].x0);
+        alone[i].x0[2] += 0.01 * i;
+        alone[i].max_iter = max_iter;
+        alone[i].s = make();
+        run(&alone[i]);
+        together[i] = alone[i];
+        together[i].s = make();
+    }
+    pthread_t threads[2];
+    for (int i = 0; i < 2; ++i)
+        pthread_create(&threads[i], NULL, run, &together[i]);
+    for (int i = 0; i < 2; ++i)
+        pthread_join(threads[i], NULL);
+    rh5_result r0, r1;
+    rh5opt_result(alone[0].s, &r0);
+    rh5opt_result(alone[1].s, &r1);
+    if (r0.cost == r1.cost) {
+        printf("threads: the two x0 gave the same cost %.17g\n", r0.cost);
+        return 1;
+    }
+    for (int i = 0; i < 2; ++i)
+        if (!same(alone[i].s, together[i].s)) {
+            printf("threads: instance %d differs from its solve alone\n", i);
+            return 1;
+        }
+    printf("threads: OK (costs %.17g and %.17g)\n", r0.cost, r1.cost);
+    return 0;
+}
+"""
+
+_README = """The C solver of rh5opt case {case} (generated by `rh5opt export-c`).
+{T} running knots + 1 terminal, nx = {nx}, {structures} knot structures.
+
+    make && ./solve          solve once: iterations, solution.csv, last line
+                             iterations=N cost=C solve_time_s=T status=S
+    make asan && ./solve_asan
+    make threads_check && ./threads_check
+API: rh5opt_solver.h (and rh5_runtime.h). Needs only a C99 compiler with GNU vector
+extensions (gcc, clang), libc and libm.
+"""

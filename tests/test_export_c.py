@@ -1,0 +1,144 @@
+"""``rh5opt export-c``: the exported C99 solver builds with plain ``cc`` and libm in a bare
+environment, links only libc/libm, reaches the Python solve's cost to 1e-9 relative with
+the same number of iterations (oracle: ``BoxFDDP`` as ``rh5opt solve`` runs it, whose
+iterates tests/test_solver_whole.py checks against the numpy reference), and two instances
+in two threads give what each gives alone. Unsupported features are refused by name.
+
+Kept cheap: the 7-knot tiny biped (tests/data/tiny-biped.toml); ``make asan`` (~1 min of
+CPU) is run for the report, not here.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rh5opt.cases import Case, load_case
+from rh5opt.cli import main
+from rh5opt.evaluator import ProblemEvaluator
+from rh5opt.export.c_solver import ExportError, export_c
+from rh5opt.solvers import BoxFDDP
+
+TINY = Path(__file__).parent / "data" / "tiny-biped.toml"
+
+pytestmark = pytest.mark.skipif(shutil.which("cc") is None or not Path("/usr/bin/make").exists(),
+                                reason="needs cc and make")
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("tiny-c")
+    assert main(["export-c", str(TINY), "--out", str(out)]) == 0
+    done = subprocess.run(["make", "-j2", "-C", str(out), "solve", "threads_check"],
+                          env={"PATH": "/usr/bin:/bin"}, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return out
+
+
+@pytest.fixture(scope="module")
+def python_solve():
+    case = load_case(TINY)
+    problem = case.build()
+    ev = ProblemEvaluator(problem, verbose=False)
+    xs = [problem.x0.copy() for _ in range(problem.T + 1)]
+    us = problem.quasi_static_controls(xs)
+    solver = BoxFDDP(ev, th_stop=case.solver.th_stop)
+    return solver.solve(xs, us, max_iter=case.solver.max_iter, init_reg=case.solver.init_reg)
+
+
+def _last_line(stdout: str) -> dict:
+    last = stdout.strip().splitlines()[-1]
+    return dict(item.split("=", 1) for item in last.split())
+
+
+def test_exported_solver_matches_the_python_solve(exported, python_solve):
+    run = subprocess.run(["./solve"], cwd=exported, capture_output=True, text=True,
+                         env={"PATH": "/usr/bin:/bin"})
+    assert run.returncode == 0, run.stdout + run.stderr
+    line = _last_line(run.stdout)
+    assert set(line) == {"iterations", "cost", "solve_time_s", "status"}
+    assert line["status"] == "converged" == python_solve.status
+    assert int(line["iterations"]) == python_solve.iterations
+    cost = float(line["cost"])
+    assert abs(cost - python_solve.cost) <= 1e-9 * abs(python_solve.cost)
+    rows = (exported / "solution.csv").read_text().strip().splitlines()[1:]
+    assert len(rows) == len(python_solve.xs)
+    nx = python_solve.xs[0].size
+    xs = np.array([[float(v) for v in row.split(",")[2:2 + nx]] for row in rows])
+    assert np.abs(xs - np.array(python_solve.xs)).max() <= 1e-9
+
+
+def test_exported_program_links_only_libc_and_libm(exported):
+    ldd = subprocess.run(["ldd", str(exported / "solve")], capture_output=True, text=True)
+    assert ldd.returncode == 0
+    libraries = {line.split()[0] for line in ldd.stdout.strip().splitlines()}
+    assert libraries, ldd.stdout
+    allowed = ("linux-vdso.so", "libc.so", "libm.so", "/lib64/ld-linux", "ld-linux")
+    assert all(lib.startswith(allowed) for lib in libraries), libraries
+    assert any(lib.startswith("libm.so") for lib in libraries)
+
+
+def test_two_instances_in_two_threads_equal_each_alone(exported):
+    run = subprocess.run(["./threads_check"], cwd=exported, capture_output=True, text=True)
+    assert run.returncode == 0 and "threads: OK" in run.stdout, run.stdout + run.stderr
+
+
+def test_nan_warm_start_through_the_c_api_is_an_error_status(exported, tmp_path):
+    """A tiny C program: NaN in x0 and in a warm start are refused, the solve then runs."""
+    program = tmp_path / "nan.c"
+    program.write_text(r'''
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include "rh5opt_solver.h"
+int main(void) {
+    int64_t n = rh5opt_workspace_size();
+    rh5_solver *s;
+    if (rh5opt_init(malloc(n), n, &s) != 0) return 3;
+    double x0[RH5OPT_NX];
+    memcpy(x0, rh5opt_x0(), sizeof x0);
+    x0[1] = NAN;
+    double us[RH5OPT_NU_TOTAL + 1];
+    memcpy(us, rh5opt_guess_us(), sizeof(double) * RH5OPT_NU_TOTAL);
+    us[0] = INFINITY;
+    printf("%d %d %d\n", rh5opt_set_x0(s, x0), rh5opt_warm_start(s, NULL, us, 0),
+           rh5opt_solve(s, 3));
+    return 0;
+}
+''')
+    objects = sorted(str(p) for p in exported.glob("*.o"))
+    binary = tmp_path / "nan"
+    subprocess.run(["cc", "-std=gnu99", "-O1", f"-I{exported}", "-o", str(binary), str(program),
+                    str(exported / "problem.c"), *objects, "-lm"], check=True)
+    run = subprocess.run([str(binary)], capture_output=True, text=True)
+    assert run.returncode == 0
+    x0_status, warm_status, solve_status = map(int, run.stdout.split())
+    assert x0_status == -1 and warm_status == -1  # RH5_SOLVER_EINPUT
+    assert solve_status in (0, 1)  # the refused inputs left the solver usable
+
+
+def test_unsupported_features_are_refused_by_name(tmp_path, monkeypatch):
+    hard = tmp_path / "hard.toml"
+    hard.write_text(TINY.read_text().replace("[solver]\n", "[solver]\nhard = true\n"))
+    with pytest.raises(ExportError, match="hard constraints"):
+        export_c(hard, tmp_path / "out")
+    original = Case.build
+
+    def with_rk4(self, *args, **kwargs):
+        problem = original(self, *args, **kwargs)
+        problem.knots[1].structure.integrator = "rk4"
+        return problem
+
+    monkeypatch.setattr(Case, "build", with_rk4)
+    with pytest.raises(ExportError, match="RK4 knots"):
+        export_c(TINY, tmp_path / "out")
+    assert not (tmp_path / "out").exists()  # refused before anything is written
+    monkeypatch.undo()
+    (tmp_path / "file").write_text("")
+    assert main(["export-c", str(TINY), "--out", str(tmp_path / "file")]) == 2
