@@ -2,15 +2,16 @@
 
 ``csrc/`` holds the C (``rh5_runtime.h`` declares every exported function):
 ``assembly.c`` (KKT/chain-rule assembly of the knot derivatives), ``backward.c`` (the
-DDP / FDDP / box-FDDP backward pass with the box QP) and ``rollout.c`` (the line-search
-trial). :mod:`.library` compiles them together once per machine, compiler and flags into
+DDP / FDDP / box-FDDP backward pass with the box QP), ``rollout.c`` (the line-search
+trial) and ``solver.c`` (the whole FDDP / box-FDDP solve on those, in caller memory). :mod:`.library` compiles them together once per machine, compiler and flags into
 rh5opt's cache and loads the result with ctypes; the modules here drive it:
 
 - :mod:`.assembly` -- :func:`rh5opt.knots.assembly.assemble` in C;
 - :mod:`.backward` -- :class:`NativeBackwardPass`, one backward pass of a solver per call;
 - :mod:`.rollout` -- :class:`~.rollout.NativeRollout`, one line-search trial per call,
   calling the CasADi-generated knot functions through their C symbols;
-- :mod:`.robot_rollout` -- binds a :class:`rh5opt.evaluator.ProblemEvaluator` to it.
+- :mod:`.solver` -- :class:`~.solver.NativeSolver`, a whole solve per call;
+- :mod:`.robot_rollout` -- binds a :class:`rh5opt.evaluator.ProblemEvaluator` to both.
 
 The solvers choose the runtime with ``backend="native"`` (the default when it is
 available) and keep their numpy implementation as ``backend="python"``, the reference
