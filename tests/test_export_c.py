@@ -10,7 +10,6 @@ CPU) is run for the report, not here.
 
 from __future__ import annotations
 
-import os
 import shutil
 import subprocess
 from pathlib import Path

@@ -380,7 +380,7 @@ threads_check: threads_check.c problem.c rh5opt_solver.h $(OBJECTS)
 asan: solve_asan
 
 solve_asan: {sources} rh5opt_solver.h rh5_runtime.h
-\t$(CC) $(CFLAGS) -O1 -g -fno-omit-frame-pointer -fsanitize=address,undefined \\
+\t$(CC) $(CFLAGS) -O1 -g1 -fno-omit-frame-pointer -fsanitize=address,undefined \\
 \t\t-fno-sanitize-recover=undefined -o $@ {sources} -lm
 
 {chr(10).join(rules)}

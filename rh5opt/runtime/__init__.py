@@ -63,7 +63,7 @@ def resolve_backend(backend: str | None) -> str:
         warn_once(f"solver:{reason}",
                   f"rh5opt: the native runtime is unavailable ({reason}); the solvers use "
                   "the numpy implementation, which is several times slower per iteration "
-                  "(the backward pass ~2-7x, a whole W2 solve ~3x). Pass backend='python' "
+                  "(the backward pass 2-9x, a whole W2 solve ~2.4x). Pass backend='python' "
                   "to choose it explicitly.", stacklevel=4)
         return "python"
     if backend not in BACKENDS:

@@ -69,8 +69,8 @@ def build_native_problem(ev: ProblemEvaluator):
         return _build_problem(ev)
     except NativeUnavailable as exc:
         warn_once(f"whole-solve:{exc}", f"rh5opt: the native whole solve is unavailable "
-                  f"({exc}); FDDP runs its Python loop over the native kernels, ~1.5-3x "
-                  "slower per solve", stacklevel=4)
+                  f"({exc}); FDDP runs its Python loop over the native kernels, ~1.4-1.7x "
+                  "slower per solve (W2, J2)", stacklevel=4)
         return None
 
 

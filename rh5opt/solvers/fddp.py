@@ -54,7 +54,8 @@ class FDDP(DDP):
         warn_once(f"whole:{cls.__module__}.{cls.__qualname__}",
                   f"rh5opt: {cls.__name__} subclasses {cls.__mro__[1].__name__}; the native "
                   "whole solve reproduces only the stock FDDP and box-FDDP, so its iterations "
-                  "run the Python loop over the native kernels, ~2x slower per solve.",
+                  "run the Python loop over the native kernels, ~1.4-1.7x slower per solve "
+                  "(W2, J2).",
                   stacklevel=5)
         return False
 
@@ -83,8 +84,8 @@ class FDDP(DDP):
             warn_once(f"whole-failure:{out.status}",
                       f"rh5opt: the native whole solve stopped with {out.status} at {where} "
                       "(a KKT matrix the C assembly cannot factor, or a compiled function "
-                      "error); this solve is redone by the Python loop, which costs the "
-                      "native time again plus ~2x.")
+                      "error); this solve is redone by the Python loop: the time of the C "
+                      "attempt plus ~1.4-1.7x that of a C solve.")
             return None
         T = self.T
         self.xs = list(out.xs)
