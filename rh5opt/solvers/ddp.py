@@ -22,7 +22,7 @@ problem and from the same guess both take the same iterates:
 :class:`~rh5opt.solvers.fddp.FDDP` changes the expected improvement, the acceptance rule and
 the forward pass (to close the gaps gradually); ``BoxFDDP`` changes the gains. Each pass is
 a separate method; with ``backend="native"`` (the default where a C compiler is available)
-the backward pass and the model's sums run in compiled C (:mod:`rh5opt.solvers.native`),
+the backward pass and the model's sums run in compiled C (:mod:`rh5opt.runtime`),
 the numpy code here being the reference it is tested against.
 """
 
@@ -39,7 +39,8 @@ from typing import TextIO
 import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotrs
 
-from rh5opt.solvers.native import NativeBackwardPass, resolve_backend
+from rh5opt.runtime import resolve_backend, warn_once
+from rh5opt.runtime.backward import NativeBackwardPass
 from rh5opt.solvers.problem import KnotDerivatives, KnotProblem, check_problem
 
 #: Line-search step lengths, as in Crocoddyl: 1, 1/2, ..., 1/512.
@@ -199,7 +200,7 @@ class DDP:
             so a positive ``th_gaptol`` changes the iterates on them.
         callbacks: called with each :class:`IterationRecord`.
         backend: ``"native"`` runs the backward pass in compiled C
-            (:mod:`rh5opt.solvers.native`, the same iterates to rounding), ``"python"`` in
+            (:mod:`rh5opt.runtime`, the same iterates to rounding), ``"python"`` in
             numpy (the reference). Default: native if a C compiler is available (and
             ``RH5OPT_NO_COMPILE`` is unset), else python with a warning.
     """
@@ -291,9 +292,30 @@ class DDP:
         # method native_rollout()) and this solver's trial hooks are the stock ones.
         self._rollout = None
         self._trial_dxs: np.ndarray | None = None  # xs ⊖ xs_try of the last native trial
+        self._whole_problem = self._whole = None
         offer = getattr(p, "native_rollout", None)
-        if self._native is not None and callable(offer) and self._stock_trial_hooks():
-            self._rollout = offer()
+        if self._native is not None and callable(offer):
+            if self._stock_trial_hooks():
+                self._rollout = offer()
+            else:
+                cls = type(self)
+                hooks = [n for n, impls in NATIVE_TRIAL_HOOKS.items()
+                         if getattr(cls, n) not in impls]
+                warn_once(f"hooks:{cls.__module__}.{cls.__qualname__}",
+                          f"rh5opt: {cls.__name__} overrides the trial hook"
+                          f"{'s' if len(hooks) > 1 else ''} {', '.join(hooks)}, which the "
+                          "native rollout cannot reproduce; its line search runs the Python "
+                          "forward pass, ~2.5x slower per trial (W2: ~32 instead of ~13 µs "
+                          "per knot).", stacklevel=4)
+        # The whole solve in one C call (rh5opt.runtime.solver), if the problem offers it
+        # (optional protocol method native_problem()) and this solver is stock FDDP/box-FDDP.
+        offer = getattr(p, "native_problem", None)
+        if self._rollout is not None and callable(offer) and self._whole_solve_supported():
+            self._whole_problem = offer()
+
+    def _whole_solve_supported(self) -> bool:
+        """Whether the C whole solve reproduces this solver (DDP: no, FDDP: see fddp.py)."""
+        return False
 
     def _bounds(self, bounds) -> list[np.ndarray | None]:
         if bounds is None:
@@ -344,7 +366,16 @@ class DDP:
         a converged result then stops after one iteration (flagged infeasible, FDDP needs
         two and box-FDDP, which ignores the bounds while infeasible, many, as Crocoddyl).
         ``init_reg`` is the initial regularization (default ``reg_min``).
+
+        With the native whole solve (FDDP / box-FDDP on a problem offering
+        ``native_problem()``) the iterations run in one C call and the callbacks are
+        called after it, once per iteration, in order; per-pass times are then not
+        measured (``timings`` holds ``native_solve`` and ``total``).
         """
+        if self._whole_problem is not None:
+            result = self._native_solve(xs_init, us_init, max_iter, is_feasible, init_reg)
+            if result is not None:
+                return result
         t_start = perf_counter()
         self.xs, self.us = self._initial_guess(xs_init, us_init)
         self.is_feasible = bool(is_feasible)
@@ -401,6 +432,10 @@ class DDP:
                 status, message = "converged", f"stop = {self.stop:.3e} < th_stop = {self.th_stop:g}"
                 break
         return self._result(status, message, log, totals, t_start)
+
+    def _native_solve(self, xs_init, us_init, max_iter, is_feasible, init_reg):
+        """The solve by rh5opt.runtime.solver, or None if it must be redone in Python."""
+        raise NotImplementedError  # only FDDP / BoxFDDP support the whole solve
 
     def _result(self, status, message, log, totals, t_start) -> SolveResult:
         t0 = perf_counter()

@@ -1,0 +1,184 @@
+/*
+ * rh5opt native runtime: the one ABI of the compiled solver code.
+ *
+ * One library is built from every .c file of this directory (rh5opt/runtime/library.py
+ * compiles them together; `rh5opt export-c` copies them into a standalone C99 tree):
+ *
+ *   assembly.c  KKT sensitivities and chain rule of Euler running, impulse and terminal
+ *               knots (rh5opt/knots/assembly.py is the numpy reference);
+ *   backward.c  the DDP / FDDP / box-FDDP backward pass with the box QP
+ *               (rh5opt/solvers/ddp.py, fddp.py, box_qp.py are the reference);
+ *   rollout.c   the line-search trial (DDP._forward_pass is the reference);
+ *   solver.c    the whole box-FDDP solve (rh5opt.solvers.BoxFDDP is the reference).
+ *
+ * Nothing here allocates or keeps global mutable state: every buffer is the caller's.
+ * Never compile with -ffast-math (the failure tests rely on IEEE NaN semantics).
+ * RH5_RUNTIME_ABI_VERSION is bumped whenever an exported signature or the meaning of an
+ * argument changes; the Python loader refuses a library of another version.
+ */
+#ifndef RH5_RUNTIME_H
+#define RH5_RUNTIME_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#define RH5_RUNTIME_ABI_VERSION 2
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* CasADi's calling convention for generated functions (casadi_int = long long). */
+typedef long long rh5_casadi_int;
+typedef int (*rh5_casadi_fn)(const double **arg, double **res, rh5_casadi_int *iw, double *w,
+                             int mem);
+
+int rh5_runtime_abi_version(void);
+
+/* ---- assembly.c */
+enum { RH5_KIND_RUNNING = 0, RH5_KIND_IMPULSE = 1, RH5_KIND_TERMINAL = 2 };
+enum { RH5_ASM_OK = 0, RH5_ASM_FAIL_M = 1, RH5_ASM_FAIL_SCHUR = 2 };
+/* Indices of the derivative blocks in the pointer/stride tables (rh5opt.knots.knot.BLOCKS). */
+enum { RH5_B_M, RH5_B_J, RH5_B_DR, RH5_B_JQ, RH5_B_JV, RH5_B_GZ, RH5_B_GD, RH5_B_HZZ,
+       RH5_B_HZD, RH5_B_HDD, RH5_N_BLOCKS };
+int64_t rh5_assembly_work_size(int nv, int nc, int nu);
+int64_t rh5_assembly_iwork_size(int nv, int nc, int nu);
+int rh5_assemble(int n, int kind, int nv, int nc, int nu, double dt,
+                 const double *const *blocks, const int64_t *st, double *Fz, double *Lz,
+                 double *Lzz, double *work, int *iwork, int *failed_knot);
+
+/* ---- backward.c */
+enum { RH5_OK = 0, RH5_FAIL_CHOLESKY = 1, RH5_FAIL_BOX_QP = 2, RH5_FAIL_VALUE = 3 };
+int rh5_box_qp(int n, const double *H, const double *q, const double *lb, const double *ub,
+               const double *x_init, int max_iter, double th_acceptstep, double th_grad,
+               double reg, const double *alphas, int n_alphas, double *x, int *clamped,
+               int *free_idx, int *nfree, double *L, int *iterations, double *work);
+void rh5_backward_work_size(int T, int ndx, int nu_max, int64_t *n_double, int64_t *n_int);
+int rh5_backward_pass(int T, int ndx, const int *nus, const double *const *Fz,
+                      const int64_t *Fz_st, const double *const *Lz, const int64_t *Lz_st,
+                      const double *const *Lzz, const int64_t *Lzz_st, const double *fs,
+                      int infeasible, double preg, double *Vx, double *Vxx, double *const *Q,
+                      double *const *q, double *K, double *k, double *Quuk,
+                      const unsigned char *bounded, const double *u_lb, const double *u_ub,
+                      const double *us, int qp_max_iter, double qp_th_acceptstep,
+                      double qp_th_grad, double qp_reg, const double *qp_alphas,
+                      int qp_n_alphas, int gap_terms, double *work, int *iwork, double *d,
+                      int *failed_knot);
+double rh5_gap_model(int T, int ndx, const double *fs, const double *Vxx, const double *dx,
+                     double *tmp);
+
+/* ---- rollout.c */
+enum { RH5_ROLL_OK = 0, RH5_ROLL_COST = 1, RH5_ROLL_STATE = 2, RH5_ROLL_FUNCTION = 3 };
+int rh5_rollout(
+    int T, int nx, int ndx, const int *nus,
+    const double *x0, const double *xs, const double *us, const double *k, const double *K,
+    const double *fs, double alpha, int keep_gaps,
+    const unsigned char *bounded, const double *lb, const double *ub,
+    const uintptr_t *fn, const uintptr_t *params, const uintptr_t *res,
+    const uintptr_t *seen_x, const uintptr_t *seen_u, const uintptr_t *seen_flag,
+    uintptr_t integrate_fn, uintptr_t difference_fn,
+    double *xs_try, double *us_try, double *dxs,
+    const double **arg, double **resw, rh5_casadi_int *iw, double *w,
+    double *scratch, double *cost_out, int *failed_knot);
+
+/* ---- solver.c: the whole box-FDDP solve (rh5opt.solvers.BoxFDDP) in one call.
+ *
+ * The solver lives in caller-provided memory (rh5_solver_workspace_size bytes, 8-byte
+ * aligned); it allocates nothing and keeps no global state, so two instances are
+ * independent. The problem's functions are CasADi-generated (see rh5_function); the
+ * problem description must outlive the solver (its arrays are read, not copied, except
+ * the parameters, the bounds and the settings).
+ */
+
+/* A CasADi-generated function and its work sizes (from its <name>_work). */
+typedef struct {
+    rh5_casadi_fn fn;
+    rh5_casadi_int sz_arg, sz_res, sz_iw, sz_w;
+} rh5_function;
+
+/* One knot structure: calc(x, u, p) -> (xnext, cost, costs, forces, a) and
+ * diff(x, u, p, d = (a, forces)) -> the blocks flagged in `blocks` (bit RH5_B_*), in
+ * RH5_B_* order, each dense and column-major. */
+typedef struct {
+    rh5_function calc, diff;
+    int kind;       /* RH5_KIND_*; RK4 knots are not supported */
+    int nv, nc, nu; /* nu = 0 for impulse and terminal knots */
+    double dt;
+    int n_params;
+    unsigned blocks;
+} rh5_structure;
+
+typedef struct {
+    int T, nx, ndx;
+    int n_structures;
+    const rh5_structure *structures;
+    const int *structure_of;      /* [T + 1] */
+    const double *const *params;  /* [T + 1] initial parameter vectors (copied at init) */
+    rh5_function integrate;       /* (x, dx) -> x ⊕ dx */
+    rh5_function difference;      /* (x0, x1) -> x1 ⊖ x0 */
+    const double *x0;             /* [nx] */
+    const unsigned char *bounded; /* [T] or NULL: box QP and clipping at knot t iff set */
+    const double *u_lb, *u_ub;    /* [sum nu] packed, read where bounded */
+    int log_capacity;             /* iterations recorded in the log (>= max_iter wanted) */
+} rh5_problem;
+
+#define RH5_MAX_ALPHAS 32
+typedef struct {
+    double th_stop, th_grad, th_acceptstep, th_acceptnegstep, th_stepdec, th_stepinc;
+    double reg_incfactor, reg_decfactor, reg_min, reg_max;
+    int n_alphas;
+    double alphas[RH5_MAX_ALPHAS];
+    int qp_max_iter;
+    double qp_th_acceptstep, qp_th_grad, qp_reg;
+    int qp_n_alphas;
+    double qp_alphas[RH5_MAX_ALPHAS]; /* the box QP's line search */
+} rh5_settings;
+
+/* Crocoddyl's (and rh5opt.solvers.BoxFDDP's) defaults. */
+void rh5_settings_default(rh5_settings *settings);
+
+enum {
+    RH5_SOLVER_CONVERGED = 0,
+    RH5_SOLVER_MAX_ITER = 1,
+    RH5_SOLVER_REG_LIMIT = 2,   /* regularization reached reg_max */
+    RH5_SOLVER_NAN = 3,         /* non-finite values at the current trajectory */
+    RH5_SOLVER_ASSEMBLY = 4,    /* M or J M^-1 J' not positive definite at failed_knot */
+    RH5_SOLVER_FUNCTION = 5,    /* a CasADi function reported an error */
+    RH5_SOLVER_EINPUT = -1,     /* non-finite or invalid input (x0, warm start, parameters) */
+    RH5_SOLVER_EWORKSPACE = -2, /* workspace too small or misaligned */
+    RH5_SOLVER_EPROBLEM = -3    /* unsupported problem (e.g. an RK4 knot, bad sizes) */
+};
+
+typedef struct {
+    double cost, stop, steplength, preg, dreg, gap_norm, d0, d1, dV, dV_expected;
+    int accepted, is_feasible, n_backward, n_forward;
+} rh5_iteration;
+
+typedef struct {
+    int status, iterations, is_feasible, failed_knot;
+    double cost, stop, gap_norm;
+} rh5_result;
+
+typedef struct rh5_solver rh5_solver;
+
+int64_t rh5_solver_workspace_size(const rh5_problem *problem);
+/* Returns RH5_SOLVER_CONVERGED (0) on success, else an error code; *solver = mem. */
+int rh5_solver_init(void *mem, int64_t bytes, const rh5_problem *problem,
+                    const rh5_settings *settings, rh5_solver **solver);
+int rh5_solver_set_x0(rh5_solver *s, const double *x0);
+int rh5_solver_set_params(rh5_solver *s, int knot, const double *p);
+/* xs [(T+1) nx], us [sum nu] packed; NULL: x0 everywhere / zero controls. */
+int rh5_solver_warm_start(rh5_solver *s, const double *xs, const double *us, int is_feasible);
+/* init_reg < 0: reg_min. Returns the status (also in rh5_solver_result). */
+int rh5_solver_solve(rh5_solver *s, int max_iter, double init_reg);
+void rh5_solver_result(const rh5_solver *s, rh5_result *out);
+const double *rh5_solver_xs(const rh5_solver *s);      /* [(T+1) nx] */
+const double *rh5_solver_us(const rh5_solver *s);      /* [sum nu] */
+/* Knot t's contact forces [nc of its structure] at the returned trajectory. */
+const double *rh5_solver_forces(const rh5_solver *s, int knot);
+const rh5_iteration *rh5_solver_log(const rh5_solver *s); /* [iterations] */
+
+#ifdef __cplusplus
+}
+#endif
+#endif
