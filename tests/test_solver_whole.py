@@ -83,7 +83,8 @@ def test_whole_solve_takes_the_reference_iterates(cls, bounds, init_reg, gaps, e
     assert native._whole_problem is not None
     nat = native.solve(xs, us, max_iter=60, init_reg=init_reg)
     assert "native_solve" in nat.timings  # one C call made the iterations
-    ref = cls(ev, th_stop=1e-7, backend="python").solve(xs, us, max_iter=60, init_reg=init_reg)
+    reference = cls(ev, th_stop=1e-7, backend="python")
+    ref = reference.solve(xs, us, max_iter=60, init_reg=init_reg)
     assert nat.status == ref.status == "converged"
     assert nat.iterations == ref.iterations and len(nat.log) == len(ref.log)
     assert [r.steplength for r in nat.log] == [r.steplength for r in ref.log]
@@ -101,6 +102,13 @@ def test_whole_solve_takes_the_reference_iterates(cls, bounds, init_reg, gaps, e
     assert _max_abs(nat.xs, ref.xs) <= 1e-9
     assert _max_abs(nat.us, ref.us) <= 1e-6
     assert [r.iteration for r in seen] == list(range(nat.iterations))  # callbacks after
+    # The feedback policy and value function of the last backward pass (what an MPC applies),
+    # as the Python loop leaves them on the solver.
+    for name in ("K", "k", "Vx", "Vxx"):
+        mine, theirs = getattr(native, name), getattr(reference, name)
+        scale = max(float(np.abs(b).max(initial=0.0)) for b in theirs) or 1.0
+        assert _max_abs(mine, theirs) <= 1e-6 * scale, name
+    assert max(float(np.abs(K).max(initial=0.0)) for K in native.K) > 0
 
 
 def test_parameters_set_on_the_problem_reach_the_next_solve(effort):

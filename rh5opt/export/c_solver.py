@@ -327,6 +327,10 @@ static inline const double *rh5opt_us(const rh5_solver *s) {{ return rh5_solver_
 static inline const double *rh5opt_forces(const rh5_solver *s, int knot)
 {{ return rh5_solver_forces(s, knot); }}
 static inline void rh5opt_result(const rh5_solver *s, rh5_result *r) {{ rh5_solver_result(s, r); }}
+/* The last backward pass's feedback gains K [sum nu, ndx] and feed-forward k [sum nu],
+   packed per knot (see rh5_runtime.h), for a controller applying u - K (x ⊖ x_t). */
+static inline const double *rh5opt_K(const rh5_solver *s) {{ return rh5_solver_K(s); }}
+static inline const double *rh5opt_k(const rh5_solver *s) {{ return rh5_solver_k(s); }}
 
 static inline const char *rh5opt_status_name(int status)
 {{

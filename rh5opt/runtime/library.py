@@ -63,7 +63,7 @@ from rh5opt.codegen.compiler import (
 LIBRARY_NAME = "rh5opt_runtime"
 
 #: Must equal RH5_RUNTIME_ABI_VERSION in csrc/rh5_runtime.h (checked when loading).
-ABI_VERSION = 2
+ABI_VERSION = 3
 
 #: The runtime's C files, in link order, and its header (all package data in csrc/).
 SOURCES: tuple[str, ...] = ("assembly.c", "backward.c", "rollout.c", "solver.c")
@@ -416,7 +416,8 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.rh5_solver_solve.argtypes = [p, i, d]
     lib.rh5_solver_result.restype = None
     lib.rh5_solver_result.argtypes = [p, p]
-    for name in ("rh5_solver_xs", "rh5_solver_us", "rh5_solver_log"):
+    for name in ("rh5_solver_xs", "rh5_solver_us", "rh5_solver_log", "rh5_solver_Vx",
+                 "rh5_solver_Vxx", "rh5_solver_K", "rh5_solver_k"):
         getattr(lib, name).restype = p
         getattr(lib, name).argtypes = [p]
     lib.rh5_solver_forces.restype = p

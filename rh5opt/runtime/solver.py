@@ -281,6 +281,25 @@ class NativeSolver:
         return np.ctypeslib.as_array(ctypes.cast(ptr, ctypes.POINTER(ctypes.c_double)),
                                      shape=(nc,)).copy()
 
+    def _array(self, getter, size: int) -> np.ndarray:
+        ptr = ctypes.cast(getter(self._handle), ctypes.POINTER(ctypes.c_double))
+        return np.ctypeslib.as_array(ptr, shape=(size,)).copy()
+
+    def policy(self) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+        """``(Vx, Vxx, K, k)`` of the last backward pass (at the returned trajectory when the solve
+        converged, else before its last step, as in the Python loop), per knot,
+        as :class:`rh5opt.solvers.DDP` holds them (``du = k + K (x ⊖ x_t)`` in its convention)."""
+        p, lib, ndx = self.problem, self.lib, self.problem.ndx
+        Vx = self._array(lib.rh5_solver_Vx, (p.T + 1) * ndx).reshape(p.T + 1, ndx)
+        Vxx = self._array(lib.rh5_solver_Vxx, (p.T + 1) * ndx * ndx).reshape(p.T + 1, ndx, ndx)
+        n = max(self.nu_total, 1)
+        K_all = self._array(lib.rh5_solver_K, n * ndx)
+        k_all = self._array(lib.rh5_solver_k, n)
+        o = self.offsets
+        K = [K_all[o[t] * ndx:o[t + 1] * ndx].reshape(-1, ndx) for t in range(len(self.nus))]
+        k = [k_all[o[t]:o[t + 1]] for t in range(len(self.nus))]
+        return list(Vx), list(Vxx), K, k
+
     def controls(self, us: np.ndarray) -> list[np.ndarray]:
         o = self.offsets
         return [us[o[t]:o[t + 1]].copy() for t in range(len(self.nus))]

@@ -92,6 +92,11 @@ class FDDP(DDP):
         self.us = self._whole.controls(out.us) if out.us.size else [np.zeros(0)] * T
         self.is_feasible = out.is_feasible
         self.cost, self.stop, self.gap_norm = out.cost, out.stop, out.gap_norm
+        # The last backward pass, in place (the Python loop's buffers), as after a Python solve:
+        # the feedback gains and value function an MPC reads (rh5opt.mpc).
+        for mine, theirs in zip((self.Vx, self.Vxx, self.K, self.k), self._whole.policy()):
+            for a, b in zip(mine, theirs):
+                a[...] = b
         log = []
         for i, r in enumerate(out.log):
             record = IterationRecord(

@@ -22,7 +22,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define RH5_RUNTIME_ABI_VERSION 2
+#define RH5_RUNTIME_ABI_VERSION 3
 
 #ifdef __cplusplus
 extern "C" {
@@ -177,6 +177,14 @@ const double *rh5_solver_us(const rh5_solver *s);      /* [sum nu] */
 /* Knot t's contact forces [nc of its structure] at the returned trajectory. */
 const double *rh5_solver_forces(const rh5_solver *s, int knot);
 const rh5_iteration *rh5_solver_log(const rh5_solver *s); /* [iterations] */
+/* The last backward pass at the returned trajectory (the feedback policy of an MPC):
+   Vx [(T+1) ndx], Vxx [(T+1) ndx ndx] (row-major per knot), K [sum nu, ndx] packed per knot
+   in knot order (row-major nu_t x ndx blocks), k [sum nu]; du = k + K dx with dx = x ⊖ x_t
+   is the controller's correction in rh5opt.solvers' sign convention (K, k as ddp.DDP holds). */
+const double *rh5_solver_Vx(const rh5_solver *s);
+const double *rh5_solver_Vxx(const rh5_solver *s);
+const double *rh5_solver_K(const rh5_solver *s);
+const double *rh5_solver_k(const rh5_solver *s);
 
 #ifdef __cplusplus
 }

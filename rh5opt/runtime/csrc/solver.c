@@ -777,6 +777,10 @@ void rh5_solver_result(const rh5_solver *s, rh5_result *out)
 const double *rh5_solver_xs(const rh5_solver *s) { return s->xs; }
 const double *rh5_solver_us(const rh5_solver *s) { return s->us; }
 const rh5_iteration *rh5_solver_log(const rh5_solver *s) { return s->log; }
+const double *rh5_solver_Vx(const rh5_solver *s) { return s->Vx; }
+const double *rh5_solver_Vxx(const rh5_solver *s) { return s->Vxx; }
+const double *rh5_solver_K(const rh5_solver *s) { return s->K; }
+const double *rh5_solver_k(const rh5_solver *s) { return s->k; }
 
 const double *rh5_solver_forces(const rh5_solver *s, int t)
 {
