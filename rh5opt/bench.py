@@ -1,8 +1,11 @@
 """Benchmarks against Crocoddyl 3.2, side by side in one run, reported as ratios.
 
-* ``bench_solve(cases)``: each case built once, solved from the same initial guess by
-  rh5opt's BoxFDDP (compiled knots) and by Crocoddyl's ``SolverBoxFDDP`` on the same problem
-  (``rh5opt.peers.crocoddyl``), one thread each; iterations, cost, wall time and the ratio.
+* ``bench_solve(case)``: a case (shipped name or case file, optionally another robot
+  variant) built once, solved from the same initial guess by rh5opt's BoxFDDP (compiled
+  knots) and by Crocoddyl's ``SolverBoxFDDP`` on the same problem
+  (``rh5opt.peers.crocoddyl``) as shipped and with the impulse knots' line-search evaluation
+  corrected, with the same thread count; iterations (counted the same way,
+  :data:`ITERATIONS_NOTE`), cost, per-iteration agreement, wall time and the ratio.
 * ``bench_nodes()``: calc + derivatives of each W2/J2 knot type, all knots of a structure at
   once (as a solver evaluates them), per knot, in both libraries.
 
@@ -27,27 +30,65 @@ from .solvers import BoxFDDP, FDDP
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
+#: How iterations are counted in every table: completed iterations, i.e. rh5opt's
+#: ``SolveResult.iterations`` (``len(log)``) and the number of Crocoddyl's callback calls.
+#: Crocoddyl's own ``solver.iter`` is the index of the last iteration, one less on
+#: convergence (W2: rh5opt "26" is Crocoddyl's ``iter`` 25).
+ITERATIONS_NOTE = ("iters = completed iterations, counted the same way for both libraries "
+                   "(rh5opt's iterations = Crocoddyl's callback calls = its solver.iter + 1 "
+                   "when converged)")
+
+
+@dataclass
+class PeerRun:
+    """One Crocoddyl solve of the benchmarked problem.
+
+    ``evaluation``: ``"shipped"`` (Crocoddyl 3.2.1 as is) or ``"corrected"`` (impulse knots'
+    x-only calc evaluated fully, see :mod:`rh5opt.peers.crocoddyl`). ``iterations`` counts
+    completed iterations (:data:`ITERATIONS_NOTE`), ``last_index`` is Crocoddyl's ``iter``.
+    ``iterate_difference``: the largest relative difference of the cost after each
+    iteration between rh5opt and this run, over the iterations both made.
+    """
+
+    evaluation: str
+    iterations: int
+    last_index: int
+    cost: float
+    stop: float
+    converged: bool
+    time_s: float
+    iterate_difference: float
+
+
 @dataclass
 class SolveBench:
     case: str
     nv: int
     knots: int
+    threads: int
     ours_iterations: int
     ours_cost: float
+    ours_stop: float
     ours_time_s: float
     ours_converged: bool
-    peer_iterations: int
-    peer_cost: float
-    peer_time_s: float
+    peers: list[PeerRun]
     build_time_s: float
+
+    def peer(self, evaluation: str) -> PeerRun:
+        return next(p for p in self.peers if p.evaluation == evaluation)
+
+    @property
+    def reference(self) -> PeerRun:
+        """The peer the ratio is taken against: the corrected one where it was run."""
+        return next((p for p in self.peers if p.evaluation == "corrected"), self.peers[0])
 
     @property
     def ratio(self) -> float:
-        return self.ours_time_s / self.peer_time_s
+        return self.ours_time_s / self.reference.time_s
 
     @property
     def cost_difference(self) -> float:
-        return abs(self.ours_cost - self.peer_cost) / abs(self.peer_cost)
+        return abs(self.ours_cost - self.reference.cost) / abs(self.reference.cost)
 
 
 def _best(fn, repeats: int):
@@ -59,18 +100,47 @@ def _best(fn, repeats: int):
     return best, out
 
 
-def bench_solve(case_name: str, repeats: int = 3, verbose: bool = False) -> SolveBench:
-    """Solve one case with rh5opt and with Crocoddyl from the same guess."""
+def _recorder():
+    """A Crocoddyl callback recording each completed iteration's cost and stop (a few µs
+    per iteration, inside the timed solve)."""
+    import crocoddyl
+
+    class Recorder(crocoddyl.CallbackAbstract):
+        def __init__(self):
+            crocoddyl.CallbackAbstract.__init__(self)
+            self.costs: list[float] = []
+            self.stops: list[float] = []
+
+        def __call__(self, solver):
+            self.costs.append(solver.cost)
+            self.stops.append(solver.stop)
+
+    return Recorder()
+
+
+def load_bench_case(case_name: str, variant: str | None = None):
+    """The case to benchmark: a shipped name or a case file, optionally on another robot
+    variant (``"full"``: RH5 with every joint, nv 38)."""
+    case = load_case(case_name)
+    if variant is not None:
+        case = case.set("robot.variant", variant)
+    if case.count != 1:
+        raise ValueError(f"case {case.name!r} chains {case.count} problems; bench single problems")
+    return case
+
+
+def bench_solve(case_name: str, repeats: int = 3, verbose: bool = False,
+                evaluations: tuple[str, ...] = ("shipped", "corrected"), threads: int = 1,
+                variant: str | None = None) -> SolveBench:
+    """Solve one case with rh5opt and with Crocoddyl (each evaluation) from the same guess."""
     import crocoddyl
 
     from .peers.crocoddyl import shooting_problem
 
-    case = load_case(case_name)
-    if case.count != 1:
-        raise ValueError(f"case {case.name!r} chains {case.count} problems; bench single problems")
+    case = load_bench_case(case_name, variant)
     problem = case.build()
     t = time.perf_counter()
-    evaluator = ProblemEvaluator(problem, verbose=verbose)
+    evaluator = ProblemEvaluator(problem, threads=threads, verbose=verbose)
     build = time.perf_counter() - t
     xs = [problem.x0.copy() for _ in range(problem.T + 1)]
     us = problem.quasi_static_controls(xs)
@@ -81,28 +151,52 @@ def bench_solve(case_name: str, repeats: int = 3, verbose: bool = False) -> Solv
         return cls(evaluator, th_stop=case.solver.th_stop).solve(xs, us, max_iter=max_iter,
                                                                   init_reg=init_reg)
 
-    sp = shooting_problem(problem, nthreads=1)
-
-    def peer():
-        s = (crocoddyl.SolverBoxFDDP if case.solver.name == "box-fddp" else crocoddyl.SolverFDDP)(sp)
-        s.th_stop = case.solver.th_stop
-        s.solve(xs, us, max_iter, False, init_reg)
-        return s
-
     t_ours, r = _best(ours, repeats)
-    t_peer, s = _best(peer, repeats)
-    return SolveBench(case.name, problem.robot.nv, problem.T, r.iterations, r.cost, t_ours,
-                      r.converged, s.iter, s.cost, t_peer, build)
+    ours_costs = np.array([rec.cost for rec in r.log])
+    peers = []
+    for evaluation in evaluations:
+        sp = shooting_problem(problem, nthreads=threads, evaluation=evaluation)
+
+        def peer():
+            solver_cls = crocoddyl.SolverBoxFDDP if case.solver.name == "box-fddp" else crocoddyl.SolverFDDP
+            s = solver_cls(sp)
+            s.th_stop = case.solver.th_stop
+            recorder = _recorder()
+            s.setCallbacks([recorder])
+            converged = s.solve(xs, us, max_iter, False, init_reg)
+            return s, recorder, converged
+
+        t_peer, (s, rec, converged) = _best(peer, repeats)
+        n = min(len(rec.costs), len(ours_costs))
+        theirs = np.array(rec.costs[:n])
+        diff = float(np.max(np.abs(ours_costs[:n] - theirs) / np.abs(theirs))) if n else np.nan
+        peers.append(PeerRun(evaluation, len(rec.costs), s.iter, s.cost,
+                             rec.stops[-1] if rec.stops else np.nan, bool(converged), t_peer, diff))
+    return SolveBench(case.name + ("" if variant is None else f" ({variant})"), problem.robot.nv,
+                      problem.T, threads, r.iterations, r.cost, r.stop, t_ours, r.converged,
+                      peers, build)
 
 
 def format_solve_table(rows: list[SolveBench]) -> str:
-    head = (f"{'case':<16}{'nv':>4}{'knots':>7}{'iters':>7}{'peer':>6}{'cost':>12}{'peer cost':>12}"
-            f"{'Δcost':>9}{'time s':>9}{'peer s':>9}{'ratio':>7}{'build s':>9}")
+    """One line per solve: rh5opt, then each Crocoddyl evaluation with rh5opt's time over
+    its time (``ratio``) and the largest per-iteration cost difference (``Δiterates``)."""
+    head = (f"{'case':<22}{'solver':<20}{'nv':>4}{'knots':>6}{'thr':>4}{'iters':>6}{'cost':>14}"
+            f"{'Δcost':>9}{'Δiterates':>10}{'time s':>9}{'ratio':>7}{'build s':>9}")
     lines = [head]
     for b in rows:
-        lines.append(f"{b.case:<16}{b.nv:>4}{b.knots:>7}{b.ours_iterations:>7}{b.peer_iterations:>6}"
-                     f"{b.ours_cost:>12.2f}{b.peer_cost:>12.2f}{b.cost_difference:>9.1e}"
-                     f"{b.ours_time_s:>9.3f}{b.peer_time_s:>9.3f}{b.ratio:>7.2f}{b.build_time_s:>9.1f}")
+        lines.append(f"{b.case:<22}{'rh5opt':<20}{b.nv:>4}{b.knots:>6}{b.threads:>4}"
+                     f"{b.ours_iterations:>6}{b.ours_cost:>14.6f}{'':>9}{'':>10}"
+                     f"{b.ours_time_s:>9.3f}{'':>7}{b.build_time_s:>9.1f}")
+        for p in b.peers:
+            dcost = abs(b.ours_cost - p.cost) / abs(p.cost)
+            name = f"crocoddyl {p.evaluation}" + ("" if p.converged else " (no conv.)")
+            lines.append(f"{'':<22}{name:<20}{'':>4}{'':>6}{b.threads:>4}{p.iterations:>6}"
+                         f"{p.cost:>14.6f}{dcost:>9.1e}{p.iterate_difference:>10.1e}"
+                         f"{p.time_s:>9.3f}{b.ours_time_s / p.time_s:>7.2f}{'':>9}")
+    lines.append(f"({ITERATIONS_NOTE}; ratio = rh5opt time / Crocoddyl time; Δcost: final cost "
+                 "relative to rh5opt's; Δiterates: largest relative cost difference after the "
+                 "same iteration; 'corrected': impulse knots' x-only calc evaluated fully in "
+                 "Crocoddyl's line search, see rh5opt/peers/crocoddyl.py)")
     return "\n".join(lines)
 
 

@@ -291,10 +291,18 @@ def run_report(args: argparse.Namespace) -> int:
 
 
 def _add_bench_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("what", nargs="+", metavar="CASE|nodes",
-                        help="cases to solve side by side (e.g. W2 J2), or 'nodes' for the knot benchmark")
+    parser.add_argument("what", nargs="+", metavar="CASE|FILE|nodes",
+                        help="shipped cases (e.g. W2 J2) or case files (.toml) to solve side by "
+                             "side, or 'nodes' for the knot benchmark")
     parser.add_argument("--against", default="crocoddyl", choices=("crocoddyl",),
                         help="the peer library (default crocoddyl)")
+    parser.add_argument("--peer", default="both", choices=("both", "shipped", "corrected"),
+                        help="Crocoddyl as shipped, with impulse knots evaluated fully in its "
+                             "line search (corrected), or both (default)")
+    parser.add_argument("--variant", help="solve the cases on another robot variant, e.g. "
+                                          "full (RH5 with all joints, nv 38)")
+    parser.add_argument("--threads", type=int, default=1, choices=(1, 2),
+                        help="threads for both libraries (default 1)")
     parser.add_argument("--repeats", type=int, default=3, help="best of N runs (default 3)")
 
 
@@ -313,7 +321,11 @@ def run_bench(args: argparse.Namespace) -> int:
         print(bench.format_node_table(bench.bench_nodes(repeats=max(args.repeats, 10))))
     cases = [w for w in args.what if w != "nodes"]
     if cases:
-        rows = [bench.bench_solve(c, repeats=args.repeats) for c in cases]
+        for c in cases:  # every case is checked before the first (long) solve
+            bench.load_bench_case(c, args.variant)
+        evaluations = ("shipped", "corrected") if args.peer == "both" else (args.peer,)
+        rows = [bench.bench_solve(c, repeats=args.repeats, evaluations=evaluations,
+                                  threads=args.threads, variant=args.variant) for c in cases]
         print(bench.format_solve_table(rows))
     return 0
 

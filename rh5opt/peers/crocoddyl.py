@@ -6,6 +6,23 @@ and ``ImpulseModel6D/3D`` in the contact's reference frame, ``ResidualModel*``,
 ``ActionModelImpulseFwdDynamics``), with the knot's own references (Baumgarte references from
 the ``<contact>_ref`` parameters), so that both libraries evaluate the same numbers.
 Crocoddyl is an optional dependency (extra ``test``).
+
+Two evaluations of impulse knots (``evaluation=``):
+
+``"shipped"``
+    Crocoddyl 3.2.1 as it is. Its FDDP/box-FDDP forward pass evaluates a knot without
+    controls (``nu == 0``) with the x-only ``calc(data, x)``, and
+    ``ActionModelImpulseFwdDynamics.calc(data, x)`` computes the costs as a terminal knot
+    would, without solving the impact: the impulses keep the values the data held, so the
+    friction and CoP residuals and the trial cost of the line search are not those of the
+    trial point, and the next ``calcDiff``, which starts from that data, adds their spurious
+    Gauss-Newton terms (J1: 239 iterations instead of 53).
+``"corrected"``
+    Each impulse model is wrapped (:func:`full_impulse_model`) so that its x-only calc is the
+    full one, ``calc(data, x, u)`` with the empty control: the impact is solved and every
+    residual evaluated, as rh5opt's line search does. Only impulse knots change; the
+    wrapper is a Python action model, so each of its calls costs a Python round trip
+    (measured: ~20 µs more per calc on a J1 impulse knot, a handful of knots per problem).
 """
 
 from __future__ import annotations
@@ -52,8 +69,63 @@ def _surface_rotation(res) -> np.ndarray:
     return np.eye(3) if res.rotation is None else np.asarray(res.rotation, dtype=float)
 
 
-def action_model(structure: KnotModel, params: dict | None = None):
-    """Crocoddyl action model of one knot (``params``: the knot's parameter overrides)."""
+EVALUATIONS = ("shipped", "corrected")
+
+_FULL_IMPULSE_CLASS = None
+
+
+def _full_impulse_class():
+    """The wrapper class (defined on first use: Crocoddyl is imported lazily)."""
+    global _FULL_IMPULSE_CLASS
+    if _FULL_IMPULSE_CLASS is None:
+        crocoddyl = _crocoddyl()
+
+        class FullImpulseCalc(crocoddyl.ActionModelAbstract):
+            """An action model without controls whose x-only calc is the full calc.
+
+            Crocoddyl's base class implements ``calc(data, x)`` as ``calc(data, x, 0_nu)``
+            for Python models, which here forwards to the wrapped model's full
+            ``calc(data, x, u)``. The data is the wrapped model's own (no copies).
+            """
+
+            def __init__(self, inner):
+                crocoddyl.ActionModelAbstract.__init__(self, inner.state, inner.nu, inner.nr)
+                self.inner = inner
+                self._u = np.zeros(inner.nu)
+
+            def calc(self, data, x, u=None):
+                self.inner.calc(data, x, self._u if u is None else u)
+
+            def calcDiff(self, data, x, u=None):
+                self.inner.calcDiff(data, x, self._u if u is None else u)
+
+            def createData(self):
+                return self.inner.createData()
+
+        _FULL_IMPULSE_CLASS = FullImpulseCalc
+    return _FULL_IMPULSE_CLASS
+
+
+def full_impulse_model(model):
+    """``model`` (an action model without controls) wrapped so that ``calc(data, x)``
+    evaluates it fully, as ``calc(data, x, u)`` with the empty control (the ``"corrected"``
+    evaluation, see the module docstring)."""
+    if model.nu != 0:
+        raise ValueError(f"full_impulse_model wraps models without controls, not nu = {model.nu}")
+    return _full_impulse_class()(model)
+
+
+def _check_evaluation(evaluation: str) -> None:
+    if evaluation not in EVALUATIONS:
+        from ..errors import unknown_name_error
+
+        raise unknown_name_error("Crocoddyl evaluation", evaluation, EVALUATIONS)
+
+
+def action_model(structure: KnotModel, params: dict | None = None, evaluation: str = "shipped"):
+    """Crocoddyl action model of one knot (``params``: the knot's parameter overrides;
+    ``evaluation``: how an impulse knot's x-only calc evaluates, see the module docstring)."""
+    _check_evaluation(evaluation)
     crocoddyl = _crocoddyl()
     params = params or {}
     m = structure.model
@@ -118,7 +190,8 @@ def action_model(structure: KnotModel, params: dict | None = None):
             crocoddyl.CostModelResidual(state, r)
         costs.addCost(cost.name, term, cost.weight)
     if impulse:
-        return crocoddyl.ActionModelImpulseFwdDynamics(state, cm, costs, 0.0, 0.0, True)
+        model = crocoddyl.ActionModelImpulseFwdDynamics(state, cm, costs, 0.0, 0.0, True)
+        return full_impulse_model(model) if evaluation == "corrected" else model
     dam = crocoddyl.DifferentialActionModelContactFwdDynamics(state, actuation, cm, costs, 0.0, True)
     if structure.integrator == "rk4":
         return crocoddyl.IntegratedActionModelRK(dam, crocoddyl.RKType.four, structure.dt)
@@ -126,13 +199,15 @@ def action_model(structure: KnotModel, params: dict | None = None):
     return crocoddyl.IntegratedActionModelEuler(dam, structure.dt if structure.dt > 0 else 0.01)
 
 
-def shooting_problem(problem: Problem, nthreads: int = 1):
-    """``crocoddyl.ShootingProblem`` of a problem, with control bounds as rh5opt sets them."""
+def shooting_problem(problem: Problem, nthreads: int = 1, evaluation: str = "shipped"):
+    """``crocoddyl.ShootingProblem`` of a problem, with control bounds as rh5opt sets them
+    (``evaluation``: ``"shipped"`` or ``"corrected"`` impulse knots, see the module docstring)."""
+    _check_evaluation(evaluation)
     crocoddyl = _crocoddyl()
     lb, ub = problem.control_limits()
     running = []
     for k, (knot, l, u) in enumerate(zip(problem.knots, lb, ub)):
-        model = action_model(knot.structure, knot.params)
+        model = action_model(knot.structure, knot.params, evaluation)
         if l is not None:
             model.u_lb, model.u_ub = l, u
         running.append(model)
