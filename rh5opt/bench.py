@@ -15,8 +15,10 @@ build (code generation + compilation) is reported separately and is not in the r
 
 from __future__ import annotations
 
+import ctypes
 import os
 import time
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,8 +28,27 @@ from .evaluator import ProblemEvaluator
 from .solvers import BoxFDDP, FDDP
 
 # One thread for the peer too: Crocoddyl's OpenMP threads spin on a loaded 2-core machine
-# (10× slower solves were seen); set before crocoddyl is first imported.
+# (10× slower solves were seen); set before crocoddyl is first imported. Pinocchio loads
+# libgomp when imported, which reads the variable then: see set_openmp_threads.
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def set_openmp_threads(n: int) -> None:
+    """Set the OpenMP thread count of the running process (libgomp's ``omp_set_num_threads``).
+
+    ``OMP_NUM_THREADS`` is read once, when libgomp is loaded, and importing Pinocchio loads it:
+    set after that (any ``import rh5opt``), the variable has no effect, and Crocoddyl's solves
+    on a loaded 2-core machine ran 10-20× slower (jump-short: 8 s instead of 0.4 s) with
+    libgomp's default of one thread per core.
+    """
+    try:
+        ctypes.CDLL("libgomp.so.1").omp_set_num_threads(int(n))
+    except (OSError, AttributeError) as exc:
+        if os.environ.get("OMP_NUM_THREADS") != str(n):
+            warnings.warn(f"rh5opt bench: cannot set the OpenMP thread count to {n} ({exc}); "
+                          f"set OMP_NUM_THREADS={n} before starting Python, or Crocoddyl's times "
+                          "may be those of spinning threads (10× slower seen)", RuntimeWarning,
+                          stacklevel=2)
 
 
 #: How iterations are counted in every table: completed iterations, i.e. rh5opt's
@@ -137,6 +158,7 @@ def bench_solve(case_name: str, repeats: int = 3, verbose: bool = False,
 
     from .peers.crocoddyl import shooting_problem
 
+    set_openmp_threads(threads)
     case = load_bench_case(case_name, variant)
     problem = case.build()
     t = time.perf_counter()
@@ -235,6 +257,7 @@ def bench_nodes(repeats: int = 20, verbose: bool = False) -> list[NodeBench]:
     from .knots import assemble
     from .peers.crocoddyl import action_model
 
+    set_openmp_threads(1)
     problems = {}
     rows = []
     rng = np.random.default_rng(0)
