@@ -77,7 +77,7 @@ def _constraint_function(structure: KnotModel) -> tuple[ca.Function, np.ndarray]
         raise ValueError(f"a constraint of this {structure.kind} knot depends on the "
                          "acceleration; the augmented-Lagrangian solver supports constraints "
                          "on states, controls and contact forces")
-    layout = structure.functions().params
+    layout = structure.param_layout
     index = []
     for name in ctx.params.slots:
         start, n = layout.slots[name]
@@ -117,7 +117,7 @@ class ConstrainedEvaluator(ProblemEvaluator):
         symbolic, plans = [], []
         for ids in by_structure.values():
             s = knots[ids[0]].structure
-            layout = s.functions().params.slots
+            layout = s.param_layout.slots
             f, index = _constraint_function(s)
             symbolic.append(f.map(len(ids), "serial"))
             per_knot = []

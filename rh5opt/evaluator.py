@@ -18,8 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from .codegen import CompiledFunction, compile_functions
-from .knots import KnotModel, assemble
+from .codegen import CompiledFunction
+from .knots import KnotFunctions, KnotModel, assemble
+from .knots.compiled import compile_structures
 from .problem import Problem
 from .solvers.problem import KnotDerivatives
 
@@ -37,6 +38,7 @@ class _Group:
     calc_one: CompiledFunction
     calc_all: CompiledFunction
     diff_all: CompiledFunction
+    functions: KnotFunctions     # the structure's compiled functions and their layout
     # What the rollout (calc_knot) last computed for each knot of the group, so that the
     # derivatives at an accepted trial point need no second value evaluation.
     seen_x: np.ndarray | None = None
@@ -47,7 +49,7 @@ class _Group:
     seen: np.ndarray | None = None    # which rows hold a value
 
     def allocate(self, nx: int) -> None:
-        n, F = len(self.indices), self.structure.functions()
+        n, F = len(self.indices), self.functions
         self.seen_x = np.zeros((n, nx))
         self.seen_u = np.zeros((n, self.structure.nu))
         self.seen_xnext = np.zeros((n, nx))
@@ -77,24 +79,22 @@ class ProblemEvaluator:
         by_structure: dict[int, list[int]] = {}
         for i, k in enumerate(knots):
             by_structure.setdefault(id(k.structure), []).append(i)
-        plans = []
-        functions = []
-        for ids in by_structure.values():
-            s = knots[ids[0]].structure
-            F = s.functions()
-            plans.append((s, np.array(ids), np.array([knots[i].parameter_vector() for i in ids])))
-            functions += [F.calc, F.diff]
-        compiled = compile_functions(functions, flags=KNOT_FLAGS, verbose=verbose)
+        structures = [knots[ids[0]].structure for ids in by_structure.values()]
+        # a structure seen before is loaded by its description's key, without a build
+        compiled = compile_structures(structures, flags=KNOT_FLAGS, verbose=verbose)
+        plans = [(s, np.array(ids), np.array([knots[i].parameter_vector() for i in ids]))
+                 for s, ids in zip(structures, by_structure.values())]
         self.groups: list[_Group] = []
         self._group_of = np.zeros(len(knots), dtype=int)
         self._row_of = np.zeros(len(knots), dtype=int)
         for g, (s, ids, params) in enumerate(plans):
-            calc, diff = compiled[2 * g:2 * g + 2]
+            F = compiled[g]
+            calc, diff = F.calc, F.diff
             n = len(ids)
             mode = ("thread", threads) if threads == 2 and n > 1 else ("serial",)
             self.groups.append(_Group(s, ids, params, CompiledFunction(calc),
                                       CompiledFunction(calc.map(n, *mode), batch=n),
-                                      CompiledFunction(diff.map(n, *mode), batch=n)))
+                                      CompiledFunction(diff.map(n, *mode), batch=n), F))
             self.groups[-1].allocate(self.nx)
             self._group_of[ids] = g
             self._row_of[ids] = np.arange(len(ids))
@@ -208,7 +208,7 @@ class ProblemEvaluator:
                 if i < self.T:
                     out["xnext"][i] = res[0][row].copy()
                 out["cost"][i] = res[1][row, 0] if res[1].ndim == 2 else res[1][row]
-                out["terms"][i] = dict(zip(g.structure.functions().cost_names,
+                out["terms"][i] = dict(zip(g.functions.cost_names,
                                            np.array(res[2][row]).reshape(-1)))
                 out["forces"][i] = np.array(res[3][row]).reshape(-1)
         return out
@@ -229,7 +229,7 @@ class ProblemEvaluator:
                 val = g.calc_all(X, U, g.params)
                 xn, c = val[0], val[1].reshape(-1)
                 D = np.hstack([val[4].reshape(n, -1), val[3].reshape(n, -1)])
-            F = g.structure.functions()
+            F = g.functions
             blocks = dict(zip(F.blocks, g.diff_all(X, U, g.params, D)))
             der = assemble(F, blocks)
             for row, i in enumerate(g.indices):

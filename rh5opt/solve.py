@@ -274,7 +274,7 @@ def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
             w = np.full((2, 6), np.nan)
             forces = part.values["forces"][k]
             j = 0
-            names = knot.structure.functions().force_names
+            names = [c.name for c in knot.structure.contacts]  # as functions().force_names
             for name in names:
                 w[FEET.index(name)] = forces[j:j + 6]
                 j += 6

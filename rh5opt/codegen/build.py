@@ -241,6 +241,58 @@ def _generate_c(f: casadi.Function) -> str:
     return generator.dump()
 
 
+def _entry(name: str, user_key: str | None, code: str | None, cc: Compiler,
+           flags: tuple[str, ...], directory: Path) -> CacheEntry:
+    """The cache entry of a function: keyed by the caller's key, else by its C code."""
+    fields: dict[str, object] = {
+        "name": name,
+        "compiler": cc.identity,
+        "flags": [*flags, *REQUIRED_FLAGS],
+        "casadi": casadi.__version__,
+    }
+    if user_key is None:
+        fields["code_sha256"] = text_sha256(code or "")
+    else:
+        fields["user_key"] = str(user_key)
+    return CacheEntry(name=name, key=compute_key(fields), directory=directory)
+
+
+def load_cached(name: str, user_key: str, signature: dict, *,
+                flags: Sequence[str] | None = None,
+                compiler: str | None = None) -> casadi.Function | None:
+    """The library that ``compile_function(f, key=user_key, flags=flags)`` built for a
+    function ``f`` named ``name``, loaded without ``f`` itself; None if there is no valid
+    one (none yet, no compiler, corrupt, stale, or it does not load).
+
+    ``signature`` is the ``f``'s signature as recorded when it was compiled (the sidecar's
+    ``"signature"``; see :func:`function_signature`); the loaded library must agree with it.
+    This is how a caller that keys its functions itself (e.g. by the description they are
+    built from) skips building them: a None means build ``f`` and call ``compile_function``.
+    """
+    cc, _ = find_compiler(compiler)
+    if cc is None:
+        return None
+    opt_flags = _check_flags(DEFAULT_FLAGS if flags is None else flags)
+    entry = _entry(name, user_key, None, cc, opt_flags, library_dir())
+    with entry.locked():
+        if entry.problem(signature) is not None:
+            return None
+        try:
+            loaded = casadi.external(name, str(entry.library))
+        except RuntimeError:
+            return None
+    if _signature(loaded) != signature:
+        return None
+    _LOADED[id(loaded)] = (weakref.ref(loaded), entry.library)
+    return loaded
+
+
+def function_signature(f: casadi.Function) -> dict:
+    """What a cached library of ``f`` must agree with (names and sparsity of inputs and
+    outputs), as :func:`load_cached` takes it; JSON-serializable."""
+    return _signature(f)
+
+
 @dataclass
 class _Job:
     """One function on its way to a loaded library."""
@@ -265,19 +317,8 @@ class _Job:
         flags: tuple[str, ...],
         directory: Path,
     ) -> _Job:
-        code = None
-        fields: dict[str, object] = {
-            "name": f.name(),
-            "compiler": cc.identity,
-            "flags": [*flags, *REQUIRED_FLAGS],
-            "casadi": casadi.__version__,
-        }
-        if user_key is None:
-            code = _generate_c(f)
-            fields["code_sha256"] = text_sha256(code)
-        else:
-            fields["user_key"] = str(user_key)
-        entry = CacheEntry(name=f.name(), key=compute_key(fields), directory=directory)
+        code = None if user_key is not None else _generate_c(f)
+        entry = _entry(f.name(), user_key, code, cc, flags, directory)
         return cls(f, entry, cc, flags, user_key, code, _signature(f))
 
     def ensure_built(self, verbose: bool, force: bool = False) -> str | None:

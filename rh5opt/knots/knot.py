@@ -98,6 +98,7 @@ class KnotModel:
     integrator: str = "euler"
     nu: int = field(default=None)  # type: ignore[assignment]
     _functions: KnotFunctions | None = field(default=None, init=False, repr=False)
+    _compiled: KnotFunctions | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self):
         from ..errors import unknown_name_error
@@ -183,6 +184,20 @@ class KnotModel:
         from .assembly import evaluate
 
         return evaluate(self.functions(), x, u, p)
+
+    def use_compiled(self, functions: KnotFunctions) -> None:
+        """Adopt compiled functions loaded for this structure (by
+        :func:`rh5opt.knots.compiled.compile_structures`), so that its parameter layout is
+        known without building the symbolic functions; ``functions()`` still builds them."""
+        self._compiled = functions
+
+    @property
+    def param_layout(self) -> ParamLayout:
+        """The named slices of this structure's parameter vector (no build if compiled
+        functions were adopted, see :meth:`use_compiled`)."""
+        if self._functions is None and self._compiled is not None:
+            return self._compiled.params
+        return self._built().params
 
     def _built(self) -> KnotFunctions:
         if self._functions is None:
@@ -316,7 +331,7 @@ class KnotModel:
     # -- numbers -----------------------------------------------------------------------
     def parameter_vector(self, overrides: dict[str, np.ndarray] | None = None) -> np.ndarray:
         """Parameter values of one knot: the residuals' references, then ``overrides``."""
-        layout = self._built().params
+        layout = self.param_layout
         values: dict[str, np.ndarray] = {}
         for cost in self.costs:
             for name, value in cost.residual.parameters(cost.name).items():

@@ -1,0 +1,212 @@
+"""Compiled knot functions keyed by the knot *structure*: one seen before is loaded, not rebuilt.
+
+Building a structure's CasADi functions (:meth:`KnotModel.functions`: the symbolic dynamics,
+costs and derivative blocks, then CasADi's common-subexpression elimination) takes seconds per
+structure, and hashing generated C code to find the compiled library needs those functions
+first. Here the key is computed from the structure's *description* instead:
+
+* the robot model (Pinocchio's serialization of the ``pin.Model``: joints, inertias, frames),
+* the knot's kind, time step, control size and integrator,
+* its dynamics and costs: every field of the contacts, residuals, activations and weights
+  (default references included, although they are parameters: a conservative key),
+* the source of the modules that turn a description into expressions (``rh5opt/knots``,
+  ``rh5opt/symbolic``), so that changing how knots are built changes every key,
+* CasADi's version (and, inside :func:`rh5opt.codegen.load_cached`, compiler and flags).
+
+A structure whose key has a *record* (``<cache dir>/structures/<key>.json``: the layout of its
+parameter vector, its block, cost and force names, the signatures of its two functions) and
+two valid libraries is loaded with ``casadi.external`` alone, and its parameter layout is
+handed to the ``KnotModel`` (:meth:`KnotModel.use_compiled`) so that nothing asks it to build.
+Any other structure is built, compiled under the structure key (the libraries of all new
+structures in parallel, one compiler per core) and recorded. A record that is unreadable or
+disagrees with its libraries is a miss: the structure is rebuilt and the record rewritten.
+A description that cannot be keyed (a field of a type this module does not know) is built
+as before, with a warning naming the field: nothing is cached wrongly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pinocchio as pin
+
+from ..codegen import compile_functions
+from ..codegen.build import function_signature, load_cached
+from ..codegen.cache import cache_dir, compute_key, write_atomic
+from .context import ParamLayout
+from .knot import KnotFunctions, KnotModel
+
+#: Bumped when the record's layout or the key's fields change.
+RECORD_FORMAT = 1
+_SUBDIR = "structures"
+
+#: Packages whose source defines the expressions of a structure (hashed into every key).
+_SOURCE_PACKAGES = ("knots", "symbolic")
+
+
+class UnkeyableStructureWarning(RuntimeWarning):
+    """A knot structure could not be keyed by its description and is built every time."""
+
+
+@functools.cache
+def _source_digest() -> str:
+    root = Path(__file__).resolve().parents[1]
+    digest = hashlib.sha256()
+    for package in _SOURCE_PACKAGES:
+        for path in sorted((root / package).rglob("*.py")):
+            digest.update(str(path.relative_to(root)).encode())
+            digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def _model_digest(model: pin.Model) -> str:
+    return hashlib.sha256(model.saveToString().encode()).hexdigest()
+
+
+def _describe(value, where: str):
+    """A JSON-able, exact rendering of a description (floats by ``float.hex``)."""
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value).hex()
+    if isinstance(value, np.ndarray):
+        return {"array": list(value.shape), "values": [float(v).hex() for v in value.ravel()]}
+    if isinstance(value, pin.SE3):
+        return {"SE3": _describe(np.asarray(value.homogeneous), where)}
+    if isinstance(value, pin.Model):
+        return {"model": _model_digest(value)}
+    if isinstance(value, (list, tuple)):
+        return [_describe(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if isinstance(value, dict):
+        return {str(k): _describe(v, f"{where}[{k!r}]") for k, v in sorted(value.items(), key=str)}
+    cls = type(value)
+    if hasattr(value, "__dict__") and cls.__module__.startswith("rh5opt."):
+        fields = vars(value)  # every attribute, also those set outside a dataclass's fields
+    elif dataclasses.is_dataclass(value):
+        fields = {f.name: getattr(value, f.name) for f in dataclasses.fields(value)}
+    else:
+        raise TypeError(f"{where} is a {cls.__module__}.{cls.__qualname__}")
+    return {"class": f"{cls.__module__}.{cls.__qualname__}",
+            **{k: _describe(v, f"{where}.{k}") for k, v in fields.items() if not k.startswith("_")}}
+
+
+def structure_key(structure: KnotModel) -> str:
+    """The sha256 (hex) of everything the structure's compiled functions depend on (see the
+    module docstring). Raises TypeError naming a field that cannot be described."""
+    description = {
+        "record_format": RECORD_FORMAT,
+        "source": _source_digest(),
+        "casadi": ca.__version__,
+        "model": _model_digest(structure.model),
+        "kind": structure.kind,
+        "dt": float(structure.dt).hex(),
+        "nu": int(structure.nu),
+        "integrator": structure.integrator,
+        "dynamics": _describe(structure.dynamics, "dynamics"),
+        "costs": _describe(structure.costs, "costs"),
+    }
+    return compute_key({"knot_structure": description})
+
+
+def _record_path(key: str) -> Path:
+    return cache_dir() / _SUBDIR / f"{key[:32]}.json"
+
+
+def _function_key(key: str, which: str) -> str:
+    return f"knot-structure:{key}:{which}"
+
+
+def _read_record(key: str) -> dict | None:
+    try:
+        record = json.loads(_record_path(key).read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(record, dict) or record.get("format") != RECORD_FORMAT or record.get("key") != key:
+        return None
+    return record
+
+
+def _write_record(key: str, F: KnotFunctions, signatures: dict) -> None:
+    path = _record_path(key)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    record = {
+        "format": RECORD_FORMAT, "key": key, "kind": F.kind, "nv": F.nv, "nu": F.nu, "dt": F.dt,
+        "blocks": list(F.blocks), "cost_names": F.cost_names, "force_names": F.force_names,
+        "force_dims": F.force_dims, "params": [[n, s, k] for n, (s, k) in F.params.slots.items()],
+        "params_size": F.params.size, "functions": signatures,
+    }
+    write_atomic(path, json.dumps(record, indent=1) + "\n")
+
+
+def _from_record(record: dict, flags: Sequence[str]) -> KnotFunctions | None:
+    """The structure's functions from its record and cached libraries, or None."""
+    try:
+        loaded = {}
+        for which in ("calc", "diff"):
+            spec = record["functions"][which]
+            f = load_cached(spec["name"], _function_key(record["key"], which), spec, flags=flags)
+            if f is None:
+                return None
+            loaded[which] = f
+        layout = ParamLayout({n: (int(s), int(k)) for n, s, k in record["params"]},
+                             int(record["params_size"]))
+        return KnotFunctions(loaded["calc"], loaded["diff"], tuple(record["blocks"]),
+                             list(record["cost_names"]), list(record["force_names"]),
+                             [int(d) for d in record["force_dims"]], layout, record["kind"],
+                             int(record["nv"]), int(record["nu"]), float(record["dt"]))
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def compile_structures(structures: Sequence[KnotModel], *, flags: Sequence[str],
+                       verbose: bool = True) -> list[KnotFunctions]:
+    """Compiled functions of each structure, loaded by structure key where seen before.
+
+    Returns one :class:`KnotFunctions` per structure whose ``calc``/``diff`` are compiled
+    (or, without a compiler, CasADi's interpreter with the usual warning). A structure
+    loaded from the cache gets its parameter layout (:meth:`KnotModel.use_compiled`) and is
+    never built; the others are built, compiled together and recorded.
+    """
+    out: list[KnotFunctions | None] = [None] * len(structures)
+    keys: list[str | None] = [None] * len(structures)
+    for i, s in enumerate(structures):
+        try:
+            keys[i] = structure_key(s)
+        except TypeError as exc:
+            warnings.warn(f"rh5opt: a {s.kind} knot structure cannot be keyed by its description "
+                          f"({exc}); its functions are built symbolically on every run (seconds "
+                          "per structure)", UnkeyableStructureWarning, stacklevel=2)
+            continue
+        record = _read_record(keys[i])
+        if record is not None:
+            F = _from_record(record, flags)
+            if F is not None:
+                s.use_compiled(F)
+                out[i] = F
+    todo = [i for i in range(len(structures)) if out[i] is None]
+    if not todo:
+        return out  # type: ignore[return-value]
+    symbolic = [structures[i].functions() for i in todo]
+    functions, fkeys = [], []
+    for i, F in zip(todo, symbolic):
+        functions += [F.calc, F.diff]
+        fkeys += [None, None] if keys[i] is None else [_function_key(keys[i], "calc"),
+                                                        _function_key(keys[i], "diff")]
+    compiled = compile_functions(functions, flags=flags, keys=fkeys, verbose=verbose)
+    for j, (i, F) in enumerate(zip(todo, symbolic)):
+        calc, diff = compiled[2 * j:2 * j + 2]
+        out[i] = dataclasses.replace(F, calc=calc, diff=diff)
+        if keys[i] is not None and calc.class_name() == "External":
+            _write_record(keys[i], F, {"calc": function_signature(calc),
+                                       "diff": function_signature(diff)})
+    return out  # type: ignore[return-value]

@@ -1,0 +1,127 @@
+"""The structure-keyed cache of compiled knot functions (rh5opt.knots.compiled).
+
+A knot structure seen before (same robot, dynamics, costs, time step) is loaded from its
+compiled libraries without building its symbolic functions; a changed structure, a changed
+source of the knot modules, or a damaged record is built again. Counted on the tiny biped in
+a private cache directory shared by this module's tests (one cold build), by counting
+``KnotModel._build`` calls; key changes that would need new compilations are checked on the
+keys themselves.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from rh5opt.cases import load_case
+from rh5opt.codegen import CACHE_DIR_ENV
+from rh5opt.evaluator import ProblemEvaluator
+from rh5opt.knots import KnotModel
+from rh5opt.knots import compiled as structure_cache
+
+TINY = os.path.join(os.path.dirname(__file__), "data", "tiny-biped.toml")
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv(CACHE_DIR_ENV, str(tmp_path_factory.mktemp("cache")))
+        yield
+
+
+@pytest.fixture
+def builds(cache, monkeypatch):
+    """A list that records each symbolic build's knot kind (in the module's cache)."""
+    calls: list[str] = []
+    original = KnotModel._build
+
+    def counting(self):
+        calls.append(self.kind)
+        return original(self)
+
+    monkeypatch.setattr(KnotModel, "_build", counting)
+    return calls
+
+
+def _evaluate(ev: ProblemEvaluator):
+    problem = ev.problem
+    xs = [problem.x0.copy() for _ in range(problem.T + 1)]
+    us = problem.quasi_static_controls(xs)
+    return ev.calc_diff_all(xs, us)
+
+
+def test_a_structure_seen_before_loads_without_building(builds):
+    first = load_case(TINY).build()
+    ev1 = ProblemEvaluator(first, verbose=False)   # built here or by an earlier test
+    builds.clear()
+    second = load_case(TINY).build()      # new KnotModel objects, same description
+    ev2 = ProblemEvaluator(second, verbose=False)
+    assert builds == []
+    d1, d2 = _evaluate(ev1), _evaluate(ev2)
+    np.testing.assert_array_equal(d1.cost, d2.cost)
+    for a, b in zip(d1.Lzz + d1.Fz, d2.Lzz + d2.Fz):
+        np.testing.assert_array_equal(a, b)
+    for g1, g2 in zip(ev1.groups, ev2.groups):
+        F1, F2 = g1.structure.functions(), g2.functions
+        assert F2.calc.class_name() == "External"
+        assert (F2.params.slots, F2.params.size) == (F1.params.slots, F1.params.size)
+        assert (F2.blocks, F2.cost_names, F2.force_names, F2.force_dims) == \
+            (F1.blocks, F1.cost_names, F1.force_names, F1.force_dims)
+        np.testing.assert_array_equal(g1.params, g2.params)
+
+
+def _keys(case) -> dict[str, str]:
+    problem = case.build()
+    return {f"{k.kind}{len(k.structure.contacts)}": structure_cache.structure_key(k.structure)
+            for k in problem.all_knots}
+
+
+def test_keys_follow_the_description():
+    case = load_case(TINY)
+    base = _keys(case)
+    assert len(set(base.values())) == len(base) == 4   # double, single, impulse, terminal
+    assert _keys(load_case(TINY)) == base
+    ctrl = _keys(case.set("costs.ctrl", 0.2))
+    assert ctrl["impulse1"] == base["impulse1"]     # no control cost on the impulse knot
+    assert all(ctrl[k] != base[k] for k in base if k != "impulse1")
+    heavier = _keys(case.set("costs.land", 2e3))    # the landing term of the impulse knot
+    assert heavier["impulse1"] != base["impulse1"]
+
+
+def test_a_changed_structure_is_built_again(builds):
+    case = load_case(TINY)
+    ProblemEvaluator(case.build(), verbose=False)
+    builds.clear()
+    ProblemEvaluator(case.set("phases[3].dt", 0.02).build(), verbose=False)
+    # the last double support, and the terminal knot, which takes the last phase's dt
+    assert sorted(builds) == ["running", "terminal"]
+
+
+def test_a_damaged_record_or_changed_knot_source_rebuilds(builds, monkeypatch):
+    case = load_case(TINY)
+    ProblemEvaluator(case.build(), verbose=False)
+    builds.clear()
+    records = list((structure_cache.cache_dir() / "structures").glob("*.json"))
+    assert records
+    for record in records:
+        record.write_text("{not json")
+    ProblemEvaluator(case.build(), verbose=False)
+    n = len(builds)
+    assert n == 4
+    builds.clear()
+    ProblemEvaluator(case.build(), verbose=False)     # the records were rewritten
+    assert builds == []
+    key = structure_cache.structure_key(case.build().knots[0].structure)
+    monkeypatch.setattr(structure_cache, "_source_digest", lambda: "edited knots/*.py")
+    assert structure_cache.structure_key(case.build().knots[0].structure) != key
+
+
+def test_an_undescribable_field_warns_and_builds(builds):
+    problem = load_case(TINY).build()
+    structure = problem.knots[0].structure
+    structure.costs[0].residual.extra = object()  # no way to key this
+    with pytest.warns(structure_cache.UnkeyableStructureWarning, match="extra"):
+        ProblemEvaluator(problem, verbose=False)
+    assert "running" in builds
