@@ -1,13 +1,32 @@
-"""Files for use outside rh5opt: the 1 kHz trajectory for the robot, atomic writing."""
+"""Files for use outside rh5opt: the 1 kHz trajectory for the robot, atomic writing.
 
-from rh5opt.export.atomic import atomic_output, write_text_atomic
-from rh5opt.export.trajectory import Resampled, export_trajectory, resample, write_trajectory
+The names are loaded on first use (PEP 562): ``rh5opt.export.atomic`` is imported by every
+command that writes a file, and importing the trajectory module (SciPy's interpolation,
+~0.4 s) with it delayed the start of each of them.
+"""
 
-__all__ = [
-    "Resampled",
-    "atomic_output",
-    "export_trajectory",
-    "resample",
-    "write_text_atomic",
-    "write_trajectory",
-]
+from __future__ import annotations
+
+import importlib
+
+_WHERE = {
+    "Resampled": "trajectory",
+    "atomic_output": "atomic",
+    "export_trajectory": "trajectory",
+    "resample": "trajectory",
+    "write_text_atomic": "atomic",
+    "write_trajectory": "trajectory",
+}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str):
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module 'rh5opt.export' has no attribute {name!r}")
+    return getattr(importlib.import_module(f"rh5opt.export.{module}"), name)
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_WHERE])

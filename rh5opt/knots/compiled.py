@@ -9,8 +9,9 @@ first. Here the key is computed from the structure's *description* instead:
 * the knot's kind, time step, control size and integrator,
 * its dynamics and costs: every field of the contacts, residuals, activations and weights
   (default references included, although they are parameters: a conservative key),
-* the source of the modules that turn a description into expressions (``rh5opt/knots``,
-  ``rh5opt/symbolic``), so that changing how knots are built changes every key,
+* the source of the modules that turn a description into expressions (``rh5opt/symbolic``
+  and the knot modules that write residuals, dynamics and blocks: :data:`_SOURCES`), so
+  that changing how knots are built changes every key,
 * CasADi's version (and, inside :func:`rh5opt.codegen.load_cached`, compiler and flags).
 
 A structure whose key has a *record* (``<cache dir>/structures/<key>.json``: the layout of its
@@ -48,8 +49,11 @@ from .knot import KnotFunctions, KnotModel
 RECORD_FORMAT = 1
 _SUBDIR = "structures"
 
-#: Packages whose source defines the expressions of a structure (hashed into every key).
-_SOURCE_PACKAGES = ("knots", "symbolic")
+#: The sources that turn a description into expressions (hashed into every key): the
+#: symbolic layer and the knot modules that write residuals, dynamics and blocks; not the
+#: numeric ones (assembly, rk4, native kernels, this module), whose edits change no function.
+_SOURCES = ("symbolic/**/*.py", "knots/knot.py", "knots/dynamics.py", "knots/contacts.py",
+            "knots/context.py", "knots/costs.py", "knots/residuals.py", "knots/constraints.py")
 
 
 class UnkeyableStructureWarning(RuntimeWarning):
@@ -60,10 +64,9 @@ class UnkeyableStructureWarning(RuntimeWarning):
 def _source_digest() -> str:
     root = Path(__file__).resolve().parents[1]
     digest = hashlib.sha256()
-    for package in _SOURCE_PACKAGES:
-        for path in sorted((root / package).rglob("*.py")):
-            digest.update(str(path.relative_to(root)).encode())
-            digest.update(path.read_bytes())
+    for path in sorted({p for pattern in _SOURCES for p in root.glob(pattern)}):
+        digest.update(str(path.relative_to(root)).encode())
+        digest.update(path.read_bytes())
     return digest.hexdigest()
 
 
