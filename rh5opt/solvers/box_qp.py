@@ -23,7 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg.lapack import dpotrf, dpotrs
+from rh5opt.solvers.lapack import dpotrf, dpotrs
 
 #: Backtracking step lengths, as in Crocoddyl: 1, 1/2, ..., 1/512.
 DEFAULT_ALPHAS = tuple(0.5**n for n in range(10))

@@ -37,7 +37,7 @@ from time import perf_counter
 from typing import TextIO
 
 import numpy as np
-from scipy.linalg.lapack import dpotrf, dpotrs
+from rh5opt.solvers.lapack import dpotrf, dpotrs
 
 from rh5opt.solvers.native import NativeBackwardPass, resolve_backend
 from rh5opt.solvers.problem import KnotDerivatives, KnotProblem, check_problem
