@@ -99,7 +99,7 @@ def test_a_changed_structure_is_built_again(builds):
     assert sorted(builds) == ["running", "terminal"]
 
 
-def test_a_damaged_record_or_changed_knot_source_rebuilds(builds, monkeypatch):
+def test_a_damaged_record_or_changed_knot_source_rebuilds(builds, monkeypatch, capfd):
     case = load_case(TINY)
     ProblemEvaluator(case.build(), verbose=False)
     builds.clear()
@@ -116,6 +116,12 @@ def test_a_damaged_record_or_changed_knot_source_rebuilds(builds, monkeypatch):
     key = structure_cache.structure_key(case.build().knots[0].structure)
     monkeypatch.setattr(structure_cache, "_source_digest", lambda: "edited knots/*.py")
     assert structure_cache.structure_key(case.build().knots[0].structure) != key
+    # new keys: every structure is built again, but code identical to a cached library's
+    # is linked to it, not compiled
+    capfd.readouterr()
+    ProblemEvaluator(case.build(), verbose=True)
+    assert len(builds) == n
+    assert "compiling" not in capfd.readouterr().err
 
 
 def test_an_undescribable_field_warns_and_builds(builds):

@@ -257,6 +257,22 @@ def _entry(name: str, user_key: str | None, code: str | None, cc: Compiler,
     return CacheEntry(name=name, key=compute_key(fields), directory=directory)
 
 
+def _link_library(source: CacheEntry, target: CacheEntry, changes: dict) -> bool:
+    """Hard-link ``source``'s library into ``target`` (atomically) with ``source``'s sidecar,
+    re-keyed; False if the file system refuses (then the caller compiles)."""
+    meta = source.read_metadata() or {}
+    temporary = target.new_temporary_library()
+    try:
+        temporary.unlink()
+        os.link(source.library, temporary)
+        os.replace(temporary, target.library)
+    except OSError:
+        temporary.unlink(missing_ok=True)
+        return False
+    target.write_metadata({**meta, **changes, "key": target.key, "linked_from": source.stem})
+    return True
+
+
 def load_cached(name: str, user_key: str, signature: dict, *,
                 flags: Sequence[str] | None = None,
                 compiler: str | None = None) -> casadi.Function | None:
@@ -342,6 +358,8 @@ class _Job:
             self.code = _generate_c(self.function)
         write_atomic(entry.source, self.code)
         name = self.function.name()
+        if self.user_key is not None and not rebuilding and self._reuse_same_code():
+            return
         if verbose:
             verb = "rebuilding" if rebuilding else "compiling"
             print(
@@ -377,12 +395,41 @@ class _Job:
             }
         )
         self.built = True
+        if self.user_key is not None:
+            self._publish_code_twin()
         if verbose:
             print(
                 f"rh5opt: compiled knot function {name!r} in {seconds:.1f} s",
                 file=sys.stderr,
                 flush=True,
             )
+
+    def _twin(self) -> CacheEntry:
+        """The code-keyed entry of this job's C code (the same as ``entry`` without a
+        caller key)."""
+        return _entry(self.function.name(), None, self.code, self.compiler, self.flags,
+                      self.entry.directory)
+
+    def _reuse_same_code(self) -> bool:
+        """Under a caller key, take the library of the same C code if the code-keyed cache
+        holds a valid one (hard-linked, not compiled again): a new caller key (e.g. a knot
+        structure keyed by its description for the first time) then costs a code
+        generation, not a compilation. Returns whether it did."""
+        twin = self._twin()
+        if twin.problem(self.signature) is not None:
+            return False
+        if not _link_library(twin, self.entry, {"user_key": self.user_key}):
+            return False
+        self.built = True
+        return True
+
+    def _publish_code_twin(self) -> None:
+        """After compiling under a caller key, also enter the library under its code's key
+        (a hard link), where :meth:`_reuse_same_code` of later caller keys finds it."""
+        twin = self._twin()
+        with twin.locked():
+            if twin.problem(self.signature) is not None:
+                _link_library(self.entry, twin, {"user_key": None})
 
     def load(self, verbose: bool) -> casadi.Function:
         """Load the library (once per job); a cached one that fails to load is rebuilt once."""
