@@ -260,9 +260,12 @@ def test_caller_key_skips_code_generation_on_hit(cache: Path, monkeypatch):
     assert calls == ["knot"]  # a hit does not
     args = knot_inputs(f)
     assert_close(interpreted(g, args)[0], interpreted(f, args)[0])
-    # A different key is a different entry; a changed signature under the same key is stale.
+    # A different key is a different entry; of the same code it is a hard link to the one
+    # library, which is also entered under its code's key (3 entries, 1 file, 1 compile).
+    # A changed signature under the same key is stale.
     compile_function(f, key="robot-v2", verbose=False)
-    assert len(list((cache / "codegen").glob("*.so"))) == 2
+    libraries = list((cache / "codegen").glob("*.so"))
+    assert len(libraries) == 3 and len({p.stat().st_ino for p in libraries}) == 1
     with pytest.warns(CacheRebuildWarning, match="do not match the function"):
         g = compile_function(knot_function(links=4), key="robot-v1", verbose=False)
     assert g.size_in(0) == (4, 1)
