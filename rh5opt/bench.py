@@ -72,6 +72,7 @@ class PeerRun:
     """
 
     evaluation: str
+    threads: int             # the threads Crocoddyl really used (see peers.crocoddyl.set_threads)
     iterations: int
     last_index: int
     cost: float
@@ -156,7 +157,7 @@ def bench_solve(case_name: str, repeats: int = 3, verbose: bool = False,
     """Solve one case with rh5opt and with Crocoddyl (each evaluation) from the same guess."""
     import crocoddyl
 
-    from .peers.crocoddyl import shooting_problem
+    from .peers.crocoddyl import set_threads, shooting_problem
 
     set_openmp_threads(threads)
     case = load_bench_case(case_name, variant)
@@ -177,7 +178,8 @@ def bench_solve(case_name: str, repeats: int = 3, verbose: bool = False,
     ours_costs = np.array([rec.cost for rec in r.log])
     peers = []
     for evaluation in evaluations:
-        sp = shooting_problem(problem, nthreads=threads, evaluation=evaluation)
+        sp = shooting_problem(problem, nthreads=1, evaluation=evaluation)
+        used = set_threads(sp, threads)
 
         def peer():
             solver_cls = crocoddyl.SolverBoxFDDP if case.solver.name == "box-fddp" else crocoddyl.SolverFDDP
@@ -192,7 +194,7 @@ def bench_solve(case_name: str, repeats: int = 3, verbose: bool = False,
         n = min(len(rec.costs), len(ours_costs))
         theirs = np.array(rec.costs[:n])
         diff = float(np.max(np.abs(ours_costs[:n] - theirs) / np.abs(theirs))) if n else np.nan
-        peers.append(PeerRun(evaluation, len(rec.costs), s.iter, s.cost,
+        peers.append(PeerRun(evaluation, used, len(rec.costs), s.iter, s.cost,
                              rec.stops[-1] if rec.stops else np.nan, bool(converged), t_peer, diff))
     return SolveBench(case.name + ("" if variant is None else f" ({variant})"), problem.robot.nv,
                       problem.T, threads, r.iterations, r.cost, r.stop, t_ours, r.converged,
@@ -212,13 +214,18 @@ def format_solve_table(rows: list[SolveBench]) -> str:
         for p in b.peers:
             dcost = abs(b.ours_cost - p.cost) / abs(p.cost)
             name = f"crocoddyl {p.evaluation}" + ("" if p.converged else " (no conv.)")
-            lines.append(f"{'':<22}{name:<20}{'':>4}{'':>6}{b.threads:>4}{p.iterations:>6}"
+            lines.append(f"{'':<22}{name:<20}{'':>4}{'':>6}{p.threads:>4}{p.iterations:>6}"
                          f"{p.cost:>14.6f}{dcost:>9.1e}{p.iterate_difference:>10.1e}"
                          f"{p.time_s:>9.3f}{b.ours_time_s / p.time_s:>7.2f}{'':>9}")
     lines.append(f"({ITERATIONS_NOTE}; ratio = rh5opt time / Crocoddyl time; Δcost: final cost "
                  "relative to rh5opt's; Δiterates: largest relative cost difference after the "
                  "same iteration; 'corrected': impulse knots' x-only calc evaluated fully in "
                  "Crocoddyl's line search, see rh5opt/peers/crocoddyl.py)")
+    if any(p.threads < b.threads for b in rows for p in b.peers):
+        lines.append("(thr: threads used; Crocoddyl runs a problem on one thread when an action "
+                     "model cannot be cloned, as the corrected peer's Python impulse wrapper, and "
+                     "so every problem built after one in the same process: bench one case per "
+                     "process for the shipped peer at 2 threads)")
     return "\n".join(lines)
 
 

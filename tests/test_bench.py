@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import os
 import re
+import subprocess
+import sys
 
 import pytest
 
@@ -54,3 +56,17 @@ def test_bench_bad_input_is_a_usage_error(capsys, args, message):
     assert main(["bench", TINY, *args]) == 2
     err = capsys.readouterr().err
     assert err.startswith("rh5opt: error:") and message in err
+
+
+def test_bench_at_two_threads_says_which_peer_ran_on_one():
+    # a fresh process: once a Python action model exists in a process, Crocoddyl runs every
+    # later problem on one thread (and says so), which the column would then show
+    proc = subprocess.run([sys.executable, "-c", "import sys; from rh5opt.cli import main; "
+                           "sys.exit(main(sys.argv[1:]))", "bench", TINY, "--repeats", "1",
+                           "--threads", "2"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    out = proc.stdout
+    assert _row(out, "rh5opt")[4] == "2"
+    assert _row(out, "shipped")[2] == "2"
+    assert _row(out, "corrected")[2] == "1"   # the Python impulse wrapper cannot be cloned
+    assert "cannot be cloned" in out

@@ -27,6 +27,9 @@ Two evaluations of impulse knots (``evaluation=``):
 
 from __future__ import annotations
 
+import os
+import sys
+
 import numpy as np
 import pinocchio as pin
 
@@ -213,5 +216,36 @@ def shooting_problem(problem: Problem, nthreads: int = 1, evaluation: str = "shi
         running.append(model)
     terminal = action_model(problem.terminal.structure, problem.terminal.params)
     sp = crocoddyl.ShootingProblem(problem.x0, running, terminal)
-    sp.nthreads = nthreads
+    if nthreads == 1:
+        sp.nthreads = 1
+    else:
+        set_threads(sp, nthreads)
     return sp
+
+
+def set_threads(sp, nthreads: int) -> int:
+    """Set ``sp.nthreads`` and return the number of threads Crocoddyl will really use.
+
+    Crocoddyl runs the knots of a shooting problem in parallel only if it was built with
+    multithreading and every action model can be cloned; a Python action model (such as the
+    corrected peer's impulse wrapper) cannot, and then setting ``nthreads`` only prints
+    "the number of threads won't affect the computational performance ..." on the process's
+    stderr (C++), which is what is looked for here: 1 if it was printed, else ``nthreads``.
+    """
+    import tempfile
+
+    if nthreads == 1:
+        sp.nthreads = 1
+        return 1
+    with tempfile.TemporaryFile() as captured:
+        sys.stderr.flush()
+        saved = os.dup(2)
+        try:
+            os.dup2(captured.fileno(), 2)
+            sp.nthreads = int(nthreads)
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        captured.seek(0)
+        text = captured.read().decode(errors="replace")
+    return 1 if "won't affect the computational performance" in text else int(nthreads)
