@@ -1,4 +1,4 @@
-"""Whole solves of jumps against Crocoddyl 3.2.1: rh5opt's iterates are the corrected peer's.
+"""Whole solves of J1 and J2 against Crocoddyl 3.2.1: rh5opt's iterates are the corrected peer's.
 
 Crocoddyl's box-FDDP evaluates knots without controls (impulse knots) in its line search
 with the x-only ``calc(data, x)``, which for ``ActionModelImpulseFwdDynamics`` does not
@@ -60,11 +60,12 @@ def _peer_solve(problem, case, xs, us, evaluation, max_iter=None):
     return solver, recorder, converged
 
 
-@pytest.fixture(scope="module", params=["jump-vertical", os.path.join(DATA, "jump-short.toml")],
-            ids=["J1", "J2-short"])
+@pytest.fixture(scope="module", params=["jump-vertical", "jump-forward",
+                                        os.path.join(DATA, "jump-short.toml")],
+                ids=["J1", "J2", "J2-short"])
 def jump(request):
-    """A jump (J1, or J2's knot structures on a short hop) solved by rh5opt from the
-    quasi-static guess."""
+    """A jump (J1, J2, or J2's knot structures on a short hop) solved by rh5opt from the
+    quasi-static guess. The three share their five knot structures, built once."""
     case = load_case(request.param)
     problem = case.build()
     evaluator = ProblemEvaluator(problem, verbose=False)
