@@ -9,6 +9,8 @@ impacts; every title of a solve that did not converge says so (:mod:`rh5opt.plot
 from __future__ import annotations
 
 import os
+import signal
+import traceback
 from pathlib import Path
 
 import pinocchio as pin
@@ -34,17 +36,104 @@ FIGURE_NAMES = (
 __all__ = ["FIGURE_NAMES", "FORMATS", "write_figures"]
 
 
+#: The figures a forked child draws when write_figures uses two processes: the four joint
+#: grids (one call draws them, about half of the drawing time of W2).
+_CHILD_FIGURES = ("joint_positions", "joint_velocities", "joint_accelerations", "joint_torques")
+
+
 def write_figures(
-    solution: Solution, model: pin.Model, analysis: Analysis, out_dir: str | os.PathLike[str]
+    solution: Solution, model: pin.Model, analysis: Analysis, out_dir: str | os.PathLike[str],
+    workers: int | None = None,
 ) -> list[Path]:
-    """Draw every figure of :data:`FIGURE_NAMES` into ``out_dir``; return the files written."""
-    qs, vs = split_states(model, solution.xs)
+    """Draw every figure of :data:`FIGURE_NAMES` into ``out_dir``; return the files written.
+
+    ``workers``: 1 draws them all here; 2 (the default where ``os.fork`` exists and there are
+    two or more cores) draws the joint grids in a forked child meanwhile, which halves the
+    wall time of the figures (matplotlib draws on one core). A child that fails raises
+    RuntimeError here with its traceback; an interruption here ends the child too.
+    """
+    if workers is None:
+        workers = 2 if hasattr(os, "fork") and (os.cpu_count() or 1) > 1 else 1
+    if workers not in (1, 2):
+        raise ValueError(f"workers must be 1 or 2, not {workers}")
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    if workers == 1:
+        _draw(FIGURE_NAMES, solution, model, analysis, out_dir)
+    else:
+        child = _fork_drawing(_CHILD_FIGURES, solution, model, analysis, out_dir)
+        try:
+            _draw([n for n in FIGURE_NAMES if n not in _CHILD_FIGURES], solution, model,
+                  analysis, out_dir)
+        except BaseException:
+            child.stop()
+            raise
+        child.wait()
+    return [Path(out_dir) / f"{name}.{fmt}" for name in FIGURE_NAMES for fmt in FORMATS]
+
+
+def _draw(names, solution: Solution, model: pin.Model, analysis: Analysis, out_dir) -> None:
+    names = set(names)
     soles = analysis.kinematics.soles
-    figures = {"task_space": task_space_figure(solution, analysis.kinematics, analysis.tracking)}
-    figures.update(joint_figures(solution, qs, vs, analysis.joint_limits, soles))
-    figures["contact_wrenches"] = contact_wrench_figure(solution, analysis.kinematics.soles)
-    figures["stability_top_view"] = stability_top_view(solution, analysis.kinematics, analysis.stability)
-    paths: list[Path] = []
+    figures = {}
+    if "task_space" in names:
+        figures["task_space"] = task_space_figure(solution, analysis.kinematics, analysis.tracking)
+    if names & set(_CHILD_FIGURES):
+        qs, vs = split_states(model, solution.xs)
+        figures.update(joint_figures(solution, qs, vs, analysis.joint_limits, soles))
+    if "contact_wrenches" in names:
+        figures["contact_wrenches"] = contact_wrench_figure(solution, soles)
+    if "stability_top_view" in names:
+        figures["stability_top_view"] = stability_top_view(solution, analysis.kinematics,
+                                                           analysis.stability)
     for name in FIGURE_NAMES:
-        paths += save_figure(figures[name], out_dir, name)
-    return paths
+        if name in names:
+            save_figure(figures[name], out_dir, name)
+
+
+class _Child:
+    """A forked process drawing some figures; its stderr comes back through a pipe."""
+
+    def __init__(self, pid: int, stderr_fd: int, names) -> None:
+        self.pid, self.stderr_fd, self.names = pid, stderr_fd, tuple(names)
+
+    def _read(self) -> str:
+        chunks = []
+        while chunk := os.read(self.stderr_fd, 65536):
+            chunks.append(chunk)
+        os.close(self.stderr_fd)
+        return b"".join(chunks).decode(errors="replace")
+
+    def wait(self) -> None:
+        text = self._read()
+        _, status = os.waitpid(self.pid, 0)
+        if os.waitstatus_to_exitcode(status) != 0:
+            raise RuntimeError(f"drawing the figures {', '.join(self.names)} failed in a child "
+                               f"process (exit status {os.waitstatus_to_exitcode(status)}):\n"
+                               f"{text.strip()[-2000:]}")
+
+    def stop(self) -> None:
+        try:
+            os.kill(self.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        os.waitpid(self.pid, 0)
+        os.close(self.stderr_fd)
+
+
+def _fork_drawing(names, solution, model, analysis, out_dir) -> _Child:
+    read_fd, write_fd = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: draw, report failures on the pipe, never return
+        code = 1
+        try:
+            os.close(read_fd)
+            signal.signal(signal.SIGINT, signal.SIG_DFL)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            _draw(names, solution, model, analysis, out_dir)
+            code = 0
+        except BaseException:
+            os.write(write_fd, traceback.format_exc().encode())
+        finally:
+            os._exit(code)
+    os.close(write_fd)
+    return _Child(pid, read_fd, names)
