@@ -64,10 +64,10 @@ def write_figures(
         try:
             _draw([n for n in FIGURE_NAMES if n not in _CHILD_FIGURES], solution, model,
                   analysis, out_dir)
-        except BaseException:
+            child.wait()
+        except BaseException:  # failed or interrupted (SIGINT/SIGTERM): no orphan drawing on
             child.stop()
             raise
-        child.wait()
     return [Path(out_dir) / f"{name}.{fmt}" for name in FIGURE_NAMES for fmt in FORMATS]
 
 
@@ -95,28 +95,33 @@ class _Child:
 
     def __init__(self, pid: int, stderr_fd: int, names) -> None:
         self.pid, self.stderr_fd, self.names = pid, stderr_fd, tuple(names)
+        self.done = False  # reaped and its pipe closed
 
     def _read(self) -> str:
         chunks = []
         while chunk := os.read(self.stderr_fd, 65536):
             chunks.append(chunk)
-        os.close(self.stderr_fd)
         return b"".join(chunks).decode(errors="replace")
 
     def wait(self) -> None:
         text = self._read()
         _, status = os.waitpid(self.pid, 0)
+        self.done = True
+        os.close(self.stderr_fd)
         if os.waitstatus_to_exitcode(status) != 0:
             raise RuntimeError(f"drawing the figures {', '.join(self.names)} failed in a child "
                                f"process (exit status {os.waitstatus_to_exitcode(status)}):\n"
                                f"{text.strip()[-2000:]}")
 
     def stop(self) -> None:
+        if self.done:
+            return
         try:
             os.kill(self.pid, signal.SIGKILL)
-        except ProcessLookupError:
+            os.waitpid(self.pid, 0)
+        except (ProcessLookupError, ChildProcessError):
             pass
-        os.waitpid(self.pid, 0)
+        self.done = True
         os.close(self.stderr_fd)
 
 
