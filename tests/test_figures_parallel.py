@@ -1,8 +1,10 @@
-"""write_figures in two processes (a forked child draws the joint grids): the same files as
-in one, byte for byte where the format is deterministic (PNG), and a child's failure is an
+"""write_figures in two processes (a forked child draws three joint grids; an option, not
+the default): the same files as in one, byte for byte where the format is deterministic (PNG), and a child's failure is an
 error here with its traceback, not a missing figure."""
 
 from __future__ import annotations
+
+import os
 
 import pytest
 
@@ -33,11 +35,14 @@ def test_two_processes_write_the_same_figures(solved, tmp_path):
 
 def test_a_failing_child_is_an_error_with_its_traceback(solved, tmp_path, monkeypatch):
     solution, robot, analysis = solved
+    parent, real = os.getpid(), plots.joint_figures
 
-    def broken(*args, **kwargs):
-        raise ValueError("planted failure in the joint grids")
+    def broken_in_the_child(*args, **kwargs):
+        if os.getpid() != parent:
+            raise ValueError("planted failure in the joint grids")
+        return real(*args, **kwargs)
 
-    monkeypatch.setattr(plots, "joint_figures", broken)
+    monkeypatch.setattr(plots, "joint_figures", broken_in_the_child)
     with pytest.raises(RuntimeError, match="joint_positions.*failed in a child process") as err:
         plots.write_figures(solution, robot.model, analysis, tmp_path, workers=2)
     assert "planted failure in the joint grids" in str(err.value)

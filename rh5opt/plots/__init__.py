@@ -36,9 +36,12 @@ FIGURE_NAMES = (
 __all__ = ["FIGURE_NAMES", "FORMATS", "write_figures"]
 
 
-#: The figures a forked child draws when write_figures uses two processes: the four joint
-#: grids (one call draws them, about half of the drawing time of W2).
-_CHILD_FIGURES = ("joint_positions", "joint_velocities", "joint_accelerations", "joint_torques")
+#: The figures one call of joint_figures makes.
+_JOINT_FIGURES = ("joint_positions", "joint_velocities", "joint_accelerations", "joint_torques")
+#: The figures a forked child draws when write_figures uses two processes: three joint grids,
+#: half of the work on W2 (measured: making the four grids 0.8 s, writing each 0.7-1.0 s,
+#: the task-space, wrench and top-view figures 0.6, 0.8, 0.5 s).
+_CHILD_FIGURES = ("joint_positions", "joint_velocities", "joint_accelerations")
 
 
 def write_figures(
@@ -47,15 +50,20 @@ def write_figures(
 ) -> list[Path]:
     """Draw every figure of :data:`FIGURE_NAMES` into ``out_dir``; return the files written.
 
-    ``workers``: 1 draws them all here; 2 (the default where ``os.fork`` exists and there are
-    two or more cores) draws the joint grids in a forked child meanwhile, which halves the
-    wall time of the figures (matplotlib draws on one core). A child that fails raises
-    RuntimeError here with its traceback; an interruption here ends the child too.
+    ``workers``: 1 (the default) draws them all here; 2 draws three joint grids in a forked
+    child meanwhile (POSIX only; the work split in halves). Measured on W2 on the shared
+    2-core development machine (load ~2 from other jobs): one process 5.8-5.9 s wall; two
+    7.7-8.4 s wall, 4.0 + 3.9 s CPU (the grids are made in both, and the two vCPUs were not
+    free); under a load of ~6 two processes took 20 s against 31 s, by taking more of the
+    machine. So the default stays one process. A child that fails raises RuntimeError here
+    with its traceback; an interruption here ends the child too.
     """
     if workers is None:
-        workers = 2 if hasattr(os, "fork") and (os.cpu_count() or 1) > 1 else 1
+        workers = 1
     if workers not in (1, 2):
         raise ValueError(f"workers must be 1 or 2, not {workers}")
+    if workers == 2 and not hasattr(os, "fork"):
+        raise ValueError("workers=2 needs os.fork (POSIX)")
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     if workers == 1:
         _draw(FIGURE_NAMES, solution, model, analysis, out_dir)
@@ -77,7 +85,7 @@ def _draw(names, solution: Solution, model: pin.Model, analysis: Analysis, out_d
     figures = {}
     if "task_space" in names:
         figures["task_space"] = task_space_figure(solution, analysis.kinematics, analysis.tracking)
-    if names & set(_CHILD_FIGURES):
+    if names & set(_JOINT_FIGURES):
         qs, vs = split_states(model, solution.xs)
         figures.update(joint_figures(solution, qs, vs, analysis.joint_limits, soles))
     if "contact_wrenches" in names:
