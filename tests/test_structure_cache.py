@@ -131,3 +131,15 @@ def test_an_undescribable_field_warns_and_builds(builds):
     with pytest.warns(structure_cache.UnkeyableStructureWarning, match="extra"):
         ProblemEvaluator(problem, verbose=False)
     assert "running" in builds
+
+
+def test_a_warm_solve_with_its_outputs_builds_nothing(builds, tmp_path):
+    """`rh5opt solve` end to end (solve, summary, analysis, figures, 1 kHz file): once the
+    structures are cached, no step of the command asks a knot structure to build."""
+    from rh5opt.cli import main
+
+    assert main(["solve", TINY, "--out", str(tmp_path / "first"), "--quiet", "--no-outputs"]) == 0
+    builds.clear()
+    assert main(["solve", TINY, "--out", str(tmp_path / "second"), "--quiet"]) == 0
+    assert builds == []
+    assert (tmp_path / "second" / "summary.json").is_file()
