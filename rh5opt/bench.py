@@ -1,8 +1,11 @@
 """Benchmarks against Crocoddyl 3.2, side by side in one run, reported as ratios.
 
-* ``bench_solve(cases)``: each case built once, solved from the same initial guess by
-  rh5opt's BoxFDDP (compiled knots) and by Crocoddyl's ``SolverBoxFDDP`` on the same problem
-  (``rh5opt.peers.crocoddyl``), one thread each; iterations, cost, wall time and the ratio.
+* ``bench_solve(case)``: a case (shipped name or case file, optionally another robot
+  variant) built once, solved from the same initial guess by rh5opt's BoxFDDP (compiled
+  knots) and by Crocoddyl's ``SolverBoxFDDP`` on the same problem
+  (``rh5opt.peers.crocoddyl``) as shipped and with the impulse knots' line-search evaluation
+  corrected, with the same thread count; iterations (counted the same way,
+  :data:`ITERATIONS_NOTE`), cost, per-iteration agreement, wall time and the ratio.
 * ``bench_nodes()``: calc + derivatives of each W2/J2 knot type, all knots of a structure at
   once (as a solver evaluates them), per knot, in both libraries.
 
@@ -12,8 +15,10 @@ build (code generation + compilation) is reported separately and is not in the r
 
 from __future__ import annotations
 
+import ctypes
 import os
 import time
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,8 +28,58 @@ from .evaluator import ProblemEvaluator
 from .solvers import BoxFDDP, FDDP
 
 # One thread for the peer too: Crocoddyl's OpenMP threads spin on a loaded 2-core machine
-# (10× slower solves were seen); set before crocoddyl is first imported.
+# (10× slower solves were seen); set before crocoddyl is first imported. Pinocchio loads
+# libgomp when imported, which reads the variable then: see set_openmp_threads.
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def set_openmp_threads(n: int) -> None:
+    """Set the OpenMP thread count of the running process (libgomp's ``omp_set_num_threads``).
+
+    ``OMP_NUM_THREADS`` is read once, when libgomp is loaded, and importing Pinocchio loads it:
+    set after that (any ``import rh5opt``), the variable has no effect, and Crocoddyl's solves
+    on a loaded 2-core machine ran 10-20× slower (jump-short: 8 s instead of 0.4 s) with
+    libgomp's default of one thread per core.
+    """
+    try:
+        ctypes.CDLL("libgomp.so.1").omp_set_num_threads(int(n))
+    except (OSError, AttributeError) as exc:
+        if os.environ.get("OMP_NUM_THREADS") != str(n):
+            warnings.warn(f"rh5opt bench: cannot set the OpenMP thread count to {n} ({exc}); "
+                          f"set OMP_NUM_THREADS={n} before starting Python, or Crocoddyl's times "
+                          "may be those of spinning threads (10× slower seen)", RuntimeWarning,
+                          stacklevel=2)
+
+
+#: How iterations are counted in every table: completed iterations, i.e. rh5opt's
+#: ``SolveResult.iterations`` (``len(log)``) and the number of Crocoddyl's callback calls.
+#: Crocoddyl's own ``solver.iter`` is the index of the last iteration, one less on
+#: convergence (W2: rh5opt "26" is Crocoddyl's ``iter`` 25).
+ITERATIONS_NOTE = ("iters = completed iterations, counted the same way for both libraries "
+                   "(rh5opt's iterations = Crocoddyl's callback calls = its solver.iter + 1 "
+                   "when converged)")
+
+
+@dataclass
+class PeerRun:
+    """One Crocoddyl solve of the benchmarked problem.
+
+    ``evaluation``: ``"shipped"`` (Crocoddyl 3.2.1 as is) or ``"corrected"`` (impulse knots'
+    x-only calc evaluated fully, see :mod:`rh5opt.peers.crocoddyl`). ``iterations`` counts
+    completed iterations (:data:`ITERATIONS_NOTE`), ``last_index`` is Crocoddyl's ``iter``.
+    ``iterate_difference``: the largest relative difference of the cost after each
+    iteration between rh5opt and this run, over the iterations both made.
+    """
+
+    evaluation: str
+    threads: int             # the threads Crocoddyl really used (see peers.crocoddyl.set_threads)
+    iterations: int
+    last_index: int
+    cost: float
+    stop: float
+    converged: bool
+    time_s: float
+    iterate_difference: float
 
 
 @dataclass
@@ -32,22 +87,30 @@ class SolveBench:
     case: str
     nv: int
     knots: int
+    threads: int
     ours_iterations: int
     ours_cost: float
+    ours_stop: float
     ours_time_s: float
     ours_converged: bool
-    peer_iterations: int
-    peer_cost: float
-    peer_time_s: float
+    peers: list[PeerRun]
     build_time_s: float
+
+    def peer(self, evaluation: str) -> PeerRun:
+        return next(p for p in self.peers if p.evaluation == evaluation)
+
+    @property
+    def reference(self) -> PeerRun:
+        """The peer the ratio is taken against: the corrected one where it was run."""
+        return next((p for p in self.peers if p.evaluation == "corrected"), self.peers[0])
 
     @property
     def ratio(self) -> float:
-        return self.ours_time_s / self.peer_time_s
+        return self.ours_time_s / self.reference.time_s
 
     @property
     def cost_difference(self) -> float:
-        return abs(self.ours_cost - self.peer_cost) / abs(self.peer_cost)
+        return abs(self.ours_cost - self.reference.cost) / abs(self.reference.cost)
 
 
 def _best(fn, repeats: int):
@@ -59,18 +122,48 @@ def _best(fn, repeats: int):
     return best, out
 
 
-def bench_solve(case_name: str, repeats: int = 3, verbose: bool = False) -> SolveBench:
-    """Solve one case with rh5opt and with Crocoddyl from the same guess."""
+def _recorder():
+    """A Crocoddyl callback recording each completed iteration's cost and stop (a few µs
+    per iteration, inside the timed solve)."""
     import crocoddyl
 
-    from .peers.crocoddyl import shooting_problem
+    class Recorder(crocoddyl.CallbackAbstract):
+        def __init__(self):
+            crocoddyl.CallbackAbstract.__init__(self)
+            self.costs: list[float] = []
+            self.stops: list[float] = []
 
+        def __call__(self, solver):
+            self.costs.append(solver.cost)
+            self.stops.append(solver.stop)
+
+    return Recorder()
+
+
+def load_bench_case(case_name: str, variant: str | None = None):
+    """The case to benchmark: a shipped name or a case file, optionally on another robot
+    variant (``"full"``: RH5 with every joint, nv 38)."""
     case = load_case(case_name)
+    if variant is not None:
+        case = case.set("robot.variant", variant)
     if case.count != 1:
         raise ValueError(f"case {case.name!r} chains {case.count} problems; bench single problems")
+    return case
+
+
+def bench_solve(case_name: str, repeats: int = 3, verbose: bool = False,
+                evaluations: tuple[str, ...] = ("shipped", "corrected"), threads: int = 1,
+                variant: str | None = None) -> SolveBench:
+    """Solve one case with rh5opt and with Crocoddyl (each evaluation) from the same guess."""
+    import crocoddyl
+
+    from .peers.crocoddyl import set_threads, shooting_problem
+
+    set_openmp_threads(threads)
+    case = load_bench_case(case_name, variant)
     problem = case.build()
     t = time.perf_counter()
-    evaluator = ProblemEvaluator(problem, verbose=verbose)
+    evaluator = ProblemEvaluator(problem, threads=threads, verbose=verbose)
     build = time.perf_counter() - t
     xs = [problem.x0.copy() for _ in range(problem.T + 1)]
     us = problem.quasi_static_controls(xs)
@@ -81,28 +174,58 @@ def bench_solve(case_name: str, repeats: int = 3, verbose: bool = False) -> Solv
         return cls(evaluator, th_stop=case.solver.th_stop).solve(xs, us, max_iter=max_iter,
                                                                   init_reg=init_reg)
 
-    sp = shooting_problem(problem, nthreads=1)
-
-    def peer():
-        s = (crocoddyl.SolverBoxFDDP if case.solver.name == "box-fddp" else crocoddyl.SolverFDDP)(sp)
-        s.th_stop = case.solver.th_stop
-        s.solve(xs, us, max_iter, False, init_reg)
-        return s
-
     t_ours, r = _best(ours, repeats)
-    t_peer, s = _best(peer, repeats)
-    return SolveBench(case.name, problem.robot.nv, problem.T, r.iterations, r.cost, t_ours,
-                      r.converged, s.iter, s.cost, t_peer, build)
+    ours_costs = np.array([rec.cost for rec in r.log])
+    peers = []
+    for evaluation in evaluations:
+        sp = shooting_problem(problem, nthreads=1, evaluation=evaluation)
+        used = set_threads(sp, threads)
+
+        def peer():
+            solver_cls = crocoddyl.SolverBoxFDDP if case.solver.name == "box-fddp" else crocoddyl.SolverFDDP
+            s = solver_cls(sp)
+            s.th_stop = case.solver.th_stop
+            recorder = _recorder()
+            s.setCallbacks([recorder])
+            converged = s.solve(xs, us, max_iter, False, init_reg)
+            return s, recorder, converged
+
+        t_peer, (s, rec, converged) = _best(peer, repeats)
+        n = min(len(rec.costs), len(ours_costs))
+        theirs = np.array(rec.costs[:n])
+        diff = float(np.max(np.abs(ours_costs[:n] - theirs) / np.abs(theirs))) if n else np.nan
+        peers.append(PeerRun(evaluation, used, len(rec.costs), s.iter, s.cost,
+                             rec.stops[-1] if rec.stops else np.nan, bool(converged), t_peer, diff))
+    return SolveBench(case.name + ("" if variant is None else f" ({variant})"), problem.robot.nv,
+                      problem.T, threads, r.iterations, r.cost, r.stop, t_ours, r.converged,
+                      peers, build)
 
 
 def format_solve_table(rows: list[SolveBench]) -> str:
-    head = (f"{'case':<16}{'nv':>4}{'knots':>7}{'iters':>7}{'peer':>6}{'cost':>12}{'peer cost':>12}"
-            f"{'Δcost':>9}{'time s':>9}{'peer s':>9}{'ratio':>7}{'build s':>9}")
+    """One line per solve: rh5opt, then each Crocoddyl evaluation with rh5opt's time over
+    its time (``ratio``) and the largest per-iteration cost difference (``Δiterates``)."""
+    head = (f"{'case':<22}{'solver':<20}{'nv':>4}{'knots':>6}{'thr':>4}{'iters':>6}{'cost':>14}"
+            f"{'Δcost':>9}{'Δiterates':>10}{'time s':>9}{'ratio':>7}{'build s':>9}")
     lines = [head]
     for b in rows:
-        lines.append(f"{b.case:<16}{b.nv:>4}{b.knots:>7}{b.ours_iterations:>7}{b.peer_iterations:>6}"
-                     f"{b.ours_cost:>12.2f}{b.peer_cost:>12.2f}{b.cost_difference:>9.1e}"
-                     f"{b.ours_time_s:>9.3f}{b.peer_time_s:>9.3f}{b.ratio:>7.2f}{b.build_time_s:>9.1f}")
+        lines.append(f"{b.case:<22}{'rh5opt':<20}{b.nv:>4}{b.knots:>6}{b.threads:>4}"
+                     f"{b.ours_iterations:>6}{b.ours_cost:>14.6f}{'':>9}{'':>10}"
+                     f"{b.ours_time_s:>9.3f}{'':>7}{b.build_time_s:>9.1f}")
+        for p in b.peers:
+            dcost = abs(b.ours_cost - p.cost) / abs(p.cost)
+            name = f"crocoddyl {p.evaluation}" + ("" if p.converged else " (no conv.)")
+            lines.append(f"{'':<22}{name:<20}{'':>4}{'':>6}{p.threads:>4}{p.iterations:>6}"
+                         f"{p.cost:>14.6f}{dcost:>9.1e}{p.iterate_difference:>10.1e}"
+                         f"{p.time_s:>9.3f}{b.ours_time_s / p.time_s:>7.2f}{'':>9}")
+    lines.append(f"({ITERATIONS_NOTE}; ratio = rh5opt time / Crocoddyl time; Δcost: final cost "
+                 "relative to rh5opt's; Δiterates: largest relative cost difference after the "
+                 "same iteration; 'corrected': impulse knots' x-only calc evaluated fully in "
+                 "Crocoddyl's line search, see rh5opt/peers/crocoddyl.py)")
+    if any(p.threads < b.threads for b in rows for p in b.peers):
+        lines.append("(thr: threads used; Crocoddyl runs a problem on one thread when an action "
+                     "model cannot be cloned, as the corrected peer's Python impulse wrapper, and "
+                     "so every problem built after one in the same process: bench one case per "
+                     "process for the shipped peer at 2 threads)")
     return "\n".join(lines)
 
 
@@ -141,6 +264,7 @@ def bench_nodes(repeats: int = 20, verbose: bool = False) -> list[NodeBench]:
     from .knots import assemble
     from .peers.crocoddyl import action_model
 
+    set_openmp_threads(1)
     problems = {}
     rows = []
     rng = np.random.default_rng(0)

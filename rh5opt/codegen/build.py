@@ -241,6 +241,74 @@ def _generate_c(f: casadi.Function) -> str:
     return generator.dump()
 
 
+def _entry(name: str, user_key: str | None, code: str | None, cc: Compiler,
+           flags: tuple[str, ...], directory: Path) -> CacheEntry:
+    """The cache entry of a function: keyed by the caller's key, else by its C code."""
+    fields: dict[str, object] = {
+        "name": name,
+        "compiler": cc.identity,
+        "flags": [*flags, *REQUIRED_FLAGS],
+        "casadi": casadi.__version__,
+    }
+    if user_key is None:
+        fields["code_sha256"] = text_sha256(code or "")
+    else:
+        fields["user_key"] = str(user_key)
+    return CacheEntry(name=name, key=compute_key(fields), directory=directory)
+
+
+def _link_library(source: CacheEntry, target: CacheEntry, changes: dict) -> bool:
+    """Hard-link ``source``'s library into ``target`` (atomically) with ``source``'s sidecar,
+    re-keyed; False if the file system refuses (then the caller compiles)."""
+    meta = source.read_metadata() or {}
+    temporary = target.new_temporary_library()
+    try:
+        temporary.unlink()
+        os.link(source.library, temporary)
+        os.replace(temporary, target.library)
+    except OSError:
+        temporary.unlink(missing_ok=True)
+        return False
+    target.write_metadata({**meta, **changes, "key": target.key, "linked_from": source.stem})
+    return True
+
+
+def load_cached(name: str, user_key: str, signature: dict, *,
+                flags: Sequence[str] | None = None,
+                compiler: str | None = None) -> casadi.Function | None:
+    """The library that ``compile_function(f, key=user_key, flags=flags)`` built for a
+    function ``f`` named ``name``, loaded without ``f`` itself; None if there is no valid
+    one (none yet, no compiler, corrupt, stale, or it does not load).
+
+    ``signature`` is the ``f``'s signature as recorded when it was compiled (the sidecar's
+    ``"signature"``; see :func:`function_signature`); the loaded library must agree with it.
+    This is how a caller that keys its functions itself (e.g. by the description they are
+    built from) skips building them: a None means build ``f`` and call ``compile_function``.
+    """
+    cc, _ = find_compiler(compiler)
+    if cc is None:
+        return None
+    opt_flags = _check_flags(DEFAULT_FLAGS if flags is None else flags)
+    entry = _entry(name, user_key, None, cc, opt_flags, library_dir())
+    with entry.locked():
+        if entry.problem(signature) is not None:
+            return None
+        try:
+            loaded = casadi.external(name, str(entry.library))
+        except RuntimeError:
+            return None
+    if _signature(loaded) != signature:
+        return None
+    _LOADED[id(loaded)] = (weakref.ref(loaded), entry.library)
+    return loaded
+
+
+def function_signature(f: casadi.Function) -> dict:
+    """What a cached library of ``f`` must agree with (names and sparsity of inputs and
+    outputs), as :func:`load_cached` takes it; JSON-serializable."""
+    return _signature(f)
+
+
 @dataclass
 class _Job:
     """One function on its way to a loaded library."""
@@ -265,19 +333,8 @@ class _Job:
         flags: tuple[str, ...],
         directory: Path,
     ) -> _Job:
-        code = None
-        fields: dict[str, object] = {
-            "name": f.name(),
-            "compiler": cc.identity,
-            "flags": [*flags, *REQUIRED_FLAGS],
-            "casadi": casadi.__version__,
-        }
-        if user_key is None:
-            code = _generate_c(f)
-            fields["code_sha256"] = text_sha256(code)
-        else:
-            fields["user_key"] = str(user_key)
-        entry = CacheEntry(name=f.name(), key=compute_key(fields), directory=directory)
+        code = None if user_key is not None else _generate_c(f)
+        entry = _entry(f.name(), user_key, code, cc, flags, directory)
         return cls(f, entry, cc, flags, user_key, code, _signature(f))
 
     def ensure_built(self, verbose: bool, force: bool = False) -> str | None:
@@ -301,6 +358,8 @@ class _Job:
             self.code = _generate_c(self.function)
         write_atomic(entry.source, self.code)
         name = self.function.name()
+        if self.user_key is not None and not rebuilding and self._reuse_same_code():
+            return
         if verbose:
             verb = "rebuilding" if rebuilding else "compiling"
             print(
@@ -336,12 +395,41 @@ class _Job:
             }
         )
         self.built = True
+        if self.user_key is not None:
+            self._publish_code_twin()
         if verbose:
             print(
                 f"rh5opt: compiled knot function {name!r} in {seconds:.1f} s",
                 file=sys.stderr,
                 flush=True,
             )
+
+    def _twin(self) -> CacheEntry:
+        """The code-keyed entry of this job's C code (the same as ``entry`` without a
+        caller key)."""
+        return _entry(self.function.name(), None, self.code, self.compiler, self.flags,
+                      self.entry.directory)
+
+    def _reuse_same_code(self) -> bool:
+        """Under a caller key, take the library of the same C code if the code-keyed cache
+        holds a valid one (hard-linked, not compiled again): a new caller key (e.g. a knot
+        structure keyed by its description for the first time) then costs a code
+        generation, not a compilation. Returns whether it did."""
+        twin = self._twin()
+        if twin.problem(self.signature) is not None:
+            return False
+        if not _link_library(twin, self.entry, {"user_key": self.user_key}):
+            return False
+        self.built = True
+        return True
+
+    def _publish_code_twin(self) -> None:
+        """After compiling under a caller key, also enter the library under its code's key
+        (a hard link), where :meth:`_reuse_same_code` of later caller keys finds it."""
+        twin = self._twin()
+        with twin.locked():
+            if twin.problem(self.signature) is not None:
+                _link_library(self.entry, twin, {"user_key": None})
 
     def load(self, verbose: bool) -> casadi.Function:
         """Load the library (once per job); a cached one that fails to load is rebuilt once."""

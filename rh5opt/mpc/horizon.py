@@ -323,7 +323,7 @@ class HorizonProblem:
                 val = calc(Xb, Ub, params)
                 xn, c = val[0][:m], val[1].reshape(-1)[:m]
                 D = np.hstack([val[4].reshape(b, -1), val[3].reshape(b, -1)])
-            F = g.structure.functions()
+            F = g.functions
             blocks = {name: block[:m] for name, block in zip(F.blocks, diff(Xb, Ub, params, D))}
             der = assemble(F, blocks)
             for r, i in enumerate(positions):

@@ -82,7 +82,7 @@ def _build_problem(ev: ProblemEvaluator):
     structure_of = np.zeros(ev.T + 1, dtype=np.intc)
     params: list = [None] * (ev.T + 1)
     for i, g in enumerate(ev.groups):
-        F = g.structure.functions()
+        F = g.functions  # compiled, with the structure's layout (no symbolic build)
         if F.kind not in ("running", "impulse", "terminal"):
             raise NativeUnavailable(f"the C solver has no {F.kind!r} knots")
         for function in (g.calc_one.function, g.diff_one):

@@ -37,7 +37,7 @@ from time import perf_counter
 from typing import TextIO
 
 import numpy as np
-from scipy.linalg.lapack import dpotrf, dpotrs
+from rh5opt.solvers.lapack import dpotrf, dpotrs
 
 from rh5opt.runtime import resolve_backend, warn_once
 from rh5opt.runtime.backward import NativeBackwardPass
