@@ -231,7 +231,9 @@ def test_an_interrupted_cold_build_does_not_start_the_queued_compilers() -> None
 
     with pytest.raises(KeyboardInterrupt):
         _build_all([Job(i) for i in range(6)], verbose=False, max_workers=2)
-    assert sorted(started) == [0, 1, 2]
+    # Jobs 1 and 2 may or may not have been picked up by the two workers before the failure
+    # was seen (thread timing); the four still queued behind them must never start.
+    assert 0 in started and set(started) <= {0, 1, 2}, started
 
 
 def test_files_listed_inside_a_moved_output_folder_are_moved_with_it(tmp_path: Path) -> None:
