@@ -307,10 +307,18 @@ def run_report(args: argparse.Namespace) -> int:
 
 
 def _add_bench_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("what", nargs="+", metavar="CASE|nodes",
-                        help="cases to solve side by side (e.g. W2 J2), or 'nodes' for the knot benchmark")
+    parser.add_argument("what", nargs="+", metavar="CASE|FILE|nodes",
+                        help="shipped cases (e.g. W2 J2) or case files (.toml) to solve side by "
+                             "side, or 'nodes' for the knot benchmark")
     parser.add_argument("--against", default="crocoddyl", choices=("crocoddyl",),
                         help="the peer library (default crocoddyl)")
+    parser.add_argument("--peer", default="both", choices=("both", "shipped", "corrected"),
+                        help="Crocoddyl as shipped, with impulse knots evaluated fully in its "
+                             "line search (corrected), or both (default)")
+    parser.add_argument("--variant", help="solve the cases on another robot variant, e.g. "
+                                          "full (RH5 with all joints, nv 38)")
+    parser.add_argument("--threads", type=int, default=1, choices=(1, 2),
+                        help="threads for both libraries (default 1)")
     parser.add_argument("--repeats", type=int, default=3, help="best of N runs (default 3)")
 
 
@@ -329,8 +337,34 @@ def run_bench(args: argparse.Namespace) -> int:
         print(bench.format_node_table(bench.bench_nodes(repeats=max(args.repeats, 10))))
     cases = [w for w in args.what if w != "nodes"]
     if cases:
-        rows = [bench.bench_solve(c, repeats=args.repeats) for c in cases]
+        for c in cases:  # every case is checked before the first (long) solve
+            bench.load_bench_case(c, args.variant)
+        evaluations = ("shipped", "corrected") if args.peer == "both" else (args.peer,)
+        rows = [bench.bench_solve(c, repeats=args.repeats, evaluations=evaluations,
+                                  threads=args.threads, variant=args.variant) for c in cases]
         print(bench.format_solve_table(rows))
+    return 0
+
+
+def _add_export_c_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("case", help="a shipped case (e.g. W2) or a path to a case file (.toml)")
+    parser.add_argument("--out", metavar="DIR", required=True,
+                        help="directory to write the C sources, Makefile and main.c into")
+    parser.add_argument("--max-iter", type=int, metavar="N",
+                        help="the program's default iteration limit (default: the case's)")
+
+
+@subcommand("export-c", "write a self-contained C99 solver of a case (no Python, CasADi or BLAS)",
+            _add_export_c_arguments)
+def run_export_c(args: argparse.Namespace) -> int:
+    from rh5opt.export.c_solver import export_c
+
+    if args.max_iter is not None and args.max_iter < 0:
+        raise UsageError(f"--max-iter must be ≥ 0, not {args.max_iter}")
+    info = export_c(args.case, args.out, max_iter=args.max_iter)
+    print(f"wrote {len(info.files)} files ({info.bytes / 1e6:.1f} MB of C) for {info.knots} "
+          f"knots of {info.structures} structures to {info.directory} in {info.seconds:.1f} s; "
+          f"build with: make -C {info.directory}")
     return 0
 
 

@@ -18,8 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from .codegen import CompiledFunction, compile_functions
-from .knots import KnotModel, assemble
+from .codegen import CompiledFunction
+from .knots import KnotFunctions, KnotModel, assemble
+from .knots.compiled import compile_structures
 from .problem import Problem
 from .solvers.problem import KnotDerivatives
 
@@ -37,6 +38,7 @@ class _Group:
     calc_one: CompiledFunction
     calc_all: CompiledFunction
     diff_all: CompiledFunction
+    functions: KnotFunctions     # the structure's compiled functions and their layout
     # What the rollout (calc_knot) last computed for each knot of the group, so that the
     # derivatives at an accepted trial point need no second value evaluation.
     seen_x: np.ndarray | None = None
@@ -48,9 +50,10 @@ class _Group:
     # The compiled one-knot functions the maps above are made of (calc, diff), for
     # evaluators of sub-chains of the problem (rh5opt.mpc.horizon), which map them anew.
     base: tuple | None = None
+    diff_one: object = None           # the compiled diff of one knot (casadi External)
 
     def allocate(self, nx: int) -> None:
-        n, F = len(self.indices), self.structure.functions()
+        n, F = len(self.indices), self.functions
         self.seen_x = np.zeros((n, nx))
         self.seen_u = np.zeros((n, self.structure.nu))
         self.seen_xnext = np.zeros((n, nx))
@@ -80,26 +83,25 @@ class ProblemEvaluator:
         by_structure: dict[int, list[int]] = {}
         for i, k in enumerate(knots):
             by_structure.setdefault(id(k.structure), []).append(i)
-        plans = []
-        functions = []
-        for ids in by_structure.values():
-            s = knots[ids[0]].structure
-            F = s.functions()
-            plans.append((s, np.array(ids), np.array([knots[i].parameter_vector() for i in ids])))
-            functions += [F.calc, F.diff]
-        compiled = compile_functions(functions, flags=KNOT_FLAGS, verbose=verbose)
+        structures = [knots[ids[0]].structure for ids in by_structure.values()]
+        # a structure seen before is loaded by its description's key, without a build
+        compiled = compile_structures(structures, flags=KNOT_FLAGS, verbose=verbose)
+        plans = [(s, np.array(ids), np.array([knots[i].parameter_vector() for i in ids]))
+                 for s, ids in zip(structures, by_structure.values())]
         self.groups: list[_Group] = []
         self._group_of = np.zeros(len(knots), dtype=int)
         self._row_of = np.zeros(len(knots), dtype=int)
         for g, (s, ids, params) in enumerate(plans):
-            calc, diff = compiled[2 * g:2 * g + 2]
+            F = compiled[g]
+            calc, diff = F.calc, F.diff
             n = len(ids)
             mode = ("thread", threads) if threads == 2 and n > 1 else ("serial",)
             self.groups.append(_Group(s, ids, params, CompiledFunction(calc),
                                       CompiledFunction(calc.map(n, *mode), batch=n),
-                                      CompiledFunction(diff.map(n, *mode), batch=n),
+                                      CompiledFunction(diff.map(n, *mode), batch=n), F,
                                       base=(calc, diff)))
             self.groups[-1].allocate(self.nx)
+            self.groups[-1].diff_one = diff
             self._group_of[ids] = g
             self._row_of[ids] = np.arange(len(ids))
         self.build_time = time.perf_counter() - t0
@@ -108,9 +110,10 @@ class ProblemEvaluator:
         self._empty = np.zeros(0)
         self._verbose = verbose
         self._rollout: object = None  # NativeRollout once built, False if unavailable
+        self._native_problem: object = None  # NativeProblem once built, False if unavailable
 
     def native_rollout(self):
-        """The compiled line-search rollout (:class:`~rh5opt.solvers.native.rollout.NativeRollout`),
+        """The compiled line-search rollout (:class:`~rh5opt.runtime.rollout.NativeRollout`),
         or None where it cannot be had (no compiler, interpreted knot functions).
 
         Optional solver protocol method. The rollout calls each structure's compiled value
@@ -119,10 +122,26 @@ class ProblemEvaluator:
         """
         if self._rollout is None:
             # imported lazily: it loads the native kernels, which most uses never need
-            from .native_rollout import build_native_rollout
+            from .runtime.robot_rollout import build_native_rollout
 
             self._rollout = build_native_rollout(self) or False
         return self._rollout or None
+
+    def native_problem(self):
+        """The problem as the runtime's whole-solve sees it
+        (:class:`~rh5opt.runtime.solver.NativeProblem`: every structure's compiled calc
+        and diff, the knots' parameter rows, the state manifold), or None where it cannot
+        be had (no compiler, interpreted knot functions; a warning says why).
+
+        Optional solver protocol method: FDDP and box-FDDP then make one C call per solve.
+        The parameters are read from this evaluator's storage at every solve, so
+        :meth:`set_knot_parameters` applies to the next solve.
+        """
+        if self._native_problem is None:
+            from .runtime.robot_rollout import build_native_problem
+
+            self._native_problem = build_native_problem(self) or False
+        return self._native_problem or None
 
     # -- knot parameters ----------------------------------------------------------------
     def knot_parameters(self, k: int) -> np.ndarray:
@@ -212,7 +231,7 @@ class ProblemEvaluator:
                 if i < self.T:
                     out["xnext"][i] = res[0][row].copy()
                 out["cost"][i] = res[1][row, 0] if res[1].ndim == 2 else res[1][row]
-                out["terms"][i] = dict(zip(g.structure.functions().cost_names,
+                out["terms"][i] = dict(zip(g.functions.cost_names,
                                            np.array(res[2][row]).reshape(-1)))
                 out["forces"][i] = np.array(res[3][row]).reshape(-1)
         return out
@@ -233,7 +252,7 @@ class ProblemEvaluator:
                 val = g.calc_all(X, U, g.params)
                 xn, c = val[0], val[1].reshape(-1)
                 D = np.hstack([val[4].reshape(n, -1), val[3].reshape(n, -1)])
-            F = g.structure.functions()
+            F = g.functions
             blocks = dict(zip(F.blocks, g.diff_all(X, U, g.params, D)))
             der = assemble(F, blocks)
             for row, i in enumerate(g.indices):
