@@ -17,9 +17,11 @@ from __future__ import annotations
 
 import ctypes
 import os
+import subprocess
 import time
 import warnings
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -83,6 +85,60 @@ class PeerRun:
 
 
 @dataclass
+class ExportedRun:
+    """The exported C solver of the case (``rh5opt export-c``, built with ``make``): its own
+    ``solve`` program timed by itself (``solve_time_s`` of its last line: the solve call only,
+    as rh5opt's and Crocoddyl's times), best of the repeats."""
+
+    directory: str
+    iterations: int
+    cost: float
+    status: str
+    time_s: float
+
+
+def exported_case_name(directory: Path) -> str:
+    header = directory / "rh5opt_solver.h"
+    if not header.is_file():
+        raise ValueError(f"{directory} is not an rh5opt export-c directory (no rh5opt_solver.h)")
+    for line in header.read_text(encoding="utf-8").splitlines():
+        if line.startswith("#define RH5OPT_CASE "):
+            return line.split(None, 2)[2].strip().strip('"')
+    raise ValueError(f"{header} names no case (no RH5OPT_CASE line)")
+
+
+def check_exported(directory: str | os.PathLike, case_name: str) -> Path:
+    """The built export of ``case_name`` in ``directory``; ValueError naming what is wrong
+    (not an export, another case, not built)."""
+    d = Path(directory)
+    exported = exported_case_name(d)
+    if exported != case_name:
+        raise ValueError(f"{d} holds the exported solver of case {exported!r}, not {case_name!r}")
+    if not os.access(d / "solve", os.X_OK):
+        raise ValueError(f"{d} is not built: run `make -C {d}` first")
+    return d
+
+
+def run_exported(directory: Path, repeats: int) -> ExportedRun:
+    """Run the exported program ``repeats`` times; its last line
+    ``iterations=N cost=C solve_time_s=T status=S`` gives the figures."""
+    best = None
+    for _ in range(repeats):
+        done = subprocess.run(["./solve"], cwd=directory, capture_output=True, text=True,
+                              env={**os.environ, "OMP_NUM_THREADS": "1"})
+        lines = done.stdout.strip().splitlines()
+        if done.returncode not in (0, 1) or not lines or not lines[-1].startswith("iterations="):
+            raise RuntimeError(f"{directory}/solve failed (exit {done.returncode}): "
+                               f"{(done.stderr or done.stdout).strip()[-500:]}")
+        fields = dict(item.split("=", 1) for item in lines[-1].split())
+        run = ExportedRun(str(directory), int(fields["iterations"]), float(fields["cost"]),
+                          fields["status"], float(fields["solve_time_s"]))
+        if best is None or run.time_s < best.time_s:
+            best = run
+    return best
+
+
+@dataclass
 class SolveBench:
     case: str
     nv: int
@@ -95,6 +151,7 @@ class SolveBench:
     ours_converged: bool
     peers: list[PeerRun]
     build_time_s: float
+    exported: ExportedRun | None = None
 
     def peer(self, evaluation: str) -> PeerRun:
         return next(p for p in self.peers if p.evaluation == evaluation)
@@ -153,8 +210,9 @@ def load_bench_case(case_name: str, variant: str | None = None):
 
 def bench_solve(case_name: str, repeats: int = 3, verbose: bool = False,
                 evaluations: tuple[str, ...] = ("shipped", "corrected"), threads: int = 1,
-                variant: str | None = None) -> SolveBench:
-    """Solve one case with rh5opt and with Crocoddyl (each evaluation) from the same guess."""
+                variant: str | None = None, exported: str | os.PathLike | None = None) -> SolveBench:
+    """Solve one case with rh5opt and with Crocoddyl (each evaluation) from the same guess,
+    and with its exported C solver (``exported``: a built ``rh5opt export-c`` directory)."""
     import crocoddyl
 
     from .peers.crocoddyl import set_threads, shooting_problem
@@ -196,9 +254,12 @@ def bench_solve(case_name: str, repeats: int = 3, verbose: bool = False,
         diff = float(np.max(np.abs(ours_costs[:n] - theirs) / np.abs(theirs))) if n else np.nan
         peers.append(PeerRun(evaluation, used, len(rec.costs), s.iter, s.cost,
                              rec.stops[-1] if rec.stops else np.nan, bool(converged), t_peer, diff))
+    exported_run = None
+    if exported is not None:
+        exported_run = run_exported(check_exported(exported, case.name), repeats)
     return SolveBench(case.name + ("" if variant is None else f" ({variant})"), problem.robot.nv,
                       problem.T, threads, r.iterations, r.cost, r.stop, t_ours, r.converged,
-                      peers, build)
+                      peers, build, exported_run)
 
 
 def format_solve_table(rows: list[SolveBench]) -> str:
@@ -217,6 +278,16 @@ def format_solve_table(rows: list[SolveBench]) -> str:
             lines.append(f"{'':<22}{name:<20}{'':>4}{'':>6}{p.threads:>4}{p.iterations:>6}"
                          f"{p.cost:>14.6f}{dcost:>9.1e}{p.iterate_difference:>10.1e}"
                          f"{p.time_s:>9.3f}{b.ours_time_s / p.time_s:>7.2f}{'':>9}")
+        if b.exported is not None:
+            e, ref = b.exported, b.reference
+            dcost = abs(e.cost - b.ours_cost) / abs(b.ours_cost)
+            name = "exported C" + ("" if e.status == "converged" else f" ({e.status})")
+            lines.append(f"{'':<22}{name:<20}{'':>4}{'':>6}{1:>4}{e.iterations:>6}"
+                         f"{e.cost:>14.6f}{dcost:>9.1e}{'':>10}"
+                         f"{e.time_s:>9.3f}{e.time_s / ref.time_s:>7.2f}{'':>9}")
+    if any(b.exported is not None for b in rows):
+        lines.append("(exported C: the rh5opt export-c program's own solve time; its ratio is "
+                     "against the same Crocoddyl run as rh5opt's (the corrected one where run), its Δcost relative to rh5opt's cost)")
     lines.append(f"({ITERATIONS_NOTE}; ratio = rh5opt time / Crocoddyl time; Δcost: final cost "
                  "relative to rh5opt's; Δiterates: largest relative cost difference after the "
                  "same iteration; 'corrected': impulse knots' x-only calc evaluated fully in "

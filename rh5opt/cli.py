@@ -15,6 +15,7 @@ import argparse
 import math
 import os
 import sys
+from pathlib import Path
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -320,6 +321,10 @@ def _add_bench_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=1, choices=(1, 2),
                         help="threads for both libraries (default 1)")
     parser.add_argument("--repeats", type=int, default=3, help="best of N runs (default 3)")
+    parser.add_argument("--exported", action="append", default=[], metavar="DIR",
+                        help="also time the exported C solver in DIR (rh5opt export-c CASE --out "
+                             "DIR, then make -C DIR) beside the case it was exported from; "
+                             "repeat for several cases")
 
 
 @subcommand("bench", "benchmark against Crocoddyl in one run: solves (W2 J2 ...) or knot evaluations (nodes)",
@@ -337,11 +342,28 @@ def run_bench(args: argparse.Namespace) -> int:
         print(bench.format_node_table(bench.bench_nodes(repeats=max(args.repeats, 10))))
     cases = [w for w in args.what if w != "nodes"]
     if cases:
-        for c in cases:  # every case is checked before the first (long) solve
-            bench.load_bench_case(c, args.variant)
+        names = [bench.load_bench_case(c, args.variant).name for c in cases]  # all checked first
+        exported: dict[str, str] = {}
+        for d in args.exported:
+            try:
+                case_name = bench.exported_case_name(Path(d))
+            except ValueError as e:
+                raise UsageError(str(e)) from None
+            if case_name not in names:
+                raise UsageError(f"--exported {d} holds case {case_name!r}, which is not "
+                                 f"benchmarked here ({', '.join(names)})")
+            if args.threads != 1 or args.variant is not None:
+                raise UsageError("--exported compares the exported solver at one thread on the "
+                                 "case as exported: drop --threads/--variant")
+            try:
+                bench.check_exported(d, case_name)
+            except ValueError as e:
+                raise UsageError(str(e)) from None
+            exported[case_name] = d
         evaluations = ("shipped", "corrected") if args.peer == "both" else (args.peer,)
         rows = [bench.bench_solve(c, repeats=args.repeats, evaluations=evaluations,
-                                  threads=args.threads, variant=args.variant) for c in cases]
+                                  threads=args.threads, variant=args.variant,
+                                  exported=exported.get(n)) for c, n in zip(cases, names)]
         print(bench.format_solve_table(rows))
     return 0
 

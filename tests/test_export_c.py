@@ -141,3 +141,24 @@ def test_unsupported_features_are_refused_by_name(tmp_path, monkeypatch):
     monkeypatch.undo()
     (tmp_path / "file").write_text("")
     assert main(["export-c", str(TINY), "--out", str(tmp_path / "file")]) == 2
+
+
+def test_bench_times_the_exported_solver_beside_rh5opt_and_crocoddyl(exported, capsys):
+    """``rh5opt bench CASE --exported DIR``: the exported program's row, with rh5opt's
+    iteration count and cost (to 1e-9), its time and ratio; a folder that is no export, or
+    the export of another case, is a usage error before any solve."""
+    pytest.importorskip("crocoddyl")
+    assert main(["bench", str(TINY), "--repeats", "1", "--peer", "corrected",
+                 "--exported", str(exported)]) == 0
+    out = capsys.readouterr().out
+    ours = next(line.split() for line in out.splitlines() if " rh5opt " in f" {line} ")
+    row = next(line.split() for line in out.splitlines() if line.lstrip().startswith("exported C"))
+    # exported C: thr iters cost Δcost time ratio
+    assert row[:2] == ["exported", "C"] and row[2] == "1"
+    assert int(row[3]) == int(ours[5])
+    assert abs(float(row[4]) - float(ours[6])) <= 1e-9 * abs(float(ours[6])) + 1e-6
+    assert float(row[5]) <= 1e-9 and float(row[6]) > 0 and float(row[7]) > 0
+    assert main(["bench", str(TINY), "--exported", str(exported.parent)]) == 2
+    assert "not an rh5opt export-c directory" in capsys.readouterr().err
+    assert main(["bench", "W2", "--exported", str(exported)]) == 2
+    assert "not benchmarked here" in capsys.readouterr().err
