@@ -17,20 +17,17 @@ Crocoddyl. The C rollout calls the same compiled knot functions; only the roundi
 
 from __future__ import annotations
 
-import dataclasses
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from rh5opt.cases import load_case
 from rh5opt.evaluator import ProblemEvaluator
+from tests.native_cases import _runtime_builds, effort, unbounded  # noqa: F401  (fixtures)
 from rh5opt.solvers import DDP, FDDP, BoxFDDP
 from rh5opt.solvers.ddp import _ForwardFailure
 from rh5opt.runtime.library import compiler_present
 from rh5opt.runtime.rollout import NativeRollout
 
-SHORT = Path(__file__).parent / "data" / "walk-short.toml"
 
 TRIAL_RTOL = 1e-11
 SOLVE_RTOL = 1e-9
@@ -38,31 +35,6 @@ SOLVE_RTOL = 1e-9
 # Where a compiler exists the runtime must build: a broken kernel fails these tests (the
 # solvers then raise NativeUnavailable with the compiler's message), it does not skip them.
 pytestmark = pytest.mark.skipif(not compiler_present(), reason="no C compiler here")
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _runtime_builds():
-    """Fail (not skip) every test here if the runtime does not build or load."""
-    from rh5opt.runtime.library import load_library
-
-    load_library()
-
-
-def _evaluator(control_bounds: str) -> ProblemEvaluator:
-    case = load_case(SHORT)
-    case = dataclasses.replace(case, solver=dataclasses.replace(case.solver,
-                                                                control_bounds=control_bounds))
-    return ProblemEvaluator(case.build(), verbose=False)
-
-
-@pytest.fixture(scope="module")
-def effort() -> ProblemEvaluator:
-    return _evaluator("effort")
-
-
-@pytest.fixture(scope="module")
-def unbounded() -> ProblemEvaluator:
-    return _evaluator("none")
 
 
 def _guess(ev: ProblemEvaluator):

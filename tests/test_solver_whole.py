@@ -12,46 +12,20 @@ reach the same cost to 1e-9 relative per iteration; the returned trajectory is c
 from __future__ import annotations
 
 import ctypes
-import dataclasses
 import threading
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from rh5opt.cases import load_case
 from rh5opt.evaluator import ProblemEvaluator
-from rh5opt.runtime.library import compiler_present, load_library
+from rh5opt.runtime.library import compiler_present
 from rh5opt.runtime.solver import NativeSolver
+from tests.native_cases import _runtime_builds, effort, unbounded  # noqa: F401  (fixtures)
 from rh5opt.solvers import FDDP, BoxFDDP
 
-SHORT = Path(__file__).parent / "data" / "walk-short.toml"
 COST_RTOL = 1e-9
 
 pytestmark = pytest.mark.skipif(not compiler_present(), reason="no C compiler here")
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _runtime_builds():
-    """Fail (not skip) every test here if the runtime does not build or load."""
-    load_library()
-
-
-def _evaluator(control_bounds: str) -> ProblemEvaluator:
-    case = load_case(SHORT)
-    case = dataclasses.replace(case, solver=dataclasses.replace(case.solver,
-                                                                control_bounds=control_bounds))
-    return ProblemEvaluator(case.build(), verbose=False)
-
-
-@pytest.fixture(scope="module")
-def effort() -> ProblemEvaluator:
-    return _evaluator("effort")
-
-
-@pytest.fixture(scope="module")
-def unbounded() -> ProblemEvaluator:
-    return _evaluator("none")
 
 
 def _guess(ev: ProblemEvaluator, gaps: bool = False):
