@@ -50,7 +50,11 @@ class _Group:
     # The compiled one-knot functions the maps above are made of (calc, diff), for
     # evaluators of sub-chains of the problem (rh5opt.mpc.horizon), which map them anew.
     base: tuple | None = None
-    diff_one: object = None           # the compiled diff of one knot (casadi External)
+
+    @property
+    def diff_one(self):
+        """The compiled diff of one knot (casadi External)."""
+        return self.base[1]
 
     def allocate(self, nx: int) -> None:
         n, F = len(self.indices), self.functions
@@ -101,7 +105,6 @@ class ProblemEvaluator:
                                       CompiledFunction(diff.map(n, *mode), batch=n), F,
                                       base=(calc, diff)))
             self.groups[-1].allocate(self.nx)
-            self.groups[-1].diff_one = diff
             self._group_of[ids] = g
             self._row_of[ids] = np.arange(len(ids))
         self.build_time = time.perf_counter() - t0

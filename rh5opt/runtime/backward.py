@@ -20,6 +20,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from rh5opt.solvers.box_qp import DEFAULT_ALPHAS, BoxQPFailure, BoxQPSolution
+from rh5opt.runtime.arrays import address as _address, pack_bounds
 from rh5opt.runtime.library import RuntimeLibrary, load_library
 
 _FLOAT64 = np.dtype(np.float64)
@@ -30,10 +31,6 @@ _FAILURES = {
     2: "box QP failed (free block of Quu not positive definite)",
     3: "non-finite value function",
 }
-
-
-def _address(a: np.ndarray) -> int:
-    return a.ctypes.data
 
 
 class _ArrayTable:
@@ -198,17 +195,7 @@ class NativeBackwardPass:
         u_ub: Sequence[np.ndarray | None],
     ) -> None:
         """Control bounds for the box-QP gains; knot ``t`` uses them iff ``bounded[t]``."""
-        T = self.T
-        if not (len(bounded) == len(u_lb) == len(u_ub) == T):
-            raise ValueError(f"bounded, u_lb and u_ub need T = {T} entries")
-        self._bounded = np.array([bool(b) for b in bounded], dtype=np.uint8)
-        lb, ub = np.zeros(max(self._nu_total, 1)), np.zeros(max(self._nu_total, 1))
-        o = 0
-        for t, n in enumerate(self.nus):
-            if bounded[t]:
-                lb[o:o + n] = u_lb[t]
-                ub[o:o + n] = u_ub[t]
-            o += n
+        self._bounded, lb, ub = pack_bounds(self.nus, bounded, u_lb, u_ub)
         self._u_lb, self._u_ub = lb, ub
         self._addresses.update(bounded=_address(self._bounded), u_lb=_address(lb),
                                u_ub=_address(ub))

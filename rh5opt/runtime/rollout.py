@@ -23,6 +23,7 @@ from pathlib import Path
 import casadi
 import numpy as np
 
+from rh5opt.runtime.arrays import address as _address, pack_bounds
 from rh5opt.runtime.library import NativeUnavailable, load_library
 
 
@@ -126,10 +127,6 @@ class RolloutResult:
         return f"{what} at knot {self.failed_knot}"
 
 
-def _address(a: np.ndarray) -> int:
-    return a.ctypes.data
-
-
 def _check_array(a: np.ndarray, what: str, dtype=np.float64) -> None:
     if not (isinstance(a, np.ndarray) and a.dtype == dtype and a.flags.c_contiguous):
         raise ValueError(f"{what} must be a C-contiguous {np.dtype(dtype)} array")
@@ -225,16 +222,7 @@ class NativeRollout:
         u_ub: Sequence[np.ndarray | None],
     ) -> None:
         """Clip the trial controls of knot ``t`` into ``[u_lb[t], u_ub[t]]`` iff ``bounded[t]``."""
-        T = self.T
-        if not (len(bounded) == len(u_lb) == len(u_ub) == T):
-            raise ValueError(f"bounded, u_lb and u_ub need T = {T} entries")
-        flags = np.array([bool(b) for b in bounded], dtype=np.uint8)
-        lb, ub = np.zeros(max(self._nu_total, 1)), np.zeros(max(self._nu_total, 1))
-        for t in range(T):
-            o, n = self.offsets[t], self.nus[t]
-            if flags[t]:
-                lb[o:o + n] = u_lb[t]
-                ub[o:o + n] = u_ub[t]
+        flags, lb, ub = pack_bounds(self.nus, bounded, u_lb, u_ub)
         self._bounds = (flags, lb, ub)
         self._bounded_addr, self._lb_addr, self._ub_addr = _address(flags), _address(lb), _address(ub)
 

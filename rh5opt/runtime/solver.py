@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rh5opt.knots.knot import BLOCKS
+from rh5opt.runtime.arrays import address as _address, pack_bounds
 from rh5opt.runtime.library import RuntimeLibrary, load_library
 from rh5opt.runtime.rollout import CasadiSymbol
 
@@ -138,10 +139,6 @@ class NativeSolveOutcome:
     log: list[dict]
 
 
-def _address(a: np.ndarray) -> int:
-    return a.ctypes.data
-
-
 class NativeSolver:
     """One C solver for ``problem`` with the given settings (box-FDDP if ``bounded``).
 
@@ -187,13 +184,7 @@ class NativeSolver:
         bounded, u_lb, u_ub = self._bounds
         flags = lb = ub = None
         if bounded is not None:
-            flags = np.array([bool(b) for b in bounded], dtype=np.uint8)
-            lb, ub = np.zeros(max(self.nu_total, 1)), np.zeros(max(self.nu_total, 1))
-            for t, b in enumerate(flags):
-                o, n = self.offsets[t], self.nus[t]
-                if b and n:
-                    lb[o:o + n] = u_lb[t]
-                    ub[o:o + n] = u_ub[t]
+            flags, lb, ub = pack_bounds(self.nus, bounded, u_lb, u_ub)
         keep += [structs, structure_of, params, param_ptrs, x0, flags, lb, ub]
         cp = _Problem(p.T, p.nx, p.ndx, len(p.structures), ctypes.addressof(structs),
                       _address(structure_of), _address(param_ptrs), _Function.of(p.integrate),
