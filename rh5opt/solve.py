@@ -37,11 +37,8 @@ solution at all.
 
 from __future__ import annotations
 
-import inspect
 import os
-import sys
 import time
-import types
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -50,6 +47,7 @@ import numpy as np
 
 from .cases import Case, load_case
 from .evaluator import ProblemEvaluator
+from .lazy import make_callable
 from .problem import Problem
 from .run_dir import RunDirectory, check_output_dir
 from .size_guard import SizeLimits, check_case_size
@@ -542,21 +540,6 @@ def solve_parts(case: Case, robot, *, first: Problem | None = None, solver: str 
     return parts
 
 
-class _CallableModule(types.ModuleType):
-    """``rh5opt.solve`` is both this module (``from rh5opt.solve import solve_case``) and
-    the one-call API: importing a submodule sets it as its package's attribute, so a
-    function ``rh5opt.solve`` would be replaced by the module on the first import of it."""
-
-    def __call__(self, *args: Any, **kwargs: Any):
-        from .plan import solve
-
-        return solve(*args, **kwargs)
-
-    @property
-    def __signature__(self) -> inspect.Signature:
-        from .plan import solve
-
-        return inspect.signature(solve)
-
-
-sys.modules[__name__].__class__ = _CallableModule
+# ``rh5opt.solve`` is both this module (``from rh5opt.solve import solve_case``) and the
+# one-call API rh5opt.plan.solve (see rh5opt.lazy.make_callable).
+make_callable(__name__, "rh5opt.plan", "solve")

@@ -12,7 +12,7 @@ Layout: :mod:`~rh5opt.mpc.horizon` (the plan with its hold knots, the horizon pr
 :mod:`~rh5opt.mpc.command` (``rh5opt mpc``).
 """
 
-import importlib
+from rh5opt.lazy import lazy_getattr, make_callable
 
 _EXPORTS = {"mpc": "rh5opt.mpc.run", "MPCResult": "rh5opt.mpc.run", "MPC_KEYS": "rh5opt.mpc.run",
             "Policy": "rh5opt.mpc.policy", "DelayRule": "rh5opt.mpc.policy",
@@ -21,24 +21,5 @@ _EXPORTS = {"mpc": "rh5opt.mpc.run", "MPCResult": "rh5opt.mpc.run", "MPC_KEYS": 
             "MPCSettings": "rh5opt.mpc.controller"}
 __all__ = sorted(_EXPORTS)
 
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        value = getattr(importlib.import_module(_EXPORTS[name]), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'rh5opt.mpc' has no attribute {name!r}")
-
-
-class _CallableModule(type(importlib)):
-    """This package is also the function :func:`rh5opt.mpc.run.mpc`: ``rh5opt.mpc(case, ...)``."""
-
-    def __call__(self, *args, **kwargs):
-        from rh5opt.mpc.run import mpc
-
-        return mpc(*args, **kwargs)
-
-
-import sys as _sys  # noqa: E402
-
-_sys.modules[__name__].__class__ = _CallableModule
+__getattr__ = lazy_getattr(__name__, _EXPORTS)
+make_callable(__name__, "rh5opt.mpc.run", "mpc")  # rh5opt.mpc(case, ...) is rh5opt.mpc.run.mpc

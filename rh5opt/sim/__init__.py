@@ -13,7 +13,7 @@ Layout: :mod:`~rh5opt.sim.model` (robot and world), :mod:`~rh5opt.sim.reference`
 engine), :mod:`~rh5opt.sim.command` (``rh5opt simulate``).
 """
 
-import importlib
+from rh5opt.lazy import lazy_getattr
 
 #: Public names -> the module that defines them; imported on first use, so that importing
 #: ``rh5opt.sim.command`` (which every ``rh5opt`` command does) stays cheap.
@@ -26,10 +26,4 @@ _EXPORTS = {
 }
 __all__ = sorted(_EXPORTS)
 
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        value = getattr(importlib.import_module(_EXPORTS[name]), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'rh5opt.sim' has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _EXPORTS)
