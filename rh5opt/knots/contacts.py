@@ -195,15 +195,14 @@ class Contact:
         pert = ca.vertcat(eps, dv, da)
         Phi = ca.substitute(ca.jacobian(self.drift(ctx, None, None, kin, frame=w.base), pert),
                             pert, ca.DM.zeros(18))
+        if self.reference != "local":  # world-aligned rows: rotate the 18 columns of Phi,
+            R = w.base.R                  # fewer than the 2 nv columns of the product
+            Phi = ca.vertcat(*[ca.mtimes(R, Phi[r:r + 3, :]) for r in range(0, self.dim, 3)])
         P_eps, P_v, P_a = Phi[:, 0:6], Phi[:, 6:12], Phi[:, 12:18]
         Jw = joint_jacobian(model, w, joint)
         Vq, Aq, Av = joint_motion_partials(model, w, joint)
-        rows = ca.horzcat(ca.mtimes(P_eps, Jw) + ca.mtimes(P_v, Vq) + ca.mtimes(P_a, Aq),
+        return ca.horzcat(ca.mtimes(P_eps, Jw) + ca.mtimes(P_v, Vq) + ca.mtimes(P_a, Aq),
                           ca.mtimes(P_v, Jw) + ca.mtimes(P_a, Av))
-        if self.reference == "local":
-            return rows
-        R = w.base.R
-        return ca.vertcat(*[ca.mtimes(R, rows[r:r + 3, :]) for r in range(0, self.dim, 3)])
 
     def constraint_velocity(self, model: pin.Model, q, v) -> ca.SX:
         """``J_c(q) v``: the frame velocity in the contact's reference (impulse constraint)."""

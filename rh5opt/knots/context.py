@@ -15,6 +15,7 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
+from ..symbolic.derivatives import WorldMotions, world_motions
 from ..symbolic.joints import joint_kind
 
 
@@ -109,6 +110,7 @@ class KnotContext:
         self.forces: dict[str, ca.SX] = {}
         self.params = ParamLayout()
         self._p_parts: list[ca.SX] = []
+        self._motions: WorldMotions | None = None
 
     def force_symbol(self, name: str, size: int) -> ca.SX:
         if name not in self.forces:
@@ -121,6 +123,15 @@ class KnotContext:
         sym = ca.SX.sym("p_" + name, size)
         self._p_parts.append(sym)
         return sym
+
+    @property
+    def motions(self) -> WorldMotions:
+        """Placements and Jacobian columns of every joint at ``q0`` (and velocities and
+        accelerations at ``(v, a)``), as the dynamics' analytic derivatives build them, so that
+        CSE merges the residuals' tangent Jacobians (:mod:`.kinematic_jacobians`) with them."""
+        if self._motions is None:
+            self._motions = world_motions(self.model, self.q0, self.v, self.a)
+        return self._motions
 
     @property
     def p(self) -> ca.SX:

@@ -221,8 +221,7 @@ class KnotModel:
             if self.kind == "terminal" and cost.residual.needs_controls:
                 terms.append(ca.SX(0))
                 continue
-            r = cost.residual.expr(ctx, cost.name)
-            G = ca.jacobian(r, ext)
+            r, G = cost.residual.expr_and_jacobian(ctx, cost.name, ext)
             act, w = cost.activation, cost.weight
             terms.append(w * act.value(r))
             g = w * ca.mtimes(G.T, act.gradient(r))
@@ -232,6 +231,8 @@ class KnotModel:
         n_ext = ext.shape[0]
         if g_ext is None:
             g_ext, H_ext = ca.SX(n_ext, 1), ca.SX(n_ext, n_ext)
+        else:  # symmetric: the upper triangle mirrors the lower, whose sums alone are computed
+            H_ext = ca.tril(H_ext) + ca.tril(H_ext, False).T
         terms_v = ca.vertcat(*terms) if terms else ca.SX(0, 1)
         cost_value = scale * ca.sum1(terms_v) if terms else ca.SX(0)
 

@@ -18,6 +18,7 @@ from ..symbolic.kinematics import frame_placement, frame_velocity, reference_nam
 from ..symbolic.liegroup import difference
 from ..symbolic.model import frame_index
 from ..symbolic.spatial import SE3, log3, log6
+from .kinematic_jacobians import com_tangent_jacobian, frame_tangent_jacobian
 from .context import PLACEMENT_SIZE, KnotContext, placement_from_parameter, placement_parameter
 
 
@@ -32,6 +33,14 @@ class Residual:
     def expr(self, ctx: KnotContext, name: str) -> ca.SX:
         raise NotImplementedError
 
+    def expr_and_jacobian(self, ctx: KnotContext, name: str, ext: ca.SX) -> tuple[ca.SX, ca.SX]:
+        """The residual and its Jacobian with respect to ``ext`` (whose first ``nv`` entries
+        are ``δq``), at ``δq = 0`` once substituted. By automatic differentiation here;
+        residuals of the configuration alone override it with the chain rule of
+        :mod:`.kinematic_jacobians`, a much smaller graph."""
+        r = self.expr(ctx, name)
+        return r, ca.jacobian(r, ext)
+
     def validate(self, model: pin.Model, contacts: dict) -> None:
         """Raise a clear error when the residual cannot live on this knot."""
 
@@ -42,6 +51,36 @@ class Residual:
 
 def _param(ctx: KnotContext, name: str, n: int) -> ca.SX:
     return ctx.param(name, n)
+
+
+def _configuration_jacobian(ctx: KnotContext, r: ca.SX, dr_ddq: ca.SX, ext: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """``(r, ∂r/∂ext)`` for a residual of ``q`` alone: ``∂r/∂δq`` then zeros."""
+    return r, ca.horzcat(dr_ddq, ca.SX(r.shape[0], ext.shape[0] - ctx.nv))
+
+
+class _FrameResidual(Residual):
+    """A residual of one frame's world placement ``(R, p)``: :meth:`of_placement`."""
+
+    frame: str
+
+    def validate(self, model, contacts):
+        frame_index(model, self.frame)
+
+    def _reference(self, ctx: KnotContext, name: str) -> ca.SX:
+        raise NotImplementedError
+
+    def of_placement(self, ref: ca.SX, R: ca.SX, p: ca.SX) -> ca.SX:
+        raise NotImplementedError
+
+    def expr(self, ctx, name):
+        return self.of_placement(self._reference(ctx, name), *frame_placement(ctx.model, ctx.q, self.frame))
+
+    def expr_and_jacobian(self, ctx, name, ext):
+        ref = self._reference(ctx, name)
+        r = self.of_placement(ref, *frame_placement(ctx.model, ctx.q, self.frame))
+        jac = frame_tangent_jacobian(ctx.model, ctx.motions, self.frame,
+                                     lambda R, p: self.of_placement(ref, R, p))
+        return _configuration_jacobian(ctx, r, jac, ext)
 
 
 @dataclass
@@ -79,19 +118,17 @@ class ControlResidual(Residual):
 
 
 @dataclass
-class FramePlacementResidual(Residual):
+class FramePlacementResidual(_FrameResidual):
     """``log6(M_ref⁻¹ · M_frame)`` (size 6)."""
 
     frame: str
     placement: pin.SE3
 
-    def validate(self, model, contacts):
-        frame_index(model, self.frame)
+    def _reference(self, ctx, name):
+        return _param(ctx, name + ".ref", PLACEMENT_SIZE)
 
-    def expr(self, ctx, name):
-        ref = SE3(*placement_from_parameter(_param(ctx, name + ".ref", PLACEMENT_SIZE)))
-        R, t = frame_placement(ctx.model, ctx.q, self.frame)
-        v, w = log6(ref.inverse() * SE3(R, t))
+    def of_placement(self, ref, R, p):
+        v, w = log6(SE3(*placement_from_parameter(ref)).inverse() * SE3(R, p))
         return ca.vertcat(v, w)
 
     def parameters(self, name):
@@ -99,37 +136,34 @@ class FramePlacementResidual(Residual):
 
 
 @dataclass
-class FrameTranslationResidual(Residual):
+class FrameTranslationResidual(_FrameResidual):
     """``p_frame - p_ref`` (size 3)."""
 
     frame: str
     translation: np.ndarray
 
-    def validate(self, model, contacts):
-        frame_index(model, self.frame)
+    def _reference(self, ctx, name):
+        return _param(ctx, name + ".ref", 3)
 
-    def expr(self, ctx, name):
-        ref = _param(ctx, name + ".ref", 3)
-        return frame_placement(ctx.model, ctx.q, self.frame)[1] - ref
+    def of_placement(self, ref, R, p):
+        return p - ref
 
     def parameters(self, name):
         return {name + ".ref": np.asarray(self.translation, dtype=float)}
 
 
 @dataclass
-class FrameRotationResidual(Residual):
+class FrameRotationResidual(_FrameResidual):
     """``log3(R_refᵀ R_frame)`` (size 3)."""
 
     frame: str
     rotation: np.ndarray
 
-    def validate(self, model, contacts):
-        frame_index(model, self.frame)
+    def _reference(self, ctx, name):
+        return _param(ctx, name + ".ref", 9)
 
-    def expr(self, ctx, name):
-        p = _param(ctx, name + ".ref", 9)
-        R = frame_placement(ctx.model, ctx.q, self.frame)[0]
-        return log3(ca.mtimes(ca.reshape(p, 3, 3).T, R))
+    def of_placement(self, ref, R, p):
+        return log3(ca.mtimes(ca.reshape(ref, 3, 3).T, R))
 
     def parameters(self, name):
         return {name + ".ref": np.asarray(self.rotation, dtype=float).ravel(order="F")}
@@ -166,6 +200,10 @@ class CoMPositionResidual(Residual):
     def expr(self, ctx, name):
         ref = _param(ctx, name + ".ref", 3)
         return center_of_mass(ctx.model, ctx.q) - ref
+
+    def expr_and_jacobian(self, ctx, name, ext):
+        return _configuration_jacobian(ctx, self.expr(ctx, name),
+                                       com_tangent_jacobian(ctx.model, ctx.motions), ext)
 
     def parameters(self, name):
         return {name + ".ref": np.asarray(self.com, dtype=float)}
