@@ -23,7 +23,7 @@ import casadi as ca
 import numpy as np
 
 from .codegen import CompiledFunction, compile_functions
-from .evaluator import KNOT_FLAGS, ProblemEvaluator
+from .evaluator import ProblemEvaluator, knot_flags
 from .knots import Cost, KnotModel
 from .knots.constraints import (AugmentedLagrangianResidual, augmented_lagrangian_cost,
                                 is_constraint_term)
@@ -133,7 +133,7 @@ class ConstrainedEvaluator(ProblemEvaluator):
                     self._slots.append((i, slice(start, start + n), slice(rho_start, rho_start + n)))
                 per_knot.append(blocks)
             plans.append((s, np.array(ids), index, per_knot))
-        compiled = compile_functions(symbolic, flags=KNOT_FLAGS, verbose=verbose) if symbolic else []
+        compiled = compile_functions(symbolic, flags=knot_flags(), verbose=verbose) if symbolic else []
         self._constraint_groups = [
             _ConstraintGroup(s, ids, index, CompiledFunction(fn, batch=len(ids)), per_knot)
             for (s, ids, index, per_knot), fn in zip(plans, compiled)]

@@ -19,6 +19,7 @@ import numpy as np
 import pinocchio as pin
 
 from .codegen import CompiledFunction
+from .codegen.compiler import TUNE_FLAG, find_compiler, flags_error
 from .knots import KnotFunctions, KnotModel, assemble
 from .knots.compiled import compile_structures
 from .problem import Problem
@@ -26,8 +27,28 @@ from .solvers.problem import KnotDerivatives
 
 #: Compiler flags for knot functions. ``-O1`` compiles a 70k-instruction knot function in
 #: ~8 s where ``-O2`` takes ~55 s, and ran as fast within the noise of this machine
-#: (30–35 µs per W2 double-support derivative evaluation either way).
-KNOT_FLAGS = ("-O1",)
+#: (30–35 µs per W2 double-support derivative evaluation either way). ``-march=native``
+#: (AVX2/AVX-512, FMA) makes the J2 solve ~10 % faster at the same compile time (0.95 vs
+#: 1.06 s, same iterates to the last printed digit); its libraries are keyed by the CPU.
+KNOT_FLAGS = ("-O1", TUNE_FLAG)
+#: What :func:`knot_flags` falls back to where the compiler rejects ``-march=native``.
+PORTABLE_KNOT_FLAGS = ("-O1",)
+
+
+def knot_flags() -> tuple[str, ...]:
+    """:data:`KNOT_FLAGS` if the compiler accepts them, else :data:`PORTABLE_KNOT_FLAGS`
+    (with a warning, once, of what that costs)."""
+    cc, _ = find_compiler()
+    if cc is None:  # no compiling at all: the interpreter's own warning says so
+        return KNOT_FLAGS
+    error = flags_error(cc, KNOT_FLAGS)
+    if error is None:
+        return KNOT_FLAGS
+    from .runtime.library import warn_once
+
+    warn_once("knot-march", f"rh5opt: knot functions are compiled without {TUNE_FLAG} "
+              f"({cc.identity.split(' | ')[0]}: {error}); they run ~10 % slower")
+    return PORTABLE_KNOT_FLAGS
 
 
 @dataclass
@@ -89,7 +110,7 @@ class ProblemEvaluator:
             by_structure.setdefault(id(k.structure), []).append(i)
         structures = [knots[ids[0]].structure for ids in by_structure.values()]
         # a structure seen before is loaded by its description's key, without a build
-        compiled = compile_structures(structures, flags=KNOT_FLAGS, verbose=verbose)
+        compiled = compile_structures(structures, flags=knot_flags(), verbose=verbose)
         plans = [(s, np.array(ids), np.array([knots[i].parameter_vector() for i in ids]))
                  for s, ids in zip(structures, by_structure.values())]
         self.groups: list[_Group] = []

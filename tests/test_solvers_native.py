@@ -24,6 +24,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import warnings
 
 import numpy as np
 import pytest
@@ -485,3 +486,26 @@ def test_subclass_overriding_a_trial_hook_warns_that_it_loses_the_native_rollout
                                                    r"_trial_control.*Python forward pass"):
         solver = Custom(Offering())
     assert solver._rollout is None and solver.backend == "native"
+
+
+def test_knot_functions_drop_march_native_where_the_compiler_rejects_it(monkeypatch):
+    """The knot functions' -march=native is probed; a compiler without it gets -O1 alone,
+    with one warning naming the cause and the cost; with it, the tuned flags are used and
+    their libraries are keyed by the CPU."""
+    from rh5opt import evaluator
+    from rh5opt.codegen import compiler
+
+    monkeypatch.setattr(library_module, "_warned", set())
+    cc, _ = compiler.find_compiler()
+    assert compiler.flags_error(cc, evaluator.KNOT_FLAGS) is None  # gcc/clang here take it
+    assert evaluator.knot_flags() == evaluator.KNOT_FLAGS
+    assert "machine" in compiler.machine_fields(evaluator.KNOT_FLAGS)
+    assert compiler.machine_fields(evaluator.PORTABLE_KNOT_FLAGS) == {}
+    assert compiler.flags_error(cc, ("-mno-such-flag-here",)) is not None
+
+    monkeypatch.setattr(evaluator, "flags_error", lambda cc, flags: "cc: error: unrecognized -march=native")
+    with pytest.warns(NativeFallbackWarning, match=r"without -march=native.*unrecognized.*10 % slower"):
+        assert evaluator.knot_flags() == evaluator.PORTABLE_KNOT_FLAGS
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert evaluator.knot_flags() == evaluator.PORTABLE_KNOT_FLAGS  # warned once

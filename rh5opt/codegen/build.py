@@ -39,6 +39,7 @@ from rh5opt.codegen.compiler import (
     REQUIRED_FLAGS,
     Compiler,
     find_compiler,
+    machine_fields,
 )
 
 
@@ -249,6 +250,7 @@ def _entry(name: str, user_key: str | None, code: str | None, cc: Compiler,
         "compiler": cc.identity,
         "flags": [*flags, *REQUIRED_FLAGS],
         "casadi": casadi.__version__,
+        **machine_fields(flags),
     }
     if user_key is None:
         fields["code_sha256"] = text_sha256(code or "")

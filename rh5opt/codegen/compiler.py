@@ -8,7 +8,9 @@ compilation altogether (the caller then falls back to CasADi's interpreter).
 from __future__ import annotations
 
 import functools
+import hashlib
 import os
+import platform
 import shlex
 import shutil
 import subprocess
@@ -110,3 +112,53 @@ def _identify(command: tuple[str, ...]) -> Compiler:
     except (OSError, subprocess.SubprocessError):
         banner = ""
     return Compiler(command=command, identity=f"{shlex.join(command)} | {banner}")
+
+
+def machine_identity() -> str:
+    """CPU model and feature flags: what ``-march=native`` compiles for."""
+    parts = [platform.machine(), platform.processor()]
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as fh:
+            wanted = {"model name", "flags", "Features", "CPU part", "CPU implementer"}
+            seen: set[str] = set()
+            for line in fh:
+                name, _, value = line.partition(":")
+                name = name.strip()
+                if name in wanted and name not in seen:
+                    seen.add(name)
+                    parts.append(f"{name}={value.strip()}")
+                if not line.strip() and seen:  # first processor block only
+                    break
+    except OSError:
+        parts.append(platform.platform())
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()
+
+
+#: The flag that tunes code to this machine's CPU; libraries built with it are keyed by
+#: :func:`machine_identity` as well, so that a cache shared by other CPUs never loads them.
+TUNE_FLAG = "-march=native"
+
+
+def machine_fields(flags: Sequence[str]) -> dict[str, str]:
+    """The cache-key fields that flags add beyond themselves: the CPU for ``-march=native``."""
+    return {"machine": machine_identity()} if TUNE_FLAG in flags else {}
+
+
+@functools.cache
+def flags_error(compiler: Compiler, flags: tuple[str, ...]) -> str | None:
+    """Why ``compiler`` rejects ``flags`` (its last error line), or None when it compiles a
+    one-line C file with them."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="rh5opt-flags-") as tmp:
+        source, output = Path(tmp) / "probe.c", Path(tmp) / "probe.o"
+        source.write_text("double rh5_probe(double x) { return 2.0 * x; }\n")
+        try:
+            proc = subprocess.run([*compiler.command, *flags, "-c", "-o", str(output), str(source)],
+                                  check=False, capture_output=True, text=True, timeout=60)
+        except (OSError, subprocess.SubprocessError) as exc:
+            return str(exc)
+    if proc.returncode == 0:
+        return None
+    lines = proc.stderr.strip().splitlines()
+    return lines[-1] if lines else f"exit status {proc.returncode}"

@@ -16,8 +16,9 @@ The directory holds everything needed to solve the case without Python, CasADi o
   (``make``, ``make asan``, ``make threads_check``; plain ``cc``, libc and libm only).
 
 Compiler flags follow the Python package's, so that the exported solve takes the same
-iterates: the knot functions ``-O1`` (rh5opt.evaluator.KNOT_FLAGS), the manifold ``-O2``,
-the runtime ``-std=gnu99 -O3 -march=native`` (``make OPT=-O3`` for a portable build).
+iterates: the knot functions ``-O1 -march=native`` (rh5opt.evaluator.KNOT_FLAGS), the
+manifold ``-O2``, the runtime ``-std=gnu99 -O3 -march=native`` (``make OPT=-O3
+KNOT_OPT=-O1`` for a build that runs on other CPUs of the architecture).
 
 Refused, with a message naming the feature: RK4 knots, hard constraints (the augmented
 Lagrangian loop), sequences of problems (``count > 1``), solvers other than box-FDDP/FDDP.
@@ -42,7 +43,7 @@ from rh5opt.runtime.robot_rollout import manifold_functions
 
 _KINDS = {"running": "RH5_KIND_RUNNING", "impulse": "RH5_KIND_IMPULSE",
           "terminal": "RH5_KIND_TERMINAL"}
-KNOT_OPT = "-O1"      # rh5opt.evaluator.KNOT_FLAGS
+KNOT_OPT = "-O1 -march=native"  # rh5opt.evaluator.KNOT_FLAGS
 MANIFOLD_OPT = "-O2"  # rh5opt.runtime.robot_rollout.MANIFOLD_FLAGS
 RUNTIME_OPT = "-O3 -march=native"  # rh5opt.runtime.library.FLAG_CHOICES[0]
 
@@ -365,7 +366,8 @@ def _makefile(knot_files: list[str], manifold_files: list[str]) -> str:
 #   make                 the program ./solve
 #   make asan            ./solve_asan, with AddressSanitizer and UndefinedBehaviorSanitizer
 #   make threads_check   ./threads_check: two instances in two threads vs each alone
-# OPT=-O3 for a build without -march=native (other CPUs; slower backward pass).
+# OPT=-O3 KNOT_OPT=-O1 for a build without -march=native, for other CPUs of the
+# architecture (a slower backward pass and ~10 % slower knot functions).
 CC = cc
 CFLAGS = -std=gnu99
 OPT = {RUNTIME_OPT}

@@ -37,7 +37,6 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
-import platform
 import shlex
 import subprocess
 import sys
@@ -58,6 +57,7 @@ from rh5opt.codegen.compiler import (
     Compiler,
     compile_disabled,
     find_compiler,
+    machine_identity,
 )
 
 LIBRARY_NAME = "rh5opt_runtime"
@@ -197,26 +197,6 @@ def _python_include_dirs() -> list[str] | None:
 
 def _python_abi() -> str:
     return f"{sys.implementation.cache_tag}|{sysconfig.get_config_var('EXT_SUFFIX')}|{sys.abiflags}"
-
-
-def machine_identity() -> str:
-    """CPU model and feature flags: what ``-march=native`` compiles for."""
-    parts = [platform.machine(), platform.processor()]
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as fh:
-            wanted = {"model name", "flags", "Features", "CPU part", "CPU implementer"}
-            seen: set[str] = set()
-            for line in fh:
-                name, _, value = line.partition(":")
-                name = name.strip()
-                if name in wanted and name not in seen:
-                    seen.add(name)
-                    parts.append(f"{name}={value.strip()}")
-                if not line.strip() and seen:  # first processor block only
-                    break
-    except OSError:
-        parts.append(platform.platform())
-    return hashlib.sha256("\n".join(parts).encode()).hexdigest()
 
 
 @dataclass
