@@ -98,6 +98,7 @@ class ProblemEvaluator:
         robot = problem.robot
         self.model = robot.model
         self.x0 = problem.x0.copy()
+        self.threads = threads
         self.T = problem.T
         self.nx = robot.nq + robot.nv
         self.ndx = 2 * robot.nv

@@ -151,3 +151,26 @@ def test_two_instances_in_two_threads_equal_each_alone(effort):
     for a, b in zip(alone, together):
         assert a.iterations == b.iterations and a.status == b.status
         assert a.cost == b.cost and np.array_equal(a.xs, b.xs) and np.array_equal(a.us, b.us)
+
+
+def test_two_lane_derivatives_give_the_one_lane_iterates_bit_for_bit():
+    """threads=2: the knots' derivatives and assembly run in two lanes (even and odd knots,
+    one of them on a second thread) inside the one C call; every knot is computed as in one
+    lane, so iterations, costs, trajectories and gains are identical, not merely close."""
+    from tests.native_cases import SHORT, load_case
+
+    problem = load_case(SHORT).build()
+    runs = []
+    for threads in (1, 2):
+        ev = ProblemEvaluator(problem, threads=threads, verbose=False)
+        assert ev.native_problem().threads == threads
+        xs, us = _guess(ev)
+        solver = BoxFDDP(ev, th_stop=1e-7)
+        runs.append((solver.solve(xs, us, max_iter=40), solver))
+    (one, s1), (two, s2) = runs
+    assert s2._whole_problem is not None  # the whole C solve, not the Python loop
+    assert one.iterations == two.iterations and one.iterations > 3
+    assert [r.cost for r in one.log] == [r.cost for r in two.log]
+    assert all(np.array_equal(a, b) for a, b in zip(one.xs, two.xs))
+    assert all(np.array_equal(a, b) for a, b in zip(one.us, two.us))
+    assert all(np.array_equal(a, b) for a, b in zip(s1.K, s2.K))

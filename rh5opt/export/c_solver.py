@@ -248,7 +248,8 @@ static const rh5_problem the_problem = {{
     {T}, {nx}, {ndx}, {len(structures)}, structures, structure_of, params,
     {_function_init("state_integrate", manifold["state_integrate"])},
     {_function_init("state_difference", manifold["state_difference"])},
-    x0, bounded, u_lb, u_ub, RH5OPT_MAX_ITER > 1000 ? RH5OPT_MAX_ITER : 1000
+    x0, bounded, u_lb, u_ub, RH5OPT_MAX_ITER > 1000 ? RH5OPT_MAX_ITER : 1000,
+    1 /* threads: this Makefile builds the runtime without RH5_THREADS */
 }};
 
 const rh5_problem *rh5opt_problem(void) {{ return &the_problem; }}

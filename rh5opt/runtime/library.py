@@ -63,7 +63,7 @@ from rh5opt.codegen.compiler import (
 LIBRARY_NAME = "rh5opt_runtime"
 
 #: Must equal RH5_RUNTIME_ABI_VERSION in csrc/rh5_runtime.h (checked when loading).
-ABI_VERSION = 3
+ABI_VERSION = 4
 
 #: The runtime's C files, in link order, and its header (all package data in csrc/).
 SOURCES: tuple[str, ...] = ("assembly.c", "backward.c", "rollout.c", "solver.c")
@@ -80,7 +80,8 @@ _FALLBACK_COSTS = {
 }
 
 _SUBDIR = "runtime"
-_LANGUAGE_FLAGS: tuple[str, ...] = ("-std=gnu99",)
+#: RH5_THREADS: the whole solve may differentiate the knots in two threads (solver.c).
+_LANGUAGE_FLAGS: tuple[str, ...] = ("-std=gnu99", "-DRH5_THREADS")
 
 
 class NativeUnavailable(RuntimeError):

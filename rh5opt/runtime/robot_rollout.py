@@ -99,7 +99,7 @@ def _build_problem(ev: ProblemEvaluator):
             params[int(t)] = g.params[row]
     return NativeProblem(T=ev.T, nx=ev.nx, ndx=ev.ndx, x0=ev.x0, structures=structures,
                          structure_of=structure_of, params=params, integrate=integrate,
-                         difference=difference)
+                         difference=difference, threads=ev.threads)
 
 
 def _build(ev: ProblemEvaluator) -> NativeRollout:

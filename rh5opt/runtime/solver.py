@@ -58,7 +58,8 @@ class _Problem(ctypes.Structure):
                 ("structure_of", ctypes.c_void_p), ("params", ctypes.c_void_p),
                 ("integrate", _Function), ("difference", _Function), ("x0", ctypes.c_void_p),
                 ("bounded", ctypes.c_void_p), ("u_lb", ctypes.c_void_p),
-                ("u_ub", ctypes.c_void_p), ("log_capacity", ctypes.c_int)]
+                ("u_ub", ctypes.c_void_p), ("log_capacity", ctypes.c_int),
+                ("threads", ctypes.c_int)]
 
 
 class _Settings(ctypes.Structure):
@@ -119,6 +120,7 @@ class NativeProblem:
     params: list[np.ndarray]
     integrate: CasadiSymbol
     difference: CasadiSymbol
+    threads: int = 1  # knots differentiated in parallel (1 or 2)
     keep: list = field(default_factory=list)
 
 
@@ -190,7 +192,7 @@ class NativeSolver:
                       _address(structure_of), _address(param_ptrs), _Function.of(p.integrate),
                       _Function.of(p.difference), _address(x0),
                       0 if flags is None else _address(flags), 0 if lb is None else _address(lb),
-                      0 if ub is None else _address(ub), int(log_capacity))
+                      0 if ub is None else _address(ub), int(log_capacity), int(p.threads))
         keep.append(cp)
         settings = _Settings()
         self.lib.rh5_settings_default(ctypes.byref(settings))

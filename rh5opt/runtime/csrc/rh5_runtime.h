@@ -22,7 +22,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define RH5_RUNTIME_ABI_VERSION 3
+#define RH5_RUNTIME_ABI_VERSION 4
 
 #ifdef __cplusplus
 extern "C" {
@@ -120,6 +120,8 @@ typedef struct {
     const unsigned char *bounded; /* [T] or NULL: box QP and clipping at knot t iff set */
     const double *u_lb, *u_ub;    /* [sum nu] packed, read where bounded */
     int log_capacity;             /* iterations recorded in the log (>= max_iter wanted) */
+    int threads;                  /* knots differentiated in parallel: 1, or 2 where the
+                                     runtime is compiled with RH5_THREADS (else 1) */
 } rh5_problem;
 
 #define RH5_MAX_ALPHAS 32

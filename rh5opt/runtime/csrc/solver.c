@@ -18,6 +18,12 @@
  *
  * All memory is the caller's (rh5_solver_workspace_size); nothing is allocated and there
  * is no global mutable state. Never compile with -ffast-math.
+ *
+ * Threads (problem->threads = 2, compiled with RH5_THREADS): the knots' derivative blocks
+ * and their assembly, the independent part of calc_diff, run in two lanes (even and odd
+ * knots), each with its own CasADi and assembly work memory; the second lane is a thread
+ * started for that step and joined before it returns. Every knot is computed as in one
+ * lane, so the iterates are the same bit for bit.
  */
 
 #include <math.h>
@@ -27,7 +33,21 @@
 
 #include "rh5_runtime.h"
 
+#ifdef RH5_THREADS
+#include <pthread.h>
+#define RH5_MAX_LANES 2
+#else
+#define RH5_MAX_LANES 1
+#endif
+
 #define RH5_REG_RESTART 1e-9 /* ddp.py's _REG_RESTART */
+
+/* What differentiating and assembling one knot writes besides its results. */
+typedef struct {
+    const double **arg; double **resw; rh5_casadi_int *iw; double *w;
+    double *blocks;                /* diff outputs of one knot */
+    double *asm_work; int *asm_iwork;
+} knot_scratch;
 
 struct rh5_solver {
     int T, nx, ndx, nu_total, nu_max, log_capacity;
@@ -49,8 +69,8 @@ struct rh5_solver {
     double *Vx, *Vxx, *Q, *q, *K, *k, *Quuk, *fs, *dxs;
     double **Q_p, **q_p;
     double *bw_work; int *bw_iwork;
-    double *asm_work; int *asm_iwork;
-    double *blocks; /* diff outputs of one knot */
+    int lanes;                     /* 1, or 2 (see the header comment) */
+    knot_scratch lane[RH5_MAX_LANES]; /* lane[0]'s arrays are also arg, resw, iw, w below */
     double *Fz_terminal;
     double *param_store;           /* all parameter vectors, packed */
     uintptr_t *param_p, *fn;       /* [T + 1] */
@@ -131,7 +151,7 @@ static int check_problem(const rh5_problem *p)
 {
     if (!p || p->T < 1 || p->nx < 1 || p->ndx < 1 || p->n_structures < 1 || !p->structures ||
         !p->structure_of || !p->params || !p->x0 || !p->integrate.fn || !p->difference.fn ||
-        p->log_capacity < 0)
+        p->log_capacity < 0 || p->threads < 0 || p->threads > 2)
         return RH5_SOLVER_EPROBLEM;
     for (int i = 0; i < p->n_structures; ++i) {
         const rh5_structure *S = p->structures + i;
@@ -235,9 +255,18 @@ static void layout(arena *a, const rh5_problem *p, rh5_solver *s)
     PLACE(dxs, double, (int64_t)(T + 1) * ndx);
     PLACE(bw_work, double, bw_d);
     PLACE(bw_iwork, int, bw_i);
-    PLACE(asm_work, double, asm_w);
-    PLACE(asm_iwork, int, asm_iw);
-    PLACE(blocks, double, blocks);
+    const int lanes = p->threads > 1 ? RH5_MAX_LANES : 1;
+    for (int l = 0; l < lanes; ++l) {
+        PLACE(lane[l].asm_work, double, asm_w);
+        PLACE(lane[l].asm_iwork, int, asm_iw);
+        PLACE(lane[l].blocks, double, blocks);
+        if (l > 0) {
+            PLACE(lane[l].arg, const double *, sz_arg);
+            PLACE(lane[l].resw, double *, sz_res);
+            PLACE(lane[l].iw, rh5_casadi_int, sz_iw);
+            PLACE(lane[l].w, double, sz_w);
+        }
+    }
     PLACE(Fz_terminal, double, n2);
     PLACE(param_store, double, params > 0 ? params : 1);
     PLACE(param_p, uintptr_t, T + 1);
@@ -259,6 +288,11 @@ static void layout(arena *a, const rh5_problem *p, rh5_solver *s)
     if (s) {
         s->nu_total = (int)nu_total;
         s->nu_max = (int)nu_max;
+        s->lanes = lanes;
+        s->lane[0].arg = s->arg;
+        s->lane[0].resw = s->resw;
+        s->lane[0].iw = s->iw;
+        s->lane[0].w = s->w;
     }
 }
 
@@ -489,6 +523,89 @@ static int derivatives_finite(const rh5_solver *s)
     return 1;
 }
 
+/* Knot t's derivative blocks (CasADi diff) and their assembly into Fz, Lz, Lzz, on the
+ * work memory of one lane; 0, RH5_SOLVER_FUNCTION or RH5_SOLVER_ASSEMBLY. */
+static int diff_knot(rh5_solver *s, int t, const knot_scratch *L)
+{
+    const int T = s->T, nx = s->nx;
+    const rh5_structure *S = s->problem.structures + s->problem.structure_of[t];
+    const int nv = S->nv, nc = S->nc, nu = s->nus[t], nd = nv + nc;
+    const int nz = s->nz[t];
+    const int rows[RH5_N_BLOCKS] = {nv, nc, nd, nv, nv, nz, nd, nz, nz, nd};
+    const int cols[RH5_N_BLOCKS] = {nv, nv, nz, nv, nv, 1, 1, nz, nd, nd};
+    const double *bp[RH5_N_BLOCKS];
+    int64_t st[3 * RH5_N_BLOCKS];
+    double *next = L->blocks;
+    int r = 0;
+    for (int b = 0; b < RH5_N_BLOCKS; ++b) {
+        bp[b] = NULL;
+        st[3 * b] = st[3 * b + 1] = st[3 * b + 2] = 0;
+        if (!(S->blocks & (1u << b)))
+            continue;
+        L->resw[r++] = next;
+        if (!(b == RH5_B_J && nc == 0)) {
+            bp[b] = next;
+            st[3 * b + 1] = rows[b] > 1 ? 1 : 0;
+            st[3 * b + 2] = cols[b] > 1 ? rows[b] : 0;
+        }
+        next += (ptrdiff_t)rows[b] * cols[b];
+    }
+    L->arg[0] = s->xs + (ptrdiff_t)t * nx;
+    L->arg[1] = s->us + s->offset[t];
+    L->arg[2] = (const double *)s->param_p[t];
+    L->arg[3] = s->vals + s->val_offset[t] + nx + 1; /* d = (a, forces) */
+    if (S->diff.fn(L->arg, L->resw, L->iw, L->w, 0))
+        return RH5_SOLVER_FUNCTION;
+    double *Fz = t < T ? (double *)s->Fz_p[t] : s->Fz_terminal;
+    int failed = -1;
+    if (rh5_assemble(1, S->kind, nv, nc, nu, S->dt, bp, st, Fz, (double *)s->Lz_p[t],
+                     (double *)s->Lzz_p[t], L->asm_work, L->asm_iwork, &failed) != 0)
+        return RH5_SOLVER_ASSEMBLY;
+    return 0;
+}
+
+/* One lane's share of the knots: lane, lane + step, ...; stops at its first failure. */
+typedef struct {
+    rh5_solver *s;
+    int lane, step, status, failed;
+} diff_job;
+
+static void *run_job(void *arg)
+{
+    diff_job *j = (diff_job *)arg;
+    j->status = 0;
+    j->failed = -1;
+    for (int t = j->lane; t <= j->s->T; t += j->step) {
+        const int st = diff_knot(j->s, t, &j->s->lane[j->lane]);
+        if (st) {
+            j->status = st;
+            j->failed = t;
+            break;
+        }
+    }
+    return NULL;
+}
+
+/* Lane 0 on the calling thread, lane 1 (if any) on a thread of its own; a thread that
+ * cannot be started runs its lane here after lane 0. */
+static void run_lanes(diff_job *jobs, int lanes)
+{
+#ifdef RH5_THREADS
+    if (lanes > 1) {
+        pthread_t thread;
+        const int started = pthread_create(&thread, NULL, run_job, &jobs[1]) == 0;
+        run_job(&jobs[0]);
+        if (started)
+            pthread_join(thread, NULL);
+        else
+            run_job(&jobs[1]);
+        return;
+    }
+#endif
+    for (int l = 0; l < lanes; ++l)
+        run_job(&jobs[l]);
+}
+
 /* DDP._calc_diff: derivatives and gaps at (xs, us). Returns 0 or a status. */
 static int calc_diff(rh5_solver *s)
 {
@@ -514,45 +631,23 @@ static int calc_diff(rh5_solver *s)
         s->failed_knot = -1;
         return RH5_SOLVER_NAN;
     }
-    /* derivative blocks and their assembly, knot by knot */
-    for (int t = 0; t <= T; ++t) {
-        const rh5_structure *S = s->problem.structures + s->problem.structure_of[t];
-        const int nv = S->nv, nc = S->nc, nu = s->nus[t], nd = nv + nc;
-        const int nz = s->nz[t];
-        const int rows[RH5_N_BLOCKS] = {nv, nc, nd, nv, nv, nz, nd, nz, nz, nd};
-        const int cols[RH5_N_BLOCKS] = {nv, nv, nz, nv, nv, 1, 1, nz, nd, nd};
-        const double *bp[RH5_N_BLOCKS];
-        int64_t st[3 * RH5_N_BLOCKS];
-        double *next = s->blocks;
-        int r = 0;
-        for (int b = 0; b < RH5_N_BLOCKS; ++b) {
-            bp[b] = NULL;
-            st[3 * b] = st[3 * b + 1] = st[3 * b + 2] = 0;
-            if (!(S->blocks & (1u << b)))
-                continue;
-            s->resw[r++] = next;
-            if (!(b == RH5_B_J && nc == 0)) {
-                bp[b] = next;
-                st[3 * b + 1] = rows[b] > 1 ? 1 : 0;
-                st[3 * b + 2] = cols[b] > 1 ? rows[b] : 0;
-            }
-            next += (ptrdiff_t)rows[b] * cols[b];
+    /* derivative blocks and their assembly, knot by knot, in s->lanes lanes */
+    diff_job jobs[RH5_MAX_LANES];
+    for (int l = 0; l < s->lanes; ++l) {
+        jobs[l].s = s;
+        jobs[l].lane = l;
+        jobs[l].step = s->lanes;
+    }
+    run_lanes(jobs, s->lanes);
+    int status = 0, failed = -1;
+    for (int l = 0; l < s->lanes; ++l)
+        if (jobs[l].status && (failed < 0 || jobs[l].failed < failed)) {
+            status = jobs[l].status;
+            failed = jobs[l].failed;
         }
-        s->arg[0] = s->xs + (ptrdiff_t)t * nx;
-        s->arg[1] = s->us + s->offset[t];
-        s->arg[2] = (const double *)s->param_p[t];
-        s->arg[3] = s->vals + s->val_offset[t] + nx + 1; /* d = (a, forces) */
-        if (call(&S->diff, s)) {
-            s->failed_knot = t;
-            return RH5_SOLVER_FUNCTION;
-        }
-        double *Fz = t < T ? (double *)s->Fz_p[t] : s->Fz_terminal;
-        int failed = -1;
-        if (rh5_assemble(1, S->kind, nv, nc, nu, S->dt, bp, st, Fz, (double *)s->Lz_p[t],
-                         (double *)s->Lzz_p[t], s->asm_work, s->asm_iwork, &failed) != 0) {
-            s->failed_knot = t;
-            return RH5_SOLVER_ASSEMBLY;
-        }
+    if (status) {
+        s->failed_knot = failed;
+        return status;
     }
     s->cost = cost;
     s->gap_norm = gap;
