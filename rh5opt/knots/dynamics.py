@@ -46,20 +46,31 @@ class Solution:
 
 
 class KKT:
-    """Cholesky factorization of ``[[M, Jᵀ], [J, 0]]`` through ``M`` and ``J M⁻¹ Jᵀ``."""
+    """Cholesky factorization of ``[[M, Jᵀ], [J, 0]]`` through ``M`` and ``J M⁻¹ Jᵀ``.
+
+    ``M`` is factored with its degrees of freedom in reverse order, leaves of the kinematic
+    tree first: there a dof's factor row holds only its ancestors, as ``M`` itself does
+    (Featherstone's LTL factorization has no fill-in), while root first fills the blocks
+    between branches (the two legs) and the solves with it become dense.
+    """
 
     def __init__(self, M, J):
-        self.L = cholesky(M)
+        n = M.shape[0]
+        self._rev = list(range(n - 1, -1, -1))
+        self.L = cholesky(M[self._rev, self._rev])
         self.J = J
         if J is not None and J.shape[0]:
-            self.MinvJt = cho_solve(self.L, J.T)
+            self.MinvJt = self._solve_M(J.T)
             self.Ls = cholesky(ca.mtimes(J, self.MinvJt))
         else:
             self.MinvJt = None
 
+    def _solve_M(self, B):
+        return cho_solve(self.L, B[self._rev, :])[self._rev, :]
+
     def solve(self, b1, b2=None):
         """``(x, y)`` with ``M x - Jᵀ y = b1`` and ``J x = b2``."""
-        x1 = cho_solve(self.L, b1)
+        x1 = self._solve_M(b1)
         if self.MinvJt is None:
             return x1, None
         y = cho_solve(self.Ls, b2 - ca.mtimes(self.J, x1))
