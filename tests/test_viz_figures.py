@@ -9,12 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from matplotlib.patches import Rectangle
 
 from rh5opt.analysis import analyze
 from rh5opt.analysis.kinematics import split_states
 from rh5opt.cli import main
-from rh5opt.plots.phases import impacts, phase_spans
+from rh5opt.plots.phases import IMPACT_LINES_GID, PHASE_SHADING_GID, impacts, phase_spans, time_limits
 from rh5opt.plots.timeseries import contact_wrench_figure, joint_figures, task_space_figure
 from rh5opt.plots.topview import stability_top_view
 from rh5opt.viz.compare import compare
@@ -70,10 +69,36 @@ def test_task_space_panels_are_scaled_to_the_motion_and_show_the_targets(solved)
     assert swing.apex_asked_m == pytest.approx(0.03, abs=1e-12) and 0.0 < swing.apex_reached_m < 0.03
     # phases shaded in every panel, the impact labelled on the top one
     for ax in figure.axes[:4]:
-        assert sum(isinstance(p, Rectangle) and p.get_x() >= 0 for p in ax.patches) >= 3
+        (shading,) = [c for c in ax.collections if c.get_gid() == PHASE_SHADING_GID]
+        starts = [path.vertices[:, 0].min() for path in shading.get_paths()]
+        assert len(starts) == len(phase_spans(solution)) >= 3 and min(starts) >= 0.0
+        (lines,) = [c for c in ax.collections if c.get_gid() == IMPACT_LINES_GID]
+        assert [seg[0, 0] for seg in lines.get_segments()] == [t for t, _ in impacts(solution, kin.soles)]
     assert "touchdown right" in [t.get_text() for t in x.texts]
     labels = [t.get_text() for t in x.get_legend().get_texts()]
     assert len(labels) == len(set(labels)) and "target (dashed)" in labels and "double support" in labels
+
+
+def test_joint_panels_share_one_time_axis_and_show_phases_and_limits(solved) -> None:
+    solution, robot, analysis = solved
+    qs, vs = split_states(robot.model, solution.xs)
+    limits = analysis.joint_limits
+    figure = joint_figures(solution, qs, vs, limits, analysis.kinematics.soles)["joint_positions"]
+    names = list(limits.names)
+    assert [ax.get_title() for ax in figure.axes] == names  # one panel per joint, no empty ones
+    columns = 4
+    for j, ax in enumerate(figure.axes):
+        assert ax.get_xlim() == pytest.approx(time_limits(solution))
+        assert [c.get_gid() for c in ax.collections] == [PHASE_SHADING_GID, IMPACT_LINES_GID]
+        bottom = j >= len(names) - columns
+        assert ax.get_xlabel() == ("time (s)" if bottom else "")
+        dashed = sorted(line.get_ydata()[0] for line in ax.get_lines() if line.get_linestyle() == "--")
+        bounds = [b[j] for b in (limits.lower_position, limits.upper_position) if np.isfinite(b[j])]
+        assert dashed == pytest.approx(sorted(bounds))
+        (curve,) = [line for line in ax.get_lines() if line.get_linestyle() == "-"]
+        assert np.allclose(curve.get_ydata(), qs[:, limits.q_index[j]])
+    inner = figure.axes[0].xaxis.get_major_ticks()[0]
+    assert not inner.label1.get_visible() and figure.axes[-1].xaxis.get_major_ticks()[0].label1.get_visible()
 
 
 def test_top_view_marks_the_worst_cop_with_one_legend_entry_per_kind(solved) -> None:

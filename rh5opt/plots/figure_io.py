@@ -39,6 +39,6 @@ def save_figure(figure: Figure, out_dir: str | os.PathLike[str], name: str) -> l
     for fmt in FORMATS:
         target = Path(out_dir) / f"{name}.{fmt}"
         with atomic_output(target) as tmp:
-            figure.savefig(tmp, format=fmt, dpi=PNG_DPI)
+            figure.savefig(tmp, format=fmt, dpi=PNG_DPI, **({"pil_kwargs": {"compress_level": 1}} if fmt == "png" else {}))
         paths.append(target)
     return paths

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from matplotlib.axes import Axes
+from matplotlib.collections import LineCollection, PolyCollection
+from matplotlib.colors import to_rgba
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
@@ -26,6 +28,10 @@ SOLE_COLORS = ("tab:orange", "tab:green", "tab:purple", "tab:brown")
 _DOUBLE = "0.88"
 _FLIGHT = "#dbe9f6"
 _SHADE_ALPHA = 0.45
+_SINGLE_SUPPORT_ALPHA = 0.12
+#: The ``gid`` of the collection shading the phases and of the impact lines in each panel.
+PHASE_SHADING_GID = "phase shading"
+IMPACT_LINES_GID = "impact lines"
 
 
 @dataclass(frozen=True)
@@ -76,6 +82,10 @@ def _span_color(span: PhaseSpan) -> str:
     return _DOUBLE
 
 
+def _span_alpha(span: PhaseSpan) -> float:
+    return _SINGLE_SUPPORT_ALPHA if span.kind == "single support" else _SHADE_ALPHA
+
+
 def impacts(solution: Solution, soles: Sequence[str]) -> list[tuple[float, str]]:
     """(time, label) of every impulse knot: "touchdown" and the soles that land."""
     out = []
@@ -87,14 +97,52 @@ def impacts(solution: Solution, soles: Sequence[str]) -> list[tuple[float, str]]
     return out
 
 
+def time_limits(solution: Solution) -> tuple[float, float]:
+    """The time axis of every time-series panel: the motion's span with 5 % margins."""
+    t0, t1 = float(solution.times[0]), float(solution.times[-1])
+    pad = 0.05 * (t1 - t0) if t1 > t0 else 0.5
+    return t0 - pad, t1 + pad
+
+
 def shade_phases(ax: Axes, solution: Solution, soles: Sequence[str], *, label_impacts: bool = False) -> None:
-    """Shade the phases behind the curves of ``ax`` and mark the impacts."""
-    for span in phase_spans(solution):
-        alpha = _SHADE_ALPHA if span.kind != "single support" else 0.12
-        ax.axvspan(span.start, span.end, color=_span_color(span), alpha=alpha, linewidth=0, zorder=0)
-    for t, label in impacts(solution, soles):
-        ax.axvline(t, color="0.35", linestyle=":", linewidth=0.9, zorder=1)
-        if label_impacts:
+    """Shade the phases behind the curves of ``ax``, mark the impacts, and fix the time
+    axis to :func:`time_limits`.
+
+    The shading is one collection of spans and the impacts one collection of lines per
+    axes (spanning the axes' height, outside the data limits): a patch and a line per span
+    made a joint figure's 16 panels cost as much to build as to draw.
+    """
+    ax.set_xlim(*time_limits(solution))
+    spans = phase_spans(solution)
+    if spans:
+        ax.add_collection(
+            PolyCollection(
+                [((s.start, 0.0), (s.start, 1.0), (s.end, 1.0), (s.end, 0.0)) for s in spans],
+                facecolors=[to_rgba(_span_color(s), _span_alpha(s)) for s in spans],
+                edgecolors="none",
+                linewidths=0.0,
+                transform=ax.get_xaxis_transform(),
+                zorder=0,
+                gid=PHASE_SHADING_GID,
+            ),
+            autolim=False,
+        )
+    marks = impacts(solution, soles)
+    if marks:
+        ax.add_collection(
+            LineCollection(
+                [((t, 0.0), (t, 1.0)) for t, _ in marks],
+                colors="0.35",
+                linestyles=":",
+                linewidths=0.9,
+                transform=ax.get_xaxis_transform(),
+                zorder=1,
+                gid=IMPACT_LINES_GID,
+            ),
+            autolim=False,
+        )
+    if label_impacts:
+        for t, label in marks:
             ax.annotate(label, (t, 1.0), xycoords=("data", "axes fraction"), xytext=(2, -2),
                         textcoords="offset points", fontsize="x-small", color="0.25", va="top", rotation=90)
 

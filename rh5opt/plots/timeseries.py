@@ -130,9 +130,12 @@ def joint_grid_figure(
         hspace=0.55,
         wspace=0.38,
     )
-    axes = np.atleast_1d(figure.subplots(rows, columns, sharex=True, squeeze=False)).ravel()
+    # One axes per joint, no empty ones; the time axes are not shared: shade_phases gives
+    # each the same limits, and shared axes would re-scale all their siblings per artist.
+    grid = figure.add_gridspec(rows, columns)
     for j, name in enumerate(names):
-        ax = axes[j]
+        ax = figure.add_subplot(grid[j // columns, j % columns])
+        shade_phases(ax, solution, soles)
         if step:
             ax.step(times, values[:, j], where="post", linewidth=1.2, color="tab:blue")
         else:
@@ -140,16 +143,14 @@ def joint_grid_figure(
         for bound in (lower, upper):
             if bound is not None and np.isfinite(bound[j]):
                 ax.axhline(bound[j], **_LIMIT_STYLE)
-        shade_phases(ax, solution, soles)
-        ax.set_title(name, fontsize="medium")
+        # a fixed title position: the automatic one measures the tick labels at every draw
+        ax.set_title(name, fontsize="medium", y=1.0)
         ax.set_ylabel(unit, fontsize="small")
-        ax.tick_params(labelsize="small")
+        bottom = j >= count - columns  # no panel below: the time axis is labelled here
+        ax.tick_params(labelsize="small", labelbottom=bottom)
+        if bottom:
+            ax.set_xlabel("time (s)", fontsize="small")
         ax.grid(True, alpha=0.3)
-    for ax in axes[count:]:
-        ax.set_visible(False)
-    for ax in axes[max(0, count - columns) : count]:
-        ax.set_xlabel("time (s)", fontsize="small")
-        ax.xaxis.set_tick_params(labelbottom=True)
     set_title(figure, solution, what + (" (limits dashed)" if lower is not None or upper is not None else ""))
     return figure
 
@@ -242,7 +243,7 @@ def contact_wrench_figure(solution: Solution, soles: Sequence[str]) -> Figure:
             axes[0, i].plot(t, wrench[:, c], label=label, linewidth=1.2)
         for c, label in enumerate(("$\\tau_x$", "$\\tau_y$", "$\\tau_z$")):
             axes[1, i].plot(t, wrench[:, 3 + c], label=label, linewidth=1.2)
-        axes[0, i].set_title(sole)
+        axes[0, i].set_title(sole, y=1.0)
         axes[0, i].set_ylabel("force (N)")
         axes[1, i].set_ylabel("torque (N·m)")
         axes[1, i].set_xlabel("time (s)")
