@@ -20,6 +20,8 @@ from rh5opt.export.atomic import atomic_output
 FORMATS = ("png", "pdf")
 #: Resolution of the PNG files.
 PNG_DPI = 150
+#: zlib level 1 instead of 6: the PNG encode took a tenth of writing the figures, for 20 % smaller files.
+_SAVE_OPTIONS = {"png": {"pil_kwargs": {"compress_level": 1}}}
 
 
 def new_figure(width: float, height: float, *, constrained: bool = True) -> Figure:
@@ -34,11 +36,23 @@ def new_figure(width: float, height: float, *, constrained: bool = True) -> Figu
 
 
 def save_figure(figure: Figure, out_dir: str | os.PathLike[str], name: str) -> list[Path]:
-    """Write ``figure`` as ``out_dir/name.png`` and ``out_dir/name.pdf``; return the paths."""
-    paths = []
-    for fmt in FORMATS:
-        target = Path(out_dir) / f"{name}.{fmt}"
-        with atomic_output(target) as tmp:
-            figure.savefig(tmp, format=fmt, dpi=PNG_DPI, **({"pil_kwargs": {"compress_level": 1}} if fmt == "png" else {}))
-        paths.append(target)
-    return paths
+    """Write ``figure`` as ``out_dir/name.png`` and ``out_dir/name.pdf``; return the paths.
+
+    A figure with a layout engine is laid out once for both files (savefig would lay it
+    out, and draw it once more for that, per file); its engine is restored afterwards.
+    """
+    engine = figure.get_layout_engine()
+    if engine is not None:
+        figure.draw_without_rendering()  # runs the engine
+        figure.set_layout_engine(None)  # savefig now draws once per file, at this layout
+    try:
+        paths = []
+        for fmt in FORMATS:
+            target = Path(out_dir) / f"{name}.{fmt}"
+            with atomic_output(target) as tmp:
+                figure.savefig(tmp, format=fmt, dpi=PNG_DPI, **_SAVE_OPTIONS.get(fmt, {}))
+            paths.append(target)
+        return paths
+    finally:
+        if engine is not None:
+            figure.set_layout_engine(engine)
