@@ -18,7 +18,7 @@ from matplotlib.figure import Figure
 from rh5opt.analysis import Analysis
 from rh5opt.analysis.kinematics import split_states
 from rh5opt.errors import unknown_name_error
-from rh5opt.plots.figure_io import FORMATS, save_figure
+from rh5opt.plots.figure_io import FORMATS, gc_paused, save_figure
 from rh5opt.plots.timeseries import contact_wrench_figure, joint_figures, task_space_figure
 from rh5opt.plots.topview import stability_top_view
 from rh5opt.solution import Solution
@@ -69,6 +69,7 @@ def write_figures(
 ) -> list[Path]:
     """Draw every figure of :data:`FIGURE_NAMES` into ``out_dir``; return the files written."""
     paths: list[Path] = []
-    for name, figure in make_figures(solution, model, analysis).items():
-        paths += save_figure(figure, out_dir, name)
+    with gc_paused():
+        for name, figure in make_figures(solution, model, analysis).items():
+            paths += save_figure(figure, out_dir, name)
     return paths

@@ -8,7 +8,10 @@ Each figure is written as PNG (for viewing) and PDF (for print), atomically.
 
 from __future__ import annotations
 
+import gc
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -35,16 +38,39 @@ def new_figure(width: float, height: float, *, constrained: bool = True) -> Figu
     return figure
 
 
+@contextmanager
+def gc_paused() -> Iterator[None]:
+    """Python's cyclic garbage collector off inside the block (as it was, after).
+
+    Drawing figures allocates hundreds of thousands of small objects (artists,
+    transforms, ticks), and each full collection walks all of them: about a tenth of the
+    time of writing the report's figures. Their garbage is collected after the block.
+    """
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
 def save_figure(figure: Figure, out_dir: str | os.PathLike[str], name: str) -> list[Path]:
     """Write ``figure`` as ``out_dir/name.png`` and ``out_dir/name.pdf``; return the paths.
 
-    A figure with a layout engine is laid out once for both files (savefig would lay it
-    out, and draw it once more for that, per file); its engine is restored afterwards.
+    A figure with a layout engine is laid out once, at the PNG's resolution, for both
+    files (savefig would lay it out, and draw it once more for that, per file); its engine
+    is restored afterwards.
     """
     engine = figure.get_layout_engine()
     if engine is not None:
-        figure.draw_without_rendering()  # runs the engine
-        figure.set_layout_engine(None)  # savefig now draws once per file, at this layout
+        dpi = figure.dpi
+        figure.dpi = PNG_DPI
+        try:
+            engine.execute(figure)
+        finally:
+            figure.dpi = dpi
+        figure.set_layout_engine(None)  # savefig draws once per file, at this layout
     try:
         paths = []
         for fmt in FORMATS:

@@ -1,0 +1,58 @@
+"""Saving figures fast must not change them: save_figure's PNG has exactly the pixels of a
+plain ``savefig`` of the same figure (constrained layout included), its PDF is a PDF, the
+figure keeps its layout engine, and the garbage collector is paused only inside the block."""
+
+from __future__ import annotations
+
+import gc
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from rh5opt.analysis import analyze
+from rh5opt.plots import make_figures
+from rh5opt.plots.figure_io import PNG_DPI, gc_paused, save_figure
+from rh5opt.viz.result import load_result
+
+from .viz_support import short_result
+
+
+@pytest.fixture(scope="module")
+def solved():
+    loaded = load_result(short_result())
+    return loaded.solution, loaded.robot, analyze(loaded.solution, loaded.robot)
+
+
+@pytest.mark.parametrize("name", ["task_space", "joint_torques"])
+def test_save_figure_writes_what_savefig_draws(solved, tmp_path: Path, name: str) -> None:
+    solution, robot, analysis = solved
+    reference, saved = (make_figures(solution, robot.model, analysis, [name])[name] for _ in range(2))
+    reference.savefig(tmp_path / "reference.png", dpi=PNG_DPI)
+    engine = saved.get_layout_engine()
+    assert (engine is None) == (name == "joint_torques")  # one figure of each kind
+    png, pdf = save_figure(saved, tmp_path, name)
+    assert (png.name, pdf.name) == (f"{name}.png", f"{name}.pdf")
+    expected = np.asarray(Image.open(tmp_path / "reference.png"))
+    assert np.array_equal(np.asarray(Image.open(png)), expected)
+    assert pdf.read_bytes().startswith(b"%PDF-") and pdf.stat().st_size > 5_000
+    assert saved.get_layout_engine() is engine
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["reference.png", png.name, pdf.name])
+
+
+def test_gc_paused_restores_the_collector_as_it_was() -> None:
+    assert gc.isenabled()
+    with gc_paused():
+        assert not gc.isenabled()
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        with gc_paused():
+            assert not gc.isenabled()
+        assert not gc.isenabled()
+    finally:
+        gc.enable()
+    with pytest.raises(RuntimeError), gc_paused():
+        raise RuntimeError("drawing failed")
+    assert gc.isenabled()
