@@ -1,6 +1,7 @@
 """Saving figures fast must not change them: save_figure's PNG has exactly the pixels of a
 plain ``savefig`` of the same figure (constrained layout included), its PDF is a PDF, the
-figure keeps its layout engine, and the garbage collector is paused only inside the block."""
+figure keeps its layout engine; a joint grid reused for another quantity draws exactly what
+a fresh one draws; the garbage collector is paused only inside the block."""
 
 from __future__ import annotations
 
@@ -12,8 +13,10 @@ import pytest
 from PIL import Image
 
 from rh5opt.analysis import analyze
-from rh5opt.plots import make_figures
+from rh5opt.analysis.kinematics import split_states
+from rh5opt.plots import FIGURE_NAMES, iter_figures, make_figures
 from rh5opt.plots.figure_io import PNG_DPI, gc_paused, save_figure
+from rh5opt.plots.joints import JointGrid, joint_series
 from rh5opt.viz.result import load_result
 
 from .viz_support import short_result
@@ -56,3 +59,24 @@ def test_gc_paused_restores_the_collector_as_it_was() -> None:
     with pytest.raises(RuntimeError), gc_paused():
         raise RuntimeError("drawing failed")
     assert gc.isenabled()
+
+
+def _pixels(figure) -> np.ndarray:
+    figure.canvas.draw()
+    return np.asarray(figure.canvas.buffer_rgba()).copy()
+
+
+def test_a_reused_joint_grid_draws_what_a_fresh_one_draws(solved) -> None:
+    solution, robot, analysis = solved
+    qs, vs = split_states(robot.model, solution.xs)
+    limits, soles = analysis.joint_limits, analysis.kinematics.soles
+    positions, velocities, accelerations, torques = joint_series(solution, qs, vs, limits)
+    reused = JointGrid(solution, limits.names, soles)
+    # positions (limits, lines), then torques (step, other limits), then accelerations (no limits)
+    for before, series in ((positions, torques), (torques, accelerations), (accelerations, velocities)):
+        assert reused.show(series) is reused.figure
+        fresh = JointGrid(solution, limits.names, soles).show(series)
+        assert np.array_equal(_pixels(reused.figure), _pixels(fresh)), (before.name, series.name)
+        assert reused.figure.get_suptitle() == fresh.get_suptitle()
+    names = [name for name, _ in iter_figures(solution, robot.model, analysis, reuse=True)]
+    assert names == list(FIGURE_NAMES)

@@ -9,7 +9,7 @@ impacts; every title of a solve that did not converge says so (:mod:`rh5opt.plot
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import pinocchio as pin
@@ -19,7 +19,8 @@ from rh5opt.analysis import Analysis
 from rh5opt.analysis.kinematics import split_states
 from rh5opt.errors import unknown_name_error
 from rh5opt.plots.figure_io import FORMATS, gc_paused, save_figure
-from rh5opt.plots.timeseries import contact_wrench_figure, joint_figures, task_space_figure
+from rh5opt.plots.joints import JointGrid, joint_series
+from rh5opt.plots.timeseries import contact_wrench_figure, task_space_figure
 from rh5opt.plots.topview import stability_top_view
 from rh5opt.solution import Solution
 
@@ -34,10 +35,47 @@ FIGURE_NAMES = (
     "stability_top_view",
 )
 
-#: The figures drawn by :func:`~rh5opt.plots.timeseries.joint_figures`.
+#: The figures drawn by :class:`~rh5opt.plots.joints.JointGrid`, in the order of
+#: :func:`~rh5opt.plots.joints.joint_series`.
 JOINT_FIGURES = ("joint_positions", "joint_velocities", "joint_accelerations", "joint_torques")
 
-__all__ = ["FIGURE_NAMES", "FORMATS", "make_figures", "write_figures"]
+__all__ = ["FIGURE_NAMES", "FORMATS", "iter_figures", "make_figures", "write_figures"]
+
+
+def iter_figures(
+    solution: Solution,
+    model: pin.Model,
+    analysis: Analysis,
+    names: Sequence[str] = FIGURE_NAMES,
+    *,
+    reuse: bool = False,
+) -> Iterator[tuple[str, Figure]]:
+    """(name, figure) of the figures ``names`` (from :data:`FIGURE_NAMES`), in that order,
+    each drawn when it is asked for; an unknown name is a ValueError listing the valid ones.
+
+    With ``reuse`` the joint figures are one :class:`~rh5opt.plots.joints.JointGrid` showing
+    each quantity in turn: a joint figure is then valid only until the next is yielded (as
+    for saving them one by one).
+    """
+    for name in names:
+        if name not in FIGURE_NAMES:
+            raise unknown_name_error("figure", name, FIGURE_NAMES)
+    wanted = set(names)
+    soles = analysis.kinematics.soles
+    if "task_space" in wanted:
+        yield "task_space", task_space_figure(solution, analysis.kinematics, analysis.tracking)
+    if wanted & set(JOINT_FIGURES):
+        qs, vs = split_states(model, solution.xs)
+        grid = None
+        for series in joint_series(solution, qs, vs, analysis.joint_limits):
+            if series.name in wanted:
+                if grid is None or not reuse:
+                    grid = JointGrid(solution, analysis.joint_limits.names, soles)
+                yield series.name, grid.show(series)
+    if "contact_wrenches" in wanted:
+        yield "contact_wrenches", contact_wrench_figure(solution, soles)
+    if "stability_top_view" in wanted:
+        yield "stability_top_view", stability_top_view(solution, analysis.kinematics, analysis.stability)
 
 
 def make_figures(
@@ -46,30 +84,19 @@ def make_figures(
     """The figures ``names`` (from :data:`FIGURE_NAMES`, in that order) as matplotlib
     figures on an Agg canvas (no pyplot state); an unknown name is a ValueError listing
     the valid ones."""
-    for name in names:
-        if name not in FIGURE_NAMES:
-            raise unknown_name_error("figure", name, FIGURE_NAMES)
-    wanted = set(names)
-    figures: dict[str, Figure] = {}
-    if "task_space" in wanted:
-        figures["task_space"] = task_space_figure(solution, analysis.kinematics, analysis.tracking)
-    if wanted & set(JOINT_FIGURES):
-        qs, vs = split_states(model, solution.xs)
-        joints = joint_figures(solution, qs, vs, analysis.joint_limits, analysis.kinematics.soles)
-        figures.update({name: joints[name] for name in JOINT_FIGURES if name in wanted})
-    if "contact_wrenches" in wanted:
-        figures["contact_wrenches"] = contact_wrench_figure(solution, analysis.kinematics.soles)
-    if "stability_top_view" in wanted:
-        figures["stability_top_view"] = stability_top_view(solution, analysis.kinematics, analysis.stability)
-    return {name: figures[name] for name in FIGURE_NAMES if name in wanted}
+    return dict(iter_figures(solution, model, analysis, names))
 
 
 def write_figures(
     solution: Solution, model: pin.Model, analysis: Analysis, out_dir: str | os.PathLike[str]
 ) -> list[Path]:
-    """Draw every figure of :data:`FIGURE_NAMES` into ``out_dir``; return the files written."""
+    """Draw every figure of :data:`FIGURE_NAMES` into ``out_dir``; return the files written.
+
+    The figures are drawn and saved one at a time, the joint figures in one reused grid,
+    with the garbage collector paused (:func:`~rh5opt.plots.figure_io.gc_paused`).
+    """
     paths: list[Path] = []
     with gc_paused():
-        for name, figure in make_figures(solution, model, analysis).items():
+        for name, figure in iter_figures(solution, model, analysis, reuse=True):
             paths += save_figure(figure, out_dir, name)
     return paths

@@ -1,4 +1,4 @@
-"""Figures over time: task space, joint positions/velocities/accelerations, torques, wrenches.
+"""Figures over time: task space, contact wrenches (and the joint figures of :mod:`rh5opt.plots.joints`).
 
 Every function returns one :class:`matplotlib.figure.Figure`. Behind the curves the contact
 phases are shaded and the impacts marked (:mod:`rh5opt.plots.phases`); limits are dashed
@@ -7,7 +7,6 @@ red lines; a solve that did not converge says so in red in every title.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -15,17 +14,22 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from rh5opt.analysis.kinematics import KnotKinematics
-from rh5opt.analysis.limits import JointLimits
 from rh5opt.analysis.tracking import TrackingReport
 from rh5opt.plots.figure_io import new_figure
+from rh5opt.plots.joints import joint_accelerations, joint_figures, joint_grid_figure
 from rh5opt.plots.phases import SOLE_COLORS, phase_legend_handles, set_title, shade_phases, sole_label
 from rh5opt.solution import Solution
 
-_JOINT_COLUMNS = 4
-_LIMIT_STYLE = {"color": "tab:red", "linestyle": "--", "linewidth": 1.0}
 _TARGET_STYLE = {"linestyle": (0, (4, 2)), "linewidth": 1.0, "alpha": 0.9}
 
-__all__ = ["SOLE_COLORS", "contact_wrench_figure", "joint_figures", "task_space_figure"]
+__all__ = [
+    "SOLE_COLORS",
+    "contact_wrench_figure",
+    "joint_accelerations",
+    "joint_figures",
+    "joint_grid_figure",
+    "task_space_figure",
+]
 
 
 def _sole_color(i: int) -> str:
@@ -101,133 +105,6 @@ def task_space_figure(
     axes[-1].set_xlabel("time (s)")
     set_title(figure, solution, "task space (world frame)")
     return figure
-
-
-def joint_grid_figure(
-    solution: Solution,
-    times: np.ndarray,
-    values: np.ndarray,
-    names: Sequence[str],
-    *,
-    what: str,
-    unit: str,
-    lower: np.ndarray | None = None,
-    upper: np.ndarray | None = None,
-    step: bool = False,
-    soles: Sequence[str] = (),
-) -> Figure:
-    """One small panel per joint with optional dashed limits (±inf limits are not drawn)."""
-    count = len(names)
-    rows = max(1, math.ceil(count / _JOINT_COLUMNS))
-    columns = min(_JOINT_COLUMNS, max(1, count))
-    width, height = 3.4 * columns, 2.1 * rows + 0.8
-    figure = new_figure(width, height, constrained=False)
-    figure.subplots_adjust(
-        left=0.75 / width,
-        right=1 - 0.15 / width,
-        bottom=0.5 / height,
-        top=1 - 0.6 / height,
-        hspace=0.55,
-        wspace=0.38,
-    )
-    # One axes per joint, no empty ones; the time axes are not shared: shade_phases gives
-    # each the same limits, and shared axes would re-scale all their siblings per artist.
-    grid = figure.add_gridspec(rows, columns)
-    for j, name in enumerate(names):
-        ax = figure.add_subplot(grid[j // columns, j % columns])
-        shade_phases(ax, solution, soles)
-        if step:
-            ax.step(times, values[:, j], where="post", linewidth=1.2, color="tab:blue")
-        else:
-            ax.plot(times, values[:, j], linewidth=1.2, color="tab:blue")
-        for bound in (lower, upper):
-            if bound is not None and np.isfinite(bound[j]):
-                ax.axhline(bound[j], **_LIMIT_STYLE)
-        # a fixed title position: the automatic one measures the tick labels at every draw
-        ax.set_title(name, fontsize="medium", y=1.0)
-        ax.set_ylabel(unit, fontsize="small")
-        bottom = j >= count - columns  # no panel below: the time axis is labelled here
-        ax.tick_params(labelsize="small", labelbottom=bottom)
-        if bottom:
-            ax.set_xlabel("time (s)", fontsize="small")
-        ax.grid(True, alpha=0.3)
-    set_title(figure, solution, what + (" (limits dashed)" if lower is not None or upper is not None else ""))
-    return figure
-
-
-def joint_accelerations(solution: Solution, vs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Finite differences (v_{k+1} − v_k)/dt_k at t_k, over the intervals with dt > 0.
-
-    With the symplectic Euler step of the running knots this is exactly the acceleration
-    each knot applied; impulse intervals (dt = 0) carry a velocity jump instead and are
-    skipped.
-    """
-    dts = solution.dts
-    keep = dts > 0.0
-    accelerations = (vs[1:][keep] - vs[:-1][keep]) / dts[keep][:, None]
-    return solution.times[:-1][keep], accelerations
-
-
-def joint_figures(
-    solution: Solution, qs: np.ndarray, vs: np.ndarray, limits: JointLimits, soles: Sequence[str] = ()
-) -> dict[str, Figure]:
-    """Joint positions, velocities, accelerations and torques of the actuated joints.
-
-    ``qs (K, nq)`` and ``vs (K, nv)`` are the solution's configurations and velocities.
-    """
-    q = qs[:, limits.q_index]
-    v = vs[:, limits.v_index]
-    acc_t, acc = joint_accelerations(solution, vs)
-    names = list(limits.names)
-    torque_rows = np.isfinite(solution.us).all(axis=1)
-    # u_k acts over [t_k, t_{k+1}): a post-step plot, closed by the final time.
-    torque_t = np.append(solution.times[:-1][torque_rows], solution.times[-1])
-    torques = np.vstack([solution.us[torque_rows], solution.us[torque_rows][-1:]])
-    return {
-        "joint_positions": joint_grid_figure(
-            solution,
-            solution.times,
-            q,
-            names,
-            what="joint positions",
-            unit="rad",
-            lower=limits.lower_position,
-            upper=limits.upper_position,
-            soles=soles,
-        ),
-        "joint_velocities": joint_grid_figure(
-            solution,
-            solution.times,
-            v,
-            names,
-            what="joint velocities",
-            unit="rad/s",
-            lower=-limits.velocity,
-            upper=limits.velocity,
-            soles=soles,
-        ),
-        "joint_accelerations": joint_grid_figure(
-            solution,
-            acc_t,
-            acc[:, limits.v_index],
-            names,
-            what="joint accelerations",
-            unit="rad/s²",
-            soles=soles,
-        ),
-        "joint_torques": joint_grid_figure(
-            solution,
-            torque_t,
-            torques,
-            names,
-            what="joint torques",
-            unit="N·m",
-            lower=-limits.effort,
-            upper=limits.effort,
-            step=True,
-            soles=soles,
-        ),
-    }
 
 
 def contact_wrench_figure(solution: Solution, soles: Sequence[str]) -> Figure:
