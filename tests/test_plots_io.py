@@ -17,6 +17,7 @@ from rh5opt.analysis.kinematics import split_states
 from rh5opt.plots import FIGURE_NAMES, iter_figures, make_figures
 from rh5opt.plots.figure_io import PNG_DPI, gc_paused, save_figure
 from rh5opt.plots.joints import JointGrid, joint_series
+from rh5opt.plots.png import encode_png, write_png
 from rh5opt.viz.result import load_result
 
 from .viz_support import short_result
@@ -38,10 +39,27 @@ def test_save_figure_writes_what_savefig_draws(solved, tmp_path: Path, name: str
     png, pdf = save_figure(saved, tmp_path, name)
     assert (png.name, pdf.name) == (f"{name}.png", f"{name}.pdf")
     expected = np.asarray(Image.open(tmp_path / "reference.png"))
-    assert np.array_equal(np.asarray(Image.open(png)), expected)
+    written = Image.open(png)
+    assert written.mode == "RGB" and written.info["dpi"] == pytest.approx((PNG_DPI, PNG_DPI), abs=0.05)  # pixels per metre
+    assert np.array_equal(np.asarray(written.convert("RGBA")), expected)
     assert pdf.read_bytes().startswith(b"%PDF-") and pdf.stat().st_size > 5_000
     assert saved.get_layout_engine() is engine
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["reference.png", png.name, pdf.name])
+
+
+@pytest.mark.parametrize("opaque", [True, False])
+def test_png_encoder_round_trips_pixels(tmp_path: Path, opaque: bool) -> None:
+    rng = np.random.default_rng(7)
+    rgba = rng.integers(0, 256, size=(37, 53, 4), dtype=np.uint8)
+    rgba[5:20, 10:40] = (255, 255, 255, 255)  # a flat area, as figures have
+    if opaque:
+        rgba[..., 3] = 255
+    write_png(tmp_path / "x.png", rgba, 150)
+    image = Image.open(tmp_path / "x.png")
+    assert image.mode == ("RGB" if opaque else "RGBA")
+    assert np.array_equal(np.asarray(image.convert("RGBA")), rgba)
+    with pytest.raises(ValueError, match="uint8 pixels"):
+        encode_png(rgba[..., :3], 150)
 
 
 def test_gc_paused_restores_the_collector_as_it_was() -> None:

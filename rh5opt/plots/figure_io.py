@@ -14,17 +14,17 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from rh5opt.export.atomic import atomic_output
+from rh5opt.plots.png import write_png
 
 #: Formats every figure is written in.
 FORMATS = ("png", "pdf")
 #: Resolution of the PNG files.
 PNG_DPI = 150
-#: zlib level 1 instead of 6: the PNG encode took a tenth of writing the figures, for 20 % smaller files.
-_SAVE_OPTIONS = {"png": {"pil_kwargs": {"compress_level": 1}}}
 
 
 def new_figure(width: float, height: float, *, constrained: bool = True) -> Figure:
@@ -55,12 +55,25 @@ def gc_paused() -> Iterator[None]:
             gc.enable()
 
 
+def agg_pixels(figure: Figure, dpi: float) -> np.ndarray:
+    """The RGBA pixels ``(height, width, 4)`` of ``figure`` drawn by its Agg canvas at ``dpi``
+    (what ``savefig(..., dpi=dpi)`` draws into a PNG)."""
+    original = figure.dpi
+    figure.dpi = dpi
+    try:
+        figure.canvas.draw()
+        return np.asarray(figure.canvas.buffer_rgba())
+    finally:
+        figure.dpi = original
+
+
 def save_figure(figure: Figure, out_dir: str | os.PathLike[str], name: str) -> list[Path]:
     """Write ``figure`` as ``out_dir/name.png`` and ``out_dir/name.pdf``; return the paths.
 
-    A figure with a layout engine is laid out once, at the PNG's resolution, for both
-    files (savefig would lay it out, and draw it once more for that, per file); its engine
-    is restored afterwards.
+    The PNG is encoded by :mod:`rh5opt.plots.png` from the figure's Agg pixels (a figure
+    on another canvas goes through savefig). A figure with a layout engine is laid out
+    once, at the PNG's resolution, for both files (savefig would lay it out, and draw it
+    once more for that, per file); its engine is restored afterwards.
     """
     engine = figure.get_layout_engine()
     if engine is not None:
@@ -76,7 +89,10 @@ def save_figure(figure: Figure, out_dir: str | os.PathLike[str], name: str) -> l
         for fmt in FORMATS:
             target = Path(out_dir) / f"{name}.{fmt}"
             with atomic_output(target) as tmp:
-                figure.savefig(tmp, format=fmt, dpi=PNG_DPI, **_SAVE_OPTIONS.get(fmt, {}))
+                if fmt == "png" and isinstance(figure.canvas, FigureCanvasAgg):
+                    write_png(tmp, agg_pixels(figure, PNG_DPI), PNG_DPI)
+                else:
+                    figure.savefig(tmp, format=fmt, dpi=PNG_DPI)
             paths.append(target)
         return paths
     finally:
