@@ -15,6 +15,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+from matplotlib.axis import Axis
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
@@ -36,6 +37,14 @@ def new_figure(width: float, height: float, *, constrained: bool = True) -> Figu
     figure = Figure(figsize=(width, height), layout="constrained" if constrained else None)
     FigureCanvasAgg(figure)
     return figure
+
+
+def skip_label_placement(axis: Axis) -> None:
+    """Place ``axis``'s label, which must stay empty, at a fixed spot: matplotlib places an
+    axis label at every draw by measuring the tick labels, even an empty one."""
+    if axis.label.get_text():
+        raise ValueError(f"the axis label {axis.label.get_text()!r} is not empty")
+    axis.set_label_coords(0.5, 0.0)
 
 
 @contextmanager

@@ -19,7 +19,7 @@ from matplotlib.artist import Artist
 from matplotlib.figure import Figure
 
 from rh5opt.analysis.limits import JointLimits
-from rh5opt.plots.figure_io import new_figure
+from rh5opt.plots.figure_io import new_figure, skip_label_placement
 from rh5opt.plots.phases import set_title, shade_phases
 from rh5opt.solution import Solution
 
@@ -75,6 +75,8 @@ class JointGrid:
             ax.tick_params(labelsize="small", labelbottom=bottom)
             if bottom:
                 ax.set_xlabel("time (s)", fontsize="small")
+            else:
+                skip_label_placement(ax.xaxis)
             ax.grid(True, alpha=0.3)
             self.axes.append(ax)
         self._shown: list[Artist] = []

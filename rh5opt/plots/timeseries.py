@@ -15,7 +15,7 @@ from matplotlib.lines import Line2D
 
 from rh5opt.analysis.kinematics import KnotKinematics
 from rh5opt.analysis.tracking import TrackingReport
-from rh5opt.plots.figure_io import new_figure
+from rh5opt.plots.figure_io import new_figure, skip_label_placement
 from rh5opt.plots.joints import joint_accelerations, joint_figures, joint_grid_figure
 from rh5opt.plots.phases import SOLE_COLORS, phase_legend_handles, set_title, shade_phases, sole_label
 from rh5opt.solution import Solution
@@ -103,6 +103,8 @@ def task_space_figure(
     handles += phase_legend_handles(solution, soles)
     axes[0].legend(handles=handles, loc="upper left", fontsize="x-small", ncol=2, framealpha=0.85)
     axes[-1].set_xlabel("time (s)")
+    for ax in axes[:-1]:
+        skip_label_placement(ax.xaxis)
     set_title(figure, solution, "task space (world frame)")
     return figure
 
@@ -124,6 +126,7 @@ def contact_wrench_figure(solution: Solution, soles: Sequence[str]) -> Figure:
         axes[0, i].set_ylabel("force (N)")
         axes[1, i].set_ylabel("torque (N·m)")
         axes[1, i].set_xlabel("time (s)")
+        skip_label_placement(axes[0, i].xaxis)
         for ax in axes[:, i]:
             shade_phases(ax, solution, soles, label_impacts=ax is axes[0, i])
             ax.grid(True, alpha=0.3)
