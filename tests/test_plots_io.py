@@ -15,7 +15,7 @@ from PIL import Image
 from rh5opt.analysis import analyze
 from rh5opt.analysis.kinematics import split_states
 from rh5opt.plots import FIGURE_NAMES, iter_figures, make_figures
-from rh5opt.plots.figure_io import PNG_DPI, gc_paused, save_figure
+from rh5opt.plots.figure_io import PNG_DPI, gc_paused, new_figure, save_figure
 from rh5opt.plots.joints import JointGrid, joint_series
 from rh5opt.plots.png import encode_png, write_png
 from rh5opt.viz.result import load_result
@@ -29,13 +29,28 @@ def solved():
     return loaded.solution, loaded.robot, analyze(loaded.solution, loaded.robot)
 
 
-@pytest.mark.parametrize("name", ["task_space", "joint_torques"])
+def _constrained_figure(*_):
+    figure = new_figure(4.0, 3.0)  # constrained layout, as the simulation and study figures use
+    axes = figure.subplots(2, 1, sharex=True)
+    for ax, label in zip(axes, ("force (N)", "torque (N·m)"), strict=True):
+        ax.plot([0.0, 1.0, 2.0], [-1200.0, 30.0, 800.0], label=label)
+        ax.set_ylabel(label)
+        ax.legend()
+    axes[1].set_xlabel("time (s)")
+    figure.suptitle("a constrained figure")
+    return figure
+
+
+@pytest.mark.parametrize("name", ["task_space", "joint_torques", "constrained"])
 def test_save_figure_writes_what_savefig_draws(solved, tmp_path: Path, name: str) -> None:
     solution, robot, analysis = solved
-    reference, saved = (make_figures(solution, robot.model, analysis, [name])[name] for _ in range(2))
+    if name == "constrained":
+        reference, saved = _constrained_figure(), _constrained_figure()
+    else:
+        reference, saved = (make_figures(solution, robot.model, analysis, [name])[name] for _ in range(2))
     reference.savefig(tmp_path / "reference.png", dpi=PNG_DPI)
     engine = saved.get_layout_engine()
-    assert (engine is None) == (name == "joint_torques")  # one figure of each kind
+    assert (engine is None) == (name != "constrained")
     png, pdf = save_figure(saved, tmp_path, name)
     assert (png.name, pdf.name) == (f"{name}.png", f"{name}.pdf")
     expected = np.asarray(Image.open(tmp_path / "reference.png"))

@@ -143,3 +143,22 @@ def test_compare_two_results(tmp_path: Path, capsys) -> None:
     assert "no result directory or solution file" in capsys.readouterr().err
     assert main(["compare", str(first), str(second), "--out", str(tmp_path / "x.jpeg")]) == 2
     assert "'.jpeg' is not one of .png, .pdf, .svg" in capsys.readouterr().err
+
+
+def test_figures_with_fixed_margins_keep_their_labels_apart_and_inside(solved) -> None:
+    """The report's figures have fixed margins (no layout engine): every panel's labels,
+    tick labels and title stay inside the figure, off the other panels, and below the title."""
+    solution, robot, analysis = solved
+    for name, figure in _all_figures(solution, robot, analysis).items():
+        figure.canvas.draw()
+        renderer = figure.canvas.get_renderer()
+        page = figure.bbox
+        (title,) = [t.get_window_extent(renderer) for t in figure.texts if t.get_text() == figure.get_suptitle()]
+        assert page.x0 <= title.x0 and title.x1 <= page.x1 and title.y1 <= page.y1, name
+        for ax in figure.axes:
+            tight = ax.get_tightbbox(renderer)
+            assert page.x0 - 1 <= tight.x0 and tight.x1 <= page.x1 + 1, (name, ax.get_title())
+            assert page.y0 - 1 <= tight.y0 and tight.y1 <= title.y0 + 1, (name, ax.get_title())
+            for other in figure.axes:
+                if other is not ax:
+                    assert not tight.overlaps(other.bbox), (name, ax.get_title(), other.get_title())

@@ -39,6 +39,37 @@ def new_figure(width: float, height: float, *, constrained: bool = True) -> Figu
     return figure
 
 
+def set_margins(
+    figure: Figure,
+    rows: int = 1,
+    columns: int = 1,
+    *,
+    left: float,
+    right: float,
+    bottom: float,
+    top: float,
+    hgap: float = 0.0,
+    wgap: float = 0.0,
+) -> None:
+    """Place a ``rows`` × ``columns`` grid of panels with fixed margins and gaps in inches.
+
+    For the figures drawn in every report, in place of constrained layout, which measured
+    every tick label twice per file: the margins leave room for tick labels of up to six
+    characters and the axis labels beside them.
+    """
+    width, height = figure.get_size_inches()
+    panel_w = (width - left - right - (columns - 1) * wgap) / columns
+    panel_h = (height - bottom - top - (rows - 1) * hgap) / rows
+    figure.subplots_adjust(
+        left=left / width,
+        right=1 - right / width,
+        bottom=bottom / height,
+        top=1 - top / height,
+        wspace=wgap / panel_w,
+        hspace=hgap / panel_h,
+    )
+
+
 def skip_label_placement(axis: Axis) -> None:
     """Place ``axis``'s label, which must stay empty, at a fixed spot: matplotlib places an
     axis label at every draw by measuring the tick labels, even an empty one."""

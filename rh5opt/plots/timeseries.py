@@ -15,7 +15,7 @@ from matplotlib.lines import Line2D
 
 from rh5opt.analysis.kinematics import KnotKinematics
 from rh5opt.analysis.tracking import TrackingReport
-from rh5opt.plots.figure_io import new_figure, skip_label_placement
+from rh5opt.plots.figure_io import new_figure, set_margins, skip_label_placement
 from rh5opt.plots.joints import joint_accelerations, joint_figures, joint_grid_figure
 from rh5opt.plots.phases import SOLE_COLORS, phase_legend_handles, set_title, shade_phases, sole_label
 from rh5opt.solution import Solution
@@ -53,7 +53,8 @@ def task_space_figure(
     """CoM and sole positions over time with their targets (dashed), in four panels each
     scaled to its own motion: x, y, sole heights, CoM height. Each swing's apex height is
     annotated, reached against asked."""
-    figure = new_figure(9.5, 10.0)
+    figure = new_figure(9.5, 10.0, constrained=False)
+    set_margins(figure, 4, 1, left=0.85, right=0.12, bottom=0.5, top=0.4, hgap=0.13)
     axes = figure.subplots(4, 1, sharex=True)
     t = solution.times
     soles = kinematics.soles
@@ -112,7 +113,8 @@ def task_space_figure(
 def contact_wrench_figure(solution: Solution, soles: Sequence[str]) -> Figure:
     """Contact forces and torques of each sole over time (impulse knots left out: N·s)."""
     n = len(soles)
-    figure = new_figure(5.0 * n, 6.5)
+    figure = new_figure(5.0 * n, 6.5, constrained=False)
+    set_margins(figure, 2, n, left=0.75, right=0.12, bottom=0.5, top=0.55, hgap=0.13, wgap=0.8)
     axes = figure.subplots(2, n, sharex=True, squeeze=False)
     forces = ~solution.kind_mask("impulse")
     t = solution.times[forces]

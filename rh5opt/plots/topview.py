@@ -15,7 +15,7 @@ from matplotlib.patches import Polygon
 
 from rh5opt.analysis.kinematics import KnotKinematics
 from rh5opt.analysis.stability import StabilityReport, sole_corners
-from rh5opt.plots.figure_io import new_figure
+from rh5opt.plots.figure_io import new_figure, set_margins
 from rh5opt.plots.phases import SOLE_COLORS, set_title, sole_label
 from rh5opt.solution import Solution
 
@@ -53,7 +53,8 @@ def key_instants(solution: Solution) -> list[tuple[int, str]]:
 
 def stability_top_view(solution: Solution, kinematics: KnotKinematics, stability: StabilityReport) -> Figure:
     """The top view of feet, CoM path and CoPs, with the classification in the title."""
-    figure = new_figure(9.0, 6.5)
+    figure = new_figure(9.0, 6.5, constrained=False)
+    set_margins(figure, left=0.8, right=0.12, bottom=0.5, top=0.4)
     ax = figure.subplots()
     phases = double_support_knots(solution) or [int(np.flatnonzero(solution.contacts.any(axis=1))[0])]
     drawn: list[np.ndarray] = []
