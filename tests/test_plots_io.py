@@ -6,8 +6,10 @@ a fresh one draws; the garbage collector is paused only inside the block."""
 from __future__ import annotations
 
 import gc
+import warnings
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 import pytest
 from PIL import Image
@@ -113,3 +115,16 @@ def test_a_reused_joint_grid_draws_what_a_fresh_one_draws(solved) -> None:
         assert reused.figure.get_suptitle() == fresh.get_suptitle()
     names = [name for name, _ in iter_figures(solution, robot.model, analysis, reuse=True)]
     assert names == list(FIGURE_NAMES)
+
+
+def test_savefig_settings_that_change_the_file_are_honoured_with_one_warning(tmp_path: Path) -> None:
+    reference = _constrained_figure()
+    with matplotlib.rc_context({"savefig.bbox": "tight", "savefig.facecolor": "0.9"}):
+        reference.savefig(tmp_path / "reference.png", dpi=PNG_DPI)
+        with pytest.warns(UserWarning, match="savefig.facecolor, savefig.bbox set: its PNG is written by"):
+            (png, _), *_ = [save_figure(_constrained_figure(), tmp_path / "a", "x")]
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # once is enough
+            save_figure(_constrained_figure(), tmp_path / "b", "x")
+    expected = np.asarray(Image.open(tmp_path / "reference.png"))
+    assert np.array_equal(np.asarray(Image.open(png)), expected)

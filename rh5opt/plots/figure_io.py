@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import gc
 import os
+import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 from matplotlib.axis import Axis
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -107,11 +109,34 @@ def agg_pixels(figure: Figure, dpi: float) -> np.ndarray:
         figure.dpi = original
 
 
+#: savefig settings under which savefig draws exactly what :func:`agg_pixels` draws.
+_PLAIN_SAVEFIG = {"savefig.facecolor": "auto", "savefig.edgecolor": "auto", "savefig.transparent": False,
+                  "savefig.bbox": None}
+_warned: set[str] = set()
+
+
+def _fast_png(figure: Figure) -> bool:
+    """Whether the PNG of ``figure`` can be encoded from its Agg pixels; if not, say once
+    that the PNGs go through savefig (Pillow's encoder: ~50 ms more per figure)."""
+    if not isinstance(figure.canvas, FigureCanvasAgg):
+        reason = "a figure not on an Agg canvas"
+    else:
+        changed = [key for key, value in _PLAIN_SAVEFIG.items() if matplotlib.rcParams[key] != value]
+        if not changed:
+            return True
+        reason = f"the rcParams {', '.join(changed)} set"
+    if reason not in _warned:
+        _warned.add(reason)
+        warnings.warn(f"rh5opt.plots: {reason}: its PNG is written by matplotlib's savefig, "
+                      "~50 ms more per figure than rh5opt's encoder", stacklevel=3)
+    return False
+
+
 def save_figure(figure: Figure, out_dir: str | os.PathLike[str], name: str) -> list[Path]:
     """Write ``figure`` as ``out_dir/name.png`` and ``out_dir/name.pdf``; return the paths.
 
     The PNG is encoded by :mod:`rh5opt.plots.png` from the figure's Agg pixels (a figure
-    on another canvas goes through savefig). A figure with a layout engine is laid out
+    on another canvas, or savefig rcParams that change the file, go through savefig). A figure with a layout engine is laid out
     once, at the PNG's resolution, for both files (savefig would lay it out, and draw it
     once more for that, per file); its engine is restored afterwards.
     """
@@ -129,7 +154,7 @@ def save_figure(figure: Figure, out_dir: str | os.PathLike[str], name: str) -> l
         for fmt in FORMATS:
             target = Path(out_dir) / f"{name}.{fmt}"
             with atomic_output(target) as tmp:
-                if fmt == "png" and isinstance(figure.canvas, FigureCanvasAgg):
+                if fmt == "png" and _fast_png(figure):
                     write_png(tmp, agg_pixels(figure, PNG_DPI), PNG_DPI)
                 else:
                     figure.savefig(tmp, format=fmt, dpi=PNG_DPI)
