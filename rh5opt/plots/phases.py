@@ -110,7 +110,7 @@ def shade_phases(ax: Axes, solution: Solution, soles: Sequence[str], *, label_im
 
     The shading is one collection of spans and the impacts one collection of lines per
     axes (spanning the axes' height, outside the data limits): a patch and a line per span
-    made a joint figure's 16 panels cost as much to build as to draw.
+    made a joint figure (15-32 panels) cost as much to build as to draw.
     """
     ax.set_xlim(*time_limits(solution))
     spans = phase_spans(solution)
