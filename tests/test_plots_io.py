@@ -6,6 +6,7 @@ a fresh one draws; the garbage collector is paused only inside the block."""
 from __future__ import annotations
 
 import gc
+import threading
 import warnings
 from pathlib import Path
 
@@ -19,7 +20,7 @@ from rh5opt.analysis.kinematics import split_states
 from rh5opt.plots import FIGURE_NAMES, iter_figures, make_figures
 from rh5opt.plots.figure_io import PNG_DPI, gc_paused, new_figure, save_figure
 from rh5opt.plots.joints import JointGrid, joint_series
-from rh5opt.plots.png import encode_png, write_png
+from rh5opt.plots.png import PngEncoding, encode_png, write_png
 from rh5opt.viz.result import load_result
 
 from .viz_support import short_result
@@ -77,6 +78,24 @@ def test_png_encoder_round_trips_pixels(tmp_path: Path, opaque: bool) -> None:
     assert np.array_equal(np.asarray(image.convert("RGBA")), rgba)
     with pytest.raises(ValueError, match="uint8 pixels"):
         encode_png(rgba[..., :3], 150)
+    assert PngEncoding(rgba, 150).result() == (tmp_path / "x.png").read_bytes()
+    with pytest.raises(ValueError, match="uint8 pixels"):
+        PngEncoding(rgba[..., :3], 150).result()
+
+
+def test_no_compressing_thread_outlives_a_failed_save(solved, tmp_path: Path, monkeypatch) -> None:
+    solution, robot, analysis = solved
+    figure = make_figures(solution, robot.model, analysis, ["stability_top_view"])["stability_top_view"]
+    threads = threading.active_count()
+
+    def broken_savefig(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(figure, "savefig", broken_savefig)
+    with pytest.raises(OSError, match="disk full"):
+        save_figure(figure, tmp_path, "top")
+    assert threading.active_count() == threads
+    assert list(tmp_path.iterdir()) == []  # neither file, no temporary left
 
 
 def test_gc_paused_restores_the_collector_as_it_was() -> None:

@@ -22,7 +22,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from rh5opt.export.atomic import atomic_output
-from rh5opt.plots.png import write_png
+from rh5opt.plots.png import PngEncoding
 
 #: Formats every figure is written in.
 FORMATS = ("png", "pdf")
@@ -135,8 +135,9 @@ def _fast_png(figure: Figure) -> bool:
 def save_figure(figure: Figure, out_dir: str | os.PathLike[str], name: str) -> list[Path]:
     """Write ``figure`` as ``out_dir/name.png`` and ``out_dir/name.pdf``; return the paths.
 
-    The PNG is encoded by :mod:`rh5opt.plots.png` from the figure's Agg pixels (a figure
-    on another canvas, or savefig rcParams that change the file, go through savefig). A figure with a layout engine is laid out
+    The PNG is encoded by :mod:`rh5opt.plots.png` from the figure's Agg pixels, in a
+    thread while the PDF is drawn (the Agg buffer stays untouched until it is joined) (a figure on another canvas, or savefig rcParams that
+    change the file, go through savefig). A figure with a layout engine is laid out
     once, at the PNG's resolution, for both files (savefig would lay it out, and draw it
     once more for that, per file); its engine is restored afterwards.
     """
@@ -149,17 +150,23 @@ def save_figure(figure: Figure, out_dir: str | os.PathLike[str], name: str) -> l
         finally:
             figure.dpi = dpi
         figure.set_layout_engine(None)  # savefig draws once per file, at this layout
+    pending: list[tuple[Path, PngEncoding]] = []
     try:
         paths = []
         for fmt in FORMATS:
             target = Path(out_dir) / f"{name}.{fmt}"
-            with atomic_output(target) as tmp:
-                if fmt == "png" and _fast_png(figure):
-                    write_png(tmp, agg_pixels(figure, PNG_DPI), PNG_DPI)
-                else:
+            if fmt == "png" and _fast_png(figure):
+                pending.append((target, PngEncoding(agg_pixels(figure, PNG_DPI), PNG_DPI)))
+            else:
+                with atomic_output(target) as tmp:
                     figure.savefig(tmp, format=fmt, dpi=PNG_DPI)
             paths.append(target)
+        for target, encoded in pending:
+            with atomic_output(target) as tmp:
+                tmp.write_bytes(encoded.result())
         return paths
     finally:
+        for _, encoded in pending:
+            encoded.join()  # no compressing thread outlives the call, even when drawing failed
         if engine is not None:
             figure.set_layout_engine(engine)
