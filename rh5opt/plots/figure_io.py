@@ -136,10 +136,11 @@ def save_figure(figure: Figure, out_dir: str | os.PathLike[str], name: str) -> l
     """Write ``figure`` as ``out_dir/name.png`` and ``out_dir/name.pdf``; return the paths.
 
     The PNG is encoded by :mod:`rh5opt.plots.png` from the figure's Agg pixels, in a
-    thread while the PDF is drawn (the Agg buffer stays untouched until it is joined) (a figure on another canvas, or savefig rcParams that
-    change the file, go through savefig). A figure with a layout engine is laid out
-    once, at the PNG's resolution, for both files (savefig would lay it out, and draw it
-    once more for that, per file); its engine is restored afterwards.
+    thread while the PDF is drawn (the Agg buffer stays untouched until it is joined); a
+    figure on another canvas, or savefig rcParams that change the file, go through savefig.
+    A figure with a layout engine is laid out once, at the PNG's resolution, for both files
+    (savefig would lay it out, and draw it once more for that, per file); its engine is
+    restored afterwards.
     """
     engine = figure.get_layout_engine()
     if engine is not None:
