@@ -149,23 +149,27 @@ def test_savefig_settings_that_change_the_file_are_honoured_with_one_warning(tmp
     assert np.array_equal(np.asarray(Image.open(png)), expected)
 
 
-def test_joint_y_labels_sit_labelpad_left_of_the_widest_tick_label(solved) -> None:
-    """As matplotlib places them (within 1.5 px at the PNG's 150 dpi), also after the grid
-    switched to a quantity with other tick labels."""
+def _assert_y_labels_sit_labelpad_left_of_the_tick_labels(figure, what: str) -> None:
+    figure.dpi = PNG_DPI
+    figure.canvas.draw()
+    renderer = figure.canvas.get_renderer()
+    for ax in figure.axes:
+        low, high = ax.get_ylim()
+        ticks = [t.label1.get_window_extent(renderer) for t in ax.yaxis.get_major_ticks()
+                 if t.label1.get_visible() and t.label1.get_text() and low <= t.get_loc() <= high]
+        gap = min(b.x0 for b in ticks) - ax.yaxis.label.get_window_extent(renderer).x1
+        assert gap == pytest.approx(ax.yaxis.labelpad * renderer.dpi / 72, abs=1.5), (what, ax.get_title())
+
+
+def test_y_labels_sit_labelpad_left_of_the_widest_tick_label(solved) -> None:
+    """As matplotlib places them (within 1.5 px at the PNG's 150 dpi), also after the joint
+    grid switched to a quantity with other tick labels."""
     solution, robot, analysis = solved
     qs, vs = split_states(robot.model, solution.xs)
     limits = analysis.joint_limits
     positions, _, accelerations, torques = joint_series(solution, qs, vs, limits)
     grid = JointGrid(solution, limits.names, analysis.kinematics.soles)
     for series in (positions, torques, accelerations):
-        figure = grid.show(series)
-        figure.dpi = PNG_DPI
-        figure.canvas.draw()
-        renderer = figure.canvas.get_renderer()
-        for ax in figure.axes:
-            ticks = [t.label1.get_window_extent(renderer) for t in ax.yaxis.get_major_ticks()
-                     if t.label1.get_visible() and t.label1.get_text()
-                     and ax.get_ylim()[0] <= t.get_loc() <= ax.get_ylim()[1]]
-            label = ax.yaxis.label.get_window_extent(renderer)
-            gap = min(b.x0 for b in ticks) - label.x1
-            assert gap == pytest.approx(ax.yaxis.labelpad * renderer.dpi / 72, abs=1.5), (series.name, ax.get_title())
+        _assert_y_labels_sit_labelpad_left_of_the_tick_labels(grid.show(series), series.name)
+    for name, figure in make_figures(solution, robot.model, analysis, ["task_space", "contact_wrenches"]).items():
+        _assert_y_labels_sit_labelpad_left_of_the_tick_labels(figure, name)

@@ -17,9 +17,12 @@ from pathlib import Path
 
 import matplotlib
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.axis import Axis
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.textpath import text_to_path
+from matplotlib.transforms import ScaledTranslation
 
 from rh5opt.export.atomic import atomic_output
 from rh5opt.plots.png import PngEncoding
@@ -70,6 +73,28 @@ def set_margins(
         wspace=wgap / panel_w,
         hspace=hgap / panel_h,
     )
+
+
+def place_ylabel(ax: Axes) -> None:
+    """Fix ``ax``'s y label where matplotlib puts it — ``labelpad`` left of the widest tick
+    label (widths unhinted, as in the PDF) — for its current y limits: matplotlib measured
+    every tick label and the spine for it at every draw, a tenth of drawing a joint figure.
+    Call it once the limits are final; math-text tick labels keep the automatic placement."""
+    axis = ax.yaxis
+    low, high = sorted(ax.get_ylim())  # the autoscaled limits the ticks are drawn for
+    locs = axis.get_majorticklocs()
+    labels = axis.major.formatter.format_ticks(locs)  # as a draw formats them: all locations
+    margin = 1e-10 * (high - low)
+    shown = [text for loc, text in zip(locs, labels, strict=True) if low - margin <= loc <= high + margin]
+    if any("$" in text for text in shown):
+        return
+    tick = axis.get_major_ticks()[0]
+    font = tick.label1.get_fontproperties()
+    widest = max((text_to_path.get_text_width_height_descent(t, font, ismath=False)[0] for t in shown if t),
+                 default=0.0)
+    offset = tick.get_tick_padding() + tick.get_pad() + widest + axis.labelpad  # points
+    shift = ScaledTranslation(-offset / 72, 0.0, ax.get_figure(root=True).dpi_scale_trans)
+    axis.set_label_coords(0.0, 0.5, transform=ax.transAxes + shift)
 
 
 def skip_label_placement(axis: Axis) -> None:

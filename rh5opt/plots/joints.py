@@ -16,13 +16,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from matplotlib.artist import Artist
-from matplotlib.axes import Axes
 from matplotlib.figure import Figure
-from matplotlib.textpath import text_to_path
-from matplotlib.transforms import ScaledTranslation
 
 from rh5opt.analysis.limits import JointLimits
-from rh5opt.plots.figure_io import new_figure, skip_label_placement
+from rh5opt.plots.figure_io import new_figure, place_ylabel, skip_label_placement
 from rh5opt.plots.phases import set_title, shade_phases
 from rh5opt.solution import Solution
 
@@ -99,32 +96,10 @@ class JointGrid:
                 if bound is not None and np.isfinite(bound[j]):
                     self._shown.append(ax.axhline(bound[j], **_LIMIT_STYLE))
             ax.set_ylabel(series.unit, fontsize="small")
-            _place_ylabel(ax)
+            place_ylabel(ax)
         limited = series.lower is not None or series.upper is not None
         set_title(self.figure, self.solution, series.what + (" (limits dashed)" if limited else ""))
         return self.figure
-
-
-def _place_ylabel(ax: Axes) -> None:
-    """Fix ``ax``'s y label where matplotlib puts it — ``labelpad`` left of the widest tick
-    label (widths unhinted, as in the PDF) — once per quantity: matplotlib measured every
-    tick label and the spine for it at every draw, a tenth of drawing a joint figure.
-    Labels with math text keep the automatic placement."""
-    axis = ax.yaxis
-    low, high = sorted(ax.get_ylim())  # the autoscaled limits the ticks are drawn for
-    locs = axis.get_majorticklocs()
-    labels = axis.major.formatter.format_ticks(locs)  # as a draw formats them: all locations
-    margin = 1e-10 * (high - low)
-    shown = [text for loc, text in zip(locs, labels, strict=True) if low - margin <= loc <= high + margin]
-    if any("$" in text for text in shown):
-        return
-    tick = axis.get_major_ticks()[0]
-    font = tick.label1.get_fontproperties()
-    widest = max((text_to_path.get_text_width_height_descent(t, font, ismath=False)[0] for t in shown if t),
-                 default=0.0)
-    offset = tick.get_tick_padding() + tick.get_pad() + widest + axis.labelpad  # points
-    shift = ScaledTranslation(-offset / 72, 0.0, ax.get_figure(root=True).dpi_scale_trans)
-    axis.set_label_coords(0.0, 0.5, transform=ax.transAxes + shift)
 
 
 def joint_grid_figure(

@@ -15,7 +15,7 @@ from matplotlib.lines import Line2D
 
 from rh5opt.analysis.kinematics import KnotKinematics
 from rh5opt.analysis.tracking import TrackingReport
-from rh5opt.plots.figure_io import new_figure, set_margins, skip_label_placement
+from rh5opt.plots.figure_io import new_figure, place_ylabel, set_margins, skip_label_placement
 from rh5opt.plots.joints import joint_accelerations, joint_figures, joint_grid_figure
 from rh5opt.plots.phases import SOLE_COLORS, phase_legend_handles, set_title, shade_phases, sole_label
 from rh5opt.solution import Solution
@@ -84,6 +84,7 @@ def task_space_figure(
                     drawn.append(sole_target[:, i, axis])
         _pad_limits(ax, np.concatenate(drawn), 0.01 if axis == 2 else 0.02)
         ax.set_ylabel(label)
+        place_ylabel(ax)
         ax.grid(True, alpha=0.3)
     if tracking is not None:
         for swing in tracking.swings:
@@ -134,5 +135,7 @@ def contact_wrench_figure(solution: Solution, soles: Sequence[str]) -> Figure:
             ax.grid(True, alpha=0.3)
         axes[0, i].legend(loc="upper right", fontsize="small")
         axes[1, i].legend(loc="upper right", fontsize="small")
+    for ax in axes.ravel():
+        place_ylabel(ax)
     set_title(figure, solution, "contact wrenches at the sole origins (world axes)")
     return figure
