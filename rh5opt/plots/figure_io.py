@@ -8,6 +8,7 @@ Each figure is written as PNG (for viewing) and PDF (for print), atomically.
 
 from __future__ import annotations
 
+import functools
 import gc
 import os
 import warnings
@@ -21,6 +22,7 @@ from matplotlib.axes import Axes
 from matplotlib.axis import Axis
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.font_manager import FontProperties
 from matplotlib.textpath import text_to_path
 from matplotlib.transforms import ScaledTranslation
 
@@ -75,6 +77,12 @@ def set_margins(
     )
 
 
+@functools.lru_cache(maxsize=4096)
+def _text_width(text: str, font: FontProperties) -> float:
+    """The unhinted width in points of one line of plain ``text`` in ``font``."""
+    return text_to_path.get_text_width_height_descent(text, font, ismath=False)[0]
+
+
 def place_ylabel(ax: Axes) -> None:
     """Fix ``ax``'s y label where matplotlib puts it — ``labelpad`` left of the widest tick
     label (widths unhinted, as in the PDF) — for its current y limits: matplotlib measured
@@ -90,8 +98,7 @@ def place_ylabel(ax: Axes) -> None:
         return
     tick = axis.get_major_ticks()[0]
     font = tick.label1.get_fontproperties()
-    widest = max((text_to_path.get_text_width_height_descent(t, font, ismath=False)[0] for t in shown if t),
-                 default=0.0)
+    widest = max((_text_width(text, font) for text in shown if text), default=0.0)
     offset = tick.get_tick_padding() + tick.get_pad() + widest + axis.labelpad  # points
     shift = ScaledTranslation(-offset / 72, 0.0, ax.get_figure(root=True).dpi_scale_trans)
     axis.set_label_coords(0.0, 0.5, transform=ax.transAxes + shift)
