@@ -19,7 +19,8 @@ from matplotlib.artist import Artist
 from matplotlib.figure import Figure
 
 from rh5opt.analysis.limits import JointLimits
-from rh5opt.plots.figure_io import new_figure, place_ylabel, skip_label_placement
+from rh5opt.plots.figure_io import new_figure
+from rh5opt.plots.placement import place_ylabel, skip_label_placement
 from rh5opt.plots.phases import set_title, shade_phases
 from rh5opt.solution import Solution
 

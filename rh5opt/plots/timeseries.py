@@ -15,7 +15,8 @@ from matplotlib.lines import Line2D
 
 from rh5opt.analysis.kinematics import KnotKinematics
 from rh5opt.analysis.tracking import TrackingReport
-from rh5opt.plots.figure_io import new_figure, place_ylabel, set_margins, skip_label_placement
+from rh5opt.plots.figure_io import new_figure
+from rh5opt.plots.placement import place_ylabel, set_margins, skip_label_placement
 from rh5opt.plots.joints import joint_accelerations, joint_figures, joint_grid_figure
 from rh5opt.plots.phases import SOLE_COLORS, phase_legend_handles, set_title, shade_phases, sole_label
 from rh5opt.solution import Solution

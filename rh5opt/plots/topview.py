@@ -15,7 +15,8 @@ from matplotlib.patches import Polygon
 
 from rh5opt.analysis.kinematics import KnotKinematics
 from rh5opt.analysis.stability import StabilityReport, sole_corners
-from rh5opt.plots.figure_io import new_figure, set_margins
+from rh5opt.plots.figure_io import new_figure
+from rh5opt.plots.placement import set_margins
 from rh5opt.plots.phases import SOLE_COLORS, set_title, sole_label
 from rh5opt.solution import Solution
 
