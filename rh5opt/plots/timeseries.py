@@ -1,4 +1,4 @@
-"""Figures over time: task space, joint positions/velocities/accelerations, torques, wrenches.
+"""Figures over time: task space, contact wrenches (and the joint figures of :mod:`rh5opt.plots.joints`).
 
 Every function returns one :class:`matplotlib.figure.Figure`. Behind the curves the contact
 phases are shaded and the impacts marked (:mod:`rh5opt.plots.phases`); limits are dashed
@@ -7,7 +7,6 @@ red lines; a solve that did not converge says so in red in every title.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -15,17 +14,23 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from rh5opt.analysis.kinematics import KnotKinematics
-from rh5opt.analysis.limits import JointLimits
 from rh5opt.analysis.tracking import TrackingReport
 from rh5opt.plots.figure_io import new_figure
+from rh5opt.plots.placement import place_ylabel, set_margins, skip_label_placement
+from rh5opt.plots.joints import joint_accelerations, joint_figures, joint_grid_figure
 from rh5opt.plots.phases import SOLE_COLORS, phase_legend_handles, set_title, shade_phases, sole_label
 from rh5opt.solution import Solution
 
-_JOINT_COLUMNS = 4
-_LIMIT_STYLE = {"color": "tab:red", "linestyle": "--", "linewidth": 1.0}
 _TARGET_STYLE = {"linestyle": (0, (4, 2)), "linewidth": 1.0, "alpha": 0.9}
 
-__all__ = ["SOLE_COLORS", "contact_wrench_figure", "joint_figures", "task_space_figure"]
+__all__ = [
+    "SOLE_COLORS",
+    "contact_wrench_figure",
+    "joint_accelerations",
+    "joint_figures",
+    "joint_grid_figure",
+    "task_space_figure",
+]
 
 
 def _sole_color(i: int) -> str:
@@ -49,7 +54,8 @@ def task_space_figure(
     """CoM and sole positions over time with their targets (dashed), in four panels each
     scaled to its own motion: x, y, sole heights, CoM height. Each swing's apex height is
     annotated, reached against asked."""
-    figure = new_figure(9.5, 10.0)
+    figure = new_figure(9.5, 10.0, constrained=False)
+    set_margins(figure, 4, 1, left=0.85, right=0.12, bottom=0.5, top=0.4, hgap=0.13)
     axes = figure.subplots(4, 1, sharex=True)
     t = solution.times
     soles = kinematics.soles
@@ -79,6 +85,7 @@ def task_space_figure(
                     drawn.append(sole_target[:, i, axis])
         _pad_limits(ax, np.concatenate(drawn), 0.01 if axis == 2 else 0.02)
         ax.set_ylabel(label)
+        place_ylabel(ax)
         ax.grid(True, alpha=0.3)
     if tracking is not None:
         for swing in tracking.swings:
@@ -99,140 +106,17 @@ def task_space_figure(
     handles += phase_legend_handles(solution, soles)
     axes[0].legend(handles=handles, loc="upper left", fontsize="x-small", ncol=2, framealpha=0.85)
     axes[-1].set_xlabel("time (s)")
+    for ax in axes[:-1]:
+        skip_label_placement(ax.xaxis)
     set_title(figure, solution, "task space (world frame)")
     return figure
-
-
-def joint_grid_figure(
-    solution: Solution,
-    times: np.ndarray,
-    values: np.ndarray,
-    names: Sequence[str],
-    *,
-    what: str,
-    unit: str,
-    lower: np.ndarray | None = None,
-    upper: np.ndarray | None = None,
-    step: bool = False,
-    soles: Sequence[str] = (),
-) -> Figure:
-    """One small panel per joint with optional dashed limits (±inf limits are not drawn)."""
-    count = len(names)
-    rows = max(1, math.ceil(count / _JOINT_COLUMNS))
-    columns = min(_JOINT_COLUMNS, max(1, count))
-    width, height = 3.4 * columns, 2.1 * rows + 0.8
-    figure = new_figure(width, height, constrained=False)
-    figure.subplots_adjust(
-        left=0.75 / width,
-        right=1 - 0.15 / width,
-        bottom=0.5 / height,
-        top=1 - 0.6 / height,
-        hspace=0.55,
-        wspace=0.38,
-    )
-    axes = np.atleast_1d(figure.subplots(rows, columns, sharex=True, squeeze=False)).ravel()
-    for j, name in enumerate(names):
-        ax = axes[j]
-        if step:
-            ax.step(times, values[:, j], where="post", linewidth=1.2, color="tab:blue")
-        else:
-            ax.plot(times, values[:, j], linewidth=1.2, color="tab:blue")
-        for bound in (lower, upper):
-            if bound is not None and np.isfinite(bound[j]):
-                ax.axhline(bound[j], **_LIMIT_STYLE)
-        shade_phases(ax, solution, soles)
-        ax.set_title(name, fontsize="medium")
-        ax.set_ylabel(unit, fontsize="small")
-        ax.tick_params(labelsize="small")
-        ax.grid(True, alpha=0.3)
-    for ax in axes[count:]:
-        ax.set_visible(False)
-    for ax in axes[max(0, count - columns) : count]:
-        ax.set_xlabel("time (s)", fontsize="small")
-        ax.xaxis.set_tick_params(labelbottom=True)
-    set_title(figure, solution, what + (" (limits dashed)" if lower is not None or upper is not None else ""))
-    return figure
-
-
-def joint_accelerations(solution: Solution, vs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Finite differences (v_{k+1} − v_k)/dt_k at t_k, over the intervals with dt > 0.
-
-    With the symplectic Euler step of the running knots this is exactly the acceleration
-    each knot applied; impulse intervals (dt = 0) carry a velocity jump instead and are
-    skipped.
-    """
-    dts = solution.dts
-    keep = dts > 0.0
-    accelerations = (vs[1:][keep] - vs[:-1][keep]) / dts[keep][:, None]
-    return solution.times[:-1][keep], accelerations
-
-
-def joint_figures(
-    solution: Solution, qs: np.ndarray, vs: np.ndarray, limits: JointLimits, soles: Sequence[str] = ()
-) -> dict[str, Figure]:
-    """Joint positions, velocities, accelerations and torques of the actuated joints.
-
-    ``qs (K, nq)`` and ``vs (K, nv)`` are the solution's configurations and velocities.
-    """
-    q = qs[:, limits.q_index]
-    v = vs[:, limits.v_index]
-    acc_t, acc = joint_accelerations(solution, vs)
-    names = list(limits.names)
-    torque_rows = np.isfinite(solution.us).all(axis=1)
-    # u_k acts over [t_k, t_{k+1}): a post-step plot, closed by the final time.
-    torque_t = np.append(solution.times[:-1][torque_rows], solution.times[-1])
-    torques = np.vstack([solution.us[torque_rows], solution.us[torque_rows][-1:]])
-    return {
-        "joint_positions": joint_grid_figure(
-            solution,
-            solution.times,
-            q,
-            names,
-            what="joint positions",
-            unit="rad",
-            lower=limits.lower_position,
-            upper=limits.upper_position,
-            soles=soles,
-        ),
-        "joint_velocities": joint_grid_figure(
-            solution,
-            solution.times,
-            v,
-            names,
-            what="joint velocities",
-            unit="rad/s",
-            lower=-limits.velocity,
-            upper=limits.velocity,
-            soles=soles,
-        ),
-        "joint_accelerations": joint_grid_figure(
-            solution,
-            acc_t,
-            acc[:, limits.v_index],
-            names,
-            what="joint accelerations",
-            unit="rad/s²",
-            soles=soles,
-        ),
-        "joint_torques": joint_grid_figure(
-            solution,
-            torque_t,
-            torques,
-            names,
-            what="joint torques",
-            unit="N·m",
-            lower=-limits.effort,
-            upper=limits.effort,
-            step=True,
-            soles=soles,
-        ),
-    }
 
 
 def contact_wrench_figure(solution: Solution, soles: Sequence[str]) -> Figure:
     """Contact forces and torques of each sole over time (impulse knots left out: N·s)."""
     n = len(soles)
-    figure = new_figure(5.0 * n, 6.5)
+    figure = new_figure(5.0 * n, 6.5, constrained=False)
+    set_margins(figure, 2, n, left=0.75, right=0.12, bottom=0.5, top=0.55, hgap=0.13, wgap=0.8)
     axes = figure.subplots(2, n, sharex=True, squeeze=False)
     forces = ~solution.kind_mask("impulse")
     t = solution.times[forces]
@@ -242,14 +126,17 @@ def contact_wrench_figure(solution: Solution, soles: Sequence[str]) -> Figure:
             axes[0, i].plot(t, wrench[:, c], label=label, linewidth=1.2)
         for c, label in enumerate(("$\\tau_x$", "$\\tau_y$", "$\\tau_z$")):
             axes[1, i].plot(t, wrench[:, 3 + c], label=label, linewidth=1.2)
-        axes[0, i].set_title(sole)
+        axes[0, i].set_title(sole, y=1.0)
         axes[0, i].set_ylabel("force (N)")
         axes[1, i].set_ylabel("torque (N·m)")
         axes[1, i].set_xlabel("time (s)")
+        skip_label_placement(axes[0, i].xaxis)
         for ax in axes[:, i]:
             shade_phases(ax, solution, soles, label_impacts=ax is axes[0, i])
             ax.grid(True, alpha=0.3)
         axes[0, i].legend(loc="upper right", fontsize="small")
         axes[1, i].legend(loc="upper right", fontsize="small")
+    for ax in axes.ravel():
+        place_ylabel(ax)
     set_title(figure, solution, "contact wrenches at the sole origins (world axes)")
     return figure

@@ -1,0 +1,175 @@
+"""Saving figures fast must not change them: save_figure's PNG has exactly the pixels of a
+plain ``savefig`` of the same figure (constrained layout included), its PDF is a PDF, the
+figure keeps its layout engine; a joint grid reused for another quantity draws exactly what
+a fresh one draws; the garbage collector is paused only inside the block."""
+
+from __future__ import annotations
+
+import gc
+import threading
+import warnings
+from pathlib import Path
+
+import matplotlib
+import numpy as np
+import pytest
+from PIL import Image
+
+from rh5opt.analysis import analyze
+from rh5opt.analysis.kinematics import split_states
+from rh5opt.plots import FIGURE_NAMES, iter_figures, make_figures
+from rh5opt.plots.figure_io import PNG_DPI, gc_paused, new_figure, save_figure
+from rh5opt.plots.joints import JointGrid, joint_series
+from rh5opt.plots.png import PngEncoding, encode_png, write_png
+from rh5opt.viz.result import load_result
+
+from .viz_support import short_result
+
+
+@pytest.fixture(scope="module")
+def solved():
+    loaded = load_result(short_result())
+    return loaded.solution, loaded.robot, analyze(loaded.solution, loaded.robot)
+
+
+def _constrained_figure(*_):
+    figure = new_figure(4.0, 3.0)  # constrained layout, as the simulation and study figures use
+    axes = figure.subplots(2, 1, sharex=True)
+    for ax, label in zip(axes, ("force (N)", "torque (N·m)"), strict=True):
+        ax.plot([0.0, 1.0, 2.0], [-1200.0, 30.0, 800.0], label=label)
+        ax.set_ylabel(label)
+        ax.legend()
+    axes[1].set_xlabel("time (s)")
+    figure.suptitle("a constrained figure")
+    return figure
+
+
+@pytest.mark.parametrize("name", ["task_space", "joint_torques", "constrained"])
+def test_save_figure_writes_what_savefig_draws(solved, tmp_path: Path, name: str) -> None:
+    solution, robot, analysis = solved
+    if name == "constrained":
+        reference, saved = _constrained_figure(), _constrained_figure()
+    else:
+        reference, saved = (make_figures(solution, robot.model, analysis, [name])[name] for _ in range(2))
+    reference.savefig(tmp_path / "reference.png", dpi=PNG_DPI)
+    engine = saved.get_layout_engine()
+    assert (engine is None) == (name != "constrained")
+    png, pdf = save_figure(saved, tmp_path, name)
+    assert (png.name, pdf.name) == (f"{name}.png", f"{name}.pdf")
+    expected = np.asarray(Image.open(tmp_path / "reference.png"))
+    written = Image.open(png)
+    assert written.mode == "RGB" and written.info["dpi"] == pytest.approx((PNG_DPI, PNG_DPI), abs=0.05)  # pixels per metre
+    assert np.array_equal(np.asarray(written.convert("RGBA")), expected)
+    assert pdf.read_bytes().startswith(b"%PDF-") and pdf.stat().st_size > 5_000
+    assert saved.get_layout_engine() is engine
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["reference.png", png.name, pdf.name])
+
+
+@pytest.mark.parametrize("opaque", [True, False])
+def test_png_encoder_round_trips_pixels(tmp_path: Path, opaque: bool) -> None:
+    rng = np.random.default_rng(7)
+    rgba = rng.integers(0, 256, size=(37, 53, 4), dtype=np.uint8)
+    rgba[5:20, 10:40] = (255, 255, 255, 255)  # a flat area, as figures have
+    if opaque:
+        rgba[..., 3] = 255
+    write_png(tmp_path / "x.png", rgba, 150)
+    image = Image.open(tmp_path / "x.png")
+    assert image.mode == ("RGB" if opaque else "RGBA")
+    assert np.array_equal(np.asarray(image.convert("RGBA")), rgba)
+    with pytest.raises(ValueError, match="uint8 pixels"):
+        encode_png(rgba[..., :3], 150)
+    assert PngEncoding(rgba, 150).result() == (tmp_path / "x.png").read_bytes()
+    with pytest.raises(ValueError, match="uint8 pixels"):
+        PngEncoding(rgba[..., :3], 150).result()
+
+
+def test_no_compressing_thread_outlives_a_failed_save(solved, tmp_path: Path, monkeypatch) -> None:
+    solution, robot, analysis = solved
+    figure = make_figures(solution, robot.model, analysis, ["stability_top_view"])["stability_top_view"]
+    threads = threading.active_count()
+
+    def broken_savefig(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(figure, "savefig", broken_savefig)
+    with pytest.raises(OSError, match="disk full"):
+        save_figure(figure, tmp_path, "top")
+    assert threading.active_count() == threads
+    assert list(tmp_path.iterdir()) == []  # neither file, no temporary left
+
+
+def test_gc_paused_restores_the_collector_as_it_was() -> None:
+    assert gc.isenabled()
+    with gc_paused():
+        assert not gc.isenabled()
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        with gc_paused():
+            assert not gc.isenabled()
+        assert not gc.isenabled()
+    finally:
+        gc.enable()
+    with pytest.raises(RuntimeError), gc_paused():
+        raise RuntimeError("drawing failed")
+    assert gc.isenabled()
+
+
+def _pixels(figure) -> np.ndarray:
+    figure.canvas.draw()
+    return np.asarray(figure.canvas.buffer_rgba()).copy()
+
+
+def test_a_reused_joint_grid_draws_what_a_fresh_one_draws(solved) -> None:
+    solution, robot, analysis = solved
+    qs, vs = split_states(robot.model, solution.xs)
+    limits, soles = analysis.joint_limits, analysis.kinematics.soles
+    positions, velocities, accelerations, torques = joint_series(solution, qs, vs, limits)
+    reused = JointGrid(solution, limits.names, soles)
+    # positions (limits, lines), then torques (step, other limits), then accelerations (no limits)
+    for before, series in ((positions, torques), (torques, accelerations), (accelerations, velocities)):
+        assert reused.show(series) is reused.figure
+        fresh = JointGrid(solution, limits.names, soles).show(series)
+        assert np.array_equal(_pixels(reused.figure), _pixels(fresh)), (before.name, series.name)
+        assert reused.figure.get_suptitle() == fresh.get_suptitle()
+    names = [name for name, _ in iter_figures(solution, robot.model, analysis, reuse=True)]
+    assert names == list(FIGURE_NAMES)
+
+
+def test_savefig_settings_that_change_the_file_are_honoured_with_one_warning(tmp_path: Path) -> None:
+    reference = _constrained_figure()
+    with matplotlib.rc_context({"savefig.bbox": "tight", "savefig.facecolor": "0.9"}):
+        reference.savefig(tmp_path / "reference.png", dpi=PNG_DPI)
+        with pytest.warns(UserWarning, match="savefig.facecolor, savefig.bbox set: its PNG is written by"):
+            (png, _), *_ = [save_figure(_constrained_figure(), tmp_path / "a", "x")]
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # once is enough
+            save_figure(_constrained_figure(), tmp_path / "b", "x")
+    expected = np.asarray(Image.open(tmp_path / "reference.png"))
+    assert np.array_equal(np.asarray(Image.open(png)), expected)
+
+
+def _assert_y_labels_sit_labelpad_left_of_the_tick_labels(figure, what: str) -> None:
+    figure.dpi = PNG_DPI
+    figure.canvas.draw()
+    renderer = figure.canvas.get_renderer()
+    for ax in figure.axes:
+        low, high = ax.get_ylim()
+        ticks = [t.label1.get_window_extent(renderer) for t in ax.yaxis.get_major_ticks()
+                 if t.label1.get_visible() and t.label1.get_text() and low <= t.get_loc() <= high]
+        gap = min(b.x0 for b in ticks) - ax.yaxis.label.get_window_extent(renderer).x1
+        assert gap == pytest.approx(ax.yaxis.labelpad * renderer.dpi / 72, abs=1.5), (what, ax.get_title())
+
+
+def test_y_labels_sit_labelpad_left_of_the_widest_tick_label(solved) -> None:
+    """As matplotlib places them (within 1.5 px at the PNG's 150 dpi), also after the joint
+    grid switched to a quantity with other tick labels."""
+    solution, robot, analysis = solved
+    qs, vs = split_states(robot.model, solution.xs)
+    limits = analysis.joint_limits
+    positions, _, accelerations, torques = joint_series(solution, qs, vs, limits)
+    grid = JointGrid(solution, limits.names, analysis.kinematics.soles)
+    for series in (positions, torques, accelerations):
+        _assert_y_labels_sit_labelpad_left_of_the_tick_labels(grid.show(series), series.name)
+    for name, figure in make_figures(solution, robot.model, analysis, ["task_space", "contact_wrenches"]).items():
+        _assert_y_labels_sit_labelpad_left_of_the_tick_labels(figure, name)
