@@ -173,3 +173,73 @@ def test_y_labels_sit_labelpad_left_of_the_widest_tick_label(solved) -> None:
         _assert_y_labels_sit_labelpad_left_of_the_tick_labels(grid.show(series), series.name)
     for name, figure in make_figures(solution, robot.model, analysis, ["task_space", "contact_wrenches"]).items():
         _assert_y_labels_sit_labelpad_left_of_the_tick_labels(figure, name)
+
+
+
+# The two-process split forks, which rh5opt does only in a process without other threads
+# (rh5opt.plots.split.fork_usable); the suite's process may hold threads of earlier tests, so
+# these checks run in a fresh interpreter on the short walk's result.
+_SPLIT_CHECK = """
+import json, os, sys, warnings
+from pathlib import Path
+import rh5opt.plots as plots
+import rh5opt.plots.split as split
+from rh5opt.analysis import analyze
+from rh5opt.viz.result import load_result
+
+loaded = load_result(sys.argv[1])
+solution, model = loaded.solution, loaded.robot
+analysis = analyze(solution, model)
+out = Path(sys.argv[2])
+report = {"fork_usable": split.fork_usable()}
+for processes in (1, 2):
+    (out / str(processes)).mkdir()
+    paths = plots.write_figures(solution, model, analysis, out / str(processes), processes=processes)
+    report[str(processes)] = sorted(p.name for p in paths if p.is_file() and p.stat().st_size)
+try:
+    plots.write_figures(solution, model, analysis, out, processes=3)
+except ValueError as exc:
+    report["bad"] = str(exc)
+caller, real = os.getpid(), plots.save_figure
+
+def fails_in_the_child(figure, out_dir, name):
+    if os.getpid() != caller:
+        raise RuntimeError("planted failure in the forked child")
+    return real(figure, out_dir, name)
+
+plots.save_figure = fails_in_the_child
+(out / "failing").mkdir()
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    plots.write_figures(solution, model, analysis, out / "failing", processes=2)
+report["warnings"] = [str(w.message) for w in caught]
+report["failing"] = sorted(p.name for p in (out / "failing").iterdir())
+print(json.dumps(report))
+"""
+
+
+def test_figures_split_over_two_processes_equal_those_drawn_in_one_and_survive_a_failing_child(
+        tmp_path: Path) -> None:
+    """In a fresh process (no other threads): the forked child's share and the caller's are
+    the files one process writes (every PNG byte for byte, every PDF present); a child that
+    fails is reported by one warning and its figures are drawn by the caller."""
+    import json
+    import subprocess
+    import sys
+
+    from rh5opt.plots import FORMATS
+
+    run = subprocess.run([sys.executable, "-c", _SPLIT_CHECK, str(short_result()), str(tmp_path)],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    report = json.loads(run.stdout.strip().splitlines()[-1])
+    files = sorted(f"{n}.{f}" for n in FIGURE_NAMES for f in FORMATS)
+    assert report["fork_usable"] and report["1"] == files and report["2"] == files
+    for name in FIGURE_NAMES:
+        assert (tmp_path / "1" / f"{name}.png").read_bytes() == \
+            (tmp_path / "2" / f"{name}.png").read_bytes(), name
+    assert "processes must be 1 or 2" in report["bad"]
+    assert report["failing"] == files
+    assert len(report["warnings"]) == 1 and "joint_positions" in report["warnings"][0] \
+        and "failed (exit status 1)" in report["warnings"][0]
+    assert "planted failure in the forked child" in run.stderr  # the child's traceback

@@ -20,6 +20,7 @@ from rh5opt.analysis.kinematics import split_states
 from rh5opt.errors import unknown_name_error
 from rh5opt.plots.figure_io import FORMATS, gc_paused, save_figure
 from rh5opt.plots.joints import JointGrid, joint_series
+from rh5opt.plots.split import draw_split
 from rh5opt.plots.timeseries import contact_wrench_figure, task_space_figure
 from rh5opt.plots.topview import stability_top_view
 from rh5opt.solution import Solution
@@ -88,15 +89,20 @@ def make_figures(
 
 
 def write_figures(
-    solution: Solution, model: pin.Model, analysis: Analysis, out_dir: str | os.PathLike[str]
+    solution: Solution, model: pin.Model, analysis: Analysis, out_dir: str | os.PathLike[str],
+    *, processes: int | None = None,
 ) -> list[Path]:
     """Draw every figure of :data:`FIGURE_NAMES` into ``out_dir``; return the files written.
 
     The figures are drawn and saved one at a time, the joint figures in one reused grid,
-    with the garbage collector paused (:func:`~rh5opt.plots.figure_io.gc_paused`).
+    with the garbage collector paused (:func:`~rh5opt.plots.figure_io.gc_paused`), in two
+    processes where a fork is safe (:mod:`rh5opt.plots.split`; ``processes=1``: in this one).
     """
-    paths: list[Path] = []
-    with gc_paused():
-        for name, figure in iter_figures(solution, model, analysis, reuse=True):
-            paths += save_figure(figure, out_dir, name)
-    return paths
+
+    def draw(names: Sequence[str]) -> None:
+        with gc_paused():
+            for name, figure in iter_figures(solution, model, analysis, names, reuse=True):
+                save_figure(figure, out_dir, name)
+
+    draw_split(FIGURE_NAMES, draw, processes=processes)
+    return [Path(out_dir) / f"{name}.{fmt}" for name in FIGURE_NAMES for fmt in FORMATS]

@@ -1,0 +1,88 @@
+"""Drawing a report's figures on two CPUs: a forked child draws one share, the caller the rest.
+
+Matplotlib draws with the GIL held, so threads do not help; a spawned process would spend
+about a second importing. A fork is a copy of the caller with the solution, analysis and
+matplotlib already loaded, so the figures are split over two processes at no start-up
+cost (W2: 2.1 s instead of 4.3–4.7 s for the seven figures on this 2-CPU machine).
+
+A fork is only used where it is safe and useful: on Linux, with two CPUs or more, and when
+the caller runs no other thread (a fork copies only the forking thread; locks another held
+would stay locked in the child). Otherwise, or with ``processes=1``, the figures are
+drawn in the caller. The child writes its files atomically like the caller and ends with
+``os._exit`` (no atexit handlers, no flushing of the caller's buffers); a child that fails
+or is killed is reported once by a warning and its figures are drawn by the caller, so
+every file is written either way. An interrupt of the caller ends the child too.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import threading
+import traceback
+import warnings
+from collections.abc import Callable, Sequence
+
+#: The child's share of :data:`rh5opt.plots.FIGURE_NAMES` (three of the four joint figures:
+#: one reused panel grid); measured to balance the caller's four on W2.
+CHILD_SHARE = ("joint_positions", "joint_velocities", "joint_accelerations")
+
+_warned: set[str] = set()
+
+
+def fork_usable() -> bool:
+    """Whether :func:`draw_split` forks here (see the module docstring)."""
+    return (sys.platform.startswith("linux") and hasattr(os, "fork")
+            and (os.cpu_count() or 1) >= 2 and threading.active_count() == 1)
+
+
+def _warn_once(reason: str) -> None:
+    if reason not in _warned:
+        _warned.add(reason)
+        warnings.warn(f"rh5opt.plots: {reason}; the caller drew those figures itself, taking "
+                      "about twice as long", RuntimeWarning, stacklevel=4)
+
+
+def draw_split(names: Sequence[str], draw: Callable[[Sequence[str]], None], *,
+               processes: int | None = None) -> None:
+    """``draw(share)`` for two shares of ``names`` in two processes (the child's share is
+    :data:`CHILD_SHARE`), or ``draw(names)`` in this one (``processes=1``, or where
+    :func:`fork_usable` is false with ``processes=None``)."""
+    child_share = [n for n in names if n in CHILD_SHARE]
+    own_share = [n for n in names if n not in CHILD_SHARE]
+    if processes not in (None, 1, 2):
+        raise ValueError(f"processes must be 1 or 2, not {processes!r}")
+    if processes == 1 or not child_share or not own_share or not fork_usable():
+        draw(names)
+        return
+    sys.stdout.flush()
+    sys.stderr.flush()
+    pid = os.fork()
+    if pid == 0:  # the child: draw its share, never return into the caller's code
+        code = 1
+        try:
+            signal.signal(signal.SIGINT, signal.SIG_DFL)
+            draw(child_share)
+            code = 0
+        except BaseException:
+            traceback.print_exc()
+        finally:
+            sys.stderr.flush()
+            os._exit(code)
+    reaped = False
+    try:
+        draw(own_share)
+        _, status = os.waitpid(pid, 0)
+        reaped = True
+    finally:
+        if not reaped:  # the caller failed or was interrupted: the child's work is moot
+            try:
+                os.kill(pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+            os.waitpid(pid, 0)
+    if os.waitstatus_to_exitcode(status) != 0:
+        _warn_once(f"the process drawing {', '.join(child_share)} failed "
+                   f"(exit status {os.waitstatus_to_exitcode(status)})")
+        draw(child_share)
