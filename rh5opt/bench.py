@@ -170,6 +170,22 @@ class SolveBench:
         return abs(self.ours_cost - self.reference.cost) / abs(self.reference.cost)
 
 
+def _best_of_rounds(runners, repeats: int) -> tuple[list[float], list]:
+    """``repeats`` rounds in which every runner runs once; per runner its shortest time
+    (the exported program reports its own solve time: an :class:`ExportedRun`) and the
+    output of that run."""
+    best = [np.inf] * len(runners)
+    outs: list = [None] * len(runners)
+    for _ in range(repeats):
+        for i, run in enumerate(runners):
+            t = time.perf_counter()
+            out = run()
+            elapsed = out.time_s if isinstance(out, ExportedRun) else time.perf_counter() - t
+            if elapsed < best[i]:
+                best[i], outs[i] = elapsed, out
+    return best, outs
+
+
 def _best(fn, repeats: int):
     best, out = np.inf, None
     for _ in range(repeats):
@@ -232,14 +248,13 @@ def bench_solve(case_name: str, repeats: int = 3, verbose: bool = False,
         return cls(evaluator, th_stop=case.solver.th_stop).solve(xs, us, max_iter=max_iter,
                                                                   init_reg=init_reg)
 
-    t_ours, r = _best(ours, repeats)
-    ours_costs = np.array([rec.cost for rec in r.log])
-    peers = []
+    runners = [ours]
+    problems = []
     for evaluation in evaluations:
         sp = shooting_problem(problem, nthreads=1, evaluation=evaluation)
-        used = set_threads(sp, threads)
+        problems.append((evaluation, set_threads(sp, threads)))
 
-        def peer():
+        def peer(sp=sp):
             solver_cls = crocoddyl.SolverBoxFDDP if case.solver.name == "box-fddp" else crocoddyl.SolverFDDP
             s = solver_cls(sp)
             s.th_stop = case.solver.th_stop
@@ -248,15 +263,23 @@ def bench_solve(case_name: str, repeats: int = 3, verbose: bool = False,
             converged = s.solve(xs, us, max_iter, False, init_reg)
             return s, recorder, converged
 
-        t_peer, (s, rec, converged) = _best(peer, repeats)
+        runners.append(peer)
+    directory = None if exported is None else check_exported(exported, case.name)
+    if directory is not None:
+        runners.append(lambda: run_exported(directory, 1))
+    # Rounds of one run each, best of the rounds per solver: a slow spell of a shared
+    # machine then hits every solver alike instead of one block of repeats.
+    times, outs = _best_of_rounds(runners, repeats)
+    t_ours, r = times[0], outs[0]
+    ours_costs = np.array([rec.cost for rec in r.log])
+    peers = []
+    for (evaluation, used), t_peer, (s, rec, converged) in zip(problems, times[1:], outs[1:]):
         n = min(len(rec.costs), len(ours_costs))
         theirs = np.array(rec.costs[:n])
         diff = float(np.max(np.abs(ours_costs[:n] - theirs) / np.abs(theirs))) if n else np.nan
         peers.append(PeerRun(evaluation, used, len(rec.costs), s.iter, s.cost,
                              rec.stops[-1] if rec.stops else np.nan, bool(converged), t_peer, diff))
-    exported_run = None
-    if exported is not None:
-        exported_run = run_exported(check_exported(exported, case.name), repeats)
+    exported_run = outs[-1] if directory is not None else None
     return SolveBench(case.name + ("" if variant is None else f" ({variant})"), problem.robot.nv,
                       problem.T, threads, r.iterations, r.cost, r.stop, t_ours, r.converged,
                       peers, build, exported_run)
