@@ -114,6 +114,7 @@ def _identify(command: tuple[str, ...]) -> Compiler:
     return Compiler(command=command, identity=f"{shlex.join(command)} | {banner}")
 
 
+@functools.cache
 def machine_identity() -> str:
     """CPU model and feature flags: what ``-march=native`` compiles for."""
     parts = [platform.machine(), platform.processor()]

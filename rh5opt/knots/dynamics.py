@@ -164,7 +164,7 @@ class ContactDynamics(_Dynamics):
         forces = self.force_symbols(ctx)
         dtau_dq, dtau_dv, M = rnea_derivatives(model, q0, v, ctx.a,
                                                _fext(ctx, q0, self.contacts, forces))
-        w = world_motions(model, q0, v, ctx.a)  # the same graph as in rnea_derivatives
+        w = ctx.motions  # (q0, v, a): the same graph as in rnea_derivatives
         if self.contacts:
             dtau_dq = dtau_dq + _fext_motion_term(ctx, w, self.contacts, forces)
         rows = [ca.horzcat(dtau_dq, dtau_dv, -actuation_matrix(model.nv, self.nu))]

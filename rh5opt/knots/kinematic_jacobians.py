@@ -50,7 +50,6 @@ def frame_tangent_jacobian(model: pin.Model, w: WorldMotions, frame: str,
 
 def com_tangent_jacobian(model: pin.Model, w: WorldMotions) -> ca.SX:
     """``∂c/∂δq`` (3 × nv) of the centre of mass in world axes at the configuration of ``w``."""
-    infos = {J.index: J for J in w.kin.joints}
     n = model.njoints
     mass = [0.0] * n
     moment: list = [ca.DM.zeros(3, 1)] * n  # Σ m_i c_i of each subtree, in the axes of w
@@ -65,7 +64,8 @@ def com_tangent_jacobian(model: pin.Model, w: WorldMotions) -> ca.SX:
             moment[J.parent] = moment[J.parent] + moment[i]
     total = sum(float(J.inertia.mass) for J in w.kin.joints)
     cols = [ca.DM.zeros(3, 1)] * model.nv
-    for i, J in infos.items():
+    for J in w.kin.joints:
+        i = J.index
         if mass[i] == 0.0:
             continue
         c_sub = moment[i] / mass[i]
