@@ -260,35 +260,30 @@ static int cholesky(int n, double *L, ptrdiff_t ld)
     return 0;
 }
 
-/* Solve (L L') X = B in place for the n x m row-major B (L from cholesky). Divisions by
- * the pivots are multiplications by their reciprocals, as in OpenBLAS's trsm. */
+/* One row of a triangular substitution: B_i -= sum_p l[p * step] B_p over p in [p0, p1),
+ * then B_i *= 1 / diag (the reciprocal, as OpenBLAS's trsm). l[p * step] is L[i][p]
+ * (step 1, forward) or L[p][i] (step ld, backward). */
+static inline void substitute_row(double *Bi, const double *B, ptrdiff_t ldb, const double *l,
+                                  ptrdiff_t step, int p0, int p1, double diag, int m)
+{
+    for (int p = p0; p < p1; ++p) {
+        const double lp = l[p * step];
+        const double *Bp = B + p * ldb;
+        for (int c = 0; c < m; ++c)
+            Bi[c] -= lp * Bp[c];
+    }
+    const double r = 1.0 / diag;
+    for (int c = 0; c < m; ++c)
+        Bi[c] *= r;
+}
+
+/* Solve (L L') X = B in place for the n x m row-major B (L from cholesky). */
 static void cholesky_solve(int n, const double *L, ptrdiff_t ld, double *B, int m, ptrdiff_t ldb)
 {
-    for (int i = 0; i < n; ++i) {
-        double *Bi = B + i * ldb;
-        const double *Li = L + i * ld;
-        for (int p = 0; p < i; ++p) {
-            const double l = Li[p];
-            const double *Bp = B + p * ldb;
-            for (int c = 0; c < m; ++c)
-                Bi[c] -= l * Bp[c];
-        }
-        const double r = 1.0 / Li[i];
-        for (int c = 0; c < m; ++c)
-            Bi[c] *= r;
-    }
-    for (int i = n - 1; i >= 0; --i) {
-        double *Bi = B + i * ldb;
-        for (int p = i + 1; p < n; ++p) {
-            const double l = L[p * ld + i];
-            const double *Bp = B + p * ldb;
-            for (int c = 0; c < m; ++c)
-                Bi[c] -= l * Bp[c];
-        }
-        const double r = 1.0 / L[i * ld + i];
-        for (int c = 0; c < m; ++c)
-            Bi[c] *= r;
-    }
+    for (int i = 0; i < n; ++i)
+        substitute_row(B + i * ldb, B, ldb, L + i * ld, 1, 0, i, L[i * ld + i], m);
+    for (int i = n - 1; i >= 0; --i)
+        substitute_row(B + i * ldb, B, ldb, L + i, ld, i + 1, n, L[i * ld + i], m);
 }
 
 /*
@@ -307,36 +302,16 @@ static void cholesky_solve_blocked(int n, const double *L, ptrdiff_t ld, double 
         if (i0 > 0)
             gemm_tn(e - i0, m, i0, U + i0, n, B, ldb, B + i0 * ldb, ldb, SUB, B + i0 * ldb, ldb,
                     1, 0);
-        for (int i = i0; i < e; ++i) {
-            double *Bi = B + i * ldb;
-            for (int p = i0; p < i; ++p) {
-                const double l = L[i * ld + p];
-                const double *Bp = B + p * ldb;
-                for (int c = 0; c < m; ++c)
-                    Bi[c] -= l * Bp[c];
-            }
-            const double r = 1.0 / L[i * ld + i];
-            for (int c = 0; c < m; ++c)
-                Bi[c] *= r;
-        }
+        for (int i = i0; i < e; ++i)
+            substitute_row(B + i * ldb, B, ldb, L + i * ld, 1, i0, i, L[i * ld + i], m);
     }
     for (int i0 = ((n - 1) / MR) * MR; i0 >= 0; i0 -= MR) { /* L' X = Y */
         const int e = imin(n, i0 + MR);
         if (e < n)
             gemm_tn(e - i0, m, n - e, L + e * ld + i0, ld, B + e * ldb, ldb, B + i0 * ldb, ldb,
                     SUB, B + i0 * ldb, ldb, 1, 0);
-        for (int i = e - 1; i >= i0; --i) {
-            double *Bi = B + i * ldb;
-            for (int p = i + 1; p < e; ++p) {
-                const double l = L[p * ld + i];
-                const double *Bp = B + p * ldb;
-                for (int c = 0; c < m; ++c)
-                    Bi[c] -= l * Bp[c];
-            }
-            const double r = 1.0 / L[i * ld + i];
-            for (int c = 0; c < m; ++c)
-                Bi[c] *= r;
-        }
+        for (int i = e - 1; i >= i0; --i)
+            substitute_row(B + i * ldb, B, ldb, L + i, ld, i + 1, e, L[i * ld + i], m);
     }
 }
 
