@@ -183,7 +183,11 @@ def test_a_rerun_skips_finished_points(local_run):
 
 
 def test_a_killed_study_keeps_its_points_and_a_rerun_solves_each_point_once(tmp_path):
+    # The kill must land while the second point is being solved: J1's own ground and
+    # recovery knots (45, 25) give that point ~0.3 s on this machine (the tiny ones ~0.1 s,
+    # which the log could finish within one poll), and the log is polled every 2 ms.
     args = ["study", "J1", "--vary", "phases[1].height=0.01,0.015", *TINY_ARGS,
+            "--set", "phases[0].knots=45", "--set", "phases[3].knots=25",
             "--workers", "1", "--out", str(tmp_path), "--no-figure"]
     command = [sys.executable, "-c", "import sys; from rh5opt.cli import main; "
                "sys.exit(main(sys.argv[1:]))", *args]
@@ -192,7 +196,7 @@ def test_a_killed_study_keeps_its_points_and_a_rerun_solves_each_point_once(tmp_
     while time.monotonic() < deadline and proc.poll() is None:
         if (tmp_path / LOG).exists() and _events(tmp_path, "finished"):
             break
-        time.sleep(0.2)
+        time.sleep(0.002)
     assert proc.poll() is None, proc.communicate()
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
