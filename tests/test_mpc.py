@@ -313,3 +313,31 @@ def test_a_short_walk_under_mpc_in_mujoco(tmp_path: Path, capsys) -> None:
     for name in ("mpc_log.npz", "pd_log.npz", "mpc_updates.csv", "solution.npz"):
         assert (out / name).is_file()
     assert "stayed up" in printed
+
+
+def test_a_push_toward_the_swing_side_is_caught_by_moving_the_touchdown(tmp_path: Path) -> None:
+    """The short walk pushed sideways toward its swinging foot (600 N for 0.1 s from
+    0.22 s, mid swing): with the plan's footholds it falls after touchdown (measured at
+    0.90–0.98 s for 550–700 N); with the capture-point rule the right foot lands wider and
+    it stays up (up to 700 N; 900 N falls either way)."""
+    pytest.importorskip("mujoco")
+    import rh5opt
+    from tests.sim_data import WALK_SHORT, walk_short_dir
+
+    push = ["t=0.22,force=0,-600,0,duration=0.1"]
+    runs = {mode: rh5opt.mpc(WALK_SHORT, plan=walk_short_dir(), pushes=push, pd_baseline=False,
+                             write=False, figures=False, delay=0.01, footholds=mode, hold=0.6,
+                             horizon=0.15)
+            for mode in ("capture-point", "plan")}
+    assert runs["plan"].fell and runs["plan"].summary["foothold_shifts"] == []
+    caught = runs["capture-point"]
+    assert not caught.fell, caught.summary["fall_reason"]
+    (shift,) = caught.summary["foothold_shifts"]
+    assert shift["foot"] == "right" and shift["shift_m"][1] < -0.1 and shift["shift_m"][0] == 0.0
+    # the foot landed outward by at least half the shift (measured 0.115 m of 0.2 m: the
+    # robot leans toward it, so it meets the ground before the end of its swing)
+    log = caught.log
+    k = int(round(0.55 / (log.t[1] - log.t[0])))
+    moved = log.sole_position[k, 1, 1] - log.sole_position_ref[k, 1, 1]
+    assert moved < 0.5 * shift["shift_m"][1], moved
+    assert caught.summary["settings"]["footholds"]["mode"] == "capture-point"

@@ -41,6 +41,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--damping", type=float, default=1.0, metavar="F",
                         help="joint damping of the torque-controlled joints toward the MPC's velocity, as a "
                              "fraction of the simulator's PD damping (default 1; 0: the bare Riccati law)")
+    parser.add_argument("--footholds", choices=("capture-point", "plan"), default="capture-point",
+                        help="where the upcoming touchdown goes: moved by the capture-point rule when a "
+                             "push carries the robot past what the stance foot absorbs (default), or "
+                             "always the plan's")
     parser.add_argument("--hold", type=float, default=1.0, metavar="S",
                         help="hold the final posture for S seconds after the motion (default 1)")
     parser.add_argument("--push", action="append", default=[], metavar="t=T,force=FX,FY,FZ[,duration=D]",
@@ -67,6 +71,10 @@ def format_summary(s: dict) -> str:
              f"iterations median {it['median']:g}, max {it['max']}",
              "  base error max x, y, z: " + ", ".join(f"{1e3 * e:.1f}" for e in s["base_position_error_max_m"])
              + " mm"]
+    for shift in s.get("foothold_shifts", []):
+        dx, dy = shift["shift_m"]
+        lines.append(f"  {shift['foot']} touchdown at {shift['touchdown_s']:.2f} s moved by "
+                     f"{1e3 * dx:+.0f}, {1e3 * dy:+.0f} mm (capture point)")
     if "pd" in s:
         p = s["pd"]
         pd_state = f"FELL at {p['fall_time_s']:.3f} s ({p['fall_reason']})" if p["fell"] else "stayed up"
@@ -83,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     result = mpc(args.case, args.engine, horizon=args.horizon, rate=args.rate, max_iter=args.max_iter,
                  pushes=args.push, out=args.out, hold=args.hold, delay=args.delay,
                  pd_baseline=not args.no_pd, figures=not args.no_figures, progress=not args.quiet,
-                 plan=args.plan, damping=args.damping)
+                 plan=args.plan, damping=args.damping, footholds=args.footholds)
     print(format_summary(result.summary))
     print(f"results in {result.out_dir}")
     return 1 if result.fell else 0

@@ -71,14 +71,16 @@ class MPCController:
 
     def __init__(self, evaluator: ProblemEvaluator, plan: MPCPlan, settings: MPCSettings,
                  planned_q: np.ndarray, planned_v: np.ndarray, planned_tau: np.ndarray,
-                 n_joints: int, sim_step: float) -> None:
+                 n_joints: int, sim_step: float, footholds=None) -> None:
         """``planned_q``/``planned_v``: indices of the plan's joints in the simulated
         robot's q and v (after the base); ``planned_tau``: their places in its joint
-        torque vector of ``n_joints``."""
+        torque vector of ``n_joints``. ``footholds``: a
+        :class:`~rh5opt.mpc.footholds.FootholdAdaptation` run before each solve, or None."""
         self.evaluator = evaluator
         self.plan = plan
         self.settings = settings
         self.horizon = HorizonProblem(evaluator, plan)
+        self.footholds = footholds
         self.delay = DelayRule(settings.delay, sim_step)
         self.sim_step = float(sim_step)
         self._q_index = np.concatenate([np.arange(7), 7 + np.asarray(planned_q, dtype=int)])
@@ -116,6 +118,8 @@ class MPCController:
         k0 = plan.nearest_knot(t)
         n = plan.knots_for(k0, self.settings.horizon_s)
         start, cpu = time.perf_counter(), time.process_time()
+        if self.footholds is not None:
+            self.footholds.update(t, x, k0, n)
         self.horizon.set_window(k0, n, x)
         xs, us = self.horizon.guess(self._previous)
         solver = self._solver()

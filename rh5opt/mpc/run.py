@@ -17,7 +17,10 @@ loop of :func:`rh5opt.sim.runner.run_loop` with the torques of
   first step) made the ankle diverge within 10 ms and W2 fell at every touchdown without
   the damping (with ``damping`` 0.1 as well; 0.3 stays up, 1 tracks best);
 - the joints the plan's variant locked keep the simulation's joint PD toward their
-  locked posture (the plan treats them as rigid).
+  locked posture (the plan treats them as rigid);
+- before each solve the upcoming touchdown's references move by the capture-point rule of
+  :mod:`rh5opt.mpc.footholds` (``footholds="capture-point"``, the default; ``"plan"``
+  keeps the plan's footholds).
 
 The same motion under PD tracking (``rh5opt simulate``'s ``pd``) runs beside it, with the
 same pushes, for the comparison. Outputs (``out``, default ``results/<case>/mpc-<engine>``):
@@ -92,6 +95,23 @@ def check_settings(horizon_s: float, rate: float | None, max_iter: int, hold: fl
     DelayRule(delay, 1e-3)
 
 
+FOOTHOLD_MODES = ("capture-point", "plan")
+
+
+def foothold_setting(footholds: Any):
+    """The :class:`~rh5opt.mpc.footholds.FootholdRule` of ``footholds`` (None: ``"plan"``)."""
+    from rh5opt.mpc.footholds import FootholdRule
+
+    if isinstance(footholds, FootholdRule):
+        return footholds
+    if footholds == "capture-point":
+        return FootholdRule()
+    if footholds == "plan" or footholds is None:
+        return None
+    raise ValueError(f"footholds must be one of {', '.join(FOOTHOLD_MODES)} or a FootholdRule, "
+                     f"not {footholds!r}")
+
+
 def load_plan(path, case, problem) -> tuple[Any, list, list]:
     """``(solution, xs, us)`` of a solved result of ``case`` (a directory or its
     ``solution.npz``), checked against the case's ``problem``."""
@@ -133,14 +153,19 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
         delay: float | str = "measured", pd_baseline: bool = True, figures: bool = True,
         write: bool = True, progress: bool = False, falls: FallRules = FallRules(),
         gains: GainRule = GainRule(), engine_settings: dict | None = None,
-        verbose: bool = False, plan=None, damping: float = DEFAULT_DAMPING) -> MPCResult:
+        verbose: bool = False, plan=None, damping: float = DEFAULT_DAMPING,
+        footholds: Any = "capture-point") -> MPCResult:
     """Plan ``case`` (a name, path or :class:`~rh5opt.cases.Case`) and run it in ``engine``
     under the receding-horizon controller (see the module docstring).
 
     ``horizon`` seconds of knots per solve; ``rate`` updates per second (default: one per
     knot of the plan's first phase, 1/dt); ``max_iter`` box-FDDP iterations per update;
     ``delay``: ``"measured"`` (the solve's wall time) or fixed seconds; ``hold`` seconds
-    at the final posture after the motion. ``plan``: a result directory (or
+    at the final posture after the motion. ``footholds``: ``"capture-point"`` (default:
+    the upcoming touchdown moves by the capture-point rule of :mod:`rh5opt.mpc.footholds`
+    when a push carries the robot past what the stance foot absorbs), a
+    :class:`~rh5opt.mpc.footholds.FootholdRule` with other settings, or ``"plan"`` (the
+    plan's footholds, always). ``plan``: a result directory (or
     ``solution.npz``) of ``rh5opt solve`` of this case to follow instead of planning anew
     (it must be converged and have the case's knots). Bad input raises ValueError before
     anything is built or written; a fall is a result (``summary["fell"]``).
@@ -161,6 +186,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
     t_start = time.perf_counter()
     check_engine(engine)
     check_settings(horizon, rate, max_iter, hold, delay, damping)
+    foothold_rule = foothold_setting(footholds)
     case = case if isinstance(case, Case) else load_case(case)
     if case.count != 1:
         raise ValueError(f"case {case.name!r} chains {case.count} problems; rh5opt mpc follows "
@@ -208,8 +234,13 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
     sim = engine_class(engine)(model, torque_gains(rule_gains, planned_tau, damping), reference.dt, engine_settings)
     settings = MPCSettings(horizon_s=float(horizon), rate=rate, max_iter=int(max_iter), delay=delay,
                            th_stop=case.solver.th_stop)
+    adaptation = None
+    if foothold_rule is not None:
+        from rh5opt.mpc.footholds import FootholdAdaptation
+
+        adaptation = FootholdAdaptation(evaluator, plan, foothold_rule)
     controller = MPCController(evaluator, plan, settings, planned_q, planned_v, planned_tau,
-                               model.n_joints, reference.dt)
+                               model.n_joints, reference.dt, footholds=adaptation)
     x_start = controller.plan_state(reference.q[0], reference.v[0])
     try:
         controller.start(float(reference.t[0]), x_start)
@@ -258,6 +289,7 @@ def _summary(case, solution, plan, model, reference, controller, log, fall, wall
             "horizon_end": "the last running knot's u*, K toward the terminal state",
             "terminal_knot": "the plan's cost-to-go at the horizon's end: Vx d + d' Vxx d / 2, d = x - x*",
             "warm_start": "previous solution shifted by plan knot; the plan beyond it; x0 measured",
+            "footholds": _footholds_setting(controller.footholds),
         },
         "plan": {"converged": solution.converged, "status": solution.status, "cost": solution.cost,
                  "iterations": solution.iterations, "duration_s": plan.motion_end, "solve_time_s": plan_time},
@@ -273,6 +305,8 @@ def _summary(case, solution, plan, model, reference, controller, log, fall, wall
             "max": int(max(u.iterations for u in updates)) if updates else None},
         "converged_updates": sum(u.status == "converged" for u in updates),
         "pushes": [p.to_dict() for p in pushes],
+        "foothold_shifts": ([] if controller.footholds is None
+                            else [st.to_dict() for st in controller.footholds.steps if st.adapted_updates]),
         "fall_rules": rules.to_dict(),
         "simulated_s": simulated,
         **metrics,
@@ -286,6 +320,18 @@ def _summary(case, solution, plan, model, reference, controller, log, fall, wall
                                                   "base_position_error_max_m", "base_position_error_rms_m",
                                                   "base_position_error_range_m", "real_time_factor")}
     return summary
+
+
+def _footholds_setting(adaptation) -> dict:
+    if adaptation is None:
+        return {"mode": "plan"}
+    rule = adaptation.rule
+    return {"mode": "capture-point", "gain": rule.gain, "max_shift_m": rule.max_shift,
+            "min_width_m": rule.min_width, "freeze_s": rule.freeze_s,
+            "cop_margin_m": [float(m) for m in adaptation.margin],
+            "rule": "dp = gain * sign(dxi) max(|dxi| - margin, 0) * exp(omega (t_touchdown - t)), "
+                    "dxi the capture-point error (x, y); clipped; never narrower than min_width "
+                    "(null: the plan's width)"}
 
 
 def write_results(result: MPCResult, solution, model, out_dir: Path, figures: bool) -> list[Path]:

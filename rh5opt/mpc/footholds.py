@@ -1,0 +1,228 @@
+"""Foothold adaptation: where the next touchdown goes after a push.
+
+The horizon keeps the plan's knot structures and timing, so a push that carries the
+capture point past what the stance foot's CoP can absorb can only be caught by putting the
+swinging foot somewhere else. Before each solve this module moves the *references* of the
+upcoming touchdown (knot parameters: nothing is compiled) by the instantaneous capture
+point of the linear inverted pendulum (Pratt et al. 2006, Englsberger et al. 2011):
+
+    ξ = c + ċ / ω,   ω = √(g / c_z),   Δξ = ξ_measured(t) − ξ_plan(t)   (x, y),
+    e = sign(Δξ) · max(|Δξ| − m, 0)                                   (per axis),
+    Δp = gain · e · exp(ω (t_td − t)).
+
+``m`` (``cop_margin``, default a quarter of the foot's length and width: half the way
+from the sole's centre to its edge) is the part of the deviation the stance foot's CoP
+takes up by itself, so an unpushed run keeps the plan's footholds; the rest grows as
+``exp(ω t)`` while the CoP stays saturated, and ``Δp`` is where it will be at the planned
+touchdown time ``t_td``. ``Δp`` is clipped to ``max_shift`` per axis; sideways the soles
+stay at least ``min_width`` apart (default: the plan's own width, so a step only ever
+widens: measured on W2, narrowing steps toward the stance foot lowered the push the MPC
+survives toward that side from 187.5 N to 159 N), and ``Δp`` is frozen over the last
+``freeze_s`` before touchdown (the foot is already coming down).
+
+What moves: the swing's tracked placements by ``σ Δp`` (``σ`` the smoothstep of the
+swing's progress, 0 at lift-off, 1 at touchdown: the same at every update, so a steady
+``Δp`` gives one trajectory), the touchdown's landing target and every later reference
+of that foot by ``Δp`` (a later step of that foot starts where it landed). Swings are the
+running knots tracking a foot while another foot stands (a flight is not a step). A step
+keeps its last shift once it has landed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from rh5opt.evaluator import ProblemEvaluator
+from rh5opt.mpc.horizon import MPCPlan
+from rh5opt.phases import FEET
+
+GRAVITY = 9.81
+
+
+@dataclass(frozen=True)
+class FootholdRule:
+    """Settings of the capture-point rule (see the module docstring)."""
+
+    gain: float = 1.0
+    max_shift: float = 0.20      # m, per horizontal axis
+    min_width: float | None = None  # m, sideways between the soles; None: the plan's
+    freeze_s: float = 0.06       # s before touchdown
+    cop_margin: tuple[float, float] | None = None  # m, x and y; None: a quarter of the foot's size
+
+    def __post_init__(self) -> None:
+        width = 0.0 if self.min_width is None else self.min_width
+        margin = (0.0, 0.0) if self.cop_margin is None else tuple(self.cop_margin)
+        if len(margin) != 2:
+            raise ValueError(f"foothold rule: cop_margin must be two numbers (x, y), not {self.cop_margin!r}")
+        for name, value in (("gain", self.gain), ("max_shift", self.max_shift),
+                            ("min_width", width), ("freeze_s", self.freeze_s),
+                            ("cop_margin x", margin[0]), ("cop_margin y", margin[1])):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"foothold rule: {name} must be a finite number ≥ 0, not {value!r}")
+
+
+@dataclass
+class Step:
+    """One touchdown of the plan: ``foot``, its swing knots (running knots tracking it
+    while another foot stands), its impulse knot, lift-off and touchdown times, and the
+    shift in force (world x, y, z; z stays 0)."""
+
+    foot: str
+    swing: list[int]
+    impulse: int
+    t_lift: float
+    t_touchdown: float
+    shift: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    adapted_updates: int = 0
+    landed: bool = False
+
+    def to_dict(self) -> dict:
+        return {"foot": self.foot, "lift_off_s": self.t_lift, "touchdown_s": self.t_touchdown,
+                "shift_m": [float(self.shift[0]), float(self.shift[1])],
+                "adapted_updates": self.adapted_updates}
+
+
+def plan_steps(plan: MPCPlan) -> list[Step]:
+    """The touchdowns of the plan that follow a swing (see :class:`Step`), in time order."""
+    knots = plan.problem.knots
+    steps = []
+    for k, knot in enumerate(knots):
+        if knot.kind != "impulse":
+            continue
+        for foot in FEET:
+            swing, j = [], k - 1
+            while (j >= 0 and knots[j].kind == "running" and f"track_{foot}.ref" in knots[j].params
+                   and foot not in knots[j].contacts and knots[j].contacts):
+                swing.insert(0, j)
+                j -= 1
+            if swing and foot in knot.contacts:
+                steps.append(Step(foot, swing, k, float(plan.times[swing[0]]), float(plan.times[k])))
+    return steps
+
+
+def _smoothstep(s: float) -> float:
+    s = min(max(s, 0.0), 1.0)
+    return s * s * (3.0 - 2.0 * s)
+
+
+class FootholdAdaptation:
+    """The capture-point rule of the module docstring on the plan's evaluator.
+
+    :meth:`update` (before each solve) writes the parameters of the window's knots into the
+    evaluator of the plan's extended problem: the plan's own references plus the shifts of
+    the steps. ``steps`` records what was done.
+    """
+
+    def __init__(self, evaluator: ProblemEvaluator, plan: MPCPlan, rule: FootholdRule = FootholdRule()) -> None:
+        self.evaluator, self.plan, self.rule = evaluator, plan, rule
+        robot = plan.problem.robot
+        if rule.cop_margin is not None:
+            self.margin = np.asarray(rule.cop_margin, dtype=float)
+        elif robot.foot_size is not None:
+            self.margin = 0.25 * np.asarray(robot.foot_size, dtype=float)
+        else:
+            raise ValueError("the foothold rule needs a cop_margin for a robot without a foot size")
+        self.model = robot.model
+        self.data = self.model.createData()
+        self.steps = plan_steps(plan)
+        self._original = [evaluator.knot_parameters(k) for k in range(plan.T)]
+        self._layouts = [knot.structure.param_layout for knot in plan.problem.knots]
+        nq = self.model.nq
+        self._planned_com = [self._com(x[:nq], x[nq:]) for x in plan.xs]
+        self._width = {id(step): self._planned_width(step) for step in self.steps}
+
+    def _com(self, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        c = pin.centerOfMass(self.model, self.data, q, v)
+        return np.array(c), np.array(self.data.vcom[0])
+
+    def capture_point_error(self, t: float, x: np.ndarray) -> tuple[np.ndarray, float]:
+        """``(Δξ, ω)``: the measured minus the planned capture point (x, y) at ``t`` (the
+        plan's at its knot nearest in time)."""
+        nq = self.model.nq
+        c, v = self._com(x[:nq], x[nq:])
+        c_ref, v_ref = self._planned_com[self.plan.nearest_knot(t)]
+        omega = math.sqrt(GRAVITY / max(float(c_ref[2]), 0.1))
+        return (c[:2] + v[:2] / omega) - (c_ref[:2] + v_ref[:2] / omega), omega
+
+    def shift_for(self, step: Step, t: float, dxi: np.ndarray, omega: float) -> np.ndarray:
+        """The rule's ``Δp`` (x, y, 0) for ``step`` at ``t`` from the capture-point error."""
+        rule = self.rule
+        excess = np.sign(dxi) * np.maximum(np.abs(dxi) - self.margin, 0.0)
+        shift = np.zeros(3)
+        shift[:2] = np.clip(rule.gain * excess * math.exp(omega * (step.t_touchdown - t)),
+                            -rule.max_shift, rule.max_shift)
+        side, y_land, y_other = self._width[id(step)]
+        if side:
+            width = abs(y_land - y_other) if rule.min_width is None else rule.min_width
+            y_new = y_land + shift[1]
+            if side * (y_new - y_other) < width:
+                shift[1] = y_other + side * width - y_land
+        return shift
+
+    def update(self, t: float, x: np.ndarray, k0: int, n: int) -> None:
+        """Before the solve of the window ``k0 .. k0+n`` measured at ``t`` in state ``x``."""
+        dxi, omega = self.capture_point_error(t, x)
+        for step in self.steps:
+            if step.landed:
+                continue
+            if t >= step.t_touchdown - 1e-9:
+                step.landed = True
+            elif step.t_lift - 1e-9 <= t <= step.t_touchdown - self.rule.freeze_s:
+                step.shift = self.shift_for(step, t, dxi, omega)
+                step.adapted_updates += bool(step.shift.any())
+        self._apply(k0, min(k0 + n + 1, self.plan.T))
+
+    def _planned_width(self, step: Step) -> tuple[float, float, float]:
+        """``(side, y_land, y_other)``: the planned landing and the stance sole sideways (at
+        lift-off); side ±1 (0 for a robot without soles)."""
+        soles = self.plan.problem.robot.soles
+        land = self._slot(step.impulse, f"land_{step.foot}.ref")
+        if land is not None:
+            y_land = float(self._original[step.impulse][land][1])
+        else:  # no landing cost: the last tracked placement
+            track = self._slot(step.swing[-1], f"track_{step.foot}.ref")
+            y_land = float(self._original[step.swing[-1]][track][10])
+        if soles is None:
+            return 0.0, y_land, 0.0
+        q = self.plan.xs[step.swing[0]][: self.model.nq]
+        pin.framesForwardKinematics(self.model, self.data, q)
+        other = soles[1 - FEET.index(step.foot)]
+        y_other = float(self.data.oMf[self.model.getFrameId(other)].translation[1])
+        return math.copysign(1.0, y_land - y_other), y_land, y_other
+
+    def _slot(self, k: int, name: str) -> slice | None:
+        slot = self._layouts[k].slots.get(name)
+        if slot is None:
+            return None
+        start, n = slot
+        return slice(start, start + n)
+
+    def parameters(self, k: int) -> np.ndarray:
+        """Knot ``k``'s parameters under the shifts in force."""
+        p = self._original[k].copy()
+        for step in self.steps:
+            if not step.shift.any() or k < step.swing[0]:
+                continue
+            if k <= step.swing[-1]:
+                s = _smoothstep((self.plan.times[k + 1] - step.t_lift) / (step.t_touchdown - step.t_lift))
+            else:
+                s = 1.0
+            foot = step.foot
+            for name in (f"track_{foot}.ref", f"land_{foot}.ref", f"{foot}_ref"):
+                sl = self._slot(k, name)
+                if sl is None:
+                    continue
+                at = sl.start + (9 if sl.stop - sl.start == 12 else 0)  # a placement: R, then p
+                p[at:at + 3] += s * step.shift
+        return p
+
+    def _apply(self, start: int, stop: int) -> None:
+        ev = self.evaluator
+        for k in range(start, stop):
+            p = self.parameters(k)
+            if not np.array_equal(p, ev.knot_parameters(k)):
+                ev.set_knot_parameters(k, p)

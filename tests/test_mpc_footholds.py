@@ -1,0 +1,169 @@
+"""rh5opt.mpc.footholds: the capture-point rule that moves the upcoming touchdown after a push.
+
+On the tiny biped's one step (two swing knots, an impulse); the closed-loop effect on W2
+is measured in the README (a push that PD tracking and the plan's footholds do not
+survive), not here: it takes minutes.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rh5opt.mpc.footholds import FootholdAdaptation, FootholdRule, plan_steps
+
+TINY = Path(__file__).resolve().parent / "data" / "tiny-biped.toml"
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    from rh5opt.cases import load_case
+    from rh5opt.evaluator import ProblemEvaluator
+    from rh5opt.mpc.horizon import extend_plan, solve_reference
+    from rh5opt.solve import solve_problem
+
+    case = load_case(TINY)
+    problem = case.build(case.robot(), index=0)
+    part = solve_problem(case, problem, max_iter=200, verbose=False)
+    assert part.result.converged, part.result.status
+    plan = extend_plan(problem, part.result.xs, part.result.us, horizon_s=0.09, hold_s=0.06)
+    evaluator = ProblemEvaluator(plan.problem, verbose=False)
+    solve_reference(plan, evaluator, th_stop=1e-10)
+    return plan, evaluator
+
+
+@pytest.fixture
+def adaptation(tiny):
+    plan, evaluator = tiny
+    original = [evaluator.knot_parameters(k) for k in range(plan.T)]
+    made = []
+
+    def make(**rule):
+        a = FootholdAdaptation(evaluator, plan, FootholdRule(**rule))
+        made.append(a)
+        return a
+
+    yield make
+    for k, p in enumerate(original):  # the evaluator is the module's: leave it as found
+        evaluator.set_knot_parameters(k, p)
+
+
+def _slot(knot, name):
+    start, n = knot.structure.param_layout.slots[name]
+    return slice(start, start + n)
+
+
+def _sideways_push(plan, k, speed):
+    """The plan's state at knot ``k`` with the whole robot also moving sideways (world y)
+    at ``speed``: the base's linear velocity (in its own axes) changed by ``Rᵀ (0, speed, 0)``
+    moves every body, and so the CoM, by that much."""
+    import pinocchio as pin
+
+    x = plan.xs[k].copy()
+    nq = plan.problem.robot.model.nq
+    R = pin.Quaternion(*np.roll(x[3:7], 1)).toRotationMatrix()  # (x, y, z, w) -> w first
+    x[nq:nq + 3] += R.T @ np.array([0.0, speed, 0.0])
+    return x
+
+
+def test_the_plans_steps_are_its_swings_beside_a_stance_foot(tiny) -> None:
+    plan, _ = tiny
+    steps = plan_steps(plan)
+    assert len(steps) == 1
+    step = steps[0]
+    knots = plan.problem.knots
+    assert step.foot == "right" and knots[step.impulse].kind == "impulse"
+    assert step.swing == [k for k, kn in enumerate(knots) if kn.phase.startswith("right step")] == [2, 3]
+    assert step.t_lift == pytest.approx(plan.times[2]) and step.t_touchdown == pytest.approx(plan.times[4])
+
+
+def test_without_a_push_the_plans_references_stay(tiny, adaptation) -> None:
+    plan, evaluator = tiny
+    before = [evaluator.knot_parameters(k) for k in range(plan.T)]
+    a = adaptation(freeze_s=0.0)
+    for k in (2, 3):
+        a.update(float(plan.times[k]), plan.xs[k], k, 3)
+    assert not a.steps[0].shift.any()
+    for k in range(plan.T):
+        assert np.array_equal(evaluator.knot_parameters(k), before[k])
+
+
+def test_a_push_outward_moves_the_touchdown_by_the_capture_point_rule(tiny, adaptation) -> None:
+    plan, evaluator = tiny
+    knots = plan.problem.knots
+    before = [evaluator.knot_parameters(k) for k in range(plan.T)]
+    a = adaptation(freeze_s=0.0)
+    step = a.steps[0]
+    k = 2
+    t = float(plan.times[k])
+    x = _sideways_push(plan, k, -0.3)  # toward the right (swinging) foot's side
+    dxi, omega = a.capture_point_error(t, x)
+    margin = 0.25 * np.array(plan.problem.robot.foot_size)
+    assert dxi[0] == pytest.approx(0.0, abs=1e-9)
+    assert dxi[1] == pytest.approx(-0.3 / omega, rel=1e-9)
+    a.update(t, x, k, 3)
+    expected = -(0.3 / omega - margin[1]) * math.exp(omega * (step.t_touchdown - t))
+    assert -0.2 < expected < -0.01  # inside the clip: the rule itself is checked
+    assert step.shift[1] == pytest.approx(expected, rel=1e-9)
+    assert step.shift[0] == 0.0 and step.shift[2] == 0.0
+    # the landing target moves by the whole shift, the swing by the smoothstep of its progress
+    land = _slot(knots[4], "land_right.ref")
+    p4 = evaluator.knot_parameters(4)
+    assert p4[land][1] - before[4][land][1] == pytest.approx(expected, rel=1e-12)
+    assert np.array_equal(p4[land][[0, 2]], before[4][land][[0, 2]])
+    for j, s in ((2, 0.5), (3, 1.0)):  # knot ends at 1/2 and 2/2 of the swing
+        track = _slot(knots[j], "track_right.ref")
+        d = evaluator.knot_parameters(j)[track] - before[j][track]
+        assert np.allclose(d[:9], 0.0) and np.allclose(d[9:], [0.0, s * s * (3 - 2 * s) * expected, 0.0])
+    for j in (0, 1, 5, 6):  # no other reference of the plan moves
+        assert np.array_equal(evaluator.knot_parameters(j), before[j])
+
+
+def test_a_step_never_narrows_the_stance_and_is_clipped(tiny, adaptation) -> None:
+    plan, _ = tiny
+    t, k = float(plan.times[2]), 2
+    inward = adaptation(freeze_s=0.0)
+    inward.update(t, _sideways_push(plan, k, +0.3), k, 3)  # toward the stance foot
+    assert inward.steps[0].shift[1] == pytest.approx(0.0, abs=1e-12)
+    allowed = adaptation(freeze_s=0.0, min_width=0.0)
+    allowed.update(t, _sideways_push(plan, k, +0.3), k, 3)
+    assert allowed.steps[0].shift[1] > 0.01
+    far = adaptation(freeze_s=0.0, max_shift=0.05)
+    far.update(t, _sideways_push(plan, k, -3.0), k, 3)
+    assert far.steps[0].shift[1] == pytest.approx(-0.05)
+
+
+def test_the_shift_is_frozen_before_touchdown_and_kept_after(tiny, adaptation) -> None:
+    plan, evaluator = tiny
+    a = adaptation(freeze_s=0.035)  # knot 3 starts 0.03 s before touchdown: frozen
+    a.update(float(plan.times[2]), _sideways_push(plan, 2, -0.3), 2, 3)
+    shift = a.steps[0].shift.copy()
+    assert shift[1] < 0
+    a.update(float(plan.times[3]), _sideways_push(plan, 3, -1.0), 3, 3)
+    assert np.array_equal(a.steps[0].shift, shift)
+    a.update(float(plan.times[5]), plan.xs[5], 5, 2)  # landed: kept, and so is the landed foot's place
+    assert a.steps[0].landed and np.array_equal(a.steps[0].shift, shift)
+
+
+@pytest.mark.parametrize("rule, message", [
+    (dict(gain=-1.0), "gain"), (dict(max_shift=float("nan")), "max_shift"),
+    (dict(cop_margin=(0.1,)), "cop_margin"), (dict(min_width=-0.1), "min_width"),
+])
+def test_a_bad_rule_is_refused(rule, message) -> None:
+    with pytest.raises(ValueError, match=message):
+        FootholdRule(**rule)
+
+
+def test_an_unknown_foothold_mode_is_refused(tmp_path: Path, capsys) -> None:
+    from rh5opt.cli import main
+    from rh5opt.mpc.run import foothold_setting
+
+    with pytest.raises(ValueError, match="capture-point, plan"):
+        foothold_setting("raibert")
+    out = tmp_path / "out"
+    assert main(["mpc", str(TINY), "--footholds", "raibert", "--out", str(out)]) == 2
+    assert not out.exists()
+    assert "--footholds" in capsys.readouterr().err
