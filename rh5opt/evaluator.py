@@ -168,6 +168,12 @@ class ProblemEvaluator:
             self._native_problem = build_native_problem(self) or False
         return self._native_problem or None
 
+    def knot_group(self, k: int) -> tuple[int, int]:
+        """``(group, row)``: knot ``k``'s structure group (index into ``groups``, the order of
+        :meth:`native_problem`'s structures) and its row in that group's parameters."""
+        self._check_knot_index(k)
+        return int(self._group_of[k]), int(self._row_of[k])
+
     # -- knot parameters ----------------------------------------------------------------
     def knot_parameters(self, k: int) -> np.ndarray:
         """A copy of knot ``k``'s parameter vector (its references; ``k == T``: terminal).

@@ -41,6 +41,20 @@ class Quadratic(Activation):
         return ca.DM.ones(r.shape[0], 1)
 
 
+class Linear(Activation):
+    """``Σ rᵢ``: a linear term (gradient ones, Hessian zero), e.g. ``g·d`` as a residual of
+    one row."""
+
+    def value(self, r):
+        return ca.sum1(r)
+
+    def gradient(self, r):
+        return ca.DM.ones(r.shape[0], 1)
+
+    def hessian_diagonal(self, r):
+        return ca.DM.zeros(r.shape[0], 1)
+
+
 @dataclass
 class WeightedQuadratic(Activation):
     """``½ Σ wᵢ rᵢ²`` (``weights`` are the ``wᵢ``, i.e. already squared ω)."""

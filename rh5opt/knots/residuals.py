@@ -103,6 +103,46 @@ class StateResidual(Residual):
 
 
 @dataclass
+class TangentLinearResidual(Residual):
+    """``A (x ⊖ x_ref)``: a linear map of the state's tangent deviation, ``A`` (``nr × 2nv``)
+    and ``x_ref`` knot parameters. ``triangular``: ``A`` is square upper-triangular and only
+    its triangle is a parameter (row by row), so that ``½‖r‖²`` is a quadratic form
+    ``½ dᵀ AᵀA d`` whose Gauss-Newton Hessian costs a third of a dense one (the MPC's
+    cost-to-go, :mod:`rh5opt.mpc.cost_to_go`)."""
+
+    nr: int
+    triangular: bool = False
+
+    def __post_init__(self):
+        if isinstance(self.nr, bool) or int(self.nr) != self.nr or self.nr < 1:
+            raise ValueError(f"a tangent linear residual needs nr ≥ 1 rows, not {self.nr!r}")
+        self.nr = int(self.nr)
+
+    def matrix(self, ctx, name) -> ca.SX:
+        ndx = 2 * ctx.nv
+        if self.triangular:
+            if self.nr != ndx:
+                raise ValueError(f"a triangular map is square: nr = {ndx}, not {self.nr}")
+            entries = _param(ctx, name + ".A", ndx * (ndx + 1) // 2)
+            A = ca.SX(ndx, ndx)
+            at = 0
+            for i in range(ndx):
+                A[i, i:] = entries[at:at + ndx - i].T
+                at += ndx - i
+            return A
+        return ca.reshape(_param(ctx, name + ".A", self.nr * ndx), self.nr, ndx)
+
+    def expr(self, ctx, name):
+        nq = ctx.nq
+        ref = _param(ctx, name + ".ref", nq + ctx.nv)
+        d = ca.vertcat(difference(ctx.model, ref[:nq], ctx.q), ctx.v - ref[nq:])
+        return ca.mtimes(self.matrix(ctx, name), d)
+
+    def parameters(self, name):
+        return {name + ".ref": None, name + ".A": None}
+
+
+@dataclass
 class ControlResidual(Residual):
     """``u - u_ref``."""
 

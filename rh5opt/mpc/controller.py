@@ -25,7 +25,9 @@ import numpy as np
 
 from rh5opt.evaluator import ProblemEvaluator
 from rh5opt.mpc.horizon import HorizonProblem, MPCPlan
+from rh5opt.mpc.native import NativeHorizon
 from rh5opt.mpc.policy import DelayRule, Policy, next_tick
+from rh5opt.runtime.library import NativeUnavailable, warn_once
 from rh5opt.solvers import BoxFDDP
 
 
@@ -64,6 +66,7 @@ class MPCSettings:
     delay: float | str = "measured"
     th_stop: float = 1e-7
     solver_options: dict = field(default_factory=dict)
+    native: bool = True  # solve windows in C (rh5opt.mpc.native) where it can be built
 
 
 class MPCController:
@@ -89,6 +92,7 @@ class MPCController:
         self._tau = np.zeros(n_joints)
         self._nq = plan.problem.robot.model.nq
         self._solvers: dict[tuple, BoxFDDP] = {}
+        self.native: NativeHorizon | None = None
         self._previous: tuple | None = None
         self.updates: list[Update] = []
         self.failed = 0
@@ -122,20 +126,49 @@ class MPCController:
             self.footholds.update(t, x, k0, n)
         self.horizon.set_window(k0, n, x)
         xs, us = self.horizon.guess(self._previous)
-        solver = self._solver()
-        result = solver.solve(xs, us, max_iter=self.settings.max_iter, is_feasible=False,
-                              init_reg=solver.reg_min)
-        ok = result.status != "nan" and all(np.all(np.isfinite(u)) for u in result.us)
+        solved = self._solve_native(xs, us) if self.native is not None else None
+        if solved is None:
+            solver = self._solver()
+            result = solver.solve(xs, us, max_iter=self.settings.max_iter, is_feasible=False,
+                                  init_reg=solver.reg_min)
+            solved = (result.status, result.iterations, float(result.cost), float(result.stop),
+                      result.xs, result.us, solver.K)
+        status, iterations, cost, stop, xs_out, us_out, gains = solved
+        ok = status != "nan" and all(np.all(np.isfinite(u)) for u in us_out)
         policy = None
         if ok:
             times = plan.times[k0:k0 + n + 1]
-            policy = Policy(k0, times, plan.dts()[k0:k0 + n], [x.copy() for x in result.xs],
-                            [u.copy() for u in result.us], [K.copy() for K in solver.K], t)
+            policy = Policy(k0, times, plan.dts()[k0:k0 + n], [np.array(x) for x in xs_out],
+                            [np.array(u) for u in us_out], [np.array(K) for K in gains], t)
             self._previous = (k0, policy.xs, policy.us)
         elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
-        record = Update(t, t, k0, n, result.iterations, elapsed, cpu, result.status, float(result.cost),
-                        float(result.stop), ok)
+        record = Update(t, t, k0, n, iterations, elapsed, cpu, status, cost, stop, ok)
         return policy, record
+
+    def _solve_native(self, xs, us):
+        """The window solved in C, or None where the C solve could not run it (a function
+        or KKT failure: the Python loop redoes it)."""
+        out, K, us_out = self.native.solve(xs, us, self.settings.max_iter)
+        if out.status in ("assembly_failure", "function_failure"):
+            warn_once(f"mpc-native:{out.status}",
+                      f"rh5opt: the C horizon solve stopped with {out.status}; that update is redone "
+                      "by the Python loop (about 3x the time)")
+            return None
+        return out.status, out.iterations, out.cost, out.stop, list(out.xs), us_out, K
+
+    def _start_native(self) -> None:
+        import inspect
+
+        from rh5opt.solvers.ddp import DDP
+
+        options = dict(self.settings.solver_options)
+        reg_min = options.get("reg_min", inspect.signature(DDP.__init__).parameters["reg_min"].default)
+        try:
+            self.native = NativeHorizon(self.horizon, {"th_stop": self.settings.th_stop, **options}, reg_min)
+        except NativeUnavailable as exc:
+            warn_once(f"mpc-native:{exc}", f"rh5opt: the MPC's horizon solves run the Python loop "
+                      f"over the compiled knots ({exc}), about 3x slower per update than in C")
+            self.native = None
 
     def max_knots(self) -> int:
         """The most knots with dynamics a horizon of the plan holds."""
@@ -151,6 +184,8 @@ class MPCController:
         """Build the horizon's maps, then the first solve, before the clock starts: in
         force at once."""
         self.horizon.prepare(self.max_knots())
+        if self.settings.native:
+            self._start_native()
         policy, record = self.solve_at(t0, x0)
         if policy is None:
             raise RuntimeError(f"the first MPC solve failed ({record.status})")

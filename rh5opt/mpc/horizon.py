@@ -209,12 +209,13 @@ class HorizonProblem:
         self.terminal = CostToGo(self.model, self.plan.xs[e], self.plan.Vx[e], self.plan.Vxx[e])
         # per structure group: (group, horizon positions, plan rows in the group)
         rows = []
-        plan_index = list(range(k0, k0 + n))
+        where = [ev.knot_group(k) for k in range(k0, k0 + n)]
         for gi, g in enumerate(ev.groups):
-            positions = [i for i, k in enumerate(plan_index) if ev._group_of[k] == gi]
+            positions = [i for i, (group, _) in enumerate(where) if group == gi]
             if positions:
-                rows.append((gi, g, np.array(positions), ev._row_of[[plan_index[i] for i in positions]]))
+                rows.append((gi, g, np.array(positions), np.array([where[i][1] for i in positions])))
         self._rows = rows
+        self.structure_of = [group for group, _ in where]
 
     def plan_index(self, i: int) -> int:
         """The plan knot of horizon knot ``i`` (``i == T``: the knot whose cost-to-go ends it)."""

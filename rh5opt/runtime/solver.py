@@ -160,13 +160,25 @@ class NativeSolver:
                  log_capacity: int = 1000, library: RuntimeLibrary | None = None) -> None:
         self.library = library if library is not None else load_library()
         self.lib = self.library.kernels
+        self._settings_dict = dict(settings)
+        self._workspace: np.ndarray | None = None
+        self.retarget(problem, nus, bounded, u_lb, u_ub, log_capacity=log_capacity)
+
+    def retarget(self, problem: NativeProblem, nus: Sequence[int],
+                 bounded: Sequence[bool] | None = None,
+                 u_lb: Sequence[np.ndarray | None] | None = None,
+                 u_ub: Sequence[np.ndarray | None] | None = None, *,
+                 log_capacity: int | None = None) -> None:
+        """Make this solver one of another ``problem`` (same settings), in the same
+        workspace where it is large enough (grown otherwise): a receding horizon moves from
+        window to window without allocating (``rh5_solver_init`` costs a memset of the
+        workspace, ~1 ms per 10 MB)."""
         self.problem = problem
         self.nus = [int(n) for n in nus]
         self.offsets = np.concatenate([[0], np.cumsum(self.nus)]).astype(int)
         self.nu_total = int(self.offsets[-1])
-        self._settings_dict = dict(settings)
         self._bounds = (bounded, u_lb, u_ub)
-        self._build(log_capacity)
+        self._build(self.log_capacity if log_capacity is None else log_capacity)
 
     # ------------------------------------------------------------------ setup
     def _build(self, log_capacity: int) -> None:
@@ -211,7 +223,8 @@ class NativeSolver:
         size = self.lib.rh5_solver_workspace_size(ctypes.byref(cp))
         if size < 0:
             raise ValueError("the native solver rejects this problem description")
-        self._workspace = np.zeros(size // 8 + 1)  # float64: 8-byte aligned
+        if self._workspace is None or self._workspace.nbytes < size + 8:
+            self._workspace = np.zeros(size // 8 + 1)  # float64: 8-byte aligned
         handle = ctypes.c_void_p()
         code = self.lib.rh5_solver_init(_address(self._workspace), self._workspace.nbytes,
                                         ctypes.byref(cp), ctypes.byref(settings),
@@ -292,6 +305,14 @@ class NativeSolver:
         K = [K_all[o[t] * ndx:o[t + 1] * ndx].reshape(-1, ndx) for t in range(len(self.nus))]
         k = [k_all[o[t]:o[t + 1]] for t in range(len(self.nus))]
         return list(Vx), list(Vxx), K, k
+
+    def gains(self) -> list[np.ndarray]:
+        """The feedback gains ``K`` of :meth:`policy` alone (without copying the value
+        function: what an MPC applies)."""
+        ndx = self.problem.ndx
+        K_all = self._array(self.lib.rh5_solver_K, max(self.nu_total, 1) * ndx)
+        o = self.offsets
+        return [K_all[o[t] * ndx:o[t + 1] * ndx].reshape(-1, ndx) for t in range(len(self.nus))]
 
     def controls(self, us: np.ndarray) -> list[np.ndarray]:
         o = self.offsets

@@ -1,0 +1,133 @@
+"""rh5opt.mpc.native and rh5opt.mpc.cost_to_go: horizon windows solved in one C call.
+
+Oracles: the numpy cost-to-go (:class:`rh5opt.mpc.horizon.CostToGo`) for the compiled
+terminal, and the Python box-FDDP loop on the same window for the C solve (iterates,
+controls and feedback gains), on the tiny biped's plan.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+TINY = Path(__file__).resolve().parent / "data" / "tiny-biped.toml"
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    from rh5opt.cases import load_case
+    from rh5opt.evaluator import ProblemEvaluator
+    from rh5opt.mpc.horizon import extend_plan, solve_reference
+    from rh5opt.solve import solve_problem
+
+    case = load_case(TINY)
+    problem = case.build(case.robot(), index=0)
+    part = solve_problem(case, problem, max_iter=200, verbose=False)
+    assert part.result.converged, part.result.status
+    plan = extend_plan(problem, part.result.xs, part.result.us, horizon_s=0.09, hold_s=0.06)
+    evaluator = ProblemEvaluator(plan.problem, verbose=False)
+    solve_reference(plan, evaluator, th_stop=1e-10)
+    return plan, evaluator
+
+
+def _near(ev, x, scale, seed):
+    rng = np.random.default_rng(seed)
+    return ev.integrate(x, scale * rng.standard_normal(ev.ndx))
+
+
+def test_the_compiled_cost_to_go_is_the_numpy_one(tiny) -> None:
+    """Value, gradient and Gauss-Newton Hessian (Jᵀ Vxx J) of the compiled terminal equal
+    the numpy model's at states off the reference, to round-off; ``Vxx`` is that of the
+    plan (positive definite here: the factor changes nothing)."""
+    from rh5opt.knots.compiled import compile_structures
+    from rh5opt.evaluator import knot_flags
+    from rh5opt.knots import assemble
+    from rh5opt.mpc.cost_to_go import cost_to_go_parameters, cost_to_go_structure
+    from rh5opt.mpc.horizon import CostToGo
+
+    plan, ev = tiny
+    structure = cost_to_go_structure(ev.problem.terminal.structure)
+    F = compile_structures([structure], flags=knot_flags(), verbose=False)[0]
+    e = 4
+    assert np.linalg.eigvalsh(0.5 * (plan.Vxx[e] + plan.Vxx[e].T)).min() > 0
+    p = cost_to_go_parameters(structure, plan.xs[e], plan.Vx[e], plan.Vxx[e])
+    reference = CostToGo(ev.model, plan.xs[e], plan.Vx[e], plan.Vxx[e])
+    for seed in range(3):
+        x = _near(ev, plan.xs[e], 0.05, seed)
+        val = F.calc(x, np.zeros(0), p)
+        blocks = dict(zip(F.blocks, F.diff(x, np.zeros(0), p, np.zeros(0))))
+        der = assemble(F, {k: np.asarray(v)[None] for k, v in blocks.items()})
+        cost, grad, hess = reference.derivatives(x)
+        assert float(val[1]) == pytest.approx(cost, rel=1e-9, abs=1e-12)
+        np.testing.assert_allclose(der.Lz[0], grad, rtol=1e-9, atol=1e-9 * np.abs(grad).max())
+        np.testing.assert_allclose(der.Lzz[0], hess, rtol=1e-9, atol=1e-9 * np.abs(hess).max())
+
+
+def test_a_semidefinite_value_hessian_is_factored_with_its_negative_round_off_removed() -> None:
+    from rh5opt.mpc.cost_to_go import factor
+
+    rng = np.random.default_rng(3)
+    Q, _ = np.linalg.qr(rng.standard_normal((6, 6)))
+    lam = np.array([4.0, 2.0, 1.0, 0.5, 0.0, -1e-13])
+    U = factor((Q * lam) @ Q.T)
+    assert np.allclose(np.tril(U, -1), 0.0)
+    np.testing.assert_allclose(U.T @ U, (Q * np.maximum(lam, 0)) @ Q.T, atol=1e-10)
+
+
+@pytest.mark.parametrize("iterations", [1, 3])
+@pytest.mark.parametrize("k0", [0, 2])
+def test_a_window_solved_in_c_is_the_python_loops_solve(tiny, k0, iterations) -> None:
+    """From a perturbed state (k0 = 2: the window crosses the impulse), the C solve's
+    states, controls and gains equal those of box-FDDP's Python loop on the same window
+    to 1e-8 (relative)."""
+    from rh5opt.mpc.horizon import HorizonProblem
+    from rh5opt.mpc.native import NativeHorizon
+    from rh5opt.solvers import BoxFDDP
+
+    plan, ev = tiny
+    horizon = HorizonProblem(ev, plan)
+    n = plan.knots_for(k0, 0.09)
+    x0 = _near(ev, plan.xs[k0], 2e-3, seed=k0)
+    horizon.set_window(k0, n, x0)
+    xs, us = horizon.guess(None)
+    xs[0] = x0.copy()
+    native = NativeHorizon(horizon, {"th_stop": 1e-12}, 1e-9)
+    out, K_c, us_c = native.solve([x.copy() for x in xs], [u.copy() for u in us], iterations)
+    solver = BoxFDDP(horizon, th_stop=1e-12, backend="python")
+    ref = solver.solve(xs, us, max_iter=iterations, is_feasible=False, init_reg=1e-9)
+    assert out.iterations == ref.iterations == iterations and out.status == ref.status
+    assert out.cost == pytest.approx(ref.cost, rel=1e-9)
+    for a, b in zip(out.xs, ref.xs):
+        np.testing.assert_allclose(a, b, rtol=1e-8, atol=1e-10)
+    for a, b in zip(us_c, ref.us):
+        np.testing.assert_allclose(a, b, rtol=1e-8, atol=1e-8 * max(1.0, np.abs(b).max(initial=0.0)))
+    for a, b in zip(K_c, solver.K):
+        if b.size:
+            np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-7 * np.abs(b).max())
+    assert native.shapes == 1  # one window: the solver was made once
+
+
+def test_moving_to_a_window_of_another_shape_reuses_the_solver_and_solves_it_alike(tiny) -> None:
+    """The run's one C solver, retargeted from one window to a window of other structures
+    (in its own workspace), solves that window exactly as a solver made for it."""
+    from rh5opt.mpc.horizon import HorizonProblem
+    from rh5opt.mpc.native import NativeHorizon
+
+    plan, ev = tiny
+    results = []
+    for path in ([0, 2], [2]):
+        horizon = HorizonProblem(ev, plan)
+        native = NativeHorizon(horizon, {"th_stop": 1e-12}, 1e-9)
+        for k0 in path:
+            horizon.set_window(k0, plan.knots_for(k0, 0.09), _near(ev, plan.xs[k0], 2e-3, seed=k0))
+            xs, us = horizon.guess(None)
+            out, K, us_out = native.solve(xs, us, 2)
+        results.append((out, K, native.shapes))
+    (a, Ka, shapes_a), (b, Kb, shapes_b) = results
+    assert shapes_a == 2 and shapes_b == 1
+    assert a.iterations == b.iterations and a.cost == b.cost
+    np.testing.assert_array_equal(a.xs, b.xs)
+    for x, y in zip(Ka, Kb):
+        np.testing.assert_array_equal(x, y)
