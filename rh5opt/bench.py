@@ -412,3 +412,67 @@ def format_node_table(rows: list[NodeBench]) -> str:
         lines.append(f"{b.name:<20}{b.knots:>6}{b.ours_us:>11.1f}{b.peer_us:>14.1f}{b.ratio:>7.2f}"
                      f"{b.instructions:>10}")
     return "\n".join(lines)
+
+
+# --- MPC updates ------------------------------------------------------------------------------
+
+
+@dataclass
+class MPCBench:
+    """One case's closed loop under MPC, its windows solved in C and by the Python loop."""
+
+    case: str
+    knots_per_horizon: list
+    rate_hz: float
+    runs: dict  # "C" / "Python loop" -> the run's mpc.json keys used here
+
+
+def bench_mpc(case_name: str, horizon: float = 0.6, engine: str = "mujoco") -> MPCBench:
+    """Plan ``case_name``, then run it under MPC twice at one thread (the horizon's windows
+    solved in one C call each, then by the Python loop over the same compiled knots), each
+    with the delay fixed at one update period, so that both make the same updates whatever
+    the machine's load; the per-update solve times and real-time factors of both."""
+    import tempfile
+
+    from .mpc.run import mpc
+    from .solve import solve_case
+
+    set_openmp_threads(1)
+    case = load_bench_case(case_name)
+    with tempfile.TemporaryDirectory(prefix="rh5opt-bench-mpc-") as tmp:
+        summary = solve_case(case, tmp, verbose=False, outputs=False)
+        if not summary["converged"]:
+            raise ValueError(f"{case.name}: the plan did not converge ({summary['status']})")
+        problem = case.build()
+        rate = 1.0 / problem.knots[0].dt
+        runs = {}
+        for label, native in (("C", True), ("Python loop", False)):
+            r = mpc(case, engine, horizon=horizon, pd_baseline=False, write=False, figures=False,
+                    delay=1.0 / rate, plan=tmp, native=native)
+            s = r.summary
+            runs[label] = {k: s[k] for k in ("fell", "updates", "solve_time_ms", "solve_cpu_ms",
+                                             "real_time_factor", "iterations_per_update")}
+            runs[label]["knots"] = s["settings"]["knots_per_horizon"]
+    return MPCBench(case.name, runs["C"]["knots"], rate, runs)
+
+
+def format_mpc_table(rows: list[MPCBench]) -> str:
+    """One line per case and horizon solver: per-update solve time (wall, CPU), updates,
+    the loop's real-time factor, and the C path's median over the Python loop's."""
+    head = (f"{'case':<18}{'horizon solver':<16}{'knots':>8}{'Hz':>7}{'updates':>8}"
+            f"{'median ms':>10}{'p95 ms':>8}{'max ms':>8}{'CPU med':>8}{'CPU p95':>8}{'RTF':>6}"
+            f"{'ratio':>7}  state")
+    lines = [head]
+    for b in rows:
+        python = b.runs["Python loop"]["solve_time_ms"]["median"]
+        for label, run in b.runs.items():
+            t, c = run["solve_time_ms"], run["solve_cpu_ms"]
+            knots = "-".join(str(k) for k in (min(run["knots"]), max(run["knots"])))
+            ratio = f"{t['median'] / python:.2f}" if label == "C" else ""
+            lines.append(f"{b.case:<18}{label:<16}{knots:>8}{b.rate_hz:>7.1f}{run['updates']:>8}"
+                         f"{t['median']:>10.1f}{t['p95']:>8.1f}{t['max']:>8.1f}{c['median']:>8.1f}"
+                         f"{c['p95']:>8.1f}{run['real_time_factor']:>6.2f}{ratio:>7}  "
+                         f"{'FELL' if run['fell'] else 'up'}")
+    lines.append("one thread; horizon 0.6 s, one box-FDDP iteration per update, delay fixed at one "
+                 "update period; ratio: the C path's median over the Python loop's")
+    return "\n".join(lines)

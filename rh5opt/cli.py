@@ -325,6 +325,10 @@ def _add_bench_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also time the exported C solver in DIR (rh5opt export-c CASE --out "
                              "DIR, then make -C DIR) beside the case it was exported from; "
                              "repeat for several cases")
+    parser.add_argument("--mpc", action="store_true",
+                        help="time the MPC's updates instead (rh5opt mpc in MuJoCo, 0.6 s horizon, one "
+                             "thread): windows solved in C and by the Python loop, per-update solve "
+                             "time median/p95/max and the loop's real-time factor")
 
 
 @subcommand("bench", "benchmark against Crocoddyl in one run: solves (W2 J2 ...) or knot evaluations (nodes)",
@@ -334,6 +338,14 @@ def run_bench(args: argparse.Namespace) -> int:
 
     if args.repeats < 1:
         raise UsageError(f"--repeats must be ≥ 1, not {args.repeats}")
+    if args.mpc:
+        if "nodes" in args.what or args.exported or args.threads != 1 or args.variant is not None:
+            raise UsageError("--mpc times the MPC updates of cases at one thread: drop nodes, "
+                             "--exported, --threads and --variant")
+        for c in args.what:  # every case checked before the first run
+            bench.load_bench_case(c)
+        print(bench.format_mpc_table([bench.bench_mpc(c) for c in args.what]))
+        return 0
     try:
         import crocoddyl  # noqa: F401
     except ImportError:

@@ -131,3 +131,51 @@ def test_moving_to_a_window_of_another_shape_reuses_the_solver_and_solves_it_ali
     np.testing.assert_array_equal(a.xs, b.xs)
     for x, y in zip(Ka, Kb):
         np.testing.assert_array_equal(x, y)
+
+
+def test_the_controller_applies_the_same_law_with_the_c_and_the_python_solves(tiny) -> None:
+    """Updates of a 30 ms loop from states off the plan: the policies (states, controls,
+    gains) of the C path equal those of the Python loop's (``MPCSettings.native=False``)."""
+    from rh5opt.mpc.controller import MPCController, MPCSettings
+
+    plan, ev = tiny
+    nq, nv = plan.problem.robot.model.nq, plan.problem.robot.model.nv
+    joints = np.arange(nv - 6)
+    policies = {}
+    for native in (True, False):
+        settings = MPCSettings(0.09, 200.0, 2, 0.002, th_stop=1e-12, native=native)
+        controller = MPCController(ev, plan, settings, joints, joints, joints, nv - 6, 1e-3)
+        controller.start(0.0, plan.xs[0])
+        assert (controller.native is not None) == native
+        seen = []
+        for k in range(30):
+            t = k * 1e-3
+            x = _near(ev, plan.xs[plan.nearest_knot(t)], 1e-3, seed=k)
+            controller.torques(k, t, x[:nq], x[nq:], np.zeros(nv - 6))
+            if controller.pending is not None and all(controller.pending is not p for p in seen):
+                seen.append(controller.pending)
+        policies[native] = seen
+    assert len(policies[True]) == len(policies[False]) >= 5
+    for a, b in zip(policies[True], policies[False]):
+        for xa, xb in zip(a.xs, b.xs):
+            np.testing.assert_allclose(xa, xb, rtol=1e-8, atol=1e-10)
+        for Ka, Kb in zip(a.K, b.K):
+            if Kb.size:
+                np.testing.assert_allclose(Ka, Kb, rtol=1e-7, atol=1e-7 * np.abs(Kb).max())
+
+
+def test_the_mpc_benchmark_runs_both_horizon_solvers_on_the_same_updates(capsys) -> None:
+    pytest.importorskip("mujoco")
+    from rh5opt.bench import bench_mpc, format_mpc_table
+    from rh5opt.cli import main
+    from tests.sim_data import WALK_SHORT
+
+    row = bench_mpc(str(WALK_SHORT), horizon=0.15)
+    c, python = row.runs["C"], row.runs["Python loop"]
+    # the delay is fixed at one update period: both loops make the same updates
+    assert c["updates"] == python["updates"] > 10
+    assert not c["fell"] and not python["fell"]
+    table = format_mpc_table([row])
+    assert "walk-short" in table and "Python loop" in table and "ratio" in table
+    assert main(["bench", "W2", "--mpc", "--threads", "2"]) == 2
+    assert "one thread" in capsys.readouterr().err

@@ -152,7 +152,7 @@ class MPCController:
         if out.status in ("assembly_failure", "function_failure"):
             warn_once(f"mpc-native:{out.status}",
                       f"rh5opt: the C horizon solve stopped with {out.status}; that update is redone "
-                      "by the Python loop (about 3x the time)")
+                      "by the Python loop (the C attempt's time plus ~1.3-1.4x that of a C solve)")
             return None
         return out.status, out.iterations, out.cost, out.stop, list(out.xs), us_out, K
 
@@ -167,7 +167,7 @@ class MPCController:
             self.native = NativeHorizon(self.horizon, {"th_stop": self.settings.th_stop, **options}, reg_min)
         except NativeUnavailable as exc:
             warn_once(f"mpc-native:{exc}", f"rh5opt: the MPC's horizon solves run the Python loop "
-                      f"over the compiled knots ({exc}), about 3x slower per update than in C")
+                      f"over the compiled knots ({exc}), ~1.3-1.4x slower per update than in C (W2, J2)")
             self.native = None
 
     def max_knots(self) -> int:

@@ -154,7 +154,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
         write: bool = True, progress: bool = False, falls: FallRules = FallRules(),
         gains: GainRule = GainRule(), engine_settings: dict | None = None,
         verbose: bool = False, plan=None, damping: float = DEFAULT_DAMPING,
-        footholds: Any = "capture-point") -> MPCResult:
+        footholds: Any = "capture-point", native: bool = True) -> MPCResult:
     """Plan ``case`` (a name, path or :class:`~rh5opt.cases.Case`) and run it in ``engine``
     under the receding-horizon controller (see the module docstring).
 
@@ -233,7 +233,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
     rule_gains = gains.gains(model.effort_limit)
     sim = engine_class(engine)(model, torque_gains(rule_gains, planned_tau, damping), reference.dt, engine_settings)
     settings = MPCSettings(horizon_s=float(horizon), rate=rate, max_iter=int(max_iter), delay=delay,
-                           th_stop=case.solver.th_stop)
+                           th_stop=case.solver.th_stop, native=bool(native))
     adaptation = None
     if foothold_rule is not None:
         from rh5opt.mpc.footholds import FootholdAdaptation
@@ -290,6 +290,8 @@ def _summary(case, solution, plan, model, reference, controller, log, fall, wall
             "terminal_knot": "the plan's cost-to-go at the horizon's end: Vx d + d' Vxx d / 2, d = x - x*",
             "warm_start": "previous solution shifted by plan knot; the plan beyond it; x0 measured",
             "footholds": _footholds_setting(controller.footholds),
+            "horizon_solver": ("C (rh5opt.mpc.native, one call per update)" if controller.native is not None
+                               else "Python loop over the compiled knots"),
         },
         "plan": {"converged": solution.converged, "status": solution.status, "cost": solution.cost,
                  "iterations": solution.iterations, "duration_s": plan.motion_end, "solve_time_s": plan_time},
