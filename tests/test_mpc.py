@@ -9,33 +9,21 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
+from tests.mpc_data import TINY, tiny_plan
+
+DATA = TINY.parent
+
 from rh5opt.mpc.policy import DelayRule, Policy, next_tick
 
-DATA = Path(__file__).resolve().parent / "data"
-TINY = DATA / "tiny-biped.toml"
 
 
 @pytest.fixture(scope="module")
 def tiny():
-    from rh5opt.cases import load_case
-    from rh5opt.evaluator import ProblemEvaluator
-    from rh5opt.mpc.horizon import extend_plan, solve_reference
-    from rh5opt.solve import solve_problem
-
-    case = load_case(TINY)
-    robot = case.robot()
-    problem = case.build(robot, index=0)
-    part = solve_problem(case, problem, max_iter=200, verbose=False)
-    assert part.result.converged, part.result.status
-    plan = extend_plan(problem, part.result.xs, part.result.us, horizon_s=0.09, hold_s=0.06)
-    evaluator = ProblemEvaluator(plan.problem, verbose=False)
-    solve_reference(plan, evaluator, th_stop=1e-10)
-    return SimpleNamespace(case=case, problem=problem, plan=plan, evaluator=evaluator)
+    return tiny_plan()
 
 
 def _near(ev, xs, scale, seed):

@@ -1,8 +1,8 @@
 """rh5opt.mpc.footholds: the capture-point rule that moves the upcoming touchdown after a push.
 
-On the tiny biped's one step (two swing knots, an impulse); the closed-loop effect on W2
-is measured in the README (a push that PD tracking and the plan's footholds do not
-survive), not here: it takes minutes.
+On the tiny biped's one step (two swing knots, an impulse). The closed loop is tested in
+tests/test_mpc.py (the short walk pushed toward its swinging foot falls with the plan's
+footholds and stays up with the rule); W2's push margins are measured in the README.
 """
 
 from __future__ import annotations
@@ -14,25 +14,13 @@ import numpy as np
 import pytest
 
 from rh5opt.mpc.footholds import FootholdAdaptation, FootholdRule, plan_steps
-
-TINY = Path(__file__).resolve().parent / "data" / "tiny-biped.toml"
+from tests.mpc_data import TINY, tiny_plan
 
 
 @pytest.fixture(scope="module")
 def tiny():
-    from rh5opt.cases import load_case
-    from rh5opt.evaluator import ProblemEvaluator
-    from rh5opt.mpc.horizon import extend_plan, solve_reference
-    from rh5opt.solve import solve_problem
-
-    case = load_case(TINY)
-    problem = case.build(case.robot(), index=0)
-    part = solve_problem(case, problem, max_iter=200, verbose=False)
-    assert part.result.converged, part.result.status
-    plan = extend_plan(problem, part.result.xs, part.result.us, horizon_s=0.09, hold_s=0.06)
-    evaluator = ProblemEvaluator(plan.problem, verbose=False)
-    solve_reference(plan, evaluator, th_stop=1e-10)
-    return plan, evaluator
+    t = tiny_plan()
+    return t.plan, t.evaluator
 
 
 @pytest.fixture

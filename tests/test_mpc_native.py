@@ -7,29 +7,16 @@ controls and feedback gains), on the tiny biped's plan.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-TINY = Path(__file__).resolve().parent / "data" / "tiny-biped.toml"
+from tests.mpc_data import tiny_plan
 
 
 @pytest.fixture(scope="module")
 def tiny():
-    from rh5opt.cases import load_case
-    from rh5opt.evaluator import ProblemEvaluator
-    from rh5opt.mpc.horizon import extend_plan, solve_reference
-    from rh5opt.solve import solve_problem
-
-    case = load_case(TINY)
-    problem = case.build(case.robot(), index=0)
-    part = solve_problem(case, problem, max_iter=200, verbose=False)
-    assert part.result.converged, part.result.status
-    plan = extend_plan(problem, part.result.xs, part.result.us, horizon_s=0.09, hold_s=0.06)
-    evaluator = ProblemEvaluator(plan.problem, verbose=False)
-    solve_reference(plan, evaluator, th_stop=1e-10)
-    return plan, evaluator
+    t = tiny_plan()
+    return t.plan, t.evaluator
 
 
 def _near(ev, x, scale, seed):

@@ -1,7 +1,8 @@
 """The receding-horizon controller: updates at ``rate`` Hz, the feedback law in between.
 
 At each update the measured state (the simulated robot mapped to the plan's model: base,
-then the planned joints) starts a box-FDDP solve over the horizon of
+then the planned joints) first moves the upcoming touchdown if a push calls for it
+(:mod:`rh5opt.mpc.footholds`), then starts a box-FDDP solve over the horizon of
 :mod:`rh5opt.mpc.horizon` from the plan knot nearest in time, warm-started from the last
 solve shifted to the new window (the plan where the last solve did not reach), with at
 most ``max_iter`` iterations, the case's ``th_stop`` and the smallest regularization.
@@ -11,9 +12,11 @@ The solve's trajectory and the gains of its last backward pass make the next
 the previous policy in force and is counted.
 
 The first solve is made before the simulation starts, from the initial state (the robot
-stands still until then), and takes effect at once. One box-FDDP object is kept per
-pattern of control sizes along the horizon (impulse knots have none), so solver buffers
-are allocated a few times per run, not per update.
+stands still until then), and takes effect at once. The window is solved in one C call
+(:mod:`rh5opt.mpc.native`, one solver per run, re-initialized when the window's shape
+changes); where that cannot be built, or a C solve stops on a function or KKT failure, by
+box-FDDP's Python loop over the compiled knots, one solver object kept per pattern of
+control sizes along the horizon (impulse knots have none).
 """
 
 from __future__ import annotations

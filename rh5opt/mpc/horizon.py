@@ -26,7 +26,9 @@ It starts from the measured state.
 Every horizon evaluates the compiled functions of the plan's evaluator: its one-knot value
 and derivative functions, mapped over the window's knots of each structure (a CasADi map
 of a compiled function: a loop in C, no compilation; one map per structure and knot count,
-kept). The terminal model is numpy. Nothing is compiled per update.
+kept). The terminal model is numpy here; the C solve of a window
+(:mod:`rh5opt.mpc.native`) uses its compiled twin (:mod:`rh5opt.mpc.cost_to_go`), tested
+equal. Nothing is compiled per update.
 """
 
 from __future__ import annotations

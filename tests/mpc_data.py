@@ -1,0 +1,29 @@
+"""The tiny biped's plan continued for MPC, shared by the MPC test modules (built once per
+session: the continued plan, its cost-to-go and its evaluator)."""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+from types import SimpleNamespace
+
+TINY = Path(__file__).resolve().parent / "data" / "tiny-biped.toml"
+
+
+@functools.lru_cache(maxsize=1)
+def tiny_plan() -> SimpleNamespace:
+    """``case``, ``problem``, ``plan`` (continued for a 0.09 s horizon and a 0.06 s hold,
+    its reference solved to 1e-10) and ``evaluator`` (of the continued problem)."""
+    from rh5opt.cases import load_case
+    from rh5opt.evaluator import ProblemEvaluator
+    from rh5opt.mpc.horizon import extend_plan, solve_reference
+    from rh5opt.solve import solve_problem
+
+    case = load_case(TINY)
+    problem = case.build(case.robot(), index=0)
+    part = solve_problem(case, problem, max_iter=200, verbose=False)
+    assert part.result.converged, part.result.status
+    plan = extend_plan(problem, part.result.xs, part.result.us, horizon_s=0.09, hold_s=0.06)
+    evaluator = ProblemEvaluator(plan.problem, verbose=False)
+    solve_reference(plan, evaluator, th_stop=1e-10)
+    return SimpleNamespace(case=case, problem=problem, plan=plan, evaluator=evaluator)
