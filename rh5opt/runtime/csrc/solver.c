@@ -765,14 +765,20 @@ static int line_search(rh5_solver *s, double dg, double dq, int *n_forward, doub
 static void final_evaluation(rh5_solver *s)
 {
     const int T = s->T, nx = s->nx, ndx = s->ndx;
-    if (calc_values(s, s->xs, s->us, s->res_try)) {
-        if (s->status != RH5_SOLVER_NAN)
-            s->status = RH5_SOLVER_FUNCTION;
-        return;
+    /* The values at (xs, us) are usually at hand already: those of the accepted trial's
+     * rollout or of the last derivatives (the same compiled functions at the same points);
+     * computing them again cost a pass over every knot (a sixth of a one-iteration MPC
+     * update). */
+    if (!s->values_valid) {
+        if (calc_values(s, s->xs, s->us, s->res_try)) {
+            if (s->status != RH5_SOLVER_NAN)
+                s->status = RH5_SOLVER_FUNCTION;
+            return;
+        }
+        double *v = s->vals; s->vals = s->vals_try; s->vals_try = v;
+        uintptr_t *r = s->res; s->res = s->res_try; s->res_try = r;
+        s->values_valid = 1;
     }
-    double *v = s->vals; s->vals = s->vals_try; s->vals_try = v;
-    uintptr_t *r = s->res; s->res = s->res_try; s->res_try = r;
-    s->values_valid = 1;
     double cost = 0.0, gap = 0.0, g;
     for (int t = 0; t <= T; ++t)
         cost += s->vals[s->val_offset[t] + nx];
