@@ -298,13 +298,10 @@ class NativeSolver:
         p, lib, ndx = self.problem, self.lib, self.problem.ndx
         Vx = self._array(lib.rh5_solver_Vx, (p.T + 1) * ndx).reshape(p.T + 1, ndx)
         Vxx = self._array(lib.rh5_solver_Vxx, (p.T + 1) * ndx * ndx).reshape(p.T + 1, ndx, ndx)
-        n = max(self.nu_total, 1)
-        K_all = self._array(lib.rh5_solver_K, n * ndx)
-        k_all = self._array(lib.rh5_solver_k, n)
+        k_all = self._array(lib.rh5_solver_k, max(self.nu_total, 1))
         o = self.offsets
-        K = [K_all[o[t] * ndx:o[t + 1] * ndx].reshape(-1, ndx) for t in range(len(self.nus))]
         k = [k_all[o[t]:o[t + 1]] for t in range(len(self.nus))]
-        return list(Vx), list(Vxx), K, k
+        return list(Vx), list(Vxx), self.gains(), k
 
     def gains(self) -> list[np.ndarray]:
         """The feedback gains ``K`` of :meth:`policy` alone (without copying the value
