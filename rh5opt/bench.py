@@ -422,7 +422,6 @@ class MPCBench:
     """One case's closed loop under MPC, its windows solved in C and by the Python loop."""
 
     case: str
-    knots_per_horizon: list
     rate_hz: float
     runs: dict  # "C" / "Python loop" -> the run's mpc.json keys used here
 
@@ -453,7 +452,7 @@ def bench_mpc(case_name: str, horizon: float = 0.6, engine: str = "mujoco") -> M
             runs[label] = {k: s[k] for k in ("fell", "updates", "solve_time_ms", "solve_cpu_ms",
                                              "real_time_factor", "iterations_per_update")}
             runs[label]["knots"] = s["settings"]["knots_per_horizon"]
-    return MPCBench(case.name, runs["C"]["knots"], rate, runs)
+    return MPCBench(case.name, rate, runs)
 
 
 def format_mpc_table(rows: list[MPCBench]) -> str:

@@ -160,12 +160,10 @@ class MPCController:
         return out.status, out.iterations, out.cost, out.stop, list(out.xs), us_out, K
 
     def _start_native(self) -> None:
-        import inspect
-
-        from rh5opt.solvers.ddp import DDP
+        from rh5opt.solvers.ddp import REG_MIN
 
         options = dict(self.settings.solver_options)
-        reg_min = options.get("reg_min", inspect.signature(DDP.__init__).parameters["reg_min"].default)
+        reg_min = options.get("reg_min", REG_MIN)
         try:
             self.native = NativeHorizon(self.horizon, {"th_stop": self.settings.th_stop, **options}, reg_min)
         except NativeUnavailable as exc:

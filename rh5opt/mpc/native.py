@@ -69,19 +69,17 @@ class NativeHorizon:
             self._ends[e] = p
         return p
 
-    def _solver(self):
+    def _solver(self, params: list[np.ndarray]):
         """The run's one C solver, made that of the current window's shape (the sequence
-        of structures) when it changed."""
+        of structures) when it changed, with the window's parameter rows ``params``."""
         from rh5opt.runtime.solver import NativeProblem, NativeSolver
 
         h = self.horizon
         key = tuple(h.structure_of)
         if key == self._key:
+            self._solver_of_run.problem.params = params
             return self._solver_of_run
         structure_of = np.array([*h.structure_of, len(self.structures) - 1], dtype=np.intc)
-        ev = h.evaluator
-        params = [ev.knot_parameters(h.k0 + i) for i in range(h.T)]
-        params.append(self._end_parameters(h.k0 + h.T))
         problem = NativeProblem(T=h.T, nx=h.nx, ndx=h.ndx, x0=h.x0.copy(),
                                 structures=self.structures, structure_of=structure_of,
                                 params=params, integrate=self.whole.integrate,
@@ -100,12 +98,10 @@ class NativeHorizon:
         the :class:`~rh5opt.runtime.solver.NativeSolveOutcome` and the feedback gains of
         the last backward pass (the Python solvers' convention)."""
         h = self.horizon
-        solver = self._solver()
-        params = solver.problem.params
         ev = h.evaluator
-        for i in range(h.T):
-            params[i] = ev.knot_parameters(h.k0 + i)
-        params[h.T] = self._end_parameters(h.k0 + h.T)
+        params = [ev.knot_parameters(h.k0 + i) for i in range(h.T)]
+        params.append(self._end_parameters(h.k0 + h.T))
+        solver = self._solver(params)
         out = solver.solve(xs, us, is_feasible=False, max_iter=int(max_iter), init_reg=self.reg_min,
                            x0=h.x0)
         return out, solver.gains(), solver.controls(out.us) if out.us.size else [np.zeros(0)] * h.T

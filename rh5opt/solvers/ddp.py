@@ -46,6 +46,9 @@ from rh5opt.solvers.problem import KnotDerivatives, KnotProblem, check_problem
 #: Line-search step lengths, as in Crocoddyl: 1, 1/2, ..., 1/512.
 DEFAULT_ALPHAS: tuple[float, ...] = tuple(0.5**n for n in range(10))
 
+#: The smallest regularization (and the default first one of a solve), as in Crocoddyl.
+REG_MIN = 1e-9
+
 #: Where the regularization goes when it must increase from exactly 0 (Crocoddyl would
 #: stay at 0 forever; with its default reg_min it never is 0).
 _REG_RESTART = 1e-9
@@ -218,7 +221,7 @@ class DDP:
         th_stepinc: float = 0.01,
         reg_incfactor: float = 10.0,
         reg_decfactor: float = 10.0,
-        reg_min: float = 1e-9,
+        reg_min: float = REG_MIN,
         reg_max: float = 1e9,
         alphas: Sequence[float] = DEFAULT_ALPHAS,
         th_gaptol: float = 0.0,
