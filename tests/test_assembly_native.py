@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from rh5opt import fallbacks
 from rh5opt.knots import assembly
 from rh5opt.knots.assembly import _assemble_numpy, assemble
 from rh5opt.runtime import library
@@ -228,7 +229,7 @@ def test_unknown_backend_named():
 
 def test_no_compile_falls_back_with_one_warning(monkeypatch):
     monkeypatch.setenv("RH5OPT_NO_COMPILE", "1")
-    monkeypatch.setattr(library, "_warned", set())
+    monkeypatch.setattr(fallbacks, "_said", set())
     rng = np.random.default_rng(5)
     F = FakeFunctions("running", 12, 8, 0.03, 6)
     blocks = make_blocks(rng, "running", 2, 12, 6, 8)
@@ -245,7 +246,7 @@ def test_no_compile_falls_back_with_one_warning(monkeypatch):
 
 @needs_native
 def test_unfactorable_knot_left_to_numpy_with_one_warning(monkeypatch):
-    monkeypatch.setattr(library, "_warned", set())
+    monkeypatch.setattr(fallbacks, "_said", set())
     rng = np.random.default_rng(9)
     F = FakeFunctions("running", 12, 8, 0.03, 6)
     blocks = make_blocks(rng, "running", 3, 12, 6, 8)

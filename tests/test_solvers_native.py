@@ -29,6 +29,7 @@ import warnings
 import numpy as np
 import pytest
 
+from rh5opt import fallbacks
 from rh5opt.codegen.compiler import find_compiler
 from rh5opt.solvers import DDP, FDDP, BoxFDDP, KnotDerivatives, solve_box_qp
 from rh5opt.solvers.box_qp import BoxQPFailure
@@ -379,7 +380,7 @@ def test_backend_names_are_checked():
 
 def test_no_compile_falls_back_to_python(monkeypatch):
     monkeypatch.setenv("RH5OPT_NO_COMPILE", "1")
-    monkeypatch.setattr(library_module, "_warned", set())  # fallbacks warn once per process
+    monkeypatch.setattr(fallbacks, "_said", set())  # fallbacks warn once per process
     with pytest.warns(NativeFallbackWarning, match="RH5OPT_NO_COMPILE"):
         solver = BoxFDDP(LQProblem())
     assert solver.backend == "python" and solver._native is None
@@ -452,7 +453,7 @@ def test_shipped_source_matches_the_loader():
 
 def test_dropping_march_native_warns_with_the_cause_and_cost(tmp_path, monkeypatch):
     """A compiler that rejects -march=native gets the -O3 build, and the user is told."""
-    monkeypatch.setattr(library_module, "_warned", set())
+    monkeypatch.setattr(fallbacks, "_said", set())
     monkeypatch.setattr(library_module, "_loaded", None)
     monkeypatch.setattr(library_module, "_failures", {})
     monkeypatch.setenv("RH5OPT_CACHE_DIR", str(tmp_path / "cache"))
@@ -472,7 +473,7 @@ def test_dropping_march_native_warns_with_the_cause_and_cost(tmp_path, monkeypat
 
 
 def test_subclass_overriding_a_trial_hook_warns_that_it_loses_the_native_rollout(monkeypatch):
-    monkeypatch.setattr(library_module, "_warned", set())
+    monkeypatch.setattr(fallbacks, "_said", set())
 
     class Offering(LQProblem):
         def native_rollout(self):
@@ -495,7 +496,7 @@ def test_knot_functions_drop_march_native_where_the_compiler_rejects_it(monkeypa
     from rh5opt import evaluator
     from rh5opt.codegen import compiler
 
-    monkeypatch.setattr(library_module, "_warned", set())
+    monkeypatch.setattr(fallbacks, "_said", set())
     cc, _ = compiler.find_compiler()
     assert compiler.flags_error(cc, evaluator.KNOT_FLAGS) is None  # gcc/clang here take it
     assert evaluator.knot_flags() == evaluator.KNOT_FLAGS

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import gc
 import os
-import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -21,6 +20,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from rh5opt.export.atomic import atomic_output
+from rh5opt.fallbacks import warn_once
 from rh5opt.plots.png import PngEncoding
 
 #: Formats every figure is written in.
@@ -72,7 +72,6 @@ def agg_pixels(figure: Figure, dpi: float) -> np.ndarray:
 #: savefig settings under which savefig draws exactly what :func:`agg_pixels` draws.
 _PLAIN_SAVEFIG = {"savefig.facecolor": "auto", "savefig.edgecolor": "auto", "savefig.transparent": False,
                   "savefig.bbox": None}
-_warned: set[str] = set()
 
 
 def _fast_png(figure: Figure) -> bool:
@@ -85,10 +84,8 @@ def _fast_png(figure: Figure) -> bool:
         if not changed:
             return True
         reason = f"the rcParams {', '.join(changed)} set"
-    if reason not in _warned:
-        _warned.add(reason)
-        warnings.warn(f"rh5opt.plots: {reason}: its PNG is written by matplotlib's savefig, "
-                      "~50 ms more per figure than rh5opt's encoder", stacklevel=3)
+    warn_once(f"plots-png:{reason}", f"rh5opt.plots: {reason}: its PNG is written by matplotlib's "
+              "savefig, ~50 ms more per figure than rh5opt's encoder", UserWarning, stacklevel=3)
     return False
 
 

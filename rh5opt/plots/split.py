@@ -21,27 +21,18 @@ import signal
 import sys
 import threading
 import traceback
-import warnings
 from collections.abc import Callable, Sequence
+
+from rh5opt.fallbacks import warn_once
 
 #: The child's share of :data:`rh5opt.plots.FIGURE_NAMES` (three of the four joint figures:
 #: one reused panel grid); measured to balance the caller's four on W2.
 CHILD_SHARE = ("joint_positions", "joint_velocities", "joint_accelerations")
 
-_warned: set[str] = set()
-
-
 def fork_usable() -> bool:
     """Whether :func:`draw_split` forks here (see the module docstring)."""
     return (sys.platform.startswith("linux") and hasattr(os, "fork")
             and (os.cpu_count() or 1) >= 2 and threading.active_count() == 1)
-
-
-def _warn_once(reason: str) -> None:
-    if reason not in _warned:
-        _warned.add(reason)
-        warnings.warn(f"rh5opt.plots: {reason}; the caller drew those figures itself, taking "
-                      "about twice as long", RuntimeWarning, stacklevel=4)
 
 
 def draw_split(names: Sequence[str], draw: Callable[[Sequence[str]], None], *,
@@ -83,6 +74,8 @@ def draw_split(names: Sequence[str], draw: Callable[[Sequence[str]], None], *,
                 pass
             os.waitpid(pid, 0)
     if os.waitstatus_to_exitcode(status) != 0:
-        _warn_once(f"the process drawing {', '.join(child_share)} failed "
-                   f"(exit status {os.waitstatus_to_exitcode(status)})")
+        reason = (f"the process drawing {', '.join(child_share)} failed "
+                  f"(exit status {os.waitstatus_to_exitcode(status)})")
+        warn_once(f"plots-fork:{reason}", f"rh5opt.plots: {reason}; the caller drew those figures "
+                  "itself, taking about twice as long", RuntimeWarning, stacklevel=3)
         draw(child_share)

@@ -43,12 +43,12 @@ import sys
 import sysconfig
 import tempfile
 import threading
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+from rh5opt import fallbacks
 from rh5opt.codegen.cache import CACHE_DIR_ENV, CacheEntry, build_library, cache_dir, compute_key
 from rh5opt.codegen.compiler import (
     NO_COMPILE_ENV,
@@ -93,17 +93,10 @@ class NativeFallbackWarning(RuntimeWarning):
     unavailable; the message names the cause and the cost."""
 
 
-_warned: set[str] = set()
-_warn_lock = threading.Lock()
-
-
 def warn_once(key: str, message: str, stacklevel: int = 3) -> None:
-    """Issue ``message`` as a :class:`NativeFallbackWarning` once per process and ``key``."""
-    with _warn_lock:
-        if key in _warned:
-            return
-        _warned.add(key)
-    warnings.warn(message, NativeFallbackWarning, stacklevel=stacklevel)
+    """Issue ``message`` as a :class:`NativeFallbackWarning` once per process and ``key``
+    (:func:`rh5opt.fallbacks.warn_once`)."""
+    fallbacks.warn_once(key, message, NativeFallbackWarning, stacklevel=stacklevel)
 
 
 @dataclass(frozen=True)
