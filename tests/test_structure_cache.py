@@ -114,7 +114,7 @@ def test_a_damaged_record_or_changed_knot_source_rebuilds(builds, monkeypatch, c
     ProblemEvaluator(case.build(), verbose=False)     # the records were rewritten
     assert builds == []
     key = structure_cache.structure_key(case.build().knots[0].structure)
-    monkeypatch.setattr(structure_cache, "_source_digest", lambda: "edited knots/*.py")
+    monkeypatch.setattr(structure_cache, "source_digest", lambda roots: "edited knots/*.py")
     assert structure_cache.structure_key(case.build().knots[0].structure) != key
     # new keys: every structure is built again, but code identical to a cached library's
     # is linked to it, not compiled
@@ -143,3 +143,87 @@ def test_a_warm_solve_with_its_outputs_builds_nothing(builds, tmp_path):
     assert main(["solve", TINY, "--out", str(tmp_path / "second"), "--quiet"]) == 0
     assert builds == []
     assert (tmp_path / "second" / "summary.json").is_file()
+
+
+# --- the key's sources are the code's own imports ------------------------------------------
+
+def _roots(structure) -> tuple[str, ...]:
+    described = {"dynamics": structure_cache._describe(structure.dynamics, "dynamics"),
+                 "costs": structure_cache._describe(structure.costs, "costs")}
+    return structure_cache.structure_sources(described)
+
+
+def test_every_module_the_builders_import_changes_the_key(monkeypatch):
+    """An edit of any file in the import closure of the knot builders changes every key.
+
+    The closure is derived from the code (``rh5opt.codegen.sources``): it holds
+    ``knots/kinematic_jacobians.py``, which the hand-kept list of the past left out, and
+    each of its files, edited by one byte, gives a new key (the edit is made by patching
+    ``Path.read_bytes`` for that one file, so the tree is untouched)."""
+    from pathlib import Path
+
+    from rh5opt.codegen import sources
+
+    structure = load_case(TINY).build().knots[0].structure
+    closure = sources.source_closure(_roots(structure))
+    names = {str(p.relative_to(sources.PACKAGE_ROOT)) for p in closure}
+    assert {"knots/kinematic_jacobians.py", "knots/residuals.py", "knots/dynamics.py",
+            "symbolic/spatial.py", "codegen/build.py"} <= names
+    sources.source_digest.cache_clear()
+    base = structure_cache.structure_key(structure)
+    original = Path.read_bytes
+    for path in closure:
+        def edited(self, _path=path):
+            data = original(self)
+            return data + b"\n# edited\n" if self == _path else data
+
+        monkeypatch.setattr(Path, "read_bytes", edited)
+        sources.source_digest.cache_clear()
+        assert structure_cache.structure_key(structure) != base, path
+        monkeypatch.setattr(Path, "read_bytes", original)
+    sources.source_digest.cache_clear()
+    assert structure_cache.structure_key(structure) == base
+
+
+def test_the_closure_holds_what_importing_the_builders_loads():
+    """Oracle: a fresh interpreter that imports the roots (and builds a tiny-biped knot)
+    loads only rh5opt modules the closure names."""
+    import json
+    import subprocess
+    import sys
+
+    structure = load_case(TINY).build().knots[0].structure
+    roots = _roots(structure)
+    code = ("import importlib, json, sys\n"
+            f"for m in {list(roots)!r}: importlib.import_module(m)\n"
+            "from rh5opt.cases import load_case\n"
+            f"load_case({TINY!r}).build().knots[0].structure.functions()\n"
+            "print(json.dumps(sorted(m.__file__ for n, m in list(sys.modules.items())\n"
+            "      if n.split('.')[0] == 'rh5opt' and getattr(m, '__file__', None))))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    loaded = set(json.loads(out.stdout.strip().splitlines()[-1]))
+    from rh5opt.codegen import sources
+    closure = {str(p) for p in sources.source_closure(roots)}
+    # building also loads the case/problem layers, which are not knot builders: the key
+    # holds the modules that the roots import, so compare those
+    builders = {f for f in loaded if "/knots/" in f or "/symbolic/" in f or "/codegen/" in f}
+    assert builders and builders <= closure, sorted(builders - closure)
+
+
+def test_a_class_from_outside_the_package_is_keyed_by_its_file(tmp_path, monkeypatch):
+    """A user's residual subclass in their own module: its file is part of the key."""
+    import importlib
+    import sys
+
+    module = tmp_path / "my_residuals.py"
+    module.write_text("from rh5opt.knots.residuals import ControlResidual\n"
+                      "class MyControl(ControlResidual):\n    pass\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    mine = importlib.import_module("my_residuals")
+    structure = load_case(TINY).build().knots[0].structure
+    cost = next(c for c in structure.costs if type(c.residual).__name__ == "ControlResidual")
+    cost.residual.__class__ = mine.MyControl
+    first = structure_cache.structure_key(structure)
+    module.write_text(module.read_text() + "# edited\n")
+    assert structure_cache.structure_key(structure) != first
+    sys.modules.pop("my_residuals", None)

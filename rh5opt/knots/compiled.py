@@ -9,9 +9,13 @@ first. Here the key is computed from the structure's *description* instead:
 * the knot's kind, time step, control size and integrator,
 * its dynamics and costs: every field of the contacts, residuals, activations and weights
   (default references included, although they are parameters: a conservative key),
-* the source of the modules that turn a description into expressions (``rh5opt/symbolic``
-  and the knot modules that write residuals, dynamics and blocks: :data:`_SOURCES`), so
-  that changing how knots are built changes every key,
+* the source of every module that turns a description into expressions and compiled code:
+  the closure of the imports of :data:`SOURCE_ROOTS` and of the modules defining the
+  description's classes (residuals, activations, dynamics; also those outside
+  ``rh5opt/knots``, e.g. the MPC's cost-to-go), derived from the code by
+  :func:`rh5opt.codegen.sources.source_closure`, so that changing how knots are built changes
+  every key that could be affected (a conservative key: an edit of a numeric helper those
+  modules import recompiles too),
 * CasADi's version (and, inside :func:`rh5opt.codegen.load_cached`, compiler and flags).
 
 A structure whose key has a *record* (``<cache dir>/structures/<key>.json``: the layout of its
@@ -28,9 +32,9 @@ as before, with a warning naming the field: nothing is cached wrongly.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import hashlib
 import json
+import sys
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -42,6 +46,7 @@ import pinocchio as pin
 from ..codegen import compile_functions
 from ..codegen.build import function_signature, load_cached
 from ..codegen.cache import cache_dir, compute_key, write_atomic
+from ..codegen.sources import module_file, source_digest
 from .context import ParamLayout
 from .knot import KnotFunctions, KnotModel
 
@@ -49,25 +54,61 @@ from .knot import KnotFunctions, KnotModel
 RECORD_FORMAT = 1
 _SUBDIR = "structures"
 
-#: The sources that turn a description into expressions (hashed into every key): the
-#: symbolic layer and the knot modules that write residuals, dynamics and blocks; not the
-#: numeric ones (assembly, rk4, native kernels, this module), whose edits change no function.
-_SOURCES = ("symbolic/**/*.py", "knots/knot.py", "knots/dynamics.py", "knots/contacts.py",
-            "knots/context.py", "knots/costs.py", "knots/residuals.py", "knots/constraints.py")
+#: The modules whose import closures are hashed into every key: the knot model (which
+#: writes dynamics, costs and derivative blocks through the symbolic layer) and this module
+#: (records, and the code generation and compilation it calls). The modules of the
+#: description's own classes are added per structure.
+SOURCE_ROOTS = ("rh5opt.knots.knot", "rh5opt.knots.compiled")
 
 
 class UnkeyableStructureWarning(RuntimeWarning):
     """A knot structure could not be keyed by its description and is built every time."""
 
 
-@functools.cache
-def _source_digest() -> str:
-    root = Path(__file__).resolve().parents[1]
-    digest = hashlib.sha256()
-    for path in sorted({p for pattern in _SOURCES for p in root.glob(pattern)}):
-        digest.update(str(path.relative_to(root)).encode())
-        digest.update(path.read_bytes())
-    return digest.hexdigest()
+def _description_classes(description) -> set[str]:
+    """The qualified names (``module.Class``) of the classes named in a rendered description."""
+    found: set[str] = set()
+    if isinstance(description, dict):
+        cls = description.get("class")
+        if isinstance(cls, str):
+            found.add(cls)
+        for value in description.values():
+            found |= _description_classes(value)
+    elif isinstance(description, list):
+        for value in description:
+            found |= _description_classes(value)
+    return found
+
+
+def _class_module(qualified: str) -> str | None:
+    """The module of ``module.Qualified.Name``: the longest prefix that is an imported module."""
+    parts = qualified.split(".")
+    return next((".".join(parts[:n]) for n in range(len(parts) - 1, 0, -1)
+                 if ".".join(parts[:n]) in sys.modules), None)
+
+
+def structure_sources(described: dict) -> tuple[str, ...]:
+    """The root modules of a rendered structure description (sorted): :data:`SOURCE_ROOTS`
+    and the rh5opt modules defining its classes."""
+    modules = {_class_module(c) for c in _description_classes(described)}
+    return tuple(sorted(set(SOURCE_ROOTS) | {m for m in modules
+                                             if m is not None and module_file(m) is not None}))
+
+
+def _foreign_sources(described: dict) -> dict[str, str]:
+    """The sha256 of the source file of each class from outside the package (a user's own
+    residual, say), by module; raises TypeError for one without a source file (defined in an
+    interactive session), which cannot be keyed."""
+    out = {}
+    for cls in sorted(_description_classes(described)):
+        module = _class_module(cls)
+        if module is not None and module_file(module) is not None:
+            continue
+        path = getattr(sys.modules.get(module or ""), "__file__", None)
+        if not path or not Path(path).is_file():
+            raise TypeError(f"class {cls} has no source file to key its compiled code by")
+        out[module] = hashlib.sha256(Path(path).read_bytes()).hexdigest()  # type: ignore[index]
+    return out
 
 
 def _model_digest(model: pin.Model) -> str:
@@ -106,17 +147,19 @@ def _describe(value, where: str):
 def structure_key(structure: KnotModel) -> str:
     """The sha256 (hex) of everything the structure's compiled functions depend on (see the
     module docstring). Raises TypeError naming a field that cannot be described."""
+    described = {"dynamics": _describe(structure.dynamics, "dynamics"),
+                 "costs": _describe(structure.costs, "costs")}
     description = {
         "record_format": RECORD_FORMAT,
-        "source": _source_digest(),
+        "source": source_digest(structure_sources(described)),
+        "foreign_sources": _foreign_sources(described),
         "casadi": ca.__version__,
         "model": _model_digest(structure.model),
         "kind": structure.kind,
         "dt": float(structure.dt).hex(),
         "nu": int(structure.nu),
         "integrator": structure.integrator,
-        "dynamics": _describe(structure.dynamics, "dynamics"),
-        "costs": _describe(structure.costs, "costs"),
+        **described,
     }
     return compute_key({"knot_structure": description})
 
