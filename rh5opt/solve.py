@@ -24,8 +24,9 @@ lifecycle of :mod:`rh5opt.run_dir`: an earlier run's outputs are moved to
 * unless disabled: ``analysis.json``, figures and the 1 kHz trajectory (:mod:`rh5opt.report`).
 
 Times, in seconds: ``build_time_s`` generating, compiling and loading the knot functions
-(and, for Ipopt, assembling the NLP); ``solve_time_s`` everything the solve itself takes
-after that: constructing the solvers (loading their compiled kernels), their iterations
+and every library built for them — the native runtime too, which a machine's first run
+compiles (and, for Ipopt, assembling the NLP); ``solve_time_s`` everything the solve itself
+takes after that: constructing the solvers (binding the loaded kernels), their iterations
 and the evaluation of the solution (values, forces, defects), over every stage and
 problem; ``times_s`` the same by name (``build``, ``solver_setup``, ``iterations``,
 ``evaluation``, ``analysis``, ``outputs``); ``wall_time_s`` the whole call.
@@ -50,6 +51,7 @@ from .evaluator import ProblemEvaluator
 from .lazy import make_callable
 from .problem import Problem
 from .run_dir import RunDirectory, check_output_dir
+from .runtime import resolve_backend
 from .size_guard import SizeLimits, check_case_size
 from .solution import Solution
 from .solvers import BoxFDDP, FDDP, VerboseCallback
@@ -173,7 +175,8 @@ def solve_problem(case: Case, problem: Problem, *, max_iter: int, threads: int =
 
     ``progress``, if given, is updated after every iteration (see :class:`RunDirectory`).
     """
-    _stage_of(progress, "building the knot functions (code generation, compilation, loading)")
+    _stage_of(progress, "building the knot functions (code generation, compilation, loading) "
+                       "and the native runtime")
     t0 = time.perf_counter()
     if hard:
         from .constrained import ConstrainedEvaluator
@@ -182,6 +185,9 @@ def solve_problem(case: Case, problem: Problem, *, max_iter: int, threads: int =
                                                            verbose=verbose)
     else:
         evaluator = ProblemEvaluator(problem, threads=threads, verbose=verbose)
+    # The solvers' default backend loads the native runtime, compiling it on a machine's
+    # first run (~5-8 s, then cached): library building is build time, not solver setup.
+    resolve_backend(None)
     times = {"build": time.perf_counter() - t0}
     init_reg, feasible = case.solver.init_reg, False
     if warm is None:

@@ -71,3 +71,35 @@ def test_ipopt_warm_started_by_fddp_reports_both_stages(tmp_path: Path, capsys) 
     assert 0 <= summary["stop"] < 1e-6
     out = capsys.readouterr().out
     assert f"after {fddp['iterations']} box-fddp + {ipopt['iterations']} ipopt iterations" in out
+
+
+def test_a_first_run_counts_building_the_native_runtime_as_build_time(tmp_path: Path) -> None:
+    """On a machine's first run the native runtime library is compiled (seconds): that is
+    build time, not solver setup. A cache holding this case's knot functions but no runtime
+    library makes the subprocess's run such a first run; the library's own record says how
+    long its compilation took, which must be inside ``build`` and not in ``solver_setup``
+    (whose own work is milliseconds)."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    from rh5opt.codegen import CACHE_DIR_ENV
+    from rh5opt.codegen.cache import cache_dir
+
+    # this process compiles SHORT's knot functions into the usual cache (if not there yet)
+    assert main(["solve", str(SHORT), "--out", str(tmp_path / "warm"), "--quiet",
+                 "--no-outputs"]) == 0
+    cache = tmp_path / "cache"
+    for part in ("codegen", "structures"):
+        shutil.copytree(cache_dir() / part, cache / part)
+    env = {**os.environ, CACHE_DIR_ENV: str(cache)}
+    out = tmp_path / "first"
+    subprocess.run([sys.executable, "-m", "rh5opt.cli", "solve", str(SHORT), "--out", str(out),
+                    "--quiet", "--no-outputs"], env=env, check=True)
+    [record] = list((cache / "runtime").glob("*.json"))
+    compiled = json.loads(record.read_text())["build_seconds"]
+    times = json.loads((out / "summary.json").read_text())["times_s"]
+    assert compiled > 0
+    assert times["build"] >= compiled
+    assert times["solver_setup"] < compiled
