@@ -76,6 +76,13 @@ def test_whole_solve_takes_the_reference_iterates(cls, bounds, init_reg, gaps, e
     assert _max_abs(nat.xs, ref.xs) <= 1e-9
     assert _max_abs(nat.us, ref.us) <= 1e-6
     assert [r.iteration for r in seen] == list(range(nat.iterations))  # callbacks after
+    # The iteration log's pass times are measured inside the C solve: each pass that ran
+    # took time, and together they fit in the one C call (not a speed check: an accounting
+    # one, the three columns `rh5opt solve` prints).
+    for r in nat.log:
+        assert r.t_backward > 0 and r.t_forward > 0, r
+    assert nat.log[0].t_calc_diff > 0
+    assert sum(r.t_calc_diff + r.t_backward + r.t_forward for r in nat.log) <= nat.timings["native_solve"]
     # The feedback policy and value function of the last backward pass (what an MPC applies),
     # as the Python loop leaves them on the solver.
     for name in ("K", "k", "Vx", "Vxx"):

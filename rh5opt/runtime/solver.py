@@ -77,7 +77,7 @@ class Iteration(ctypes.Structure):
 
     _fields_ = [(name, ctypes.c_double) for name in (
         "cost", "stop", "steplength", "preg", "dreg", "gap_norm", "d0", "d1", "dV",
-        "dV_expected")] + [(name, ctypes.c_int) for name in (
+        "dV_expected", "t_calc_diff", "t_backward", "t_forward")] + [(name, ctypes.c_int) for name in (
             "accepted", "is_feasible", "n_backward", "n_forward")]
 
 

@@ -104,7 +104,8 @@ class FDDP(DDP):
                 accepted=bool(r["accepted"]), preg=r["preg"], dreg=r["dreg"],
                 gap_norm=r["gap_norm"], d=(r["d0"], r["d1"]), dV=r["dV"],
                 dV_expected=r["dV_expected"], is_feasible=bool(r["is_feasible"]),
-                t_calc_diff=0.0, t_backward=0.0, t_forward=0.0,
+                t_calc_diff=r["t_calc_diff"], t_backward=r["t_backward"],
+                t_forward=r["t_forward"],
                 n_backward=r["n_backward"], n_forward=r["n_forward"])
             log.append(record)
         if log:

@@ -22,7 +22,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define RH5_RUNTIME_ABI_VERSION 4
+#define RH5_RUNTIME_ABI_VERSION 5
 
 #ifdef __cplusplus
 extern "C" {
@@ -153,6 +153,10 @@ enum {
 
 typedef struct {
     double cost, stop, steplength, preg, dreg, gap_norm, d0, d1, dV, dV_expected;
+    /* seconds (CLOCK_MONOTONIC) spent in the iteration's three passes: the derivatives
+       (calc_diff), the backward passes (with their retries), the line search's rollouts;
+       0 where compiled with RH5_NO_CLOCK (a platform without clock_gettime) */
+    double t_calc_diff, t_backward, t_forward;
     int accepted, is_feasible, n_backward, n_forward;
 } rh5_iteration;
 

@@ -30,6 +30,9 @@
 #include <stddef.h>
 #include <stdint.h>
 #include <string.h>
+#ifndef RH5_NO_CLOCK
+#include <time.h>
+#endif
 
 #include "rh5_runtime.h"
 
@@ -671,16 +674,31 @@ static void decrease_regularization(rh5_solver *s)
 }
 
 /* DDP._compute_direction: 0 or a status ending the solve. */
-static int compute_direction(rh5_solver *s, int recalc, int *n_backward, double *dg, double *dq)
+/* Monotonic seconds for the iteration log's pass times (0 without a clock). */
+static double monotonic_seconds(void)
+{
+#ifndef RH5_NO_CLOCK
+    struct timespec ts;
+    if (clock_gettime(CLOCK_MONOTONIC, &ts) == 0)
+        return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+#endif
+    return 0.0;
+}
+
+static int compute_direction(rh5_solver *s, int recalc, int *n_backward, double *dg, double *dq,
+                             double *t_calc_diff, double *t_backward)
 {
     const rh5_settings *c = &s->settings;
     for (;;) {
         if (recalc) {
+            const double t0 = monotonic_seconds();
             const int st = calc_diff(s);
+            *t_calc_diff += monotonic_seconds() - t0;
             if (st)
                 return st;
             recalc = 0;
         }
+        const double t0 = monotonic_seconds();
         ++*n_backward;
         const int box = s->bounded != NULL && s->is_feasible;
         double d[2];
@@ -692,6 +710,7 @@ static int compute_direction(rh5_solver *s, int recalc, int *n_backward, double 
             box ? s->us : NULL, box ? c->qp_max_iter : 0, box ? c->qp_th_acceptstep : 0.0,
             box ? c->qp_th_grad : 0.0, box ? c->qp_reg : 0.0, box ? c->qp_alphas : NULL,
             box ? c->qp_n_alphas : 0, 1, s->bw_work, s->bw_iwork, d, &failed);
+        *t_backward += monotonic_seconds() - t0;
         if (st == RH5_OK) {
             *dg = d[0];
             *dq = d[1];
@@ -818,11 +837,15 @@ int rh5_solver_solve(rh5_solver *s, int max_iter, double init_reg)
     for (int it = 0; it < max_iter; ++it) {
         int n_backward = 0, n_forward = 0, accepted = 0;
         double dg = 0.0, dq = 0.0, dV = NAN, dV_exp = NAN;
-        int failure = compute_direction(s, recalc, &n_backward, &dg, &dq);
+        double t_calc_diff = 0.0, t_backward = 0.0, t_forward = 0.0;
+        int failure = compute_direction(s, recalc, &n_backward, &dg, &dq, &t_calc_diff,
+                                        &t_backward);
         if (!failure && !(isfinite(dg) && isfinite(dq)))
             failure = RH5_SOLVER_NAN;
         if (!failure) {
+            const double t0 = monotonic_seconds();
             accepted = line_search(s, dg, dq, &n_forward, &dV, &dV_exp);
+            t_forward = monotonic_seconds() - t0;
             recalc = accepted;
             if (s->steplength > c->th_stepdec)
                 decrease_regularization(s);
@@ -849,6 +872,9 @@ int rh5_solver_solve(rh5_solver *s, int max_iter, double init_reg)
             r->d1 = s->d1;
             r->dV = dV;
             r->dV_expected = dV_exp;
+            r->t_calc_diff = t_calc_diff;
+            r->t_backward = t_backward;
+            r->t_forward = t_forward;
             r->accepted = accepted;
             r->is_feasible = s->is_feasible;
             r->n_backward = n_backward;
