@@ -97,6 +97,79 @@ PHASE_KEYS = {
     "impulse": ("kind", "name", "feet", "costs"),
 }
 SOLVERS = ("box-fddp", "fddp")
+
+
+@dataclass(frozen=True)
+class Range:
+    """The values a numeric case key may take: ``minimum``/``maximum`` inclusive unless
+    ``open_minimum`` (then ``> minimum``); ``unit`` for messages; ``integer`` for counts."""
+
+    minimum: float
+    maximum: float
+    unit: str = ""
+    integer: bool = False
+    open_minimum: bool = False
+
+    def describe(self) -> str:
+        low = "(" if self.open_minimum else "["
+        unit = f" {self.unit}" if self.unit else ""
+        return (f"{'an integer' if self.integer else 'a number'} in {low}{self.minimum:g}, "
+                f"{self.maximum:g}]{unit}")
+
+    def holds(self, value) -> bool:
+        if not (isinstance(value, (int, float)) and not isinstance(value, bool)
+                and math.isfinite(value)):
+            return False
+        if self.integer and not isinstance(value, int):
+            return False
+        low_ok = value > self.minimum if self.open_minimum else value >= self.minimum
+        return low_ok and value <= self.maximum
+
+
+#: The range of every numeric key of a case file, by schema path: ``table.key``, ``[]`` for
+#: an array's entries, ``*`` for any key of a table, ``phases.<kind>.key`` for a phase's.
+#: Bounds are what a motion of a legged robot can mean, not what one robot can do (that
+#: is the solver's to find): a swing apex under its start (``height < 0``), a time step of
+#: seconds or a friction coefficient of 100 describe no motion. tests/test_case_ranges.py
+#: checks that every numeric value a shipped case holds has a range here.
+RANGES: dict[str, Range] = {
+    "robot.foot_size[]": Range(0.0, 2.0, "m", open_minimum=True),
+    "robot.posture.*": Range(-100.0, 100.0, "rad or m"),
+    "contacts.gains[]": Range(0.0, 1e6, "1/s^2 and 1/s"),
+    "contacts.mu": Range(0.0, 10.0, open_minimum=True),
+    "contacts.friction_facets": Range(2, 64, integer=True),
+    "contacts.restitution": Range(0.0, 1.0),
+    "costs.*": Range(0.0, 1e15),
+    "solver.max_iter": Range(0, 1_000_000, integer=True),
+    "solver.th_stop": Range(0.0, 1e6, open_minimum=True),
+    "solver.init_reg": Range(0.0, 1e9),
+    "solver.constraint_tolerance": Range(0.0, 1e3, open_minimum=True),
+    "sequence.count": Range(1, 1000, integer=True),
+    "limits.*": Range(0.0, 1e6, open_minimum=True),
+    "phases.*.knots": Range(1, 10**9, integer=True),  # the size guard refuses the too large
+    "phases.*.dt": Range(0.0, 1.0, "s", open_minimum=True),
+    "phases.*.costs.*": Range(0.0, 1e15),
+    "phases.*.com[]": Range(-10.0, 10.0, "m"),
+    "phases.step.length": Range(-2.0, 2.0, "m"),
+    "phases.step.height": Range(0.0, 2.0, "m"),
+    "phases.step.yaw": Range(-math.pi, math.pi, "rad"),
+    "phases.flight.length": Range(-10.0, 10.0, "m"),
+    "phases.flight.height": Range(0.0, 5.0, "m"),
+}
+
+
+def key_range(path: str) -> Range:
+    """The :data:`RANGES` entry of a schema path (``phases.step.height``): the matching entry
+    with the fewest ``*``. Raises KeyError for a key without a numeric range."""
+    parts = path.split(".")
+    matches = [pattern for pattern in RANGES
+               if len(pattern.split(".")) == len(parts)
+               and all(p in ("*", q) for p, q in zip(pattern.split("."), parts))]
+    if not matches:
+        raise KeyError(path)
+    return RANGES[min(matches, key=lambda pattern: pattern.count("*"))]
+
+
 COM_TARGETS = ("left", "right", "mid")
 
 #: Short names of the shipped cases (``rh5opt solve W2`` = ``rh5opt solve walk-dynamic``).
@@ -224,30 +297,14 @@ def _type(value: Any) -> str:
             list: "an array", dict: "a table"}.get(type(value), type(value).__name__)
 
 
-def _number(value, what: str, source, *, positive=False, integer=False, minimum=None,
-            maximum=None):
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    if integer:
-        ok = ok and isinstance(value, int)
-    if ok and positive and value <= 0:
-        ok = False
-    if ok and minimum is not None and value < minimum:
-        ok = False
-    if ok and maximum is not None and value > maximum:
-        ok = False
-    if not ok:
-        noun = "an integer" if integer else "a number" if maximum is not None else "a finite number"
-        if integer and positive:
-            noun = "a positive integer"
-        elif positive:
-            noun = "a positive number"
-        if minimum is not None and maximum is not None:
-            noun += f" in [{minimum}, {maximum}]"
-        elif minimum is not None:
-            noun += f" ≥ {minimum}"
+def _ranged(value, schema: str, what: str, source):
+    """``value`` if it is in the range of ``schema`` (a :data:`RANGES` path), else a
+    CaseError naming ``what`` (the key as the user wrote it) and the range."""
+    allowed = key_range(schema)
+    if not allowed.holds(value):
         if value is None:
-            raise CaseError(_where(source, f"{what} is missing: give {noun}"))
-        raise CaseError(_where(source, f"{what} must be {noun}, not {value!r}"))
+            raise CaseError(_where(source, f"{what} is missing: give {allowed.describe()}"))
+        raise CaseError(_where(source, f"{what} must be {allowed.describe()}, not {value!r}"))
     return value
 
 
@@ -274,18 +331,21 @@ def _array(value, what: str, source, length: int | None = None) -> list:
     return value
 
 
-def _weights(table: dict, what: str, source) -> None:
+def _weights(table: dict, what: str, source, schema: str = "costs") -> None:
     for term, w in table.items():
-        _number(w, f"{what}.{term}", source, minimum=0)
+        _ranged(w, f"{schema}.*", f"{what}.{term}", source)
 
 
 def _flight_knots(phase: dict, what: str, source) -> int:
     knots = phase.get("knots", "auto")
     if knots == "auto":
-        h = _number(phase.get("height"), f"{what}.height", source, positive=True)
-        dt = _number(phase.get("dt"), f"{what}.dt", source, positive=True)
+        h = _ranged(phase.get("height"), "phases.flight.height", f"{what}.height", source)
+        if h <= 0:
+            raise CaseError(_where(source, f"{what}.height must be > 0 with knots = \"auto\" "
+                                           f"(the flight time of a {h!r} m apex is zero)"))
+        dt = _ranged(phase.get("dt"), "phases.*.dt", f"{what}.dt", source)
         return int(round(2 * math.sqrt(2 * h / GRAVITY) / dt))
-    return _number(knots, f"{what}.knots", source, positive=True, integer=True)
+    return _ranged(knots, "phases.*.knots", f"{what}.knots", source)
 
 
 def _check_phase(phase: Any, what: str, source) -> None:
@@ -301,7 +361,7 @@ def _check_phase(phase: Any, what: str, source) -> None:
         _text(phase["name"], f"{what}.name", source)
     if phase.get("costs") is not None:
         _check_keys(phase["costs"], COST_TERMS, f"{what}.costs", source)
-        _weights(phase["costs"], f"{what}.costs", source)
+        _weights(phase["costs"], f"{what}.costs", source, "phases.*.costs")
     if kind == "impulse":
         feet = _array(phase.get("feet"), f"{what}.feet", source)
         if not feet:
@@ -312,18 +372,18 @@ def _check_phase(phase: Any, what: str, source) -> None:
         if len(set(feet)) != len(feet):
             raise CaseError(_where(source, f"{what}.feet names a foot twice: {feet!r}"))
         return
-    _number(phase.get("dt"), f"{what}.dt", source, positive=True)
+    _ranged(phase.get("dt"), "phases.*.dt", f"{what}.dt", source)
     if kind == "flight":
         _flight_knots(phase, what, source)
     else:
-        _number(phase.get("knots"), f"{what}.knots", source, positive=True, integer=True)
+        _ranged(phase.get("knots"), "phases.*.knots", f"{what}.knots", source)
     if kind == "step":
         if "swing" not in phase:
             raise CaseError(_where(source, f"{what} needs a 'swing' foot ({', '.join(map(repr, FEET))})"))
         _choice(phase["swing"], FEET, "swing foot", what, source)
     for key in ("length", "height", "yaw"):
         if key in phase:
-            _number(phase[key], f"{what}.{key}", source)
+            _ranged(phase[key], f"phases.{kind}.{key}", f"{what}.{key}", source)
     if "com_profile" in phase:
         _choice(phase["com_profile"], COM_PROFILES, "CoM profile", what, source)
     com = phase.get("com")
@@ -333,7 +393,7 @@ def _check_phase(phase: Any, what: str, source) -> None:
                                            f"{', '.join(map(repr, COM_TARGETS))} or an offset "
                                            f"[dx, dy, dz] in m, not {com!r}"))
         for i, c in enumerate(com):
-            _number(c, f"{what}.com[{i}]", source)
+            _ranged(c, "phases.*.com[]", f"{what}.com[{i}]", source)
 
 
 def _add_phase(b: PhaseBuilder, phase: dict, what: str, source) -> None:
@@ -344,23 +404,24 @@ def _add_phase(b: PhaseBuilder, phase: dict, what: str, source) -> None:
         if kind == "impulse":
             b.impulse(phase.get("feet", []), costs=costs, **extra)
             return
-        dt = _number(phase.get("dt"), f"{what}.dt", source, positive=True)
+        # every value was checked against RANGES when the case was parsed (_check_phase)
+        dt = phase["dt"]
         if kind == "flight":
             knots = _flight_knots(phase, what, source)
         else:
-            knots = _number(phase.get("knots"), f"{what}.knots", source, positive=True, integer=True)
+            knots = phase["knots"]
         if kind == "double":
             b.double(knots, dt, com=phase.get("com"), com_profile=phase.get("com_profile", "linear"),
                      costs=costs, **extra)
         elif kind == "step":
             b.step(phase.get("swing"), knots, dt,
-                   _number(phase.get("length", 0.0), f"{what}.length", source),
-                   _number(phase.get("height", 0.0), f"{what}.height", source),
+                   phase.get("length", 0.0),
+                   phase.get("height", 0.0),
                    com=phase.get("com"), com_profile=phase.get("com_profile", "linear"),
-                   costs=costs, yaw=_number(phase.get("yaw", 0.0), f"{what}.yaw", source), **extra)
+                   costs=costs, yaw=phase.get("yaw", 0.0), **extra)
         else:
-            b.flight(knots, dt, _number(phase.get("length", 0.0), f"{what}.length", source),
-                     _number(phase.get("height", 0.0), f"{what}.height", source), costs=costs, **extra)
+            b.flight(knots, dt, phase.get("length", 0.0),
+                     phase.get("height", 0.0), costs=costs, **extra)
     except CaseError:
         raise
     except ValueError as exc:
@@ -388,7 +449,7 @@ def _robot_spec(data: Any, source) -> dict:
     if "foot_size" in robot:
         size = _array(robot["foot_size"], "[robot].foot_size", source, 2)
         for i, s in enumerate(size):
-            _number(s, f"[robot].foot_size[{i}]", source, positive=True)
+            _ranged(s, "robot.foot_size[]", f"[robot].foot_size[{i}]", source)
         robot["foot_size"] = tuple(float(s) for s in size)
     if "locked" in robot:
         for i, joint in enumerate(_array(robot["locked"], "[robot].locked", source)):
@@ -399,7 +460,7 @@ def _robot_spec(data: Any, source) -> dict:
             raise CaseError(_where(source, f"[robot].posture must be a table of joint = value, "
                                            f"not {_type(posture)}"))
         for joint, value in posture.items():
-            _number(value, f"[robot].posture.{joint}", source)
+            _ranged(value, "robot.posture.*", f"[robot].posture.{joint}", source)
     return robot
 
 
@@ -410,20 +471,20 @@ def _contact_settings(data: Any, source) -> dict:
         if not (isinstance(gains, list) and len(gains) == 2):
             raise CaseError(_where(source, f"[contacts].gains must be [Kp, Kd], not {gains!r}"))
         for i, g in enumerate(gains):
-            _number(g, f"[contacts].gains[{i}]", source, minimum=0)
+            _ranged(g, "contacts.gains[]", f"[contacts].gains[{i}]", source)
         contacts["gains"] = tuple(float(g) for g in gains)
     if "mu" in contacts:
-        _number(contacts["mu"], "[contacts].mu", source, positive=True)
+        _ranged(contacts["mu"], "contacts.mu", "[contacts].mu", source)
     if "friction_facets" in contacts:
-        facets = _number(contacts["friction_facets"], "[contacts].friction_facets", source,
-                         integer=True, minimum=2, maximum=64)
+        facets = _ranged(contacts["friction_facets"], "contacts.friction_facets",
+                         "[contacts].friction_facets", source)
         if facets % 2:
             raise CaseError(_where(source, f"[contacts].friction_facets must be even, not {facets}"))
     if "friction_inner" in contacts and not isinstance(contacts["friction_inner"], bool):
         raise CaseError(_where(source, f"[contacts].friction_inner must be true or false, "
                                        f"not {contacts['friction_inner']!r}"))
     if "restitution" in contacts:
-        _number(contacts["restitution"], "[contacts].restitution", source, minimum=0, maximum=1)
+        _ranged(contacts["restitution"], "contacts.restitution", "[contacts].restitution", source)
     return contacts
 
 
@@ -431,12 +492,12 @@ def _solver_settings(data: Any, source) -> SolverSettings:
     table = _check_keys(data, SOLVER_KEYS, "[solver]", source)
     solver = SolverSettings(**table)
     _choice(solver.name, SOLVERS, "solver", "[solver].name", source)
-    _number(solver.max_iter, "[solver].max_iter", source, integer=True, minimum=0)
-    _number(solver.th_stop, "[solver].th_stop", source, positive=True)
-    _number(solver.init_reg, "[solver].init_reg", source, minimum=0)
+    for key in ("max_iter", "th_stop", "init_reg"):
+        _ranged(getattr(solver, key), f"solver.{key}", f"[solver].{key}", source)
     if not isinstance(solver.hard, bool):
         raise CaseError(_where(source, f"[solver].hard must be true or false, not {solver.hard!r}"))
-    _number(solver.constraint_tolerance, "[solver].constraint_tolerance", source, positive=True)
+    _ranged(solver.constraint_tolerance, "solver.constraint_tolerance",
+            "[solver].constraint_tolerance", source)
     if solver.control_bounds not in ("effort", "none"):
         raise CaseError(_where(source, f"[solver].control_bounds must be 'effort' or 'none', "
                                        f"not {solver.control_bounds!r}"))
@@ -446,7 +507,7 @@ def _solver_settings(data: Any, source) -> SolverSettings:
 def _size_limits(data: Any, source) -> SizeLimits:
     table = _check_keys(data, LIMIT_KEYS, "[limits]", source)
     for key, value in table.items():
-        _number(value, f"[limits].{key}", source, positive=True)
+        _ranged(value, f"limits.{key}", f"[limits].{key}", source)
     return SizeLimits(**table)
 
 
@@ -470,7 +531,7 @@ def parse_case(data: dict, source: Path | None = None) -> Case:
     torso = costs.pop("torso_weight", 10.0)
     solver = _solver_settings(data.get("solver", {}), source)
     sequence = _check_keys(data.get("sequence", {}), SEQUENCE_KEYS, "[sequence]", source)
-    count = _number(sequence.get("count", 1), "[sequence].count", source, positive=True, integer=True)
+    count = _ranged(sequence.get("count", 1), "sequence.count", "[sequence].count", source)
     limits = _size_limits(data.get("limits", {}), source)
     phases = data.get("phases")
     if not isinstance(phases, list) or not phases:

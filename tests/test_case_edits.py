@@ -75,9 +75,11 @@ def test_wrong_types_and_values_are_named():
     j1 = load_case("J1")
     with pytest.raises(CaseError, match=r"phases\[1\].height must be a number.*not the string 'high'"):
         j1.set("phases[1].height", "high")
-    with pytest.raises(CaseError, match=r"phases\[1\].height must be a positive number, not -0.1"):
-        j1.set("phases[1].height", -0.1)    # "auto" knots need a positive height
-    with pytest.raises(CaseError, match=r"phases\[0\].knots must be a positive integer, not 4.5"):
+    with pytest.raises(CaseError, match=r"phases\[1\].height must be a number in \[0, 5\] m, not -0.1"):
+        j1.set("phases[1].height", -0.1)
+    with pytest.raises(CaseError, match=r"phases\[1\].height must be > 0 with knots = \"auto\""):
+        j1.set("phases[1].height", 0.0)     # "auto" knots need a positive height
+    with pytest.raises(CaseError, match=r"phases\[0\].knots must be an integer in \[1, 1e\+09\], not 4.5"):
         j1.set("phases[0].knots", 4.5)
     with pytest.raises(CaseError, match=r"\[solver\].max_iter must be an integer"):
         j1.set("solver.max_iter", 2.5)

@@ -85,9 +85,9 @@ def test_unknown_keys_list_the_allowed_ones():
 
 
 def test_bad_values_are_named():
-    with pytest.raises(CaseError, match=r"phases\[0\].knots must be a positive integer, not 0"):
+    with pytest.raises(CaseError, match=r"phases\[0\].knots must be an integer in \[1, 1e\+09\], not 0"):
         parse_case(_case(phases=[{"kind": "double", "knots": 0, "dt": 0.03}])).build()
-    with pytest.raises(CaseError, match=r"phases\[0\].dt must be a positive number, not -0.03"):
+    with pytest.raises(CaseError, match=r"phases\[0\].dt must be a number in \(0, 1\] s, not -0.03"):
         parse_case(_case(phases=[{"kind": "double", "knots": 3, "dt": -0.03}])).build()
     with pytest.raises(CaseError, match="ends with an impulse"):
         parse_case(_case(phases=[{"kind": "double", "knots": 3, "dt": 0.03},
