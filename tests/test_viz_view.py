@@ -9,6 +9,7 @@ kinematics (themselves checked against yourdfpy in test_viz_animate.py).
 from __future__ import annotations
 
 import io
+import os
 import shutil
 import subprocess
 import sys
@@ -149,10 +150,18 @@ def test_the_command_serves_until_interrupted(result: Path, tmp_path: Path, caps
 
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+#: Set by .ci/run: there the browser test must run (a missing browser fails it, not skips).
+REQUIRE_BROWSER_ENV = "RH5OPT_REQUIRE_BROWSER"
+#: The one line the test run prints when this test is skipped (tests/conftest.py).
+BROWSER_SKIP_REASON = ("Debian's chromium is not installed: the browser viewer's screenshot "
+                       "test was skipped (`apt-get install chromium` runs it; .ci/run installs it)")
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed (apt-get install chromium; .ci/run does)")
 def test_headless_chromium_shows_the_robot(viewer) -> None:
+    if CHROMIUM is None:
+        if os.environ.get(REQUIRE_BROWSER_ENV):
+            pytest.fail(f"{REQUIRE_BROWSER_ENV} is set but no chromium is on PATH")
+        pytest.skip(BROWSER_SKIP_REASON)
     browser = Chromium(CHROMIUM, 1024, 720)
     try:
         browser.open(viewer.url)
