@@ -153,6 +153,64 @@ def test_a_trajectory_file_without_the_locked_joints_is_not_used(tmp_path: Path)
     assert result.summary["reference"].startswith("solution") and not result.fell
 
 
+def _tiny_standing(duration: float = 0.2):
+    """The tiny biped standing (tests/data/tiny-biped.toml's robot), and that robot."""
+    from dataclasses import replace
+
+    from rh5opt.cases import load_case
+
+    case = load_case(Path(__file__).resolve().parent / "data" / "tiny-biped.toml")
+    robot = case.robot()
+    return replace(standing_solution(robot, duration=duration), robot_spec=case.robot_spec), robot
+
+
+def test_the_trajectory_file_of_an_earlier_solve_is_not_simulated(tmp_path: Path) -> None:
+    """The plan solved again (same case, same knot times, another motion) beside the 1 kHz
+    file of the earlier solve: the simulator tracks the new solution, and says once that
+    the file is stale; the file of the solution itself is used."""
+    import warnings
+    from dataclasses import replace
+
+    from rh5opt.export.trajectory import export_trajectory, resample, write_trajectory
+    from rh5opt.sim.model import build_sim_model
+    from rh5opt.sim.reference import reference_from_solution
+
+    old, robot = _tiny_standing()
+    xs = old.xs.copy()
+    xs[:, 7] += 0.05 * old.times / old.times[-1]     # left_hip_yaw (q column 7) turns by 0.05 rad
+    new = replace(old, xs=xs)
+    export_trajectory(old, robot, tmp_path)           # the earlier solve's file ...
+    new.save(tmp_path / "solution.npz")               # ... beside the new solution
+    resampled = reference_from_solution(new, build_sim_model(new.robot_spec, 0.7))
+    file = tmp_path / "trajectory_1khz.npz"
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = simulate(tmp_path, hold=0.0, write=False)
+    said = [str(w.message) for w in caught if "not using" in str(w.message)]
+    assert said == [f"not using {file}: it was written from another solution than this "
+                    "solution.npz (stale: the plan was solved again); resampling solution.npz "
+                    "instead (`rh5opt report DIR` rewrites the file)"], said
+    assert result.summary["reference"] == "solution (resampled at 1 kHz)"
+    n = result.log.q_ref.shape[0]
+    assert n > 1 and np.array_equal(result.log.q_ref, resampled.q[:n])
+    with np.load(file) as stale:                       # the old file would have been 0.05 rad off
+        assert np.abs(stale["q"][-1, 7] - resampled.q[-1, 7]) == pytest.approx(0.05, abs=1e-9)
+
+    export_trajectory(new, robot, tmp_path)           # the new solution's own file: used
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        result = simulate(tmp_path, hold=0.0, write=False)
+    assert result.summary["reference"] == str(file)
+    assert np.abs(result.log.q_ref - resampled.q[:result.log.q_ref.shape[0]]).max() < 1e-12
+
+    # a file that does not record its solution (an older rh5opt): stale, whatever it holds
+    write_trajectory(resample(new, robot.model, robot.soles, robot.actuated_joints),
+                     tmp_path / "trajectory_1khz.csv", file, case=new.case)
+    with pytest.warns(UserWarning, match="does not record which solution it was written from"):
+        result = simulate(tmp_path, hold=0.0, write=False)
+    assert result.summary["reference"].startswith("solution")
+
+
 # ---------------------------------------------------------------------- falls
 def test_fall_rules() -> None:
     rules = FallRules()

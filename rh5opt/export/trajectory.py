@@ -36,6 +36,12 @@ torque columns carry the inverse-dynamics torque that holds them during the plan
 comment="#")`` reads it; a reader that expects the names on the first line fails loudly),
 and the NPZ file always holds ``converged`` and ``status``.
 
+**Tied to its solution.** The NPZ file holds ``solution_digest``
+(:func:`solution_digest` of the solution it was resampled from), so that a reader (the
+simulator, :func:`rh5opt.sim.reference.reference_from_solution`) can tell the file of the
+current ``solution.npz`` from one left behind by an earlier solve; a file without it (an
+older rh5opt) cannot be told and counts as stale.
+
 Sample times are t_0 + i/rate, i = 0..floor(duration·rate), so a trajectory of whole
 milliseconds has duration·1000 + 1 rows and every knot time is a sample; samples within
 1e-9 s of a knot time are snapped onto it, so that the side of an impact is never decided
@@ -45,6 +51,8 @@ base in the base frame.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -212,6 +220,24 @@ def sample_times(times: np.ndarray, rate: float) -> np.ndarray:
     return t
 
 
+def solution_digest(solution: Solution) -> str:
+    """SHA-256 (hex) of what the 1 kHz file is computed from: the solution's ``times``,
+    ``xs``, ``us``, ``contacts``, ``wrenches`` (their shapes and float64/bool bytes, NaN
+    included), ``knot_kinds`` and ``robot_spec`` (the whole-robot file depends on the robot)."""
+    arrays = {"times": np.ascontiguousarray(solution.times, dtype=float),
+              "xs": np.ascontiguousarray(solution.xs, dtype=float),
+              "us": np.ascontiguousarray(solution.us, dtype=float),
+              "contacts": np.ascontiguousarray(solution.contacts, dtype=bool),
+              "wrenches": np.ascontiguousarray(solution.wrenches, dtype=float)}
+    header = {"shapes": {name: list(a.shape) for name, a in arrays.items()},
+              "knot_kinds": list(solution.knot_kinds),
+              "robot_spec": solution.robot_spec}
+    digest = hashlib.sha256(json.dumps(header, sort_keys=True, default=list).encode())
+    for array in arrays.values():
+        digest.update(array.tobytes())
+    return digest.hexdigest()
+
+
 def not_converged_note(case: str, status: str) -> str:
     """The comment line that marks the CSV file of a solve that did not converge."""
     what = f"case {case!r}" if case else "this trajectory"
@@ -227,10 +253,13 @@ def write_trajectory(
     case: str = "",
     converged: bool = True,
     status: str = "converged",
+    source_digest: str = "",
 ) -> tuple[Path, Path]:
     """Write the resampled trajectory as CSV (header = column names) and NPZ, atomically.
 
-    ``converged=False`` puts :func:`not_converged_note` before the column names.
+    ``converged=False`` puts :func:`not_converged_note` before the column names;
+    ``source_digest``: :func:`solution_digest` of the solution ``resampled`` came from,
+    stored as the NPZ's ``solution_digest`` ("" when unknown: readers treat the file as stale).
     """
     columns = resampled.columns()
     table = resampled.table()
@@ -246,6 +275,7 @@ def write_trajectory(
                 case=np.array(case),
                 converged=np.array(bool(converged)),
                 status=np.array(status),
+                solution_digest=np.array(source_digest),
                 rate=np.array(resampled.rate),
                 columns=np.array(columns),
                 t=resampled.t,
@@ -285,6 +315,7 @@ def export_trajectory(
     return write_trajectory(
         resampled, out / "trajectory_1khz.csv", out / "trajectory_1khz.npz", case=solution.case,
         converged=solution.converged, status=solution.status,
+        source_digest=solution_digest(solution),
     )
 
 

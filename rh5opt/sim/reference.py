@@ -1,9 +1,13 @@
 """The reference a simulation tracks: the plan's 1 kHz trajectory on every joint.
 
-It is read from the result directory's ``trajectory_1khz.npz`` (the file the robot runs),
-or, when that file is missing, stale or from an older rh5opt that wrote only the planned
-joints, resampled from ``solution.npz`` by the same code that writes the file
-(:func:`rh5opt.export.trajectory.resample_for_robot`). After the plan's last sample the
+It is read from the result directory's ``trajectory_1khz.npz`` (the file the robot runs)
+when the file was written from this very solution (its ``solution_digest`` equals
+:func:`rh5opt.export.trajectory.solution_digest` of the solution) and holds every joint;
+otherwise — no file, the file of an earlier solve of the plan, a file without a digest (an
+older rh5opt), one with only the planned joints — the reference is resampled from
+``solution.npz`` by the same code that writes the file
+(:func:`rh5opt.export.trajectory.resample_for_robot`), with one warning that names the file
+and why it was not used. After the plan's last sample the
 last posture is held: joint velocities zero, the last planned torque kept.
 
 Arrays are in the whole robot's Pinocchio order: ``q (M, nq)``, ``v (M, nv)`` (base
@@ -111,6 +115,7 @@ class _Stored:
     actuated_joints: tuple[str, ...]
     rate: float
     case: str
+    solution_digest: str     # "" in files written before it was stored
 
 
 def read_trajectory_file(path: str | Path) -> _Stored:
@@ -120,16 +125,18 @@ def read_trajectory_file(path: str | Path) -> _Stored:
             return _Stored(t=f["t"], q=f["q"], v=f["v"], tau=f["tau"], wrenches=f["wrenches"],
                            contacts=f["contacts"], joint_names=tuple(str(n) for n in f["joint_names"]),
                            actuated_joints=tuple(str(n) for n in f["actuated_joints"]),
-                           rate=float(f["rate"]), case=str(f["case"]))
+                           rate=float(f["rate"]), case=str(f["case"]),
+                           solution_digest=str(f["solution_digest"]) if "solution_digest" in f
+                           else "")
     except (OSError, KeyError, ValueError, EOFError) as err:
         raise ValueError(f"{path} is not a readable 1 kHz trajectory file: {err}") from err
 
 
 def reference_from_solution(solution, model: SimModel, trajectory_file: str | Path | None = None) -> Reference:
     """The reference of ``solution`` for ``model``: from ``trajectory_file`` when it is this
-    solution's and holds every joint, else resampled from the solution (with a warning when
-    a file was given but could not be used)."""
-    from rh5opt.export.trajectory import resample_for_robot
+    solution's (same solution digest) and holds every joint, else resampled from the
+    solution (with a ``UserWarning`` naming the file when one was given but not used)."""
+    from rh5opt.export.trajectory import resample_for_robot, solution_digest
 
     if trajectory_file is not None and Path(trajectory_file).is_file():
         reason = None
@@ -144,6 +151,12 @@ def reference_from_solution(solution, model: SimModel, trajectory_file: str | Pa
                 reason = "its time span differs from the solution's (stale file)"
             elif any(j not in stored.joint_names or j not in stored.actuated_joints for j in model.joint_names):
                 reason = "it lacks the joints the plan's variant locked (written by an older rh5opt)"
+            elif not stored.solution_digest:
+                reason = ("it does not record which solution it was written from (written by an "
+                          "older rh5opt), so it may be stale")
+            elif stored.solution_digest != solution_digest(solution):
+                reason = ("it was written from another solution than this solution.npz (stale: "
+                          "the plan was solved again)")
             else:
                 return _from_resampled(stored, model, source=str(trajectory_file))
         warnings.warn(f"not using {trajectory_file}: {reason}; resampling solution.npz instead "
