@@ -3,6 +3,10 @@
 The studies here solve shortened vertical jumps (4 ground and 4 recovery knots, a flight of
 9–13 knots, at most 3 iterations): what is tested is the study machinery, not the jumps.
 Most of their time is the symbolic build of the knot functions in each worker (~10 s).
+Resuming and interruption use the tiny biped (tests/data/tiny-biped.toml, 3 iterations);
+the interruptions stop the study at a known place through the handshake of
+:func:`rh5opt.study.worker.gate`, never a time window. The cells of a record are checked
+against values computed by hand for a made-up tiny-biped motion.
 """
 
 from __future__ import annotations
@@ -182,39 +186,288 @@ def test_a_rerun_skips_finished_points(local_run):
     assert [(r["index"], r["params"]["phases[1].height"]) for r in data["records"]] == [(0, 0.02), (1, 0.01)]
 
 
-def test_a_killed_study_keeps_its_points_and_a_rerun_solves_each_point_once(tmp_path):
-    # The kill must land while the second point is being solved: J1's own ground and
-    # recovery knots (45, 25) give that point ~0.3 s on this machine (the tiny ones ~0.1 s,
-    # which the log could finish within one poll), and the log is polled every 2 ms.
-    args = ["study", "J1", "--vary", "phases[1].height=0.01,0.015", *TINY_ARGS,
-            "--set", "phases[0].knots=45", "--set", "phases[3].knots=25",
-            "--workers", "1", "--out", str(tmp_path), "--no-figure"]
+# --- resume: which finished points are reused ---------------------------------------------
+
+TINY_BIPED = Path(__file__).resolve().parent / "data" / "tiny-biped.toml"
+BIPED_ARGS = ["study", str(TINY_BIPED), "--vary", "phases[1].length=0.04,0.05",
+              "--set", "solver.max_iter=3", "--workers", "1", "--no-figure"]
+
+
+def _biped_study():
+    return grid_study(str(TINY_BIPED), [Axis(("phases[1].length",), (0.04, 0.05))],
+                      {"solver.max_iter": 3})
+
+
+def _edit_record(out: Path, point_id: str, edit) -> None:
+    path = out / POINTS_DIR / f"{point_id}.json"
+    record = json.loads(path.read_text())
+    edit(record)
+    path.write_text(json.dumps(record, ensure_ascii=False))
+
+
+def test_a_rerun_solves_again_what_another_version_or_other_settings_solved(tmp_path, capsys,
+                                                                            monkeypatch):
+    from rh5opt.study import provenance
+    from rh5opt.study.provenance import NO_PRODUCER, OTHER_CODE, code_digest
+
+    study = _biped_study()
+    a, b = (p.id for p in study.points)
+    first = run_study(study, tmp_path, workers=1, progress=False, figure=False)
+    assert sorted(first.solved) == sorted([a, b]) and first.stale == {}
+    made_by = first.records[a]["producer"]
+    assert made_by["code"] == code_digest() and len(made_by["code"]) == 64
+    assert made_by["settings"]["solver"] == "fddp"
+    assert made_by["settings"]["case_solver"] == {"max_iter": 3}
+    # point a as if solved by another rh5opt; point b as written before records had a producer
+    _edit_record(tmp_path, a, lambda r: r["producer"].update(code="0" * 64))
+    _edit_record(tmp_path, b, lambda r: r.pop("producer"))
+    capsys.readouterr()
+    second = run_study(study, tmp_path, workers=1, progress=True, figure=False)
+    err = capsys.readouterr().err
+    assert sorted(second.solved) == sorted([a, b])
+    assert second.stale == {OTHER_CODE: [a], NO_PRODUCER: [b]}
+    assert ("1 point re-solved: solved by another rh5opt version: phases[1].length=0.04"
+            in err), err
+    assert ("1 point re-solved: recorded by an older rh5opt that did not record its code "
+            "version: phases[1].length=0.05" in err), err
+    assert _events(tmp_path, "start")[-1]["stale"] == {OTHER_CODE: 1, NO_PRODUCER: 1}
+    # the same code and settings: both reused, nothing said
+    before = {p: (tmp_path / POINTS_DIR / f"{p}.json").read_bytes() for p in (a, b)}
+    third = run_study(study, tmp_path, workers=1, progress=True, figure=False)
+    assert third.solved == [] and sorted(third.skipped) == sorted([a, b]) and third.stale == {}
+    assert "re-solved" not in capsys.readouterr().err
+    assert {p: (tmp_path / POINTS_DIR / f"{p}.json").read_bytes() for p in (a, b)} == before
+    # the robot behind the case changed (an edited URDF): same ids, solved again
+    monkeypatch.setattr(provenance, "robot_digest", lambda robot: "an edited robot")
+    fourth = run_study(study, tmp_path, workers=1, progress=True, figure=False)
+    assert sorted(fourth.solved) == sorted([a, b])
+    assert fourth.stale == {"solved with other settings (robot)": [a, b]}
+    assert "2 points re-solved: solved with other settings (robot): phases[1].length=0.04, " \
+           "phases[1].length=0.05" in capsys.readouterr().err
+    assert len(_events(tmp_path, "finished")) == 6
+
+
+def _start_gated(args: list[str], gate: Path) -> subprocess.Popen:
+    """``rh5opt`` with ``args`` in a new process group, stopping at every gate of
+    :func:`rh5opt.study.worker.gate` in the folder ``gate``."""
+    from rh5opt.study.worker import GATE_ENV
+
+    gate.mkdir()
     command = [sys.executable, "-c", "import sys; from rh5opt.cli import main; "
                "sys.exit(main(sys.argv[1:]))", *args]
-    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 600
-    while time.monotonic() < deadline and proc.poll() is None:
-        if (tmp_path / LOG).exists() and _events(tmp_path, "finished"):
-            break
-        time.sleep(0.002)
-    assert proc.poll() is None, proc.communicate()
+    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, GATE_ENV: str(gate)}, start_new_session=True)
+
+
+def _hold(proc: subprocess.Popen, gate: Path, stage: str, nth: int, ready=lambda: True) -> str:
+    """Let the study in ``proc`` pass every gate until the ``nth`` point to reach ``stage``
+    (1-based) announces it; keep that one closed and, once ``ready()`` holds, return its
+    point id. A handshake: the study cannot move past the held gate."""
+    deadline = time.monotonic() + 600      # a guard against a hung study, not a margin
+    reached: list[str] = []
+    held = None
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()
+        for announce in sorted(p for p in gate.iterdir() if not p.name.endswith(".go")):
+            kind, point = announce.name.split("-", 1)
+            if kind == stage and point not in reached:
+                reached.append(point)
+            if kind == stage and len(reached) >= nth and point == reached[nth - 1]:
+                held = point
+            else:
+                announce.with_name(announce.name + ".go").touch()
+        if held is not None and ready():
+            return held
+        time.sleep(0.005)
+    raise AssertionError(f"the study never reached gate {stage!r} of a point {nth} times")
+
+
+def test_a_terminated_study_keeps_its_points_and_a_rerun_solves_each_point_once(tmp_path,
+                                                                               monkeypatch):
+    from rh5opt.study.worker import GATE_ENV
+
+    out = tmp_path / "out"
+    args = [*BIPED_ARGS, "--out", str(out)]
+    proc = _start_gated(args, tmp_path / "gate")
+    # SIGTERM while the second point is being solved and after the first one is written
+    held = _hold(proc, tmp_path / "gate", "solve", 2,
+                 ready=lambda: (out / LOG).exists() and bool(_events(out, "finished")))
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signal.SIGTERM, err
     assert "run the same command again" in err
-    first = {e["id"] for e in _events(tmp_path, "finished")}
-    assert len(first) == 1
-    kept = {i: (tmp_path / POINTS_DIR / f"{i}.json").read_bytes() for i in first}
-    data = json.loads((tmp_path / "study.json").read_text())
+    first = {e["id"] for e in _events(out, "finished")}
+    assert len(first) == 1 and held not in first
+    kept = {i: (out / POINTS_DIR / f"{i}.json").read_bytes() for i in first}
+    data = json.loads((out / "study.json").read_text())
     assert data["complete"] is False and data["finished"] == len(first)
-    assert not [p for p in (tmp_path / POINTS_DIR).rglob("*") if ".tmp" in p.name]
+    assert not [p for p in (out / POINTS_DIR).rglob("*") if ".tmp" in p.name]
 
+    monkeypatch.delenv(GATE_ENV, raising=False)
     assert main(args + ["--quiet"]) == 1          # every point finished; none converged (3 it)
-    finished = [e["id"] for e in _events(tmp_path, "finished")]
-    assert len(finished) == 2 and len(set(finished)) == 2     # each point solved once
-    assert _events(tmp_path, "start")[-1]["todo"] == 1
-    assert {i: (tmp_path / POINTS_DIR / f"{i}.json").read_bytes() for i in first} == kept
-    assert json.loads((tmp_path / "study.json").read_text())["complete"] is True
+    finished = [e["id"] for e in _events(out, "finished")]
+    assert len(finished) == 2 and len(set(finished)) == 2 and finished[-1] == held
+    assert _events(out, "start")[-1]["todo"] == 1
+    assert {i: (out / POINTS_DIR / f"{i}.json").read_bytes() for i in first} == kept
+    assert json.loads((out / "study.json").read_text())["complete"] is True
+
+
+@pytest.mark.parametrize("stage", ["solve", "record"])
+def test_a_study_killed_by_sigkill_solves_the_killed_point_again(tmp_path, monkeypatch, stage):
+    """``kill -9`` of the study and its workers while the second point is solved, or after
+    its files are written but before its record: the rerun solves that point again and
+    reuses the first, whose record is untouched."""
+    from rh5opt.study.worker import GATE_ENV
+
+    out = tmp_path / "out"
+    args = [*BIPED_ARGS, "--out", str(out)]
+    proc = _start_gated(args, tmp_path / "gate")
+    held = _hold(proc, tmp_path / "gate", stage, 2)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.communicate(timeout=120)
+    assert proc.returncode == -signal.SIGKILL
+    (done,) = [e["id"] for e in _events(out, "finished")]
+    assert done != held and (out / POINTS_DIR / f"{done}.json").is_file()
+    assert not (out / POINTS_DIR / f"{held}.json").exists()
+    # after "record", the held point's files are there without its record: not finished
+    assert (out / POINTS_DIR / held / "solution.npz").is_file() == (stage == "record")
+    kept = (out / POINTS_DIR / f"{done}.json").read_bytes()
+
+    monkeypatch.delenv(GATE_ENV, raising=False)
+    assert main(args + ["--quiet"]) == 1
+    assert [e["id"] for e in _events(out, "finished")] == [done, held]
+    assert _events(out, "start")[-1]["todo"] == 1
+    assert (out / POINTS_DIR / f"{done}.json").read_bytes() == kept
+    record = json.loads((out / POINTS_DIR / f"{held}.json").read_text())
+    summary = json.loads((out / POINTS_DIR / held / "summary.json").read_text())
+    assert record["run"]["finished_at"] and summary["cost"] == record["cost"]
+    assert json.loads((out / "study.json").read_text())["complete"] is True
+
+
+def test_a_point_killed_while_solved_again_leaves_no_record_of_its_earlier_solve(tmp_path,
+                                                                                 monkeypatch):
+    """--retry-failed solves a failed point again; ``kill -9`` after its new files are
+    written: its earlier record must be gone (else the next run would take the old record
+    beside the new files), and the next run solves it again."""
+    from rh5opt.study.worker import GATE_ENV
+
+    out = tmp_path / "out"
+    args = [*BIPED_ARGS, "--out", str(out)]
+    monkeypatch.delenv(GATE_ENV, raising=False)
+    assert main(args + ["--quiet"]) == 1
+    a, b = (p.id for p in _biped_study().points)
+    _edit_record(out, b, lambda r: r.update(status="failed"))      # same code, same settings
+    proc = _start_gated([*args, "--retry-failed"], tmp_path / "gate")
+    assert _hold(proc, tmp_path / "gate", "record", 1) == b
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.communicate(timeout=120)
+    assert (out / POINTS_DIR / b / "solution.npz").is_file()
+    assert not (out / POINTS_DIR / f"{b}.json").exists()
+    assert main(args + ["--quiet"]) == 1
+    assert [e["id"] for e in _events(out, "finished")][-1] == b
+    assert _events(out, "start")[-1]["todo"] == 1
+    assert json.loads((out / POINTS_DIR / f"{b}.json").read_text())["status"] == "max_iter"
+
+
+# --- the cells of a record, against values computed by hand ---------------------------------
+
+def _known_biped_solution():
+    """A made-up motion of the tiny biped (6 joints: yaw, roll, pitch with |q| ≤ 1,
+    |v| ≤ 10, |τ| ≤ 150; slide x, y, z with |q| ≤ 0.1, |v| ≤ 2, |τ| ≤ 400) on 7 knots:
+    contact knots at t = 0, 0.03, 0.06, an impulse at 0.09 (knot 3, the state after the
+    impact is knot 4), contact knots at 0.09 and 0.12, the terminal knot at 0.15."""
+    from rh5opt.cases import load_case
+
+    case = load_case(TINY_BIPED)
+    robot = case.robot()
+    kinds = ["contact", "contact", "contact", "impulse", "contact", "contact", "terminal"]
+    times = [0.0, 0.03, 0.06, 0.09, 0.09, 0.12, 0.15]
+    xs = np.tile(robot.x0, (7, 1))
+    q, v = 7, 13 + 6                    # the first joint's column in x = (q (13), v (12))
+    xs[5, q + 5] = 0.13                 # right_slide_z: 0.03 beyond its upper bound 0.1
+    xs[2, v + 0] = 15.0                 # left_hip_yaw: 1.5 x its limit, before the impact
+    xs[1, v + 1] = -11.0                # left_hip_roll: beyond before the impact ...
+    xs[4, v + 1] = -12.0                # ... and right after it (its worst)
+    xs[4, v + 3] = 2.5                  # right_slide_x: beyond only right after the impact
+    us = np.zeros((6, 6))
+    us[3] = np.nan                      # the impulse knot has no torque
+    us[0:3, 2] = 150.0                  # left_hip_pitch at its limit over 3 intervals
+    us[[2, 4], 5] = 400.0               # right_slide_z at its limit: 2 intervals around the impact
+    us[0:3, 4] = 399.5                  # right_slide_y below (1 - 1e-3) x 400 = 399.6: not at it
+    wrenches = np.zeros((7, 2, 6))
+    wrenches[..., 2] = 20.0
+    from rh5opt.solution import Solution
+
+    solution = Solution(case.name, case.robot_spec, times, xs, us, kinds,
+                        np.ones((7, 2), dtype=bool), wrenches, status="converged", converged=True,
+                        cost=1.0, iterations=5)
+    return case, robot, solution
+
+
+def test_a_records_cells_diagnostics_and_thesis_matches_are_the_hand_computed_ones(tmp_path):
+    from rh5opt.study.outputs import match_count, study_csv, study_json
+    from rh5opt.study.records import make_record
+    from rh5opt.study.spec import Study, StudyPoint
+    from rh5opt.study.worker import classify
+
+    case, robot, solution = _known_biped_solution()
+    thesis = {"position": "✓", "torque": "(✓)", "velocity": "✗ 3"}
+    point = StudyPoint(0, case, {"x": 1}, {}, "x=1", thesis=thesis)
+    other = StudyPoint(1, case.set("costs.ctrl", 0.2), {"x": 2}, {}, "x=2", thesis=thesis)
+    summary = {"status": "converged", "converged": True, "cost": 1.0, "iterations": 5}
+    record = make_record(point, {"id": point.id, "summary": summary,
+                                 **classify(solution, robot)})
+
+    # one joint beyond its position limit, none beyond its torque limit but two held at it
+    # longer than 50 ms, three beyond their velocity limit
+    assert record["limits"] == {"position": "✗ 1", "torque": "(✓)", "velocity": "✗ 3"}
+    (position,) = record["exceeding"]["position"]
+    assert position["joint"] == "right_slide_z" and position["peak"] == 0.13
+    assert position["max_excess"] == pytest.approx(0.13 - 0.1, abs=1e-15)
+    assert position["max_excess_rel"] == pytest.approx((0.13 - 0.1) / (0.1 - -0.1), abs=1e-15)
+    assert position["time_s"] == 0.12
+    assert record["exceeding"]["torque"] == []
+    velocity = {e["joint"]: e for e in record["exceeding"]["velocity"]}
+    assert list(velocity) == ["left_hip_yaw", "left_hip_roll", "right_slide_x"]
+    # joint: (peak, excess, excess / limit, time of the worst excess, peak / limit)
+    expected = {"left_hip_yaw": (15.0, 15.0 - 10, (15.0 - 10) / 10, 0.06, 15.0 / 10),
+                "left_hip_roll": (12.0, 12.0 - 10, (12.0 - 10) / 10, 0.09, 12.0 / 10),
+                "right_slide_x": (2.5, 2.5 - 2, (2.5 - 2) / 2, 0.09, 2.5 / 2)}
+    for joint, (peak, excess, rel, when, ratio) in expected.items():
+        e = velocity[joint]
+        assert (e["peak"], e["max_excess"], e["time_s"]) == (peak, excess, when), joint
+        assert e["max_excess_rel"] == pytest.approx(rel, abs=1e-15), joint
+        assert e["peak_over_limit"] == pytest.approx(ratio, abs=1e-15), joint
+    # saturated runs: pitch over knots 0-2 (3 intervals of 30 ms); slide z over knots 2 and 4,
+    # the impulse between them neither breaking nor extending the run (2 intervals)
+    saturated = {s["joint"]: s["longest_s"] for s in record["torque_saturated"]}
+    assert list(saturated) == ["left_hip_pitch", "right_slide_z"]
+    assert saturated["left_hip_pitch"] == pytest.approx(0.03 + 0.03 + 0.03, abs=1e-12)
+    assert saturated["right_slide_z"] == pytest.approx(0.03 + 0.03, abs=1e-12)
+    assert record["ratios"]["torque"] == pytest.approx(
+        {"left_hip_yaw": 0.0, "left_hip_roll": 0.0, "left_hip_pitch": 150 / 150,
+         "right_slide_x": 0.0, "right_slide_y": 399.5 / 400, "right_slide_z": 400 / 400},
+        abs=1e-15)
+    assert record["ratios"]["velocity"] == pytest.approx(
+        {"left_hip_yaw": 1.5, "left_hip_roll": 1.2, "left_hip_pitch": 0.0,
+         "right_slide_x": 1.25, "right_slide_y": 0.0, "right_slide_z": 0.0}, abs=1e-15)
+    diagnostics = record["diagnostics"]
+    assert diagnostics["longest_torque_saturation"]["joint"] == "left_hip_pitch"
+    assert diagnostics["longest_torque_saturation"]["s"] == pytest.approx(0.09, abs=1e-12)
+    # roll also exceeds before the impact: only slide x is beyond only right after it
+    assert diagnostics["velocity_only_after_impacts"] == ["right_slide_x"]
+    assert diagnostics["velocity_without_post_impact_states"] == "✗ 2"
+    # against the thesis's cells: torque and velocity equal, position not
+    assert record["match"] == {"position": False, "torque": True, "velocity": True}
+    study = Study("known", "grid", [point, other])
+    assert match_count(study, {point.id: record}) == (2, 2 * 3)
+    assert json.loads(study_json(study, {point.id: record}))["matches"] == {"equal": 2, "cells": 6}
+    rows = study_csv(study, {point.id: record}).splitlines()
+    row = dict(zip(rows[0].split(","), rows[1].split(","), strict=True))
+    assert (row["position"], row["torque"], row["velocity"], row["cells_matching"]) == \
+        ("✗ 1", "(✓)", "✗ 3", "2")
+    assert row["velocity_exceeding"] == "left_hip_yaw;left_hip_roll;right_slide_x"
+    assert row["torque_saturated"] == "left_hip_pitch;right_slide_z"
 
 
 # --- bad input -----------------------------------------------------------------------------

@@ -11,8 +11,10 @@ their torque limit for longer than 50 ms, and how long), ``ratios`` (peak |v| an
 the limit, per joint), for Table 5.4 ``thesis`` (its cells) and ``match`` (cell by cell),
 ``diagnostics`` (facts behind borderline cells: the longest torque saturation, the joints
 whose velocity exceeds only right after an impact and the velocity cell without those
-states), ``dir`` (the point's summary.json and solution.npz) and ``run`` (where and how long it ran:
-the only field that differs between two runs of the same point).
+states), ``dir`` (the point's summary.json and solution.npz), ``producer`` (the digest of the
+code that solved it and the settings it depended on: :mod:`rh5opt.study.provenance`; a rerun
+reuses the record only when both are its own) and ``run`` (where and how long it ran: the only
+field that differs between two runs of the same point by the same code).
 """
 
 from __future__ import annotations
@@ -45,8 +47,11 @@ def _exceeding(limits: dict, ratios: dict) -> dict[str, list[dict]]:
     return out
 
 
-def make_record(point, result: dict[str, Any]) -> dict[str, Any]:
-    """The record of ``point`` from what :func:`~rh5opt.study.worker.solve_point` returned."""
+def make_record(point, result: dict[str, Any],
+                producer: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The record of ``point`` from what :func:`~rh5opt.study.worker.solve_point` returned;
+    ``producer``: :func:`rh5opt.study.provenance.producer` (None: not recorded, so that a
+    rerun solves the point again)."""
     summary = result.get("summary") or {}
     record: dict[str, Any] = {
         "id": point.id, "index": point.index, "case": point.case.name, "label": point.label,
@@ -88,6 +93,8 @@ def make_record(point, result: dict[str, Any]) -> dict[str, Any]:
     elif summary.get("message"):
         record["error"] = summary["message"]
     record["dir"] = f"points/{point.id}"
+    if producer is not None:
+        record["producer"] = producer
     record[RUN_FIELD] = {
         "worker": result.get("worker"),
         "wall_time_s": result.get("wall_time_s"),

@@ -19,6 +19,27 @@ from typing import Any
 
 #: Files of a point's solve that the study keeps (in ``points/<id>/``).
 KEPT_FILES = ("summary.json", "solution.npz")
+#: The environment variable that switches on the interruption handshake (:func:`gate`).
+GATE_ENV = "RH5OPT_STUDY_GATE"
+#: Seconds between looks for a gate's release file.
+_GATE_POLL_S = 0.005
+
+
+def gate(stage: str, point_id: str) -> None:
+    """A handshake for tests that interrupt a study at a known place; nothing unless the
+    environment variable :data:`GATE_ENV` names a folder. Then: announce ``stage`` of the
+    point by creating ``<folder>/<stage>-<id>``, and wait until ``<folder>/<stage>-<id>.go``
+    exists. Stages: ``"solve"`` (in the worker, before the point is solved) and ``"record"``
+    (in the runner, after the point's files and before its record, the last write).
+    """
+    folder = os.environ.get(GATE_ENV)
+    if not folder:
+        return
+    announce = Path(folder) / f"{stage}-{point_id}"
+    announce.touch()
+    release = announce.with_name(announce.name + ".go")
+    while not release.exists():
+        time.sleep(_GATE_POLL_S)
 
 
 def task_of(point) -> dict[str, Any]:
@@ -63,16 +84,33 @@ def _only_after_impacts(solution, model, limits) -> list[str]:
     return joints
 
 
+def classify(solution, robot) -> dict[str, Any]:
+    """What a study records of a solution's limits: ``limits``
+    (:meth:`~rh5opt.analysis.limits.LimitsReport.to_dict`), ``ratios`` (peak |v| and |τ|
+    over the limit per joint) and ``velocity_only_after_impacts`` (joint names)."""
+    from rh5opt.analysis import analyze
+
+    analysis = analyze(solution, robot)
+    return {"limits": analysis.limits.to_dict(),
+            "ratios": _ratios(analysis.joint_limits, analysis.limits),
+            "velocity_only_after_impacts": _only_after_impacts(solution, robot.model,
+                                                               analysis.joint_limits)}
+
+
 def solve_point(task: dict[str, Any]) -> dict[str, Any]:
-    """Solve the point of ``task`` (see :func:`task_of`); return its summary and limits."""
+    """Solve the point of ``task`` (see :func:`task_of`); return its summary and limits,
+    and ``code``, the digest of the rh5opt that solved it
+    (:func:`~rh5opt.study.provenance.code_digest`)."""
     start = time.perf_counter()
     result: dict[str, Any] = {"id": task["id"], "worker": f"{socket.gethostname()}:{os.getpid()}"}
     try:
-        from rh5opt.analysis import analyze
         from rh5opt.solution import Solution
         from rh5opt.solve import solve_case
+        from rh5opt.study.provenance import code_digest
         from rh5opt.study.spec import rebuild_case
 
+        result["code"] = code_digest()
+        gate("solve", task["id"])
         case = rebuild_case(task["data"], task["source"])
         with tempfile.TemporaryDirectory(prefix="rh5opt-study-") as tmp:
             summary = solve_case(case, tmp, verbose=False, outputs=False,
@@ -82,11 +120,7 @@ def solve_point(task: dict[str, Any]) -> dict[str, Any]:
                                if (Path(tmp) / name).is_file()}
             if (Path(tmp) / "solution.npz").is_file():
                 solution = Solution.load(Path(tmp) / "solution.npz")
-                analysis = analyze(solution, case.robot())
-                result["limits"] = analysis.limits.to_dict()
-                result["ratios"] = _ratios(analysis.joint_limits, analysis.limits)
-                result["velocity_only_after_impacts"] = _only_after_impacts(
-                    solution, case.robot().model, analysis.joint_limits)
+                result.update(classify(solution, case.robot()))
     except Exception as error:  # noqa: BLE001 - any failure is the point's status, not the study's
         result["error"] = f"{type(error).__name__}: {error}"
         result["traceback"] = traceback.format_exc()
