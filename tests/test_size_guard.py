@@ -70,7 +70,7 @@ def test_raising_the_limit_by_api_case_and_flag(tmp_path: Path) -> None:
         check_case_size(case, robot)
     assert check_case_size(case, robot, SizeLimits(memory_gb=1e4)).knots == 2_000_000
     assert check_case_size(parse_case({**big, "limits": {"memory_gb": 1e4}}), robot).knots == 2_000_000
-    with pytest.raises(ValueError, match=r"\[limits\].memory_gb must be a positive number, not -1"):
+    with pytest.raises(ValueError, match=r"\[limits\].memory_gb must be a number in \(0, 1e\+06\], not -1"):
         parse_case({**big, "limits": {"memory_gb": -1}})
     with pytest.raises(ValueError, match="size limit memory_gb must be a positive number"):
         SizeLimits(memory_gb=float("nan"))

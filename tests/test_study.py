@@ -492,7 +492,7 @@ def previous_study(tmp_path):
      r"'phases\[1\].length', 'phases\[1\].height', 'phases\[1\].costs'"),
     (["--vary", "solvr.max_iter=1,2"], r"unknown key 'solvr'.*did you mean 'solver'"),
     (["--vary", "phases[1].height=0.30:0.05:0.05"], r"range 0.30:0.05:0.05 is empty"),
-    (["--vary", "phases[1].height=0.1,-0.1"], r"phases\[1\].height must be a positive number"),
+    (["--vary", "phases[1].height=0.1,-0.1"], r"phases\[1\].height must be a number in \[0, 5\] m, not -0.1"),
     (["--vary", "phases[1].height=0.1", "--scheduler", "tcp://127.0.0.1:1", "--connect-timeout",
       "1"], r"cannot reach the Dask scheduler at 'tcp://127.0.0.1:1' within 1 s"),
     ([], r"needs at least one --vary"),
