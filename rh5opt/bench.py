@@ -311,6 +311,9 @@ def format_solve_table(rows: list[SolveBench]) -> str:
     if any(b.exported is not None for b in rows):
         lines.append("(exported C: the rh5opt export-c program's own solve time; its ratio is "
                      "against the same Crocoddyl run as rh5opt's (the corrected one where run), its Δcost relative to rh5opt's cost)")
+    lines.append("(the penalized problem, barrier terms as costs, as Crocoddyl states it: a case's "
+                 "[solver] hard = true is not applied here; `rh5opt solve --no-hard-constraints` "
+                 "solves this problem)")
     lines.append(f"({ITERATIONS_NOTE}; ratio = rh5opt time / Crocoddyl time; Δcost: final cost "
                  "relative to rh5opt's; Δiterates: largest relative cost difference after the "
                  "same iteration; 'corrected': impulse knots' x-only calc evaluated fully in "

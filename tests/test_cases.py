@@ -184,3 +184,28 @@ def test_ipopt_options_need_the_ipopt_solver(capsys, tmp_path):
     assert main(["solve", str(SHORT), "--out", str(tmp_path), "--warm-start-fddp"]) == 2
     assert "need --solver ipopt" in capsys.readouterr().err
     assert main(["solve", str(SHORT), "--out", str(tmp_path), "--hessian", "exact"]) == 2
+
+
+@pytest.mark.parametrize("name", ["W1", "W2", "W2-half", "J1", "J2", "J3", "balance", "squats"])
+def test_shipped_cases_hold_every_cop_inside_its_foot_by_default(name):
+    """The motions whose thesis statement needs the CoPs inside the feet solve with hard
+    constraints by default, and every running contact knot has a CoP term per foot in
+    contact that the hard mode turns into a constraint (so "dynamically balanced" is what
+    the solver holds, not what it may reach). The solves themselves are in the closing
+    note: W2 ends "dynamically balanced", W1, balance and squats "statically stable"."""
+    from rh5opt.knots.constraints import is_constraint_term
+
+    case = load_case(name)
+    assert case.solver.hard is True
+    problem = case.build()
+    checked = 0
+    for knot in problem.knots:
+        if knot.kind != "running" or not knot.contacts:
+            continue
+        cops = {c.name for c in knot.structure.costs if c.name.startswith("cop_")
+                and is_constraint_term(c, knot.kind)}
+        assert cops == {f"cop_{foot}" for foot in knot.contacts}, (knot, cops)
+        checked += 1
+    assert checked > 0
+    # one flag away: the penalized problem (what `rh5opt bench` hands Crocoddyl)
+    assert case.set("solver.hard", False).solver.hard is False

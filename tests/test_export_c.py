@@ -162,3 +162,22 @@ def test_bench_times_the_exported_solver_beside_rh5opt_and_crocoddyl(exported, c
     assert "not an rh5opt export-c directory" in capsys.readouterr().err
     assert main(["bench", "W2", "--exported", str(exported)]) == 2
     assert "not benchmarked here" in capsys.readouterr().err
+
+
+def test_a_hard_constrained_case_is_exported_penalized_only_when_asked(tmp_path):
+    """The shipped cases default to hard constraints, which the C solver does not have:
+    exporting one says so and names the flag; with it, the penalized problem is written."""
+    hard = tmp_path / "hard.toml"
+    urdf = str(TINY.parent / "tiny_biped.urdf")
+    hard.write_text(TINY.read_text().replace("[solver]\n", "[solver]\nhard = true\n")
+                    .replace('"tiny_biped.urdf"', repr(urdf).replace("'", '"')))
+    with pytest.raises(ExportError, match="--no-hard-constraints"):
+        export_c(hard, tmp_path / "refused")
+    assert not (tmp_path / "refused").exists()
+    with pytest.raises(ExportError, match="not in the C solver"):
+        export_c(TINY, tmp_path / "asked", hard_constraints=True)
+    info = export_c(hard, tmp_path / "penalized", hard_constraints=False)
+    plain = export_c(TINY, tmp_path / "plain")
+    assert info.knots == plain.knots and sorted(info.files) == sorted(plain.files)
+    for name in info.files:
+        assert (tmp_path / "penalized" / name).read_bytes() == (tmp_path / "plain" / name).read_bytes(), name

@@ -111,7 +111,9 @@ def test_table_5_4_has_the_thesis_rows_and_cells():
         assert point.case.get("phases[1].height") == 0.10
     j3 = study.points[10]
     from rh5opt.cases import load_case
-    assert j3.case.data == load_case("J3").data and j3.case.count == 3
+    assert j3.case.data == load_case("J3").set("solver.hard", False).data and j3.case.count == 3
+    # the shipped cases default to hard constraints; the thesis's table is the penalized one
+    assert load_case("J1").solver.hard and not any(p.case.solver.hard for p in study.points)
     # the structure code does not depend on h, l or the knot counts: one warm-up suffices
     assert len({p.structure_signature() for p in study.points[:10]}) == 1
     heavier = study.points[0].case.set("costs.ctrl", 1.0)

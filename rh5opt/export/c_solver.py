@@ -21,7 +21,9 @@ manifold ``-O2``, the runtime ``-std=gnu99 -O3 -march=native`` (``make OPT=-O3
 KNOT_OPT=-O1`` for a build that runs on other CPUs of the architecture).
 
 Refused, with a message naming the feature: RK4 knots, hard constraints (the augmented
-Lagrangian loop), sequences of problems (``count > 1``), solvers other than box-FDDP/FDDP.
+Lagrangian loop: a case with ``hard = true``, as every shipped case, is exported as its
+penalized problem only when asked, ``--no-hard-constraints``), sequences of problems
+(``count > 1``), solvers other than box-FDDP/FDDP.
 """
 
 from __future__ import annotations
@@ -98,25 +100,35 @@ def _densified(f: ca.Function, name: str) -> ca.Function:
     return ca.Function(name, x, [ca.densify(o) for o in outs], f.name_in(), f.name_out())
 
 
-def _refuse_unsupported(case) -> None:
+def _refuse_unsupported(case, hard_constraints: bool | None) -> None:
     if case.count != 1:
         raise ExportError(f"case {case.name!r} is a sequence of {case.count} problems "
                           "(count > 1); export-c writes the solver of one problem")
-    if case.solver.hard:
+    if hard_constraints:
+        raise ExportError(f"case {case.name!r}: hard constraints (the augmented-Lagrangian "
+                          "loop) are not in the C solver; it solves the penalized problem")
+    if hard_constraints is None and case.solver.hard:
         raise ExportError(f"case {case.name!r} has hard constraints ([solver] hard = true: "
-                          "the augmented-Lagrangian loop), which the C solver does not have")
+                          "the augmented-Lagrangian loop), which the C solver does not have; "
+                          "--no-hard-constraints (hard_constraints=False) exports its "
+                          "penalized problem (the barrier terms as costs)")
     if case.solver.name not in ("box-fddp", "fddp"):
         raise ExportError(f"case {case.name!r} uses the solver {case.solver.name!r}; the C "
                           "solver is box-FDDP / FDDP")
 
 
-def export_c(case_name, out_dir: str | os.PathLike, *, max_iter: int | None = None) -> ExportInfo:
-    """Write the C solver of ``case_name`` (a shipped case or a path) into ``out_dir``."""
+def export_c(case_name, out_dir: str | os.PathLike, *, max_iter: int | None = None,
+             hard_constraints: bool | None = None) -> ExportInfo:
+    """Write the C solver of ``case_name`` (a shipped case or a path) into ``out_dir``.
+
+    The C solver is box-FDDP without the augmented-Lagrangian loop: a case with
+    ``[solver] hard = true`` (every shipped case) is refused unless ``hard_constraints=False``
+    asks for its penalized problem (the barrier terms as costs, as ``rh5opt bench`` solves)."""
     from rh5opt.cases import load_case
 
     t0 = time.perf_counter()
     case = load_case(case_name)
-    _refuse_unsupported(case)
+    _refuse_unsupported(case, hard_constraints)
     problem = case.build()
     knots = problem.all_knots
     rk4 = sorted({i for i, k in enumerate(knots) if k.structure.integrator == "rk4"})

@@ -57,8 +57,11 @@ THESIS = {(section, h, l): cells for section, _, h, l, cells in ROWS}
 
 
 def row_overrides(section: str, h: float, l: float) -> dict[str, Any]:
-    """The key paths that make a row's jump from its shipped case."""
-    edits: dict[str, Any] = {"phases[1].height": h, "phases[1].length": l}
+    """The key paths that make a row's jump from its shipped case. Every row is solved in
+    the thesis's penalized formulation (``solver.hard = false``; the shipped cases default to
+    hard constraints): its cells classify how far the barrier penalties let the joints pass
+    their limits, which hard joint limits would rule out by construction."""
+    edits: dict[str, Any] = {"phases[1].height": h, "phases[1].length": l, "solver.hard": False}
     if section != VERTICAL:
         edits["phases[3].com[0]"] = l   # the recovery CoM target: the initial CoM shifted by l
     return edits
