@@ -46,6 +46,8 @@ from typing import Any
 import numpy as np
 
 from .cases import Case, load_case
+from .codegen.cache import usable_cache_dir
+from .codegen.compiler import compile_disabled
 from .evaluator import ProblemEvaluator
 from .lazy import make_callable
 from .problem import Problem
@@ -489,6 +491,8 @@ def solve_case(name_or_path: str | os.PathLike | Case, out_dir: str | os.PathLik
     # a bad robot or phase is an error before the folder is touched
     case, robot, first, hard, max_iter, estimate = prepare_case(
         case, solver=solver, max_iter=max_iter, hard_constraints=hard_constraints, limits=limits)
+    if not compile_disabled():  # an unusable $RH5OPT_CACHE_DIR, too, before the folder is touched
+        usable_cache_dir()
     label = _solver_label(case, solver, hard)
     run = RunDirectory(out, "solve", outputs=OUTPUTS)
     with run.start({"case": case.name, "title": case.title, "robot": robot.name,

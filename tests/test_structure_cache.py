@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from rh5opt.cases import load_case
-from rh5opt.codegen import CACHE_DIR_ENV
+from rh5opt.codegen import CACHE_DIR_ENV, cache_dir
 from rh5opt.evaluator import ProblemEvaluator
 from rh5opt.knots import KnotModel
 from rh5opt.knots import compiled as structure_cache
@@ -103,7 +103,7 @@ def test_a_damaged_record_or_changed_knot_source_rebuilds(builds, monkeypatch, c
     case = load_case(TINY)
     ProblemEvaluator(case.build(), verbose=False)
     builds.clear()
-    records = list((structure_cache.cache_dir() / "structures").glob("*.json"))
+    records = list((cache_dir() / "structures").glob("*.json"))
     assert records
     for record in records:
         record.write_text("{not json")

@@ -17,17 +17,30 @@ One cache entry is a group of files in ``<cache dir>/codegen/`` that share a ste
 
 Every file is written under a temporary name in the same directory and then moved into
 place with ``os.replace``, so a reader never sees a half-written library even without
-the lock.
+the lock. A process killed mid-build (``kill -9``) leaves only such temporaries
+(``.<stem>.*.part``), which the next build of the entry deletes under the lock; a
+library moved into place before its sidecar was written has no (or a disagreeing)
+sidecar and is rebuilt. A write that fails for lack of room (disk full, quota,
+``ulimit -f``) raises :class:`rh5opt.export.atomic.DiskFullError` naming the file.
+
+The cache directory must be writable (:func:`usable_cache_dir`): one that
+``$RH5OPT_CACHE_DIR`` names and that cannot be used is an error (the user asked for
+it); an unusable *default* one (read-only home, ``~/.cache`` a file, ...) is replaced by
+a temporary directory for the process and the processes it starts, with one warning
+(:class:`CacheDirWarning`) saying what that costs.
 """
 
 from __future__ import annotations
 
+import atexit
 import hashlib
 import json
 import os
 import re
+import shutil
 import tempfile
 import time
+import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -37,6 +50,8 @@ try:  # POSIX only; elsewhere atomic replacement alone keeps readers safe.
     import fcntl
 except ImportError:  # pragma: no cover - exercised only on Windows
     fcntl = None  # type: ignore[assignment]
+
+from rh5opt.export.atomic import disk_full_error, no_space
 
 #: Bumped whenever the layout of an entry or the meaning of its key changes.
 CACHE_FORMAT = 1
@@ -79,13 +94,75 @@ def cache_dir() -> Path:
     return root
 
 
+class CacheDirWarning(RuntimeWarning):
+    """The default cache directory is unusable: a temporary one is used instead."""
+
+
+#: What each cache directory asked for turned out to be: itself, or the temporary one
+#: that replaces an unusable default (checked once per process and directory).
+_USABLE: dict[Path, Path] = {}
+
+
+def _unusable(root: Path) -> str | None:
+    """Why files cannot be created in ``root`` (created if missing), or None if they can."""
+    if root.exists() and not root.is_dir():
+        return "Not a directory"
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return exc.strerror or str(exc)
+    if not os.access(root, os.W_OK | os.X_OK):
+        return "Permission denied"
+    try:  # as root, or on a read-only mount, only trying tells
+        fd, probe = tempfile.mkstemp(dir=root, prefix=".rh5opt-probe-")
+    except OSError as exc:
+        return exc.strerror or str(exc)
+    os.close(fd)
+    _unlink_quietly(Path(probe))
+    return None
+
+
+def usable_cache_dir() -> Path:
+    """:func:`cache_dir`, created and checked writable (once per process).
+
+    If ``$RH5OPT_CACHE_DIR`` names a directory that cannot be used (a path through a file,
+    no permission, a read-only file system), ValueError naming it and the variable. If the
+    *default* directory cannot be used, a temporary directory (deleted when this process
+    exits) replaces it, for this process and, through ``$RH5OPT_CACHE_DIR``, the processes
+    it starts; a :class:`CacheDirWarning` says so once and what it costs.
+    """
+    root = cache_dir()
+    if root in _USABLE:
+        return _USABLE[root]
+    reason = _unusable(root)
+    if reason is None:
+        _USABLE[root] = root
+        return root
+    if os.environ.get(CACHE_DIR_ENV):
+        raise ValueError(f"cannot use {str(root)!r} as rh5opt's cache directory ({reason}); set "
+                         f"{CACHE_DIR_ENV} to a writable directory (it names this one) or unset "
+                         "it to use ~/.cache/rh5opt")
+    fallback = Path(tempfile.mkdtemp(prefix="rh5opt-cache-")).resolve()
+    atexit.register(shutil.rmtree, fallback, ignore_errors=True)
+    os.environ[CACHE_DIR_ENV] = str(fallback)
+    _USABLE[root] = _USABLE[fallback] = fallback
+    warnings.warn(
+        f"rh5opt: the cache directory {str(root)!r} cannot be used ({reason}); compiled "
+        f"functions go to the temporary directory {str(fallback)!r}, deleted when this process "
+        "ends, so every run compiles its knot functions again (seconds per structure for a "
+        "small robot, about 30 s for an RH5 case). Set "
+        f"{CACHE_DIR_ENV} to a writable directory to keep them.", CacheDirWarning, stacklevel=2)
+    return fallback
+
+
 def library_dir() -> Path:
-    """Directory holding the compiled knot functions (created if missing)."""
-    path = cache_dir() / _SUBDIR
+    """Directory holding the compiled knot functions (created if missing), in
+    :func:`usable_cache_dir`."""
+    path = usable_cache_dir() / _SUBDIR
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise ValueError(f"cannot use {str(path.parent)!r} as rh5opt's cache directory "
+        raise ValueError(f"cannot use {str(path)!r} in rh5opt's cache directory "
                          f"({exc.strerror or exc}); set {CACHE_DIR_ENV} to a writable "
                          "directory") from exc
     return path
@@ -110,15 +187,25 @@ def file_sha256(path: Path) -> str:
 
 
 def write_atomic(path: Path, data: bytes | str) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same directory."""
+    """Write ``data`` to ``path`` through a temporary file in the same directory.
+
+    Raises :class:`~rh5opt.export.atomic.DiskFullError` (naming ``path``) for lack of room.
+    """
     raw = data.encode() if isinstance(data, str) else data
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+    except OSError as exc:
+        if no_space(exc):
+            raise disk_full_error(exc, path, "rh5opt's cache file") from exc
+        raise
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(raw)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         _unlink_quietly(Path(tmp))
+        if no_space(exc):
+            raise disk_full_error(exc, path, "rh5opt's cache file") from exc
         raise
 
 

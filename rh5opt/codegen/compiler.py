@@ -7,6 +7,7 @@ compilation altogether (the caller then falls back to CasADi's interpreter).
 
 from __future__ import annotations
 
+import errno
 import functools
 import hashlib
 import os
@@ -17,6 +18,8 @@ import subprocess
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+
+from rh5opt.export.atomic import disk_full_error
 
 NO_COMPILE_ENV = "RH5OPT_NO_COMPILE"
 
@@ -66,9 +69,30 @@ class Compiler:
         proc = subprocess.run(cmd, check=False, capture_output=True, text=True)
         if proc.returncode != 0:
             tail = "\n".join(proc.stderr.strip().splitlines()[-30:])
+            code = no_space_reported(proc.stderr)
+            if code is not None:  # an OSError like any other failed write, naming the file
+                raise disk_full_error(OSError(code, os.strerror(code)), output.parent,
+                                      "a library into", doing="compiling") from None
             raise CompileError(
                 f"C compiler failed (exit {proc.returncode}): {shlex.join(cmd)}\n{tail}"
             )
+
+
+#: What compilers and linkers print when a write fails for lack of room, by errno.
+_NO_SPACE_MESSAGES = {
+    "No space left on device": errno.ENOSPC,
+    "Disk quota exceeded": getattr(errno, "EDQUOT", errno.ENOSPC),
+    "File too large": errno.EFBIG,
+    "File size limit exceeded": errno.EFBIG,  # a tool killed by SIGXFSZ (ulimit -f)
+}
+
+
+def no_space_reported(stderr: str) -> int | None:
+    """The errno of a lack of room that a failed compiler reported on ``stderr``, or None."""
+    for text, code in _NO_SPACE_MESSAGES.items():
+        if text in stderr:
+            return code
+    return None
 
 
 def compile_disabled() -> bool:

@@ -41,7 +41,7 @@ import pinocchio as pin
 
 from ..codegen import compile_functions
 from ..codegen.build import function_signature, load_cached
-from ..codegen.cache import cache_dir, compute_key, write_atomic
+from ..codegen.cache import compute_key, usable_cache_dir, write_atomic
 from .context import ParamLayout
 from .knot import KnotFunctions, KnotModel
 
@@ -122,7 +122,7 @@ def structure_key(structure: KnotModel) -> str:
 
 
 def _record_path(key: str) -> Path:
-    return cache_dir() / _SUBDIR / f"{key[:32]}.json"
+    return usable_cache_dir() / _SUBDIR / f"{key[:32]}.json"
 
 
 def _function_key(key: str, which: str) -> str:

@@ -49,7 +49,8 @@ from importlib import resources
 from pathlib import Path
 
 from rh5opt import fallbacks
-from rh5opt.codegen.cache import CACHE_DIR_ENV, CacheEntry, build_library, cache_dir, compute_key
+from rh5opt.codegen.cache import (CACHE_DIR_ENV, CacheEntry, build_library, compute_key,
+                                  usable_cache_dir)
 from rh5opt.codegen.compiler import (
     NO_COMPILE_ENV,
     REQUIRED_FLAGS,
@@ -58,7 +59,9 @@ from rh5opt.codegen.compiler import (
     compile_disabled,
     find_compiler,
     machine_identity,
+    no_space_reported,
 )
+from rh5opt.export.atomic import disk_full_error
 
 LIBRARY_NAME = "rh5opt_runtime"
 
@@ -234,7 +237,7 @@ def _signature(variant: _Variant) -> dict:
 def _build_and_load(cc: Compiler) -> RuntimeLibrary:
     source = source_text()
     try:
-        directory = cache_dir() / _SUBDIR
+        directory = usable_cache_dir() / _SUBDIR
         directory.mkdir(parents=True, exist_ok=True)
     except (OSError, ValueError) as exc:
         raise NativeUnavailable(f"no usable cache directory for the native runtime: {exc}") from exc
@@ -300,6 +303,10 @@ def compile_runtime(cc: Compiler, output: Path, flags: list[str]) -> None:
         proc = subprocess.run(cmd, check=False, capture_output=True, text=True)
         if proc.returncode != 0:
             tail = "\n".join(proc.stderr.strip().splitlines()[-30:])
+            code = no_space_reported(proc.stderr)
+            if code is not None:
+                raise disk_full_error(OSError(code, os.strerror(code)), output.parent,
+                                      "the native runtime into", doing="compiling") from None
             raise CompileError(f"C compiler failed (exit {proc.returncode}): "
                                f"{shlex.join(cmd)}\n{tail}")
 
