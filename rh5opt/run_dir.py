@@ -20,8 +20,20 @@ Every command that writes results into a folder (``rh5opt solve``, later ``simul
    "error"`` (with the message). Either way ``"converged"`` is false and the exception
    goes on to the caller.
 
-Run the commands from one process at a time per folder: two concurrent runs in the same
-folder would move each other's files aside.
+One run at a time per folder: :meth:`RunDirectory.start` takes an exclusive ``flock`` on
+the folder itself (no extra file), held until the ``with`` block ends (the kernel drops
+it when the process dies, even by ``kill -9``). A second run into the same folder while
+the first holds it is refused at once with :class:`OutputDirBusy` (a ValueError: the CLI
+prints it and exits 2) before it touches anything, naming the running one's pid from its
+``summary.json``. Two runs therefore never mix their files: one writes, the other
+refuses, or (if the first had ended) the second moves the first's results aside as usual.
+
+A run killed without a chance to write its last summary (``kill -9``, power loss) leaves
+a ``summary.json`` that still says ``"running"`` and at most the temporary files of the
+outputs it was writing (:func:`rh5opt.export.atomic.temporary_target`), never a truncated
+output under its final name. The next run in the folder deletes those temporaries (under
+the lock, so no live run is writing them) and moves the rest aside as usual; its summary
+then says ``"previous_run_status": "unfinished"``.
 """
 
 from __future__ import annotations
@@ -35,14 +47,23 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from .export.atomic import write_text_atomic
+from .export.atomic import temporary_target, write_text_atomic
 from .interrupts import interruption_of
+
+try:  # POSIX; elsewhere a second run in the same folder is not detected
+    import fcntl
+except ImportError:  # pragma: no cover - Windows
+    fcntl = None  # type: ignore[assignment]
 
 SUMMARY_FILE = "summary.json"
 PREVIOUS_DIR = "previous_run"
 _MARKER = ".rh5opt-previous-run"
 
 RUNNING, INTERRUPTED, ERROR = "running", "interrupted", "error"
+
+
+class OutputDirBusy(ValueError):
+    """Another process is running an rh5opt command into the same output folder."""
 
 
 def check_output_dir(path: str | os.PathLike) -> Path:
@@ -99,6 +120,10 @@ class RunDirectory:
         with run.start({"case": name}):
             ...                       # write files, run.record(...), run.progress[...] = ...
             summary = run.finish({...})
+
+    The folder's lock (see the module docstring) is taken by :meth:`start` and dropped by
+    :meth:`finish`, :meth:`end_interrupted`, :meth:`end_failed` or the end of the ``with``
+    block, whichever comes first.
     """
 
     def __init__(self, path: str | os.PathLike, command: str, outputs: Iterable[str] = ()):
@@ -111,6 +136,8 @@ class RunDirectory:
         self.finished = False
         self._t0 = time.perf_counter()
         self._started_at = ""
+        self._lock_fd: int | None = None
+        self._previous_unfinished = False
 
     @property
     def summary_path(self) -> Path:
@@ -118,14 +145,25 @@ class RunDirectory:
 
     # -- lifecycle ----------------------------------------------------------------------
     def start(self, info: dict | None = None) -> RunDirectory:
-        """Create the folder, move an earlier run's outputs aside, write a "running" summary."""
+        """Create the folder and lock it (:class:`OutputDirBusy` if another run holds it),
+        delete the temporaries of a killed run, move an earlier run's outputs aside and
+        write a "running" summary (with this process's pid)."""
         check_output_dir(self.path)
         self.path.mkdir(parents=True, exist_ok=True)
-        self._move_previous()
-        self._started_at = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-        self._t0 = time.perf_counter()
-        self.progress = {"command": self.command, **(info or {})}
-        self._write({**self.progress, "status": RUNNING, "converged": False})
+        self._lock()
+        try:
+            # a "running" summary whose writer is gone (we hold the lock): killed or crashed
+            self._previous_unfinished = self._earlier_status() == RUNNING
+            self._remove_temporaries()
+            self._move_previous()
+            self._started_at = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+            self._t0 = time.perf_counter()
+            self.progress = {"command": self.command, **(info or {})}
+            self._write({**self.progress, "status": RUNNING, "converged": False,
+                         "pid": os.getpid()})
+        except BaseException:
+            self._unlock()
+            raise
         return self
 
     def record(self, *paths: str | os.PathLike) -> None:
@@ -138,41 +176,115 @@ class RunDirectory:
     def finish(self, summary: dict) -> dict:
         """Write the final summary (``summary`` plus the run's files); return what was written."""
         self.finished = True
-        return self._write(summary)
+        try:
+            return self._write(summary)
+        finally:
+            self._unlock()  # the run is over: the folder is free for the next one
 
     def end_interrupted(self, error: BaseException) -> dict:
         """Write the summary of a run stopped by a signal (what it had done so far)."""
         name, status = interruption_of(error)
         self.finished = True
-        return self._write({**self.progress, "status": INTERRUPTED, "converged": False,
-                            "signal": name, "exit_status": status,
-                            "message": f"the run was interrupted by {name}; its results are "
-                                       "incomplete"})
+        try:
+            return self._write({**self.progress, "status": INTERRUPTED, "converged": False,
+                                "signal": name, "exit_status": status,
+                                "message": f"the run was interrupted by {name}; its results "
+                                           "are incomplete"})
+        finally:
+            self._unlock()
 
     def end_failed(self, error: BaseException) -> dict:
         """Write the summary of a run that stopped on an error."""
         self.finished = True
-        return self._write({**self.progress, "status": ERROR, "converged": False,
-                            "message": f"{type(error).__name__}: {error}"})
+        try:
+            return self._write({**self.progress, "status": ERROR, "converged": False,
+                                "message": f"{type(error).__name__}: {error}"})
+        finally:
+            self._unlock()
 
     def __enter__(self) -> RunDirectory:
         return self
 
     def __exit__(self, kind, error, traceback) -> bool:
-        if error is not None and not self.finished:
-            if isinstance(error, KeyboardInterrupt):
-                self.end_interrupted(error)
-            elif isinstance(error, Exception):
-                self.end_failed(error)
+        try:
+            if error is not None and not self.finished:
+                try:
+                    if isinstance(error, KeyboardInterrupt):
+                        self.end_interrupted(error)
+                    elif isinstance(error, Exception):
+                        self.end_failed(error)
+                except OSError:
+                    pass  # e.g. the disk is full: the error that ended the run is the one to tell
+        finally:
+            self._unlock()
         return False
 
     # -- internals ----------------------------------------------------------------------
+    def _lock(self) -> None:
+        if fcntl is None or self._lock_fd is not None:
+            return
+        fd = os.open(self.path, os.O_RDONLY)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise OutputDirBusy(f"another rh5opt run{self._holder()} is writing into "
+                                f"{str(self.path)!r}; wait until it ends or choose another output "
+                                "directory (nothing was changed)") from None
+        except OSError:
+            os.close(fd)  # a file system without flock: run unlocked, as before
+            return
+        self._lock_fd = fd
+
+    def _unlock(self) -> None:
+        fd = self._lock_fd
+        if fd is not None:
+            self._lock_fd = None
+            os.close(fd)  # closing the descriptor drops the flock
+
+    def _holder(self) -> str:
+        """`` (pid N, solve, started at T)`` from the running summary, if it can be read."""
+        try:
+            summary = json.loads(self.summary_path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return ""
+        if not isinstance(summary, dict) or summary.get("status") != RUNNING:
+            return ""
+        parts = [f"pid {summary['pid']}" if "pid" in summary else "",
+                 str(summary.get("command", "")),
+                 f"started at {summary['started_at']}" if summary.get("started_at") else ""]
+        text = ", ".join(p for p in parts if p)
+        return f" ({text})" if text else ""
+
+    def _earlier_status(self) -> str | None:
+        try:
+            summary = json.loads(self.summary_path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return None
+        return summary.get("status") if isinstance(summary, dict) else None
+
+    def _remove_temporaries(self) -> None:
+        """Delete the temporary files of outputs that a killed run was writing (call only
+        under the lock: no live run writes them then)."""
+        ours = {SUMMARY_FILE, *self.outputs}
+        for folder in [self.path, *(self.path / n for n in self.outputs)]:
+            if not folder.is_dir() or folder.is_symlink():
+                continue
+            for leftover in folder.iterdir():
+                target = temporary_target(leftover.name)
+                # in the folder itself only those of rh5opt's outputs; inside an output folder
+                # (figures/) every one
+                if target is not None and leftover.is_file() and (folder != self.path or target in ours):
+                    leftover.unlink(missing_ok=True)
+
     def _write(self, summary: dict) -> dict:
         content = {**summary}
         content["files"] = sorted(f for f in {*self.files, SUMMARY_FILE}
                                   if (self.path / f).exists() or f == SUMMARY_FILE)
         if self.moved:
             content["previous_run"] = PREVIOUS_DIR
+            if self._previous_unfinished:
+                content["previous_run_status"] = "unfinished"
         content["started_at"] = self._started_at
         content["elapsed_s"] = time.perf_counter() - self._t0
         content = json_safe(content)
