@@ -123,6 +123,7 @@ def assert_cache_valid(cache: Path) -> None:
     assert libraries > 0
     records = list((cache / "structures").glob("*.json"))
     assert records and all(json.loads(r.read_text())["format"] == 1 for r in records)
+    assert not list((cache / "structures").glob(".*.part"))
 
 
 def copy_cache(source: Path, target: Path, *, without: tuple[str, ...] = ()) -> Path:

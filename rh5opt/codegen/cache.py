@@ -33,6 +33,7 @@ a temporary directory for the process and the processes it starts, with one warn
 from __future__ import annotations
 
 import atexit
+import glob
 import hashlib
 import json
 import os
@@ -209,6 +210,27 @@ def write_atomic(path: Path, data: bytes | str) -> None:
         raise
 
 
+@contextmanager
+def file_lock(path: Path) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on the (empty) file ``path``, created if missing; the
+    kernel drops it if the process dies."""
+    with open(path, "a+b") as fh:
+        if fcntl is not None:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            if fcntl is not None:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+
+def remove_temporaries(path: Path) -> None:
+    """Delete the temporaries that killed :func:`write_atomic` calls left for ``path``; call
+    only under a lock that every writer of ``path`` holds."""
+    for leftover in path.parent.glob(f".{glob.escape(path.name)}.*.part"):
+        _unlink_quietly(leftover)
+
+
 def _unlink_quietly(path: Path) -> None:
     try:
         path.unlink()
@@ -256,17 +278,9 @@ class CacheEntry:
         for leftover in self.directory.glob(f".{self.stem}.*.part"):
             _unlink_quietly(leftover)
 
-    @contextmanager
-    def locked(self) -> Iterator[None]:
+    def locked(self):
         """Hold an exclusive lock on this entry (threads and processes alike)."""
-        with open(self.lock_file, "a+b") as fh:
-            if fcntl is not None:
-                fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
-            try:
-                yield
-            finally:
-                if fcntl is not None:
-                    fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+        return file_lock(self.lock_file)
 
     def read_metadata(self) -> dict | None:
         """The sidecar as a dict, or None if it is missing or unreadable."""

@@ -41,7 +41,8 @@ import pinocchio as pin
 
 from ..codegen import compile_functions
 from ..codegen.build import function_signature, load_cached
-from ..codegen.cache import compute_key, usable_cache_dir, write_atomic
+from ..codegen.cache import (compute_key, file_lock, remove_temporaries, usable_cache_dir,
+                             write_atomic)
 from .context import ParamLayout
 from .knot import KnotFunctions, KnotModel
 
@@ -148,7 +149,10 @@ def _write_record(key: str, F: KnotFunctions, signatures: dict) -> None:
         "force_dims": F.force_dims, "params": [[n, s, k] for n, (s, k) in F.params.slots.items()],
         "params_size": F.params.size, "functions": signatures,
     }
-    write_atomic(path, json.dumps(record, indent=1) + "\n")
+    # under the record's lock: the temporaries of a writer killed before it (kill -9) go
+    with file_lock(path.with_suffix(".lock")):
+        remove_temporaries(path)
+        write_atomic(path, json.dumps(record, indent=1) + "\n")
 
 
 def _from_record(record: dict, flags: Sequence[str]) -> KnotFunctions | None:
