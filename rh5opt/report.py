@@ -84,7 +84,8 @@ def report(directory: str | os.PathLike[str], figures: bool = True) -> dict[str,
     """Rebuild every output of ``directory`` from its ``solution.npz``.
 
     The robot is loaded with ``rh5opt.robot.load_robot(name, **rest)`` from the
-    solution's ``robot_spec`` = {"name": name, **rest}.
+    solution's ``robot_spec`` = {"name": name, **rest}. Holds the folder's lock
+    (:func:`rh5opt.run_dir.lock_folder`): refused (OutputDirBusy) while a run writes there.
     """
     folder = Path(directory)
     if not folder.is_dir():
@@ -92,9 +93,15 @@ def report(directory: str | os.PathLike[str], figures: bool = True) -> dict[str,
     source = folder / SOLUTION_FILE
     if not source.is_file():
         raise FileNotFoundError(f"{folder} holds no {SOLUTION_FILE}; run `rh5opt solve` first")
-    solution = Solution.load(source)
-    robot = robot_of(solution)
-    return write_outputs(solution, robot, folder, figures=figures)
+    from rh5opt.run_dir import lock_folder, unlock_folder
+
+    lock = lock_folder(folder)  # not while a solve (or another report) writes there
+    try:
+        solution = Solution.load(source)
+        robot = robot_of(solution)
+        return write_outputs(solution, robot, folder, figures=figures)
+    finally:
+        unlock_folder(lock)
 
 
 def robot_of(solution: Solution) -> Any:

@@ -89,6 +89,50 @@ def check_output_dir(path: str | os.PathLike) -> Path:
     return out
 
 
+def lock_folder(path: str | os.PathLike) -> int | None:
+    """Take the exclusive lock of the output folder ``path`` (an existing directory) for
+    this process; return what :func:`unlock_folder` takes (None where there are no locks).
+
+    Raises :class:`OutputDirBusy` at once if another process holds it, naming it (pid,
+    command, start) from the folder's running summary when there is one.
+    """
+    if fcntl is None:
+        return None
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise OutputDirBusy(f"another rh5opt run{_holder(Path(path))} is writing into "
+                            f"{str(path)!r}; wait until it ends or choose another output "
+                            "directory (nothing was changed)") from None
+    except OSError:
+        os.close(fd)  # a file system without flock: run unlocked, as before
+        return None
+    return fd
+
+
+def unlock_folder(lock: int | None) -> None:
+    """Drop a lock taken by :func:`lock_folder` (closing the descriptor drops the flock)."""
+    if lock is not None:
+        os.close(lock)
+
+
+def _holder(folder: Path) -> str:
+    """`` (pid N, solve, started at T)`` from a running summary in ``folder``, if it reads."""
+    try:
+        summary = json.loads((folder / SUMMARY_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return ""
+    if not isinstance(summary, dict) or summary.get("status") != RUNNING:
+        return ""
+    parts = [f"pid {summary['pid']}" if "pid" in summary else "",
+             str(summary.get("command", "")),
+             f"started at {summary['started_at']}" if summary.get("started_at") else ""]
+    text = ", ".join(p for p in parts if p)
+    return f" ({text})" if text else ""
+
+
 def json_safe(value: Any) -> Any:
     """``value`` with non-finite floats as None, tuples as lists and numpy values as Python's."""
     if isinstance(value, dict):
@@ -221,40 +265,12 @@ class RunDirectory:
 
     # -- internals ----------------------------------------------------------------------
     def _lock(self) -> None:
-        if fcntl is None or self._lock_fd is not None:
-            return
-        fd = os.open(self.path, os.O_RDONLY)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            raise OutputDirBusy(f"another rh5opt run{self._holder()} is writing into "
-                                f"{str(self.path)!r}; wait until it ends or choose another output "
-                                "directory (nothing was changed)") from None
-        except OSError:
-            os.close(fd)  # a file system without flock: run unlocked, as before
-            return
-        self._lock_fd = fd
+        if self._lock_fd is None:
+            self._lock_fd = lock_folder(self.path)
 
     def _unlock(self) -> None:
-        fd = self._lock_fd
-        if fd is not None:
-            self._lock_fd = None
-            os.close(fd)  # closing the descriptor drops the flock
-
-    def _holder(self) -> str:
-        """`` (pid N, solve, started at T)`` from the running summary, if it can be read."""
-        try:
-            summary = json.loads(self.summary_path.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
-            return ""
-        if not isinstance(summary, dict) or summary.get("status") != RUNNING:
-            return ""
-        parts = [f"pid {summary['pid']}" if "pid" in summary else "",
-                 str(summary.get("command", "")),
-                 f"started at {summary['started_at']}" if summary.get("started_at") else ""]
-        text = ", ".join(p for p in parts if p)
-        return f" ({text})" if text else ""
+        fd, self._lock_fd = self._lock_fd, None
+        unlock_folder(fd)
 
     def _earlier_status(self) -> str | None:
         try:

@@ -367,6 +367,25 @@ def test_a_run_into_a_folder_another_run_holds_is_refused_untouched(warm, tmp_pa
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
 
 
+def test_a_report_into_a_folder_a_run_holds_is_refused_untouched(warm, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    shutil.copy(warm[1], out / "solution.npz")
+    fd = os.open(out, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        run = subprocess.run([sys.executable, "-c", CLI, "report", str(out), "--no-figures"],
+                             env=env_with(tmp_path / "cache"), capture_output=True, text=True,
+                             timeout=LIMIT)
+    finally:
+        os.close(fd)
+    assert run.returncode == 2, run.stderr
+    assert run.stderr.strip().splitlines()[-1] == (
+        f"rh5opt: error: another rh5opt run is writing into {str(out)!r}; wait until it ends or "
+        "choose another output directory (nothing was changed)")
+    assert sorted(p.name for p in out.iterdir()) == ["solution.npz"]
+
+
 def test_two_solves_into_one_folder_at_once_never_mix_their_files(warm, tmp_path):
     """Whatever the interleaving: each run converges or refuses with the busy message, one
     at least converges, and the folder holds one complete run (and, if both ran, the
