@@ -14,6 +14,7 @@ import errno
 import fcntl
 import json
 import os
+import pickle
 import re
 import resource
 import shutil
@@ -254,6 +255,8 @@ def test_a_compiler_that_reports_no_space_raises_a_disk_full_error(tmp_path):
         assert caught.value.errno == code
         assert str(caught.value).startswith(f"{reason}") and "compiling a library into" in str(caught.value)
         assert str(tmp_path / "lib") in str(caught.value)
+        # it crosses a process pool (a study's worker) whole
+        assert str(pickle.loads(pickle.dumps(caught.value))) == str(caught.value)
 
 
 # --- 2. an unusable cache directory ---------------------------------------------------------

@@ -43,7 +43,7 @@ import tempfile
 import time
 import warnings
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -278,7 +278,7 @@ class CacheEntry:
         for leftover in self.directory.glob(f".{self.stem}.*.part"):
             _unlink_quietly(leftover)
 
-    def locked(self):
+    def locked(self) -> AbstractContextManager[None]:
         """Hold an exclusive lock on this entry (threads and processes alike)."""
         return file_lock(self.lock_file)
 

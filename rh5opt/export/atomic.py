@@ -10,8 +10,8 @@ A write that fails because the disk is full (``ENOSPC``), the user's quota is us
 :class:`DiskFullError`, an ``OSError`` whose message names the file (the bare ``OSError``
 names nothing). A process killed while writing (``kill -9``, power loss) leaves only its
 temporary file, named ``.<name>.<random>.tmp<suffix>`` (:func:`temporary_target`
-recognises them), never a truncated file under the final name; whoever next writes into the folder
-may delete such leftovers (:mod:`rh5opt.run_dir` does, under its lock).
+recognises them), never a truncated file under the final name; whoever next writes into
+the folder may delete such leftovers (:mod:`rh5opt.run_dir` does, under its lock).
 """
 
 from __future__ import annotations
@@ -36,8 +36,10 @@ class DiskFullError(OSError):
     """Writing ``filename`` failed for lack of room (see :data:`NO_SPACE_ERRNOS`); the
     message says which file and that nothing was left under its name."""
 
-    def __init__(self, code: int, message: str, filename: str):
-        super().__init__(code, message, filename)
+    def __init__(self, code: int, message: str, filename: str | None = None):
+        # (OSError pickles as (errno, strerror): filename optional, so that the error
+        # crosses a process pool)
+        super().__init__(code, message, *([filename] if filename is not None else []))
         self.message = message
 
     def __str__(self) -> str:  # the message alone, without OSError's "[Errno N] ...: 'file'"
@@ -78,9 +80,14 @@ def atomic_output(path: str | os.PathLike[str]) -> Iterator[Path]:
     """
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(
-        dir=target.parent, prefix=f".{target.name}.", suffix=f".tmp{target.suffix}"
-    )
+    try:
+        fd, tmp_name = tempfile.mkstemp(
+            dir=target.parent, prefix=f".{target.name}.", suffix=f".tmp{target.suffix}"
+        )
+    except OSError as error:  # not even an empty file fits (no inode left)
+        if no_space(error):
+            raise disk_full_error(error, target) from error
+        raise
     os.close(fd)
     tmp = Path(tmp_name)
     os.chmod(tmp, 0o644)  # mkstemp creates 0600; outputs are ordinary readable files
