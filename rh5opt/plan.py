@@ -55,7 +55,7 @@ if TYPE_CHECKING:  # imported when used: `import rh5opt` stays light
 #: Foot names, in the order of the solution's sole columns.
 FEET = ("left", "right")
 #: Keys of a summary that describe its folder (written by :class:`~rh5opt.run_dir.RunDirectory`).
-_FOLDER_KEYS = ("files", "previous_run", "started_at", "elapsed_s", "output_dir")
+_FOLDER_KEYS = ("files", "previous_run", "previous_run_status", "started_at", "elapsed_s", "output_dir")
 
 
 class Plan:
