@@ -469,3 +469,18 @@ def test_same_input_gives_the_same_solution_file_at_one_and_two_threads(warm, tm
         run = solve(tmp_path / name, cache, "--threads", threads)
         assert run.returncode == 0, run.stderr
         assert_same_solution(tmp_path / name / "solution.npz", warm[1])
+
+
+def test_a_plan_reported_elsewhere_does_not_carry_its_folder_s_unfinished_note(warm, tmp_path):
+    """previous_run_status tells about one folder: Plan.report into another does not copy it."""
+    import rh5opt.plan
+
+    here = tmp_path / "here"
+    here.mkdir()
+    shutil.copy(warm[1], here / "solution.npz")
+    (here / "summary.json").write_text(json.dumps({
+        "status": "converged", "converged": True, "previous_run": "previous_run",
+        "previous_run_status": "unfinished", "files": ["solution.npz", "summary.json"]}))
+    there = rh5opt.plan.load(here).report(tmp_path / "there", figures=False)
+    summary = summary_of(there)
+    assert summary["converged"] is True and "previous_run_status" not in summary
