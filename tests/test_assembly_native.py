@@ -227,9 +227,10 @@ def test_unknown_backend_named():
         assemble(F, blocks, backend="natve")
 
 
+@pytest.mark.filterwarnings("default::rh5opt.runtime.library.NativeFallbackWarning")
 def test_no_compile_falls_back_with_one_warning(monkeypatch):
     monkeypatch.setenv("RH5OPT_NO_COMPILE", "1")
-    monkeypatch.setattr(fallbacks, "_said", set())
+    fallbacks.forget_said()  # (also done before every test: tests/conftest.py)
     rng = np.random.default_rng(5)
     F = FakeFunctions("running", 12, 8, 0.03, 6)
     blocks = make_blocks(rng, "running", 2, 12, 6, 8)
@@ -244,9 +245,10 @@ def test_no_compile_falls_back_with_one_warning(monkeypatch):
         assemble(F, blocks, backend="native")
 
 
+@pytest.mark.filterwarnings("default::rh5opt.runtime.library.NativeFallbackWarning")
 @needs_native
 def test_unfactorable_knot_left_to_numpy_with_one_warning(monkeypatch):
-    monkeypatch.setattr(fallbacks, "_said", set())
+    fallbacks.forget_said()  # (also done before every test: tests/conftest.py)
     rng = np.random.default_rng(9)
     F = FakeFunctions("running", 12, 8, 0.03, 6)
     blocks = make_blocks(rng, "running", 3, 12, 6, 8)

@@ -98,6 +98,7 @@ def _probe() -> casadi.Function:
     return casadi.Function("corpus_probe", [x], [casadi.vertcat(casadi.sin(x[0]) * x[1], x[0] ** 2)])
 
 
+@pytest.mark.filterwarnings("default::rh5opt.codegen.build.CacheRebuildWarning")
 @pytest.mark.parametrize("entry", [e for e in ENTRIES if e["kind"] == "cache"], ids=_id)
 def test_broken_cache_entry_is_rebuilt_with_its_message(entry: dict, tmp_path: Path, monkeypatch) -> None:
     from rh5opt.codegen import CacheRebuildWarning, compile_function

@@ -194,6 +194,7 @@ def _delete_metadata(library: Path) -> None:
     library.with_suffix(".json").unlink()
 
 
+@pytest.mark.filterwarnings("default::rh5opt.codegen.build.CacheRebuildWarning")
 @pytest.mark.parametrize("corrupt", [_truncate, _garbage, _stale_metadata, _delete_metadata])
 def test_corrupt_or_stale_library_is_rebuilt_with_warning(cache: Path, corrupt):
     f = knot_function()
@@ -212,6 +213,7 @@ def test_corrupt_or_stale_library_is_rebuilt_with_warning(cache: Path, corrupt):
         assert_close(got, want)
 
 
+@pytest.mark.filterwarnings("default::rh5opt.codegen.build.CacheRebuildWarning")
 def test_library_that_matches_its_metadata_but_does_not_load_is_rebuilt(cache: Path):
     f = knot_function()
     g = compile_function(f, verbose=False)
@@ -249,6 +251,7 @@ def test_different_flags_give_different_keys(cache: Path):
         assert_close(interpreted(g, args)[0], interpreted(f, args)[0])
 
 
+@pytest.mark.filterwarnings("default::rh5opt.codegen.build.CacheRebuildWarning")
 def test_caller_key_skips_code_generation_on_hit(cache: Path, monkeypatch):
     calls = []
     real = build_module._generate_c
@@ -286,6 +289,7 @@ def test_caller_key_skips_code_generation_on_hit(cache: Path, monkeypatch):
     ],
     ids=["env-var", "bad-CC", "empty-PATH"],
 )
+@pytest.mark.filterwarnings("default::rh5opt.codegen.build.InterpreterFallbackWarning")
 def test_without_compiler_falls_back_to_interpreter_with_warning(
     cache, monkeypatch, tmp_path, setup, reason
 ):

@@ -136,6 +136,7 @@ def test_a_reused_joint_grid_draws_what_a_fresh_one_draws(solved) -> None:
     assert names == list(FIGURE_NAMES)
 
 
+@pytest.mark.filterwarnings("default::rh5opt.plots.figure_io.PlotFallbackWarning")
 def test_savefig_settings_that_change_the_file_are_honoured_with_one_warning(tmp_path: Path) -> None:
     reference = _constrained_figure()
     with matplotlib.rc_context({"savefig.bbox": "tight", "savefig.facecolor": "0.9"}):

@@ -25,7 +25,7 @@ from rh5opt.evaluator import ProblemEvaluator
 from tests.native_cases import _runtime_builds, effort, unbounded  # noqa: F401  (fixtures)
 from rh5opt.solvers import DDP, FDDP, BoxFDDP
 from rh5opt.solvers.ddp import _ForwardFailure
-from rh5opt.runtime.library import compiler_present
+from rh5opt.runtime.library import NativeFallbackWarning, compiler_present
 from rh5opt.runtime.rollout import NativeRollout
 
 
@@ -168,6 +168,7 @@ def test_nan_trial_fails_at_the_same_knot(cls, knot, effort):
     assert messages[0] == messages[1] == f"cost not finite at knot {knot}"
 
 
+@pytest.mark.filterwarnings("default::rh5opt.runtime.library.NativeFallbackWarning")
 def test_python_loop_without_native_backend_or_with_custom_hooks(effort):
     assert BoxFDDP(effort, backend="python")._rollout is None
 
@@ -175,5 +176,6 @@ def test_python_loop_without_native_backend_or_with_custom_hooks(effort):
         def _trial_control(self, t, u):
             return super()._trial_control(t, u) + 0.0
 
-    assert Shifted(effort)._rollout is None
+    with pytest.warns(NativeFallbackWarning, match="Shifted overrides the trial hook _trial_control"):
+        assert Shifted(effort)._rollout is None
     assert BoxFDDP(effort)._rollout is effort.native_rollout()

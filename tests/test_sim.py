@@ -138,6 +138,7 @@ def test_the_file_and_the_solution_give_the_same_reference() -> None:
     assert np.abs(from_dir.log.q - from_solution.log.q).max() < 1e-6
 
 
+@pytest.mark.filterwarnings("default::rh5opt.sim.reference.TrajectoryFileWarning")
 def test_a_trajectory_file_without_the_locked_joints_is_not_used(tmp_path: Path) -> None:
     """A file written before the 1 kHz file held every joint is resampled, with a warning."""
     from rh5opt.export.trajectory import resample, write_trajectory

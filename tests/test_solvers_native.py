@@ -378,9 +378,10 @@ def test_backend_names_are_checked():
     assert FDDP(LQProblem()).backend == "native"  # the default where a compiler exists
 
 
+@pytest.mark.filterwarnings("default::rh5opt.runtime.library.NativeFallbackWarning")
 def test_no_compile_falls_back_to_python(monkeypatch):
     monkeypatch.setenv("RH5OPT_NO_COMPILE", "1")
-    monkeypatch.setattr(fallbacks, "_said", set())  # fallbacks warn once per process
+    fallbacks.forget_said()  # (also done before every test: tests/conftest.py)
     with pytest.warns(NativeFallbackWarning, match="RH5OPT_NO_COMPILE"):
         solver = BoxFDDP(LQProblem())
     assert solver.backend == "python" and solver._native is None
@@ -451,9 +452,10 @@ def test_shipped_source_matches_the_loader():
     assert lib.gather is not None  # Python's headers are installed here: the fast path
 
 
+@pytest.mark.filterwarnings("default::rh5opt.runtime.library.NativeFallbackWarning")
 def test_dropping_march_native_warns_with_the_cause_and_cost(tmp_path, monkeypatch):
     """A compiler that rejects -march=native gets the -O3 build, and the user is told."""
-    monkeypatch.setattr(fallbacks, "_said", set())
+    fallbacks.forget_said()  # (also done before every test: tests/conftest.py)
     monkeypatch.setattr(library_module, "_loaded", None)
     monkeypatch.setattr(library_module, "_failures", {})
     monkeypatch.setenv("RH5OPT_CACHE_DIR", str(tmp_path / "cache"))
@@ -472,8 +474,9 @@ def test_dropping_march_native_warns_with_the_cause_and_cost(tmp_path, monkeypat
     assert lib.flags == ("-O3",)
 
 
+@pytest.mark.filterwarnings("default::rh5opt.runtime.library.NativeFallbackWarning")
 def test_subclass_overriding_a_trial_hook_warns_that_it_loses_the_native_rollout(monkeypatch):
-    monkeypatch.setattr(fallbacks, "_said", set())
+    fallbacks.forget_said()  # (also done before every test: tests/conftest.py)
 
     class Offering(LQProblem):
         def native_rollout(self):
@@ -489,6 +492,7 @@ def test_subclass_overriding_a_trial_hook_warns_that_it_loses_the_native_rollout
     assert solver._rollout is None and solver.backend == "native"
 
 
+@pytest.mark.filterwarnings("default::rh5opt.runtime.library.NativeFallbackWarning")
 def test_knot_functions_drop_march_native_where_the_compiler_rejects_it(monkeypatch):
     """The knot functions' -march=native is probed; a compiler without it gets -O1 alone,
     with one warning naming the cause and the cost; with it, the tuned flags are used and
@@ -496,7 +500,7 @@ def test_knot_functions_drop_march_native_where_the_compiler_rejects_it(monkeypa
     from rh5opt import evaluator
     from rh5opt.codegen import compiler
 
-    monkeypatch.setattr(fallbacks, "_said", set())
+    fallbacks.forget_said()  # (also done before every test: tests/conftest.py)
     cc, _ = compiler.find_compiler()
     assert compiler.flags_error(cc, evaluator.KNOT_FLAGS) is None  # gcc/clang here take it
     assert evaluator.knot_flags() == evaluator.KNOT_FLAGS

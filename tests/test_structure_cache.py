@@ -124,6 +124,7 @@ def test_a_damaged_record_or_changed_knot_source_rebuilds(builds, monkeypatch, c
     assert "compiling" not in capfd.readouterr().err
 
 
+@pytest.mark.filterwarnings("default::rh5opt.knots.compiled.UnkeyableStructureWarning")
 def test_an_undescribable_field_warns_and_builds(builds):
     problem = load_case(TINY).build()
     structure = problem.knots[0].structure

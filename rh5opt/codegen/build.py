@@ -25,6 +25,7 @@ from pathlib import Path
 
 import casadi
 
+from rh5opt.fallbacks import FallbackWarning
 from rh5opt.codegen.cache import (
     CACHE_FORMAT,
     CacheEntry,
@@ -47,11 +48,11 @@ class CodegenWarning(RuntimeWarning):
     """Base class of the warnings of rh5opt.codegen."""
 
 
-class InterpreterFallbackWarning(CodegenWarning):
+class InterpreterFallbackWarning(CodegenWarning, FallbackWarning):
     """A function is evaluated by CasADi's interpreter because it could not be compiled."""
 
 
-class CacheRebuildWarning(CodegenWarning):
+class CacheRebuildWarning(CodegenWarning, FallbackWarning):
     """A cached library was corrupt or stale and is being rebuilt."""
 
 

@@ -42,6 +42,7 @@ import pinocchio as pin
 from ..codegen import compile_functions
 from ..codegen.build import function_signature, load_cached
 from ..codegen.cache import cache_dir, compute_key, write_atomic
+from ..fallbacks import FallbackWarning
 from .context import ParamLayout
 from .knot import KnotFunctions, KnotModel
 
@@ -56,7 +57,7 @@ _SOURCES = ("symbolic/**/*.py", "knots/knot.py", "knots/dynamics.py", "knots/con
             "knots/context.py", "knots/costs.py", "knots/residuals.py", "knots/constraints.py")
 
 
-class UnkeyableStructureWarning(RuntimeWarning):
+class UnkeyableStructureWarning(FallbackWarning):
     """A knot structure could not be keyed by its description and is built every time."""
 
 

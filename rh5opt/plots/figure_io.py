@@ -20,13 +20,18 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from rh5opt.export.atomic import atomic_output
-from rh5opt.fallbacks import warn_once
+from rh5opt.fallbacks import FallbackWarning, warn_once
 from rh5opt.plots.png import PngEncoding
 
 #: Formats every figure is written in.
 FORMATS = ("png", "pdf")
 #: Resolution of the PNG files.
 PNG_DPI = 150
+
+
+class PlotFallbackWarning(FallbackWarning, UserWarning):
+    """The plots take a slower path: a PNG written by savefig instead of rh5opt's encoder,
+    or figures of a failed drawing process drawn again by the caller."""
 
 
 def new_figure(width: float, height: float, *, constrained: bool = True) -> Figure:
@@ -85,7 +90,8 @@ def _fast_png(figure: Figure) -> bool:
             return True
         reason = f"the rcParams {', '.join(changed)} set"
     warn_once(f"plots-png:{reason}", f"rh5opt.plots: {reason}: its PNG is written by matplotlib's "
-              "savefig, ~50 ms more per figure than rh5opt's encoder", UserWarning, stacklevel=3)
+              "savefig, ~50 ms more per figure than rh5opt's encoder", PlotFallbackWarning,
+              stacklevel=3)
     return False
 
 

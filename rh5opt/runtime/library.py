@@ -88,7 +88,7 @@ class NativeUnavailable(RuntimeError):
     """The native runtime cannot be used here; the message says why."""
 
 
-class NativeFallbackWarning(RuntimeWarning):
+class NativeFallbackWarning(fallbacks.FallbackWarning):
     """A slower path is used because the native runtime (or its fastest build) is
     unavailable; the message names the cause and the cost."""
 

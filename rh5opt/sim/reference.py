@@ -19,11 +19,17 @@ from pathlib import Path
 
 import numpy as np
 
+from rh5opt.fallbacks import FallbackWarning
 from rh5opt.sim.model import SimModel
 
 #: Largest difference (s) between the file's last sample and the solution's last knot for
 #: the file to count as the solution's.
 _SAME_END = 1e-9
+
+
+class TrajectoryFileWarning(FallbackWarning, UserWarning):
+    """The run directory's trajectory file is not the solution's (unreadable, stale, of an
+    older rh5opt): the reference is resampled from ``solution.npz`` instead."""
 
 
 @dataclass(frozen=True)
@@ -147,6 +153,6 @@ def reference_from_solution(solution, model: SimModel, trajectory_file: str | Pa
             else:
                 return _from_resampled(stored, model, source=str(trajectory_file))
         warnings.warn(f"not using {trajectory_file}: {reason}; resampling solution.npz instead "
-                      "(`rh5opt report DIR` rewrites the file)", stacklevel=2)
+                      "(`rh5opt report DIR` rewrites the file)", TrajectoryFileWarning, stacklevel=2)
     resampled = resample_for_robot(solution, model.planned)
     return _from_resampled(resampled, model, source="solution (resampled at 1 kHz)")
