@@ -20,6 +20,7 @@ import os
 import subprocess
 import time
 import warnings
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -452,6 +453,9 @@ def bench_mpc(case_name: str, horizon: float = 0.6, engine: str = "mujoco") -> M
             runs[label] = {k: s[k] for k in ("fell", "updates", "solve_time_ms", "solve_cpu_ms",
                                              "real_time_factor", "iterations_per_update")}
             runs[label]["knots"] = s["settings"]["knots_per_horizon"]
+            # which solver ran each update ("c", "python"): a C run with Python updates in it
+            # (a fallback) is not a measurement of the C path
+            runs[label]["solvers"] = dict(Counter(u["solver"] for u in s["update_log"]))
     return MPCBench(case.name, rate, runs)
 
 

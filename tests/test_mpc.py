@@ -230,6 +230,7 @@ def test_an_update_takes_effect_after_its_delay(tiny, delay, rate, updates_at) -
         in_force.append(controller.policy)
     measured = [u.measured_at for u in controller.updates[1:]]
     assert measured == pytest.approx(updates_at)
+    assert [u.solver for u in controller.updates] == ["c"] * len(controller.updates)
     effective = max(delay, 1e-3)
     for update in controller.updates[1:]:
         assert update.active_from == pytest.approx(update.measured_at + effective)
@@ -300,6 +301,9 @@ def test_a_short_walk_under_mpc_in_mujoco(tmp_path: Path, capsys) -> None:
     assert max(mpc_error) < 0.015 and mpc_error[0] < pd_error[0], (mpc_error, pd_error)
     for name in ("mpc_log.npz", "pd_log.npz", "mpc_updates.csv", "solution.npz"):
         assert (out / name).is_file()
+    header, *rows = (out / "mpc_updates.csv").read_text().splitlines()
+    assert header.split(",")[-1] == "solver" and len(rows) == summary["updates"]
+    assert [row.split(",")[-1] for row in rows] == ["c"] * len(rows)  # every update in C
     assert "stayed up" in printed
 
 
@@ -318,6 +322,8 @@ def test_a_push_toward_the_swing_side_is_caught_by_moving_the_touchdown(tmp_path
                              horizon=0.15)
             for mode in ("capture-point", "plan")}
     assert runs["plan"].fell and runs["plan"].summary["foothold_shifts"] == []
+    for run in runs.values():  # every update of both runs solved in C
+        assert {u["solver"] for u in run.summary["update_log"]} == {"c"}
     caught = runs["capture-point"]
     assert not caught.fell, caught.summary["fall_reason"]
     (shift,) = caught.summary["foothold_shifts"]

@@ -142,6 +142,7 @@ def test_the_controller_applies_the_same_law_with_the_c_and_the_python_solves(ti
             if controller.pending is not None and all(controller.pending is not p for p in seen):
                 seen.append(controller.pending)
         policies[native] = seen
+        assert {u.solver for u in controller.updates} == {"c" if native else "python"}
     assert len(policies[True]) == len(policies[False]) >= 5
     for a, b in zip(policies[True], policies[False]):
         for xa, xb in zip(a.xs, b.xs):
@@ -161,8 +162,60 @@ def test_the_mpc_benchmark_runs_both_horizon_solvers_on_the_same_updates(capsys)
     c, python = row.runs["C"], row.runs["Python loop"]
     # the delay is fixed at one update period: both loops make the same updates
     assert c["updates"] == python["updates"] > 10
+    assert c["solvers"] == {"c": c["updates"]} and python["solvers"] == {"python": python["updates"]}
     assert not c["fell"] and not python["fell"]
     table = format_mpc_table([row])
     assert "walk-short" in table and "Python loop" in table and "ratio" in table
     assert main(["bench", "W2", "--mpc", "--threads", "2"]) == 2
     assert "one thread" in capsys.readouterr().err
+
+
+@pytest.mark.filterwarnings("default::rh5opt.runtime.library.NativeFallbackWarning")
+def test_updates_the_python_loop_redoes_or_runs_are_recorded_as_such(tiny, monkeypatch) -> None:
+    """The C path unavailable (planted: NativeHorizon refuses) gives one warning and every
+    update is ``solver="python"``; a window the C solve stops on with a function failure
+    (planted on the first update after the start) is redone by the Python loop, with one warning, and only
+    that update is "python" (the column of ``mpc_updates.csv``)."""
+    from rh5opt.mpc import controller as controller_module
+    from rh5opt.mpc.controller import MPCController, MPCSettings
+    from rh5opt.runtime.library import NativeFallbackWarning, NativeUnavailable
+
+    plan, ev = tiny
+    nq, nv = plan.problem.robot.model.nq, plan.problem.robot.model.nv
+    joints = np.arange(nv - 6)
+
+    def run(controller, ticks):
+        for k in range(ticks):
+            t = k * 1e-3
+            x = plan.xs[plan.nearest_knot(t)]
+            controller.torques(k, t, x[:nq], x[nq:], np.zeros(nv - 6))
+        return [u.solver for u in controller.updates]
+
+    settings = MPCSettings(0.09, 200.0, 2, 0.002, th_stop=1e-12)
+    real = controller_module.NativeHorizon
+
+    def refuses(*args, **kwargs):
+        raise NativeUnavailable("planted: no C horizon here")
+
+    monkeypatch.setattr(controller_module, "NativeHorizon", refuses)
+    controller = MPCController(ev, plan, settings, joints, joints, joints, nv - 6, 1e-3)
+    with pytest.warns(NativeFallbackWarning, match="planted: no C horizon here"):
+        controller.start(0.0, plan.xs[0])
+    assert controller.native is None
+    assert run(controller, 12) == ["python"] * 3
+
+    monkeypatch.setattr(controller_module, "NativeHorizon", real)
+    controller = MPCController(ev, plan, settings, joints, joints, joints, nv - 6, 1e-3)
+    controller.start(0.0, plan.xs[0])
+    solve, calls = controller.native.solve, []
+
+    def fails_once(*args):
+        out, K, us = solve(*args)
+        calls.append(out.status)
+        if len(calls) == 1:  # the first update after the start
+            out = type("Stopped", (), {"status": "function_failure"})()
+        return out, K, us
+
+    monkeypatch.setattr(controller.native, "solve", fails_once)
+    with pytest.warns(NativeFallbackWarning, match="stopped with function_failure"):
+        assert run(controller, 12) == ["c", "python", "c"]

@@ -36,7 +36,12 @@ from rh5opt.solvers import BoxFDDP
 
 @dataclass
 class Update:
-    """One update: when it was measured and took effect, its window and its solve."""
+    """One update: when it was measured and took effect, its window and its solve.
+
+    ``solver`` is which solver ran the window: ``"c"`` (the whole solve in one C call,
+    :class:`~rh5opt.mpc.native.NativeHorizon`) or ``"python"`` (BoxFDDP's Python loop, where
+    the C path is off, unavailable, or failed on this window and the loop redid it).
+    """
 
     measured_at: float
     active_from: float
@@ -49,13 +54,15 @@ class Update:
     cost: float
     stop: float
     applied: bool
+    solver: str = "python"
 
     def to_dict(self) -> dict:
         return {"t": self.measured_at, "active_from": self.active_from, "k0": self.k0,
                 "knots": self.knots, "iterations": self.iterations,
                 "solve_time_ms": 1e3 * self.solve_time_s, "solve_cpu_ms": 1e3 * self.solve_cpu_s,
                 "status": self.status,
-                "cost": self.cost, "stop": self.stop, "applied": self.applied}
+                "cost": self.cost, "stop": self.stop, "applied": self.applied,
+                "solver": self.solver}
 
 
 @dataclass
@@ -130,6 +137,7 @@ class MPCController:
         self.horizon.set_window(k0, n, x)
         xs, us = self.horizon.guess(self._previous)
         solved = self._solve_native(xs, us) if self.native is not None else None
+        solver_name = "c" if solved is not None else "python"
         if solved is None:
             solver = self._solver()
             result = solver.solve(xs, us, max_iter=self.settings.max_iter, is_feasible=False,
@@ -145,7 +153,7 @@ class MPCController:
                             [np.array(u) for u in us_out], [np.array(K) for K in gains], t)
             self._previous = (k0, policy.xs, policy.us)
         elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
-        record = Update(t, t, k0, n, iterations, elapsed, cpu, status, cost, stop, ok)
+        record = Update(t, t, k0, n, iterations, elapsed, cpu, status, cost, stop, ok, solver_name)
         return policy, record
 
     def _solve_native(self, xs, us):

@@ -344,11 +344,11 @@ def write_results(result: MPCResult, solution, model, out_dir: Path, figures: bo
     files = [result.log.save(out_dir / "mpc_log.npz"), solution.save(out_dir / "solution.npz")]
     if result.pd is not None:
         files.append(result.pd.log.save(out_dir / "pd_log.npz"))
-    lines = ["t,active_from,k0,knots,iterations,solve_time_ms,solve_cpu_ms,status,cost,stop,applied"]
+    lines = ["t,active_from,k0,knots,iterations,solve_time_ms,solve_cpu_ms,status,cost,stop,applied,solver"]
     for u in result.summary["update_log"]:
         lines.append(f"{u['t']:.4f},{u['active_from']:.4f},{u['k0']},{u['knots']},{u['iterations']},"
                      f"{u['solve_time_ms']:.3f},{u['solve_cpu_ms']:.3f},{u['status']},{u['cost']:.6g},{u['stop']:.3e},"
-                     f"{int(u['applied'])}")
+                     f"{int(u['applied'])},{u['solver']}")
     files.append(write_text_atomic(out_dir / "mpc_updates.csv", "\n".join(lines) + "\n"))
     if figures:
         from rh5opt.mpc.figures import write_mpc_figures
