@@ -215,6 +215,21 @@ with warnings.catch_warnings(record=True) as caught:
     plots.write_figures(solution, model, analysis, out / "failing", processes=2)
 report["warnings"] = [str(w.message) for w in caught]
 report["failing"] = sorted(p.name for p in (out / "failing").iterdir())
+
+from rh5opt.fallbacks import FallbackWarning
+
+def warns_in_the_child(figure, out_dir, name):
+    if os.getpid() != caller:
+        warnings.warn("planted fallback in the forked child", FallbackWarning)
+    return real(figure, out_dir, name)
+
+plots.save_figure = warns_in_the_child
+(out / "warning").mkdir()
+report["strict"] = os.environ.get("RH5OPT_FALLBACKS")
+try:  # RH5OPT_FALLBACKS=error (tests/conftest.py): an error in the child, then in the caller
+    plots.write_figures(solution, model, analysis, out / "warning", processes=2)
+except FallbackWarning as error:
+    report["child_warning"] = str(error)
 print(json.dumps(report))
 """
 
@@ -223,7 +238,9 @@ def test_figures_split_over_two_processes_equal_those_drawn_in_one_and_survive_a
         tmp_path: Path) -> None:
     """In a fresh process (no other threads): the forked child's share and the caller's are
     the files one process writes (every PNG byte for byte, every PDF present); a child that
-    fails is reported by one warning and its figures are drawn by the caller."""
+    fails is reported by one warning naming its error and its figures are drawn by the
+    caller; a fallback warning in the child, an error there as in the tests, is one in the
+    caller too (it does not pass silently in the child)."""
     import json
     import subprocess
     import sys
@@ -242,5 +259,8 @@ def test_figures_split_over_two_processes_equal_those_drawn_in_one_and_survive_a
     assert "processes must be 1 or 2" in report["bad"]
     assert report["failing"] == files
     assert len(report["warnings"]) == 1 and "joint_positions" in report["warnings"][0] \
-        and "failed (exit status 1)" in report["warnings"][0]
+        and "failed (exit status 1: RuntimeError: planted failure in the forked child)" \
+        in report["warnings"][0]
+    assert report["strict"] == "error"
+    assert "FallbackWarning: planted fallback in the forked child" in report["child_warning"]
     assert "planted failure in the forked child" in run.stderr  # the child's traceback

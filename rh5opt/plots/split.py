@@ -10,8 +10,12 @@ the caller runs no other thread (a fork copies only the forking thread; locks an
 would stay locked in the child). Otherwise, or with ``processes=1``, the figures are
 drawn in the caller. The child writes its files atomically like the caller and ends with
 ``os._exit`` (no atexit handlers, no flushing of the caller's buffers); a child that fails
-or is killed is reported once by a warning and its figures are drawn by the caller, so
-every file is written either way. An interrupt of the caller ends the child too.
+or is killed is reported once by a :class:`~rh5opt.plots.figure_io.PlotFallbackWarning`
+naming the child's error (its last line, sent through a pipe; the whole traceback goes to
+stderr) and its figures are drawn by the caller, so every file is written either way. The
+child inherits the caller's warning filters: a warning the caller's filters make an error
+(as the test configuration does with every fallback warning) fails the child, and so warns
+in the caller. An interrupt of the caller ends the child too.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import traceback
 from collections.abc import Callable, Sequence
 
 from rh5opt.fallbacks import warn_once
+from rh5opt.plots.figure_io import PlotFallbackWarning
 
 #: The child's share of :data:`rh5opt.plots.FIGURE_NAMES` (three of the four joint figures:
 #: one reused panel grid); measured to balance the caller's four on W2.
@@ -49,24 +54,34 @@ def draw_split(names: Sequence[str], draw: Callable[[Sequence[str]], None], *,
         return
     sys.stdout.flush()
     sys.stderr.flush()
+    read_end, write_end = os.pipe()
     pid = os.fork()
     if pid == 0:  # the child: draw its share, never return into the caller's code
         code = 1
         try:
+            os.close(read_end)
             signal.signal(signal.SIGINT, signal.SIG_DFL)
             draw(child_share)
             code = 0
-        except BaseException:
+        except BaseException as error:
             traceback.print_exc()
+            try:
+                last = traceback.format_exception_only(type(error), error)[-1].strip()
+                os.write(write_end, last.encode("utf-8", "replace")[:4000])
+            except BaseException:
+                pass
         finally:
             sys.stderr.flush()
             os._exit(code)
+    os.close(write_end)
     reaped = False
     try:
         draw(own_share)
         _, status = os.waitpid(pid, 0)
         reaped = True
+        error = _read_all(read_end)
     finally:
+        os.close(read_end)
         if not reaped:  # the caller failed or was interrupted: the child's work is moot
             try:
                 os.kill(pid, signal.SIGTERM)
@@ -75,7 +90,16 @@ def draw_split(names: Sequence[str], draw: Callable[[Sequence[str]], None], *,
             os.waitpid(pid, 0)
     if os.waitstatus_to_exitcode(status) != 0:
         reason = (f"the process drawing {', '.join(child_share)} failed "
-                  f"(exit status {os.waitstatus_to_exitcode(status)})")
+                  f"(exit status {os.waitstatus_to_exitcode(status)}"
+                  f"{': ' + error if error else ''})")
         warn_once(f"plots-fork:{reason}", f"rh5opt.plots: {reason}; the caller drew those figures "
-                  "itself, taking about twice as long", RuntimeWarning, stacklevel=3)
+                  "itself, taking about twice as long", PlotFallbackWarning, stacklevel=3)
         draw(child_share)
+
+
+def _read_all(fd: int) -> str:
+    """What the child wrote to the pipe ``fd`` (its error, or nothing), once it has ended."""
+    chunks = []
+    while chunk := os.read(fd, 4096):
+        chunks.append(chunk)
+    return b"".join(chunks).decode("utf-8", "replace")
