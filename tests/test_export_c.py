@@ -1,8 +1,16 @@
-"""``rh5opt export-c``: the exported C99 solver builds with plain ``cc`` and libm in a bare
-environment, links only libc/libm, reaches the Python solve's cost to 1e-9 relative with
-the same number of iterations (oracle: ``BoxFDDP`` as ``rh5opt solve`` runs it, whose
-iterates tests/test_solver_whole.py checks against the numpy reference), and two instances
-in two threads give what each gives alone. Unsupported features are refused by name.
+"""``rh5opt export-c``: the exported C99 solver builds with its Makefile and the system C
+compiler in a bare environment, links only libc/libm, takes the iterations of the numpy
+reference solve and reaches its cost to 1e-9 relative and its states to 1e-9 (oracle:
+``BoxFDDP(backend="python")``: its backward pass, box QP, line search and rollout are numpy,
+over the knots' compiled derivatives, whose assembly tests/test_assembly_native.py checks
+against numpy; the default backend would be the very C solver the export is made of),
+and two instances in two threads give what each gives alone. Unsupported features are
+refused by name.
+
+The compiler is rh5opt's own (:func:`rh5opt.codegen.compiler.find_compiler`: ``$CC``, else
+cc/gcc/clang on PATH), passed to make as ``CC``; the tests skip only where it finds none
+(the reason is its own). Where a compiler exists, the export's documented build (``make``,
+found as ``$MAKE`` or on PATH) is what is checked: no make there is a failure, not a skip.
 
 Kept cheap: the 7-knot tiny biped (tests/data/tiny-biped.toml); ``make asan`` (~1 min of
 CPU) is run for the report, not here.
@@ -10,6 +18,8 @@ CPU) is run for the report, not here.
 
 from __future__ import annotations
 
+import os
+import shlex
 import shutil
 import subprocess
 from pathlib import Path
@@ -19,22 +29,36 @@ import pytest
 
 from rh5opt.cases import Case, load_case
 from rh5opt.cli import main
+from rh5opt.codegen.compiler import find_compiler
 from rh5opt.evaluator import ProblemEvaluator
 from rh5opt.export.c_solver import ExportError, export_c
 from rh5opt.solvers import BoxFDDP
 
 TINY = Path(__file__).parent / "data" / "tiny-biped.toml"
 
-pytestmark = pytest.mark.skipif(shutil.which("cc") is None or not Path("/usr/bin/make").exists(),
-                                reason="needs cc and make")
+COMPILER, NO_COMPILER = find_compiler()
+pytestmark = pytest.mark.skipif(COMPILER is None, reason=f"no C compiler: {NO_COMPILER}")
+#: Tolerances against the numpy reference: cost (relative) and states (absolute), as
+#: tests/test_solver_whole.py holds the runtime's own C solve to.
+COST_RTOL = STATE_ATOL = 1e-9
+#: A bare environment: the exported program needs nothing of the caller's.
+BARE = {"PATH": "/usr/bin:/bin"}
+
+
+def _make() -> str:
+    found = os.environ.get("MAKE") or shutil.which("make")
+    if not found:
+        pytest.fail(f"a C compiler ({shlex.join(COMPILER.command)}) is here but no make "
+                    "($MAKE unset, none on PATH): the export's documented build cannot be checked")
+    return found
 
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("tiny-c")
     assert main(["export-c", str(TINY), "--out", str(out)]) == 0
-    done = subprocess.run(["make", "-j2", "-C", str(out), "solve", "threads_check"],
-                          env={"PATH": "/usr/bin:/bin"}, capture_output=True, text=True)
+    done = subprocess.run([_make(), "-j2", "-C", str(out), f"CC={shlex.join(COMPILER.command)}",
+                           "solve", "threads_check"], env=BARE, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr[-3000:]
     return out
 
@@ -46,7 +70,7 @@ def python_solve():
     ev = ProblemEvaluator(problem, verbose=False)
     xs = [problem.x0.copy() for _ in range(problem.T + 1)]
     us = problem.quasi_static_controls(xs)
-    solver = BoxFDDP(ev, th_stop=case.solver.th_stop)
+    solver = BoxFDDP(ev, th_stop=case.solver.th_stop, backend="python")
     return solver.solve(xs, us, max_iter=case.solver.max_iter, init_reg=case.solver.init_reg)
 
 
@@ -56,20 +80,19 @@ def _last_line(stdout: str) -> dict:
 
 
 def test_exported_solver_matches_the_python_solve(exported, python_solve):
-    run = subprocess.run(["./solve"], cwd=exported, capture_output=True, text=True,
-                         env={"PATH": "/usr/bin:/bin"})
+    run = subprocess.run(["./solve"], cwd=exported, capture_output=True, text=True, env=BARE)
     assert run.returncode == 0, run.stdout + run.stderr
     line = _last_line(run.stdout)
     assert set(line) == {"iterations", "cost", "solve_time_s", "status"}
     assert line["status"] == "converged" == python_solve.status
     assert int(line["iterations"]) == python_solve.iterations
     cost = float(line["cost"])
-    assert abs(cost - python_solve.cost) <= 1e-9 * abs(python_solve.cost)
+    assert abs(cost - python_solve.cost) <= COST_RTOL * abs(python_solve.cost)
     rows = (exported / "solution.csv").read_text().strip().splitlines()[1:]
     assert len(rows) == len(python_solve.xs)
     nx = python_solve.xs[0].size
     xs = np.array([[float(v) for v in row.split(",")[2:2 + nx]] for row in rows])
-    assert np.abs(xs - np.array(python_solve.xs)).max() <= 1e-9
+    assert np.abs(xs - np.array(python_solve.xs)).max() <= STATE_ATOL
 
 
 def test_exported_program_links_only_libc_and_libm(exported):
@@ -113,7 +136,7 @@ int main(void) {
 ''')
     objects = sorted(str(p) for p in exported.glob("*.o"))
     binary = tmp_path / "nan"
-    subprocess.run(["cc", "-std=gnu99", "-O1", f"-I{exported}", "-o", str(binary), str(program),
+    subprocess.run([*COMPILER.command, "-std=gnu99", "-O1", f"-I{exported}", "-o", str(binary), str(program),
                     str(exported / "problem.c"), *objects, "-lm"], check=True)
     run = subprocess.run([str(binary)], capture_output=True, text=True)
     assert run.returncode == 0
