@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import pytest
 
 from rh5opt.cases import CaseError, load_case, parse_key_path
@@ -28,11 +26,12 @@ def test_set_returns_a_new_validated_case_and_leaves_the_original():
     assert edited.get("phases[1].height") == 0.30
     assert j1.get("phases[1].height") == 0.10 and j1.phases[1]["height"] == 0.10
     assert edited.name == j1.name and edited.source == j1.source
-    # knots = "auto": the ballistic flight time of the new height, round(2·sqrt(2h/g)/dt)
-    for h in (0.01, 0.05, 0.10, 0.20, 0.30):
-        expected = round(2 * math.sqrt(2 * h / 9.81) / 0.01)
-        assert _flight_knots(j1.set("phases[1].height", h).build()) == expected
-    assert [round(2 * math.sqrt(2 * h / 9.81) / 0.01) for h in (0.01, 0.3)] == [9, 49]
+    # knots = "auto": the ballistic flight time 2·sqrt(2h/g) of the new height in knots of
+    # dt, rounded; worked out by hand for g = 9.81 m/s², dt = 0.01 s (flight time / dt:
+    # 9.03, 20.19, 28.56, 40.39, 49.46)
+    assert j1.get("phases[1].dt") == 0.01
+    by_hand = {0.01: 9, 0.05: 20, 0.10: 29, 0.20: 40, 0.30: 49}
+    assert {h: _flight_knots(j1.set("phases[1].height", h).build()) for h in by_hand} == by_hand
 
 
 def test_every_table_of_a_case_file_is_reachable():
