@@ -7,13 +7,14 @@ instruction counts of the generated functions (within the stated 10 % for runnin
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
 
 from rh5opt.cases import load_case, parse_case, shipped_cases
 from rh5opt.cli import main
-from rh5opt.size_guard import SizeLimits, check_case_size, estimate_case_size, structure_instructions
+from rh5opt.size_guard import SizeLimits, check_case_size, structure_instructions
 
 SHORT = Path(__file__).parent / "data" / "walk-short.toml"
 
@@ -93,8 +94,22 @@ def test_the_estimate_is_in_the_summary(tmp_path: Path) -> None:
     assert main(["solve", str(SHORT), "--out", str(tmp_path), "--quiet", "--max-iter", "0",
                  "--no-outputs"]) == 1
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary["estimate"]["knots"] == summary["knots"] == 21
-    assert summary["estimate"]["structures"] == 4
     assert summary["stop"] is None  # no iteration, no stopping quantity (JSON has no NaN)
-    case = load_case(SHORT)
-    assert estimate_case_size(case, 21, 15).to_dict() == summary["estimate"]
+    problem = load_case(SHORT).build()  # what the builder makes: the measured oracle
+    assert (problem.robot.nv, problem.robot.nu) == (21, 15)
+    estimate = summary["estimate"]
+    assert estimate["knots"] == estimate["knots_per_problem"] == summary["knots"] == problem.T + 1 == 21
+    assert estimate["problems"] == 1
+    assert estimate["structures"] == len(problem.structures()) == 4
+    # By hand, the module docstring's rule nv² (k_kind + 13 contacts + 5 terms), nv² = 441:
+    # double support 441 (92 + 26 + 5·5) = 63 063 (terms state, ctrl, limits, friction, cop),
+    # the step 441 (92 + 13 + 5·6) = 59 535 (and track), the impulse 441 (55 + 13 + 5·2) =
+    # 34 398 (impulse_state, land), the terminal (of the last, double, phase) 441 (15 + 26 +
+    # 5·5) = 29 106; the second double phase shares the first's structure.
+    assert estimate["instructions"] == 63063 + 59535 + 34398 + 29106 == 186102
+    # 0.25 GB + 120 B per instruction + 120 B (2 nv + nu)² = 120 B · 57² per knot
+    assert estimate["memory_gb"] == round((0.25e9 + 120 * 186102 + 120 * 57 ** 2 * 21) / 1e9, 3) == 0.281
+    # 0.25 ms per instruction + 0.5 s per function (two per structure), over the cores
+    # (at most two per structure)
+    cores = min(os.cpu_count() or 1, 2 * 4)
+    assert estimate["compile_minutes_cold"] == round((2.5e-4 * 186102 + 0.5 * 8) / cores / 60, 2)
