@@ -181,11 +181,20 @@ def test_an_empty_scene_differs_from_one_with_the_robot(result: Path) -> None:
 
 
 def test_simulation_beside_the_plan(result: Path, tmp_path: Path) -> None:
+    """The right panel draws the simulation's log, not the plan. The "simulation" is the
+    plan at 1 kHz drifted by 5 cm forward; the oracle is the plan's own panel renderer
+    drawing the plan's frames moved by those 5 cm (no overlays: the robot alone), which
+    the simulation's panel must equal pixel for pixel, where the frames drawn unmoved
+    differ (the contacts, forces and CoPs drawn are the log's in both)."""
+    from dataclasses import replace
+
+    from rh5opt.viz.animate import prepare
+
     folder = tmp_path / "result"
     shutil.copytree(result, folder)
     sim = folder / "sim-fake"
     sim.mkdir()
-    loaded = load_result(folder)  # a "simulation" that is the plan at 1 kHz, drifted by 5 cm
+    loaded = load_result(folder)
     solution = loaded.solution
     t = frame_times(solution.duration, 1000.0)
     log = plan_track(solution, loaded.robot.model, np.zeros((solution.n_knots, 2, 3)), t)
@@ -195,11 +204,20 @@ def test_simulation_beside_the_plan(result: Path, tmp_path: Path) -> None:
     np.savez(sim / "log.npz", t=t, q=q, wrenches=wrenches, contacts=log.contacts)
     out = animate(folder, tmp_path / "both.gif", fps=5, size=(160, 120), with_sim="fake")
     assert out.size == (2 * 160 + 4, 120)
-    with Image.open(out.path) as image:
-        image.seek(1)
-        frame = np.asarray(image.convert("RGB")).astype(int)
-    left, right = frame[:, :160], frame[:, 164:]
-    assert np.abs(left - right).sum() > 0  # drifted robot and the panel labels differ
+
+    panels, _ = prepare(load_result(folder), fps=5, camera="side", overlays=(), size=(160, 120),
+                        with_sim="fake")
+    (plan_renderer, plan, _), (sim_renderer, simulated, label) = panels
+    moved = np.array(plan.qs)
+    moved[:, 0] += 0.05
+    assert np.array_equal(simulated.times, plan.times)
+    for n in range(plan.n_frames):  # 3 frames
+        drawn = sim_renderer.render(simulated, n, label).astype(int)
+        oracle = plan_renderer.render(replace(simulated, qs=moved), n, label).astype(int)
+        unmoved = plan_renderer.render(replace(simulated, qs=plan.qs), n, label).astype(int)
+        assert np.array_equal(drawn, oracle), n
+        # the unmoved robot differs visibly (measured: 1154-1212 pixels of 19 200)
+        assert (np.abs(drawn - unmoved).sum(axis=2) > 30).sum() > 500, n
 
     assert main(["animate", str(folder), "--out", str(tmp_path / "x.gif"), "--with-sim", "mujoco"]) == 2
 
