@@ -156,10 +156,10 @@ def test_outside_the_main_thread_nothing_is_installed() -> None:
     assert seen == [signal.getsignal(signal.SIGTERM)]
 
 
-# The child solves the short walk with one iteration per 0.5 s (a callback that sleeps),
-# printing each, so that the signal surely lands mid-solve.
+# The child solves the short walk printing each iteration, and after its second waits for a
+# signal (signal.pause: a handshake, not a margin), so that the signal surely lands mid-solve.
 CHILD = textwrap.dedent("""
-    import sys, time
+    import signal, sys
     import rh5opt.solve as solve
 
     original = solve._Progress.__call__
@@ -167,7 +167,8 @@ CHILD = textwrap.dedent("""
     def slow(self, record):
         original(self, record)
         print(f"iteration {record.iteration}", flush=True)
-        time.sleep(0.5)
+        if record.iteration >= 1:
+            signal.pause()  # until the test's signal (whose handler raises)
 
     solve._Progress.__call__ = slow
     from rh5opt.cli import main
@@ -205,17 +206,28 @@ def test_a_solve_killed_mid_solve_leaves_an_interrupted_summary(tmp_path: Path, 
     assert json.loads((out / PREVIOUS_DIR / "summary.json").read_text())["converged"] is True
 
 
-def test_an_interrupted_cold_build_does_not_start_the_queued_compilers() -> None:
+def test_an_interrupted_cold_build_does_not_start_the_queued_compilers(monkeypatch) -> None:
     """codegen's parallel build: when the wait for the compilers ends by an exception (an
     interruption, a failed compile), the entries still queued are not built (the running
-    ones finish). Fake jobs: job 0 fails at once, the others take 2 s each on 2 workers."""
+    ones finish). Fake jobs on 2 workers: job 0 fails at once; a job that runs meanwhile
+    (job 1, and job 2 if job 0's worker took it) ends only once the pool is shut down, a
+    handshake (an event set by the pool's shutdown after it cancelled the queue), so no
+    job can end, and no worker take another, before the failure was handled."""
     import threading
-    import time
 
-    from rh5opt.codegen.build import _build_all
+    from rh5opt.codegen import build
 
     started: list[int] = []
     lock = threading.Lock()
+    shut_down = threading.Event()
+
+    class Observed(build.ThreadPoolExecutor):
+        def shutdown(self, wait=True, *, cancel_futures=False):
+            super().shutdown(wait=False, cancel_futures=cancel_futures)  # the queue, as asked
+            shut_down.set()  # the running jobs may end now
+            super().shutdown(wait=wait)
+
+    monkeypatch.setattr(build, "ThreadPoolExecutor", Observed)
 
     class Job:
         def __init__(self, i: int):
@@ -226,13 +238,14 @@ def test_an_interrupted_cold_build_does_not_start_the_queued_compilers() -> None
                 started.append(self.i)
             if self.i == 0:
                 raise KeyboardInterrupt
-            time.sleep(2.0)
+            assert shut_down.wait(timeout=120), "the pool was never shut down"  # a deadlock guard
             return None
 
     with pytest.raises(KeyboardInterrupt):
-        _build_all([Job(i) for i in range(6)], verbose=False, max_workers=2)
+        build._build_all([Job(i) for i in range(6)], verbose=False, max_workers=2)
+    assert shut_down.is_set()  # shut down before the interruption went on
     # Jobs 1 and 2 may or may not have been picked up by the two workers before the failure
-    # was seen (thread timing); the four still queued behind them must never start.
+    # was seen (thread timing); the three still queued behind them must never start.
     assert 0 in started and set(started) <= {0, 1, 2}, started
 
 
