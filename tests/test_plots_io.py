@@ -264,3 +264,46 @@ def test_figures_split_over_two_processes_equal_those_drawn_in_one_and_survive_a
     assert report["strict"] == "error"
     assert "FallbackWarning: planted fallback in the forked child" in report["child_warning"]
     assert "planted failure in the forked child" in run.stderr  # the child's traceback
+
+
+# A caller interrupted while its forked child draws (here: waits): inside rh5opt's
+# SIGINT/SIGTERM handlers, as `rh5opt solve` runs. Handshakes: the child says it started
+# through a pipe, then waits for a signal; the caller is interrupted once it has read that.
+_INTERRUPTED_SPLIT = """
+import os, signal, sys
+from rh5opt.interrupts import Interrupted, signals_as_interrupts
+from rh5opt.plots.split import draw_split, fork_usable
+
+assert fork_usable()
+caller = os.getpid()
+started_read, started_write = os.pipe()
+
+def draw(share):
+    if os.getpid() != caller:  # the child
+        os.write(started_write, b"x")
+        signal.pause()  # until the caller ends it
+        return
+    assert os.read(started_read, 1) == b"x"
+    os.kill(caller, signal.SIGTERM)  # the caller interrupted mid drawing
+    signal.pause()
+
+try:
+    with signals_as_interrupts():
+        draw_split(["task_space", "joint_positions"], draw, processes=2)
+except Interrupted as exc:
+    print("caller:", exc, flush=True)
+"""
+
+
+def test_a_caller_interrupted_mid_split_ends_its_child_quietly() -> None:
+    """The caller's SIGTERM to its drawing child ends the child by the default action, not
+    by the caller's handler (which made it print a traceback of its own interruption:
+    seen under an interrupted ``rh5opt solve`` drawing its figures)."""
+    import subprocess
+    import sys
+
+    run = subprocess.run([sys.executable, "-c", _INTERRUPTED_SPLIT], capture_output=True,
+                         text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip() == "caller: interrupted by SIGTERM"
+    assert run.stderr == ""  # no traceback of the child

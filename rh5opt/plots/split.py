@@ -8,8 +8,9 @@ cost (W2: 2.1 s instead of 4.3–4.7 s for the seven figures on this 2-CPU machi
 A fork is only used where it is safe and useful: on Linux, with two CPUs or more, and when
 the caller runs no other thread (a fork copies only the forking thread; locks another held
 would stay locked in the child). Otherwise, or with ``processes=1``, the figures are
-drawn in the caller. The child writes its files atomically like the caller and ends with
-``os._exit`` (no atexit handlers, no flushing of the caller's buffers); a child that fails
+drawn in the caller. The child takes the default actions of SIGINT and SIGTERM (it dies
+quietly when the caller ends it), writes its files atomically like the caller and ends
+with ``os._exit`` (no atexit handlers, no flushing of the caller's buffers); a child that fails
 or is killed is reported once by a :class:`~rh5opt.plots.figure_io.PlotFallbackWarning`
 naming the child's error (its last line, sent through a pipe; the whole traceback goes to
 stderr) and its figures are drawn by the caller, so every file is written either way. The
@@ -33,6 +34,8 @@ from rh5opt.plots.figure_io import PlotFallbackWarning
 #: The child's share of :data:`rh5opt.plots.FIGURE_NAMES` (three of the four joint figures:
 #: one reused panel grid); measured to balance the caller's four on W2.
 CHILD_SHARE = ("joint_positions", "joint_velocities", "joint_accelerations")
+#: Signals whose default action the child takes (see :func:`draw_split`).
+_RESET_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 def fork_usable() -> bool:
     """Whether :func:`draw_split` forks here (see the module docstring)."""
@@ -55,12 +58,23 @@ def draw_split(names: Sequence[str], draw: Callable[[Sequence[str]], None], *,
     sys.stdout.flush()
     sys.stderr.flush()
     read_end, write_end = os.pipe()
-    pid = os.fork()
+    # The child takes the default actions of SIGINT and SIGTERM (the caller's handlers, such
+    # as rh5opt.interrupts', would make the caller's SIGTERM to it a traceback): blocked
+    # across the fork, so that none reaches the child before its handlers are reset.
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, _RESET_SIGNALS)
+    pid = -1
+    try:
+        pid = os.fork()
+    finally:
+        if pid != 0:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
     if pid == 0:  # the child: draw its share, never return into the caller's code
         code = 1
         try:
             os.close(read_end)
-            signal.signal(signal.SIGINT, signal.SIG_DFL)
+            for signum in _RESET_SIGNALS:
+                signal.signal(signum, signal.SIG_DFL)
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
             draw(child_share)
             code = 0
         except BaseException as error:
