@@ -82,7 +82,7 @@ def test_the_scene_follows_the_time_slider(viewer, result: Path) -> None:
     meshes = robot_meshes(loaded.robot)
     t = 0.31
     viewer.set_time(t)
-    messages, _ = viser_messages(viewer.port, quiet=1.0)
+    messages, _ = viser_messages(viewer.port)
     times = frame_times(solution.duration, VIEW_FPS, include_end=True)
     n = int(np.argmin(np.abs(times - t)))
     track = plan_track(solution, model, np.zeros((solution.n_knots, 2, 3)), times[[n]])

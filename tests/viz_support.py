@@ -31,12 +31,16 @@ def short_result() -> Path:
 
 
 # ---------------------------------------------------------------------- viser's wire format
-def viser_messages(port: int, seconds: float = 5.0, quiet: float = 1.5) -> tuple[list[dict], int]:
-    """Connect to a viser server as a browser would; return the scene and GUI messages it
-    sends (decoded) and the bytes of binary buffers (mesh arrays) they carried.
+def viser_messages(port: int, timeout: float = 120.0) -> tuple[list[dict], int]:
+    """Connect to a viser server as a browser would; return the scene and GUI messages of
+    its replay of the scene (decoded) and the bytes of binary buffers (mesh arrays) they
+    carried.
 
-    Reads until ``quiet`` s pass without a message, or ``seconds`` in all. Viser's frames are
-    [8 B msgpack size][8 B compressed size][zstd msgpack {"messages": [...]}][binary buffers].
+    Reads until viser's end-of-replay marker (``ReplayDoneMessage``, sent right after the
+    state held when the client connected): a handshake, so a slow server is waited for
+    and no message of the replay is missed; ``timeout`` s without it is an error (a guard
+    against a hang, not a margin). Viser's frames are [8 B msgpack size][8 B compressed
+    size][zstd msgpack {"messages": [...]}][binary buffers].
     """
     import time
 
@@ -47,22 +51,25 @@ def viser_messages(port: int, seconds: float = 5.0, quiet: float = 1.5) -> tuple
 
     messages: list[dict] = []
     binary = 0
-    end = time.monotonic() + seconds
+    end = time.monotonic() + timeout
     with websockets.sync.client.connect(
         f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None
     ) as socket:
-        while time.monotonic() < end:
+        while True:
             try:
-                raw = socket.recv(timeout=min(quiet, max(0.01, end - time.monotonic())))
+                raw = socket.recv(timeout=max(0.01, end - time.monotonic()))
             except TimeoutError:
-                break
+                raise TimeoutError(f"no end of viser's replay after {timeout} s ({len(messages)} "
+                                   "messages received)") from None
             size = int.from_bytes(raw[:8], "little")
             compressed = int.from_bytes(raw[8:16], "little")
             inner = zstandard.ZstdDecompressor().decompress(raw[16 : 16 + compressed], max_output_size=size)
             payload = msgspec.msgpack.decode(inner)
-            messages += payload["messages"]
             binary += sum(payload.get("binaryBufferLengths", ()))
-    return messages, binary
+            for message in payload["messages"]:
+                if message.get("type") == "ReplayDoneMessage":
+                    return messages, binary
+                messages.append(message)
 
 
 # ---------------------------------------------------------------------- headless Chromium
