@@ -26,7 +26,7 @@ from rh5opt.viz.meshes import robot_meshes
 from rh5opt.viz.motion import frame_times, plan_track
 from rh5opt.viz.view import SIDE_BY_SIDE_M, VIEW_FPS, view
 
-from .viz_support import Chromium, short_result, viser_messages
+from .viz_support import REPLAY_DONE, Chromium, short_result, viser_messages
 
 
 @pytest.fixture(scope="module")
@@ -156,10 +156,14 @@ def test_headless_chromium_shows_the_robot(viewer) -> None:
     browser = Chromium(CHROMIUM, 1024, 720)
     try:
         browser.open(viewer.url)
+        browser.wait_for_messages(lambda seen: any(m.get("type") == REPLAY_DONE for m in seen))
         with_robot = np.asarray(Image.open(io.BytesIO(browser.settled_screenshot())).convert("RGB")).astype(int)
+        hidden = {h.name for h in viewer.panels[0].meshes}
         for handle in viewer.panels[0].meshes:
             handle.visible = False
-        without = np.asarray(Image.open(io.BytesIO(browser.settled_screenshot(first_wait=1.0))).convert("RGB")).astype(int)
+        browser.wait_for_messages(lambda seen: hidden <= {  # every mesh hidden in the page
+            m["name"] for m in seen if m.get("type") == "SetSceneNodeVisibilityMessage" and not m["visible"]})
+        without = np.asarray(Image.open(io.BytesIO(browser.settled_screenshot())).convert("RGB")).astype(int)
     finally:
         for handle in viewer.panels[0].meshes:
             handle.visible = True

@@ -31,6 +31,10 @@ def short_result() -> Path:
 
 
 # ---------------------------------------------------------------------- viser's wire format
+#: viser's end-of-replay marker: sent to a client right after the state held when it connected.
+REPLAY_DONE = "ReplayDoneMessage"
+
+
 def viser_messages(port: int, timeout: float = 120.0) -> tuple[list[dict], int]:
     """Connect to a viser server as a browser would; return the scene and GUI messages of
     its replay of the scene (decoded) and the bytes of binary buffers (mesh arrays) they
@@ -44,10 +48,8 @@ def viser_messages(port: int, timeout: float = 120.0) -> tuple[list[dict], int]:
     """
     import time
 
-    import msgspec
     import viser
     import websockets.sync.client
-    import zstandard
 
     messages: list[dict] = []
     binary = 0
@@ -61,15 +63,24 @@ def viser_messages(port: int, timeout: float = 120.0) -> tuple[list[dict], int]:
             except TimeoutError:
                 raise TimeoutError(f"no end of viser's replay after {timeout} s ({len(messages)} "
                                    "messages received)") from None
-            size = int.from_bytes(raw[:8], "little")
-            compressed = int.from_bytes(raw[8:16], "little")
-            inner = zstandard.ZstdDecompressor().decompress(raw[16 : 16 + compressed], max_output_size=size)
-            payload = msgspec.msgpack.decode(inner)
-            binary += sum(payload.get("binaryBufferLengths", ()))
-            for message in payload["messages"]:
-                if message.get("type") == "ReplayDoneMessage":
+            decoded, buffers = decode_viser_frame(raw)
+            binary += buffers
+            for message in decoded:
+                if message.get("type") == REPLAY_DONE:
                     return messages, binary
                 messages.append(message)
+
+
+def decode_viser_frame(raw: bytes) -> tuple[list[dict], int]:
+    """The messages of one of viser's websocket frames and the bytes of its binary buffers."""
+    import msgspec
+    import zstandard
+
+    size = int.from_bytes(raw[:8], "little")
+    compressed = int.from_bytes(raw[8:16], "little")
+    inner = zstandard.ZstdDecompressor().decompress(raw[16 : 16 + compressed], max_output_size=size)
+    payload = msgspec.msgpack.decode(inner)
+    return payload["messages"], sum(payload.get("binaryBufferLengths", ()))
 
 
 # ---------------------------------------------------------------------- headless Chromium
@@ -87,12 +98,15 @@ CHROMIUM_FLAGS = (
 
 
 class Chromium:
-    """Debian's headless Chromium driven over the DevTools protocol: open a page, wait until
-    what it draws stops changing, take screenshots.
+    """Debian's headless Chromium driven over the DevTools protocol: open a page, follow the
+    viser messages it receives, take screenshots once it has drawn them.
 
     ``--screenshot`` alone shoots when a virtual-time budget is spent, which for a viser page
     can fall before the last poses are applied (seen here: half the meshes still at the
-    origin); waiting until two screenshots 2 s apart agree removes that race.
+    origin). Handshakes instead of time: the page's websocket frames are read through the
+    DevTools Network events (:attr:`viser_messages`, :meth:`wait_for_messages`: e.g. viser's
+    end of replay), and a screenshot is taken after the page has drawn two more animation
+    frames, repeated until two in a row agree (:meth:`settled_screenshot`).
     """
 
     def __init__(self, executable: str, width: int = 1024, height: int = 720) -> None:
@@ -121,22 +135,65 @@ class Chromium:
 
         self._socket = websockets.sync.client.connect(pages[0]["webSocketDebuggerUrl"], max_size=None)
         self._id = 0
+        #: The viser messages the page has received so far, in order.
+        self.viser_messages: list[dict] = []
         self._call("Emulation.setDeviceMetricsOverride", width=width, height=height, deviceScaleFactor=1, mobile=False)
+
+    def _send(self, method: str, session: str | None = None, **params) -> int:
+        import json
+
+        self._id += 1
+        command = {"id": self._id, "method": method, "params": params}
+        if session is not None:
+            command["sessionId"] = session
+        self._socket.send(json.dumps(command))
+        return self._id
 
     def _call(self, method: str, **params):
         import json
 
-        self._id += 1
-        self._socket.send(json.dumps({"id": self._id, "method": method, "params": params}))
+        sent = self._send(method, **params)
         while True:
             reply = json.loads(self._socket.recv(timeout=120))
-            if reply.get("id") == self._id:
+            if reply.get("id") == sent and "sessionId" not in reply:
                 if "error" in reply:
                     raise RuntimeError(f"{method}: {reply['error']}")
                 return reply.get("result", {})
+            self._event(reply)
+
+    def _event(self, event: dict) -> None:
+        import base64
+
+        method = event.get("method")
+        if method == "Target.attachedToTarget":  # viser's websocket lives in a web worker:
+            session = event["params"]["sessionId"]  # follow its network, then let it start
+            self._send("Network.enable", session)
+            self._send("Runtime.runIfWaitingForDebugger", session)
+        elif method == "Network.webSocketFrameReceived":
+            response = event["params"]["response"]
+            if response.get("opcode") == 2:  # binary: one of viser's frames
+                self.viser_messages += decode_viser_frame(base64.b64decode(response["payloadData"]))[0]
+
+    def wait_for_messages(self, done, timeout: float = 120.0) -> None:
+        """Follow the page's events until ``done(self.viser_messages)``; ``timeout`` s without
+        it is an error (a hang guard)."""
+        import json
+        import time
+
+        end = time.monotonic() + timeout
+        while not done(self.viser_messages):
+            try:
+                raw = self._socket.recv(timeout=max(0.01, end - time.monotonic()))
+            except TimeoutError:
+                raise TimeoutError(f"the page's viser messages did not arrive in {timeout} s "
+                                   f"({len(self.viser_messages)} received)") from None
+            self._event(json.loads(raw))
 
     def open(self, url: str) -> None:
         self._call("Page.enable")
+        # workers (viser's websocket client is one) wait at their start until followed
+        self._call("Target.setAutoAttach", autoAttach=True, waitForDebuggerOnStart=True, flatten=True)
+        self._call("Network.enable")
         self._call("Page.navigate", url=url)
 
     def screenshot(self) -> bytes:
@@ -144,20 +201,21 @@ class Chromium:
 
         return base64.b64decode(self._call("Page.captureScreenshot", format="png")["data"])
 
-    def settled_screenshot(self, timeout: float = 120.0, interval: float = 2.0, first_wait: float = 4.0) -> bytes:
-        """A screenshot once two taken ``interval`` s apart are identical."""
-        import time
+    def drawn_screenshot(self) -> bytes:
+        """A screenshot after the page has drawn two more animation frames."""
+        self._call("Runtime.evaluate", awaitPromise=True, expression=(
+            "new Promise(done => requestAnimationFrame(() => requestAnimationFrame(() => done(true))))"))
+        return self.screenshot()
 
-        time.sleep(first_wait)
-        end = time.monotonic() + timeout
-        previous = self.screenshot()
-        while time.monotonic() < end:
-            time.sleep(interval)
-            current = self.screenshot()
+    def settled_screenshot(self, tries: int = 100) -> bytes:
+        """A screenshot once two in a row (:meth:`drawn_screenshot`) are identical."""
+        previous = self.drawn_screenshot()
+        for _ in range(tries):
+            current = self.drawn_screenshot()
             if current == previous:
                 return current
             previous = current
-        raise TimeoutError(f"the page kept changing for {timeout} s")
+        raise RuntimeError(f"the page kept changing over {tries} pairs of animation frames")
 
     def close(self) -> None:
         try:
