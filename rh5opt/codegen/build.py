@@ -25,7 +25,6 @@ from pathlib import Path
 
 import casadi
 
-from rh5opt.fallbacks import FallbackWarning
 from rh5opt.codegen.cache import (
     CACHE_FORMAT,
     CacheEntry,
@@ -42,6 +41,7 @@ from rh5opt.codegen.compiler import (
     find_compiler,
     machine_fields,
 )
+from rh5opt.fallbacks import FallbackWarning
 
 
 class CodegenWarning(RuntimeWarning):

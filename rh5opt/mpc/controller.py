@@ -54,7 +54,7 @@ class Update:
     cost: float
     stop: float
     applied: bool
-    solver: str = "python"
+    solver: str
 
     def to_dict(self) -> dict:
         return {"t": self.measured_at, "active_from": self.active_from, "k0": self.k0,

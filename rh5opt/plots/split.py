@@ -10,8 +10,8 @@ the caller runs no other thread (a fork copies only the forking thread; locks an
 would stay locked in the child). Otherwise, or with ``processes=1``, the figures are
 drawn in the caller. The child takes the default actions of SIGINT and SIGTERM (it dies
 quietly when the caller ends it), writes its files atomically like the caller and ends
-with ``os._exit`` (no atexit handlers, no flushing of the caller's buffers); a child that fails
-or is killed is reported once by a :class:`~rh5opt.plots.figure_io.PlotFallbackWarning`
+with ``os._exit`` (no atexit handlers, no flushing of the caller's buffers); a child that
+fails or is killed is reported once by a :class:`~rh5opt.plots.figure_io.PlotFallbackWarning`
 naming the child's error (its last line, sent through a pipe; the whole traceback goes to
 stderr) and its figures are drawn by the caller, so every file is written either way. The
 child inherits the caller's warning filters: a warning the caller's filters make an error
