@@ -136,6 +136,7 @@ def test_a_reused_joint_grid_draws_what_a_fresh_one_draws(solved) -> None:
     assert names == list(FIGURE_NAMES)
 
 
+@pytest.mark.filterwarnings("default::rh5opt.plots.figure_io.PlotFallbackWarning")
 def test_savefig_settings_that_change_the_file_are_honoured_with_one_warning(tmp_path: Path) -> None:
     reference = _constrained_figure()
     with matplotlib.rc_context({"savefig.bbox": "tight", "savefig.facecolor": "0.9"}):
@@ -214,6 +215,21 @@ with warnings.catch_warnings(record=True) as caught:
     plots.write_figures(solution, model, analysis, out / "failing", processes=2)
 report["warnings"] = [str(w.message) for w in caught]
 report["failing"] = sorted(p.name for p in (out / "failing").iterdir())
+
+from rh5opt.fallbacks import FallbackWarning
+
+def warns_in_the_child(figure, out_dir, name):
+    if os.getpid() != caller:
+        warnings.warn("planted fallback in the forked child", FallbackWarning)
+    return real(figure, out_dir, name)
+
+plots.save_figure = warns_in_the_child
+(out / "warning").mkdir()
+report["strict"] = os.environ.get("RH5OPT_FALLBACKS")
+try:  # RH5OPT_FALLBACKS=error (tests/conftest.py): an error in the child, then in the caller
+    plots.write_figures(solution, model, analysis, out / "warning", processes=2)
+except FallbackWarning as error:
+    report["child_warning"] = str(error)
 print(json.dumps(report))
 """
 
@@ -222,7 +238,9 @@ def test_figures_split_over_two_processes_equal_those_drawn_in_one_and_survive_a
         tmp_path: Path) -> None:
     """In a fresh process (no other threads): the forked child's share and the caller's are
     the files one process writes (every PNG byte for byte, every PDF present); a child that
-    fails is reported by one warning and its figures are drawn by the caller."""
+    fails is reported by one warning naming its error and its figures are drawn by the
+    caller; a fallback warning in the child, an error there as in the tests, is one in the
+    caller too (it does not pass silently in the child)."""
     import json
     import subprocess
     import sys
@@ -241,5 +259,51 @@ def test_figures_split_over_two_processes_equal_those_drawn_in_one_and_survive_a
     assert "processes must be 1 or 2" in report["bad"]
     assert report["failing"] == files
     assert len(report["warnings"]) == 1 and "joint_positions" in report["warnings"][0] \
-        and "failed (exit status 1)" in report["warnings"][0]
+        and "failed (exit status 1: RuntimeError: planted failure in the forked child)" \
+        in report["warnings"][0]
+    assert report["strict"] == "error"
+    assert "FallbackWarning: planted fallback in the forked child" in report["child_warning"]
     assert "planted failure in the forked child" in run.stderr  # the child's traceback
+
+
+# A caller interrupted while its forked child draws (here: waits): inside rh5opt's
+# SIGINT/SIGTERM handlers, as `rh5opt solve` runs. Handshakes: the child says it started
+# through a pipe, then waits for a signal; the caller is interrupted once it has read that.
+_INTERRUPTED_SPLIT = """
+import os, signal, sys
+from rh5opt.interrupts import Interrupted, signals_as_interrupts
+from rh5opt.plots.split import draw_split, fork_usable
+
+assert fork_usable()
+caller = os.getpid()
+started_read, started_write = os.pipe()
+
+def draw(share):
+    if os.getpid() != caller:  # the child
+        os.write(started_write, b"x")
+        signal.pause()  # until the caller ends it
+        return
+    assert os.read(started_read, 1) == b"x"
+    os.kill(caller, signal.SIGTERM)  # the caller interrupted mid drawing
+    signal.pause()
+
+try:
+    with signals_as_interrupts():
+        draw_split(["task_space", "joint_positions"], draw, processes=2)
+except Interrupted as exc:
+    print("caller:", exc, flush=True)
+"""
+
+
+def test_a_caller_interrupted_mid_split_ends_its_child_quietly() -> None:
+    """The caller's SIGTERM to its drawing child ends the child by the default action, not
+    by the caller's handler (which made it print a traceback of its own interruption:
+    seen under an interrupted ``rh5opt solve`` drawing its figures)."""
+    import subprocess
+    import sys
+
+    run = subprocess.run([sys.executable, "-c", _INTERRUPTED_SPLIT], capture_output=True,
+                         text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip() == "caller: interrupted by SIGTERM"
+    assert run.stderr == ""  # no traceback of the child

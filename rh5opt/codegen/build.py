@@ -41,17 +41,18 @@ from rh5opt.codegen.compiler import (
     find_compiler,
     machine_fields,
 )
+from rh5opt.fallbacks import FallbackWarning
 
 
 class CodegenWarning(RuntimeWarning):
     """Base class of the warnings of rh5opt.codegen."""
 
 
-class InterpreterFallbackWarning(CodegenWarning):
+class InterpreterFallbackWarning(CodegenWarning, FallbackWarning):
     """A function is evaluated by CasADi's interpreter because it could not be compiled."""
 
 
-class CacheRebuildWarning(CodegenWarning):
+class CacheRebuildWarning(CodegenWarning, FallbackWarning):
     """A cached library was corrupt or stale and is being rebuilt."""
 
 

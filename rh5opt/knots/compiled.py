@@ -48,6 +48,7 @@ from ..codegen.build import function_signature, load_cached
 from ..codegen.cache import (compute_key, file_lock, remove_temporaries, usable_cache_dir,
                              write_atomic)
 from ..codegen.sources import module_file, source_digest
+from ..fallbacks import FallbackWarning
 from .context import ParamLayout
 from .knot import KnotFunctions, KnotModel
 
@@ -62,7 +63,7 @@ _SUBDIR = "structures"
 SOURCE_ROOTS = ("rh5opt.knots.knot", "rh5opt.knots.compiled")
 
 
-class UnkeyableStructureWarning(RuntimeWarning):
+class UnkeyableStructureWarning(FallbackWarning):
     """A knot structure could not be keyed by its description and is built every time."""
 
 

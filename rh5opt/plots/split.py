@@ -8,10 +8,15 @@ cost (W2: 2.1 s instead of 4.3–4.7 s for the seven figures on this 2-CPU machi
 A fork is only used where it is safe and useful: on Linux, with two CPUs or more, and when
 the caller runs no other thread (a fork copies only the forking thread; locks another held
 would stay locked in the child). Otherwise, or with ``processes=1``, the figures are
-drawn in the caller. The child writes its files atomically like the caller and ends with
-``os._exit`` (no atexit handlers, no flushing of the caller's buffers); a child that fails
-or is killed is reported once by a warning and its figures are drawn by the caller, so
-every file is written either way. An interrupt of the caller ends the child too.
+drawn in the caller. The child takes the default actions of SIGINT and SIGTERM (it dies
+quietly when the caller ends it), writes its files atomically like the caller and ends
+with ``os._exit`` (no atexit handlers, no flushing of the caller's buffers); a child that
+fails or is killed is reported once by a :class:`~rh5opt.plots.figure_io.PlotFallbackWarning`
+naming the child's error (its last line, sent through a pipe; the whole traceback goes to
+stderr) and its figures are drawn by the caller, so every file is written either way. The
+child inherits the caller's warning filters: a warning the caller's filters make an error
+(as the test configuration does with every fallback warning) fails the child, and so warns
+in the caller. An interrupt of the caller ends the child too.
 """
 
 from __future__ import annotations
@@ -24,10 +29,13 @@ import traceback
 from collections.abc import Callable, Sequence
 
 from rh5opt.fallbacks import warn_once
+from rh5opt.plots.figure_io import PlotFallbackWarning
 
 #: The child's share of :data:`rh5opt.plots.FIGURE_NAMES` (three of the four joint figures:
 #: one reused panel grid); measured to balance the caller's four on W2.
 CHILD_SHARE = ("joint_positions", "joint_velocities", "joint_accelerations")
+#: Signals whose default action the child takes (see :func:`draw_split`).
+_RESET_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 def fork_usable() -> bool:
     """Whether :func:`draw_split` forks here (see the module docstring)."""
@@ -49,24 +57,45 @@ def draw_split(names: Sequence[str], draw: Callable[[Sequence[str]], None], *,
         return
     sys.stdout.flush()
     sys.stderr.flush()
-    pid = os.fork()
+    read_end, write_end = os.pipe()
+    # The child takes the default actions of SIGINT and SIGTERM (the caller's handlers, such
+    # as rh5opt.interrupts', would make the caller's SIGTERM to it a traceback): blocked
+    # across the fork, so that none reaches the child before its handlers are reset.
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, _RESET_SIGNALS)
+    pid = -1
+    try:
+        pid = os.fork()
+    finally:
+        if pid != 0:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
     if pid == 0:  # the child: draw its share, never return into the caller's code
         code = 1
         try:
-            signal.signal(signal.SIGINT, signal.SIG_DFL)
+            os.close(read_end)
+            for signum in _RESET_SIGNALS:
+                signal.signal(signum, signal.SIG_DFL)
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
             draw(child_share)
             code = 0
-        except BaseException:
+        except BaseException as error:
             traceback.print_exc()
+            try:
+                last = traceback.format_exception_only(type(error), error)[-1].strip()
+                os.write(write_end, last.encode("utf-8", "replace")[:4000])
+            except BaseException:
+                pass
         finally:
             sys.stderr.flush()
             os._exit(code)
+    os.close(write_end)
     reaped = False
     try:
         draw(own_share)
         _, status = os.waitpid(pid, 0)
         reaped = True
+        error = _read_all(read_end)
     finally:
+        os.close(read_end)
         if not reaped:  # the caller failed or was interrupted: the child's work is moot
             try:
                 os.kill(pid, signal.SIGTERM)
@@ -75,7 +104,16 @@ def draw_split(names: Sequence[str], draw: Callable[[Sequence[str]], None], *,
             os.waitpid(pid, 0)
     if os.waitstatus_to_exitcode(status) != 0:
         reason = (f"the process drawing {', '.join(child_share)} failed "
-                  f"(exit status {os.waitstatus_to_exitcode(status)})")
+                  f"(exit status {os.waitstatus_to_exitcode(status)}"
+                  f"{': ' + error if error else ''})")
         warn_once(f"plots-fork:{reason}", f"rh5opt.plots: {reason}; the caller drew those figures "
-                  "itself, taking about twice as long", RuntimeWarning, stacklevel=3)
+                  "itself, taking about twice as long", PlotFallbackWarning, stacklevel=3)
         draw(child_share)
+
+
+def _read_all(fd: int) -> str:
+    """What the child wrote to the pipe ``fd`` (its error, or nothing), once it has ended."""
+    chunks = []
+    while chunk := os.read(fd, 4096):
+        chunks.append(chunk)
+    return b"".join(chunks).decode("utf-8", "replace")
