@@ -131,9 +131,9 @@ class ProblemEvaluator:
             self._row_of[ids] = np.arange(len(ids))
         self.build_time = time.perf_counter() - t0
         nq = robot.nq
-        self._nq = nq
+        self.nq = nq
         self._empty = np.zeros(0)
-        self._verbose = verbose
+        self.verbose = verbose
         self._rollout: object = None  # NativeRollout once built, False if unavailable
         self._native_problem: object = None  # NativeProblem once built, False if unavailable
 
@@ -209,11 +209,11 @@ class ProblemEvaluator:
 
     # -- state manifold ---------------------------------------------------------------
     def integrate(self, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
-        nq, nv = self._nq, self.model.nv
+        nq, nv = self.nq, self.model.nv
         return np.concatenate([pin.integrate(self.model, x[:nq], dx[:nv]), x[nq:] + dx[nv:]])
 
     def difference(self, x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
-        nq = self._nq
+        nq = self.nq
         return np.concatenate([pin.difference(self.model, x0[:nq], x1[:nq]), x1[nq:] - x0[nq:]])
 
     # -- evaluation ---------------------------------------------------------------------

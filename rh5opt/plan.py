@@ -318,13 +318,13 @@ def solve(case: str | os.PathLike[str] | Case, overrides: Mapping[str, Any] | No
             raise RuntimeError(f"{base.name}: no solution was written: {reason}")
         return load(out, case=base, summary=summary)
     t_start = time.perf_counter()
-    solving._check_options(solver, bool(hard_constraints), warm_start_fddp, hessian)
+    solving.check_options(solver, bool(hard_constraints), warm_start_fddp, hessian)
     base, robot, first, hard, max_iter, estimate = solving.prepare_case(
         base, solver=solver, max_iter=max_iter, hard_constraints=hard_constraints, limits=limits)
     parts = solving.solve_parts(base, robot, first=first, solver=solver, max_iter=max_iter, threads=threads,
                                 verbose=verbose, hard=hard, warm_start_fddp=warm_start_fddp, hessian=hessian)
-    label = solving._solver_label(base, solver, hard)
-    summary, finite = solving._summary(base, robot, parts, label, solver, hard)
+    label = solving.solver_label(base, solver, hard)
+    summary, finite = solving.summarize(base, robot, parts, label, solver, hard)
     if not finite:
         raise RuntimeError(f"{base.name}: the solver produced non-finite values ({summary['status']}); "
                            "there is no plan")

@@ -206,7 +206,7 @@ def solve_problem(case: Case, problem: Problem, *, max_iter: int, threads: int =
     t0 = time.perf_counter()
     solver = _solver(case, evaluator, verbose, [_Progress(progress)], hard)
     times["solver_setup"] = time.perf_counter() - t0
-    _stage_of(progress, f"iterating ({_solver_label(case, 'fddp', hard)})")
+    _stage_of(progress, f"iterating ({solver_label(case, 'fddp', hard)})")
     t0 = time.perf_counter()
     result = solver.solve(xs, us, max_iter=max_iter, init_reg=init_reg, is_feasible=feasible)
     times["iterations"] = time.perf_counter() - t0
@@ -215,7 +215,7 @@ def solve_problem(case: Case, problem: Problem, *, max_iter: int, threads: int =
     values = evaluator.evaluate_all(result.xs, result.us)
     gap = max_gap(evaluator, result.xs, values)
     times["evaluation"] = time.perf_counter() - t0
-    stage = _stage(_solver_label(case, "fddp", hard), result, times, STOP_QUANTITY["fddp"])
+    stage = _stage(solver_label(case, "fddp", hard), result, times, STOP_QUANTITY["fddp"])
     return ProblemResult(problem, result, values, gap, evaluator.build_time, times, [stage])
 
 
@@ -333,7 +333,8 @@ def knot_targets(params: dict) -> tuple[np.ndarray, np.ndarray]:
     return com, soles
 
 
-def _check_options(solver: str, hard_constraints: bool, warm_start_fddp: bool, hessian: str) -> None:
+def check_options(solver: str, hard_constraints: bool, warm_start_fddp: bool, hessian: str) -> None:
+    """Raise ValueError for options of a solve that do not go together."""
     if solver not in SOLVERS:
         from .errors import unknown_name_error
 
@@ -342,15 +343,18 @@ def _check_options(solver: str, hard_constraints: bool, warm_start_fddp: bool, h
         raise ValueError("--warm-start-fddp and --hessian need --solver ipopt")
 
 
-def _solver_label(case: Case, solver: str, hard_constraints: bool) -> str:
+def solver_label(case: Case, solver: str, hard_constraints: bool) -> str:
+    """How the summary and the log name the solver of a solve."""
     if solver == "fddp":
         return case.solver.name + (" + augmented Lagrangian (hard constraints)"
                                    if hard_constraints else "")
     return "ipopt (hard constraints)" if hard_constraints else "ipopt"
 
 
-def _summary(case: Case, robot, parts: list[ProblemResult], solver_label: str,
-             solver: str, hard: bool) -> tuple[dict, bool]:
+def summarize(case: Case, robot, parts: list[ProblemResult], label: str,
+              solver: str, hard: bool) -> tuple[dict, bool]:
+    """The summary of a solved case's parts (what ``summary.json`` holds) and whether every
+    part is finite; ``label`` is :func:`solver_label`'s."""
     finite = all(p.result.status != "nan" and np.all(np.isfinite(np.asarray(p.result.xs)))
                  for p in parts)
     times = {k: float(sum(p.times.get(k, 0.0) for p in parts)) for k in TIME_NAMES}
@@ -365,7 +369,7 @@ def _summary(case: Case, robot, parts: list[ProblemResult], solver_label: str,
         "running_knots": int(sum(p.problem.T for p in parts)),
         "problems": len(parts),
         "problems_in_case": case.count,
-        "solver": solver_label,
+        "solver": label,
         "hard_constraints": hard,
         "iterations": int(sum(p.result.iterations for p in parts)),
         "converged": bool(finite and len(parts) == case.count and all(p.result.converged for p in parts)),
@@ -491,7 +495,7 @@ def solve_case(name_or_path: str | os.PathLike | Case, out_dir: str | os.PathLik
     re-raises; one stopped by an error leaves ``"status": "error"``.
     """
     t_start = time.perf_counter()
-    _check_options(solver, bool(hard_constraints), warm_start_fddp, hessian)
+    check_options(solver, bool(hard_constraints), warm_start_fddp, hessian)
     case = name_or_path if isinstance(name_or_path, Case) else load_case(name_or_path)
     out = check_output_dir(out_dir if out_dir is not None else Path("results") / case.name)
     # a bad robot or phase is an error before the folder is touched
@@ -499,7 +503,7 @@ def solve_case(name_or_path: str | os.PathLike | Case, out_dir: str | os.PathLik
         case, solver=solver, max_iter=max_iter, hard_constraints=hard_constraints, limits=limits)
     if not compile_disabled():  # an unusable $RH5OPT_CACHE_DIR, too, before the folder is touched
         usable_cache_dir()
-    label = _solver_label(case, solver, hard)
+    label = solver_label(case, solver, hard)
     run = RunDirectory(out, "solve", outputs=OUTPUTS)
     with run.start({"case": case.name, "title": case.title, "robot": robot.name,
                     "variant": robot.variant, "nv": robot.nv, "solver": label,
@@ -509,7 +513,7 @@ def solve_case(name_or_path: str | os.PathLike | Case, out_dir: str | os.PathLik
                             threads=threads, verbose=verbose, hard=hard,
                             warm_start_fddp=warm_start_fddp, hessian=hessian,
                             progress=run.progress)
-        summary, finite = _summary(case, robot, parts, label, solver, hard)
+        summary, finite = summarize(case, robot, parts, label, solver, hard)
         summary.update({"estimate": estimate.to_dict(), "output_dir": str(out)})
         _write_results(run, case, robot, parts, summary, finite, outputs)
         summary["wall_time_s"] = time.perf_counter() - t_start

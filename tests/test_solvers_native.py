@@ -34,7 +34,7 @@ from rh5opt.codegen.compiler import find_compiler
 from rh5opt.solvers import DDP, FDDP, BoxFDDP, KnotDerivatives, solve_box_qp
 from rh5opt.solvers.box_qp import BoxQPFailure
 from rh5opt.solvers.crocoddyl_adapter import CrocoddylProblem
-from rh5opt.solvers.ddp import _BackwardFailure
+from rh5opt.solvers.ddp import BackwardFailure
 from rh5opt.runtime import (
     NativeBackwardPass,
     NativeFallbackWarning,
@@ -87,7 +87,7 @@ def _pair(problem, solver_cls, *, feasible: bool, preg: float, seed: int = 7, **
         s.xs, s.us = [x.copy() for x in xs], [u.copy() for u in us]
         s.is_feasible = feasible
         s.preg = s.dreg = preg
-        assert s._calc_diff() is None
+        assert s.calc_diff() is None
         solvers.append(s)
     return solvers
 
@@ -128,8 +128,8 @@ def _assert_same_pass(py, nat) -> None:
 def test_backward_pass_matches_python_with_mixed_control_sizes(solver_cls, feasible):
     lq = LQProblem(T=len(MIXED_NUS), nx=7, seed=3, nus=MIXED_NUS)
     py, nat = _pair(lq, solver_cls, feasible=feasible, preg=1e-6)
-    py._backward_pass()
-    nat._backward_pass()
+    py.backward_pass()
+    nat.backward_pass()
     _assert_same_pass(py, nat)
     # A half step: its model has FDDP's trial-dependent gap term (native: rh5_gap_model).
     for alpha in (0.5, 1.0):
@@ -152,8 +152,8 @@ def test_backward_pass_matches_python_at_tile_edge_sizes(nx, nus):
             lq.u_ub = [0.2 * np.ones(n) for n in nus]
         for feasible in (False, True):
             py, nat = _pair(lq, solver_cls, feasible=feasible, preg=1e-7)
-            py._backward_pass()
-            nat._backward_pass()
+            py.backward_pass()
+            nat.backward_pass()
             _assert_same_pass(py, nat)
 
 
@@ -166,8 +166,8 @@ def test_box_fddp_backward_pass_matches_python(half_width, active, feasible):
     lq = _bounded_lq(seed=5, half_width=half_width)
     py, nat = _pair(lq, BoxFDDP, feasible=feasible, preg=1e-8)
     for _ in range(2):
-        py._backward_pass()
-        nat._backward_pass()
+        py.backward_pass()
+        nat.backward_pass()
         _assert_same_pass(py, nat)
     clamped = sum(int(np.count_nonzero(py.Qu[t] == 0.0)) for t in range(lq.T) if lq.nus[t])
     assert (clamped > 0) == (active and feasible)  # the case does exercise what it says
@@ -198,8 +198,8 @@ def test_native_reads_fortran_ordered_and_strided_derivatives(python_gather):
     if python_gather:
         _use_library(nat, dataclasses.replace(load_library(), gather=None))
     assert not nat.derivs.Fz[0].flags.c_contiguous and nat.derivs.Lz[0].strides == (16,)
-    py._backward_pass()
-    nat._backward_pass()
+    py.backward_pass()
+    nat.backward_pass()
     _assert_same_pass(py, nat)
 
 
@@ -218,8 +218,8 @@ def test_portable_build_without_python_headers(tmp_path):
     py, nat = _pair(lq, BoxFDDP, feasible=True, preg=1e-8)
     _use_library(nat, portable)
     for _ in range(2):
-        py._backward_pass()
-        nat._backward_pass()
+        py.backward_pass()
+        nat.backward_pass()
         _assert_same_pass(py, nat)
 
 
@@ -232,7 +232,7 @@ def test_derivatives_of_wrong_shape_are_rejected_by_name():
 
     _, nat = _pair(Wrong(T=len(MIXED_NUS), nus=MIXED_NUS), FDDP, feasible=False, preg=1e-9)
     with pytest.raises(ValueError, match=r"Fz\[3\] has shape \(4, 8\), expected \(4, 9\)"):
-        nat._backward_pass()
+        nat.backward_pass()
 
 
 class _Indefinite(LQProblem):
@@ -255,8 +255,8 @@ def test_cholesky_failure_at_the_same_knot(solver_cls):
     for feasible in (False, True):  # plain gains / (box-FDDP) box QP
         py, nat = _pair(problem, solver_cls, feasible=feasible, preg=1e-3)
         for s in (py, nat):
-            with pytest.raises(_BackwardFailure, match="at knot 6"):
-                s._backward_pass()
+            with pytest.raises(BackwardFailure, match="at knot 6"):
+                s.backward_pass()
         assert nat._native.failed_knot == 6
         # The knots after 6 were processed (and their k updated) identically.
         later = [t for t in range(7, problem.T) if problem.nus[t]]
@@ -273,8 +273,8 @@ def test_non_finite_value_function_fails_at_the_terminal_knot():
 
     py, nat = _pair(Huge(), FDDP, feasible=True, preg=0.0)
     for s in (py, nat):
-        with pytest.raises(_BackwardFailure, match="non-finite value function"):
-            s._backward_pass()
+        with pytest.raises(BackwardFailure, match="non-finite value function"):
+            s.backward_pass()
     assert "terminal knot" in nat._native.failure_message
 
 

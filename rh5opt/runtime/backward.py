@@ -200,6 +200,22 @@ class NativeBackwardPass:
         self._addresses.update(bounded=_address(self._bounded), u_lb=_address(lb),
                                u_ub=_address(ub))
 
+    @property
+    def packed_k(self) -> np.ndarray:
+        """The feedforward terms of every knot, packed in knot order (``[sum nu]``, the
+        memory ``k`` views; what the native rollout reads)."""
+        return self._k
+
+    @property
+    def packed_K(self) -> np.ndarray:
+        """The feedback gains, packed per knot (row-major ``nu_t x ndx`` blocks)."""
+        return self._K
+
+    @property
+    def packed_gaps(self) -> np.ndarray:
+        """The gaps ``fs`` of the last :meth:`run`, packed (``[(T + 1) ndx]``)."""
+        return self._fs
+
     def run(
         self,
         derivs,

@@ -87,9 +87,9 @@ def time_backward(solver_cls, problem, backend: str, feasible: bool, repeats: in
     solver.us = [np.zeros(n) for n in problem.nus]
     solver.is_feasible = feasible
     solver.preg = solver.dreg = 1e-9
-    solver._calc_diff()
-    solver._backward_pass()
-    return _best(solver._backward_pass, repeats)
+    solver.calc_diff()
+    solver.backward_pass()
+    return _best(solver.backward_pass, repeats)
 
 
 def clamped_fraction(problem) -> float:
@@ -102,8 +102,8 @@ def clamped_fraction(problem) -> float:
     solver.xs = [rng.standard_normal(problem.nx) for _ in range(problem.T + 1)]
     solver.us = [np.zeros(n) for n in problem.nus]
     solver.is_feasible, solver.preg = True, 1e-9
-    solver._calc_diff()
-    solver._backward_pass()
+    solver.calc_diff()
+    solver.backward_pass()
     controls = [solver.Qu[t] for t in range(problem.T) if problem.nus[t]]
     return float(np.mean(np.concatenate(controls) == 0.0))
 

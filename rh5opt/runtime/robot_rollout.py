@@ -54,11 +54,11 @@ def build_native_rollout(ev: ProblemEvaluator) -> NativeRollout | None:
 
 
 def _manifold_symbols(ev: ProblemEvaluator) -> tuple[CasadiSymbol, CasadiSymbol]:
-    nq, nv = ev._nq, ev.model.nv
+    nq, nv = ev.nq, ev.model.nv
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", CodegenWarning)  # interpreted: detected below
         compiled = compile_functions(list(manifold_functions(ev.model, nq, nv)),
-                                     flags=MANIFOLD_FLAGS, verbose=ev._verbose)
+                                     flags=MANIFOLD_FLAGS, verbose=ev.verbose)
     return CasadiSymbol.of(compiled[0]), CasadiSymbol.of(compiled[1])
 
 
@@ -123,6 +123,6 @@ def _build(ev: ProblemEvaluator) -> NativeRollout:
                        g.seen_d[row, n_a:], g.seen_d[row, :n_a])
             bindings[int(t)] = KnotBinding(symbol, params[row], outputs, g.seen_x[row],
                                            g.seen_u[row], g.seen[row:row + 1])
-    rollout = NativeRollout(ev.x0, ev.ndx, ev.nus, bindings, integrate, difference)
-    rollout._params_keep = params_keep  # the parameter rows must outlive the rollout
-    return rollout
+    # the parameter rows must outlive the rollout
+    return NativeRollout(ev.x0, ev.ndx, ev.nus, bindings, integrate, difference,
+                         keep_alive=params_keep)

@@ -155,7 +155,10 @@ class NativeRollout:
         knots: Sequence[KnotBinding],
         integrate: CasadiSymbol,
         difference: CasadiSymbol,
+        keep_alive: Sequence[object] = (),
     ) -> None:
+        #: objects whose memory the bindings point into (the parameter rows), kept alive
+        self.keep_alive = list(keep_alive)
         self.lib = load_library().kernels
         self.T = T = len(nus)
         self.nx, self.ndx = int(np.size(x0)), int(ndx)

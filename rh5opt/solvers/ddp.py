@@ -58,13 +58,13 @@ _HUGE = 1e30
 
 
 def _check_value_function(Vx: np.ndarray, Vxx: np.ndarray) -> None:
-    """Raise :class:`_BackwardFailure` if V holds NaN/inf or huge entries.
+    """Raise :class:`BackwardFailure` if V holds NaN/inf or huge entries.
 
     Crocoddyl rejects any entry of magnitude >= 1e30; a squared norm below 1e60 implies
     that (one dot product instead of a scan for max and min).
     """
     if not (Vx.dot(Vx) < _HUGE**2 and np.vdot(Vxx, Vxx) < _HUGE**2):
-        raise _BackwardFailure("non-finite value function")
+        raise BackwardFailure("non-finite value function")
 
 
 class _KnotWorkspace:
@@ -85,7 +85,7 @@ class _KnotWorkspace:
         self.Quu_diag = self.Q.reshape(-1)[ndx * (nz + 1) :: nz + 1]
 
 
-class _BackwardFailure(ArithmeticError):
+class BackwardFailure(ArithmeticError):
     """The backward pass broke down (Quu not positive definite or non-finite V)."""
 
 
@@ -468,7 +468,7 @@ class DDP:
         while True:
             if recalc:
                 t0 = perf_counter()
-                message = self._calc_diff()
+                message = self.calc_diff()
                 times["calc_diff"] += perf_counter() - t0
                 if message is not None:
                     return "nan", message
@@ -476,9 +476,9 @@ class DDP:
             t0 = perf_counter()
             counts[0] += 1
             try:
-                self._backward_pass()
+                self.backward_pass()
                 return None
-            except _BackwardFailure:
+            except BackwardFailure:
                 message = self.derivs.first_non_finite()
                 if message is not None:
                     return "nan", message
@@ -538,7 +538,7 @@ class DDP:
         return message or f"{what} is not finite"
 
     # ------------------------------------------------------------- calc_diff
-    def _calc_diff(self) -> str | None:
+    def calc_diff(self) -> str | None:
         """Derivatives and gaps at ``(xs, us)``; returns a message if they are not finite."""
         p = self.problem
         D = p.calc_diff_all(self.xs, self.us)
@@ -561,12 +561,12 @@ class DDP:
         return None
 
     # --------------------------------------------------------- backward pass
-    def _backward_pass(self) -> None:
-        """Riccati recursion from the terminal knot; raises :class:`_BackwardFailure`."""
+    def backward_pass(self) -> None:
+        """Riccati recursion from the terminal knot; raises :class:`BackwardFailure`."""
         if self._native is not None:
             if not self._native.run(self.derivs, self.fs, self.us, self.preg,
                                     not self.is_feasible, **self._native_settings()):
-                raise _BackwardFailure(self._native.failure_message)
+                raise BackwardFailure(self._native.failure_message)
             return
         D, preg, infeasible, T = self.derivs, self.preg, not self.is_feasible, self.T
         Vx, Vxx = self.Vx, self.Vxx
@@ -609,7 +609,7 @@ class DDP:
         w = self._work[t]
         chol, info = dpotrf(w.Quu, lower=1, clean=0)
         if info != 0:
-            raise _BackwardFailure(f"Quu not positive definite at knot {t}")
+            raise BackwardFailure(f"Quu not positive definite at knot {t}")
         w.rhs[:, : self.ndx] = w.Qxu.T
         w.rhs[:, self.ndx] = w.Qu
         sol, info = dpotrs(chol, w.rhs, lower=1)
@@ -676,7 +676,7 @@ class DDP:
         """:meth:`_forward_pass` by the problem's native rollout (same trial, to rounding)."""
         nb = self._native
         gap_dxs = self._native_gap_dxs()
-        r = self._rollout.run(self.xs, self.us, nb._k, nb._K, nb._fs, alpha,
+        r = self._rollout.run(self.xs, self.us, nb.packed_k, nb.packed_K, nb.packed_gaps, alpha,
                               keep_gaps=self._native_keeps_gaps(alpha),
                               clip=self._native_clips(), gap_dxs=gap_dxs)
         self._trial_dxs = self._rollout.dxs if gap_dxs and r.ok else None

@@ -30,7 +30,7 @@ from time import perf_counter
 
 from rh5opt.runtime.library import warn_once
 from rh5opt.solvers.box_qp import DEFAULT_ALPHAS, BoxQPFailure, solve_box_qp
-from rh5opt.solvers.ddp import DDP, NATIVE_TRIAL_HOOKS, IterationRecord, SolveResult, _BackwardFailure
+from rh5opt.solvers.ddp import DDP, NATIVE_TRIAL_HOOKS, BackwardFailure, IterationRecord, SolveResult
 
 
 class FDDP(DDP):
@@ -260,7 +260,7 @@ class BoxFDDP(FDDP):
                 K = np.zeros((Qu.shape[0], self.ndx))
                 K[sol.free] = sol.solve_free(Qxu.T[sol.free])
         except BoxQPFailure as e:
-            raise _BackwardFailure(f"box QP failed at knot {t}: {e}") from e
+            raise BackwardFailure(f"box QP failed at knot {t}: {e}") from e
         self.K[t] = K
         self.k[t] = -sol.x
         Qu[sol.clamped] = 0.0

@@ -39,7 +39,7 @@ import numpy as np
 import pinocchio as pin
 
 from ._numeric import numeric_or_symbolic
-from .dynamics import _check_sizes, _fext_list
+from .dynamics import check_sizes, external_force_list
 from .kinematics import KinematicsData, forward_pass
 from .spatial import SE3, Inertia, skew
 
@@ -229,7 +229,7 @@ def joint_jacobian(model: pin.Model, w: WorldMotions, joint: int):
 def joint_acceleration_derivatives(model: pin.Model, q, v, a, joint: int):
     """``(∂v/∂q, ∂a/∂q, ∂a/∂v, ∂a/∂a)`` of a joint's spatial velocity and acceleration in
     the world frame (Pinocchio's ``getJointAccelerationDerivatives(..., WORLD)``), no gravity."""
-    _check_sizes(model, q, ("v", v), ("a", a))
+    check_sizes(model, q, ("v", v), ("a", a))
     if not 0 < int(joint) < model.njoints:
         raise ValueError(f"joint index {joint} out of range 1..{model.njoints - 1}")
     w = world_motions(model, q, v, a, gravity=False)
@@ -241,8 +241,8 @@ def joint_acceleration_derivatives(model: pin.Model, q, v, a, joint: int):
 def rnea_derivatives(model: pin.Model, q, v, a, fext=None, gravity: bool = True):
     """``(∂τ/∂q, ∂τ/∂v, ∂τ/∂a = M)`` of ``τ = rnea(q, v, a, fext)``, each nv×nv
     (Pinocchio's ``computeRNEADerivatives``; ``gravity=False`` as in :func:`rnea`)."""
-    _check_sizes(model, q, ("v", v), ("a", a))
-    fext = _fext_list(model, fext)
+    check_sizes(model, q, ("v", v), ("a", a))
+    fext = external_force_list(model, fext)
     wm = world_motions(model, q, v, a, gravity)
     kin, Jc, ov, oa = wm.kin, wm.J, wm.v, wm.a
     n, nv = model.njoints, model.nv

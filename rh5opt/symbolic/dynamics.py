@@ -22,7 +22,7 @@ from .linalg import spd_solve
 from .spatial import motion_cross_force
 
 
-def _fext_list(model: pin.Model, fext) -> list:
+def external_force_list(model: pin.Model, fext) -> list:
     if fext is None:
         return [None] * model.njoints
     if isinstance(fext, Mapping):
@@ -43,7 +43,7 @@ def _force_pair(f):
     return f[0:3], f[3:6]
 
 
-def _check_sizes(model: pin.Model, q, *vectors) -> None:
+def check_sizes(model: pin.Model, q, *vectors) -> None:
     if q.shape[0] != model.nq:
         raise ValueError(f"q has size {q.shape[0]}, the model needs nq = {model.nq}")
     for name, x in vectors:
@@ -56,8 +56,8 @@ def rnea(model: pin.Model, q, v, a, fext=None, gravity: bool = True):
     """Joint torques ``τ = M(q) a + b(q, v) - Σ Jᵀ fext`` (Pinocchio's ``rnea``).
 
     ``gravity=False`` leaves gravity out (impulse dynamics needs ``M(q) Δv`` alone)."""
-    _check_sizes(model, q, ("v", v), ("a", a))
-    fext = _fext_list(model, fext)
+    check_sizes(model, q, ("v", v), ("a", a))
+    fext = external_force_list(model, fext)
     kin = forward_pass(model, q, v, a, gravity=gravity)
     forces: list = [None] * model.njoints
     for J in kin.joints:
@@ -102,7 +102,7 @@ def generalized_gravity(model: pin.Model, q):
 @numeric_or_symbolic(1)
 def crba(model: pin.Model, q):
     """Joint-space inertia matrix ``M(q)``, both triangles filled (Pinocchio's ``crba``)."""
-    _check_sizes(model, q)
+    check_sizes(model, q)
     kin = forward_pass(model, q)
     Yc = [None] + [J.inertia.matrix() for J in kin.joints]
     for J in reversed(kin.joints):
@@ -134,8 +134,8 @@ def crba(model: pin.Model, q):
 @numeric_or_symbolic(3)
 def aba(model: pin.Model, q, v, tau, fext=None):
     """Forward dynamics ``a = M⁻¹ (τ - b + Σ Jᵀ fext)`` by the articulated-body algorithm."""
-    _check_sizes(model, q, ("v", v), ("tau", tau))
-    fext = _fext_list(model, fext)
+    check_sizes(model, q, ("v", v), ("tau", tau))
+    fext = external_force_list(model, fext)
     kin = forward_pass(model, q, v)
     n = model.njoints
     IA: list = [None] * n

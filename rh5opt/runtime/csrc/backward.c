@@ -2,7 +2,7 @@
  * rh5opt native backward pass of DDP / FDDP / box-FDDP (part of the runtime library,
  * rh5_runtime.h; driven from Python by rh5opt/runtime/backward.py).
  *
- * It computes what rh5opt/solvers/ddp.py (DDP._backward_pass, DDP._compute_gains),
+ * It computes what rh5opt/solvers/ddp.py (DDP.backward_pass, DDP._compute_gains),
  * fddp.py (BoxFDDP._compute_gains, FDDP._prepare_expected_improvement) and box_qp.py
  * (solve_box_qp) compute, with the same algorithm, the same regularization and the same
  * failure tests, so that both take the same iterates (to rounding). The Python code is
@@ -479,7 +479,7 @@ static int value_function_ok(int ndx, const double *v, const double *V)
 }
 
 /*
- * The whole backward pass (DDP._backward_pass plus the gains of DDP/BoxFDDP) and then the
+ * The whole backward pass (DDP.backward_pass plus the gains of DDP/BoxFDDP) and then the
  * expected-improvement sums (DDP/FDDP._prepare_expected_improvement).
  *
  * Per-knot inputs are arrays of pointers with element strides:

@@ -609,7 +609,7 @@ static void run_lanes(diff_job *jobs, int lanes)
         run_job(&jobs[l]);
 }
 
-/* DDP._calc_diff: derivatives and gaps at (xs, us). Returns 0 or a status. */
+/* DDP.calc_diff: derivatives and gaps at (xs, us). Returns 0 or a status. */
 static int calc_diff(rh5_solver *s)
 {
     const int T = s->T, nx = s->nx, ndx = s->ndx;
