@@ -68,7 +68,8 @@ from typing import Any
 import numpy as np
 
 from .errors import unknown_name_error
-from .phases import COM_PROFILES, COST_TERMS, FEET, ContactSettings, CostSettings, PhaseBuilder
+from .phases import (COM_PROFILES, COST_TERMS, FEET, ContactSettings, CostSettings,
+                     PhaseBuilder, ballistic_flight_knots)
 from .problem import Problem
 from .robot import Robot, load_robot
 from .size_guard import SizeLimits, check_case_size
@@ -78,7 +79,6 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-GRAVITY = 9.81
 
 TOP_KEYS = ("name", "title", "description", "thesis", "expected", "robot", "contacts", "costs",
             "solver", "phases", "sequence", "limits")
@@ -344,7 +344,7 @@ def _flight_knots(phase: dict, what: str, source) -> int:
             raise CaseError(_where(source, f"{what}.height must be > 0 with knots = \"auto\" "
                                            f"(the flight time of a {h!r} m apex is zero)"))
         dt = _ranged(phase.get("dt"), "phases.*.dt", f"{what}.dt", source)
-        return int(round(2 * math.sqrt(2 * h / GRAVITY) / dt))
+        return ballistic_flight_knots(h, dt)
     return _ranged(knots, "phases.*.knots", f"{what}.knots", source)
 
 

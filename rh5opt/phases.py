@@ -33,6 +33,7 @@ term               meaning
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -47,6 +48,17 @@ from .knots import (CoMPositionResidual, Contact, ContactDynamics, ControlResidu
 from .knots.context import placement_parameter
 from .problem import Knot, Problem
 from .robot import Robot
+
+#: Gravity (m/s²) of a flight's ballistic time: ``knots = "auto"`` in a case file.
+GRAVITY = 9.81
+
+
+def ballistic_flight_knots(height: float, dt: float) -> int:
+    """Knots of a flight whose feet rise ``height`` (m) and fall back: the ballistic flight
+    time ``2 sqrt(2 h / g)`` in steps of ``dt`` (s), rounded; ``2**62`` where that is not
+    finite (a tiny ``dt``: the size guard refuses it)."""
+    value = 2.0 * math.sqrt(2.0 * height / GRAVITY) / dt
+    return int(round(value)) if math.isfinite(value) else 2**62
 
 FEET = ("left", "right")
 COM_PROFILES = ("linear", "constant")

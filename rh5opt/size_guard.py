@@ -56,10 +56,19 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass, fields
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
-if TYPE_CHECKING:  # pragma: no cover
-    from .cases import Case
+from .phases import DEFAULT_TERMS, ballistic_flight_knots
+
+class CaseDescription(Protocol):
+    """What the estimate reads of a parsed case (:class:`rh5opt.cases.Case` is one): its
+    name, phase tables, cost settings and problem count. A protocol, so that this module,
+    which the case parser calls, does not import it back."""
+
+    name: str
+    phases: list
+    costs: Any
+    count: int
 
 GB = 1e9
 
@@ -155,8 +164,6 @@ class SizeEstimate:
 
 def _phase_knots(phase: dict) -> int:
     """Knots of one phase as the builder will make them (values were validated by the parser)."""
-    from .cases import GRAVITY
-
     kind = phase["kind"]
     if kind == "impulse":
         return 1
@@ -165,13 +172,12 @@ def _phase_knots(phase: dict) -> int:
         h, dt = phase.get("height"), phase.get("dt")
         if not (isinstance(h, (int, float)) and isinstance(dt, (int, float)) and h > 0 and dt > 0):
             return 0
-        value = 2.0 * math.sqrt(2.0 * h / GRAVITY) / dt
-        return int(round(value)) if math.isfinite(value) else 2**62
+        return ballistic_flight_knots(h, dt)
     return int(knots) if isinstance(knots, int) and not isinstance(knots, bool) and knots > 0 else 0
 
 
-def _terms(case: Case, phase: dict) -> int:
-    from .phases import DEFAULT_TERMS
+def _terms(case: CaseDescription, phase: dict) -> int:
+
 
     overrides = phase.get("costs") or {}
     weights = dict(case.costs.weights)
@@ -198,7 +204,7 @@ def structure_instructions(kind: str, nv: int, contacts: int, terms: int) -> flo
                       + INSTRUCTIONS_PER_TERM * terms)
 
 
-def estimate_case_size(case: Case, nv: int, nu: int) -> SizeEstimate:
+def estimate_case_size(case: CaseDescription, nv: int, nu: int) -> SizeEstimate:
     """Estimate knots, structures, memory and compile time of ``case`` for a robot of
     dimensions ``nv``, ``nu``, without building anything."""
     knots = 0
@@ -234,7 +240,7 @@ def estimate_case_size(case: Case, nv: int, nu: int) -> SizeEstimate:
                         int(nv), int(nu))
 
 
-def check_case_size(case: Case, robot, limits: SizeLimits | None = None) -> SizeEstimate:
+def check_case_size(case: CaseDescription, robot, limits: SizeLimits | None = None) -> SizeEstimate:
     """The size estimate of ``case`` for ``robot``; ValueError if it exceeds ``limits``
     (default: the case's own ``[limits]``, whose unset values are the defaults)."""
     if limits is None:
