@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 
-from rh5opt.cli import subcommand
+from rh5opt.cli.registry import subcommand
 
 _ENGINES = ("mujoco", "pybullet")
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from rh5opt.cli import UsageError, subcommand
+from rh5opt.cli.registry import UsageError, subcommand
 
 _ENGINES = ("mujoco", "pybullet")  # for the help text; rh5opt.sim.engines checks the name
 

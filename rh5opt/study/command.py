@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from rh5opt.cli import UsageError, subcommand
+from rh5opt.cli.registry import UsageError, subcommand
 
 EXIT_INTERRUPTED = 128   # + the signal's number, as a shell reports it
 

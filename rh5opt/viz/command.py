@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from rh5opt.cli import UsageError, subcommand
+from rh5opt.cli.registry import UsageError, subcommand
 
 _CAMERAS = ("side", "front", "top", "iso")  # rh5opt.viz.raster.CAMERAS, without importing it
 _OVERLAYS = "com,cop,forces,footprints"

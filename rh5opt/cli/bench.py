@@ -1,0 +1,81 @@
+"""``rh5opt bench``: rh5opt against Crocoddyl in one run (solves, knots, MPC updates)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from .registry import UsageError, subcommand
+
+
+def _add_bench_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("what", nargs="+", metavar="CASE|FILE|nodes",
+                        help="shipped cases (e.g. W2 J2) or case files (.toml) to solve side by "
+                             "side, or 'nodes' for the knot benchmark")
+    parser.add_argument("--against", default="crocoddyl", choices=("crocoddyl",),
+                        help="the peer library (default crocoddyl)")
+    parser.add_argument("--peer", default="both", choices=("both", "shipped", "corrected"),
+                        help="Crocoddyl as shipped, with impulse knots evaluated fully in its "
+                             "line search (corrected), or both (default)")
+    parser.add_argument("--variant", help="solve the cases on another robot variant, e.g. "
+                                          "full (RH5 with all joints, nv 38)")
+    parser.add_argument("--threads", type=int, default=1, choices=(1, 2),
+                        help="threads for both libraries (default 1)")
+    parser.add_argument("--repeats", type=int, default=3, help="best of N runs (default 3)")
+    parser.add_argument("--exported", action="append", default=[], metavar="DIR",
+                        help="also time the exported C solver in DIR (rh5opt export-c CASE --out "
+                             "DIR, then make -C DIR) beside the case it was exported from; "
+                             "repeat for several cases")
+    parser.add_argument("--mpc", action="store_true",
+                        help="time the MPC's updates instead (rh5opt mpc in MuJoCo, 0.6 s horizon, one "
+                             "thread): windows solved in C and by the Python loop, per-update solve "
+                             "time median/p95/max and the loop's real-time factor")
+
+
+@subcommand("bench", "benchmark against Crocoddyl in one run: solves (W2 J2 ...) or knot evaluations (nodes)",
+            _add_bench_arguments)
+def run_bench(args: argparse.Namespace) -> int:
+    from rh5opt import bench
+
+    if args.repeats < 1:
+        raise UsageError(f"--repeats must be ≥ 1, not {args.repeats}")
+    if args.mpc:
+        if "nodes" in args.what or args.exported or args.threads != 1 or args.variant is not None:
+            raise UsageError("--mpc times the MPC updates of cases at one thread: drop nodes, "
+                             "--exported, --threads and --variant")
+        for c in args.what:  # every case checked before the first run
+            bench.load_bench_case(c)
+        print(bench.format_mpc_table([bench.bench_mpc(c) for c in args.what]))
+        return 0
+    try:
+        import crocoddyl  # noqa: F401
+    except ImportError:
+        raise UsageError("the benchmark needs crocoddyl==3.2.1: pip install -e '.[test]'") from None
+    if "nodes" in args.what:
+        print(bench.format_node_table(bench.bench_nodes(repeats=max(args.repeats, 10))))
+    cases = [w for w in args.what if w != "nodes"]
+    if cases:
+        names = [bench.load_bench_case(c, args.variant).name for c in cases]  # all checked first
+        exported: dict[str, str] = {}
+        for d in args.exported:
+            try:
+                case_name = bench.exported_case_name(Path(d))
+            except ValueError as e:
+                raise UsageError(str(e)) from None
+            if case_name not in names:
+                raise UsageError(f"--exported {d} holds case {case_name!r}, which is not "
+                                 f"benchmarked here ({', '.join(names)})")
+            if args.threads != 1 or args.variant is not None:
+                raise UsageError("--exported compares the exported solver at one thread on the "
+                                 "case as exported: drop --threads/--variant")
+            try:
+                bench.check_exported(d, case_name)
+            except ValueError as e:
+                raise UsageError(str(e)) from None
+            exported[case_name] = d
+        evaluations = ("shipped", "corrected") if args.peer == "both" else (args.peer,)
+        rows = [bench.bench_solve(c, repeats=args.repeats, evaluations=evaluations,
+                                  threads=args.threads, variant=args.variant,
+                                  exported=exported.get(n)) for c, n in zip(cases, names)]
+        print(bench.format_solve_table(rows))
+    return 0
