@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rh5opt import fallbacks
 from rh5opt.codegen import cache as cache_module
 from rh5opt.codegen.cache import CACHE_DIR_ENV, CacheDirWarning, CacheEntry, usable_cache_dir
 from rh5opt.codegen.compiler import Compiler
@@ -451,7 +452,9 @@ def test_kill_9_during_a_write_is_repaired_by_the_next_run(warm, tmp_path, where
     assert run.returncode == -signal.SIGKILL, run.stderr
     leftovers = list(cache.rglob(".*.part")) + temporaries(out)
     assert leftovers  # the temporary file, written in full, never moved into place
-    again = solve(out, cache)
+    # the rebuild of a library without its sidecar is a fallback this test is about: its
+    # warning is expected, not an error (conftest makes fallbacks errors in children)
+    again = solve(out, cache, env=env_with(cache, **{fallbacks.ENVIRONMENT: ""}))
     assert again.returncode == 0, again.stderr
     if where == "sidecar":
         assert "CacheRebuildWarning" in again.stderr and "metadata file" in again.stderr
