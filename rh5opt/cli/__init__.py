@@ -1,10 +1,11 @@
 """The ``rh5opt`` command line: a thin layer over the Python API.
 
 Each subcommand is one function registered with :func:`~rh5opt.cli.registry.subcommand`,
-together with the function that declares its arguments, in a module of its own: this
-package's ``info``, ``solve``, ``list_cases``, ``report``, ``bench``, ``export_c`` and the
-``command`` modules of :mod:`rh5opt.viz`, :mod:`rh5opt.sim`, :mod:`rh5opt.study` and
-:mod:`rh5opt.mpc`. They import :mod:`rh5opt.cli.registry` only; this module imports them
+together with the function that declares its arguments, in a module of this package per
+command: ``info``, ``solve``, ``list_cases``, ``report``, ``bench``, ``export_c``, ``viz``
+(``animate``, ``view``, ``compare``), ``simulate``, ``study`` and ``mpc``. Each imports
+:mod:`rh5opt.cli.registry` and the API it drives (nothing imports the command line back,
+and nothing heavy loads until a command runs); this module imports them
 (which registers them, in the order ``rh5opt --help`` lists them) and builds the parser.
 Adding a subcommand is writing its module and one import line here.
 
@@ -23,10 +24,7 @@ from .registry import EXIT_USAGE, PROG, SUBCOMMANDS, Subcommand, UsageError, sub
 
 # --- the subcommands (each registers itself when imported; one line each) ------------------
 from . import info, solve, list_cases, report, bench, export_c  # noqa: E402,F401,I001
-import rh5opt.viz.command  # noqa: E402,F401  (animate, view, compare)
-import rh5opt.sim.command  # noqa: E402,F401  rh5opt simulate
-import rh5opt.study.command  # noqa: E402,F401  rh5opt study
-import rh5opt.mpc.command  # noqa: E402,F401  rh5opt mpc
+from . import viz, simulate, study, mpc  # noqa: E402,F401,I001  (animate/view/compare, ...)
 
 __all__ = ["EXIT_USAGE", "PROG", "SUBCOMMANDS", "Subcommand", "UsageError", "build_parser",
            "main", "subcommand"]

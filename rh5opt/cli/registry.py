@@ -2,9 +2,8 @@
 
 A subcommand is one ``run(args) -> exit status`` function registered with
 :func:`subcommand` together with the function that declares its arguments; the command
-modules (``rh5opt/cli/<command>.py``, and ``command.py`` of the viz, sim, study and mpc
-packages) import this module, and :mod:`rh5opt.cli` imports them and builds the parser
-from :data:`SUBCOMMANDS`, so nothing imports back up.
+modules (``rh5opt/cli/<command>.py``) import this module, and :mod:`rh5opt.cli` imports
+them and builds the parser from :data:`SUBCOMMANDS`, so nothing imports back up.
 """
 
 from __future__ import annotations

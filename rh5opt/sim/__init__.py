@@ -10,13 +10,13 @@ Layout: :mod:`~rh5opt.sim.model` (robot and world), :mod:`~rh5opt.sim.reference`
 :mod:`~rh5opt.sim.falls`, :mod:`~rh5opt.sim.log`, :mod:`~rh5opt.sim.metrics`,
 :mod:`~rh5opt.sim.figures`, :mod:`~rh5opt.sim.statics` (quasi-static standing),
 :mod:`~rh5opt.sim.runner` (the pipeline), :mod:`~rh5opt.sim.engines` (one adapter per
-engine), :mod:`~rh5opt.sim.command` (``rh5opt simulate``).
+engine), :mod:`rh5opt.cli.simulate` (``rh5opt simulate``).
 """
 
 from rh5opt.lazy import lazy_getattr
 
 #: Public names -> the module that defines them; imported on first use, so that importing
-#: ``rh5opt.sim.command`` (which every ``rh5opt`` command does) stays cheap.
+#: ``rh5opt.cli.simulate`` (which every ``rh5opt`` command does) stays cheap.
 _EXPORTS = {
     "CONTROLLERS": "rh5opt.sim.controller", "GainRule": "rh5opt.sim.controller",
     "ENGINES": "rh5opt.sim.engines", "FallRules": "rh5opt.sim.falls",
