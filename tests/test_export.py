@@ -314,3 +314,32 @@ def test_write_trajectory_is_atomic(robot: SimpleNamespace, tmp_path: Path) -> N
     write_trajectory(out, target, tmp_path / "traj.npz")
     assert target.read_text().startswith("t,q_base_x")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["traj.csv", "traj.npz"]
+
+
+def test_the_1khz_file_reads_back_as_what_was_written(tmp_path):
+    """One record type for the 1 kHz file, written and read in one module: every array and
+    name of the resampled trajectory, the case, the solve's status and the solution digest
+    come back unchanged (NPZ: exact)."""
+    from rh5opt.export.trajectory import (Resampled, TrajectoryFile, read_trajectory,
+                                          write_trajectory)
+
+    rng = np.random.default_rng(7)
+    m = 5
+    written = Resampled(
+        t=np.linspace(0.0, 0.004, m), q=rng.standard_normal((m, 9)), v=rng.standard_normal((m, 8)),
+        tau=rng.standard_normal((m, 2)), wrenches=rng.standard_normal((m, 2, 6)),
+        contacts=rng.random((m, 2)) > 0.5, joint_names=("a", "b"), actuated_joints=("a", "b"),
+        soles=("left_sole", "right_sole"), foot_labels=("left", "right"), rate=1000.0,
+        impulse_times=np.array([0.002]), impulses=rng.standard_normal((1, 2, 6)))
+    write_trajectory(written, tmp_path / "t.csv", tmp_path / "t.npz", case="c", converged=False,
+                     status="max_iter", source_digest="abc")
+    back = read_trajectory(tmp_path / "t.npz")
+    assert isinstance(back, TrajectoryFile)
+    assert (back.case, back.converged, back.status, back.solution_digest) == ("c", False, "max_iter", "abc")
+    for name in ("t", "q", "v", "tau", "wrenches", "contacts", "impulse_times", "impulses"):
+        assert np.array_equal(getattr(back.trajectory, name), getattr(written, name)), name
+    for name in ("joint_names", "actuated_joints", "soles", "foot_labels", "rate"):
+        assert getattr(back.trajectory, name) == getattr(written, name), name
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="bad.npz is not a readable 1 kHz trajectory file"):
+        read_trajectory(tmp_path / "bad.npz")

@@ -12,7 +12,9 @@ import importlib
 _WHERE = {
     "Resampled": "trajectory",
     "atomic_output": "atomic",
+    "TrajectoryFile": "trajectory",
     "export_trajectory": "trajectory",
+    "read_trajectory": "trajectory",
     "resample": "trajectory",
     "write_text_atomic": "atomic",
     "write_trajectory": "trajectory",

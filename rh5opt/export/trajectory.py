@@ -294,6 +294,40 @@ def write_trajectory(
     return Path(csv_path), Path(npz_path)
 
 
+@dataclass(frozen=True)
+class TrajectoryFile:
+    """What a ``trajectory_1khz.npz`` holds (:func:`write_trajectory` writes it,
+    :func:`read_trajectory` reads it): the resampled trajectory, the case, whether its solve
+    converged (and its status), and :func:`solution_digest` of the solution it was resampled
+    from ("" when unknown, as in files of older versions: readers treat those as stale)."""
+
+    trajectory: Resampled
+    case: str
+    converged: bool
+    status: str
+    solution_digest: str
+
+
+def read_trajectory(npz_path: str | os.PathLike[str]) -> TrajectoryFile:
+    """Read a ``trajectory_1khz.npz`` written by :func:`write_trajectory`; ValueError (naming
+    the file and what is wrong) for a file that is not one."""
+    try:
+        with np.load(npz_path, allow_pickle=False) as f:
+            names = lambda key: tuple(str(n) for n in f[key])  # noqa: E731
+            trajectory = Resampled(
+                t=f["t"], q=f["q"], v=f["v"], tau=f["tau"], wrenches=f["wrenches"],
+                contacts=f["contacts"], joint_names=names("joint_names"),
+                actuated_joints=names("actuated_joints"), soles=names("soles"),
+                foot_labels=names("foot_labels"), rate=float(f["rate"]),
+                impulse_times=f["impulse_times"], impulses=f["impulses"])
+            return TrajectoryFile(trajectory, case=str(f["case"]),
+                                  converged=bool(f["converged"]), status=str(f["status"]),
+                                  solution_digest=str(f["solution_digest"])
+                                  if "solution_digest" in f else "")
+    except (OSError, KeyError, ValueError, EOFError) as err:
+        raise ValueError(f"{npz_path} is not a readable 1 kHz trajectory file: {err}") from err
+
+
 def resample_for_robot(solution: Solution, robot: Any, *, rate: float = DEFAULT_RATE) -> Resampled:
     """Resample ``solution`` for an ``rh5opt.robot.Robot``: on every joint of its URDF when
     its variant locked some (``robot.locked_posture``), else on its own joints."""

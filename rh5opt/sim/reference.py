@@ -107,55 +107,26 @@ def _from_resampled(resampled, model: SimModel, source: str) -> Reference:
                      plan_end=float(resampled.t[-1]), source=source)
 
 
-@dataclass(frozen=True)
-class _Stored:
-    """The arrays of a ``trajectory_1khz.npz`` file, shaped like ``Resampled``."""
-
-    t: np.ndarray
-    q: np.ndarray
-    v: np.ndarray
-    tau: np.ndarray
-    wrenches: np.ndarray
-    contacts: np.ndarray
-    joint_names: tuple[str, ...]
-    actuated_joints: tuple[str, ...]
-    rate: float
-    case: str
-    solution_digest: str     # "" in files written before it was stored
-
-
-def read_trajectory_file(path: str | Path) -> _Stored:
-    """Read a ``trajectory_1khz.npz`` written by :func:`rh5opt.export.write_trajectory`."""
-    try:
-        with np.load(path, allow_pickle=False) as f:
-            return _Stored(t=f["t"], q=f["q"], v=f["v"], tau=f["tau"], wrenches=f["wrenches"],
-                           contacts=f["contacts"], joint_names=tuple(str(n) for n in f["joint_names"]),
-                           actuated_joints=tuple(str(n) for n in f["actuated_joints"]),
-                           rate=float(f["rate"]), case=str(f["case"]),
-                           solution_digest=str(f["solution_digest"]) if "solution_digest" in f
-                           else "")
-    except (OSError, KeyError, ValueError, EOFError) as err:
-        raise ValueError(f"{path} is not a readable 1 kHz trajectory file: {err}") from err
-
-
 def reference_from_solution(solution, model: SimModel, trajectory_file: str | Path | None = None) -> Reference:
     """The reference of ``solution`` for ``model``: from ``trajectory_file`` when it is this
     solution's (same solution digest) and holds every joint, else resampled from the
     solution (with a ``UserWarning`` naming the file when one was given but not used)."""
-    from rh5opt.export.trajectory import resample_for_robot, solution_digest
+    from rh5opt.export.trajectory import read_trajectory, resample_for_robot, solution_digest
 
     if trajectory_file is not None and Path(trajectory_file).is_file():
         reason = None
         try:
-            stored = read_trajectory_file(trajectory_file)
+            stored = read_trajectory(trajectory_file)
         except ValueError as err:
             stored, reason = None, str(err)
         if stored is not None:
             if stored.case != solution.case:
                 reason = f"it is of case {stored.case!r}, the solution of {solution.case!r}"
-            elif abs(float(stored.t[-1]) - float(solution.times[-1])) > _SAME_END or stored.t[0] != solution.times[0]:
+            elif (abs(float(stored.trajectory.t[-1]) - float(solution.times[-1])) > _SAME_END
+                  or stored.trajectory.t[0] != solution.times[0]):
                 reason = "its time span differs from the solution's (stale file)"
-            elif any(j not in stored.joint_names or j not in stored.actuated_joints for j in model.joint_names):
+            elif any(j not in stored.trajectory.joint_names
+                     or j not in stored.trajectory.actuated_joints for j in model.joint_names):
                 reason = "it lacks the joints the plan's variant locked (written by an older rh5opt)"
             elif not stored.solution_digest:
                 reason = ("it does not record which solution it was written from (written by an "
@@ -164,7 +135,7 @@ def reference_from_solution(solution, model: SimModel, trajectory_file: str | Pa
                 reason = ("it was written from another solution than this solution.npz (stale: "
                           "the plan was solved again)")
             else:
-                return _from_resampled(stored, model, source=str(trajectory_file))
+                return _from_resampled(stored.trajectory, model, source=str(trajectory_file))
         warnings.warn(f"not using {trajectory_file}: {reason}; resampling solution.npz instead "
                       "(`rh5opt report DIR` rewrites the file)", TrajectoryFileWarning, stacklevel=2)
     resampled = resample_for_robot(solution, model.planned)
