@@ -172,19 +172,26 @@ def test_two_processes_compiling_the_same_structures_both_end_correct(warm):
 # --- 1. a full disk ---------------------------------------------------------------------
 
 
+def file_the_full_disk_stopped(run: subprocess.CompletedProcess, what: str) -> Path:
+    """The file named by the one-line error of a run stopped by the file size limit (exit
+    2, no traceback); ``what`` is the words before the path ("rh5opt's cache file ")."""
+    assert run.returncode == 2, run.stderr
+    assert "Traceback" not in run.stderr
+    last = run.stderr.strip().splitlines()[-1]
+    match = re.fullmatch(r"rh5opt: error: the file size limit \(ulimit -f\) was hit while writing "
+                         + re.escape(what) + r"(\S+) \(File too large\); the file was not "
+                         r"written and no partial copy was left: free some space and run again",
+                         last)
+    assert match, run.stderr
+    return Path(match.group(1))
+
+
 def test_a_full_disk_while_writing_outputs_names_the_file_and_leaves_no_partial_one(warm, tmp_path):
     cache = copy_cache(warm[0], tmp_path / "cache")
     out = tmp_path / "out"
     # summary.json (~1-4 kB) and solution.npz (~9 kB) fit, the 1 kHz trajectory does not
     run = solve(out, cache, limit=50_000, outputs=True)
-    assert run.returncode == 2, run.stderr
-    last = run.stderr.strip().splitlines()[-1]
-    match = re.fullmatch(r"rh5opt: error: the file size limit \(ulimit -f\) was hit while writing "
-                         r"(\S+) \(File too large\); the file was not written and no partial copy "
-                         r"was left: free some space and run again", last)
-    assert match, run.stderr
-    assert "Traceback" not in run.stderr
-    failed = Path(match.group(1))
+    failed = file_the_full_disk_stopped(run, "")
     assert failed.parent == out and failed.name.startswith("trajectory_1khz")
     assert not failed.exists() and not temporaries(out)
     summary = summary_of(out)
@@ -203,13 +210,7 @@ def test_a_full_disk_while_compiling_names_the_file_and_the_cache_stays_valid(wa
     out = tmp_path / "out"
     # the C code of the terminal knot's derivatives (~40 kB) does not fit
     run = solve(out, cache, limit=20_000)
-    assert run.returncode == 2, run.stderr
-    last = run.stderr.strip().splitlines()[-1]
-    match = re.fullmatch(r"rh5opt: error: the file size limit \(ulimit -f\) was hit while writing "
-                         r"rh5opt's cache file (\S+) \(File too large\); the file was not written "
-                         r"and no partial copy was left: free some space and run again", last)
-    assert match, run.stderr
-    failed = Path(match.group(1))
+    failed = file_the_full_disk_stopped(run, "rh5opt's cache file ")
     assert failed.parent == cache / "codegen" and failed.name.startswith("terminal_diff-")
     assert failed.suffix == ".c" and not failed.exists()
     assert not list((cache / "codegen").glob(".*.part"))
