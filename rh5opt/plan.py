@@ -339,7 +339,7 @@ def load(directory: str | os.PathLike[str], *, robot: Robot | None = None, case:
     there); the robot is rebuilt from the solution's ``robot_spec`` unless given."""
     import json
 
-    from rh5opt.viz.result import load_result
+    from rh5opt.report import load_result
 
     loaded = load_result(directory, robot)
     folder = loaded.directory

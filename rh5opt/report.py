@@ -11,7 +11,9 @@
 
 :func:`report` does the same from a directory holding ``solution.npz`` (it is the
 function behind ``rh5opt report DIR``): the robot is rebuilt from the solution's
-``robot_spec``.
+``robot_spec``. :func:`load_result` is the one reader of a result (a folder, a solution
+file or a :class:`~rh5opt.solution.Solution`) for every command that takes one
+(``simulate``, ``mpc --plan``, ``animate``, ``view``, ``compare``, :func:`rh5opt.load`).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +33,7 @@ from rh5opt.export.trajectory import export_trajectory
 from rh5opt.solution import Solution
 
 SOLUTION_FILE = "solution.npz"
+TRAJECTORY_FILE = "trajectory_1khz.npz"
 ANALYSIS_FILE = "analysis.json"
 FIGURES_DIR = "figures"
 
@@ -102,6 +106,47 @@ def report(directory: str | os.PathLike[str], figures: bool = True) -> dict[str,
         return write_outputs(solution, robot, folder, figures=figures)
     finally:
         unlock_folder(lock)
+
+
+@dataclass(frozen=True)
+class LoadedResult:
+    """A solution, the folder it came from (None for an in-memory Solution), its robot
+    (None unless asked for) and the folder's 1 kHz file (None where there is none)."""
+
+    solution: Solution
+    directory: Path | None
+    robot: Any
+    trajectory_file: Path | None
+
+
+def load_result(source: Solution | str | os.PathLike[str], robot: Any = None, *,
+                with_robot: bool = True) -> LoadedResult:
+    """A Solution, a result folder holding ``solution.npz``, or a solution file.
+
+    The robot is ``robot`` (checked against the solution) or, with ``with_robot``, rebuilt
+    from the solution's ``robot_spec`` (URDF parsing: skip it where a robot is not needed).
+    ValueError for a folder without a solution or a path that is neither.
+    """
+    if isinstance(source, Solution):
+        solution, directory = source, None
+    else:
+        path = Path(source)
+        if path.is_dir():
+            directory, file = path, path / SOLUTION_FILE
+            if not file.is_file():
+                raise ValueError(f"{path} holds no {SOLUTION_FILE}; run `rh5opt solve` first")
+        elif path.is_file():
+            directory, file = path.parent, path
+        else:
+            raise ValueError(f"no result directory or solution file at {path}")
+        solution = Solution.load(file)
+    if robot is None and with_robot:
+        robot = robot_of(solution)
+    if robot is not None:
+        check_robot_matches(solution, robot)
+    trajectory = None if directory is None else directory / TRAJECTORY_FILE
+    return LoadedResult(solution, directory, robot,
+                        trajectory if trajectory is not None and trajectory.is_file() else None)
 
 
 def robot_of(solution: Solution) -> Any:

@@ -21,7 +21,7 @@ from rh5opt.plots import FIGURE_NAMES, iter_figures, make_figures
 from rh5opt.plots.figure_io import PNG_DPI, gc_paused, new_figure, save_figure
 from rh5opt.plots.joints import JointGrid, joint_series
 from rh5opt.plots.png import PngEncoding, encode_png, write_png
-from rh5opt.viz.result import load_result
+from rh5opt.report import load_result
 
 from .viz_support import short_result
 
@@ -186,7 +186,7 @@ from pathlib import Path
 import rh5opt.plots as plots
 import rh5opt.plots.split as split
 from rh5opt.analysis import analyze
-from rh5opt.viz.result import load_result
+from rh5opt.report import load_result
 
 loaded = load_result(sys.argv[1])
 solution, model = loaded.solution, loaded.robot

@@ -21,7 +21,7 @@ from rh5opt.cli import main
 from rh5opt.robot import load_robot
 from rh5opt.solution import Solution
 from rh5opt.viz.animate import animate, prepare, render_frames
-from rh5opt.viz.result import load_result
+from rh5opt.report import load_result
 from rh5opt.viz.meshes import robot_meshes
 from rh5opt.viz.motion import frame_times, plan_track
 from rh5opt.viz.raster import Camera, fit_camera, new_canvas, rasterize, view_axes

@@ -17,7 +17,7 @@ from rh5opt.plots.phases import IMPACT_LINES_GID, PHASE_SHADING_GID, impacts, ph
 from rh5opt.plots.timeseries import contact_wrench_figure, joint_figures, task_space_figure
 from rh5opt.plots.topview import stability_top_view
 from rh5opt.viz.compare import compare
-from rh5opt.viz.result import load_result
+from rh5opt.report import load_result
 
 from .viz_support import short_result
 

@@ -22,7 +22,7 @@ import pytest
 from PIL import Image
 
 from rh5opt.cli import main
-from rh5opt.viz.result import load_result
+from rh5opt.report import load_result
 from rh5opt.viz.meshes import robot_meshes
 from rh5opt.viz.motion import frame_times, plan_track
 from rh5opt.viz.view import SIDE_BY_SIDE_M, VIEW_FPS, view

@@ -115,9 +115,9 @@ def foothold_setting(footholds: Any):
 def load_plan(path, case, problem) -> tuple[Any, list, list]:
     """``(solution, xs, us)`` of a solved result of ``case`` (a directory or its
     ``solution.npz``), checked against the case's ``problem``."""
-    from rh5opt.sim.runner import load_result
+    from rh5opt.report import load_result
 
-    solution, _, _ = load_result(path)
+    solution = load_result(path, with_robot=False).solution
     if solution.case != case.name:
         raise ValueError(f"{path} holds a plan of case {solution.case!r}, not of {case.name!r}")
     if not solution.converged:

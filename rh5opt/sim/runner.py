@@ -37,8 +37,6 @@ from rh5opt.sim.model import SimModel, build_sim_model
 from rh5opt.sim.pushes import Push, check_pushes, push_force
 from rh5opt.sim.reference import Reference, reference_from_solution
 
-SOLUTION_FILE = "solution.npz"
-TRAJECTORY_FILE = "trajectory_1khz.npz"
 SIM_FILE = "sim.json"
 LOG_FILE = "sim_log.npz"
 FIGURES_DIR = "figures"
@@ -77,28 +75,6 @@ class SimResult:
 
 
 # ---------------------------------------------------------------------- inputs
-def load_result(solution_or_dir) -> tuple[Any, Path | None, Path | None]:
-    """``(solution, result directory or None, trajectory file or None)`` of a Solution, a
-    result directory or a ``solution.npz`` path."""
-    from rh5opt.solution import Solution
-
-    if isinstance(solution_or_dir, Solution):
-        return solution_or_dir, None, None
-    path = Path(solution_or_dir)
-    if path.is_dir():
-        source = path / SOLUTION_FILE
-        if not source.is_file():
-            raise FileNotFoundError(f"{path} holds no {SOLUTION_FILE}; run `rh5opt solve` first")
-        folder = path
-    elif path.is_file():
-        source, folder = path, path.parent
-    else:
-        raise FileNotFoundError(f"no result directory or solution file at {path}")
-    solution = Solution.load(source)
-    trajectory = folder / TRAJECTORY_FILE
-    return solution, folder, trajectory if trajectory.is_file() else None
-
-
 def friction_of(solution, mu: float | None) -> float:
     """The friction coefficient: ``mu`` if given, else the solution's, else its case's."""
     if mu is not None:
@@ -199,7 +175,10 @@ def simulate(solution_or_dir, engine: str = DEFAULT_ENGINE, controller: str = "p
     hold = _check_hold(hold)
     if not isinstance(gains, GainRule) or not isinstance(falls, FallRules):
         raise ValueError("gains must be a GainRule and falls a FallRules")
-    solution, folder, trajectory = load_result(solution_or_dir)
+    from rh5opt.report import load_result
+
+    loaded = load_result(solution_or_dir, with_robot=False)
+    solution, folder, trajectory = loaded.solution, loaded.directory, loaded.trajectory_file
     pushes = check_pushes(list(pushes), float(solution.times[0]), float(solution.times[-1]) + hold)
     engine_cls = engine_class(engine)
     friction = friction_of(solution, mu)

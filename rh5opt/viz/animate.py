@@ -32,7 +32,7 @@ from rh5opt.solution import Solution
 from rh5opt.viz.frames import OVERLAYS, FrameRenderer, parse_overlays, planned_footprints
 from rh5opt.viz.motion import Track, frame_times, plan_track, sim_track
 from rh5opt.viz.raster import CAMERAS, fit_camera, view_axes
-from rh5opt.viz.result import LoadedResult, load_result
+from rh5opt.report import LoadedResult, load_result
 
 #: Output formats, by file extension.
 FORMATS = (".gif", ".mp4")

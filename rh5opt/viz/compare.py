@@ -88,7 +88,7 @@ def compare(
     """Draw the comparison figure of two results into ``out`` and return the compared numbers."""
     from rh5opt.analysis import analyze
     from rh5opt.plots.compare import Compared, comparison_figure
-    from rh5opt.viz.result import load_result
+    from rh5opt.report import load_result
 
     suffix = Path(out).suffix.lower()
     if suffix not in FORMATS:

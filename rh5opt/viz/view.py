@@ -232,7 +232,7 @@ def view(
     import viser
 
     from rh5opt.analysis import analyze
-    from rh5opt.viz.result import load_result
+    from rh5opt.report import load_result
     from rh5opt.viz.meshes import robot_meshes
     from rh5opt.viz.simlog import available_engines, find_sim_log, load_sim_log
 
