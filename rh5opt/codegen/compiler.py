@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from rh5opt.export.atomic import disk_full_error
+from rh5opt.errors import disk_full_error
 
 NO_COMPILE_ENV = "RH5OPT_NO_COMPILE"
 

@@ -61,7 +61,7 @@ from rh5opt.codegen.compiler import (
     machine_identity,
     no_space_reported,
 )
-from rh5opt.export.atomic import disk_full_error
+from rh5opt.errors import disk_full_error
 
 LIBRARY_NAME = "rh5opt_runtime"
 
