@@ -66,16 +66,23 @@ class Compiler:
     def build(self, source: Path, output: Path, flags: Sequence[str]) -> None:
         """Compile ``source`` into the shared library ``output``; raise CompileError on failure."""
         cmd = [*self.command, *flags, *REQUIRED_FLAGS, "-o", str(output), str(source), *_LIBRARIES]
-        proc = subprocess.run(cmd, check=False, capture_output=True, text=True)
-        if proc.returncode != 0:
-            tail = "\n".join(proc.stderr.strip().splitlines()[-30:])
-            code = no_space_reported(proc.stderr)
-            if code is not None:  # an OSError like any other failed write, naming the file
-                raise disk_full_error(OSError(code, os.strerror(code)), output.parent,
-                                      "a library into", doing="compiling") from None
-            raise CompileError(
-                f"C compiler failed (exit {proc.returncode}): {shlex.join(cmd)}\n{tail}"
-            )
+        run_compiler(cmd, output, "a library")
+
+
+def run_compiler(cmd: Sequence[str], output: Path, what: str) -> None:
+    """Run the compiler command ``cmd`` that writes ``output`` (``what`` it is, for the
+    message). A failure for lack of room raises :class:`~rh5opt.errors.DiskFullError` naming
+    the folder, like any other failed write; any other failure CompileError with the command
+    and the last 30 lines of the compiler's complaint."""
+    proc = subprocess.run(list(cmd), check=False, capture_output=True, text=True)
+    if proc.returncode == 0:
+        return
+    code = no_space_reported(proc.stderr)
+    if code is not None:
+        raise disk_full_error(OSError(code, os.strerror(code)), output.parent,
+                              f"{what} into", doing="compiling") from None
+    tail = "\n".join(proc.stderr.strip().splitlines()[-30:])
+    raise CompileError(f"C compiler failed (exit {proc.returncode}): {shlex.join(cmd)}\n{tail}")
 
 
 #: What compilers and linkers print when a write fails for lack of room, by errno.

@@ -37,8 +37,6 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
-import shlex
-import subprocess
 import sys
 import sysconfig
 import tempfile
@@ -59,9 +57,8 @@ from rh5opt.codegen.compiler import (
     compile_disabled,
     find_compiler,
     machine_identity,
-    no_space_reported,
+    run_compiler,
 )
-from rh5opt.errors import disk_full_error
 
 LIBRARY_NAME = "rh5opt_runtime"
 
@@ -300,15 +297,7 @@ def compile_runtime(cc: Compiler, output: Path, flags: list[str]) -> None:
                 paths.append(str(path))
         cmd = [*cc.command, *_LANGUAGE_FLAGS, *flags, *REQUIRED_FLAGS, f"-I{tmp}", "-o",
                str(output), *paths, "-lm"]
-        proc = subprocess.run(cmd, check=False, capture_output=True, text=True)
-        if proc.returncode != 0:
-            tail = "\n".join(proc.stderr.strip().splitlines()[-30:])
-            code = no_space_reported(proc.stderr)
-            if code is not None:
-                raise disk_full_error(OSError(code, os.strerror(code)), output.parent,
-                                      "the native runtime into", doing="compiling") from None
-            raise CompileError(f"C compiler failed (exit {proc.returncode}): "
-                               f"{shlex.join(cmd)}\n{tail}")
+        run_compiler(cmd, output, "the native runtime")
 
 
 def _load(variant: _Variant, cc: Compiler, seconds: float | None) -> RuntimeLibrary:
