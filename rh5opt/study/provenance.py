@@ -22,8 +22,9 @@ from __future__ import annotations
 
 import hashlib
 import json
-from pathlib import Path
 from typing import Any
+
+from rh5opt.codegen.sources import PACKAGE_ROOT, digest_files
 
 #: The suffixes of the package's source files that the code digest covers.
 SOURCE_SUFFIXES = (".py", ".c", ".h")
@@ -36,21 +37,12 @@ OTHER_SETTINGS = "solved with other settings"
 
 def code_digest() -> str:
     """SHA-256 (hex) of every ``*.py``/``*.c``/``*.h`` file of the imported ``rh5opt``
-    package, by path relative to the package folder (sorted) and content. Read afresh on
-    every call (~10 ms), so that a long-lived process sees edits as its workers do."""
-    import rh5opt
-
-    root = Path(rh5opt.__file__).resolve().parent
-    digest = hashlib.sha256()
-    files = sorted(p for p in root.rglob("*") if p.suffix in SOURCE_SUFFIXES and p.is_file()
-                   and "__pycache__" not in p.parts)
-    for path in files:
-        name = path.relative_to(root).as_posix().encode()
-        data = path.read_bytes()
-        digest.update(f"{len(name)}:{len(data)}:".encode())
-        digest.update(name)
-        digest.update(data)
-    return digest.hexdigest()
+    package, by path relative to the package folder and content
+    (:func:`rh5opt.codegen.sources.digest_files`). Read afresh on every call (~10 ms), so
+    that a long-lived process sees edits as its workers do."""
+    files = [p for p in PACKAGE_ROOT.rglob("*") if p.suffix in SOURCE_SUFFIXES and p.is_file()
+             and "__pycache__" not in p.parts]
+    return digest_files(files)
 
 
 def robot_digest(robot: Any) -> str:
