@@ -118,13 +118,19 @@ def unlock_folder(lock: int | None) -> None:
         os.close(lock)
 
 
-def _holder(folder: Path) -> str:
-    """`` (pid N, solve, started at T)`` from a running summary in ``folder``, if it reads."""
+def _read_summary(folder: Path) -> dict | None:
+    """The ``summary.json`` in ``folder`` as a dict, or None where there is none readable."""
     try:
         summary = json.loads((folder / SUMMARY_FILE).read_text(encoding="utf-8"))
     except (OSError, ValueError):
-        return ""
-    if not isinstance(summary, dict) or summary.get("status") != RUNNING:
+        return None
+    return summary if isinstance(summary, dict) else None
+
+
+def _holder(folder: Path) -> str:
+    """`` (pid N, solve, started at T)`` from a running summary in ``folder``, if it reads."""
+    summary = _read_summary(folder)
+    if summary is None or summary.get("status") != RUNNING:
         return ""
     parts = [f"pid {summary['pid']}" if "pid" in summary else "",
              str(summary.get("command", "")),
@@ -196,10 +202,11 @@ class RunDirectory:
         self.path.mkdir(parents=True, exist_ok=True)
         self._lock()
         try:
+            earlier = _read_summary(self.path)
             # a "running" summary whose writer is gone (we hold the lock): killed or crashed
-            self._previous_unfinished = self._earlier_status() == RUNNING
+            self._previous_unfinished = earlier is not None and earlier.get("status") == RUNNING
             self._remove_temporaries()
-            self._move_previous()
+            self._move_previous(earlier)
             self._started_at = time.strftime("%Y-%m-%dT%H:%M:%S%z")
             self._t0 = time.perf_counter()
             self.progress = {"command": self.command, **(info or {})}
@@ -272,13 +279,6 @@ class RunDirectory:
         fd, self._lock_fd = self._lock_fd, None
         unlock_folder(fd)
 
-    def _earlier_status(self) -> str | None:
-        try:
-            summary = json.loads(self.summary_path.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
-            return None
-        return summary.get("status") if isinstance(summary, dict) else None
-
     def _remove_temporaries(self) -> None:
         """Delete the temporary files of outputs that a killed run was writing (call only
         under the lock: no live run writes them then)."""
@@ -307,19 +307,17 @@ class RunDirectory:
         write_text_atomic(self.summary_path, json.dumps(content, indent=2, allow_nan=False) + "\n")
         return content
 
-    def _previous_files(self) -> list[str]:
+    def _previous_files(self, earlier: dict | None) -> list[str]:
+        """What to move aside: rh5opt's outputs and the files the earlier summary (None: no
+        summary, or not one we can read; it is moved aside as it is) lists."""
         names = [SUMMARY_FILE, *self.outputs]
-        try:
-            earlier = json.loads(self.summary_path.read_text(encoding="utf-8"))
-            listed = earlier.get("files", []) if isinstance(earlier, dict) else []
-            names += [f for f in listed if isinstance(f, str)]
-        except (OSError, ValueError):
-            pass  # no summary, or not one we can read: it is moved aside as it is
+        listed = earlier.get("files", []) if earlier is not None else []
+        names += [f for f in listed if isinstance(f, str)]
         unique = dict.fromkeys(n for n in names if _inside(n) and Path(n).parts[0] != PREVIOUS_DIR)
         return [n for n in unique if (self.path / n).exists() or (self.path / n).is_symlink()]
 
-    def _move_previous(self) -> None:
-        names = self._previous_files()
+    def _move_previous(self, earlier: dict | None) -> None:
+        names = self._previous_files(earlier)
         if not names:
             return
         aside = self.path / PREVIOUS_DIR
