@@ -24,7 +24,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from importlib.metadata import PackageNotFoundError, version  # noqa: E402
 
-from rh5opt.errors import unknown_name_error  # noqa: E402
+from rh5opt.util.errors import unknown_name_error  # noqa: E402
 from rh5opt.robot import Robot, load_robot  # noqa: E402
 from rh5opt.robots_registry import available_robot_names  # noqa: E402
 

@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from .cases import load_case
-from .evaluator import ProblemEvaluator
-from .solvers import BoxFDDP, FDDP
+from .compiled import CompiledProblem
+from .solvers import SolverSettings, make_solver
 
 # One thread for the peer too: Crocoddyl's OpenMP threads spin on a loaded 2-core machine
 # (10× slower solves were seen); set before crocoddyl is first imported. Pinocchio loads
@@ -238,16 +238,16 @@ def bench_solve(case_name: str, repeats: int = 3, verbose: bool = False,
     case = load_bench_case(case_name, variant)
     problem = case.build()
     t = time.perf_counter()
-    evaluator = ProblemEvaluator(problem, threads=threads, verbose=verbose)
+    evaluator = CompiledProblem(problem, threads=threads, verbose=verbose)
     build = time.perf_counter() - t
     xs = [problem.x0.copy() for _ in range(problem.T + 1)]
     us = problem.quasi_static_controls(xs)
     max_iter, init_reg = case.solver.max_iter, case.solver.init_reg
-    cls = BoxFDDP if case.solver.name == "box-fddp" else FDDP
+    settings = SolverSettings(kind=case.solver.name, th_stop=case.solver.th_stop)
 
     def ours():
-        return cls(evaluator, th_stop=case.solver.th_stop).solve(xs, us, max_iter=max_iter,
-                                                                  init_reg=init_reg)
+        return make_solver(evaluator, settings).solve(xs, us, max_iter=max_iter,
+                                                      init_reg=init_reg)
 
     runners = [ours]
     problems = []
@@ -369,7 +369,7 @@ def bench_nodes(repeats: int = 20, verbose: bool = False) -> list[NodeBench]:
     for name, (case_name, pick) in NODE_TYPES.items():
         if case_name not in problems:
             problem = load_case(case_name).build()
-            problems[case_name] = (problem, ProblemEvaluator(problem, verbose=verbose))
+            problems[case_name] = (problem, CompiledProblem(problem, verbose=verbose))
         problem, ev = problems[case_name]
         knots = problem.all_knots
         group = next(g for g in ev.groups if pick(knots[g.indices[0]]))

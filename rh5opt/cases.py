@@ -67,7 +67,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import unknown_name_error
+from .util.errors import unknown_name_error
 from .phases import (COM_PROFILES, COST_TERMS, FEET, ContactSettings, CostSettings,
                      PhaseBuilder, ballistic_flight_knots)
 from .problem import Problem

@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from .errors import unknown_name_error
+from .util.errors import unknown_name_error
 from .knots import (CoMPositionResidual, Contact, ContactDynamics, ControlResidual, CoPResidual,
                     Cost, FramePlacementResidual, FrameTranslationResidual, FrictionConeResidual,
                     ImpulseDynamics, KnotModel, Quadratic, QuadraticBarrier, StateResidual,

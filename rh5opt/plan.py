@@ -26,7 +26,7 @@ into the same object. A plan holds the low-level
 K is the number of knots (N + 1). Methods: :meth:`Plan.plot` (the report's figures),
 :meth:`Plan.animate` (GIF/MP4 of the robot), :meth:`Plan.simulate` (MuJoCo/PyBullet),
 :meth:`Plan.report` (every output of ``rh5opt solve`` into a folder). The lower-level API
-(:func:`rh5opt.solve.solve_case`, :class:`~rh5opt.evaluator.ProblemEvaluator`,
+(:func:`rh5opt.solve.solve_case`, :class:`~rh5opt.compiled.problem.CompiledProblem`,
 :mod:`rh5opt.solvers`) stays as it is; this module only composes it.
 """
 

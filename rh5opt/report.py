@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from rh5opt.analysis import analyze, check_robot_matches
-from rh5opt.export.atomic import write_text_atomic
+from rh5opt.util.atomic import write_text_atomic
 from rh5opt.export.trajectory import export_trajectory
 from rh5opt.solution import Solution
 

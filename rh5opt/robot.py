@@ -23,7 +23,7 @@ from types import MappingProxyType
 import numpy as np
 import pinocchio as pin
 
-from rh5opt.errors import close_matches, unknown_name_error
+from rh5opt.util.errors import close_matches, unknown_name_error
 from rh5opt.robots_registry import (
     BUNDLED_ROBOTS,
     EXAMPLE_ROBOT_DATA_DEFAULTS,

@@ -24,7 +24,7 @@ from types import MappingProxyType
 import numpy as np
 import pinocchio as pin
 
-from rh5opt.errors import unknown_name_error
+from rh5opt.util.errors import unknown_name_error
 
 #: The package whose data folder holds the bundled robot descriptions.
 ROBOTS_PACKAGE = "rh5opt.robots"

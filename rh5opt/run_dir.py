@@ -10,13 +10,13 @@ Every command that writes results into a folder (``rh5opt solve``, later ``simul
    moved into ``previous_run/`` (replacing the one before, and only if rh5opt made it),
    then a ``summary.json`` saying ``"status": "running"`` is written: from this moment no
    earlier result sits beside the new ones looking current;
-3. **write** the outputs (atomically, :mod:`rh5opt.export.atomic`), telling the run
+3. **write** the outputs (atomically, :mod:`rh5opt.util.atomic`), telling the run
    which ones (:meth:`RunDirectory.record`), and keep :attr:`RunDirectory.progress`
    up to date (what an interrupted summary reports);
 4. **finalize** (:meth:`RunDirectory.finish`): the final ``summary.json``, with the
    list of files the run wrote; or, if the run ends by an exception inside the
    ``with`` block, ``"status": "interrupted"`` (SIGINT/SIGTERM, see
-   :mod:`rh5opt.interrupts`; with the signal name and exit status) or ``"status":
+   :mod:`rh5opt.util.interrupts`; with the signal name and exit status) or ``"status":
    "error"`` (with the message). Either way ``"converged"`` is false and the exception
    goes on to the caller.
 
@@ -30,7 +30,7 @@ refuses, or (if the first had ended) the second moves the first's results aside 
 
 A run killed without a chance to write its last summary (``kill -9``, power loss) leaves
 a ``summary.json`` that still says ``"running"`` and at most the temporary files of the
-outputs it was writing (:func:`rh5opt.export.atomic.temporary_target`), never a truncated
+outputs it was writing (:func:`rh5opt.util.atomic.temporary_target`), never a truncated
 output under its final name. The next run in the folder deletes those temporaries (under
 the lock, so no live run is writing them) and moves the rest aside as usual; its summary
 then says ``"previous_run_status": "unfinished"``.
@@ -47,8 +47,8 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from .export.atomic import temporary_target, write_text_atomic
-from .interrupts import interruption_of
+from .util.atomic import temporary_target, write_text_atomic
+from .util.interrupts import interruption_of
 
 try:  # POSIX; elsewhere a second run in the same folder is not detected
     import fcntl

@@ -35,8 +35,8 @@ from typing import Any
 
 import numpy as np
 
-from rh5opt.errors import unknown_name_error
-from rh5opt.export.atomic import atomic_output
+from rh5opt.util.errors import unknown_name_error
+from rh5opt.util.atomic import atomic_output
 
 #: The kinds a knot can have. "contact": running knot with at least one sole in contact;
 #: "flight": running knot without contact; "impulse": zero-duration impact knot;

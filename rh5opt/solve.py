@@ -49,14 +49,14 @@ import numpy as np
 from .cases import Case, load_case
 from .codegen.cache import usable_cache_dir
 from .codegen.compiler import compile_disabled
-from .evaluator import ProblemEvaluator
-from .lazy import make_callable
+from .compiled import CompiledProblem
+from .util.lazy import make_callable
 from .problem import Problem
 from .run_dir import RunDirectory, check_output_dir
 from .runtime import resolve_backend
 from .size_guard import SizeLimits, check_case_size
 from .solution import Solution
-from .solvers import BoxFDDP, FDDP, VerboseCallback
+from .solvers import SolverSettings, VerboseCallback, make_solver
 from .solvers.augmented_lagrangian import AugmentedLagrangian, OuterVerboseCallback
 
 FEET = ("left", "right")
@@ -132,15 +132,15 @@ def _stage_of(progress: dict | None, stage: str) -> None:
         progress["stage"] = stage
 
 
-def _solver(case: Case, evaluator: ProblemEvaluator, verbose: bool, callbacks=(),
+def _solver(case: Case, evaluator: CompiledProblem, verbose: bool, callbacks=(),
             hard: bool = False):
-    cls = BoxFDDP if case.solver.name == "box-fddp" else FDDP
+    settings = SolverSettings(kind=case.solver.name, th_stop=case.solver.th_stop)
     callbacks = ([VerboseCallback()] if verbose else []) + list(callbacks)
     if hard:
-        return AugmentedLagrangian(evaluator, inner=cls, th_stop=case.solver.th_stop,
+        return AugmentedLagrangian(evaluator, inner=settings, th_stop=case.solver.th_stop,
                                    th_viol=case.solver.constraint_tolerance, callbacks=callbacks,
                                    outer_callbacks=[OuterVerboseCallback()] if verbose else [])
-    return cls(evaluator, th_stop=case.solver.th_stop, callbacks=callbacks)
+    return make_solver(evaluator, settings, callbacks=callbacks)
 
 
 def violations_by_kind(violations: dict[str, float]) -> dict[str, float]:
@@ -152,7 +152,7 @@ def violations_by_kind(violations: dict[str, float]) -> dict[str, float]:
     return dict(sorted(out.items()))
 
 
-def max_gap(evaluator: ProblemEvaluator, xs, values: dict) -> float:
+def max_gap(evaluator: CompiledProblem, xs, values: dict) -> float:
     """Largest dynamics defect ``‖f(x_k, u_k) ⊖ x_{k+1}‖∞`` along a trajectory."""
     gaps = [np.max(np.abs(evaluator.difference(xs[k + 1], values["xnext"][k])))
             for k in range(evaluator.T)]
@@ -173,7 +173,7 @@ def solve_problem(case: Case, problem: Problem, *, max_iter: int, threads: int =
     """Solve one problem of ``case`` with the case's DDP-family solver (optionally
     warm-started); ``hard``: the constraint terms as hard constraints
     (:class:`~rh5opt.solvers.augmented_lagrangian.AugmentedLagrangian` over that solver, on
-    :class:`~rh5opt.constrained.ConstrainedEvaluator`).
+    :class:`~rh5opt.compiled.constrained.ConstrainedProblem`).
 
     ``progress``, if given, is updated after every iteration (see :class:`RunDirectory`).
     """
@@ -181,12 +181,12 @@ def solve_problem(case: Case, problem: Problem, *, max_iter: int, threads: int =
                        "and the native runtime")
     t0 = time.perf_counter()
     if hard:
-        from .constrained import ConstrainedEvaluator
+        from .compiled.constrained import ConstrainedProblem
 
-        evaluator: ProblemEvaluator = ConstrainedEvaluator(problem, threads=threads,
+        evaluator: CompiledProblem = ConstrainedProblem(problem, threads=threads,
                                                            verbose=verbose)
     else:
-        evaluator = ProblemEvaluator(problem, threads=threads, verbose=verbose)
+        evaluator = CompiledProblem(problem, threads=threads, verbose=verbose)
     # The solvers' default backend loads the native runtime, compiling it on a machine's
     # first run (~5-8 s, then cached): library building is build time, not solver setup.
     resolve_backend(None)
@@ -336,7 +336,7 @@ def knot_targets(params: dict) -> tuple[np.ndarray, np.ndarray]:
 def check_options(solver: str, hard_constraints: bool, warm_start_fddp: bool, hessian: str) -> None:
     """Raise ValueError for options of a solve that do not go together."""
     if solver not in SOLVERS:
-        from .errors import unknown_name_error
+        from .util.errors import unknown_name_error
 
         raise unknown_name_error("solver", solver, SOLVERS)
     if (warm_start_fddp or hessian != "gauss-newton") and solver != "ipopt":
@@ -490,7 +490,7 @@ def solve_case(name_or_path: str | os.PathLike | Case, out_dir: str | os.PathLik
     built (ValueError with the estimate).
 
     Bad input raises ValueError before the output folder is touched. A run stopped by
-    SIGINT/SIGTERM (with :func:`rh5opt.interrupts.signals_as_interrupts` active, as in the
+    SIGINT/SIGTERM (with :func:`rh5opt.util.interrupts.signals_as_interrupts` active, as in the
     CLI) or KeyboardInterrupt leaves ``"status": "interrupted"`` in ``summary.json`` and
     re-raises; one stopped by an error leaves ``"status": "error"``.
     """
@@ -555,5 +555,5 @@ def solve_parts(case: Case, robot, *, first: Problem | None = None, solver: str 
 
 
 # ``rh5opt.solve`` is both this module (``from rh5opt.solve import solve_case``) and the
-# one-call API rh5opt.plan.solve (see rh5opt.lazy.make_callable).
+# one-call API rh5opt.plan.solve (see rh5opt.util.lazy.make_callable).
 make_callable(__name__, "rh5opt.plan", "solve")

@@ -1,7 +1,7 @@
 """Test-run settings shared by every test module.
 
 Every test sees each fallback it hits (see pyproject.toml's filterwarnings). A fallback
-warns once per process and reason (:func:`rh5opt.fallbacks.warn_once`): after one test met
+warns once per process and reason (:func:`rh5opt.util.fallbacks.warn_once`): after one test met
 it, another would meet it silently. Each test therefore starts with no reason said.
 Interpreters the tests start (the CLI, fresh interpreters, spawned pools) make fallbacks
 errors too (``RH5OPT_FALLBACKS=error``); forked ones inherit the test's filters.
@@ -13,7 +13,7 @@ import os
 
 import pytest
 
-from rh5opt import fallbacks
+from rh5opt.util import fallbacks
 
 os.environ[fallbacks.ENVIRONMENT] = "error"
 

@@ -15,7 +15,7 @@ def tiny_plan() -> SimpleNamespace:
     """``case``, ``problem``, ``plan`` (continued for a 0.09 s horizon and a 0.06 s hold,
     its reference solved to 1e-10) and ``evaluator`` (of the continued problem)."""
     from rh5opt.cases import load_case
-    from rh5opt.evaluator import ProblemEvaluator
+    from rh5opt.compiled import CompiledProblem
     from rh5opt.mpc.horizon import extend_plan, solve_reference
     from rh5opt.solve import solve_problem
 
@@ -24,6 +24,6 @@ def tiny_plan() -> SimpleNamespace:
     part = solve_problem(case, problem, max_iter=200, verbose=False)
     assert part.result.converged, part.result.status
     plan = extend_plan(problem, part.result.xs, part.result.us, horizon_s=0.09, hold_s=0.06)
-    evaluator = ProblemEvaluator(plan.problem, verbose=False)
+    evaluator = CompiledProblem(plan.problem, verbose=False)
     solve_reference(plan, evaluator, th_stop=1e-10)
     return SimpleNamespace(case=case, problem=problem, plan=plan, evaluator=evaluator)

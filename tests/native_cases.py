@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from rh5opt.cases import load_case
-from rh5opt.evaluator import ProblemEvaluator
+from rh5opt.compiled import CompiledProblem
 from rh5opt.runtime.library import load_library
 
 SHORT = Path(__file__).parent / "data" / "walk-short.toml"
@@ -22,18 +22,18 @@ def _runtime_builds():
     load_library()
 
 
-def short_walk_evaluator(control_bounds: str) -> ProblemEvaluator:
+def short_walk_evaluator(control_bounds: str) -> CompiledProblem:
     case = load_case(SHORT)
     case = dataclasses.replace(case, solver=dataclasses.replace(case.solver,
                                                                 control_bounds=control_bounds))
-    return ProblemEvaluator(case.build(), verbose=False)
+    return CompiledProblem(case.build(), verbose=False)
 
 
 @pytest.fixture(scope="module")
-def effort() -> ProblemEvaluator:
+def effort() -> CompiledProblem:
     return short_walk_evaluator("effort")
 
 
 @pytest.fixture(scope="module")
-def unbounded() -> ProblemEvaluator:
+def unbounded() -> CompiledProblem:
     return short_walk_evaluator("none")

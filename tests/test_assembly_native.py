@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from rh5opt import fallbacks
+from rh5opt.util import fallbacks
 from rh5opt.knots import assembly
 from rh5opt.knots.assembly import _assemble_numpy, assemble
 from rh5opt.runtime import library

@@ -34,8 +34,8 @@ import pytest
 
 from rh5opt.cases import load_case
 from rh5opt.cli import main
-from rh5opt.constrained import ConstrainedEvaluator, constraint_terms
-from rh5opt.evaluator import ProblemEvaluator
+from rh5opt.compiled.constrained import ConstrainedProblem, constraint_terms
+from rh5opt.compiled import CompiledProblem
 from rh5opt.knots import QuadraticBarrier
 from rh5opt.knots.constraints import AugmentedLagrangianResidual
 from rh5opt.solvers.augmented_lagrangian import AugmentedLagrangian
@@ -57,7 +57,7 @@ def guess(problem):
 def solve_hard(case_path, problem=None, max_iter=None):
     case = load_case(case_path)
     problem = problem or case.build()
-    evaluator = ConstrainedEvaluator(problem, verbose=False)
+    evaluator = ConstrainedProblem(problem, verbose=False)
     xs, us = guess(problem)
     solver = AugmentedLagrangian(evaluator, th_stop=case.solver.th_stop)
     return problem, evaluator, solver.solve(xs, us, max_iter=max_iter or case.solver.max_iter,
@@ -77,11 +77,11 @@ def jump():
 @pytest.fixture(scope="module")
 def penalized():
     """The penalized problem's own evaluator (the oracle of the violations), built once."""
-    cache: dict[int, ProblemEvaluator] = {}
+    cache: dict[int, CompiledProblem] = {}
 
     def get(problem):
         if id(problem) not in cache:
-            cache[id(problem)] = ProblemEvaluator(problem, verbose=False)
+            cache[id(problem)] = CompiledProblem(problem, verbose=False)
         return cache[id(problem)]
     return get
 

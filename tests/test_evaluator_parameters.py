@@ -1,4 +1,4 @@
-"""``ProblemEvaluator.set_knot_parameters``: new references take effect at once on every path.
+"""``CompiledProblem.set_knot_parameters``: new references take effect at once on every path.
 
 Oracle: a second evaluator built from a problem whose knot carries the new reference from
 the start (its own compiled call). Costs and derivatives must agree to 1e-12 relative:
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from rh5opt.cases import load_case
-from rh5opt.evaluator import ProblemEvaluator
+from rh5opt.compiled import CompiledProblem
 
 SHORT = Path(__file__).parent / "data" / "walk-short.toml"
 
@@ -30,7 +30,7 @@ def _swing_knot(problem) -> int:
 def test_set_knot_parameters_equals_a_problem_built_with_them(case):
     problem = case.build()
     k = _swing_knot(problem)
-    ev = ProblemEvaluator(problem, verbose=False)
+    ev = CompiledProblem(problem, verbose=False)
     xs = [problem.x0.copy() for _ in range(problem.T + 1)]
     us = problem.quasi_static_controls(xs)
     _, before = ev.calc_knot(k, xs[k], us[k])
@@ -46,7 +46,7 @@ def test_set_knot_parameters_equals_a_problem_built_with_them(case):
     ref = other.knots[k].params["track_right.ref"].copy()
     ref[9:12] += [0.03, -0.02, 0.05]
     other.knots[k].params["track_right.ref"] = ref
-    oracle = ProblemEvaluator(other, verbose=False)
+    oracle = CompiledProblem(other, verbose=False)
 
     _, after = ev.calc_knot(k, xs[k], us[k])
     _, expected = oracle.calc_knot(k, xs[k], us[k])
@@ -61,7 +61,7 @@ def test_set_knot_parameters_equals_a_problem_built_with_them(case):
 
 
 def test_set_knot_parameters_rejects_bad_input(case):
-    ev = ProblemEvaluator(case.build(), verbose=False)
+    ev = CompiledProblem(case.build(), verbose=False)
     k = _swing_knot(ev.problem)
     p = ev.knot_parameters(k)
     with pytest.raises(ValueError, match="takes"):

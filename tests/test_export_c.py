@@ -30,7 +30,7 @@ import pytest
 from rh5opt.cases import Case, load_case
 from rh5opt.cli import main
 from rh5opt.codegen.compiler import find_compiler
-from rh5opt.evaluator import ProblemEvaluator
+from rh5opt.compiled import CompiledProblem
 from rh5opt.export.c_solver import ExportError, export_c
 from rh5opt.solvers import BoxFDDP
 
@@ -67,7 +67,7 @@ def exported(tmp_path_factory) -> Path:
 def python_solve():
     case = load_case(TINY)
     problem = case.build()
-    ev = ProblemEvaluator(problem, verbose=False)
+    ev = CompiledProblem(problem, verbose=False)
     xs = [problem.x0.copy() for _ in range(problem.T + 1)]
     us = problem.quasi_static_controls(xs)
     solver = BoxFDDP(ev, th_stop=case.solver.th_stop, backend="python")

@@ -28,12 +28,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rh5opt import fallbacks
+from rh5opt.util import fallbacks
 from rh5opt.codegen import cache as cache_module
 from rh5opt.codegen.cache import CACHE_DIR_ENV, CacheDirWarning, CacheEntry, usable_cache_dir
 from rh5opt.codegen.compiler import Compiler
-from rh5opt.errors import DiskFullError
-from rh5opt.export.atomic import temporary_target
+from rh5opt.util.errors import DiskFullError
+from rh5opt.util.atomic import temporary_target
 
 TINY = Path(__file__).parent / "data" / "tiny-biped.toml"
 CLI = "import sys; from rh5opt.cli import main; sys.exit(main(sys.argv[1:]))"

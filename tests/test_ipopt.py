@@ -30,7 +30,7 @@ import pinocchio as pin
 import pytest
 
 from rh5opt import load_robot
-from rh5opt.evaluator import ProblemEvaluator
+from rh5opt.compiled import CompiledProblem
 from rh5opt.knots import (
     Contact,
     ContactDynamics,
@@ -112,7 +112,7 @@ def squat_problem(T: int = 15, com=(0.05, 0.0, -0.05), foot_size=(0.12, 0.08)) -
 
 
 def fddp(problem: Problem):
-    ev = ProblemEvaluator(problem, verbose=False)
+    ev = CompiledProblem(problem, verbose=False)
     xs = [problem.x0.copy() for _ in range(problem.T + 1)]
     r = BoxFDDP(ev, th_stop=1e-10).solve(xs, problem.quasi_static_controls(), max_iter=500,
                                          init_reg=0.1)

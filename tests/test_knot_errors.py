@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from rh5opt.knots import evaluate_knot
+
 import dataclasses
 import re
 
@@ -97,7 +99,7 @@ def test_integrator_on_a_knot_without_time_step(robot):
 def test_rk4_knot_has_no_euler_functions(robot):
     knot = _running(robot, _feet(robot), [Cost("u", ControlResidual(), Quadratic())],
                     integrator="rk4")
-    with pytest.raises(ValueError, match=r"integrates with 'rk4'.*KnotModel\.evaluate"):
+    with pytest.raises(ValueError, match=r"integrates with 'rk4'.*evaluate_knot"):
         knot.functions()
     with pytest.raises(ValueError, match="symplectic-Euler knots only, not integrator 'rk4'"):
         knot.nlp_functions()
@@ -138,9 +140,9 @@ def test_evaluate_names_non_finite_entries(robot, euler_knot):
     assert "p has 1 non-finite entry" in msg and f"p[{start + 1}] ('ctrl.ref'[1]) = nan" in msg
     # the same check guards KnotModel.evaluate, also for RK4 knots
     with pytest.raises(ValueError, match=re.escape("u[4] = nan")):
-        knot.evaluate(x, bad_u, p)
+        evaluate_knot(knot, x, bad_u, p)
     with pytest.raises(ValueError, match=re.escape("u[4] = nan")):
-        dataclasses.replace(knot, integrator="rk4").evaluate(x, bad_u, p)
+        evaluate_knot(dataclasses.replace(knot, integrator="rk4"), x, bad_u, p)
 
 
 def test_evaluate_names_wrong_sizes(robot, euler_knot):

@@ -90,9 +90,9 @@ def test_the_horizon_ends_with_the_plans_cost_to_go(tiny) -> None:
     d = ev.difference(plan.xs[e], x)
     expected = plan.Vx[e] @ d + 0.5 * d @ plan.Vxx[e] @ d
     assert horizon.calc_knot(n, x, None)[1] == pytest.approx(expected, rel=1e-12)
-    cost, grad, hess = horizon.terminal.derivatives(x)
+    cost, grad, hess = horizon.cost_to_go.derivatives(x)
     h = 1e-6
-    fd = np.array([(horizon.terminal.cost(ev.integrate(x, h * z)) - horizon.terminal.cost(ev.integrate(x, -h * z)))
+    fd = np.array([(horizon.cost_to_go.cost(ev.integrate(x, h * z)) - horizon.cost_to_go.cost(ev.integrate(x, -h * z)))
                    / (2 * h) for z in np.eye(ev.ndx)])
     np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())
     assert np.abs(plan.Vxx[e]).max() > 0 and np.abs(hess - hess.T).max() < 1e-9 * np.abs(hess).max()

@@ -1,4 +1,5 @@
-"""rh5opt.mpc.native and rh5opt.mpc.cost_to_go: horizon windows solved in one C call.
+"""Horizon windows solved in one C call (rh5opt.solvers.NativeFDDP on a window of the
+compiled problem, bound by rh5opt.compiled.native) and rh5opt.mpc.cost_to_go.
 
 Oracles: the numpy cost-to-go (:class:`rh5opt.mpc.horizon.CostToGo`) for the compiled
 terminal, and the Python box-FDDP loop on the same window for the C solve (iterates,
@@ -29,7 +30,7 @@ def test_the_compiled_cost_to_go_is_the_numpy_one(tiny) -> None:
     the numpy model's at states off the reference, to round-off; ``Vxx`` is that of the
     plan (positive definite here: the factor changes nothing)."""
     from rh5opt.knots.compiled import compile_structures
-    from rh5opt.evaluator import knot_flags
+    from rh5opt.compiled import knot_flags
     from rh5opt.knots import assemble
     from rh5opt.mpc.cost_to_go import cost_to_go_parameters, cost_to_go_structure
     from rh5opt.mpc.horizon import CostToGo
@@ -70,8 +71,7 @@ def test_a_window_solved_in_c_is_the_python_loops_solve(tiny, k0, iterations) ->
     states, controls and gains equal those of box-FDDP's Python loop on the same window
     to 1e-8 (relative)."""
     from rh5opt.mpc.horizon import HorizonProblem
-    from rh5opt.mpc.native import NativeHorizon
-    from rh5opt.solvers import BoxFDDP
+    from rh5opt.solvers import BoxFDDP, NativeFDDP, SolverSettings
 
     plan, ev = tiny
     horizon = HorizonProblem(ev, plan)
@@ -80,8 +80,10 @@ def test_a_window_solved_in_c_is_the_python_loops_solve(tiny, k0, iterations) ->
     horizon.set_window(k0, n, x0)
     xs, us = horizon.guess(None)
     xs[0] = x0.copy()
-    native = NativeHorizon(horizon, {"th_stop": 1e-12}, 1e-9)
-    out, K_c, us_c = native.solve([x.copy() for x in xs], [u.copy() for u in us], iterations)
+    native = NativeFDDP(horizon, SolverSettings(th_stop=1e-12))
+    out = native.solve([x.copy() for x in xs], [u.copy() for u in us], max_iter=iterations,
+                       init_reg=1e-9)
+    K_c, us_c = native.K, out.us
     solver = BoxFDDP(horizon, th_stop=1e-12, backend="python")
     ref = solver.solve(xs, us, max_iter=iterations, is_feasible=False, init_reg=1e-9)
     assert out.iterations == ref.iterations == iterations and out.status == ref.status
@@ -100,18 +102,19 @@ def test_moving_to_a_window_of_another_shape_reuses_the_solver_and_solves_it_ali
     """The run's one C solver, retargeted from one window to a window of other structures
     (in its own workspace), solves that window exactly as a solver made for it."""
     from rh5opt.mpc.horizon import HorizonProblem
-    from rh5opt.mpc.native import NativeHorizon
+    from rh5opt.solvers import NativeFDDP, SolverSettings
 
     plan, ev = tiny
     results = []
     for path in ([0, 2], [2]):
         horizon = HorizonProblem(ev, plan)
-        native = NativeHorizon(horizon, {"th_stop": 1e-12}, 1e-9)
+        horizon.set_window(path[0], plan.knots_for(path[0], 0.09), plan.xs[path[0]])
+        native = NativeFDDP(horizon, SolverSettings(th_stop=1e-12))
         for k0 in path:
             horizon.set_window(k0, plan.knots_for(k0, 0.09), _near(ev, plan.xs[k0], 2e-3, seed=k0))
             xs, us = horizon.guess(None)
-            out, K, us_out = native.solve(xs, us, 2)
-        results.append((out, K, native.shapes))
+            out = native.solve(xs, us, max_iter=2)
+        results.append((out, native.K, native.shapes))
     (a, Ka, shapes_a), (b, Kb, shapes_b) = results
     assert shapes_a == 2 and shapes_b == 1
     assert a.iterations == b.iterations and a.cost == b.cost
@@ -133,7 +136,7 @@ def test_the_controller_applies_the_same_law_with_the_c_and_the_python_solves(ti
         settings = MPCSettings(0.09, 200.0, 2, 0.002, th_stop=1e-12, native=native)
         controller = MPCController(ev, plan, settings, joints, joints, joints, nv - 6, 1e-3)
         controller.start(0.0, plan.xs[0])
-        assert (controller.native is not None) == native
+        assert (controller.c_solver is not None) == native
         seen = []
         for k in range(30):
             t = k * 1e-3
@@ -172,13 +175,15 @@ def test_the_mpc_benchmark_runs_both_horizon_solvers_on_the_same_updates(capsys)
 
 @pytest.mark.filterwarnings("default::rh5opt.runtime.library.NativeFallbackWarning")
 def test_updates_the_python_loop_redoes_or_runs_are_recorded_as_such(tiny, monkeypatch) -> None:
-    """The C path unavailable (planted: NativeHorizon refuses) gives one warning and every
-    update is ``solver="python"``; a window the C solve stops on with a function failure
-    (planted on the first update after the start) is redone by the Python loop, with one warning, and only
-    that update is "python" (the column of ``mpc_updates.csv``)."""
-    from rh5opt.mpc import controller as controller_module
+    """The C path unavailable (planted: the window's C binding refuses) gives one warning
+    and every update is ``solver="python"``; a window the C solve stops on with a function
+    failure (planted on the first update after the start) is redone by the Python
+    reference, with one warning, and only that update is "python" (the column of
+    ``mpc_updates.csv``)."""
+    from rh5opt.compiled import native as binding
     from rh5opt.mpc.controller import MPCController, MPCSettings
     from rh5opt.runtime.library import NativeFallbackWarning, NativeUnavailable
+    from rh5opt.runtime.solver import NativeSolver
 
     plan, ev = tiny
     nq, nv = plan.problem.robot.model.nq, plan.problem.robot.model.nv
@@ -192,30 +197,30 @@ def test_updates_the_python_loop_redoes_or_runs_are_recorded_as_such(tiny, monke
         return [u.solver for u in controller.updates]
 
     settings = MPCSettings(0.09, 200.0, 2, 0.002, th_stop=1e-12)
-    real = controller_module.NativeHorizon
 
     def refuses(*args, **kwargs):
         raise NativeUnavailable("planted: no C horizon here")
 
-    monkeypatch.setattr(controller_module, "NativeHorizon", refuses)
-    controller = MPCController(ev, plan, settings, joints, joints, joints, nv - 6, 1e-3)
-    with pytest.warns(NativeFallbackWarning, match="planted: no C horizon here"):
-        controller.start(0.0, plan.xs[0])
-    assert controller.native is None
-    assert run(controller, 12) == ["python"] * 3
+    with monkeypatch.context() as m:
+        m.setattr(binding.WindowBinding, "__init__", refuses)
+        controller = MPCController(ev, plan, settings, joints, joints, joints, nv - 6, 1e-3)
+        with pytest.warns(NativeFallbackWarning, match="planted: no C horizon here"):
+            controller.start(0.0, plan.xs[0])
+        assert controller.c_solver is None
+        assert run(controller, 12) == ["python"] * 3
 
-    monkeypatch.setattr(controller_module, "NativeHorizon", real)
     controller = MPCController(ev, plan, settings, joints, joints, joints, nv - 6, 1e-3)
     controller.start(0.0, plan.xs[0])
-    solve, calls = controller.native.solve, []
+    assert controller.c_solver is not None
+    solve, calls = NativeSolver.solve, []
 
-    def fails_once(*args):
-        out, K, us = solve(*args)
+    def fails_once(self, *args, **kwargs):
+        out = solve(self, *args, **kwargs)
         calls.append(out.status)
         if len(calls) == 1:  # the first update after the start
-            out = type("Stopped", (), {"status": "function_failure"})()
-        return out, K, us
+            out.status = "function_failure"
+        return out
 
-    monkeypatch.setattr(controller.native, "solve", fails_once)
+    monkeypatch.setattr(NativeSolver, "solve", fails_once)
     with pytest.warns(NativeFallbackWarning, match="stopped with function_failure"):
         assert run(controller, 12) == ["c", "python", "c"]

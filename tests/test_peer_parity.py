@@ -27,7 +27,7 @@ import pytest  # noqa: E402
 crocoddyl = pytest.importorskip("crocoddyl")
 
 from rh5opt.cases import load_case  # noqa: E402
-from rh5opt.evaluator import ProblemEvaluator  # noqa: E402
+from rh5opt.compiled import CompiledProblem  # noqa: E402
 from rh5opt.peers.crocoddyl import (action_model, full_impulse_model,  # noqa: E402
                                     shooting_problem)
 from rh5opt.solvers import BoxFDDP  # noqa: E402
@@ -68,7 +68,7 @@ def jump(request):
     quasi-static guess. The three share their five knot structures, built once."""
     case = load_case(request.param)
     problem = case.build()
-    evaluator = ProblemEvaluator(problem, verbose=False)
+    evaluator = CompiledProblem(problem, verbose=False)
     xs = [problem.x0.copy() for _ in range(problem.T + 1)]
     us = problem.quasi_static_controls(xs)
     result = BoxFDDP(evaluator, th_stop=case.solver.th_stop).solve(

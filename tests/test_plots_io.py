@@ -216,7 +216,7 @@ with warnings.catch_warnings(record=True) as caught:
 report["warnings"] = [str(w.message) for w in caught]
 report["failing"] = sorted(p.name for p in (out / "failing").iterdir())
 
-from rh5opt.fallbacks import FallbackWarning
+from rh5opt.util.fallbacks import FallbackWarning
 
 def warns_in_the_child(figure, out_dir, name):
     if os.getpid() != caller:
@@ -271,7 +271,7 @@ def test_figures_split_over_two_processes_equal_those_drawn_in_one_and_survive_a
 # through a pipe, then waits for a signal; the caller is interrupted once it has read that.
 _INTERRUPTED_SPLIT = """
 import os, signal, sys
-from rh5opt.interrupts import Interrupted, signals_as_interrupts
+from rh5opt.util.interrupts import Interrupted, signals_as_interrupts
 from rh5opt.plots.split import draw_split, fork_usable
 
 assert fork_usable()

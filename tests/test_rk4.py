@@ -20,6 +20,8 @@ Relative error of a quantity: ``max |a - b| / max(1, max |b|)``.
 
 from __future__ import annotations
 
+from rh5opt.knots import evaluate_knot
+
 import dataclasses
 
 import numpy as np
@@ -69,7 +71,7 @@ def test_rk4_knot_equals_crocoddyl(knots, name):
         peer.calcDiff(data, x, u)
         what = f"{name} sample {i}"
         values, der = rk4.evaluate(knot, x, u, p, match_crocoddyl=True)
-        exact_values, exact = knot.evaluate(x, u, p)
+        exact_values, exact = evaluate_knot(knot, x, u, p)
         for label, a, b in (("xnext", values.xnext, data.xnext), ("cost", values.cost, data.cost),
                             ("Fx", der.Fx[0], data.Fx), ("Fu", der.Fu[0], data.Fu),
                             ("Lx", der.Lx[0], data.Lx), ("Lu", der.Lu[0], data.Lu),
@@ -107,7 +109,7 @@ def test_rk4_derivatives_match_finite_differences(knots, name):
     for i in range(N_FD):
         x = random_state(robot, rng)
         u = rng.normal(scale=20.0, size=knot.nu)
-        _, der = knot.evaluate(x, u, p)
+        _, der = evaluate_knot(knot, x, u, p)
         Fz, Lz, _ = central_differences(robot.model, fun, x, u, 1e-5)
         what = f"{name} sample {i}"
         close(der.Fx[0], Fz[:, :knot.ndx], f"{what}: Fx", FD_TOL)

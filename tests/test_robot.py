@@ -20,7 +20,7 @@ import pytest
 import rh5opt
 from rh5opt import load_robot
 from rh5opt.cli import main
-from rh5opt.errors import unknown_name_error
+from rh5opt.util.errors import unknown_name_error
 
 REPO = Path(__file__).resolve().parents[1]
 RH5_DIR = REPO / "robots" / "rh5"

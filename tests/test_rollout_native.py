@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rh5opt.evaluator import ProblemEvaluator
+from rh5opt.compiled import CompiledProblem
 from tests.native_cases import _runtime_builds, effort, unbounded  # noqa: F401  (fixtures)
 from rh5opt.solvers import DDP, FDDP, BoxFDDP
 from rh5opt.solvers.ddp import _ForwardFailure
@@ -37,7 +37,7 @@ SOLVE_RTOL = 1e-9
 pytestmark = pytest.mark.skipif(not compiler_present(), reason="no C compiler here")
 
 
-def _guess(ev: ProblemEvaluator):
+def _guess(ev: CompiledProblem):
     prob = ev.problem
     xs = [prob.x0.copy() for _ in range(prob.T + 1)]
     return xs, prob.quasi_static_controls(xs)
@@ -56,7 +56,6 @@ def _solver_after(cls, ev, iterations: int):
     rollout = solver._rollout
     assert isinstance(rollout, NativeRollout)
     solver._rollout = None
-    solver._whole_problem = None  # the Python loop (the whole C solve: test_solver_whole.py)
     solver.solve(xs, us, max_iter=iterations, init_reg=0.1)
     # solve() ended with the accepted trial; redo the direction at that point.
     solver._compute_direction(True, {"calc_diff": 0.0, "backward": 0.0, "forward": 0.0}, [0, 0])
@@ -139,7 +138,6 @@ def test_whole_solves_take_the_same_iterates(cls, bounds, effort, unbounded):
         xs, us = _guess(ev)
         solver = cls(ev, th_stop=1e-7)
         assert solver._rollout is not None
-        solver._whole_problem = None  # this compares the rollouts (whole: test_solver_whole.py)
         if not native:
             solver._rollout = None
         results.append(solver.solve(xs, us, max_iter=60, init_reg=0.1))

@@ -22,9 +22,9 @@ DELAY = 0.3
 def test_solve_time_counts_solver_construction_and_the_evaluation(tmp_path: Path, monkeypatch,
                                                                    capsys) -> None:
     import rh5opt.solve as solve
-    from rh5opt.evaluator import ProblemEvaluator
+    from rh5opt.compiled import CompiledProblem
 
-    make_solver, evaluate_all = solve._solver, ProblemEvaluator.evaluate_all
+    make_solver, evaluate_all = solve._solver, CompiledProblem.evaluate_all
 
     def slow_solver(*args, **kwargs):
         time.sleep(DELAY)
@@ -35,7 +35,7 @@ def test_solve_time_counts_solver_construction_and_the_evaluation(tmp_path: Path
         return evaluate_all(self, xs, us)
 
     monkeypatch.setattr(solve, "_solver", slow_solver)
-    monkeypatch.setattr(ProblemEvaluator, "evaluate_all", slow_evaluation)
+    monkeypatch.setattr(CompiledProblem, "evaluate_all", slow_evaluation)
     assert main(["solve", str(SHORT), "--out", str(tmp_path), "--quiet", "--no-outputs"]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     times = summary["times_s"]

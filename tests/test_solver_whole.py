@@ -1,6 +1,7 @@
-"""The whole FDDP / box-FDDP solve in one C call (rh5opt.runtime.solver) against the numpy
-reference solvers (``backend="python"``: numpy backward pass, box QP and Python rollout,
-Pinocchio's state geometry), on the shortened W2 case (tests/data/walk-short.toml).
+"""The whole FDDP / box-FDDP solve in one C call (:class:`rh5opt.solvers.NativeFDDP` on
+rh5opt.runtime.solver) against the numpy reference solvers (``backend="python"``: numpy
+backward pass, box QP and Python rollout, Pinocchio's state geometry), on the shortened W2
+case (tests/data/walk-short.toml).
 
 Oracle and tolerances: the reference solvers follow Crocoddyl 3.2 (tests/test_solvers.py).
 The C solve must take the same iterations (count, step lengths, feasibility, status) and
@@ -17,18 +18,18 @@ import threading
 import numpy as np
 import pytest
 
-from rh5opt.evaluator import ProblemEvaluator
+from rh5opt.compiled import CompiledProblem
 from rh5opt.runtime.library import compiler_present
 from rh5opt.runtime.solver import NativeSolver
 from tests.native_cases import _runtime_builds, effort, unbounded  # noqa: F401  (fixtures)
-from rh5opt.solvers import FDDP, BoxFDDP
+from rh5opt.solvers import FDDP, BoxFDDP, NativeFDDP, SolverSettings, make_solver
 
 COST_RTOL = 1e-9
 
 pytestmark = pytest.mark.skipif(not compiler_present(), reason="no C compiler here")
 
 
-def _guess(ev: ProblemEvaluator, gaps: bool = False):
+def _guess(ev: CompiledProblem, gaps: bool = False):
     """``[x0] * (T + 1)`` and quasi-static controls (a rollout, nearly), or with ``gaps``
     joint velocities that make every knot's gap non-zero (FDDP's infeasible branch)."""
     xs = [ev.problem.x0.copy() for _ in range(ev.T + 1)]
@@ -53,8 +54,9 @@ def test_whole_solve_takes_the_reference_iterates(cls, bounds, init_reg, gaps, e
     ev = effort if bounds == "effort" else unbounded
     xs, us = _guess(ev, gaps)
     seen = []
-    native = cls(ev, th_stop=1e-7, callbacks=[seen.append])
-    assert native._whole_problem is not None
+    kind = "box-fddp" if cls is BoxFDDP else "fddp"
+    native = make_solver(ev, SolverSettings(kind=kind, th_stop=1e-7), callbacks=[seen.append])
+    assert isinstance(native, NativeFDDP)  # the factory's choice on a compiled problem
     nat = native.solve(xs, us, max_iter=60, init_reg=init_reg)
     assert "native_solve" in nat.timings  # one C call made the iterations
     reference = cls(ev, th_stop=1e-7, backend="python")
@@ -94,7 +96,7 @@ def test_whole_solve_takes_the_reference_iterates(cls, bounds, init_reg, gaps, e
 
 def test_parameters_set_on_the_problem_reach_the_next_solve(effort):
     xs, us = _guess(effort)
-    solver = BoxFDDP(effort, th_stop=1e-7)
+    solver = NativeFDDP(effort, SolverSettings(th_stop=1e-7))
     before = solver.solve(xs, us, max_iter=3)
     p = effort.knot_parameters(effort.T)
     try:
@@ -107,10 +109,10 @@ def test_parameters_set_on_the_problem_reach_the_next_solve(effort):
     assert abs(after.cost - ref.cost) <= COST_RTOL * abs(ref.cost)
 
 
-def _fresh_solver(ev: ProblemEvaluator) -> NativeSolver:
-    s = BoxFDDP(ev, th_stop=1e-7)
-    return NativeSolver(ev.native_problem(), s._native_settings_for_solve(), s.nus,
-                        s._bounded, s.u_lb, s.u_ub, log_capacity=60)
+def _fresh_solver(ev: CompiledProblem) -> NativeSolver:
+    view = ev.native()
+    return NativeSolver(view, SolverSettings(th_stop=1e-7).runtime_settings(), view.nus,
+                        view.bounded, view.u_lb, view.u_ub, log_capacity=60)
 
 
 def test_nan_in_x0_or_warm_start_is_an_error_status_not_a_crash(effort):
@@ -130,7 +132,7 @@ def test_nan_in_x0_or_warm_start_is_an_error_status_not_a_crash(effort):
         solver.solve(list(xs), [np.zeros(n) for n in solver.nus], is_feasible=False,
                      max_iter=3, init_reg=0.1)
     with pytest.raises(ValueError, match=r"us_init\[0\].*non-finite"):
-        BoxFDDP(effort).solve(None, [np.full(n, np.nan) for n in solver.nus])
+        NativeFDDP(effort).solve(None, [np.full(n, np.nan) for n in solver.nus])
 
 
 def test_two_instances_in_two_threads_equal_each_alone(effort):
@@ -169,13 +171,13 @@ def test_two_lane_derivatives_give_the_one_lane_iterates_bit_for_bit():
     problem = load_case(SHORT).build()
     runs = []
     for threads in (1, 2):
-        ev = ProblemEvaluator(problem, threads=threads, verbose=False)
-        assert ev.native_problem().threads == threads
+        ev = CompiledProblem(problem, threads=threads, verbose=False)
+        assert ev.native().threads == threads
         xs, us = _guess(ev)
-        solver = BoxFDDP(ev, th_stop=1e-7)
+        solver = NativeFDDP(ev, SolverSettings(th_stop=1e-7))
         runs.append((solver.solve(xs, us, max_iter=40), solver))
     (one, s1), (two, s2) = runs
-    assert s2._whole_problem is not None  # the whole C solve, not the Python loop
+    assert "native_solve" in two.timings  # the whole C solve, not the Python loop
     assert one.iterations == two.iterations and one.iterations > 3
     assert [r.cost for r in one.log] == [r.cost for r in two.log]
     assert all(np.array_equal(a, b) for a, b in zip(one.xs, two.xs))

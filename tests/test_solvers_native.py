@@ -29,10 +29,10 @@ import warnings
 import numpy as np
 import pytest
 
-from rh5opt import fallbacks
+from rh5opt.util import fallbacks
 from rh5opt.codegen.compiler import find_compiler
 from rh5opt.solvers import DDP, FDDP, BoxFDDP, KnotDerivatives, solve_box_qp
-from rh5opt.solvers.box_qp import BoxQPFailure
+from rh5opt.solvers.box_qp import BoxQPFailure, solve_box_qp_native
 from rh5opt.solvers.crocoddyl_adapter import CrocoddylProblem
 from rh5opt.solvers.ddp import BackwardFailure
 from rh5opt.runtime import (
@@ -41,7 +41,6 @@ from rh5opt.runtime import (
     NativeUnavailable,
     load_library,
     resolve_backend,
-    solve_box_qp_native,
 )
 from rh5opt.runtime import library as library_module
 from rh5opt.runtime.library import ABI_VERSION, source_text
@@ -497,7 +496,7 @@ def test_knot_functions_drop_march_native_where_the_compiler_rejects_it(monkeypa
     """The knot functions' -march=native is probed; a compiler without it gets -O1 alone,
     with one warning naming the cause and the cost; with it, the tuned flags are used and
     their libraries are keyed by the CPU."""
-    from rh5opt import evaluator
+    from rh5opt.knots import compiled as evaluator
     from rh5opt.codegen import compiler
 
     fallbacks.forget_said()  # (also done before every test: tests/conftest.py)

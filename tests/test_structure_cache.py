@@ -17,7 +17,7 @@ import pytest
 
 from rh5opt.cases import load_case
 from rh5opt.codegen import CACHE_DIR_ENV, cache_dir
-from rh5opt.evaluator import ProblemEvaluator
+from rh5opt.compiled import CompiledProblem
 from rh5opt.knots import KnotModel
 from rh5opt.knots import compiled as structure_cache
 
@@ -45,7 +45,7 @@ def builds(cache, monkeypatch):
     return calls
 
 
-def _evaluate(ev: ProblemEvaluator):
+def _evaluate(ev: CompiledProblem):
     problem = ev.problem
     xs = [problem.x0.copy() for _ in range(problem.T + 1)]
     us = problem.quasi_static_controls(xs)
@@ -54,10 +54,10 @@ def _evaluate(ev: ProblemEvaluator):
 
 def test_a_structure_seen_before_loads_without_building(builds):
     first = load_case(TINY).build()
-    ev1 = ProblemEvaluator(first, verbose=False)   # built here or by an earlier test
+    ev1 = CompiledProblem(first, verbose=False)   # built here or by an earlier test
     builds.clear()
     second = load_case(TINY).build()      # new KnotModel objects, same description
-    ev2 = ProblemEvaluator(second, verbose=False)
+    ev2 = CompiledProblem(second, verbose=False)
     assert builds == []
     d1, d2 = _evaluate(ev1), _evaluate(ev2)
     np.testing.assert_array_equal(d1.cost, d2.cost)
@@ -92,26 +92,26 @@ def test_keys_follow_the_description():
 
 def test_a_changed_structure_is_built_again(builds):
     case = load_case(TINY)
-    ProblemEvaluator(case.build(), verbose=False)
+    CompiledProblem(case.build(), verbose=False)
     builds.clear()
-    ProblemEvaluator(case.set("phases[3].dt", 0.02).build(), verbose=False)
+    CompiledProblem(case.set("phases[3].dt", 0.02).build(), verbose=False)
     # the last double support, and the terminal knot, which takes the last phase's dt
     assert sorted(builds) == ["running", "terminal"]
 
 
 def test_a_damaged_record_or_changed_knot_source_rebuilds(builds, monkeypatch, capfd):
     case = load_case(TINY)
-    ProblemEvaluator(case.build(), verbose=False)
+    CompiledProblem(case.build(), verbose=False)
     builds.clear()
     records = list((cache_dir() / "structures").glob("*.json"))
     assert records
     for record in records:
         record.write_text("{not json")
-    ProblemEvaluator(case.build(), verbose=False)
+    CompiledProblem(case.build(), verbose=False)
     n = len(builds)
     assert n == 4
     builds.clear()
-    ProblemEvaluator(case.build(), verbose=False)     # the records were rewritten
+    CompiledProblem(case.build(), verbose=False)     # the records were rewritten
     assert builds == []
     key = structure_cache.structure_key(case.build().knots[0].structure)
     monkeypatch.setattr(structure_cache, "source_digest", lambda roots: "edited knots/*.py")
@@ -119,7 +119,7 @@ def test_a_damaged_record_or_changed_knot_source_rebuilds(builds, monkeypatch, c
     # new keys: every structure is built again, but code identical to a cached library's
     # is linked to it, not compiled
     capfd.readouterr()
-    ProblemEvaluator(case.build(), verbose=True)
+    CompiledProblem(case.build(), verbose=True)
     assert len(builds) == n
     assert "compiling" not in capfd.readouterr().err
 
@@ -130,7 +130,7 @@ def test_an_undescribable_field_warns_and_builds(builds):
     structure = problem.knots[0].structure
     structure.costs[0].residual.extra = object()  # no way to key this
     with pytest.warns(structure_cache.UnkeyableStructureWarning, match="extra"):
-        ProblemEvaluator(problem, verbose=False)
+        CompiledProblem(problem, verbose=False)
     assert "running" in builds
 
 

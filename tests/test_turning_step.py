@@ -21,6 +21,8 @@ Run time (warm compile cache): ~20 s.
 
 from __future__ import annotations
 
+from rh5opt.knots import evaluate_knot
+
 from pathlib import Path
 
 import numpy as np
@@ -110,7 +112,7 @@ def test_the_turned_knot_equals_crocoddyl(problem):
     for _ in range(4):
         x = random_state(robot, rng)
         u = rng.normal(scale=20.0, size=structure.nu)
-        val, der = structure.evaluate(x, u, p)
+        val, der = evaluate_knot(structure, x, u, p)
         peer.calc(data, x, u)
         peer.calcDiff(data, x, u)
         close(val.cost, data.cost, "cost", 1e-8)

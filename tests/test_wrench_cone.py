@@ -14,6 +14,8 @@ Oracles and tolerances:
 
 from __future__ import annotations
 
+from rh5opt.knots import evaluate_knot
+
 import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
@@ -137,7 +139,7 @@ def test_wrench_cone_knot_equals_crocoddyl(robot, kind):
     for i in range(5):
         x = random_state(robot, rng)
         u = rng.normal(scale=20.0, size=knot.nu)
-        values, der = knot.evaluate(x, u, p)
+        values, der = evaluate_knot(knot, x, u, p)
         compare_with_crocoddyl(knot, values, der, peer, data, x, u, TOL, f"{kind} sample {i}")
         active += sum(values.costs[j] > 0 for j, c in enumerate(knot.costs)
                       if isinstance(c.residual, WrenchConeResidual))
@@ -154,7 +156,7 @@ def test_wrench_cone_knot_matches_finite_differences(robot, kind):
     for i in range(3):
         x = random_state(robot, rng)
         u = rng.normal(scale=20.0, size=knot.nu)
-        values, der = knot.evaluate(x, u, p)
+        values, der = evaluate_knot(knot, x, u, p)
         Fz, Lz, dforces = central_differences(robot.model, fun, x, u, 1e-5)
         close(der.Fz[0], Fz, f"{kind} sample {i}: [Fx Fu]", FD_TOL)
         close(der.Lz[0], Lz, f"{kind} sample {i}: [Lx Lu]", FD_TOL)

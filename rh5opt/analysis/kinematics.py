@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from rh5opt.errors import unknown_name_error
+from rh5opt.util.errors import unknown_name_error
 
 
 @dataclass(frozen=True)

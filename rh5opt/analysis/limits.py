@@ -32,7 +32,7 @@ import numpy as np
 import pinocchio as pin
 
 from rh5opt.analysis.kinematics import split_states
-from rh5opt.errors import unknown_name_error
+from rh5opt.util.errors import unknown_name_error
 from rh5opt.solution import Solution
 
 #: Torque saturation must last longer than this (s) to be flagged "(✓)" (thesis Table 5.4).

@@ -70,11 +70,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run ``rh5opt`` with ``argv`` (default: ``sys.argv[1:]``); return the exit status.
 
     While the subcommand runs, SIGINT and SIGTERM raise
-    :class:`~rh5opt.interrupts.Interrupted` (the previous handlers are restored after):
+    :class:`~rh5opt.util.interrupts.Interrupted` (the previous handlers are restored after):
     the subcommand records the interruption (``summary.json`` of a solve says
     ``"interrupted"``) and the status is 128 + the signal number (130, 143).
     """
-    from rh5opt.interrupts import interruption_of, signals_as_interrupts
+    from rh5opt.util.interrupts import interruption_of, signals_as_interrupts
 
     try:
         parser = build_parser()

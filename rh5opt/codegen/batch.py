@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import casadi
 
-from rh5opt.errors import unknown_name_error
+from rh5opt.util.errors import unknown_name_error
 
 PARALLELIZATIONS = ("serial", "thread")
 

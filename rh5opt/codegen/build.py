@@ -41,7 +41,7 @@ from rh5opt.codegen.compiler import (
     find_compiler,
     machine_fields,
 )
-from rh5opt.fallbacks import FallbackWarning
+from rh5opt.util.fallbacks import FallbackWarning
 
 
 class CodegenWarning(RuntimeWarning):

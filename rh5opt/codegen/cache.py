@@ -21,7 +21,7 @@ the lock. A process killed mid-build (``kill -9``) leaves only such temporaries
 (``.<stem>.*.part``), which the next build of the entry deletes under the lock; a
 library moved into place before its sidecar was written has no (or a disagreeing)
 sidecar and is rebuilt. A write that fails for lack of room (disk full, quota,
-``ulimit -f``) raises :class:`rh5opt.errors.DiskFullError` naming the file.
+``ulimit -f``) raises :class:`rh5opt.util.errors.DiskFullError` naming the file.
 
 The cache directory must be writable (:func:`usable_cache_dir`): one that
 ``$RH5OPT_CACHE_DIR`` names and that cannot be used is an error (the user asked for
@@ -52,7 +52,7 @@ try:  # POSIX only; elsewhere atomic replacement alone keeps readers safe.
 except ImportError:  # pragma: no cover - exercised only on Windows
     fcntl = None  # type: ignore[assignment]
 
-from rh5opt.errors import disk_full_error, no_space
+from rh5opt.util.errors import disk_full_error, no_space
 
 #: Bumped whenever the layout of an entry or the meaning of its key changes.
 CACHE_FORMAT = 1
@@ -190,7 +190,7 @@ def file_sha256(path: Path) -> str:
 def write_atomic(path: Path, data: bytes | str) -> None:
     """Write ``data`` to ``path`` through a temporary file in the same directory.
 
-    Raises :class:`~rh5opt.errors.DiskFullError` (naming ``path``) for lack of room.
+    Raises :class:`~rh5opt.util.errors.DiskFullError` (naming ``path``) for lack of room.
     """
     raw = data.encode() if isinstance(data, str) else data
     try:

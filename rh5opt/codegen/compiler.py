@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from rh5opt.errors import disk_full_error
+from rh5opt.util.errors import disk_full_error
 
 NO_COMPILE_ENV = "RH5OPT_NO_COMPILE"
 
@@ -71,7 +71,7 @@ class Compiler:
 
 def run_compiler(cmd: Sequence[str], output: Path, what: str) -> None:
     """Run the compiler command ``cmd`` that writes ``output`` (``what`` it is, for the
-    message). A failure for lack of room raises :class:`~rh5opt.errors.DiskFullError` naming
+    message). A failure for lack of room raises :class:`~rh5opt.util.errors.DiskFullError` naming
     the folder, like any other failed write; any other failure CompileError with the command
     and the last 30 lines of the compiler's complaint."""
     proc = subprocess.run(list(cmd), check=False, capture_output=True, text=True)

@@ -1,8 +1,8 @@
-"""Files for use outside rh5opt: the 1 kHz trajectory for the robot, atomic writing.
+"""Files for use outside rh5opt: the 1 kHz trajectory for the robot, the C solver.
 
-The names are loaded on first use (PEP 562): ``rh5opt.export.atomic`` is imported by every
-command that writes a file, and importing the trajectory module (SciPy's interpolation,
-~0.4 s) with it delayed the start of each of them.
+The names are loaded on first use (PEP 562): importing the trajectory module (SciPy's
+interpolation, ~0.4 s) delayed the start of every command that imported this package.
+Atomic writing is :mod:`rh5opt.util.atomic`.
 """
 
 from __future__ import annotations
@@ -11,12 +11,10 @@ import importlib
 
 _WHERE = {
     "Resampled": "trajectory",
-    "atomic_output": "atomic",
     "TrajectoryFile": "trajectory",
     "export_trajectory": "trajectory",
     "read_trajectory": "trajectory",
     "resample": "trajectory",
-    "write_text_atomic": "atomic",
     "write_trajectory": "trajectory",
 }
 

@@ -16,7 +16,7 @@ The directory holds everything needed to solve the case without Python, CasADi o
   (``make``, ``make asan``, ``make threads_check``; plain ``cc``, libc and libm only).
 
 Compiler flags follow the Python package's, so that the exported solve takes the same
-iterates: the knot functions ``-O1 -march=native`` (rh5opt.evaluator.KNOT_FLAGS), the
+iterates: the knot functions ``-O1 -march=native`` (rh5opt.knots.compiled.KNOT_FLAGS), the
 manifold ``-O2``, the runtime ``-std=gnu99 -O3 -march=native`` (``make OPT=-O3
 KNOT_OPT=-O1`` for a build that runs on other CPUs of the architecture).
 
@@ -38,15 +38,16 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from rh5opt.export.atomic import write_text_atomic
-from rh5opt.knots.knot import BLOCKS
+from rh5opt.compiled.description import describe
+from rh5opt.compiled.native import manifold_functions
+from rh5opt.util.atomic import write_text_atomic
+from rh5opt.runtime.abi import block_mask
 from rh5opt.runtime.library import SOURCES, source_files
-from rh5opt.runtime.robot_rollout import manifold_functions
 
 _KINDS = {"running": "RH5_KIND_RUNNING", "impulse": "RH5_KIND_IMPULSE",
           "terminal": "RH5_KIND_TERMINAL"}
-KNOT_OPT = "-O1 -march=native"  # rh5opt.evaluator.KNOT_FLAGS
-MANIFOLD_OPT = "-O2"  # rh5opt.runtime.robot_rollout.MANIFOLD_FLAGS
+KNOT_OPT = "-O1 -march=native"  # rh5opt.knots.compiled.KNOT_FLAGS
+MANIFOLD_OPT = "-O2"  # rh5opt.compiled.native.MANIFOLD_FLAGS
 RUNTIME_OPT = "-O3 -march=native"  # rh5opt.runtime.library.FLAG_CHOICES[0]
 
 
@@ -141,17 +142,14 @@ def export_c(case_name, out_dir: str | os.PathLike, *, max_iter: int | None = No
         raise ExportError(f"--out {str(out)!r} exists and is not a directory")
     out.mkdir(parents=True, exist_ok=True)
 
-    robot = problem.robot
-    nq, nv = robot.nq, robot.nv
-    nx, ndx, T = nq + nv, 2 * nv, problem.T
-    by_structure: dict[int, list[int]] = {}
-    for i, k in enumerate(knots):
-        by_structure.setdefault(id(k.structure), []).append(i)
+    # the problem as data: what the compiled problem and its C binding read too
+    d = describe(problem)
+    nq, nv = d.nq, d.nv
+    nx, ndx, T = d.nx, d.ndx, d.T
     files: dict[str, str] = {}
-    structures, structure_of = [], [0] * (T + 1)
+    structures = []
     knot_files: list[str] = []
-    for si, ids in enumerate(by_structure.values()):
-        s = knots[ids[0]].structure
+    for si, (s, rows) in enumerate(zip(d.structures, d.params)):
         F = s.functions()
         names = {}
         for role, f in (("calc", F.calc), ("diff", F.diff)):
@@ -159,22 +157,21 @@ def export_c(case_name, out_dir: str | os.PathLike, *, max_iter: int | None = No
             files[f"{name}.c"] = _generate(f, name)
             knot_files.append(f"{name}.c")
             names[role] = (name, f)
-        mask = sum(1 << BLOCKS.index(b) for b in F.blocks)
-        structures.append((names, F, mask, int(knots[ids[0]].parameter_vector().size)))
-        for t in ids:
-            structure_of[t] = si
-    integrate, difference = manifold_functions(robot.model, nq, nv)
+        structures.append((names, F, block_mask(F.blocks), int(rows.shape[1])))
+    structure_of = [int(i) for i in d.structure_of]
+    integrate, difference = manifold_functions(problem.robot.model, nq, nv)
     manifold = {}
     for f in (integrate, difference):
         g = _densified(f, f.name())
         files[f"{f.name()}.c"] = _generate(g, f.name())
         manifold[f.name()] = g
 
-    params = [k.parameter_vector() for k in knots]
-    nus = [k.structure.nu for k in problem.knots]
-    u_lb, u_ub = problem.control_limits()
-    bounded = [lb is not None and ub is not None and bool(np.isfinite(lb).any())
-               and bool(np.isfinite(ub).any()) for lb, ub in zip(u_lb, u_ub)]
+    params: list = [None] * (T + 1)
+    for ids, rows in zip(d.knots_of, d.params):
+        for t, row in zip(ids, rows):
+            params[int(t)] = row
+    nus, u_lb, u_ub = d.nus, d.u_lb, d.u_ub
+    bounded = list(d.bounded)
     if case.solver.name == "fddp":
         bounded = [False] * T
     lb = np.concatenate([np.asarray(u_lb[t], float) if bounded[t] else np.zeros(nus[t])

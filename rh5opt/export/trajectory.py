@@ -64,9 +64,9 @@ import pinocchio as pin
 from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation, RotationSpline
 
-from rh5opt.export.atomic import atomic_output
+from rh5opt.util.atomic import atomic_output
 
-if TYPE_CHECKING:  # rh5opt.solution imports rh5opt.export.atomic: no import cycle at run time
+if TYPE_CHECKING:  # rh5opt.solution imports rh5opt.util.atomic: no import cycle at run time
     from rh5opt.solution import Solution
 
 #: Sampling rate of the robot's trajectory file, Hz.

@@ -5,6 +5,7 @@ from .costs import Cost, Linear, Quadratic, QuadraticBarrier, WeightedQuadratic
 from .dynamics import ContactDynamics, ImpulseDynamics
 from .knot import KnotFunctions, KnotModel
 from .assembly import Derivatives, KnotValues, assemble, evaluate
+from .evaluation import evaluate_knot
 from .residuals import (CoMPositionResidual, ContactForceResidual, ControlResidual, CoPResidual,
                         FramePlacementResidual, FrameRotationResidual, FrameTranslationResidual,
                         FrameVelocityResidual, FrictionConeResidual, StateResidual,
@@ -13,7 +14,7 @@ from .residuals import (CoMPositionResidual, ContactForceResidual, ControlResidu
 __all__ = [
     "Contact", "Cost", "Linear", "Quadratic", "QuadraticBarrier", "WeightedQuadratic", "ContactDynamics",
     "ImpulseDynamics", "KnotFunctions", "KnotModel", "Derivatives", "KnotValues", "assemble",
-    "evaluate", "CoMPositionResidual",
+    "evaluate", "evaluate_knot", "CoMPositionResidual",
     "ContactForceResidual", "ControlResidual", "CoPResidual", "FramePlacementResidual",
     "FrameRotationResidual", "FrameTranslationResidual", "FrameVelocityResidual",
     "FrictionConeResidual", "StateResidual", "TangentLinearResidual", "WrenchConeResidual", "cop_matrix",

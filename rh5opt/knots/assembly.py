@@ -135,7 +135,7 @@ def assemble(F: KnotFunctions, blocks: dict[str, np.ndarray],
     if backend is None and F.kind == "terminal":
         backend = "numpy"  # nothing to solve: a copy and a scaling, cheaper without the call
     if backend not in (None, *ASSEMBLY_BACKENDS):
-        from rh5opt.errors import unknown_name_error
+        from rh5opt.util.errors import unknown_name_error
 
         raise unknown_name_error("assembly backend", backend, ASSEMBLY_BACKENDS)
     if backend != "numpy":
@@ -154,7 +154,7 @@ def assemble(F: KnotFunctions, blocks: dict[str, np.ndarray],
                           "Pass backend='numpy' to choose it explicitly.")
         if ok:
             try:
-                return assemble_native(F, blocks)
+                return Derivatives(*assemble_native(F, blocks))
             except AssemblyFailure as exc:
                 warn_once(f"assembly-failure:{F.kind}:{F.nv}:{F.nc}:{F.nu}",
                           f"rh5opt: the compiled knot assembly could not factor a "

@@ -45,14 +45,41 @@ import pinocchio as pin
 
 from ..codegen import compile_functions
 from ..codegen.build import function_signature, load_cached
+from ..codegen.compiler import TUNE_FLAG, find_compiler, flags_error
 from ..codegen.cache import (compute_key, file_lock, remove_temporaries, usable_cache_dir,
                              write_atomic)
 from ..codegen.sources import module_file, source_digest
-from ..fallbacks import FallbackWarning
+from ..util.fallbacks import FallbackWarning
 from .context import ParamLayout
 from .knot import KnotFunctions, KnotModel
 
 #: Bumped when the record's layout or the key's fields change.
+#: Compiler flags for knot functions. ``-O1`` compiles a 70k-instruction knot function in
+#: ~8 s where ``-O2`` takes ~55 s, and ran as fast within the noise of this machine
+#: (30–35 µs per W2 double-support derivative evaluation either way). ``-march=native``
+#: (AVX2/AVX-512, FMA) makes the J2 solve ~10 % faster at the same compile time (0.95 vs
+#: 1.06 s, same iterates to the last printed digit); its libraries are keyed by the CPU.
+KNOT_FLAGS = ("-O1", TUNE_FLAG)
+#: What :func:`knot_flags` falls back to where the compiler rejects ``-march=native``.
+PORTABLE_KNOT_FLAGS = ("-O1",)
+
+
+def knot_flags() -> tuple[str, ...]:
+    """:data:`KNOT_FLAGS` if the compiler accepts them, else :data:`PORTABLE_KNOT_FLAGS`
+    (with a warning, once, of what that costs)."""
+    cc, _ = find_compiler()
+    if cc is None:  # no compiling at all: the interpreter's own warning says so
+        return KNOT_FLAGS
+    error = flags_error(cc, KNOT_FLAGS)
+    if error is None:
+        return KNOT_FLAGS
+    from ..runtime.library import warn_once
+
+    warn_once("knot-march", f"rh5opt: knot functions are compiled without {TUNE_FLAG} "
+              f"({cc.identity.split(' | ')[0]}: {error}); they run ~10 % slower")
+    return PORTABLE_KNOT_FLAGS
+
+
 RECORD_FORMAT = 1
 _SUBDIR = "structures"
 

@@ -31,6 +31,7 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
+from ..runtime.abi import BLOCKS as ABI_BLOCKS
 from ..symbolic.liegroup import d_integrate, integrate
 from .context import KnotContext, ParamLayout
 from .costs import Cost
@@ -39,8 +40,9 @@ from .dynamics import ContactDynamics, ImpulseDynamics
 KINDS = ("running", "impulse", "terminal")
 INTEGRATORS = ("euler", "rk4")
 
-#: Blocks that ``diff`` may output, in this order; ``KnotFunctions.blocks`` names those present.
-BLOCKS = ("M", "J", "dr", "Jq_int", "Jv_int", "g_z", "g_d", "H_zz", "H_zd", "H_dd")
+#: Blocks that ``diff`` may output, in the runtime ABI's order; ``KnotFunctions.blocks``
+#: names those present.
+BLOCKS = ABI_BLOCKS
 
 
 @dataclass
@@ -101,7 +103,7 @@ class KnotModel:
     _compiled: KnotFunctions | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self):
-        from ..errors import unknown_name_error
+        from ..util.errors import unknown_name_error
 
         if self.kind not in KINDS:
             raise unknown_name_error("knot kind", self.kind, KINDS)
@@ -154,7 +156,7 @@ class KnotModel:
         if self.kind == "running" and self.integrator != "euler":
             raise ValueError(
                 f"KnotModel.functions() builds symplectic-Euler knots; this knot integrates with "
-                f"{self.integrator!r}: evaluate it with KnotModel.evaluate(x, u, p) (numeric, "
+                f"{self.integrator!r}: evaluate it with rh5opt.knots.evaluate_knot(structure, x, u, p) (numeric, "
                 "rh5opt.knots.rk4), whose stage functions are KnotModel.stage_functions()")
         return self._built()
 
@@ -170,20 +172,6 @@ class KnotModel:
         if self.kind != "running":
             raise ValueError(f"a {self.kind} knot has no integrator stages")
         return self._built()
-
-    def evaluate(self, x, u, p):
-        """``(KnotValues, Derivatives)`` of one knot at ``(x, u, p)``, for any integrator.
-
-        Euler, impulse and terminal knots go through :func:`rh5opt.knots.assembly.evaluate`,
-        Runge-Kutta knots through :func:`rh5opt.knots.rk4.evaluate`.
-        """
-        if self.kind == "running" and self.integrator == "rk4":
-            from .rk4 import evaluate as rk4_evaluate
-
-            return rk4_evaluate(self, x, u, p)
-        from .assembly import evaluate
-
-        return evaluate(self.functions(), x, u, p)
 
     def use_compiled(self, functions: KnotFunctions) -> None:
         """Adopt compiled functions loaded for this structure (by
@@ -342,7 +330,7 @@ class KnotModel:
         if overrides:
             unknown = set(overrides) - set(layout.slots)
             if unknown:
-                from ..errors import unknown_name_error
+                from ..util.errors import unknown_name_error
 
                 raise unknown_name_error("knot parameter", sorted(unknown)[0], layout.slots)
             values.update(overrides)

@@ -257,7 +257,7 @@ class _ContactResidual(Residual):
 
     def validate(self, model, contacts):
         if self.contact not in contacts:
-            from ..errors import unknown_name_error
+            from ..util.errors import unknown_name_error
 
             raise unknown_name_error("contact", self.contact, contacts,
                                      context=f"this knot (a {type(self).__name__})")

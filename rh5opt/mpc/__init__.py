@@ -12,7 +12,7 @@ Layout: :mod:`~rh5opt.mpc.horizon` (the plan with its hold knots, the horizon pr
 :mod:`rh5opt.cli.mpc` (``rh5opt mpc``).
 """
 
-from rh5opt.lazy import lazy_getattr, make_callable
+from rh5opt.util.lazy import lazy_getattr, make_callable
 
 _EXPORTS = {"mpc": "rh5opt.mpc.run", "MPCResult": "rh5opt.mpc.run", "MPC_KEYS": "rh5opt.mpc.run",
             "Policy": "rh5opt.mpc.policy", "DelayRule": "rh5opt.mpc.policy",

@@ -12,11 +12,12 @@ The solve's trajectory and the gains of its last backward pass make the next
 the previous policy in force and is counted.
 
 The first solve is made before the simulation starts, from the initial state (the robot
-stands still until then), and takes effect at once. The window is solved in one C call
-(:mod:`rh5opt.mpc.native`, one solver per run, re-initialized when the window's shape
-changes); where that cannot be built, or a C solve stops on a function or KKT failure, by
-box-FDDP's Python loop over the compiled knots, one solver object kept per pattern of
-control sizes along the horizon (impulse knots have none).
+stands still until then), and takes effect at once. The window is solved by the solver
+:func:`rh5opt.solvers.make_solver` gives for it: in one C call
+(:class:`~rh5opt.solvers.NativeFDDP`, one solver per run, re-initialized in its own
+workspace when the window's sequence of structures changes); where the C view cannot be
+built, by box-FDDP's Python reference, one solver object kept per pattern of control sizes
+along the horizon (impulse knots have none).
 """
 
 from __future__ import annotations
@@ -26,12 +27,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rh5opt.evaluator import ProblemEvaluator
+from rh5opt.compiled import CompiledProblem
 from rh5opt.mpc.horizon import HorizonProblem, MPCPlan
-from rh5opt.mpc.native import NativeHorizon
 from rh5opt.mpc.policy import DelayRule, Policy, next_tick
-from rh5opt.runtime.library import NativeUnavailable, warn_once
-from rh5opt.solvers import BoxFDDP
+from rh5opt.solvers import SolverSettings, make_solver
 
 
 @dataclass
@@ -39,8 +38,9 @@ class Update:
     """One update: when it was measured and took effect, its window and its solve.
 
     ``solver`` is which solver ran the window: ``"c"`` (the whole solve in one C call,
-    :class:`~rh5opt.mpc.native.NativeHorizon`) or ``"python"`` (BoxFDDP's Python loop, where
-    the C path is off, unavailable, or failed on this window and the loop redid it).
+    :class:`~rh5opt.solvers.NativeFDDP`) or ``"python"`` (box-FDDP's Python reference,
+    where the C path is off, unavailable, or failed on this window and the reference redid
+    it).
     """
 
     measured_at: float
@@ -76,13 +76,17 @@ class MPCSettings:
     delay: float | str = "measured"
     th_stop: float = 1e-7
     solver_options: dict = field(default_factory=dict)
-    native: bool = True  # solve windows in C (rh5opt.mpc.native) where it can be built
+    native: bool = True  # solve windows in C (rh5opt.solvers.NativeFDDP) where it can be built
+
+    def solver_settings(self) -> SolverSettings:
+        """The box-FDDP settings of every window solve."""
+        return SolverSettings(kind="box-fddp", th_stop=self.th_stop).replace(**self.solver_options)
 
 
 class MPCController:
     """Updates and feedback law for one run (see the module docstring)."""
 
-    def __init__(self, evaluator: ProblemEvaluator, plan: MPCPlan, settings: MPCSettings,
+    def __init__(self, evaluator: CompiledProblem, plan: MPCPlan, settings: MPCSettings,
                  planned_q: np.ndarray, planned_v: np.ndarray, planned_tau: np.ndarray,
                  n_joints: int, sim_step: float, footholds=None) -> None:
         """``planned_q``/``planned_v``: indices of the plan's joints in the simulated
@@ -101,8 +105,9 @@ class MPCController:
         self._tau_index = np.asarray(planned_tau, dtype=int)
         self._tau = np.zeros(n_joints)
         self._nq = plan.problem.robot.model.nq
-        self._solvers: dict[tuple, BoxFDDP] = {}
-        self.native: NativeHorizon | None = None
+        self._solvers: dict[tuple, object] = {}  # Python reference solvers, by window shape
+        self.c_solver = None  # the run's C solver (NativeFDDP) once the first solve made it
+        self._c_tried = False
         self._previous: tuple | None = None
         self.updates: list[Update] = []
         self.failed = 0
@@ -116,13 +121,23 @@ class MPCController:
         return np.concatenate([q[self._q_index], v[self._v_index]])
 
     # -- updates -------------------------------------------------------------------------
-    def _solver(self) -> BoxFDDP:
+    def _solver(self):
+        """The solver of the current window: the run's C solver where it can be had, else
+        the Python reference of the window's shape."""
+        settings = self.settings.solver_settings()
+        if not self._c_tried:
+            self._c_tried = True
+            if self.settings.native:
+                solver = make_solver(self.horizon, settings)
+                if solver.implementation == "c":
+                    self.c_solver = solver
+        if self.c_solver is not None:
+            return self.c_solver
         key = (self.horizon.T, tuple(self.horizon.nus))
         solver = self._solvers.get(key)
         if solver is None:
-            solver = BoxFDDP(self.horizon, th_stop=self.settings.th_stop, **self.settings.solver_options)
+            solver = make_solver(self.horizon, settings, implementation="python")
             self._solvers[key] = solver
-        solver.x0 = self.horizon.x0.copy()
         return solver
 
     def solve_at(self, t: float, x: np.ndarray) -> tuple[Policy | None, Update]:
@@ -136,15 +151,14 @@ class MPCController:
             self.footholds.update(t, x, k0, n)
         self.horizon.set_window(k0, n, x)
         xs, us = self.horizon.guess(self._previous)
-        solved = self._solve_native(xs, us) if self.native is not None else None
-        solver_name = "c" if solved is not None else "python"
-        if solved is None:
-            solver = self._solver()
-            result = solver.solve(xs, us, max_iter=self.settings.max_iter, is_feasible=False,
-                                  init_reg=solver.reg_min)
-            solved = (result.status, result.iterations, float(result.cost), float(result.stop),
-                      result.xs, result.us, solver.K)
-        status, iterations, cost, stop, xs_out, us_out, gains = solved
+        solver = self._solver()
+        result = solver.solve(xs, us, max_iter=self.settings.max_iter, is_feasible=False,
+                              init_reg=solver.reg_min)
+        # a C solve redone by the reference (a KKT or function failure) reports no C time
+        solver_name = "c" if "native_solve" in result.timings else "python"
+        status, iterations, cost, stop = (result.status, result.iterations, float(result.cost),
+                                          float(result.stop))
+        xs_out, us_out, gains = result.xs, result.us, solver.K
         ok = status != "nan" and all(np.all(np.isfinite(u)) for u in us_out)
         policy = None
         if ok:
@@ -155,29 +169,6 @@ class MPCController:
         elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
         record = Update(t, t, k0, n, iterations, elapsed, cpu, status, cost, stop, ok, solver_name)
         return policy, record
-
-    def _solve_native(self, xs, us):
-        """The window solved in C, or None where the C solve could not run it (a function
-        or KKT failure: the Python loop redoes it)."""
-        out, K, us_out = self.native.solve(xs, us, self.settings.max_iter)
-        if out.status in ("assembly_failure", "function_failure"):
-            warn_once(f"mpc-native:{out.status}",
-                      f"rh5opt: the C horizon solve stopped with {out.status}; that update is redone "
-                      "by the Python loop (the C attempt's time plus ~1.3-1.4x that of a C solve)")
-            return None
-        return out.status, out.iterations, out.cost, out.stop, list(out.xs), us_out, K
-
-    def _start_native(self) -> None:
-        from rh5opt.solvers.ddp import REG_MIN
-
-        options = dict(self.settings.solver_options)
-        reg_min = options.get("reg_min", REG_MIN)
-        try:
-            self.native = NativeHorizon(self.horizon, {"th_stop": self.settings.th_stop, **options}, reg_min)
-        except NativeUnavailable as exc:
-            warn_once(f"mpc-native:{exc}", f"rh5opt: the MPC's horizon solves run the Python loop "
-                      f"over the compiled knots ({exc}), ~1.3-1.4x slower per update than in C (W2, J2)")
-            self.native = None
 
     def max_knots(self) -> int:
         """The most knots with dynamics a horizon of the plan holds."""
@@ -193,8 +184,6 @@ class MPCController:
         """Build the horizon's maps, then the first solve, before the clock starts: in
         force at once."""
         self.horizon.prepare(self.max_knots())
-        if self.settings.native:
-            self._start_native()
         policy, record = self.solve_at(t0, x0)
         if policy is None:
             raise RuntimeError(f"the first MPC solve failed ({record.status})")

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from rh5opt.evaluator import ProblemEvaluator
+from rh5opt.compiled import CompiledProblem
 from rh5opt.mpc.horizon import MPCPlan
 from rh5opt.phases import FEET
 
@@ -117,7 +117,7 @@ class FootholdAdaptation:
     the steps. ``steps`` records what was done.
     """
 
-    def __init__(self, evaluator: ProblemEvaluator, plan: MPCPlan, rule: FootholdRule = FootholdRule()) -> None:
+    def __init__(self, evaluator: CompiledProblem, plan: MPCPlan, rule: FootholdRule = FootholdRule()) -> None:
         self.evaluator, self.plan, self.rule = evaluator, plan, rule
         robot = plan.problem.robot
         if rule.cop_margin is not None:

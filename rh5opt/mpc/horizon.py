@@ -23,12 +23,12 @@ so that, started from the reference state, the horizon's optimum is the referenc
 cost drifts along the directions W2's costs leave free (the base height, the posture).
 It starts from the measured state.
 
-Every horizon evaluates the compiled functions of the plan's evaluator: its one-knot value
-and derivative functions, mapped over the window's knots of each structure (a CasADi map
-of a compiled function: a loop in C, no compilation; one map per structure and knot count,
-kept). The terminal model is numpy here; the C solve of a window
-(:mod:`rh5opt.mpc.native`) uses its compiled twin (:mod:`rh5opt.mpc.cost_to_go`), tested
-equal. Nothing is compiled per update.
+Every horizon is a window of the plan's compiled problem
+(:class:`~rh5opt.compiled.window.CompiledWindow`: its one-knot value and derivative
+functions mapped over the window's knots of each structure, no compilation per update)
+whose terminal is the compiled cost-to-go (:mod:`rh5opt.mpc.cost_to_go`); the numpy
+:class:`CostToGo` is its oracle, tested equal. Any solver runs it, in C where the plan's
+problem is native (:func:`rh5opt.solvers.make_solver`).
 """
 
 from __future__ import annotations
@@ -39,11 +39,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pinocchio as pin
 
-from rh5opt.codegen import CompiledFunction
-from rh5opt.evaluator import ProblemEvaluator
-from rh5opt.knots import assemble
+from rh5opt.compiled import CompiledProblem, CompiledWindow
+from rh5opt.mpc.cost_to_go import cost_to_go_parameters, cost_to_go_structure
 from rh5opt.problem import Knot, Problem
-from rh5opt.solvers.problem import KnotDerivatives
 
 #: Phase name of the knots appended after the motion.
 HOLD_PHASE = "hold"
@@ -126,14 +124,14 @@ def extend_plan(problem: Problem, xs, us, horizon_s: float, hold_s: float) -> MP
     return MPCPlan(extended, ref_xs, ref_us, extended.times, problem.T, end)
 
 
-def solve_reference(plan: MPCPlan, evaluator: ProblemEvaluator, *, th_stop: float,
+def solve_reference(plan: MPCPlan, evaluator: CompiledProblem, *, th_stop: float,
                     max_iter: int = 200):
     """Solve the continued plan from its guess (see the module docstring); sets the plan's
     ``xs``, ``us``, ``Vx``, ``Vxx``. Returns the solve's result; ValueError if it did not
     converge."""
-    from rh5opt.solvers import BoxFDDP
+    from rh5opt.solvers import SolverSettings, make_solver
 
-    solver = BoxFDDP(evaluator, th_stop=th_stop)
+    solver = make_solver(evaluator, SolverSettings(kind="box-fddp", th_stop=th_stop))
     result = solver.solve(plan.xs, plan.us, max_iter=max_iter, init_reg=1e-9)
     if not result.converged:
         raise ValueError(f"the plan continued by its hold knots did not converge ({result.status}: "
@@ -170,58 +168,43 @@ class CostToGo:
         return float(self.Vx @ d + 0.5 * d @ self.Vxx @ d), J.T @ g, J.T @ self.Vxx @ J
 
 
-class HorizonProblem:
-    """The knots ``k0 .. k0+N-1`` of the plan and a terminal knot, from a measured state
-    (see the module docstring). Implements :class:`~rh5opt.solvers.problem.KnotProblem`;
-    :meth:`set_window` moves it."""
+class HorizonProblem(CompiledWindow):
+    """The window of the plan's knots ``k0 .. k0+N-1`` ended by the plan's cost-to-go at
+    ``k0+N``, from a measured state (see the module docstring): a
+    :class:`~rh5opt.compiled.window.CompiledWindow` of the plan's compiled problem (so a
+    :class:`~rh5opt.solvers.problem.KnotProblem`, native like it) whose terminal is the
+    compiled cost-to-go (:mod:`rh5opt.mpc.cost_to_go`). :meth:`set_window` moves it;
+    ``cost_to_go`` is the numpy model of the current terminal (the compiled one's oracle)."""
 
-    def __init__(self, evaluator: ProblemEvaluator, plan: MPCPlan) -> None:
+    def __init__(self, evaluator: CompiledProblem, plan: MPCPlan) -> None:
         if evaluator.problem is not plan.problem:
             raise ValueError("the evaluator must be the one of the plan's (extended) problem")
-        self.evaluator = evaluator
-        self.plan = plan
-        self.nx, self.ndx = evaluator.nx, evaluator.ndx
         if plan.Vx is None or plan.Vxx is None:
             raise ValueError("the plan has no cost-to-go: run solve_reference first")
+        super().__init__(evaluator, cost_to_go_structure(plan.problem.terminal.structure))
+        self.evaluator = evaluator
+        self.plan = plan
         self.model = plan.problem.robot.model
-        self.terminal: CostToGo | None = None
-        self._maps: dict[tuple[int, int], tuple[CompiledFunction, CompiledFunction]] = {}
-        self._empty = np.zeros(0)
-        self.k0, self.T = 0, 0
         self.x0 = plan.xs[0].copy()
-        self.nus: list[int] = []
-        self.u_lb: list = []
-        self.u_ub: list = []
-        self._rows: list[tuple] = []
+        self.cost_to_go: CostToGo | None = None
+        self._ends: dict[int, np.ndarray] = {}
+
+    def _end_parameters(self, e: int) -> np.ndarray:
+        p = self._ends.get(e)
+        if p is None:
+            plan = self.plan
+            p = cost_to_go_parameters(self.terminal_structure, plan.xs[e], plan.Vx[e], plan.Vxx[e])
+            self._ends[e] = p
+        return p
 
     # -- the window ----------------------------------------------------------------------
     def set_window(self, k0: int, n: int, x0: np.ndarray) -> None:
         """Knots ``k0 .. k0+n-1`` of the plan, the cost-to-go of knot ``k0+n`` as the
         terminal, starting from ``x0``."""
-        ev = self.evaluator
-        if not (0 <= k0 and n >= 1 and k0 + n <= ev.T):
-            raise ValueError(f"a horizon of {n} knots from knot {k0} does not fit the plan's "
-                             f"{ev.T} knots")
-        self.k0, self.T = int(k0), int(n)
-        self.x0 = np.array(x0, dtype=float)
-        self.nus = [int(ev.nus[k0 + i]) for i in range(n)]
-        self.u_lb = [ev.u_lb[k0 + i] for i in range(n)]
-        self.u_ub = [ev.u_ub[k0 + i] for i in range(n)]
-        e = k0 + n
-        self.terminal = CostToGo(self.model, self.plan.xs[e], self.plan.Vx[e], self.plan.Vxx[e])
-        # per structure group: (group, horizon positions, plan rows in the group)
-        rows = []
-        where = [ev.knot_group(k) for k in range(k0, k0 + n)]
-        for gi, g in enumerate(ev.groups):
-            positions = [i for i, (group, _) in enumerate(where) if group == gi]
-            if positions:
-                rows.append((gi, g, np.array(positions), np.array([where[i][1] for i in positions])))
-        self._rows = rows
-        self.structure_of = [group for group, _ in where]
-
-    def plan_index(self, i: int) -> int:
-        """The plan knot of horizon knot ``i`` (``i == T``: the knot whose cost-to-go ends it)."""
-        return self.k0 + i
+        self.move(k0, n, x0, None)
+        e = self.k0 + self.T
+        self.set_terminal_parameters(self._end_parameters(e))
+        self.cost_to_go = CostToGo(self.model, self.plan.xs[e], self.plan.Vx[e], self.plan.Vxx[e])
 
     def guess(self, previous: tuple | None = None) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """The warm start: ``previous = (k0, xs, us)`` of the last solve shifted to this
@@ -239,99 +222,3 @@ class HorizonProblem:
                     us[i] = np.array(us_prev[j], dtype=float)
         xs[0] = self.x0.copy()
         return xs, us
-
-    # -- the KnotProblem protocol ----------------------------------------------------------
-    def integrate(self, x, dx):
-        return self.evaluator.integrate(x, dx)
-
-    def difference(self, x0, x1):
-        return self.evaluator.difference(x0, x1)
-
-    def calc_knot(self, k, x, u):
-        if k == self.T:
-            return None, self.terminal.cost(x)
-        return self.evaluator.calc_knot(self.k0 + k, x, u)
-
-    def _bucket(self, g, m: int) -> int:
-        """The map size that evaluates ``m`` knots of group ``g``: the next power of two,
-        at most the group's size (CasADi takes ~1.5 ms per knot to build a map of the
-        derivative function, so sizes are few and kept; the padding rows cost at most
-        as much as the rows asked for)."""
-        return min(1 << (m - 1).bit_length(), len(g.indices))
-
-    def _mapped(self, gi: int, g, b: int) -> tuple[CompiledFunction, CompiledFunction]:
-        key = (gi, b)
-        if key not in self._maps:
-            calc, diff = g.base
-            self._maps[key] = (CompiledFunction(calc.map(b, "serial"), batch=b),
-                               CompiledFunction(diff.map(b, "serial"), batch=b))
-        return self._maps[key]
-
-    def prepare(self, max_knots: int) -> None:
-        """Build every map a horizon of up to ``max_knots`` knots can need (before the
-        clock starts, so that no update pays for it)."""
-        for gi, g in enumerate(self.evaluator.groups):
-            if g.structure.kind == "terminal":
-                continue
-            m = 1
-            while m <= min(max_knots, len(g.indices)):
-                self._mapped(gi, g, self._bucket(g, m))
-                m *= 2
-            self._mapped(gi, g, self._bucket(g, min(max_knots, len(g.indices))))
-
-    @staticmethod
-    def _pad(a: np.ndarray, b: int) -> np.ndarray:
-        """``a`` with its first row repeated to ``b`` rows."""
-        if a.shape[0] == b:
-            return a
-        return np.concatenate([a, np.broadcast_to(a[:1], (b - a.shape[0], *a.shape[1:]))])
-
-    def _stack(self, g, positions, xs, us):
-        X = np.array([xs[i] for i in positions])
-        U = np.array([us[i] for i in positions]).reshape(len(positions), g.structure.nu)
-        return X, U
-
-    def calc_all(self, xs, us):
-        xnexts: list = [None] * self.T
-        costs = np.zeros(self.T + 1)
-        for gi, g, positions, rows in self._rows:
-            X, U = self._stack(g, positions, xs, us)
-            m = len(positions)
-            b = self._bucket(g, m)
-            calc, _ = self._mapped(gi, g, b)
-            out = calc(self._pad(X, b), self._pad(U, b), self._pad(g.params[rows], b))
-            costs[positions] = out[1].reshape(-1)[:m]
-            for r, i in enumerate(positions):
-                xnexts[i] = out[0][r].copy()
-        costs[self.T] = self.terminal.cost(xs[self.T])
-        return xnexts, costs
-
-    def calc_diff_all(self, xs, us) -> KnotDerivatives:
-        T = self.T
-        xnext: list = [None] * T
-        cost = np.zeros(T + 1)
-        Fz: list = [None] * T
-        Lz: list = [None] * (T + 1)
-        Lzz: list = [None] * (T + 1)
-        for gi, g, positions, rows in self._rows:
-            X, U = self._stack(g, positions, xs, us)
-            m = len(positions)
-            b = self._bucket(g, m)
-            calc, diff = self._mapped(gi, g, b)
-            Xb, Ub, params = self._pad(X, b), self._pad(U, b), self._pad(g.params[rows], b)
-            if (g.seen[rows].all() and np.array_equal(X, g.seen_x[rows])
-                    and np.array_equal(U, g.seen_u[rows])):  # the line search evaluated them
-                xn, c, D = g.seen_xnext[rows], g.seen_cost[rows], self._pad(g.seen_d[rows], b)
-            else:
-                val = calc(Xb, Ub, params)
-                xn, c = val[0][:m], val[1].reshape(-1)[:m]
-                D = np.hstack([val[4].reshape(b, -1), val[3].reshape(b, -1)])
-            F = g.functions
-            blocks = {name: block[:m] for name, block in zip(F.blocks, diff(Xb, Ub, params, D))}
-            der = assemble(F, blocks)
-            for r, i in enumerate(positions):
-                cost[i] = c[r]
-                xnext[i] = np.array(xn[r])
-                Fz[i], Lz[i], Lzz[i] = der.Fz[r], der.Lz[r], der.Lzz[r]
-        cost[T], Lz[T], Lzz[T] = self.terminal.derivatives(xs[T])
-        return KnotDerivatives(xnext=xnext, cost=cost, Fz=Fz, Lz=Lz, Lzz=Lzz)

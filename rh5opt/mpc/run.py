@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from rh5opt.export.atomic import write_text_atomic
+from rh5opt.util.atomic import write_text_atomic
 from rh5opt.sim.controller import GainRule, Gains
 from rh5opt.sim.falls import FallRules
 
@@ -173,7 +173,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
     import time
 
     from rh5opt.cases import Case, load_case
-    from rh5opt.evaluator import ProblemEvaluator
+    from rh5opt.compiled import CompiledProblem
     from rh5opt.mpc.controller import MPCController, MPCSettings
     from rh5opt.mpc.horizon import extend_plan, solve_reference
     from rh5opt.sim.engines import check_engine, engine_class
@@ -215,7 +215,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
         solution, xs, us = load_plan(plan, case, problem)
     plan_time = time.perf_counter() - t0
     plan = extend_plan(problem, xs, us, horizon, hold)
-    evaluator = ProblemEvaluator(plan.problem, verbose=verbose)
+    evaluator = CompiledProblem(plan.problem, verbose=verbose)
     reference_solve = solve_reference(plan, evaluator, th_stop=case.solver.th_stop)
 
     # -- the simulated robot
@@ -290,8 +290,9 @@ def _summary(case, solution, plan, model, reference, controller, log, fall, wall
             "terminal_knot": "the plan's cost-to-go at the horizon's end: Vx d + d' Vxx d / 2, d = x - x*",
             "warm_start": "previous solution shifted by plan knot; the plan beyond it; x0 measured",
             "footholds": _footholds_setting(controller.footholds),
-            "horizon_solver": ("C (rh5opt.mpc.native, one call per update)" if controller.native is not None
-                               else "Python loop over the compiled knots"),
+            "horizon_solver": ("C (rh5opt.solvers.NativeFDDP, one call per update)"
+                               if controller.c_solver is not None
+                               else "Python reference box-FDDP over the compiled knots"),
         },
         "plan": {"converged": solution.converged, "status": solution.status, "cost": solution.cost,
                  "iterations": solution.iterations, "duration_s": plan.motion_end, "solve_time_s": plan_time},

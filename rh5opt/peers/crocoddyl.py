@@ -120,7 +120,7 @@ def full_impulse_model(model):
 
 def _check_evaluation(evaluation: str) -> None:
     if evaluation not in EVALUATIONS:
-        from ..errors import unknown_name_error
+        from ..util.errors import unknown_name_error
 
         raise unknown_name_error("Crocoddyl evaluation", evaluation, EVALUATIONS)
 

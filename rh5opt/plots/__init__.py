@@ -17,7 +17,7 @@ from matplotlib.figure import Figure
 
 from rh5opt.analysis import Analysis
 from rh5opt.analysis.kinematics import split_states
-from rh5opt.errors import unknown_name_error
+from rh5opt.util.errors import unknown_name_error
 from rh5opt.plots.figure_io import FORMATS, gc_paused, save_figure
 from rh5opt.plots.joints import JointGrid, joint_series
 from rh5opt.plots.split import draw_split

@@ -19,8 +19,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from rh5opt.export.atomic import atomic_output
-from rh5opt.fallbacks import FallbackWarning, warn_once
+from rh5opt.util.atomic import atomic_output
+from rh5opt.util.fallbacks import FallbackWarning, warn_once
 from rh5opt.plots.png import PngEncoding
 
 #: Formats every figure is written in.

@@ -28,7 +28,7 @@ import threading
 import traceback
 from collections.abc import Callable, Sequence
 
-from rh5opt.fallbacks import warn_once
+from rh5opt.util.fallbacks import warn_once
 from rh5opt.plots.figure_io import PlotFallbackWarning
 
 #: The child's share of :data:`rh5opt.plots.FIGURE_NAMES` (three of the four joint figures:
@@ -59,7 +59,7 @@ def draw_split(names: Sequence[str], draw: Callable[[Sequence[str]], None], *,
     sys.stderr.flush()
     read_end, write_end = os.pipe()
     # The child takes the default actions of SIGINT and SIGTERM (the caller's handlers, such
-    # as rh5opt.interrupts', would make the caller's SIGTERM to it a traceback): blocked
+    # as rh5opt.util.interrupts', would make the caller's SIGTERM to it a traceback): blocked
     # across the fork, so that none reaches the child before its handlers are reset.
     mask = signal.pthread_sigmask(signal.SIG_BLOCK, _RESET_SIGNALS)
     pid = -1

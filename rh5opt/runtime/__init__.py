@@ -11,7 +11,9 @@ rh5opt's cache and loads the result with ctypes; the modules here drive it:
 - :mod:`.rollout` -- :class:`~.rollout.NativeRollout`, one line-search trial per call,
   calling the CasADi-generated knot functions through their C symbols;
 - :mod:`.solver` -- :class:`~.solver.NativeSolver`, a whole solve per call;
-- :mod:`.robot_rollout` -- binds a :class:`rh5opt.evaluator.ProblemEvaluator` to both.
+- :mod:`.abi` -- the names the ABI numbers (derivative blocks, knot kinds).
+
+What binds a problem to them is :mod:`rh5opt.compiled.native`, the one binding.
 
 The solvers choose the runtime with ``backend="native"`` (the default when it is
 available) and keep their numpy implementation as ``backend="python"``, the reference
@@ -19,7 +21,7 @@ the native code is tested against (same iterates to rounding, tests/test_solvers
 Every fallback to a slower path warns once (:class:`NativeFallbackWarning`) naming the
 cause and the cost.
 
-Measured (``python -m rh5opt.runtime.benchmark``; 2-core Sapphire Rapids Xeon, gcc 12,
+Measured (``python -m rh5opt.peers.kernel_benchmark``; 2-core Sapphire Rapids Xeon, gcc 12,
 ``-O3 -march=native``), microseconds per knot of one backward pass, T = 113:
 
 =====================  ==================  ==========  ==========  ==================
@@ -35,7 +37,7 @@ ndx / nu               case                python      native      Crocoddyl 3.2
 
 from __future__ import annotations
 
-from rh5opt.errors import unknown_name_error
+from rh5opt.util.errors import unknown_name_error
 from rh5opt.runtime.library import (
     NativeFallbackWarning,
     NativeUnavailable,
@@ -75,7 +77,7 @@ def resolve_backend(backend: str | None) -> str:
 
 def __getattr__(name: str):
     # NativeBackwardPass and friends import numpy-heavy modules: loaded on first use.
-    if name in ("NativeBackwardPass", "solve_box_qp_native"):
+    if name == "NativeBackwardPass":
         from rh5opt.runtime import backward
 
         return getattr(backward, name)
@@ -92,6 +94,5 @@ __all__ = [
     "load_library",
     "native_available",
     "resolve_backend",
-    "solve_box_qp_native",
     "warn_once",
 ]

@@ -34,10 +34,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from rh5opt.knots.knot import BLOCKS, KnotFunctions
-from rh5opt.runtime.library import NativeUnavailable, RuntimeLibrary, load_library, native_available
+from typing import NamedTuple
 
-_KINDS = {"running": 0, "impulse": 1, "terminal": 2}
+from rh5opt.runtime.abi import BLOCKS, KINDS as _KINDS
+from rh5opt.runtime.library import NativeUnavailable, RuntimeLibrary, load_library, native_available
 _FLOAT64 = np.dtype(np.float64)
 
 #: Failure codes of rh5_assemble.
@@ -45,12 +45,20 @@ FAILURES = {1: "mass matrix not positive definite",
             2: "J M⁻¹ Jᵀ not positive definite (contact Jacobian rank deficient)"}
 
 
+class AssembledDerivatives(NamedTuple):
+    """The C-ordered stacks of ``n`` knots: ``Fz`` (n, ndx, nz), ``Lz`` (n, nz), ``Lzz``."""
+
+    Fz: np.ndarray
+    Lz: np.ndarray
+    Lzz: np.ndarray
+
+
 class AssemblyFailure(ArithmeticError):
     """A factorization in the native kernel failed at a knot (the numpy path may still
     succeed, with its general inverses)."""
 
 
-def _expected_shapes(F: KnotFunctions, n: int) -> dict[str, tuple[int, ...]]:
+def _expected_shapes(F, n: int) -> dict[str, tuple[int, ...]]:
     nv, nc = F.nv, F.nc
     nd = nv + nc
     nz = 2 * nv + (F.nu if F.kind == "running" else 0)
@@ -76,18 +84,16 @@ class _Workspace:
 _workspaces: dict[tuple, _Workspace] = {}
 
 
-def assemble_native(F: KnotFunctions, blocks: dict[str, np.ndarray],
-                    library: RuntimeLibrary | None = None):
+def assemble_native(F, blocks: dict[str, np.ndarray],
+                    library: RuntimeLibrary | None = None) -> AssembledDerivatives:
     """:func:`rh5opt.knots.assembly.assemble` computed by the C kernel.
 
-    Same arguments and result (a :class:`~rh5opt.knots.assembly.Derivatives` of C-ordered
-    stacks). Raises ValueError for an unsupported knot kind or a block of the wrong shape,
+    ``F`` is the structure's layout (``kind``, ``nv``, ``nc``, ``nu``, ``dt``: a
+    :class:`rh5opt.knots.KnotFunctions`), ``blocks`` its stacked ``diff`` outputs. Raises ValueError for an unsupported knot kind or a block of the wrong shape,
     NativeUnavailable if the kernel cannot be had and AssemblyFailure if ``M`` or the Schur
     complement is not positive definite at some knot. Not thread-safe per structure size
     (the work buffers are shared).
     """
-    from rh5opt.knots.assembly import Derivatives
-
     if F.kind not in _KINDS:
         raise ValueError(f"native assembly handles running, impulse and terminal knots, "
                          f"not {F.kind!r}")
@@ -142,7 +148,7 @@ def assemble_native(F: KnotFunctions, blocks: dict[str, np.ndarray],
     if status != 0:
         raise AssemblyFailure(f"{FAILURES.get(status, status)} at knot {int(ws.failed[0])} "
                               f"of the {F.kind} structure")
-    return Derivatives(Fz, Lz, Lzz)
+    return AssembledDerivatives(Fz, Lz, Lzz)
 
 
 __all__ = ["AssemblyFailure", "NativeUnavailable", "RuntimeLibrary", "assemble_native",

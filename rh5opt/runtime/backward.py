@@ -19,7 +19,6 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from rh5opt.solvers.box_qp import DEFAULT_ALPHAS, BoxQPFailure, BoxQPSolution
 from rh5opt.runtime.arrays import address as _address, pack_bounds
 from rh5opt.runtime.library import RuntimeLibrary, load_library
 
@@ -289,59 +288,3 @@ class NativeBackwardPass:
         what = _FAILURES.get(self.status, f"failure code {self.status}")
         where = "the terminal knot" if self.failed_knot == self.T else f"knot {self.failed_knot}"
         return f"{what} at {where}"
-
-
-def solve_box_qp_native(
-    H: np.ndarray,
-    q: np.ndarray,
-    lb: np.ndarray,
-    ub: np.ndarray,
-    x_init: np.ndarray,
-    *,
-    max_iter: int = 100,
-    th_acceptstep: float = 0.1,
-    th_grad: float = 1e-5,
-    reg: float = 0.0,
-    alphas: Sequence[float] = DEFAULT_ALPHAS,
-    library: RuntimeLibrary | None = None,
-) -> BoxQPSolution:
-    """:func:`rh5opt.solvers.box_qp.solve_box_qp` computed by the C kernel of box-FDDP.
-
-    Same arguments and result (the factor ``chol_free`` is lower with a zero upper
-    triangle, as LAPACK's with ``clean=1``). Raises BoxQPFailure like the Python version.
-    It is the code the native backward pass runs at each bounded knot, exposed so that it
-    can be checked against the Python version directly.
-    """
-    lib = (library if library is not None else load_library()).kernels
-    H = np.ascontiguousarray(H, dtype=_FLOAT64)
-    n = H.shape[0]
-    if H.shape != (n, n):
-        raise ValueError(f"H must be square, got shape {H.shape}")
-    vectors = []
-    for name, v in (("q", q), ("lb", lb), ("ub", ub), ("x_init", x_init)):
-        v = np.ascontiguousarray(v, dtype=_FLOAT64)
-        if v.shape != (n,):
-            raise ValueError(f"{name} has shape {v.shape}, expected ({n},)")
-        vectors.append(v)
-    q, lb, ub, x_init = vectors
-    alphas = np.ascontiguousarray(alphas, dtype=_FLOAT64)
-    x = np.zeros(n)
-    clamped = np.zeros(n, dtype=np.intc)
-    free_idx = np.zeros(n, dtype=np.intc)
-    L = np.zeros(max(n * n, 1))
-    nfree, iterations = ctypes.c_int(), ctypes.c_int()
-    work = np.zeros(8 * max(n, 1))
-    status = lib.rh5_box_qp(
-        n, _address(H), _address(q), _address(lb), _address(ub), _address(x_init),
-        int(max_iter), float(th_acceptstep), float(th_grad), float(reg),
-        _address(alphas), len(alphas), _address(x), _address(clamped), _address(free_idx),
-        ctypes.byref(nfree), _address(L), ctypes.byref(iterations), _address(work),
-    )
-    if status != 0:
-        raise BoxQPFailure("free block of the QP Hessian not positive definite")
-    nf = nfree.value
-    chol = np.tril(L[: nf * nf].reshape(nf, nf))
-    return BoxQPSolution(
-        x=x, free=free_idx[:nf].astype(np.intp), clamped=np.flatnonzero(clamped).astype(np.intp),
-        chol_free=chol, iterations=iterations.value,
-    )

@@ -46,7 +46,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from rh5opt import fallbacks
+from rh5opt.util import fallbacks
 from rh5opt.codegen.cache import (CACHE_DIR_ENV, CacheEntry, build_library, compute_key,
                                   usable_cache_dir)
 from rh5opt.codegen.compiler import (
@@ -95,7 +95,7 @@ class NativeFallbackWarning(fallbacks.FallbackWarning):
 
 def warn_once(key: str, message: str, stacklevel: int = 3) -> None:
     """Issue ``message`` as a :class:`NativeFallbackWarning` once per process and ``key``
-    (:func:`rh5opt.fallbacks.warn_once`)."""
+    (:func:`rh5opt.util.fallbacks.warn_once`)."""
     fallbacks.warn_once(key, message, NativeFallbackWarning, stacklevel=stacklevel)
 
 

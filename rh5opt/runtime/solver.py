@@ -4,12 +4,12 @@
 ``rh5_problem`` of ``csrc/rh5_runtime.h``): every knot structure's compiled ``calc`` and
 ``diff`` (CasADi-generated C, reached through their symbols, see
 :class:`~rh5opt.runtime.rollout.CasadiSymbol`), each knot's structure and parameter row,
-the state manifold's ``integrate``/``difference``. A problem offers it with the optional
-protocol method ``problem.native_problem()`` (:class:`rh5opt.evaluator.ProblemEvaluator`
-does). :class:`NativeSolver` holds one solver in a numpy-owned workspace (the C code
+the state manifold's ``integrate``/``difference``, the bounds. A problem offers it with
+the optional protocol method ``problem.native()`` (rh5opt's compiled problems and their
+windows do, bound by ``rh5opt.compiled.native``). :class:`NativeSolver` holds one solver in a numpy-owned workspace (the C code
 allocates nothing) and runs ``rh5_solver_solve``; the numpy solvers of
 :mod:`rh5opt.solvers` stay the reference it is tested against
-(tests/test_solver_native_whole.py).
+(tests/test_solver_whole.py); :class:`rh5opt.solvers.NativeFDDP` is the solver class on it.
 """
 
 from __future__ import annotations
@@ -20,12 +20,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rh5opt.knots.knot import BLOCKS
+from rh5opt.runtime.abi import KINDS as _KINDS, block_mask
 from rh5opt.runtime.arrays import address as _address, pack_bounds
 from rh5opt.runtime.library import RuntimeLibrary, load_library
 from rh5opt.runtime.rollout import CasadiSymbol
-
-_KINDS = {"running": 0, "impulse": 1, "terminal": 2}
 
 #: rh5_solver_solve's status codes and the names rh5opt.solvers.SolveResult uses.
 STATUS = {0: "converged", 1: "max_iter", 2: "regularization_limit", 3: "nan",
@@ -121,6 +119,10 @@ class NativeProblem:
     integrate: CasadiSymbol
     difference: CasadiSymbol
     threads: int = 1  # knots differentiated in parallel (1 or 2)
+    nus: list[int] = field(default_factory=list)      # controls per running knot
+    bounded: list[bool] = field(default_factory=list)  # box-FDDP's rule, per running knot
+    u_lb: list = field(default_factory=list)           # bounds per running knot (or None)
+    u_ub: list = field(default_factory=list)
     keep: list = field(default_factory=list)
 
 
@@ -162,6 +164,8 @@ class NativeSolver:
         self.lib = self.library.kernels
         self._settings_dict = dict(settings)
         self._workspace: np.ndarray | None = None
+        #: How many problems this solver was initialized for (1 + the retargets).
+        self.initializations = 0
         self.retarget(problem, nus, bounded, u_lb, u_ub, log_capacity=log_capacity)
 
     def retarget(self, problem: NativeProblem, nus: Sequence[int],
@@ -178,6 +182,7 @@ class NativeSolver:
         self.offsets = np.concatenate([[0], np.cumsum(self.nus)]).astype(int)
         self.nu_total = int(self.offsets[-1])
         self._bounds = (bounded, u_lb, u_ub)
+        self.initializations += 1
         self._build(self.log_capacity if log_capacity is None else log_capacity)
 
     # ------------------------------------------------------------------ setup
@@ -186,9 +191,7 @@ class NativeSolver:
         keep: list = []
         structs = (_Structure * len(p.structures))()
         for i, s in enumerate(p.structures):
-            mask = 0
-            for name in s.blocks:
-                mask |= 1 << BLOCKS.index(name)
+            mask = block_mask(s.blocks)
             structs[i] = _Structure(_Function.of(s.calc), _Function.of(s.diff), _KINDS[s.kind],
                                     s.nv, s.nc, s.nu, float(s.dt), s.n_params, mask)
         structure_of = np.ascontiguousarray(p.structure_of, dtype=np.intc)

@@ -13,7 +13,7 @@ Layout: :mod:`~rh5opt.sim.model` (robot and world), :mod:`~rh5opt.sim.reference`
 engine), :mod:`rh5opt.cli.simulate` (``rh5opt simulate``).
 """
 
-from rh5opt.lazy import lazy_getattr
+from rh5opt.util.lazy import lazy_getattr
 
 #: Public names -> the module that defines them; imported on first use, so that importing
 #: ``rh5opt.cli.simulate`` (which every ``rh5opt`` command does) stays cheap.

@@ -49,7 +49,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from rh5opt.errors import unknown_name_error
+from rh5opt.util.errors import unknown_name_error
 
 #: The controllers: ``pd`` (the thesis's joint PD) and ``pd-ff`` (plus planned torques).
 CONTROLLERS = ("pd", "pd-ff")

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from rh5opt.export.atomic import atomic_output
+from rh5opt.util.atomic import atomic_output
 
 #: Normal force (N) above which a foot counts as loaded (its CoP and slip are measured).
 LOADED_FORCE = 20.0

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rh5opt.fallbacks import FallbackWarning
+from rh5opt.util.fallbacks import FallbackWarning
 from rh5opt.sim.model import SimModel
 
 #: Largest difference (s) between the file's last sample and the solution's last knot for

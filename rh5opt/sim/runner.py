@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from rh5opt.export.atomic import write_text_atomic
+from rh5opt.util.atomic import write_text_atomic
 from rh5opt.sim.controller import GainRule, check_controller
 from rh5opt.sim.engines import DEFAULT_ENGINE, check_engine, engine_class
 from rh5opt.sim.engines.base import quaternion_matrix

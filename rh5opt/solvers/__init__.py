@@ -6,7 +6,10 @@ protocol (knot values and derivatives, state manifold operations). They follow C
 :class:`~rh5opt.solvers.crocoddyl_adapter.CrocoddylProblem` lets them solve any Crocoddyl
 shooting problem (which is how they are tested against Crocoddyl).
 :class:`~rh5opt.solvers.augmented_lagrangian.AugmentedLagrangian` adds hard inequality
-constraints on top of any of them (an augmented-Lagrangian outer loop).
+constraints on top of any of them (an augmented-Lagrangian outer loop). They are the
+reference implementation; :class:`~rh5opt.solvers.native.NativeFDDP` is the same FDDP /
+box-FDDP solved in C on a problem that offers a native view, and :func:`make_solver`
+chooses between them from one :class:`SolverSettings`.
 """
 
 from rh5opt.solvers.box_qp import BoxQPSolution, solve_box_qp
@@ -14,7 +17,10 @@ from rh5opt.solvers.ddp import DDP, IterationRecord, SolveResult, VerboseCallbac
 from rh5opt.solvers.fddp import FDDP, BoxFDDP
 from rh5opt.solvers.augmented_lagrangian import (AugmentedLagrangian, ConstrainedKnotProblem,
                                                  ConstrainedSolveResult, ConstraintBlock)
+from rh5opt.solvers.factory import make_solver
+from rh5opt.solvers.native import NativeFDDP
 from rh5opt.solvers.problem import KnotDerivatives, KnotProblem, check_problem
+from rh5opt.solvers.settings import SolverSettings
 
 __all__ = [
     "AugmentedLagrangian",
@@ -28,8 +34,11 @@ __all__ = [
     "IterationRecord",
     "KnotDerivatives",
     "KnotProblem",
+    "NativeFDDP",
+    "SolverSettings",
     "SolveResult",
     "VerboseCallback",
     "check_problem",
+    "make_solver",
     "solve_box_qp",
 ]

@@ -54,8 +54,8 @@ from typing import Protocol, TextIO, runtime_checkable
 import numpy as np
 
 from rh5opt.solvers.ddp import IterationRecord, SolveResult
-from rh5opt.solvers.fddp import BoxFDDP
 from rh5opt.solvers.problem import KnotProblem
+from rh5opt.solvers.settings import SolverSettings
 
 
 @dataclass(frozen=True)
@@ -160,9 +160,11 @@ class AugmentedLagrangian:
 
     Args:
         problem: a :class:`ConstrainedKnotProblem`.
-        inner: the inner solver class (default :class:`~rh5opt.solvers.fddp.BoxFDDP`),
-            constructed for every outer iteration as ``inner(problem, th_stop=ω,
-            callbacks=..., **inner_settings)``.
+        inner: the inner solver: a :class:`~rh5opt.solvers.settings.SolverSettings`
+            (default: box-FDDP's; made for every outer iteration by
+            :func:`rh5opt.solvers.make_solver`, so in C where the problem is native) or a
+            solver class, constructed as ``inner(problem, th_stop=ω, callbacks=...,
+            **inner_settings)``.
         th_viol: primal tolerance (``max π``; bounds every violation and complementarity
             error), in each constraint's own units. Default 1e-6.
         th_stop: the inner solver's final stopping tolerance (stationarity). Default: the
@@ -179,7 +181,7 @@ class AugmentedLagrangian:
             ``outer_callbacks`` every :class:`OuterRecord`.
     """
 
-    def __init__(self, problem: ConstrainedKnotProblem, *, inner: type = BoxFDDP,
+    def __init__(self, problem: ConstrainedKnotProblem, *, inner: type | SolverSettings = SolverSettings(),
                  inner_settings: dict | None = None, th_viol: float = 1e-6,
                  th_stop: float | None = None, th_stop_initial: float | None = None,
                  stop_factor: float = 0.1, rho_factor: float = 10.0, rho_max: float = 1e9,
@@ -206,7 +208,8 @@ class AugmentedLagrangian:
         self.inner_settings = dict(inner_settings or {})
         self.inner_settings.pop("th_stop", None)
         self.th_viol = float(th_viol)
-        self.th_stop = float(inner.default_th_stop if th_stop is None else th_stop)
+        default = inner.stop_tolerance if isinstance(inner, SolverSettings) else inner.default_th_stop
+        self.th_stop = float(default if th_stop is None else th_stop)
         self.th_stop_initial = max(self.th_stop, 1e-3 if th_stop_initial is None
                                    else float(th_stop_initial))
         self.stop_factor = float(stop_factor)
@@ -220,6 +223,15 @@ class AugmentedLagrangian:
         self.blocks = list(problem.constraint_blocks)
 
     # ------------------------------------------------------------------ helpers
+    def _inner_solver(self, th_stop: float):
+        if isinstance(self.inner, SolverSettings):
+            from rh5opt.solvers.factory import make_solver
+
+            return make_solver(self.problem, self.inner, callbacks=self.callbacks,
+                               th_stop=th_stop, **self.inner_settings)
+        return self.inner(self.problem, th_stop=th_stop, callbacks=self.callbacks,
+                          **self.inner_settings)
+
     def _objective(self, cost: float, c: list[np.ndarray], shifts, rhos) -> float:
         """The inner cost minus the shifted penalty terms."""
         al = 0.0
@@ -280,7 +292,7 @@ class AugmentedLagrangian:
         for it in range(self.max_outer):
             t_outer = perf_counter()
             p.set_constraint_parameters(shifts, rhos)
-            solver = self.inner(p, th_stop=omega, callbacks=self.callbacks, **self.inner_settings)
+            solver = self._inner_solver(omega)
             result = solver.solve(xs, us, max_iter=max(max_iter - len(log), 1),
                                   is_feasible=feasible, init_reg=reg)
             log += result.log

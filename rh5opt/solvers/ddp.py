@@ -42,12 +42,10 @@ from rh5opt.solvers.lapack import dpotrf, dpotrs
 from rh5opt.runtime import resolve_backend, warn_once
 from rh5opt.runtime.backward import NativeBackwardPass
 from rh5opt.solvers.problem import KnotDerivatives, KnotProblem, check_problem
-
-#: Line-search step lengths, as in Crocoddyl: 1, 1/2, ..., 1/512.
-DEFAULT_ALPHAS: tuple[float, ...] = tuple(0.5**n for n in range(10))
+from rh5opt.solvers.settings import DEFAULT_ALPHAS, DEFAULT_TH_STOP, SolverSettings
 
 #: The smallest regularization (and the default first one of a solve), as in Crocoddyl.
-REG_MIN = 1e-9
+REG_MIN = SolverSettings.reg_min
 
 #: Where the regularization goes when it must increase from exactly 0 (Crocoddyl would
 #: stay at 0 forever; with its default reg_min it never is 0).
@@ -208,23 +206,25 @@ class DDP:
             ``RH5OPT_NO_COMPILE`` is unset), else python with a warning.
     """
 
-    default_th_stop = 1e-9
+    default_th_stop = DEFAULT_TH_STOP["ddp"]
+    #: What runs the iterations (the C solver class says "c").
+    implementation = "python"
 
     def __init__(
         self,
         problem: KnotProblem,
         *,
         th_stop: float | None = None,
-        th_grad: float = 1e-12,
-        th_acceptstep: float = 0.1,
-        th_stepdec: float = 0.5,
-        th_stepinc: float = 0.01,
-        reg_incfactor: float = 10.0,
-        reg_decfactor: float = 10.0,
-        reg_min: float = REG_MIN,
-        reg_max: float = 1e9,
+        th_grad: float = SolverSettings.th_grad,
+        th_acceptstep: float = SolverSettings.th_acceptstep,
+        th_stepdec: float = SolverSettings.th_stepdec,
+        th_stepinc: float = SolverSettings.th_stepinc,
+        reg_incfactor: float = SolverSettings.reg_incfactor,
+        reg_decfactor: float = SolverSettings.reg_decfactor,
+        reg_min: float = SolverSettings.reg_min,
+        reg_max: float = SolverSettings.reg_max,
         alphas: Sequence[float] = DEFAULT_ALPHAS,
-        th_gaptol: float = 0.0,
+        th_gaptol: float = SolverSettings.th_gaptol,
         callbacks: Sequence[Callback] = (),
         backend: str | None = None,
     ) -> None:
@@ -295,7 +295,6 @@ class DDP:
         # method native_rollout()) and this solver's trial hooks are the stock ones.
         self._rollout = None
         self._trial_dxs: np.ndarray | None = None  # xs ⊖ xs_try of the last native trial
-        self._whole_problem = self._whole = None
         offer = getattr(p, "native_rollout", None)
         if self._native is not None and callable(offer):
             if self._stock_trial_hooks():
@@ -310,15 +309,6 @@ class DDP:
                           "native rollout cannot reproduce; its line search runs the Python "
                           "forward pass, ~2.5x slower per trial (W2: ~32 instead of ~13 µs "
                           "per knot).", stacklevel=4)
-        # The whole solve in one C call (rh5opt.runtime.solver), if the problem offers it
-        # (optional protocol method native_problem()) and this solver is stock FDDP/box-FDDP.
-        offer = getattr(p, "native_problem", None)
-        if self._rollout is not None and callable(offer) and self._whole_solve_supported():
-            self._whole_problem = offer()
-
-    def _whole_solve_supported(self) -> bool:
-        """Whether the C whole solve reproduces this solver (DDP: no, FDDP: see fddp.py)."""
-        return False
 
     def _bounds(self, bounds) -> list[np.ndarray | None]:
         if bounds is None:
@@ -326,32 +316,7 @@ class DDP:
         return [None if b is None else np.asarray(b, dtype=float) for b in bounds]
 
     def _initial_guess(self, xs_init, us_init) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        T, nx = self.T, self.problem.nx
-        if xs_init is None:
-            xs = [self.x0.copy() for _ in range(T + 1)]
-        else:
-            xs = self._checked_list("xs_init", xs_init, [nx] * (T + 1))
-        if us_init is None:
-            us = [np.zeros(n) for n in self.nus]
-        else:
-            us = self._checked_list("us_init", us_init, self.nus)
-        return xs, us
-
-    @staticmethod
-    def _checked_list(name: str, values, sizes: list[int]) -> list[np.ndarray]:
-        if len(values) != len(sizes):
-            raise ValueError(f"{name} has {len(values)} entries, expected {len(sizes)}")
-        out = []
-        for k, (v, n) in enumerate(zip(values, sizes)):
-            a = np.array(v, dtype=float).reshape(-1)
-            if a.shape != (n,):
-                raise ValueError(f"{name}[{k}] has {a.size} entries, expected {n}")
-            bad = np.flatnonzero(~np.isfinite(a))
-            if bad.size:
-                raise ValueError(f"{name}[{k}] (knot {k}) holds non-finite values at "
-                                 f"entries {bad.tolist()}: {a[bad].tolist()}")
-            out.append(a)
-        return out
+        return initial_guess(self.problem, xs_init, us_init)
 
     # ----------------------------------------------------------------- solve
     def solve(
@@ -370,16 +335,10 @@ class DDP:
         two and box-FDDP, which ignores the bounds while infeasible, many, as Crocoddyl).
         ``init_reg`` is the initial regularization (default ``reg_min``).
 
-        With the native whole solve (FDDP / box-FDDP on a problem offering
-        ``native_problem()``) the iterations run in one C call and the callbacks are
-        called after it, once per iteration, in order; per-pass times are then not
-        measured (``timings`` holds ``native_solve`` and ``total``).
+        The problem's ``x0`` is read at every solve (a receding-horizon window moves it).
         """
-        if self._whole_problem is not None:
-            result = self._native_solve(xs_init, us_init, max_iter, is_feasible, init_reg)
-            if result is not None:
-                return result
         t_start = perf_counter()
+        self.x0 = np.array(self.problem.x0, dtype=float)
         self.xs, self.us = self._initial_guess(xs_init, us_init)
         self.is_feasible = bool(is_feasible)
         self.was_feasible = False
@@ -435,10 +394,6 @@ class DDP:
                 status, message = "converged", f"stop = {self.stop:.3e} < th_stop = {self.th_stop:g}"
                 break
         return self._result(status, message, log, totals, t_start)
-
-    def _native_solve(self, xs_init, us_init, max_iter, is_feasible, init_reg):
-        """The solve by rh5opt.runtime.solver, or None if it must be redone in Python."""
-        raise NotImplementedError  # only FDDP / BoxFDDP support the whole solve
 
     def _result(self, status, message, log, totals, t_start) -> SolveResult:
         t0 = perf_counter()
@@ -718,3 +673,33 @@ NATIVE_TRIAL_HOOKS: dict[str, set] = {
     "_shooting_state": {DDP._shooting_state},
     "_trial_control": {DDP._trial_control},
 }
+
+
+def _checked_list(name: str, values, sizes: list[int]) -> list[np.ndarray]:
+    if len(values) != len(sizes):
+        raise ValueError(f"{name} has {len(values)} entries, expected {len(sizes)}")
+    out = []
+    for k, (v, n) in enumerate(zip(values, sizes)):
+        a = np.array(v, dtype=float).reshape(-1)
+        if a.shape != (n,):
+            raise ValueError(f"{name}[{k}] has {a.size} entries, expected {n}")
+        bad = np.flatnonzero(~np.isfinite(a))
+        if bad.size:
+            raise ValueError(f"{name}[{k}] (knot {k}) holds non-finite values at "
+                             f"entries {bad.tolist()}: {a[bad].tolist()}")
+        out.append(a)
+    return out
+
+
+def initial_guess(problem: KnotProblem, xs_init, us_init) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """A solve's starting trajectory, checked: ``xs_init`` (default ``[x0] * (T + 1)``)
+    and ``us_init`` (default zeros); ValueError naming the knot for a wrong size or a
+    non-finite value."""
+    T, nx = problem.T, problem.nx
+    nus = [int(n) for n in problem.nus]
+    if xs_init is None:
+        xs = [np.array(problem.x0, dtype=float) for _ in range(T + 1)]
+    else:
+        xs = _checked_list("xs_init", xs_init, [nx] * (T + 1))
+    us = [np.zeros(n) for n in nus] if us_init is None else _checked_list("us_init", us_init, nus)
+    return xs, us

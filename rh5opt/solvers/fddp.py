@@ -26,11 +26,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from time import perf_counter
-
-from rh5opt.runtime.library import warn_once
 from rh5opt.solvers.box_qp import DEFAULT_ALPHAS, BoxQPFailure, solve_box_qp
-from rh5opt.solvers.ddp import DDP, NATIVE_TRIAL_HOOKS, BackwardFailure, IterationRecord, SolveResult
+from rh5opt.solvers.ddp import DDP, NATIVE_TRIAL_HOOKS, BackwardFailure
+from rh5opt.solvers.problem import bounded_knots
+from rh5opt.solvers.settings import DEFAULT_TH_STOP, SolverSettings
 
 
 class FDDP(DDP):
@@ -40,95 +39,15 @@ class FDDP(DDP):
     (default 2, as Crocoddyl).
     """
 
-    def __init__(self, problem, *, th_acceptnegstep: float = 2.0, **settings) -> None:
+    default_th_stop = DEFAULT_TH_STOP["fddp"]
+
+    def __init__(self, problem, *, th_acceptnegstep: float = SolverSettings.th_acceptnegstep,
+                 **settings) -> None:
         super().__init__(problem, **settings)
         if th_acceptnegstep < 0.0:
             raise ValueError(f"th_acceptnegstep must be >= 0, got {th_acceptnegstep}")
         self.th_acceptnegstep = float(th_acceptnegstep)
         self._dg = self._dq = 0.0
-
-    def _whole_solve_supported(self) -> bool:
-        cls = type(self)
-        if cls in (FDDP, BoxFDDP):
-            return self.th_gaptol == 0.0
-        warn_once(f"whole:{cls.__module__}.{cls.__qualname__}",
-                  f"rh5opt: {cls.__name__} subclasses {cls.__mro__[1].__name__}; the native "
-                  "whole solve reproduces only the stock FDDP and box-FDDP, so its iterations "
-                  "run the Python loop over the native kernels, ~1.4-1.7x slower per solve "
-                  "(W2, J2).",
-                  stacklevel=5)
-        return False
-
-    def _native_settings_for_solve(self) -> dict:
-        return {"th_stop": self.th_stop, "th_grad": self.th_grad,
-                "th_acceptstep": self.th_acceptstep, "th_acceptnegstep": self.th_acceptnegstep,
-                "th_stepdec": self.th_stepdec, "th_stepinc": self.th_stepinc,
-                "reg_incfactor": self.reg_incfactor, "reg_decfactor": self.reg_decfactor,
-                "reg_min": self.reg_min, "reg_max": self.reg_max, "alphas": self.alphas}
-
-    def _native_solve(self, xs_init, us_init, max_iter, is_feasible, init_reg):
-        from rh5opt.runtime.solver import NativeSolver
-
-        t_start = perf_counter()
-        xs, us = self._initial_guess(xs_init, us_init)
-        if self._whole is None:
-            bounded = getattr(self, "_bounded", None)
-            self._whole = NativeSolver(self._whole_problem, self._native_settings_for_solve(),
-                                       self.nus, bounded, self.u_lb, self.u_ub,
-                                       log_capacity=max(int(max_iter), 100))
-        reg = self.reg_min if init_reg is None else float(init_reg)
-        out = self._whole.solve(xs, us, is_feasible=bool(is_feasible), max_iter=int(max_iter),
-                                init_reg=reg, x0=self.x0)
-        if out.status in ("assembly_failure", "function_failure"):
-            where = "the terminal knot" if out.failed_knot == self.T else f"knot {out.failed_knot}"
-            warn_once(f"whole-failure:{out.status}",
-                      f"rh5opt: the native whole solve stopped with {out.status} at {where} "
-                      "(a KKT matrix the C assembly cannot factor, or a compiled function "
-                      "error); this solve is redone by the Python loop: the time of the C "
-                      "attempt plus ~1.4-1.7x that of a C solve.")
-            return None
-        T = self.T
-        self.xs = list(out.xs)
-        self.us = self._whole.controls(out.us) if out.us.size else [np.zeros(0)] * T
-        self.is_feasible = out.is_feasible
-        self.cost, self.stop, self.gap_norm = out.cost, out.stop, out.gap_norm
-        # The last backward pass, in place (the Python loop's buffers), as after a Python solve:
-        # the feedback gains and value function an MPC reads (rh5opt.mpc).
-        for mine, theirs in zip((self.Vx, self.Vxx, self.K, self.k), self._whole.policy()):
-            for a, b in zip(mine, theirs):
-                a[...] = b
-        log = []
-        for i, r in enumerate(out.log):
-            record = IterationRecord(
-                iteration=i, cost=r["cost"], stop=r["stop"], steplength=r["steplength"],
-                accepted=bool(r["accepted"]), preg=r["preg"], dreg=r["dreg"],
-                gap_norm=r["gap_norm"], d=(r["d0"], r["d1"]), dV=r["dV"],
-                dV_expected=r["dV_expected"], is_feasible=bool(r["is_feasible"]),
-                t_calc_diff=r["t_calc_diff"], t_backward=r["t_backward"],
-                t_forward=r["t_forward"],
-                n_backward=r["n_backward"], n_forward=r["n_forward"])
-            log.append(record)
-        if log:
-            self.preg = self.dreg = log[-1].preg
-            self.d = log[-1].d
-            self.steplength = log[-1].steplength
-        total = perf_counter() - t_start
-        messages = {
-            "converged": f"stop = {out.stop:.3e} < th_stop = {self.th_stop:g}",
-            "max_iter": f"no convergence within {max_iter} iterations",
-            "regularization_limit": f"regularization reached reg_max = {self.reg_max:g}",
-            "nan": "non-finite values" + (f" at knot {out.failed_knot}"
-                                          if out.failed_knot >= 0 else ""),
-        }
-        for record in log:
-            for callback in self.callbacks:
-                callback(record)
-        return SolveResult(
-            xs=[x.copy() for x in self.xs], us=[u.copy() for u in self.us], cost=out.cost,
-            iterations=len(log), converged=out.status == "converged", status=out.status,
-            stop=out.stop, gap_norm=out.gap_norm, is_feasible=out.is_feasible,
-            message=messages.get(out.status, out.status), log=log,
-            timings={"native_solve": total, "total": perf_counter() - t_start})
 
     def _prepare_expected_improvement(self) -> tuple[float, float]:
         """The trial-independent parts ``dg``, ``dq`` of the model (gap terms included)."""
@@ -202,16 +121,16 @@ class BoxFDDP(FDDP):
     and ``qp_reg`` (0), as Crocoddyl's.
     """
 
-    default_th_stop = 5e-5
+    default_th_stop = DEFAULT_TH_STOP["box-fddp"]
 
     def __init__(
         self,
         problem,
         *,
-        qp_max_iter: int = 100,
-        qp_th_acceptstep: float = 0.1,
-        qp_th_grad: float = 1e-5,
-        qp_reg: float = 0.0,
+        qp_max_iter: int = SolverSettings.qp_max_iter,
+        qp_th_acceptstep: float = SolverSettings.qp_th_acceptstep,
+        qp_th_grad: float = SolverSettings.qp_th_grad,
+        qp_reg: float = SolverSettings.qp_reg,
         **settings,
     ) -> None:
         super().__init__(problem, **settings)
@@ -221,21 +140,11 @@ class BoxFDDP(FDDP):
         self.qp_th_acceptstep = float(qp_th_acceptstep)
         self.qp_th_grad = float(qp_th_grad)
         self.qp_reg = float(qp_reg)
-        # Crocoddyl counts a knot as bounded if some bound on each side is finite.
-        self._bounded = [
-            lb is not None and ub is not None and bool(np.isfinite(lb).any())
-            and bool(np.isfinite(ub).any())
-            for lb, ub in zip(self.u_lb, self.u_ub)
-        ]
+        self._bounded = bounded_knots(self.u_lb, self.u_ub, self.T)
         if self._native is not None:
             self._native.set_bounds(self._bounded, self.u_lb, self.u_ub)
         if self._rollout is not None:
             self._rollout.set_bounds(self._bounded, self.u_lb, self.u_ub)
-
-    def _native_settings_for_solve(self) -> dict:
-        return {**super()._native_settings_for_solve(), "qp_max_iter": self.qp_max_iter,
-                "qp_th_acceptstep": self.qp_th_acceptstep, "qp_th_grad": self.qp_th_grad,
-                "qp_reg": self.qp_reg, "qp_alphas": DEFAULT_ALPHAS}
 
     def _native_settings(self) -> dict:
         return {"gap_terms": True, "box": {
@@ -276,3 +185,12 @@ class BoxFDDP(FDDP):
 
 NATIVE_TRIAL_HOOKS["_shooting_state"].add(FDDP._shooting_state)
 NATIVE_TRIAL_HOOKS["_trial_control"].add(BoxFDDP._trial_control)
+
+
+#: The Python reference class of each solver kind (rh5opt.solvers.settings.KINDS).
+PYTHON_SOLVERS: dict[str, type[DDP]] = {"ddp": DDP, "fddp": FDDP, "box-fddp": BoxFDDP}
+
+
+def python_solver(problem, settings: SolverSettings, *, callbacks=()) -> DDP:
+    """The Python reference solver of ``settings`` on ``problem``."""
+    return PYTHON_SOLVERS[settings.kind](problem, callbacks=callbacks, **settings.solver_options())

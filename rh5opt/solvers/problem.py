@@ -241,3 +241,15 @@ def check_problem(problem: KnotProblem) -> None:
                 raise ValueError(
                     f"u_lb[{k}][{bad}] = {lb[bad]} exceeds u_ub[{k}][{bad}] = {ub[bad]}"
                 )
+
+
+def bounded_knots(u_lb: Sequence[np.ndarray | None] | None,
+                  u_ub: Sequence[np.ndarray | None] | None, T: int) -> list[bool]:
+    """Which running knots box-FDDP treats as bounded: the one rule of rh5opt (Python and
+    C solvers, the MPC window, the exported program), Crocoddyl's: a knot is bounded if
+    it has bounds on both sides and some entry of each is finite. A knot without controls
+    is never bounded."""
+    if u_lb is None or u_ub is None:
+        return [False] * T
+    return [lb is not None and ub is not None and bool(np.isfinite(lb).any())
+            and bool(np.isfinite(ub).any()) for lb, ub in zip(u_lb, u_ub)]

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from rh5opt.export.atomic import write_text_atomic
+from rh5opt.util.atomic import write_text_atomic
 from rh5opt.study.records import FAILED
 from rh5opt.study.spec import Study
 from rh5opt.study.table54 import CATEGORIES, SECTIONS, TITLES

@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from rh5opt.export.atomic import atomic_output, write_text_atomic
+from rh5opt.util.atomic import atomic_output, write_text_atomic
 from rh5opt.study.outputs import write_outputs
 from rh5opt.study.progress import Progress, format_duration
 from rh5opt.study.provenance import code_digest, point_settings, producer, stale_reason
@@ -136,7 +136,7 @@ def _validate(points: list[StudyPoint]) -> tuple[dict[str, int], dict[str, dict]
 
 def warm_up(points: list[StudyPoint], *, verbose: bool = True) -> int:
     """Compile the knot functions of one point per distinct structure set; return how many."""
-    from rh5opt.evaluator import ProblemEvaluator
+    from rh5opt.compiled import CompiledProblem
 
     representatives: dict[str, StudyPoint] = {}
     for point in points:
@@ -148,7 +148,7 @@ def warm_up(points: list[StudyPoint], *, verbose: bool = True) -> int:
 
             solve_ipopt(point.case.build(), max_iter=0, verbose=False)   # compiles, no solve
         else:
-            ProblemEvaluator(point.case.build(), verbose=False)
+            CompiledProblem(point.case.build(), verbose=False)
         if verbose:
             print(f"rh5opt: knot functions of {point.label} ready in "
                   f"{time.perf_counter() - start:.1f} s", file=sys.stderr)

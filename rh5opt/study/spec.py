@@ -119,7 +119,7 @@ def _label(params: Mapping[str, Any]) -> str:
 
 
 def check_solver(solver: str) -> str:
-    from rh5opt.errors import unknown_name_error
+    from rh5opt.util.errors import unknown_name_error
     from rh5opt.solve import SOLVERS
 
     if solver not in SOLVERS:

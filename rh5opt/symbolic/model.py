@@ -13,7 +13,7 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from ..errors import unknown_name_error
+from ..util.errors import unknown_name_error
 from .joints import JointKind, joint_kind, motion_subspace
 from .spatial import SE3, Inertia
 

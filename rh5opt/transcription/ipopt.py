@@ -23,7 +23,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..codegen import compile_functions
-from ..errors import unknown_name_error
+from ..util.errors import unknown_name_error
 from ..knots import QuadraticBarrier
 from ..problem import Problem
 from .layout import Transcription

@@ -158,7 +158,7 @@ def barrier_inequalities(structure: KnotModel) -> list[tuple[int, InequalityRows
 def build_stage(structure: KnotModel, *, hard: bool, hessian: str) -> Stage:
     """The stage functions of ``structure`` (symbolic SX functions, not yet compiled)."""
     if hessian not in HESSIANS:
-        from ..errors import unknown_name_error
+        from ..util.errors import unknown_name_error
 
         raise unknown_name_error("hessian", hessian, HESSIANS)
     model = structure.model

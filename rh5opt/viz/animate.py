@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from rh5opt.export.atomic import atomic_output
+from rh5opt.util.atomic import atomic_output
 from rh5opt.solution import Solution
 from rh5opt.viz.frames import OVERLAYS, FrameRenderer, parse_overlays, planned_footprints
 from rh5opt.viz.motion import Track, frame_times, plan_track, sim_track

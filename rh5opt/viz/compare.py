@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rh5opt.export.atomic import atomic_output
+from rh5opt.util.atomic import atomic_output
 from rh5opt.solution import Solution
 
 FORMATS = (".png", ".pdf", ".svg")

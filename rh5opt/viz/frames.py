@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from rh5opt.errors import unknown_name_error
+from rh5opt.util.errors import unknown_name_error
 from rh5opt.viz.meshes import RobotMeshes
 from rh5opt.viz.motion import Track
 from rh5opt.viz.raster import Camera, draw_floor, front_faces, new_canvas, rasterize, shade

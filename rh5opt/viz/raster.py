@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from rh5opt.errors import unknown_name_error
+from rh5opt.util.errors import unknown_name_error
 
 #: Viewing directions: (azimuth of the viewer around +z from +x, elevation above the floor),
 #: degrees. ``side`` looks at the robot's right (walking along +x goes to the right of the

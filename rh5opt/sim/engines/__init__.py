@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import importlib
 
-from rh5opt.errors import unknown_name_error
+from rh5opt.util.errors import unknown_name_error
 
 #: The engines, default first: name -> (adapter module, class, Python package it needs).
 _ADAPTERS = {

@@ -65,7 +65,7 @@ class MujocoSettings:
         """Settings with the fields of ``options`` replaced; unknown names are errors."""
         from dataclasses import fields
 
-        from rh5opt.errors import unknown_name_error
+        from rh5opt.util.errors import unknown_name_error
 
         valid = [f.name for f in fields(cls)]
         for key in options or {}:

@@ -7,7 +7,7 @@ temporary file is removed and the previous file, if any, is left untouched.
 
 A write that fails because the disk is full (``ENOSPC``), the user's quota is used up
 (``EDQUOT``) or the file size limit (``ulimit -f``, ``EFBIG``) is hit raises
-:class:`rh5opt.errors.DiskFullError`, an ``OSError`` whose message names the file (the bare
+:class:`rh5opt.util.errors.DiskFullError`, an ``OSError`` whose message names the file (the bare
 ``OSError`` names nothing). A process killed while writing (``kill -9``, power loss) leaves only its
 temporary file, named ``.<name>.<random>.tmp<suffix>`` (:func:`temporary_target`
 recognises them), never a truncated file under the final name; whoever next writes into
@@ -23,7 +23,7 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
-from rh5opt.errors import DiskFullError, disk_full_error, no_space
+from rh5opt.util.errors import DiskFullError, disk_full_error, no_space
 
 _TEMPORARY = re.compile(r"^\.(?P<name>.+)\.[A-Za-z0-9_]+\.tmp(\.[^.]*)?$")
 

@@ -1,6 +1,6 @@
 """Time the backward pass, native vs python (and Crocoddyl's, if installed).
 
-Run ``python -m rh5opt.runtime.benchmark`` (options: ``--T``, ``--ndx``, ``--nu``,
+Run ``python -m rh5opt.peers.kernel_benchmark`` (options: ``--T``, ``--ndx``, ``--nu``,
 ``--repeats``). The problem is random and linear-quadratic with the sizes of RH5 walking
 (default T 113, ndx 42, nu 15, every 20th knot an impulse with nu 0); only sizes matter
 for the cost of a backward pass, except for box-FDDP, where the bounds are chosen so that

@@ -1,13 +1,22 @@
-"""A :class:`Problem` as the solvers see it: compiled, batched knot evaluation.
+"""A :class:`~rh5opt.problem.Problem` compiled: the one problem every solver runs.
 
-``ProblemEvaluator`` implements :class:`rh5opt.solvers.problem.KnotProblem`. For every knot
-structure of the problem it compiles (once; cached on disk by ``rh5opt.codegen``) the value
-function and the derivative-block function of one knot. The value function serves the
-sequential rollout of the line search; both are mapped over all knots of the structure
-(CasADi ``map`` of the compiled function: a loop in C++, as fast as compiling the map, and
-the libraries do not depend on the number of knots), so that ``calc_diff_all`` costs one
-call per structure, followed by the batched KKT/chain-rule assembly of
-:mod:`rh5opt.knots.assembly`.
+:class:`CompiledProblem` implements :class:`rh5opt.solvers.problem.KnotProblem`. It reads
+the problem's :func:`~rh5opt.compiled.description.describe` (structures, which knot has
+which, parameter rows, bounds by the one rule) and compiles, for every knot structure, the
+value function and the derivative-block function of one knot (once; cached on disk by
+``rh5opt.codegen``). The value function serves the sequential rollout of the line search;
+both are mapped over all knots of the structure (CasADi ``map`` of the compiled function:
+a loop in C++, as fast as compiling the map, and the libraries do not depend on the number
+of knots), so that ``calc_diff_all`` costs one call per structure, followed by the batched
+KKT/chain-rule assembly of :mod:`rh5opt.knots.assembly`.
+
+It owns what the solvers and their C runtime need: the parameter rows (changed in place by
+:meth:`~CompiledProblem.set_knot_parameters`, read by every evaluation), the control bounds,
+the state manifold, and its one binding to the runtime, :meth:`~CompiledProblem.native`
+(:mod:`rh5opt.compiled.native`). :meth:`~CompiledProblem.window` is a receding horizon's
+view of it (:class:`~rh5opt.compiled.window.CompiledWindow`, also a ``KnotProblem``, also
+native); :class:`~rh5opt.compiled.constrained.ConstrainedProblem` is its variant with the
+barrier terms as hard constraints.
 """
 
 from __future__ import annotations
@@ -18,41 +27,19 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from .codegen import CompiledFunction
-from .codegen.compiler import TUNE_FLAG, find_compiler, flags_error
-from .knots import KnotFunctions, KnotModel, assemble
-from .knots.compiled import compile_structures
-from .problem import Problem
-from .solvers.problem import KnotDerivatives
-
-#: Compiler flags for knot functions. ``-O1`` compiles a 70k-instruction knot function in
-#: ~8 s where ``-O2`` takes ~55 s, and ran as fast within the noise of this machine
-#: (30–35 µs per W2 double-support derivative evaluation either way). ``-march=native``
-#: (AVX2/AVX-512, FMA) makes the J2 solve ~10 % faster at the same compile time (0.95 vs
-#: 1.06 s, same iterates to the last printed digit); its libraries are keyed by the CPU.
-KNOT_FLAGS = ("-O1", TUNE_FLAG)
-#: What :func:`knot_flags` falls back to where the compiler rejects ``-march=native``.
-PORTABLE_KNOT_FLAGS = ("-O1",)
-
-
-def knot_flags() -> tuple[str, ...]:
-    """:data:`KNOT_FLAGS` if the compiler accepts them, else :data:`PORTABLE_KNOT_FLAGS`
-    (with a warning, once, of what that costs)."""
-    cc, _ = find_compiler()
-    if cc is None:  # no compiling at all: the interpreter's own warning says so
-        return KNOT_FLAGS
-    error = flags_error(cc, KNOT_FLAGS)
-    if error is None:
-        return KNOT_FLAGS
-    from .runtime.library import warn_once
-
-    warn_once("knot-march", f"rh5opt: knot functions are compiled without {TUNE_FLAG} "
-              f"({cc.identity.split(' | ')[0]}: {error}); they run ~10 % slower")
-    return PORTABLE_KNOT_FLAGS
-
+from rh5opt.codegen import CompiledFunction
+from rh5opt.compiled.description import ProblemDescription, describe, distinct_structures
+from rh5opt.knots import KnotFunctions, KnotModel, assemble
+from rh5opt.knots.compiled import compile_structures, knot_flags
+from rh5opt.problem import Problem
+from rh5opt.solvers.problem import KnotDerivatives
 
 @dataclass
-class _Group:
+class StructureGroup:
+    """One knot structure of a compiled problem: its knots, their parameter rows (the
+    storage every evaluation reads), its compiled functions, and what the rollout last
+    computed for each of its knots."""
+
     structure: KnotModel
     indices: np.ndarray          # knot indices (0..T, T = terminal)
     params: np.ndarray           # (n, n_params)
@@ -68,14 +55,16 @@ class _Group:
     seen_cost: np.ndarray | None = None
     seen_d: np.ndarray | None = None
     seen: np.ndarray | None = None    # which rows hold a value
-    # The compiled one-knot functions the maps above are made of (calc, diff), for
-    # evaluators of sub-chains of the problem (rh5opt.mpc.horizon), which map them anew.
-    base: tuple | None = None
 
     @property
-    def diff_one(self):
-        """The compiled diff of one knot (casadi External)."""
-        return self.base[1]
+    def calc(self):
+        """The compiled value function of one knot (casadi External)."""
+        return self.functions.calc
+
+    @property
+    def diff(self):
+        """The compiled derivative-block function of one knot (casadi External)."""
+        return self.functions.diff
 
     def allocate(self, nx: int) -> None:
         n, F = len(self.indices), self.functions
@@ -88,8 +77,9 @@ class _Group:
         self.seen = np.zeros(n, dtype=bool)
 
 
-class ProblemEvaluator:
-    """Compiled evaluation of a problem's knots (the solver protocol ``KnotProblem``)."""
+class CompiledProblem:
+    """A problem's compiled knots (the solver protocol ``KnotProblem``); see the module
+    docstring. ``threads`` (1 or 2): lanes that evaluate the knots of a structure."""
 
     def __init__(self, problem: Problem, *, threads: int = 1, verbose: bool = True):
         if threads not in (1, 2):
@@ -97,45 +87,38 @@ class ProblemEvaluator:
         self.problem = problem
         robot = problem.robot
         self.model = robot.model
-        self.x0 = problem.x0.copy()
-        self.threads = threads
-        self.T = problem.T
-        self.nx = robot.nq + robot.nv
-        self.ndx = 2 * robot.nv
-        self.nus = [k.structure.nu for k in problem.knots]
-        self.u_lb, self.u_ub = problem.control_limits()
         t0 = time.perf_counter()
-        knots = problem.all_knots
-        by_structure: dict[int, list[int]] = {}
-        for i, k in enumerate(knots):
-            by_structure.setdefault(id(k.structure), []).append(i)
-        structures = [knots[ids[0]].structure for ids in by_structure.values()]
+        structures, _ = distinct_structures(problem)
         # a structure seen before is loaded by its description's key, without a build
         compiled = compile_structures(structures, flags=knot_flags(), verbose=verbose)
-        plans = [(s, np.array(ids), np.array([knots[i].parameter_vector() for i in ids]))
-                 for s, ids in zip(structures, by_structure.values())]
-        self.groups: list[_Group] = []
-        self._group_of = np.zeros(len(knots), dtype=int)
-        self._row_of = np.zeros(len(knots), dtype=int)
-        for g, (s, ids, params) in enumerate(plans):
-            F = compiled[g]
-            calc, diff = F.calc, F.diff
+        self.description: ProblemDescription = describe(problem)
+        d = self.description
+        self.x0 = d.x0.copy()
+        self.threads = threads
+        self.T = d.T
+        self.nq = d.nq
+        self.nx, self.ndx = d.nx, d.ndx
+        self.nus = list(d.nus)
+        self.u_lb, self.u_ub = d.u_lb, d.u_ub
+        self.bounded = d.bounded
+        self.groups: list[StructureGroup] = []
+        self._row_of = np.zeros(self.T + 1, dtype=int)
+        for s, ids, params, F in zip(d.structures, d.knots_of, d.params, compiled):
             n = len(ids)
             mode = ("thread", threads) if threads == 2 and n > 1 else ("serial",)
-            self.groups.append(_Group(s, ids, params, CompiledFunction(calc),
-                                      CompiledFunction(calc.map(n, *mode), batch=n),
-                                      CompiledFunction(diff.map(n, *mode), batch=n), F,
-                                      base=(calc, diff)))
-            self.groups[-1].allocate(self.nx)
-            self._group_of[ids] = g
-            self._row_of[ids] = np.arange(len(ids))
+            group = StructureGroup(s, ids, params, CompiledFunction(F.calc),
+                                   CompiledFunction(F.calc.map(n, *mode), batch=n),
+                                   CompiledFunction(F.diff.map(n, *mode), batch=n), F)
+            group.allocate(self.nx)
+            self.groups.append(group)
+            self._row_of[ids] = np.arange(n)
+        self._group_of = d.structure_of
         self.build_time = time.perf_counter() - t0
-        nq = robot.nq
-        self.nq = nq
         self._empty = np.zeros(0)
         self.verbose = verbose
         self._rollout: object = None  # NativeRollout once built, False if unavailable
-        self._native_problem: object = None  # NativeProblem once built, False if unavailable
+        self._native: object = None   # NativeProblem once built, False if unavailable
+        self._window_maps: dict = {}  # (group, rows) -> mapped functions, for windows
 
     def native_rollout(self):
         """The compiled line-search rollout (:class:`~rh5opt.runtime.rollout.NativeRollout`),
@@ -147,30 +130,53 @@ class ProblemEvaluator:
         """
         if self._rollout is None:
             # imported lazily: it loads the native kernels, which most uses never need
-            from .runtime.robot_rollout import build_native_rollout
+            from rh5opt.compiled.native import bind_rollout
 
-            self._rollout = build_native_rollout(self) or False
+            self._rollout = bind_rollout(self) or False
         return self._rollout or None
 
-    def native_problem(self):
-        """The problem as the runtime's whole-solve sees it
+    def native(self):
+        """The problem as the runtime's whole solve reads it
         (:class:`~rh5opt.runtime.solver.NativeProblem`: every structure's compiled calc
-        and diff, the knots' parameter rows, the state manifold), or None where it cannot
-        be had (no compiler, interpreted knot functions; a warning says why).
+        and diff, the knots' parameter rows, the state manifold, the bounds), or None where
+        it cannot be had (no compiler, interpreted knot functions; a warning says why).
 
-        Optional solver protocol method: FDDP and box-FDDP then make one C call per solve.
-        The parameters are read from this evaluator's storage at every solve, so
-        :meth:`set_knot_parameters` applies to the next solve.
+        Optional solver protocol method: :func:`rh5opt.solvers.make_solver` then gives the
+        C solver (:class:`~rh5opt.solvers.native.NativeFDDP`). The parameter rows are this
+        problem's storage, read at every solve, so :meth:`set_knot_parameters` applies to
+        the next solve.
         """
-        if self._native_problem is None:
-            from .runtime.robot_rollout import build_native_problem
+        if self._native is None:
+            from rh5opt.compiled.native import bind_problem
 
-            self._native_problem = build_native_problem(self) or False
-        return self._native_problem or None
+            self._native = bind_problem(self) or False
+        return self._native or None
+
+    def window(self, first_knot: int, n: int, terminal: KnotModel):
+        """A receding horizon's view (:class:`~rh5opt.compiled.window.CompiledWindow`):
+        knots ``first_knot .. first_knot + n - 1`` of this problem ended by a terminal knot
+        of structure ``terminal`` (its parameters set with the window's
+        :meth:`~rh5opt.compiled.window.CompiledWindow.move`)."""
+        from rh5opt.compiled.window import CompiledWindow
+
+        window = CompiledWindow(self, terminal)
+        window.move(first_knot, n, self.x0, None)
+        return window
+
+    def mapped(self, g: int, b: int) -> tuple[CompiledFunction, CompiledFunction]:
+        """Structure group ``g``'s one-knot value and derivative functions mapped over
+        ``b`` knots (serial), built on first use and kept: what a window evaluates its
+        knots of that structure with."""
+        key = (g, b)
+        if key not in self._window_maps:
+            group = self.groups[g]
+            self._window_maps[key] = (CompiledFunction(group.calc.map(b, "serial"), batch=b),
+                                      CompiledFunction(group.diff.map(b, "serial"), batch=b))
+        return self._window_maps[key]
 
     def knot_group(self, k: int) -> tuple[int, int]:
         """``(group, row)``: knot ``k``'s structure group (index into ``groups``, the order of
-        :meth:`native_problem`'s structures) and its row in that group's parameters."""
+        :meth:`native`'s structures) and its row in that group's parameters."""
         self._check_knot_index(k)
         return int(self._group_of[k]), int(self._row_of[k])
 
@@ -233,7 +239,7 @@ class ProblemEvaluator:
         g.seen[row] = True
         return (None if k == self.T else out[0]), cost
 
-    def _stack(self, g: _Group, xs, us):
+    def _stack(self, g: StructureGroup, xs, us):
         X = np.array([xs[i] for i in g.indices])
         nu = g.structure.nu
         U = np.array([us[i] if i < self.T else self._empty for i in g.indices]).reshape(len(g.indices), nu)

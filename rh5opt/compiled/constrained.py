@@ -7,8 +7,8 @@ friction cone with unilaterality, CoP, joint position and velocity limits, on ru
 impulse and terminal knots) by its augmented-Lagrangian term
 (:mod:`rh5opt.knots.constraints`), whose shifts and penalties are knot parameters.
 
-``ConstrainedEvaluator`` is the :class:`~rh5opt.evaluator.ProblemEvaluator` of that problem
-(the solvers' ``KnotProblem``) plus what the outer loop needs: the constraint blocks, their
+``ConstrainedProblem`` is the :class:`~rh5opt.compiled.problem.CompiledProblem` of that
+problem (the solvers' ``KnotProblem``, native like any compiled problem) plus what the outer loop needs: the constraint blocks, their
 values ``c(x, u) ≤ 0`` along a trajectory (one compiled, batched function per knot
 structure, evaluated at the contact forces the knots compute), and the setter of shifts
 and penalties.
@@ -22,14 +22,14 @@ from collections.abc import Sequence
 import casadi as ca
 import numpy as np
 
-from .codegen import CompiledFunction, compile_functions
-from .evaluator import ProblemEvaluator, knot_flags
-from .knots import Cost, KnotModel
-from .knots.constraints import (AugmentedLagrangianResidual, augmented_lagrangian_cost,
-                                is_constraint_term)
-from .knots.context import KnotContext
-from .problem import Problem
-from .solvers.augmented_lagrangian import ConstraintBlock
+from rh5opt.codegen import CompiledFunction, compile_functions
+from rh5opt.compiled.problem import CompiledProblem, knot_flags
+from rh5opt.knots import Cost, KnotModel
+from rh5opt.knots.constraints import (AugmentedLagrangianResidual, augmented_lagrangian_cost,
+                                      is_constraint_term)
+from rh5opt.knots.context import KnotContext
+from rh5opt.problem import Problem
+from rh5opt.solvers.augmented_lagrangian import ConstraintBlock
 
 
 def _augmented_structure(structure: KnotModel) -> KnotModel:
@@ -96,7 +96,7 @@ class _ConstraintGroup:
     blocks: list[list[int]]        # per knot of the group: its block indices, in row order
 
 
-class ConstrainedEvaluator(ProblemEvaluator):
+class ConstrainedProblem(CompiledProblem):
     """The compiled augmented-Lagrangian problem of ``problem`` (see the module docstring).
 
     ``problem`` is the original (penalized) problem; ``self.problem`` is its augmented

@@ -1,0 +1,181 @@
+"""The whole FDDP / box-FDDP solve in C, as a solver class beside the Python reference.
+
+:class:`NativeFDDP` has the interface of :class:`~rh5opt.solvers.fddp.FDDP` and
+:class:`~rh5opt.solvers.fddp.BoxFDDP` (``solve()`` with the same arguments, the same
+:class:`~rh5opt.solvers.ddp.SolveResult`, ``Vx``/``Vxx``/``K``/``k`` of the last backward
+pass afterwards) and takes the same iterates (tests/test_solver_whole.py holds it to the
+Python loop). It knows no robot: it runs what the problem's optional protocol method
+``native()`` hands it (:class:`~rh5opt.runtime.solver.NativeProblem`: compiled knot
+functions, parameter rows, manifold, bounds), in one C call per solve
+(:class:`~rh5opt.runtime.solver.NativeSolver`, caller-owned workspace). When the problem's
+native view changes between solves (a receding-horizon window moved to another sequence of
+knot structures) the solver is re-initialized in its own workspace, not allocated anew.
+
+:func:`rh5opt.solvers.make_solver` chooses it; build it directly only to insist on C.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from time import perf_counter
+
+import numpy as np
+
+from rh5opt.runtime.library import NativeUnavailable, warn_once
+from rh5opt.solvers.ddp import Callback, IterationRecord, SolveResult, initial_guess
+from rh5opt.solvers.fddp import python_solver
+from rh5opt.solvers.problem import KnotProblem, check_problem
+from rh5opt.solvers.settings import SolverSettings
+
+#: Log entries the C solver keeps at least (a longer solve grows it).
+MIN_LOG = 100
+
+
+class NativeFDDP:
+    """FDDP or box-FDDP (``settings.kind``) solved in C; see the module docstring.
+
+    Raises NativeUnavailable if ``problem`` has no native view (``native()`` absent or
+    None) and ValueError for a kind the C solver does not have (plain DDP) or a
+    ``th_gaptol`` it does not implement.
+    """
+
+    implementation = "c"
+
+    def __init__(self, problem: KnotProblem, settings: SolverSettings | None = None, *,
+                 callbacks: Sequence[Callback] = ()) -> None:
+        settings = SolverSettings() if settings is None else settings
+        if settings.kind not in ("fddp", "box-fddp"):
+            raise ValueError(f"the C solver is FDDP / box-FDDP, not {settings.kind!r}")
+        if settings.th_gaptol != 0.0:
+            raise ValueError("the C solver has no th_gaptol (Crocoddyl 3.2 ignores it too)")
+        check_problem(problem)
+        offer = getattr(problem, "native", None)
+        if not callable(offer) or offer() is None:
+            raise NativeUnavailable(f"{type(problem).__name__} has no native view")
+        self.problem = problem
+        self.settings = settings
+        self.th_stop = settings.stop_tolerance
+        self.reg_min, self.reg_max = settings.reg_min, settings.reg_max
+        self.callbacks = list(callbacks)
+        self.T = problem.T
+        self._solver = None       # rh5opt.runtime.solver.NativeSolver, at the first solve
+        self._view = None         # the NativeProblem it was made for
+        self._policy: tuple | None = None
+        self._gains: list | None = None
+        self._reference = None    # the Python solver, should a C solve fail
+
+    def _bounds(self, view) -> tuple:
+        if self.settings.kind == "fddp":
+            return None, None, None
+        return view.bounded, view.u_lb, view.u_ub
+
+    def _native_solver(self, max_iter: int):
+        from rh5opt.runtime.solver import NativeSolver
+
+        view = self.problem.native()
+        if self._solver is None:
+            self._solver = NativeSolver(view, self.settings.runtime_settings(), view.nus,
+                                        *self._bounds(view),
+                                        log_capacity=max(int(max_iter), MIN_LOG))
+        elif view is not self._view:
+            self._solver.retarget(view, view.nus, *self._bounds(view))
+        self._view = view
+        self.T = view.T
+        return self._solver
+
+    # -- what the last solve left ------------------------------------------------------------
+    def _last_policy(self) -> tuple:
+        if self._policy is None:
+            self._policy = self._solver.policy()
+        return self._policy
+
+    @property
+    def Vx(self) -> list[np.ndarray]:
+        """The value function's gradient per knot after the last solve."""
+        return self._last_policy()[0]
+
+    @property
+    def Vxx(self) -> list[np.ndarray]:
+        """The value function's Hessian per knot after the last solve."""
+        return self._last_policy()[1]
+
+    @property
+    def K(self) -> list[np.ndarray]:
+        """The feedback gains per running knot after the last solve (``du = k + K dx``
+        in the Python solvers' convention)."""
+        if self._gains is None:
+            self._gains = self._solver.gains()
+        return self._gains
+
+    @property
+    def k(self) -> list[np.ndarray]:
+        """The feed-forward terms per running knot after the last solve."""
+        return self._last_policy()[3]
+
+    @property
+    def shapes(self) -> int:
+        """How many problem views the C solver was initialized for (a window that changed
+        its sequence of structures counts one more)."""
+        return 0 if self._solver is None else self._solver.initializations
+
+    # -- solve -------------------------------------------------------------------------------
+    def solve(self, xs_init: Sequence[np.ndarray] | None = None,
+              us_init: Sequence[np.ndarray] | None = None, max_iter: int = 100,
+              is_feasible: bool = False, init_reg: float | None = None) -> SolveResult:
+        """As :meth:`rh5opt.solvers.DDP.solve`; the iterations run in one C call and the
+        callbacks are called after it, once per iteration, in order (``timings`` holds
+        ``native_solve`` and ``total``; each record its per-pass times)."""
+        t_start = perf_counter()
+        solver = self._native_solver(max_iter)
+        xs, us = initial_guess(self.problem, xs_init, us_init)
+        reg = self.reg_min if init_reg is None else float(init_reg)
+        self._policy = self._gains = None
+        out = solver.solve(xs, us, is_feasible=bool(is_feasible), max_iter=int(max_iter),
+                           init_reg=reg, x0=self.problem.x0)
+        if out.status in ("assembly_failure", "function_failure"):
+            return self._redo_in_python(out, xs, us, max_iter, is_feasible, init_reg)
+        T = self.T
+        us_out = solver.controls(out.us) if out.us.size else [np.zeros(0)] * T
+        log = [IterationRecord(
+            iteration=i, cost=r["cost"], stop=r["stop"], steplength=r["steplength"],
+            accepted=bool(r["accepted"]), preg=r["preg"], dreg=r["dreg"],
+            gap_norm=r["gap_norm"], d=(r["d0"], r["d1"]), dV=r["dV"],
+            dV_expected=r["dV_expected"], is_feasible=bool(r["is_feasible"]),
+            t_calc_diff=r["t_calc_diff"], t_backward=r["t_backward"], t_forward=r["t_forward"],
+            n_backward=r["n_backward"], n_forward=r["n_forward"]) for i, r in enumerate(out.log)]
+        total = perf_counter() - t_start
+        messages = {
+            "converged": f"stop = {out.stop:.3e} < th_stop = {self.th_stop:g}",
+            "max_iter": f"no convergence within {max_iter} iterations",
+            "regularization_limit": f"regularization reached reg_max = {self.reg_max:g}",
+            "nan": "non-finite values" + (f" at knot {out.failed_knot}"
+                                          if out.failed_knot >= 0 else ""),
+        }
+        for record in log:
+            for callback in self.callbacks:
+                callback(record)
+        return SolveResult(
+            xs=[x.copy() for x in out.xs], us=[u.copy() for u in us_out], cost=out.cost,
+            iterations=len(log), converged=out.status == "converged", status=out.status,
+            stop=out.stop, gap_norm=out.gap_norm, is_feasible=out.is_feasible,
+            message=messages.get(out.status, out.status), log=log,
+            timings={"native_solve": total, "total": perf_counter() - t_start})
+
+    def _redo_in_python(self, out, xs, us, max_iter, is_feasible, init_reg) -> SolveResult:
+        """A C solve that stopped at a knot the C assembly cannot factor (or a compiled
+        function's error) is redone by the Python reference, which has numpy's general
+        inverses; said once."""
+        where = "the terminal knot" if out.failed_knot == self.T else f"knot {out.failed_knot}"
+        warn_once(f"whole-failure:{out.status}",
+                  f"rh5opt: the C solve stopped with {out.status} at {where} (a KKT matrix "
+                  "the C assembly cannot factor, or a compiled function error); this solve "
+                  "is redone by the Python reference: the time of the C attempt plus "
+                  "~1.4-2.4x that of a C solve.")
+        if self._reference is None or self._reference.T != self.T:
+            self._reference = python_solver(self.problem, self.settings, callbacks=self.callbacks)
+        result = self._reference.solve(xs, us, max_iter=max_iter, is_feasible=is_feasible,
+                                       init_reg=init_reg)
+        ref = self._reference
+        self._policy = (ref.Vx, ref.Vxx, ref.K, ref.k)
+        self._gains = ref.K
+        return result

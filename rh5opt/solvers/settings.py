@@ -1,0 +1,91 @@
+"""The settings of the DDP-family solvers, each default stated once.
+
+:class:`SolverSettings` is what :func:`rh5opt.solvers.make_solver` reads; the Python
+solvers' keyword defaults are its field defaults, and tests/test_solver_defaults.py checks
+them equal to the C runtime's ``rh5_settings_default``. The values are Crocoddyl 3.2's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from rh5opt.solvers.box_qp import DEFAULT_ALPHAS as QP_ALPHAS
+
+#: Solver kinds: plain DDP, feasibility-driven DDP, box-constrained FDDP.
+KINDS = ("ddp", "fddp", "box-fddp")
+
+#: Line-search step lengths, as in Crocoddyl: 1, 1/2, ..., 1/512.
+DEFAULT_ALPHAS: tuple[float, ...] = tuple(0.5**n for n in range(10))
+
+#: Each kind's default stopping tolerance: Crocoddyl's (box-FDDP measures the gradient of
+#: the clamped problem, hence its larger default).
+DEFAULT_TH_STOP = {"ddp": 1e-9, "fddp": 1e-9, "box-fddp": 5e-5}
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """A DDP-family solver and its settings (see :class:`rh5opt.solvers.DDP` for what each
+    means). ``th_stop = None`` is the kind's default (:data:`DEFAULT_TH_STOP`)."""
+
+    kind: str = "box-fddp"
+    th_stop: float | None = None
+    th_grad: float = 1e-12
+    th_acceptstep: float = 0.1
+    th_acceptnegstep: float = 2.0
+    th_stepdec: float = 0.5
+    th_stepinc: float = 0.01
+    reg_incfactor: float = 10.0
+    reg_decfactor: float = 10.0
+    reg_min: float = 1e-9
+    reg_max: float = 1e9
+    alphas: tuple[float, ...] = DEFAULT_ALPHAS
+    th_gaptol: float = 0.0
+    qp_max_iter: int = 100
+    qp_th_acceptstep: float = 0.1
+    qp_th_grad: float = 1e-5
+    qp_reg: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            from rh5opt.util.errors import unknown_name_error
+
+            raise unknown_name_error("solver", self.kind, KINDS)
+        object.__setattr__(self, "alphas", tuple(float(a) for a in self.alphas))
+
+    @property
+    def stop_tolerance(self) -> float:
+        """``th_stop``, or the kind's default."""
+        return DEFAULT_TH_STOP[self.kind] if self.th_stop is None else float(self.th_stop)
+
+    def replace(self, **changes) -> SolverSettings:
+        """A copy with ``changes`` (unknown names: TypeError naming them)."""
+        unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(self)})
+        if unknown:
+            raise TypeError(f"unknown solver settings: {', '.join(unknown)}")
+        return dataclasses.replace(self, **changes)
+
+    def solver_options(self) -> dict:
+        """The keyword arguments of the Python solver of this kind."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        kind = out.pop("kind")
+        out["th_stop"] = self.stop_tolerance
+        if kind == "ddp":
+            out.pop("th_acceptnegstep")
+        if kind != "box-fddp":
+            for name in ("qp_max_iter", "qp_th_acceptstep", "qp_th_grad", "qp_reg"):
+                out.pop(name)
+        return out
+
+    def runtime_settings(self) -> dict:
+        """The C runtime's ``rh5_settings`` fields (every one stated, none left to its
+        defaults), for the whole solve of this kind (FDDP or box-FDDP)."""
+        return {"th_stop": self.stop_tolerance, "th_grad": self.th_grad,
+                "th_acceptstep": self.th_acceptstep, "th_acceptnegstep": self.th_acceptnegstep,
+                "th_stepdec": self.th_stepdec,
+                # as the Python solvers: a threshold below the smallest step never fires
+                "th_stepinc": max(self.th_stepinc, self.alphas[-1]),
+                "reg_incfactor": self.reg_incfactor, "reg_decfactor": self.reg_decfactor,
+                "reg_min": self.reg_min, "reg_max": self.reg_max, "alphas": self.alphas,
+                "qp_max_iter": self.qp_max_iter, "qp_th_acceptstep": self.qp_th_acceptstep,
+                "qp_th_grad": self.qp_th_grad, "qp_reg": self.qp_reg, "qp_alphas": QP_ALPHAS}
