@@ -18,6 +18,8 @@ little away from the soles.
 
 from __future__ import annotations
 
+from rh5opt.knots import evaluate_knot
+
 import numpy as np
 import pytest
 
@@ -53,7 +55,7 @@ def _check_finite_differences(robot, knot, params, seed):
     for i in range(N_FD):
         x = random_state(robot, rng)
         u = rng.normal(scale=20.0, size=knot.nu)
-        values, der = knot.evaluate(x, u, p)
+        values, der = evaluate_knot(knot, x, u, p)
         Fz, Lz, dforces = central_differences(robot.model, fun, x, u, FD_EPS)
         close(der.Fx[0], Fz[:, :knot.ndx], f"sample {i}: Fx", FD_TOL)
         close(der.Lx[0], Lz[:knot.ndx], f"sample {i}: Lx", FD_TOL)
@@ -74,7 +76,7 @@ def _check_crocoddyl(robot, knot, params, seed):
     for i in range(N_PEER):
         x = random_state(robot, rng)
         u = rng.normal(scale=20.0, size=knot.nu)
-        values, der = knot.evaluate(x, u, p)
+        values, der = evaluate_knot(knot, x, u, p)
         compare_with_crocoddyl(knot, values, der, peer, data, x, u, TOL, f"sample {i}")
 
 
@@ -105,9 +107,9 @@ def test_baumgarte_reference_changes_the_point_contact_forces(robot):
     knot, params = contact_knot(robot, 3, "local_world_aligned", GAINS)
     rng = np.random.default_rng(15)
     x, u = random_state(robot, rng), rng.normal(scale=20.0, size=knot.nu)
-    f0 = knot.evaluate(x, u, knot.parameter_vector(params))[0].forces
+    f0 = evaluate_knot(knot, x, u, knot.parameter_vector(params))[0].forces
     moved = dict(params, lf_ref=params["lf_ref"] + np.array([0.0, 0.0, 0.02]))
-    f1 = knot.evaluate(x, u, knot.parameter_vector(moved))[0].forces
+    f1 = evaluate_knot(knot, x, u, knot.parameter_vector(moved))[0].forces
     assert np.abs(f1 - f0).max() > 1.0
 
 
