@@ -53,7 +53,7 @@ from .compiled import CompiledProblem
 from .util.lazy import make_callable
 from .problem import Problem
 from .run_dir import RunDirectory, check_output_dir
-from .runtime import resolve_backend
+from .runtime import load_library
 from .size_guard import SizeLimits, check_case_size
 from .solution import Solution
 from .solvers import SolverSettings, VerboseCallback, make_solver
@@ -187,9 +187,11 @@ def solve_problem(case: Case, problem: Problem, *, max_iter: int, threads: int =
                                                            verbose=verbose)
     else:
         evaluator = CompiledProblem(problem, threads=threads, verbose=verbose)
-    # The solvers' default backend loads the native runtime, compiling it on a machine's
-    # first run (~5-8 s, then cached): library building is build time, not solver setup.
-    resolve_backend(None)
+    # The problem's C view and the runtime library (compiled on a machine's first run,
+    # ~5-8 s, then cached) are build time, not solver setup. Where the C view cannot be
+    # had, that says why once and the solver is the Python reference.
+    if evaluator.native() is not None:
+        load_library()
     times = {"build": time.perf_counter() - t0}
     init_reg, feasible = case.solver.init_reg, False
     if warm is None:

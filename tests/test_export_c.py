@@ -1,7 +1,7 @@
 """``rh5opt export-c``: the exported C99 solver builds with its Makefile and the system C
 compiler in a bare environment, links only libc/libm, takes the iterations of the numpy
 reference solve and reaches its cost to 1e-9 relative and its states to 1e-9 (oracle:
-``BoxFDDP(backend="python")``: its backward pass, box QP, line search and rollout are numpy,
+``BoxFDDP`` (the Python reference): its backward pass, box QP, line search and rollout are numpy,
 over the knots' compiled derivatives, whose assembly tests/test_assembly_native.py checks
 against numpy; the default backend would be the very C solver the export is made of),
 and two instances in two threads give what each gives alone. Unsupported features are
@@ -70,7 +70,7 @@ def python_solve():
     ev = CompiledProblem(problem, verbose=False)
     xs = [problem.x0.copy() for _ in range(problem.T + 1)]
     us = problem.quasi_static_controls(xs)
-    solver = BoxFDDP(ev, th_stop=case.solver.th_stop, backend="python")
+    solver = BoxFDDP(ev, th_stop=case.solver.th_stop)
     return solver.solve(xs, us, max_iter=case.solver.max_iter, init_reg=case.solver.init_reg)
 
 

@@ -84,7 +84,7 @@ def test_a_window_solved_in_c_is_the_python_loops_solve(tiny, k0, iterations) ->
     out = native.solve([x.copy() for x in xs], [u.copy() for u in us], max_iter=iterations,
                        init_reg=1e-9)
     K_c, us_c = native.K, out.us
-    solver = BoxFDDP(horizon, th_stop=1e-12, backend="python")
+    solver = BoxFDDP(horizon, th_stop=1e-12)
     ref = solver.solve(xs, us, max_iter=iterations, is_feasible=False, init_reg=1e-9)
     assert out.iterations == ref.iterations == iterations and out.status == ref.status
     assert out.cost == pytest.approx(ref.cost, rel=1e-9)

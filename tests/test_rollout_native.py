@@ -1,6 +1,7 @@
 """The native line-search rollout (rh5opt.runtime.rollout) against the Python loop.
 
-Oracle: ``DDP._forward_pass``'s Python loop (Pinocchio's integrate/difference, numpy
+Oracle: ``DDP._forward_pass``'s Python loop (the rollout kernel runs inside the
+reference solvers' loop through the harness of tests/kernel_solvers.py) (Pinocchio's integrate/difference, numpy
 gains, the evaluator's ``calc_knot``), which tests/test_solvers.py checks against
 Crocoddyl. The C rollout calls the same compiled knot functions; only the rounding of
 ``K dx`` and of the SE(3) geometry (CasADi-generated instead of Pinocchio) differs, so:
@@ -23,10 +24,11 @@ import pytest
 
 from rh5opt.compiled import CompiledProblem
 from tests.native_cases import _runtime_builds, effort, unbounded  # noqa: F401  (fixtures)
-from rh5opt.solvers import DDP, FDDP, BoxFDDP
+from rh5opt.solvers import DDP, FDDP, BoxFDDP, NativeFDDP, make_solver
 from rh5opt.solvers.ddp import _ForwardFailure
-from rh5opt.runtime.library import NativeFallbackWarning, compiler_present
+from rh5opt.runtime.library import compiler_present
 from rh5opt.runtime.rollout import NativeRollout
+from tests.kernel_solvers import kernel_solver
 
 
 TRIAL_RTOL = 1e-11
@@ -52,10 +54,10 @@ def _rel(a, b) -> float:
 def _solver_after(cls, ev, iterations: int):
     """A solver with the gains of its iteration ``iterations`` (Python trials throughout)."""
     xs, us = _guess(ev)
-    solver = cls(ev, th_stop=1e-7)
-    rollout = solver._rollout
+    solver = kernel_solver(cls)(ev, th_stop=1e-7)
+    rollout = solver.rollout
     assert isinstance(rollout, NativeRollout)
-    solver._rollout = None
+    solver.rollout = None
     solver.solve(xs, us, max_iter=iterations, init_reg=0.1)
     # solve() ended with the accepted trial; redo the direction at that point.
     solver._compute_direction(True, {"calc_diff": 0.0, "backward": 0.0, "forward": 0.0}, [0, 0])
@@ -88,14 +90,14 @@ def test_one_trial_matches_the_python_loop(cls, bounds, iterations, feasible, ef
         assert solver.is_feasible == feasible
     for alpha in (1.0, 0.5, 0.0625):
         _clear_cache(ev)
-        solver._rollout = None
+        solver.rollout = None
         cost_py = solver._forward_pass(alpha)
         xs_py = [x.copy() for x in solver.xs_try]
         us_py = [u.copy() for u in solver.us_try]
         d_py = solver._expected_improvement()
         cache_py = _snapshot_cache(ev)
         _clear_cache(ev)
-        solver._rollout = rollout
+        solver.rollout = rollout
         cost_nat = solver._forward_pass(alpha)
         d_nat = solver._expected_improvement()
         assert abs(cost_nat - cost_py) <= TRIAL_RTOL * abs(cost_py)
@@ -119,7 +121,7 @@ def test_one_trial_matches_the_python_loop(cls, bounds, iterations, feasible, ef
 
 def test_derivatives_at_a_native_trial_reuse_its_values(effort):
     solver, rollout = _solver_after(BoxFDDP, effort, 2)
-    solver._rollout = rollout
+    solver.rollout = rollout
     solver._forward_pass(0.5)
     xs, us = solver.xs_try, solver.us_try
     reused = effort.calc_diff_all(xs, us)
@@ -136,10 +138,8 @@ def test_whole_solves_take_the_same_iterates(cls, bounds, effort, unbounded):
     results = []
     for native in (False, True):
         xs, us = _guess(ev)
-        solver = cls(ev, th_stop=1e-7)
-        assert solver._rollout is not None
-        if not native:
-            solver._rollout = None
+        solver = kernel_solver(cls)(ev, th_stop=1e-7, rollout=native)
+        assert (solver.rollout is not None) == native
         results.append(solver.solve(xs, us, max_iter=60, init_reg=0.1))
     py, nat = results
     assert nat.status == py.status and nat.iterations == py.iterations
@@ -159,21 +159,16 @@ def test_nan_trial_fails_at_the_same_knot(cls, knot, effort):
     solver.us[knot][3] = np.nan
     messages = []
     for native in (False, True):
-        solver._rollout = rollout if native else None
+        solver.rollout = rollout if native else None
         with pytest.raises(_ForwardFailure) as info:
             solver._forward_pass(0.5)
         messages.append(str(info.value))
     assert messages[0] == messages[1] == f"cost not finite at knot {knot}"
 
 
-@pytest.mark.filterwarnings("default::rh5opt.runtime.library.NativeFallbackWarning")
-def test_python_loop_without_native_backend_or_with_custom_hooks(effort):
-    assert BoxFDDP(effort, backend="python")._rollout is None
-
-    class Shifted(BoxFDDP):
-        def _trial_control(self, t, u):
-            return super()._trial_control(t, u) + 0.0
-
-    with pytest.warns(NativeFallbackWarning, match="Shifted overrides the trial hook _trial_control"):
-        assert Shifted(effort)._rollout is None
-    assert BoxFDDP(effort)._rollout is effort.native_rollout()
+def test_the_compiled_problem_is_solved_in_c_unless_the_reference_is_asked_for(effort):
+    """The factory's choice on a compiled problem: the C solve; the Python reference (numpy
+    passes, no kernels) when asked; the harness's rollout is the problem's one binding."""
+    assert isinstance(make_solver(effort), NativeFDDP)
+    assert type(make_solver(effort, implementation="python")) is BoxFDDP
+    assert kernel_solver(BoxFDDP)(effort).rollout is effort.native_rollout()

@@ -1,5 +1,5 @@
 """The whole FDDP / box-FDDP solve in one C call (:class:`rh5opt.solvers.NativeFDDP` on
-rh5opt.runtime.solver) against the numpy reference solvers (``backend="python"``: numpy
+rh5opt.runtime.solver) against the numpy reference solvers (``FDDP``, ``BoxFDDP``: numpy
 backward pass, box QP and Python rollout, Pinocchio's state geometry), on the shortened W2
 case (tests/data/walk-short.toml).
 
@@ -59,7 +59,7 @@ def test_whole_solve_takes_the_reference_iterates(cls, bounds, init_reg, gaps, e
     assert isinstance(native, NativeFDDP)  # the factory's choice on a compiled problem
     nat = native.solve(xs, us, max_iter=60, init_reg=init_reg)
     assert "native_solve" in nat.timings  # one C call made the iterations
-    reference = cls(ev, th_stop=1e-7, backend="python")
+    reference = cls(ev, th_stop=1e-7)
     ref = reference.solve(xs, us, max_iter=60, init_reg=init_reg)
     assert nat.status == ref.status == "converged"
     assert nat.iterations == ref.iterations and len(nat.log) == len(ref.log)
@@ -102,7 +102,7 @@ def test_parameters_set_on_the_problem_reach_the_next_solve(effort):
     try:
         effort.set_knot_parameters(effort.T, p * 0.9 + 0.01)
         after = solver.solve(xs, us, max_iter=3)
-        ref = BoxFDDP(effort, th_stop=1e-7, backend="python").solve(xs, us, max_iter=3)
+        ref = BoxFDDP(effort, th_stop=1e-7).solve(xs, us, max_iter=3)
     finally:
         effort.set_knot_parameters(effort.T, p)
     assert abs(after.cost - before.cost) > 1e-6 * abs(before.cost)

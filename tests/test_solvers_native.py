@@ -1,7 +1,8 @@
 """The native (compiled C) backward pass against the numpy reference of rh5opt.solvers.
 
-The oracle is the solvers' own ``backend="python"`` path, which tests/test_solvers.py checks
-against KKT solutions and Crocoddyl 3.2. Both run the same algorithm; only the rounding
+The oracle is the Python solvers (numpy throughout), which tests/test_solvers.py checks
+against KKT solutions and Crocoddyl 3.2; the kernel runs inside their loop through the
+harness of tests/kernel_solvers.py. Both run the same algorithm; only the rounding
 differs (BLAS/LAPACK vs hand-written loops), so:
 
 - one backward pass on the same data: value function, gains, Q-function and expected
@@ -31,20 +32,15 @@ import pytest
 
 from rh5opt.util import fallbacks
 from rh5opt.codegen.compiler import find_compiler
-from rh5opt.solvers import DDP, FDDP, BoxFDDP, KnotDerivatives, solve_box_qp
+from rh5opt.solvers import DDP, FDDP, BoxFDDP, KnotDerivatives, make_solver, solve_box_qp
 from rh5opt.solvers.box_qp import BoxQPFailure, solve_box_qp_native
 from rh5opt.solvers.crocoddyl_adapter import CrocoddylProblem
 from rh5opt.solvers.ddp import BackwardFailure
-from rh5opt.runtime import (
-    NativeBackwardPass,
-    NativeFallbackWarning,
-    NativeUnavailable,
-    load_library,
-    resolve_backend,
-)
+from rh5opt.runtime import NativeFallbackWarning, NativeUnavailable, load_library
 from rh5opt.runtime import library as library_module
 from rh5opt.runtime.library import ABI_VERSION, source_text
 
+from .kernel_solvers import kernel_solver, linearized
 from .test_solvers import LQProblem, arm_reaching_problem, unicycle_problem
 
 PASS_RTOL = 1e-12  # one backward pass, native vs python
@@ -75,31 +71,13 @@ def _bounded_lq(seed: int, half_width: float, nus=MIXED_NUS) -> LQProblem:
 
 
 def _pair(problem, solver_cls, *, feasible: bool, preg: float, seed: int = 7, **settings):
-    """A python and a native solver linearized at the same random trajectory."""
+    """The reference solver and the same solver on the C kernel, linearized at the same
+    random trajectory."""
     rng = np.random.default_rng(seed)
     xs = [rng.standard_normal(problem.nx) for _ in range(problem.T + 1)]
     us = [0.3 * rng.standard_normal(n) for n in problem.nus]
-    solvers = []
-    for backend in ("python", "native"):
-        s = solver_cls(problem, backend=backend, **settings)
-        assert s.backend == backend
-        s.xs, s.us = [x.copy() for x in xs], [u.copy() for u in us]
-        s.is_feasible = feasible
-        s.preg = s.dreg = preg
-        assert s.calc_diff() is None
-        solvers.append(s)
-    return solvers
-
-
-def _use_library(solver, library) -> None:
-    """Give a native solver a backward pass running on another build of the kernels."""
-    solver._native = NativeBackwardPass(solver.T, solver.ndx, solver.nus,
-                                        [w.Q for w in solver._work], [w.q for w in solver._work],
-                                        library=library)
-    if isinstance(solver, BoxFDDP):
-        solver._native.set_bounds(solver._bounded, solver.u_lb, solver.u_ub)
-    solver.Vx, solver.Vxx = solver._native.Vx, solver._native.Vxx
-    solver.k, solver.K, solver.Quuk = solver._native.k, solver._native.K, solver._native.Quuk
+    return [linearized(cls(problem, **settings), xs, us, feasible=feasible, preg=preg)
+            for cls in (solver_cls, kernel_solver(solver_cls))]
 
 
 def _assert_same_pass(py, nat) -> None:
@@ -195,7 +173,7 @@ def test_native_reads_fortran_ordered_and_strided_derivatives(python_gather):
     py, _ = _pair(reference, FDDP, feasible=False, preg=1e-9)
     _, nat = _pair(odd, FDDP, feasible=False, preg=1e-9)
     if python_gather:
-        _use_library(nat, dataclasses.replace(load_library(), gather=None))
+        nat.use_library(dataclasses.replace(load_library(), gather=None))
     assert not nat.derivs.Fz[0].flags.c_contiguous and nat.derivs.Lz[0].strides == (16,)
     py.backward_pass()
     nat.backward_pass()
@@ -215,7 +193,7 @@ def test_portable_build_without_python_headers(tmp_path):
     assert portable.gather is None
     lq = _bounded_lq(seed=5, half_width=0.05)
     py, nat = _pair(lq, BoxFDDP, feasible=True, preg=1e-8)
-    _use_library(nat, portable)
+    nat.use_library(portable)
     for _ in range(2):
         py.backward_pass()
         nat.backward_pass()
@@ -256,7 +234,7 @@ def test_cholesky_failure_at_the_same_knot(solver_cls):
         for s in (py, nat):
             with pytest.raises(BackwardFailure, match="at knot 6"):
                 s.backward_pass()
-        assert nat._native.failed_knot == 6
+        assert nat.kernel.failed_knot == 6
         # The knots after 6 were processed (and their k updated) identically.
         later = [t for t in range(7, problem.T) if problem.nus[t]]
         assert _rel([nat.k[t] for t in later], [py.k[t] for t in later]) < PASS_RTOL
@@ -274,7 +252,7 @@ def test_non_finite_value_function_fails_at_the_terminal_knot():
     for s in (py, nat):
         with pytest.raises(BackwardFailure, match="non-finite value function"):
             s.backward_pass()
-    assert "terminal knot" in nat._native.failure_message
+    assert "terminal knot" in nat.kernel.failure_message
 
 
 # --------------------------------------------------------------------------- box QP
@@ -309,11 +287,8 @@ def test_native_box_qp_reports_an_indefinite_hessian():
 
 # ------------------------------------------------------------------- whole solves
 def _solve_both(solver_cls, problem, xs=None, us=None, max_iter=100, **settings):
-    results = []
-    for backend in ("python", "native"):
-        solver = solver_cls(problem, backend=backend, **settings)
-        results.append(solver.solve(xs, us, max_iter=max_iter))
-    return results
+    return [cls(problem, **settings).solve(xs, us, max_iter=max_iter)
+            for cls in (solver_cls, kernel_solver(solver_cls))]
 
 
 def _assert_same_solve(py, nat, rtol: float = SOLVE_RTOL) -> None:
@@ -370,24 +345,34 @@ def test_arm_reaching_solves_are_identical(robot, fraction, solver_cls):
     assert py.status == ("regularization_limit" if fraction == 0.1 else "converged")
 
 
-# -------------------------------------------------------------- backend selection
-def test_backend_names_are_checked():
-    with pytest.raises(ValueError, match="nativ.*native"):
-        FDDP(LQProblem(), backend="nativ")
-    assert FDDP(LQProblem()).backend == "native"  # the default where a compiler exists
+# ------------------------------------------------------------- choosing the solver
+def test_the_factory_gives_the_reference_where_no_c_view_is_offered():
+    """A problem without ``native()`` (numpy test problems, Crocoddyl's) is solved by the
+    Python reference, without a warning (nothing fell back); C asked for is an error that
+    says why; names are checked."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        solver = make_solver(LQProblem())
+    assert type(solver) is BoxFDDP and solver.implementation == "python"
+    assert type(make_solver(LQProblem(), kind="ddp")) is DDP
+    with pytest.raises(NativeUnavailable, match="LQProblem has no native view"):
+        make_solver(LQProblem(), implementation="c")
+    with pytest.raises(ValueError, match="solver implementation 'C'.*'c'"):
+        make_solver(LQProblem(), implementation="C")
+    with pytest.raises(ValueError, match="solver 'box_fddp'.*'box-fddp'"):
+        make_solver(LQProblem(), kind="box_fddp")
+    with pytest.raises(TypeError, match="unknown solver settings: th_stp"):
+        make_solver(LQProblem(), th_stp=1e-3)
 
 
 @pytest.mark.filterwarnings("default::rh5opt.runtime.library.NativeFallbackWarning")
-def test_no_compile_falls_back_to_python(monkeypatch):
+def test_no_compile_leaves_the_reference(monkeypatch):
     monkeypatch.setenv("RH5OPT_NO_COMPILE", "1")
+    monkeypatch.setattr(library_module, "_loaded", None)
     fallbacks.forget_said()  # (also done before every test: tests/conftest.py)
-    with pytest.warns(NativeFallbackWarning, match="RH5OPT_NO_COMPILE"):
-        solver = BoxFDDP(LQProblem())
-    assert solver.backend == "python" and solver._native is None
-    assert solver.solve().converged
     with pytest.raises(NativeUnavailable, match="RH5OPT_NO_COMPILE"):
-        FDDP(LQProblem(), backend="native")
-    assert resolve_backend("python") == "python"
+        kernel_solver(FDDP)(LQProblem())
+    assert FDDP(LQProblem()).solve().converged
 
 
 _CHILD = textwrap.dedent("""
@@ -395,14 +380,19 @@ _CHILD = textwrap.dedent("""
     import numpy as np
     from rh5opt.solvers import FDDP
     from rh5opt.runtime import library
+    from rh5opt.runtime.library import NativeUnavailable
+    from tests.kernel_solvers import kernel_solver
     from tests.test_solvers import LQProblem
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        solver = FDDP(LQProblem())
+        try:
+            solver, backend, reasons = kernel_solver(FDDP)(LQProblem()), "native", []
+        except NativeUnavailable as exc:
+            solver, backend, reasons = FDDP(LQProblem()), "python", [str(exc)]
     lib = library._loaded
     print(json.dumps({
-        "backend": solver.backend,
-        "warnings": [str(w.message) for w in caught],
+        "backend": backend,
+        "warnings": [str(w.message) for w in caught] + reasons,
         "compiled": None if lib is None else lib.compiled_seconds,
         "path": None if lib is None else str(lib.path),
         "cost": solver.solve().cost,
@@ -471,24 +461,6 @@ def test_dropping_march_native_warns_with_the_cause_and_cost(tmp_path, monkeypat
                                                    r"1\.7x slower"):
         lib = library_module.load_library()
     assert lib.flags == ("-O3",)
-
-
-@pytest.mark.filterwarnings("default::rh5opt.runtime.library.NativeFallbackWarning")
-def test_subclass_overriding_a_trial_hook_warns_that_it_loses_the_native_rollout(monkeypatch):
-    fallbacks.forget_said()  # (also done before every test: tests/conftest.py)
-
-    class Offering(LQProblem):
-        def native_rollout(self):
-            raise AssertionError("not asked for: the hooks are not the stock ones")
-
-    class Custom(FDDP):
-        def _trial_control(self, t, u):
-            return 0.5 * u
-
-    with pytest.warns(NativeFallbackWarning, match=r"Custom overrides the trial hook "
-                                                   r"_trial_control.*Python forward pass"):
-        solver = Custom(Offering())
-    assert solver._rollout is None and solver.backend == "native"
 
 
 @pytest.mark.filterwarnings("default::rh5opt.runtime.library.NativeFallbackWarning")

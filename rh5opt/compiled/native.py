@@ -88,8 +88,7 @@ def bind_problem(cp) -> NativeProblem | None:
         structures = [structure_binding(g.functions, g.params.shape[1]) for g in cp.groups]
     except NativeUnavailable as exc:
         _unavailable("whole-solve", exc, "the native whole solve",
-                     "the solvers run the Python reference loop, ~1.4-2.4x slower per solve "
-                     "(W2, J2)")
+                     "the solvers run the Python reference, ~2.6-2.8x slower per solve (W2, J2)")
         return None
     params: list = [None] * (cp.T + 1)
     for g in cp.groups:
@@ -146,7 +145,7 @@ def bind_window(window) -> WindowBinding | None:
                              window.terminal_structure.param_layout.size)
     except NativeUnavailable as exc:
         _unavailable("window", exc, "the C solve of the horizon window",
-                     "the MPC runs the Python reference loop, ~2-3x slower per update")
+                     "the MPC runs the Python reference, ~1.6x slower per update (W2 median)")
         return None
 
 

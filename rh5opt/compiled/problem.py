@@ -121,12 +121,12 @@ class CompiledProblem:
         self._window_maps: dict = {}  # (group, rows) -> mapped functions, for windows
 
     def native_rollout(self):
-        """The compiled line-search rollout (:class:`~rh5opt.runtime.rollout.NativeRollout`),
-        or None where it cannot be had (no compiler, interpreted knot functions).
-
-        Optional solver protocol method. The rollout calls each structure's compiled value
-        function and records its results in the same rollout cache as :meth:`calc_knot`.
-        Built on first use; the state manifold's integrate/difference are compiled then.
+        """The runtime's line-search rollout kernel bound to this problem
+        (:class:`~rh5opt.runtime.rollout.NativeRollout`), or None where it cannot be had (no
+        compiler, interpreted knot functions). It calls each structure's compiled value
+        function and records its results in the same rollout cache as :meth:`calc_knot`;
+        the C solve runs the same kernel, and tests/test_rollout_native.py holds it to the
+        Python forward pass. Built on first use.
         """
         if self._rollout is None:
             # imported lazily: it loads the native kernels, which most uses never need

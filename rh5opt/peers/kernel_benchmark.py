@@ -79,17 +79,43 @@ def _best(f, repeats: int) -> float:
     return best
 
 
-def time_backward(solver_cls, problem, backend: str, feasible: bool, repeats: int) -> float:
-    """Seconds per backward pass of ``solver_cls`` (all knots) at a random trajectory."""
+def time_backward(solver_cls, problem, implementation: str, feasible: bool, repeats: int) -> float:
+    """Seconds per backward pass (all knots) at a random trajectory: of the Python
+    reference ``solver_cls`` (``implementation="python"``) or of the runtime's kernel
+    (``"native"``, :class:`~rh5opt.runtime.backward.NativeBackwardPass`) on the same
+    linearization, with the settings ``solver_cls`` would give it."""
+    from rh5opt.solvers import BoxFDDP, FDDP, SolverSettings
+    from rh5opt.solvers.box_qp import DEFAULT_ALPHAS
+    from rh5opt.solvers.problem import bounded_knots
+
     rng = np.random.default_rng(1)
-    solver = solver_cls(problem, backend=backend)
+    solver = solver_cls(problem)
     solver.xs = [rng.standard_normal(problem.nx) for _ in range(problem.T + 1)]
     solver.us = [np.zeros(n) for n in problem.nus]
     solver.is_feasible = feasible
     solver.preg = solver.dreg = 1e-9
     solver.calc_diff()
-    solver.backward_pass()
-    return _best(solver.backward_pass, repeats)
+    if implementation == "python":
+        solver.backward_pass()
+        return _best(solver.backward_pass, repeats)
+    from rh5opt.runtime.backward import NativeBackwardPass
+
+    ndx, nus = problem.ndx, list(problem.nus)
+    kernel = NativeBackwardPass(problem.T, ndx, nus, [np.zeros((ndx + n, ndx + n)) for n in nus],
+                                [np.zeros(ndx + n) for n in nus])
+    settings: dict = {"gap_terms": issubclass(solver_cls, FDDP)}
+    if issubclass(solver_cls, BoxFDDP):
+        d = SolverSettings()
+        kernel.set_bounds(bounded_knots(problem.u_lb, problem.u_ub, problem.T),
+                          problem.u_lb, problem.u_ub)
+        settings["box"] = {"max_iter": d.qp_max_iter, "th_acceptstep": d.qp_th_acceptstep,
+                           "th_grad": d.qp_th_grad, "reg": d.qp_reg, "alphas": DEFAULT_ALPHAS}
+
+    def run():
+        kernel.run(solver.derivs, solver.fs, solver.us, solver.preg, not feasible, **settings)
+
+    run()
+    return _best(run, repeats)
 
 
 def clamped_fraction(problem) -> float:
@@ -98,7 +124,7 @@ def clamped_fraction(problem) -> float:
     from rh5opt.solvers import BoxFDDP
 
     rng = np.random.default_rng(1)
-    solver = BoxFDDP(problem, backend="python")
+    solver = BoxFDDP(problem)
     solver.xs = [rng.standard_normal(problem.nx) for _ in range(problem.T + 1)]
     solver.us = [np.zeros(n) for n in problem.nus]
     solver.is_feasible, solver.preg = True, 1e-9

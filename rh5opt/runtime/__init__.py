@@ -15,9 +15,10 @@ rh5opt's cache and loads the result with ctypes; the modules here drive it:
 
 What binds a problem to them is :mod:`rh5opt.compiled.native`, the one binding.
 
-The solvers choose the runtime with ``backend="native"`` (the default when it is
-available) and keep their numpy implementation as ``backend="python"``, the reference
-the native code is tested against (same iterates to rounding, tests/test_solvers_native.py).
+The C solve is the solver class :class:`rh5opt.solvers.NativeFDDP`; the numpy solvers of
+:mod:`rh5opt.solvers` are the reference the C is tested against, pass by pass (the kernels
+driven here, tests/test_solvers_native.py, tests/test_rollout_native.py) and solve by solve
+(tests/test_solver_whole.py).
 Every fallback to a slower path warns once (:class:`NativeFallbackWarning`) naming the
 cause and the cost.
 
@@ -37,7 +38,6 @@ ndx / nu               case                python      native      Crocoddyl 3.2
 
 from __future__ import annotations
 
-from rh5opt.util.errors import unknown_name_error
 from rh5opt.runtime.library import (
     NativeFallbackWarning,
     NativeUnavailable,
@@ -47,33 +47,6 @@ from rh5opt.runtime.library import (
     native_available,
     warn_once,
 )
-
-#: Values of the solvers' ``backend`` setting.
-BACKENDS = ("native", "python")
-
-
-def resolve_backend(backend: str | None) -> str:
-    """The backend a solver uses: ``backend`` itself, or for None "native" if available.
-
-    Raises ValueError for an unknown name and NativeUnavailable if "native" is asked for
-    explicitly but cannot be had; the default falls back to "python" with a warning.
-    """
-    if backend is None:
-        ok, reason = native_available()
-        if ok:
-            return "native"
-        warn_once(f"solver:{reason}",
-                  f"rh5opt: the native runtime is unavailable ({reason}); the solvers use "
-                  "the numpy implementation, which is several times slower per iteration "
-                  "(the backward pass 2-9x, a whole W2 solve ~2.4x). Pass backend='python' "
-                  "to choose it explicitly.", stacklevel=4)
-        return "python"
-    if backend not in BACKENDS:
-        raise unknown_name_error("solver backend", backend, BACKENDS)
-    if backend == "native":
-        load_library()
-    return backend
-
 
 def __getattr__(name: str):
     # NativeBackwardPass and friends import numpy-heavy modules: loaded on first use.
@@ -85,7 +58,6 @@ def __getattr__(name: str):
 
 
 __all__ = [
-    "BACKENDS",
     "NativeBackwardPass",
     "NativeFallbackWarning",
     "NativeUnavailable",
@@ -93,6 +65,5 @@ __all__ = [
     "compiler_present",
     "load_library",
     "native_available",
-    "resolve_backend",
     "warn_once",
 ]

@@ -8,9 +8,10 @@ in Python. It is robot-agnostic: the knot functions and the state manifold's
 libraries) that the C code calls through their exported symbols, so a problem offers a
 native rollout by handing over those functions (see :class:`CasadiSymbol`).
 
-The solver asks the problem for it with the optional protocol method
-``problem.native_rollout()`` (None: not offered) and uses it with ``backend="native"``;
-the Python loop stays the reference (tests/test_rollout_native.py).
+A compiled problem binds it (``CompiledProblem.native_rollout()``, in
+:mod:`rh5opt.compiled.native`); the C whole solve runs the same code for its line search,
+and the Python forward pass is the reference it is tested against
+(tests/test_rollout_native.py).
 """
 
 from __future__ import annotations

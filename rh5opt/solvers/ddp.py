@@ -21,9 +21,9 @@ problem and from the same guess both take the same iterates:
 
 :class:`~rh5opt.solvers.fddp.FDDP` changes the expected improvement, the acceptance rule and
 the forward pass (to close the gaps gradually); ``BoxFDDP`` changes the gains. Each pass is
-a separate method; with ``backend="native"`` (the default where a C compiler is available)
-the backward pass and the model's sums run in compiled C (:mod:`rh5opt.runtime`),
-the numpy code here being the reference it is tested against.
+a separate method. This is numpy throughout: the reference implementation, the oracle the C
+runtime's solve (:class:`~rh5opt.solvers.native.NativeFDDP`) and its kernels are tested
+against; :func:`rh5opt.solvers.make_solver` gives the C solve where a problem offers it.
 """
 
 from __future__ import annotations
@@ -39,8 +39,6 @@ from typing import TextIO
 import numpy as np
 from rh5opt.solvers.lapack import dpotrf, dpotrs
 
-from rh5opt.runtime import resolve_backend, warn_once
-from rh5opt.runtime.backward import NativeBackwardPass
 from rh5opt.solvers.problem import KnotDerivatives, KnotProblem, check_problem
 from rh5opt.solvers.settings import DEFAULT_ALPHAS, DEFAULT_TH_STOP, SolverSettings
 
@@ -200,10 +198,6 @@ class DDP:
             ``[x0] * (T + 1)`` with zero or quasi-static controls are often exact rollouts,
             so a positive ``th_gaptol`` changes the iterates on them.
         callbacks: called with each :class:`IterationRecord`.
-        backend: ``"native"`` runs the backward pass in compiled C
-            (:mod:`rh5opt.runtime`, the same iterates to rounding), ``"python"`` in
-            numpy (the reference). Default: native if a C compiler is available (and
-            ``RH5OPT_NO_COMPILE`` is unset), else python with a warning.
     """
 
     default_th_stop = DEFAULT_TH_STOP["ddp"]
@@ -226,7 +220,6 @@ class DDP:
         alphas: Sequence[float] = DEFAULT_ALPHAS,
         th_gaptol: float = SolverSettings.th_gaptol,
         callbacks: Sequence[Callback] = (),
-        backend: str | None = None,
     ) -> None:
         check_problem(problem)
         if reg_incfactor <= 1.0 or reg_decfactor <= 1.0:
@@ -253,7 +246,6 @@ class DDP:
         self.alphas = alphas
         self.th_gaptol = float(th_gaptol)
         self.callbacks = list(callbacks)
-        self.backend = resolve_backend(backend)
         self._allocate()
 
     # ------------------------------------------------------------------ data
@@ -283,33 +275,6 @@ class DDP:
         self.us_try: list[np.ndarray] = [np.zeros(n) for n in self.nus]
         self.derivs: KnotDerivatives | None = None
         self.d = (0.0, 0.0)
-        self._native: NativeBackwardPass | None = None
-        if self.backend == "native":
-            # The kernel keeps V and the gains in stacked arrays; the lists become views.
-            self._native = NativeBackwardPass(T, ndx, self.nus, [w.Q for w in self._work],
-                                              [w.q for w in self._work])
-            self.Vx, self.Vxx = self._native.Vx, self._native.Vxx
-            self._Vxx_diag = [V.reshape(-1)[:: ndx + 1] for V in self.Vxx]
-            self.k, self.K, self.Quuk = self._native.k, self._native.K, self._native.Quuk
-        # The whole line-search trial in C, if the problem offers it (optional protocol
-        # method native_rollout()) and this solver's trial hooks are the stock ones.
-        self._rollout = None
-        self._trial_dxs: np.ndarray | None = None  # xs ⊖ xs_try of the last native trial
-        offer = getattr(p, "native_rollout", None)
-        if self._native is not None and callable(offer):
-            if self._stock_trial_hooks():
-                self._rollout = offer()
-            else:
-                cls = type(self)
-                hooks = [n for n, impls in NATIVE_TRIAL_HOOKS.items()
-                         if getattr(cls, n) not in impls]
-                warn_once(f"hooks:{cls.__module__}.{cls.__qualname__}",
-                          f"rh5opt: {cls.__name__} overrides the trial hook"
-                          f"{'s' if len(hooks) > 1 else ''} {', '.join(hooks)}, which the "
-                          "native rollout cannot reproduce; its line search runs the Python "
-                          "forward pass, ~2.5x slower per trial (W2: ~32 instead of ~13 µs "
-                          "per knot).", stacklevel=4)
-
     def _bounds(self, bounds) -> list[np.ndarray | None]:
         if bounds is None:
             return [None] * self.T
@@ -518,11 +483,6 @@ class DDP:
     # --------------------------------------------------------- backward pass
     def backward_pass(self) -> None:
         """Riccati recursion from the terminal knot; raises :class:`BackwardFailure`."""
-        if self._native is not None:
-            if not self._native.run(self.derivs, self.fs, self.us, self.preg,
-                                    not self.is_feasible, **self._native_settings()):
-                raise BackwardFailure(self._native.failure_message)
-            return
         D, preg, infeasible, T = self.derivs, self.preg, not self.is_feasible, self.T
         Vx, Vxx = self.Vx, self.Vxx
         np.copyto(Vxx[T], D.Lzz[T])
@@ -555,10 +515,6 @@ class DDP:
                 Vx[t] += np.dot(Vxx[t], self.fs[t])
             _check_value_function(Vx[t], Vxx[t])
 
-    def _native_settings(self) -> dict:
-        """What the native backward pass must do like this solver (DDP: no gap terms in d)."""
-        return {"gap_terms": False}
-
     def _compute_gains(self, t: int) -> None:
         """Unconstrained gains: ``k = Quu^-1 Qu``, ``K = Quu^-1 Qux`` (one Cholesky)."""
         w = self._work[t]
@@ -574,9 +530,6 @@ class DDP:
     # ---------------------------------------------------- expected improvement
     def _prepare_expected_improvement(self) -> tuple[float, float]:
         """Compute (and return) the expected-improvement model after a backward pass."""
-        if self._native is not None:  # summed by the native backward pass
-            self.d = self._native.d
-            return self.d
         d0 = d1 = 0.0
         for t in range(self.T):
             if self.nus[t]:
@@ -594,11 +547,7 @@ class DDP:
         """Roll the policy out with step length ``alpha`` into ``xs_try, us_try``.
 
         Returns the trial cost; raises :class:`_ForwardFailure` on non-finite values.
-        With the problem's native rollout the trial runs in one C call; the loop below is
-        the reference it is tested against.
         """
-        if self._rollout is not None:
-            return self._native_forward_pass(alpha)
         p = self.problem
         xs, us, xs_try, us_try = self.xs, self.us, self.xs_try, self.us_try
         cost = 0.0
@@ -627,37 +576,6 @@ class DDP:
             raise _ForwardFailure("cost not finite at the terminal knot")
         return cost
 
-    def _native_forward_pass(self, alpha: float) -> float:
-        """:meth:`_forward_pass` by the problem's native rollout (same trial, to rounding)."""
-        nb = self._native
-        gap_dxs = self._native_gap_dxs()
-        r = self._rollout.run(self.xs, self.us, nb.packed_k, nb.packed_K, nb.packed_gaps, alpha,
-                              keep_gaps=self._native_keeps_gaps(alpha),
-                              clip=self._native_clips(), gap_dxs=gap_dxs)
-        self._trial_dxs = self._rollout.dxs if gap_dxs and r.ok else None
-        if not r.ok:
-            raise _ForwardFailure(r.message)
-        self.xs_try = self._rollout.states()
-        self.us_try = self._rollout.controls()
-        return r.cost
-
-    def _stock_trial_hooks(self) -> bool:
-        """Whether the trial hooks are ones the native rollout reproduces."""
-        cls = type(self)
-        return all(getattr(cls, name) in impls for name, impls in NATIVE_TRIAL_HOOKS.items())
-
-    def _native_keeps_gaps(self, alpha: float) -> bool:
-        """Does :meth:`_shooting_state` keep part of the gaps (DDP: never)?"""
-        return False
-
-    def _native_clips(self) -> bool:
-        """Does :meth:`_trial_control` clip into the bounds (DDP: no)?"""
-        return False
-
-    def _native_gap_dxs(self) -> bool:
-        """Does the expected improvement need ``xs ⊖ xs_try`` (DDP: no)?"""
-        return False
-
     def _shooting_state(self, t: int, xnext: np.ndarray, alpha: float) -> np.ndarray:
         """The trial state at knot ``t`` given the previous knot's output (DDP: the rollout)."""
         return xnext
@@ -666,13 +584,6 @@ class DDP:
         """Hook to modify a trial control (box-FDDP clips it into the bounds)."""
         return u
 
-
-#: Implementations of the trial hooks that the native rollout reproduces (fddp.py adds
-#: its own); a subclass overriding a hook with anything else gets the Python forward pass.
-NATIVE_TRIAL_HOOKS: dict[str, set] = {
-    "_shooting_state": {DDP._shooting_state},
-    "_trial_control": {DDP._trial_control},
-}
 
 
 def _checked_list(name: str, values, sizes: list[int]) -> list[np.ndarray]:

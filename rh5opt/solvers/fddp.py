@@ -26,8 +26,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from rh5opt.solvers.box_qp import DEFAULT_ALPHAS, BoxQPFailure, solve_box_qp
-from rh5opt.solvers.ddp import DDP, NATIVE_TRIAL_HOOKS, BackwardFailure
+from rh5opt.solvers.box_qp import BoxQPFailure, solve_box_qp
+from rh5opt.solvers.ddp import DDP, BackwardFailure
 from rh5opt.solvers.problem import bounded_knots
 from rh5opt.solvers.settings import DEFAULT_TH_STOP, SolverSettings
 
@@ -51,9 +51,6 @@ class FDDP(DDP):
 
     def _prepare_expected_improvement(self) -> tuple[float, float]:
         """The trial-independent parts ``dg``, ``dq`` of the model (gap terms included)."""
-        if self._native is not None:  # summed by the native backward pass
-            self._dg, self._dq = self._native.d
-            return self._dg, self._dq
         dg = dq = 0.0
         infeasible = not self.is_feasible
         Vx, Vxx, fs = self.Vx, self.Vxx, self.fs
@@ -71,18 +68,10 @@ class FDDP(DDP):
         self._dg, self._dq = dg, dq
         return dg, dq
 
-    def _native_settings(self) -> dict:
-        return {"gap_terms": True}
-
     def _expected_improvement(self) -> tuple[float, float]:
         """Add the trial-dependent gap term ``dv`` (zero once feasible)."""
         dv = 0.0
-        if not self.is_feasible and self._trial_dxs is not None:  # from the native rollout
-            dv = self._native.gap_model(self._trial_dxs)
-        elif not self.is_feasible and self._native is not None:
-            p, xs, xs_try = self.problem, self.xs, self.xs_try
-            dv = self._native.gap_model([p.difference(a, b) for a, b in zip(xs_try, xs)])
-        elif not self.is_feasible:
+        if not self.is_feasible:
             p, T = self.problem, self.T
             xs, xs_try, Vxx, fs = self.xs, self.xs_try, self.Vxx, self.fs
             dv -= fs[T].dot(Vxx[T] @ p.difference(xs_try[T], xs[T]))
@@ -99,12 +88,6 @@ class FDDP(DDP):
     def _feasible_after_step(self, alpha: float) -> bool:
         # called after was_feasible has taken the pre-step value of is_feasible
         return self.was_feasible or alpha == 1.0
-
-    def _native_keeps_gaps(self, alpha: float) -> bool:
-        return not (self.is_feasible or alpha == 1.0)
-
-    def _native_gap_dxs(self) -> bool:
-        return not self.is_feasible
 
     def _shooting_state(self, t: int, xnext: np.ndarray, alpha: float) -> np.ndarray:
         if self.is_feasible or alpha == 1.0:
@@ -141,15 +124,6 @@ class BoxFDDP(FDDP):
         self.qp_th_grad = float(qp_th_grad)
         self.qp_reg = float(qp_reg)
         self._bounded = bounded_knots(self.u_lb, self.u_ub, self.T)
-        if self._native is not None:
-            self._native.set_bounds(self._bounded, self.u_lb, self.u_ub)
-        if self._rollout is not None:
-            self._rollout.set_bounds(self._bounded, self.u_lb, self.u_ub)
-
-    def _native_settings(self) -> dict:
-        return {"gap_terms": True, "box": {
-            "max_iter": self.qp_max_iter, "th_acceptstep": self.qp_th_acceptstep,
-            "th_grad": self.qp_th_grad, "reg": self.qp_reg, "alphas": DEFAULT_ALPHAS}}
 
     def _compute_gains(self, t: int) -> None:
         if not self._bounded[t] or not self.is_feasible:
@@ -174,17 +148,12 @@ class BoxFDDP(FDDP):
         self.k[t] = -sol.x
         Qu[sol.clamped] = 0.0
 
-    def _native_clips(self) -> bool:
-        return True
-
     def _trial_control(self, t: int, u: np.ndarray) -> np.ndarray:
         if self._bounded[t]:
             return np.minimum(np.maximum(u, self.u_lb[t]), self.u_ub[t])
         return u
 
 
-NATIVE_TRIAL_HOOKS["_shooting_state"].add(FDDP._shooting_state)
-NATIVE_TRIAL_HOOKS["_trial_control"].add(BoxFDDP._trial_control)
 
 
 #: The Python reference class of each solver kind (rh5opt.solvers.settings.KINDS).

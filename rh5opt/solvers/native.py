@@ -170,7 +170,7 @@ class NativeFDDP:
                   f"rh5opt: the C solve stopped with {out.status} at {where} (a KKT matrix "
                   "the C assembly cannot factor, or a compiled function error); this solve "
                   "is redone by the Python reference: the time of the C attempt plus "
-                  "~1.4-2.4x that of a C solve.")
+                  "~2.6-2.8x that of a C solve (W2, J2).")
         if self._reference is None or self._reference.T != self.T:
             self._reference = python_solver(self.problem, self.settings, callbacks=self.callbacks)
         result = self._reference.solve(xs, us, max_iter=max_iter, is_feasible=is_feasible,
