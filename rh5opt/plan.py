@@ -33,7 +33,6 @@ K is the number of knots (N + 1). Methods: :meth:`Plan.plot` (the report's figur
 from __future__ import annotations
 
 import os
-import time
 from collections.abc import Mapping
 from functools import cached_property
 from pathlib import Path
@@ -309,28 +308,20 @@ def solve(case: str | os.PathLike[str] | Case, overrides: Mapping[str, Any] | No
             raise TypeError(f"overrides must be a mapping of key paths to values, such as "
                             f"{{'phases[1].height': 0.08}}, not {type(overrides).__name__}")
         base = base.with_overrides(overrides)
+    done = solving.run_case(base, out, max_iter=max_iter, threads=threads, verbose=verbose,
+                            solver=solver, hard_constraints=hard_constraints,
+                            warm_start_fddp=warm_start_fddp, hessian=hessian, limits=limits)
+    summary = done.summary
     if out is not None:
-        summary = solving.solve_case(base, out, max_iter=max_iter, threads=threads, verbose=verbose,
-                                     solver=solver, hard_constraints=hard_constraints,
-                                     warm_start_fddp=warm_start_fddp, hessian=hessian, limits=limits)
         if not (Path(out) / "solution.npz").is_file() or "solution.npz" not in summary.get("files", []):
             reason = summary.get("message") or summary["status"]
             raise RuntimeError(f"{base.name}: no solution was written: {reason}")
         return load(out, case=base, summary=summary)
-    t_start = time.perf_counter()
-    solving.check_options(solver, bool(hard_constraints), warm_start_fddp, hessian)
-    base, robot, first, hard, max_iter, estimate = solving.prepare_case(
-        base, solver=solver, max_iter=max_iter, hard_constraints=hard_constraints, limits=limits)
-    parts = solving.solve_parts(base, robot, first=first, solver=solver, max_iter=max_iter, threads=threads,
-                                verbose=verbose, hard=hard, warm_start_fddp=warm_start_fddp, hessian=hessian)
-    label = solving.solver_label(base, solver, hard)
-    summary, finite = solving.summarize(base, robot, parts, label, solver, hard)
-    if not finite:
+    if not done.finite:
         raise RuntimeError(f"{base.name}: the solver produced non-finite values ({summary['status']}); "
                            "there is no plan")
-    summary.update({"estimate": estimate.to_dict(), "output_dir": None,
-                    "wall_time_s": time.perf_counter() - t_start})
-    return Plan(solving.to_solution(base, parts), robot, summary=summary, case=base)
+    return Plan(solving.to_solution(done.case, done.parts), done.robot, summary=summary,
+                case=done.case)
 
 
 def load(directory: str | os.PathLike[str], *, robot: Robot | None = None, case: Case | None = None,

@@ -475,12 +475,75 @@ def prepare_case(case: Case, *, solver: str = "fddp", max_iter: int | None = Non
     return case, robot, first, hard, max_iter, estimate
 
 
+@dataclass
+class CaseRun:
+    """What :func:`run_case` did: the ``summary`` (as ``summary.json``; ``output_dir`` None
+    when nothing was written), the ``case`` as solved (limits applied), its ``robot``, the
+    solved ``parts`` (one :class:`ProblemResult` per problem of the case) and whether all
+    their numbers are ``finite``."""
+
+    summary: dict
+    case: Case
+    robot: object
+    parts: list[ProblemResult]
+    finite: bool
+
+
+def run_case(name_or_path: str | os.PathLike | Case, out_dir: str | os.PathLike | None = None, *,
+             max_iter: int | None = None, threads: int = 1, verbose: bool = True,
+             outputs: bool = True, solver: str = "fddp", hard_constraints: bool | None = None,
+             warm_start_fddp: bool = False, hessian: str = "gauss-newton",
+             limits: SizeLimits | None = None) -> CaseRun:
+    """The one orchestrator of a case's solve, which ``rh5opt solve``
+    (:func:`solve_case`) and ``rh5opt.solve`` (:func:`rh5opt.plan.solve`) both run: check
+    the options and the case (size guard, first problem) before anything is touched, solve
+    its problems in sequence (:func:`solve_parts`), summarize; with ``out_dir`` into a
+    result folder (:class:`~rh5opt.run_dir.RunDirectory`: previous run aside, progress,
+    every output of ``rh5opt solve``, a clean status on interruption), without it in
+    memory only. The arguments are :func:`solve_case`'s.
+    """
+    t_start = time.perf_counter()
+    check_options(solver, bool(hard_constraints), warm_start_fddp, hessian)
+    case = name_or_path if isinstance(name_or_path, Case) else load_case(name_or_path)
+    out = None if out_dir is None else check_output_dir(out_dir)
+    # a bad robot or phase is an error before the folder is touched
+    case, robot, first, hard, max_iter, estimate = prepare_case(
+        case, solver=solver, max_iter=max_iter, hard_constraints=hard_constraints, limits=limits)
+    if out is not None and not compile_disabled():
+        usable_cache_dir()  # an unusable $RH5OPT_CACHE_DIR, too, before the folder is touched
+    label = solver_label(case, solver, hard)
+
+    def solve_and_summarize(progress: dict | None):
+        parts = solve_parts(case, robot, first=first, solver=solver, max_iter=max_iter,
+                            threads=threads, verbose=verbose, hard=hard,
+                            warm_start_fddp=warm_start_fddp, hessian=hessian, progress=progress)
+        summary, finite = summarize(case, robot, parts, label, solver, hard)
+        summary.update({"estimate": estimate.to_dict(),
+                        "output_dir": None if out is None else str(out)})
+        return parts, summary, finite
+
+    if out is None:
+        parts, summary, finite = solve_and_summarize(None)
+        summary["wall_time_s"] = time.perf_counter() - t_start
+        return CaseRun(summary, case, robot, parts, finite)
+    run = RunDirectory(out, "solve", outputs=OUTPUTS)
+    with run.start({"case": case.name, "title": case.title, "robot": robot.name,
+                    "variant": robot.variant, "nv": robot.nv, "solver": label,
+                    "problems_in_case": case.count, "estimate": estimate.to_dict(),
+                    "output_dir": str(out)}):
+        parts, summary, finite = solve_and_summarize(run.progress)
+        _write_results(run, case, robot, parts, summary, finite, outputs)
+        summary["wall_time_s"] = time.perf_counter() - t_start
+        return CaseRun(run.finish(summary), case, robot, parts, finite)
+
+
 def solve_case(name_or_path: str | os.PathLike | Case, out_dir: str | os.PathLike | None = None, *,
                max_iter: int | None = None, threads: int = 1, verbose: bool = True,
                outputs: bool = True, solver: str = "fddp", hard_constraints: bool | None = None,
                warm_start_fddp: bool = False, hessian: str = "gauss-newton",
                limits: SizeLimits | None = None) -> dict:
-    """Solve a case and write its results; returns the summary (also ``summary.json``).
+    """Solve a case and write its results (``rh5opt solve``); returns the summary (also
+    ``summary.json``). :func:`run_case` into ``out_dir`` (default ``results/<case>``).
 
     ``hard_constraints`` (default: the case's ``[solver] hard``) turns the barrier terms
     (friction cone with unilaterality, CoP, joint limits) into hard constraints: with
@@ -496,30 +559,14 @@ def solve_case(name_or_path: str | os.PathLike | Case, out_dir: str | os.PathLik
     CLI) or KeyboardInterrupt leaves ``"status": "interrupted"`` in ``summary.json`` and
     re-raises; one stopped by an error leaves ``"status": "error"``.
     """
-    t_start = time.perf_counter()
-    check_options(solver, bool(hard_constraints), warm_start_fddp, hessian)
-    case = name_or_path if isinstance(name_or_path, Case) else load_case(name_or_path)
-    out = check_output_dir(out_dir if out_dir is not None else Path("results") / case.name)
-    # a bad robot or phase is an error before the folder is touched
-    case, robot, first, hard, max_iter, estimate = prepare_case(
-        case, solver=solver, max_iter=max_iter, hard_constraints=hard_constraints, limits=limits)
-    if not compile_disabled():  # an unusable $RH5OPT_CACHE_DIR, too, before the folder is touched
-        usable_cache_dir()
-    label = solver_label(case, solver, hard)
-    run = RunDirectory(out, "solve", outputs=OUTPUTS)
-    with run.start({"case": case.name, "title": case.title, "robot": robot.name,
-                    "variant": robot.variant, "nv": robot.nv, "solver": label,
-                    "problems_in_case": case.count, "estimate": estimate.to_dict(),
-                    "output_dir": str(out)}):
-        parts = solve_parts(case, robot, first=first, solver=solver, max_iter=max_iter,
-                            threads=threads, verbose=verbose, hard=hard,
-                            warm_start_fddp=warm_start_fddp, hessian=hessian,
-                            progress=run.progress)
-        summary, finite = summarize(case, robot, parts, label, solver, hard)
-        summary.update({"estimate": estimate.to_dict(), "output_dir": str(out)})
-        _write_results(run, case, robot, parts, summary, finite, outputs)
-        summary["wall_time_s"] = time.perf_counter() - t_start
-        return run.finish(summary)
+    if out_dir is None:
+        check_options(solver, bool(hard_constraints), warm_start_fddp, hessian)
+        case = name_or_path if isinstance(name_or_path, Case) else load_case(name_or_path)
+        out_dir = Path("results") / case.name
+        name_or_path = case
+    return run_case(name_or_path, out_dir, max_iter=max_iter, threads=threads, verbose=verbose,
+                    outputs=outputs, solver=solver, hard_constraints=hard_constraints,
+                    warm_start_fddp=warm_start_fddp, hessian=hessian, limits=limits).summary
 
 
 def solve_parts(case: Case, robot, *, first: Problem | None = None, solver: str = "fddp",
