@@ -40,14 +40,14 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from .util.errors import unknown_name_error
-from .knots import (CoMPositionResidual, Contact, ContactDynamics, ControlResidual, CoPResidual,
+from rh5opt.util.errors import unknown_name_error
+from rh5opt.knots import (CoMPositionResidual, Contact, ContactDynamics, ControlResidual, CoPResidual,
                     Cost, FramePlacementResidual, FrameTranslationResidual, FrictionConeResidual,
                     ImpulseDynamics, KnotModel, Quadratic, QuadraticBarrier, StateResidual,
                     WeightedQuadratic)
-from .knots.context import placement_parameter
-from .problem import Knot, Problem
-from .robot import Robot
+from rh5opt.knots.context import placement_parameter
+from rh5opt.problem import Knot, Problem
+from rh5opt.robot import Robot
 
 #: Gravity (m/s²) of a flight's ballistic time: ``knots = "auto"`` in a case file.
 GRAVITY = 9.81

@@ -1,11 +1,11 @@
 """The one-call API: ``plan = rh5opt.solve("W2", {"phases[1].height": 0.08})``.
 
 :func:`solve` takes a case (a shipped name such as ``"W2"``, a case-file path or a
-:class:`~rh5opt.cases.Case`) and optional edits by key path (validated as a case file is:
-an unknown key is a :class:`~rh5opt.cases.CaseError` listing the valid ones), solves it
+:class:`~rh5opt.case.schema.Case`) and optional edits by key path (validated as a case file is:
+an unknown key is a :class:`~rh5opt.case.schema.CaseError` listing the valid ones), solves it
 and returns a :class:`Plan`. :func:`load` reads a result directory of ``rh5opt solve``
 into the same object. A plan holds the low-level
-:class:`~rh5opt.solution.Solution` and gives its content as named, shaped arrays:
+:class:`~rh5opt.results.solution.Solution` and gives its content as named, shaped arrays:
 
 - ``times (K,)`` s, ``q (K, nq)``, ``v (K, nv)`` (Pinocchio's convention: free-flyer base
   first, ``q`` with a unit quaternion x, y, z, w), ``tau (K-1, nu)`` N·m of the actuated
@@ -40,20 +40,20 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 
 if TYPE_CHECKING:  # imported when used: `import rh5opt` stays light
     from rh5opt.analysis import Analysis
     from rh5opt.analysis.tracking import TrackingReport
-    from rh5opt.cases import Case
+    from rh5opt.case.schema import Case
     from rh5opt.robot import Robot
     from rh5opt.sim import SimResult
-    from rh5opt.size_guard import SizeLimits
+    from rh5opt.case.size import SizeLimits
     from rh5opt.viz.animate import Animation
 
 #: Foot names, in the order of the solution's sole columns.
 FEET = ("left", "right")
-#: Keys of a summary that describe its folder (written by :class:`~rh5opt.run_dir.RunDirectory`).
+#: Keys of a summary that describe its folder (written by :class:`~rh5opt.results.run_dir.RunDirectory`).
 _FOLDER_KEYS = ("files", "previous_run", "previous_run_status", "started_at", "elapsed_s", "output_dir")
 
 
@@ -61,7 +61,7 @@ class Plan:
     """A solved motion with its robot, as named, shaped arrays (see the module docstring).
 
     Built by :func:`solve` or :func:`load`; ``Plan(solution, robot, summary=..., case=...)``
-    wraps any :class:`~rh5opt.solution.Solution`. The analysis is computed on first use.
+    wraps any :class:`~rh5opt.results.solution.Solution`. The analysis is computed on first use.
     """
 
     def __init__(self, solution: Solution, robot: Robot, *, summary: dict | None = None, case: Case | None = None,
@@ -256,7 +256,7 @@ class Plan:
         ``figures`` is false) and the 1 kHz trajectory, each atomically; the outputs of an
         earlier run there move to ``previous_run/``. Returns the directory."""
         from rh5opt.report import write_outputs
-        from rh5opt.run_dir import RunDirectory, check_output_dir
+        from rh5opt.results.run_dir import RunDirectory, check_output_dir
         from rh5opt.solve import OUTPUTS
 
         out = check_output_dir(directory)
@@ -284,22 +284,22 @@ def solve(case: str | os.PathLike[str] | Case, overrides: Mapping[str, Any] | No
     """Solve a case and return its :class:`Plan`.
 
     ``case``: a shipped case name or short name (``"walk-dynamic"``, ``"W2"``), a case-file
-    path or a :class:`~rh5opt.cases.Case`. ``overrides``: edits by key path, e.g.
+    path or a :class:`~rh5opt.case.schema.Case`. ``overrides``: edits by key path, e.g.
     ``{"phases[1].height": 0.08, "solver.max_iter": 100}``
-    (:meth:`~rh5opt.cases.Case.with_overrides`; an unknown key is a
-    :class:`~rh5opt.cases.CaseError` that lists the valid keys at that place). The other
+    (:meth:`~rh5opt.case.schema.Case.with_overrides`; an unknown key is a
+    :class:`~rh5opt.case.schema.CaseError` that lists the valid keys at that place). The other
     arguments are those of :func:`rh5opt.solve.solve_case` (``rh5opt solve``):
     ``max_iter`` (default the case's), ``solver`` ("fddp" or "ipopt"),
     ``hard_constraints`` (default the case's ``[solver] hard``), ``threads``, ``verbose``
     (the iteration log), ``warm_start_fddp`` and ``hessian`` (Ipopt), ``limits`` (a
-    :class:`~rh5opt.size_guard.SizeLimits`).
+    :class:`~rh5opt.case.size.SizeLimits`).
 
     Without ``out`` nothing is written (:meth:`Plan.report` writes later); with ``out`` the
     run writes every output of ``rh5opt solve`` there. A solve that does not converge still
     returns its plan (``plan.converged`` is False, ``plan.status`` says why); one that
     produced non-finite numbers raises RuntimeError. Bad input raises ValueError.
     """
-    from rh5opt.cases import Case, load_case
+    from rh5opt.case.schema import Case, load_case
     from rh5opt import solve as solving
 
     base = case if isinstance(case, Case) else load_case(case)

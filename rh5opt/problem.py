@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .knots import KnotModel
-from .robot import Robot
+from rh5opt.knots import KnotModel
+from rh5opt.robot import Robot
 
 
 @dataclass

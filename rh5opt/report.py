@@ -1,6 +1,6 @@
 """Everything rh5opt derives from a solved motion, written next to it.
 
-:func:`write_outputs` turns a :class:`~rh5opt.solution.Solution` into
+:func:`write_outputs` turns a :class:`~rh5opt.results.solution.Solution` into
 
 - ``analysis.json``: stability class, worst CoP margin per foot, ``max_cop_outside_m``,
   the limits row of thesis Table 5.4 and the per-joint details, and ``tracking``: the
@@ -12,7 +12,7 @@
 :func:`report` does the same from a directory holding ``solution.npz`` (it is the
 function behind ``rh5opt report DIR``): the robot is rebuilt from the solution's
 ``robot_spec``. :func:`load_result` is the one reader of a result (a folder, a solution
-file or a :class:`~rh5opt.solution.Solution`) for every command that takes one
+file or a :class:`~rh5opt.results.solution.Solution`) for every command that takes one
 (``simulate``, ``mpc --plan``, ``animate``, ``view``, ``compare``, :func:`rh5opt.load`).
 """
 
@@ -29,8 +29,8 @@ import numpy as np
 
 from rh5opt.analysis import analyze, check_robot_matches
 from rh5opt.util.atomic import write_text_atomic
-from rh5opt.export.trajectory import export_trajectory
-from rh5opt.solution import Solution
+from rh5opt.results.trajectory import export_trajectory
+from rh5opt.results.solution import Solution
 
 SOLUTION_FILE = "solution.npz"
 TRAJECTORY_FILE = "trajectory_1khz.npz"
@@ -89,7 +89,7 @@ def report(directory: str | os.PathLike[str], figures: bool = True) -> dict[str,
 
     The robot is loaded with ``rh5opt.robot.load_robot(name, **rest)`` from the
     solution's ``robot_spec`` = {"name": name, **rest}. Holds the folder's lock
-    (:func:`rh5opt.run_dir.lock_folder`): refused (OutputDirBusy) while a run writes there.
+    (:func:`rh5opt.results.run_dir.lock_folder`): refused (OutputDirBusy) while a run writes there.
     """
     folder = Path(directory)
     if not folder.is_dir():
@@ -97,7 +97,7 @@ def report(directory: str | os.PathLike[str], figures: bool = True) -> dict[str,
     source = folder / SOLUTION_FILE
     if not source.is_file():
         raise FileNotFoundError(f"{folder} holds no {SOLUTION_FILE}; run `rh5opt solve` first")
-    from rh5opt.run_dir import lock_folder, unlock_folder
+    from rh5opt.results.run_dir import lock_folder, unlock_folder
 
     lock = lock_folder(folder)  # not while a solve (or another report) writes there
     try:

@@ -6,9 +6,9 @@ This module is callable: ``rh5opt.solve("W2", {"phases[1].height": 0.08})`` is
 the lower-level API it is built on.
 
 ``solve_case`` is what ``rh5opt solve`` runs. Before anything is built it checks the case's
-size (:mod:`rh5opt.size_guard`) and the output folder; it then builds the first problem
+size (:mod:`rh5opt.case.size`) and the output folder; it then builds the first problem
 (so that a bad phase is reported before the folder is touched) and runs in the folder's
-lifecycle of :mod:`rh5opt.run_dir`: an earlier run's outputs are moved to
+lifecycle of :mod:`rh5opt.results.run_dir`: an earlier run's outputs are moved to
 ``previous_run/``, ``summary.json`` says ``"running"`` until the run ends, and
 ``"interrupted"`` (SIGINT/SIGTERM) or ``"error"`` if it ends early. Its outputs:
 
@@ -20,7 +20,7 @@ lifecycle of :mod:`rh5opt.run_dir`: an earlier run's outputs are moved to
   also ``max_constraint_violation`` and ``constraint_violations`` (the largest violation of
   each kind of constraint: ``friction``, ``cop``, ``limits``, in their own units);
 * ``solution.npz``: times, states, controls and per-knot contact wrenches (see
-  :class:`rh5opt.solution.Solution`);
+  :class:`rh5opt.results.solution.Solution`);
 * unless disabled: ``analysis.json``, figures and the 1 kHz trajectory (:mod:`rh5opt.report`).
 
 Times, in seconds: ``build_time_s`` generating, compiling and loading the knot functions
@@ -46,18 +46,18 @@ from typing import Any
 
 import numpy as np
 
-from .cases import Case, load_case
-from .codegen.cache import usable_cache_dir
-from .codegen.compiler import compile_disabled
-from .compiled import CompiledProblem
-from .util.lazy import make_callable
-from .problem import Problem
-from .run_dir import RunDirectory, check_output_dir
-from .runtime import load_library
-from .size_guard import SizeLimits, check_case_size
-from .solution import Solution
-from .solvers import SolverSettings, VerboseCallback, make_solver
-from .solvers.augmented_lagrangian import AugmentedLagrangian, OuterVerboseCallback
+from rh5opt.case.schema import Case, load_case
+from rh5opt.codegen.cache import usable_cache_dir
+from rh5opt.codegen.compiler import compile_disabled
+from rh5opt.compiled import CompiledProblem
+from rh5opt.util.lazy import make_callable
+from rh5opt.problem import Problem
+from rh5opt.results.run_dir import RunDirectory, check_output_dir
+from rh5opt.runtime import load_library
+from rh5opt.case.size import SizeLimits, check_case_size
+from rh5opt.results.solution import Solution
+from rh5opt.solvers import SolverSettings, VerboseCallback, make_solver
+from rh5opt.solvers.augmented_lagrangian import AugmentedLagrangian, OuterVerboseCallback
 
 FEET = ("left", "right")
 
@@ -181,7 +181,7 @@ def solve_problem(case: Case, problem: Problem, *, max_iter: int, threads: int =
                        "and the native runtime")
     t0 = time.perf_counter()
     if hard:
-        from .compiled.constrained import ConstrainedProblem
+        from rh5opt.compiled.constrained import ConstrainedProblem
 
         evaluator: CompiledProblem = ConstrainedProblem(problem, threads=threads,
                                                            verbose=verbose)
@@ -235,7 +235,7 @@ def solve_problem_ipopt(case: Case, problem: Problem, *, max_iter: int, hard: bo
     The FDDP warm start is a stage of its own in ``stages`` (iterations, status, times);
     its times count in ``times``.
     """
-    from .transcription import solve_ipopt
+    from rh5opt.transcription import solve_ipopt
 
     warm, stages = None, []
     times = dict.fromkeys(TIME_NAMES, 0.0)
@@ -323,7 +323,7 @@ def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
 def knot_targets(params: dict) -> tuple[np.ndarray, np.ndarray]:
     """The CoM target (3,) and sole position targets (2, 3) in a knot's parameters, NaN where
     the knot has none: ``com.ref``, ``track_<foot>.ref`` (a placement) and ``land_<foot>.ref``."""
-    from .knots.context import placement_from_parameter
+    from rh5opt.knots.context import placement_from_parameter
 
     com = np.asarray(params["com.ref"], dtype=float) if "com.ref" in params else np.full(3, np.nan)
     soles = np.full((len(FEET), 3), np.nan)
@@ -338,7 +338,7 @@ def knot_targets(params: dict) -> tuple[np.ndarray, np.ndarray]:
 def check_options(solver: str, hard_constraints: bool, warm_start_fddp: bool, hessian: str) -> None:
     """Raise ValueError for options of a solve that do not go together."""
     if solver not in SOLVERS:
-        from .util.errors import unknown_name_error
+        from rh5opt.util.errors import unknown_name_error
 
         raise unknown_name_error("solver", solver, SOLVERS)
     if (warm_start_fddp or hessian != "gauss-newton") and solver != "ipopt":
@@ -437,7 +437,7 @@ def _write_results(run: RunDirectory, case: Case, robot, parts, summary: dict, f
     solution = to_solution(case, parts)
     run.record(solution.save(run.path / "solution.npz"))
     t0 = time.perf_counter()
-    from .analysis import analyze
+    from rh5opt.analysis import analyze
 
     analysis = analyze(solution, robot)
     summary.update(analysis_fields(analysis))
@@ -445,7 +445,7 @@ def _write_results(run: RunDirectory, case: Case, robot, parts, summary: dict, f
     if outputs:
         run.progress["stage"] = "writing analysis, figures and the 1 kHz trajectory"
         t0 = time.perf_counter()
-        from .report import write_outputs
+        from rh5opt.report import write_outputs
 
         written = write_outputs(solution, robot, run.path, figures=True)
         run.record(*(run.path / f for f in written["files"]))
@@ -461,7 +461,7 @@ def prepare_case(case: Case, *, solver: str = "fddp", max_iter: int | None = Non
     ``hard_constraints`` or the case's ``[solver] hard``; ``max_iter`` defaults to the
     case's (FDDP) or 3000 (Ipopt); ``estimate`` is the size guard's (a case beyond the
     limits is refused with it, ValueError); the first problem is built, so a bad phase
-    is reported here (:class:`~rh5opt.cases.CaseError`).
+    is reported here (:class:`~rh5opt.case.schema.CaseError`).
     """
     hard = case.solver.hard if hard_constraints is None else bool(hard_constraints)
     robot = case.robot()
@@ -498,7 +498,7 @@ def run_case(name_or_path: str | os.PathLike | Case, out_dir: str | os.PathLike 
     (:func:`solve_case`) and ``rh5opt.solve`` (:func:`rh5opt.plan.solve`) both run: check
     the options and the case (size guard, first problem) before anything is touched, solve
     its problems in sequence (:func:`solve_parts`), summarize; with ``out_dir`` into a
-    result folder (:class:`~rh5opt.run_dir.RunDirectory`: previous run aside, progress,
+    result folder (:class:`~rh5opt.results.run_dir.RunDirectory`: previous run aside, progress,
     every output of ``rh5opt solve``, a clean status on interruption), without it in
     memory only. The arguments are :func:`solve_case`'s.
     """
@@ -577,7 +577,7 @@ def solve_parts(case: Case, robot, *, first: Problem | None = None, solver: str 
     (thesis Eq. 5.1), stopping after the first that does not converge; writes nothing.
 
     ``first`` is the case's first problem if already built. ``progress``, if given, is
-    updated as :class:`~rh5opt.run_dir.RunDirectory` expects.
+    updated as :class:`~rh5opt.results.run_dir.RunDirectory` expects.
     """
     parts: list[ProblemResult] = []
     x0 = None

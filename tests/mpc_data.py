@@ -14,7 +14,7 @@ TINY = Path(__file__).resolve().parent / "data" / "tiny-biped.toml"
 def tiny_plan() -> SimpleNamespace:
     """``case``, ``problem``, ``plan`` (continued for a 0.09 s horizon and a 0.06 s hold,
     its reference solved to 1e-10) and ``evaluator`` (of the continued problem)."""
-    from rh5opt.cases import load_case
+    from rh5opt.case.schema import load_case
     from rh5opt.compiled import CompiledProblem
     from rh5opt.mpc.horizon import extend_plan, solve_reference
     from rh5opt.solve import solve_problem

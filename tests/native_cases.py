@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from rh5opt.cases import load_case
+from rh5opt.case.schema import load_case
 from rh5opt.compiled import CompiledProblem
 from rh5opt.runtime.library import load_library
 

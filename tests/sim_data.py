@@ -17,9 +17,9 @@ WALK_SHORT = DATA / "walk-short.toml"
 
 @functools.lru_cache(maxsize=1)
 def walk_short_dir() -> Path:
-    from rh5opt.export.trajectory import export_trajectory
+    from rh5opt.results.trajectory import export_trajectory
     from rh5opt.report import robot_of
-    from rh5opt.solution import Solution
+    from rh5opt.results.solution import Solution
     from rh5opt.solve import solve_case
 
     out = Path(tempfile.mkdtemp(prefix="rh5opt-walk-short-"))

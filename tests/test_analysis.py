@@ -36,7 +36,7 @@ from rh5opt.analysis.stability import (
     zmp_from_contact_wrenches,
     zmp_from_dynamics,
 )
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 
 URDF = Path(__file__).resolve().parents[1] / "robots" / "rh5" / "urdf" / "rh5.urdf"
 SOLES = ("FL_SupportCenter", "FR_SupportCenter")

@@ -19,7 +19,7 @@ from rh5opt.analysis.stability import (COP_TOLERANCE, DYNAMICALLY_BALANCED, MIN_
                                        NOT_JUDGED, STATICALLY_STABLE, UNBALANCED,
                                        analyze_stability)
 from rh5opt.phases import yaw_rotation
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 
 FOOT = (0.20, 0.08)
 X, Y = 0.10, 0.04

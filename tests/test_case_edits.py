@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from rh5opt.cases import CaseError, load_case, parse_key_path
+from rh5opt.case.schema import CaseError, load_case, parse_key_path
 
 
 def _flight_knots(problem) -> int:

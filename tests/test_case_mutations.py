@@ -228,7 +228,7 @@ def test_a_baumgarte_position_gain_holds_each_sole_where_it_stands(no_compile) -
     import numpy as np
     import pinocchio as pin
 
-    from rh5opt.cases import parse_case
+    from rh5opt.case.schema import parse_case
     from rh5opt.knots.context import placement_parameter
     from rh5opt.solve import solve_problem
 

@@ -1,4 +1,4 @@
-"""Case names and paths are told apart (rh5opt.cases.resolve_case_path), with messages
+"""Case names and paths are told apart (rh5opt.case.schema.resolve_case_path), with messages
 that say what was tried."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from rh5opt.cases import CaseError, load_case, resolve_case_path, shipped_cases
+from rh5opt.case.schema import CaseError, load_case, resolve_case_path, shipped_cases
 from rh5opt.cli import main
 
 SHORT = Path(__file__).parent / "data" / "walk-short.toml"

@@ -1,4 +1,4 @@
-"""Every numeric case key has a range (rh5opt.cases.RANGES), checked in the one schema.
+"""Every numeric case key has a range (rh5opt.case.schema.RANGES), checked in the one schema.
 
 A value that means no motion — a swing apex a metre under the floor, a zero time step, a
 friction coefficient of 100 — is refused with the key as written and the range, by a case
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from rh5opt.cases import RANGES, CaseError, key_range, load_case, shipped_cases
+from rh5opt.case.schema import RANGES, CaseError, key_range, load_case, shipped_cases
 from rh5opt.cli import main
 
 SHORT = Path(__file__).parent / "data" / "walk-short.toml"

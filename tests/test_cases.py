@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rh5opt.cases import CaseError, load_case, parse_case, shipped_cases
+from rh5opt.case.schema import CaseError, load_case, parse_case, shipped_cases
 from rh5opt.cli import main
 from rh5opt.phases import swing_reference
 
@@ -137,7 +137,7 @@ def test_short_walk_converges_and_writes_everything(short_solve):
 
 
 def test_control_bounds_hold_on_the_solution(short_solve):
-    from rh5opt.solution import Solution
+    from rh5opt.results.solution import Solution
 
     _, out = short_solve
     sol = Solution.load(out / "solution.npz")

@@ -32,7 +32,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from rh5opt.cases import load_case
+from rh5opt.case.schema import load_case
 from rh5opt.cli import main
 from rh5opt.compiled.constrained import ConstrainedProblem, constraint_terms
 from rh5opt.compiled import CompiledProblem
@@ -212,7 +212,7 @@ def test_constraints_that_cannot_hold_are_reported_infeasible():
 
 
 def test_cli_reports_an_infeasible_case_without_a_verdict(tmp_path, monkeypatch, capsys):
-    from rh5opt import cases
+    from rh5opt.case import schema as cases
 
     _, _, x0 = knee_beyond_its_limit(0.01)
     build = cases.Case.build

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rh5opt.cases import load_case
+from rh5opt.case.schema import load_case
 from rh5opt.compiled import CompiledProblem
 
 SHORT = Path(__file__).parent / "data" / "walk-short.toml"

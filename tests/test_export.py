@@ -18,10 +18,10 @@ import pinocchio as pin
 import pytest
 from scipy.spatial.transform import Rotation
 
-from rh5opt.export.trajectory import export_trajectory, resample, write_trajectory
+from rh5opt.results.trajectory import export_trajectory, resample, write_trajectory
 from rh5opt.plots import FIGURE_NAMES
 from rh5opt.report import report, write_outputs
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 
 URDF = Path(__file__).resolve().parents[1] / "robots" / "rh5" / "urdf" / "rh5.urdf"
 SOLES = ("FL_SupportCenter", "FR_SupportCenter")
@@ -320,7 +320,7 @@ def test_the_1khz_file_reads_back_as_what_was_written(tmp_path):
     """One record type for the 1 kHz file, written and read in one module: every array and
     name of the resampled trajectory, the case, the solve's status and the solution digest
     come back unchanged (NPZ: exact)."""
-    from rh5opt.export.trajectory import (Resampled, TrajectoryFile, read_trajectory,
+    from rh5opt.results.trajectory import (Resampled, TrajectoryFile, read_trajectory,
                                           write_trajectory)
 
     rng = np.random.default_rng(7)

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rh5opt.cases import Case, load_case
+from rh5opt.case.schema import Case, load_case
 from rh5opt.cli import main
 from rh5opt.codegen.compiler import find_compiler
 from rh5opt.compiled import CompiledProblem

@@ -226,7 +226,7 @@ def test_a_full_disk_while_compiling_names_the_file_and_the_cache_stays_valid(wa
 def test_when_the_error_summary_does_not_fit_either_the_run_ends_with_the_first_error(tmp_path, monkeypatch):
     """On a really full disk the "error" summary cannot be written either: the error that
     ended the run (naming its file) is the one the user gets, not the summary's."""
-    from rh5opt import run_dir
+    from rh5opt.results import run_dir
 
     run = run_dir.RunDirectory(tmp_path / "out", "solve").start({"case": "x"})
     first = DiskFullError(errno.ENOSPC, "the disk is full while writing out/solution.npz", "x")

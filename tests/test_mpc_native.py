@@ -157,7 +157,7 @@ def test_the_controller_applies_the_same_law_with_the_c_and_the_python_solves(ti
 
 def test_the_mpc_benchmark_runs_both_horizon_solvers_on_the_same_updates(capsys) -> None:
     pytest.importorskip("mujoco")
-    from rh5opt.bench import bench_mpc, format_mpc_table
+    from rh5opt.peers.bench import bench_mpc, format_mpc_table
     from rh5opt.cli import main
     from tests.sim_data import WALK_SHORT
 

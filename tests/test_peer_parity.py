@@ -26,7 +26,7 @@ import pytest  # noqa: E402
 
 crocoddyl = pytest.importorskip("crocoddyl")
 
-from rh5opt.cases import load_case  # noqa: E402
+from rh5opt.case.schema import load_case  # noqa: E402
 from rh5opt.compiled import CompiledProblem  # noqa: E402
 from rh5opt.peers.crocoddyl import (action_model, full_impulse_model,  # noqa: E402
                                     shooting_problem)

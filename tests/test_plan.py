@@ -18,9 +18,9 @@ import pinocchio as pin
 import pytest
 
 import rh5opt
-from rh5opt.cases import CaseError
+from rh5opt.case.schema import CaseError
 from rh5opt.cli import main
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 
 TINY = Path(__file__).parent / "data" / "tiny-biped.toml"
 EDIT = {"phases[1].height": 0.03, "solver.max_iter": 15}
@@ -141,7 +141,7 @@ def test_a_bad_set_on_the_command_line_is_a_clear_error(tmp_path: Path, capsys) 
 def test_import_rh5opt_stays_light_and_solve_is_callable_either_way() -> None:
     code = (
         "import sys, rh5opt\n"
-        "heavy = [m for m in ('casadi', 'matplotlib', 'rh5opt.solve', 'rh5opt.plan', 'rh5opt.cases') "
+        "heavy = [m for m in ('casadi', 'matplotlib', 'rh5opt.solve', 'rh5opt.plan', 'rh5opt.case.schema') "
         "if m in sys.modules]\n"
         "assert not heavy, heavy\n"
         "from rh5opt.solve import solve_case\n"  # the module imported first ...

@@ -1,4 +1,4 @@
-"""Output folders (rh5opt.run_dir) and signals (rh5opt.util.interrupts): no stale results.
+"""Output folders (rh5opt.results.run_dir) and signals (rh5opt.util.interrupts): no stale results.
 
 The lifecycle is checked on files alone; the end-to-end test kills a real solve with
 SIGTERM/SIGINT in a subprocess (W2 shortened to one step, warm cache: ~10 s each).
@@ -18,7 +18,7 @@ import pytest
 
 from rh5opt.cli import main
 from rh5opt.util.interrupts import Interrupted, signals_as_interrupts
-from rh5opt.run_dir import PREVIOUS_DIR, RunDirectory, check_output_dir
+from rh5opt.results.run_dir import PREVIOUS_DIR, RunDirectory, check_output_dir
 
 SHORT = Path(__file__).parent / "data" / "walk-short.toml"
 

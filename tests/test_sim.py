@@ -22,7 +22,7 @@ from rh5opt.cli import main
 from rh5opt.sim import ENGINES, FallRules, GainRule, Push, parse_push, simulate, standing_solution
 from rh5opt.sim.falls import detect_fall
 from rh5opt.sim.log import SimLog
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 from tests.sim_data import fixed_arms_robot, walk_short_dir
 
 #: Keys of sim.json that scripts may rely on (issue 9).
@@ -141,7 +141,7 @@ def test_the_file_and_the_solution_give_the_same_reference() -> None:
 @pytest.mark.filterwarnings("default::rh5opt.sim.reference.TrajectoryFileWarning")
 def test_a_trajectory_file_without_the_locked_joints_is_not_used(tmp_path: Path) -> None:
     """A file written before the 1 kHz file held every joint is resampled, with a warning."""
-    from rh5opt.export.trajectory import resample, write_trajectory
+    from rh5opt.results.trajectory import resample, write_trajectory
     from rh5opt.report import robot_of
 
     solution = Solution.load(walk_short_dir() / "solution.npz")
@@ -158,7 +158,7 @@ def _tiny_standing(duration: float = 0.2):
     """The tiny biped standing (tests/data/tiny-biped.toml's robot), and that robot."""
     from dataclasses import replace
 
-    from rh5opt.cases import load_case
+    from rh5opt.case.schema import load_case
 
     case = load_case(Path(__file__).resolve().parent / "data" / "tiny-biped.toml")
     robot = case.robot()
@@ -172,7 +172,7 @@ def test_the_trajectory_file_of_an_earlier_solve_is_not_simulated(tmp_path: Path
     import warnings
     from dataclasses import replace
 
-    from rh5opt.export.trajectory import export_trajectory, resample, write_trajectory
+    from rh5opt.results.trajectory import export_trajectory, resample, write_trajectory
     from rh5opt.sim.model import build_sim_model
     from rh5opt.sim.reference import reference_from_solution
 

@@ -1,4 +1,4 @@
-"""The size guard (rh5opt.size_guard): estimates before building, refusals with figures.
+"""The size guard (rh5opt.case.size): estimates before building, refusals with figures.
 
 Oracles: the problems the builder makes (knot and structure counts, exact), the
 instruction counts of the generated functions (within the stated 10 % for running knots).
@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from rh5opt.cases import load_case, parse_case, shipped_cases
+from rh5opt.case.schema import load_case, parse_case, shipped_cases
 from rh5opt.cli import main
-from rh5opt.size_guard import SizeLimits, check_case_size, structure_instructions
+from rh5opt.case.size import SizeLimits, check_case_size, structure_instructions
 
 SHORT = Path(__file__).parent / "data" / "walk-short.toml"
 

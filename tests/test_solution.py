@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 
 
 def small_solution() -> Solution:

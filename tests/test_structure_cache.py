@@ -15,7 +15,7 @@ import os
 import numpy as np
 import pytest
 
-from rh5opt.cases import load_case
+from rh5opt.case.schema import load_case
 from rh5opt.codegen import CACHE_DIR_ENV, cache_dir
 from rh5opt.compiled import CompiledProblem
 from rh5opt.knots import KnotModel
@@ -197,7 +197,7 @@ def test_the_closure_holds_what_importing_the_builders_loads():
     roots = _roots(structure)
     code = ("import importlib, json, sys\n"
             f"for m in {list(roots)!r}: importlib.import_module(m)\n"
-            "from rh5opt.cases import load_case\n"
+            "from rh5opt.case.schema import load_case\n"
             f"load_case({TINY!r}).build().knots[0].structure.functions()\n"
             "print(json.dumps(sorted(m.__file__ for n, m in list(sys.modules.items())\n"
             "      if n.split('.')[0] == 'rh5opt' and getattr(m, '__file__', None))))\n")

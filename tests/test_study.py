@@ -25,7 +25,7 @@ import pytest
 from distributed import LocalCluster
 
 from rh5opt.cli import main
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 from rh5opt.study import Axis, grid_study, parse_vary, run_study, table_5_4
 from rh5opt.study.grid import parse_set
 from rh5opt.study.records import without_run
@@ -110,7 +110,7 @@ def test_table_5_4_has_the_thesis_rows_and_cells():
         assert point.case.get("phases[1].length") == l and point.case.get("phases[3].com") == [l, 0, 0]
         assert point.case.get("phases[1].height") == 0.10
     j3 = study.points[10]
-    from rh5opt.cases import load_case
+    from rh5opt.case.schema import load_case
     assert j3.case.data == load_case("J3").set("solver.hard", False).data and j3.case.count == 3
     # the shipped cases default to hard constraints; the thesis's table is the penalized one
     assert load_case("J1").solver.hard and not any(p.case.solver.hard for p in study.points)
@@ -378,7 +378,7 @@ def _known_biped_solution():
     |v| ≤ 10, |τ| ≤ 150; slide x, y, z with |q| ≤ 0.1, |v| ≤ 2, |τ| ≤ 400) on 7 knots:
     contact knots at t = 0, 0.03, 0.06, an impulse at 0.09 (knot 3, the state after the
     impact is knot 4), contact knots at 0.09 and 0.12, the terminal knot at 0.15."""
-    from rh5opt.cases import load_case
+    from rh5opt.case.schema import load_case
 
     case = load_case(TINY_BIPED)
     robot = case.robot()
@@ -398,7 +398,7 @@ def _known_biped_solution():
     us[0:3, 4] = 399.5                  # right_slide_y below (1 - 1e-3) x 400 = 399.6: not at it
     wrenches = np.zeros((7, 2, 6))
     wrenches[..., 2] = 20.0
-    from rh5opt.solution import Solution
+    from rh5opt.results.solution import Solution
 
     solution = Solution(case.name, case.robot_spec, times, xs, us, kinds,
                         np.ones((7, 2), dtype=bool), wrenches, status="converged", converged=True,

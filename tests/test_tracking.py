@@ -11,9 +11,9 @@ import pytest
 
 from rh5opt.analysis.kinematics import KnotKinematics
 from rh5opt.analysis.tracking import COM, analyze_tracking
-from rh5opt.cases import load_case
+from rh5opt.case.schema import load_case
 from rh5opt.phases import swing_reference
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 from rh5opt.solve import ProblemResult, to_solution
 
 SHORT = Path(__file__).parent / "data" / "walk-short.toml"

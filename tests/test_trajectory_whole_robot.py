@@ -12,10 +12,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from rh5opt.export.trajectory import export_trajectory, resample, write_trajectory
-from rh5opt.export.whole_robot import inverse_dynamics_residual, whole_robot_solution
+from rh5opt.results.trajectory import export_trajectory, resample, write_trajectory
+from rh5opt.results.whole_robot import inverse_dynamics_residual, whole_robot_solution
 from rh5opt.report import robot_of
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 from tests.sim_data import walk_short_dir
 
 

@@ -29,7 +29,7 @@ import numpy as np
 import pytest
 
 from rh5opt.analysis import analyze
-from rh5opt.cases import load_case
+from rh5opt.case.schema import load_case
 from rh5opt.knots import CoPResidual, FrictionConeResidual, cop_matrix
 from rh5opt.knots.context import placement_from_parameter
 from rh5opt.phases import yaw_rotation

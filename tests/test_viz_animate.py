@@ -19,7 +19,7 @@ from PIL import Image
 
 from rh5opt.cli import main
 from rh5opt.robot import load_robot
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 from rh5opt.viz.animate import animate, prepare, render_frames
 from rh5opt.report import load_result
 from rh5opt.viz.meshes import robot_meshes

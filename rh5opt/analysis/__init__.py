@@ -1,7 +1,7 @@
 """Post-solve analysis: balance (CoP, ZMP, FCoM, stability class), hardware limits and
 how closely the CoM and swing-foot targets were tracked.
 
-:func:`analyze` runs both on a :class:`~rh5opt.solution.Solution` for an
+:func:`analyze` runs both on a :class:`~rh5opt.results.solution.Solution` for an
 ``rh5opt.robot.Robot``; the functions of :mod:`.stability`, :mod:`.limits` and
 :mod:`.kinematics` take plain Pinocchio models, frame names and arrays instead.
 """
@@ -15,7 +15,7 @@ from rh5opt.analysis.kinematics import KnotKinematics, compute_kinematics, split
 from rh5opt.analysis.limits import JointLimits, LimitsReport, check_limits
 from rh5opt.analysis.stability import StabilityReport, analyze_stability
 from rh5opt.analysis.tracking import TrackingReport, analyze_tracking
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 
 __all__ = [
     "Analysis",

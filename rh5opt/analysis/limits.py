@@ -33,7 +33,7 @@ import pinocchio as pin
 
 from rh5opt.analysis.kinematics import split_states
 from rh5opt.util.errors import unknown_name_error
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 
 #: Torque saturation must last longer than this (s) to be flagged "(✓)" (thesis Table 5.4).
 SATURATION_MIN_DURATION = 0.050

@@ -71,7 +71,7 @@ import numpy as np
 import pinocchio as pin
 
 from rh5opt.analysis.kinematics import KnotKinematics, compute_kinematics, split_states
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 
 #: Normal force (N): the floor of the load threshold and the tolerance of a pulling contact.
 MIN_NORMAL_FORCE = 1.0

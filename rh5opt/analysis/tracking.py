@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from rh5opt.analysis.kinematics import KnotKinematics
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 
 #: Key of the CoM in :attr:`TrackingReport.targets` (the soles use their frame names).
 COM = "com"

@@ -20,11 +20,11 @@ import os
 import sys
 from collections.abc import Sequence
 
-from .registry import EXIT_USAGE, PROG, SUBCOMMANDS, Subcommand, UsageError, subcommand
+from rh5opt.cli.registry import EXIT_USAGE, PROG, SUBCOMMANDS, Subcommand, UsageError, subcommand
 
 # --- the subcommands (each registers itself when imported; one line each) ------------------
-from . import info, solve, list_cases, report, bench, export_c  # noqa: E402,F401,I001
-from . import viz, simulate, study, mpc  # noqa: E402,F401,I001  (animate/view/compare, ...)
+from rh5opt.cli import info, solve, list_cases, report, bench, export_c  # noqa: E402,F401,I001
+from rh5opt.cli import viz, simulate, study, mpc  # noqa: E402,F401,I001  (animate/view/compare, ...)
 
 __all__ = ["EXIT_USAGE", "PROG", "SUBCOMMANDS", "Subcommand", "UsageError", "build_parser",
            "main", "subcommand"]

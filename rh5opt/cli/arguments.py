@@ -6,7 +6,7 @@ import argparse
 import math
 from collections.abc import Sequence
 
-from .registry import UsageError
+from rh5opt.cli.registry import UsageError
 
 
 def add_robot_arguments(parser: argparse.ArgumentParser) -> None:
@@ -71,7 +71,7 @@ def robot_from_arguments(args: argparse.Namespace):
 
 def add_size_limit_arguments(parser: argparse.ArgumentParser) -> None:
     """``--max-memory-gb`` and ``--max-compile-minutes``: raise the size guard's maxima."""
-    from rh5opt.size_guard import DEFAULT_COMPILE_MINUTES, DEFAULT_MEMORY_GB
+    from rh5opt.case.size import DEFAULT_COMPILE_MINUTES, DEFAULT_MEMORY_GB
 
     parser.add_argument("--max-memory-gb", type=float, metavar="GB",
                         help="refuse a case whose memory estimate exceeds this "
@@ -82,7 +82,7 @@ def add_size_limit_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def size_limits_from_arguments(args: argparse.Namespace):
-    """The :class:`~rh5opt.size_guard.SizeLimits` given on the command line."""
-    from rh5opt.size_guard import SizeLimits
+    """The :class:`~rh5opt.case.size.SizeLimits` given on the command line."""
+    from rh5opt.case.size import SizeLimits
 
     return SizeLimits(memory_gb=args.max_memory_gb, compile_minutes=args.max_compile_minutes)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .registry import UsageError, subcommand
+from rh5opt.cli.registry import UsageError, subcommand
 
 
 def _add_bench_arguments(parser: argparse.ArgumentParser) -> None:
@@ -35,7 +35,7 @@ def _add_bench_arguments(parser: argparse.ArgumentParser) -> None:
 @subcommand("bench", "benchmark against Crocoddyl in one run: solves (W2 J2 ...) or knot evaluations (nodes)",
             _add_bench_arguments)
 def run_bench(args: argparse.Namespace) -> int:
-    from rh5opt import bench
+    from rh5opt.peers import bench
 
     if args.repeats < 1:
         raise UsageError(f"--repeats must be ≥ 1, not {args.repeats}")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from .registry import UsageError, subcommand
+from rh5opt.cli.registry import UsageError, subcommand
 
 
 def _add_export_c_arguments(parser: argparse.ArgumentParser) -> None:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import math
 
-from .arguments import add_robot_arguments, robot_from_arguments
-from .registry import subcommand
+from rh5opt.cli.arguments import add_robot_arguments, robot_from_arguments
+from rh5opt.cli.registry import subcommand
 
 
 def _number(value: float) -> str:

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import argparse
 
-from .registry import subcommand
+from rh5opt.cli.registry import subcommand
 
 
 @subcommand("list", "list the shipped cases", lambda parser: None)
 def run_list(args: argparse.Namespace) -> int:
-    from rh5opt.cases import ALIASES, load_case, shipped_cases
+    from rh5opt.case.schema import ALIASES, load_case, shipped_cases
 
     short = {v: k for k, v in ALIASES.items()}
     for name, path in shipped_cases().items():

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from .registry import subcommand
+from rh5opt.cli.registry import subcommand
 
 
 def _add_report_arguments(parser: argparse.ArgumentParser) -> None:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from .arguments import add_size_limit_arguments, size_limits_from_arguments
-from .registry import UsageError, subcommand
+from rh5opt.cli.arguments import add_size_limit_arguments, size_limits_from_arguments
+from rh5opt.cli.registry import UsageError, subcommand
 
 
 def _add_solve_arguments(parser: argparse.ArgumentParser) -> None:
@@ -48,7 +48,7 @@ def run_solve(args: argparse.Namespace) -> int:
         raise UsageError(f"--max-iter must be ≥ 0, not {args.max_iter}")
     case = args.case
     if args.set:
-        from rh5opt.cases import load_case
+        from rh5opt.case.schema import load_case
         from rh5opt.study.grid import parse_set
 
         case = load_case(args.case).with_overrides(dict(parse_set(item) for item in args.set))

@@ -4,7 +4,7 @@ A cache of compiled code is only as good as its key: a key that hashes a hand-wr
 modules goes stale the day someone adds a module the list forgets (the knot structures'
 key once left out ``knots/kinematic_jacobians.py``, so edits to it kept running the old
 compiled Jacobians). Here the list is *derived*: starting from a few root modules, every
-``import``/``from ... import`` statement of the package (at module level or inside a
+``import``/``from  import`` statement of the package (at module level or inside a
 function) is followed through the package's own files, parsed with :mod:`ast` and never
 imported, until no new module is found.
 

@@ -125,7 +125,7 @@ def export_c(case_name, out_dir: str | os.PathLike, *, max_iter: int | None = No
     The C solver is box-FDDP without the augmented-Lagrangian loop: a case with
     ``[solver] hard = true`` (every shipped case) is refused unless ``hard_constraints=False``
     asks for its penalized problem (the barrier terms as costs, as ``rh5opt bench`` solves)."""
-    from rh5opt.cases import load_case
+    from rh5opt.case.schema import load_case
 
     t0 = time.perf_counter()
     case = load_case(case_name)

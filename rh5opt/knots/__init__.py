@@ -1,12 +1,12 @@
 """Knots of the discretized optimal-control problem: contacts, dynamics, residuals, costs."""
 
-from .contacts import Contact
-from .costs import Cost, Linear, Quadratic, QuadraticBarrier, WeightedQuadratic
-from .dynamics import ContactDynamics, ImpulseDynamics
-from .knot import KnotFunctions, KnotModel
-from .assembly import Derivatives, KnotValues, assemble, evaluate
-from .evaluation import evaluate_knot
-from .residuals import (CoMPositionResidual, ContactForceResidual, ControlResidual, CoPResidual,
+from rh5opt.knots.contacts import Contact
+from rh5opt.knots.costs import Cost, Linear, Quadratic, QuadraticBarrier, WeightedQuadratic
+from rh5opt.knots.dynamics import ContactDynamics, ImpulseDynamics
+from rh5opt.knots.knot import KnotFunctions, KnotModel
+from rh5opt.knots.assembly import Derivatives, KnotValues, assemble, evaluate
+from rh5opt.knots.evaluation import evaluate_knot
+from rh5opt.knots.residuals import (CoMPositionResidual, ContactForceResidual, ControlResidual, CoPResidual,
                         FramePlacementResidual, FrameRotationResidual, FrameTranslationResidual,
                         FrameVelocityResidual, FrictionConeResidual, StateResidual,
                         TangentLinearResidual, WrenchConeResidual, cop_matrix, friction_cone_matrix, wrench_cone_matrix)

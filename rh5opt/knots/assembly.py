@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .knot import KnotFunctions
+from rh5opt.knots.knot import KnotFunctions
 
 
 @dataclass

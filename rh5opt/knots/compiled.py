@@ -43,15 +43,15 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from ..codegen import compile_functions
-from ..codegen.build import function_signature, load_cached
-from ..codegen.compiler import TUNE_FLAG, find_compiler, flags_error
-from ..codegen.cache import (compute_key, file_lock, remove_temporaries, usable_cache_dir,
+from rh5opt.codegen import compile_functions
+from rh5opt.codegen.build import function_signature, load_cached
+from rh5opt.codegen.compiler import TUNE_FLAG, find_compiler, flags_error
+from rh5opt.codegen.cache import (compute_key, file_lock, remove_temporaries, usable_cache_dir,
                              write_atomic)
-from ..codegen.sources import module_file, source_digest
-from ..util.fallbacks import FallbackWarning
-from .context import ParamLayout
-from .knot import KnotFunctions, KnotModel
+from rh5opt.codegen.sources import module_file, source_digest
+from rh5opt.util.fallbacks import FallbackWarning
+from rh5opt.knots.context import ParamLayout
+from rh5opt.knots.knot import KnotFunctions, KnotModel
 
 #: Bumped when the record's layout or the key's fields change.
 #: Compiler flags for knot functions. ``-O1`` compiles a 70k-instruction knot function in
@@ -73,7 +73,7 @@ def knot_flags() -> tuple[str, ...]:
     error = flags_error(cc, KNOT_FLAGS)
     if error is None:
         return KNOT_FLAGS
-    from ..runtime.library import warn_once
+    from rh5opt.runtime.library import warn_once
 
     warn_once("knot-march", f"rh5opt: knot functions are compiled without {TUNE_FLAG} "
               f"({cc.identity.split(' | ')[0]}: {error}); they run ~10 % slower")

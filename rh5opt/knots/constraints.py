@@ -31,8 +31,8 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from .costs import Cost, QuadraticBarrier
-from .residuals import Residual
+from rh5opt.knots.costs import Cost, QuadraticBarrier
+from rh5opt.knots.residuals import Residual
 
 
 def one_sided_rows(lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

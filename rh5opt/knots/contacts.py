@@ -21,11 +21,11 @@ from dataclasses import dataclass
 import casadi as ca
 import pinocchio as pin
 
-from ..symbolic.derivatives import WorldMotions, joint_jacobian, joint_motion_partials
-from ..symbolic.kinematics import KinematicsData, forward_pass, jacobian_columns, reference_name
-from ..symbolic.model import frame_index, frame_parent_and_placement
-from ..symbolic.spatial import SE3, log6, skew
-from .context import PLACEMENT_SIZE, KnotContext, placement_from_parameter, placement_parameter
+from rh5opt.symbolic.derivatives import WorldMotions, joint_jacobian, joint_motion_partials
+from rh5opt.symbolic.kinematics import KinematicsData, forward_pass, jacobian_columns, reference_name
+from rh5opt.symbolic.model import frame_index, frame_parent_and_placement
+from rh5opt.symbolic.spatial import SE3, log6, skew
+from rh5opt.knots.context import PLACEMENT_SIZE, KnotContext, placement_from_parameter, placement_parameter
 
 
 def _cross_columns(a, B) -> ca.SX:

@@ -15,8 +15,8 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from ..symbolic.derivatives import WorldMotions, world_motions
-from ..symbolic.joints import joint_kind
+from rh5opt.symbolic.derivatives import WorldMotions, world_motions
+from rh5opt.symbolic.joints import joint_kind
 
 
 def first_order_chart(model: pin.Model, q: ca.SX, dq: ca.SX) -> ca.SX:
@@ -30,7 +30,7 @@ def first_order_chart(model: pin.Model, q: ca.SX, dq: ca.SX) -> ca.SX:
         if joint_kind(model.joints[i]).kind != "free_flyer":
             parts.append(q[iq] + dq[iv])
             continue
-        from ..symbolic.spatial import quaternion_to_rotation
+        from rh5opt.symbolic.spatial import quaternion_to_rotation
 
         quat = q[iq + 3:iq + 7]
         R = quaternion_to_rotation(quat)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .residuals import Residual
+from rh5opt.knots.residuals import Residual
 
 
 class Activation:

@@ -23,11 +23,11 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..symbolic.derivatives import WorldMotions, rnea_derivatives, world_motions
-from ..symbolic.dynamics import crba, rnea
-from ..symbolic.linalg import cho_solve, cholesky
-from .context import KnotContext
-from .contacts import Contact
+from rh5opt.symbolic.derivatives import WorldMotions, rnea_derivatives, world_motions
+from rh5opt.symbolic.dynamics import crba, rnea
+from rh5opt.symbolic.linalg import cho_solve, cholesky
+from rh5opt.knots.context import KnotContext
+from rh5opt.knots.contacts import Contact
 
 
 def actuation_matrix(nv: int, nu: int) -> ca.DM:

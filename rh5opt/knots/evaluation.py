@@ -7,9 +7,9 @@ knots through :func:`rh5opt.knots.rk4.evaluate`.
 
 from __future__ import annotations
 
-from .assembly import Derivatives, KnotValues, evaluate
-from .knot import KnotModel
-from .rk4 import evaluate as rk4_evaluate
+from rh5opt.knots.assembly import Derivatives, KnotValues, evaluate
+from rh5opt.knots.knot import KnotModel
+from rh5opt.knots.rk4 import evaluate as rk4_evaluate
 
 
 def evaluate_knot(structure: KnotModel, x, u, p) -> tuple[KnotValues, Derivatives]:

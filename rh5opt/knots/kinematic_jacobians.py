@@ -25,9 +25,9 @@ from collections.abc import Callable
 import casadi as ca
 import pinocchio as pin
 
-from ..symbolic.derivatives import WorldMotions, joint_jacobian
-from ..symbolic.model import frame_parent_and_placement
-from ..symbolic.spatial import SE3, skew
+from rh5opt.symbolic.derivatives import WorldMotions, joint_jacobian
+from rh5opt.symbolic.model import frame_parent_and_placement
+from rh5opt.symbolic.spatial import SE3, skew
 
 __all__ = ["com_tangent_jacobian", "frame_tangent_jacobian"]
 

@@ -31,11 +31,11 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from ..runtime.abi import BLOCKS as ABI_BLOCKS
-from ..symbolic.liegroup import d_integrate, integrate
-from .context import KnotContext, ParamLayout
-from .costs import Cost
-from .dynamics import ContactDynamics, ImpulseDynamics
+from rh5opt.runtime.abi import BLOCKS as ABI_BLOCKS
+from rh5opt.symbolic.liegroup import d_integrate, integrate
+from rh5opt.knots.context import KnotContext, ParamLayout
+from rh5opt.knots.costs import Cost
+from rh5opt.knots.dynamics import ContactDynamics, ImpulseDynamics
 
 KINDS = ("running", "impulse", "terminal")
 INTEGRATORS = ("euler", "rk4")
@@ -103,7 +103,7 @@ class KnotModel:
     _compiled: KnotFunctions | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self):
-        from ..util.errors import unknown_name_error
+        from rh5opt.util.errors import unknown_name_error
 
         if self.kind not in KINDS:
             raise unknown_name_error("knot kind", self.kind, KINDS)
@@ -330,7 +330,7 @@ class KnotModel:
         if overrides:
             unknown = set(overrides) - set(layout.slots)
             if unknown:
-                from ..util.errors import unknown_name_error
+                from rh5opt.util.errors import unknown_name_error
 
                 raise unknown_name_error("knot parameter", sorted(unknown)[0], layout.slots)
             values.update(overrides)

@@ -13,13 +13,13 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from ..symbolic.dynamics import center_of_mass
-from ..symbolic.kinematics import frame_placement, frame_velocity, reference_name
-from ..symbolic.liegroup import difference
-from ..symbolic.model import frame_index
-from ..symbolic.spatial import SE3, log3, log6
-from .kinematic_jacobians import com_tangent_jacobian, frame_tangent_jacobian
-from .context import PLACEMENT_SIZE, KnotContext, placement_from_parameter, placement_parameter
+from rh5opt.symbolic.dynamics import center_of_mass
+from rh5opt.symbolic.kinematics import frame_placement, frame_velocity, reference_name
+from rh5opt.symbolic.liegroup import difference
+from rh5opt.symbolic.model import frame_index
+from rh5opt.symbolic.spatial import SE3, log3, log6
+from rh5opt.knots.kinematic_jacobians import com_tangent_jacobian, frame_tangent_jacobian
+from rh5opt.knots.context import PLACEMENT_SIZE, KnotContext, placement_from_parameter, placement_parameter
 
 
 class Residual:
@@ -257,7 +257,7 @@ class _ContactResidual(Residual):
 
     def validate(self, model, contacts):
         if self.contact not in contacts:
-            from ..util.errors import unknown_name_error
+            from rh5opt.util.errors import unknown_name_error
 
             raise unknown_name_error("contact", self.contact, contacts,
                                      context=f"this knot (a {type(self).__name__})")

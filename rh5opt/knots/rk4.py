@@ -41,9 +41,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..symbolic.liegroup import d_integrate, integrate
-from .assembly import Derivatives, KnotValues, check_inputs, stage_derivatives
-from .knot import KnotModel
+from rh5opt.symbolic.liegroup import d_integrate, integrate
+from rh5opt.knots.assembly import Derivatives, KnotValues, check_inputs, stage_derivatives
+from rh5opt.knots.knot import KnotModel
 
 #: Stage nodes ``cᵢ`` and quadrature weights ``βᵢ`` (the weights sum to 6).
 NODES = (0.0, 0.5, 0.5, 1.0)

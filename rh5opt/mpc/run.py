@@ -155,7 +155,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
         gains: GainRule = GainRule(), engine_settings: dict | None = None,
         verbose: bool = False, plan=None, damping: float = DEFAULT_DAMPING,
         footholds: Any = "capture-point", native: bool = True) -> MPCResult:
-    """Plan ``case`` (a name, path or :class:`~rh5opt.cases.Case`) and run it in ``engine``
+    """Plan ``case`` (a name, path or :class:`~rh5opt.case.schema.Case`) and run it in ``engine``
     under the receding-horizon controller (see the module docstring).
 
     ``horizon`` seconds of knots per solve; ``rate`` updates per second (default: one per
@@ -172,7 +172,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
     """
     import time
 
-    from rh5opt.cases import Case, load_case
+    from rh5opt.case.schema import Case, load_case
     from rh5opt.compiled import CompiledProblem
     from rh5opt.mpc.controller import MPCController, MPCSettings
     from rh5opt.mpc.horizon import extend_plan, solve_reference

@@ -33,11 +33,11 @@ import sys
 import numpy as np
 import pinocchio as pin
 
-from ..knots import (CoMPositionResidual, ControlResidual, CoPResidual, FramePlacementResidual,
+from rh5opt.knots import (CoMPositionResidual, ControlResidual, CoPResidual, FramePlacementResidual,
                      FrameTranslationResidual, FrictionConeResidual, KnotModel, QuadraticBarrier,
                      StateResidual, WeightedQuadratic, WrenchConeResidual)
-from ..knots.context import placement_from_parameter
-from ..problem import Problem
+from rh5opt.knots.context import placement_from_parameter
+from rh5opt.problem import Problem
 
 
 def _crocoddyl():
@@ -120,7 +120,7 @@ def full_impulse_model(model):
 
 def _check_evaluation(evaluation: str) -> None:
     if evaluation not in EVALUATIONS:
-        from ..util.errors import unknown_name_error
+        from rh5opt.util.errors import unknown_name_error
 
         raise unknown_name_error("Crocoddyl evaluation", evaluation, EVALUATIONS)
 

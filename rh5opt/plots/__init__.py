@@ -23,7 +23,7 @@ from rh5opt.plots.joints import JointGrid, joint_series
 from rh5opt.plots.split import draw_split
 from rh5opt.plots.timeseries import contact_wrench_figure, task_space_figure
 from rh5opt.plots.topview import stability_top_view
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 
 #: The figures written by write_figures, in order (file names without extension).
 FIGURE_NAMES = (

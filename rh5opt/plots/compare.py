@@ -20,7 +20,7 @@ from rh5opt.analysis import Analysis
 from rh5opt.analysis.stability import sole_corners
 from rh5opt.plots.figure_io import new_figure
 from rh5opt.plots.phases import SOLE_COLORS, sole_label, status_suffix
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 
 _STYLES = ({"linestyle": "-", "linewidth": 1.5}, {"linestyle": (0, (5, 2)), "linewidth": 1.5})
 _GRAVITY = 9.81

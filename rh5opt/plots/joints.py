@@ -22,7 +22,7 @@ from rh5opt.analysis.limits import JointLimits
 from rh5opt.plots.figure_io import new_figure
 from rh5opt.plots.placement import place_ylabel, skip_label_placement
 from rh5opt.plots.phases import set_title, shade_phases
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 
 _JOINT_COLUMNS = 4
 _LIMIT_STYLE = {"color": "tab:red", "linestyle": "--", "linewidth": 1.0}

@@ -21,7 +21,7 @@ from matplotlib.colors import to_rgba
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 
 #: One colour per sole (left, right, ...), shared by all figures and the animation.
 SOLE_COLORS = ("tab:orange", "tab:green", "tab:purple", "tab:brown")

@@ -19,7 +19,7 @@ from rh5opt.plots.figure_io import new_figure
 from rh5opt.plots.placement import place_ylabel, set_margins, skip_label_placement
 from rh5opt.plots.joints import joint_accelerations, joint_figures, joint_grid_figure
 from rh5opt.plots.phases import SOLE_COLORS, phase_legend_handles, set_title, shade_phases, sole_label
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 
 _TARGET_STYLE = {"linestyle": (0, (4, 2)), "linewidth": 1.0, "alpha": 0.9}
 

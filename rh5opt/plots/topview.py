@@ -18,7 +18,7 @@ from rh5opt.analysis.stability import StabilityReport, sole_corners
 from rh5opt.plots.figure_io import new_figure
 from rh5opt.plots.placement import set_margins
 from rh5opt.plots.phases import SOLE_COLORS, set_title, sole_label
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 
 _SAME_PLACEMENT_M = 1e-3
 

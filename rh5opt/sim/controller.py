@@ -6,7 +6,7 @@
 
 with q̄, v̄ the reference at the end of the control step (t + dt) and, for ``pd-ff``, τff
 the planned torque of the step (for locked joints: the inverse-dynamics torque that holds
-them, see :mod:`rh5opt.export.whole_robot`); ``pd`` (the thesis's controller) has τff = 0.
+them, see :mod:`rh5opt.results.whole_robot`); ``pd`` (the thesis's controller) has τff = 0.
 The floating base is not actuated.
 
 **The gains: one rule for every motion and robot.** ``kp_i = effort_i / θ_sat`` and

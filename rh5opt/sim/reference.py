@@ -2,11 +2,11 @@
 
 It is read from the result directory's ``trajectory_1khz.npz`` (the file the robot runs)
 when the file was written from this very solution (its ``solution_digest`` equals
-:func:`rh5opt.export.trajectory.solution_digest` of the solution) and holds every joint;
+:func:`rh5opt.results.trajectory.solution_digest` of the solution) and holds every joint;
 otherwise — no file, the file of an earlier solve of the plan, a file without a digest (an
 older rh5opt), one with only the planned joints — the reference is resampled from
 ``solution.npz`` by the same code that writes the file
-(:func:`rh5opt.export.trajectory.resample_for_robot`), with one warning that names the file
+(:func:`rh5opt.results.trajectory.resample_for_robot`), with one warning that names the file
 and why it was not used. After the plan's last sample the
 last posture is held: joint velocities zero, the last planned torque kept.
 
@@ -111,7 +111,7 @@ def reference_from_solution(solution, model: SimModel, trajectory_file: str | Pa
     """The reference of ``solution`` for ``model``: from ``trajectory_file`` when it is this
     solution's (same solution digest) and holds every joint, else resampled from the
     solution (with a ``UserWarning`` naming the file when one was given but not used)."""
-    from rh5opt.export.trajectory import read_trajectory, resample_for_robot, solution_digest
+    from rh5opt.results.trajectory import read_trajectory, resample_for_robot, solution_digest
 
     if trajectory_file is not None and Path(trajectory_file).is_file():
         reason = None

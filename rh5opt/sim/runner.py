@@ -81,7 +81,7 @@ def friction_of(solution, mu: float | None) -> float:
         return float(mu)
     if "mu" in solution.info:
         return float(solution.info["mu"])
-    from rh5opt.cases import load_case
+    from rh5opt.case.schema import load_case
 
     try:
         return float(load_case(solution.case).contacts.mu)
@@ -159,7 +159,7 @@ def simulate(solution_or_dir, engine: str = DEFAULT_ENGINE, controller: str = "p
              mu: float | None = None, gains: GainRule = GainRule(), falls: FallRules = FallRules(),
              figures: bool = True, write: bool | None = None, progress: bool = False,
              engine_settings: dict | None = None) -> SimResult:
-    """Simulate a solved motion (a :class:`~rh5opt.solution.Solution`, a result directory
+    """Simulate a solved motion (a :class:`~rh5opt.results.solution.Solution`, a result directory
     or a ``solution.npz`` path) in ``engine`` (``"mujoco"`` or ``"pybullet"``) under
     ``controller`` (``"pd"``: the thesis's joint PD; ``"pd-ff"``: plus planned torques),
     holding the last posture for ``hold`` s afterwards, with optional ``pushes``.

@@ -6,7 +6,7 @@ LOCAL_WORLD_ALIGNED, w_i the wrenches at the sole origins). The six base rows fi
 wrench; the split between the soles is the least-norm one (for a symmetric posture an
 equal split), and τ follows from the joint rows.
 
-:func:`standing_solution` wraps that into a :class:`~rh5opt.solution.Solution` that holds
+:func:`standing_solution` wraps that into a :class:`~rh5opt.results.solution.Solution` that holds
 the nominal posture: what the standing tests of the simulators run.
 """
 
@@ -34,11 +34,11 @@ def quasi_static_wrenches_and_torques(model: pin.Model, q: np.ndarray, soles: Se
 
 
 def standing_solution(robot: Any, duration: float = 2.0, dt: float = 0.03, *, mu: float = 0.7):
-    """A :class:`~rh5opt.solution.Solution` that stands in ``robot``'s nominal posture
+    """A :class:`~rh5opt.results.solution.Solution` that stands in ``robot``'s nominal posture
     ``robot.x0`` for ``duration`` s on both soles with quasi-static torques (knots every
     ``dt`` s). ``robot`` is an ``rh5opt.robot.Robot``; its ``robot_spec`` is rebuilt from
     its name and variant (and ``mu`` stored in ``info``)."""
-    from rh5opt.solution import Solution
+    from rh5opt.results.solution import Solution
 
     if not duration > 0 or not dt > 0:
         raise ValueError(f"duration and dt must be positive, got {duration}, {dt}")

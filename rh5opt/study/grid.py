@@ -1,6 +1,6 @@
 """Grids over case keys: ``--vary KEY=VALUES`` and ``--set KEY=VALUE``.
 
-``KEY`` is a key path of the case (:func:`rh5opt.cases.parse_key_path`:
+``KEY`` is a key path of the case (:func:`rh5opt.case.schema.parse_key_path`:
 ``phases[1].height``, ``robot.foot_size[0]``, ``solver.max_iter``). Several keys joined by
 commas take the same values together (``phases[1].length,phases[3].com[0]=0.1:0.5:0.1``
 moves the landing CoM target with the jump length): one axis of the grid.
@@ -26,7 +26,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from rh5opt.cases import parse_key_path
+from rh5opt.case.schema import parse_key_path
 
 if sys.version_info >= (3, 11):
     import tomllib

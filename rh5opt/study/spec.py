@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from rh5opt.cases import Case, load_case, parse_case
+from rh5opt.case.schema import Case, load_case, parse_case
 from rh5opt.study.grid import Axis, check_axes, grid
 
 #: Top-level case keys that describe a case but do not change its problem.

@@ -21,7 +21,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from rh5opt.cases import load_case
+from rh5opt.case.schema import load_case
 from rh5opt.study.spec import Study, StudyPoint, check_solver
 
 NAME = "table-5.4"

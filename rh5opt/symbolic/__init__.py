@@ -5,12 +5,12 @@ expressions) or numbers (returning numpy arrays). Frames are given by name or in
 reference frames as ``"local"``, ``"world"`` or ``"local_world_aligned"``.
 """
 
-from .derivatives import rnea_derivatives
-from .dynamics import (aba, center_of_mass, centroidal_momentum, crba, generalized_gravity,
+from rh5opt.symbolic.derivatives import rnea_derivatives
+from rh5opt.symbolic.dynamics import (aba, center_of_mass, centroidal_momentum, crba, generalized_gravity,
                        nonlinear_effects, rnea)
-from .kinematics import (forward_kinematics, frame_acceleration, frame_jacobian,
+from rh5opt.symbolic.kinematics import (forward_kinematics, frame_acceleration, frame_jacobian,
                          frame_placement, frame_velocity)
-from .liegroup import d_difference, d_integrate, difference, integrate
+from rh5opt.symbolic.liegroup import d_difference, d_integrate, difference, integrate
 
 __all__ = [
     "aba", "center_of_mass", "centroidal_momentum", "crba", "d_difference", "d_integrate",

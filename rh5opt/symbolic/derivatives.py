@@ -38,10 +38,10 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from ._numeric import numeric_or_symbolic
-from .dynamics import check_sizes, external_force_list
-from .kinematics import KinematicsData, forward_pass
-from .spatial import SE3, Inertia, skew
+from rh5opt.symbolic._numeric import numeric_or_symbolic
+from rh5opt.symbolic.dynamics import check_sizes, external_force_list
+from rh5opt.symbolic.kinematics import KinematicsData, forward_pass
+from rh5opt.symbolic.spatial import SE3, Inertia, skew
 
 
 def _cross_motion(v, m) -> ca.SX:

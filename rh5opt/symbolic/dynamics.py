@@ -15,11 +15,11 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from ._numeric import as_expr, numeric_or_symbolic
-from .joints import joint_motion
-from .kinematics import forward_pass
-from .linalg import spd_solve
-from .spatial import motion_cross_force
+from rh5opt.symbolic._numeric import as_expr, numeric_or_symbolic
+from rh5opt.symbolic.joints import joint_motion
+from rh5opt.symbolic.kinematics import forward_pass
+from rh5opt.symbolic.linalg import spd_solve
+from rh5opt.symbolic.spatial import motion_cross_force
 
 
 def external_force_list(model: pin.Model, fext) -> list:

@@ -14,7 +14,7 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from .spatial import SE3, exp6, quaternion_to_rotation, skew
+from rh5opt.symbolic.spatial import SE3, exp6, quaternion_to_rotation, skew
 
 _AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
 
@@ -103,7 +103,7 @@ def joint_integrate(kind: JointKind, q: ca.SX, v: ca.SX) -> ca.SX:
         return q + v
     M0 = joint_transform(kind, q)
     M1 = M0 * exp6(v[0:3], v[3:6])
-    from .spatial import rotation_to_quaternion
+    from rh5opt.symbolic.spatial import rotation_to_quaternion
 
     quat = rotation_to_quaternion(M1.R)
     # Keep the hemisphere of the input quaternion, as Pinocchio does, so that integrating a

@@ -17,10 +17,10 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from ._numeric import numeric_or_symbolic
-from .joints import joint_motion, joint_transform
-from .model import JointInfo, frame_parent_and_placement, model_info, support
-from .spatial import SE3, motion_cross_motion
+from rh5opt.symbolic._numeric import numeric_or_symbolic
+from rh5opt.symbolic.joints import joint_motion, joint_transform
+from rh5opt.symbolic.model import JointInfo, frame_parent_and_placement, model_info, support
+from rh5opt.symbolic.spatial import SE3, motion_cross_motion
 
 REFERENCES = ("local", "world", "local_world_aligned")
 

@@ -12,10 +12,10 @@ from __future__ import annotations
 import casadi as ca
 import pinocchio as pin
 
-from ._numeric import numeric_or_symbolic
-from .joints import joint_integrate, joint_transform
-from .model import model_info
-from .spatial import SE3, exp6, jexp6, jlog6, log6
+from rh5opt.symbolic._numeric import numeric_or_symbolic
+from rh5opt.symbolic.joints import joint_integrate, joint_transform
+from rh5opt.symbolic.model import model_info
+from rh5opt.symbolic.spatial import SE3, exp6, jexp6, jlog6, log6
 
 
 def _blocks(model: pin.Model, per_joint) -> ca.SX:

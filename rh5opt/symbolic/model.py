@@ -13,9 +13,9 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from ..util.errors import unknown_name_error
-from .joints import JointKind, joint_kind, motion_subspace
-from .spatial import SE3, Inertia
+from rh5opt.util.errors import unknown_name_error
+from rh5opt.symbolic.joints import JointKind, joint_kind, motion_subspace
+from rh5opt.symbolic.spatial import SE3, Inertia
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ way to impose contact stability (friction cone, CoP) and joint limits as hard co
     h = solve_ipopt(problem, hard_constraints=True, warm_start=r)
 """
 
-from .ipopt import STATUS, IpoptResult, solve_ipopt
-from .stages import HESSIANS
+from rh5opt.transcription.ipopt import STATUS, IpoptResult, solve_ipopt
+from rh5opt.transcription.stages import HESSIANS
 
 __all__ = ["HESSIANS", "STATUS", "IpoptResult", "solve_ipopt"]

@@ -26,8 +26,8 @@ from __future__ import annotations
 import casadi as ca
 import pinocchio as pin
 
-from ..symbolic.model import model_info
-from ..symbolic.spatial import quaternion_to_rotation
+from rh5opt.symbolic.model import model_info
+from rh5opt.symbolic.spatial import quaternion_to_rotation
 
 #: Below this angle (rad) the series are used; their truncation error there is < 1e-20.
 SERIES_ANGLE = 1e-2

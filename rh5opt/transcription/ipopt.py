@@ -22,12 +22,12 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from ..codegen import compile_functions
-from ..util.errors import unknown_name_error
-from ..knots import QuadraticBarrier
-from ..problem import Problem
-from .layout import Transcription
-from .stages import HESSIANS, Stage, build_stage
+from rh5opt.codegen import compile_functions
+from rh5opt.util.errors import unknown_name_error
+from rh5opt.knots import QuadraticBarrier
+from rh5opt.problem import Problem
+from rh5opt.transcription.layout import Transcription
+from rh5opt.transcription.stages import HESSIANS, Stage, build_stage
 
 #: Ipopt's return status → ours. ``converged`` is True only for ``Solve_Succeeded``.
 STATUS = {

@@ -20,9 +20,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..problem import Problem
-from .chart import numeric
-from .stages import Stage
+from rh5opt.problem import Problem
+from rh5opt.transcription.chart import numeric
+from rh5opt.transcription.stages import Stage
 
 
 @dataclass

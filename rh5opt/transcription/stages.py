@@ -41,8 +41,8 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from ..knots import KnotModel, QuadraticBarrier
-from .chart import local, retract
+from rh5opt.knots import KnotModel, QuadraticBarrier
+from rh5opt.transcription.chart import local, retract
 
 HESSIANS = ("gauss-newton", "exact")
 
@@ -158,7 +158,7 @@ def barrier_inequalities(structure: KnotModel) -> list[tuple[int, InequalityRows
 def build_stage(structure: KnotModel, *, hard: bool, hessian: str) -> Stage:
     """The stage functions of ``structure`` (symbolic SX functions, not yet compiled)."""
     if hessian not in HESSIANS:
-        from ..util.errors import unknown_name_error
+        from rh5opt.util.errors import unknown_name_error
 
         raise unknown_name_error("hessian", hessian, HESSIANS)
     model = structure.model

@@ -11,7 +11,7 @@ A write that fails because the disk is full (``ENOSPC``), the user's quota is us
 ``OSError`` names nothing). A process killed while writing (``kill -9``, power loss) leaves only its
 temporary file, named ``.<name>.<random>.tmp<suffix>`` (:func:`temporary_target`
 recognises them), never a truncated file under the final name; whoever next writes into
-the folder may delete such leftovers (:mod:`rh5opt.run_dir` does, under its lock).
+the folder may delete such leftovers (:mod:`rh5opt.results.run_dir` does, under its lock).
 """
 
 from __future__ import annotations

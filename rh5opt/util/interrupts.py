@@ -3,7 +3,7 @@
 A Python program dies on SIGTERM without running any ``finally`` block, and turns SIGINT
 into ``KeyboardInterrupt``. :func:`signals_as_interrupts` makes both raise
 :class:`Interrupted` (a ``KeyboardInterrupt`` that remembers its signal) in the main
-thread, so that code such as :class:`rh5opt.run_dir.RunDirectory` can write an
+thread, so that code such as :class:`rh5opt.results.run_dir.RunDirectory` can write an
 ``"interrupted"`` summary before the process ends with the conventional status
 ``128 + signal number`` (130 for SIGINT, 143 for SIGTERM).
 

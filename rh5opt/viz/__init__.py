@@ -5,7 +5,7 @@
 - :func:`view` (``rh5opt view``): an interactive 3-D viewer in the browser (viser);
 - :func:`compare` (``rh5opt compare``): one figure of two results side by side.
 
-Each takes a :class:`~rh5opt.solution.Solution` or a result directory. The heavy packages
+Each takes a :class:`~rh5opt.results.solution.Solution` or a result directory. The heavy packages
 (yourdfpy, trimesh, viser, imageio-ffmpeg: the ``[viz]`` extra) are imported when used.
 """
 

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from rh5opt.util.atomic import atomic_output
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 from rh5opt.viz.frames import OVERLAYS, FrameRenderer, parse_overlays, planned_footprints
 from rh5opt.viz.motion import Track, frame_times, plan_track, sim_track
 from rh5opt.viz.raster import CAMERAS, fit_camera, view_axes
@@ -235,7 +235,7 @@ def animate(
 ) -> Animation:
     """Write the animation of a solved motion to ``out`` (``.gif`` or ``.mp4``).
 
-    ``source`` is a :class:`~rh5opt.solution.Solution`, a result directory or a
+    ``source`` is a :class:`~rh5opt.results.solution.Solution`, a result directory or a
     ``solution.npz``; ``camera`` one of :data:`CAMERAS`; ``overlays`` names from
     :data:`OVERLAYS` (a list or ``"com,cop"``; ``"none"`` for none); ``size`` the frame
     (width, height) in pixels (each panel: with ``with_sim`` the frame is two panels wide);

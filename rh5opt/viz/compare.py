@@ -1,7 +1,7 @@
 """``rh5opt compare DIR1 DIR2``: two results in one figure and one table.
 
 :func:`compare` loads both results (directories holding ``solution.npz``, solution files or
-:class:`~rh5opt.solution.Solution` objects), analyses them, draws
+:class:`~rh5opt.results.solution.Solution` objects), analyses them, draws
 :func:`rh5opt.plots.compare.comparison_figure` into ``out`` (PNG, PDF or SVG by its
 extension, written atomically) and returns the key numbers of each side (cost, iterations,
 convergence, duration, stability class, worst CoP, step apex reached against asked,
@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from rh5opt.util.atomic import atomic_output
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 
 FORMATS = (".png", ".pdf", ".svg")
 

@@ -2,7 +2,7 @@
 
 A :class:`Track` holds, per frame time, the configuration to draw and what the overlays
 need: the soles in contact, their contact forces and CoPs (world frame), the CoM and the
-phase name. :func:`plan_track` samples a :class:`~rh5opt.solution.Solution`,
+phase name. :func:`plan_track` samples a :class:`~rh5opt.results.solution.Solution`,
 :func:`sim_track` a simulation log.
 
 Sampling a plan: knot ``k`` holds over ``[t_k, t_{k+1})``. The configuration is interpolated
@@ -21,7 +21,7 @@ import numpy as np
 import pinocchio as pin
 
 from rh5opt.analysis.stability import MIN_NORMAL_FORCE, center_of_pressure
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 from rh5opt.viz.simlog import SimLog
 
 

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from rh5opt.solution import Solution
+from rh5opt.results.solution import Solution
 from rh5opt.viz.frames import COM_RGB, FORCE_LENGTH_PER_WEIGHT, FORCE_RGB, GRAVITY, SOLE_RGB, planned_footprints
 from rh5opt.viz.motion import Track, frame_times, plan_track, sim_track
 

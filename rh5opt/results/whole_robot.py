@@ -26,7 +26,7 @@ import numpy as np
 import pinocchio as pin
 
 if TYPE_CHECKING:
-    from rh5opt.solution import Solution
+    from rh5opt.results.solution import Solution
 
 
 def full_model(urdf_path: str, reduced: pin.Model, locked: Sequence[str]) -> pin.Model:

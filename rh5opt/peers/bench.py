@@ -26,9 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .cases import load_case
-from .compiled import CompiledProblem
-from .solvers import SolverSettings, make_solver
+from rh5opt.case.schema import load_case
+from rh5opt.compiled import CompiledProblem
+from rh5opt.solvers import SolverSettings, make_solver
 
 # One thread for the peer too: Crocoddyl's OpenMP threads spin on a loaded 2-core machine
 # (10× slower solves were seen); set before crocoddyl is first imported. Pinocchio loads
@@ -232,7 +232,7 @@ def bench_solve(case_name: str, repeats: int = 3, verbose: bool = False,
     and with its exported C solver (``exported``: a built ``rh5opt export-c`` directory)."""
     import crocoddyl
 
-    from .peers.crocoddyl import set_threads, shooting_problem
+    from rh5opt.peers.crocoddyl import set_threads, shooting_problem
 
     set_openmp_threads(threads)
     case = load_bench_case(case_name, variant)
@@ -359,8 +359,8 @@ def bench_nodes(repeats: int = 20, verbose: bool = False) -> list[NodeBench]:
     """Per-knot calc + derivative time of each W2/J2 knot type, rh5opt vs Crocoddyl."""
     import crocoddyl
 
-    from .knots import assemble
-    from .peers.crocoddyl import action_model
+    from rh5opt.knots import assemble
+    from rh5opt.peers.crocoddyl import action_model
 
     set_openmp_threads(1)
     problems = {}
@@ -437,8 +437,8 @@ def bench_mpc(case_name: str, horizon: float = 0.6, engine: str = "mujoco") -> M
     the machine's load; the per-update solve times and real-time factors of both."""
     import tempfile
 
-    from .mpc.run import mpc
-    from .solve import solve_case
+    from rh5opt.mpc.run import mpc
+    from rh5opt.solve import solve_case
 
     set_openmp_threads(1)
     case = load_bench_case(case_name)

@@ -29,7 +29,7 @@ Rules at the places where the knot values do not form one smooth curve:
 15 of 32 joints planned) is written for the whole robot, since that is what the robot and
 the simulator run: the locked joints hold their posture with zero velocity, and their
 torque columns carry the inverse-dynamics torque that holds them during the planned motion
-(:mod:`rh5opt.export.whole_robot`).
+(:mod:`rh5opt.results.whole_robot`).
 
 **A solve that did not converge** is marked: the CSV file then starts with a comment line
 ``# rh5opt: NOT CONVERGED ...`` before the column names (``pandas.read_csv(...,
@@ -66,8 +66,8 @@ from scipy.spatial.transform import Rotation, RotationSpline
 
 from rh5opt.util.atomic import atomic_output
 
-if TYPE_CHECKING:  # rh5opt.solution imports rh5opt.util.atomic: no import cycle at run time
-    from rh5opt.solution import Solution
+if TYPE_CHECKING:  # rh5opt.results.solution imports rh5opt.util.atomic: no import cycle at run time
+    from rh5opt.results.solution import Solution
 
 #: Sampling rate of the robot's trajectory file, Hz.
 DEFAULT_RATE = 1000.0
@@ -332,7 +332,7 @@ def resample_for_robot(solution: Solution, robot: Any, *, rate: float = DEFAULT_
     """Resample ``solution`` for an ``rh5opt.robot.Robot``: on every joint of its URDF when
     its variant locked some (``robot.locked_posture``), else on its own joints."""
     if getattr(robot, "locked_posture", None):
-        from rh5opt.export.whole_robot import whole_robot_solution
+        from rh5opt.results.whole_robot import whole_robot_solution
 
         whole, full = whole_robot_solution(solution, robot)
         return resample(whole, full, list(robot.soles), rate=rate)

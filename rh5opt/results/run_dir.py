@@ -47,8 +47,8 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from .util.atomic import temporary_target, write_text_atomic
-from .util.interrupts import interruption_of
+from rh5opt.util.atomic import temporary_target, write_text_atomic
+from rh5opt.util.interrupts import interruption_of
 
 try:  # POSIX; elsewhere a second run in the same folder is not detected
     import fcntl

@@ -1,6 +1,6 @@
 """How big a case is before it is built, and refusing what cannot fit or would take hours.
 
-:func:`estimate_case_size` reads a parsed :class:`~rh5opt.cases.Case` (its phases, without
+:func:`estimate_case_size` reads a parsed :class:`~rh5opt.case.schema.Case` (its phases, without
 building any knot) and the robot's dimensions, and estimates
 
 * the **knots**: every phase's knot count (``"auto"`` flights included, impulses one
@@ -58,10 +58,10 @@ import os
 from dataclasses import dataclass, fields
 from typing import Any, Protocol
 
-from .phases import DEFAULT_TERMS, ballistic_flight_knots
+from rh5opt.phases import DEFAULT_TERMS, ballistic_flight_knots
 
 class CaseDescription(Protocol):
-    """What the estimate reads of a parsed case (:class:`rh5opt.cases.Case` is one): its
+    """What the estimate reads of a parsed case (:class:`rh5opt.case.schema.Case` is one): its
     name, phase tables, cost settings and problem count. A protocol, so that this module,
     which the case parser calls, does not import it back."""
 

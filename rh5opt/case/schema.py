@@ -37,7 +37,7 @@ landing, m — the jump length; ``height``: the apex of the feet's reference abo
 ``knots = "auto"`` gives the ballistic flight time of the height), ``impulse`` (``feet``). Any phase may override cost weights in a ``costs``
 table. ``[sequence] count = n`` solves the phases ``n`` times in a row, each problem starting
 from the previous one's final state (thesis Eq. 5.1). ``[limits]`` (``memory_gb``,
-``compile_minutes``) raises the maxima of the size guard (:mod:`rh5opt.size_guard`). Every
+``compile_minutes``) raises the maxima of the size guard (:mod:`rh5opt.case.size`). Every
 table accepts only its own keys, and every value is checked for its type and range when the
 case is read: an error names the file, the key and the valid values.
 
@@ -67,12 +67,12 @@ from typing import Any
 
 import numpy as np
 
-from .util.errors import unknown_name_error
-from .phases import (COM_PROFILES, COST_TERMS, FEET, ContactSettings, CostSettings,
+from rh5opt.util.errors import unknown_name_error
+from rh5opt.phases import (COM_PROFILES, COST_TERMS, FEET, ContactSettings, CostSettings,
                      PhaseBuilder, ballistic_flight_knots)
-from .problem import Problem
-from .robot import Robot, load_robot
-from .size_guard import SizeLimits, check_case_size
+from rh5opt.problem import Problem
+from rh5opt.robot import Robot, load_robot
+from rh5opt.case.size import SizeLimits, check_case_size
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -260,7 +260,7 @@ class Case:
         """The problem of this case (``index``-th of a sequence), starting from ``x0``.
 
         Refuses (ValueError with the figures) a case beyond its size limits
-        (:mod:`rh5opt.size_guard`) before any knot is made.
+        (:mod:`rh5opt.case.size`) before any knot is made.
         """
         robot = robot or self.robot()
         check_case_size(self, robot, self.limits)
