@@ -8,7 +8,7 @@ from collections.abc import Callable
 import numpy as np
 import pinocchio as pin
 
-from rh5opt.knots.assembly import stage_derivatives
+from rh5opt.knots.derivatives import stage_derivatives
 
 
 def rel_err(a, b) -> float:

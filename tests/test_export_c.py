@@ -2,7 +2,7 @@
 compiler in a bare environment, links only libc/libm, takes the iterations of the numpy
 reference solve and reaches its cost to 1e-9 relative and its states to 1e-9 (oracle:
 ``BoxFDDP`` (the Python reference): its backward pass, box QP, line search and rollout are numpy,
-over the knots' compiled derivatives, whose assembly tests/test_assembly_native.py checks
+over the knots' compiled derivatives, whose assembly tests/test_derivatives_native.py checks
 against numpy; the default backend would be the very C solver the export is made of),
 and two instances in two threads give what each gives alone. Unsupported features are
 refused by name.

@@ -15,7 +15,7 @@ from rh5opt.knots import (Contact, ContactDynamics, ControlResidual, CoPResidual
                           FrictionConeResidual, ImpulseDynamics, KnotModel, Quadratic,
                           QuadraticBarrier, StateResidual, WrenchConeResidual)
 from rh5opt.knots import rk4
-from rh5opt.knots.assembly import evaluate
+from rh5opt.knots.derivatives import evaluate
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@ import pinocchio as pin
 import pytest
 
 from rh5opt import load_robot
-from rh5opt.knots.assembly import evaluate
+from rh5opt.knots.derivatives import evaluate
 
 from .peer_knots import crocoddyl_knot, rh5opt_knot
 

@@ -31,7 +31,7 @@ def test_the_compiled_cost_to_go_is_the_numpy_one(tiny) -> None:
     plan (positive definite here: the factor changes nothing)."""
     from rh5opt.knots.compiled import compile_structures
     from rh5opt.compiled import knot_flags
-    from rh5opt.knots import assemble
+    from rh5opt.knots import knot_derivatives
     from rh5opt.mpc.cost_to_go import cost_to_go_parameters, cost_to_go_structure
     from rh5opt.mpc.horizon import CostToGo
 
@@ -46,7 +46,7 @@ def test_the_compiled_cost_to_go_is_the_numpy_one(tiny) -> None:
         x = _near(ev, plan.xs[e], 0.05, seed)
         val = F.calc(x, np.zeros(0), p)
         blocks = dict(zip(F.blocks, F.diff(x, np.zeros(0), p, np.zeros(0))))
-        der = assemble(F, {k: np.asarray(v)[None] for k, v in blocks.items()})
+        der = knot_derivatives(F, {k: np.asarray(v)[None] for k, v in blocks.items()})
         cost, grad, hess = reference.derivatives(x)
         assert float(val[1]) == pytest.approx(cost, rel=1e-9, abs=1e-12)
         np.testing.assert_allclose(der.Lz[0], grad, rtol=1e-9, atol=1e-9 * np.abs(grad).max())

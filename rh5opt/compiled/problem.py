@@ -8,7 +8,7 @@ value function and the derivative-block function of one knot (once; cached on di
 both are mapped over all knots of the structure (CasADi ``map`` of the compiled function:
 a loop in C++, as fast as compiling the map, and the libraries do not depend on the number
 of knots), so that ``calc_diff_all`` costs one call per structure, followed by the batched
-KKT/chain-rule assembly of :mod:`rh5opt.knots.assembly`.
+KKT/chain-rule derivatives of :mod:`rh5opt.knots.derivatives`.
 
 It owns what the solvers and their C runtime need: the parameter rows (changed in place by
 :meth:`~CompiledProblem.set_knot_parameters`, read by every evaluation), the control bounds,
@@ -29,7 +29,7 @@ import pinocchio as pin
 
 from rh5opt.codegen import CompiledFunction
 from rh5opt.compiled.description import ProblemDescription, describe, distinct_structures
-from rh5opt.knots import KnotFunctions, KnotModel, assemble
+from rh5opt.knots import KnotFunctions, KnotModel, knot_derivatives
 from rh5opt.knots.compiled import compile_structures, knot_flags
 from rh5opt.problem import Problem
 from rh5opt.solvers.problem import KnotDerivatives
@@ -291,7 +291,7 @@ class CompiledProblem:
                 D = np.hstack([val[4].reshape(n, -1), val[3].reshape(n, -1)])
             F = g.functions
             blocks = dict(zip(F.blocks, g.diff_all(X, U, g.params, D)))
-            der = assemble(F, blocks)
+            der = knot_derivatives(F, blocks)
             for row, i in enumerate(g.indices):
                 cost[i] = c[row]
                 if i < T:

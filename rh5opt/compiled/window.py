@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from rh5opt.codegen import CompiledFunction
-from rh5opt.knots import KnotModel, assemble
+from rh5opt.knots import KnotModel, knot_derivatives
 from rh5opt.knots.compiled import compile_structures, knot_flags
 from rh5opt.solvers.problem import KnotDerivatives
 
@@ -178,7 +178,7 @@ class CompiledWindow:
         D = np.concatenate([np.ravel(val[4]), np.ravel(val[3])])
         blocks = {name: np.asarray(block)[None] for name, block in
                   zip(F.blocks, self._terminal_diff(x, self._empty, p, D))}
-        der = assemble(F, blocks)
+        der = knot_derivatives(F, blocks)
         return float(val[1][0]), der.Lz[0], der.Lzz[0]
 
     def calc_diff_all(self, xs, us) -> KnotDerivatives:
@@ -203,7 +203,7 @@ class CompiledWindow:
                 D = np.hstack([val[4].reshape(b, -1), val[3].reshape(b, -1)])
             F = g.functions
             blocks = {name: block[:m] for name, block in zip(F.blocks, diff(Xb, Ub, params, D))}
-            der = assemble(F, blocks)
+            der = knot_derivatives(F, blocks)
             for r, i in enumerate(positions):
                 cost[i] = c[r]
                 xnext[i] = np.array(xn[r])

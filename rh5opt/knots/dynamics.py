@@ -12,7 +12,7 @@ forces as external forces) and the contact constraint (the frame acceleration, o
 for impulses). Differentiating this residual instead of the symbolic KKT solve keeps the
 graphs small (an AD Jacobian of the solve is ~1.75 M instructions for RH5 fixed-arms). The
 symbolic graphs give ``∂r/∂z``, ``M`` and ``J``; the dense solve with ``K`` happens in
-numbers, batched over knots with LAPACK (``rh5opt.knots.assembly``), where vectorized
+numbers, batched over knots with LAPACK (``rh5opt.knots.derivatives``), where vectorized
 dense linear algebra beats scalar generated code.
 """
 

@@ -6,7 +6,7 @@ all such knots share one pair of compiled functions:
 
 * ``calc(x, u, p) -> (xnext, cost, costs, forces, a)`` — the value (used by rollouts);
 * ``diff(x, u, p, a, forces) -> blocks`` — the partial derivatives at a solved point, which
-  :mod:`rh5opt.knots.assembly` turns into ``Fx, Fu, Lx, Lu, Lxx, Lxu, Luu`` with one dense
+  :mod:`rh5opt.knots.derivatives` turns into ``Fx, Fu, Lx, Lu, Lxx, Lxu, Luu`` with one dense
   KKT solve per knot (batched LAPACK).
 
 Derivatives are in the tangent space (``Fx`` is ``2nv × 2nv``) with Gauss-Newton Hessians of

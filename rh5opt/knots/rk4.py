@@ -12,7 +12,7 @@ stage states ``yᵢ``, stage derivatives ``kᵢ = (vᵢ, aᵢ)`` (``aᵢ`` from 
 Derivatives over ``z = (δx, u)`` chain the stage sensitivities instead of differentiating a
 symbolic KKT solve: each stage's ``d(a, λ)/d(δyᵢ, u)`` and the gradient / Gauss-Newton
 Hessian of ``lᵢ`` come from the implicit-function theorem exactly as for Euler knots
-(:func:`rh5opt.knots.assembly.stage_derivatives` on the knot's
+(:func:`rh5opt.knots.derivatives.stage_derivatives` on the knot's
 :meth:`~rh5opt.knots.knot.KnotModel.stage_functions`), and with the Jacobians ``J₁, J₂`` of
 ``integrate`` with respect to its point and its increment (``d_integrate``):
 
@@ -42,7 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rh5opt.symbolic.liegroup import d_integrate, integrate
-from rh5opt.knots.assembly import Derivatives, KnotValues, check_inputs, stage_derivatives
+from rh5opt.knots.derivatives import Derivatives, KnotValues, check_inputs, stage_derivatives
 from rh5opt.knots.knot import KnotModel
 
 #: Stage nodes ``cᵢ`` and quadrature weights ``βᵢ`` (the weights sum to 6).
@@ -182,6 +182,6 @@ def calc_diff(knot: KnotModel, data: RK4Data, match_crocoddyl: bool = False) -> 
 
 def evaluate(knot: KnotModel, x, u, p, match_crocoddyl: bool = False
              ) -> tuple[KnotValues, Derivatives]:
-    """Value and derivatives of one RK4 knot (as :func:`rh5opt.knots.assembly.evaluate`)."""
+    """Value and derivatives of one RK4 knot (as :func:`rh5opt.knots.derivatives.evaluate`)."""
     data = calc(knot, x, u, p)
     return data.values, calc_diff(knot, data, match_crocoddyl)

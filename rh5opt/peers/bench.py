@@ -359,7 +359,7 @@ def bench_nodes(repeats: int = 20, verbose: bool = False) -> list[NodeBench]:
     """Per-knot calc + derivative time of each W2/J2 knot type, rh5opt vs Crocoddyl."""
     import crocoddyl
 
-    from rh5opt.knots import assemble
+    from rh5opt.knots import knot_derivatives
     from rh5opt.peers.crocoddyl import action_model
 
     set_openmp_threads(1)
@@ -382,7 +382,7 @@ def bench_nodes(repeats: int = 20, verbose: bool = False) -> list[NodeBench]:
         def ours():
             val = group.calc_all(X, U, group.params)
             D = np.hstack([val[4].reshape(n, -1), val[3].reshape(n, -1)])
-            return assemble(F, dict(zip(F.blocks, group.diff_all(X, U, group.params, D))))
+            return knot_derivatives(F, dict(zip(F.blocks, group.diff_all(X, U, group.params, D))))
 
         t_ours, _ = _best(ours, repeats)
         models = [action_model(knots[i].structure, knots[i].params) for i in group.indices]

@@ -6,7 +6,7 @@ DDP / FDDP / box-FDDP backward pass with the box QP), ``rollout.c`` (the line-se
 trial) and ``solver.c`` (the whole FDDP / box-FDDP solve on those, in caller memory). :mod:`.library` compiles them together once per machine, compiler and flags into
 rh5opt's cache and loads the result with ctypes; the modules here drive it:
 
-- :mod:`.assembly` -- :func:`rh5opt.knots.assembly.assemble` in C;
+- :mod:`.derivatives` -- :func:`rh5opt.knots.derivatives.knot_derivatives` in C;
 - :mod:`.backward` -- :class:`NativeBackwardPass`, one backward pass of a solver per call;
 - :mod:`.rollout` -- :class:`~.rollout.NativeRollout`, one line-search trial per call,
   calling the CasADi-generated knot functions through their C symbols;

@@ -1,22 +1,22 @@
-"""The runtime's knot assembly: :func:`rh5opt.knots.assembly.assemble` in C (Euler running,
+"""The runtime's knot derivatives: :func:`rh5opt.knots.derivatives.knot_derivatives` in C (Euler running,
 impulse, terminal knots).
 
 ``csrc/assembly.c`` computes, knot after knot of one structure, what
-the numpy reference in :mod:`rh5opt.knots.assembly` computes with batched LAPACK: the KKT
+the numpy reference in :mod:`rh5opt.knots.derivatives` computes with batched LAPACK: the KKT
 sensitivities ``D`` (by a sparsity-preserving ``M = LᵀL`` factorization and the Schur
 complement in factored form), the chain rule for the cost and the transition Jacobian.
 Every product skips exact zeros of its left factor, so the zeros of the mass matrix's
 factor, the contact Jacobian, the integrator Jacobians and the cost Hessians cost
 nothing, wherever they are; the results equal the dense formulas to rounding (tested to
-1e-12 relative in tests/test_assembly_native.py).
+1e-12 relative in tests/test_derivatives_native.py).
 
-:func:`assemble` uses it by default when it is available (``backend=None``), else the
+:func:`knot_derivatives` uses it by default when it is available (``backend=None``), else the
 numpy path, with one warning per process; ``backend="native"`` forces it (raising
 NativeUnavailable if it cannot be built), ``backend="numpy"`` forces the reference.
 A knot the kernel cannot factor (``M`` or the Schur complement not positive definite) is
 recomputed by numpy's general inverses, with one warning per process and structure.
 ``RH5OPT_NO_COMPILE=1`` disables it. Measured (2-core Sapphire Rapids Xeon, gcc 12,
-``-O3 -march=native``, under load; CPU time per knot of one ``assemble`` call):
+``-O3 -march=native``, under load; CPU time per knot of one ``knot_derivatives`` call):
 
 ==========================  ==========  ==========
 structure                   numpy       native
@@ -84,9 +84,9 @@ class _Workspace:
 _workspaces: dict[tuple, _Workspace] = {}
 
 
-def assemble_native(F, blocks: dict[str, np.ndarray],
+def knot_derivatives_native(F, blocks: dict[str, np.ndarray],
                     library: RuntimeLibrary | None = None) -> AssembledDerivatives:
-    """:func:`rh5opt.knots.assembly.assemble` computed by the C kernel.
+    """:func:`rh5opt.knots.derivatives.knot_derivatives` computed by the C kernel.
 
     ``F`` is the structure's layout (``kind``, ``nv``, ``nc``, ``nu``, ``dt``: a
     :class:`rh5opt.knots.KnotFunctions`), ``blocks`` its stacked ``diff`` outputs. Raises ValueError for an unsupported knot kind or a block of the wrong shape,
@@ -151,5 +151,5 @@ def assemble_native(F, blocks: dict[str, np.ndarray],
     return AssembledDerivatives(Fz, Lz, Lzz)
 
 
-__all__ = ["AssemblyFailure", "NativeUnavailable", "RuntimeLibrary", "assemble_native",
+__all__ = ["AssemblyFailure", "NativeUnavailable", "RuntimeLibrary", "knot_derivatives_native",
            "load_library", "native_available"]

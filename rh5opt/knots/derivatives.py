@@ -94,7 +94,7 @@ def stage_derivatives(F: KnotFunctions, blocks: dict[str, np.ndarray]):
     Returns ``(D, Lz, Lzz)``: ``D = d(a, λ)/dz`` (n, nv + nc, nz) from the KKT system, and
     the gradient and Gauss-Newton Hessian of the unscaled cost ``Σ wᵢ aᵢ(rᵢ)`` over
     ``z = (δq, v, u)``. These are the quantities of Crocoddyl's differential action model;
-    :func:`assemble` (symplectic Euler, impulse) and :mod:`rh5opt.knots.rk4` (Runge-Kutta)
+    :func:`knot_derivatives` (symplectic Euler, impulse) and :mod:`rh5opt.knots.rk4` (Runge-Kutta)
     build the discrete knot from them. Not for terminal knots (no dynamics).
     """
     nv, nc = F.nv, F.nc
@@ -119,14 +119,14 @@ def stage_derivatives(F: KnotFunctions, blocks: dict[str, np.ndarray]):
     return D, Lz, Lzz
 
 
-#: Values of :func:`assemble`'s ``backend``: the compiled kernel or the numpy reference.
+#: Values of :func:`knot_derivatives`'s ``backend``: the compiled kernel or the numpy reference.
 ASSEMBLY_BACKENDS = ("native", "numpy")
 
-def assemble(F: KnotFunctions, blocks: dict[str, np.ndarray],
+def knot_derivatives(F: KnotFunctions, blocks: dict[str, np.ndarray],
              backend: str | None = None) -> Derivatives:
     """Derivatives from the stacked ``diff`` blocks of ``n`` knots of structure ``F``.
 
-    ``backend``: "native" (the C kernel of :mod:`rh5opt.runtime.assembly`; raises
+    ``backend``: "native" (the C kernel of :mod:`rh5opt.runtime.derivatives`; raises
     NativeUnavailable if it cannot be had), "numpy" (the reference below) or None: native
     if available, else numpy with a warning once. Knots whose ``M`` or Schur complement the
     kernel cannot factor (not positive definite) are left to numpy's general inverses,
@@ -139,7 +139,7 @@ def assemble(F: KnotFunctions, blocks: dict[str, np.ndarray],
 
         raise unknown_name_error("assembly backend", backend, ASSEMBLY_BACKENDS)
     if backend != "numpy":
-        from rh5opt.runtime.assembly import AssemblyFailure, assemble_native
+        from rh5opt.runtime.derivatives import AssemblyFailure, knot_derivatives_native
         from rh5opt.runtime.library import load_library, native_available, warn_once
 
         if backend == "native":
@@ -154,7 +154,7 @@ def assemble(F: KnotFunctions, blocks: dict[str, np.ndarray],
                           "Pass backend='numpy' to choose it explicitly.")
         if ok:
             try:
-                return Derivatives(*assemble_native(F, blocks))
+                return Derivatives(*knot_derivatives_native(F, blocks))
             except AssemblyFailure as exc:
                 warn_once(f"assembly-failure:{F.kind}:{F.nv}:{F.nc}:{F.nu}",
                           f"rh5opt: the compiled knot assembly could not factor a "
@@ -162,11 +162,11 @@ def assemble(F: KnotFunctions, blocks: dict[str, np.ndarray],
                           "recomputed by numpy's general inverses whenever that happens, "
                           "2-4x slower per knot (an indefinite mass matrix or a "
                           "rank-deficient contact Jacobian is usually a modelling error).")
-    return _assemble_numpy(F, blocks)
+    return _knot_derivatives_numpy(F, blocks)
 
 
-def _assemble_numpy(F: KnotFunctions, blocks: dict[str, np.ndarray]) -> Derivatives:
-    """The numpy reference of :func:`assemble` (batched LAPACK)."""
+def _knot_derivatives_numpy(F: KnotFunctions, blocks: dict[str, np.ndarray]) -> Derivatives:
+    """The numpy reference of :func:`knot_derivatives` (batched LAPACK)."""
     nv, dt = F.nv, F.dt
     ndx, nz = 2 * nv, 2 * nv + F.nu
     scale = dt if F.kind == "running" else 1.0
@@ -255,4 +255,4 @@ def evaluate(F: KnotFunctions, x, u, p) -> tuple[KnotValues, Derivatives]:
     d = np.concatenate([values.a, values.forces])
     blocks = {name: np.asarray(b, dtype=float)[None] for name, b in
               zip(F.blocks, F.diff(x, u, p, d))}
-    return values, assemble(F, blocks)
+    return values, knot_derivatives(F, blocks)

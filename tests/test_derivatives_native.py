@@ -1,7 +1,7 @@
-"""The native knot assembly (rh5opt.runtime.assembly) against the numpy reference of
-rh5opt.knots.assembly: same Fz, Lz, Lzz to 1e-12 relative (max|a-b| / max(1, max|b|)),
+"""The native knot derivatives (rh5opt.runtime.derivatives) against the numpy reference of
+rh5opt.knots.derivatives: same Fz, Lz, Lzz to 1e-12 relative (max|a-b| / max(1, max|b|)),
 for every knot kind, with and without the optional blocks, in every memory layout the
-compiled knot functions may hand over, and the dispatch rules of ``assemble``.
+compiled knot functions may hand over, and the dispatch rules of ``knot_derivatives``.
 
 The blocks are synthetic but shaped like the real ones: a mass matrix with the sparsity
 of a floating-base tree (what the kernel's LᵀL factorization exploits), a dense one, a
@@ -20,10 +20,9 @@ import numpy as np
 import pytest
 
 from rh5opt.util import fallbacks
-from rh5opt.knots import assembly
-from rh5opt.knots.assembly import _assemble_numpy, assemble
+from rh5opt.knots.derivatives import _knot_derivatives_numpy, knot_derivatives
 from rh5opt.runtime import library
-from rh5opt.runtime.assembly import AssemblyFailure, assemble_native
+from rh5opt.runtime.derivatives import AssemblyFailure, knot_derivatives_native
 from rh5opt.runtime.library import NativeFallbackWarning, NativeUnavailable, compiler_present
 
 TOL = 1e-12
@@ -43,7 +42,7 @@ def _runtime_builds():
 
 @dataclass
 class FakeFunctions:
-    """The attributes of KnotFunctions that assemble reads."""
+    """The attributes of KnotFunctions that knot_derivatives reads."""
 
     kind: str
     nv: int
@@ -140,8 +139,8 @@ LAYOUTS = {
 
 
 def check(F, blocks):
-    ref = _assemble_numpy(F, blocks)
-    got = assemble_native(F, blocks)
+    ref = _knot_derivatives_numpy(F, blocks)
+    got = knot_derivatives_native(F, blocks)
     for name in ("Fz", "Lz", "Lzz"):
         a, b = getattr(got, name), getattr(ref, name)
         assert a.shape == b.shape, name
@@ -211,20 +210,20 @@ def test_default_dispatch_is_native_and_numpy_forced():
     rng = np.random.default_rng(11)
     F = FakeFunctions("running", 21, 15, 0.03, 12)
     blocks = make_blocks(rng, "running", 3, 21, 12, 15)
-    ref = _assemble_numpy(F, blocks)
-    native = assemble_native(F, blocks)
-    default = assemble(F, blocks)
+    ref = _knot_derivatives_numpy(F, blocks)
+    native = knot_derivatives_native(F, blocks)
+    default = knot_derivatives(F, blocks)
     assert np.array_equal(default.Lzz, native.Lzz)  # bitwise: the same kernel ran
-    forced = assemble(F, blocks, backend="numpy")
+    forced = knot_derivatives(F, blocks, backend="numpy")
     assert np.array_equal(forced.Lzz, ref.Lzz) and np.array_equal(forced.Fz, ref.Fz)
-    assert rel_err(assemble(F, blocks, backend="native").Fz, ref.Fz) <= TOL
+    assert rel_err(knot_derivatives(F, blocks, backend="native").Fz, ref.Fz) <= TOL
 
 
 def test_unknown_backend_named():
     F = FakeFunctions("terminal", 3, 0, 0.1, 0)
     blocks = {"g_z": np.zeros((1, 6)), "H_zz": np.zeros((1, 6, 6))}
     with pytest.raises(ValueError, match="nativ"):
-        assemble(F, blocks, backend="natve")
+        knot_derivatives(F, blocks, backend="natve")
 
 
 @pytest.mark.filterwarnings("default::rh5opt.runtime.library.NativeFallbackWarning")
@@ -234,15 +233,15 @@ def test_no_compile_falls_back_with_one_warning(monkeypatch):
     rng = np.random.default_rng(5)
     F = FakeFunctions("running", 12, 8, 0.03, 6)
     blocks = make_blocks(rng, "running", 2, 12, 6, 8)
-    ref = _assemble_numpy(F, blocks)
+    ref = _knot_derivatives_numpy(F, blocks)
     with pytest.warns(NativeFallbackWarning, match="RH5OPT_NO_COMPILE"):
-        got = assemble(F, blocks)
+        got = knot_derivatives(F, blocks)
     assert np.array_equal(got.Lzz, ref.Lzz)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        assemble(F, blocks)  # the warning comes once per process
+        knot_derivatives(F, blocks)  # the warning comes once per process
     with pytest.raises(NativeUnavailable):
-        assemble(F, blocks, backend="native")
+        knot_derivatives(F, blocks, backend="native")
 
 
 @pytest.mark.filterwarnings("default::rh5opt.runtime.library.NativeFallbackWarning")
@@ -254,14 +253,14 @@ def test_unfactorable_knot_left_to_numpy_with_one_warning(monkeypatch):
     blocks = make_blocks(rng, "running", 3, 12, 6, 8)
     blocks["M"][1] = -blocks["M"][1]  # invertible, not positive definite
     with pytest.raises(AssemblyFailure, match="knot 1"):
-        assemble_native(F, blocks)
-    ref = _assemble_numpy(F, blocks)
+        knot_derivatives_native(F, blocks)
+    ref = _knot_derivatives_numpy(F, blocks)
     with pytest.warns(NativeFallbackWarning, match=r"could not factor.*knot 1.*slower"):
-        got = assemble(F, blocks)
+        got = knot_derivatives(F, blocks)
     assert np.array_equal(got.Fz, ref.Fz) and np.array_equal(got.Lzz, ref.Lzz)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        assemble(F, blocks)  # once per process and structure
+        knot_derivatives(F, blocks)  # once per process and structure
 
 
 @needs_native
@@ -270,10 +269,10 @@ def test_bad_blocks_rejected():
     F = FakeFunctions("running", 12, 8, 0.03, 6)
     blocks = make_blocks(rng, "running", 2, 12, 6, 8)
     with pytest.raises(ValueError, match="'dr' has shape"):
-        assemble_native(F, {**blocks, "dr": blocks["dr"][:, :, :-1]})
+        knot_derivatives_native(F, {**blocks, "dr": blocks["dr"][:, :, :-1]})
     missing = dict(blocks)
     del missing["Jv_int"]
     with pytest.raises(ValueError, match="'Jv_int' is missing"):
-        assemble_native(F, missing)
+        knot_derivatives_native(F, missing)
     with pytest.raises(ValueError, match="rk4"):
-        assemble_native(FakeFunctions("rk4", 12, 8, 0.03, 6), blocks)
+        knot_derivatives_native(FakeFunctions("rk4", 12, 8, 0.03, 6), blocks)
