@@ -39,13 +39,12 @@ __all__ = ["Robot", "load_robot", "available_robot_names", "unknown_name_error",
 #: Names served lazily by :func:`__getattr__`, so that ``import rh5opt`` stays light:
 #: name -> (module, attribute; None for the module itself).
 _LAZY = {"simulate": ("rh5opt.sim", "simulate"), "SimResult": ("rh5opt.sim", "SimResult"),
-         "solve": ("rh5opt.solve", None), "load": ("rh5opt.plan", "load"), "Plan": ("rh5opt.plan", "Plan"),
+         "solve": ("rh5opt.plan", "solve"), "load": ("rh5opt.plan", "load"), "Plan": ("rh5opt.plan", "Plan"),
          "mpc": ("rh5opt.mpc", None)}
 
 
 def __getattr__(name: str):
-    """``rh5opt.solve`` (the callable module :mod:`rh5opt.solve`: calling it is
-    :func:`rh5opt.plan.solve`), ``rh5opt.load`` and ``rh5opt.Plan`` (:mod:`rh5opt.plan`),
+    """``rh5opt.solve`` (:func:`rh5opt.plan.solve`), ``rh5opt.load`` and ``rh5opt.Plan`` (:mod:`rh5opt.plan`),
     ``rh5opt.simulate`` (:func:`rh5opt.sim.simulate`), ``rh5opt.SimResult`` and ``rh5opt.mpc``
     (the callable package :mod:`rh5opt.mpc`: calling it is :func:`rh5opt.mpc.run.mpc`),
     imported on first use."""

@@ -26,7 +26,7 @@ into the same object. A plan holds the low-level
 K is the number of knots (N + 1). Methods: :meth:`Plan.plot` (the report's figures),
 :meth:`Plan.animate` (GIF/MP4 of the robot), :meth:`Plan.simulate` (MuJoCo/PyBullet),
 :meth:`Plan.report` (every output of ``rh5opt solve`` into a folder). The lower-level API
-(:func:`rh5opt.solve.solve_case`, :class:`~rh5opt.compiled.problem.CompiledProblem`,
+(:func:`rh5opt.pipeline.solve_case`, :class:`~rh5opt.compiled.problem.CompiledProblem`,
 :mod:`rh5opt.solvers`) stays as it is; this module only composes it.
 """
 
@@ -98,7 +98,7 @@ class Plan:
     def summary(self) -> dict[str, Any]:
         """``summary.json``: the solve's record (sizes, solver, times, ...) with the
         analysis's ``max_cop_outside_m``, ``classification``, ``verdict`` and ``tracking``."""
-        from rh5opt.solve import analysis_fields
+        from rh5opt.pipeline import analysis_fields
 
         base = self._summary if self._summary is not None else {
             "case": self.solution.case, "converged": self.converged, "status": self.status,
@@ -257,7 +257,7 @@ class Plan:
         earlier run there move to ``previous_run/``. Returns the directory."""
         from rh5opt.report import write_outputs
         from rh5opt.results.run_dir import RunDirectory, check_output_dir
-        from rh5opt.solve import OUTPUTS
+        from rh5opt.pipeline import OUTPUTS
 
         out = check_output_dir(directory)
         run = RunDirectory(out, "report", outputs=OUTPUTS)
@@ -288,7 +288,7 @@ def solve(case: str | os.PathLike[str] | Case, overrides: Mapping[str, Any] | No
     ``{"phases[1].height": 0.08, "solver.max_iter": 100}``
     (:meth:`~rh5opt.case.schema.Case.with_overrides`; an unknown key is a
     :class:`~rh5opt.case.schema.CaseError` that lists the valid keys at that place). The other
-    arguments are those of :func:`rh5opt.solve.solve_case` (``rh5opt solve``):
+    arguments are those of :func:`rh5opt.pipeline.solve_case` (``rh5opt solve``):
     ``max_iter`` (default the case's), ``solver`` ("fddp" or "ipopt"),
     ``hard_constraints`` (default the case's ``[solver] hard``), ``threads``, ``verbose``
     (the iteration log), ``warm_start_fddp`` and ``hessian`` (Ipopt), ``limits`` (a
@@ -300,7 +300,7 @@ def solve(case: str | os.PathLike[str] | Case, overrides: Mapping[str, Any] | No
     produced non-finite numbers raises RuntimeError. Bad input raises ValueError.
     """
     from rh5opt.case.schema import Case, load_case
-    from rh5opt import solve as solving
+    from rh5opt import pipeline as solving
 
     base = case if isinstance(case, Case) else load_case(case)
     if overrides is not None:

@@ -17,7 +17,7 @@ def tiny_plan() -> SimpleNamespace:
     from rh5opt.case.schema import load_case
     from rh5opt.compiled import CompiledProblem
     from rh5opt.mpc.horizon import extend_plan, solve_reference
-    from rh5opt.solve import solve_problem
+    from rh5opt.pipeline import solve_problem
 
     case = load_case(TINY)
     problem = case.build(case.robot(), index=0)

@@ -20,7 +20,7 @@ def walk_short_dir() -> Path:
     from rh5opt.results.trajectory import export_trajectory
     from rh5opt.report import robot_of
     from rh5opt.results.solution import Solution
-    from rh5opt.solve import solve_case
+    from rh5opt.pipeline import solve_case
 
     out = Path(tempfile.mkdtemp(prefix="rh5opt-walk-short-"))
     summary = solve_case(WALK_SHORT, out, verbose=False, outputs=False)

@@ -230,7 +230,7 @@ def test_a_baumgarte_position_gain_holds_each_sole_where_it_stands(no_compile) -
 
     from rh5opt.case.schema import parse_case
     from rh5opt.knots.context import placement_parameter
-    from rh5opt.solve import solve_problem
+    from rh5opt.pipeline import solve_problem
 
     case = parse_case({**copy.deepcopy(BASE), "contacts": {"gains": [10.0, 40.0]}})
     robot = case.robot()

@@ -147,7 +147,7 @@ def test_control_bounds_hold_on_the_solution(short_solve):
 
 
 def test_warm_start_from_a_solution_stops_at_once():
-    from rh5opt.solve import solve_problem
+    from rh5opt.pipeline import solve_problem
 
     case = load_case(SHORT)
     problem = case.build()

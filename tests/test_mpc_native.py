@@ -183,7 +183,7 @@ def test_updates_the_python_loop_redoes_or_runs_are_recorded_as_such(tiny, monke
     from rh5opt.compiled import native as binding
     from rh5opt.mpc.controller import MPCController, MPCSettings
     from rh5opt.runtime.library import NativeFallbackWarning, NativeUnavailable
-    from rh5opt.runtime.solver import NativeSolver
+    from rh5opt.runtime.whole_solve import NativeSolver
 
     plan, ev = tiny
     nq, nv = plan.problem.robot.model.nq, plan.problem.robot.model.nv

@@ -141,12 +141,12 @@ def test_a_bad_set_on_the_command_line_is_a_clear_error(tmp_path: Path, capsys) 
 def test_import_rh5opt_stays_light_and_solve_is_callable_either_way() -> None:
     code = (
         "import sys, rh5opt\n"
-        "heavy = [m for m in ('casadi', 'matplotlib', 'rh5opt.solve', 'rh5opt.plan', 'rh5opt.case.schema') "
+        "heavy = [m for m in ('casadi', 'matplotlib', 'rh5opt.pipeline', 'rh5opt.plan', 'rh5opt.case.schema') "
         "if m in sys.modules]\n"
         "assert not heavy, heavy\n"
-        "from rh5opt.solve import solve_case\n"  # the module imported first ...
+        "from rh5opt.pipeline import solve_case\n"  # the orchestrator imported first ...
         "import rh5opt.plan\n"
-        "assert callable(rh5opt.solve) and rh5opt.solve.solve_case is solve_case\n"  # ... is still the API
+        "assert callable(rh5opt.solve) and rh5opt.solve is rh5opt.plan.solve\n"  # ... the API is the same
         "import inspect\n"
         "assert list(inspect.signature(rh5opt.solve).parameters)[:2] == ['case', 'overrides']\n"
         "assert rh5opt.Plan is rh5opt.plan.Plan and rh5opt.load is rh5opt.plan.load\n"

@@ -160,7 +160,7 @@ def test_outside_the_main_thread_nothing_is_installed() -> None:
 # signal (signal.pause: a handshake, not a margin), so that the signal surely lands mid-solve.
 CHILD = textwrap.dedent("""
     import signal, sys
-    import rh5opt.solve as solve
+    import rh5opt.pipeline as solve
 
     original = solve._Progress.__call__
 

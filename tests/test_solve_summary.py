@@ -21,7 +21,7 @@ DELAY = 0.3
 
 def test_solve_time_counts_solver_construction_and_the_evaluation(tmp_path: Path, monkeypatch,
                                                                    capsys) -> None:
-    import rh5opt.solve as solve
+    import rh5opt.pipeline as solve
     from rh5opt.compiled import CompiledProblem
 
     make_solver, evaluate_all = solve._solver, CompiledProblem.evaluate_all

@@ -11,7 +11,7 @@ import inspect
 import pytest
 
 from rh5opt.runtime.library import compiler_present, load_library
-from rh5opt.runtime.solver import MAX_ALPHAS, _Settings
+from rh5opt.runtime.whole_solve import MAX_ALPHAS, _Settings
 from rh5opt.solvers import DDP, BoxFDDP, FDDP
 from rh5opt.solvers.ddp import DEFAULT_ALPHAS
 

@@ -1,5 +1,5 @@
 """The whole FDDP / box-FDDP solve in one C call (:class:`rh5opt.solvers.NativeFDDP` on
-rh5opt.runtime.solver) against the numpy reference solvers (``FDDP``, ``BoxFDDP``: numpy
+rh5opt.runtime.whole_solve) against the numpy reference solvers (``FDDP``, ``BoxFDDP``: numpy
 backward pass, box QP and Python rollout, Pinocchio's state geometry), on the shortened W2
 case (tests/data/walk-short.toml).
 
@@ -20,7 +20,7 @@ import pytest
 
 from rh5opt.compiled import CompiledProblem
 from rh5opt.runtime.library import compiler_present
-from rh5opt.runtime.solver import NativeSolver
+from rh5opt.runtime.whole_solve import NativeSolver
 from tests.native_cases import _runtime_builds, effort, unbounded  # noqa: F401  (fixtures)
 from rh5opt.solvers import FDDP, BoxFDDP, NativeFDDP, SolverSettings, make_solver
 

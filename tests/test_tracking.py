@@ -14,7 +14,7 @@ from rh5opt.analysis.tracking import COM, analyze_tracking
 from rh5opt.case.schema import load_case
 from rh5opt.phases import swing_reference
 from rh5opt.results.solution import Solution
-from rh5opt.solve import ProblemResult, to_solution
+from rh5opt.pipeline import ProblemResult, to_solution
 
 SHORT = Path(__file__).parent / "data" / "walk-short.toml"
 

@@ -33,7 +33,7 @@ from rh5opt.case.schema import load_case
 from rh5opt.knots import CoPResidual, FrictionConeResidual, cop_matrix
 from rh5opt.knots.context import placement_from_parameter
 from rh5opt.phases import yaw_rotation
-from rh5opt.solve import solve_problem, to_solution
+from rh5opt.pipeline import solve_problem, to_solution
 
 from .knot_checks import close, random_state
 

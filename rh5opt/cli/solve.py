@@ -42,7 +42,7 @@ def _finite(value: float | None, spec: str) -> str:
 @subcommand("solve", "solve a case and write summary.json, solution.npz, analysis, figures and the 1 kHz trajectory",
             _add_solve_arguments)
 def run_solve(args: argparse.Namespace) -> int:
-    from rh5opt.solve import solve_case
+    from rh5opt.pipeline import solve_case
 
     if args.max_iter is not None and args.max_iter < 0:
         raise UsageError(f"--max-iter must be ≥ 0, not {args.max_iter}")

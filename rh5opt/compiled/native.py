@@ -28,7 +28,7 @@ from rh5opt.codegen.build import CodegenWarning
 from rh5opt.knots import KnotFunctions
 from rh5opt.runtime.library import NativeUnavailable, warn_once
 from rh5opt.runtime.rollout import CasadiSymbol, KnotBinding, NativeRollout
-from rh5opt.runtime.solver import NativeProblem, StructureBinding
+from rh5opt.runtime.whole_solve import NativeProblem, StructureBinding
 
 #: The manifold functions are tiny (a few hundred operations): -O2 costs nothing.
 MANIFOLD_FLAGS = ("-O2",)
@@ -81,7 +81,7 @@ def _unavailable(key: str, exc: NativeUnavailable, what: str, cost: str) -> None
 
 # ---------------------------------------------------------------------- whole problem
 def bind_problem(cp) -> NativeProblem | None:
-    """The :class:`~rh5opt.runtime.solver.NativeProblem` of ``cp`` (its parameter rows are
+    """The :class:`~rh5opt.runtime.whole_solve.NativeProblem` of ``cp`` (its parameter rows are
     views of ``cp``'s storage), or None (with the reason as a warning, once)."""
     try:
         integrate, difference = _manifold_symbols(cp)
@@ -106,7 +106,7 @@ def bind_problem(cp) -> NativeProblem | None:
 class WindowBinding:
     """The C runtime's view of one receding-horizon window: the whole problem's structures
     plus the window terminal's, bound once; :meth:`problem` gives the
-    :class:`~rh5opt.runtime.solver.NativeProblem` of the window's current position (a new
+    :class:`~rh5opt.runtime.whole_solve.NativeProblem` of the window's current position (a new
     object when the window's sequence of structures changed, the same one with fresh
     parameter rows otherwise)."""
 

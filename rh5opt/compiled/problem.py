@@ -137,7 +137,7 @@ class CompiledProblem:
 
     def native(self):
         """The problem as the runtime's whole solve reads it
-        (:class:`~rh5opt.runtime.solver.NativeProblem`: every structure's compiled calc
+        (:class:`~rh5opt.runtime.whole_solve.NativeProblem`: every structure's compiled calc
         and diff, the knots' parameter rows, the state manifold, the bounds), or None where
         it cannot be had (no compiler, interpreted knot functions; a warning says why).
 

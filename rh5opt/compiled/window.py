@@ -101,7 +101,7 @@ class CompiledWindow:
 
     def native(self):
         """The C runtime's view of the window at its current position
-        (:class:`~rh5opt.runtime.solver.NativeProblem`), or None where it cannot be had
+        (:class:`~rh5opt.runtime.whole_solve.NativeProblem`), or None where it cannot be had
         (a warning says why). Optional solver protocol method, as the problem's."""
         if self._binding is None:
             from rh5opt.compiled.native import bind_window

@@ -181,7 +181,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
     from rh5opt.sim.pushes import check_pushes
     from rh5opt.sim.reference import reference_from_solution
     from rh5opt.sim.runner import friction_of, run_loop, simulate
-    from rh5opt.solve import solve_problem, to_solution
+    from rh5opt.pipeline import solve_problem, to_solution
 
     t_start = time.perf_counter()
     check_engine(engine)

@@ -438,7 +438,7 @@ def bench_mpc(case_name: str, horizon: float = 0.6, engine: str = "mujoco") -> M
     import tempfile
 
     from rh5opt.mpc.run import mpc
-    from rh5opt.solve import solve_case
+    from rh5opt.pipeline import solve_case
 
     set_openmp_threads(1)
     case = load_bench_case(case_name)

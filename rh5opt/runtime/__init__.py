@@ -10,7 +10,7 @@ rh5opt's cache and loads the result with ctypes; the modules here drive it:
 - :mod:`.backward` -- :class:`NativeBackwardPass`, one backward pass of a solver per call;
 - :mod:`.rollout` -- :class:`~.rollout.NativeRollout`, one line-search trial per call,
   calling the CasADi-generated knot functions through their C symbols;
-- :mod:`.solver` -- :class:`~.solver.NativeSolver`, a whole solve per call;
+- :mod:`.whole_solve` -- :class:`~.whole_solve.NativeSolver`, a whole solve per call;
 - :mod:`.abi` -- the names the ABI numbers (derivative blocks, knot kinds).
 
 What binds a problem to them is :mod:`rh5opt.compiled.native`, the one binding.

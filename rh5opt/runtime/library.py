@@ -371,7 +371,7 @@ def _declare(lib: ctypes.CDLL) -> None:
         p, p, p, p,             # arg, resw, iw, w
         p, p, p,                # scratch, cost, failed_knot
     ]
-    # solver.c (the structures are declared in rh5opt.runtime.solver)
+    # solver.c (the structures are declared in rh5opt.runtime.whole_solve)
     lib.rh5_solver_workspace_size.restype = i64
     lib.rh5_solver_workspace_size.argtypes = [p]
     lib.rh5_solver_init.restype = i

@@ -5,9 +5,9 @@
 :class:`~rh5opt.solvers.ddp.SolveResult`, ``Vx``/``Vxx``/``K``/``k`` of the last backward
 pass afterwards) and takes the same iterates (tests/test_solver_whole.py holds it to the
 Python loop). It knows no robot: it runs what the problem's optional protocol method
-``native()`` hands it (:class:`~rh5opt.runtime.solver.NativeProblem`: compiled knot
+``native()`` hands it (:class:`~rh5opt.runtime.whole_solve.NativeProblem`: compiled knot
 functions, parameter rows, manifold, bounds), in one C call per solve
-(:class:`~rh5opt.runtime.solver.NativeSolver`, caller-owned workspace). When the problem's
+(:class:`~rh5opt.runtime.whole_solve.NativeSolver`, caller-owned workspace). When the problem's
 native view changes between solves (a receding-horizon window moved to another sequence of
 knot structures) the solver is re-initialized in its own workspace, not allocated anew.
 
@@ -58,7 +58,7 @@ class NativeFDDP:
         self.reg_min, self.reg_max = settings.reg_min, settings.reg_max
         self.callbacks = list(callbacks)
         self.T = problem.T
-        self._solver = None       # rh5opt.runtime.solver.NativeSolver, at the first solve
+        self._solver = None       # rh5opt.runtime.whole_solve.NativeSolver, at the first solve
         self._view = None         # the NativeProblem it was made for
         self._policy: tuple | None = None
         self._gains: list | None = None
@@ -70,7 +70,7 @@ class NativeFDDP:
         return view.bounded, view.u_lb, view.u_ub
 
     def _native_solver(self, max_iter: int):
-        from rh5opt.runtime.solver import NativeSolver
+        from rh5opt.runtime.whole_solve import NativeSolver
 
         view = self.problem.native()
         if self._solver is None:

@@ -33,7 +33,7 @@ class StudyPoint:
     ``params``: what varies across the study, by name (key paths for a grid; ``h``/``l`` in
     metres for Table 5.4); ``label``/``section``: where the point sits in the table;
     ``thesis``: the thesis's cells for this point, if any; ``solver``: as
-    :func:`rh5opt.solve.solve_case` takes it ("fddp": the case's box-FDDP, or "ipopt").
+    :func:`rh5opt.pipeline.solve_case` takes it ("fddp": the case's box-FDDP, or "ipopt").
     """
 
     index: int
@@ -120,7 +120,7 @@ def _label(params: Mapping[str, Any]) -> str:
 
 def check_solver(solver: str) -> str:
     from rh5opt.util.errors import unknown_name_error
-    from rh5opt.solve import SOLVERS
+    from rh5opt.pipeline import SOLVERS
 
     if solver not in SOLVERS:
         raise unknown_name_error("solver", solver, SOLVERS)

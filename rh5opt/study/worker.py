@@ -105,7 +105,7 @@ def solve_point(task: dict[str, Any]) -> dict[str, Any]:
     result: dict[str, Any] = {"id": task["id"], "worker": f"{socket.gethostname()}:{os.getpid()}"}
     try:
         from rh5opt.results.solution import Solution
-        from rh5opt.solve import solve_case
+        from rh5opt.pipeline import solve_case
         from rh5opt.study.provenance import code_digest
         from rh5opt.study.spec import rebuild_case
 

@@ -2,7 +2,7 @@
 that are also a function.
 
 ``lazy_getattr`` keeps ``import rh5opt.sim`` (which every ``rh5opt`` command does) cheap;
-``make_callable`` lets ``rh5opt.solve`` and ``rh5opt.mpc`` stay importable modules and be the
+``make_callable`` lets ``rh5opt.mpc`` stay an importable package and be the
 one-call functions too: importing a submodule sets it as its package's attribute, so a
 function of the same name would be replaced by the module on the first import of it.
 """

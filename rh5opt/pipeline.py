@@ -1,9 +1,9 @@
-"""Solve a case end to end: build, compile, solve, check, and write the results.
+"""The pipeline of a case's solve: build, compile, solve, check, and write the results.
 
-This module is callable: ``rh5opt.solve("W2", {"phases[1].height": 0.08})`` is
-:func:`rh5opt.plan.solve`, the one-call API that returns a :class:`~rh5opt.plan.Plan`
-(named, shaped arrays, ``plot``, ``animate``, ``simulate``, ``report``). What follows is
-the lower-level API it is built on.
+:func:`run_case` is the one orchestrator: ``rh5opt solve`` runs it into a result folder
+(:func:`solve_case`) and the one-call API ``rh5opt.solve("W2", {"phases[1].height": 0.08})``
+(:func:`rh5opt.plan.solve`, which returns a :class:`~rh5opt.plan.Plan`) runs it in memory
+or into a folder. What follows is the lower-level API they are built on.
 
 ``solve_case`` is what ``rh5opt solve`` runs. Before anything is built it checks the case's
 size (:mod:`rh5opt.case.size`) and the output folder; it then builds the first problem
@@ -50,7 +50,6 @@ from rh5opt.case.schema import Case, load_case
 from rh5opt.codegen.cache import usable_cache_dir
 from rh5opt.codegen.compiler import compile_disabled
 from rh5opt.compiled import CompiledProblem
-from rh5opt.util.lazy import make_callable
 from rh5opt.problem import Problem
 from rh5opt.results.run_dir import RunDirectory, check_output_dir
 from rh5opt.runtime import load_library
@@ -601,8 +600,3 @@ def solve_parts(case: Case, robot, *, first: Problem | None = None, solver: str 
             break
         x0 = np.asarray(part.result.xs[-1])
     return parts
-
-
-# ``rh5opt.solve`` is both this module (``from rh5opt.solve import solve_case``) and the
-# one-call API rh5opt.plan.solve (see rh5opt.util.lazy.make_callable).
-make_callable(__name__, "rh5opt.plan", "solve")
