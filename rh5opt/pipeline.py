@@ -55,7 +55,7 @@ from rh5opt.results.run_dir import RunDirectory, check_output_dir
 from rh5opt.runtime import load_library
 from rh5opt.case.size import SizeLimits, check_case_size
 from rh5opt.results.solution import Solution
-from rh5opt.solvers import SolverSettings, VerboseCallback, make_solver
+from rh5opt.solvers import VerboseCallback, make_solver
 from rh5opt.solvers.augmented_lagrangian import AugmentedLagrangian, OuterVerboseCallback
 
 FEET = ("left", "right")
@@ -133,7 +133,7 @@ def _stage_of(progress: dict | None, stage: str) -> None:
 
 def _solver(case: Case, evaluator: CompiledProblem, verbose: bool, callbacks=(),
             hard: bool = False):
-    settings = SolverSettings(kind=case.solver.name, th_stop=case.solver.th_stop)
+    settings = case.solver.settings()
     callbacks = ([VerboseCallback()] if verbose else []) + list(callbacks)
     if hard:
         return AugmentedLagrangian(evaluator, inner=settings, th_stop=case.solver.th_stop,
@@ -458,7 +458,7 @@ def prepare_case(case: Case, *, solver: str = "fddp", max_iter: int | None = Non
 
     ``case`` comes back with ``limits`` raised over its own ``[limits]``; ``hard`` is
     ``hard_constraints`` or the case's ``[solver] hard``; ``max_iter`` defaults to the
-    case's (FDDP) or 3000 (Ipopt); ``estimate`` is the size guard's (a case beyond the
+    case's (FDDP) or :data:`rh5opt.transcription.ipopt.IPOPT_MAX_ITER` (Ipopt); ``estimate`` is the size guard's (a case beyond the
     limits is refused with it, ValueError); the first problem is built, so a bad phase
     is reported here (:class:`~rh5opt.case.schema.CaseError`).
     """
@@ -469,7 +469,9 @@ def prepare_case(case: Case, *, solver: str = "fddp", max_iter: int | None = Non
     if solver == "fddp":
         max_iter = case.solver.max_iter if max_iter is None else int(max_iter)
     elif max_iter is None:
-        max_iter = 3000
+        from rh5opt.transcription.ipopt import IPOPT_MAX_ITER
+
+        max_iter = IPOPT_MAX_ITER
     first = case.build(robot, index=0)
     return case, robot, first, hard, max_iter, estimate
 

@@ -73,6 +73,7 @@ from rh5opt.phases import (COM_PROFILES, COST_TERMS, FEET, ContactSettings, Cost
 from rh5opt.problem import Problem
 from rh5opt.robot import Robot, load_robot
 from rh5opt.case.size import SizeLimits, check_case_size
+from rh5opt.solvers.settings import DEFAULT_MAX_ITER
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -182,8 +183,9 @@ class CaseError(ValueError):
 
 
 @dataclass
-class SolverSettings:
-    """``[solver]``: the DDP-family solver and its settings.
+class SolverTable:
+    """``[solver]``: the DDP-family solver and its settings (:meth:`settings` gives them as
+    the solvers take them).
 
     ``hard = true`` makes the barrier terms (friction cone with unilaterality, CoP, joint
     limits) hard constraints, solved by the augmented-Lagrangian loop over this solver
@@ -193,12 +195,19 @@ class SolverSettings:
     """
 
     name: str = "box-fddp"
-    max_iter: int = 500
+    max_iter: int = DEFAULT_MAX_ITER
     th_stop: float = 1e-7
     init_reg: float = 0.1
     control_bounds: str = "effort"
     hard: bool = False
     constraint_tolerance: float = 1e-6
+
+    def settings(self):
+        """The :class:`rh5opt.solvers.SolverSettings` of this table (solver kind and
+        ``th_stop``; every other setting the solvers' default)."""
+        from rh5opt.solvers.settings import SolverSettings
+
+        return SolverSettings(kind=self.name, th_stop=self.th_stop)
 
 
 @dataclass
@@ -210,7 +219,7 @@ class Case:
     robot_spec: dict
     contacts: ContactSettings
     costs: CostSettings
-    solver: SolverSettings
+    solver: SolverTable
     phases: list[dict]
     count: int = 1
     title: str = ""
@@ -488,9 +497,9 @@ def _contact_settings(data: Any, source) -> dict:
     return contacts
 
 
-def _solver_settings(data: Any, source) -> SolverSettings:
+def _solver_settings(data: Any, source) -> SolverTable:
     table = _check_keys(data, SOLVER_KEYS, "[solver]", source)
-    solver = SolverSettings(**table)
+    solver = SolverTable(**table)
     _choice(solver.name, SOLVERS, "solver", "[solver].name", source)
     for key in ("max_iter", "th_stop", "init_reg"):
         _ranged(getattr(solver, key), f"solver.{key}", f"[solver].{key}", source)

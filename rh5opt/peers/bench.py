@@ -28,7 +28,7 @@ import numpy as np
 
 from rh5opt.case.schema import load_case
 from rh5opt.compiled import CompiledProblem
-from rh5opt.solvers import SolverSettings, make_solver
+from rh5opt.solvers import make_solver
 
 # One thread for the peer too: Crocoddyl's OpenMP threads spin on a loaded 2-core machine
 # (10× slower solves were seen); set before crocoddyl is first imported. Pinocchio loads
@@ -243,7 +243,7 @@ def bench_solve(case_name: str, repeats: int = 3, verbose: bool = False,
     xs = [problem.x0.copy() for _ in range(problem.T + 1)]
     us = problem.quasi_static_controls(xs)
     max_iter, init_reg = case.solver.max_iter, case.solver.init_reg
-    settings = SolverSettings(kind=case.solver.name, th_stop=case.solver.th_stop)
+    settings = case.solver.settings()
 
     def ours():
         return make_solver(evaluator, settings).solve(xs, us, max_iter=max_iter,

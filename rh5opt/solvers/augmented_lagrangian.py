@@ -55,7 +55,7 @@ import numpy as np
 
 from rh5opt.solvers.ddp import IterationRecord, SolveResult
 from rh5opt.solvers.problem import KnotProblem
-from rh5opt.solvers.settings import SolverSettings
+from rh5opt.solvers.settings import DEFAULT_MAX_ITER, SolverSettings
 
 
 @dataclass(frozen=True)
@@ -263,7 +263,7 @@ class AugmentedLagrangian:
 
     # -------------------------------------------------------------------- solve
     def solve(self, xs_init: Sequence[np.ndarray] | None = None,
-              us_init: Sequence[np.ndarray] | None = None, max_iter: int = 500,
+              us_init: Sequence[np.ndarray] | None = None, max_iter: int = DEFAULT_MAX_ITER,
               is_feasible: bool = False, init_reg: float | None = None) -> ConstrainedSolveResult:
         """Solve from a guess (as the inner solver's ``solve``); ``max_iter`` bounds the
         inner iterations of all outer iterations together."""

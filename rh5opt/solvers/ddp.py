@@ -40,7 +40,7 @@ import numpy as np
 from rh5opt.solvers.lapack import dpotrf, dpotrs
 
 from rh5opt.solvers.problem import KnotDerivatives, KnotProblem, check_problem
-from rh5opt.solvers.settings import DEFAULT_ALPHAS, DEFAULT_TH_STOP, SolverSettings
+from rh5opt.solvers.settings import DEFAULT_ALPHAS, DEFAULT_MAX_ITER, DEFAULT_TH_STOP, SolverSettings
 
 #: The smallest regularization (and the default first one of a solve), as in Crocoddyl.
 REG_MIN = SolverSettings.reg_min
@@ -288,7 +288,7 @@ class DDP:
         self,
         xs_init: Sequence[np.ndarray] | None = None,
         us_init: Sequence[np.ndarray] | None = None,
-        max_iter: int = 100,
+        max_iter: int = DEFAULT_MAX_ITER,
         is_feasible: bool = False,
         init_reg: float | None = None,
     ) -> SolveResult:

@@ -25,7 +25,7 @@ from rh5opt.runtime.library import NativeUnavailable, warn_once
 from rh5opt.solvers.ddp import Callback, IterationRecord, SolveResult, initial_guess
 from rh5opt.solvers.fddp import python_solver
 from rh5opt.solvers.problem import KnotProblem, check_problem
-from rh5opt.solvers.settings import SolverSettings
+from rh5opt.solvers.settings import DEFAULT_MAX_ITER, SolverSettings
 
 #: Log entries the C solver keeps at least (a longer solve grows it).
 MIN_LOG = 100
@@ -120,7 +120,7 @@ class NativeFDDP:
 
     # -- solve -------------------------------------------------------------------------------
     def solve(self, xs_init: Sequence[np.ndarray] | None = None,
-              us_init: Sequence[np.ndarray] | None = None, max_iter: int = 100,
+              us_init: Sequence[np.ndarray] | None = None, max_iter: int = DEFAULT_MAX_ITER,
               is_feasible: bool = False, init_reg: float | None = None) -> SolveResult:
         """As :meth:`rh5opt.solvers.DDP.solve`; the iterations run in one C call and the
         callbacks are called after it, once per iteration, in order (``timings`` holds

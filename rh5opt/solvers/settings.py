@@ -18,6 +18,10 @@ KINDS = ("ddp", "fddp", "box-fddp")
 #: Line-search step lengths, as in Crocoddyl: 1, 1/2, ..., 1/512.
 DEFAULT_ALPHAS: tuple[float, ...] = tuple(0.5**n for n in range(10))
 
+#: Iterations of a solve where none are stated: the solvers' ``solve(max_iter=...)`` and a
+#: case file's ``[solver] max_iter``.
+DEFAULT_MAX_ITER = 500
+
 #: Each kind's default stopping tolerance: Crocoddyl's (box-FDDP measures the gradient of
 #: the clamped problem, hence its larger default).
 DEFAULT_TH_STOP = {"ddp": 1e-9, "fddp": 1e-9, "box-fddp": 5e-5}

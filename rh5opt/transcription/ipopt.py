@@ -48,6 +48,8 @@ STATUS = {
 #: iterations penalized/hard, W2-half 75/61, J1 55/40, J2 44/61, J3 44+53+54/49+160+104, balance
 #: 29/34, squats 86/98, W1 33/34); W2's hard optimum is 1581.85349805711 at either tolerance.
 DEFAULT_TOL = 1e-7
+#: Ipopt's iteration limit where none is stated (``rh5opt solve --solver ipopt`` too).
+IPOPT_MAX_ITER = 3000
 
 #: nlpsol options that are CasADi's own (not Ipopt's) and may be given in ``ipopt_options``.
 _CASADI_OPTIONS = ("print_time", "verbose", "error_on_fail", "record_time")
@@ -214,7 +216,7 @@ def _violations(tr: Transcription, xs, us, ds, hard: bool) -> tuple[dict, list, 
 def solve_ipopt(problem: Problem, *, hard_constraints: bool = False,
                 hessian: str = "gauss-newton",
                 warm_start: tuple[Sequence[np.ndarray], Sequence[np.ndarray]] | object | None = None,
-                max_iter: int = 3000, tol: float = DEFAULT_TOL, verbose: bool = True,
+                max_iter: int = IPOPT_MAX_ITER, tol: float = DEFAULT_TOL, verbose: bool = True,
                 compile: bool = True, ipopt_options: Mapping | None = None) -> IpoptResult:
     """Solve ``problem`` with Ipopt by direct multiple shooting.
 
