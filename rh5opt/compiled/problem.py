@@ -275,11 +275,8 @@ class CompiledProblem:
 
     def calc_diff_all(self, xs, us) -> KnotDerivatives:
         T = self.T
-        xnext: list = [None] * T
-        cost = np.zeros(T + 1)
-        Fz: list = [None] * T
-        Lz: list = [None] * (T + 1)
-        Lzz: list = [None] * (T + 1)
+        out = KnotDerivatives.empty(T)
+        xnext, cost, Fz, Lz, Lzz = out.xnext, out.cost, out.Fz, out.Lz, out.Lzz
         for g in self.groups:
             X, U = self._stack(g, xs, us)
             n = len(g.indices)
@@ -299,4 +296,4 @@ class CompiledProblem:
                     Fz[i], Lz[i], Lzz[i] = der.Fz[row], der.Lz[row], der.Lzz[row]
                 else:
                     Lz[i], Lzz[i] = der.Lz[row], der.Lzz[row]
-        return KnotDerivatives(xnext=xnext, cost=cost, Fz=Fz, Lz=Lz, Lzz=Lzz)
+        return out

@@ -183,11 +183,8 @@ class CompiledWindow:
 
     def calc_diff_all(self, xs, us) -> KnotDerivatives:
         T = self.T
-        xnext: list = [None] * T
-        cost = np.zeros(T + 1)
-        Fz: list = [None] * T
-        Lz: list = [None] * (T + 1)
-        Lzz: list = [None] * (T + 1)
+        out = KnotDerivatives.empty(T)
+        xnext, cost, Fz, Lz, Lzz = out.xnext, out.cost, out.Fz, out.Lz, out.Lzz
         for gi, g, positions, rows in self._rows:
             X, U = self._stack(g, positions, xs, us)
             m = len(positions)
@@ -209,4 +206,4 @@ class CompiledWindow:
                 xnext[i] = np.array(xn[r])
                 Fz[i], Lz[i], Lzz[i] = der.Fz[r], der.Lz[r], der.Lzz[r]
         cost[T], Lz[T], Lzz[T] = self._terminal_derivatives(xs[T])
-        return KnotDerivatives(xnext=xnext, cost=cost, Fz=Fz, Lz=Lz, Lzz=Lzz)
+        return out

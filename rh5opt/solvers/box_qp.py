@@ -20,7 +20,6 @@ build the feedback gains (``K_free = Hff^-1 Qux_free``, ``K_clamped = 0``).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,24 +62,30 @@ class BoxQPSolution:
         return sol
 
 
-def solve_box_qp(
-    H: np.ndarray,
-    q: np.ndarray,
-    lb: np.ndarray,
-    ub: np.ndarray,
-    x_init: np.ndarray,
-    *,
-    max_iter: int = 100,
-    th_acceptstep: float = 0.1,
-    th_grad: float = 1e-5,
-    reg: float = 0.0,
-    alphas: tuple[float, ...] = DEFAULT_ALPHAS,
-) -> BoxQPSolution:
+@dataclass(frozen=True)
+class BoxQPSettings:
+    """The box QP's settings, Crocoddyl's defaults (box-FDDP's ``qp_*`` settings are these)."""
+
+    max_iter: int = 100
+    th_acceptstep: float = 0.1
+    th_grad: float = 1e-5
+    reg: float = 0.0
+    alphas: tuple[float, ...] = DEFAULT_ALPHAS
+
+
+def solve_box_qp(H: np.ndarray, q: np.ndarray, lb: np.ndarray, ub: np.ndarray,
+                 x_init: np.ndarray, **settings) -> BoxQPSolution:
     """Minimize ``0.5 x'Hx + q'x`` over ``lb <= x <= ub`` (see the module docstring).
+
+    ``settings``: the fields of :class:`BoxQPSettings` (``max_iter``, ``th_acceptstep``,
+    ``th_grad``, ``reg``, ``alphas``).
 
     Raises:
         BoxQPFailure: if a free block of ``H`` is not positive definite.
     """
+    s = BoxQPSettings(**settings)
+    max_iter, th_acceptstep, th_grad, reg, alphas = (s.max_iter, s.th_acceptstep, s.th_grad,
+                                                     s.reg, s.alphas)
     n = q.shape[0]
     all_idx = np.arange(n)
     no_idx = all_idx[:0]
@@ -150,20 +155,8 @@ def _interior_minimizer(H, q, lb, ub) -> tuple[np.ndarray, np.ndarray] | None:
     return None
 
 
-def solve_box_qp_native(
-    H: np.ndarray,
-    q: np.ndarray,
-    lb: np.ndarray,
-    ub: np.ndarray,
-    x_init: np.ndarray,
-    *,
-    max_iter: int = 100,
-    th_acceptstep: float = 0.1,
-    th_grad: float = 1e-5,
-    reg: float = 0.0,
-    alphas: Sequence[float] = DEFAULT_ALPHAS,
-    library=None,
-) -> BoxQPSolution:
+def solve_box_qp_native(H: np.ndarray, q: np.ndarray, lb: np.ndarray, ub: np.ndarray,
+                        x_init: np.ndarray, *, library=None, **settings) -> BoxQPSolution:
     """:func:`solve_box_qp` computed by the C runtime's kernel of box-FDDP (``rh5_box_qp``).
 
     Same arguments and result (the factor ``chol_free`` is lower with a zero upper
@@ -176,6 +169,9 @@ def solve_box_qp_native(
     from rh5opt.runtime.arrays import address as _address
     from rh5opt.runtime.library import load_library
 
+    s = BoxQPSettings(**settings)
+    max_iter, th_acceptstep, th_grad, reg, alphas = (s.max_iter, s.th_acceptstep, s.th_grad,
+                                                     s.reg, s.alphas)
     lib = (library if library is not None else load_library()).kernels
     H = np.ascontiguousarray(H, dtype=np.float64)
     n = H.shape[0]

@@ -114,6 +114,13 @@ class KnotDerivatives:
     Lzz: list[np.ndarray]
 
     @classmethod
+    def empty(cls, T: int) -> KnotDerivatives:
+        """A container for ``T`` running knots and the terminal one, every entry None (cost
+        zero), to be filled knot by knot."""
+        return cls(xnext=[None] * T, cost=np.zeros(T + 1), Fz=[None] * T, Lz=[None] * (T + 1),
+                   Lzz=[None] * (T + 1))
+
+    @classmethod
     def from_blocks(
         cls,
         *,

@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from rh5opt.solvers.box_qp import DEFAULT_ALPHAS as QP_ALPHAS
+from rh5opt.solvers.box_qp import DEFAULT_ALPHAS as QP_ALPHAS, BoxQPSettings
 
 #: Solver kinds: plain DDP, feasibility-driven DDP, box-constrained FDDP.
 KINDS = ("ddp", "fddp", "box-fddp")
@@ -45,10 +45,10 @@ class SolverSettings:
     reg_max: float = 1e9
     alphas: tuple[float, ...] = DEFAULT_ALPHAS
     th_gaptol: float = 0.0
-    qp_max_iter: int = 100
-    qp_th_acceptstep: float = 0.1
-    qp_th_grad: float = 1e-5
-    qp_reg: float = 0.0
+    qp_max_iter: int = BoxQPSettings.max_iter
+    qp_th_acceptstep: float = BoxQPSettings.th_acceptstep
+    qp_th_grad: float = BoxQPSettings.th_grad
+    qp_reg: float = BoxQPSettings.reg
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:

@@ -88,6 +88,14 @@ struct rh5_solver {
     rh5_iteration *log;
 };
 
+/* Crocoddyl's step lengths 1, 1/2, ..., 1/512 (the line search's and the box QP's). */
+static void halvings(double *alphas, int *n)
+{
+    *n = 10;
+    for (int i = 0; i < 10; ++i)
+        alphas[i] = ldexp(1.0, -i);
+}
+
 void rh5_settings_default(rh5_settings *s)
 {
     memset(s, 0, sizeof *s);
@@ -101,16 +109,12 @@ void rh5_settings_default(rh5_settings *s)
     s->reg_decfactor = 10.0;
     s->reg_min = 1e-9;
     s->reg_max = 1e9;
-    s->n_alphas = 10;
-    for (int i = 0; i < 10; ++i)
-        s->alphas[i] = ldexp(1.0, -i);
+    halvings(s->alphas, &s->n_alphas);
     s->qp_max_iter = 100;
     s->qp_th_acceptstep = 0.1;
     s->qp_th_grad = 1e-5;
     s->qp_reg = 0.0;
-    s->qp_n_alphas = 10;
-    for (int i = 0; i < 10; ++i)
-        s->qp_alphas[i] = ldexp(1.0, -i);
+    halvings(s->qp_alphas, &s->qp_n_alphas);
 }
 
 /* ------------------------------------------------------------------ layout */
