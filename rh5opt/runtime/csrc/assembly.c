@@ -504,3 +504,107 @@ int rh5_assemble(int n, int kind, int nv, int nc, int nu, double dt,
     }
     return RH5_ASM_OK;
 }
+
+
+/* ---------------------------------------------------------- the knot-function boundary */
+int rh5_knot_check(const rh5_structure *S, int ndx)
+{
+    if (!S->calc.fn || !S->diff.fn || S->kind < 0 || S->kind > 2 || 2 * S->nv != ndx ||
+        S->nc < 0 || S->nu < 0 || S->n_params < 0 || (S->kind != RH5_KIND_RUNNING && S->nu != 0))
+        return -1;
+    return 0;
+}
+
+static int knot_na(const rh5_structure *S) { return S->kind == RH5_KIND_TERMINAL ? 0 : S->nv; }
+
+int64_t rh5_knot_value_size(const rh5_structure *S, int nx)
+{
+    return (int64_t)nx + 1 + knot_na(S) + S->nc;
+}
+
+int64_t rh5_knot_forces_offset(const rh5_structure *S, int nx)
+{
+    return (int64_t)nx + 1 + knot_na(S);
+}
+
+/* Rows and columns of every block diff may output (RH5_B_* order). */
+static void block_shapes(const rh5_structure *S, int rows[RH5_N_BLOCKS], int cols[RH5_N_BLOCKS])
+{
+    const int nv = S->nv, nc = S->nc, nd = nv + nc;
+    const int nz = S->kind == RH5_KIND_TERMINAL ? 2 * nv : 2 * nv + S->nu;
+    const int r[RH5_N_BLOCKS] = {nv, nc, nd, nv, nv, nz, nd, nz, nz, nd};
+    const int c[RH5_N_BLOCKS] = {nv, nv, nz, nv, nv, 1, 1, nz, nd, nd};
+    for (int b = 0; b < RH5_N_BLOCKS; ++b) {
+        rows[b] = r[b];
+        cols[b] = c[b];
+    }
+}
+
+int64_t rh5_knot_blocks_size(const rh5_structure *S)
+{
+    int rows[RH5_N_BLOCKS], cols[RH5_N_BLOCKS];
+    block_shapes(S, rows, cols);
+    int64_t total = 0;
+    for (int b = 0; b < RH5_N_BLOCKS; ++b)
+        if (S->blocks & (1u << b))
+            total += (int64_t)rows[b] * cols[b];
+    return total;
+}
+
+int64_t rh5_knot_work_size(const rh5_structure *S)
+{
+    return rh5_assembly_work_size(S->nv, S->nc, S->nu);
+}
+
+int64_t rh5_knot_iwork_size(const rh5_structure *S)
+{
+    return rh5_assembly_iwork_size(S->nv, S->nc, S->nu);
+}
+
+void rh5_knot_value_outputs(const rh5_structure *S, int nx, double *v, uintptr_t *res)
+{
+    const int na = knot_na(S);
+    res[0] = (uintptr_t)v;                  /* xnext */
+    res[1] = (uintptr_t)(v + nx);           /* cost */
+    res[2] = 0;                             /* cost terms: not wanted */
+    res[3] = (uintptr_t)(v + nx + 1 + na);  /* forces */
+    res[4] = (uintptr_t)(v + nx + 1);       /* a */
+}
+
+int rh5_knot_calc_diff(const rh5_structure *S, int nx, const double *x, const double *u,
+                       const double *p, const double *values, double *Fz, double *Lz,
+                       double *Lzz, const double **arg, double **resw, rh5_casadi_int *iw,
+                       double *w, double *blocks, double *work, int *iwork)
+{
+    int rows[RH5_N_BLOCKS], cols[RH5_N_BLOCKS];
+    block_shapes(S, rows, cols);
+    const double *bp[RH5_N_BLOCKS];
+    int64_t st[3 * RH5_N_BLOCKS];
+    double *next = blocks;
+    int r = 0;
+    for (int b = 0; b < RH5_N_BLOCKS; ++b) {
+        bp[b] = NULL;
+        st[3 * b] = st[3 * b + 1] = st[3 * b + 2] = 0;
+        if (!(S->blocks & (1u << b)))
+            continue;
+        resw[r++] = next;
+        if (!(b == RH5_B_J && S->nc == 0)) {
+            bp[b] = next;
+            st[3 * b + 1] = rows[b] > 1 ? 1 : 0;
+            st[3 * b + 2] = cols[b] > 1 ? rows[b] : 0;
+        }
+        next += (ptrdiff_t)rows[b] * cols[b];
+    }
+    arg[0] = x;
+    arg[1] = u;
+    arg[2] = p;
+    arg[3] = values + nx + 1; /* d = (a, forces) */
+    if (S->diff.fn(arg, resw, iw, w, 0))
+        return 1;
+    int failed = -1;
+    if (rh5_assemble(1, S->kind, S->nv, S->nc, S->nu, S->dt, bp, st, Fz, Lz, Lzz, work, iwork,
+                     &failed) != 0)
+        return 2;
+    return 0;
+}
+

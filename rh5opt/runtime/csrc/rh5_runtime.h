@@ -108,6 +108,26 @@ typedef struct {
     unsigned blocks;
 } rh5_structure;
 
+/* ---- assembly.c: the knot-function boundary. What a solver needs of a knot structure,
+ * so that it consumes derivatives (Fz, Lz, Lzz, as Crocoddyl's calcDiff) and never reads
+ * the structure's sizes (velocities, contact forces) or block layout itself. A knot's
+ * values are laid out as calc writes them: xnext[nx], cost, a[nv or 0], forces[nc]. */
+int rh5_knot_check(const rh5_structure *S, int ndx);   /* 0 if S is one the runtime runs */
+int64_t rh5_knot_value_size(const rh5_structure *S, int nx);
+int64_t rh5_knot_forces_offset(const rh5_structure *S, int nx);
+int64_t rh5_knot_blocks_size(const rh5_structure *S);  /* doubles of diff's outputs */
+int64_t rh5_knot_work_size(const rh5_structure *S);    /* doubles of the assembly */
+int64_t rh5_knot_iwork_size(const rh5_structure *S);   /* ints of the assembly */
+/* calc's five result pointers (xnext, cost, costs: not wanted, forces, a) into values. */
+void rh5_knot_value_outputs(const rh5_structure *S, int nx, double *values, uintptr_t *res);
+/* diff at (x, u, p) with d = (a, forces) read from values, then the derivatives Fz (ndx x nz,
+ * column-major; the terminal's is written too), Lz, Lzz; arg, resw, iw, w: diff's work,
+ * blocks, work, iwork: sized as above. 0, 1 (diff failed) or 2 (a factorization failed). */
+int rh5_knot_calc_diff(const rh5_structure *S, int nx, const double *x, const double *u,
+                       const double *p, const double *values, double *Fz, double *Lz,
+                       double *Lzz, const double **arg, double **resw, rh5_casadi_int *iw,
+                       double *w, double *blocks, double *work, int *iwork);
+
 typedef struct {
     int T, nx, ndx;
     int n_structures;

@@ -5,7 +5,9 @@
  * It is rh5opt.solvers.BoxFDDP.solve (ddp.py, fddp.py) step for step, on the runtime's
  * kernels: per iteration
  *   calc_diff   values (reused from the accepted trial), gaps fs[0] = x0 ⊖ xs[0],
- *               fs[t+1] = f_t ⊖ xs[t+1], then per knot diff + rh5_assemble;
+ *               fs[t+1] = f_t ⊖ xs[t+1], then per knot rh5_knot_calc_diff (the knot-function
+ *               boundary of assembly.c: diff and the KKT assembly; the solver reads no
+ *               velocity or contact counts);
  *   backward    rh5_backward_pass (box QP at bounded knots once feasible); a failure
  *               raises the regularization and retries (non-finite derivatives: status NAN);
  *   model       (dg, dq) from the backward pass; non-finite: status NAN;
@@ -135,25 +137,6 @@ static void *take(arena *a, int64_t bytes)
 
 static int64_t max64(int64_t a, int64_t b) { return a > b ? a : b; }
 
-static int64_t value_size(const rh5_problem *p, const rh5_structure *S)
-{
-    const int na = S->kind == RH5_KIND_TERMINAL ? 0 : S->nv;
-    return (int64_t)p->nx + 1 + na + S->nc;
-}
-
-static int64_t blocks_size(const rh5_structure *S)
-{
-    const int64_t nv = S->nv, nc = S->nc, nd = nv + nc;
-    const int64_t nz = S->kind == RH5_KIND_TERMINAL ? 2 * nv : 2 * nv + S->nu;
-    const int64_t sizes[RH5_N_BLOCKS] = {nv * nv, nc * nv, nd * nz, nv * nv, nv * nv, nz,
-                                         nd, nz * nz, nz * nd, nd * nd};
-    int64_t total = 0;
-    for (int b = 0; b < RH5_N_BLOCKS; ++b)
-        if (S->blocks & (1u << b))
-            total += sizes[b];
-    return total;
-}
-
 static int check_problem(const rh5_problem *p)
 {
     if (!p || p->T < 1 || p->nx < 1 || p->ndx < 1 || p->n_structures < 1 || !p->structures ||
@@ -161,10 +144,7 @@ static int check_problem(const rh5_problem *p)
         p->log_capacity < 0 || p->threads < 0 || p->threads > 2)
         return RH5_SOLVER_EPROBLEM;
     for (int i = 0; i < p->n_structures; ++i) {
-        const rh5_structure *S = p->structures + i;
-        if (!S->calc.fn || !S->diff.fn || S->kind < 0 || S->kind > 2 || 2 * S->nv != p->ndx ||
-            S->nc < 0 || S->nu < 0 || S->n_params < 0 ||
-            (S->kind != RH5_KIND_RUNNING && S->nu != 0))
+        if (rh5_knot_check(p->structures + i, p->ndx))
             return RH5_SOLVER_EPROBLEM;
     }
     for (int t = 0; t <= p->T; ++t) {
@@ -189,7 +169,7 @@ static void layout(arena *a, const rh5_problem *p, rh5_solver *s)
         const int64_t nu = t < T ? S->nu : 0, nz = ndx + nu;
         nu_total += nu;
         nu_max = max64(nu_max, nu);
-        vals += value_size(p, S);
+        vals += rh5_knot_value_size(S, nx);
         fz += t < T ? ndx * nz : 0;
         lz += nz;
         lzz += nz * nz;
@@ -197,9 +177,9 @@ static void layout(arena *a, const rh5_problem *p, rh5_solver *s)
     }
     for (int i = 0; i < p->n_structures; ++i) {
         const rh5_structure *S = p->structures + i;
-        blocks = max64(blocks, blocks_size(S));
-        asm_w = max64(asm_w, rh5_assembly_work_size(S->nv, S->nc, S->nu));
-        asm_iw = max64(asm_iw, rh5_assembly_iwork_size(S->nv, S->nc, S->nu));
+        blocks = max64(blocks, rh5_knot_blocks_size(S));
+        asm_w = max64(asm_w, rh5_knot_work_size(S));
+        asm_iw = max64(asm_iw, rh5_knot_iwork_size(S));
         const rh5_function *f[2] = {&S->calc, &S->diff};
         for (int j = 0; j < 2; ++j) {
             sz_arg = max64(sz_arg, f[j]->sz_arg);
@@ -316,13 +296,7 @@ static void fill_value_tables(rh5_solver *s, double *vals, uintptr_t *res)
 {
     for (int t = 0; t <= s->T; ++t) {
         const rh5_structure *S = s->problem.structures + s->problem.structure_of[t];
-        double *v = vals + s->val_offset[t];
-        const int na = S->kind == RH5_KIND_TERMINAL ? 0 : S->nv;
-        res[5 * t + 0] = (uintptr_t)v;                 /* xnext */
-        res[5 * t + 1] = (uintptr_t)(v + s->nx);       /* cost */
-        res[5 * t + 2] = 0;                            /* cost terms: not wanted */
-        res[5 * t + 3] = (uintptr_t)(v + s->nx + 1 + na); /* forces */
-        res[5 * t + 4] = (uintptr_t)(v + s->nx + 1);   /* a */
+        rh5_knot_value_outputs(S, s->nx, vals + s->val_offset[t], res + 5 * t);
     }
 }
 
@@ -382,7 +356,7 @@ int rh5_solver_init(void *mem, int64_t bytes, const rh5_problem *p, const rh5_se
         s->nz[t] = nz;
         s->val_offset[t] = vo;
         o += nu;
-        vo += (int)value_size(p, S);
+        vo += (int)rh5_knot_value_size(S, p->nx);
         if (t < T) {
             s->Fz_p[t] = s->Fz + fo;
             s->Fz_st[2 * t] = nz;
@@ -530,45 +504,17 @@ static int derivatives_finite(const rh5_solver *s)
     return 1;
 }
 
-/* Knot t's derivative blocks (CasADi diff) and their assembly into Fz, Lz, Lzz, on the
- * work memory of one lane; 0, RH5_SOLVER_FUNCTION or RH5_SOLVER_ASSEMBLY. */
+/* Knot t's derivatives Fz, Lz, Lzz (the knot-function boundary, rh5_knot_calc_diff), on
+ * the work memory of one lane; 0, RH5_SOLVER_FUNCTION or RH5_SOLVER_ASSEMBLY. */
 static int diff_knot(rh5_solver *s, int t, const knot_scratch *L)
 {
-    const int T = s->T, nx = s->nx;
     const rh5_structure *S = s->problem.structures + s->problem.structure_of[t];
-    const int nv = S->nv, nc = S->nc, nu = s->nus[t], nd = nv + nc;
-    const int nz = s->nz[t];
-    const int rows[RH5_N_BLOCKS] = {nv, nc, nd, nv, nv, nz, nd, nz, nz, nd};
-    const int cols[RH5_N_BLOCKS] = {nv, nv, nz, nv, nv, 1, 1, nz, nd, nd};
-    const double *bp[RH5_N_BLOCKS];
-    int64_t st[3 * RH5_N_BLOCKS];
-    double *next = L->blocks;
-    int r = 0;
-    for (int b = 0; b < RH5_N_BLOCKS; ++b) {
-        bp[b] = NULL;
-        st[3 * b] = st[3 * b + 1] = st[3 * b + 2] = 0;
-        if (!(S->blocks & (1u << b)))
-            continue;
-        L->resw[r++] = next;
-        if (!(b == RH5_B_J && nc == 0)) {
-            bp[b] = next;
-            st[3 * b + 1] = rows[b] > 1 ? 1 : 0;
-            st[3 * b + 2] = cols[b] > 1 ? rows[b] : 0;
-        }
-        next += (ptrdiff_t)rows[b] * cols[b];
-    }
-    L->arg[0] = s->xs + (ptrdiff_t)t * nx;
-    L->arg[1] = s->us + s->offset[t];
-    L->arg[2] = (const double *)s->param_p[t];
-    L->arg[3] = s->vals + s->val_offset[t] + nx + 1; /* d = (a, forces) */
-    if (S->diff.fn(L->arg, L->resw, L->iw, L->w, 0))
-        return RH5_SOLVER_FUNCTION;
-    double *Fz = t < T ? (double *)s->Fz_p[t] : s->Fz_terminal;
-    int failed = -1;
-    if (rh5_assemble(1, S->kind, nv, nc, nu, S->dt, bp, st, Fz, (double *)s->Lz_p[t],
-                     (double *)s->Lzz_p[t], L->asm_work, L->asm_iwork, &failed) != 0)
-        return RH5_SOLVER_ASSEMBLY;
-    return 0;
+    double *Fz = t < s->T ? (double *)s->Fz_p[t] : s->Fz_terminal;
+    const int st = rh5_knot_calc_diff(S, s->nx, s->xs + (ptrdiff_t)t * s->nx, s->us + s->offset[t],
+                                      (const double *)s->param_p[t], s->vals + s->val_offset[t],
+                                      Fz, (double *)s->Lz_p[t], (double *)s->Lzz_p[t], L->arg,
+                                      L->resw, L->iw, L->w, L->blocks, L->asm_work, L->asm_iwork);
+    return st == 1 ? RH5_SOLVER_FUNCTION : st == 2 ? RH5_SOLVER_ASSEMBLY : 0;
 }
 
 /* One lane's share of the knots: lane, lane + step, ...; stops at its first failure. */
@@ -918,6 +864,5 @@ const double *rh5_solver_forces(const rh5_solver *s, int t)
     if (t < 0 || t > s->T)
         return NULL;
     const rh5_structure *S = s->problem.structures + s->problem.structure_of[t];
-    const int na = S->kind == RH5_KIND_TERMINAL ? 0 : S->nv;
-    return s->vals + s->val_offset[t] + s->nx + 1 + na;
+    return s->vals + s->val_offset[t] + rh5_knot_forces_offset(S, s->nx);
 }
