@@ -589,16 +589,18 @@ class DDP:
 def _checked_list(name: str, values, sizes: list[int]) -> list[np.ndarray]:
     if len(values) != len(sizes):
         raise ValueError(f"{name} has {len(values)} entries, expected {len(sizes)}")
-    out = []
-    for k, (v, n) in enumerate(zip(values, sizes)):
-        a = np.array(v, dtype=float).reshape(-1)
+    out = [np.array(v, dtype=float).reshape(-1) for v in values]  # copies: the solver's own
+    for k, (a, n) in enumerate(zip(out, sizes)):
         if a.shape != (n,):
             raise ValueError(f"{name}[{k}] has {a.size} entries, expected {n}")
-        bad = np.flatnonzero(~np.isfinite(a))
-        if bad.size:
-            raise ValueError(f"{name}[{k}] (knot {k}) holds non-finite values at "
-                             f"entries {bad.tolist()}: {a[bad].tolist()}")
-        out.append(a)
+    # one finiteness test of everything (a receding horizon checks every update), then
+    # the knot and entries named where it fails
+    if out and not np.isfinite(np.concatenate(out)).all():
+        for k, a in enumerate(out):
+            bad = np.flatnonzero(~np.isfinite(a))
+            if bad.size:
+                raise ValueError(f"{name}[{k}] (knot {k}) holds non-finite values at "
+                                 f"entries {bad.tolist()}: {a[bad].tolist()}")
     return out
 
 

@@ -155,7 +155,7 @@ class NativeFDDP:
             for callback in self.callbacks:
                 callback(record)
         return SolveResult(
-            xs=[x.copy() for x in out.xs], us=[u.copy() for u in us_out], cost=out.cost,
+            xs=list(out.xs), us=us_out, cost=out.cost,  # rows of the outcome's own copies
             iterations=len(log), converged=out.status == "converged", status=out.status,
             stop=out.stop, gap_norm=out.gap_norm, is_feasible=out.is_feasible,
             message=messages.get(out.status, out.status), log=log,
