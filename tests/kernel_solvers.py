@@ -18,7 +18,7 @@ import numpy as np
 
 from rh5opt.runtime.backward import NativeBackwardPass
 from rh5opt.solvers import FDDP, BoxFDDP
-from rh5opt.solvers.box_qp import DEFAULT_ALPHAS
+from rh5opt.solvers.box_qp import BoxQPSettings
 from rh5opt.solvers.ddp import BackwardFailure, _ForwardFailure
 
 _CACHE: dict[type, type] = {}
@@ -56,9 +56,9 @@ def kernel_solver(cls: type) -> type:
         def kernel_settings(self) -> dict:
             if not box:
                 return {"gap_terms": fddp}
-            return {"gap_terms": True, "box": {
-                "max_iter": self.qp_max_iter, "th_acceptstep": self.qp_th_acceptstep,
-                "th_grad": self.qp_th_grad, "reg": self.qp_reg, "alphas": DEFAULT_ALPHAS}}
+            return {"gap_terms": True, "box": dict(vars(BoxQPSettings(
+                max_iter=self.qp_max_iter, th_acceptstep=self.qp_th_acceptstep,
+                th_grad=self.qp_th_grad, reg=self.qp_reg)))}
 
         def backward_pass(self) -> None:
             if not self.kernel.run(self.derivs, self.fs, self.us, self.preg,

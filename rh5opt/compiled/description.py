@@ -60,13 +60,21 @@ class ProblemDescription:
     def ndx(self) -> int:
         return 2 * self.nv
 
+    def rows_by_knot(self) -> list[np.ndarray]:
+        """Knot ``t``'s parameter row at ``[t]`` (``T + 1`` views of ``params``)."""
+        rows: list = [None] * (self.T + 1)
+        for ids, params in zip(self.knots_of, self.params):
+            for t, row in zip(ids, params):
+                rows[int(t)] = row
+        return rows
+
 
 def distinct_structures(problem: Problem) -> tuple[list[KnotModel], list[np.ndarray]]:
     """The problem's knot structures in order of first use, and the knots of each."""
-    by_structure: dict[int, list[int]] = {}
-    for i, k in enumerate(problem.all_knots):
-        by_structure.setdefault(id(k.structure), []).append(i)
     knots = problem.all_knots
+    by_structure: dict[int, list[int]] = {}
+    for i, k in enumerate(knots):
+        by_structure.setdefault(id(k.structure), []).append(i)
     return ([knots[ids[0]].structure for ids in by_structure.values()],
             [np.array(ids) for ids in by_structure.values()])
 

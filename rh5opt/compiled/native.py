@@ -90,13 +90,10 @@ def bind_problem(cp) -> NativeProblem | None:
         _unavailable("whole-solve", exc, "the native whole solve",
                      "the solvers run the Python reference, ~2.6-2.8x slower per solve (W2, J2)")
         return None
-    params: list = [None] * (cp.T + 1)
-    for g in cp.groups:
-        for row, t in enumerate(g.indices):
-            params[int(t)] = g.params[row]
-    d = cp.description
+    d = cp.description  # its parameter rows are the groups' storage
     return NativeProblem(T=cp.T, nx=cp.nx, ndx=cp.ndx, x0=cp.x0, structures=structures,
-                         structure_of=np.array(d.structure_of, dtype=np.intc), params=params,
+                         structure_of=np.array(d.structure_of, dtype=np.intc),
+                         params=d.rows_by_knot(),
                          integrate=integrate, difference=difference, threads=cp.threads,
                          nus=list(cp.nus), bounded=list(cp.bounded), u_lb=list(cp.u_lb),
                          u_ub=list(cp.u_ub))

@@ -166,10 +166,7 @@ def export_c(case_name, out_dir: str | os.PathLike, *, max_iter: int | None = No
         files[f"{f.name()}.c"] = _generate(g, f.name())
         manifold[f.name()] = g
 
-    params: list = [None] * (T + 1)
-    for ids, rows in zip(d.knots_of, d.params):
-        for t, row in zip(ids, rows):
-            params[int(t)] = row
+    params = d.rows_by_knot()
     nus, u_lb, u_ub = d.nus, d.u_lb, d.u_ub
     bounded = list(d.bounded)
     if case.solver.name == "fddp":

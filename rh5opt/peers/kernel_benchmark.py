@@ -84,8 +84,8 @@ def time_backward(solver_cls, problem, implementation: str, feasible: bool, repe
     reference ``solver_cls`` (``implementation="python"``) or of the runtime's kernel
     (``"native"``, :class:`~rh5opt.runtime.backward.NativeBackwardPass`) on the same
     linearization, with the settings ``solver_cls`` would give it."""
-    from rh5opt.solvers import BoxFDDP, FDDP, SolverSettings
-    from rh5opt.solvers.box_qp import DEFAULT_ALPHAS
+    from rh5opt.solvers import BoxFDDP, FDDP
+    from rh5opt.solvers.box_qp import BoxQPSettings
     from rh5opt.solvers.problem import bounded_knots
 
     rng = np.random.default_rng(1)
@@ -105,11 +105,9 @@ def time_backward(solver_cls, problem, implementation: str, feasible: bool, repe
                                 [np.zeros(ndx + n) for n in nus])
     settings: dict = {"gap_terms": issubclass(solver_cls, FDDP)}
     if issubclass(solver_cls, BoxFDDP):
-        d = SolverSettings()
         kernel.set_bounds(bounded_knots(problem.u_lb, problem.u_ub, problem.T),
                           problem.u_lb, problem.u_ub)
-        settings["box"] = {"max_iter": d.qp_max_iter, "th_acceptstep": d.qp_th_acceptstep,
-                           "th_grad": d.qp_th_grad, "reg": d.qp_reg, "alphas": DEFAULT_ALPHAS}
+        settings["box"] = dict(vars(BoxQPSettings()))  # the kernel's box dict: its fields
 
     def run():
         kernel.run(solver.derivs, solver.fs, solver.us, solver.preg, not feasible, **settings)

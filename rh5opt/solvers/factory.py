@@ -44,9 +44,11 @@ def make_solver(problem, settings: SolverSettings | None = None, *,
     if implementation == "c" or c_solver_supports(settings):
         from rh5opt.solvers.native import NativeFDDP
 
-        offer = getattr(problem, "native", None)
-        if implementation == "c" or (callable(offer) and offer() is not None):
+        try:  # it asks the problem for its native view, once
             return NativeFDDP(problem, settings, callbacks=callbacks)
+        except NativeUnavailable:
+            if implementation == "c":
+                raise
     return python_solver(problem, settings, callbacks=callbacks)
 
 
