@@ -57,6 +57,27 @@ FEET = ("left", "right")
 _FOLDER_KEYS = ("files", "previous_run", "previous_run_status", "started_at", "elapsed_s", "output_dir")
 
 
+def _per_foot(array: np.ndarray) -> dict[str, np.ndarray]:
+    """Foot name -> ``array[:, i]`` (knots first, then the soles in the order of FEET)."""
+    return {foot: array[:, i] for i, foot in enumerate(FEET)}
+
+
+class _FromSolution:
+    """A read-only attribute of a plan that is its solution's attribute of the same name."""
+
+    def __init__(self, doc: str):
+        self.__doc__ = doc
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def __get__(self, plan: Any, owner: type | None = None) -> Any:
+        return self if plan is None else getattr(plan.solution, self.name)
+
+    def __set__(self, plan: Any, value: Any) -> None:
+        raise AttributeError(f"a plan's {self.name} is its solution's: it cannot be set")
+
+
 class Plan:
     """A solved motion with its robot, as named, shaped arrays (see the module docstring).
 
@@ -78,21 +99,10 @@ class Plan:
         self._summary = dict(summary) if summary is not None else None
 
     # ------------------------------------------------------------------ outcome
-    @property
-    def converged(self) -> bool:
-        return self.solution.converged
-
-    @property
-    def status(self) -> str:
-        return self.solution.status
-
-    @property
-    def cost(self) -> float:
-        return self.solution.cost
-
-    @property
-    def iterations(self) -> int:
-        return self.solution.iterations
+    converged = _FromSolution("Whether the solve converged (bool).")
+    status = _FromSolution("The solver's status, e.g. ``'converged'`` (str).")
+    cost = _FromSolution("The total cost of the solution (float).")
+    iterations = _FromSolution("How many (inner) iterations the solve took (int).")
 
     @cached_property
     def summary(self) -> dict[str, Any]:
@@ -163,13 +173,13 @@ class Plan:
     @property
     def contacts(self) -> dict[str, np.ndarray]:
         """Foot → (K,) whether the foot is in contact at each knot."""
-        return {foot: self.solution.contacts[:, i] for i, foot in enumerate(FEET)}
+        return _per_foot(self.solution.contacts)
 
     @property
     def wrenches(self) -> dict[str, np.ndarray]:
         """Foot → (K, 6) contact wrench (fx, fy, fz, τx, τy, τz) at the sole frame, world-aligned
         axes; N and N·m (N·s, N·m·s on impulse knots); NaN when not in contact."""
-        return {foot: self.solution.wrenches[:, i] for i, foot in enumerate(FEET)}
+        return _per_foot(self.solution.wrenches)
 
     @property
     def forces(self) -> dict[str, np.ndarray]:
@@ -179,8 +189,7 @@ class Plan:
     @property
     def cops(self) -> dict[str, np.ndarray]:
         """Foot → (K, 3) centre of pressure in the world frame; NaN where the foot carries no load."""
-        cop = self.analysis.stability.cop_world
-        return {foot: cop[:, i] for i, foot in enumerate(FEET)}
+        return _per_foot(self.analysis.stability.cop_world)
 
     # ------------------------------------------------------------------ task space
     @property
@@ -191,8 +200,7 @@ class Plan:
     @property
     def sole_positions(self) -> dict[str, np.ndarray]:
         """Foot → (K, 3) position of its sole frame reached, world frame."""
-        positions = self.analysis.kinematics.sole_positions
-        return {foot: positions[:, i] for i, foot in enumerate(FEET)}
+        return _per_foot(self.analysis.kinematics.sole_positions)
 
     @property
     def com_target(self) -> np.ndarray:
@@ -207,7 +215,7 @@ class Plan:
         targets = self.solution.sole_targets
         if targets is None:
             targets = np.full((self.solution.n_knots, len(FEET), 3), np.nan)
-        return {foot: targets[:, i] for i, foot in enumerate(FEET)}
+        return _per_foot(targets)
 
     @property
     def tracking_errors(self) -> dict[str, np.ndarray]:

@@ -18,17 +18,14 @@ file or a :class:`~rh5opt.results.solution.Solution`) for every command that tak
 
 from __future__ import annotations
 
-import json
-import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 
 from rh5opt.analysis import analyze, check_robot_matches
-from rh5opt.util.atomic import write_text_atomic
+from rh5opt.util.json_output import json_safe, write_folder_summary
 from rh5opt.results.trajectory import export_trajectory
 from rh5opt.results.solution import Solution
 
@@ -75,13 +72,9 @@ def write_outputs(
         "stability": stability.to_dict(),
         "limits": analysis.limits.to_dict(),
         "tracking": analysis.tracking.to_dict() if analysis.tracking is not None else None,
-        "files": sorted(str(p.relative_to(out)) for p in [*files, out / ANALYSIS_FILE]),
     }
-    summary = _json_safe(summary)
-    write_text_atomic(
-        out / ANALYSIS_FILE, json.dumps(summary, indent=2, ensure_ascii=False, allow_nan=False) + "\n"
-    )
-    return summary
+    summary, _ = write_folder_summary(out, ANALYSIS_FILE, summary, files)
+    return json_safe(summary)
 
 
 def report(directory: str | os.PathLike[str], figures: bool = True) -> dict[str, Any]:
@@ -163,16 +156,3 @@ def robot_of(solution: Solution) -> Any:
     return load_robot(name, **spec)
 
 
-def _json_safe(value: Any) -> Any:
-    """Replace non-finite floats by None (JSON has no NaN/inf) and tuples by lists."""
-    if isinstance(value, dict):
-        return {str(k): _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _json_safe(value.tolist())
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if hasattr(value, "item") and callable(value.item):  # numpy scalars
-        return _json_safe(value.item())
-    return value

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from rh5opt.runtime.arrays import pack_bounds
 from rh5opt.runtime.backward import NativeBackwardPass
 from rh5opt.solvers import FDDP, BoxFDDP
 from rh5opt.solvers.box_qp import BoxQPSettings
@@ -38,7 +39,7 @@ def kernel_solver(cls: type) -> type:
             offer = getattr(problem, "native_rollout", None)
             self.rollout = offer() if rollout and callable(offer) else None
             if self.rollout is not None and box:
-                self.rollout.set_bounds(self._bounded, self.u_lb, self.u_ub)
+                self.rollout.set_bounds(pack_bounds(self.nus, self._bounded, self.u_lb, self.u_ub))
             self.trial_dxs = None
 
         def use_library(self, library) -> None:
@@ -48,7 +49,7 @@ def kernel_solver(cls: type) -> type:
                                              [w.Q for w in self._work], [w.q for w in self._work],
                                              library=library)
             if box:
-                self.kernel.set_bounds(self._bounded, self.u_lb, self.u_ub)
+                self.kernel.set_bounds(pack_bounds(self.nus, self._bounded, self.u_lb, self.u_ub))
             self.Vx, self.Vxx = self.kernel.Vx, self.kernel.Vxx
             self._Vxx_diag = [V.reshape(-1)[:: self.ndx + 1] for V in self.Vxx]
             self.k, self.K, self.Quuk = self.kernel.k, self.kernel.K, self.kernel.Quuk

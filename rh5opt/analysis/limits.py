@@ -25,7 +25,7 @@ torques at every knot that has one.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -153,14 +153,8 @@ class LimitCheck:
     time_s: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        return {
-            "exceeded": self.exceeded,
-            "max_excess": self.max_excess,
-            "max_excess_rel": self.max_excess_rel,
-            "peak": self.peak,
-            "knot": self.knot,
-            "time_s": self.time_s,
-        }
+        """The fields by name, in their order."""
+        return asdict(self)
 
 
 @dataclass(frozen=True)

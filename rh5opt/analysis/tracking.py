@@ -109,19 +109,7 @@ class TrackingReport:
                 name: {"max_error_m": t.max_error_m, "rms_error_m": t.rms_error_m, "worst_time_s": t.worst_time_s}
                 for name, t in self.targets.items()
             },
-            "swings": [
-                {
-                    "sole": s.sole,
-                    "phase": s.phase,
-                    "start_time_s": s.start_time_s,
-                    "end_time_s": s.end_time_s,
-                    "apex_height_asked_m": s.apex_asked_m,
-                    "apex_height_reached_m": s.apex_reached_m,
-                    "travel_asked_m": s.travel_asked_m,
-                    "travel_reached_m": s.travel_reached_m,
-                }
-                for s in self.swings
-            ],
+            "swings": [s.to_dict() for s in self.swings],
         }
 
     def describe(self) -> list[str]:

@@ -8,6 +8,7 @@ knots that differ only in references share one compiled function.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import casadi as ca
 import numpy as np
@@ -59,18 +60,28 @@ def _configuration_jacobian(ctx: KnotContext, r: ca.SX, dr_ddq: ca.SX, ext: ca.S
 
 
 class _FrameResidual(Residual):
-    """A residual of one frame's world placement ``(R, p)``: :meth:`of_placement`."""
+    """A residual of one frame's world placement ``(R, p)``: :meth:`of_placement` of the
+    reference, a knot parameter ``<name>.ref`` of :attr:`reference_size` entries whose value
+    is :meth:`reference_value`."""
 
     frame: str
+    reference_size: ClassVar[int]
 
     def validate(self, model, contacts):
         frame_index(model, self.frame)
 
-    def _reference(self, ctx: KnotContext, name: str) -> ca.SX:
+    def reference_value(self) -> np.ndarray:
+        """The reference as the knot parameter holds it."""
         raise NotImplementedError
 
     def of_placement(self, ref: ca.SX, R: ca.SX, p: ca.SX) -> ca.SX:
         raise NotImplementedError
+
+    def _reference(self, ctx: KnotContext, name: str) -> ca.SX:
+        return _param(ctx, name + ".ref", self.reference_size)
+
+    def parameters(self, name):
+        return {name + ".ref": self.reference_value()}
 
     def expr(self, ctx, name):
         return self.of_placement(self._reference(ctx, name), *frame_placement(ctx.model, ctx.q, self.frame))
@@ -163,16 +174,14 @@ class FramePlacementResidual(_FrameResidual):
 
     frame: str
     placement: pin.SE3
-
-    def _reference(self, ctx, name):
-        return _param(ctx, name + ".ref", PLACEMENT_SIZE)
+    reference_size = PLACEMENT_SIZE
 
     def of_placement(self, ref, R, p):
         v, w = log6(SE3(*placement_from_parameter(ref)).inverse() * SE3(R, p))
         return ca.vertcat(v, w)
 
-    def parameters(self, name):
-        return {name + ".ref": placement_parameter(self.placement.rotation, self.placement.translation)}
+    def reference_value(self):
+        return placement_parameter(self.placement.rotation, self.placement.translation)
 
 
 @dataclass
@@ -181,32 +190,28 @@ class FrameTranslationResidual(_FrameResidual):
 
     frame: str
     translation: np.ndarray
-
-    def _reference(self, ctx, name):
-        return _param(ctx, name + ".ref", 3)
+    reference_size = 3
 
     def of_placement(self, ref, R, p):
         return p - ref
 
-    def parameters(self, name):
-        return {name + ".ref": np.asarray(self.translation, dtype=float)}
+    def reference_value(self):
+        return np.asarray(self.translation, dtype=float)
 
 
 @dataclass
 class FrameRotationResidual(_FrameResidual):
-    """``log3(R_refᵀ R_frame)`` (size 3)."""
+    """``log3(R_refᵀ R_frame)`` (size 3; the reference matrix in column-major order)."""
 
     frame: str
     rotation: np.ndarray
-
-    def _reference(self, ctx, name):
-        return _param(ctx, name + ".ref", 9)
+    reference_size = 9
 
     def of_placement(self, ref, R, p):
         return log3(ca.mtimes(ca.reshape(ref, 3, 3).T, R))
 
-    def parameters(self, name):
-        return {name + ".ref": np.asarray(self.rotation, dtype=float).ravel(order="F")}
+    def reference_value(self):
+        return np.asarray(self.rotation, dtype=float).ravel(order="F")
 
 
 @dataclass

@@ -31,7 +31,6 @@ the figures ``mpc_vs_pd`` (plan, MPC, PD: base position, its error, solve times)
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -41,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from rh5opt.util.atomic import write_text_atomic
+from rh5opt.util.json_output import write_folder_summary
 from rh5opt.sim.controller import GainRule, Gains
 from rh5opt.sim.falls import FallRules
 
@@ -339,8 +339,6 @@ def _footholds_setting(adaptation) -> dict:
 
 def write_results(result: MPCResult, solution, model, out_dir: Path, figures: bool) -> list[Path]:
     """The logs, the plan, the figures and ``mpc.json`` (last), each written atomically."""
-    from rh5opt.sim.runner import json_safe
-
     out_dir.mkdir(parents=True, exist_ok=True)
     files = [result.log.save(out_dir / "mpc_log.npz"), solution.save(out_dir / "solution.npz")]
     if result.pd is not None:
@@ -355,9 +353,5 @@ def write_results(result: MPCResult, solution, model, out_dir: Path, figures: bo
         from rh5opt.mpc.figures import write_mpc_figures
 
         files += write_mpc_figures(result, out_dir / "figures")
-    summary = dict(result.summary)
-    summary["files"] = sorted(str(p.relative_to(out_dir)) for p in [*files, out_dir / MPC_FILE])
-    result.summary = summary
-    text = json.dumps(json_safe(summary), indent=2, ensure_ascii=False, allow_nan=False) + "\n"
-    files.append(write_text_atomic(out_dir / MPC_FILE, text))
-    return files
+    result.summary, written = write_folder_summary(out_dir, MPC_FILE, result.summary, files)
+    return [*files, written]

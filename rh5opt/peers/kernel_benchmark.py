@@ -98,6 +98,7 @@ def time_backward(solver_cls, problem, implementation: str, feasible: bool, repe
     if implementation == "python":
         solver.backward_pass()
         return _best(solver.backward_pass, repeats)
+    from rh5opt.runtime.arrays import pack_bounds
     from rh5opt.runtime.backward import NativeBackwardPass
 
     ndx, nus = problem.ndx, list(problem.nus)
@@ -105,8 +106,8 @@ def time_backward(solver_cls, problem, implementation: str, feasible: bool, repe
                                 [np.zeros(ndx + n) for n in nus])
     settings: dict = {"gap_terms": issubclass(solver_cls, FDDP)}
     if issubclass(solver_cls, BoxFDDP):
-        kernel.set_bounds(bounded_knots(problem.u_lb, problem.u_ub, problem.T),
-                          problem.u_lb, problem.u_ub)
+        kernel.set_bounds(pack_bounds(nus, bounded_knots(problem.u_lb, problem.u_ub, problem.T),
+                                      problem.u_lb, problem.u_ub))
         settings["box"] = dict(vars(BoxQPSettings()))  # the kernel's box dict: its fields
 
     def run():

@@ -113,34 +113,22 @@ def shade_phases(ax: Axes, solution: Solution, soles: Sequence[str], *, label_im
     made a joint figure (15-32 panels) cost as much to build as to draw.
     """
     ax.set_xlim(*time_limits(solution))
+    # Both collections span the axes' height (x in data, y in axes coordinates) and stay out
+    # of the data limits.
+    in_band = {"transform": ax.get_xaxis_transform()}
     spans = phase_spans(solution)
     if spans:
-        ax.add_collection(
-            PolyCollection(
-                [((s.start, 0.0), (s.start, 1.0), (s.end, 1.0), (s.end, 0.0)) for s in spans],
-                facecolors=[to_rgba(_span_color(s), _span_alpha(s)) for s in spans],
-                edgecolors="none",
-                linewidths=0.0,
-                transform=ax.get_xaxis_transform(),
-                zorder=0,
-                gid=PHASE_SHADING_GID,
-            ),
-            autolim=False,
-        )
+        shading = PolyCollection(
+            [((s.start, 0.0), (s.start, 1.0), (s.end, 1.0), (s.end, 0.0)) for s in spans],
+            facecolors=[to_rgba(_span_color(s), _span_alpha(s)) for s in spans],
+            edgecolors="none", linewidths=0.0, zorder=0, gid=PHASE_SHADING_GID, **in_band)
+        ax.add_collection(shading, autolim=False)
     marks = impacts(solution, soles)
     if marks:
-        ax.add_collection(
-            LineCollection(
-                [((t, 0.0), (t, 1.0)) for t, _ in marks],
-                colors="0.35",
-                linestyles=":",
-                linewidths=0.9,
-                transform=ax.get_xaxis_transform(),
-                zorder=1,
-                gid=IMPACT_LINES_GID,
-            ),
-            autolim=False,
-        )
+        lines = LineCollection([((t, 0.0), (t, 1.0)) for t, _ in marks], colors="0.35",
+                               linestyles=":", linewidths=0.9, zorder=1, gid=IMPACT_LINES_GID,
+                               **in_band)
+        ax.add_collection(lines, autolim=False)
     if label_impacts:
         for t, label in marks:
             ax.annotate(label, (t, 1.0), xycoords=("data", "axes fraction"), xytext=(2, -2),

@@ -39,7 +39,6 @@ then says ``"previous_run_status": "unfinished"``.
 from __future__ import annotations
 
 import json
-import math
 import os
 import shutil
 import time
@@ -47,8 +46,9 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from rh5opt.util.atomic import temporary_target, write_text_atomic
+from rh5opt.util.atomic import temporary_target
 from rh5opt.util.interrupts import interruption_of
+from rh5opt.util.json_output import json_safe, write_json_atomic
 
 try:  # POSIX; elsewhere a second run in the same folder is not detected
     import fcntl
@@ -137,19 +137,6 @@ def _holder(folder: Path) -> str:
              f"started at {summary['started_at']}" if summary.get("started_at") else ""]
     text = ", ".join(p for p in parts if p)
     return f" ({text})" if text else ""
-
-
-def json_safe(value: Any) -> Any:
-    """``value`` with non-finite floats as None, tuples as lists and numpy values as Python's."""
-    if isinstance(value, dict):
-        return {str(k): json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [json_safe(v) for v in value]
-    if hasattr(value, "tolist") and not isinstance(value, (str, bytes)):  # numpy arrays/scalars
-        return json_safe(value.tolist())
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    return value
 
 
 def _inside(rel: str) -> bool:
@@ -303,9 +290,9 @@ class RunDirectory:
                 content["previous_run_status"] = "unfinished"
         content["started_at"] = self._started_at
         content["elapsed_s"] = time.perf_counter() - self._t0
-        content = json_safe(content)
-        write_text_atomic(self.summary_path, json.dumps(content, indent=2, allow_nan=False) + "\n")
-        return content
+        # ASCII-escaped, as summary.json has always been written.
+        write_json_atomic(self.summary_path, content, ensure_ascii=True)
+        return json_safe(content)
 
     def _previous_files(self, earlier: dict | None) -> list[str]:
         """What to move aside: rh5opt's outputs and the files the earlier summary (None: no

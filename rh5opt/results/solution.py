@@ -115,22 +115,10 @@ class Solution:
         self._validate()
 
     # ------------------------------------------------------------------ derived sizes
-    @property
-    def n_knots(self) -> int:
-        """Number of knots, N+1."""
-        return int(self.times.shape[0])
-
-    @property
-    def nx(self) -> int:
-        return int(self.xs.shape[1])
-
-    @property
-    def nu(self) -> int:
-        return int(self.us.shape[1])
-
-    @property
-    def n_soles(self) -> int:
-        return int(self.contacts.shape[1])
+    n_knots = property(lambda self: int(self.times.shape[0]), doc="Number of knots, N+1.")
+    nx = property(lambda self: int(self.xs.shape[1]), doc="State size, nq + nv.")
+    nu = property(lambda self: int(self.us.shape[1]), doc="Control size (the driven joints).")
+    n_soles = property(lambda self: int(self.contacts.shape[1]), doc="Number of soles.")
 
     @property
     def dts(self) -> np.ndarray:

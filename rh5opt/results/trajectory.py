@@ -82,14 +82,12 @@ _BASE_V = ("vx", "vy", "vz", "wx", "wy", "wz")
 
 
 @dataclass(frozen=True)
-class Resampled:
-    """A solution resampled on a regular time grid.
-
-    ``t (M,)``, ``q (M, nq)``, ``v (M, nv)``, ``tau (M, nu)``, ``wrenches (M, n_soles, 6)``
-    (force then torque at each sole origin, world-aligned axes; zero without contact),
-    ``contacts (M, n_soles)``. ``impulse_times (I,)`` and ``impulses (I, n_soles, 6)`` keep
-    the impacts' impulses (N·s; NaN for soles without impact).
-    """
+class Samples:
+    """A motion sampled on a regular time grid: ``t (M,)``, ``q (M, nq)``, ``v (M, nv)``,
+    ``tau (M, nu)``, ``wrenches (M, n_soles, 6)`` (force then torque at each sole origin,
+    world-aligned axes; zero without contact), ``contacts (M, n_soles)`` (0/1). The record
+    both the 1 kHz file (:class:`Resampled`) and a simulation's reference
+    (:class:`rh5opt.sim.reference.Reference`) are."""
 
     t: np.ndarray
     q: np.ndarray
@@ -97,6 +95,19 @@ class Resampled:
     tau: np.ndarray
     wrenches: np.ndarray
     contacts: np.ndarray
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.t.shape[0])
+
+
+@dataclass(frozen=True)
+class Resampled(Samples):
+    """A solution resampled on a regular time grid (the fields of :class:`Samples`, then
+    names and rate). ``impulse_times (I,)`` and ``impulses (I, n_soles, 6)`` keep the
+    impacts' impulses (N·s; NaN for soles without impact).
+    """
+
     joint_names: tuple[str, ...]
     actuated_joints: tuple[str, ...]
     soles: tuple[str, ...]

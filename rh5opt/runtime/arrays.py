@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -12,14 +13,30 @@ def address(a: np.ndarray) -> int:
     return a.ctypes.data
 
 
+@dataclass(frozen=True)
+class PackedBounds:
+    """Control bounds as the C code reads them: a ``uint8`` flag per knot and the bounds of
+    the flagged knots packed in knot order (``sum(nus)`` values, at least one; zero
+    elsewhere). The object keeps the arrays alive while C reads them."""
+
+    flags: np.ndarray
+    lb: np.ndarray
+    ub: np.ndarray
+
+    @property
+    def addresses(self) -> tuple[int, int, int]:
+        """The data pointers of ``flags``, ``lb`` and ``ub``."""
+        return address(self.flags), address(self.lb), address(self.ub)
+
+
 def pack_bounds(
     nus: Sequence[int],
     bounded: Sequence[bool],
     u_lb: Sequence[np.ndarray | None],
     u_ub: Sequence[np.ndarray | None],
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(flags, lb, ub)`` as the C code reads them: a ``uint8`` flag per knot and the bounds of
-    the flagged knots packed in knot order (``sum(nus)`` values, at least one; zero elsewhere)."""
+) -> PackedBounds:
+    """The bounds of knot ``t`` (``u_lb[t]``, ``u_ub[t]``, read iff ``bounded[t]``) packed for
+    the C code; ``nus`` the control size of each of the ``T`` knots."""
     T = len(nus)
     if not (len(bounded) == len(u_lb) == len(u_ub) == T):
         raise ValueError(f"bounded, u_lb and u_ub need T = {T} entries")
@@ -32,4 +49,4 @@ def pack_bounds(
             lb[o:o + n] = u_lb[t]
             ub[o:o + n] = u_ub[t]
         o += n
-    return flags, lb, ub
+    return PackedBounds(flags, lb, ub)

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from rh5opt.runtime.arrays import address as _address, pack_bounds
+from rh5opt.runtime.arrays import PackedBounds, address as _address
 from rh5opt.runtime.library import RuntimeLibrary, load_library
 
 _FLOAT64 = np.dtype(np.float64)
@@ -167,8 +167,7 @@ class NativeBackwardPass:
         self._kernel = lib.rh5_backward_pass
         self._gap_kernel = lib.rh5_gap_model
 
-        self._bounded: np.ndarray | None = None
-        self._u_lb = self._u_ub = None
+        self._bounds: PackedBounds | None = None
         self._alphas = np.zeros(1)
         self._alphas_source: object = None
         self._alphas_address = 0
@@ -187,17 +186,12 @@ class NativeBackwardPass:
         self.failed_knot = -1
         self.status = 0
 
-    def set_bounds(
-        self,
-        bounded: Sequence[bool],
-        u_lb: Sequence[np.ndarray | None],
-        u_ub: Sequence[np.ndarray | None],
-    ) -> None:
-        """Control bounds for the box-QP gains; knot ``t`` uses them iff ``bounded[t]``."""
-        self._bounded, lb, ub = pack_bounds(self.nus, bounded, u_lb, u_ub)
-        self._u_lb, self._u_ub = lb, ub
-        self._addresses.update(bounded=_address(self._bounded), u_lb=_address(lb),
-                               u_ub=_address(ub))
+    def set_bounds(self, bounds: PackedBounds) -> None:
+        """Control bounds for the box-QP gains (:func:`~rh5opt.runtime.arrays.pack_bounds`
+        of this chain's ``nus``); knot ``t`` uses them iff it is flagged."""
+        self._bounds = bounds
+        flags, lb, ub = bounds.addresses
+        self._addresses.update(bounded=flags, u_lb=lb, u_ub=ub)
 
     @property
     def packed_k(self) -> np.ndarray:
@@ -241,7 +235,7 @@ class NativeBackwardPass:
         bounded = u_lb = u_ub = us_ptr = alphas = 0
         max_iter, th_acc, th_grad, reg, n_alphas = 0, 0.0, 0.0, 0.0, 0
         if box is not None and not infeasible:
-            if self._bounded is None:
+            if self._bounds is None:
                 raise RuntimeError("set_bounds() must be called before a run with box settings")
             if self._nu_total:
                 np.concatenate(us, out=self._us[: self._nu_total])

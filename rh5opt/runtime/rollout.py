@@ -24,7 +24,7 @@ from pathlib import Path
 import casadi
 import numpy as np
 
-from rh5opt.runtime.arrays import address as _address, pack_bounds
+from rh5opt.runtime.arrays import PackedBounds, address as _address
 from rh5opt.runtime.library import NativeUnavailable, load_library
 
 
@@ -210,7 +210,7 @@ class NativeRollout:
         self._failed = np.zeros(1, dtype=np.intc)
         self._nu_total = nu_total
         self._bounded_addr = self._lb_addr = self._ub_addr = 0
-        self._bounds: tuple = ()
+        self._bounds: PackedBounds | None = None
         a = _address
         self._fixed = (a(self._nus), a(self._x0), a(self._xs), a(self._us))
         self._tables = (a(self._fn), a(self._params), a(self._res), a(self._seen[0]),
@@ -219,16 +219,11 @@ class NativeRollout:
         self._work = (a(self._arg), a(self._resw), a(self._iw), a(self._w), a(self._scratch),
                       a(self._cost), a(self._failed))
 
-    def set_bounds(
-        self,
-        bounded: Sequence[bool],
-        u_lb: Sequence[np.ndarray | None],
-        u_ub: Sequence[np.ndarray | None],
-    ) -> None:
-        """Clip the trial controls of knot ``t`` into ``[u_lb[t], u_ub[t]]`` iff ``bounded[t]``."""
-        flags, lb, ub = pack_bounds(self.nus, bounded, u_lb, u_ub)
-        self._bounds = (flags, lb, ub)
-        self._bounded_addr, self._lb_addr, self._ub_addr = _address(flags), _address(lb), _address(ub)
+    def set_bounds(self, bounds: PackedBounds) -> None:
+        """Clip the trial controls of each flagged knot into its bounds
+        (:func:`~rh5opt.runtime.arrays.pack_bounds` of this chain's ``nus``)."""
+        self._bounds = bounds
+        self._bounded_addr, self._lb_addr, self._ub_addr = bounds.addresses
 
     def run(
         self,
@@ -264,7 +259,7 @@ class NativeRollout:
                 raise ValueError(f"keep_gaps needs the {(T + 1) * ndx} stacked gaps")
             _check_array(fs, "fs")
             fs_addr = _address(fs)
-        if clip and not self._bounds:
+        if clip and self._bounds is None:
             raise RuntimeError("set_bounds() must be called before clipping")
         bounded = self._bounded_addr if clip else 0
         status = self.lib.rh5_rollout(

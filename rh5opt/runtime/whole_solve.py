@@ -199,15 +199,13 @@ class NativeSolver:
         param_ptrs = np.array([_address(r) for r in params], dtype=np.uintp)
         x0 = np.ascontiguousarray(p.x0, dtype=float)
         bounded, u_lb, u_ub = self._bounds
-        flags = lb = ub = None
-        if bounded is not None:
-            flags, lb, ub = pack_bounds(self.nus, bounded, u_lb, u_ub)
-        keep += [structs, structure_of, params, param_ptrs, x0, flags, lb, ub]
+        packed = None if bounded is None else pack_bounds(self.nus, bounded, u_lb, u_ub)
+        keep += [structs, structure_of, params, param_ptrs, x0, packed]
         cp = _Problem(p.T, p.nx, p.ndx, len(p.structures), ctypes.addressof(structs),
                       _address(structure_of), _address(param_ptrs), _Function.of(p.integrate),
                       _Function.of(p.difference), _address(x0),
-                      0 if flags is None else _address(flags), 0 if lb is None else _address(lb),
-                      0 if ub is None else _address(ub), int(log_capacity), int(p.threads))
+                      *((0, 0, 0) if packed is None else packed.addresses),
+                      int(log_capacity), int(p.threads))
         keep.append(cp)
         settings = _Settings()
         self.lib.rh5_settings_default(ctypes.byref(settings))

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rh5opt.results.trajectory import Samples
 from rh5opt.util.fallbacks import FallbackWarning
 from rh5opt.sim.model import SimModel
 
@@ -37,22 +38,13 @@ class TrajectoryFileWarning(FallbackWarning, UserWarning):
 
 
 @dataclass(frozen=True)
-class Reference:
-    """A reference trajectory on a regular grid (see the module docstring)."""
+class Reference(Samples):
+    """A reference trajectory on a regular grid (see the module docstring): the samples,
+    then the rate (Hz), the plan's end time (s) and where it was read from."""
 
-    t: np.ndarray
-    q: np.ndarray
-    v: np.ndarray
-    tau: np.ndarray
-    wrenches: np.ndarray
-    contacts: np.ndarray
     rate: float
     plan_end: float
     source: str
-
-    @property
-    def n_samples(self) -> int:
-        return int(self.t.shape[0])
 
     @property
     def dt(self) -> float:

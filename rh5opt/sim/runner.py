@@ -15,7 +15,6 @@ atomically, ``sim.json`` last.
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
@@ -26,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from rh5opt.util.atomic import write_text_atomic
+from rh5opt.util.json_output import write_folder_summary
 from rh5opt.sim.controller import GainRule, check_controller
 from rh5opt.sim.engines import DEFAULT_ENGINE, check_engine, engine_class
 from rh5opt.sim.engines.base import quaternion_matrix
@@ -248,22 +247,6 @@ def _summary(solution, model: SimModel, reference: Reference, sim, controller: s
     return summary
 
 
-def json_safe(value: Any) -> Any:
-    """``value`` with numpy types as Python ones, tuples as lists and non-finite floats as
-    None (JSON has no NaN)."""
-    if isinstance(value, dict):
-        return {str(k): json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [json_safe(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return json_safe(value.tolist())
-    if isinstance(value, np.generic):
-        return json_safe(value.item())
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def write_results(result: SimResult, model: SimModel, out_dir: Path, figures: bool = True) -> list[Path]:
     """Write the log, the figures and ``sim.json`` (last) into ``out_dir``."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -272,9 +255,5 @@ def write_results(result: SimResult, model: SimModel, out_dir: Path, figures: bo
         from rh5opt.sim.figures import write_sim_figures
 
         files += write_sim_figures(result, model, out_dir / FIGURES_DIR)
-    summary = dict(result.summary)
-    summary["files"] = sorted(str(p.relative_to(out_dir)) for p in [*files, out_dir / SIM_FILE])
-    result.summary = summary
-    text = json.dumps(json_safe(summary), indent=2, ensure_ascii=False, allow_nan=False) + "\n"
-    files.append(write_text_atomic(out_dir / SIM_FILE, text))
-    return files
+    result.summary, written = write_folder_summary(out_dir, SIM_FILE, result.summary, files)
+    return [*files, written]

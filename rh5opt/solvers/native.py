@@ -60,8 +60,7 @@ class NativeFDDP:
         self.T = problem.T
         self._solver = None       # rh5opt.runtime.whole_solve.NativeSolver, at the first solve
         self._view = None         # the NativeProblem it was made for
-        self._policy: tuple | None = None
-        self._gains: list | None = None
+        self._left: dict = {}     # what the last solve left: "policy" and/or "K", read once
         self._reference = None    # the Python solver, should a C solve fail
 
     def _bounds(self, view) -> tuple:
@@ -84,33 +83,22 @@ class NativeFDDP:
         return self._solver
 
     # -- what the last solve left ------------------------------------------------------------
-    def _last_policy(self) -> tuple:
-        if self._policy is None:
-            self._policy = self._solver.policy()
-        return self._policy
+    def _last(self, what: str):
+        """``"policy"`` (``(Vx, Vxx, K, k)``) or ``"K"`` (the gains alone, without copying the
+        value function: what an MPC applies) of the last solve, read from C on first use."""
+        if what not in self._left:
+            self._left[what] = self._solver.policy() if what == "policy" else self._solver.gains()
+        return self._left[what]
 
-    @property
-    def Vx(self) -> list[np.ndarray]:
-        """The value function's gradient per knot after the last solve."""
-        return self._last_policy()[0]
-
-    @property
-    def Vxx(self) -> list[np.ndarray]:
-        """The value function's Hessian per knot after the last solve."""
-        return self._last_policy()[1]
-
-    @property
-    def K(self) -> list[np.ndarray]:
-        """The feedback gains per running knot after the last solve (``du = k + K dx``
-        in the Python solvers' convention)."""
-        if self._gains is None:
-            self._gains = self._solver.gains()
-        return self._gains
-
-    @property
-    def k(self) -> list[np.ndarray]:
-        """The feed-forward terms per running knot after the last solve."""
-        return self._last_policy()[3]
+    Vx = property(lambda self: self._last("policy")[0],
+                  doc="The value function's gradient per knot after the last solve.")
+    Vxx = property(lambda self: self._last("policy")[1],
+                   doc="The value function's Hessian per knot after the last solve.")
+    K = property(lambda self: self._last("K"),
+                 doc="The feedback gains per running knot after the last solve (``du = k + K dx`` "
+                     "in the Python solvers' convention).")
+    k = property(lambda self: self._last("policy")[3],
+                 doc="The feed-forward terms per running knot after the last solve.")
 
     @property
     def shapes(self) -> int:
@@ -129,7 +117,7 @@ class NativeFDDP:
         solver = self._native_solver(max_iter)
         xs, us = initial_guess(self.problem, xs_init, us_init)
         reg = self.reg_min if init_reg is None else float(init_reg)
-        self._policy = self._gains = None
+        self._left = {}
         out = solver.solve(xs, us, is_feasible=bool(is_feasible), max_iter=int(max_iter),
                            init_reg=reg, x0=self.problem.x0)
         if out.status in ("assembly_failure", "function_failure"):
@@ -176,6 +164,5 @@ class NativeFDDP:
         result = self._reference.solve(xs, us, max_iter=max_iter, is_feasible=is_feasible,
                                        init_reg=init_reg)
         ref = self._reference
-        self._policy = (ref.Vx, ref.Vxx, ref.K, ref.k)
-        self._gains = ref.K
+        self._left = {"policy": (ref.Vx, ref.Vxx, ref.K, ref.k), "K": ref.K}
         return result

@@ -54,34 +54,38 @@ def difference(model: pin.Model, q0, q1):
     return ca.vertcat(*parts)
 
 
+def _tangent_jacobian(model: pin.Model, argument: str, arguments: tuple[str, str], one_dof, free_flyer):
+    """The block-diagonal Jacobian of a Lie-group operation with respect to ``argument`` (one
+    of ``arguments``): ``one_dof(J)`` for each 1-dof joint's block, ``free_flyer(J)`` for a
+    free flyer's."""
+    if argument not in arguments:
+        raise ValueError(f"argument must be {arguments[0]!r} or {arguments[1]!r}, not {argument!r}")
+    return _blocks(model, [free_flyer(J) if J.kind.kind == "free_flyer" else one_dof(J)
+                           for J in model_info(model)])
+
+
 @numeric_or_symbolic(2)
 def d_integrate(model: pin.Model, q, v, argument: str = "q"):
     """Jacobian of ``q ⊕ v`` with respect to ``q`` or ``v`` (tangent spaces), as
     ``pinocchio.dIntegrate(..., ARG0/ARG1)``."""
-    if argument not in ("q", "v"):
-        raise ValueError(f"argument must be 'q' or 'v', not {argument!r}")
-    blocks = []
-    for J in model_info(model):
-        if J.kind.kind != "free_flyer":
-            blocks.append(ca.DM.eye(J.nv))
-            continue
+
+    def free_flyer(J):
         vl, wl = v[J.idx_v:J.idx_v + 3], v[J.idx_v + 3:J.idx_v + 6]
-        blocks.append(exp6(vl, wl).inverse().action() if argument == "q" else jexp6(vl, wl))
-    return _blocks(model, blocks)
+        return exp6(vl, wl).inverse().action() if argument == "q" else jexp6(vl, wl)
+
+    return _tangent_jacobian(model, argument, ("q", "v"), lambda J: ca.DM.eye(J.nv), free_flyer)
 
 
 @numeric_or_symbolic(2)
 def d_difference(model: pin.Model, q0, q1, argument: str = "q0"):
     """Jacobian of ``q1 ⊖ q0`` with respect to ``q0`` or ``q1`` (tangent spaces), as
     ``pinocchio.dDifference(..., ARG0/ARG1)``."""
-    if argument not in ("q0", "q1"):
-        raise ValueError(f"argument must be 'q0' or 'q1', not {argument!r}")
-    blocks = []
-    for J in model_info(model):
-        if J.kind.kind != "free_flyer":
-            blocks.append(ca.DM.eye(J.nv) * (1 if argument == "q1" else -1))
-            continue
+
+    def free_flyer(J):
         M = _ff_placement(J, q0).inverse() * _ff_placement(J, q1)
         Jl = jlog6(M)
-        blocks.append(Jl if argument == "q1" else -ca.mtimes(Jl, M.inverse().action()))
-    return _blocks(model, blocks)
+        return Jl if argument == "q1" else -ca.mtimes(Jl, M.inverse().action())
+
+    sign = 1 if argument == "q1" else -1
+    return _tangent_jacobian(model, argument, ("q0", "q1"), lambda J: ca.DM.eye(J.nv) * sign,
+                             free_flyer)

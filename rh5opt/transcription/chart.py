@@ -75,33 +75,41 @@ def _check_joints(model: pin.Model) -> list:
     return infos
 
 
-def retract(model: pin.Model, xbar, dx):
-    """``x̄ ⊞ δx`` (symbolic): the state in Pinocchio's convention."""
+def _joint_by_joint(model: pin.Model, xbar, y, tangent: bool, free_flyer, other, velocity):
+    """``vertcat`` of ``free_flyer(q̄_J, y_J)`` (a list of parts) or ``other(q̄_J, y_J)`` per
+    joint ``J`` and then ``velocity(v̄, y_v)``; ``y_J`` is ``y``'s joint slice in the tangent
+    (``tangent``, ``y`` a ``δx``) or the configuration layout (``y`` a state)."""
     nq, nv = model.nq, model.nv
     parts = []
     for J in _check_joints(model):
-        qb, d = xbar[J.idx_q:J.idx_q + J.nq], dx[J.idx_v:J.idx_v + J.nv]
-        if J.kind.kind == "free_flyer":
-            R = quaternion_to_rotation(qb[3:7])
-            parts += [qb[0:3] + ca.mtimes(R, d[0:3]), _quat_mul(qb[3:7], _exp_quat(d[3:6]))]
-        else:
-            parts.append(qb + d)
-    return ca.vertcat(*parts, xbar[nq:nq + nv] + dx[nv:2 * nv])
+        qb = xbar[J.idx_q:J.idx_q + J.nq]
+        yj = y[J.idx_v:J.idx_v + J.nv] if tangent else y[J.idx_q:J.idx_q + J.nq]
+        parts += free_flyer(qb, yj) if J.kind.kind == "free_flyer" else [other(qb, yj)]
+    y_v = y[nv:2 * nv] if tangent else y[nq:nq + nv]
+    return ca.vertcat(*parts, velocity(xbar[nq:nq + nv], y_v))
+
+
+def retract(model: pin.Model, xbar, dx):
+    """``x̄ ⊞ δx`` (symbolic): the state in Pinocchio's convention."""
+
+    def free_flyer(qb, d):
+        R = quaternion_to_rotation(qb[3:7])
+        return [qb[0:3] + ca.mtimes(R, d[0:3]), _quat_mul(qb[3:7], _exp_quat(d[3:6]))]
+
+    return _joint_by_joint(model, xbar, dx, True, free_flyer, lambda qb, d: qb + d,
+                           lambda vb, dv: vb + dv)
 
 
 def local(model: pin.Model, xbar, x):
     """``x ⊟ x̄`` (symbolic): the chart coordinates of ``x`` around ``x̄``."""
-    nq, nv = model.nq, model.nv
-    parts = []
-    for J in _check_joints(model):
-        qb, q = xbar[J.idx_q:J.idx_q + J.nq], x[J.idx_q:J.idx_q + J.nq]
-        if J.kind.kind == "free_flyer":
-            R = quaternion_to_rotation(qb[3:7])
-            conj = ca.vertcat(-qb[3:6], qb[6])
-            parts += [ca.mtimes(R.T, q[0:3] - qb[0:3]), _log_quat(_quat_mul(conj, q[3:7]))]
-        else:
-            parts.append(q - qb)
-    return ca.vertcat(*parts, x[nq:nq + nv] - xbar[nq:nq + nv])
+
+    def free_flyer(qb, q):
+        R = quaternion_to_rotation(qb[3:7])
+        conj = ca.vertcat(-qb[3:6], qb[6])
+        return [ca.mtimes(R.T, q[0:3] - qb[0:3]), _log_quat(_quat_mul(conj, q[3:7]))]
+
+    return _joint_by_joint(model, xbar, x, False, free_flyer, lambda qb, q: q - qb,
+                           lambda vb, v: v - vb)
 
 
 def numeric(model: pin.Model) -> tuple[ca.Function, ca.Function]:

@@ -238,6 +238,21 @@ static void matvec(int n, const double *A, ptrdiff_t lda, const double *x, doubl
         y[i] = dot(n, A + i * lda, x);
 }
 
+/* y = A' x for a rows x cols row-major A: the rows of A scaled by x and summed in row order
+ * (the order of numpy's A.T @ x that the Python reference evaluates). */
+static void matvec_t(int rows, int cols, const double *A, ptrdiff_t lda, const double *x,
+                     double *y)
+{
+    for (int i = 0; i < cols; ++i)
+        y[i] = 0.0;
+    for (int r = 0; r < rows; ++r) {
+        const double a = x[r];
+        const double *Ar = A + r * lda;
+        for (int i = 0; i < cols; ++i)
+            y[i] += Ar[i] * a;
+    }
+}
+
 /*
  * In-place lower Cholesky factor of the n x n matrix L (only its lower triangle is read
  * and written). Returns 0, or j + 1 if the j-th pivot is not positive (or NaN), which is
@@ -478,6 +493,22 @@ static int value_function_ok(int ndx, const double *v, const double *V)
     return dot(ndx, v, v) < RH5_HUGE_SQUARED && dot(ndx * ndx, V, V) < RH5_HUGE_SQUARED;
 }
 
+/* The end of knot t's value function, after its regularization: with gaps (infeasible),
+ * Vx += Vxx f_t and fVf[t] = f_t' Vxx f_t (FDDP's gap terms, kept for the expected
+ * improvement). Nonzero if the value function is finite and not huge. */
+static int close_value_function(int t, int ndx, int infeasible, const double *fs, double *V,
+                                double *v, double *tmp, double *fVf)
+{
+    if (infeasible) {
+        const double *f = fs + (ptrdiff_t)t * ndx;
+        matvec(ndx, V, ndx, f, tmp);
+        for (int i = 0; i < ndx; ++i)
+            v[i] += tmp[i];
+        fVf[t] = dot(ndx, f, tmp);
+    }
+    return value_function_ok(ndx, v, V);
+}
+
 /*
  * The whole backward pass (DDP.backward_pass plus the gains of DDP/BoxFDDP) and then the
  * expected-improvement sums (DDP/FDDP._prepare_expected_improvement).
@@ -541,14 +572,7 @@ int rh5_backward_pass(int T, int ndx, const int *nus, const double *const *Fz,
             VT[i * ndx + i] += preg;
             vT[i] = Lz[T][i * ls];
         }
-        if (infeasible) {
-            const double *fT = fs + (ptrdiff_t)T * ndx;
-            matvec(ndx, VT, ndx, fT, tmp);
-            for (int i = 0; i < ndx; ++i)
-                vT[i] += tmp[i];
-            fVf[T] = dot(ndx, fT, tmp);
-        }
-        if (!value_function_ok(ndx, vT, VT)) {
+        if (!close_value_function(T, ndx, infeasible, fs, VT, vT, tmp, fVf)) {
             *failed_knot = T;
             return RH5_FAIL_VALUE;
         }
@@ -581,14 +605,7 @@ int rh5_backward_pass(int T, int ndx, const int *nus, const double *const *Fz,
         mirror_lower(nz, Qt, nz);
 
         /* q = Fz' Vx + Lz */
-        for (int i = 0; i < nz; ++i)
-            tmp[i] = 0.0;
-        for (int r = 0; r < ndx; ++r) {
-            const double a = v1[r];
-            const double *Fr = F + r * ldf;
-            for (int i = 0; i < nz; ++i)
-                tmp[i] += Fr[i] * a;
-        }
+        matvec_t(ndx, nz, F, ldf, v1, tmp);
         {
             const double *l = Lz[t];
             const ptrdiff_t ls = Lz_st[t];
@@ -645,14 +662,7 @@ int rh5_backward_pass(int T, int ndx, const int *nus, const double *const *Fz,
             for (int i = 0; i < nu; ++i)
                 Quuk[uoff + i] = dot(nu, Quu + i * nz, kt);
             /* Vx = Qx - K'Qu */
-            for (int i = 0; i < ndx; ++i)
-                tmp[i] = 0.0;
-            for (int r = 0; r < nu; ++r) {
-                const double a = Qu[r];
-                const double *Kr = Kt + r * ndx;
-                for (int i = 0; i < ndx; ++i)
-                    tmp[i] += Kr[i] * a;
-            }
+            matvec_t(nu, ndx, Kt, ndx, Qu, tmp);
             for (int i = 0; i < ndx; ++i)
                 vt[i] = qt[i] - tmp[i];
             /* Vxx = Qxx - Qxu K, lower triangle (ddp.py symmetrizes the full matrix; the
@@ -667,14 +677,7 @@ int rh5_backward_pass(int T, int ndx, const int *nus, const double *const *Fz,
         }
         for (int i = 0; i < ndx; ++i)
             Vt[i * ndx + i] += preg;
-        if (infeasible) {
-            const double *ft = fs + (ptrdiff_t)t * ndx;
-            matvec(ndx, Vt, ndx, ft, tmp);
-            for (int i = 0; i < ndx; ++i)
-                vt[i] += tmp[i];
-            fVf[t] = dot(ndx, ft, tmp);
-        }
-        if (!value_function_ok(ndx, vt, Vt)) {
+        if (!close_value_function(t, ndx, infeasible, fs, Vt, vt, tmp, fVf)) {
             *failed_knot = t;
             return RH5_FAIL_VALUE;
         }

@@ -158,12 +158,22 @@ static int check_problem(const rh5_problem *p)
     return 0;
 }
 
+/* Grow fw = {sz_arg, sz_res, sz_iw, sz_w} to what the CasADi function f needs. */
+static void fit_function_work(const rh5_function *f, int64_t fw[4])
+{
+    fw[0] = max64(fw[0], f->sz_arg);
+    fw[1] = max64(fw[1], f->sz_res);
+    fw[2] = max64(fw[2], f->sz_iw);
+    fw[3] = max64(fw[3], f->sz_w);
+}
+
 /* Lay the solver out in a (NULL: size count only); s->... are set when a->base. */
 static void layout(arena *a, const rh5_problem *p, rh5_solver *s)
 {
     const int T = p->T, nx = p->nx, ndx = p->ndx;
     int64_t nu_total = 0, nu_max = 0, vals = 0, fz = 0, lz = 0, lzz = 0, params = 0;
-    int64_t blocks = 0, asm_w = 0, asm_iw = 0, sz_arg = 5, sz_res = 10, sz_iw = 1, sz_w = 1;
+    int64_t blocks = 0, asm_w = 0, asm_iw = 0;
+    int64_t fw[4] = {5, 10, 1, 1}; /* CasADi work sizes: arg, res, iw, w (at least these) */
     for (int t = 0; t <= T; ++t) {
         const rh5_structure *S = p->structures + p->structure_of[t];
         const int64_t nu = t < T ? S->nu : 0, nz = ndx + nu;
@@ -180,21 +190,12 @@ static void layout(arena *a, const rh5_problem *p, rh5_solver *s)
         blocks = max64(blocks, rh5_knot_blocks_size(S));
         asm_w = max64(asm_w, rh5_knot_work_size(S));
         asm_iw = max64(asm_iw, rh5_knot_iwork_size(S));
-        const rh5_function *f[2] = {&S->calc, &S->diff};
-        for (int j = 0; j < 2; ++j) {
-            sz_arg = max64(sz_arg, f[j]->sz_arg);
-            sz_res = max64(sz_res, f[j]->sz_res);
-            sz_iw = max64(sz_iw, f[j]->sz_iw);
-            sz_w = max64(sz_w, f[j]->sz_w);
-        }
+        fit_function_work(&S->calc, fw);
+        fit_function_work(&S->diff, fw);
     }
-    const rh5_function *m[2] = {&p->integrate, &p->difference};
-    for (int j = 0; j < 2; ++j) {
-        sz_arg = max64(sz_arg, m[j]->sz_arg);
-        sz_res = max64(sz_res, m[j]->sz_res);
-        sz_iw = max64(sz_iw, m[j]->sz_iw);
-        sz_w = max64(sz_w, m[j]->sz_w);
-    }
+    fit_function_work(&p->integrate, fw);
+    fit_function_work(&p->difference, fw);
+    const int64_t sz_arg = fw[0], sz_res = fw[1], sz_iw = fw[2], sz_w = fw[3];
     int64_t bw_d, bw_i;
     rh5_backward_work_size(T, ndx, (int)nu_max, &bw_d, &bw_i);
     const int64_t n2 = (int64_t)ndx * ndx, nu1 = nu_total > 0 ? nu_total : 1;
@@ -810,26 +811,13 @@ int rh5_solver_solve(rh5_solver *s, int max_iter, double init_reg)
             break;
         }
         s->stop = fabs(s->d0 + 0.5 * s->d1);
-        if (it < s->log_capacity) {
-            rh5_iteration *r = s->log + it;
-            r->cost = s->cost;
-            r->stop = s->stop;
-            r->steplength = s->steplength;
-            r->preg = s->preg;
-            r->dreg = s->dreg;
-            r->gap_norm = s->gap_norm;
-            r->d0 = s->d0;
-            r->d1 = s->d1;
-            r->dV = dV;
-            r->dV_expected = dV_exp;
-            r->t_calc_diff = t_calc_diff;
-            r->t_backward = t_backward;
-            r->t_forward = t_forward;
-            r->accepted = accepted;
-            r->is_feasible = s->is_feasible;
-            r->n_backward = n_backward;
-            r->n_forward = n_forward;
-        }
+        if (it < s->log_capacity)
+            s->log[it] = (rh5_iteration){
+                .cost = s->cost, .stop = s->stop, .steplength = s->steplength, .preg = s->preg,
+                .dreg = s->dreg, .gap_norm = s->gap_norm, .d0 = s->d0, .d1 = s->d1, .dV = dV,
+                .dV_expected = dV_exp, .t_calc_diff = t_calc_diff, .t_backward = t_backward,
+                .t_forward = t_forward, .accepted = accepted, .is_feasible = s->is_feasible,
+                .n_backward = n_backward, .n_forward = n_forward};
         s->iterations = it + 1;
         if (s->was_feasible && s->stop < c->th_stop) {
             s->status = RH5_SOLVER_CONVERGED;
@@ -842,13 +830,9 @@ int rh5_solver_solve(rh5_solver *s, int max_iter, double init_reg)
 
 void rh5_solver_result(const rh5_solver *s, rh5_result *out)
 {
-    out->status = s->status;
-    out->iterations = s->iterations;
-    out->is_feasible = s->is_feasible;
-    out->failed_knot = s->failed_knot;
-    out->cost = s->cost;
-    out->stop = s->stop;
-    out->gap_norm = s->gap_norm;
+    *out = (rh5_result){.status = s->status, .iterations = s->iterations,
+                        .is_feasible = s->is_feasible, .failed_knot = s->failed_knot,
+                        .cost = s->cost, .stop = s->stop, .gap_norm = s->gap_norm};
 }
 
 const double *rh5_solver_xs(const rh5_solver *s) { return s->xs; }
