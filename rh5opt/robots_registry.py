@@ -16,6 +16,7 @@ import csv
 import functools
 import importlib.resources
 import math
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -243,3 +244,58 @@ def load_example_robot_data(name: str) -> tuple[pin.Model, np.ndarray, Path]:
         )
     model, q0, urdf = _load_example_robot_data_cached(name)
     return pin.Model(model), q0.copy(), urdf
+
+
+# --- mesh file names --------------------------------------------------------------------
+#
+# URDFs name their meshes as paths relative to the file, ``file://`` URIs or ROS
+# ``package://PACKAGE/PATH`` URIs (every example-robot-data robot does). Pinocchio needs no
+# meshes, but the simulators' collision geometry and the viewer's and animation's visuals
+# do; MuJoCo and PyBullet cannot resolve ``package://`` themselves, so the URDF they read
+# has every mesh resolved first (:meth:`rh5opt.sim.model.SimModel.engine_urdf`).
+
+def package_search_roots() -> list[Path]:
+    """The folders that may hold ROS packages, in the order they are searched: each entry of
+    ``$ROS_PACKAGE_PATH`` (a package itself or a folder of packages), ``share/`` of each
+    prefix of ``$AMENT_PREFIX_PATH`` and ``$COLCON_PREFIX_PATH`` (ROS 2), and the ``share/``
+    folder of example-robot-data (its package ``example-robot-data``) when it is installed."""
+    roots = [Path(p) for p in os.environ.get("ROS_PACKAGE_PATH", "").split(os.pathsep) if p]
+    for variable in ("AMENT_PREFIX_PATH", "COLCON_PREFIX_PATH"):
+        roots += [Path(p) / "share" for p in os.environ.get(variable, "").split(os.pathsep) if p]
+    try:
+        from example_robot_data.robots_loader import EXAMPLE_ROBOT_DATA_MODEL_DIR
+    except ImportError:
+        pass
+    else:  # .../share/example-robot-data/robots
+        roots.append(Path(EXAMPLE_ROBOT_DATA_MODEL_DIR).resolve().parent.parent)
+    return roots
+
+
+def resolve_mesh_filename(filename: str, urdf_dir: str | os.PathLike[str]) -> Path:
+    """The file a URDF's mesh ``filename`` names: a path relative to the URDF's folder
+    ``urdf_dir``, an absolute path, a ``file://`` URI or ``package://PACKAGE/PATH``, found as
+    ``ROOT/PACKAGE/PATH`` or ``ROOT/PATH`` for a root that is the package itself, among
+    :func:`package_search_roots` and then the folders above the URDF named ``PACKAGE``.
+
+    Raises ValueError naming the file name and every place looked in when it is not a file.
+    """
+    base = Path(urdf_dir)
+    if filename.startswith("package://"):
+        package, _, relative = filename[len("package://"):].partition("/")
+        candidates = []
+        for root in package_search_roots():
+            candidates += [root / package / relative] + ([root / relative] if root.name == package else [])
+        candidates += [folder / relative for folder in [base, *base.parents] if folder.name == package]
+        for candidate in candidates:
+            if candidate.is_file():
+                return candidate.resolve()
+        looked = ", ".join(str(c) for c in candidates) or "nowhere"
+        raise ValueError(
+            f"the URDF in {base} names the mesh {filename!r}, whose package {package!r} was not "
+            f"found (looked in: {looked}); add the folder holding {package!r} to ROS_PACKAGE_PATH")
+    path = Path(filename[len("file://"):]) if filename.startswith("file://") else Path(filename)
+    path = path if path.is_absolute() else base / path
+    if not path.is_file():
+        raise ValueError(f"the URDF in {base} names the mesh {filename!r}, which is not a file "
+                         f"(looked for {path})")
+    return path.resolve()

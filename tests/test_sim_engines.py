@@ -21,6 +21,7 @@ from rh5opt.sim.model import build_sim_model
 from tests.sim_data import fixed_arms_robot
 
 SPEC = {"name": "rh5", "variant": "fixed-arms"}
+TALOS_LEGS = {"name": "talos_legs"}
 DT = 1e-3
 #: MuJoCo computes in double precision throughout (1e-13 measured); PyBullet agrees to
 #: 1e-7–8e-6 (it diagonalizes the URDF's inertia tensors iteratively). Leaving RH5's 19
@@ -47,13 +48,14 @@ def configurations(model, count: int, seed: int = 3) -> list[np.ndarray]:
     return out
 
 
-@pytest.mark.parametrize("engine", ENGINES)
-def test_first_step_from_rest_is_pinocchio_aba(engine: str) -> None:
-    model = build_sim_model(SPEC, 0.7)
+def first_step_errors(engine: str, model, pm: pin.Model) -> list[float]:
+    """Relative errors of the engine's first step from rest (random postures, random
+    torques) against Pinocchio's ABA on ``pm``."""
     sim = engine_class(engine)(model, unactuated(model), DT)
-    pm, data = model.model, model.model.createData()
+    data = pm.createData()
     zero = np.zeros(model.n_joints)
     rng = np.random.default_rng(11)
+    errors = []
     try:
         for q in configurations(model, 3):
             torque = 0.1 * model.effort_limit * rng.uniform(-1.0, 1.0, model.n_joints)
@@ -67,10 +69,36 @@ def test_first_step_from_rest_is_pinocchio_aba(engine: str) -> None:
             # acceleration in that of its start.
             turn = pin.Quaternion(q[6], *q[3:6]).toRotationMatrix().T @ pin.Quaternion(q1[6], *q1[3:6]).toRotationMatrix()
             acceleration[:3] = turn @ acceleration[:3]
-            error = np.abs(acceleration - expected).max() / np.abs(expected).max()
-            assert error < RELATIVE_ACCELERATION_TOLERANCE[engine], error
+            errors.append(np.abs(acceleration - expected).max() / np.abs(expected).max())
     finally:
         sim.close()
+    return errors
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_first_step_from_rest_is_pinocchio_aba(engine: str) -> None:
+    model = build_sim_model(SPEC, 0.7)
+    assert max(first_step_errors(engine, model, model.model)) < RELATIVE_ACCELERATION_TOLERANCE[engine]
+
+
+def test_talos_legs_simulates_the_planned_robot() -> None:
+    """TALOS' legs of example-robot-data in MuJoCo. Its URDF names its meshes by
+    ``package://`` URIs (neither engine resolves them), is the whole TALOS (the robot's
+    model cuts torso, arms and head off the tree, their masses too) and its joints have
+    rotor inertia (armature). The engine's URDF is the model's tree with absolute mesh
+    paths; MuJoCo on it is Pinocchio on the same text (with the model's armature) to 1e-9.
+    That text is the planned model but for 0.01 kg per sole: example-robot-data's
+    ``TalosLegsLoader`` re-adds the sole frames with their inertia (``Model.addFrame``
+    appends it), so its model counts the soles twice."""
+    model = build_sim_model(TALOS_LEGS, 0.7)
+    text = model.engine_urdf()
+    assert "package://" not in text and "torso_1_link" not in text and "arm_left_1_joint" not in text
+    urdf_model = pin.buildModelFromXML(text, pin.JointModelFreeFlyer())
+    urdf_model.armature = model.model.armature
+    assert list(urdf_model.names) == list(model.model.names)
+    extra = pin.computeTotalMass(model.model) - pin.computeTotalMass(urdf_model)
+    assert extra == pytest.approx(0.02, abs=1e-12)
+    assert max(first_step_errors("mujoco", model, urdf_model)) < RELATIVE_ACCELERATION_TOLERANCE["mujoco"]
 
 
 @pytest.mark.parametrize("engine", ENGINES)
@@ -109,3 +137,10 @@ def test_ground_forces_carry_the_weight_and_cancel_a_push(engine: str) -> None:
     assert total[settled].mean(axis=0) == pytest.approx([0.0, 0.0, weight], abs=0.005 * weight)
     assert total[pushed].mean(axis=0) == pytest.approx([-push[0], -push[1], weight], abs=0.005 * weight)
     assert np.all(log.contact_foot >= 0)  # only the feet touch
+
+
+def test_pybullet_refuses_a_robot_with_rotor_inertia() -> None:
+    """PyBullet has no joint armature: TALOS would not be the planned robot there."""
+    model = build_sim_model(TALOS_LEGS, 0.7)
+    with pytest.raises(ValueError, match=r"rotor inertia \(armature\) on 12 joints.*use engine 'mujoco'"):
+        engine_class("pybullet")(model, unactuated(model), DT)

@@ -81,21 +81,32 @@ class SimModel:
     def planned_joints(self) -> tuple[str, ...]:
         return tuple(self.planned.actuated_joints)
 
-    @property
-    def effort_limit(self) -> np.ndarray:
-        return np.array(self.robot.effort_limit[6:])
+    # The limits of the driven joints (the robot's without its free flyer: 6 velocity and
+    # effort entries, 7 configuration entries), copies.
+    effort_limit = property(lambda self: np.array(self.robot.effort_limit[6:]),
+                            doc="Effort limit per driven joint (N·m or N).")
+    velocity_limit = property(lambda self: np.array(self.robot.velocity_limit[6:]),
+                              doc="Velocity limit per driven joint (rad/s or m/s).")
+    lower_position_limit = property(lambda self: np.array(self.robot.lower_position_limit[7:]),
+                                    doc="Lower position limit per driven joint (rad or m).")
+    upper_position_limit = property(lambda self: np.array(self.robot.upper_position_limit[7:]),
+                                    doc="Upper position limit per driven joint (rad or m).")
 
-    @property
-    def velocity_limit(self) -> np.ndarray:
-        return np.array(self.robot.velocity_limit[6:])
+    joint_armature = property(lambda self: np.array(self.robot.model.armature[6:]),
+                              doc="Rotor inertia per driven joint (kg·m² or kg; Pinocchio's armature).")
 
-    @property
-    def lower_position_limit(self) -> np.ndarray:
-        return np.array(self.robot.lower_position_limit[7:])
+    def engine_urdf(self) -> str | None:
+        """The URDF text the engines read, or None when ``urdf_path`` serves as it is.
 
-    @property
-    def upper_position_limit(self) -> np.ndarray:
-        return np.array(self.robot.upper_position_limit[7:])
+        Two things make a rewritten text necessary (both are true of example-robot-data's
+        robots): meshes named by ``package://`` or ``file://`` URIs, which neither engine
+        resolves (they become absolute paths, :func:`rh5opt.robots_registry.resolve_mesh_filename`),
+        and links the robot's model leaves out — ``talos_legs`` is TALOS' URDF with the
+        torso, arms and head cut off the tree, their masses too — which are cut from the
+        URDF the same way, with the joints leading to them, so that the simulated robot is
+        the planned one. A kept link hanging on a joint the model lacks (a joint locked
+        into a rigid body) is a ValueError: the engines would let it swing."""
+        return engine_urdf_text(self.urdf_path, self.model)
 
     @property
     def root_link(self) -> str:
@@ -154,3 +165,39 @@ def urdf_links_without_inertia(urdf_path: str | Path) -> frozenset[str]:
 
     root = ET.parse(str(urdf_path)).getroot()
     return frozenset(link.get("name", "") for link in root.findall("link") if link.find("inertial") is None)
+
+
+def engine_urdf_text(urdf_path: str | Path, model: pin.Model) -> str | None:
+    """See :meth:`SimModel.engine_urdf`: the URDF at ``urdf_path`` cut to the links that are
+    frames of ``model`` and with its mesh URIs resolved, or None if it needs neither."""
+    import xml.etree.ElementTree as ET
+
+    from rh5opt.robots_registry import resolve_mesh_filename
+
+    path = Path(urdf_path)
+    root = ET.parse(str(path)).getroot()
+    meshes = [m for m in root.iter("mesh") if "://" in m.get("filename", "")]
+    cut = {link.get("name", "") for link in root.findall("link") if not model.existFrame(link.get("name", ""))}
+    if not meshes and not cut:
+        return None
+    joints = {j.get("name", ""): j for j in root.findall("joint")}
+    model_joints = set(model.names)
+    for name, joint in joints.items():
+        child = joint.find("child").get("link", "")
+        if child in cut:
+            root.remove(joint)
+        elif joint.get("type") not in ("fixed", "floating") and name not in model_joints:
+            raise ValueError(
+                f"the link {child!r} of {path} hangs on the joint {name!r}, which the robot's model "
+                f"does not have (locked into a rigid body?): it cannot be simulated from this URDF")
+    removed_joints = {name for name, joint in joints.items() if joint.find("child").get("link", "") in cut}
+    for element in list(root):  # the cut links, and what refers to them or their joints
+        if ((element.tag == "link" and element.get("name", "") in cut)
+                or (element.tag == "gazebo" and element.get("reference") in cut | removed_joints)
+                or (element.tag == "transmission"
+                    and {j.get("name") for j in element.iter("joint")} & removed_joints)):
+            root.remove(element)
+    for mesh in root.iter("mesh"):
+        if "://" in mesh.get("filename", ""):
+            mesh.set("filename", str(resolve_mesh_filename(mesh.get("filename"), path.parent)))
+    return ET.tostring(root, encoding="unicode")

@@ -15,13 +15,14 @@ share these meshes. yourdfpy and trimesh come with the ``[viz]`` extra.
 from __future__ import annotations
 
 import functools
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pinocchio as pin
+
+from rh5opt.robots_registry import resolve_mesh_filename
 
 #: Colour of visuals whose URDF gives none (RGB in [0, 1]).
 DEFAULT_COLOR = (0.70, 0.70, 0.72)
@@ -107,15 +108,10 @@ def _primitive(geometry: Any):
 def _load_geometry(geometry: Any, urdf_dir: Path):
     """A trimesh.Trimesh for one URDF geometry, or None if it has no surface to draw."""
     import trimesh
-    import yourdfpy
 
     if geometry.mesh is None:
         return _primitive(geometry)
-    filename = yourdfpy.filename_handler_magic(geometry.mesh.filename, dir=str(urdf_dir))
-    if not os.path.isfile(filename):
-        raise ValueError(
-            f"the URDF names the mesh {geometry.mesh.filename!r}, which is not a file (looked for {filename})"
-        )
+    filename = resolve_mesh_filename(geometry.mesh.filename, urdf_dir)  # also package:// URIs
     mesh = trimesh.load(filename, force="mesh")
     scale = geometry.mesh.scale
     if scale is not None:

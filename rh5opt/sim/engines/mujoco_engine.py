@@ -7,8 +7,9 @@ Model (built from the same URDF the plan's Pinocchio model came from):
   MuJoCo would otherwise give the massless sole-sphere links the mass of water spheres,
   +0.165 kg). The 6e-6 kg ``A?WristPitch_Link`` is fused with its 0.47 kg wrist sensor, so
   no tiny body remains and no inertia is changed: the dynamics equal Pinocchio's
-  (``tests/test_sim_engines.py``). No joint damping, stiffness or friction loss; the only
-  armature is the controller's implicit damping below.
+  (``tests/test_sim_engines.py``). No joint damping, stiffness or friction loss; the
+  armature is the model's (rotor inertia: 0 on RH5, 0.1 kg·m² on TALOS' joints) plus the
+  controller's implicit damping below.
 - The root link gets a free joint; joints get the plan's position limits.
 - Collision geometry is the URDF's (RH5: four 0.017 m spheres per sole at the corners of
   its 0.20 m × 0.08 m support rectangle, boxes on the shanks, thighs, pelvis, torso, arms).
@@ -86,8 +87,10 @@ _CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCon
 
 def build_spec(model: SimModel, gains: Gains, dt: float, settings: MujocoSettings) -> mujoco.MjSpec:
     """The MuJoCo model specification of ``model`` (see the module docstring)."""
+    resolved = model.engine_urdf()  # None: the URDF as it is
     try:
-        spec = mujoco.MjSpec.from_file(str(model.urdf_path))
+        spec = (mujoco.MjSpec.from_file(str(model.urdf_path)) if resolved is None
+                else mujoco.MjSpec.from_string(resolved))
     except Exception as err:  # MuJoCo raises plain ValueError/RuntimeError with its parser's text
         raise ValueError(f"MuJoCo cannot read the URDF {model.urdf_path}: {err}") from err
     spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_FALSE
@@ -116,7 +119,7 @@ def build_spec(model: SimModel, gains: Gains, dt: float, settings: MujocoSetting
         joint.range = [lower[i], upper[i]]
         joint.limited = mujoco.mjtLimited.mjLIMITED_TRUE
         joint.damping, joint.stiffness = np.zeros(3), np.zeros(3)
-        joint.armature, joint.frictionloss = 0.0, 0.0
+        joint.armature, joint.frictionloss = model.joint_armature[i], 0.0
         actuator = spec.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         actuator.gaintype = mujoco.mjtGain.mjGAIN_FIXED
         actuator.gainprm[0] = 1.0
@@ -152,6 +155,7 @@ class MujocoEngine(Engine):
         self._ground = m.geom("ground").id
         self._link_of_geom = [m.body(int(m.geom_bodyid[g])).name for g in range(m.ngeom)]
         self._force6 = np.zeros(6)
+        self._armature = model.joint_armature
         self._implicit_damping = dt * gains.kd
 
     @property
@@ -167,7 +171,7 @@ class MujocoEngine(Engine):
                     "self_collision": False, "joint_damping": 0.0,
                     "implicit_actuator_damping": ("dt*kd as armature of each unclamped joint (backward Euler)"
                                                   if self._settings.integrator == "euler"
-                                                  else "MuJoCo implicitfast (armature 0)")})
+                                                  else "MuJoCo implicitfast (the model's armature)")})
         return out
 
     def reset(self, q: np.ndarray, v: np.ndarray) -> None:
@@ -199,7 +203,7 @@ class MujocoEngine(Engine):
             # not clamped (the actuator computes the same torque from the same state).
             _, clamped = pd_torque(self.gains, self.effort, d.qpos[self._qpos], d.qvel[self._qvel],
                                    q_ref, v_ref, feedforward)
-            self.mj_model.dof_armature[self._qvel] = np.where(clamped, 0.0, self._implicit_damping)
+            self.mj_model.dof_armature[self._qvel] = self._armature + np.where(clamped, 0.0, self._implicit_damping)
         d.ctrl[self._act] = self.gains.kp * q_ref + self.gains.kd * v_ref + feedforward
         if np.any(push):
             offset = d.xpos[self._root] - d.xipos[self._root]  # xfrc_applied acts at the body's CoM

@@ -28,7 +28,9 @@ update MuJoCo's ``implicitfast`` makes) and the positions moved accordingly
 from __future__ import annotations
 
 import contextlib
+import tempfile
 from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -56,6 +58,12 @@ class PybulletEngine(Engine):
         if options:
             raise ValueError(f"the PyBullet adapter takes no engine settings (it uses PyBullet's "
                              f"defaults, as the thesis did), got {sorted(options)}")
+        rotors = [name for name, a in zip(model.joint_names, model.joint_armature, strict=True) if a != 0]
+        if rotors:
+            raise ValueError(
+                f"robot {model.robot.name!r} has rotor inertia (armature) on {len(rotors)} joints "
+                f"({', '.join(rotors[:4])}{', ...' if len(rotors) > 4 else ''}), which PyBullet cannot "
+                f"model: the simulated robot would not be the planned one; use engine 'mujoco'")
         self._pin = model.model
         self._pin_data = self._pin.createData()
         with quiet_native_output():
@@ -74,7 +82,14 @@ class PybulletEngine(Engine):
         self.ground = pybullet.createMultiBody(0.0, plane, physicsClientId=c)
         pybullet.changeDynamics(self.ground, -1, lateralFriction=1.0, physicsClientId=c)
         flags = pybullet.URDF_USE_INERTIA_FROM_FILE | pybullet.URDF_IGNORE_VISUAL_SHAPES
-        self.robot = pybullet.loadURDF(str(model.urdf_path), flags=flags, physicsClientId=c)
+        resolved = model.engine_urdf()  # None: the URDF as it is
+        if resolved is None:
+            self.robot = pybullet.loadURDF(str(model.urdf_path), flags=flags, physicsClientId=c)
+        else:  # PyBullet reads files only: the resolved text in a file of its own, then gone
+            with tempfile.TemporaryDirectory(prefix="rh5opt-urdf-") as folder:
+                urdf = Path(folder) / model.urdf_path.name
+                urdf.write_text(resolved, encoding="utf-8")
+                self.robot = pybullet.loadURDF(str(urdf), flags=flags, physicsClientId=c)
         massless = urdf_links_without_inertia(model.urdf_path)
         self._link_name = {-1: model.root_link}
         joint_index = {}
