@@ -3,7 +3,8 @@
 Each subcommand is one function registered with :func:`~rh5opt.cli.registry.subcommand`,
 together with the function that declares its arguments, in a module of this package per
 command: ``info``, ``solve``, ``list_cases``, ``report``, ``bench``, ``export_c``, ``viz``
-(``animate``, ``view``, ``compare``), ``simulate``, ``study`` and ``mpc``. Each imports
+(``animate``, ``view``, ``compare``), ``simulate``, ``study``, ``mpc`` and ``export``
+(``export ros2``). Each imports
 :mod:`rh5opt.cli.registry` and the API it drives (nothing imports the command line back,
 and nothing heavy loads until a command runs); this module imports them
 (which registers them, in the order ``rh5opt --help`` lists them) and builds the parser.
@@ -24,7 +25,7 @@ from rh5opt.cli.registry import EXIT_USAGE, PROG, SUBCOMMANDS, Subcommand, Usage
 
 # --- the subcommands (each registers itself when imported; one line each) ------------------
 from rh5opt.cli import info, solve, list_cases, report, bench, export_c  # noqa: E402,F401,I001
-from rh5opt.cli import viz, simulate, study, mpc  # noqa: E402,F401,I001  (animate/view/compare, ...)
+from rh5opt.cli import viz, simulate, study, mpc, export  # noqa: E402,F401,I001  (animate/view/compare, ...)
 
 __all__ = ["EXIT_USAGE", "PROG", "SUBCOMMANDS", "Subcommand", "UsageError", "build_parser",
            "main", "subcommand"]
