@@ -247,11 +247,34 @@ def test_transforms_and_wrenches(fmt, read_back, record, result):
 
 @pytest.mark.parametrize("fmt", FORMATS)
 def test_robot_description_is_the_urdf(fmt, read_back, result):
+    """The tiny biped's URDF has no meshes: its text as it is."""
     from rh5opt.results.solution import Solution
 
     urdf = Path(Solution.load(result / "solution.npz").robot_spec["name"]).read_text(encoding="utf-8")
     ((_, description),) = read_back[fmt][1]["/robot_description"]
     assert description.data == urdf
+
+
+def test_relative_mesh_paths_of_the_description_become_absolute_uris(tmp_path):
+    """A URDF on a topic has no folder: its relative mesh paths are resolved against the
+    file's folder (file:// URIs); package://, http:// URIs and absolute paths are kept."""
+    from rh5opt.results.ros2 import robot_description
+
+    (tmp_path / "urdf").mkdir()
+    urdf = tmp_path / "urdf" / "r.urdf"
+    urdf.write_text('<robot name="r"><link name="a"><visual><geometry>'
+                    '<mesh filename="../meshes/a.STL" scale="1 1 1"/></geometry></visual>'
+                    "<collision><geometry><mesh filename='b.stl'/></geometry></collision></link>"
+                    '<link name="b"><visual><geometry><mesh filename="package://r/m/b.dae"/>'
+                    '<mesh filename="/abs/c.stl"/><mesh filename="https://x.org/d.stl"/>'
+                    "</geometry></visual></link></robot>")
+    meshes = (tmp_path / "meshes" / "a.STL").as_uri()
+    assert robot_description(urdf) == (
+        f'<robot name="r"><link name="a"><visual><geometry><mesh filename="{meshes}" scale="1 1 1"/>'
+        f"</geometry></visual><collision><geometry><mesh filename='{(urdf.parent / 'b.stl').as_uri()}'/>"
+        '</geometry></collision></link><link name="b"><visual><geometry>'
+        '<mesh filename="package://r/m/b.dae"/><mesh filename="/abs/c.stl"/>'
+        '<mesh filename="https://x.org/d.stl"/></geometry></visual></link></robot>')
 
 
 @pytest.mark.parametrize("fmt", FORMATS)

@@ -20,7 +20,8 @@ are exactly 1 000 000 ns apart. A simulation runs on the same clock.
 
 **Topics** (message definitions of ROS 2 Jazzy, rosbag2 format version 9):
 
-- ``/robot_description``, ``std_msgs/msg/String``: 1 message (the URDF text) at t_0;
+- ``/robot_description``, ``std_msgs/msg/String``: 1 message (the URDF text, its relative
+  mesh paths made absolute: :func:`robot_description`) at t_0;
 - ``/joint_trajectory``, ``trajectory_msgs/msg/JointTrajectory``: 1 message at t_0 holding
   every sample as a point;
 - ``/joint_states``, ``sensor_msgs/msg/JointState``: one per 1 kHz sample;
@@ -263,8 +264,31 @@ def bag_plan(result_dir: str | os.PathLike) -> BagPlan:
               "rh5opt.record": source, "rh5opt.time_origin": "t = 0 s of the plan = 0 ns"}
     return BagPlan(record=record, com=_com(model, record.q), sole_positions=_sole_positions(
         model, record.q, record.soles), accelerations=joint_accelerations(record, solution.times),
-        urdf=Path(robot.urdf_path).read_text(encoding="utf-8"), root_link=_root_link(model),
+        urdf=robot_description(robot.urdf_path), root_link=_root_link(model),
         sims=sims, custom=custom)
+
+
+_MESH_FILE = re.compile(r"""(<mesh\b[^>]*?\bfilename\s*=\s*)(["'])([^"']*)\2""")
+
+
+def robot_description(urdf_path: str | os.PathLike) -> str:
+    """The URDF text for ``/robot_description``: the file's text, with each mesh file given
+    as a relative path (RH5's ``../meshes/*.STL``) made an absolute ``file://`` URI resolved
+    against the URDF's folder, since a URDF received on a topic has no folder to resolve it
+    against (RViz and Foxglove then find the meshes on this machine); URIs with a scheme
+    (``package://``, ``file://``, ``http://``) and absolute paths are kept as they are."""
+    path = Path(urdf_path)
+    text = path.read_text(encoding="utf-8")
+    folder = path.resolve().parent
+
+    def absolute(match: re.Match) -> str:
+        target = match.group(3)
+        if "://" in target or os.path.isabs(target):
+            return match.group(0)
+        uri = (folder / target).resolve().as_uri()
+        return f"{match.group(1)}{match.group(2)}{uri}{match.group(2)}"
+
+    return _MESH_FILE.sub(absolute, text)
 
 
 def _record(solution: Solution, robot: Any, file: Path | None) -> tuple[Resampled, str]:
@@ -624,6 +648,7 @@ __all__ = [
     "check_output",
     "export_ros2",
     "joint_accelerations",
+    "robot_description",
     "sim_namespace",
     "stamps_ns",
     "write_bag",
