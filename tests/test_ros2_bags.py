@@ -120,7 +120,7 @@ def test_topics_types_counts_and_qos(fmt, read_back, bags, record, sim_log):
                 "/sim/mujoco/joint_states": ("sensor_msgs/msg/JointState", k),
                 "/sim/mujoco/wrench/left": ("geometry_msgs/msg/WrenchStamped", k),
                 "/sim/mujoco/wrench/right": ("geometry_msgs/msg/WrenchStamped", k)}
-    assert {t: (c.msgtype, c.msgcount) for t, c in connections.items()} == expected
+    assert {t: (c.msgtype, c.msgcount) for t, c in connections.items()} == expected  # no /tf_static
     assert {t: len(v) for t, v in messages.items()} == {t: n for t, (_, n) in expected.items()}
     from rosbags.interfaces import QosDurability, QosReliability
 
@@ -253,6 +253,48 @@ def test_robot_description_is_the_urdf(fmt, read_back, result):
     urdf = Path(Solution.load(result / "solution.npz").robot_spec["name"]).read_text(encoding="utf-8")
     ((_, description),) = read_back[fmt][1]["/robot_description"]
     assert description.data == urdf
+
+
+def test_link_transforms_are_the_links_forward_kinematics(result, record, tmp_path):
+    """--link-transforms: composing world → root link with the movable joints' transforms
+    on /tf and the fixed ones' on /tf_static gives every link's pose by Pinocchio's forward
+    kinematics (1e-12 m and in the rotation matrix), at every 10th sample."""
+    from rosbags.interfaces import QosDurability
+
+    from rh5opt.report import robot_of
+    from rh5opt.results.solution import Solution
+
+    out = tmp_path / "links"
+    assert main(["export", "ros2", str(result), "--out", str(out), "--link-transforms"]) == 0
+    connections, messages = _read(out)
+    (static_qos,) = connections["/tf_static"].ext.offered_qos_profiles
+    assert static_qos.durability == QosDurability.TRANSIENT_LOCAL and static_qos.depth == 1
+    ((stamp, static),) = messages["/tf_static"]
+    assert stamp == 0
+    assert [(t.header.frame_id, t.child_frame_id) for t in static.transforms] == [
+        ("left_link3", "left_sole"), ("right_link3", "right_sole")]
+    assert connections["/tf"].msgcount == 151 + 150
+
+    def pose(transform) -> pin.SE3:
+        r, p = transform.rotation, transform.translation
+        return pin.SE3(pin.Quaternion(r.w, r.x, r.y, r.z).matrix(), np.array([p.x, p.y, p.z]))
+
+    model = robot_of(Solution.load(result / "solution.npz")).model
+    data = model.createData()
+    plan_tf = [m for _, m in messages["/tf"] if not m.transforms[0].child_frame_id.startswith("sim_")]
+    links = [f.name for f in model.frames if f.type == pin.FrameType.BODY]
+    for k in range(0, len(plan_tf), 10):
+        parents = {t.child_frame_id: (t.header.frame_id, pose(t.transform))
+                   for t in [*plan_tf[k].transforms, *static.transforms]}
+        pin.framesForwardKinematics(model, data, record.q[k])
+        for link in links:
+            composed, frame = pin.SE3.Identity(), link
+            while frame != "world":
+                parent, placement = parents[frame]
+                composed, frame = placement * composed, parent
+            expected = data.oMf[model.getFrameId(link)]
+            np.testing.assert_allclose(composed.translation, expected.translation, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(composed.rotation, expected.rotation, rtol=0, atol=1e-12)
 
 
 def test_relative_mesh_paths_of_the_description_become_absolute_uris(tmp_path):

@@ -23,6 +23,11 @@ def _add_ros2_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--format", default=_BAG_FORMATS[0], choices=_BAG_FORMATS,
                         help="storage: mcap (default: rosbag2's default since Iron, Foxglove's "
                              "native format) or sqlite3 (.db3, for Humble)")
+    parser.add_argument("--link-transforms", action="store_true",
+                        help="add the links' transforms robot_state_publisher would publish (every "
+                             "movable joint on /tf, the fixed ones on /tf_static), so that Foxglove "
+                             "shows the robot moving without ROS; leave out to play the bag into a "
+                             "stack that runs robot_state_publisher")
     parser.add_argument("--force", action="store_true",
                         help="replace an existing bag at --out (atomically: the new bag is "
                              "written beside it and renamed into place)")
@@ -51,7 +56,8 @@ def _run_ros2(args: argparse.Namespace) -> int:
     except ImportError as missing:  # rosbags not installed
         raise ValueError(f"rh5opt export ros2 needs the rosbags library ({missing}); "
                          "pip install 'rh5opt[ros2]'") from None
-    info = export_ros2(args.directory, args.out, fmt=args.format, force=args.force)
+    info = export_ros2(args.directory, args.out, fmt=args.format, force=args.force,
+                       link_transforms=args.link_transforms)
     total = sum(info.counts.values())
     print(f"wrote the ROS 2 bag {info.path} ({info.format}, {info.bytes / 1e6:.2f} MB): "
           f"{total} messages on {len(info.counts)} topics in {info.seconds:.2f} s, the plan from "

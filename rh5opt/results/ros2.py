@@ -26,6 +26,7 @@ are exactly 1 000 000 ns apart. A simulation runs on the same clock.
   every sample as a point;
 - ``/joint_states``, ``sensor_msgs/msg/JointState``: one per 1 kHz sample;
 - ``/tf``, ``tf2_msgs/msg/TFMessage``: one per 1 kHz sample (and one per simulation step);
+- ``/tf_static``, ``tf2_msgs/msg/TFMessage``: 1 message at t_0, with the links' transforms only;
 - ``/wrench/<foot>``, ``geometry_msgs/msg/WrenchStamped``: one per 1 kHz sample, per foot;
 - ``/sim/<engine>/joint_states`` and ``/sim/<engine>/wrench/<foot>``: one per simulation
   step, when the folder holds a simulation.
@@ -53,6 +54,12 @@ are exactly 1 000 000 ns apart. A simulation runs on the same clock.
   LOCAL_WORLD_ALIGNED frame, in which the wrenches are given). A simulation adds, in
   messages of their own, ``world`` → ``sim_<engine>/<root link>`` and ``world`` →
   ``sim_<engine>/<sole>_world_aligned`` from the simulated base and soles.
+- **The links' transforms** (``link_transforms``, ``--link-transforms``): what
+  ``robot_state_publisher`` would publish from ``/robot_description`` and ``/joint_states``,
+  so that a viewer without ROS (Foxglove) shows the whole robot moving: each movable URDF
+  joint's parent link → child link in every ``/tf`` message, and the fixed joints' once on
+  ``/tf_static`` (transient-local, depth 1). Leave them out of a bag played into a stack
+  that runs ``robot_state_publisher``: it would publish the same frames a second time.
 - ``/wrench/<foot>`` (``<foot>`` the record's foot label, e.g. ``left`` or ``FL``): the
   planned contact wrench of the sole (N and N·m, zero while the foot is off the ground) in
   frame ``<sole>_world_aligned``. Impact impulses (N·s) are no forces: they are not on it.
@@ -129,6 +136,7 @@ ROBOT_DESCRIPTION = "/robot_description"
 JOINT_TRAJECTORY = "/joint_trajectory"
 JOINT_STATES = "/joint_states"
 TF = "/tf"
+TF_STATIC = "/tf_static"
 WRENCH_PREFIX = "/wrench/"
 SIM_PREFIX = "/sim/"
 
@@ -174,6 +182,21 @@ class BagPlan:
     root_link: str
     sims: tuple[SimRecording, ...] = ()
     custom: dict[str, str] = field(default_factory=dict)
+    links: LinkTransforms | None = None
+
+
+@dataclass(frozen=True)
+class LinkTransforms:
+    """The links' transforms robot_state_publisher would publish for the record: per URDF
+    joint after the root, parent link → child link. ``moving`` names the (parent, child)
+    pairs of the movable joints, ``poses (M, len(moving), 7)`` their transforms per sample
+    (position, then the unit quaternion x, y, z, w); ``fixed`` and ``fixed_poses
+    (len(fixed), 7)`` those of the fixed joints, constant."""
+
+    moving: tuple[tuple[str, str], ...]
+    poses: np.ndarray
+    fixed: tuple[tuple[str, str], ...]
+    fixed_poses: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -194,18 +217,20 @@ class BagInfo:
 
 # ---------------------------------------------------------------------- the call
 def export_ros2(result_dir: str | os.PathLike, out: str | os.PathLike, *,
-                fmt: str = DEFAULT_FORMAT, force: bool = False) -> BagInfo:
+                fmt: str = DEFAULT_FORMAT, force: bool = False,
+                link_transforms: bool = False) -> BagInfo:
     """Write the ROS 2 bag of the result folder ``result_dir`` into the folder ``out``.
 
     ``fmt``: ``"mcap"`` (default) or ``"sqlite3"``; ``force`` replaces an existing bag at
-    ``out``. See the module docstring for the topics, the stamps and the error cases.
+    ``out``; ``link_transforms`` adds the links' transforms (see the module docstring for
+    them, the topics, the stamps and the error cases).
     """
     start = time.perf_counter()
     check_format(fmt)
     target = check_output(out, force)
     if _same_or_inside(Path(result_dir), target):
         raise ValueError(f"the bag {str(target)!r} would replace the result folder it is written from")
-    plan = bag_plan(result_dir)
+    plan = bag_plan(result_dir, link_transforms=link_transforms)
     counts = write_bag(plan, target, fmt=fmt, force=force)
     size = sum(p.stat().st_size for p in target.iterdir() if p.is_file())
     return BagInfo(target, fmt, counts, size, time.perf_counter() - start,
@@ -240,9 +265,10 @@ def check_output(out: str | os.PathLike, force: bool) -> Path:
 
 
 # ---------------------------------------------------------------------- reading the result
-def bag_plan(result_dir: str | os.PathLike) -> BagPlan:
-    """What the bag of the result folder ``result_dir`` holds (ValueError for a folder
-    without a solution, or with names a bag cannot hold)."""
+def bag_plan(result_dir: str | os.PathLike, *, link_transforms: bool = False) -> BagPlan:
+    """What the bag of the result folder ``result_dir`` holds, with the links' transforms
+    when ``link_transforms`` (ValueError for a folder without a solution, or with names a
+    bag cannot hold)."""
     # The result readers sit above this module (they import the 1 kHz record's module):
     # imported here, when a bag is made.
     from rh5opt.report import load_result
@@ -265,7 +291,8 @@ def bag_plan(result_dir: str | os.PathLike) -> BagPlan:
     return BagPlan(record=record, com=_com(model, record.q), sole_positions=_sole_positions(
         model, record.q, record.soles), accelerations=joint_accelerations(record, solution.times),
         urdf=robot_description(robot.urdf_path), root_link=_root_link(model),
-        sims=sims, custom=custom)
+        sims=sims, custom=custom,
+        links=links_of_record(model, record.q) if link_transforms else None)
 
 
 _MESH_FILE = re.compile(r"""(<mesh\b[^>]*?\bfilename\s*=\s*)(["'])([^"']*)\2""")
@@ -406,6 +433,43 @@ def _sole_positions(model: pin.Model, qs: np.ndarray, soles: Sequence[str]) -> n
     return out
 
 
+def links_of_record(model: pin.Model, qs: np.ndarray) -> LinkTransforms:
+    """The links' transforms (:class:`LinkTransforms`) of ``model`` at the postures ``qs``,
+    by Pinocchio's forward kinematics (each URDF link is a body frame; the frame before it
+    is the joint it hangs on, the one before that the parent link)."""
+    pairs: list[tuple[str, str, bool, int, int]] = []
+    for child, frame in enumerate(model.frames):
+        if frame.type != pin.FrameType.BODY:
+            continue
+        joint = model.frames[frame.parentFrame]
+        parent = joint.parentFrame
+        while parent != 0 and model.frames[parent].type != pin.FrameType.BODY:
+            parent = model.frames[parent].parentFrame
+        if parent == 0:  # the root link: world → root link is the base pose
+            continue
+        pairs.append((model.frames[parent].name, frame.name,
+                      joint.type == pin.FrameType.FIXED_JOINT, parent, child))
+    data = model.createData()
+
+    def relative(parent: int, child: int) -> np.ndarray:
+        pose = data.oMf[parent].actInv(data.oMf[child])
+        return np.concatenate([pose.translation, pin.Quaternion(pose.rotation).coeffs()])
+
+    moving = [p for p in pairs if not p[2]]
+    fixed = [p for p in pairs if p[2]]
+    poses = np.zeros((qs.shape[0], len(moving), 7))
+    fixed_poses = np.zeros((len(fixed), 7))
+    for k, q in enumerate(qs):
+        pin.framesForwardKinematics(model, data, q)
+        for i, (_, _, _, parent, child) in enumerate(moving):
+            poses[k, i] = relative(parent, child)
+        if k == 0:
+            for i, (_, _, _, parent, child) in enumerate(fixed):
+                fixed_poses[i] = relative(parent, child)
+    return LinkTransforms(tuple((a, b) for a, b, *_ in moving), poses,
+                          tuple((a, b) for a, b, *_ in fixed), fixed_poses)
+
+
 def stamps_ns(t: np.ndarray) -> np.ndarray:
     """Nanosecond stamps of the times ``t`` (s): ``round(t·1e9)``; ValueError before 0."""
     ns = np.rint(np.asarray(t, dtype=float) * 1e9).astype(np.int64)
@@ -509,6 +573,8 @@ def _topics(plan: BagPlan) -> list[tuple[str, str, Any]]:
               (JOINT_TRAJECTORY, _TRAJECTORY, _qos(10)),
               (JOINT_STATES, _JOINT_STATE, _qos(10)),
               (TF, _TF_MESSAGE, _qos(100))]
+    if plan.links is not None:
+        topics.append((TF_STATIC, _TF_MESSAGE, _qos(1, transient_local=True)))
     topics += [(WRENCH_PREFIX + foot, _WRENCH, _qos(10)) for foot in plan.record.foot_labels]
     for sim in plan.sims:
         ns = sim_namespace(sim.engine)
@@ -530,6 +596,11 @@ def _messages(plan: BagPlan) -> Iterator[tuple[int, str, bytes]]:
     aligned = [s + ALIGNED_SUFFIX for s in rec.soles]
     out: list[tuple[int, int, str, bytes]] = []  # (stamp, order, topic, data)
     out.append((int(ns[0]), 0, ROBOT_DESCRIPTION, m.serialize(m.string(plan.urdf), _STRING)))
+    links = plan.links
+    if links is not None:
+        static = [(child, links.fixed_poses[i, :3], links.fixed_poses[i, 3:], parent)
+                  for i, (parent, child) in enumerate(links.fixed)]
+        out.append((int(ns[0]), 0, TF_STATIC, m.serialize(m.tf(int(ns[0]), static), _TF_MESSAGE)))
     out.append((int(ns[0]), 1, JOINT_TRAJECTORY,
                 m.serialize(m.trajectory(int(ns[0]), joints, ns - ns[0], q, v, plan.accelerations,
                                          rec.tau), _TRAJECTORY)))
@@ -539,6 +610,9 @@ def _messages(plan: BagPlan) -> Iterator[tuple[int, str, bytes]]:
                     m.serialize(m.joint_state(stamp, joints, q[k], v[k], rec.tau[k]), _JOINT_STATE)))
         frames = [(plan.root_link, rec.q[k, :3], rec.q[k, 3:7]), (COM_FRAME, plan.com[k], None)]
         frames += [(name, plan.sole_positions[k, i], None) for i, name in enumerate(aligned)]
+        if links is not None:
+            frames += [(child, links.poses[k, i, :3], links.poses[k, i, 3:], parent)
+                       for i, (parent, child) in enumerate(links.moving)]
         out.append((stamp, 3, TF, m.serialize(m.tf(stamp, frames), _TF_MESSAGE)))
         for i, label in enumerate(labels):
             out.append((stamp, 4 + i, WRENCH_PREFIX + label,
@@ -606,13 +680,15 @@ class _Messages:
                   for k in range(q.shape[0])]
         return self.types[_TRAJECTORY](header=self.header(ns), joint_names=names, points=points)
 
-    def tf(self, ns: int, frames: list[tuple[str, np.ndarray, np.ndarray | None]]):
+    def tf(self, ns: int, frames: list[tuple]):
+        """A TFMessage of (child, position, quaternion x y z w or None for identity[, parent
+        frame, default the world]) tuples."""
         t = self.types
         transforms = []
-        for child, position, quat in frames:
+        for child, position, quat, *parent in frames:
             x, y, z, w = (0.0, 0.0, 0.0, 1.0) if quat is None else (float(c) for c in quat)
             transforms.append(t["geometry_msgs/msg/TransformStamped"](
-                header=self.header(ns, WORLD_FRAME), child_frame_id=child,
+                header=self.header(ns, parent[0] if parent else WORLD_FRAME), child_frame_id=child,
                 transform=t["geometry_msgs/msg/Transform"](
                     translation=self.vector(position),
                     rotation=t["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w))))
@@ -641,6 +717,7 @@ __all__ = [
     "WORLD_FRAME",
     "BagInfo",
     "BagPlan",
+    "LinkTransforms",
     "SimRecording",
     "bag_plan",
     "check_format",
@@ -648,6 +725,7 @@ __all__ = [
     "check_output",
     "export_ros2",
     "joint_accelerations",
+    "links_of_record",
     "robot_description",
     "sim_namespace",
     "stamps_ns",
