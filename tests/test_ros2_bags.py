@@ -375,6 +375,35 @@ def test_the_mcap_file_opens_in_the_mcap_reader(bags, record):
     assert times == [k * MS for k in range(m)]
 
 
+def test_a_stale_or_missing_1khz_file_is_resampled_from_the_solution(result, record, tmp_path):
+    """The folder's trajectory_1khz.npz is used only when it is this solution's: beside the
+    file of another solution (stale), or with none, the record is resampled from
+    solution.npz by the code that writes the file (the same values as the fresh file)."""
+    from dataclasses import replace
+
+    from rh5opt.report import robot_of
+    from rh5opt.results.ros2 import export_ros2
+    from rh5opt.results.solution import Solution
+    from rh5opt.results.trajectory import export_trajectory
+
+    solution = Solution.load(result / "solution.npz")
+    folder = tmp_path / "stale"
+    folder.mkdir()
+    xs = solution.xs.copy()
+    xs[:, 7] += 0.05  # another plan's file: left_hip_yaw 0.05 rad off
+    export_trajectory(replace(solution, xs=xs), robot_of(solution), folder)
+    solution.save(folder / "solution.npz")
+    for name in ("stale", "missing"):
+        info = export_ros2(folder, tmp_path / f"bag-{name}")
+        assert info.source == "solution.npz (resampled at 1 kHz)", name
+        _, messages = _read(tmp_path / f"bag-{name}")
+        positions = np.array([m.position for _, m in messages["/joint_states"]])
+        assert np.array_equal(positions, record.q[:, 7:]), name
+        (folder / "trajectory_1khz.npz").unlink(missing_ok=True)
+    fresh = export_ros2(result, tmp_path / "bag-fresh")
+    assert fresh.source == str(result / "trajectory_1khz.npz")
+
+
 # ---------------------------------------------------------------------- bad input
 def _leftovers(folder: Path) -> list[str]:
     return sorted(p.name for p in folder.iterdir() if p.name.startswith("."))
