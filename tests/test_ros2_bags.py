@@ -494,8 +494,9 @@ def test_names_a_bag_cannot_tell_apart():
 
 @pytest.mark.parametrize("failure", [KeyboardInterrupt, OSError])
 def test_an_interrupted_write_leaves_no_partial_bag(result, bags, tmp_path, monkeypatch, capsys, failure):
-    """A write stopped after 500 messages (Ctrl-C, or a failing disk): no bag at the output,
-    no temporary beside it; with --force, the bag that was there is still there, whole."""
+    """A write stopped after 500 messages (Ctrl-C, or a full disk): no bag at the output, no
+    temporary beside it, no folder made for it; with --force, the bag that was there is
+    still there, whole."""
     from rosbags.rosbag2 import Writer
 
     real_write = Writer.write
@@ -508,15 +509,17 @@ def test_an_interrupted_write_leaves_no_partial_bag(result, bags, tmp_path, monk
         return real_write(self, connection, timestamp, data)
 
     monkeypatch.setattr(Writer, "write", failing_write)
-    out = tmp_path / "bag"
-    status = main(["export", "ros2", str(result), "--out", str(out)])
+    nested = tmp_path / "new" / "folders" / "bag"  # the folders made for it go too
+    status = main(["export", "ros2", str(result), "--out", str(nested)])
     assert status == (130 if failure is KeyboardInterrupt else 2)
     assert len(written) == 500 and list(tmp_path.iterdir()) == []
     err = capsys.readouterr().err
     assert err == ("rh5opt: interrupted by SIGINT\n" if failure is KeyboardInterrupt else
                    f"rh5opt: error: the disk is full (or the disk quota is used up) while writing "
-                   f"the ROS 2 bag {out} (No space left on device); the file was not written and "
+                   f"the ROS 2 bag {nested} (No space left on device); the file was not written and "
                    "no partial copy was left: free some space and run again\n")
+
+    out = tmp_path / "bag"
 
     shutil.copytree(bags["mcap"], out)
     before = {p.name: p.read_bytes() for p in out.iterdir()}
