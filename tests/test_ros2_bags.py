@@ -134,6 +134,22 @@ def test_topics_types_counts_and_qos(fmt, read_back, bags, record, sim_log):
 
 
 @pytest.mark.parametrize("fmt", FORMATS)
+def test_metadata_says_which_plan(fmt, bags, result):
+    from ruamel.yaml import YAML
+
+    from rh5opt.results.solution import Solution
+    from rh5opt.results.trajectory import solution_digest
+
+    meta = YAML(typ="safe").load(bags[fmt] / "metadata.yaml")["rosbag2_bagfile_information"]
+    assert meta["version"] == 8 and meta["storage_identifier"] == fmt
+    assert meta["custom_data"] == {
+        "rh5opt.case": "tiny-biped", "rh5opt.converged": "true", "rh5opt.status": "converged",
+        "rh5opt.solution_digest": solution_digest(Solution.load(result / "solution.npz")),
+        "rh5opt.record": str(result / "trajectory_1khz.npz"),
+        "rh5opt.time_origin": "t = 0 s of the plan = 0 ns"}
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
 def test_stamps_are_the_plan_time_at_exactly_1_khz(fmt, read_back, record):
     _, messages = read_back[fmt]
     m = record.t.shape[0]
@@ -486,8 +502,10 @@ def test_names_a_bag_cannot_tell_apart():
         check_names(["a"], ["left", "left"], ["l_sole", "r_sole"])
     with pytest.raises(ValueError, match=r"the foot 'right' \(topic /wrench/right\) has the name of a joint"):
         check_names(["right"], ["left", "right"], ["l_sole", "r_sole"])
-    with pytest.raises(ValueError, match="the foot name 'left-foot' cannot be a ROS topic name"):
-        check_names(["a"], ["left-foot"], ["l_sole"])
+    for bad in ("left-foot", "2nd", "left__foot"):
+        with pytest.raises(ValueError, match=f"the foot name '{bad}' cannot be a ROS topic name"):
+            check_names(["a"], [bad], ["l_sole"])
+    check_names(["a"], ["_left", "FL"], ["l_sole", "r_sole"])
     with pytest.raises(ValueError, match="the joint 'com' has the name of a frame"):
         check_names(["com"], ["left"], ["l_sole"])
 

@@ -18,7 +18,8 @@ plan's time in nanoseconds, ``round(t·1e9)``, counted from the origin of the pl
 (t = 0 s of ``solution.npz``, which ROS tools show as 1970-01-01 00:00:00): the 1 kHz samples
 are exactly 1 000 000 ns apart. A simulation runs on the same clock.
 
-**Topics** (message definitions of ROS 2 Jazzy, rosbag2 format version 9):
+**Topics** (message definitions of ROS 2 Jazzy, the same as Humble's for these types;
+rosbag2 metadata version 8, :data:`BAG_VERSION`):
 
 - ``/robot_description``, ``std_msgs/msg/String``: 1 message (the URDF text, its relative
   mesh paths made absolute: :func:`robot_description`) at t_0;
@@ -121,16 +122,18 @@ if TYPE_CHECKING:
 #: Storage formats, the first the default.
 FORMATS = ("mcap", "sqlite3")
 DEFAULT_FORMAT = FORMATS[0]
-#: rosbag2 metadata version written (ROS 2 Jazzy's rosbag2).
-BAG_VERSION = 9
+#: rosbag2 metadata version written: 8 (Iron's), which Jazzy and later read too; its
+#: offered QoS is the YAML-text form that older rosbag2 releases parse (9 made it a list).
+BAG_VERSION = 8
 #: The world frame of the transforms.
 WORLD_FRAME = "world"
 #: The centre-of-mass frame.
 COM_FRAME = "com"
 #: Suffix of the frames at a sole origin with the world's axes.
 ALIGNED_SUFFIX = "_world_aligned"
-#: One ROS name token (a topic name is tokens joined by "/").
-_TOKEN = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+#: One ROS name token (a topic name is tokens joined by "/"): letters, digits and
+#: underscores, not starting with a digit; no repeated underscores (checked apart).
+_TOKEN = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 ROBOT_DESCRIPTION = "/robot_description"
 JOINT_TRAJECTORY = "/joint_trajectory"
@@ -366,7 +369,7 @@ def _sim_recordings(folder: Path, record: Resampled) -> Iterator[SimRecording]:
         if joints != tuple(record.joint_names) or soles != tuple(record.soles):
             raise ValueError(f"the simulation {log_file} ran other joints or feet than the plan "
                              f"of {str(folder)!r}; simulate the plan again")
-        if not _TOKEN.match(engine):
+        if not _TOKEN.match(engine) or "__" in engine:
             raise ValueError(f"the simulation folder {str(log_file.parent)!r} gives {engine!r}, "
                              "which is no ROS name; rename the folder sim-<letters, digits, _>")
         yield SimRecording(engine=engine, t=log.t, q=log.q, v=log.v, tau=log.tau,
@@ -387,9 +390,10 @@ def check_names(joints: Sequence[str], feet: Sequence[str], soles: Sequence[str]
         raise ValueError(f"the foot {both[0]!r} (topic {WRENCH_PREFIX}{both[0]}) has the name of a "
                          "joint; a bag cannot tell them apart")
     for foot in feet:
-        if not _TOKEN.match(foot):
+        if not _TOKEN.match(foot) or "__" in foot:
             raise ValueError(f"the foot name {foot!r} cannot be a ROS topic name "
-                             f"({WRENCH_PREFIX}{foot}): use letters, digits and _")
+                             f"({WRENCH_PREFIX}{foot}): use letters, digits and single _, "
+                             "not starting with a digit")
     frames = [WORLD_FRAME, COM_FRAME, *(s + ALIGNED_SUFFIX for s in soles)]
     clash = [n for n in joints if n in frames]
     if clash:
