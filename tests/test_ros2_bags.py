@@ -438,6 +438,24 @@ def test_an_unknown_format_is_refused(result, tmp_path, capsys):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_the_parser_offers_the_writer_s_formats():
+    from rh5opt.cli.export import BAG_FORMATS
+    from rh5opt.results.ros2 import DEFAULT_FORMAT, FORMATS
+
+    assert BAG_FORMATS == FORMATS and FORMATS[0] == DEFAULT_FORMAT == "mcap"
+
+
+def test_without_rosbags_the_error_says_how_to_install_it(result, tmp_path, monkeypatch, capsys):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "rosbags.rosbag2", None)  # import fails as if not installed
+    assert main(["export", "ros2", str(result), "--out", str(tmp_path / "bag")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("rh5opt: error: writing ROS 2 bags needs the rosbags library")
+    assert err.rstrip().endswith("install it with: pip install 'rh5opt[ros2]'")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_a_folder_without_a_solution_is_refused(tmp_path, capsys):
     empty = tmp_path / "empty"
     empty.mkdir()

@@ -11,8 +11,9 @@ import argparse
 
 from rh5opt.cli.registry import subcommand
 
-#: Bag formats, the first the default (rh5opt.results.ros2.FORMATS: not imported here).
-_BAG_FORMATS = ("mcap", "sqlite3")
+#: Bag formats, the first the default: rh5opt.results.ros2.FORMATS, restated so that the
+#: parser is built without importing it (tests/test_ros2_bags.py checks they agree).
+BAG_FORMATS = ("mcap", "sqlite3")
 
 
 def _add_ros2_arguments(parser: argparse.ArgumentParser) -> None:
@@ -20,7 +21,7 @@ def _add_ros2_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a result directory of `rh5opt solve` (holding solution.npz)")
     parser.add_argument("--out", metavar="DIR", required=True,
                         help="the bag folder to write (it must not exist, unless --force)")
-    parser.add_argument("--format", default=_BAG_FORMATS[0], choices=_BAG_FORMATS,
+    parser.add_argument("--format", default=BAG_FORMATS[0], choices=BAG_FORMATS,
                         help="storage: mcap (default: rosbag2's default since Iron, Foxglove's "
                              "native format) or sqlite3 (.db3, for Humble)")
     parser.add_argument("--link-transforms", action="store_true",
@@ -51,11 +52,8 @@ def run_export(args: argparse.Namespace) -> int:
 
 
 def _run_ros2(args: argparse.Namespace) -> int:
-    try:
-        from rh5opt.results.ros2 import export_ros2
-    except ImportError as missing:  # rosbags not installed
-        raise ValueError(f"rh5opt export ros2 needs the rosbags library ({missing}); "
-                         "pip install 'rh5opt[ros2]'") from None
+    from rh5opt.results.ros2 import export_ros2
+
     info = export_ros2(args.directory, args.out, fmt=args.format, force=args.force,
                        link_transforms=args.link_transforms)
     total = sum(info.counts.values())

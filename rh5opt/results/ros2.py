@@ -230,6 +230,7 @@ def export_ros2(result_dir: str | os.PathLike, out: str | os.PathLike, *,
     """
     start = time.perf_counter()
     check_format(fmt)
+    require_rosbags()
     target = check_output(out, force)
     if _same_or_inside(Path(result_dir), target):
         raise ValueError(f"the bag {str(target)!r} would replace the result folder it is written from")
@@ -239,6 +240,16 @@ def export_ros2(result_dir: str | os.PathLike, out: str | os.PathLike, *,
     return BagInfo(target, fmt, counts, size, time.perf_counter() - start,
                    plan.custom["rh5opt.record"], plan.custom["rh5opt.converged"] == "true",
                    plan.custom["rh5opt.status"])
+
+
+def require_rosbags() -> None:
+    """ValueError (with the command that installs it) when the rosbags library is missing."""
+    try:
+        import rosbags.rosbag2
+        import rosbags.typesys  # noqa: F401
+    except ImportError as missing:
+        raise ValueError(f"writing ROS 2 bags needs the rosbags library ({missing}); install it "
+                         "with: pip install 'rh5opt[ros2]'") from None
 
 
 def check_format(fmt: str) -> str:
@@ -730,6 +741,7 @@ __all__ = [
     "export_ros2",
     "joint_accelerations",
     "links_of_record",
+    "require_rosbags",
     "robot_description",
     "sim_namespace",
     "stamps_ns",
