@@ -1,0 +1,346 @@
+"""MkDocs hook: the sections of the site that are generated from the code.
+
+A page asks for a generated section with a marker line of its own:
+
+- ``<!-- rh5opt:case-keys -->`` (docs/guide/cases.md): every key a case file may hold, table
+  by table, from :mod:`rh5opt.case.schema` — the keys from its key tuples (``TOP_KEYS``,
+  ``ROBOT_KEYS``, ..., ``PHASE_KEYS``), the range and unit of each numeric key from
+  ``RANGES`` (:func:`~rh5opt.case.schema.key_range`), the allowed names from the schema's
+  own name tuples, the defaults from the dataclasses that hold the parsed values
+  (``SolverTable``, ``ContactSettings``, ``CostSettings``, the size limits) and the keyword
+  defaults of the :class:`~rh5opt.phases.PhaseBuilder` methods. Only the one-line meaning
+  of each key is prose, in :data:`MEANINGS`; the build fails when the schema has a key
+  :data:`MEANINGS` does not explain or :data:`MEANINGS` explains a key the schema lacks, so
+  the table cannot drift from the code.
+- ``<!-- rh5opt:cli -->`` (docs/reference/cli.md): one section per subcommand, found by
+  walking the argument parser of :func:`rh5opt.cli.build_parser` (nested subcommands too),
+  with its description, usage and every argument with its help and default. Section ids
+  are ``rh5opt-<command>`` (``rh5opt-export-ros2`` for a nested one): tests/test_docs.py
+  checks that the built page has one for every subcommand.
+
+- ``<!-- rh5opt:module-doc MODULE -->``: the docstring of ``MODULE``, for a module that
+  mkdocstrings cannot collect (griffe skips the namespace package ``rh5opt.results``, which
+  has no ``__init__.py``); its reST markup (````code````, ``:class:`x```) becomes Markdown.
+
+A marker the hook does not know fails the build, as does a page that lost its marker.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import inspect
+import re
+import sys
+from pathlib import Path
+
+from mkdocs.exceptions import PluginError
+
+#: The checkout being built: its rh5opt is the one documented, not an installed copy.
+ROOT = Path(__file__).resolve().parents[2]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+MARKER = re.compile(r"^<!-- rh5opt:([a-z-]+)(?: ([A-Za-z0-9_.]+))? -->$", re.MULTILINE)
+
+#: Pages that must hold a marker, and which.
+EXPECTED = {"guide/cases.md": "case-keys", "reference/cli.md": "cli"}
+
+#: One line of meaning per case-file key, by ``table.key`` (``phases.<kind>.key`` for a
+#: phase's, ``phases.*.key`` for a key every phase kind that has it shares). Types, ranges,
+#: units, allowed names and defaults are not written here: they come from the code.
+MEANINGS = {
+    "name": "the case's name (results go to `results/<name>`); default: the file's stem",
+    "title": "a one-line title, printed by `rh5opt list` and in `summary.json`",
+    "description": "free text about the motion",
+    "thesis": "where the motion is stated in the thesis (free text)",
+    "expected": "free-form table of what the thesis reports for the motion (not checked)",
+    "robot": "the robot: see the `[robot]` table",
+    "contacts": "how soles touch the ground: see the `[contacts]` table",
+    "costs": "cost weights of every phase: see the `[costs]` table",
+    "solver": "solver settings: see the `[solver]` table",
+    "phases": "the motion, phase after phase: see the `[[phases]]` tables",
+    "sequence": "a problem solved several times in a row: see the `[sequence]` table",
+    "limits": "raises the size guard's maxima: see the `[limits]` table",
+    "robot.name": "`rh5`, an example-robot-data robot name, or a URDF path (relative to the case file)",
+    "robot.variant": "a bundled robot's variant (RH5: `fixed-arms`, `jump`, `full`; default `full`)",
+    "robot.soles": "the two sole frames, `[left, right]` (known for RH5 and TALOS)",
+    "robot.foot_size": "the support rectangle of each sole, `[length, width]`",
+    "robot.locked": "joint names to lock at the posture (besides the variant's)",
+    "robot.posture": "table of `joint = value`: the nominal posture's joint positions",
+    "contacts.gains": "Baumgarte gains `[Kp, Kd]` on the sole's placement error and velocity",
+    "contacts.mu": "friction coefficient of the linearized cone",
+    "contacts.friction_facets": "facets of the linearized friction cone (even)",
+    "contacts.friction_inner": "`true`: inner approximation of the cone; `false`: outer",
+    "contacts.restitution": "restitution of the impact map at touchdown",
+    "costs.state": "weighted quadratic of the state's distance to the nominal posture",
+    "costs.ctrl": "quadratic of the joint torques",
+    "costs.limits": "quadratic barrier of the joint position and velocity limits",
+    "costs.friction": "quadratic barrier of the friction cone (and unilaterality) per sole in contact",
+    "costs.cop": "quadratic barrier of the centre of pressure inside each sole in contact",
+    "costs.track": "tracking of the swing foot's reference placement",
+    "costs.com": "tracking of the CoM target of a phase with `com`",
+    "costs.pose": "pose recovery: weighted quadratic of the joints to the nominal posture",
+    "costs.impulse_state": "weighted quadratic of the state on impulse knots",
+    "costs.land": "landing sole's translation to its target on impulse knots",
+    "costs.torso_weight": "the `state` cost's weight ω on the three torso joints",
+    "solver.name": "the DDP-family solver",
+    "solver.max_iter": "iteration limit (of each inner solve with `hard = true`)",
+    "solver.th_stop": "stopping threshold on the solver's expected decrease",
+    "solver.init_reg": "initial regularization",
+    "solver.control_bounds": "`effort`: torques bounded by the effort limits; `none`: unbounded",
+    "solver.hard": "`true`: the barrier terms become hard constraints (augmented Lagrangian)",
+    "solver.constraint_tolerance": "with `hard = true`: the largest violation accepted, in each constraint's units (N, N·m, rad, rad/s)",
+    "sequence.count": "solve the phases this many times, each from the previous final state (thesis Eq. 5.1)",
+    "limits.memory_gb": "the most memory a case may need before it is refused",
+    "limits.compile_minutes": "the longest cold compile a case may need before it is refused",
+    "phases.*.kind": "the phase kind: `double`, `step`, `flight` or `impulse`",
+    "phases.*.name": "a label for the phase in logs and figures",
+    "phases.*.knots": "number of knots of the phase",
+    "phases.*.dt": "time step of each knot",
+    "phases.*.com": "CoM target at the phase's end: over a sole (`left`, `right`), their midpoint (`mid`) or an offset `[dx, dy, dz]` from the start",
+    "phases.*.com_profile": "how the CoM target moves over the phase",
+    "phases.*.costs": "this phase's cost weights, replacing the case's `[costs]` for the terms it names",
+    "phases.step.swing": "the foot that swings",
+    "phases.step.length": "how far the swing foot moves forward (x), from where it stands to where it lands (default 0)",
+    "phases.step.height": "apex of the swing foot's reference above its start (default 0)",
+    "phases.step.yaw": "how far the swinging sole turns, about the vertical",
+    "phases.flight.length": "the jump's length: how far both feet move forward (default 0)",
+    "phases.flight.height": "the apex of the feet's reference above take-off (default 0)",
+    "phases.flight.knots": "number of flight knots; `\"auto\"`: the ballistic flight time of `height`",
+    "phases.impulse.feet": "the feet that touch down",
+}
+
+
+def _schema_keys() -> dict[str, tuple[str, ...]]:
+    """The keys of each table of a case file, by table (``phases.<kind>`` for phases)."""
+    from rh5opt.case import schema
+
+    tables = {"": schema.TOP_KEYS, "robot": schema.ROBOT_KEYS, "contacts": schema.CONTACT_KEYS,
+              "costs": schema.COST_KEYS, "solver": schema.SOLVER_KEYS,
+              "sequence": schema.SEQUENCE_KEYS, "limits": schema.LIMIT_KEYS}
+    for kind, keys in schema.PHASE_KEYS.items():
+        tables[f"phases.{kind}"] = keys
+    return tables
+
+
+def _meaning_key(table: str, key: str) -> str:
+    """The :data:`MEANINGS` entry of ``key`` in ``table``: its own, else the shared phase one."""
+    own = f"{table}.{key}" if table else key
+    if own in MEANINGS or not table.startswith("phases."):
+        return own
+    return f"phases.*.{key}"
+
+
+def _range(table: str, key: str) -> tuple[str, str]:
+    """The values (with their range) and the unit of a numeric key, from ``RANGES``."""
+    from rh5opt.case.schema import key_range
+
+    path = f"{table}.{key}" if table else key
+    for candidate in (path, f"{path}[]", f"{path}.*"):
+        try:
+            allowed = key_range(candidate)
+        except KeyError:
+            continue
+        low = "(" if allowed.open_minimum else "["
+        kind = "integer " if allowed.integer else ""
+        values = f"{kind}{low}{allowed.minimum:g}, {allowed.maximum:g}]"
+        if candidate.endswith("[]"):
+            values = f"each entry {values}"
+        elif candidate.endswith(".*"):
+            values = f"each value {values}"
+        return values, allowed.unit
+    return "", ""
+
+
+def _choices(table: str, key: str) -> str:
+    """The names a string key may take, from the schema's own tuples."""
+    from rh5opt.case import schema
+    from rh5opt.phases import COM_PROFILES, FEET
+
+    names = {("solver", "name"): schema.SOLVERS, ("phases.*", "kind"): tuple(schema.PHASE_KEYS),
+             ("phases.step", "swing"): FEET, ("phases.impulse", "feet"): FEET,
+             ("phases.*", "com_profile"): COM_PROFILES, ("phases.*", "com"): schema.COM_TARGETS,
+             ("phases.*", "costs"): schema.COST_TERMS, ("", "costs"): schema.COST_KEYS}
+    shared = "phases.*" if table.startswith("phases.") else table
+    found = names.get((table, key)) or names.get((shared, key))
+    return ", ".join(f"`{n}`" for n in found) if found else ""
+
+
+def _defaults() -> dict[str, object]:
+    """Default values by ``table.key``, read from the objects that hold the parsed case."""
+    from rh5opt.case.schema import Case, SolverTable
+    from rh5opt.case import size
+    from rh5opt.phases import ContactSettings, CostSettings, PhaseBuilder
+
+    defaults: dict[str, object] = {}
+    for prefix, cls in (("solver", SolverTable), ("contacts", ContactSettings)):
+        for f in dataclasses.fields(cls):
+            if f.default is not dataclasses.MISSING:
+                defaults[f"{prefix}.{f.name}"] = f.default
+    cost_fields = {f.name: f for f in dataclasses.fields(CostSettings)}
+    defaults["costs.torso_weight"] = cost_fields["torso_weight"].default
+    defaults["sequence.count"] = {f.name: f for f in dataclasses.fields(Case)}["count"].default
+    defaults["limits.memory_gb"] = size.DEFAULT_MEMORY_GB
+    defaults["limits.compile_minutes"] = size.DEFAULT_COMPILE_MINUTES
+    for kind in ("double", "step", "flight", "impulse"):
+        for name, parameter in inspect.signature(getattr(PhaseBuilder, kind)).parameters.items():
+            if parameter.default is not inspect.Parameter.empty and name != "costs":
+                defaults[f"phases.{kind}.{name}"] = parameter.default
+    return defaults
+
+
+def _value_text(value: object) -> str:
+    if value is None:
+        return "none"
+    if isinstance(value, bool):
+        return f"`{str(value).lower()}`"
+    if isinstance(value, tuple):
+        return "`[" + ", ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in value) + "]`"
+    if isinstance(value, float):
+        return f"`{value:g}`"
+    if isinstance(value, str):
+        return f'`"{value}"`'
+    return f"`{value}`"
+
+
+def check_meanings() -> None:
+    """Fail unless :data:`MEANINGS` explains exactly the schema's keys."""
+    wanted = {_meaning_key(table, key) for table, keys in _schema_keys().items() for key in keys}
+    missing = sorted(wanted - set(MEANINGS))
+    extra = sorted(set(MEANINGS) - wanted)
+    if missing or extra:
+        raise PluginError(f"docs/hooks/generate.py MEANINGS is out of step with "
+                          f"rh5opt/case/schema.py: keys without a meaning {missing}, meanings "
+                          f"of keys the schema does not have {extra}")
+
+
+def case_keys_markdown() -> str:
+    """The case-file reference: one table per case-file table."""
+    check_meanings()
+    defaults = _defaults()
+    headings = {"": "Top level", "robot": "`[robot]`", "contacts": "`[contacts]`",
+                "costs": "`[costs]`", "solver": "`[solver]`", "sequence": "`[sequence]`",
+                "limits": "`[limits]`"}
+    out = []
+    for table, keys in _schema_keys().items():
+        title = headings.get(table) or f"`[[phases]]` with `kind = \"{table.split('.')[1]}\"`"
+        anchor = "keys-" + (table.replace(".", "-") or "top")
+        out += [f"### {title} {{#{anchor}}}", "",
+                "| key | meaning | values | unit | default |", "| --- | --- | --- | --- | --- |"]
+        for key in keys:
+            # a top-level key names a table (described by its own table below) or a text
+            values, unit = _range(table, key) if table else ("", "")
+            choices = _choices(table, key) if table else ""
+            if choices:
+                values = f"{values}; one of {choices}" if values else f"one of {choices}"
+            path = f"{table}.{key}" if table else key
+            default_text = _value_text(defaults[path]) if path in defaults else ""
+            if table == "costs" and key != "torso_weight":
+                default_text = "absent: term not used"
+            meaning = MEANINGS[_meaning_key(table, key)].replace("|", "\\|")
+            out.append(f"| `{key}` | {meaning} | {values.replace('|', '/')} | {unit} | {default_text} |")
+        out.append("")
+    return "\n".join(out)
+
+
+# --- the command line ----------------------------------------------------------------------
+
+
+def walk_parser(parser: argparse.ArgumentParser, words: tuple[str, ...] = ("rh5opt",)):
+    """Yield ``(words, parser, help)`` for every subcommand below ``parser``, depth first.
+
+    argparse offers no public way to list a parser's subcommands: the subparsers action
+    (``argparse._SubParsersAction``, in ``parser._actions``) is the standard library's own
+    record of them, read here and in tests/test_docs.py.
+    """
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            helps = {choice.dest: choice.help for choice in action._choices_actions}
+            for name, sub in action.choices.items():
+                path = (*words, name)
+                yield path, sub, helps.get(name, "")
+                yield from walk_parser(sub, path)
+
+
+def section_id(words: tuple[str, ...]) -> str:
+    """The CLI page's section id of a subcommand: ``rh5opt-solve``, ``rh5opt-export-ros2``."""
+    return "-".join(words)
+
+
+def _argument_row(action: argparse.Action, prog: str) -> str | None:
+    if isinstance(action, (argparse._HelpAction, argparse._SubParsersAction)) \
+            or action.help == argparse.SUPPRESS:
+        return None
+    if action.option_strings:
+        metavar = action.metavar
+        if metavar is None and action.nargs != 0:
+            metavar = ("{" + ",".join(map(str, action.choices)) + "}" if action.choices
+                       else action.dest.upper())
+        if isinstance(metavar, tuple):
+            metavar = " ".join(metavar)
+        names = ", ".join(f"`{o}{' ' + metavar if metavar else ''}`" for o in action.option_strings)
+    else:
+        names = f"`{action.metavar or action.dest}`"
+    text = action.help or ""
+    if "%" in text:
+        params = {**vars(action), "prog": prog}
+        if isinstance(params.get("choices"), (list, tuple)):
+            params["choices"] = ", ".join(map(str, params["choices"]))
+        text = text % params
+    default = action.default
+    show_default = (action.option_strings and action.nargs != 0 and default not in (None, argparse.SUPPRESS)
+                    and not isinstance(default, list))
+    default_text = f"`{default}`" if show_default else ""
+    return f"| {names} | {text.replace('|', '/')} | {default_text} |"
+
+
+def cli_markdown() -> str:
+    from rh5opt.cli import build_parser
+
+    parser = build_parser()
+    out = []
+    for words, sub, summary in walk_parser(parser):
+        depth = len(words)  # rh5opt solve: ##, rh5opt export ros2: ###
+        out += [f"{'#' * depth} `{' '.join(words)}` {{#{section_id(words)}}}", ""]
+        if sub.description or summary:
+            out += [sub.description or summary, ""]
+        usage = sub.format_usage().strip()
+        out += ["```text", usage, "```", ""]
+        rows = [row for row in (_argument_row(a, sub.prog) for a in sub._actions) if row]
+        if rows:
+            out += ["| argument | meaning | default |", "| --- | --- | --- |", *rows]
+        else:
+            out.append("No arguments.")
+        out.append("")
+    return "\n".join(out)
+
+
+def module_doc_markdown(module: str | None) -> str:
+    import importlib
+
+    if not module:
+        raise PluginError("<!-- rh5opt:module-doc --> needs a module name")
+    text = inspect.cleandoc(importlib.import_module(module).__doc__ or "")
+    if not text:
+        raise PluginError(f"{module} has no docstring to show")
+    text = re.sub(r":[a-z]+:`~?([^`]+)`", r"`\1`", text)
+    text = re.sub(r"``([^`]+)``", r"`\1`", text)
+    return text.replace("::\n", ":\n")
+
+
+GENERATORS = {"case-keys": lambda argument: case_keys_markdown(),
+              "cli": lambda argument: cli_markdown(),
+              "module-doc": module_doc_markdown}
+
+
+def on_page_markdown(markdown: str, page, config, files) -> str:
+    found = [name for name, _ in MARKER.findall(markdown)]
+    wanted = EXPECTED.get(page.file.src_uri)
+    if wanted and wanted not in found:
+        raise PluginError(f"{page.file.src_uri} lost its <!-- rh5opt:{wanted} --> marker")
+    for name in found:
+        if name not in GENERATORS:
+            raise PluginError(f"{page.file.src_uri}: unknown marker <!-- rh5opt:{name} -->; "
+                              f"known: {', '.join(GENERATORS)}")
+    return MARKER.sub(lambda m: GENERATORS[m.group(1)](m.group(2)), markdown)
