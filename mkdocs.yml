@@ -55,6 +55,9 @@ plugins:
         python:
           paths: [.]
           options:
+            # Sphinx roles in the docstrings become code spans (docs/hooks/griffe_rst.py)
+            extensions:
+              - docs/hooks/griffe_rst.py:RstToMarkdown
             docstring_style: sphinx
             show_source: false
             show_root_heading: true
