@@ -133,6 +133,16 @@ def test_readme_is_a_front_page_starting_with_the_two_commands() -> None:
                                            'pip install -e ".[test]" && python -m pytest -q', "```"]
 
 
+def test_readme_links_lead_to_files_of_the_repository() -> None:
+    """README.md is read on the forge, outside the site: its relative links are checked here
+    (the site build checks the pages' own)."""
+    readme = (REPO / "README.md").read_text()
+    links = re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", readme)
+    assert len(links) >= 15, links
+    broken = [link for link in links if "://" not in link and not (REPO / link).exists()]
+    assert not broken, f"README.md links to {broken}, which do not exist"
+
+
 # --- the output-file reference against real output files -----------------------------------
 
 
