@@ -68,6 +68,9 @@ plugins:
             show_signature_annotations: true
             separate_signature: true
 
+extra_css:
+  - stylesheets/extra.css
+
 markdown_extensions:
   - admonition
   - attr_list

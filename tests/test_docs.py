@@ -108,7 +108,7 @@ def test_notebook_pages_render_the_executed_copies_of_the_current_notebooks(site
     sources = sorted((REPO / "notebooks").glob("*.ipynb"))
     copies = sorted((REPO / "docs" / "notebooks").glob("*.ipynb"))
     assert [p.name for p in copies] == [p.name for p in sources]
-    rerun = "rerun `PYTHONPATH=$PWD python docs/hooks/execute_notebooks.py {}`"
+    rerun = "rerun `python docs/hooks/execute_notebooks.py {}`"
     for source, copy in zip(sources, copies):
         wanted = [(c["cell_type"], "".join(c["source"])) for c in json.loads(source.read_text())["cells"]]
         cells = json.loads(copy.read_text())["cells"]

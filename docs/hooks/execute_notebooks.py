@@ -9,8 +9,8 @@ never runs a notebook. tests/test_docs.py fails, naming the notebook, when a cop
 differ from its source, so a notebook edited without rerunning this script cannot ship
 stale outputs::
 
-    PYTHONPATH=$PWD python docs/hooks/execute_notebooks.py            # all of them
-    PYTHONPATH=$PWD python docs/hooks/execute_notebooks.py gait_design   # one
+    python docs/hooks/execute_notebooks.py               # all of them (rh5opt installed)
+    python docs/hooks/execute_notebooks.py gait_design   # one
 """
 
 from __future__ import annotations

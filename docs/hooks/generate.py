@@ -92,8 +92,8 @@ MEANINGS = {
     "solver.hard": "`true`: the barrier terms become hard constraints (augmented Lagrangian)",
     "solver.constraint_tolerance": "with `hard = true`: the largest violation accepted, in each constraint's units (N, N·m, rad, rad/s)",
     "sequence.count": "solve the phases this many times, each from the previous final state (thesis Eq. 5.1)",
-    "limits.memory_gb": "the most memory a case may need before it is refused",
-    "limits.compile_minutes": "the longest cold compile a case may need before it is refused",
+    "limits.memory_gb": "the most memory (GB) a case may need before it is refused",
+    "limits.compile_minutes": "the longest cold compile (minutes) a case may need before it is refused",
     "phases.*.kind": "the phase kind: `double`, `step`, `flight` or `impulse`",
     "phases.*.name": "a label for the phase in logs and figures",
     "phases.*.knots": "number of knots of the phase",
@@ -161,7 +161,7 @@ def _choices(table: str, key: str) -> str:
     names = {("solver", "name"): schema.SOLVERS, ("phases.*", "kind"): tuple(schema.PHASE_KEYS),
              ("phases.step", "swing"): FEET, ("phases.impulse", "feet"): FEET,
              ("phases.*", "com_profile"): COM_PROFILES, ("phases.*", "com"): schema.COM_TARGETS,
-             ("phases.*", "costs"): schema.COST_TERMS, ("", "costs"): schema.COST_KEYS}
+             ("phases.*", "costs"): schema.COST_TERMS}
     shared = "phases.*" if table.startswith("phases.") else table
     found = names.get((table, key)) or names.get((shared, key))
     return ", ".join(f"`{n}`" for n in found) if found else ""
@@ -226,15 +226,21 @@ def case_keys_markdown() -> str:
     for table, keys in _schema_keys().items():
         title = headings.get(table) or f"`[[phases]]` with `kind = \"{table.split('.')[1]}\"`"
         anchor = "keys-" + (table.replace(".", "-") or "top")
-        out += [f"### {title} {{#{anchor}}}", "",
-                "| key | meaning | values | unit | default |", "| --- | --- | --- | --- | --- |"]
+        out += [f"### {title} {{#{anchor}}}", ""]
+        if not table:  # a top-level key is a text or names a table described below
+            out += ["| key | meaning |", "| --- | --- |"]
+            out += [f"| `{key}` | {MEANINGS[key]} |" for key in keys]
+            out.append("")
+            continue
+        out += ["| key | meaning | values | unit | default |", "| --- | --- | --- | --- | --- |"]
         for key in keys:
-            # a top-level key names a table (described by its own table below) or a text
-            values, unit = _range(table, key) if table else ("", "")
-            choices = _choices(table, key) if table else ""
+            values, unit = _range(table, key)
+            choices = _choices(table, key)
             if choices:
                 values = f"{values}; one of {choices}" if values else f"one of {choices}"
             path = f"{table}.{key}" if table else key
+            if not values and isinstance(defaults.get(path), bool):
+                values = "`true` or `false`"
             default_text = _value_text(defaults[path]) if path in defaults else ""
             if table == "costs" and key != "torso_weight":
                 default_text = "absent: term not used"
