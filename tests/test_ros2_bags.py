@@ -316,7 +316,7 @@ def test_link_transforms_are_the_links_forward_kinematics(result, record, tmp_pa
 def test_relative_mesh_paths_of_the_description_become_absolute_uris(tmp_path):
     """A URDF on a topic has no folder: its relative mesh paths are resolved against the
     file's folder (file:// URIs); package://, http:// URIs and absolute paths are kept."""
-    from rh5opt.results.ros2 import robot_description
+    from rh5opt.export.ros2 import robot_description
 
     (tmp_path / "urdf").mkdir()
     urdf = tmp_path / "urdf" / "r.urdf"
@@ -398,7 +398,7 @@ def test_a_stale_or_missing_1khz_file_is_resampled_from_the_solution(result, rec
     from dataclasses import replace
 
     from rh5opt.report import robot_of
-    from rh5opt.results.ros2 import export_ros2
+    from rh5opt.export.ros2 import export_ros2
     from rh5opt.results.solution import Solution
     from rh5opt.results.trajectory import export_trajectory
 
@@ -431,7 +431,7 @@ def test_an_unknown_format_is_refused(result, tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith("rh5opt: error:") and "'rosbag1'" in err and "mcap" in err
     assert not out.exists()
-    from rh5opt.results.ros2 import export_ros2
+    from rh5opt.export.ros2 import export_ros2
 
     with pytest.raises(ValueError, match="unknown bag format 'db3'; the formats are mcap, sqlite3"):
         export_ros2(result, out, fmt="db3")
@@ -440,7 +440,7 @@ def test_an_unknown_format_is_refused(result, tmp_path, capsys):
 
 def test_the_parser_offers_the_writer_s_formats():
     from rh5opt.cli.export import BAG_FORMATS
-    from rh5opt.results.ros2 import DEFAULT_FORMAT, FORMATS
+    from rh5opt.export.ros2 import DEFAULT_FORMAT, FORMATS
 
     assert BAG_FORMATS == FORMATS and FORMATS[0] == DEFAULT_FORMAT == "mcap"
 
@@ -511,7 +511,7 @@ def test_a_joint_named_as_a_foot_topic_is_refused(result, tmp_path, capsys):
 
 
 def test_names_a_bag_cannot_tell_apart():
-    from rh5opt.results.ros2 import check_names
+    from rh5opt.export.ros2 import check_names
 
     check_names(["a", "b"], ["left", "right"], ["l_sole", "r_sole"])  # fine
     with pytest.raises(ValueError, match="two joints are named 'a'"):

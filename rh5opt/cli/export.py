@@ -1,7 +1,7 @@
 """``rh5opt export FORMAT RESULT_DIR``: a result folder written in a robot-side format.
 
 One format so far, ``ros2``: a ROS 2 bag of the plan (and of the folder's simulations),
-written without ROS by :func:`rh5opt.results.ros2.export_ros2`. Nothing heavy is imported
+written without ROS by :func:`rh5opt.export.ros2.export_ros2`. Nothing heavy is imported
 until the command runs (``rosbags`` is an optional dependency: ``pip install 'rh5opt[ros2]'``).
 """
 
@@ -11,7 +11,7 @@ import argparse
 
 from rh5opt.cli.registry import subcommand
 
-#: Bag formats, the first the default: rh5opt.results.ros2.FORMATS, restated so that the
+#: Bag formats, the first the default: rh5opt.export.ros2.FORMATS, restated so that the
 #: parser is built without importing it (tests/test_ros2_bags.py checks they agree).
 BAG_FORMATS = ("mcap", "sqlite3")
 
@@ -52,7 +52,7 @@ def run_export(args: argparse.Namespace) -> int:
 
 
 def _run_ros2(args: argparse.Namespace) -> int:
-    from rh5opt.results.ros2 import export_ros2
+    from rh5opt.export.ros2 import export_ros2
 
     info = export_ros2(args.directory, args.out, fmt=args.format, force=args.force,
                        link_transforms=args.link_transforms)
