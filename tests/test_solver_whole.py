@@ -111,8 +111,7 @@ def test_parameters_set_on_the_problem_reach_the_next_solve(effort):
 
 def _fresh_solver(ev: CompiledProblem) -> NativeSolver:
     view = ev.native()
-    return NativeSolver(view, SolverSettings(th_stop=1e-7).runtime_settings(), view.nus,
-                        view.bounded, view.u_lb, view.u_ub, log_capacity=60)
+    return NativeSolver(view, SolverSettings(th_stop=1e-7).runtime_settings(), log_capacity=60)
 
 
 def test_nan_in_x0_or_warm_start_is_an_error_status_not_a_crash(effort):

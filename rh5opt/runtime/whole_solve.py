@@ -144,44 +144,38 @@ class NativeSolveOutcome:
 
 
 class NativeSolver:
-    """One C solver for ``problem`` with the given settings (box-FDDP if ``bounded``).
+    """One C solver for ``problem``: box-FDDP on the problem's control bounds (``box``), else
+    FDDP.
 
     Args:
-        problem: the :class:`NativeProblem`.
+        problem: the :class:`NativeProblem` (its ``nus``, ``bounded``, ``u_lb``, ``u_ub``
+            say the controls and bounds per running knot).
         settings: the solver's settings by ``rh5_settings`` field name (``alphas`` a
             sequence); missing ones take Crocoddyl's defaults (``rh5_settings_default``).
-        nus: controls per running knot (for packing).
-        bounded, u_lb, u_ub: box-FDDP's bounds per running knot (None: FDDP).
+        box: whether the bounds are used (box-FDDP); False: FDDP, the bounds ignored.
         log_capacity: iterations recorded; a solve with more re-creates the solver.
     """
 
-    def __init__(self, problem: NativeProblem, settings: dict, nus: Sequence[int],
-                 bounded: Sequence[bool] | None = None,
-                 u_lb: Sequence[np.ndarray | None] | None = None,
-                 u_ub: Sequence[np.ndarray | None] | None = None,
+    def __init__(self, problem: NativeProblem, settings: dict, *, box: bool = True,
                  log_capacity: int = 1000, library: RuntimeLibrary | None = None) -> None:
         self.library = library if library is not None else load_library()
         self.lib = self.library.kernels
         self._settings_dict = dict(settings)
+        self.box = bool(box)
         self._workspace: np.ndarray | None = None
         #: How many problems this solver was initialized for (1 + the retargets).
         self.initializations = 0
-        self.retarget(problem, nus, bounded, u_lb, u_ub, log_capacity=log_capacity)
+        self.retarget(problem, log_capacity=log_capacity)
 
-    def retarget(self, problem: NativeProblem, nus: Sequence[int],
-                 bounded: Sequence[bool] | None = None,
-                 u_lb: Sequence[np.ndarray | None] | None = None,
-                 u_ub: Sequence[np.ndarray | None] | None = None, *,
-                 log_capacity: int | None = None) -> None:
+    def retarget(self, problem: NativeProblem, *, log_capacity: int | None = None) -> None:
         """Make this solver one of another ``problem`` (same settings), in the same
         workspace where it is large enough (grown otherwise): a receding horizon moves from
         window to window without allocating (``rh5_solver_init`` costs a memset of the
         workspace, ~1 ms per 10 MB)."""
         self.problem = problem
-        self.nus = [int(n) for n in nus]
+        self.nus = [int(n) for n in problem.nus]
         self.offsets = np.concatenate([[0], np.cumsum(self.nus)]).astype(int)
         self.nu_total = int(self.offsets[-1])
-        self._bounds = (bounded, u_lb, u_ub)
         self.initializations += 1
         self._build(self.log_capacity if log_capacity is None else log_capacity)
 
@@ -198,8 +192,7 @@ class NativeSolver:
         params = [np.ascontiguousarray(r, dtype=float) for r in p.params]
         param_ptrs = np.array([_address(r) for r in params], dtype=np.uintp)
         x0 = np.ascontiguousarray(p.x0, dtype=float)
-        bounded, u_lb, u_ub = self._bounds
-        packed = None if bounded is None else pack_bounds(self.nus, bounded, u_lb, u_ub)
+        packed = pack_bounds(self.nus, p.bounded, p.u_lb, p.u_ub) if self.box else None
         keep += [structs, structure_of, params, param_ptrs, x0, packed]
         cp = _Problem(p.T, p.nx, p.ndx, len(p.structures), ctypes.addressof(structs),
                       _address(structure_of), _address(param_ptrs), _Function.of(p.integrate),

@@ -63,21 +63,16 @@ class NativeFDDP:
         self._left: dict = {}     # what the last solve left: "policy" and/or "K", read once
         self._reference = None    # the Python solver, should a C solve fail
 
-    def _bounds(self, view) -> tuple:
-        if self.settings.kind == "fddp":
-            return None, None, None
-        return view.bounded, view.u_lb, view.u_ub
-
     def _native_solver(self, max_iter: int):
         from rh5opt.runtime.whole_solve import NativeSolver
 
         view = self.problem.native()
         if self._solver is None:
-            self._solver = NativeSolver(view, self.settings.runtime_settings(), view.nus,
-                                        *self._bounds(view),
+            self._solver = NativeSolver(view, self.settings.runtime_settings(),
+                                        box=self.settings.kind != "fddp",
                                         log_capacity=max(int(max_iter), MIN_LOG))
         elif view is not self._view:
-            self._solver.retarget(view, view.nus, *self._bounds(view))
+            self._solver.retarget(view)
         self._view = view
         self.T = view.T
         return self._solver
