@@ -231,10 +231,10 @@ def test_when_the_error_summary_does_not_fit_either_the_run_ends_with_the_first_
     run = run_dir.RunDirectory(tmp_path / "out", "solve").start({"case": "x"})
     first = DiskFullError(errno.ENOSPC, "the disk is full while writing out/solution.npz", "x")
 
-    def full(path, text):
+    def full(path, value, **options):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr(run_dir, "write_text_atomic", full)
+    monkeypatch.setattr(run_dir, "write_json_atomic", full)
     with pytest.raises(DiskFullError) as caught:
         with run:
             raise first
