@@ -26,6 +26,13 @@ def _add_bench_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also time the exported C solver in DIR (rh5opt export-c CASE --out "
                              "DIR, then make -C DIR) beside the case it was exported from; "
                              "repeat for several cases")
+    parser.add_argument("--cold", action="store_true",
+                        help="time the cases' cold builds instead: knot functions built from an "
+                             "empty cache, per structure and stage (symbolic, codegen, compile, "
+                             "load); the native runtime, built once per machine, is not counted")
+    parser.add_argument("--command", action="store_true",
+                        help="with --cold: also time the whole `rh5opt solve CASE` (all outputs) "
+                             "in a fresh process with an empty cache")
     parser.add_argument("--mpc", action="store_true",
                         help="time the MPC's updates instead (rh5opt mpc in MuJoCo, 0.6 s horizon, one "
                              "thread): windows solved in C and by the Python loop, per-update solve "
@@ -39,6 +46,18 @@ def run_bench(args: argparse.Namespace) -> int:
 
     if args.repeats < 1:
         raise UsageError(f"--repeats must be ≥ 1, not {args.repeats}")
+    if args.command and not args.cold:
+        raise UsageError("--command goes with --cold")
+    if args.cold:
+        if "nodes" in args.what or args.exported or args.mpc or args.threads != 1:
+            raise UsageError("--cold times the builds of cases: drop nodes, --exported, --mpc "
+                             "and --threads")
+        for c in args.what:  # every case checked before the first build
+            bench.load_bench_case(c, args.variant)
+        print(bench.format_cold_table([bench.bench_cold(c, variant=args.variant,
+                                                        command=args.command)
+                                       for c in args.what]))
+        return 0
     if args.mpc:
         if "nodes" in args.what or args.exported or args.threads != 1 or args.variant is not None:
             raise UsageError("--mpc times the MPC updates of cases at one thread: drop nodes, "

@@ -15,11 +15,13 @@ from __future__ import annotations
 
 import os
 import sys
+import threading
 import time
 import warnings
 import weakref
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -54,6 +56,47 @@ class InterpreterFallbackWarning(CodegenWarning, FallbackWarning):
 
 class CacheRebuildWarning(CodegenWarning, FallbackWarning):
     """A cached library was corrupt or stale and is being rebuilt."""
+
+
+@dataclass(frozen=True)
+class StageTime:
+    """One timed step of turning a function into a loaded library (see :func:`stage_times`).
+
+    ``stage``: ``"codegen"`` (CasADi's C code generation), ``"compile"`` (the compiler
+    process, or the hard link of a library of the same code) or ``"load"``
+    (``casadi.external``); ``library``: the file name of the cache entry's library, the
+    same as ``library_path(f).name`` of the loaded function; ``seconds``: wall time.
+    Compiles run in parallel threads, so their seconds add up to more than the wall time.
+    """
+
+    stage: str
+    library: str
+    seconds: float
+
+
+_RECORDERS: list[list[StageTime]] = []
+_RECORDERS_LOCK = threading.Lock()
+
+
+@contextmanager
+def stage_times() -> Iterator[list[StageTime]]:
+    """Record every code generation, compilation and load of this process inside the block
+    (all threads) into the list it yields: what ``rh5opt bench --cold`` reports by stage."""
+    events: list[StageTime] = []
+    with _RECORDERS_LOCK:
+        _RECORDERS.append(events)
+    try:
+        yield events
+    finally:
+        with _RECORDERS_LOCK:
+            _RECORDERS.remove(events)
+
+
+def _record(stage: str, entry: CacheEntry, start: float) -> None:
+    seconds = time.perf_counter() - start
+    with _RECORDERS_LOCK:
+        for events in _RECORDERS:
+            events.append(StageTime(stage, entry.library.name, seconds))
 
 
 _FALLBACK_COST = (
@@ -296,10 +339,12 @@ def load_cached(name: str, user_key: str, signature: dict, *,
     with entry.locked():
         if entry.problem(signature) is not None:
             return None
+        start = time.perf_counter()
         try:
             loaded = casadi.external(name, str(entry.library))
         except RuntimeError:
             return None
+        _record("load", entry, start)
     if _signature(loaded) != signature:
         return None
     _LOADED[id(loaded)] = (weakref.ref(loaded), entry.library)
@@ -336,8 +381,11 @@ class _Job:
         flags: tuple[str, ...],
         directory: Path,
     ) -> _Job:
+        start = time.perf_counter()
         code = None if user_key is not None else _generate_c(f)
         entry = _entry(f.name(), user_key, code, cc, flags, directory)
+        if code is not None:
+            _record("codegen", entry, start)
         return cls(f, entry, cc, flags, user_key, code, _signature(f))
 
     def ensure_built(self, verbose: bool, force: bool = False) -> str | None:
@@ -358,10 +406,14 @@ class _Job:
         entry = self.entry
         entry.remove_leftovers()
         if self.code is None:
+            start = time.perf_counter()
             self.code = _generate_c(self.function)
+            _record("codegen", entry, start)
         write_atomic(entry.source, self.code)
         name = self.function.name()
+        start = time.perf_counter()
         if self.user_key is not None and not rebuilding and self._reuse_same_code():
+            _record("compile", entry, start)
             return
         if verbose:
             verb = "rebuilding" if rebuilding else "compiling"
@@ -379,6 +431,7 @@ class _Job:
             temporary.unlink(missing_ok=True)
             raise
         seconds = time.perf_counter() - start
+        _record("compile", entry, start)
         entry.write_metadata(
             {
                 "format": CACHE_FORMAT,
@@ -460,6 +513,12 @@ class _Job:
         same path, even if the file has since been replaced. So after replacing a library
         that this process may have loaded, load it through a new hard link of the new file.
         """
+        start = time.perf_counter()
+        loaded = self._external(fresh_path)
+        _record("load", self.entry, start)
+        return loaded
+
+    def _external(self, fresh_path: bool) -> casadi.Function:
         library = self.entry.library
         if not fresh_path:
             loaded = casadi.external(self.function.name(), str(library))

@@ -482,3 +482,160 @@ def format_mpc_table(rows: list[MPCBench]) -> str:
     lines.append("one thread; horizon 0.6 s, one box-FDDP iteration per update, delay fixed at one "
                  "update period; ratio: the C path's median over the Python loop's")
     return "\n".join(lines)
+
+
+# --- cold builds ------------------------------------------------------------------------------
+
+#: The stages of a cold build, in order, as ``rh5opt bench --cold`` reports them.
+COLD_STAGES = ("symbolic", "codegen", "compile", "load")
+
+
+@dataclass
+class ColdStructure:
+    """One knot structure's cold build: seconds per stage (:data:`COLD_STAGES`; ``compile``
+    and ``codegen`` summed over its two functions, which compile in parallel threads)."""
+
+    label: str
+    knots: int
+    instructions: int
+    seconds: dict
+
+
+@dataclass
+class ColdBench:
+    """A case's knot functions built from an empty cache.
+
+    ``build_s``: wall time of the whole build (the symbolic stage, then
+    :class:`~rh5opt.compiled.CompiledProblem`, which generates, compiles and loads);
+    ``other_s``: what of it no stage accounts for (keys, records, maps; compiles in
+    parallel make it negative); ``command_s``: wall time of ``rh5opt solve CASE`` with all
+    outputs run with an empty cache in a fresh process (None unless asked for);
+    ``tiers``: what each library was built with (flags), by library file.
+    """
+
+    case: str
+    structures: list[ColdStructure]
+    build_s: float
+    command_s: float | None
+    tiers: dict
+
+
+def _runtime_into(cache: Path) -> None:
+    """Give the empty cache ``cache`` this machine's native runtime (built once per machine,
+    in the usual cache, and not counted against a case): a copy of its cache entries. Call
+    with the usual ``$RH5OPT_CACHE_DIR`` in place."""
+    import shutil
+
+    from rh5opt.codegen.cache import usable_cache_dir
+    from rh5opt.runtime import load_library
+
+    load_library()  # built into the usual cache if this machine has none yet
+    source = usable_cache_dir() / "runtime"
+    cache.mkdir(parents=True, exist_ok=True)
+    if source.is_dir():
+        shutil.copytree(source, cache / "runtime", dirs_exist_ok=True)
+
+
+def bench_cold(case_name: str, *, variant: str | None = None, command: bool = False) -> ColdBench:
+    """Build ``case_name``'s knot functions from an empty cache (a temporary
+    ``$RH5OPT_CACHE_DIR``), timing each structure's stages (:data:`COLD_STAGES`); with
+    ``command``, also time ``rh5opt solve`` (all outputs) in a fresh process on another
+    empty cache. The native runtime is copied into each empty cache, not built: it is
+    built once per machine and is not a case's cost."""
+    import shutil
+    import subprocess
+    import sys
+    import tempfile
+
+    from rh5opt.codegen.build import library_path, stage_times
+    from rh5opt.codegen.cache import CACHE_DIR_ENV
+    from rh5opt.compiled.description import distinct_structures
+
+    case = load_bench_case(case_name, variant)
+    previous = os.environ.get(CACHE_DIR_ENV)
+    tmp = Path(tempfile.mkdtemp(prefix="rh5opt-cold-"))
+    try:
+        _runtime_into(tmp / "stages")
+        _runtime_into(tmp / "command")
+        os.environ[CACHE_DIR_ENV] = str(tmp / "stages")
+        problem = case.build()
+        structures, knots_of = distinct_structures(problem)
+        t0 = time.perf_counter()
+        symbolic = []
+        for s in structures:
+            t = time.perf_counter()
+            s.functions()
+            symbolic.append(time.perf_counter() - t)
+        with stage_times() as events:
+            evaluator = CompiledProblem(problem, verbose=False)
+        build = time.perf_counter() - t0
+        rows, tiers = [], {}
+        for s, ids, sym, group in zip(structures, knots_of, symbolic, evaluator.groups):
+            F = group.functions
+            libraries = {library_path(F.calc).name, library_path(F.diff).name}
+            seconds = {"symbolic": sym, **{stage: sum(e.seconds for e in events
+                                                      if e.stage == stage and e.library in libraries)
+                                           for stage in COLD_STAGES[1:]}}
+            label = f"{s.kind} " + ("+".join(c.name for c in s.contacts) or "no contact")
+            sym_f = s.functions()
+            rows.append(ColdStructure(label, len(ids), sym_f.calc.n_instructions()
+                                      + sym_f.diff.n_instructions(), seconds))
+            tiers.update({lib: _library_flags(lib) for lib in libraries})
+        command_s = None
+        if command:
+            env = {**os.environ, CACHE_DIR_ENV: str(tmp / "command")}
+            cmd = [sys.executable, "-m", "rh5opt.cli", "solve", case_name, "--quiet",
+                   "--out", str(tmp / "out")] + ([] if variant is None else
+                                                  ["--set", f"robot.variant={variant}"])
+            t = time.perf_counter()
+            proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+            command_s = time.perf_counter() - t
+            if proc.returncode not in (0, 1):  # 1: solved, not converged
+                raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stderr[-2000:]}")
+        return ColdBench(case.name + ("" if variant is None else f" ({variant})"), rows, build,
+                         command_s, tiers)
+    finally:
+        if previous is None:
+            os.environ.pop(CACHE_DIR_ENV, None)
+        else:
+            os.environ[CACHE_DIR_ENV] = previous
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _library_flags(library: str) -> str:
+    """The optimization flags a library of the (current) cache was built with, from its sidecar."""
+    import json
+
+    from rh5opt.codegen.cache import library_dir
+
+    try:
+        meta = json.loads((library_dir() / library).with_suffix(".json").read_text())
+    except (OSError, ValueError):
+        return "?"
+    return " ".join(f for f in meta.get("flags", []) if f.startswith(("-O", "-m")))
+
+
+def format_cold_table(rows: list[ColdBench]) -> str:
+    """Per case, one line per knot structure with its seconds per stage, then the case's
+    sums, the build's wall time and (if measured) the whole command's."""
+    head = (f"{'case':<14}{'structure':<34}{'knots':>6}{'SX instr':>10}"
+            + "".join(f"{s + ' s':>11}" for s in COLD_STAGES) + f"{'wall s':>9}{'command s':>11}")
+    lines = [head]
+    for b in rows:
+        for r in b.structures:
+            lines.append(f"{b.case:<14}{r.label[:33]:<34}{r.knots:>6}{r.instructions:>10}"
+                         + "".join(f"{r.seconds[s]:>11.2f}" for s in COLD_STAGES))
+        totals = {s: sum(r.seconds[s] for r in b.structures) for s in COLD_STAGES}
+        command = "" if b.command_s is None else f"{b.command_s:>11.1f}"
+        lines.append(f"{b.case:<14}{'total':<34}{sum(r.knots for r in b.structures):>6}"
+                     f"{sum(r.instructions for r in b.structures):>10}"
+                     + "".join(f"{totals[s]:>11.2f}" for s in COLD_STAGES)
+                     + f"{b.build_s:>9.1f}{command}")
+        flags = sorted(set(b.tiers.values()))
+        lines.append(f"{'':<14}libraries built with: {'; '.join(flags)}")
+    lines.append("(empty cache per case; the native runtime is built once per machine and copied "
+                 "in, not counted; codegen/compile/load are summed over a structure's functions, "
+                 "which compile in parallel (one compiler per core), so they add up to more than "
+                 "the wall time; wall = symbolic + generate + compile + load of the case; command = "
+                 "`rh5opt solve CASE` with all outputs, fresh process, empty cache)")
+    return "\n".join(lines)
