@@ -9,6 +9,22 @@ the GIL while the compiler is a separate process:
    process per function, as many at once as there are cores;
 3. in the calling thread, each library is loaded with ``casadi.external``. A cached
    library that passes its checksum but still fails to load is rebuilt once.
+
+**Tiers.** A caller that passes ``fast_flags`` (the knot structures do, with
+:data:`~rh5opt.codegen.compiler.FAST_FLAGS`, ``-O0``) gets a *tiered* build: a function
+whose optimized library (``flags``) is not cached is compiled with ``fast_flags`` at once
+(about 3x cheaper, code ~3x slower) and used, while one background process
+(:mod:`rh5opt.codegen.background`, niced, one compiler at a time) compiles the optimized
+library from the same C code for later runs. Each tier is its own cache entry, keyed by its
+flags like any other (a fast-tier library is never served for the optimized key, nor the
+other way round); a later run loads the optimized library where it is complete and the
+fast one while it is being built (it does not wait for the background's lock). The
+background build installs its library as every build does: under the entry's lock, into a
+temporary file moved into place, the sidecar last, so an interrupted or crashed build leaves
+no half library and two processes never build one entry at once.
+``$RH5OPT_COMPILE_TIER`` chooses: ``tiered`` (default), ``optimized`` (compile the
+optimized library at once, as without ``fast_flags``) or ``fast`` (the fast tier and no
+background build: throwaway caches, measurements of what a first run waits for).
 """
 
 from __future__ import annotations
@@ -30,6 +46,7 @@ import casadi
 from rh5opt.codegen.cache import (
     CACHE_FORMAT,
     CacheEntry,
+    LockBusy,
     compute_key,
     file_sha256,
     library_dir,
@@ -99,6 +116,19 @@ def _record(stage: str, entry: CacheEntry, start: float) -> None:
             events.append(StageTime(stage, entry.library.name, seconds))
 
 
+TIER_ENV = "RH5OPT_COMPILE_TIER"
+#: The values of ``$RH5OPT_COMPILE_TIER`` (see the module docstring), the first the default.
+TIERS = ("tiered", "optimized", "fast")
+
+
+def compile_tier() -> str:
+    """``$RH5OPT_COMPILE_TIER`` (default ``tiered``); ValueError naming the valid values."""
+    tier = os.environ.get(TIER_ENV, "").strip().lower() or TIERS[0]
+    if tier not in TIERS:
+        raise ValueError(f"{TIER_ENV}={os.environ[TIER_ENV]!r} is not one of {', '.join(TIERS)}")
+    return tier
+
+
 _FALLBACK_COST = (
     "CasADi's interpreter (the SX virtual machine) is used instead of compiled C, which "
     "makes every evaluation about 10x slower (measured on knot Jacobians of 10^4-10^5 "
@@ -114,6 +144,7 @@ def compile_function(
     key: str | None = None,
     densify: bool = True,
     verbose: bool = True,
+    fast_flags: Sequence[str] | None = None,
 ) -> casadi.Function:
     """Return a compiled equivalent of ``function``, built once and then read from the cache.
 
@@ -141,12 +172,16 @@ def compile_function(
         zeros), so that results map one-to-one onto dense numpy arrays.
     verbose:
         print a line to stderr when a library is compiled (not on cache hits).
+    fast_flags:
+        flags of a fast first tier (see the module docstring): where the library of
+        ``flags`` is not cached, one with these is compiled and returned at once and the
+        one of ``flags`` built in the background. None: no tiers.
 
     Without a usable compiler, or with ``RH5OPT_NO_COMPILE=1``, this warns
     (InterpreterFallbackWarning) and returns the (densified) function itself, which
     CasADi then interprets.
     """
-    return _compile_all([function], flags, compiler, [key], densify, verbose, None)[0]
+    return _compile_all([function], flags, compiler, [key], densify, verbose, None, fast_flags)[0]
 
 
 def compile_functions(
@@ -158,14 +193,17 @@ def compile_functions(
     densify: bool = True,
     verbose: bool = True,
     max_workers: int | None = None,
+    fast_flags: Sequence[str] | None = None,
 ) -> list[casadi.Function]:
     """``compile_function`` for several functions, running the compilers in parallel.
 
     ``keys``, if given, has one optional caller key per function. ``max_workers`` bounds
     the number of simultaneous compiler processes (default: the number of cores).
+    ``fast_flags``: a fast first tier, as for :func:`compile_function`.
     Returns the compiled functions in the order given.
     """
-    return _compile_all(functions, flags, compiler, keys, densify, verbose, max_workers)
+    return _compile_all(functions, flags, compiler, keys, densify, verbose, max_workers,
+                        fast_flags)
 
 
 def _compile_all(
@@ -176,6 +214,7 @@ def _compile_all(
     densify: bool,
     verbose: bool,
     max_workers: int | None,
+    fast_flags: Sequence[str] | None = None,
 ) -> list[casadi.Function]:
     # Warnings use stacklevel=3 (here) or 5 (in _warn_rebuilt) to point at the user's call
     # of compile_function(s), both of which call this function directly.
@@ -188,6 +227,8 @@ def _compile_all(
     elif len(keys) != len(functions):
         raise ValueError(f"got {len(keys)} keys for {len(functions)} functions")
     opt_flags = _check_flags(DEFAULT_FLAGS if flags is None else flags)
+    tier = "optimized" if fast_flags is None else compile_tier()
+    fast = None if fast_flags is None else _check_flags(fast_flags)
 
     prepared = [f if _is_external(f) else _prepare(f, densify) for f in functions]
     todo = [i for i, f in enumerate(prepared) if not _is_external(f)]
@@ -211,11 +252,26 @@ def _compile_all(
     for i in todo:
         job = _Job.plan(prepared[i], keys[i], cc, opt_flags, directory)
         jobs[i] = unique.setdefault(job.entry.key, job)
+    later: list[tuple[_Job, _Job]] = []  # (optimized job, its fast stand-in) to build later
+    if tier != "optimized" and opt_flags != fast:
+        stand_in: dict[str, _Job] = {}
+        for key, job in unique.items():
+            state = job.peek()
+            if state is None:
+                continue  # the optimized library is there
+            stand_in[key] = job.with_flags(fast)
+            if tier == "tiered" and state != "busy":
+                later.append((job, stand_in[key]))
+        unique = {key: stand_in.get(key, job) for key, job in unique.items()}
+        jobs = {i: stand_in.get(job.entry.key, job) for i, job in jobs.items()}
     _build_all(list(unique.values()), verbose, max_workers)
 
     results = list(prepared)
     for i, job in jobs.items():
         results[i] = job.load(verbose)
+    if later:
+        start_background_builds([(job, fast_job.source_code()) for job, fast_job in later],
+                                verbose)
     return results
 
 
@@ -321,7 +377,9 @@ def _link_library(source: CacheEntry, target: CacheEntry, changes: dict) -> bool
 
 def load_cached(name: str, user_key: str, signature: dict, *,
                 flags: Sequence[str] | None = None,
-                compiler: str | None = None) -> casadi.Function | None:
+                compiler: str | None = None,
+                fast_flags: Sequence[str] | None = None,
+                verbose: bool = True) -> casadi.Function | None:
     """The library that ``compile_function(f, key=user_key, flags=flags)`` built for a
     function ``f`` named ``name``, loaded without ``f`` itself; None if there is no valid
     one (none yet, no compiler, corrupt, stale, or it does not load).
@@ -330,21 +388,56 @@ def load_cached(name: str, user_key: str, signature: dict, *,
     ``"signature"``; see :func:`function_signature`); the loaded library must agree with it.
     This is how a caller that keys its functions itself (e.g. by the description they are
     built from) skips building them: a None means build ``f`` and call ``compile_function``.
+
+    With ``fast_flags`` (tiers, see the module docstring; ``compile_function`` takes the same
+    ones), a missing or busy optimized library is stood in for by the fast tier's, if that
+    one is cached; then, unless the optimized library is being built already, its build
+    starts in the background from the fast tier's C code (``verbose``: a line on stderr).
     """
     cc, _ = find_compiler(compiler)
     if cc is None:
         return None
     opt_flags = _check_flags(DEFAULT_FLAGS if flags is None else flags)
+    tier = "optimized" if fast_flags is None else compile_tier()
     entry = _entry(name, user_key, None, cc, opt_flags, library_dir())
-    with entry.locked():
-        if entry.problem(signature) is not None:
-            return None
-        start = time.perf_counter()
+    if tier == "optimized":
+        return _load_entry(entry, name, signature)
+    try:
+        with entry.locked(wait=False):
+            if entry.problem(signature) is None:
+                return _load_entry(entry, name, signature, locked=True)
+        busy = False
+    except LockBusy:
+        busy = True
+    fast = _check_flags(fast_flags)
+    stand_in = _entry(name, user_key, None, cc, fast, library_dir())
+    loaded = _load_entry(stand_in, name, signature)
+    if loaded is not None and tier == "tiered" and not busy:
+        job = _Job(loaded, entry, cc, opt_flags, user_key, None, signature)
         try:
-            loaded = casadi.external(name, str(entry.library))
-        except RuntimeError:
-            return None
-        _record("load", entry, start)
+            code = stand_in.source.read_text()
+        except OSError:
+            code = None  # no C code kept: the next miss of the structure rebuilds it
+        if code is not None:
+            start_background_builds([(job, code)], verbose)
+    return loaded
+
+
+def _load_entry(entry: CacheEntry, name: str, signature: dict, *,
+                locked: bool = False) -> casadi.Function | None:
+    """``casadi.external`` of a valid cached library of ``entry`` (checked under its lock
+    unless the caller holds it), or None."""
+    if not locked:
+        with entry.locked():
+            return _load_entry(entry, name, signature, locked=True)
+    if entry.problem(signature) is not None:
+        return None
+    start = time.perf_counter()
+    try:
+        loaded = casadi.external(name, str(entry.library))
+    except RuntimeError:
+        return None
+    _record("load", entry, start)
     if _signature(loaded) != signature:
         return None
     _LOADED[id(loaded)] = (weakref.ref(loaded), entry.library)
@@ -387,6 +480,31 @@ class _Job:
         if code is not None:
             _record("codegen", entry, start)
         return cls(f, entry, cc, flags, user_key, code, _signature(f))
+
+    def with_flags(self, flags: tuple[str, ...]) -> _Job:
+        """The same function and C code, as another tier's job (its own cache entry)."""
+        entry = _entry(self.function.name(), self.user_key, self.code, self.compiler, flags,
+                       self.entry.directory)
+        return _Job(self.function, entry, self.compiler, flags, self.user_key, self.code,
+                    self.signature)
+
+    def peek(self) -> str | None:
+        """Without waiting: None if a valid library is cached, ``"busy"`` if someone holds
+        the entry's lock (building it), else why there is none ("" for not yet)."""
+        try:
+            with self.entry.locked(wait=False):
+                return self.entry.problem(self.signature)
+        except LockBusy:
+            return "busy"
+
+    def source_code(self) -> str | None:
+        """This job's C code: generated (or built) here, else the cached entry's copy."""
+        if self.code is None:
+            try:
+                self.code = self.entry.source.read_text()
+            except OSError:
+                return None
+        return self.code
 
     def ensure_built(self, verbose: bool, force: bool = False) -> str | None:
         """Under the entry's lock, build unless a valid library is already cached.
@@ -436,12 +554,7 @@ class _Job:
             {
                 "format": CACHE_FORMAT,
                 "key": entry.key,
-                "name": name,
-                "user_key": self.user_key,
-                "code_sha256": text_sha256(self.code),
-                "compiler": self.compiler.identity,
-                "flags": [*self.flags, *REQUIRED_FLAGS],
-                "casadi": casadi.__version__,
+                **self.build_fields(self.code),
                 "signature": self.signature,
                 "library_bytes": entry.library.stat().st_size,
                 "library_sha256": file_sha256(entry.library),
@@ -455,10 +568,17 @@ class _Job:
             self._publish_code_twin()
         if verbose:
             print(
-                f"rh5opt: compiled knot function {name!r} in {seconds:.1f} s",
+                f"rh5opt: compiled knot function {name!r} in {seconds:.1f} s "
+                f"({' '.join(self.flags) or 'no flags'})",
                 file=sys.stderr,
                 flush=True,
             )
+
+    def build_fields(self, code: str) -> dict:
+        """What the sidecar records of how the library is built from ``code``."""
+        return {"name": self.function.name(), "user_key": self.user_key,
+                "code_sha256": text_sha256(code), "compiler": self.compiler.identity,
+                "flags": [*self.flags, *REQUIRED_FLAGS], "casadi": casadi.__version__}
 
     def _twin(self) -> CacheEntry:
         """The code-keyed entry of this job's C code (the same as ``entry`` without a
@@ -582,3 +702,59 @@ def _build_all(jobs: list[_Job], verbose: bool, max_workers: int | None) -> None
         pool.shutdown()
     for job, problem in zip(jobs, problems):
         _warn_rebuilt(job, problem)
+
+
+#: The background builds this process started (:func:`start_background_builds`).
+_BACKGROUND: list = []
+
+
+def start_background_builds(work: Sequence[tuple[_Job, str | None]], verbose: bool) -> None:
+    """Compile each ``(job, C code)`` into the job's cache entry in one background process
+    (:mod:`rh5opt.codegen.background`: niced, one compiler at a time, each entry under its
+    lock and installed atomically), which outlives this one if it has to; its output goes to
+    ``background.log`` in the cache directory. Jobs without code are skipped."""
+    import json
+    import subprocess
+
+    specs = []
+    for job, code in work:
+        if code is None:
+            continue
+        specs.append({"name": job.entry.name, "key": job.entry.key,
+                      "directory": str(job.entry.directory), "code": code,
+                      "command": list(job.compiler.command), "identity": job.compiler.identity,
+                      "flags": list(job.flags), "signature": job.signature,
+                      "metadata": {**job.build_fields(code), "tier": "background"}})
+    if not specs:
+        return
+    directory = Path(specs[0]["directory"])
+    log_path = directory / "background.log"
+    with open(log_path, "ab") as log:
+        process = subprocess.Popen(
+            [sys.executable, "-m", "rh5opt.codegen.background"], stdin=subprocess.PIPE,
+            stdout=log, stderr=log, start_new_session=True)  # a Ctrl-C here does not stop it
+    _BACKGROUND.append(process)
+    assert process.stdin is not None
+    try:
+        process.stdin.write(json.dumps({"jobs": specs}).encode())
+    finally:
+        process.stdin.close()
+    if verbose:
+        flags = " ".join(specs[0]["flags"])
+        print(f"rh5opt: {len(specs)} knot function(s) run at the fast tier for now; their "
+              f"optimized libraries ({flags}) build in the background (pid {process.pid}, log "
+              f"{log_path}) for later runs", file=sys.stderr, flush=True)
+
+
+def background_processes() -> list:
+    """The background builds this process started and has not waited for
+    (``subprocess.Popen`` objects)."""
+    return list(_BACKGROUND)
+
+
+def wait_for_background_builds() -> list[int]:
+    """Wait for the background builds this process started; their exit codes (0: every
+    library built or found built). For tests and benchmarks: a run never has to wait."""
+    codes = [process.wait() for process in _BACKGROUND]
+    _BACKGROUND.clear()
+    return codes

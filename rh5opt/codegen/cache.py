@@ -210,13 +210,21 @@ def write_atomic(path: Path, data: bytes | str) -> None:
         raise
 
 
+class LockBusy(Exception):
+    """A lock asked for without waiting is held by someone else (:func:`file_lock`)."""
+
+
 @contextmanager
-def file_lock(path: Path) -> Iterator[None]:
+def file_lock(path: Path, *, wait: bool = True) -> Iterator[None]:
     """Hold an exclusive ``flock`` on the (empty) file ``path``, created if missing; the
-    kernel drops it if the process dies."""
+    kernel drops it if the process dies. With ``wait=False``, raise :class:`LockBusy` at
+    once instead of waiting for another holder."""
     with open(path, "a+b") as fh:
         if fcntl is not None:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+            try:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+            except BlockingIOError:
+                raise LockBusy(str(path)) from None
         try:
             yield
         finally:
@@ -278,9 +286,10 @@ class CacheEntry:
         for leftover in self.directory.glob(f".{self.stem}.*.part"):
             _unlink_quietly(leftover)
 
-    def locked(self) -> AbstractContextManager[None]:
-        """Hold an exclusive lock on this entry (threads and processes alike)."""
-        return file_lock(self.lock_file)
+    def locked(self, *, wait: bool = True) -> AbstractContextManager[None]:
+        """Hold an exclusive lock on this entry (threads and processes alike); ``wait=False``:
+        raise :class:`LockBusy` if someone holds it (e.g. a background build)."""
+        return file_lock(self.lock_file, wait=wait)
 
     def read_metadata(self) -> dict | None:
         """The sidecar as a dict, or None if it is missing or unreadable."""

@@ -44,6 +44,27 @@ NO_COMPILE_ENV = "RH5OPT_NO_COMPILE"
 #: sharing the cache; pass it explicitly if wanted.
 DEFAULT_FLAGS: tuple[str, ...] = ("-O1",)
 
+#: The fast first tier of a tiered build (see ``rh5opt.codegen.build``): a library that is
+#: needed now and missing is compiled with these flags at once, and the optimized one builds
+#: in the background for later runs. Measured with gcc 12 on a W2 impulse knot's derivative
+#: function (18 117 instructions; user CPU seconds, the 2-core machine shared):
+#:
+#: ======================  =======  =====================================================
+#: flags                   compile
+#: ======================  =======  =====================================================
+#: -O0                     1.63 s   3.0x cheaper than the knots' -O1 -march=native
+#: -O0 -fno-asynchronous-  1.76 s   (within the noise: the unwind tables cost nothing)
+#: unwind-tables
+#: -Og                     2.54 s
+#: -O1 -march=native       4.86 s   the knots' optimized tier
+#: ======================  =======  =====================================================
+#:
+#: (the largest W2 function, 38 993 instructions: 3.5 s at -O0, 8.2 s at -O1 -march=native.)
+#: -O0 runs the knots ~3x slower (the table at DEFAULT_FLAGS), which a first solve of a few
+#: hundred milliseconds pays once. No -march here: the fast tier never outlives its optimized
+#: twin, and portable code keeps its key independent of the CPU.
+FAST_FLAGS: tuple[str, ...] = ("-O0",)
+
 #: Always appended: what makes the output a loadable shared library. -pthread because
 #: CasADi generates POSIX-thread code for maps with parallelization="thread".
 REQUIRED_FLAGS: tuple[str, ...] = ("-fPIC", "-shared", "-pthread")

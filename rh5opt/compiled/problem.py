@@ -28,6 +28,7 @@ import numpy as np
 import pinocchio as pin
 
 from rh5opt.codegen import CompiledFunction
+from rh5opt.codegen.compiler import FAST_FLAGS
 from rh5opt.compiled.description import ProblemDescription, describe, distinct_structures
 from rh5opt.knots import KnotFunctions, KnotModel, knot_derivatives
 from rh5opt.knots.compiled import compile_structures, knot_flags
@@ -90,7 +91,10 @@ class CompiledProblem:
         t0 = time.perf_counter()
         structures, _ = distinct_structures(problem)
         # a structure seen before is loaded by its description's key, without a build
-        compiled = compile_structures(structures, flags=knot_flags(), verbose=verbose)
+        # a structure not built before runs at the fast tier (-O0) while its optimized
+        # libraries build in the background (rh5opt.codegen.build: "Tiers")
+        compiled = compile_structures(structures, flags=knot_flags(), verbose=verbose,
+                                      fast_flags=FAST_FLAGS)
         self.description: ProblemDescription = describe(problem)
         d = self.description
         self.x0 = d.x0.copy()

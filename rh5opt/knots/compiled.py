@@ -226,13 +226,15 @@ def _write_record(key: str, F: KnotFunctions, signatures: dict) -> None:
         write_atomic(path, json.dumps(record, indent=1) + "\n")
 
 
-def _from_record(record: dict, flags: Sequence[str]) -> KnotFunctions | None:
+def _from_record(record: dict, flags: Sequence[str], fast_flags: Sequence[str] | None = None,
+                 verbose: bool = True) -> KnotFunctions | None:
     """The structure's functions from its record and cached libraries, or None."""
     try:
         loaded = {}
         for which in ("calc", "diff"):
             spec = record["functions"][which]
-            f = load_cached(spec["name"], _function_key(record["key"], which), spec, flags=flags)
+            f = load_cached(spec["name"], _function_key(record["key"], which), spec, flags=flags,
+                            fast_flags=fast_flags, verbose=verbose)
             if f is None:
                 return None
             loaded[which] = f
@@ -247,13 +249,16 @@ def _from_record(record: dict, flags: Sequence[str]) -> KnotFunctions | None:
 
 
 def compile_structures(structures: Sequence[KnotModel], *, flags: Sequence[str],
-                       verbose: bool = True) -> list[KnotFunctions]:
+                       verbose: bool = True,
+                       fast_flags: Sequence[str] | None = None) -> list[KnotFunctions]:
     """Compiled functions of each structure, loaded by structure key where seen before.
 
     Returns one :class:`KnotFunctions` per structure whose ``calc``/``diff`` are compiled
     (or, without a compiler, CasADi's interpreter with the usual warning). A structure
     loaded from the cache gets its parameter layout (:meth:`KnotModel.use_compiled`) and is
-    never built; the others are built, compiled together and recorded.
+    never built; the others are built, compiled together and recorded. ``fast_flags``: a
+    fast first tier (:mod:`rh5opt.codegen.build`), used where the libraries of ``flags`` are
+    not built yet.
     """
     out: list[KnotFunctions | None] = [None] * len(structures)
     keys: list[str | None] = [None] * len(structures)
@@ -267,7 +272,7 @@ def compile_structures(structures: Sequence[KnotModel], *, flags: Sequence[str],
             continue
         record = _read_record(keys[i])
         if record is not None:
-            F = _from_record(record, flags)
+            F = _from_record(record, flags, fast_flags, verbose)
             if F is not None:
                 s.use_compiled(F)
                 out[i] = F
@@ -280,7 +285,8 @@ def compile_structures(structures: Sequence[KnotModel], *, flags: Sequence[str],
         functions += [F.calc, F.diff]
         fkeys += [None, None] if keys[i] is None else [_function_key(keys[i], "calc"),
                                                         _function_key(keys[i], "diff")]
-    compiled = compile_functions(functions, flags=flags, keys=fkeys, verbose=verbose)
+    compiled = compile_functions(functions, flags=flags, keys=fkeys, verbose=verbose,
+                                 fast_flags=fast_flags)
     for j, (i, F) in enumerate(zip(todo, symbolic)):
         calc, diff = compiled[2 * j:2 * j + 2]
         out[i] = dataclasses.replace(F, calc=calc, diff=diff)

@@ -520,7 +520,7 @@ class ColdBench:
     tiers: dict
 
 
-def _runtime_into(cache: Path) -> None:
+def seed_runtime(cache: Path) -> None:
     """Give the empty cache ``cache`` this machine's native runtime (built once per machine,
     in the usual cache, and not counted against a case): a copy of its cache entries. Call
     with the usual ``$RH5OPT_CACHE_DIR`` in place."""
@@ -547,16 +547,20 @@ def bench_cold(case_name: str, *, variant: str | None = None, command: bool = Fa
     import sys
     import tempfile
 
-    from rh5opt.codegen.build import library_path, stage_times
+    from rh5opt.codegen.build import TIER_ENV, library_path, stage_times
     from rh5opt.codegen.cache import CACHE_DIR_ENV
     from rh5opt.compiled.description import distinct_structures
 
     case = load_bench_case(case_name, variant)
     previous = os.environ.get(CACHE_DIR_ENV)
+    previous_tier = os.environ.get(TIER_ENV)
+    # What a first run waits for is the fast tier; its background build of the optimized
+    # libraries (niced, for later runs) is left out: it would outlive the throwaway cache.
+    os.environ[TIER_ENV] = "fast" if previous_tier in (None, "", "tiered") else previous_tier
     tmp = Path(tempfile.mkdtemp(prefix="rh5opt-cold-"))
     try:
-        _runtime_into(tmp / "stages")
-        _runtime_into(tmp / "command")
+        seed_runtime(tmp / "stages")
+        seed_runtime(tmp / "command")
         os.environ[CACHE_DIR_ENV] = str(tmp / "stages")
         problem = case.build()
         structures, knots_of = distinct_structures(problem)
@@ -595,10 +599,11 @@ def bench_cold(case_name: str, *, variant: str | None = None, command: bool = Fa
         return ColdBench(case.name + ("" if variant is None else f" ({variant})"), rows, build,
                          command_s, tiers)
     finally:
-        if previous is None:
-            os.environ.pop(CACHE_DIR_ENV, None)
-        else:
-            os.environ[CACHE_DIR_ENV] = previous
+        for name, value in ((CACHE_DIR_ENV, previous), (TIER_ENV, previous_tier)):
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
         shutil.rmtree(tmp, ignore_errors=True)
 
 
@@ -633,7 +638,9 @@ def format_cold_table(rows: list[ColdBench]) -> str:
                      + f"{b.build_s:>9.1f}{command}")
         flags = sorted(set(b.tiers.values()))
         lines.append(f"{'':<14}libraries built with: {'; '.join(flags)}")
-    lines.append("(empty cache per case; the native runtime is built once per machine and copied "
+    lines.append("(empty cache per case; the knot functions at the tier a first run uses "
+                 "($RH5OPT_COMPILE_TIER: tiered = fast, without the background build of the "
+                 "optimized ones); the native runtime is built once per machine and copied "
                  "in, not counted; codegen/compile/load are summed over a structure's functions, "
                  "which compile in parallel (one compiler per core), so they add up to more than "
                  "the wall time; wall = symbolic + generate + compile + load of the case; command = "

@@ -1,0 +1,61 @@
+"""``python -m rh5opt.codegen.background``: build optimized libraries behind a fast tier.
+
+Started by :func:`rh5opt.codegen.build.start_background_builds`, which writes the work to
+this process's standard input as JSON: ``{"jobs": [...]}``, each job naming its cache entry
+(``name``, ``key``, ``directory``), the C ``code``, the compiler (``command``, ``identity``),
+the ``flags``, the function's ``signature`` and the sidecar's build fields (``metadata``).
+
+The process lowers its priority (``nice`` 19: a foreground solve or compile on the same
+cores keeps them) and builds one entry at a time with
+:func:`rh5opt.codegen.cache.build_library`: under the entry's lock (so it waits for, or is
+waited for by, any other builder of it, and skips an entry someone completed meanwhile),
+compiled into a temporary file moved into place, the sidecar written last. Killed at any
+point, it leaves no half library (see :mod:`rh5opt.codegen.cache`). One line per entry goes
+to standard output (the cache's ``background.log``); the exit status is 1 if any build
+failed, else 0.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from rh5opt.codegen.cache import CacheEntry, build_library
+from rh5opt.codegen.compiler import Compiler
+
+
+def run(jobs: list[dict]) -> int:
+    """Build every job (see the module docstring); 0 if all are built or were already."""
+    failed = 0
+    for job in jobs:
+        entry = CacheEntry(name=job["name"], key=job["key"], directory=Path(job["directory"]))
+        compiler = Compiler(command=tuple(job["command"]), identity=job["identity"])
+        flags = tuple(job["flags"])
+        stamp = time.strftime("%Y-%m-%dT%H:%M:%S")
+        try:
+            seconds = build_library(entry, source=job["code"],
+                                    build=lambda src, out: compiler.build(src, out, flags),
+                                    signature=job["signature"], metadata=job["metadata"])
+        except Exception as exc:  # one failed entry does not stop the others
+            failed += 1
+            print(f"{stamp} pid {os.getpid()}: {entry.stem} ({' '.join(flags)}) failed: {exc}",
+                  flush=True)
+            continue
+        what = "was built already" if seconds is None else f"built in {seconds:.1f} s"
+        print(f"{stamp} pid {os.getpid()}: {entry.stem} ({' '.join(flags)}) {what}", flush=True)
+    return 1 if failed else 0
+
+
+def main() -> int:
+    try:
+        os.nice(19)
+    except (AttributeError, OSError):  # pragma: no cover - no nice on this platform
+        pass
+    return run(json.loads(sys.stdin.read())["jobs"])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,159 @@
+"""Tiered compilation (rh5opt.codegen.build, "Tiers"): a missing optimized library is stood
+in for by a fast-tier (-O0) one at once while the optimized one builds in the background.
+
+What is held: each tier is its own cache entry (never served for the other's key); the
+background build installs the optimized library for the next call; a busy optimized entry
+(someone building it) is not waited for; a background build killed mid-compile leaves no
+library, only temporaries the next build removes; and on the tiny biped the fast tier and
+the optimized libraries give the same iterations and costs (1e-12, relative).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import stat
+from pathlib import Path
+
+import casadi
+import numpy as np
+import pytest
+
+from rh5opt.case.schema import load_case
+from rh5opt.codegen import compile_function, library_path
+from rh5opt.codegen.build import (TIER_ENV, background_processes, load_cached,
+                                  wait_for_background_builds)
+from rh5opt.codegen.cache import CACHE_DIR_ENV, file_lock
+from rh5opt.codegen.compiler import FAST_FLAGS
+from rh5opt.compiled import CompiledProblem
+from rh5opt.knots.compiled import knot_flags
+from rh5opt.peers.bench import seed_runtime
+from rh5opt.solvers import make_solver
+
+TINY = os.path.join(os.path.dirname(__file__), "data", "tiny-biped.toml")
+OPTIMIZED = ("-O1",)
+
+
+@pytest.fixture
+def cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    path = tmp_path / "cache"
+    monkeypatch.setenv(CACHE_DIR_ENV, str(path))
+    monkeypatch.delenv("RH5OPT_NO_COMPILE", raising=False)
+    monkeypatch.delenv(TIER_ENV, raising=False)
+    yield path
+    wait_for_background_builds()  # none outlives its test's directory
+
+
+def small_function(name: str = "tiered") -> casadi.Function:
+    q = casadi.SX.sym("q", 3)
+    out = casadi.vertcat(casadi.sin(q[0]) * q[1], casadi.exp(-q[2] ** 2), q[0] * q[1] * q[2])
+    return casadi.Function(name, [q], [out, casadi.jacobian(out, q)], ["q"], ["y", "J"])
+
+
+def built_with(f: casadi.Function) -> list[str]:
+    """The flags the library ``f`` was loaded from was built with (its sidecar)."""
+    meta = json.loads(library_path(f).with_suffix(".json").read_text())
+    return [flag for flag in meta["flags"] if flag.startswith(("-O", "-m"))]
+
+
+def evaluate(f: casadi.Function) -> list[np.ndarray]:
+    return [np.array(v) for v in f(np.array([0.3, -0.7, 1.1]))]
+
+
+def test_fast_tier_now_optimized_library_later_each_under_its_own_key(cache):
+    f = small_function()
+    first = compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, key="k1", verbose=False)
+    assert built_with(first) == ["-O0"]
+    assert wait_for_background_builds() == [0]
+    second = compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, key="k1", verbose=False)
+    assert built_with(second) == ["-O1"]
+    assert library_path(second) != library_path(first)
+    for a, b in zip(evaluate(first), evaluate(second)):
+        assert np.array_equal(a, b)  # -O0 and -O1 without -march: the same IEEE operations
+    # the loader of keyed structures finds the optimized one too, and starts nothing
+    signature = json.loads(library_path(second).with_suffix(".json").read_text())["signature"]
+    again = load_cached(f.name(), "k1", signature, flags=OPTIMIZED, fast_flags=FAST_FLAGS)
+    assert built_with(again) == ["-O1"] and background_processes() == []
+
+
+def test_a_corrupt_optimized_library_is_not_served_and_is_rebuilt_behind(cache):
+    f = small_function()
+    compile_function(f, flags=OPTIMIZED, verbose=False)  # the optimized tier at once
+    (library,) = [p for p in (cache / "codegen").glob("*.so")]
+    library.write_bytes(library.read_bytes()[:100])  # truncated: its sidecar disagrees
+    stand_in = compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, verbose=False)
+    assert built_with(stand_in) == ["-O0"]
+    assert wait_for_background_builds() == [0]
+    rebuilt = compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, verbose=False)
+    assert built_with(rebuilt) == ["-O1"] and library_path(rebuilt) == library
+
+
+def test_an_optimized_library_being_built_is_not_waited_for(cache):
+    f = small_function()
+    optimized = library_path(compile_function(f, flags=OPTIMIZED, verbose=False))
+    optimized.unlink()
+    # the optimized entry's lock, held as a background build holds it while compiling
+    with file_lock(optimized.with_suffix(".lock")):
+        stand_in = compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, verbose=False)
+    assert built_with(stand_in) == ["-O0"]
+    assert background_processes() == []  # someone builds it already: nothing started
+
+
+def test_a_background_build_killed_mid_compile_leaves_no_library(cache, tmp_path, monkeypatch):
+    started, gate = tmp_path / "started", tmp_path / "gate"
+    os.mkfifo(gate)
+    script = tmp_path / "cc"
+    # a compiler that, the first time it compiles the optimized tier, says it started and
+    # then blocks on a FIFO nobody writes: the test kills it there (a handshake, no timing)
+    script.write_text("#!/bin/sh\n"
+                      f"case \" $* \" in *\" -O1 \"*) if [ ! -e {started} ]; then : > {started}; "
+                      f"read x < {gate}; fi;; esac\n"
+                      "exec gcc \"$@\"\n")
+    script.chmod(script.stat().st_mode | stat.S_IXUSR)
+    monkeypatch.setenv("CC", str(script))
+    f = small_function()
+    stand_in = compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, verbose=False)
+    assert built_with(stand_in) == ["-O0"]
+    (process,) = background_processes()
+    while not started.exists():  # handshake: the optimized compile has begun
+        if process.poll() is not None:
+            pytest.fail(f"the background build ended ({process.returncode}) before compiling")
+    os.killpg(process.pid, signal.SIGKILL)
+    assert wait_for_background_builds() == [-signal.SIGKILL]
+    libraries = sorted(p.name for p in (cache / "codegen").glob("*.so"))
+    assert len(libraries) == 1  # the fast tier's; no optimized library, whole or half
+    assert list((cache / "codegen").glob(".*.part"))  # the killed compile's temporary
+    monkeypatch.setenv(TIER_ENV, "optimized")  # the next build of the entry, at once
+    g = compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, verbose=False)
+    assert built_with(g) == ["-O1"]
+    assert not list((cache / "codegen").glob(".*.part"))  # removed under the entry's lock
+
+
+def solve_log(evaluator: CompiledProblem, case) -> tuple[int, np.ndarray]:
+    problem = evaluator.problem
+    xs = [problem.x0.copy() for _ in range(problem.T + 1)]
+    us = problem.quasi_static_controls(xs)
+    r = make_solver(evaluator, case.solver.settings()).solve(
+        xs, us, max_iter=case.solver.max_iter, init_reg=case.solver.init_reg)
+    return r.iterations, np.array([rec.cost for rec in r.log])
+
+
+def test_fast_tier_and_optimized_libraries_solve_alike(tmp_path, monkeypatch):
+    """The tiny biped: fast-tier libraries (a fresh cache, no background build) against the
+    optimized ones of the usual cache (built there if missing): same iterations, costs to
+    1e-12 relative after every iteration."""
+    monkeypatch.setenv(TIER_ENV, "optimized")
+    case = load_case(TINY)
+    optimized = CompiledProblem(case.build(), verbose=False)  # the usual cache
+    assert {" ".join(built_with(g.calc)) for g in optimized.groups} == {" ".join(knot_flags())}
+    seed_runtime(tmp_path / "fresh")
+    monkeypatch.setenv(CACHE_DIR_ENV, str(tmp_path / "fresh"))
+    monkeypatch.setenv(TIER_ENV, "fast")
+    fast = CompiledProblem(case.build(), verbose=False)
+    assert {" ".join(built_with(g.diff)) for g in fast.groups} == {"-O0"}
+    assert background_processes() == []
+    n_fast, costs_fast = solve_log(fast, case)
+    n_opt, costs_opt = solve_log(optimized, case)
+    assert n_fast == n_opt and n_fast > 3
+    np.testing.assert_allclose(costs_fast, costs_opt, rtol=1e-12, atol=0)
