@@ -19,8 +19,14 @@ Conventions:
 * only files of the ``rh5opt`` package are followed (third-party packages are keyed by their
   versions where that matters, e.g. CasADi's in the knot structure key).
 
-Cost: parsing the knot builders' closure (~40 files) takes ~0.1 s; results are cached per
-process (:func:`source_digest` is called once per distinct set of roots).
+Cost: parsing the knot builders' closures (83 files for W2's structures) took 1.4 s of a
+1.55 s warm build on the shared 2-core machine, every run. So what a file imports is kept by
+the sha256 of its contents (and its module name, which resolves relative imports, and the
+Python version): in the process, and on disk in ``<cache dir>/sources/`` (written
+atomically; unreadable or missing means parse again), so that a warm run reads and hashes
+the files but parses only those that changed. Which imported names are modules of the
+package is checked against the files at every call, never cached. :func:`source_digest` is
+also cached per process (called once per distinct set of roots).
 """
 
 from __future__ import annotations
@@ -28,6 +34,8 @@ from __future__ import annotations
 import ast
 import functools
 import hashlib
+import json
+import sys
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -56,10 +64,9 @@ def _module_name(path: Path, root: Path) -> str:
     return ".".join(parts)
 
 
-def _imported_modules(path: Path, root: Path) -> set[str]:
-    """The ``rh5opt`` modules that the file at ``path`` imports (relative imports resolved)."""
-    name = _module_name(path, root)
-    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+def _parsed_imports(path: Path, name: str, package: str) -> set[str]:
+    """Every module name the file's ``import`` statements name (relative ones resolved
+    against ``package``), whether or not it is one of the package's."""
     tree = ast.parse(path.read_bytes(), filename=str(path))
     found: set[str] = set()
     for node in ast.walk(tree):
@@ -75,6 +82,85 @@ def _imported_modules(path: Path, root: Path) -> set[str]:
                 base = node.module or ""
             found.add(base)
             found.update(f"{base}.{alias.name}" for alias in node.names)
+    return found
+
+
+#: Bumped when what is stored per file changes.
+IMPORTS_FORMAT = 1
+#: The parsed imports of files by content key (see the module docstring), this process's.
+_KNOWN: dict[str, list[str]] = {}
+_STORE_LOADED = False
+_STORE_DIRTY = False
+
+
+def _store_path() -> Path | None:
+    from rh5opt.codegen.cache import cache_dir
+
+    try:
+        return cache_dir() / "sources" / f"imports-v{IMPORTS_FORMAT}.json"
+    except ValueError:  # a cache directory inside the checkout: no store
+        return None
+
+
+def _load_store() -> None:
+    global _STORE_LOADED
+    _STORE_LOADED = True
+    path = _store_path()
+    try:
+        stored = json.loads(path.read_text()) if path is not None else {}
+    except (OSError, ValueError):
+        return
+    if isinstance(stored, dict):
+        for key, names in stored.items():
+            if isinstance(names, list) and all(isinstance(n, str) for n in names):
+                _KNOWN.setdefault(key, names)
+
+
+def _save_store() -> None:
+    """Write the known imports (merged with what is stored now) atomically; a cache that
+    cannot be written only costs the next run its parsing."""
+    global _STORE_DIRTY
+    path = _store_path()
+    if path is None or not _STORE_DIRTY:
+        return
+    from rh5opt.codegen.cache import write_atomic
+
+    _STORE_DIRTY = False
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_atomic(path, json.dumps(_KNOWN, sort_keys=True, separators=(",", ":")))
+    except OSError:
+        pass
+
+
+def _content_key(data: bytes, name: str, package: str) -> str:
+    digest = hashlib.sha256(f"{sys.version_info[:2]}\0{name}\0{package}\0".encode())
+    digest.update(data)
+    return digest.hexdigest()
+
+
+def forget_parsed_imports() -> None:
+    """Drop this process's memory of parsed imports (the store on disk is read again), as a
+    new process starts; for tests."""
+    global _STORE_LOADED
+    _KNOWN.clear()
+    _STORE_LOADED = False
+
+
+def _imported_modules(path: Path, root: Path) -> set[str]:
+    """The ``rh5opt`` modules that the file at ``path`` imports (relative imports resolved)."""
+    global _STORE_DIRTY
+    name = _module_name(path, root)
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    if not _STORE_LOADED:
+        _load_store()
+    key = _content_key(path.read_bytes(), name, package)
+    if key in _KNOWN:
+        found = set(_KNOWN[key])
+    else:
+        found = _parsed_imports(path, name, package)
+        _KNOWN[key] = sorted(found)
+        _STORE_DIRTY = True
     with_parents = {".".join(m.split(".")[:n]) for m in found for n in range(1, m.count(".") + 2)}
     return {m for m in with_parents
             if m.split(".")[0] == PACKAGE and module_file(m, root) is not None}
@@ -97,6 +183,7 @@ def source_closure(roots: Iterable[str], root: Path = PACKAGE_ROOT) -> list[Path
         seen.add(path)
         for module in _imported_modules(path, root):
             todo.append(module_file(module, root))  # type: ignore[arg-type]
+    _save_store()
     return sorted(seen)
 
 
