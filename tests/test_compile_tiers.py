@@ -75,6 +75,11 @@ def test_fast_tier_now_optimized_library_later_each_under_its_own_key(cache):
     signature = json.loads(library_path(second).with_suffix(".json").read_text())["signature"]
     again = load_cached(f.name(), "k1", signature, flags=OPTIMIZED, fast_flags=FAST_FLAGS)
     assert built_with(again) == ["-O1"] and background_processes() == []
+    # a new caller key of the same C code (a structure key after a source edit) links the
+    # background's optimized library at once: no fast tier, no second compile
+    renamed = compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, key="k2", verbose=False)
+    assert built_with(renamed) == ["-O1"] and background_processes() == []
+    assert library_path(renamed).samefile(library_path(second))
 
 
 def test_a_corrupt_optimized_library_is_not_served_and_is_rebuilt_behind(cache):

@@ -12,7 +12,8 @@ waited for by, any other builder of it, and skips an entry someone completed mea
 compiled into a temporary file moved into place, the sidecar written last. Killed at any
 point, it leaves no half library (see :mod:`rh5opt.codegen.cache`). One line per entry goes
 to standard output (the cache's ``background.log``); the exit status is 1 if any build
-failed, else 0.
+failed, else 0. A job with a ``twin_key`` (a caller-keyed library) is also entered under
+its C code's key, as the foreground does after compiling under a caller key.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import sys
 import time
 from pathlib import Path
 
+from rh5opt.codegen.build import link_library
 from rh5opt.codegen.cache import CacheEntry, build_library
 from rh5opt.codegen.compiler import Compiler
 
@@ -45,6 +47,12 @@ def run(jobs: list[dict]) -> int:
                   flush=True)
             continue
         what = "was built already" if seconds is None else f"built in {seconds:.1f} s"
+        if job.get("twin_key"):
+            # also under its code's key, where a later caller key of the same code finds it
+            twin = CacheEntry(name=job["name"], key=job["twin_key"], directory=entry.directory)
+            with twin.locked():
+                if twin.problem(job["signature"]) is not None:
+                    link_library(entry, twin, {"user_key": None})
         print(f"{stamp} pid {os.getpid()}: {entry.stem} ({' '.join(flags)}) {what}", flush=True)
     return 1 if failed else 0
 

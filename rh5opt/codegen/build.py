@@ -259,6 +259,8 @@ def _compile_all(
             state = job.peek()
             if state is None:
                 continue  # the optimized library is there
+            if state == "" and job.user_key is not None and job.twin_built():
+                continue  # the same C code's optimized library: hard-linked, not compiled
             stand_in[key] = job.with_flags(fast)
             if tier == "tiered" and state != "busy":
                 later.append((job, stand_in[key]))
@@ -359,7 +361,7 @@ def _entry(name: str, user_key: str | None, code: str | None, cc: Compiler,
     return CacheEntry(name=name, key=compute_key(fields), directory=directory)
 
 
-def _link_library(source: CacheEntry, target: CacheEntry, changes: dict) -> bool:
+def link_library(source: CacheEntry, target: CacheEntry, changes: dict) -> bool:
     """Hard-link ``source``'s library into ``target`` (atomically) with ``source``'s sidecar,
     re-keyed; False if the file system refuses (then the caller compiles)."""
     meta = source.read_metadata() or {}
@@ -481,6 +483,11 @@ class _Job:
             _record("codegen", entry, start)
         return cls(f, entry, cc, flags, user_key, code, _signature(f))
 
+    def with_code(self, code: str) -> _Job:
+        """This job with its C code known."""
+        return _Job(self.function, self.entry, self.compiler, self.flags, self.user_key, code,
+                    self.signature)
+
     def with_flags(self, flags: tuple[str, ...]) -> _Job:
         """The same function and C code, as another tier's job (its own cache entry)."""
         entry = _entry(self.function.name(), self.user_key, self.code, self.compiler, flags,
@@ -496,6 +503,16 @@ class _Job:
                 return self.entry.problem(self.signature)
         except LockBusy:
             return "busy"
+
+    def twin_built(self) -> bool:
+        """Whether the code-keyed cache holds a valid library of this job's C code (generated
+        here if need be) and flags, which :meth:`ensure_built` then links (a new caller key
+        of known code, e.g. after an edit of a source the structure key hashes)."""
+        if self.code is None:
+            start = time.perf_counter()
+            self.code = _generate_c(self.function)
+            _record("codegen", self.entry, start)
+        return self._twin().problem(self.signature) is None
 
     def source_code(self) -> str | None:
         """This job's C code: generated (or built) here, else the cached entry's copy."""
@@ -594,7 +611,7 @@ class _Job:
         twin = self._twin()
         if twin.problem(self.signature) is not None:
             return False
-        if not _link_library(twin, self.entry, {"user_key": self.user_key}):
+        if not link_library(twin, self.entry, {"user_key": self.user_key}):
             return False
         self.built = True
         return True
@@ -605,7 +622,7 @@ class _Job:
         twin = self._twin()
         with twin.locked():
             if twin.problem(self.signature) is not None:
-                _link_library(self.entry, twin, {"user_key": None})
+                link_library(self.entry, twin, {"user_key": None})
 
     def load(self, verbose: bool) -> casadi.Function:
         """Load the library (once per job); a cached one that fails to load is rebuilt once."""
@@ -720,7 +737,9 @@ def start_background_builds(work: Sequence[tuple[_Job, str | None]], verbose: bo
     for job, code in work:
         if code is None:
             continue
+        twin = None if job.user_key is None else job.with_code(code)._twin()
         specs.append({"name": job.entry.name, "key": job.entry.key,
+                      "twin_key": None if twin is None else twin.key,
                       "directory": str(job.entry.directory), "code": code,
                       "command": list(job.compiler.command), "identity": job.compiler.identity,
                       "flags": list(job.flags), "signature": job.signature,
