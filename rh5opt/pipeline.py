@@ -446,7 +446,7 @@ def _write_results(run: RunDirectory, case: Case, robot, parts, summary: dict, f
         t0 = time.perf_counter()
         from rh5opt.report import write_outputs
 
-        written = write_outputs(solution, robot, run.path, figures=True)
+        written = write_outputs(solution, robot, run.path, figures=True, analysis=analysis)
         run.record(*(run.path / f for f in written["files"]))
         summary["times_s"]["outputs"] = time.perf_counter() - t0
 

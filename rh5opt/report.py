@@ -39,16 +39,20 @@ FIGURES_DIR = "figures"
 
 
 def write_outputs(
-    solution: Solution, robot: Any, out_dir: str | os.PathLike[str], figures: bool = True
+    solution: Solution, robot: Any, out_dir: str | os.PathLike[str], figures: bool = True,
+    *, analysis: Any = None,
 ) -> dict[str, Any]:
     """Analyse ``solution`` for ``robot`` and write all outputs into ``out_dir``.
 
+    ``analysis``: :func:`rh5opt.analysis.analyze` of this solution and robot where the caller
+    has it already (the pipeline does; 0.1-0.2 s for W2), else computed here.
     Returns the content of ``analysis.json`` (with the list of files written).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     check_robot_matches(solution, robot)
-    analysis = analyze(solution, robot)
+    if analysis is None:
+        analysis = analyze(solution, robot)
     stability = analysis.stability
     files: list[Path] = list(export_trajectory(solution, robot, out))
     if figures:
