@@ -96,6 +96,7 @@ def test_a_corrupt_optimized_library_is_not_served_and_is_rebuilt_behind(cache):
 
 def test_an_optimized_library_being_built_is_not_waited_for(cache):
     f = small_function()
+    compile_function(f, flags=FAST_FLAGS, verbose=False)  # the fast tier is cached
     optimized = library_path(compile_function(f, flags=OPTIMIZED, verbose=False))
     optimized.unlink()
     # the optimized entry's lock, held as a background build holds it while compiling
