@@ -22,6 +22,11 @@ fast one while it is being built (it does not wait for the background's lock). T
 background build installs its library as every build does: under the entry's lock, into a
 temporary file moved into place, the sidecar last, so an interrupted or crashed build leaves
 no half library and two processes never build one entry at once.
+What it bought, ``rh5opt bench --cold --command W2 J2`` on the shared 2-core machine (load
+4-9, so wall times are 2-4x a quiet machine's), optimized tier at once -> fast tier:
+W2 compile 192.7 -> 91.5 s summed over the two parallel compilers, build wall 110.4 -> 62.1 s,
+whole cold command 151.3 -> 68.6 s; J2 compile 455.9 -> 81.2 s, build 268.6 -> 61.4 s, command
+294.0 -> 100.2 s. W2's 26 iterations are bit-identical on both tiers (costs too).
 ``$RH5OPT_COMPILE_TIER`` chooses: ``tiered`` (default), ``optimized`` (compile the
 optimized library at once, as without ``fast_flags``) or ``fast`` (the fast tier and no
 background build: throwaway caches, measurements of what a first run waits for).
