@@ -19,27 +19,30 @@ from rh5opt.peers.bench import COLD_STAGES
 TINY = os.path.join(os.path.dirname(__file__), "data", "tiny-biped.toml")
 
 
-def test_cold_bench_builds_every_structure_from_an_empty_cache(capsys):
+def test_cold_bench_builds_every_structure_from_an_empty_cache(capsys, monkeypatch):
+    """The stage times are checked as measured (a small function generates its C in a few
+    milliseconds, which the table rounds to 0.00), the table as the CLI prints them."""
+    from rh5opt.peers import bench
+
     CompiledProblem(load_case(TINY).build(), verbose=False)  # the usual cache holds the case
     before = os.environ.get(CACHE_DIR_ENV)
+    measured = bench.bench_cold(TINY)
+    assert os.environ.get(CACHE_DIR_ENV) == before
+    assert len(measured.structures) >= 3  # running knots of two contact sets, impulse, terminal
+    for s in measured.structures:
+        assert s.knots >= 1 and s.instructions > 0
+        assert set(s.seconds) == set(COLD_STAGES)
+        assert all(s.seconds[stage] > 0 for stage in COLD_STAGES[:3]), s  # nothing from a cache
+    monkeypatch.setattr(bench, "bench_cold", lambda case, **options: measured)
     assert main(["bench", TINY, "--cold"]) == 0
     out = capsys.readouterr().out.splitlines()
     head = out[0].split()
     assert head[:4] == ["case", "structure", "knots", "SX"]
     stage_columns = [head.index(stage) - 1 for stage in COLD_STAGES]  # "SX instr" is 2 words
+    assert stage_columns == sorted(stage_columns)
     rows = [line.split() for line in out[1:] if line.startswith("tiny-biped")]
     structures = [r for r in rows if r[1] != "total"]
-    assert len(structures) >= 3  # running knots of two contact sets, impulse, terminal
-    for r in structures:
-        # label words vary ("running left+right"), so index the numbers from the right
-        numbers = [float(v) for v in r[-(2 + len(COLD_STAGES)):]]
-        knots, instructions, seconds = int(numbers[0]), numbers[1], numbers[2:]
-        assert knots >= 1 and instructions > 0
-        assert all(s >= 0 for s in seconds)
-        symbolic, codegen, compile_s, _ = seconds
-        assert symbolic > 0 and codegen > 0 and compile_s > 0, r  # nothing came from a cache
+    assert len(structures) == len(measured.structures)
     (total,) = [r for r in rows if r[1] == "total"]
-    assert int(total[2]) == sum(int(r[-(2 + len(COLD_STAGES))]) for r in structures)
+    assert int(total[2]) == sum(s.knots for s in measured.structures)
     assert any("libraries built with: -O" in line for line in out)
-    assert stage_columns == sorted(stage_columns)
-    assert os.environ.get(CACHE_DIR_ENV) == before

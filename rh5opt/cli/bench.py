@@ -42,6 +42,7 @@ def _add_bench_arguments(parser: argparse.ArgumentParser) -> None:
 @subcommand("bench", "benchmark against Crocoddyl in one run: solves (W2 J2 ...) or knot evaluations (nodes)",
             _add_bench_arguments)
 def run_bench(args: argparse.Namespace) -> int:
+    from rh5opt.codegen.build import tier_set
     from rh5opt.peers import bench
 
     if args.repeats < 1:
@@ -58,6 +59,14 @@ def run_bench(args: argparse.Namespace) -> int:
                                                         command=args.command)
                                        for c in args.what]))
         return 0
+    # Timed solves run on the optimized libraries (never the fast first tier).
+    with tier_set("optimized"):
+        return _run_timed(args)
+
+
+def _run_timed(args: argparse.Namespace) -> int:
+    from rh5opt.peers import bench
+
     if args.mpc:
         if "nodes" in args.what or args.exported or args.threads != 1 or args.variant is not None:
             raise UsageError("--mpc times the MPC updates of cases at one thread: drop nodes, "

@@ -134,6 +134,25 @@ def compile_tier() -> str:
     return tier
 
 
+@contextmanager
+def tier_set(tier: str) -> Iterator[None]:
+    """Inside the block, ``$RH5OPT_COMPILE_TIER`` is ``tier`` (restored after). What times a
+    solve (``rh5opt bench``) sets ``"optimized"``: a fast-tier (-O0) library would run the
+    knot functions ~3x slower, so a missing optimized library is compiled at once, and a
+    background build of it is waited for."""
+    if tier not in TIERS:
+        raise ValueError(f"tier {tier!r} is not one of {', '.join(TIERS)}")
+    previous = os.environ.get(TIER_ENV)
+    os.environ[TIER_ENV] = tier
+    try:
+        yield
+    finally:
+        if previous is None:
+            os.environ.pop(TIER_ENV, None)
+        else:
+            os.environ[TIER_ENV] = previous
+
+
 _FALLBACK_COST = (
     "CasADi's interpreter (the SX virtual machine) is used instead of compiled C, which "
     "makes every evaluation about 10x slower (measured on knot Jacobians of 10^4-10^5 "

@@ -259,21 +259,13 @@ class CacheEntry:
         safe = re.sub(r"[^A-Za-z0-9_]", "_", self.name)[:80]
         return f"{safe}-{self.key[:16]}"
 
-    @property
-    def library(self) -> Path:
-        return self.directory / f"{self.stem}.so"
+    def _file(self, suffix: str) -> Path:
+        return self.directory / f"{self.stem}{suffix}"
 
-    @property
-    def metadata(self) -> Path:
-        return self.directory / f"{self.stem}.json"
-
-    @property
-    def source(self) -> Path:
-        return self.directory / f"{self.stem}.c"
-
-    @property
-    def lock_file(self) -> Path:
-        return self.directory / f"{self.stem}.lock"
+    library = property(lambda self: self._file(".so"), doc="The compiled library.")
+    metadata = property(lambda self: self._file(".json"), doc="The sidecar (written last).")
+    source = property(lambda self: self._file(".c"), doc="The generated C code.")
+    lock_file = property(lambda self: self._file(".lock"), doc="The entry's lock.")
 
     def new_temporary_library(self) -> Path:
         """A fresh, empty temporary file next to the library for the compiler to write."""
