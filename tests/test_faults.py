@@ -30,6 +30,7 @@ import pytest
 
 from rh5opt.util import fallbacks
 from rh5opt.codegen import cache as cache_module
+from rh5opt.codegen.build import TIER_ENV
 from rh5opt.codegen.cache import CACHE_DIR_ENV, CacheDirWarning, CacheEntry, usable_cache_dir
 from rh5opt.codegen.compiler import Compiler
 from rh5opt.util.errors import DiskFullError
@@ -58,7 +59,11 @@ sys.exit(main(sys.argv[1:]))
 
 
 def env_with(cache: Path, **extra: str) -> dict[str, str]:
-    return {**os.environ, CACHE_DIR_ENV: str(cache), "PYTHONWARNINGS": "default", **extra}
+    """The child's environment: its own cache, and the optimized libraries compiled at once
+    (no fast first tier, so no background build writes into the cache while a test looks at
+    it; the tiers' own faults are tests/test_compile_tiers.py's)."""
+    return {**os.environ, CACHE_DIR_ENV: str(cache), TIER_ENV: "optimized",
+            "PYTHONWARNINGS": "default", **extra}
 
 
 def file_size_limit(nbytes: int):
