@@ -1,4 +1,5 @@
-"""``rh5opt export-c``: a self-contained C99 solver of a case."""
+"""``rh5opt export-c``: a self-contained C99 solver of a case, or (``--mpc``) its receding-horizon
+controller as a C library (:mod:`rh5opt.export.c_mpc`)."""
 
 from __future__ import annotations
 
@@ -12,10 +13,21 @@ def _add_export_c_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="DIR", required=True,
                         help="directory to write the C sources, Makefile and main.c into")
     parser.add_argument("--max-iter", type=int, metavar="N",
-                        help="the program's default iteration limit (default: the case's)")
+                        help="the program's default iteration limit (default: the case's); with --mpc: "
+                             "box-FDDP iterations per update (default 1)")
     parser.add_argument("--hard-constraints", action=argparse.BooleanOptionalAction, default=None,
                         help="--no-hard-constraints exports the penalized problem of a case "
                              "with [solver] hard = true (the C solver has no hard constraints)")
+    parser.add_argument("--mpc", action="store_true",
+                        help="write the MPC as a C library instead (librh5_mpc.a/.so, rh5_mpc.h, "
+                             "mpc_replay; make check): the plan is solved here and embedded")
+    parser.add_argument("--horizon", type=float, metavar="S", help="with --mpc: seconds per window (default 0.6)")
+    parser.add_argument("--rate", type=float, metavar="HZ",
+                        help="with --mpc: updates per second (default 1/dt of the plan's first phase)")
+    parser.add_argument("--hold", type=float, metavar="S",
+                        help="with --mpc: seconds held at the final posture after the motion (default 1)")
+    parser.add_argument("--plan", metavar="RESULT_DIR",
+                        help="with --mpc: follow this converged `rh5opt solve` result instead of planning anew")
 
 
 @subcommand("export-c", "write a self-contained C99 solver of a case (no Python, CasADi or BLAS)",
@@ -23,6 +35,22 @@ def _add_export_c_arguments(parser: argparse.ArgumentParser) -> None:
 def run_export_c(args: argparse.Namespace) -> int:
     from rh5opt.export.c_solver import export_c
 
+    mpc_only = [name for name in ("horizon", "rate", "hold", "plan") if getattr(args, name) is not None]
+    if args.mpc:
+        from rh5opt.export.c_mpc import export_mpc
+
+        if args.hard_constraints is not None:
+            raise UsageError("--mpc follows the plan solved with the case's own constraints: drop "
+                             "--hard-constraints")
+        info = export_mpc(args.case, args.out, horizon=args.horizon, rate=args.rate,
+                          max_iter=args.max_iter, hold=args.hold, plan=args.plan)
+        print(f"wrote {len(info.files)} files ({info.bytes / 1e6:.1f} MB of C) of the MPC of "
+              f"{info.knots} plan knots, {info.structures} structures to {info.directory} in "
+              f"{info.seconds:.1f} s; build with: make -C {info.directory} (make check: sanitizers, "
+              "allocations)")
+        return 0
+    if mpc_only:
+        raise UsageError(f"--{mpc_only[0]} is an option of --mpc")
     if args.max_iter is not None and args.max_iter < 0:
         raise UsageError(f"--max-iter must be ≥ 0, not {args.max_iter}")
     info = export_c(args.case, args.out, max_iter=args.max_iter,
