@@ -28,25 +28,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("case", metavar="CASE", help="a shipped case (W2, J2, ...) or a case file")
     parser.add_argument("--engine", default=_ENGINES[0], metavar="|".join(_ENGINES),
                         help=f"physics engine (default {_ENGINES[0]})")
-    parser.add_argument("--horizon", type=float, default=0.6, metavar="S",
-                        help="seconds of the plan's knots per solve (default 0.6)")
+    parser.add_argument("--horizon", type=float, metavar="S",
+                        help="seconds of the plan's knots per solve (default 0.6; with --exported: the library's)")
     parser.add_argument("--rate", type=float, metavar="HZ",
                         help="updates per second of simulated time, at most 1000 (default: 1/dt of "
                              "the plan's first phase)")
-    parser.add_argument("--max-iter", type=int, default=1, metavar="N",
-                        help="box-FDDP iterations per update (default 1)")
+    parser.add_argument("--max-iter", type=int, metavar="N",
+                        help="box-FDDP iterations per update (default 1; with --exported: the library's)")
     parser.add_argument("--delay", type=_delay, default="measured", metavar="measured|S",
                         help="when a solve takes effect: after its measured wall time (default) or a "
                              "fixed delay in seconds (at least one 1 ms step)")
     parser.add_argument("--damping", type=float, default=1.0, metavar="F",
                         help="joint damping of the torque-controlled joints toward the MPC's velocity, as a "
                              "fraction of the simulator's PD damping (default 1; 0: the bare Riccati law)")
-    parser.add_argument("--footholds", choices=("capture-point", "plan"), default="capture-point",
+    parser.add_argument("--footholds", choices=("capture-point", "plan"),
                         help="where the upcoming touchdown goes: moved by the capture-point rule when a "
                              "push carries the robot past what the stance foot absorbs (default), or "
-                             "always the plan's")
-    parser.add_argument("--hold", type=float, default=1.0, metavar="S",
-                        help="hold the final posture for S seconds after the motion (default 1)")
+                             "always the plan's (with --exported: always the plan's)")
+    parser.add_argument("--hold", type=float, metavar="S",
+                        help="hold the final posture for S seconds after the motion (default 1; with "
+                             "--exported: the library's)")
+    parser.add_argument("--exported", metavar="DIR",
+                        help="run the loop on the MPC library exported and built in DIR (rh5opt export-c "
+                             "CASE --mpc --out DIR; make -C DIR) instead of the in-process solver")
     parser.add_argument("--push", action="append", default=[], metavar="t=T,force=FX,FY,FZ[,duration=D]",
                         help="push the base with a force (N, world axes) from time T for D s (default 0.1); "
                              "repeatable; the PD run beside gets the same pushes")
@@ -91,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     result = mpc(args.case, args.engine, horizon=args.horizon, rate=args.rate, max_iter=args.max_iter,
                  pushes=args.push, out=args.out, hold=args.hold, delay=args.delay,
                  pd_baseline=not args.no_pd, figures=not args.no_figures, progress=not args.quiet,
-                 plan=args.plan, damping=args.damping, footholds=args.footholds)
+                 plan=args.plan, damping=args.damping, footholds=args.footholds, exported=args.exported)
     print(format_summary(result.summary))
     print(f"results in {result.out_dir}")
     return 1 if result.fell else 0

@@ -132,6 +132,50 @@ def load_plan(path, case, problem) -> tuple[Any, list, list]:
     return solution, xs, us
 
 
+@dataclass
+class FollowedPlan:
+    """What the controller follows (:func:`follow_plan`): the case's ``solution`` (the
+    plan), the :class:`~rh5opt.mpc.horizon.MPCPlan` ``plan`` continued by its hold knots and
+    solved (its cost-to-go set), its compiled problem ``evaluator``, the reference solve's
+    result and the seconds the plan took."""
+
+    solution: Any
+    plan: Any
+    evaluator: Any
+    reference_solve: Any
+    plan_time: float
+
+
+def follow_plan(case, problem, horizon: float, hold: float, plan=None,
+                verbose: bool = False) -> FollowedPlan:
+    """Plan ``problem`` of ``case`` (box-FDDP; a plan that does not converge is a
+    ValueError) or load ``plan`` (a result directory or ``solution.npz``), continue it by
+    hold knots for ``hold`` seconds plus one ``horizon`` and solve the continued plan: what
+    the in-process MPC and the exported one (:mod:`rh5opt.export.c_mpc`) both follow."""
+    import time
+
+    from rh5opt.compiled import CompiledProblem
+    from rh5opt.mpc.horizon import extend_plan, solve_reference
+    from rh5opt.pipeline import solve_problem, to_solution
+
+    t0 = time.perf_counter()
+    if plan is None:
+        part = solve_problem(case, problem, max_iter=case.solver.max_iter, verbose=verbose)
+        if not part.result.converged:
+            raise ValueError(f"the offline plan of {case.name!r} did not converge ({part.result.status}: "
+                             f"{part.result.message}); MPC follows converged plans only")
+        solution = to_solution(case, [part])
+        xs, us = part.result.xs, part.result.us
+    else:
+        solution, xs, us = load_plan(plan, case, problem)
+    plan_time = time.perf_counter() - t0
+    continued = extend_plan(problem, xs, us, horizon, hold)
+    evaluator = CompiledProblem(continued.problem, verbose=verbose)
+    reference_solve = solve_reference(continued, evaluator, th_stop=case.solver.th_stop)
+    return FollowedPlan(solution, continued, evaluator, reference_solve, plan_time)
+
+
+
 def torque_gains(gains: Gains, planned: np.ndarray, damping: float) -> Gains:
     """``gains`` with the planned joints' position gains removed (they are torque-controlled)
     and their damping scaled by ``damping`` (see the module docstring)."""
@@ -148,13 +192,13 @@ def _stats(values: list[float]) -> dict[str, float | None]:
     return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95)), "max": float(a.max())}
 
 
-def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rate: float | None = None,
-        max_iter: int = DEFAULT_MAX_ITER, pushes: Iterable = (), out=None, hold: float = DEFAULT_HOLD_S,
+def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: float | None = None,
+        max_iter: int | None = None, pushes: Iterable = (), out=None, hold: float | None = None,
         delay: float | str = "measured", pd_baseline: bool = True, figures: bool = True,
         write: bool = True, progress: bool = False, falls: FallRules = FallRules(),
         gains: GainRule = GainRule(), engine_settings: dict | None = None,
         verbose: bool = False, plan=None, damping: float = DEFAULT_DAMPING,
-        footholds: Any = "capture-point", native: bool = True) -> MPCResult:
+        footholds: Any = None, native: bool = True, exported=None) -> MPCResult:
     """Plan ``case`` (a name, path or :class:`~rh5opt.case.schema.Case`) and run it in ``engine``
     under the receding-horizon controller (see the module docstring).
 
@@ -169,22 +213,52 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
     ``solution.npz``) of ``rh5opt solve`` of this case to follow instead of planning anew
     (it must be converged and have the case's knots). Bad input raises ValueError before
     anything is built or written; a fall is a result (``summary["fell"]``).
+
+    ``exported``: a directory written by ``rh5opt export-c CASE --mpc`` and built (``make``):
+    the loop calls that C library (:mod:`rh5opt.mpc.exported`) instead of the in-process
+    solver, following the plan it embeds (its ``solution.npz``) with its settings
+    (``horizon``, ``rate``, ``max_iter``, ``hold``: None takes the library's, another value
+    is an error) and the plan's footholds (the library has no capture-point rule;
+    ``footholds`` must be None or ``"plan"``). None values elsewhere: the defaults above
+    (0.6 s, 1 iteration, 1 s hold, capture-point footholds).
     """
     import time
 
     from rh5opt.case.schema import Case, load_case
-    from rh5opt.compiled import CompiledProblem
     from rh5opt.mpc.controller import MPCController, MPCSettings
-    from rh5opt.mpc.horizon import extend_plan, solve_reference
     from rh5opt.sim.engines import check_engine, engine_class
     from rh5opt.sim.model import build_sim_model
     from rh5opt.sim.pushes import check_pushes
     from rh5opt.sim.reference import reference_from_solution
     from rh5opt.sim.runner import friction_of, run_loop, simulate
-    from rh5opt.pipeline import solve_problem, to_solution
 
     t_start = time.perf_counter()
     check_engine(engine)
+    library = None
+    if exported is not None:
+        from rh5opt.mpc.exported import ExportedLibrary
+
+        library = ExportedLibrary(exported)
+        if plan is not None:
+            raise ValueError("--exported follows the plan the library embeds: drop --plan")
+        if footholds not in (None, "plan"):
+            raise ValueError("the exported library keeps the plan's footholds (the capture-point "
+                             "rule is not in it): drop --footholds or pass --footholds plan")
+        footholds = "plan"
+        embedded = library.manifest
+        for name, given, key in (("horizon", horizon, "horizon_s"), ("rate", rate, "rate_hz"),
+                                 ("max_iter", max_iter, "max_iter"), ("hold", hold, "hold_s")):
+            if given is not None and not math.isclose(float(given), float(embedded[key]),
+                                                      rel_tol=1e-12, abs_tol=1e-12):
+                raise ValueError(f"the library in {exported} was exported with {name} "
+                                 f"{embedded[key]:g}, not {given:g}: drop the option or export again")
+        horizon, rate = float(embedded["horizon_s"]), float(embedded["rate_hz"])
+        max_iter, hold = int(embedded["max_iter"]), float(embedded["hold_s"])
+        plan = library.directory / "solution.npz"
+    horizon = DEFAULT_HORIZON_S if horizon is None else horizon
+    max_iter = DEFAULT_MAX_ITER if max_iter is None else max_iter
+    hold = DEFAULT_HOLD_S if hold is None else hold
+    footholds = "capture-point" if footholds is None else footholds
     check_settings(horizon, rate, max_iter, hold, delay, damping)
     foothold_rule = foothold_setting(footholds)
     case = case if isinstance(case, Case) else load_case(case)
@@ -193,6 +267,10 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
                          "single-problem cases")
     robot = case.robot()
     problem = case.build(robot, index=0)
+    if library is not None:
+        from rh5opt.export.c_mpc import case_digest
+
+        library.check_case(case.name, case_digest(problem))
     if horizon > problem.duration + 1e-9:
         raise ValueError(f"the horizon ({horizon:g} s) is longer than the motion of {case.name!r} "
                          f"({problem.duration:.3f} s)")
@@ -203,20 +281,9 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
         raise ValueError(f"the output path {out_dir} exists and is not a directory")
 
     # -- the plan
-    t0 = time.perf_counter()
-    if plan is None:
-        part = solve_problem(case, problem, max_iter=case.solver.max_iter, verbose=verbose)
-        if not part.result.converged:
-            raise ValueError(f"the offline plan of {case.name!r} did not converge ({part.result.status}: "
-                             f"{part.result.message}); MPC follows converged plans only")
-        solution = to_solution(case, [part])
-        xs, us = part.result.xs, part.result.us
-    else:
-        solution, xs, us = load_plan(plan, case, problem)
-    plan_time = time.perf_counter() - t0
-    plan = extend_plan(problem, xs, us, horizon, hold)
-    evaluator = CompiledProblem(plan.problem, verbose=verbose)
-    reference_solve = solve_reference(plan, evaluator, th_stop=case.solver.th_stop)
+    planned = follow_plan(case, problem, horizon, hold, plan, verbose)
+    solution, plan, evaluator = planned.solution, planned.plan, planned.evaluator
+    reference_solve, plan_time = planned.reference_solve, planned.plan_time
 
     # -- the simulated robot
     model = build_sim_model(solution.robot_spec, friction_of(solution, None))
@@ -239,8 +306,14 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
         from rh5opt.mpc.footholds import FootholdAdaptation
 
         adaptation = FootholdAdaptation(evaluator, plan, foothold_rule)
-    controller = MPCController(evaluator, plan, settings, planned_q, planned_v, planned_tau,
-                               model.n_joints, reference.dt, footholds=adaptation)
+    if library is None:
+        controller = MPCController(evaluator, plan, settings, planned_q, planned_v, planned_tau,
+                                   model.n_joints, reference.dt, footholds=adaptation)
+    else:
+        from rh5opt.mpc.exported import ExportedController
+
+        controller = ExportedController(library, settings, planned_q, planned_v, planned_tau,
+                                        model.n_joints, reference.dt, planned_model.nq)
     x_start = controller.plan_state(reference.q[0], reference.v[0])
     try:
         controller.start(float(reference.t[0]), x_start)
@@ -250,6 +323,8 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
         engine_info = {"name": sim.name, "version": sim.version, "settings": sim.settings()}
     finally:
         sim.close()
+        if library is not None:
+            controller.close()
     pd = simulate(solution, engine, "pd", hold=hold, pushes=pushes, write=False, figures=False,
                   falls=falls, gains=gains, engine_settings=engine_settings) if pd_baseline else None
     summary = _summary(case, solution, plan, model, reference, controller, log, fall, wall, pushes,
@@ -258,9 +333,16 @@ def mpc(case, engine: str = "mujoco", *, horizon: float = DEFAULT_HORIZON_S, rat
                                     "iterations": reference_solve.iterations,
                                     "cost": reference_solve.cost}
     summary["wall_time_s"] = time.perf_counter() - t_start
+    if library is not None:
+        summary["exported"] = {"directory": str(library.directory), "library": str(library.path),
+                               "case_digest": library.digest}
     result = MPCResult(summary=summary, log=log, pd=pd, out_dir=out_dir if write else None)
     if write:
-        result.files = write_results(result, solution, model, out_dir, figures)
+        extra = []
+        if library is not None:
+            out_dir.mkdir(parents=True, exist_ok=True)  # the states ``mpc_replay`` reads
+            extra.append(write_text_atomic(out_dir / "mpc_states.txt", controller.state_log()))
+        result.files = write_results(result, solution, model, out_dir, figures, extra)
     return result
 
 
@@ -290,9 +372,10 @@ def _summary(case, solution, plan, model, reference, controller, log, fall, wall
             "terminal_knot": "the plan's cost-to-go at the horizon's end: Vx d + d' Vxx d / 2, d = x - x*",
             "warm_start": "previous solution shifted by plan knot; the plan beyond it; x0 measured",
             "footholds": _footholds_setting(controller.footholds),
-            "horizon_solver": ("C (rh5opt.solvers.NativeFDDP, one call per update)"
-                               if controller.c_solver is not None
-                               else "Python reference box-FDDP over the compiled knots"),
+            "horizon_solver": (getattr(controller, "solver_description", None)
+                               or ("C (rh5opt.solvers.NativeFDDP, one call per update)"
+                                   if controller.c_solver is not None
+                                   else "Python reference box-FDDP over the compiled knots")),
         },
         "plan": {"converged": solution.converged, "status": solution.status, "cost": solution.cost,
                  "iterations": solution.iterations, "duration_s": plan.motion_end, "solve_time_s": plan_time},
@@ -337,10 +420,13 @@ def _footholds_setting(adaptation) -> dict:
                     "(null: the plan's width)"}
 
 
-def write_results(result: MPCResult, solution, model, out_dir: Path, figures: bool) -> list[Path]:
-    """The logs, the plan, the figures and ``mpc.json`` (last), each written atomically."""
+def write_results(result: MPCResult, solution, model, out_dir: Path, figures: bool,
+                  written_before: list[Path] = ()) -> list[Path]:
+    """The logs, the plan, the figures and ``mpc.json`` (last), each written atomically
+    (``written_before``: files already written into ``out_dir``, listed with them)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    files = [result.log.save(out_dir / "mpc_log.npz"), solution.save(out_dir / "solution.npz")]
+    files = [*written_before, result.log.save(out_dir / "mpc_log.npz"),
+             solution.save(out_dir / "solution.npz")]
     if result.pd is not None:
         files.append(result.pd.log.save(out_dir / "pd_log.npz"))
     lines = ["t,active_from,k0,knots,iterations,solve_time_ms,solve_cpu_ms,status,cost,stop,applied,solver"]

@@ -1,0 +1,235 @@
+"""The exported MPC library (``rh5opt export-c CASE --mpc``, :mod:`rh5opt.export.c_mpc`) driven
+from Python through ctypes: ``rh5opt mpc CASE --exported DIR`` closes the simulator's loop
+on it instead of the in-process solver.
+
+:class:`ExportedLibrary` opens a built directory (its manifest ``rh5_mpc.json`` and
+``librh5_mpc.so``) and checks it: built, of this ABI, of the case asked for (the case
+digest, :func:`rh5opt.export.c_mpc.case_digest`). :class:`ExportedMPC` is one context
+(``rh5_mpc_create`` … ``rh5_mpc_destroy``); bad input (a state of the wrong length or with
+NaN, a time outside the motion) raises ValueError with the library's message.
+:class:`ExportedController` is :class:`~rh5opt.mpc.controller.MPCController`'s loop on it:
+the same schedule (``rh5_mpc_update_due``), the same delay rule (the activation time set by
+``rh5_mpc_defer``), the same law (``rh5_mpc_policy``), and the same
+:class:`~rh5opt.mpc.controller.Update` records (``solver = "exported"``).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from rh5opt.export.c_mpc import ABI_VERSION, LIBRARY, MANIFEST, state_log_text
+from rh5opt.mpc.controller import MPCSettings, Update
+from rh5opt.mpc.policy import DelayRule
+
+#: rh5_mpc.h's status codes.
+STATUS = {0: "ok", -1: "nan", -2: "bad_state", -3: "solve_failed", -4: "time_outside_motion",
+          -5: "no_solution", -6: "bad_argument", -7: "other_case", -8: "no_memory"}
+OK, EFACTOR = 0, -3
+
+_double_p = ctypes.POINTER(ctypes.c_double)
+
+
+class _Info(ctypes.Structure):
+    _fields_ = [("status", ctypes.c_int), ("solver_status", ctypes.c_int), ("k0", ctypes.c_int),
+                ("knots", ctypes.c_int), ("iterations", ctypes.c_int),
+                ("reinitialized", ctypes.c_int), ("t", ctypes.c_double),
+                ("active_from", ctypes.c_double), ("cost", ctypes.c_double),
+                ("stop", ctypes.c_double)]
+
+
+class ExportedLibrary:
+    """A built export directory (see the module docstring); ValueError if it is not one."""
+
+    def __init__(self, directory) -> None:
+        d = Path(directory)
+        if not d.is_dir():
+            raise ValueError(f"the exported MPC directory {str(d)!r} does not exist")
+        manifest = d / MANIFEST
+        if not manifest.is_file():
+            raise ValueError(f"{d} holds no exported MPC library ({MANIFEST} missing): write one "
+                             f"with rh5opt export-c CASE --mpc --out {d}")
+        self.manifest = json.loads(manifest.read_text())
+        path = d / LIBRARY
+        if not path.is_file():
+            raise ValueError(f"the exported MPC library in {d} is not built ({LIBRARY} missing): "
+                             f"run make -C {d}")
+        self.directory = d
+        self.path = path.resolve()
+        lib = ctypes.CDLL(str(self.path))
+        lib.rh5_mpc_case_digest.restype = ctypes.c_char_p
+        lib.rh5_mpc_case_name.restype = ctypes.c_char_p
+        lib.rh5_mpc_status_message.restype = ctypes.c_char_p
+        lib.rh5_mpc_status_message.argtypes = [ctypes.c_int]
+        lib.rh5_mpc_memory_size.restype = ctypes.c_int64
+        lib.rh5_mpc_create.argtypes = [ctypes.c_char_p, ctypes.c_void_p, ctypes.c_int64,
+                                       ctypes.POINTER(ctypes.c_void_p)]
+        lib.rh5_mpc_destroy.argtypes = [ctypes.c_void_p]
+        lib.rh5_mpc_reset.argtypes = [ctypes.c_void_p]
+        lib.rh5_mpc_update.argtypes = [ctypes.c_void_p, ctypes.c_double, _double_p]
+        lib.rh5_mpc_defer.argtypes = [ctypes.c_void_p, ctypes.c_double]
+        lib.rh5_mpc_update_due.argtypes = [ctypes.c_void_p, ctypes.c_double]
+        lib.rh5_mpc_policy.argtypes = [ctypes.c_void_p, ctypes.c_double, _double_p, _double_p,
+                                       _double_p]
+        lib.rh5_mpc_last_update.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Info)]
+        self.lib = lib
+        if lib.rh5_mpc_abi_version() != ABI_VERSION:
+            raise ValueError(f"{path} has MPC ABI version {lib.rh5_mpc_abi_version()}, this rh5opt "
+                             f"reads version {ABI_VERSION}: export and build it again")
+        self.case = lib.rh5_mpc_case_name().decode()
+        self.digest = lib.rh5_mpc_case_digest().decode()
+        if self.digest != self.manifest.get("case_digest") or self.case != self.manifest.get("case"):
+            raise ValueError(f"{path} was built from other sources than {manifest} describes "
+                             f"(case {self.case!r}): run make -C {d}")
+        self.nx, self.nu = int(self.manifest["nx"]), int(self.manifest["nu"])
+
+    def check_case(self, name: str, digest: str) -> None:
+        """ValueError unless the library is of case ``name`` with the problem of ``digest``."""
+        if self.case != name or self.digest != digest:
+            raise ValueError(f"the library in {self.directory} is of case {self.case!r} (digest "
+                             f"{self.digest[:12]}), not of {name!r} as built here (digest "
+                             f"{digest[:12]}): export it again for this case")
+
+    def message(self, status: int) -> str:
+        return self.lib.rh5_mpc_status_message(int(status)).decode()
+
+
+class ExportedMPC:
+    """One context of an :class:`ExportedLibrary` (memory reserved by ``rh5_mpc_create``)."""
+
+    def __init__(self, library: ExportedLibrary) -> None:
+        self.library = library
+        self.lib = library.lib
+        handle = ctypes.c_void_p()
+        code = self.lib.rh5_mpc_create(library.digest.encode(), None, 0, ctypes.byref(handle))
+        if code != OK:
+            raise ValueError(f"rh5_mpc_create failed: {library.message(code)}")
+        self._ctx = handle.value
+        self._x = np.zeros(library.nx)
+        self._tau = np.zeros(max(library.nu, 1))
+        self._x_ref = np.zeros(library.nx)
+
+    def close(self) -> None:
+        if self._ctx:
+            self.lib.rh5_mpc_destroy(self._ctx)
+            self._ctx = None
+
+    def __del__(self) -> None:
+        self.close()
+
+    def reset(self) -> None:
+        """``rh5_mpc_reset``: forget every solution (as created)."""
+        self.lib.rh5_mpc_reset(self._ctx)
+
+    def _state(self, x) -> ctypes.Array:
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if x.shape != self._x.shape:
+            raise ValueError(f"the exported MPC takes states of {self._x.size} values, not {x.size}")
+        self._x[:] = x
+        return self._x.ctypes.data_as(_double_p)
+
+    def _check(self, code: int, what: str, allowed=(OK,)) -> int:
+        if code < 0 and code not in allowed:
+            raise ValueError(f"{what}: {self.library.message(code)} ({STATUS.get(code, code)})")
+        return code
+
+    def update(self, t: float, x) -> int:
+        """One receding-horizon solve; the status (OK, or EFACTOR: the solve failed and the
+        solution in force stays); ValueError for bad input."""
+        return self._check(self.lib.rh5_mpc_update(self._ctx, float(t), self._state(x)),
+                           f"rh5_mpc_update at t = {t}", (OK, EFACTOR))
+
+    def defer(self, active_from: float) -> None:
+        self._check(self.lib.rh5_mpc_defer(self._ctx, float(active_from)), "rh5_mpc_defer")
+
+    def update_due(self, t: float) -> bool:
+        return bool(self._check(self.lib.rh5_mpc_update_due(self._ctx, float(t)),
+                                "rh5_mpc_update_due"))
+
+    def policy(self, t: float, x) -> tuple[np.ndarray, np.ndarray]:
+        """``(tau, x*(t))`` of the law in force (copies)."""
+        self._check(self.lib.rh5_mpc_policy(self._ctx, float(t), self._state(x),
+                                            self._tau.ctypes.data_as(_double_p),
+                                            self._x_ref.ctypes.data_as(_double_p)),
+                    f"rh5_mpc_policy at t = {t}")
+        return self._tau[:self.library.nu].copy(), self._x_ref.copy()
+
+    def last_update(self) -> dict:
+        info = _Info()
+        self.lib.rh5_mpc_last_update(self._ctx, ctypes.byref(info))
+        return {name: getattr(info, name) for name, _ in _Info._fields_}
+
+
+class ExportedController:
+    """The 1 kHz command of :func:`rh5opt.mpc.run.mpc` on the exported library (see the
+    module docstring); the state mapping is :class:`~rh5opt.mpc.controller.MPCController`'s.
+    ``records`` keeps the state log (``s`` start, ``p`` steps) for :meth:`state_log`."""
+
+    footholds = None
+    c_solver = None
+    solver_description = "the exported C library (rh5opt export-c --mpc, through ctypes)"
+
+    def __init__(self, library: ExportedLibrary, settings: MPCSettings, planned_q, planned_v,
+                 planned_tau, n_joints: int, sim_step: float, nq: int) -> None:
+        self.mpc = ExportedMPC(library)
+        self.settings = settings
+        self.delay = DelayRule(settings.delay, sim_step)
+        self.sim_step = float(sim_step)
+        self._q_index = np.concatenate([np.arange(7), 7 + np.asarray(planned_q, dtype=int)])
+        self._v_index = np.concatenate([np.arange(6), 6 + np.asarray(planned_v, dtype=int)])
+        self._tau_index = np.asarray(planned_tau, dtype=int)
+        self._tau = np.zeros(n_joints)
+        self._nq = int(nq)
+        self.updates: list[Update] = []
+        self.failed = 0
+        self.records: list[tuple[str, float, np.ndarray]] = []
+
+    def plan_state(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return np.concatenate([q[self._q_index], v[self._v_index]])
+
+    def _update(self, t: float, x: np.ndarray) -> Update:
+        start, cpu = time.perf_counter(), time.process_time()
+        status = self.mpc.update(t, x)
+        elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
+        info = self.mpc.last_update()
+        return Update(t, t, info["k0"], info["knots"], info["iterations"], elapsed, cpu,
+                      STATUS.get(status, str(status)), float(info["cost"]), float(info["stop"]),
+                      status == OK, "exported")
+
+    def start(self, t0: float, x0: np.ndarray) -> None:
+        """The first solve, in force at once."""
+        self.records.append(("s", float(t0), np.array(x0, dtype=float)))
+        record = self._update(t0, x0)
+        if not record.applied:
+            raise RuntimeError(f"the first MPC solve failed ({record.status})")
+        self.updates.append(record)
+
+    def torques(self, k: int, t: float, q: np.ndarray, v: np.ndarray, v_ref: np.ndarray) -> np.ndarray:
+        """As :meth:`rh5opt.mpc.controller.MPCController.torques`."""
+        x = self.plan_state(q, v)
+        self.records.append(("p", float(t), x))
+        if self.mpc.update_due(t):
+            record = self._update(t, x)
+            active = self.delay.effective(t, record.solve_time_s)
+            self.mpc.defer(active)
+            record.active_from = active
+            self.updates.append(record)
+            if not record.applied:
+                self.failed += 1
+        u, x_ref = self.mpc.policy(t, x)
+        self._tau[self._tau_index] = u
+        v_ref[self._tau_index] = x_ref[self._nq + 6:]
+        return self._tau
+
+    def state_log(self) -> str:
+        """The run's states as a log ``mpc_replay`` reads (a fixed delay only)."""
+        delay = 0.0 if self.settings.delay == "measured" else float(self.settings.delay)
+        nx = self.records[0][2].size if self.records else 0
+        return state_log_text(self.records, nx, delay, self.sim_step)
+
+    def close(self) -> None:
+        self.mpc.close()

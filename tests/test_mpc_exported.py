@@ -1,0 +1,209 @@
+"""``rh5opt export-c CASE --mpc`` and ``rh5opt mpc CASE --exported DIR``: the MPC as a C library.
+
+On the tiny biped (0.09 s horizon, 0.06 s hold; it falls at 0.18 s in MuJoCo under either
+controller, after six updates across its impulse): the library is exported once, built with
+its Makefile and the system compiler (``make``), and
+
+- closed in MuJoCo's loop through ctypes it gives the in-process MPC's torques (the same plan,
+  the plan's footholds, the same fixed 5 ms delay) to 1e-9 N·m at every millisecond (measured:
+  7e-12), with the same updates (times, activation, windows);
+- ``make check`` passes: ``mpc_replay`` under ASan + UBSan, and linked with the counting
+  allocator, no allocation inside the library after ``rh5_mpc_create``;
+- bad input is refused: a directory not exported or not built, a library of another case (the
+  case digest), settings other than the library's, NaN or wrong-length states, a time outside
+  the motion, the law before any update.
+"""
+
+from __future__ import annotations
+
+import shlex
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rh5opt.cli import main
+from rh5opt.codegen.compiler import find_compiler
+
+TINY = Path(__file__).parent / "data" / "tiny-biped.toml"
+COMPILER, NO_COMPILER = find_compiler()
+pytestmark = pytest.mark.skipif(COMPILER is None, reason=f"no C compiler: {NO_COMPILER}")
+SETTINGS = ["--horizon", "0.09", "--hold", "0.06"]
+
+
+def _make(directory: Path, *targets: str) -> subprocess.CompletedProcess:
+    make = shutil.which("make")
+    assert make is not None, "make is not on PATH (the export's documented build)"
+    return subprocess.run(["nice", make, "-j2", "-C", str(directory), f"CC={shlex.join(COMPILER.command)}", *targets],
+                          capture_output=True, text=True)
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("mpc") / "tiny"
+    assert main(["export-c", str(TINY), "--mpc", *SETTINGS, "--out", str(out)]) == 0
+    done = _make(out)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return out
+
+
+def _run(tmp_path: Path, name: str, *arguments: str) -> tuple[int, dict, object]:
+    import json
+
+    from rh5opt.sim.log import SimLog
+
+    out = tmp_path / name
+    status = main(["mpc", str(TINY), "--delay", "0.005", "--no-pd", "--no-figures", "--quiet",
+                   "--out", str(out), *arguments])
+    summary = json.loads((out / "mpc.json").read_text())
+    return status, summary, SimLog.load(out / "mpc_log.npz")
+
+
+def test_the_exported_controller_gives_the_in_process_torques(built: Path, tmp_path: Path) -> None:
+    s_c, exported, log_c = _run(tmp_path, "exported", "--exported", str(built))
+    s_py, inproc, log_py = _run(tmp_path, "inproc", "--plan", str(built / "solution.npz"),
+                                "--footholds", "plan", *SETTINGS)
+    assert s_c == s_py
+    assert exported["fall_time_s"] == inproc["fall_time_s"]
+    assert log_c.t.shape == log_py.t.shape and np.array_equal(log_c.t, log_py.t)
+    assert len(log_c.t) > 150  # 180 ms of the step (both fall at 0.18 s)
+    np.testing.assert_allclose(log_c.tau, log_py.tau, rtol=0, atol=1e-9)
+    assert np.abs(log_py.tau).max() > 10.0  # torques, not zeros
+    up_c, up_py = exported["update_log"], inproc["update_log"]
+    assert len(up_c) == len(up_py) >= 6
+    for a, b in zip(up_c, up_py):
+        assert (a["t"], a["active_from"], a["k0"], a["knots"]) == (b["t"], b["active_from"], b["k0"], b["knots"])
+        assert a["cost"] == pytest.approx(b["cost"], rel=1e-9)
+        assert a["solver"] == "exported" and b["solver"] == "c" and a["applied"]
+    assert exported["settings"]["footholds"] == {"mode": "plan"}
+    # the closed loop's states replayed by the C example give the in-process controller's
+    # torques on the same states
+    states = tmp_path / "exported" / "mpc_states.txt"
+    replay = subprocess.run([str(built / "mpc_replay"), str(states)], capture_output=True, text=True)
+    assert replay.returncode == 0, replay.stderr
+    lines = replay.stdout.splitlines()
+    assert lines[-1] == f"steps={len(log_c.t) - 1} updates={len(up_c)}"
+    tau = np.array([[float(v) for v in line.split()[1:]] for line in lines[1:-1]])
+    np.testing.assert_allclose(tau, _in_process_torques(built, states), rtol=0, atol=1e-9)
+
+
+def _in_process_torques(built: Path, states: Path) -> np.ndarray:
+    """MPCController's torques over the recorded states (``s``: its start, ``p``: steps)."""
+    import json
+
+    from rh5opt.case.schema import load_case
+    from rh5opt.mpc.controller import MPCController, MPCSettings
+    from rh5opt.mpc.run import follow_plan
+
+    manifest = json.loads((built / "rh5_mpc.json").read_text())
+    case = load_case(TINY)
+    problem = case.build(case.robot(), index=0)
+    followed = follow_plan(case, problem, manifest["horizon_s"], manifest["hold_s"],
+                           built / "solution.npz")
+    header, *records = states.read_text().splitlines()
+    assert "delay=0.005" in header
+    nv = followed.plan.problem.robot.model.nv
+    nq = followed.plan.problem.robot.model.nq
+    joints = np.arange(nv - 6)
+    settings = MPCSettings(manifest["horizon_s"], manifest["rate_hz"], manifest["max_iter"], 0.005,
+                           th_stop=case.solver.th_stop)
+    controller = MPCController(followed.evaluator, followed.plan, settings, joints, joints, joints,
+                               nv - 6, 1e-3)
+    out = []
+    for k, line in enumerate(records):
+        kind, t, *x = line.split()
+        x = np.array([float(v) for v in x])
+        if kind == "s":
+            controller.start(float(t), x)
+        else:
+            out.append(controller.torques(k, float(t), x[:nq], x[nq:], np.zeros(nv - 6)).copy())
+    return np.array(out)
+
+
+def test_make_check_passes(built: Path) -> None:
+    done = _make(built, "check")
+    assert done.returncode == 0, (done.stdout[-2000:], done.stderr[-3000:])
+    assert "check: OK" in done.stdout
+    assert "0 allocation calls inside the library after create" in done.stderr
+    asan = (built / "check_asan.txt").read_text().splitlines()
+    plain = subprocess.run([str(built / "mpc_replay"), str(built / "plan_states.txt")],
+                           capture_output=True, text=True)
+    assert plain.returncode == 0 and asan[-1] == plain.stdout.splitlines()[-1]
+
+
+def test_bad_directories_and_other_cases_exit_2(built: Path, tmp_path: Path, capsys) -> None:
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    unbuilt = tmp_path / "unbuilt"
+    unbuilt.mkdir()
+    shutil.copy(built / "rh5_mpc.json", unbuilt / "rh5_mpc.json")
+    other = tmp_path / "tiny-other.toml"
+    data = TINY.parent
+    other.write_text(TINY.read_text().replace("track = 1e3", "track = 2e3").replace(
+        'name = "tiny_biped.urdf"', f'name = "{data / "tiny_biped.urdf"}"'))
+    assert "track = 2e3" in other.read_text()
+    cases = [
+        ([str(TINY), "--exported", str(empty)], "holds no exported MPC library"),
+        ([str(TINY), "--exported", str(unbuilt)], "is not built (librh5_mpc.so missing): run make"),
+        ([str(other), "--exported", str(built)], "not of 'tiny-biped' as built here"),
+        ([str(TINY), "--exported", str(built), "--horizon", "0.06"], "was exported with horizon 0.09"),
+        ([str(TINY), "--exported", str(built), "--footholds", "capture-point"], "plan's footholds"),
+    ]
+    for arguments, message in cases:
+        out = tmp_path / "out"
+        assert main(["mpc", *arguments, "--out", str(out), "--no-pd", "--quiet"]) == 2, arguments
+        err = capsys.readouterr().err
+        assert err.startswith("rh5opt: error:") and message in err, (arguments, err)
+        assert not out.exists()
+
+
+def test_the_library_refuses_bad_states_times_and_order(built: Path) -> None:
+    import ctypes
+
+    from rh5opt.mpc.exported import ExportedLibrary, ExportedMPC
+
+    library = ExportedLibrary(built)
+    solution = np.load(built / "solution.npz")
+    x0 = np.array(solution["xs"][0], dtype=float)
+    mpc = ExportedMPC(library)
+    with pytest.raises(ValueError, match="no solution yet"):
+        mpc.policy(0.0, x0)
+    with pytest.raises(ValueError, match=f"states of {x0.size} values, not {x0.size - 1}"):
+        mpc.update(0.0, x0[:-1])
+    bad = x0.copy()
+    bad[8] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        mpc.update(0.0, bad)
+    bad = x0.copy()
+    bad[3:7] *= 1.1
+    with pytest.raises(ValueError, match="quaternion"):
+        mpc.update(0.0, bad)
+    with pytest.raises(ValueError, match="outside the motion"):
+        mpc.update(5.0, x0)
+    assert mpc.update(0.0, x0) == 0
+    tau, x_ref = mpc.policy(0.0, x0)
+    assert np.all(np.isfinite(tau)) and np.array_equal(x_ref, x0)
+    # another context is independent and gives the same solve; reset forgets the solution
+    other = ExportedMPC(library)
+    assert other.update(0.0, x0) == 0
+    assert np.array_equal(other.policy(0.004, x0)[0], mpc.policy(0.004, x0)[0])
+    mpc.reset()
+    with pytest.raises(ValueError, match="no solution yet"):
+        mpc.policy(0.0, x0)
+    # the ABI/case check of create: another digest is refused with its status
+    handle = ctypes.c_void_p()
+    assert library.lib.rh5_mpc_create(b"0" * 64, None, 0, ctypes.byref(handle)) == -7
+    assert library.lib.rh5_mpc_create(library.digest.encode(), None, 0, ctypes.byref(handle)) == 0
+    library.lib.rh5_mpc_destroy(handle.value)
+    mpc.close()
+    other.close()
+
+
+def test_a_chained_case_is_refused_by_name() -> None:
+    from rh5opt.export.c_mpc import export_mpc
+    from rh5opt.export.c_solver import ExportError
+
+    with pytest.raises(ExportError, match="chains 3 problems"):
+        export_mpc("J3", "/nonexistent/never-written")
