@@ -1,4 +1,5 @@
 """Files for use outside rh5opt: the case's self-contained C solver (:mod:`.c_solver`,
-``rh5opt export-c``). The 1 kHz trajectory file and the plan on every joint are
+``rh5opt export-c``) and the case's MPC as a C library (:mod:`.c_mpc`, ``rh5opt export-c
+--mpc``; its fixed C sources: :mod:`.mpc_sources`). The 1 kHz trajectory file and the plan on every joint are
 :mod:`rh5opt.results.trajectory` and :mod:`rh5opt.results.whole_robot`; atomic writing is
 :mod:`rh5opt.util.atomic`."""
