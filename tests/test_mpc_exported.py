@@ -8,7 +8,8 @@ its Makefile and the system compiler (``make``), and
   the plan's footholds, the same fixed 5 ms delay) to 1e-9 N·m at every millisecond (measured:
   7e-12), with the same updates (times, activation, windows);
 - ``make check`` passes: ``mpc_replay`` under ASan + UBSan, and linked with the counting
-  allocator, no allocation inside the library after ``rh5_mpc_create``;
+  allocator, no allocation inside the library after ``rh5_mpc_create``; two contexts in two
+  threads equal each alone;
 - bad input is refused: a directory not exported or not built, a library of another case (the
   case digest), settings other than the library's, NaN or wrong-length states, a time outside
   the motion, the law before any update.
@@ -127,6 +128,7 @@ def test_make_check_passes(built: Path) -> None:
     assert done.returncode == 0, (done.stdout[-2000:], done.stderr[-3000:])
     assert "check: OK" in done.stdout
     assert "0 allocation calls inside the library after create" in done.stderr
+    assert "threads: OK" in done.stdout  # two contexts in two threads equal each alone
     asan = (built / "check_asan.txt").read_text().splitlines()
     plain = subprocess.run([str(built / "mpc_replay"), str(built / "plan_states.txt")],
                            capture_output=True, text=True)

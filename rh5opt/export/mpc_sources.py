@@ -705,8 +705,11 @@ int rh5_mpc_policy(rh5_mpc *c, double t, const double *x, double *tau, double *x
 REPLAY_C = r"""/* mpc_replay: feed a recorded state log through the controller (rh5_mpc.h) and print the
  * torques, as rh5opt's closed loop calls it (rh5opt.mpc.exported.ExportedController).
  *
- * Usage: ./mpc_replay STATES   STATES is the text log rh5opt writes
- * (rh5opt.mpc.exported.write_state_log):
+ * Usage: ./mpc_replay STATES            print the torques
+ *        ./mpc_replay --threads STATES  two contexts (the log, and the log with the base
+ *                                       1 mm higher) replayed at once in two threads must
+ *                                       give exactly what each gives alone ("threads: OK")
+ * STATES is the text log rh5opt writes (rh5opt.export.c_mpc.state_log_text):
  *     rh5_mpc_states nx=NX delay=D step=S
  *     s T X...     the start: the first update (in force at once)
  *     p T X...     a control step: the update if one is due (in force after the fixed
@@ -716,6 +719,7 @@ REPLAY_C = r"""/* mpc_replay: feed a recorded state log through the controller (
  * malloc/calloc/realloc/free calls made inside the library after rh5_mpc_create and fails
  * (exit 3) unless there are none. Exit 2: a bad log or a failed library call. */
 #include <math.h>
+#include <pthread.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -730,10 +734,77 @@ extern long rh5_alloc_calls;
 #define COUNTED(expr) (expr)
 #endif
 
+#define NU_OUT (RH5_MPC_NU > 0 ? RH5_MPC_NU : 1)
+
 typedef struct {
     char kind;
     double t, x[RH5_MPC_NX];
 } record;
+
+typedef struct {
+    const record *log;
+    size_t n;
+    double delay, step, z_shift;
+    rh5_mpc *ctx;
+    double *tau;      /* [n NU_OUT] */
+    long steps, updates;
+    int status;       /* 0, or the failing call's RH5_MPC_* code */
+    const char *failed;
+} replay_job;
+
+static void *replay(void *arg)
+{
+    replay_job *j = (replay_job *)arg;
+    double x[RH5_MPC_NX];
+    j->steps = j->updates = 0;
+    j->status = 0;
+    for (size_t i = 0; i < j->n; ++i) {
+        const record *r = j->log + i;
+        memcpy(x, r->x, sizeof x);
+        x[2] += j->z_shift;
+        int status;
+        if (r->kind == 's') {
+            status = COUNTED(rh5_mpc_update(j->ctx, r->t, x));
+            if (status != RH5_MPC_OK) {
+                j->failed = "the first update";
+                j->status = status;
+                return NULL;
+            }
+            ++j->updates;
+            continue;
+        }
+        const int due = COUNTED(rh5_mpc_update_due(j->ctx, r->t));
+        if (due < 0) {
+            j->failed = "rh5_mpc_update_due";
+            j->status = due;
+            return NULL;
+        }
+        if (due) {
+            status = COUNTED(rh5_mpc_update(j->ctx, r->t, x));
+            if (status != RH5_MPC_OK && status != RH5_MPC_EFACTOR) {
+                j->failed = "rh5_mpc_update";
+                j->status = status;
+                return NULL;
+            }
+            const double k = ceil(j->delay / j->step - 1e-9);
+            status = COUNTED(rh5_mpc_defer(j->ctx, r->t + (k > 1.0 ? k : 1.0) * j->step));
+            if (status != RH5_MPC_OK) {
+                j->failed = "rh5_mpc_defer";
+                j->status = status;
+                return NULL;
+            }
+            ++j->updates;
+        }
+        status = COUNTED(rh5_mpc_policy(j->ctx, r->t, x, j->tau + (size_t)j->steps * NU_OUT, NULL));
+        if (status != RH5_MPC_OK) {
+            j->failed = "rh5_mpc_policy";
+            j->status = status;
+            return NULL;
+        }
+        ++j->steps;
+    }
+    return NULL;
+}
 
 static int fail(const char *what, int status)
 {
@@ -741,39 +812,19 @@ static int fail(const char *what, int status)
     return 2;
 }
 
-int main(int argc, char **argv)
+static record *read_log(const char *path, size_t *count, double *delay, double *step)
 {
-    if (argc != 2) {
-        fprintf(stderr, "usage: %s STATES\n", argv[0]);
-        return 2;
-    }
-#ifdef RH5_COUNT_ALLOC
-    {   /* the counter counts: one malloc and one free */
-        void *(*volatile allocate)(size_t) = malloc;  /* not elided by the compiler */
-        void (*volatile release)(void *) = free;
-        rh5_alloc_counting = 1;
-        release(allocate(8));
-        rh5_alloc_counting = 0;
-        if (rh5_alloc_calls != 2) {
-            fprintf(stderr, "mpc_replay: the allocation counter saw %ld of 2 calls\n",
-                    rh5_alloc_calls);
-            return 3;
-        }
-        rh5_alloc_calls = 0;
-    }
-#endif
-    FILE *f = fopen(argv[1], "r");
+    FILE *f = fopen(path, "r");
     if (!f) {
-        fprintf(stderr, "mpc_replay: cannot open %s\n", argv[1]);
-        return 2;
+        fprintf(stderr, "mpc_replay: cannot open %s\n", path);
+        return NULL;
     }
     int nx = 0;
-    double delay = 0.0, step = 0.0;
-    if (fscanf(f, "rh5_mpc_states nx=%d delay=%lf step=%lf", &nx, &delay, &step) != 3 ||
-        nx != RH5_MPC_NX || !(step > 0.0) || !(delay >= 0.0)) {
-        fprintf(stderr, "mpc_replay: %s is not a state log of %d-vectors\n", argv[1], RH5_MPC_NX);
+    if (fscanf(f, "rh5_mpc_states nx=%d delay=%lf step=%lf", &nx, delay, step) != 3 ||
+        nx != RH5_MPC_NX || !(*step > 0.0) || !(*delay >= 0.0)) {
+        fprintf(stderr, "mpc_replay: %s is not a state log of %d-vectors\n", path, RH5_MPC_NX);
         fclose(f);
-        return 2;
+        return NULL;
     }
     size_t n = 0, capacity = 1024;
     record *log = malloc(capacity * sizeof *log);
@@ -791,57 +842,125 @@ int main(int argc, char **argv)
         for (int i = 0; ok && i < RH5_MPC_NX; ++i)
             ok = fscanf(f, "%lf", &r->x[i]) == 1;
         if (!ok) {
-            fprintf(stderr, "mpc_replay: bad record %zu in %s\n", n + 1, argv[1]);
+            fprintf(stderr, "mpc_replay: bad record %zu in %s\n", n + 1, path);
             fclose(f);
             free(log);
-            return 2;
+            return NULL;
         }
         ++n;
     }
     fclose(f);
-    rh5_mpc *ctx = NULL;
-    int status = rh5_mpc_create(RH5_MPC_CASE_DIGEST, NULL, 0, &ctx);
+    *count = n;
+    return log;
+}
+
+static int make_job(replay_job *j, const record *log, size_t n, double delay, double step,
+                    double z_shift)
+{
+    memset(j, 0, sizeof *j);
+    j->log = log;
+    j->n = n;
+    j->delay = delay;
+    j->step = step;
+    j->z_shift = z_shift;
+    j->tau = malloc((n ? n : 1) * sizeof(double) * NU_OUT);
+    return rh5_mpc_create(RH5_MPC_CASE_DIGEST, NULL, 0, &j->ctx);
+}
+
+static int threads_check(const record *log, size_t n, double delay, double step)
+{
+    replay_job alone[2], together[2];
+    for (int i = 0; i < 2; ++i) {
+        if (make_job(&alone[i], log, n, delay, step, 1e-3 * i) ||
+            make_job(&together[i], log, n, delay, step, 1e-3 * i))
+            return fail("rh5_mpc_create", RH5_MPC_ENOMEM);
+        replay(&alone[i]);
+        if (alone[i].status)
+            return fail(alone[i].failed, alone[i].status);
+    }
+    pthread_t threads[2];
+    for (int i = 0; i < 2; ++i)
+        pthread_create(&threads[i], NULL, replay, &together[i]);
+    for (int i = 0; i < 2; ++i)
+        pthread_join(threads[i], NULL);
+    const size_t bytes = (size_t)alone[0].steps * NU_OUT * sizeof(double);
+    if (alone[0].steps == 0 || memcmp(alone[0].tau, alone[1].tau, bytes) == 0) {
+        printf("threads: the two logs gave the same torques\n");
+        return 1;
+    }
+    for (int i = 0; i < 2; ++i)
+        if (together[i].status || together[i].steps != alone[i].steps ||
+            memcmp(together[i].tau, alone[i].tau, bytes) != 0) {
+            printf("threads: context %d differs from its replay alone\n", i);
+            return 1;
+        }
+    for (int i = 0; i < 2; ++i) {
+        rh5_mpc_destroy(alone[i].ctx);
+        rh5_mpc_destroy(together[i].ctx);
+        free(alone[i].tau);
+        free(together[i].tau);
+    }
+    printf("threads: OK (%ld steps, two contexts in two threads equal each alone)\n",
+           alone[0].steps);
+    return 0;
+}
+
+int main(int argc, char **argv)
+{
+    const int threads = argc == 3 && strcmp(argv[1], "--threads") == 0;
+    if (argc != 2 && !threads) {
+        fprintf(stderr, "usage: %s [--threads] STATES\n", argv[0]);
+        return 2;
+    }
+#ifdef RH5_COUNT_ALLOC
+    {   /* the counter counts: one malloc and one free */
+        void *(*volatile allocate)(size_t) = malloc;  /* not elided by the compiler */
+        void (*volatile release)(void *) = free;
+        rh5_alloc_counting = 1;
+        release(allocate(8));
+        rh5_alloc_counting = 0;
+        if (rh5_alloc_calls != 2) {
+            fprintf(stderr, "mpc_replay: the allocation counter saw %ld of 2 calls\n",
+                    rh5_alloc_calls);
+            return 3;
+        }
+        rh5_alloc_calls = 0;
+    }
+#endif
+    size_t n = 0;
+    double delay = 0.0, step = 0.0;
+    record *log = read_log(argv[argc - 1], &n, &delay, &step);
+    if (!log)
+        return 2;
+    if (threads) {
+        const int status = threads_check(log, n, delay, step);
+        free(log);
+        return status;
+    }
+    replay_job job;
+    int status = make_job(&job, log, n, delay, step, 0.0);
     if (status != RH5_MPC_OK)
         return fail("rh5_mpc_create", status);
     printf("# case %s, %d knots per horizon at most, %lld bytes\n", rh5_mpc_case_name(),
            RH5_MPC_MAX_KNOTS, (long long)rh5_mpc_memory_size());
-    double tau[RH5_MPC_NU > 0 ? RH5_MPC_NU : 1];
-    long steps = 0, updates = 0;
+    replay(&job);
+    if (job.status)
+        return fail(job.failed, job.status);
+    COUNTED(rh5_mpc_reset(job.ctx));
+    rh5_mpc_destroy(job.ctx);
+    size_t s = 0;
     for (size_t i = 0; i < n; ++i) {
-        const record *r = log + i;
-        if (r->kind == 's') {
-            status = COUNTED(rh5_mpc_update(ctx, r->t, r->x));
-            if (status != RH5_MPC_OK)
-                return fail("the first update", status);
-            ++updates;
+        if (log[i].kind != 'p')
             continue;
-        }
-        int due = COUNTED(rh5_mpc_update_due(ctx, r->t));
-        if (due < 0)
-            return fail("rh5_mpc_update_due", due);
-        if (due) {
-            status = COUNTED(rh5_mpc_update(ctx, r->t, r->x));
-            if (status != RH5_MPC_OK && status != RH5_MPC_EFACTOR)
-                return fail("rh5_mpc_update", status);
-            const double k = ceil(delay / step - 1e-9);
-            status = COUNTED(rh5_mpc_defer(ctx, r->t + (k > 1.0 ? k : 1.0) * step));
-            if (status != RH5_MPC_OK)
-                return fail("rh5_mpc_defer", status);
-            ++updates;
-        }
-        status = COUNTED(rh5_mpc_policy(ctx, r->t, r->x, tau, NULL));
-        if (status != RH5_MPC_OK)
-            return fail("rh5_mpc_policy", status);
-        printf("%.17g", r->t);
+        printf("%.17g", log[i].t);
         for (int j = 0; j < RH5_MPC_NU; ++j)
-            printf(" %.17g", tau[j]);
+            printf(" %.17g", job.tau[s * NU_OUT + j]);
         printf("\n");
-        ++steps;
+        ++s;
     }
-    COUNTED(rh5_mpc_reset(ctx));
-    rh5_mpc_destroy(ctx);
+    printf("steps=%ld updates=%ld\n", job.steps, job.updates);
+    free(job.tau);
     free(log);
-    printf("steps=%ld updates=%ld\n", steps, updates);
 #ifdef RH5_COUNT_ALLOC
     fprintf(stderr, "mpc_replay: %ld allocation calls inside the library after create\n",
             rh5_alloc_calls);
