@@ -209,3 +209,17 @@ def test_a_chained_case_is_refused_by_name() -> None:
 
     with pytest.raises(ExportError, match="chains 3 problems"):
         export_mpc("J3", "/nonexistent/never-written")
+
+
+@pytest.mark.parametrize("arguments, message", [
+    (["--mpc", "--rate", "0"], "update rate must lie in (0, 1000] Hz"),
+    (["--mpc", "--horizon", "30"], "longer than the motion"),
+    (["--mpc", "--max-iter", "0"], "max_iter must be a positive integer"),
+    (["--horizon", "0.09"], "--horizon is an option of --mpc"),
+])
+def test_bad_export_settings_exit_2_and_write_nothing(tmp_path: Path, capsys, arguments, message) -> None:
+    out = tmp_path / "out"
+    assert main(["export-c", str(TINY), *arguments, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("rh5opt: error:") and message in err, err
+    assert not out.exists()
