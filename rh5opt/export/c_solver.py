@@ -67,7 +67,7 @@ class ExportInfo:
     seconds: float
 
 
-def _c_double(v: float) -> str:
+def c_double(v: float) -> str:
     """An exact C99 literal (hexadecimal floating point; INFINITY/NAN for the others)."""
     v = float(v)
     if math.isnan(v):
@@ -77,13 +77,13 @@ def _c_double(v: float) -> str:
     return v.hex()
 
 
-def _c_array(values, per_line: int = 4) -> str:
-    items = [_c_double(v) for v in np.ravel(values)] or ["0"]
+def c_array(values, per_line: int = 4) -> str:
+    items = [c_double(v) for v in np.ravel(values)] or ["0"]
     lines = [", ".join(items[i:i + per_line]) for i in range(0, len(items), per_line)]
     return "{\n    " + ",\n    ".join(lines) + "\n}"
 
 
-def _generate(f: ca.Function, name: str) -> str:
+def generate_c(f: ca.Function, name: str) -> str:
     """C code of ``f`` whose exported symbols are ``name`` and ``name_*``."""
     for i in range(f.n_out()):
         if not f.sparsity_out(i).is_dense():
@@ -95,7 +95,7 @@ def _generate(f: ca.Function, name: str) -> str:
     return re.sub(r"\b" + re.escape(f.name()) + r"(?=\W|_)", name, code)
 
 
-def _densified(f: ca.Function, name: str) -> ca.Function:
+def densified(f: ca.Function, name: str) -> ca.Function:
     x = f.sx_in()
     outs = f.call(x)
     return ca.Function(name, x, [ca.densify(o) for o in outs], f.name_in(), f.name_out())
@@ -147,24 +147,9 @@ def export_c(case_name, out_dir: str | os.PathLike, *, max_iter: int | None = No
     nq, nv = d.nq, d.nv
     nx, ndx, T = d.nx, d.ndx, d.T
     files: dict[str, str] = {}
-    structures = []
-    knot_files: list[str] = []
-    for si, (s, rows) in enumerate(zip(d.structures, d.params)):
-        F = s.functions()
-        names = {}
-        for role, f in (("calc", F.calc), ("diff", F.diff)):
-            name = f"s{si}_{F.kind}_{role}"
-            files[f"{name}.c"] = _generate(f, name)
-            knot_files.append(f"{name}.c")
-            names[role] = (name, f)
-        structures.append((names, F, block_mask(F.blocks), int(rows.shape[1])))
+    structures, knot_files, manifold = generate_knot_sources(
+        d.structures, [int(rows.shape[1]) for rows in d.params], problem.robot.model, nq, nv, files)
     structure_of = [int(i) for i in d.structure_of]
-    integrate, difference = manifold_functions(problem.robot.model, nq, nv)
-    manifold = {}
-    for f in (integrate, difference):
-        g = _densified(f, f.name())
-        files[f"{f.name()}.c"] = _generate(g, f.name())
-        manifold[f.name()] = g
 
     params = d.rows_by_knot()
     nus, u_lb, u_ub = d.nus, d.u_lb, d.u_ub
@@ -199,27 +184,59 @@ def export_c(case_name, out_dir: str | os.PathLike, *, max_iter: int | None = No
                       time.perf_counter() - t0)
 
 
-def _function_init(name: str, f: ca.Function) -> str:
+def function_init(name: str, f: ca.Function) -> str:
     return f"{{{name}, {f.sz_arg()}, {f.sz_res()}, {f.sz_iw()}, {f.sz_w()}}}"
 
 
-def _problem_c(case, T, nx, ndx, structures, structure_of, params, x0, bounded, lb, ub,
-               us_guess, manifold, settings) -> str:
-    decl = []
-    rows = []
+def generate_knot_sources(structures, n_params, model, nq: int, nv: int,
+                          files: dict[str, str]) -> tuple[list, list[str], dict]:
+    """Write into ``files`` the C code of each structure's two knot functions
+    (``s<i>_<kind>_<calc|diff>.c``; ``n_params[i]`` the parameters of structure ``i``) and of
+    the state manifold functions. Returns the structure table's entries ``(names, functions,
+    block mask, n_params)`` (see :func:`structure_table`), the knot files' names and the
+    (densified) manifold functions by name."""
+    table, knot_files = [], []
+    for si, (s, size) in enumerate(zip(structures, n_params, strict=True)):
+        F = s.functions()
+        names = {}
+        for role, f in (("calc", F.calc), ("diff", F.diff)):
+            name = f"s{si}_{F.kind}_{role}"
+            files[f"{name}.c"] = generate_c(f, name)
+            knot_files.append(f"{name}.c")
+            names[role] = (name, f)
+        table.append((names, F, block_mask(F.blocks), int(size)))
+    manifold = {}
+    for f in manifold_functions(model, nq, nv):
+        g = densified(f, f.name())
+        files[f"{f.name()}.c"] = generate_c(g, f.name())
+        manifold[f.name()] = g
+    return table, knot_files, manifold
+
+
+def structure_table(structures, manifold) -> tuple[list[str], list[str]]:
+    """The C declarations of the knot and manifold functions and the initializer rows of
+    the ``rh5_structure`` table, one per ``(names, functions, block mask, n_params)``
+    structure (what both the offline program and the MPC library embed)."""
+    decl, rows = [], []
     for names, F, mask, n_params in structures:
         for role in ("calc", "diff"):
             decl.append(f"int {names[role][0]}(const double **arg, double **res, "
                         "long long *iw, double *w, int mem);")
         nu = F.nu if F.kind == "running" else 0
-        rows.append(f"    {{{_function_init(*names['calc'])}, {_function_init(*names['diff'])}, "
-                    f"{_KINDS[F.kind]}, {F.nv}, {F.nc}, {nu}, {_c_double(F.dt)}, {n_params}, "
+        rows.append(f"    {{{function_init(*names['calc'])}, {function_init(*names['diff'])}, "
+                    f"{_KINDS[F.kind]}, {F.nv}, {F.nc}, {nu}, {c_double(F.dt)}, {n_params}, "
                     f"{mask}u}}")
     for name in manifold:
         decl.append(f"int {name}(const double **arg, double **res, long long *iw, double *w, "
                     "int mem);")
+    return decl, rows
+
+
+def _problem_c(case, T, nx, ndx, structures, structure_of, params, x0, bounded, lb, ub,
+               us_guess, manifold, settings) -> str:
+    decl, rows = structure_table(structures, manifold)
     param_arrays = "\n".join(
-        f"static const double params_{t}[] = {_c_array(p)};" for t, p in enumerate(params))
+        f"static const double params_{t}[] = {c_array(p)};" for t, p in enumerate(params))
     param_table = ", ".join(f"params_{t}" for t in range(T + 1))
     nu_total = int(us_guess.size)
     return f"""/* The problem of case {case.name!r} as data (generated by `rh5opt export-c`). */
@@ -240,20 +257,20 @@ static const int structure_of[{T + 1}] = {{{', '.join(str(s) for s in structure_
 
 static const double *const params[{T + 1}] = {{{param_table}}};
 
-static const double x0[{nx}] = {_c_array(x0)};
+static const double x0[{nx}] = {c_array(x0)};
 
 static const unsigned char bounded[{T}] = {{{', '.join(str(int(b)) for b in bounded)}}};
 
-static const double u_lb[{max(nu_total, 1)}] = {_c_array(lb)};
+static const double u_lb[{max(nu_total, 1)}] = {c_array(lb)};
 
-static const double u_ub[{max(nu_total, 1)}] = {_c_array(ub)};
+static const double u_ub[{max(nu_total, 1)}] = {c_array(ub)};
 
-static const double guess_us[{max(nu_total, 1)}] = {_c_array(us_guess)};
+static const double guess_us[{max(nu_total, 1)}] = {c_array(us_guess)};
 
 static const rh5_problem the_problem = {{
     {T}, {nx}, {ndx}, {len(structures)}, structures, structure_of, params,
-    {_function_init("state_integrate", manifold["state_integrate"])},
-    {_function_init("state_difference", manifold["state_difference"])},
+    {function_init("state_integrate", manifold["state_integrate"])},
+    {function_init("state_difference", manifold["state_difference"])},
     x0, bounded, u_lb, u_ub, RH5OPT_MAX_ITER > 1000 ? RH5OPT_MAX_ITER : 1000,
     1 /* threads: this Makefile builds the runtime without RH5_THREADS */
 }};
@@ -272,7 +289,7 @@ int rh5opt_knot_params_size(int knot)
 void rh5opt_settings(rh5_settings *s)
 {{
     rh5_settings_default(s);
-    s->th_stop = {_c_double(settings['th_stop'])};
+    s->th_stop = {c_double(settings['th_stop'])};
 }}
 
 int64_t rh5opt_workspace_size(void) {{ return rh5_solver_workspace_size(&the_problem); }}
@@ -311,7 +328,7 @@ def _solver_h(case, T, nx, ndx, nu_total, max_iter, init_reg) -> str:
 #define RH5OPT_NDX {ndx}
 #define RH5OPT_NU_TOTAL {nu_total}
 #define RH5OPT_MAX_ITER {max_iter}
-#define RH5OPT_INIT_REG {_c_double(init_reg)}
+#define RH5OPT_INIT_REG {c_double(init_reg)}
 
 const rh5_problem *rh5opt_problem(void);
 void rh5opt_settings(rh5_settings *settings);
@@ -358,16 +375,20 @@ static inline const char *rh5opt_status_name(int status)
 """
 
 
+def object_rules(knot_files: list[str], manifold_files: list[str]) -> list[str]:
+    """The Makefile rules of the runtime's, the knot functions' and the manifold functions'
+    objects, each at its optimization ($(OPT), $(KNOT_OPT), $(MANIFOLD_OPT))."""
+    rules = [f"{f[:-2]}.o: {f} rh5_runtime.h\n\t$(CC) $(CFLAGS) $(OPT) -c -o $@ {f}" for f in SOURCES]
+    rules += [f"{f[:-2]}.o: {f}\n\t$(CC) $(CFLAGS) $(KNOT_OPT) -c -o $@ {f}" for f in knot_files]
+    rules += [f"{f[:-2]}.o: {f}\n\t$(CC) $(CFLAGS) $(MANIFOLD_OPT) -c -o $@ {f}"
+              for f in manifold_files]
+    return rules
+
+
 def _makefile(knot_files: list[str], manifold_files: list[str]) -> str:
     runtime = list(SOURCES)
     objects = [f.replace(".c", ".o") for f in (*runtime, *knot_files, *manifold_files)]
-    rules = []
-    for f in runtime:
-        rules.append(f"{f[:-2]}.o: {f} rh5_runtime.h\n\t$(CC) $(CFLAGS) $(OPT) -c -o $@ {f}")
-    for f in knot_files:
-        rules.append(f"{f[:-2]}.o: {f}\n\t$(CC) $(CFLAGS) $(KNOT_OPT) -c -o $@ {f}")
-    for f in manifold_files:
-        rules.append(f"{f[:-2]}.o: {f}\n\t$(CC) $(CFLAGS) $(MANIFOLD_OPT) -c -o $@ {f}")
+    rules = object_rules(knot_files, manifold_files)
     sources = " ".join(["main.c", "problem.c", *runtime, *knot_files, *manifold_files])
     return f"""# The C solver of one rh5opt case (generated by `rh5opt export-c`): plain cc, libc, libm.
 #   make                 the program ./solve

@@ -83,6 +83,31 @@ class MPCSettings:
         return SolverSettings(kind="box-fddp", th_stop=self.th_stop).replace(**self.solver_options)
 
 
+class JointMap:
+    """The simulated whole robot's joints and the plan's model: ``planned_q``/``planned_v``/
+    ``planned_tau`` index the planned joints among the robot's ``n_joints`` (configuration,
+    velocity, torque); ``nq`` is the plan model's configuration size."""
+
+    def __init__(self, planned_q, planned_v, planned_tau, n_joints: int, nq: int) -> None:
+        self.q_index = np.concatenate([np.arange(7), 7 + np.asarray(planned_q, dtype=int)])
+        self.v_index = np.concatenate([np.arange(6), 6 + np.asarray(planned_v, dtype=int)])
+        self.tau_index = np.asarray(planned_tau, dtype=int)
+        self.nq = int(nq)
+        self._tau = np.zeros(n_joints)
+
+    def plan_state(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The simulated robot's state in the plan's model: (base, planned joints)."""
+        return np.concatenate([q[self.q_index], v[self.v_index]])
+
+    def torques(self, u: np.ndarray, x_ref: np.ndarray, v_ref: np.ndarray) -> np.ndarray:
+        """The robot's torques (``u`` on the planned joints; the others keep what they were
+        given before: zero) and, in place, ``v_ref`` of the planned joints from the plan
+        state ``x_ref``. The returned array is reused by the next call."""
+        self._tau[self.tau_index] = u
+        v_ref[self.tau_index] = x_ref[self.nq + 6:]
+        return self._tau
+
+
 class MPCController:
     """Updates and feedback law for one run (see the module docstring)."""
 
@@ -100,11 +125,8 @@ class MPCController:
         self.footholds = footholds
         self.delay = DelayRule(settings.delay, sim_step)
         self.sim_step = float(sim_step)
-        self._q_index = np.concatenate([np.arange(7), 7 + np.asarray(planned_q, dtype=int)])
-        self._v_index = np.concatenate([np.arange(6), 6 + np.asarray(planned_v, dtype=int)])
-        self._tau_index = np.asarray(planned_tau, dtype=int)
-        self._tau = np.zeros(n_joints)
-        self._nq = plan.problem.robot.model.nq
+        self.joints = JointMap(planned_q, planned_v, planned_tau, n_joints,
+                               plan.problem.robot.model.nq)
         self._solvers: dict[tuple, object] = {}  # Python reference solvers, by window shape
         self.c_solver = None  # the run's C solver (NativeFDDP) once the first solve made it
         self._c_tried = False
@@ -118,7 +140,7 @@ class MPCController:
     # -- state ---------------------------------------------------------------------------
     def plan_state(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """The simulated robot's state in the plan's model: (base, planned joints)."""
-        return np.concatenate([q[self._q_index], v[self._v_index]])
+        return self.joints.plan_state(q, v)
 
     # -- updates -------------------------------------------------------------------------
     def _solver(self):
@@ -213,6 +235,4 @@ class MPCController:
         ev = self.evaluator
         i, x_ref = self.policy.reference(t, ev.integrate, ev.difference)
         u = self.policy.us[i] - self.policy.K[i] @ ev.difference(x_ref, x)
-        self._tau[self._tau_index] = u
-        v_ref[self._tau_index] = x_ref[self._nq + 6:]
-        return self._tau
+        return self.joints.torques(u, x_ref, v_ref)
