@@ -8,8 +8,10 @@ robot's ``x0``) and a step may turn the swinging sole (``yaw``). The friction co
 CoP rectangle of a sole in contact are written in its surface frame, the floor turned by
 its planned heading (``Rz(ψ)``; identity for ψ = 0, the thesis's world-aligned rows), the
 tracked placements carry the heading, and every knot records the planned headings
-(``Knot.headings``), which the balance analysis uses for the support rectangles. Knots
-whose soles stand at different headings are different structures.
+(``Knot.headings``), which the balance analysis uses for the support rectangles. A sole's
+heading is a knot parameter (``friction_<foot>.yaw``, ``cop_<foot>.yaw``), as are its landing
+and tracked placements: knots whose soles stand at different headings or places share one
+structure, so a turning walk compiles the structures of a straight one.
 
 The cost terms and their meaning follow ``shared/specs/thesis-cases.md``:
 
@@ -46,6 +48,7 @@ from rh5opt.knots import (CoMPositionResidual, Contact, ContactDynamics, Control
                     ImpulseDynamics, KnotModel, Quadratic, QuadraticBarrier, StateResidual,
                     WeightedQuadratic)
 from rh5opt.knots.context import placement_parameter
+from rh5opt.knots.residuals import yaw_parameter_name
 from rh5opt.problem import Knot, Problem
 from rh5opt.robot import Robot
 
@@ -186,22 +189,28 @@ class PhaseBuilder:
         c = self.contacts
         return Contact(foot, self.sole_frames[foot], 6, c.reference, c.gains)
 
-    def _surface(self, foot: str) -> np.ndarray | None:
-        """The surface frame of a sole in contact: the floor turned by its heading (None: 0)."""
-        yaw = self.headings[foot]
-        return None if yaw == 0.0 else yaw_rotation(yaw)
-
     def _sole_costs(self, foot: str, terms: dict, kind: str) -> list[Cost]:
+        """Friction cone and CoP rectangle of a sole in contact, in the floor frame turned by
+        the sole's heading, a knot parameter (``<term>.yaw``, set by :meth:`_heading_params`)."""
         out = []
-        surface = self._surface(foot)
         if "friction" in terms:
             fr = FrictionConeResidual(foot, self.contacts.mu, self.contacts.friction_facets,
-                                      self.contacts.friction_inner, surface)
+                                      self.contacts.friction_inner, yaw_parameter=True)
             out.append(Cost(f"friction_{foot}", fr, QuadraticBarrier(fr.lb, fr.ub), terms["friction"]))
         if "cop" in terms:
-            cp = CoPResidual(foot, tuple(self.robot.foot_size), surface)
+            cp = CoPResidual(foot, tuple(self.robot.foot_size), yaw_parameter=True)
             out.append(Cost(f"cop_{foot}", cp, QuadraticBarrier(cp.lb, cp.ub), terms["cop"]))
         return out
+
+    @staticmethod
+    def _heading_params(structure: KnotModel, headings: Mapping[str, float]) -> dict:
+        """The heading parameter of every sole term of ``structure``: its sole's planned yaw."""
+        params = {}
+        for cost in structure.costs:
+            res = cost.residual
+            if getattr(res, "yaw_parameter", False):
+                params[yaw_parameter_name(cost.name)] = np.array([float(headings[res.contact])])
+        return params
 
     def _running_costs(self, stance: Sequence[str], tracked: Sequence[str], terms: dict) -> list[Cost]:
         nv = self.robot.nv
@@ -234,8 +243,7 @@ class PhaseBuilder:
         return self._structures[key]
 
     def _running_structure(self, stance, tracked, terms, dt) -> KnotModel:
-        key = ("running", tuple(stance), tuple(tracked), tuple(sorted(terms.items())), dt,
-               tuple(self.headings[f] for f in stance))
+        key = ("running", tuple(stance), tuple(tracked), tuple(sorted(terms.items())), dt)
         return self._structure(key, lambda: KnotModel(
             self.robot.model, ContactDynamics([self._contact(f) for f in stance], self.robot.nu),
             self._running_costs(stance, tracked, terms), dt=dt, kind="running"))
@@ -285,7 +293,8 @@ class PhaseBuilder:
     def _params(self, structure: KnotModel, tracked_refs: dict, com_ref,
                 headings: dict | None = None) -> dict:
         """Knot parameters: tracked sole placements (position ``tracked_refs[foot]`` at the
-        heading ``headings[foot]``, default the current one) and the CoM target."""
+        heading ``headings[foot]``, default the current one), the CoM target and the
+        headings of the soles in contact (their friction cones and CoP rectangles)."""
         headings = self.headings if headings is None else headings
         params = {}
         for cost in structure.costs:
@@ -295,6 +304,7 @@ class PhaseBuilder:
                                                                  tracked_refs[foot])
             elif cost.name == "com":
                 params["com.ref"] = com_ref
+        params.update(self._heading_params(structure, headings))
         if structure.kind == "running":  # Baumgarte Kp > 0 holds each sole where it stands
             for contact in structure.dynamics.contacts:
                 params.update(contact.reference_values(pin.SE3(np.eye(3), self.feet[contact.name])))
@@ -372,8 +382,7 @@ class PhaseBuilder:
             if f not in FEET:
                 raise unknown_name_error("foot", f, FEET)
         terms = self._terms("impulse", costs)
-        key = ("impulse", tuple(feet), tuple(sorted(terms.items())),
-               tuple(self.headings[f] for f in feet))
+        key = ("impulse", tuple(feet), tuple(sorted(terms.items())))
 
         def make():
             nv = self.robot.nv
@@ -393,6 +402,7 @@ class PhaseBuilder:
 
         structure = self._structure(key, make)
         params = {f"land_{f}.ref": self.feet[f] for f in feet if "land" in terms}
+        params.update(self._heading_params(structure, self.headings))
         self._append(structure, params, name, feet)
         return self
 
@@ -409,8 +419,10 @@ class PhaseBuilder:
         key = ("terminal", id(s))
         terminal_structure = self._structure(key, lambda: KnotModel(
             s.model, s.dynamics, list(s.costs), dt=s.dt, kind="terminal"))
-        baumgarte = {c.name + "_ref" for c in s.dynamics.contacts}  # no dynamics at the end
-        params = {k: v for k, v in last.params.items() if k not in baumgarte}
+        dropped = {c.name + "_ref" for c in s.dynamics.contacts}  # no dynamics at the end
+        # nor contact forces: their terms are zero on a terminal knot and declare no heading
+        dropped |= {yaw_parameter_name(c.name) for c in s.costs if c.residual.needs_controls}
+        params = {k: v for k, v in last.params.items() if k not in dropped}
         terminal = Knot(terminal_structure, params, last.time, last.phase, last.contacts,
                         dict(last.headings))
         return Problem(self.name, self.robot, self.x0, self.knots[:-1], terminal,

@@ -10,7 +10,7 @@ Oracles and tolerances:
   measure of ``tests/test_knot_parity.py``);
 - the plan: the step's swing reference turns linearly to ψ (the placement parameters hold
   ``Rz(ψ (k+1)/n)``), every knot records the headings, knots after the landing put the
-  right sole's CoP rectangle and cone at ψ;
+  right sole's CoP rectangle and cone at ψ (their ``.yaw`` knot parameters);
 - the hard solve (augmented Lagrangian) converges and the right sole's CoP, recomputed here
   from the stored wrenches in the turned rectangle, stays inside to 1e-7 m; the analysis
   judges on the planned headings (``thresholds.heading == "plan"``), finds the motion
@@ -81,19 +81,20 @@ def test_the_plan_turns_the_swinging_sole(problem):
         R, _ = placement_from_parameter(knot.params["track_right.ref"])
         assert np.allclose(R, yaw_rotation(YAW * (i + 1) / n), atol=1e-15)
         assert knot.headings == {"left": 0.0, "right": pytest.approx(YAW * (i + 1) / n)}
-        cop = next(c.residual for c in knot.structure.costs if c.name == "cop_left")
-        assert cop.rotation is None                          # the stance sole: heading 0
+        assert knot.params["cop_left.yaw"] == 0.0              # the stance sole: heading 0
+        assert knot.params["friction_left.yaw"] == 0.0
     after = problem.all_knots[-1]
     assert after.headings == {"left": 0.0, "right": YAW}
     landed = [k for k in problem.knots if k.kind == "running" and "right" in k.contacts
               and k.time > step[-1].time]
     assert landed
-    for knot in landed:
+    for knot in landed:   # the headings are knot parameters of the shared structures
         for c in knot.structure.costs:
             if c.name in ("cop_right", "friction_right"):
-                assert np.allclose(c.residual.rotation, yaw_rotation(YAW), atol=1e-15)
+                assert c.residual.yaw_parameter and c.residual.rotation is None
+                assert knot.params[c.name + ".yaw"] == pytest.approx(YAW, abs=1e-15)
             if c.name in ("cop_left", "friction_left"):
-                assert c.residual.rotation is None
+                assert knot.params[c.name + ".yaw"] == 0.0
 
 
 def test_the_turned_knot_equals_crocoddyl(problem):
@@ -103,7 +104,7 @@ def test_the_turned_knot_equals_crocoddyl(problem):
                 and k.headings["right"] == YAW)
     structure, robot = knot.structure, problem.robot
     assert any(isinstance(c.residual, (CoPResidual, FrictionConeResidual))
-               and c.residual.rotation is not None for c in structure.costs)
+               and knot.params[c.name + ".yaw"] == pytest.approx(YAW) for c in structure.costs)
     peer = action_model(structure, knot.params)
     data = peer.createData()
     p = knot.parameter_vector()

@@ -288,6 +288,31 @@ class ContactForceResidual(_ContactResidual):
         return {name + ".ref": self.force_ref}
 
 
+def yaw_parameter_name(name: str) -> str:
+    """The knot parameter holding the heading ψ (rad) of a contact residual named ``name``."""
+    return name + ".yaw"
+
+
+def _unturn(c: ca.SX, s: ca.SX, vec: ca.SX) -> ca.SX:
+    """``Rz(ψ)ᵀ v`` for ``c = cos ψ``, ``s = sin ψ`` and a 3-vector ``v``.
+
+    With ψ = 0 the result is ``v`` to the last bit (``cos 0 = 1``, ``sin 0 = 0``), so a
+    sole at heading 0 gives the rows of the world-aligned surface exactly.
+    """
+    return ca.vertcat(c * vec[0] + s * vec[1], c * vec[1] - s * vec[0], vec[2])
+
+
+def _turned_rows(ctx: KnotContext, name: str, A: np.ndarray, w: ca.SX, yaw_parameter: bool) -> ca.SX:
+    """``A w``, or with ``yaw_parameter`` the rows of ``A`` turned about the vertical by the
+    knot parameter ψ: ``A · (Rz(ψ)ᵀ f, Rz(ψ)ᵀ τ)`` for ``w = (f[, τ])``, i.e. the rows of the
+    surface frame ``Rz(ψ) R`` when ``A`` holds those of ``R``."""
+    if yaw_parameter:
+        psi = _param(ctx, yaw_parameter_name(name), 1)
+        c, s = ca.cos(psi), ca.sin(psi)
+        w = ca.vertcat(*[_unturn(c, s, w[i:i + 3]) for i in range(0, w.shape[0], 3)])
+    return ca.mtimes(ca.DM(A), w)
+
+
 def friction_cone_matrix(mu: float, n_facets: int = 4, inner: bool = False,
                          rotation: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Linearized Coulomb cone ``lb ≤ A f ≤ ub``: ``n_facets`` facets and a unilateral row.
@@ -320,13 +345,19 @@ def friction_cone_matrix(mu: float, n_facets: int = 4, inner: bool = False,
 
 @dataclass
 class FrictionConeResidual(_ContactResidual):
-    """``A λ_linear`` for the linearized friction cone (pair with a barrier on its bounds)."""
+    """``A λ_linear`` for the linearized friction cone (pair with a barrier on its bounds).
+
+    ``rotation`` is the surface frame; with ``yaw_parameter`` the surface is further turned
+    about the vertical by a knot parameter ``<name>.yaw`` (ψ, rad, default 0): the rows of
+    ``Rz(ψ) · rotation``, so soles at different headings share one compiled structure.
+    """
 
     contact: str
     mu: float = 0.7
     n_facets: int = 4
     inner: bool = False
     rotation: np.ndarray | None = None
+    yaw_parameter: bool = False
 
     def __post_init__(self):
         self.A, self.lb, self.ub = friction_cone_matrix(self.mu, self.n_facets, self.inner,
@@ -334,7 +365,10 @@ class FrictionConeResidual(_ContactResidual):
         self.nr = self.A.shape[0]
 
     def expr(self, ctx, name):
-        return ca.mtimes(ca.DM(self.A), self.force(ctx)[0:3])
+        return _turned_rows(ctx, name, self.A, self.force(ctx)[0:3], self.yaw_parameter)
+
+    def parameters(self, name):
+        return {yaw_parameter_name(name): np.zeros(1)} if self.yaw_parameter else {}
 
 
 def cop_matrix(half_length: float, half_width: float,
@@ -362,11 +396,16 @@ def cop_matrix(half_length: float, half_width: float,
 
 @dataclass
 class CoPResidual(_ContactResidual):
-    """``A w`` keeping the centre of pressure inside a rectangular sole (6D contacts)."""
+    """``A w`` keeping the centre of pressure inside a rectangular sole (6D contacts).
+
+    ``rotation`` and ``yaw_parameter`` (the heading ψ as the knot parameter ``<name>.yaw``)
+    as for :class:`FrictionConeResidual`.
+    """
 
     contact: str
     foot_size: tuple[float, float] = (0.2, 0.08)
     rotation: np.ndarray | None = None
+    yaw_parameter: bool = False
 
     def __post_init__(self):
         self.A = cop_matrix(self.foot_size[0] / 2, self.foot_size[1] / 2, self.rotation)
@@ -379,7 +418,10 @@ class CoPResidual(_ContactResidual):
                              "needs a 6D (surface) contact, this one is 3D (a point)")
 
     def expr(self, ctx, name):
-        return ca.mtimes(ca.DM(self.A), self.force(ctx))
+        return _turned_rows(ctx, name, self.A, self.force(ctx), self.yaw_parameter)
+
+    def parameters(self, name):
+        return {yaw_parameter_name(name): np.zeros(1)} if self.yaw_parameter else {}
 
 
 def wrench_cone_matrix(mu: float, half_length: float, half_width: float, n_facets: int = 4,
@@ -442,7 +484,8 @@ def wrench_cone_matrix(mu: float, half_length: float, half_width: float, n_facet
 class WrenchConeResidual(_ContactResidual):
     """``A w`` for the contact wrench cone of a rectangular sole (6D contacts; pair with a
     barrier on ``lb, ub``). See :func:`wrench_cone_matrix` for the rows; same rows, order
-    and bounds as Crocoddyl's ``WrenchCone``. ``foot_size`` is (length, width)."""
+    and bounds as Crocoddyl's ``WrenchCone``. ``foot_size`` is (length, width);
+    ``rotation`` and ``yaw_parameter`` as for :class:`FrictionConeResidual`."""
 
     contact: str
     mu: float = 0.7
@@ -452,6 +495,7 @@ class WrenchConeResidual(_ContactResidual):
     rotation: np.ndarray | None = None
     min_force: float = 0.0
     max_force: float = np.inf
+    yaw_parameter: bool = False
 
     def __post_init__(self):
         self.A, self.lb, self.ub = wrench_cone_matrix(
@@ -465,4 +509,7 @@ class WrenchConeResidual(_ContactResidual):
                              "needs a 6D (surface) contact, this one is 3D (a point)")
 
     def expr(self, ctx, name):
-        return ca.mtimes(ca.DM(self.A), self.force(ctx))
+        return _turned_rows(ctx, name, self.A, self.force(ctx), self.yaw_parameter)
+
+    def parameters(self, name):
+        return {yaw_parameter_name(name): np.zeros(1)} if self.yaw_parameter else {}

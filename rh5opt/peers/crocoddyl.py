@@ -37,6 +37,7 @@ from rh5opt.knots import (CoMPositionResidual, ControlResidual, CoPResidual, Fra
                      FrameTranslationResidual, FrictionConeResidual, KnotModel, QuadraticBarrier,
                      StateResidual, WeightedQuadratic, WrenchConeResidual)
 from rh5opt.knots.context import placement_from_parameter
+from rh5opt.knots.residuals import yaw_parameter_name
 from rh5opt.problem import Problem
 
 
@@ -68,8 +69,15 @@ def _baumgarte_reference(contact, params: dict):
     return pin.SE3(*placement_from_parameter(value))
 
 
-def _surface_rotation(res) -> np.ndarray:
-    return np.eye(3) if res.rotation is None else np.asarray(res.rotation, dtype=float)
+def _surface_rotation(res, name: str, params: dict) -> np.ndarray:
+    """The surface frame of a contact residual: its ``rotation``, turned by the knot's
+    heading parameter ``<name>.yaw`` when the residual declares one (``Rz(ψ) R``)."""
+    R = np.eye(3) if res.rotation is None else np.asarray(res.rotation, dtype=float)
+    if getattr(res, "yaw_parameter", False):
+        psi = float(np.asarray(params.get(yaw_parameter_name(name), 0.0), dtype=float).ravel()[0])
+        c, s = np.cos(psi), np.sin(psi)
+        R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ R
+    return R
 
 
 EVALUATIONS = ("shipped", "corrected")
@@ -176,15 +184,18 @@ def action_model(structure: KnotModel, params: dict | None = None, evaluation: s
         elif isinstance(res, CoMPositionResidual):
             r = crocoddyl.ResidualModelCoMPosition(state, _ref(params, cost.name, res.com), cu)
         elif isinstance(res, FrictionConeResidual):
-            cone = crocoddyl.FrictionCone(_surface_rotation(res), res.mu, res.n_facets, res.inner)
+            cone = crocoddyl.FrictionCone(_surface_rotation(res, cost.name, params), res.mu,
+                                          res.n_facets, res.inner)
             # fwddyn=True also on impulses: the impulses are functions of the state there,
             # and with False Crocoddyl leaves the residual Jacobians at zero.
             r = crocoddyl.ResidualModelContactFrictionCone(state, frames[res.contact], cone, cu, True)
         elif isinstance(res, CoPResidual):
-            support = crocoddyl.CoPSupport(_surface_rotation(res), np.array(res.foot_size))
+            support = crocoddyl.CoPSupport(_surface_rotation(res, cost.name, params),
+                                           np.array(res.foot_size))
             r = crocoddyl.ResidualModelContactCoPPosition(state, frames[res.contact], support, cu, True)
         elif isinstance(res, WrenchConeResidual):
-            cone = crocoddyl.WrenchCone(_surface_rotation(res), res.mu, np.array(res.foot_size),
+            cone = crocoddyl.WrenchCone(_surface_rotation(res, cost.name, params), res.mu,
+                                        np.array(res.foot_size),
                                         res.n_facets, res.inner, res.min_force, res.max_force)
             r = crocoddyl.ResidualModelContactWrenchCone(state, frames[res.contact], cone, cu, True)
         else:
