@@ -18,7 +18,8 @@ lifecycle of :mod:`rh5opt.results.run_dir`: an earlier run's outputs are moved t
   start of Ipopt, with its iterations, status and times), the size ``estimate``, the
   list of ``files``, the balance ``classification`` and ``verdict``; with hard constraints
   also ``max_constraint_violation`` and ``constraint_violations`` (the largest violation of
-  each kind of constraint: ``friction``, ``cop``, ``limits``, in their own units);
+  each kind of constraint: ``friction``, ``cop``, ``limits``, in their own units) and, for
+  a solve reported infeasible, ``infeasibility_evidence`` (what showed it);
 * ``solution.npz``: times, states, controls and per-knot contact wrenches (see
   :class:`rh5opt.results.solution.Solution`);
 * unless disabled: ``analysis.json``, figures and the 1 kHz trajectory (:mod:`rh5opt.report`).
@@ -408,6 +409,9 @@ def summarize(case: Case, robot, parts: list[ProblemResult], label: str,
         summary["constraint_tolerance"] = case.solver.constraint_tolerance
         summary["objective"] = float(sum(p.result.objective for p in parts))
         summary["outer_iterations"] = int(sum(len(p.result.outer) for p in parts))
+        evidence = next((p.result.evidence for p in parts if getattr(p.result, "evidence", "")), "")
+        if evidence:   # what showed the constraints cannot all hold (status "infeasible")
+            summary["infeasibility_evidence"] = evidence
     if not summary["converged"]:
         summary["message"] = next((p.result.message for p in parts if not p.result.converged
                                    and getattr(p.result, "message", "")), "")

@@ -6,8 +6,11 @@ point that satisfies its KKT conditions is the optimum. Oracle: the equality-con
 of the active set the solver found (dynamics + active rows), solved here with one dense
 KKT system in numpy; the solver's trajectory equals its solution to 1e-7, the solver's
 multipliers (``scale · λ``) equal its multipliers to 1e-5 relative and are ≥ 0, the inactive
-rows hold strictly — i.e. the solver's point is the QP's optimum. Also: infeasible
-constraints (``u ≤ -1`` and ``u ≥ 1``) are reported as such, and bad settings raise.
+rows hold strictly — i.e. the solver's point is the QP's optimum. Also: with the penalties
+capped at their initial value the multiplier updates alone reach that optimum (1e-7);
+infeasible constraints (``u ≤ -1`` and ``u ≥ 1``) are reported as such, with the stall at
+the penalty cap as evidence, and as "stopped" (not infeasible) when the outer limit comes
+first; bad settings raise.
 """
 
 from __future__ import annotations
@@ -162,6 +165,37 @@ def test_constraints_that_contradict_each_other_are_infeasible():
     assert r.status == "infeasible" and not r.converged
     assert r.max_violation == pytest.approx(1.0, rel=1e-6)   # u_0 = 0 is the least violation
     assert r.outer[-1].rho_max >= 1e4 * 10.0      # the penalties grew 1e4-fold in vain
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_penalties_at_their_cap_still_converge_by_the_multipliers(seed):
+    """The penalty cap at the initial penalty (ρ = 10 throughout): BCL's multiplier updates
+    alone reach the constrained optimum (the earlier schedule called any violated row at
+    the cap "infeasible" after the first solve); same optimum as without a cap, to 1e-7."""
+    free = AugmentedLagrangian(ConstrainedLQ(seed=seed), inner=DDP, th_stop=1e-14,
+                               th_viol=1e-9).solve(max_iter=800)
+    r = AugmentedLagrangian(ConstrainedLQ(seed=seed), inner=DDP, th_stop=1e-14, th_viol=1e-9,
+                            rho_max=10.0, max_outer=200).solve(max_iter=2000)
+    assert r.converged, r.message
+    assert r.max_violation <= 1e-9 and r.evidence == ""
+    assert max(float(np.max(rho)) for rho in r.penalties) == 10.0
+    assert all(o.update in ("multipliers", "polish", "none") for o in r.outer)
+    for a, b in zip(r.xs, free.xs):
+        assert np.allclose(a, b, atol=1e-7)
+
+
+def test_infeasible_only_with_the_evidence_and_stopped_otherwise():
+    r = AugmentedLagrangian(ConstrainedLQ(infeasible=True), inner=DDP,
+                            th_stop=1e-12).solve(max_iter=400)
+    assert r.status == "infeasible"
+    assert "stalled at the penalty cap" in r.evidence and r.evidence in r.message
+    capped = [o for o in r.outer if o.rho_max >= 1e9]
+    assert len(capped) >= 4                                   # 3 stalled iterations after the first
+    # the same problem stopped early by its outer limit: no evidence, so not "infeasible"
+    s = AugmentedLagrangian(ConstrainedLQ(infeasible=True), inner=DDP, th_stop=1e-12,
+                            max_outer=3).solve(max_iter=400)
+    assert s.status == "stopped" and not s.converged and s.evidence == ""
+    assert f"violation reached {s.max_violation:.3e}" in s.message and s.max_violation > 1.0
 
 
 def test_bad_settings_raise():

@@ -9,12 +9,21 @@ enters the inner problem as the Powell–Hestenes–Rockafellar term
 
 whose shift and penalty the problem holds as parameters (see
 :class:`ConstrainedKnotProblem`), so an outer iteration changes numbers, not the problem.
-The outer loop (the augmented-Lagrangian part of ALTRO, Howell et al. 2019, and of ProxDDP,
-Jallet et al. 2022, whose bound-constrained-Lagrangian schedule it follows):
+
+The outer loop is the *bound-constrained Lagrangian* (BCL) method of Conn, Gould and Toint
+(LANCELOT; SIAM J. Numer. Anal. 28, 1991), as Nocedal & Wright, *Numerical Optimization*,
+2nd ed., Algorithm 17.4, state it, with one penalty per row as in ALTRO (Howell, Jackson and
+Manchester, IROS 2019) and a safeguarded penalty cap. It was chosen over "multipliers every
+iteration, penalties up wherever the violation stalls" (this module's earlier schedule)
+because that schedule drove ρ to its cap on problems whose violation was falling steadily
+(issue 28: a turning walk at ρ = 1e9, where the inner problem is ill-conditioned and slow),
+whereas BCL raises a penalty only when the multipliers alone did not reduce the violation
+by the scheduled amount, so that ρ stays moderate and the multiplier updates do the work
+(linear convergence of the method of multipliers, at a rate that improves with ρ).
 
 1. solve the inner problem from the previous iterate (warm start, last regularization) to
-   the stopping tolerance ``ω`` of the inner solver (its ``stop``, the expected decrease of
-   a full step, ``½ Σ Quᵀ Quu⁻¹ Qu``);
+   the stopping tolerance ``ω_k`` of the inner solver (its ``stop``, the expected decrease
+   of a full step, ``½ Σ Quᵀ Quu⁻¹ Qu``);
 2. first-order multiplier estimate ``λ⁺ = ρ max(c + s, 0)`` (the gradient of the term with
    respect to ``c``: at an exact inner minimizer ``∇f + Σ λ⁺ ∇c = 0``) and the *primal
    residual* ``π = |max(c + s, 0) − s| = |λ⁺ − λ| / ρ`` per row, which bounds both the
@@ -24,22 +33,36 @@ Jallet et al. 2022, whose bound-constrained-Lagrangian schedule it follows):
    tolerance ``th_stop``: then ``(x, λ⁺)`` is a KKT point — primal feasible to
    ``th_viol`` in each constraint's units, complementary to ``th_viol``, dual feasible
    (``λ⁺ ≥ 0`` by construction) and stationary to ``th_stop`` (the inner stopping
-   quantity of the Lagrangian with multipliers ``λ⁺``);
-4. otherwise the multipliers become ``λ⁺`` and, row by row, the penalty is multiplied by
-   ``rho_factor`` where the primal residual stalled (did not shrink below ``stall_ratio``
-   times its previous value and is above ``th_viol``); ``ω`` tightens by
-   ``stop_factor`` down to ``th_stop``.
+   quantity of the Lagrangian with multipliers ``λ⁺``). When the constraints hold but the
+   inner solve stopped at a looser ``ω``, one more solve at ``th_stop`` (the *polish*)
+   follows with the same multipliers;
+4. otherwise, BCL's test against the scheduled violation ``η_k``:
+
+   * ``max π ≤ η_k`` (the violation fell enough): the multipliers become ``λ⁺``, the
+     penalties stay, ``η_{k+1} = η_k · rho_factor^-0.9`` (N&W: ``η/μ^0.9``);
+   * otherwise: the multipliers stay, the penalty of every row with ``π > η_k`` is
+     multiplied by ``rho_factor`` (up to ``rho_max``), ``η_{k+1} = η_k · rho_factor^-0.1``
+     (N&W: ``1/μ^0.1``); rows already at ``rho_max`` take the multiplier update instead
+     (at a fixed penalty the method of multipliers still converges when the constraints
+     can hold, and stalls when they cannot);
+
+   ``η`` never falls below ``th_viol``; ``ω`` tightens by ``stop_factor`` per outer
+   iteration down to ``th_stop``. The schedule starts at ``η_0 = π_0``, the residual of
+   the first solve (N&W's ``η_0 = 1/μ_0^0.1`` assumes unit-scaled constraints; rh5opt's
+   are in N, N·m and rad), so that the first update is a multiplier update.
 
 The first inner solve starts from the penalties the problem declares (for rh5opt's
 problems: the barrier weights, so that it is the penalized problem) and zero shifts.
 
-The solve is **infeasible** when rows that still violate their constraint no longer respond
-to their penalties: grown ``insensitive_growth``-fold (10⁴) in consecutive increases without
-halving their residual (which must exceed ``100 th_viol``), or at ``rho_max``. The inner
-solver then minimizes (locally) the violation itself, and a positive minimum means that the
-constraints cannot all hold (as far as a local method can tell); also an inner solve that
-breaks down (regularization limit) at such penalties. It reports ``status = "infeasible"``,
-not converged.
+**Infeasible only with evidence.** The solve is reported ``"infeasible"`` when the violation
+stalled at the penalty cap: for ``stall_outer`` (3) consecutive outer iterations whose inner
+solves converged (or broke down at the regularization limit: then the multipliers are not
+updated from that solve), every row still violated beyond ``th_viol`` was at ``rho_max`` and the
+primal residual did not fall below ``stall_ratio`` (½) times its value ``stall_outer``
+iterations before. The message says so (the evidence, the stalled residual and the
+worst violation). Any other stop without convergence (the inner iteration budget, the
+outer limit, an inner breakdown) is ``"max_iter"`` or ``"stopped"``, with the violation
+reached — never ``"infeasible"``.
 """
 
 from __future__ import annotations
@@ -98,7 +121,9 @@ class OuterRecord:
 
     ``max_violation``: ``max(c, 0)`` over all rows; ``primal_residual``: ``max π``;
     ``inner_tolerance``: the inner ``th_stop`` used; ``rho_max``: the largest penalty in
-    use during the inner solve; ``rho_increased``: rows whose penalty grew after it.
+    use during the inner solve; ``rho_increased``: rows whose penalty grew after it;
+    ``eta``: the scheduled violation ``η_k`` it was judged against; ``update``: what
+    followed (``"multipliers"``, ``"penalties"``, ``"polish"``, ``"none"`` at the end).
     """
 
     iteration: int
@@ -113,6 +138,8 @@ class OuterRecord:
     rho_max: float
     rho_increased: int
     time: float
+    eta: float = math.nan
+    update: str = "none"
 
 
 @dataclass
@@ -125,8 +152,9 @@ class ConstrainedSolveResult(SolveResult):
     ``max_violation``: ``max(c, 0)``; ``violations``: the largest violation per block name;
     ``primal_residual``: ``max π``; ``multipliers``: ``λ⁺`` per block (of the shifted
     terms; the multiplier of the constraint itself is ``scale · λ⁺``); ``penalties``: ρ
-    per block; ``outer``: one :class:`OuterRecord` per outer iteration. ``iterations``
-    counts inner iterations, ``log`` holds all of them.
+    per block; ``outer``: one :class:`OuterRecord` per outer iteration; ``evidence``: for
+    ``status == "infeasible"``, what showed it (module docstring), else empty.
+    ``iterations`` counts inner iterations, ``log`` holds all of them.
     """
 
     objective: float = math.nan
@@ -136,6 +164,7 @@ class ConstrainedSolveResult(SolveResult):
     multipliers: list[np.ndarray] = field(default_factory=list)
     penalties: list[np.ndarray] = field(default_factory=list)
     outer: list[OuterRecord] = field(default_factory=list)
+    evidence: str = ""
 
 
 OuterCallback = Callable[[OuterRecord], None]
@@ -152,7 +181,8 @@ class OuterVerboseCallback:
         print(f"  AL {r.iteration:2d}: inner {r.inner_iterations:3d} it ({r.inner_status}, "
               f"tol {r.inner_tolerance:.0e}, stop {r.stop:.2e})  objective {r.objective:.6e}  "
               f"max violation {r.max_violation:.2e}  primal residual {r.primal_residual:.2e}  "
-              f"rho max {r.rho_max:.0e}  (+{r.rho_increased} rows)", file=out)
+              f"eta {r.eta:.1e}  rho max {r.rho_max:.0e}  (+{r.rho_increased} rows, "
+              f"{r.update})", file=out)
 
 
 class AugmentedLagrangian:
@@ -171,11 +201,11 @@ class AugmentedLagrangian:
             inner solver's default.
         th_stop_initial: the tolerance of the first inner solve (default ``max(th_stop,
             1e-3)``); then ``× stop_factor`` per outer iteration down to ``th_stop``.
-        rho_factor, rho_max, stall_ratio: the penalty update (step 4 of the module
-            docstring).
-        insensitive_growth: a violated row whose penalty grew by this factor in consecutive
-            increases without halving its residual makes the problem infeasible (default
-            1e4, four increases; rows at ``rho_max`` count too).
+        rho_factor, rho_max: the penalty update and its cap (step 4 of the module
+            docstring; ``rho_factor`` also sets the η schedule).
+        stall_ratio, stall_outer: the infeasibility evidence: at the cap, the primal
+            residual not below ``stall_ratio`` times its value ``stall_outer`` converged
+            outer iterations before (defaults ½ and 3).
         max_outer: the largest number of outer iterations.
         callbacks: receive every inner :class:`IterationRecord`;
             ``outer_callbacks`` every :class:`OuterRecord`.
@@ -185,7 +215,7 @@ class AugmentedLagrangian:
                  inner_settings: dict | None = None, th_viol: float = 1e-6,
                  th_stop: float | None = None, th_stop_initial: float | None = None,
                  stop_factor: float = 0.1, rho_factor: float = 10.0, rho_max: float = 1e9,
-                 stall_ratio: float = 0.25, insensitive_growth: float = 1e4, max_outer: int = 40,
+                 stall_ratio: float = 0.5, stall_outer: int = 3, max_outer: int = 40,
                  callbacks: Sequence[Callable[[IterationRecord], None]] = (),
                  outer_callbacks: Sequence[OuterCallback] = ()) -> None:
         for name in ("constraint_blocks", "constraint_values", "set_constraint_parameters"):
@@ -201,8 +231,9 @@ class AugmentedLagrangian:
         if not 0.0 < stop_factor <= 1.0 or not 0.0 < stall_ratio < 1.0:
             raise ValueError(f"need 0 < stop_factor ≤ 1 and 0 < stall_ratio < 1, got "
                              f"{stop_factor!r}, {stall_ratio!r}")
-        if max_outer < 1:
-            raise ValueError(f"max_outer must be ≥ 1, not {max_outer!r}")
+        if max_outer < 1 or stall_outer < 1:
+            raise ValueError(f"max_outer and stall_outer must be ≥ 1, not {max_outer!r}, "
+                             f"{stall_outer!r}")
         self.problem = problem
         self.inner = inner
         self.inner_settings = dict(inner_settings or {})
@@ -216,7 +247,7 @@ class AugmentedLagrangian:
         self.rho_factor = float(rho_factor)
         self.rho_max = float(rho_max)
         self.stall_ratio = float(stall_ratio)
-        self.insensitive_growth = float(insensitive_growth)
+        self.stall_outer = int(stall_outer)
         self.max_outer = int(max_outer)
         self.callbacks = list(callbacks)
         self.outer_callbacks = list(outer_callbacks)
@@ -247,20 +278,6 @@ class AugmentedLagrangian:
             out[b.name] = max(out.get(b.name, 0.0), max(v, 0.0))
         return out
 
-    def _stuck(self, pis, start_pi, growth, rhos) -> int:
-        """Rows whose violation no longer responds to their penalty: at ``rho_max``, or
-        grown ``insensitive_growth``-fold in a row while the residual stayed above half
-        its value before (and clearly above ``th_viol``). For a feasible row the residual
-        falls roughly like ``1/ρ`` once the multiplier settles."""
-        n = 0
-        for pi, ref, g, r in zip(pis, start_pi, growth, rhos):
-            violated = pi > self.th_viol
-            at_max = violated & (r >= self.rho_max)
-            flat = violated & (pi > 100.0 * self.th_viol) & (g >= self.insensitive_growth) & (
-                pi >= 0.5 * ref)
-            n += int(np.sum(at_max | flat))
-        return n
-
     # -------------------------------------------------------------------- solve
     def solve(self, xs_init: Sequence[np.ndarray] | None = None,
               us_init: Sequence[np.ndarray] | None = None, max_iter: int = DEFAULT_MAX_ITER,
@@ -276,16 +293,15 @@ class AugmentedLagrangian:
             raise ValueError("every constraint block needs a positive initial penalty")
         xs, us, feasible, reg = xs_init, us_init, bool(is_feasible), init_reg
         omega = self.th_stop_initial
-        previous_pi = [np.full(b.size, np.inf) for b in self.blocks]
-        # per row: how much its penalty has grown over its current run of increases, and its
-        # residual before that run (for the infeasibility test)
-        growth = [np.ones(b.size) for b in self.blocks]
-        start_pi = [np.full(b.size, np.inf) for b in self.blocks]
+        eta = math.inf                      # η_0 = π_0: the first update is a multiplier update
+        eta_success = self.rho_factor ** -0.9
+        eta_failure = self.rho_factor ** -0.1
+        capped_residuals: list[float] = []  # max π of consecutive converged outer iterations at the cap
         log: list[IterationRecord] = []
         outer: list[OuterRecord] = []
         totals = {"calc_diff": 0.0, "backward": 0.0, "forward": 0.0, "final_eval": 0.0,
                   "constraints": 0.0}
-        status, message, result = "max_iter", "", None
+        status, message, evidence, result = "max_iter", "", "", None
         lam = shifts
         c: list[np.ndarray] = []
         pi_max = math.inf
@@ -304,28 +320,48 @@ class AugmentedLagrangian:
             t0 = perf_counter()
             c = p.constraint_values(result.xs, result.us)
             totals["constraints"] += perf_counter() - t0
-            lam = [r * np.maximum(cb + s, 0.0) for cb, s, r in zip(c, shifts, rhos)]
+            lam_plus = [r * np.maximum(cb + s, 0.0) for cb, s, r in zip(c, shifts, rhos)]
             pis = [np.abs(np.maximum(cb + s, 0.0) - s) for cb, s in zip(c, shifts)]
             pi_max = max((float(np.max(x, initial=0.0)) for x in pis), default=0.0)
             viol = max((float(np.max(cb, initial=0.0)) for cb in c), default=0.0)
             viol = max(viol, 0.0)
             objective = self._objective(result.cost, c, shifts, rhos)
+            lam = lam_plus
+            eta_k = pi_max if it == 0 else eta
             done = result.converged and result.stop < self.th_stop and pi_max <= self.th_viol
-            # the update (unless done): multipliers λ⁺, penalties where the residual stalled
-            increased = 0
-            new_rhos = rhos
-            if not done:
-                new_rhos = []
-                for pi, prev, r in zip(pis, previous_pi, rhos):
-                    grow = (pi > self.th_viol) & (pi > self.stall_ratio * prev) & (r < self.rho_max)
-                    increased += int(grow.sum())
-                    new_rhos.append(np.where(grow, np.minimum(r * self.rho_factor, self.rho_max), r))
+            # BCL's update (module docstring, step 4)
+            increased, update, new_rhos, new_lam = 0, "none", rhos, lam_plus
+            at_cap = False
+            if done:
+                pass
+            elif pi_max <= self.th_viol:
+                update = "polish"               # the constraints hold: tighten ω, same λ⁺
+            elif pi_max <= eta_k:
+                update = "multipliers"
+                eta = max(self.th_viol, eta_k * eta_success)
+            else:
+                grow = [(pi > eta_k) & (r < self.rho_max) for pi, r in zip(pis, rhos)]
+                increased = int(sum(int(g.sum()) for g in grow))
+                capped = [(pi > eta_k) & (r >= self.rho_max) for pi, r in zip(pis, rhos)]
+                at_cap = not increased and any(bool(x.any()) for x in capped)
+                if increased:
+                    update = "penalties"
+                    new_rhos = [np.where(g, np.minimum(r * self.rho_factor, self.rho_max), r)
+                                for g, r in zip(grow, rhos)]
+                    # BCL keeps the multipliers of a penalty step; rows at the cap, which
+                    # cannot grow, take their multiplier update
+                    new_lam = [np.where(cp, lp, s * r) for cp, lp, s, r in
+                               zip(capped, lam_plus, shifts, rhos)]
+                else:
+                    update = "multipliers"      # every violated row is at the cap
+                eta = max(self.th_viol, eta_k * eta_failure)
             record = OuterRecord(
                 iteration=it, inner_iterations=result.iterations, inner_status=result.status,
                 inner_tolerance=omega, stop=result.stop, cost=result.cost, objective=objective,
                 max_violation=viol, primal_residual=pi_max,
                 rho_max=max((float(r.max(initial=0.0)) for r in rhos), default=0.0),
-                rho_increased=increased, time=perf_counter() - t_outer)
+                rho_increased=increased, time=perf_counter() - t_outer, eta=eta_k,
+                update=update)
             outer.append(record)
             for callback in self.outer_callbacks:
                 callback(record)
@@ -334,35 +370,48 @@ class AugmentedLagrangian:
                     f"primal residual {pi_max:.2e} ≤ th_viol = {self.th_viol:g}, inner stop "
                     f"{result.stop:.2e} < th_stop = {self.th_stop:g}")
                 break
+            reached = (f"the violation reached {viol:.3e} (primal residual {pi_max:.3e}, "
+                       f"th_viol = {self.th_viol:g})")
             if len(log) >= max_iter:
                 status, message = "max_iter", (f"no convergence within {max_iter} inner "
-                                               f"iterations ({it + 1} outer)")
+                                               f"iterations ({it + 1} outer); {reached}")
                 break
-            stuck = self._stuck(pis, start_pi, growth, rhos)
-            if (result.converged or result.status == "regularization_limit") and stuck:
-                status, message = "infeasible", (
-                    f"the constraints cannot all hold: {stuck} violated row(s) no longer respond "
-                    f"to their penalties (grown to up to {max(float(r.max()) for r in rhos):.0e}); "
-                    f"the violation stalls at {viol:.3e} (primal residual {pi_max:.3e} > th_viol "
-                    f"= {self.th_viol:g})")
+            # the evidence of infeasibility: the residual stalls at the cap (an inner solve
+            # that breaks down there counts, and its multiplier update is not taken)
+            broke_down = result.status == "regularization_limit"
+            if at_cap and (result.converged or broke_down):
+                capped_residuals.append(pi_max)
+                if broke_down:
+                    new_lam = [s * r for s, r in zip(shifts, rhos)]
+            else:
+                capped_residuals = []
+            n = self.stall_outer
+            if len(capped_residuals) > n and \
+                    capped_residuals[-1] > self.stall_ratio * capped_residuals[-1 - n]:
+                status = "infeasible"
+                evidence = (f"the primal residual stalled at the penalty cap rho_max = "
+                            f"{self.rho_max:.0e}: {capped_residuals[-1 - n]:.3e} -> "
+                            f"{capped_residuals[-1]:.3e} over {n} outer iterations (not below "
+                            f"{self.stall_ratio:g}x) with every violated row at the cap")
+                message = f"the constraints cannot all hold: {evidence}; {reached}"
                 break
-            if not result.converged and result.status == "regularization_limit":
-                status, message = result.status, result.message
+            if broke_down and not at_cap:
+                status, message = "stopped", (f"the inner solver stopped ({result.message}) "
+                                              f"at outer iteration {it}; {reached}")
                 break
-            for i, (pi, prev, r, nr) in enumerate(zip(pis, previous_pi, rhos, new_rhos)):
-                grew = nr > r
-                start_pi[i] = np.where(grew & (growth[i] == 1.0), np.minimum(prev, pi), start_pi[i])
-                growth[i] = np.where(grew, growth[i] * (nr / r), 1.0)
-            previous_pi = pis
-            shifts = [l_ / r for l_, r in zip(lam, new_rhos)]
+            lam = new_lam
+            shifts = [l_ / r for l_, r in zip(new_lam, new_rhos)]
             rhos = new_rhos
             # the final tolerance once the constraints hold, else a geometric schedule
             omega = self.th_stop if pi_max <= self.th_viol else max(self.th_stop,
                                                                     omega * self.stop_factor)
             xs, us, feasible = result.xs, result.us, result.is_feasible
-            reg = result.log[-1].preg if result.log else reg
+            # warm start with the last regularization, unless the inner solve broke down there
+            reg = init_reg if broke_down or not result.log else result.log[-1].preg
         else:
-            status, message = "max_iter", f"no convergence within {self.max_outer} outer iterations"
+            status, message = "stopped", (f"no convergence within {self.max_outer} outer "
+                                          f"iterations; the violation reached "
+                                          f"{outer[-1].max_violation:.3e}")
         assert result is not None
         objective = outer[-1].objective if outer else result.cost
         penalty = sum(0.5 * b.scale * float(np.dot(w, np.maximum(cb, 0.0) ** 2))
@@ -376,4 +425,5 @@ class AugmentedLagrangian:
             **inner, objective=objective,
             max_violation=outer[-1].max_violation if outer else math.nan,
             violations=self._violations(c) if c else {},
-            primal_residual=pi_max, multipliers=lam, penalties=rhos, outer=outer)
+            primal_residual=pi_max, multipliers=lam, penalties=rhos, outer=outer,
+            evidence=evidence)
