@@ -9,9 +9,14 @@ from rh5opt.cli.registry import UsageError, subcommand
 
 
 def _add_bench_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("what", nargs="+", metavar="CASE|FILE|nodes",
+    parser.add_argument("what", nargs="+", metavar="CASE|FILE|nodes|robustness",
                         help="shipped cases (e.g. W2 J2) or case files (.toml) to solve side by "
-                             "side, or 'nodes' for the knot benchmark")
+                             "side, 'nodes' for the knot benchmark, or 'robustness' for the "
+                             "hard-constraint suite (a generated family of motions, each solved "
+                             "hard by the DDP core and by Ipopt; no Crocoddyl)")
+    parser.add_argument("--only", action="append", default=[], metavar="TEXT",
+                        help="with robustness: the members whose name contains TEXT "
+                             "(repeatable; default all)")
     parser.add_argument("--against", default="crocoddyl", choices=("crocoddyl",),
                         help="the peer library (default crocoddyl)")
     parser.add_argument("--peer", default="both", choices=("both", "shipped", "corrected"),
@@ -39,6 +44,11 @@ def run_bench(args: argparse.Namespace) -> int:
 
     if args.repeats < 1:
         raise UsageError(f"--repeats must be ≥ 1, not {args.repeats}")
+    if "robustness" in args.what:
+        return _run_robustness(args)
+    if args.only:
+        raise UsageError("--only selects members of the robustness suite: "
+                         "rh5opt bench robustness --only TEXT")
     if args.mpc:
         if "nodes" in args.what or args.exported or args.threads != 1 or args.variant is not None:
             raise UsageError("--mpc times the MPC updates of cases at one thread: drop nodes, "
@@ -79,3 +89,24 @@ def run_bench(args: argparse.Namespace) -> int:
                                   exported=exported.get(n)) for c, n in zip(cases, names)]
         print(bench.format_solve_table(rows))
     return 0
+
+
+def _run_robustness(args: argparse.Namespace) -> int:
+    """``rh5opt bench robustness``: the table of :mod:`rh5opt.study.robustness`; exits 1
+    when a member where Ipopt converged does not agree."""
+    from rh5opt.study import robustness
+
+    if args.what != ["robustness"] or args.mpc or args.exported or args.variant is not None \
+            or args.threads != 1:
+        raise UsageError("robustness runs alone: rh5opt bench robustness [--only TEXT]")
+    chosen = [m for m in robustness.members()
+              if not args.only or any(t in m.name for t in args.only)]
+    if not chosen:
+        raise UsageError(f"no robustness member matches {args.only}; the members: "
+                         + ", ".join(m.name for m in robustness.members()))
+    rows = []
+    for member in chosen:
+        rows.append(robustness.run_member(member))
+        print(robustness.format_table(rows[-1:]).splitlines()[2], flush=True)
+    print(robustness.format_table(rows))
+    return 0 if all(r.agrees is not False for r in rows) else 1
