@@ -8,8 +8,8 @@ KKT system in numpy; the solver's trajectory equals its solution to 1e-7, the so
 multipliers (``scale · λ``) equal its multipliers to 1e-5 relative and are ≥ 0, the inactive
 rows hold strictly — i.e. the solver's point is the QP's optimum. Also: with the penalties
 capped at their initial value the multiplier updates alone reach that optimum (1e-7);
-infeasible constraints (``u ≤ -1`` and ``u ≥ 1``) are reported as such, with the stall at
-the penalty cap as evidence, and as "stopped" (not infeasible) when the outer limit comes
+infeasible constraints (``u ≤ -1`` and ``u ≥ 1``) are reported as such, with the stall of
+the residual while its penalty grew 1e3-fold as evidence, and as "stopped" (not infeasible) when the outer limit comes
 first; bad settings raise.
 """
 
@@ -20,6 +20,7 @@ import pytest
 
 from rh5opt.solvers import (DDP, AugmentedLagrangian, ConstrainedKnotProblem, ConstraintBlock,
                             KnotDerivatives)
+from rh5opt.solvers.augmented_lagrangian import SCHEDULES
 
 
 class ConstrainedLQ:
@@ -137,11 +138,13 @@ def active_set_qp(p: ConstrainedLQ, active: list[np.ndarray]):
     return ([w[xi(k)] for k in range(T + 1)], [w[ui(k)] for k in range(T)], mu[:n_eq], mu[n_eq:])
 
 
+@pytest.mark.parametrize("schedule", SCHEDULES)
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_the_solution_is_the_kkt_point_of_the_constrained_qp(seed):
+def test_the_solution_is_the_kkt_point_of_the_constrained_qp(seed, schedule):
     p = ConstrainedLQ(seed=seed)
     assert isinstance(p, ConstrainedKnotProblem)
-    r = AugmentedLagrangian(p, inner=DDP, th_stop=1e-14, th_viol=1e-9).solve(max_iter=400)
+    r = AugmentedLagrangian(p, inner=DDP, th_stop=1e-14, th_viol=1e-9,
+                            schedule=schedule).solve(max_iter=400)
     assert r.converged, r.message
     c = p.constraint_values(r.xs, r.us)
     mu = [b.scale * lam for b, lam in zip(p.constraint_blocks, r.multipliers)]
@@ -163,19 +166,21 @@ def test_constraints_that_contradict_each_other_are_infeasible():
     p = ConstrainedLQ(infeasible=True)
     r = AugmentedLagrangian(p, inner=DDP, th_stop=1e-12).solve(max_iter=400)
     assert r.status == "infeasible" and not r.converged
-    assert r.max_violation == pytest.approx(1.0, rel=1e-6)   # u_0 = 0 is the least violation
-    assert r.outer[-1].rho_max >= 1e4 * 10.0      # the penalties grew 1e4-fold in vain
+    # u_0 = 0 is the least violation; at the final penalty (≥ 1e4) the iterate is O(1/ρ) off it
+    assert r.max_violation == pytest.approx(1.0, rel=1e-4)
+    assert r.outer[-1].rho_max >= 1e3 * 10.0      # the penalties grew 1e3-fold in vain
 
 
+@pytest.mark.parametrize("schedule", SCHEDULES)
 @pytest.mark.parametrize("seed", [0, 1])
-def test_penalties_at_their_cap_still_converge_by_the_multipliers(seed):
+def test_penalties_at_their_cap_still_converge_by_the_multipliers(seed, schedule):
     """The penalty cap at the initial penalty (ρ = 10 throughout): BCL's multiplier updates
     alone reach the constrained optimum (the earlier schedule called any violated row at
     the cap "infeasible" after the first solve); same optimum as without a cap, to 1e-7."""
     free = AugmentedLagrangian(ConstrainedLQ(seed=seed), inner=DDP, th_stop=1e-14,
                                th_viol=1e-9).solve(max_iter=800)
     r = AugmentedLagrangian(ConstrainedLQ(seed=seed), inner=DDP, th_stop=1e-14, th_viol=1e-9,
-                            rho_max=10.0, max_outer=200).solve(max_iter=2000)
+                            rho_max=10.0, max_outer=200, schedule=schedule).solve(max_iter=2000)
     assert r.converged, r.message
     assert r.max_violation <= 1e-9 and r.evidence == ""
     assert max(float(np.max(rho)) for rho in r.penalties) == 10.0
@@ -184,16 +189,19 @@ def test_penalties_at_their_cap_still_converge_by_the_multipliers(seed):
         assert np.allclose(a, b, atol=1e-7)
 
 
-def test_infeasible_only_with_the_evidence_and_stopped_otherwise():
-    r = AugmentedLagrangian(ConstrainedLQ(infeasible=True), inner=DDP,
-                            th_stop=1e-12).solve(max_iter=400)
+@pytest.mark.parametrize("schedule", SCHEDULES)
+def test_infeasible_only_with_the_evidence_and_stopped_otherwise(schedule):
+    r = AugmentedLagrangian(ConstrainedLQ(infeasible=True), inner=DDP, th_stop=1e-12,
+                            schedule=schedule).solve(max_iter=400)
     assert r.status == "infeasible"
-    assert "stalled at the penalty cap" in r.evidence and r.evidence in r.message
-    capped = [o for o in r.outer if o.rho_max >= 1e9]
-    assert len(capped) >= 4                                   # 3 stalled iterations after the first
+    assert "stalled over 3 outer iterations" in r.evidence and r.evidence in r.message
+    assert "box, knot" in r.evidence                          # it names the row
+    stalled = r.outer[-4:]                                    # the window of the evidence
+    assert stalled[-1].primal_residual > 0.5 * stalled[0].primal_residual
+    assert stalled[-1].rho_max >= 1e3 * stalled[0].rho_max or stalled[-1].rho_max == 1e9
     # the same problem stopped early by its outer limit: no evidence, so not "infeasible"
     s = AugmentedLagrangian(ConstrainedLQ(infeasible=True), inner=DDP, th_stop=1e-12,
-                            max_outer=3).solve(max_iter=400)
+                            max_outer=3, schedule=schedule).solve(max_iter=400)
     assert s.status == "stopped" and not s.converged and s.evidence == ""
     assert f"violation reached {s.max_violation:.3e}" in s.message and s.max_violation > 1.0
 
@@ -204,5 +212,7 @@ def test_bad_settings_raise():
         AugmentedLagrangian(p, rho_factor=1.0)
     with pytest.raises(ValueError, match="th_viol"):
         AugmentedLagrangian(p, th_viol=0.0)
+    with pytest.raises(ValueError, match="schedule"):
+        AugmentedLagrangian(p, schedule="newton")
     with pytest.raises(ValueError, match="lacks constraint_blocks"):
         AugmentedLagrangian(object())

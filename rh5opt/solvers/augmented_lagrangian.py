@@ -10,16 +10,25 @@ enters the inner problem as the Powell–Hestenes–Rockafellar term
 whose shift and penalty the problem holds as parameters (see
 :class:`ConstrainedKnotProblem`), so an outer iteration changes numbers, not the problem.
 
-The outer loop is the *bound-constrained Lagrangian* (BCL) method of Conn, Gould and Toint
-(LANCELOT; SIAM J. Numer. Anal. 28, 1991), as Nocedal & Wright, *Numerical Optimization*,
-2nd ed., Algorithm 17.4, state it, with one penalty per row as in ALTRO (Howell, Jackson and
-Manchester, IROS 2019) and a safeguarded penalty cap. It was chosen over "multipliers every
-iteration, penalties up wherever the violation stalls" (this module's earlier schedule)
-because that schedule drove ρ to its cap on problems whose violation was falling steadily
-(issue 28: a turning walk at ρ = 1e9, where the inner problem is ill-conditioned and slow),
-whereas BCL raises a penalty only when the multipliers alone did not reduce the violation
-by the scheduled amount, so that ρ stays moderate and the multiplier updates do the work
-(linear convergence of the method of multipliers, at a rate that improves with ρ).
+The outer loop (the augmented-Lagrangian part of ALTRO, Howell, Jackson and Manchester,
+IROS 2019, with one penalty per row) has two multiplier/penalty schedules (``schedule``):
+
+* ``"first-order"`` (the default): the first-order multiplier update ``λ ← λ⁺`` after every
+  inner solve, as ALTRO and the method of multipliers do, and a penalty increase only on
+  the rows whose residual did not shrink below ``rho_stall`` times its previous value;
+* ``"bcl"``: the *bound-constrained Lagrangian* schedule of Conn, Gould and Toint
+  (LANCELOT; SIAM J. Numer. Anal. 28, 1991) as Nocedal & Wright, *Numerical
+  Optimization*, 2nd ed., Algorithm 17.4 state it: multipliers only when the violation
+  fell below a scheduled ``η_k``, penalties otherwise.
+
+Both are safeguarded by the cap ``rho_max``, at which rows take multiplier updates only,
+and by honest infeasibility (below). The first-order schedule is the default because it
+was measured better on rh5opt's motions: on the issue-28 turning walk it converges in 13
+outer iterations, while BCL (whose multiplier-only steps barely moved the few rows that
+limit the violation at moderate ρ) stalled near 8e-6 after 40; W2 and J2 keep their
+optimum and iterations with it. What issue 28 showed wrong was not this schedule but the
+verdict: rows at the cap whose violation was still falling were called infeasible; now
+the loop goes on with multiplier updates there and needs evidence (below).
 
 1. solve the inner problem from the previous iterate (warm start, last regularization) to
    the stopping tolerance ``ω_k`` of the inner solver (its ``stop``, the expected decrease
@@ -36,13 +45,18 @@ by the scheduled amount, so that ρ stays moderate and the multiplier updates do
    quantity of the Lagrangian with multipliers ``λ⁺``). When the constraints hold but the
    inner solve stopped at a looser ``ω``, one more solve at ``th_stop`` (the *polish*)
    follows with the same multipliers;
-4. otherwise, BCL's test against the scheduled violation ``η_k``:
+4. otherwise, the update: with ``"first-order"``, ``λ ← λ⁺`` and, row by row, the penalty
+   is multiplied by ``rho_factor`` (up to ``rho_max``) where the primal residual is above
+   ``th_viol`` and above ``rho_stall`` times its previous value; with ``"bcl"``, the test
+   against the scheduled violation ``η_k``:
 
    * ``max π ≤ η_k`` (the violation fell enough): the multipliers become ``λ⁺``, the
      penalties stay, ``η_{k+1} = η_k · rho_factor^-0.9`` (N&W: ``η/μ^0.9``);
    * otherwise: the multipliers stay, the penalty of every row with ``π > η_k`` is
-     multiplied by ``rho_factor`` (up to ``rho_max``), ``η_{k+1} = η_k · rho_factor^-0.1``
-     (N&W: ``1/μ^0.1``); rows already at ``rho_max`` take the multiplier update instead
+     multiplied by ``rho_factor`` (up to ``rho_max``), and ``η`` is reset to
+     ``η_0 · rho_factor^(-0.1 n)`` after the ``n``-th such penalty step (N&W: ``1/μ^0.1``,
+     a value tied to the penalty level, usually looser than ``η_k``, so that the multipliers
+     get their next chance); rows already at ``rho_max`` take the multiplier update instead
      (at a fixed penalty the method of multipliers still converges when the constraints
      can hold, and stalls when they cannot);
 
@@ -55,12 +69,15 @@ The first inner solve starts from the penalties the problem declares (for rh5opt
 problems: the barrier weights, so that it is the penalized problem) and zero shifts.
 
 **Infeasible only with evidence.** The solve is reported ``"infeasible"`` when the violation
-stalled at the penalty cap: for ``stall_outer`` (3) consecutive outer iterations whose inner
-solves converged (or broke down at the regularization limit: then the multipliers are not
-updated from that solve), every row still violated beyond ``th_viol`` was at ``rho_max`` and the
-primal residual did not fall below ``stall_ratio`` (½) times its value ``stall_outer``
-iterations before. The message says so (the evidence, the stalled residual and the
-worst violation). Any other stop without convergence (the inner iteration budget, the
+stalled although its penalty was pushed: over ``stall_outer`` (3) consecutive outer
+iterations whose inner solves converged (or broke down at the regularization limit: then
+the multipliers are not updated from that solve) the primal residual (above ``th_viol``)
+did not fall below ``stall_ratio`` (½) times its value ``stall_outer`` iterations before,
+while the penalty of its worst row stood at ``rho_max`` or grew ``rho_factor``-fold at each
+of those iterations. For a row whose constraint can hold, the residual falls roughly like
+``1/ρ`` once its multiplier settles, so neither happens; a violation that still falls (as
+on the issue-28 turning walk, 10× per outer iteration at ρ = 1e9) is never called
+infeasible. ``evidence`` (and the message) says which row and how. Any other stop without convergence (the inner iteration budget, the
 outer limit, an inner breakdown) is ``"max_iter"`` or ``"stopped"``, with the violation
 reached — never ``"infeasible"``.
 """
@@ -79,6 +96,10 @@ import numpy as np
 from rh5opt.solvers.ddp import IterationRecord, SolveResult
 from rh5opt.solvers.problem import KnotProblem
 from rh5opt.solvers.settings import DEFAULT_MAX_ITER, SolverSettings
+
+
+#: The multiplier and penalty schedules of the outer loop (module docstring).
+SCHEDULES = ("first-order", "bcl")
 
 
 @dataclass(frozen=True)
@@ -122,7 +143,8 @@ class OuterRecord:
     ``max_violation``: ``max(c, 0)`` over all rows; ``primal_residual``: ``max π``;
     ``inner_tolerance``: the inner ``th_stop`` used; ``rho_max``: the largest penalty in
     use during the inner solve; ``rho_increased``: rows whose penalty grew after it;
-    ``eta``: the scheduled violation ``η_k`` it was judged against; ``update``: what
+    ``eta``: the scheduled violation ``η_k`` it was judged against (BCL; NaN for the
+    first-order schedule); ``update``: what
     followed (``"multipliers"``, ``"penalties"``, ``"polish"``, ``"none"`` at the end).
     """
 
@@ -201,11 +223,14 @@ class AugmentedLagrangian:
             inner solver's default.
         th_stop_initial: the tolerance of the first inner solve (default ``max(th_stop,
             1e-3)``); then ``× stop_factor`` per outer iteration down to ``th_stop``.
+        schedule: ``"first-order"`` (default) or ``"bcl"`` (module docstring, step 4).
         rho_factor, rho_max: the penalty update and its cap (step 4 of the module
-            docstring; ``rho_factor`` also sets the η schedule).
-        stall_ratio, stall_outer: the infeasibility evidence: at the cap, the primal
-            residual not below ``stall_ratio`` times its value ``stall_outer`` converged
-            outer iterations before (defaults ½ and 3).
+            docstring; ``rho_factor`` also sets BCL's η schedule); ``rho_stall``: the
+            first-order schedule raises a row's penalty when its residual is above this
+            fraction of its previous value (default ¼).
+        stall_ratio, stall_outer: the infeasibility evidence: the primal residual not
+            below ``stall_ratio`` times its value ``stall_outer`` outer iterations before
+            while its row's penalty was pushed (module docstring; defaults ½ and 3).
         max_outer: the largest number of outer iterations.
         callbacks: receive every inner :class:`IterationRecord`;
             ``outer_callbacks`` every :class:`OuterRecord`.
@@ -216,6 +241,7 @@ class AugmentedLagrangian:
                  th_stop: float | None = None, th_stop_initial: float | None = None,
                  stop_factor: float = 0.1, rho_factor: float = 10.0, rho_max: float = 1e9,
                  stall_ratio: float = 0.5, stall_outer: int = 3, max_outer: int = 40,
+                 schedule: str = "first-order", rho_stall: float = 0.25,
                  callbacks: Sequence[Callable[[IterationRecord], None]] = (),
                  outer_callbacks: Sequence[OuterCallback] = ()) -> None:
         for name in ("constraint_blocks", "constraint_values", "set_constraint_parameters"):
@@ -246,6 +272,14 @@ class AugmentedLagrangian:
         self.stop_factor = float(stop_factor)
         self.rho_factor = float(rho_factor)
         self.rho_max = float(rho_max)
+        if schedule not in SCHEDULES:
+            from rh5opt.util.errors import unknown_name_error
+
+            raise unknown_name_error("outer-loop schedule", schedule, SCHEDULES)
+        if not 0.0 < rho_stall < 1.0:
+            raise ValueError(f"need 0 < rho_stall < 1, not {rho_stall!r}")
+        self.schedule = schedule
+        self.rho_stall = float(rho_stall)
         self.stall_ratio = float(stall_ratio)
         self.stall_outer = int(stall_outer)
         self.max_outer = int(max_outer)
@@ -293,10 +327,13 @@ class AugmentedLagrangian:
             raise ValueError("every constraint block needs a positive initial penalty")
         xs, us, feasible, reg = xs_init, us_init, bool(is_feasible), init_reg
         omega = self.th_stop_initial
-        eta = math.inf                      # η_0 = π_0: the first update is a multiplier update
+        eta = eta0 = math.inf               # η_0 = π_0: the first update is a multiplier update
         eta_success = self.rho_factor ** -0.9
-        eta_failure = self.rho_factor ** -0.1
-        capped_residuals: list[float] = []  # max π of consecutive converged outer iterations at the cap
+        penalty_steps = 0                   # μ_k / μ_0 = rho_factor ** penalty_steps
+        previous_pi = [np.full(b.size, np.inf) for b in self.blocks]
+        # (max π, its row, the penalties) of consecutive outer iterations whose inner solve
+        # converged or broke down: the infeasibility evidence
+        history: list[tuple[float, tuple[int, int] | None, list[np.ndarray]]] = []
         log: list[IterationRecord] = []
         outer: list[OuterRecord] = []
         totals = {"calc_diff": 0.0, "backward": 0.0, "forward": 0.0, "final_eval": 0.0,
@@ -327,7 +364,9 @@ class AugmentedLagrangian:
             viol = max(viol, 0.0)
             objective = self._objective(result.cost, c, shifts, rhos)
             lam = lam_plus
-            eta_k = pi_max if it == 0 else eta
+            if it == 0:
+                eta = eta0 = pi_max
+            eta_k = eta
             done = result.converged and result.stop < self.th_stop and pi_max <= self.th_viol
             # BCL's update (module docstring, step 4)
             increased, update, new_rhos, new_lam = 0, "none", rhos, lam_plus
@@ -336,6 +375,16 @@ class AugmentedLagrangian:
                 pass
             elif pi_max <= self.th_viol:
                 update = "polish"               # the constraints hold: tighten ω, same λ⁺
+            elif self.schedule == "first-order":
+                # λ⁺ every time; ρ up on the rows whose residual did not shrink enough
+                grow = [(pi > self.th_viol) & (pi > self.rho_stall * prev) & (r < self.rho_max)
+                        for pi, prev, r in zip(pis, previous_pi, rhos)]
+                increased = int(sum(int(g.sum()) for g in grow))
+                update = "penalties" if increased else "multipliers"
+                new_rhos = [np.where(g, np.minimum(r * self.rho_factor, self.rho_max), r)
+                            for g, r in zip(grow, rhos)]
+                at_cap = any(bool(((pi > self.th_viol) & (r >= self.rho_max)).any())
+                             for pi, r in zip(pis, rhos)) and not increased
             elif pi_max <= eta_k:
                 update = "multipliers"
                 eta = max(self.th_viol, eta_k * eta_success)
@@ -354,13 +403,17 @@ class AugmentedLagrangian:
                                zip(capped, lam_plus, shifts, rhos)]
                 else:
                     update = "multipliers"      # every violated row is at the cap
-                eta = max(self.th_viol, eta_k * eta_failure)
+                # N&W: η = 1/μ^0.1 after a penalty step, a reset relative to the penalty
+                # level (not to η_k), so that the next test is likely to pass
+                penalty_steps += 1
+                eta = max(self.th_viol, eta0 * self.rho_factor ** (-0.1 * penalty_steps))
             record = OuterRecord(
                 iteration=it, inner_iterations=result.iterations, inner_status=result.status,
                 inner_tolerance=omega, stop=result.stop, cost=result.cost, objective=objective,
                 max_violation=viol, primal_residual=pi_max,
                 rho_max=max((float(r.max(initial=0.0)) for r in rhos), default=0.0),
-                rho_increased=increased, time=perf_counter() - t_outer, eta=eta_k,
+                rho_increased=increased, time=perf_counter() - t_outer,
+                eta=eta_k if self.schedule == "bcl" else math.nan,
                 update=update)
             outer.append(record)
             for callback in self.outer_callbacks:
@@ -376,29 +429,42 @@ class AugmentedLagrangian:
                 status, message = "max_iter", (f"no convergence within {max_iter} inner "
                                                f"iterations ({it + 1} outer); {reached}")
                 break
-            # the evidence of infeasibility: the residual stalls at the cap (an inner solve
-            # that breaks down there counts, and its multiplier update is not taken)
+            # the evidence of infeasibility (module docstring): the residual stalls while the
+            # penalty of its row is at the cap or grew rho_factor-fold each time; an inner
+            # solve that broke down counts, and its multiplier update is not taken
             broke_down = result.status == "regularization_limit"
-            if at_cap and (result.converged or broke_down):
-                capped_residuals.append(pi_max)
+            if result.converged or broke_down:
+                worst = max(((b, int(np.argmax(x))) for b, x in enumerate(pis) if x.size),
+                            key=lambda bi: pis[bi[0]][bi[1]], default=None)
+                history.append((pi_max, worst, [r.copy() for r in rhos]))
                 if broke_down:
                     new_lam = [s * r for s, r in zip(shifts, rhos)]
             else:
-                capped_residuals = []
+                history = []
             n = self.stall_outer
-            if len(capped_residuals) > n and \
-                    capped_residuals[-1] > self.stall_ratio * capped_residuals[-1 - n]:
-                status = "infeasible"
-                evidence = (f"the primal residual stalled at the penalty cap rho_max = "
-                            f"{self.rho_max:.0e}: {capped_residuals[-1 - n]:.3e} -> "
-                            f"{capped_residuals[-1]:.3e} over {n} outer iterations (not below "
-                            f"{self.stall_ratio:g}x) with every violated row at the cap")
-                message = f"the constraints cannot all hold: {evidence}; {reached}"
-                break
+            if len(history) > n and worst is not None and pi_max > self.th_viol:
+                before, _, rhos_before = history[-1 - n]
+                b, i = worst
+                rho_now, rho_then = float(rhos[b][i]), float(rhos_before[b][i])
+                pushed = rho_now >= self.rho_max or \
+                    rho_now >= rho_then * self.rho_factor ** n * (1.0 - 1e-12)
+                if pi_max > self.stall_ratio * before and pushed:
+                    status = "infeasible"
+                    block = self.blocks[b]
+                    evidence = (
+                        f"the primal residual stalled over {n} outer iterations ({before:.3e} "
+                        f"-> {pi_max:.3e}, not below {self.stall_ratio:g}x) while the penalty "
+                        f"of its worst row ({block.name}, knot {block.knot}, row {i}) "
+                        + ("stood at the cap rho_max = " f"{self.rho_max:.0e}"
+                           if rho_now >= self.rho_max else
+                           f"grew {rho_now / rho_then:.0e}-fold to {rho_now:.0e}"))
+                    message = f"the constraints cannot all hold: {evidence}; {reached}"
+                    break
             if broke_down and not at_cap:
                 status, message = "stopped", (f"the inner solver stopped ({result.message}) "
                                               f"at outer iteration {it}; {reached}")
                 break
+            previous_pi = pis
             lam = new_lam
             shifts = [l_ / r for l_, r in zip(new_lam, new_rhos)]
             rhos = new_rhos
