@@ -7,7 +7,8 @@ the same constrained problem; the DDP core must converge to its cost within
 (1e-6), and the table must show both rows as agreeing. Also: the full family is generated
 from valid case edits (each member's case builds).
 
-Run time (warm compile cache): ~20 s.
+Run time (warm compile cache): ~35 s on a loaded 2-core machine (two hard DDP and two Ipopt
+solves of the tiny biped).
 """
 
 from __future__ import annotations
