@@ -37,7 +37,6 @@ expected digest) and by ``rh5opt mpc --exported``.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
@@ -50,48 +49,13 @@ from rh5opt.export import mpc_sources
 from rh5opt.export.c_solver import (KNOT_OPT, MANIFOLD_OPT, RUNTIME_OPT, ExportError, ExportInfo,
                                     c_array, c_double, function_init, generate_knot_sources,
                                     object_rules, structure_table)
+from rh5opt.mpc.exported import ABI_VERSION, MANIFEST, case_digest, state_log_text
 from rh5opt.runtime.library import SOURCES, source_files
 from rh5opt.util.atomic import write_text_atomic
 
-#: The manifest ``rh5opt mpc --exported`` reads.
-MANIFEST = "rh5_mpc.json"
-LIBRARY = "librh5_mpc.so"
-#: ``rh5_mpc.h``'s RH5_MPC_ABI_VERSION, which the Python side checks.
-ABI_VERSION = 1
 #: The control step of the loop (s): the default activation delay of an update.
 STEP_S = 1e-3
 STATES_FILE = "plan_states.txt"
-
-def case_digest(problem) -> str:
-    """The sha256 (hex) of ``problem`` (a :class:`~rh5opt.problem.Problem`, the case as built)
-    as numbers: see the module docstring."""
-    from rh5opt.compiled.description import describe
-
-    d = describe(problem)
-    model = problem.robot.model
-    h = hashlib.sha256()
-
-    def add(obj) -> None:
-        h.update(json.dumps(obj, sort_keys=True).encode())
-
-    add({"nq": int(model.nq), "nv": int(model.nv), "joints": [str(n) for n in model.names],
-         "masses": [float(i.mass).hex() for i in model.inertias],
-         "structure_of": [int(s) for s in d.structure_of], "nus": [int(n) for n in d.nus],
-         "bounded": [bool(b) for b in d.bounded]})
-    for s in d.structures:
-        add({"kind": s.kind, "nu": int(s.nu), "dt": float(s.dt).hex(), "integrator": s.integrator,
-             "costs": [[c.name, float(c.weight).hex(), type(c.residual).__name__,
-                        type(c.activation).__name__] for c in s.costs],
-             "dynamics": type(s.dynamics).__name__})
-    for row in d.rows_by_knot():
-        h.update(np.ascontiguousarray(row, dtype=float).tobytes())
-    h.update(np.ascontiguousarray(d.x0, dtype=float).tobytes())
-    for t in range(d.T):
-        if d.bounded[t]:
-            h.update(np.ascontiguousarray(d.u_lb[t], dtype=float).tobytes())
-            h.update(np.ascontiguousarray(d.u_ub[t], dtype=float).tobytes())
-    return h.hexdigest()
-
 
 def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None = None,
                rate: float | None = None, max_iter: int | None = None, hold: float | None = None,
@@ -227,15 +191,6 @@ def plan_state_log(plan, hold: float, *, delay: float, step: float = STEP_S) -> 
     records = [("s", t0, plan.xs[0])]
     records += [("p", t0 + i * step, plan.xs[plan.nearest_knot(t0 + i * step)]) for i in range(n)]
     return state_log_text(records, len(plan.xs[0]), delay, step)
-
-
-def state_log_text(records, nx: int, delay: float, step: float) -> str:
-    """The text of a state log: ``rh5_mpc_states nx=NX delay=D step=S``, then one line
-    ``KIND T X...`` per record (``s``: the start, ``p``: a control step), exact (%.17g)."""
-    lines = [f"rh5_mpc_states nx={nx} delay={delay!r} step={step!r}"]
-    for kind, t, x in records:
-        lines.append(f"{kind} {float(t)!r} " + " ".join(repr(float(v)) for v in x))
-    return "\n".join(lines) + "\n"
 
 
 def _header(case: str, digest: str, constants: dict) -> str:

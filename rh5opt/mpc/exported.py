@@ -4,7 +4,7 @@ on it instead of the in-process solver.
 
 :class:`ExportedLibrary` opens a built directory (its manifest ``rh5_mpc.json`` and
 ``librh5_mpc.so``) and checks it: built, of this ABI, of the case asked for (the case
-digest, :func:`rh5opt.export.c_mpc.case_digest`). :class:`ExportedMPC` is one context
+digest, :func:`case_digest`). :class:`ExportedMPC` is one context
 (``rh5_mpc_create`` … ``rh5_mpc_destroy``); bad input (a state of the wrong length or with
 NaN, a time outside the motion) raises ValueError with the library's message.
 :class:`ExportedController` is :class:`~rh5opt.mpc.controller.MPCController`'s loop on it:
@@ -16,13 +16,13 @@ the same schedule (``rh5_mpc_update_due``), the same delay rule (the activation 
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import json
 import time
 from pathlib import Path
 
 import numpy as np
 
-from rh5opt.export.c_mpc import ABI_VERSION, LIBRARY, MANIFEST, state_log_text
 from rh5opt.mpc.controller import JointMap, MPCSettings, Update
 from rh5opt.mpc.policy import DelayRule
 
@@ -32,6 +32,55 @@ STATUS = {0: "ok", -1: "nan", -2: "bad_state", -3: "solve_failed", -4: "time_out
 OK, EFACTOR = 0, -3
 
 _double_p = ctypes.POINTER(ctypes.c_double)
+
+
+# --- the library's contract with this side (the exporter, rh5opt.export.c_mpc, writes it) --
+
+#: The manifest ``rh5opt mpc --exported`` reads.
+MANIFEST = "rh5_mpc.json"
+LIBRARY = "librh5_mpc.so"
+#: ``rh5_mpc.h``'s RH5_MPC_ABI_VERSION, which the Python side checks.
+ABI_VERSION = 1
+
+
+def case_digest(problem) -> str:
+    """The sha256 (hex) of ``problem`` (a :class:`~rh5opt.problem.Problem`, the case as built)
+    as numbers: see the module docstring."""
+    from rh5opt.compiled.description import describe
+
+    d = describe(problem)
+    model = problem.robot.model
+    h = hashlib.sha256()
+
+    def add(obj) -> None:
+        h.update(json.dumps(obj, sort_keys=True).encode())
+
+    add({"nq": int(model.nq), "nv": int(model.nv), "joints": [str(n) for n in model.names],
+         "masses": [float(i.mass).hex() for i in model.inertias],
+         "structure_of": [int(s) for s in d.structure_of], "nus": [int(n) for n in d.nus],
+         "bounded": [bool(b) for b in d.bounded]})
+    for s in d.structures:
+        add({"kind": s.kind, "nu": int(s.nu), "dt": float(s.dt).hex(), "integrator": s.integrator,
+             "costs": [[c.name, float(c.weight).hex(), type(c.residual).__name__,
+                        type(c.activation).__name__] for c in s.costs],
+             "dynamics": type(s.dynamics).__name__})
+    for row in d.rows_by_knot():
+        h.update(np.ascontiguousarray(row, dtype=float).tobytes())
+    h.update(np.ascontiguousarray(d.x0, dtype=float).tobytes())
+    for t in range(d.T):
+        if d.bounded[t]:
+            h.update(np.ascontiguousarray(d.u_lb[t], dtype=float).tobytes())
+            h.update(np.ascontiguousarray(d.u_ub[t], dtype=float).tobytes())
+    return h.hexdigest()
+
+
+def state_log_text(records, nx: int, delay: float, step: float) -> str:
+    """The text of a state log: ``rh5_mpc_states nx=NX delay=D step=S``, then one line
+    ``KIND T X...`` per record (``s``: the start, ``p``: a control step), exact (%.17g)."""
+    lines = [f"rh5_mpc_states nx={nx} delay={delay!r} step={step!r}"]
+    for kind, t, x in records:
+        lines.append(f"{kind} {float(t)!r} " + " ".join(repr(float(v)) for v in x))
+    return "\n".join(lines) + "\n"
 
 
 class _Info(ctypes.Structure):

@@ -268,7 +268,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     robot = case.robot()
     problem = case.build(robot, index=0)
     if library is not None:
-        from rh5opt.export.c_mpc import case_digest
+        from rh5opt.mpc.exported import case_digest
 
         library.check_case(case.name, case_digest(problem))
     if horizon > problem.duration + 1e-9:
