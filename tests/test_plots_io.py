@@ -307,3 +307,23 @@ def test_a_caller_interrupted_mid_split_ends_its_child_quietly() -> None:
     assert run.returncode == 0, run.stderr
     assert run.stdout.strip() == "caller: interrupted by SIGTERM"
     assert run.stderr == ""  # no traceback of the child
+
+
+def test_report_figures_show_inline_in_jupyter_without_pyplot(solved) -> None:
+    """``plan.plot(...)`` figures are made without pyplot, which Jupyter's inline backend
+    does not display (a notebook showed ``<Figure size ...>``): IPython's display protocol
+    gets their PNG, the figure as savefig draws it."""
+    import io
+
+    from IPython.core.formatters import PNGFormatter
+
+    from rh5opt.plots import make_figures
+
+    solution, robot, analysis = solved
+    figure = make_figures(solution, robot.model, analysis, ["task_space"])["task_space"]
+    png = PNGFormatter()(figure)  # what IPython's display shows for the object
+    assert png is not None and png[:8] == b"\x89PNG\r\n\x1a\n"
+    shown = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png")
+    assert np.array_equal(shown, np.asarray(Image.open(io.BytesIO(buffer.getvalue())).convert("RGB")))

@@ -9,6 +9,7 @@ Each figure is written as PNG (for viewing) and PDF (for print), atomically.
 from __future__ import annotations
 
 import gc
+import io
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -34,13 +35,25 @@ class PlotFallbackWarning(FallbackWarning, UserWarning):
     or figures of a failed drawing process drawn again by the caller."""
 
 
+class ReportFigure(Figure):
+    """A :class:`~matplotlib.figure.Figure` that Jupyter shows inline by itself: a figure
+    made without pyplot is not one that the inline backend displays (it shows
+    ``<Figure size ...>``), so this one gives IPython its PNG (``_repr_png_``, at the
+    screen resolution of matplotlib's ``figure.dpi``)."""
+
+    def _repr_png_(self) -> bytes:
+        buffer = io.BytesIO()
+        self.savefig(buffer, format="png")
+        return buffer.getvalue()
+
+
 def new_figure(width: float, height: float, *, constrained: bool = True) -> Figure:
-    """A figure of ``width`` × ``height`` inches on an Agg canvas.
+    """A figure (:class:`ReportFigure`) of ``width`` × ``height`` inches on an Agg canvas.
 
     ``constrained`` layout places labels automatically; figures with many panels set it
     off and place them by hand, since the automatic layout costs seconds per file there.
     """
-    figure = Figure(figsize=(width, height), layout="constrained" if constrained else None)
+    figure = ReportFigure(figsize=(width, height), layout="constrained" if constrained else None)
     FigureCanvasAgg(figure)
     return figure
 
