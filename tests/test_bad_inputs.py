@@ -36,7 +36,11 @@ def _id(entry: dict) -> str:
 
 
 def _expand(text: str, tmp: Path) -> str:
-    return text.format(bad=BAD, data=DATA, repo=REPO, tmp=tmp)
+    """``text`` with {bad}, {data}, {repo}, {tmp} and {cases} (how many names a case may be
+    given by: the shipped cases and their aliases) filled in."""
+    from rh5opt.case.schema import ALIASES, shipped_cases
+
+    return text.format(bad=BAD, data=DATA, repo=REPO, tmp=tmp, cases=len(shipped_cases()) + len(ALIASES))
 
 
 def test_the_corpus_is_large_and_every_file_in_it_is_listed() -> None:

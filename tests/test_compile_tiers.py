@@ -41,6 +41,7 @@ def cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     monkeypatch.setenv(CACHE_DIR_ENV, str(path))
     monkeypatch.delenv("RH5OPT_NO_COMPILE", raising=False)
     monkeypatch.delenv(TIER_ENV, raising=False)
+    wait_for_background_builds()  # earlier tests' builds: each test counts its own
     yield path
     wait_for_background_builds()  # none outlives its test's directory
 
