@@ -176,26 +176,25 @@ def engine_urdf_text(urdf_path: str | Path, model: pin.Model) -> str | None:
 
     path = Path(urdf_path)
     root = ET.parse(str(path)).getroot()
-    meshes = [m for m in root.iter("mesh") if "://" in m.get("filename", "")]
+    uris = any("://" in m.get("filename", "") for m in root.iter("mesh"))
     cut = {link.get("name", "") for link in root.findall("link") if not model.existFrame(link.get("name", ""))}
-    if not meshes and not cut:
+    if not uris and not cut:
         return None
     joints = {j.get("name", ""): j for j in root.findall("joint")}
+    removed = {name for name, joint in joints.items() if joint.find("child").get("link", "") in cut}
     model_joints = set(model.names)
     for name, joint in joints.items():
-        child = joint.find("child").get("link", "")
-        if child in cut:
-            root.remove(joint)
-        elif joint.get("type") not in ("fixed", "floating") and name not in model_joints:
+        if name not in removed and joint.get("type") not in ("fixed", "floating") and name not in model_joints:
             raise ValueError(
-                f"the link {child!r} of {path} hangs on the joint {name!r}, which the robot's model "
-                f"does not have (locked into a rigid body?): it cannot be simulated from this URDF")
-    removed_joints = {name for name, joint in joints.items() if joint.find("child").get("link", "") in cut}
-    for element in list(root):  # the cut links, and what refers to them or their joints
+                f"the link {joint.find('child').get('link', '')!r} of {path} hangs on the joint "
+                f"{name!r}, which the robot's model does not have (locked into a rigid body?): it "
+                f"cannot be simulated from this URDF")
+    for element in list(root):  # the cut links, their joints, and what refers to either
         if ((element.tag == "link" and element.get("name", "") in cut)
-                or (element.tag == "gazebo" and element.get("reference") in cut | removed_joints)
+                or (element.tag == "joint" and element.get("name", "") in removed)
+                or (element.tag == "gazebo" and element.get("reference") in cut | removed)
                 or (element.tag == "transmission"
-                    and {j.get("name") for j in element.iter("joint")} & removed_joints)):
+                    and {j.get("name") for j in element.iter("joint")} & removed)):
             root.remove(element)
     for mesh in root.iter("mesh"):
         if "://" in mesh.get("filename", ""):
