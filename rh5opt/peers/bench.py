@@ -547,63 +547,62 @@ def bench_cold(case_name: str, *, variant: str | None = None, command: bool = Fa
     import sys
     import tempfile
 
-    from rh5opt.codegen.build import TIER_ENV, library_path, stage_times
+    from rh5opt.codegen.build import compile_tier, library_path, stage_times, tier_set
     from rh5opt.codegen.cache import CACHE_DIR_ENV
     from rh5opt.compiled.description import distinct_structures
 
     case = load_bench_case(case_name, variant)
     previous = os.environ.get(CACHE_DIR_ENV)
-    previous_tier = os.environ.get(TIER_ENV)
     # What a first run waits for is the fast tier; its background build of the optimized
     # libraries (niced, for later runs) is left out: it would outlive the throwaway cache.
-    os.environ[TIER_ENV] = "fast" if previous_tier in (None, "", "tiered") else previous_tier
+    tier = compile_tier()
     tmp = Path(tempfile.mkdtemp(prefix="rh5opt-cold-"))
     try:
-        seed_runtime(tmp / "stages")
-        seed_runtime(tmp / "command")
-        os.environ[CACHE_DIR_ENV] = str(tmp / "stages")
-        problem = case.build()
-        structures, knots_of = distinct_structures(problem)
-        t0 = time.perf_counter()
-        symbolic = []
-        for s in structures:
-            t = time.perf_counter()
-            s.functions()
-            symbolic.append(time.perf_counter() - t)
-        with stage_times() as events:
-            evaluator = CompiledProblem(problem, verbose=False)
-        build = time.perf_counter() - t0
-        rows, tiers = [], {}
-        for s, ids, sym, group in zip(structures, knots_of, symbolic, evaluator.groups):
-            F = group.functions
-            libraries = {library_path(F.calc).name, library_path(F.diff).name}
-            seconds = {"symbolic": sym, **{stage: sum(e.seconds for e in events
-                                                      if e.stage == stage and e.library in libraries)
-                                           for stage in COLD_STAGES[1:]}}
-            label = f"{s.kind} " + ("+".join(c.name for c in s.contacts) or "no contact")
-            sym_f = s.functions()
-            rows.append(ColdStructure(label, len(ids), sym_f.calc.n_instructions()
-                                      + sym_f.diff.n_instructions(), seconds))
-            tiers.update({lib: _library_flags(lib) for lib in libraries})
-        command_s = None
-        if command:
-            env = {**os.environ, CACHE_DIR_ENV: str(tmp / "command")}
-            cmd = [sys.executable, "-m", "rh5opt.cli", "solve", case_name, "--quiet",
-                   "--out", str(tmp / "out")] + ([] if variant is None else
-                                                  ["--set", f"robot.variant={variant}"])
-            t = time.perf_counter()
-            proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
-            command_s = time.perf_counter() - t
-            if proc.returncode not in (0, 1):  # 1: solved, not converged
-                raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stderr[-2000:]}")
-        return ColdBench(case.name + ("" if variant is None else f" ({variant})"), rows, build,
-                         command_s, tiers)
+        with tier_set("fast" if tier == "tiered" else tier):
+            seed_runtime(tmp / "stages")
+            seed_runtime(tmp / "command")
+            os.environ[CACHE_DIR_ENV] = str(tmp / "stages")
+            problem = case.build()
+            structures, knots_of = distinct_structures(problem)
+            t0 = time.perf_counter()
+            symbolic = []
+            for s in structures:
+                t = time.perf_counter()
+                s.functions()
+                symbolic.append(time.perf_counter() - t)
+            with stage_times() as events:
+                evaluator = CompiledProblem(problem, verbose=False)
+            build = time.perf_counter() - t0
+            rows, tiers = [], {}
+            for s, ids, sym, group in zip(structures, knots_of, symbolic, evaluator.groups):
+                F = group.functions
+                libraries = {library_path(F.calc).name, library_path(F.diff).name}
+                seconds = {"symbolic": sym, **{stage: sum(e.seconds for e in events
+                                                          if e.stage == stage and e.library in libraries)
+                                               for stage in COLD_STAGES[1:]}}
+                label = f"{s.kind} " + ("+".join(c.name for c in s.contacts) or "no contact")
+                sym_f = s.functions()
+                rows.append(ColdStructure(label, len(ids), sym_f.calc.n_instructions()
+                                          + sym_f.diff.n_instructions(), seconds))
+                tiers.update({lib: _library_flags(lib) for lib in libraries})
+            command_s = None
+            if command:
+                env = {**os.environ, CACHE_DIR_ENV: str(tmp / "command")}
+                cmd = [sys.executable, "-m", "rh5opt.cli", "solve", case_name, "--quiet",
+                       "--out", str(tmp / "out")] + ([] if variant is None else
+                                                      ["--set", f"robot.variant={variant}"])
+                t = time.perf_counter()
+                proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+                command_s = time.perf_counter() - t
+                if proc.returncode not in (0, 1):  # 1: solved, not converged
+                    raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stderr[-2000:]}")
+            return ColdBench(case.name + ("" if variant is None else f" ({variant})"), rows, build,
+                             command_s, tiers)
     finally:
-        for name, value in ((CACHE_DIR_ENV, previous), (TIER_ENV, previous_tier)):
-            if value is None:
-                os.environ.pop(name, None)
-            else:
-                os.environ[name] = value
+        if previous is None:
+            os.environ.pop(CACHE_DIR_ENV, None)
+        else:
+            os.environ[CACHE_DIR_ENV] = previous
         shutil.rmtree(tmp, ignore_errors=True)
 
 
