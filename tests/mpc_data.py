@@ -27,3 +27,31 @@ def tiny_plan() -> SimpleNamespace:
     evaluator = CompiledProblem(plan.problem, verbose=False)
     solve_reference(plan, evaluator, th_stop=1e-10)
     return SimpleNamespace(case=case, problem=problem, plan=plan, evaluator=evaluator)
+
+
+@functools.lru_cache(maxsize=1)
+def tight_tiny_plan() -> SimpleNamespace:
+    """The tiny biped with a tenth of its joints' torque limits (15 N·m, 40 N: a copy of its
+    URDF in a temporary folder), planned and continued as :func:`tiny_plan`: its plan has
+    torques on their bounds at most knots (what an MPC warm start of a jump has)."""
+    import re
+    import tempfile
+
+    from rh5opt.case.schema import load_case
+    from rh5opt.compiled import CompiledProblem
+    from rh5opt.mpc.horizon import extend_plan, solve_reference
+    from rh5opt.pipeline import solve_problem
+
+    folder = Path(tempfile.mkdtemp(prefix="rh5opt-tight-tiny-"))
+    urdf = (TINY.parent / "tiny_biped.urdf").read_text()
+    urdf = re.sub(r'effort="(\d+)"', lambda m: f'effort="{int(m.group(1)) // 10}"', urdf)
+    (folder / "tiny_biped.urdf").write_text(urdf)
+    (folder / TINY.name).write_text(TINY.read_text())
+    case = load_case(folder / TINY.name)
+    problem = case.build(case.robot(), index=0)
+    part = solve_problem(case, problem, max_iter=200, verbose=False)
+    assert part.result.converged, part.result.status
+    plan = extend_plan(problem, part.result.xs, part.result.us, horizon_s=0.09, hold_s=0.06)
+    evaluator = CompiledProblem(plan.problem, verbose=False)
+    solve_reference(plan, evaluator, th_stop=1e-10)
+    return SimpleNamespace(case=case, problem=problem, plan=plan, evaluator=evaluator)

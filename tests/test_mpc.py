@@ -302,8 +302,12 @@ def test_a_short_walk_under_mpc_in_mujoco(tmp_path: Path, capsys) -> None:
     for name in ("mpc_log.npz", "pd_log.npz", "mpc_updates.csv", "solution.npz"):
         assert (out / name).is_file()
     header, *rows = (out / "mpc_updates.csv").read_text().splitlines()
-    assert header.split(",")[-1] == "solver" and len(rows) == summary["updates"]
-    assert [row.split(",")[-1] for row in rows] == ["c"] * len(rows)  # every update in C
+    assert header.split(",")[-2:] == ["solver", "accepted"] and len(rows) == summary["updates"]
+    # with one iteration, an update accepted a step (1) or rejected every step (0)
+    assert {row.split(",")[-1] for row in rows} <= {"0", "1"}
+    assert summary["rejecting_updates"]["of"] == summary["updates"]
+    assert summary["rejecting_updates"]["count"] == sum(row.endswith(",0") for row in rows)
+    assert [row.split(",")[-2] for row in rows] == ["c"] * len(rows)  # every update in C
     assert "stayed up" in printed
 
 

@@ -216,6 +216,7 @@ def test_a_chained_case_is_refused_by_name() -> None:
     (["--mpc", "--horizon", "30"], "longer than the motion"),
     (["--mpc", "--max-iter", "0"], "max_iter must be a positive integer"),
     (["--horizon", "0.09"], "--horizon is an option of --mpc"),
+    (["--box-qp-while-infeasible"], "--box-qp-while-infeasible is an option of --mpc"),
 ])
 def test_bad_export_settings_exit_2_and_write_nothing(tmp_path: Path, capsys, arguments, message) -> None:
     out = tmp_path / "out"

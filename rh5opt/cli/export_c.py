@@ -23,6 +23,9 @@ def _add_export_c_arguments(parser: argparse.ArgumentParser) -> None:
                              "mpc_replay; make check): the plan is solved here and embedded")
     for option, kind, metavar, what in _MPC_OPTIONS:
         parser.add_argument(option, type=kind, metavar=metavar, help=f"with --mpc: {what}")
+    parser.add_argument("--box-qp-while-infeasible", action="store_true",
+                        help="with --mpc: the window solves' box QP from the first iteration (see "
+                             "rh5opt mpc --help)")
 
 
 #: The options that go with --mpc only: (option, type, metavar, what it sets).
@@ -46,13 +49,17 @@ def run_export_c(args: argparse.Namespace) -> int:
         if args.hard_constraints is not None:
             raise UsageError("--mpc follows the plan solved with the case's own constraints: drop "
                              "--hard-constraints")
+        options = {"box_qp_while_infeasible": True} if args.box_qp_while_infeasible else None
         info = export_mpc(args.case, args.out, horizon=args.horizon, rate=args.rate,
-                          max_iter=args.max_iter, hold=args.hold, plan=args.plan)
+                          max_iter=args.max_iter, hold=args.hold, plan=args.plan,
+                          solver_options=options)
         print(f"wrote {len(info.files)} files ({info.bytes / 1e6:.1f} MB of C) of the MPC of "
               f"{info.knots} plan knots, {info.structures} structures to {info.directory} in "
               f"{info.seconds:.1f} s; build with: make -C {info.directory} (make check: sanitizers, "
               "allocations)")
         return 0
+    if args.box_qp_while_infeasible:
+        mpc_only.append("box-qp-while-infeasible")
     if mpc_only:
         raise UsageError(f"--{mpc_only[0]} is an option of --mpc")
     if args.max_iter is not None and args.max_iter < 0:

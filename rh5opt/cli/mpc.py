@@ -48,6 +48,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--hold", type=float, metavar="S",
                         help="hold the final posture for S seconds after the motion (default 1; with "
                              "--exported: the library's)")
+    parser.add_argument("--box-qp-while-infeasible", action="store_true",
+                        help="solve the windows with box-FDDP's box QP from the first iteration, though the "
+                             "warm start is infeasible (fewer updates whose line search rejects every step; "
+                             "off by default: it weakened push recovery on the short walk); with --exported: "
+                             "export with it instead")
     parser.add_argument("--exported", metavar="DIR",
                         help="run the loop on the MPC library exported and built in DIR (rh5opt export-c "
                              "CASE --mpc --out DIR; make -C DIR) instead of the in-process solver")
@@ -73,6 +78,8 @@ def format_summary(s: dict) -> str:
              f"  {s['updates']} updates, solve time median {st['median']:.1f} ms, p95 {st['p95']:.1f} ms, "
              f"max {st['max']:.1f} ms (CPU median {cpu['median']:.1f} ms, p95 {cpu['p95']:.1f} ms); "
              f"iterations median {it['median']:g}, max {it['max']}",
+             *([f"  {s['rejecting_updates']['count']} of {s['rejecting_updates']['of']} updates rejected "
+                "every line-search step"] if s.get("rejecting_updates", {}).get("of") else []),
              "  base error max x, y, z: " + ", ".join(f"{1e3 * e:.1f}" for e in s["base_position_error_max_m"])
              + " mm"]
     for shift in s.get("foothold_shifts", []):
@@ -95,7 +102,8 @@ def run(args: argparse.Namespace) -> int:
     result = mpc(args.case, args.engine, horizon=args.horizon, rate=args.rate, max_iter=args.max_iter,
                  pushes=args.push, out=args.out, hold=args.hold, delay=args.delay,
                  pd_baseline=not args.no_pd, figures=not args.no_figures, progress=not args.quiet,
-                 plan=args.plan, damping=args.damping, footholds=args.footholds, exported=args.exported)
+                 plan=args.plan, damping=args.damping, footholds=args.footholds, exported=args.exported,
+                 solver_options={"box_qp_while_infeasible": True} if args.box_qp_while_infeasible else None)
     print(format_summary(result.summary))
     print(f"results in {result.out_dir}")
     return 1 if result.fell else 0

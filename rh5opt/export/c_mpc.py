@@ -59,11 +59,11 @@ STATES_FILE = "plan_states.txt"
 
 def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None = None,
                rate: float | None = None, max_iter: int | None = None, hold: float | None = None,
-               plan=None, verbose: bool = False) -> ExportInfo:
+               plan=None, verbose: bool = False, solver_options: dict | None = None) -> ExportInfo:
     """Write the MPC library of ``case_name`` into ``out_dir`` (see the module docstring).
 
-    ``horizon``, ``rate``, ``max_iter``, ``hold``: as :func:`rh5opt.mpc.mpc` (None: its
-    defaults); ``plan``: a solved result of the case to follow instead of planning anew.
+    ``horizon``, ``rate``, ``max_iter``, ``hold``, ``solver_options``: as
+    :func:`rh5opt.mpc.mpc` (None: its defaults); ``plan``: a solved result of the case to follow instead of planning anew.
     Bad input raises ValueError (:class:`~rh5opt.export.c_solver.ExportError` for what the
     library does not have) before anything is written."""
     from rh5opt.case.schema import load_case
@@ -71,7 +71,7 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
     from rh5opt.mpc.horizon import HorizonProblem
     from rh5opt.mpc.cost_to_go import cost_to_go_parameters
     from rh5opt.mpc.run import (DEFAULT_HOLD_S, DEFAULT_HORIZON_S, DEFAULT_MAX_ITER, check_settings,
-                                follow_plan)
+                                check_solver_options, follow_plan)
     from rh5opt.solvers.native import MIN_LOG
 
     t_start = time.perf_counter()
@@ -79,6 +79,7 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
     max_iter = DEFAULT_MAX_ITER if max_iter is None else max_iter
     hold = DEFAULT_HOLD_S if hold is None else hold
     check_settings(horizon, rate, max_iter, hold, "measured")
+    solver_options = check_solver_options(solver_options)
     case = load_case(case_name)
     if case.count != 1:
         raise ExportError(f"case {case.name!r} chains {case.count} problems; export-c --mpc "
@@ -102,7 +103,7 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
     followed = follow_plan(case, problem, float(horizon), float(hold), plan, verbose)
     mp, ev = followed.plan, followed.evaluator
     settings = MPCSettings(horizon_s=float(horizon), rate=rate, max_iter=int(max_iter),
-                           th_stop=case.solver.th_stop)
+                           th_stop=case.solver.th_stop, solver_options=solver_options)
     # the windows the controller can take, as the in-process controller counts them
     joints = np.arange(mp.problem.robot.model.nv - 6)
     max_knots = MPCController(ev, mp, settings, joints, joints, joints, len(joints),
@@ -162,7 +163,8 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
                 "horizon_s": settings.horizon_s, "rate_hz": rate, "max_iter": int(max_iter),
                 "hold_s": float(hold), "nx": d.nx, "nq": d.nq, "nv": d.nv, "nu": nu,
                 "plan_knots": T, "max_knots": max_knots, "th_stop": case.solver.th_stop,
-                "footholds": "plan"}
+                "footholds": "plan",
+                "box_qp_while_infeasible": bool(runtime["box_qp_while_infeasible"])}
     out.mkdir(parents=True, exist_ok=True)
     total = 0
     for name, text in files.items():
@@ -246,7 +248,7 @@ def _data_c(case, structures, d, T, params, end_rows, mp, nus, offsets, bounded,
             count = name.replace("alphas", "n_alphas")
             s_lines.append(f"    s->{count} = {len(values)};")
             s_lines += [f"    s->{name}[{i}] = {c_double(a)};" for i, a in enumerate(values)]
-        elif name == "qp_max_iter":
+        elif name in ("qp_max_iter", "box_qp_while_infeasible"):
             s_lines.append(f"    s->{name} = {int(value)};")
         else:
             s_lines.append(f"    s->{name} = {c_double(value)};")

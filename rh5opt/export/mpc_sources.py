@@ -16,7 +16,8 @@ API_H = r"""/* ---- The API (the same for every case; the constants above are th
  * plan's cost-to-go at k0+n, from the measured state, warm-started by the last solution
  * shifted by plan knot (the plan where it does not reach), with the runtime's box-FDDP
  * (rh5_solver_*, rh5_runtime.h): RH5_MPC_MAX_ITER iterations, regularization from reg_min,
- * the warm start taken as infeasible. This is rh5opt.mpc.controller.MPCController's
+ * the warm start taken as infeasible (the settings of rh5_mpc_solver_settings, e.g.
+ * box_qp_while_infeasible as exported). This is rh5opt.mpc.controller.MPCController's
  * update, solve for solve.
  *
  * Memory and threads: rh5_mpc_create reserves everything (malloc once, or the caller's

@@ -5,8 +5,9 @@ then the planned joints) first moves the upcoming touchdown if a push calls for 
 (:mod:`rh5opt.mpc.footholds`), then starts a box-FDDP solve over the horizon of
 :mod:`rh5opt.mpc.horizon` from the plan knot nearest in time, warm-started from the last
 solve shifted to the new window (the plan where the last solve did not reach), with at
-most ``max_iter`` iterations, the case's ``th_stop`` and the smallest regularization.
-The solve's trajectory and the gains of its last backward pass make the next
+most ``max_iter`` iterations, the case's ``th_stop`` and the smallest regularization
+(and the solver settings of ``MPCSettings.solver_options``, e.g. box-FDDP's
+``box_qp_while_infeasible``, off by default: see :class:`MPCSettings`). The solve's trajectory and the gains of its last backward pass make the next
 :class:`~rh5opt.mpc.policy.Policy`, which takes effect after the solve's delay
 (:class:`~rh5opt.mpc.policy.DelayRule`). A solve that fails (non-finite values) leaves
 the previous policy in force and is counted.
@@ -40,7 +41,9 @@ class Update:
     ``solver`` is which solver ran the window: ``"c"`` (the whole solve in one C call,
     :class:`~rh5opt.solvers.NativeFDDP`) or ``"python"`` (box-FDDP's Python reference,
     where the C path is off, unavailable, or failed on this window and the reference redid
-    it).
+    it). ``accepted``: how many of its iterations accepted a line-search step (0: every
+    step was rejected, and the policy's trajectory is the warm start itself); None where
+    the solver does not say.
     """
 
     measured_at: float
@@ -55,6 +58,7 @@ class Update:
     stop: float
     applied: bool
     solver: str
+    accepted: int | None = None
 
     def to_dict(self) -> dict:
         return {"t": self.measured_at, "active_from": self.active_from, "k0": self.k0,
@@ -62,13 +66,26 @@ class Update:
                 "solve_time_ms": 1e3 * self.solve_time_s, "solve_cpu_ms": 1e3 * self.solve_cpu_s,
                 "status": self.status,
                 "cost": self.cost, "stop": self.stop, "applied": self.applied,
-                "solver": self.solver}
+                "solver": self.solver, "accepted": self.accepted}
 
 
 @dataclass
 class MPCSettings:
     """``horizon_s`` seconds of knots, ``rate`` updates per second, ``max_iter``
-    iterations per solve, ``delay`` (see :class:`~rh5opt.mpc.policy.DelayRule`)."""
+    iterations per solve, ``delay`` (see :class:`~rh5opt.mpc.policy.DelayRule`);
+    ``solver_options``: changes to the window solves' box-FDDP settings
+    (:class:`~rh5opt.solvers.SolverSettings` fields).
+
+    ``{"box_qp_while_infeasible": True}`` (``rh5opt mpc --box-qp-while-infeasible``) gives
+    the gains of bounded knots by the box QP from the first iteration, though the warm
+    start is infeasible. Measured (MuJoCo, one iteration, 0.6 s horizon, delay fixed at one
+    update period): J2's updates that reject every line-search step fall from 31 of 100 to
+    0 (J2 lands and stays up; its base height in flight strays 35 mm from the plan's
+    instead of 18 mm); but on the short walk of tests/test_mpc.py a sideways push toward
+    the swing foot (0.1 s from 0.22 s, capture-point footholds) that the default rule
+    survives at 500, 600 and 700 N falls at 600 and 700 N with it. Hence it is off by
+    default.
+    """
 
     horizon_s: float
     rate: float
@@ -79,7 +96,8 @@ class MPCSettings:
     native: bool = True  # solve windows in C (rh5opt.solvers.NativeFDDP) where it can be built
 
     def solver_settings(self) -> SolverSettings:
-        """The box-FDDP settings of every window solve."""
+        """The box-FDDP settings of every window solve: the solvers' defaults but
+        ``th_stop``, then ``solver_options``."""
         return SolverSettings(kind="box-fddp", th_stop=self.th_stop).replace(**self.solver_options)
 
 
@@ -189,7 +207,9 @@ class MPCController:
                             [np.array(u) for u in us_out], [np.array(K) for K in gains], t)
             self._previous = (k0, policy.xs, policy.us)
         elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
-        record = Update(t, t, k0, n, iterations, elapsed, cpu, status, cost, stop, ok, solver_name)
+        accepted = sum(1 for r in result.log if r.accepted)
+        record = Update(t, t, k0, n, iterations, elapsed, cpu, status, cost, stop, ok, solver_name,
+                        accepted)
         return policy, record
 
     def max_knots(self) -> int:

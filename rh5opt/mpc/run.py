@@ -95,6 +95,21 @@ def check_settings(horizon_s: float, rate: float | None, max_iter: int, hold: fl
     DelayRule(delay, 1e-3)
 
 
+def check_solver_options(options: dict | None) -> dict:
+    """``options`` (None: none) as changes to the window solves' settings; ValueError for a
+    name :class:`~rh5opt.solvers.SolverSettings` does not have or a bad value."""
+    from rh5opt.mpc.controller import MPCSettings
+
+    options = dict(options or {})
+    if "kind" in options:
+        raise ValueError("the MPC solves its windows by box-FDDP: solver_options cannot set 'kind'")
+    try:
+        MPCSettings(1.0, 1.0, 1, solver_options=options).solver_settings()
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"bad solver_options: {e}") from None
+    return options
+
+
 FOOTHOLD_MODES = ("capture-point", "plan")
 
 
@@ -198,7 +213,8 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
         write: bool = True, progress: bool = False, falls: FallRules = FallRules(),
         gains: GainRule = GainRule(), engine_settings: dict | None = None,
         verbose: bool = False, plan=None, damping: float = DEFAULT_DAMPING,
-        footholds: Any = None, native: bool = True, exported=None) -> MPCResult:
+        footholds: Any = None, native: bool = True, exported=None,
+        solver_options: dict | None = None) -> MPCResult:
     """Plan ``case`` (a name, path or :class:`~rh5opt.case.schema.Case`) and run it in ``engine``
     under the receding-horizon controller (see the module docstring).
 
@@ -209,7 +225,10 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     the upcoming touchdown moves by the capture-point rule of :mod:`rh5opt.mpc.footholds`
     when a push carries the robot past what the stance foot absorbs), a
     :class:`~rh5opt.mpc.footholds.FootholdRule` with other settings, or ``"plan"`` (the
-    plan's footholds, always). ``plan``: a result directory (or
+    plan's footholds, always). ``solver_options``: changes to the window solves' settings
+    (:class:`~rh5opt.solvers.SolverSettings` fields), e.g.
+    ``{"box_qp_while_infeasible": True}`` (see :class:`~rh5opt.mpc.controller.MPCSettings`).
+    ``plan``: a result directory (or
     ``solution.npz``) of ``rh5opt solve`` of this case to follow instead of planning anew
     (it must be converged and have the case's knots). Bad input raises ValueError before
     anything is built or written; a fall is a result (``summary["fell"]``).
@@ -245,6 +264,9 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
             raise ValueError("the exported library keeps the plan's footholds (the capture-point "
                              "rule is not in it): drop --footholds or pass --footholds plan")
         footholds = "plan"
+        if solver_options:
+            raise ValueError("the exported library solves with the settings it was exported with: "
+                             "drop solver_options")
         embedded = library.manifest
         for name, given, key in (("horizon", horizon, "horizon_s"), ("rate", rate, "rate_hz"),
                                  ("max_iter", max_iter, "max_iter"), ("hold", hold, "hold_s")):
@@ -260,6 +282,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     hold = DEFAULT_HOLD_S if hold is None else hold
     footholds = "capture-point" if footholds is None else footholds
     check_settings(horizon, rate, max_iter, hold, delay, damping)
+    solver_options = check_solver_options(solver_options)
     foothold_rule = foothold_setting(footholds)
     case = case if isinstance(case, Case) else load_case(case)
     if case.count != 1:
@@ -300,7 +323,11 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     rule_gains = gains.gains(model.effort_limit)
     sim = engine_class(engine)(model, torque_gains(rule_gains, planned_tau, damping), reference.dt, engine_settings)
     settings = MPCSettings(horizon_s=float(horizon), rate=rate, max_iter=int(max_iter), delay=delay,
-                           th_stop=case.solver.th_stop, native=bool(native))
+                           th_stop=case.solver.th_stop, native=bool(native),
+                           solver_options=solver_options)
+    if library is not None:  # what the library was built with (none before the setting existed)
+        settings.solver_options = {"box_qp_while_infeasible": bool(
+            library.manifest.get("box_qp_while_infeasible", False))}
     adaptation = None
     if foothold_rule is not None:
         from rh5opt.mpc.footholds import FootholdAdaptation
@@ -371,6 +398,7 @@ def _summary(case, solution, plan, model, reference, controller, log, fall, wall
             "horizon_end": "the last running knot's u*, K toward the terminal state",
             "terminal_knot": "the plan's cost-to-go at the horizon's end: Vx d + d' Vxx d / 2, d = x - x*",
             "warm_start": "previous solution shifted by plan knot; the plan beyond it; x0 measured",
+            "box_qp_while_infeasible": s.solver_settings().box_qp_while_infeasible,
             "footholds": _footholds_setting(controller.footholds),
             "horizon_solver": (getattr(controller, "solver_description", None)
                                or ("C (rh5opt.solvers.NativeFDDP, one call per update)"
@@ -390,6 +418,7 @@ def _summary(case, solution, plan, model, reference, controller, log, fall, wall
             "median": float(np.median([u.iterations for u in updates])) if updates else None,
             "max": int(max(u.iterations for u in updates)) if updates else None},
         "converged_updates": sum(u.status == "converged" for u in updates),
+        "rejecting_updates": _rejecting(updates),
         "pushes": [p.to_dict() for p in pushes],
         "foothold_shifts": ([] if controller.footholds is None
                             else [st.to_dict() for st in controller.footholds.steps if st.adapted_updates]),
@@ -406,6 +435,14 @@ def _summary(case, solution, plan, model, reference, controller, log, fall, wall
                                                   "base_position_error_max_m", "base_position_error_rms_m",
                                                   "base_position_error_range_m", "real_time_factor")}
     return summary
+
+
+def _rejecting(updates) -> dict[str, Any]:
+    """How many updates rejected every line-search step (an iteration count of 0 accepted
+    steps), of how many that say so (the exported library's records do not)."""
+    known = [u for u in updates if u.accepted is not None]
+    count = sum(u.accepted == 0 for u in known)
+    return {"count": count, "of": len(known), "share": count / len(known) if known else None}
 
 
 def _footholds_setting(adaptation) -> dict:
@@ -429,11 +466,12 @@ def write_results(result: MPCResult, solution, model, out_dir: Path, figures: bo
              solution.save(out_dir / "solution.npz")]
     if result.pd is not None:
         files.append(result.pd.log.save(out_dir / "pd_log.npz"))
-    lines = ["t,active_from,k0,knots,iterations,solve_time_ms,solve_cpu_ms,status,cost,stop,applied,solver"]
+    lines = ["t,active_from,k0,knots,iterations,solve_time_ms,solve_cpu_ms,status,cost,stop,applied,solver,"
+             "accepted"]
     for u in result.summary["update_log"]:
         lines.append(f"{u['t']:.4f},{u['active_from']:.4f},{u['k0']},{u['knots']},{u['iterations']},"
                      f"{u['solve_time_ms']:.3f},{u['solve_cpu_ms']:.3f},{u['status']},{u['cost']:.6g},{u['stop']:.3e},"
-                     f"{int(u['applied'])},{u['solver']}")
+                     f"{int(u['applied'])},{u['solver']},{'' if u['accepted'] is None else u['accepted']}")
     files.append(write_text_atomic(out_dir / "mpc_updates.csv", "\n".join(lines) + "\n"))
     if figures:
         from rh5opt.mpc.figures import write_mpc_figures

@@ -63,7 +63,7 @@ from rh5opt.codegen.compiler import (
 LIBRARY_NAME = "rh5opt_runtime"
 
 #: Must equal RH5_RUNTIME_ABI_VERSION in csrc/rh5_runtime.h (checked when loading).
-ABI_VERSION = 5
+ABI_VERSION = 6
 
 #: The runtime's C files, in link order, and its header (all package data in csrc/).
 SOURCES: tuple[str, ...] = ("assembly.c", "backward.c", "rollout.c", "solver.c")

@@ -67,7 +67,8 @@ class _Settings(ctypes.Structure):
         ("n_alphas", ctypes.c_int), ("alphas", ctypes.c_double * MAX_ALPHAS),
         ("qp_max_iter", ctypes.c_int), ("qp_th_acceptstep", ctypes.c_double),
         ("qp_th_grad", ctypes.c_double), ("qp_reg", ctypes.c_double),
-        ("qp_n_alphas", ctypes.c_int), ("qp_alphas", ctypes.c_double * MAX_ALPHAS)]
+        ("qp_n_alphas", ctypes.c_int), ("qp_alphas", ctypes.c_double * MAX_ALPHAS),
+        ("box_qp_while_infeasible", ctypes.c_int)]
 
 
 class Iteration(ctypes.Structure):

@@ -20,6 +20,9 @@ bounded knot from the box QP ``min 0.5 du'Quu du + Qu'du, u_lb - u <= du <= u_ub
 zeroes ``Qu`` on the clamped controls (so that they do not count in the stopping criterion).
 It does so only when the iterate is feasible (before, the plain gains are used) and clips
 the trial controls into the bounds in the forward pass, so the bounds are never exceeded.
+With ``box_qp_while_infeasible`` (not Crocoddyl's; off by default, see
+:class:`~rh5opt.solvers.settings.SolverSettings`) the box QP gives the gains of bounded
+knots at every iterate, feasible or not; the rest (gap terms, acceptance) is unchanged.
 """
 
 from __future__ import annotations
@@ -101,7 +104,8 @@ class BoxFDDP(FDDP):
     Bounds come from the problem's ``u_lb``/``u_ub``. Crocoddyl's default ``th_stop`` for
     this solver is 5e-5 (the gradient it measures is that of the clamped problem); the box
     QP settings are ``qp_max_iter`` (100), ``qp_th_acceptstep`` (0.1), ``qp_th_grad`` (1e-5)
-    and ``qp_reg`` (0), as Crocoddyl's.
+    and ``qp_reg`` (0), as Crocoddyl's; ``box_qp_while_infeasible`` (False) is ours (see the
+    module docstring).
     """
 
     default_th_stop = DEFAULT_TH_STOP["box-fddp"]
@@ -114,6 +118,7 @@ class BoxFDDP(FDDP):
         qp_th_acceptstep: float = SolverSettings.qp_th_acceptstep,
         qp_th_grad: float = SolverSettings.qp_th_grad,
         qp_reg: float = SolverSettings.qp_reg,
+        box_qp_while_infeasible: bool = SolverSettings.box_qp_while_infeasible,
         **settings,
     ) -> None:
         super().__init__(problem, **settings)
@@ -123,20 +128,16 @@ class BoxFDDP(FDDP):
         self.qp_th_acceptstep = float(qp_th_acceptstep)
         self.qp_th_grad = float(qp_th_grad)
         self.qp_reg = float(qp_reg)
+        self.box_qp_while_infeasible = bool(box_qp_while_infeasible)
         self._bounded = bounded_knots(self.u_lb, self.u_ub, self.T)
 
     def _compute_gains(self, t: int) -> None:
-        if not self._bounded[t] or not self.is_feasible:
+        if not self._bounded[t] or not (self.is_feasible or self.box_qp_while_infeasible):
             super()._compute_gains(t)
             return
-        Quu, Qu, Qxu, us = self.Quu[t], self.Qu[t], self.Qxu[t], self.us[t]
+        Qu, Qxu = self.Qu[t], self.Qxu[t]
+        sol = self._box_qp(t, self.k[t])
         try:
-            # Warm start with the previous k (= -du of the previous QP), exactly as Crocoddyl.
-            sol = solve_box_qp(
-                Quu, Qu, self.u_lb[t] - us, self.u_ub[t] - us, self.k[t],
-                max_iter=self.qp_max_iter, th_acceptstep=self.qp_th_acceptstep,
-                th_grad=self.qp_th_grad, reg=self.qp_reg,
-            )
             if sol.clamped.size == 0:
                 K = sol.solve_free(Qxu.T)
             else:
@@ -147,6 +148,19 @@ class BoxFDDP(FDDP):
         self.K[t] = K
         self.k[t] = -sol.x
         Qu[sol.clamped] = 0.0
+
+    def _box_qp(self, t: int, warm_start: np.ndarray):
+        """Knot ``t``'s box QP ``min 0.5 du'Quu du + Qu'du`` on ``[u_lb - u, u_ub - u]``."""
+        us = self.us[t]
+        try:
+            # Warm start with the previous k (= -du of the previous QP), exactly as Crocoddyl.
+            return solve_box_qp(
+                self.Quu[t], self.Qu[t], self.u_lb[t] - us, self.u_ub[t] - us, warm_start,
+                max_iter=self.qp_max_iter, th_acceptstep=self.qp_th_acceptstep,
+                th_grad=self.qp_th_grad, reg=self.qp_reg,
+            )
+        except BoxQPFailure as e:
+            raise BackwardFailure(f"box QP failed at knot {t}: {e}") from e
 
     def _trial_control(self, t: int, u: np.ndarray) -> np.ndarray:
         if self._bounded[t]:

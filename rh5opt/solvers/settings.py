@@ -2,7 +2,9 @@
 
 :class:`SolverSettings` is what :func:`rh5opt.solvers.make_solver` reads; the Python
 solvers' keyword defaults are its field defaults, and tests/test_solver_defaults.py checks
-them equal to the C runtime's ``rh5_settings_default``. The values are Crocoddyl 3.2's.
+them equal to the C runtime's ``rh5_settings_default``. The values are Crocoddyl 3.2's,
+and one setting of ours beyond them, ``box_qp_while_infeasible`` (off by default, so that
+every default solve takes Crocoddyl's iterates).
 """
 
 from __future__ import annotations
@@ -30,7 +32,20 @@ DEFAULT_TH_STOP = {"ddp": 1e-9, "fddp": 1e-9, "box-fddp": 5e-5}
 @dataclass(frozen=True)
 class SolverSettings:
     """A DDP-family solver and its settings (see :class:`rh5opt.solvers.DDP` for what each
-    means). ``th_stop = None`` is the kind's default (:data:`DEFAULT_TH_STOP`)."""
+    means). ``th_stop = None`` is the kind's default (:data:`DEFAULT_TH_STOP`).
+
+    ``box_qp_while_infeasible`` (box-FDDP only; default False, Crocoddyl's rule): compute
+    the gains of a bounded knot by the box QP also while the iterate is infeasible (has
+    gaps). Crocoddyl's box-FDDP uses the unconstrained gains until the first feasible
+    iterate and clips the trial controls into the box, which a step the model expected to
+    gain by pushing a control past its bound then loses: from a receding-horizon warm start
+    (always infeasible: its first knot is the measured state; a jump's torques on their
+    bounds) the line search rejected every step in 31 % of J2's MPC updates. With the box
+    QP the model knows the bounds (clamped controls get no step, no feedback, no gradient)
+    and J2's updates accept a step every time (see
+    :class:`~rh5opt.mpc.controller.MPCSettings` for what it costs the MPC). The C runtime's
+    ``rh5_settings`` has the same field.
+    """
 
     kind: str = "box-fddp"
     th_stop: float | None = None
@@ -49,12 +64,16 @@ class SolverSettings:
     qp_th_acceptstep: float = BoxQPSettings.th_acceptstep
     qp_th_grad: float = BoxQPSettings.th_grad
     qp_reg: float = BoxQPSettings.reg
+    box_qp_while_infeasible: bool = False
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             from rh5opt.util.errors import unknown_name_error
 
             raise unknown_name_error("solver", self.kind, KINDS)
+        if not isinstance(self.box_qp_while_infeasible, bool):
+            raise TypeError("box_qp_while_infeasible must be True or False, not "
+                            f"{self.box_qp_while_infeasible!r}")
         object.__setattr__(self, "alphas", tuple(float(a) for a in self.alphas))
 
     @property
@@ -77,7 +96,8 @@ class SolverSettings:
         if kind == "ddp":
             out.pop("th_acceptnegstep")
         if kind != "box-fddp":
-            for name in ("qp_max_iter", "qp_th_acceptstep", "qp_th_grad", "qp_reg"):
+            for name in ("qp_max_iter", "qp_th_acceptstep", "qp_th_grad", "qp_reg",
+                         "box_qp_while_infeasible"):
                 out.pop(name)
         return out
 
@@ -92,4 +112,5 @@ class SolverSettings:
                 "reg_incfactor": self.reg_incfactor, "reg_decfactor": self.reg_decfactor,
                 "reg_min": self.reg_min, "reg_max": self.reg_max, "alphas": self.alphas,
                 "qp_max_iter": self.qp_max_iter, "qp_th_acceptstep": self.qp_th_acceptstep,
-                "qp_th_grad": self.qp_th_grad, "qp_reg": self.qp_reg, "qp_alphas": QP_ALPHAS}
+                "qp_th_grad": self.qp_th_grad, "qp_reg": self.qp_reg, "qp_alphas": QP_ALPHAS,
+                "box_qp_while_infeasible": int(self.box_qp_while_infeasible)}

@@ -520,9 +520,10 @@ static int close_value_function(int t, int ndx, int infeasible, const double *fs
  * fs: (T+1) x ndx gaps. Outputs: Vx ((T+1) x ndx), Vxx ((T+1) x ndx x ndx), per-knot Q
  * buffers Q[t] (nz_t x nz_t, C order) and q[t] (nz_t), and K, k, Quuk packed knot after
  * knot (nu_t x ndx, nu_t and nu_t entries). k is also an input: the warm start of the
- * box QP. Box-QP gains are used at knot t iff bounded != NULL, bounded[t] and the iterate
- * is feasible; u_lb, u_ub and us are then packed like k. With gap_terms (FDDP) and an
- * infeasible iterate the gap terms enter the expected improvement.
+ * box QP. Box-QP gains are used at knot t iff bounded != NULL and bounded[t] (box-FDDP's
+ * callers pass NULL while the iterate is infeasible, unless box_qp_while_infeasible);
+ * u_lb, u_ub and us are then packed like k. With gap_terms (FDDP) and an infeasible
+ * iterate the gap terms enter the expected improvement.
  *
  * Returns RH5_OK and d[0], d[1]; or a failure code with *failed_knot = t (T: terminal).
  * As in ddp.py, the knots after t then hold their new outputs and the knots before t
@@ -620,7 +621,7 @@ int rh5_backward_pass(int T, int ndx, const int *nus, const double *const *Fz,
             for (int i = 0; i < nu; ++i)
                 Quu[i * nz + i] += preg;
 
-            if (bounded != NULL && bounded[t] && !infeasible) {
+            if (bounded != NULL && bounded[t]) {
                 /* BoxFDDP._compute_gains: warm start with the previous k, as Crocoddyl. */
                 int nfree = 0, iterations = 0;
                 for (int i = 0; i < nu; ++i) {

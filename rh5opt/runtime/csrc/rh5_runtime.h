@@ -22,7 +22,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define RH5_RUNTIME_ABI_VERSION 5
+#define RH5_RUNTIME_ABI_VERSION 6
 
 #ifdef __cplusplus
 extern "C" {
@@ -154,6 +154,9 @@ typedef struct {
     double qp_th_acceptstep, qp_th_grad, qp_reg;
     int qp_n_alphas;
     double qp_alphas[RH5_MAX_ALPHAS]; /* the box QP's line search */
+    /* 1: box-QP gains at bounded knots also while the iterate is infeasible (not
+       Crocoddyl's rule, which is 0, the default; rh5opt.solvers.SolverSettings) */
+    int box_qp_while_infeasible;
 } rh5_settings;
 
 /* Crocoddyl's (and rh5opt.solvers.BoxFDDP's) defaults. */

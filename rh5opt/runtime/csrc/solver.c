@@ -8,7 +8,8 @@
  *               fs[t+1] = f_t ⊖ xs[t+1], then per knot rh5_knot_calc_diff (the knot-function
  *               boundary of assembly.c: diff and the KKT assembly; the solver reads no
  *               velocity or contact counts);
- *   backward    rh5_backward_pass (box QP at bounded knots once feasible); a failure
+ *   backward    rh5_backward_pass (box QP at bounded knots once feasible, or always with
+ *               settings.box_qp_while_infeasible); a failure
  *               raises the regularization and retries (non-finite derivatives: status NAN);
  *   model       (dg, dq) from the backward pass; non-finite: status NAN;
  *   line search rh5_rollout for alpha in alphas, dv = rh5_gap_model while infeasible,
@@ -651,7 +652,7 @@ static int compute_direction(rh5_solver *s, int recalc, int *n_backward, double 
         }
         const double t0 = monotonic_seconds();
         ++*n_backward;
-        const int box = s->bounded != NULL && s->is_feasible;
+        const int box = s->bounded != NULL && (s->is_feasible || c->box_qp_while_infeasible);
         double d[2];
         int failed = -1;
         const int st = rh5_backward_pass(
