@@ -99,6 +99,35 @@ class MPCPlan:
         return int(np.argmin(np.abs(self.times[: self.T] - t)))
 
 
+def chain_problems(problems: list[Problem], solutions: list[tuple[list, list]]
+                   ) -> tuple[Problem, list[np.ndarray], list[np.ndarray]]:
+    """One problem of a chained case's ``problems`` (each solved from the previous one's
+    final state, thesis Eq. 5.1) and its plan from their ``solutions`` (``(xs, us)`` each):
+    the knots of each problem in order, its times shifted to start at the previous one's
+    terminal time, the intermediate terminals dropped (the next problem's first knot starts
+    from that state: a window spans the seam as any other knot), the last problem's
+    terminal. The states: each problem's but its last, then the last problem's all."""
+    if len(problems) != len(solutions) or not problems:
+        raise ValueError("chain_problems takes one (xs, us) per problem")
+    knots, xs, us = [], [], []
+    offset = 0.0
+    for i, (problem, (p_xs, p_us)) in enumerate(zip(problems, solutions)):
+        start = float(problem.knots[0].time)
+        knots += [replace(k, time=offset + float(k.time) - start) for k in problem.knots]
+        last = i == len(problems) - 1
+        xs += [np.asarray(x, dtype=float).copy() for x in (p_xs if last else p_xs[:-1])]
+        us += [np.asarray(u, dtype=float).reshape(-1).copy() for u in p_us]
+        if last:
+            terminal = replace(problem.terminal, time=offset + float(problem.terminal.time) - start,
+                               params=dict(problem.terminal.params))
+        offset += float(problem.terminal.time) - start
+    first = problems[0]
+    name = str(first.info.get("case", first.name))
+    chained = Problem(name, first.robot, first.x0, knots, terminal, first.control_bounds,
+                      {**first.info, "chained": len(problems)})
+    return chained, xs, us
+
+
 def extend_plan(problem: Problem, xs, us, horizon_s: float, hold_s: float) -> MPCPlan:
     """The :class:`MPCPlan` of a solved ``problem`` (states ``xs``, controls ``us``) with
     enough hold knots for ``hold_s`` seconds after the motion plus one horizon."""

@@ -2,7 +2,8 @@
 
 The pipeline: check every input (nothing is built or written for a bad one), plan the case
 as ``rh5opt solve`` does (box-FDDP on the compiled knots; a plan that does not converge is
-an error), continue it by hold knots (:mod:`rh5opt.mpc.horizon`), build the simulated
+an error; a chained case's problems in turn, followed as one plan whose windows span the
+seams, :func:`~rh5opt.mpc.horizon.chain_problems`), continue it by hold knots (:mod:`rh5opt.mpc.horizon`), build the simulated
 robot and its world as ``rh5opt simulate`` does (:mod:`rh5opt.sim`), and run the 1 kHz
 loop of :func:`rh5opt.sim.runner.run_loop` with the torques of
 :class:`~rh5opt.mpc.controller.MPCController`:
@@ -164,17 +165,33 @@ class FollowedPlan:
 def follow_plan(case, problem, horizon: float, hold: float, plan=None,
                 verbose: bool = False) -> FollowedPlan:
     """Plan ``problem`` of ``case`` (box-FDDP; a plan that does not converge is a
-    ValueError) or load ``plan`` (a result directory or ``solution.npz``), continue it by
+    ValueError) or load ``plan`` (a result directory or ``solution.npz``); of a chained case
+    (``case.count > 1``, ``problem`` its first) plan every problem in turn and follow them
+    as one (:func:`~rh5opt.mpc.horizon.chain_problems`; no ``plan``); continue it by
     hold knots for ``hold`` seconds plus one ``horizon`` and solve the continued plan: what
     the in-process MPC and the exported one (:mod:`rh5opt.export.c_mpc`) both follow."""
     import time
 
     from rh5opt.compiled import CompiledProblem
-    from rh5opt.mpc.horizon import extend_plan, solve_reference
-    from rh5opt.pipeline import solve_problem, to_solution
+    from rh5opt.mpc.horizon import chain_problems, extend_plan, solve_reference
+    from rh5opt.pipeline import solve_parts, solve_problem, to_solution
 
     t0 = time.perf_counter()
-    if plan is None:
+    if case.count > 1:  # a chained case: its problems solved in turn, followed as one
+        if plan is not None:
+            raise ValueError(f"case {case.name!r} chains {case.count} problems: rh5opt mpc plans it "
+                             "anew (drop --plan)")
+        parts = solve_parts(case, problem.robot, first=problem, max_iter=case.solver.max_iter,
+                            verbose=verbose)
+        failed = next((p for p in parts if not p.result.converged), None)
+        if failed is not None or len(parts) != case.count:
+            r = (failed or parts[-1]).result
+            raise ValueError(f"the offline plan of {case.name!r} (problem {len(parts)} of {case.count}) "
+                             f"did not converge ({r.status}: {r.message}); MPC follows converged plans only")
+        solution = to_solution(case, parts)
+        problem, xs, us = chain_problems([p.problem for p in parts],
+                                         [(p.result.xs, p.result.us) for p in parts])
+    elif plan is None:
         part = solve_problem(case, problem, max_iter=case.solver.max_iter, verbose=verbose)
         if not part.result.converged:
             raise ValueError(f"the offline plan of {case.name!r} did not converge ({part.result.status}: "
@@ -285,19 +302,24 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     solver_options = check_solver_options(solver_options)
     foothold_rule = foothold_setting(footholds)
     case = case if isinstance(case, Case) else load_case(case)
-    if case.count != 1:
-        raise ValueError(f"case {case.name!r} chains {case.count} problems; rh5opt mpc follows "
+    if case.count != 1 and library is not None:
+        raise ValueError(f"case {case.name!r} chains {case.count} problems; the exported MPC follows "
                          "single-problem cases")
+    if case.count != 1 and plan is not None:
+        raise ValueError(f"case {case.name!r} chains {case.count} problems: rh5opt mpc plans it "
+                         "anew (drop --plan)")
     robot = case.robot()
     problem = case.build(robot, index=0)
     if library is not None:
         from rh5opt.mpc.exported import case_digest
 
         library.check_case(case.name, case_digest(problem))
-    if horizon > problem.duration + 1e-9:
+    # a chained case repeats its phases from each final state: the same knots each time
+    duration = case.count * problem.duration
+    if horizon > duration + 1e-9:
         raise ValueError(f"the horizon ({horizon:g} s) is longer than the motion of {case.name!r} "
-                         f"({problem.duration:.3f} s)")
-    pushes = check_pushes(list(pushes), 0.0, problem.duration + hold)
+                         f"({duration:.3f} s)")
+    pushes = check_pushes(list(pushes), 0.0, duration + hold)
     rate = 1.0 / problem.knots[0].dt if rate is None else float(rate)
     out_dir = Path(out) if out is not None else Path("results") / case.name / f"mpc-{engine}"
     if write and out_dir.exists() and not out_dir.is_dir():
