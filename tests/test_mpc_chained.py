@@ -102,9 +102,9 @@ def test_windows_across_the_seam_are_solved_and_applied(chained) -> None:
     assert max(u.k0 for u in updates) > seam
 
 
-def test_a_chained_case_is_planned_anew_and_not_exported(chained, tmp_path) -> None:
-    """``--plan`` and ``--exported`` take single-problem cases: a clear error before
-    anything is built or written."""
+def test_a_chained_case_is_planned_anew(chained, tmp_path) -> None:
+    """``--plan`` takes single-problem cases: a clear error before anything is built or
+    written."""
     from rh5opt.mpc.run import mpc
 
     case = chained[0]

@@ -50,13 +50,13 @@ def built(tmp_path_factory) -> Path:
     return out
 
 
-def _run(tmp_path: Path, name: str, *arguments: str) -> tuple[int, dict, object]:
+def _run(tmp_path: Path, name: str, *arguments: str, case: Path = TINY) -> tuple[int, dict, object]:
     import json
 
     from rh5opt.sim.log import SimLog
 
     out = tmp_path / name
-    status = main(["mpc", str(TINY), "--delay", "0.005", "--no-pd", "--no-figures", "--quiet",
+    status = main(["mpc", str(case), "--delay", "0.005", "--no-pd", "--no-figures", "--quiet",
                    "--out", str(out), *arguments])
     summary = json.loads((out / "mpc.json").read_text())
     return status, summary, SimLog.load(out / "mpc_log.npz")
@@ -203,12 +203,32 @@ def test_the_library_refuses_bad_states_times_and_order(built: Path) -> None:
     other.close()
 
 
-def test_a_chained_case_is_refused_by_name() -> None:
-    from rh5opt.export.c_mpc import export_mpc
-    from rh5opt.export.c_solver import ExportError
-
-    with pytest.raises(ExportError, match="chains 3 problems"):
-        export_mpc("J3", "/nonexistent/never-written")
+def test_a_chained_case_exported_gives_the_in_process_torques(tmp_path: Path) -> None:
+    """The tiny step chained twice (``[sequence] count = 2``): exported, built and closed
+    in MuJoCo's loop, the library gives the in-process MPC's torques to 1e-9 at every
+    millisecond (both plan the chained case anew; the exported run checks that its plan is
+    the embedded one), windows across the seam included. Before chained cases were
+    followed, the export was refused ("chains 2 problems")."""
+    case = tmp_path / "tiny-chained.toml"
+    shutil.copy(TINY.parent / "tiny_biped.urdf", tmp_path / "tiny_biped.urdf")
+    case.write_text(TINY.read_text() + "\n[sequence]\ncount = 2\n")
+    out = tmp_path / "lib"
+    assert main(["export-c", str(case), "--mpc", *SETTINGS, "--out", str(out)]) == 0
+    done = _make(out)
+    assert done.returncode == 0, done.stderr[-3000:]
+    runs = {}
+    for name, arguments in (("exported", ["--exported", str(out)]),
+                            ("inproc", ["--footholds", "plan", *SETTINGS])):
+        runs[name] = _run(tmp_path, name, *arguments, case=case)
+    (s_c, exported, log_c), (s_py, inproc, log_py) = runs["exported"], runs["inproc"]
+    assert s_c == s_py and exported["fall_time_s"] == inproc["fall_time_s"]
+    assert np.array_equal(log_c.t, log_py.t) and len(log_c.t) > 150
+    np.testing.assert_allclose(log_c.tau, log_py.tau, rtol=0, atol=1e-9)
+    continued = inproc["plan"]["continued"]
+    seam = (continued["knots"] - continued["hold_knots"]) // 2  # two problems of equal knots
+    up_c, up_py = exported["update_log"], inproc["update_log"]
+    assert [(u["k0"], u["knots"]) for u in up_c] == [(u["k0"], u["knots"]) for u in up_py]
+    assert any(u["k0"] < seam < u["k0"] + u["knots"] for u in up_c), up_c
 
 
 @pytest.mark.parametrize("arguments, message", [

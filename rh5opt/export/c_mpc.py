@@ -22,8 +22,10 @@ each gives alone (``mpc_replay --threads``; the library itself uses no threads).
   digest, settings) and the ``Makefile``.
 
 The plan is what the in-process MPC follows (:func:`rh5opt.mpc.run.follow_plan`: the case
-solved by box-FDDP, continued by hold knots, its cost-to-go from the continued plan's
-solve); the settings are ``rh5opt mpc``'s (horizon, rate, iterations per update, hold).
+solved by box-FDDP, a chained case's problems as one plan, continued by hold knots, its
+cost-to-go from the continued plan's solve); the settings are ``rh5opt mpc``'s (horizon,
+rate, iterations per update, hold, ``solver_options``). The case digest is that of the
+case's first problem.
 Not in the library: the capture-point foothold rule (:mod:`rh5opt.mpc.footholds`: the
 exported controller keeps the plan's footholds) and the Python reference's redo of a window
 the C assembly cannot factor (the library reports ``RH5_MPC_EFACTOR`` and keeps the
@@ -81,9 +83,6 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
     check_settings(horizon, rate, max_iter, hold, "measured")
     solver_options = check_solver_options(solver_options)
     case = load_case(case_name)
-    if case.count != 1:
-        raise ExportError(f"case {case.name!r} chains {case.count} problems; export-c --mpc "
-                          "follows single-problem cases")
     if case.solver.name not in ("box-fddp", "fddp"):
         raise ExportError(f"case {case.name!r} uses the solver {case.solver.name!r}; the MPC "
                           "solves its windows by box-FDDP")
@@ -163,7 +162,7 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
                 "horizon_s": settings.horizon_s, "rate_hz": rate, "max_iter": int(max_iter),
                 "hold_s": float(hold), "nx": d.nx, "nq": d.nq, "nv": d.nv, "nu": nu,
                 "plan_knots": T, "max_knots": max_knots, "th_stop": case.solver.th_stop,
-                "footholds": "plan",
+                "footholds": "plan", "problems": int(case.count),
                 "box_qp_while_infeasible": bool(runtime["box_qp_while_infeasible"])}
     out.mkdir(parents=True, exist_ok=True)
     total = 0

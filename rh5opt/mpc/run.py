@@ -208,6 +208,18 @@ def follow_plan(case, problem, horizon: float, hold: float, plan=None,
 
 
 
+def _check_embedded_plan(library, solution) -> None:
+    """ValueError unless the exported ``library`` embeds ``solution``'s plan (to 1e-9):
+    a chained case's plan, made anew here, is the one the library follows."""
+    from rh5opt.report import load_result
+
+    embedded = load_result(library.directory / "solution.npz", with_robot=False).solution
+    if embedded.xs.shape != solution.xs.shape or not np.allclose(embedded.xs, solution.xs, rtol=0.0,
+                                                                 atol=1e-9):
+        raise ValueError(f"the library in {library.directory} follows another plan of "
+                         f"{solution.case!r} than this rh5opt makes: export it again")
+
+
 def torque_gains(gains: Gains, planned: np.ndarray, damping: float) -> Gains:
     """``gains`` with the planned joints' position gains removed (they are torque-controlled)
     and their damping scaled by ``damping`` (see the module docstring)."""
@@ -293,7 +305,8 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
                                  f"{embedded[key]:g}, not {given:g}: drop the option or export again")
         horizon, rate = float(embedded["horizon_s"]), float(embedded["rate_hz"])
         max_iter, hold = int(embedded["max_iter"]), float(embedded["hold_s"])
-        plan = library.directory / "solution.npz"
+        # a chained case is planned anew (deterministic) and checked against the embedded plan
+        plan = library.directory / "solution.npz" if int(embedded.get("problems", 1)) == 1 else None
     horizon = DEFAULT_HORIZON_S if horizon is None else horizon
     max_iter = DEFAULT_MAX_ITER if max_iter is None else max_iter
     hold = DEFAULT_HOLD_S if hold is None else hold
@@ -302,9 +315,6 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     solver_options = check_solver_options(solver_options)
     foothold_rule = foothold_setting(footholds)
     case = case if isinstance(case, Case) else load_case(case)
-    if case.count != 1 and library is not None:
-        raise ValueError(f"case {case.name!r} chains {case.count} problems; the exported MPC follows "
-                         "single-problem cases")
     if case.count != 1 and plan is not None:
         raise ValueError(f"case {case.name!r} chains {case.count} problems: rh5opt mpc plans it "
                          "anew (drop --plan)")
@@ -327,6 +337,8 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
 
     # -- the plan
     planned = follow_plan(case, problem, horizon, hold, plan, verbose)
+    if library is not None and case.count != 1:
+        _check_embedded_plan(library, planned.solution)
     solution, plan, evaluator = planned.solution, planned.plan, planned.evaluator
     reference_solve, plan_time = planned.reference_solve, planned.plan_time
 
