@@ -264,7 +264,8 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
 
     ``exported``: a directory written by ``rh5opt export-c CASE --mpc`` and built (``make``):
     the loop calls that C library (:mod:`rh5opt.mpc.exported`) instead of the in-process
-    solver, following the plan it embeds (its ``solution.npz``) with its settings
+    solver, following the plan it embeds (its ``solution.npz``; a chained case is planned
+    anew and checked to be that plan) with its settings
     (``horizon``, ``rate``, ``max_iter``, ``hold``: None takes the library's, another value
     is an error) and the plan's footholds (the library has no capture-point rule;
     ``footholds`` must be None or ``"plan"``). None values elsewhere: the defaults above
