@@ -2,7 +2,8 @@
 
 The pipeline: check every input (nothing is built or written for a bad one), plan the case
 as ``rh5opt solve`` does (box-FDDP on the compiled knots; a plan that does not converge is
-an error), continue it by hold knots (:mod:`rh5opt.mpc.horizon`), build the simulated
+an error; a chained case's problems in turn, followed as one plan whose windows span the
+seams, :func:`~rh5opt.mpc.horizon.chain_problems`), continue it by hold knots (:mod:`rh5opt.mpc.horizon`), build the simulated
 robot and its world as ``rh5opt simulate`` does (:mod:`rh5opt.sim`), and run the 1 kHz
 loop of :func:`rh5opt.sim.runner.run_loop` with the torques of
 :class:`~rh5opt.mpc.controller.MPCController`:
@@ -95,6 +96,21 @@ def check_settings(horizon_s: float, rate: float | None, max_iter: int, hold: fl
     DelayRule(delay, 1e-3)
 
 
+def check_solver_options(options: dict | None) -> dict:
+    """``options`` (None: none) as changes to the window solves' settings; ValueError for a
+    name :class:`~rh5opt.solvers.SolverSettings` does not have or a bad value."""
+    from rh5opt.mpc.controller import MPCSettings
+
+    options = dict(options or {})
+    if "kind" in options:
+        raise ValueError("the MPC solves its windows by box-FDDP: solver_options cannot set 'kind'")
+    try:
+        MPCSettings(1.0, 1.0, 1, solver_options=options).solver_settings()
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"bad solver_options: {e}") from None
+    return options
+
+
 FOOTHOLD_MODES = ("capture-point", "plan")
 
 
@@ -149,17 +165,33 @@ class FollowedPlan:
 def follow_plan(case, problem, horizon: float, hold: float, plan=None,
                 verbose: bool = False) -> FollowedPlan:
     """Plan ``problem`` of ``case`` (box-FDDP; a plan that does not converge is a
-    ValueError) or load ``plan`` (a result directory or ``solution.npz``), continue it by
+    ValueError) or load ``plan`` (a result directory or ``solution.npz``); of a chained case
+    (``case.count > 1``, ``problem`` its first) plan every problem in turn and follow them
+    as one (:func:`~rh5opt.mpc.horizon.chain_problems`; no ``plan``); continue it by
     hold knots for ``hold`` seconds plus one ``horizon`` and solve the continued plan: what
     the in-process MPC and the exported one (:mod:`rh5opt.export.c_mpc`) both follow."""
     import time
 
     from rh5opt.compiled import CompiledProblem
-    from rh5opt.mpc.horizon import extend_plan, solve_reference
-    from rh5opt.pipeline import solve_problem, to_solution
+    from rh5opt.mpc.horizon import chain_problems, extend_plan, solve_reference
+    from rh5opt.pipeline import solve_parts, solve_problem, to_solution
 
     t0 = time.perf_counter()
-    if plan is None:
+    if case.count > 1:  # a chained case: its problems solved in turn, followed as one
+        if plan is not None:
+            raise ValueError(f"case {case.name!r} chains {case.count} problems: rh5opt mpc plans it "
+                             "anew (drop --plan)")
+        parts = solve_parts(case, problem.robot, first=problem, max_iter=case.solver.max_iter,
+                            verbose=verbose)
+        failed = next((p for p in parts if not p.result.converged), None)
+        if failed is not None or len(parts) != case.count:
+            r = (failed or parts[-1]).result
+            raise ValueError(f"the offline plan of {case.name!r} (problem {len(parts)} of {case.count}) "
+                             f"did not converge ({r.status}: {r.message}); MPC follows converged plans only")
+        solution = to_solution(case, parts)
+        problem, xs, us = chain_problems([p.problem for p in parts],
+                                         [(p.result.xs, p.result.us) for p in parts])
+    elif plan is None:
         part = solve_problem(case, problem, max_iter=case.solver.max_iter, verbose=verbose)
         if not part.result.converged:
             raise ValueError(f"the offline plan of {case.name!r} did not converge ({part.result.status}: "
@@ -174,6 +206,18 @@ def follow_plan(case, problem, horizon: float, hold: float, plan=None,
     reference_solve = solve_reference(continued, evaluator, th_stop=case.solver.th_stop)
     return FollowedPlan(solution, continued, evaluator, reference_solve, plan_time)
 
+
+
+def _check_embedded_plan(library, solution) -> None:
+    """ValueError unless the exported ``library`` embeds ``solution``'s plan (to 1e-9):
+    a chained case's plan, made anew here, is the one the library follows."""
+    from rh5opt.report import load_result
+
+    embedded = load_result(library.directory / "solution.npz", with_robot=False).solution
+    if embedded.xs.shape != solution.xs.shape or not np.allclose(embedded.xs, solution.xs, rtol=0.0,
+                                                                 atol=1e-9):
+        raise ValueError(f"the library in {library.directory} follows another plan of "
+                         f"{solution.case!r} than this rh5opt makes: export it again")
 
 
 def torque_gains(gains: Gains, planned: np.ndarray, damping: float) -> Gains:
@@ -198,7 +242,8 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
         write: bool = True, progress: bool = False, falls: FallRules = FallRules(),
         gains: GainRule = GainRule(), engine_settings: dict | None = None,
         verbose: bool = False, plan=None, damping: float = DEFAULT_DAMPING,
-        footholds: Any = None, native: bool = True, exported=None) -> MPCResult:
+        footholds: Any = None, native: bool = True, exported=None,
+        solver_options: dict | None = None) -> MPCResult:
     """Plan ``case`` (a name, path or :class:`~rh5opt.case.schema.Case`) and run it in ``engine``
     under the receding-horizon controller (see the module docstring).
 
@@ -209,14 +254,18 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     the upcoming touchdown moves by the capture-point rule of :mod:`rh5opt.mpc.footholds`
     when a push carries the robot past what the stance foot absorbs), a
     :class:`~rh5opt.mpc.footholds.FootholdRule` with other settings, or ``"plan"`` (the
-    plan's footholds, always). ``plan``: a result directory (or
+    plan's footholds, always). ``solver_options``: changes to the window solves' settings
+    (:class:`~rh5opt.solvers.SolverSettings` fields), e.g.
+    ``{"box_qp_while_infeasible": True}`` (see :class:`~rh5opt.mpc.controller.MPCSettings`).
+    ``plan``: a result directory (or
     ``solution.npz``) of ``rh5opt solve`` of this case to follow instead of planning anew
     (it must be converged and have the case's knots). Bad input raises ValueError before
     anything is built or written; a fall is a result (``summary["fell"]``).
 
     ``exported``: a directory written by ``rh5opt export-c CASE --mpc`` and built (``make``):
     the loop calls that C library (:mod:`rh5opt.mpc.exported`) instead of the in-process
-    solver, following the plan it embeds (its ``solution.npz``) with its settings
+    solver, following the plan it embeds (its ``solution.npz``; a chained case is planned
+    anew and checked to be that plan) with its settings
     (``horizon``, ``rate``, ``max_iter``, ``hold``: None takes the library's, another value
     is an error) and the plan's footholds (the library has no capture-point rule;
     ``footholds`` must be None or ``"plan"``). None values elsewhere: the defaults above
@@ -245,6 +294,9 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
             raise ValueError("the exported library keeps the plan's footholds (the capture-point "
                              "rule is not in it): drop --footholds or pass --footholds plan")
         footholds = "plan"
+        if solver_options:
+            raise ValueError("the exported library solves with the settings it was exported with: "
+                             "drop solver_options")
         embedded = library.manifest
         for name, given, key in (("horizon", horizon, "horizon_s"), ("rate", rate, "rate_hz"),
                                  ("max_iter", max_iter, "max_iter"), ("hold", hold, "hold_s")):
@@ -254,27 +306,31 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
                                  f"{embedded[key]:g}, not {given:g}: drop the option or export again")
         horizon, rate = float(embedded["horizon_s"]), float(embedded["rate_hz"])
         max_iter, hold = int(embedded["max_iter"]), float(embedded["hold_s"])
-        plan = library.directory / "solution.npz"
+        # a chained case is planned anew (deterministic) and checked against the embedded plan
+        plan = library.directory / "solution.npz" if int(embedded.get("problems", 1)) == 1 else None
     horizon = DEFAULT_HORIZON_S if horizon is None else horizon
     max_iter = DEFAULT_MAX_ITER if max_iter is None else max_iter
     hold = DEFAULT_HOLD_S if hold is None else hold
     footholds = "capture-point" if footholds is None else footholds
     check_settings(horizon, rate, max_iter, hold, delay, damping)
+    solver_options = check_solver_options(solver_options)
     foothold_rule = foothold_setting(footholds)
     case = case if isinstance(case, Case) else load_case(case)
-    if case.count != 1:
-        raise ValueError(f"case {case.name!r} chains {case.count} problems; rh5opt mpc follows "
-                         "single-problem cases")
+    if case.count != 1 and plan is not None:
+        raise ValueError(f"case {case.name!r} chains {case.count} problems: rh5opt mpc plans it "
+                         "anew (drop --plan)")
     robot = case.robot()
     problem = case.build(robot, index=0)
     if library is not None:
         from rh5opt.mpc.exported import case_digest
 
         library.check_case(case.name, case_digest(problem))
-    if horizon > problem.duration + 1e-9:
+    # a chained case repeats its phases from each final state: the same knots each time
+    duration = case.count * problem.duration
+    if horizon > duration + 1e-9:
         raise ValueError(f"the horizon ({horizon:g} s) is longer than the motion of {case.name!r} "
-                         f"({problem.duration:.3f} s)")
-    pushes = check_pushes(list(pushes), 0.0, problem.duration + hold)
+                         f"({duration:.3f} s)")
+    pushes = check_pushes(list(pushes), 0.0, duration + hold)
     rate = 1.0 / problem.knots[0].dt if rate is None else float(rate)
     out_dir = Path(out) if out is not None else Path("results") / case.name / f"mpc-{engine}"
     if write and out_dir.exists() and not out_dir.is_dir():
@@ -282,6 +338,8 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
 
     # -- the plan
     planned = follow_plan(case, problem, horizon, hold, plan, verbose)
+    if library is not None and case.count != 1:
+        _check_embedded_plan(library, planned.solution)
     solution, plan, evaluator = planned.solution, planned.plan, planned.evaluator
     reference_solve, plan_time = planned.reference_solve, planned.plan_time
 
@@ -300,7 +358,11 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     rule_gains = gains.gains(model.effort_limit)
     sim = engine_class(engine)(model, torque_gains(rule_gains, planned_tau, damping), reference.dt, engine_settings)
     settings = MPCSettings(horizon_s=float(horizon), rate=rate, max_iter=int(max_iter), delay=delay,
-                           th_stop=case.solver.th_stop, native=bool(native))
+                           th_stop=case.solver.th_stop, native=bool(native),
+                           solver_options=solver_options)
+    if library is not None:  # what the library was built with (none before the setting existed)
+        settings.solver_options = {"box_qp_while_infeasible": bool(
+            library.manifest.get("box_qp_while_infeasible", False))}
     adaptation = None
     if foothold_rule is not None:
         from rh5opt.mpc.footholds import FootholdAdaptation
@@ -371,6 +433,7 @@ def _summary(case, solution, plan, model, reference, controller, log, fall, wall
             "horizon_end": "the last running knot's u*, K toward the terminal state",
             "terminal_knot": "the plan's cost-to-go at the horizon's end: Vx d + d' Vxx d / 2, d = x - x*",
             "warm_start": "previous solution shifted by plan knot; the plan beyond it; x0 measured",
+            "box_qp_while_infeasible": s.solver_settings().box_qp_while_infeasible,
             "footholds": _footholds_setting(controller.footholds),
             "horizon_solver": (getattr(controller, "solver_description", None)
                                or ("C (rh5opt.solvers.NativeFDDP, one call per update)"
@@ -390,6 +453,7 @@ def _summary(case, solution, plan, model, reference, controller, log, fall, wall
             "median": float(np.median([u.iterations for u in updates])) if updates else None,
             "max": int(max(u.iterations for u in updates)) if updates else None},
         "converged_updates": sum(u.status == "converged" for u in updates),
+        "rejecting_updates": _rejecting(updates),
         "pushes": [p.to_dict() for p in pushes],
         "foothold_shifts": ([] if controller.footholds is None
                             else [st.to_dict() for st in controller.footholds.steps if st.adapted_updates]),
@@ -406,6 +470,14 @@ def _summary(case, solution, plan, model, reference, controller, log, fall, wall
                                                   "base_position_error_max_m", "base_position_error_rms_m",
                                                   "base_position_error_range_m", "real_time_factor")}
     return summary
+
+
+def _rejecting(updates) -> dict[str, Any]:
+    """How many updates rejected every line-search step (an iteration count of 0 accepted
+    steps), of how many that say so (the exported library's records do not)."""
+    known = [u for u in updates if u.accepted is not None]
+    count = sum(u.accepted == 0 for u in known)
+    return {"count": count, "of": len(known), "share": count / len(known) if known else None}
 
 
 def _footholds_setting(adaptation) -> dict:
@@ -429,11 +501,12 @@ def write_results(result: MPCResult, solution, model, out_dir: Path, figures: bo
              solution.save(out_dir / "solution.npz")]
     if result.pd is not None:
         files.append(result.pd.log.save(out_dir / "pd_log.npz"))
-    lines = ["t,active_from,k0,knots,iterations,solve_time_ms,solve_cpu_ms,status,cost,stop,applied,solver"]
+    lines = ["t,active_from,k0,knots,iterations,solve_time_ms,solve_cpu_ms,status,cost,stop,applied,solver,"
+             "accepted"]
     for u in result.summary["update_log"]:
         lines.append(f"{u['t']:.4f},{u['active_from']:.4f},{u['k0']},{u['knots']},{u['iterations']},"
                      f"{u['solve_time_ms']:.3f},{u['solve_cpu_ms']:.3f},{u['status']},{u['cost']:.6g},{u['stop']:.3e},"
-                     f"{int(u['applied'])},{u['solver']}")
+                     f"{int(u['applied'])},{u['solver']},{'' if u['accepted'] is None else u['accepted']}")
     files.append(write_text_atomic(out_dir / "mpc_updates.csv", "\n".join(lines) + "\n"))
     if figures:
         from rh5opt.mpc.figures import write_mpc_figures
