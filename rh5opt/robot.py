@@ -1,4 +1,4 @@
-"""The Robot: a Pinocchio model with a free-flyer root, its nominal posture, limits and soles.
+"""The Robot: a Pinocchio model with a free-flyer root, its nominal posture, limits and contacts.
 
 :func:`load_robot` is the one way in. It accepts a bundled robot name (``"rh5"``), the name
 of a floating-base robot of example-robot-data (``"talos_legs"``) when that package is
@@ -6,6 +6,17 @@ installed, or the path of any URDF file. Every robot gets a free-flyer root; joi
 locked (removed from the model with ``pinocchio.buildReducedModel``, held at the nominal
 posture); the nominal posture ``q0`` puts the base at x = y = 0, orientation identity, and at
 the height where both soles touch z = 0.
+
+Contacts by name: a robot declares the frames it may touch the world with, each a
+:class:`ContactFrame` of kind ``"point"`` (a 3D contact: a force, friction cone and
+unilaterality; quadruped feet, knees, finger tips) or ``"surface"`` (6D: a wrench, friction
+cone and a centre of pressure inside a ``size`` rectangle; soles, palms), with its own friction
+coefficient (None: the case's ``[contacts].mu``). A biped's two soles are the surfaces
+``"left"`` and ``"right"`` (:attr:`Robot.contact_frames`); the example-robot-data quadrupeds
+(ANYmal, Solo12, Go2, HyQ) get their four feet as point contacts named by their frames (ANYmal
+``LF_FOOT``, ``RF_FOOT``, ``LH_FOOT``, ``RH_FOOT``), and their nominal posture is the robot's
+reference configuration (``standing``) with the base moved vertically so that the feet touch
+z = 0 (ANYmal's: by 2.1e-6 m).
 """
 
 from __future__ import annotations
@@ -27,6 +38,7 @@ from rh5opt.util.errors import close_matches, unknown_name_error
 from rh5opt.robots_registry import (
     BUNDLED_ROBOTS,
     EXAMPLE_ROBOT_DATA_DEFAULTS,
+    EXAMPLE_ROBOT_DATA_POINT_FEET,
     BundledRobot,
     available_robot_names,
     is_example_robot_data_name,
@@ -39,6 +51,54 @@ DEFAULT_VARIANT = "full"
 #: Largest height difference (m) of the two soles, with the base at the origin, that still
 #: counts as "both soles on the ground" for the nominal posture.
 SOLE_HEIGHT_TOLERANCE = 1e-9
+#: The same for a robot's point contacts (quadruped feet): their frames in the reference
+#: configuration may differ by this much in height (m); the base is placed so that their mean
+#: height is z = 0.
+CONTACT_HEIGHT_TOLERANCE = 1e-6
+#: The kinds of a contact frame: a 3D point contact or a 6D surface contact.
+CONTACT_KINDS = ("point", "surface")
+
+
+@dataclass(frozen=True)
+class ContactFrame:
+    """A frame a robot may touch the world with.
+
+    ``name`` names the contact in phases, costs (``friction_<name>``) and outputs; ``frame``
+    is the model's frame whose origin is the contact point (a surface's centre); ``kind``
+    ``"point"`` (3D force, friction cone, unilateral) or ``"surface"`` (6D wrench, friction
+    cone, CoP inside ``size`` = (length along the frame's x, width along its y), m); ``mu``
+    the friction coefficient (None: the case's ``[contacts].mu``).
+    """
+
+    name: str
+    frame: str
+    kind: str = "point"
+    size: tuple[float, float] | None = None
+    mu: float | None = None
+
+    def __post_init__(self):
+        where = f"contact {self.name!r}"
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"a contact needs a name (a non-empty string), not {self.name!r}")
+        if not isinstance(self.frame, str) or not self.frame:
+            raise ValueError(f"{where}: frame must be a frame name, not {self.frame!r}")
+        if self.kind not in CONTACT_KINDS:
+            raise unknown_name_error("contact kind", self.kind, CONTACT_KINDS, context=where)
+        if self.kind == "point" and self.size is not None:
+            raise ValueError(f"{where}: a point contact has no CoP rectangle, but size "
+                             f"{self.size!r} was given (give kind = \"surface\" for a sole)")
+        if self.kind == "surface":
+            if self.size is None:
+                raise ValueError(f"{where}: a surface contact needs its size (length, width) in m")
+            object.__setattr__(self, "size", _checked_foot_size(self.size))
+        if self.mu is not None and not (isinstance(self.mu, (int, float))
+                                        and math.isfinite(self.mu) and self.mu > 0):
+            raise ValueError(f"{where}: mu must be a positive friction coefficient, not {self.mu!r}")
+
+    @property
+    def dim(self) -> int:
+        """Size of the contact's force: 3 for a point, 6 (a wrench) for a surface."""
+        return 3 if self.kind == "point" else 6
 
 
 def _read_only(array: np.ndarray) -> np.ndarray:
@@ -62,6 +122,8 @@ class Robot:
         q_neutral: ``pinocchio.neutral(model)``.
         soles: (left, right) sole frame names, or None if the robot has none declared.
         foot_size: (length along x, width along y) of each sole's rectangle in m, or None.
+        contact_frames: every contact the robot declares (:class:`ContactFrame`), in order;
+            a biped's are its soles, the surfaces ``"left"`` and ``"right"``.
         urdf_path: the URDF the model was parsed from.
         actuated_joints: names of the model's joints after the root, in model order.
         locked_posture: locked joint name -> the value it is held at (rad or m).
@@ -88,6 +150,22 @@ class Robot:
     upper_position_limit: np.ndarray
     velocity_limit: np.ndarray
     effort_limit: np.ndarray
+    contact_frames: tuple[ContactFrame, ...] = ()
+
+    @property
+    def contact_names(self) -> tuple[str, ...]:
+        """Names of :attr:`contact_frames`, in order."""
+        return tuple(c.name for c in self.contact_frames)
+
+    def contact(self, name: str) -> ContactFrame:
+        """The contact ``name``; ValueError listing the robot's contacts and frames if none."""
+        for c in self.contact_frames:
+            if c.name == name:
+                return c
+        frames = [f.name for f in self.model.frames]
+        raise unknown_name_error(
+            "contact", name, list(self.contact_names),
+            context=f"robot {self.name!r} (its frames: {', '.join(frames)})")
 
     @property
     def nq(self) -> int:
@@ -148,6 +226,7 @@ class _Source:
     variant_locked: tuple[str, ...]
     soles: tuple[str, str] | None
     foot_size: tuple[float, float] | None
+    contacts: tuple[ContactFrame, ...] = ()
 
 
 def load_robot(
@@ -157,6 +236,7 @@ def load_robot(
     posture: Mapping[str, float] | None = None,
     soles: tuple[str, str] | None = None,
     foot_size: tuple[float, float] | None = None,
+    contacts: Iterable[ContactFrame | Mapping] | None = None,
 ) -> Robot:
     """Load a robot by name or URDF path, with a free-flyer root.
 
@@ -173,6 +253,13 @@ def load_robot(
             a URDF. With soles known the base is placed so that both touch z = 0.
         foot_size: (length, width) of the sole rectangle in m; defaults: rh5 0.20 x 0.08,
             TALOS 0.20 x 0.10, none for a URDF.
+        contacts: the robot's contact frames (:class:`ContactFrame` or mappings of its
+            fields: ``name``, ``frame``, ``kind``, ``size``, ``mu``), replacing the default
+            ones; with soles (given or default) and no contacts, the soles are the surfaces
+            ``"left"`` and ``"right"`` of size ``foot_size``; without soles, the robot's
+            default point contacts (the example-robot-data quadrupeds' feet). With point
+            contacts and no soles the base is placed so that they touch z = 0 (their mean
+            height; they must lie within :data:`CONTACT_HEIGHT_TOLERANCE` of each other).
 
     Raises:
         ValueError: for a missing or malformed URDF, an unknown robot, variant, joint or
@@ -216,6 +303,9 @@ def load_robot(
                     "sole frame", frame, [f.name for f in reduced.frames], context=context
                 )
         q0 = _stand_on_soles(reduced, q0, sole_frames, context)
+    contact_frames = _contact_frames(contacts, source, sole_frames, foot, reduced, context)
+    if sole_frames is None and contact_frames:
+        q0 = _stand_on_contacts(reduced, q0, contact_frames, context)
 
     v0 = np.zeros(reduced.nv)
     return Robot(
@@ -234,7 +324,49 @@ def load_robot(
         upper_position_limit=_read_only(reduced.upperPositionLimit),
         velocity_limit=_read_only(reduced.upperVelocityLimit),
         effort_limit=_read_only(reduced.upperEffortLimit),
+        contact_frames=contact_frames,
     )
+
+
+def _contact_frames(contacts, source: _Source, soles, foot_size, model: pin.Model,
+                    context: str) -> tuple[ContactFrame, ...]:
+    """The robot's contacts: ``contacts`` as given, else the soles as surfaces, else the
+    source's defaults; every frame checked against ``model``, names unique."""
+    if contacts is None:
+        if soles is not None:
+            size = foot_size
+            if size is None:
+                return ()
+            out = tuple(ContactFrame(side, frame, "surface", size)
+                        for side, frame in zip(("left", "right"), soles))
+        else:
+            out = tuple(source.contacts)
+    else:
+        if isinstance(contacts, (str, Mapping)) or not isinstance(contacts, Iterable):
+            raise ValueError(f"contacts of {context} must be a list of contact frames, "
+                             f"not {contacts!r}")
+        out = []
+        for i, c in enumerate(contacts):
+            if isinstance(c, Mapping):
+                extra = sorted(set(c) - {"name", "frame", "kind", "size", "mu"})
+                if extra:
+                    raise ValueError(f"contacts[{i}] of {context}: unknown key {extra[0]!r} "
+                                     "(valid: name, frame, kind, size, mu)")
+                c = dict(c)
+                c.setdefault("name", c.get("frame"))
+                c = ContactFrame(**c)
+            elif not isinstance(c, ContactFrame):
+                raise ValueError(f"contacts[{i}] of {context} must be a contact frame, not {c!r}")
+            out.append(c)
+        out = tuple(out)
+    names = [c.name for c in out]
+    for c in out:
+        if names.count(c.name) > 1:
+            raise ValueError(f"{context} declares the contact {c.name!r} twice")
+        if not model.existFrame(c.frame):
+            raise unknown_name_error("contact frame", c.frame, [f.name for f in model.frames],
+                                     context=f"{context}, contact {c.name!r}", max_listed=1000)
+    return out
 
 
 # --- where the robot comes from ----------------------------------------------------------
@@ -299,6 +431,7 @@ def _source_from_example_robot_data(name: str, variant: str | None) -> _Source:
     chosen = _checked_variant(variant, [DEFAULT_VARIANT], DEFAULT_VARIANT, name)
     model, q_reference, urdf_path = load_example_robot_data(name)
     soles, foot_size = EXAMPLE_ROBOT_DATA_DEFAULTS.get(name, (None, None))
+    feet = EXAMPLE_ROBOT_DATA_POINT_FEET.get(name, ())
     return _Source(
         name=name,
         variant=chosen,
@@ -309,6 +442,7 @@ def _source_from_example_robot_data(name: str, variant: str | None) -> _Source:
         variant_locked=(),
         soles=soles,
         foot_size=foot_size,
+        contacts=tuple(ContactFrame(frame, frame, "point") for frame in feet),
     )
 
 
@@ -537,4 +671,22 @@ def _stand_on_soles(
         )
     # With identity base orientation a base translation moves every frame by the same amount.
     q[2] = -0.5 * (heights[0] + heights[1])
+    return q
+
+
+def _stand_on_contacts(model: pin.Model, q: np.ndarray, contacts: tuple[ContactFrame, ...],
+                       context: str) -> np.ndarray:
+    """``q`` with the base at x = y = 0 and identity orientation, moved vertically so that the
+    contacts' mean height is z = 0 (they must be level within CONTACT_HEIGHT_TOLERANCE)."""
+    q = q.copy()
+    q[:7] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q)
+    heights = [float(data.oMf[model.getFrameId(c.frame)].translation[2]) for c in contacts]
+    if max(heights) - min(heights) > CONTACT_HEIGHT_TOLERANCE:
+        listed = ", ".join(f"{c.name} {h:.6g} m" for c, h in zip(contacts, heights))
+        raise ValueError(f"in the nominal posture of {context} the contacts are at different "
+                         f"heights relative to the base ({listed}): they cannot all touch "
+                         "z = 0; adjust the posture")
+    q[2] = -sum(heights) / len(heights)
     return q

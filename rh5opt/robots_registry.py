@@ -186,6 +186,17 @@ EXAMPLE_ROBOT_DATA_DEFAULTS: Mapping[str, tuple[tuple[str, str], tuple[float, fl
 )
 
 
+#: Point-contact feet of the example-robot-data quadrupeds (frame names, in the order
+#: left-front, right-front, left-hind, right-hind), used when the caller declares no contacts.
+EXAMPLE_ROBOT_DATA_POINT_FEET: Mapping[str, tuple[str, ...]] = MappingProxyType({
+    "anymal": ("LF_FOOT", "RF_FOOT", "LH_FOOT", "RH_FOOT"),
+    "anymal_c": ("LF_FOOT", "RF_FOOT", "LH_FOOT", "RH_FOOT"),
+    "hyq": ("lf_foot", "rf_foot", "lh_foot", "rh_foot"),
+    "solo12": ("FL_FOOT", "FR_FOOT", "HL_FOOT", "HR_FOOT"),
+    "go2": ("FL_foot", "FR_foot", "RL_foot", "RR_foot"),
+})
+
+
 def _example_robot_data_loaders() -> Mapping[str, type] | None:
     try:
         from example_robot_data.robots_loader import ROBOTS
