@@ -31,6 +31,19 @@ term               meaning
                    10 velocities)
 ``land``           impulse knots: landing-sole translation to its target
 =================  ==========================================================================
+
+Any robot, any contacts: besides the biped's shorthand (:meth:`PhaseBuilder.double`,
+:meth:`~PhaseBuilder.step`, :meth:`~PhaseBuilder.flight`, :meth:`~PhaseBuilder.impulse`, whose
+soles are the robot's surface contacts ``"left"`` and ``"right"``), the general
+:meth:`PhaseBuilder.phase` names the active contacts (any of the robot's
+:attr:`~rh5opt.robot.Robot.contact_frames`), what each moving contact does (``swing``: a
+displacement with an apex height, tracked as a translation for a point contact and a
+placement for a surface) and how the CoM target moves (``com_shift`` from the current target
+or from the contacts' centroid, ``com_start = "contacts"``); :meth:`PhaseBuilder.touchdown`
+is an impulse at any subset of contacts. A point contact's friction cone is written in the
+world's axes (no heading), a surface's as above. The state weights of ``state`` and
+``impulse_state`` are :class:`CostSettings` fields (defaults: the thesis's above), so a case
+can state another robot's (``rh5opt.gaits`` states Crocoddyl's quadruped example's).
 """
 
 from __future__ import annotations
@@ -73,6 +86,8 @@ DEFAULT_TERMS = {
     "step": ("state", "ctrl", "limits", "friction", "cop", "track", "com"),
     "flight": ("state", "ctrl", "limits", "track"),
     "impulse": ("impulse_state", "land"),
+    # the general phase (flights too: without contacts friction and cop add nothing)
+    "general": ("state", "ctrl", "limits", "friction", "cop", "track", "com"),
 }
 
 
@@ -88,12 +103,29 @@ class ContactSettings:
     restitution: float = 0.0
 
 
+#: The :class:`CostSettings` fields that shape the state weights (``[costs]`` keys of a case).
+STATE_WEIGHT_KEYS = ("torso_weight", "state_base_orientation", "state_joints",
+                     "state_base_velocity", "state_joint_velocity", "impulse_joints")
+
+
 @dataclass(frozen=True)
 class CostSettings:
-    """Weights of the cost terms (absent or ``None``: the term is not used) and shapes."""
+    """Weights of the cost terms (absent or ``None``: the term is not used) and shapes.
+
+    The ``state`` term's ω (squared into its weights): base position 0, base orientation
+    ``state_base_orientation``, the first three joints ``torso_weight`` (RH5's torso), the
+    other joints ``state_joints``, base velocity ``state_base_velocity``, joint velocities
+    ``state_joint_velocity``; ``impulse_state``'s: base 1, joints ``impulse_joints``,
+    velocities 10.
+    """
 
     weights: Mapping[str, float] = field(default_factory=dict)
     torso_weight: float = 10.0
+    state_base_orientation: float = 10.0
+    state_joints: float = 0.01
+    state_base_velocity: float = 10.0
+    state_joint_velocity: float = 10.0
+    impulse_joints: float = 0.1
 
     def __post_init__(self):
         for name, w in self.weights.items():
@@ -125,9 +157,9 @@ class PhaseBuilder:
     def __init__(self, robot: Robot, name: str = "motion", *, x0: np.ndarray | None = None,
                  costs: CostSettings | None = None, contacts: ContactSettings | None = None,
                  control_bounds: str = "effort"):
-        if robot.soles is None or robot.foot_size is None:
-            raise ValueError(f"robot {robot.name!r} has no sole frames/foot size: give soles= and "
-                             "foot_size= to load_robot")
+        if not robot.contact_frames:
+            raise ValueError(f"robot {robot.name!r} declares no contacts: give soles= and "
+                             "foot_size= (a biped) or contacts= to load_robot")
         self.robot = robot
         self.name = name
         self.costs = costs or CostSettings()
@@ -138,12 +170,18 @@ class PhaseBuilder:
         self._data = model.createData()
         q = self.x0[:model.nq]
         pin.framesForwardKinematics(model, self._data, q)
-        self.sole_frames = dict(zip(FEET, robot.soles))
+        self.contact_frames = {c.name: c for c in robot.contact_frames}
+        #: contact name -> frame (the biped's soles are the contacts "left" and "right")
+        self.sole_frames = {c.name: c.frame for c in robot.contact_frames}
         self.feet = {f: np.array(self._data.oMf[model.getFrameId(s)].translation)
                      for f, s in self.sole_frames.items()}
         self.com0 = np.array(pin.centerOfMass(model, self._data, q))
         self.com_target = self.com0.copy()
-        self.headings = {f: 0.0 for f in FEET}
+        self.headings = {f: 0.0 for f in self.sole_frames}
+        #: contacts touching the world at the end of the phases so far (all at the start)
+        self.in_contact = set(self.sole_frames)
+        #: each contact's last swing reference (an impulse may land it there)
+        self.swing_end: dict[str, np.ndarray] = {}
         self.knots: list[Knot] = []
         self.time = 0.0
         self._structures: dict[tuple, KnotModel] = {}
@@ -172,8 +210,10 @@ class PhaseBuilder:
         return out
 
     def _state_weights(self) -> np.ndarray:
-        nv, t = self.robot.nv, self.costs.torso_weight
-        omega = [0, 0, 0, 10, 10, 10] + [t] * 3 + [0.01] * (nv - 9) + [10] * nv
+        nv, c = self.robot.nv, self.costs
+        b, t, j = c.state_base_orientation, c.torso_weight, c.state_joints
+        omega = ([0, 0, 0, b, b, b] + [t] * 3 + [j] * (nv - 9) + [c.state_base_velocity] * 6
+                 + [c.state_joint_velocity] * (nv - 6))
         return np.array(omega, dtype=float) ** 2
 
     def _limit_bounds(self):
@@ -187,20 +227,33 @@ class PhaseBuilder:
 
     def _contact(self, foot: str) -> Contact:
         c = self.contacts
-        return Contact(foot, self.sole_frames[foot], 6, c.reference, c.gains)
+        return Contact(foot, self.sole_frames[foot], self.contact_frames[foot].dim, c.reference,
+                       c.gains)
 
     def _sole_costs(self, foot: str, terms: dict, kind: str) -> list[Cost]:
         """Friction cone and CoP rectangle of a sole in contact, in the floor frame turned by
-        the sole's heading, a knot parameter (``<term>.yaw``, set by :meth:`_heading_params`)."""
+        the sole's heading, a knot parameter (``<term>.yaw``, set by :meth:`_heading_params`);
+        a point contact's cone in the world's axes, without CoP."""
         out = []
+        declared = self.contact_frames[foot]
+        surface = declared.kind == "surface"
         if "friction" in terms:
-            fr = FrictionConeResidual(foot, self.contacts.mu, self.contacts.friction_facets,
-                                      self.contacts.friction_inner, yaw_parameter=True)
+            mu = self.contacts.mu if declared.mu is None else declared.mu
+            fr = FrictionConeResidual(foot, mu, self.contacts.friction_facets,
+                                      self.contacts.friction_inner, yaw_parameter=surface)
             out.append(Cost(f"friction_{foot}", fr, QuadraticBarrier(fr.lb, fr.ub), terms["friction"]))
-        if "cop" in terms:
-            cp = CoPResidual(foot, tuple(self.robot.foot_size), yaw_parameter=True)
+        if "cop" in terms and surface:
+            cp = CoPResidual(foot, tuple(declared.size), yaw_parameter=True)
             out.append(Cost(f"cop_{foot}", cp, QuadraticBarrier(cp.lb, cp.ub), terms["cop"]))
         return out
+
+    def _track_residual(self, foot: str):
+        """A swinging contact's tracking residual: the placement of a surface, the translation
+        of a point (its reference a knot parameter ``track_<foot>.ref``)."""
+        frame = self.sole_frames[foot]
+        if self.contact_frames[foot].kind == "point":
+            return FrameTranslationResidual(frame, np.zeros(3))
+        return FramePlacementResidual(frame, pin.SE3.Identity())
 
     @staticmethod
     def _heading_params(structure: KnotModel, headings: Mapping[str, float]) -> dict:
@@ -231,8 +284,8 @@ class PhaseBuilder:
             costs += self._sole_costs(foot, terms, "running")
         if "track" in terms:
             for foot in tracked:
-                costs.append(Cost(f"track_{foot}", FramePlacementResidual(
-                    self.sole_frames[foot], pin.SE3.Identity()), Quadratic(), terms["track"]))
+                costs.append(Cost(f"track_{foot}", self._track_residual(foot), Quadratic(),
+                                  terms["track"]))
         if "com" in terms:
             costs.append(Cost("com", CoMPositionResidual(self.com0), Quadratic(), terms["com"]))
         return costs
@@ -289,6 +342,10 @@ class PhaseBuilder:
         self.knots.append(Knot(structure, params, self.time, phase, tuple(stance),
                                dict(self.headings if headings is None else headings)))
         self.time += structure.dt if structure.kind == "running" else 0.0
+        if structure.kind == "running":
+            self.in_contact = set(stance)
+        else:
+            self.in_contact |= set(stance)
 
     def _params(self, structure: KnotModel, tracked_refs: dict, com_ref,
                 headings: dict | None = None) -> dict:
@@ -300,6 +357,9 @@ class PhaseBuilder:
         for cost in structure.costs:
             if cost.name.startswith("track_"):
                 foot = cost.name[len("track_"):]
+                if isinstance(cost.residual, FrameTranslationResidual):
+                    params[cost.name + ".ref"] = np.array(tracked_refs[foot], dtype=float)
+                    continue
                 params[cost.name + ".ref"] = placement_parameter(yaw_rotation(headings[foot]),
                                                                  tracked_refs[foot])
             elif cost.name == "com":
@@ -315,6 +375,7 @@ class PhaseBuilder:
                name: str = "double support") -> "PhaseBuilder":
         """Both soles on the ground; ``track`` (if weighted here) holds them where they are."""
         self._check_counts(name, knots, dt)
+        self._check_biped(name)
         terms = self._terms("double", costs)
         stance = [f for f in FEET]
         tracked = list(FEET) if "track" in terms else []
@@ -339,6 +400,7 @@ class PhaseBuilder:
             raise unknown_name_error("swing foot", swing, FEET)
         name = name or f"{swing} step"
         self._check_counts(name, knots, dt)
+        self._check_biped(name)
         for what, value in (("length", length), ("height", height), ("yaw", yaw)):
             if not np.isfinite(value):
                 raise ValueError(f"phase {name!r}: {what} must be finite, not {value!r}")
@@ -362,6 +424,7 @@ class PhaseBuilder:
                costs: Mapping[str, float] | None = None, name: str = "flight") -> "PhaseBuilder":
         """No contact; both soles follow the swing reference of travel ``length``, ``height``."""
         self._check_counts(name, knots, dt)
+        self._check_biped(name)
         terms = self._terms("flight", costs)
         structure = self._running_structure([], list(FEET) if "track" in terms else [], terms, dt)
         p0 = {f: self.feet[f].copy() for f in FEET}
@@ -375,12 +438,31 @@ class PhaseBuilder:
     def impulse(self, feet: Sequence[str], *, costs: Mapping[str, float] | None = None,
                 name: str = "impulse") -> "PhaseBuilder":
         """Touchdown of ``feet``: the impact map, ``land`` at the soles' targets."""
-        feet = list(feet)
+        self._check_biped(name)
+        return self.touchdown(feet, costs=costs, name=name, _what="foot")
+
+    def touchdown(self, contacts: Sequence[str], *, land: str = "placement",
+                  costs: Mapping[str, float] | None = None, name: str = "impulse",
+                  _what: str = "contact") -> "PhaseBuilder":
+        """An impulse at any subset ``contacts`` of the robot's contacts: the impact map,
+        ``land`` (if weighted) pulling each to its planned placement (``land="placement"``:
+        where its last swing took it) or to its last swing reference (``"swing_end"``, as
+        Crocoddyl's quadruped example does: the swing's last knot, above the ground)."""
+        feet = list(contacts)
         if not feet:
-            raise ValueError(f"phase {name!r}: an impulse needs at least one foot")
+            raise ValueError(f"phase {name!r}: an impulse needs at least one "
+                             f"{'foot' if _what == 'foot' else 'contact'}")
+        valid = FEET if _what == "foot" else list(self.sole_frames)
         for f in feet:
-            if f not in FEET:
-                raise unknown_name_error("foot", f, FEET)
+            if f not in valid:
+                if _what == "foot":
+                    raise unknown_name_error("foot", f, FEET)
+                raise self._unknown_contact(f, name, "contacts", _what)
+        if len(set(feet)) != len(feet):
+            raise ValueError(f"phase {name!r}: contacts names a contact twice: {feet!r}")
+        if land not in ("placement", "swing_end"):
+            raise unknown_name_error("landing target", land, ("placement", "swing_end"),
+                                     context=f"phase {name!r}")
         terms = self._terms("impulse", costs)
         key = ("impulse", tuple(feet), tuple(sorted(terms.items())))
 
@@ -388,7 +470,8 @@ class PhaseBuilder:
             nv = self.robot.nv
             cs = []
             if "impulse_state" in terms:
-                w = np.array([1.0] * 6 + [0.1] * (nv - 6) + [10.0] * nv) ** 2
+                w = np.array([1.0] * 6 + [self.costs.impulse_joints] * (nv - 6)
+                             + [10.0] * nv) ** 2
                 cs.append(Cost("impulse_state", StateResidual(self.x_nominal), WeightedQuadratic(w),
                                terms["impulse_state"]))
             for f in feet:
@@ -401,9 +484,142 @@ class PhaseBuilder:
                 [self._contact(f) for f in feet], self.contacts.restitution), cs, kind="impulse")
 
         structure = self._structure(key, make)
-        params = {f"land_{f}.ref": self.feet[f] for f in feet if "land" in terms}
+        if land == "swing_end":
+            missing = [f for f in feet if f not in self.swing_end]
+            if missing:
+                raise ValueError(f"phase {name!r}: land = \"swing_end\" needs a swing of "
+                                 f"{missing[0]!r} before it")
+            targets = {f: self.swing_end[f] for f in feet}
+        else:
+            targets = self.feet
+        params = {f"land_{f}.ref": targets[f] for f in feet if "land" in terms}
         params.update(self._heading_params(structure, self.headings))
         self._append(structure, params, name, feet)
+        return self
+
+    # -- any contacts --------------------------------------------------------------------
+    def _check_biped(self, name: str) -> None:
+        missing = [f for f in FEET if f not in self.sole_frames
+                   or self.contact_frames[f].kind != "surface"]
+        if missing:
+            raise ValueError(f"phase {name!r}: the biped phase kinds (double, step, flight, "
+                             f"impulse with feet) need the surface contacts 'left' and 'right' "
+                             f"(soles); robot {self.robot.name!r} has "
+                             f"{', '.join(map(repr, self.sole_frames))}: use the general phase")
+
+    def _unknown_contact(self, contact, phase: str, key: str, what: str = "contact"):
+        frames = [f.name for f in self.robot.model.frames]
+        return ValueError(f"phase {phase!r}: {key}: robot {self.robot.name!r} has no {what} "
+                          f"{contact!r}; its contacts: {', '.join(self.sole_frames)}; its "
+                          f"frames: {', '.join(frames)}")
+
+    def _check_contacts(self, contacts, phase: str, key: str) -> list[str]:
+        if isinstance(contacts, str) or not isinstance(contacts, Sequence):
+            raise ValueError(f"phase {phase!r}: {key} must be a list of contact names, "
+                             f"not {contacts!r}")
+        out = list(contacts)
+        for c in out:
+            if c not in self.sole_frames:
+                raise self._unknown_contact(c, phase, key)
+        if len(set(out)) != len(out):
+            raise ValueError(f"phase {phase!r}: {key} names a contact twice: {out!r}")
+        return out
+
+    def _swing_displacement(self, phase: str, contact: str, spec: Mapping) -> tuple[np.ndarray, float]:
+        where = f"phase {phase!r}: swing.{contact}"
+        if not isinstance(spec, Mapping):
+            raise ValueError(f"{where} must be a table of length or target, and height")
+        extra = [k for k in spec if k not in ("length", "target", "height")]
+        if extra:
+            raise unknown_name_error("key", extra[0], ("length", "target", "height"),
+                                     context=where)
+        if "length" in spec and "target" in spec:
+            raise ValueError(f"{where}: give length (forward, m) or target ([dx, dy, dz], m), "
+                             "not both")
+        if "target" in spec:
+            d = np.asarray(spec["target"], dtype=float)
+            if d.shape != (3,) or not np.all(np.isfinite(d)):
+                raise ValueError(f"{where}.target must be three finite numbers [dx, dy, dz] in "
+                                 f"m, not {spec['target']!r}")
+        else:
+            length = float(spec.get("length", 0.0))
+            if not np.isfinite(length):
+                raise ValueError(f"{where}.length must be finite, not {spec.get('length')!r}")
+            d = np.array([length, 0.0, 0.0])
+        height = float(spec.get("height", 0.0))
+        if not np.isfinite(height) or height < 0:
+            raise ValueError(f"{where}.height must be a finite apex ≥ 0 m, not {spec.get('height')!r}")
+        return d, height
+
+    def phase(self, contacts: Sequence[str], knots: int, dt: float, *,
+              swing: Mapping[str, Mapping] | None = None, com_shift=None,
+              com_start: str = "target", com_profile: str = "linear",
+              costs: Mapping[str, float] | None = None, flight: bool = False,
+              name: str = "phase") -> "PhaseBuilder":
+        """A phase of running knots with ``contacts`` active (names of the robot's contacts).
+
+        ``swing``: contact name -> ``{length | target, height}``: the contact (in contact at
+        the end of the previous phase, not active here) moves by ``target`` = [dx, dy, dz]
+        (or ``length`` forward along x) over the phase, its reference at knot ``k`` of ``n``
+        ``p₀ + d (k+1)/n`` plus the triangle of apex ``height`` of :func:`swing_reference`,
+        tracked (``track``) as a translation (point) or a placement (surface); it is then
+        planned at ``p₀ + d`` whether tracked or not. ``com_shift`` [dx, dy, dz]: the CoM
+        target moves by it over the phase (``com_profile`` ``"linear"``: ``c₀ + s (k+1)/n``;
+        ``"constant"``: ``c₀ + s`` at every knot) from ``c₀``, the current target
+        (``com_start="target"``) or the centroid of every contact's planned place at the CoM's
+        initial height (``"contacts"``). No contact: only with ``flight=True``.
+        """
+        self._check_counts(name, knots, dt)
+        active = self._check_contacts(contacts, name, "contacts")
+        if not active and not flight:
+            raise ValueError(f"phase {name!r}: contacts: no contact is active, so nothing can "
+                             "hold the robot; name the contacts in touch, or give flight = true")
+        if active and flight:
+            raise ValueError(f"phase {name!r}: flight = true, but contacts names "
+                             f"{', '.join(active)}: a flight has no contact")
+        swing = dict(swing or {})
+        moves = {}
+        for c, spec in swing.items():
+            if c not in self.sole_frames:
+                raise self._unknown_contact(c, name, "swing")
+            if c in active:
+                raise ValueError(f"phase {name!r}: swing.{c}: the contact is active in this "
+                                 "phase, it cannot swing")
+            if c not in self.in_contact:
+                raise ValueError(f"phase {name!r}: swing.{c}: the contact is not in contact "
+                                 "before this phase (a swing starts from where it stands); "
+                                 f"in contact: {', '.join(sorted(self.in_contact)) or 'none'}")
+            moves[c] = self._swing_displacement(name, c, spec)
+        if com_start not in ("target", "contacts"):
+            raise unknown_name_error("com_start", com_start, ("target", "contacts"),
+                                     context=f"phase {name!r}")
+        if com_profile not in COM_PROFILES:
+            raise unknown_name_error("CoM profile", com_profile, COM_PROFILES)
+        shift = np.zeros(3) if com_shift is None else np.asarray(com_shift, dtype=float)
+        if shift.shape != (3,) or not np.all(np.isfinite(shift)):
+            raise ValueError(f"phase {name!r}: com_shift must be three finite numbers, "
+                             f"not {com_shift!r}")
+        terms = self._terms("general", costs)
+        tracked = list(moves) if "track" in terms else []
+        structure = self._running_structure(active, tracked, terms, dt)
+        if com_start == "contacts":
+            centroid = sum(self.feet.values()) / len(self.feet)
+            start = np.array([centroid[0], centroid[1], self.com0[2]])
+        else:
+            start = self.com_target.copy()
+        p0 = {c: self.feet[c].copy() for c in moves}
+        refs: dict[str, np.ndarray] = {}
+        for k in range(knots):
+            for c, (d, height) in moves.items():
+                rise = swing_reference(np.zeros(3), k, knots, 0.0, height)[2]
+                refs[c] = p0[c] + np.array([d[0] * (k + 1) / knots, d[1] * (k + 1) / knots,
+                                            d[2] * (k + 1) / knots + rise])
+            target = start + shift if com_profile == "constant" else start + shift * (k + 1) / knots
+            self._append(structure, self._params(structure, refs, target), name, active)
+        for c, (d, _) in moves.items():
+            self.feet[c] = p0[c] + d
+            self.swing_end[c] = refs[c].copy()
+        self.com_target = start + shift
         return self
 
     def build(self) -> Problem:

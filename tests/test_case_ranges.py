@@ -33,12 +33,13 @@ def _numeric_leaves(value, path: str):
             yield from _numeric_leaves(v, f"{path}.{k}" if path else k)
 
 
-def _schema_leaves(data: dict):
+def _schema_leaves(data: dict, phases: list):
+    """Every number of the case's tables and of its phases (those a [gait] expands into too)."""
     for key, table in data.items():
         if key in ("phases", "expected"):
             continue
         yield from _numeric_leaves(table, key)
-    for phase in data["phases"]:
+    for phase in phases:
         yield from ((p.replace("phases.", f"phases.{phase['kind']}.", 1), v)
                     for p, v in _numeric_leaves({k: v for k, v in phase.items() if k != "kind"},
                                                 "phases"))
@@ -48,7 +49,8 @@ def test_every_numeric_value_of_the_shipped_cases_has_a_range():
     names = [str(p) for p in shipped_cases().values()] + [str(SHORT)]
     seen = 0
     for name in names:
-        for path, value in _schema_leaves(load_case(name).data):
+        case = load_case(name)
+        for path, value in _schema_leaves(case.data, case.phases):
             allowed = key_range(path)   # KeyError: a numeric key without a range
             assert allowed.holds(value), (name, path, value)
             seen += 1

@@ -35,7 +35,23 @@ W2's two ``length = 0.40`` steps each move one foot 0.40 m, so the feet end side
 ``flight`` (``length``: how far both feet move forward, along x, from take-off to
 landing, m — the jump length; ``height``: the apex of the feet's reference above take-off;
 ``knots = "auto"`` gives the ballistic flight time of the height), ``impulse`` (``feet``). Any phase may override cost weights in a ``costs``
-table. ``[sequence] count = n`` solves the phases ``n`` times in a row, each problem starting
+table.
+
+Any robot, any contacts: ``[robot] contacts = [{frame = "LF_FOOT"}, ...]`` declares contact
+frames (``name``, ``frame``, ``kind`` ``"point"`` or ``"surface"``, ``size`` for a surface,
+``mu``); without it a biped's soles are the surfaces ``left`` and ``right`` and an
+example-robot-data quadruped stands on its four feet (:mod:`rh5opt.robot`). The **general
+phase** ``kind = "general"`` names the active ``contacts = [...]``, the moving ones
+``swing = { NAME = { length = 0.1 | target = [dx, dy, dz], height = 0.05 } }``, the CoM
+target's ``com_shift = [dx, dy, dz]`` (from the current target, or with ``com_start =
+"contacts"`` from the contacts' centroid), ``com_profile``, ``costs``, and ``flight = true``
+for a phase without contact; ``impulse`` takes ``contacts = [...]`` (any subset; ``land =
+"swing_end"`` lands them at their last swing reference). The biped kinds above are shorthand
+for these. A ``[gait]`` table (:mod:`rh5opt.gaits`: quadruped ``walk``, ``trot``, ``pace``,
+``bound``, ``jump``) expands into phases, before the case's own ``[[phases]]``, which follow.
+``[costs]`` also takes the state weights' ω (``state_base_orientation``, ``state_joints``,
+``state_base_velocity``, ``state_joint_velocity``, ``impulse_joints``; see
+:class:`rh5opt.phases.CostSettings`). ``[sequence] count = n`` solves the phases ``n`` times in a row, each problem starting
 from the previous one's final state (thesis Eq. 5.1). ``[limits]`` (``memory_gb``,
 ``compile_minutes``) raises the maxima of the size guard (:mod:`rh5opt.case.size`). Every
 table accepts only its own keys, and every value is checked for its type and range when the
@@ -68,8 +84,9 @@ from typing import Any
 import numpy as np
 
 from rh5opt.util.errors import unknown_name_error
-from rh5opt.phases import (COM_PROFILES, COST_TERMS, FEET, ContactSettings, CostSettings,
-                     PhaseBuilder, ballistic_flight_knots)
+from rh5opt.phases import (COM_PROFILES, COST_TERMS, FEET, STATE_WEIGHT_KEYS, ContactSettings,
+                           CostSettings, PhaseBuilder, ballistic_flight_knots)
+from rh5opt.gaits import GAIT_KEYS, GaitError, expand_gait
 from rh5opt.problem import Problem
 from rh5opt.robot import Robot, load_robot
 from rh5opt.case.size import SizeLimits, check_case_size
@@ -82,10 +99,11 @@ else:  # pragma: no cover - Python 3.10
 
 
 TOP_KEYS = ("name", "title", "description", "thesis", "expected", "robot", "contacts", "costs",
-            "solver", "phases", "sequence", "limits")
-ROBOT_KEYS = ("name", "variant", "soles", "foot_size", "locked", "posture")
+            "solver", "phases", "sequence", "limits", "gait")
+ROBOT_KEYS = ("name", "variant", "soles", "foot_size", "locked", "posture", "contacts")
+ROBOT_CONTACT_KEYS = ("name", "frame", "kind", "size", "mu")
 CONTACT_KEYS = ("gains", "mu", "friction_facets", "friction_inner", "restitution")
-COST_KEYS = (*COST_TERMS, "torso_weight")
+COST_KEYS = (*COST_TERMS, *STATE_WEIGHT_KEYS)
 SOLVER_KEYS = ("name", "max_iter", "th_stop", "init_reg", "control_bounds", "hard",
                "constraint_tolerance")
 SEQUENCE_KEYS = ("count",)
@@ -95,8 +113,13 @@ PHASE_KEYS = {
     "step": ("kind", "name", "knots", "dt", "swing", "length", "height", "yaw", "com",
              "com_profile", "costs"),
     "flight": ("kind", "name", "knots", "dt", "length", "height", "costs"),
-    "impulse": ("kind", "name", "feet", "costs"),
+    "impulse": ("kind", "name", "feet", "contacts", "land", "costs"),
+    "general": ("kind", "name", "knots", "dt", "contacts", "swing", "com_shift", "com_start",
+                "com_profile", "costs", "flight"),
 }
+SWING_KEYS = ("length", "target", "height")
+LANDINGS = ("placement", "swing_end")
+COM_STARTS = ("target", "contacts")
 SOLVERS = ("box-fddp", "fddp")
 
 
@@ -156,6 +179,22 @@ RANGES: dict[str, Range] = {
     "phases.step.yaw": Range(-math.pi, math.pi, "rad"),
     "phases.flight.length": Range(-10.0, 10.0, "m"),
     "phases.flight.height": Range(0.0, 5.0, "m"),
+    "phases.general.swing.*.length": Range(-2.0, 2.0, "m"),
+    "phases.general.swing.*.height": Range(0.0, 2.0, "m"),
+    "phases.general.swing.*.target[]": Range(-10.0, 10.0, "m"),
+    "phases.general.com_shift[]": Range(-10.0, 10.0, "m"),
+    "robot.contacts[].size[]": Range(0.0, 2.0, "m", open_minimum=True),
+    "robot.contacts[].mu": Range(0.0, 10.0, open_minimum=True),
+    "gait.cycles": Range(1, 100, integer=True),
+    "gait.step_length": Range(-2.0, 2.0, "m"),
+    "gait.step_height": Range(0.0, 2.0, "m"),
+    "gait.dt": Range(0.0, 1.0, "s", open_minimum=True),
+    "gait.step_knots": Range(2, 10**6, integer=True),
+    "gait.support_knots": Range(1, 10**6, integer=True),
+    "gait.ground_knots": Range(1, 10**6, integer=True),
+    "gait.flying_knots": Range(1, 10**6, integer=True),
+    "gait.jump_height": Range(0.0, 5.0, "m"),
+    "gait.jump_length[]": Range(-10.0, 10.0, "m"),
 }
 
 
@@ -371,7 +410,20 @@ def _check_phase(phase: Any, what: str, source) -> None:
     if phase.get("costs") is not None:
         _check_keys(phase["costs"], COST_TERMS, f"{what}.costs", source)
         _weights(phase["costs"], f"{what}.costs", source, "phases.*.costs")
+    if kind == "impulse" and "contacts" in phase:
+        if "feet" in phase:
+            raise CaseError(_where(source, f"{what}: give feet (a biped's soles) or contacts "
+                                           "(any of the robot's contacts), not both"))
+        contacts = _names(phase["contacts"], f"{what}.contacts", source)
+        if not contacts:
+            raise CaseError(_where(source, f"{what}.contacts must name at least one contact"))
+        if "land" in phase:
+            _choice(phase["land"], LANDINGS, "landing target", f"{what}.land", source)
+        return
     if kind == "impulse":
+        if "land" in phase:
+            raise CaseError(_where(source, f"{what}.land needs contacts (the general impulse), "
+                                           "not feet"))
         feet = _array(phase.get("feet"), f"{what}.feet", source)
         if not feet:
             raise CaseError(_where(source, f"{what}.feet must name at least one foot "
@@ -386,6 +438,8 @@ def _check_phase(phase: Any, what: str, source) -> None:
         _flight_knots(phase, what, source)
     else:
         _ranged(phase.get("knots"), "phases.*.knots", f"{what}.knots", source)
+    if kind == "general":
+        _check_general(phase, what, source)
     if kind == "step":
         if "swing" not in phase:
             raise CaseError(_where(source, f"{what} needs a 'swing' foot ({', '.join(map(repr, FEET))})"))
@@ -405,11 +459,72 @@ def _check_phase(phase: Any, what: str, source) -> None:
             _ranged(c, "phases.*.com[]", f"{what}.com[{i}]", source)
 
 
+def _names(value, what: str, source) -> list[str]:
+    """A list of distinct contact names."""
+    names = _array(value, what, source)
+    for i, n in enumerate(names):
+        _text(n, f"{what}[{i}]", source)
+    if len(set(names)) != len(names):
+        raise CaseError(_where(source, f"{what} names a contact twice: {names!r}"))
+    return names
+
+
+def _check_general(phase: dict, what: str, source) -> None:
+    """The keys of a general phase (whether its contacts exist is the robot's to say, when
+    the problem is built)."""
+    if "contacts" not in phase:
+        raise CaseError(_where(source, f"{what} needs contacts = [...] (the active contacts; "
+                                       "[] with flight = true for a flight)"))
+    contacts = _names(phase["contacts"], f"{what}.contacts", source)
+    flight = phase.get("flight", False)
+    if not isinstance(flight, bool):
+        raise CaseError(_where(source, f"{what}.flight must be true or false, not {flight!r}"))
+    if not contacts and not flight:
+        raise CaseError(_where(source, f"{what}.contacts is empty: no contact can hold the "
+                                       "robot; name the contacts in touch, or give flight = true"))
+    if contacts and flight:
+        raise CaseError(_where(source, f"{what}.flight = true, but {what}.contacts names "
+                                       f"{', '.join(contacts)}: a flight has no contact"))
+    swing = phase.get("swing", {})
+    if not isinstance(swing, dict):
+        raise CaseError(_where(source, f"{what}.swing must be a table of contact = "
+                                       f"{{length | target, height}}, not {_type(swing)}"))
+    for contact, spec in swing.items():
+        where = f"{what}.swing.{contact}"
+        _check_keys(spec, SWING_KEYS, where, source)
+        if contact in contacts:
+            raise CaseError(_where(source, f"{where}: {contact!r} is active in this phase "
+                                           f"({what}.contacts), it cannot swing"))
+        if "length" in spec and "target" in spec:
+            raise CaseError(_where(source, f"{where}: give length or target, not both"))
+        for key in ("length", "height"):
+            if key in spec:
+                _ranged(spec[key], f"phases.general.swing.*.{key}", f"{where}.{key}", source)
+        if "target" in spec:
+            for i, d in enumerate(_array(spec["target"], f"{where}.target", source, 3)):
+                _ranged(d, "phases.general.swing.*.target[]", f"{where}.target[{i}]", source)
+    if "com_shift" in phase:
+        for i, d in enumerate(_array(phase["com_shift"], f"{what}.com_shift", source, 3)):
+            _ranged(d, "phases.general.com_shift[]", f"{what}.com_shift[{i}]", source)
+    if "com_start" in phase:
+        _choice(phase["com_start"], COM_STARTS, "com_start", f"{what}.com_start", source)
+
+
 def _add_phase(b: PhaseBuilder, phase: dict, what: str, source) -> None:
     kind, costs = phase["kind"], phase.get("costs")
     name = phase.get("name")
     extra = {"name": name} if name else {}
     try:
+        if kind == "impulse" and "contacts" in phase:
+            b.touchdown(phase["contacts"], land=phase.get("land", "placement"), costs=costs,
+                        name=name or what)
+            return
+        if kind == "general":
+            b.phase(phase["contacts"], phase["knots"], phase["dt"], swing=phase.get("swing"),
+                    com_shift=phase.get("com_shift"), com_start=phase.get("com_start", "target"),
+                    com_profile=phase.get("com_profile", "linear"), costs=costs,
+                    flight=phase.get("flight", False), name=name or what)
+            return
         if kind == "impulse":
             b.impulse(phase.get("feet", []), costs=costs, **extra)
             return
@@ -463,6 +578,28 @@ def _robot_spec(data: Any, source) -> dict:
     if "locked" in robot:
         for i, joint in enumerate(_array(robot["locked"], "[robot].locked", source)):
             _text(joint, f"[robot].locked[{i}]", source)
+    if "contacts" in robot:
+        declared = []
+        for i, c in enumerate(_array(robot["contacts"], "[robot].contacts", source)):
+            where = f"[robot].contacts[{i}]"
+            c = dict(_check_keys(c, ROBOT_CONTACT_KEYS, where, source))
+            if "frame" not in c:
+                raise CaseError(_where(source, f"{where} needs a frame"))
+            for key in ("name", "frame", "kind"):
+                if key in c:
+                    _text(c[key], f"{where}.{key}", source)
+            if "size" in c:
+                if c.get("kind", "point") == "point":
+                    raise CaseError(_where(source, f"{where}.size: a point contact has no CoP "
+                                                   "rectangle (give kind = \"surface\")"))
+                size = _array(c["size"], f"{where}.size", source, 2)
+                for j, x in enumerate(size):
+                    _ranged(x, "robot.contacts[].size[]", f"{where}.size[{j}]", source)
+                c["size"] = tuple(float(x) for x in size)
+            if "mu" in c:
+                _ranged(c["mu"], "robot.contacts[].mu", f"{where}.mu", source)
+            declared.append(c)
+        robot["contacts"] = declared
     if "posture" in robot:
         posture = robot["posture"]
         if not isinstance(posture, dict):
@@ -537,19 +674,35 @@ def parse_case(data: dict, source: Path | None = None) -> Case:
     contacts = _contact_settings(data.get("contacts", {}), source)
     costs = dict(_check_keys(data.get("costs", {}), COST_KEYS, "[costs]", source))
     _weights(costs, "[costs]", source)
-    torso = costs.pop("torso_weight", 10.0)
+    shape = {k: float(costs.pop(k)) for k in STATE_WEIGHT_KEYS if k in costs}
+    torso = shape.pop("torso_weight", 10.0)
     solver = _solver_settings(data.get("solver", {}), source)
     sequence = _check_keys(data.get("sequence", {}), SEQUENCE_KEYS, "[sequence]", source)
     count = _ranged(sequence.get("count", 1), "sequence.count", "[sequence].count", source)
     limits = _size_limits(data.get("limits", {}), source)
-    phases = data.get("phases")
+    phases = data.get("phases", [] if "gait" in data else None)
+    if "gait" in data:
+        if not isinstance(phases, list):
+            raise CaseError(_where(source, f"phases must be an array of tables, not {_type(phases)}"))
+        gait = _check_keys(data["gait"], GAIT_KEYS, "[gait]", source)
+        for key, value in gait.items():
+            if isinstance(value, list):
+                for i, v in enumerate(value):
+                    if f"gait.{key}[]" in RANGES:
+                        _ranged(v, f"gait.{key}[]", f"[gait].{key}[{i}]", source)
+            elif f"gait.{key}" in RANGES:
+                _ranged(value, f"gait.{key}", f"[gait].{key}", source)
+        try:
+            phases = expand_gait(gait, robot["name"]) + list(phases)
+        except GaitError as exc:
+            raise CaseError(_where(source, f"[gait]: {exc}")) from exc
     if not isinstance(phases, list) or not phases:
         raise CaseError(_where(source, "the case needs at least one [[phases]] entry"))
     for i, phase in enumerate(phases):
         _check_phase(phase, f"phases[{i}]", source)
     try:
         contact_settings = ContactSettings(**contacts)
-        cost_settings = CostSettings(costs, torso_weight=float(torso))
+        cost_settings = CostSettings(costs, torso_weight=float(torso), **shape)
     except (TypeError, ValueError) as exc:
         raise CaseError(_where(source, str(exc))) from exc
     return Case(str(name), source, robot, contact_settings, cost_settings, solver, phases, count,
@@ -647,6 +800,7 @@ _STEP = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[-?\d+\])*)")
 _TABLE_KEYS: dict[str, tuple[str, ...] | None] = {
     "": TOP_KEYS, "robot": ROBOT_KEYS, "contacts": CONTACT_KEYS, "costs": COST_KEYS,
     "solver": SOLVER_KEYS, "sequence": SEQUENCE_KEYS, "expected": None, "robot.posture": None,
+    "gait": GAIT_KEYS,
 }
 
 

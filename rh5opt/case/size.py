@@ -182,7 +182,8 @@ def _terms(case: CaseDescription, phase: dict) -> int:
     overrides = phase.get("costs") or {}
     weights = dict(case.costs.weights)
     count = 0
-    for term in {*DEFAULT_TERMS[phase["kind"]], *overrides}:
+    kind = phase["kind"]
+    for term in {*DEFAULT_TERMS[kind], *overrides}:
         w = overrides.get(term, weights.get(term))
         if isinstance(w, (int, float)) and w > 0:
             count += 1
@@ -191,8 +192,8 @@ def _terms(case: CaseDescription, phase: dict) -> int:
 
 def _contacts(phase: dict) -> int:
     kind = phase["kind"]
-    if kind == "impulse":
-        feet = phase.get("feet", [])
+    if kind == "impulse" or kind == "general":
+        feet = phase.get("feet", phase.get("contacts", []))
         return len(set(feet)) if isinstance(feet, list) else 0
     return {"double": 2, "step": 1, "flight": 0}[kind]
 
@@ -215,9 +216,16 @@ def estimate_case_size(case: CaseDescription, nv: int, nu: int) -> SizeEstimate:
         kind = phase["kind"]
         overrides = tuple(sorted((phase.get("costs") or {}).items(), key=str))
         if kind == "impulse":
-            feet = phase.get("feet", [])
+            feet = phase.get("feet", phase.get("contacts", []))
             key = ("impulse", tuple(feet) if isinstance(feet, list) else (), overrides)
             struct_kind = "impulse"
+        elif kind == "general":
+            contacts, swing = phase.get("contacts", []), phase.get("swing") or {}
+            key = (kind, tuple(contacts) if isinstance(contacts, list) else (),
+                   tuple(sorted(swing)) if isinstance(swing, dict) else (), phase.get("dt"),
+                   overrides)
+            struct_kind = "running"
+            last = phase
         else:
             key = (kind, phase.get("swing"), phase.get("dt"), overrides)
             struct_kind = "running"
