@@ -260,3 +260,42 @@ def set_threads(sp, nthreads: int) -> int:
         captured.seek(0)
         text = captured.read().decode(errors="replace")
     return 1 if "won't affect the computational performance" in text else int(nthreads)
+
+
+def example_gait_problem(robot, gait, evaluation: str = "shipped"):
+    """The ``crocoddyl.ShootingProblem`` that Crocoddyl's own quadruped example builds for a
+    case's ``[gait]`` table (:mod:`rh5opt.gaits`): ``SimpleQuadrupedalGaitProblem`` (from
+    ``crocoddyl.utils.quadruped``, a fresh builder: the first step is a half step) on the
+    robot's model and its four feet, from the robot's ``x0``. The builder's default state is
+    the model's ``standing`` configuration, set to ``robot.q0`` (rh5opt lowers the reference
+    configuration so the feet touch z = 0; the example's state terms weigh the base height on
+    impulse knots). ``evaluation="corrected"`` wraps its impulse knots as
+    :func:`full_impulse_model` does. The peer of the rh5opt problem of the same case."""
+    _check_evaluation(evaluation)
+    crocoddyl = _crocoddyl()
+    from crocoddyl.utils.quadruped import SimpleQuadrupedalGaitProblem
+
+    from rh5opt.gaits import default_feet
+
+    model = pin.Model(robot.model)
+    model.referenceConfigurations["standing"] = np.array(robot.q0)
+    feet = gait.get("feet") or default_feet(robot.name)
+    builder = SimpleQuadrupedalGaitProblem(model, *feet)
+    x0 = np.array(robot.x0)
+    if gait["kind"] == "jump":
+        sp = builder.createJumpingProblem(x0, gait["jump_height"], list(gait["jump_length"]),
+                                          gait["dt"], gait["ground_knots"], gait["flying_knots"])
+    else:
+        if int(gait.get("cycles", 1)) != 1 or gait.get("first_step", "half") != "half":
+            raise ValueError("Crocoddyl's example builds one cycle with a half first step: "
+                             "cycles = 1, first_step = \"half\"")
+        make = {"walk": builder.createWalkingProblem, "trot": builder.createTrottingProblem,
+                "pace": builder.createPacingProblem,
+                "bound": builder.createBoundingProblem}[gait["kind"]]
+        sp = make(x0, gait["step_length"], gait["step_height"], gait["dt"], gait["step_knots"],
+                  gait["support_knots"])
+    if evaluation == "corrected":
+        running = [full_impulse_model(m) if m.nu == 0 else m for m in sp.runningModels]
+        sp = crocoddyl.ShootingProblem(x0, running, sp.terminalModel)
+    sp.nthreads = 1
+    return sp
