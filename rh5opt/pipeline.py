@@ -270,6 +270,9 @@ def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
     com_targets, sole_targets, phases = [], [], []
     t_offset = 0.0
     nu = parts[0].problem.robot.nu
+    # contacts in the robot's order (a biped's: left, right = FEET); a point contact's
+    # wrench is its force and a zero moment
+    names_all = parts[0].problem.robot.contact_names or FEET
     for part in parts:
         prob, res = part.problem, part.result
         knots = prob.all_knots
@@ -282,20 +285,21 @@ def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
                 us.append(u if u.size == nu else np.full(nu, np.nan))
             kind = knot.kind if knot.kind != "running" else ("contact" if knot.contacts else "flight")
             kinds.append(kind)
-            active = [f in knot.contacts for f in FEET]
+            active = [f in knot.contacts for f in names_all]
             contacts.append(active)
             # the planned heading of each sole in contact (the analysis's support rectangles)
             yaws.append([float(knot.headings[f]) if on and f in knot.headings else None
-                         for f, on in zip(FEET, active)])
-            w = np.full((2, 6), np.nan)
+                         for f, on in zip(names_all, active)])
+            w = np.full((len(names_all), 6), np.nan)
             forces = part.values["forces"][k]
             j = 0
-            names = [c.name for c in knot.structure.contacts]  # as functions().force_names
-            for name in names:
-                w[FEET.index(name)] = forces[j:j + 6]
-                j += 6
+            for contact in knot.structure.contacts:  # as functions().force_names
+                row = names_all.index(contact.name)
+                w[row] = 0.0
+                w[row, :contact.dim] = forces[j:j + contact.dim]
+                j += contact.dim
             wrenches.append(w)
-            com_target, sole_target = knot_targets(knot.params)
+            com_target, sole_target = knot_targets(knot.params, names_all)
             com_targets.append(com_target)
             sole_targets.append(sole_target)
             phases.append(knot.phase)
@@ -320,16 +324,19 @@ def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
     )
 
 
-def knot_targets(params: dict) -> tuple[np.ndarray, np.ndarray]:
-    """The CoM target (3,) and sole position targets (2, 3) in a knot's parameters, NaN where
-    the knot has none: ``com.ref``, ``track_<foot>.ref`` (a placement) and ``land_<foot>.ref``."""
+def knot_targets(params: dict, contacts=FEET) -> tuple[np.ndarray, np.ndarray]:
+    """The CoM target (3,) and contact position targets (n contacts, 3; default the biped's
+    two soles) in a knot's parameters, NaN where the knot has none: ``com.ref``,
+    ``track_<foot>.ref`` (a placement, or a point contact's translation) and
+    ``land_<foot>.ref``."""
     from rh5opt.knots.context import placement_from_parameter
 
     com = np.asarray(params["com.ref"], dtype=float) if "com.ref" in params else np.full(3, np.nan)
-    soles = np.full((len(FEET), 3), np.nan)
-    for i, foot in enumerate(FEET):
+    soles = np.full((len(contacts), 3), np.nan)
+    for i, foot in enumerate(contacts):
         if f"track_{foot}.ref" in params:
-            soles[i] = placement_from_parameter(params[f"track_{foot}.ref"])[1]
+            ref = np.asarray(params[f"track_{foot}.ref"], dtype=float)
+            soles[i] = ref if ref.size == 3 else placement_from_parameter(ref)[1]
         elif f"land_{foot}.ref" in params:
             soles[i] = np.asarray(params[f"land_{foot}.ref"], dtype=float)
     return com, soles
@@ -440,6 +447,26 @@ def _write_results(run: RunDirectory, case: Case, robot, parts, summary: dict, f
     solution = to_solution(case, parts)
     run.record(solution.save(run.path / "solution.npz"))
     t0 = time.perf_counter()
+    if any(c.kind == "point" for c in robot.contact_frames) or not robot.soles:
+        # point contacts: friction, unilaterality and support polygon per contact; the
+        # figures and the 1 kHz file are the biped's (two soles) and are not written
+        from rh5opt.analysis.points import analyze_point_contacts
+
+        from rh5opt.analysis import analyze_tracking, compute_kinematics
+
+        report = analyze_point_contacts(solution, robot, case.contacts.friction_facets,
+                                        case.contacts.friction_inner)
+        kinematics = compute_kinematics(robot.model, solution.xs,
+                                        [c.frame for c in robot.contact_frames])
+        tracking = analyze_tracking(solution, kinematics)
+        summary.update({"max_cop_outside_m": None, "classification": report.classification,
+                        "verdict": report.verdict, "tracking": tracking.summary(),
+                        "point_contacts": report.to_dict()})
+        summary["times_s"]["analysis"] = time.perf_counter() - t0
+        if outputs:
+            summary["outputs"] = ("not written: the figures, report and 1 kHz file need a "
+                                  "biped's two soles; this robot stands on point contacts")
+        return
     from rh5opt.analysis import analyze
 
     analysis = analyze(solution, robot)

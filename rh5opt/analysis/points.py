@@ -1,0 +1,177 @@
+"""Balance of a motion on point contacts (quadruped feet): friction, unilaterality, support.
+
+The biped's analysis (:mod:`.stability`) judges the CoP of each sole in its rectangle; a point
+contact has no CoP. Here each contact is judged in the floor frame (normal e_z, as the plan's
+LOCAL_WORLD_ALIGNED forces are expressed):
+
+- **unilaterality**: a normal force below ``-MIN_NORMAL_FORCE`` (1 N) is a pulling contact;
+- **friction**: for a contact in touch whose normal force exceeds the load threshold (as for
+  the CoP: 1 % of the weight, at least 1 N), the linearized cone the plan used
+  (:func:`~rh5opt.knots.residuals.friction_cone_matrix`: the case's facets, inner or not, the
+  contact's own μ or the case's), its largest facet row ``a·f`` in N (≤ 0 inside); beyond
+  ``FRICTION_TOLERANCE`` (1 N, the tensile tolerance) the contact slips;
+- **support polygon**: the convex hull of the points in contact; the FCoM's signed margin to it
+  (a hull of fewer than three points, a segment or a point, has negative margin: minus the
+  distance to it; a knot without contact has none).
+
+Classes as in :mod:`.stability` (on the running and terminal knots; impulse knots share their
+time with the next knot): *not judged* for a solve that did not converge; *unbalanced* if a
+contact pulls or slips; else *statically stable* if the FCoM stays inside the support
+polygon (to ``FCOM_TOLERANCE``, 0.1 mm) at every knot, else *dynamically balanced*. The
+verdict names the worst contact, knot and time. Cost: one forward-kinematics pass per knot
+(~10 µs for ANYmal) and a hull of a few points.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from rh5opt.analysis.stability import (DYNAMICALLY_BALANCED, GRAVITY, MIN_LOAD_FRACTION,
+                                       MIN_NORMAL_FORCE, NOT_JUDGED, STATICALLY_STABLE,
+                                       UNBALANCED, convex_hull, polygon_margin)
+from rh5opt.knots.residuals import friction_cone_matrix
+
+#: A friction-cone row beyond this (N) is a slipping contact.
+FRICTION_TOLERANCE = 1.0
+#: An FCoM outside the support polygon by up to this (m) counts as inside.
+FCOM_TOLERANCE = 1e-4
+
+
+@dataclass(frozen=True)
+class PointContactReport:
+    """What :func:`judge_point_contacts` found (forces in N, margins in m)."""
+
+    contacts: tuple[str, ...]
+    classification: str
+    verdict: str
+    max_friction_excess_N: float   # the largest cone row a·f of a loaded contact (≤ 0 inside)
+    min_normal_force_N: float      # the least normal force of a contact in touch
+    min_fcom_margin_m: float       # over the judged knots (-inf with a knot without contact)
+    pulling: tuple[tuple[int, str], ...]
+    slipping: tuple[tuple[int, str], ...]
+    max_cop_outside_m: float = 0.0  # point contacts have no CoP (summary.json's field)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"contacts": list(self.contacts), "classification": self.classification,
+                "verdict": self.verdict, "max_friction_excess_N": self.max_friction_excess_N,
+                "min_normal_force_N": self.min_normal_force_N,
+                "min_fcom_margin_m": self.min_fcom_margin_m,
+                "pulling": [list(p) for p in self.pulling],
+                "slipping": [list(p) for p in self.slipping]}
+
+
+def _hull_margin(point: np.ndarray, points: np.ndarray) -> float:
+    hull = convex_hull(points)
+    if len(hull) >= 3:
+        return polygon_margin(point, hull)
+    if len(hull) == 1:
+        return -float(np.linalg.norm(point - hull[0]))
+    a, b = hull
+    t = float(np.clip(np.dot(point - a, b - a) / np.dot(b - a, b - a), 0.0, 1.0))
+    return -float(np.linalg.norm(point - (a + t * (b - a))))
+
+
+def judge_point_contacts(model: pin.Model, xs: np.ndarray, times: Sequence[float],
+                         kinds: Sequence[str], contacts: np.ndarray, wrenches: np.ndarray,
+                         frames: Sequence[str], names: Sequence[str], mus: Sequence[float],
+                         converged: bool, friction_facets: int = 4,
+                         friction_inner: bool = False) -> PointContactReport:
+    """Judge a trajectory of ``K`` knots: states ``xs (K, nx)``, knot ``kinds`` (``contact``,
+    ``flight``, ``impulse``, ``terminal``), ``contacts (K, n)`` in touch, ``wrenches (K, n, 6)``
+    (force first, world-aligned axes) of the contacts ``names`` on ``frames`` with friction
+    coefficients ``mus``."""
+    xs, wrenches = np.asarray(xs, dtype=float), np.asarray(wrenches, dtype=float)
+    contacts = np.asarray(contacts, dtype=bool)
+    data = model.createData()
+    ids = [model.getFrameId(f) for f in frames]
+    weight = float(pin.computeTotalMass(model)) * GRAVITY
+    load = max(MIN_NORMAL_FORCE, MIN_LOAD_FRACTION * weight)
+    cones = [friction_cone_matrix(mu, friction_facets, friction_inner)[0][:-1] for mu in mus]
+    pulling, slipping = [], []
+    worst_slip, worst_slip_at = -np.inf, None
+    least_normal, margin, margin_at = np.inf, np.inf, None
+    flights = 0
+    for k, kind in enumerate(kinds):
+        if kind == "impulse":
+            continue
+        q = xs[k, :model.nq]
+        com = pin.centerOfMass(model, data, q, False)
+        pin.updateFramePlacements(model, data)
+        touching = [i for i in range(len(names)) if contacts[k, i]]
+        if not touching:
+            flights += 1
+            margin, margin_at = -np.inf, (k, None)
+            continue
+        for i in touching:
+            if not np.all(np.isfinite(wrenches[k, i])):
+                continue  # no force recorded
+            f = wrenches[k, i, :3]
+            least_normal = min(least_normal, float(f[2]))
+            if f[2] < -MIN_NORMAL_FORCE:
+                pulling.append((k, names[i]))
+            if f[2] > load:
+                excess = float(np.max(cones[i] @ f))
+                if excess > worst_slip:
+                    worst_slip, worst_slip_at = excess, (k, names[i])
+                if excess > FRICTION_TOLERANCE:
+                    slipping.append((k, names[i]))
+        points = np.array([data.oMf[ids[i]].translation[:2] for i in touching])
+        m = _hull_margin(np.asarray(com)[:2], points)
+        if m < margin:
+            margin, margin_at = m, (k, None)
+    if not converged:
+        classification = NOT_JUDGED
+    elif pulling or slipping:
+        classification = UNBALANCED
+    elif margin >= -FCOM_TOLERANCE:
+        classification = STATICALLY_STABLE
+    else:
+        classification = DYNAMICALLY_BALANCED
+    parts = [] if classification == NOT_JUDGED else [classification]
+    if classification == NOT_JUDGED:
+        parts.append("not judged: the solve did not converge; measured on the returned "
+                     "trajectory")
+    if pulling:
+        k, name = pulling[0]
+        parts.append(f"{len(pulling)} pulling contact(s), the first {name} at knot {k} "
+                     f"(t = {times[k]:.3f} s)")
+    if slipping:
+        k, name = slipping[0]
+        parts.append(f"{len(slipping)} slipping contact(s) beyond the friction cone by more "
+                     f"than {FRICTION_TOLERANCE:g} N, the first {name} at knot {k}")
+    if worst_slip_at is not None:
+        k, name = worst_slip_at
+        parts.append(f"friction: the largest cone row {worst_slip:.3g} N (≤ 0 inside the "
+                     f"cone), {name} at knot {k} (t = {times[k]:.3f} s)")
+    if margin_at is not None and np.isfinite(margin):
+        k = margin_at[0]
+        parts.append(f"FCoM margin to the support polygon {margin * 1e3:.1f} mm at the worst, "
+                     f"knot {k} (t = {times[k]:.3f} s)")
+    if flights:
+        parts.append(f"{flights} flight knot(s) (no support polygon)")
+    return PointContactReport(tuple(names), classification, "; ".join(parts),
+                              float(worst_slip), float(least_normal), float(margin),
+                              tuple(pulling), tuple(slipping))
+
+
+def analyze_point_contacts(solution, robot, friction_facets: int = 4,
+                           friction_inner: bool = False) -> PointContactReport:
+    """:func:`judge_point_contacts` of a :class:`~rh5opt.results.solution.Solution` solved
+    for ``robot`` (an ``rh5opt.robot.Robot``; the solution's contact columns in the order of
+    its ``contact_frames``; μ per contact, else the solution's ``info["mu"]``)."""
+    frames = robot.contact_frames
+    if solution.n_soles != len(frames):
+        raise ValueError(f"solution has {solution.n_soles} contacts, the robot {len(frames)}: "
+                         f"{', '.join(robot.contact_names)}")
+    mu = float(solution.info.get("mu", 0.7))
+    kinds = list(solution.knot_kinds)
+    return judge_point_contacts(
+        robot.model, solution.xs, solution.times, kinds, solution.contacts, solution.wrenches,
+        [c.frame for c in frames], [c.name for c in frames],
+        [mu if c.mu is None else c.mu for c in frames], bool(solution.converged),
+        friction_facets, friction_inner)

@@ -1,0 +1,98 @@
+"""Balance of motions on point contacts (rh5opt.analysis.points) and the solve of a quadruped
+case end to end.
+
+Oracles: ANYmal standing in its nominal posture with hand-set forces: a quarter of the weight
+straight up on each foot is statically stable (the CoM is over the feet's rectangle); a foot
+pulling by 5 N, or pushed sideways beyond its cone (|f_x| = μ f_z + 5 N), is unbalanced and
+named; a knot without contact makes the motion dynamically balanced at best.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("example_robot_data")
+
+from rh5opt import load_robot  # noqa: E402
+from rh5opt.analysis.points import judge_point_contacts  # noqa: E402
+from rh5opt.analysis.stability import (DYNAMICALLY_BALANCED, NOT_JUDGED,  # noqa: E402
+                                       STATICALLY_STABLE, UNBALANCED)
+from rh5opt.case.schema import shipped_cases  # noqa: E402
+from rh5opt.cli import main  # noqa: E402
+
+MU = 0.7
+
+
+@pytest.fixture(scope="module")
+def standing():
+    robot = load_robot("anymal")
+    K, n = 5, 4
+    xs = np.tile(robot.x0, (K, 1))
+    w = np.zeros((K, n, 6))
+    w[:, :, 2] = robot.mass * 9.81 / 4
+    return robot, xs, w, np.ones((K, n), dtype=bool), ["contact"] * (K - 1) + ["terminal"]
+
+
+def judge(robot, xs, w, contacts, kinds, converged=True):
+    return judge_point_contacts(robot.model, xs, np.arange(len(xs)) * 0.01, kinds, contacts, w,
+                                [c.frame for c in robot.contact_frames], robot.contact_names,
+                                [MU] * 4, converged)
+
+
+def test_standing_on_four_feet_is_statically_stable(standing):
+    report = judge(*standing)
+    assert report.classification == STATICALLY_STABLE, report.verdict
+    assert report.min_fcom_margin_m > 0.15  # the CoM is near the middle of a 0.74 x 0.40 m stance
+    assert report.max_friction_excess_N < 0 and not report.pulling and not report.slipping
+    assert judge(*standing, converged=False).classification == NOT_JUDGED
+
+
+def test_a_pulling_or_slipping_foot_is_unbalanced_and_named(standing):
+    robot, xs, w, contacts, kinds = standing
+    pull = w.copy()
+    pull[2, 1, 2] = -5.0
+    report = judge(robot, xs, pull, contacts, kinds)
+    assert report.classification == UNBALANCED and report.pulling == ((2, "RF_FOOT"),)
+    assert "pulling contact(s), the first RF_FOOT at knot 2" in report.verdict
+    slip = w.copy()
+    slip[3, 2, 0] = MU * slip[3, 2, 2] + 5.0
+    report = judge(robot, xs, slip, contacts, kinds)
+    assert report.classification == UNBALANCED and report.slipping == ((3, "LH_FOOT"),)
+    assert abs(report.max_friction_excess_N - 5.0) < 1e-9
+
+
+def test_a_flight_knot_makes_the_motion_dynamic(standing):
+    robot, xs, w, contacts, kinds = standing
+    air = contacts.copy()
+    air[1] = False
+    report = judge(robot, xs, w, air, ["contact", "flight", "contact", "contact", "terminal"])
+    assert report.classification == DYNAMICALLY_BALANCED
+    assert "1 flight knot(s)" in report.verdict
+
+
+def test_rh5opt_solve_of_a_short_anymal_trot(tmp_path):
+    """The whole command on a quadruped: solution.npz with a wrench row per foot, the verdict
+    judged per point contact, the figures said to be not written (this short trot's knot
+    structures are those of tests/test_quadruped_parity.py, compiled once)."""
+    text = shipped_cases()["anymal-trot"].read_text()
+    text = text.replace("step_knots = 25", "step_knots = 4").replace("support_knots = 2",
+                                                                      "support_knots = 1")
+    case = tmp_path / "short-trot.toml"
+    case.write_text(text)
+    out = tmp_path / "run"
+    assert main(["solve", str(case), "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "converged"
+    # judged (a trot with 4-knot steps slips, as its penalized cone lets it): the class first
+    assert summary["classification"] in (STATICALLY_STABLE, DYNAMICALLY_BALANCED, UNBALANCED)
+    assert summary["verdict"].startswith(summary["classification"])
+    assert summary["point_contacts"]["contacts"] == ["LF_FOOT", "RF_FOOT", "LH_FOOT", "RH_FOOT"]
+    assert summary["outputs"].startswith("not written")
+    with np.load(out / "solution.npz", allow_pickle=False) as data:
+        assert data["wrenches"].shape[1:] == (4, 6)
+        assert data["contacts"].shape[1] == 4
+    assert not list(Path(out).glob("*.png"))
