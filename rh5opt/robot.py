@@ -153,6 +153,12 @@ class Robot:
     contact_frames: tuple[ContactFrame, ...] = ()
 
     @property
+    def contact_frame_names(self) -> tuple[str, ...]:
+        """The frames of :attr:`contact_frames` in order (a biped's: its soles, left and
+        right), or the soles of a robot declared with soles but no foot size."""
+        return tuple(c.frame for c in self.contact_frames) or tuple(self.soles or ())
+
+    @property
     def contact_names(self) -> tuple[str, ...]:
         """Names of :attr:`contact_frames`, in order."""
         return tuple(c.name for c in self.contact_frames)

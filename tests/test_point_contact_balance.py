@@ -96,3 +96,28 @@ def test_rh5opt_solve_of_a_short_anymal_trot(tmp_path):
         assert data["wrenches"].shape[1:] == (4, 6)
         assert data["contacts"].shape[1] == 4
     assert not list(Path(out).glob("*.png"))
+    # and it runs in MuJoCo under PD (whether this 4-knot-step trot stays up is not asked)
+    assert main(["simulate", str(out), "--no-figures", "--quiet", "--hold", "0.1"]) == 0
+    sim = json.loads((out / "sim-mujoco" / "sim.json").read_text())
+    assert sorted(sim["feet"]) == ["LF_FOOT", "LH_FOOT", "RF_FOOT", "RH_FOOT"]
+
+
+def test_a_singular_link_inertia_is_made_definite_for_the_engines(tmp_path):
+    """MuJoCo refuses ANYmal's URDF as it is ('inertia must have positive eigenvalues': its
+    massless base link has 1e-6 in all six entries); the engines' URDF keeps its diagonal."""
+    import xml.etree.ElementTree as ET
+
+    from rh5opt.sim.model import engine_urdf_text
+
+    robot = load_robot("anymal")
+    text = engine_urdf_text(robot.urdf_path, robot.model)
+    base = next(link for link in ET.fromstring(text).findall("link") if link.get("name") == "base")
+    inertia = base.find("inertial").find("inertia").attrib
+    assert [float(inertia[k]) for k in ("ixx", "iyy", "izz", "ixy", "ixz", "iyz")] == \
+        [1e-6, 1e-6, 1e-6, 0.0, 0.0, 0.0]
+    original = ET.parse(robot.urdf_path).getroot()
+    kept = {link.get("name"): link.find("inertial") for link in ET.fromstring(text).findall("link")}
+    for link in original.findall("link"):  # every other inertia as written
+        if link.get("name") != "base" and link.find("inertial") is not None:
+            assert kept[link.get("name")].find("inertia").attrib == \
+                link.find("inertial").find("inertia").attrib

@@ -346,8 +346,9 @@ def resample_for_robot(solution: Solution, robot: Any, *, rate: float = DEFAULT_
         from rh5opt.results.whole_robot import whole_robot_solution
 
         whole, full = whole_robot_solution(solution, robot)
-        return resample(whole, full, list(robot.soles), rate=rate)
-    return resample(solution, robot.model, list(robot.soles), list(robot.actuated_joints), rate=rate)
+        return resample(whole, full, list(robot.contact_frame_names), rate=rate)
+    return resample(solution, robot.model, list(robot.contact_frame_names),
+                    list(robot.actuated_joints), rate=rate)
 
 
 def export_trajectory(

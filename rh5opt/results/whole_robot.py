@@ -122,7 +122,7 @@ def whole_robot_solution(solution: Solution, robot: Any, full: pin.Model | None 
     locked = dict(robot.locked_posture)
     full = full if full is not None else full_model(str(robot.urdf_path), reduced, list(locked))
     xs = whole_robot_states(solution.xs, reduced, full, locked)
-    taus = inverse_dynamics_torques(solution, full, xs, list(robot.soles))
+    taus = inverse_dynamics_torques(solution, full, xs, list(robot.contact_frame_names))
     us = taus[:, 6:].copy()
     for jid in range(2, reduced.njoints):
         column = full.idx_vs[full.getJointId(reduced.names[jid])] - 6

@@ -23,7 +23,7 @@ from matplotlib.patches import Polygon
 from rh5opt.analysis.stability import sole_corners
 from rh5opt.plots.figure_io import new_figure, save_figure
 
-_COLORS = ("tab:orange", "tab:green")
+_COLORS = ("tab:orange", "tab:green", "tab:purple", "tab:brown")
 _COLUMNS = 4
 
 
@@ -116,9 +116,9 @@ def top_view_figure(result, model):
     ax = figure.subplots()
     loaded = log.foot_wrench[:, :, 2] > 20.0
     for i, sole in enumerate(log.soles):
-        color = _COLORS[i % 2]
-        samples = np.flatnonzero(loaded[:, i])[::250]
-        for k in samples:
+        color = _COLORS[i % len(_COLORS)]
+        samples = np.flatnonzero(loaded[:, i])[::250] if model.foot_size is not None else []
+        for k in samples:  # a sole's rectangle where it was loaded (point contacts: none)
             yaw = log.sole_yaw[k + 1, i]
             rotation = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]])
             corners = sole_corners(log.sole_position[k + 1, i], rotation, model.foot_size)

@@ -50,7 +50,7 @@ def foot_slip(log: SimLog, foot: int) -> float:
     return worst
 
 
-def compute_metrics(log: SimLog, foot_size: tuple[float, float], effort: np.ndarray,
+def compute_metrics(log: SimLog, foot_size: tuple[float, float] | None, effort: np.ndarray,
                     velocity_limit: np.ndarray, dt: float) -> dict[str, Any]:
     """The metrics of the module docstring, as JSON-able values."""
     base_err = log.q[:, :3] - log.q_ref[:, :3]
@@ -59,12 +59,15 @@ def compute_metrics(log: SimLog, foot_size: tuple[float, float], effort: np.ndar
     angle = (r_ref.inv() * r_sim).magnitude()
     joint_err = log.q[:, 7:] - log.q_ref[:, 7:]
     names = [str(n) for n in log.joint_names]
-    half_l, half_w = 0.5 * foot_size[0], 0.5 * foot_size[1]
     feet: dict[str, Any] = {}
     for i, sole in enumerate(str(s) for s in log.soles):
         local = log.cop[:, i]
         loaded = np.all(np.isfinite(local), axis=1)
-        margins = rectangle_margin(local[loaded], half_l, half_w) if loaded.any() else np.zeros(0)
+        if foot_size is None:  # point contacts: no rectangle, the CoP is the contact point
+            margins = np.zeros(0)
+        else:
+            margins = (rectangle_margin(local[loaded], 0.5 * foot_size[0], 0.5 * foot_size[1])
+                       if loaded.any() else np.zeros(0))
         both = loaded & np.all(np.isfinite(log.cop_ref_world[:, i]), axis=1)
         cop_error = np.linalg.norm(log.cop_world[both, i] - log.cop_ref_world[both, i], axis=1)
         feet[sole] = {

@@ -65,12 +65,15 @@ class SimModel:
         return len(self.joint_names)
 
     @property
-    def soles(self) -> tuple[str, str]:
-        return tuple(self.robot.soles)
+    def soles(self) -> tuple[str, ...]:
+        """The frames of the robot's contacts (a biped's two soles, a quadruped's four feet),
+        in the order of the plan's contact columns."""
+        return tuple(self.robot.contact_frame_names)
 
     @property
-    def foot_size(self) -> tuple[float, float]:
-        return tuple(self.robot.foot_size)
+    def foot_size(self) -> tuple[float, float] | None:
+        """The soles' rectangle (length, width), m; None for point contacts (no CoP)."""
+        return None if self.robot.foot_size is None else tuple(self.robot.foot_size)
 
     @property
     def locked_posture(self) -> Mapping[str, float]:
@@ -98,14 +101,17 @@ class SimModel:
     def engine_urdf(self) -> str | None:
         """The URDF text the engines read, or None when ``urdf_path`` serves as it is.
 
-        Two things make a rewritten text necessary (both are true of example-robot-data's
-        robots): meshes named by ``package://`` or ``file://`` URIs, which neither engine
+        Three things make a rewritten text necessary (the first two are true of
+        example-robot-data's robots, the third of ANYmal's): meshes named by ``package://`` or ``file://`` URIs, which neither engine
         resolves (they become absolute paths, :func:`rh5opt.robots_registry.resolve_mesh_filename`),
         and links the robot's model leaves out — ``talos_legs`` is TALOS' URDF with the
         torso, arms and head cut off the tree, their masses too — which are cut from the
         URDF the same way, with the joints leading to them, so that the simulated robot is
-        the planned one. A kept link hanging on a joint the model lacks (a joint locked
-        into a rigid body) is a ValueError: the engines would let it swing."""
+        the planned one; and inertia tensors MuJoCo cannot read (singular: ANYmal's
+        massless ``base`` link writes 1e-6 in all six entries), which lose their products of
+        inertia (:func:`_make_inertia_definite`). A kept link hanging on a joint the model
+        lacks (a joint locked into a rigid body) is a ValueError: the engines would let it
+        swing."""
         return engine_urdf_text(self.urdf_path, self.model)
 
     @property
@@ -139,8 +145,9 @@ def build_sim_model(robot_spec: Mapping[str, Any], mu: float, *, gravity: float 
     planned = load_robot(name, **planned_spec)
     whole = whole_robot_spec(robot_spec)
     robot = load_robot(whole.pop("name"), **whole)
-    if robot.soles is None or robot.foot_size is None:
-        raise ValueError(f"robot {robot.name!r} has no soles and foot size; a simulation needs both")
+    if (robot.soles is None or robot.foot_size is None) and not robot.contact_frames:
+        raise ValueError(f"robot {robot.name!r} has no soles and foot size, nor contacts; a "
+                         "simulation needs its contacts")
     missing = [j for j in planned.actuated_joints if j not in robot.actuated_joints]
     if missing:
         raise ValueError(f"joints {missing} of the plan's robot are not joints of its URDF")
@@ -153,7 +160,7 @@ def build_sim_model(robot_spec: Mapping[str, Any], mu: float, *, gravity: float 
         raise ValueError(f"joints {bad} have no finite positive effort limit; the controller saturates at it")
     model = robot.model
     feet = []
-    for sole in robot.soles:
+    for sole in robot.contact_frame_names:
         parent = int(model.frames[model.getFrameId(sole)].parentJoint)
         feet.append(frozenset(model.frames[i].name for i in _body_frames_of_joint(model, parent)))
     return SimModel(robot=robot, planned=planned, mu=float(mu), gravity=float(gravity), foot_links=tuple(feet))
@@ -167,6 +174,38 @@ def urdf_links_without_inertia(urdf_path: str | Path) -> frozenset[str]:
     return frozenset(link.get("name", "") for link in root.findall("link") if link.find("inertial") is None)
 
 
+#: A link's inertia tensor whose smallest eigenvalue is below this fraction of its largest
+#: (or not positive) cannot be read by MuJoCo ("inertia must have positive eigenvalues").
+INERTIA_CONDITION = 1e-9
+
+
+def _inertia_tensor(link) -> np.ndarray | None:
+    inertial = link.find("inertial")
+    element = None if inertial is None else inertial.find("inertia")
+    if element is None:
+        return None
+    g = {k: float(element.get(k, "0")) for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
+    return np.array([[g["ixx"], g["ixy"], g["ixz"]], [g["ixy"], g["iyy"], g["iyz"]],
+                     [g["ixz"], g["iyz"], g["izz"]]])
+
+
+def _singular_inertia(link) -> bool:
+    tensor = _inertia_tensor(link)
+    if tensor is None or not np.any(tensor):
+        return False
+    eig = np.linalg.eigvalsh(tensor)
+    return bool(eig[0] <= INERTIA_CONDITION * max(eig[-1], 0.0))
+
+
+def _make_inertia_definite(link) -> None:
+    """Replace a link's singular inertia tensor by its diagonal (ANYmal's massless ``base``
+    link states 1e-6 kg·m² in all six entries, a rank-one tensor MuJoCo refuses): the
+    change is at most the off-diagonal entries, 1e-6 kg·m² there."""
+    element = link.find("inertial").find("inertia")
+    for key in ("ixy", "ixz", "iyz"):
+        element.set(key, "0")
+
+
 def engine_urdf_text(urdf_path: str | Path, model: pin.Model) -> str | None:
     """See :meth:`SimModel.engine_urdf`: the URDF at ``urdf_path`` cut to the links that are
     frames of ``model`` and with its mesh URIs resolved, or None if it needs neither."""
@@ -178,8 +217,11 @@ def engine_urdf_text(urdf_path: str | Path, model: pin.Model) -> str | None:
     root = ET.parse(str(path)).getroot()
     uris = any("://" in m.get("filename", "") for m in root.iter("mesh"))
     cut = {link.get("name", "") for link in root.findall("link") if not model.existFrame(link.get("name", ""))}
-    if not uris and not cut:
+    singular = [link for link in root.findall("link") if _singular_inertia(link)]
+    if not uris and not cut and not singular:
         return None
+    for link in singular:
+        _make_inertia_definite(link)
     joints = {j.get("name", ""): j for j in root.findall("joint")}
     removed = {name for name, joint in joints.items() if joint.find("child").get("link", "") in cut}
     model_joints = set(model.names)
