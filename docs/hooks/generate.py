@@ -62,12 +62,14 @@ MEANINGS = {
     "phases": "the motion, phase after phase: see the `[[phases]]` tables",
     "sequence": "a problem solved several times in a row: see the `[sequence]` table",
     "limits": "raises the size guard's maxima: see the `[limits]` table",
+    "gait": "a gait generator that expands into phases before the case's own: see the `[gait]` table",
     "robot.name": "`rh5`, an example-robot-data robot name, or a URDF path (relative to the case file)",
     "robot.variant": "a bundled robot's variant (RH5: `fixed-arms`, `jump`, `full`; default `full`)",
     "robot.soles": "the two sole frames, `[left, right]` (known for RH5 and TALOS)",
     "robot.foot_size": "the support rectangle of each sole, `[length, width]`",
     "robot.locked": "joint names to lock at the posture (besides the variant's)",
     "robot.posture": "table of `joint = value`: the nominal posture's joint positions",
+    "robot.contacts": "the robot's contact frames, tables of `name`, `frame`, `kind` (`point` or `surface`), `size` (a surface's `[length, width]`), `mu`; default: the soles as surfaces `left`, `right`, or a quadruped's four feet as points",
     "contacts.gains": "Baumgarte gains `[Kp, Kd]` on the sole's placement error and velocity",
     "contacts.mu": "friction coefficient of the linearized cone",
     "contacts.friction_facets": "facets of the linearized friction cone (even)",
@@ -84,6 +86,11 @@ MEANINGS = {
     "costs.impulse_state": "weighted quadratic of the state on impulse knots",
     "costs.land": "landing sole's translation to its target on impulse knots",
     "costs.torso_weight": "the `state` cost's weight ω on the three torso joints",
+    "costs.state_base_orientation": "the `state` cost's ω on the base orientation",
+    "costs.state_joints": "the `state` cost's ω on the joints after the first three",
+    "costs.state_base_velocity": "the `state` cost's ω on the base velocity",
+    "costs.state_joint_velocity": "the `state` cost's ω on the joint velocities",
+    "costs.impulse_joints": "the `impulse_state` cost's ω on the joints",
     "solver.name": "the DDP-family solver",
     "solver.max_iter": "iteration limit (of each inner solve with `hard = true`)",
     "solver.th_stop": "stopping threshold on the solver's expected decrease",
@@ -94,7 +101,7 @@ MEANINGS = {
     "sequence.count": "solve the phases this many times, each from the previous final state (thesis Eq. 5.1)",
     "limits.memory_gb": "the most memory (GB) a case may need before it is refused",
     "limits.compile_minutes": "the longest cold compile (minutes) a case may need before it is refused",
-    "phases.*.kind": "the phase kind: `double`, `step`, `flight` or `impulse`",
+    "phases.*.kind": "the phase kind: `double`, `step`, `flight`, `impulse` (the biped's shorthand) or `general`",
     "phases.*.name": "a label for the phase in logs and figures",
     "phases.*.knots": "number of knots of the phase",
     "phases.*.dt": "time step of each knot",
@@ -109,6 +116,26 @@ MEANINGS = {
     "phases.flight.height": "the apex of the feet's reference above take-off (default 0)",
     "phases.flight.knots": "number of flight knots; `\"auto\"`: the ballistic flight time of `height`",
     "phases.impulse.feet": "the feet that touch down",
+    "phases.impulse.contacts": "the contacts that touch down (any of the robot's; instead of `feet`)",
+    "phases.impulse.land": "with `contacts`: land each at its planned placement, or at its last swing reference (`swing_end`, as Crocoddyl's quadruped example)",
+    "phases.general.contacts": "the contacts active in the phase (names of the robot's contacts; `[]` with `flight = true`)",
+    "phases.general.swing": "table of `contact = { length | target, height }`: a contact in touch before moves by `target` `[dx, dy, dz]` (or `length` forward) with a triangle of apex `height`",
+    "phases.general.com_shift": "how far the CoM target moves over the phase, `[dx, dy, dz]`",
+    "phases.general.com_start": "where the CoM target starts: the current target, or the contacts' centroid at the initial CoM height",
+    "phases.general.flight": "`true`: a phase without contact",
+    "gait.kind": "the gait (quadrupeds)",
+    "gait.feet": "the four feet `[left-front, right-front, left-hind, right-hind]` (default: the robot's)",
+    "gait.cycles": "cycles of the gait in one problem",
+    "gait.step_length": "how far each swinging foot moves forward in a full step",
+    "gait.step_height": "apex of the swing reference",
+    "gait.dt": "time step of every knot",
+    "gait.step_knots": "knots of each swing",
+    "gait.support_knots": "knots of each support phase on all feet",
+    "gait.first_step": "`half`: the first steps are half steps (Crocoddyl's `firstStep`); `full`",
+    "gait.jump_height": "a jump's apex of the CoM target above the take-off",
+    "gait.jump_length": "a jump's displacement `[dx, dy, dz]`",
+    "gait.ground_knots": "a jump's knots on the ground before and after",
+    "gait.flying_knots": "a jump's knots rising, and as many falling",
 }
 
 
@@ -118,7 +145,8 @@ def _schema_keys() -> dict[str, tuple[str, ...]]:
 
     tables = {"": schema.TOP_KEYS, "robot": schema.ROBOT_KEYS, "contacts": schema.CONTACT_KEYS,
               "costs": schema.COST_KEYS, "solver": schema.SOLVER_KEYS,
-              "sequence": schema.SEQUENCE_KEYS, "limits": schema.LIMIT_KEYS}
+              "sequence": schema.SEQUENCE_KEYS, "limits": schema.LIMIT_KEYS,
+              "gait": schema.GAIT_KEYS}
     for kind, keys in schema.PHASE_KEYS.items():
         tables[f"phases.{kind}"] = keys
     return tables
@@ -156,9 +184,13 @@ def _range(table: str, key: str) -> tuple[str, str]:
 def _choices(table: str, key: str) -> str:
     """The names a string key may take, from the schema's own tuples."""
     from rh5opt.case import schema
+    from rh5opt.gaits import FIRST_STEPS, GAITS
     from rh5opt.phases import COM_PROFILES, FEET
 
     names = {("solver", "name"): schema.SOLVERS, ("phases.*", "kind"): tuple(schema.PHASE_KEYS),
+             ("gait", "kind"): GAITS, ("gait", "first_step"): FIRST_STEPS,
+             ("phases.impulse", "land"): schema.LANDINGS,
+             ("phases.general", "com_start"): schema.COM_STARTS,
              ("phases.step", "swing"): FEET, ("phases.impulse", "feet"): FEET,
              ("phases.*", "com_profile"): COM_PROFILES, ("phases.*", "com"): schema.COM_TARGETS,
              ("phases.*", "costs"): schema.COST_TERMS}
@@ -179,14 +211,22 @@ def _defaults() -> dict[str, object]:
             if f.default is not dataclasses.MISSING:
                 defaults[f"{prefix}.{f.name}"] = f.default
     cost_fields = {f.name: f for f in dataclasses.fields(CostSettings)}
-    defaults["costs.torso_weight"] = cost_fields["torso_weight"].default
+    for key in ("torso_weight", "state_base_orientation", "state_joints", "state_base_velocity",
+                "state_joint_velocity", "impulse_joints"):
+        defaults[f"costs.{key}"] = cost_fields[key].default
     defaults["sequence.count"] = {f.name: f for f in dataclasses.fields(Case)}["count"].default
     defaults["limits.memory_gb"] = size.DEFAULT_MEMORY_GB
     defaults["limits.compile_minutes"] = size.DEFAULT_COMPILE_MINUTES
-    for kind in ("double", "step", "flight", "impulse"):
-        for name, parameter in inspect.signature(getattr(PhaseBuilder, kind)).parameters.items():
-            if parameter.default is not inspect.Parameter.empty and name != "costs":
+    for kind, method in (("double", "double"), ("step", "step"), ("flight", "flight"),
+                         ("impulse", "touchdown"), ("general", "phase")):
+        for name, parameter in inspect.signature(getattr(PhaseBuilder, method)).parameters.items():
+            if (parameter.default is not inspect.Parameter.empty and name != "costs"
+                    and not name.startswith("_") and not (kind == "general" and name == "name")):
                 defaults[f"phases.{kind}.{name}"] = parameter.default
+    from rh5opt.gaits import FIRST_STEPS
+
+    defaults["gait.cycles"] = 1
+    defaults["gait.first_step"] = FIRST_STEPS[0]
     return defaults
 
 
@@ -221,7 +261,7 @@ def case_keys_markdown() -> str:
     defaults = _defaults()
     headings = {"": "Top level", "robot": "`[robot]`", "contacts": "`[contacts]`",
                 "costs": "`[costs]`", "solver": "`[solver]`", "sequence": "`[sequence]`",
-                "limits": "`[limits]`"}
+                "limits": "`[limits]`", "gait": "`[gait]`"}
     out = []
     for table, keys in _schema_keys().items():
         title = headings.get(table) or f"`[[phases]]` with `kind = \"{table.split('.')[1]}\"`"
@@ -242,7 +282,7 @@ def case_keys_markdown() -> str:
             if not values and isinstance(defaults.get(path), bool):
                 values = "`true` or `false`"
             default_text = _value_text(defaults[path]) if path in defaults else ""
-            if table == "costs" and key != "torso_weight":
+            if table == "costs" and path not in defaults:
                 default_text = "absent: term not used"
             meaning = MEANINGS[_meaning_key(table, key)].replace("|", "\\|")
             out.append(f"| `{key}` | {meaning} | {values.replace('|', '/')} | {unit} | {default_text} |")
