@@ -35,6 +35,12 @@ left-hind, right-hind):
            CoM at the take-off target displaced by ``jump_length``
 =========  ===============================================================================
 
+``biped-walk`` is a biped's walk in its own phase kinds: ``support_knots`` of double support,
+then ``steps`` steps of ``step_knots`` (the right foot first, then alternating; each foot moves
+``step_length``, the first and the last ``first_step = "half"`` of it so that the feet end side
+by side), each followed by the touchdown of the swinging foot and ``support_knots`` of double
+support.
+
 ``feet`` names the four contacts (default: the robot's point feet, for the example-robot-data
 quadrupeds). The expanded phases are plain phase tables (``kind = "general"`` and
 ``"impulse"``); the case's own ``[[phases]]`` follow them.
@@ -46,10 +52,10 @@ from collections.abc import Mapping
 
 from rh5opt.robots_registry import EXAMPLE_ROBOT_DATA_POINT_FEET
 
-GAITS = ("walk", "trot", "pace", "bound", "jump")
+GAITS = ("walk", "trot", "pace", "bound", "jump", "biped-walk")
 GAIT_KEYS = ("kind", "feet", "cycles", "step_length", "step_height", "dt", "step_knots",
              "support_knots", "first_step", "jump_height", "jump_length", "ground_knots",
-             "flying_knots")
+             "flying_knots", "steps")
 FIRST_STEPS = ("half", "full")
 _STEPPING = ("step_length", "step_height", "dt", "step_knots", "support_knots")
 _JUMPING = ("jump_height", "jump_length", "dt", "ground_knots", "flying_knots")
@@ -95,6 +101,8 @@ def expand_gait(gait: Mapping, robot_name: str) -> list[dict]:
     kind = gait.get("kind")
     if kind not in GAITS:
         raise GaitError(f"kind must be one of {', '.join(map(repr, GAITS))}, not {kind!r}")
+    if kind == "biped-walk":
+        return _biped_walk(gait)
     feet = gait.get("feet", default_feet(robot_name))
     if feet is None:
         raise GaitError(f"feet: robot {robot_name!r} has no default quadruped feet; give "
@@ -161,3 +169,31 @@ def _jump(gait: Mapping, feet: list[str]) -> list[dict]:
         {"kind": "general", "name": "landed", "contacts": list(feet), "knots": ground, "dt": dt,
          "com_start": "contacts", "com_shift": [0.0, 0.0, d[2]], "com_profile": "constant"},
     ]
+
+
+def _biped_walk(gait: Mapping) -> list[dict]:
+    keys = ("steps", "step_length", "step_height", "dt", "step_knots", "support_knots")
+    for key in keys:
+        if key not in gait:
+            raise GaitError(f"a 'biped-walk' gait needs {key}")
+    others = [k for k in gait if k not in (*keys, "kind", "first_step")]
+    if others:
+        raise GaitError(f"{others[0]} is not a key of a 'biped-walk' gait (its keys: kind, "
+                        f"{', '.join(keys)}, first_step)")
+    first = gait.get("first_step", "half")
+    if first not in FIRST_STEPS:
+        raise GaitError(f"first_step must be one of {', '.join(map(repr, FIRST_STEPS))}, "
+                        f"not {first!r}")
+    steps, L = int(gait["steps"]), float(gait["step_length"])
+    dt, n, support = float(gait["dt"]), int(gait["step_knots"]), int(gait["support_knots"])
+    phases = [{"kind": "double", "name": "double support", "knots": support, "dt": dt}]
+    for i in range(steps):
+        foot = ("right", "left")[i % 2]
+        half = first == "half" and (i == 0 or i == steps - 1) and steps > 1
+        phases += [
+            {"kind": "step", "name": f"{foot} step {i + 1}", "swing": foot, "knots": n, "dt": dt,
+             "length": 0.5 * L if half else L, "height": float(gait["step_height"])},
+            {"kind": "impulse", "name": f"{foot} touchdown {i + 1}", "feet": [foot]},
+            {"kind": "double", "name": "double support", "knots": support, "dt": dt},
+        ]
+    return phases

@@ -149,3 +149,24 @@ def test_a_gait_case_can_be_edited_and_extended():
                                           if k != "step_knots"}})
     with pytest.raises(CaseError, match="\\[gait\\].step_height must be"):
         case.set("gait.step_height", -0.1)
+
+
+def test_a_biped_walk_gait_is_its_written_phases():
+    case = load_case(DATA / "tiny-biped.toml")
+    written = {**case.data, "phases": [
+        {"kind": "double", "knots": 2, "dt": 0.03},
+        {"kind": "step", "swing": "right", "knots": 3, "dt": 0.03, "length": 0.025, "height": 0.02},
+        {"kind": "impulse", "feet": ["right"]},
+        {"kind": "double", "knots": 2, "dt": 0.03},
+        {"kind": "step", "swing": "left", "knots": 3, "dt": 0.03, "length": 0.025, "height": 0.02},
+        {"kind": "impulse", "feet": ["left"]},
+        {"kind": "double", "knots": 2, "dt": 0.03}]}
+    gait = {k: v for k, v in case.data.items() if k != "phases"}
+    gait["gait"] = {"kind": "biped-walk", "steps": 2, "step_length": 0.05, "step_height": 0.02,
+                    "dt": 0.03, "step_knots": 3, "support_knots": 2}
+    src = case.source
+    assert fingerprint(parse_case(gait, src).build()) == fingerprint(parse_case(written, src).build())
+    full = parse_case({**gait, "gait": {**gait["gait"], "steps": 3, "first_step": "full"}}, src)
+    assert [p.get("length") for p in full.phases if p["kind"] == "step"] == [0.05] * 3
+    with pytest.raises(CaseError, match="cycles is not a key of a 'biped-walk' gait"):
+        parse_case({**gait, "gait": {**gait["gait"], "cycles": 2}}, src)

@@ -48,7 +48,8 @@ target's ``com_shift = [dx, dy, dz]`` (from the current target, or with ``com_st
 for a phase without contact; ``impulse`` takes ``contacts = [...]`` (any subset; ``land =
 "swing_end"`` lands them at their last swing reference). The biped kinds above are shorthand
 for these. A ``[gait]`` table (:mod:`rh5opt.gaits`: quadruped ``walk``, ``trot``, ``pace``,
-``bound``, ``jump``) expands into phases, before the case's own ``[[phases]]``, which follow.
+``bound``, ``jump``) expands into phases, before the case's own ``[[phases]]``, which follow (``biped-walk``: a
+biped's walk in its own kinds).
 ``[costs]`` also takes the state weights' ω (``state_base_orientation``, ``state_joints``,
 ``state_base_velocity``, ``state_joint_velocity``, ``impulse_joints``; see
 :class:`rh5opt.phases.CostSettings`). ``[sequence] count = n`` solves the phases ``n`` times in a row, each problem starting
@@ -195,6 +196,7 @@ RANGES: dict[str, Range] = {
     "gait.flying_knots": Range(1, 10**6, integer=True),
     "gait.jump_height": Range(0.0, 5.0, "m"),
     "gait.jump_length[]": Range(-10.0, 10.0, "m"),
+    "gait.steps": Range(1, 1000, integer=True),
 }
 
 
