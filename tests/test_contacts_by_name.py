@@ -84,3 +84,14 @@ def test_bad_contact_declarations():
     robot = load_robot(TINY, contacts=[{"frame": "left_sole"}])
     with pytest.raises(ValueError, match="unknown contact 'knee'.*its frames: .*left_sole"):
         robot.contact("knee")
+
+
+def test_info_lists_the_contacts(capsys):
+    from rh5opt.cli import main
+
+    assert main(["info", "anymal"]) == 0
+    out = capsys.readouterr().out
+    assert "contacts    LF_FOOT (point), RF_FOOT (point), LH_FOOT (point), RH_FOOT (point)" in out
+    assert main(["info", "rh5", "--variant", "fixed-arms"]) == 0
+    out = capsys.readouterr().out
+    assert "contacts    left (surface on FL_SupportCenter), right (surface on FR_SupportCenter)" in out

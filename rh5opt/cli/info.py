@@ -1,4 +1,4 @@
-"""``rh5opt info``: a robot's dimensions, joints, limits and soles."""
+"""``rh5opt info``: a robot's dimensions, joints, limits, soles and contacts."""
 
 from __future__ import annotations
 
@@ -33,6 +33,12 @@ def format_robot_info(robot) -> str:
         lines.append(f"foot size   {length:.3f} m x {width:.3f} m (length x width)")
     else:
         lines.append("foot size   unknown (pass --foot-size LENGTH WIDTH)")
+    if robot.contact_frames:
+        lines.append("contacts    " + ", ".join(
+            f"{c.name} ({c.kind}" + (f" on {c.frame}" if c.frame != c.name else "")
+            + (f", mu {c.mu:g}" if c.mu is not None else "") + ")" for c in robot.contact_frames))
+    else:
+        lines.append("contacts    none declared")
     if robot.locked_posture:
         locked = ", ".join(f"{j}={_number(v)}" for j, v in robot.locked_posture.items())
         lines.append(f"locked      {len(robot.locked_posture)} joints: {locked}")
