@@ -448,8 +448,7 @@ def _write_results(run: RunDirectory, case: Case, robot, parts, summary: dict, f
     run.record(solution.save(run.path / "solution.npz"))
     t0 = time.perf_counter()
     if any(c.kind == "point" for c in robot.contact_frames) or not robot.soles:
-        # point contacts: friction, unilaterality and support polygon per contact; the
-        # figures and the 1 kHz file are the biped's (two soles) and are not written
+        # point contacts: friction, unilaterality and support polygon per contact
         from rh5opt.analysis.points import analyze_point_contacts
 
         from rh5opt.analysis import analyze_tracking, compute_kinematics
@@ -463,9 +462,15 @@ def _write_results(run: RunDirectory, case: Case, robot, parts, summary: dict, f
                         "verdict": report.verdict, "tracking": tracking.summary(),
                         "point_contacts": report.to_dict()})
         summary["times_s"]["analysis"] = time.perf_counter() - t0
-        if outputs:
-            summary["outputs"] = ("not written: the figures, report and 1 kHz file need a "
+        if outputs:  # the 1 kHz file (a wrench per contact); the figures are the biped's
+            run.progress["stage"] = "writing the 1 kHz trajectory"
+            from rh5opt.results.trajectory import export_trajectory
+
+            t0 = time.perf_counter()
+            run.record(*export_trajectory(solution, robot, run.path))
+            summary["outputs"] = ("the 1 kHz file only: the figures and analysis.json need a "
                                   "biped's two soles; this robot stands on point contacts")
+            summary["times_s"]["outputs"] = time.perf_counter() - t0
         return
     from rh5opt.analysis import analyze
 

@@ -75,8 +75,8 @@ def test_a_flight_knot_makes_the_motion_dynamic(standing):
 
 
 def test_rh5opt_solve_of_a_short_anymal_trot(tmp_path):
-    """The whole command on a quadruped: solution.npz with a wrench row per foot, the verdict
-    judged per point contact, the figures said to be not written (this short trot's knot
+    """The whole command on a quadruped: solution.npz and the 1 kHz file with a wrench row per
+    foot, the verdict judged per point contact, the figures said to be not written (this short trot's knot
     structures are those of tests/test_quadruped_parity.py, compiled once)."""
     text = shipped_cases()["anymal-trot"].read_text()
     text = text.replace("step_knots = 25", "step_knots = 4").replace("support_knots = 2",
@@ -91,11 +91,18 @@ def test_rh5opt_solve_of_a_short_anymal_trot(tmp_path):
     assert summary["classification"] in (STATICALLY_STABLE, DYNAMICALLY_BALANCED, UNBALANCED)
     assert summary["verdict"].startswith(summary["classification"])
     assert summary["point_contacts"]["contacts"] == ["LF_FOOT", "RF_FOOT", "LH_FOOT", "RH_FOOT"]
-    assert summary["outputs"].startswith("not written")
+    assert summary["outputs"].startswith("the 1 kHz file only")
     with np.load(out / "solution.npz", allow_pickle=False) as data:
         assert data["wrenches"].shape[1:] == (4, 6)
         assert data["contacts"].shape[1] == 4
-    assert not list(Path(out).glob("*.png"))
+        planned = data["wrenches"][1, 0]
+    with np.load(out / "trajectory_1khz.npz", allow_pickle=False) as data:  # forces per foot
+        assert list(data["soles"]) == ["LF_FOOT", "RF_FOOT", "LH_FOOT", "RH_FOOT"]
+        assert data["wrenches"].shape[1:] == (4, 6)
+        k = int(np.argmin(np.abs(data["t"] - 0.01)))  # the solution's knot 1 (dt 0.01 s)
+        np.testing.assert_allclose(data["wrenches"][k, 0, :3], planned[:3], rtol=0, atol=1e-9)
+    assert "LF_fz" in (out / "trajectory_1khz.csv").read_text().splitlines()[0].split(",")
+    assert not list(Path(out).rglob("*.png"))
     # and it runs in MuJoCo under PD (whether this 4-knot-step trot stays up is not asked)
     assert main(["simulate", str(out), "--no-figures", "--quiet", "--hold", "0.1"]) == 0
     sim = json.loads((out / "sim-mujoco" / "sim.json").read_text())
