@@ -462,14 +462,21 @@ def _write_results(run: RunDirectory, case: Case, robot, parts, summary: dict, f
                         "verdict": report.verdict, "tracking": tracking.summary(),
                         "point_contacts": report.to_dict()})
         summary["times_s"]["analysis"] = time.perf_counter() - t0
-        if outputs:  # the 1 kHz file (a wrench per contact); the figures are the biped's
+        if outputs:  # the 1 kHz file (a wrench per contact) and the contact forces' figure
             run.progress["stage"] = "writing the 1 kHz trajectory"
             from rh5opt.results.trajectory import export_trajectory
 
+            from rh5opt.plots.figure_io import save_figure
+            from rh5opt.plots.timeseries import contact_wrench_figure
+            from rh5opt.report import FIGURES_DIR
+
             t0 = time.perf_counter()
             run.record(*export_trajectory(solution, robot, run.path))
-            summary["outputs"] = ("the 1 kHz file only: the figures and analysis.json need a "
-                                  "biped's two soles; this robot stands on point contacts")
+            figure = contact_wrench_figure(solution, list(robot.contact_names), torques=False)
+            run.record(*save_figure(figure, run.path / FIGURES_DIR, "contact_wrenches"))
+            summary["outputs"] = ("the 1 kHz file and the contact forces (a panel per contact) "
+                                  "only: the other figures and analysis.json need a biped's two "
+                                  "soles; this robot stands on point contacts")
             summary["times_s"]["outputs"] = time.perf_counter() - t0
         return
     from rh5opt.analysis import analyze

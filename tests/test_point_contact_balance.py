@@ -91,7 +91,7 @@ def test_rh5opt_solve_of_a_short_anymal_trot(tmp_path):
     assert summary["classification"] in (STATICALLY_STABLE, DYNAMICALLY_BALANCED, UNBALANCED)
     assert summary["verdict"].startswith(summary["classification"])
     assert summary["point_contacts"]["contacts"] == ["LF_FOOT", "RF_FOOT", "LH_FOOT", "RH_FOOT"]
-    assert summary["outputs"].startswith("the 1 kHz file only")
+    assert summary["outputs"].startswith("the 1 kHz file and the contact forces")
     with np.load(out / "solution.npz", allow_pickle=False) as data:
         assert data["wrenches"].shape[1:] == (4, 6)
         assert data["contacts"].shape[1] == 4
@@ -102,7 +102,7 @@ def test_rh5opt_solve_of_a_short_anymal_trot(tmp_path):
         k = int(np.argmin(np.abs(data["t"] - 0.01)))  # the solution's knot 1 (dt 0.01 s)
         np.testing.assert_allclose(data["wrenches"][k, 0, :3], planned[:3], rtol=0, atol=1e-9)
     assert "LF_fz" in (out / "trajectory_1khz.csv").read_text().splitlines()[0].split(",")
-    assert not list(Path(out).rglob("*.png"))
+    assert sorted(p.name for p in Path(out).rglob("*.png")) == ["contact_wrenches.png"]
     # and it runs in MuJoCo under PD (whether this 4-knot-step trot stays up is not asked)
     assert main(["simulate", str(out), "--no-figures", "--quiet", "--hold", "0.1"]) == 0
     sim = json.loads((out / "sim-mujoco" / "sim.json").read_text())

@@ -112,31 +112,36 @@ def task_space_figure(
     return figure
 
 
-def contact_wrench_figure(solution: Solution, soles: Sequence[str]) -> Figure:
-    """Contact forces and torques of each sole over time (impulse knots left out: N·s)."""
+def contact_wrench_figure(solution: Solution, soles: Sequence[str], torques: bool = True) -> Figure:
+    """Contact forces and torques of each sole over time (impulse knots left out: N·s);
+    ``torques=False``: the forces alone (point contacts: one panel per contact)."""
     n = len(soles)
-    figure = new_figure(5.0 * n, 6.5, constrained=False)
-    set_margins(figure, 2, n, left=0.75, right=0.12, bottom=0.5, top=0.55, hgap=0.13, wgap=0.8)
-    axes = figure.subplots(2, n, sharex=True, squeeze=False)
+    rows = 2 if torques else 1
+    figure = new_figure(5.0 * n, 6.5 if torques else 3.6, constrained=False)
+    set_margins(figure, rows, n, left=0.75, right=0.12, bottom=0.5, top=0.55, hgap=0.13, wgap=0.8)
+    axes = figure.subplots(rows, n, sharex=True, squeeze=False)
     forces = ~solution.kind_mask("impulse")
     t = solution.times[forces]
     for i, sole in enumerate(soles):
         wrench = solution.wrenches[forces, i]
         for c, label in enumerate(("$f_x$", "$f_y$", "$f_z$")):
             axes[0, i].plot(t, wrench[:, c], label=label, linewidth=1.2)
-        for c, label in enumerate(("$\\tau_x$", "$\\tau_y$", "$\\tau_z$")):
-            axes[1, i].plot(t, wrench[:, 3 + c], label=label, linewidth=1.2)
+        if torques:
+            for c, label in enumerate(("$\\tau_x$", "$\\tau_y$", "$\\tau_z$")):
+                axes[1, i].plot(t, wrench[:, 3 + c], label=label, linewidth=1.2)
+            axes[1, i].set_ylabel("torque (N·m)")
         axes[0, i].set_title(sole, y=1.0)
         axes[0, i].set_ylabel("force (N)")
-        axes[1, i].set_ylabel("torque (N·m)")
-        axes[1, i].set_xlabel("time (s)")
-        skip_label_placement(axes[0, i].xaxis)
+        axes[rows - 1, i].set_xlabel("time (s)")
+        if torques:
+            skip_label_placement(axes[0, i].xaxis)
         for ax in axes[:, i]:
             shade_phases(ax, solution, soles, label_impacts=ax is axes[0, i])
             ax.grid(True, alpha=0.3)
-        axes[0, i].legend(loc="upper right", fontsize="small")
-        axes[1, i].legend(loc="upper right", fontsize="small")
+        for ax in axes[:, i]:
+            ax.legend(loc="upper right", fontsize="small")
     for ax in axes.ravel():
         place_ylabel(ax)
-    set_title(figure, solution, "contact wrenches at the sole origins (world axes)")
+    set_title(figure, solution, "contact wrenches at the sole origins (world axes)" if torques
+              else "contact forces at the contact points (world axes)")
     return figure
