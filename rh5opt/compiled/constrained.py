@@ -9,9 +9,12 @@ impulse and terminal knots) by its augmented-Lagrangian term
 
 ``ConstrainedProblem`` is the :class:`~rh5opt.compiled.problem.CompiledProblem` of that
 problem (the solvers' ``KnotProblem``, native like any compiled problem) plus what the outer loop needs: the constraint blocks, their
-values ``c(x, u) ≤ 0`` along a trajectory (one compiled, batched function per knot
-structure, evaluated at the contact forces the knots compute), and the setter of shifts
-and penalties.
+values ``c(x, u) ≤ 0`` along a trajectory (one compiled function of one knot per knot
+structure, ``c(x, u, p, forces)`` over the knot's whole parameter vector, mapped over the
+structure's knots; evaluated at the contact forces the knots compute), and the setter of
+shifts and penalties. :meth:`ConstrainedProblem.native_constraints` hands the same compiled
+functions and the parameter slots of the shifts and penalties to the C outer loop
+(``csrc/outer.c``), so that both loops evaluate the same code.
 """
 
 from __future__ import annotations
@@ -58,9 +61,9 @@ def constraint_terms(structure: KnotModel) -> list[Cost]:
     return [c for c in structure.costs if isinstance(c.residual, AugmentedLagrangianResidual)]
 
 
-def _constraint_function(structure: KnotModel) -> tuple[ca.Function, np.ndarray]:
-    """``c(x, u, p_c, λ)`` of all constraint terms of a structure, stacked, and the indices
-    of ``p_c`` in the knot's parameter vector.
+def _constraint_function(structure: KnotModel) -> ca.Function:
+    """``c(x, u, p, λ)`` of all constraint terms of a structure, stacked in term order, with
+    ``p`` the knot's whole parameter vector.
 
     ``λ`` are the contact forces (impulses) the knot computes. A constraint on the
     acceleration is rejected: the outer loop evaluates constraints at the knots' forces.
@@ -82,18 +85,20 @@ def _constraint_function(structure: KnotModel) -> tuple[ca.Function, np.ndarray]
     for name in ctx.params.slots:
         start, n = layout.slots[name]
         index += range(start, start + n)
-    f = ca.Function(f"{structure.kind}_constraints", [ctx.x, ctx.u, ctx.p, lam], [ca.densify(c)],
-                    ["x", "u", "p", "forces"], ["c"], {"cse": True})
-    return f, np.array(index, dtype=int)
+    p = ca.SX.sym("p", layout.size)
+    c = ca.substitute(c, ctx.p, p[index] if index else ca.SX(0, 1))
+    return ca.Function(f"{structure.kind}_constraints", [ctx.x, ctx.u, p, lam],
+                       [ca.densify(c)], ["x", "u", "p", "forces"], ["c"], {"cse": True})
 
 
 @dataclasses.dataclass
 class _ConstraintGroup:
     structure: KnotModel
     knots: np.ndarray              # knot indices of the structure that carry constraints
-    param_index: np.ndarray        # p_c within the knot's parameter vector
-    function: CompiledFunction     # batched over the group's knots
+    one: ca.Function               # the compiled function of one knot (what C calls)
+    function: CompiledFunction     # it, mapped over the group's knots
     blocks: list[list[int]]        # per knot of the group: its block indices, in row order
+    terms: list[tuple[int, int, int, float]]  # per term: rows, shift slot, rho slot, rho0
 
 
 class ConstrainedProblem(CompiledProblem):
@@ -118,8 +123,10 @@ class ConstrainedProblem(CompiledProblem):
         for ids in by_structure.values():
             s = knots[ids[0]].structure
             layout = s.param_layout.slots
-            f, index = _constraint_function(s)
-            symbolic.append(f.map(len(ids), "serial"))
+            symbolic.append(_constraint_function(s))
+            terms = [(layout[cost.name + ".shift"][1], layout[cost.name + ".shift"][0],
+                      layout[cost.name + ".rho"][0], float(cost.residual.rho))
+                     for cost in constraint_terms(s)]
             per_knot = []
             for i in ids:
                 blocks = []
@@ -132,11 +139,12 @@ class ConstrainedProblem(CompiledProblem):
                         rho=cost.residual.rho, kind=s.kind))
                     self._slots.append((i, slice(start, start + n), slice(rho_start, rho_start + n)))
                 per_knot.append(blocks)
-            plans.append((s, np.array(ids), index, per_knot))
+            plans.append((s, np.array(ids), per_knot, terms))
         compiled = compile_functions(symbolic, flags=knot_flags(), verbose=verbose) if symbolic else []
         self._constraint_groups = [
-            _ConstraintGroup(s, ids, index, CompiledFunction(fn, batch=len(ids)), per_knot)
-            for (s, ids, index, per_knot), fn in zip(plans, compiled)]
+            _ConstraintGroup(s, ids, fn, CompiledFunction(fn.map(len(ids), "serial"), batch=len(ids)),
+                             per_knot, terms)
+            for (s, ids, per_knot, terms), fn in zip(plans, compiled)]
 
     # -- the outer loop's protocol -------------------------------------------------------
     def constraint_values(self, xs: Sequence[np.ndarray], us: Sequence[np.ndarray]) -> list[np.ndarray]:
@@ -147,7 +155,7 @@ class ConstrainedProblem(CompiledProblem):
             X = np.array([xs[i] for i in g.knots])
             U = np.array([us[i] if i < self.T else np.zeros(0) for i in g.knots]).reshape(
                 len(g.knots), g.structure.nu)
-            P = np.array([self.knot_parameters(int(i))[g.param_index] for i in g.knots]).reshape(
+            P = np.array([self.knot_parameters(int(i)) for i in g.knots]).reshape(
                 len(g.knots), -1)
             L = np.array([values["forces"][i] for i in g.knots]).reshape(len(g.knots), -1)
             (C,) = g.function(X, U, P, L)
@@ -172,3 +180,15 @@ class ConstrainedProblem(CompiledProblem):
             p[r_slot] = r
         for k, p in params.items():
             self.set_knot_parameters(k, p)
+
+    def native_constraints(self):
+        """The C outer loop's view of the constraints
+        (:class:`~rh5opt.runtime.outer_solve.NativeConstraints`: per structure of
+        :meth:`native`, its compiled constraint function and the parameter slots of its
+        terms' shifts and penalties; the constrained knots in block order), or None where the
+        native view is unavailable (the reason as a warning, once)."""
+        if self.native() is None:
+            return None
+        from rh5opt.compiled.native import bind_constraints
+
+        return bind_constraints(self, self._constraint_groups)

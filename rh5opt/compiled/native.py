@@ -3,7 +3,8 @@
 Everything that hands rh5opt's compiled knots to the C runtime goes through here: the
 whole solve of a :class:`~rh5opt.compiled.problem.CompiledProblem` (:func:`bind_problem`),
 a receding horizon's window of it (:func:`bind_window`, the same structures plus the
-window's terminal), and the line-search rollout (:func:`bind_rollout`). The exported C
+window's terminal), the line-search rollout (:func:`bind_rollout`) and the hard
+constraints of the C outer loop (:func:`bind_constraints`). The exported C
 program (:mod:`rh5opt.export.c_solver`) reads the same
 :class:`~rh5opt.compiled.description.ProblemDescription` and the same
 :func:`manifold_functions`, generating C source where this module resolves symbols.
@@ -28,6 +29,7 @@ from rh5opt.codegen.build import CodegenWarning
 from rh5opt.knots import KnotFunctions
 from rh5opt.runtime.library import NativeUnavailable, warn_once
 from rh5opt.runtime.rollout import CasadiSymbol, KnotBinding, NativeRollout
+from rh5opt.runtime.outer_solve import ConstraintSet, NativeConstraints
 from rh5opt.runtime.whole_solve import NativeProblem, StructureBinding
 
 #: The manifold functions are tiny (a few hundred operations): -O2 costs nothing.
@@ -182,3 +184,41 @@ def _bind_rollout(cp) -> NativeRollout:
     # the parameter rows must outlive the rollout
     return NativeRollout(cp.x0, cp.ndx, cp.nus, bindings, integrate, difference,
                          keep_alive=params_keep)
+
+
+# ------------------------------------------------------------------ hard constraints
+def bind_constraints(cp, groups) -> NativeConstraints | None:
+    """The :class:`~rh5opt.runtime.outer_solve.NativeConstraints` of a
+    :class:`~rh5opt.compiled.constrained.ConstrainedProblem` ``cp`` (its constraint
+    ``groups``: per knot structure the compiled function of one knot and its terms), or
+    None (the reason as a warning, once)."""
+    try:
+        return _bind_constraints(cp, groups)
+    except NativeUnavailable as exc:
+        _unavailable("outer-loop", exc, "the C outer loop of hard constraints",
+                     "the augmented-Lagrangian loop runs in Python around the C inner solves")
+        return None
+
+
+def _bind_constraints(cp, groups) -> NativeConstraints:
+    index_of = {id(g.structure): i for i, g in enumerate(cp.groups)}
+    sets: list[ConstraintSet | None] = [None] * len(cp.groups)
+    for g in groups:
+        i = index_of[id(g.structure)]
+        s = g.structure
+        f = g.one
+        nu = s.nu if s.kind == "running" else 0
+        nc = cp.groups[i].functions.nc
+        sizes = [f.sparsity_in(j).nnz() for j in range(4)]
+        if sizes != [cp.nx, nu, s.param_layout.size, nc]:
+            raise NativeUnavailable(f"{f.name()!r} has inputs of sizes {sizes}, expected "
+                                    f"{[cp.nx, nu, s.param_layout.size, nc]}")
+        rows = [t[0] for t in g.terms]
+        if f.sparsity_out(0).nnz() != sum(rows):
+            raise NativeUnavailable(f"{f.name()!r} has {f.sparsity_out(0).nnz()} rows, its "
+                                    f"terms {sum(rows)}")
+        sets[i] = ConstraintSet(function=dense_symbol(f), rows=rows,
+                                shift_at=[t[1] for t in g.terms], rho_at=[t[2] for t in g.terms],
+                                rho0=[t[3] for t in g.terms])
+    knots = list(dict.fromkeys(b.knot for b in cp.constraint_blocks))
+    return NativeConstraints(sets=sets, knots=knots)

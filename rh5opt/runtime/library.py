@@ -66,7 +66,7 @@ LIBRARY_NAME = "rh5opt_runtime"
 ABI_VERSION = 5
 
 #: The runtime's C files, in link order, and its header (all package data in csrc/).
-SOURCES: tuple[str, ...] = ("assembly.c", "backward.c", "rollout.c", "solver.c")
+SOURCES: tuple[str, ...] = ("assembly.c", "backward.c", "rollout.c", "solver.c", "outer.c")
 HEADER = "rh5_runtime.h"
 
 #: Flags tried in turn until one set compiles (see the module docstring).
@@ -394,3 +394,26 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.rh5_solver_forces.argtypes = [p, i]
     lib.rh5_settings_default.restype = None
     lib.rh5_settings_default.argtypes = [p]
+    lib.rh5_solver_params.restype = p
+    lib.rh5_solver_params.argtypes = [p, i]
+    lib.rh5_solver_set_stop.restype = i
+    lib.rh5_solver_set_stop.argtypes = [p, d]
+    lib.rh5_solver_clear_policy.restype = None
+    lib.rh5_solver_clear_policy.argtypes = [p]
+    # outer.c (the structures are declared in rh5opt.runtime.outer_solve)
+    lib.rh5_outer_settings_default.restype = None
+    lib.rh5_outer_settings_default.argtypes = [p]
+    lib.rh5_outer_rows.restype = i64
+    lib.rh5_outer_rows.argtypes = [p, p, p]
+    lib.rh5_outer_workspace_size.restype = i64
+    lib.rh5_outer_workspace_size.argtypes = [p, p]
+    lib.rh5_outer_init.restype = i
+    lib.rh5_outer_init.argtypes = [p, i64, p, p, p, p]
+    lib.rh5_outer_solve.restype = i
+    lib.rh5_outer_solve.argtypes = [p, p, p, i, i, d]
+    lib.rh5_outer_result_get.restype = None
+    lib.rh5_outer_result_get.argtypes = [p, p]
+    for name in ("rh5_outer_log", "rh5_outer_inner_log", "rh5_outer_constraints",
+                 "rh5_outer_multipliers", "rh5_outer_penalties"):
+        getattr(lib, name).restype = p
+        getattr(lib, name).argtypes = [p]

@@ -43,6 +43,10 @@ class _Function(ctypes.Structure):
         return cls(symbol.address, symbol.sz_arg, symbol.sz_res, symbol.sz_iw, symbol.sz_w)
 
 
+#: ``rh5_function`` (for the other bindings of the runtime's structures).
+CFunction = _Function
+
+
 class _Structure(ctypes.Structure):
     _fields_ = [("calc", _Function), ("diff", _Function), ("kind", ctypes.c_int),
                 ("nv", ctypes.c_int), ("nc", ctypes.c_int), ("nu", ctypes.c_int),
@@ -228,8 +232,35 @@ class NativeSolver:
         self._handle = handle.value
         self._params = params
         self._keep = keep
+        self._c_problem = cp
         self.log_capacity = int(log_capacity)
         self.workspace_bytes = int(size)
+
+    # ------------------------------------------------- for the other bindings (outer loop)
+    @property
+    def handle(self) -> int:
+        """The ``rh5_solver *`` (valid until the next re-initialization)."""
+        return self._handle
+
+    @property
+    def c_problem(self) -> ctypes.Structure:
+        """The ``rh5_problem`` the solver was initialized with (kept alive by it)."""
+        return self._c_problem
+
+    def reserve(self, log_capacity: int) -> None:
+        """Re-initialize for a log of at least ``log_capacity`` iterations if it is shorter."""
+        if self.log_capacity < log_capacity:
+            self._build(log_capacity)
+
+    def last_result(self) -> _Result:
+        """``rh5_result`` of the last solve."""
+        res = _Result()
+        self.lib.rh5_solver_result(self._handle, ctypes.byref(res))
+        return res
+
+    def read(self, getter, size: int) -> np.ndarray:
+        """A copy of the ``size`` doubles ``getter(handle)`` points at."""
+        return self._array(getter, size)
 
     # ------------------------------------------------------------------ solve
     def solve(self, xs: Sequence[np.ndarray], us: Sequence[np.ndarray], *, is_feasible: bool,

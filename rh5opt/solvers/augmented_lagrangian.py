@@ -233,7 +233,17 @@ class AugmentedLagrangian:
             while its row's penalty was pushed (module docstring; defaults ½ and 3).
         max_outer: the largest number of outer iterations.
         callbacks: receive every inner :class:`IterationRecord`;
-            ``outer_callbacks`` every :class:`OuterRecord`.
+            ``outer_callbacks`` every :class:`OuterRecord` (with the C loop: after its one
+            call, in the order of this loop).
+        implementation: None (the default): the whole loop in one C call
+            (``rh5_outer_solve``, csrc/outer.c; :mod:`rh5opt.solvers.native_outer`) where
+            it can run — box-FDDP/FDDP settings as the C solver has them, no extra
+            ``inner_settings``, the ``"first-order"`` schedule, a problem offering
+            ``native_constraints()`` — else this Python loop; ``"c"``: C or
+            NativeUnavailable; ``"python"``: this loop (the reference: the C loop takes
+            its iterates bit for bit, tests/test_outer_native.py). An inner solve the C
+            assembly cannot factor makes the C attempt give way to this loop, which
+            redoes such a solve in Python.
     """
 
     def __init__(self, problem: ConstrainedKnotProblem, *, inner: type | SolverSettings = SolverSettings(),
@@ -243,7 +253,8 @@ class AugmentedLagrangian:
                  stall_ratio: float = 0.5, stall_outer: int = 3, max_outer: int = 40,
                  schedule: str = "first-order", rho_stall: float = 0.25,
                  callbacks: Sequence[Callable[[IterationRecord], None]] = (),
-                 outer_callbacks: Sequence[OuterCallback] = ()) -> None:
+                 outer_callbacks: Sequence[OuterCallback] = (),
+                 implementation: str | None = None) -> None:
         for name in ("constraint_blocks", "constraint_values", "set_constraint_parameters"):
             if not hasattr(problem, name):
                 raise ValueError(f"problem {type(problem).__name__} lacks {name} (see "
@@ -286,6 +297,33 @@ class AugmentedLagrangian:
         self.callbacks = list(callbacks)
         self.outer_callbacks = list(outer_callbacks)
         self.blocks = list(problem.constraint_blocks)
+        if implementation not in (None, "c", "python"):
+            from rh5opt.util.errors import unknown_name_error
+
+            raise unknown_name_error("outer-loop implementation", implementation,
+                                     ("c", "python"))
+        self.implementation = implementation
+        self._native = None     # the C outer loop (NativeOuterSolver), built at the first solve
+        self._constraints = None
+        if implementation == "c":
+            self._native_view()
+
+    def _native_view(self):
+        """The problem's native constraints if this loop runs in C (see ``implementation``),
+        else None (NativeUnavailable with the reason for ``implementation="c"``)."""
+        if self.implementation == "python":
+            return None
+        if self._constraints is None:
+            from rh5opt.runtime.library import NativeUnavailable
+            from rh5opt.solvers.native_outer import native_outer
+
+            view = native_outer(self)
+            if isinstance(view, str):
+                if self.implementation == "c":
+                    raise NativeUnavailable(f"the C outer loop cannot run: {view}")
+                view = False
+            self._constraints = view
+        return self._constraints or None
 
     # ------------------------------------------------------------------ helpers
     def _inner_solver(self, th_stop: float):
@@ -318,6 +356,17 @@ class AugmentedLagrangian:
               is_feasible: bool = False, init_reg: float | None = None) -> ConstrainedSolveResult:
         """Solve from a guess (as the inner solver's ``solve``); ``max_iter`` bounds the
         inner iterations of all outer iterations together."""
+        constraints = self._native_view()
+        if constraints is not None and max_iter >= 1:
+            from rh5opt.solvers.ddp import initial_guess
+            from rh5opt.solvers.native_outer import make_outer_solver, solve_native
+
+            if self._native is None or self._native.problem is not self.problem.native():
+                self._native = make_outer_solver(self, constraints, max_iter)
+            xs0, us0 = initial_guess(self.problem, xs_init, us_init)
+            result = solve_native(self, self._native, xs0, us0, max_iter, is_feasible, init_reg)
+            if result is not None:
+                return result
         t_start = perf_counter()
         p = self.problem
         shifts = [np.zeros(b.size) for b in self.blocks]

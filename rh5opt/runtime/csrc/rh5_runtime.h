@@ -9,7 +9,9 @@
  *   backward.c  the DDP / FDDP / box-FDDP backward pass with the box QP
  *               (rh5opt/solvers/ddp.py, fddp.py, box_qp.py are the reference);
  *   rollout.c   the line-search trial (DDP._forward_pass is the reference);
- *   solver.c    the whole box-FDDP solve (rh5opt.solvers.BoxFDDP is the reference).
+ *   solver.c    the whole box-FDDP solve (rh5opt.solvers.BoxFDDP is the reference);
+ *   outer.c     the augmented-Lagrangian outer loop of hard constraints around it
+ *               (rh5opt.solvers.AugmentedLagrangian, first-order schedule, is the reference).
  *
  * Nothing here allocates or keeps global mutable state: every buffer is the caller's.
  * Never compile with -ffast-math (the failure tests rely on IEEE NaN semantics).
@@ -211,6 +213,110 @@ const double *rh5_solver_Vx(const rh5_solver *s);
 const double *rh5_solver_Vxx(const rh5_solver *s);
 const double *rh5_solver_K(const rh5_solver *s);
 const double *rh5_solver_k(const rh5_solver *s);
+/* For an outer loop (outer.c): knot t's parameter vector as the solver holds it; the stopping
+   tolerance of the next solves; K and k set to zero, as in a freshly initialized solver (the
+   box QP starts from the previous k, so a reused solver would otherwise not take the
+   iterates of a new one). */
+const double *rh5_solver_params(const rh5_solver *s, int knot);
+int rh5_solver_set_stop(rh5_solver *s, double th_stop);
+void rh5_solver_clear_policy(rh5_solver *s);
+
+/* ---- outer.c: hard inequality constraints c(x, u) <= 0 by the augmented-Lagrangian outer
+ * loop of rh5opt.solvers.augmented_lagrangian (its docstring states the algorithm; this is
+ * its default "first-order" schedule, step for step, on the solver above: every inner solve
+ * warm-started from the previous one, at its last regularization).
+ *
+ * Each constraint term of a knot is a shifted penalty 0.5 scale sum rho_i max(c_i + s_i, 0)^2
+ * inside the knot's cost, whose shifts s and penalties rho are entries of the knot's
+ * parameter vector; the loop sets them between inner solves. Blocks (one term at one knot)
+ * are ordered by the knots of rh5_outer_problem.knots, then by the terms of the structure;
+ * rows by block, then by row: every per-row array below is in that order. scale is dt on
+ * running knots, 1 elsewhere. Caller-owned memory (rh5_outer_workspace_size bytes), nothing
+ * allocated, no global state. */
+
+/* The constraint terms of one knot structure: c(x, u, p, forces) -> c (every term's rows,
+   stacked in term order, dense), forces the knot's contact forces as calc computes them. */
+typedef struct {
+    rh5_function fn;      /* fn.fn NULL: the structure has no constraint term */
+    int n_terms;
+    const int *rows;      /* [n_terms] rows per term */
+    const int *shift_at;  /* [n_terms] offset of the term's shifts in the parameter vector */
+    const int *rho_at;    /* [n_terms] offset of its penalties */
+    const double *rho0;   /* [n_terms] initial penalty (the barrier weight) */
+} rh5_constraints;
+
+typedef struct {
+    double th_viol;         /* primal tolerance: max pi */
+    double th_stop;         /* the inner solver's final tolerance */
+    double th_stop_initial; /* the first inner solve's (then * stop_factor, down to th_stop) */
+    double stop_factor, rho_factor, rho_max, rho_stall, stall_ratio;
+    int stall_outer, max_outer;
+} rh5_outer_settings;
+
+/* AugmentedLagrangian's defaults (th_stop 5e-5, th_stop_initial 1e-3). */
+void rh5_outer_settings_default(rh5_outer_settings *settings);
+
+typedef struct {
+    const rh5_constraints *sets; /* [n_structures of the rh5_problem] */
+    int n_knots;
+    const int *knots;            /* [n_knots] the knots with constraint terms, in block order */
+    int log_capacity;            /* inner iterations recorded over all outer iterations */
+    rh5_outer_settings settings;
+} rh5_outer_problem;
+
+enum { RH5_UPDATE_NONE = 0, RH5_UPDATE_MULTIPLIERS = 1, RH5_UPDATE_PENALTIES = 2,
+       RH5_UPDATE_POLISH = 3 };
+
+/* One outer iteration (rh5opt's OuterRecord): the inner solve and the update after it. */
+typedef struct {
+    double inner_tolerance, stop, cost, objective, max_violation, primal_residual, rho_max;
+    double time;          /* seconds (CLOCK_MONOTONIC; 0 with RH5_NO_CLOCK) */
+    int inner_iterations, inner_status, rho_increased, update;
+} rh5_outer_iteration;
+
+enum {
+    RH5_OUTER_CONVERGED = 0,
+    RH5_OUTER_MAX_ITER = 1,     /* the inner iteration budget (max_iter) was spent */
+    RH5_OUTER_NAN = 3,          /* an inner solve met non-finite values */
+    RH5_OUTER_INNER_FAILED = 6, /* an inner solve ended with RH5_SOLVER_ASSEMBLY/FUNCTION */
+    RH5_OUTER_INFEASIBLE = 7,   /* with evidence: see rh5_outer_result */
+    RH5_OUTER_STOPPED = 8,      /* the inner solver broke down (reg_max) below the cap */
+    RH5_OUTER_MAX_OUTER = 9     /* max_outer outer iterations without convergence */
+};
+
+typedef struct {
+    int status, outer_iterations, iterations; /* iterations: inner, in all */
+    int inner_status;        /* the last inner solve's RH5_SOLVER_* */
+    double cost;             /* objective + the penalty terms at the initial penalties */
+    double objective, max_violation, primal_residual;
+    /* RH5_OUTER_INFEASIBLE: the worst row (block, its row), the primal residual stall_outer
+       outer iterations before and now, the row's penalty then and now */
+    int worst_block, worst_row;
+    double residual_before, residual_now, rho_then, rho_now;
+} rh5_outer_result;
+
+typedef struct rh5_outer rh5_outer;
+
+/* The number of blocks and rows of (p, o); -1 for an invalid description. */
+int64_t rh5_outer_rows(const rh5_problem *p, const rh5_outer_problem *o, int64_t *blocks);
+int64_t rh5_outer_workspace_size(const rh5_problem *p, const rh5_outer_problem *o);
+/* The outer loop over `solver` (initialized for p, log_capacity >= o->log_capacity); both
+   descriptions must outlive it. 0 or RH5_SOLVER_EPROBLEM / EWORKSPACE. */
+int rh5_outer_init(void *mem, int64_t bytes, const rh5_problem *p, const rh5_outer_problem *o,
+                   rh5_solver *solver, rh5_outer **outer);
+/* One hard solve from (xs, us) (as rh5_solver_warm_start; NULL: x0 / zero controls),
+   max_iter inner iterations in all, init_reg < 0: reg_min. Returns the status; the
+   trajectory is the solver's (rh5_solver_xs, rh5_solver_us). */
+int rh5_outer_solve(rh5_outer *o, const double *xs, const double *us, int is_feasible,
+                    int max_iter, double init_reg);
+void rh5_outer_result_get(const rh5_outer *o, rh5_outer_result *out);
+const rh5_outer_iteration *rh5_outer_log(const rh5_outer *o);  /* [outer_iterations] */
+const rh5_iteration *rh5_outer_inner_log(const rh5_outer *o);  /* [iterations] */
+/* Per row at the end: c at the returned trajectory, the multipliers lambda+ of the shifted
+   terms (the constraint's own is scale lambda+) and the penalties. */
+const double *rh5_outer_constraints(const rh5_outer *o);
+const double *rh5_outer_multipliers(const rh5_outer *o);
+const double *rh5_outer_penalties(const rh5_outer *o);
 
 #ifdef __cplusplus
 }

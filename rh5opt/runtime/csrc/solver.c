@@ -850,3 +850,27 @@ const double *rh5_solver_forces(const rh5_solver *s, int t)
     const rh5_structure *S = s->problem.structures + s->problem.structure_of[t];
     return s->vals + s->val_offset[t] + rh5_knot_forces_offset(S, s->nx);
 }
+
+/* ------------------------------------------------------------------ for outer loops */
+
+const double *rh5_solver_params(const rh5_solver *s, int t)
+{
+    if (t < 0 || t > s->T)
+        return NULL;
+    return (const double *)s->param_p[t];
+}
+
+int rh5_solver_set_stop(rh5_solver *s, double th_stop)
+{
+    if (!(th_stop >= 0.0) || !isfinite(th_stop))
+        return RH5_SOLVER_EINPUT;
+    s->settings.th_stop = th_stop;
+    return 0;
+}
+
+void rh5_solver_clear_policy(rh5_solver *s)
+{
+    const int64_t nu1 = s->nu_total > 0 ? s->nu_total : 1;
+    memset(s->K, 0, sizeof(double) * (size_t)(nu1 * s->ndx));
+    memset(s->k, 0, sizeof(double) * (size_t)nu1);
+}
