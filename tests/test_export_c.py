@@ -4,8 +4,9 @@ reference solve and reaches its cost to 1e-9 relative and its states to 1e-9 (or
 ``BoxFDDP`` (the Python reference): its backward pass, box QP, line search and rollout are numpy,
 over the knots' compiled derivatives, whose assembly tests/test_derivatives_native.py checks
 against numpy; the default backend would be the very C solver the export is made of),
-and two instances in two threads give what each gives alone. Unsupported features are
-refused by name.
+and two instances in two threads give what each gives alone. A hard case's program (the C
+outer loop) reaches the Python outer loop's optimum: same status, outer and inner
+iterations, cost to 1e-9 relative. Unsupported features are refused by name.
 
 The compiler is rh5opt's own (:func:`rh5opt.codegen.compiler.find_compiler`: ``$CC``, else
 cc/gcc/clang on PATH), passed to make as ``CC``; the tests skip only where it finds none
@@ -146,10 +147,6 @@ int main(void) {
 
 
 def test_unsupported_features_are_refused_by_name(tmp_path, monkeypatch):
-    hard = tmp_path / "hard.toml"
-    hard.write_text(TINY.read_text().replace("[solver]\n", "[solver]\nhard = true\n"))
-    with pytest.raises(ExportError, match="hard constraints"):
-        export_c(hard, tmp_path / "out")
     original = Case.build
 
     def with_rk4(self, *args, **kwargs):
@@ -187,20 +184,63 @@ def test_bench_times_the_exported_solver_beside_rh5opt_and_crocoddyl(exported, c
     assert "not benchmarked here" in capsys.readouterr().err
 
 
-def test_a_hard_constrained_case_is_exported_penalized_only_when_asked(tmp_path):
-    """The shipped cases default to hard constraints, which the C solver does not have:
-    exporting one says so and names the flag; with it, the penalized problem is written."""
+def _hard_tiny(tmp_path: Path) -> Path:
     hard = tmp_path / "hard.toml"
     urdf = str(TINY.parent / "tiny_biped.urdf")
     hard.write_text(TINY.read_text().replace("[solver]\n", "[solver]\nhard = true\n")
                     .replace('"tiny_biped.urdf"', repr(urdf).replace("'", '"')))
-    with pytest.raises(ExportError, match="--no-hard-constraints"):
-        export_c(hard, tmp_path / "refused")
-    assert not (tmp_path / "refused").exists()
-    with pytest.raises(ExportError, match="not in the C solver"):
-        export_c(TINY, tmp_path / "asked", hard_constraints=True)
+    return hard
+
+
+def test_a_hard_constrained_case_is_exported_penalized_only_when_asked(tmp_path):
+    """The shipped cases default to hard constraints: exporting one writes the C outer loop
+    (its constraint functions, the outer problem, the hard main); --no-hard-constraints
+    writes the penalized problem, the very files of the case without ``hard``."""
+    hard = _hard_tiny(tmp_path)
+    info = export_c(hard, tmp_path / "hard")
+    assert any(name.endswith("_constraints.c") for name in info.files)
+    assert "rh5opt_hard_solve" in (tmp_path / "hard" / "main.c").read_text()
+    asked = export_c(TINY, tmp_path / "asked", hard_constraints=True)
+    assert sorted(asked.files) == sorted(info.files)
     info = export_c(hard, tmp_path / "penalized", hard_constraints=False)
     plain = export_c(TINY, tmp_path / "plain")
     assert info.knots == plain.knots and sorted(info.files) == sorted(plain.files)
     for name in info.files:
         assert (tmp_path / "penalized" / name).read_bytes() == (tmp_path / "plain" / name).read_bytes(), name
+
+
+def test_the_exported_hard_program_reaches_the_python_hard_optimum(tmp_path):
+    """``rh5opt export-c CASE`` of a hard case exports what ``rh5opt solve`` solves: the
+    program's result is the Python outer loop's (``implementation="python"``: the
+    reference): the same status, outer and inner iterations, cost to 1e-9 relative
+    (measured equal), states to 1e-9, the same maximal violation to 1e-12."""
+    from rh5opt.compiled.constrained import ConstrainedProblem
+    from rh5opt.solvers.augmented_lagrangian import AugmentedLagrangian
+
+    hard = _hard_tiny(tmp_path)
+    out = tmp_path / "c"
+    assert main(["export-c", str(hard), "--out", str(out), "--max-iter", "200"]) == 0
+    done = subprocess.run([_make(), "-j2", "-C", str(out), f"CC={shlex.join(COMPILER.command)}",
+                           "solve"], env=BARE, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-3000:]
+    run = subprocess.run(["./solve"], cwd=out, capture_output=True, text=True, env=BARE)
+    assert run.returncode == 0, run.stdout + run.stderr
+    line = _last_line(run.stdout)
+    assert set(line) == {"iterations", "cost", "solve_time_s", "status", "outer", "max_violation"}
+
+    case = load_case(hard)
+    problem = case.build()
+    evaluator = ConstrainedProblem(problem, verbose=False)
+    xs = [problem.x0.copy() for _ in range(problem.T + 1)]
+    al = AugmentedLagrangian(evaluator, inner=case.solver.settings(), th_stop=case.solver.th_stop,
+                             th_viol=case.solver.constraint_tolerance, implementation="python")
+    ref = al.solve(xs, problem.quasi_static_controls(xs), max_iter=200,
+                   init_reg=case.solver.init_reg)
+    assert line["status"] == ref.status == "converged"
+    assert (int(line["outer"]), int(line["iterations"])) == (len(ref.outer), ref.iterations)
+    assert abs(float(line["cost"]) - ref.cost) <= COST_RTOL * abs(ref.cost)
+    assert float(line["max_violation"]) == pytest.approx(ref.max_violation, rel=1e-12)
+    rows = (out / "solution.csv").read_text().strip().splitlines()[1:]
+    nx = ref.xs[0].size
+    states = np.array([[float(v) for v in row.split(",")[2:2 + nx]] for row in rows])
+    assert np.abs(states - np.array(ref.xs)).max() <= STATE_ATOL

@@ -16,8 +16,9 @@ def _add_export_c_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the program's default iteration limit (default: the case's); with --mpc: "
                              "box-FDDP iterations per update (default 1)")
     parser.add_argument("--hard-constraints", action=argparse.BooleanOptionalAction, default=None,
-                        help="--no-hard-constraints exports the penalized problem of a case "
-                             "with [solver] hard = true (the C solver has no hard constraints)")
+                        help="the constraint terms as hard constraints, solved by the C "
+                             "outer loop (default: the case's [solver] hard, true for every "
+                             "shipped case); --no-hard-constraints exports the penalized problem")
     parser.add_argument("--mpc", action="store_true",
                         help="write the MPC as a C library instead (librh5_mpc.a/.so, rh5_mpc.h, "
                              "mpc_replay; make check): the plan is solved here and embedded")

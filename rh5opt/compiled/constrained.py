@@ -61,7 +61,7 @@ def constraint_terms(structure: KnotModel) -> list[Cost]:
     return [c for c in structure.costs if isinstance(c.residual, AugmentedLagrangianResidual)]
 
 
-def _constraint_function(structure: KnotModel) -> ca.Function:
+def constraint_function(structure: KnotModel) -> ca.Function:
     """``c(x, u, p, λ)`` of all constraint terms of a structure, stacked in term order, with
     ``p`` the knot's whole parameter vector.
 
@@ -91,6 +91,26 @@ def _constraint_function(structure: KnotModel) -> ca.Function:
                        [ca.densify(c)], ["x", "u", "p", "forces"], ["c"], {"cse": True})
 
 
+def constrained_knots(problem: Problem) -> list[list[int]]:
+    """The knots of an augmented problem that carry constraint terms, per knot structure
+    (structures in the order of their first knot, knots in order): the order of the outer
+    loop's blocks (then by term), which the C loop and its export follow too."""
+    by_structure: dict[int, list[int]] = {}
+    for i, k in enumerate(problem.all_knots):
+        if constraint_terms(k.structure):
+            by_structure.setdefault(id(k.structure), []).append(i)
+    return list(by_structure.values())
+
+
+def term_slots(structure: KnotModel) -> list[tuple[int, int, int, float]]:
+    """Per constraint term of a structure, in order: its rows, the offsets of its shifts
+    and of its penalties in the knot's parameter vector, its initial penalty."""
+    layout = structure.param_layout.slots
+    return [(layout[cost.name + ".shift"][1], layout[cost.name + ".shift"][0],
+             layout[cost.name + ".rho"][0], float(cost.residual.rho))
+            for cost in constraint_terms(structure)]
+
+
 @dataclasses.dataclass
 class _ConstraintGroup:
     structure: KnotModel
@@ -115,18 +135,12 @@ class ConstrainedProblem(CompiledProblem):
         knots = self.problem.all_knots
         self.constraint_blocks: list[ConstraintBlock] = []
         self._slots: list[tuple[int, slice, slice]] = []   # per block: knot, shift, rho
-        by_structure: dict[int, list[int]] = {}
-        for i, k in enumerate(knots):
-            if constraint_terms(k.structure):
-                by_structure.setdefault(id(k.structure), []).append(i)
         symbolic, plans = [], []
-        for ids in by_structure.values():
+        for ids in constrained_knots(self.problem):
             s = knots[ids[0]].structure
             layout = s.param_layout.slots
-            symbolic.append(_constraint_function(s))
-            terms = [(layout[cost.name + ".shift"][1], layout[cost.name + ".shift"][0],
-                      layout[cost.name + ".rho"][0], float(cost.residual.rho))
-                     for cost in constraint_terms(s)]
+            symbolic.append(constraint_function(s))
+            terms = term_slots(s)
             per_knot = []
             for i in ids:
                 blocks = []

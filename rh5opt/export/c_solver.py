@@ -6,8 +6,9 @@ The directory holds everything needed to solve the case without Python, CasADi o
   derivative-block functions of every knot structure ``i`` (the code rh5opt compiles into
   its cache, with the function renamed so that structures of one kind do not clash);
   ``state_integrate.c``, ``state_difference.c``: the state manifold;
-- ``rh5_runtime.h``, ``assembly.c``, ``backward.c``, ``rollout.c``, ``solver.c``: the
-  native runtime (rh5opt/runtime/csrc), the whole box-FDDP solve included;
+- ``rh5_runtime.h``, ``assembly.c``, ``backward.c``, ``rollout.c``, ``solver.c``,
+  ``outer.c``: the native runtime (rh5opt/runtime/csrc), the whole box-FDDP solve and the
+  hard-constraint outer loop included;
 - ``problem.c``: the problem as data (x0, knot parameters, bounds, time steps, the
   solver settings, the case's initial guess) and ``rh5opt_solver.h``, the API;
 - ``main.c`` (the program ``solve``: solves the case, prints the iterations, writes
@@ -20,9 +21,14 @@ iterates: the knot functions ``-O1 -march=native`` (rh5opt.knots.compiled.KNOT_F
 manifold ``-O2``, the runtime ``-std=gnu99 -O3 -march=native`` (``make OPT=-O3
 KNOT_OPT=-O1`` for a build that runs on other CPUs of the architecture).
 
-Refused, with a message naming the feature: RK4 knots, hard constraints (the augmented
-Lagrangian loop: a case with ``hard = true``, as every shipped case, is exported as its
-penalized problem only when asked, ``--no-hard-constraints``), sequences of problems
+Hard constraints (``[solver] hard = true``, every shipped case, or ``--hard-constraints``):
+the program solves what ``rh5opt solve`` solves, the augmented problem's knots and their
+constraint functions (``s<i>_<kind>_constraints.c``) by the runtime's outer loop
+(``outer.c``, ``rh5_outer_solve``, the settings ``rh5opt solve`` uses), and ``main.c``
+prints the outer iterations and a last line that adds ``outer=K max_violation=V``;
+``--no-hard-constraints`` exports the penalized problem.
+
+Refused, with a message naming the feature: RK4 knots, sequences of problems
 (``count > 1``), solvers other than box-FDDP/FDDP.
 """
 
@@ -105,14 +111,6 @@ def _refuse_unsupported(case, hard_constraints: bool | None) -> None:
     if case.count != 1:
         raise ExportError(f"case {case.name!r} is a sequence of {case.count} problems "
                           "(count > 1); export-c writes the solver of one problem")
-    if hard_constraints:
-        raise ExportError(f"case {case.name!r}: hard constraints (the augmented-Lagrangian "
-                          "loop) are not in the C solver; it solves the penalized problem")
-    if hard_constraints is None and case.solver.hard:
-        raise ExportError(f"case {case.name!r} has hard constraints ([solver] hard = true: "
-                          "the augmented-Lagrangian loop), which the C solver does not have; "
-                          "--no-hard-constraints (hard_constraints=False) exports its "
-                          "penalized problem (the barrier terms as costs)")
     if case.solver.name not in ("box-fddp", "fddp"):
         raise ExportError(f"case {case.name!r} uses the solver {case.solver.name!r}; the C "
                           "solver is box-FDDP / FDDP")
@@ -122,15 +120,24 @@ def export_c(case_name, out_dir: str | os.PathLike, *, max_iter: int | None = No
              hard_constraints: bool | None = None) -> ExportInfo:
     """Write the C solver of ``case_name`` (a shipped case or a path) into ``out_dir``.
 
-    The C solver is box-FDDP without the augmented-Lagrangian loop: a case with
-    ``[solver] hard = true`` (every shipped case) is refused unless ``hard_constraints=False``
-    asks for its penalized problem (the barrier terms as costs, as ``rh5opt bench`` solves)."""
+    ``hard_constraints`` (default: the case's ``[solver] hard``, true for every shipped
+    case): the program solves what ``rh5opt solve`` solves, the constraint terms as hard
+    constraints by the C outer loop (``rh5_outer_solve``: the augmented-Lagrangian loop's
+    default schedule, over the augmented problem's knots and their compiled constraint
+    functions ``s<i>_<kind>_constraints.c``); False: the penalized problem (the barrier
+    terms as costs, as ``rh5opt bench`` solves)."""
     from rh5opt.case.schema import load_case
 
     t0 = time.perf_counter()
     case = load_case(case_name)
     _refuse_unsupported(case, hard_constraints)
+    hard = bool(case.solver.hard if hard_constraints is None else hard_constraints)
     problem = case.build()
+    penalized = problem
+    if hard:
+        from rh5opt.compiled.constrained import augmented_lagrangian_problem
+
+        problem = augmented_lagrangian_problem(problem)
     knots = problem.all_knots
     rk4 = sorted({i for i, k in enumerate(knots) if k.structure.integrator == "rk4"})
     if rk4:
@@ -161,16 +168,18 @@ def export_c(case_name, out_dir: str | os.PathLike, *, max_iter: int | None = No
     ub = np.concatenate([np.asarray(u_ub[t], float) if bounded[t] else np.zeros(nus[t])
                          for t in range(T)] or [np.zeros(0)])
     xs_guess = [problem.x0.copy() for _ in range(T + 1)]
-    us_guess = np.concatenate([np.ravel(u) for u in problem.quasi_static_controls(xs_guess)]
+    us_guess = np.concatenate([np.ravel(u) for u in penalized.quasi_static_controls(xs_guess)]
                               or [np.zeros(0)])
     settings = {"th_stop": case.solver.th_stop}
     iterations = case.solver.max_iter if max_iter is None else int(max_iter)
 
     files["problem.c"] = _problem_c(case, T, nx, ndx, structures, structure_of, params,
                                     problem.x0, bounded, lb, ub, us_guess, manifold, settings)
+    if hard:
+        files["problem.c"] += _outer_c(case, problem, d.structures, files, knot_files)
     files["rh5opt_solver.h"] = _solver_h(case, T, nx, ndx, int(sum(nus)), iterations,
-                                         case.solver.init_reg)
-    files["main.c"] = _MAIN_C
+                                         case.solver.init_reg, hard)
+    files["main.c"] = _MAIN_HARD_C if hard else _MAIN_C
     files["threads_check.c"] = _THREADS_C
     runtime = source_files()
     files.update(runtime)
@@ -303,7 +312,70 @@ int rh5opt_init(void *mem, int64_t bytes, rh5_solver **solver)
 """
 
 
-def _solver_h(case, T, nx, ndx, nu_total, max_iter, init_reg) -> str:
+def _outer_c(case, problem, structures, files: dict[str, str], knot_files: list[str]) -> str:
+    """The C outer loop's problem (constraint functions, their terms' parameter slots, the
+    constrained knots in block order, the settings ``rh5opt solve`` uses) and its API;
+    writes the constraint functions' sources into ``files`` (listed in ``knot_files``:
+    compiled as the knot functions, as rh5opt compiles them)."""
+    from rh5opt.compiled.constrained import constrained_knots, constraint_function, term_slots
+    from rh5opt.solvers.native_outer import default_outer_settings
+
+    index = {id(st): i for i, st in enumerate(structures)}
+    decl, tables, rows = [], [], []
+    for si, st in enumerate(structures):
+        terms = term_slots(st)
+        if not terms:
+            rows.append("    {{0, 0, 0, 0, 0}, 0, NULL, NULL, NULL, NULL}")
+            continue
+        name = f"s{si}_{st.kind}_constraints"
+        f = constraint_function(st)
+        files[f"{name}.c"] = generate_c(f, name)
+        knot_files.append(f"{name}.c")
+        decl.append(f"int {name}(const double **arg, double **res, long long *iw, double *w, "
+                    "int mem);")
+        for label, j in (("rows", 0), ("shift_at", 1), ("rho_at", 2)):
+            tables.append(f"static const int {label}_{si}[] = "
+                          f"{{{', '.join(str(t[j]) for t in terms)}}};")
+        tables.append(f"static const double rho0_{si}[] = {c_array([t[3] for t in terms])};")
+        rows.append(f"    {{{function_init(name, f)}, {len(terms)}, rows_{si}, shift_at_{si}, "
+                    f"rho_at_{si}, rho0_{si}}}")
+    knots = [i for group in constrained_knots(problem) for i in group]
+    assert all(id(problem.all_knots[i].structure) in index for i in knots)
+    o = default_outer_settings(case.solver.th_stop, case.solver.constraint_tolerance)
+    settings = ", ".join(c_double(o[k]) for k in ("th_viol", "th_stop", "th_stop_initial",
+                                                   "stop_factor", "rho_factor", "rho_max",
+                                                   "rho_stall", "stall_ratio"))
+    return f"""
+/* ---- hard constraints: the C outer loop (rh5_outer_solve) */
+{chr(10).join(decl)}
+
+{chr(10).join(tables)}
+
+static const rh5_constraints constraint_sets[{len(structures)}] = {{
+{(',' + chr(10)).join(rows)}
+}};
+
+static const int constrained_knots[{max(len(knots), 1)}] = {{{', '.join(map(str, knots)) or '0'}}};
+
+static const rh5_outer_problem the_outer = {{
+    constraint_sets, {len(knots)}, constrained_knots,
+    RH5OPT_MAX_ITER > 1000 ? RH5OPT_MAX_ITER : 1000,
+    {{{settings}, {int(o['stall_outer'])}, {int(o['max_outer'])}}}
+}};
+
+int64_t rh5opt_outer_workspace_size(void)
+{{
+    return rh5_outer_workspace_size(&the_problem, &the_outer);
+}}
+
+int rh5opt_outer_init(void *mem, int64_t bytes, rh5_solver *solver, rh5_outer **outer)
+{{
+    return rh5_outer_init(mem, bytes, &the_problem, &the_outer, solver, outer);
+}}
+"""
+
+
+def _solver_h(case, T, nx, ndx, nu_total, max_iter, init_reg, hard: bool = False) -> str:
     return f"""/* rh5opt_solver.h: the C solver of case {case.name!r} (generated by `rh5opt export-c`).
  *
  * Usage (no allocation inside; the memory is the caller's, two instances are independent):
@@ -329,6 +401,7 @@ def _solver_h(case, T, nx, ndx, nu_total, max_iter, init_reg) -> str:
 #define RH5OPT_NU_TOTAL {nu_total}
 #define RH5OPT_MAX_ITER {max_iter}
 #define RH5OPT_INIT_REG {c_double(init_reg)}
+#define RH5OPT_HARD {int(hard)} /* 1: the constraint terms are hard (the outer loop below) */
 
 const rh5_problem *rh5opt_problem(void);
 void rh5opt_settings(rh5_settings *settings);
@@ -357,6 +430,7 @@ static inline void rh5opt_result(const rh5_solver *s, rh5_result *r) {{ rh5_solv
 static inline const double *rh5opt_K(const rh5_solver *s) {{ return rh5_solver_K(s); }}
 static inline const double *rh5opt_k(const rh5_solver *s) {{ return rh5_solver_k(s); }}
 
+{_HARD_API if hard else ""}
 static inline const char *rh5opt_status_name(int status)
 {{
     switch (status) {{
@@ -372,6 +446,32 @@ static inline const char *rh5opt_status_name(int status)
     }}
 }}
 #endif
+"""
+
+
+_HARD_API = """/* Hard constraints (RH5OPT_HARD): the outer loop over a solver made by rh5opt_init.
+ *     int64_t m = rh5opt_outer_workspace_size();
+ *     rh5_outer *o;  rh5opt_outer_init(malloc(m), m, s, &o);
+ *     int status = rh5opt_hard_solve(o, NULL, rh5opt_guess_us(), RH5OPT_MAX_ITER);
+ *     rh5_outer_result_get(o, &r), rh5_outer_log(o); the trajectory: rh5opt_xs(s), ... */
+int64_t rh5opt_outer_workspace_size(void);
+int rh5opt_outer_init(void *mem, int64_t bytes, rh5_solver *solver, rh5_outer **outer);
+static inline int rh5opt_hard_solve(rh5_outer *o, const double *xs, const double *us,
+                                    int max_iter)
+{ return rh5_outer_solve(o, xs, us, 0, max_iter, RH5OPT_INIT_REG); }
+/* rh5opt's names of the outer loop's status (RH5_OUTER_*). */
+static inline const char *rh5opt_outer_status_name(int status)
+{
+    switch (status) {
+    case RH5_OUTER_CONVERGED: return "converged";
+    case RH5_OUTER_MAX_ITER: return "max_iter";
+    case RH5_OUTER_NAN: return "nan";
+    case RH5_OUTER_INNER_FAILED: return "inner_failed";
+    case RH5_OUTER_INFEASIBLE: return "infeasible";
+    case RH5_OUTER_STOPPED: case RH5_OUTER_MAX_OUTER: return "stopped";
+    default: return "bad_input";
+    }
+}
 """
 
 
@@ -503,6 +603,71 @@ int main(int argc, char **argv)
            elapsed, rh5opt_status_name(status));
     free(mem);
     return status == RH5_SOLVER_CONVERGED ? 0 : 1;
+}
+"""
+
+_MAIN_HARD_C = r"""/* Solve the exported case once with hard constraints (the C outer loop): the outer
+ * iterations, solution.csv and a last line
+ *     iterations=N cost=C solve_time_s=T status=S outer=K max_violation=V
+ * (N: inner iterations in all). Usage: ./solve [max_iter]. Exit status 0 iff converged. */
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+
+#include "rh5opt_solver.h"
+
+static double seconds(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+""" + _MAIN_C[_MAIN_C.index("static int write_solution"):_MAIN_C.index("int main(")] + r"""static const char *update_name(int u)
+{
+    return u == RH5_UPDATE_MULTIPLIERS ? "multipliers" : u == RH5_UPDATE_PENALTIES ? "penalties"
+         : u == RH5_UPDATE_POLISH ? "polish" : "none";
+}
+
+int main(int argc, char **argv)
+{
+    const int max_iter = argc > 1 ? atoi(argv[1]) : RH5OPT_MAX_ITER;
+    const int64_t bytes = rh5opt_workspace_size(), outer_bytes = rh5opt_outer_workspace_size();
+    void *mem = bytes > 0 ? malloc((size_t)bytes) : NULL;
+    void *outer_mem = outer_bytes > 0 ? malloc((size_t)outer_bytes) : NULL;
+    rh5_solver *s = NULL;
+    rh5_outer *o = NULL;
+    int init = mem ? rh5opt_init(mem, bytes, &s) : RH5_SOLVER_EWORKSPACE;
+    if (init == 0)
+        init = outer_mem ? rh5opt_outer_init(outer_mem, outer_bytes, s, &o) : RH5_SOLVER_EWORKSPACE;
+    if (init != 0) {
+        fprintf(stderr, "solve: initialization failed: %s\n", rh5opt_status_name(init));
+        free(mem);
+        free(outer_mem);
+        return 2;
+    }
+    const double start = seconds();
+    const int status = rh5opt_hard_solve(o, NULL, rh5opt_guess_us(), max_iter);
+    const double elapsed = seconds() - start;
+    rh5_outer_result r;
+    rh5_outer_result_get(o, &r);
+    const rh5_outer_iteration *log = rh5_outer_log(o);
+    printf("case %s (hard constraints): %d knots, workspace %lld + %lld bytes\n", RH5OPT_CASE,
+           RH5OPT_T + 1, (long long)bytes, (long long)outer_bytes);
+    printf("outer  inner  tolerance  stop       cost                    max violation  rho max  update\n");
+    for (int i = 0; i < r.outer_iterations; ++i)
+        printf("%5d  %5d  %.0e      %.3e  %.17g  %.3e      %.0e    %s\n", i,
+               log[i].inner_iterations, log[i].inner_tolerance, log[i].stop, log[i].cost,
+               log[i].max_violation, log[i].rho_max, update_name(log[i].update));
+    if (write_solution(s, "solution.csv") != 0)
+        fprintf(stderr, "solve: could not write solution.csv\n");
+    printf("iterations=%d cost=%.17g solve_time_s=%.6f status=%s outer=%d max_violation=%.17g\n",
+           r.iterations, r.cost, elapsed, rh5opt_outer_status_name(status), r.outer_iterations,
+           r.max_violation);
+    free(mem);
+    free(outer_mem);
+    return status == RH5_OUTER_CONVERGED ? 0 : 1;
 }
 """
 

@@ -100,6 +100,8 @@ from rh5opt.solvers.settings import DEFAULT_MAX_ITER, SolverSettings
 
 #: The multiplier and penalty schedules of the outer loop (module docstring).
 SCHEDULES = ("first-order", "bcl")
+#: The first inner solve's tolerance unless given (``th_stop_initial``), at least th_stop.
+TH_STOP_INITIAL = 1e-3
 
 
 @dataclass(frozen=True)
@@ -278,7 +280,7 @@ class AugmentedLagrangian:
         self.th_viol = float(th_viol)
         default = inner.stop_tolerance if isinstance(inner, SolverSettings) else inner.default_th_stop
         self.th_stop = float(default if th_stop is None else th_stop)
-        self.th_stop_initial = max(self.th_stop, 1e-3 if th_stop_initial is None
+        self.th_stop_initial = max(self.th_stop, TH_STOP_INITIAL if th_stop_initial is None
                                    else float(th_stop_initial))
         self.stop_factor = float(stop_factor)
         self.rho_factor = float(rho_factor)

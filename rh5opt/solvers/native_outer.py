@@ -55,6 +55,25 @@ def native_outer(al):
     return view
 
 
+def default_outer_settings(th_stop: float, th_viol: float) -> dict:
+    """``rh5_outer_settings`` of an :class:`AugmentedLagrangian` made with these two and
+    every other argument at its default (read from its signature): what ``rh5opt solve``
+    uses for a hard case, and what ``rh5opt export-c`` writes."""
+    import inspect
+
+    from rh5opt.solvers.augmented_lagrangian import TH_STOP_INITIAL, AugmentedLagrangian
+
+    defaults = inspect.signature(AugmentedLagrangian.__init__).parameters
+    out = {name: defaults[name].default for name in (
+        "stop_factor", "rho_factor", "rho_max", "rho_stall", "stall_ratio", "stall_outer",
+        "max_outer")}
+    th_stop_initial = defaults["th_stop_initial"].default
+    out.update(th_viol=float(th_viol), th_stop=float(th_stop),
+               th_stop_initial=max(float(th_stop), TH_STOP_INITIAL if th_stop_initial is None
+                                   else float(th_stop_initial)))
+    return out
+
+
 def outer_settings(al) -> dict:
     """``rh5_outer_settings`` of ``al`` (by field name)."""
     return {"th_viol": al.th_viol, "th_stop": al.th_stop, "th_stop_initial": al.th_stop_initial,
