@@ -131,6 +131,7 @@ class ConstrainedProblem(CompiledProblem):
 
     def __init__(self, problem: Problem, *, threads: int = 1, verbose: bool = True):
         self.original = problem
+        self._native_constraints = None  # NativeConstraints once bound, False if unavailable
         super().__init__(augmented_lagrangian_problem(problem), threads=threads, verbose=verbose)
         knots = self.problem.all_knots
         self.constraint_blocks: list[ConstraintBlock] = []
@@ -203,6 +204,8 @@ class ConstrainedProblem(CompiledProblem):
         native view is unavailable (the reason as a warning, once)."""
         if self.native() is None:
             return None
-        from rh5opt.compiled.native import bind_constraints
+        if self._native_constraints is None:  # bound once (it loads the libraries' symbols)
+            from rh5opt.compiled.native import bind_constraints
 
-        return bind_constraints(self, self._constraint_groups)
+            self._native_constraints = bind_constraints(self, self._constraint_groups) or False
+        return self._native_constraints or None
