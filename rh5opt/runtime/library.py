@@ -2,7 +2,7 @@
 
 The runtime is one shared library with one ABI (``csrc/rh5_runtime.h``,
 ``RH5_RUNTIME_ABI_VERSION``): the knot assembly, the backward pass with its box QP, the
-line-search rollout and the whole box-FDDP solve. It lives in ``<rh5opt cache
+line-search rollout, the whole box-FDDP solve and the hard-constraint outer loop around it. It lives in ``<rh5opt cache
 dir>/runtime/`` (see :func:`rh5opt.codegen.cache.cache_dir`, which honours
 ``$RH5OPT_CACHE_DIR``) as a :class:`rh5opt.codegen.cache.CacheEntry`: the ``.so``, a JSON
 sidecar with its checksum, the sources it was built from (concatenated, for the record)
