@@ -26,7 +26,6 @@ from typing import Any
 
 from rh5opt.analysis import analyze, check_robot_matches
 from rh5opt.util.json_output import json_safe, write_folder_summary
-from rh5opt.results.trajectory import export_trajectory
 from rh5opt.results.solution import Solution
 
 SOLUTION_FILE = "solution.npz"
@@ -42,7 +41,9 @@ def write_outputs(
     """Analyse ``solution`` for ``robot`` and write all outputs into ``out_dir``.
 
     ``analysis``: :func:`rh5opt.analysis.analyze` of this solution and robot where the caller
-    has it already (the pipeline does; 0.1-0.2 s for W2), else computed here.
+    has it already (the pipeline does; 0.1-0.2 s for W2), else computed here. The 1 kHz
+    file is written while a forked process draws part of the figures
+    (:func:`rh5opt.plots.write_figures`, ``beside``).
     Returns the content of ``analysis.json`` (with the list of files written).
     """
     out = Path(out_dir)
@@ -51,11 +52,21 @@ def write_outputs(
     if analysis is None:
         analysis = analyze(solution, robot)
     stability = analysis.stability
-    files: list[Path] = list(export_trajectory(solution, robot, out))
+    files: list[Path] = []
+
+    def trajectory() -> None:
+        # scipy (its import is 0.5 s of this) only here: beside the figures where they fork
+        from rh5opt.results.trajectory import export_trajectory
+
+        files[:0] = export_trajectory(solution, robot, out)
+
     if figures:
         from rh5opt.plots import write_figures  # matplotlib only when figures are wanted
 
-        files += write_figures(solution, robot.model, analysis, out / FIGURES_DIR)
+        files += write_figures(solution, robot.model, analysis, out / FIGURES_DIR,
+                               beside=trajectory)
+    else:
+        trajectory()
 
     summary: dict[str, Any] = {
         "case": solution.case,

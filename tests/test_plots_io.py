@@ -327,3 +327,99 @@ def test_report_figures_show_inline_in_jupyter_without_pyplot(solved) -> None:
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png")
     assert np.array_equal(shown, np.asarray(Image.open(io.BytesIO(buffer.getvalue())).convert("RGB")))
+
+
+def test_iter_figures_draws_the_joint_figures_in_a_grid_it_is_given(solved) -> None:
+    """write_figures builds the joint grid once, before the figures are split over two
+    processes, and hands it to both: the joint figures are that grid's figure."""
+    from rh5opt.plots import JOINT_FIGURES, joint_grid
+
+    solution, robot, analysis = solved
+    grid = joint_grid(solution, analysis)
+    shown = dict(iter_figures(solution, robot.model, analysis, JOINT_FIGURES, grid=grid))
+    assert list(shown) == list(JOINT_FIGURES)
+    assert all(figure is grid.figure for figure in shown.values())
+
+
+# The caller's other work (the 1 kHz file) runs while the child draws: the child says it is
+# drawing through a pipe and waits for the caller's word that `beside` ran, through another.
+_BESIDE_SPLIT = """
+import os, sys
+from rh5opt.plots.split import draw_split, fork_usable
+
+assert fork_usable()
+caller = os.getpid()
+drawing_r, drawing_w = os.pipe()
+ran_r, ran_w = os.pipe()
+order = []
+
+def beside():
+    assert os.read(drawing_r, 1) == b"d"  # the child draws now ...
+    order.append("beside")
+    os.write(ran_w, b"b")                  # ... and waits for this
+
+def draw(share):
+    if os.getpid() != caller:
+        os.write(drawing_w, b"d")
+        assert os.read(ran_r, 1) == b"b"
+        return
+    order.append("own share " + ",".join(share))
+
+draw_split(["task_space", "joint_positions"], draw, processes=2, beside=beside)
+draw_split(["task_space", "joint_positions"], lambda share: order.append(",".join(share)),
+           processes=1, beside=lambda: order.append("beside, one process"))
+print(" | ".join(order))
+"""
+
+
+def test_the_callers_other_work_runs_while_the_forked_child_draws() -> None:
+    """``draw_split(beside=...)``: with two processes, ``beside`` runs in the caller while
+    the child draws (the handshake would block forever otherwise: the subprocess' timeout),
+    before the caller's own share; in one process before all of the figures."""
+    import subprocess
+    import sys
+
+    run = subprocess.run([sys.executable, "-c", _BESIDE_SPLIT], capture_output=True, text=True,
+                         timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip() == ("beside | own share task_space | beside, one process | "
+                                  "task_space,joint_positions")
+
+
+_WARMED = """
+import io, json, os, sys
+import matplotlib
+from rh5opt.plots.figure_io import new_figure, save_figure, warm_backends
+
+before = {k: repr(v) for k, v in matplotlib.rcParams.items()}
+if sys.argv[2] == "warm":
+    warm_backends()
+    warm_backends()  # once per process: the second call does nothing
+figure = new_figure(3.0, 2.0, constrained=False)
+ax = figure.add_subplot()
+ax.plot([0.0, 1.0, 2.0], [-0.5, 0.25, 1.0], label="a −0.5 curve")
+ax.set_ylabel("torque (N·m)")
+ax.legend()
+save_figure(figure, sys.argv[1], "figure")
+print(json.dumps(before == {k: repr(v) for k, v in matplotlib.rcParams.items()}))
+"""
+
+
+def test_warming_the_backends_changes_no_byte_of_a_figure_and_no_setting(tmp_path: Path) -> None:
+    """What write_figures does once before it forks (loading the PDF backend's fonts) leaves
+    the PNG and the PDF (dated by SOURCE_DATE_EPOCH) exactly as in a process that did not
+    warm, and every rcParam as it was. Fresh interpreters: this process has warmed already."""
+    import os
+    import subprocess
+    import sys
+
+    for how in ("cold", "warm"):
+        (tmp_path / how).mkdir()
+        run = subprocess.run([sys.executable, "-c", _WARMED, str(tmp_path / how), how],
+                             capture_output=True, text=True, timeout=120,
+                             env={**os.environ, "SOURCE_DATE_EPOCH": "0"})
+        assert run.returncode == 0, run.stderr
+        assert run.stdout.strip() == "true"
+    for fmt in ("png", "pdf"):
+        assert (tmp_path / "cold" / f"figure.{fmt}").read_bytes() == \
+            (tmp_path / "warm" / f"figure.{fmt}").read_bytes(), fmt

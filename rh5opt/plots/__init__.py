@@ -9,7 +9,7 @@ impacts; every title of a solve that did not converge says so (:mod:`rh5opt.plot
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import pinocchio as pin
@@ -18,7 +18,7 @@ from matplotlib.figure import Figure
 from rh5opt.analysis import Analysis
 from rh5opt.analysis.kinematics import split_states
 from rh5opt.util.errors import unknown_name_error
-from rh5opt.plots.figure_io import FORMATS, gc_paused, save_figure
+from rh5opt.plots.figure_io import FORMATS, gc_paused, save_figure, warm_backends
 from rh5opt.plots.joints import JointGrid, joint_series
 from rh5opt.plots.split import draw_split
 from rh5opt.plots.timeseries import contact_wrench_figure, task_space_figure
@@ -40,7 +40,7 @@ FIGURE_NAMES = (
 #: :func:`~rh5opt.plots.joints.joint_series`.
 JOINT_FIGURES = ("joint_positions", "joint_velocities", "joint_accelerations", "joint_torques")
 
-__all__ = ["FIGURE_NAMES", "FORMATS", "iter_figures", "make_figures", "write_figures"]
+__all__ = ["FIGURE_NAMES", "FORMATS", "iter_figures", "joint_grid", "make_figures", "write_figures"]
 
 
 def iter_figures(
@@ -50,13 +50,15 @@ def iter_figures(
     names: Sequence[str] = FIGURE_NAMES,
     *,
     reuse: bool = False,
+    grid: JointGrid | None = None,
 ) -> Iterator[tuple[str, Figure]]:
     """(name, figure) of the figures ``names`` (from :data:`FIGURE_NAMES`), in that order,
     each drawn when it is asked for; an unknown name is a ValueError listing the valid ones.
 
     With ``reuse`` the joint figures are one :class:`~rh5opt.plots.joints.JointGrid` showing
     each quantity in turn: a joint figure is then valid only until the next is yielded (as
-    for saving them one by one).
+    for saving them one by one). ``grid`` (implies ``reuse``) is that grid built already
+    (:func:`joint_grid`), e.g. once before the figures are split over two processes.
     """
     for name in names:
         if name not in FIGURE_NAMES:
@@ -67,16 +69,21 @@ def iter_figures(
         yield "task_space", task_space_figure(solution, analysis.kinematics, analysis.tracking)
     if wanted & set(JOINT_FIGURES):
         qs, vs = split_states(model, solution.xs)
-        grid = None
+        reuse = reuse or grid is not None
         for series in joint_series(solution, qs, vs, analysis.joint_limits):
             if series.name in wanted:
                 if grid is None or not reuse:
-                    grid = JointGrid(solution, analysis.joint_limits.names, soles)
+                    grid = joint_grid(solution, analysis)
                 yield series.name, grid.show(series)
     if "contact_wrenches" in wanted:
         yield "contact_wrenches", contact_wrench_figure(solution, soles)
     if "stability_top_view" in wanted:
         yield "stability_top_view", stability_top_view(solution, analysis.kinematics, analysis.stability)
+
+
+def joint_grid(solution: Solution, analysis: Analysis) -> JointGrid:
+    """The panels of the joint figures of ``solution`` (one per joint of its analysis)."""
+    return JointGrid(solution, analysis.joint_limits.names, analysis.kinematics.soles)
 
 
 def make_figures(
@@ -90,19 +97,29 @@ def make_figures(
 
 def write_figures(
     solution: Solution, model: pin.Model, analysis: Analysis, out_dir: str | os.PathLike[str],
-    *, processes: int | None = None,
+    *, processes: int | None = None, beside: Callable[[], None] | None = None,
 ) -> list[Path]:
     """Draw every figure of :data:`FIGURE_NAMES` into ``out_dir``; return the files written.
 
     The figures are drawn and saved one at a time, the joint figures in one reused grid,
     with the garbage collector paused (:func:`~rh5opt.plots.figure_io.gc_paused`), in two
     processes where a fork is safe (:mod:`rh5opt.plots.split`; ``processes=1``: in this one).
+    What both processes need is done once before the fork: the joint grid is built (0.25 s
+    on W2) and the backends are warmed (:func:`~rh5opt.plots.figure_io.warm_backends`: the
+    PDF backend's font machinery, 0.1 s per process otherwise). The files are the same
+    byte for byte as without (PDFs with ``SOURCE_DATE_EPOCH`` set, which fixes their date).
+    ``beside()``: the caller's other work, run while the forked child draws
+    (:func:`~rh5opt.plots.split.draw_split`; :func:`rh5opt.report.write_outputs` writes the
+    1 kHz file there).
     """
+    with gc_paused():
+        warm_backends()
+        grid = joint_grid(solution, analysis)
 
     def draw(names: Sequence[str]) -> None:
         with gc_paused():
-            for name, figure in iter_figures(solution, model, analysis, names, reuse=True):
+            for name, figure in iter_figures(solution, model, analysis, names, grid=grid):
                 save_figure(figure, out_dir, name)
 
-    draw_split(FIGURE_NAMES, draw, processes=processes)
+    draw_split(FIGURE_NAMES, draw, processes=processes, beside=beside)
     return [Path(out_dir) / f"{name}.{fmt}" for name in FIGURE_NAMES for fmt in FORMATS]

@@ -75,6 +75,30 @@ def gc_paused() -> Iterator[None]:
             gc.enable()
 
 
+def warm_backends() -> None:
+    """Load, once per process, what the first PDF and PNG of a process load: the PDF
+    backend and its font subsetting (fontTools), the default font's files and metrics.
+
+    About 0.1 s (the first of a report's PDFs cost that much more than the others); called
+    before the figures are split over two processes (:mod:`rh5opt.plots.split`), so that
+    the caller pays it once instead of each process. It writes nothing and changes no
+    setting: what is drawn after it is the same byte for byte.
+    """
+    global _WARM
+    if _WARM:
+        return
+    figure = new_figure(1.0, 1.0, constrained=False)
+    ax = figure.add_subplot()
+    ax.plot([0.0, 1.0], [0.0, 1.0])
+    ax.set_title("warm −0.5")
+    figure.canvas.draw()
+    figure.savefig(io.BytesIO(), format="pdf")
+    _WARM = True
+
+
+_WARM = False
+
+
 def agg_pixels(figure: Figure, dpi: float) -> np.ndarray:
     """The RGBA pixels ``(height, width, 4)`` of ``figure`` drawn by its Agg canvas at ``dpi``
     (what ``savefig(..., dpi=dpi)`` draws into a PNG)."""

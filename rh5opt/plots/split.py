@@ -44,15 +44,20 @@ def fork_usable() -> bool:
 
 
 def draw_split(names: Sequence[str], draw: Callable[[Sequence[str]], None], *,
-               processes: int | None = None) -> None:
+               processes: int | None = None, beside: Callable[[], None] | None = None) -> None:
     """``draw(share)`` for two shares of ``names`` in two processes (the child's share is
     :data:`CHILD_SHARE`), or ``draw(names)`` in this one (``processes=1``, or where
-    :func:`fork_usable` is false with ``processes=None``)."""
+    :func:`fork_usable` is false with ``processes=None``).
+
+    ``beside()``, if given, is other work of the caller's, run in the caller while the child
+    draws (before the caller's own share), or before ``draw(names)`` where nothing forks."""
     child_share = [n for n in names if n in CHILD_SHARE]
     own_share = [n for n in names if n not in CHILD_SHARE]
     if processes not in (None, 1, 2):
         raise ValueError(f"processes must be 1 or 2, not {processes!r}")
     if processes == 1 or not child_share or not own_share or not fork_usable():
+        if beside is not None:
+            beside()
         draw(names)
         return
     sys.stdout.flush()
@@ -90,6 +95,8 @@ def draw_split(names: Sequence[str], draw: Callable[[Sequence[str]], None], *,
     os.close(write_end)
     reaped = False
     try:
+        if beside is not None:
+            beside()
         draw(own_share)
         _, status = os.waitpid(pid, 0)
         reaped = True
