@@ -431,9 +431,10 @@ def analysis_fields(analysis) -> dict[str, Any]:
 
 
 #: What writing a solve's outputs imports on its way: the analysis and the report, matplotlib
-#: (through :mod:`rh5opt.plots`) and scipy (through the 1 kHz file). :class:`OutputImports`
+#: (through :mod:`rh5opt.plots`) and its PDF backend, scipy (through the 1 kHz file). :class:`OutputImports`
 #: imports them ahead; a module missing here is imported when it is needed, as before.
-OUTPUT_MODULES = ("rh5opt.report", "rh5opt.plots", "rh5opt.results.trajectory")
+OUTPUT_MODULES = ("rh5opt.report", "rh5opt.plots", "matplotlib.backends.backend_pdf",
+                  "rh5opt.results.trajectory")
 
 
 class OutputImports:
@@ -494,7 +495,8 @@ def _write_results(run: RunDirectory, case: Case, robot, parts, summary: dict, f
         t0 = time.perf_counter()
         from rh5opt.report import write_outputs
 
-        written = write_outputs(solution, robot, run.path, figures=True, analysis=analysis)
+        written = write_outputs(solution, robot, run.path, figures=True, analysis=analysis,
+                                figure_cache=True)
         run.record(*(run.path / f for f in written["files"]))
         summary["times_s"]["outputs"] = time.perf_counter() - t0
 

@@ -36,14 +36,15 @@ FIGURES_DIR = "figures"
 
 def write_outputs(
     solution: Solution, robot: Any, out_dir: str | os.PathLike[str], figures: bool = True,
-    *, analysis: Any = None,
+    *, analysis: Any = None, figure_cache: bool = False,
 ) -> dict[str, Any]:
     """Analyse ``solution`` for ``robot`` and write all outputs into ``out_dir``.
 
     ``analysis``: :func:`rh5opt.analysis.analyze` of this solution and robot where the caller
     has it already (the pipeline does; 0.1-0.2 s for W2), else computed here. The 1 kHz
     file is written while a forked process draws part of the figures
-    (:func:`rh5opt.plots.write_figures`, ``beside``).
+    (:func:`rh5opt.plots.write_figures`, ``beside``). ``figure_cache``: figures drawn before
+    from the same solution are copied (``rh5opt solve`` does; :mod:`rh5opt.plots.figure_cache`).
     Returns the content of ``analysis.json`` (with the list of files written).
     """
     out = Path(out_dir)
@@ -64,7 +65,7 @@ def write_outputs(
         from rh5opt.plots import write_figures  # matplotlib only when figures are wanted
 
         files += write_figures(solution, robot.model, analysis, out / FIGURES_DIR,
-                               beside=trajectory)
+                               beside=trajectory, cache=figure_cache)
     else:
         trajectory()
 

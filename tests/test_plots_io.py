@@ -423,3 +423,73 @@ def test_warming_the_backends_changes_no_byte_of_a_figure_and_no_setting(tmp_pat
     for fmt in ("png", "pdf"):
         assert (tmp_path / "cold" / f"figure.{fmt}").read_bytes() == \
             (tmp_path / "warm" / f"figure.{fmt}").read_bytes(), fmt
+
+
+def test_figures_of_the_same_solution_are_copied_from_the_cache_and_any_change_draws_again(
+        solved, tmp_path: Path, monkeypatch) -> None:
+    """write_figures(cache=True): a second call with the same solution, analysis and model
+    copies every file (byte for byte what was drawn) and draws nothing; a solution that
+    differs in one bit, or an entry whose file was altered, is drawn again (and the altered
+    entry replaced); an argument of a type the key does not know is drawn, never cached."""
+    import dataclasses
+
+    import rh5opt.plots as plots
+    from rh5opt.plots import figure_cache
+
+    monkeypatch.setenv("RH5OPT_CACHE_DIR", str(tmp_path / "cache"))
+    solution, robot, analysis = solved
+    first = plots.write_figures(solution, robot.model, analysis, tmp_path / "first", processes=1,
+                                cache=True)
+    drawn = []
+    real = plots.save_figure
+
+    def counted(figure, out_dir, name):
+        drawn.append(name)
+        return real(figure, out_dir, name)
+
+    monkeypatch.setattr(plots, "save_figure", counted)
+    second = plots.write_figures(solution, robot.model, analysis, tmp_path / "second",
+                                 processes=1, cache=True)
+    assert drawn == [] and [p.name for p in second] == [p.name for p in first]
+    for a, b in zip(first, second, strict=True):
+        assert a.read_bytes() == b.read_bytes(), a.name
+
+    xs = solution.xs.copy()
+    xs[3, 7] = np.nextafter(xs[3, 7], np.inf)  # one bit of one state
+    moved = dataclasses.replace(solution, xs=xs)
+    key = figure_cache.figures_key(solution, robot.model, analysis)
+    assert figure_cache.figures_key(moved, robot.model, analysis) not in (None, key)
+    plots.write_figures(moved, robot.model, analysis, tmp_path / "moved", processes=1, cache=True)
+    assert drawn == list(FIGURE_NAMES)
+
+    entry = tmp_path / "cache" / "figures" / key[:32]
+    png = entry / "task_space.png"
+    png.write_bytes(png.read_bytes()[:-1] + b"\0")
+    drawn.clear()
+    plots.write_figures(solution, robot.model, analysis, tmp_path / "third", processes=1, cache=True)
+    assert drawn == list(FIGURE_NAMES)
+    assert png.read_bytes() == first[0].read_bytes()  # the entry drawn again
+
+    class Opaque:
+        pass
+
+    assert figure_cache.figures_key(dataclasses.replace(solution, info={"x": Opaque()}),
+                                    robot.model, analysis) is None
+
+
+def test_the_figure_cache_keeps_the_most_recently_used_entries(tmp_path: Path, monkeypatch) -> None:
+    """KEEP entries are kept, the most recently stored; a killed store's folder is removed."""
+    from rh5opt.plots import figure_cache
+
+    monkeypatch.setenv("RH5OPT_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(figure_cache, "KEEP", 2)
+    drawn = tmp_path / "a.png"
+    drawn.write_bytes(b"png")
+    (tmp_path / "cache" / "figures" / ".killed.part").mkdir(parents=True)  # a store killed midway
+    for key in ("1" * 64, "2" * 64, "3" * 64):
+        figure_cache.store_figures(key, [drawn])
+    assert figure_cache.cached_figures("1" * 64, ["a.png"], tmp_path / "out") is None
+    for key in ("2" * 64, "3" * 64):
+        (copied,) = figure_cache.cached_figures(key, ["a.png"], tmp_path / key[:1])
+        assert copied.read_bytes() == b"png"
+    assert sorted(p.name for p in (tmp_path / "cache" / "figures").iterdir()) == ["2" * 32, "3" * 32]

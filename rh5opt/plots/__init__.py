@@ -18,6 +18,7 @@ from matplotlib.figure import Figure
 from rh5opt.analysis import Analysis
 from rh5opt.analysis.kinematics import split_states
 from rh5opt.util.errors import unknown_name_error
+from rh5opt.plots import figure_cache
 from rh5opt.plots.figure_io import FORMATS, gc_paused, save_figure, warm_backends
 from rh5opt.plots.joints import JointGrid, joint_series
 from rh5opt.plots.split import draw_split
@@ -98,6 +99,7 @@ def make_figures(
 def write_figures(
     solution: Solution, model: pin.Model, analysis: Analysis, out_dir: str | os.PathLike[str],
     *, processes: int | None = None, beside: Callable[[], None] | None = None,
+    cache: bool = False,
 ) -> list[Path]:
     """Draw every figure of :data:`FIGURE_NAMES` into ``out_dir``; return the files written.
 
@@ -110,8 +112,16 @@ def write_figures(
     byte for byte as without (PDFs with ``SOURCE_DATE_EPOCH`` set, which fixes their date).
     ``beside()``: the caller's other work, run while the forked child draws
     (:func:`~rh5opt.plots.split.draw_split`; :func:`rh5opt.report.write_outputs` writes the
-    1 kHz file there).
+    1 kHz file there). With ``cache``, figures drawn before from the same solution, analysis
+    and model by the same code and settings are copied instead
+    (:mod:`rh5opt.plots.figure_cache`), and those drawn here are kept for that.
     """
+    paths = [Path(out_dir) / f"{name}.{fmt}" for name in FIGURE_NAMES for fmt in FORMATS]
+    key = figure_cache.figures_key(solution, model, analysis) if cache else None
+    if key is not None and figure_cache.cached_figures(key, [p.name for p in paths], out_dir):
+        if beside is not None:
+            beside()
+        return paths
     with gc_paused():
         warm_backends()
         grid = joint_grid(solution, analysis)
@@ -122,4 +132,6 @@ def write_figures(
                 save_figure(figure, out_dir, name)
 
     draw_split(FIGURE_NAMES, draw, processes=processes, beside=beside)
-    return [Path(out_dir) / f"{name}.{fmt}" for name in FIGURE_NAMES for fmt in FORMATS]
+    if key is not None:
+        figure_cache.store_figures(key, paths)
+    return paths
