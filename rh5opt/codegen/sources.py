@@ -147,8 +147,10 @@ def forget_parsed_imports() -> None:
     _STORE_LOADED = False
 
 
-def _imported_modules(path: Path, root: Path) -> set[str]:
-    """The ``rh5opt`` modules that the file at ``path`` imports (relative imports resolved)."""
+def _imported_modules(path: Path, root: Path, locate=None) -> set[str]:
+    """The ``rh5opt`` modules that the file at ``path`` imports (relative imports resolved);
+    ``locate(name)``: :func:`module_file` under ``root`` (memoized by the caller)."""
+    locate = locate or (lambda module: module_file(module, root))
     global _STORE_DIRTY
     name = _module_name(path, root)
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
@@ -162,13 +164,22 @@ def _imported_modules(path: Path, root: Path) -> set[str]:
         _KNOWN[key] = sorted(found)
         _STORE_DIRTY = True
     with_parents = {".".join(m.split(".")[:n]) for m in found for n in range(1, m.count(".") + 2)}
-    return {m for m in with_parents
-            if m.split(".")[0] == PACKAGE and module_file(m, root) is not None}
+    return {m for m in with_parents if m.split(".")[0] == PACKAGE and locate(m) is not None}
 
 
 def source_closure(roots: Iterable[str], root: Path = PACKAGE_ROOT) -> list[Path]:
     """Every source file that the modules ``roots`` import, directly or not, themselves
     included, sorted. Raises ValueError for a root that is not a module of the package."""
+    # Each module's file is looked up once per call, still against the files at every call:
+    # W2's knot closures looked ~2600 times for ~90 modules (two stat calls each), 55 ms
+    # on a quiet machine and 0.4 s of a warm build under load, where a stat is slow.
+    files: dict[str, Path | None] = {}
+
+    def locate(module: str) -> Path | None:
+        if module not in files:
+            files[module] = module_file(module, root)
+        return files[module]
+
     todo = []
     for name in roots:
         if module_file(name, root) is None:
@@ -181,8 +192,8 @@ def source_closure(roots: Iterable[str], root: Path = PACKAGE_ROOT) -> list[Path
         if path in seen:
             continue
         seen.add(path)
-        for module in _imported_modules(path, root):
-            todo.append(module_file(module, root))  # type: ignore[arg-type]
+        for module in _imported_modules(path, root, locate):
+            todo.append(locate(module))  # type: ignore[arg-type]
     _save_store()
     return sorted(seen)
 
