@@ -430,54 +430,9 @@ def analysis_fields(analysis) -> dict[str, Any]:
             "tracking": tracking.summary() if tracking is not None else None}
 
 
-#: What writing a solve's outputs imports on its way: the analysis and the report, matplotlib
-#: (through :mod:`rh5opt.plots`) and its PDF backend, scipy (through the 1 kHz file). :class:`OutputImports`
-#: imports them ahead; a module missing here is imported when it is needed, as before.
-OUTPUT_MODULES = ("rh5opt.report", "rh5opt.plots", "matplotlib.backends.backend_pdf",
-                  "rh5opt.results.trajectory")
-
-
-class OutputImports:
-    """``modules`` (default :data:`OUTPUT_MODULES`) imported in a thread while the case is
-    built and solved.
-
-    The imports take about 1 s of CPU (W2 on the 2-core machine: matplotlib 0.5 s, scipy's
-    interpolation 0.45 s), all of it waited for after the solve; the C solve releases the
-    GIL (``ctypes``), so the thread imports beside it, and beside the reading of libraries
-    and records on a warm build. :meth:`join` waits for the thread (before the outputs are
-    written: the figures fork only in a process without other threads,
-    :func:`rh5opt.plots.split.fork_usable`). An import that fails in the thread is left
-    alone: it fails again, where it is needed, with its own error. The thread is a daemon:
-    a run that ends early does not wait for it.
-    """
-
-    def __init__(self, modules: tuple[str, ...] | None = None):
-        import importlib
-        import threading
-
-        modules = OUTPUT_MODULES if modules is None else modules
-
-        def run() -> None:
-            for name in modules:
-                try:
-                    importlib.import_module(name)
-                except BaseException:  # noqa: BLE001 - raised again by the import that needs it
-                    return
-
-        self._thread = threading.Thread(target=run, name="rh5opt-output-imports", daemon=True)
-        self._thread.start()
-
-    def join(self) -> None:
-        """Wait until the thread has imported the modules (or given up)."""
-        self._thread.join()
-
-
 def _write_results(run: RunDirectory, case: Case, robot, parts, summary: dict, finite: bool,
-                   outputs: bool, imports: OutputImports | None = None) -> None:
-    """solution.npz, and unless ``outputs`` is false the analysis, figures and 1 kHz file
-    (``imports``: the thread importing what they need, waited for first)."""
-    if imports is not None:
-        imports.join()
+                   outputs: bool) -> None:
+    """solution.npz, and unless ``outputs`` is false the analysis, figures and 1 kHz file."""
     if not finite:
         summary["message"] = "the solver produced non-finite values; no solution was written"
         return
@@ -578,13 +533,12 @@ def run_case(name_or_path: str | os.PathLike | Case, out_dir: str | os.PathLike 
         summary["wall_time_s"] = time.perf_counter() - t_start
         return CaseRun(summary, case, robot, parts, finite)
     run = RunDirectory(out, "solve", outputs=OUTPUTS)
-    imports = OutputImports() if outputs else None
     with run.start({"case": case.name, "title": case.title, "robot": robot.name,
                     "variant": robot.variant, "nv": robot.nv, "solver": label,
                     "problems_in_case": case.count, "estimate": estimate.to_dict(),
                     "output_dir": str(out)}):
         parts, summary, finite = solve_and_summarize(run.progress)
-        _write_results(run, case, robot, parts, summary, finite, outputs, imports)
+        _write_results(run, case, robot, parts, summary, finite, outputs)
         summary["wall_time_s"] = time.perf_counter() - t_start
         return CaseRun(run.finish(summary), case, robot, parts, finite)
 
