@@ -28,4 +28,3 @@ def test_a_solve_with_outputs_analyses_once(tmp_path, monkeypatch):
     written = json.loads((tmp_path / "out" / "analysis.json").read_text())
     assert written["classification"] == summary["classification"]
     assert "figures/joint_torques.pdf" in written["files"]
-
