@@ -489,7 +489,8 @@ def _write_results(run: RunDirectory, case: Case, robot, parts, summary: dict, f
         t0 = time.perf_counter()
         from rh5opt.report import write_outputs
 
-        written = write_outputs(solution, robot, run.path, figures=True, analysis=analysis)
+        written = write_outputs(solution, robot, run.path, figures=True, analysis=analysis,
+                                figure_cache=True)
         run.record(*(run.path / f for f in written["files"]))
         summary["times_s"]["outputs"] = time.perf_counter() - t0
 
