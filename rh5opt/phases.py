@@ -48,6 +48,7 @@ from rh5opt.knots import (CoMPositionResidual, Contact, ContactDynamics, Control
                     ImpulseDynamics, KnotModel, Quadratic, QuadraticBarrier, StateResidual,
                     WeightedQuadratic)
 from rh5opt.knots.context import placement_parameter
+from rh5opt.knots.free_dt import TIME_STEP, FreeDtKnotModel
 from rh5opt.knots.residuals import yaw_parameter_name
 from rh5opt.problem import Knot, Problem
 from rh5opt.robot import Robot
@@ -103,6 +104,31 @@ class CostSettings:
                 raise ValueError(f"cost term {name!r}: weight must be finite and ≥ 0, not {w}")
 
 
+@dataclass(frozen=True)
+class FreeTimeStep:
+    """The time step of a phase whose duration is free: a decision variable within
+    ``[minimum, maximum]`` (s), at ``value`` now; phases of one ``group`` (ties, named by
+    the group's first phase) share it. ``nominal`` is the step the group's knot structures
+    are compiled under (their cache key; :mod:`rh5opt.knots.free_dt`): the initial value,
+    kept while ``value`` changes."""
+
+    group: str
+    minimum: float
+    maximum: float
+    value: float
+    nominal: float
+
+    def __post_init__(self):
+        lo, hi, v = self.minimum, self.maximum, self.value
+        if not all(np.isfinite(t) and t > 0 for t in (lo, hi, v, self.nominal)):
+            raise ValueError(f"time step of {self.group!r}: bounds and value must be finite "
+                             f"and > 0, not [{lo}, {hi}] at {v}")
+        if lo > hi:
+            raise ValueError(f"time step of {self.group!r}: min {lo} exceeds max {hi}")
+        if not lo <= v <= hi:
+            raise ValueError(f"time step of {self.group!r}: {v} lies outside [{lo}, {hi}]")
+
+
 def yaw_rotation(yaw: float) -> np.ndarray:
     """``Rz(ψ)``: a rotation by ``yaw`` radians about the vertical."""
     c, s = np.cos(yaw), np.sin(yaw)
@@ -147,6 +173,9 @@ class PhaseBuilder:
         self.knots: list[Knot] = []
         self.time = 0.0
         self._structures: dict[tuple, KnotModel] = {}
+        #: Free time steps by group (``FreeTimeStep``), with the phases and knots of each.
+        self.time_steps: dict[str, dict] = {}
+        self._free_step_of: dict[int, FreeTimeStep] = {}
         nv = model.nv
         self.x_nominal = np.concatenate([robot.q0, np.zeros(nv)])
         self.x_neutral = np.concatenate([pin.neutral(model), np.zeros(nv)])
@@ -243,16 +272,40 @@ class PhaseBuilder:
         return self._structures[key]
 
     def _running_structure(self, stance, tracked, terms, dt) -> KnotModel:
+        if isinstance(dt, FreeTimeStep):
+            return self._free_structure(stance, tracked, terms, dt)
         key = ("running", tuple(stance), tuple(tracked), tuple(sorted(terms.items())), dt)
         return self._structure(key, lambda: KnotModel(
             self.robot.model, ContactDynamics([self._contact(f) for f in stance], self.robot.nu),
             self._running_costs(stance, tracked, terms), dt=dt, kind="running"))
 
+    def _free_structure(self, stance, tracked, terms, step: FreeTimeStep) -> KnotModel:
+        """A structure of a free time step: one per group (its knots share the step, which
+        the solvers' derivative assembly reads per structure), dt its parameter."""
+        key = ("running-free", tuple(stance), tuple(tracked), tuple(sorted(terms.items())),
+               step.group, step.nominal)
+        structure = self._structure(key, lambda: FreeDtKnotModel(
+            self.robot.model, ContactDynamics([self._contact(f) for f in stance], self.robot.nu),
+            self._running_costs(stance, tracked, terms), dt=step.nominal, kind="running"))
+        known = self.time_steps.get(step.group)
+        if known is not None and known["step"] != step:
+            raise ValueError(f"phases tied to {step.group!r} must share its time step "
+                             f"{known['step']}, not {step}")
+        self.time_steps.setdefault(step.group, {"step": step, "phases": [], "knots": []})
+        self._free_step_of[id(structure)] = step
+        return structure
+
+    def _time_step_of(self, structure: KnotModel) -> float:
+        step = self._free_step_of.get(id(structure))
+        return structure.dt if step is None else step.value
+
     # -- phases -----------------------------------------------------------------------
     @staticmethod
-    def _check_counts(name: str, knots: int, dt: float) -> None:
+    def _check_counts(name: str, knots: int, dt) -> None:
         if not isinstance(knots, (int, np.integer)) or knots < 1:
             raise ValueError(f"phase {name!r}: knots must be a positive integer, not {knots!r}")
+        if isinstance(dt, FreeTimeStep):
+            return  # checked when made
         if not np.isfinite(dt) or dt <= 0:
             raise ValueError(f"phase {name!r}: dt must be a positive time step, not {dt!r}")
 
@@ -288,7 +341,13 @@ class PhaseBuilder:
                 headings: dict | None = None) -> None:
         self.knots.append(Knot(structure, params, self.time, phase, tuple(stance),
                                dict(self.headings if headings is None else headings)))
-        self.time += structure.dt if structure.kind == "running" else 0.0
+        step = self._free_step_of.get(id(structure))
+        if step is not None:
+            group = self.time_steps[step.group]
+            group["knots"].append(len(self.knots) - 1)
+            if phase not in group["phases"]:
+                group["phases"].append(phase)
+        self.time += self._time_step_of(structure) if structure.kind == "running" else 0.0
 
     def _params(self, structure: KnotModel, tracked_refs: dict, com_ref,
                 headings: dict | None = None) -> dict:
@@ -305,6 +364,9 @@ class PhaseBuilder:
             elif cost.name == "com":
                 params["com.ref"] = com_ref
         params.update(self._heading_params(structure, headings))
+        step = self._free_step_of.get(id(structure))
+        if step is not None:
+            params[TIME_STEP] = np.array([step.value])
         if structure.kind == "running":  # Baumgarte Kp > 0 holds each sole where it stands
             for contact in structure.dynamics.contacts:
                 params.update(contact.reference_values(pin.SE3(np.eye(3), self.feet[contact.name])))
@@ -422,8 +484,21 @@ class PhaseBuilder:
         dropped = {c.name + "_ref" for c in s.dynamics.contacts}  # no dynamics at the end
         # nor contact forces: their terms are zero on a terminal knot and declare no heading
         dropped |= {yaw_parameter_name(c.name) for c in s.costs if c.residual.needs_controls}
+        dropped.add(TIME_STEP)  # a terminal knot integrates nothing
         params = {k: v for k, v in last.params.items() if k not in dropped}
         terminal = Knot(terminal_structure, params, last.time, last.phase, last.contacts,
                         dict(last.headings))
-        return Problem(self.name, self.robot, self.x0, self.knots[:-1], terminal,
-                       self.control_bounds)
+        problem = Problem(self.name, self.robot, self.x0, self.knots[:-1], terminal,
+                          self.control_bounds)
+        if self.time_steps:
+            problem.info["time_steps"] = time_step_info(self.time_steps, problem.T)
+        return problem
+
+
+def time_step_info(groups: Mapping[str, dict], T: int) -> dict[str, dict]:
+    """``problem.info["time_steps"]``: per group, its bounds, value, nominal step, phases
+    and running knots (indices below ``T``; the last knot appended became the terminal)."""
+    return {name: {"min": g["step"].minimum, "max": g["step"].maximum,
+                   "value": g["step"].value, "nominal": g["step"].nominal,
+                   "phases": list(g["phases"]), "knots": [k for k in g["knots"] if k < T]}
+            for name, g in groups.items()}

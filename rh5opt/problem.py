@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rh5opt.knots import KnotModel
+from rh5opt.knots.free_dt import TIME_STEP
 from rh5opt.robot import Robot
 
 
@@ -39,7 +40,13 @@ class Knot:
 
     @property
     def dt(self) -> float:
-        return self.structure.dt if self.kind == "running" else 0.0
+        """The time step (s): the structure's, or for a free-dt knot
+        (:mod:`rh5opt.knots.free_dt`) its ``time_step`` parameter; 0 without dynamics."""
+        if self.kind != "running":
+            return 0.0
+        if getattr(self.structure, "free_dt", False):
+            return float(np.asarray(self.params[TIME_STEP]).ravel()[0])
+        return self.structure.dt
 
     def parameter_vector(self) -> np.ndarray:
         return self.structure.parameter_vector(self.params)

@@ -69,7 +69,7 @@ import numpy as np
 
 from rh5opt.util.errors import unknown_name_error
 from rh5opt.phases import (COM_PROFILES, COST_TERMS, FEET, ContactSettings, CostSettings,
-                     PhaseBuilder, ballistic_flight_knots)
+                     FreeTimeStep, PhaseBuilder, ballistic_flight_knots)
 from rh5opt.problem import Problem
 from rh5opt.robot import Robot, load_robot
 from rh5opt.case.size import SizeLimits, check_case_size
@@ -98,6 +98,13 @@ PHASE_KEYS = {
     "impulse": ("kind", "name", "feet", "costs"),
 }
 SOLVERS = ("box-fddp", "fddp")
+#: Free phase durations (rh5opt.knots.free_dt): a phase with knots may tie its time step
+#: to another's, and ``[costs] time`` weighs the total duration.
+for _kind in ("double", "step", "flight"):
+    PHASE_KEYS[_kind] = (*PHASE_KEYS[_kind], "same_dt_as")
+COST_KEYS = (*COST_KEYS, "time")
+#: Keys of a free time step, ``dt = { min = ..., max = ..., init = ... }`` (s).
+FREE_DT_KEYS = ("min", "max", "init")
 
 
 @dataclass(frozen=True)
@@ -149,6 +156,9 @@ RANGES: dict[str, Range] = {
     "limits.*": Range(0.0, 1e6, open_minimum=True),
     "phases.*.knots": Range(1, 10**9, integer=True),  # the size guard refuses the too large
     "phases.*.dt": Range(0.0, 1.0, "s", open_minimum=True),
+    "phases.*.dt.min": Range(0.0, 1.0, "s", open_minimum=True),
+    "phases.*.dt.max": Range(0.0, 1.0, "s", open_minimum=True),
+    "phases.*.dt.init": Range(0.0, 1.0, "s", open_minimum=True),
     "phases.*.costs.*": Range(0.0, 1e15),
     "phases.*.com[]": Range(-10.0, 10.0, "m"),
     "phases.step.length": Range(-2.0, 2.0, "m"),
@@ -226,6 +236,9 @@ class Case:
     description: str = ""
     expected: dict = field(default_factory=dict)
     limits: SizeLimits = field(default_factory=SizeLimits)
+    #: ``[costs] time``: weight (cost per second) of the motion's total duration; it
+    #: matters only with free time steps (a phase's ``dt = { min, max }``).
+    time_weight: float = 0.0
     #: The case's TOML data as read (what :meth:`set` edits); treat as read-only.
     data: dict = field(default_factory=dict, repr=False, compare=False)
 
@@ -264,9 +277,16 @@ class Case:
         except ValueError as exc:
             raise CaseError(_where(self.source, f"[robot]: {exc}")) from exc
 
+    def free_time_steps(self, values: Mapping[str, float] | None = None) -> dict[int, FreeTimeStep]:
+        """The free time step of each phase (by index) that has one: its group (the name of
+        the phase whose ``dt`` table it uses), bounds, and value (``values[group]`` where
+        given, else the table's ``init``, else the midpoint of its bounds)."""
+        return free_time_steps(self.phases, values, self.source)
+
     def build(self, robot: Robot | None = None, x0: np.ndarray | None = None,
-              index: int = 0) -> Problem:
-        """The problem of this case (``index``-th of a sequence), starting from ``x0``.
+              index: int = 0, time_steps: Mapping[str, float] | None = None) -> Problem:
+        """The problem of this case (``index``-th of a sequence), starting from ``x0``;
+        ``time_steps``: values of the free time steps by group (:meth:`free_time_steps`).
 
         Refuses (ValueError with the figures) a case beyond its size limits
         (:mod:`rh5opt.case.size`) before any knot is made.
@@ -276,13 +296,16 @@ class Case:
         name = self.name if self.count == 1 else f"{self.name}[{index + 1}/{self.count}]"
         b = PhaseBuilder(robot, name, x0=x0, costs=self.costs, contacts=self.contacts,
                          control_bounds=self.solver.control_bounds)
+        steps = self.free_time_steps(time_steps)
         for i, phase in enumerate(self.phases):
-            _add_phase(b, phase, f"phases[{i}]", self.source)
+            _add_phase(b, phase, f"phases[{i}]", self.source, steps.get(i))
         try:
             problem = b.build()
         except ValueError as exc:
             raise CaseError(_where(self.source, str(exc))) from exc
         problem.info.update({"case": self.name, "index": index, "count": self.count})
+        if steps:
+            problem.info["time_weight"] = float(self.time_weight)
         return problem
 
 
@@ -365,6 +388,11 @@ def _check_phase(phase: Any, what: str, source) -> None:
     if not isinstance(kind, str) or kind not in PHASE_KEYS:
         raise CaseError(_where(source, str(unknown_name_error("phase kind", kind, PHASE_KEYS,
                                                                context=what))))
+    if kind == "impulse":
+        for key in ("dt", "same_dt_as"):
+            if key in phase:
+                raise CaseError(_where(source, f"{what}.{key}: an impulse phase has no duration "
+                                               "(its one knot is an instant): remove the key"))
     _check_keys(phase, PHASE_KEYS[kind], what, source)
     if "name" in phase:
         _text(phase["name"], f"{what}.name", source)
@@ -381,7 +409,7 @@ def _check_phase(phase: Any, what: str, source) -> None:
         if len(set(feet)) != len(feet):
             raise CaseError(_where(source, f"{what}.feet names a foot twice: {feet!r}"))
         return
-    _ranged(phase.get("dt"), "phases.*.dt", f"{what}.dt", source)
+    _check_dt(phase, what, source)
     if kind == "flight":
         _flight_knots(phase, what, source)
     else:
@@ -405,7 +433,87 @@ def _check_phase(phase: Any, what: str, source) -> None:
             _ranged(c, "phases.*.com[]", f"{what}.com[{i}]", source)
 
 
-def _add_phase(b: PhaseBuilder, phase: dict, what: str, source) -> None:
+def _check_dt(phase: dict, what: str, source) -> None:
+    """A phase's ``dt``: a number, a free step ``{ min, max, init }``, or absent with
+    ``same_dt_as`` (checked against its target by :func:`free_time_steps`)."""
+    dt = phase.get("dt")
+    if "same_dt_as" in phase:
+        _text(phase["same_dt_as"], f"{what}.same_dt_as", source)
+        if dt is not None:
+            raise CaseError(_where(source, f"{what}: give dt or same_dt_as, not both (a tied "
+                                           "phase takes the time step of the phase it names)"))
+    elif isinstance(dt, dict):
+        _check_keys(dt, FREE_DT_KEYS, f"{what}.dt", source)
+        for key in FREE_DT_KEYS:
+            if key in dt or key != "init":
+                _ranged(dt.get(key), f"phases.*.dt.{key}", f"{what}.dt.{key}", source)
+        if dt["min"] > dt["max"]:
+            raise CaseError(_where(source, f"{what}.dt.min ({dt['min']!r} s) exceeds "
+                                           f"{what}.dt.max ({dt['max']!r} s)"))
+        if "init" in dt and not dt["min"] <= dt["init"] <= dt["max"]:
+            raise CaseError(_where(source, f"{what}.dt.init ({dt['init']!r} s) lies outside "
+                                           f"[{dt['min']!r}, {dt['max']!r}] s"))
+    else:
+        _ranged(dt, "phases.*.dt", f"{what}.dt", source)
+    free = isinstance(dt, dict) or "same_dt_as" in phase
+    if free and phase.get("knots", "auto" if phase["kind"] == "flight" else None) == "auto":
+        raise CaseError(_where(source, f"{what}.knots = \"auto\" needs a fixed dt: with a free "
+                                       "time step the knot count (and the size guard's "
+                                       "estimate of the case) would follow the step; give "
+                                       "knots as a number"))
+
+
+def _phase_label(phase: dict, index: int) -> str:
+    return phase.get("name") or f"phases[{index}]"
+
+
+def free_time_steps(phases: list[dict], values: Mapping[str, float] | None = None,
+                    source=None) -> dict[int, FreeTimeStep]:
+    """See :meth:`Case.free_time_steps`; a tie to an unknown, ambiguous, fixed-step or
+    differently sized phase is a CaseError naming the key."""
+    named: dict[str, list[int]] = {}
+    for i, phase in enumerate(phases):
+        if phase.get("name"):
+            named.setdefault(phase["name"], []).append(i)
+    steps: dict[int, FreeTimeStep] = {}
+    values = dict(values or {})
+    for i, phase in enumerate(phases):
+        if isinstance(phase.get("dt"), dict):
+            dt, group = phase["dt"], _phase_label(phase, i)
+            init = float(dt.get("init", 0.5 * (dt["min"] + dt["max"])))
+            value = float(values.pop(group, init))
+            try:
+                steps[i] = FreeTimeStep(group, float(dt["min"]), float(dt["max"]), value, init)
+            except ValueError as exc:
+                raise CaseError(_where(source, f"phases[{i}].dt: {exc}")) from exc
+    for i, phase in enumerate(phases):
+        if "same_dt_as" not in phase:
+            continue
+        what, target = f"phases[{i}].same_dt_as", phase["same_dt_as"]
+        found = named.get(target, [])
+        if not found:
+            raise CaseError(_where(source, str(unknown_name_error(
+                "phase", target, sorted(named), context=what))))
+        if len(found) > 1:
+            raise CaseError(_where(source, f"{what}: {len(found)} phases are named {target!r} "
+                                           f"(phases{found}): name the one to tie to uniquely"))
+        j = found[0]
+        if j not in steps:
+            raise CaseError(_where(source, f"{what}: phase {target!r} (phases[{j}]) has no free "
+                                           "time step: tie to a phase with dt = { min, max }"))
+        if phase.get("knots") != phases[j].get("knots"):
+            raise CaseError(_where(source, f"{what}: phase {target!r} has {phases[j].get('knots')} "
+                                           f"knots, this phase {phase.get('knots')}: tied phases "
+                                           "must have the same number of knots"))
+        steps[i] = steps[j]
+    if values:
+        raise CaseError(_where(source, str(unknown_name_error(
+            "free time step", sorted(values)[0], sorted({s.group for s in steps.values()})))))
+    return steps
+
+
+def _add_phase(b: PhaseBuilder, phase: dict, what: str, source,
+               free_step: FreeTimeStep | None = None) -> None:
     kind, costs = phase["kind"], phase.get("costs")
     name = phase.get("name")
     extra = {"name": name} if name else {}
@@ -414,7 +522,7 @@ def _add_phase(b: PhaseBuilder, phase: dict, what: str, source) -> None:
             b.impulse(phase.get("feet", []), costs=costs, **extra)
             return
         # every value was checked against RANGES when the case was parsed (_check_phase)
-        dt = phase["dt"]
+        dt = phase["dt"] if free_step is None else free_step
         if kind == "flight":
             knots = _flight_knots(phase, what, source)
         else:
@@ -538,6 +646,7 @@ def parse_case(data: dict, source: Path | None = None) -> Case:
     costs = dict(_check_keys(data.get("costs", {}), COST_KEYS, "[costs]", source))
     _weights(costs, "[costs]", source)
     torso = costs.pop("torso_weight", 10.0)
+    time_weight = float(costs.pop("time", 0.0))
     solver = _solver_settings(data.get("solver", {}), source)
     sequence = _check_keys(data.get("sequence", {}), SEQUENCE_KEYS, "[sequence]", source)
     count = _ranged(sequence.get("count", 1), "sequence.count", "[sequence].count", source)
@@ -547,6 +656,10 @@ def parse_case(data: dict, source: Path | None = None) -> Case:
         raise CaseError(_where(source, "the case needs at least one [[phases]] entry"))
     for i, phase in enumerate(phases):
         _check_phase(phase, f"phases[{i}]", source)
+    steps = free_time_steps(phases, None, source)
+    if time_weight > 0 and not steps:
+        raise CaseError(_where(source, "[costs].time weighs the total duration, which is fixed "
+                                       "here: give a phase a free time step (dt = { min, max })"))
     try:
         contact_settings = ContactSettings(**contacts)
         cost_settings = CostSettings(costs, torso_weight=float(torso))
@@ -554,7 +667,7 @@ def parse_case(data: dict, source: Path | None = None) -> Case:
         raise CaseError(_where(source, str(exc))) from exc
     return Case(str(name), source, robot, contact_settings, cost_settings, solver, phases, count,
                 data.get("title", ""), data.get("description", ""), expected, limits,
-                data=copy.deepcopy(data))
+                time_weight, data=copy.deepcopy(data))
 
 
 def shipped_cases() -> dict[str, Path]:

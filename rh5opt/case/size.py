@@ -197,6 +197,15 @@ def _contacts(phase: dict) -> int:
     return {"double": 2, "step": 1, "flight": 0}[kind]
 
 
+def _dt_key(phase: dict):
+    """What a phase's time step adds to its structure's key: the step, or for a free one
+    (``dt = { min, max }``, or ``same_dt_as``) its tied group: one structure per group."""
+    dt = phase.get("dt")
+    if isinstance(dt, dict) or "same_dt_as" in phase:
+        return ("free", phase.get("same_dt_as", phase.get("name")))
+    return dt
+
+
 def structure_instructions(kind: str, nv: int, contacts: int, terms: int) -> float:
     """Estimated SX instructions of one structure's value plus derivative functions."""
     return nv * nv * (INSTRUCTIONS_PER_NV2[kind]
@@ -219,7 +228,7 @@ def estimate_case_size(case: CaseDescription, nv: int, nu: int) -> SizeEstimate:
             key = ("impulse", tuple(feet) if isinstance(feet, list) else (), overrides)
             struct_kind = "impulse"
         else:
-            key = (kind, phase.get("swing"), phase.get("dt"), overrides)
+            key = (kind, phase.get("swing"), _dt_key(phase), overrides)
             struct_kind = "running"
             last = phase
         if key not in shapes:
