@@ -108,6 +108,8 @@ class CompiledProblem:
         self.groups: list[StructureGroup] = []
         self._row_of = np.zeros(self.T + 1, dtype=int)
         for s, ids, params, F in zip(d.structures, d.knots_of, d.params, compiled):
+            if getattr(s, "free_dt", False):  # the time step in use, from the knots' rows
+                F = s.functions_at(F, params)
             n = len(ids)
             mode = ("thread", threads) if threads == 2 and n > 1 else ("serial",)
             group = StructureGroup(s, ids, params, CompiledFunction(F.calc),
