@@ -20,8 +20,13 @@ import numpy as np
 import pytest
 
 from rh5opt.case.schema import load_case
+from rh5opt.compiled.problem import CompiledProblem
+from rh5opt.free_timing import duration_gradient, solve_free_timing, with_time_steps
 from rh5opt.knots import KnotModel, evaluate
 from rh5opt.knots.free_dt import TIME_STEP, FreeDtKnotModel, time_step_sensitivities
+from rh5opt.solvers import make_solver
+from rh5opt.solvers.settings import SolverSettings
+from rh5opt.transcription.free_timing import solve_free_timing_ipopt
 
 from .knot_checks import random_state, state_minus
 
@@ -47,21 +52,23 @@ def problem(case):
 
 def test_free_steps_are_grouped_tied_and_timed(case, problem) -> None:
     info = problem.info["time_steps"]
-    assert list(info) == ["swing"]
-    group = info["swing"]
-    assert (group["min"], group["max"], group["value"], group["nominal"]) == (0.02, 0.05, 0.03, 0.03)
-    assert group["phases"] == ["swing", "settle"]
-    # 3 shift knots, 4 swing (3..6), the impulse (7), 4 settle (8..11; 11 is the terminal)
-    assert group["knots"] == [3, 4, 5, 6, 8, 9, 10]
+    assert list(info) == ["sway", "swing"]
+    sway, swing = info["sway"], info["swing"]
+    assert (sway["min"], sway["max"], sway["value"], sway["nominal"]) == (0.01, 0.2, 0.05, 0.05)
+    assert sway["phases"] == ["sway", "sway back"] and sway["knots"] == list(range(10))
+    # the swing's three knots, the impulse (13), the fixed hold (14, 15; 16 the terminal)
+    assert swing["knots"] == [10, 11, 12] and swing["value"] == 0.02
     free = [k for k in problem.knots if isinstance(k.structure, FreeDtKnotModel)]
-    assert len(free) == 7 and all(k.dt == 0.03 for k in free)
-    # the swing and settle knots: two structures of one group (each structure one step)
-    assert len({id(k.structure) for k in free}) == 2
-    faster = case.build(time_steps={"swing": 0.02})
-    assert faster.info["time_steps"]["swing"]["value"] == 0.02
-    np.testing.assert_allclose(faster.duration, 3 * 0.03 + 7 * 0.02, rtol=0, atol=1e-15)
+    assert len(free) == 13 and [k.dt for k in free] == [0.05] * 10 + [0.02] * 3
+    faster = case.build(time_steps={"sway": 0.03})
+    assert faster.info["time_steps"]["sway"]["value"] == 0.03
+    np.testing.assert_allclose(faster.duration, 10 * 0.03 + 3 * 0.02 + 2 * 0.03, rtol=0, atol=1e-15)
     # the structures are compiled under the nominal step, whatever the value
-    assert {k.structure.dt for k in faster.knots if k.structure.kind == "running"} == {0.03}
+    assert {k.structure.dt for k in faster.knots if isinstance(k.structure, FreeDtKnotModel)} \
+        == {0.05, 0.02}
+    same = with_time_steps(problem, {"sway": 0.03})
+    assert [k.time for k in same.all_knots] == [k.time for k in faster.all_knots]
+    assert [s is t for s, t in zip(same.structures(), problem.structures())] == [True] * 5
 
 
 def test_fixed_cases_build_no_free_knots() -> None:
@@ -79,7 +86,7 @@ def _pair(problem, kind_name: str):
     return knot, twin
 
 
-@pytest.mark.parametrize("phase", ["swing", "settle"])
+@pytest.mark.parametrize("phase", ["sway back", "swing"])
 def test_free_dt_functions_equal_the_fixed_ones_at_the_same_step(problem, phase) -> None:
     knot, twin = _pair(problem, phase)
     F, G = knot.structure.functions(), twin.functions()
@@ -100,7 +107,7 @@ def test_free_dt_functions_equal_the_fixed_ones_at_the_same_step(problem, phase)
             assert _rel(getattr(da, name), getattr(db, name)) <= EQUAL, name
 
 
-@pytest.mark.parametrize("phase", ["swing", "settle"])
+@pytest.mark.parametrize("phase", ["sway back", "swing"])
 def test_time_step_sensitivities_match_finite_differences(problem, phase) -> None:
     knot, _ = _pair(problem, phase)
     F = knot.structure.functions()
@@ -131,3 +138,69 @@ def test_impulse_knots_refuse_a_free_step(problem) -> None:
     impulse = next(k.structure for k in problem.knots if k.kind == "impulse")
     with pytest.raises(ValueError, match="an impulse has no duration"):
         FreeDtKnotModel(impulse.model, impulse.dynamics, list(impulse.costs), kind="impulse")
+
+
+# -- the optimum over durations: DDP outer loop and Ipopt -------------------------------
+
+INNER = SolverSettings(kind="box-fddp", th_stop=1e-12)
+
+
+def _optimum(problem, steps, warm):
+    """J* at ``steps`` (the inner box-FDDP optimum) and the trajectory."""
+    candidate = with_time_steps(problem, steps)
+    compiled = CompiledProblem(candidate, verbose=False)
+    result = make_solver(compiled, INNER).solve(warm[0], warm[1], max_iter=300)
+    assert result.converged, result.message
+    return result, compiled
+
+
+def test_envelope_gradient_is_the_derivative_of_the_optimal_cost(problem) -> None:
+    """dJ*/d dt from the costates (duration_gradient) against central differences of the
+    inner optimum itself (h = 1e-5 s, each solve to th_stop 1e-12): within 1e-5 relative
+    (measured 2e-7)."""
+    xs = [problem.x0.copy() for _ in range(problem.T + 1)]
+    warm = (xs, problem.quasi_static_controls(xs))
+    steps = {"sway": 0.05, "swing": 0.03}
+    result, compiled = _optimum(problem, steps, warm)
+    grad = duration_gradient(compiled, result.xs, result.us)
+    h = 1e-5
+    for name in steps:
+        values = []
+        for sign in (1.0, -1.0):
+            r, _ = _optimum(problem, {**steps, name: steps[name] + sign * h}, (result.xs, result.us))
+            values.append(r.cost)
+        fd = (values[0] - values[1]) / (2 * h)
+        assert abs(grad[name] - fd) <= 1e-5 * abs(fd), (name, grad[name], fd)
+
+
+@pytest.fixture(scope="module")
+def free_optimum(problem):
+    return solve_free_timing(problem, SolverSettings(kind="box-fddp", th_stop=1e-12))
+
+
+def test_ddp_over_durations_agrees_with_ipopt(problem, free_optimum) -> None:
+    """The DDP outer loop and the Ipopt transcription with the time steps as variables
+    (started from the DDP's initial timing and trajectory, not its answer): durations
+    within 1e-4 s, objective within 1e-6 relative; both below the fixed-timing optimum."""
+    ddp = free_optimum
+    assert ddp.converged, ddp.message
+    fixed = ddp.log[0]  # the inner optimum at the case's initial time steps
+    assert fixed.time_steps == {"sway": 0.05, "swing": 0.02}
+    assert ddp.objective < fixed.objective
+    ipopt = solve_free_timing_ipopt(problem, fixed_trajectory(problem, fixed.time_steps))
+    assert ipopt.converged, ipopt.status
+    for name, value in ddp.time_steps.items():
+        assert abs(ipopt.time_steps[name] - value) <= 1e-4, (name, value, ipopt.time_steps)
+    assert abs(ipopt.cost - ddp.objective) <= 1e-6 * abs(ddp.objective)
+    summary = ddp.summary()
+    assert set(summary["groups"]) == {"sway", "swing"}
+    for name, group in summary["groups"].items():
+        assert group["dt"] == ddp.time_steps[name]
+        assert group["active_bound"] in (None, "min", "max")
+
+
+def fixed_trajectory(problem, steps):
+    """The box-FDDP optimum at ``steps`` from the quasi-static guess (Ipopt's start)."""
+    xs = [problem.x0.copy() for _ in range(problem.T + 1)]
+    result, _ = _optimum(problem, steps, (xs, problem.quasi_static_controls(xs)))
+    return result
