@@ -39,6 +39,7 @@ solution at all.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from dataclasses import dataclass, field, replace
@@ -96,6 +97,9 @@ class ProblemResult:
     build_time: float
     times: dict = field(default_factory=dict)
     stages: list = field(default_factory=list)
+    #: The outer loop over free phase durations (rh5opt.free_timing.FreeTimingResult),
+    #: for a case with free time steps; ``problem`` is then the one at the chosen steps.
+    free_timing: Any = None
 
 
 @dataclass
@@ -219,6 +223,33 @@ def solve_problem(case: Case, problem: Problem, *, max_iter: int, threads: int =
     times["evaluation"] = time.perf_counter() - t0
     stage = _stage(solver_label(case, "fddp", hard), result, times, STOP_QUANTITY["fddp"])
     return ProblemResult(problem, result, values, gap, evaluator.build_time, times, [stage])
+
+
+def solve_problem_free_timing(case: Case, problem: Problem, *, max_iter: int,
+                              verbose: bool = True, progress: dict | None = None) -> ProblemResult:
+    """Solve a problem with free time steps: trajectory and durations
+    (:func:`rh5opt.free_timing.solve_free_timing`, the case's box-FDDP inside, its
+    ``th_stop`` at most 1e-9 so that the envelope gradients are those of the optimum)."""
+    from rh5opt.free_timing import solve_free_timing
+
+    _stage_of(progress, "iterating over the free phase durations (L-BFGS-B around box-FDDP)")
+    settings = case.solver.settings()
+    settings = settings.replace(th_stop=min(settings.th_stop or 1e-9, 1e-9))
+    outer = solve_free_timing(problem, settings, inner_max_iter=max_iter, verbose=verbose)
+    final = outer.problem
+    t0 = time.perf_counter()
+    evaluator = CompiledProblem(final, verbose=False)
+    build = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    values = evaluator.evaluate_all(outer.result.xs, outer.result.us)
+    gap = max_gap(evaluator, outer.result.xs, values)
+    times = {"build": build, "solver_setup": 0.0,
+             "iterations": outer.wall_time, "evaluation": time.perf_counter() - t0}
+    stage = _stage(solver_label(case, "fddp", False) + " over free durations (L-BFGS-B)",
+                   outer.result, times, STOP_QUANTITY["fddp"])
+    stage["iterations"] = int(sum(e.inner_iterations for e in outer.log))
+    return ProblemResult(final, outer.result, values, gap, build, times, [stage],
+                         free_timing=outer)
 
 
 def _ipopt_stop(stats: dict) -> float:
@@ -387,6 +418,14 @@ def summarize(case: Case, robot, parts: list[ProblemResult], label: str,
         "max_cop_outside_m": None,
         "stages": stages,
     }
+    free = [p.free_timing for p in parts if p.free_timing is not None]
+    if free:  # the chosen durations, their bounds' activity and the outer log
+        summary["free_timing"] = [r.summary() | {"log": [dataclasses.asdict(e) for e in r.log]}
+                                  for r in free]
+        summary["iterations"] = int(sum(s["iterations"] for s in stages))
+        summary["converged"] = bool(summary["converged"] and all(r.converged for r in free))
+        if not all(r.converged for r in free):
+            summary["status"] = "outer_not_converged"
     if solver == "ipopt":
         summary["max_constraint_violation"] = float(max(p.ipopt.max_constraint_violation
                                                         for p in parts))
@@ -477,7 +516,24 @@ def prepare_case(case: Case, *, solver: str = "fddp", max_iter: int | None = Non
 
         max_iter = IPOPT_MAX_ITER
     first = case.build(robot, index=0)
+    if "time_steps" in first.info:
+        _check_free_timing(case, solver, hard)
     return case, robot, first, hard, max_iter, estimate
+
+
+def _check_free_timing(case: Case, solver: str, hard: bool) -> None:
+    """A CaseError for what free phase durations are not solved with (yet)."""
+    from rh5opt.case.schema import CaseError
+
+    name = case.source.name if case.source else "case"
+    if hard:
+        raise CaseError(f"{name}: free phase durations (dt = {{ min, max }}) are optimized on "
+                        "the penalized problem: hard constraints are not supported with them "
+                        "yet; give --no-hard-constraints or [solver] hard = false")
+    if solver == "ipopt":
+        raise CaseError(f"{name}: free phase durations are solved by the DDP outer loop; the "
+                        "Ipopt cross-check is rh5opt.transcription.free_timing."
+                        "solve_free_timing_ipopt (not rh5opt solve --solver ipopt yet)")
 
 
 @dataclass
@@ -592,7 +648,10 @@ def solve_parts(case: Case, robot, *, first: Problem | None = None, solver: str 
             progress.update({"stage": "building the problem", "problem": index})
         if verbose:
             print(f"rh5opt: {problem.summary()}")
-        if solver == "ipopt":
+        if "time_steps" in problem.info and solver != "ipopt":
+            part = solve_problem_free_timing(case, problem, max_iter=max_iter, verbose=verbose,
+                                             progress=progress)
+        elif solver == "ipopt":
             part = solve_problem_ipopt(case, problem, max_iter=max_iter, hard=hard,
                                        warm_fddp=warm_start_fddp, hessian=hessian,
                                        verbose=verbose, progress=progress)

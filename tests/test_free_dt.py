@@ -204,3 +204,29 @@ def fixed_trajectory(problem, steps):
     xs = [problem.x0.copy() for _ in range(problem.T + 1)]
     result, _ = _optimum(problem, steps, (xs, problem.quasi_static_controls(xs)))
     return result
+
+
+def test_solve_writes_the_chosen_durations_and_the_optimized_grid(tmp_path) -> None:
+    """``rh5opt solve`` of a free-timing case: summary.json holds the chosen time steps,
+    their bounds' activity and the outer log; the solution's knot times and the 1 kHz file
+    are on the optimized grid (to 1e-12 s)."""
+    import json
+
+    from rh5opt.cli import main
+
+    out = tmp_path / "run"
+    assert main(["solve", str(DATA / "tiny-free-timing.toml"), "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["converged"]
+    [timing] = summary["free_timing"]
+    steps = {name: g["dt"] for name, g in timing["groups"].items()}
+    assert timing["log"][0]["time_steps"] == {"sway": 0.05, "swing": 0.02}
+    assert timing["log"][-1]["objective"] >= timing["objective"]
+    assert all(g["active_bound"] in (None, "min", "max") for g in timing["groups"].values())
+    expected = np.concatenate([[0.0], np.cumsum([steps["sway"]] * 10 + [steps["swing"]] * 3
+                                                + [0.0] + [0.03] * 2)])
+    solution = np.load(out / "solution.npz", allow_pickle=True)
+    np.testing.assert_allclose(solution["times"], expected, rtol=0, atol=1e-12)
+    fine = np.load(out / "trajectory_1khz.npz", allow_pickle=True)
+    assert abs(float(fine["t"][-1]) - expected[-1]) <= 1e-12
+    assert abs(timing["duration_s"] - expected[-1]) <= 1e-12
