@@ -172,7 +172,7 @@ class FreeTimingResult:
 
 def solve_free_timing(problem: Problem, settings: SolverSettings | None = None, *,
                       warm_start=None, inner_max_iter: int = 500, max_outer: int = 30,
-                      pgtol: float = 1e-7, ftol: float = 1e-13,
+                      pgtol: float = 1e-7, ftol: float = 1e-11,
                       callback: Callable[[OuterIteration], None] | None = None,
                       verbose: bool = False) -> FreeTimingResult:
     """Minimize ``problem``'s cost over trajectories and its free time steps (module
