@@ -230,3 +230,10 @@ def test_solve_writes_the_chosen_durations_and_the_optimized_grid(tmp_path) -> N
     fine = np.load(out / "trajectory_1khz.npz", allow_pickle=True)
     assert abs(float(fine["t"][-1]) - expected[-1]) <= 1e-12
     assert abs(timing["duration_s"] - expected[-1]) <= 1e-12
+
+
+def test_hard_constraints_refuse_free_time_steps(problem) -> None:
+    from rh5opt.compiled.constrained import augmented_lagrangian_problem
+
+    with pytest.raises(ValueError, match="not supported with free time steps"):
+        augmented_lagrangian_problem(problem)

@@ -33,6 +33,9 @@ from rh5opt.solvers.augmented_lagrangian import ConstraintBlock
 
 
 def _augmented_structure(structure: KnotModel) -> KnotModel:
+    if getattr(structure, "free_dt", False):
+        raise ValueError("hard constraints are not supported with free time steps yet "
+                         "(rh5opt.knots.free_dt): solve the penalized problem")
     costs = [augmented_lagrangian_cost(c) if is_constraint_term(c, structure.kind) else c
              for c in structure.costs]
     return KnotModel(structure.model, structure.dynamics, costs, dt=structure.dt,
