@@ -172,15 +172,17 @@ class FreeTimingResult:
 
 def solve_free_timing(problem: Problem, settings: SolverSettings | None = None, *,
                       warm_start=None, inner_max_iter: int = 500, max_outer: int = 30,
-                      pgtol: float = 1e-7, ftol: float = 1e-11,
+                      rtol: float = 1e-9, ftol: float = 1e-11,
                       callback: Callable[[OuterIteration], None] | None = None,
                       verbose: bool = False) -> FreeTimingResult:
     """Minimize ``problem``'s cost over trajectories and its free time steps (module
     docstring). ``settings``: the inner DDP-family solver (default box-FDDP, ``th_stop``
     1e-10 so that the envelope gradient is that of the optimum); ``warm_start``: ``(xs,
-    us)``, else the problem's ``x0`` and quasi-static controls; ``pgtol``/``ftol``:
-    L-BFGS-B's projected-gradient and relative-decrease tolerances; ``callback`` is given
-    every outer evaluation."""
+    us)``, else the problem's ``x0`` and quasi-static controls. Stops when the projected
+    gradient promises less than ``rtol · max(1, |J₀|)`` over the whole box (L-BFGS-B's
+    ``pgtol`` = that over the widest bound range; J₀ the first evaluation's objective) or
+    the objective decreases by less than ``ftol`` relative; ``callback`` is given every
+    outer evaluation."""
     from scipy.optimize import minimize
 
     groups = time_step_groups(problem)
@@ -197,6 +199,12 @@ def solve_free_timing(problem: Problem, settings: SolverSettings | None = None, 
     best: dict = {"objective": np.inf}
     log: list[OuterIteration] = []
     seen: dict[tuple, tuple[float, np.ndarray]] = {}
+    lower = np.array([groups[n]["min"] for n in names])
+    upper = np.array([groups[n]["max"] for n in names])
+
+    def projected_gradient(z, gradient) -> float:
+        """L-BFGS-B's measure: max |P(z - g) - z| on the box."""
+        return float(np.max(np.abs(np.clip(z - gradient, lower, upper) - z)))
 
     def evaluate(z: np.ndarray):
         key = tuple(float(v) for v in z)
@@ -209,6 +217,16 @@ def solve_free_timing(problem: Problem, settings: SolverSettings | None = None, 
         start = best.get("warm", warm)
         solver = make_solver(compiled, settings)
         result = solver.solve(start[0], start[1], max_iter=inner_max_iter)
+        th_stop = settings.th_stop if settings.th_stop is not None else 1e-9
+        if not result.converged and start is not warm and not result.stop <= 1e3 * th_stop:
+            # a warm start that fails far from stationarity is retried from the first
+            # guess, and the better solve kept: the envelope gradient needs an optimum
+            # (J2 stalls at the regularization limit a few iterations from a neighbour's
+            # optimum with its stop ~1e-9: that is an optimum to the precision used here)
+            retry = make_solver(compiled, settings).solve(warm[0], warm[1],
+                                                          max_iter=inner_max_iter)
+            if retry.converged or retry.cost < result.cost:
+                result = dataclasses.replace(retry, iterations=retry.iterations + result.iterations)
         grad = duration_gradient(compiled, result.xs, result.us)
         objective = float(result.cost) + weight * sum(counts[n] * steps[n] for n in names)
         gradient = np.array([grad[n] + weight * counts[n] for n in names])
@@ -220,8 +238,8 @@ def solve_free_timing(problem: Problem, settings: SolverSettings | None = None, 
             callback(entry)
         if verbose:
             print(f"outer {entry.evaluation:3d}  " + "  ".join(f"{n} {v:.6f}" for n, v in steps.items())
-                  + f"  J {objective:.10e}  |g| {np.max(np.abs(gradient)):.2e}  inner "
-                  f"{entry.inner_iterations} ({entry.inner_status})")
+                  + f"  J {objective:.10e}  |proj g| {projected_gradient(z, gradient):.2e}  "
+                  f"inner {entry.inner_iterations} ({entry.inner_status})")
         if objective < best["objective"]:
             best.update(objective=objective, warm=(result.xs, result.us), problem=candidate,
                         result=result, steps=steps)
@@ -230,6 +248,9 @@ def solve_free_timing(problem: Problem, settings: SolverSettings | None = None, 
 
     z0 = np.array([groups[n]["value"] for n in names], dtype=float)
     bounds = [(groups[n]["min"], groups[n]["max"]) for n in names]
+    J0, _ = evaluate(z0)
+    widest = max(hi - lo for lo, hi in bounds) or 1.0
+    pgtol = rtol * max(1.0, abs(J0)) / widest
     outcome = minimize(evaluate, z0, jac=True, method="L-BFGS-B", bounds=bounds,
                        options={"maxiter": max_outer, "gtol": pgtol, "ftol": ftol})
     final = dict(zip(names, (float(v) for v in outcome.x)))
