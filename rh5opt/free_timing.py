@@ -27,8 +27,18 @@ multipliers). The outer loop instead uses what DDP gives exactly:
   parameters change between solves (the ``time_step`` rows), so the compiled structures
   are loaded from the cache, never rebuilt.
 
-Costs: one inner solve per outer function evaluation (typically 5–15 evaluations); see
-the numbers reported in the module's tests and the issue's closing note.
+Costs: one inner solve per outer function evaluation. Measured on the shared 2-core
+machine (load 7–11, so wall times are inflated alike), box-FDDP inside at ``th_stop``
+1e-9, steps free in [5, 20] ms for take-off, flight and landing:
+
+* J1 (``problems/jump-in-place-free-timing.toml``): 17 evaluations, 344 inner iterations,
+  48–63 s, against 64 iterations and 25 s for the fixed-timing solve (2–2.5×); objective
+  5447.5 → 1257.1, flight and landing steps on their lower bound, take-off 19.94 ms;
+* J2 with the same bounds: 29 evaluations (before the relative stopping test, 12 after),
+  ~2200 inner iterations to the optimum, 298 s against 85 iterations and 12.6 s fixed
+  (~24×): warm starts from a neighbour's optimum at another time step took 90–390
+  iterations each. Objective 7466.5 → 4511.75, flight step 6.742 ms (interior: a
+  0.196 s flight), take-off on its upper bound, landing on its lower.
 """
 
 from __future__ import annotations
