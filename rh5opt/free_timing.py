@@ -28,17 +28,21 @@ multipliers). The outer loop instead uses what DDP gives exactly:
   are loaded from the cache, never rebuilt.
 
 Costs: one inner solve per outer function evaluation. Measured on the shared 2-core
-machine (load 7–11, so wall times are inflated alike), box-FDDP inside at ``th_stop``
-1e-9, steps free in [5, 20] ms for take-off, flight and landing:
+machine at load 3–5 (``/tmp``-free scripts in the issue's closing note), box-FDDP inside at
+``th_stop`` 1e-9, steps free in [5, 20] ms for take-off, flight and landing:
 
 * J1 (``problems/jump-in-place-free-timing.toml``): 17 evaluations, 344 inner iterations,
-  48–63 s, against 64 iterations and 25 s for the fixed-timing solve (2–2.5×); objective
-  5447.5 → 1257.1, flight and landing steps on their lower bound, take-off 19.94 ms;
-* J2 with the same bounds: 29 evaluations (before the relative stopping test, 12 after),
-  ~2200 inner iterations to the optimum, 298 s against 85 iterations and 12.6 s fixed
-  (~24×): warm starts from a neighbour's optimum at another time step took 90–390
-  iterations each. Objective 7466.5 → 4511.75, flight step 6.742 ms (interior: a
-  0.196 s flight), take-off on its upper bound, landing on its lower.
+  8–10 s, against 64 iterations and 1.9 s for the fixed-timing solve (4–5×); objective
+  5447.5 → 1257.11, flight and landing steps on their lower bound, take-off 19.94 ms
+  (a flat direction: 19.90–20.0 ms differ by < 1e-8 of the cost);
+* J2 with the same bounds: 19 evaluations, 3210 inner iterations, 83 s against 85
+  iterations and 2.0 s fixed (~40×): warm starts from a neighbour's optimum at another
+  time step take 90–390 iterations, and two stalled and were solved again from the first
+  guess. Objective 7466.5 → 4511.75, flight step 6.742 ms (interior: a 0.196 s flight),
+  take-off on its upper bound, landing on its lower.
+
+Most evaluations are L-BFGS-B line-search trials near the optimum: ``J*`` has kinks where
+the set of clamped torques changes, which a quasi-Newton model does not see.
 """
 
 from __future__ import annotations
