@@ -20,8 +20,10 @@ from rh5opt.codegen import CACHE_DIR_ENV, cache_dir
 from rh5opt.compiled import CompiledProblem
 from rh5opt.knots import KnotModel
 from rh5opt.knots import compiled as structure_cache
+from rh5opt.knots import free_dt as free_dt_module
 
 TINY = os.path.join(os.path.dirname(__file__), "data", "tiny-biped.toml")
+TINY_FREE = os.path.join(os.path.dirname(__file__), "data", "tiny-free-timing.toml")
 
 
 @pytest.fixture(scope="module")
@@ -208,7 +210,14 @@ def test_the_closure_holds_what_importing_the_builders_loads():
     # building also loads the case/problem layers, which are not knot builders: the key
     # holds the modules that the roots import, so compare those
     builders = {f for f in loaded if "/knots/" in f or "/symbolic/" in f or "/codegen/" in f}
-    assert builders and builders <= closure, sorted(builders - closure)
+    # rh5opt/knots/free_dt.py (imported by the phase builder) builds only knots whose time
+    # step is free: it is in their keys, through the class of their dynamics, not in this one's
+    free_dt = str(free_dt_module.__file__)
+    assert free_dt in builders and free_dt not in closure
+    assert builders - {free_dt} <= closure, sorted(builders - closure)
+    free = next(k.structure for k in load_case(TINY_FREE).build().knots
+                if getattr(k.structure, "free_dt", False))
+    assert free_dt in {str(p) for p in sources.source_closure(_roots(free))}
 
 
 def test_a_class_from_outside_the_package_is_keyed_by_its_file(tmp_path, monkeypatch):
