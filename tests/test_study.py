@@ -489,9 +489,10 @@ def previous_study(tmp_path):
 
 @pytest.mark.parametrize("extra, message", [
     (["--vary", "phases[1].heigth=0.1,0.2"],
-     r"unknown key 'phases\[1\].heigth'.*did you mean 'phases\[1\].height'.*Valid key names \(7\): "
+     r"unknown key 'phases\[1\].heigth'.*did you mean 'phases\[1\].height'.*Valid key names \(8\): "
      r"'phases\[1\].kind', 'phases\[1\].name', 'phases\[1\].knots', 'phases\[1\].dt', "
-     r"'phases\[1\].length', 'phases\[1\].height', 'phases\[1\].costs'"),
+     r"'phases\[1\].length', 'phases\[1\].height', 'phases\[1\].costs', "
+     r"'phases\[1\].same_dt_as'"),
     (["--vary", "solvr.max_iter=1,2"], r"unknown key 'solvr'.*did you mean 'solver'"),
     (["--vary", "phases[1].height=0.30:0.05:0.05"], r"range 0.30:0.05:0.05 is empty"),
     (["--vary", "phases[1].height=0.1,-0.1"], r"phases\[1\].height must be a number in \[0, 5\] m, not -0.1"),
