@@ -39,6 +39,7 @@ import os
 import shutil
 import sys
 import tempfile
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -110,7 +111,9 @@ def _third_party() -> list[tuple[str, str | None, str | None]]:
         module = sys.modules.get(name)
         if module is None:
             continue
-        version = getattr(module, "__version__", None)
+        with warnings.catch_warnings():  # some packages deprecate __version__ (MarkupSafe)
+            warnings.simplefilter("ignore", DeprecationWarning)
+            version = getattr(module, "__version__", None)
         out.append((name, version if isinstance(version, str) else None,
                     getattr(module, "__file__", None)))
     return out

@@ -1,0 +1,239 @@
+"""Free phase durations (issue 26) on the tiny test robot: the case syntax, the knots whose
+time step is an input, and the fixed-dt knots unchanged.
+
+Oracles and tolerances:
+
+* a free-dt knot at ``dt`` against the fixed-dt knot of that ``dt`` (same costs, dynamics):
+  every output of ``calc`` and ``diff`` equal within 1e-12 (relative to max(1, |value|));
+  the solver derivatives (Fx, Fu, Lx, Lu, Lxx, ...) too;
+* the time-step sensitivities (:func:`rh5opt.knots.free_dt.time_step_sensitivities`)
+  against central differences in the ``time_step`` parameter (ε = 1e-6, next states
+  differenced in the tangent space by Pinocchio): within 1e-7 relative (central
+  differences of smooth functions at this ε are good to ~1e-9).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rh5opt.case.schema import load_case
+from rh5opt.compiled.problem import CompiledProblem
+from rh5opt.free_timing import duration_gradient, solve_free_timing, with_time_steps
+from rh5opt.knots import KnotModel, evaluate
+from rh5opt.knots.free_dt import TIME_STEP, FreeDtKnotModel, time_step_sensitivities
+from rh5opt.solvers import make_solver
+from rh5opt.solvers.settings import SolverSettings
+from rh5opt.transcription.free_timing import solve_free_timing_ipopt
+
+from .knot_checks import random_state, state_minus
+
+DATA = Path(__file__).parent / "data"
+EQUAL = 1e-12
+FD_TOL = 1e-7
+
+
+def _rel(a, b) -> float:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return float(np.max(np.abs(a - b)) / max(1.0, float(np.max(np.abs(b), initial=0.0)))) if a.size else 0.0
+
+
+@pytest.fixture(scope="module")
+def case():
+    return load_case(DATA / "tiny-free-timing.toml")
+
+
+@pytest.fixture(scope="module")
+def problem(case):
+    return case.build()
+
+
+def test_free_steps_are_grouped_tied_and_timed(case, problem) -> None:
+    info = problem.info["time_steps"]
+    assert list(info) == ["sway", "swing"]
+    sway, swing = info["sway"], info["swing"]
+    assert (sway["min"], sway["max"], sway["value"], sway["nominal"]) == (0.01, 0.2, 0.05, 0.05)
+    assert sway["phases"] == ["sway", "sway back"] and sway["knots"] == list(range(10))
+    # the swing's three knots, the impulse (13), the fixed hold (14, 15; 16 the terminal)
+    assert swing["knots"] == [10, 11, 12] and swing["value"] == 0.02
+    free = [k for k in problem.knots if isinstance(k.structure, FreeDtKnotModel)]
+    assert len(free) == 13 and [k.dt for k in free] == [0.05] * 10 + [0.02] * 3
+    faster = case.build(time_steps={"sway": 0.03})
+    assert faster.info["time_steps"]["sway"]["value"] == 0.03
+    np.testing.assert_allclose(faster.duration, 10 * 0.03 + 3 * 0.02 + 2 * 0.03, rtol=0, atol=1e-15)
+    # the structures are compiled under the nominal step, whatever the value
+    assert {k.structure.dt for k in faster.knots if isinstance(k.structure, FreeDtKnotModel)} \
+        == {0.05, 0.02}
+    same = with_time_steps(problem, {"sway": 0.03})
+    assert [k.time for k in same.all_knots] == [k.time for k in faster.all_knots]
+    assert [s is t for s, t in zip(same.structures(), problem.structures())] == [True] * 5
+
+
+def test_fixed_cases_build_no_free_knots() -> None:
+    fixed = load_case(DATA / "tiny-biped.toml").build()
+    assert "time_steps" not in fixed.info
+    assert not any(isinstance(s, FreeDtKnotModel) for s in fixed.structures())
+
+
+def _pair(problem, kind_name: str):
+    """A free-dt structure of ``problem`` and the fixed-dt twin at ``dt``."""
+    knot = next(k for k in problem.knots if isinstance(k.structure, FreeDtKnotModel)
+                and k.phase == kind_name)
+    s = knot.structure
+    twin = KnotModel(s.model, s.dynamics, list(s.costs), dt=knot.dt, kind="running")
+    return knot, twin
+
+
+@pytest.mark.parametrize("phase", ["sway back", "swing"])
+def test_free_dt_functions_equal_the_fixed_ones_at_the_same_step(problem, phase) -> None:
+    knot, twin = _pair(problem, phase)
+    F, G = knot.structure.functions(), twin.functions()
+    p = knot.parameter_vector()
+    params = {k: v for k, v in knot.params.items() if k != TIME_STEP}
+    q = twin.parameter_vector(params)
+    rng = np.random.default_rng(3)
+    robot = problem.robot
+    for _ in range(3):
+        x = random_state(robot, rng)
+        u = rng.normal(scale=2.0, size=twin.nu)
+        for a, b in zip(F.calc(x, u, p), G.calc(x, u, q)):
+            assert _rel(a, b) <= EQUAL
+        va, da = evaluate(F, x, u, p)
+        vb, db = evaluate(G, x, u, q)
+        assert F.dt == G.dt  # the compiled problem sets F.dt from the rows (functions_at)
+        for name in ("Fz", "Lz", "Lzz"):
+            assert _rel(getattr(da, name), getattr(db, name)) <= EQUAL, name
+
+
+@pytest.mark.parametrize("phase", ["sway back", "swing"])
+def test_time_step_sensitivities_match_finite_differences(problem, phase) -> None:
+    knot, _ = _pair(problem, phase)
+    F = knot.structure.functions()
+    p = knot.parameter_vector()
+    slot = F.params.slots[TIME_STEP][0]
+    model = problem.robot.model
+    rng = np.random.default_rng(5)
+    eps = 1e-6
+    for _ in range(3):
+        x = random_state(problem.robot, rng)
+        u = rng.normal(scale=2.0, size=knot.structure.nu)
+        for dt in (0.02, 0.037):
+            p[slot] = dt
+            fdt, ldt = time_step_sensitivities(F, x, u, p)
+            x0 = np.asarray(F.calc(x, u, p)[0], float).ravel()
+            out = []
+            for sign in (1.0, -1.0):
+                pp = p.copy()
+                pp[slot] = dt + sign * eps
+                res = F.calc(x, u, pp)
+                out.append((state_minus(model, x0, np.asarray(res[0], float).ravel()),
+                            float(res[1])))
+            assert _rel(fdt, (out[0][0] - out[1][0]) / (2 * eps)) <= FD_TOL
+            assert _rel(ldt, (out[0][1] - out[1][1]) / (2 * eps)) <= FD_TOL
+
+
+def test_impulse_knots_refuse_a_free_step(problem) -> None:
+    impulse = next(k.structure for k in problem.knots if k.kind == "impulse")
+    with pytest.raises(ValueError, match="an impulse has no duration"):
+        FreeDtKnotModel(impulse.model, impulse.dynamics, list(impulse.costs), kind="impulse")
+
+
+# -- the optimum over durations: DDP outer loop and Ipopt -------------------------------
+
+INNER = SolverSettings(kind="box-fddp", th_stop=1e-12)
+
+
+def _optimum(problem, steps, warm):
+    """J* at ``steps`` (the inner box-FDDP optimum) and the trajectory."""
+    candidate = with_time_steps(problem, steps)
+    compiled = CompiledProblem(candidate, verbose=False)
+    result = make_solver(compiled, INNER).solve(warm[0], warm[1], max_iter=300)
+    assert result.converged, result.message
+    return result, compiled
+
+
+def test_envelope_gradient_is_the_derivative_of_the_optimal_cost(problem) -> None:
+    """dJ*/d dt from the costates (duration_gradient) against central differences of the
+    inner optimum itself (h = 1e-5 s, each solve to th_stop 1e-12): within 1e-5 relative
+    (measured 2e-7)."""
+    xs = [problem.x0.copy() for _ in range(problem.T + 1)]
+    warm = (xs, problem.quasi_static_controls(xs))
+    steps = {"sway": 0.05, "swing": 0.03}
+    result, compiled = _optimum(problem, steps, warm)
+    grad = duration_gradient(compiled, result.xs, result.us)
+    h = 1e-5
+    for name in steps:
+        values = []
+        for sign in (1.0, -1.0):
+            r, _ = _optimum(problem, {**steps, name: steps[name] + sign * h}, (result.xs, result.us))
+            values.append(r.cost)
+        fd = (values[0] - values[1]) / (2 * h)
+        assert abs(grad[name] - fd) <= 1e-5 * abs(fd), (name, grad[name], fd)
+
+
+@pytest.fixture(scope="module")
+def free_optimum(problem):
+    return solve_free_timing(problem, SolverSettings(kind="box-fddp", th_stop=1e-12))
+
+
+def test_ddp_over_durations_agrees_with_ipopt(problem, free_optimum) -> None:
+    """The DDP outer loop and the Ipopt transcription with the time steps as variables
+    (started from the DDP's initial timing and trajectory, not its answer): durations
+    within 1e-4 s, objective within 1e-6 relative; both below the fixed-timing optimum."""
+    ddp = free_optimum
+    assert ddp.converged, ddp.message
+    fixed = ddp.log[0]  # the inner optimum at the case's initial time steps
+    assert fixed.time_steps == {"sway": 0.05, "swing": 0.02}
+    assert ddp.objective < fixed.objective
+    ipopt = solve_free_timing_ipopt(problem, fixed_trajectory(problem, fixed.time_steps))
+    assert ipopt.converged, ipopt.status
+    for name, value in ddp.time_steps.items():
+        assert abs(ipopt.time_steps[name] - value) <= 1e-4, (name, value, ipopt.time_steps)
+    assert abs(ipopt.cost - ddp.objective) <= 1e-6 * abs(ddp.objective)
+    summary = ddp.summary()
+    assert set(summary["groups"]) == {"sway", "swing"}
+    for name, group in summary["groups"].items():
+        assert group["dt"] == ddp.time_steps[name]
+        assert group["active_bound"] in (None, "min", "max")
+
+
+def fixed_trajectory(problem, steps):
+    """The box-FDDP optimum at ``steps`` from the quasi-static guess (Ipopt's start)."""
+    xs = [problem.x0.copy() for _ in range(problem.T + 1)]
+    result, _ = _optimum(problem, steps, (xs, problem.quasi_static_controls(xs)))
+    return result
+
+
+def test_solve_writes_the_chosen_durations_and_the_optimized_grid(tmp_path) -> None:
+    """``rh5opt solve`` of a free-timing case: summary.json holds the chosen time steps,
+    their bounds' activity and the outer log; the solution's knot times and the 1 kHz file
+    are on the optimized grid (to 1e-12 s)."""
+    import json
+
+    from rh5opt.cli import main
+
+    out = tmp_path / "run"
+    assert main(["solve", str(DATA / "tiny-free-timing.toml"), "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["converged"]
+    [timing] = summary["free_timing"]
+    steps = {name: g["dt"] for name, g in timing["groups"].items()}
+    assert timing["log"][0]["time_steps"] == {"sway": 0.05, "swing": 0.02}
+    assert timing["log"][-1]["objective"] >= timing["objective"]
+    assert all(g["active_bound"] in (None, "min", "max") for g in timing["groups"].values())
+    expected = np.concatenate([[0.0], np.cumsum([steps["sway"]] * 10 + [steps["swing"]] * 3
+                                                + [0.0] + [0.03] * 2)])
+    solution = np.load(out / "solution.npz", allow_pickle=True)
+    np.testing.assert_allclose(solution["times"], expected, rtol=0, atol=1e-12)
+    fine = np.load(out / "trajectory_1khz.npz", allow_pickle=True)
+    assert abs(float(fine["t"][-1]) - expected[-1]) <= 1e-12
+    assert abs(timing["duration_s"] - expected[-1]) <= 1e-12
+
+
+def test_hard_constraints_refuse_free_time_steps(problem) -> None:
+    from rh5opt.compiled.constrained import augmented_lagrangian_problem
+
+    with pytest.raises(ValueError, match="not supported with free time steps"):
+        augmented_lagrangian_problem(problem)
