@@ -61,7 +61,7 @@ from rh5opt.knots import (CoMPositionResidual, Contact, ContactDynamics, Control
                     ImpulseDynamics, KnotModel, Quadratic, QuadraticBarrier, StateResidual,
                     WeightedQuadratic)
 from rh5opt.knots.context import placement_parameter
-from rh5opt.knots.residuals import yaw_parameter_name
+from rh5opt.knots.residuals import surface_parameter_name, yaw_parameter_name
 from rh5opt.problem import Knot, Problem
 from rh5opt.robot import Robot
 
@@ -141,6 +141,101 @@ def yaw_rotation(yaw: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def normal_rotation(normal) -> np.ndarray:
+    """The rotation ``S`` of a surface whose (unit) normal is ``normal``: the shortest turn of
+    ``e_z`` onto it (Rodrigues), so its third column is the normal and a horizontal surface
+    gets ``I`` exactly; a normal pointing down (``-e_z``) turns about ``e_x``."""
+    n = np.asarray(normal, dtype=float)
+    c = float(n[2])
+    if c == 1.0 and n[0] == 0.0 and n[1] == 0.0:
+        return np.eye(3)
+    if c <= -1.0 + 1e-12:
+        return np.diag([1.0, -1.0, -1.0])
+    k = np.cross([0.0, 0.0, 1.0], n)  # axis · sin θ
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + K + K @ K / (1.0 + c)
+
+
+@dataclass(frozen=True)
+class Surface:
+    """A plane the robot may touch: the floor, a platform, a tilted ramp, a wall or a table.
+
+    The plane passes through ``(center[0], center[1], height)`` (m) with the unit normal
+    ``normal`` (given any length > 0, stored normalised); ``extent`` (length along x, width
+    along y of its rectangle, m, or None: unbounded) is the box the simulator adds to its
+    scene (:mod:`rh5opt.sim`) and the top view draws. Its frame :attr:`rotation` ``S``
+    (:func:`normal_rotation`) is where the friction cone and the CoP rectangle of a contact
+    on it are written: a knot parameter ``<term>.surface`` of those terms.
+    """
+
+    name: str
+    height: float = 0.0
+    normal: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    center: tuple[float, float] = (0.0, 0.0)
+    extent: tuple[float, float] | None = None
+
+    def __post_init__(self):
+        where = f"surface {self.name!r}"
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"a surface needs a name (a non-empty string), not {self.name!r}")
+        n = np.asarray(self.normal, dtype=float)
+        if n.shape != (3,) or not np.all(np.isfinite(n)):
+            raise ValueError(f"{where}: normal must be three finite numbers, not {self.normal!r}")
+        length = float(np.linalg.norm(n))
+        if length < 1e-9:
+            raise ValueError(f"{where}: normal {list(map(float, n))!r} has zero length: give the "
+                             "direction the surface faces, e.g. [0, 0, 1] for a platform")
+        object.__setattr__(self, "normal", tuple(float(v) for v in n / length))
+        if not np.isfinite(self.height):
+            raise ValueError(f"{where}: height must be finite, not {self.height!r}")
+        object.__setattr__(self, "height", float(self.height))
+        center = np.asarray(self.center, dtype=float)
+        if center.shape != (2,) or not np.all(np.isfinite(center)):
+            raise ValueError(f"{where}: center must be two finite numbers [x, y], not "
+                             f"{self.center!r}")
+        object.__setattr__(self, "center", (float(center[0]), float(center[1])))
+        if self.extent is not None:
+            e = np.asarray(self.extent, dtype=float)
+            if e.shape != (2,) or not np.all(np.isfinite(e)) or np.any(e <= 0):
+                raise ValueError(f"{where}: extent must be two positive lengths [x, y] in m, "
+                                 f"not {self.extent!r}")
+            object.__setattr__(self, "extent", (float(e[0]), float(e[1])))
+
+    @property
+    def origin(self) -> np.ndarray:
+        """The point ``(cx, cy, height)`` the plane passes through."""
+        return np.array([self.center[0], self.center[1], self.height])
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """``S``: the surface's frame in the world's (third column the normal)."""
+        return normal_rotation(self.normal)
+
+    def project(self, point) -> np.ndarray:
+        """``point`` moved along the normal onto the plane (a horizontal surface: its z set
+        to ``height``)."""
+        p = np.asarray(point, dtype=float)
+        n = np.asarray(self.normal)
+        return p - n * float(n @ (p - self.origin))
+
+
+#: The floor: the plane z = 0 facing up, the surface every contact stands on by default.
+FLOOR = Surface("floor")
+
+
+def surface_record(surface: Surface) -> dict:
+    """A surface as plain data (JSON): ``height``, ``normal``, ``center``, ``extent``."""
+    return {"height": surface.height, "normal": list(surface.normal),
+            "center": list(surface.center),
+            "extent": None if surface.extent is None else list(surface.extent)}
+
+
+def surface_from_record(name: str, record: Mapping) -> Surface:
+    """The :class:`Surface` of a :func:`surface_record`."""
+    return Surface(name, record["height"], tuple(record["normal"]), tuple(record["center"]),
+                   None if record.get("extent") is None else tuple(record["extent"]))
+
+
 def swing_reference(p0: np.ndarray, k: int, n: int, length: float, height: float) -> np.ndarray:
     """Swing-foot position at knot ``k`` of ``n``: forward ``L(k+1)/n``, a triangle in height."""
     m = n / 2
@@ -156,7 +251,7 @@ class PhaseBuilder:
 
     def __init__(self, robot: Robot, name: str = "motion", *, x0: np.ndarray | None = None,
                  costs: CostSettings | None = None, contacts: ContactSettings | None = None,
-                 control_bounds: str = "effort"):
+                 control_bounds: str = "effort", surfaces: Sequence[Surface] = ()):
         if not robot.contact_frames:
             raise ValueError(f"robot {robot.name!r} declares no contacts: give soles= and "
                              "foot_size= (a biped) or contacts= to load_robot")
@@ -178,6 +273,25 @@ class PhaseBuilder:
         self.com0 = np.array(pin.centerOfMass(model, self._data, q))
         self.com_target = self.com0.copy()
         self.headings = {f: 0.0 for f in self.sole_frames}
+        #: the surfaces contacts may touch, by name ("floor" and the case's)
+        self.surfaces: dict[str, Surface] = {"floor": FLOOR}
+        for surface in surfaces:
+            if not isinstance(surface, Surface):
+                raise ValueError(f"surfaces must be Surface objects, not {surface!r}")
+            if surface.name in self.surfaces:
+                raise ValueError(f"surface {surface.name!r} is declared twice"
+                                 if surface.name != "floor" else
+                                 "the surface name 'floor' is taken (the plane z = 0); "
+                                 "name the surface otherwise")
+            self.surfaces[surface.name] = surface
+        #: whether contact terms carry the surface's rotation as a knot parameter: when the
+        #: case declares surfaces (then any of them shares one structure); without, the
+        #: terms are exactly those of a problem on the floor (same compiled structures)
+        self.surface_parameters = bool(surfaces)
+        #: the surface each contact stands on (or last landed on)
+        self.surface_of = {f: "floor" for f in self.sole_frames}
+        #: the surface a swinging contact lands on, during its swing
+        self._landing: dict[str, Surface] = {}
         #: contacts touching the world at the end of the phases so far (all at the start)
         self.in_contact = set(self.sole_frames)
         #: each contact's last swing reference (an impulse may land it there)
@@ -240,10 +354,12 @@ class PhaseBuilder:
         if "friction" in terms:
             mu = self.contacts.mu if declared.mu is None else declared.mu
             fr = FrictionConeResidual(foot, mu, self.contacts.friction_facets,
-                                      self.contacts.friction_inner, yaw_parameter=surface)
+                                      self.contacts.friction_inner, yaw_parameter=surface,
+                                      surface_parameter=self.surface_parameters)
             out.append(Cost(f"friction_{foot}", fr, QuadraticBarrier(fr.lb, fr.ub), terms["friction"]))
         if "cop" in terms and surface:
-            cp = CoPResidual(foot, tuple(declared.size), yaw_parameter=True)
+            cp = CoPResidual(foot, tuple(declared.size), yaw_parameter=True,
+                             surface_parameter=self.surface_parameters)
             out.append(Cost(f"cop_{foot}", cp, QuadraticBarrier(cp.lb, cp.ub), terms["cop"]))
         return out
 
@@ -255,15 +371,35 @@ class PhaseBuilder:
             return FrameTranslationResidual(frame, np.zeros(3))
         return FramePlacementResidual(frame, pin.SE3.Identity())
 
-    @staticmethod
-    def _heading_params(structure: KnotModel, headings: Mapping[str, float]) -> dict:
-        """The heading parameter of every sole term of ``structure``: its sole's planned yaw."""
+    def _heading_params(self, structure: KnotModel, headings: Mapping[str, float]) -> dict:
+        """The heading parameter of every sole term of ``structure``: its sole's planned yaw;
+        and the surface parameter of every contact term: the rotation of the surface its
+        contact stands on (row-major)."""
         params = {}
         for cost in structure.costs:
             res = cost.residual
             if getattr(res, "yaw_parameter", False):
                 params[yaw_parameter_name(cost.name)] = np.array([float(headings[res.contact])])
+            if getattr(res, "surface_parameter", False):
+                surface = self.surfaces[self.surface_of[res.contact]]
+                params[surface_parameter_name(cost.name)] = surface.rotation.ravel()
         return params
+
+    def _tracking_rotation(self, foot: str, heading: float) -> np.ndarray:
+        """The orientation a tracked surface contact is held at: its heading about the normal
+        of the surface it lands on (swinging) or stands on, ``S Rz(ψ)`` (``Rz(ψ)`` on a
+        horizontal surface, computed as before)."""
+        surface = self._landing.get(foot) or self.surfaces[self.surface_of[foot]]
+        S = surface.rotation
+        R = yaw_rotation(heading)
+        return R if np.array_equal(S, np.eye(3)) else S @ R
+
+    def _surface(self, name, phase: str, key: str) -> Surface:
+        """The declared surface ``name`` (a phase's ``key``), or an error listing them."""
+        if name not in self.surfaces:
+            raise ValueError(f"phase {phase!r}: {key}: unknown surface {name!r}; the "
+                             f"surfaces: {', '.join(map(repr, self.surfaces))}")
+        return self.surfaces[name]
 
     def _running_costs(self, stance: Sequence[str], tracked: Sequence[str], terms: dict) -> list[Cost]:
         nv = self.robot.nv
@@ -340,7 +476,8 @@ class PhaseBuilder:
     def _append(self, structure: KnotModel, params: dict, phase: str, stance,
                 headings: dict | None = None) -> None:
         self.knots.append(Knot(structure, params, self.time, phase, tuple(stance),
-                               dict(self.headings if headings is None else headings)))
+                               dict(self.headings if headings is None else headings),
+                               {c: self.surface_of[c] for c in stance}))
         self.time += structure.dt if structure.kind == "running" else 0.0
         if structure.kind == "running":
             self.in_contact = set(stance)
@@ -360,8 +497,8 @@ class PhaseBuilder:
                 if isinstance(cost.residual, FrameTranslationResidual):
                     params[cost.name + ".ref"] = np.array(tracked_refs[foot], dtype=float)
                     continue
-                params[cost.name + ".ref"] = placement_parameter(yaw_rotation(headings[foot]),
-                                                                 tracked_refs[foot])
+                params[cost.name + ".ref"] = placement_parameter(
+                    self._tracking_rotation(foot, headings[foot]), tracked_refs[foot])
             elif cost.name == "com":
                 params["com.ref"] = com_ref
         params.update(self._heading_params(structure, headings))
@@ -386,7 +523,8 @@ class PhaseBuilder:
 
     def step(self, swing: str, knots: int, dt: float, length: float, height: float, *, com=None,
              com_profile: str = "linear", costs: Mapping[str, float] | None = None,
-             name: str | None = None, yaw: float = 0.0) -> "PhaseBuilder":
+             name: str | None = None, yaw: float = 0.0,
+             surface: str | None = None) -> "PhaseBuilder":
         """One sole swings along the spec's reference while the other supports the robot.
 
         ``length`` is the forward (x, world axis) travel of the swing foot itself, from its
@@ -394,7 +532,10 @@ class PhaseBuilder:
         apex of its reference above the start (a triangle in time, reached at mid-swing);
         ``yaw`` (rad) turns the swinging sole about the vertical, its reference heading
         growing like the forward travel, ``ψ₀ + yaw·(k+1)/n`` at knot ``k`` of ``n``; it
-        lands at ``ψ₀ + yaw``.
+        lands at ``ψ₀ + yaw``. ``surface`` names the declared surface it lands on (None: the
+        floor, the landing place ``length`` ahead as before): the landing place is then
+        moved along the surface's normal onto it (onto a platform: up to its height), the
+        reference rising (or falling) linearly to it under the apex triangle.
         """
         if swing not in FEET:
             raise unknown_name_error("swing foot", swing, FEET)
@@ -407,16 +548,26 @@ class PhaseBuilder:
         if abs(yaw) >= np.pi:
             raise ValueError(f"phase {name!r}: yaw must lie within (-π, π) rad, not {yaw!r}")
         stance = [f for f in FEET if f != swing]
+        landing = None if surface is None else self._surface(surface, name, "surface")
         terms = self._terms("step", costs)
         structure = self._running_structure(stance, [swing] if "track" in terms else [], terms, dt)
         p0 = self.feet[swing].copy()
         yaw0 = self.headings[swing]
+        end = p0 + np.array([length, 0.0, 0.0])
+        if landing is not None:
+            end = landing.project(end)
+            self._landing[swing] = landing
+        rise = end - p0 - np.array([length, 0.0, 0.0])  # zero on the floor
         for k, target in enumerate(self._com_targets(com, knots, com_profile)):
             ref = {swing: swing_reference(p0, k, knots, length, height)}
+            if landing is not None:
+                ref[swing] = ref[swing] + rise * (k + 1) / knots
             headings = {**self.headings, swing: yaw0 + float(yaw) * (k + 1) / knots}
             self._append(structure, self._params(structure, ref, target, headings), name, stance,
                          headings)
-        self.feet[swing] = p0 + np.array([length, 0.0, 0.0])
+        self._landing.pop(swing, None)
+        self.feet[swing] = end
+        self.surface_of[swing] = "floor" if landing is None else landing.name
         self.headings[swing] = yaw0 + float(yaw)
         return self
 
@@ -529,9 +680,9 @@ class PhaseBuilder:
         where = f"phase {phase!r}: swing.{contact}"
         if not isinstance(spec, Mapping):
             raise ValueError(f"{where} must be a table of length or target, and height")
-        extra = [k for k in spec if k not in ("length", "target", "height")]
+        extra = [k for k in spec if k not in ("length", "target", "height", "surface")]
         if extra:
-            raise unknown_name_error("key", extra[0], ("length", "target", "height"),
+            raise unknown_name_error("key", extra[0], ("length", "target", "height", "surface"),
                                      context=where)
         if "length" in spec and "target" in spec:
             raise ValueError(f"{where}: give length (forward, m) or target ([dx, dy, dz], m), "
@@ -579,6 +730,7 @@ class PhaseBuilder:
                              f"{', '.join(active)}: a flight has no contact")
         swing = dict(swing or {})
         moves = {}
+        landings: dict[str, Surface] = {}
         for c, spec in swing.items():
             if c not in self.sole_frames:
                 raise self._unknown_contact(c, name, "swing")
@@ -590,6 +742,11 @@ class PhaseBuilder:
                                  "before this phase (a swing starts from where it stands); "
                                  f"in contact: {', '.join(sorted(self.in_contact)) or 'none'}")
             moves[c] = self._swing_displacement(name, c, spec)
+            if "surface" in spec:
+                landing = self._surface(spec["surface"], name, f"swing.{c}.surface")
+                d = landing.project(self.feet[c] + moves[c][0]) - self.feet[c]
+                moves[c] = (d, moves[c][1])
+                landings[c] = landing
         if com_start not in ("target", "contacts"):
             raise unknown_name_error("com_start", com_start, ("target", "contacts"),
                                      context=f"phase {name!r}")
@@ -609,6 +766,7 @@ class PhaseBuilder:
             start = self.com_target.copy()
         p0 = {c: self.feet[c].copy() for c in moves}
         refs: dict[str, np.ndarray] = {}
+        self._landing.update(landings)
         for k in range(knots):
             for c, (d, height) in moves.items():
                 rise = swing_reference(np.zeros(3), k, knots, 0.0, height)[2]
@@ -619,6 +777,8 @@ class PhaseBuilder:
         for c, (d, _) in moves.items():
             self.feet[c] = p0[c] + d
             self.swing_end[c] = refs[c].copy()
+            self._landing.pop(c, None)
+            self.surface_of[c] = landings[c].name if c in landings else "floor"
         self.com_target = start + shift
         return self
 
@@ -638,8 +798,12 @@ class PhaseBuilder:
         dropped = {c.name + "_ref" for c in s.dynamics.contacts}  # no dynamics at the end
         # nor contact forces: their terms are zero on a terminal knot and declare no heading
         dropped |= {yaw_parameter_name(c.name) for c in s.costs if c.residual.needs_controls}
+        dropped |= {surface_parameter_name(c.name) for c in s.costs if c.residual.needs_controls}
         params = {k: v for k, v in last.params.items() if k not in dropped}
         terminal = Knot(terminal_structure, params, last.time, last.phase, last.contacts,
-                        dict(last.headings))
-        return Problem(self.name, self.robot, self.x0, self.knots[:-1], terminal,
-                       self.control_bounds)
+                        dict(last.headings), dict(last.surfaces))
+        problem = Problem(self.name, self.robot, self.x0, self.knots[:-1], terminal,
+                          self.control_bounds)
+        if self.surface_parameters:
+            problem.info["surfaces"] = {n: surface_record(s) for n, s in self.surfaces.items()}
+        return problem

@@ -23,7 +23,9 @@ class Knot:
 
     ``headings``: the yaw (rad) at which the plan puts each sole at this knot (the support
     rectangle of a sole in contact; the reference of a swinging one), when the problem was
-    built from phases; empty otherwise.
+    built from phases; empty otherwise. ``surfaces``: the surface each active contact
+    stands on (its rows are written in that surface's frame, ``problem.info["surfaces"]``
+    holds their planes when the case declares any).
     """
 
     structure: KnotModel
@@ -32,6 +34,9 @@ class Knot:
     phase: str
     contacts: tuple[str, ...]
     headings: dict[str, float] = field(default_factory=dict)
+    #: the name of the surface each active contact stands on (``"floor"`` or one of the
+    #: case's ``[[surfaces]]``), when the problem was built from phases; empty otherwise
+    surfaces: dict[str, str] = field(default_factory=dict)
 
     @property
     def kind(self) -> str:

@@ -100,7 +100,8 @@ else:  # pragma: no cover - Python 3.10
 
 
 TOP_KEYS = ("name", "title", "description", "thesis", "expected", "robot", "contacts", "costs",
-            "solver", "phases", "sequence", "limits", "gait")
+            "solver", "phases", "sequence", "limits", "gait", "surfaces")
+SURFACE_KEYS = ("name", "height", "normal", "center", "extent")
 ROBOT_KEYS = ("name", "variant", "soles", "foot_size", "locked", "posture", "contacts")
 ROBOT_CONTACT_KEYS = ("name", "frame", "kind", "size", "mu")
 CONTACT_KEYS = ("gains", "mu", "friction_facets", "friction_inner", "restitution")
@@ -112,13 +113,13 @@ LIMIT_KEYS = ("memory_gb", "compile_minutes")
 PHASE_KEYS = {
     "double": ("kind", "name", "knots", "dt", "com", "com_profile", "costs"),
     "step": ("kind", "name", "knots", "dt", "swing", "length", "height", "yaw", "com",
-             "com_profile", "costs"),
+             "com_profile", "costs", "surface"),
     "flight": ("kind", "name", "knots", "dt", "length", "height", "costs"),
     "impulse": ("kind", "name", "feet", "contacts", "land", "costs"),
     "general": ("kind", "name", "knots", "dt", "contacts", "swing", "com_shift", "com_start",
                 "com_profile", "costs", "flight"),
 }
-SWING_KEYS = ("length", "target", "height")
+SWING_KEYS = ("length", "target", "height", "surface")
 LANDINGS = ("placement", "swing_end")
 COM_STARTS = ("target", "contacts")
 SOLVERS = ("box-fddp", "fddp")
@@ -197,6 +198,10 @@ RANGES: dict[str, Range] = {
     "gait.jump_height": Range(0.0, 5.0, "m"),
     "gait.jump_length[]": Range(-10.0, 10.0, "m"),
     "gait.steps": Range(1, 1000, integer=True),
+    "surfaces[].height": Range(-10.0, 10.0, "m"),
+    "surfaces[].normal[]": Range(-1e3, 1e3),
+    "surfaces[].center[]": Range(-100.0, 100.0, "m"),
+    "surfaces[].extent[]": Range(0.0, 100.0, "m", open_minimum=True),
 }
 
 
@@ -269,6 +274,8 @@ class Case:
     limits: SizeLimits = field(default_factory=SizeLimits)
     #: The case's TOML data as read (what :meth:`set` edits); treat as read-only.
     data: dict = field(default_factory=dict, repr=False, compare=False)
+    #: The case's ``[[surfaces]]`` (besides the floor), :class:`rh5opt.phases.Surface`.
+    surfaces: tuple = ()
 
     def get(self, key: str) -> Any:
         """The value at ``key`` (a key path such as ``"phases[1].height"``) in :attr:`data`."""
@@ -316,7 +323,7 @@ class Case:
         check_case_size(self, robot, self.limits)
         name = self.name if self.count == 1 else f"{self.name}[{index + 1}/{self.count}]"
         b = PhaseBuilder(robot, name, x0=x0, costs=self.costs, contacts=self.contacts,
-                         control_bounds=self.solver.control_bounds)
+                         control_bounds=self.solver.control_bounds, surfaces=self.surfaces)
         for i, phase in enumerate(self.phases):
             _add_phase(b, phase, f"phases[{i}]", self.source)
         try:
@@ -446,6 +453,8 @@ def _check_phase(phase: Any, what: str, source) -> None:
         if "swing" not in phase:
             raise CaseError(_where(source, f"{what} needs a 'swing' foot ({', '.join(map(repr, FEET))})"))
         _choice(phase["swing"], FEET, "swing foot", what, source)
+        if "surface" in phase:
+            _text(phase["surface"], f"{what}.surface", source)
     for key in ("length", "height", "yaw"):
         if key in phase:
             _ranged(phase[key], f"phases.{kind}.{key}", f"{what}.{key}", source)
@@ -502,6 +511,8 @@ def _check_general(phase: dict, what: str, source) -> None:
         for key in ("length", "height"):
             if key in spec:
                 _ranged(spec[key], f"phases.general.swing.*.{key}", f"{where}.{key}", source)
+        if "surface" in spec:
+            _text(spec["surface"], f"{where}.surface", source)
         if "target" in spec:
             for i, d in enumerate(_array(spec["target"], f"{where}.target", source, 3)):
                 _ranged(d, "phases.general.swing.*.target[]", f"{where}.target[{i}]", source)
@@ -540,6 +551,8 @@ def _add_phase(b: PhaseBuilder, phase: dict, what: str, source) -> None:
             b.double(knots, dt, com=phase.get("com"), com_profile=phase.get("com_profile", "linear"),
                      costs=costs, **extra)
         elif kind == "step":
+            if "surface" in phase:
+                extra["surface"] = phase["surface"]
             b.step(phase.get("swing"), knots, dt,
                    phase.get("length", 0.0),
                    phase.get("height", 0.0),
@@ -702,6 +715,8 @@ def parse_case(data: dict, source: Path | None = None) -> Case:
         raise CaseError(_where(source, "the case needs at least one [[phases]] entry"))
     for i, phase in enumerate(phases):
         _check_phase(phase, f"phases[{i}]", source)
+    surfaces = _surfaces(data.get("surfaces", []), source)
+    _check_surface_names(phases, surfaces, source)
     try:
         contact_settings = ContactSettings(**contacts)
         cost_settings = CostSettings(costs, torso_weight=float(torso), **shape)
@@ -709,7 +724,66 @@ def parse_case(data: dict, source: Path | None = None) -> Case:
         raise CaseError(_where(source, str(exc))) from exc
     return Case(str(name), source, robot, contact_settings, cost_settings, solver, phases, count,
                 data.get("title", ""), data.get("description", ""), expected, limits,
-                data=copy.deepcopy(data))
+                data=copy.deepcopy(data), surfaces=surfaces)
+
+
+def _surfaces(data: Any, source) -> tuple:
+    """The ``[[surfaces]]`` of a case: each a plane (``name``, ``height``, ``normal``,
+    ``center``, ``extent``) checked for types, ranges and a normal of non-zero length."""
+    from rh5opt.phases import Surface
+
+    if not isinstance(data, list):
+        raise CaseError(_where(source, f"surfaces must be an array of tables ([[surfaces]]), "
+                                       f"not {_type(data)}"))
+    out, names = [], set()
+    for i, table in enumerate(data):
+        what = f"surfaces[{i}]"
+        _check_keys(table, SURFACE_KEYS, what, source)
+        if "name" not in table:
+            raise CaseError(_where(source, f"{what} needs a 'name' (phases name it in "
+                                           "surface = \"...\")"))
+        name = _text(table["name"], f"{what}.name", source)
+        if name == "floor" or name in names:
+            raise CaseError(_where(source, f"{what}.name: {name!r} is "
+                                           + ("the floor's name (the plane z = 0)"
+                                              if name == "floor" else "declared twice")
+                                           + ": give each surface its own name"))
+        names.add(name)
+        height = _ranged(table.get("height", 0.0), "surfaces[].height", f"{what}.height", source)
+        values = {}
+        for key, n in (("normal", 3), ("center", 2), ("extent", 2)):
+            if key in table:
+                values[key] = tuple(_ranged(v, f"surfaces[].{key}[]", f"{what}.{key}[{j}]", source)
+                                    for j, v in enumerate(_array(table[key], f"{what}.{key}",
+                                                                 source, n)))
+        if "normal" in values and math.hypot(*values["normal"]) < 1e-9:
+            raise CaseError(_where(source, f"{what}.normal {list(values['normal'])!r} has zero "
+                                           "length: give the direction the surface faces, "
+                                           "e.g. [0, 0, 1] for a platform, [-1, 0, 0] for a "
+                                           "wall ahead"))
+        try:
+            out.append(Surface(name, float(height), **values))
+        except ValueError as exc:
+            raise CaseError(_where(source, f"{what}: {exc}")) from exc
+    return tuple(out)
+
+
+def _check_surface_names(phases: list, surfaces: tuple, source) -> None:
+    """Every ``surface = "..."`` of a step or a swing names the floor or a declared surface."""
+    known = ["floor", *(s.name for s in surfaces)]
+    for i, phase in enumerate(phases):
+        places = []
+        if phase.get("kind") == "step" and "surface" in phase:
+            places.append((f"phases[{i}].surface", phase["surface"]))
+        if phase.get("kind") == "general":
+            for contact, spec in (phase.get("swing") or {}).items():
+                if "surface" in spec:
+                    places.append((f"phases[{i}].swing.{contact}.surface", spec["surface"]))
+        for where, name in places:
+            if name not in known:
+                raise CaseError(_where(source, str(unknown_name_error(
+                    "surface", name, known, context=where))
+                    + " (declare it in [[surfaces]])"))
 
 
 def shipped_cases() -> dict[str, Path]:

@@ -307,15 +307,53 @@ def _unturn(c: ca.SX, s: ca.SX, vec: ca.SX) -> ca.SX:
     return ca.vertcat(c * vec[0] + s * vec[1], c * vec[1] - s * vec[0], vec[2])
 
 
-def _turned_rows(ctx: KnotContext, name: str, A: np.ndarray, w: ca.SX, yaw_parameter: bool) -> ca.SX:
+def surface_parameter_name(name: str) -> str:
+    """The knot parameter holding the rotation ``S`` (9 entries, row-major) of the surface a
+    contact residual named ``name`` touches: ``S`` maps the surface's frame (its normal the
+    third column) to the world's."""
+    return name + ".surface"
+
+
+def surface_rotation_from_parameter(value) -> np.ndarray:
+    """The 3×3 rotation of a :func:`surface_parameter_name` value (row-major)."""
+    return np.asarray(value, dtype=float).reshape(3, 3)
+
+
+def _unrotate(S: ca.SX, vec: ca.SX) -> ca.SX:
+    """``Sᵀ v`` written entry by entry (``S`` a 3×3 symbol, ``v`` a 3-vector).
+
+    With ``S = I`` each entry is ``1·vᵢ + 0·vⱼ + 0·vₖ = vᵢ`` to the last bit, so a contact on
+    the floor gives the rows of the unrotated surface exactly."""
+    return ca.vertcat(*[S[0, i] * vec[0] + S[1, i] * vec[1] + S[2, i] * vec[2] for i in range(3)])
+
+
+def _turned_rows(ctx: KnotContext, name: str, A: np.ndarray, w: ca.SX, yaw_parameter: bool,
+                 surface_parameter: bool = False) -> ca.SX:
     """``A w``, or with ``yaw_parameter`` the rows of ``A`` turned about the vertical by the
     knot parameter ψ: ``A · (Rz(ψ)ᵀ f, Rz(ψ)ᵀ τ)`` for ``w = (f[, τ])``, i.e. the rows of the
-    surface frame ``Rz(ψ) R`` when ``A`` holds those of ``R``."""
+    surface frame ``Rz(ψ) R`` when ``A`` holds those of ``R``. With ``surface_parameter`` the
+    wrench is first taken into the touched surface's frame by the knot parameter ``S``
+    (``<name>.surface``): the rows of ``S Rz(ψ) R``, the heading turning about the surface's
+    normal."""
+    if surface_parameter:
+        S = ca.reshape(_param(ctx, surface_parameter_name(name), 9), 3, 3).T  # row-major
+        w = ca.vertcat(*[_unrotate(S, w[i:i + 3]) for i in range(0, w.shape[0], 3)])
     if yaw_parameter:
         psi = _param(ctx, yaw_parameter_name(name), 1)
         c, s = ca.cos(psi), ca.sin(psi)
         w = ca.vertcat(*[_unturn(c, s, w[i:i + 3]) for i in range(0, w.shape[0], 3)])
     return ca.mtimes(ca.DM(A), w)
+
+
+def _surface_defaults(res, name: str) -> dict[str, np.ndarray]:
+    """Default heading (0) and surface (the floor, ``S = I``) parameters of a contact
+    residual that declares them."""
+    out = {}
+    if res.yaw_parameter:
+        out[yaw_parameter_name(name)] = np.zeros(1)
+    if res.surface_parameter:
+        out[surface_parameter_name(name)] = np.eye(3).ravel()
+    return out
 
 
 def friction_cone_matrix(mu: float, n_facets: int = 4, inner: bool = False,
@@ -355,6 +393,10 @@ class FrictionConeResidual(_ContactResidual):
     ``rotation`` is the surface frame; with ``yaw_parameter`` the surface is further turned
     about the vertical by a knot parameter ``<name>.yaw`` (ψ, rad, default 0): the rows of
     ``Rz(ψ) · rotation``, so soles at different headings share one compiled structure.
+    With ``surface_parameter`` the touched surface's rotation ``S`` is the knot parameter
+    ``<name>.surface`` (row-major, default ``I``, the floor): the rows of ``S · Rz(ψ) ·
+    rotation`` (the heading about the surface's normal), so contacts on a platform, a tilted
+    plane or a wall share the structure too, and ``S = I`` gives the floor's rows bit for bit.
     """
 
     contact: str
@@ -363,6 +405,7 @@ class FrictionConeResidual(_ContactResidual):
     inner: bool = False
     rotation: np.ndarray | None = None
     yaw_parameter: bool = False
+    surface_parameter: bool = False
 
     def __post_init__(self):
         self.A, self.lb, self.ub = friction_cone_matrix(self.mu, self.n_facets, self.inner,
@@ -370,10 +413,11 @@ class FrictionConeResidual(_ContactResidual):
         self.nr = self.A.shape[0]
 
     def expr(self, ctx, name):
-        return _turned_rows(ctx, name, self.A, self.force(ctx)[0:3], self.yaw_parameter)
+        return _turned_rows(ctx, name, self.A, self.force(ctx)[0:3], self.yaw_parameter,
+                            self.surface_parameter)
 
     def parameters(self, name):
-        return {yaw_parameter_name(name): np.zeros(1)} if self.yaw_parameter else {}
+        return _surface_defaults(self, name)
 
 
 def cop_matrix(half_length: float, half_width: float,
@@ -411,6 +455,7 @@ class CoPResidual(_ContactResidual):
     foot_size: tuple[float, float] = (0.2, 0.08)
     rotation: np.ndarray | None = None
     yaw_parameter: bool = False
+    surface_parameter: bool = False
 
     def __post_init__(self):
         self.A = cop_matrix(self.foot_size[0] / 2, self.foot_size[1] / 2, self.rotation)
@@ -423,10 +468,11 @@ class CoPResidual(_ContactResidual):
                              "needs a 6D (surface) contact, this one is 3D (a point)")
 
     def expr(self, ctx, name):
-        return _turned_rows(ctx, name, self.A, self.force(ctx), self.yaw_parameter)
+        return _turned_rows(ctx, name, self.A, self.force(ctx), self.yaw_parameter,
+                            self.surface_parameter)
 
     def parameters(self, name):
-        return {yaw_parameter_name(name): np.zeros(1)} if self.yaw_parameter else {}
+        return _surface_defaults(self, name)
 
 
 def wrench_cone_matrix(mu: float, half_length: float, half_width: float, n_facets: int = 4,
@@ -501,6 +547,7 @@ class WrenchConeResidual(_ContactResidual):
     min_force: float = 0.0
     max_force: float = np.inf
     yaw_parameter: bool = False
+    surface_parameter: bool = False
 
     def __post_init__(self):
         self.A, self.lb, self.ub = wrench_cone_matrix(
@@ -514,7 +561,8 @@ class WrenchConeResidual(_ContactResidual):
                              "needs a 6D (surface) contact, this one is 3D (a point)")
 
     def expr(self, ctx, name):
-        return _turned_rows(ctx, name, self.A, self.force(ctx), self.yaw_parameter)
+        return _turned_rows(ctx, name, self.A, self.force(ctx), self.yaw_parameter,
+                            self.surface_parameter)
 
     def parameters(self, name):
-        return {yaw_parameter_name(name): np.zeros(1)} if self.yaw_parameter else {}
+        return _surface_defaults(self, name)

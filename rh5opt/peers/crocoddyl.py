@@ -37,7 +37,8 @@ from rh5opt.knots import (CoMPositionResidual, ControlResidual, CoPResidual, Fra
                      FrameTranslationResidual, FrictionConeResidual, KnotModel, QuadraticBarrier,
                      StateResidual, WeightedQuadratic, WrenchConeResidual)
 from rh5opt.knots.context import placement_from_parameter
-from rh5opt.knots.residuals import yaw_parameter_name
+from rh5opt.knots.residuals import (surface_parameter_name, surface_rotation_from_parameter,
+                                     yaw_parameter_name)
 from rh5opt.problem import Problem
 
 
@@ -71,12 +72,17 @@ def _baumgarte_reference(contact, params: dict):
 
 def _surface_rotation(res, name: str, params: dict) -> np.ndarray:
     """The surface frame of a contact residual: its ``rotation``, turned by the knot's
-    heading parameter ``<name>.yaw`` when the residual declares one (``Rz(ψ) R``)."""
+    heading parameter ``<name>.yaw`` when the residual declares one (``Rz(ψ) R``), then by
+    the touched surface's ``<name>.surface`` when it declares that (``S Rz(ψ) R``)."""
     R = np.eye(3) if res.rotation is None else np.asarray(res.rotation, dtype=float)
     if getattr(res, "yaw_parameter", False):
         psi = float(np.asarray(params.get(yaw_parameter_name(name), 0.0), dtype=float).ravel()[0])
         c, s = np.cos(psi), np.sin(psi)
         R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ R
+    if getattr(res, "surface_parameter", False):
+        value = params.get(surface_parameter_name(name))
+        if value is not None:
+            R = surface_rotation_from_parameter(value) @ R
     return R
 
 

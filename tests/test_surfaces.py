@@ -1,0 +1,163 @@
+"""Contact surfaces that are not the floor: a platform, a tilted plane (issue 23).
+
+Oracles and tolerances:
+- a contact residual with the touched surface's rotation ``S`` as the knot parameter
+  ``<term>.surface`` (and the heading ψ as ``<term>.yaw``) equals, in value and every
+  derivative block, the same residual with its surface frame fixed at ``S Rz(ψ)``, to 1e-12
+  relative, on random states of the tiny biped; at ``S = I``, ψ = 0 it equals the
+  world-aligned residual exactly (bit for bit);
+- the tiny biped stepping onto a 0.02 m platform and onto a 0.04 m platform tilted by 0.1 rad
+  builds the same structure keys knot by knot (a new surface compiles nothing); the landing
+  sole is planned at the surface (its tracked reference ends there, to 1e-15 m), the
+  surface parameters are ``S`` of the surface each contact stands on, exactly;
+- a case without surfaces builds exactly the structures and parameters it built before;
+- bad input: a normal of zero length, an unknown surface name, a surface named twice or
+  'floor': each a CaseError naming the key.
+
+Run time: < 10 s (no solve; symbolic builds of tiny knots).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rh5opt.case.schema import CaseError, load_case
+from rh5opt.knots import (Contact, ContactDynamics, CoPResidual, Cost, FrictionConeResidual,
+                          KnotModel, QuadraticBarrier, evaluate_knot)
+from rh5opt.knots import compiled as structure_cache
+from rh5opt.knots.context import placement_from_parameter
+from rh5opt.phases import Surface, normal_rotation, yaw_rotation
+
+from .knot_checks import random_state
+
+TINY = Path(__file__).parent / "data" / "tiny-biped.toml"
+
+
+def tiny_case(tmp_path: Path, surfaces: str, step_surface: str | None, name="tiny-surf") -> Path:
+    """The tiny biped's one-step case, its right sole landing on ``step_surface``."""
+    text = TINY.read_text().replace('name = "tiny_biped.urdf"',
+                                    f'name = "{TINY.parent / "tiny_biped.urdf"}"')
+    if step_surface is not None:
+        text = text.replace('length = 0.05\nheight = 0.02\n',
+                            f'length = 0.05\nheight = 0.02\nsurface = "{step_surface}"\n', 1)
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text + "\n" + surfaces)
+    return path
+
+
+PLATFORM = '[[surfaces]]\nname = "platform"\nheight = 0.02\nnormal = [0, 0, 1]\n' \
+           'center = [0.1, 0.0]\nextent = [0.2, 0.4]\n'
+TILTED = '[[surfaces]]\nname = "ramp"\nheight = 0.04\nnormal = [-0.0998334, 0, 0.9950042]\n'
+
+
+def _knot(robot, residuals) -> KnotModel:
+    contacts = [Contact(f, s, 6, "local_world_aligned", (0.0, 40.0))
+                for f, s in zip(("left", "right"), robot.soles)]
+    costs = [Cost(name, r, QuadraticBarrier(r.lb, r.ub), 100.0) for name, r in residuals]
+    return KnotModel(robot.model, ContactDynamics(contacts, robot.nu), costs, dt=0.03)
+
+
+def test_the_surface_parameter_writes_the_rows_in_the_surface_frame():
+    robot = load_case(TINY).build().robot
+    size = tuple(robot.foot_size)
+    psi = 0.7
+    S = normal_rotation([0.3, -0.2, 0.9])
+    frame = S @ yaw_rotation(psi)
+    flags = dict(yaw_parameter=True, surface_parameter=True)
+    param = _knot(robot, [("friction_left", FrictionConeResidual("left", **flags)),
+                          ("cop_left", CoPResidual("left", size, **flags))])
+    fixed = _knot(robot, [("friction_left", FrictionConeResidual("left", rotation=frame)),
+                          ("cop_left", CoPResidual("left", size, rotation=frame))])
+    aligned = _knot(robot, [("friction_left", FrictionConeResidual("left")),
+                            ("cop_left", CoPResidual("left", size))])
+    assert param.param_layout.slots.keys() >= {"friction_left.surface", "cop_left.surface"}
+    turned = param.parameter_vector({"friction_left.yaw": [psi], "cop_left.yaw": [psi],
+                                     "friction_left.surface": S.ravel(),
+                                     "cop_left.surface": S.ravel()})
+    floor = param.parameter_vector()   # defaults: ψ = 0, S = I
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        x = random_state(robot, rng)
+        u = rng.normal(scale=5.0, size=param.nu)
+        for p, reference, exact in ((turned, fixed, False), (floor, aligned, True)):
+            val, der = evaluate_knot(param, x, u, p)
+            ref_val, ref_der = evaluate_knot(reference, x, u, reference.parameter_vector())
+            pairs = [(val.cost, ref_val.cost), (val.costs, ref_val.costs),
+                     (der.Lz, ref_der.Lz), (der.Lzz, ref_der.Lzz), (der.Fz, ref_der.Fz)]
+            assert abs(float(ref_val.cost)) > 1.0    # the barriers are active here
+            for a, b in pairs:
+                a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+                if exact:
+                    np.testing.assert_array_equal(a, b)
+                else:
+                    np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.max(np.abs(b)))
+
+
+def test_normal_rotation_is_a_rotation_onto_the_normal():
+    assert np.array_equal(normal_rotation([0, 0, 1]), np.eye(3))
+    for n in ([0.3, -0.2, 0.9], [-1, 0, 0], [0, 1, 0], [0, 0, -1]):
+        n = np.asarray(n, float) / np.linalg.norm(n)
+        S = normal_rotation(n)
+        np.testing.assert_allclose(S @ S.T, np.eye(3), atol=1e-15)
+        assert np.linalg.det(S) == pytest.approx(1.0, abs=1e-15)
+        np.testing.assert_allclose(S[:, 2], n, atol=1e-15)
+
+
+def test_a_step_onto_a_platform_or_a_ramp_shares_one_set_of_structures(tmp_path):
+    flat = load_case(tiny_case(tmp_path, PLATFORM, "platform", "flat")).build()
+    ramp = load_case(tiny_case(tmp_path, TILTED, "ramp", "ramp")).build()
+    keys = [structure_cache.structure_key(k.structure) for k in flat.all_knots]
+    assert keys == [structure_cache.structure_key(k.structure) for k in ramp.all_knots]
+    for problem, surface_name, height in ((flat, "platform", 0.02), (ramp, "ramp", 0.04)):
+        surface = Surface(surface_name, height, ((0, 0, 1) if surface_name == "platform"
+                                                 else (-0.0998334, 0, 0.9950042)))
+        S = surface.rotation
+        steps = [k for k in problem.knots if k.phase == "right step"]
+        R, end = placement_from_parameter(steps[-1].params["track_right.ref"])
+        # the sole lands on the plane (on the platform at its height), held flat on it; the
+        # last swing reference is the landing place under the apex triangle (0.02 m at the
+        # last of two knots, as on the floor)
+        landing = next(k for k in problem.knots if k.kind == "impulse").params["land_right.ref"]
+        n = np.asarray(surface.normal)
+        assert abs(n @ (landing - surface.origin)) < 1e-15
+        np.testing.assert_allclose(end, landing + [0.0, 0.0, 0.02], rtol=0, atol=1e-15)
+        np.testing.assert_allclose(R[:, 2], n, atol=1e-15)
+        if surface_name == "platform":
+            assert landing[2] == 0.02
+        after = [k for k in problem.all_knots if k.time > steps[-1].time]
+        assert after and all(k.surfaces.get("right") == surface_name
+                             for k in after if "right" in k.contacts)
+        for knot in problem.all_knots:
+            for name, value in knot.params.items():
+                if name.endswith(".surface"):
+                    contact = name.split(".")[0].split("_", 1)[1]
+                    expected = S if knot.surfaces[contact] == surface_name else np.eye(3)
+                    np.testing.assert_array_equal(value, expected.ravel())
+        assert set(problem.info["surfaces"]) == {"floor", surface_name}
+
+
+def test_a_case_without_surfaces_builds_what_it_built_before(tmp_path):
+    plain = load_case(tiny_case(tmp_path, "", None, "plain")).build()
+    original = load_case(TINY).build()
+    for a, b in zip(plain.all_knots, original.all_knots):
+        assert structure_cache.structure_key(a.structure) == structure_cache.structure_key(b.structure)
+        assert not any(n.endswith(".surface") for n in a.params)
+        assert a.params.keys() == b.params.keys()
+    assert "surfaces" not in plain.info
+
+
+@pytest.mark.parametrize("surfaces,step,message", [
+    ('[[surfaces]]\nname = "platform"\nheight = 0.1\nnormal = [0, 0, 0]\n', "platform",
+     "surfaces[0].normal [0, 0, 0] has zero length"),
+    (PLATFORM, "platfrom", "unknown surface 'platfrom' of phases[1].surface"),
+    (PLATFORM + PLATFORM, "platform", "surfaces[1].name: 'platform' is declared twice"),
+    ('[[surfaces]]\nname = "floor"\n', "floor", "surfaces[0].name: 'floor' is the floor's name"),
+    ('[[surfaces]]\nname = "p"\nheight = "high"\n', "p", "surfaces[0].height must be a number"),
+])
+def test_bad_surfaces_are_refused_naming_the_key(tmp_path, surfaces, step, message):
+    with pytest.raises(CaseError, match=None) as info:
+        load_case(tiny_case(tmp_path, surfaces, step))
+    assert message in str(info.value), str(info.value)
