@@ -51,6 +51,7 @@ from rh5opt.case.schema import Case, load_case
 from rh5opt.codegen.cache import usable_cache_dir
 from rh5opt.codegen.compiler import compile_disabled
 from rh5opt.compiled import CompiledProblem
+from rh5opt.phases import surface_from_record
 from rh5opt.problem import Problem
 from rh5opt.results.run_dir import RunDirectory, check_output_dir
 from rh5opt.runtime import load_library
@@ -267,6 +268,8 @@ def solve_problem_ipopt(case: Case, problem: Problem, *, max_iter: int, hard: bo
 def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
     """Concatenate the solved problems of a case into one :class:`Solution`."""
     times, xs, us, kinds, contacts, wrenches, yaws = [], [], [], [], [], [], []
+    planes: list = []   # per knot and contact: the surface's rotation (declared surfaces)
+    declared = parts[0].problem.info.get("surfaces")
     com_targets, sole_targets, phases = [], [], []
     t_offset = 0.0
     nu = parts[0].problem.robot.nu
@@ -290,6 +293,10 @@ def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
             # the planned heading of each sole in contact (the analysis's support rectangles)
             yaws.append([float(knot.headings[f]) if on and f in knot.headings else None
                          for f, on in zip(names_all, active)])
+            if declared is not None:
+                planes.append([surface_from_record(knot.surfaces[f], declared[knot.surfaces[f]])
+                               .rotation.ravel().tolist() if on and f in knot.surfaces else None
+                               for f, on in zip(names_all, active)])
             w = np.full((len(names_all), 6), np.nan)
             forces = part.values["forces"][k]
             j = 0
@@ -309,6 +316,11 @@ def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
             # first knot, so the terminal control is the first control of the next problem
             us.append(np.full(nu, np.nan))
     result = parts[-1].result
+    extra = {}
+    if declared is not None:
+        extra = {"surface_rotation": planes, "surfaces": declared,
+                 "friction_facets": int(case.contacts.friction_facets),
+                 "friction_inner": bool(case.contacts.friction_inner)}
     converged = all(p.result.converged for p in parts)
     status = "converged" if converged else next(p.result.status for p in parts if not p.result.converged)
     return Solution(
@@ -319,7 +331,7 @@ def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
         status=status, converged=converged, cost=float(sum(p.result.cost for p in parts)),
         iterations=int(sum(p.result.iterations for p in parts)),
         info={"problems": len(parts), "stop": float(result.stop), "mu": float(case.contacts.mu),
-              "sole_yaw": yaws},
+              "sole_yaw": yaws, **extra},
         com_targets=np.array(com_targets), sole_targets=np.array(sole_targets), knot_phases=phases,
     )
 

@@ -161,3 +161,83 @@ def test_bad_surfaces_are_refused_naming_the_key(tmp_path, surfaces, step, messa
     with pytest.raises(CaseError, match=None) as info:
         load_case(tiny_case(tmp_path, surfaces, step))
     assert message in str(info.value), str(info.value)
+
+
+# ---------------------------------------------------------------------- analysis
+def _tilt(theta: float) -> np.ndarray:
+    """A surface tilted by ``theta`` about the world y axis (normal (sin θ, 0, cos θ))."""
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def _standing(robot, n: int, wrench_right: np.ndarray, S_right: np.ndarray | None):
+    from rh5opt.results.solution import Solution
+
+    x0 = np.asarray(robot.x0, dtype=float)
+    wrenches = np.zeros((n + 1, 2, 6))
+    wrenches[:, 0, 2] = 200.0   # the left sole on the floor: its cone row -140 N
+    wrenches[:, 1] = wrench_right
+    info = {"sole_yaw": [[0.0, 0.0]] * (n + 1), "mu": 0.7}
+    if S_right is not None:
+        info["surface_rotation"] = [[None, S_right.ravel().tolist()]] * (n + 1)
+    return Solution(case="tilted", robot_spec={"name": "tiny"}, times=np.arange(n + 1) * 0.01,
+                    xs=np.tile(x0, (n + 1, 1)), us=np.zeros((n, robot.nu)),
+                    knot_kinds=["contact"] * n + ["terminal"],
+                    contacts=np.ones((n + 1, 2), dtype=bool), wrenches=wrenches,
+                    status="converged", converged=True, info=info)
+
+
+def test_the_analysis_judges_a_sole_on_a_tilted_surface_in_that_surface_frame():
+    """Hand-set wrench on the right sole standing on a plane tilted by 0.5 rad: 100 N along
+    its normal, 50 N along its slope (inside the μ = 0.7 cone there, outside it in the
+    floor's axes), applied at (0.02, -0.01) m in the plane from the sole's origin. Judged in
+    the surface frame: that CoP exactly (1e-12 m), the normal force 100 N, the cone row
+    50 - 70 = -20 N; judged on the floor (no surface recorded) the same wrench's CoP and
+    cone are others."""
+    from rh5opt.analysis.kinematics import compute_kinematics
+    from rh5opt.analysis.stability import analyze_stability
+
+    robot = load_case(TINY).build().robot
+    S = _tilt(0.5)
+    r = S @ np.array([0.02, -0.01, 0.0])
+    f = S @ np.array([50.0, 0.0, 100.0])
+    wrench = np.concatenate([f, np.cross(r, f)])
+    kin = compute_kinematics(robot.model, np.tile(robot.x0, (5, 1)), robot.soles)
+    on = analyze_stability(_standing(robot, 4, wrench, S), kin, robot.foot_size)
+    np.testing.assert_allclose(on.cop_local[:, 1], np.tile([0.02, -0.01], (5, 1)), rtol=0,
+                               atol=1e-12)
+    np.testing.assert_allclose(on.normal_force[:, 1], 100.0, rtol=1e-13)
+    assert on.max_friction_excess_N == pytest.approx(50.0 - 0.7 * 100.0, abs=1e-11)
+    assert on.surface_frames == "plan" and on.to_dict()["surface_frames"] == "plan"
+    floor = analyze_stability(_standing(robot, 4, wrench, None), kin, robot.foot_size)
+    assert floor.surface_frames == "floor" and floor.max_friction_excess_N is None
+    assert abs(floor.normal_force[0, 1] - 100.0) > 10.0
+    assert np.max(np.abs(floor.cop_local[0, 1] - [0.02, -0.01])) > 1e-3
+
+
+def test_point_contacts_on_a_tilted_surface_are_judged_in_its_frame():
+    """The same force on a point contact: inside the cone of the tilted surface (row -20 N),
+    slipping by 47 N in the floor's axes."""
+    from rh5opt.analysis.points import judge_point_contacts
+    from rh5opt.analysis.stability import UNBALANCED
+
+    robot = load_case(TINY).build().robot
+    S = _tilt(0.5)
+    n = 3
+    wrenches = np.zeros((n + 1, 2, 6))
+    wrenches[:, 0, 2] = 200.0   # the left on the floor: its cone row -140 N
+    wrenches[:, 1, :3] = S @ np.array([50.0, 0.0, 100.0])
+    surfaces = np.tile(np.eye(3), (n + 1, 2, 1, 1))
+    surfaces[:, 1] = S
+    args = (robot.model, np.tile(robot.x0, (n + 1, 1)), np.arange(n + 1) * 0.01,
+            ["contact"] * n + ["terminal"], np.ones((n + 1, 2), dtype=bool), wrenches,
+            list(robot.soles), ["left", "right"], [0.7, 0.7], True)
+    on = judge_point_contacts(*args, surfaces=surfaces)
+    assert on.max_friction_excess_N == pytest.approx(-20.0, abs=1e-11)
+    assert on.min_normal_force_N == pytest.approx(100.0, abs=1e-12)   # along the tilted normal
+    assert not on.slipping and on.classification != UNBALANCED
+    floor = judge_point_contacts(*args)
+    c, s = np.cos(0.5), np.sin(0.5)
+    assert floor.max_friction_excess_N == pytest.approx((50 * c + 100 * s) - 0.7 * (100 * c - 50 * s),
+                                                        abs=1e-11)
+    assert floor.classification == UNBALANCED and floor.slipping

@@ -2,7 +2,9 @@
 
 The biped's analysis (:mod:`.stability`) judges the CoP of each sole in its rectangle; a point
 contact has no CoP. Here each contact is judged in the floor frame (normal e_z, as the plan's
-LOCAL_WORLD_ALIGNED forces are expressed):
+LOCAL_WORLD_ALIGNED forces are expressed), or, for a plan on declared surfaces, in the frame
+``S`` of the surface the plan stood it on (``solution.info["surface_rotation"]``; the force
+taken as ``Sᵀ f``):
 
 - **unilaterality**: a normal force below ``-MIN_NORMAL_FORCE`` (1 N) is a pulling contact;
 - **friction**: for a contact in touch whose normal force exceeds the load threshold (as for
@@ -33,7 +35,8 @@ import pinocchio as pin
 
 from rh5opt.analysis.stability import (DYNAMICALLY_BALANCED, GRAVITY, MIN_LOAD_FRACTION,
                                        MIN_NORMAL_FORCE, NOT_JUDGED, STATICALLY_STABLE,
-                                       UNBALANCED, convex_hull, polygon_margin)
+                                       UNBALANCED, convex_hull, planned_surface_rotations,
+                                       polygon_margin)
 from rh5opt.knots.residuals import friction_cone_matrix
 
 #: A friction-cone row beyond this (N) is a slipping contact.
@@ -80,11 +83,14 @@ def judge_point_contacts(model: pin.Model, xs: np.ndarray, times: Sequence[float
                          kinds: Sequence[str], contacts: np.ndarray, wrenches: np.ndarray,
                          frames: Sequence[str], names: Sequence[str], mus: Sequence[float],
                          converged: bool, friction_facets: int = 4,
-                         friction_inner: bool = False) -> PointContactReport:
+                         friction_inner: bool = False,
+                         surfaces: np.ndarray | None = None) -> PointContactReport:
     """Judge a trajectory of ``K`` knots: states ``xs (K, nx)``, knot ``kinds`` (``contact``,
     ``flight``, ``impulse``, ``terminal``), ``contacts (K, n)`` in touch, ``wrenches (K, n, 6)``
     (force first, world-aligned axes) of the contacts ``names`` on ``frames`` with friction
-    coefficients ``mus``."""
+    coefficients ``mus``. ``surfaces (K, n, 3, 3)``: the rotation ``S`` of the surface each
+    contact stands on (normal ``S e_z``; None: the floor): the normal force is ``f·S e_z`` and
+    the cone's rows act on ``Sᵀ f``, the contact judged in its own surface frame."""
     xs, wrenches = np.asarray(xs, dtype=float), np.asarray(wrenches, dtype=float)
     contacts = np.asarray(contacts, dtype=bool)
     data = model.createData()
@@ -111,6 +117,8 @@ def judge_point_contacts(model: pin.Model, xs: np.ndarray, times: Sequence[float
             if not np.all(np.isfinite(wrenches[k, i])):
                 continue  # no force recorded
             f = wrenches[k, i, :3]
+            if surfaces is not None:
+                f = np.asarray(surfaces[k, i], dtype=float).T @ f   # in the surface frame
             least_normal = min(least_normal, float(f[2]))
             if f[2] < -MIN_NORMAL_FORCE:
                 pulling.append((k, names[i]))
@@ -174,4 +182,4 @@ def analyze_point_contacts(solution, robot, friction_facets: int = 4,
         robot.model, solution.xs, solution.times, kinds, solution.contacts, solution.wrenches,
         [c.frame for c in frames], [c.name for c in frames],
         [mu if c.mu is None else c.mu for c in frames], bool(solution.converged),
-        friction_facets, friction_inner)
+        friction_facets, friction_inner, planned_surface_rotations(solution))

@@ -46,6 +46,13 @@ Thresholds (all reported in ``thresholds``):
   time with the next contact knot, whose CoP the classification judges; an impact CoP
   outside its foot is named in the verdict.
 
+On **declared surfaces** (a case's ``[[surfaces]]``: a platform, a ramp, a wall) each
+contact is judged in the frame of the surface the plan stood it on (``S``,
+``solution.info["surface_rotation"]``), turned by its heading about that surface's normal
+(``S Rz(ψ)``, the frame of the plan's rows): the CoP in that plane, the normal force along
+its normal (unilaterality), the friction cone's rows (``max_friction_excess_N``, reported),
+and the support polygon of the rectangles so placed, projected on the horizontal.
+
 Each sole's **support rectangle follows the sole's heading** on the floor: the rectangle
 is turned by the yaw ``ψ`` at which the plan put the sole (``solution.info["sole_yaw"]``,
 written by ``rh5opt solve`` from the plan; the CoP constraints of the plan are written in
@@ -327,6 +334,12 @@ class StabilityReport:
     cops_outside: int = 0
     max_heading_error_rad: float | None = None
     max_sole_tilt_rad: float | None = None
+    #: with a plan on declared surfaces: the largest friction-cone row of a judged contact,
+    #: in its surface frame (N, ≤ 0 inside; reported, not classified), else None
+    max_friction_excess_N: float | None = None
+    #: where the rectangles and normals come from: "plan" (the surfaces the plan stood each
+    #: contact on, ``info["surface_rotation"]``) or "floor"
+    surface_frames: str = "floor"
 
     @property
     def zmp_dynamics_mismatch_m(self) -> float | None:
@@ -364,6 +377,8 @@ class StabilityReport:
             "judged_cops": None if self.judged is None else int(self.judged.sum()),
             "max_heading_error_rad": self.max_heading_error_rad,
             "max_sole_tilt_rad": self.max_sole_tilt_rad,
+            "max_friction_excess_N": self.max_friction_excess_N,
+            "surface_frames": self.surface_frames,
             "zmp_dynamics_mismatch_m": self.zmp_dynamics_mismatch_m,
             "thresholds": dict(self.thresholds),
         }
@@ -380,6 +395,39 @@ def planned_sole_yaw(solution: Solution) -> np.ndarray | None:
         raise ValueError(f"solution.info['sole_yaw'] has shape {yaw.shape}, the solution "
                          f"{solution.n_knots} knots × {solution.n_soles} soles")
     return yaw
+
+
+def planned_surface_rotations(solution: Solution) -> np.ndarray | None:
+    """``(K, n_soles, 3, 3)`` rotation ``S`` of the surface each contact stands on (``I``
+    where unknown or on the floor), from ``solution.info["surface_rotation"]`` (per knot and
+    contact: 9 row-major entries or None; written by ``rh5opt solve`` for a case with
+    ``[[surfaces]]``), or None when the solution does not record it."""
+    raw = solution.info.get("surface_rotation") if isinstance(solution.info, dict) else None
+    if raw is None:
+        return None
+    out = np.tile(np.eye(3), (solution.n_knots, solution.n_soles, 1, 1))
+    if len(raw) != solution.n_knots or any(len(row) != solution.n_soles for row in raw):
+        raise ValueError(f"solution.info['surface_rotation'] does not have the solution's "
+                         f"{solution.n_knots} knots × {solution.n_soles} contacts")
+    for k, row in enumerate(raw):
+        for i, value in enumerate(row):
+            if value is not None:
+                out[k, i] = np.asarray(value, dtype=float).reshape(3, 3)
+    return out
+
+
+def friction_excess(wrenches: np.ndarray, rotations: np.ndarray, mu: float,
+                    n_facets: int = 4, inner: bool = False) -> np.ndarray:
+    """The largest facet row ``a·(Sᵀ f)`` (N, ≤ 0 inside) of the linearized friction cone the
+    plan used (:func:`~rh5opt.knots.residuals.friction_cone_matrix`, without its
+    unilateral row), written in each contact's surface frame ``S`` (``rotations (..., 3,
+    3)``), for forces ``wrenches[..., :3]`` in world-aligned axes."""
+    from rh5opt.knots.residuals import friction_cone_matrix
+
+    A = friction_cone_matrix(mu, n_facets, inner)[0][:-1]
+    local = np.einsum("...ji,...j->...i", np.asarray(rotations, dtype=float),
+                      np.asarray(wrenches, dtype=float)[..., :3])
+    return np.max(np.einsum("ri,...i->...r", A, local), axis=-1)
 
 
 def analyze_stability(
@@ -428,6 +476,9 @@ def analyze_stability(
     planned = planned_sole_yaw(solution)
     yaw = kinematic_yaw if planned is None else np.where(np.isfinite(planned), planned, kinematic_yaw)
     surfaces = heading_rotations(yaw)
+    planes = planned_surface_rotations(solution)
+    if planes is not None:   # the heading turns about the normal of the surface stood on
+        surfaces = planes @ surfaces
     local, offset, normal = center_of_pressure(solution.wrenches, surfaces)
     tensile_threshold = np.where(impulse, min_normal_impulse, min_normal_force)[:, None]
     pressing = solution.contacts & np.isfinite(normal) & (normal > tensile_threshold)
@@ -465,6 +516,15 @@ def analyze_stability(
     max_outside = max(0.0, -worst_cop.margin_m) if worst_cop else 0.0
     cops_outside = int(np.sum(judged & (cop_margin < -cop_tolerance)))
     tensile = [(int(k), kinematics.soles[int(i)]) for k, i in np.argwhere(tensile_mask)]
+    friction = None
+    if planes is not None:   # friction judged in each contact's own surface frame
+        info = solution.info
+        excess = friction_excess(solution.wrenches, surfaces, float(info.get("mu", 0.7)),
+                                 int(info.get("friction_facets", 4)),
+                                 bool(info.get("friction_inner", False)))
+        excess = np.where(judged, excess, np.nan)
+        if np.isfinite(excess).any():
+            friction = float(np.nanmax(excess))
 
     fcom = kinematics.com[:, :2].copy()
     fcom_margin = np.full(k_count, np.nan)
@@ -561,6 +621,8 @@ def analyze_stability(
         cops_outside=cops_outside,
         max_heading_error_rad=heading_error,
         max_sole_tilt_rad=max_tilt,
+        max_friction_excess_N=friction,
+        surface_frames="plan" if planes is not None else "floor",
     )
 
 
