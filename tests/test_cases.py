@@ -186,7 +186,8 @@ def test_ipopt_options_need_the_ipopt_solver(capsys, tmp_path):
     assert main(["solve", str(SHORT), "--out", str(tmp_path), "--hessian", "exact"]) == 2
 
 
-@pytest.mark.parametrize("name", ["W1", "W2", "W2-half", "J1", "J2", "J3", "balance", "squats"])
+@pytest.mark.parametrize("name", ["W1", "W2", "W2-half", "J1", "J2", "J3", "balance", "squats",
+                                  "step-up-platform"])
 def test_shipped_cases_hold_every_cop_inside_its_foot_by_default(name):
     """The motions whose thesis statement needs the CoPs inside the feet solve with hard
     constraints by default, and every running contact knot has a CoP term per foot in

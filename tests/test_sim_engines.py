@@ -144,3 +144,35 @@ def test_pybullet_refuses_a_robot_with_rotor_inertia() -> None:
     model = build_sim_model(TALOS_LEGS, 0.7)
     with pytest.raises(ValueError, match=r"rotor inertia \(armature\) on 12 joints.*use engine 'mujoco'"):
         engine_class("pybullet")(model, unactuated(model), DT)
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_a_plan_on_a_platform_stands_on_the_platform_box(engine: str) -> None:
+    """RH5 standing 0.10 m up, on a platform its plan declared (``info["surfaces"]``): the
+    engine's world holds the platform as a box, the robot stays up on it, the world's
+    forces carry its weight (0.5 %) through the feet alone, at points on the platform's top
+    (z = 0.10 m to the contact softness, 2 mm). Without the box the same plan drops to the
+    floor (every contact point below 2 mm)."""
+    from dataclasses import replace
+
+    robot = fixed_arms_robot()
+    standing = standing_solution(robot, duration=0.4)
+    xs = standing.xs.copy()
+    xs[:, 2] += 0.10
+    platform = {"height": 0.10, "normal": [0.0, 0.0, 1.0], "center": [0.0, 0.0],
+                "extent": [0.8, 0.8]}
+    on_platform = replace(standing, xs=xs, info={**standing.info, "surfaces": {"platform": platform}})
+    result = simulate(on_platform, engine=engine, controller="pd-ff", hold=0.0, write=False)
+    log = result.log
+    assert not result.fell
+    total = np.zeros((log.t.shape[0] - 1, 3))
+    np.add.at(total, log.contact_step, log.contact_force)
+    settled = log.t[:-1] > 0.2
+    assert total[settled].mean(axis=0) == pytest.approx([0.0, 0.0, robot.mass * 9.81],
+                                                       abs=0.005 * robot.mass * 9.81)
+    assert np.all(log.contact_foot >= 0)
+    assert np.all(np.abs(log.contact_position[:, 2] - 0.10) < 2e-3)
+    # without the platform in the plan the robot drops 0.10 m and lands on the floor
+    dropped = simulate(replace(standing, xs=xs), engine=engine, controller="pd-ff", hold=0.0,
+                       write=False).log
+    assert dropped.contact_position.size and np.all(dropped.contact_position[:, 2] < 2e-3)

@@ -63,6 +63,13 @@ MEANINGS = {
     "sequence": "a problem solved several times in a row: see the `[sequence]` table",
     "limits": "raises the size guard's maxima: see the `[limits]` table",
     "gait": "a gait generator that expands into phases before the case's own: see the `[gait]` table",
+    "surfaces": "planes besides the floor that contacts may stand on (a platform, a ramp, a wall): see the `[[surfaces]]` tables",
+    "surfaces.name": "the surface's name, as a step's or a swing's `surface` names it (not `floor`, the plane z = 0)",
+    "surfaces.height": "the height of the plane at `center` (a horizontal surface: its height)",
+    "surfaces.normal": "the direction the surface faces, `[nx, ny, nz]` (any length but zero; `[0, 0, 1]` for a platform, horizontal for a wall): its friction cones and CoP rectangles are written in its frame",
+    "surfaces.center": "`[x, y]` of the point the plane passes through (with `height`), the centre of its rectangle",
+    "surfaces.extent": "`[length, width]` of its rectangle about `center`: the box the simulators add to their world (none: not simulated)",
+    "phases.step.surface": "the declared surface the swing foot lands on (default: the floor): the landing place is moved onto it along its normal",
     "robot.name": "`rh5`, an example-robot-data robot name, or a URDF path (relative to the case file)",
     "robot.variant": "a bundled robot's variant (RH5: `fixed-arms`, `jump`, `full`; default `full`)",
     "robot.soles": "the two sole frames, `[left, right]` (known for RH5 and TALOS)",
@@ -119,7 +126,7 @@ MEANINGS = {
     "phases.impulse.contacts": "the contacts that touch down (any of the robot's; instead of `feet`)",
     "phases.impulse.land": "with `contacts`: land each at its planned placement, or at its last swing reference (`swing_end`, as Crocoddyl's quadruped example)",
     "phases.general.contacts": "the contacts active in the phase (names of the robot's contacts; `[]` with `flight = true`)",
-    "phases.general.swing": "table of `contact = { length | target, height }`: a contact in touch before moves by `target` `[dx, dy, dz]` (or `length` forward) with a triangle of apex `height`",
+    "phases.general.swing": "table of `contact = { length | target, height, surface }`: a contact in touch before moves by `target` `[dx, dy, dz]` (or `length` forward) with a triangle of apex `height`, landing on the declared `surface` (default: the floor)",
     "phases.general.com_shift": "how far the CoM target moves over the phase, `[dx, dy, dz]`",
     "phases.general.com_start": "where the CoM target starts: the current target, or the contacts' centroid at the initial CoM height",
     "phases.general.flight": "`true`: a phase without contact",
@@ -147,7 +154,7 @@ def _schema_keys() -> dict[str, tuple[str, ...]]:
     tables = {"": schema.TOP_KEYS, "robot": schema.ROBOT_KEYS, "contacts": schema.CONTACT_KEYS,
               "costs": schema.COST_KEYS, "solver": schema.SOLVER_KEYS,
               "sequence": schema.SEQUENCE_KEYS, "limits": schema.LIMIT_KEYS,
-              "gait": schema.GAIT_KEYS}
+              "gait": schema.GAIT_KEYS, "surfaces": schema.SURFACE_KEYS}
     for kind, keys in schema.PHASE_KEYS.items():
         tables[f"phases.{kind}"] = keys
     return tables
@@ -166,6 +173,8 @@ def _range(table: str, key: str) -> tuple[str, str]:
     from rh5opt.case.schema import key_range
 
     path = f"{table}.{key}" if table else key
+    if table == "surfaces":   # an array of tables: its ranges are written surfaces[].key
+        path = f"surfaces[].{key}"
     for candidate in (path, f"{path}[]", f"{path}.*"):
         try:
             allowed = key_range(candidate)
@@ -226,6 +235,11 @@ def _defaults() -> dict[str, object]:
                 defaults[f"phases.{kind}.{name}"] = parameter.default
     from rh5opt.gaits import FIRST_STEPS
 
+    from rh5opt.phases import Surface
+
+    for f in dataclasses.fields(Surface):
+        if f.default is not dataclasses.MISSING:
+            defaults[f"surfaces.{f.name}"] = f.default
     defaults["gait.cycles"] = 1
     defaults["gait.first_step"] = FIRST_STEPS[0]
     return defaults
@@ -262,7 +276,7 @@ def case_keys_markdown() -> str:
     defaults = _defaults()
     headings = {"": "Top level", "robot": "`[robot]`", "contacts": "`[contacts]`",
                 "costs": "`[costs]`", "solver": "`[solver]`", "sequence": "`[sequence]`",
-                "limits": "`[limits]`", "gait": "`[gait]`"}
+                "limits": "`[limits]`", "gait": "`[gait]`", "surfaces": "`[[surfaces]]`"}
     out = []
     for table, keys in _schema_keys().items():
         title = headings.get(table) or f"`[[phases]]` with `kind = \"{table.split('.')[1]}\"`"

@@ -46,6 +46,9 @@ class SimModel:
     mu: float
     gravity: float
     foot_links: tuple[frozenset[str], ...]
+    #: the plan's declared surfaces (:class:`rh5opt.phases.Surface`) besides the floor: the
+    #: engine adds each one with an ``extent`` to its world as a box (:func:`surface_box`)
+    surfaces: tuple = ()
 
     @property
     def urdf_path(self) -> Path:
@@ -132,8 +135,24 @@ def whole_robot_spec(robot_spec: Mapping[str, Any]) -> dict[str, Any]:
     return spec
 
 
-def build_sim_model(robot_spec: Mapping[str, Any], mu: float, *, gravity: float = GRAVITY) -> SimModel:
-    """The :class:`SimModel` of a plan's ``robot_spec`` (``Solution.robot_spec``)."""
+def surface_box(surface, slab: float = 0.05) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The box standing for a declared surface in a simulated world: ``(center, half_sizes,
+    rotation)``, world axes, its top face the surface's rectangle (``extent`` about
+    ``center``, in the surface's frame ``S``). A horizontal surface above the floor is a
+    block standing on the floor (a platform, a step of stairs, a table top: thickness its
+    height); any other a slab ``slab`` m thick behind the plane (a wall, a ramp)."""
+    S = surface.rotation
+    lx, ly = surface.extent
+    horizontal = np.array_equal(S, np.eye(3)) and surface.height > 0
+    thickness = surface.height if horizontal else float(slab)
+    center = surface.origin - S[:, 2] * (0.5 * thickness)
+    return center, np.array([0.5 * lx, 0.5 * ly, 0.5 * thickness]), S
+
+
+def build_sim_model(robot_spec: Mapping[str, Any], mu: float, *, gravity: float = GRAVITY,
+                    surfaces: tuple = ()) -> SimModel:
+    """The :class:`SimModel` of a plan's ``robot_spec`` (``Solution.robot_spec``);
+    ``surfaces`` the plan's declared surfaces (boxes in the simulated world)."""
     from rh5opt.robot import load_robot
 
     if "name" not in robot_spec:
@@ -163,7 +182,18 @@ def build_sim_model(robot_spec: Mapping[str, Any], mu: float, *, gravity: float 
     for sole in robot.contact_frame_names:
         parent = int(model.frames[model.getFrameId(sole)].parentJoint)
         feet.append(frozenset(model.frames[i].name for i in _body_frames_of_joint(model, parent)))
-    return SimModel(robot=robot, planned=planned, mu=float(mu), gravity=float(gravity), foot_links=tuple(feet))
+    boxes = tuple(s for s in surfaces if s.name != "floor" and s.extent is not None)
+    return SimModel(robot=robot, planned=planned, mu=float(mu), gravity=float(gravity),
+                    foot_links=tuple(feet), surfaces=boxes)
+
+
+def solution_surfaces(solution) -> tuple:
+    """The declared surfaces a solution was planned on (``info["surfaces"]``), as
+    :class:`rh5opt.phases.Surface`; empty for a plan on the floor."""
+    from rh5opt.phases import surface_from_record
+
+    records = solution.info.get("surfaces") if isinstance(solution.info, dict) else None
+    return tuple(surface_from_record(n, r) for n, r in (records or {}).items() if n != "floor")
 
 
 def urdf_links_without_inertia(urdf_path: str | Path) -> frozenset[str]:

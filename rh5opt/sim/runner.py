@@ -32,7 +32,7 @@ from rh5opt.sim.engines.base import quaternion_matrix
 from rh5opt.sim.falls import Fall, FallRules, detect_fall
 from rh5opt.sim.log import LogBuilder, SimLog, build_log
 from rh5opt.sim.metrics import compute_metrics
-from rh5opt.sim.model import SimModel, build_sim_model
+from rh5opt.sim.model import SimModel, build_sim_model, solution_surfaces
 from rh5opt.sim.pushes import Push, check_pushes, push_force
 from rh5opt.sim.reference import Reference, reference_from_solution
 
@@ -181,7 +181,7 @@ def simulate(solution_or_dir, engine: str = DEFAULT_ENGINE, controller: str = "p
     pushes = check_pushes(list(pushes), float(solution.times[0]), float(solution.times[-1]) + hold)
     engine_cls = engine_class(engine)
     friction = friction_of(solution, mu)
-    model = build_sim_model(solution.robot_spec, friction)
+    model = build_sim_model(solution.robot_spec, friction, surfaces=solution_surfaces(solution))
     reference = reference_from_solution(solution, model, trajectory).with_hold(hold)
     rule_gains = gains.gains(model.effort_limit)
     if write is None:

@@ -15,7 +15,9 @@ Model (built from the same URDF the plan's Pinocchio model came from):
   its 0.20 m × 0.08 m support rectangle, boxes on the shanks, thighs, pelvis, torso, arms).
   Robot geoms collide with the ground only (``contype`` 1, ``conaffinity`` 0; the ground
   the reverse): the links' boxes overlap each other at the joints and the plan has no
-  self-collision either.
+  self-collision either. The plan's declared surfaces with an extent (a platform, a wall:
+  ``SimModel.surfaces``) are boxes of the world like the ground (:func:`surface_box`), with
+  its friction and contact softness; contacts with them are contacts with the world.
 - Every joint has an affine actuator ``force = ctrl − kp·q − kd·q̇`` clamped to ±effort,
   with ``ctrl = kp·q̄ + kd·v̄ + τff``: the PD of :mod:`rh5opt.sim.controller`. Its damping is
   integrated by backward Euler: the semi-implicit Euler integrator with ``dt·kd`` as the
@@ -46,7 +48,7 @@ import numpy as np
 
 from rh5opt.sim.controller import Gains, pd_torque
 from rh5opt.sim.engines.base import ContactSet, Engine, cross3, quaternion_matrix
-from rh5opt.sim.model import SimModel
+from rh5opt.sim.model import SimModel, surface_box
 
 
 @dataclass(frozen=True)
@@ -111,6 +113,15 @@ def build_spec(model: SimModel, gains: Gains, dt: float, settings: MujocoSetting
     spec.worldbody.add_geom(name="ground", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 1.0],
                             contype=0, conaffinity=1, condim=settings.condim,
                             friction=[model.mu, 0.0, 0.0], solref=solref, solimp=list(settings.solimp))
+    for i, surface in enumerate(model.surfaces):   # the plan's platforms, walls, tables
+        center, half, rotation = surface_box(surface)
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, np.ascontiguousarray(rotation).ravel())
+        spec.worldbody.add_geom(name=f"surface_{surface.name}", type=mujoco.mjtGeom.mjGEOM_BOX,
+                                size=half.tolist(), pos=center.tolist(), quat=quat.tolist(),
+                                contype=0, conaffinity=1, condim=settings.condim,
+                                friction=[model.mu, 0.0, 0.0], solref=solref,
+                                solimp=list(settings.solimp))
     lower, upper = model.lower_position_limit, model.upper_position_limit
     for i, name in enumerate(model.joint_names):
         joint = spec.joint(name)
@@ -153,6 +164,10 @@ class MujocoEngine(Engine):
         free = int(m.body_jntadr[self._root])
         self._base_q, self._base_v = int(m.jnt_qposadr[free]), int(m.jnt_dofadr[free])
         self._ground = m.geom("ground").id
+        #: the world's geoms: the ground and the plan's surfaces (contacts with any are
+        #: contacts with the world)
+        self._world = np.array([self._ground] + [m.geom(f"surface_{s.name}").id
+                                                 for s in model.surfaces])
         self._link_of_geom = [m.body(int(m.geom_bodyid[g])).name for g in range(m.ngeom)]
         self._force6 = np.zeros(6)
         self._armature = model.joint_armature
@@ -168,6 +183,9 @@ class MujocoEngine(Engine):
     def settings(self) -> dict[str, Any]:
         out = asdict(self._settings)
         out.update({"timestep_s": self.dt, "ground": "plane z = 0", "friction": self.model.mu,
+                    "surfaces": [{"name": sf.name, "box_center": c.tolist(), "box_half_sizes": h.tolist()}
+                                 for sf in self.model.surfaces
+                                 for c, h, _ in [surface_box(sf)]],
                     "self_collision": False, "joint_damping": 0.0,
                     "implicit_actuator_damping": ("dt*kd as armature of each unclamped joint (backward Euler)"
                                                   if self._settings.integrator == "euler"
@@ -221,7 +239,8 @@ class MujocoEngine(Engine):
             return ContactSet.empty()
         contact = d.contact
         geom1, geom2 = np.asarray(contact.geom1), np.asarray(contact.geom2)
-        keep = np.flatnonzero((np.asarray(contact.dist) <= 0.0) & ((geom1 == self._ground) | (geom2 == self._ground)))
+        world1, world2 = np.isin(geom1, self._world), np.isin(geom2, self._world)
+        keep = np.flatnonzero((np.asarray(contact.dist) <= 0.0) & (world1 | world2))
         frames = np.asarray(contact.frame)[keep].reshape(-1, 3, 3)
         if self.mj_model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC:
             # An elliptic cone's rows are the force itself in the contact frame (normal first).
@@ -233,7 +252,7 @@ class MujocoEngine(Engine):
                 mujoco.mj_contactForce(m, d, int(i), self._force6)
                 local[n] = self._force6[:3]
         forces = np.einsum("ni,nij->nj", local, frames)  # frame rows: normal, tangents
-        robot_geom = np.where(geom1[keep] == self._ground, geom2[keep], geom1[keep])
-        forces *= np.where(geom1[keep] == self._ground, 1.0, -1.0)[:, None]  # normal: geom1 -> geom2
+        robot_geom = np.where(world1[keep], geom2[keep], geom1[keep])
+        forces *= np.where(world1[keep], 1.0, -1.0)[:, None]  # normal: geom1 -> geom2
         links = tuple(self._link_of_geom[g] for g in robot_geom)
         return ContactSet(links, np.array(np.asarray(contact.pos)[keep]), forces)

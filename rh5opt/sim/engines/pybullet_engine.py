@@ -39,7 +39,7 @@ import pybullet
 
 from rh5opt.sim.controller import Gains, implicit_damping_update, pd_torque
 from rh5opt.sim.engines.base import ContactSet, Engine, cross3, quaternion_matrix, quiet_native_output
-from rh5opt.sim.model import SimModel, urdf_links_without_inertia
+from rh5opt.sim.model import SimModel, surface_box, urdf_links_without_inertia
 
 
 def _quaternion_of(rotation: np.ndarray) -> np.ndarray:
@@ -81,6 +81,17 @@ class PybulletEngine(Engine):
         plane = pybullet.createCollisionShape(pybullet.GEOM_PLANE, physicsClientId=c)
         self.ground = pybullet.createMultiBody(0.0, plane, physicsClientId=c)
         pybullet.changeDynamics(self.ground, -1, lateralFriction=1.0, physicsClientId=c)
+        #: the world's bodies: the ground and a box per declared surface of the plan
+        self._world = [self.ground]
+        for surface in model.surfaces:
+            center, half, rotation = surface_box(surface)
+            box = pybullet.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half.tolist(),
+                                                physicsClientId=c)
+            body = pybullet.createMultiBody(0.0, box, basePosition=center.tolist(),
+                                            baseOrientation=pin.Quaternion(rotation).coeffs().tolist(),
+                                            physicsClientId=c)
+            pybullet.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=c)
+            self._world.append(body)
         flags = pybullet.URDF_USE_INERTIA_FROM_FILE | pybullet.URDF_IGNORE_VISUAL_SHAPES
         resolved = model.engine_urdf()  # None: the URDF as it is
         if resolved is None:
@@ -192,7 +203,8 @@ class PybulletEngine(Engine):
         return torque, saturated
 
     def contacts(self) -> ContactSet:
-        raw = pybullet.getContactPoints(self.robot, self.ground, physicsClientId=self.client)
+        raw = [point for body in self._world
+               for point in pybullet.getContactPoints(self.robot, body, physicsClientId=self.client)]
         # Bullet keeps points within its contact threshold that neither touch nor push.
         raw = [c for c in raw if c[9] > 0.0 or c[8] <= 0.0]
         if not raw:
