@@ -470,7 +470,9 @@ def _write_results(run: RunDirectory, case: Case, robot, parts, summary: dict, f
         kinematics = compute_kinematics(robot.model, solution.xs,
                                         [c.frame for c in robot.contact_frames])
         tracking = analyze_tracking(solution, kinematics)
-        summary.update({"max_cop_outside_m": None, "classification": report.classification,
+        soles_among = any(c.kind == "surface" for c in robot.contact_frames)
+        summary.update({"max_cop_outside_m": report.max_cop_outside_m if soles_among else None,
+                        "classification": report.classification,
                         "verdict": report.verdict, "tracking": tracking.summary(),
                         "point_contacts": report.to_dict()})
         summary["times_s"]["analysis"] = time.perf_counter() - t0

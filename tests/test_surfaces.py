@@ -241,3 +241,39 @@ def test_point_contacts_on_a_tilted_surface_are_judged_in_its_frame():
     assert floor.max_friction_excess_N == pytest.approx((50 * c + 100 * s) - 0.7 * (100 * c - 50 * s),
                                                         abs=1e-11)
     assert floor.classification == UNBALANCED and floor.slipping
+
+
+def test_a_sole_among_point_contacts_has_its_cop_judged_in_its_surface_frame():
+    """A sole (CoP rectangle 0.10 × 0.05 m) beside a point contact, the sole on the plane
+    tilted by 0.5 rad: its CoP at (0.04, 0) m in the plane is 10 mm inside (1e-12 m);
+    moved to (0.07, 0) it is 20 mm outside and the motion unbalanced. Judged in the floor's
+    axes the inside CoP is elsewhere."""
+    from rh5opt.analysis.points import judge_point_contacts
+    from rh5opt.analysis.stability import UNBALANCED
+
+    robot = load_case(TINY).build().robot
+    S = _tilt(0.5)
+    n = 3
+
+    def judge(cop, surfaces):
+        wrenches = np.zeros((n + 1, 2, 6))
+        wrenches[:, 0, 2] = 200.0
+        f = S @ np.array([0.0, 0.0, 100.0])
+        wrenches[:, 1] = np.concatenate([f, np.cross(S @ np.array([*cop, 0.0]), f)])
+        rotations = np.tile(np.eye(3), (n + 1, 2, 1, 1))
+        rotations[:, 1] = S
+        return judge_point_contacts(
+            robot.model, np.tile(robot.x0, (n + 1, 1)), np.arange(n + 1) * 0.01,
+            ["contact"] * n + ["terminal"], np.ones((n + 1, 2), dtype=bool), wrenches,
+            list(robot.soles), ["hand", "right"], [0.7, 0.7], True,
+            surfaces=rotations if surfaces else None, cop_sizes=[None, (0.10, 0.05)],
+            headings=np.zeros((n + 1, 2)))
+
+    inside = judge((0.04, 0.0), True)
+    assert inside.min_cop_margin_m == pytest.approx(0.01, abs=1e-12)
+    assert inside.max_cop_outside_m == 0.0 and inside.classification != UNBALANCED
+    outside = judge((0.07, 0.0), True)
+    assert outside.min_cop_margin_m == pytest.approx(-0.02, abs=1e-12)
+    assert outside.classification == UNBALANCED and "CoP(s) outside" in outside.verdict
+    # in the floor's axes the same wrench's CoP is elsewhere (4.4 mm from an edge)
+    assert abs(judge((0.04, 0.0), False).min_cop_margin_m - 0.01) > 5e-3

@@ -35,8 +35,9 @@ import pinocchio as pin
 
 from rh5opt.analysis.stability import (DYNAMICALLY_BALANCED, GRAVITY, MIN_LOAD_FRACTION,
                                        MIN_NORMAL_FORCE, NOT_JUDGED, STATICALLY_STABLE,
-                                       UNBALANCED, convex_hull, planned_surface_rotations,
-                                       polygon_margin)
+                                       COP_TOLERANCE, UNBALANCED, center_of_pressure,
+                                       convex_hull, heading_rotations, planned_surface_rotations,
+                                       planned_sole_yaw, polygon_margin, rectangle_margin)
 from rh5opt.knots.residuals import friction_cone_matrix
 
 #: A friction-cone row beyond this (N) is a slipping contact.
@@ -58,6 +59,8 @@ class PointContactReport:
     pulling: tuple[tuple[int, str], ...]
     slipping: tuple[tuple[int, str], ...]
     max_cop_outside_m: float = 0.0  # point contacts have no CoP (summary.json's field)
+    #: the least CoP margin of a surface contact among points (m, > 0 inside), None without
+    min_cop_margin_m: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {"contacts": list(self.contacts), "classification": self.classification,
@@ -65,7 +68,9 @@ class PointContactReport:
                 "min_normal_force_N": self.min_normal_force_N,
                 "min_fcom_margin_m": self.min_fcom_margin_m,
                 "pulling": [list(p) for p in self.pulling],
-                "slipping": [list(p) for p in self.slipping]}
+                "slipping": [list(p) for p in self.slipping],
+                "max_cop_outside_m": self.max_cop_outside_m,
+                "min_cop_margin_m": self.min_cop_margin_m}
 
 
 def _hull_margin(point: np.ndarray, points: np.ndarray) -> float:
@@ -84,13 +89,21 @@ def judge_point_contacts(model: pin.Model, xs: np.ndarray, times: Sequence[float
                          frames: Sequence[str], names: Sequence[str], mus: Sequence[float],
                          converged: bool, friction_facets: int = 4,
                          friction_inner: bool = False,
-                         surfaces: np.ndarray | None = None) -> PointContactReport:
+                         surfaces: np.ndarray | None = None,
+                         cop_sizes: Sequence | None = None,
+                         headings: np.ndarray | None = None) -> PointContactReport:
     """Judge a trajectory of ``K`` knots: states ``xs (K, nx)``, knot ``kinds`` (``contact``,
     ``flight``, ``impulse``, ``terminal``), ``contacts (K, n)`` in touch, ``wrenches (K, n, 6)``
     (force first, world-aligned axes) of the contacts ``names`` on ``frames`` with friction
     coefficients ``mus``. ``surfaces (K, n, 3, 3)``: the rotation ``S`` of the surface each
     contact stands on (normal ``S e_z``; None: the floor): the normal force is ``f·S e_z`` and
-    the cone's rows act on ``Sᵀ f``, the contact judged in its own surface frame."""
+    the cone's rows act on ``Sᵀ f``, the contact judged in its own surface frame.
+    ``cop_sizes``: per contact its CoP rectangle (length, width) for a surface contact among
+    points (a sole beside a hand), None for a point; such a contact's CoP is judged as the
+    biped's (:func:`~rh5opt.analysis.stability.center_of_pressure` in the frame
+    ``S Rz(ψ)``, ``headings (K, n)`` the planned ψ, NaN or None: 0) while it carries the
+    load threshold, and one outside its rectangle by more than ``COP_TOLERANCE`` makes the
+    motion unbalanced."""
     xs, wrenches = np.asarray(xs, dtype=float), np.asarray(wrenches, dtype=float)
     contacts = np.asarray(contacts, dtype=bool)
     data = model.createData()
@@ -99,6 +112,8 @@ def judge_point_contacts(model: pin.Model, xs: np.ndarray, times: Sequence[float
     load = max(MIN_NORMAL_FORCE, MIN_LOAD_FRACTION * weight)
     cones = [friction_cone_matrix(mu, friction_facets, friction_inner)[0][:-1] for mu in mus]
     pulling, slipping = [], []
+    sizes = list(cop_sizes) if cop_sizes is not None else [None] * len(names)
+    cop_worst, cop_worst_at, cops_outside = np.inf, None, []
     worst_slip, worst_slip_at = -np.inf, None
     least_normal, margin, margin_at = np.inf, np.inf, None
     flights = 0
@@ -122,6 +137,17 @@ def judge_point_contacts(model: pin.Model, xs: np.ndarray, times: Sequence[float
             least_normal = min(least_normal, float(f[2]))
             if f[2] < -MIN_NORMAL_FORCE:
                 pulling.append((k, names[i]))
+            if sizes[i] is not None and f[2] > load:
+                psi = 0.0 if headings is None or not np.isfinite(headings[k, i]) else float(headings[k, i])
+                frame = heading_rotations(np.array(psi))
+                if surfaces is not None:
+                    frame = np.asarray(surfaces[k, i], dtype=float) @ frame
+                local, _, _ = center_of_pressure(wrenches[k, i], frame)
+                cop = float(rectangle_margin(local, 0.5 * sizes[i][0], 0.5 * sizes[i][1]))
+                if cop < cop_worst:
+                    cop_worst, cop_worst_at = cop, (k, names[i])
+                if cop < -COP_TOLERANCE:
+                    cops_outside.append((k, names[i]))
             if f[2] > load:
                 excess = float(np.max(cones[i] @ f))
                 if excess > worst_slip:
@@ -134,7 +160,7 @@ def judge_point_contacts(model: pin.Model, xs: np.ndarray, times: Sequence[float
             margin, margin_at = m, (k, None)
     if not converged:
         classification = NOT_JUDGED
-    elif pulling or slipping:
+    elif pulling or slipping or cops_outside:
         classification = UNBALANCED
     elif margin >= -FCOM_TOLERANCE:
         classification = STATICALLY_STABLE
@@ -152,6 +178,15 @@ def judge_point_contacts(model: pin.Model, xs: np.ndarray, times: Sequence[float
         k, name = slipping[0]
         parts.append(f"{len(slipping)} slipping contact(s) beyond the friction cone by more "
                      f"than {FRICTION_TOLERANCE:g} N, the first {name} at knot {k}")
+    if cops_outside:
+        k, name = cops_outside[0]
+        parts.append(f"{len(cops_outside)} CoP(s) outside their rectangle beyond "
+                     f"{COP_TOLERANCE * 1e3:g} mm, the first {name} at knot {k}")
+    if cop_worst_at is not None:
+        k, name = cop_worst_at
+        side = "inside" if cop_worst >= 0 else "outside"
+        parts.append(f"CoP: the closest to an edge {abs(cop_worst) * 1e3:.3g} mm {side}, {name} "
+                     f"at knot {k} (t = {times[k]:.3f} s)")
     if worst_slip_at is not None:
         k, name = worst_slip_at
         parts.append(f"friction: the largest cone row {worst_slip:.3g} N (≤ 0 inside the "
@@ -164,7 +199,9 @@ def judge_point_contacts(model: pin.Model, xs: np.ndarray, times: Sequence[float
         parts.append(f"{flights} flight knot(s) (no support polygon)")
     return PointContactReport(tuple(names), classification, "; ".join(parts),
                               float(worst_slip), float(least_normal), float(margin),
-                              tuple(pulling), tuple(slipping))
+                              tuple(pulling), tuple(slipping),
+                              max(0.0, -cop_worst) if cop_worst_at is not None else 0.0,
+                              None if cop_worst_at is None else float(cop_worst))
 
 
 def analyze_point_contacts(solution, robot, friction_facets: int = 4,
@@ -182,4 +219,6 @@ def analyze_point_contacts(solution, robot, friction_facets: int = 4,
         robot.model, solution.xs, solution.times, kinds, solution.contacts, solution.wrenches,
         [c.frame for c in frames], [c.name for c in frames],
         [mu if c.mu is None else c.mu for c in frames], bool(solution.converged),
-        friction_facets, friction_inner, planned_surface_rotations(solution))
+        friction_facets, friction_inner, planned_surface_rotations(solution),
+        [tuple(c.size) if c.kind == "surface" else None for c in frames],
+        planned_sole_yaw(solution))
