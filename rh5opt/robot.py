@@ -75,6 +75,9 @@ class ContactFrame:
     kind: str = "point"
     size: tuple[float, float] | None = None
     mu: float | None = None
+    #: the contact point in ``frame``'s axes (m), None: the frame's origin; with an offset
+    #: the robot's model gains a frame ``<name>_contact`` there, the contact's frame
+    offset: tuple[float, float, float] | None = None
 
     def __post_init__(self):
         where = f"contact {self.name!r}"
@@ -310,6 +313,8 @@ def load_robot(
                 )
         q0 = _stand_on_soles(reduced, q0, sole_frames, context)
     contact_frames = _contact_frames(contacts, source, sole_frames, foot, reduced, context)
+    if any(c.offset is not None for c in contact_frames):
+        reduced, contact_frames = _offset_contact_frames(reduced, contact_frames, context)
     if sole_frames is None and contact_frames:
         q0 = _stand_on_contacts(reduced, q0, contact_frames, context)
 
@@ -354,10 +359,10 @@ def _contact_frames(contacts, source: _Source, soles, foot_size, model: pin.Mode
         out = []
         for i, c in enumerate(contacts):
             if isinstance(c, Mapping):
-                extra = sorted(set(c) - {"name", "frame", "kind", "size", "mu"})
+                extra = sorted(set(c) - {"name", "frame", "kind", "size", "mu", "offset"})
                 if extra:
                     raise ValueError(f"contacts[{i}] of {context}: unknown key {extra[0]!r} "
-                                     "(valid: name, frame, kind, size, mu)")
+                                     "(valid: name, frame, kind, size, mu, offset)")
                 c = dict(c)
                 c.setdefault("name", c.get("frame"))
                 c = ContactFrame(**c)
@@ -373,6 +378,33 @@ def _contact_frames(contacts, source: _Source, soles, foot_size, model: pin.Mode
             raise unknown_name_error("contact frame", c.frame, [f.name for f in model.frames],
                                      context=f"{context}, contact {c.name!r}", max_listed=1000)
     return out
+
+
+def _offset_contact_frames(model: pin.Model, contacts: tuple[ContactFrame, ...], context: str):
+    """A copy of ``model`` with a frame ``<name>_contact`` at each offset contact point (on
+    the contact frame's parent joint, placed at the offset in the frame's axes), and the
+    contacts on those frames."""
+    model = pin.Model(model)
+    out = []
+    for c in contacts:
+        if c.offset is None:
+            out.append(c)
+            continue
+        offset = np.asarray(c.offset, dtype=float)
+        if offset.shape != (3,) or not np.all(np.isfinite(offset)):
+            raise ValueError(f"{context}, contact {c.name!r}: offset must be three finite "
+                             f"numbers [x, y, z] in m, not {c.offset!r}")
+        name = f"{c.name}_contact"
+        if model.existFrame(name):
+            raise ValueError(f"{context}, contact {c.name!r}: the frame {name!r} its offset "
+                             "would add exists already")
+        parent_id = model.getFrameId(c.frame)
+        parent = model.frames[parent_id]
+        placement = parent.placement * pin.SE3(np.eye(3), offset)
+        model.addFrame(pin.Frame(name, parent.parentJoint, parent_id, placement,
+                                 pin.FrameType.OP_FRAME))
+        out.append(ContactFrame(c.name, name, c.kind, c.size, c.mu))
+    return model, tuple(out)
 
 
 # --- where the robot comes from ----------------------------------------------------------

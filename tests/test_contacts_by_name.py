@@ -95,3 +95,25 @@ def test_info_lists_the_contacts(capsys):
     assert main(["info", "rh5", "--variant", "fixed-arms"]) == 0
     out = capsys.readouterr().out
     assert "contacts    left (surface on FL_SupportCenter), right (surface on FR_SupportCenter)" in out
+
+
+def test_a_contact_offset_from_its_frame_gets_a_frame_of_its_own():
+    """``offset`` puts the contact point at [x, y, z] m in the frame's axes: the model gains
+    the frame ``<name>_contact`` there (on the same joint, 1e-15 m from the offset point at
+    every configuration), the contact stands on it, and the frames of the model loaded
+    without the offset are unchanged (a copy, not the cached model)."""
+    offset = (0.01, -0.02, 0.03)
+    contacts = [ContactFrame("left", "left_sole", "surface", (0.1, 0.05)),
+                {"name": "heel", "frame": "right_sole", "kind": "point", "offset": offset}]
+    robot = load_robot(str(TINY), soles=("left_sole", "right_sole"), foot_size=(0.1, 0.05),
+                       contacts=contacts)
+    assert [c.frame for c in robot.contact_frames] == ["left_sole", "heel_contact"]
+    plain = load_robot(str(TINY), soles=("left_sole", "right_sole"), foot_size=(0.1, 0.05))
+    assert not plain.model.existFrame("heel_contact")
+    model, data = robot.model, robot.model.createData()
+    for _ in range(3):
+        q = pin.randomConfiguration(model, -np.ones(model.nq), np.ones(model.nq))
+        pin.framesForwardKinematics(model, data, q)
+        sole = data.oMf[model.getFrameId("right_sole")]
+        point = data.oMf[model.getFrameId("heel_contact")].translation
+        np.testing.assert_allclose(point, sole.act(np.array(offset)), rtol=0, atol=1e-15)

@@ -76,7 +76,7 @@ MEANINGS = {
     "robot.foot_size": "the support rectangle of each sole, `[length, width]`",
     "robot.locked": "joint names to lock at the posture (besides the variant's)",
     "robot.posture": "table of `joint = value`: the nominal posture's joint positions",
-    "robot.contacts": "the robot's contact frames, tables of `name`, `frame`, `kind` (`point` or `surface`), `size` (a surface's `[length, width]`), `mu`; default: the soles as surfaces `left`, `right`, or a quadruped's four feet as points",
+    "robot.contacts": "the robot's contact frames, tables of `name`, `frame`, `kind` (`point` or `surface`), `size` (a surface's `[length, width]`), `mu`, `offset` (the contact point in the frame's axes, `[x, y, z]`); default: the soles as surfaces `left`, `right`, or a quadruped's four feet as points",
     "contacts.gains": "Baumgarte gains `[Kp, Kd]` on the sole's placement error and velocity",
     "contacts.mu": "friction coefficient of the linearized cone",
     "contacts.friction_facets": "facets of the linearized friction cone (even)",

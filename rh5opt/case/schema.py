@@ -103,7 +103,7 @@ TOP_KEYS = ("name", "title", "description", "thesis", "expected", "robot", "cont
             "solver", "phases", "sequence", "limits", "gait", "surfaces")
 SURFACE_KEYS = ("name", "height", "normal", "center", "extent")
 ROBOT_KEYS = ("name", "variant", "soles", "foot_size", "locked", "posture", "contacts")
-ROBOT_CONTACT_KEYS = ("name", "frame", "kind", "size", "mu")
+ROBOT_CONTACT_KEYS = ("name", "frame", "kind", "size", "mu", "offset")
 CONTACT_KEYS = ("gains", "mu", "friction_facets", "friction_inner", "restitution")
 COST_KEYS = (*COST_TERMS, *STATE_WEIGHT_KEYS)
 SOLVER_KEYS = ("name", "max_iter", "th_stop", "init_reg", "control_bounds", "hard",
@@ -187,6 +187,7 @@ RANGES: dict[str, Range] = {
     "phases.general.com_shift[]": Range(-10.0, 10.0, "m"),
     "robot.contacts[].size[]": Range(0.0, 2.0, "m", open_minimum=True),
     "robot.contacts[].mu": Range(0.0, 10.0, open_minimum=True),
+    "robot.contacts[].offset[]": Range(-2.0, 2.0, "m"),
     "gait.cycles": Range(1, 100, integer=True),
     "gait.step_length": Range(-2.0, 2.0, "m"),
     "gait.step_height": Range(0.0, 2.0, "m"),
@@ -613,6 +614,11 @@ def _robot_spec(data: Any, source) -> dict:
                 c["size"] = tuple(float(x) for x in size)
             if "mu" in c:
                 _ranged(c["mu"], "robot.contacts[].mu", f"{where}.mu", source)
+            if "offset" in c:
+                offset = _array(c["offset"], f"{where}.offset", source, 3)
+                for j, x in enumerate(offset):
+                    _ranged(x, "robot.contacts[].offset[]", f"{where}.offset[{j}]", source)
+                c["offset"] = tuple(float(x) for x in offset)
             declared.append(c)
         robot["contacts"] = declared
     if "posture" in robot:
