@@ -117,3 +117,12 @@ def test_a_contact_offset_from_its_frame_gets_a_frame_of_its_own():
         sole = data.oMf[model.getFrameId("right_sole")]
         point = data.oMf[model.getFrameId("heel_contact")].translation
         np.testing.assert_allclose(point, sole.act(np.array(offset)), rtol=0, atol=1e-15)
+    # the whole robot's model (the URDF's, for the 1 kHz file) gains the frame the same way
+    from rh5opt.results.whole_robot import with_frames_of
+
+    full = with_frames_of(plain.model, model, ["heel_contact", "left_sole"])
+    assert full.existFrame("heel_contact") and not plain.model.existFrame("heel_contact")
+    full_data = full.createData()
+    pin.framesForwardKinematics(full, full_data, q)
+    np.testing.assert_allclose(full_data.oMf[full.getFrameId("heel_contact")].translation,
+                               point, rtol=0, atol=1e-15)

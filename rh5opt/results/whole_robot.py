@@ -110,6 +110,25 @@ def inverse_dynamics_residual(solution: Solution, whole: Solution, reduced: pin.
     return {"base_wrench": float(np.abs(taus[rows, :6]).max()), "planned_torques": float(planned.max())}
 
 
+def with_frames_of(full: pin.Model, reduced: pin.Model, frames: list[str]) -> pin.Model:
+    """``full``, or a copy with each of ``frames`` it lacks (a contact offset from its frame,
+    which the robot's model gained: :class:`rh5opt.robot.ContactFrame` ``offset``) added at
+    the same place relative to the same parent frame."""
+    missing = [f for f in frames if not full.existFrame(f)]
+    if not missing:
+        return full
+    full = pin.Model(full)
+    for name in missing:
+        frame = reduced.frames[reduced.getFrameId(name)]
+        parent = reduced.frames[frame.parentFrame]
+        full_parent_id = full.getFrameId(parent.name)
+        full_parent = full.frames[full_parent_id]
+        placement = full_parent.placement * parent.placement.inverse() * frame.placement
+        full.addFrame(pin.Frame(name, full_parent.parentJoint, full_parent_id, placement,
+                                frame.type))
+    return full
+
+
 def whole_robot_solution(solution: Solution, robot: Any, full: pin.Model | None = None) -> tuple[Solution, pin.Model]:
     """``solution`` on every joint of ``robot``'s URDF, and that full model.
 
@@ -121,6 +140,7 @@ def whole_robot_solution(solution: Solution, robot: Any, full: pin.Model | None 
     reduced = robot.model
     locked = dict(robot.locked_posture)
     full = full if full is not None else full_model(str(robot.urdf_path), reduced, list(locked))
+    full = with_frames_of(full, reduced, list(robot.contact_frame_names))
     xs = whole_robot_states(solution.xs, reduced, full, locked)
     taus = inverse_dynamics_torques(solution, full, xs, list(robot.contact_frame_names))
     us = taus[:, 6:].copy()
