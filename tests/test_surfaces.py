@@ -277,3 +277,32 @@ def test_a_sole_among_point_contacts_has_its_cop_judged_in_its_surface_frame():
     assert outside.classification == UNBALANCED and "CoP(s) outside" in outside.verdict
     # in the floor's axes the same wrench's CoP is elsewhere (4.4 mm from an edge)
     assert abs(judge((0.04, 0.0), False).min_cop_margin_m - 0.01) > 5e-3
+
+
+def test_rh5opt_solve_records_the_surfaces_and_judges_each_sole_on_its_own(tmp_path):
+    """The tiny biped's step onto a ramp (0.04 m, tilted 0.1 rad) through ``rh5opt solve``:
+    solution.npz records each contact's surface rotation per knot (the ramp's S for the
+    right sole once it landed, exactly; None off contact) and the planes; analysis.json's
+    balance says it judged the soles in the plan's surface frames."""
+    import json
+
+    from rh5opt.cli import main
+    from rh5opt.results.solution import Solution
+
+    out = tmp_path / "out"
+    assert main(["solve", str(tiny_case(tmp_path, TILTED, "ramp", "ramp")), "--out", str(out),
+                 "--quiet", "--max-iter", "3"]) in (0, 1)
+    solution = Solution.load(out / "solution.npz")
+    S = Surface("ramp", 0.04, (-0.0998334, 0, 0.9950042)).rotation
+    rows = solution.info["surface_rotation"]
+    assert len(rows) == solution.n_knots
+    landed = [k for k, phase in enumerate(solution.knot_phases)
+              if phase == "double support" and k > 3 and solution.contacts[k, 1]]
+    assert landed
+    for k in landed:
+        np.testing.assert_array_equal(np.asarray(rows[k][1]).reshape(3, 3), S)
+        np.testing.assert_array_equal(np.asarray(rows[k][0]).reshape(3, 3), np.eye(3))
+    assert all(rows[k][1] is None for k in range(solution.n_knots) if not solution.contacts[k, 1])
+    assert set(solution.info["surfaces"]) == {"floor", "ramp"}
+    analysis = json.loads((out / "analysis.json").read_text())
+    assert analysis["stability"]["surface_frames"] == "plan"
