@@ -306,3 +306,25 @@ def test_rh5opt_solve_records_the_surfaces_and_judges_each_sole_on_its_own(tmp_p
     assert set(solution.info["surfaces"]) == {"floor", "ramp"}
     analysis = json.loads((out / "analysis.json").read_text())
     assert analysis["stability"]["surface_frames"] == "plan"
+
+
+def test_the_crocoddyl_peer_writes_the_cones_in_the_surface_frame(tmp_path):
+    """Crocoddyl's model of a knot whose right sole stands on the ramp (its cone and CoP
+    rotated by the knot's surface parameter) equals rh5opt's knot: values and derivatives to
+    1e-8 (the parity tolerance of tests/test_knots_fd.py), on random states."""
+    from rh5opt.peers.crocoddyl import action_model
+
+    from .knot_checks import compare_with_crocoddyl
+
+    problem = load_case(tiny_case(tmp_path, TILTED, "ramp", "ramp")).build()
+    knot = next(k for k in problem.knots if k.kind == "running" and k.surfaces.get("right") == "ramp")
+    assert not np.array_equal(knot.params["friction_right.surface"], np.eye(3).ravel())
+    structure, p = knot.structure, knot.parameter_vector()
+    peer = action_model(structure, knot.params)
+    data = peer.createData()
+    rng = np.random.default_rng(8)
+    for i in range(3):
+        x = random_state(problem.robot, rng)
+        u = rng.normal(scale=20.0, size=structure.nu)
+        values, der = evaluate_knot(structure, x, u, p)
+        compare_with_crocoddyl(structure, values, der, peer, data, x, u, 1e-8, f"sample {i}")
