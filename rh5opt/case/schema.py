@@ -100,9 +100,10 @@ else:  # pragma: no cover - Python 3.10
 
 
 TOP_KEYS = ("name", "title", "description", "thesis", "expected", "robot", "contacts", "costs",
-            "solver", "phases", "sequence", "limits", "gait")
+            "solver", "phases", "sequence", "limits", "gait", "surfaces")
+SURFACE_KEYS = ("name", "height", "normal", "center", "extent")
 ROBOT_KEYS = ("name", "variant", "soles", "foot_size", "locked", "posture", "contacts")
-ROBOT_CONTACT_KEYS = ("name", "frame", "kind", "size", "mu")
+ROBOT_CONTACT_KEYS = ("name", "frame", "kind", "size", "mu", "offset")
 CONTACT_KEYS = ("gains", "mu", "friction_facets", "friction_inner", "restitution")
 COST_KEYS = (*COST_TERMS, *STATE_WEIGHT_KEYS)
 SOLVER_KEYS = ("name", "max_iter", "th_stop", "init_reg", "control_bounds", "hard",
@@ -112,13 +113,13 @@ LIMIT_KEYS = ("memory_gb", "compile_minutes")
 PHASE_KEYS = {
     "double": ("kind", "name", "knots", "dt", "com", "com_profile", "costs"),
     "step": ("kind", "name", "knots", "dt", "swing", "length", "height", "yaw", "com",
-             "com_profile", "costs"),
+             "com_profile", "costs", "surface"),
     "flight": ("kind", "name", "knots", "dt", "length", "height", "costs"),
     "impulse": ("kind", "name", "feet", "contacts", "land", "costs"),
     "general": ("kind", "name", "knots", "dt", "contacts", "swing", "com_shift", "com_start",
                 "com_profile", "costs", "flight"),
 }
-SWING_KEYS = ("length", "target", "height")
+SWING_KEYS = ("length", "target", "height", "surface")
 LANDINGS = ("placement", "swing_end")
 COM_STARTS = ("target", "contacts")
 SOLVERS = ("box-fddp", "fddp")
@@ -196,6 +197,7 @@ RANGES: dict[str, Range] = {
     "phases.general.com_shift[]": Range(-10.0, 10.0, "m"),
     "robot.contacts[].size[]": Range(0.0, 2.0, "m", open_minimum=True),
     "robot.contacts[].mu": Range(0.0, 10.0, open_minimum=True),
+    "robot.contacts[].offset[]": Range(-2.0, 2.0, "m"),
     "gait.cycles": Range(1, 100, integer=True),
     "gait.step_length": Range(-2.0, 2.0, "m"),
     "gait.step_height": Range(0.0, 2.0, "m"),
@@ -207,6 +209,10 @@ RANGES: dict[str, Range] = {
     "gait.jump_height": Range(0.0, 5.0, "m"),
     "gait.jump_length[]": Range(-10.0, 10.0, "m"),
     "gait.steps": Range(1, 1000, integer=True),
+    "surfaces[].height": Range(-10.0, 10.0, "m"),
+    "surfaces[].normal[]": Range(-1e3, 1e3),
+    "surfaces[].center[]": Range(-100.0, 100.0, "m"),
+    "surfaces[].extent[]": Range(0.0, 100.0, "m", open_minimum=True),
 }
 
 
@@ -282,6 +288,8 @@ class Case:
     time_weight: float = 0.0
     #: The case's TOML data as read (what :meth:`set` edits); treat as read-only.
     data: dict = field(default_factory=dict, repr=False, compare=False)
+    #: The case's ``[[surfaces]]`` (besides the floor), :class:`rh5opt.phases.Surface`.
+    surfaces: tuple = ()
 
     def get(self, key: str) -> Any:
         """The value at ``key`` (a key path such as ``"phases[1].height"``) in :attr:`data`."""
@@ -336,7 +344,7 @@ class Case:
         check_case_size(self, robot, self.limits)
         name = self.name if self.count == 1 else f"{self.name}[{index + 1}/{self.count}]"
         b = PhaseBuilder(robot, name, x0=x0, costs=self.costs, contacts=self.contacts,
-                         control_bounds=self.solver.control_bounds)
+                         control_bounds=self.solver.control_bounds, surfaces=self.surfaces)
         steps = self.free_time_steps(time_steps)
         for i, phase in enumerate(self.phases):
             _add_phase(b, phase, f"phases[{i}]", self.source, steps.get(i))
@@ -474,6 +482,8 @@ def _check_phase(phase: Any, what: str, source) -> None:
         if "swing" not in phase:
             raise CaseError(_where(source, f"{what} needs a 'swing' foot ({', '.join(map(repr, FEET))})"))
         _choice(phase["swing"], FEET, "swing foot", what, source)
+        if "surface" in phase:
+            _text(phase["surface"], f"{what}.surface", source)
     for key in ("length", "height", "yaw"):
         if key in phase:
             _ranged(phase[key], f"phases.{kind}.{key}", f"{what}.{key}", source)
@@ -530,6 +540,8 @@ def _check_general(phase: dict, what: str, source) -> None:
         for key in ("length", "height"):
             if key in spec:
                 _ranged(spec[key], f"phases.general.swing.*.{key}", f"{where}.{key}", source)
+        if "surface" in spec:
+            _text(spec["surface"], f"{where}.surface", source)
         if "target" in spec:
             for i, d in enumerate(_array(spec["target"], f"{where}.target", source, 3)):
                 _ranged(d, "phases.general.swing.*.target[]", f"{where}.target[{i}]", source)
@@ -649,6 +661,8 @@ def _add_phase(b: PhaseBuilder, phase: dict, what: str, source,
             b.double(knots, dt, com=phase.get("com"), com_profile=phase.get("com_profile", "linear"),
                      costs=costs, **extra)
         elif kind == "step":
+            if "surface" in phase:
+                extra["surface"] = phase["surface"]
             b.step(phase.get("swing"), knots, dt,
                    phase.get("length", 0.0),
                    phase.get("height", 0.0),
@@ -709,6 +723,11 @@ def _robot_spec(data: Any, source) -> dict:
                 c["size"] = tuple(float(x) for x in size)
             if "mu" in c:
                 _ranged(c["mu"], "robot.contacts[].mu", f"{where}.mu", source)
+            if "offset" in c:
+                offset = _array(c["offset"], f"{where}.offset", source, 3)
+                for j, x in enumerate(offset):
+                    _ranged(x, "robot.contacts[].offset[]", f"{where}.offset[{j}]", source)
+                c["offset"] = tuple(float(x) for x in offset)
             declared.append(c)
         robot["contacts"] = declared
     if "posture" in robot:
@@ -816,6 +835,8 @@ def parse_case(data: dict, source: Path | None = None) -> Case:
     if time_weight > 0 and not steps:
         raise CaseError(_where(source, "[costs].time weighs the total duration, which is fixed "
                                        "here: give a phase a free time step (dt = { min, max })"))
+    surfaces = _surfaces(data.get("surfaces", []), source)
+    _check_surface_names(phases, surfaces, source)
     try:
         contact_settings = ContactSettings(**contacts)
         cost_settings = CostSettings(costs, torso_weight=float(torso), **shape)
@@ -823,7 +844,66 @@ def parse_case(data: dict, source: Path | None = None) -> Case:
         raise CaseError(_where(source, str(exc))) from exc
     return Case(str(name), source, robot, contact_settings, cost_settings, solver, phases, count,
                 data.get("title", ""), data.get("description", ""), expected, limits,
-                time_weight, data=copy.deepcopy(data))
+                time_weight, data=copy.deepcopy(data), surfaces=surfaces)
+
+
+def _surfaces(data: Any, source) -> tuple:
+    """The ``[[surfaces]]`` of a case: each a plane (``name``, ``height``, ``normal``,
+    ``center``, ``extent``) checked for types, ranges and a normal of non-zero length."""
+    from rh5opt.phases import Surface
+
+    if not isinstance(data, list):
+        raise CaseError(_where(source, f"surfaces must be an array of tables ([[surfaces]]), "
+                                       f"not {_type(data)}"))
+    out, names = [], set()
+    for i, table in enumerate(data):
+        what = f"surfaces[{i}]"
+        _check_keys(table, SURFACE_KEYS, what, source)
+        if "name" not in table:
+            raise CaseError(_where(source, f"{what} needs a 'name' (phases name it in "
+                                           "surface = \"...\")"))
+        name = _text(table["name"], f"{what}.name", source)
+        if name == "floor" or name in names:
+            raise CaseError(_where(source, f"{what}.name: {name!r} is "
+                                           + ("the floor's name (the plane z = 0)"
+                                              if name == "floor" else "declared twice")
+                                           + ": give each surface its own name"))
+        names.add(name)
+        height = _ranged(table.get("height", 0.0), "surfaces[].height", f"{what}.height", source)
+        values = {}
+        for key, n in (("normal", 3), ("center", 2), ("extent", 2)):
+            if key in table:
+                values[key] = tuple(_ranged(v, f"surfaces[].{key}[]", f"{what}.{key}[{j}]", source)
+                                    for j, v in enumerate(_array(table[key], f"{what}.{key}",
+                                                                 source, n)))
+        if "normal" in values and math.hypot(*values["normal"]) < 1e-9:
+            raise CaseError(_where(source, f"{what}.normal {list(values['normal'])!r} has zero "
+                                           "length: give the direction the surface faces, "
+                                           "e.g. [0, 0, 1] for a platform, [-1, 0, 0] for a "
+                                           "wall ahead"))
+        try:
+            out.append(Surface(name, float(height), **values))
+        except ValueError as exc:
+            raise CaseError(_where(source, f"{what}: {exc}")) from exc
+    return tuple(out)
+
+
+def _check_surface_names(phases: list, surfaces: tuple, source) -> None:
+    """Every ``surface = "..."`` of a step or a swing names the floor or a declared surface."""
+    known = ["floor", *(s.name for s in surfaces)]
+    for i, phase in enumerate(phases):
+        places = []
+        if phase.get("kind") == "step" and "surface" in phase:
+            places.append((f"phases[{i}].surface", phase["surface"]))
+        if phase.get("kind") == "general":
+            for contact, spec in (phase.get("swing") or {}).items():
+                if "surface" in spec:
+                    places.append((f"phases[{i}].swing.{contact}.surface", spec["surface"]))
+        for where, name in places:
+            if name not in known:
+                raise CaseError(_where(source, str(unknown_name_error(
+                    "surface", name, known, context=where))
+                    + " (declare it in [[surfaces]])"))
 
 
 def shipped_cases() -> dict[str, Path]:
