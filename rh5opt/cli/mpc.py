@@ -45,6 +45,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="where the upcoming touchdown goes: moved by the capture-point rule when a "
                              "push carries the robot past what the stance foot absorbs (default), or "
                              "always the plan's (with --exported: always the plan's)")
+    parser.add_argument("--retime", action="store_true",
+                        help="online step re-timing: the capture-point step-timing rule may land the next "
+                             "touchdown (and everything after it) sooner by whole knots when the foothold "
+                             "alone cannot reach the capture point (off by default: the plan's timing; "
+                             "needs the capture-point footholds; not with --exported)")
     parser.add_argument("--hold", type=float, metavar="S",
                         help="hold the final posture for S seconds after the motion (default 1; with "
                              "--exported: the library's)")
@@ -86,6 +91,10 @@ def format_summary(s: dict) -> str:
         dx, dy = shift["shift_m"]
         lines.append(f"  {shift['foot']} touchdown at {shift['touchdown_s']:.2f} s moved by "
                      f"{1e3 * dx:+.0f}, {1e3 * dy:+.0f} mm (capture point)")
+    for change in s.get("timing_changes", []):
+        lines.append(f"  {change['foot']} touchdown re-timed at {change['t']:.3f} s: "
+                     f"{change['old_touchdown_s']:.3f} -> {change['new_touchdown_s']:.3f} s "
+                     f"({change['knots']:+d} knots)")
     if "pd" in s:
         p = s["pd"]
         pd_state = f"FELL at {p['fall_time_s']:.3f} s ({p['fall_reason']})" if p["fell"] else "stayed up"
@@ -103,7 +112,8 @@ def run(args: argparse.Namespace) -> int:
                  pushes=args.push, out=args.out, hold=args.hold, delay=args.delay,
                  pd_baseline=not args.no_pd, figures=not args.no_figures, progress=not args.quiet,
                  plan=args.plan, damping=args.damping, footholds=args.footholds, exported=args.exported,
-                 solver_options={"box_qp_while_infeasible": True} if args.box_qp_while_infeasible else None)
+                 solver_options={"box_qp_while_infeasible": True} if args.box_qp_while_infeasible else None,
+                 retime=args.retime)
     print(format_summary(result.summary))
     print(f"results in {result.out_dir}")
     return 1 if result.fell else 0

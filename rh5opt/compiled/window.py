@@ -4,7 +4,9 @@
 of the problem's knots (running and impulse, with their own structures and parameter rows,
 read from the problem's storage at every evaluation) followed by a terminal knot of the
 structure ``terminal`` (e.g. the MPC's cost-to-go, :mod:`rh5opt.mpc.cost_to_go`) whose
-parameters :meth:`CompiledWindow.move` sets, starting from a given state. It is a
+parameters :meth:`CompiledWindow.move` sets, starting from a given state
+(:meth:`CompiledWindow.move_rows`: any sequence of the problem's knots, e.g. a re-timed
+step's with swing knots left out). It is a
 :class:`~rh5opt.solvers.problem.KnotProblem` and offers the C runtime's view of itself
 (:meth:`CompiledWindow.native`, bound by :mod:`rh5opt.compiled.native`), so every solver
 the problem runs on runs on its windows.
@@ -41,6 +43,8 @@ class CompiledWindow:
         self._terminal_diff = CompiledFunction(F.diff)
         self.nx, self.ndx = parent.nx, parent.ndx
         self.k0, self.T = 0, 0
+        self.rows: list[int] = []  # the problem's knot of each window knot
+        self.end = 0  # the problem's knot after the window (whose state the terminal judges)
         self.x0 = parent.x0.copy()
         self.nus: list[int] = []
         self.u_lb: list = []
@@ -62,23 +66,38 @@ class CompiledWindow:
             raise ValueError(f"a window of {n} knots from knot {first_knot} does not fit the "
                              f"problem's {parent.T} knots")
         k0, n = int(first_knot), int(n)
+        self.move_rows(list(range(k0, k0 + n)), k0 + n, x0, terminal_params)
+
+    def move_rows(self, rows, end: int, x0: np.ndarray, terminal_params: np.ndarray | None) -> None:
+        """The problem's knots ``rows`` in that order (any knots with dynamics, a knot may
+        come more than once: a window of a re-timed plan, :mod:`rh5opt.mpc.timing`), ``end``
+        the problem's knot after them, then the terminal knot with parameters
+        ``terminal_params`` (None: keep the current ones), starting from ``x0``. A repeated
+        knot has its one parameter row at every place. ``k0`` is the first row."""
+        parent = self.parent
+        rows = [int(r) for r in rows]
+        if not rows or any(not 0 <= r < parent.T for r in rows) or not 0 <= int(end) <= parent.T:
+            raise ValueError(f"a window's knots must be among the problem's {parent.T} knots with "
+                             f"dynamics, not {rows} (end {end})")
         x0 = np.array(x0, dtype=float).reshape(-1)
         if x0.shape != (self.nx,) or not np.all(np.isfinite(x0)):
             raise ValueError(f"the window's initial state must be {self.nx} finite values")
         if terminal_params is not None:
             self.set_terminal_parameters(terminal_params)
-        self.k0, self.T, self.x0 = k0, n, x0
-        self.nus = [int(parent.nus[k0 + i]) for i in range(n)]
-        self.u_lb = [parent.u_lb[k0 + i] for i in range(n)]
-        self.u_ub = [parent.u_ub[k0 + i] for i in range(n)]
-        self.bounded = [bool(parent.bounded[k0 + i]) for i in range(n)]
-        where = [parent.knot_group(k) for k in range(k0, k0 + n)]
-        rows = []
+        n = len(rows)
+        self.k0, self.T, self.x0 = rows[0], n, x0
+        self.rows, self.end = rows, int(end)
+        self.nus = [int(parent.nus[r]) for r in rows]
+        self.u_lb = [parent.u_lb[r] for r in rows]
+        self.u_ub = [parent.u_ub[r] for r in rows]
+        self.bounded = [bool(parent.bounded[r]) for r in rows]
+        where = [parent.knot_group(r) for r in rows]
+        groups = []
         for gi, g in enumerate(parent.groups):
             positions = [i for i, (group, _) in enumerate(where) if group == gi]
             if positions:
-                rows.append((gi, g, np.array(positions), np.array([where[i][1] for i in positions])))
-        self._rows = rows
+                groups.append((gi, g, np.array(positions), np.array([where[i][1] for i in positions])))
+        self._rows = groups
         self.structure_of = [group for group, _ in where]
 
     def set_terminal_parameters(self, p: np.ndarray) -> None:
@@ -93,11 +112,11 @@ class CompiledWindow:
         """A copy of window knot ``i``'s parameters (``i == T``: the terminal's)."""
         if i == self.T:
             return self._terminal_params.copy()
-        return self.parent.knot_parameters(self.k0 + i)
+        return self.parent.knot_parameters(self.rows[i])
 
     def plan_index(self, i: int) -> int:
         """The problem's knot of window knot ``i`` (``i == T``: the knot after the window)."""
-        return self.k0 + i
+        return self.end if i == self.T else self.rows[i]
 
     def native(self):
         """The C runtime's view of the window at its current position
@@ -155,7 +174,7 @@ class CompiledWindow:
     def calc_knot(self, k, x, u):
         if k == self.T:
             return None, self._terminal_cost(x)
-        return self.parent.calc_knot(self.k0 + k, x, u)
+        return self.parent.calc_knot(self.rows[k], x, u)
 
     def calc_all(self, xs, us):
         xnexts: list = [None] * self.T

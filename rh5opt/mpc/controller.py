@@ -31,6 +31,7 @@ import numpy as np
 from rh5opt.compiled import CompiledProblem
 from rh5opt.mpc.horizon import HorizonProblem, MPCPlan
 from rh5opt.mpc.policy import DelayRule, Policy, next_tick
+from rh5opt.mpc.timing import Timing
 from rh5opt.solvers import SolverSettings, make_solver
 
 
@@ -141,6 +142,8 @@ class MPCController:
         self.settings = settings
         self.horizon = HorizonProblem(evaluator, plan)
         self.footholds = footholds
+        # the sequence of plan knots executed: the footholds' (re-timed with a timing rule)
+        self.timing = footholds.timing if footholds is not None else Timing(plan)
         self.delay = DelayRule(settings.delay, sim_step)
         self.sim_step = float(sim_step)
         self.joints = JointMap(planned_q, planned_v, planned_tau, n_joints,
@@ -183,14 +186,26 @@ class MPCController:
     def solve_at(self, t: float, x: np.ndarray) -> tuple[Policy | None, Update]:
         """Solve the horizon measured at ``t`` in state ``x``; the policy (None if the
         solve failed) and its record. The policy's ``active_from`` is left to the caller."""
-        plan = self.plan
-        k0 = plan.nearest_knot(t)
-        n = plan.knots_for(k0, self.settings.horizon_s)
+        timing = self.timing
         start, cpu = time.perf_counter(), time.process_time()
+        if self.footholds is not None:  # may re-time the step (then the window follows)
+            self.footholds.adapt(t, x)
+        pos = timing.nearest(t)
+        n = timing.knots_for(pos, self.settings.horizon_s)
+        rows, end = timing.window(pos, n)
         if self.footholds is not None:
-            self.footholds.update(t, x, k0, n)
-        self.horizon.set_window(k0, n, x)
-        xs, us = self.horizon.guess(self._previous)
+            self.footholds.apply(rows, end)
+        self.horizon.set_rows(rows, end, x)
+        k0 = rows[0]
+        previous = self._previous
+        if previous is not None and previous[3] != timing.version:  # re-timed since: by plan knot
+            _, xs_prev, us_prev, _, rows_prev = previous
+            previous = {}
+            for j, r in enumerate(rows_prev):
+                previous.setdefault(r, (xs_prev[j], us_prev[j] if j < len(us_prev) else None))
+        elif previous is not None:
+            previous = previous[:3]
+        xs, us = self.horizon.guess(previous, start=pos)
         solver = self._solver()
         result = solver.solve(xs, us, max_iter=self.settings.max_iter, is_feasible=False,
                               init_reg=solver.reg_min)
@@ -202,10 +217,10 @@ class MPCController:
         ok = status != "nan" and all(np.all(np.isfinite(u)) for u in us_out)
         policy = None
         if ok:
-            times = plan.times[k0:k0 + n + 1]
-            policy = Policy(k0, times, plan.dts()[k0:k0 + n], [np.array(x) for x in xs_out],
+            times = timing.times[pos:pos + n + 1]
+            policy = Policy(k0, times, timing.dts(pos, n), [np.array(x) for x in xs_out],
                             [np.array(u) for u in us_out], [np.array(K) for K in gains], t)
-            self._previous = (k0, policy.xs, policy.us)
+            self._previous = (pos, policy.xs, policy.us, timing.version, [*rows, end])
         elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
         accepted = sum(1 for r in result.log if r.accepted)
         record = Update(t, t, k0, n, iterations, elapsed, cpu, status, cost, stop, ok, solver_name,

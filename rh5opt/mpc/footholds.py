@@ -26,6 +26,14 @@ swing's progress, 0 at lift-off, 1 at touchdown: the same at every update, so a 
 of that foot by ``Δp`` (a later step of that foot starts where it landed). Swings are the
 running knots tracking a foot while another foot stands (a flight is not a step). A step
 keeps its last shift once it has landed.
+
+**With re-timing** (``timing_rule``, :mod:`rh5opt.mpc.timing`): before the shift is
+computed, the capture-point step-timing rule may land the step sooner by whole knots
+(when the shift it needs at the planned touchdown is out of the foothold's reach); the
+shift is then computed for the new touchdown time, the re-timed swing knots carry the
+re-parametrized reference (their smoothstep at their new progress), and every later step
+comes as much sooner. The planned capture point compared with is the one of the knot the
+re-timed sequence executes at ``t``.
 """
 
 from __future__ import annotations
@@ -38,6 +46,7 @@ import pinocchio as pin
 
 from rh5opt.compiled import CompiledProblem
 from rh5opt.mpc.horizon import MPCPlan
+from rh5opt.mpc.timing import Timing, TimingRule
 from rh5opt.phases import FEET
 
 GRAVITY = 9.81
@@ -79,9 +88,17 @@ class Step:
     shift: np.ndarray = field(default_factory=lambda: np.zeros(3))
     adapted_updates: int = 0
     landed: bool = False
+    planned_lift: float = math.nan       # the plan's times (t_lift, t_touchdown: the re-timed ones)
+    planned_touchdown: float = math.nan
+    advanced_knots: int = 0              # knots the step lands sooner than planned
+
+    def __post_init__(self) -> None:
+        if math.isnan(self.planned_lift):
+            self.planned_lift, self.planned_touchdown = self.t_lift, self.t_touchdown
 
     def to_dict(self) -> dict:
         return {"foot": self.foot, "lift_off_s": self.t_lift, "touchdown_s": self.t_touchdown,
+                "planned_touchdown_s": self.planned_touchdown, "advanced_knots": self.advanced_knots,
                 "shift_m": [float(self.shift[0]), float(self.shift[1])],
                 "adapted_updates": self.adapted_updates}
 
@@ -114,11 +131,16 @@ class FootholdAdaptation:
 
     :meth:`update` (before each solve) writes the parameters of the window's knots into the
     evaluator of the plan's extended problem: the plan's own references plus the shifts of
-    the steps. ``steps`` records what was done.
+    the steps. ``steps`` records what was done. ``timing_rule`` (None: the plan's timing)
+    turns on the re-timing of :mod:`rh5opt.mpc.timing`; ``timing`` is the sequence of knots
+    executed (the plan's without re-timing), which the controller's windows follow.
     """
 
-    def __init__(self, evaluator: CompiledProblem, plan: MPCPlan, rule: FootholdRule = FootholdRule()) -> None:
+    def __init__(self, evaluator: CompiledProblem, plan: MPCPlan, rule: FootholdRule = FootholdRule(),
+                 timing_rule: TimingRule | None = None) -> None:
         self.evaluator, self.plan, self.rule = evaluator, plan, rule
+        self.timing_rule = timing_rule
+        self.timing = Timing(plan, evaluator)
         robot = plan.problem.robot
         if rule.cop_margin is not None:
             self.margin = np.asarray(rule.cop_margin, dtype=float)
@@ -144,7 +166,7 @@ class FootholdAdaptation:
         plan's at its knot nearest in time)."""
         nq = self.model.nq
         c, v = self._com(x[:nq], x[nq:])
-        c_ref, v_ref = self._planned_com[self.plan.nearest_knot(t)]
+        c_ref, v_ref = self._planned_com[self.timing.rows[self.timing.nearest(t)]]
         omega = math.sqrt(GRAVITY / max(float(c_ref[2]), 0.1))
         return (c[:2] + v[:2] / omega) - (c_ref[:2] + v_ref[:2] / omega), omega
 
@@ -163,8 +185,51 @@ class FootholdAdaptation:
                 shift[1] = y_other + side * width - y_land
         return shift
 
-    def update(self, t: float, x: np.ndarray, k0: int, n: int) -> None:
-        """Before the solve of the window ``k0 .. k0+n`` measured at ``t`` in state ``x``."""
+    def needed_shift(self, step: Step, tau: float, dxi: np.ndarray, omega: float) -> np.ndarray:
+        """The shift (x, y) a touchdown after ``tau`` seconds needs: the rule's ``Δp``
+        before clipping and the width limit."""
+        excess = np.sign(dxi) * np.maximum(np.abs(dxi) - self.margin, 0.0)
+        return self.rule.gain * excess * math.exp(omega * tau)
+
+    def within_reach(self, step: Step, needed: np.ndarray) -> bool:
+        """Whether the foothold can take ``needed`` (x, y): within ``max_shift`` per axis
+        and sideways no narrower than the rule's width (the plan's stance)."""
+        if np.any(np.abs(needed) > self.rule.max_shift + 1e-12):
+            return False
+        side, y_land, y_other = self._width[id(step)]
+        if side:
+            width = abs(y_land - y_other) if self.rule.min_width is None else self.rule.min_width
+            if side * (y_land + needed[1] - y_other) < width - 1e-12:
+                return False
+        return True
+
+    def sooner_knots(self, step: Step, t: float, dxi: np.ndarray, omega: float) -> int:
+        """The re-timing rule (:mod:`rh5opt.mpc.timing`): how many knots sooner ``step``
+        should land, measured at ``t`` (0: keep its timing)."""
+        rule = self.timing_rule
+        timing = self.timing
+        start = timing.nearest(t)
+        _, ahead = timing.remaining(step, start)
+        dt = float(self.plan.dts()[step.swing[0]])
+        keep = max(1, int(math.ceil(rule.min_remaining_s / dt - 1e-9)))
+        budget = int(math.floor(rule.max_advance * len(step.swing) + 1e-9)) - step.advanced_knots
+        j_max = max(0, min(len(ahead) - keep, budget))
+        for j in range(j_max + 1):
+            if self.within_reach(step, self.needed_shift(step, step.t_touchdown - j * dt - t, dxi, omega)):
+                return j
+        return j_max
+
+    def _retime(self, step: Step, t: float, j: int) -> None:
+        timing = self.timing
+        timing.advance(step, timing.nearest(t), j, t, step.shift[:2],
+                       original=lambda r: self._original[r])
+        step.advanced_knots += j
+        for other in self.steps:  # this step and every later one come sooner
+            other.t_lift, other.t_touchdown = timing.lift_off(other), timing.touchdown(other)
+
+    def adapt(self, t: float, x: np.ndarray) -> None:
+        """Before a solve measured at ``t`` in state ``x``: the steps' timing (with a timing
+        rule) and shifts. Write them into the window's knots with :meth:`apply`."""
         dxi, omega = self.capture_point_error(t, x)
         for step in self.steps:
             if step.landed:
@@ -172,9 +237,25 @@ class FootholdAdaptation:
             if t >= step.t_touchdown - 1e-9:
                 step.landed = True
             elif step.t_lift - 1e-9 <= t <= step.t_touchdown - self.rule.freeze_s:
+                if self.timing_rule is not None:
+                    j = self.sooner_knots(step, t, dxi, omega)
+                    if j:
+                        self._retime(step, t, j)
+                        self.timing.changes[-1].shift = tuple(
+                            float(v) for v in self.shift_for(step, t, dxi, omega)[:2])
                 step.shift = self.shift_for(step, t, dxi, omega)
                 step.adapted_updates += bool(step.shift.any())
-        self._apply(k0, min(k0 + n + 1, self.plan.T))
+
+    def update(self, t: float, x: np.ndarray, k0: int, n: int) -> None:
+        """Before the solve of the window ``k0 .. k0+n`` (plan knots, the plan's timing)
+        measured at ``t`` in state ``x``: :meth:`adapt`, then the window's parameters."""
+        self.adapt(t, x)
+        self._apply(range(k0, min(k0 + n + 1, self.plan.T)))
+
+    def apply(self, rows, end: int) -> None:
+        """Write the parameters in force into the plan knots ``rows`` and ``end`` (a window
+        of :attr:`timing`)."""
+        self._apply(sorted({*rows, *([end] if end < self.plan.T else [])}))
 
     def _planned_width(self, step: Step) -> tuple[float, float, float]:
         """``(side, y_land, y_other)``: the planned landing and the stance sole sideways (at
@@ -203,12 +284,16 @@ class FootholdAdaptation:
 
     def parameters(self, k: int) -> np.ndarray:
         """Knot ``k``'s parameters under the shifts in force."""
-        p = self._original[k].copy()
+        timing = self.timing
+        p = timing.base_parameters(k, self._original[k])
         for step in self.steps:
             if not step.shift.any() or k < step.swing[0]:
                 continue
-            if k <= step.swing[-1]:
-                s = _smoothstep((self.plan.times[k + 1] - step.t_lift) / (step.t_touchdown - step.t_lift))
+            if k <= step.swing[-1] and step.advanced_knots:  # re-timed: its new progress
+                s = _smoothstep(timing.progress(k, step.swing))
+            elif k <= step.swing[-1]:
+                s = _smoothstep((self.plan.times[k + 1] - step.planned_lift)
+                                / (step.planned_touchdown - step.planned_lift))
             else:
                 s = 1.0
             foot = step.foot
@@ -220,9 +305,9 @@ class FootholdAdaptation:
                 p[at:at + 3] += s * step.shift
         return p
 
-    def _apply(self, start: int, stop: int) -> None:
+    def _apply(self, rows) -> None:
         ev = self.evaluator
-        for k in range(start, stop):
+        for k in rows:
             p = self.parameters(k)
             if not np.array_equal(p, ev.knot_parameters(k)):
                 ev.set_knot_parameters(k, p)

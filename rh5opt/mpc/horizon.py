@@ -230,21 +230,39 @@ class HorizonProblem(CompiledWindow):
     def set_window(self, k0: int, n: int, x0: np.ndarray) -> None:
         """Knots ``k0 .. k0+n-1`` of the plan, the cost-to-go of knot ``k0+n`` as the
         terminal, starting from ``x0``."""
-        self.move(k0, n, x0, None)
-        e = self.k0 + self.T
+        self.set_rows(list(range(k0, k0 + n)), k0 + n, x0)
+
+    def set_rows(self, rows: list[int], end: int, x0: np.ndarray) -> None:
+        """The plan's knots ``rows`` (a window of a re-timed sequence,
+        :mod:`rh5opt.mpc.timing`), the cost-to-go of plan knot ``end`` as the terminal,
+        starting from ``x0``."""
+        self.move_rows(rows, end, x0, None)
+        e = self.end
         self.set_terminal_parameters(self._end_parameters(e))
         self.cost_to_go = CostToGo(self.model, self.plan.xs[e], self.plan.Vx[e], self.plan.Vxx[e])
 
-    def guess(self, previous: tuple | None = None) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    def guess(self, previous: tuple | dict | None = None,
+              start: int | None = None) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """The warm start: ``previous = (k0, xs, us)`` of the last solve shifted to this
-        window (knot for knot by plan index), the plan's states and controls where the last
-        solve did not reach; the first state is the measured one."""
-        xs = [self.plan.xs[self.k0 + i].copy() for i in range(self.T + 1)]
-        us = [self.plan.us[self.k0 + i].copy() for i in range(self.T)]
+        window (knot for knot by plan index, or by sequence position where ``start``, this
+        window's position, is given), the plan's states and controls where the last solve
+        did not reach; or ``previous`` a dict ``{plan knot: (x, u)}`` (after a re-timing:
+        the last solve's state and control at each plan knot it held); the first state is
+        the measured one."""
+        xs = [self.plan.xs[self.plan_index(i)].copy() for i in range(self.T + 1)]
+        us = [self.plan.us[self.rows[i]].copy() for i in range(self.T)]
+        if isinstance(previous, dict):
+            for i in range(self.T + 1):
+                got = previous.get(self.plan_index(i))
+                if got is not None:
+                    xs[i] = np.array(got[0], dtype=float)
+                    if i < self.T and got[1] is not None:
+                        us[i] = np.array(got[1], dtype=float)
+            previous = None
         if previous is not None:
             k_prev, xs_prev, us_prev = previous
             for i in range(self.T + 1):
-                j = self.k0 + i - k_prev
+                j = (self.k0 if start is None else start) + i - k_prev
                 if 0 <= j < len(xs_prev):
                     xs[i] = np.array(xs_prev[j], dtype=float)
                 if i < self.T and 0 <= j < len(us_prev):

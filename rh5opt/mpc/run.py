@@ -243,7 +243,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
         gains: GainRule = GainRule(), engine_settings: dict | None = None,
         verbose: bool = False, plan=None, damping: float = DEFAULT_DAMPING,
         footholds: Any = None, native: bool = True, exported=None,
-        solver_options: dict | None = None) -> MPCResult:
+        solver_options: dict | None = None, retime: Any = False) -> MPCResult:
     """Plan ``case`` (a name, path or :class:`~rh5opt.case.schema.Case`) and run it in ``engine``
     under the receding-horizon controller (see the module docstring).
 
@@ -257,6 +257,10 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     plan's footholds, always). ``solver_options``: changes to the window solves' settings
     (:class:`~rh5opt.solvers.SolverSettings` fields), e.g.
     ``{"box_qp_while_infeasible": True}`` (see :class:`~rh5opt.mpc.controller.MPCSettings`).
+    ``retime``: False (default: the plan's step timing), True (the capture-point step-timing
+    rule of :mod:`rh5opt.mpc.timing` may land the next touchdown, and all after it, sooner
+    by whole knots; with capture-point footholds only) or a
+    :class:`~rh5opt.mpc.timing.TimingRule`; every change is in ``summary["timing_changes"]``.
     ``plan``: a result directory (or
     ``solution.npz``) of ``rh5opt solve`` of this case to follow instead of planning anew
     (it must be converged and have the case's knots). Bad input raises ValueError before
@@ -283,6 +287,10 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
 
     t_start = time.perf_counter()
     check_engine(engine)
+    timing_rule = timing_setting(retime)
+    if timing_rule is not None and exported is not None:
+        raise ValueError("the exported library keeps the plan's step timing (the re-timing rule is not "
+                         "in it): drop --retime")
     library = None
     if exported is not None:
         from rh5opt.mpc.exported import ExportedLibrary
@@ -315,6 +323,9 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     check_settings(horizon, rate, max_iter, hold, delay, damping)
     solver_options = check_solver_options(solver_options)
     foothold_rule = foothold_setting(footholds)
+    if timing_rule is not None and foothold_rule is None:
+        raise ValueError("re-timing adapts the step's timing together with its foothold: it needs the "
+                         "capture-point footholds (drop --footholds plan or --retime)")
     case = case if isinstance(case, Case) else load_case(case)
     if case.count != 1 and plan is not None:
         raise ValueError(f"case {case.name!r} chains {case.count} problems: rh5opt mpc plans it "
@@ -367,7 +378,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     if foothold_rule is not None:
         from rh5opt.mpc.footholds import FootholdAdaptation
 
-        adaptation = FootholdAdaptation(evaluator, plan, foothold_rule)
+        adaptation = FootholdAdaptation(evaluator, plan, foothold_rule, timing_rule)
     if library is None:
         controller = MPCController(evaluator, plan, settings, planned_q, planned_v, planned_tau,
                                    model.n_joints, reference.dt, footholds=adaptation)
@@ -435,6 +446,7 @@ def _summary(case, solution, plan, model, reference, controller, log, fall, wall
             "warm_start": "previous solution shifted by plan knot; the plan beyond it; x0 measured",
             "box_qp_while_infeasible": s.solver_settings().box_qp_while_infeasible,
             "footholds": _footholds_setting(controller.footholds),
+            "retime": _timing_setting(controller.footholds),
             "horizon_solver": (getattr(controller, "solver_description", None)
                                or ("C (rh5opt.solvers.NativeFDDP, one call per update)"
                                    if controller.c_solver is not None
@@ -457,6 +469,8 @@ def _summary(case, solution, plan, model, reference, controller, log, fall, wall
         "pushes": [p.to_dict() for p in pushes],
         "foothold_shifts": ([] if controller.footholds is None
                             else [st.to_dict() for st in controller.footholds.steps if st.adapted_updates]),
+        "timing_changes": ([] if controller.footholds is None
+                           else [c.to_dict() for c in controller.footholds.timing.changes]),
         "fall_rules": rules.to_dict(),
         "simulated_s": simulated,
         **metrics,
@@ -478,6 +492,24 @@ def _rejecting(updates) -> dict[str, Any]:
     known = [u for u in updates if u.accepted is not None]
     count = sum(u.accepted == 0 for u in known)
     return {"count": count, "of": len(known), "share": count / len(known) if known else None}
+
+
+def timing_setting(retime: Any):
+    """The :class:`~rh5opt.mpc.timing.TimingRule` of ``retime`` (None: the plan's timing)."""
+    from rh5opt.mpc.timing import TimingRule
+
+    if isinstance(retime, TimingRule):
+        return retime
+    if retime is True:
+        return TimingRule()
+    if retime is False or retime is None:
+        return None
+    raise ValueError(f"retime must be True, False or a TimingRule, not {retime!r}")
+
+
+def _timing_setting(adaptation) -> dict | None:
+    rule = None if adaptation is None else adaptation.timing_rule
+    return None if rule is None else rule.to_dict()
 
 
 def _footholds_setting(adaptation) -> dict:

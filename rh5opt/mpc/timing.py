@@ -1,0 +1,231 @@
+"""Online step re-timing: the next touchdown (and everything after it) moved by whole knots.
+
+The horizon is a window of the plan's compiled knots; re-timing changes *which* knots the
+window holds, never what is compiled. :class:`Timing` is the sequence of the plan's knots
+the robot is to execute (``rows``: plan knot indices, with their start times ``times``):
+at first the plan's own order. :meth:`Timing.advance` lands a step ``j`` knots sooner:
+
+- of the step's swing knots still ahead (``r`` of them, from the window's first knot on),
+  the last ``j`` leave the sequence; the ``r − j`` kept ones (the same compiled structures,
+  their parameter rows rewritten) carry the rest of the swing reference re-parametrized to
+  the shorter duration: kept knot ``i`` gets the parameters of the plan's swing at the
+  fractional swing knot ``f_i = f₀ + (i + 1)(S − 1 − f₀)/(r − j)`` (``S`` the plan's swing
+  knots, ``f₀`` the last executed knot's, −1 before the first), interpolated linearly
+  between the plan's neighbouring swing knots (the tracked placement's position and, exact
+  where the heading is constant within the step as in the shipped cases, its rotation; the
+  CoM reference alike), so the swing still starts where it is and ends at the touchdown
+  placement;
+- the impulse and every later knot come ``j`` knots sooner (the double support after the
+  touchdown keeps its length, so the *following lift-off* moves with it), and the
+  sequence's end gets ``j`` more copies of the plan's last hold knot so the horizon still
+  reaches past the simulated time.
+
+Nothing is compiled: a window of the new sequence is a :meth:`~rh5opt.compiled.window.
+CompiledWindow.move_rows` of the same compiled problem, and the C solver re-initializes
+its workspace for the new sequence of structures as at any window change.
+
+**The rule** (:class:`TimingRule`, run by :class:`~rh5opt.mpc.footholds.FootholdAdaptation`
+before each solve, so foothold and timing adapt together) follows capture-point step
+timing (Khadiv, Herzog, Moosavian, Righetti, "Step timing adjustment: a step toward
+generating robust gaits", Humanoids 2016, and "Walking control based on step timing
+adaptation", IEEE T-RO 36(3), 2020: the step duration is a decision variable chosen each
+control cycle so that the divergent component of motion at touchdown is reachable by the
+next foothold). In the linear inverted pendulum the capture point's excess ``e`` over the
+stance foot's CoP margin (``rh5opt.mpc.footholds``) grows as ``e·exp(ωτ)`` until the foot
+lands after ``τ``; the foothold can absorb it where that lies within its reach: ``±
+max_shift`` per axis, and sideways no narrower than the plan's stance (a swing foot cannot
+cross under the stance leg). The rule takes the *latest* touchdown, on the knot grid, no
+later than the current one, at which the needed shift ``e·exp(ωτ)`` lies within reach; if
+none does, the soonest allowed. Sooner is bounded: at least ``min_remaining_s`` of the
+swing stays ahead (no change within it: the foot is coming down), and a step lands at most
+``max_advance`` of its planned swing sooner in all. So an unpushed run (no excess) keeps
+the plan's timing; a push whose capture point the step cannot reach in time — toward the
+stance foot's side always — lands the swing foot as soon as allowed, and the next step
+(lifting the loaded foot sooner) catches it with its own foothold shift. The rule only
+lands sooner: later touchdowns (which grow the excess) are not chosen.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class TimingRule:
+    """Settings of the re-timing rule (see the module docstring)."""
+
+    min_remaining_s: float = 0.06  # s of swing kept ahead of the window's first knot
+    max_advance: float = 0.5       # share of the planned swing a step may land sooner, in all
+
+    def __post_init__(self) -> None:
+        for name, value, top in (("min_remaining_s", self.min_remaining_s, math.inf),
+                                 ("max_advance", self.max_advance, 1.0)):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and 0 <= value <= top):
+                raise ValueError(f"timing rule: {name} must be a finite number in [0, {top:g}], "
+                                 f"not {value!r}")
+
+    def to_dict(self) -> dict:
+        return {"min_remaining_s": self.min_remaining_s, "max_advance": self.max_advance,
+                "rule": "the latest touchdown on the knot grid, not later than the current one, at "
+                        "which the capture-point excess e*exp(omega*tau) lies within the foothold's "
+                        "reach (+-max_shift, never narrower than the plan's stance); else the "
+                        "soonest allowed (Khadiv et al. 2016/2020)"}
+
+
+@dataclass
+class TimingChange:
+    """One re-timing: at ``t`` the ``foot``'s touchdown moved from ``old`` to ``new`` (s),
+    by ``knots`` (negative: sooner), with the foothold shift then in force."""
+
+    t: float
+    foot: str
+    old: float
+    new: float
+    knots: int
+    shift: tuple[float, float] = (0.0, 0.0)
+
+    def to_dict(self) -> dict:
+        return {"t": self.t, "foot": self.foot, "old_touchdown_s": self.old,
+                "new_touchdown_s": self.new, "knots": self.knots,
+                "foothold_shift_m": [float(self.shift[0]), float(self.shift[1])]}
+
+
+class Timing:
+    """The sequence of plan knots to execute and their times (see the module docstring).
+
+    ``rows``: the plan's knot (with dynamics) at every position, then the sequence ends at
+    the plan's terminal; ``times`` (one more): start times, the last the terminal's.
+    ``evaluator``: the plan's compiled problem, whose parameter rows :meth:`advance`
+    rewrites for the kept swing knots (:meth:`base_parameters` are the rewritten or the
+    plan's); ``changed``: whether any re-timing happened (before, the sequence and its
+    times are the plan's exactly)."""
+
+    def __init__(self, plan, evaluator=None) -> None:
+        self.plan, self.evaluator = plan, evaluator
+        self.rows: list[int] = list(range(plan.T))
+        self.times = np.asarray(plan.times, dtype=float).copy()
+        self._dts = plan.dts()
+        self.changed = False
+        self.version = 0
+        self._original: dict[int, np.ndarray] = {}
+        self._params: dict[int, np.ndarray] = {}
+        self._progress: dict[int, float] = {}  # swing knot row -> fractional plan swing knot
+        self.changes: list[TimingChange] = []
+
+    # -- the sequence ------------------------------------------------------------------
+    @property
+    def T(self) -> int:
+        return len(self.rows)
+
+    def nearest(self, t: float) -> int:
+        """The position whose start time is nearest to ``t`` (the first on a tie), as
+        :meth:`~rh5opt.mpc.horizon.MPCPlan.nearest_knot` on the plan."""
+        return int(np.argmin(np.abs(self.times[: self.T] - t)))
+
+    def knots_for(self, start: int, horizon_s: float) -> int:
+        """Knots from position ``start`` spanning ``horizon_s`` (as the plan's
+        :meth:`~rh5opt.mpc.horizon.MPCPlan.knots_for`)."""
+        total, k = 0.0, start
+        while k < self.T and total < horizon_s - 1e-9:
+            total += self._dts[self.rows[k]]
+            k += 1
+        if total < horizon_s - 1e-9:
+            raise ValueError(f"the plan's knots end {total:.3f} s after knot {start}, before the "
+                             f"{horizon_s:g} s horizon")
+        return k - start
+
+    def window(self, start: int, n: int) -> tuple[list[int], int]:
+        """``(rows, end)``: the plan knots of positions ``start .. start+n-1`` and the plan
+        knot after them (the terminal's index ``plan.T`` past the sequence's end)."""
+        rows = self.rows[start:start + n]
+        end = self.rows[start + n] if start + n < self.T else self.plan.T
+        return rows, end
+
+    def dts(self, start: int, n: int) -> np.ndarray:
+        return np.array([self._dts[r] for r in self.rows[start:start + n]])
+
+    def position(self, row: int) -> int | None:
+        """The first position of plan knot ``row`` in the sequence (None: left out)."""
+        try:
+            return self.rows.index(row)
+        except ValueError:
+            return None
+
+    # -- parameters --------------------------------------------------------------------
+    def progress(self, row: int, swing: list[int]) -> float:
+        """Swing progress at the end of ``row`` (one of ``swing``'s), 0 at lift-off, 1 at
+        touchdown: ``(f + 1)/S`` of its fractional plan swing knot ``f``."""
+        f = self._progress.get(row, float(swing.index(row)))
+        return (f + 1.0) / len(swing)
+
+    def base_parameters(self, row: int, original: np.ndarray) -> np.ndarray:
+        """Row ``row``'s parameters before foothold shifts: the re-parametrized swing's
+        where re-timed, else ``original`` (the plan's)."""
+        p = self._params.get(row)
+        return original.copy() if p is None else p.copy()
+
+    def _plan_parameters(self, row: int) -> np.ndarray:
+        p = self._original.get(row)
+        if p is None:
+            p = self.evaluator.knot_parameters(row) if self.evaluator is not None else None
+            self._original[row] = p
+        return p
+
+    # -- re-timing ---------------------------------------------------------------------
+    def remaining(self, step, start: int) -> tuple[list[int], list[int]]:
+        """``(executed, ahead)``: the step's swing rows in the sequence before position
+        ``start`` and from it on."""
+        in_sequence = [r for r in step.swing if r in self.rows]
+        executed = [r for r in in_sequence if self.rows.index(r) < start]
+        return executed, [r for r in in_sequence if self.rows.index(r) >= start]
+
+    def advance(self, step, start: int, j: int, t: float, shift=(0.0, 0.0),
+                original=None) -> None:
+        """Land ``step`` ``j ≥ 1`` knots sooner, its swing knots ahead counted from
+        position ``start`` (see the module docstring). ``original(row)``: the plan's
+        parameters of a row (default: the evaluator's at the first re-timing of that row).
+        Updates the times of ``step`` and of every later step (``step.t_touchdown`` …) by
+        the caller's :meth:`step_times`. Records a :class:`TimingChange`."""
+        executed, ahead = self.remaining(step, start)
+        if not 1 <= j < len(ahead):
+            raise ValueError(f"a step with {len(ahead)} swing knots ahead cannot land {j} knots sooner")
+        S = len(step.swing)
+        f0 = self._progress.get(executed[-1], float(step.swing.index(executed[-1]))) if executed else -1.0
+        kept, dropped = ahead[:len(ahead) - j], ahead[len(ahead) - j:]
+        get = original or self._plan_parameters
+        plan_rows = [get(r) for r in step.swing]
+        if len({p.shape for p in plan_rows}) != 1:
+            raise ValueError("the step's swing knots have different parameter layouts: it cannot be re-timed")
+        old = self.touchdown(step)
+        for i, r in enumerate(kept):
+            f = f0 + (i + 1) * (S - 1 - f0) / len(kept)
+            lo = int(math.floor(f + 1e-12))
+            hi = min(lo + 1, S - 1)
+            w = f - lo
+            self._params[r] = (1.0 - w) * plan_rows[lo] + w * plan_rows[hi]
+            self._progress[r] = f
+        for r in dropped:
+            self.rows.remove(r)
+        self.rows += [self.plan.T - 1] * j  # the hold's last knot, so the horizon still fits
+        self._retime()
+        self.changes.append(TimingChange(float(t), step.foot, old, self.touchdown(step), -j,
+                                         (float(shift[0]), float(shift[1]))))
+
+    def _retime(self) -> None:
+        times = np.empty(self.T + 1)
+        times[0] = self.plan.times[0]
+        for p, r in enumerate(self.rows):
+            times[p + 1] = times[p] + self._dts[r]
+        self.times = times
+        self.changed = True
+        self.version += 1
+
+    def touchdown(self, step) -> float:
+        """The time of ``step``'s impulse in the sequence."""
+        return float(self.times[self.position(step.impulse)])
+
+    def lift_off(self, step) -> float:
+        return float(self.times[self.position(step.swing[0])])
