@@ -191,3 +191,45 @@ def test_retime_bad_input_exits_2_and_writes_nothing(tmp_path: Path, capsys, arg
     assert not out.exists()
     err = capsys.readouterr().err
     assert "rh5opt: error:" in err and message in err
+
+
+def test_the_push_bisection_brackets_the_largest_surviving_force() -> None:
+    """rh5opt.mpc.push_bisection.bisect on a threshold (survives below 137.3 N): the
+    bracket it returns is at most ``tol`` wide and holds the threshold, also when the
+    starting bracket does not (widened: upper end doubled, lower end halved)."""
+    from rh5opt.mpc.push_bisection import bisect
+
+    for low, high in ((0.0, 400.0), (0.0, 100.0), (200.0, 400.0)):
+        tried = []
+
+        def check(f):
+            tried.append(f)
+            return f < 137.3
+
+        survived, fell = bisect(check, low, high, 4.0, log=lambda s: None)
+        assert survived < 137.3 <= fell and fell - survived <= 4.0, (low, high, survived, fell)
+        assert check(survived) and not check(fell)
+        assert len(tried) < 16
+
+
+def test_the_double_support_before_a_lift_off_can_be_shortened(tiny, restore) -> None:
+    """``min_double_s`` (off by default): in the double support before the step (knots 0
+    and 1), a push toward the stance foot leaves out its last knot, so the foot lifts and
+    lands one knot sooner; the kept knot carries the double support's end."""
+    plan, evaluator = tiny
+    assert TimingRule().min_double_s is None
+    a = _adaptation(plan, evaluator, min_double_s=0.03)
+    step = a.steps[0]
+    assert step.support == [0, 1]
+    before1 = evaluator.knot_parameters(1)
+    a.adapt(0.0, _pushed(plan, 0, +0.3))
+    (change,) = [c.to_dict() for c in a.timing.changes]
+    dt = float(plan.dts()[0])
+    assert change["event"] == "lift-off" and change["knots"] == -1
+    assert change["new_touchdown_s"] == pytest.approx(float(plan.times[4]) - dt, abs=1e-12)
+    assert a.timing.rows[:4] == [0, 2, 3, 4] and step.t_lift == pytest.approx(dt, abs=1e-12)
+    a.apply(*a.timing.window(0, 3))
+    assert np.array_equal(evaluator.knot_parameters(0), before1)
+    off = _adaptation(plan, evaluator)  # the default: the double support keeps its knots
+    off.adapt(0.0, _pushed(plan, 0, +0.3))
+    assert off.timing.changes == []

@@ -91,6 +91,8 @@ class Step:
     planned_lift: float = math.nan       # the plan's times (t_lift, t_touchdown: the re-timed ones)
     planned_touchdown: float = math.nan
     advanced_knots: int = 0              # knots the step lands sooner than planned
+    support: list[int] = field(default_factory=list)  # the double-support knots before its lift-off
+    advanced_support: int = 0            # of them, left out (the lift-off sooner)
 
     def __post_init__(self) -> None:
         if math.isnan(self.planned_lift):
@@ -117,7 +119,13 @@ def plan_steps(plan: MPCPlan) -> list[Step]:
                 swing.insert(0, j)
                 j -= 1
             if swing and foot in knot.contacts:
-                steps.append(Step(foot, swing, k, float(plan.times[swing[0]]), float(plan.times[k])))
+                support, j = [], swing[0] - 1
+                while (j >= 0 and knots[j].kind == "running" and foot in knots[j].contacts
+                       and len(knots[j].contacts) > 1):
+                    support.insert(0, j)
+                    j -= 1
+                steps.append(Step(foot, swing, k, float(plan.times[swing[0]]), float(plan.times[k]),
+                                  support=support))
     return steps
 
 
@@ -219,11 +227,36 @@ class FootholdAdaptation:
                 return j
         return j_max
 
-    def _retime(self, step: Step, t: float, j: int) -> None:
+    def sooner_lift_knots(self, step: Step, t: float, dxi: np.ndarray, omega: float) -> int:
+        """In the double support before ``step``'s lift-off: how many of its knots ahead
+        to leave out (0: keep them), by the same rule as :meth:`sooner_knots` on the
+        step's touchdown (which comes as much sooner), keeping ``min_double_s``."""
+        rule, timing = self.timing_rule, self.timing
+        if not step.support or rule.min_double_s is None:
+            return 0
+        start = timing.nearest(t)
+        first = timing.position(step.support[0])
+        if first is None or first > start:
+            return 0
+        ahead = [r for r in step.support if r in timing.rows and timing.rows.index(r) >= start]
+        dt = float(self.plan.dts()[step.support[0]])
+        keep = max(1, int(math.ceil(rule.min_double_s / dt - 1e-9)))
+        budget = int(math.floor(rule.max_advance * len(step.support) + 1e-9)) - step.advanced_support
+        j_max = max(0, min(len(ahead) - keep, budget))
+        for j in range(j_max + 1):
+            if self.within_reach(step, self.needed_shift(step, step.t_touchdown - j * dt - t, dxi, omega)):
+                return j
+        return j_max
+
+    def _retime(self, step: Step, t: float, j: int, lift: bool = False) -> None:
         timing = self.timing
-        timing.advance(step, timing.nearest(t), j, t, step.shift[:2],
-                       original=lambda r: self._original[r])
-        step.advanced_knots += j
+        original = lambda r: self._original[r]  # noqa: E731
+        if lift:
+            timing.lift_sooner(step, step.support, timing.nearest(t), j, t, step.shift[:2], original)
+            step.advanced_support += j
+        else:
+            timing.advance(step, timing.nearest(t), j, t, step.shift[:2], original=original)
+            step.advanced_knots += j
         for other in self.steps:  # this step and every later one come sooner
             other.t_lift, other.t_touchdown = timing.lift_off(other), timing.touchdown(other)
 
@@ -236,6 +269,10 @@ class FootholdAdaptation:
                 continue
             if t >= step.t_touchdown - 1e-9:
                 step.landed = True
+            elif t < step.t_lift - 1e-9 and self.timing_rule is not None:
+                j = self.sooner_lift_knots(step, t, dxi, omega)
+                if j:
+                    self._retime(step, t, j, lift=True)
             elif step.t_lift - 1e-9 <= t <= step.t_touchdown - self.rule.freeze_s:
                 if self.timing_rule is not None:
                     j = self.sooner_knots(step, t, dxi, omega)

@@ -43,6 +43,19 @@ the plan's timing; a push whose capture point the step cannot reach in time — 
 stance foot's side always — lands the swing foot as soon as allowed, and the next step
 (lifting the loaded foot sooner) catches it with its own foothold shift. The rule only
 lands sooner: later touchdowns (which grow the excess) are not chosen.
+
+``min_double_s`` (off by default) applies the same rule in the double support before a
+lift-off: its knots ahead are left out (:meth:`Timing.lift_sooner`, re-parametrized the
+same way) down to ``min_double_s``, so the foot lifts and lands sooner still.
+
+The defaults were chosen on W2 pushed toward the stance foot's side (0.1 s from 0.88 s,
+mid swing of its first step, MuJoCo, fixed 30 ms delay, capture-point footholds; the
+plan's timing survives 156.2 N and falls at 159.4 N there): ``min_remaining_s`` 0.15 s
+with ``max_advance`` 0.5 survived 170 N and fell at 185 and 200 N; every other setting
+tried fell at the forces tried: 0.06 s (the foot slammed down from mid swing within
+60 ms) at 200 N; 0.1 s (``max_advance`` 0.5, 0.7), 0.15 s (0.7) and 0.2 s (0.5, 0.7) at
+185 N; 0.15 s (0.25, 0.35), 0.24 s (0.35, 0.5), 0.3 s (0.25, 0.5) and shortening the
+double support too (``min_double_s`` 0.06, 0.18) at 170 N.
 """
 
 from __future__ import annotations
@@ -57,18 +70,23 @@ import numpy as np
 class TimingRule:
     """Settings of the re-timing rule (see the module docstring)."""
 
-    min_remaining_s: float = 0.06  # s of swing kept ahead of the window's first knot
+    min_remaining_s: float = 0.15  # s of swing kept ahead of the window's first knot
     max_advance: float = 0.5       # share of the planned swing a step may land sooner, in all
+    #: s of the double support before a lift-off kept ahead when it is shortened (None: never)
+    min_double_s: float | None = None
 
     def __post_init__(self) -> None:
         for name, value, top in (("min_remaining_s", self.min_remaining_s, math.inf),
-                                 ("max_advance", self.max_advance, 1.0)):
+                                 ("max_advance", self.max_advance, 1.0),
+                                 ("min_double_s", 0.0 if self.min_double_s is None else self.min_double_s,
+                                  math.inf)):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and 0 <= value <= top):
                 raise ValueError(f"timing rule: {name} must be a finite number in [0, {top:g}], "
                                  f"not {value!r}")
 
     def to_dict(self) -> dict:
         return {"min_remaining_s": self.min_remaining_s, "max_advance": self.max_advance,
+                "min_double_s": self.min_double_s,
                 "rule": "the latest touchdown on the knot grid, not later than the current one, at "
                         "which the capture-point excess e*exp(omega*tau) lies within the foothold's "
                         "reach (+-max_shift, never narrower than the plan's stance); else the "
@@ -86,9 +104,10 @@ class TimingChange:
     new: float
     knots: int
     shift: tuple[float, float] = (0.0, 0.0)
+    event: str = "touchdown"  # what was moved first: the touchdown, or the lift-off before the swing
 
     def to_dict(self) -> dict:
-        return {"t": self.t, "foot": self.foot, "old_touchdown_s": self.old,
+        return {"t": self.t, "foot": self.foot, "event": self.event, "old_touchdown_s": self.old,
                 "new_touchdown_s": self.new, "knots": self.knots,
                 "foothold_shift_m": [float(self.shift[0]), float(self.shift[1])]}
 
@@ -187,19 +206,36 @@ class Timing:
         """Land ``step`` ``j ≥ 1`` knots sooner, its swing knots ahead counted from
         position ``start`` (see the module docstring). ``original(row)``: the plan's
         parameters of a row (default: the evaluator's at the first re-timing of that row).
-        Updates the times of ``step`` and of every later step (``step.t_touchdown`` …) by
-        the caller's :meth:`step_times`. Records a :class:`TimingChange`."""
-        executed, ahead = self.remaining(step, start)
+        The caller updates the steps' times (:meth:`touchdown`, :meth:`lift_off`). Records
+        a :class:`TimingChange`."""
+        old = self.touchdown(step)
+        self._compress(step.swing, start, j, original, "swing")
+        self.changes.append(TimingChange(float(t), step.foot, old, self.touchdown(step), -j,
+                                         (float(shift[0]), float(shift[1]))))
+
+    def lift_sooner(self, step, support: list[int], start: int, j: int, t: float, shift=(0.0, 0.0),
+                    original=None) -> None:
+        """Lift ``step``'s foot (and land it) ``j ≥ 1`` knots sooner: the last ``j`` of the
+        double-support knots ``support`` ahead of position ``start`` leave the sequence,
+        the kept ones re-parametrized over the rest of the double support as a swing's."""
+        old = self.touchdown(step)
+        self._compress(support, start, j, original, "double support")
+        self.changes.append(TimingChange(float(t), step.foot, old, self.touchdown(step), -j,
+                                         (float(shift[0]), float(shift[1])), "lift-off"))
+
+    def _compress(self, run: list[int], start: int, j: int, original, what: str) -> None:
+        in_sequence = [r for r in run if r in self.rows]
+        executed = [r for r in in_sequence if self.rows.index(r) < start]
+        ahead = [r for r in in_sequence if self.rows.index(r) >= start]
         if not 1 <= j < len(ahead):
-            raise ValueError(f"a step with {len(ahead)} swing knots ahead cannot land {j} knots sooner")
-        S = len(step.swing)
-        f0 = self._progress.get(executed[-1], float(step.swing.index(executed[-1]))) if executed else -1.0
+            raise ValueError(f"a {what} with {len(ahead)} knots ahead cannot end {j} knots sooner")
+        S = len(run)
+        f0 = self._progress.get(executed[-1], float(run.index(executed[-1]))) if executed else -1.0
         kept, dropped = ahead[:len(ahead) - j], ahead[len(ahead) - j:]
         get = original or self._plan_parameters
-        plan_rows = [get(r) for r in step.swing]
+        plan_rows = [get(r) for r in run]
         if len({p.shape for p in plan_rows}) != 1:
-            raise ValueError("the step's swing knots have different parameter layouts: it cannot be re-timed")
-        old = self.touchdown(step)
+            raise ValueError(f"the {what}'s knots have different parameter layouts: it cannot be re-timed")
         for i, r in enumerate(kept):
             f = f0 + (i + 1) * (S - 1 - f0) / len(kept)
             lo = int(math.floor(f + 1e-12))
@@ -211,8 +247,6 @@ class Timing:
             self.rows.remove(r)
         self.rows += [self.plan.T - 1] * j  # the hold's last knot, so the horizon still fits
         self._retime()
-        self.changes.append(TimingChange(float(t), step.foot, old, self.touchdown(step), -j,
-                                         (float(shift[0]), float(shift[1]))))
 
     def _retime(self) -> None:
         times = np.empty(self.T + 1)
