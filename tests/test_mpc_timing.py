@@ -233,3 +233,23 @@ def test_the_double_support_before_a_lift_off_can_be_shortened(tiny, restore) ->
     off = _adaptation(plan, evaluator)  # the default: the double support keeps its knots
     off.adapt(0.0, _pushed(plan, 0, +0.3))
     assert off.timing.changes == []
+
+
+def test_a_capture_point_the_stance_foot_holds_keeps_the_timing(tiny, restore) -> None:
+    """Toward the stance foot, past the foothold margin (a quarter of the foot) but within
+    the region the stance foot's CoP holds (half the foot): the foothold cannot reach it,
+    yet the step keeps its timing; with a smaller region it lands sooner."""
+    plan, evaluator = tiny
+    t = float(plan.times[2])
+    a = _adaptation(plan, evaluator)
+    step = a.steps[0]
+    x = _pushed(plan, 2, +0.1)
+    dxi, omega = a.capture_point_error(t, x)
+    half = 0.5 * np.asarray(plan.problem.robot.foot_size)
+    assert a.margin[1] < dxi[1] < half[1]  # past the margin, inside the sole
+    assert not a.within_reach(step, a.needed_shift(step, step.t_touchdown - t, dxi, omega))
+    a.adapt(t, x)
+    assert a.timing.changes == []
+    smaller = _adaptation(plan, evaluator, region=(half[0], 0.5 * dxi[1]))
+    smaller.adapt(t, x)
+    assert [c.knots for c in smaller.timing.changes] == [-1]

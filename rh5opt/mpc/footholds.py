@@ -225,7 +225,22 @@ class FootholdAdaptation:
         for j in range(j_max + 1):
             if self.within_reach(step, self.needed_shift(step, step.t_touchdown - j * dt - t, dxi, omega)):
                 return j
-        return j_max
+        return j_max if self.outside_stance_region(dxi) else 0
+
+    def outside_stance_region(self, dxi: np.ndarray) -> bool:
+        """Whether the capture-point error ``dxi`` (x, y) leaves the region the stance
+        foot's CoP can hold: beyond the timing rule's ``region`` per axis (None: half the
+        foot's size, the sole's edge from its centre)."""
+        region = self.timing_rule.region
+        if region is None:
+            region = 2.0 * self.margin if self.rule.cop_margin is None else self._half_foot()
+        return bool(np.any(np.abs(dxi) > np.asarray(region, dtype=float)))
+
+    def _half_foot(self) -> np.ndarray:
+        size = self.plan.problem.robot.foot_size
+        if size is None:
+            raise ValueError("the timing rule needs a region for a robot without a foot size")
+        return 0.5 * np.asarray(size, dtype=float)
 
     def sooner_lift_knots(self, step: Step, t: float, dxi: np.ndarray, omega: float) -> int:
         """In the double support before ``step``'s lift-off: how many of its knots ahead
@@ -246,7 +261,7 @@ class FootholdAdaptation:
         for j in range(j_max + 1):
             if self.within_reach(step, self.needed_shift(step, step.t_touchdown - j * dt - t, dxi, omega)):
                 return j
-        return j_max
+        return j_max if self.outside_stance_region(dxi) else 0
 
     def _retime(self, step: Step, t: float, j: int, lift: bool = False) -> None:
         timing = self.timing

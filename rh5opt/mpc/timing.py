@@ -36,7 +36,10 @@ lands after ``τ``; the foothold can absorb it where that lies within its reach:
 max_shift`` per axis, and sideways no narrower than the plan's stance (a swing foot cannot
 cross under the stance leg). The rule takes the *latest* touchdown, on the knot grid, no
 later than the current one, at which the needed shift ``e·exp(ωτ)`` lies within reach; if
-none does, the soonest allowed. Sooner is bounded: at least ``min_remaining_s`` of the
+none does, the soonest allowed, but only once the capture point has left the region the
+stance foot's CoP holds (``region``, default half the foot's size: the sole's edge;
+within it the step keeps its timing: landing sooner under W2's 150 N push toward the
+stance side, inside it, made the MPC fall where the plan's timing stands). Sooner is bounded: at least ``min_remaining_s`` of the
 swing stays ahead (no change within it: the foot is coming down), and a step lands at most
 ``max_advance`` of its planned swing sooner in all. So an unpushed run (no excess) keeps
 the plan's timing; a push whose capture point the step cannot reach in time — toward the
@@ -74,6 +77,9 @@ class TimingRule:
     max_advance: float = 0.5       # share of the planned swing a step may land sooner, in all
     #: s of the double support before a lift-off kept ahead when it is shortened (None: never)
     min_double_s: float | None = None
+    #: m (x, y): the capture-point error the stance foot's CoP holds; beyond it an out-of-reach
+    #: step lands sooner (None: half the foot's size)
+    region: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         for name, value, top in (("min_remaining_s", self.min_remaining_s, math.inf),
@@ -86,6 +92,7 @@ class TimingRule:
 
     def to_dict(self) -> dict:
         return {"min_remaining_s": self.min_remaining_s, "max_advance": self.max_advance,
+                "region_m": None if self.region is None else [float(v) for v in self.region],
                 "min_double_s": self.min_double_s,
                 "rule": "the latest touchdown on the knot grid, not later than the current one, at "
                         "which the capture-point excess e*exp(omega*tau) lies within the foothold's "
