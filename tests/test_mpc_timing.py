@@ -103,7 +103,7 @@ def test_without_a_retiming_the_sequence_is_the_plans(tiny) -> None:
 
 @pytest.mark.parametrize("speed, sooner", [
     (0.0, False),    # no push: the plan's timing
-    (+0.3, True),    # toward the stance foot: no foothold can take it (a step never narrows)
+    (+0.3, False),   # toward the stance foot: no touchdown time helps (a step never narrows)
     (-0.3, False),   # toward the swing foot, within the foothold's reach (0.2 m)
     (-3.0, True),    # toward the swing foot, past the reach at the planned touchdown
 ])
@@ -115,8 +115,9 @@ def test_the_capture_point_rule_lands_sooner_when_the_foothold_cannot_reach(tiny
     t = float(plan.times[2])
     x = _pushed(plan, 2, speed)
     dxi, omega = a.capture_point_error(t, x)
-    reach_at_plan = a.within_reach(step, a.needed_shift(step, step.t_touchdown - t, dxi, omega))
-    assert reach_at_plan is not sooner
+    needed = a.needed_shift(step, step.t_touchdown - t, dxi, omega)
+    assert a.within_reach(step, needed) is (speed <= 0 and not sooner)
+    assert a.narrower(step, needed) is (speed > 0)
     a.adapt(t, x)
     changes = [c.to_dict() for c in a.timing.changes]
     if not sooner:
@@ -142,6 +143,7 @@ def test_the_rule_is_bounded(tiny, restore) -> None:
     plan, evaluator = tiny
     x = _pushed(plan, 2, +0.3)
     t = float(plan.times[2])
+    x = _pushed(plan, 2, -3.0)
     for rule in ({"min_remaining_s": 0.06}, {"max_advance": 0.0}):  # keep both knots / none sooner
         a = _adaptation(plan, evaluator, **rule)
         a.adapt(t, x)
@@ -150,9 +152,10 @@ def test_the_rule_is_bounded(tiny, restore) -> None:
         TimingRule(max_advance=1.5)
 
 
-def test_a_push_toward_the_stance_side_lands_sooner_in_closed_loop(tmp_path: Path) -> None:
-    """The tiny biped pushed toward its stance foot before lift-off (120 N for 0.03 s from
-    0.03 s), in MuJoCo under MPC (200 Hz, fixed 5 ms delay) with re-timing: the update at
+def test_a_push_past_the_footholds_reach_lands_sooner_in_closed_loop(tmp_path: Path) -> None:
+    """The tiny biped pushed toward its swinging foot before lift-off (120 N for 0.03 s from
+    0.03 s, past a foothold reach of 1 cm), in MuJoCo under MPC (200 Hz, fixed 5 ms delay)
+    with re-timing: the update at
     lift-off (0.06 s) lands the right foot one knot sooner (0.09 instead of 0.12 s) and
     mpc.json records it; without re-timing nothing is recorded. (The tiny biped's swing is
     two knots: the rule keeps one, ``min_remaining_s`` 0.03 s, and the foothold is not
@@ -164,14 +167,15 @@ def test_a_push_toward_the_stance_side_lands_sooner_in_closed_loop(tmp_path: Pat
     for retime in (False, TimingRule(min_remaining_s=0.03)):
         out = tmp_path / ("retime" if retime else "plan")
         rh5opt.mpc(str(TINY), horizon=0.09, hold=0.06, delay=0.005, rate=200, pd_baseline=False,
-                   figures=False, footholds=FootholdRule(freeze_s=0.0), retime=retime, out=out,
-                   pushes=["t=0.03,force=0,120,0,duration=0.03"])
+                   figures=False, footholds=FootholdRule(freeze_s=0.0, max_shift=0.01), retime=retime,
+                   out=out, pushes=["t=0.03,force=0,-120,0,duration=0.03"])
         runs[bool(retime)] = json.loads((out / "mpc.json").read_text())
     assert runs[False]["timing_changes"] == [] and runs[False]["settings"]["retime"] is None
     assert runs[True]["settings"]["retime"]["min_remaining_s"] == 0.03
     (change,) = runs[True]["timing_changes"]
-    assert change["foot"] == "right" and change["knots"] == -1
+    assert change["foot"] == "right" and change["knots"] == -1 and change["event"] == "touchdown"
     assert change["t"] == pytest.approx(0.06, abs=1e-9)
+    assert change["foothold_shift_m"][1] == pytest.approx(-0.01)  # the foothold at its reach
     assert change["old_touchdown_s"] == pytest.approx(0.12, abs=1e-9)
     assert change["new_touchdown_s"] == pytest.approx(0.09, abs=1e-9)
     # the windows after it follow the new sequence: the update at 0.09 s starts at the impulse
@@ -214,7 +218,7 @@ def test_the_push_bisection_brackets_the_largest_surviving_force() -> None:
 
 def test_the_double_support_before_a_lift_off_can_be_shortened(tiny, restore) -> None:
     """``min_double_s`` (off by default): in the double support before the step (knots 0
-    and 1), a push toward the stance foot leaves out its last knot, so the foot lifts and
+    and 1), a push toward the swinging foot past its reach leaves out its last knot, so the foot lifts and
     lands one knot sooner; the kept knot carries the double support's end."""
     plan, evaluator = tiny
     assert TimingRule().min_double_s is None
@@ -222,7 +226,7 @@ def test_the_double_support_before_a_lift_off_can_be_shortened(tiny, restore) ->
     step = a.steps[0]
     assert step.support == [0, 1]
     before1 = evaluator.knot_parameters(1)
-    a.adapt(0.0, _pushed(plan, 0, +0.3))
+    a.adapt(0.0, _pushed(plan, 0, -3.0))
     (change,) = [c.to_dict() for c in a.timing.changes]
     dt = float(plan.dts()[0])
     assert change["event"] == "lift-off" and change["knots"] == -1
@@ -231,25 +235,30 @@ def test_the_double_support_before_a_lift_off_can_be_shortened(tiny, restore) ->
     a.apply(*a.timing.window(0, 3))
     assert np.array_equal(evaluator.knot_parameters(0), before1)
     off = _adaptation(plan, evaluator)  # the default: the double support keeps its knots
-    off.adapt(0.0, _pushed(plan, 0, +0.3))
+    off.adapt(0.0, _pushed(plan, 0, -3.0))
     assert off.timing.changes == []
 
 
 def test_a_capture_point_the_stance_foot_holds_keeps_the_timing(tiny, restore) -> None:
-    """Toward the stance foot, past the foothold margin (a quarter of the foot) but within
-    the region the stance foot's CoP holds (half the foot): the foothold cannot reach it,
-    yet the step keeps its timing; with a smaller region it lands sooner."""
+    """Toward the swinging foot, past the foothold margin (a quarter of the foot) but within
+    the region the stance foot's CoP holds (half the foot), and out of the foothold's reach
+    (here 1 mm): the step keeps its timing; with a smaller region it lands sooner."""
     plan, evaluator = tiny
     t = float(plan.times[2])
-    a = _adaptation(plan, evaluator)
+
+    def make(**timing):
+        rule = TimingRule(**{"min_remaining_s": 0.03, **timing})
+        return FootholdAdaptation(evaluator, plan, FootholdRule(freeze_s=0.0, max_shift=1e-3), rule)
+
+    a = make()
     step = a.steps[0]
-    x = _pushed(plan, 2, +0.1)
+    x = _pushed(plan, 2, -0.1)
     dxi, omega = a.capture_point_error(t, x)
     half = 0.5 * np.asarray(plan.problem.robot.foot_size)
-    assert a.margin[1] < dxi[1] < half[1]  # past the margin, inside the sole
+    assert a.margin[1] < -dxi[1] < half[1]  # past the margin, inside the sole
     assert not a.within_reach(step, a.needed_shift(step, step.t_touchdown - t, dxi, omega))
     a.adapt(t, x)
     assert a.timing.changes == []
-    smaller = _adaptation(plan, evaluator, region=(half[0], 0.5 * dxi[1]))
+    smaller = make(region=(half[0], -0.5 * dxi[1]))
     smaller.adapt(t, x)
     assert [c.knots for c in smaller.timing.changes] == [-1]

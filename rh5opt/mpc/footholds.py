@@ -225,7 +225,19 @@ class FootholdAdaptation:
         for j in range(j_max + 1):
             if self.within_reach(step, self.needed_shift(step, step.t_touchdown - j * dt - t, dxi, omega)):
                 return j
+        needed = self.needed_shift(step, step.t_touchdown - t, dxi, omega)
+        if self.narrower(step, needed):  # toward the stance foot: no touchdown time helps
+            return 0
         return j_max if self.outside_stance_region(dxi) else 0
+
+    def narrower(self, step: Step, needed: np.ndarray) -> bool:
+        """Whether the shift ``needed`` (x, y) would put the foot narrower than the rule's
+        width (toward the stance foot, which the foothold never takes)."""
+        side, y_land, y_other = self._width[id(step)]
+        if not side:
+            return False
+        width = abs(y_land - y_other) if self.rule.min_width is None else self.rule.min_width
+        return bool(side * (y_land + needed[1] - y_other) < width - 1e-12)
 
     def outside_stance_region(self, dxi: np.ndarray) -> bool:
         """Whether the capture-point error ``dxi`` (x, y) leaves the region the stance

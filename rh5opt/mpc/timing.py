@@ -36,10 +36,14 @@ lands after ``τ``; the foothold can absorb it where that lies within its reach:
 max_shift`` per axis, and sideways no narrower than the plan's stance (a swing foot cannot
 cross under the stance leg). The rule takes the *latest* touchdown, on the knot grid, no
 later than the current one, at which the needed shift ``e·exp(ωτ)`` lies within reach; if
-none does, the soonest allowed, but only once the capture point has left the region the
-stance foot's CoP holds (``region``, default half the foot's size: the sole's edge;
-within it the step keeps its timing: landing sooner under W2's 150 N push toward the
-stance side, inside it, made the MPC fall where the plan's timing stands). Sooner is bounded: at least ``min_remaining_s`` of the
+none does, the soonest allowed, but only where the foothold falls short by its reach
+(``max_shift``) and once the capture point has left the region the stance foot's CoP
+holds (``region``, default half the foot's size: the sole's edge). Where the foothold
+would have to narrow the stance (a push toward the stance foot's side: no touchdown
+time lets the swinging foot catch it) the step keeps its timing, and the next step,
+lifting the loaded foot, is re-timed by its own reach. Measured on W2 (the bisection
+below): landing as soon as allowed toward the stance side made the MPC fall at 109.4 N
+(106.2 N survived), below the plan's timing (156.2 N); keeping the timing there, 203.1 N. Sooner is bounded: at least ``min_remaining_s`` of the
 swing stays ahead (no change within it: the foot is coming down), and a step lands at most
 ``max_advance`` of its planned swing sooner in all. So an unpushed run (no excess) keeps
 the plan's timing; a push whose capture point the step cannot reach in time — toward the
@@ -52,13 +56,21 @@ lift-off: its knots ahead are left out (:meth:`Timing.lift_sooner`, re-parametri
 same way) down to ``min_double_s``, so the foot lifts and lands sooner still.
 
 The defaults were chosen on W2 pushed toward the stance foot's side (0.1 s from 0.88 s,
-mid swing of its first step, MuJoCo, fixed 30 ms delay, capture-point footholds; the
-plan's timing survives 156.2 N and falls at 159.4 N there): ``min_remaining_s`` 0.15 s
-with ``max_advance`` 0.5 survived 170 N and fell at 185 and 200 N; every other setting
-tried fell at the forces tried: 0.06 s (the foot slammed down from mid swing within
-60 ms) at 200 N; 0.1 s (``max_advance`` 0.5, 0.7), 0.15 s (0.7) and 0.2 s (0.5, 0.7) at
-185 N; 0.15 s (0.25, 0.35), 0.24 s (0.35, 0.5), 0.3 s (0.25, 0.5) and shortening the
-double support too (``min_double_s`` 0.06, 0.18) at 170 N.
+mid swing of its first step, MuJoCo, fixed 30 ms delay, capture-point footholds), with
+the rule before the region and the stance-side exception (landing as soon as allowed
+whenever out of reach): ``min_remaining_s`` 0.15 s with ``max_advance`` 0.5 survived
+170 N and fell at 185 and 200 N; every other setting tried fell at the forces tried:
+0.06 s (the foot slammed down from mid swing within 60 ms) at 200 N; 0.1 s
+(``max_advance`` 0.5, 0.7), 0.15 s (0.7) and 0.2 s (0.5, 0.7) at 185 N; 0.15 s (0.25,
+0.35), 0.24 s (0.35, 0.5), 0.3 s (0.25, 0.5) and shortening the double support too
+(``min_double_s`` 0.06, 0.18) at 170 N. A later lift-off of the loaded foot (its double
+support's last knot repeated while the capture point stayed outside the region on its
+side, up to 0.3 or 0.6 s) fell at 150 and 200 N and is not kept.
+
+Measured, the rule as it is (``python -m rh5opt.mpc.push_bisection``, W2, 2 s hold,
+survived / fell): toward the stance side 203.1 / 205.5 N (joint PD 200.0 / 203.1 N, the
+plan's timing 156.2 / 159.4 N); toward the swing side at least 381.2 N, falls at
+385.9 N (PD 71.9 / 75.0 N, the plan's timing 190.6 / 193.8 N).
 """
 
 from __future__ import annotations
