@@ -69,8 +69,8 @@ side, up to 0.3 or 0.6 s) fell at 150 and 200 N and is not kept.
 
 Measured, the rule as it is (``python -m rh5opt.mpc.push_bisection``, W2, 2 s hold,
 survived / fell): toward the stance side 203.1 / 205.5 N (joint PD 200.0 / 203.1 N, the
-plan's timing 156.2 / 159.4 N); toward the swing side at least 381.2 N, falls at
-385.9 N (PD 71.9 / 75.0 N, the plan's timing 190.6 / 193.8 N).
+plan's timing 156.2 / 159.4 N); toward the swing side 383.6 / 385.9 N (PD 71.9 / 75.0 N,
+the plan's timing 190.6 / 193.8 N).
 """
 
 from __future__ import annotations
