@@ -138,7 +138,7 @@ def extend_plan(problem: Problem, xs, us, horizon_s: float, hold_s: float) -> MP
     n_hold = int(math.ceil((hold_s + horizon_s) / dt - 1e-9)) + 1
     end = float(problem.terminal.time)
     hold = [Knot(last.structure, dict(last.params), end + i * dt, HOLD_PHASE, last.contacts,
-                 dict(last.headings)) for i in range(n_hold)]
+                 dict(last.headings), dict(last.surfaces)) for i in range(n_hold)]
     terminal = replace(problem.terminal, time=end + n_hold * dt, params=dict(problem.terminal.params))
     extended = Problem(f"{problem.name}-mpc", problem.robot, problem.x0, [*problem.knots, *hold],
                        terminal, problem.control_bounds, dict(problem.info))
