@@ -273,3 +273,30 @@ def test_the_simulation_helpers_log_layout_is_read(result: Path, tmp_path: Path)
     with pytest.raises(ValueError, match="names no joint_names"):
         np.savez(tmp_path / "sim-mujoco" / "sim_log.npz", t=t, q=q)
         load_sim_log(tmp_path / "sim-mujoco" / "sim_log.npz", model)
+
+
+def test_a_surface_box_is_drawn_where_it_stands_with_its_top_face_seen_from_above() -> None:
+    """A plan's declared surface (a 0.5 m x 0.3 m platform 0.1 m high) is drawn as a shaded
+    box: seen from above exactly its top face's 50 x 30 pixels are covered (100 px/m), in
+    the surface colour; a box turned upside down about x covers the same pixels (all six
+    faces are closed and outward), one in front of the other by depth."""
+    from rh5opt.sim.model import surface_box
+    from rh5opt.phases import Surface
+    from rh5opt.viz.frames import BACKGROUND, SURFACE_RGB, box_corners, draw_box
+
+    camera = _top_camera()
+    platform = Surface("platform", 0.10, (0.0, 0.0, 1.0), (0.05, 0.05), (0.5, 0.3))
+    center, half, rotation = surface_box(platform)
+    corners = box_corners(center, half, rotation)
+    assert np.allclose(corners.max(axis=0), [0.30, 0.20, 0.10]) and np.allclose(corners.min(axis=0), [-0.20, -0.10, 0.0])
+    color, depth = new_canvas(camera, BACKGROUND)
+    draw_box(camera, corners, color, depth)
+    covered = np.any(color != np.array(BACKGROUND, np.uint8), axis=2)
+    rows, cols = np.nonzero(covered)
+    assert covered.sum() == 50 * 30 and (cols.min(), cols.max()) == (80, 129) and (rows.min(), rows.max()) == (80, 109)  # rows grow downwards: y = 0.2 m is row 80
+    top = color[100, 100].astype(float) / 255.0
+    assert np.allclose(top / top.max(), np.array(SURFACE_RGB) / max(SURFACE_RGB), atol=0.02)  # shaded surface colour
+    flipped = box_corners(center, half, rotation @ np.diag([1.0, -1.0, -1.0]))
+    color2, depth2 = new_canvas(camera, BACKGROUND)
+    draw_box(camera, flipped, color2, depth2)
+    assert np.array_equal(np.any(color2 != np.array(BACKGROUND, np.uint8), axis=2), covered)

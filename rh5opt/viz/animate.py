@@ -29,7 +29,7 @@ import numpy as np
 
 from rh5opt.util.atomic import atomic_output
 from rh5opt.results.solution import Solution
-from rh5opt.viz.frames import OVERLAYS, FrameRenderer, parse_overlays, planned_footprints
+from rh5opt.viz.frames import OVERLAYS, FrameRenderer, box_corners, parse_overlays, planned_footprints
 from rh5opt.viz.motion import Track, frame_times, plan_track, sim_track
 from rh5opt.viz.raster import CAMERAS, fit_camera, view_axes
 from rh5opt.report import LoadedResult, load_result
@@ -110,6 +110,7 @@ def prepare(
 ) -> tuple[list[tuple[FrameRenderer, Track, str]], np.ndarray]:
     """Renderers and tracks of the panels (plan, then simulation) and the frame times."""
     from rh5opt.analysis import analyze
+    from rh5opt.sim.model import solution_surfaces, surface_box
     from rh5opt.viz.meshes import robot_meshes
     from rh5opt.viz.simlog import find_sim_log, load_sim_log
 
@@ -135,6 +136,10 @@ def prepare(
         lo, hi = meshes.bounds(track.qs[::stride])
         lo2, hi2 = meshes.bounds(track.qs[-1:])
         lower, upper = np.minimum(lower, np.minimum(lo, lo2)), np.maximum(upper, np.maximum(hi, hi2))
+    # the plan's declared surfaces (platforms, tables) as the simulators build them
+    boxes = [box_corners(*surface_box(s)) for s in solution_surfaces(solution)]
+    for corners in boxes:
+        lower, upper = np.minimum(lower, corners.min(axis=0)), np.maximum(upper, corners.max(axis=0))
     lower[2] = min(lower[2], 0.0)
     kin = analysis.kinematics
     footprints = planned_footprints(solution.contacts, kin.sole_positions, kin.sole_rotations, robot.foot_size)
@@ -150,6 +155,7 @@ def prepare(
             foot_size=robot.foot_size,
             soles=tuple(robot.soles),
             floor=floor,
+            boxes=boxes,
             mass=kin.mass,
             title=_title(solution),
             warning=_status_line(solution),

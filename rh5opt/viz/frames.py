@@ -37,6 +37,8 @@ SOLE_RGB = ((255, 127, 14), (44, 160, 44), (148, 103, 189), (140, 86, 75))
 COM_RGB = (20, 20, 20)
 FORCE_RGB = (214, 39, 40)
 BACKGROUND = (250, 250, 252)
+#: Colour (0–1 RGB) of the boxes standing for a plan's declared surfaces (platforms, tables).
+SURFACE_RGB = (0.72, 0.70, 0.66)
 GRAVITY = 9.81
 
 
@@ -104,6 +106,33 @@ def _quad_outline(corners: np.ndarray, width: float) -> tuple[np.ndarray, np.nda
     return points, np.array(faces)
 
 
+#: The 12 triangles of a box over its corners ``(±x, ±y, ±z)`` indexed ``4 i_x + 2 i_y + i_z``
+#: (``i = 1`` for the + side), each counter-clockwise seen from outside.
+_BOX_FACES = np.array([
+    [0, 1, 3], [0, 3, 2],  # -x
+    [4, 6, 7], [4, 7, 5],  # +x
+    [0, 4, 5], [0, 5, 1],  # -y
+    [2, 3, 7], [2, 7, 6],  # +y
+    [0, 2, 6], [0, 6, 4],  # -z
+    [1, 5, 7], [1, 7, 3],  # +z
+])
+
+
+def box_corners(center: np.ndarray, half_sizes: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """Corners (8, 3) in world coordinates of the box ``center + R diag(half) (±1, ±1, ±1)``,
+    ordered as :data:`_BOX_FACES` expects."""
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+    return np.asarray(center, float) + (signs * np.asarray(half_sizes, float)) @ np.asarray(rotation, float).T
+
+
+def draw_box(camera: Camera, corners: np.ndarray, color: np.ndarray, depth: np.ndarray) -> None:
+    """A shaded, opaque box (its front faces) drawn into ``color``/``depth``."""
+    front = front_faces(camera, corners, _BOX_FACES)
+    faces = _BOX_FACES[front]
+    rgb = shade(camera, corners, faces, np.broadcast_to(np.array(SURFACE_RGB), (len(faces), 3)))
+    rasterize(camera, corners, faces, rgb, color, depth)
+
+
 def _quad(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return corners, np.array([[0, 1, 2], [0, 2, 3]])
 
@@ -136,6 +165,7 @@ class FrameRenderer:
         foot_size: Sequence[float] | None = None,
         soles: Sequence[str] = (),
         floor: tuple[np.ndarray, np.ndarray] | None = None,
+        boxes: Sequence[np.ndarray] = (),
         mass: float = 1.0,
         title: str = "",
         warning: str = "",
@@ -158,6 +188,8 @@ class FrameRenderer:
         color, depth = new_canvas(self.fine, BACKGROUND)
         if floor is not None:
             draw_floor(self.fine, color, depth, floor[0], floor[1])
+        for corners in boxes:  # the plan's surfaces (platforms, tables), under the footprints
+            draw_box(self.fine, corners, color, depth)
         if "footprints" in self.overlays:
             for fp in footprints:
                 points, faces = _quad_outline(fp.corners, 0.006)
