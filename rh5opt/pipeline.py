@@ -429,12 +429,20 @@ def analysis_fields(analysis) -> dict[str, Any]:
     """What ``summary.json`` takes from the analysis: ``max_cop_outside_m``, the balance
     ``classification`` and ``verdict`` ("not judged" for a solve that did not converge) and
     ``tracking``, the errors of the CoM and swing-foot targets against what was reached
-    (:meth:`~rh5opt.analysis.tracking.TrackingReport.summary`)."""
+    (:meth:`~rh5opt.analysis.tracking.TrackingReport.summary`). A robot on point contacts
+    has no CoP (``max_cop_outside_m`` None) and gets ``point_contacts``, its report
+    (:meth:`~rh5opt.analysis.points.PointContactReport.to_dict`)."""
+    from rh5opt.analysis import PointContactReport
+
     tracking = analysis.tracking
-    return {"max_cop_outside_m": float(analysis.stability.max_cop_outside_m),
-            "classification": analysis.stability.classification,
-            "verdict": analysis.stability.verdict,
-            "tracking": tracking.summary() if tracking is not None else None}
+    points = isinstance(analysis.stability, PointContactReport)
+    out = {"max_cop_outside_m": None if points else float(analysis.stability.max_cop_outside_m),
+           "classification": analysis.stability.classification,
+           "verdict": analysis.stability.verdict,
+           "tracking": tracking.summary() if tracking is not None else None}
+    if points:
+        out["point_contacts"] = analysis.stability.to_dict()
+    return out
 
 
 def _write_results(run: RunDirectory, case: Case, robot, parts, summary: dict, finite: bool,
@@ -447,41 +455,10 @@ def _write_results(run: RunDirectory, case: Case, robot, parts, summary: dict, f
     solution = to_solution(case, parts)
     run.record(solution.save(run.path / "solution.npz"))
     t0 = time.perf_counter()
-    if any(c.kind == "point" for c in robot.contact_frames) or not robot.soles:
-        # point contacts: friction, unilaterality and support polygon per contact
-        from rh5opt.analysis.points import analyze_point_contacts
-
-        from rh5opt.analysis import analyze_tracking, compute_kinematics
-
-        report = analyze_point_contacts(solution, robot, case.contacts.friction_facets,
-                                        case.contacts.friction_inner)
-        kinematics = compute_kinematics(robot.model, solution.xs,
-                                        [c.frame for c in robot.contact_frames])
-        tracking = analyze_tracking(solution, kinematics)
-        summary.update({"max_cop_outside_m": None, "classification": report.classification,
-                        "verdict": report.verdict, "tracking": tracking.summary(),
-                        "point_contacts": report.to_dict()})
-        summary["times_s"]["analysis"] = time.perf_counter() - t0
-        if outputs:  # the 1 kHz file (a wrench per contact) and the contact forces' figure
-            run.progress["stage"] = "writing the 1 kHz trajectory"
-            from rh5opt.results.trajectory import export_trajectory
-
-            from rh5opt.plots.figure_io import save_figure
-            from rh5opt.plots.timeseries import contact_wrench_figure
-            from rh5opt.report import FIGURES_DIR
-
-            t0 = time.perf_counter()
-            run.record(*export_trajectory(solution, robot, run.path))
-            figure = contact_wrench_figure(solution, list(robot.contact_names), torques=False)
-            run.record(*save_figure(figure, run.path / FIGURES_DIR, "contact_wrenches"))
-            summary["outputs"] = ("the 1 kHz file and the contact forces (a panel per contact) "
-                                  "only: the other figures and analysis.json need a biped's two "
-                                  "soles; this robot stands on point contacts")
-            summary["times_s"]["outputs"] = time.perf_counter() - t0
-        return
     from rh5opt.analysis import analyze
 
-    analysis = analyze(solution, robot)
+    analysis = analyze(solution, robot, friction_facets=case.contacts.friction_facets,
+                       friction_inner=case.contacts.friction_inner)
     summary.update(analysis_fields(analysis))
     summary["times_s"]["analysis"] = time.perf_counter() - t0
     if outputs:

@@ -5,7 +5,12 @@
 - ``analysis.json``: stability class, worst CoP margin per foot, ``max_cop_outside_m``,
   the limits row of thesis Table 5.4 and the per-joint details, and ``tracking``: the
   errors of the CoM and swing-foot targets and each swing's apex height and travel, asked
-  against reached (:mod:`rh5opt.analysis.tracking`);
+  against reached (:mod:`rh5opt.analysis.tracking`); for a robot on point contacts
+  ``worst_cop_margin_per_foot_m`` and ``max_cop_outside_m`` are None (a point has no CoP)
+  and ``point_contacts`` holds each contact's own verdict (holds, pulls, slips; its least
+  and largest normal force, largest friction-cone row) and ``stability`` the support
+  polygon of all contacts at the knot of the least FCoM margin
+  (:class:`~rh5opt.analysis.points.PointContactReport`);
 - ``figures/*.png|pdf``: the figures of :mod:`rh5opt.plots`;
 - ``trajectory_1khz.csv`` and ``trajectory_1khz.npz``: the 1 kHz trajectory file.
 
@@ -24,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 
-from rh5opt.analysis import analyze, check_robot_matches
+from rh5opt.analysis import PointContactReport, analyze, check_robot_matches
 from rh5opt.util.json_output import json_safe, write_folder_summary
 from rh5opt.results.solution import Solution
 
@@ -69,6 +74,7 @@ def write_outputs(
     else:
         trajectory()
 
+    points = isinstance(stability, PointContactReport)
     summary: dict[str, Any] = {
         "case": solution.case,
         "robot_spec": solution.robot_spec,
@@ -79,13 +85,14 @@ def write_outputs(
         "duration_s": solution.duration,
         "knots": solution.n_knots,
         "classification": stability.classification,
-        "worst_cop_margin_per_foot_m": {
+        "worst_cop_margin_per_foot_m": None if points else {
             foot: (extreme.margin_m if extreme else None)
             for foot, extreme in stability.worst_cop_per_foot.items()
         },
-        "max_cop_outside_m": stability.max_cop_outside_m,
+        "max_cop_outside_m": None if points else stability.max_cop_outside_m,
         "limits_table": analysis.limits.table(),
         "stability": stability.to_dict(),
+        **({"point_contacts": stability.to_dict()["per_contact"]} if points else {}),
         "limits": analysis.limits.to_dict(),
         "tracking": analysis.tracking.to_dict() if analysis.tracking is not None else None,
     }

@@ -76,8 +76,10 @@ def test_a_flight_knot_makes_the_motion_dynamic(standing):
 
 def test_rh5opt_solve_of_a_short_anymal_trot(tmp_path):
     """The whole command on a quadruped: solution.npz and the 1 kHz file with a wrench row per
-    foot, the verdict judged per point contact, the figures said to be not written (this short trot's knot
-    structures are those of tests/test_quadruped_parity.py, compiled once)."""
+    foot, the verdict judged per point contact, every output a biped gets (analysis.json with
+    each contact's verdict and the support polygon of the least FCoM margin, the seven figures
+    over all four contacts and twelve joints) (this short trot's knot structures are those of
+    tests/test_quadruped_parity.py, compiled once)."""
     text = shipped_cases()["anymal-trot"].read_text()
     text = text.replace("step_knots = 25", "step_knots = 4").replace("support_knots = 2",
                                                                       "support_knots = 1")
@@ -90,8 +92,28 @@ def test_rh5opt_solve_of_a_short_anymal_trot(tmp_path):
     # judged (a trot with 4-knot steps slips, as its penalized cone lets it): the class first
     assert summary["classification"] in (STATICALLY_STABLE, DYNAMICALLY_BALANCED, UNBALANCED)
     assert summary["verdict"].startswith(summary["classification"])
-    assert summary["point_contacts"]["contacts"] == ["LF_FOOT", "RF_FOOT", "LH_FOOT", "RH_FOOT"]
-    assert summary["outputs"].startswith("the 1 kHz file and the contact forces")
+    feet = ["LF_FOOT", "RF_FOOT", "LH_FOOT", "RH_FOOT"]
+    assert summary["point_contacts"]["contacts"] == feet
+    assert summary["max_cop_outside_m"] is None and "outputs" not in summary
+    analysis = json.loads((out / "analysis.json").read_text())
+    assert analysis["classification"] == summary["classification"]
+    assert analysis["stability"]["verdict"] == summary["verdict"]
+    assert analysis["max_cop_outside_m"] is None
+    own = analysis["point_contacts"]
+    assert list(own) == feet
+    for name in feet:  # each foot judged on its own, consistent with the whole verdict
+        assert own[name]["verdict"] in ("holds", "pulls", "slips")
+        assert own[name]["knots_in_contact"] > 0
+        assert (own[name]["verdict"] == "slips") == any(
+            f == name for _, f in analysis["stability"]["slipping"])
+    assert max(own[n]["max_friction_excess_N"] for n in feet) == pytest.approx(
+        analysis["stability"]["max_friction_excess_N"], rel=0, abs=0)
+    support = analysis["stability"]["worst_support"]
+    assert support["fcom_margin_m"] == pytest.approx(
+        analysis["stability"]["min_fcom_margin_m"], rel=0, abs=0)
+    assert 2 <= len(support["polygon_m"]) <= 4   # the hull of the feet in touch there
+    assert len(analysis["limits"]["joints"]) == 12
+    assert analysis["tracking"] is not None
     with np.load(out / "solution.npz", allow_pickle=False) as data:
         assert data["wrenches"].shape[1:] == (4, 6)
         assert data["contacts"].shape[1] == 4
@@ -102,7 +124,12 @@ def test_rh5opt_solve_of_a_short_anymal_trot(tmp_path):
         k = int(np.argmin(np.abs(data["t"] - 0.01)))  # the solution's knot 1 (dt 0.01 s)
         np.testing.assert_allclose(data["wrenches"][k, 0, :3], planned[:3], rtol=0, atol=1e-9)
     assert "LF_fz" in (out / "trajectory_1khz.csv").read_text().splitlines()[0].split(",")
-    assert sorted(p.name for p in Path(out).rglob("*.png")) == ["contact_wrenches.png"]
+    from rh5opt.plots import FIGURE_NAMES
+
+    assert sorted(p.name for p in Path(out).rglob("*.png")) == sorted(
+        f"{name}.png" for name in FIGURE_NAMES)
+    assert sorted(p.name for p in Path(out).rglob("*.pdf")) == sorted(
+        f"{name}.pdf" for name in FIGURE_NAMES)
     # and it runs in MuJoCo under PD (whether this 4-knot-step trot stays up is not asked)
     assert main(["simulate", str(out), "--no-figures", "--quiet", "--hold", "0.1"]) == 0
     sim = json.loads((out / "sim-mujoco" / "sim.json").read_text())

@@ -4,6 +4,13 @@ how closely the CoM and swing-foot targets were tracked.
 :func:`analyze` runs both on a :class:`~rh5opt.results.solution.Solution` for an
 ``rh5opt.robot.Robot``; the functions of :mod:`.stability`, :mod:`.limits` and
 :mod:`.kinematics` take plain Pinocchio models, frame names and arrays instead.
+
+A robot with point contacts (a quadruped's feet; see ``rh5opt.robot.ContactFrame``) or
+without two soles is judged per contact by :mod:`.points` (friction, unilaterality, the
+support polygon of all contacts in touch): its :class:`Analysis` holds a
+:class:`~rh5opt.analysis.points.PointContactReport` as ``stability`` and kinematics over
+every contact frame, in the order of the solution's contact columns; limits and tracking
+are the biped's.
 """
 
 from __future__ import annotations
@@ -13,6 +20,7 @@ from typing import Any
 
 from rh5opt.analysis.kinematics import KnotKinematics, compute_kinematics, split_states
 from rh5opt.analysis.limits import JointLimits, LimitsReport, check_limits
+from rh5opt.analysis.points import PointContactReport, analyze_point_contacts
 from rh5opt.analysis.stability import StabilityReport, analyze_stability
 from rh5opt.analysis.tracking import TrackingReport, analyze_tracking
 from rh5opt.results.solution import Solution
@@ -22,6 +30,7 @@ __all__ = [
     "JointLimits",
     "KnotKinematics",
     "LimitsReport",
+    "PointContactReport",
     "StabilityReport",
     "TrackingReport",
     "analyze",
@@ -30,16 +39,21 @@ __all__ = [
     "check_limits",
     "check_robot_matches",
     "compute_kinematics",
+    "on_point_contacts",
     "split_states",
 ]
 
 
 @dataclass(frozen=True)
 class Analysis:
-    """Everything the report derives from a solution: kinematics, balance, limits, tracking."""
+    """Everything the report derives from a solution: kinematics, balance, limits, tracking.
+
+    ``stability`` is the biped's :class:`StabilityReport` (soles and CoPs) or, for a robot on
+    point contacts, a :class:`PointContactReport` (per-contact friction and unilaterality,
+    support polygon of all contacts); ``kinematics.soles`` are then all the contact frames."""
 
     kinematics: KnotKinematics
-    stability: StabilityReport
+    stability: StabilityReport | PointContactReport
     limits: LimitsReport
     joint_limits: JointLimits
     tracking: TrackingReport | None = None
@@ -51,10 +65,18 @@ class Analysis:
         return out
 
 
+def on_point_contacts(robot: Any) -> bool:
+    """Whether ``robot`` is judged per point contact (:mod:`.points`): it declares a point
+    contact, or not the biped's two soles."""
+    contacts = tuple(getattr(robot, "contact_frames", ()) or ())
+    return bool(contacts) and (any(c.kind == "point" for c in contacts) or not robot.soles)
+
+
 def check_robot_matches(solution: Solution, robot: Any) -> None:
     """Raise a ValueError if ``solution`` was not computed for ``robot``'s model."""
     model = robot.model
-    if not robot.soles or not robot.foot_size:
+    points = on_point_contacts(robot)
+    if not points and (not robot.soles or not robot.foot_size):
         raise ValueError(
             f"robot {getattr(robot, 'name', '?')!r} declares no soles or foot size; the analysis needs both "
             f"(load it with soles=(left, right) and foot_size=(length, width))"
@@ -69,21 +91,37 @@ def check_robot_matches(solution: Solution, robot: Any) -> None:
         raise ValueError(
             f"solution has {solution.nu} controls, the robot {len(robot.actuated_joints)} actuated joints"
         )
-    if solution.n_soles != len(robot.soles):
+    if points and solution.n_soles != len(robot.contact_frames):
+        raise ValueError(
+            f"solution has {solution.n_soles} contacts, the robot {len(robot.contact_frames)}: "
+            f"{', '.join(robot.contact_names)}"
+        )
+    if not points and solution.n_soles != len(robot.soles):
         raise ValueError(
             f"solution has {solution.n_soles} soles, the robot {len(robot.soles)}: {robot.soles}"
         )
 
 
-def analyze(solution: Solution, robot: Any) -> Analysis:
+def analyze(solution: Solution, robot: Any, *, friction_facets: int | None = None,
+            friction_inner: bool | None = None) -> Analysis:
     """Balance and limit analysis of ``solution`` for an ``rh5opt.robot.Robot``.
 
     Uses the robot's model, sole frames (in the order of the solution's contact columns),
-    foot size and limit arrays.
+    foot size and limit arrays; a robot on point contacts (:func:`on_point_contacts`) is
+    judged per contact with the linearized cone of ``friction_facets`` facets (inner or not)
+    the plan used (default: the solution's ``info``, else 4 outer facets).
     """
     check_robot_matches(solution, robot)
-    kinematics = compute_kinematics(robot.model, solution.xs, list(robot.soles))
-    stability = analyze_stability(solution, kinematics, robot.foot_size, model=robot.model)
+    if on_point_contacts(robot):
+        info = solution.info if isinstance(solution.info, dict) else {}
+        facets = int(info.get("friction_facets", 4) if friction_facets is None else friction_facets)
+        inner = bool(info.get("friction_inner", False) if friction_inner is None else friction_inner)
+        kinematics = compute_kinematics(robot.model, solution.xs,
+                                        [c.frame for c in robot.contact_frames])
+        stability = analyze_point_contacts(solution, robot, facets, inner)
+    else:
+        kinematics = compute_kinematics(robot.model, solution.xs, list(robot.soles))
+        stability = analyze_stability(solution, kinematics, robot.foot_size, model=robot.model)
     joint_limits = JointLimits.from_robot(robot)
     limits = check_limits(solution, robot.model, joint_limits)
     tracking = analyze_tracking(solution, kinematics)

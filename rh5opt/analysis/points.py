@@ -18,14 +18,17 @@ Classes as in :mod:`.stability` (on the running and terminal knots; impulse knot
 time with the next knot): *not judged* for a solve that did not converge; *unbalanced* if a
 contact pulls or slips; else *statically stable* if the FCoM stays inside the support
 polygon (to ``FCOM_TOLERANCE``, 0.1 mm) at every knot, else *dynamically balanced*. The
-verdict names the worst contact, knot and time. Cost: one forward-kinematics pass per knot
-(~10 µs for ANYmal) and a hull of a few points.
+verdict names the worst contact, knot and time. Each contact also gets its own verdict
+(``per_contact``: knots in touch, least and largest normal force, largest cone row, pulling
+and slipping knots, "holds" / "pulls" / "slips"), and the per-knot FCoM margin and support
+polygon are kept (``fcom_margin``, ``support``) for the top view and ``analysis.json``.
+Cost: one forward-kinematics pass per knot (~10 µs for ANYmal) and a hull of a few points.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -55,6 +58,29 @@ class PointContactReport:
     pulling: tuple[tuple[int, str], ...]
     slipping: tuple[tuple[int, str], ...]
     max_cop_outside_m: float = 0.0  # point contacts have no CoP (summary.json's field)
+    #: per contact (by name): its own verdict and extremes (see the module docstring)
+    per_contact: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: ``(K,)`` the FCoM's signed margin to the support polygon per knot (NaN on impulse
+    #: knots, -inf on knots without contact)
+    fcom_margin: np.ndarray | None = None
+    #: ``(K, 2)`` the FCoM (the CoM's x, y) per knot
+    fcom: np.ndarray | None = None
+    #: per knot, the support polygon's vertices ``(m, 2)`` (counter-clockwise; empty on
+    #: impulse knots and knots without contact)
+    support: tuple[np.ndarray, ...] = ()
+
+    def worst_support(self) -> dict[str, Any] | None:
+        """The knot of the smallest finite FCoM margin: knot, margin (m) and its support
+        polygon's vertices (m), or None without one."""
+        if self.fcom_margin is None:
+            return None
+        finite = np.isfinite(self.fcom_margin)
+        if not finite.any():
+            return None
+        k = int(np.flatnonzero(finite)[np.argmin(self.fcom_margin[finite])])
+        return {"knot": k, "fcom_margin_m": float(self.fcom_margin[k]),
+                "fcom_m": [float(v) for v in self.fcom[k]],
+                "polygon_m": np.asarray(self.support[k]).tolist()}
 
     def to_dict(self) -> dict[str, Any]:
         return {"contacts": list(self.contacts), "classification": self.classification,
@@ -62,7 +88,9 @@ class PointContactReport:
                 "min_normal_force_N": self.min_normal_force_N,
                 "min_fcom_margin_m": self.min_fcom_margin_m,
                 "pulling": [list(p) for p in self.pulling],
-                "slipping": [list(p) for p in self.slipping]}
+                "slipping": [list(p) for p in self.slipping],
+                "per_contact": {name: dict(v) for name, v in self.per_contact.items()},
+                "worst_support": self.worst_support()}
 
 
 def _hull_margin(point: np.ndarray, points: np.ndarray) -> float:
@@ -96,32 +124,48 @@ def judge_point_contacts(model: pin.Model, xs: np.ndarray, times: Sequence[float
     worst_slip, worst_slip_at = -np.inf, None
     least_normal, margin, margin_at = np.inf, np.inf, None
     flights = 0
+    own = {name: {"knots_in_contact": 0, "min_normal_force_N": np.inf,
+                  "max_normal_force_N": -np.inf, "max_friction_excess_N": -np.inf,
+                  "pulling_knots": [], "slipping_knots": []} for name in names}
+    fcoms = np.full((len(kinds), 2), np.nan)
+    margins = np.full(len(kinds), np.nan)
+    support: list[np.ndarray] = [np.zeros((0, 2)) for _ in kinds]
     for k, kind in enumerate(kinds):
         if kind == "impulse":
             continue
         q = xs[k, :model.nq]
         com = pin.centerOfMass(model, data, q, False)
         pin.updateFramePlacements(model, data)
+        fcoms[k] = np.asarray(com)[:2]
         touching = [i for i in range(len(names)) if contacts[k, i]]
         if not touching:
             flights += 1
             margin, margin_at = -np.inf, (k, None)
+            margins[k] = -np.inf
             continue
         for i in touching:
             if not np.all(np.isfinite(wrenches[k, i])):
                 continue  # no force recorded
             f = wrenches[k, i, :3]
             least_normal = min(least_normal, float(f[2]))
+            mine = own[names[i]]
+            mine["knots_in_contact"] += 1
+            mine["min_normal_force_N"] = min(mine["min_normal_force_N"], float(f[2]))
+            mine["max_normal_force_N"] = max(mine["max_normal_force_N"], float(f[2]))
             if f[2] < -MIN_NORMAL_FORCE:
                 pulling.append((k, names[i]))
+                mine["pulling_knots"].append(k)
             if f[2] > load:
                 excess = float(np.max(cones[i] @ f))
+                mine["max_friction_excess_N"] = max(mine["max_friction_excess_N"], excess)
                 if excess > worst_slip:
                     worst_slip, worst_slip_at = excess, (k, names[i])
                 if excess > FRICTION_TOLERANCE:
                     slipping.append((k, names[i]))
+                    mine["slipping_knots"].append(k)
         points = np.array([data.oMf[ids[i]].translation[:2] for i in touching])
         m = _hull_margin(np.asarray(com)[:2], points)
+        margins[k], support[k] = m, convex_hull(points)
         if m < margin:
             margin, margin_at = m, (k, None)
     if not converged:
@@ -154,9 +198,16 @@ def judge_point_contacts(model: pin.Model, xs: np.ndarray, times: Sequence[float
                      f"knot {k} (t = {times[k]:.3f} s)")
     if flights:
         parts.append(f"{flights} flight knot(s) (no support polygon)")
+    for mine in own.values():
+        mine["verdict"] = ("pulls" if mine["pulling_knots"] else
+                           "slips" if mine["slipping_knots"] else "holds")
+        for key in ("min_normal_force_N", "max_normal_force_N", "max_friction_excess_N"):
+            if not np.isfinite(mine[key]):
+                mine[key] = None  # never in touch, or never loaded
     return PointContactReport(tuple(names), classification, "; ".join(parts),
                               float(worst_slip), float(least_normal), float(margin),
-                              tuple(pulling), tuple(slipping))
+                              tuple(pulling), tuple(slipping), per_contact=own,
+                              fcom_margin=margins, fcom=fcoms, support=tuple(support))
 
 
 def analyze_point_contacts(solution, robot, friction_facets: int = 4,

@@ -4,6 +4,11 @@
 joint positions, velocities, accelerations, torques (with limits), contact wrenches and
 the stability top view. Every time series shades the contact phases and marks the
 impacts; every title of a solve that did not converge says so (:mod:`rh5opt.plots.phases`).
+
+The same seven figures are drawn for a robot on point contacts (an analysis whose
+``stability`` is a :class:`~rh5opt.analysis.points.PointContactReport`): the task space and
+the joint grids over all its contacts and joints, the contact forces alone (a point has no
+moment), and :func:`~rh5opt.plots.topview.point_contact_top_view`.
 """
 
 from __future__ import annotations
@@ -15,7 +20,7 @@ from pathlib import Path
 import pinocchio as pin
 from matplotlib.figure import Figure
 
-from rh5opt.analysis import Analysis
+from rh5opt.analysis import Analysis, PointContactReport
 from rh5opt.analysis.kinematics import split_states
 from rh5opt.util.errors import unknown_name_error
 from rh5opt.plots import figure_cache
@@ -23,7 +28,7 @@ from rh5opt.plots.figure_io import FORMATS, gc_paused, save_figure, warm_backend
 from rh5opt.plots.joints import JointGrid, joint_series
 from rh5opt.plots.split import draw_split
 from rh5opt.plots.timeseries import contact_wrench_figure, task_space_figure
-from rh5opt.plots.topview import stability_top_view
+from rh5opt.plots.topview import point_contact_top_view, stability_top_view
 from rh5opt.results.solution import Solution
 
 #: The figures written by write_figures, in order (file names without extension).
@@ -76,10 +81,13 @@ def iter_figures(
                 if grid is None or not reuse:
                     grid = joint_grid(solution, analysis)
                 yield series.name, grid.show(series)
+    points = isinstance(analysis.stability, PointContactReport)
     if "contact_wrenches" in wanted:
-        yield "contact_wrenches", contact_wrench_figure(solution, soles)
+        yield "contact_wrenches", contact_wrench_figure(
+            solution, list(analysis.stability.contacts) if points else soles, torques=not points)
     if "stability_top_view" in wanted:
-        yield "stability_top_view", stability_top_view(solution, analysis.kinematics, analysis.stability)
+        view = point_contact_top_view if points else stability_top_view
+        yield "stability_top_view", view(solution, analysis.kinematics, analysis.stability)
 
 
 def joint_grid(solution: Solution, analysis: Analysis) -> JointGrid:

@@ -140,7 +140,7 @@ def phase_legend_handles(solution: Solution, soles: Sequence[str]) -> list[Patch
     handles, seen = [], set()
     for span in phase_spans(solution):
         if span.kind == "single support":
-            key = f"{sole_label(soles, span.stance[0])} stance"
+            key = f"{'+'.join(sole_label(soles, i) for i in span.stance)} stance"
             color, alpha = _span_color(span), 0.2
         else:
             key, color, alpha = span.kind, _span_color(span), _SHADE_ALPHA

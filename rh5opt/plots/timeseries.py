@@ -64,7 +64,7 @@ def task_space_figure(
     panels = [
         (axes[0], 0, "x (m)", True, True),
         (axes[1], 1, "y (m)", True, True),
-        (axes[2], 2, "sole height z (m)", False, True),
+        (axes[2], 2, "sole height z (m)" if len(soles) == 2 else "contact height z (m)", False, True),
         (axes[3], 2, "CoM height z (m)", True, False),
     ]
     for ax, axis, label, show_com, show_soles in panels:
@@ -97,7 +97,8 @@ def task_space_figure(
                 ha="center", va="bottom", fontsize="x-small", color=_sole_color(i),
             )
     handles = [Line2D([], [], color="black", linewidth=1.6, label="CoM")]
-    handles += [Line2D([], [], color=_sole_color(i), linewidth=1.3, label=f"{sole_label(soles, i)} sole ({s})")
+    handles += [Line2D([], [], color=_sole_color(i), linewidth=1.3, label=f"{sole_label(soles, i)} sole ({s})"
+                       if len(soles) == 2 else s)
                 for i, s in enumerate(soles)]
     if (com_target is not None and np.isfinite(com_target).any()) or (
         sole_target is not None and np.isfinite(sole_target).any()

@@ -5,6 +5,11 @@ ones grey, the final one red), the floor projection of the CoM over time with it
 instants marked (start, lift-offs, touchdowns, end), each foot's CoPs as crosses, and the
 worst CoP (the one nearest to, or farthest beyond, its foot's edge) ringed with its margin.
 The legend has one entry per kind of mark.
+
+A robot on point contacts (:func:`point_contact_top_view`) is drawn with every contact's
+points in touch (a colour per contact), the support polygon of each stance (the hull of the
+points in contact: earlier ones grey, the final one red), the same CoM path and the knot of
+the smallest FCoM margin ringed with it.
 """
 
 from __future__ import annotations
@@ -52,6 +57,44 @@ def key_instants(solution: Solution) -> list[tuple[int, str]]:
     return instants
 
 
+def _com_path(ax, solution: Solution, fcom: np.ndarray) -> None:
+    """The FCoM's path with its key instants numbered on it and listed in a box."""
+    ax.plot(
+        fcom[:, 0],
+        fcom[:, 1],
+        color="tab:blue",
+        linewidth=1.6,
+        label="CoM (floor projection)",
+    )
+    markers = {"start": "o", "lift-off": "^", "touchdown": "v", "end": "s"}
+    labels: dict[int, list[str]] = {}
+    for k, label in key_instants(solution):
+        ax.plot(*fcom[k], marker=markers[label], color="tab:blue", markersize=7, linestyle="none")
+        labels.setdefault(k, []).append(label)
+    # Instants are numbered on the path and listed in a box: close instants stay legible.
+    listing = []
+    for number, (k, names) in enumerate(sorted(labels.items()), start=1):
+        ax.annotate(
+            str(number),
+            fcom[k],
+            textcoords="offset points",
+            xytext=(4, 5),
+            fontsize="small",
+            color="tab:blue",
+        )
+        listing.append(f"{number}: {', '.join(names)}, t = {solution.times[k]:.2f} s")
+    ax.text(
+        0.01,
+        0.01,
+        "\n".join(listing),
+        transform=ax.transAxes,
+        fontsize="x-small",
+        va="bottom",
+        ha="left",
+        bbox={"boxstyle": "round", "facecolor": "white", "alpha": 0.8, "edgecolor": "0.7"},
+    )
+
+
 def stability_top_view(solution: Solution, kinematics: KnotKinematics, stability: StabilityReport) -> Figure:
     """The top view of feet, CoM path and CoPs, with the classification in the title."""
     figure = new_figure(9.0, 6.5, constrained=False)
@@ -86,40 +129,7 @@ def stability_top_view(solution: Solution, kinematics: KnotKinematics, stability
                     label=None,
                 )
             )
-    ax.plot(
-        stability.fcom[:, 0],
-        stability.fcom[:, 1],
-        color="tab:blue",
-        linewidth=1.6,
-        label="CoM (floor projection)",
-    )
-    markers = {"start": "o", "lift-off": "^", "touchdown": "v", "end": "s"}
-    labels: dict[int, list[str]] = {}
-    for k, label in key_instants(solution):
-        ax.plot(*stability.fcom[k], marker=markers[label], color="tab:blue", markersize=7, linestyle="none")
-        labels.setdefault(k, []).append(label)
-    # Instants are numbered on the path and listed in a box: close instants stay legible.
-    listing = []
-    for number, (k, names) in enumerate(sorted(labels.items()), start=1):
-        ax.annotate(
-            str(number),
-            stability.fcom[k],
-            textcoords="offset points",
-            xytext=(4, 5),
-            fontsize="small",
-            color="tab:blue",
-        )
-        listing.append(f"{number}: {', '.join(names)}, t = {solution.times[k]:.2f} s")
-    ax.text(
-        0.01,
-        0.01,
-        "\n".join(listing),
-        transform=ax.transAxes,
-        fontsize="x-small",
-        va="bottom",
-        ha="left",
-        bbox={"boxstyle": "round", "facecolor": "white", "alpha": 0.8, "edgecolor": "0.7"},
-    )
+    _com_path(ax, solution, stability.fcom)
     for i, sole in enumerate(kinematics.soles):
         cops = stability.cop_world[:, i, :2]
         shown = np.isfinite(cops).all(axis=1)
@@ -166,4 +176,81 @@ def stability_top_view(solution: Solution, kinematics: KnotKinematics, stability
         f"max CoP outside its foot {outside * 1000:.1f} mm" if outside > 0 else "every CoP inside its foot"
     )
     set_title(figure, solution, f"stability: {stability.classification} ({detail})")
+    return figure
+
+
+def stance_knots(solution: Solution) -> list[int]:
+    """First knot of each run of knots with one contact set (impulses and flights skipped)."""
+    firsts = []
+    previous = None
+    for k in range(solution.n_knots):
+        if solution.knot_kinds[k] == "impulse":
+            continue
+        current = tuple(bool(c) for c in solution.contacts[k])
+        if current != previous and any(current):
+            firsts.append(k)
+        previous = current
+    return firsts
+
+
+def point_contact_top_view(solution: Solution, kinematics: KnotKinematics, report) -> Figure:
+    """The top view of a motion on point contacts (``report``: a
+    :class:`~rh5opt.analysis.points.PointContactReport` of ``solution``; ``kinematics`` over
+    its contact frames): contact points, support polygons, CoM path, worst FCoM margin."""
+    from matplotlib.lines import Line2D
+
+    figure = new_figure(9.0, 6.5, constrained=False)
+    set_margins(figure, left=0.8, right=0.12, bottom=0.5, top=0.4)
+    ax = figure.subplots()
+    stances = stance_knots(solution)
+    polygon_kinds: set[str] = set()
+    drawn: list[np.ndarray] = []
+    for n, k in enumerate(stances):
+        hull = np.asarray(report.support[k]) if report.support else np.zeros((0, 2))
+        final = n == len(stances) - 1
+        if len(hull) < 2 or (not final and any(
+                c.shape == hull.shape and np.abs(c - hull).max() < _SAME_PLACEMENT_M for c in drawn)):
+            continue
+        drawn.append(hull)
+        polygon_kinds.add("final" if final else "earlier")
+        ax.add_patch(Polygon(hull, closed=True, fill=False, edgecolor="tab:red" if final else "0.6",
+                             linewidth=1.6 if final else 0.9, zorder=1))
+    names = kinematics.soles
+    for i, name in enumerate(names):
+        on = solution.contacts[:, i] & ~solution.kind_mask("impulse")
+        points = kinematics.sole_positions[on, i, :2]
+        ax.plot(points[:, 0], points[:, 1], marker="o", linestyle="none", markersize=4,
+                color=SOLE_COLORS[i % len(SOLE_COLORS)], label=f"{name} in contact", zorder=3)
+    _com_path(ax, solution, kinematics.com[:, :2])
+    worst = report.worst_support()
+    if worst is not None:
+        point = np.asarray(worst["fcom_m"])
+        margin = worst["fcom_margin_m"]
+        word = "margin" if margin >= 0 else "outside by"
+        ax.plot(*point, marker="o", markersize=13, markerfacecolor="none", markeredgewidth=1.8,
+                color="tab:red", linestyle="none",
+                label=f"least FCoM margin: {word} {abs(margin) * 1000:.1f} mm")
+        ax.annotate(f"{word} {abs(margin) * 1000:.1f} mm\nt = {solution.times[worst['knot']]:.2f} s",
+                    point, textcoords="offset points", xytext=(10, -18), fontsize="x-small",
+                    color="tab:red", bbox={"boxstyle": "round,pad=0.2", "facecolor": "white",
+                                           "alpha": 0.85, "edgecolor": "none"},
+                    arrowprops={"arrowstyle": "-", "color": "tab:red", "linewidth": 0.8})
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.autoscale_view()
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.grid(True, alpha=0.3)
+    handles, labels = ax.get_legend_handles_labels()
+    polygons = []
+    if "earlier" in polygon_kinds:
+        polygons.append(Line2D([], [], color="0.6", linewidth=0.9, label="support polygon"))
+    if "final" in polygon_kinds:
+        polygons.append(Line2D([], [], color="tab:red", linewidth=1.6,
+                               label="support polygon, final stance"))
+    ax.legend(handles=polygons + handles, labels=[h.get_label() for h in polygons] + labels,
+              loc="best", fontsize="small")
+    detail = (f"least FCoM margin {report.min_fcom_margin_m * 1000:.1f} mm"
+              if np.isfinite(report.min_fcom_margin_m) else "knots without support")
+    set_title(figure, solution, f"stability: {report.classification} ({detail}; "
+              f"largest cone row {report.max_friction_excess_N:.3g} N)")
     return figure
