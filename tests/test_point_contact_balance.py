@@ -130,6 +130,21 @@ def test_rh5opt_solve_of_a_short_anymal_trot(tmp_path):
         f"{name}.png" for name in FIGURE_NAMES)
     assert sorted(p.name for p in Path(out).rglob("*.pdf")) == sorted(
         f"{name}.pdf" for name in FIGURE_NAMES)
+    # the animation and the viewer draw the quadruped (its meshes by package:// resolution),
+    # a frame per sample with a mark at each foot in touch
+    from rh5opt.viz.view import view
+
+    assert main(["animate", str(out), "--out", str(tmp_path / "trot.gif"), "--fps", "10",
+                 "--size", "160x120", "--camera", "iso"]) == 0
+    from PIL import Image
+
+    with Image.open(tmp_path / "trot.gif") as gif:
+        assert gif.n_frames == 2 and gif.size == (160, 120)
+    running = view(out, port=0)
+    try:
+        assert running.url.startswith("http://127.0.0.1:")
+    finally:
+        running.stop()
     # and it runs in MuJoCo under PD (whether this 4-knot-step trot stays up is not asked)
     assert main(["simulate", str(out), "--no-figures", "--quiet", "--hold", "0.1"]) == 0
     sim = json.loads((out / "sim-mujoco" / "sim.json").read_text())

@@ -39,6 +39,8 @@ __all__ = [
     "check_limits",
     "check_robot_matches",
     "compute_kinematics",
+    "contact_frame_names",
+    "force_points",
     "on_point_contacts",
     "split_states",
 ]
@@ -70,6 +72,30 @@ def on_point_contacts(robot: Any) -> bool:
     contact, or not the biped's two soles."""
     contacts = tuple(getattr(robot, "contact_frames", ()) or ())
     return bool(contacts) and (any(c.kind == "point" for c in contacts) or not robot.soles)
+
+
+def contact_frame_names(robot: Any) -> tuple[str, ...]:
+    """The frames of the solution's contact columns: a biped's two soles, else every
+    declared contact's frame (in the robot's order)."""
+    if on_point_contacts(robot):
+        return tuple(c.frame for c in robot.contact_frames)
+    return tuple(robot.soles)
+
+
+def force_points(solution: Solution, analysis: Analysis) -> Any:
+    """``(K, n, 3)`` where each contact's force acts, world frame, NaN where it does not press
+    (normal force at most the tensile tolerance, 1 N): a sole's CoP
+    (``StabilityReport.cop_world``), a point contact's own position."""
+    import numpy as np
+
+    from rh5opt.analysis.stability import MIN_NORMAL_FORCE
+
+    stability = analysis.stability
+    if isinstance(stability, StabilityReport):
+        return stability.cop_world
+    normal = np.nan_to_num(solution.wrenches[..., 2], nan=0.0)
+    pressing = solution.contacts & (normal > MIN_NORMAL_FORCE)
+    return np.where(pressing[..., None], analysis.kinematics.sole_positions, np.nan)
 
 
 def check_robot_matches(solution: Solution, robot: Any) -> None:

@@ -109,7 +109,8 @@ def prepare(
     supersample: int = 2,
 ) -> tuple[list[tuple[FrameRenderer, Track, str]], np.ndarray]:
     """Renderers and tracks of the panels (plan, then simulation) and the frame times."""
-    from rh5opt.analysis import analyze
+    from rh5opt.analysis import analyze, contact_frame_names, force_points
+    from rh5opt.viz.frames import footprint_size
     from rh5opt.viz.meshes import robot_meshes
     from rh5opt.viz.simlog import find_sim_log, load_sim_log
 
@@ -124,10 +125,10 @@ def prepare(
     # a simulation that goes on after the plan (holding its end) is shown to its end
     duration = solution.duration if sim_log is None else max(solution.duration, float(sim_log.t[-1] - solution.times[0]))
     times = frame_times(duration, fps, float(solution.times[0]))
-    plan = plan_track(solution, model, analysis.stability.cop_world, times)
+    plan = plan_track(solution, model, force_points(solution, analysis), times)
     tracks = [plan]
     if sim_log is not None:
-        tracks.append(sim_track(sim_log, model, tuple(robot.soles), times))
+        tracks.append(sim_track(sim_log, model, contact_frame_names(robot), times))
     meshes = robot_meshes(robot)
     stride = max(1, len(times) // 40)
     lower, upper = np.full(3, np.inf), np.full(3, -np.inf)
@@ -137,7 +138,7 @@ def prepare(
         lower, upper = np.minimum(lower, np.minimum(lo, lo2)), np.maximum(upper, np.maximum(hi, hi2))
     lower[2] = min(lower[2], 0.0)
     kin = analysis.kinematics
-    footprints = planned_footprints(solution.contacts, kin.sole_positions, kin.sole_rotations, robot.foot_size)
+    footprints = planned_footprints(solution.contacts, kin.sole_positions, kin.sole_rotations, footprint_size(robot))
     floor = (lower - FLOOR_MARGIN, upper + FLOOR_MARGIN)
     view = fit_camera(camera, lower, upper, *size)
     panels = []
@@ -147,8 +148,8 @@ def prepare(
             view,
             overlays=overlays,
             footprints=footprints,
-            foot_size=robot.foot_size,
-            soles=tuple(robot.soles),
+            foot_size=footprint_size(robot),
+            soles=contact_frame_names(robot),
             floor=floor,
             mass=kin.mass,
             title=_title(solution),

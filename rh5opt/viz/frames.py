@@ -65,6 +65,21 @@ class Footprint:
     corners: np.ndarray
 
 
+#: The side (m) of the square drawn around a point contact (a quadruped's foot) where a sole's
+#: footprint is drawn: a mark of where the point touched, not a size of the contact.
+POINT_MARK_M = 0.03
+
+
+def footprint_size(robot) -> tuple[float, float]:
+    """The rectangle drawn for each contact of ``robot``: its soles' ``foot_size``, or for a
+    robot on point contacts a square of :data:`POINT_MARK_M`."""
+    from rh5opt.analysis import on_point_contacts
+
+    if on_point_contacts(robot):
+        return (POINT_MARK_M, POINT_MARK_M)
+    return tuple(robot.foot_size)
+
+
 def footprint_corners(position: np.ndarray, rotation: np.ndarray, foot_size: Sequence[float], z: float = 0.0) -> np.ndarray:
     """Corners (4, 3) of a sole rectangle projected onto the floor plane at height ``z``."""
     half_l, half_w = 0.5 * float(foot_size[0]), 0.5 * float(foot_size[1])

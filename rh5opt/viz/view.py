@@ -231,7 +231,8 @@ def view(
     """
     import viser
 
-    from rh5opt.analysis import analyze
+    from rh5opt.analysis import analyze, contact_frame_names, force_points
+    from rh5opt.viz.frames import footprint_size
     from rh5opt.report import load_result
     from rh5opt.viz.meshes import robot_meshes
     from rh5opt.viz.simlog import available_engines, find_sim_log, load_sim_log
@@ -246,11 +247,11 @@ def view(
     logs = [load_sim_log(find_sim_log(loaded.directory, engine), model, engine) for engine in simulations]
     analysis = analyze(solution, robot)
     times = frame_times(solution.duration, VIEW_FPS, float(solution.times[0]), include_end=True)
-    tracks = [plan_track(solution, model, analysis.stability.cop_world, times)]
-    tracks += [sim_track(log, model, tuple(robot.soles), times) for log in logs]
+    tracks = [plan_track(solution, model, force_points(solution, analysis), times)]
+    tracks += [sim_track(log, model, contact_frame_names(robot), times) for log in logs]
     meshes = robot_meshes(robot)
     kin = analysis.kinematics
-    prints = planned_footprints(solution.contacts, kin.sole_positions, kin.sole_rotations, robot.foot_size)
+    prints = planned_footprints(solution.contacts, kin.sole_positions, kin.sole_rotations, footprint_size(robot))
 
     server = viser.ViserServer(host=host, port=port, label=f"rh5opt: {solution.case}", verbose=verbose)
     try:
