@@ -155,3 +155,72 @@ def test_an_unknown_foothold_mode_is_refused(tmp_path: Path, capsys) -> None:
     assert main(["mpc", str(TINY), "--footholds", "raibert", "--out", str(out)]) == 2
     assert not out.exists()
     assert "--footholds" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def trot():
+    """The short ANYmal trot (4-knot steps, 2 support knots: the structures of
+    tests/test_quadruped_parity.py and test_point_contact_balance.py), continued for a 0.03 s horizon and a 0.02 s hold."""
+    pytest.importorskip("example_robot_data")
+    from rh5opt.case.schema import load_case
+    from rh5opt.compiled import CompiledProblem
+    from rh5opt.mpc.horizon import extend_plan
+    from rh5opt.pipeline import solve_problem
+    from rh5opt.case.schema import shipped_cases
+
+    text = shipped_cases()["anymal-trot"].read_text()
+    text = text.replace("step_knots = 25", "step_knots = 4")  # ends on a support knot: held
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "short-trot.toml"
+        path.write_text(text)
+        case = load_case(path)
+    problem = case.build(case.robot(), index=0)
+    part = solve_problem(case, problem, max_iter=100, verbose=False)
+    assert part.result.converged, part.result.status
+    plan = extend_plan(problem, part.result.xs, part.result.us, horizon_s=0.03, hold_s=0.02)
+    return plan, CompiledProblem(plan.problem, verbose=False)
+
+
+def test_a_quadrupeds_diagonal_pair_steps_together_after_a_push(trot) -> None:
+    """Over four point contacts: each foot of a trot's diagonal pair is a step landing at the
+    pair's impulse; an unpushed run keeps every reference (the point contacts' dead band,
+    POINT_CONTACT_MARGIN_M); a sideways push during the second swing moves both landings of
+    that pair by one Δp, toward the push, by the rule's formula (to 1e-12 m), and no width
+    rule holds. Before the rule knew the contacts by name it found no step (it looked for
+    'left'/'right') and refused the robot for its missing foot size."""
+    from rh5opt.mpc.footholds import POINT_CONTACT_MARGIN_M
+
+    plan, evaluator = trot
+    original = [evaluator.knot_parameters(k) for k in range(plan.T)]
+    try:
+        steps = plan_steps(plan)
+        assert sorted((s.foot, s.impulse) for s in steps) == sorted(
+            [("RF_FOOT", steps[0].impulse), ("LH_FOOT", steps[0].impulse),
+             ("LF_FOOT", steps[-1].impulse), ("RH_FOOT", steps[-1].impulse)])
+        rule = FootholdRule(freeze_s=0.0)  # the 0.04 s swings are shorter than the default freeze
+        a = FootholdAdaptation(evaluator, plan, rule)
+        np.testing.assert_array_equal(a.margin, [POINT_CONTACT_MARGIN_M] * 2)
+        k = a.steps[-1].swing[1]
+        a.update(float(plan.times[k]), plan.xs[k], k, 3)
+        assert all(not s.shift.any() for s in a.steps)  # the plan itself: nothing moves
+        for j in range(plan.T):
+            np.testing.assert_array_equal(evaluator.knot_parameters(j), original[j])
+        x = _sideways_push(plan, k, 0.5)
+        dxi, omega = a.capture_point_error(float(plan.times[k]), x)
+        a.update(float(plan.times[k]), x, k, 3)
+        pair = [s for s in a.steps if s.impulse == a.steps[-1].impulse]
+        assert sorted(s.foot for s in pair) == ["LF_FOOT", "RH_FOOT"]
+        expected = math.copysign(abs(dxi[1]) - POINT_CONTACT_MARGIN_M, dxi[1]) * math.exp(
+            omega * (pair[0].t_touchdown - float(plan.times[k])))
+        assert 0.0 < expected < rule.max_shift   # the rule's value, not its clip
+        for s in pair:
+            assert s.shift[1] > 0.0
+            assert abs(s.shift[1] - min(expected, rule.max_shift)) <= 1e-12
+            land = _slot(plan.problem.knots[s.impulse], f"land_{s.foot}.ref")
+            moved = evaluator.knot_parameters(s.impulse)[land] - original[s.impulse][land]
+            np.testing.assert_allclose(moved[-3:], s.shift, rtol=0, atol=1e-12)
+    finally:
+        for j, p in enumerate(original):
+            evaluator.set_knot_parameters(j, p)

@@ -11,8 +11,9 @@ point of the linear inverted pendulum (Pratt et al. 2006, Englsberger et al. 201
     Δp = gain · e · exp(ω (t_td − t)).
 
 ``m`` (``cop_margin``, default a quarter of the foot's length and width: half the way
-from the sole's centre to its edge) is the part of the deviation the stance foot's CoP
-takes up by itself, so an unpushed run keeps the plan's footholds; the rest grows as
+from the sole's centre to its edge; for a robot on point contacts, which have no CoP,
+:data:`POINT_CONTACT_MARGIN_M` on both axes: a dead band only) is the part of the deviation
+the stance foot's CoP takes up by itself, so an unpushed run keeps the plan's footholds; the rest grows as
 ``exp(ω t)`` while the CoP stays saturated, and ``Δp`` is where it will be at the planned
 touchdown time ``t_td``. ``Δp`` is clipped to ``max_shift`` per axis; sideways the soles
 stay at least ``min_width`` apart (default: the plan's own width, so a step only ever
@@ -26,6 +27,11 @@ swing's progress, 0 at lift-off, 1 at touchdown: the same at every update, so a 
 of that foot by ``Δp`` (a later step of that foot starts where it landed). Swings are the
 running knots tracking a foot while another foot stands (a flight is not a step). A step
 keeps its last shift once it has landed.
+
+Any robot: the feet are the robot's contacts by name (a biped's ``left``/``right``, a
+quadruped's four feet); a trot's diagonal pair is two steps landing at one impulse, each
+moved by the same ``Δp``. The width rule holds between a biped's two soles; a robot with
+other contacts has none (a step may move either way sideways).
 """
 
 from __future__ import annotations
@@ -41,6 +47,16 @@ from rh5opt.mpc.horizon import MPCPlan
 from rh5opt.phases import FEET
 
 GRAVITY = 9.81
+#: The capture-point dead band (m, x and y) of a robot on point contacts: a point has no CoP
+#: to absorb a deviation, so only what the tracking of an unpushed run deviates by is left.
+POINT_CONTACT_MARGIN_M = 0.02
+
+
+def contact_feet(robot) -> tuple[str, ...]:
+    """The names a plan's knots call ``robot``'s contacts (``track_<name>.ref``): its
+    declared contacts, else the biped's :data:`~rh5opt.phases.FEET`."""
+    names = tuple(getattr(robot, "contact_names", ()) or ())
+    return names or FEET
 
 
 @dataclass(frozen=True)
@@ -93,7 +109,7 @@ def plan_steps(plan: MPCPlan) -> list[Step]:
     for k, knot in enumerate(knots):
         if knot.kind != "impulse":
             continue
-        for foot in FEET:
+        for foot in contact_feet(plan.problem.robot):
             swing, j = [], k - 1
             while (j >= 0 and knots[j].kind == "running" and f"track_{foot}.ref" in knots[j].params
                    and foot not in knots[j].contacts and knots[j].contacts):
@@ -124,8 +140,8 @@ class FootholdAdaptation:
             self.margin = np.asarray(rule.cop_margin, dtype=float)
         elif robot.foot_size is not None:
             self.margin = 0.25 * np.asarray(robot.foot_size, dtype=float)
-        else:
-            raise ValueError("the foothold rule needs a cop_margin for a robot without a foot size")
+        else:  # point contacts: no CoP to take the deviation up
+            self.margin = np.full(2, POINT_CONTACT_MARGIN_M)
         self.model = robot.model
         self.data = self.model.createData()
         self.steps = plan_steps(plan)
@@ -178,7 +194,7 @@ class FootholdAdaptation:
 
     def _planned_width(self, step: Step) -> tuple[float, float, float]:
         """``(side, y_land, y_other)``: the planned landing and the stance sole sideways (at
-        lift-off); side ±1 (0 for a robot without soles)."""
+        lift-off); side ±1 (0 for a robot without two soles, or a foot not one of them)."""
         soles = self.plan.problem.robot.soles
         land = self._slot(step.impulse, f"land_{step.foot}.ref")
         if land is not None:
@@ -186,7 +202,7 @@ class FootholdAdaptation:
         else:  # no landing cost: the last tracked placement
             track = self._slot(step.swing[-1], f"track_{step.foot}.ref")
             y_land = float(self._original[step.swing[-1]][track][10])
-        if soles is None:
+        if soles is None or step.foot not in FEET or tuple(contact_feet(self.plan.problem.robot)) != FEET:
             return 0.0, y_land, 0.0
         q = self.plan.xs[step.swing[0]][: self.model.nq]
         pin.framesForwardKinematics(self.model, self.data, q)

@@ -130,10 +130,20 @@ def chain_problems(problems: list[Problem], solutions: list[tuple[list, list]]
 
 def extend_plan(problem: Problem, xs, us, horizon_s: float, hold_s: float) -> MPCPlan:
     """The :class:`MPCPlan` of a solved ``problem`` (states ``xs``, controls ``us``) with
-    enough hold knots for ``hold_s`` seconds after the motion plus one horizon."""
+    enough hold knots for ``hold_s`` seconds after the motion plus one horizon.
+
+    The hold knots are the plan's last knot; a plan that ends on a touchdown (an impulse
+    knot, as Crocoddyl's quadruped gaits end) is held with its last running knot whose
+    contacts are the terminal knot's (e.g. a support on all four feet): its structure and
+    references, so nothing new is compiled."""
     last = problem.knots[-1]
     if last.kind != "running":
-        raise ValueError("the plan must end with a running knot to be held")
+        standing = set(problem.terminal.contacts)
+        last = next((kn for kn in reversed(problem.knots)
+                     if kn.kind == "running" and set(kn.contacts) == standing), None)
+        if last is None:
+            raise ValueError("the plan must end with a running knot to be held, or have a "
+                             f"running knot on its final contacts ({', '.join(sorted(standing))})")
     dt = last.dt
     n_hold = int(math.ceil((hold_s + horizon_s) / dt - 1e-9)) + 1
     end = float(problem.terminal.time)
