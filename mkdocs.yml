@@ -104,6 +104,7 @@ nav:
       - Capability study: notebooks/capability_study.ipynb
       - Simulation: notebooks/simulation.ipynb
       - Hard constraints: notebooks/hard_constraints.ipynb
+      - Your own robot: notebooks/your_own_robot.ipynb
   - Reference:
       - Output files: reference/outputs.md
       - Command line: reference/cli.md

@@ -10,8 +10,9 @@ into the same object. A plan holds the low-level
 - ``times (K,)`` s, ``q (K, nq)``, ``v (K, nv)`` (Pinocchio's convention: free-flyer base
   first, ``q`` with a unit quaternion x, y, z, w), ``tau (K-1, nu)`` N·m of the actuated
   joints ``joint_names`` (NaN on impulse and junction knots, which have no control);
-- per foot (``"left"``, ``"right"``, the names of the case files; ``soles`` maps them to
-  the sole frames): ``contacts[foot] (K,)``, ``wrenches[foot] (K, 6)`` (force then torque
+- per foot (``"left"``, ``"right"``, the names of the case files, or a robot on point
+  contacts' own contact names, e.g. ANYmal's ``LF_FOOT`` ...; ``soles`` maps them to the
+  frames; ``feet`` lists them): ``contacts[foot] (K,)``, ``wrenches[foot] (K, 6)`` (force then torque
   at the sole frame, world-aligned axes; N and N·m, N·s on impulse knots; NaN when the
   foot is not in contact), ``forces[foot] (K, 3)``, ``cops[foot] (K, 3)`` (world frame,
   NaN when unloaded), ``sole_positions[foot] (K, 3)``;
@@ -57,9 +58,9 @@ FEET = ("left", "right")
 _FOLDER_KEYS = ("files", "previous_run", "previous_run_status", "started_at", "elapsed_s", "output_dir")
 
 
-def _per_foot(array: np.ndarray) -> dict[str, np.ndarray]:
-    """Foot name -> ``array[:, i]`` (knots first, then the soles in the order of FEET)."""
-    return {foot: array[:, i] for i, foot in enumerate(FEET)}
+def _per_foot(array: np.ndarray, feet: tuple[str, ...] = FEET) -> dict[str, np.ndarray]:
+    """Foot name -> ``array[:, i]`` (knots first, then the soles in the order of ``feet``)."""
+    return {foot: array[:, i] for i, foot in enumerate(feet)}
 
 
 class _FromSolution:
@@ -87,11 +88,13 @@ class Plan:
 
     def __init__(self, solution: Solution, robot: Robot, *, summary: dict | None = None, case: Case | None = None,
                  directory: str | os.PathLike[str] | None = None) -> None:
-        from rh5opt.analysis import check_robot_matches
+        from rh5opt.analysis import check_robot_matches, on_point_contacts
 
         check_robot_matches(solution, robot)
-        if solution.n_soles != len(FEET):
-            raise ValueError(f"a Plan needs a solution with {len(FEET)} soles (left, right), not {solution.n_soles}")
+        #: the names of the solution's contact columns: the biped's FEET, or the contacts'
+        self.feet = tuple(robot.contact_names) if on_point_contacts(robot) else FEET
+        if solution.n_soles != len(self.feet):
+            raise ValueError(f"a Plan needs a solution with {len(self.feet)} contacts ({', '.join(self.feet)}), not {solution.n_soles}")
         self.solution = solution
         self.robot = robot
         self.case = case
@@ -168,18 +171,20 @@ class Plan:
     @property
     def soles(self) -> dict[str, str]:
         """Foot name → sole frame name."""
-        return dict(zip(FEET, self.robot.soles, strict=True))
+        from rh5opt.analysis import contact_frame_names
+
+        return dict(zip(self.feet, contact_frame_names(self.robot), strict=True))
 
     @property
     def contacts(self) -> dict[str, np.ndarray]:
         """Foot → (K,) whether the foot is in contact at each knot."""
-        return _per_foot(self.solution.contacts)
+        return _per_foot(self.solution.contacts, self.feet)
 
     @property
     def wrenches(self) -> dict[str, np.ndarray]:
         """Foot → (K, 6) contact wrench (fx, fy, fz, τx, τy, τz) at the sole frame, world-aligned
         axes; N and N·m (N·s, N·m·s on impulse knots); NaN when not in contact."""
-        return _per_foot(self.solution.wrenches)
+        return _per_foot(self.solution.wrenches, self.feet)
 
     @property
     def forces(self) -> dict[str, np.ndarray]:
@@ -189,7 +194,9 @@ class Plan:
     @property
     def cops(self) -> dict[str, np.ndarray]:
         """Foot → (K, 3) centre of pressure in the world frame; NaN where the foot carries no load."""
-        return _per_foot(self.analysis.stability.cop_world)
+        from rh5opt.analysis import force_points
+
+        return _per_foot(force_points(self.solution, self.analysis), self.feet)
 
     # ------------------------------------------------------------------ task space
     @property
@@ -200,7 +207,7 @@ class Plan:
     @property
     def sole_positions(self) -> dict[str, np.ndarray]:
         """Foot → (K, 3) position of its sole frame reached, world frame."""
-        return _per_foot(self.analysis.kinematics.sole_positions)
+        return _per_foot(self.analysis.kinematics.sole_positions, self.feet)
 
     @property
     def com_target(self) -> np.ndarray:
@@ -214,8 +221,8 @@ class Plan:
         """Foot → (K, 3) sole position target (swing reference, landing point); NaN where none."""
         targets = self.solution.sole_targets
         if targets is None:
-            targets = np.full((self.solution.n_knots, len(FEET), 3), np.nan)
-        return _per_foot(targets)
+            targets = np.full((self.solution.n_knots, len(self.feet), 3), np.nan)
+        return _per_foot(targets, self.feet)
 
     @property
     def tracking_errors(self) -> dict[str, np.ndarray]:
