@@ -17,9 +17,9 @@ def test_a_solve_with_outputs_analyses_once(tmp_path, monkeypatch):
     calls = []
     real = rh5opt.analysis.analyze
 
-    def counted(solution, robot):
+    def counted(solution, robot, **options):  # options: the case's friction cone
         calls.append(solution)
-        return real(solution, robot)
+        return real(solution, robot, **options)
 
     monkeypatch.setattr(rh5opt.analysis, "analyze", counted)
     monkeypatch.setattr(rh5opt.report, "analyze", counted)
