@@ -39,6 +39,7 @@ def robot() -> SimpleNamespace:
     return SimpleNamespace(
         model=model,
         soles=SOLES,
+        contact_frame_names=SOLES,
         foot_size=(0.20, 0.08),
         actuated_joints=joints,
         lower_position_limit=model.lowerPositionLimit,
