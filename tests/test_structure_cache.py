@@ -31,14 +31,43 @@ def cache(tmp_path_factory):
         yield
 
 
+class _Builds:
+    """The knot kinds of the symbolic builds, kept in a file: new structures are built by
+    forked worker processes (rh5opt.knots.compiled), whose appends a list would not see."""
+
+    def __init__(self, path):
+        self.path = path
+        self.clear()
+
+    def clear(self):
+        self.path.write_text("")
+
+    def _kinds(self):
+        return self.path.read_text().split()
+
+    def __iter__(self):
+        return iter(self._kinds())
+
+    def __len__(self):
+        return len(self._kinds())
+
+    def __eq__(self, other):
+        return self._kinds() == list(other)
+
+    def __contains__(self, kind):
+        return kind in self._kinds()
+
+
 @pytest.fixture
-def builds(cache, monkeypatch):
-    """A list that records each symbolic build's knot kind (in the module's cache)."""
-    calls: list[str] = []
+def builds(cache, monkeypatch, tmp_path):
+    """The knot kinds of the symbolic builds (in the module's cache), in this process and
+    in the build workers it forks."""
+    calls = _Builds(tmp_path / "builds")
     original = KnotModel._build
 
     def counting(self):
-        calls.append(self.kind)
+        with open(calls.path, "a") as fh:
+            fh.write(self.kind + "\n")
         return original(self)
 
     monkeypatch.setattr(KnotModel, "_build", counting)

@@ -115,10 +115,16 @@ def stage_times() -> Iterator[list[StageTime]]:
 
 
 def _record(stage: str, entry: CacheEntry, start: float) -> None:
-    seconds = time.perf_counter() - start
+    record_stage(stage, entry.library.name, time.perf_counter() - start)
+
+
+def record_stage(stage: str, library: str, seconds: float) -> None:
+    """Record a stage timed elsewhere for every :func:`stage_times` block of this process:
+    the ``"symbolic"`` build of a structure (by its ``calc`` library's file name), or the
+    stages a worker process timed for this one (:mod:`rh5opt.knots.compiled`)."""
     with _RECORDERS_LOCK:
         for events in _RECORDERS:
-            events.append(StageTime(stage, entry.library.name, seconds))
+            events.append(StageTime(stage, library, seconds))
 
 
 TIER_ENV = "RH5OPT_COMPILE_TIER"
@@ -769,15 +775,37 @@ def _build_all(jobs: list[_Job], verbose: bool, max_workers: int | None) -> None
 
 #: The background builds this process started (:func:`start_background_builds`).
 _BACKGROUND: list = []
+#: Inside :func:`one_background_build`: the work its block asked for, not yet started.
+_DEFERRED: list[list] = []
+
+
+@contextmanager
+def one_background_build(verbose: bool = True) -> Iterator[None]:
+    """Inside the block, the background builds asked for (e.g. by :func:`load_cached` of
+    each function of several structures) are collected and started at its end as one
+    process, one compiler at a time, instead of one niced process per function."""
+    work: list = []
+    _DEFERRED.append(work)
+    try:
+        yield
+    finally:
+        _DEFERRED.remove(work)
+        if work:
+            start_background_builds(work, verbose)
 
 
 def start_background_builds(work: Sequence[tuple[_Job, str | None]], verbose: bool) -> None:
     """Compile each ``(job, C code)`` into the job's cache entry in one background process
     (:mod:`rh5opt.codegen.background`: niced, one compiler at a time, each entry under its
     lock and installed atomically), which outlives this one if it has to; its output goes to
-    ``background.log`` in the cache directory. Jobs without code are skipped."""
+    ``background.log`` in the cache directory. Jobs without code are skipped. Inside
+    :func:`one_background_build`, the work waits for the end of its block."""
     import json
     import subprocess
+
+    if _DEFERRED:
+        _DEFERRED[-1].extend(work)
+        return
 
     specs = []
     for job, code in work:

@@ -34,7 +34,10 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import multiprocessing
+import os
 import sys
+import time
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -44,7 +47,8 @@ import numpy as np
 import pinocchio as pin
 
 from rh5opt.codegen import compile_functions
-from rh5opt.codegen.build import function_signature, load_cached
+from rh5opt.codegen.build import (compile_tier, function_signature, library_path, load_cached,
+                                  one_background_build, record_stage, stage_times, tier_set)
 from rh5opt.codegen.compiler import TUNE_FLAG, find_compiler, flags_error
 from rh5opt.codegen.cache import (compute_key, file_lock, remove_temporaries, usable_cache_dir,
                              write_atomic)
@@ -248,6 +252,105 @@ def _from_record(record: dict, flags: Sequence[str], fast_flags: Sequence[str] |
         return None
 
 
+#: ``$RH5OPT_BUILD_WORKERS``: how many forked worker processes build new structures (see
+#: :func:`compile_structures`); default one per core, ``1`` builds them in this process.
+WORKERS_ENV = "RH5OPT_BUILD_WORKERS"
+
+
+def build_workers(n_structures: int) -> int:
+    """How many worker processes build ``n_structures`` new structures: ``$RH5OPT_BUILD_WORKERS``
+    (a positive integer; ValueError otherwise), else one per core; never more than the
+    structures, and 1 where processes cannot be forked."""
+    raw = os.environ.get(WORKERS_ENV, "").strip()
+    if raw:
+        try:
+            wanted = int(raw)
+        except ValueError:
+            wanted = 0
+        if wanted < 1:
+            raise ValueError(f"{WORKERS_ENV}={raw!r} is not a positive integer")
+    else:
+        wanted = os.cpu_count() or 1
+    if "fork" not in multiprocessing.get_all_start_methods():
+        return 1
+    return max(1, min(wanted, n_structures))
+
+
+def _size_guess(structure: KnotModel) -> tuple:
+    """What orders the structures for the workers, largest first (so that the last to
+    finish is a small one): running before impulse before terminal knots, more contacts and
+    costs first (W2's sizes: running 55-65k instructions, impulse 33k, terminal 4k)."""
+    return (("running", "impulse", "terminal").index(structure.kind),
+            -len(structure.contacts), -len(structure.costs))
+
+
+#: What the forked workers read (set before the fork, so they inherit it).
+_WORK: dict = {}
+
+
+def _build_one(i: int) -> list[tuple[str, str, float]]:
+    """In a worker: build structure ``i`` of :data:`_WORK` symbolically, generate and compile
+    its two functions into the cache under its key, and write its record; return the stages
+    it timed (``(stage, library, seconds)``, its loads left out: the parent loads again)."""
+    work = _WORK
+    structure, key = work["structures"][i], work["keys"][i]
+    with tier_set(work["tier"]), stage_times() as events:
+        start = time.perf_counter()
+        F = structure.functions()
+        symbolic = time.perf_counter() - start
+        calc, diff = compile_functions([F.calc, F.diff], flags=work["flags"],
+                                       keys=[_function_key(key, "calc"), _function_key(key, "diff")],
+                                       verbose=work["verbose"], fast_flags=work["fast_flags"],
+                                       max_workers=1)
+        if calc.class_name() != "External" or diff.class_name() != "External":
+            return []  # not compiled: the parent builds it itself (and warns why)
+        _write_record(key, F, {"calc": function_signature(calc), "diff": function_signature(diff)})
+    return ([("symbolic", library_path(calc).name, symbolic)]
+            + [(e.stage, e.library, e.seconds) for e in events if e.stage != "load"])
+
+
+def _build_in_workers(structures: Sequence[KnotModel], todo: list[int], keys: list,
+                      flags: Sequence[str], fast_flags: Sequence[str] | None, verbose: bool,
+                      workers: int) -> set[int]:
+    """Build the structures ``todo`` (all keyed) in ``workers`` forked processes, each one
+    structure at a time from symbolic build to compiled, cached libraries and record
+    (:func:`_build_one`); return those whose records a worker wrote.
+
+    Why: the symbolic build and CasADi's code generation are Python and CasADi under one
+    GIL (W2: 6 structures, 5.9 s summed, a third of its cold build's wall time before this,
+    in series before the first compiler started); in forked workers they run on both cores
+    and overlap the other worker's compiler. A structure a worker did not finish (killed,
+    failed, not compiled) is not in the returned set: the caller builds it in this process,
+    from whatever the cache holds (every library and record is installed atomically under
+    its lock, so a killed worker leaves nothing that loads; see :mod:`rh5opt.codegen.cache`).
+    Under the tiered default the workers build the fast tier only; the caller's loads start
+    the optimized builds, as one background process.
+    """
+    from concurrent.futures import ProcessPoolExecutor
+
+    tier = compile_tier() if fast_flags is not None else "optimized"
+    _WORK.update(structures=structures, keys=keys, flags=tuple(flags), verbose=verbose,
+                 fast_flags=None if fast_flags is None else tuple(fast_flags),
+                 tier="fast" if tier == "tiered" else tier)
+    done: set[int] = set()
+    order = sorted(todo, key=lambda i: _size_guess(structures[i]))
+    try:
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
+            futures = {i: pool.submit(_build_one, i) for i in order}
+            for i, future in futures.items():
+                try:
+                    events = future.result()
+                except Exception:  # a worker killed or failed: built here instead
+                    continue
+                if events:
+                    done.add(i)
+                    for stage, library, seconds in events:
+                        record_stage(stage, library, seconds)
+    finally:
+        _WORK.clear()
+    return done
+
+
 def compile_structures(structures: Sequence[KnotModel], *, flags: Sequence[str],
                        verbose: bool = True,
                        fast_flags: Sequence[str] | None = None) -> list[KnotFunctions]:
@@ -258,8 +361,15 @@ def compile_structures(structures: Sequence[KnotModel], *, flags: Sequence[str],
     loaded from the cache gets its parameter layout (:meth:`KnotModel.use_compiled`) and is
     never built; the others are built, compiled together and recorded. ``fast_flags``: a
     fast first tier (:mod:`rh5opt.codegen.build`), used where the libraries of ``flags`` are
-    not built yet.
+    not built yet. Two or more new keyed structures are built by forked worker processes
+    (:func:`_build_in_workers`, ``$RH5OPT_BUILD_WORKERS``) and then loaded like cached ones.
     """
+    with one_background_build(verbose):
+        return _compile_structures(structures, flags, verbose, fast_flags)
+
+
+def _compile_structures(structures: Sequence[KnotModel], flags: Sequence[str], verbose: bool,
+                        fast_flags: Sequence[str] | None) -> list[KnotFunctions]:
     out: list[KnotFunctions | None] = [None] * len(structures)
     keys: list[str | None] = [None] * len(structures)
     for i, s in enumerate(structures):
@@ -268,7 +378,7 @@ def compile_structures(structures: Sequence[KnotModel], *, flags: Sequence[str],
         except TypeError as exc:
             warnings.warn(f"rh5opt: a {s.kind} knot structure cannot be keyed by its description "
                           f"({exc}); its functions are built symbolically on every run (seconds "
-                          "per structure)", UnkeyableStructureWarning, stacklevel=2)
+                          "per structure)", UnkeyableStructureWarning, stacklevel=3)
             continue
         record = _read_record(keys[i])
         if record is not None:
@@ -276,21 +386,35 @@ def compile_structures(structures: Sequence[KnotModel], *, flags: Sequence[str],
             if F is not None:
                 s.use_compiled(F)
                 out[i] = F
+    keyed = [i for i in range(len(structures)) if out[i] is None and keys[i] is not None]
+    workers = build_workers(len(keyed)) if len(keyed) > 1 else 1
+    if workers > 1 and find_compiler()[0] is not None:
+        for i in _build_in_workers(structures, keyed, keys, flags, fast_flags, verbose, workers):
+            record = _read_record(keys[i])
+            F = None if record is None else _from_record(record, flags, fast_flags, verbose)
+            if F is not None:
+                structures[i].use_compiled(F)
+                out[i] = F
     todo = [i for i in range(len(structures)) if out[i] is None]
     if not todo:
         return out  # type: ignore[return-value]
-    symbolic = [structures[i].functions() for i in todo]
+    symbolic = []
+    for i in todo:
+        start = time.perf_counter()
+        symbolic.append((structures[i].functions(), time.perf_counter() - start))
     functions, fkeys = [], []
-    for i, F in zip(todo, symbolic):
+    for i, (F, _) in zip(todo, symbolic):
         functions += [F.calc, F.diff]
         fkeys += [None, None] if keys[i] is None else [_function_key(keys[i], "calc"),
                                                         _function_key(keys[i], "diff")]
     compiled = compile_functions(functions, flags=flags, keys=fkeys, verbose=verbose,
                                  fast_flags=fast_flags)
-    for j, (i, F) in enumerate(zip(todo, symbolic)):
+    for j, (i, (F, seconds)) in enumerate(zip(todo, symbolic)):
         calc, diff = compiled[2 * j:2 * j + 2]
         out[i] = dataclasses.replace(F, calc=calc, diff=diff)
-        if keys[i] is not None and calc.class_name() == "External":
-            _write_record(keys[i], F, {"calc": function_signature(calc),
-                                       "diff": function_signature(diff)})
+        if calc.class_name() == "External":
+            record_stage("symbolic", library_path(calc).name, seconds)
+            if keys[i] is not None:
+                _write_record(keys[i], F, {"calc": function_signature(calc),
+                                           "diff": function_signature(diff)})
     return out  # type: ignore[return-value]

@@ -564,22 +564,19 @@ def bench_cold(case_name: str, *, variant: str | None = None, command: bool = Fa
             os.environ[CACHE_DIR_ENV] = str(tmp / "stages")
             problem = case.build()
             structures, knots_of = distinct_structures(problem)
+            # the symbolic builds are timed where they run (compile_structures: in forked
+            # workers, one structure each, or in this process), recorded by calc library
             t0 = time.perf_counter()
-            symbolic = []
-            for s in structures:
-                t = time.perf_counter()
-                s.functions()
-                symbolic.append(time.perf_counter() - t)
             with stage_times() as events:
                 evaluator = CompiledProblem(problem, verbose=False)
             build = time.perf_counter() - t0
             rows, tiers = [], {}
-            for s, ids, sym, group in zip(structures, knots_of, symbolic, evaluator.groups):
+            for s, ids, group in zip(structures, knots_of, evaluator.groups):
                 F = group.functions
                 libraries = {library_path(F.calc).name, library_path(F.diff).name}
-                seconds = {"symbolic": sym, **{stage: sum(e.seconds for e in events
-                                                          if e.stage == stage and e.library in libraries)
-                                               for stage in COLD_STAGES[1:]}}
+                seconds = {stage: sum(e.seconds for e in events
+                                      if e.stage == stage and e.library in libraries)
+                           for stage in COLD_STAGES}
                 label = f"{s.kind} " + ("+".join(c.name for c in s.contacts) or "no contact")
                 sym_f = s.functions()
                 rows.append(ColdStructure(label, len(ids), sym_f.calc.n_instructions()
