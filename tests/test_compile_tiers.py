@@ -164,3 +164,68 @@ def test_fast_tier_and_optimized_libraries_solve_alike(tmp_path, monkeypatch):
     n_opt, costs_opt = solve_log(optimized, case)
     assert n_fast == n_opt and n_fast > 3
     np.testing.assert_allclose(costs_fast, costs_opt, rtol=1e-12, atol=0)
+
+
+def test_fast_tier_code_has_its_output_checks_hoisted_and_computes_the_same_bits(
+        cache, tmp_path):
+    """The fast tier compiles CasADi's code rewritten (rh5opt.codegen.fastc): against a
+    -O0 build of CasADi's own code (the entry's .c), the tiny biped's running derivative
+    function gives the same bits, also with outputs not asked for (NULL buffers)."""
+    import ctypes
+    import subprocess
+
+    from rh5opt.codegen import fastc
+
+    structure = next(k.structure for k in load_case(TINY).build().all_knots
+                     if k.structure.kind == "running")
+    f = structure.functions().diff
+    fast = compile_function(f, flags=FAST_FLAGS, verbose=False)
+    library = library_path(fast)
+    code = library.with_suffix(".c").read_text()
+    assert "if (res[" in code and fastc.rewrite(code) is not None  # kept as CasADi wrote it
+    plain = tmp_path / "plain.so"
+    subprocess.run(["gcc", "-O0", "-fPIC", "-shared", "-o", str(plain),
+                    str(library.with_suffix(".c")), "-lm"], check=True)
+    rng = np.random.default_rng(3)
+    args = [rng.standard_normal(f.sparsity_in(i).nnz()) for i in range(f.n_in())]
+
+    def call(path: Path, wanted: set[int]) -> list[np.ndarray | None]:
+        lib = ctypes.CDLL(str(path))
+        sizes = [ctypes.c_longlong() for _ in range(4)]
+        getattr(lib, f"{f.name()}_work")(*[ctypes.byref(s) for s in sizes])
+        dp = ctypes.POINTER(ctypes.c_double)
+        arg = (dp * max(1, sizes[0].value))(*[a.ctypes.data_as(dp) for a in args])
+        outs = [np.full(f.sparsity_out(i).nnz(), np.nan) if i in wanted else None
+                for i in range(f.n_out())]
+        res = (dp * max(1, sizes[1].value))(*[dp() if o is None else o.ctypes.data_as(dp)
+                                               for o in outs])
+        iw = (ctypes.c_longlong * max(1, sizes[2].value))()
+        w = (ctypes.c_double * max(1, sizes[3].value))()
+        assert getattr(lib, f.name())(arg, res, iw, w, 0) == 0
+        return outs
+
+    everything = set(range(f.n_out()))
+    some = {i for i in everything if i % 2}
+    for wanted in (everything, some):
+        for a, b in zip(call(library, wanted), call(plain, wanted)):
+            if a is None:
+                assert b is None
+            else:
+                assert np.array_equal(a, b) and np.isfinite(a).all()
+
+
+def test_the_fast_tier_is_keyed_by_the_rewriting_code(cache, tmp_path, monkeypatch):
+    """An edit of rh5opt/codegen/fastc.py changes the fast tier's keys, not the others'."""
+    from rh5opt.codegen import fastc
+
+    f = small_function()
+    before = library_path(compile_function(f, flags=FAST_FLAGS, verbose=False)).name
+    edited = tmp_path / "fastc.py"
+    edited.write_text(Path(fastc.__file__).read_text() + "\n# an edit\n")
+    with monkeypatch.context() as edit:
+        edit.setattr(fastc, "__file__", str(edited))
+        after = library_path(compile_function(f, flags=FAST_FLAGS, verbose=False)).name
+        optimized = library_path(compile_function(f, flags=OPTIMIZED, verbose=False)).name
+    assert after != before
+    # the optimized tier does not use the rewrite: its key is the same either way
+    assert library_path(compile_function(f, flags=OPTIMIZED, verbose=False)).name == optimized
