@@ -27,6 +27,10 @@ What it bought, ``rh5opt bench --cold --command W2 J2`` on the shared 2-core mac
 W2 compile 192.7 -> 91.5 s summed over the two parallel compilers, build wall 110.4 -> 62.1 s,
 whole cold command 151.3 -> 68.6 s; J2 compile 455.9 -> 81.2 s, build 268.6 -> 61.4 s, command
 294.0 -> 100.2 s. W2's 26 iterations are bit-identical on both tiers (costs too).
+The fast tier compiles :mod:`rh5opt.codegen.fastc`'s rewrite of the C code (output
+checks hoisted: the same arithmetic, a third less ``gcc -O0`` time on W2: 17.7 -> 11.8 s
+of compiler CPU for its six structures), keyed by that module's source; the entry's ``.c``
+stays CasADi's code, which the optimized tier compiles.
 ``$RH5OPT_COMPILE_TIER`` chooses: ``tiered`` (default), ``optimized`` (compile the
 optimized library at once, as without ``fast_flags``) or ``fast`` (the fast tier and no
 background build: throwaway caches, measurements of what a first run waits for).

@@ -27,6 +27,11 @@ structures in parallel, one compiler per core) and recorded. A record that is un
 disagrees with its libraries is a miss: the structure is rebuilt and the record rewritten.
 A description that cannot be keyed (a field of a type this module does not know) is built
 as before, with a warning naming the field: nothing is cached wrongly.
+
+Two or more new keyed structures are built by forked worker processes (one per core,
+``$RH5OPT_BUILD_WORKERS``), each from its symbolic build to its libraries and record, then
+loaded here like cached ones (:func:`_build_in_workers` says why and what a killed worker
+leaves: nothing that loads).
 """
 
 from __future__ import annotations
