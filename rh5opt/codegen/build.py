@@ -27,6 +27,10 @@ What it bought, ``rh5opt bench --cold --command W2 J2`` on the shared 2-core mac
 W2 compile 192.7 -> 91.5 s summed over the two parallel compilers, build wall 110.4 -> 62.1 s,
 whole cold command 151.3 -> 68.6 s; J2 compile 455.9 -> 81.2 s, build 268.6 -> 61.4 s, command
 294.0 -> 100.2 s. W2's 26 iterations are bit-identical on both tiers (costs too).
+The fast tier compiles :mod:`rh5opt.codegen.fastc`'s rewrite of the C code (output
+checks hoisted: the same arithmetic, a third less ``gcc -O0`` time on W2: 17.7 -> 11.8 s
+of compiler CPU for its six structures), keyed by that module's source; the entry's ``.c``
+stays CasADi's code, which the optimized tier compiles.
 ``$RH5OPT_COMPILE_TIER`` chooses: ``tiered`` (default), ``optimized`` (compile the
 optimized library at once, as without ``fast_flags``) or ``fast`` (the fast tier and no
 background build: throwaway caches, measurements of what a first run waits for).
@@ -58,6 +62,7 @@ from rh5opt.codegen.cache import (
     text_sha256,
     write_atomic,
 )
+from rh5opt.codegen import fastc
 from rh5opt.codegen.compiler import (
     DEFAULT_FLAGS,
     REQUIRED_FLAGS,
@@ -115,10 +120,16 @@ def stage_times() -> Iterator[list[StageTime]]:
 
 
 def _record(stage: str, entry: CacheEntry, start: float) -> None:
-    seconds = time.perf_counter() - start
+    record_stage(stage, entry.library.name, time.perf_counter() - start)
+
+
+def record_stage(stage: str, library: str, seconds: float) -> None:
+    """Record a stage timed elsewhere for every :func:`stage_times` block of this process:
+    the ``"symbolic"`` build of a structure (by its ``calc`` library's file name), or the
+    stages a worker process timed for this one (:mod:`rh5opt.knots.compiled`)."""
     with _RECORDERS_LOCK:
         for events in _RECORDERS:
-            events.append(StageTime(stage, entry.library.name, seconds))
+            events.append(StageTime(stage, library, seconds))
 
 
 TIER_ENV = "RH5OPT_COMPILE_TIER"
@@ -388,6 +399,7 @@ def _entry(name: str, user_key: str | None, code: str | None, cc: Compiler,
         "flags": [*flags, *REQUIRED_FLAGS],
         "casadi": casadi.__version__,
         **machine_fields(flags),
+        **fastc.key_fields(flags),
     }
     if user_key is None:
         fields["code_sha256"] = text_sha256(code or "")
@@ -605,12 +617,25 @@ class _Job:
             )
         start = time.perf_counter()
         temporary = entry.new_temporary_library()
+        # the fast tier compiles CasADi's code with its output checks hoisted (fastc: 27 %
+        # less gcc -O0 time on a derivative function); the entry keeps CasADi's own code,
+        # from which the optimized tier builds (in the background too)
+        fast_code = fastc.rewrite(self.code) if fastc.applies(self.flags) else None
+        rewritten = None
         try:
-            self.compiler.build(entry.source, temporary, self.flags)
+            if fast_code is None:
+                self.compiler.build(entry.source, temporary, self.flags)
+            else:
+                rewritten = entry.new_temporary_library()  # a ".part": killed, it is removed
+                rewritten.write_text(fast_code)
+                self.compiler.build(rewritten, temporary, (*self.flags, "-x", "c"))
             os.replace(temporary, entry.library)
         except BaseException:
             temporary.unlink(missing_ok=True)
             raise
+        finally:
+            if rewritten is not None:
+                rewritten.unlink(missing_ok=True)
         seconds = time.perf_counter() - start
         _record("compile", entry, start)
         entry.write_metadata(
@@ -769,15 +794,37 @@ def _build_all(jobs: list[_Job], verbose: bool, max_workers: int | None) -> None
 
 #: The background builds this process started (:func:`start_background_builds`).
 _BACKGROUND: list = []
+#: Inside :func:`one_background_build`: the work its block asked for, not yet started.
+_DEFERRED: list[list] = []
+
+
+@contextmanager
+def one_background_build(verbose: bool = True) -> Iterator[None]:
+    """Inside the block, the background builds asked for (e.g. by :func:`load_cached` of
+    each function of several structures) are collected and started at its end as one
+    process, one compiler at a time, instead of one niced process per function."""
+    work: list = []
+    _DEFERRED.append(work)
+    try:
+        yield
+    finally:
+        _DEFERRED.remove(work)
+        if work:
+            start_background_builds(work, verbose)
 
 
 def start_background_builds(work: Sequence[tuple[_Job, str | None]], verbose: bool) -> None:
     """Compile each ``(job, C code)`` into the job's cache entry in one background process
     (:mod:`rh5opt.codegen.background`: niced, one compiler at a time, each entry under its
     lock and installed atomically), which outlives this one if it has to; its output goes to
-    ``background.log`` in the cache directory. Jobs without code are skipped."""
+    ``background.log`` in the cache directory. Jobs without code are skipped. Inside
+    :func:`one_background_build`, the work waits for the end of its block."""
     import json
     import subprocess
+
+    if _DEFERRED:
+        _DEFERRED[-1].extend(work)
+        return
 
     specs = []
     for job, code in work:
