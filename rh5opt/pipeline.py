@@ -290,7 +290,15 @@ def solve_problem_ipopt(case: Case, problem: Problem, *, max_iter: int, hard: bo
                          STOP_QUANTITY["ipopt"]))
     stages[-1]["max_constraint_violation"] = float(r.max_constraint_violation)
     times = {k: times[k] + own[k] for k in TIME_NAMES}
-    part = ProblemResult(problem, view, {"forces": forces}, gap, times["build"], times, stages)
+    free = None
+    if r.time_steps:  # free durations: the solution on the chosen grid, summarized as DDP's
+        from rh5opt.free_timing import FreeTimingResult
+
+        problem = r.problem
+        free = FreeTimingResult(problem, view, dict(r.time_steps), float(r.cost),
+                                bool(r.converged), r.return_status, [], float(r.solve_time_s))
+    part = ProblemResult(problem, view, {"forces": forces}, gap, times["build"], times, stages,
+                         free_timing=free)
     part.ipopt = r  # the full Ipopt result (violations per constraint, statistics)
     return part
 
@@ -570,10 +578,6 @@ def _check_free_timing(case: Case, solver: str, hard: bool) -> None:
         raise CaseError(f"{name}: free phase durations (dt = {{ min, max }}) are optimized on "
                         "the penalized problem: hard constraints are not supported with them "
                         "yet; give --no-hard-constraints or [solver] hard = false")
-    if solver == "ipopt":
-        raise CaseError(f"{name}: free phase durations are solved by the DDP outer loop; the "
-                        "Ipopt cross-check is rh5opt.transcription.free_timing."
-                        "solve_free_timing_ipopt (not rh5opt solve --solver ipopt yet)")
 
 
 @dataclass

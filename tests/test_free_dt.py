@@ -237,3 +237,68 @@ def test_hard_constraints_refuse_free_time_steps(problem) -> None:
 
     with pytest.raises(ValueError, match="not supported with free time steps"):
         augmented_lagrangian_problem(problem)
+
+
+def test_sparse_ipopt_optimizes_the_time_steps_as_ddp(problem, free_optimum) -> None:
+    """The sparse Ipopt transcription (rh5opt.transcription.ipopt, compiled stage functions)
+    with one variable per time-step group, from the default guess: the DDP outer loop's
+    optimum (both steps on their lower bounds) to 1e-9 s and 1e-9 relative in the objective
+    (measured 5e-13 s, 5e-13); its result's problem is on the chosen grid."""
+    from rh5opt.transcription import solve_ipopt
+
+    ipopt = solve_ipopt(problem, tol=1e-10, verbose=False)
+    assert ipopt.converged, ipopt.return_status
+    assert set(ipopt.time_steps) == set(free_optimum.time_steps)
+    for name, value in free_optimum.time_steps.items():
+        assert abs(ipopt.time_steps[name] - value) <= 1e-9, (name, value, ipopt.time_steps)
+    assert abs(ipopt.cost - free_optimum.objective) <= 1e-9 * abs(free_optimum.objective)
+    assert ipopt.max_constraint_violation <= 1e-9
+    times = [k.time for k in ipopt.problem.all_knots]
+    expected = [k.time for k in free_optimum.problem.all_knots]
+    np.testing.assert_allclose(times, expected, rtol=0, atol=1e-8)
+
+
+def test_interior_time_step_ddp_and_ipopt_agree(case) -> None:
+    """A swing step strictly inside its bounds (a heavy landing cost against cheap torques:
+    shorter swings miss the landing target, longer ones pay the running costs): the DDP
+    outer loop and the sparse Ipopt transcription (exact Hessian) agree on the step to
+    1e-4 s and on the objective to 1e-6 relative (measured: 9.3411 ms, 3e-10 s apart, and
+    3e-13 relative), the step at least 1 ms from either bound. Before the sparse
+    transcription took the steps as variables, Ipopt kept the initial step."""
+    from rh5opt.transcription import solve_ipopt
+
+    interior = case.with_overrides({"phases[2].dt": {"min": 0.001, "max": 0.1, "init": 0.01},
+                                    "costs.ctrl": 1e-4, "costs.land": 1e7, "costs.state": 0.01})
+    p = interior.build()
+    ddp = solve_free_timing(p, SolverSettings(kind="box-fddp", th_stop=1e-12))
+    ipopt = solve_ipopt(p, tol=1e-10, hessian="exact", verbose=False)
+    assert ddp.converged, ddp.message
+    assert ipopt.converged, ipopt.return_status
+    swing = ipopt.time_steps["swing"]
+    assert 0.002 <= swing <= 0.099, swing
+    for name, value in ddp.time_steps.items():
+        assert abs(ipopt.time_steps[name] - value) <= 1e-4, (name, value, ipopt.time_steps)
+    assert abs(ipopt.cost - ddp.objective) <= 1e-6 * abs(ddp.objective)
+
+
+def test_solve_with_ipopt_writes_the_chosen_durations(tmp_path) -> None:
+    """``rh5opt solve --solver ipopt`` of a free-timing case (it was refused): converges,
+    summary.json's free_timing holds the chosen steps (on their lower bounds, 0.01 s, to
+    1e-9) and the solution's times are on that grid (1e-9 s)."""
+    import json
+
+    from rh5opt.cli import main
+
+    out = tmp_path / "run"
+    assert main(["solve", str(DATA / "tiny-free-timing.toml"), "--solver", "ipopt",
+                 "--out", str(out), "--quiet", "--no-outputs"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["converged"], summary["status"]
+    [timing] = summary["free_timing"]
+    steps = {name: g["dt"] for name, g in timing["groups"].items()}
+    assert all(abs(v - 0.01) <= 1e-9 for v in steps.values()), steps
+    assert all(g["active_bound"] in (None, "min") for g in timing["groups"].values())
+    expected = np.concatenate([[0.0], np.cumsum([steps["sway"]] * 10 + [steps["swing"]] * 3
+                                                + [0.0] + [0.03] * 2)])
+    solution = np.load(out / "solution.npz", allow_pickle=True)
+    np.testing.assert_allclose(solution["times"], expected, rtol=0, atol=1e-9)

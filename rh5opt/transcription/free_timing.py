@@ -19,6 +19,12 @@ it is written independently of it and of the sparse transcription of :mod:`.ipop
 Each structure contributes one SX stage function (value of the constraints and cost of one
 knot); the NLP is an MX graph calling them, with the exact Lagrangian Hessian by CasADi's
 AD. Cost on the tiny test robot (nv 12, 15 knots): building and solving take ~1 s.
+
+It is slow on the robot (~3 s per Ipopt iteration on J1/J2: one MX graph of every knot, its
+Hessian by AD through it); :func:`rh5opt.transcription.solve_ipopt` (``rh5opt solve
+--solver ipopt``) takes the free time steps as variables of the sparse, compiled
+transcription instead and is the cross-check to use there. This one stays as the
+independent reference of the tiny tests.
 """
 
 from __future__ import annotations

@@ -10,6 +10,12 @@ The stage functions are compiled to C and cached on disk by :mod:`rh5opt.codegen
 (one library per stage function, keyed by its generated code, so every problem with the
 same knot structure reuses it); ``compile=False`` evaluates them with CasADi's
 interpreter instead, which pays off only for tiny problems on a cold cache.
+
+A problem with free phase durations (``problem.info["time_steps"]``, issue 26) gets one
+variable per group of tied time steps, within its bounds, and the case's time weight in the
+objective (:mod:`.layout`); the result's ``time_steps`` are the chosen steps and its
+``problem`` the problem at them (its knots' times on the optimized grid). This is the
+cross-check of the DDP outer loop :mod:`rh5opt.free_timing`.
 """
 
 from __future__ import annotations
@@ -67,7 +73,8 @@ class IpoptResult:
             post-impact velocity (impulse).
         cost: the problem's cost at the solution, ``Σ`` knot costs with every term (in
             hard mode the barrier terms too, which vanish where the constraints hold), as
-            FDDP defines it; ``objective``: Ipopt's objective (hard mode: without the
+            FDDP defines it (free durations: plus the time weight's term, the outer loop's
+            objective); ``objective``: Ipopt's objective (hard mode: without the
             barrier terms).
         status: ``"converged"`` (Ipopt's ``Solve_Succeeded``), ``"acceptable"``
             (``Solved_To_Acceptable_Level``), ``"max_iter"``, ``"max_time"``,
@@ -102,6 +109,10 @@ class IpoptResult:
     hard_constraints: bool
     hessian: str
     ipopt_stats: dict = field(repr=False, default_factory=dict)
+    #: free phase durations: the chosen time step of each group (s; empty when fixed) and
+    #: the problem at those steps (the given one when fixed)
+    time_steps: dict[str, float] = field(default_factory=dict)
+    problem: Problem | None = field(repr=False, default=None)
 
 
 def _as_trajectory(warm_start, problem: Problem):
@@ -176,14 +187,17 @@ def _ipopt_options(tol: float, max_iter: int, verbose: bool, hard: bool,
     return opts
 
 
-def _violations(tr: Transcription, xs, us, ds, hard: bool) -> tuple[dict, list, float]:
+def _violations(tr: Transcription, xs, us, ds, hard: bool,
+                problem: Problem | None = None) -> tuple[dict, list, float]:
     """Per-category violations (see :class:`IpoptResult`), the knot costs and the largest
-    violation that counts (``max_constraint_violation``)."""
+    violation that counts (``max_constraint_violation``); ``problem``: the one whose knot
+    parameters to use (a free-timing problem at its chosen steps), default the
+    transcription's."""
     model, nq = tr.model, tr.model.nq
     viol = {"dynamics": 0.0, "defects": 0.0, "controls": 0.0}
     costs = []
     u_lb, u_ub = tr.problem.control_limits()
-    for k, knot in enumerate(tr.knots):
+    for k, knot in enumerate(tr.knots if problem is None else problem.all_knots):
         s = tr.stages[k]
         u = us[k] if s.dynamic else np.zeros(0)
         d = ds[k] if s.dynamic else np.zeros(0)
@@ -276,8 +290,20 @@ def solve_ipopt(problem: Problem, *, hard_constraints: bool = False,
     stats = dict(solver.stats())
     w = np.asarray(sol["x"].full()).ravel()
     xs, us, ds = tr.unpack(w)
-    violations, knot_costs, worst = _violations(tr, xs, us, ds, hard_constraints)
+    steps = tr.unpack_time_steps(w)
+    final = problem
+    if steps:
+        from rh5opt.free_timing import with_time_steps
+
+        # Ipopt keeps the bounds (bound_relax_factor 0); clip the last rounding anyway
+        steps = {n: min(max(v, tr.time_steps[n]["min"]), tr.time_steps[n]["max"])
+                 for n, v in steps.items()}
+        final = with_time_steps(problem, steps)
+    violations, knot_costs, worst = _violations(tr, xs, us, ds, hard_constraints, final)
     cost = sum(knot_costs)
+    if steps:  # the objective: knot costs and the time weight on the free durations
+        cost += float(problem.info.get("time_weight", 0.0)) * sum(
+            len(tr.time_steps[n]["knots"]) * v for n, v in steps.items())
     forces, accelerations = [], []
     for k in range(problem.T):
         nv = tr.stages[k].nv
@@ -291,5 +317,6 @@ def solve_ipopt(problem: Problem, *, hard_constraints: bool = False,
         return_status=raw, iterations=int(stats.get("iter_count", 0)),
         solve_time_s=solve_time, build_time_s=build_time,
         max_constraint_violation=worst, violations=violations,
-        hard_constraints=bool(hard_constraints), hessian=hessian, ipopt_stats=stats)
+        hard_constraints=bool(hard_constraints), hessian=hessian, ipopt_stats=stats,
+        time_steps=steps, problem=final)
 

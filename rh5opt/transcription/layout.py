@@ -11,6 +11,15 @@ knots. Each stage function returns the nonzeros of its Jacobian / Hessian block;
 gather puts all of them (and the constant ``−I`` of the defects in ``δx_{k+1}``) into the
 column-major order of the global sparse matrix. The Hessian is block diagonal, one block per
 knot (see :mod:`.stages`).
+
+Free phase durations (issue 26, :mod:`rh5opt.knots.free_dt`): each group of tied free
+time steps is one variable ``τ_g``, after all the knots' own variables, ``w = (z_0, …, z_T,
+τ_1, …, τ_G)``; a free-dt knot's stage functions take ``(z_k, τ_g)``. Its Jacobian entries
+in ``τ_g`` have rows of their own (each knot's constraints), its Hessian and gradient
+entries in ``τ_g`` are summed over the group's knots (a constant 0/1 assembly matrix), and
+the Hessian adds a dense ``τ`` row to each knot's block: the KKT matrix stays banded but
+for ``G`` bordering rows and columns. ``problem.info["time_weight"]`` adds
+``w_time · n_g τ_g`` (``n_g`` the group's running knots) to the objective.
 """
 
 from __future__ import annotations
@@ -35,6 +44,17 @@ class Group:
     functions: dict           # "val", "grad", "jac", "hess": compiled or symbolic
 
 
+def _summed(n: int, positions: np.ndarray, values):
+    """The length-``n`` vector with ``values[j]`` added at ``positions[j]`` (every position
+    present): a permutation where they are distinct, else a 0/1 assembly matrix."""
+    positions = np.asarray(positions, dtype=np.int64)
+    if positions.size == n and np.unique(positions).size == n:
+        return values[np.argsort(positions).tolist()]
+    A = ca.DM(ca.Sparsity.triplet(n, positions.size, positions.tolist(),
+                                  list(range(positions.size))), 1.0)
+    return ca.mtimes(A, values)
+
+
 def _sparse(n_rows: int, n_cols: int, rows: np.ndarray, cols: np.ndarray):
     """Column-major order of the given triplets and the sparsity they form."""
     order = np.lexsort((rows, cols))
@@ -55,11 +75,25 @@ class Transcription:
         self.T = problem.T
         self.xbar = [np.asarray(x, dtype=float).copy() for x in xbar]
         self.stages = [stages[id(k.structure)] for k in self.knots]
-        nz = np.array([s.nz for s in self.stages])
+        nz = np.array([s.n_own for s in self.stages])
         ng = np.array([s.ng for s in self.stages])
         self.z_offset = np.concatenate([[0], np.cumsum(nz)])
         self.g_offset = np.concatenate([[0], np.cumsum(ng)])
-        self.n_w, self.n_g = int(self.z_offset[-1]), int(self.g_offset[-1])
+        self.n_g = int(self.g_offset[-1])
+        #: the free time-step groups (problem.info["time_steps"]) and their variables' index
+        self.time_steps = {name: dict(g) for name, g in
+                           (problem.info.get("time_steps") or {}).items()}
+        self.dt_index = {name: int(self.z_offset[-1]) + i for i, name in enumerate(self.time_steps)}
+        self.n_w = int(self.z_offset[-1]) + len(self.time_steps)
+        group_of = {k: name for name, g in self.time_steps.items() for k in g["knots"]}
+        self._dt_of = {}
+        for k, s in enumerate(self.stages):
+            if s.time_step != (k in group_of):
+                raise ValueError(f"knot {k}: its structure's time step is "
+                                 f"{'free' if s.time_step else 'fixed'} but "
+                                 f"problem.info['time_steps'] {'omits' if s.time_step else 'lists'} it")
+            if s.time_step:
+                self._dt_of[k] = group_of[k]
 
         by_structure: dict[int, list[int]] = {}
         for i, k in enumerate(self.knots):
@@ -82,10 +116,17 @@ class Transcription:
     def g_slice(self, k: int) -> slice:
         return slice(int(self.g_offset[k]), int(self.g_offset[k + 1]))
 
+    def z_index(self, k: int) -> np.ndarray:
+        """Indices into ``w`` of knot ``k``'s stage ``z``: its own variables, then its
+        group's time step on a free-dt knot."""
+        own = np.arange(self.z_offset[k], self.z_offset[k + 1], dtype=np.int64)
+        if k in self._dt_of:
+            return np.concatenate([own, [self.dt_index[self._dt_of[k]]]])
+        return own
+
     def _z_index(self, group: Group) -> list[int]:
         """Indices into ``w`` of the group's ``z`` matrix, column-major (knot by knot)."""
-        return np.concatenate([np.arange(*self.z_slice(k).indices(self.n_w)[:2])
-                               for k in group.knots]).tolist()
+        return np.concatenate([self.z_index(int(k)) for k in group.knots]).tolist()
 
     def _g_index(self, group: Group) -> list[int]:
         return np.concatenate([np.arange(self.g_offset[k], self.g_offset[k + 1])
@@ -116,18 +157,24 @@ class Transcription:
             s, start = self.stages[k], self.z_offset[k] + self.stages[k].ndx
             w_lb[start:start + s.nu] = u_lb[k]
             w_ub[start:start + s.nu] = u_ub[k]
+        for name, g in self.time_steps.items():
+            w_lb[self.dt_index[name]], w_ub[self.dt_index[name]] = g["min"], g["max"]
         g_lb = np.concatenate([s.g_lb for s in self.stages])
         g_ub = np.concatenate([s.g_ub for s in self.stages])
         return w_lb, w_ub, g_lb, g_ub
 
-    def pack(self, dxs, us, ds) -> np.ndarray:
+    def pack(self, dxs, us, ds, time_steps=None) -> np.ndarray:
+        """``w`` from the knots' variables and the groups' time steps (default: their
+        values in ``problem.info["time_steps"]``)."""
         w = np.zeros(self.n_w)
+        for name, g in self.time_steps.items():
+            w[self.dt_index[name]] = float((time_steps or {}).get(name, g["value"]))
         for k, s in enumerate(self.stages):
             o = self.z_offset[k]
             w[o:o + s.ndx] = dxs[k]
             if s.dynamic:
                 w[o + s.ndx:o + s.ndx + s.nu] = us[k]
-                w[o + s.ndx + s.nu:o + s.nz] = ds[k]
+                w[o + s.ndx + s.nu:o + s.n_own] = ds[k]
         return w
 
     def unpack(self, w: np.ndarray):
@@ -142,6 +189,10 @@ class Transcription:
                 ds.append(z[s.ndx + s.nu:].copy())
         return xs, us, ds
 
+    def unpack_time_steps(self, w: np.ndarray) -> dict[str, float]:
+        """The groups' time steps in ``w`` (s, by group; empty for a fixed-timing problem)."""
+        return {name: float(w[i]) for name, i in self.dt_index.items()}
+
     def dynamics_guess(self, us) -> list[np.ndarray]:
         """``d_k`` solving each knot's dynamics at ``x̄_k`` and ``us[k]``.
 
@@ -153,11 +204,12 @@ class Transcription:
         for k in range(self.T):
             grp, col = self._where[k]
             s = grp.stage
-            z = np.concatenate([np.zeros(s.ndx), us[k], np.zeros(s.nd)])
+            tau = [self.time_steps[self._dt_of[k]]["value"]] if s.time_step else []
+            z = np.concatenate([np.zeros(s.ndx), us[k], np.zeros(s.nd), tau])
             g, jnz = (np.asarray(ca.DM(o).full()).ravel()
                       for o in grp.functions["jac"](z, grp.params[:, col]))
             K = np.zeros((s.nd, s.nd))
-            m = (s.jac_rows < s.nd) & (s.jac_cols >= s.ndx + s.nu)
+            m = (s.jac_rows < s.nd) & (s.jac_cols >= s.ndx + s.nu) & (s.jac_cols < s.n_own)
             K[s.jac_rows[m], s.jac_cols[m] - s.ndx - s.nu] = jnz[m]
             ds.append(np.linalg.solve(K, -g[:s.nd]))
         return ds
@@ -180,8 +232,7 @@ class Transcription:
             f_parts.append(ca.sum2(f_k))
             _, GF = fn["grad"].map(n)(Z, P)
             gf_parts.append(ca.vec(GF))
-            gf_pos.append(np.concatenate([np.arange(*self.z_slice(k).indices(self.n_w)[:2])
-                                          for k in grp.knots]))
+            gf_pos.append(np.concatenate([self.z_index(int(k)) for k in grp.knots]))
             if s.ng:
                 g_parts.append(ca.vec(G))
                 g_pos.append(np.array(self._g_index(grp)))
@@ -189,7 +240,7 @@ class Transcription:
                 jnz_parts.append(ca.vec(JNZ))
                 for k in grp.knots:
                     j_rows.append(self.g_offset[k] + s.jac_rows)
-                    j_cols.append(self.z_offset[k] + s.jac_cols)
+                    j_cols.append(self.z_index(int(k))[s.jac_cols])
                 LAM = ca.reshape(lam[self._g_index(grp)], s.ng, n)
             else:
                 LAM = ca.MX(0, n)
@@ -197,17 +248,26 @@ class Transcription:
                 HNZ = fn["hess"].map(n)(Z, P, sigma, LAM)
                 hnz_parts.append(ca.vec(HNZ))
                 for k in grp.knots:
-                    h_rows.append(self.z_offset[k] + s.hess_rows)
-                    h_cols.append(self.z_offset[k] + s.hess_cols)
+                    # τ is last in z and in w, so an upper-triangular block stays so
+                    index = self.z_index(int(k))
+                    h_rows.append(index[s.hess_rows])
+                    h_cols.append(index[s.hess_cols])
         f = sum(f_parts[1:], f_parts[0])
+        weight = float(self.problem.info.get("time_weight", 0.0)) if self.time_steps else 0.0
+        time_gradient = np.zeros(self.n_w)
+        for name, g in self.time_steps.items():
+            time_gradient[self.dt_index[name]] = weight * len(g["knots"])
+        if weight:
+            f = f + ca.dot(ca.DM(time_gradient), w)
 
         link_rows, link_cols = self._defect_links()
         D = ca.DM(ca.Sparsity.triplet(self.n_g, self.n_w, link_rows.tolist(), link_cols.tolist()),
                   1.0)
         g_order = np.argsort(np.concatenate(g_pos))
         g = ca.vertcat(*g_parts)[g_order.tolist()] - ca.mtimes(D, w)
-        gf_order = np.argsort(np.concatenate(gf_pos))
-        grad_f = ca.vertcat(*gf_parts)[gf_order.tolist()]
+        grad_f = _summed(self.n_w, np.concatenate(gf_pos), ca.vertcat(*gf_parts))
+        if weight:
+            grad_f = grad_f + ca.DM(time_gradient)
 
         rows = np.concatenate(j_rows + [link_rows]).astype(np.int64)
         cols = np.concatenate(j_cols + [link_cols]).astype(np.int64)
@@ -218,8 +278,14 @@ class Transcription:
         if h_rows:
             rows = np.concatenate(h_rows).astype(np.int64)
             cols = np.concatenate(h_cols).astype(np.int64)
+            values = ca.vertcat(*hnz_parts)
+            if self.time_steps:  # the τ entries of a group's knots add up
+                pairs = rows * self.n_w + cols
+                unique, where = np.unique(pairs, return_inverse=True)
+                values = _summed(unique.size, where, values)
+                rows, cols = unique // self.n_w, unique % self.n_w
             order, sp = _sparse(self.n_w, self.n_w, rows, cols)
-            hess = ca.MX(sp, ca.vertcat(*hnz_parts)[order.tolist()])
+            hess = ca.MX(sp, values[order.tolist()])
         else:  # no cost curvature at all (Gauss-Newton of a problem without costs)
             hess = ca.MX(self.n_w, self.n_w)
 

@@ -42,6 +42,7 @@ import casadi as ca
 import numpy as np
 
 from rh5opt.knots import KnotModel, QuadraticBarrier
+from rh5opt.knots.free_dt import TIME_STEP
 from rh5opt.transcription.chart import local, retract
 
 HESSIANS = ("gauss-newton", "exact")
@@ -95,6 +96,10 @@ class Stage:
     report: ca.Function = field(repr=False)
     #: name -> (start, size) of each non-empty cost residual in ``report``'s ``residuals``
     residual_slices: dict[str, tuple[int, int]] = field(default_factory=dict)
+    #: a free-dt knot (:mod:`rh5opt.knots.free_dt`): its time step ``τ`` is a variable, the
+    #: last entry of ``z`` (shared by its group's knots, see :mod:`.layout`); the
+    #: ``time_step`` entry of ``p`` is then unused by ``val``/``grad``/``jac``/``hess``
+    time_step: bool = False
 
     @property
     def kind(self) -> str:
@@ -109,8 +114,14 @@ class Stage:
         return 2 * self.nv
 
     @property
-    def nz(self) -> int:
+    def n_own(self) -> int:
+        """The knot's own variables ``(δx, u, d)``, contiguous in the NLP's ``w``."""
         return self.ndx + self.nu + self.nd
+
+    @property
+    def nz(self) -> int:
+        """The stage functions' ``z``: the own variables, then ``τ`` on a free-dt knot."""
+        return self.n_own + int(self.time_step)
 
     @property
     def ng(self) -> int:
@@ -174,9 +185,14 @@ def build_stage(structure: KnotModel, *, hard: bool, hessian: str) -> Stage:
     d = ca.SX.sym("d", nd)
     xbar = ca.SX.sym("xbar", nx)
     xbar_next = ca.SX.sym("xbar_next", nx if dynamic else 0)
-    p = ca.SX.sym("p", n_params)
-    z = ca.vertcat(dx, u, d)
-    P = ca.vertcat(xbar, xbar_next, p)
+    p_in = ca.SX.sym("p", n_params)
+    slot = structure.functions().params.slots.get(TIME_STEP) if dynamic else None
+    free = slot is not None
+    tau = ca.SX.sym("tau", int(free))
+    z = ca.vertcat(dx, u, d, tau)
+    P = ca.vertcat(xbar, xbar_next, p_in)
+    # a free-dt knot: the time step is the variable τ where the functions read the parameter
+    p = (ca.vertcat(p_in[:slot[0]], tau, p_in[slot[0] + 1:]) if free else p_in)
     x = retract(model, xbar, dx)
 
     residuals = [r(x, u, p, d) for r in F.residuals]
@@ -185,7 +201,9 @@ def build_stage(structure: KnotModel, *, hard: bool, hessian: str) -> Stage:
     objective_terms = [i for i in range(len(F.costs)) if i not in constrained
                        and residuals[i].shape[0]]
     terms = [F.costs[i].weight * F.costs[i].activation.value(residuals[i]) for i in objective_terms]
-    f = F.scale * ca.sum1(ca.vertcat(*terms)) if terms else ca.SX(0)
+    # the running cost's factor: dt (a free-dt knot's time step τ, else the structure's)
+    scale = tau if free else F.scale
+    f = scale * ca.sum1(ca.vertcat(*terms)) if terms else ca.SX(0)
 
     g_parts, lb_parts, ub_parts = [], [], []
     if dynamic:
@@ -213,8 +231,17 @@ def build_stage(structure: KnotModel, *, hard: bool, hessian: str) -> Stage:
             cost, r = F.costs[i], residuals[i]
             Ji = ca.jacobian(r, z)
             h = cost.activation.hessian_diagonal(r)
-            H = H + (F.scale * cost.weight) * ca.mtimes(Ji.T, ca.mtimes(ca.diag(h), Ji))
-        H = ca.triu(sigma * H)
+            H = H + (scale * cost.weight) * ca.mtimes(Ji.T, ca.mtimes(ca.diag(h), Ji))
+        H = sigma * H
+        if free:
+            # the time step's row and column exact (the residuals do not depend on τ, so
+            # Gauss-Newton alone gives τ no curvature; the integrator's and the cost
+            # factor's dependence on τ are all of it)
+            L = sigma * f + ca.dot(lam, g)
+            row = ca.jacobian(ca.gradient(L, tau), z)
+            n = z.shape[0]
+            H = ca.vertcat(ca.horzcat(H[:n - 1, :n - 1], row[:, :n - 1].T), row)
+        H = ca.triu(H)
     jac_rows, jac_cols = _triplets(J.sparsity())
     hess_rows, hess_cols = _triplets(H.sparsity())
 
@@ -229,10 +256,10 @@ def build_stage(structure: KnotModel, *, hard: bool, hessian: str) -> Stage:
 
     # Values in the problem's own variables, for the result and the violation report.
     xs_ = ca.SX.sym("x", nx)
-    rs = [r(xs_, u, p, d) for r in F.residuals]
-    report_out = [F.cost(xs_, u, p, d),
-                  F.dynamics(xs_, u, p, d) if dynamic else ca.SX(0, 1),
-                  F.next_state(xs_, u, p, d) if dynamic else ca.SX(0, 1),
+    rs = [r(xs_, u, p_in, d) for r in F.residuals]
+    report_out = [F.cost(xs_, u, p_in, d),
+                  F.dynamics(xs_, u, p_in, d) if dynamic else ca.SX(0, 1),
+                  F.next_state(xs_, u, p_in, d) if dynamic else ca.SX(0, 1),
                   ca.vertcat(*[r for r in rs if r.shape[0]]) if any(r.shape[0] for r in rs)
                   else ca.SX(0, 1)]
     slices, start = {}, 0
@@ -240,10 +267,10 @@ def build_stage(structure: KnotModel, *, hard: bool, hessian: str) -> Stage:
         if r.shape[0]:
             slices[cost.name] = (start, r.shape[0])
             start += r.shape[0]
-    report = ca.Function(f"ipopt_{tag}_report", [xs_, u, p, d], [ca.densify(o) for o in report_out],
+    report = ca.Function(f"ipopt_{tag}_report", [xs_, u, p_in, d], [ca.densify(o) for o in report_out],
                          ["x", "u", "p", "d"], ["cost", "dynamics", "xnext", "residuals"])
     return Stage(structure, hard, hessian, nv, nx, nu, nd, n_params, inequalities, val, grad,
                  jac, hess, jac_rows, jac_cols, hess_rows, hess_cols,
                  np.concatenate(lb_parts) if lb_parts else np.zeros(0),
-                 np.concatenate(ub_parts) if ub_parts else np.zeros(0), report, slices)
+                 np.concatenate(ub_parts) if ub_parts else np.zeros(0), report, slices, free)
 
