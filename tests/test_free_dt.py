@@ -302,3 +302,14 @@ def test_solve_with_ipopt_writes_the_chosen_durations(tmp_path) -> None:
                                                 + [0.0] + [0.03] * 2)])
     solution = np.load(out / "solution.npz", allow_pickle=True)
     np.testing.assert_allclose(solution["times"], expected, rtol=0, atol=1e-9)
+
+
+def test_bench_refuses_free_time_steps(tmp_path, capsys) -> None:
+    """``rh5opt bench`` of a free-timing case: Crocoddyl's problem has fixed steps, so it is
+    refused before anything is built (exit 2, the phases named); before, the bench ran
+    (exit status not 2)."""
+    from rh5opt.cli import main
+
+    assert main(["bench", str(DATA / "tiny-free-timing.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "rh5opt: error:" in err and "free phase durations (phases[0], phases[1], phases[2])" in err

@@ -222,6 +222,11 @@ def load_bench_case(case_name: str, variant: str | None = None):
         case = case.set("robot.variant", variant)
     if case.count != 1:
         raise ValueError(f"case {case.name!r} chains {case.count} problems; bench single problems")
+    free = case.free_time_steps()
+    if free:  # Crocoddyl's problem has its time steps fixed: there is nothing to compare
+        phases = ", ".join(f"phases[{i}]" for i in sorted(free))
+        raise ValueError(f"case {case.name!r} has free phase durations ({phases}); the peer "
+                         "solves fixed time steps: bench a case with every dt fixed")
     return case
 
 
