@@ -15,7 +15,12 @@ A problem with free phase durations (``problem.info["time_steps"]``, issue 26) g
 variable per group of tied time steps, within its bounds, and the case's time weight in the
 objective (:mod:`.layout`); the result's ``time_steps`` are the chosen steps and its
 ``problem`` the problem at them (its knots' times on the optimized grid). This is the
-cross-check of the DDP outer loop :mod:`rh5opt.free_timing`.
+cross-check of the DDP outer loop :mod:`rh5opt.free_timing`. Measured on
+``tests/data/tiny-free-timing.toml`` (shared 2-core machine, load ~10), ``tol`` 1e-10 from
+the default guess: Gauss-Newton 63 iterations, exact Hessian 29, both at the DDP optimum to
+5e-13; the interior-step variant of ``tests/test_free_dt.py`` 82 iterations (exact), 2.5 s
+of Ipopt and ~10 s of building on a warm cache; the first build compiles the free-dt
+stages (75-110 s cold).
 """
 
 from __future__ import annotations
