@@ -20,7 +20,10 @@ cross-check of the DDP outer loop :mod:`rh5opt.free_timing`. Measured on
 the default guess: Gauss-Newton 63 iterations, exact Hessian 29, both at the DDP optimum to
 5e-13; the interior-step variant of ``tests/test_free_dt.py`` 82 iterations (exact), 2.5 s
 of Ipopt and ~10 s of building on a warm cache; the first build compiles the free-dt
-stages (75-110 s cold).
+stages (75-110 s cold). J2 with take-off, flight and landing steps free in [5, 20] ms
+(Gauss-Newton, from the fixed-timing FDDP optimum, load ~10): 235 iterations, 116-146 s,
+then ``Error_In_Step_Computation``, at the DDP outer loop's optimum (steps 6e-11 s apart,
+cost 8.5e-9 relative) but not certified; building takes ~90 s on a warm cache.
 """
 
 from __future__ import annotations
