@@ -10,6 +10,20 @@ The stage functions are compiled to C and cached on disk by :mod:`rh5opt.codegen
 (one library per stage function, keyed by its generated code, so every problem with the
 same knot structure reuses it); ``compile=False`` evaluates them with CasADi's
 interpreter instead, which pays off only for tiny problems on a cold cache.
+
+A problem with free phase durations (``problem.info["time_steps"]``, issue 26) gets one
+variable per group of tied time steps, within its bounds, and the case's time weight in the
+objective (:mod:`.layout`); the result's ``time_steps`` are the chosen steps and its
+``problem`` the problem at them (its knots' times on the optimized grid). This is the
+cross-check of the DDP outer loop :mod:`rh5opt.free_timing`. Measured on
+``tests/data/tiny-free-timing.toml`` (shared 2-core machine, load ~10), ``tol`` 1e-10 from
+the default guess: Gauss-Newton 63 iterations, exact Hessian 29, both at the DDP optimum to
+5e-13; the interior-step variant of ``tests/test_free_dt.py`` 82 iterations (exact), 2.5 s
+of Ipopt and ~10 s of building on a warm cache; the first build compiles the free-dt
+stages (75-110 s cold). J2 with take-off, flight and landing steps free in [5, 20] ms
+(Gauss-Newton, from the fixed-timing FDDP optimum, load ~10): 235 iterations, 116-146 s,
+then ``Error_In_Step_Computation``, at the DDP outer loop's optimum (steps 6e-11 s apart,
+cost 8.5e-9 relative) but not certified; building takes ~90 s on a warm cache.
 """
 
 from __future__ import annotations
@@ -67,7 +81,8 @@ class IpoptResult:
             post-impact velocity (impulse).
         cost: the problem's cost at the solution, ``Σ`` knot costs with every term (in
             hard mode the barrier terms too, which vanish where the constraints hold), as
-            FDDP defines it; ``objective``: Ipopt's objective (hard mode: without the
+            FDDP defines it (free durations: plus the time weight's term, the outer loop's
+            objective); ``objective``: Ipopt's objective (hard mode: without the
             barrier terms).
         status: ``"converged"`` (Ipopt's ``Solve_Succeeded``), ``"acceptable"``
             (``Solved_To_Acceptable_Level``), ``"max_iter"``, ``"max_time"``,
@@ -102,6 +117,10 @@ class IpoptResult:
     hard_constraints: bool
     hessian: str
     ipopt_stats: dict = field(repr=False, default_factory=dict)
+    #: free phase durations: the chosen time step of each group (s; empty when fixed) and
+    #: the problem at those steps (the given one when fixed)
+    time_steps: dict[str, float] = field(default_factory=dict)
+    problem: Problem | None = field(repr=False, default=None)
 
 
 def _as_trajectory(warm_start, problem: Problem):
@@ -176,14 +195,17 @@ def _ipopt_options(tol: float, max_iter: int, verbose: bool, hard: bool,
     return opts
 
 
-def _violations(tr: Transcription, xs, us, ds, hard: bool) -> tuple[dict, list, float]:
+def _violations(tr: Transcription, xs, us, ds, hard: bool,
+                problem: Problem | None = None) -> tuple[dict, list, float]:
     """Per-category violations (see :class:`IpoptResult`), the knot costs and the largest
-    violation that counts (``max_constraint_violation``)."""
+    violation that counts (``max_constraint_violation``); ``problem``: the one whose knot
+    parameters to use (a free-timing problem at its chosen steps), default the
+    transcription's."""
     model, nq = tr.model, tr.model.nq
     viol = {"dynamics": 0.0, "defects": 0.0, "controls": 0.0}
     costs = []
     u_lb, u_ub = tr.problem.control_limits()
-    for k, knot in enumerate(tr.knots):
+    for k, knot in enumerate(tr.knots if problem is None else problem.all_knots):
         s = tr.stages[k]
         u = us[k] if s.dynamic else np.zeros(0)
         d = ds[k] if s.dynamic else np.zeros(0)
@@ -276,8 +298,20 @@ def solve_ipopt(problem: Problem, *, hard_constraints: bool = False,
     stats = dict(solver.stats())
     w = np.asarray(sol["x"].full()).ravel()
     xs, us, ds = tr.unpack(w)
-    violations, knot_costs, worst = _violations(tr, xs, us, ds, hard_constraints)
+    steps = tr.unpack_time_steps(w)
+    final = problem
+    if steps:
+        from rh5opt.free_timing import with_time_steps
+
+        # Ipopt keeps the bounds (bound_relax_factor 0); clip the last rounding anyway
+        steps = {n: min(max(v, tr.time_steps[n]["min"]), tr.time_steps[n]["max"])
+                 for n, v in steps.items()}
+        final = with_time_steps(problem, steps)
+    violations, knot_costs, worst = _violations(tr, xs, us, ds, hard_constraints, final)
     cost = sum(knot_costs)
+    if steps:  # the objective: knot costs and the time weight on the free durations
+        cost += float(problem.info.get("time_weight", 0.0)) * sum(
+            len(tr.time_steps[n]["knots"]) * v for n, v in steps.items())
     forces, accelerations = [], []
     for k in range(problem.T):
         nv = tr.stages[k].nv
@@ -291,5 +325,6 @@ def solve_ipopt(problem: Problem, *, hard_constraints: bool = False,
         return_status=raw, iterations=int(stats.get("iter_count", 0)),
         solve_time_s=solve_time, build_time_s=build_time,
         max_constraint_violation=worst, violations=violations,
-        hard_constraints=bool(hard_constraints), hessian=hessian, ipopt_stats=stats)
+        hard_constraints=bool(hard_constraints), hessian=hessian, ipopt_stats=stats,
+        time_steps=steps, problem=final)
 
