@@ -63,9 +63,11 @@ def draw_split(names: Sequence[str], draw: Callable[[Sequence[str]], None], *,
     sys.stdout.flush()
     sys.stderr.flush()
     read_end, write_end = os.pipe()
-    # The child takes the default actions of SIGINT and SIGTERM (the caller's handlers, such
-    # as rh5opt.util.interrupts', would make the caller's SIGTERM to it a traceback): blocked
-    # across the fork, so that none reaches the child before its handlers are reset.
+    # The child ends quietly on SIGINT and SIGTERM, through its own handler (the caller's,
+    # such as rh5opt.util.interrupts', would make the caller's SIGTERM to it a traceback): it
+    # raises SystemExit, so that a figure being written is unwound by atomic_output and no
+    # temporary file is left (the default action would kill it mid-write). The signals are
+    # blocked across the fork, so that none reaches the child before its handler is set.
     mask = signal.pthread_sigmask(signal.SIG_BLOCK, _RESET_SIGNALS)
     pid = -1
     try:
@@ -78,12 +80,17 @@ def draw_split(names: Sequence[str], draw: Callable[[Sequence[str]], None], *,
         try:
             os.close(read_end)
             for signum in _RESET_SIGNALS:
-                signal.signal(signum, signal.SIG_DFL)
+                signal.signal(signum, _end_child)
             signal.pthread_sigmask(signal.SIG_SETMASK, mask)
             draw(child_share)
             code = 0
         except BaseException as error:
-            traceback.print_exc()
+            # An OSError (a full disk, a file size limit) is the caller's to report: it draws
+            # the share again itself and meets the same error, which rh5opt's CLI states in
+            # one line; a traceback here would stand beside that line. So is the caller's
+            # SIGTERM/SIGINT (_end_child). Anything else is shown.
+            if not isinstance(error, (OSError, SystemExit, KeyboardInterrupt)):
+                traceback.print_exc()
             try:
                 last = traceback.format_exception_only(type(error), error)[-1].strip()
                 os.write(write_end, last.encode("utf-8", "replace")[:4000])
@@ -116,6 +123,12 @@ def draw_split(names: Sequence[str], draw: Callable[[Sequence[str]], None], *,
         warn_once(f"plots-fork:{reason}", f"rh5opt.plots: {reason}; the caller drew those figures "
                   "itself, taking about twice as long", PlotFallbackWarning, stacklevel=3)
         draw(child_share)
+
+
+def _end_child(signum: int, frame) -> None:
+    """The drawing child's SIGINT/SIGTERM handler: unwind (removing a half-written figure's
+    temporary file) and end."""
+    raise SystemExit(128 + signum)
 
 
 def _read_all(fd: int) -> str:
