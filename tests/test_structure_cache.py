@@ -19,6 +19,7 @@ from rh5opt.case.schema import load_case
 from rh5opt.codegen import CACHE_DIR_ENV, cache_dir
 from rh5opt.compiled import CompiledProblem
 from rh5opt.knots import KnotModel
+from rh5opt.knots.costs import Cost
 from rh5opt.knots import compiled as structure_cache
 from rh5opt.knots import free_dt as free_dt_module
 
@@ -114,11 +115,104 @@ def test_keys_follow_the_description():
     base = _keys(case)
     assert len(set(base.values())) == len(base) == 4   # double, single, impulse, terminal
     assert _keys(load_case(TINY)) == base
-    ctrl = _keys(case.set("costs.ctrl", 0.2))
-    assert ctrl["impulse1"] == base["impulse1"]     # no control cost on the impulse knot
-    assert all(ctrl[k] != base[k] for k in base if k != "impulse1")
-    heavier = _keys(case.set("costs.land", 2e3))    # the landing term of the impulse knot
-    assert heavier["impulse1"] != base["impulse1"]
+    # weights and targets are knot parameters: the same code serves them
+    for key, value in (("costs.ctrl", 0.2), ("costs.land", 2e3), ("costs.state", 3.0),
+                       ("costs.torso_weight", 7.0), ("phases[1].height", 0.03),
+                       ("phases[1].length", 0.08)):
+        assert _keys(case.set(key, value)) == base, key
+    # a zero weight is a constant: its term leaves the code
+    no_ctrl = _keys(case.set("costs.ctrl", 0.0))
+    assert no_ctrl["impulse1"] == base["impulse1"]     # no control cost on the impulse knot
+    assert all(no_ctrl[k] != base[k] for k in base if k != "impulse1")
+    # the friction cone's facets are constants of the contact knots' code
+    mu = _keys(case.set("contacts.mu", 0.5))
+    assert all(mu[k] != base[k] for k in ("running2", "running1"))
+
+
+def _with_parameter_fields_changed(structure: KnotModel) -> KnotModel:
+    """The structure with every field that its terms call a knot parameter changed (numbers
+    scaled, placements moved), and nothing else."""
+    import dataclasses
+
+    import pinocchio as pin
+
+    def changed(value):
+        if isinstance(value, pin.SE3):
+            return pin.SE3(value.rotation, value.translation + 0.125)
+        if value is None:
+            return None
+        return np.asarray(value, dtype=float) * 1.375 + 0.0625
+
+    def edit(obj):
+        fields = {f: changed(getattr(obj, f)) for f in obj.parameter_fields()}
+        for name in ("inner", "residual", "activation"):
+            if hasattr(obj, name) and dataclasses.is_dataclass(getattr(obj, name)):
+                fields[name] = edit(getattr(obj, name))
+        if isinstance(obj, Cost) and "weight" in fields:
+            fields["weight"] = float(fields["weight"])
+        return dataclasses.replace(obj, **fields) if fields else obj
+
+    return KnotModel(structure.model, structure.dynamics, [edit(c) for c in structure.costs],
+                     dt=structure.dt, kind=structure.kind, integrator=structure.integrator,
+                     nu=structure.nu)
+
+
+@pytest.mark.parametrize("hard", [False, True])
+def test_parameter_fields_do_not_reach_the_code(hard):
+    """Oracle for the key: each term's ``parameter_fields()`` (weights, references, initial
+    penalties), all changed at once, leave the structure key *and* the generated functions
+    (CasADi's serialization of both) as they were, on every structure of the tiny biped,
+    penalized and hard. Declaring a field that the code reads as a constant (e.g. a barrier's
+    bound) fails here."""
+    from rh5opt.compiled.constrained import augmented_lagrangian_problem
+
+    problem = load_case(TINY).build()
+    if hard:
+        problem = augmented_lagrangian_problem(problem)
+    seen = 0
+    for structure in problem.structures():
+        other = _with_parameter_fields_changed(structure)
+        assert structure_cache.structure_key(other) == structure_cache.structure_key(structure)
+        F, G = structure.functions(), other.functions()
+        assert F.calc.serialize() == G.calc.serialize()
+        assert F.diff.serialize() == G.diff.serialize()
+        assert not np.array_equal(structure.parameter_vector(_references(structure)),
+                                  other.parameter_vector(_references(other)))
+        seen += 1
+    assert seen == 4
+
+
+def _references(structure: KnotModel) -> dict:
+    """Values for the references that have no default (the Baumgarte ones)."""
+    layout = structure.param_layout
+    return {name: np.zeros(n) for name, (_, n) in layout.slots.items() if name.endswith("_ref")}
+
+
+def test_a_new_weight_loads_the_libraries_and_scales_the_terms(builds):
+    """A case with every weight doubled loads the compiled libraries of the first (no build)
+    and its compiled terms, gradients and Gauss-Newton Hessians are exactly twice the first
+    one's (doubling is exact in floating point): the weights reach the code as parameters."""
+    import dataclasses
+
+    case = load_case(TINY)
+    ev1 = CompiledProblem(case.build(), verbose=False)
+    builds.clear()
+    problem = case.build()
+    doubled = {id(s): KnotModel(s.model, s.dynamics,
+                                [dataclasses.replace(c, weight=2 * c.weight) for c in s.costs],
+                                dt=s.dt, kind=s.kind, integrator=s.integrator, nu=s.nu)
+               for s in problem.structures()}
+    problem = dataclasses.replace(
+        problem, knots=[dataclasses.replace(k, structure=doubled[id(k.structure)]) for k in problem.knots],
+        terminal=dataclasses.replace(problem.terminal, structure=doubled[id(problem.terminal.structure)]))
+    ev2 = CompiledProblem(problem, verbose=False)
+    assert builds == []
+    d1, d2 = _evaluate(ev1), _evaluate(ev2)
+    np.testing.assert_array_equal(2 * np.asarray(d1.cost), np.asarray(d2.cost))
+    for a, b in zip(d1.Lzz + d1.Lz, d2.Lzz + d2.Lz, strict=True):
+        np.testing.assert_array_equal(2 * np.asarray(a), np.asarray(b))
+    for a, b in zip(d1.Fz, d2.Fz, strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_a_changed_structure_is_built_again(builds):

@@ -7,8 +7,11 @@ first. Here the key is computed from the structure's *description* instead:
 
 * the robot model (Pinocchio's serialization of the ``pin.Model``: joints, inertias, frames),
 * the knot's kind, time step, control size and integrator,
-* its dynamics and costs: every field of the contacts, residuals, activations and weights
-  (default references included, although they are parameters: a conservative key),
+* its dynamics and costs: every field of the contacts, residuals, activations and costs,
+  except those that reach the knot functions as knot parameters (positive weights, the
+  weighted activations' weights, references, initial penalties: each object's
+  ``parameter_fields()``, the same method that makes them parameters when it is built), so
+  that a new weight or target loads the structure's libraries instead of rebuilding,
 * the source of every module that turns a description into expressions and compiled code:
   the closure of the imports of :data:`SOURCE_ROOTS` and of the modules defining the
   description's classes (residuals, activations, dynamics; also those outside
@@ -178,8 +181,12 @@ def _describe(value, where: str):
         fields = {f.name: getattr(value, f.name) for f in dataclasses.fields(value)}
     else:
         raise TypeError(f"{where} is a {cls.__module__}.{cls.__qualname__}")
+    # Fields the knot functions read as knot parameters (weights, references: the object's
+    # own parameter_fields(), which also decides how it is built) are not in the code.
+    parameters = set(value.parameter_fields()) if hasattr(value, "parameter_fields") else set()
     return {"class": f"{cls.__module__}.{cls.__qualname__}",
-            **{k: _describe(v, f"{where}.{k}") for k, v in fields.items() if not k.startswith("_")}}
+            **{k: _describe(v, f"{where}.{k}") for k, v in fields.items()
+               if not k.startswith("_") and k not in parameters}}
 
 
 def structure_key(structure: KnotModel) -> str:

@@ -89,6 +89,9 @@ class AugmentedLagrangianResidual(Residual):
         rho = ctx.param(name + ".rho", self.nr)
         return ca.sqrt(rho) * (c + shift)
 
+    def parameter_fields(self):
+        return ("rho",)
+
     def parameters(self, name):
         return {**self.inner.parameters(name), name + ".shift": np.zeros(self.nr),
                 name + ".rho": np.full(self.nr, float(self.rho))}

@@ -16,7 +16,23 @@ from rh5opt.knots.residuals import Residual
 
 
 class Activation:
-    """``a(r)`` with gradient and (diagonal) Hessian."""
+    """``a(r)`` with gradient and (diagonal) Hessian.
+
+    An activation whose numbers are knot parameters (e.g. :class:`WeightedQuadratic`'s
+    weights) names those fields in :meth:`parameter_fields`, gives their values in
+    :meth:`parameters` and returns the symbolic twin the knot functions use from
+    :meth:`with_parameters`; the structure key leaves those fields out (see
+    :meth:`Cost.parameter_fields`).
+    """
+
+    def parameter_fields(self) -> tuple[str, ...]:
+        return ()
+
+    def parameters(self, name: str) -> dict[str, np.ndarray]:
+        return {}
+
+    def with_parameters(self, ctx, name: str) -> Activation:
+        return self
 
     def value(self, r):
         raise NotImplementedError
@@ -72,6 +88,15 @@ class WeightedQuadratic(Activation):
                              f"for a residual of size {r.shape[0]}")
         return ca.DM(self.weights)
 
+    def parameter_fields(self):
+        return ("weights",)
+
+    def parameters(self, name):
+        return {name + ".activation": self.weights}
+
+    def with_parameters(self, ctx, name):
+        return _SymbolicWeightedQuadratic(ctx.param(name + ".activation", self.weights.size))
+
     def value(self, r):
         return 0.5 * ca.dot(self._w(r), r * r)
 
@@ -80,6 +105,19 @@ class WeightedQuadratic(Activation):
 
     def hessian_diagonal(self, r):
         return self._w(r)
+
+
+class _SymbolicWeightedQuadratic(WeightedQuadratic):
+    """:class:`WeightedQuadratic` with its weights a knot parameter (a CasADi symbol)."""
+
+    def __init__(self, weights: ca.SX):
+        self.weights = weights
+
+    def _w(self, r):
+        if self.weights.shape[0] != r.shape[0]:
+            raise ValueError(f"weighted quadratic activation has {self.weights.shape[0]} weights "
+                             f"for a residual of size {r.shape[0]}")
+        return self.weights
 
 
 @dataclass
@@ -148,3 +186,31 @@ class Cost:
     def __post_init__(self):
         if not np.isfinite(self.weight) or self.weight < 0:
             raise ValueError(f"cost {self.name!r}: weight must be finite and ≥ 0, not {self.weight}")
+
+    def parameter_fields(self) -> tuple[str, ...]:
+        """The fields that reach the knot functions as knot parameters, not as constants: a
+        positive weight (``<name>.weight``; a zero weight stays a constant, so that the term
+        vanishes from the compiled code). :func:`rh5opt.knots.compiled.structure_key` leaves
+        these fields out, of this object and likewise of its residual and activation, so that a
+        new weight or reference is a new parameter vector, never a rebuild; the same answer
+        decides :meth:`symbols`, and tests/test_knot_parameters.py checks, for every term of
+        the test robot's structures, that changing such a field changes neither the key nor
+        the generated functions."""
+        return ("weight",) if self.weight > 0 else ()
+
+    def parameters(self) -> dict[str, np.ndarray]:
+        """Default values of every knot parameter this term declares (its residual's
+        references, its activation's numbers, its weight)."""
+        out = dict(self.residual.parameters(self.name))
+        out.update(self.activation.parameters(self.name))
+        if "weight" in self.parameter_fields():
+            out[self.name + ".weight"] = np.array([float(self.weight)])
+        return out
+
+    def symbols(self, ctx) -> tuple[Activation, ca.SX | float]:
+        """The activation and weight as a knot's functions read them (declaring their
+        parameters in ``ctx``; call after the residual's expression, the layout's order)."""
+        act = self.activation.with_parameters(ctx, self.name)
+        if "weight" in self.parameter_fields():
+            return act, ctx.param(self.name + ".weight", 1)
+        return act, self.weight

@@ -46,7 +46,8 @@ import numpy as np
 
 from rh5opt.knots.context import KnotContext
 from rh5opt.knots.dynamics import ContactDynamics
-from rh5opt.knots.knot import BLOCKS, KnotFunctions, KnotModel, KnotNLPFunctions
+from rh5opt.knots.knot import (BLOCKS, KnotFunctions, KnotModel, KnotNLPFunctions, gauss_newton_terms,
+                               weighted_residuals)
 from rh5opt.symbolic.liegroup import d_integrate, integrate
 
 #: The knot parameter that holds the time step (s) of a free-dt knot.
@@ -109,21 +110,8 @@ class FreeDtKnotModel(KnotModel):
         solution = self.dynamics.solve(ctx)
         force_syms = self.dynamics.force_symbols(ctx)
         d = ca.vertcat(ctx.a, *force_syms)
-        terms, g_ext, H_ext = [], None, None
         ext = ca.vertcat(z, d)
-        for cost in self.costs:
-            r, G = cost.residual.expr_and_jacobian(ctx, cost.name, ext)
-            act, w = cost.activation, cost.weight
-            terms.append(w * act.value(r))
-            g = w * ca.mtimes(G.T, act.gradient(r))
-            H = w * ca.mtimes(G.T, ca.mtimes(ca.diag(act.hessian_diagonal(r)), G))
-            g_ext = g if g_ext is None else g_ext + g
-            H_ext = H if H_ext is None else H_ext + H
-        n_ext = ext.shape[0]
-        if g_ext is None:
-            g_ext, H_ext = ca.SX(n_ext, 1), ca.SX(n_ext, n_ext)
-        else:
-            H_ext = ca.tril(H_ext) + ca.tril(H_ext, False).T
+        terms, g_ext, H_ext = gauss_newton_terms(ctx, self.costs, self.kind, ext)
         terms_v = ca.vertcat(*terms) if terms else ca.SX(0, 1)
         cost_value = dt * ca.sum1(terms_v) if terms else ca.SX(0)
         nz = z.shape[0]
@@ -173,11 +161,7 @@ class FreeDtKnotModel(KnotModel):
         dyn_r = self.dynamics.residual(ctx)
         force_syms = self.dynamics.force_symbols(ctx)
         d = ca.vertcat(ctx.a, *force_syms)
-        residuals, terms = [], []
-        for cost in self.costs:
-            r = cost.residual.expr(ctx, cost.name)
-            residuals.append(r)
-            terms.append(cost.weight * cost.activation.value(r) if r.shape[0] else ca.SX(0))
+        residuals, terms = weighted_residuals(ctx, self.costs, self.kind)
         dxq = (ctx.v + ctx.a * dt) * dt
         xnext = ca.vertcat(integrate(model, ctx.q0, dxq), ctx.v + ctx.a * dt)
         at0 = lambda e: ca.substitute(e, ctx.dq, ca.SX.zeros(nv))  # noqa: E731

@@ -45,6 +45,48 @@ INTEGRATORS = ("euler", "rk4")
 BLOCKS = ABI_BLOCKS
 
 
+def gauss_newton_terms(ctx: KnotContext, costs: list[Cost], kind: str,
+                       ext: ca.SX) -> tuple[list[ca.SX], ca.SX, ca.SX]:
+    """Each cost term's value ``wᵢ aᵢ(rᵢ)`` and the sums of their gradients and Gauss-Newton
+    Hessians ``wᵢ Gᵢᵀ ∂a/∂r`` and ``wᵢ Gᵢᵀ diag(∂²a/∂r²) Gᵢ`` in ``ext`` (``Gᵢ = ∂rᵢ/∂ext``),
+    the Hessian's upper triangle mirrored from the lower one (whose sums alone are computed).
+    Weights and references are the knot parameters the terms declare (see
+    :meth:`Cost.symbols <rh5opt.knots.costs.Cost.symbols>`). Terms that read controls or
+    forces are zero on a terminal knot."""
+    terms, g_ext, H_ext = [], None, None
+    for cost in costs:
+        if kind == "terminal" and cost.residual.needs_controls:
+            terms.append(ca.SX(0))
+            continue
+        r, G = cost.residual.expr_and_jacobian(ctx, cost.name, ext)
+        act, w = cost.symbols(ctx)
+        terms.append(w * act.value(r))
+        g = w * ca.mtimes(G.T, act.gradient(r))
+        H = w * ca.mtimes(G.T, ca.mtimes(ca.diag(act.hessian_diagonal(r)), G))
+        g_ext = g if g_ext is None else g_ext + g
+        H_ext = H if H_ext is None else H_ext + H
+    n_ext = ext.shape[0]
+    if g_ext is None:
+        return terms, ca.SX(n_ext, 1), ca.SX(n_ext, n_ext)
+    return terms, g_ext, ca.tril(H_ext) + ca.tril(H_ext, False).T
+
+
+def weighted_residuals(ctx: KnotContext, costs: list[Cost], kind: str) -> tuple[list[ca.SX], list[ca.SX]]:
+    """Each term's residual and value ``wᵢ aᵢ(rᵢ)``, declaring the same knot parameters in
+    the same order as :func:`gauss_newton_terms` (a direct transcription's view)."""
+    residuals, terms = [], []
+    for cost in costs:
+        if kind == "terminal" and cost.residual.needs_controls:
+            residuals.append(ca.SX(0, 1))
+            terms.append(ca.SX(0))
+            continue
+        r = cost.residual.expr(ctx, cost.name)
+        act, w = cost.symbols(ctx)
+        residuals.append(r)
+        terms.append(w * act.value(r) if r.shape[0] else ca.SX(0))
+    return residuals, terms
+
+
 @dataclass
 class KnotFunctions:
     """The CasADi functions of one knot structure and how to read their outputs."""
@@ -203,24 +245,8 @@ class KnotModel:
         d = ca.vertcat(ctx.a, *force_syms) if dynamic else ca.SX(0, 1)
 
         scale = self.dt if self.kind == "running" else 1.0
-        terms, g_ext, H_ext = [], None, None
         ext = ca.vertcat(z, d)
-        for cost in self.costs:
-            if self.kind == "terminal" and cost.residual.needs_controls:
-                terms.append(ca.SX(0))
-                continue
-            r, G = cost.residual.expr_and_jacobian(ctx, cost.name, ext)
-            act, w = cost.activation, cost.weight
-            terms.append(w * act.value(r))
-            g = w * ca.mtimes(G.T, act.gradient(r))
-            H = w * ca.mtimes(G.T, ca.mtimes(ca.diag(act.hessian_diagonal(r)), G))
-            g_ext = g if g_ext is None else g_ext + g
-            H_ext = H if H_ext is None else H_ext + H
-        n_ext = ext.shape[0]
-        if g_ext is None:
-            g_ext, H_ext = ca.SX(n_ext, 1), ca.SX(n_ext, n_ext)
-        else:  # symmetric: the upper triangle mirrors the lower, whose sums alone are computed
-            H_ext = ca.tril(H_ext) + ca.tril(H_ext, False).T
+        terms, g_ext, H_ext = gauss_newton_terms(ctx, self.costs, self.kind, ext)
         terms_v = ca.vertcat(*terms) if terms else ca.SX(0, 1)
         cost_value = scale * ca.sum1(terms_v) if terms else ca.SX(0)
 
@@ -286,14 +312,7 @@ class KnotModel:
         dyn_r = self.dynamics.residual(ctx) if dynamic else None
         force_syms = self.dynamics.force_symbols(ctx) if dynamic else []
         d = ca.vertcat(ctx.a, *force_syms) if dynamic else ca.SX(0, 1)
-        residuals, terms = [], []
-        for cost in self.costs:
-            if self.kind == "terminal" and cost.residual.needs_controls:
-                r = ca.SX(0, 1)
-            else:
-                r = cost.residual.expr(ctx, cost.name)
-            residuals.append(r)
-            terms.append(cost.weight * cost.activation.value(r) if r.shape[0] else ca.SX(0))
+        residuals, terms = weighted_residuals(ctx, self.costs, self.kind)
         if self.kind == "running":
             dxq = (ctx.v + ctx.a * self.dt) * self.dt
             xnext = ca.vertcat(integrate(model, ctx.q0, dxq), ctx.v + ctx.a * self.dt)
@@ -324,7 +343,7 @@ class KnotModel:
         layout = self.param_layout
         values: dict[str, np.ndarray] = {}
         for cost in self.costs:
-            for name, value in cost.residual.parameters(cost.name).items():
+            for name, value in cost.parameters().items():
                 if name in layout.slots:
                     values[name] = np.zeros(layout.slots[name][1]) if value is None else value
         if overrides:

@@ -49,6 +49,11 @@ class Residual:
         """Default parameter values (the references given at construction)."""
         return {}
 
+    def parameter_fields(self) -> tuple[str, ...]:
+        """The fields that only give :meth:`parameters` their values (the references): left
+        out of the structure key (see :meth:`rh5opt.knots.costs.Cost.parameter_fields`)."""
+        return ()
+
 
 def _param(ctx: KnotContext, name: str, n: int) -> ca.SX:
     return ctx.param(name, n)
@@ -109,6 +114,9 @@ class StateResidual(Residual):
         dq = difference(ctx.model, ref[:nq], ctx.q)
         return ca.vertcat(dq, ctx.v - ref[nq:])
 
+    def parameter_fields(self):
+        return ("x_ref",)
+
     def parameters(self, name):
         return {name + ".ref": self.x_ref}
 
@@ -164,6 +172,9 @@ class ControlResidual(Residual):
         ref = _param(ctx, name + ".ref", ctx.nu)
         return ctx.u - ref
 
+    def parameter_fields(self):
+        return ("u_ref",)
+
     def parameters(self, name):
         return {name + ".ref": self.u_ref}
 
@@ -180,6 +191,9 @@ class FramePlacementResidual(_FrameResidual):
         v, w = log6(SE3(*placement_from_parameter(ref)).inverse() * SE3(R, p))
         return ca.vertcat(v, w)
 
+    def parameter_fields(self):
+        return ("placement",)
+
     def reference_value(self):
         return placement_parameter(self.placement.rotation, self.placement.translation)
 
@@ -195,6 +209,9 @@ class FrameTranslationResidual(_FrameResidual):
     def of_placement(self, ref, R, p):
         return p - ref
 
+    def parameter_fields(self):
+        return ("translation",)
+
     def reference_value(self):
         return np.asarray(self.translation, dtype=float)
 
@@ -209,6 +226,9 @@ class FrameRotationResidual(_FrameResidual):
 
     def of_placement(self, ref, R, p):
         return log3(ca.mtimes(ca.reshape(ref, 3, 3).T, R))
+
+    def parameter_fields(self):
+        return ("rotation",)
 
     def reference_value(self):
         return np.asarray(self.rotation, dtype=float).ravel(order="F")
@@ -230,6 +250,9 @@ class FrameVelocityResidual(Residual):
         ref = _param(ctx, name + ".ref", 6)
         return frame_velocity(ctx.model, ctx.q, ctx.v, self.frame, self.reference) - ref
 
+    def parameter_fields(self):
+        return ("velocity",)
+
     def parameters(self, name):
         return {name + ".ref": np.asarray(self.velocity, dtype=float)}
 
@@ -249,6 +272,9 @@ class CoMPositionResidual(Residual):
     def expr_and_jacobian(self, ctx, name, ext):
         return _configuration_jacobian(ctx, self.expr(ctx, name),
                                        com_tangent_jacobian(ctx.model, ctx.motions), ext)
+
+    def parameter_fields(self):
+        return ("com",)
 
     def parameters(self, name):
         return {name + ".ref": np.asarray(self.com, dtype=float)}
@@ -288,6 +314,9 @@ class ContactForceResidual(_ContactResidual):
     def expr(self, ctx, name):
         f = self.force(ctx)
         return f - _param(ctx, name + ".ref", f.shape[0])
+
+    def parameter_fields(self):
+        return ("force_ref",)
 
     def parameters(self, name):
         return {name + ".ref": self.force_ref}
