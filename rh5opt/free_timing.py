@@ -65,6 +65,37 @@ multipliers). The outer loop instead uses what DDP gives exactly:
   symbols) serve every later one (``CompiledProblem(..., shared=...)``): J1's evaluations
   cost ~0.13 s of CPU each in loading them again before.
 
+**Hard constraints** (``hard=True``; issue 26's "within every limit"). Each inner solve
+is then the augmented-Lagrangian solve of the problem with its constraint terms as hard
+constraints ``c ≤ 0`` (:class:`~rh5opt.compiled.constrained.ConstrainedProblem`, whose
+free-dt knots keep their ``time_step`` parameter; :mod:`rh5opt.solvers.augmented_lagrangian`),
+the outer objective its ``objective`` (the cost without the constraint terms), ``J_h*(dt)``.
+Why the envelope gradient stays right: at a KKT point of the hard problem with multipliers
+``μ``, the derivative of its optimal value in a parameter is that of its Lagrangian
+``J + Σ μᵀ c`` at the optimum with ``μ`` held (the envelope theorem of constrained
+problems, under strict complementarity and the constraints' linear independence; e.g.
+Fiacco, *Introduction to Sensitivity and Stability Analysis*, 1983). The last inner problem
+of a converged augmented-Lagrangian solve is ``min J + Σ_k dt_k Σ ½ ρ max(c + s, 0)²``
+with its shifts ``s = λ/ρ`` and penalties held; its minimizer is the hard optimum (to the
+primal tolerance) and its own envelope gradient — the closed-loop costates above, applied
+to the augmented problem, with the final inner problem's gains — carries, through the
+states, the multipliers ``dt_k ρ max(c + s, 0) = dt_k λ⁺ = μ`` (converged: ``λ⁺ = λ``),
+i.e. exactly the Lagrangian's. The one difference is the explicit term of a free-dt knot,
+whose cost the time step scales: the inner terms are ``½ ρ max(c + s, 0)²``, which at a
+converged, complementary point equal ``½ ρ s²`` on the active rows (``c = 0``) where the
+Lagrangian's ``μᵀ c`` is 0; the Powell–Hestenes–Rockafellar form ``(max(λ + ρ c, 0)² −
+λ²) / 2ρ`` has the constant ``−½ ρ s²`` that the inner solver, which it does not change,
+omits. :func:`duration_gradient` subtracts it per knot
+(:meth:`~rh5opt.compiled.constrained.ConstrainedProblem.shift_constants`): then it is the
+derivative of the final inner problem's PHR augmented Lagrangian with its shifts and
+penalties held, which equals the Lagrangian's. tests/test_free_dt.py holds it to central
+differences of the hard optimum on the tiny robot (2.6e-7 and 1e-7 relative; without the
+constant 3e-4 and 2e-4 off, with the penalized problem's cost 7e-2). The C outer loop does
+not hand back its last inner gains, so one inner iteration of the final inner problem from
+the hard result gives them (:func:`final_gains`: one backward pass). Each evaluation's
+augmented-Lagrangian solve starts from zero multipliers (its API has no multiplier warm
+start; the trajectory is warm): a hard evaluation costs several outer iterations.
+
 Measured (the shared 2-core machine at load 1.2–1.5, min of 3 runs, wall and CPU seconds
 of the whole outer solve from the case's first guess, box-FDDP inside, ``inner_rtol``
 1e-9; against the fixed-timing box-FDDP solve at ``th_stop`` 1e-9 from the same guess; at
@@ -107,10 +138,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rh5opt.compiled.constrained import ConstrainedProblem
 from rh5opt.compiled.problem import CompiledProblem
 from rh5opt.knots.free_dt import TIME_STEP, time_step_sensitivities
 from rh5opt.problem import Problem
-from rh5opt.solvers import make_solver
+from rh5opt.solvers import AugmentedLagrangian, make_solver
 from rh5opt.solvers.settings import SolverSettings
 
 #: A bound counts as active when the step is within this much (s) of it.
@@ -168,7 +200,12 @@ def duration_gradient(compiled: CompiledProblem, xs, us, gains=None) -> dict[str
     gradients ``Q_u`` times the costates' growth: the open-loop costates run backwards
     through ``F_x``, which a walking or jumping robot's unstable dynamics amplify (W2:
     ×2 per knot, 1e36 at the first knot), the closed-loop ones through ``F_x − F_u K``,
-    which the feedback stabilizes."""
+    which the feedback stabilizes.
+
+    ``compiled`` may be a :class:`~rh5opt.compiled.constrained.ConstrainedProblem` with the
+    final shifts and penalties of a hard solve in its rows: the gradient is then that of
+    the hard optimum (module docstring, "hard constraints"), each knot's explicit term
+    less its :meth:`~rh5opt.compiled.constrained.ConstrainedProblem.shift_constants`."""
     problem = compiled.problem
     groups = time_step_groups(problem)
     T = problem.T
@@ -185,6 +222,10 @@ def duration_gradient(compiled: CompiledProblem, xs, us, gains=None) -> dict[str
             # the controls follow δu = −K δx
             K = np.asarray(gains[k], dtype=float)
             lam[k] -= K.T @ (Lz[ndx:] + Fz[:, ndx:].T @ lam[k + 1])
+    # a hard problem's knots (ConstrainedProblem): their terms' ½ρs², the PHR constant the
+    # inner cost omits (module docstring, "hard constraints")
+    offer = getattr(compiled, "shift_constants", None)
+    constants = offer() if callable(offer) else np.zeros(T + 1)
     out = {}
     for name, g in groups.items():
         total = 0.0
@@ -192,7 +233,7 @@ def duration_gradient(compiled: CompiledProblem, xs, us, gains=None) -> dict[str
             group, _ = compiled.knot_group(k)
             F = compiled.groups[group].functions
             fdt, ldt = time_step_sensitivities(F, xs[k], us[k], compiled.knot_parameters(k))
-            total += ldt + float(lam[k + 1] @ fdt)
+            total += ldt - float(constants[k]) + float(lam[k + 1] @ fdt)
         out[name] = total
     return out
 
@@ -258,6 +299,18 @@ class FreeTimingResult:
 
 
 
+def final_gains(compiled, inner: SolverSettings, result) -> list[np.ndarray]:
+    """The feedback gains of the last inner problem of a hard solve at its result: one
+    inner iteration of ``inner`` from ``(result.xs, result.us)`` on ``compiled`` as the
+    augmented-Lagrangian loop left it (its rows hold the final shifts and penalties; the
+    C loop's solve does not hand its gains back), at the smallest regularization. Its
+    backward pass, at that point, gives them; a step it may take is not used."""
+    solver = make_solver(compiled, inner)
+    solver.solve(result.xs, result.us, max_iter=1, is_feasible=bool(result.is_feasible),
+                 init_reg=inner.reg_min)
+    return solver.K
+
+
 def _box_model_step(g: np.ndarray, B: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """``argmin gᵀs + ½ sᵀBs`` over the box ``lo ≤ s ≤ hi`` (``B`` positive definite; a
     handful of variables): L-BFGS-B on the quadratic in variables scaled to the box (no
@@ -292,6 +345,7 @@ def solve_free_timing(problem: Problem, settings: SolverSettings | None = None, 
                       warm_start=None, inner_max_iter: int = 500, max_outer: int = 30,
                       rtol: float = 1e-9, xtol: float = 1e-6, inner_rtol: float | None = None,
                       warm_init_reg: float = 0.1, closed_loop: bool = True,
+                      hard: bool = False, th_viol: float = 1e-6,
                       callback: Callable[[OuterIteration], None] | None = None,
                       verbose: bool = False) -> FreeTimingResult:
     """Minimize ``problem``'s cost over trajectories and its free time steps by a
@@ -307,6 +361,11 @@ def solve_free_timing(problem: Problem, settings: SolverSettings | None = None, 
     decrease, or when the trust radius falls below ``xtol`` seconds (the steps are then
     known to ``xtol``); else after ``max_outer`` trust-region trials (not converged).
     ``warm_init_reg``: the initial regularization of a warm-started inner solve.
+    ``hard``: the constraint terms as hard constraints (module docstring, "hard
+    constraints"): each inner solve is the augmented-Lagrangian solve of
+    :class:`~rh5opt.compiled.constrained.ConstrainedProblem` (``th_viol`` its primal
+    tolerance, the inner tolerance its ``th_stop``), the value its ``objective`` (the cost
+    without the constraint terms), the inner result a ``ConstrainedSolveResult``.
     ``callback`` is given every evaluation (:class:`OuterIteration`; ``role`` says what
     it was for); the result is the last accepted iterate."""
     groups = time_step_groups(problem)
@@ -329,31 +388,46 @@ def solve_free_timing(problem: Problem, settings: SolverSettings | None = None, 
 
     first: dict = {}
 
+    def make_inner(compiled, inner: SolverSettings):
+        if not hard:
+            return make_solver(compiled, inner)
+        return AugmentedLagrangian(compiled, inner=inner, th_stop=inner.stop_tolerance,
+                                   th_viol=th_viol)
+
+    def value_of(result) -> float:
+        # a hard solve's value is its objective: the cost without the constraint terms
+        return float(result.objective if hard else result.cost)
+
     def evaluate(z: np.ndarray, tol: float, start, role: str, **record) -> dict:
         t0 = time.perf_counter()
         steps = dict(zip(names, (float(v) for v in z)))
         candidate = with_time_steps(problem, steps)
         # the structures are the first evaluation's: their compiled functions are shared
-        compiled = CompiledProblem(candidate, verbose=False, shared=first.get("compiled"))
+        if hard:
+            compiled = ConstrainedProblem(candidate, verbose=False, shared=first.get("compiled"))
+        else:
+            compiled = CompiledProblem(candidate, verbose=False, shared=first.get("compiled"))
         first.setdefault("compiled", compiled)
         inner = settings.replace(th_stop=float(tol))
         is_cold = start is None
         guess = cold if is_cold else (start["result"].xs, start["result"].us)
-        solver = make_solver(compiled, inner)
+        solver = make_inner(compiled, inner)
         result = solver.solve(guess[0], guess[1], max_iter=inner_max_iter,
                               init_reg=None if is_cold else warm_init_reg)
         if not result.converged and not is_cold and not result.stop <= 1e3 * tol:
             # a warm start that fails far from stationarity is retried from the first
             # guess, and the better solve kept: the envelope gradient needs an optimum
-            again = make_solver(compiled, inner)
+            again = make_inner(compiled, inner)
             retry = again.solve(cold[0], cold[1], max_iter=inner_max_iter)
-            if retry.converged or retry.cost < result.cost:
+            if retry.converged or value_of(retry) < value_of(result):
                 result = dataclasses.replace(retry, iterations=retry.iterations + result.iterations)
                 solver = again
-        grad = duration_gradient(compiled, result.xs, result.us,
-                                 gains=solver.K if closed_loop else None)
+        gains = None
+        if closed_loop:
+            gains = final_gains(compiled, inner, result) if hard else solver.K
+        grad = duration_gradient(compiled, result.xs, result.us, gains=gains)
         gradient = np.array([grad[nm] for nm in names]) + weight * counts
-        objective = float(result.cost) + weight * float(counts @ z)
+        objective = value_of(result) + weight * float(counts @ z)
         entry = OuterIteration(len(log), steps, float(result.cost), objective,
                                dict(zip(names, gradient.tolist())), int(result.iterations),
                                result.status, float(result.gap_norm),

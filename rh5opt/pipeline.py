@@ -227,17 +227,21 @@ def solve_problem(case: Case, problem: Problem, *, max_iter: int, threads: int =
 
 
 def solve_problem_free_timing(case: Case, problem: Problem, *, max_iter: int,
-                              verbose: bool = True, progress: dict | None = None) -> ProblemResult:
+                              verbose: bool = True, progress: dict | None = None,
+                              hard: bool = False) -> ProblemResult:
     """Solve a problem with free time steps: trajectory and durations
     (:func:`rh5opt.free_timing.solve_free_timing`, the case's box-FDDP inside: the first
     solve to its ``th_stop``, at most 1e-9, the later ones to 1e-9 of the first objective
-    (``inner_rtol``), at which the optimal values are right to ~1e-7 relative)."""
+    (``inner_rtol``), at which the optimal values are right to ~1e-7 relative); ``hard``:
+    each inner solve the augmented-Lagrangian one (the case's ``constraint_tolerance``)."""
     from rh5opt.free_timing import solve_free_timing
 
-    _stage_of(progress, "iterating over the free phase durations (a trust region around box-FDDP)")
+    _stage_of(progress, "iterating over the free phase durations (a trust region around "
+                        + ("box-FDDP + augmented Lagrangian)" if hard else "box-FDDP)"))
     settings = case.solver.settings()
     settings = settings.replace(th_stop=min(settings.th_stop or 1e-9, 1e-9))
     outer = solve_free_timing(problem, settings, inner_max_iter=max_iter, inner_rtol=1e-9,
+                              hard=hard, th_viol=case.solver.constraint_tolerance,
                               verbose=verbose)
     final = outer.problem
     t0 = time.perf_counter()
@@ -248,7 +252,7 @@ def solve_problem_free_timing(case: Case, problem: Problem, *, max_iter: int,
     gap = max_gap(evaluator, outer.result.xs, values)
     times = {"build": build, "solver_setup": 0.0,
              "iterations": outer.wall_time, "evaluation": time.perf_counter() - t0}
-    stage = _stage(solver_label(case, "fddp", False) + " over free durations (trust region)",
+    stage = _stage(solver_label(case, "fddp", hard) + " over free durations (trust region)",
                    outer.result, times, STOP_QUANTITY["fddp"])
     stage["iterations"] = int(sum(e.inner_iterations for e in outer.log))
     return ProblemResult(final, outer.result, values, gap, build, times, [stage],
@@ -558,20 +562,7 @@ def prepare_case(case: Case, *, solver: str = "fddp", max_iter: int | None = Non
 
         max_iter = IPOPT_MAX_ITER
     first = case.build(robot, index=0)
-    if "time_steps" in first.info:
-        _check_free_timing(case, solver, hard)
     return case, robot, first, hard, max_iter, estimate
-
-
-def _check_free_timing(case: Case, solver: str, hard: bool) -> None:
-    """A CaseError for what free phase durations are not solved with (yet)."""
-    from rh5opt.case.schema import CaseError
-
-    name = case.source.name if case.source else "case"
-    if hard:
-        raise CaseError(f"{name}: free phase durations (dt = {{ min, max }}) are optimized on "
-                        "the penalized problem: hard constraints are not supported with them "
-                        "yet; give --no-hard-constraints or [solver] hard = false")
 
 
 @dataclass
@@ -688,7 +679,7 @@ def solve_parts(case: Case, robot, *, first: Problem | None = None, solver: str 
             print(f"rh5opt: {problem.summary()}")
         if "time_steps" in problem.info and solver != "ipopt":
             part = solve_problem_free_timing(case, problem, max_iter=max_iter, verbose=verbose,
-                                             progress=progress)
+                                             progress=progress, hard=hard)
         elif solver == "ipopt":
             part = solve_problem_ipopt(case, problem, max_iter=max_iter, hard=hard,
                                        warm_fddp=warm_start_fddp, hessian=hessian,

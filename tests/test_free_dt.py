@@ -232,11 +232,94 @@ def test_solve_writes_the_chosen_durations_and_the_optimized_grid(tmp_path) -> N
     assert abs(timing["duration_s"] - expected[-1]) <= 1e-12
 
 
-def test_hard_constraints_refuse_free_time_steps(problem) -> None:
-    from rh5opt.compiled.constrained import augmented_lagrangian_problem
+# -- hard constraints with free time steps ------------------------------------------------
 
-    with pytest.raises(ValueError, match="not supported with free time steps"):
-        augmented_lagrangian_problem(problem)
+HARD_VIOL = 1e-9
+
+
+def _hard_optimum(problem, steps, warm, shared=None):
+    """The hard optimum at ``steps`` (augmented Lagrangian over box-FDDP, th_stop 1e-12,
+    th_viol 1e-9) and its constrained problem."""
+    from rh5opt.compiled.constrained import ConstrainedProblem
+    from rh5opt.solvers import AugmentedLagrangian
+
+    compiled = ConstrainedProblem(with_time_steps(problem, steps), verbose=False, shared=shared)
+    al = AugmentedLagrangian(compiled, inner=INNER, th_stop=1e-12, th_viol=HARD_VIOL)
+    result = al.solve(warm[0], warm[1], max_iter=500)
+    assert result.converged, result.message
+    return result, compiled
+
+
+def test_augmented_problem_keeps_the_free_time_steps(problem) -> None:
+    """The hard problem of a free-timing case (it was refused): its free-dt structures stay
+    free-dt (the time step a parameter), a retimed problem shares them and their compiled
+    functions, and each running constraint block's cost factor is its knot's time step in
+    use (0.03 s), not the structure's nominal one (0.05 s)."""
+    from rh5opt.compiled.constrained import ConstrainedProblem, augmented_lagrangian_problem
+
+    augmented = augmented_lagrangian_problem(problem)
+    free = [s for s in augmented.structures() if isinstance(s, FreeDtKnotModel)]
+    assert len(free) == 2 and all(TIME_STEP in s.param_layout.slots for s in free)
+    first = ConstrainedProblem(problem, verbose=False)
+    retimed = ConstrainedProblem(with_time_steps(problem, {"sway": 0.03}), verbose=False,
+                                 shared=first)
+    assert [g.structure for g in retimed.groups] == [g.structure for g in first.groups]
+    assert all(a.functions.calc is b.functions.calc for a, b in zip(first.groups, retimed.groups))
+    sway = set(problem.info["time_steps"]["sway"]["knots"])
+    scales = {b.scale for b in retimed.constraint_blocks if b.knot in sway}
+    assert scales == {0.03}, scales
+    assert {b.scale for b in first.constraint_blocks if b.knot in sway} == {0.05}
+
+
+def test_hard_envelope_gradient_is_the_derivative_of_the_hard_optimum(problem) -> None:
+    """dJ_h*/d dt of the hard optimum (duration_gradient on the final augmented-Lagrangian
+    inner problem, its gains, less the PHR constants ½ρs²) against central differences of
+    the hard optimum's objective (h = 1e-4 s for the sway, 1e-5 s for the swing: each the
+    step where truncation and the solves' noise balance): within 1e-5 relative (measured
+    2.6e-7 and 1.0e-7). The gradient of the AL inner cost without the constants is 3.1e-4
+    and 2.0e-4 off; the penalized problem's (the un-augmented cost) 7e-2 off in the swing."""
+    from rh5opt.free_timing import final_gains
+
+    xs = [problem.x0.copy() for _ in range(problem.T + 1)]
+    steps = {"sway": 0.05, "swing": 0.03}
+    result, compiled = _hard_optimum(problem, steps, (xs, problem.quasi_static_controls(xs)))
+    assert max(float(np.max(m, initial=0.0)) for m in result.multipliers) > 100.0  # active
+    gains = final_gains(compiled, INNER, result)
+    grad = duration_gradient(compiled, result.xs, result.us, gains=gains)
+    penalized = duration_gradient(CompiledProblem(with_time_steps(problem, steps), verbose=False),
+                                  result.xs, result.us, gains=gains)
+    assert abs(penalized["swing"] - grad["swing"]) > 1e-2 * abs(grad["swing"])
+    for name, h in (("sway", 1e-4), ("swing", 1e-5)):
+        values = []
+        for sign in (1.0, -1.0):
+            r, _ = _hard_optimum(problem, {**steps, name: steps[name] + sign * h},
+                                 (result.xs, result.us), shared=compiled)
+            values.append(r.objective)
+        fd = (values[0] - values[1]) / (2 * h)
+        assert abs(grad[name] - fd) <= 1e-5 * abs(fd), (name, grad[name], fd)
+
+
+def test_solve_with_hard_constraints_optimizes_the_durations(tmp_path) -> None:
+    """``rh5opt solve --hard-constraints`` of a free-timing case (it was refused, exit 2):
+    converges, summary.json records the hard solve over the durations (label, violations
+    within the case's constraint tolerance 1e-6, the chosen steps: both on their lower
+    bounds, 0.01 s, as the hard Ipopt optimum has them to 1e-9 s)."""
+    import json
+
+    from rh5opt.cli import main
+
+    out = tmp_path / "run"
+    assert main(["solve", str(DATA / "tiny-free-timing.toml"), "--hard-constraints",
+                 "--out", str(out), "--quiet", "--no-outputs"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["converged"], summary.get("message")
+    assert summary["hard_constraints"] and "augmented Lagrangian" in summary["solver"]
+    assert summary["max_constraint_violation"] <= 1e-6
+    assert all(v <= 1e-6 for v in summary["constraint_violations"].values())
+    [timing] = summary["free_timing"]
+    assert {name: g["active_bound"] for name, g in timing["groups"].items()} == \
+        {"sway": "min", "swing": "min"}
+    assert abs(timing["objective"] - summary["objective"]) <= 1e-12 * abs(timing["objective"])
 
 
 def test_sparse_ipopt_optimizes_the_time_steps_as_ddp(problem, free_optimum) -> None:

@@ -36,26 +36,37 @@ from rh5opt.solvers.augmented_lagrangian import ConstraintBlock
 
 
 def _augmented_structure(structure: KnotModel) -> KnotModel:
-    if getattr(structure, "free_dt", False):
-        raise ValueError("hard constraints are not supported with free time steps yet "
-                         "(rh5opt.knots.free_dt): solve the penalized problem")
+    """``structure`` with its constraint terms replaced by their augmented-Lagrangian
+    terms; a free-dt structure (:class:`~rh5opt.knots.free_dt.FreeDtKnotModel`) stays one,
+    so its knots keep the time step as their ``time_step`` parameter."""
     costs = [augmented_lagrangian_cost(c) if is_constraint_term(c, structure.kind) else c
              for c in structure.costs]
-    return KnotModel(structure.model, structure.dynamics, costs, dt=structure.dt,
-                     kind=structure.kind, integrator=structure.integrator, nu=structure.nu)
+    # type(structure): a free-dt structure's augmented twin is free-dt too (same class,
+    # same nominal dt: the time step in use stays each knot's parameter)
+    return type(structure)(structure.model, structure.dynamics, costs, dt=structure.dt,
+                           kind=structure.kind, integrator=structure.integrator,
+                           nu=structure.nu)
 
 
-def augmented_lagrangian_problem(problem: Problem) -> Problem:
+def augmented_lagrangian_problem(problem: Problem, structures: dict | None = None) -> Problem:
     """The same problem with each constraint term replaced by its augmented-Lagrangian term.
 
-    Knots keep their parameters (references); the new terms' shifts start at 0 and their
-    penalties at the barrier weights, so that, before any update, the new problem's cost
-    equals the original's.
+    Knots keep their parameters (references; a free-dt knot its ``time_step``); the new
+    terms' shifts start at 0 and their penalties at the barrier weights, so that, before
+    any update, the new problem's cost equals the original's.
+
+    ``structures``: ``id(original) -> (original, augmented)`` of an earlier call, reused
+    (and completed) so that problems differing only in knot parameters (a retimed problem,
+    :func:`rh5opt.free_timing.with_time_steps`) get the same augmented structure objects,
+    hence share compiled functions (the originals are held, so their ids stay theirs).
     """
-    mapping = {id(s): _augmented_structure(s) for s in problem.structures()}
-    knots = [dataclasses.replace(k, structure=mapping[id(k.structure)]) for k in problem.knots]
+    mapping = {} if structures is None else structures
+    for s in problem.structures():
+        if id(s) not in mapping or mapping[id(s)][0] is not s:
+            mapping[id(s)] = (s, _augmented_structure(s))
+    knots = [dataclasses.replace(k, structure=mapping[id(k.structure)][1]) for k in problem.knots]
     terminal = dataclasses.replace(problem.terminal,
-                                   structure=mapping[id(problem.terminal.structure)])
+                                   structure=mapping[id(problem.terminal.structure)][1])
     return dataclasses.replace(problem, knots=knots, terminal=terminal, info=dict(problem.info))
 
 
@@ -128,14 +139,22 @@ class ConstrainedProblem(CompiledProblem):
     """The compiled augmented-Lagrangian problem of ``problem`` (see the module docstring).
 
     ``problem`` is the original (penalized) problem; ``self.problem`` is its augmented
-    version. Implements the solvers' ``KnotProblem`` protocol and
+    version. ``shared``: a constrained problem of the same original structures (only knot
+    parameters and times differ, a retimed problem of free timing): its augmented
+    structures, compiled knot and constraint functions are reused (as
+    :class:`~rh5opt.compiled.problem.CompiledProblem`'s ``shared``). Implements the solvers' ``KnotProblem`` protocol and
     :class:`~rh5opt.solvers.augmented_lagrangian.ConstrainedKnotProblem`.
     """
 
-    def __init__(self, problem: Problem, *, threads: int = 1, verbose: bool = True):
+    def __init__(self, problem: Problem, *, threads: int = 1, verbose: bool = True,
+                 shared: ConstrainedProblem | None = None):
         self.original = problem
         self._native_constraints = None  # NativeConstraints once bound, False if unavailable
-        super().__init__(augmented_lagrangian_problem(problem), threads=threads, verbose=verbose)
+        # the original structures' augmented twins, reused by the problems that share this one
+        self.augmented_structures: dict = ({} if shared is None
+                                           else shared.augmented_structures)
+        super().__init__(augmented_lagrangian_problem(problem, self.augmented_structures),
+                         threads=threads, verbose=verbose, shared=shared)
         knots = self.problem.all_knots
         self.constraint_blocks: list[ConstraintBlock] = []
         self._slots: list[tuple[int, slice, slice]] = []   # per block: knot, shift, rho
@@ -143,8 +162,12 @@ class ConstrainedProblem(CompiledProblem):
         for ids in constrained_knots(self.problem):
             s = knots[ids[0]].structure
             layout = s.param_layout.slots
-            symbolic.append(constraint_function(s))
+            if shared is None:
+                symbolic.append(constraint_function(s))
             terms = term_slots(s)
+            # the cost's factor on a running knot: the time step in use (a free-dt
+            # structure's from its knots' rows, as the compiled functions have it)
+            step = self.groups[self.knot_group(int(ids[0]))[0]].functions.dt
             per_knot = []
             for i in ids:
                 blocks = []
@@ -153,16 +176,38 @@ class ConstrainedProblem(CompiledProblem):
                     start, n = layout[cost.name + ".shift"]
                     rho_start, _ = layout[cost.name + ".rho"]
                     self.constraint_blocks.append(ConstraintBlock(
-                        knot=i, name=cost.name, size=n, scale=s.dt if s.kind == "running" else 1.0,
+                        knot=i, name=cost.name, size=n,
+                        scale=step if s.kind == "running" else 1.0,
                         rho=cost.residual.rho, kind=s.kind))
                     self._slots.append((i, slice(start, start + n), slice(rho_start, rho_start + n)))
                 per_knot.append(blocks)
             plans.append((s, np.array(ids), per_knot, terms))
+        if shared is not None:  # the same structures and knots: their compiled functions
+            self._constraint_groups = [
+                _ConstraintGroup(s, ids, old.one, old.function, per_knot, terms)
+                for (s, ids, per_knot, terms), old in zip(plans, shared._constraint_groups)]
+            return
         compiled = compile_functions(symbolic, flags=knot_flags(), verbose=verbose) if symbolic else []
         self._constraint_groups = [
             _ConstraintGroup(s, ids, fn, CompiledFunction(fn.map(len(ids), "serial"), batch=len(ids)),
                              per_knot, terms)
             for (s, ids, per_knot, terms), fn in zip(plans, compiled)]
+
+    def shift_constants(self) -> np.ndarray:
+        """Per knot (``T + 1``): ``½ Σ ρ s²`` over its constraint terms' rows at their current
+        shifts ``s`` and penalties ``ρ`` (unscaled by the time step).
+
+        The inner cost's terms ``½ ρ max(c + s, 0)²`` omit the constant ``−½ ρ s²`` of the
+        Powell–Hestenes–Rockafellar augmented Lagrangian ``(max(λ + ρc, 0)² − λ²) / 2ρ``; the
+        minimizer does not see it, but a derivative of the cost in a knot's time step, which
+        scales the knot's terms, does (:func:`rh5opt.free_timing.duration_gradient`): at a
+        converged, complementary point the PHR term is 0 while the inner one is ``½ ρ s²``."""
+        out = np.zeros(self.T + 1)
+        for k, s_slot, r_slot in self._slots:
+            group, row = self.knot_group(k)
+            p = self.groups[group].params[row]
+            out[k] += 0.5 * float(np.dot(p[r_slot], p[s_slot] ** 2))
+        return out
 
     # -- the outer loop's protocol -------------------------------------------------------
     def constraint_values(self, xs: Sequence[np.ndarray], us: Sequence[np.ndarray]) -> list[np.ndarray]:
