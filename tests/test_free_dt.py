@@ -365,6 +365,33 @@ def test_interior_time_step_ddp_and_ipopt_agree(case) -> None:
     assert abs(ipopt.cost - ddp.objective) <= 1e-6 * abs(ddp.objective)
 
 
+def test_hard_free_timing_ddp_and_ipopt_agree(case) -> None:
+    """Hard constraints and free steps (the interior-swing case above, friction and CoP as
+    hard constraints, active: multipliers up to ~150): the DDP outer loop over the
+    augmented-Lagrangian solves (th_viol 1e-7, inner solves after the first to 1e-9 of the
+    cost) and the sparse Ipopt transcription with the time steps as variables and the hard
+    constraints (exact Hessian, tol 1e-9) agree on the steps to 1e-6 s and on the objective
+    to 1e-6 relative (measured: swing 9.34909 ms, 6e-9 s apart; 7e-10 relative). The hard
+    swing differs from the penalized problem's (9.34107 ms) by more than that tolerance."""
+    from rh5opt.transcription import solve_ipopt
+
+    interior = case.with_overrides({"phases[2].dt": {"min": 0.001, "max": 0.1, "init": 0.01},
+                                    "costs.ctrl": 1e-4, "costs.land": 1e7, "costs.state": 0.01})
+    p = interior.build()
+    ddp = solve_free_timing(p, SolverSettings(kind="box-fddp", th_stop=1e-12), inner_rtol=1e-9,
+                            hard=True, th_viol=1e-7)
+    ipopt = solve_ipopt(p, hard_constraints=True, tol=1e-9, hessian="exact", verbose=False)
+    assert ddp.converged, ddp.message
+    assert ipopt.converged, ipopt.return_status
+    assert max(float(np.max(m, initial=0.0)) for m in ddp.result.multipliers) > 10.0
+    assert ddp.result.max_violation <= 1e-7
+    swing = ipopt.time_steps["swing"]
+    assert 0.002 <= swing <= 0.099 and abs(swing - 0.00934107) > 5e-6, swing
+    for name, value in ddp.time_steps.items():
+        assert abs(ipopt.time_steps[name] - value) <= 1e-6, (name, value, ipopt.time_steps)
+    assert abs(ipopt.cost - ddp.objective) <= 1e-6 * abs(ddp.objective)
+
+
 def test_solve_with_ipopt_writes_the_chosen_durations(tmp_path) -> None:
     """``rh5opt solve --solver ipopt`` of a free-timing case (it was refused): converges,
     summary.json's free_timing holds the chosen steps (on their lower bounds, 0.01 s, to
