@@ -127,6 +127,15 @@ load 15–18 the walls were ~10× longer, the ratios the same):
   Ipopt (Gauss-Newton, from the fixed-timing FDDP optimum): ``Solve_Succeeded`` after 160
   iterations, 256 s of wall with its cold compile at load ~15, the steps to 2.5e-7 s
   and the cost to 5.5e-11 relative.
+* W2 free with hard constraints (``hard=True``, the case's ``constraint_tolerance`` 1e-6;
+  load ~6, one run): 15 evaluations, 208 inner iterations, stance 15.700 ms, swing
+  22.017 ms, objective 1537.6918 (the penalized optimum's steps to 8 µs), every constraint
+  to 2.2e-7. With 100 per second on the total duration
+  (``problems/walk-dynamic-time-optimal.toml``): 10 evaluations, 142 inner iterations,
+  5.0–7.9 s wall against the fixed hard W2's 0.64 s (each evaluation a hard solve from zero
+  multipliers), stances on their 15 ms bound, swing 18.8252 ms (a 0.895 s step), objective
+  1744.34467; Ipopt (hard, Gauss-Newton, from the fixed-timing FDDP solve): 29 iterations,
+  12 s (149 s of cold build), the swing to 4.4e-8 s, the objective to 9e-11 relative.
 """
 
 from __future__ import annotations
