@@ -255,7 +255,10 @@ def test_augmented_problem_keeps_the_free_time_steps(problem) -> None:
     free-dt (the time step a parameter), a retimed problem shares them and their compiled
     functions, and each running constraint block's cost factor is its knot's time step in
     use (0.03 s), not the structure's nominal one (0.05 s)."""
-    from rh5opt.compiled.constrained import ConstrainedProblem, augmented_lagrangian_problem
+    from rh5opt.compiled.constrained import (
+        ConstrainedProblem,
+        augmented_lagrangian_problem,
+    )
 
     augmented = augmented_lagrangian_problem(problem)
     free = [s for s in augmented.structures() if isinstance(s, FreeDtKnotModel)]
