@@ -313,6 +313,10 @@ def test_a_free_timing_plan_is_followed_on_its_optimized_time_grid(tmp_path: Pat
     anew = mpc(case, hold=0.05, pd_baseline=False, write=False, horizon=0.06)
     assert anew.summary["plan"]["duration_s"] == pytest.approx(solved.times[-1], abs=1e-9)
     assert anew.summary["plan"]["cost"] == pytest.approx(solved.cost, rel=1e-9)
+    # the default update rate is one per optimized first step (it was the initial 50 ms's)
+    for run in (followed, anew):
+        assert run.summary["settings"]["rate_hz"] == pytest.approx(1 / solved.dts[0], rel=1e-9)
+    assert abs(1 / solved.dts[0] - 1 / 0.05) > 1.0
 
 
 def test_torques_over_the_effort_limits_are_reported_per_joint() -> None:

@@ -405,7 +405,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
         raise ValueError(f"the horizon ({horizon:g} s) is longer than the motion of {case.name!r} "
                          f"({duration:.3f} s)")
     pushes = check_pushes(list(pushes), 0.0, duration + hold)
-    rate = 1.0 / problem.knots[0].dt if rate is None else float(rate)
+    asked_rate, rate = rate, 1.0 / problem.knots[0].dt if rate is None else float(rate)
     out_dir = Path(out) if out is not None else Path("results") / case.name / f"mpc-{engine}"
     if write and out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"the output path {out_dir} exists and is not a directory")
@@ -416,6 +416,17 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
         _check_embedded_plan(library, planned.solution)
     solution, plan, evaluator = planned.solution, planned.plan, planned.evaluator
     reference_solve, plan_time = planned.reference_solve, planned.plan_time
+    if "time_steps" in problem.info:
+        # free durations: the motion, its default update rate and the horizon's cut are the
+        # plan's (its optimized steps), not those of the case's initial steps
+        duration = solution.duration
+        horizon = window_horizon(asked_horizon, DEFAULT_HORIZON_S if asked_horizon is None
+                                 else asked_horizon, duration)
+        if horizon > duration + 1e-9:
+            raise ValueError(f"the horizon ({horizon:g} s) is longer than the optimized motion of "
+                             f"{case.name!r} ({duration:.3f} s)")
+        pushes = check_pushes(list(pushes), 0.0, duration + hold)
+        rate = 1.0 / float(solution.dts[0]) if asked_rate is None else rate
 
     # -- the simulated robot
     model = build_sim_model(solution.robot_spec, friction_of(solution, None))
