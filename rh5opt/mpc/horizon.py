@@ -229,7 +229,19 @@ class HorizonProblem(CompiledWindow):
         self.cost_to_go: CostToGo | None = None
         self._ends: dict[int, np.ndarray] = {}
 
+    def prepare(self, max_knots: int) -> None:
+        """Build every map a window of up to ``max_knots`` knots can need and the
+        cost-to-go parameters of every plan knot a window can end at (the factorization of
+        each ``Vxx``, :func:`~rh5opt.mpc.cost_to_go.factor`: an eigendecomposition of a
+        ``ndx x ndx`` matrix, 0.6-0.8 ms on J2 at every update before this), before a run's
+        clock starts, so that no move pays for them."""
+        super().prepare(max_knots)
+        for e in range(self.plan.T + 1):
+            self._end_parameters(e)
+
     def _end_parameters(self, e: int) -> np.ndarray:
+        """The terminal parameters of a window ending at plan knot ``e`` (made once per
+        knot and kept: they depend on the plan's ``xs``, ``Vx``, ``Vxx`` alone)."""
         p = self._ends.get(e)
         if p is None:
             plan = self.plan
