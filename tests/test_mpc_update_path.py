@@ -25,25 +25,33 @@ def _near(ev, x, scale, seed):
     return ev.integrate(x, scale * rng.standard_normal(ev.ndx))
 
 
-def _run(plan, ev, ticks=40, started=lambda: None, **settings):
+def _run(plan, ev, ticks=40, started=lambda: None, footholds_rule=None, **settings):
     """A 40 ms loop at 200 Hz from states off the plan (``started()`` called after the
-    controller's start): the controller and its policies."""
+    controller's start; ``footholds_rule``: capture-point footholds by that rule, the
+    evaluator's parameters restored afterwards): the controller and its policies."""
     from rh5opt.mpc.controller import MPCController, MPCSettings
+    from rh5opt.mpc.footholds import FootholdAdaptation
 
     nq, nv = plan.problem.robot.model.nq, plan.problem.robot.model.nv
     joints = np.arange(nv - 6)
     options = {"th_stop": 1e-12, **settings}
+    saved = [ev.knot_parameters(k) for k in range(plan.T)]
+    footholds = None if footholds_rule is None else FootholdAdaptation(ev, plan, footholds_rule)
     controller = MPCController(ev, plan, MPCSettings(0.09, 200.0, 1, 0.002, **options),
-                               joints, joints, joints, nv - 6, 1e-3)
-    controller.start(0.0, plan.xs[0])
-    started()
-    seen = [controller.policy]
-    for k in range(ticks):
-        t = k * 1e-3
-        x = _near(ev, plan.xs[plan.nearest_knot(t)], 1e-3, seed=k)
-        controller.torques(k, t, x[:nq], x[nq:], np.zeros(nv - 6))
-        if controller.pending is not None and all(controller.pending is not p for p in seen):
-            seen.append(controller.pending)
+                               joints, joints, joints, nv - 6, 1e-3, footholds=footholds)
+    try:
+        controller.start(0.0, plan.xs[0])
+        started()
+        seen = [controller.policy]
+        for k in range(ticks):
+            t = k * 1e-3
+            x = _near(ev, plan.xs[plan.nearest_knot(t)], 1e-3, seed=k)
+            controller.torques(k, t, x[:nq], x[nq:], np.zeros(nv - 6))
+            if controller.pending is not None and all(controller.pending is not p for p in seen):
+                seen.append(controller.pending)
+    finally:
+        for k, p in enumerate(saved):
+            ev.set_knot_parameters(k, p)
     return controller, seen
 
 
@@ -88,3 +96,89 @@ def test_no_update_factors_a_cost_to_go(tiny, monkeypatch) -> None:
     _, slow = _run(plan, ev, started=lambda: at_start.append(len(made)))
     assert len(made) > at_start[0]  # the planted path did factor in its updates
     _assert_same_policies(fast, slow)
+
+
+def test_the_windows_c_view_hands_the_parameters_without_copies(tiny) -> None:
+    """The window's C view (``HorizonProblem.native()``) holds views of the plan
+    evaluator's parameter storage, one per window knot, and of the window's terminal
+    parameters (the C solver copies them into its workspace at each solve): a parameter
+    written into the evaluator in place is what the view holds, without a new view."""
+    from rh5opt.mpc.horizon import HorizonProblem
+
+    plan, ev = tiny
+    horizon = HorizonProblem(ev, plan)
+    horizon.prepare(6)
+    horizon.set_window(2, plan.knots_for(2, 0.09), plan.xs[2])
+    view = horizon.native()
+    whole = ev.native()
+    assert len(view.params) == horizon.T + 1
+    for i, r in enumerate(horizon.rows):
+        assert np.shares_memory(view.params[i], whole.params[r])
+    np.testing.assert_array_equal(view.params[-1], horizon.knot_parameters(horizon.T))
+    k = horizon.rows[1]
+    p = ev.knot_parameters(k)
+    try:
+        ev.set_knot_parameters(k, p + 0.25)
+        np.testing.assert_array_equal(view.params[1], p + 0.25)
+    finally:
+        ev.set_knot_parameters(k, p)
+
+
+def test_a_retarget_reuses_the_c_structures_and_settings(tiny, monkeypatch) -> None:
+    """The C solver retargeted between windows of the plan's structures builds their
+    ``rh5_structure`` array and its settings once: no block mask is made again (one per
+    structure at every retarget before)."""
+    from rh5opt.mpc.horizon import HorizonProblem
+    from rh5opt.runtime import whole_solve
+    from rh5opt.solvers import NativeFDDP, SolverSettings
+
+    plan, ev = tiny
+    masks = []
+    real = whole_solve.block_mask
+    monkeypatch.setattr(whole_solve, "block_mask", lambda blocks: masks.append(1) or real(blocks))
+    horizon = HorizonProblem(ev, plan)
+    horizon.set_window(0, plan.knots_for(0, 0.09), plan.xs[0])
+    solver = NativeFDDP(horizon, SolverSettings(th_stop=1e-12))
+    solver.solve(*horizon.guess(None), max_iter=1)
+    first = len(masks)
+    assert first == len(ev.native().structures) + 1  # the plan's structures and the terminal
+    for k0 in (2, 1, 3):
+        horizon.set_window(k0, plan.knots_for(k0, 0.09), plan.xs[k0])
+        solver.solve(*horizon.guess(None), max_iter=1)
+    assert solver.shapes >= 3  # the windows did change their sequence of structures
+    assert len(masks) == first
+
+
+def test_footholds_compute_only_the_knots_a_shift_reaches(tiny, monkeypatch) -> None:
+    """Without a shift in force no update computes a knot's foothold parameters (each knot
+    of each window before); with one (planted: a fixed capture-point shift of the step),
+    the updates are bit for bit those of the old rule, which computed and compared every
+    knot of the window (planted)."""
+    from rh5opt.mpc.footholds import FootholdAdaptation, FootholdRule
+
+    plan, ev = tiny
+    computed = []
+    parameters = FootholdAdaptation.parameters
+
+    def counted(self, k):
+        computed.append(k)
+        return parameters(self, k)
+
+    monkeypatch.setattr(FootholdAdaptation, "parameters", counted)
+    rule = FootholdRule(freeze_s=0.0)
+    _run(plan, ev, ticks=130, footholds_rule=rule)
+    assert computed == []
+
+    def old_apply(self, rows):
+        for k in rows:
+            p = self.parameters(k)
+            if not np.array_equal(p, self.evaluator.knot_parameters(k)):
+                self.evaluator.set_knot_parameters(k, p)
+
+    monkeypatch.setattr(FootholdAdaptation, "shift_for",
+                        lambda self, step, t, dxi, omega: np.array([0.004, -0.006, 0.0]))
+    _, new = _run(plan, ev, ticks=130, footholds_rule=rule)
+    assert computed  # the shift reached the step's knots
+    monkeypatch.setattr(FootholdAdaptation, "_apply", old_apply)
+    _, old = _run(plan, ev, ticks=130, footholds_rule=rule)
+    _assert_same_policies(new, old)

@@ -128,7 +128,12 @@ class WindowBinding:
 
     def problem(self, window) -> NativeProblem:
         w = window
-        params = [w.knot_parameters(i) for i in range(w.T + 1)]
+        # views of the parent's parameter storage (written in place by its
+        # set_knot_parameters) and of the window's terminal parameters: the solver copies
+        # them into its workspace before every solve, so none is copied here
+        rows = self.whole.params
+        params = [rows[r] for r in w.rows]
+        params.append(w.terminal_parameters)
         key = (w.threads, *w.structure_of)
         if key == self._key and self._current is not None:
             self._current.params = params

@@ -113,6 +113,14 @@ class CompiledWindow:
                              f"parameters, got {p.size}")
         self._terminal_params = p.copy()
 
+    @property
+    def terminal_parameters(self) -> np.ndarray:
+        """The terminal knot's parameters: the window's own array, read-only (replaced, never
+        written, by :meth:`set_terminal_parameters`), for bindings that copy it before use."""
+        view = self._terminal_params.view()
+        view.flags.writeable = False
+        return view
+
     def knot_parameters(self, i: int) -> np.ndarray:
         """A copy of window knot ``i``'s parameters (``i == T``: the terminal's)."""
         if i == self.T:

@@ -278,7 +278,8 @@ class MPCController:
                               init_reg=solver.reg_min)
         t_solver = time.perf_counter() - t_solver
         solver_name = "c" if "native_solve" in result.timings else "python"
-        ok = result.status != "nan" and all(np.all(np.isfinite(u)) for u in result.us)
+        ok = result.status != "nan" and (not result.us or bool(
+            np.isfinite(np.concatenate(result.us)).all()))  # one test, not one per knot
         return solver, result, t_solver, solver_name, ok
 
     def _solve_coarse(self, t: float, x: np.ndarray) -> tuple[Policy | None, Update]:

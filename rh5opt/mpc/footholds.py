@@ -208,6 +208,7 @@ class FootholdAdaptation:
         self.data = self.model.createData()
         self.steps = plan_steps(plan)
         self._original = [evaluator.knot_parameters(k) for k in range(plan.T)]
+        self._written: set[int] = set()  # knots whose parameters differ from the plan's
         self._layouts = [knot.structure.param_layout for knot in plan.problem.knots]
         nq = self.model.nq
         self._planned_com = [self._com(x[:nq], x[nq:]) for x in plan.xs]
@@ -505,8 +506,22 @@ class FootholdAdaptation:
         return p
 
     def _apply(self, rows) -> None:
+        """Write :meth:`parameters` into the evaluator's knots ``rows`` where they differ
+        from what it holds. A knot that holds the plan's parameters (never written, or
+        written back) and that no shift in force reaches, before any re-timing, is skipped
+        without computing them: they are the plan's (most knots of most updates: ~0.2 ms
+        of an update on W2 and J2)."""
         ev = self.evaluator
+        written = self._written
+        reach = None if self.timing.changed else min(
+            (step.swing[0] for step in self.steps if step.shift.any()), default=self.plan.T + 1)
         for k in rows:
+            if reach is not None and k < reach and k not in written:
+                continue
             p = self.parameters(k)
             if not np.array_equal(p, ev.knot_parameters(k)):
                 ev.set_knot_parameters(k, p)
+                if np.array_equal(p, self._original[k]):
+                    written.discard(k)
+                else:
+                    written.add(k)

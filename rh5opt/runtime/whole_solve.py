@@ -168,6 +168,10 @@ class NativeSolver:
         self._settings_dict = dict(settings)
         self.box = bool(box)
         self._workspace: np.ndarray | None = None
+        # made once and kept across retargets: the C array of the structures (for the list
+        # of bindings it was made from, held) and the settings
+        self._structs: tuple | None = None
+        self._c_settings: _Settings | None = None
         #: How many problems this solver was initialized for (1 + the retargets).
         self.initializations = 0
         self.retarget(problem, log_capacity=log_capacity)
@@ -188,11 +192,7 @@ class NativeSolver:
     def _build(self, log_capacity: int) -> None:
         p = self.problem
         keep: list = []
-        structs = (_Structure * len(p.structures))()
-        for i, s in enumerate(p.structures):
-            mask = block_mask(s.blocks)
-            structs[i] = _Structure(_Function.of(s.calc), _Function.of(s.diff), _KINDS[s.kind],
-                                    s.nv, s.nc, s.nu, float(s.dt), s.n_params, mask)
+        structs = self._structures_array(p.structures)
         structure_of = np.ascontiguousarray(p.structure_of, dtype=np.intc)
         params = [np.ascontiguousarray(r, dtype=float) for r in p.params]
         param_ptrs = np.array([_address(r) for r in params], dtype=np.uintp)
@@ -205,20 +205,7 @@ class NativeSolver:
                       *((0, 0, 0) if packed is None else packed.addresses),
                       int(log_capacity), int(p.threads))
         keep.append(cp)
-        settings = _Settings()
-        self.lib.rh5_settings_default(ctypes.byref(settings))
-        for name, value in self._settings_dict.items():
-            if name in ("alphas", "qp_alphas"):
-                alphas = [float(a) for a in value]
-                if not 1 <= len(alphas) <= MAX_ALPHAS:
-                    raise ValueError(f"the native solver takes 1 to {MAX_ALPHAS} {name}, "
-                                     f"got {len(alphas)}")
-                setattr(settings, name.replace("alphas", "n_alphas"), len(alphas))
-                target = getattr(settings, name)
-                for i, a in enumerate(alphas):
-                    target[i] = a
-            else:
-                setattr(settings, name, value)
+        settings = self._settings()
         size = self.lib.rh5_solver_workspace_size(ctypes.byref(cp))
         if size < 0:
             raise ValueError("the native solver rejects this problem description")
@@ -236,6 +223,43 @@ class NativeSolver:
         self._c_problem = cp
         self.log_capacity = int(log_capacity)
         self.workspace_bytes = int(size)
+
+    def _structures_array(self, structures: list[StructureBinding]) -> ctypes.Array:
+        """The ``rh5_structure`` array of ``structures``, made once for a list of bindings
+        (a receding horizon retargets between windows of one list: 0.1-0.2 ms per retarget
+        saved on J2) and again for another list or one whose bindings changed."""
+        key = tuple(structures)  # the bindings themselves, held: compared by value
+        if self._structs is None or self._structs[0] != key:
+            structs = (_Structure * len(structures))()
+            for i, s in enumerate(structures):
+                mask = block_mask(s.blocks)
+                structs[i] = _Structure(_Function.of(s.calc), _Function.of(s.diff),
+                                        _KINDS[s.kind], s.nv, s.nc, s.nu, float(s.dt),
+                                        s.n_params, mask)
+            self._structs = (key, structs)
+        return self._structs[1]
+
+    def _settings(self) -> _Settings:
+        """``rh5_settings`` of the settings this solver was made with (made once: they do
+        not change)."""
+        if self._c_settings is not None:
+            return self._c_settings
+        settings = _Settings()
+        self.lib.rh5_settings_default(ctypes.byref(settings))
+        for name, value in self._settings_dict.items():
+            if name in ("alphas", "qp_alphas"):
+                alphas = [float(a) for a in value]
+                if not 1 <= len(alphas) <= MAX_ALPHAS:
+                    raise ValueError(f"the native solver takes 1 to {MAX_ALPHAS} {name}, "
+                                     f"got {len(alphas)}")
+                setattr(settings, name.replace("alphas", "n_alphas"), len(alphas))
+                target = getattr(settings, name)
+                for i, a in enumerate(alphas):
+                    target[i] = a
+            else:
+                setattr(settings, name, value)
+        self._c_settings = settings
+        return settings
 
     # ------------------------------------------------- for the other bindings (outer loop)
     @property
