@@ -102,7 +102,8 @@ def test_the_windows_c_view_hands_the_parameters_without_copies(tiny) -> None:
     """The window's C view (``HorizonProblem.native()``) holds views of the plan
     evaluator's parameter storage, one per window knot, and of the window's terminal
     parameters (the C solver copies them into its workspace at each solve): a parameter
-    written into the evaluator in place is what the view holds, without a new view."""
+    written into the evaluator in place is what the view holds, without a new view; the
+    rows' data addresses come with them."""
     from rh5opt.mpc.horizon import HorizonProblem
 
     plan, ev = tiny
@@ -115,6 +116,10 @@ def test_the_windows_c_view_hands_the_parameters_without_copies(tiny) -> None:
     for i, r in enumerate(horizon.rows):
         assert np.shares_memory(view.params[i], whole.params[r])
     np.testing.assert_array_equal(view.params[-1], horizon.knot_parameters(horizon.T))
+    # the data addresses the solver copies from, made from the whole problem's (bound once),
+    # not read from each row at each solve
+    assert view.param_addresses.tolist() == [r.ctypes.data for r in view.params]
+    assert whole.param_addresses.tolist() == [r.ctypes.data for r in whole.params]
     k = horizon.rows[1]
     p = ev.knot_parameters(k)
     try:

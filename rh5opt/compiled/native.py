@@ -30,7 +30,7 @@ from rh5opt.knots import KnotFunctions
 from rh5opt.runtime.library import NativeUnavailable, warn_once
 from rh5opt.runtime.rollout import CasadiSymbol, KnotBinding, NativeRollout
 from rh5opt.runtime.outer_solve import ConstraintSet, NativeConstraints
-from rh5opt.runtime.whole_solve import NativeProblem, StructureBinding
+from rh5opt.runtime.whole_solve import NativeProblem, StructureBinding, param_row_addresses
 
 #: The manifold functions are tiny (a few hundred operations): -O2 costs nothing.
 MANIFOLD_FLAGS = ("-O2",)
@@ -103,9 +103,10 @@ def bind_problem(cp) -> NativeProblem | None:
                      "the solvers run the Python reference, ~2.6-2.8x slower per solve (W2, J2)")
         return None
     d = cp.description  # its parameter rows are the groups' storage
+    rows = d.rows_by_knot()  # written in place by set_knot_parameters, never moved
     return NativeProblem(T=cp.T, nx=cp.nx, ndx=cp.ndx, x0=cp.x0, structures=structures,
                          structure_of=np.array(d.structure_of, dtype=np.intc),
-                         params=d.rows_by_knot(),
+                         params=rows, param_addresses=param_row_addresses(rows),
                          integrate=integrate, difference=difference, threads=cp.threads,
                          nus=list(cp.nus), bounded=list(cp.bounded), u_lb=list(cp.u_lb),
                          u_ub=list(cp.u_ub))
@@ -133,16 +134,25 @@ class WindowBinding:
         # them into its workspace before every solve, so none is copied here
         rows = self.whole.params
         params = [rows[r] for r in w.rows]
-        params.append(w.terminal_parameters)
+        terminal = w.terminal_parameters
+        params.append(terminal)
+        addresses = np.empty(w.T + 1, dtype=np.uintp)  # the whole's, not read row by row
+        whole = self.whole.param_addresses
+        if whole is None:
+            whole = self.whole.param_addresses = param_row_addresses(rows)
+        addresses[:w.T] = whole[w.rows]
+        addresses[w.T:] = param_row_addresses([terminal])
         key = (w.threads, *w.structure_of)
         if key == self._key and self._current is not None:
             self._current.params = params
+            self._current.param_addresses = addresses
             self._current.x0 = w.x0
             return self._current
         structure_of = np.array([*w.structure_of, len(self.structures) - 1], dtype=np.intc)
         self._current = NativeProblem(
             T=w.T, nx=w.nx, ndx=w.ndx, x0=w.x0, structures=self.structures,
-            structure_of=structure_of, params=params, integrate=self.whole.integrate,
+            structure_of=structure_of, params=params, param_addresses=addresses,
+            integrate=self.whole.integrate,
             difference=self.whole.difference, threads=w.threads, nus=list(w.nus),
             bounded=list(w.bounded), u_lb=list(w.u_lb), u_ub=list(w.u_ub))
         self._key = key

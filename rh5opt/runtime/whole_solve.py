@@ -129,6 +129,20 @@ class NativeProblem:
     u_lb: list = field(default_factory=list)           # bounds per running knot (or None)
     u_ub: list = field(default_factory=list)
     keep: list = field(default_factory=list)
+    #: The data addresses of the ``params`` rows (``uintp``, ``T + 1``), where the binding
+    #: knows them (rows of storage that is written in place, never moved; C-contiguous
+    #: float64); it must then replace them together with ``params``. None: read from the
+    #: rows at each solve (~5 µs a row).
+    param_addresses: np.ndarray | None = None
+
+
+def param_row_addresses(rows: Sequence[np.ndarray]) -> np.ndarray:
+    """The data addresses of parameter rows the C solver reads in place (C-contiguous
+    float64 each, else ValueError)."""
+    for t, r in enumerate(rows):
+        if not (isinstance(r, np.ndarray) and r.dtype == np.float64 and r.flags.c_contiguous):
+            raise ValueError(f"knot {t}: parameter rows must be C-contiguous float64 arrays")
+    return np.array([_address(r) for r in rows], dtype=np.uintp)
 
 
 @dataclass
@@ -195,7 +209,8 @@ class NativeSolver:
         structs = self._structures_array(p.structures)
         structure_of = np.ascontiguousarray(p.structure_of, dtype=np.intc)
         params = [np.ascontiguousarray(r, dtype=float) for r in p.params]
-        param_ptrs = np.array([_address(r) for r in params], dtype=np.uintp)
+        param_ptrs = (p.param_addresses if p.param_addresses is not None
+                      else param_row_addresses(params))
         x0 = np.ascontiguousarray(p.x0, dtype=float)
         packed = pack_bounds(self.nus, p.bounded, p.u_lb, p.u_ub) if self.box else None
         keep += [structs, structure_of, params, param_ptrs, x0, packed]
@@ -296,9 +311,17 @@ class NativeSolver:
         if max_iter > self.log_capacity:
             self._build(max_iter)
         p, lib, h = self.problem, self.lib, self._handle
-        for t, row in enumerate(p.params):  # the problem's parameters may have changed
-            if lib.rh5_solver_set_params(h, t, _address(np.ascontiguousarray(row, dtype=float))):
+        set_params = lib.rh5_solver_set_params
+        # the problem's parameters may have changed: copied in at every solve
+        if p.param_addresses is not None:
+            rows, addresses = None, p.param_addresses.tolist()
+        else:
+            rows = [np.ascontiguousarray(r, dtype=float) for r in p.params]
+            addresses = [_address(r) for r in rows]
+        for t in range(len(addresses)):
+            if set_params(h, t, addresses[t]):
                 raise ValueError(f"knot {t}: non-finite parameters")
+        del rows
         x0 = np.ascontiguousarray(p.x0 if x0 is None else x0, dtype=float)
         if lib.rh5_solver_set_x0(h, _address(x0)):
             raise ValueError("x0 holds non-finite values")
