@@ -3,7 +3,8 @@ update computes, copies and hands to the C solver (rh5opt.mpc.controller, rh5opt
 rh5opt.compiled.native, rh5opt.runtime.whole_solve), on the tiny biped's plan.
 
 The oracle of "the same updates" is a controller run on the same states with the work
-done the old way (every cost-to-go factored at its update), compared bit for bit.
+done the old way (planted: each window end's cost-to-go factored at its first update; every
+window knot's foothold parameters computed and compared), its policies compared bit for bit.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ def _near(ev, x, scale, seed):
 
 
 def _run(plan, ev, ticks=40, started=lambda: None, footholds_rule=None, **settings):
-    """A 40 ms loop at 200 Hz from states off the plan (``started()`` called after the
+    """A loop of ``ticks`` ms at 200 Hz from states off the plan (``started()`` called after the
     controller's start; ``footholds_rule``: capture-point footholds by that rule, the
     evaluator's parameters restored afterwards): the controller and its policies."""
     from rh5opt.mpc.controller import MPCController, MPCSettings
