@@ -44,7 +44,7 @@ import casadi as ca
 import numpy as np
 
 from rh5opt.compiled.description import describe
-from rh5opt.export.c_solver import (
+from rh5opt.export.c_sources import (
     OUTER_STATUS_NAME_C,
     SOLVER_STATUS_NAME_C,
     ExportError,

@@ -48,9 +48,9 @@ from pathlib import Path
 import numpy as np
 
 from rh5opt.export import mpc_sources
-from rh5opt.export.c_solver import (KNOT_OPT, MANIFOLD_OPT, RUNTIME_OPT, ExportError, ExportInfo,
-                                    c_array, c_double, function_init, generate_knot_sources,
-                                    object_rules, structure_table)
+from rh5opt.export.c_sources import (KNOT_OPT, MANIFOLD_OPT, RUNTIME_OPT, ExportError, ExportInfo,
+                                     c_array, c_double, function_init, generate_knot_sources,
+                                     object_rules, structure_table)
 from rh5opt.mpc.exported import ABI_VERSION, MANIFEST, case_digest, state_log_text
 from rh5opt.runtime.library import SOURCES, runtime_headers, source_files
 from rh5opt.util.atomic import write_text_atomic
@@ -68,7 +68,7 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
 
     ``horizon``, ``rate``, ``max_iter``, ``hold``, ``solver_options``: as
     :func:`rh5opt.mpc.mpc` (None: its defaults); ``plan``: a solved result of the case to follow instead of planning anew.
-    Bad input raises ValueError (:class:`~rh5opt.export.c_solver.ExportError` for what the
+    Bad input raises ValueError (:class:`~rh5opt.export.c_sources.ExportError` for what the
     library does not have) before anything is written."""
     from rh5opt.case.schema import Case, load_case
     from rh5opt.mpc.controller import MPCController, MPCSettings
