@@ -310,8 +310,11 @@ def solve_problem_ipopt(case: Case, problem: Problem, *, max_iter: int, hard: bo
     return part
 
 
-def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
-    """Concatenate the solved problems of a case into one :class:`Solution`."""
+def to_solution(case: Case, parts: list[ProblemResult], *,
+                constraint_tolerance: float | None = None) -> Solution:
+    """Concatenate the solved problems of a case into one :class:`Solution`; a
+    ``constraint_tolerance`` (the hard constraints' th_viol, when they were solved as such)
+    goes into its ``info``, where the limits check reads it (:mod:`rh5opt.analysis.limits`)."""
     times, xs, us, kinds, contacts, wrenches, yaws = [], [], [], [], [], [], []
     planes: list = []   # per knot and contact: the surface's rotation (declared surfaces)
     declared = parts[0].problem.info.get("surfaces")
@@ -376,7 +379,9 @@ def to_solution(case: Case, parts: list[ProblemResult]) -> Solution:
         status=status, converged=converged, cost=float(sum(p.result.cost for p in parts)),
         iterations=int(sum(p.result.iterations for p in parts)),
         info={"problems": len(parts), "stop": float(result.stop), "mu": float(case.contacts.mu),
-              "sole_yaw": yaws, **extra},
+              "sole_yaw": yaws, **extra,
+              **({"constraint_tolerance": float(constraint_tolerance)}
+                 if constraint_tolerance is not None else {})},
         com_targets=np.array(com_targets), sole_targets=np.array(sole_targets), knot_phases=phases,
     )
 
@@ -520,7 +525,7 @@ def _write_results(run: RunDirectory, case: Case, robot, parts, summary: dict, f
         summary["message"] = "the solver produced non-finite values; no solution was written"
         return
     run.progress["stage"] = "writing the solution"
-    solution = to_solution(case, parts)
+    solution = to_solution(case, parts, constraint_tolerance=summary.get("constraint_tolerance"))
     run.record(solution.save(run.path / "solution.npz"))
     t0 = time.perf_counter()
     from rh5opt.analysis import analyze

@@ -443,6 +443,31 @@ def test_velocity_and_torque_excess(rh5: SimpleNamespace) -> None:
     assert report.joints[3].velocity.max_excess_rel == pytest.approx(3.0)
 
 
+def test_a_hard_constrained_plan_on_its_limits_passes_within_its_tolerance(rh5: SimpleNamespace) -> None:
+    """A plan solved with hard constraints holds its joint-limit rows to their tolerance
+    (``info["constraint_tolerance"]``, th_viol): positions and velocities that far past a limit
+    are on it, not beyond it; further, or without the tolerance, they exceed it. Torques are
+    box bounds and keep the float-noise tolerance."""
+    us = np.zeros((8, len(rh5.joints)))
+    us[2, 0] = 100.0 + 5e-7  # past the effort limit by 5e-7: a torque box is held exactly
+    solution = trajectory_solution(rh5, us)
+    xs = solution.xs.copy()
+    nq = rh5.model.nq
+    xs[:, 7:nq] = 0.0
+    xs[4, nq + 6 + 3] = -(2.0 + 5e-7)     # velocity limits 2 rad/s (limits_for): within 1e-6
+    xs[5, nq + 6 + 6] = 2.0 + 2e-6        # beyond it
+    xs[3, 7 + 2] = 1.0 + 8e-7             # a position past its limit 1 rad, within it
+    plain = Solution(**{**solution.__dict__, "xs": xs})
+    held = Solution(**{**plain.__dict__, "info": {**plain.info, "constraint_tolerance": 1e-6}})
+    assert check_limits(plain, rh5.model, limits_for(rh5)).table() == {
+        "position": f"{EXCEEDED} 1", "torque": f"{EXCEEDED} 1", "velocity": f"{EXCEEDED} 2"}
+    report = check_limits(held, rh5.model, limits_for(rh5))
+    assert report.table() == {"position": RESPECTED, "torque": f"{EXCEEDED} 1",
+                              "velocity": f"{EXCEEDED} 1"}
+    assert report.exceeding("velocity") == [rh5.joints[6]]
+    assert report.joints[6].velocity.max_excess == pytest.approx(2e-6, rel=1e-6)
+
+
 def test_saturation_time_uses_knot_durations_and_skips_impulses() -> None:
     times = np.array([0.0, 0.03, 0.05, 0.05, 0.08, 0.1])  # knot 2 is an impulse (dt = 0)
     tau = np.array([10.0, 10.0, np.nan, 10.0, 3.0])

@@ -11,7 +11,12 @@ sustain. Per category the table entry is
 
 Tolerances: a value *exceeds* a limit when it passes it by more than
 :data:`EXCESS_RTOL` × max(1, |limit|) (1e-9: float noise of a solver that clips exactly to
-its bounds does not count). A torque is *saturated* when |τ| ≥ (1 − :data:`SATURATION_RTOL`)
+its bounds does not count); for a plan solved with hard constraints (its solution's
+``info["constraint_tolerance"]``, the augmented-Lagrangian loop's ``th_viol``), a position or
+velocity passes its limit only beyond that tolerance too, in the constraint's own unit (rad,
+m, rad/s, m/s): the solve holds its joint-limit rows to it, and an optimum on a limit sits
+there within it (J1 at 5 cm with free ground timing: velocities 1e-8 rad/s past theirs).
+Torques are box bounds of the solver, held exactly. A torque is *saturated* when |τ| ≥ (1 − :data:`SATURATION_RTOL`)
 × effort limit, with SATURATION_RTOL = 1e-3 (0.1 %: a box-constrained solver sits on its
 bound up to its tolerance) and the sign held. Saturation time follows the discrete
 model: the control u_k acts over [t_k, t_{k+1}), so a run of consecutive saturated knots
@@ -235,6 +240,7 @@ def check_limits(solution: Solution, model: pin.Model, limits: JointLimits) -> L
         )
     qs, vs = split_states(model, solution.xs)
     times = solution.times
+    held = float(solution.info.get("constraint_tolerance") or 0.0)  # hard joint-limit rows
     reports = []
     for j, name in enumerate(limits.names):
         q = qs[:, limits.q_index[j]]
@@ -248,6 +254,7 @@ def check_limits(solution: Solution, model: pin.Model, limits: JointLimits) -> L
             _nearest_extreme(q, lower, upper),
             max(abs(lower), abs(upper)),
             times,
+            held,
         )
         velocity = _check(
             np.abs(v) - limits.velocity[j],
@@ -255,6 +262,7 @@ def check_limits(solution: Solution, model: pin.Model, limits: JointLimits) -> L
             float(np.abs(v).max()),
             limits.velocity[j],
             times,
+            held,
         )
         finite = np.isfinite(tau)
         torque_excess = np.where(finite, np.abs(tau) - limits.effort[j], -np.inf)
@@ -312,7 +320,8 @@ def _nearest_extreme(q: np.ndarray, lower: float, upper: float) -> float:
 
 
 def _check(
-    excess: np.ndarray, scale: float, peak: float, limit_magnitude: float, times: np.ndarray
+    excess: np.ndarray, scale: float, peak: float, limit_magnitude: float, times: np.ndarray,
+    held: float = 0.0,
 ) -> LimitCheck:
     """Summarize per-knot excesses (negative = within the limit) into a LimitCheck."""
     finite = np.isfinite(excess)
@@ -321,6 +330,7 @@ def _check(
     k = int(np.flatnonzero(finite)[np.argmax(excess[finite])])
     worst = float(excess[k])
     tolerance = EXCESS_RTOL * max(1.0, abs(limit_magnitude)) if np.isfinite(limit_magnitude) else 0.0
+    tolerance = max(tolerance, held)
     if worst <= tolerance:
         return LimitCheck(exceeded=False, max_excess=0.0, max_excess_rel=0.0, peak=peak)
     rel = worst / scale if np.isfinite(scale) and scale > 0 else float("inf")
