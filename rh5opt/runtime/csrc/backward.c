@@ -68,6 +68,8 @@ static inline vec vload(const double *p)
     return v;
 }
 
+static inline void vstore(double *p, vec v) { memcpy(p, &v, sizeof v); }
+
 static inline vec splat(double x)
 {
     vec v; /* not (vec){0} + x: that costs an addition (0 + -0 = 0) */
@@ -112,21 +114,41 @@ tile_vec(const int mr, const int nv, int K, const double *A, ptrdiff_t lda, cons
         }
     }
     for (int r = 0; r < mr; ++r) {
-        double row[NR];
-        memcpy(row, acc[r], (size_t)nv * sizeof(vec));
         double *Cr = C + r * ldc;
+        const double *Dr = mode == SET ? NULL : D + r * drs;
         if (mode == SET) {
-            memcpy(Cr, row, (size_t)nv * sizeof(vec));
+            for (int c = 0; c < nv; ++c)
+                vstore(Cr + c * VW, acc[r][c]);
+        } else if (dcs == 1) {
+            /* D's rows contiguous (the C-ordered Lzz, Q of the solver): the same additions
+             * as combine's, a vector at a time (a scalar epilogue was half the time of
+             * these products at nz 57; perf annotate, issue 25) */
+            for (int c = 0; c < nv; ++c)
+                vstore(Cr + c * VW, mode == ADD ? vload(Dr + c * VW) + acc[r][c]
+                                                : vload(Dr + c * VW) - acc[r][c]);
         } else {
-            const double *Dr = D + r * drs;
+            double row[NR];
+            memcpy(row, acc[r], (size_t)nv * sizeof(vec));
             for (int c = 0; c < nv * VW; ++c)
                 Cr[c] = combine(mode, row[c], Dr[c * dcs]);
         }
     }
 }
 
-/* The same for any mr <= MR, nr < VW columns (the right edge). */
-static void tile_scalar(int mr, int nr, int K, const double *A, ptrdiff_t lda, const double *B,
+/* a b + c, fused where the vector tiles' products are (gcc contracts those; for the
+ * scalar edge it did not always, e.g. at a constant single row, so fma is explicit). */
+#if defined(__FMA__) || defined(__ARM_FEATURE_FMA)
+#define MADD(a, b, c) fma(a, b, c)
+#else
+#define MADD(a, b, c) ((c) + (a) * (b))
+#endif
+
+/* The same for any mr <= MR, nr < VW columns (the right edge). Called with constant mr
+ * and nr (tile_edge) so that the accumulators live in registers: with run-time bounds
+ * they lived on the stack, and this edge (one column of 57) took 15 % of R = G D at nz 57
+ * (perf annotate, issue 25). Not a vector tile over the last VW columns: gcc 12 left
+ * that one's products unfused for a single row, which changed the last bit of an entry. */
+static inline __attribute__((always_inline)) void tile_scalar(int mr, int nr, int K, const double *A, ptrdiff_t lda, const double *B,
                         ptrdiff_t ldb, double *C, ptrdiff_t ldc, int mode, const double *D,
                         ptrdiff_t drs, ptrdiff_t dcs)
 {
@@ -139,11 +161,36 @@ static void tile_scalar(int mr, int nr, int K, const double *A, ptrdiff_t lda, c
         const double *b = B + k * ldb;
         for (int r = 0; r < mr; ++r)
             for (int c = 0; c < nr; ++c)
-                acc[r][c] += a[r] * b[c];
+                acc[r][c] = MADD(a[r], b[c], acc[r][c]);
     }
     for (int r = 0; r < mr; ++r)
         for (int c = 0; c < nr; ++c)
             C[r * ldc + c] = combine(mode, acc[r][c], mode == SET ? 0.0 : D[r * drs + c * dcs]);
+}
+
+/* tile_scalar with constant mr and nr. */
+static void tile_edge(int mr, int nr, int K, const double *A, ptrdiff_t lda, const double *B,
+                      ptrdiff_t ldb, double *C, ptrdiff_t ldc, int mode, const double *D,
+                      ptrdiff_t drs, ptrdiff_t dcs)
+{
+#define EDGE_CASE(mr_, nr_)                                                                \
+    case (mr_) * VW + (nr_):                                                               \
+        tile_scalar(mr_, nr_, K, A, lda, B, ldb, C, ldc, mode, D, drs, dcs); return;
+#define EDGE_ROW(mr_) EDGE_CASE(mr_, 1) EDGE_CASE(mr_, 2) EDGE_CASE(mr_, 3)
+    switch (mr * VW + nr) {
+#if VW == 4
+    EDGE_ROW(1) EDGE_ROW(2) EDGE_ROW(3) EDGE_ROW(4)
+#if MR == 8
+    EDGE_ROW(5) EDGE_ROW(6) EDGE_ROW(7) EDGE_ROW(8)
+#endif
+#else /* VW 2: nr is 1 */
+    EDGE_CASE(1, 1) EDGE_CASE(2, 1) EDGE_CASE(3, 1) EDGE_CASE(4, 1)
+#endif
+    default:
+        tile_scalar(mr, nr, K, A, lda, B, ldb, C, ldc, mode, D, drs, dcs);
+    }
+#undef EDGE_ROW
+#undef EDGE_CASE
 }
 
 #define TILE_CASE(mr_, nv_)                                                                \
@@ -192,8 +239,8 @@ static void gemm_tn(int m, int n, int K, const double *A, ptrdiff_t lda, const d
             TILE_ROWS(1)
         }
         if (j0 < jend)
-            tile_scalar(mr, jend - j0, K, Ai, lda, B + j0, ldb, C + i0 * ldc + j0, ldc, mode,
-                        mode == SET ? NULL : D + i0 * drs + j0 * dcs, drs, dcs);
+            tile_edge(mr, jend - j0, K, Ai, lda, B + j0, ldb, C + i0 * ldc + j0, ldc, mode,
+                      mode == SET ? NULL : D + i0 * drs + j0 * dcs, drs, dcs);
     }
 }
 
