@@ -779,6 +779,41 @@ int rh5_backward_pass_factored(int T, int ndx, const int *nus, const rh5_transit
                          gap_terms, work, iwork, d, failed_knot);
 }
 
+/* Ask for the span doubles from p (a strided array's: at most 2 n0 doubles, else nothing)
+ * to be brought into the cache. Data movement only: no result depends on it. */
+static inline void prefetch_span(const double *p, int64_t span, int64_t n0)
+{
+    if (!p || span > 2 * n0)
+        return;
+    const char *c = (const char *)p;
+    for (int64_t o = 0; o < span * (int64_t)sizeof(double); o += 64)
+        __builtin_prefetch(c + o, 0, 2);
+}
+
+/*
+ * Prefetch knot t's inputs (Lzz, Lz and Fz or its factors) while knot t + 1 is worked on:
+ * the derivatives are written knot after knot long before the backward pass reads them
+ * (4-5 MB for W2, more than the L2 cache), and perf annotate showed the loads of Lzz and
+ * D as half of the time of the products that read them first (issue 25).
+ */
+static void prefetch_knot(int t, int ndx, const int *nus, const double *const *Fz,
+                          const int64_t *Fz_st, const rh5_transition *tr,
+                          const double *const *Lz, const int64_t *Lz_st,
+                          const double *const *Lzz, const int64_t *Lzz_st)
+{
+    const int64_t nz = ndx + nus[t], nv = ndx / 2;
+    prefetch_span(Lzz[t], (nz - 1) * (Lzz_st[2 * t] + Lzz_st[2 * t + 1]) + 1, nz * nz);
+    prefetch_span(Lz[t], (nz - 1) * Lz_st[t] + 1, nz);
+    if (tr) {
+        prefetch_span(tr[t].D, nv * nz, nv * nz);
+        prefetch_span(tr[t].Jq, nv * nv, nv * nv);
+        prefetch_span(tr[t].Jv, nv * nv, nv * nv);
+    } else {
+        prefetch_span(Fz[t], (ndx - 1) * Fz_st[2 * t] + (nz - 1) * Fz_st[2 * t + 1] + 1,
+                      ndx * nz);
+    }
+}
+
 static int backward_pass(int T, int ndx, const int *nus, const double *const *Fz,
                          const int64_t *Fz_st, const rh5_transition *tr,
                          const double *const *Lz, const int64_t *Lz_st,
@@ -832,9 +867,13 @@ static int backward_pass(int T, int ndx, const int *nus, const double *const *Fz
     }
 
     int64_t uoff = nu_total; /* offset of knot t's controls in the packed vectors */
+    if (T > 0)
+        prefetch_knot(T - 1, ndx, nus, Fz, Fz_st, tr, Lz, Lz_st, Lzz, Lzz_st);
     for (int t = T - 1; t >= 0; --t) {
         const int nu = nus[t], nz = ndx + nu;
         uoff -= nu;
+        if (t > 0)
+            prefetch_knot(t - 1, ndx, nus, Fz, Fz_st, tr, Lz, Lz_st, Lzz, Lzz_st);
         const double *V1 = Vxx + (t + 1) * n2, *v1 = Vx + (ptrdiff_t)(t + 1) * ndx;
         double *Vt = Vxx + t * n2, *vt = Vx + (ptrdiff_t)t * ndx;
         double *Qt = Q[t], *qt = q[t];

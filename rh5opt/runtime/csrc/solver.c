@@ -226,7 +226,7 @@ static void layout(rh5_arena *a, const rh5_problem *p, rh5_solver *s)
     PLACE(Lzz_st, int64_t, 2 * (T + 1));
     PLACE(Vx, double, (int64_t)(T + 1) * ndx);
     PLACE(Vxx, double, (int64_t)(T + 1) * n2);
-    PLACE(Q, double, lzz);
+    PLACE(Q, double, (ndx + nu_max) * (ndx + nu_max)); /* one knot's: see Q_p */
     PLACE(q, double, lz);
     PLACE(Q_p, double *, T);
     PLACE(q_p, double *, T);
@@ -355,7 +355,11 @@ int rh5_solver_init(void *mem, int64_t bytes, const rh5_problem *p, const rh5_se
             const int nv = ndx / 2, running = S->kind == RH5_KIND_RUNNING;
             double *D = s->fz + fo, *Jq = D + (ptrdiff_t)nv * nz, *Jv = Jq + (ptrdiff_t)nv * nv;
             rh5_knot_transition(S, D, running ? Jq : NULL, running ? Jv : NULL, s->tr + t);
-            s->Q_p[t] = s->Q + llo;
+            /* every knot's Q in one buffer: nothing reads a knot's Q after its gains
+             * (the backward pass's output Q[t] is for its Python callers), and a
+             * buffer that stays in the cache saves writing 26-45 KB of fresh memory
+             * per knot (W2, J2): ~10 % of the backward pass at J2's sizes (issue 25) */
+            s->Q_p[t] = s->Q;
             s->q_p[t] = s->q + lo;
             fo += (int64_t)nv * (nz + (running ? ndx : 0));
         }
