@@ -68,6 +68,8 @@ static inline vec vload(const double *p)
     return v;
 }
 
+static inline void vstore(double *p, vec v) { memcpy(p, &v, sizeof v); }
+
 static inline vec splat(double x)
 {
     vec v; /* not (vec){0} + x: that costs an addition (0 + -0 = 0) */
@@ -112,21 +114,41 @@ tile_vec(const int mr, const int nv, int K, const double *A, ptrdiff_t lda, cons
         }
     }
     for (int r = 0; r < mr; ++r) {
-        double row[NR];
-        memcpy(row, acc[r], (size_t)nv * sizeof(vec));
         double *Cr = C + r * ldc;
+        const double *Dr = mode == SET ? NULL : D + r * drs;
         if (mode == SET) {
-            memcpy(Cr, row, (size_t)nv * sizeof(vec));
+            for (int c = 0; c < nv; ++c)
+                vstore(Cr + c * VW, acc[r][c]);
+        } else if (dcs == 1) {
+            /* D's rows contiguous (the C-ordered Lzz, Q of the solver): the same additions
+             * as combine's, a vector at a time (a scalar epilogue was half the time of
+             * these products at nz 57; perf annotate, issue 25) */
+            for (int c = 0; c < nv; ++c)
+                vstore(Cr + c * VW, mode == ADD ? vload(Dr + c * VW) + acc[r][c]
+                                                : vload(Dr + c * VW) - acc[r][c]);
         } else {
-            const double *Dr = D + r * drs;
+            double row[NR];
+            memcpy(row, acc[r], (size_t)nv * sizeof(vec));
             for (int c = 0; c < nv * VW; ++c)
                 Cr[c] = combine(mode, row[c], Dr[c * dcs]);
         }
     }
 }
 
-/* The same for any mr <= MR, nr < VW columns (the right edge). */
-static void tile_scalar(int mr, int nr, int K, const double *A, ptrdiff_t lda, const double *B,
+/* a b + c, fused where the vector tiles' products are (gcc contracts those; for the
+ * scalar edge it did not always, e.g. at a constant single row, so fma is explicit). */
+#if defined(__FMA__) || defined(__ARM_FEATURE_FMA)
+#define MADD(a, b, c) fma(a, b, c)
+#else
+#define MADD(a, b, c) ((c) + (a) * (b))
+#endif
+
+/* The same for any mr <= MR, nr < VW columns (the right edge). Called with constant mr
+ * and nr (tile_edge) so that the accumulators live in registers: with run-time bounds
+ * they lived on the stack, and this edge (one column of 57) took 15 % of R = G D at nz 57
+ * (perf annotate, issue 25). Not a vector tile over the last VW columns: gcc 12 left
+ * that one's products unfused for a single row, which changed the last bit of an entry. */
+static inline __attribute__((always_inline)) void tile_scalar(int mr, int nr, int K, const double *A, ptrdiff_t lda, const double *B,
                         ptrdiff_t ldb, double *C, ptrdiff_t ldc, int mode, const double *D,
                         ptrdiff_t drs, ptrdiff_t dcs)
 {
@@ -139,11 +161,36 @@ static void tile_scalar(int mr, int nr, int K, const double *A, ptrdiff_t lda, c
         const double *b = B + k * ldb;
         for (int r = 0; r < mr; ++r)
             for (int c = 0; c < nr; ++c)
-                acc[r][c] += a[r] * b[c];
+                acc[r][c] = MADD(a[r], b[c], acc[r][c]);
     }
     for (int r = 0; r < mr; ++r)
         for (int c = 0; c < nr; ++c)
             C[r * ldc + c] = combine(mode, acc[r][c], mode == SET ? 0.0 : D[r * drs + c * dcs]);
+}
+
+/* tile_scalar with constant mr and nr. */
+static void tile_edge(int mr, int nr, int K, const double *A, ptrdiff_t lda, const double *B,
+                      ptrdiff_t ldb, double *C, ptrdiff_t ldc, int mode, const double *D,
+                      ptrdiff_t drs, ptrdiff_t dcs)
+{
+#define EDGE_CASE(mr_, nr_)                                                                \
+    case (mr_) * VW + (nr_):                                                               \
+        tile_scalar(mr_, nr_, K, A, lda, B, ldb, C, ldc, mode, D, drs, dcs); return;
+#define EDGE_ROW(mr_) EDGE_CASE(mr_, 1) EDGE_CASE(mr_, 2) EDGE_CASE(mr_, 3)
+    switch (mr * VW + nr) {
+#if VW == 4
+    EDGE_ROW(1) EDGE_ROW(2) EDGE_ROW(3) EDGE_ROW(4)
+#if MR == 8
+    EDGE_ROW(5) EDGE_ROW(6) EDGE_ROW(7) EDGE_ROW(8)
+#endif
+#else /* VW 2: nr is 1 */
+    EDGE_CASE(1, 1) EDGE_CASE(2, 1) EDGE_CASE(3, 1) EDGE_CASE(4, 1)
+#endif
+    default:
+        tile_scalar(mr, nr, K, A, lda, B, ldb, C, ldc, mode, D, drs, dcs);
+    }
+#undef EDGE_ROW
+#undef EDGE_CASE
 }
 
 #define TILE_CASE(mr_, nv_)                                                                \
@@ -192,8 +239,8 @@ static void gemm_tn(int m, int n, int K, const double *A, ptrdiff_t lda, const d
             TILE_ROWS(1)
         }
         if (j0 < jend)
-            tile_scalar(mr, jend - j0, K, Ai, lda, B + j0, ldb, C + i0 * ldc + j0, ldc, mode,
-                        mode == SET ? NULL : D + i0 * drs + j0 * dcs, drs, dcs);
+            tile_edge(mr, jend - j0, K, Ai, lda, B + j0, ldb, C + i0 * ldc + j0, ldc, mode,
+                      mode == SET ? NULL : D + i0 * drs + j0 * dcs, drs, dcs);
     }
 }
 
@@ -732,6 +779,41 @@ int rh5_backward_pass_factored(int T, int ndx, const int *nus, const rh5_transit
                          gap_terms, work, iwork, d, failed_knot);
 }
 
+/* Ask for the span doubles from p (a strided array's: at most 2 n0 doubles, else nothing)
+ * to be brought into the cache. Data movement only: no result depends on it. */
+static inline void prefetch_span(const double *p, int64_t span, int64_t n0)
+{
+    if (!p || span > 2 * n0)
+        return;
+    const char *c = (const char *)p;
+    for (int64_t o = 0; o < span * (int64_t)sizeof(double); o += 64)
+        __builtin_prefetch(c + o, 0, 2);
+}
+
+/*
+ * Prefetch knot t's inputs (Lzz, Lz and Fz or its factors) while knot t + 1 is worked on:
+ * the derivatives are written knot after knot long before the backward pass reads them
+ * (4-5 MB for W2, more than the L2 cache), and perf annotate showed the loads of Lzz and
+ * D as half of the time of the products that read them first (issue 25).
+ */
+static void prefetch_knot(int t, int ndx, const int *nus, const double *const *Fz,
+                          const int64_t *Fz_st, const rh5_transition *tr,
+                          const double *const *Lz, const int64_t *Lz_st,
+                          const double *const *Lzz, const int64_t *Lzz_st)
+{
+    const int64_t nz = ndx + nus[t], nv = ndx / 2;
+    prefetch_span(Lzz[t], (nz - 1) * (Lzz_st[2 * t] + Lzz_st[2 * t + 1]) + 1, nz * nz);
+    prefetch_span(Lz[t], (nz - 1) * Lz_st[t] + 1, nz);
+    if (tr) {
+        prefetch_span(tr[t].D, nv * nz, nv * nz);
+        prefetch_span(tr[t].Jq, nv * nv, nv * nv);
+        prefetch_span(tr[t].Jv, nv * nv, nv * nv);
+    } else {
+        prefetch_span(Fz[t], (ndx - 1) * Fz_st[2 * t] + (nz - 1) * Fz_st[2 * t + 1] + 1,
+                      ndx * nz);
+    }
+}
+
 static int backward_pass(int T, int ndx, const int *nus, const double *const *Fz,
                          const int64_t *Fz_st, const rh5_transition *tr,
                          const double *const *Lz, const int64_t *Lz_st,
@@ -785,9 +867,13 @@ static int backward_pass(int T, int ndx, const int *nus, const double *const *Fz
     }
 
     int64_t uoff = nu_total; /* offset of knot t's controls in the packed vectors */
+    if (T > 0)
+        prefetch_knot(T - 1, ndx, nus, Fz, Fz_st, tr, Lz, Lz_st, Lzz, Lzz_st);
     for (int t = T - 1; t >= 0; --t) {
         const int nu = nus[t], nz = ndx + nu;
         uoff -= nu;
+        if (t > 0)
+            prefetch_knot(t - 1, ndx, nus, Fz, Fz_st, tr, Lz, Lz_st, Lzz, Lzz_st);
         const double *V1 = Vxx + (t + 1) * n2, *v1 = Vx + (ptrdiff_t)(t + 1) * ndx;
         double *Vt = Vxx + t * n2, *vt = Vx + (ptrdiff_t)t * ndx;
         double *Qt = Q[t], *qt = q[t];
