@@ -120,7 +120,9 @@ def test_keys_follow_the_description():
                        ("costs.torso_weight", 7.0), ("phases[1].height", 0.03),
                        ("phases[1].length", 0.08)):
         assert _keys(case.set(key, value)) == base, key
-    # a zero weight is a constant: its term leaves the code
+    # a zero weight is a constant: its term leaves the code (as a zero entry of the state
+    # cost's weights leaves its rows)
+    assert _keys(case.set("costs.state_joints", 0.0)) != base
     no_ctrl = _keys(case.set("costs.ctrl", 0.0))
     assert no_ctrl["impulse1"] == base["impulse1"]     # no control cost on the impulse knot
     assert all(no_ctrl[k] != base[k] for k in base if k != "impulse1")
@@ -141,7 +143,8 @@ def _with_parameter_fields_changed(structure: KnotModel) -> KnotModel:
             return pin.SE3(value.rotation, value.translation + 0.125)
         if value is None:
             return None
-        return np.asarray(value, dtype=float) * 1.375 + 0.0625
+        value = np.asarray(value, dtype=float)   # zeros stay zero: a zero weight is structure
+        return np.where(value != 0.0, value * 1.375 + 0.0625, 0.0)
 
     def edit(obj):
         fields = {f: changed(getattr(obj, f)) for f in obj.parameter_fields()}
