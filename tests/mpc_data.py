@@ -10,6 +10,15 @@ from types import SimpleNamespace
 TINY = Path(__file__).resolve().parent / "data" / "tiny-biped.toml"
 
 
+def near_state(evaluator, x, scale: float, seed: int):
+    """A state near ``x``: ``x ⊕ scale·ξ`` with ``ξ`` standard normal (seeded), the measured
+    state the MPC tests feed their controllers."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    return evaluator.integrate(x, scale * rng.standard_normal(evaluator.ndx))
+
+
 @functools.lru_cache(maxsize=1)
 def tiny_plan() -> SimpleNamespace:
     """``case``, ``problem``, ``plan`` (continued for a 0.09 s horizon and a 0.06 s hold,

@@ -11,18 +11,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.mpc_data import tiny_plan
+from tests.mpc_data import near_state, tiny_plan
 
 
 @pytest.fixture(scope="module")
 def tiny():
     t = tiny_plan()
     return t.plan, t.evaluator
-
-
-def _near(ev, x, scale, seed):
-    rng = np.random.default_rng(seed)
-    return ev.integrate(x, scale * rng.standard_normal(ev.ndx))
 
 
 def test_the_compiled_cost_to_go_is_the_numpy_one(tiny) -> None:
@@ -43,7 +38,7 @@ def test_the_compiled_cost_to_go_is_the_numpy_one(tiny) -> None:
     p = cost_to_go_parameters(structure, plan.xs[e], plan.Vx[e], plan.Vxx[e])
     reference = CostToGo(ev.model, plan.xs[e], plan.Vx[e], plan.Vxx[e])
     for seed in range(3):
-        x = _near(ev, plan.xs[e], 0.05, seed)
+        x = near_state(ev, plan.xs[e], 0.05, seed)
         val = F.calc(x, np.zeros(0), p)
         blocks = dict(zip(F.blocks, F.diff(x, np.zeros(0), p, np.zeros(0))))
         der = knot_derivatives(F, {k: np.asarray(v)[None] for k, v in blocks.items()})
@@ -76,7 +71,7 @@ def test_a_window_solved_in_c_is_the_python_loops_solve(tiny, k0, iterations) ->
     plan, ev = tiny
     horizon = HorizonProblem(ev, plan)
     n = plan.knots_for(k0, 0.09)
-    x0 = _near(ev, plan.xs[k0], 2e-3, seed=k0)
+    x0 = near_state(ev, plan.xs[k0], 2e-3, seed=k0)
     horizon.set_window(k0, n, x0)
     xs, us = horizon.guess(None)
     xs[0] = x0.copy()
@@ -111,7 +106,7 @@ def test_moving_to_a_window_of_another_shape_reuses_the_solver_and_solves_it_ali
         horizon.set_window(path[0], plan.knots_for(path[0], 0.09), plan.xs[path[0]])
         native = NativeFDDP(horizon, SolverSettings(th_stop=1e-12))
         for k0 in path:
-            horizon.set_window(k0, plan.knots_for(k0, 0.09), _near(ev, plan.xs[k0], 2e-3, seed=k0))
+            horizon.set_window(k0, plan.knots_for(k0, 0.09), near_state(ev, plan.xs[k0], 2e-3, seed=k0))
             xs, us = horizon.guess(None)
             out = native.solve(xs, us, max_iter=2)
         results.append((out, native.K, native.shapes))
@@ -140,7 +135,7 @@ def test_the_controller_applies_the_same_law_with_the_c_and_the_python_solves(ti
         seen = []
         for k in range(30):
             t = k * 1e-3
-            x = _near(ev, plan.xs[plan.nearest_knot(t)], 1e-3, seed=k)
+            x = near_state(ev, plan.xs[plan.nearest_knot(t)], 1e-3, seed=k)
             controller.torques(k, t, x[:nq], x[nq:], np.zeros(nv - 6))
             if controller.pending is not None and all(controller.pending is not p for p in seen):
                 seen.append(controller.pending)
@@ -197,7 +192,7 @@ def test_two_lanes_of_derivatives_give_the_one_lane_updates_bit_for_bit(tiny) ->
         assert controller.horizon.native().threads == threads
         seen = []
         for k in range(30):
-            x = _near(ev, plan.xs[plan.nearest_knot(k * 1e-3)], 1e-3, seed=k)
+            x = near_state(ev, plan.xs[plan.nearest_knot(k * 1e-3)], 1e-3, seed=k)
             controller.torques(k, k * 1e-3, x[:nq], x[nq:], np.zeros(nv - 6))
             if controller.pending is not None and all(controller.pending is not p for p in seen):
                 seen.append(controller.pending)
@@ -280,7 +275,7 @@ def test_every_update_records_where_its_time_went(tiny) -> None:
         controller = MPCController(ev, plan, settings, joints, joints, joints, nv - 6, 1e-3)
         controller.start(0.0, plan.xs[0])
         for k in range(16):
-            x = _near(ev, plan.xs[plan.nearest_knot(k * 1e-3)], 1e-3, seed=k)
+            x = near_state(ev, plan.xs[plan.nearest_knot(k * 1e-3)], 1e-3, seed=k)
             controller.torques(k, k * 1e-3, x[:nq], x[nq:], np.zeros(nv - 6))
         assert len(controller.updates) == 4
         for u in controller.updates:

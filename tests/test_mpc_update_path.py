@@ -12,18 +12,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.mpc_data import tiny_plan
+from tests.mpc_data import near_state, tiny_plan
 
 
 @pytest.fixture(scope="module")
 def tiny():
     t = tiny_plan()
     return t.plan, t.evaluator
-
-
-def _near(ev, x, scale, seed):
-    rng = np.random.default_rng(seed)
-    return ev.integrate(x, scale * rng.standard_normal(ev.ndx))
 
 
 def _run(plan, ev, ticks=40, started=lambda: None, footholds_rule=None, **settings):
@@ -46,7 +41,7 @@ def _run(plan, ev, ticks=40, started=lambda: None, footholds_rule=None, **settin
         seen = [controller.policy]
         for k in range(ticks):
             t = k * 1e-3
-            x = _near(ev, plan.xs[plan.nearest_knot(t)], 1e-3, seed=k)
+            x = near_state(ev, plan.xs[plan.nearest_knot(t)], 1e-3, seed=k)
             controller.torques(k, t, x[:nq], x[nq:], np.zeros(nv - 6))
             if controller.pending is not None and all(controller.pending is not p for p in seen):
                 seen.append(controller.pending)
