@@ -400,10 +400,8 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
         library.check_case(case.name, case_digest(problem))
     # a chained case repeats its phases from each final state: the same knots each time
     duration = case.count * problem.duration
-    horizon = window_horizon(asked_horizon, horizon, duration)
-    if horizon > duration + 1e-9:
-        raise ValueError(f"the horizon ({horizon:g} s) is longer than the motion of {case.name!r} "
-                         f"({duration:.3f} s)")
+    uncut_horizon = horizon
+    horizon = horizon_within(asked_horizon, uncut_horizon, duration, f"the motion of {case.name!r}")
     pushes = check_pushes(list(pushes), 0.0, duration + hold)
     asked_rate, rate = rate, 1.0 / problem.knots[0].dt if rate is None else float(rate)
     out_dir = Path(out) if out is not None else Path("results") / case.name / f"mpc-{engine}"
@@ -420,11 +418,8 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
         # free durations: the motion, its default update rate and the horizon's cut are the
         # plan's (its optimized steps), not those of the case's initial steps
         duration = solution.duration
-        horizon = window_horizon(asked_horizon, DEFAULT_HORIZON_S if asked_horizon is None
-                                 else asked_horizon, duration)
-        if horizon > duration + 1e-9:
-            raise ValueError(f"the horizon ({horizon:g} s) is longer than the optimized motion of "
-                             f"{case.name!r} ({duration:.3f} s)")
+        horizon = horizon_within(asked_horizon, uncut_horizon, duration,
+                                 f"the optimized motion of {case.name!r}")
         pushes = check_pushes(list(pushes), 0.0, duration + hold)
         rate = 1.0 / float(solution.dts[0]) if asked_rate is None else rate
 
@@ -493,6 +488,15 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
             extra.append(write_text_atomic(out_dir / "mpc_states.txt", controller.state_log()))
         result.files = write_results(result, solution, model, out_dir, figures, extra)
     return result
+
+
+def horizon_within(asked: float | None, horizon: float, duration: float, motion: str) -> float:
+    """:func:`window_horizon`, refused (ValueError naming ``motion``) when still longer than
+    the motion's ``duration``."""
+    horizon = window_horizon(asked, horizon, duration)
+    if horizon > duration + 1e-9:
+        raise ValueError(f"the horizon ({horizon:g} s) is longer than {motion} ({duration:.3f} s)")
+    return horizon
 
 
 def window_horizon(asked: float | None, horizon: float, duration: float) -> float:
