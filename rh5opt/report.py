@@ -47,9 +47,12 @@ def write_outputs(
 
     ``analysis``: :func:`rh5opt.analysis.analyze` of this solution and robot where the caller
     has it already (the pipeline does; 0.1-0.2 s for W2), else computed here. The 1 kHz
-    file is written while a forked process draws part of the figures
-    (:func:`rh5opt.plots.write_figures`, ``beside``). ``figure_cache``: figures drawn before
-    from the same solution are copied (``rh5opt solve`` does; :mod:`rh5opt.plots.figure_cache`).
+    file is written by a forked process while this one writes the figures
+    (:func:`rh5opt.util.forked.run_beside`): each process imports only what its piece needs
+    (scipy's interpolators 0.5 s, matplotlib 0.5-1 s), so a warm ``rh5opt solve`` whose
+    figures come from the cache pays the larger of the two, not their sum. ``figure_cache``:
+    figures drawn before from the same solution are copied (``rh5opt solve`` does;
+    :mod:`rh5opt.plots.figure_cache`).
     Returns the content of ``analysis.json`` (with the list of files written).
     """
     out = Path(out_dir)
@@ -58,21 +61,29 @@ def write_outputs(
     if analysis is None:
         analysis = analyze(solution, robot)
     stability = analysis.stability
-    files: list[Path] = []
 
-    def trajectory() -> None:
-        # scipy (its import is 0.5 s of this) only here: beside the figures where they fork
-        from rh5opt.results.trajectory import export_trajectory
+    def trajectory() -> tuple[Path, Path]:
+        from rh5opt.results.trajectory import export_trajectory  # scipy: only here
 
-        files[:0] = export_trajectory(solution, robot, out)
+        return export_trajectory(solution, robot, out)
 
     if figures:
-        from rh5opt.plots import write_figures  # matplotlib only when figures are wanted
+        from rh5opt.util.forked import run_beside
 
-        files += write_figures(solution, robot.model, analysis, out / FIGURES_DIR,
-                               beside=trajectory, cache=figure_cache)
+        drawn: list[Path] = []
+
+        def draw() -> None:
+            from rh5opt.plots import write_figures  # matplotlib only when figures are wanted
+
+            drawn[:] = write_figures(solution, robot.model, analysis, out / FIGURES_DIR,
+                                     cache=figure_cache)
+
+        files = list(run_beside(
+            trajectory, draw, what="rh5opt: the process writing the 1 kHz trajectory",
+            redo="the caller wrote it after the figures (0.7 s longer on W2)"))
+        files += drawn
     else:
-        trajectory()
+        files = list(trajectory())
 
     points = isinstance(stability, PointContactReport)
     summary: dict[str, Any] = {

@@ -341,49 +341,50 @@ def test_iter_figures_draws_the_joint_figures_in_a_grid_it_is_given(solved) -> N
     assert all(figure is grid.figure for figure in shown.values())
 
 
-# The caller's other work (the 1 kHz file) runs while the child draws: the child says it is
-# drawing through a pipe and waits for the caller's word that `beside` ran, through another.
-_BESIDE_SPLIT = """
+# The caller's own work (the figures) runs while the forked child works (the 1 kHz file):
+# the child says it started through a pipe and waits for the caller's word that its own work
+# ran, through another; what the child's work returns comes back to the caller.
+_BESIDE = """
 import os, sys
-from rh5opt.plots.split import draw_split, fork_usable
+from rh5opt.util.forked import fork_usable, run_beside
 
 assert fork_usable()
 caller = os.getpid()
-drawing_r, drawing_w = os.pipe()
+working_r, working_w = os.pipe()
 ran_r, ran_w = os.pipe()
 order = []
 
-def beside():
-    assert os.read(drawing_r, 1) == b"d"  # the child draws now ...
-    order.append("beside")
-    os.write(ran_w, b"b")                  # ... and waits for this
+def child():
+    os.write(working_w, b"c")
+    assert os.read(ran_r, 1) == b"o"
+    return {"pid": os.getpid(), "big": "x" * 200000}  # more than a pipe's buffer
 
-def draw(share):
-    if os.getpid() != caller:
-        os.write(drawing_w, b"d")
-        assert os.read(ran_r, 1) == b"b"
-        return
-    order.append("own share " + ",".join(share))
+def own():
+    assert os.read(working_r, 1) == b"c"  # the child works now ...
+    order.append("own")
+    os.write(ran_w, b"o")                  # ... and waits for this
 
-draw_split(["task_space", "joint_positions"], draw, processes=2, beside=beside)
-draw_split(["task_space", "joint_positions"], lambda share: order.append(",".join(share)),
-           processes=1, beside=lambda: order.append("beside, one process"))
+got = run_beside(child, own, what="test child", redo="redone")
+order.append("child in another process" if got["pid"] != caller and len(got["big"]) == 200000
+             else "child here")
+got = run_beside(lambda: order.append("child, one process") or 7, lambda: order.append("own"),
+                 what="test child", redo="redone", processes=1)
+order.append(str(got))
 print(" | ".join(order))
 """
 
 
-def test_the_callers_other_work_runs_while_the_forked_child_draws() -> None:
-    """``draw_split(beside=...)``: with two processes, ``beside`` runs in the caller while
-    the child draws (the handshake would block forever otherwise: the subprocess' timeout),
-    before the caller's own share; in one process before all of the figures."""
+def test_the_callers_own_work_runs_while_the_forked_child_works_and_its_result_returns() -> None:
+    """``run_beside``: with two processes, the caller's work runs while the child's does (the
+    handshake would block forever otherwise: the subprocess' timeout) and the child's result
+    comes back, larger than a pipe's buffer; in one process the child's work runs first."""
     import subprocess
     import sys
 
-    run = subprocess.run([sys.executable, "-c", _BESIDE_SPLIT], capture_output=True, text=True,
+    run = subprocess.run([sys.executable, "-c", _BESIDE], capture_output=True, text=True,
                          timeout=120)
     assert run.returncode == 0, run.stderr
-    assert run.stdout.strip() == ("beside | own share task_space | beside, one process | "
-                                  "task_space,joint_positions")
+    assert run.stdout.strip() == ("own | child in another process | child, one process | own | 7")
 
 
 _WARMED = """
@@ -493,3 +494,65 @@ def test_the_figure_cache_keeps_the_most_recently_used_entries(tmp_path: Path, m
         (copied,) = figure_cache.cached_figures(key, ["a.png"], tmp_path / key[:1])
         assert copied.read_bytes() == b"png"
     assert sorted(p.name for p in (tmp_path / "cache" / "figures").iterdir()) == ["2" * 32, "3" * 32]
+
+
+# write_outputs in a fresh process (no other threads, so it forks): the 1 kHz file is written
+# by a forked child while the caller writes the figures; a child that fails is warned about
+# once and the caller writes the file itself.
+_TRAJECTORY_BESIDE = """
+import json, os, sys, warnings
+from pathlib import Path
+import rh5opt.results.trajectory as trajectory
+from rh5opt.report import load_result, write_outputs
+
+loaded = load_result(sys.argv[1])
+out = Path(sys.argv[2])
+caller, real = os.getpid(), trajectory.export_trajectory
+where = []
+
+def recorded(solution, robot, folder):
+    where.append("child" if os.getpid() != caller else "caller")
+    if os.getpid() != caller and folder.name == "failing":
+        raise RuntimeError("planted failure in the trajectory child")
+    return real(solution, robot, folder)
+
+trajectory.export_trajectory = recorded
+report = {}
+for name in ("forked", "failing"):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        summary = write_outputs(loaded.solution, loaded.robot, out / name)
+    report[name] = {"files": sorted(Path(f).name for f in summary["files"]
+                                    if Path(f).suffix in (".csv", ".npz")),
+                    "warnings": [str(w.message) for w in caught], "where": list(where)}
+    where.clear()
+print(json.dumps(report))
+"""
+
+
+def test_write_outputs_writes_the_1khz_file_in_a_forked_child_and_survives_its_failure(
+        tmp_path: Path) -> None:
+    """Each file is there and listed either way; the failing child is named in one warning
+    (its error) and the caller wrote the file; nothing warns when the child succeeds."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "RH5OPT_FALLBACKS"}  # warned, not raised
+    run = subprocess.run([sys.executable, "-c", _TRAJECTORY_BESIDE, str(short_result()),
+                          str(tmp_path)], capture_output=True, text=True, timeout=300, env=env)
+    assert run.returncode == 0, run.stderr
+    report = json.loads(run.stdout.strip().splitlines()[-1])
+    expected = ["trajectory_1khz.csv", "trajectory_1khz.npz"]
+    assert report["forked"] == {"files": expected, "warnings": [], "where": []}  # the child's list
+    failing = report["failing"]
+    assert failing["files"] == expected and failing["where"] == ["caller"]
+    assert len(failing["warnings"]) == 1 and ("the process writing the 1 kHz trajectory failed "
+                                              "(exit status 1: RuntimeError: planted failure in "
+                                              "the trajectory child)") in failing["warnings"][0]
+    for name in ("forked", "failing"):
+        for file in expected:
+            assert (tmp_path / name / file).stat().st_size > 1000
+    assert (tmp_path / "forked" / "trajectory_1khz.csv").read_bytes() == \
+        (tmp_path / "failing" / "trajectory_1khz.csv").read_bytes()

@@ -14,7 +14,7 @@ moment), and :func:`~rh5opt.plots.topview.point_contact_top_view`.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import pinocchio as pin
@@ -106,8 +106,7 @@ def make_figures(
 
 def write_figures(
     solution: Solution, model: pin.Model, analysis: Analysis, out_dir: str | os.PathLike[str],
-    *, processes: int | None = None, beside: Callable[[], None] | None = None,
-    cache: bool = False,
+    *, processes: int | None = None, cache: bool = False,
 ) -> list[Path]:
     """Draw every figure of :data:`FIGURE_NAMES` into ``out_dir``; return the files written.
 
@@ -118,17 +117,13 @@ def write_figures(
     on W2) and the backends are warmed (:func:`~rh5opt.plots.figure_io.warm_backends`: the
     PDF backend's font machinery, 0.1 s per process otherwise). The files are the same
     byte for byte as without (PDFs with ``SOURCE_DATE_EPOCH`` set, which fixes their date).
-    ``beside()``: the caller's other work, run while the forked child draws
-    (:func:`~rh5opt.plots.split.draw_split`; :func:`rh5opt.report.write_outputs` writes the
-    1 kHz file there). With ``cache``, figures drawn before from the same solution, analysis
+    With ``cache``, figures drawn before from the same solution, analysis
     and model by the same code and settings are copied instead
     (:mod:`rh5opt.plots.figure_cache`), and those drawn here are kept for that.
     """
     paths = [Path(out_dir) / f"{name}.{fmt}" for name in FIGURE_NAMES for fmt in FORMATS]
     key = figure_cache.figures_key(solution, model, analysis) if cache else None
     if key is not None and figure_cache.cached_figures(key, [p.name for p in paths], out_dir):
-        if beside is not None:
-            beside()
         return paths
     with gc_paused():
         warm_backends()
@@ -139,7 +134,7 @@ def write_figures(
             for name, figure in iter_figures(solution, model, analysis, names, grid=grid):
                 save_figure(figure, out_dir, name)
 
-    draw_split(FIGURE_NAMES, draw, processes=processes, beside=beside)
+    draw_split(FIGURE_NAMES, draw, processes=processes)
     if key is not None:
         figure_cache.store_figures(key, paths)
     return paths
