@@ -232,9 +232,8 @@ def duration_gradient(compiled: CompiledProblem, xs, us, gains=None) -> dict[str
             K = np.asarray(gains[k], dtype=float)
             lam[k] -= K.T @ (Lz[ndx:] + Fz[:, ndx:].T @ lam[k + 1])
     # a hard problem's knots (ConstrainedProblem): their terms' ½ρs², the PHR constant the
-    # inner cost omits (module docstring, "hard constraints")
-    offer = getattr(compiled, "shift_constants", None)
-    constants = offer() if callable(offer) else np.zeros(T + 1)
+    # inner cost omits (module docstring, "hard constraints"); zeros for a penalized one
+    constants = compiled.shift_constants()
     out = {}
     for name, g in groups.items():
         total = 0.0

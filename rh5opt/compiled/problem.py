@@ -243,6 +243,12 @@ class CompiledProblem:
         g.params[row] = p
         g.seen[row] = False  # a value cached for the old parameters is stale
 
+    def shift_constants(self) -> np.ndarray:
+        """Per knot (``T + 1``): the constant an augmented-Lagrangian cost omits from each
+        knot's terms (:meth:`rh5opt.compiled.constrained.ConstrainedProblem.shift_constants`);
+        a problem without constraint rows omits none: zeros."""
+        return np.zeros(self.T + 1)
+
     def _check_knot_index(self, k: int) -> None:
         if not (isinstance(k, (int, np.integer)) and 0 <= k <= self.T):
             raise ValueError(f"knot index must be an integer in 0..{self.T}, not {k!r}")

@@ -46,6 +46,7 @@ import numpy as np
 import pinocchio as pin
 
 from rh5opt.codegen import compile_functions
+from rh5opt.codegen.compiler import FAST_FLAGS
 from rh5opt.util.errors import unknown_name_error
 from rh5opt.knots import QuadraticBarrier
 from rh5opt.problem import Problem
@@ -159,8 +160,12 @@ def _as_trajectory(warm_start, problem: Problem):
 def _stage_functions(stages: dict[int, Stage], compile: bool, verbose: bool) -> dict[int, dict]:
     names = ("val", "grad", "jac", "hess")
     symbolic = [getattr(s, n) for s in stages.values() for n in names]
-    # rh5opt.codegen's default flags (-O1), as for the FDDP knot functions
-    done = compile_functions(symbolic, verbose=verbose) if compile else symbolic
+    # Tiered, as the FDDP knot functions (rh5opt.codegen.build): where the -O1 libraries are
+    # not cached, -O0 ones are compiled at once and used while the -O1 ones build in the
+    # background for later runs. The hard jump-short's stage functions (tests/data): 264 s of
+    # compiler CPU at -O1 before a 20-iteration solve (a fresh cache, 2 busy cores); its
+    # evaluations, a few per iteration, are what -O0 makes ~3x slower.
+    done = compile_functions(symbolic, verbose=verbose, fast_flags=FAST_FLAGS) if compile else symbolic
     out, i = {}, 0
     for key in stages:
         out[key] = dict(zip(names, done[i:i + len(names)]))
