@@ -30,22 +30,30 @@ def cholesky(A):
 
 
 def cho_solve(L, B):
-    """Solve ``L Lᵀ X = B`` given the Cholesky factor ``L``."""
+    """Solve ``L Lᵀ X = B`` given the Cholesky factor ``L``.
+
+    The entries of ``L`` and ``B`` are taken out once (``l[i][k]``, ``b[c][i]``): indexing an
+    SX matrix is a call into CasADi per entry, and the substitutions reach each entry of
+    ``L`` once per column of ``B`` (W2's six knot structures: 1.7 s of their symbolic build
+    in ``SX`` indexing before). The expressions are the same, node for node."""
     n = L.shape[0]
+    l = [[L[i, k] for k in range(i + 1)] for i in range(n)]
     cols = []
     for c in range(B.shape[1]):
+        b = [B[i, c] for i in range(n)]
         y = [0] * n
         for i in range(n):
-            s = B[i, c]
+            s = b[i]
+            row = l[i]
             for k in range(i):
-                s = s - L[i, k] * y[k]
-            y[i] = s / L[i, i]
+                s = s - row[k] * y[k]
+            y[i] = s / row[i]
         x = [0] * n
         for i in reversed(range(n)):
             s = y[i]
             for k in range(i + 1, n):
-                s = s - L[k, i] * x[k]
-            x[i] = s / L[i, i]
+                s = s - l[k][i] * x[k]
+            x[i] = s / l[i][i]
         cols.append(ca.vertcat(*x))
     return ca.horzcat(*cols)
 
