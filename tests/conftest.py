@@ -25,12 +25,15 @@ def _every_fallback_reason_is_new():
 
 
 def pytest_terminal_summary(terminalreporter) -> None:
-    """Say in one line, also under ``-q``, why the browser test did not run and how to run it
-    (a skip reason alone is not printed by ``pytest -q``)."""
+    """Say in one line each, also under ``-q``, why the browser test or the tcc test did not
+    run and how to run it (a skip reason alone is not printed by ``pytest -q``)."""
+    from tests.test_compile_tiers import TCC_SKIP_REASON
     from tests.test_viz_view import BROWSER_SKIP_REASON
 
+    said = set()
     for report in terminalreporter.stats.get("skipped", []):
         reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
-        if BROWSER_SKIP_REASON in reason:
-            terminalreporter.write_line(f"rh5opt: {BROWSER_SKIP_REASON}")
-            return
+        for known in (BROWSER_SKIP_REASON, TCC_SKIP_REASON):
+            if known in reason and known not in said:
+                said.add(known)
+                terminalreporter.write_line(f"rh5opt: {known}")

@@ -45,4 +45,7 @@ def test_cold_bench_builds_every_structure_from_an_empty_cache(capsys, monkeypat
     assert len(structures) == len(measured.structures)
     (total,) = [r for r in rows if r[1] == "total"]
     assert int(total[2]) == sum(s.knots for s in measured.structures)
-    assert any("libraries built with: -O" in line for line in out)
+    import shutil
+
+    fast = "tcc -O0" if shutil.which("tcc") else "cc -O0"  # the first tier's compiler named
+    assert any(f"libraries built with: {fast}" in line for line in out), out

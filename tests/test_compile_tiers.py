@@ -95,9 +95,11 @@ def test_a_corrupt_optimized_library_is_not_served_and_is_rebuilt_behind(cache):
     assert built_with(rebuilt) == ["-O1"] and library_path(rebuilt) == library
 
 
-def test_an_optimized_library_being_built_is_not_waited_for(cache):
+def test_an_optimized_library_being_built_is_not_waited_for(cache, monkeypatch):
     f = small_function()
-    compile_function(f, flags=FAST_FLAGS, verbose=False)  # the fast tier is cached
+    with monkeypatch.context() as fast_only:  # the fast tier is cached (its own compiler)
+        fast_only.setenv(TIER_ENV, "fast")
+        compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, verbose=False)
     optimized = library_path(compile_function(f, flags=OPTIMIZED, verbose=False))
     optimized.unlink()
     # the optimized entry's lock, held as a background build holds it while compiling
@@ -229,3 +231,75 @@ def test_the_fast_tier_is_keyed_by_the_rewriting_code(cache, tmp_path, monkeypat
     assert after != before
     # the optimized tier does not use the rewrite: its key is the same either way
     assert library_path(compile_function(f, flags=OPTIMIZED, verbose=False)).name == optimized
+
+
+#: Set by .ci/run, which installs tcc: the tcc test fails instead of skipping without it.
+REQUIRE_TCC_ENV = "RH5OPT_REQUIRE_TCC"
+#: The one line the test run prints when the tcc test is skipped (tests/conftest.py).
+TCC_SKIP_REASON = ("tcc is not installed: the fast tier's tcc build was not tested "
+                   "(`apt-get install tcc` runs it; .ci/run installs it)")
+
+
+def built_by(f: casadi.Function) -> str:
+    """The compiler identity in the sidecar of the library ``f`` was loaded from."""
+    return json.loads(library_path(f).with_suffix(".json").read_text())["compiler"]
+
+
+def tiny_running_diff() -> casadi.Function:
+    structure = next(k.structure for k in load_case(TINY).build().all_knots
+                     if k.structure.kind == "running")
+    return structure.functions().diff
+
+
+def test_the_fast_tier_is_built_by_tcc_and_computes_gcc_O0s_bits(cache, monkeypatch):
+    """Where tcc is installed it builds the fast tier (its own cache entries, keyed by its
+    identity) and the tiny biped's running derivative function gives the same bits as the
+    system compiler's -O0 build (RH5OPT_FAST_CC=none) on random inputs; the optimized
+    library is built in the background by the system compiler as before."""
+    import shutil
+
+    from rh5opt.codegen.compiler import FAST_CC_ENV
+
+    if shutil.which("tcc") is None:
+        if os.environ.get(REQUIRE_TCC_ENV):
+            pytest.fail(f"{REQUIRE_TCC_ENV} is set but no tcc is on PATH")
+        pytest.skip(TCC_SKIP_REASON)
+    monkeypatch.delenv(FAST_CC_ENV, raising=False)
+    monkeypatch.setenv(TIER_ENV, "fast")
+    f = tiny_running_diff()
+    by_tcc = compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, key="tcc", verbose=False)
+    assert "tcc" in built_by(by_tcc) and built_with(by_tcc) == ["-O0"]
+    monkeypatch.setenv(FAST_CC_ENV, "none")
+    by_cc = compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, key="tcc", verbose=False)
+    assert "tcc" not in built_by(by_cc) and built_with(by_cc) == ["-O0"]
+    assert library_path(by_cc) != library_path(by_tcc)
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        args = [rng.standard_normal(f.sparsity_in(i).shape) for i in range(f.n_in())]
+        for a, b in zip(by_tcc(*args), by_cc(*args)):
+            a, b = np.array(a), np.array(b)
+            assert np.array_equal(a, b) and np.isfinite(a).all()
+    monkeypatch.setenv(TIER_ENV, "tiered")
+    monkeypatch.delenv(FAST_CC_ENV)
+    compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, key="tcc-bg", verbose=False)
+    assert wait_for_background_builds() == [0]
+    optimized = compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, key="tcc-bg",
+                                 verbose=False)
+    assert built_with(optimized) == ["-O1"] and "tcc" not in built_by(optimized)
+
+
+def test_a_fast_compiler_that_is_missing_or_broken_is_a_clear_error(cache, tmp_path, monkeypatch):
+    from rh5opt.codegen.compiler import FAST_CC_ENV
+
+    f = small_function("fast_cc")
+    monkeypatch.setenv(FAST_CC_ENV, str(tmp_path / "no-such-cc"))
+    with pytest.raises(ValueError, match="RH5OPT_FAST_CC=.*no-such-cc.*was not found"):
+        compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, verbose=False)
+    broken = tmp_path / "broken-cc"
+    broken.write_text("#!/bin/sh\necho 'broken-cc: cannot write libraries' >&2\nexit 3\n")
+    broken.chmod(broken.stat().st_mode | stat.S_IXUSR)
+    monkeypatch.setenv(FAST_CC_ENV, str(broken))
+    with pytest.raises(ValueError, match="does not build a working shared library.*broken-cc: "
+                                         "cannot write libraries"):
+        compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, verbose=False)
+    assert not list((cache / "codegen").glob("*.so"))  # nothing built, nothing half-built

@@ -195,10 +195,13 @@ def file_the_full_disk_stopped(run: subprocess.CompletedProcess, what: str) -> P
 def test_a_full_disk_while_writing_outputs_names_the_file_and_leaves_no_partial_one(warm, tmp_path):
     cache = copy_cache(warm[0], tmp_path / "cache")
     out = tmp_path / "out"
-    # summary.json (~1-4 kB) and solution.npz (~9 kB) fit, the 1 kHz trajectory does not
+    # summary.json (~1-4 kB) and solution.npz (~9 kB) fit, the 1 kHz trajectory and the
+    # figures do not: the first of them to reach the limit is named (the trajectory is
+    # written by a forked child while this process writes the figures, rh5opt.report)
     run = solve(out, cache, limit=50_000, outputs=True)
     failed = file_the_full_disk_stopped(run, "")
-    assert failed.parent == out and failed.name.startswith("trajectory_1khz")
+    assert (failed.parent == out and failed.name.startswith("trajectory_1khz")) or \
+        (failed.parent == out / "figures" and failed.suffix in (".png", ".pdf")), failed
     assert not failed.exists() and not temporaries(out)
     summary = summary_of(out)
     assert summary["status"] == "error" and summary["converged"] is False

@@ -13,7 +13,9 @@ the GIL while the compiler is a separate process:
 **Tiers.** A caller that passes ``fast_flags`` (the knot structures do, with
 :data:`~rh5opt.codegen.compiler.FAST_FLAGS`, ``-O0``) gets a *tiered* build: a function
 whose optimized library (``flags``) is not cached is compiled with ``fast_flags`` at once
-(about 3x cheaper, code ~3x slower) and used, while one background process
+(code ~3x slower), by :func:`~rh5opt.codegen.compiler.find_fast_compiler` (tcc where it is
+installed: ~100x less compile time than gcc -O0, the same bits; else the system compiler,
+~3x less than at -O1) and used, while one background process
 (:mod:`rh5opt.codegen.background`, niced, one compiler at a time) compiles the optimized
 library from the same C code for later runs. Each tier is its own cache entry, keyed by its
 flags like any other (a fast-tier library is never served for the optimized key, nor the
@@ -68,6 +70,7 @@ from rh5opt.codegen.compiler import (
     REQUIRED_FLAGS,
     Compiler,
     find_compiler,
+    find_fast_compiler,
     machine_fields,
 )
 from rh5opt.util.fallbacks import FallbackWarning
@@ -289,13 +292,14 @@ def _compile_all(
         jobs[i] = unique.setdefault(job.entry.key, job)
     later: list[tuple[_Job, _Job]] = []  # (optimized job, its fast stand-in) to build later
     if tier != "optimized" and opt_flags != fast:
+        fast_cc = find_fast_compiler(cc)
         stand_in: dict[str, _Job] = {}
         for key, job in unique.items():
             state = job.peek()
             if state == "busy":
                 # built in the background (a fast library stands in) or read by another
                 # process for a moment (no fast library yet): then wait and look again
-                fast_job = job.with_flags(fast)
+                fast_job = job.with_tier(fast_cc, fast)
                 if fast_job.peek() is None:
                     stand_in[key] = fast_job
                     continue
@@ -306,7 +310,7 @@ def _compile_all(
             if state == "" and job.user_key is not None and job.twin_built():
                 job.record_codegen(job.entry)
                 continue  # the same C code's optimized library: hard-linked, not compiled
-            stand_in[key] = job.with_flags(fast)
+            stand_in[key] = job.with_tier(fast_cc, fast)
             job.record_codegen(stand_in[key].entry)
             if tier == "tiered" and state != "busy":
                 later.append((job, stand_in[key]))
@@ -461,7 +465,7 @@ def load_cached(name: str, user_key: str, signature: dict, *,
     except LockBusy:
         busy = True
     fast = _check_flags(fast_flags)
-    stand_in = _entry(name, user_key, None, cc, fast, library_dir())
+    stand_in = _entry(name, user_key, None, find_fast_compiler(cc), fast, library_dir())
     loaded = _load_entry(stand_in, name, signature)
     if loaded is None and busy:  # no stand-in: wait for whoever holds the optimized entry
         return _load_entry(entry, name, signature)
@@ -540,11 +544,12 @@ class _Job:
         return _Job(self.function, self.entry, self.compiler, self.flags, self.user_key, code,
                     self.signature)
 
-    def with_flags(self, flags: tuple[str, ...]) -> _Job:
-        """The same function and C code, as another tier's job (its own cache entry)."""
-        entry = _entry(self.function.name(), self.user_key, self.code, self.compiler, flags,
+    def with_tier(self, compiler: Compiler, flags: tuple[str, ...]) -> _Job:
+        """The same function and C code, as another tier's job (its own cache entry, keyed
+        by that tier's compiler and flags)."""
+        entry = _entry(self.function.name(), self.user_key, self.code, compiler, flags,
                        self.entry.directory)
-        return _Job(self.function, entry, self.compiler, flags, self.user_key, self.code,
+        return _Job(self.function, entry, compiler, flags, self.user_key, self.code,
                     self.signature)
 
     def peek(self) -> str | None:
@@ -657,7 +662,7 @@ class _Job:
         if verbose:
             print(
                 f"rh5opt: compiled knot function {name!r} in {seconds:.1f} s "
-                f"({' '.join(self.flags) or 'no flags'})",
+                f"({Path(self.compiler.command[0]).name} {' '.join(self.flags) or 'no flags'})",
                 file=sys.stderr,
                 flush=True,
             )

@@ -3,6 +3,14 @@
 The compiler is ``$CC`` if set (it may carry arguments, e.g. ``"ccache gcc"``), else the
 first of ``cc``/``gcc``/``clang`` on ``PATH``. Setting ``RH5OPT_NO_COMPILE=1`` disables
 compilation altogether (the caller then falls back to CasADi's interpreter).
+
+The fast first tier of a tiered build (:data:`FAST_FLAGS`, see :mod:`rh5opt.codegen.build`)
+is compiled by :func:`find_fast_compiler`: the Tiny C Compiler where it is installed
+(``apt-get install tcc``), which turns W2's largest derivative function (2.2 MB of C) into a
+library in 0.07 s of CPU against gcc -O0's 10 s, code that runs as fast as gcc -O0's and
+computes the same bits (each is the same IEEE operations in the source's order; tcc has no
+optimizer to contract or reorder them: ``tests/test_compile_tiers.py``). ``$RH5OPT_FAST_CC``
+names another command for it, or ``none`` for the system compiler at -O0 as without tcc.
 """
 
 from __future__ import annotations
@@ -22,6 +30,10 @@ from pathlib import Path
 from rh5opt.util.errors import disk_full_error
 
 NO_COMPILE_ENV = "RH5OPT_NO_COMPILE"
+#: The fast tier's compiler (:func:`find_fast_compiler`): a command, or ``none``.
+FAST_CC_ENV = "RH5OPT_FAST_CC"
+#: Looked for on PATH where ``$RH5OPT_FAST_CC`` is unset.
+_FAST_CANDIDATES = ("tcc",)
 
 #: Optimization flags used when the caller gives none. Measured with gcc 12 on CasADi
 #: Jacobians of rotation chains (compile time / run time per call):
@@ -150,6 +162,56 @@ def find_compiler(requested: str | None = None) -> tuple[Compiler | None, str]:
         if exe is not None:
             return _identify((exe,)), ""
     return None, "no C compiler was found ($CC is unset and none of cc, gcc, clang is on PATH)"
+
+
+def find_fast_compiler(cc: Compiler) -> Compiler:
+    """The compiler of the fast tier: ``$RH5OPT_FAST_CC`` (a command; ``none``: ``cc``), else
+    ``tcc`` on PATH where it builds a working shared library, else ``cc`` (the system
+    compiler, at -O0). A ``$RH5OPT_FAST_CC`` that is not found or cannot build a library is
+    a ValueError saying so; a ``tcc`` on PATH that cannot is passed over."""
+    spec = os.environ.get(FAST_CC_ENV, "").strip()
+    if spec.lower() == "none":
+        return cc
+    if spec:
+        parts = shlex.split(spec)
+        exe = shutil.which(parts[0])
+        if exe is None:
+            raise ValueError(f"{FAST_CC_ENV}={spec!r}: the command {parts[0]!r} was not found "
+                             "(unset it, or 'none' to compile the fast tier with the system "
+                             "compiler)")
+        fast = _identify((exe, *parts[1:]))
+        error = library_error(fast)
+        if error is not None:
+            raise ValueError(f"{FAST_CC_ENV}={spec!r} does not build a working shared library "
+                             f"({error})")
+        return fast
+    for name in _FAST_CANDIDATES:
+        exe = shutil.which(name)
+        if exe is not None and library_error(_identify((exe,))) is None:
+            return _identify((exe,))
+    return cc
+
+
+@functools.cache
+def library_error(compiler: Compiler) -> str | None:
+    """Why ``compiler`` cannot build a shared library this process loads and calls (a probe
+    of one function, built with :data:`FAST_FLAGS` and :data:`REQUIRED_FLAGS` and called
+    through ctypes), or None when it can."""
+    import ctypes
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="rh5opt-probe-") as tmp:
+        source, output = Path(tmp) / "probe.c", Path(tmp) / "probe.so"
+        source.write_text("#include <math.h>\n"
+                          "double rh5_probe(double x) { return sqrt(x) * 2.0; }\n")
+        try:
+            compiler.build(source, output, FAST_FLAGS)
+            probe = ctypes.CDLL(str(output)).rh5_probe
+        except (OSError, CompileError, subprocess.SubprocessError) as exc:
+            return str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+        probe.restype, probe.argtypes = ctypes.c_double, [ctypes.c_double]
+        value = probe(2.25)
+    return None if value == 3.0 else f"its probe returned {value!r} for sqrt(2.25) * 2"
 
 
 @functools.cache

@@ -666,7 +666,8 @@ def bench_cold(case_name: str, *, variant: str | None = None, command: bool = Fa
 
 
 def _library_flags(library: str) -> str:
-    """The optimization flags a library of the (current) cache was built with, from its sidecar."""
+    """The compiler and optimization flags a library of the (current) cache was built with,
+    from its sidecar (``"tcc -O0"``, ``"cc -O1 -march=native"``)."""
     import json
 
     from rh5opt.codegen.cache import library_dir
@@ -675,7 +676,8 @@ def _library_flags(library: str) -> str:
         meta = json.loads((library_dir() / library).with_suffix(".json").read_text())
     except (OSError, ValueError):
         return "?"
-    return " ".join(f for f in meta.get("flags", []) if f.startswith(("-O", "-m")))
+    compiler = Path(str(meta.get("compiler", "?")).split(" | ")[0].split(" ")[0]).name
+    return " ".join([compiler, *(f for f in meta.get("flags", []) if f.startswith(("-O", "-m")))])
 
 
 def format_cold_table(rows: list[ColdBench]) -> str:
