@@ -303,3 +303,47 @@ def test_a_fast_compiler_that_is_missing_or_broken_is_a_clear_error(cache, tmp_p
                                          "cannot write libraries"):
         compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, verbose=False)
     assert not list((cache / "codegen").glob("*.so"))  # nothing built, nothing half-built
+
+
+_NOTE_CHECK = """
+import sys, casadi
+import rh5opt.codegen.compiler as compiler
+if sys.argv[1] == "no-tcc":
+    compiler.FAST_CANDIDATES = ()  # as on a machine without tcc
+from rh5opt.codegen import compile_function
+q = casadi.SX.sym("q", 2)
+for name in ("first", "second"):
+    compile_function(casadi.Function(name, [q], [casadi.sin(q)]), flags=("-O1",),
+                     fast_flags=compiler.FAST_FLAGS, verbose=True)
+"""
+
+
+@pytest.mark.parametrize("setting", ["no-tcc", "no-tcc, none", "default"])
+def test_the_compile_log_says_once_what_tcc_would_save_where_the_system_compiler_stands_in(
+        cache, setting):
+    """Without tcc (and $RH5OPT_FAST_CC unset) a verbose build says once per process that the
+    first tier compiles with the system compiler and what tcc saves; nothing when the user
+    chose the system compiler (none) or where tcc builds it."""
+    import shutil
+    import subprocess
+    import sys
+
+    from rh5opt.codegen.compiler import FAST_CC_ENV
+
+    env = {**os.environ, TIER_ENV: "fast"}
+    env.pop(FAST_CC_ENV, None)
+    if "none" in setting:
+        env[FAST_CC_ENV] = "none"
+    run = subprocess.run([sys.executable, "-c", _NOTE_CHECK, setting.split(",")[0]], env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    notes = [line for line in run.stderr.splitlines() if "apt-get install tcc" in line]
+    compiled = [line for line in run.stderr.splitlines() if line.startswith("rh5opt: compiled")]
+    assert len(compiled) == 2, run.stderr
+    if setting == "no-tcc":
+        assert len(notes) == 1 and "the first tier compiles with the system compiler" in notes[0]
+        assert all(line.endswith("(cc -O0)") for line in compiled), compiled
+    else:
+        assert notes == []
+        if setting == "default" and shutil.which("tcc"):
+            assert all(line.endswith("(tcc -O0)") for line in compiled), compiled

@@ -70,6 +70,7 @@ from rh5opt.codegen.compiler import (
     REQUIRED_FLAGS,
     Compiler,
     find_compiler,
+    FAST_CC_ENV,
     find_fast_compiler,
     machine_fields,
 )
@@ -316,6 +317,8 @@ def _compile_all(
                 later.append((job, stand_in[key]))
         unique = {key: stand_in.get(key, job) for key, job in unique.items()}
         jobs = {i: stand_in.get(job.entry.key, job) for i, job in jobs.items()}
+        if verbose and stand_in:
+            note_fast_compiler(cc)
     _build_all(list(unique.values()), verbose, max_workers)
 
     results = list(prepared)
@@ -325,6 +328,24 @@ def _compile_all(
         start_background_builds([(job, fast_job.source_code()) for job, fast_job in later],
                                 verbose)
     return results
+
+
+_SAID_TCC: list[bool] = []
+
+
+def note_fast_compiler(cc: Compiler | None = None) -> None:
+    """Once per process (and its forks), in the compile log: the fast tier compiles with the
+    system compiler ``cc`` because no tcc is installed (and ``$RH5OPT_FAST_CC`` is unset), and
+    what tcc would save. Nothing where tcc, another fast compiler or ``none`` is in use."""
+    if _SAID_TCC or os.environ.get(FAST_CC_ENV, "").strip():
+        return
+    cc = cc or find_compiler()[0]
+    if cc is None or find_fast_compiler(cc) != cc:
+        return
+    _SAID_TCC.append(True)
+    print("rh5opt: the first tier compiles with the system compiler at -O0; with the Tiny C "
+          "Compiler installed (apt-get install tcc) it compiles ~100x faster (W2: ~14 s of "
+          f"compiler CPU -> ~0.2 s; ${FAST_CC_ENV} names another)", file=sys.stderr, flush=True)
 
 
 def _check_flags(flags: Sequence[str]) -> tuple[str, ...]:

@@ -33,7 +33,7 @@ NO_COMPILE_ENV = "RH5OPT_NO_COMPILE"
 #: The fast tier's compiler (:func:`find_fast_compiler`): a command, or ``none``.
 FAST_CC_ENV = "RH5OPT_FAST_CC"
 #: Looked for on PATH where ``$RH5OPT_FAST_CC`` is unset.
-_FAST_CANDIDATES = ("tcc",)
+FAST_CANDIDATES = ("tcc",)
 
 #: Optimization flags used when the caller gives none. Measured with gcc 12 on CasADi
 #: Jacobians of rotation chains (compile time / run time per call):
@@ -185,7 +185,7 @@ def find_fast_compiler(cc: Compiler) -> Compiler:
             raise ValueError(f"{FAST_CC_ENV}={spec!r} does not build a working shared library "
                              f"({error})")
         return fast
-    for name in _FAST_CANDIDATES:
+    for name in FAST_CANDIDATES:
         exe = shutil.which(name)
         if exe is not None and library_error(_identify((exe,))) is None:
             return _identify((exe,))

@@ -56,6 +56,7 @@ import pinocchio as pin
 
 from rh5opt.codegen import compile_functions
 from rh5opt.codegen.build import (compile_tier, function_signature, library_path, load_cached,
+                                  note_fast_compiler,
                                   one_background_build, record_stage, stage_times, tier_set)
 from rh5opt.codegen.compiler import TUNE_FLAG, find_compiler, flags_error
 from rh5opt.codegen.cache import (compute_key, file_lock, remove_temporaries, usable_cache_dir,
@@ -341,6 +342,8 @@ def _build_in_workers(structures: Sequence[KnotModel], todo: list[int], keys: li
     from concurrent.futures import ProcessPoolExecutor
 
     tier = compile_tier() if fast_flags is not None else "optimized"
+    if verbose and tier != "optimized":
+        note_fast_compiler()  # said here, before the fork, once for every worker
     _WORK.update(structures=structures, keys=keys, flags=tuple(flags), verbose=verbose,
                  fast_flags=None if fast_flags is None else tuple(fast_flags),
                  tier="fast" if tier == "tiered" else tier)
