@@ -183,3 +183,56 @@ def test_footholds_compute_only_the_knots_a_shift_reaches(tiny, monkeypatch) -> 
     monkeypatch.setattr(FootholdAdaptation, "_apply", old_apply)
     _, old = _run(plan, ev, ticks=130, footholds_rule=rule)
     _assert_same_policies(new, old)
+
+
+def test_updates_reuse_the_values_of_the_shifted_warm_start(tiny, monkeypatch) -> None:
+    """A window's warm start is the last solution shifted by a knot: at every knot but the
+    first (the measured state) and the new tail its function and inputs are those of the
+    last solve's returned trajectory, so the C solver takes their values from that solve
+    (``rh5_solver_retarget`` keeps them across a change of the window's structures) instead
+    of a values pass over every knot. The policies are bit for bit those of a solver
+    initialized afresh before every solve (planted: every block zeroed, nothing kept), also
+    the proof that the blocks a retarget no longer zeroes are written before they are
+    read. Before the change no knot's values were reused (``values_reused`` absent)."""
+    from rh5opt.runtime.whole_solve import NativeSolver
+    from rh5opt.solvers import NativeFDDP
+
+    plan, ev = tiny
+    reused, knots = [], []
+    solve = NativeFDDP.solve
+
+    def counted(self, *args, **kwargs):
+        result = solve(self, *args, **kwargs)
+        reused.append(self.values_reused)
+        knots.append(self.T + 1)
+        return result
+
+    monkeypatch.setattr(NativeFDDP, "solve", counted)
+    controller, fast = _run(plan, ev, ticks=130)
+    assert controller.c_solver is not None and controller.c_solver.shapes >= 3  # retargets
+    assert len(reused) == len(controller.updates) >= 20
+    assert reused[0] == 0  # the first solve has nothing before it
+    # every later window: all knots but the measured first and the new ones at the end
+    # (one knot per update at 200 Hz on 5 ms knots; the cost-to-go terminal moves with it)
+    k0 = [u.k0 for u in controller.updates]
+    same = [i for i in range(1, len(k0)) if (k0[i], knots[i]) == (k0[i - 1], knots[i - 1])]
+    moved = [i for i in range(1, len(k0)) if k0[i] == k0[i - 1] + 1]
+    assert len(same) >= 10 and len(moved) >= 3
+    # a window where the last one was: every knot but the measured first
+    assert [reused[i] for i in same] == [knots[i] - 1 for i in same]
+    # one knot later: the running knots both windows hold but the first (the new tail knot
+    # and the terminal are new), where the workspace kept the solver (it grows with a larger
+    # window: a fresh one then)
+    assert max(reused[i] - (knots[i] - 3) for i in moved) == 0
+
+    real = NativeSolver.solve
+
+    def fresh(self, *args, **kwargs):
+        self.reinitialize()
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(NativeSolver, "solve", fresh)
+    reused.clear()
+    _, slow = _run(plan, ev, ticks=130)
+    assert max(reused) == 0  # the planted path reused nothing
+    _assert_same_policies(fast, slow)

@@ -530,8 +530,11 @@ int rh5_mpc_update(rh5_mpc *c, double t, const double *x)
         same = c->sequence[i] == c->w_structure_of[i];
     int code = RH5_SOLVER_CONVERGED;
     if (!same) {
-        code = rh5_solver_init(c->workspace, c->workspace_bytes, &c->problem, &c->settings,
-                               &c->solver);
+        /* a retarget keeps the last solve's values for the knots the window still holds
+           (rh5_solver_retarget); the first window, or after reset, a fresh solver */
+        code = c->initialized ? rh5_solver_retarget(c->solver, &c->problem)
+                              : rh5_solver_init(c->workspace, c->workspace_bytes, &c->problem,
+                                                &c->settings, &c->solver);
         c->initialized = code == RH5_SOLVER_CONVERGED;
         c->window_n = n;
         memcpy(c->sequence, c->w_structure_of, sizeof(int) * n);

@@ -160,6 +160,9 @@ class NativeSolveOutcome:
     xs: np.ndarray
     us: np.ndarray
     log: list[dict]
+    #: Knots whose values the solve's first values pass took from the solve before (same
+    #: function and inputs, bit for bit: ``rh5_solver_retarget``'s memo in solver.c).
+    values_reused: int = 0
 
 
 class NativeSolver:
@@ -182,6 +185,7 @@ class NativeSolver:
         self._settings_dict = dict(settings)
         self.box = bool(box)
         self._workspace: np.ndarray | None = None
+        self._handle: int | None = None
         # made once and kept across retargets: the C array of the structures (for the list
         # of bindings it was made from, held) and the settings
         self._structs: tuple | None = None
@@ -193,17 +197,22 @@ class NativeSolver:
     def retarget(self, problem: NativeProblem, *, log_capacity: int | None = None) -> None:
         """Make this solver one of another ``problem`` (same settings), in the same
         workspace where it is large enough (grown otherwise): a receding horizon moves from
-        window to window without allocating (``rh5_solver_init`` costs a memset of the
-        workspace, ~1 ms per 10 MB)."""
+        window to window without allocating. In the same workspace it is
+        ``rh5_solver_retarget``, which keeps the values of the last solve for the next one
+        (its knots with the same function and inputs are not evaluated again) and zeroes
+        none of the blocks every solve writes first."""
         self.problem = problem
         self.nus = [int(n) for n in problem.nus]
         self.offsets = np.concatenate([[0], np.cumsum(self.nus)]).astype(int)
         self.nu_total = int(self.offsets[-1])
         self.initializations += 1
-        self._build(self.log_capacity if log_capacity is None else log_capacity)
+        self._build(self.log_capacity if log_capacity is None else log_capacity,
+                    keep_values=log_capacity is None)
 
     # ------------------------------------------------------------------ setup
-    def _build(self, log_capacity: int) -> None:
+    def _build(self, log_capacity: int, keep_values: bool = False) -> None:
+        """(Re-)initialize the C solver for ``self.problem``; ``keep_values``: by
+        ``rh5_solver_retarget`` where the workspace holds a solver and is large enough."""
         p = self.problem
         keep: list = []
         structs = self._structures_array(p.structures)
@@ -224,15 +233,21 @@ class NativeSolver:
         size = self.lib.rh5_solver_workspace_size(ctypes.byref(cp))
         if size < 0:
             raise ValueError("the native solver rejects this problem description")
-        if self._workspace is None or self._workspace.nbytes < size + 8:
-            self._workspace = np.zeros(size // 8 + 1)  # float64: 8-byte aligned
-        handle = ctypes.c_void_p()
-        code = self.lib.rh5_solver_init(_address(self._workspace), self._workspace.nbytes,
-                                        ctypes.byref(cp), ctypes.byref(settings),
-                                        ctypes.byref(handle))
-        if code != 0:
-            raise ValueError(f"rh5_solver_init failed: {STATUS.get(code, code)}")
-        self._handle = handle.value
+        code = -2
+        if (keep_values and self._workspace is not None and self._workspace.nbytes >= size + 8
+                and self._handle):
+            code = self.lib.rh5_solver_retarget(self._handle, ctypes.byref(cp))
+        if code != 0:  # a fresh solver (its memo empty): first, grown, or a failed retarget
+            if self._workspace is None or self._workspace.nbytes < size + 8:
+                self._workspace = np.zeros(size // 8 + 1)  # float64: 8-byte aligned
+            handle = ctypes.c_void_p()
+            code = self.lib.rh5_solver_init(_address(self._workspace), self._workspace.nbytes,
+                                            ctypes.byref(cp), ctypes.byref(settings),
+                                            ctypes.byref(handle))
+            if code != 0:
+                self._handle = None
+                raise ValueError(f"rh5_solver_init failed: {STATUS.get(code, code)}")
+            self._handle = handle.value
         self._params = params
         self._keep = keep
         self._c_problem = cp
@@ -286,6 +301,11 @@ class NativeSolver:
     def c_problem(self) -> ctypes.Structure:
         """The ``rh5_problem`` the solver was initialized with (kept alive by it)."""
         return self._c_problem
+
+    def reinitialize(self) -> None:
+        """The solver as ``rh5_solver_init`` makes it, in its workspace: every block zeroed
+        (the policy's ``K``, ``k`` too) and no values kept from the solves before."""
+        self._build(self.log_capacity)
 
     def reserve(self, log_capacity: int) -> None:
         """Re-initialize for a log of at least ``log_capacity`` iterations if it is shorter."""
@@ -350,7 +370,7 @@ class NativeSolver:
             status=STATUS.get(code, str(code)), code=int(code), iterations=int(res.iterations),
             is_feasible=bool(res.is_feasible), failed_knot=int(res.failed_knot),
             cost=float(res.cost), stop=float(res.stop), gap_norm=float(res.gap_norm),
-            xs=xs_out, us=us_out, log=log)
+            xs=xs_out, us=us_out, log=log, values_reused=int(lib.rh5_solver_values_reused(h)))
 
     def forces(self, t: int, nc: int) -> np.ndarray:
         """Knot ``t``'s contact forces (``nc`` values) at the last returned trajectory."""

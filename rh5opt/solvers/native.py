@@ -62,6 +62,10 @@ class NativeFDDP:
         self._view = None         # the NativeProblem it was made for
         self._left: dict = {}     # what the last solve left: "policy" and/or "K", read once
         self._reference = None    # the Python solver, should a C solve fail
+        #: Knots of the last C solve whose values were the solve before's (same compiled
+        #: function and inputs bit for bit; a shifted MPC warm start's: all but the first
+        #: and the new tail), not evaluated again; 0 before any.
+        self.values_reused = 0
 
     def _native_solver(self, max_iter: int):
         from rh5opt.runtime.whole_solve import NativeSolver
@@ -115,6 +119,7 @@ class NativeFDDP:
         self._left = {}
         out = solver.solve(xs, us, is_feasible=bool(is_feasible), max_iter=int(max_iter),
                            init_reg=reg, x0=self.problem.x0)
+        self.values_reused = out.values_reused
         if out.status in ("assembly_failure", "function_failure"):
             return self._redo_in_python(out, xs, us, max_iter, is_feasible, init_reg)
         T = self.T

@@ -24,7 +24,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define RH5_RUNTIME_ABI_VERSION 6
+#define RH5_RUNTIME_ABI_VERSION 7
 
 #ifdef __cplusplus
 extern "C" {
@@ -233,6 +233,15 @@ int64_t rh5_solver_workspace_size(const rh5_problem *problem);
 /* Returns RH5_SOLVER_CONVERGED (0) on success, else an error code; *solver = mem. */
 int rh5_solver_init(void *mem, int64_t bytes, const rh5_problem *problem,
                     const rh5_settings *settings, rh5_solver **solver);
+/* The solver of another problem (same settings) in the workspace s was initialized in,
+   where it is large enough (rh5_solver_workspace_size(problem) <= the bytes given to init,
+   else RH5_SOLVER_EWORKSPACE); the handle stays s. As rh5_solver_init, except that the
+   values kept from the last solve (the memo, solver.c) stay for the next solve, which takes
+   a knot's values from them where its function and inputs are the same bits. A failed
+   retarget leaves s to be initialized anew. */
+int rh5_solver_retarget(rh5_solver *s, const rh5_problem *problem);
+/* Knots whose values the last solve's first values pass took from the solve before. */
+int rh5_solver_values_reused(const rh5_solver *s);
 int rh5_solver_set_x0(rh5_solver *s, const double *x0);
 int rh5_solver_set_params(rh5_solver *s, int knot, const double *p);
 /* xs [(T+1) nx], us [sum nu] packed; NULL: x0 everywhere / zero controls. */

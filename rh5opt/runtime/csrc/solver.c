@@ -58,10 +58,25 @@ typedef struct {
     double *asm_work; int *asm_iwork;
 } knot_scratch;
 
+/* The value memo (see "Values kept from the last solve" below): a head, then entries. */
+typedef struct {
+    int64_t count, used; /* entries; bytes of entries after the head */
+} memo_head;
+typedef struct {
+    uintptr_t fn;             /* the knot's calc function */
+    int32_t nu, np, nv, pad;  /* controls, parameters, values held (nx states first) */
+} memo_entry;
+
 struct rh5_solver {
     int T, nx, ndx, nu_total, nu_max, log_capacity;
     rh5_problem problem; /* shallow copy; params, bounds and settings are copied below */
     rh5_settings settings;
+    rh5_settings settings_given;   /* as passed to rh5_solver_init (for a retarget) */
+    int64_t bytes;                 /* of the caller's block from the handle on */
+    char *memo;                    /* the value memo: right after the handle, whatever T */
+    int64_t memo_capacity;         /* its bytes for this problem */
+    int values_reused;             /* knots of the last solve's first values pass taken from it */
+    int memo_unread;               /* the solve's first values pass is still to come */
     /* state */
     int is_feasible, was_feasible, values_valid, iterations, status, failed_knot;
     double preg, dreg, cost, stop, gap_norm, d0, d1, steplength;
@@ -162,8 +177,39 @@ static void fit_function_work(const rh5_function *f, int64_t fw[4])
     fw[3] = max64(fw[3], f->sz_w);
 }
 
-/* Lay the solver out in a (NULL: size count only); s->... are set when a->base. */
-static void layout(rh5_arena *a, const rh5_problem *p, rh5_solver *s)
+/* Blocks of the layout that rh5_solver_init leaves as they are (not zeroed): each is
+ * written in full by every solve before it is read (the warm start, the values, the knots'
+ * derivative assembly, the backward pass), so zeroing them (~9 MB on J2's windows, 0.4 ms
+ * at each of the 38 % of J2's MPC updates that change the window's structures) bought
+ * nothing. Everything else starts zero as before. */
+#define RH5_MAX_RAW 16
+typedef struct {
+    int n;
+    int64_t begin[RH5_MAX_RAW], end[RH5_MAX_RAW];
+} raw_spans;
+
+static int64_t memo_entry_bytes(const rh5_structure *S, int nx, int terminal)
+{
+    const int64_t nu = terminal ? 0 : S->nu;
+    return (int64_t)sizeof(memo_entry) +
+           (int64_t)sizeof(double) * (nx + nu + S->n_params + rh5_knot_value_size(S, nx));
+}
+
+/* The memo's bytes for problem p: room for T + 2 entries of its largest structure (a
+   window one knot longer than the last one keeps every entry). */
+static int64_t memo_capacity(const rh5_problem *p)
+{
+    int64_t most = 0;
+    for (int i = 0; i < p->n_structures; ++i) {
+        const rh5_structure *S = p->structures + i;
+        most = max64(most, memo_entry_bytes(S, p->nx, S->kind == RH5_KIND_TERMINAL));
+    }
+    return (int64_t)sizeof(memo_head) + (int64_t)(p->T + 2) * most;
+}
+
+/* Lay the solver out in a (NULL: size count only); s->... are set when a->base; raw (or
+   NULL) collects the blocks init does not zero. */
+static void layout(rh5_arena *a, const rh5_problem *p, rh5_solver *s, raw_spans *raw)
 {
     const int T = p->T, nx = p->nx, ndx = p->ndx;
     int64_t nu_total = 0, nu_max = 0, vals = 0, fz = 0, lz = 0, lzz = 0, params = 0;
@@ -203,29 +249,40 @@ static void layout(rh5_arena *a, const rh5_problem *p, rh5_solver *s)
         if (s)                                   \
             s->field = ptr_;                     \
     } while (0)
+#define PLACE_RAW(field, type, count)                                    \
+    do {                                                                 \
+        const int64_t begin_ = (a->used + 63) & ~(int64_t)63;            \
+        PLACE(field, type, count);                                       \
+        if (raw && raw->n < RH5_MAX_RAW) {                               \
+            raw->begin[raw->n] = begin_;                                 \
+            raw->end[raw->n++] = a->used;                                \
+        }                                                                \
+    } while (0)
+    const int64_t memo_bytes = memo_capacity(p);
+    PLACE(memo, char, memo_bytes); /* first: at the same place for every problem */
     PLACE(nus, int, T + 1);
     PLACE(offset, int, T + 2);
     PLACE(nz, int, T + 1);
     PLACE(val_offset, int, T + 2);
     PLACE(x0, double, nx);
-    PLACE(xs, double, (int64_t)(T + 1) * nx);
-    PLACE(xs_try, double, (int64_t)(T + 1) * nx);
+    PLACE_RAW(xs, double, (int64_t)(T + 1) * nx);
+    PLACE_RAW(xs_try, double, (int64_t)(T + 1) * nx);
     PLACE(us, double, nu1);
     PLACE(us_try, double, nu1);
-    PLACE(vals, double, vals);
-    PLACE(vals_try, double, vals);
+    PLACE_RAW(vals, double, vals);
+    PLACE_RAW(vals_try, double, vals);
     PLACE(res, uintptr_t, 5 * (T + 1));
     PLACE(res_try, uintptr_t, 5 * (T + 1));
-    PLACE(fz, double, fz > 0 ? fz : 1);
+    PLACE_RAW(fz, double, fz > 0 ? fz : 1);
     PLACE(tr, rh5_transition, T);
-    PLACE(Lz, double, lz);
-    PLACE(Lzz, double, lzz);
+    PLACE_RAW(Lz, double, lz);
+    PLACE_RAW(Lzz, double, lzz);
     PLACE(Lz_p, const double *, T + 1);
     PLACE(Lzz_p, const double *, T + 1);
     PLACE(Lz_st, int64_t, T + 1);
     PLACE(Lzz_st, int64_t, 2 * (T + 1));
     PLACE(Vx, double, (int64_t)(T + 1) * ndx);
-    PLACE(Vxx, double, (int64_t)(T + 1) * n2);
+    PLACE_RAW(Vxx, double, (int64_t)(T + 1) * n2);
     PLACE(Q, double, (ndx + nu_max) * (ndx + nu_max)); /* one knot's: see Q_p */
     PLACE(q, double, lz);
     PLACE(Q_p, double *, T);
@@ -233,8 +290,8 @@ static void layout(rh5_arena *a, const rh5_problem *p, rh5_solver *s)
     PLACE(K, double, nu1 * ndx);
     PLACE(k, double, nu1);
     PLACE(Quuk, double, nu1);
-    PLACE(fs, double, (int64_t)(T + 1) * ndx);
-    PLACE(dxs, double, (int64_t)(T + 1) * ndx);
+    PLACE_RAW(fs, double, (int64_t)(T + 1) * ndx);
+    PLACE_RAW(dxs, double, (int64_t)(T + 1) * ndx);
     PLACE(bw_work, double, bw_d);
     PLACE(bw_iwork, int, bw_i);
     const int lanes = p->threads > 1 ? RH5_MAX_LANES : 1;
@@ -265,8 +322,10 @@ static void layout(rh5_arena *a, const rh5_problem *p, rh5_solver *s)
     PLACE(w, double, sz_w);
     PLACE(tmp, double, ndx);
     PLACE(log, rh5_iteration, p->log_capacity > 0 ? p->log_capacity : 1);
+#undef PLACE_RAW
 #undef PLACE
     if (s) {
+        s->memo_capacity = memo_bytes;
         s->nu_total = (int)nu_total;
         s->nu_max = (int)nu_max;
         s->lanes = lanes;
@@ -282,7 +341,7 @@ int64_t rh5_solver_workspace_size(const rh5_problem *problem)
     if (check_problem(problem) != 0)
         return -1;
     rh5_arena a = {NULL, 0};
-    layout(&a, problem, NULL);
+    layout(&a, problem, NULL, NULL);
     return a.used + 64;
 }
 
@@ -302,34 +361,143 @@ static int all_finite(int n, const double *x)
     return 1;
 }
 
-int rh5_solver_init(void *mem, int64_t bytes, const rh5_problem *p, const rh5_settings *settings,
-                    rh5_solver **out)
+/* ------------------------------------------------------------------ values kept
+ *
+ * Values kept from the last solve (the value memo). At its end a solve keeps, per knot of
+ * the trajectory it returns, the knot's calc function, its inputs (x, u, parameters) and
+ * its values (xnext | cost | a | forces, what calc writes), in the memo at the start of
+ * the workspace. The next solve's first values pass takes a knot's values from the memo
+ * where an entry holds the same function and the same inputs bit for bit, and calls calc
+ * only for the others: an MPC warm start shifted by a knot has, at every knot but the
+ * first (the measured state) and the new tail, the inputs the last solve returned, so its
+ * values are the same bits (J2: ~1 ms of values pass per update). The entries are
+ * searched in order (a window's knots keep their order when it moves). rh5_solver_retarget
+ * keeps the memo (as many entries as fit the new problem's memo, in order);
+ * rh5_solver_init empties it. Nothing is reused without the full comparison, so the
+ * iterates are those of a solver without the memo. */
+
+static memo_head *memo_of(rh5_solver *s) { return (memo_head *)s->memo; }
+
+static memo_entry *memo_first(char *memo) { return (memo_entry *)(memo + sizeof(memo_head)); }
+
+static int64_t entry_size(const memo_entry *e, int nx)
 {
-    if (out)
-        *out = NULL;
-    const int bad = check_problem(p);
-    if (bad)
-        return bad;
-    if (!settings || settings->n_alphas < 1 || settings->n_alphas > RH5_MAX_ALPHAS ||
-        settings->qp_n_alphas < 1 || settings->qp_n_alphas > RH5_MAX_ALPHAS)
-        return RH5_SOLVER_EPROBLEM;
-    const int64_t need = rh5_solver_workspace_size(p);
-    if (!mem || ((uintptr_t)mem % 8) != 0 || bytes < need)
-        return RH5_SOLVER_EWORKSPACE;
-    /* Align the arena to 64 bytes inside the caller's block (need includes the slack). */
-    char *base = (char *)mem;
-    const uintptr_t mis = (uintptr_t)base % 64;
-    if (mis)
-        base += 64 - mis;
-    memset(base, 0, (size_t)(need - 64));
-    rh5_arena a = {base, 0};
-    rh5_solver *s = (rh5_solver *)base;
-    {  /* the handle comes first in the layout; its fields point behind it */
-        rh5_solver tmp;
-        memset(&tmp, 0, sizeof tmp);
-        layout(&a, p, &tmp);
-        *s = tmp;
+    return (int64_t)sizeof(memo_entry) + (int64_t)sizeof(double) * (nx + e->nu + e->np + e->nv);
+}
+
+/* Keep the memo's first entries that fit capacity bytes. */
+static void memo_truncate(char *memo, int64_t capacity, int nx)
+{
+    memo_head *h = (memo_head *)memo;
+    char *e = (char *)memo_first(memo);
+    int64_t kept = 0, used = 0;
+    while (kept < h->count) {
+        const int64_t size = entry_size((const memo_entry *)e, nx);
+        if ((int64_t)sizeof(memo_head) + used + size > capacity)
+            break;
+        used += size;
+        e += size;
+        ++kept;
     }
+    h->count = kept;
+    h->used = used;
+}
+
+/* Keep knot 0..T's inputs and values (the trajectory's: values_valid) for the next solve. */
+static void memo_store(rh5_solver *s)
+{
+    memo_head *h = memo_of(s);
+    h->count = h->used = 0;
+    if (!s->values_valid)
+        return;
+    const int nx = s->nx;
+    char *e = (char *)memo_first(s->memo);
+    for (int t = 0; t <= s->T; ++t) {
+        const rh5_structure *S = s->problem.structures + s->problem.structure_of[t];
+        memo_entry head = {(uintptr_t)S->calc.fn, s->nus[t], S->n_params,
+                           (int32_t)rh5_knot_value_size(S, nx), 0};
+        const int64_t size = entry_size(&head, nx);
+        if ((int64_t)sizeof(memo_head) + h->used + size > s->memo_capacity)
+            break;
+        double *d = (double *)(e + sizeof(memo_entry));
+        memcpy(e, &head, sizeof head);
+        memcpy(d, s->xs + (ptrdiff_t)t * nx, sizeof(double) * (size_t)nx);
+        memcpy(d + nx, s->us + s->offset[t], sizeof(double) * (size_t)head.nu);
+        memcpy(d + nx + head.nu, (const double *)s->param_p[t], sizeof(double) * (size_t)head.np);
+        memcpy(d + nx + head.nu + head.np, s->vals + s->val_offset[t],
+               sizeof(double) * (size_t)head.nv);
+        e += size;
+        h->used += size;
+        ++h->count;
+    }
+}
+
+/* The entry from `from` on (index i of count) with knot t's function and inputs, or NULL. */
+static const memo_entry *memo_find(const rh5_solver *s, int t, const char *from, int64_t i,
+                                   int64_t count, int64_t *found_at)
+{
+    const int nx = s->nx;
+    const rh5_structure *S = s->problem.structures + s->problem.structure_of[t];
+    const uintptr_t fn = (uintptr_t)S->calc.fn;
+    const int nu = s->nus[t], np = S->n_params, nv = (int)rh5_knot_value_size(S, nx);
+    const double *x = s->xs + (ptrdiff_t)t * nx, *u = s->us + s->offset[t];
+    const double *p = (const double *)s->param_p[t];
+    for (; i < count; ++i) {
+        const memo_entry *e = (const memo_entry *)from;
+        const double *d = (const double *)(from + sizeof(memo_entry));
+        if (e->fn == fn && e->nu == nu && e->np == np && e->nv == nv &&
+            memcmp(d, x, sizeof(double) * (size_t)nx) == 0 &&
+            memcmp(d + nx, u, sizeof(double) * (size_t)nu) == 0 &&
+            memcmp(d + nx + nu, p, sizeof(double) * (size_t)np) == 0) {
+            *found_at = i;
+            return e;
+        }
+        from += entry_size(e, nx);
+    }
+    return NULL;
+}
+
+/* The zeroing init does: the block [from, to) of base but the raw spans. */
+static void zero_but_raw(char *base, int64_t from, int64_t to, const raw_spans *raw)
+{
+    int64_t at = from;
+    for (int i = 0; i <= raw->n; ++i) {
+        int64_t b = i < raw->n ? raw->begin[i] : to, e = i < raw->n ? raw->end[i] : to;
+        if (b < at)
+            b = at;
+        if (b > to)
+            b = to;
+        if (b > at)
+            memset(base + at, 0, (size_t)(b - at));
+        if (e > at)
+            at = e;
+    }
+}
+
+/* rh5_solver_init and rh5_solver_retarget: the solver of p in the 64-byte-aligned base
+   of `bytes`; keep_memo: the memo at its place is kept (what fits). */
+static int setup(char *base, int64_t bytes, const rh5_problem *p, const rh5_settings *settings,
+                 int keep_memo, rh5_solver **out)
+{
+    raw_spans raw;
+    raw.n = 0;
+    rh5_arena a = {base, 0};
+    rh5_solver tmp;
+    memset(&tmp, 0, sizeof tmp);
+    layout(&a, p, &tmp, &raw);  /* the handle comes first; its fields point behind it */
+    if (a.used > bytes)
+        return RH5_SOLVER_EWORKSPACE;
+    const int64_t memo_begin = tmp.memo - base, memo_end = memo_begin + tmp.memo_capacity;
+    if (keep_memo)
+        memo_truncate(tmp.memo, tmp.memo_capacity, p->nx);
+    else
+        memset(tmp.memo, 0, sizeof(memo_head));
+    zero_but_raw(base, memo_end, a.used, &raw);
+    rh5_solver *s = (rh5_solver *)base;
+    memset(base, 0, (size_t)memo_begin);
+    *s = tmp;
+    s->bytes = bytes;
+    s->settings_given = *settings;
     s->T = p->T;
     s->nx = p->nx;
     s->ndx = p->ndx;
@@ -409,6 +577,48 @@ int rh5_solver_init(void *mem, int64_t bytes, const rh5_problem *p, const rh5_se
     return 0;
 }
 
+static int check_settings(const rh5_settings *settings)
+{
+    return !settings || settings->n_alphas < 1 || settings->n_alphas > RH5_MAX_ALPHAS ||
+           settings->qp_n_alphas < 1 || settings->qp_n_alphas > RH5_MAX_ALPHAS;
+}
+
+int rh5_solver_init(void *mem, int64_t bytes, const rh5_problem *p, const rh5_settings *settings,
+                    rh5_solver **out)
+{
+    if (out)
+        *out = NULL;
+    const int bad = check_problem(p);
+    if (bad)
+        return bad;
+    if (check_settings(settings))
+        return RH5_SOLVER_EPROBLEM;
+    const int64_t need = rh5_solver_workspace_size(p);
+    if (!mem || ((uintptr_t)mem % 8) != 0 || bytes < need)
+        return RH5_SOLVER_EWORKSPACE;
+    /* Align the arena to 64 bytes inside the caller's block (need includes the slack). */
+    char *base = (char *)mem;
+    const uintptr_t mis = (uintptr_t)base % 64;
+    if (mis)
+        base += 64 - mis;
+    return setup(base, bytes - (int64_t)(base - (char *)mem), p, settings, 0, out);
+}
+
+int rh5_solver_retarget(rh5_solver *s, const rh5_problem *p)
+{
+    if (!s)
+        return RH5_SOLVER_EINPUT;
+    const int bad = check_problem(p);
+    if (bad)
+        return bad;
+    if (rh5_solver_workspace_size(p) - 64 > s->bytes)
+        return RH5_SOLVER_EWORKSPACE;
+    const rh5_settings settings = s->settings_given;
+    return setup((char *)s, s->bytes, p, &settings, 1, NULL);
+}
+
+int rh5_solver_values_reused(const rh5_solver *s) { return s->values_reused; }
+
 int rh5_solver_set_x0(rh5_solver *s, const double *x0)
 {
     if (!x0 || !all_finite(s->nx, x0))
@@ -470,6 +680,40 @@ static int calc_values(rh5_solver *s, const double *xs, const double *us, uintpt
             return RH5_SOLVER_FUNCTION;
         }
     }
+    return 0;
+}
+
+/* calc_values of (s->xs, s->us) into s->vals, each knot's values taken from the memo where
+   it holds them (see "values kept"); the count of those in s->values_reused. */
+static int calc_values_reusing(rh5_solver *s)
+{
+    const memo_head *h = memo_of(s);
+    const char *from = (const char *)memo_first(s->memo);
+    int64_t next = 0, at = -1;
+    int reused = 0;
+    for (int t = 0; t <= s->T; ++t) {
+        const rh5_structure *S = s->problem.structures + s->problem.structure_of[t];
+        const memo_entry *e = memo_find(s, t, from, next, h->count, &at);
+        if (e) {
+            const double *v = (const double *)((const char *)e + sizeof(memo_entry)) + s->nx +
+                              e->nu + e->np;
+            memcpy(s->vals + s->val_offset[t], v, sizeof(double) * (size_t)e->nv);
+            from = (const char *)e + entry_size(e, s->nx);
+            next = at + 1;
+            ++reused;
+            continue;
+        }
+        s->arg[0] = s->xs + (ptrdiff_t)t * s->nx;
+        s->arg[1] = s->us + s->offset[t];
+        s->arg[2] = (const double *)s->param_p[t];
+        for (int i = 0; i < 5; ++i)
+            s->resw[i] = (double *)s->res[5 * t + i];
+        if (call(&S->calc, s)) {
+            s->failed_knot = t;
+            return RH5_SOLVER_FUNCTION;
+        }
+    }
+    s->values_reused = reused;
     return 0;
 }
 
@@ -574,7 +818,8 @@ static int calc_diff(rh5_solver *s)
 {
     const int T = s->T, nx = s->nx, ndx = s->ndx;
     if (!s->values_valid) {
-        const int st = calc_values(s, s->xs, s->us, s->res);
+        const int st = s->memo_unread ? calc_values_reusing(s) : calc_values(s, s->xs, s->us, s->res);
+        s->memo_unread = 0;
         if (st)
             return st;
         s->values_valid = 1;
@@ -793,6 +1038,8 @@ int rh5_solver_solve(rh5_solver *s, int max_iter, double init_reg)
     s->failed_knot = -1;
     s->status = RH5_SOLVER_MAX_ITER;
     s->values_valid = 0;
+    s->values_reused = 0;
+    s->memo_unread = 1;
     int recalc = 1;
     for (int it = 0; it < max_iter; ++it) {
         int n_backward = 0, n_forward = 0, accepted = 0;
@@ -834,6 +1081,12 @@ int rh5_solver_solve(rh5_solver *s, int max_iter, double init_reg)
         }
     }
     final_evaluation(s);
+    s->memo_unread = 0;
+    if (s->status == RH5_SOLVER_CONVERGED || s->status == RH5_SOLVER_MAX_ITER ||
+        s->status == RH5_SOLVER_REG_LIMIT)
+        memo_store(s);
+    else
+        memo_of(s)->count = memo_of(s)->used = 0;
     return s->status;
 }
 
