@@ -251,10 +251,11 @@ static void layout(rh5_arena *a, const rh5_problem *p, rh5_solver *s, raw_spans 
     } while (0)
 #define PLACE_RAW(field, type, count)                                    \
     do {                                                                 \
-        const int64_t begin_ = (a->used + 63) & ~(int64_t)63;            \
-        PLACE(field, type, count);                                       \
-        if (raw && raw->n < RH5_MAX_RAW) {                               \
-            raw->begin[raw->n] = begin_;                                 \
+        type *raw_ = RH5_TAKE(a, type, (count));                         \
+        if (s)                                                           \
+            s->field = raw_;                                             \
+        if (raw && a->base && raw->n < RH5_MAX_RAW) {                    \
+            raw->begin[raw->n] = (char *)raw_ - a->base;                 \
             raw->end[raw->n++] = a->used;                                \
         }                                                                \
     } while (0)
