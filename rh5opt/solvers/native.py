@@ -9,7 +9,9 @@ Python loop). It knows no robot: it runs what the problem's optional protocol me
 functions, parameter rows, manifold, bounds), in one C call per solve
 (:class:`~rh5opt.runtime.whole_solve.NativeSolver`, caller-owned workspace). When the problem's
 native view changes between solves (a receding-horizon window moved to another sequence of
-knot structures) the solver is re-initialized in its own workspace, not allocated anew.
+knot structures) the solver is re-initialized in its own workspace, not allocated anew, and
+keeps the last solve's knot values for the next solve (``rh5_solver_retarget``: a knot whose
+compiled function and inputs are the same bits is not evaluated again; ``values_reused``).
 
 :func:`rh5opt.solvers.make_solver` chooses it; build it directly only to insist on C.
 """
