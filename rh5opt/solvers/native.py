@@ -9,7 +9,9 @@ Python loop). It knows no robot: it runs what the problem's optional protocol me
 functions, parameter rows, manifold, bounds), in one C call per solve
 (:class:`~rh5opt.runtime.whole_solve.NativeSolver`, caller-owned workspace). When the problem's
 native view changes between solves (a receding-horizon window moved to another sequence of
-knot structures) the solver is re-initialized in its own workspace, not allocated anew.
+knot structures) the solver is re-initialized in its own workspace, not allocated anew, and
+keeps the last solve's knot values for the next solve (``rh5_solver_retarget``: a knot whose
+compiled function and inputs are the same bits is not evaluated again; ``values_reused``).
 
 :func:`rh5opt.solvers.make_solver` chooses it; build it directly only to insist on C.
 """
@@ -62,6 +64,10 @@ class NativeFDDP:
         self._view = None         # the NativeProblem it was made for
         self._left: dict = {}     # what the last solve left: "policy" and/or "K", read once
         self._reference = None    # the Python solver, should a C solve fail
+        #: Knots of the last C solve whose values were the solve before's (same compiled
+        #: function and inputs bit for bit; a shifted MPC warm start's: all but the first
+        #: and the new tail), not evaluated again; 0 before any.
+        self.values_reused = 0
 
     def _native_solver(self, max_iter: int):
         from rh5opt.runtime.whole_solve import NativeSolver
@@ -115,6 +121,7 @@ class NativeFDDP:
         self._left = {}
         out = solver.solve(xs, us, is_feasible=bool(is_feasible), max_iter=int(max_iter),
                            init_reg=reg, x0=self.problem.x0)
+        self.values_reused = out.values_reused
         if out.status in ("assembly_failure", "function_failure"):
             return self._redo_in_python(out, xs, us, max_iter, is_feasible, init_reg)
         T = self.T
