@@ -182,3 +182,58 @@ def test_two_lane_derivatives_give_the_one_lane_iterates_bit_for_bit():
     assert all(np.array_equal(a, b) for a, b in zip(one.xs, two.xs))
     assert all(np.array_equal(a, b) for a, b in zip(one.us, two.us))
     assert all(np.array_equal(a, b) for a, b in zip(s1.K, s2.K))
+
+
+def _solve_with(ev: CompiledProblem, view, xs, us):
+    solver = NativeSolver(view, SolverSettings(th_stop=1e-7).runtime_settings(), log_capacity=40)
+    out = solver.solve(xs, us, is_feasible=False, max_iter=40, init_reg=0.1)
+    return out, solver.gains()
+
+
+def test_the_assembly_reads_only_the_blocks_nonzero_patterns_and_keeps_the_iterates(effort):
+    """Each structure's binding carries the pattern of the entries of its derivative blocks
+    that may be nonzero (rh5_structure.pattern, from the symbolic function), and the C
+    assembly reads only those. Oracles: (1) at random inputs the compiled diff writes exact
+    zeros everywhere outside the patterns; (2) the solve reading by the patterns equals the
+    one reading every entry (patterns left out) bit for bit: iterations, costs, trajectory,
+    gains; (3) with H_zz's pattern emptied the solve changes, so the patterns are what the
+    C code reads (not a path that ignores them)."""
+    import dataclasses
+
+    view = effort.native()
+    assert all(s.patterns is not None and set(s.patterns) == set(s.blocks)
+               for s in view.structures)
+    rng = np.random.default_rng(5)
+    read = total = 0
+    for g in effort.groups:
+        F = g.functions
+        for _ in range(3):
+            args = [rng.standard_normal(F.diff.size1_in(j)) for j in range(F.diff.n_in())]
+            for j, value in enumerate(F.diff(*args)):
+                name = F.diff.name_out(j)
+                rows, cols = F.diff.size_out(j)
+                pat = F.patterns[name]
+                inside = np.zeros((rows, cols), dtype=bool)
+                for c in range(cols):
+                    inside[pat[cols + 1 + pat[c]:cols + 1 + pat[c + 1]], c] = True
+                dense = np.asarray(value).reshape((rows, cols), order="F")
+                assert not np.any(dense[~inside]), (F.kind, name)
+        read += sum(len(p) - F.diff.size_out(n)[1] - 1 for n, p in F.patterns.items())
+        total += sum(F.diff.numel_out(j) for j in range(F.diff.n_out()))
+    assert read < 0.4 * total  # what the patterns save: W2's structures ~25 % read
+    xs, us = _guess(effort)
+    whole = dataclasses.replace(view, structures=[dataclasses.replace(s, patterns=None)
+                                                  for s in view.structures])
+    (a, Ka), (b, Kb) = _solve_with(effort, view, xs, us), _solve_with(effort, whole, xs, us)
+    assert a.iterations == b.iterations > 3 and a.status == b.status
+    assert [r["cost"] for r in a.log] == [r["cost"] for r in b.log]
+    assert np.array_equal(a.xs, b.xs) and np.array_equal(a.us, b.us)
+    assert all(np.array_equal(x, y) for x, y in zip(Ka, Kb))
+
+    def no_cost_hessian(s):
+        cols = (2 * s.nv + s.nu) if s.kind != "terminal" else 2 * s.nv
+        return dataclasses.replace(s, patterns={**s.patterns, "H_zz": (0,) * (cols + 1)})
+
+    planted = dataclasses.replace(view, structures=[no_cost_hessian(s) for s in view.structures])
+    c, _ = _solve_with(effort, planted, xs, us)
+    assert [r["cost"] for r in c.log] != [r["cost"] for r in a.log]

@@ -101,7 +101,49 @@ def test_a_structure_seen_before_loads_without_building(builds):
         assert (F2.params.slots, F2.params.size) == (F1.params.slots, F1.params.size)
         assert (F2.blocks, F2.cost_names, F2.force_names, F2.force_dims) == \
             (F1.blocks, F1.cost_names, F1.force_names, F1.force_dims)
+        # the blocks' nonzero patterns the C assembly reads by, from the record
+        assert F2.patterns is not None and F2.patterns == F1.patterns
+        assert set(F2.patterns) == set(F2.blocks)
         np.testing.assert_array_equal(g1.params, g2.params)
+
+
+def test_a_record_whose_pattern_does_not_fit_its_block_is_rebuilt(builds):
+    """The C assembly writes where a block's pattern says (rh5_structure.pattern): a record
+    with a row past its block, rows out of order or a short column index is a miss, built
+    again and rewritten, never handed to the runtime."""
+    import json
+
+    case = load_case(TINY)
+    CompiledProblem(case.build(), verbose=False)
+    records = sorted((cache_dir() / "structures").glob("*.json"))
+    record = next(r for r in records if json.loads(r.read_text())["kind"] == "running")
+    good = json.loads(record.read_text())
+    nz = 2 * good["nv"] + good["nu"]
+    colind_end = nz + 1  # H_zz is nz x nz
+
+    def repeated_row(pat):  # the first entry twice in its column: rows not ascending
+        colind, rows = pat[:colind_end], pat[colind_end:]
+        j = next(j for j in range(nz) if colind[j + 1] > colind[j])
+        return ([*colind[:j + 1], *(k + 1 for k in colind[j + 1:])]
+                + rows[:colind[j] + 1] + rows[colind[j]:])
+
+    damages = {
+        "row past the block": lambda pat: pat[:colind_end] + [nz] + pat[colind_end + 1:],
+        "rows out of order": repeated_row,
+        "short column index": lambda pat: pat[1:],
+    }
+    for what, damage in damages.items():
+        bad = json.loads(json.dumps(good))
+        pattern = bad["patterns"]["H_zz"]
+        assert len(pattern) > colind_end  # an entry to damage
+        bad["patterns"]["H_zz"] = damage(pattern)
+        assert not structure_cache.pattern_fits(bad["patterns"]["H_zz"], nz, nz), what
+        record.write_text(json.dumps(bad))
+        builds.clear()
+        CompiledProblem(case.build(), verbose=False)
+        assert builds == ["running"], what
+        assert json.loads(record.read_text())["patterns"] == good["patterns"], what
+    assert structure_cache.pattern_fits(good["patterns"]["H_zz"], nz, nz)
 
 
 def _keys(case) -> dict[str, str]:

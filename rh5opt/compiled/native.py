@@ -66,7 +66,7 @@ def structure_binding(F: KnotFunctions, n_params: int, what: str = "") -> Struct
     return StructureBinding(
         calc=dense_symbol(F.calc, what), diff=dense_symbol(F.diff, what), kind=F.kind,
         nv=F.nv, nc=F.nc, nu=F.nu if F.kind == "running" else 0, dt=float(F.dt),
-        n_params=int(n_params), blocks=tuple(F.blocks))
+        n_params=int(n_params), blocks=tuple(F.blocks), patterns=F.patterns)
 
 
 def _manifold_symbols(cp) -> tuple[CasadiSymbol, CasadiSymbol]:

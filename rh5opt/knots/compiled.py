@@ -92,7 +92,7 @@ def knot_flags() -> tuple[str, ...]:
     return PORTABLE_KNOT_FLAGS
 
 
-RECORD_FORMAT = 1
+RECORD_FORMAT = 2  # 2: the blocks' nonzero patterns (KnotFunctions.patterns)
 _SUBDIR = "structures"
 
 #: The modules whose import closures are hashed into every key: the knot model (which
@@ -235,6 +235,7 @@ def _write_record(key: str, F: KnotFunctions, signatures: dict) -> None:
         "blocks": list(F.blocks), "cost_names": F.cost_names, "force_names": F.force_names,
         "force_dims": F.force_dims, "params": [[n, s, k] for n, (s, k) in F.params.slots.items()],
         "params_size": F.params.size, "functions": signatures,
+        "patterns": None if F.patterns is None else {b: list(v) for b, v in F.patterns.items()},
     }
     # under the record's lock: the temporaries of a writer killed before it (kill -9) go
     with file_lock(path.with_suffix(".lock")):
@@ -256,12 +257,39 @@ def _from_record(record: dict, flags: Sequence[str], fast_flags: Sequence[str] |
             loaded[which] = f
         layout = ParamLayout({n: (int(s), int(k)) for n, s, k in record["params"]},
                              int(record["params_size"]))
+        patterns = record["patterns"]
+        if patterns is not None:
+            patterns = {str(b): tuple(int(k) for k in v) for b, v in patterns.items()}
+            diff = loaded["diff"]
+            if set(patterns) != set(record["blocks"]) or not all(
+                    pattern_fits(patterns[diff.name_out(j)], *diff.size_out(j))
+                    for j in range(diff.n_out())):
+                return None  # disagrees with its library: a miss (the C reads by it)
         return KnotFunctions(loaded["calc"], loaded["diff"], tuple(record["blocks"]),
                              list(record["cost_names"]), list(record["force_names"]),
                              [int(d) for d in record["force_dims"]], layout, record["kind"],
-                             int(record["nv"]), int(record["nu"]), float(record["dt"]))
+                             int(record["nv"]), int(record["nu"]), float(record["dt"]),
+                             patterns)
     except (KeyError, TypeError, ValueError):
         return None
+
+
+def pattern_fits(pattern: Sequence[int], rows: int, cols: int) -> bool:
+    """Whether ``pattern`` is a compressed-column pattern of a ``rows × cols`` block
+    (:func:`rh5opt.knots.knot.block_patterns`): ``colind`` from 0, non-decreasing, then as
+    many rows as it counts, each in range and ascending within its column."""
+    if len(pattern) < cols + 1:
+        return False
+    colind, row = pattern[:cols + 1], pattern[cols + 1:]
+    if colind[0] != 0 or colind[-1] != len(row):
+        return False
+    for j in range(cols):
+        if colind[j + 1] < colind[j]:
+            return False
+        column = row[colind[j]:colind[j + 1]]
+        if any(not 0 <= i < rows for i in column) or any(a >= b for a, b in zip(column, column[1:])):
+            return False
+    return True
 
 
 #: ``$RH5OPT_BUILD_WORKERS``: how many forked worker processes build new structures (see

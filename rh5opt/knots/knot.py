@@ -102,10 +102,26 @@ class KnotFunctions:
     nv: int
     nu: int
     dt: float
+    #: Per block of ``diff`` (by name), the compressed-column pattern of its entries that
+    #: may be nonzero (:func:`block_patterns`); None where not known (read whole).
+    patterns: dict[str, tuple[int, ...]] | None = None
 
     @property
     def nc(self) -> int:
         return sum(self.force_dims)
+
+
+def block_patterns(diff: ca.Function) -> dict[str, tuple[int, ...]]:
+    """The entries of each (dense) output of the symbolic ``diff`` that may be nonzero: per
+    output name, ``colind[cols + 1]`` then the rows (ascending in each column) of the entries
+    that are not the constant zero, column-major as ``diff`` writes them. Every other entry
+    is written as an exact zero at every evaluation, so the C runtime's assembly reads only
+    these (``rh5_structure.pattern``; W2's double-support knot: 1 892 of 7 884 entries)."""
+    out = {}
+    for i, expr in enumerate(diff.call(diff.sx_in())):  # the expressions (sx_out: symbols)
+        colind, row = ca.sparsify(expr).sparsity().get_ccs()
+        out[diff.name_out(i)] = tuple(int(k) for k in (*colind, *row))
+    return out
 
 
 @dataclass
@@ -299,7 +315,7 @@ class KnotModel:
                            ["x", "u", "p", "d"], list(block_names), opts)
         return KnotFunctions(calc, diff, block_names, [c.name for c in self.costs],
                              [c.name for c in contacts], [c.dim for c in contacts], ctx.params,
-                             self.kind, nv, self.nu, self.dt)
+                             self.kind, nv, self.nu, self.dt, block_patterns(diff))
 
     def nlp_functions(self) -> KnotNLPFunctions:
         """The knot's residuals, dynamics and integrator with ``d = (a, λ)`` as inputs."""

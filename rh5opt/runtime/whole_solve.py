@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rh5opt.runtime.abi import KINDS as _KINDS, block_mask
+from rh5opt.runtime.abi import BLOCKS, KINDS as _KINDS, block_mask
 from rh5opt.runtime.arrays import address as _address, pack_bounds
 from rh5opt.runtime.library import RuntimeLibrary, load_library
 from rh5opt.runtime.rollout import CasadiSymbol
@@ -51,7 +51,7 @@ class _Structure(ctypes.Structure):
     _fields_ = [("calc", _Function), ("diff", _Function), ("kind", ctypes.c_int),
                 ("nv", ctypes.c_int), ("nc", ctypes.c_int), ("nu", ctypes.c_int),
                 ("dt", ctypes.c_double), ("n_params", ctypes.c_int),
-                ("blocks", ctypes.c_uint)]
+                ("blocks", ctypes.c_uint), ("pattern", ctypes.c_void_p * len(BLOCKS))]
 
 
 class _Problem(ctypes.Structure):
@@ -104,6 +104,10 @@ class StructureBinding:
     dt: float
     n_params: int
     blocks: tuple[str, ...]
+    #: Per block name, the compressed-column pattern of its entries that may be nonzero
+    #: (``rh5_structure.pattern``, :func:`rh5opt.knots.knot.block_patterns`), checked by
+    #: the caller against the block's shape; None, or a block left out: read whole.
+    patterns: dict[str, tuple[int, ...]] | None = None
 
 
 @dataclass
@@ -246,12 +250,18 @@ class NativeSolver:
         key = tuple(structures)  # the bindings themselves, held: compared by value
         if self._structs is None or self._structs[0] != key:
             structs = (_Structure * len(structures))()
+            held = []  # the patterns' int32 arrays, alive as long as the array of structures
             for i, s in enumerate(structures):
                 mask = block_mask(s.blocks)
+                patterns = (ctypes.c_void_p * len(BLOCKS))()
+                for b, name in enumerate(BLOCKS):
+                    if s.patterns and name in s.patterns:
+                        held.append(np.array(s.patterns[name], dtype=np.int32))
+                        patterns[b] = held[-1].ctypes.data
                 structs[i] = _Structure(_Function.of(s.calc), _Function.of(s.diff),
                                         _KINDS[s.kind], s.nv, s.nc, s.nu, float(s.dt),
-                                        s.n_params, mask)
-            self._structs = (key, structs)
+                                        s.n_params, mask, patterns)
+            self._structs = (key, structs, held)
         return self._structs[1]
 
     def _settings(self) -> _Settings:

@@ -188,6 +188,31 @@ static void read_matrix(int r, int c, const double *A, int64_t rs, int64_t cs, d
             out[i * c + j] = f * A[i + j * cs];
 }
 
+/*
+ * read_matrix where only the entries of the compressed-column pattern pat may be nonzero
+ * (rh5_structure.pattern: colind[c + 1], then the rows; NULL: read_matrix itself): out is
+ * zeroed, then only the pattern's entries are read. The same out as read_matrix's (an entry
+ * outside the pattern is an exact zero either way, up to the sign of f times zero).
+ */
+static void read_block(int r, int c, const double *A, int64_t rs, int64_t cs, double f,
+                       const int32_t *pat, double *out)
+{
+    if (!pat) {
+        read_matrix(r, c, A, rs, cs, f, out);
+        return;
+    }
+    memset(out, 0, (size_t)r * c * sizeof(double));
+    const int32_t *row = pat + c + 1;
+    for (int j = 0; j < c; ++j) {
+        const double *Aj = A + j * cs;
+        double *oj = out + j;
+        for (int32_t k = pat[j]; k < pat[j + 1]; ++k) {
+            const int i = row[k];
+            oj[(ptrdiff_t)i * c] = f * Aj[i * rs];
+        }
+    }
+}
+
 /* Gather the nonzero factors a[k * stride], k < n, into coef and the matching rows
  * X + k * ldx into rows, negated if neg; returns their number. */
 static inline int gather(int n, const double *a, ptrdiff_t stride, int neg, const double *X,
@@ -334,27 +359,33 @@ int64_t rh5_assembly_iwork_size(int nv, int nc, int nu)
  * there on are then undefined).
  */
 static int assemble(int n, int kind, int nv, int nc, int nu, double dt,
-                    const double *const *blocks, const int64_t *st, double *Fz, double *Dout,
-                    double *Jqout, double *Jvout, double *Lz, double *Lzz, double *work,
-                    int *iwork, int *failed_knot);
+                    const double *const *blocks, const int64_t *st,
+                    const int32_t *const *pattern, double *Fz, double *Dout, double *Jqout,
+                    double *Jvout, double *Lz, double *Lzz, double *work, int *iwork,
+                    int *failed_knot);
 
 int rh5_assemble(int n, int kind, int nv, int nc, int nu, double dt,
                  const double *const *blocks, const int64_t *st, double *Fz, double *Lz,
                  double *Lzz, double *work, int *iwork, int *failed_knot)
 {
-    return assemble(n, kind, nv, nc, nu, dt, blocks, st, Fz, NULL, NULL, NULL, Lz, Lzz, work,
-                    iwork, failed_knot);
+    return assemble(n, kind, nv, nc, nu, dt, blocks, st, NULL, Fz, NULL, NULL, NULL, Lz, Lzz,
+                    work, iwork, failed_knot);
 }
 
 /*
  * rh5_assemble, and with Dout (n x nv x nz) the factors of the transition Jacobian as well:
  * Da of every knot and, for running knots (Jqout, Jvout: n x nv x nv), the integrator's
  * Jacobians Jq, Jv, so that Fz = E + N Da (rh5_transition). Fz NULL: Fz is not formed.
+ * pattern: NULL (every block read whole) or, per block, NULL or the pattern of its entries
+ * that may be nonzero (rh5_structure.pattern), the same for every knot: the matrix blocks
+ * are then read by read_block, only there. W2's double-support knot has 1 892 such entries
+ * of 7 884 (H_zz 60 of 3 249, dr 792 of 1 881, Jq and Jv 42 of 441 each).
  */
 static int assemble(int n, int kind, int nv, int nc, int nu, double dt,
-                    const double *const *blocks, const int64_t *st, double *Fz, double *Dout,
-                    double *Jqout, double *Jvout, double *Lz, double *Lzz, double *work,
-                    int *iwork, int *failed_knot)
+                    const double *const *blocks, const int64_t *st,
+                    const int32_t *const *pattern, double *Fz, double *Dout, double *Jqout,
+                    double *Jvout, double *Lz, double *Lzz, double *work, int *iwork,
+                    int *failed_knot)
 {
     const int ndx = 2 * nv, nd = nv + nc;
     const int nz = kind == KIND_TERMINAL ? ndx : ndx + nu;
@@ -375,6 +406,7 @@ static int assemble(int n, int kind, int nv, int nc, int nu, double dt,
     const int nmax = nd > nz ? nd : nz;
     scratch w = {gd, (const double **)(gd + nmax)};
     *failed_knot = -1;
+#define PAT(b) (pattern ? pattern[b] : NULL)
 
     for (int t = 0; t < n; ++t) {
         double *Fzt = Fz ? Fz + (ptrdiff_t)t * ndx * nz : NULL;
@@ -385,7 +417,8 @@ static int assemble(int n, int kind, int nv, int nc, int nu, double dt,
             const double *g = BLOCK(B_GZ);
             for (int i = 0; i < nz; ++i)
                 Lzt[i] = g[i * st[3 * B_GZ + 1]];
-            read_matrix(nz, nz, BLOCK(B_HZZ), st[3 * B_HZZ + 1], st[3 * B_HZZ + 2], s, Lzzt);
+            read_block(nz, nz, BLOCK(B_HZZ), st[3 * B_HZZ + 1], st[3 * B_HZZ + 2], s,
+                       PAT(B_HZZ), Lzzt);
         }
         if (kind == KIND_TERMINAL) {
             if (Fzt) {
@@ -401,22 +434,32 @@ static int assemble(int n, int kind, int nv, int nc, int nu, double dt,
         {
             const double *M = BLOCK(B_M);
             const int64_t rs = st[3 * B_M + 1], cs = st[3 * B_M + 2];
-            for (int i = 0; i < nv; ++i)
-                for (int j = 0; j <= i; ++j)
-                    L[i * nv + j] = M[i * rs + j * cs];
+            const int32_t *pat = PAT(B_M);
+            if (!pat) {
+                for (int i = 0; i < nv; ++i)
+                    for (int j = 0; j <= i; ++j)
+                        L[i * nv + j] = M[i * rs + j * cs];
+            } else { /* the lower triangle's pattern entries, the rest of it zero */
+                memset(L, 0, (size_t)nv * nv * sizeof(double));
+                const int32_t *row = pat + nv + 1;
+                for (int j = 0; j < nv; ++j)
+                    for (int32_t k = pat[j]; k < pat[j + 1]; ++k)
+                        if (row[k] >= j)
+                            L[row[k] * nv + j] = M[row[k] * rs + j * cs];
+            }
         }
         if (ltl(nv, L, active) != 0) {
             *failed_knot = t;
             return RH5_ASM_FAIL_M;
         }
-        read_matrix(nd, nz, BLOCK(B_DR), st[3 * B_DR + 1], st[3 * B_DR + 2], -1.0, B);
+        read_block(nd, nz, BLOCK(B_DR), st[3 * B_DR + 1], st[3 * B_DR + 2], -1.0, PAT(B_DR),
+                   B);
         solve_lt(nv, L, B, nz, w); /* B1 <- Y = L'^-1 B1 */
         if (nc) {
             const double *J = BLOCK(B_J);
             const int64_t rs = st[3 * B_J + 1], cs = st[3 * B_J + 2];
-            for (int i = 0; i < nv; ++i)
-                for (int c = 0; c < nc; ++c)
-                    W[i * nc + c] = J[c * rs + i * cs];
+            /* W = J' (nv x nc): J read with its strides swapped */
+            read_block(nv, nc, J, cs, rs, 1.0, NULL, W);
             solve_lt(nv, L, W, nc, w);
             for (int i = 0; i < nv; ++i)
                 for (int c = 0; c < nc; ++c)
@@ -458,7 +501,8 @@ static int assemble(int n, int kind, int nv, int nc, int nu, double dt,
             combo_scaled(nz, cnt, w.coef, w.rows, Lzt, s, Lzt);
         }
         if (blocks[B_HZD]) {
-            read_matrix(nz, nd, BLOCK(B_HZD), st[3 * B_HZD + 1], st[3 * B_HZD + 2], 1.0, Hzd);
+            read_block(nz, nd, BLOCK(B_HZD), st[3 * B_HZD + 1], st[3 * B_HZD + 2], 1.0,
+                       PAT(B_HZD), Hzd);
             for (int i = 0; i < nz; ++i) {
                 const int cnt = gather(nd, Hzd + (ptrdiff_t)i * nd, 1, 0, D, nz, w.coef, w.rows);
                 combo(nz, cnt, w.coef, w.rows, NULL, C + (ptrdiff_t)i * nz);
@@ -468,7 +512,8 @@ static int assemble(int n, int kind, int nv, int nc, int nu, double dt,
                     Lzzt[i * nz + j] += s * (C[i * nz + j] + C[j * nz + i]);
         }
         if (blocks[B_HDD]) {
-            read_matrix(nd, nd, BLOCK(B_HDD), st[3 * B_HDD + 1], st[3 * B_HDD + 2], 1.0, Hdd);
+            read_block(nd, nd, BLOCK(B_HDD), st[3 * B_HDD + 1], st[3 * B_HDD + 2], 1.0,
+                       PAT(B_HDD), Hdd);
             int na = 0; /* P = H_dd D, only its rows with a nonzero in H_dd */
             for (int c = 0; c < nd; ++c) {
                 const int cnt = gather(nd, Hdd + (ptrdiff_t)c * nd, 1, 0, D, nz, w.coef, w.rows);
@@ -497,10 +542,10 @@ static int assemble(int n, int kind, int nv, int nc, int nu, double dt,
         if (Dout) {
             memcpy(Dout + (ptrdiff_t)t * nv * nz, D, (size_t)nv * nz * sizeof(double));
             if (kind == KIND_RUNNING) {
-                read_matrix(nv, nv, BLOCK(B_JQ), st[3 * B_JQ + 1], st[3 * B_JQ + 2], 1.0,
-                            Jqout + (ptrdiff_t)t * nv * nv);
-                read_matrix(nv, nv, BLOCK(B_JV), st[3 * B_JV + 1], st[3 * B_JV + 2], 1.0,
-                            Jvout + (ptrdiff_t)t * nv * nv);
+                read_block(nv, nv, BLOCK(B_JQ), st[3 * B_JQ + 1], st[3 * B_JQ + 2], 1.0,
+                           PAT(B_JQ), Jqout + (ptrdiff_t)t * nv * nv);
+                read_block(nv, nv, BLOCK(B_JV), st[3 * B_JV + 1], st[3 * B_JV + 2], 1.0,
+                           PAT(B_JV), Jvout + (ptrdiff_t)t * nv * nv);
             }
         }
         if (!Fzt) {
@@ -512,8 +557,10 @@ static int assemble(int n, int kind, int nv, int nc, int nu, double dt,
             memcpy(Fzt + (ptrdiff_t)nv * nz, D, (size_t)nv * nz * sizeof(double));
         } else {
             const double dt2 = dt * dt;
-            read_matrix(nv, nv, BLOCK(B_JQ), st[3 * B_JQ + 1], st[3 * B_JQ + 2], 1.0, Jq);
-            read_matrix(nv, nv, BLOCK(B_JV), st[3 * B_JV + 1], st[3 * B_JV + 2], 1.0, Jv);
+            read_block(nv, nv, BLOCK(B_JQ), st[3 * B_JQ + 1], st[3 * B_JQ + 2], 1.0,
+                       PAT(B_JQ), Jq);
+            read_block(nv, nv, BLOCK(B_JV), st[3 * B_JV + 1], st[3 * B_JV + 2], 1.0,
+                       PAT(B_JV), Jv);
             for (int i = 0; i < nv; ++i) {
                 double *Fi = Fzt + (ptrdiff_t)i * nz;
                 const double *jv = Jv + i * nv, *jq = Jq + i * nv;
@@ -534,6 +581,7 @@ static int assemble(int n, int kind, int nv, int nc, int nu, double dt,
         }
 #undef BLOCK
     }
+#undef PAT
     return RH5_ASM_OK;
 }
 
@@ -682,7 +730,7 @@ static int knot_calc_diff(const rh5_structure *S, int nx, const double *x, const
     if (S->diff.fn(arg, resw, iw, w, 0))
         return 1;
     int failed = -1;
-    if (assemble(1, S->kind, S->nv, S->nc, S->nu, S->dt, bp, st, Fz,
+    if (assemble(1, S->kind, S->nv, S->nc, S->nu, S->dt, bp, st, S->pattern, Fz,
                  S->kind == RH5_KIND_TERMINAL ? NULL : D, Jq, Jv, Lz, Lzz, work, iwork,
                  &failed) != 0)
         return 2;

@@ -24,7 +24,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define RH5_RUNTIME_ABI_VERSION 6
+#define RH5_RUNTIME_ABI_VERSION 7
 
 #ifdef __cplusplus
 extern "C" {
@@ -127,7 +127,14 @@ typedef struct {
 
 /* One knot structure: calc(x, u, p) -> (xnext, cost, costs, forces, a) and
  * diff(x, u, p, d = (a, forces)) -> the blocks flagged in `blocks` (bit RH5_B_*), in
- * RH5_B_* order, each dense and column-major. */
+ * RH5_B_* order, each dense and column-major.
+ *
+ * pattern[b] (optional; NULL, as an initializer that leaves it out makes it: block b is
+ * read whole) is the compressed-column pattern of the entries of block b that may be
+ * nonzero: colind[cols + 1] then row[colind[cols]], rows ascending within a column, the
+ * shape block b's (rh5_knot_blocks_size's). Every entry outside it must be exactly zero at
+ * every evaluation (diff writes constant zeros there: CasADi's structural zeros of the
+ * densified block); the assembly then reads only the pattern's entries. */
 typedef struct {
     rh5_function calc, diff;
     int kind;       /* RH5_KIND_*; RK4 knots are not supported */
@@ -135,6 +142,7 @@ typedef struct {
     double dt;
     int n_params;
     unsigned blocks;
+    const int32_t *pattern[RH5_N_BLOCKS];
 } rh5_structure;
 
 /* ---- assembly.c: the knot-function boundary. What a solver needs of a knot structure,
