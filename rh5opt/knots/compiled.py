@@ -22,7 +22,8 @@ first. Here the key is computed from the structure's *description* instead:
 * CasADi's version (and, inside :func:`rh5opt.codegen.load_cached`, compiler and flags).
 
 A structure whose key has a *record* (``<cache dir>/structures/<key>.json``: the layout of its
-parameter vector, its block, cost and force names, the signatures of its two functions) and
+parameter vector, its block, cost and force names, the signatures of its two functions, the
+blocks' nonzero patterns that the C assembly reads by, checked on load) and
 two valid libraries is loaded with ``casadi.external`` alone, and its parameter layout is
 handed to the ``KnotModel`` (:meth:`KnotModel.use_compiled`) so that nothing asks it to build.
 Any other structure is built, compiled under the structure key (the libraries of all new
