@@ -26,6 +26,15 @@ static inline void *rh5_arena_take(rh5_arena *a, int64_t bytes)
     return a->base ? (void *)(a->base + start) : NULL;
 }
 
+/* The first 64-byte boundary in the caller's block `mem` (a workspace size includes the
+   64 bytes of slack this may skip). */
+static inline char *rh5_arena_align(void *mem)
+{
+    char *base = (char *)mem;
+    const uintptr_t mis = (uintptr_t)base % 64;
+    return mis ? base + (64 - mis) : base;
+}
+
 /* n elements of type. */
 #define RH5_TAKE(a, type, n) ((type *)rh5_arena_take((a), (int64_t)sizeof(type) * (int64_t)(n)))
 /* n elements of type, at least one (a block of its own even for n == 0). */

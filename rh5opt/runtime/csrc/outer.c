@@ -218,10 +218,7 @@ int rh5_outer_init(void *mem, int64_t bytes, const rh5_problem *p, const rh5_out
     const int64_t need = rh5_outer_workspace_size(p, o);
     if (!mem || ((uintptr_t)mem % 8) != 0 || bytes < need)
         return RH5_SOLVER_EWORKSPACE;
-    char *base = (char *)mem;
-    const uintptr_t mis = (uintptr_t)base % 64;
-    if (mis)
-        base += 64 - mis;
+    char *base = rh5_arena_align(mem);
     memset(base, 0, (size_t)(need - 64));
     rh5_arena a = {base, 0};
     rh5_outer *s = (rh5_outer *)base;

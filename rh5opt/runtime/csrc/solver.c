@@ -597,11 +597,7 @@ int rh5_solver_init(void *mem, int64_t bytes, const rh5_problem *p, const rh5_se
     const int64_t need = rh5_solver_workspace_size(p);
     if (!mem || ((uintptr_t)mem % 8) != 0 || bytes < need)
         return RH5_SOLVER_EWORKSPACE;
-    /* Align the arena to 64 bytes inside the caller's block (need includes the slack). */
-    char *base = (char *)mem;
-    const uintptr_t mis = (uintptr_t)base % 64;
-    if (mis)
-        base += 64 - mis;
+    char *base = rh5_arena_align(mem);
     return setup(base, bytes - (int64_t)(base - (char *)mem), p, settings, 0, out);
 }
 
