@@ -49,3 +49,18 @@ def test_cold_bench_builds_every_structure_from_an_empty_cache(capsys, monkeypat
 
     fast = "tcc -O0" if shutil.which("tcc") else "cc -O0"  # the first tier's compiler named
     assert any(f"libraries built with: {fast}" in line for line in out), out
+
+
+def test_the_cold_table_keeps_a_long_case_name_apart_from_its_columns() -> None:
+    """A case on another variant ("walk-dynamic (full)", 19 characters) ran into the
+    structure column ("walk-dynamic (full)total"); the case column is as wide as the longest."""
+    from rh5opt.peers.bench import COLD_STAGES, ColdBench, ColdStructure, format_cold_table
+
+    structure = ColdStructure("running left", 38, 55780, {s: 1.0 for s in COLD_STAGES})
+    rows = [ColdBench("walk-dynamic (full)", [structure], 3.5, None, {"a.so": "tcc -O0"}),
+            ColdBench("W2", [structure], 2.0, 4.0, {"b.so": "tcc -O0"})]
+    lines = format_cold_table(rows).splitlines()
+    total = next(line for line in lines if line.startswith("walk-dynamic (full)") and "total" in line)
+    assert total.split()[:3] == ["walk-dynamic", "(full)", "total"]
+    columns = {line.index("running left") for line in lines if "running left" in line}
+    assert len(columns) == 1 and lines[0].index("structure") in columns  # one column for all

@@ -683,21 +683,22 @@ def _library_flags(library: str) -> str:
 def format_cold_table(rows: list[ColdBench]) -> str:
     """Per case, one line per knot structure with its seconds per stage, then the case's
     sums, the build's wall time and (if measured) the whole command's."""
-    head = (f"{'case':<14}{'structure':<34}{'knots':>6}{'SX instr':>10}"
+    width = max([14, *(len(b.case) + 2 for b in rows)])  # "walk-dynamic (full)" and longer
+    head = (f"{'case':<{width}}{'structure':<34}{'knots':>6}{'SX instr':>10}"
             + "".join(f"{s + ' s':>11}" for s in COLD_STAGES) + f"{'wall s':>9}{'command s':>11}")
     lines = [head]
     for b in rows:
         for r in b.structures:
-            lines.append(f"{b.case:<14}{r.label[:33]:<34}{r.knots:>6}{r.instructions:>10}"
+            lines.append(f"{b.case:<{width}}{r.label[:33]:<34}{r.knots:>6}{r.instructions:>10}"
                          + "".join(f"{r.seconds[s]:>11.2f}" for s in COLD_STAGES))
         totals = {s: sum(r.seconds[s] for r in b.structures) for s in COLD_STAGES}
         command = "" if b.command_s is None else f"{b.command_s:>11.1f}"
-        lines.append(f"{b.case:<14}{'total':<34}{sum(r.knots for r in b.structures):>6}"
+        lines.append(f"{b.case:<{width}}{'total':<34}{sum(r.knots for r in b.structures):>6}"
                      f"{sum(r.instructions for r in b.structures):>10}"
                      + "".join(f"{totals[s]:>11.2f}" for s in COLD_STAGES)
                      + f"{b.build_s:>9.1f}{command}")
         flags = sorted(set(b.tiers.values()))
-        lines.append(f"{'':<14}libraries built with: {'; '.join(flags)}")
+        lines.append(f"{'':<{width}}libraries built with: {'; '.join(flags)}")
     lines.append("(empty cache per case; the knot functions at the tier a first run uses "
                  "($RH5OPT_COMPILE_TIER: tiered = fast, without the background build of the "
                  "optimized ones); the native runtime is built once per machine and copied "
