@@ -33,6 +33,7 @@ from rh5opt.codegen import cache as cache_module
 from rh5opt.codegen.build import TIER_ENV
 from rh5opt.codegen.cache import CACHE_DIR_ENV, CacheDirWarning, CacheEntry, usable_cache_dir
 from rh5opt.codegen.compiler import Compiler
+from rh5opt.knots.compiled import RECORD_FORMAT
 from rh5opt.util.errors import DiskFullError
 from rh5opt.util.atomic import temporary_target
 
@@ -130,7 +131,7 @@ def assert_cache_valid(cache: Path) -> None:
             libraries += 1
     assert libraries > 0
     records = list((cache / "structures").glob("*.json"))
-    assert records and all(json.loads(r.read_text())["format"] == 1 for r in records)
+    assert records and all(json.loads(r.read_text())["format"] == RECORD_FORMAT for r in records)
     assert not list((cache / "structures").glob(".*.part"))
 
 
