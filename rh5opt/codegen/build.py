@@ -345,7 +345,7 @@ def note_fast_compiler(cc: Compiler | None = None) -> None:
     _SAID_TCC.append(True)
     print("rh5opt: the first tier compiles with the system compiler at -O0; with the Tiny C "
           "Compiler installed (apt-get install tcc) it compiles ~100x faster (W2: ~14 s of "
-          f"compiler CPU -> ~0.2 s; ${FAST_CC_ENV} names another)", file=sys.stderr, flush=True)
+          f"compiler time -> ~0.4 s; ${FAST_CC_ENV} names another)", file=sys.stderr, flush=True)
 
 
 def _check_flags(flags: Sequence[str]) -> tuple[str, ...]:
