@@ -166,6 +166,18 @@ def test_fast_tier_and_optimized_libraries_solve_alike(tmp_path, monkeypatch):
     n_opt, costs_opt = solve_log(optimized, case)
     assert n_fast == n_opt and n_fast > 3
     np.testing.assert_allclose(costs_fast, costs_opt, rtol=1e-12, atol=0)
+    # a first run compiles nothing at the optimized flags: not the knot functions, the C
+    # solve's manifold functions or a hard case's constraint functions either
+    from rh5opt.compiled.constrained import ConstrainedProblem
+
+    ConstrainedProblem(case.build(), verbose=False).native()
+    built = {}
+    for sidecar in (tmp_path / "fresh" / "codegen").glob("*.json"):
+        meta = json.loads(sidecar.read_text())
+        built.setdefault(meta["name"], set()).add(
+            " ".join(f for f in meta["flags"] if f.startswith("-O")))
+    assert {"state_integrate", "state_difference", "running_constraints"} <= set(built)
+    assert set().union(*built.values()) == {"-O0"}, built
 
 
 def test_fast_tier_code_has_its_output_checks_hoisted_and_computes_the_same_bits(

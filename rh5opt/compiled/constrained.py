@@ -26,6 +26,7 @@ import casadi as ca
 import numpy as np
 
 from rh5opt.codegen import CompiledFunction, compile_functions
+from rh5opt.codegen.compiler import FAST_FLAGS
 from rh5opt.compiled.problem import CompiledProblem, knot_flags
 from rh5opt.knots import Cost, KnotModel
 from rh5opt.knots.constraints import (AugmentedLagrangianResidual, augmented_lagrangian_cost,
@@ -187,7 +188,9 @@ class ConstrainedProblem(CompiledProblem):
                 _ConstraintGroup(s, ids, old.one, old.function, per_knot, terms)
                 for (s, ids, per_knot, terms), old in zip(plans, shared._constraint_groups)]
             return
-        compiled = compile_functions(symbolic, flags=knot_flags(), verbose=verbose) if symbolic else []
+        # tiered like the knot functions (a first run waited ~0.5 s of gcc -O1 per function)
+        compiled = (compile_functions(symbolic, flags=knot_flags(), verbose=verbose,
+                                      fast_flags=FAST_FLAGS) if symbolic else [])
         self._constraint_groups = [
             _ConstraintGroup(s, ids, fn, CompiledFunction(fn.map(len(ids), "serial"), batch=len(ids)),
                              per_knot, terms)

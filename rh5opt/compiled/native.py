@@ -25,6 +25,7 @@ import numpy as np
 
 from rh5opt import symbolic
 from rh5opt.codegen import compile_functions
+from rh5opt.codegen.compiler import FAST_FLAGS
 from rh5opt.codegen.build import CodegenWarning
 from rh5opt.knots import KnotFunctions
 from rh5opt.runtime.library import NativeUnavailable, warn_once
@@ -32,7 +33,9 @@ from rh5opt.runtime.rollout import CasadiSymbol, KnotBinding, NativeRollout
 from rh5opt.runtime.outer_solve import ConstraintSet, NativeConstraints
 from rh5opt.runtime.whole_solve import NativeProblem, StructureBinding, param_row_addresses
 
-#: The manifold functions are tiny (a few hundred operations): -O2 costs nothing.
+#: The manifold functions are tiny (a few hundred operations): -O2 costs little (gcc: ~0.5 s
+#: of CPU each, which a first run waited for before they were tiered like the knot functions:
+#: the fast tier, tcc in ~0.01 s, at once, -O2 in the background).
 MANIFOLD_FLAGS = ("-O2",)
 
 #: Knot kinds the C runtime has (``rh5_structure.kind``).
@@ -83,7 +86,8 @@ def _compile_manifold(cp) -> tuple[CasadiSymbol, CasadiSymbol]:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", CodegenWarning)  # interpreted: detected below
         compiled = compile_functions(list(manifold_functions(cp.model, cp.nq, cp.model.nv)),
-                                     flags=MANIFOLD_FLAGS, verbose=cp.verbose)
+                                     flags=MANIFOLD_FLAGS, verbose=cp.verbose,
+                                     fast_flags=FAST_FLAGS)
     return CasadiSymbol.of(compiled[0]), CasadiSymbol.of(compiled[1])
 
 
