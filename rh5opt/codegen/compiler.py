@@ -152,15 +152,14 @@ def find_compiler(requested: str | None = None) -> tuple[Compiler | None, str]:
     source = "the compiler argument" if requested else "$CC"
     spec = requested or os.environ.get("CC", "").strip()
     if spec:
-        parts = shlex.split(spec)
-        exe = shutil.which(parts[0])
-        if exe is None:
-            return None, f"the C compiler {parts[0]!r} given by {source} was not found"
-        return _identify((exe, *parts[1:])), ""
+        command = _on_path(spec)
+        if command is None:
+            return None, f"the C compiler {shlex.split(spec)[0]!r} given by {source} was not found"
+        return _identify(command), ""
     for name in _CANDIDATES:
-        exe = shutil.which(name)
-        if exe is not None:
-            return _identify((exe,)), ""
+        command = _on_path(name)
+        if command is not None:
+            return _identify(command), ""
     return None, "no C compiler was found ($CC is unset and none of cc, gcc, clang is on PATH)"
 
 
@@ -173,23 +172,30 @@ def find_fast_compiler(cc: Compiler) -> Compiler:
     if spec.lower() == "none":
         return cc
     if spec:
-        parts = shlex.split(spec)
-        exe = shutil.which(parts[0])
-        if exe is None:
-            raise ValueError(f"{FAST_CC_ENV}={spec!r}: the command {parts[0]!r} was not found "
-                             "(unset it, or 'none' to compile the fast tier with the system "
-                             "compiler)")
-        fast = _identify((exe, *parts[1:]))
+        command = _on_path(spec)
+        if command is None:
+            raise ValueError(f"{FAST_CC_ENV}={spec!r}: the command {shlex.split(spec)[0]!r} was "
+                             "not found (unset it, or 'none' to compile the fast tier with the "
+                             "system compiler)")
+        fast = _identify(command)
         error = library_error(fast)
         if error is not None:
             raise ValueError(f"{FAST_CC_ENV}={spec!r} does not build a working shared library "
                              f"({error})")
         return fast
     for name in FAST_CANDIDATES:
-        exe = shutil.which(name)
-        if exe is not None and library_error(_identify((exe,))) is None:
-            return _identify((exe,))
+        command = _on_path(name)
+        if command is not None and library_error(_identify(command)) is None:
+            return _identify(command)
     return cc
+
+
+def _on_path(spec: str) -> tuple[str, ...] | None:
+    """The command line ``spec`` (e.g. ``"gcc-12 -m64"``) with its program resolved on PATH,
+    or None where the program is not found."""
+    parts = shlex.split(spec)
+    exe = shutil.which(parts[0])
+    return None if exe is None else (exe, *parts[1:])
 
 
 @functools.cache
