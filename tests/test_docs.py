@@ -94,7 +94,7 @@ def test_the_case_file_page_lists_every_key_of_the_schema(site: Path) -> None:
     page = _page(site, "guide/cases")
     tables = {"top": schema.TOP_KEYS, "robot": schema.ROBOT_KEYS, "contacts": schema.CONTACT_KEYS,
               "costs": schema.COST_KEYS, "solver": schema.SOLVER_KEYS,
-              "sequence": schema.SEQUENCE_KEYS, "limits": schema.LIMIT_KEYS,
+              "sequence": schema.SEQUENCE_KEYS, "limits": schema.LIMIT_KEYS, "mpc": schema.MPC_KEYS,
               **{f"phases-{kind}": keys for kind, keys in schema.PHASE_KEYS.items()}}
     for table, keys in tables.items():
         start = page.index(f'id="keys-{table}"')

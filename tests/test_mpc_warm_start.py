@@ -163,18 +163,66 @@ def test_the_controllers_updates_record_the_steps_they_accepted(tight) -> None:
 
 
 def test_the_exported_library_solves_with_the_setting_it_was_exported_with(tmp_path) -> None:
-    """``export-c --mpc --box-qp-while-infeasible`` writes the setting into the library's
-    solver settings and its manifest (which ``rh5opt mpc --exported`` reports); without
-    the flag the library keeps box-FDDP's rule."""
+    """``export-c --mpc --box-qp-while-infeasible`` (or the case's ``[mpc]`` setting) writes
+    the setting into the library's solver settings and its manifest (which ``rh5opt mpc
+    --exported`` reports); without either the library keeps box-FDDP's rule."""
     import json
 
     from rh5opt.cli import main
     from tests.mpc_data import TINY
 
-    for flag, value in (([], 0), (["--box-qp-while-infeasible"], 1)):
-        out = tmp_path / f"lib{value}"
+    for i, (flag, value) in enumerate((([], 0), (["--box-qp-while-infeasible"], 1),
+                                       (["--set", "mpc.box_qp_while_infeasible=true"], 1))):
+        out = tmp_path / f"lib{i}"
         assert main(["export-c", str(TINY), "--mpc", "--horizon", "0.09", "--hold", "0.06",
                      "--out", str(out), *flag]) == 0
         data = (out / "rh5_mpc_data.c").read_text()
         assert f"s->box_qp_while_infeasible = {value};" in data
         assert json.loads((out / "rh5_mpc.json").read_text())["box_qp_while_infeasible"] is bool(value)
+
+
+def test_a_case_files_mpc_table_holds_the_setting_for_the_mpc_only() -> None:
+    """``[mpc] box_qp_while_infeasible`` (default false) is a case's default for the MPC's
+    window solves: J2 sets it (a third of its updates rejected every step without), W2
+    keeps box-FDDP's rule, offline solves never read it (their settings are the same), and
+    a bad value or key is refused naming the key."""
+    from rh5opt.case.schema import CaseError, MPCTable, load_case, parse_case
+    from tests.mpc_data import TINY
+
+    assert MPCTable().solver_options() == {}
+    assert load_case("J2").mpc.solver_options() == {"box_qp_while_infeasible": True}
+    assert load_case("W2").mpc.solver_options() == {}
+    tiny = load_case(TINY)
+    assert tiny.mpc == MPCTable()
+    on = tiny.set("mpc.box_qp_while_infeasible", True)
+    assert on.mpc.solver_options() == {"box_qp_while_infeasible": True}
+    assert on.solver.settings() == tiny.solver.settings()
+    for table, message in (({"box_qp_while_infeasible": "yes"},
+                            "[mpc].box_qp_while_infeasible must be true or false"),
+                           ({"box_qp": True}, "box_qp")):
+        with pytest.raises(CaseError, match=message.replace("[", r"\[").replace("]", r"\]")):
+            parse_case({**tiny.data, "mpc": table}, TINY)
+
+
+@pytest.mark.parametrize("edit, value", [([], False), (["--set", "mpc.box_qp_while_infeasible=true"], True)])
+def test_the_mpc_solves_its_windows_with_the_cases_setting(tmp_path, edit, value) -> None:
+    """``rh5opt mpc`` takes the case's ``[mpc]`` setting (``mpc.json``'s
+    ``settings.box_qp_while_infeasible``, what the controller's solver settings hold); an
+    explicit ``solver_options`` overrides it."""
+    import json
+
+    from rh5opt.cli import main
+    from rh5opt.mpc.run import mpc
+    from tests.mpc_data import TINY
+
+    out = tmp_path / "out"
+    assert main(["mpc", str(TINY), "--out", str(out), "--no-figures", "--no-pd", "--hold", "0.05",
+                 "--quiet", *edit]) in (0, 1)
+    assert json.loads((out / "mpc.json").read_text())["settings"]["box_qp_while_infeasible"] is value
+    if value:
+        from rh5opt.case.schema import load_case
+
+        case = load_case(TINY).set("mpc.box_qp_while_infeasible", True)
+        r = mpc(case, pd_baseline=False, write=False, figures=False, hold=0.05,
+                solver_options={"box_qp_while_infeasible": False})
+        assert r.summary["settings"]["box_qp_while_infeasible"] is False

@@ -62,6 +62,7 @@ MEANINGS = {
     "phases": "the motion, phase after phase: see the `[[phases]]` tables",
     "sequence": "a problem solved several times in a row: see the `[sequence]` table",
     "limits": "raises the size guard's maxima: see the `[limits]` table",
+    "mpc": "the case's defaults for `rh5opt mpc` and `rh5opt export-c --mpc` (no offline solve reads them): see the `[mpc]` table",
     "gait": "a gait generator that expands into phases before the case's own: see the `[gait]` table",
     "surfaces": "planes besides the floor that contacts may stand on (a platform, a ramp, a wall): see the `[[surfaces]]` tables",
     "surfaces.name": "the surface's name, as a step's or a swing's `surface` names it (not `floor`, the plane z = 0)",
@@ -110,6 +111,7 @@ MEANINGS = {
     "sequence.count": "solve the phases this many times, each from the previous final state (thesis Eq. 5.1)",
     "limits.memory_gb": "the most memory (GB) a case may need before it is refused",
     "limits.compile_minutes": "the longest cold compile (minutes) a case may need before it is refused",
+    "mpc.box_qp_while_infeasible": "the MPC's window solves take the box QP's gains at bounded knots while the warm start is infeasible (box-FDDP's `box_qp_while_infeasible`; every warm start is, at its first knot): set where take-off torques sit on their bounds (J2), off by default as it lowered the short walk's push recovery; `rh5opt mpc --box-qp-while-infeasible` sets it for one run",
     "phases.*.kind": "the phase kind: `double`, `step`, `flight`, `impulse` (the biped's shorthand) or `general`",
     "phases.*.name": "a label for the phase in logs and figures",
     "phases.*.knots": "number of knots of the phase",
@@ -157,7 +159,7 @@ def _schema_keys() -> dict[str, tuple[str, ...]]:
     tables = {"": schema.TOP_KEYS, "robot": schema.ROBOT_KEYS, "contacts": schema.CONTACT_KEYS,
               "costs": schema.COST_KEYS, "solver": schema.SOLVER_KEYS,
               "sequence": schema.SEQUENCE_KEYS, "limits": schema.LIMIT_KEYS,
-              "gait": schema.GAIT_KEYS, "surfaces": schema.SURFACE_KEYS}
+              "gait": schema.GAIT_KEYS, "surfaces": schema.SURFACE_KEYS, "mpc": schema.MPC_KEYS}
     for kind, keys in schema.PHASE_KEYS.items():
         tables[f"phases.{kind}"] = keys
     return tables
@@ -214,12 +216,12 @@ def _choices(table: str, key: str) -> str:
 
 def _defaults() -> dict[str, object]:
     """Default values by ``table.key``, read from the objects that hold the parsed case."""
-    from rh5opt.case.schema import Case, SolverTable
+    from rh5opt.case.schema import Case, MPCTable, SolverTable
     from rh5opt.case import size
     from rh5opt.phases import ContactSettings, CostSettings, PhaseBuilder
 
     defaults: dict[str, object] = {}
-    for prefix, cls in (("solver", SolverTable), ("contacts", ContactSettings)):
+    for prefix, cls in (("solver", SolverTable), ("contacts", ContactSettings), ("mpc", MPCTable)):
         for f in dataclasses.fields(cls):
             if f.default is not dataclasses.MISSING:
                 defaults[f"{prefix}.{f.name}"] = f.default
@@ -279,7 +281,8 @@ def case_keys_markdown() -> str:
     defaults = _defaults()
     headings = {"": "Top level", "robot": "`[robot]`", "contacts": "`[contacts]`",
                 "costs": "`[costs]`", "solver": "`[solver]`", "sequence": "`[sequence]`",
-                "limits": "`[limits]`", "gait": "`[gait]`", "surfaces": "`[[surfaces]]`"}
+                "limits": "`[limits]`", "gait": "`[gait]`", "surfaces": "`[[surfaces]]`",
+                "mpc": "`[mpc]`"}
     out = []
     for table, keys in _schema_keys().items():
         title = headings.get(table) or f"`[[phases]]` with `kind = \"{table.split('.')[1]}\"`"

@@ -56,7 +56,9 @@ biped's walk in its own kinds).
 ``state_base_velocity``, ``state_joint_velocity``, ``impulse_joints``; see
 :class:`rh5opt.phases.CostSettings`). ``[sequence] count = n`` solves the phases ``n`` times in a row, each problem starting
 from the previous one's final state (thesis Eq. 5.1). ``[limits]`` (``memory_gb``,
-``compile_minutes``) raises the maxima of the size guard (:mod:`rh5opt.case.size`). Every
+``compile_minutes``) raises the maxima of the size guard (:mod:`rh5opt.case.size`). ``[mpc]``
+(``box_qp_while_infeasible``, :class:`MPCTable`) holds the case's defaults for ``rh5opt mpc``
+and ``rh5opt export-c --mpc``, which no offline solve reads. Every
 table accepts only its own keys, and every value is checked for its type and range when the
 case is read: an error names the file, the key and the valid values.
 
@@ -80,7 +82,7 @@ import os
 import re
 import sys
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -102,7 +104,7 @@ else:  # pragma: no cover - Python 3.10
 
 
 TOP_KEYS = ("name", "title", "description", "thesis", "expected", "robot", "contacts", "costs",
-            "solver", "phases", "sequence", "limits", "gait", "surfaces")
+            "solver", "phases", "sequence", "limits", "gait", "surfaces", "mpc")
 SURFACE_KEYS = ("name", "height", "normal", "center", "extent")
 ROBOT_KEYS = ("name", "variant", "soles", "foot_size", "locked", "posture", "contacts", "effort")
 ROBOT_CONTACT_KEYS = ("name", "frame", "kind", "size", "mu", "offset")
@@ -111,6 +113,7 @@ COST_KEYS = (*COST_TERMS, *STATE_WEIGHT_KEYS)
 SOLVER_KEYS = ("name", "max_iter", "th_stop", "init_reg", "control_bounds", "hard",
                "constraint_tolerance")
 SEQUENCE_KEYS = ("count",)
+MPC_KEYS = ("box_qp_while_infeasible",)
 LIMIT_KEYS = ("memory_gb", "compile_minutes")
 PHASE_KEYS = {
     "double": ("kind", "name", "knots", "dt", "com", "com_profile", "costs"),
@@ -271,6 +274,31 @@ class SolverTable:
         return SolverSettings(kind=self.name, th_stop=self.th_stop)
 
 
+@dataclass(frozen=True)
+class MPCTable:
+    """``[mpc]``: the case's defaults for the receding-horizon controller (``rh5opt mpc``,
+    ``rh5opt export-c --mpc``); offline solves never read it.
+
+    ``box_qp_while_infeasible``: the window solves' box-FDDP setting of that name
+    (:class:`rh5opt.solvers.SolverSettings`): the box QP gives the gains of bounded knots
+    while the warm start is infeasible, which every MPC warm start is at its first knot. Off
+    by default (box-FDDP's rule, Crocoddyl's): on the short walk it lowered the push recovery
+    (docs/guide/mpc.md, "Warm starts the line search accepts"). A jump whose take-off torques
+    sit on their bounds (J2) sets it: without it a third of its updates reject every
+    line-search step (ten rollouts each, the slowest updates). An explicit
+    ``solver_options`` of :func:`rh5opt.mpc` overrides it.
+    """
+
+    box_qp_while_infeasible: bool = False
+
+    def solver_options(self) -> dict:
+        """The window solves' settings this table asks for (``solver_options`` of
+        :func:`rh5opt.mpc`): its keys that differ from the default."""
+        default = MPCTable()
+        return {f.name: getattr(self, f.name) for f in fields(self)
+                if getattr(self, f.name) != getattr(default, f.name)}
+
+
 @dataclass
 class Case:
     """A parsed case file: everything needed to build its problem(s)."""
@@ -294,6 +322,8 @@ class Case:
     data: dict = field(default_factory=dict, repr=False, compare=False)
     #: The case's ``[[surfaces]]`` (besides the floor), :class:`rh5opt.phases.Surface`.
     surfaces: tuple = ()
+    #: The case's ``[mpc]``, :class:`MPCTable`.
+    mpc: MPCTable = field(default_factory=MPCTable)
 
     def get(self, key: str) -> Any:
         """The value at ``key`` (a key path such as ``"phases[1].height"``) in :attr:`data`."""
@@ -798,6 +828,14 @@ def _size_limits(data: Any, source) -> SizeLimits:
     return SizeLimits(**table)
 
 
+def _mpc_table(data: Any, source) -> MPCTable:
+    table = _check_keys(data, MPC_KEYS, "[mpc]", source)
+    for key, value in table.items():
+        if not isinstance(value, bool):
+            raise CaseError(_where(source, f"[mpc].{key} must be true or false, not {value!r}"))
+    return MPCTable(**table)
+
+
 def parse_case(data: dict, source: Path | None = None) -> Case:
     """Validate a case given as a dict (as read from TOML): every key's type and range."""
     _check_keys(data, TOP_KEYS, "the case", source)
@@ -848,6 +886,7 @@ def parse_case(data: dict, source: Path | None = None) -> Case:
                                        "here: give a phase a free time step (dt = { min, max })"))
     surfaces = _surfaces(data.get("surfaces", []), source)
     _check_surface_names(phases, surfaces, source)
+    mpc = _mpc_table(data.get("mpc", {}), source)
     try:
         contact_settings = ContactSettings(**contacts)
         cost_settings = CostSettings(costs, torso_weight=float(torso), **shape)
@@ -855,7 +894,7 @@ def parse_case(data: dict, source: Path | None = None) -> Case:
         raise CaseError(_where(source, str(exc))) from exc
     return Case(str(name), source, robot, contact_settings, cost_settings, solver, phases, count,
                 data.get("title", ""), data.get("description", ""), expected, limits,
-                time_weight, data=copy.deepcopy(data), surfaces=surfaces)
+                time_weight, data=copy.deepcopy(data), surfaces=surfaces, mpc=mpc)
 
 
 def _surfaces(data: Any, source) -> tuple:
@@ -1007,7 +1046,7 @@ _STEP = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[-?\d+\])*)")
 _TABLE_KEYS: dict[str, tuple[str, ...] | None] = {
     "": TOP_KEYS, "robot": ROBOT_KEYS, "contacts": CONTACT_KEYS, "costs": COST_KEYS,
     "solver": SOLVER_KEYS, "sequence": SEQUENCE_KEYS, "expected": None, "robot.posture": None,
-    "gait": GAIT_KEYS,
+    "gait": GAIT_KEYS, "mpc": MPC_KEYS,
 }
 
 

@@ -28,7 +28,7 @@ def _add_export_c_arguments(parser: argparse.ArgumentParser) -> None:
         parser.add_argument(option, type=kind, metavar=metavar, help=f"with --mpc: {what}")
     parser.add_argument("--box-qp-while-infeasible", action="store_true",
                         help="with --mpc: the window solves' box QP from the first iteration (see "
-                             "rh5opt mpc --help)")
+                             "rh5opt mpc --help; default: the case's [mpc] setting)")
 
 
 #: The options that go with --mpc only: (option, type, metavar, what it sets).

@@ -59,8 +59,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--box-qp-while-infeasible", action="store_true",
                         help="solve the windows with box-FDDP's box QP from the first iteration, though the "
                              "warm start is infeasible (fewer updates whose line search rejects every step; "
-                             "off by default: it weakened push recovery on the short walk); with --exported: "
-                             "export with it instead")
+                             "off by default: it weakened push recovery on the short walk; the case's [mpc] "
+                             "box_qp_while_infeasible sets it, J2's does, --set mpc.box_qp_while_infeasible=false "
+                             "undoes it); with --exported: export with it instead")
     parser.add_argument("--threads", type=int, default=1, choices=(1, 2),
                         help="lanes of the C window solve's knot derivatives (default 1; 2 uses a "
                              "second core, same updates bit for bit; not with --exported)")

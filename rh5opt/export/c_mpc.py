@@ -67,7 +67,7 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
     module docstring).
 
     ``horizon``, ``rate``, ``max_iter``, ``hold``, ``solver_options``: as
-    :func:`rh5opt.mpc.mpc` (None: its defaults); ``plan``: a solved result of the case to follow instead of planning anew.
+    :func:`rh5opt.mpc.mpc` (None: its defaults; ``solver_options`` over the case's ``[mpc]``); ``plan``: a solved result of the case to follow instead of planning anew.
     Bad input raises ValueError (:class:`~rh5opt.export.c_sources.ExportError` for what the
     library does not have) before anything is written."""
     from rh5opt.case.schema import Case, load_case
@@ -85,6 +85,7 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
     check_settings(horizon, rate, max_iter, hold, "measured")
     solver_options = check_solver_options(solver_options)
     case = case_name if isinstance(case_name, Case) else load_case(case_name)
+    solver_options = {**case.mpc.solver_options(), **solver_options}  # the case's [mpc] first
     if case.solver.name not in ("box-fddp", "fddp"):
         raise ExportError(f"case {case.name!r} uses the solver {case.solver.name!r}; the MPC "
                           "solves its windows by box-FDDP")

@@ -299,7 +299,9 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     :class:`~rh5opt.mpc.footholds.FootholdRule` with other settings, or ``"plan"`` (the
     plan's footholds, always). ``solver_options``: changes to the window solves' settings
     (:class:`~rh5opt.solvers.SolverSettings` fields), e.g.
-    ``{"box_qp_while_infeasible": True}`` (see :class:`~rh5opt.mpc.controller.MPCSettings`).
+    ``{"box_qp_while_infeasible": True}`` (see :class:`~rh5opt.mpc.controller.MPCSettings`),
+    over the case's ``[mpc]`` defaults (:class:`~rh5opt.case.schema.MPCTable`: J2 sets
+    ``box_qp_while_infeasible``; ``{"box_qp_while_infeasible": False}`` undoes it).
     ``retime``: False (default: the plan's step timing), True (the capture-point step-timing
     rule of :mod:`rh5opt.mpc.timing` may land the next touchdown, and all after it, sooner
     by whole knots; with capture-point footholds only) or a
@@ -389,6 +391,8 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
         raise ValueError("re-timing adapts the step's timing together with its foothold: it needs the "
                          "capture-point footholds (drop --footholds plan or --retime)")
     case = case if isinstance(case, Case) else load_case(case)
+    if library is None:  # the case's [mpc] defaults; what the caller gives overrides them
+        solver_options = {**case.mpc.solver_options(), **solver_options}
     if case.count != 1 and plan is not None:
         raise ValueError(f"case {case.name!r} chains {case.count} problems: rh5opt mpc plans it "
                          "anew (drop --plan)")
