@@ -78,6 +78,10 @@ def test_the_exported_controller_gives_the_in_process_torques(built: Path, tmp_p
         assert (a["t"], a["active_from"], a["k0"], a["knots"]) == (b["t"], b["active_from"], b["k0"], b["knots"])
         assert a["cost"] == pytest.approx(b["cost"], rel=1e-9)
         assert a["solver"] == "exported" and b["solver"] == "c" and a["applied"]
+        # rh5_mpc_info.accepted (ABI 2): the steps accepted, as the in-process solve's
+        assert a["accepted"] == b["accepted"] and a["accepted"] in (0, 1)
+    assert exported["rejecting_updates"] == inproc["rejecting_updates"]
+    assert exported["rejecting_updates"]["of"] == len(up_c)
     assert exported["settings"]["footholds"] == {"mode": "plan"}
     # the closed loop's states replayed by the C example give the in-process controller's
     # torques on the same states

@@ -43,7 +43,7 @@ API_H = r"""/* ---- The API (the same for every case; the constants above are th
  * due: none pending and t at or after the first tick n / RH5_MPC_RATE_HZ at or after the
  * last activation time.
  */
-#define RH5_MPC_ABI_VERSION 1
+#define RH5_MPC_ABI_VERSION 2 /* 2: rh5_mpc_info.accepted */
 
 enum {
     RH5_MPC_OK = 0,
@@ -70,6 +70,8 @@ typedef struct {
     int iterations;
     int reinitialized;   /* 1 if the solver was re-initialized (a new structure sequence) */
     double t, active_from, cost, stop;
+    int accepted;        /* iterations that accepted a line-search step (0: every step was
+                            rejected, the solution is the warm start with the new gains) */
 } rh5_mpc_info;
 
 int rh5_mpc_abi_version(void);                 /* RH5_MPC_ABI_VERSION */
@@ -554,6 +556,11 @@ int rh5_mpc_update(rh5_mpc *c, double t, const double *x)
         rh5_solver_result(c->solver, &r);
     info->solver_status = code;
     info->iterations = r.iterations;
+    if (c->initialized) {
+        const rh5_iteration *log = rh5_solver_log(c->solver);
+        for (int i = 0; i < r.iterations && i < RH5_MPC_LOG_CAPACITY; ++i)
+            info->accepted += log[i].accepted != 0;
+    }
     info->cost = r.cost;
     info->stop = r.stop;
     int nu_total = 0;

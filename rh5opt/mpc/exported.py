@@ -40,7 +40,7 @@ _double_p = ctypes.POINTER(ctypes.c_double)
 MANIFEST = "rh5_mpc.json"
 LIBRARY = "librh5_mpc.so"
 #: ``rh5_mpc.h``'s RH5_MPC_ABI_VERSION, which the Python side checks.
-ABI_VERSION = 1
+ABI_VERSION = 2
 
 
 def case_digest(problem) -> str:
@@ -88,7 +88,7 @@ class _Info(ctypes.Structure):
                 ("knots", ctypes.c_int), ("iterations", ctypes.c_int),
                 ("reinitialized", ctypes.c_int), ("t", ctypes.c_double),
                 ("active_from", ctypes.c_double), ("cost", ctypes.c_double),
-                ("stop", ctypes.c_double)]
+                ("stop", ctypes.c_double), ("accepted", ctypes.c_int)]
 
 
 class ExportedLibrary:
@@ -244,7 +244,7 @@ class ExportedController:
         info = self.mpc.last_update()
         return Update(t, t, info["k0"], info["knots"], info["iterations"], elapsed, cpu,
                       STATUS.get(status, str(status)), float(info["cost"]), float(info["stop"]),
-                      status == OK, "exported")
+                      status == OK, "exported", int(info["accepted"]))
 
     def start(self, t0: float, x0: np.ndarray) -> None:
         """The first solve, in force at once."""

@@ -596,7 +596,8 @@ def _summary(case, solution, plan, model, reference, controller, log, fall, wall
 
 def _rejecting(updates) -> dict[str, Any]:
     """How many updates rejected every line-search step (an iteration count of 0 accepted
-    steps), of how many that say so (the exported library's records do not)."""
+    steps), of how many that say so (all: the exported library's too, ``rh5_mpc_info.accepted``
+    since its ABI version 2)."""
     known = [u for u in updates if u.accepted is not None]
     count = sum(u.accepted == 0 for u in known)
     return {"count": count, "of": len(known), "share": count / len(known) if known else None}
