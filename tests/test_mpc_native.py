@@ -118,6 +118,33 @@ def test_moving_to_a_window_of_another_shape_reuses_the_solver_and_solves_it_ali
         np.testing.assert_array_equal(x, y)
 
 
+def test_a_window_a_little_larger_than_the_workspace_keeps_the_solver_and_its_values(tiny) -> None:
+    """The run's C solver grows its workspace with a quarter to spare: the tiny plan's
+    windows at k0 = 0..8, each warm-started by the last solution shifted, start without kept
+    values only at the first window and at the first 4-knot one (k0 = 2, the one growth);
+    the next 4-knot window needs 64 bytes more and was a fresh solver (its values lost: J2
+    made 60 of its 77 retargets so), now a retarget that keeps them."""
+    from rh5opt.mpc.horizon import HorizonProblem
+    from rh5opt.solvers import NativeFDDP, SolverSettings
+
+    plan, ev = tiny
+    horizon = HorizonProblem(ev, plan)
+    horizon.set_window(0, plan.knots_for(0, 0.09), plan.xs[0])
+    native = NativeFDDP(horizon, SolverSettings(th_stop=1e-12))
+    previous, fresh, sizes = None, [], []
+    for k0 in range(9):
+        n = plan.knots_for(k0, 0.09)
+        horizon.set_window(k0, n, near_state(ev, plan.xs[k0], 1e-3, seed=k0))
+        xs, us = horizon.guess(previous)
+        out = native.solve(xs, us, max_iter=1)
+        previous = (k0, out.xs, out.us)
+        sizes.append(n)
+        if native.values_reused == 0:
+            fresh.append(k0)
+    assert sizes == [3, 3, 4, 4, 4, 3, 3, 3, 3]
+    assert native.shapes == 6 and fresh == [0, 2], fresh
+
+
 def test_the_controller_applies_the_same_law_with_the_c_and_the_python_solves(tiny) -> None:
     """Updates of a 30 ms loop from states off the plan: the policies (states, controls,
     gains) of the C path equal those of the Python loop's (``MPCSettings.native=False``)."""

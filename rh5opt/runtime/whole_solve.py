@@ -200,7 +200,7 @@ class NativeSolver:
 
     def retarget(self, problem: NativeProblem, *, log_capacity: int | None = None) -> None:
         """Make this solver one of another ``problem`` (same settings), in the same
-        workspace where it is large enough (grown otherwise): a receding horizon moves from
+        workspace where it is large enough (grown otherwise, with a quarter to spare): a receding horizon moves from
         window to window without allocating. In the same workspace it is
         ``rh5_solver_retarget``, which keeps the values of the last solve for the next one
         (its knots with the same function and inputs are not evaluated again) and zeroes
@@ -243,7 +243,13 @@ class NativeSolver:
             code = self.lib.rh5_solver_retarget(self._handle, ctypes.byref(cp))
         if code != 0:  # a fresh solver (its memo empty): first, grown, or a failed retarget
             if self._workspace is None or self._workspace.nbytes < size + 8:
-                self._workspace = np.zeros(size // 8 + 1)  # float64: 8-byte aligned
+                # A retarget to a larger problem grows the workspace with a quarter to
+                # spare: a receding horizon's windows grow by a few hundred bytes at a time
+                # (J2: 60 of its 77 retargets each needed a little more), and a workspace
+                # grown to the exact size each time was a fresh solver each time (its kept
+                # values lost, ~8 MB of new memory to fault in). The first is exact.
+                grown = size + size // 4 if self._workspace is not None else size
+                self._workspace = np.zeros(grown // 8 + 1)  # float64: 8-byte aligned
             handle = ctypes.c_void_p()
             code = self.lib.rh5_solver_init(_address(self._workspace), self._workspace.nbytes,
                                             ctypes.byref(cp), ctypes.byref(settings),
