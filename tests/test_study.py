@@ -11,6 +11,8 @@ against values computed by hand for a made-up tiny-biped motion.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import json
 import math
 import os
@@ -119,6 +121,12 @@ def test_table_5_4_has_the_thesis_rows_and_cells():
     heavier = study.points[0].case.set("costs.ctrl", 1.0)
     assert heavier.data != study.points[0].case.data
     assert len({p.id for p in study.points}) == 11
+    # J2's [mpc] table is read by the MPC alone: the offline point keeps its id and signature
+    j2 = study.points[5]
+    assert "mpc" in j2.case.data
+    off = replace(j2, case=j2.case.set("mpc.box_qp_while_infeasible", False))
+    assert off.case.data != j2.case.data
+    assert (off.id, off.structure_signature()) == (j2.id, j2.structure_signature())
     # another solver, another result: another id
     assert table_5_4(solver="ipopt").points[0].id != study.points[0].id
     with pytest.raises(ValueError, match=r"unknown solver 'crocoddyl'.*'fddp', 'ipopt'"):

@@ -21,6 +21,9 @@ from rh5opt.study.grid import Axis, check_axes, grid
 
 #: Top-level case keys that describe a case but do not change its problem.
 _DESCRIPTIVE_KEYS = ("name", "title", "description", "thesis", "expected")
+#: Top-level case keys read only by the MPC (``rh5opt mpc``, ``export-c --mpc``): a study's
+#: points are offline solves, which they never change, so neither ids nor signatures hold them.
+_MPC_KEYS = ("mpc",)
 #: Keys of phases that set knot references (parameters) or knot counts, never the code of a
 #: knot structure: points that differ only in these share every compiled knot function.
 _PARAMETER_KEYS = ("knots", "height", "length", "com", "name")
@@ -61,8 +64,8 @@ class StudyPoint:
         """Equal for points whose knot structures compile to the same code (see
         :data:`_PARAMETER_KEYS`); a heuristic that only decides which points the warm-up
         builds, never what is solved."""
-        data = {k: v for k, v in self.data.items() if k not in (*_DESCRIPTIVE_KEYS, "sequence",
-                                                                  "solver")}
+        data = {k: v for k, v in self.data.items()
+                if k not in (*_DESCRIPTIVE_KEYS, *_MPC_KEYS, "sequence", "solver")}
         data["phases"] = [{k: v for k, v in phase.items() if k not in _PARAMETER_KEYS}
                           for phase in data.get("phases", [])]
         return _digest({"data": data, "source": _source_part(self.case), "solver": self.solver})
@@ -83,7 +86,8 @@ def _source_part(case: Case) -> str | None:
 
 def point_id(case: Case, solver: str = "fddp") -> str:
     """A stable identity of an edited case solved by ``solver``: 16 hex digits of a digest."""
-    key: dict[str, Any] = {"data": case.data, "source": _source_part(case)}
+    data = {k: v for k, v in case.data.items() if k not in _MPC_KEYS}
+    key: dict[str, Any] = {"data": data, "source": _source_part(case)}
     if solver != "fddp":
         key["solver"] = solver
     return _digest(key)[:16]
