@@ -69,6 +69,7 @@ def test_fast_tier_now_optimized_library_later_each_under_its_own_key(cache):
     assert wait_for_background_builds() == [0]
     second = compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, key="k1", verbose=False)
     assert built_with(second) == ["-O1"]
+    assert sidecar(second)["fastc"] is True  # the background compiled fastc's rewrite too
     assert library_path(second) != library_path(first)
     for a, b in zip(evaluate(first), evaluate(second)):
         assert np.array_equal(a, b)  # -O0 and -O1 without -march: the same IEEE operations
@@ -180,25 +181,33 @@ def test_fast_tier_and_optimized_libraries_solve_alike(tmp_path, monkeypatch):
     assert set().union(*built.values()) == {"-O0"}, built
 
 
-def test_fast_tier_code_has_its_output_checks_hoisted_and_computes_the_same_bits(
-        cache, tmp_path):
-    """The fast tier compiles CasADi's code rewritten (rh5opt.codegen.fastc): against a
-    -O0 build of CasADi's own code (the entry's .c), the tiny biped's running derivative
-    function gives the same bits, also with outputs not asked for (NULL buffers)."""
+def sidecar(f: casadi.Function) -> dict:
+    return json.loads(library_path(f).with_suffix(".json").read_text())
+
+
+@pytest.mark.parametrize("tier", ["fast", "optimized"])
+def test_both_tiers_compile_the_rewritten_code_and_compute_casadis_bits(cache, tmp_path, tier):
+    """Both tiers compile CasADi's code rewritten (rh5opt.codegen.fastc: checks hoisted,
+    zeros cleared in runs, cuts): against a build of CasADi's own code (the entry's .c) at
+    the same flags, the tiny biped's running derivative function gives the same bits, also
+    with outputs not asked for (NULL buffers). The optimized tier is the knots' own flags
+    (-O1 -march=native here), where gcc could fuse across the larger blocks if it fused."""
     import ctypes
     import subprocess
 
     from rh5opt.codegen import fastc
 
-    structure = next(k.structure for k in load_case(TINY).build().all_knots
-                     if k.structure.kind == "running")
-    f = structure.functions().diff
-    fast = compile_function(f, flags=FAST_FLAGS, verbose=False)
-    library = library_path(fast)
+    flags = FAST_FLAGS if tier == "fast" else knot_flags()
+    f = tiny_running_diff()
+    built = compile_function(f, flags=flags, verbose=False)
+    assert sidecar(built)["fastc"] is True
+    library = library_path(built)
     code = library.with_suffix(".c").read_text()
-    assert "if (res[" in code and fastc.rewrite(code) is not None  # kept as CasADi wrote it
+    rewritten = fastc.rewrite(code)
+    assert "if (res[" in code and rewritten is not None  # kept as CasADi wrote it
+    assert "if (res[" not in rewritten and "memset(" in rewritten and "RH5_CUT;" in rewritten
     plain = tmp_path / "plain.so"
-    subprocess.run(["gcc", "-O0", "-fPIC", "-shared", "-o", str(plain),
+    subprocess.run(["gcc", *flags, "-fPIC", "-shared", "-o", str(plain),
                     str(library.with_suffix(".c")), "-lm"], check=True)
     rng = np.random.default_rng(3)
     args = [rng.standard_normal(f.sparsity_in(i).nnz()) for i in range(f.n_in())]
@@ -224,25 +233,53 @@ def test_fast_tier_code_has_its_output_checks_hoisted_and_computes_the_same_bits
         for a, b in zip(call(library, wanted), call(plain, wanted)):
             if a is None:
                 assert b is None
-            else:
-                assert np.array_equal(a, b) and np.isfinite(a).all()
+            else:  # bit for bit (NaN buffers: an entry left unwritten would show)
+                assert a.tobytes() == b.tobytes() and np.isfinite(a).all()
 
 
-def test_the_fast_tier_is_keyed_by_the_rewriting_code(cache, tmp_path, monkeypatch):
-    """An edit of rh5opt/codegen/fastc.py changes the fast tier's keys, not the others'."""
+def test_the_tiers_are_keyed_by_the_rewriting_code(cache, tmp_path, monkeypatch):
+    """An edit of rh5opt/codegen/fastc.py changes the keys of the libraries built from its
+    rewrite (-O0, -O1: both tiers), not of the others (-O2)."""
     from rh5opt.codegen import fastc
 
     f = small_function()
-    before = library_path(compile_function(f, flags=FAST_FLAGS, verbose=False)).name
+    flag_sets = (FAST_FLAGS, OPTIMIZED, knot_flags(), ("-O2",))
+    before = [library_path(compile_function(f, flags=s, verbose=False)).name for s in flag_sets]
     edited = tmp_path / "fastc.py"
     edited.write_text(Path(fastc.__file__).read_text() + "\n# an edit\n")
     with monkeypatch.context() as edit:
         edit.setattr(fastc, "__file__", str(edited))
-        after = library_path(compile_function(f, flags=FAST_FLAGS, verbose=False)).name
-        optimized = library_path(compile_function(f, flags=OPTIMIZED, verbose=False)).name
-    assert after != before
-    # the optimized tier does not use the rewrite: its key is the same either way
-    assert library_path(compile_function(f, flags=OPTIMIZED, verbose=False)).name == optimized
+        after = [library_path(compile_function(f, flags=s, verbose=False)).name
+                 for s in flag_sets]
+    assert [a != b for a, b in zip(after, before)] == [True, True, True, False]
+
+
+def test_the_rewrite_keeps_what_it_cannot_prove_and_refuses_other_shapes():
+    """A variable assigned 0. and then something else is written, not cleared; a write of
+    an entry twice, or a line of another shape, leaves the code as CasADi wrote it."""
+    from rh5opt.codegen import fastc
+
+    head = ("static int casadi_f0(const casadi_real** arg, casadi_real** res, "
+            "casadi_int* iw, casadi_real* w, int mem) {\n")
+    body = ("  casadi_real a0, a1;\n"
+            "  a0=0.;\n"
+            "  if (res[0]!=0) res[0][0]=a0;\n"
+            "  a1=arg[0]? arg[0][0] : 0;\n"
+            "  if (res[0]!=0) res[0][1]=a1;\n"
+            "  a0=(a1*a1);\n"
+            "  if (res[0]!=0) res[0][2]=a0;\n"
+            "  if (res[1]!=0) res[1][0]=0.;\n")
+    tail = "  return 0;\n}\n"
+    out = fastc.rewrite(head + body + tail)
+    assert out is not None
+    # a0 is assigned twice: neither of its writes is taken for a zero
+    assert "rh5_r0[0]=a0;" in out and "rh5_r0[2]=a0;" in out and "rh5_r0[1]=a1;" in out
+    assert "rh5_r1[0]=0.;" in out.split(head)[1].split("  casadi_real a0")[0]  # cleared at the top
+    twice = body + "  if (res[0]!=0) res[0][1]=a0;\n"
+    assert fastc.rewrite(head + twice + tail) is None
+    other = body + "  for (i=0; i<3; ++i) w[i]=a0;\n"
+    assert fastc.rewrite(head + other + tail) is None
+    assert fastc.rewrite(head + "  casadi_real a0;\n  a0=1.;\n" + tail) is None  # no write
 
 
 #: Set by .ci/run, which installs tcc: the tcc test fails instead of skipping without it.

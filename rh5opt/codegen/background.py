@@ -9,7 +9,9 @@ The process lowers its priority (``nice`` 19: a foreground solve or compile on t
 cores keeps them) and builds one entry at a time with
 :func:`rh5opt.codegen.cache.build_library`: under the entry's lock (so it waits for, or is
 waited for by, any other builder of it, and skips an entry someone completed meanwhile),
-compiled into a temporary file moved into place, the sidecar written last. Killed at any
+compiled (by :func:`rh5opt.codegen.build.compile_code`: from :mod:`rh5opt.codegen.fastc`'s
+rewrite of the code, as the foreground builds) into a temporary file moved into place, the
+sidecar written last. Killed at any
 point, it leaves no half library (see :mod:`rh5opt.codegen.cache`). One line per entry goes
 to standard output (the cache's ``background.log``); the exit status is 1 if any build
 failed, else 0. A job with a ``twin_key`` (a caller-keyed library) is also entered under
@@ -24,7 +26,7 @@ import sys
 import time
 from pathlib import Path
 
-from rh5opt.codegen.build import link_library
+from rh5opt.codegen.build import compile_code, link_library
 from rh5opt.codegen.cache import CacheEntry, build_library
 from rh5opt.codegen.compiler import Compiler
 
@@ -37,10 +39,17 @@ def run(jobs: list[dict]) -> int:
         compiler = Compiler(command=tuple(job["command"]), identity=job["identity"])
         flags = tuple(job["flags"])
         stamp = time.strftime("%Y-%m-%dT%H:%M:%S")
+        # the build's own fields: build_library reads them after the build, which adds
+        # whether it compiled fastc's rewrite of the code
+        metadata = dict(job["metadata"])
+
+        def build(src: Path, out: Path, code: str = job["code"], flags=flags,
+                  compiler=compiler, metadata=metadata) -> None:
+            metadata["fastc"] = compile_code(compiler, src, out, flags, code)
+
         try:
-            seconds = build_library(entry, source=job["code"],
-                                    build=lambda src, out: compiler.build(src, out, flags),
-                                    signature=job["signature"], metadata=job["metadata"])
+            seconds = build_library(entry, source=job["code"], build=build,
+                                    signature=job["signature"], metadata=metadata)
         except Exception as exc:  # one failed entry does not stop the others
             failed += 1
             print(f"{stamp} pid {os.getpid()}: {entry.stem} ({' '.join(flags)}) failed: {exc}",

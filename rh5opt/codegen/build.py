@@ -29,10 +29,11 @@ What it bought, ``rh5opt bench --cold --command W2 J2`` on the shared 2-core mac
 W2 compile 192.7 -> 91.5 s summed over the two parallel compilers, build wall 110.4 -> 62.1 s,
 whole cold command 151.3 -> 68.6 s; J2 compile 455.9 -> 81.2 s, build 268.6 -> 61.4 s, command
 294.0 -> 100.2 s. W2's 26 iterations are bit-identical on both tiers (costs too).
-The fast tier compiles :mod:`rh5opt.codegen.fastc`'s rewrite of the C code (output
-checks hoisted: the same arithmetic, a third less ``gcc -O0`` time on W2: 17.7 -> 11.8 s
-of compiler CPU for its six structures), keyed by that module's source; the entry's ``.c``
-stays CasADi's code, which the optimized tier compiles.
+Both tiers compile :mod:`rh5opt.codegen.fastc`'s rewrite of the C code (:func:`compile_code`;
+output checks hoisted, zeros cleared in runs: the same arithmetic and bits; W2's largest
+derivative function at the optimized tier runs in 6.3 us instead of 10, compiled in about
+half the CPU), keyed by that module's source; the entry's ``.c`` stays CasADi's code, from
+which the background builds the optimized library and which the code twins are keyed by.
 ``$RH5OPT_COMPILE_TIER`` chooses: ``tiered`` (default), ``optimized`` (compile the
 optimized library at once, as without ``fast_flags``) or ``fast`` (the fast tier and no
 background build: throwaway caches, measurements of what a first run waits for).
@@ -433,6 +434,27 @@ def _entry(name: str, user_key: str | None, code: str | None, cc: Compiler,
     return CacheEntry(name=name, key=compute_key(fields), directory=directory)
 
 
+def compile_code(compiler: Compiler, source: Path, output: Path, flags: Sequence[str],
+                 code: str) -> bool:
+    """Compile ``code`` (CasADi's C, the text of the file ``source``) into the library
+    ``output`` with ``flags``: from :func:`rh5opt.codegen.fastc.source_for`'s rewrite of it
+    where there is one (written beside ``output``, a ``.part`` that the entry's leftovers
+    cleanup removes if this is killed, and removed after), else from ``source``. Returns
+    whether the rewrite was compiled (the sidecar's ``"fastc"``). The entry's ``.c`` stays
+    CasADi's code: its key, its code twin and a later build at other flags read that."""
+    rewritten = fastc.source_for(code, flags)
+    if rewritten is None:
+        compiler.build(source, output, flags)
+        return False
+    path = output.with_name(output.name + ".c.part")
+    try:
+        path.write_text(rewritten)
+        compiler.build(path, output, (*flags, "-x", "c"))
+    finally:
+        path.unlink(missing_ok=True)
+    return True
+
+
 def link_library(source: CacheEntry, target: CacheEntry, changes: dict) -> bool:
     """Hard-link ``source``'s library into ``target`` (atomically) with ``source``'s sidecar,
     re-keyed; False if the file system refuses (then the caller compiles)."""
@@ -643,25 +665,13 @@ class _Job:
             )
         start = time.perf_counter()
         temporary = entry.new_temporary_library()
-        # the fast tier compiles CasADi's code with its output checks hoisted (fastc: 27 %
-        # less gcc -O0 time on a derivative function); the entry keeps CasADi's own code,
-        # from which the optimized tier builds (in the background too)
-        fast_code = fastc.rewrite(self.code) if fastc.applies(self.flags) else None
-        rewritten = None
         try:
-            if fast_code is None:
-                self.compiler.build(entry.source, temporary, self.flags)
-            else:
-                rewritten = entry.new_temporary_library()  # a ".part": killed, it is removed
-                rewritten.write_text(fast_code)
-                self.compiler.build(rewritten, temporary, (*self.flags, "-x", "c"))
+            rewritten = compile_code(self.compiler, entry.source, temporary, self.flags,
+                                     self.code)
             os.replace(temporary, entry.library)
         except BaseException:
             temporary.unlink(missing_ok=True)
             raise
-        finally:
-            if rewritten is not None:
-                rewritten.unlink(missing_ok=True)
         seconds = time.perf_counter() - start
         _record("compile", entry, start)
         entry.write_metadata(
@@ -669,6 +679,7 @@ class _Job:
                 "format": CACHE_FORMAT,
                 "key": entry.key,
                 **self.build_fields(self.code),
+                "fastc": rewritten,
                 "signature": self.signature,
                 "library_bytes": entry.library.stat().st_size,
                 "library_sha256": file_sha256(entry.library),
