@@ -96,6 +96,26 @@ def test_exported_solver_matches_the_python_solve(exported, python_solve):
     assert np.abs(xs - np.array(python_solve.xs)).max() <= STATE_ATOL
 
 
+def test_the_exported_knot_functions_are_the_rewrite_rh5opt_compiles(exported):
+    """The knot functions' files (built at KNOT_OPT, -O1) are rh5opt.codegen.fastc's rewrite
+    of CasADi's code, as rh5opt compiles them in-process: no output checks left, zeros
+    cleared in runs, cuts; the manifold's (-O2, where the rewrite does not apply) are
+    CasADi's own. The solve above, from these files, takes the Python solve's iterates."""
+    knots = sorted(exported.glob("s*_calc.c")) + sorted(exported.glob("s*_diff.c"))
+    assert len(knots) >= 4
+    for path in knots:
+        text = path.read_text()
+        assert "if (res[" not in text and "RH5_CUT;" in text, path.name
+    assert "memset(" in "".join(p.read_text() for p in knots)
+    makefile = (exported / "Makefile").read_text()
+    manifold = [line.split()[-1] for line in makefile.splitlines()
+                if "$(MANIFOLD_OPT) -c" in line]
+    assert manifold
+    for name in manifold:
+        text = (exported / name).read_text()
+        assert "if (res[" in text and "RH5_CUT" not in text, name
+
+
 def test_one_bump_allocator_for_the_runtime_and_the_export_carries_it(exported):
     """solver.c and outer.c share csrc/arena.h (issue 28) instead of each defining its own
     bump allocator; the runtime's files (the cache key's text) and the exported tree carry

@@ -19,6 +19,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from rh5opt.codegen import fastc
 from rh5opt.compiled.native import manifold_functions
 from rh5opt.runtime.abi import block_mask
 from rh5opt.runtime.library import SOURCES, runtime_headers
@@ -69,16 +70,20 @@ def c_array(values, per_line: int = 4) -> str:
     return "{\n    " + ",\n    ".join(lines) + "\n}"
 
 
-def generate_c(f: ca.Function, name: str) -> str:
-    """C code of ``f`` whose exported symbols are ``name`` and ``name_*``."""
+def generate_c(f: ca.Function, name: str, opt: str = KNOT_OPT) -> str:
+    """C code of ``f`` whose exported symbols are ``name`` and ``name_*``, for a build at
+    ``opt`` (the Makefile's flags of its file): where :mod:`rh5opt.codegen.fastc` applies
+    at those flags (the knot, constraint and guess functions' ``KNOT_OPT``), its rewrite of
+    CasADi's code, which rh5opt compiles in-process too (the same bits, ~1/3 less time per
+    derivative call); elsewhere (the manifold's ``-O2``) CasADi's code."""
     for i in range(f.n_out()):
         if not f.sparsity_out(i).is_dense():
             raise ExportError(f"output {i} of {f.name()!r} is sparse (the C solver reads "
                               "dense outputs)")
     generator = ca.CodeGenerator(f"rh5opt_{name}", {"with_header": False})
     generator.add(f)
-    code = generator.dump()
-    return re.sub(r"\b" + re.escape(f.name()) + r"(?=\W|_)", name, code)
+    code = re.sub(r"\b" + re.escape(f.name()) + r"(?=\W|_)", name, generator.dump())
+    return fastc.source_for(code, opt.split()) or code
 
 
 def densified(f: ca.Function, name: str) -> ca.Function:
@@ -130,7 +135,7 @@ def generate_knot_sources(structures, n_params, model, nq: int, nv: int,
     manifold = {}
     for f in manifold_functions(model, nq, nv):
         g = densified(f, f.name())
-        files[f"{f.name()}.c"] = generate_c(g, f.name())
+        files[f"{f.name()}.c"] = generate_c(g, f.name(), MANIFOLD_OPT)
         manifold[f.name()] = g
     return table, knot_files, manifold
 
