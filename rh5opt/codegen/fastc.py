@@ -36,33 +36,41 @@ outputs not asked for). At ``-O2`` and above the larger blocks could fuse other 
 the code is compiled as CasADi wrote it there.
 
 Measured (gcc 12.2, ``-O1 -march=native``, AMD EPYC, one call on random inputs, best of
-200 x 100 calls, interleaved; compile: user+sys CPU of gcc, the shared 2-core machine at a
-load of 2-3, so ±20 %; every variant gives the same output bits):
+200 x 100 calls, variants interleaved; compile: user+sys CPU of gcc; the shared 2-core
+machine at a load of 1-3, so a column is comparable within itself, ±20 % between runs;
+every variant gives the same output bits as CasADi's code):
 
-=====================================  ===========  ============  ===========  ============
-code                                   W2 double    support       J2 largest   (1.6 MB of C)
-                                       run (us)     compile (s)   run (us)     compile (s)
-=====================================  ===========  ============  ===========  ============
-CasADi's (HEAD)                        9.8-10.5     7.5           16.1-16.4    16.4
-checks hoisted                         7.9-8.0      20.7          11.8         23.3
-hoisted + zero runs                    6.3-6.5      12.3-13.3     10.5         4.1
- + -fira-algorithm=priority            6.1          16.5
- + -fno-tree-ter / -fno-ira-share-     6.4          12.1-12.3
-   spill-slots / -fno-ira-hoist-pres.
- + -fno-lra-remat                      7.8          16.8
- + -fno-tree-dse -fno-dse              6.6          17.1
-hoisted + zeros + cuts every 128       6.5          5.3 (J2)      10.3         5.3
-   (a never-taken test, not asm goto)  8.4          21.8
-hoisted + zeros + cuts every 64        6.5          3.8           10.3         4.6
-hoisted + zeros + cuts every 32        6.3          2.8-4.2       10.0-10.4    4.9-5.7
-hoisted + zeros + cuts every 16        7.1 (test)   3.6           10.6         5.9
-=====================================  ===========  ============  ===========  ============
+=====================================  ==================  ==================
+code (flags ``-O1 -march=native`` +)   W2 double support   J2 largest
+                                       run us / compile s  run us / compile s
+=====================================  ==================  ==================
+CasADi's (before)                      9.8-10.5 / 7.5      16.1-16.4 / 16.4
+checks hoisted (the old -O0 rewrite)   7.9-8.0 / 20.7      11.8 / 23.3
+hoisted + zero runs                    6.3-6.5 / 12.3-13.3 10.5 / 4.1
+ + ``-fira-algorithm=priority``        6.1 / 16.5
+ + ``-fno-tree-ter``, ``-fno-ira-      6.4 / 12.1-12.3
+   share-spill-slots`` or ``-fno-ira-
+   hoist-pressure``
+ + ``-fno-lra-remat``                  7.8 / 16.8
+ + ``-fno-tree-dse -fno-dse``          6.6 / 17.1
+ + a never-taken test every 128        8.4 / 21.8
+ + a never-taken test every 64         6.7 / 3.3-3.6
+ + cuts every 128                      6.5 / -             10.3 / 5.3
+ + cuts every 64                       6.5 / 3.8           10.3 / 4.6
+ + cuts every 32 (chosen)              6.3 / 2.8-4.2       10.0-10.4 / 4.9-5.7
+ + cuts every 16                       -                   10.6 / 5.9
+=====================================  ==================  ==================
 
-Chosen: hoisted, zeros in runs, a cut every 32 statements: the fastest code (-37 % per call
-on both) at about half the compile CPU of CasADi's code (W2 7.5 -> 2.8-4.2 s, J2 16.4 ->
-4.9-5.7 s), where the hoisting alone cost 2.8x the compile. (A never-taken test as the cut,
-``if (p==0) return 1;`` through a volatile pointer, costs a load and a branch each and
-still lets gcc's full allocator run at every 128 statements: 21.8 s.)
+At a load of 3 (12:00): CasADi's 12.8 us / 11.9-12.8 s against the chosen 8.1 us / 5.3-6.0 s
+(W2), 19.3 us / 28.1-29.4 s against 11.6 us / 9.9-10.1 s (J2). The tiny test biped's running
+derivative function: 4.5 -> 2.8 us, 5.2 -> 3.2 s.
+
+Chosen: hoisted, zeros in runs, a cut every 32 statements: the fastest code (-35 to -40 %
+per call) at about half the compile CPU of CasADi's code or less, where the hoisting alone
+cost 2.8x the compile; no flag brought the hoisted code's compile down. A never-taken test
+as the cut (``if (p==0) return 1;`` through a volatile pointer) costs a load and a branch
+each and, at every 128 statements, still leaves gcc below the threshold of its cheap
+allocator (21.8 s); the cuts' ``asm goto`` emits nothing.
 
 Code of any other shape is left as it is (:func:`rewrite` returns None). The cache key of a
 library built from rewritten code includes the sha256 of this file (:func:`key_fields`).
