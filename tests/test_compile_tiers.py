@@ -129,7 +129,15 @@ def test_a_background_build_killed_mid_compile_leaves_no_library(cache, tmp_path
     while not started.exists():  # handshake: the optimized compile has begun
         if process.poll() is not None:
             pytest.fail(f"the background build ended ({process.returncode}) before compiling")
-    os.killpg(process.pid, signal.SIGKILL)
+    try:
+        # it yields the cores: nice 19, and so is its session's autogroup, where the kernel
+        # has them (a nice value alone weighs nothing against other sessions' processes)
+        assert os.getpriority(os.PRIO_PROCESS, process.pid) == 19
+        autogroup = Path(f"/proc/{process.pid}/autogroup")
+        if autogroup.exists():
+            assert autogroup.read_text().split()[-1] == "19", autogroup.read_text()
+    finally:
+        os.killpg(process.pid, signal.SIGKILL)
     assert wait_for_background_builds() == [-signal.SIGKILL]
     libraries = sorted(p.name for p in (cache / "codegen").glob("*.so"))
     assert len(libraries) == 1  # the fast tier's; no optimized library, whole or half

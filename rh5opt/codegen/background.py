@@ -5,8 +5,8 @@ this process's standard input as JSON: ``{"jobs": [...]}``, each job naming its 
 (``name``, ``key``, ``directory``), the C ``code``, the compiler (``command``, ``identity``),
 the ``flags``, the function's ``signature`` and the sidecar's build fields (``metadata``).
 
-The process lowers its priority (``nice`` 19: a foreground solve or compile on the same
-cores keeps them) and builds one entry at a time with
+The process lowers its priority and its session's (``nice`` 19, :func:`lower_priority`: a
+foreground solve or compile on the same cores keeps them) and builds one entry at a time with
 :func:`rh5opt.codegen.cache.build_library`: under the entry's lock (so it waits for, or is
 waited for by, any other builder of it, and skips an entry someone completed meanwhile),
 compiled (by :func:`rh5opt.codegen.build.compile_code`: from :mod:`rh5opt.codegen.fastc`'s
@@ -66,11 +66,37 @@ def run(jobs: list[dict]) -> int:
     return 1 if failed else 0
 
 
-def main() -> int:
+#: Linux's nice value of the calling process's autogroup (see :func:`lower_priority`).
+AUTOGROUP = Path("/proc/self/autogroup")
+
+
+def lower_priority() -> None:
+    """``nice`` 19 for this process and, where the kernel groups processes by session
+    (Linux's autogroup scheduling, on by default in most distributions), for its session's
+    group too.
+
+    Why both: this process is started in a session of its own (so that a Ctrl-C at the
+    terminal does not stop it), and under autogroup scheduling a process's nice value only
+    weighs it against the processes of its own session: between sessions the CPU is shared
+    equally, so a niced compiler in its own session took a whole core of two from the
+    foreground solve, test or figures that started it (measured: the hard jump's test took
+    161 s instead of 47 s at the same tree while the background builds of earlier runs
+    compiled, four of them at once). Writing 19 to
+    ``/proc/self/autogroup`` gives the group the weight of a nice-19 process (an
+    unprivileged process may lower its group's priority); where the file is missing (no
+    autogroup, not Linux) the process's own nice value is what counts."""
     try:
         os.nice(19)
     except (AttributeError, OSError):  # pragma: no cover - no nice on this platform
         pass
+    try:
+        AUTOGROUP.write_text("19")
+    except OSError:
+        pass
+
+
+def main() -> int:
+    lower_priority()
     return run(json.loads(sys.stdin.read())["jobs"])
 
 
