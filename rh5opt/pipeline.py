@@ -42,6 +42,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -622,7 +623,13 @@ def run_case(name_or_path: str | os.PathLike | Case, out_dir: str | os.PathLike 
         summary["wall_time_s"] = time.perf_counter() - t_start
         return CaseRun(summary, case, robot, parts, finite)
     run = RunDirectory(out, "solve", outputs=OUTPUTS)
-    with run.start({"case": case.name, "title": case.title, "robot": robot.name,
+    preparing = nullcontext()
+    if outputs:  # a first run imports what its figures need while its knot functions build
+        from rh5opt.knots.compiled import while_building
+        from rh5opt.report import prepare_outputs
+
+        preparing = while_building(prepare_outputs)
+    with preparing, run.start({"case": case.name, "title": case.title, "robot": robot.name,
                     "variant": robot.variant, "nv": robot.nv, "solver": label,
                     "problems_in_case": case.count, "estimate": estimate.to_dict(),
                     "output_dir": str(out)}):

@@ -112,6 +112,24 @@ def write_outputs(
     return json_safe(summary)
 
 
+def prepare_outputs() -> None:
+    """Import what :func:`write_outputs` needs (matplotlib, its PDF backend's font
+    machinery, scipy's interpolators of the 1 kHz file) and warm the figure backends
+    (:func:`rh5opt.plots.figure_io.warm_backends`); writes nothing.
+
+    ``rh5opt solve`` runs it while a first run's knot functions build in worker processes
+    (:func:`rh5opt.knots.compiled.while_building`): about 1.4 s of CPU (0.64 s matplotlib and
+    the plots, 0.30 s the backends, 0.46 s scipy) that otherwise lies between the solve and
+    the first figure.
+    """
+    import rh5opt.plots  # noqa: F401  (matplotlib)
+    import rh5opt.results.trajectory  # noqa: F401  (scipy's interpolators)
+    from rh5opt.plots.figure_io import gc_paused, warm_backends
+
+    with gc_paused():
+        warm_backends()
+
+
 def report(directory: str | os.PathLike[str], figures: bool = True) -> dict[str, Any]:
     """Rebuild every output of ``directory`` from its ``solution.npz``.
 

@@ -11,6 +11,7 @@ loads it.
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
 import signal
 
@@ -56,8 +57,18 @@ def no_background():
 
 
 def test_workers_build_the_same_libraries_as_this_process(tmp_path, monkeypatch):
-    here = cold(tmp_path, monkeypatch, "here", workers=1)
-    forked = cold(tmp_path, monkeypatch, "forked", workers=2)
+    waits = []  # live worker processes whenever the work given to while_building ran
+
+    def work():
+        waits.append(len(multiprocessing.active_children()))
+
+    with structure_cache.while_building(work):
+        here = cold(tmp_path, monkeypatch, "here", workers=1)
+    assert waits == []  # built in this process: no wait, the work is not done
+    with structure_cache.while_building(work):
+        forked = cold(tmp_path, monkeypatch, "forked", workers=2)
+        CompiledProblem(load_case(TINY).build(), verbose=False)  # loaded: no second run
+    assert waits == [2]  # once, while both workers were alive
     assert len(forked.groups) >= 3
     for a, b in zip(here.groups, forked.groups):
         for f, g in ((a.calc, b.calc), (a.diff, b.diff)):

@@ -92,7 +92,10 @@ def test_a_first_run_counts_building_the_native_runtime_as_build_time(tmp_path: 
                  "--no-outputs"]) == 0
     cache = tmp_path / "cache"
     for part in ("codegen", "structures"):
-        shutil.copytree(cache_dir() / part, cache / part)
+        # the session's cache is live (earlier tests' background builds install libraries
+        # through temporary .part files that vanish mid-copy): leave those out
+        shutil.copytree(cache_dir() / part, cache / part,
+                        ignore=shutil.ignore_patterns("*.part"))
     env = {**os.environ, CACHE_DIR_ENV: str(cache)}
     out = tmp_path / "first"
     subprocess.run([sys.executable, "-m", "rh5opt.cli", "solve", str(SHORT), "--out", str(out),

@@ -48,7 +48,8 @@ import os
 import sys
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 import casadi as ca
@@ -328,6 +329,40 @@ def _size_guess(structure: KnotModel) -> tuple:
 
 #: What the forked workers read (set before the fork, so they inherit it).
 _WORK: dict = {}
+#: What this process does while it waits for its build workers (:func:`while_building`).
+_WHILE_WAITING: list[Callable[[], None]] = []
+
+
+@contextmanager
+def while_building(work: Callable[[], None]) -> Iterator[None]:
+    """Inside the block, ``work()`` runs once in this process while forked build workers
+    (:func:`_build_in_workers`) build new structures, after they have all been forked (no
+    fork happens while it runs); never where nothing is built by workers (a warm cache).
+
+    Why: this process only waits for the workers (W2: ~5 s of its cold build), then loads
+    what they built; work needed later and independent of the build (``rh5opt solve``
+    imports its figures' and 1 kHz file's libraries there,
+    :func:`rh5opt.report.prepare_outputs`: ~1.4 s of CPU that otherwise lies between the
+    solve and the first figure) is done in that wait instead. ``work`` must not fork, start
+    threads or touch the structures; an exception in it is dropped, since the same work
+    runs again where it is needed and reports its own errors there.
+    """
+    _WHILE_WAITING.append(work)
+    try:
+        yield
+    finally:
+        if work in _WHILE_WAITING:
+            _WHILE_WAITING.remove(work)
+
+
+def _run_while_waiting() -> None:
+    """Run (and forget) the work registered by :func:`while_building`."""
+    while _WHILE_WAITING:
+        work = _WHILE_WAITING.pop(0)
+        try:
+            work()
+        except Exception:  # an optimization only: its real use reports the error
+            pass
 
 
 def _build_one(i: int) -> list[tuple[str, str, float]]:
@@ -381,6 +416,9 @@ def _build_in_workers(structures: Sequence[KnotModel], todo: list[int], keys: li
     try:
         with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
             futures = {i: pool.submit(_build_one, i) for i in order}
+            # a fork-context pool forks all its workers at the first submit, so no fork
+            # follows: this process's wait can be used
+            _run_while_waiting()
             for i, future in futures.items():
                 try:
                     events = future.result()
