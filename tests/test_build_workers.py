@@ -50,10 +50,9 @@ def evaluate(ev: CompiledProblem):
 
 
 @pytest.fixture(autouse=True)
-def no_background():
-    wait_for_background_builds()
+def no_background(tmp_path):
     yield
-    assert wait_for_background_builds() == []  # the fast tier starts none
+    assert wait_for_background_builds(tmp_path) == []  # the fast tier starts none
 
 
 def test_workers_build_the_same_libraries_as_this_process(tmp_path, monkeypatch):

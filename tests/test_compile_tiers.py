@@ -41,9 +41,8 @@ def cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     monkeypatch.setenv(CACHE_DIR_ENV, str(path))
     monkeypatch.delenv("RH5OPT_NO_COMPILE", raising=False)
     monkeypatch.delenv(TIER_ENV, raising=False)
-    wait_for_background_builds()  # earlier tests' builds: each test counts its own
-    yield path
-    wait_for_background_builds()  # none outlives its test's directory
+    yield path  # each test counts the builds into its own cache (not earlier tests')
+    wait_for_background_builds(path)  # none outlives its test's directory
 
 
 def small_function(name: str = "tiered") -> casadi.Function:
@@ -66,7 +65,8 @@ def test_fast_tier_now_optimized_library_later_each_under_its_own_key(cache):
     f = small_function()
     first = compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, key="k1", verbose=False)
     assert built_with(first) == ["-O0"]
-    assert wait_for_background_builds() == [0]
+    assert background_processes(cache.parent / "elsewhere") == []  # builds by directory
+    assert wait_for_background_builds(cache) == [0]
     second = compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, key="k1", verbose=False)
     assert built_with(second) == ["-O1"]
     assert sidecar(second)["fastc"] is True  # the background compiled fastc's rewrite too
@@ -76,11 +76,11 @@ def test_fast_tier_now_optimized_library_later_each_under_its_own_key(cache):
     # the loader of keyed structures finds the optimized one too, and starts nothing
     signature = json.loads(library_path(second).with_suffix(".json").read_text())["signature"]
     again = load_cached(f.name(), "k1", signature, flags=OPTIMIZED, fast_flags=FAST_FLAGS)
-    assert built_with(again) == ["-O1"] and background_processes() == []
+    assert built_with(again) == ["-O1"] and background_processes(cache) == []
     # a new caller key of the same C code (a structure key after a source edit) links the
     # background's optimized library at once: no fast tier, no second compile
     renamed = compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, key="k2", verbose=False)
-    assert built_with(renamed) == ["-O1"] and background_processes() == []
+    assert built_with(renamed) == ["-O1"] and background_processes(cache) == []
     assert library_path(renamed).samefile(library_path(second))
 
 
@@ -91,7 +91,7 @@ def test_a_corrupt_optimized_library_is_not_served_and_is_rebuilt_behind(cache):
     library.write_bytes(library.read_bytes()[:100])  # truncated: its sidecar disagrees
     stand_in = compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, verbose=False)
     assert built_with(stand_in) == ["-O0"]
-    assert wait_for_background_builds() == [0]
+    assert wait_for_background_builds(cache) == [0]
     rebuilt = compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, verbose=False)
     assert built_with(rebuilt) == ["-O1"] and library_path(rebuilt) == library
 
@@ -107,7 +107,7 @@ def test_an_optimized_library_being_built_is_not_waited_for(cache, monkeypatch):
     with file_lock(optimized.with_suffix(".lock")):
         stand_in = compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, verbose=False)
     assert built_with(stand_in) == ["-O0"]
-    assert background_processes() == []  # someone builds it already: nothing started
+    assert background_processes(cache) == []  # someone builds it already: nothing started
 
 
 def test_a_background_build_killed_mid_compile_leaves_no_library(cache, tmp_path, monkeypatch):
@@ -125,7 +125,7 @@ def test_a_background_build_killed_mid_compile_leaves_no_library(cache, tmp_path
     f = small_function()
     stand_in = compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, verbose=False)
     assert built_with(stand_in) == ["-O0"]
-    (process,) = background_processes()
+    (process,) = background_processes(cache)
     while not started.exists():  # handshake: the optimized compile has begun
         if process.poll() is not None:
             pytest.fail(f"the background build ended ({process.returncode}) before compiling")
@@ -138,7 +138,7 @@ def test_a_background_build_killed_mid_compile_leaves_no_library(cache, tmp_path
             assert autogroup.read_text().split()[-1] == "19", autogroup.read_text()
     finally:
         os.killpg(process.pid, signal.SIGKILL)
-    assert wait_for_background_builds() == [-signal.SIGKILL]
+    assert wait_for_background_builds(cache) == [-signal.SIGKILL]
     libraries = sorted(p.name for p in (cache / "codegen").glob("*.so"))
     assert len(libraries) == 1  # the fast tier's; no optimized library, whole or half
     assert list((cache / "codegen").glob(".*.part"))  # the killed compile's temporary
@@ -170,7 +170,7 @@ def test_fast_tier_and_optimized_libraries_solve_alike(tmp_path, monkeypatch):
     monkeypatch.setenv(TIER_ENV, "fast")
     fast = CompiledProblem(case.build(), verbose=False)
     assert {" ".join(built_with(g.diff)) for g in fast.groups} == {"-O0"}
-    assert background_processes() == []
+    assert background_processes(tmp_path / "fresh") == []
     n_fast, costs_fast = solve_log(fast, case)
     n_opt, costs_opt = solve_log(optimized, case)
     assert n_fast == n_opt and n_fast > 3
@@ -339,7 +339,7 @@ def test_the_fast_tier_is_built_by_tcc_and_computes_gcc_O0s_bits(cache, monkeypa
     monkeypatch.setenv(TIER_ENV, "tiered")
     monkeypatch.delenv(FAST_CC_ENV)
     compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, key="tcc-bg", verbose=False)
-    assert wait_for_background_builds() == [0]
+    assert wait_for_background_builds(cache) == [0]
     optimized = compile_function(f, flags=OPTIMIZED, fast_flags=FAST_FLAGS, key="tcc-bg",
                                  verbose=False)
     assert built_with(optimized) == ["-O1"] and "tcc" not in built_by(optimized)

@@ -830,7 +830,7 @@ def _build_all(jobs: list[_Job], verbose: bool, max_workers: int | None) -> None
 
 
 #: The background builds this process started (:func:`start_background_builds`).
-_BACKGROUND: list = []
+_BACKGROUND: list[tuple] = []  # (subprocess.Popen, the cache directory it builds into)
 #: Inside :func:`one_background_build`: the work its block asked for, not yet started.
 _DEFERRED: list[list] = []
 
@@ -882,7 +882,7 @@ def start_background_builds(work: Sequence[tuple[_Job, str | None]], verbose: bo
         process = subprocess.Popen(
             [sys.executable, "-m", "rh5opt.codegen.background"], stdin=subprocess.PIPE,
             stdout=log, stderr=log, start_new_session=True)  # a Ctrl-C here does not stop it
-    _BACKGROUND.append(process)
+    _BACKGROUND.append((process, directory))
     assert process.stdin is not None
     try:
         process.stdin.write(json.dumps({"jobs": specs}).encode())
@@ -895,15 +895,31 @@ def start_background_builds(work: Sequence[tuple[_Job, str | None]], verbose: bo
               f"{log_path}) for later runs", file=sys.stderr, flush=True)
 
 
-def background_processes() -> list:
+def _builds_into(directory: str | os.PathLike | None) -> list[tuple]:
+    """The entries of :data:`_BACKGROUND` that build into ``directory`` or below it (all of
+    them for None)."""
+    if directory is None:
+        return list(_BACKGROUND)
+    root = Path(directory).resolve()
+    return [b for b in _BACKGROUND if b[1].resolve().is_relative_to(root)]
+
+
+def background_processes(directory: str | os.PathLike | None = None) -> list:
     """The background builds this process started and has not waited for
-    (``subprocess.Popen`` objects)."""
-    return list(_BACKGROUND)
+    (``subprocess.Popen`` objects); with ``directory``, only those that build into that
+    directory (a cache directory, say) or below it."""
+    return [process for process, _ in _builds_into(directory)]
 
 
-def wait_for_background_builds() -> list[int]:
-    """Wait for the background builds this process started; their exit codes (0: every
-    library built or found built). For tests and benchmarks: a run never has to wait."""
-    codes = [process.wait() for process in _BACKGROUND]
-    _BACKGROUND.clear()
+def wait_for_background_builds(directory: str | os.PathLike | None = None) -> list[int]:
+    """Wait for the background builds this process started (with ``directory``: only
+    those building into it or below it, see :func:`background_processes`); their exit
+    codes (0: every library built or found built). For tests and benchmarks: a run never
+    has to wait. Why the filter: a test with a cache of its own counts its own builds
+    without first waiting for every build the session's earlier tests started (51 s once
+    in CI)."""
+    chosen = _builds_into(directory)
+    codes = [process.wait() for process, _ in chosen]
+    for b in chosen:
+        _BACKGROUND.remove(b)
     return codes
