@@ -64,3 +64,23 @@ def test_the_cold_table_keeps_a_long_case_name_apart_from_its_columns() -> None:
     assert total.split()[:3] == ["walk-dynamic", "(full)", "total"]
     columns = {line.index("running left") for line in lines if "running left" in line}
     assert len(columns) == 1 and lines[0].index("structure") in columns  # one column for all
+
+
+def test_the_cold_bench_keeps_the_best_of_its_rounds() -> None:
+    """The stages of the fastest build, the fastest command of any round; one case only."""
+    import pytest
+
+    from rh5opt.peers.bench import COLD_STAGES, ColdBench, ColdStructure, best_cold, format_cold_table
+
+    def bench(case, build, command, seconds):
+        return ColdBench(case, [ColdStructure("running left", 38, 55780,
+                                              {s: seconds for s in COLD_STAGES})],
+                         build, command, {"a.so": "tcc -O0"})
+
+    best = best_cold([bench("W2", 6.1, 9.5, 2.0), bench("W2", 3.6, 12.0, 1.0),
+                      bench("W2", 4.0, None, 1.5)])
+    assert (best.build_s, best.command_s, best.rounds) == (3.6, 9.5, 3)
+    assert best.structures[0].seconds[COLD_STAGES[0]] == 1.0  # the 3.6 s round's stages
+    assert "best of 3 rounds" in format_cold_table([best])
+    with pytest.raises(ValueError, match="one case"):
+        best_cold([bench("W2", 1.0, None, 1.0), bench("J2", 1.0, None, 1.0)])

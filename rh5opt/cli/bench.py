@@ -36,7 +36,8 @@ def _add_bench_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cold", action="store_true",
                         help="time the cases' cold builds instead: knot functions built from an "
                              "empty cache, per structure and stage (symbolic, codegen, compile, "
-                             "load); the native runtime, built once per machine, is not counted")
+                             "load), best of --repeats rounds from an empty cache each; the native "
+                             "runtime, built once per machine, is not counted")
     parser.add_argument("--command", action="store_true",
                         help="with --cold: also time the whole `rh5opt solve CASE` (all outputs) "
                              "in a fresh process with an empty cache")
@@ -70,9 +71,9 @@ def run_bench(args: argparse.Namespace) -> int:
                              "and --threads")
         for c in args.what:  # every case checked before the first build
             bench.load_bench_case(c, args.variant)
-        print(bench.format_cold_table([bench.bench_cold(c, variant=args.variant,
-                                                        command=args.command)
-                                       for c in args.what]))
+        rounds = [[bench.bench_cold(c, variant=args.variant, command=args.command)
+                   for c in args.what] for _ in range(args.repeats)]  # cases interleaved
+        print(bench.format_cold_table([bench.best_cold(r) for r in zip(*rounds)]))
         return 0
     # Timed solves run on the optimized libraries (never the fast first tier).
     with tier_set("optimized"):

@@ -16,11 +16,13 @@ build (code generation + compilation) is reported separately and is not in the r
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import os
 import subprocess
 import time
 import warnings
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -580,6 +582,20 @@ class ColdBench:
     build_s: float
     command_s: float | None
     tiers: dict
+    rounds: int = 1  # the best of this many (best_cold)
+
+
+def best_cold(rounds: Sequence[ColdBench]) -> ColdBench:
+    """The best of a case's cold benches, each from an empty cache: the stages of the round
+    whose build was the fastest, the fastest command of any round. Why best of rounds: the
+    shared machines drift by up to 2x within seconds (W2's cold build took 3.6-7.3 s in four
+    consecutive runs of the same tree), as for every timing of :mod:`rh5opt.peers.bench`."""
+    if not rounds or len({b.case for b in rounds}) != 1:
+        raise ValueError("best_cold takes one or more benches of one case")
+    fastest = min(rounds, key=lambda b: b.build_s)
+    commands = [b.command_s for b in rounds if b.command_s is not None]
+    return dataclasses.replace(fastest, command_s=min(commands) if commands else None,
+                               rounds=sum(b.rounds for b in rounds))
 
 
 def seed_runtime(cache: Path) -> None:
@@ -699,6 +715,10 @@ def format_cold_table(rows: list[ColdBench]) -> str:
                      + f"{b.build_s:>9.1f}{command}")
         flags = sorted(set(b.tiers.values()))
         lines.append(f"{'':<{width}}libraries built with: {'; '.join(flags)}")
+    rounds = {b.rounds for b in rows}
+    if rounds != {1}:
+        lines.append(f"best of {'/'.join(str(n) for n in sorted(rounds))} rounds (cases "
+                     "interleaved): the stages of the fastest build, the fastest command")
     lines.append("(empty cache per case; the knot functions at the tier a first run uses "
                  "($RH5OPT_COMPILE_TIER: tiered = fast, without the background build of the "
                  "optimized ones); the native runtime is built once per machine and copied "
