@@ -795,11 +795,15 @@ static inline void prefetch_span(const double *p, int64_t span, int64_t n0)
  * the derivatives are written knot after knot long before the backward pass reads them
  * (4-5 MB for W2, more than the L2 cache), and perf annotate showed the loads of Lzz and
  * D as half of the time of the products that read them first (issue 25).
+ * Inlined into the caller: as a function of its own, gcc's IPA pure-const analysis found it
+ * without side effects (prefetches do not count), marked it const and deleted every call
+ * as dead code, so that no prefetch instruction was in the library at all (objdump -d;
+ * test_runtime_prefetch.py checks the compiled library keeps them).
  */
-static void prefetch_knot(int t, int ndx, const int *nus, const double *const *Fz,
-                          const int64_t *Fz_st, const rh5_transition *tr,
-                          const double *const *Lz, const int64_t *Lz_st,
-                          const double *const *Lzz, const int64_t *Lzz_st)
+static inline __attribute__((always_inline)) void
+prefetch_knot(int t, int ndx, const int *nus, const double *const *Fz, const int64_t *Fz_st,
+              const rh5_transition *tr, const double *const *Lz, const int64_t *Lz_st,
+              const double *const *Lzz, const int64_t *Lzz_st)
 {
     const int64_t nz = ndx + nus[t], nv = ndx / 2;
     prefetch_span(Lzz[t], (nz - 1) * (Lzz_st[2 * t] + Lzz_st[2 * t + 1]) + 1, nz * nz);
