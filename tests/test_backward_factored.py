@@ -131,7 +131,12 @@ def _run(lib, pr, factored: bool, bounded: bool):
                     _ptr(pr["us"]) if bounded else None, 100, 0.1, 1e-5, 0.0, _ptr(alphas), 10,
                     1, _ptr(work), _ptr(iwork), _ptr(d), ctypes.byref(failed))
     assert status == 0 and failed.value == -1
-    return dict(Vx=Vx, Vxx=Vxx, K=K, k=k, Quuk=Quuk, d=d, **{f"Q{t}": Q[t] for t in range(T)},
+    # Q: what both passes define (rh5_runtime.h): the lower triangle and the Quu block
+    # (the factored pass leaves the rest of the upper triangle unspecified)
+    Qs = {f"Q{t}": np.tril(Q[t]) for t in range(T)}
+    Qs.update({f"Quu{t}": Q[t][NDX:, NDX:] for t in range(T) if nus[t]})
+    Qs.update({f"Qxx{t}": Q[t] for t in range(T) if not nus[t]})
+    return dict(Vx=Vx, Vxx=Vxx, K=K, k=k, Quuk=Quuk, d=d, **Qs,
                 **{f"q{t}": q[t] for t in range(T)})
 
 

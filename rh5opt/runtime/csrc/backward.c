@@ -585,7 +585,8 @@ static inline void structured_column(int n, int b, const double *M, int j, doubl
  *   of inner size nv),  q = Lz + D' (N' v1) + E' v1,
  * instead of the dense Fz'(V1 Fz) with inner size ndx twice; E and N enter as row slices
  * (identity parts) and their small dense blocks. R: ndx x nz, X: nv (ndx + nz),
- * tmp: max(ndx, nz).
+ * tmp: max(ndx, nz). Only Q's lower triangle is written right (the caller mirrors what
+ * it reads above the diagonal).
  */
 static void factored_q(int ndx, int nz, const rh5_transition *tr, const double *V1,
                        const double *VT, const double *v1, const double *Lzz, ptrdiff_t lrs,
@@ -655,7 +656,6 @@ static void factored_q(int ndx, int nz, const rh5_transition *tr, const double *
         if (c2 != 0.0)
             axpy(nv + j + 1, c2, Rv + (ptrdiff_t)j * nz, Qa);
     }
-    mirror_lower(nz, Qt, nz);
 
     double *w = X; /* q: w = N' v1, then D' w + E' v1 */
     for (int j = 0; j < nv; ++j) {
@@ -893,6 +893,13 @@ static int backward_pass(int T, int ndx, const int *nus, const double *const *Fz
             }
             factored_q(ndx, nz, tr + t, V1, VT, v1, Lzz[t], Lzz_st[2 * t], Lzz_st[2 * t + 1],
                        Lz[t], Lz_st[t], Qt, qt, PT, Fbuf, tmp);
+            /* What is read above the diagonal below: the rows of Quu (box QP, Quu k) and,
+             * without controls, the rows of Qxx (Vxx = Qxx). Mirroring only that, not all of
+             * Q, saved ~nz^2 / 2 strided copies per knot (issue 25). */
+            if (nu)
+                mirror_lower(nu, Qt + (ptrdiff_t)ndx * nz + ndx, nz);
+            else
+                mirror_lower(nz, Qt, nz);
         } else {
             const double *F = Fz[t];
             ptrdiff_t ldf = Fz_st[2 * t];

@@ -24,7 +24,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define RH5_RUNTIME_ABI_VERSION 7
+#define RH5_RUNTIME_ABI_VERSION 8
 
 #ifdef __cplusplus
 extern "C" {
@@ -83,7 +83,10 @@ typedef struct {
 /* rh5_backward_pass with the transition Jacobians in factored form, tr[t] for t < T: the
  * products with Fz run on D (nv rows) and on the nonzeros of Jq, Jv, about half the
  * arithmetic of the dense Fz' Vxx Fz (the results agree with rh5_backward_pass's on the
- * formed Fz to rounding). Its work is rh5_backward_work_size's. */
+ * formed Fz to rounding). Its work is rh5_backward_work_size's. Its Q[t] is right on and
+ * below the diagonal and in the whole Quu block (the whole Q where nu_t = 0); the rest of
+ * the upper triangle is left unspecified: the gains never read it, and not mirroring it
+ * saved nz^2 / 2 strided copies per knot (ABI 8; rh5_backward_pass's Q[t] is whole). */
 int rh5_backward_pass_factored(int T, int ndx, const int *nus, const rh5_transition *tr,
                                const double *const *Lz, const int64_t *Lz_st,
                                const double *const *Lzz, const int64_t *Lzz_st,
