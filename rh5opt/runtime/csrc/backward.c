@@ -779,15 +779,31 @@ int rh5_backward_pass_factored(int T, int ndx, const int *nus, const rh5_transit
                          gap_terms, work, iwork, d, failed_knot);
 }
 
-/* Ask for the span doubles from p (a strided array's: at most 2 n0 doubles, else nothing)
- * to be brought into the cache. Data movement only: no result depends on it. */
+/* Bring the span doubles from p (a strided array's: at most 2 n0 doubles, else nothing)
+ * into the cache: one byte of each 64-byte line is loaded (volatile, its value handed to an
+ * empty asm, so that neither the load nor a chain of additions is left). Demand loads, not
+ * __builtin_prefetch: on the EPYC (Zen, KVM) machine of issue 25 the prefetch instructions
+ * left the products as stalled on Lzz and D as no prefetch at all (perf annotate: half of
+ * the Lzz + D'H' product on its loads of Lzz), the loads took W2's backward pass from 2.34
+ * to 2.14 ms per iteration (interleaved, best of 24 solves). Data movement only: no
+ * result depends on it. The asm's comment marks the loads in the assembly
+ * (test_runtime_prefetch counts them). */
+#if defined(__x86_64__) || defined(__i386__)
+#define WARM_MARK "# rh5 cache-warming load"
+#elif defined(__aarch64__)
+#define WARM_MARK "// rh5 cache-warming load"
+#else
+#define WARM_MARK "" /* (no comment syntax known: unmarked) */
+#endif
 static inline void prefetch_span(const double *p, int64_t span, int64_t n0)
 {
     if (!p || span > 2 * n0)
         return;
-    const char *c = (const char *)p;
-    for (int64_t o = 0; o < span * (int64_t)sizeof(double); o += 64)
-        __builtin_prefetch(c + o, 0, 2);
+    const unsigned char *c = (const unsigned char *)p;
+    for (int64_t o = 0; o < span * (int64_t)sizeof(double); o += 64) {
+        const unsigned char v = *(const volatile unsigned char *)(c + o);
+        __asm__ volatile(WARM_MARK : : "r"(v));
+    }
 }
 
 /*
@@ -795,10 +811,10 @@ static inline void prefetch_span(const double *p, int64_t span, int64_t n0)
  * the derivatives are written knot after knot long before the backward pass reads them
  * (4-5 MB for W2, more than the L2 cache), and perf annotate showed the loads of Lzz and
  * D as half of the time of the products that read them first (issue 25).
- * Inlined into the caller: as a function of its own, gcc's IPA pure-const analysis found it
- * without side effects (prefetches do not count), marked it const and deleted every call
- * as dead code, so that no prefetch instruction was in the library at all (objdump -d;
- * test_runtime_prefetch.py checks the compiled library keeps them).
+ * Inlined into the caller: when it was a function of its own and warmed the cache with
+ * __builtin_prefetch, gcc's IPA pure-const analysis found it without side effects
+ * (prefetches do not count), marked it const and deleted every call as dead code, so that
+ * the library had no prefetch at all (objdump -d; the volatile loads now rule that out).
  */
 static inline __attribute__((always_inline)) void
 prefetch_knot(int t, int ndx, const int *nus, const double *const *Fz, const int64_t *Fz_st,
