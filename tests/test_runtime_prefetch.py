@@ -1,12 +1,12 @@
-"""The backward pass's cache warming of the next knot's inputs (backward.c, prefetch_knot)
-is in the compiled code.
+"""The backward pass's prefetches of the next knot's inputs (backward.c, warm_init and
+warm_step) are in the compiled code.
 
-It once was not: prefetch_knot was a function of its own whose only effects were
+They once were not: they were issued by a function of its own whose only effects were
 __builtin_prefetch's, which gcc's IPA pure-const analysis does not count as side effects,
 so it was marked const and every call deleted as dead code (no prefetch instruction in the
-whole library). Now inlined, and warming with volatile loads (marked by an asm comment in
-the assembly): W2's backward pass took ~12 % less time, then ~9 % less again (issue 25).
-Compiles backward.c to assembly with the runtime's own compiler and flags (about a second).
+whole library). Now they are, spread over the knot's work: W2's backward pass took ~12 %
+less time, ~20 % less once spread (issue 25). Compiles backward.c to assembly with the
+runtime's own compiler and flags (about a second).
 """
 
 from __future__ import annotations
@@ -24,9 +24,9 @@ from rh5opt.runtime.library import compiler_present, load_library
 
 pytestmark = pytest.mark.skipif(not compiler_present(), reason="no C compiler here")
 
-#: The machines where backward.c marks its cache-warming loads (WARM_MARK).
-MARKED = ("x86_64", "amd64", "i386", "i686", "aarch64", "arm64")
-MARK = "rh5 cache-warming load"
+#: The mnemonic of a data prefetch per machine (x86: prefetcht0/1/2, AArch64: prfm).
+PREFETCH = {"x86_64": "prefetch", "amd64": "prefetch", "i386": "prefetch", "i686": "prefetch",
+            "aarch64": "prfm", "arm64": "prfm"}
 
 
 def _backward_assembly() -> str:
@@ -43,9 +43,11 @@ def _backward_assembly() -> str:
         return out.read_text()
 
 
-def test_the_backward_pass_keeps_its_cache_warming_loads():
-    if platform.machine().lower() not in MARKED:
-        pytest.skip(f"backward.c has no asm comment syntax for {platform.machine()}")
-    count = _backward_assembly().count(MARK)
-    # prefetch_knot warms Lzz, Lz and D, Jq, Jv (or Fz): one loop each at least
-    assert count >= 4, f"{count} cache-warming loads in backward.c's code"
+def test_the_backward_pass_keeps_its_prefetches():
+    mnemonic = PREFETCH.get(platform.machine().lower())
+    if mnemonic is None:
+        pytest.skip(f"no prefetch mnemonic known for {platform.machine()}")
+    lines = [line.split() for line in _backward_assembly().splitlines()]
+    count = sum(1 for words in lines if words and words[0].startswith(mnemonic))
+    # warm_step, inlined where the factored and the dense pass call it
+    assert count >= 2, f"{count} {mnemonic} instructions in backward.c's code"

@@ -16,6 +16,7 @@
  * Never compile this file with -ffast-math: the failure tests rely on IEEE NaN semantics.
  */
 
+#include <limits.h>
 #include <math.h>
 #include <stddef.h>
 #include <stdint.h>
@@ -546,6 +547,38 @@ static int identity_block(int n, const double *M)
     return b;
 }
 
+/* ------------------------------------------------------------- cache warming */
+
+/*
+ * Prefetches of the next knot's inputs, a few cache lines at a time (warm_init, in the
+ * backward pass below), spread over the current knot's work. All of a knot's lines
+ * (~680 for W2) at once left the products as stalled on Lzz and D as no prefetch at all on
+ * the EPYC (Zen, KVM) machine of issue 25 (the core has a few dozen outstanding misses; the
+ * prefetches beyond were lost), one volatile load a line instead stalled the loads
+ * themselves; spread out, the prefetches took W2's backward pass from 2.33 ms (the loads)
+ * to 2.04 ms per iteration (interleaved, best of 24 solves). Data movement only: no result
+ * depends on it.
+ */
+#define WARM_SPANS 6
+typedef struct {
+    const unsigned char *p[WARM_SPANS];
+    int64_t bytes[WARM_SPANS];
+    int n, i, per_step;  /* spans, the current one, lines per warm_step */
+    int64_t o, lines;    /* offset in the current span, lines in all */
+} warm_cursor;
+
+static inline void warm_step(warm_cursor *w, int lines)
+{
+    for (; lines > 0 && w->i < w->n; --lines) {
+        __builtin_prefetch(w->p[w->i] + w->o, 0, 2);
+        w->o += 64;
+        if (w->o >= w->bytes[w->i]) {
+            ++w->i;
+            w->o = 0;
+        }
+    }
+}
+
 /* out[0..m) += c x[0..m) */
 static inline void axpy(int m, double c, const double *x, double *out)
 {
@@ -591,9 +624,10 @@ static inline void structured_column(int n, int b, const double *M, int j, doubl
 static void factored_q(int ndx, int nz, const rh5_transition *tr, const double *V1,
                        const double *VT, const double *v1, const double *Lzz, ptrdiff_t lrs,
                        ptrdiff_t lcs, const double *Lz, ptrdiff_t ls, double *Qt, double *qt,
-                       double *R, double *X, double *tmp)
+                       double *R, double *X, double *tmp, warm_cursor *w)
 {
     const int nv = ndx / 2;
+    const int ws = w->per_step;
     const double *D = tr->D, *Jq = tr->Jq, *Jv = tr->Jv;
     const double c1 = Jv ? tr->c1 : 0.0, c2 = tr->c2, c3 = Jv ? tr->c3 : 0.0, c4 = tr->c4;
     const int bq = identity_block(nv, Jq), bv = identity_block(nv, Jv);
@@ -606,30 +640,32 @@ static void factored_q(int ndx, int nz, const rh5_transition *tr, const double *
         for (int i = 0; i < ndx; ++i)
             g[i] = c4 * vj[i];
         structured_column(nv, bv, Jv, j, c3, VT, ndx, ndx, g);
+        warm_step(w, ws);
     }
     gemm_tn(ndx, nz, nv, GT, ndx, D, nz, R, nz, SET, NULL, 0, 0, 0); /* R = G D */
     for (int i = 0; i < ndx; ++i) { /* R_i += (V1 E)_i = sum_k V1[i][k] E_k */
         double *Ri = R + (ptrdiff_t)i * nz;
-        const double *w = V1 + (ptrdiff_t)i * ndx;
+        const double *wr = V1 + (ptrdiff_t)i * ndx;
+        warm_step(w, ws);
         /* q columns: (w_q' Jq) */
         for (int a = bq; a < nv; ++a)
-            Ri[a] += w[a];
+            Ri[a] += wr[a];
         for (int k = 0; k < bq; ++k) {
-            const double f = w[k];
+            const double f = wr[k];
             const double *Jk = Jq + (ptrdiff_t)k * nv;
             for (int a = 0; a < bq; ++a)
                 Ri[a] += f * Jk[a];
         }
         /* v columns: c1 (w_q' Jv) + c2 w_v */
         double *Riv = Ri + nv;
-        const double *wv = w + nv;
+        const double *wv = wr + nv;
         if (c1 != 0.0) {
             for (int a = bv; a < nv; ++a)
-                Riv[a] += c1 * w[a] + c2 * wv[a];
+                Riv[a] += c1 * wr[a] + c2 * wv[a];
             for (int a = 0; a < bv; ++a)
                 Riv[a] += c2 * wv[a];
             for (int k = 0; k < bv; ++k) {
-                const double f = c1 * w[k];
+                const double f = c1 * wr[k];
                 const double *Jk = Jv + (ptrdiff_t)k * nv;
                 for (int a = 0; a < bv; ++a)
                     Riv[a] += f * Jk[a];
@@ -646,6 +682,7 @@ static void factored_q(int ndx, int nz, const rh5_transition *tr, const double *
         for (int b = 0; b < nz; ++b)
             h[b] = c4 * rj[b];
         structured_column(nv, bv, Jv, j, c3, R, nz, nz, h);
+        warm_step(w, ws);
     }
     gemm_tn(nz, nz, nv, D, nz, HT, nz, Qt, nz, ADD, Lzz, lrs, lcs, 1); /* Lzz + D' H' */
     for (int a = 0; a < nv; ++a) /* + E' R, on and below the diagonal: q rows (Jq' R) */
@@ -655,14 +692,15 @@ static void factored_q(int ndx, int nz, const rh5_transition *tr, const double *
         structured_column(nv, bv, Jv, j, c1, R, nz, nv + j + 1, Qa);
         if (c2 != 0.0)
             axpy(nv + j + 1, c2, Rv + (ptrdiff_t)j * nz, Qa);
+        warm_step(w, ws);
     }
 
-    double *w = X; /* q: w = N' v1, then D' w + E' v1 */
+    double *wq = X; /* q: wq = N' v1, then D' wq + E' v1 */
     for (int j = 0; j < nv; ++j) {
-        w[j] = c4 * v1[nv + j];
-        structured_column(nv, bv, Jv, j, c3, v1, 1, 1, w + j);
+        wq[j] = c4 * v1[nv + j];
+        structured_column(nv, bv, Jv, j, c3, v1, 1, 1, wq + j);
     }
-    matvec_t(nv, nz, D, nz, w, tmp);
+    matvec_t(nv, nz, D, nz, wq, tmp);
     for (int a = 0; a < nv; ++a)
         structured_column(nv, bq, Jq, a, 1.0, v1, 1, 1, tmp + a);
     for (int j = 0; j < nv; ++j) {
@@ -779,59 +817,51 @@ int rh5_backward_pass_factored(int T, int ndx, const int *nus, const rh5_transit
                          gap_terms, work, iwork, d, failed_knot);
 }
 
-/* Bring the span doubles from p (a strided array's: at most 2 n0 doubles, else nothing)
- * into the cache: one byte of each 64-byte line is loaded (volatile, its value handed to an
- * empty asm, so that neither the load nor a chain of additions is left). Demand loads, not
- * __builtin_prefetch: on the EPYC (Zen, KVM) machine of issue 25 the prefetch instructions
- * left the products as stalled on Lzz and D as no prefetch at all (perf annotate: half of
- * the Lzz + D'H' product on its loads of Lzz), the loads took W2's backward pass from 2.34
- * to 2.14 ms per iteration (interleaved, best of 24 solves). Data movement only: no
- * result depends on it. The asm's comment marks the loads in the assembly
- * (test_runtime_prefetch counts them). */
-#if defined(__x86_64__) || defined(__i386__)
-#define WARM_MARK "# rh5 cache-warming load"
-#elif defined(__aarch64__)
-#define WARM_MARK "// rh5 cache-warming load"
-#else
-#define WARM_MARK "" /* (no comment syntax known: unmarked) */
-#endif
-static inline void prefetch_span(const double *p, int64_t span, int64_t n0)
+/* Calls of warm_step per knot that the knot's lines are spread over (about the row loops of
+ * factored_q and the steps of backward_pass between its products). */
+#define WARM_STEPS 96
+
+/* Queue the span doubles from p: a strided array's, at most 2 n0 doubles (else nothing). */
+static void warm_add(warm_cursor *w, const double *p, int64_t span, int64_t n0)
 {
-    if (!p || span > 2 * n0)
+    if (!p || span > 2 * n0 || w->n == WARM_SPANS)
         return;
-    const unsigned char *c = (const unsigned char *)p;
-    for (int64_t o = 0; o < span * (int64_t)sizeof(double); o += 64) {
-        const unsigned char v = *(const volatile unsigned char *)(c + o);
-        __asm__ volatile(WARM_MARK : : "r"(v));
-    }
+    w->p[w->n] = (const unsigned char *)p;
+    w->bytes[w->n] = span * (int64_t)sizeof(double);
+    w->lines += (w->bytes[w->n] + 63) / 64;
+    ++w->n;
 }
 
 /*
- * Prefetch knot t's inputs (Lzz, Lz and Fz or its factors) while knot t + 1 is worked on:
- * the derivatives are written knot after knot long before the backward pass reads them
- * (4-5 MB for W2, more than the L2 cache), and perf annotate showed the loads of Lzz and
- * D as half of the time of the products that read them first (issue 25).
- * Inlined into the caller: when it was a function of its own and warmed the cache with
- * __builtin_prefetch, gcc's IPA pure-const analysis found it without side effects
- * (prefetches do not count), marked it const and deleted every call as dead code, so that
- * the library had no prefetch at all (objdump -d; the volatile loads now rule that out).
+ * Start the prefetches of knot t's inputs (Lzz, Lz and Fz or its factors; t < 0: none)
+ * while knot t + 1 is worked on: the derivatives are written knot after knot long before
+ * the backward pass reads them (4-5 MB for W2, more than the L2 cache), and perf annotate
+ * showed the loads of Lzz and D as half of the time of the products that read them first
+ * (issue 25). (The prefetches were once issued by a function of its own, which gcc's IPA
+ * pure-const analysis found without side effects, prefetches not counting: it was marked
+ * const and every call deleted, no prefetch was in the library; test_runtime_prefetch.)
  */
-static inline __attribute__((always_inline)) void
-prefetch_knot(int t, int ndx, const int *nus, const double *const *Fz, const int64_t *Fz_st,
-              const rh5_transition *tr, const double *const *Lz, const int64_t *Lz_st,
-              const double *const *Lzz, const int64_t *Lzz_st)
+static void warm_init(warm_cursor *w, int t, int ndx, const int *nus, const double *const *Fz,
+                      const int64_t *Fz_st, const rh5_transition *tr,
+                      const double *const *Lz, const int64_t *Lz_st,
+                      const double *const *Lzz, const int64_t *Lzz_st)
 {
+    w->n = w->i = 0;
+    w->o = w->lines = 0;
+    if (t < 0)
+        return;
     const int64_t nz = ndx + nus[t], nv = ndx / 2;
-    prefetch_span(Lzz[t], (nz - 1) * (Lzz_st[2 * t] + Lzz_st[2 * t + 1]) + 1, nz * nz);
-    prefetch_span(Lz[t], (nz - 1) * Lz_st[t] + 1, nz);
+    warm_add(w, Lzz[t], (nz - 1) * (Lzz_st[2 * t] + Lzz_st[2 * t + 1]) + 1, nz * nz);
+    warm_add(w, Lz[t], (nz - 1) * Lz_st[t] + 1, nz);
     if (tr) {
-        prefetch_span(tr[t].D, nv * nz, nv * nz);
-        prefetch_span(tr[t].Jq, nv * nv, nv * nv);
-        prefetch_span(tr[t].Jv, nv * nv, nv * nv);
+        warm_add(w, tr[t].D, nv * nz, nv * nz);
+        warm_add(w, tr[t].Jq, nv * nv, nv * nv);
+        warm_add(w, tr[t].Jv, nv * nv, nv * nv);
     } else {
-        prefetch_span(Fz[t], (ndx - 1) * Fz_st[2 * t] + (nz - 1) * Fz_st[2 * t + 1] + 1,
-                      ndx * nz);
+        warm_add(w, Fz[t], (ndx - 1) * Fz_st[2 * t] + (nz - 1) * Fz_st[2 * t + 1] + 1,
+                 ndx * nz);
     }
+    w->per_step = (int)((w->lines + WARM_STEPS - 1) / WARM_STEPS);
 }
 
 static int backward_pass(int T, int ndx, const int *nus, const double *const *Fz,
@@ -887,13 +917,13 @@ static int backward_pass(int T, int ndx, const int *nus, const double *const *Fz
     }
 
     int64_t uoff = nu_total; /* offset of knot t's controls in the packed vectors */
-    if (T > 0)
-        prefetch_knot(T - 1, ndx, nus, Fz, Fz_st, tr, Lz, Lz_st, Lzz, Lzz_st);
+    warm_cursor warm;
+    warm_init(&warm, T - 1, ndx, nus, Fz, Fz_st, tr, Lz, Lz_st, Lzz, Lzz_st);
+    warm_step(&warm, INT_MAX);
     for (int t = T - 1; t >= 0; --t) {
         const int nu = nus[t], nz = ndx + nu;
         uoff -= nu;
-        if (t > 0)
-            prefetch_knot(t - 1, ndx, nus, Fz, Fz_st, tr, Lz, Lz_st, Lzz, Lzz_st);
+        warm_init(&warm, t - 1, ndx, nus, Fz, Fz_st, tr, Lz, Lz_st, Lzz, Lzz_st);
         const double *V1 = Vxx + (t + 1) * n2, *v1 = Vx + (ptrdiff_t)(t + 1) * ndx;
         double *Vt = Vxx + t * n2, *vt = Vx + (ptrdiff_t)t * ndx;
         double *Qt = Q[t], *qt = q[t];
@@ -908,7 +938,7 @@ static int backward_pass(int T, int ndx, const int *nus, const double *const *Fz
                 VT = VTbuf;
             }
             factored_q(ndx, nz, tr + t, V1, VT, v1, Lzz[t], Lzz_st[2 * t], Lzz_st[2 * t + 1],
-                       Lz[t], Lz_st[t], Qt, qt, PT, Fbuf, tmp);
+                       Lz[t], Lz_st[t], Qt, qt, PT, Fbuf, tmp, &warm);
             /* What is read above the diagonal below: the rows of Quu (box QP, Quu k) and,
              * without controls, the rows of Qxx (Vxx = Qxx). Mirroring only that, not all of
              * Q, saved ~nz^2 / 2 strided copies per knot (issue 25). */
@@ -1005,6 +1035,7 @@ static int backward_pass(int T, int ndx, const int *nus, const double *const *Fz
                 vt[i] = qt[i];
             }
         }
+        warm_step(&warm, INT_MAX); /* what is left of knot t - 1's lines */
         for (int i = 0; i < ndx; ++i)
             Vt[i * ndx + i] += preg;
         if (!close_value_function(t, ndx, infeasible, fs, Vt, vt, tmp, fVf)) {
