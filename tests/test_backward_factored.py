@@ -97,7 +97,7 @@ def _problem(seed: int = 5):
                 keep=keep)
 
 
-def _run(lib, pr, factored: bool, bounded: bool):
+def _run(lib, pr, factored: bool, bounded: bool, raw: bool = False):
     T, nus = pr["T"], pr["nus"]
     nz = [NDX + nu for nu in nus] + [NDX]
     nu_total, nu_max = int(nus.sum()), int(nus.max())
@@ -136,8 +136,9 @@ def _run(lib, pr, factored: bool, bounded: bool):
     Qs = {f"Q{t}": np.tril(Q[t]) for t in range(T)}
     Qs.update({f"Quu{t}": Q[t][NDX:, NDX:] for t in range(T) if nus[t]})
     Qs.update({f"Qxx{t}": Q[t] for t in range(T) if not nus[t]})
-    return dict(Vx=Vx, Vxx=Vxx, K=K, k=k, Quuk=Quuk, d=d, **Qs,
-                **{f"q{t}": q[t] for t in range(T)})
+    outputs = dict(Vx=Vx, Vxx=Vxx, K=K, k=k, Quuk=Quuk, d=d, **Qs,
+                   **{f"q{t}": q[t] for t in range(T)})
+    return (outputs, Q) if raw else outputs
 
 
 @pytest.mark.parametrize("bounded", [False, True])
@@ -152,3 +153,25 @@ def test_factored_backward_pass_gives_the_dense_one_on_the_formed_jacobians(boun
         assert float(np.abs(a - b).max()) <= 1e-12 * scale, name
     if bounded:  # the box QP clamped some controls: its branch was taken
         assert np.any(np.isclose(np.abs(factored["k"]), 0.03, rtol=0, atol=1e-12))
+
+
+def test_value_hessians_and_the_dense_q_are_mirrored_exactly(monkeypatch):
+    """Vxx[t] (t < T) and the dense pass's Q[t] are stored symmetric: their upper triangles
+    copied from the lower ones (mirror_lower, in blocks of 8 x 8), so they equal their
+    transposes bit for bit. nv 9: Vxx 18 x 18 and Q up to 21 x 21 span several blocks,
+    the last ones partial."""
+    import sys
+    module = sys.modules[__name__]
+    monkeypatch.setattr(module, "NV", 9)
+    monkeypatch.setattr(module, "NDX", 18)
+    lib = load_library().kernels
+    pr = _problem()
+    for factored in (False, True):
+        out, Q = _run(lib, pr, factored=factored, bounded=False, raw=True)
+        for t in range(pr["T"]):
+            V = out["Vxx"][t]
+            assert np.array_equal(V, V.T), (factored, t)
+            if not factored:
+                assert np.array_equal(Q[t], Q[t].T), t
+            Quu = Q[t][module.NDX:, module.NDX:]
+            assert np.array_equal(Quu, Quu.T), (factored, t)

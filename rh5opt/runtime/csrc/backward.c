@@ -245,12 +245,22 @@ static void gemm_tn(int m, int n, int K, const double *A, ptrdiff_t lda, const d
     }
 }
 
-/* Copy the lower triangle of the n x n matrix C onto its upper triangle. */
+/* Copy the lower triangle of the n x n matrix C onto its upper triangle, in blocks of
+ * 8 x 8 so that the column reads stay in a few cache lines: row by row, the reads of a
+ * column of RH5-full's 88 x 88 Vxx (62 KB, more than the L1 cache) missed the cache at each
+ * entry (perf annotate: ~1 % of the whole solve on that loop, issue 25). */
 static void mirror_lower(int n, double *C, ptrdiff_t ldc)
 {
-    for (int i = 0; i < n; ++i)
-        for (int j = i + 1; j < n; ++j)
-            C[i * ldc + j] = C[j * ldc + i];
+    enum { B = 8 };
+    for (int i0 = 0; i0 < n; i0 += B) {
+        const int ie = imin(n, i0 + B);
+        for (int j0 = i0; j0 < n; j0 += B) {
+            const int je = imin(n, j0 + B);
+            for (int i = i0; i < ie; ++i)
+                for (int j = j0 > i + 1 ? j0 : i + 1; j < je; ++j)
+                    C[i * ldc + j] = C[j * ldc + i];
+        }
+    }
 }
 
 /*
