@@ -563,11 +563,11 @@ static int identity_block(int n, const double *M)
  * Prefetches of the next knot's inputs, a few cache lines at a time (warm_init, in the
  * backward pass below), spread over the current knot's work. All of a knot's lines
  * (~680 for W2) at once left the products as stalled on Lzz and D as no prefetch at all on
- * the EPYC (Zen, KVM) machine of issue 25 (the core has a few dozen outstanding misses; the
- * prefetches beyond were lost), one volatile load a line instead stalled the loads
- * themselves; spread out, the prefetches took W2's backward pass from 2.33 ms (the loads)
- * to 2.04 ms per iteration (interleaved, best of 24 solves). Data movement only: no result
- * depends on it.
+ * the EPYC (Zen, KVM) machine of issue 25 (apparently the prefetches beyond the few dozen
+ * misses a core keeps in flight were dropped), one volatile load a line instead stalled on
+ * the loads themselves; spread out, the prefetches took W2's backward pass from 2.33 ms
+ * (the loads) to 2.04 ms per iteration (interleaved, best of 24 solves). Data movement
+ * only: no result depends on it.
  */
 #define WARM_SPANS 6
 typedef struct {
@@ -827,8 +827,9 @@ int rh5_backward_pass_factored(int T, int ndx, const int *nus, const rh5_transit
                          gap_terms, work, iwork, d, failed_knot);
 }
 
-/* Calls of warm_step per knot that the knot's lines are spread over (about the row loops of
- * factored_q and the steps of backward_pass between its products). */
+/* Calls of warm_step per knot that the next knot's lines are spread over: about the row
+ * loops of factored_q (3 nv + ndx, 105 for W2, each calls it once); what is left when the
+ * knot ends (all of it in the dense pass) is prefetched then. */
 #define WARM_STEPS 96
 
 /* Queue the span doubles from p: a strided array's, at most 2 n0 doubles (else nothing). */
@@ -856,7 +857,7 @@ static void warm_init(warm_cursor *w, int t, int ndx, const int *nus, const doub
                       const double *const *Lz, const int64_t *Lz_st,
                       const double *const *Lzz, const int64_t *Lzz_st)
 {
-    w->n = w->i = 0;
+    w->n = w->i = w->per_step = 0;
     w->o = w->lines = 0;
     if (t < 0)
         return;
