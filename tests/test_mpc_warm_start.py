@@ -196,6 +196,8 @@ def test_a_case_files_mpc_table_holds_the_setting_for_the_mpc_only() -> None:
     assert tiny.mpc == MPCTable()
     on = tiny.set("mpc.box_qp_while_infeasible", True)
     assert on.mpc.solver_options() == {"box_qp_while_infeasible": True}
+    assert on.mpc.solver_options({"box_qp_while_infeasible": False}) == {  # the caller's wins
+        "box_qp_while_infeasible": False}
     assert on.solver.settings() == tiny.solver.settings()
     for table, message in (({"box_qp_while_infeasible": "yes"},
                             "[mpc].box_qp_while_infeasible must be true or false"),

@@ -291,12 +291,13 @@ class MPCTable:
 
     box_qp_while_infeasible: bool = False
 
-    def solver_options(self) -> dict:
+    def solver_options(self, overrides: Mapping[str, Any] | None = None) -> dict:
         """The window solves' settings this table asks for (``solver_options`` of
-        :func:`rh5opt.mpc`): its keys that differ from the default."""
+        :func:`rh5opt.mpc`): its keys that differ from the default, then ``overrides`` (a
+        caller's explicit settings, which win over the case's)."""
         default = MPCTable()
-        return {f.name: getattr(self, f.name) for f in fields(self)
-                if getattr(self, f.name) != getattr(default, f.name)}
+        return {**{f.name: getattr(self, f.name) for f in fields(self)
+                   if getattr(self, f.name) != getattr(default, f.name)}, **(overrides or {})}
 
 
 @dataclass

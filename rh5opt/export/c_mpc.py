@@ -85,7 +85,7 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
     check_settings(horizon, rate, max_iter, hold, "measured")
     solver_options = check_solver_options(solver_options)
     case = case_name if isinstance(case_name, Case) else load_case(case_name)
-    solver_options = {**case.mpc.solver_options(), **solver_options}  # the case's [mpc] first
+    solver_options = case.mpc.solver_options(solver_options)  # over the case's [mpc]
     if case.solver.name not in ("box-fddp", "fddp"):
         raise ExportError(f"case {case.name!r} uses the solver {case.solver.name!r}; the MPC "
                           "solves its windows by box-FDDP")

@@ -392,7 +392,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
                          "capture-point footholds (drop --footholds plan or --retime)")
     case = case if isinstance(case, Case) else load_case(case)
     if library is None:  # the case's [mpc] defaults; what the caller gives overrides them
-        solver_options = {**case.mpc.solver_options(), **solver_options}
+        solver_options = case.mpc.solver_options(solver_options)
     if case.count != 1 and plan is not None:
         raise ValueError(f"case {case.name!r} chains {case.count} problems: rh5opt mpc plans it "
                          "anew (drop --plan)")
