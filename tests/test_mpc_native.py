@@ -121,9 +121,10 @@ def test_moving_to_a_window_of_another_shape_reuses_the_solver_and_solves_it_ali
 def test_a_window_a_little_larger_than_the_workspace_keeps_the_solver_and_its_values(tiny) -> None:
     """The run's C solver grows its workspace with a quarter to spare: the tiny plan's
     windows at k0 = 0..8, each warm-started by the last solution shifted, start without kept
-    values only at the first window and at the first 4-knot one (k0 = 2, the one growth);
-    the next 4-knot window needs 64 bytes more and was a fresh solver (its values lost: J2
-    made 60 of its 77 retargets so), now a retarget that keeps them."""
+    values only at the first window and at the first that needs more memory (k0 = 1 since
+    ABI 9's prepared inputs, k0 = 2 before: the one growth); the windows after it need up to
+    a few hundred bytes more and were fresh solvers (their values lost: J2 made 60 of its 77
+    retargets so), now retargets that keep them."""
     from rh5opt.mpc.horizon import HorizonProblem
     from rh5opt.solvers import NativeFDDP, SolverSettings
 
@@ -142,7 +143,7 @@ def test_a_window_a_little_larger_than_the_workspace_keeps_the_solver_and_its_va
         if native.values_reused == 0:
             fresh.append(k0)
     assert sizes == [3, 3, 4, 4, 4, 3, 3, 3, 3]
-    assert native.shapes == 6 and fresh == [0, 2], fresh
+    assert native.shapes == 6 and fresh == [0, 1], fresh
 
 
 def test_the_controller_applies_the_same_law_with_the_c_and_the_python_solves(tiny) -> None:

@@ -65,6 +65,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=1, choices=(1, 2),
                         help="lanes of the C window solve's knot derivatives (default 1; 2 uses a "
                              "second core, same updates bit for bit; not with --exported)")
+    parser.add_argument("--no-prepare", action="store_true",
+                        help="do not differentiate the next window between updates (by default the C "
+                             "window solve's knots 1..N are differentiated from the shifted warm start "
+                             "while the last policy runs, so an update differentiates knot 0 alone; the "
+                             "same updates bit for bit, the preparation's time reported apart)")
     parser.add_argument("--coarse", metavar="FINE,SPAN",
                         help="windows of FINE plan knots, then knots of SPAN plan knots each over the "
                              "rest of the horizon (free-dt twins of the plan's structures, compiled once; "
@@ -130,7 +135,8 @@ def run(args: argparse.Namespace) -> int:
                  pd_baseline=not args.no_pd, figures=not args.no_figures, progress=not args.quiet,
                  plan=args.plan, damping=args.damping, footholds=args.footholds, exported=args.exported,
                  solver_options={"box_qp_while_infeasible": True} if args.box_qp_while_infeasible else None,
-                 retime=args.retime, threads=args.threads, coarse=args.coarse)
+                 retime=args.retime, threads=args.threads, coarse=args.coarse,
+                 prepare=not args.no_prepare)
     print(format_summary(result.summary))
     print(f"results in {result.out_dir}")
     return 1 if result.fell else 0

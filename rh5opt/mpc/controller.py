@@ -53,6 +53,11 @@ class Update:
     in, the results out) and ``overhead`` (the rest of the update outside the solver: the
     window's move, the warm start, the footholds, the policy). The five sum to
     ``solve_time_s``.
+
+    ``prepare_s``: wall time of the preparation of the next window that followed this update
+    (:meth:`MPCController.prepare_next`), outside ``solve_time_s``; None where none was made.
+    ``prepared_knots``: how many of this update's knots took their derivatives from the
+    preparation before it (None: not the C solver).
     """
 
     measured_at: float
@@ -69,6 +74,8 @@ class Update:
     solver: str
     accepted: int | None = None
     split: dict | None = None
+    prepare_s: float | None = None
+    prepared_knots: int | None = None
 
     def to_dict(self) -> dict:
         return {"t": self.measured_at, "active_from": self.active_from, "k0": self.k0,
@@ -78,7 +85,9 @@ class Update:
                 "cost": self.cost, "stop": self.stop, "applied": self.applied,
                 "solver": self.solver, "accepted": self.accepted,
                 "split_ms": (None if self.split is None
-                             else {k: 1e3 * v for k, v in self.split.items()})}
+                             else {k: 1e3 * v for k, v in self.split.items()}),
+                "prepare_ms": None if self.prepare_s is None else 1e3 * self.prepare_s,
+                "prepared_knots": self.prepared_knots}
 
 
 def update_split(result, solver_s: float, update_s: float) -> dict:
@@ -116,6 +125,16 @@ class MPCSettings:
     ``coarse`` (a :class:`~rh5opt.mpc.coarse.CoarseSetting`, off by default: it changes the
     updates): the windows hold ``fine`` plan knots, then knots of ``span`` plan knots each
     (:mod:`rh5opt.mpc.coarse`); with the plan's footholds and timing only.
+
+    ``prepare`` (on by default; ``rh5opt mpc --no-prepare`` turns it off): after each update
+    of the C solver, the next window is placed where the next update will find it and its
+    knots 1..N are differentiated from the shifted warm start
+    (:meth:`MPCController.prepare_next`, the preparation phase of a real-time iteration);
+    the next update then differentiates knot 0 (the measured state) and any knot whose
+    inputs changed. The policies are the same bits as without; the update's solve time, the
+    feedback delay, loses the derivatives of the prepared knots, and the preparation's time
+    is reported apart (:attr:`Update.prepare_s`; the loop's real-time factor counts both).
+    Not with the coarse horizon or the Python reference.
     """
 
     horizon_s: float
@@ -127,6 +146,7 @@ class MPCSettings:
     native: bool = True  # solve windows in C (rh5opt.solvers.NativeFDDP) where it can be built
     threads: int = 1  # lanes of the C solve's derivatives (2: a second core; same iterates)
     coarse: object = None  # a rh5opt.mpc.coarse.CoarseSetting: a coarser tail (None: off)
+    prepare: bool = True  # differentiate the next window between updates (same iterates)
 
     def solver_settings(self) -> SolverSettings:
         """The box-FDDP settings of every window solve: the solvers' defaults but
@@ -236,22 +256,8 @@ class MPCController:
         start = time.perf_counter()
         if self.footholds is not None:  # may re-time the step (then the window follows)
             self.footholds.adapt(t, x)
-        pos = timing.nearest(t)
-        n = timing.knots_for(pos, self.settings.horizon_s)
-        rows, end = timing.window(pos, n)
-        if self.footholds is not None:
-            self.footholds.apply(rows, end)
-        self.horizon.set_rows(rows, end, x)
+        pos, n, rows, end, xs, us = self._place_window(t, x)
         k0 = rows[0]
-        previous = self._previous
-        if previous is not None and previous[3] != timing.version:  # re-timed since: by plan knot
-            _, xs_prev, us_prev, _, rows_prev = previous
-            previous = {}
-            for j, r in enumerate(rows_prev):
-                previous.setdefault(r, (xs_prev[j], us_prev[j] if j < len(us_prev) else None))
-        elif previous is not None:
-            previous = previous[:3]
-        xs, us = self.horizon.guess(previous, start=pos)
         solver, result, t_solver, solver_name, ok = self._window_solve(xs, us)
         status, iterations, cost, stop = (result.status, result.iterations, float(result.cost),
                                           float(result.stop))
@@ -265,8 +271,52 @@ class MPCController:
         elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
         accepted = sum(1 for r in result.log if r.accepted)
         record = Update(t, t, k0, n, iterations, elapsed, cpu, status, cost, stop, ok, solver_name,
-                        accepted, update_split(result, t_solver, elapsed))
+                        accepted, update_split(result, t_solver, elapsed),
+                        prepared_knots=getattr(solver, "derivatives_reused", None))
         return policy, record
+
+    def _place_window(self, t: float, x: np.ndarray):
+        """Move the horizon to the window of the update at ``t`` from state ``x`` (the
+        footholds in force written into its knots) and make its warm start from the last
+        solve: ``(pos, n, rows, end, xs, us)``, the window's position in the executed
+        sequence, its knots with dynamics, their plan knots, the plan knot after them and the
+        warm start."""
+        timing = self.timing
+        pos = timing.nearest(t)
+        n = timing.knots_for(pos, self.settings.horizon_s)
+        rows, end = timing.window(pos, n)
+        if self.footholds is not None:
+            self.footholds.apply(rows, end)
+        self.horizon.set_rows(rows, end, x)
+        previous = self._previous
+        if previous is not None and previous[3] != timing.version:  # re-timed since: by plan knot
+            _, xs_prev, us_prev, _, rows_prev = previous
+            previous = {}
+            for j, r in enumerate(rows_prev):
+                previous.setdefault(r, (xs_prev[j], us_prev[j] if j < len(us_prev) else None))
+        elif previous is not None:
+            previous = previous[:3]
+        xs, us = self.horizon.guess(previous, start=pos)
+        return pos, n, rows, end, xs, us
+
+    def prepare_next(self, t: float, x: np.ndarray) -> float | None:
+        """The preparation phase (see :class:`MPCSettings`, ``prepare``): place the window
+        of an update at ``t`` (the next one's time) as :meth:`solve_at` will, with the
+        footholds and timing in force (the update first lets the measured state move them),
+        and differentiate its knots 1..N at the warm start the update will make; ``x``
+        stands in for the state to be measured (knot 0 is differentiated by the update).
+        Returns the wall time it took, or None where nothing was prepared (off, the coarse
+        horizon, no C solver, or no window at ``t``). The update itself needs nothing of
+        this: a knot whose inputs differ by then is differentiated as usual."""
+        if not self.settings.prepare or self.coarse is not None or self.c_solver is None:
+            return None
+        start = time.perf_counter()
+        try:
+            *_, xs, us = self._place_window(t, x)
+        except ValueError:  # past the plan's knots: the update will say so
+            return None
+        self.c_solver.prepare(xs, us)
+        return time.perf_counter() - start
 
     def _window_solve(self, xs, us):
         """One window solve from the warm start ``(xs, us)``: ``(solver, result, seconds in
@@ -339,6 +389,7 @@ class MPCController:
         self.policy = policy
         self.updates.append(record)
         self.next_update = next_tick(t0 + 1.0 / self.settings.rate - 1e-9, self.settings.rate)
+        record.prepare_s = self.prepare_next(self.next_update, x0)
 
     def torques(self, k: int, t: float, q: np.ndarray, v: np.ndarray, v_ref: np.ndarray) -> np.ndarray:
         """The joint torques of the simulator step starting at ``t`` (``run_loop``'s
@@ -359,6 +410,7 @@ class MPCController:
                 policy.active_from = active
                 self.pending = policy
             self.next_update = next_tick(max(active, t + 1e-9), self.settings.rate)
+            record.prepare_s = self.prepare_next(self.next_update, x)
         ev = self.evaluator
         i, x_ref = self.policy.reference(t, ev.integrate, ev.difference)
         u = self.policy.us[i] - self.policy.K[i] @ ev.difference(x_ref, x)

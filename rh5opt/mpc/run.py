@@ -286,7 +286,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
         verbose: bool = False, plan=None, damping: float = DEFAULT_DAMPING,
         footholds: Any = None, native: bool = True, exported=None,
         solver_options: dict | None = None, retime: Any = False, threads: int = 1,
-        coarse: Any = None) -> MPCResult:
+        coarse: Any = None, prepare: bool = True) -> MPCResult:
     """Plan ``case`` (a name, path or :class:`~rh5opt.case.schema.Case`) and run it in ``engine``
     under the receding-horizon controller (see the module docstring).
 
@@ -312,7 +312,9 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     :class:`~rh5opt.mpc.coarse.CoarseSetting`, or the text ``"FINE,SPAN"``): the windows
     hold ``fine`` plan knots, then knots of ``span`` plan knots each (:mod:`rh5opt.mpc.coarse`);
     with the plan's footholds (``footholds="plan"``), not with ``retime`` or ``exported``.
-    ``plan``: a result directory (or
+    ``prepare``: differentiate the next window between updates (default; the same updates,
+    see :class:`~rh5opt.mpc.controller.MPCSettings`); ``summary["prepare_time_ms"]`` holds
+    its times. ``plan``: a result directory (or
     ``solution.npz``) of ``rh5opt solve`` of this case to follow instead of planning anew
     (it must be converged and have the case's knots). Bad input raises ValueError before
     anything is built or written; a fall is a result (``summary["fell"]``).
@@ -443,7 +445,8 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     sim = engine_class(engine)(model, torque_gains(rule_gains, planned_tau, damping), reference.dt, engine_settings)
     settings = MPCSettings(horizon_s=float(horizon), rate=rate, max_iter=int(max_iter), delay=delay,
                            th_stop=case.solver.th_stop, native=bool(native),
-                           solver_options=solver_options, threads=int(threads), coarse=coarse)
+                           solver_options=solver_options, threads=int(threads), coarse=coarse,
+                           prepare=bool(prepare))
     if library is not None:  # what the library was built with (none before the setting existed)
         settings.solver_options = {"box_qp_while_infeasible": bool(
             library.manifest.get("box_qp_while_infeasible", False))}
@@ -551,6 +554,7 @@ def _summary(case, solution, plan, model, reference, controller, log, fall, wall
             "warm_start": "previous solution shifted by plan knot; the plan beyond it; x0 measured",
             "box_qp_while_infeasible": s.solver_settings().box_qp_while_infeasible,
             "threads": s.threads,
+            "prepare": s.prepare,
             "coarse": None if s.coarse is None else s.coarse.to_dict(),
             "footholds": _footholds_setting(controller.footholds),
             "retime": _timing_setting(controller.footholds),
@@ -569,6 +573,7 @@ def _summary(case, solution, plan, model, reference, controller, log, fall, wall
         "solve_time_ms": _stats([1e3 * u.solve_time_s for u in in_loop]),
         "solve_cpu_ms": _stats([1e3 * u.solve_cpu_s for u in in_loop]),
         "solve_split_ms": _split_medians(in_loop),
+        "prepare_time_ms": _stats([1e3 * u.prepare_s for u in in_loop if u.prepare_s is not None]),
         "iterations_per_update": {
             "median": float(np.median([u.iterations for u in updates])) if updates else None,
             "max": int(max(u.iterations for u in updates)) if updates else None},

@@ -501,6 +501,7 @@ def bench_mpc(case_name: str, horizon: float = 0.6, engine: str = "mujoco", *, t
             runs[label] = {k: s[k] for k in ("fell", "updates", "solve_time_ms", "solve_cpu_ms",
                                              "real_time_factor", "iterations_per_update",
                                              "solve_split_ms", "rejecting_updates")}
+            runs[label]["prepare_time_ms"] = s.get("prepare_time_ms")
             runs[label]["knots"] = s["settings"]["knots_per_horizon"]
             # which solver ran each update ("c", "python"): a C run with Python updates in it
             # (a fallback) is not a measurement of the C path
@@ -514,7 +515,7 @@ def format_mpc_table(rows: list[MPCBench]) -> str:
     split of the in-process updates' wall time (medians of each part, ms)."""
     head = (f"{'case':<18}{'horizon solver':<16}{'thr':>4}{'knots':>8}{'Hz':>7}{'updates':>8}"
             f"{'median ms':>10}{'p95 ms':>8}{'p99 ms':>8}{'max ms':>8}{'CPU med':>8}{'CPU p99':>8}"
-            f"{'RTF':>6}{'ratio':>7}  state")
+            f"{'prep med':>9}{'prep p99':>9}{'RTF':>6}{'ratio':>7}  state")
     lines = [head]
     for b in rows:
         python = b.runs["Python loop"]["solve_time_ms"]["median"]
@@ -523,13 +524,19 @@ def format_mpc_table(rows: list[MPCBench]) -> str:
             knots = "-".join(str(k) for k in (min(run["knots"]), max(run["knots"])))
             ratio = f"{t['median'] / python:.2f}" if label == "C" else ""
             threads = b.threads if label == "C" else 1
+            prep = run.get("prepare_time_ms") or {}
+            prep_cells = "".join(f"{prep[k]:>9.1f}" if prep.get(k) is not None else f"{'-':>9}"
+                                 for k in ("median", "p99"))
             lines.append(f"{b.case:<18}{label:<16}{threads:>4}{knots:>8}{b.rate_hz:>7.1f}"
                          f"{run['updates']:>8}{t['median']:>10.1f}{t['p95']:>8.1f}{t['p99']:>8.1f}"
-                         f"{t['max']:>8.1f}{c['median']:>8.1f}{c['p99']:>8.1f}"
+                         f"{t['max']:>8.1f}{c['median']:>8.1f}{c['p99']:>8.1f}{prep_cells}"
                          f"{run['real_time_factor']:>6.2f}{ratio:>7}  "
                          f"{'FELL' if run['fell'] else 'up'}")
     lines.append("one box-FDDP iteration per update, delay fixed at one update period; thr: lanes of "
-                 "the derivatives; ratio: the C path's median over the Python loop's")
+                 "the derivatives; ratio: the C path's median over the Python loop's; median/p95/p99/"
+                 "max ms: the update (the feedback: measured state to policy); prep: the preparation "
+                 "of the next window after it (knots 1..N differentiated from the shifted warm start "
+                 "while the policy runs; RTF counts both)")
     lines.append("")
     lines.append(f"{'case':<18}{'horizon solver':<16}" + "".join(f"{k:>14}" for k in MPC_SPLIT)
                  + f"{'rejecting':>11}")

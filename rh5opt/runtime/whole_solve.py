@@ -167,6 +167,9 @@ class NativeSolveOutcome:
     #: Knots whose values the solve's first values pass took from the solve before (same
     #: function and inputs, bit for bit: ``rh5_solver_retarget``'s memo in solver.c).
     values_reused: int = 0
+    #: Knots whose derivatives the solve's first derivative pass took from the preparation
+    #: (:meth:`NativeSolver.prepare`: same inputs bit for bit).
+    derivatives_reused: int = 0
 
 
 class NativeSolver:
@@ -346,9 +349,46 @@ class NativeSolver:
         RH5_SOLVER_EINPUT)."""
         if max_iter > self.log_capacity:
             self._build(max_iter)
+        self._load(xs, us, is_feasible, x0)
+        p, lib, h = self.problem, self.lib, self._handle
+        code = lib.rh5_solver_solve(h, int(max_iter), float(init_reg))
+        res = _Result()
+        lib.rh5_solver_result(h, ctypes.byref(res))
+        xs_out = np.ctypeslib.as_array(ctypes.cast(lib.rh5_solver_xs(h), ctypes.POINTER(
+            ctypes.c_double)), shape=((p.T + 1) * p.nx,)).reshape(p.T + 1, p.nx).copy()
+        us_out = np.zeros(0)
+        if self.nu_total:
+            us_out = np.ctypeslib.as_array(ctypes.cast(lib.rh5_solver_us(h), ctypes.POINTER(
+                ctypes.c_double)), shape=(self.nu_total,)).copy()
+        log_ptr = ctypes.cast(lib.rh5_solver_log(h), ctypes.POINTER(Iteration))
+        log = [{name: getattr(log_ptr[i], name) for name, _ in Iteration._fields_}
+               for i in range(res.iterations)]
+        return NativeSolveOutcome(
+            status=STATUS.get(code, str(code)), code=int(code), iterations=int(res.iterations),
+            is_feasible=bool(res.is_feasible), failed_knot=int(res.failed_knot),
+            cost=float(res.cost), stop=float(res.stop), gap_norm=float(res.gap_norm),
+            xs=xs_out, us=us_out, log=log, values_reused=int(lib.rh5_solver_values_reused(h)),
+            derivatives_reused=int(lib.rh5_solver_derivatives_reused(h)))
+
+    def prepare(self, xs: Sequence[np.ndarray], us: Sequence[np.ndarray], *,
+                x0: np.ndarray | None = None) -> None:
+        """The preparation phase of a real-time iteration (``rh5_solver_prepare``): the
+        problem's parameters, ``x0`` and the warm start ``(xs, us)`` copied in as
+        :meth:`solve` would, then knots 1..T differentiated there, so that the next solve
+        from the same warm start but for its first state (an MPC's measured state) skips
+        their derivatives (:attr:`NativeSolveOutcome.derivatives_reused` counts them; the
+        iterates are the same bits). ValueError for non-finite inputs or a knot whose
+        functions fail (nothing is then kept)."""
+        self._load(xs, us, False, x0)
+        code = self.lib.rh5_solver_prepare(self._handle)
+        if code:
+            raise ValueError(f"the preparation failed ({STATUS.get(code, code)})")
+
+    def _load(self, xs, us, is_feasible: bool, x0) -> None:
+        """Copy the problem's parameters (they may have changed since the last solve), ``x0``
+        (default the problem's) and the warm start into the C solver."""
         p, lib, h = self.problem, self.lib, self._handle
         set_params = lib.rh5_solver_set_params
-        # the problem's parameters may have changed: copied in at every solve
         if p.param_addresses is not None:
             rows, addresses = None, p.param_addresses.tolist()
         else:
@@ -370,23 +410,6 @@ class NativeSolver:
             raise ValueError(f"xs holds {X.size} values, expected {(p.T + 1) * p.nx}")
         if lib.rh5_solver_warm_start(h, _address(X), _address(U), int(bool(is_feasible))):
             raise ValueError("the warm start holds non-finite values")
-        code = lib.rh5_solver_solve(h, int(max_iter), float(init_reg))
-        res = _Result()
-        lib.rh5_solver_result(h, ctypes.byref(res))
-        xs_out = np.ctypeslib.as_array(ctypes.cast(lib.rh5_solver_xs(h), ctypes.POINTER(
-            ctypes.c_double)), shape=((p.T + 1) * p.nx,)).reshape(p.T + 1, p.nx).copy()
-        us_out = np.zeros(0)
-        if self.nu_total:
-            us_out = np.ctypeslib.as_array(ctypes.cast(lib.rh5_solver_us(h), ctypes.POINTER(
-                ctypes.c_double)), shape=(self.nu_total,)).copy()
-        log_ptr = ctypes.cast(lib.rh5_solver_log(h), ctypes.POINTER(Iteration))
-        log = [{name: getattr(log_ptr[i], name) for name, _ in Iteration._fields_}
-               for i in range(res.iterations)]
-        return NativeSolveOutcome(
-            status=STATUS.get(code, str(code)), code=int(code), iterations=int(res.iterations),
-            is_feasible=bool(res.is_feasible), failed_knot=int(res.failed_knot),
-            cost=float(res.cost), stop=float(res.stop), gap_norm=float(res.gap_norm),
-            xs=xs_out, us=us_out, log=log, values_reused=int(lib.rh5_solver_values_reused(h)))
 
     def forces(self, t: int, nc: int) -> np.ndarray:
         """Knot ``t``'s contact forces (``nc`` values) at the last returned trajectory."""

@@ -68,6 +68,9 @@ class NativeFDDP:
         #: function and inputs bit for bit; a shifted MPC warm start's: all but the first
         #: and the new tail), not evaluated again; 0 before any.
         self.values_reused = 0
+        #: Knots of the last C solve whose derivatives were those :meth:`prepare` computed
+        #: (same inputs bit for bit), not computed again; 0 before any.
+        self.derivatives_reused = 0
 
     def _native_solver(self, max_iter: int):
         from rh5opt.runtime.whole_solve import NativeSolver
@@ -122,6 +125,7 @@ class NativeFDDP:
         out = solver.solve(xs, us, is_feasible=bool(is_feasible), max_iter=int(max_iter),
                            init_reg=reg, x0=self.problem.x0)
         self.values_reused = out.values_reused
+        self.derivatives_reused = out.derivatives_reused
         if out.status in ("assembly_failure", "function_failure"):
             return self._redo_in_python(out, xs, us, max_iter, is_feasible, init_reg)
         T = self.T
@@ -150,6 +154,20 @@ class NativeFDDP:
             stop=out.stop, gap_norm=out.gap_norm, is_feasible=out.is_feasible,
             message=messages.get(out.status, out.status), log=log,
             timings={"native_solve": total, "total": perf_counter() - t_start})
+
+    def prepare(self, xs_init: Sequence[np.ndarray] | None = None,
+                us_init: Sequence[np.ndarray] | None = None) -> None:
+        """The preparation phase of a real-time iteration: differentiate knots 1..T of the
+        problem at its current position and parameters from the guess ``(xs_init,
+        us_init)`` (:meth:`rh5opt.runtime.whole_solve.NativeSolver.prepare`), so that the next
+        :meth:`solve` from the same guess, whatever its first state, differentiates knot 0
+        alone (and any knot whose inputs changed in between; :attr:`derivatives_reused`
+        counts those it did not). Its iterates are the same bits as without. An MPC prepares
+        its next window while the policy of the last one runs (:mod:`rh5opt.mpc.controller`).
+        """
+        solver = self._native_solver(MIN_LOG)
+        xs, us = initial_guess(self.problem, xs_init, us_init)
+        solver.prepare(xs, us, x0=self.problem.x0)
 
     def _redo_in_python(self, out, xs, us, max_iter, is_feasible, init_reg) -> SolveResult:
         """A C solve that stopped at a knot the C assembly cannot factor (or a compiled

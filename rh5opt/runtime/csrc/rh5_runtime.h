@@ -24,7 +24,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define RH5_RUNTIME_ABI_VERSION 8
+#define RH5_RUNTIME_ABI_VERSION 9
 
 #ifdef __cplusplus
 extern "C" {
@@ -253,6 +253,17 @@ int rh5_solver_init(void *mem, int64_t bytes, const rh5_problem *problem,
 int rh5_solver_retarget(rh5_solver *s, const rh5_problem *problem);
 /* Knots whose values the last solve's first values pass took from the solve before. */
 int rh5_solver_values_reused(const rh5_solver *s);
+/* The preparation phase of a real-time iteration (ABI 9): differentiate knots 1..T at the
+   solver's current warm start and parameters (rh5_solver_warm_start, rh5_solver_set_params)
+   ahead of the solve that will start there, keeping each knot's inputs. That solve's first
+   derivative pass skips every knot prepared at the same inputs bit for bit, so after a new
+   x0 and xs[0] (an MPC's measured state) only knot 0 and the knots whose inputs changed are
+   differentiated; its iterates are those of a solve without preparation. Any derivative
+   pass, init and retarget forget what was prepared. 0, RH5_SOLVER_EINPUT (non-finite warm
+   start) or RH5_SOLVER_FUNCTION / RH5_SOLVER_ASSEMBLY (nothing kept). */
+int rh5_solver_prepare(rh5_solver *s);
+/* Knots whose derivatives the last solve's first derivative pass took from the preparation. */
+int rh5_solver_derivatives_reused(const rh5_solver *s);
 int rh5_solver_set_x0(rh5_solver *s, const double *x0);
 int rh5_solver_set_params(rh5_solver *s, int knot, const double *p);
 /* xs [(T+1) nx], us [sum nu] packed; NULL: x0 everywhere / zero controls. */

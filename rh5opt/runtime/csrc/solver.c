@@ -77,6 +77,7 @@ struct rh5_solver {
     int64_t memo_capacity;         /* its bytes for this problem */
     int values_reused;             /* knots of the last solve's first values pass taken from it */
     int memo_unread;               /* the solve's first values pass is still to come */
+    int derivatives_reused;        /* knots of the last solve's first calc_diff prepared */
     /* state */
     int is_feasible, was_feasible, values_valid, iterations, status, failed_knot;
     double preg, dreg, cost, stop, gap_norm, d0, d1, steplength;
@@ -110,6 +111,10 @@ struct rh5_solver {
     const double **arg; double **resw; rh5_casadi_int *iw; double *w;
     double *tmp;                   /* ndx */
     rh5_iteration *log;
+    /* the derivatives prepared (rh5_solver_prepare, see "Derivatives prepared"): per knot
+       whether Lz, Lzz and tr hold those of the inputs below, and the inputs */
+    unsigned char *prep_ok;        /* [T + 1] */
+    double *prep_x, *prep_u, *prep_p; /* as xs, us, param_store */
 };
 
 /* Crocoddyl's step lengths 1, 1/2, ..., 1/512 (the line search's and the box QP's). */
@@ -323,6 +328,10 @@ static void layout(rh5_arena *a, const rh5_problem *p, rh5_solver *s, raw_spans 
     PLACE(w, double, sz_w);
     PLACE(tmp, double, ndx);
     PLACE(log, rh5_iteration, p->log_capacity > 0 ? p->log_capacity : 1);
+    PLACE(prep_ok, unsigned char, T + 1);
+    PLACE_RAW(prep_x, double, (int64_t)(T + 1) * nx);
+    PLACE_RAW(prep_u, double, nu1);
+    PLACE_RAW(prep_p, double, params > 0 ? params : 1);
 #undef PLACE_RAW
 #undef PLACE
     if (s) {
@@ -616,6 +625,8 @@ int rh5_solver_retarget(rh5_solver *s, const rh5_problem *p)
 
 int rh5_solver_values_reused(const rh5_solver *s) { return s->values_reused; }
 
+int rh5_solver_derivatives_reused(const rh5_solver *s) { return s->derivatives_reused; }
+
 int rh5_solver_set_x0(rh5_solver *s, const double *x0)
 {
     if (!x0 || !all_finite(s->nx, x0))
@@ -768,10 +779,51 @@ static int diff_knot(rh5_solver *s, int t, const knot_scratch *L)
     return st == 1 ? RH5_SOLVER_FUNCTION : st == 2 ? RH5_SOLVER_ASSEMBLY : 0;
 }
 
-/* One lane's share of the knots: lane, lane + step, ...; stops at its first failure. */
+/* ------------------------------------------------------------------ derivatives prepared
+ *
+ * rh5_solver_prepare differentiates knots 1..T at the solver's (xs, us) and parameters
+ * ahead of the solve that will start there, and keeps each knot's inputs (x, u,
+ * parameters) beside its derivatives (prep_*). The next solve's first calc_diff skips a
+ * knot whose derivatives were prepared at the same inputs bit for bit, as the same
+ * compiled function at the same inputs gives the same bits: an MPC prepares the next window
+ * from the shifted warm start while the policy of the last one runs (the preparation phase
+ * of a real-time iteration); once the measured state arrives, only knot 0 (its state is the
+ * measurement) and any knot whose inputs changed are differentiated. Every calc_diff
+ * forgets what was prepared (it overwrites the derivatives of the knots it computes), and so
+ * do init and retarget (the layout moves). Nothing is reused without the full comparison,
+ * so the iterates are those of a solve without preparation. */
+
+static int prepared_at_inputs(const rh5_solver *s, int t)
+{
+    if (!s->prep_ok[t])
+        return 0;
+    const int nx = s->nx, nu = s->nus[t];
+    const rh5_structure *S = s->problem.structures + s->problem.structure_of[t];
+    const ptrdiff_t po = (const double *)s->param_p[t] - s->param_store;
+    return memcmp(s->prep_x + (ptrdiff_t)t * nx, s->xs + (ptrdiff_t)t * nx,
+                  sizeof(double) * (size_t)nx) == 0 &&
+           memcmp(s->prep_u + s->offset[t], s->us + s->offset[t], sizeof(double) * (size_t)nu) == 0 &&
+           memcmp(s->prep_p + po, (const double *)s->param_p[t],
+                  sizeof(double) * (size_t)S->n_params) == 0;
+}
+
+static void keep_prepared_inputs(rh5_solver *s, int t)
+{
+    const int nx = s->nx;
+    const rh5_structure *S = s->problem.structures + s->problem.structure_of[t];
+    const ptrdiff_t po = (const double *)s->param_p[t] - s->param_store;
+    memcpy(s->prep_x + (ptrdiff_t)t * nx, s->xs + (ptrdiff_t)t * nx, sizeof(double) * (size_t)nx);
+    memcpy(s->prep_u + s->offset[t], s->us + s->offset[t], sizeof(double) * (size_t)s->nus[t]);
+    memcpy(s->prep_p + po, (const double *)s->param_p[t], sizeof(double) * (size_t)S->n_params);
+    s->prep_ok[t] = 1;
+}
+
+/* One lane's share of the knots from `first`: lane, lane + step, ... (those at or after
+ * first); with `reuse`, a knot prepared at its inputs is skipped (counted in `reused`);
+ * stops at its first failure. */
 typedef struct {
     rh5_solver *s;
-    int lane, step, status, failed;
+    int lane, step, first, reuse, status, failed, reused;
 } diff_job;
 
 static void *run_job(void *arg)
@@ -779,7 +831,14 @@ static void *run_job(void *arg)
     diff_job *j = (diff_job *)arg;
     j->status = 0;
     j->failed = -1;
+    j->reused = 0;
     for (int t = j->lane; t <= j->s->T; t += j->step) {
+        if (t < j->first)
+            continue;
+        if (j->reuse && prepared_at_inputs(j->s, t)) {
+            ++j->reused;
+            continue;
+        }
         const int st = diff_knot(j->s, t, &j->s->lane[j->lane]);
         if (st) {
             j->status = st;
@@ -810,6 +869,34 @@ static void run_lanes(diff_job *jobs, int lanes)
         run_job(&jobs[l]);
 }
 
+/* The derivatives of knots first..T in s->lanes lanes (with reuse, those prepared at their
+   inputs kept: s->derivatives_reused counts them); 0 or a status (s->failed_knot set). */
+static int differentiate(rh5_solver *s, int first, int reuse)
+{
+    diff_job jobs[RH5_MAX_LANES];
+    for (int l = 0; l < s->lanes; ++l) {
+        jobs[l].s = s;
+        jobs[l].lane = l;
+        jobs[l].step = s->lanes;
+        jobs[l].first = first;
+        jobs[l].reuse = reuse;
+    }
+    run_lanes(jobs, s->lanes);
+    int status = 0, failed = -1, reused = 0;
+    for (int l = 0; l < s->lanes; ++l) {
+        reused += jobs[l].reused;
+        if (jobs[l].status && (failed < 0 || jobs[l].failed < failed)) {
+            status = jobs[l].status;
+            failed = jobs[l].failed;
+        }
+    }
+    if (reuse)
+        s->derivatives_reused += reused; /* after the first pass of a solve: 0 */
+    if (status)
+        s->failed_knot = failed;
+    return status;
+}
+
 /* DDP.calc_diff: derivatives and gaps at (xs, us). Returns 0 or a status. */
 static int calc_diff(rh5_solver *s)
 {
@@ -836,26 +923,37 @@ static int calc_diff(rh5_solver *s)
         s->failed_knot = -1;
         return RH5_SOLVER_NAN;
     }
-    /* derivative blocks and their assembly, knot by knot, in s->lanes lanes */
-    diff_job jobs[RH5_MAX_LANES];
-    for (int l = 0; l < s->lanes; ++l) {
-        jobs[l].s = s;
-        jobs[l].lane = l;
-        jobs[l].step = s->lanes;
-    }
-    run_lanes(jobs, s->lanes);
-    int status = 0, failed = -1;
-    for (int l = 0; l < s->lanes; ++l)
-        if (jobs[l].status && (failed < 0 || jobs[l].failed < failed)) {
-            status = jobs[l].status;
-            failed = jobs[l].failed;
-        }
-    if (status) {
-        s->failed_knot = failed;
+    /* derivative blocks and their assembly, knot by knot, in s->lanes lanes; those
+       prepared at their inputs are kept (then forgotten: the others are overwritten) */
+    const int status = differentiate(s, 0, 1);
+    memset(s->prep_ok, 0, (size_t)s->T + 1);
+    if (status)
         return status;
-    }
     s->cost = cost;
     s->gap_norm = gap;
+    return 0;
+}
+
+int rh5_solver_prepare(rh5_solver *s)
+{
+    if (!s)
+        return RH5_SOLVER_EINPUT;
+    memset(s->prep_ok, 0, (size_t)s->T + 1);
+    if (!all_finite((s->T + 1) * s->nx, s->xs) || !all_finite(s->nu_total, s->us))
+        return RH5_SOLVER_EINPUT;
+    /* the values first (the derivatives' assembly reads them), from the memo where it holds
+       them, as the solve's first values pass will; the solve computes them again */
+    s->failed_knot = -1;
+    int st = calc_values_reusing(s);
+    s->values_valid = 0;
+    if (!st)
+        st = differentiate(s, 1, 0);
+    if (st) {
+        memset(s->prep_ok, 0, (size_t)s->T + 1);
+        return st;
+    }
+    for (int t = 1; t <= s->T; ++t)
+        keep_prepared_inputs(s, t);
     return 0;
 }
 
@@ -1036,6 +1134,7 @@ int rh5_solver_solve(rh5_solver *s, int max_iter, double init_reg)
     s->status = RH5_SOLVER_MAX_ITER;
     s->values_valid = 0;
     s->values_reused = 0;
+    s->derivatives_reused = 0;
     s->memo_unread = 1;
     int recalc = 1;
     for (int it = 0; it < max_iter; ++it) {
