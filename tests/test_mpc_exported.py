@@ -80,6 +80,12 @@ def test_the_exported_controller_gives_the_in_process_torques(built: Path, tmp_p
         assert a["solver"] == "exported" and b["solver"] == "c" and a["applied"]
         # rh5_mpc_info.accepted (ABI 2): the steps accepted, as the in-process solve's
         assert a["accepted"] == b["accepted"] and a["accepted"] in (0, 1)
+        # both prepared every update but the first (rh5_mpc_prepare, ABI 3): the same knots
+        # took their derivatives from the preparation, all but knot 0 where nothing moved
+        assert a["prepared_knots"] == b["prepared_knots"]
+        assert a["prepare_ms"] is not None and b["prepare_ms"] is not None
+    assert up_c[0]["prepared_knots"] == 0
+    assert sum(u["prepared_knots"] == u["knots"] for u in up_c[1:]) >= len(up_c) // 2
     assert exported["rejecting_updates"] == inproc["rejecting_updates"]
     assert exported["rejecting_updates"]["of"] == len(up_c)
     assert exported["settings"]["footholds"] == {"mode": "plan"}

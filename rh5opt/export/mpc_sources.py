@@ -42,8 +42,15 @@ API_H = r"""/* ---- The API (the same for every case; the constants above are th
  * solve time rounded up to the step). rh5_mpc_update_due(t) says when the next update is
  * due: none pending and t at or after the first tick n / RH5_MPC_RATE_HZ at or after the
  * last activation time.
+ *
+ * Preparation (a real-time iteration's preparation phase): rh5_mpc_prepare, called after
+ * an update while its policy runs, places the window of the next due update and
+ * differentiates its knots 1..n at the warm start that update will make
+ * (rh5_solver_prepare); the update then differentiates knot 0 (the measured state) and any
+ * knot whose inputs differ by then, bit for bit the update without preparation, in less
+ * time (J2: the derivatives of 60 knots). Optional: an update never needs it.
  */
-#define RH5_MPC_ABI_VERSION 2 /* 2: rh5_mpc_info.accepted */
+#define RH5_MPC_ABI_VERSION 3 /* 2: rh5_mpc_info.accepted; 3: rh5_mpc_prepare */
 
 enum {
     RH5_MPC_OK = 0,
@@ -72,6 +79,7 @@ typedef struct {
     double t, active_from, cost, stop;
     int accepted;        /* iterations that accepted a line-search step (0: every step was
                             rejected, the solution is the warm start with the new gains) */
+    int prepared;        /* knots whose derivatives came from rh5_mpc_prepare (ABI 3) */
 } rh5_mpc_info;
 
 int rh5_mpc_abi_version(void);                 /* RH5_MPC_ABI_VERSION */
@@ -98,6 +106,12 @@ int rh5_mpc_update_due(rh5_mpc *ctx, double t);
  * activated first); x_ref (NULL: not wanted) = x*(t), RH5_MPC_NX doubles. */
 int rh5_mpc_policy(rh5_mpc *ctx, double t, const double *x, double *tau, double *x_ref);
 void rh5_mpc_last_update(const rh5_mpc *ctx, rh5_mpc_info *info);
+/* Prepare the next due update (see "Preparation"): RH5_MPC_OK, RH5_MPC_ENOPOLICY before a
+ * successful update, RH5_MPC_ETIME if no window fits at the next update's time (nothing is
+ * prepared; the update will say so), RH5_MPC_EFACTOR if a knot function failed (nothing
+ * kept). It changes nothing the update, the law or the schedule read but the solver's
+ * workspace. */
+int rh5_mpc_prepare(rh5_mpc *ctx);
 
 #ifdef __cplusplus
 }
@@ -505,6 +519,58 @@ static void warm_start(rh5_mpc *c, int k0, int n, const double *x)
     memcpy(c->xs_guess, x, sizeof(double) * NX);
 }
 
+/* Place the window of plan knots k0 .. k0+n-1 with the measured (or stand-in) state x in
+   the solver: the warm start from the last solution, the solver retargeted where the
+   structure sequence changed (info, if given, says so), parameters, x0 and warm start in.
+   An RH5_SOLVER_* code. */
+static int load_window(rh5_mpc *c, int k0, int n, const double *x, rh5_mpc_info *info)
+{
+    warm_start(c, k0, n, x);
+    fill_window(c, k0, n);
+    int same = c->initialized && c->window_n == n;
+    for (int i = 0; same && i < n; ++i)
+        same = c->sequence[i] == c->w_structure_of[i];
+    int code = RH5_SOLVER_CONVERGED;
+    if (!same) {
+        /* a retarget keeps the last solve's values for the knots the window still holds
+           (rh5_solver_retarget); the first window, or after reset, a fresh solver */
+        code = c->initialized ? rh5_solver_retarget(c->solver, &c->problem)
+                              : rh5_solver_init(c->workspace, c->workspace_bytes, &c->problem,
+                                                &c->settings, &c->solver);
+        c->initialized = code == RH5_SOLVER_CONVERGED;
+        c->window_n = n;
+        memcpy(c->sequence, c->w_structure_of, sizeof(int) * n);
+        if (info)
+            info->reinitialized = 1;
+    }
+    for (int i = 0; code == RH5_SOLVER_CONVERGED && i <= n; ++i)
+        code = rh5_solver_set_params(c->solver, i, c->w_params[i]);
+    if (code == RH5_SOLVER_CONVERGED)
+        code = rh5_solver_set_x0(c->solver, x);
+    if (code == RH5_SOLVER_CONVERGED)
+        code = rh5_solver_warm_start(c->solver, c->xs_guess, c->us_guess, 0);
+    return code;
+}
+
+int rh5_mpc_prepare(rh5_mpc *c)
+{
+    if (!c)
+        return RH5_MPC_EARG;
+    if (!c->updated || c->last_slot < 0)
+        return RH5_MPC_ENOPOLICY;
+    const double t = c->next_update;
+    if (!in_motion(t))
+        return RH5_MPC_ETIME;
+    const int k0 = nearest_knot(t), n = knots_for(k0);
+    if (n == 0)
+        return RH5_MPC_ETIME;
+    /* the last measured state stands in for the next one: knot 0 is the update's */
+    int code = load_window(c, k0, n, c->x0, NULL);
+    if (code == RH5_SOLVER_CONVERGED)
+        code = rh5_solver_prepare(c->solver);
+    return code == RH5_SOLVER_CONVERGED ? RH5_MPC_OK : RH5_MPC_EFACTOR;
+}
+
 int rh5_mpc_update(rh5_mpc *c, double t, const double *x)
 {
     if (!c || !x)
@@ -524,30 +590,8 @@ int rh5_mpc_update(rh5_mpc *c, double t, const double *x)
     info->t = t;
     info->k0 = k0;
     info->knots = n;
-    warm_start(c, k0, n, x);
     memcpy(c->x0, x, sizeof(double) * NX);
-    fill_window(c, k0, n);
-    int same = c->initialized && c->window_n == n;
-    for (int i = 0; same && i < n; ++i)
-        same = c->sequence[i] == c->w_structure_of[i];
-    int code = RH5_SOLVER_CONVERGED;
-    if (!same) {
-        /* a retarget keeps the last solve's values for the knots the window still holds
-           (rh5_solver_retarget); the first window, or after reset, a fresh solver */
-        code = c->initialized ? rh5_solver_retarget(c->solver, &c->problem)
-                              : rh5_solver_init(c->workspace, c->workspace_bytes, &c->problem,
-                                                &c->settings, &c->solver);
-        c->initialized = code == RH5_SOLVER_CONVERGED;
-        c->window_n = n;
-        memcpy(c->sequence, c->w_structure_of, sizeof(int) * n);
-        info->reinitialized = 1;
-    }
-    for (int i = 0; code == RH5_SOLVER_CONVERGED && i <= n; ++i)
-        code = rh5_solver_set_params(c->solver, i, c->w_params[i]);
-    if (code == RH5_SOLVER_CONVERGED)
-        code = rh5_solver_set_x0(c->solver, x);
-    if (code == RH5_SOLVER_CONVERGED)
-        code = rh5_solver_warm_start(c->solver, c->xs_guess, c->us_guess, 0);
+    int code = load_window(c, k0, n, x, info);
     if (code == RH5_SOLVER_CONVERGED)
         code = rh5_solver_solve(c->solver, RH5_MPC_MAX_ITER, c->settings.reg_min);
     rh5_result r;
@@ -563,6 +607,7 @@ int rh5_mpc_update(rh5_mpc *c, double t, const double *x)
     }
     info->cost = r.cost;
     info->stop = r.stop;
+    info->prepared = c->initialized ? rh5_solver_derivatives_reused(c->solver) : 0;
     int nu_total = 0;
     for (int i = 0; i < n; ++i)
         nu_total += rh5_mpc_nus[k0 + i];
@@ -749,6 +794,19 @@ typedef struct {
     const char *failed;
 } replay_job;
 
+/* The preparation of the next update while the policy runs (as rh5opt mpc --exported);
+   0 (j->status set) if it failed otherwise than for a window past the motion. */
+static int prepare_next(replay_job *j)
+{
+    const int status = COUNTED(rh5_mpc_prepare(j->ctx));
+    if (status != RH5_MPC_OK && status != RH5_MPC_ETIME && status != RH5_MPC_EFACTOR) {
+        j->failed = "rh5_mpc_prepare";
+        j->status = status;
+        return 0;
+    }
+    return 1;
+}
+
 static void *replay(void *arg)
 {
     replay_job *j = (replay_job *)arg;
@@ -768,6 +826,8 @@ static void *replay(void *arg)
                 return NULL;
             }
             ++j->updates;
+            if (!prepare_next(j))
+                return NULL;
             continue;
         }
         const int due = COUNTED(rh5_mpc_update_due(j->ctx, r->t));
@@ -791,6 +851,8 @@ static void *replay(void *arg)
                 return NULL;
             }
             ++j->updates;
+            if (!prepare_next(j))
+                return NULL;
         }
         status = COUNTED(rh5_mpc_policy(j->ctx, r->t, x, j->tau + (size_t)j->steps * NU_OUT, NULL));
         if (status != RH5_MPC_OK) {

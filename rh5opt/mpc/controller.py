@@ -134,7 +134,8 @@ class MPCSettings:
     inputs changed. The policies are the same bits as without; the update's solve time, the
     feedback delay, loses the derivatives of the prepared knots, and the preparation's time
     is reported apart (:attr:`Update.prepare_s`; the loop's real-time factor counts both).
-    Not with the coarse horizon or the Python reference.
+    The exported library does the same (``rh5_mpc_prepare``, :mod:`rh5opt.mpc.exported`); not
+    with the coarse horizon or the Python reference.
     """
 
     horizon_s: float

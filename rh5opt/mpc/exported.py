@@ -29,7 +29,7 @@ from rh5opt.mpc.policy import DelayRule
 #: rh5_mpc.h's status codes.
 STATUS = {0: "ok", -1: "nan", -2: "bad_state", -3: "solve_failed", -4: "time_outside_motion",
           -5: "no_solution", -6: "bad_argument", -7: "other_case", -8: "no_memory"}
-OK, EFACTOR = 0, -3
+OK, EFACTOR, ETIME = 0, -3, -4
 
 _double_p = ctypes.POINTER(ctypes.c_double)
 
@@ -40,7 +40,7 @@ _double_p = ctypes.POINTER(ctypes.c_double)
 MANIFEST = "rh5_mpc.json"
 LIBRARY = "librh5_mpc.so"
 #: ``rh5_mpc.h``'s RH5_MPC_ABI_VERSION, which the Python side checks.
-ABI_VERSION = 2
+ABI_VERSION = 3
 
 
 def case_digest(problem) -> str:
@@ -88,7 +88,7 @@ class _Info(ctypes.Structure):
                 ("knots", ctypes.c_int), ("iterations", ctypes.c_int),
                 ("reinitialized", ctypes.c_int), ("t", ctypes.c_double),
                 ("active_from", ctypes.c_double), ("cost", ctypes.c_double),
-                ("stop", ctypes.c_double), ("accepted", ctypes.c_int)]
+                ("stop", ctypes.c_double), ("accepted", ctypes.c_int), ("prepared", ctypes.c_int)]
 
 
 class ExportedLibrary:
@@ -122,6 +122,7 @@ class ExportedLibrary:
         lib.rh5_mpc_update.argtypes = [ctypes.c_void_p, ctypes.c_double, _double_p]
         lib.rh5_mpc_defer.argtypes = [ctypes.c_void_p, ctypes.c_double]
         lib.rh5_mpc_update_due.argtypes = [ctypes.c_void_p, ctypes.c_double]
+        lib.rh5_mpc_prepare.argtypes = [ctypes.c_void_p]
         lib.rh5_mpc_policy.argtypes = [ctypes.c_void_p, ctypes.c_double, _double_p, _double_p,
                                        _double_p]
         lib.rh5_mpc_last_update.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Info)]
@@ -192,6 +193,12 @@ class ExportedMPC:
         return self._check(self.lib.rh5_mpc_update(self._ctx, float(t), self._state(x)),
                            f"rh5_mpc_update at t = {t}", (OK, EFACTOR))
 
+    def prepare(self) -> int:
+        """Prepare the next due update (``rh5_mpc_prepare``): OK, ETIME (no window at its
+        time: nothing prepared) or EFACTOR (a knot function failed: nothing kept)."""
+        return self._check(self.lib.rh5_mpc_prepare(self._ctx), "rh5_mpc_prepare",
+                           (OK, ETIME, EFACTOR))
+
     def defer(self, active_from: float) -> None:
         self._check(self.lib.rh5_mpc_defer(self._ctx, float(active_from)), "rh5_mpc_defer")
 
@@ -244,7 +251,8 @@ class ExportedController:
         info = self.mpc.last_update()
         return Update(t, t, info["k0"], info["knots"], info["iterations"], elapsed, cpu,
                       STATUS.get(status, str(status)), float(info["cost"]), float(info["stop"]),
-                      status == OK, "exported", int(info["accepted"]))
+                      status == OK, "exported", int(info["accepted"]),
+                      prepared_knots=int(info["prepared"]))
 
     def start(self, t0: float, x0: np.ndarray) -> None:
         """The first solve, in force at once."""
@@ -253,6 +261,16 @@ class ExportedController:
         if not record.applied:
             raise RuntimeError(f"the first MPC solve failed ({record.status})")
         self.updates.append(record)
+        record.prepare_s = self._prepare()
+
+    def _prepare(self) -> float | None:
+        """The preparation of the next update (``MPCSettings.prepare``): its wall time, None
+        where off."""
+        if not self.settings.prepare:
+            return None
+        start = time.perf_counter()
+        self.mpc.prepare()
+        return time.perf_counter() - start
 
     def torques(self, k: int, t: float, q: np.ndarray, v: np.ndarray, v_ref: np.ndarray) -> np.ndarray:
         """As :meth:`rh5opt.mpc.controller.MPCController.torques`."""
@@ -266,6 +284,7 @@ class ExportedController:
             self.updates.append(record)
             if not record.applied:
                 self.failed += 1
+            record.prepare_s = self._prepare()
         u, x_ref = self.mpc.policy(t, x)
         return self.joints.torques(u, x_ref, v_ref)
 
