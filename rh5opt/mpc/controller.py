@@ -180,6 +180,16 @@ class JointMap:
         return self._tau
 
 
+def _owned(result, solver, solver_name: str) -> tuple[list, list, list]:
+    """``(xs, us, K)`` of a window solve for a policy to keep: the C solve's as they are
+    (rows of arrays each solve makes anew), the Python reference's copied (its lists may be
+    the solver's own)."""
+    xs, us, K = result.xs, result.us, solver.K
+    if solver_name == "c":
+        return list(xs), list(us), list(K)
+    return [np.array(x) for x in xs], [np.array(u) for u in us], [np.array(k) for k in K]
+
+
 class MPCController:
     """Updates and feedback law for one run (see the module docstring)."""
 
@@ -262,12 +272,10 @@ class MPCController:
         solver, result, t_solver, solver_name, ok = self._window_solve(xs, us)
         status, iterations, cost, stop = (result.status, result.iterations, float(result.cost),
                                           float(result.stop))
-        xs_out, us_out, gains = result.xs, result.us, solver.K
         policy = None
         if ok:
             times = timing.times[pos:pos + n + 1]
-            policy = Policy(k0, times, timing.dts(pos, n), [np.array(x) for x in xs_out],
-                            [np.array(u) for u in us_out], [np.array(K) for K in gains], t)
+            policy = Policy(k0, times, timing.dts(pos, n), *_owned(result, solver, solver_name), t)
             self._previous = (pos, policy.xs, policy.us, timing.version, [*rows, end])
         elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
         accepted = sum(1 for r in result.log if r.accepted)

@@ -272,8 +272,9 @@ class HorizonProblem(CompiledWindow):
         did not reach; or ``previous`` a dict ``{plan knot: (x, u)}`` (after a re-timing:
         the last solve's state and control at each plan knot it held); the first state is
         the measured one."""
-        xs = [self.plan.xs[self.plan_index(i)].copy() for i in range(self.T + 1)]
-        us = [self.plan.us[self.rows[i]].copy() for i in range(self.T)]
+        # every entry a copy of its own, made once (the plan's, or the last solve's below)
+        xs: list = [None] * (self.T + 1)
+        us: list = [None] * self.T
         if isinstance(previous, dict):
             for i in range(self.T + 1):
                 got = previous.get(self.plan_index(i))
@@ -290,5 +291,12 @@ class HorizonProblem(CompiledWindow):
                     xs[i] = np.array(xs_prev[j], dtype=float)
                 if i < self.T and 0 <= j < len(us_prev):
                     us[i] = np.array(us_prev[j], dtype=float)
+        plan = self.plan
+        for i in range(1, self.T + 1):
+            if xs[i] is None:
+                xs[i] = plan.xs[self.plan_index(i)].copy()
+        for i in range(self.T):
+            if us[i] is None:
+                us[i] = plan.us[self.rows[i]].copy()
         xs[0] = self.x0.copy()
         return xs, us

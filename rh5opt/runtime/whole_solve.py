@@ -444,5 +444,7 @@ class NativeSolver:
         return [K_all[o[t] * ndx:o[t + 1] * ndx].reshape(-1, ndx) for t in range(len(self.nus))]
 
     def controls(self, us: np.ndarray) -> list[np.ndarray]:
-        o = self.offsets
-        return [us[o[t]:o[t + 1]].copy() for t in range(len(self.nus))]
+        """The packed controls ``us`` per knot: views of it (an outcome's ``us`` is its own
+        copy, so the rows are the caller's; 60 copies were ~30 µs of an MPC update)."""
+        o = self.offsets.tolist()
+        return [us[o[t]:o[t + 1]] for t in range(len(self.nus))]

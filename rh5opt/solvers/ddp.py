@@ -586,10 +586,13 @@ class DDP:
 
 
 
-def _checked_list(name: str, values, sizes: list[int]) -> list[np.ndarray]:
+def _checked_list(name: str, values, sizes: list[int], copy: bool = True) -> list[np.ndarray]:
     if len(values) != len(sizes):
         raise ValueError(f"{name} has {len(values)} entries, expected {len(sizes)}")
-    out = [np.array(v, dtype=float).reshape(-1) for v in values]  # copies: the solver's own
+    if copy:
+        out = [np.array(v, dtype=float).reshape(-1) for v in values]  # copies: the solver's own
+    else:
+        out = [np.asarray(v, dtype=float).reshape(-1) for v in values]
     for k, (a, n) in enumerate(zip(out, sizes)):
         if a.shape != (n,):
             raise ValueError(f"{name}[{k}] has {a.size} entries, expected {n}")
@@ -604,15 +607,19 @@ def _checked_list(name: str, values, sizes: list[int]) -> list[np.ndarray]:
     return out
 
 
-def initial_guess(problem: KnotProblem, xs_init, us_init) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def initial_guess(problem: KnotProblem, xs_init, us_init, *,
+                  copy: bool = True) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """A solve's starting trajectory, checked: ``xs_init`` (default ``[x0] * (T + 1)``)
     and ``us_init`` (default zeros); ValueError naming the knot for a wrong size or a
-    non-finite value."""
+    non-finite value. ``copy=False``: the given entries themselves where they are float
+    arrays already (for a solver that copies them into memory of its own, as the C solve
+    does: 121 copies were ~0.1 ms of a J2 MPC update)."""
     T, nx = problem.T, problem.nx
     nus = [int(n) for n in problem.nus]
     if xs_init is None:
         xs = [np.array(problem.x0, dtype=float) for _ in range(T + 1)]
     else:
-        xs = _checked_list("xs_init", xs_init, [nx] * (T + 1))
-    us = [np.zeros(n) for n in nus] if us_init is None else _checked_list("us_init", us_init, nus)
+        xs = _checked_list("xs_init", xs_init, [nx] * (T + 1), copy)
+    us = ([np.zeros(n) for n in nus] if us_init is None
+          else _checked_list("us_init", us_init, nus, copy))
     return xs, us

@@ -119,7 +119,8 @@ class NativeFDDP:
         ``native_solve`` and ``total``; each record its per-pass times)."""
         t_start = perf_counter()
         solver = self._native_solver(max_iter)
-        xs, us = initial_guess(self.problem, xs_init, us_init)
+        # checked, not copied: the C solver copies them into its workspace
+        xs, us = initial_guess(self.problem, xs_init, us_init, copy=False)
         reg = self.reg_min if init_reg is None else float(init_reg)
         self._left = {}
         out = solver.solve(xs, us, is_feasible=bool(is_feasible), max_iter=int(max_iter),
@@ -166,7 +167,7 @@ class NativeFDDP:
         its next window while the policy of the last one runs (:mod:`rh5opt.mpc.controller`).
         """
         solver = self._native_solver(MIN_LOG)
-        xs, us = initial_guess(self.problem, xs_init, us_init)
+        xs, us = initial_guess(self.problem, xs_init, us_init, copy=False)
         solver.prepare(xs, us, x0=self.problem.x0)
 
     def _redo_in_python(self, out, xs, us, max_iter, is_feasible, init_reg) -> SolveResult:
