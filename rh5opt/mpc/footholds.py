@@ -482,12 +482,17 @@ class FootholdAdaptation:
         start, n = slot
         return slice(start, start + n)
 
-    def parameters(self, k: int) -> np.ndarray:
-        """Knot ``k``'s parameters under the shifts in force."""
+    def _shifted_steps(self) -> list:
+        """The steps whose shift is not zero."""
+        return [step for step in self.steps if step.shift.any()]
+
+    def parameters(self, k: int, shifted: list | None = None) -> np.ndarray:
+        """Knot ``k``'s parameters under the shifts in force (``shifted``: the steps whose
+        shift is not zero, if the caller has them)."""
         timing = self.timing
         p = timing.base_parameters(k, self._original[k])
-        for step in self.steps:
-            if not step.shift.any() or k < step.swing[0]:
+        for step in self._shifted_steps() if shifted is None else shifted:
+            if k < step.swing[0]:
                 continue
             if k <= step.swing[-1] and step.advanced_knots:  # re-timed: its new progress
                 s = _smoothstep(timing.progress(k, step.swing))
@@ -513,12 +518,15 @@ class FootholdAdaptation:
         of an update on W2 and J2)."""
         ev = self.evaluator
         written = self._written
+        # the shifted steps once per call, not per knot and step (a quadruped's eight steps
+        # at 60 knots: ~0.9 ms of an ANYmal update)
+        shifted = self._shifted_steps()
         reach = None if self.timing.changed else min(
-            (step.swing[0] for step in self.steps if step.shift.any()), default=self.plan.T + 1)
+            (step.swing[0] for step in shifted), default=self.plan.T + 1)
         for k in rows:
             if reach is not None and k < reach and k not in written:
                 continue
-            p = self.parameters(k)
+            p = self.parameters(k, shifted)
             if not np.array_equal(p, ev.knot_parameters(k)):
                 ev.set_knot_parameters(k, p)
                 if np.array_equal(p, self._original[k]):
