@@ -351,3 +351,20 @@ def test_the_cpu_clock_is_read_outside_the_measured_update_time(tiny, monkeypatc
             controller.torques(k, k * 1e-3, x[:nq], x[nq:], np.zeros(nv - 6))
         assert len(controller.updates) == 3
         assert all(u.solve_time_s < 0.5 for u in controller.updates), controller.updates
+
+
+def test_a_continued_plan_outside_the_control_bounds_is_said_to_be_so(tiny) -> None:
+    """The reference solve's failure names a plan whose controls exceed the bounds the
+    window solves keep (an FDDP plan of Crocoddyl's quadruped jump: box-FDDP then clips every
+    trial of the continued plan and diverges); a plan within them gets no such hint."""
+    from dataclasses import replace
+
+    from rh5opt.mpc.horizon import control_bounds_hint
+
+    plan, ev = tiny
+    assert control_bounds_hint(plan, ev) == ""
+    t = next(t for t in range(plan.motion_T) if ev.bounded[t] and plan.us[t].size)
+    us = [u.copy() for u in plan.us]
+    us[t][0] = ev.u_ub[t][0] + 7.5
+    hint = control_bounds_hint(replace(plan, us=us), ev)
+    assert f"by up to 7.5 at knot {t}" in hint and "solver.name=box-fddp" in hint

@@ -174,12 +174,32 @@ def solve_reference(plan: MPCPlan, evaluator: CompiledProblem, *, th_stop: float
     result = solver.solve(plan.xs, plan.us, max_iter=max_iter, init_reg=1e-9)
     if not result.converged:
         raise ValueError(f"the plan continued by its hold knots did not converge ({result.status}: "
-                         f"{result.message})")
+                         f"{result.message}){control_bounds_hint(plan, evaluator)}")
     plan.xs = [np.array(x) for x in result.xs]
     plan.us = [np.array(u) for u in result.us]
     plan.Vx = [np.array(v) for v in solver.Vx]
     plan.Vxx = [np.array(v) for v in solver.Vxx]
     return result
+
+
+def control_bounds_hint(plan: MPCPlan, evaluator: CompiledProblem) -> str:
+    """Why a continued plan may not converge: its controls outside the control bounds the
+    window solves keep (box-FDDP clips every trial control into them, so the plan itself is
+    not a trajectory they can follow; a plan solved by FDDP without bounds, as Crocoddyl's
+    quadruped examples are, can be). Empty where the controls are within the bounds."""
+    worst, at = 0.0, -1
+    for t in range(plan.motion_T):
+        if not evaluator.bounded[t] or plan.us[t].size == 0:
+            continue
+        over = float(np.max(np.maximum(plan.us[t] - evaluator.u_ub[t],
+                                       evaluator.u_lb[t] - plan.us[t])))
+        if over > worst:
+            worst, at = over, t
+    if at < 0 or worst <= 1e-9:
+        return ""
+    return (f"; the plan's controls exceed the control bounds the MPC keeps (by up to {worst:.4g} "
+            f"at knot {at}): plan within them (box-FDDP on the effort limits: --set "
+            f"solver.name=box-fddp --set solver.control_bounds=effort)")
 
 
 class CostToGo:
