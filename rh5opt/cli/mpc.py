@@ -109,6 +109,9 @@ def format_summary(s: dict) -> str:
         lines.append(f"  the plan asks for more torque than the robot has at {len(over)} joint(s) (up to "
                      f"{over[worst]:.1f} N·m over at {worst}); the simulated actuators clip there - plan "
                      "within the limits with --set solver.control_bounds=effort")
+    why = cfg.get("footholds", {}).get("why")
+    if why:
+        lines.append(f"  footholds: the plan's, as {why}")
     for shift in s.get("foothold_shifts", []):
         dx, dy = shift["shift_m"]
         lines.append(f"  {shift['foot']} touchdown at {shift['touchdown_s']:.2f} s moved by "

@@ -114,6 +114,22 @@ def check_solver_options(options: dict | None) -> dict:
 FOOTHOLD_MODES = ("capture-point", "plan")
 
 
+#: Why a robot braced on other contacts keeps the plan's footholds by default.
+BRACED_FOOTHOLDS_WHY = ("the robot braces on point contacts beside its soles ({}): the "
+                        "capture-point rule models a robot on its feet alone, so the plan's "
+                        "footholds are kept unless --footholds capture-point asks")
+
+
+def braced_contacts(robot) -> tuple[str, ...]:
+    """The point contacts of a robot that also stands on surface contacts (its soles): a
+    hand braced on a table, say. Empty for a biped on its soles alone and for a quadruped
+    on its point feet alone."""
+    kinds = {c.kind for c in robot.contact_frames}
+    if not {"surface", "point"} <= kinds:
+        return ()
+    return tuple(c.name for c in robot.contact_frames if c.kind == "point")
+
+
 def foothold_setting(footholds: Any):
     """The :class:`~rh5opt.mpc.footholds.FootholdRule` of ``footholds`` (None: ``"plan"``)."""
     from rh5opt.mpc.footholds import FootholdRule
@@ -293,7 +309,9 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     ``horizon`` seconds of knots per solve; ``rate`` updates per second (default: one per
     knot of the plan's first phase, 1/dt); ``max_iter`` box-FDDP iterations per update;
     ``delay``: ``"measured"`` (the solve's wall time) or fixed seconds; ``hold`` seconds
-    at the final posture after the motion. ``footholds``: ``"capture-point"`` (default:
+    at the final posture after the motion. ``footholds``: ``"capture-point"`` (default, but
+    for a robot braced on point contacts beside its soles, :func:`braced_contacts`, which
+    keeps the plan's and says why in ``summary["settings"]["footholds"]["why"]``:
     the upcoming touchdown moves by the capture-point rule of :mod:`rh5opt.mpc.footholds`
     when a push carries the robot past what the stance foot absorbs), a
     :class:`~rh5opt.mpc.footholds.FootholdRule` with other settings, or ``"plan"`` (the
@@ -333,7 +351,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     from rh5opt.case.schema import Case, load_case
     from rh5opt.mpc.controller import MPCController, MPCSettings
     from rh5opt.sim.engines import check_engine, engine_class
-    from rh5opt.sim.model import build_sim_model
+    from rh5opt.sim.model import build_sim_model, solution_surfaces
     from rh5opt.sim.pushes import check_pushes
     from rh5opt.sim.reference import reference_from_solution
     from rh5opt.sim.runner import friction_of, run_loop, simulate
@@ -385,6 +403,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     asked_horizon, horizon = horizon, DEFAULT_HORIZON_S if horizon is None else horizon
     max_iter = DEFAULT_MAX_ITER if max_iter is None else max_iter
     hold = DEFAULT_HOLD_S if hold is None else hold
+    footholds_given = footholds
     footholds = "capture-point" if footholds is None else footholds
     check_settings(horizon, rate, max_iter, hold, delay, damping)
     solver_options = check_solver_options(solver_options)
@@ -399,6 +418,15 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
         raise ValueError(f"case {case.name!r} chains {case.count} problems: rh5opt mpc plans it "
                          "anew (drop --plan)")
     robot = case.robot()
+    footholds_why = None
+    if footholds_given is None and braced_contacts(robot):
+        # the capture-point rule is the pendulum of a robot on its feet alone
+        footholds, foothold_rule = "plan", None
+        footholds_why = BRACED_FOOTHOLDS_WHY.format(", ".join(braced_contacts(robot)))
+        if timing_rule is not None:
+            raise ValueError(f"re-timing needs the capture-point footholds, which {case.name!r} "
+                             f"does not take by default ({footholds_why}): pass --footholds "
+                             "capture-point to force them")
     problem = case.build(robot, index=0)
     if library is not None:
         from rh5opt.mpc.exported import case_digest
@@ -430,7 +458,10 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
         rate = 1.0 / float(solution.dts[0]) if asked_rate is None else rate
 
     # -- the simulated robot
-    model = build_sim_model(solution.robot_spec, friction_of(solution, None))
+    # the world of `rh5opt simulate`: the floor and the plan's declared surfaces (a platform, a
+    # table) as boxes, so the loop closes on the scene the plan stands on
+    model = build_sim_model(solution.robot_spec, friction_of(solution, None),
+                            surfaces=solution_surfaces(solution))
     reference = reference_from_solution(solution, model, None).with_hold(hold)
     full, planned_model = model.model, robot.model
     names = list(model.joint_names)
@@ -478,6 +509,8 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
                   falls=falls, gains=gains, engine_settings=engine_settings) if pd_baseline else None
     summary = _summary(case, solution, plan, model, reference, controller, log, fall, wall, pushes,
                        hold, falls, engine_info, pd, plan_time, damping)
+    if footholds_why is not None:
+        summary["settings"]["footholds"]["why"] = footholds_why
     summary["plan"]["continued"] = {"knots": plan.T, "hold_knots": plan.T - plan.motion_T,
                                     "iterations": reference_solve.iterations,
                                     "cost": reference_solve.cost}
