@@ -209,6 +209,7 @@ class FootholdAdaptation:
         self.steps = plan_steps(plan)
         self._original = [evaluator.knot_parameters(k) for k in range(plan.T)]
         self._written: set[int] = set()  # knots whose parameters differ from the plan's
+        self._applied: tuple | None = None  # what the last _apply wrote: rows and state
         self._layouts = [knot.structure.param_layout for knot in plan.problem.knots]
         nq = self.model.nq
         self._planned_com = [self._com(x[:nq], x[nq:]) for x in plan.xs]
@@ -515,7 +516,16 @@ class FootholdAdaptation:
         from what it holds. A knot that holds the plan's parameters (never written, or
         written back) and that no shift in force reaches, before any re-timing, is skipped
         without computing them: they are the plan's (most knots of most updates: ~0.2 ms
-        of an update on W2 and J2)."""
+        of an update on W2 and J2). The same rows under the same shifts and timing as the
+        last call are left as that call wrote them (this module is the only writer of the
+        knots' parameters during a run): the update after the preparation of its window
+        (:meth:`rh5opt.mpc.controller.MPCController.prepare_next`) where no push moved a step
+        (ANYmal's walk: ~0.5 ms of the update)."""
+        state = (tuple(rows), self.timing.version,
+                 tuple(step.shift.tobytes() for step in self.steps))
+        if state == self._applied:
+            return
+        self._applied = state
         ev = self.evaluator
         written = self._written
         # the shifted steps once per call, not per knot and step (a quadruped's eight steps
