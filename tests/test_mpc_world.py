@@ -47,3 +47,21 @@ def test_a_robot_braced_on_a_point_contact_beside_its_soles_keeps_the_plans_foot
     assert braced_contacts(_robot(("left", "surface"), ("right", "surface"), ("hand", "point"))) == ("hand",)
     assert braced_contacts(_robot(("left", "surface"), ("right", "surface"))) == ()
     assert braced_contacts(_robot(*[(f, "point") for f in ("LF", "RF", "LH", "RH")])) == ()
+
+
+def test_the_loop_runs_on_a_settled_heap() -> None:
+    """Inside the loop the setup's objects are frozen out of the cyclic collector (its full
+    collections took 39 ms over them), and let back in after, also after an error."""
+    import gc
+
+    from rh5opt.mpc.run import settled_heap
+
+    junk = [[i] for i in range(1000)]
+    assert gc.get_freeze_count() == 0
+    with settled_heap():
+        assert gc.get_freeze_count() >= len(junk)
+    assert gc.get_freeze_count() == 0
+    with pytest.raises(RuntimeError):
+        with settled_heap():
+            raise RuntimeError("the loop failed")
+    assert gc.get_freeze_count() == 0

@@ -32,8 +32,10 @@ the figures ``mpc_vs_pd`` (plan, MPC, PD: base position, its error, solve times)
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -278,6 +280,22 @@ def torque_gains(gains: Gains, planned: np.ndarray, damping: float) -> Gains:
     return Gains(kp=kp, kd=kd, rule=gains.rule)
 
 
+@contextlib.contextmanager
+def settled_heap() -> Iterator[None]:
+    """The loop of a real-time controller in Python: everything the setup allocated (the
+    plan, the compiled problem, the simulator: ~10^6 objects) collected once and frozen out
+    of the cyclic collector's reach (``gc.freeze``) for the block, then let back in.
+    Without it a full collection walking them took 39 ms (``gc.callbacks``, W2 after its plan
+    in ``rh5opt bench --mpc``) and landed in an update now and then (max 33-37 ms in two
+    runs of the bench, p99 2.3 ms); the loop's own allocations are collected as before."""
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
 def _stats(values: list[float]) -> dict[str, float | None]:
     if not values:
         return {"median": None, "p95": None, "p99": None, "max": None}
@@ -496,10 +514,11 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
                                         model.n_joints, reference.dt, planned_model.nq)
     x_start = controller.plan_state(reference.q[0], reference.v[0])
     try:
-        controller.start(float(reference.t[0]), x_start)
-        log, fall, wall = run_loop(sim, model, reference, "pd", pushes, falls, progress,
-                                   label=f"{case.name} under MPC in {engine}",
-                                   command=controller.torques)
+        with settled_heap():
+            controller.start(float(reference.t[0]), x_start)
+            log, fall, wall = run_loop(sim, model, reference, "pd", pushes, falls, progress,
+                                       label=f"{case.name} under MPC in {engine}",
+                                       command=controller.torques)
         engine_info = {"name": sim.name, "version": sim.version, "settings": sim.settings()}
     finally:
         sim.close()
