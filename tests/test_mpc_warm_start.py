@@ -228,3 +228,33 @@ def test_the_mpc_solves_its_windows_with_the_cases_setting(tmp_path, edit, value
         r = mpc(case, pd_baseline=False, write=False, figures=False, hold=0.05,
                 solver_options={"box_qp_while_infeasible": False})
         assert r.summary["settings"]["box_qp_while_infeasible"] is False
+
+
+def test_a_case_files_mpc_table_sets_the_line_searchs_step_lengths(tmp_path) -> None:
+    """``[mpc] alphas`` (J3: 1 ... 1/8) is the window solves' line search, recorded in
+    ``mpc.json`` and in the exported library (its solver settings and manifest); offline
+    solves keep their ten halvings; a bad list is refused naming the key."""
+    import json
+
+    from rh5opt.case.schema import CaseError, load_case, parse_case
+    from rh5opt.cli import main
+    from tests.mpc_data import TINY
+
+    assert load_case("J3").mpc.solver_options() == {"alphas": (1.0, 0.5, 0.25, 0.125)}
+    assert load_case("J3").solver.settings().alphas == load_case("J2").solver.settings().alphas
+    tiny = load_case(TINY)
+    short = tiny.set("mpc.alphas", [1, 0.5])
+    assert short.mpc.solver_options() == {"alphas": (1.0, 0.5)}
+    assert short.set("mpc.alphas", [1, 0.25]).mpc.alphas == (1.0, 0.25)  # edits of an edit
+    for bad in ([0.5, 0.25], [1, 2], [1, 0.5, 0.5], [], [1, "half"], [1] + [0.5 ** i for i in range(1, 11)]):
+        with pytest.raises(CaseError, match=r"\[mpc\]\.alphas must be 1 to 10 decreasing"):
+            parse_case({**tiny.data, "mpc": {"alphas": bad}}, TINY)
+    out = tmp_path / "out"
+    assert main(["mpc", str(TINY), "--out", str(out), "--no-figures", "--no-pd", "--hold", "0.05",
+                 "--quiet", "--set", "mpc.alphas=[1, 0.5]"]) in (0, 1)
+    assert json.loads((out / "mpc.json").read_text())["settings"]["alphas"] == [1.0, 0.5]
+    lib = tmp_path / "lib"
+    assert main(["export-c", str(TINY), "--mpc", "--horizon", "0.09", "--hold", "0.06",
+                 "--out", str(lib), "--set", "mpc.alphas=[1, 0.5]"]) == 0
+    assert json.loads((lib / "rh5_mpc.json").read_text())["alphas"] == [1.0, 0.5]
+    assert "s->n_alphas = 2;" in (lib / "rh5_mpc_data.c").read_text()

@@ -113,7 +113,7 @@ COST_KEYS = (*COST_TERMS, *STATE_WEIGHT_KEYS)
 SOLVER_KEYS = ("name", "max_iter", "th_stop", "init_reg", "control_bounds", "hard",
                "constraint_tolerance")
 SEQUENCE_KEYS = ("count",)
-MPC_KEYS = ("box_qp_while_infeasible",)
+MPC_KEYS = ("box_qp_while_infeasible", "alphas")
 LIMIT_KEYS = ("memory_gb", "compile_minutes")
 PHASE_KEYS = {
     "double": ("kind", "name", "knots", "dt", "com", "com_profile", "costs"),
@@ -287,9 +287,15 @@ class MPCTable:
     sit on their bounds (J2) sets it: without it a third of its updates reject every
     line-search step (ten rollouts each, the slowest updates). An explicit
     ``solver_options`` of :func:`rh5opt.mpc` overrides it.
+
+    ``alphas``: the window solves' line-search step lengths (decreasing, in (0, 1], the first
+    1), None for the solvers' ten halvings 1 ... 1/512: a real-time budget on the rollouts of
+    an update that rejects every step (ten by default). J3 within its torque limits sets
+    1 ... 1/8 (docs/guide/mpc.md, "Every shipped case").
     """
 
     box_qp_while_infeasible: bool = False
+    alphas: tuple[float, ...] | None = None
 
     def solver_options(self, overrides: Mapping[str, Any] | None = None) -> dict:
         """The window solves' settings this table asks for (``solver_options`` of
@@ -830,11 +836,25 @@ def _size_limits(data: Any, source) -> SizeLimits:
 
 
 def _mpc_table(data: Any, source) -> MPCTable:
-    table = _check_keys(data, MPC_KEYS, "[mpc]", source)
+    table = dict(_check_keys(data, MPC_KEYS, "[mpc]", source))  # the case's data unchanged
     for key, value in table.items():
-        if not isinstance(value, bool):
+        if key == "alphas":
+            table[key] = _step_lengths(value, source)
+        elif not isinstance(value, bool):
             raise CaseError(_where(source, f"[mpc].{key} must be true or false, not {value!r}"))
     return MPCTable(**table)
+
+
+def _step_lengths(value: Any, source) -> tuple[float, ...]:
+    """``[mpc].alphas``: 1 to 10 decreasing step lengths in (0, 1], the first 1."""
+    ok = (isinstance(value, list) and 1 <= len(value) <= 10
+          and all(isinstance(a, (int, float)) and not isinstance(a, bool) and 0 < a <= 1
+                  for a in value)
+          and value[0] == 1 and all(a > b for a, b in zip(value, value[1:])))
+    if not ok:
+        raise CaseError(_where(source, "[mpc].alphas must be 1 to 10 decreasing step lengths in "
+                                       f"(0, 1] starting at 1, e.g. [1, 0.5, 0.25], not {value!r}"))
+    return tuple(float(a) for a in value)
 
 
 def parse_case(data: dict, source: Path | None = None) -> Case:

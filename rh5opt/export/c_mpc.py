@@ -167,7 +167,8 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
                 "hold_s": float(hold), "nx": d.nx, "nq": d.nq, "nv": d.nv, "nu": nu,
                 "plan_knots": T, "max_knots": max_knots, "th_stop": case.solver.th_stop,
                 "footholds": "plan", "problems": int(case.count),
-                "box_qp_while_infeasible": bool(runtime["box_qp_while_infeasible"])}
+                "box_qp_while_infeasible": bool(runtime["box_qp_while_infeasible"]),
+                "alphas": [float(a) for a in runtime["alphas"]]}
     out.mkdir(parents=True, exist_ok=True)
     total = 0
     for name, text in files.items():

@@ -499,6 +499,8 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     if library is not None:  # what the library was built with (none before the setting existed)
         settings.solver_options = {"box_qp_while_infeasible": bool(
             library.manifest.get("box_qp_while_infeasible", False))}
+        if "alphas" in library.manifest:
+            settings.solver_options["alphas"] = tuple(library.manifest["alphas"])
     adaptation = None
     if foothold_rule is not None:
         from rh5opt.mpc.footholds import FootholdAdaptation
@@ -605,6 +607,7 @@ def _summary(case, solution, plan, model, reference, controller, log, fall, wall
             "terminal_knot": "the plan's cost-to-go at the horizon's end: Vx d + d' Vxx d / 2, d = x - x*",
             "warm_start": "previous solution shifted by plan knot; the plan beyond it; x0 measured",
             "box_qp_while_infeasible": s.solver_settings().box_qp_while_infeasible,
+            "alphas": list(s.solver_settings().alphas),
             "threads": s.threads,
             "prepare": s.prepare,
             "coarse": None if s.coarse is None else s.coarse.to_dict(),
