@@ -161,9 +161,9 @@ def test_footholds_compute_only_the_knots_a_shift_reaches(tiny, monkeypatch) -> 
     computed = []
     parameters = FootholdAdaptation.parameters
 
-    def counted(self, k):
+    def counted(self, k, shifted=None):
         computed.append(k)
-        return parameters(self, k)
+        return parameters(self, k, shifted)
 
     monkeypatch.setattr(FootholdAdaptation, "parameters", counted)
     rule = FootholdRule(freeze_s=0.0)

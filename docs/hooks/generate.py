@@ -112,6 +112,7 @@ MEANINGS = {
     "limits.memory_gb": "the most memory (GB) a case may need before it is refused",
     "limits.compile_minutes": "the longest cold compile (minutes) a case may need before it is refused",
     "mpc.box_qp_while_infeasible": "the MPC's window solves take the box QP's gains at bounded knots while the warm start is infeasible (box-FDDP's `box_qp_while_infeasible`; every warm start is, at its first knot): set where take-off torques sit on their bounds (J2), off by default as it lowered the short walk's push recovery; `rh5opt mpc --box-qp-while-infeasible` sets it for one run",
+    "mpc.alphas": "the MPC's window solves' line-search step lengths (1 to 10, decreasing, in (0, 1], the first 1; default the solvers' ten halvings 1 ... 1/512): a real-time budget on the rollouts of an update that rejects every step; J3 sets 1 ... 1/8",
     "phases.*.kind": "the phase kind: `double`, `step`, `flight`, `impulse` (the biped's shorthand) or `general`",
     "phases.*.name": "a label for the phase in logs and figures",
     "phases.*.knots": "number of knots of the phase",

@@ -183,6 +183,7 @@ RANGES: dict[str, Range] = {
     "solver.max_iter": Range(0, 1_000_000, integer=True),
     "solver.th_stop": Range(0.0, 1e6, open_minimum=True),
     "solver.init_reg": Range(0.0, 1e9),
+    "mpc.alphas[]": Range(0.0, 1.0, open_minimum=True),
     "solver.constraint_tolerance": Range(0.0, 1e3, open_minimum=True),
     "sequence.count": Range(1, 1000, integer=True),
     "limits.*": Range(0.0, 1e6, open_minimum=True),
