@@ -437,10 +437,10 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
                          "anew (drop --plan)")
     robot = case.robot()
     footholds_why = None
-    if footholds_given is None and braced_contacts(robot):
-        # the capture-point rule is the pendulum of a robot on its feet alone
-        footholds, foothold_rule = "plan", None
-        footholds_why = BRACED_FOOTHOLDS_WHY.format(", ".join(braced_contacts(robot)))
+    braced = braced_contacts(robot) if footholds_given is None else ()
+    if braced:  # the capture-point rule is the pendulum of a robot on its feet alone
+        foothold_rule = None
+        footholds_why = BRACED_FOOTHOLDS_WHY.format(", ".join(braced))
         if timing_rule is not None:
             raise ValueError(f"re-timing needs the capture-point footholds, which {case.name!r} "
                              f"does not take by default ({footholds_why}): pass --footholds "

@@ -948,10 +948,8 @@ int rh5_solver_prepare(rh5_solver *s)
     s->values_valid = 0;
     if (!st)
         st = differentiate(s, 1, 0);
-    if (st) {
-        memset(s->prep_ok, 0, (size_t)s->T + 1);
-        return st;
-    }
+    if (st)
+        return st; /* nothing kept: prep_ok was cleared above */
     for (int t = 1; t <= s->T; ++t)
         keep_prepared_inputs(s, t);
     return 0;
