@@ -113,6 +113,8 @@ MEANINGS = {
     "limits.compile_minutes": "the longest cold compile (minutes) a case may need before it is refused",
     "mpc.box_qp_while_infeasible": "the MPC's window solves take the box QP's gains at bounded knots while the warm start is infeasible (box-FDDP's `box_qp_while_infeasible`; every warm start is, at its first knot): set where take-off torques sit on their bounds (J2), off by default as it lowered the short walk's push recovery; `rh5opt mpc --box-qp-while-infeasible` sets it for one run",
     "mpc.alphas": "the MPC's window solves' line-search step lengths (1 to 10, decreasing, in (0, 1], the first 1; default the solvers' ten halvings 1 ... 1/512): a real-time budget on the rollouts of an update that rejects every step; J3 sets 1 ... 1/8",
+    "mpc.rate": "the MPC's updates per second of simulated time (`rh5opt mpc --rate`, `export-c --mpc --rate`; default one per knot of the first phase, 1/dt): between updates the 1 kHz policy runs on the last solve's gains; J3 (RH5 with every joint) re-plans every second knot, 50 Hz",
+    "mpc.plan": "edits of the case by key path, as `--set` makes them, for the plan the MPC follows and solves its windows on (`rh5opt mpc`, `export-c --mpc`; `rh5opt solve` never reads them); a key the caller sets with `--set` keeps the caller's value. J3 sets `{ \"solver.control_bounds\" = \"effort\" }`: as the thesis planned it, it asks for more torque than RH5 has",
     "phases.*.kind": "the phase kind: `double`, `step`, `flight`, `impulse` (the biped's shorthand) or `general`",
     "phases.*.name": "a label for the phase in logs and figures",
     "phases.*.knots": "number of knots of the phase",

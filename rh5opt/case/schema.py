@@ -82,7 +82,7 @@ import os
 import re
 import sys
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -113,7 +113,7 @@ COST_KEYS = (*COST_TERMS, *STATE_WEIGHT_KEYS)
 SOLVER_KEYS = ("name", "max_iter", "th_stop", "init_reg", "control_bounds", "hard",
                "constraint_tolerance")
 SEQUENCE_KEYS = ("count",)
-MPC_KEYS = ("box_qp_while_infeasible", "alphas")
+MPC_KEYS = ("box_qp_while_infeasible", "alphas", "rate", "plan")
 LIMIT_KEYS = ("memory_gb", "compile_minutes")
 PHASE_KEYS = {
     "double": ("kind", "name", "knots", "dt", "com", "com_profile", "costs"),
@@ -184,6 +184,7 @@ RANGES: dict[str, Range] = {
     "solver.th_stop": Range(0.0, 1e6, open_minimum=True),
     "solver.init_reg": Range(0.0, 1e9),
     "mpc.alphas[]": Range(0.0, 1.0, open_minimum=True),
+    "mpc.rate": Range(0.0, 1000.0, "Hz", open_minimum=True),
     "solver.constraint_tolerance": Range(0.0, 1e3, open_minimum=True),
     "sequence.count": Range(1, 1000, integer=True),
     "limits.*": Range(0.0, 1e6, open_minimum=True),
@@ -293,18 +294,34 @@ class MPCTable:
     1), None for the solvers' ten halvings 1 ... 1/512: a real-time budget on the rollouts of
     an update that rejects every step (ten by default). J3 within its torque limits sets
     1 ... 1/8 (docs/guide/mpc.md, "Every shipped case").
+
+    ``rate``: updates per second of simulated time (``rh5opt mpc --rate``), None for one per
+    knot of the plan's first phase (1/dt). Between updates the 1 kHz policy runs on the last
+    solve's gains, so a heavy robot may re-plan every second knot (J3, RH5 with every joint).
+
+    ``plan``: edits of this case by key path (as ``--set`` makes them, e.g.
+    ``{"solver.control_bounds": "effort"}``) for the plan the MPC follows and solves its
+    windows on: a case whose offline plan cannot be tracked (J3 as the thesis planned it asks
+    for more torque than RH5 has) states the plan its controller follows. An edit of a key
+    the caller set (:attr:`Case.overrides`) is left out: the caller's value wins
+    (:meth:`Case.for_mpc`).
     """
 
     box_qp_while_infeasible: bool = False
     alphas: tuple[float, ...] | None = None
+    rate: float | None = None
+    plan: Mapping[str, Any] = field(default_factory=dict)
+
+    #: The fields that are settings of the window solves (:meth:`solver_options`).
+    SOLVER_FIELDS = ("box_qp_while_infeasible", "alphas")
 
     def solver_options(self, overrides: Mapping[str, Any] | None = None) -> dict:
         """The window solves' settings this table asks for (``solver_options`` of
-        :func:`rh5opt.mpc`): its keys that differ from the default, then ``overrides`` (a
-        caller's explicit settings, which win over the case's)."""
+        :func:`rh5opt.mpc`): its solver keys that differ from the default, then
+        ``overrides`` (a caller's explicit settings, which win over the case's)."""
         default = MPCTable()
-        return {**{f.name: getattr(self, f.name) for f in fields(self)
-                   if getattr(self, f.name) != getattr(default, f.name)}, **(overrides or {})}
+        return {**{name: getattr(self, name) for name in self.SOLVER_FIELDS
+                   if getattr(self, name) != getattr(default, name)}, **(overrides or {})}
 
 
 @dataclass
@@ -332,6 +349,9 @@ class Case:
     surfaces: tuple = ()
     #: The case's ``[mpc]``, :class:`MPCTable`.
     mpc: MPCTable = field(default_factory=MPCTable)
+    #: The key paths :meth:`with_overrides` set on the case file's data, in order (a caller's
+    #: ``--set``); what :meth:`for_mpc` leaves to the caller.
+    overrides: tuple[str, ...] = field(default=(), compare=False)
 
     def get(self, key: str) -> Any:
         """The value at ``key`` (a key path such as ``"phases[1].height"``) in :attr:`data`."""
@@ -355,7 +375,22 @@ class Case:
         data = copy.deepcopy(self.data)
         for key, value in overrides.items():
             _set_path(data, key, _plain(value), self.source)
-        return parse_case(data, self.source)
+        edited = parse_case(data, self.source)
+        edited.overrides = self.overrides + tuple(k for k in overrides if k not in self.overrides)
+        return edited
+
+    def mpc_edits(self) -> dict[str, Any]:
+        """The ``[mpc] plan`` edits (:class:`MPCTable`) :meth:`for_mpc` applies: all but those
+        of keys the caller set (:attr:`overrides`, which win), or that lie within or around
+        one (``solver`` and ``solver.control_bounds``)."""
+        return {key: value for key, value in self.mpc.plan.items()
+                if not any(_same_or_within(key, given) for given in self.overrides)}
+
+    def for_mpc(self) -> Case:
+        """The case the MPC plans and follows (``rh5opt mpc``, ``rh5opt export-c --mpc``):
+        this one with its :meth:`mpc_edits`; ``self`` where there are none."""
+        edits = self.mpc_edits()
+        return self.with_overrides(edits) if edits else self
 
 
     def robot(self) -> Robot:
@@ -841,9 +876,56 @@ def _mpc_table(data: Any, source) -> MPCTable:
     for key, value in table.items():
         if key == "alphas":
             table[key] = _step_lengths(value, source)
+        elif key == "rate":
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise CaseError(_where(source, f"[mpc].rate must be a number (updates per second), "
+                                               f"not {_type(value)} {value!r}"))
+            table[key] = float(_ranged(value, "mpc.rate", "[mpc].rate", source))
+        elif key == "plan":
+            table[key] = _plan_edits(value, source)
         elif not isinstance(value, bool):
             raise CaseError(_where(source, f"[mpc].{key} must be true or false, not {value!r}"))
     return MPCTable(**table)
+
+
+def _plan_edits(value: Any, source) -> dict:
+    """``[mpc].plan``: a table of key paths (``"solver.control_bounds"``) and their values;
+    each path is checked when the whole case has been read (:func:`_check_plan_edits`)."""
+    if not isinstance(value, dict):
+        raise CaseError(_where(source, f"[mpc].plan must be a table of key paths and values, e.g. "
+                                       f'{{ "solver.control_bounds" = "effort" }}, not {_type(value)}'))
+    for key in value:
+        try:
+            steps = parse_key_path(key)
+        except CaseError as exc:
+            raise CaseError(_where(source, f"[mpc].plan: {exc}")) from exc
+        if steps[0] == "mpc":
+            raise CaseError(_where(source, f"[mpc].plan edits the case the MPC follows, not its own "
+                                           f"[mpc] settings: drop {key!r}"))
+    return dict(value)
+
+
+def _same_or_within(key: str, given: str) -> bool:
+    """Whether the key path ``key`` is ``given`` or lies inside or around it
+    (``solver.control_bounds`` and ``solver``)."""
+    a, b = parse_key_path(key), parse_key_path(given)
+    n = min(len(a), len(b))
+    return a[:n] == b[:n]
+
+
+def _check_plan_edits(data: dict, source) -> None:
+    """Apply a case's ``[mpc].plan`` edits to a copy of its data and parse it, so that an
+    unknown key or a bad value is an error when the case is read, not when the MPC runs."""
+    edits = data["mpc"]["plan"]
+    edited = copy.deepcopy(data)
+    del edited["mpc"]["plan"]
+    try:
+        for key, value in edits.items():
+            _set_path(edited, key, _plain(value), source)
+        parse_case(edited, source)
+    except CaseError as exc:
+        message = str(exc).removeprefix(_where(source, ""))
+        raise CaseError(_where(source, f"[mpc].plan: {message}")) from exc
 
 
 def _step_lengths(value: Any, source) -> tuple[float, ...]:
@@ -909,6 +991,8 @@ def parse_case(data: dict, source: Path | None = None) -> Case:
     surfaces = _surfaces(data.get("surfaces", []), source)
     _check_surface_names(phases, surfaces, source)
     mpc = _mpc_table(data.get("mpc", {}), source)
+    if mpc.plan:
+        _check_plan_edits(data, source)
     try:
         contact_settings = ContactSettings(**contacts)
         cost_settings = CostSettings(costs, torso_weight=float(torso), **shape)

@@ -103,6 +103,10 @@ def format_summary(s: dict) -> str:
                 "every line-search step"] if s.get("rejecting_updates", {}).get("of") else []),
              "  base error max x, y, z: " + ", ".join(f"{1e3 * e:.1f}" for e in s["base_position_error_max_m"])
              + " mm"]
+    edits = s.get("plan", {}).get("edits") or {}
+    if edits:
+        lines.append("  plan: the case's [mpc] plan edits " + ", ".join(f"{k}={v}" for k, v in edits.items())
+                     + " (--set the key to plan otherwise)")
     over = s.get("plan", {}).get("torque_over_limit_Nm") or {}
     if over:
         worst = max(over, key=over.get)

@@ -85,7 +85,10 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
     check_settings(horizon, rate, max_iter, hold, "measured")
     solver_options = check_solver_options(solver_options)
     case = case_name if isinstance(case_name, Case) else load_case(case_name)
+    plan_edits = case.mpc_edits()
+    case = case.for_mpc()  # the plan the case's controller follows, as rh5opt mpc plans it
     solver_options = case.mpc.solver_options(solver_options)  # over the case's [mpc]
+    rate = case.mpc.rate if rate is None else rate
     if case.solver.name not in ("box-fddp", "fddp"):
         raise ExportError(f"case {case.name!r} uses the solver {case.solver.name!r}; the MPC "
                           "solves its windows by box-FDDP")
@@ -168,7 +171,7 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
                 "plan_knots": T, "max_knots": max_knots, "th_stop": case.solver.th_stop,
                 "footholds": "plan", "problems": int(case.count),
                 "box_qp_while_infeasible": bool(runtime["box_qp_while_infeasible"]),
-                "alphas": [float(a) for a in runtime["alphas"]]}
+                "alphas": [float(a) for a in runtime["alphas"]], "plan_edits": plan_edits}
     out.mkdir(parents=True, exist_ok=True)
     total = 0
     for name, text in files.items():

@@ -430,8 +430,11 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
         raise ValueError("re-timing adapts the step's timing together with its foothold: it needs the "
                          "capture-point footholds (drop --footholds plan or --retime)")
     case = case if isinstance(case, Case) else load_case(case)
+    plan_edits = case.mpc_edits()
+    case = case.for_mpc()  # the plan the case's controller follows ([mpc] plan)
     if library is None:  # the case's [mpc] defaults; what the caller gives overrides them
         solver_options = case.mpc.solver_options(solver_options)
+        rate = case.mpc.rate if rate is None else rate
     if case.count != 1 and plan is not None:
         raise ValueError(f"case {case.name!r} chains {case.count} problems: rh5opt mpc plans it "
                          "anew (drop --plan)")
@@ -532,6 +535,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
                        hold, falls, engine_info, pd, plan_time, damping)
     if footholds_why is not None:
         summary["settings"]["footholds"]["why"] = footholds_why
+    summary["plan"]["edits"] = plan_edits
     summary["plan"]["continued"] = {"knots": plan.T, "hold_knots": plan.T - plan.motion_T,
                                     "iterations": reference_solve.iterations,
                                     "cost": reference_solve.cost}
