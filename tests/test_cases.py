@@ -230,3 +230,31 @@ def test_the_solo12_jump_parses_and_builds_with_its_motors_torque():
     assert len(impulses) == 1 and set(impulses[0].contacts) == set(robot.contact_names)
     lb, ub = problem.control_limits()
     assert all(np.array_equal(u, np.full(robot.nv - 6, 2.7)) for u in ub if u is not None)
+
+
+def test_the_solo12_jump_stands_on_the_bottoms_of_its_feet_in_the_simulator():
+    """Solo12's FOOT frames are the centres of its round feet (16 mm radius): the case's
+    contact points are offset to the feet's bottoms at the standing posture, so the plan's
+    start rests on MuJoCo's floor: the ground's force at the first state is the weight's
+    order (3 N of 24.5 N measured: the feet just touch), where at the frames the feet stood
+    16 mm into the floor and the ground pushed with 151 N (6x the weight)."""
+    from rh5opt.sim import GainRule
+    from rh5opt.sim.controller import Gains
+    from rh5opt.sim.engines import engine_class
+    from rh5opt.sim.model import build_sim_model
+
+    case = load_case("solo12-jump")
+    robot = case.robot()
+    assert all("offset" in c for c in case.robot_spec["contacts"])
+    model = build_sim_model(dict(case.robot_spec), 0.7)
+    zero = np.zeros(model.n_joints)
+    sim = engine_class("mujoco")(model, Gains(kp=zero, kd=zero, rule=GainRule()), 1e-3)
+    try:
+        sim.reset(robot.x0[:robot.model.nq], robot.x0[robot.model.nq:])
+        contacts = sim.contacts()
+    finally:
+        sim.close()
+    weight = sum(inertia.mass for inertia in robot.model.inertias) * 9.81
+    assert len(contacts.links) >= 4
+    assert 0.0 <= contacts.forces[:, 2].sum() < 0.5 * weight
+    assert np.all(contacts.positions[:, 2] > -0.5e-3)  # no point deeper than 0.5 mm
