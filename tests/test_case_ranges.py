@@ -38,6 +38,15 @@ def _schema_leaves(data: dict, phases: list):
     for key, table in data.items():
         if key in ("phases", "expected"):
             continue
+        if key == "mpc" and "plan" in table:
+            # [mpc].plan's values are edits of other keys, in those keys' ranges (the plan's
+            # case is parsed as a whole: tests/test_mpc_case_plan.py)
+            yield from _numeric_leaves({k: v for k, v in table.items() if k != "plan"}, key)
+            for path, value in table["plan"].items():
+                if isinstance(value, (int, float)) and not isinstance(value, bool) \
+                        and not path.startswith("phases"):
+                    yield path, value
+            continue
         yield from _numeric_leaves(table, key)
     for phase in phases:
         yield from ((p.replace("phases.", f"phases.{phase['kind']}.", 1), v)

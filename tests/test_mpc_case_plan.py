@@ -28,6 +28,10 @@ def test_j3s_controller_follows_its_plan_within_the_torque_limits_at_50_hz() -> 
     # the window solves' settings are the [mpc] solver keys only
     assert j3.mpc.solver_options() == {"alphas": (1.0, 0.5, 0.25, 0.125)}
     assert MPCTable().rate is None and MPCTable().plan == {}
+    # balance's controller weighs the base orientation 10x (the pelvis drifted 9 deg under MPC)
+    balance = load_case("balance")
+    assert balance.mpc_edits() == {"costs.state_base_orientation": 100.0}
+    assert balance.for_mpc().costs.state_base_orientation == 10 * balance.costs.state_base_orientation
     w2 = load_case("W2")
     assert w2.mpc_edits() == {} and w2.for_mpc() is w2
 
