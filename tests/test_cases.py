@@ -232,18 +232,22 @@ def test_the_solo12_jump_parses_and_builds_with_its_motors_torque():
     assert all(np.array_equal(u, np.full(robot.nv - 6, 2.7)) for u in ub if u is not None)
 
 
-def test_the_solo12_jump_stands_on_the_bottoms_of_its_feet_in_the_simulator():
-    """Solo12's FOOT frames are the centres of its round feet (16 mm radius): the case's
-    contact points are offset to the feet's bottoms at the standing posture, so the plan's
-    start rests on MuJoCo's floor: the ground's force at the first state is the weight's
-    order (3 N of 24.5 N measured: the feet just touch), where at the frames the feet stood
-    16 mm into the floor and the ground pushed with 151 N (6x the weight)."""
+@pytest.mark.parametrize("name", ["solo12-jump", "anymal-walk", "anymal-trot", "anymal-pace",
+                                  "anymal-bound", "anymal-jump"])
+def test_the_plan_a_quadrupeds_controller_follows_stands_on_the_simulators_floor(name):
+    """The quadrupeds' URDF FOOT frames are the centres of round feet (Solo12: 16 mm radius;
+    ANYmal: spheres of 31 mm centred 23.25 mm above the frames): the contact points of the
+    plan their controller follows (solo12-jump's own; ANYmal's ``[mpc] plan``, the offline
+    plan being Crocoddyl's example) are the feet's bottoms, so its start rests on MuJoCo's
+    floor: the ground's force at the first state is below half the weight (the feet just
+    touch: 3 N of 24.5 N measured on Solo12) and no point is 0.5 mm deep, where at the frames
+    the ground pushed with 6x (Solo12: 151 N) and 6.7x the weight (ANYmal: 2.0 kN)."""
     from rh5opt.sim import GainRule
     from rh5opt.sim.controller import Gains
     from rh5opt.sim.engines import engine_class
     from rh5opt.sim.model import build_sim_model
 
-    case = load_case("solo12-jump")
+    case = load_case(name).for_mpc()
     robot = case.robot()
     assert all("offset" in c for c in case.robot_spec["contacts"])
     model = build_sim_model(dict(case.robot_spec), 0.7)
@@ -255,6 +259,15 @@ def test_the_solo12_jump_stands_on_the_bottoms_of_its_feet_in_the_simulator():
     finally:
         sim.close()
     weight = sum(inertia.mass for inertia in robot.model.inertias) * 9.81
-    assert len(contacts.links) >= 4
     assert 0.0 <= contacts.forces[:, 2].sum() < 0.5 * weight
-    assert np.all(contacts.positions[:, 2] > -0.5e-3)  # no point deeper than 0.5 mm
+    assert contacts.positions.size == 0 or np.all(contacts.positions[:, 2] > -0.5e-3)
+    # and the feet do touch: 1 mm lower, every foot carries part of the weight
+    low = robot.x0.copy()
+    low[2] -= 1e-3
+    sim = engine_class("mujoco")(model, Gains(kp=zero, kd=zero, rule=GainRule()), 1e-3)
+    try:
+        sim.reset(low[:robot.model.nq], low[robot.model.nq:])
+        touching = {link for link in sim.contacts().links}
+    finally:
+        sim.close()
+    assert len(touching) >= 4, touching

@@ -104,3 +104,21 @@ def test_the_mpc_follows_the_edited_plan_at_the_cases_rate(tmp_path) -> None:
     manifest = json.loads((lib / "rh5_mpc.json").read_text())
     assert manifest["plan_edits"] == {"costs.ctrl": 0.4}
     assert manifest["rate_hz"] == pytest.approx(1 / 0.06, rel=1e-12)
+
+
+def test_a_given_plan_of_another_robot_than_the_controllers_is_refused(tmp_path) -> None:
+    """``--plan`` of a case whose ``[mpc] plan`` edits its robot (ANYmal's contact points):
+    a plan solved without them stands on other contact points and is refused, naming the
+    edits; one solved with them is followed."""
+    import rh5opt
+    from rh5opt.mpc.run import mpc
+
+    tiny = load_case(TINY)
+    edited = tiny.set("mpc.plan", {"robot.foot_size": [0.11, 0.05]})
+    rh5opt.solve(tiny, out=tmp_path / "plain")
+    with pytest.raises(ValueError, match=r"was solved for the robot .* \(its \[mpc\] plan edits "
+                                         r"robot\.foot_size\): solve it with --set"):
+        mpc(edited, plan=tmp_path / "plain", pd_baseline=False, write=False, figures=False, hold=0.05)
+    rh5opt.solve(tiny, {"robot.foot_size": [0.11, 0.05]}, out=tmp_path / "edited")
+    r = mpc(edited, plan=tmp_path / "edited", pd_baseline=False, write=False, figures=False, hold=0.05)
+    assert r.summary["plan"]["edits"] == {"robot.foot_size": [0.11, 0.05]}

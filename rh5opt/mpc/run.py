@@ -159,6 +159,12 @@ def load_plan(path, case, problem) -> tuple[Any, list, list, Any]:
     if not solution.converged:
         raise ValueError(f"the plan in {path} did not converge ({solution.status}); MPC follows "
                          "converged plans only")
+    if _spec_text(solution.robot_spec) != _spec_text(case.robot_spec):
+        edits = case.mpc.plan if any(k.startswith("robot") for k in case.mpc.plan) else {}
+        raise ValueError(f"the plan in {path} was solved for the robot {_spec_text(solution.robot_spec)}, "
+                         f"not the {_spec_text(case.robot_spec)} that the controller of {case.name!r} follows"
+                         + (" (its [mpc] plan edits " + ", ".join(edits) + "): solve it with --set of "
+                            "those keys, or drop --plan" if edits else ""))
     if solution.xs.shape[0] != problem.T + 1:
         raise ValueError(f"the plan in {path} does not have the knots of case {case.name!r} "
                          f"({solution.xs.shape[0]} knots, the case {problem.T + 1})")
@@ -172,6 +178,13 @@ def load_plan(path, case, problem) -> tuple[Any, list, list, Any]:
     us = [np.array(solution.us[k]) if knot.structure.nu else np.zeros(0)
           for k, knot in enumerate(problem.knots)]
     return solution, xs, us, problem
+
+
+def _spec_text(spec) -> str:
+    """A robot specification (``[robot]``) as canonical JSON, for comparing plans' robots."""
+    import json
+
+    return json.dumps(spec, sort_keys=True, default=str)
 
 
 def _on_plan_time_grid(problem, times: np.ndarray, path) -> Any:
