@@ -160,7 +160,7 @@ def load_plan(path, case, problem) -> tuple[Any, list, list, Any]:
         raise ValueError(f"the plan in {path} did not converge ({solution.status}); MPC follows "
                          "converged plans only")
     if _spec_text(solution.robot_spec) != _spec_text(case.robot_spec):
-        edits = case.mpc.plan if any(k.startswith("robot") for k in case.mpc.plan) else {}
+        edits = [k for k in case.mpc.plan if k.split(".")[0] == "robot"]
         raise ValueError(f"the plan in {path} was solved for the robot {_spec_text(solution.robot_spec)}, "
                          f"not the {_spec_text(case.robot_spec)} that the controller of {case.name!r} follows"
                          + (" (its [mpc] plan edits " + ", ".join(edits) + "): solve it with --set of "
