@@ -331,6 +331,26 @@ def test_torques_over_the_effort_limits_are_reported_per_joint() -> None:
     assert torque_over_limit(np.zeros((0, 3)), effort, ["a", "b", "c"]) == {}
 
 
+@pytest.mark.parametrize("solver, hint", [("fddp", "--set solver.name=box-fddp"),
+                                          ("box-fddp", "--set solver.control_bounds=effort")])
+def test_the_summary_says_how_to_plan_within_the_torque_limits(solver, hint) -> None:
+    """FDDP plans without torque bounds (ANYmal's Crocoddyl examples): the summary's hint for
+    a plan over the limits names box-FDDP there, the effort bounds elsewhere (J3)."""
+    from rh5opt.cli.mpc import format_summary
+
+    summary = {"case": "c", "engine": "mujoco", "fell": False, "simulated_s": 1.0,
+               "real_time_factor": 2.0, "updates": 3,
+               "settings": {"horizon_s": 0.6, "rate_hz": 100.0, "max_iter": 1},
+               "solve_time_ms": {"median": 1.0, "p95": 1.0, "max": 1.0},
+               "solve_cpu_ms": {"median": 1.0, "p95": 1.0},
+               "iterations_per_update": {"median": 1, "max": 1},
+               "base_position_error_max_m": [0.0, 0.0, 0.0],
+               "plan": {"torque_over_limit_Nm": {"LF_HFE": 59.4}, "solver": solver,
+                        "edits": {}}}
+    text = format_summary(summary)
+    assert f"plan within the limits with {hint}" in text, text
+
+
 def test_a_plan_that_does_not_converge_is_refused(tmp_path: Path, capsys) -> None:
     from rh5opt.cli import main
 

@@ -110,9 +110,11 @@ def format_summary(s: dict) -> str:
     over = s.get("plan", {}).get("torque_over_limit_Nm") or {}
     if over:
         worst = max(over, key=over.get)
+        within = ("--set solver.name=box-fddp" if s.get("plan", {}).get("solver") == "fddp"
+                  else "--set solver.control_bounds=effort")  # FDDP plans without bounds
         lines.append(f"  the plan asks for more torque than the robot has at {len(over)} joint(s) (up to "
                      f"{over[worst]:.1f} N·m over at {worst}); the simulated actuators clip there - plan "
-                     "within the limits with --set solver.control_bounds=effort")
+                     f"within the limits with {within}")
     why = cfg.get("footholds", {}).get("why")
     if why:
         lines.append(f"  footholds: the plan's, as {why}")

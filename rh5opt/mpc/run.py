@@ -549,6 +549,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     if footholds_why is not None:
         summary["settings"]["footholds"]["why"] = footholds_why
     summary["plan"]["edits"] = plan_edits
+    summary["plan"]["solver"] = case.solver.name
     summary["plan"]["continued"] = {"knots": plan.T, "hold_knots": plan.T - plan.motion_T,
                                     "iterations": reference_solve.iterations,
                                     "cost": reference_solve.cost}
