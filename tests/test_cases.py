@@ -252,22 +252,22 @@ def test_the_plan_a_quadrupeds_controller_follows_stands_on_the_simulators_floor
     assert all("offset" in c for c in case.robot_spec["contacts"])
     model = build_sim_model(dict(case.robot_spec), 0.7)
     zero = np.zeros(model.n_joints)
-    sim = engine_class("mujoco")(model, Gains(kp=zero, kd=zero, rule=GainRule()), 1e-3)
-    try:
-        sim.reset(robot.x0[:robot.model.nq], robot.x0[robot.model.nq:])
-        contacts = sim.contacts()
-    finally:
-        sim.close()
+    nq = robot.model.nq
+
+    def contacts_at(x):
+        sim = engine_class("mujoco")(model, Gains(kp=zero, kd=zero, rule=GainRule()), 1e-3)
+        try:
+            sim.reset(x[:nq], x[nq:])
+            return sim.contacts()
+        finally:
+            sim.close()
+
+    contacts = contacts_at(robot.x0)
     weight = sum(inertia.mass for inertia in robot.model.inertias) * 9.81
     assert 0.0 <= contacts.forces[:, 2].sum() < 0.5 * weight
     assert contacts.positions.size == 0 or np.all(contacts.positions[:, 2] > -0.5e-3)
     # and the feet do touch: 1 mm lower, every foot carries part of the weight
     low = robot.x0.copy()
     low[2] -= 1e-3
-    sim = engine_class("mujoco")(model, Gains(kp=zero, kd=zero, rule=GainRule()), 1e-3)
-    try:
-        sim.reset(low[:robot.model.nq], low[robot.model.nq:])
-        touching = {link for link in sim.contacts().links}
-    finally:
-        sim.close()
+    touching = set(contacts_at(low).links)
     assert len(touching) >= 4, touching
