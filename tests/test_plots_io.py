@@ -309,6 +309,58 @@ def test_a_caller_interrupted_mid_split_ends_its_child_quietly() -> None:
     assert run.stderr == ""  # no traceback of the child
 
 
+# A child whose SIGTERM arrives inside a finalizer (matplotlib runs weakref callbacks all
+# through a drawing): the handler's SystemExit raised there is one Python ignores. Here the
+# child signals itself inside a __del__ while it writes a file; the caller does its work again.
+_ENDED_IN_A_FINALIZER = """
+import os, signal, sys, warnings
+from pathlib import Path
+from rh5opt.util.atomic import atomic_output
+from rh5opt.util.forked import fork_usable, run_beside
+
+assert fork_usable()
+caller = os.getpid()
+target = Path(sys.argv[1])
+
+class Finalized:
+    def __del__(self):
+        if os.getpid() != caller:
+            os.kill(os.getpid(), signal.SIGTERM)
+            for _ in range(1000):  # the handler runs here, inside the finalizer
+                pass
+
+def write():
+    with atomic_output(target) as tmp:
+        tmp.write_text("part")
+        Finalized()  # collected at once
+        tmp.write_text("whole")
+    return "written"
+
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    print(run_beside(write, lambda: None, what="the child", redo="written again"))
+print(*[str(w.message) for w in caught], sep="\\n")
+"""
+
+
+def test_a_child_ended_inside_a_finalizer_ends_at_once_and_leaves_no_temporary(tmp_path) -> None:
+    """A forked child's SIGTERM handled inside a finalizer ends the child there, with its
+    temporaries removed and nothing on stderr (Python would print the ignored SystemExit with a
+    traceback and let the child work on: seen once in CI beside a full disk's one-line error)."""
+    import subprocess
+    import sys
+
+    target = tmp_path / "out" / "file.txt"
+    run = subprocess.run([sys.executable, "-c", _ENDED_IN_A_FINALIZER, str(target)],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert run.stderr == ""
+    assert run.stdout.splitlines() == [
+        "written", "the child failed (exit status 143); written again"]
+    assert [path.name for path in target.parent.iterdir()] == ["file.txt"]
+    assert target.read_text() == "whole"
+
+
 def test_report_figures_show_inline_in_jupyter_without_pyplot(solved) -> None:
     """``plan.plot(...)`` figures are made without pyplot, which Jupyter's inline backend
     does not display (a notebook showed ``<Figure size ...>``): IPython's display protocol

@@ -12,6 +12,11 @@ A write that fails because the disk is full (``ENOSPC``), the user's quota is us
 temporary file, named ``.<name>.<random>.tmp<suffix>`` (:func:`temporary_target`
 recognises them), never a truncated file under the final name; whoever next writes into
 the folder may delete such leftovers (:mod:`rh5opt.results.run_dir` does, under its lock).
+
+The temporaries being written are listed (:func:`remove_temporaries_being_written`), for a
+process that must end at once without unwinding: a forked child whose SIGTERM arrives inside
+a finalizer, where Python ignores the exception that would have unwound the ``with`` block
+(:mod:`rh5opt.util.forked`).
 """
 
 from __future__ import annotations
@@ -26,6 +31,8 @@ from pathlib import Path
 from rh5opt.util.errors import DiskFullError, disk_full_error, no_space
 
 _TEMPORARY = re.compile(r"^\.(?P<name>.+)\.[A-Za-z0-9_]+\.tmp(\.[^.]*)?$")
+#: The temporaries of the :func:`atomic_output` blocks open in this process.
+_BEING_WRITTEN: set[Path] = set()
 
 
 def temporary_target(name: str) -> str | None:
@@ -56,6 +63,7 @@ def atomic_output(path: str | os.PathLike[str]) -> Iterator[Path]:
     os.close(fd)
     tmp = Path(tmp_name)
     os.chmod(tmp, 0o644)  # mkstemp creates 0600; outputs are ordinary readable files
+    _BEING_WRITTEN.add(tmp)
     try:
         yield tmp
         os.replace(tmp, target)
@@ -65,6 +73,17 @@ def atomic_output(path: str | os.PathLike[str]) -> Iterator[Path]:
         if no_space(error) and not isinstance(error, DiskFullError):
             raise disk_full_error(error, target) from error
         raise
+    finally:
+        _BEING_WRITTEN.discard(tmp)
+
+
+def remove_temporaries_being_written() -> None:
+    """Delete the temporary files of this process's open :func:`atomic_output` blocks (for a
+    process about to end with ``os._exit``, which runs no ``finally``)."""
+    for tmp in list(_BEING_WRITTEN):
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        _BEING_WRITTEN.discard(tmp)
 
 
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:

@@ -33,6 +33,7 @@ import traceback
 from collections.abc import Callable
 from typing import TypeVar
 
+from rh5opt.util.atomic import remove_temporaries_being_written
 from rh5opt.util.fallbacks import FallbackWarning, warn_once
 
 T = TypeVar("T")
@@ -118,6 +119,7 @@ def _child(work: Callable[[], object], read_end: int, write_end: int, mask) -> N
         os.close(read_end)
         for signum in _RESET_SIGNALS:
             signal.signal(signum, _end_child)
+        sys.unraisablehook = _ended_in_a_finalizer
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         _write_all(write_end, _DONE + pickle.dumps(work()))
         code = 0
@@ -142,6 +144,22 @@ def _end_child(signum: int, frame) -> None:
     """The child's SIGINT/SIGTERM handler: unwind (removing a half-written file's temporary
     file) and end."""
     raise SystemExit(128 + signum)
+
+
+def _ended_in_a_finalizer(unraisable) -> None:
+    """The child's ``sys.unraisablehook``. A signal whose handler runs inside a finalizer (a
+    ``__del__``, a weakref callback: matplotlib runs many while drawing) raises there, where
+    Python prints the exception as "Exception ignored in ..." with a traceback and goes on:
+    the child would keep working after the caller ended it, and its stderr would carry a
+    traceback beside the caller's one-line error (seen once in CI, a figure being drawn when
+    the 1 kHz file hit the file size limit). So the child ends at once here, removing the
+    temporaries of the files it was writing (no ``finally`` runs after ``os._exit``). Any
+    other unraisable exception is shown as Python shows it."""
+    if isinstance(unraisable.exc_value, SystemExit):
+        remove_temporaries_being_written()
+        sys.stderr.flush()
+        os._exit(unraisable.exc_value.code if isinstance(unraisable.exc_value.code, int) else 1)
+    sys.__unraisablehook__(unraisable)
 
 
 def _write_all(fd: int, data: bytes) -> None:
