@@ -248,6 +248,42 @@ def test_a_chained_case_exported_gives_the_in_process_torques(tmp_path: Path) ->
     assert any(u["k0"] < seam < u["k0"] + u["knots"] for u in up_c), up_c
 
 
+def test_a_free_timing_case_exported_gives_the_in_process_torques(tmp_path: Path) -> None:
+    """The tiny sway-and-step with free time steps: the library integrates and differentiates
+    each knot over the step its solve chose, as the in-process MPC does, to 1e-9 at every
+    millisecond. Its table carried the structures' nominal steps (the compile keys'): the
+    derivatives were those of another step (J1 with free timing rejected every line-search
+    step in 24 of 67 updates, in-process 1), and its default update rate was one per initial
+    step, not per optimized one."""
+    case = TINY.parent / "tiny-free-timing.toml"
+    settings = ["--horizon", "0.06", "--hold", "0.05"]
+    out = tmp_path / "lib"
+    assert main(["export-c", str(case), "--mpc", *settings, "--out", str(out)]) == 0
+    done = _make(out)
+    assert done.returncode == 0, done.stderr[-3000:]
+    runs = {name: _run(tmp_path, name, *arguments, case=case)
+            for name, arguments in (("exported", ["--exported", str(out)]),
+                                    ("inproc", ["--plan", str(out / "solution.npz"),
+                                                "--footholds", "plan", *settings]))}
+    (s_c, exported, log_c), (s_py, inproc, log_py) = runs["exported"], runs["inproc"]
+    assert s_c == s_py and exported["fall_time_s"] == inproc["fall_time_s"]
+    assert np.array_equal(log_c.t, log_py.t) and len(log_c.t) > 100
+    # to 1e-6: the two compile the knot functions with other flags (the library's Makefile,
+    # the in-process cache's), whose roundings differ in the last bits (1e-16 at 20 ms), and
+    # this motion amplifies them: 1e-12 at 50 ms, 1.2e-7 N m (of 200) in the fall at 0.18 s.
+    # The in-process C solve and the Python reference, on the same compiled functions, differ
+    # as much (5e-9 by 0.12 s), where on the fixed-step tiny step (above) both stay within
+    # 1e-11. With the structures' nominal steps in the library (the bug), or its update rate
+    # from the case's initial step, the torques differed by up to 490-540 N m.
+    np.testing.assert_allclose(log_c.tau, log_py.tau, rtol=0, atol=1e-6)
+    assert np.abs(log_py.tau).max() > 10.0  # torques, not zeros
+    up_c, up_py = exported["update_log"], inproc["update_log"]
+    assert len(up_c) == len(up_py) >= 5
+    for a, b in zip(up_c, up_py):
+        assert (a["t"], a["k0"], a["knots"], a["accepted"]) == (b["t"], b["k0"], b["knots"], b["accepted"])
+        assert a["cost"] == pytest.approx(b["cost"], rel=1e-7)
+
+
 @pytest.mark.parametrize("arguments, message", [
     (["--mpc", "--rate", "0"], "update rate must lie in (0, 1000] Hz"),
     (["--mpc", "--horizon", "30"], "longer than the motion"),

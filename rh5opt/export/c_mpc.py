@@ -75,7 +75,7 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
     from rh5opt.mpc.horizon import HorizonProblem
     from rh5opt.mpc.cost_to_go import cost_to_go_parameters
     from rh5opt.mpc.run import (DEFAULT_HOLD_S, DEFAULT_HORIZON_S, DEFAULT_MAX_ITER, check_settings,
-                                check_solver_options, follow_plan, window_horizon)
+                                check_solver_options, follow_plan, horizon_within)
     from rh5opt.solvers.native import MIN_LOG
 
     t_start = time.perf_counter()
@@ -101,13 +101,19 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
     if rk4:
         raise ExportError(f"case {case.name!r} has RK4 knots (from knot {rk4[0]}); the C solver "
                           "integrates with symplectic Euler only")
-    horizon = window_horizon(asked_horizon, horizon, problem.duration)
-    if horizon > problem.duration + 1e-9:
-        raise ValueError(f"the horizon ({horizon:g} s) is longer than the motion of {case.name!r} "
-                         f"({problem.duration:.3f} s)")
-    rate = 1.0 / problem.knots[0].dt if rate is None else float(rate)
+    # the window length as rh5opt mpc takes it: cut to the motion (a chained case's whole
+    # motion; of a free-timing plan its optimized one)
+    uncut = horizon
+    horizon = horizon_within(asked_horizon, uncut, case.count * problem.duration,
+                             f"the motion of {case.name!r}")
     followed = follow_plan(case, problem, float(horizon), float(hold), plan, verbose)
+    if "time_steps" in problem.info:
+        horizon = horizon_within(asked_horizon, uncut, followed.solution.duration,
+                                 f"the optimized motion of {case.name!r}")
     mp, ev = followed.plan, followed.evaluator
+    # one update per knot of the plan's first phase, as rh5opt mpc: of a free-timing plan its
+    # optimized step (the case's initial one gave the library other update times)
+    rate = 1.0 / mp.problem.knots[0].dt if rate is None else float(rate)
     settings = MPCSettings(horizon_s=float(horizon), rate=rate, max_iter=int(max_iter),
                            th_stop=case.solver.th_stop, solver_options=solver_options)
     # the windows the controller can take, as the in-process controller counts them
@@ -128,6 +134,14 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
         [*d.structures, terminal],
         [int(rows.shape[1]) for rows in d.params] + [terminal.param_layout.size],
         mp.problem.robot.model, d.nq, d.nv, files)
+    # A free-dt structure's dt is its nominal step (the compile key's); the table carries the
+    # step its knots take (their time_step parameter, as the in-process assembly reads it:
+    # FreeDtKnotModel.functions_at). With the nominal one the library's derivatives of a
+    # free-timing plan's knots were those of another step: J1 with free timing rejected every
+    # line-search step in 24 of 67 updates where the in-process controller rejected 1.
+    structures = [(names, s.functions_at(F, rows) if getattr(s, "free_dt", False) else F, mask, size)
+                  for (names, F, mask, size), s, rows
+                  in zip(structures, d.structures, d.params, strict=False)] + structures[len(d.structures):]
 
     nus = [int(ev.nus[k]) for k in range(T)]
     offsets = np.concatenate([[0], np.cumsum(nus)]).astype(int)
