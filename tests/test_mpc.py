@@ -319,6 +319,61 @@ def test_a_free_timing_plan_is_followed_on_its_optimized_time_grid(tmp_path: Pat
     assert abs(1 / solved.dts[0] - 1 / 0.05) > 1.0
 
 
+def test_the_hold_of_a_free_timing_plan_takes_its_last_phase_s_nominal_step(tmp_path: Path) -> None:
+    """A free-timing plan whose last phase chose a step shorter than its nominal one is held
+    at the nominal step (J1 with free timing: its recovery took 5 ms, and a window of the hold
+    held 120 knots): the hold knots have a structure of their own (the knots of one free-dt
+    structure share one time step) with the same compiled functions (its key), and the
+    compiled continued problem integrates them over that step. A step at or above the
+    nominal one is kept, on the plan's own structure."""
+    from rh5opt.case.schema import load_case
+    from rh5opt.compiled import CompiledProblem
+    from rh5opt.knots.compiled import structure_key
+    from rh5opt.knots.free_dt import TIME_STEP
+    from rh5opt.mpc.horizon import HOLD_PHASE, extend_plan
+
+    text = (DATA / "tiny-free-timing.toml").read_text()
+    assert text.rstrip().endswith("dt = 0.03")
+    case_file = tmp_path / "tiny-free-hold.toml"
+    text = text.rstrip()[: -len("dt = 0.03")] + "dt = { min = 0.005, max = 0.1, init = 0.03 }\n"
+    case_file.write_text(text.replace('name = "tiny_biped.urdf"', f'name = "{DATA / "tiny_biped.urdf"}"'))
+    case = load_case(case_file)
+    problem = case.build()
+    last = problem.knots[-1].structure
+    assert getattr(last, "free_dt", False) and last.dt == pytest.approx(0.03)
+    for step, copied in ((0.01, True), (0.03, False), (0.05, False)):
+        for knot in problem.knots:  # as if the solve had chosen `step` for the last phase
+            if knot.structure is last:
+                knot.params[TIME_STEP] = np.array([step])
+        xs = [problem.x0.copy() for _ in range(problem.T + 1)]
+        us = problem.quasi_static_controls(xs)
+        plan = extend_plan(problem, xs, us, horizon_s=0.09, hold_s=0.06)
+        hold = plan.problem.knots[len(problem.knots):]  # (the case calls its last phase "hold" too)
+        assert {k.phase for k in hold} == {HOLD_PHASE}
+        held = max(step, 0.03)
+        assert np.allclose([k.dt for k in hold], held, rtol=0, atol=1e-15)
+        assert len(hold) == int(np.ceil(0.15 / held - 1e-9)) + 1
+        assert (hold[0].structure is not last) == copied
+        assert structure_key(hold[0].structure) == structure_key(last)
+        assert np.allclose(np.diff(plan.times[problem.T:]), held)
+    # the compiled continued problem integrates the hold over 30 ms, the last phase over 10
+    for knot in problem.knots:
+        if knot.structure is last:
+            knot.params[TIME_STEP] = np.array([0.01])
+    plan = extend_plan(problem, xs, us, horizon_s=0.09, hold_s=0.06)
+    ev = CompiledProblem(plan.problem, verbose=False)
+    nv = problem.robot.nv
+    x = problem.x0.copy()
+    x[-nv:] = 0.1 * np.random.default_rng(3).standard_normal(nv)
+    u = plan.us[problem.T - 1]
+    dv = {}
+    for k, dt in ((problem.T - 1, 0.01), (problem.T, 0.03)):
+        x_next, _ = ev.calc_knot(k, x, u)
+        dv[dt] = (np.asarray(x_next)[-nv:] - x[-nv:]) / dt  # the acceleration, whatever dt
+    assert np.allclose(dv[0.01], dv[0.03], rtol=1e-9, atol=1e-9)
+    assert np.abs(dv[0.01]).max() > 1.0  # not at rest: the check above compares something
+
+
 def test_torques_over_the_effort_limits_are_reported_per_joint() -> None:
     """What the mpc summary says of a plan solved without torque bounds (J3 as the thesis
     solved it): the largest excess per joint over its limit, impulse rows (NaN) skipped."""

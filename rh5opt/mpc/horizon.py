@@ -33,6 +33,7 @@ problem is native (:func:`rh5opt.solvers.make_solver`).
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass, replace
 
@@ -40,6 +41,7 @@ import numpy as np
 import pinocchio as pin
 
 from rh5opt.compiled import CompiledProblem, CompiledWindow
+from rh5opt.knots.free_dt import TIME_STEP
 from rh5opt.mpc.cost_to_go import cost_to_go_parameters, cost_to_go_structure
 from rh5opt.problem import Knot, Problem
 
@@ -135,7 +137,9 @@ def extend_plan(problem: Problem, xs, us, horizon_s: float, hold_s: float) -> MP
     The hold knots are the plan's last knot; a plan that ends on a touchdown (an impulse
     knot, as Crocoddyl's quadruped gaits end) is held with its last running knot whose
     contacts are the terminal knot's (e.g. a support on all four feet): its structure and
-    references, so nothing new is compiled."""
+    references, so nothing new is compiled. Of a free-timing plan whose last phase chose a
+    step shorter than its nominal one, the hold takes the nominal step (a copy of the
+    structure: the same compiled functions)."""
     last = problem.knots[-1]
     if last.kind != "running":
         standing = set(problem.terminal.contacts)
@@ -144,10 +148,19 @@ def extend_plan(problem: Problem, xs, us, horizon_s: float, hold_s: float) -> MP
         if last is None:
             raise ValueError("the plan must end with a running knot to be held, or have a "
                              f"running knot on its final contacts ({', '.join(sorted(standing))})")
-    dt = last.dt
+    dt, structure, params = last.dt, last.structure, dict(last.params)
+    if getattr(structure, "free_dt", False) and structure.dt > dt:
+        # A free-timing plan's last phase may have chosen a short step (J1 with free timing:
+        # its recovery took the 5 ms minimum, and a 0.6 s window of the hold held 120 knots;
+        # its updates there cost twice those of the motion's windows). The hold, at rest,
+        # takes the phase's nominal step instead (never a shorter one). Its knots need a
+        # structure object of their own, as the knots of one free-dt structure share one
+        # time step: a copy, whose compiled functions are the same (loaded by its key).
+        structure, dt = copy.copy(structure), float(structure.dt)
+        params[TIME_STEP] = np.array([dt])
     n_hold = int(math.ceil((hold_s + horizon_s) / dt - 1e-9)) + 1
     end = float(problem.terminal.time)
-    hold = [Knot(last.structure, dict(last.params), end + i * dt, HOLD_PHASE, last.contacts,
+    hold = [Knot(structure, dict(params), end + i * dt, HOLD_PHASE, last.contacts,
                  dict(last.headings), dict(last.surfaces)) for i in range(n_hold)]
     terminal = replace(problem.terminal, time=end + n_hold * dt, params=dict(problem.terminal.params))
     extended = Problem(f"{problem.name}-mpc", problem.robot, problem.x0, [*problem.knots, *hold],
