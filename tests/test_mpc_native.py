@@ -178,13 +178,19 @@ def test_the_controller_applies_the_same_law_with_the_c_and_the_python_solves(ti
                 np.testing.assert_allclose(Ka, Kb, rtol=1e-7, atol=1e-7 * np.abs(Kb).max())
 
 
-def test_the_mpc_benchmark_runs_both_horizon_solvers_on_the_same_updates(capsys) -> None:
+def test_the_mpc_benchmark_runs_both_horizon_solvers_on_the_same_updates(capsys, tmp_path) -> None:
+    """... at the case's [mpc] rate, with the delay one period of it (the bench took one
+    per knot, 1/dt, whatever the case asked: J2 at 50 Hz was benched with 10 ms delays)."""
     pytest.importorskip("mujoco")
     from rh5opt.peers.bench import bench_mpc, format_mpc_table
     from rh5opt.cli import main
     from tests.sim_data import WALK_SHORT
 
-    row = bench_mpc(str(WALK_SHORT), horizon=0.15, threads=2)
+    case = tmp_path / "walk-short.toml"
+    case.write_text(WALK_SHORT.read_text().replace("../", str(WALK_SHORT.parent.parent) + "/")
+                    + "\n[mpc]\nrate = 25.0\n")
+    row = bench_mpc(str(case), horizon=0.15, threads=2)
+    assert row.rate_hz == 25.0
     c, python = row.runs["C"], row.runs["Python loop"]
     # the delay is fixed at one update period: both loops make the same updates
     assert c["updates"] == python["updates"] > 10

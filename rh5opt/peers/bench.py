@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
+import math
 import os
 import subprocess
 import time
@@ -486,8 +487,13 @@ def bench_mpc(case_name: str, horizon: float = 0.6, engine: str = "mujoco", *, t
         summary = solve_case(case, tmp, verbose=False, outputs=False)
         if not summary["converged"]:
             raise ValueError(f"{case.name}: the plan did not converge ({summary['status']})")
-        problem = case.build()
-        rate = 1.0 / problem.knots[0].dt
+        # the case's update rate ([mpc] rate), as rh5opt mpc takes it; else one per knot of
+        # the first phase (of a free-timing plan: its optimized step)
+        rate = case.mpc.rate
+        if rate is None:
+            from rh5opt.results.solution import Solution
+
+            rate = 1.0 / float(Solution.load(Path(tmp) / "solution.npz").dts[0])
         runs = {}
         variants = [("C", {"native": True, "threads": threads, "plan": tmp, "coarse": coarse}),
                     ("Python loop", {"native": False, "plan": tmp, "coarse": coarse})]
@@ -498,6 +504,9 @@ def bench_mpc(case_name: str, horizon: float = 0.6, engine: str = "mujoco", *, t
             r = mpc(case, engine, pd_baseline=False, write=False, figures=False,
                     delay=1.0 / rate, **options)
             s = r.summary
+            if not math.isclose(s["settings"]["rate_hz"], rate, rel_tol=1e-12):
+                raise RuntimeError(f"{case.name}: the MPC ran at {s['settings']['rate_hz']:g} Hz, "
+                                   f"not the {rate:g} Hz whose period is the bench's delay")
             runs[label] = {k: s[k] for k in ("fell", "updates", "solve_time_ms", "solve_cpu_ms",
                                              "real_time_factor", "iterations_per_update",
                                              "solve_split_ms", "rejecting_updates")}
