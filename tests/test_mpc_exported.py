@@ -62,24 +62,38 @@ def _run(tmp_path: Path, name: str, *arguments: str, case: Path = TINY) -> tuple
     return status, summary, SimLog.load(out / "mpc_log.npz")
 
 
-def test_the_exported_controller_gives_the_in_process_torques(built: Path, tmp_path: Path) -> None:
-    s_c, exported, log_c = _run(tmp_path, "exported", "--exported", str(built))
-    s_py, inproc, log_py = _run(tmp_path, "inproc", "--plan", str(built / "solution.npz"),
-                                "--footholds", "plan", *SETTINGS)
-    assert s_c == s_py
-    assert exported["fall_time_s"] == inproc["fall_time_s"]
-    assert log_c.t.shape == log_py.t.shape and np.array_equal(log_c.t, log_py.t)
-    assert len(log_c.t) > 150  # 180 ms of the step (both fall at 0.18 s)
-    np.testing.assert_allclose(log_c.tau, log_py.tau, rtol=0, atol=1e-9)
+def _assert_same_loop(exported_run, inproc_run, *, atol: float, rel: float, steps: int,
+                      updates: int) -> tuple[list, list]:
+    """The exported and in-process closed loops agree: status, fall time, simulator steps
+    (more than ``steps``), torques to ``atol`` (and not zeros), at least ``updates`` updates
+    with the same times, windows and line-search outcomes, costs to ``rel``. Returns the two
+    update logs."""
+    (s_c, exported, log_c), (s_py, inproc, log_py) = exported_run, inproc_run
+    assert s_c == s_py and exported["fall_time_s"] == inproc["fall_time_s"]
+    assert np.array_equal(log_c.t, log_py.t) and len(log_c.t) > steps
+    np.testing.assert_allclose(log_c.tau, log_py.tau, rtol=0, atol=atol)
     assert np.abs(log_py.tau).max() > 10.0  # torques, not zeros
     up_c, up_py = exported["update_log"], inproc["update_log"]
-    assert len(up_c) == len(up_py) >= 6
+    assert len(up_c) == len(up_py) >= updates
     for a, b in zip(up_c, up_py):
-        assert (a["t"], a["active_from"], a["k0"], a["knots"]) == (b["t"], b["active_from"], b["k0"], b["knots"])
-        assert a["cost"] == pytest.approx(b["cost"], rel=1e-9)
+        assert (a["t"], a["active_from"], a["k0"], a["knots"], a["accepted"]) == \
+            (b["t"], b["active_from"], b["k0"], b["knots"], b["accepted"])
+        assert a["cost"] == pytest.approx(b["cost"], rel=rel)
+    return up_c, up_py
+
+
+def test_the_exported_controller_gives_the_in_process_torques(built: Path, tmp_path: Path) -> None:
+    exported_run = _run(tmp_path, "exported", "--exported", str(built))
+    inproc_run = _run(tmp_path, "inproc", "--plan", str(built / "solution.npz"),
+                      "--footholds", "plan", *SETTINGS)
+    # 180 ms of the step (both fall at 0.18 s)
+    up_c, up_py = _assert_same_loop(exported_run, inproc_run, atol=1e-9, rel=1e-9, steps=150,
+                                    updates=6)
+    exported, inproc, log_c = exported_run[1], inproc_run[1], exported_run[2]
+    for a, b in zip(up_c, up_py):
         assert a["solver"] == "exported" and b["solver"] == "c" and a["applied"]
         # rh5_mpc_info.accepted (ABI 2): the steps accepted, as the in-process solve's
-        assert a["accepted"] == b["accepted"] and a["accepted"] in (0, 1)
+        assert a["accepted"] in (0, 1)
         # both prepared every update but the first (rh5_mpc_prepare, ABI 3): the same knots
         # took their derivatives from the preparation, all but knot 0 where nothing moved
         assert a["prepared_knots"] == b["prepared_knots"]
@@ -265,9 +279,6 @@ def test_a_free_timing_case_exported_gives_the_in_process_torques(tmp_path: Path
             for name, arguments in (("exported", ["--exported", str(out)]),
                                     ("inproc", ["--plan", str(out / "solution.npz"),
                                                 "--footholds", "plan", *settings]))}
-    (s_c, exported, log_c), (s_py, inproc, log_py) = runs["exported"], runs["inproc"]
-    assert s_c == s_py and exported["fall_time_s"] == inproc["fall_time_s"]
-    assert np.array_equal(log_c.t, log_py.t) and len(log_c.t) > 100
     # to 1e-6: the two compile the knot functions with other flags (the library's Makefile,
     # the in-process cache's), whose roundings differ in the last bits (1e-16 at 20 ms), and
     # this motion amplifies them: 1e-12 at 50 ms, 1.2e-7 N m (of 200) in the fall at 0.18 s.
@@ -275,13 +286,7 @@ def test_a_free_timing_case_exported_gives_the_in_process_torques(tmp_path: Path
     # as much (5e-9 by 0.12 s), where on the fixed-step tiny step (above) both stay within
     # 1e-11. With the structures' nominal steps in the library (the bug), or its update rate
     # from the case's initial step, the torques differed by up to 490-540 N m.
-    np.testing.assert_allclose(log_c.tau, log_py.tau, rtol=0, atol=1e-6)
-    assert np.abs(log_py.tau).max() > 10.0  # torques, not zeros
-    up_c, up_py = exported["update_log"], inproc["update_log"]
-    assert len(up_c) == len(up_py) >= 5
-    for a, b in zip(up_c, up_py):
-        assert (a["t"], a["k0"], a["knots"], a["accepted"]) == (b["t"], b["k0"], b["knots"], b["accepted"])
-        assert a["cost"] == pytest.approx(b["cost"], rel=1e-7)
+    _assert_same_loop(runs["exported"], runs["inproc"], atol=1e-6, rel=1e-7, steps=100, updates=5)
 
 
 @pytest.mark.parametrize("arguments, message", [
