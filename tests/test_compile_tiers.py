@@ -220,7 +220,7 @@ def test_both_tiers_compile_the_rewritten_code_and_compute_casadis_bits(cache, t
     rng = np.random.default_rng(3)
     args = [rng.standard_normal(f.sparsity_in(i).nnz()) for i in range(f.n_in())]
 
-    def call(path: Path, wanted: set[int]) -> list[np.ndarray | None]:
+    def call(path: Path, wanted: set[int], mem: int = 0) -> list[np.ndarray | None]:
         lib = ctypes.CDLL(str(path))
         sizes = [ctypes.c_longlong() for _ in range(4)]
         getattr(lib, f"{f.name()}_work")(*[ctypes.byref(s) for s in sizes])
@@ -232,7 +232,7 @@ def test_both_tiers_compile_the_rewritten_code_and_compute_casadis_bits(cache, t
                                                for o in outs])
         iw = (ctypes.c_longlong * max(1, sizes[2].value))()
         w = (ctypes.c_double * max(1, sizes[3].value))()
-        assert getattr(lib, f.name())(arg, res, iw, w, 0) == 0
+        assert getattr(lib, f.name())(arg, res, iw, w, mem) == 0
         return outs
 
     everything = set(range(f.n_out()))
@@ -243,6 +243,20 @@ def test_both_tiers_compile_the_rewritten_code_and_compute_casadis_bits(cache, t
                 assert b is None
             else:  # bit for bit (NaN buffers: an entry left unwritten would show)
                 assert a.tobytes() == b.tobytes() and np.isfinite(a).all()
+    # With RH5_ZEROS_KEPT in mem (the buffers already hold the zeros: rh5opt/runtime's lanes)
+    # the constant zeros are left as they were (NaN here) and every other entry is written
+    # with the same bits; CasADi's own code ignores the bit.
+    header = Path(fastc.__file__).parents[1] / "runtime" / "csrc" / "rh5_runtime.h"
+    assert f"#define RH5_ZEROS_KEPT {fastc.ZEROS_KEPT:#x}" in header.read_text()
+    assert f"#define RH5_ZEROS_KEPT {fastc.ZEROS_KEPT:#x} " in rewritten
+    kept = call(library, everything, mem=fastc.ZEROS_KEPT)
+    left = 0
+    for a, b in zip(kept, call(plain, everything, mem=fastc.ZEROS_KEPT)):
+        assert np.isfinite(b).all()
+        unwritten = np.isnan(a)
+        assert np.all(b[unwritten] == 0.0) and a[~unwritten].tobytes() == b[~unwritten].tobytes()
+        left += int(unwritten.sum())
+    assert left > 100  # the clearing skipped (the tiny biped's running diff: many zeros)
 
 
 def test_the_tiers_are_keyed_by_the_rewriting_code(cache, tmp_path, monkeypatch):

@@ -17,7 +17,12 @@ What :func:`rewrite` makes of ``casadi_f0``, the one function of such a file tha
   the top, a ``memset`` per run of consecutive entries of one output (W2's 6 439 zeros: 257
   runs). That needs every entry to be written once (checked; else the code is left as it
   is) and the outputs not to overlap the inputs (CasADi's own rule: its code reads inputs
-  after it has written outputs);
+  after it has written outputs). The clearing is skipped when the caller sets the bit
+  ``RH5_ZEROS_KEPT`` (2^30) of CasADi's ``mem`` argument (a memory slot's index
+  otherwise, never that large): it says the buffers hold what this function wrote there
+  at its last call, so its constant zeros are in place (the runtime's lanes, which
+  differentiate knot after knot of one structure into one buffer, rh5opt/runtime/csrc/
+  solver.c; RH5-full's double support clears 21 710 entries, 170 kB, at each call);
 * **cuts**: every :data:`CUT_EVERY` statements an ``asm goto`` with an empty template, which
   emits no instruction but ends a basic block. Why: without CasADi's branches the body is
   one basic block of ~30 000 statements, and gcc's register allocator, which switches to
@@ -85,6 +90,9 @@ from pathlib import Path
 
 #: A cut (see the module docstring) after every this many statements of the body.
 CUT_EVERY = 32
+#: The bit of CasADi's ``mem`` argument by which a caller says the output buffers still hold
+#: this function's constant zeros (``RH5_ZEROS_KEPT`` in the C, and in rh5_runtime.h).
+ZEROS_KEPT = 0x40000000
 
 _HEAD = re.compile(r"^static int casadi_f0\(const casadi_real\*\* arg, casadi_real\*\* res, "
                    r"casadi_int\* iw, casadi_real\* w, int mem\) \{\n", re.M)
@@ -98,6 +106,9 @@ _BODY = re.compile(r"(?:  (?:casadi_real a\d+(?:, a\d+)*|a\d+=[^;\n]*|"
 
 _PRELUDE = """/* rh5opt.codegen.fastc: output checks hoisted, zeros cleared in runs, cuts */
 #include <string.h>
+#ifndef RH5_ZEROS_KEPT
+#define RH5_ZEROS_KEPT 0x40000000 /* mem flag (ZEROS_KEPT): the buffers hold this function's zeros */
+#endif
 #if defined(__GNUC__) && !defined(__clang__) && defined(__OPTIMIZE__)
 #define RH5_CUT __asm__ goto ("" :::: rh5_cut)
 #define RH5_CUT_EXIT rh5_cut: return 1;
@@ -187,10 +198,11 @@ def rewrite(code: str) -> str | None:
     setup = [f"  casadi_real rh5_scratch[{max(sizes.values())}];"]
     setup += [f"  casadi_real* rh5_r{k} = res[{k}] ? res[{k}] : rh5_scratch;"
               for k in sorted(sizes)]
-    for k in sorted(zeros):
-        for first, count in _runs(zeros[k]):
-            setup.append(f"  rh5_r{k}[{first}]=0.;" if count == 1 else
-                         f"  memset(rh5_r{k}+{first}, 0, {count}*sizeof(casadi_real));")
+    clears = [f"    rh5_r{k}[{first}]=0.;" if count == 1 else
+              f"    memset(rh5_r{k}+{first}, 0, {count}*sizeof(casadi_real));"
+              for k in sorted(zeros) for first, count in _runs(zeros[k])]
+    if clears:  # skipped where the caller says its buffers still hold them (ZEROS_KEPT)
+        setup += ["  if (!(mem & RH5_ZEROS_KEPT)) {", *clears, "  }"]
     start = head.start()
     return (code[:start] + _PRELUDE + code[start:head.end()] + "\n".join(setup + out)
             + "\n  return 0;\n  RH5_CUT_EXIT\n}\n" + code[end + len(_TAIL):])

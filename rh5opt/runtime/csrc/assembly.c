@@ -655,7 +655,7 @@ static int knot_calc_diff(const rh5_structure *S, int nx, const double *x, const
                           const double *p, const double *values, double *Fz, double *D,
                           double *Jq, double *Jv, double *Lz, double *Lzz, const double **arg,
                           double **resw, rh5_casadi_int *iw, double *w, double *blocks,
-                          double *work, int *iwork);
+                          double *work, int *iwork, int zeros_kept);
 
 int rh5_knot_calc_diff(const rh5_structure *S, int nx, const double *x, const double *u,
                        const double *p, const double *values, double *Fz, double *Lz,
@@ -663,7 +663,7 @@ int rh5_knot_calc_diff(const rh5_structure *S, int nx, const double *x, const do
                        double *w, double *blocks, double *work, int *iwork)
 {
     return knot_calc_diff(S, nx, x, u, p, values, Fz, NULL, NULL, NULL, Lz, Lzz, arg, resw, iw,
-                          w, blocks, work, iwork);
+                          w, blocks, work, iwork, 0);
 }
 
 int rh5_knot_calc_diff_factored(const rh5_structure *S, int nx, const double *x,
@@ -673,7 +673,17 @@ int rh5_knot_calc_diff_factored(const rh5_structure *S, int nx, const double *x,
                                 double *w, double *blocks, double *work, int *iwork)
 {
     return knot_calc_diff(S, nx, x, u, p, values, NULL, D, Jq, Jv, Lz, Lzz, arg, resw, iw, w,
-                          blocks, work, iwork);
+                          blocks, work, iwork, 0);
+}
+
+int rh5_knot_calc_diff_kept(const rh5_structure *S, int nx, const double *x, const double *u,
+                            const double *p, const double *values, double *D, double *Jq,
+                            double *Jv, double *Lz, double *Lzz, const double **arg,
+                            double **resw, rh5_casadi_int *iw, double *w, double *blocks,
+                            double *work, int *iwork, int zeros_kept)
+{
+    return knot_calc_diff(S, nx, x, u, p, values, NULL, D, Jq, Jv, Lz, Lzz, arg, resw, iw, w,
+                          blocks, work, iwork, zeros_kept);
 }
 
 void rh5_knot_transition(const rh5_structure *S, const double *D, const double *Jq,
@@ -702,7 +712,7 @@ static int knot_calc_diff(const rh5_structure *S, int nx, const double *x, const
                           const double *p, const double *values, double *Fz, double *D,
                           double *Jq, double *Jv, double *Lz, double *Lzz, const double **arg,
                           double **resw, rh5_casadi_int *iw, double *w, double *blocks,
-                          double *work, int *iwork)
+                          double *work, int *iwork, int zeros_kept)
 {
     int rows[RH5_N_BLOCKS], cols[RH5_N_BLOCKS];
     block_shapes(S, rows, cols);
@@ -727,7 +737,7 @@ static int knot_calc_diff(const rh5_structure *S, int nx, const double *x, const
     arg[1] = u;
     arg[2] = p;
     arg[3] = values + nx + 1; /* d = (a, forces) */
-    if (S->diff.fn(arg, resw, iw, w, 0))
+    if (S->diff.fn(arg, resw, iw, w, zeros_kept ? RH5_ZEROS_KEPT : 0))
         return 1;
     int failed = -1;
     if (assemble(1, S->kind, S->nv, S->nc, S->nu, S->dt, bp, st, S->pattern, Fz,

@@ -175,6 +175,17 @@ int rh5_knot_calc_diff_factored(const rh5_structure *S, int nx, const double *x,
                                 double *D, double *Jq, double *Jv, double *Lz, double *Lzz,
                                 const double **arg, double **resw, rh5_casadi_int *iw,
                                 double *w, double *blocks, double *work, int *iwork);
+/* rh5_knot_calc_diff_factored, told by zeros_kept != 0 that `blocks` holds what diff of S
+ * wrote there at its last call (nothing else wrote there since): diff, where its code is
+ * rh5opt.codegen.fastc's, then leaves its constant zeros in place instead of clearing them
+ * again (CasADi's mem argument with the bit RH5_ZEROS_KEPT; code that ignores it writes
+ * them all). The results are the same bits. */
+#define RH5_ZEROS_KEPT 0x40000000
+int rh5_knot_calc_diff_kept(const rh5_structure *S, int nx, const double *x, const double *u,
+                            const double *p, const double *values, double *D, double *Jq,
+                            double *Jv, double *Lz, double *Lzz, const double **arg,
+                            double **resw, rh5_casadi_int *iw, double *w, double *blocks,
+                            double *work, int *iwork, int zeros_kept);
 void rh5_knot_transition(const rh5_structure *S, const double *D, const double *Jq,
                          const double *Jv, rh5_transition *tr);
 

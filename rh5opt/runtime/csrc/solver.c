@@ -56,6 +56,11 @@ typedef struct {
     const double **arg; double **resw; rh5_casadi_int *iw; double *w;
     double *blocks;                /* diff outputs of one knot */
     double *asm_work; int *asm_iwork;
+    /* The structure whose diff last wrote `blocks` in full (NULL: none since the layout, or
+     * its last call failed). Its next knot on this lane tells diff its constant zeros are
+     * still in place (rh5_knot_calc_diff_kept): a lane differentiates knot after knot of
+     * one phase, and RH5-full's double support cleared 21 710 entries (170 kB) at each. */
+    const rh5_structure *filled;
 } knot_scratch;
 
 /* The value memo (see "Values kept from the last solve" below): a head, then entries. */
@@ -766,16 +771,17 @@ static int derivatives_finite(const rh5_solver *s)
  * RH5_SOLVER_ASSEMBLY. The factors, not Fz: the backward pass's products run on them at
  * about half the arithmetic of the dense Fz' Vxx Fz (rh5_backward_pass_factored), and Fz
  * is never formed. */
-static int diff_knot(rh5_solver *s, int t, const knot_scratch *L)
+static int diff_knot(rh5_solver *s, int t, knot_scratch *L)
 {
     const rh5_structure *S = s->problem.structures + s->problem.structure_of[t];
     const rh5_transition *tr = t < s->T ? s->tr + t : NULL;
-    const int st = rh5_knot_calc_diff_factored(
+    const int st = rh5_knot_calc_diff_kept(
         S, s->nx, s->xs + (ptrdiff_t)t * s->nx, s->us + s->offset[t],
         (const double *)s->param_p[t], s->vals + s->val_offset[t],
         tr ? (double *)tr->D : NULL, tr ? (double *)tr->Jq : NULL, tr ? (double *)tr->Jv : NULL,
         (double *)s->Lz_p[t], (double *)s->Lzz_p[t], L->arg, L->resw, L->iw, L->w, L->blocks,
-        L->asm_work, L->asm_iwork);
+        L->asm_work, L->asm_iwork, L->filled == S);
+    L->filled = st == 1 ? NULL : S; /* a failed diff may have left any entry */
     return st == 1 ? RH5_SOLVER_FUNCTION : st == 2 ? RH5_SOLVER_ASSEMBLY : 0;
 }
 
