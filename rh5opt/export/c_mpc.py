@@ -75,7 +75,8 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
     from rh5opt.mpc.horizon import HorizonProblem
     from rh5opt.mpc.cost_to_go import cost_to_go_parameters
     from rh5opt.mpc.run import (DEFAULT_HOLD_S, DEFAULT_HORIZON_S, DEFAULT_MAX_ITER, check_settings,
-                                check_solver_options, follow_plan, horizon_within)
+                                check_solver_options, follow_plan, motion_horizon,
+                                update_rate)
     from rh5opt.solvers.native import MIN_LOG
 
     t_start = time.perf_counter()
@@ -101,19 +102,14 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
     if rk4:
         raise ExportError(f"case {case.name!r} has RK4 knots (from knot {rk4[0]}); the C solver "
                           "integrates with symplectic Euler only")
-    # the window length as rh5opt mpc takes it: cut to the motion (a chained case's whole
-    # motion; of a free-timing plan its optimized one)
+    # the window length and update rate as rh5opt mpc takes them (of a free-timing plan its
+    # optimized motion and step: the case's initial ones gave the library other update times)
     uncut = horizon
-    horizon = horizon_within(asked_horizon, uncut, case.count * problem.duration,
-                             f"the motion of {case.name!r}")
+    horizon = motion_horizon(case, problem, asked_horizon, uncut)
     followed = follow_plan(case, problem, float(horizon), float(hold), plan, verbose)
-    if "time_steps" in problem.info:
-        horizon = horizon_within(asked_horizon, uncut, followed.solution.duration,
-                                 f"the optimized motion of {case.name!r}")
+    horizon = motion_horizon(case, problem, asked_horizon, uncut, followed.solution)
+    rate = update_rate(problem, followed.solution, rate)
     mp, ev = followed.plan, followed.evaluator
-    # one update per knot of the plan's first phase, as rh5opt mpc: of a free-timing plan its
-    # optimized step (the case's initial one gave the library other update times)
-    rate = 1.0 / mp.problem.knots[0].dt if rate is None else float(rate)
     settings = MPCSettings(horizon_s=float(horizon), rate=rate, max_iter=int(max_iter),
                            th_stop=case.solver.th_stop, solver_options=solver_options)
     # the windows the controller can take, as the in-process controller counts them

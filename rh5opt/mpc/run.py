@@ -469,9 +469,9 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     # a chained case repeats its phases from each final state: the same knots each time
     duration = case.count * problem.duration
     uncut_horizon = horizon
-    horizon = horizon_within(asked_horizon, uncut_horizon, duration, f"the motion of {case.name!r}")
+    horizon = motion_horizon(case, problem, asked_horizon, uncut_horizon)
     pushes = check_pushes(list(pushes), 0.0, duration + hold)
-    asked_rate, rate = rate, 1.0 / problem.knots[0].dt if rate is None else float(rate)
+    asked_rate = rate
     out_dir = Path(out) if out is not None else Path("results") / case.name / f"mpc-{engine}"
     if write and out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"the output path {out_dir} exists and is not a directory")
@@ -483,13 +483,12 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     solution, plan, evaluator = planned.solution, planned.plan, planned.evaluator
     reference_solve, plan_time = planned.reference_solve, planned.plan_time
     if "time_steps" in problem.info:
-        # free durations: the motion, its default update rate and the horizon's cut are the
-        # plan's (its optimized steps), not those of the case's initial steps
+        # free durations: the motion (its pushes), the horizon's cut and the default update
+        # rate are the plan's (its optimized steps), not those of the case's initial steps
         duration = solution.duration
-        horizon = horizon_within(asked_horizon, uncut_horizon, duration,
-                                 f"the optimized motion of {case.name!r}")
         pushes = check_pushes(list(pushes), 0.0, duration + hold)
-        rate = 1.0 / float(solution.dts[0]) if asked_rate is None else rate
+    horizon = motion_horizon(case, problem, asked_horizon, uncut_horizon, solution)
+    rate = update_rate(problem, solution, asked_rate)
 
     # -- the simulated robot
     # the world of `rh5opt simulate`: the floor and the plan's declared surfaces (a platform, a
@@ -576,6 +575,30 @@ def horizon_within(asked: float | None, horizon: float, duration: float, motion:
     if horizon > duration + 1e-9:
         raise ValueError(f"the horizon ({horizon:g} s) is longer than {motion} ({duration:.3f} s)")
     return horizon
+
+
+def motion_horizon(case, problem, asked: float | None, horizon: float, solution=None) -> float:
+    """The window length of ``case``'s controller (``rh5opt mpc`` and ``export-c --mpc``
+    alike): :func:`horizon_within` the motion, a chained case's whole motion; given the
+    followed plan's ``solution``, of a free-timing plan its optimized motion (before the plan
+    exists, the case's initial steps', by which the plan is continued)."""
+    if solution is not None and "time_steps" in problem.info:
+        return horizon_within(asked, horizon, solution.duration,
+                              f"the optimized motion of {case.name!r}")
+    return horizon_within(asked, horizon, case.count * problem.duration,
+                          f"the motion of {case.name!r}")
+
+
+def update_rate(problem, solution, asked: float | None) -> float:
+    """Updates per second of ``problem``'s controller (``rh5opt mpc``, ``export-c --mpc``,
+    ``rh5opt bench --mpc`` alike): ``asked`` (the caller's, or the case's ``[mpc] rate``),
+    else one per knot of the plan's first phase; of a free-timing plan (``solution``, the plan
+    followed) one per its optimized first step, not the case's initial one."""
+    if asked is not None:
+        return float(asked)
+    if "time_steps" in problem.info:
+        return 1.0 / float(solution.dts[0])
+    return 1.0 / problem.knots[0].dt
 
 
 def window_horizon(asked: float | None, horizon: float, duration: float) -> float:

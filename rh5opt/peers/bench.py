@@ -478,8 +478,9 @@ def bench_mpc(case_name: str, horizon: float = 0.6, engine: str = "mujoco", *, t
     None for every knot a plan knot."""
     import tempfile
 
-    from rh5opt.mpc.run import mpc
+    from rh5opt.mpc.run import mpc, update_rate
     from rh5opt.pipeline import solve_case
+    from rh5opt.results.solution import Solution
 
     set_openmp_threads(1)
     case = load_bench_case(case_name)
@@ -487,13 +488,8 @@ def bench_mpc(case_name: str, horizon: float = 0.6, engine: str = "mujoco", *, t
         summary = solve_case(case, tmp, verbose=False, outputs=False)
         if not summary["converged"]:
             raise ValueError(f"{case.name}: the plan did not converge ({summary['status']})")
-        # the case's update rate ([mpc] rate), as rh5opt mpc takes it; else one per knot of
-        # the first phase (of a free-timing plan: its optimized step)
-        rate = case.mpc.rate
-        if rate is None:
-            from rh5opt.results.solution import Solution
-
-            rate = 1.0 / float(Solution.load(Path(tmp) / "solution.npz").dts[0])
+        # the case's update rate as rh5opt mpc takes it ([mpc] rate, else one per first step)
+        rate = update_rate(case.build(), Solution.load(Path(tmp) / "solution.npz"), case.mpc.rate)
         runs = {}
         variants = [("C", {"native": True, "threads": threads, "plan": tmp, "coarse": coarse}),
                     ("Python loop", {"native": False, "plan": tmp, "coarse": coarse})]
