@@ -159,10 +159,11 @@ def load_plan(path, case, problem) -> tuple[Any, list, list, Any]:
     if not solution.converged:
         raise ValueError(f"the plan in {path} did not converge ({solution.status}); MPC follows "
                          "converged plans only")
-    if _spec_text(solution.robot_spec) != _spec_text(case.robot_spec):
+    planned_robot, followed_robot = _spec_text(solution.robot_spec), _spec_text(case.robot_spec)
+    if planned_robot != followed_robot:
         edits = [k for k in case.mpc.plan if k.split(".")[0] == "robot"]
-        raise ValueError(f"the plan in {path} was solved for the robot {_spec_text(solution.robot_spec)}, "
-                         f"not the {_spec_text(case.robot_spec)} that the controller of {case.name!r} follows"
+        raise ValueError(f"the plan in {path} was solved for the robot {planned_robot}, "
+                         f"not the {followed_robot} that the controller of {case.name!r} follows"
                          + (" (its [mpc] plan edits " + ", ".join(edits) + "): solve it with --set of "
                             "those keys, or drop --plan" if edits else ""))
     if solution.xs.shape[0] != problem.T + 1:
