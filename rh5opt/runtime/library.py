@@ -63,7 +63,7 @@ from rh5opt.codegen.compiler import (
 LIBRARY_NAME = "rh5opt_runtime"
 
 #: Must equal RH5_RUNTIME_ABI_VERSION in csrc/rh5_runtime.h (checked when loading).
-ABI_VERSION = 9
+ABI_VERSION = 10
 
 #: The runtime's C files, in link order, and its header, the ABI (all package data in csrc/;
 #: the internal headers beside it are :func:`runtime_headers`).

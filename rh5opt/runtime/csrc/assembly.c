@@ -670,17 +670,8 @@ int rh5_knot_calc_diff_factored(const rh5_structure *S, int nx, const double *x,
                                 const double *u, const double *p, const double *values,
                                 double *D, double *Jq, double *Jv, double *Lz, double *Lzz,
                                 const double **arg, double **resw, rh5_casadi_int *iw,
-                                double *w, double *blocks, double *work, int *iwork)
-{
-    return knot_calc_diff(S, nx, x, u, p, values, NULL, D, Jq, Jv, Lz, Lzz, arg, resw, iw, w,
-                          blocks, work, iwork, 0);
-}
-
-int rh5_knot_calc_diff_kept(const rh5_structure *S, int nx, const double *x, const double *u,
-                            const double *p, const double *values, double *D, double *Jq,
-                            double *Jv, double *Lz, double *Lzz, const double **arg,
-                            double **resw, rh5_casadi_int *iw, double *w, double *blocks,
-                            double *work, int *iwork, int zeros_kept)
+                                double *w, double *blocks, double *work, int *iwork,
+                                int zeros_kept)
 {
     return knot_calc_diff(S, nx, x, u, p, values, NULL, D, Jq, Jv, Lz, Lzz, arg, resw, iw, w,
                           blocks, work, iwork, zeros_kept);

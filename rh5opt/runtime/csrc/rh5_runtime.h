@@ -24,7 +24,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define RH5_RUNTIME_ABI_VERSION 9
+#define RH5_RUNTIME_ABI_VERSION 10
 
 #ifdef __cplusplus
 extern "C" {
@@ -169,23 +169,18 @@ int rh5_knot_calc_diff(const rh5_structure *S, int nx, const double *x, const do
                        double *w, double *blocks, double *work, int *iwork);
 /* The same with the transition Jacobian's factors instead of Fz (what the one-call solve
  * uses): D [nv x nz of the knot] (not written for terminal knots), Jq, Jv [nv x nv]
- * (running knots only); rh5_knot_transition then describes Fz = E + N D. */
+ * (running knots only); rh5_knot_transition then describes Fz = E + N D. zeros_kept != 0
+ * (ABI 10) says `blocks` holds what diff of S wrote there at its last call (nothing else
+ * wrote there since): diff, where its code is rh5opt.codegen.fastc's, then leaves its
+ * constant zeros in place instead of clearing them again (CasADi's mem argument with the bit
+ * RH5_ZEROS_KEPT; code that ignores it writes them all). The results are the same bits. */
+#define RH5_ZEROS_KEPT 0x40000000
 int rh5_knot_calc_diff_factored(const rh5_structure *S, int nx, const double *x,
                                 const double *u, const double *p, const double *values,
                                 double *D, double *Jq, double *Jv, double *Lz, double *Lzz,
                                 const double **arg, double **resw, rh5_casadi_int *iw,
-                                double *w, double *blocks, double *work, int *iwork);
-/* rh5_knot_calc_diff_factored, told by zeros_kept != 0 that `blocks` holds what diff of S
- * wrote there at its last call (nothing else wrote there since): diff, where its code is
- * rh5opt.codegen.fastc's, then leaves its constant zeros in place instead of clearing them
- * again (CasADi's mem argument with the bit RH5_ZEROS_KEPT; code that ignores it writes
- * them all). The results are the same bits. */
-#define RH5_ZEROS_KEPT 0x40000000
-int rh5_knot_calc_diff_kept(const rh5_structure *S, int nx, const double *x, const double *u,
-                            const double *p, const double *values, double *D, double *Jq,
-                            double *Jv, double *Lz, double *Lzz, const double **arg,
-                            double **resw, rh5_casadi_int *iw, double *w, double *blocks,
-                            double *work, int *iwork, int zeros_kept);
+                                double *w, double *blocks, double *work, int *iwork,
+                                int zeros_kept);
 void rh5_knot_transition(const rh5_structure *S, const double *D, const double *Jq,
                          const double *Jv, rh5_transition *tr);
 

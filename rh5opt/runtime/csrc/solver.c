@@ -58,7 +58,7 @@ typedef struct {
     double *asm_work; int *asm_iwork;
     /* The structure whose diff last wrote `blocks` in full (NULL: none since the layout, or
      * its last call failed). Its next knot on this lane tells diff its constant zeros are
-     * still in place (rh5_knot_calc_diff_kept): a lane differentiates knot after knot of
+     * still in place (rh5_knot_calc_diff_factored): a lane differentiates knot after knot of
      * one phase, and RH5-full's double support cleared 21 710 entries (170 kB) at each. */
     const rh5_structure *filled;
 } knot_scratch;
@@ -775,7 +775,7 @@ static int diff_knot(rh5_solver *s, int t, knot_scratch *L)
 {
     const rh5_structure *S = s->problem.structures + s->problem.structure_of[t];
     const rh5_transition *tr = t < s->T ? s->tr + t : NULL;
-    const int st = rh5_knot_calc_diff_kept(
+    const int st = rh5_knot_calc_diff_factored(
         S, s->nx, s->xs + (ptrdiff_t)t * s->nx, s->us + s->offset[t],
         (const double *)s->param_p[t], s->vals + s->val_offset[t],
         tr ? (double *)tr->D : NULL, tr ? (double *)tr->Jq : NULL, tr ? (double *)tr->Jv : NULL,
