@@ -38,14 +38,25 @@ int rh5_runtime_abi_version(void) { return RH5_RUNTIME_ABI_VERSION; }
 /*
  * Register tiles of MR rows x NV vectors of VW doubles, chosen by the instruction set the
  * file is compiled for (library.py passes -march=native): with AVX-512's 32 registers an
- * 8 x 2 tile of 4-double vectors (16 accumulators), with AVX/AVX2's 16 registers a 4 x 2
- * tile, and with 128-bit vectors only (SSE2, NEON) a 4 x 4 tile of 2-double vectors.
- * Measured at ndx 42, nu 15 on a Sapphire Rapids Xeon; 8-double (512-bit) vectors were
- * not faster there.
+ * 8 x 2 tile of 8-double vectors (16 accumulators), with AVX/AVX2's 16 registers a 4 x 2
+ * tile of 4-double vectors, and with 128-bit vectors only (SSE2, NEON) a 4 x 4 tile of
+ * 2-double vectors. Measured on the AMD EPYC (Zen 5, KVM) machine of issue 25, best of
+ * interleaved rounds of the factored backward pass's three products at RH5-full's sizes
+ * (nv 38, nu 32: R = G D, Lzz + D'H', Qxx - Qux'K), microseconds, one run:
+ *     8 x 2 tile of 4-double vectors        12.0  10.1  4.4  (this file's choice until then)
+ *     8 x 2 tile of 8-double vectors        10.2   7.9  3.7
+ *       and the edge's 4 columns as a vector  8.2   7.8  3.5  (tile_half)
+ * (an 8 x 3 tile of 8-double vectors was faster at RH5-full's sizes in another run, 10.6
+ * 6.8 3.5 against 11.5 7.3 4.2, but slower at W2's nv 21, nu 15, where its 24 columns cross
+ * the diagonal); at W2's sizes 2.0 1.7 0.7 against 1.6 1.7 0.7. The whole factored_q: 29.6
+ * against 23.4 us at RH5-full's sizes, 7.5 against 6.5 at W2's. On a Sapphire Rapids Xeon
+ * (ndx 42, nu 15) 8-double vectors had not been faster than 4-double ones, nor slower.
+ * Every entry is the same sum in the same order whatever the tile (gemm_tn), so the choice
+ * moves no bit.
  */
 #if !defined(VW) && !defined(MR) && !defined(NV) /* (all three may be -D'efined to experiment) */
 #if defined(__AVX512F__)
-#define VW 4
+#define VW 8
 #define MR 8
 #define NV 2
 #elif defined(__AVX__)
@@ -61,10 +72,21 @@ int rh5_runtime_abi_version(void) { return RH5_RUNTIME_ABI_VERSION; }
 #define NR (NV * VW)
 
 typedef double vec __attribute__((vector_size(VW * sizeof(double))));
+/* dot's vectors: at most 4 doubles, as before the 8-double tiles: its order of additions
+ * depends on the width (and the box QP's and the gap model's values with it) */
+#define DW (VW > 4 ? 4 : VW)
+typedef double dvec __attribute__((vector_size(DW * sizeof(double))));
 
 static inline vec vload(const double *p)
 {
     vec v;
+    memcpy(&v, p, sizeof v);
+    return v;
+}
+
+static inline dvec dload(const double *p)
+{
+    dvec v;
     memcpy(&v, p, sizeof v);
     return v;
 }
@@ -153,10 +175,7 @@ static inline __attribute__((always_inline)) void tile_scalar(int mr, int nr, in
                         ptrdiff_t ldb, double *C, ptrdiff_t ldc, int mode, const double *D,
                         ptrdiff_t drs, ptrdiff_t dcs)
 {
-    double acc[MR][VW];
-    for (int r = 0; r < mr; ++r)
-        for (int c = 0; c < nr; ++c)
-            acc[r][c] = 0.0;
+    double acc[MR][VW] = {{0.0}}; /* (all of it: gcc 12 saw the rest as maybe unset) */
     for (int k = 0; k < K; ++k) {
         const double *a = A + k * lda;
         const double *b = B + k * ldb;
@@ -179,7 +198,15 @@ static void tile_edge(int mr, int nr, int K, const double *A, ptrdiff_t lda, con
         tile_scalar(mr_, nr_, K, A, lda, B, ldb, C, ldc, mode, D, drs, dcs); return;
 #define EDGE_ROW(mr_) EDGE_CASE(mr_, 1) EDGE_CASE(mr_, 2) EDGE_CASE(mr_, 3)
     switch (mr * VW + nr) {
-#if VW == 4
+#if VW == 8
+#undef EDGE_ROW
+#define EDGE_ROW(mr_) EDGE_CASE(mr_, 1) EDGE_CASE(mr_, 2) EDGE_CASE(mr_, 3) EDGE_CASE(mr_, 4) \
+    EDGE_CASE(mr_, 5) EDGE_CASE(mr_, 6) EDGE_CASE(mr_, 7)
+    EDGE_ROW(1) EDGE_ROW(2) EDGE_ROW(3) EDGE_ROW(4)
+#if MR == 8
+    EDGE_ROW(5) EDGE_ROW(6) EDGE_ROW(7) EDGE_ROW(8)
+#endif
+#elif VW == 4
     EDGE_ROW(1) EDGE_ROW(2) EDGE_ROW(3) EDGE_ROW(4)
 #if MR == 8
     EDGE_ROW(5) EDGE_ROW(6) EDGE_ROW(7) EDGE_ROW(8)
@@ -193,6 +220,52 @@ static void tile_edge(int mr, int nr, int K, const double *A, ptrdiff_t lda, con
 #undef EDGE_ROW
 #undef EDGE_CASE
 }
+
+#if VW == 8 && defined(__FMA__)
+#include <immintrin.h>
+/*
+ * With 8-double tiles, the right edge's first 4 columns as one 4-double vector per row
+ * (gemm_tn): RH5-full's nz 108 and ndx 76 leave 4 columns past their last 8-double
+ * vector, which the scalar edge took 2.6 % of the whole W2 solve for (perf, issue 25).
+ * The fused multiply-adds are explicit (_mm256_fmadd_pd, each a fma() of tile_scalar's):
+ * gcc 12 left a product of the 4-double vector tile unfused for a single row (above).
+ */
+static inline __attribute__((always_inline)) void
+tile_half(const int mr, int K, const double *A, ptrdiff_t lda, const double *B,
+          ptrdiff_t ldb, double *C, ptrdiff_t ldc, int mode, const double *D, ptrdiff_t drs,
+          ptrdiff_t dcs)
+{
+    __m256d acc[MR];
+    for (int r = 0; r < mr; ++r)
+        acc[r] = _mm256_setzero_pd();
+    for (int k = 0; k < K; ++k) {
+        const double *a = A + k * lda;
+        const __m256d b = _mm256_loadu_pd(B + k * ldb);
+        for (int r = 0; r < mr; ++r)
+            acc[r] = _mm256_fmadd_pd(_mm256_set1_pd(a[r]), b, acc[r]);
+    }
+    for (int r = 0; r < mr; ++r) {
+        double *Cr = C + r * ldc;
+        const double *Dr = mode == SET ? NULL : D + r * drs;
+        if (mode == SET) {
+            _mm256_storeu_pd(Cr, acc[r]);
+        } else if (dcs == 1) {
+            const __m256d d = _mm256_loadu_pd(Dr);
+            _mm256_storeu_pd(Cr, mode == ADD ? _mm256_add_pd(d, acc[r])
+                                             : _mm256_sub_pd(d, acc[r]));
+        } else {
+            double row[4];
+            _mm256_storeu_pd(row, acc[r]);
+            for (int c = 0; c < 4; ++c)
+                Cr[c] = combine(mode, row[c], Dr[c * dcs]);
+        }
+    }
+}
+
+#define HALF_CASE(mr_)                                                                     \
+    case mr_: tile_half(mr_, K, Ai, lda, B + j0, ldb, Cij, ldc, mode, Dij, drs, dcs); break;
+#define HALF_TILE 1
+#endif
 
 #define TILE_CASE(mr_, nv_)                                                                \
     case mr_: tile_vec(mr_, nv_, K, Ai, lda, Bj, ldb, Cij, ldc, mode, Dij, drs, dcs); break;
@@ -239,6 +312,15 @@ static void gemm_tn(int m, int n, int K, const double *A, ptrdiff_t lda, const d
             const double *Dij = mode == SET ? NULL : D + i0 * drs + j0 * dcs;
             TILE_ROWS(1)
         }
+#ifdef HALF_TILE
+        if (j0 + 4 <= jend) {
+            double *Cij = C + i0 * ldc + j0;
+            const double *Dij = mode == SET ? NULL : D + i0 * drs + j0 * dcs;
+            switch (mr) { HALF_CASE(8) HALF_CASE(7) HALF_CASE(6) HALF_CASE(5)
+                          HALF_CASE(4) HALF_CASE(3) HALF_CASE(2) HALF_CASE(1) }
+            j0 += 4;
+        }
+#endif
         if (j0 < jend)
             tile_edge(mr, jend - j0, K, Ai, lda, B + j0, ldb, C + i0 * ldc + j0, ldc, mode,
                       mode == SET ? NULL : D + i0 * drs + j0 * dcs, drs, dcs);
@@ -270,19 +352,19 @@ static void mirror_lower(int n, double *C, ptrdiff_t ldc)
  */
 static double dot(int n, const double *x, const double *y)
 {
-    vec a0 = splat(0.0), a1 = splat(0.0), a2 = splat(0.0), a3 = splat(0.0);
+    dvec a0 = {0}, a1 = {0}, a2 = {0}, a3 = {0};
     int i = 0;
-    for (; i + 4 * VW <= n; i += 4 * VW) {
-        a0 += vload(x + i) * vload(y + i);
-        a1 += vload(x + i + VW) * vload(y + i + VW);
-        a2 += vload(x + i + 2 * VW) * vload(y + i + 2 * VW);
-        a3 += vload(x + i + 3 * VW) * vload(y + i + 3 * VW);
+    for (; i + 4 * DW <= n; i += 4 * DW) {
+        a0 += dload(x + i) * dload(y + i);
+        a1 += dload(x + i + DW) * dload(y + i + DW);
+        a2 += dload(x + i + 2 * DW) * dload(y + i + 2 * DW);
+        a3 += dload(x + i + 3 * DW) * dload(y + i + 3 * DW);
     }
-    for (; i + VW <= n; i += VW)
-        a0 += vload(x + i) * vload(y + i);
+    for (; i + DW <= n; i += DW)
+        a0 += dload(x + i) * dload(y + i);
     a0 = (a0 + a1) + (a2 + a3);
     double s = 0.0;
-    for (int l = 0; l < VW; ++l)
+    for (int l = 0; l < DW; ++l)
         s += a0[l];
     for (; i < n; ++i)
         s += x[i] * y[i];
@@ -660,11 +742,16 @@ static void factored_q(int ndx, int nz, const rh5_transition *tr, const double *
         /* q columns: (w_q' Jq) */
         for (int a = bq; a < nv; ++a)
             Ri[a] += wr[a];
-        for (int k = 0; k < bq; ++k) {
-            const double f = wr[k];
-            const double *Jk = Jq + (ptrdiff_t)k * nv;
-            for (int a = 0; a < bq; ++a)
-                Ri[a] += f * Jk[a];
+        /* (the block's sums column by column, each in registers in the order of k: row by
+         * row, every k re-read and re-wrote the same few entries of R_i, a chain of
+         * dependent stores and loads that took a third of this function's own time; perf,
+         * issue 25. The fused multiply-adds are explicit: written r += f * J, gcc 12 left
+         * some unfused, which moved the last bit of entries against the row-by-row form.) */
+        for (int a = 0; a < bq; ++a) {
+            double r = Ri[a];
+            for (int k = 0; k < bq; ++k)
+                r = MADD(wr[k], Jq[(ptrdiff_t)k * nv + a], r);
+            Ri[a] = r;
         }
         /* v columns: c1 (w_q' Jv) + c2 w_v */
         double *Riv = Ri + nv;
@@ -674,11 +761,11 @@ static void factored_q(int ndx, int nz, const rh5_transition *tr, const double *
                 Riv[a] += c1 * wr[a] + c2 * wv[a];
             for (int a = 0; a < bv; ++a)
                 Riv[a] += c2 * wv[a];
-            for (int k = 0; k < bv; ++k) {
-                const double f = c1 * wr[k];
-                const double *Jk = Jv + (ptrdiff_t)k * nv;
-                for (int a = 0; a < bv; ++a)
-                    Riv[a] += f * Jk[a];
+            for (int a = 0; a < bv; ++a) { /* (as the block of Jq above) */
+                double r = Riv[a];
+                for (int k = 0; k < bv; ++k)
+                    r = MADD(c1 * wr[k], Jv[(ptrdiff_t)k * nv + a], r);
+                Riv[a] = r;
             }
         } else if (c2 != 0.0) {
             for (int a = 0; a < nv; ++a)
