@@ -338,6 +338,16 @@ static void mirror_lower(int n, double *C, ptrdiff_t ldc)
         const int ie = imin(n, i0 + B);
         for (int j0 = i0; j0 < n; j0 += B) {
             const int je = imin(n, j0 + B);
+            if (j0 > i0 && ie - i0 == B && je - j0 == B) {
+                /* a whole block off the diagonal, with constant bounds that gcc unrolls:
+                 * 1.97 -> 1.19 us for RH5-full's 76 x 76 Vxx (issue 25) */
+                double *dst = C + i0 * ldc + j0;
+                const double *src = C + j0 * ldc + i0;
+                for (int i = 0; i < B; ++i)
+                    for (int j = 0; j < B; ++j)
+                        dst[i * ldc + j] = src[j * ldc + i];
+                continue;
+            }
             for (int i = i0; i < ie; ++i)
                 for (int j = j0 > i + 1 ? j0 : i + 1; j < je; ++j)
                     C[i * ldc + j] = C[j * ldc + i];
