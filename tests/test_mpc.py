@@ -163,6 +163,27 @@ def test_the_feedback_law_by_hand() -> None:
     assert policy.control(x, -0.01, integrate, difference) == pytest.approx(1.0 - K[0] @ (x - xs[0]))
 
 
+def test_the_pd_feedback_law_by_hand() -> None:
+    """``[mpc] feedback = "pd"``: u*_i − kp dq − kd dv on the joints' entries of x ⊖ x*,
+    the base's (the first entries of each half) not fed back; sizes that do not fit are an
+    error, not a silently wrong torque."""
+    xs = [np.zeros(6), np.zeros(6)]
+    us = [np.array([1.0, -2.0])]
+    policy = Policy(0, [0.0, 0.01], [0.01], xs, us, [np.zeros((2, 6))], 0.0)
+    dx = np.array([9.0, 0.1, -0.2, 7.0, 0.5, 3.0])  # (base, 2 joints) of q, then of v
+    kp, kd = np.array([100.0, 200.0]), np.array([1.0, 2.0])
+    u = policy.pd_control(0, dx, kp, kd)
+    assert u == pytest.approx([1.0 - 100.0 * 0.1 - 1.0 * 0.5, -2.0 + 200.0 * 0.2 - 2.0 * 3.0])
+    with pytest.raises(ValueError, match="PD feedback of 3 joints"):
+        policy.pd_control(0, dx, np.ones(3), np.ones(3))
+    with pytest.raises(ValueError, match="pd_gains"):
+        from rh5opt.mpc.controller import MPCSettings
+
+        MPCSettings(0.6, 33.3, 1, feedback="pd")
+    with pytest.raises(ValueError, match="feedback must be"):
+        MPCSettings(0.6, 33.3, 1, feedback="lqr")
+
+
 def test_the_gains_are_the_sensitivity_of_the_optimal_control(tiny) -> None:
     """The law's sign convention is the solver's: re-solving from x0 ⊕ δ gives the first
     control u*₀ − K₀ δ to first order. (To 10 % here, not exactly: the gains are those of
@@ -250,6 +271,9 @@ def test_an_update_takes_effect_after_its_delay(tiny, delay, rate, updates_at) -
     (["--set", "solver.nope=1"], "unknown key 'solver.nope'"),
     (["--set", "solver.max_iter=-3"], "[solver].max_iter"),
     (["--threads", "2", "--exported", "nowhere"], "the exported library solves in one thread"),
+    (["--feedback", "pd", "--exported", "nowhere"], "the exported library applies the window"),
+    (["--feedback", "lqr"], "invalid choice: 'lqr'"),
+    (["--set", "mpc.feedback='lqr'"], "[mpc].feedback must be one of 'riccati', 'pd'"),
 ])
 def test_bad_input_exits_2_and_writes_nothing(tmp_path: Path, capsys, arguments, message) -> None:
     from rh5opt.cli import main
@@ -487,3 +511,31 @@ def test_a_push_toward_the_swing_side_is_caught_by_moving_the_touchdown(tmp_path
     moved = log.sole_position[k, 1, 1] - log.sole_position_ref[k, 1, 1]
     assert moved < 0.5 * shift["shift_m"][1], moved
     assert caught.summary["settings"]["footholds"]["mode"] == "capture-point"
+
+
+def test_export_c_refuses_a_case_whose_controller_is_not_the_library_s(tmp_path: Path, capsys) -> None:
+    """solo12-jump's ``[mpc] feedback = "pd"``: the exported library applies the window's
+    gains, so ``export-c --mpc`` says so (exit 2, nothing written) instead of exporting
+    another controller than ``rh5opt mpc`` runs."""
+    from rh5opt.cli import main
+
+    out = tmp_path / "lib"
+    assert main(["export-c", "solo12-jump", "--mpc", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("rh5opt: error:") and "[mpc] feedback = 'pd'" in err, err
+    assert "--set mpc.feedback=riccati" in err and not out.exists()
+
+
+def test_solo12_jump_lands_under_mpc_with_joint_pd_feedback() -> None:
+    """At solo12-jump's landing the window gains reach 12 770 N m/rad for 2.7 N m motors
+    (docs/guide/mpc.md) and under them the robot falls at 0.42 s; its ``[mpc] feedback =
+    "pd"`` (joint PD around each update's reference) lands and stays up, on a fixed delay so
+    that the run does not depend on the machine's speed. A sign error in the PD law (planted)
+    falls at once."""
+    from rh5opt.mpc.run import mpc
+
+    r = mpc("solo12-jump", "mujoco", pd_baseline=False, write=False, figures=False, delay=0.003)
+    s = r.summary
+    assert s["settings"]["feedback"] == "pd" and s["settings"]["pd_gains"]["kp"][0] == 135.0
+    assert not r.fell, s.get("fall_reason")
+    assert s["base_position_error_max_m"][2] < 0.04, s["base_position_error_max_m"]

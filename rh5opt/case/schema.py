@@ -113,7 +113,9 @@ COST_KEYS = (*COST_TERMS, *STATE_WEIGHT_KEYS)
 SOLVER_KEYS = ("name", "max_iter", "th_stop", "init_reg", "control_bounds", "hard",
                "constraint_tolerance")
 SEQUENCE_KEYS = ("count",)
-MPC_KEYS = ("box_qp_while_infeasible", "alphas", "rate", "plan")
+MPC_KEYS = ("box_qp_while_infeasible", "alphas", "rate", "feedback", "plan")
+#: ``[mpc].feedback``: the 1 kHz law between updates (:class:`MPCTable`).
+MPC_FEEDBACK = ("riccati", "pd")
 LIMIT_KEYS = ("memory_gb", "compile_minutes")
 PHASE_KEYS = {
     "double": ("kind", "name", "knots", "dt", "com", "com_profile", "costs"),
@@ -299,6 +301,14 @@ class MPCTable:
     knot of the plan's first phase (1/dt). Between updates the 1 kHz policy runs on the last
     solve's gains, so a heavy robot may re-plan every second knot (J3, RH5 with every joint).
 
+    ``feedback``: the law of the 1 kHz policy between updates (:mod:`rh5opt.mpc.policy`):
+    ``"riccati"`` (default) the window solve's gains, ``u = u* − K (x ⊖ x*)``; ``"pd"`` joint
+    PD around the update's reference, ``u = u* − kp (q − q*) − kd (v − v*)`` on the joints
+    with the simulator's PD gains (``kp = effort / 0.02 rad``, ``kd = 0.01 s · kp``). For a
+    robot whose window gains at an impact are far beyond its motors (solo12-jump: 12 770
+    N·m/rad against 2.7 N·m motors at its landing, docs/guide/mpc.md). In-process only: the
+    exported library applies the window's gains.
+
     ``plan``: edits of this case by key path (as ``--set`` makes them, e.g.
     ``{"solver.control_bounds": "effort"}``) for the plan the MPC follows and solves its
     windows on: a case whose offline plan cannot be tracked (J3 as the thesis planned it asks
@@ -310,6 +320,7 @@ class MPCTable:
     box_qp_while_infeasible: bool = False
     alphas: tuple[float, ...] | None = None
     rate: float | None = None
+    feedback: str = "riccati"
     plan: Mapping[str, Any] = field(default_factory=dict)
 
     #: The fields that are settings of the window solves (:meth:`solver_options`).
@@ -883,6 +894,10 @@ def _mpc_table(data: Any, source) -> MPCTable:
             table[key] = float(_ranged(value, "mpc.rate", "[mpc].rate", source))
         elif key == "plan":
             table[key] = _plan_edits(value, source)
+        elif key == "feedback":
+            if value not in MPC_FEEDBACK:
+                raise CaseError(_where(source, f"[mpc].feedback must be one of "
+                                               f"{', '.join(map(repr, MPC_FEEDBACK))}, not {value!r}"))
         elif not isinstance(value, bool):
             raise CaseError(_where(source, f"[mpc].{key} must be true or false, not {value!r}"))
     return MPCTable(**table)

@@ -65,6 +65,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=1, choices=(1, 2),
                         help="lanes of the C window solve's knot derivatives (default 1; 2 uses a "
                              "second core, same updates bit for bit; not with --exported)")
+    parser.add_argument("--feedback", choices=("riccati", "pd"),
+                        help="the 1 kHz law between updates: riccati, the window solve's gains "
+                             "(u = u* - K (x - x*)), or pd, joint PD around the update's reference "
+                             "with the PD baseline's gains (u = u* - kp (q - q*) - kd (v - v*)); "
+                             "default: the case's [mpc] feedback, riccati but for solo12-jump; "
+                             "not with --exported (the library applies the window's gains)")
     parser.add_argument("--no-prepare", action="store_true",
                         help="do not differentiate the next window between updates (by default the C "
                              "window solve's knots 1..N are differentiated from the shifted warm start "
@@ -145,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
                  plan=args.plan, damping=args.damping, footholds=args.footholds, exported=args.exported,
                  solver_options={"box_qp_while_infeasible": True} if args.box_qp_while_infeasible else None,
                  retime=args.retime, threads=args.threads, coarse=args.coarse,
-                 prepare=not args.no_prepare)
+                 prepare=not args.no_prepare, feedback=args.feedback)
     print(format_summary(result.summary))
     print(f"results in {result.out_dir}")
     return 1 if result.fell else 0

@@ -90,6 +90,11 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
     case = case.for_mpc()  # the plan the case's controller follows, as rh5opt mpc plans it
     solver_options = case.mpc.solver_options(solver_options)  # over the case's [mpc]
     rate = case.mpc.rate if rate is None else rate
+    if case.mpc.feedback != "riccati":
+        raise ExportError(f"case {case.name!r} asks for [mpc] feedback = {case.mpc.feedback!r} "
+                          "(joint PD around each update's reference), which the exported "
+                          "library does not have: it applies the window solve's gains; "
+                          "--set mpc.feedback=riccati exports that law")
     if case.solver.name not in ("box-fddp", "fddp"):
         raise ExportError(f"case {case.name!r} uses the solver {case.solver.name!r}; the MPC "
                           "solves its windows by box-FDDP")

@@ -136,6 +136,12 @@ class MPCSettings:
     is reported apart (:attr:`Update.prepare_s`; the loop's real-time factor counts both).
     The exported library does the same (``rh5_mpc_prepare``, :mod:`rh5opt.mpc.exported`); not
     with the coarse horizon or the Python reference.
+
+    ``feedback`` (the case's ``[mpc] feedback``, :class:`~rh5opt.case.schema.MPCTable`): the
+    1 kHz law between updates, ``"riccati"`` (default) ``u = u* − K (x ⊖ x*)`` with the
+    window solve's gains, or ``"pd"``: ``u = u* − kp (q − q*) − kd (v − v*)`` on the joints
+    (the joint entries of ``x ⊖ x*``; the base's are not fed back), ``pd_gains = (kp, kd)``
+    per planned joint. Not in the exported library.
     """
 
     horizon_s: float
@@ -148,6 +154,20 @@ class MPCSettings:
     threads: int = 1  # lanes of the C solve's derivatives (2: a second core; same iterates)
     coarse: object = None  # a rh5opt.mpc.coarse.CoarseSetting: a coarser tail (None: off)
     prepare: bool = True  # differentiate the next window between updates (same iterates)
+    feedback: str = "riccati"  # the 1 kHz law: the window's gains, or "pd" (pd_gains)
+    pd_gains: tuple | None = None  # (kp, kd) per planned joint, with feedback "pd"
+
+    def __post_init__(self) -> None:
+        if self.feedback not in ("riccati", "pd"):
+            raise ValueError(f"feedback must be 'riccati' or 'pd', not {self.feedback!r}")
+        if self.feedback == "pd":
+            if self.pd_gains is None or len(self.pd_gains) != 2:
+                raise ValueError("feedback 'pd' needs pd_gains = (kp, kd), one entry per joint")
+            kp, kd = (np.asarray(g, dtype=float) for g in self.pd_gains)
+            if kp.shape != kd.shape or kp.ndim != 1 or not (np.all(np.isfinite(kp))
+                                                           and np.all(np.isfinite(kd))):
+                raise ValueError("pd_gains must be two finite vectors of the same length")
+            self.pd_gains = (kp, kd)
 
     def solver_settings(self) -> SolverSettings:
         """The box-FDDP settings of every window solve: the solvers' defaults but
@@ -422,5 +442,9 @@ class MPCController:
             record.prepare_s = self.prepare_next(self.next_update, x)
         ev = self.evaluator
         i, x_ref = self.policy.reference(t, ev.integrate, ev.difference)
-        u = self.policy.us[i] - self.policy.K[i] @ ev.difference(x_ref, x)
+        dx = ev.difference(x_ref, x)
+        if self.settings.feedback == "pd":
+            u = self.policy.pd_control(i, dx, *self.settings.pd_gains)
+        else:
+            u = self.policy.us[i] - self.policy.K[i] @ dx
         return self.joints.torques(u, x_ref, v_ref)

@@ -83,6 +83,17 @@ class Policy:
         i, x_ref = self.reference(t, integrate, difference)
         return self.us[i] - self.K[i] @ difference(x_ref, x)
 
+    def pd_control(self, i: int, dx: np.ndarray, kp: np.ndarray, kd: np.ndarray) -> np.ndarray:
+        """The law of ``[mpc] feedback = "pd"`` at knot ``i`` for ``dx = x ⊖ x*(t)``:
+        ``u*_i − kp dq − kd dv`` with ``dq``, ``dv`` the joints' entries of ``dx`` (the last
+        ``len(kp)`` of its configuration half and of its velocity half: the base's entries
+        come first and are not fed back)."""
+        nv, nj = dx.size // 2, kp.size
+        if dx.size != 2 * nv or nj > nv or kd.size != nj or self.us[i].size != nj:
+            raise ValueError(f"PD feedback of {nj} joints on a state difference of {dx.size} "
+                             f"entries and {self.us[i].size} controls")
+        return self.us[i] - kp * dx[nv - nj:nv] - kd * dx[2 * nv - nj:]
+
 
 @dataclass(frozen=True)
 class DelayRule:

@@ -334,7 +334,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
         verbose: bool = False, plan=None, damping: float = DEFAULT_DAMPING,
         footholds: Any = None, native: bool = True, exported=None,
         solver_options: dict | None = None, retime: Any = False, threads: int = 1,
-        coarse: Any = None, prepare: bool = True) -> MPCResult:
+        coarse: Any = None, prepare: bool = True, feedback: str | None = None) -> MPCResult:
     """Plan ``case`` (a name, path or :class:`~rh5opt.case.schema.Case`) and run it in ``engine``
     under the receding-horizon controller (see the module docstring).
 
@@ -364,7 +364,10 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     with the plan's footholds (``footholds="plan"``), not with ``retime`` or ``exported``.
     ``prepare``: differentiate the next window between updates (default; the same updates,
     see :class:`~rh5opt.mpc.controller.MPCSettings`); ``summary["prepare_time_ms"]`` holds
-    its times. ``plan``: a result directory (or
+    its times. ``feedback``: the 1 kHz law between updates, ``"riccati"`` (the window's
+    gains) or ``"pd"`` (joint PD around the update's reference with the PD baseline's
+    gains), None for the case's ``[mpc] feedback`` (:class:`~rh5opt.case.schema.MPCTable`;
+    with ``exported`` the library's, the window's gains). ``plan``: a result directory (or
     ``solution.npz``) of ``rh5opt solve`` of this case to follow instead of planning anew
     (it must be converged and have the case's knots). Bad input raises ValueError before
     anything is built or written; a fall is a result (``summary["fell"]``).
@@ -380,7 +383,7 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     """
     import time
 
-    from rh5opt.case.schema import Case, load_case
+    from rh5opt.case.schema import MPC_FEEDBACK, Case, load_case
     from rh5opt.mpc.controller import MPCController, MPCSettings
     from rh5opt.sim.engines import check_engine, engine_class
     from rh5opt.sim.model import build_sim_model, solution_surfaces
@@ -407,6 +410,12 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     if timing_rule is not None and exported is not None:
         raise ValueError("the exported library keeps the plan's step timing (the re-timing rule is not "
                          "in it): drop --retime")
+    if feedback is not None and feedback not in MPC_FEEDBACK:
+        raise ValueError(f"feedback must be one of {', '.join(map(repr, MPC_FEEDBACK))}, "
+                         f"not {feedback!r}")
+    if exported is not None and feedback == "pd":
+        raise ValueError("the exported library applies the window solve's gains (feedback "
+                         "'riccati'): drop feedback 'pd' with --exported")
     library = None
     if exported is not None:
         from rh5opt.mpc.exported import ExportedLibrary
@@ -449,6 +458,9 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     if library is None:  # the case's [mpc] defaults; what the caller gives overrides them
         solver_options = case.mpc.solver_options(solver_options)
         rate = case.mpc.rate if rate is None else rate
+        feedback = case.mpc.feedback if feedback is None else feedback
+    else:  # the library's law, whatever the case's [mpc] says for the in-process loop
+        feedback = "riccati"
     if case.count != 1 and plan is not None:
         raise ValueError(f"case {case.name!r} chains {case.count} problems: rh5opt mpc plans it "
                          "anew (drop --plan)")
@@ -508,10 +520,12 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
                          f"{len(planned_names)} actuated joints; rh5opt mpc needs one per joint")
     rule_gains = gains.gains(model.effort_limit)
     sim = engine_class(engine)(model, torque_gains(rule_gains, planned_tau, damping), reference.dt, engine_settings)
+    pd_gains = ((rule_gains.kp[planned_tau], rule_gains.kd[planned_tau]) if feedback == "pd"
+                else None)  # the PD baseline's gains on the plan's joints
     settings = MPCSettings(horizon_s=float(horizon), rate=rate, max_iter=int(max_iter), delay=delay,
                            th_stop=case.solver.th_stop, native=bool(native),
                            solver_options=solver_options, threads=int(threads), coarse=coarse,
-                           prepare=bool(prepare))
+                           prepare=bool(prepare), feedback=feedback, pd_gains=pd_gains)
     if library is not None:  # what the library was built with (none before the setting existed)
         settings.solver_options = {"box_qp_while_infeasible": bool(
             library.manifest.get("box_qp_while_infeasible", False))}
@@ -548,6 +562,9 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
                        hold, falls, engine_info, pd, plan_time, damping)
     if footholds_why is not None:
         summary["settings"]["footholds"]["why"] = footholds_why
+    if feedback == "pd":
+        summary["settings"]["pd_gains"] = {"rule": gains.describe(),
+                                           "kp": pd_gains[0].tolist(), "kd": pd_gains[1].tolist()}
     summary["plan"]["edits"] = plan_edits
     summary["plan"]["solver"] = case.solver.name
     summary["plan"]["continued"] = {"knots": plan.T, "hold_knots": plan.T - plan.motion_T,
@@ -642,8 +659,12 @@ def _summary(case, solution, plan, model, reference, controller, log, fall, wall
             "delay": s.delay, "delay_rule": controller.delay.describe(),
             "th_stop": s.th_stop, "hold_s": hold, "sim_step_s": reference.dt,
             "damping": damping,
-            "law": "u = u*_i - K_i (x - x*(t)) + damping * kd (v*(t) - v) on the plan's joints (kd the "
-                   "simulator's PD damping, implicit; no position gain); locked joints: joint PD to their posture",
+            "feedback": s.feedback,
+            "law": (("u = u*_i - K_i (x - x*(t))" if s.feedback == "riccati" else
+                     "u = u*_i - kp (q - q*(t)) - kd (v - v*(t)) on the joints (kp, kd: the PD "
+                     "baseline's gains, settings.pd_gains)")
+                    + " + damping * kd (v*(t) - v) on the plan's joints (kd the "
+                    "simulator's PD damping, implicit; no position gain); locked joints: joint PD to their posture"),
             "impulse_knots": "never applied: from the impulse time on the running knot after it",
             "horizon_end": "the last running knot's u*, K toward the terminal state",
             "terminal_knot": "the plan's cost-to-go at the horizon's end: Vx d + d' Vxx d / 2, d = x - x*",
