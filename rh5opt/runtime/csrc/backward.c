@@ -196,17 +196,14 @@ static void tile_edge(int mr, int nr, int K, const double *A, ptrdiff_t lda, con
 #define EDGE_CASE(mr_, nr_)                                                                \
     case (mr_) * VW + (nr_):                                                               \
         tile_scalar(mr_, nr_, K, A, lda, B, ldb, C, ldc, mode, D, drs, dcs); return;
-#define EDGE_ROW(mr_) EDGE_CASE(mr_, 1) EDGE_CASE(mr_, 2) EDGE_CASE(mr_, 3)
-    switch (mr * VW + nr) {
-#if VW == 8
-#undef EDGE_ROW
+#if VW == 8 /* nr is 1 ... 7 */
 #define EDGE_ROW(mr_) EDGE_CASE(mr_, 1) EDGE_CASE(mr_, 2) EDGE_CASE(mr_, 3) EDGE_CASE(mr_, 4) \
     EDGE_CASE(mr_, 5) EDGE_CASE(mr_, 6) EDGE_CASE(mr_, 7)
-    EDGE_ROW(1) EDGE_ROW(2) EDGE_ROW(3) EDGE_ROW(4)
-#if MR == 8
-    EDGE_ROW(5) EDGE_ROW(6) EDGE_ROW(7) EDGE_ROW(8)
+#else /* VW 4: 1 ... 3 */
+#define EDGE_ROW(mr_) EDGE_CASE(mr_, 1) EDGE_CASE(mr_, 2) EDGE_CASE(mr_, 3)
 #endif
-#elif VW == 4
+    switch (mr * VW + nr) {
+#if VW >= 4
     EDGE_ROW(1) EDGE_ROW(2) EDGE_ROW(3) EDGE_ROW(4)
 #if MR == 8
     EDGE_ROW(5) EDGE_ROW(6) EDGE_ROW(7) EDGE_ROW(8)
