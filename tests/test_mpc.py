@@ -539,3 +539,17 @@ def test_solo12_jump_lands_under_mpc_with_joint_pd_feedback() -> None:
     assert s["settings"]["feedback"] == "pd" and s["settings"]["pd_gains"]["kp"][0] == 135.0
     assert not r.fell, s.get("fall_reason")
     assert s["base_position_error_max_m"][2] < 0.04, s["base_position_error_max_m"]
+
+
+def test_the_cli_offers_the_feedback_laws_the_schema_has() -> None:
+    """``rh5opt mpc --feedback`` spells its choices (its parser imports no case module);
+    they are the schema's ``MPC_FEEDBACK``."""
+    import argparse
+
+    from rh5opt.case.schema import MPC_FEEDBACK
+    from rh5opt.cli.mpc import add_arguments
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    for law in MPC_FEEDBACK:  # each is taken (another is refused: test_bad_input_exits_2...)
+        assert parser.parse_args(["W2", "--feedback", law]).feedback == law

@@ -65,6 +65,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=1, choices=(1, 2),
                         help="lanes of the C window solve's knot derivatives (default 1; 2 uses a "
                              "second core, same updates bit for bit; not with --exported)")
+    # (rh5opt.case.schema.MPC_FEEDBACK, spelled here: the parser imports no case module, which
+    # would load CasADi and Pinocchio for every command)
     parser.add_argument("--feedback", choices=("riccati", "pd"),
                         help="the 1 kHz law between updates: riccati, the window solve's gains "
                              "(u = u* - K (x - x*)), or pd, joint PD around the update's reference "

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rh5opt.case.schema import MPC_FEEDBACK
 from rh5opt.compiled import CompiledProblem
 from rh5opt.mpc.horizon import HorizonProblem, MPCPlan
 from rh5opt.mpc.policy import DelayRule, Policy, next_tick
@@ -158,8 +159,9 @@ class MPCSettings:
     pd_gains: tuple | None = None  # (kp, kd) per planned joint, with feedback "pd"
 
     def __post_init__(self) -> None:
-        if self.feedback not in ("riccati", "pd"):
-            raise ValueError(f"feedback must be 'riccati' or 'pd', not {self.feedback!r}")
+        if self.feedback not in MPC_FEEDBACK:
+            raise ValueError(f"feedback must be one of {', '.join(map(repr, MPC_FEEDBACK))}, "
+                             f"not {self.feedback!r}")
         if self.feedback == "pd":
             if self.pd_gains is None or len(self.pd_gains) != 2:
                 raise ValueError("feedback 'pd' needs pd_gains = (kp, kd), one entry per joint")
