@@ -64,3 +64,28 @@ def tight_tiny_plan() -> SimpleNamespace:
     evaluator = CompiledProblem(plan.problem, verbose=False)
     solve_reference(plan, evaluator, th_stop=1e-10)
     return SimpleNamespace(case=case, problem=problem, plan=plan, evaluator=evaluator)
+
+
+def tight_horizon():
+    """``(plan, evaluator, horizon)`` of :func:`tight_tiny_plan`, the horizon's storage
+    reserved for 8 knots: what the warm-start and line-search tests solve windows of."""
+    from rh5opt.mpc.horizon import HorizonProblem
+
+    t = tight_tiny_plan()
+    horizon = HorizonProblem(t.evaluator, t.plan)
+    horizon.prepare(8)
+    return t.plan, t.evaluator, horizon
+
+
+def tight_window(tight, k0: int, scale: float, seed: int):
+    """The 0.09 s window of ``tight`` (:func:`tight_horizon`) at plan knot ``k0`` from the
+    plan's state moved by ``scale`` (a random tangent vector of ``seed``), and its warm start
+    from the plan (fresh copies)."""
+    import numpy as np
+
+    plan, ev, horizon = tight
+    rng = np.random.default_rng(seed)
+    x0 = ev.integrate(plan.xs[k0], scale * rng.standard_normal(ev.ndx))
+    horizon.set_window(k0, plan.knots_for(k0, 0.09), x0)
+    xs, us = horizon.guess(None)
+    return [x.copy() for x in xs], [u.copy() for u in us]

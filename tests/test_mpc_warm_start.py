@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.mpc_data import tight_tiny_plan
+from tests.mpc_data import tight_horizon, tight_window
 
 #: (k0, perturbation scale, seed) of the warm starts; one ``max_iter = 1`` solve each.
 WINDOWS = [(k0, scale, seed) for k0 in range(4) for scale in (0.03, 0.1, 1.0) for seed in (0, 1)]
@@ -25,22 +25,13 @@ WINDOWS = [(k0, scale, seed) for k0 in range(4) for scale in (0.03, 0.1, 1.0) fo
 
 @pytest.fixture(scope="module")
 def tight():
-    t = tight_tiny_plan()
-    from rh5opt.mpc.horizon import HorizonProblem
-
-    horizon = HorizonProblem(t.evaluator, t.plan)
-    horizon.prepare(8)
-    return t.plan, t.evaluator, horizon
+    return tight_horizon()
 
 
 def _window(tight, k0, scale, seed):
     """The window at ``k0`` from the plan's state moved by ``scale`` (a random tangent
     vector of ``seed``), and its warm start from the plan."""
-    plan, ev, horizon = tight
-    rng = np.random.default_rng(seed)
-    x0 = ev.integrate(plan.xs[k0], scale * rng.standard_normal(ev.ndx))
-    horizon.set_window(k0, plan.knots_for(k0, 0.09), x0)
-    return horizon.guess(None)
+    return tight_window(tight, k0, scale, seed)
 
 
 def _copies(xs, us):
@@ -190,7 +181,7 @@ def test_a_case_files_mpc_table_holds_the_setting_for_the_mpc_only() -> None:
     from tests.mpc_data import TINY
 
     assert MPCTable().solver_options() == {}
-    assert load_case("J2").mpc.solver_options() == {"box_qp_while_infeasible": True}
+    assert load_case("J2").mpc.solver_options()["box_qp_while_infeasible"] is True
     assert load_case("W2").mpc.solver_options() == {}
     tiny = load_case(TINY)
     assert tiny.mpc == MPCTable()

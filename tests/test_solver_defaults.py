@@ -14,6 +14,7 @@ from rh5opt.runtime.library import compiler_present, load_library
 from rh5opt.runtime.whole_solve import MAX_ALPHAS, _Settings
 from rh5opt.solvers import DDP, BoxFDDP, FDDP
 from rh5opt.solvers.ddp import DEFAULT_ALPHAS
+from rh5opt.solvers.settings import LINE_SEARCHES
 
 pytestmark = pytest.mark.skipif(not compiler_present(), reason="no C compiler here")
 
@@ -40,6 +41,8 @@ def test_the_c_defaults_are_box_fddps():
             n = getattr(settings, name.replace("alphas", "n_alphas"))
             assert n <= MAX_ALPHAS
             assert list(getattr(settings, name)[:n]) == list(DEFAULT_ALPHAS), name
+        elif name == "line_search":  # the C runtime's is the index of the Python name
+            assert LINE_SEARCHES[getattr(settings, name)] == ours[name], name
         else:
             assert getattr(settings, name) == ours[name], name
         compared += 1

@@ -113,7 +113,7 @@ COST_KEYS = (*COST_TERMS, *STATE_WEIGHT_KEYS)
 SOLVER_KEYS = ("name", "max_iter", "th_stop", "init_reg", "control_bounds", "hard",
                "constraint_tolerance")
 SEQUENCE_KEYS = ("count",)
-MPC_KEYS = ("box_qp_while_infeasible", "alphas", "rate", "feedback", "plan")
+MPC_KEYS = ("box_qp_while_infeasible", "alphas", "line_search", "rate", "feedback", "plan")
 #: ``[mpc].feedback``: the 1 kHz law between updates (:class:`MPCTable`).
 MPC_FEEDBACK = ("riccati", "pd")
 LIMIT_KEYS = ("memory_gb", "compile_minutes")
@@ -297,6 +297,13 @@ class MPCTable:
     an update that rejects every step (ten by default). J3 within its torque limits sets
     1 ... 1/8 (docs/guide/mpc.md, "Every shipped case").
 
+    ``line_search``: the window solves' line search after a rejected trial
+    (:attr:`rh5opt.solvers.SolverSettings.line_search`): ``"backtracking"`` (default,
+    Crocoddyl's: the next step length) or ``"interpolating"`` (skip, up to 4 at once, the step
+    lengths a quadratic fit of the rejected trial predicts rejected). J2 sets
+    ``"interpolating"``: its slowest updates tried 9-10 of the ten step lengths, 2-4 with it
+    (docs/guide/mpc.md, "Real time").
+
     ``rate``: updates per second of simulated time (``rh5opt mpc --rate``), None for one per
     knot of the plan's first phase (1/dt). Between updates the 1 kHz policy runs on the last
     solve's gains, so a heavy robot may re-plan every second knot (J3, RH5 with every joint).
@@ -319,12 +326,13 @@ class MPCTable:
 
     box_qp_while_infeasible: bool = False
     alphas: tuple[float, ...] | None = None
+    line_search: str = "backtracking"
     rate: float | None = None
     feedback: str = "riccati"
     plan: Mapping[str, Any] = field(default_factory=dict)
 
     #: The fields that are settings of the window solves (:meth:`solver_options`).
-    SOLVER_FIELDS = ("box_qp_while_infeasible", "alphas")
+    SOLVER_FIELDS = ("box_qp_while_infeasible", "alphas", "line_search")
 
     def solver_options(self, overrides: Mapping[str, Any] | None = None) -> dict:
         """The window solves' settings this table asks for (``solver_options`` of
@@ -894,6 +902,12 @@ def _mpc_table(data: Any, source) -> MPCTable:
             table[key] = float(_ranged(value, "mpc.rate", "[mpc].rate", source))
         elif key == "plan":
             table[key] = _plan_edits(value, source)
+        elif key == "line_search":
+            from rh5opt.solvers.settings import LINE_SEARCHES
+
+            if value not in LINE_SEARCHES:
+                raise CaseError(_where(source, f"[mpc].line_search must be one of "
+                                               f"{', '.join(map(repr, LINE_SEARCHES))}, not {value!r}"))
         elif key == "feedback":
             if value not in MPC_FEEDBACK:
                 raise CaseError(_where(source, f"[mpc].feedback must be one of "

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 
 from rh5opt.cli.arguments import add_set_argument, case_from_arguments
+from rh5opt.cli.mpc import solver_options
 from rh5opt.cli.registry import UsageError, subcommand
 
 
@@ -29,6 +30,9 @@ def _add_export_c_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--box-qp-while-infeasible", action="store_true",
                         help="with --mpc: the window solves' box QP from the first iteration (see "
                              "rh5opt mpc --help; default: the case's [mpc] setting)")
+    parser.add_argument("--line-search", choices=("backtracking", "interpolating"),
+                        help="with --mpc: the window solves' line search (see rh5opt mpc --help; "
+                             "default: the case's [mpc] line_search)")
 
 
 #: The options that go with --mpc only: (option, type, metavar, what it sets).
@@ -52,10 +56,9 @@ def run_export_c(args: argparse.Namespace) -> int:
         if args.hard_constraints is not None:
             raise UsageError("--mpc follows the plan solved with the case's own constraints: drop "
                              "--hard-constraints")
-        options = {"box_qp_while_infeasible": True} if args.box_qp_while_infeasible else None
         info = export_mpc(case_from_arguments(args), args.out, horizon=args.horizon, rate=args.rate,
                           max_iter=args.max_iter, hold=args.hold, plan=args.plan,
-                          solver_options=options)
+                          solver_options=solver_options(args))
         print(f"wrote {len(info.files)} files ({info.bytes / 1e6:.1f} MB of C) of the MPC of "
               f"{info.knots} plan knots, {info.structures} structures to {info.directory} in "
               f"{info.seconds:.1f} s; build with: make -C {info.directory} (make check: sanitizers, "
@@ -63,6 +66,8 @@ def run_export_c(args: argparse.Namespace) -> int:
         return 0
     if args.box_qp_while_infeasible:
         mpc_only.append("box-qp-while-infeasible")
+    if args.line_search is not None:
+        mpc_only.append("line-search")
     if mpc_only:
         raise UsageError(f"--{mpc_only[0]} is an option of --mpc")
     if args.max_iter is not None and args.max_iter < 0:

@@ -62,6 +62,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "off by default: it weakened push recovery on the short walk; the case's [mpc] "
                              "box_qp_while_infeasible sets it, J2's does, --set mpc.box_qp_while_infeasible=false "
                              "undoes it); with --exported: export with it instead")
+    # (rh5opt.solvers.settings.LINE_SEARCHES, spelled here for the same reason as --feedback's)
+    parser.add_argument("--line-search", choices=("backtracking", "interpolating"),
+                        help="the window solves' line search after a rejected trial: backtracking "
+                             "(Crocoddyl's, the next step length) or interpolating (skip the step "
+                             "lengths a quadratic fit of the rejected trial predicts rejected, up to 4 "
+                             "at once: fewer rollouts in the slowest updates); default: the case's "
+                             "[mpc] line_search, backtracking but for J2; with --exported: export "
+                             "with it instead")
     parser.add_argument("--threads", type=int, default=1, choices=(1, 2),
                         help="lanes of the C window solve's knot derivatives (default 1; 2 uses a "
                              "second core, same updates bit for bit; not with --exported)")
@@ -142,6 +150,16 @@ def format_summary(s: dict) -> str:
     return "\n".join(lines)
 
 
+def solver_options(args: argparse.Namespace) -> dict | None:
+    """The window solves' settings the command line asks for (None: the case's)."""
+    options = {}
+    if args.box_qp_while_infeasible:
+        options["box_qp_while_infeasible"] = True
+    if args.line_search is not None:
+        options["line_search"] = args.line_search
+    return options or None
+
+
 @subcommand("mpc", "plan a case and run it in a simulator under whole-body MPC (receding-horizon box-FDDP)",
             add_arguments)
 def run(args: argparse.Namespace) -> int:
@@ -151,7 +169,7 @@ def run(args: argparse.Namespace) -> int:
                  pushes=args.push, out=args.out, hold=args.hold, delay=args.delay,
                  pd_baseline=not args.no_pd, figures=not args.no_figures, progress=not args.quiet,
                  plan=args.plan, damping=args.damping, footholds=args.footholds, exported=args.exported,
-                 solver_options={"box_qp_while_infeasible": True} if args.box_qp_while_infeasible else None,
+                 solver_options=solver_options(args),
                  retime=args.retime, threads=args.threads, coarse=args.coarse,
                  prepare=not args.no_prepare, feedback=args.feedback)
     print(format_summary(result.summary))

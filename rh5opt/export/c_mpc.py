@@ -53,6 +53,8 @@ from rh5opt.export.c_sources import (KNOT_OPT, MANIFOLD_OPT, RUNTIME_OPT, Export
                                      object_rules, structure_table)
 from rh5opt.mpc.exported import ABI_VERSION, MANIFEST, case_digest, state_log_text
 from rh5opt.runtime.library import SOURCES, runtime_headers, source_files
+from rh5opt.runtime.whole_solve import INT_SETTINGS
+from rh5opt.solvers.settings import LINE_SEARCHES
 from rh5opt.util.atomic import write_text_atomic
 
 #: The control step of the loop (s): the default activation delay of an update.
@@ -186,6 +188,7 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
                 "plan_knots": T, "max_knots": max_knots, "th_stop": case.solver.th_stop,
                 "footholds": "plan", "problems": int(case.count),
                 "box_qp_while_infeasible": bool(runtime["box_qp_while_infeasible"]),
+                "line_search": LINE_SEARCHES[runtime["line_search"]],
                 "alphas": [float(a) for a in runtime["alphas"]], "plan_edits": plan_edits}
     out.mkdir(parents=True, exist_ok=True)
     total = 0
@@ -270,7 +273,7 @@ def _data_c(case, structures, d, T, params, end_rows, mp, nus, offsets, bounded,
             count = name.replace("alphas", "n_alphas")
             s_lines.append(f"    s->{count} = {len(values)};")
             s_lines += [f"    s->{name}[{i}] = {c_double(a)};" for i, a in enumerate(values)]
-        elif name in ("qp_max_iter", "box_qp_while_infeasible"):
+        elif name in INT_SETTINGS:
             s_lines.append(f"    s->{name} = {int(value)};")
         else:
             s_lines.append(f"    s->{name} = {c_double(value)};")

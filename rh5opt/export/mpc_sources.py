@@ -50,7 +50,8 @@ API_H = r"""/* ---- The API (the same for every case; the constants above are th
  * knot whose inputs differ by then, bit for bit the update without preparation, in less
  * time (J2: the derivatives of 60 knots). Optional: an update never needs it.
  */
-#define RH5_MPC_ABI_VERSION 3 /* 2: rh5_mpc_info.accepted; 3: rh5_mpc_prepare */
+#define RH5_MPC_ABI_VERSION 4 /* 2: rh5_mpc_info.accepted; 3: rh5_mpc_prepare;
+                                 4: rh5_mpc_info.prepared_backward */
 
 enum {
     RH5_MPC_OK = 0,
@@ -80,6 +81,8 @@ typedef struct {
     int accepted;        /* iterations that accepted a line-search step (0: every step was
                             rejected, the solution is the warm start with the new gains) */
     int prepared;        /* knots whose derivatives came from rh5_mpc_prepare (ABI 3) */
+    int prepared_backward; /* 1 if the backward pass over knots 1..N came from it (ABI 4):
+                              the update computed knot 0's step alone */
 } rh5_mpc_info;
 
 int rh5_mpc_abi_version(void);                 /* RH5_MPC_ABI_VERSION */
@@ -567,7 +570,7 @@ int rh5_mpc_prepare(rh5_mpc *c)
     /* the last measured state stands in for the next one: knot 0 is the update's */
     int code = load_window(c, k0, n, c->x0, NULL);
     if (code == RH5_SOLVER_CONVERGED)
-        code = rh5_solver_prepare(c->solver);
+        code = rh5_solver_prepare(c->solver, c->settings.reg_min); /* the update's init_reg */
     return code == RH5_SOLVER_CONVERGED ? RH5_MPC_OK : RH5_MPC_EFACTOR;
 }
 
@@ -608,6 +611,7 @@ int rh5_mpc_update(rh5_mpc *c, double t, const double *x)
     info->cost = r.cost;
     info->stop = r.stop;
     info->prepared = c->initialized ? rh5_solver_derivatives_reused(c->solver) : 0;
+    info->prepared_backward = c->initialized ? rh5_solver_backward_reused(c->solver) : 0;
     int nu_total = 0;
     for (int i = 0; i < n; ++i)
         nu_total += rh5_mpc_nus[k0 + i];

@@ -58,7 +58,8 @@ class Update:
     ``prepare_s``: wall time of the preparation of the next window that followed this update
     (:meth:`MPCController.prepare_next`), outside ``solve_time_s``; None where none was made.
     ``prepared_knots``: how many of this update's knots took their derivatives from the
-    preparation before it (None: not the C solver).
+    preparation before it (None: not the C solver); ``prepared_backward``: whether its
+    backward pass over knots 1..N did too (the update then computed knot 0's step alone).
     """
 
     measured_at: float
@@ -77,6 +78,7 @@ class Update:
     split: dict | None = None
     prepare_s: float | None = None
     prepared_knots: int | None = None
+    prepared_backward: bool | None = None
 
     def to_dict(self) -> dict:
         return {"t": self.measured_at, "active_from": self.active_from, "k0": self.k0,
@@ -88,7 +90,8 @@ class Update:
                 "split_ms": (None if self.split is None
                              else {k: 1e3 * v for k, v in self.split.items()}),
                 "prepare_ms": None if self.prepare_s is None else 1e3 * self.prepare_s,
-                "prepared_knots": self.prepared_knots}
+                "prepared_knots": self.prepared_knots,
+                "prepared_backward": self.prepared_backward}
 
 
 def update_split(result, solver_s: float, update_s: float) -> dict:
@@ -303,7 +306,8 @@ class MPCController:
         accepted = sum(1 for r in result.log if r.accepted)
         record = Update(t, t, k0, n, iterations, elapsed, cpu, status, cost, stop, ok, solver_name,
                         accepted, update_split(result, t_solver, elapsed),
-                        prepared_knots=getattr(solver, "derivatives_reused", None))
+                        prepared_knots=getattr(solver, "derivatives_reused", None),
+                        prepared_backward=getattr(solver, "backward_reused", None))
         return policy, record
 
     def _place_window(self, t: float, x: np.ndarray):

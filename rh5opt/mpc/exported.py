@@ -40,7 +40,7 @@ _double_p = ctypes.POINTER(ctypes.c_double)
 MANIFEST = "rh5_mpc.json"
 LIBRARY = "librh5_mpc.so"
 #: ``rh5_mpc.h``'s RH5_MPC_ABI_VERSION, which the Python side checks.
-ABI_VERSION = 3
+ABI_VERSION = 4
 
 
 def case_digest(problem) -> str:
@@ -88,7 +88,8 @@ class _Info(ctypes.Structure):
                 ("knots", ctypes.c_int), ("iterations", ctypes.c_int),
                 ("reinitialized", ctypes.c_int), ("t", ctypes.c_double),
                 ("active_from", ctypes.c_double), ("cost", ctypes.c_double),
-                ("stop", ctypes.c_double), ("accepted", ctypes.c_int), ("prepared", ctypes.c_int)]
+                ("stop", ctypes.c_double), ("accepted", ctypes.c_int), ("prepared", ctypes.c_int),
+                ("prepared_backward", ctypes.c_int)]
 
 
 class ExportedLibrary:
@@ -252,7 +253,8 @@ class ExportedController:
         return Update(t, t, info["k0"], info["knots"], info["iterations"], elapsed, cpu,
                       STATUS.get(status, str(status)), float(info["cost"]), float(info["stop"]),
                       status == OK, "exported", int(info["accepted"]),
-                      prepared_knots=int(info["prepared"]))
+                      prepared_knots=int(info["prepared"]),
+                      prepared_backward=bool(info["prepared_backward"]))
 
     def start(self, t0: float, x0: np.ndarray) -> None:
         """The first solve, in force at once."""

@@ -531,6 +531,8 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
             library.manifest.get("box_qp_while_infeasible", False))}
         if "alphas" in library.manifest:
             settings.solver_options["alphas"] = tuple(library.manifest["alphas"])
+        if "line_search" in library.manifest:
+            settings.solver_options["line_search"] = library.manifest["line_search"]
     adaptation = None
     if foothold_rule is not None:
         from rh5opt.mpc.footholds import FootholdAdaptation
@@ -671,6 +673,7 @@ def _summary(case, solution, plan, model, reference, controller, log, fall, wall
             "warm_start": "previous solution shifted by plan knot; the plan beyond it; x0 measured",
             "box_qp_while_infeasible": s.solver_settings().box_qp_while_infeasible,
             "alphas": list(s.solver_settings().alphas),
+            "line_search": s.solver_settings().line_search,
             "threads": s.threads,
             "prepare": s.prepare,
             "coarse": None if s.coarse is None else s.coarse.to_dict(),

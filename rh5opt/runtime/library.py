@@ -63,7 +63,7 @@ from rh5opt.codegen.compiler import (
 LIBRARY_NAME = "rh5opt_runtime"
 
 #: Must equal RH5_RUNTIME_ABI_VERSION in csrc/rh5_runtime.h (checked when loading).
-ABI_VERSION = 10
+ABI_VERSION = 11
 
 #: The runtime's C files, in link order, and its header, the ABI (all package data in csrc/;
 #: the internal headers beside it are :func:`runtime_headers`).
@@ -403,7 +403,9 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.rh5_solver_values_reused.restype = i
     lib.rh5_solver_values_reused.argtypes = [p]
     lib.rh5_solver_prepare.restype = i
-    lib.rh5_solver_prepare.argtypes = [p]
+    lib.rh5_solver_prepare.argtypes = [p, ctypes.c_double]
+    lib.rh5_solver_backward_reused.restype = i
+    lib.rh5_solver_backward_reused.argtypes = [p]
     lib.rh5_solver_derivatives_reused.restype = i
     lib.rh5_solver_derivatives_reused.argtypes = [p]
     lib.rh5_solver_set_x0.restype = i

@@ -72,7 +72,13 @@ class _Settings(ctypes.Structure):
         ("qp_max_iter", ctypes.c_int), ("qp_th_acceptstep", ctypes.c_double),
         ("qp_th_grad", ctypes.c_double), ("qp_reg", ctypes.c_double),
         ("qp_n_alphas", ctypes.c_int), ("qp_alphas", ctypes.c_double * MAX_ALPHAS),
-        ("box_qp_while_infeasible", ctypes.c_int)]
+        ("box_qp_while_infeasible", ctypes.c_int), ("line_search", ctypes.c_int)]
+
+
+#: The ``rh5_settings`` fields of C type int (the others are doubles, and the step-length
+#: arrays with their counts): what a generated settings function writes as integers.
+INT_SETTINGS = tuple(name for name, kind in _Settings._fields_
+                     if kind is ctypes.c_int and not name.endswith("n_alphas"))
 
 
 class Iteration(ctypes.Structure):
@@ -170,6 +176,9 @@ class NativeSolveOutcome:
     #: Knots whose derivatives the solve's first derivative pass took from the preparation
     #: (:meth:`NativeSolver.prepare`: same inputs bit for bit).
     derivatives_reused: int = 0
+    #: Whether the solve's first backward pass took the tail the preparation computed (knot 0
+    #: alone computed then: :meth:`NativeSolver.prepare`).
+    backward_reused: bool = False
 
 
 class NativeSolver:
@@ -368,10 +377,11 @@ class NativeSolver:
             is_feasible=bool(res.is_feasible), failed_knot=int(res.failed_knot),
             cost=float(res.cost), stop=float(res.stop), gap_norm=float(res.gap_norm),
             xs=xs_out, us=us_out, log=log, values_reused=int(lib.rh5_solver_values_reused(h)),
-            derivatives_reused=int(lib.rh5_solver_derivatives_reused(h)))
+            derivatives_reused=int(lib.rh5_solver_derivatives_reused(h)),
+            backward_reused=bool(lib.rh5_solver_backward_reused(h)))
 
     def prepare(self, xs: Sequence[np.ndarray], us: Sequence[np.ndarray], *,
-                x0: np.ndarray | None = None) -> None:
+                init_reg: float, x0: np.ndarray | None = None) -> None:
         """The preparation phase of a real-time iteration (``rh5_solver_prepare``): the
         problem's parameters, ``x0`` and the warm start ``(xs, us)`` copied in as
         :meth:`solve` would, then knots 1..T differentiated there, so that the next solve
@@ -380,7 +390,7 @@ class NativeSolver:
         iterates are the same bits). ValueError for non-finite inputs or a knot whose
         functions fail (nothing is then kept)."""
         self._load(xs, us, False, x0)
-        code = self.lib.rh5_solver_prepare(self._handle)
+        code = self.lib.rh5_solver_prepare(self._handle, float(init_reg))
         if code:
             raise ValueError(f"the preparation failed ({STATUS.get(code, code)})")
 

@@ -40,7 +40,14 @@ import numpy as np
 from rh5opt.solvers.lapack import dpotrf, dpotrs
 
 from rh5opt.solvers.problem import KnotDerivatives, KnotProblem, check_problem
-from rh5opt.solvers.settings import DEFAULT_ALPHAS, DEFAULT_MAX_ITER, DEFAULT_TH_STOP, SolverSettings
+from rh5opt.solvers.settings import (
+    DEFAULT_ALPHAS,
+    DEFAULT_MAX_ITER,
+    DEFAULT_TH_STOP,
+    INTERPOLATION_SKIP,
+    LINE_SEARCHES,
+    SolverSettings,
+)
 
 #: The smallest regularization (and the default first one of a solve), as in Crocoddyl.
 REG_MIN = SolverSettings.reg_min
@@ -197,6 +204,10 @@ class DDP:
             the default 0 reproduces 3.2's iterates. Beware: the usual guesses
             ``[x0] * (T + 1)`` with zero or quasi-static controls are often exact rollouts,
             so a positive ``th_gaptol`` changes the iterates on them.
+        line_search: after a rejected trial, ``"backtracking"`` (Crocoddyl's) tries the next
+            step length; ``"interpolating"`` skips those a quadratic fit of the rejected
+            trial predicts rejected (:meth:`_next_step`; see
+            :class:`~rh5opt.solvers.SolverSettings`).
         callbacks: called with each :class:`IterationRecord`.
     """
 
@@ -219,6 +230,7 @@ class DDP:
         reg_max: float = SolverSettings.reg_max,
         alphas: Sequence[float] = DEFAULT_ALPHAS,
         th_gaptol: float = SolverSettings.th_gaptol,
+        line_search: str = SolverSettings.line_search,
         callbacks: Sequence[Callback] = (),
     ) -> None:
         check_problem(problem)
@@ -245,6 +257,11 @@ class DDP:
         self.reg_max = float(reg_max)
         self.alphas = alphas
         self.th_gaptol = float(th_gaptol)
+        if line_search not in LINE_SEARCHES:
+            from rh5opt.util.errors import unknown_name_error
+
+            raise unknown_name_error("line search", line_search, LINE_SEARCHES)
+        self.line_search = line_search
         self.callbacks = list(callbacks)
         self._allocate()
 
@@ -410,14 +427,19 @@ class DDP:
                 times["backward"] += perf_counter() - t0
 
     def _line_search(self, counts: list) -> tuple[bool, float, float]:
-        """Try the step lengths in turn; on acceptance the trial becomes the iterate."""
+        """Try the step lengths in turn (with ``line_search = "interpolating"``, skipping
+        those :meth:`_next_step` predicts rejected); on acceptance the trial becomes the
+        iterate."""
         dV = dV_exp = math.nan
-        for alpha in self.alphas:
+        alphas, i = self.alphas, 0
+        while i < len(alphas):
+            alpha = alphas[i]
             self.steplength = alpha
             counts[1] += 1
             try:
                 cost_try = self._forward_pass(alpha)
             except _ForwardFailure:
+                i += 1
                 continue
             dV = self.cost - cost_try
             d = self._expected_improvement()
@@ -429,7 +451,30 @@ class DDP:
                 self.us, self.us_try = self.us_try, self.us
                 self.cost = cost_try
                 return True, dV, dV_exp
+            i = self._next_step(i, dV, d)
         return False, dV, dV_exp
+
+    def _next_step(self, i: int, dV: float, d: tuple[float, float]) -> int:
+        """The index of the step length to try after ``alphas[i]`` was rejected with cost
+        change ``dV`` and model ``d``. Backtracking (Crocoddyl's): ``i + 1``. Interpolating:
+        the cost change as the quadratic ``a d0 + q a²`` through the model's slope ``d0`` and
+        the rejected trial, the model's expectation ``a (d0 + a d1 / 2)`` kept, and the first
+        of the next :data:`INTERPOLATION_SKIP` step lengths (else the last of them) that
+        :meth:`_accept` takes under it. The C runtime's ``next_step`` is the same rule."""
+        if self.line_search != "interpolating":
+            return i + 1
+        alpha = self.alphas[i]
+        q = (dV - alpha * d[0]) / (alpha * alpha)
+        if not math.isfinite(q):
+            return i + 1
+        last = min(i + INTERPOLATION_SKIP, len(self.alphas) - 1)
+        j = i + 1
+        while j < last:
+            a = self.alphas[j]
+            if self._accept(a * d[0] + q * a * a, a * (d[0] + 0.5 * a * d[1]), d):
+                break
+            j += 1
+        return j
 
     def _accept(self, dV: float, dV_exp: float, d: tuple[float, float]) -> bool:
         if dV_exp < 0.0:

@@ -71,6 +71,9 @@ class NativeFDDP:
         #: Knots of the last C solve whose derivatives were those :meth:`prepare` computed
         #: (same inputs bit for bit), not computed again; 0 before any.
         self.derivatives_reused = 0
+        #: Whether the last C solve's first backward pass took the tail :meth:`prepare`
+        #: computed (then only knot 0's step was computed in the solve); False before any.
+        self.backward_reused = False
 
     def _native_solver(self, max_iter: int):
         from rh5opt.runtime.whole_solve import NativeSolver
@@ -127,6 +130,7 @@ class NativeFDDP:
                            init_reg=reg, x0=self.problem.x0)
         self.values_reused = out.values_reused
         self.derivatives_reused = out.derivatives_reused
+        self.backward_reused = out.backward_reused
         if out.status in ("assembly_failure", "function_failure"):
             return self._redo_in_python(out, xs, us, max_iter, is_feasible, init_reg)
         T = self.T
@@ -157,18 +161,23 @@ class NativeFDDP:
             timings={"native_solve": total, "total": perf_counter() - t_start})
 
     def prepare(self, xs_init: Sequence[np.ndarray] | None = None,
-                us_init: Sequence[np.ndarray] | None = None) -> None:
+                us_init: Sequence[np.ndarray] | None = None,
+                init_reg: float | None = None) -> None:
         """The preparation phase of a real-time iteration: differentiate knots 1..T of the
         problem at its current position and parameters from the guess ``(xs_init,
-        us_init)`` (:meth:`rh5opt.runtime.whole_solve.NativeSolver.prepare`), so that the next
-        :meth:`solve` from the same guess, whatever its first state, differentiates knot 0
-        alone (and any knot whose inputs changed in between; :attr:`derivatives_reused`
-        counts those it did not). Its iterates are the same bits as without. An MPC prepares
+        us_init)`` and run the backward pass over knots T-1 .. 1 at ``init_reg`` (default
+        ``reg_min``, as :meth:`solve`'s; :meth:`rh5opt.runtime.whole_solve.NativeSolver.prepare`),
+        so that the next :meth:`solve` from the same guess and ``init_reg``, whatever its
+        first state, differentiates knot 0 alone (and any knot whose inputs changed in
+        between; :attr:`derivatives_reused` counts those it did not) and, where no knot's
+        inputs changed, computes knot 0's step of the backward pass alone
+        (:attr:`backward_reused`). Its iterates are the same bits as without. An MPC prepares
         its next window while the policy of the last one runs (:mod:`rh5opt.mpc.controller`).
         """
         solver = self._native_solver(MIN_LOG)
         xs, us = initial_guess(self.problem, xs_init, us_init, copy=False)
-        solver.prepare(xs, us, x0=self.problem.x0)
+        reg = self.reg_min if init_reg is None else float(init_reg)
+        solver.prepare(xs, us, init_reg=reg, x0=self.problem.x0)
 
     def _redo_in_python(self, out, xs, us, max_iter, is_feasible, init_reg) -> SolveResult:
         """A C solve that stopped at a knot the C assembly cannot factor (or a compiled

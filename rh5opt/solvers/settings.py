@@ -3,8 +3,8 @@
 :class:`SolverSettings` is what :func:`rh5opt.solvers.make_solver` reads; the Python
 solvers' keyword defaults are its field defaults, and tests/test_solver_defaults.py checks
 them equal to the C runtime's ``rh5_settings_default``. The values are Crocoddyl 3.2's,
-and one setting of ours beyond them, ``box_qp_while_infeasible`` (off by default, so that
-every default solve takes Crocoddyl's iterates).
+and two settings of ours beyond them, ``box_qp_while_infeasible`` and ``line_search`` (off
+and Crocoddyl's by default, so that every default solve takes Crocoddyl's iterates).
 """
 
 from __future__ import annotations
@@ -19,6 +19,14 @@ KINDS = ("ddp", "fddp", "box-fddp")
 
 #: Line-search step lengths, as in Crocoddyl: 1, 1/2, ..., 1/512.
 DEFAULT_ALPHAS: tuple[float, ...] = tuple(0.5**n for n in range(10))
+
+#: The line searches after a rejected trial (:attr:`SolverSettings.line_search`); the C
+#: runtime's ``rh5_settings.line_search`` is the index in this tuple.
+LINE_SEARCHES = ("backtracking", "interpolating")
+
+#: How many step lengths an interpolating line search may skip at once, at most (a factor
+#: 1/16 for halvings; the C runtime's ``RH5_INTERPOLATION_SKIP``).
+INTERPOLATION_SKIP = 4
 
 #: Iterations of a solve where none are stated: the solvers' ``solve(max_iter=...)`` and a
 #: case file's ``[solver] max_iter``.
@@ -45,6 +53,19 @@ class SolverSettings:
     and J2's updates accept a step every time (see
     :class:`~rh5opt.mpc.controller.MPCSettings` for what it costs the MPC). The C runtime's
     ``rh5_settings`` has the same field.
+
+    ``line_search`` (default ``"backtracking"``, Crocoddyl's): what follows a rejected
+    trial. Backtracking tries the next step length of ``alphas``. ``"interpolating"`` fits
+    the rejected trial's cost change as a quadratic in the step length, ``dV(a) ≈ a d0 + q
+    a²`` (``d0`` the model's slope, ``q`` from the trial), and goes on with the first of the
+    next :data:`INTERPOLATION_SKIP` step lengths that the acceptance rule takes under that
+    fit (else the last of them): backtracking with quadratic interpolation, safeguarded
+    (Nocedal & Wright, *Numerical Optimization*, 2nd ed., §3.5), on the same step lengths.
+    It tries fewer step lengths where the cost grows much faster than the model says (an
+    MPC warm start far from its measured state: J2's slowest updates tried nine of ten) and
+    may take a shorter step than backtracking would, so it changes the iterates: off for
+    the offline solves (their Crocoddyl parity), the MPC's windows set it (see
+    :class:`~rh5opt.case.schema.MPCTable`).
     """
 
     kind: str = "box-fddp"
@@ -65,6 +86,7 @@ class SolverSettings:
     qp_th_grad: float = BoxQPSettings.th_grad
     qp_reg: float = BoxQPSettings.reg
     box_qp_while_infeasible: bool = False
+    line_search: str = "backtracking"
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -74,6 +96,10 @@ class SolverSettings:
         if not isinstance(self.box_qp_while_infeasible, bool):
             raise TypeError("box_qp_while_infeasible must be True or False, not "
                             f"{self.box_qp_while_infeasible!r}")
+        if self.line_search not in LINE_SEARCHES:
+            from rh5opt.util.errors import unknown_name_error
+
+            raise unknown_name_error("line search", self.line_search, LINE_SEARCHES)
         object.__setattr__(self, "alphas", tuple(float(a) for a in self.alphas))
 
     @property
@@ -113,4 +139,5 @@ class SolverSettings:
                 "reg_min": self.reg_min, "reg_max": self.reg_max, "alphas": self.alphas,
                 "qp_max_iter": self.qp_max_iter, "qp_th_acceptstep": self.qp_th_acceptstep,
                 "qp_th_grad": self.qp_th_grad, "qp_reg": self.qp_reg, "qp_alphas": QP_ALPHAS,
-                "box_qp_while_infeasible": int(self.box_qp_while_infeasible)}
+                "box_qp_while_infeasible": int(self.box_qp_while_infeasible),
+                "line_search": LINE_SEARCHES.index(self.line_search)}

@@ -874,7 +874,7 @@ static int close_value_function(int t, int ndx, int infeasible, const double *fs
  * As in ddp.py, the knots after t then hold their new outputs and the knots before t
  * their old ones; knot t's gains are new only if the value-function test failed.
  */
-static int backward_pass(int T, int ndx, const int *nus, const double *const *Fz,
+static int backward_pass(int part, int T, int ndx, const int *nus, const double *const *Fz,
                          const int64_t *Fz_st, const rh5_transition *tr,
                          const double *const *Lz, const int64_t *Lz_st,
                          const double *const *Lzz, const int64_t *Lzz_st, const double *fs,
@@ -897,7 +897,7 @@ int rh5_backward_pass(int T, int ndx, const int *nus, const double *const *Fz,
                       int qp_n_alphas, int gap_terms, double *work, int *iwork, double *d,
                       int *failed_knot)
 {
-    return backward_pass(T, ndx, nus, Fz, Fz_st, NULL, Lz, Lz_st, Lzz, Lzz_st, fs, infeasible,
+    return backward_pass(RH5_BACKWARD_WHOLE, T, ndx, nus, Fz, Fz_st, NULL, Lz, Lz_st, Lzz, Lzz_st, fs, infeasible,
                          preg, Vx, Vxx, Q, q, K, k, Quuk, bounded, u_lb, u_ub, us, qp_max_iter,
                          qp_th_acceptstep, qp_th_grad, qp_reg, qp_alphas, qp_n_alphas,
                          gap_terms, work, iwork, d, failed_knot);
@@ -915,10 +915,36 @@ int rh5_backward_pass_factored(int T, int ndx, const int *nus, const rh5_transit
                                int gap_terms, double *work, int *iwork, double *d,
                                int *failed_knot)
 {
-    return backward_pass(T, ndx, nus, NULL, NULL, tr, Lz, Lz_st, Lzz, Lzz_st, fs, infeasible,
-                         preg, Vx, Vxx, Q, q, K, k, Quuk, bounded, u_lb, u_ub, us, qp_max_iter,
-                         qp_th_acceptstep, qp_th_grad, qp_reg, qp_alphas, qp_n_alphas,
-                         gap_terms, work, iwork, d, failed_knot);
+    return backward_pass(RH5_BACKWARD_WHOLE, T, ndx, nus, NULL, NULL, tr, Lz, Lz_st, Lzz,
+                         Lzz_st, fs, infeasible, preg, Vx, Vxx, Q, q, K, k, Quuk, bounded, u_lb,
+                         u_ub, us, qp_max_iter, qp_th_acceptstep, qp_th_grad, qp_reg, qp_alphas,
+                         qp_n_alphas, gap_terms, work, iwork, d, failed_knot);
+}
+
+int rh5_backward_pass_factored_part(int part, int T, int ndx, const int *nus,
+                                    const rh5_transition *tr, const double *const *Lz,
+                                    const int64_t *Lz_st, const double *const *Lzz,
+                                    const int64_t *Lzz_st, const double *fs, int infeasible,
+                                    double preg, double *Vx, double *Vxx, double *const *Q,
+                                    double *const *q, double *K, double *k, double *Quuk,
+                                    const unsigned char *bounded, const double *u_lb,
+                                    const double *u_ub, const double *us, int qp_max_iter,
+                                    double qp_th_acceptstep, double qp_th_grad, double qp_reg,
+                                    const double *qp_alphas, int qp_n_alphas, int gap_terms,
+                                    double *work, int *iwork, double *d, int *failed_knot)
+{
+    if (part != RH5_BACKWARD_WHOLE && part != RH5_BACKWARD_TAIL && part != RH5_BACKWARD_HEAD)
+        return RH5_FAIL_VALUE;
+    if (T < 2 && part == RH5_BACKWARD_TAIL) { /* nothing to split: the head is the whole */
+        *failed_knot = -1;
+        return RH5_OK;
+    }
+    if (T < 2)
+        part = RH5_BACKWARD_WHOLE;
+    return backward_pass(part, T, ndx, nus, NULL, NULL, tr, Lz, Lz_st, Lzz, Lzz_st, fs,
+                         infeasible, preg, Vx, Vxx, Q, q, K, k, Quuk, bounded, u_lb, u_ub, us,
+                         qp_max_iter, qp_th_acceptstep, qp_th_grad, qp_reg, qp_alphas,
+                         qp_n_alphas, gap_terms, work, iwork, d, failed_knot);
 }
 
 /* Calls of warm_step per knot that the next knot's lines are spread over: about the row
@@ -969,7 +995,7 @@ static void warm_init(warm_cursor *w, int t, int ndx, const int *nus, const doub
     w->per_step = (int)((w->lines + WARM_STEPS - 1) / WARM_STEPS);
 }
 
-static int backward_pass(int T, int ndx, const int *nus, const double *const *Fz,
+static int backward_pass(int part, int T, int ndx, const int *nus, const double *const *Fz,
                          const int64_t *Fz_st, const rh5_transition *tr,
                          const double *const *Lz, const int64_t *Lz_st,
                          const double *const *Lzz, const int64_t *Lzz_st, const double *fs,
@@ -1003,8 +1029,13 @@ static int backward_pass(int T, int ndx, const int *nus, const double *const *Fz
     double *VTbuf = qpwork + BOX_QP_WORK(nu_max) + 8; /* ndx x ndx */
     int *clamped = iwork, *free_idx = iwork + nu_max;
 
+    /* The parts (rh5_backward_pass_factored_part): the tail is the terminal knot and knots
+     * T-1 .. 1 but for knot 1's gap term, the head that gap term, knot 0 and the sums; the
+     * whole pass is the tail then the head, the same operations in the same order. */
+    const int tail = part != RH5_BACKWARD_HEAD, head = part != RH5_BACKWARD_TAIL;
+
     /* Terminal knot: Vxx = Lxx + preg I (not symmetrized, as ddp.py), Vx = Lx (+ Vxx f). */
-    {
+    if (tail) {
         double *VT = Vxx + T * n2, *vT = Vx + (ptrdiff_t)T * ndx;
         const double *LT = Lzz[T];
         const ptrdiff_t rs = Lzz_st[2 * T], cs = Lzz_st[2 * T + 1], ls = Lz_st[T];
@@ -1022,10 +1053,20 @@ static int backward_pass(int T, int ndx, const int *nus, const double *const *Fz
     }
 
     int64_t uoff = nu_total; /* offset of knot t's controls in the packed vectors */
+    int top = T - 1;         /* the first knot of the loop below */
+    if (!tail) {
+        /* knot 1's gap term (fs[1] follows knot 0's state, the part a head is for) */
+        if (!close_value_function(1, ndx, infeasible, fs, Vxx + n2, Vx + ndx, tmp, fVf)) {
+            *failed_knot = 1;
+            return RH5_FAIL_VALUE;
+        }
+        uoff = nus[0];
+        top = 0;
+    }
     warm_cursor warm;
-    warm_init(&warm, T - 1, ndx, nus, Fz, Fz_st, tr, Lz, Lz_st, Lzz, Lzz_st);
+    warm_init(&warm, top, ndx, nus, Fz, Fz_st, tr, Lz, Lz_st, Lzz, Lzz_st);
     warm_step(&warm, INT_MAX);
-    for (int t = T - 1; t >= 0; --t) {
+    for (int t = top; t >= (head ? 0 : 1); --t) {
         const int nu = nus[t], nz = ndx + nu;
         uoff -= nu;
         warm_init(&warm, t - 1, ndx, nus, Fz, Fz_st, tr, Lz, Lz_st, Lzz, Lzz_st);
@@ -1143,10 +1184,16 @@ static int backward_pass(int T, int ndx, const int *nus, const double *const *Fz
         warm_step(&warm, INT_MAX); /* what is left of knot t - 1's lines */
         for (int i = 0; i < ndx; ++i)
             Vt[i * ndx + i] += preg;
+        if (!head && t == 1)
+            break; /* knot 1's gap term is the head's */
         if (!close_value_function(t, ndx, infeasible, fs, Vt, vt, tmp, fVf)) {
             *failed_knot = t;
             return RH5_FAIL_VALUE;
         }
+    }
+    if (!head) {
+        *failed_knot = -1;
+        return RH5_OK;
     }
 
     /* Expected improvement, summed in the order of FDDP._prepare_expected_improvement

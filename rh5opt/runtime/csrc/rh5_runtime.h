@@ -24,7 +24,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define RH5_RUNTIME_ABI_VERSION 10
+#define RH5_RUNTIME_ABI_VERSION 11
 
 #ifdef __cplusplus
 extern "C" {
@@ -98,6 +98,27 @@ int rh5_backward_pass_factored(int T, int ndx, const int *nus, const rh5_transit
                                double qp_reg, const double *qp_alphas, int qp_n_alphas,
                                int gap_terms, double *work, int *iwork, double *d,
                                int *failed_knot);
+
+/* The backward pass in two parts (ABI 11), for the preparation phase of a real-time
+ * iteration (rh5_solver_prepare): RH5_BACKWARD_TAIL computes the terminal knot and knots
+ * T-1 .. 1 but for knot 1's gap term (Vx[1] += Vxx[1] fs[1], which follows the measured
+ * state through fs[1]); RH5_BACKWARD_HEAD then computes that term, knot 0 and d from what
+ * the tail left in Vx, Vxx, q, K, k, Quuk and work (the same arrays, untouched in between).
+ * Tail then head gives the bits of the whole pass (RH5_BACKWARD_WHOLE, which is
+ * rh5_backward_pass_factored); with T < 2 a head is the whole pass. The tail returns d
+ * untouched. */
+enum { RH5_BACKWARD_WHOLE = 0, RH5_BACKWARD_TAIL = 1, RH5_BACKWARD_HEAD = 2 };
+int rh5_backward_pass_factored_part(int part, int T, int ndx, const int *nus,
+                                    const rh5_transition *tr, const double *const *Lz,
+                                    const int64_t *Lz_st, const double *const *Lzz,
+                                    const int64_t *Lzz_st, const double *fs, int infeasible,
+                                    double preg, double *Vx, double *Vxx, double *const *Q,
+                                    double *const *q, double *K, double *k, double *Quuk,
+                                    const unsigned char *bounded, const double *u_lb,
+                                    const double *u_ub, const double *us, int qp_max_iter,
+                                    double qp_th_acceptstep, double qp_th_grad, double qp_reg,
+                                    const double *qp_alphas, int qp_n_alphas, int gap_terms,
+                                    double *work, int *iwork, double *d, int *failed_knot);
 
 /* ---- rollout.c */
 enum { RH5_ROLL_OK = 0, RH5_ROLL_COST = 1, RH5_ROLL_STATE = 2, RH5_ROLL_FUNCTION = 3 };
@@ -213,7 +234,16 @@ typedef struct {
     /* 1: box-QP gains at bounded knots also while the iterate is infeasible (not
        Crocoddyl's rule, which is 0, the default; rh5opt.solvers.SolverSettings) */
     int box_qp_while_infeasible;
+    /* the line search after a rejected trial (ABI 11): RH5_LINE_SEARCH_BACKTRACKING (0, the
+       default, Crocoddyl's) tries the next step length of alphas; RH5_LINE_SEARCH_INTERPOLATING
+       (1) skips to the largest of the next RH5_INTERPOLATION_SKIP step lengths that the
+       quadratic through the rejected trial predicts accepted (solver.c, next_step;
+       rh5opt.solvers.SolverSettings.line_search) */
+    int line_search;
 } rh5_settings;
+
+enum { RH5_LINE_SEARCH_BACKTRACKING = 0, RH5_LINE_SEARCH_INTERPOLATING = 1 };
+#define RH5_INTERPOLATION_SKIP 4
 
 /* Crocoddyl's (and rh5opt.solvers.BoxFDDP's) defaults. */
 void rh5_settings_default(rh5_settings *settings);
@@ -259,17 +289,26 @@ int rh5_solver_init(void *mem, int64_t bytes, const rh5_problem *problem,
 int rh5_solver_retarget(rh5_solver *s, const rh5_problem *problem);
 /* Knots whose values the last solve's first values pass took from the solve before. */
 int rh5_solver_values_reused(const rh5_solver *s);
-/* The preparation phase of a real-time iteration (ABI 9): differentiate knots 1..T at the
-   solver's current warm start and parameters (rh5_solver_warm_start, rh5_solver_set_params)
-   ahead of the solve that will start there, keeping each knot's inputs. That solve's first
-   derivative pass skips every knot prepared at the same inputs bit for bit, so after a new
-   x0 and xs[0] (an MPC's measured state) only knot 0 and the knots whose inputs changed are
-   differentiated; its iterates are those of a solve without preparation. Any derivative
-   pass, init and retarget forget what was prepared. 0, RH5_SOLVER_EINPUT (non-finite warm
-   start) or RH5_SOLVER_FUNCTION / RH5_SOLVER_ASSEMBLY (nothing kept). */
-int rh5_solver_prepare(rh5_solver *s);
+/* The preparation phase of a real-time iteration (ABI 9; init_reg since ABI 11):
+   differentiate knots 1..T at the solver's current warm start and parameters
+   (rh5_solver_warm_start, rh5_solver_set_params) ahead of the solve that will start there,
+   keeping each knot's inputs, then run the backward pass's tail (knots T-1 .. 1,
+   RH5_BACKWARD_TAIL) at the regularization init_reg (as rh5_solver_solve's: < 0 is reg_min)
+   and the warm start's feasibility. That solve's first derivative pass skips every knot
+   prepared at the same inputs bit for bit, so after a new x0 and xs[0] (an MPC's measured
+   state) only knot 0 and the knots whose inputs changed are differentiated; where none
+   changed and the solve starts at init_reg, its first backward pass computes knot 0 alone
+   (RH5_BACKWARD_HEAD). Its iterates are those of a solve without preparation, bit for bit
+   (the box QP's warm start k the tail wrote over is put back where the tail is not taken).
+   Any derivative pass, init, retarget and rh5_solver_clear_policy forget what was prepared.
+   0, RH5_SOLVER_EINPUT (non-finite warm start or init_reg) or RH5_SOLVER_FUNCTION /
+   RH5_SOLVER_ASSEMBLY (no derivatives kept; a tail that fails is not kept either, and the
+   solve meets the failure itself). */
+int rh5_solver_prepare(rh5_solver *s, double init_reg);
 /* Knots whose derivatives the last solve's first derivative pass took from the preparation. */
 int rh5_solver_derivatives_reused(const rh5_solver *s);
+/* Whether the last solve's first backward pass took the prepared tail (1) or not (0). */
+int rh5_solver_backward_reused(const rh5_solver *s);
 int rh5_solver_set_x0(rh5_solver *s, const double *x0);
 int rh5_solver_set_params(rh5_solver *s, int knot, const double *p);
 /* xs [(T+1) nx], us [sum nu] packed; NULL: x0 everywhere / zero controls. */

@@ -120,6 +120,14 @@ struct rh5_solver {
        whether Lz, Lzz and tr hold those of the inputs below, and the inputs */
     unsigned char *prep_ok;        /* [T + 1] */
     double *prep_x, *prep_u, *prep_p; /* as xs, us, param_store */
+    /* the backward pass's tail prepared (see "Derivatives prepared"): bw_stashed says that a
+       tail ran since the last solve, over the box QP's warm start k, which k_stash holds as
+       it was; bw_prepared that it succeeded, at regularization bw_preg with the flags
+       bw_infeasible and bw_box; backward_reused that the last solve's first backward pass
+       took it */
+    double *k_stash;
+    int bw_stashed, bw_prepared, bw_infeasible, bw_box, backward_reused;
+    double bw_preg;
 };
 
 /* Crocoddyl's step lengths 1, 1/2, ..., 1/512 (the line search's and the box QP's). */
@@ -301,6 +309,7 @@ static void layout(rh5_arena *a, const rh5_problem *p, rh5_solver *s, raw_spans 
     PLACE(K, double, nu1 * ndx);
     PLACE(k, double, nu1);
     PLACE(Quuk, double, nu1);
+    PLACE(k_stash, double, nu1);
     PLACE_RAW(fs, double, (int64_t)(T + 1) * ndx);
     PLACE_RAW(dxs, double, (int64_t)(T + 1) * ndx);
     PLACE(bw_work, double, bw_d);
@@ -595,7 +604,9 @@ static int setup(char *base, int64_t bytes, const rh5_problem *p, const rh5_sett
 static int check_settings(const rh5_settings *settings)
 {
     return !settings || settings->n_alphas < 1 || settings->n_alphas > RH5_MAX_ALPHAS ||
-           settings->qp_n_alphas < 1 || settings->qp_n_alphas > RH5_MAX_ALPHAS;
+           settings->qp_n_alphas < 1 || settings->qp_n_alphas > RH5_MAX_ALPHAS ||
+           (settings->line_search != RH5_LINE_SEARCH_BACKTRACKING &&
+            settings->line_search != RH5_LINE_SEARCH_INTERPOLATING);
 }
 
 int rh5_solver_init(void *mem, int64_t bytes, const rh5_problem *p, const rh5_settings *settings,
@@ -631,6 +642,8 @@ int rh5_solver_retarget(rh5_solver *s, const rh5_problem *p)
 int rh5_solver_values_reused(const rh5_solver *s) { return s->values_reused; }
 
 int rh5_solver_derivatives_reused(const rh5_solver *s) { return s->derivatives_reused; }
+
+int rh5_solver_backward_reused(const rh5_solver *s) { return s->backward_reused; }
 
 int rh5_solver_set_x0(rh5_solver *s, const double *x0)
 {
@@ -940,12 +953,41 @@ static int calc_diff(rh5_solver *s)
     return 0;
 }
 
-int rh5_solver_prepare(rh5_solver *s)
+/* The box QP's warm start as it was before a tail was prepared over it (see k_stash). */
+static void restore_k(rh5_solver *s)
+{
+    if (s->bw_stashed)
+        memcpy(s->k, s->k_stash, sizeof(double) * (size_t)(s->nu_total > 0 ? s->nu_total : 1));
+    s->bw_stashed = s->bw_prepared = 0;
+}
+
+/* Whether the box QP gives the gains of bounded knots in the next backward pass. */
+static int box_gains(const rh5_solver *s)
+{
+    return s->bounded != NULL && (s->is_feasible || s->settings.box_qp_while_infeasible);
+}
+
+static int backward_part(rh5_solver *s, int part, double d[2], int *failed)
+{
+    const rh5_settings *c = &s->settings;
+    const int box = box_gains(s);
+    return rh5_backward_pass_factored_part(
+        part, s->T, s->ndx, s->nus, s->tr, s->Lz_p, s->Lz_st, s->Lzz_p, s->Lzz_st, s->fs,
+        !s->is_feasible, s->preg, s->Vx, s->Vxx, s->Q_p, s->q_p, s->K, s->k, s->Quuk,
+        box ? s->bounded : NULL, box ? s->lb : NULL, box ? s->ub : NULL, box ? s->us : NULL,
+        box ? c->qp_max_iter : 0, box ? c->qp_th_acceptstep : 0.0, box ? c->qp_th_grad : 0.0,
+        box ? c->qp_reg : 0.0, box ? c->qp_alphas : NULL, box ? c->qp_n_alphas : 0, 1,
+        s->bw_work, s->bw_iwork, d, failed);
+}
+
+int rh5_solver_prepare(rh5_solver *s, double init_reg)
 {
     if (!s)
         return RH5_SOLVER_EINPUT;
     memset(s->prep_ok, 0, (size_t)s->T + 1);
-    if (!all_finite((s->T + 1) * s->nx, s->xs) || !all_finite(s->nu_total, s->us))
+    restore_k(s);
+    if (!all_finite((s->T + 1) * s->nx, s->xs) || !all_finite(s->nu_total, s->us) ||
+        !(init_reg < 0.0 || isfinite(init_reg)))
         return RH5_SOLVER_EINPUT;
     /* the values first (the derivatives' assembly reads them), from the memo where it holds
        them, as the solve's first values pass will; the solve computes them again */
@@ -958,6 +1000,29 @@ int rh5_solver_prepare(rh5_solver *s)
         return st; /* nothing kept: prep_ok was cleared above */
     for (int t = 1; t <= s->T; ++t)
         keep_prepared_inputs(s, t);
+    if (s->T < 2)
+        return 0;
+    /* the backward pass's tail at the regularization the solve will start at: its inputs
+       are those of knots 1..T and the gaps fs[2..T] (knots 1..T's values and states); the
+       box QP's warm start k is kept for a solve that cannot take the tail */
+    const int T = s->T, nx = s->nx, ndx = s->ndx;
+    double g;
+    for (int t = 2; t <= T; ++t)
+        if (difference(s, s->xs + (ptrdiff_t)t * nx, s->vals + s->val_offset[t - 1],
+                       s->fs + (ptrdiff_t)t * ndx, &g))
+            return RH5_SOLVER_FUNCTION;
+    const double preg = s->preg, dreg = s->dreg;
+    s->preg = s->dreg = init_reg < 0.0 ? s->settings.reg_min : init_reg;
+    memcpy(s->k_stash, s->k, sizeof(double) * (size_t)(s->nu_total > 0 ? s->nu_total : 1));
+    s->bw_stashed = 1;
+    double d[2];
+    int failed = -1;
+    s->bw_prepared = backward_part(s, RH5_BACKWARD_TAIL, d, &failed) == RH5_OK;
+    s->bw_preg = s->preg;
+    s->bw_infeasible = !s->is_feasible;
+    s->bw_box = box_gains(s);
+    s->preg = preg;
+    s->dreg = dreg;
     return 0;
 }
 
@@ -1004,16 +1069,22 @@ static int compute_direction(rh5_solver *s, int recalc, int *n_backward, double 
         }
         const double t0 = monotonic_seconds();
         ++*n_backward;
-        const int box = s->bounded != NULL && (s->is_feasible || c->box_qp_while_infeasible);
+        /* a prepared tail serves the first backward pass of a solve whose knots 1..T took
+           their derivatives from the preparation, at its regularization and flags */
+        int part = RH5_BACKWARD_WHOLE;
+        if (s->bw_stashed) {
+            if (s->bw_prepared && s->derivatives_reused == s->T && s->preg == s->bw_preg &&
+                s->bw_infeasible == !s->is_feasible && s->bw_box == box_gains(s)) {
+                part = RH5_BACKWARD_HEAD;
+                s->bw_stashed = s->bw_prepared = 0;
+                s->backward_reused = 1;
+            } else {
+                restore_k(s);
+            }
+        }
         double d[2];
         int failed = -1;
-        const int st = rh5_backward_pass_factored(
-            s->T, s->ndx, s->nus, s->tr, s->Lz_p, s->Lz_st, s->Lzz_p, s->Lzz_st,
-            s->fs, !s->is_feasible, s->preg, s->Vx, s->Vxx, s->Q_p, s->q_p, s->K, s->k,
-            s->Quuk, box ? s->bounded : NULL, box ? s->lb : NULL, box ? s->ub : NULL,
-            box ? s->us : NULL, box ? c->qp_max_iter : 0, box ? c->qp_th_acceptstep : 0.0,
-            box ? c->qp_th_grad : 0.0, box ? c->qp_reg : 0.0, box ? c->qp_alphas : NULL,
-            box ? c->qp_n_alphas : 0, 1, s->bw_work, s->bw_iwork, d, &failed);
+        const int st = backward_part(s, part, d, &failed);
         *t_backward += monotonic_seconds() - t0;
         if (st == RH5_OK) {
             *dg = d[0];
@@ -1030,13 +1101,51 @@ static int compute_direction(rh5_solver *s, int recalc, int *n_backward, double 
     }
 }
 
+/* FDDP._accept: whether a trial of cost change dV (the model expected dV_exp, s->d0 its
+   slope) is taken. */
+static int accepts(const rh5_solver *s, double dV, double dV_exp)
+{
+    const rh5_settings *c = &s->settings;
+    if (dV_exp >= 0.0)
+        return fabs(s->d0) < c->th_grad || dV > c->th_acceptstep * dV_exp;
+    return !s->is_feasible && dV > c->th_acceptnegstep * dV_exp;
+}
+
+/* DDP._next_step: the index of the step length to try after alphas[i] = alpha was rejected
+ * with cost change dV (rolled: whether its rollout succeeded). Backtracking: i + 1.
+ * Interpolating: the cost change as a quadratic in the step length through the model's slope
+ * and the rejected trial, dV(a) ~ a d0 + q a^2 with q = (dV - alpha d0) / alpha^2, the
+ * model's expectation a (d0 + a d1 / 2) kept; the first of alphas[i+1 .. i+SKIP] (the last
+ * one) that the acceptance rule takes under it. Never skips after a failed rollout or a
+ * non-finite fit. */
+static int next_step(const rh5_solver *s, int i, double alpha, double dV, int rolled)
+{
+    const rh5_settings *c = &s->settings;
+    if (c->line_search != RH5_LINE_SEARCH_INTERPOLATING || !rolled)
+        return i + 1;
+    const double d0 = s->d0, d1 = s->d1;
+    const double q = (dV - alpha * d0) / (alpha * alpha);
+    if (!isfinite(q))
+        return i + 1;
+    int last = i + RH5_INTERPOLATION_SKIP;
+    if (last > c->n_alphas - 1)
+        last = c->n_alphas - 1;
+    int j = i + 1;
+    for (; j < last; ++j) {
+        const double a = c->alphas[j];
+        if (accepts(s, a * d0 + q * a * a, a * (d0 + 0.5 * a * d1)))
+            break;
+    }
+    return j;
+}
+
 /* DDP._line_search with FDDP's model and acceptance. Returns whether a step was taken. */
 static int line_search(rh5_solver *s, double dg, double dq, int *n_forward, double *dV_out,
                        double *dV_exp_out)
 {
     const rh5_settings *c = &s->settings;
     double dV = NAN, dV_exp = NAN;
-    for (int i = 0; i < c->n_alphas; ++i) {
+    for (int i = 0; i < c->n_alphas;) {
         const double alpha = c->alphas[i];
         s->steplength = alpha;
         ++*n_forward;
@@ -1051,21 +1160,19 @@ static int line_search(rh5_solver *s, double dg, double dq, int *n_forward, doub
             (uintptr_t)s->problem.difference.fn, s->xs_try, s->us_try,
             gap_dxs ? s->dxs : NULL, s->arg, s->resw, s->iw, s->w, s->scratch, &cost_try,
             &failed);
-        if (rolled != RH5_ROLL_OK) /* as DDP._line_search: a failed trial is skipped */
+        if (rolled != RH5_ROLL_OK) { /* as DDP._line_search: a failed trial is skipped */
+            i = next_step(s, i, alpha, NAN, 0);
             continue;
-        dV = s->cost - cost_try;
+        }
+        const double dV_try = s->cost - cost_try;
+        dV = dV_try;
         double dv = 0.0;
         if (!s->is_feasible)
             dv = rh5_gap_model(s->T, s->ndx, s->fs, s->Vxx, s->dxs, s->tmp);
         s->d0 = dg + dv;
         s->d1 = dq - 2.0 * dv;
         dV_exp = alpha * (s->d0 + 0.5 * alpha * s->d1);
-        int accept;
-        if (dV_exp >= 0.0)
-            accept = fabs(s->d0) < c->th_grad || dV > c->th_acceptstep * dV_exp;
-        else
-            accept = !s->is_feasible && dV > c->th_acceptnegstep * dV_exp;
-        if (accept) {
+        if (accepts(s, dV, dV_exp)) {
             s->was_feasible = s->is_feasible;
             s->is_feasible = s->was_feasible || alpha == 1.0;
             double *x = s->xs; s->xs = s->xs_try; s->xs_try = x;
@@ -1078,6 +1185,7 @@ static int line_search(rh5_solver *s, double dg, double dq, int *n_forward, doub
             *dV_exp_out = dV_exp;
             return 1;
         }
+        i = next_step(s, i, alpha, dV_try, 1);
     }
     *dV_out = dV;
     *dV_exp_out = dV_exp;
@@ -1139,6 +1247,7 @@ int rh5_solver_solve(rh5_solver *s, int max_iter, double init_reg)
     s->values_valid = 0;
     s->values_reused = 0;
     s->derivatives_reused = 0;
+    s->backward_reused = 0;
     s->memo_unread = 1;
     int recalc = 1;
     for (int it = 0; it < max_iter; ++it) {
@@ -1235,4 +1344,5 @@ void rh5_solver_clear_policy(rh5_solver *s)
     const int64_t nu1 = s->nu_total > 0 ? s->nu_total : 1;
     memset(s->K, 0, sizeof(double) * (size_t)(nu1 * s->ndx));
     memset(s->k, 0, sizeof(double) * (size_t)nu1);
+    s->bw_stashed = s->bw_prepared = 0; /* the warm start is 0 now, prepared or not */
 }
