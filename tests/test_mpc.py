@@ -271,7 +271,6 @@ def test_an_update_takes_effect_after_its_delay(tiny, delay, rate, updates_at) -
     (["--set", "solver.nope=1"], "unknown key 'solver.nope'"),
     (["--set", "solver.max_iter=-3"], "[solver].max_iter"),
     (["--threads", "2", "--exported", "nowhere"], "the exported library solves in one thread"),
-    (["--feedback", "pd", "--exported", "nowhere"], "the exported library applies the window"),
     (["--feedback", "lqr"], "invalid choice: 'lqr'"),
     (["--set", "mpc.feedback='lqr'"], "[mpc].feedback must be one of 'riccati', 'pd'"),
 ])
@@ -511,19 +510,6 @@ def test_a_push_toward_the_swing_side_is_caught_by_moving_the_touchdown(tmp_path
     moved = log.sole_position[k, 1, 1] - log.sole_position_ref[k, 1, 1]
     assert moved < 0.5 * shift["shift_m"][1], moved
     assert caught.summary["settings"]["footholds"]["mode"] == "capture-point"
-
-
-def test_export_c_refuses_a_case_whose_controller_is_not_the_library_s(tmp_path: Path, capsys) -> None:
-    """solo12-jump's ``[mpc] feedback = "pd"``: the exported library applies the window's
-    gains, so ``export-c --mpc`` says so (exit 2, nothing written) instead of exporting
-    another controller than ``rh5opt mpc`` runs."""
-    from rh5opt.cli import main
-
-    out = tmp_path / "lib"
-    assert main(["export-c", "solo12-jump", "--mpc", "--out", str(out)]) == 2
-    err = capsys.readouterr().err
-    assert err.startswith("rh5opt: error:") and "[mpc] feedback = 'pd'" in err, err
-    assert "--set mpc.feedback=riccati" in err and not out.exists()
 
 
 def test_solo12_jump_lands_under_mpc_with_joint_pd_feedback() -> None:

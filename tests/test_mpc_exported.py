@@ -176,6 +176,10 @@ def test_bad_directories_and_other_cases_exit_2(built: Path, tmp_path: Path, cap
         ([str(other), "--exported", str(built)], "not of 'tiny-biped' as built here"),
         ([str(TINY), "--exported", str(built), "--horizon", "0.06"], "was exported with horizon 0.09"),
         ([str(TINY), "--exported", str(built), "--footholds", "capture-point"], "plan's footholds"),
+        ([str(TINY), "--exported", str(built), "--feedback", "pd"],
+         "applies feedback 'riccati': drop --feedback or export again with --set mpc.feedback=pd"),
+        ([str(TINY), "--exported", str(built), "--line-search", "interpolating"],
+         "solves with the settings it was exported with"),
     ]
     for arguments, message in cases:
         out = tmp_path / "out"
@@ -183,6 +187,31 @@ def test_bad_directories_and_other_cases_exit_2(built: Path, tmp_path: Path, cap
         err = capsys.readouterr().err
         assert err.startswith("rh5opt: error:") and message in err, (arguments, err)
         assert not out.exists()
+
+
+def test_a_pd_feedback_case_exported_gives_the_in_process_torques(tmp_path: Path) -> None:
+    """``[mpc] feedback = "pd"`` (solo12-jump's law, here on the tiny biped by ``--set``):
+    the library applies joint PD around the update's reference with the PD baseline's gains
+    (embedded, in its manifest), and in MuJoCo's loop gives the in-process MPC's torques to
+    1e-9 at every millisecond (the same updates). Planting the window's gains in the
+    library's law (RH5_MPC_FEEDBACK_PD 0 in its header) fails this test."""
+    import json
+
+    out = tmp_path / "pd"
+    assert main(["export-c", str(TINY), "--mpc", *SETTINGS, "--set", "mpc.feedback='pd'",
+                 "--out", str(out)]) == 0
+    assert "#define RH5_MPC_FEEDBACK_PD 1" in (out / "rh5_mpc.h").read_text()
+    manifest = json.loads((out / "rh5_mpc.json").read_text())
+    assert manifest["feedback"] == "pd" and len(manifest["pd_gains"]["kp"]) == manifest["nu"]
+    done = _make(out)
+    assert done.returncode == 0, done.stderr[-3000:]
+    exported_run = _run(tmp_path, "exported", "--exported", str(out))
+    inproc_run = _run(tmp_path, "inproc", "--plan", str(out / "solution.npz"), "--footholds",
+                      "plan", "--feedback", "pd", *SETTINGS)
+    _assert_same_loop(exported_run, inproc_run, atol=1e-9, rel=1e-9, steps=150, updates=6)
+    for summary in (exported_run[1], inproc_run[1]):
+        assert summary["settings"]["feedback"] == "pd"
+        np.testing.assert_array_equal(summary["settings"]["pd_gains"]["kp"], manifest["pd_gains"]["kp"])
 
 
 def test_the_library_refuses_bad_states_times_and_order(built: Path) -> None:

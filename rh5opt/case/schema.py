@@ -313,8 +313,8 @@ class MPCTable:
     PD around the update's reference, ``u = u* − kp (q − q*) − kd (v − v*)`` on the joints
     with the simulator's PD gains (``kp = effort / 0.02 rad``, ``kd = 0.01 s · kp``). For a
     robot whose window gains at an impact are far beyond its motors (solo12-jump: 12 770
-    N·m/rad against 2.7 N·m motors at its landing, docs/guide/mpc.md). In-process only: the
-    exported library applies the window's gains.
+    N·m/rad against 2.7 N·m motors at its landing, docs/guide/mpc.md). ``export-c --mpc``
+    exports the law with its gains (``RH5_MPC_FEEDBACK_PD``, the manifest's ``pd_gains``).
 
     ``plan``: edits of this case by key path (as ``--set`` makes them, e.g.
     ``{"solver.control_bounds": "effort"}``) for the plan the MPC follows and solves its

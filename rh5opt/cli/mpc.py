@@ -80,7 +80,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(u = u* - K (x - x*)), or pd, joint PD around the update's reference "
                              "with the PD baseline's gains (u = u* - kp (q - q*) - kd (v - v*)); "
                              "default: the case's [mpc] feedback, riccati but for solo12-jump; "
-                             "not with --exported (the library applies the window's gains)")
+                             "with --exported: the library's law (export with --set mpc.feedback=pd "
+                             "for pd)")
     parser.add_argument("--no-prepare", action="store_true",
                         help="do not differentiate the next window between updates (by default the C "
                              "window solve's knots 1..N are differentiated from the shifted warm start "

@@ -78,7 +78,7 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
     from rh5opt.mpc.cost_to_go import cost_to_go_parameters
     from rh5opt.mpc.run import (DEFAULT_HOLD_S, DEFAULT_HORIZON_S, DEFAULT_MAX_ITER, check_settings,
                                 check_solver_options, follow_plan, motion_horizon,
-                                update_rate)
+                                pd_feedback_gains, update_rate)
     from rh5opt.solvers.native import MIN_LOG
 
     t_start = time.perf_counter()
@@ -92,11 +92,6 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
     case = case.for_mpc()  # the plan the case's controller follows, as rh5opt mpc plans it
     solver_options = case.mpc.solver_options(solver_options)  # over the case's [mpc]
     rate = case.mpc.rate if rate is None else rate
-    if case.mpc.feedback != "riccati":
-        raise ExportError(f"case {case.name!r} asks for [mpc] feedback = {case.mpc.feedback!r} "
-                          "(joint PD around each update's reference), which the exported "
-                          "library does not have: it applies the window solve's gains; "
-                          "--set mpc.feedback=riccati exports that law")
     if case.solver.name not in ("box-fddp", "fddp"):
         raise ExportError(f"case {case.name!r} uses the solver {case.solver.name!r}; the MPC "
                           "solves its windows by box-FDDP")
@@ -158,6 +153,9 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
     params = [ev.knot_parameters(k) for k in range(T)]
     end_rows = {e: cost_to_go_parameters(terminal, mp.xs[e], mp.Vx[e], mp.Vxx[e]) for e in ends}
     runtime = settings.solver_settings().runtime_settings()
+    # [mpc] feedback = "pd": the PD baseline's gains on the plan's joints, as rh5opt mpc
+    # takes them (rh5opt.mpc.run.pd_feedback_gains; that run checks them against these)
+    pd_gains = pd_feedback_gains(robot) if case.mpc.feedback == "pd" else None
     digest = case_digest(problem)
     nu = max(nus) if nus else 0
     if any(n not in (0, nu) for n in nus):
@@ -171,12 +169,13 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
         "RH5_MPC_HORIZON_S": c_double(settings.horizon_s), "RH5_MPC_RATE_HZ": c_double(rate),
         "RH5_MPC_STEP_S": c_double(STEP_S), "RH5_MPC_HOLD_S": c_double(hold),
         "RH5_MPC_T0": c_double(mp.times[0]), "RH5_MPC_MOTION_END": c_double(mp.motion_end),
+        "RH5_MPC_FEEDBACK_PD": int(pd_gains is not None),
     }
     files["rh5_mpc.h"] = _header(case.name, digest, constants)
     files["rh5_mpc_data.h"] = mpc_sources.DATA_H
     files["rh5_mpc.c"] = mpc_sources.MPC_C
     files["rh5_mpc_data.c"] = _data_c(case.name, structures, d, T, params, end_rows, mp, nus,
-                                      offsets, bounded, lb, ub, manifold, runtime)
+                                      offsets, bounded, lb, ub, manifold, runtime, pd_gains)
     files["mpc_replay.c"] = mpc_sources.REPLAY_C
     files["alloc_count.c"] = mpc_sources.ALLOC_C
     files.update(source_files())
@@ -189,7 +188,10 @@ def export_mpc(case_name, out_dir: str | os.PathLike, *, horizon: float | None =
                 "footholds": "plan", "problems": int(case.count),
                 "box_qp_while_infeasible": bool(runtime["box_qp_while_infeasible"]),
                 "line_search": LINE_SEARCHES[runtime["line_search"]],
-                "alphas": [float(a) for a in runtime["alphas"]], "plan_edits": plan_edits}
+                "alphas": [float(a) for a in runtime["alphas"]], "plan_edits": plan_edits,
+                "feedback": case.mpc.feedback,
+                "pd_gains": None if pd_gains is None else {
+                    "kp": [float(v) for v in pd_gains[0]], "kd": [float(v) for v in pd_gains[1]]}}
     out.mkdir(parents=True, exist_ok=True)
     total = 0
     for name, text in files.items():
@@ -250,7 +252,7 @@ extern "C" {{
 
 
 def _data_c(case, structures, d, T, params, end_rows, mp, nus, offsets, bounded, lb, ub,
-            manifold, runtime) -> str:
+            manifold, runtime, pd_gains=None) -> str:
     decl, rows = structure_table(structures, manifold)
     # identical rows (the hold knots') are written once
     arrays, seen = [], {}
@@ -266,6 +268,9 @@ def _data_c(case, structures, d, T, params, end_rows, mp, nus, offsets, bounded,
     end_names = [row_name("row_", end_rows[e]) if e in end_rows else "NULL" for e in range(T + 1)]
     us = np.concatenate([np.ravel(mp.us[k]) for k in range(T)] or [np.zeros(0)])
     xs = np.concatenate([np.ravel(x) for x in mp.xs])
+    pd = "" if pd_gains is None else (
+        f"\nconst double rh5_mpc_pd_kp[RH5_MPC_NU] = {c_array(pd_gains[0])};\n"
+        f"\nconst double rh5_mpc_pd_kd[RH5_MPC_NU] = {c_array(pd_gains[1])};\n")
     s_lines = []
     for name, value in runtime.items():
         if name in ("alphas", "qp_alphas"):
@@ -324,7 +329,7 @@ void rh5_mpc_solver_settings(rh5_settings *s)
     rh5_settings_default(s);
 {chr(10).join(s_lines)}
 }}
-"""
+{pd}"""
 
 
 def _makefile(knot_files: list[str], manifold_files: list[str]) -> str:

@@ -30,7 +30,11 @@ API_H = r"""/* ---- The API (the same for every case; the constants above are th
  * twist in the base frame, joint velocities), as Pinocchio orders them. Torques tau:
  * RH5_MPC_NU doubles, the plan's actuated joints in order.
  *
- * The law between updates (rh5opt.mpc.policy): u(t) = u*_i - K_i (x ⊖ x*(t)),
+ * The law between updates (rh5opt.mpc.policy): u(t) = u*_i - K_i (x ⊖ x*(t)) with the
+ * window solve's gains, or, where the case asks for [mpc] feedback = "pd"
+ * (RH5_MPC_FEEDBACK_PD 1), joint PD around the update's reference: u(t) = u*_i - kp dq -
+ * kd dv, dq and dv the joints' entries of x ⊖ x*(t) (the base's are not fed back), kp and
+ * kd per joint as exported (rh5_mpc_pd_kp, rh5_mpc_pd_kd in rh5_mpc_data.c); and
  * x*(t) = x*_i ⊕ s (x*_{i+1} ⊖ x*_i), s = (t - t_i)/dt_i clipped to [0, 1], i the running
  * knot of the solution in force whose interval holds t; impulse knots are never applied
  * (the running knot after one applies from the impulse time on); before the first running
@@ -146,6 +150,11 @@ extern const double rh5_mpc_u_ub[RH5_MPC_NU_PLAN > 0 ? RH5_MPC_NU_PLAN : 1];
 extern const rh5_function rh5_mpc_integrate;   /* (x, dx) -> x ⊕ dx */
 extern const rh5_function rh5_mpc_difference;  /* (x0, x1) -> x1 ⊖ x0 */
 void rh5_mpc_solver_settings(rh5_settings *settings);
+#if RH5_MPC_FEEDBACK_PD
+/* the joint PD gains of [mpc] feedback = "pd", per torque (N·m/rad, N·m·s/rad) */
+extern const double rh5_mpc_pd_kp[RH5_MPC_NU];
+extern const double rh5_mpc_pd_kd[RH5_MPC_NU];
+#endif
 
 #endif
 """
@@ -735,13 +744,21 @@ int rh5_mpc_policy(rh5_mpc *c, double t, const double *x, double *tau, double *x
     if (call2(c, &rh5_mpc_difference, xr, x, c->dx))
         return RH5_MPC_EFACTOR;
     const int nu = rh5_mpc_nus[k];
-    const double *u = s->us + s->offset[i], *K = s->K + (size_t)s->offset[i] * NDX;
+    const double *u = s->us + s->offset[i];
+#if RH5_MPC_FEEDBACK_PD
+    /* Policy.pd_control: the joints are the last nu entries of each half of dx */
+    const double *dq = c->dx + NDX / 2 - nu, *dv = c->dx + NDX - nu;
+    for (int a = 0; a < nu; ++a)
+        tau[a] = (u[a] - rh5_mpc_pd_kp[a] * dq[a]) - rh5_mpc_pd_kd[a] * dv[a];
+#else
+    const double *K = s->K + (size_t)s->offset[i] * NDX;
     for (int a = 0; a < nu; ++a) {
         double acc = 0.0;
         for (int b = 0; b < NDX; ++b)
             acc += K[(size_t)a * NDX + b] * c->dx[b];
         tau[a] = u[a] - acc;
     }
+#endif
     if (x_ref)
         memcpy(x_ref, xr, sizeof(double) * NX);
     return RH5_MPC_OK;

@@ -113,6 +113,24 @@ def check_solver_options(options: dict | None) -> dict:
     return options
 
 
+def pd_feedback_gains(robot, gains: GainRule = GainRule()) -> tuple[np.ndarray, np.ndarray]:
+    """``(kp, kd)`` of ``[mpc] feedback = "pd"`` on ``robot``'s actuated joints (the plan's
+    controls, in order): ``gains``' rule on their effort limits, the PD baseline's gains
+    (what ``rh5opt export-c --mpc`` embeds and ``rh5opt mpc`` applies)."""
+    g = gains.gains(np.asarray(robot.effort_limit[6:], dtype=float))
+    return g.kp, g.kd
+
+
+def _check_embedded_gains(library, pd_gains) -> None:
+    """ValueError unless the exported ``library`` applies ``pd_gains`` (to 1e-12)."""
+    embedded = library.manifest.get("pd_gains") or {}
+    for name, ours in zip(("kp", "kd"), pd_gains):
+        theirs = np.asarray(embedded.get(name, ()), dtype=float)
+        if theirs.shape != ours.shape or not np.allclose(theirs, ours, rtol=1e-12, atol=0.0):
+            raise ValueError(f"the library in {library.directory} applies other PD gains ({name}) "
+                             "than this run's rule: export again, or run with the default gains")
+
+
 FOOTHOLD_MODES = ("capture-point", "plan")
 
 
@@ -413,9 +431,6 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
     if feedback is not None and feedback not in MPC_FEEDBACK:
         raise ValueError(f"feedback must be one of {', '.join(map(repr, MPC_FEEDBACK))}, "
                          f"not {feedback!r}")
-    if exported is not None and feedback == "pd":
-        raise ValueError("the exported library applies the window solve's gains (feedback "
-                         "'riccati'): drop feedback 'pd' with --exported")
     library = None
     if exported is not None:
         from rh5opt.mpc.exported import ExportedLibrary
@@ -460,7 +475,11 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
         rate = case.mpc.rate if rate is None else rate
         feedback = case.mpc.feedback if feedback is None else feedback
     else:  # the library's law, whatever the case's [mpc] says for the in-process loop
-        feedback = "riccati"
+        embedded_law = library.manifest.get("feedback", "riccati")
+        if feedback is not None and feedback != embedded_law:
+            raise ValueError(f"the library in {exported} applies feedback {embedded_law!r}: drop "
+                             f"--feedback or export again with --set mpc.feedback={feedback}")
+        feedback = embedded_law
     if case.count != 1 and plan is not None:
         raise ValueError(f"case {case.name!r} chains {case.count} problems: rh5opt mpc plans it "
                          "anew (drop --plan)")
@@ -520,8 +539,11 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
                          f"{len(planned_names)} actuated joints; rh5opt mpc needs one per joint")
     rule_gains = gains.gains(model.effort_limit)
     sim = engine_class(engine)(model, torque_gains(rule_gains, planned_tau, damping), reference.dt, engine_settings)
-    pd_gains = ((rule_gains.kp[planned_tau], rule_gains.kd[planned_tau]) if feedback == "pd"
-                else None)  # the PD baseline's gains on the plan's joints
+    pd_gains = pd_feedback_gains(robot, gains) if feedback == "pd" else None
+    if pd_gains is not None and not np.array_equal(pd_gains[0], rule_gains.kp[planned_tau]):
+        raise RuntimeError("the PD feedback's gains are not the PD baseline's on the plan's joints")
+    if pd_gains is not None and library is not None:
+        _check_embedded_gains(library, pd_gains)
     settings = MPCSettings(horizon_s=float(horizon), rate=rate, max_iter=int(max_iter), delay=delay,
                            th_stop=case.solver.th_stop, native=bool(native),
                            solver_options=solver_options, threads=int(threads), coarse=coarse,
