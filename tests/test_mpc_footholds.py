@@ -157,30 +157,35 @@ def test_an_unknown_foothold_mode_is_refused(tmp_path: Path, capsys) -> None:
     assert "--footholds" in capsys.readouterr().err
 
 
-@pytest.fixture(scope="module")
-def trot():
-    """The short ANYmal trot (4-knot steps, 2 support knots: the structures of
-    tests/test_quadruped_parity.py and test_point_contact_balance.py), continued for a 0.03 s horizon and a 0.02 s hold."""
+def _short_anymal(case: str, horizon_s: float, hold_s: float):
+    """A shipped ANYmal case with 4-knot steps (the structures of
+    tests/test_quadruped_parity.py and test_point_contact_balance.py), solved and continued
+    for ``horizon_s`` and ``hold_s``: ``(plan, evaluator)``."""
     pytest.importorskip("example_robot_data")
-    from rh5opt.case.schema import load_case
+    import tempfile
+
+    from rh5opt.case.schema import load_case, shipped_cases
     from rh5opt.compiled import CompiledProblem
     from rh5opt.mpc.horizon import extend_plan
     from rh5opt.pipeline import solve_problem
-    from rh5opt.case.schema import shipped_cases
 
-    text = shipped_cases()["anymal-trot"].read_text()
+    text = shipped_cases()[case].read_text()
     text = text.replace("step_knots = 25", "step_knots = 4")  # ends on a support knot: held
-    import tempfile
-
     with tempfile.TemporaryDirectory() as folder:
-        path = Path(folder) / "short-trot.toml"
+        path = Path(folder) / f"short-{case}.toml"
         path.write_text(text)
-        case = load_case(path)
-    problem = case.build(case.robot(), index=0)
-    part = solve_problem(case, problem, max_iter=100, verbose=False)
+        loaded = load_case(path)
+    problem = loaded.build(loaded.robot(), index=0)
+    part = solve_problem(loaded, problem, max_iter=100, verbose=False)
     assert part.result.converged, part.result.status
-    plan = extend_plan(problem, part.result.xs, part.result.us, horizon_s=0.03, hold_s=0.02)
+    plan = extend_plan(problem, part.result.xs, part.result.us, horizon_s=horizon_s, hold_s=hold_s)
     return plan, CompiledProblem(plan.problem, verbose=False)
+
+
+@pytest.fixture(scope="module")
+def trot():
+    """The short ANYmal trot, continued for a 0.03 s horizon and a 0.02 s hold."""
+    return _short_anymal("anymal-trot", 0.03, 0.02)
 
 
 def test_a_quadrupeds_diagonal_pair_steps_together_after_a_push(trot) -> None:
@@ -253,3 +258,82 @@ def test_a_quadrupeds_diagonal_pair_steps_together_after_a_push(trot) -> None:
     finally:
         for j, p in enumerate(original):
             evaluator.set_knot_parameters(j, p)
+
+
+@pytest.fixture(scope="module")
+def walk():
+    """The short ANYmal walk (one foot swings at a time, three stand), continued for a 0.03 s
+    horizon and a 0.02 s hold."""
+    return _short_anymal("anymal-walk", 0.03, 0.02)
+
+
+def test_a_walks_stance_that_holds_the_capture_point_moves_no_foot(walk) -> None:
+    """Three stance feet span a triangle that takes a deviation by their forces, as a
+    sole's CoP: a sideways deviation whose measured capture point the stance triangle holds
+    by the margin moves no touchdown, though its capture point predicted at the touchdown
+    lies outside the feet after it, so that the rule without the stance check moved the foot
+    (the shipped walk under MPC shifted its hind feet by up to 0.3 m unpushed and fell at
+    delays of 5-20 ms). A deviation the stance does not hold moves it. (The short walk's
+    0.04 s swings leave the pendulum's exp(ω τ) small; a gain of 5 stands in for the
+    shipped walk's 0.25 s ones. A trot's two stance feet span no triangle:
+    test_a_quadrupeds_diagonal_pair_steps_together_after_a_push.) Planting a stance check
+    that always holds fails the second case, one that never holds the first."""
+    plan, evaluator = walk
+    original = [evaluator.knot_parameters(k) for k in range(plan.T)]
+    try:
+        a = FootholdAdaptation(evaluator, plan, FootholdRule(freeze_s=0.0, gain=5.0))
+        step = a.steps[3]
+        k = step.swing[1]
+        t = float(plan.times[k])
+        assert len(plan.problem.knots[k].contacts) == 3 and step.foot == "LF_FOOT"
+        for speed, holds in ((0.2, True), (0.5, False)):
+            x = _sideways_push(plan, k, speed)
+            dxi, omega = a.capture_point_error(t, x)
+            assert a.stance_holds(t, x, omega) is holds, speed
+            assert a.polygon_shift(step, t, dxi, omega).any()  # the touchdown rule alone moves it
+            a.update(t, x, k, 3)
+            if holds:
+                assert all(not s.shift.any() for s in a.steps)
+                for j in range(plan.T):
+                    np.testing.assert_array_equal(evaluator.knot_parameters(j), original[j])
+            else:
+                assert step.shift.any() and step.shift[1] > 0.0
+    finally:
+        for j, p in enumerate(original):
+            evaluator.set_knot_parameters(j, p)
+
+
+def test_a_touchdown_that_cannot_help_does_not_move(walk) -> None:
+    """The plan's own states move no foot (the margin asked for is the plan's own where
+    that is smaller than the rule's: planting the rule's alone fails here with a
+    margin of 5 cm, where the plan lands its first step with 3.2). Where no shift of the landing foot within the
+    clip brings the predicted capture point inside (it lies beyond an edge of the stance
+    feet alone), the foot stays: the rule sent it to the clip (0.3 m), which makes nothing
+    better."""
+    plan, evaluator = walk
+    for margin in (None, (0.05, 0.05)):  # the rule's 2 cm, and more than the plan has at RH (3.2 cm)
+        a = FootholdAdaptation(evaluator, plan, FootholdRule(freeze_s=0.0, cop_margin=margin))
+        for step in a.steps:
+            k = step.swing[1]
+            t = float(plan.times[k])
+            dxi, omega = a.capture_point_error(t, plan.xs[k])
+            np.testing.assert_array_equal(a.polygon_shift(step, t, dxi, omega), 0.0)
+    a = FootholdAdaptation(evaluator, plan, FootholdRule(freeze_s=0.0))
+    step = a.steps[0]
+    k = step.swing[1]
+    t = float(plan.times[k])
+    support = a.support_after(step, np.zeros(2))
+    moved = np.flatnonzero(np.any(a.support_after(step, np.array([0.1, 0.0])) != support, axis=1))
+    assert moved.size == 1  # the landing foot's point
+    others = np.delete(support, moved, axis=0)
+    centre = support.mean(axis=0)
+    far = others.mean(axis=0) + 5.0 * (others.mean(axis=0) - centre)  # beyond the stance edge
+    _, omega = a.capture_point_error(t, plan.xs[k])
+    import pinocchio as pin
+
+    model = plan.problem.robot.model
+    data = model.createData()
+    c_ref = pin.centerOfMass(model, data, plan.xs[step.impulse][:model.nq], plan.xs[step.impulse][model.nq:])
+    xi_plan = c_ref[:2] + data.vcom[0][:2] / omega
+    dxi = (far - xi_plan) / (a.rule.gain * math.exp(omega * (step.t_touchdown - t)))
+    np.testing.assert_array_equal(a.polygon_shift(step, t, dxi, omega), 0.0)

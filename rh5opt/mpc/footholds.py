@@ -48,11 +48,21 @@ touchdown, of every contact in touch right after it (a trot's four feet; the sta
 where they landed, with their shifts). What that polygon absorbs is not a fixed dead band:
 the predicted capture point at touchdown, ``ξ_td = ξ_plan(t_td) + gain · Δξ · exp(ω (t_td −
 t))``, is caught where it lies inside the polygon by ``m`` (:data:`POINT_CONTACT_MARGIN_M`,
-or ``cop_margin``'s smaller entry). Where it does not, the landing feet move together by
-the shortest ``Δp`` along the outward normal of the polygon's nearest edge (from the point
-of the unshifted polygon nearest to ``ξ_td`` toward it) that brings it ``m`` inside
-(bisected to :data:`POLYGON_SHIFT_TOLERANCE_M`; the most ``max_shift`` per axis allows if
-none does). Before this rule the trot's diagonal pair moved by the per-axis excess of
+or ``cop_margin``'s smaller entry; the plan's own ``ξ_plan(t_td)``'s margin where that is
+smaller: an unpushed run moves no foot the plan lands with less). Where it does not, the
+landing feet move together by the shortest ``Δp`` along the outward normal of the
+polygon's nearest edge (from the point of the unshifted polygon nearest to ``ξ_td`` toward
+it outside, away from it inside) that brings it ``m`` inside (bisected to
+:data:`POLYGON_SHIFT_TOLERANCE_M`; the most ``max_shift`` per axis allows if none does and
+that helps at all: where ``ξ_td`` lies beyond an edge of the standing feet alone the
+landing feet stay, instead of going to the clip). A stance of three or more point feet
+(a walk's) that holds the measured capture point by the margin (the plan's own there
+where smaller) takes the deviation by its forces, as a sole by its CoP: no step moves
+(:meth:`FootholdAdaptation.stance_holds`). Without these three the shipped ANYmal walk
+moved its hind feet by up to 0.3 m unpushed (its predicted ``ξ_td`` beyond the stance
+edge, the plan's margin at the first touchdown 3.2 cm of the rule's 2) and fell under MPC
+at fixed delays of 5, 10 and 20 ms; with them it stays up at 1-20 ms and measured delays,
+and the trot's, pace's and bound's runs below are the same bits. Before this rule the trot's diagonal pair moved by the per-axis excess of
 ``Δξ``: a sideways push makes a trot tip over its stance diagonal, which turns the
 deviation by 45° (as much forward as sideways), and the pair's front foot was sent 0.2 m
 ahead as well, to an outstretched leg, for a forward deviation the four feet's long
@@ -262,25 +272,58 @@ class FootholdAdaptation:
                 points[i] += before[-1].shift[:2]
         return points
 
+    def stance_holds(self, t: float, x: np.ndarray, omega: float) -> bool:
+        """Whether the feet in contact at ``t`` (the executed knot's, where the measured state
+        ``x`` has them) span a polygon that holds the measured capture point by the margin
+        (or by the plan's own capture point's margin there, where that is smaller): three or
+        more point feet (a walk's stance) can take the deviation by their forces, as a
+        biped's sole by its CoP, so no touchdown needs to move; two (a trot's diagonal, a
+        pace's side) span none."""
+        from rh5opt.analysis.stability import convex_hull, polygon_margin
+
+        knots = self.plan.problem.knots
+        k = self.timing.rows[self.timing.nearest(t)]
+        knot = knots[k] if k < len(knots) else self.plan.problem.terminal
+        if len(knot.contacts) < 3:
+            return False
+        frames = {c.name: c.frame for c in self.plan.problem.robot.contact_frames}
+        nq = self.model.nq
+        pin.framesForwardKinematics(self.model, self.data, x[:nq])
+        hull = convex_hull(np.array([self.data.oMf[self.model.getFrameId(frames[n])].translation[:2]
+                                     for n in sorted(knot.contacts)]))
+        if len(hull) < 3:
+            return False
+        c, v = self._com(x[:nq], x[nq:])
+        c_ref, v_ref = self._planned_com[k]
+        m = min(float(np.min(self.margin)), polygon_margin(c_ref[:2] + v_ref[:2] / omega, hull))
+        return polygon_margin(c[:2] + v[:2] / omega, hull) >= m
+
     def polygon_shift(self, step: Step, t: float, dxi: np.ndarray, omega: float) -> np.ndarray:
         """The point-contact rule's ``Δp`` (x, y, 0) for ``step`` at ``t`` (module docstring)."""
         from rh5opt.analysis.stability import convex_hull, polygon_margin
 
         rule = self.rule
         c_ref, v_ref = self._planned_com[step.impulse]   # the plan's CoM at its touchdown
-        xi = (c_ref[:2] + v_ref[:2] / omega) + rule.gain * dxi * math.exp(omega * (step.t_touchdown - t))
-        m = float(np.min(self.margin))
+        xi_plan = c_ref[:2] + v_ref[:2] / omega
+        xi = xi_plan + rule.gain * dxi * math.exp(omega * (step.t_touchdown - t))
         hull = convex_hull(self.support_after(step, np.zeros(2)))
         shift = np.zeros(3)
         if len(hull) < 3:
             return shift
-        if polygon_margin(xi, hull) >= m:
+        # the margin asked for: the rule's, or the plan's own where it is smaller (an unpushed
+        # run should not move a foot the plan itself lands with less)
+        m = min(float(np.min(self.margin)), polygon_margin(xi_plan, hull))
+        unshifted = polygon_margin(xi, hull)
+        if unshifted >= m:
             return shift
         # the outward normal at the point of the unshifted polygon nearest to the capture point
+        # (from the polygon toward it outside, from it toward the polygon's edge inside)
         starts, edges = hull, np.roll(hull, -1, axis=0) - hull
         along = np.clip(np.einsum("ij,ij->i", xi - starts, edges) / np.einsum("ij,ij->i", edges, edges), 0, 1)
         nearest = starts + along[:, None] * edges
         gap = xi - nearest[np.argmin(np.linalg.norm(xi - nearest, axis=1))]
+        if unshifted > 0.0:
+            gap = -gap
         if np.linalg.norm(gap) < 1e-12:   # on the boundary: the nearest edge's outward normal
             i = int(np.argmin(np.linalg.norm(xi - nearest, axis=1)))
             gap = np.array([edges[i, 1], -edges[i, 0]])
@@ -293,8 +336,9 @@ class FootholdAdaptation:
 
         low, high = 0.0, math.sqrt(2.0) * self.max_shift
         best, d_high = margin(high)
-        if best < m:   # out of reach: as far as the clip allows
-            shift[:2] = d_high
+        if best < m:   # out of reach: as far as the clip allows, where that helps at all
+            if best > unshifted + POLYGON_SHIFT_TOLERANCE_M:
+                shift[:2] = d_high
             return shift
         while high - low > POLYGON_SHIFT_TOLERANCE_M:
             mid = 0.5 * (low + high)
@@ -426,13 +470,18 @@ class FootholdAdaptation:
 
     def adapt(self, t: float, x: np.ndarray) -> None:
         """Before a solve measured at ``t`` in state ``x``: the steps' timing (with a timing
-        rule) and shifts. Write them into the window's knots with :meth:`apply`."""
+        rule) and shifts. Write them into the window's knots with :meth:`apply`. On point
+        contacts a stance that holds the capture point (:meth:`stance_holds`) leaves every
+        step as it is."""
         dxi, omega = self.capture_point_error(t, x)
+        held = self.polygon_rule and self.stance_holds(t, x, omega)
         for step in self.steps:
             if step.landed:
                 continue
             if t >= step.t_touchdown - 1e-9:
                 step.landed = True
+            elif held:  # the stance takes the deviation: timing and shifts stay as they are
+                continue
             elif t < step.t_lift - 1e-9 and self.timing_rule is not None:
                 j = self.sooner_lift_knots(step, t, dxi, omega)
                 if j:
