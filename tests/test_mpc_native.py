@@ -180,7 +180,9 @@ def test_the_controller_applies_the_same_law_with_the_c_and_the_python_solves(ti
 
 def test_the_mpc_benchmark_runs_both_horizon_solvers_on_the_same_updates(capsys, tmp_path) -> None:
     """... at the case's [mpc] rate, with the delay one period of it (the bench took one
-    per knot, 1/dt, whatever the case asked: J2 at 50 Hz was benched with 10 ms delays)."""
+    per knot, 1/dt, whatever the case asked: J2 at 50 Hz was benched with 10 ms delays), on
+    the plan the case's controller follows (its [mpc] plan edits: the bench solved the
+    offline plan, which rh5opt mpc then refused, as for every ANYmal case)."""
     pytest.importorskip("mujoco")
     from rh5opt.peers.bench import bench_mpc, format_mpc_table
     from rh5opt.cli import main
@@ -188,7 +190,7 @@ def test_the_mpc_benchmark_runs_both_horizon_solvers_on_the_same_updates(capsys,
 
     case = tmp_path / "walk-short.toml"
     case.write_text(WALK_SHORT.read_text().replace("../", str(WALK_SHORT.parent.parent) + "/")
-                    + "\n[mpc]\nrate = 25.0\n")
+                    + '\n[mpc]\nrate = 25.0\nplan = { "robot.foot_size" = [0.21, 0.08] }\n')
     row = bench_mpc(str(case), horizon=0.15, threads=2)
     assert row.rate_hz == 25.0
     c, python = row.runs["C"], row.runs["Python loop"]

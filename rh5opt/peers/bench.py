@@ -485,11 +485,13 @@ def bench_mpc(case_name: str, horizon: float = 0.6, engine: str = "mujoco", *, t
     set_openmp_threads(1)
     case = load_bench_case(case_name)
     with tempfile.TemporaryDirectory(prefix="rh5opt-bench-mpc-") as tmp:
-        summary = solve_case(case, tmp, verbose=False, outputs=False)
+        # the plan the case's controller follows (its [mpc] plan edits: the ANYmal cases')
+        summary = solve_case(case.for_mpc(), tmp, verbose=False, outputs=False)
         if not summary["converged"]:
             raise ValueError(f"{case.name}: the plan did not converge ({summary['status']})")
         # the case's update rate as rh5opt mpc takes it ([mpc] rate, else one per first step)
-        rate = update_rate(case.build(), Solution.load(Path(tmp) / "solution.npz"), case.mpc.rate)
+        rate = update_rate(case.for_mpc().build(), Solution.load(Path(tmp) / "solution.npz"),
+                           case.mpc.rate)
         runs = {}
         variants = [("C", {"native": True, "threads": threads, "plan": tmp, "coarse": coarse}),
                     ("Python loop", {"native": False, "plan": tmp, "coarse": coarse})]
