@@ -474,19 +474,26 @@ class FootholdAdaptation:
         contacts a stance that holds the capture point (:meth:`stance_holds`) leaves every
         step as it is."""
         dxi, omega = self.capture_point_error(t, x)
-        held = self.polygon_rule and self.stance_holds(t, x, omega)
+        held = None  # whether the stance holds it: asked once, where a step may change
         for step in self.steps:
             if step.landed:
                 continue
             if t >= step.t_touchdown - 1e-9:
                 step.landed = True
-            elif held:  # the stance takes the deviation: timing and shifts stay as they are
                 continue
-            elif t < step.t_lift - 1e-9 and self.timing_rule is not None:
+            lifting = t < step.t_lift - 1e-9 and self.timing_rule is not None
+            swinging = step.t_lift - 1e-9 <= t <= step.t_touchdown - self.rule.freeze_s
+            if not (lifting or swinging):
+                continue
+            if held is None:
+                held = self.polygon_rule and self.stance_holds(t, x, omega)
+            if held:  # the stance takes the deviation: timing and shifts stay as they are
+                continue
+            if lifting:
                 j = self.sooner_lift_knots(step, t, dxi, omega)
                 if j:
                     self._retime(step, t, j, lift=True)
-            elif step.t_lift - 1e-9 <= t <= step.t_touchdown - self.rule.freeze_s:
+            else:
                 if self.timing_rule is not None:
                     j = self.sooner_knots(step, t, dxi, omega)
                     if j:
