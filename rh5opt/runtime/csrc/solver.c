@@ -1009,8 +1009,10 @@ int rh5_solver_prepare(rh5_solver *s, double init_reg)
     double g;
     for (int t = 2; t <= T; ++t)
         if (difference(s, s->xs + (ptrdiff_t)t * nx, s->vals + s->val_offset[t - 1],
-                       s->fs + (ptrdiff_t)t * ndx, &g))
+                       s->fs + (ptrdiff_t)t * ndx, &g)) {
+            memset(s->prep_ok, 0, (size_t)s->T + 1); /* nothing kept */
             return RH5_SOLVER_FUNCTION;
+        }
     const double preg = s->preg, dreg = s->dreg;
     s->preg = s->dreg = init_reg < 0.0 ? s->settings.reg_min : init_reg;
     memcpy(s->k_stash, s->k, sizeof(double) * (size_t)(s->nu_total > 0 ? s->nu_total : 1));
