@@ -162,7 +162,7 @@ def test_the_setting_defaults_to_crocoddyls_and_refuses_other_names() -> None:
     assert MPCSettings(0.6, 50.0, 1).solver_settings().line_search == "backtracking"
     with pytest.raises(ValueError, match="backtracking"):
         SolverSettings(line_search="armijo")
-    assert MPCTable().solver_options() == {}
+    assert MPCTable().solver_options() == {} and MPCTable().line_search is None  # the solvers'
     assert load_case("J2").mpc.solver_options()["line_search"] == "interpolating"
     assert "line_search" not in load_case("W2").mpc.solver_options()
     tiny = load_case(TINY)

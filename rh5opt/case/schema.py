@@ -298,11 +298,11 @@ class MPCTable:
     1 ... 1/8 (docs/guide/mpc.md, "Every shipped case").
 
     ``line_search``: the window solves' line search after a rejected trial
-    (:attr:`rh5opt.solvers.SolverSettings.line_search`): ``"backtracking"`` (default,
-    Crocoddyl's: the next step length) or ``"interpolating"`` (skip, up to 4 at once, the step
-    lengths a quadratic fit of the rejected trial predicts rejected). J2 sets
-    ``"interpolating"``: its slowest updates tried 9-10 of the ten step lengths, 2-4 with it
-    (docs/guide/mpc.md, "Real time").
+    (:attr:`rh5opt.solvers.SolverSettings.line_search`), None for the solvers' default
+    (``"backtracking"``, Crocoddyl's: the next step length); ``"interpolating"`` skips, up to
+    4 at once, the step lengths a quadratic fit of the rejected trial predicts rejected. J2
+    sets ``"interpolating"``: its slowest updates tried 9-10 of the ten step lengths, 2-4 with
+    it (docs/guide/mpc.md, "The line search").
 
     ``rate``: updates per second of simulated time (``rh5opt mpc --rate``), None for one per
     knot of the plan's first phase (1/dt). Between updates the 1 kHz policy runs on the last
@@ -326,7 +326,7 @@ class MPCTable:
 
     box_qp_while_infeasible: bool = False
     alphas: tuple[float, ...] | None = None
-    line_search: str = "backtracking"
+    line_search: str | None = None
     rate: float | None = None
     feedback: str = "riccati"
     plan: Mapping[str, Any] = field(default_factory=dict)

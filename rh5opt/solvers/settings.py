@@ -63,9 +63,9 @@ class SolverSettings:
     (Nocedal & Wright, *Numerical Optimization*, 2nd ed., §3.5), on the same step lengths.
     It tries fewer step lengths where the cost grows much faster than the model says (an
     MPC warm start far from its measured state: J2's slowest updates tried nine of ten) and
-    may take a shorter step than backtracking would, so it changes the iterates: off for
-    the offline solves (their Crocoddyl parity), the MPC's windows set it (see
-    :class:`~rh5opt.case.schema.MPCTable`).
+    may take a shorter step than backtracking would, so it changes the iterates: never for
+    the offline solves (their Crocoddyl parity); a case's ``[mpc] line_search`` sets it for
+    the MPC's windows (J2's does; :class:`~rh5opt.case.schema.MPCTable`).
     """
 
     kind: str = "box-fddp"
