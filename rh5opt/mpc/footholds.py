@@ -187,6 +187,11 @@ def plan_steps(plan: MPCPlan) -> list[Step]:
     return steps
 
 
+def _capture_point(c: np.ndarray, v: np.ndarray, omega: float) -> np.ndarray:
+    """The capture point (x, y) of a CoM at ``c`` moving at ``v``: ``c + v / ω``."""
+    return c[:2] + v[:2] / omega
+
+
 def _smoothstep(s: float) -> float:
     s = min(max(s, 0.0), 1.0)
     return s * s * (3.0 - 2.0 * s)
@@ -216,6 +221,7 @@ class FootholdAdaptation:
             self.margin = np.full(2, POINT_CONTACT_MARGIN_M)
         self.model = robot.model
         self.data = self.model.createData()
+        self._frame_of = {c.name: self.model.getFrameId(c.frame) for c in robot.contact_frames}
         self.steps = plan_steps(plan)
         self._original = [evaluator.knot_parameters(k) for k in range(plan.T)]
         self._written: set[int] = set()  # knots whose parameters differ from the plan's
@@ -242,7 +248,7 @@ class FootholdAdaptation:
         c, v = self._com(x[:nq], x[nq:])
         c_ref, v_ref = self._planned_com[self.timing.rows[self.timing.nearest(t)]]
         omega = math.sqrt(GRAVITY / max(float(c_ref[2]), 0.1))
-        return (c[:2] + v[:2] / omega) - (c_ref[:2] + v_ref[:2] / omega), omega
+        return _capture_point(c, v, omega) - _capture_point(c_ref, v_ref, omega), omega
 
     def _planned_support(self, impulse: int) -> tuple[tuple[str, ...], np.ndarray]:
         """The contacts in touch right after the touchdown at knot ``impulse`` and their
@@ -250,10 +256,8 @@ class FootholdAdaptation:
         knots = self.plan.problem.knots
         after = knots[impulse + 1] if impulse + 1 < len(knots) else self.plan.problem.terminal
         names = tuple(sorted(after.contacts))
-        frames = {c.name: c.frame for c in self.plan.problem.robot.contact_frames}
         pin.framesForwardKinematics(self.model, self.data, self.plan.xs[impulse][: self.model.nq])
-        points = np.array([self.data.oMf[self.model.getFrameId(frames[n])].translation[:2]
-                           for n in names])
+        points = np.array([self.data.oMf[self._frame_of[n]].translation[:2] for n in names])
         return names, points
 
     def support_after(self, step: Step, shift: np.ndarray) -> np.ndarray:
@@ -286,25 +290,23 @@ class FootholdAdaptation:
         knot = knots[k] if k < len(knots) else self.plan.problem.terminal
         if len(knot.contacts) < 3:
             return False
-        frames = {c.name: c.frame for c in self.plan.problem.robot.contact_frames}
         nq = self.model.nq
         pin.framesForwardKinematics(self.model, self.data, x[:nq])
-        hull = convex_hull(np.array([self.data.oMf[self.model.getFrameId(frames[n])].translation[:2]
+        hull = convex_hull(np.array([self.data.oMf[self._frame_of[n]].translation[:2]
                                      for n in sorted(knot.contacts)]))
         if len(hull) < 3:
             return False
         c, v = self._com(x[:nq], x[nq:])
-        c_ref, v_ref = self._planned_com[k]
-        m = min(float(np.min(self.margin)), polygon_margin(c_ref[:2] + v_ref[:2] / omega, hull))
-        return polygon_margin(c[:2] + v[:2] / omega, hull) >= m
+        m = min(float(np.min(self.margin)),
+                polygon_margin(_capture_point(*self._planned_com[k], omega), hull))
+        return polygon_margin(_capture_point(c, v, omega), hull) >= m
 
     def polygon_shift(self, step: Step, t: float, dxi: np.ndarray, omega: float) -> np.ndarray:
         """The point-contact rule's ``Δp`` (x, y, 0) for ``step`` at ``t`` (module docstring)."""
         from rh5opt.analysis.stability import convex_hull, polygon_margin
 
         rule = self.rule
-        c_ref, v_ref = self._planned_com[step.impulse]   # the plan's CoM at its touchdown
-        xi_plan = c_ref[:2] + v_ref[:2] / omega
+        xi_plan = _capture_point(*self._planned_com[step.impulse], omega)  # at its touchdown
         xi = xi_plan + rule.gain * dxi * math.exp(omega * (step.t_touchdown - t))
         hull = convex_hull(self.support_after(step, np.zeros(2)))
         shift = np.zeros(3)
