@@ -145,7 +145,7 @@ class MPCSettings:
     1 kHz law between updates, ``"riccati"`` (default) ``u = u* − K (x ⊖ x*)`` with the
     window solve's gains, or ``"pd"``: ``u = u* − kp (q − q*) − kd (v − v*)`` on the joints
     (the joint entries of ``x ⊖ x*``; the base's are not fed back), ``pd_gains = (kp, kd)``
-    per planned joint. Not in the exported library.
+    per planned joint. The exported library applies either (``RH5_MPC_FEEDBACK_PD``).
     """
 
     horizon_s: float

@@ -115,8 +115,9 @@ def check_solver_options(options: dict | None) -> dict:
 
 def pd_feedback_gains(robot, gains: GainRule = GainRule()) -> tuple[np.ndarray, np.ndarray]:
     """``(kp, kd)`` of ``[mpc] feedback = "pd"`` on ``robot``'s actuated joints (the plan's
-    controls, in order): ``gains``' rule on their effort limits, the PD baseline's gains
-    (what ``rh5opt export-c --mpc`` embeds and ``rh5opt mpc`` applies)."""
+    controls, in order): ``gains``' rule on their effort limits, the PD baseline's gains on
+    them, from the plan's robot where no simulated one is at hand (what ``rh5opt export-c
+    --mpc`` embeds; ``rh5opt mpc --exported`` checks them against its baseline's)."""
     g = gains.gains(np.asarray(robot.effort_limit[6:], dtype=float))
     return g.kp, g.kd
 
@@ -539,10 +540,9 @@ def mpc(case, engine: str = "mujoco", *, horizon: float | None = None, rate: flo
                          f"{len(planned_names)} actuated joints; rh5opt mpc needs one per joint")
     rule_gains = gains.gains(model.effort_limit)
     sim = engine_class(engine)(model, torque_gains(rule_gains, planned_tau, damping), reference.dt, engine_settings)
-    pd_gains = pd_feedback_gains(robot, gains) if feedback == "pd" else None
-    if pd_gains is not None and not np.array_equal(pd_gains[0], rule_gains.kp[planned_tau]):
-        raise RuntimeError("the PD feedback's gains are not the PD baseline's on the plan's joints")
-    if pd_gains is not None and library is not None:
+    pd_gains = ((rule_gains.kp[planned_tau], rule_gains.kd[planned_tau]) if feedback == "pd"
+                else None)  # the PD baseline's gains on the plan's joints
+    if pd_gains is not None and library is not None:  # pd_feedback_gains' at the export
         _check_embedded_gains(library, pd_gains)
     settings = MPCSettings(horizon_s=float(horizon), rate=rate, max_iter=int(max_iter), delay=delay,
                            th_stop=case.solver.th_stop, native=bool(native),
